@@ -1,0 +1,98 @@
+"""The `nwmr-cosim` command line (contract: shared design.md, "CLI contract").
+
+This module only parses arguments; each subcommand calls one function `cli_<name>(args)` of
+the module that does the work, so a reader can go from a command straight to its code.
+A `UserError` becomes a one-line message and exit code 2, never a traceback.
+"""
+
+import argparse
+import importlib
+import sys
+
+from .errors import UserError, FMUError
+
+# subcommand -> (module, function)
+_COMMANDS = {
+    "build-fmu": ("nwmr_cosim.plant", "cli_build_fmu"),
+    "paper": ("nwmr_cosim.paper", "cli_paper"),
+    "run": ("nwmr_cosim.paper", "cli_run"),
+    "export-controller": ("nwmr_cosim.export_fmu", "cli_export_controller"),
+    "export-reference": ("nwmr_cosim.export_fmu", "cli_export_reference"),
+    "export-ssp": ("nwmr_cosim.ssp", "cli_export_ssp"),
+    "analyze": ("nwmr_cosim.analysis", "cli_analyze"),
+    "sweep": ("nwmr_cosim.sweep", "cli_sweep"),
+}
+
+
+def build_parser():
+    p = argparse.ArgumentParser(
+        prog="nwmr-cosim",
+        description="FMI co-simulation of the AFNTSMDC wheeled-robot paper.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    s = sub.add_parser("build-fmu", help="build NWMRPlant-fmi2.fmu and NWMRPlant-fmi3.fmu")
+    s.add_argument("-o", "--output", default="fmus", help="output directory (default: fmus)")
+
+    s = sub.add_parser("paper", help="reproduce Sect. 4: 3 experiments x 4 controllers")
+    s.add_argument("-o", "--output", default="out/paper", help="output directory (default: out/paper)")
+    s.add_argument("--duration", type=float, default=None,
+                   help="override the run length in s (default: the paper's 20 s)")
+    s.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
+                   help="which plant FMU to co-simulate (default: 2)")
+
+    s = sub.add_parser("run", help="run one user-defined scenario")
+    s.add_argument("scenario", help="scenario TOML file, or a built-in name (offset, load, disturbance)")
+    s.add_argument("-o", "--output", default="out/run", help="output directory (default: out/run)")
+    s.add_argument("--fmi-version", type=int, choices=(2, 3), default=2)
+
+    s = sub.add_parser("export-controller", help="export a controller as an FMI 2.0 CS FMU")
+    s.add_argument("name", help="CKC, RSMKC, CSMDC or AFNTSMDC")
+    s.add_argument("-o", "--output", default=None, help="FMU file (default: NAME.fmu)")
+
+    s = sub.add_parser("export-reference", help="export a reference trajectory as an FMU")
+    s.add_argument("name", help="trajectory name, e.g. circle")
+    s.add_argument("-o", "--output", default=None, help="FMU file (default: Reference_NAME.fmu)")
+
+    s = sub.add_parser("export-ssp", help="export the closed loop as an SSP")
+    s.add_argument("scenario", nargs="?", default="offset", help="scenario (default: offset)")
+    s.add_argument("-o", "--output", default=None, help="SSP file (default: SCENARIO.ssp)")
+    s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
+
+    s = sub.add_parser("analyze", help="linearised PI inner-loop analysis with python-control")
+    s.add_argument("-o", "--output", default="out/analysis", help="output directory (default: out/analysis)")
+
+    s = sub.add_parser("sweep", help="Monte Carlo robustness study on dask")
+    s.add_argument("config", help="sweep TOML file (see examples/sweep.toml)")
+    s.add_argument("-o", "--output", default="out/sweep", help="output directory (default: out/sweep)")
+    s.add_argument("--samples", type=int, default=None, help="override the number of samples N")
+    s.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
+    s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    s.add_argument("--resume", action="store_true", help="skip samples already in results.csv")
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    module_name, func_name = _COMMANDS[args.command]
+    try:
+        func = getattr(importlib.import_module(module_name), func_name)
+    except (ImportError, AttributeError) as exc:
+        # A missing dependency of one subcommand must not look like a crash of the tool.
+        print(f"nwmr-cosim: error: '{args.command}' is not available: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return func(args) or 0
+    except UserError as exc:
+        print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
+        return 2
+    except FMUError as exc:
+        print(f"nwmr-cosim: FMU error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nwmr-cosim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,21 @@
+"""Exceptions that the command line turns into one-line messages."""
+
+
+class UserError(Exception):
+    """Bad input from the user (a value out of range, an unknown name, a malformed file).
+
+    The message is one line that names the thing and the allowed range; the CLI prints it
+    and exits with code 2, without a traceback.
+    """
+
+
+class FMUError(RuntimeError):
+    """An FMU call returned an error status.
+
+    Attributes:
+        log: the text the FMU logged before and during the failing call.
+    """
+
+    def __init__(self, message, log=""):
+        super().__init__(message if not log else f"{message}: {log.strip()}")
+        self.log = log
