@@ -1,0 +1,40 @@
+"""The paper's four controllers (Sect. 3 and 4.1), one module each.
+
+    make_controller("AFNTSMDC", rho=0.7)   # paper defaults for everything else
+    CONTROLLERS == ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
+
+API of every controller (docs/architecture.md): ``step(t, x, y, phi, v, omega, ref) ->
+(tau_R, tau_L)`` in N.m, ``reset()``, ``diagnostics() -> dict[str, float]``, ``name``,
+``period`` (0.01 s), ``params()``.
+"""
+
+from __future__ import annotations
+
+import inspect
+
+from ..errors import UserError
+from .afntsmdc import AFNTSMDC
+from .ckc import CKC
+from .csmdc import CSMDC
+from .pi import PIVelocityLoop
+from .rsmkc import RSMKC
+
+__all__ = ["CONTROLLERS", "make_controller", "CKC", "RSMKC", "CSMDC", "AFNTSMDC",
+           "PIVelocityLoop"]
+
+_CLASSES = {"CKC": CKC, "RSMKC": RSMKC, "CSMDC": CSMDC, "AFNTSMDC": AFNTSMDC}
+CONTROLLERS = tuple(_CLASSES)
+
+
+def make_controller(name, **params):
+    """Build a controller by name (case-insensitive) with keyword parameters; UserError if
+    the name or a parameter name is unknown (the message lists the valid ones)."""
+    cls = _CLASSES.get(str(name).upper())
+    if cls is None:
+        raise UserError(f"controller = {name!r} is unknown; allowed: {', '.join(CONTROLLERS)}")
+    allowed = list(inspect.signature(cls).parameters)
+    unknown = [k for k in params if k not in allowed]
+    if unknown:
+        raise UserError(f"{cls.name}: unknown parameter {', '.join(unknown)}; allowed: "
+                        f"{', '.join(allowed)}")
+    return cls(**params)
