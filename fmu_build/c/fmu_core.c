@@ -1,0 +1,355 @@
+/* Version-independent FMU machinery (see fmu_core.h). */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "fmu_core.h"
+
+#define ALLOWED_GET (MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP | MODE_TERMINATED | MODE_ERROR)
+
+Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int logging_on) {
+    Instance *inst = calloc(1, sizeof(Instance));
+    if (!inst) return NULL;
+    inst->name = malloc(strlen(name ? name : "") + 1);
+    if (!inst->name) { free(inst); return NULL; }
+    strcpy(inst->name, name ? name : "");
+    inst->kind = kind;
+    inst->log = log;
+    inst->env = env;
+    inst->logging_on = logging_on;
+    core_reset(inst);
+    return inst;
+}
+
+void core_free(Instance *inst) {
+    if (!inst) return;
+    free(inst->name);
+    free(inst);
+}
+
+void core_reset(Instance *inst) {
+    memset(&inst->s, 0, sizeof(Snapshot));
+    for (int i = 0; i < N_REALS; i++) inst->s.R[i] = REAL_START[i];
+    for (int i = 0; i < N_INTEGERS; i++) inst->s.I[i] = INTEGER_START[i];
+    inst->s.mode = MODE_INSTANTIATED;
+}
+
+void core_log(Instance *inst, CoreStatus status, const char *category, const char *fmt, ...) {
+    if (!inst || !inst->log) return;
+    if (status == CORE_OK && !inst->logging_on) return;  /* errors and warnings are always logged */
+    char buf[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    va_end(ap);
+    inst->log(inst, status, category, buf);
+}
+
+static const char *mode_name(int mode) {
+    switch (mode) {
+    case MODE_INSTANTIATED: return "Instantiated";
+    case MODE_INITIALIZATION: return "InitializationMode";
+    case MODE_EVENT: return "EventMode";
+    case MODE_CONTINUOUS: return "ContinuousTimeMode";
+    case MODE_STEP: return "StepMode";
+    case MODE_TERMINATED: return "Terminated";
+    default: return "Error";
+    }
+}
+
+int core_refuse(Instance *inst, int allowed, const char *function) {
+    if (!inst) return 1;
+    if (inst->s.mode & allowed) return 0;
+    core_log(inst, CORE_ERROR, "logStatusError", "%s must not be called in state %s",
+             function, mode_name(inst->s.mode));
+    return 1;
+}
+
+static CoreStatus fail(Instance *inst, const char *fmt, const char *detail) {
+    core_log(inst, CORE_ERROR, "logStatusError", fmt, detail);
+    inst->s.mode = MODE_ERROR;
+    return CORE_ERROR;
+}
+
+/* Bring derivatives and outputs in R up to date with states, inputs and parameters. */
+static void evaluate(Instance *inst) {
+    if (inst->s.mode == MODE_INITIALIZATION) {
+        model_initialize(inst->s.R, inst->s.I);  /* states follow the initial-value parameters */
+        model_evaluate(inst->s.R);
+        return;
+    }
+    if (!inst->s.evaluated) {
+        model_evaluate(inst->s.R);
+        inst->s.evaluated = 1;
+    }
+}
+
+CoreStatus core_enter_initialization(Instance *inst, double start_time) {
+    if (core_refuse(inst, MODE_INSTANTIATED, "EnterInitializationMode")) return CORE_ERROR;
+    inst->s.time = start_time;
+    inst->s.mode = MODE_INITIALIZATION;
+    return CORE_OK;
+}
+
+CoreStatus core_exit_initialization(Instance *inst) {
+    if (core_refuse(inst, MODE_INITIALIZATION, "ExitInitializationMode")) return CORE_ERROR;
+    char msg[512];
+    if (model_check_parameters(inst->s.R, inst->s.I, msg, sizeof msg)) return fail(inst, "%s", msg);
+    model_initialize(inst->s.R, inst->s.I);
+    inst->s.evaluated = 0;
+    inst->s.mode = inst->kind == KIND_CS ? MODE_STEP : MODE_EVENT;
+    evaluate(inst);
+    return CORE_OK;
+}
+
+CoreStatus core_terminate(Instance *inst) {
+    if (core_refuse(inst, MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, "Terminate")) return CORE_ERROR;
+    inst->s.mode = MODE_TERMINATED;
+    return CORE_OK;
+}
+
+static int check_vr(Instance *inst, unsigned vr, int integer) {
+    const unsigned lo = integer ? N_REALS : 0, hi = integer ? N_REALS + N_INTEGERS : N_REALS;
+    if (vr >= lo && vr < hi) return 0;
+    core_log(inst, CORE_ERROR, "logStatusError", "unknown %s value reference %u",
+             integer ? "Integer" : "Real", vr);
+    return 1;
+}
+
+/* May variable vr be set in the current mode? Inputs: always; fixed parameters and exact
+ * start values: before initialisation ends; calculated variables: never. */
+static int check_settable(Instance *inst, unsigned vr) {
+    const int c = VAR_CAUSALITY[vr];
+    if (c == CAUSALITY_INPUT) return 0;
+    if (c == CAUSALITY_PARAMETER && (inst->s.mode & (MODE_INSTANTIATED | MODE_INITIALIZATION))) return 0;
+    core_log(inst, CORE_ERROR, "logStatusError", "variable %s (value reference %u) cannot be set in state %s%s",
+             VAR_NAMES[vr], vr, mode_name(inst->s.mode),
+             c == CAUSALITY_PARAMETER ? " (a fixed parameter: set it before initialisation ends)"
+                                      : " (it is computed by the model)");
+    return 1;
+}
+
+CoreStatus core_get_real(Instance *inst, const unsigned *vr, size_t n, double *value) {
+    if (core_refuse(inst, ALLOWED_GET, "GetReal")) return CORE_ERROR;
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "GetReal");
+    for (size_t i = 0; i < n; i++) if (check_vr(inst, vr[i], 0)) return CORE_ERROR;
+    if (inst->s.mode != MODE_ERROR) evaluate(inst);
+    for (size_t i = 0; i < n; i++) value[i] = inst->s.R[vr[i]];
+    return CORE_OK;
+}
+
+CoreStatus core_set_real(Instance *inst, const unsigned *vr, size_t n, const double *value) {
+    if (core_refuse(inst, MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, "SetReal"))
+        return CORE_ERROR;
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "SetReal");
+    for (size_t i = 0; i < n; i++)
+        if (check_vr(inst, vr[i], 0) || check_settable(inst, vr[i])) return CORE_ERROR;
+    for (size_t i = 0; i < n; i++) inst->s.R[vr[i]] = value[i];
+    inst->s.evaluated = 0;
+    return CORE_OK;
+}
+
+CoreStatus core_get_integer(Instance *inst, const unsigned *vr, size_t n, int *value) {
+    if (core_refuse(inst, ALLOWED_GET, "GetInteger")) return CORE_ERROR;
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "GetInteger");
+    for (size_t i = 0; i < n; i++) if (check_vr(inst, vr[i], 1)) return CORE_ERROR;
+    for (size_t i = 0; i < n; i++) value[i] = inst->s.I[vr[i] - N_REALS];
+    return CORE_OK;
+}
+
+CoreStatus core_set_integer(Instance *inst, const unsigned *vr, size_t n, const int *value) {
+    if (core_refuse(inst, MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, "SetInteger"))
+        return CORE_ERROR;
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "SetInteger");
+    for (size_t i = 0; i < n; i++)
+        if (check_vr(inst, vr[i], 1) || check_settable(inst, vr[i])) return CORE_ERROR;
+    for (size_t i = 0; i < n; i++) inst->s.I[vr[i] - N_REALS] = value[i];
+    return CORE_OK;
+}
+
+/* ---- co-simulation: fixed-step RK4 with zero-order-hold inputs ---- */
+
+static void derivatives(double *R, const double *x, double *dx) {
+    for (int i = 0; i < N_STATES; i++) R[STATE_VR[i]] = x[i];
+    model_evaluate(R);
+    for (int i = 0; i < N_STATES; i++) dx[i] = R[DERIVATIVE_VR[i]];
+}
+
+CoreStatus core_do_step(Instance *inst, double t, double h) {
+    if (core_refuse(inst, MODE_STEP, "DoStep")) return CORE_ERROR;
+    char msg[512];
+    if (!(h > 0.0) || !isfinite(h)) {
+        snprintf(msg, sizeof msg, "communication step size %g s is out of range; allowed: 0 < h < inf", h);
+        return fail(inst, "%s", msg);
+    }
+    if (fabs(t - inst->s.time) > 1e-9 * (1.0 + fabs(t))) {
+        snprintf(msg, sizeof msg, "communication point %.17g s differs from the FMU time %.17g s", t, inst->s.time);
+        return fail(inst, "%s", msg);
+    }
+    if (model_check_inputs(inst->s.R, msg, sizeof msg)) return fail(inst, "%s", msg);
+
+    double *R = inst->s.R, x[N_STATES], x0[N_STATES], k1[N_STATES], k2[N_STATES], k3[N_STATES], k4[N_STATES], xt[N_STATES];
+    const int n = model_substeps(R, inst->s.I, h);
+    const double hs = h / n;
+    for (int i = 0; i < N_STATES; i++) x[i] = R[STATE_VR[i]];
+    for (int k = 0; k < n; k++) {
+        memcpy(x0, x, sizeof x);
+        derivatives(R, x0, k1);
+        for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + 0.5 * hs * k1[i];
+        derivatives(R, xt, k2);
+        for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + 0.5 * hs * k2[i];
+        derivatives(R, xt, k3);
+        for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + hs * k3[i];
+        derivatives(R, xt, k4);
+        for (int i = 0; i < N_STATES; i++) x[i] = x0[i] + hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    for (int i = 0; i < N_STATES; i++) {
+        if (!isfinite(x[i])) {
+            snprintf(msg, sizeof msg, "state %s became non-finite in the step from t = %g s", VAR_NAMES[STATE_VR[i]], t);
+            return fail(inst, "%s", msg);
+        }
+        R[STATE_VR[i]] = x[i];
+    }
+    model_evaluate(R);
+    inst->s.evaluated = 1;
+    inst->s.time = t + h;
+    return CORE_OK;
+}
+
+/* ---- model exchange ---- */
+
+CoreStatus core_set_time(Instance *inst, double t) {
+    if (core_refuse(inst, MODE_EVENT | MODE_CONTINUOUS, "SetTime")) return CORE_ERROR;
+    inst->s.time = t;
+    return CORE_OK;
+}
+
+static int check_nx(Instance *inst, size_t n, const char *function) {
+    if (n == N_STATES) return 0;
+    core_log(inst, CORE_ERROR, "logStatusError", "%s: %zu states requested, the model has %d", function, n, N_STATES);
+    return 1;
+}
+
+CoreStatus core_set_states(Instance *inst, const double *x, size_t n) {
+    if (core_refuse(inst, MODE_CONTINUOUS, "SetContinuousStates") || check_nx(inst, n, "SetContinuousStates") || !x)
+        return CORE_ERROR;
+    for (size_t i = 0; i < n; i++) inst->s.R[STATE_VR[i]] = x[i];
+    inst->s.evaluated = 0;
+    return CORE_OK;
+}
+
+CoreStatus core_get_states(Instance *inst, double *x, size_t n) {
+    if (core_refuse(inst, ALLOWED_GET, "GetContinuousStates") || check_nx(inst, n, "GetContinuousStates") || !x)
+        return CORE_ERROR;
+    if (inst->s.mode != MODE_ERROR) evaluate(inst);
+    for (size_t i = 0; i < n; i++) x[i] = inst->s.R[STATE_VR[i]];
+    return CORE_OK;
+}
+
+CoreStatus core_get_derivatives(Instance *inst, double *dx, size_t n) {
+    if (core_refuse(inst, ALLOWED_GET & ~MODE_ERROR, "GetDerivatives") || check_nx(inst, n, "GetDerivatives") || !dx)
+        return CORE_ERROR;
+    char msg[512];
+    if (model_check_inputs(inst->s.R, msg, sizeof msg)) return fail(inst, "%s", msg);
+    evaluate(inst);
+    for (size_t i = 0; i < n; i++) dx[i] = inst->s.R[DERIVATIVE_VR[i]];
+    return CORE_OK;
+}
+
+CoreStatus core_get_nominals(Instance *inst, double *x, size_t n) {
+    if (core_refuse(inst, ~0, "GetNominalsOfContinuousStates") || check_nx(inst, n, "GetNominalsOfContinuousStates") || !x)
+        return CORE_ERROR;
+    for (size_t i = 0; i < n; i++) x[i] = 1.0;
+    return CORE_OK;
+}
+
+CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, size_t n_unknown,
+                                       const unsigned *known, size_t n_known,
+                                       const double *dknown, double *dunknown) {
+    if (core_refuse(inst, MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP | MODE_TERMINATED,
+                    "GetDirectionalDerivative"))
+        return CORE_ERROR;
+    double seed[N_REALS] = {0}, out[N_REALS] = {0};
+    for (size_t j = 0; j < n_known; j++) {
+        const unsigned vr = known[j];
+        if (check_vr(inst, vr, 0)) return CORE_ERROR;
+        if (!VAR_IS_STATE[vr] && VAR_CAUSALITY[vr] != CAUSALITY_INPUT) {
+            core_log(inst, CORE_ERROR, "logStatusError",
+                     "GetDirectionalDerivative: known %s is neither a state nor an input", VAR_NAMES[vr]);
+            return CORE_ERROR;
+        }
+        seed[vr] += dknown[j];
+    }
+    for (size_t i = 0; i < n_unknown; i++) {
+        const unsigned vr = unknown[i];
+        if (check_vr(inst, vr, 0)) return CORE_ERROR;
+        if (!VAR_IS_DERIVATIVE[vr] && VAR_CAUSALITY[vr] != CAUSALITY_OUTPUT) {
+            core_log(inst, CORE_ERROR, "logStatusError",
+                     "GetDirectionalDerivative: unknown %s is neither a state derivative nor an output", VAR_NAMES[vr]);
+            return CORE_ERROR;
+        }
+    }
+    evaluate(inst);
+    model_directional(inst->s.R, seed, out);
+    for (size_t i = 0; i < n_unknown; i++) dunknown[i] = out[unknown[i]];
+    return CORE_OK;
+}
+
+/* ---- FMU state: get/set/serialise a copy of the snapshot ---- */
+
+#define SNAPSHOT_MAGIC "FMUCORE1"
+
+CoreStatus core_get_snapshot(Instance *inst, void **state) {
+    if (core_refuse(inst, ~MODE_ERROR, "GetFMUState") || !state) return CORE_ERROR;
+    Snapshot *s = *state ? (Snapshot *)*state : malloc(sizeof(Snapshot));
+    if (!s) { core_log(inst, CORE_ERROR, "logStatusError", "GetFMUState: out of memory"); return CORE_ERROR; }
+    memcpy(s, &inst->s, sizeof(Snapshot));
+    *state = s;
+    return CORE_OK;
+}
+
+CoreStatus core_set_snapshot(Instance *inst, const void *state) {
+    if (core_refuse(inst, ~MODE_ERROR, "SetFMUState")) return CORE_ERROR;
+    if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: NULL state"); return CORE_ERROR; }
+    memcpy(&inst->s, state, sizeof(Snapshot));
+    return CORE_OK;
+}
+
+CoreStatus core_free_snapshot(Instance *inst, void *state) {
+    (void)inst;
+    free(state);
+    return CORE_OK;
+}
+
+/* layout: magic, model GUID (fixed width), the snapshot bytes */
+#define GUID_FIELD 64
+
+size_t core_serialized_size(void) { return sizeof(SNAPSHOT_MAGIC) + GUID_FIELD + sizeof(Snapshot); }
+
+CoreStatus core_serialize(Instance *inst, const void *state, char *buf, size_t size) {
+    if (!state || !buf || size < core_serialized_size()) {
+        core_log(inst, CORE_ERROR, "logStatusError", "SerializeFMUState: buffer of %zu bytes, %zu needed", size, core_serialized_size());
+        return CORE_ERROR;
+    }
+    memset(buf, 0, core_serialized_size());
+    memcpy(buf, SNAPSHOT_MAGIC, sizeof(SNAPSHOT_MAGIC));
+    strncpy(buf + sizeof(SNAPSHOT_MAGIC), MODEL_GUID, GUID_FIELD - 1);
+    memcpy(buf + sizeof(SNAPSHOT_MAGIC) + GUID_FIELD, state, sizeof(Snapshot));
+    return CORE_OK;
+}
+
+CoreStatus core_deserialize(Instance *inst, const char *buf, size_t size, void **state) {
+    char guid[GUID_FIELD] = {0};
+    strncpy(guid, MODEL_GUID, GUID_FIELD - 1);
+    if (!buf || !state || size != core_serialized_size() || memcmp(buf, SNAPSHOT_MAGIC, sizeof(SNAPSHOT_MAGIC)) ||
+        memcmp(buf + sizeof(SNAPSHOT_MAGIC), guid, GUID_FIELD)) {
+        core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: not a serialised state of this model (%zu bytes)", size);
+        return CORE_ERROR;
+    }
+    Snapshot *s = *state ? (Snapshot *)*state : malloc(sizeof(Snapshot));
+    if (!s) return CORE_ERROR;
+    memcpy(s, buf + sizeof(SNAPSHOT_MAGIC) + GUID_FIELD, sizeof(Snapshot));
+    *state = s;
+    return CORE_OK;
+}

@@ -1,0 +1,64 @@
+"""The plant FMU: where the built NWMRPlant FMUs live and how to get them.
+
+`bundled_fmu()` builds the FMU from the C sources in `fmu_build/` the first time it is asked
+for and keeps it in a cache keyed by a hash of those sources, so an edited model is rebuilt
+and an unchanged one is not.
+
+Example:
+    >>> from nwmr_cosim.plant import bundled_fmu
+    >>> path = bundled_fmu(fmi_version=2)       # doctest: +SKIP
+"""
+
+import os
+from pathlib import Path
+
+from .errors import UserError
+
+FMI_VERSIONS = (2, 3)
+
+
+def cache_dir():
+    """Directory of built FMUs: $NWMR_COSIM_CACHE, else ~/.cache/nwmr-cosim."""
+    root = os.environ.get("NWMR_COSIM_CACHE") or Path.home() / ".cache" / "nwmr-cosim"
+    return Path(root)
+
+
+def bundled_fmu(fmi_version=2):
+    """Path of the plant FMU (model exchange + co-simulation), built on first use.
+
+    Args:
+        fmi_version: 2 or 3.
+
+    Returns:
+        pathlib.Path of `NWMRPlant-fmi<fmi_version>.fmu`.
+    """
+    from fmu_build.build import build_fmu, source_digest
+    if fmi_version not in FMI_VERSIONS:
+        raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
+    d = cache_dir() / source_digest()[:16]
+    path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
+    if not path.exists():
+        build_fmu(fmi_version, d)
+    return path
+
+
+def build_fmus(outdir):
+    """Build both plant FMUs into outdir; return their paths [fmi2, fmi3]."""
+    from fmu_build.build import build_all, BuildError
+    try:
+        Path(outdir).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"output directory {outdir} cannot be created: {exc.strerror}") from None
+    if not os.access(outdir, os.W_OK):
+        raise UserError(f"output directory {outdir} is not writable")
+    try:
+        return build_all(outdir)
+    except BuildError as exc:
+        raise UserError(str(exc)) from None
+
+
+def cli_build_fmu(args):
+    """`nwmr-cosim build-fmu -o DIR`: build both FMUs and print their paths."""
+    for path in build_fmus(args.output):
+        print(path)
+    return 0
