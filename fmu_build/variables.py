@@ -115,7 +115,7 @@ STATE_UNITS = {"x": "m/s", "y": "m/s", "phi": "rad/s", "v": "m/s2", "omega": "ra
 REALS += [_der(v.name, STATE_UNITS[v.name]) for v in REALS if v.state]
 
 INTEGERS = [
-    Var("n_substeps", "Integer", "parameter", "fixed", 2, "1",
+    Var("n_substeps", "Integer", "parameter", "fixed", 8, "1",
         "RK4 sub-steps per co-simulation communication step", min=1, max=100000),
 ]
 
