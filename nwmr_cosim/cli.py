@@ -24,6 +24,18 @@ _COMMANDS = {
 }
 
 
+def _add_common_run_args(s):
+    """Options shared by `paper` and `run`."""
+    s.add_argument("--fmu", default=None,
+                   help="plant FMU to use instead of the bundled one (needs the contract variables)")
+    s.add_argument("--workers", type=int, default=1,
+                   help="worker processes for the runs (default: 1; each loads the FMU once)")
+    s.add_argument("--settling-band", type=float, nargs=3, metavar=("X", "Y", "PHI"), default=None,
+                   help="absolute settling bands for x_e (m), y_e (m), phi_e (rad) "
+                        "(default: 0.005 0.005 0.01)")
+    s.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
 def build_parser():
     p = argparse.ArgumentParser(
         prog="nwmr-cosim",
@@ -40,11 +52,16 @@ def build_parser():
                    help="override the run length in s (default: the paper's 20 s)")
     s.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
                    help="which plant FMU to co-simulate (default: 2)")
+    _add_common_run_args(s)
 
     s = sub.add_parser("run", help="run one user-defined scenario")
     s.add_argument("scenario", help="scenario TOML file, or a built-in name (offset, load, disturbance)")
     s.add_argument("-o", "--output", default="out/run", help="output directory (default: out/run)")
-    s.add_argument("--fmi-version", type=int, choices=(2, 3), default=2)
+    s.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
+                   help="which bundled plant FMU to co-simulate (default: 2)")
+    s.add_argument("--duration", type=float, default=None,
+                   help="override the scenario's run length in s")
+    _add_common_run_args(s)
 
     s = sub.add_parser("export-controller", help="export a controller as an FMI 2.0 CS FMU")
     s.add_argument("name", help="CKC, RSMKC, CSMDC or AFNTSMDC")

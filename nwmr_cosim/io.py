@@ -62,12 +62,13 @@ def atomic_write_json(path, obj) -> Path:
 
 
 def atomic_write_csv(path, header, columns) -> Path:
-    """Write equally long 1-D columns as CSV with a one-line header (`%.17g`: lossless)."""
+    """Write equally long 1-D columns as CSV with a one-line header; floats as repr (the
+    shortest string that reads back to the same double, so the file is lossless)."""
     import numpy as np
-    data = np.column_stack([np.asarray(c, dtype=float) for c in columns]) if columns else np.zeros((0, 0))
-    buf = _io.StringIO()
-    np.savetxt(buf, data, delimiter=",", fmt="%.17g", header=",".join(header), comments="")
-    return atomic_write_text(path, buf.getvalue())
+    rows = np.column_stack([np.asarray(c, dtype=float) for c in columns]).tolist() if columns else []
+    lines = [",".join(header)]
+    lines += [",".join(map(repr, r)) for r in rows]
+    return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def atomic_savefig(fig, path, **kwargs) -> Path:

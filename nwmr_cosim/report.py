@@ -1,0 +1,396 @@
+"""metrics.json (schema of shared design.md), metrics_extra.json, report.md and the terminal
+tables: the paper's Tables 2-4 layout, each simulated cell beside the paper's value, the
+paper's claims checked on the simulated numbers, the settling-time definition, and where the
+simulation disagrees with the hardware paper.
+
+JSON is SI (m, rad, s); tables use cm for x_e, y_e like the paper.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from importlib import resources
+
+from .io import atomic_write_json, atomic_write_text
+from .metrics import (COMPONENTS, SETTLING_DEFINITION, effort_metrics, rms, settling_block,
+                      tracking_metrics, window_mask)
+
+__all__ = ["load_paper_tables", "build_metrics", "write_metrics", "write_report",
+           "format_table", "evaluate_claims", "terminal_summary", "paper_values_apply"]
+
+PAPER_CONTROLLERS = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
+_METRIC_ROWS = (("rms", "RMS"), ("max", "MAX"), ("settling_time", "Settling time (s)"))
+_LABEL = {"x_e": "x_e", "y_e": "y_e", "phi_e": "ϕ_e"}
+
+
+def load_paper_tables():
+    """The paper's Tables 1-4 and claims (package copy of shared/paper_tables.json)."""
+    text = resources.files("nwmr_cosim").joinpath("data/paper_tables.json").read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+def paper_values_apply(sc):
+    """True if scenario sc is one of the paper's experiments as built in (any duration)."""
+    from .scenarios import BUILTINS, builtin, scenario_to_dict
+    if sc.name not in BUILTINS:
+        return False
+    a, b = scenario_to_dict(sc), scenario_to_dict(builtin(sc.name).validate())
+    for d in (a, b):
+        d.pop("duration", None)
+        d.pop("controllers", None)
+        d.get("metrics", {}).pop("settling_band", None)
+    return a == b
+
+
+# ---- metrics.json -------------------------------------------------------------------------
+
+def build_metrics(scenarios, results, fmu_info=None):
+    """(metrics, extra): metrics.json exactly per design.md; extra = everything else."""
+    bands = scenarios[0].bands() if scenarios else {}
+    settling = settling_block(bands, {sc.name: sc.settling_reference() for sc in scenarios})
+    per_exp_bands = {sc.name: sc.bands() for sc in scenarios}
+    if any(b != bands for b in per_exp_bands.values()):
+        settling["band_per_experiment"] = per_exp_bands
+    metrics = {"schema": 1, "settling": settling, "experiments": {}}
+    extra = {"schema": 1, "fmu": fmu_info or {}, "experiments": {}}
+    for sc in scenarios:
+        win = sc.metrics_window()
+        declared = list(sc.window) if sc.window is not None else [0.0, sc.duration]
+        exp = {"window": list(win) if win is not None else declared, "controllers": {}}
+        ext = {"window": exp["window"], "window_in_run": win is not None,
+               "settling_reference_time": sc.settling_reference(), "bands": sc.bands(),
+               "description": sc.description, "duration": sc.duration, "step": sc.step,
+               "paper_values_apply": paper_values_apply(sc), "controllers": {}}
+        for c, res in results[sc.name].items():
+            if res.ok and win is not None:
+                block = tracking_metrics(res.t, res.errors, win, sc.bands(), sc.settling_reference())
+            else:
+                block = {k: {"rms": None, "max": None, "settling_time": None} for k in COMPONENTS}
+            if not res.ok:
+                block["failed"] = {"time": res.fail_time, "reason": res.fail_reason}
+            exp["controllers"][c] = block
+            e = {"status": res.status, "fail_time": res.fail_time, "fail_reason": res.fail_reason,
+                 "wall_time_s": round(res.wall_time, 5), "n_steps": res.n_steps}
+            if res.ok and len(res.t):
+                e["effort"] = effort_metrics(res.t, res.inputs["tau_R"], res.inputs["tau_L"], win)
+                e["rms_whole_run"] = {k: rms(res.errors[k]) for k in COMPONENTS}
+                if win is not None:
+                    e["settling_sensitivity"] = {
+                        f"x{f:g}": {k: v["settling_time"] for k, v in tracking_metrics(
+                            res.t, res.errors, win, {b: f * x for b, x in sc.bands().items()},
+                            sc.settling_reference()).items()}
+                        for f in (0.5, 2.0)}
+            ext["controllers"][c] = e
+        metrics["experiments"][sc.name] = exp
+        extra["experiments"][sc.name] = ext
+    return _clean(metrics), _clean(extra)
+
+
+def _clean(obj):
+    """Replace non-finite floats by None (JSON null) recursively."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_metrics(outdir, metrics, extra):
+    return [atomic_write_json(os.path.join(outdir, "metrics.json"), metrics),
+            atomic_write_json(os.path.join(outdir, "metrics_extra.json"), extra)]
+
+
+# ---- tables -------------------------------------------------------------------------------
+
+def _fmt(v, comp, key):
+    if v is None:
+        return "—"
+    if key != "settling_time" and comp != "phi_e":
+        v = 100.0 * v                       # m -> cm
+    return f"{v:.3f}"
+
+
+def _cell_sim(block, comp, key):
+    if block is None:
+        return "—"
+    if "failed" in block:
+        return "failed"
+    v = block[comp][key]
+    if v is None and key == "settling_time":
+        return "not settled"
+    return _fmt(v, comp, key)
+
+
+def _unit(comp, key):
+    if key == "settling_time":
+        return "s"
+    return "rad" if comp == "phi_e" else "cm"
+
+
+def format_table(exp_name, exp_metrics, paper_exp=None, controllers=None):
+    """Markdown table in the paper's layout; cells 'sim (paper)' when paper values apply."""
+    ctrls = list(controllers or exp_metrics["controllers"])
+    head = "| Tracking errors | Performance metrics | " + " | ".join(ctrls) + " |"
+    lines = [head, "|" + "---|" * (2 + len(ctrls))]
+    for comp in COMPONENTS:
+        for i, (key, label) in enumerate(_METRIC_ROWS):
+            name = label if key == "settling_time" else f"{label} ({_unit(comp, key)})"
+            cells = []
+            for c in ctrls:
+                s = _cell_sim(exp_metrics["controllers"].get(c), comp, key)
+                if paper_exp is not None and c in paper_exp:
+                    p = paper_exp[c][comp][["rms", "max", "settling_time"].index(key)]
+                    s = f"{s} ({p:.3f})"
+                cells.append(s)
+            lines.append(f"| {_LABEL[comp] if i == 0 else ''} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _paper_as_metrics(paper_exp):
+    """The paper's table for one experiment in metrics.json's shape (SI)."""
+    out = {}
+    for c in PAPER_CONTROLLERS:
+        if c not in paper_exp:
+            continue
+        out[c] = {}
+        for comp in COMPONENTS:
+            r, m, s = paper_exp[c][comp]
+            f = 1.0 if comp == "phi_e" else 0.01
+            out[c][comp] = {"rms": r * f, "max": m * f, "settling_time": s}
+    return out
+
+
+# ---- claims -------------------------------------------------------------------------------
+
+_CLAIM_SPECS = {
+    "AFNTSMDC has the smallest x_e RMS in all three experiments":
+        (("offset", "load", "disturbance"), "x_e", "rms"),
+    "AFNTSMDC has the shortest x_e settling time in the offset and load experiments":
+        (("offset", "load"), "x_e", "settling_time"),
+    "AFNTSMDC has the smallest x_e MAX after the shock (disturbance experiment, 11-18 s window)":
+        (("disturbance",), "x_e", "max"),
+    "under the payload AFNTSMDC has the shortest phi_e settling time":
+        (("load",), "phi_e", "settling_time"),
+}
+
+
+def _check_min(per_exp, exps, comp, key, who="AFNTSMDC"):
+    """(holds or None, detail): is `who` the strict minimum of comp/key in every experiment?"""
+    holds, parts = True, []
+    for e in exps:
+        ctrls = per_exp.get(e)
+        if not ctrls or who not in ctrls:
+            return None, f"{e}: not run"
+        vals = {}
+        for c, block in ctrls.items():
+            if block is None or "failed" in block:
+                vals[c] = None
+                continue
+            vals[c] = block[comp][key]
+        if all(v is None for v in vals.values()) and key != "settling_time":
+            return None, f"{e}: no values"
+        rank = {c: (math.inf if v is None else v) for c, v in vals.items()}
+        mine = rank[who]
+        others = [v for c, v in rank.items() if c != who]
+        ok = mine < math.inf and all(mine < v for v in others)
+        holds = holds and ok
+        unit = _unit(comp, key)
+        txt = ", ".join(f"{c} {('n.s.' if key == 'settling_time' else '—') if v is None else _fmt(v, comp, key)}"
+                        for c, v in vals.items())
+        parts.append(f"{e} [{'holds' if ok else 'does not hold'}]: {txt} ({unit})")
+    return holds, "; ".join(parts)
+
+
+def evaluate_claims(metrics, paper):
+    """[{claim, sim_holds, sim_detail, paper_holds, paper_detail}] for the paper's claims."""
+    sim = {e: v["controllers"] for e, v in metrics["experiments"].items()}
+    pap = {e: _paper_as_metrics(paper["experiments"][e]) for e in paper.get("experiments", {})}
+    out = []
+    for claim in paper.get("claims", []):
+        spec = _CLAIM_SPECS.get(claim)
+        if spec is None:
+            out.append({"claim": claim, "sim_holds": None, "sim_detail": "not evaluated automatically",
+                        "paper_holds": None, "paper_detail": ""})
+            continue
+        exps, comp, key = spec
+        sh, sd = _check_min(sim, exps, comp, key)
+        ph, pd = _check_min(pap, exps, comp, key)
+        out.append({"claim": claim, "sim_holds": sh, "sim_detail": sd,
+                    "paper_holds": ph, "paper_detail": pd})
+    return out
+
+
+def _verdict(h):
+    return {True: "holds", False: "does not hold", None: "cannot be evaluated"}[h]
+
+
+# ---- report.md ----------------------------------------------------------------------------
+
+_PAPER_NOTES = """\
+- The paper's Table 4 gives RMS values larger than its MAX values (e.g. CKC x_e: RMS 3.227 cm,
+  MAX 2.827 cm), which is impossible over one window; its Table 4 RMS values are within
+  0.1 cm of Table 3's whole-run values. The paper's Table 4 RMS therefore appears to be taken
+  over the whole 20 s run and only MAX and settling time over 11-18 s. metrics.json follows
+  design.md (all three over 11-18 s); the whole-run RMS is listed below for comparison.
+- The paper's text and tables differ slightly: x_e settling 0.684 s (text) vs 0.680 s
+  (Table 2), 1.128 s vs 1.120 s (Table 3), 0.525 s vs 0.520 s (Table 4); the text gives CKC's
+  disturbance x_e settling time as 0.520 s where Table 4 has 1.830 s.
+- The paper does not define its settling time; the definition used here is stated above, so
+  settling-time cells compare only qualitatively.
+- The hardware differs from this model: the paper's inputs are motor voltages (Figs. 6, 8, 10;
+  the shock is 6.0 V), its posture comes from an encoder-based estimator with measurement
+  noise, and its platform has unmodelled motor dynamics, friction and wheel slip. Here the
+  plant is the paper's model (1)-(2) with torque inputs, the shock (61) enters as F_d = T_d in
+  N and N.m (the generalised disturbance d of (8)), and the controllers see the exact state
+  unless the scenario's sensor options are set. Nothing is tuned to match the paper."""
+
+
+def _disagreements(scenarios, metrics, paper, claims):
+    lines = []
+    for cl in claims:
+        if cl["sim_holds"] is not None and cl["paper_holds"] is not None and cl["sim_holds"] != cl["paper_holds"]:
+            lines.append(f"- Claim \"{cl['claim']}\": {_verdict(cl['paper_holds'])} in the paper's tables, "
+                         f"{_verdict(cl['sim_holds'])} in the simulation.")
+    far = []
+    for sc in scenarios:
+        if not paper_values_apply(sc) or sc.name not in paper.get("experiments", {}):
+            continue
+        pexp = _paper_as_metrics(paper["experiments"][sc.name])
+        for c, block in metrics["experiments"][sc.name]["controllers"].items():
+            if c not in pexp or "failed" in block:
+                continue
+            for comp in COMPONENTS:
+                for key in ("rms", "max", "settling_time"):
+                    s, p = block[comp][key], pexp[c][comp][key]
+                    if s is None or p is None or p == 0:
+                        continue
+                    ratio = s / p
+                    if ratio > 2.0 or ratio < 0.5:
+                        far.append((sc.name, c, comp, key, s, p, ratio))
+    if far:
+        lines.append(f"- {len(far)} cells differ from the paper by more than a factor of 2 "
+                     "(simulation / paper):")
+        for e, c, comp, key, s, p, ratio in far:
+            lines.append(f"  - {e} {c} {comp} {key}: {_fmt(s, comp, key)} vs {_fmt(p, comp, key)} "
+                         f"{_unit(comp, key)} (x{ratio:.2f})")
+    return lines
+
+
+def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
+    paper = load_paper_tables()
+    claims = evaluate_claims(metrics, paper) if paper_mode else []
+    st = metrics["settling"]
+    L = ["# nwmr-cosim: " + ("reproduction of the paper's Sect. 4" if paper_mode else
+                              f"scenario {', '.join(sc.name for sc in scenarios)}"), ""]
+    fi = extra.get("fmu", {})
+    L += [f"Plant FMU: `{fi.get('path', 'bundled')}` (FMI {fi.get('fmi_version', '?')}, co-simulation); "
+          f"simulation wall time {fi.get('simulation_wall_time_s', float('nan')):.2f} s.", ""]
+    L += ["## Settling time", "", st["definition"], "",
+          "Bands: " + ", ".join(f"{k} = {v:g} {st['band_units'][k]}" for k, v in st["band"].items())
+          + "; reference times: "
+          + ", ".join(f"{k} {v:g} s" for k, v in st.get("reference_time", {}).items()) + ".", "",
+          "Default bands: 5 mm for x_e and y_e (5 % of the 0.10 m initial offset, the usual 5 % "
+          "criterion applied to the initial error) and 0.01 rad for phi_e (the heading error that "
+          "moves a point 0.5 m ahead, about the circle radius, by 5 mm). In the disturbance "
+          "experiment the settling time is counted from the shock onset (12 s): it is the "
+          "recovery time after the shock. Configurable: `--settling-band X Y PHI` or "
+          "`[metrics.settling_band]` in a scenario.", ""]
+    # run status
+    L += ["## Runs", "", "| experiment | controller | status | wall time (s) |", "|---|---|---|---|"]
+    for sc in scenarios:
+        for c, e in extra["experiments"][sc.name]["controllers"].items():
+            state = "ok" if e["status"] == "ok" else \
+                f"**failed** at t = {e['fail_time']:.3f} s: {e['fail_reason']}"
+            L.append(f"| {sc.name} | {c} | {state} | {e['wall_time_s']:.3f} |")
+    L.append("")
+    # tables
+    tables_no = {"offset": 2, "load": 3, "disturbance": 4}
+    for sc in scenarios:
+        exp = metrics["experiments"][sc.name]
+        ext = extra["experiments"][sc.name]
+        pexp = paper["experiments"].get(sc.name) if ext["paper_values_apply"] else None
+        title = f"Table {tables_no[sc.name]} ({sc.name})" if pexp is not None else f"Scenario {sc.name}"
+        L += [f"## {title}", "", sc.description, "",
+              f"Metrics window {exp['window'][0]:g}-{exp['window'][1]:g} s"
+              + ("" if ext["window_in_run"] else " (outside this run: no values)")
+              + (". Cells: simulation (paper)." if pexp is not None else "."), "",
+              format_table(sc.name, exp, pexp), ""]
+        ctrls = ext["controllers"]
+        if any("effort" in e for e in ctrls.values()):
+            L += ["Control effort and chattering over the window (torques in N.m; total variation "
+                  "= sum of |tau[n+1] - tau[n]|); whole-run RMS of the errors:", "",
+                  "| controller | RMS tau_R | RMS tau_L | peak tau_R | peak tau_L | TV tau_R | TV tau_L "
+                  "| whole-run RMS x_e (cm) | y_e (cm) | phi_e (rad) |", "|---" * 10 + "|"]
+            for c, e in ctrls.items():
+                if "effort" not in e:
+                    continue
+                ef, wr = e["effort"], e["rms_whole_run"]
+                g = lambda v: "—" if v is None else f"{v:.3f}"
+                L.append(f"| {c} | {g(ef['tau_R']['rms'])} | {g(ef['tau_L']['rms'])} | "
+                         f"{g(ef['tau_R']['peak'])} | {g(ef['tau_L']['peak'])} | "
+                         f"{g(ef['tau_R']['total_variation'])} | {g(ef['tau_L']['total_variation'])} | "
+                         f"{100 * wr['x_e']:.3f} | {100 * wr['y_e']:.3f} | {wr['phi_e']:.4f} |")
+            L.append("")
+    L += ["## Sensitivity of the settling time to the band", "",
+          "Settling time (s) of x_e / y_e / phi_e with the bands halved, as defined, and doubled "
+          "(n.s. = not settled within the window):", "",
+          "| experiment | controller | bands x0.5 | bands x1 | bands x2 |", "|---|---|---|---|---|"]
+    for sc in scenarios:
+        for c, e in extra["experiments"][sc.name]["controllers"].items():
+            sens = e.get("settling_sensitivity")
+            block = metrics["experiments"][sc.name]["controllers"][c]
+            if not sens or "failed" in block:
+                continue
+            g = lambda d: " / ".join("n.s." if d[k] is None else f"{d[k]:.2f}" for k in COMPONENTS)
+            one = {k: block[k]["settling_time"] for k in COMPONENTS}
+            L.append(f"| {sc.name} | {c} | {g(sens['x0.5'])} | {g(one)} | {g(sens['x2'])} |")
+    L.append("")
+    if paper_mode:
+        L += ["## The paper's claims", ""]
+        for cl in claims:
+            L.append(f"- **{cl['claim']}**: {_verdict(cl['sim_holds'])} in the simulation "
+                     f"({cl['sim_detail']}). In the paper's tables: {_verdict(cl['paper_holds'])}.")
+        dist = extra["experiments"].get("disturbance", {}).get("controllers", {})
+        if dist and all("rms_whole_run" in e for e in dist.values()):
+            vals = {c: e["rms_whole_run"]["x_e"] for c, e in dist.items()}
+            best = min(vals, key=vals.get)
+            L.append("- Variant: with the whole-run RMS for the disturbance experiment (which the "
+                     "paper's Table 4 RMS appears to be, see the notes below) the smallest x_e RMS "
+                     f"there is {best}'s: " + ", ".join(f"{c} {100 * v:.3f}" for c, v in vals.items())
+                     + " cm.")
+        L += ["", "## Where the simulation disagrees with the paper", ""]
+        dis = _disagreements(scenarios, metrics, paper, claims)
+        L += dis if dis else ["- No claim verdict differs and no cell differs by more than a factor of 2."]
+        L += ["", "Notes on the comparison:", "", _PAPER_NOTES, ""]
+    if figures:
+        L += ["## Figures", ""] + [f"- ![{f}]({f})" for f in figures] + [""]
+    L += ["## Files", "", "- `metrics.json`: RMS, MAX, settling time per run (SI: m, rad, s), schema "
+          "of design.md; `metrics_extra.json`: run status, effort, chattering, whole-run RMS.",
+          "- `<experiment>_<controller>.csv`: every recorded signal at t_n = n h "
+          "(phi wrapped to (-pi, pi], phi_unwrapped continuous; torques are the commands held "
+          "over [t_n, t_n + h]).", ""]
+    return atomic_write_text(os.path.join(outdir, "report.md"), "\n".join(L))
+
+
+def terminal_summary(scenarios, metrics, extra, paper_mode):
+    paper = load_paper_tables()
+    out = []
+    for sc in scenarios:
+        exp = metrics["experiments"][sc.name]
+        ext = extra["experiments"][sc.name]
+        pexp = paper["experiments"].get(sc.name) if ext["paper_values_apply"] else None
+        out += ["", f"{sc.name}: window {exp['window'][0]:g}-{exp['window'][1]:g} s"
+                + ("  [cells: simulation (paper)]" if pexp is not None else ""),
+                format_table(sc.name, exp, pexp)]
+    if paper_mode:
+        out += ["", "Claims of the paper (simulation):"]
+        for cl in evaluate_claims(metrics, paper):
+            out.append(f"  - {cl['claim']}: {_verdict(cl['sim_holds']).upper()}")
+    out += ["", "settling: " + SETTLING_DEFINITION.split(";")[0] + "; bands "
+            + ", ".join(f"{k} {v:g} {metrics['settling']['band_units'][k]}"
+                        for k, v in metrics["settling"]["band"].items())]
+    return "\n".join(out)
