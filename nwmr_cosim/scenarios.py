@@ -414,8 +414,15 @@ def load_scenario(spec, check_names=True):
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
+        import re
         msg = str(exc).splitlines()[0]
-        raise UserError(f"{p}: malformed TOML: {msg}") from None
+        m = re.search(r"\s*\(at line (\d+), column (\d+)\)", msg)
+        if m:
+            where, msg = f"line {m.group(1)}, column {m.group(2)}", msg[:m.start()] + msg[m.end():]
+        else:   # "(at end of document)": the last line
+            where = f"line {len(text.splitlines()) or 1} (end of file)"
+            msg = re.sub(r"\s*\(at end of document\)", "", msg)
+        raise UserError(f"{p}: malformed TOML at {where}: {msg.strip()}") from None
     try:
         sc = scenario_from_dict(doc, check_names=check_names)
     except UserError as exc:

@@ -1,0 +1,99 @@
+"""`nwmr-cosim paper` and `nwmr-cosim run` end to end (short horizons), and every bad input
+giving its one-line message and exit code 2."""
+
+import json
+import os
+
+import pytest
+
+from nwmr_cosim.cli import main
+
+CTRLS = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
+EXPS = ("offset", "load", "disturbance")
+
+
+def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
+    out = tmp_path / "paper"
+    rc = main(["paper", "--duration", "2", "-o", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    files = set(os.listdir(out))
+    expected = {"metrics.json", "metrics_extra.json", "report.md"}
+    expected |= {f"{e}_{c}.csv" for e in EXPS for c in CTRLS}
+    expected |= {"fig5_offset_tracking.png", "fig6_offset_inputs.png", "fig7_load_tracking.png",
+                 "fig8_load_inputs.png", "fig9_disturbance_errors.png", "fig10_disturbance_inputs.png"}
+    assert files == expected                      # nothing missing, no temporary files left
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["schema"] == 1 and "definition" in m["settling"]
+    assert set(m["experiments"]) == set(EXPS)
+    for e in EXPS:
+        exp = m["experiments"][e]
+        assert len(exp["window"]) == 2 and set(exp["controllers"]) == set(CTRLS)
+        for c in CTRLS:
+            for comp in ("x_e", "y_e", "phi_e"):
+                assert set(exp["controllers"][c][comp]) == {"rms", "max", "settling_time"}
+    off = m["experiments"]["offset"]
+    assert off["window"] == [0.0, 2.0]
+    assert off["controllers"]["CKC"]["y_e"]["max"] == pytest.approx(0.10, abs=1e-6)  # initial offset
+    # the 11-18 s window lies beyond a 2 s run: no numbers, never made-up ones
+    assert m["experiments"]["disturbance"]["controllers"]["CKC"]["x_e"]["rms"] is None
+    head = (out / "offset_AFNTSMDC.csv").read_text().splitlines()
+    assert head[0].startswith("t,x,y,phi,phi_unwrapped") and len(head) == 202
+    rep = (out / "report.md").read_text()
+    for needle in ("Table 2", "Table 3", "Table 4", "Settling time", "claims", "holds",
+                   "(3.298)", "disagrees"):
+        assert needle in rep
+    assert "AFNTSMDC" in cap.out and "(3.298)" in cap.out      # tables on the terminal
+    assert "[12/12]" in cap.err                                  # progress
+
+
+def test_run_scenario_file(tmp_path, capsys):
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "mine"\nduration = 1.0\ncontrollers = ["CKC", "AFNTSMDC"]\n'
+                  '[trajectory]\nname = "line"\n[metrics]\nwindow = [0.5, 1.0]\n'
+                  '[sensor]\nnoise_pos = 0.001\n')
+    out = tmp_path / "run"
+    rc = main(["run", str(sc), "-o", str(out), "--fmi-version", "3"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    files = set(os.listdir(out))
+    assert {"metrics.json", "report.md", "mine_CKC.csv", "mine_AFNTSMDC.csv",
+            "mine_tracking.png", "mine_inputs.png", "mine_errors_window.png"} <= files
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["experiments"]["mine"]["window"] == [0.5, 1.0]
+    assert "x_meas" in (out / "mine_CKC.csv").read_text().splitlines()[0]
+
+
+def _fails(capsys, argv, *needles):
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.startswith("nwmr-cosim: error:") and err.count("\n") == 1, err   # one line
+    assert "Traceback" not in err
+    for n in needles:
+        assert n in err, err
+    return err
+
+
+def test_bad_inputs_exit_2_with_one_line_message(tmp_path, capsys):
+    out = str(tmp_path / "o")
+    _fails(capsys, ["run", "nosuch", "-o", out], "'nosuch' is unknown", "offset, load, disturbance")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('controllers = ["PID"]\n')
+    _fails(capsys, ["run", str(bad), "-o", out], "'PID' is unknown", "CKC, RSMKC, CSMDC, AFNTSMDC")
+    bad.write_text('[trajectory]\nname = "square"\n')
+    _fails(capsys, ["run", str(bad), "-o", out], "'square' is unknown", "circle")
+    bad.write_text('duration = 2.0\n[plant\n')
+    _fails(capsys, ["run", str(bad), "-o", out], "bad.toml", "malformed TOML at line 2")
+    bad.write_text("[plant]\ndm = 5000.0\n")
+    _fails(capsys, ["run", str(bad), "-o", out], "plant.dm = 5000.0 is out of range", "[0, 1000]")
+    bad.write_text('duration = 0.5\n[fmu.names]\ntau_R = "torqueRight"\n')
+    _fails(capsys, ["run", str(bad), "-o", out], "lacks the contract variables", "tau_R")
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    _fails(capsys, ["run", "offset", "-o", str(blocker / "sub")], "cannot be written", "sub")
+    _fails(capsys, ["paper", "-o", str(blocker / "sub")], "cannot be written")
+    _fails(capsys, ["paper", "--duration", "-1", "-o", out], "--duration")
+    _fails(capsys, ["paper", "--settling-band", "0", "0.01", "0.01", "-o", out], "--settling-band")
+    _fails(capsys, ["paper", "--fmu", str(tmp_path / "none.fmu"), "-o", out], "does not exist")
+    assert not os.path.exists(os.path.join(out, "metrics.json"))

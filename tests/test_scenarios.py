@@ -1,0 +1,152 @@
+"""Scenarios: built-ins, TOML round trip, disturbances, bad input."""
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from nwmr_cosim.errors import UserError
+from nwmr_cosim.scenarios import (BUILTINS, Disturbance, SensorSpec, builtin, disturbance_signals,
+                                  load_scenario, save_scenario, scenario_from_dict,
+                                  scenario_to_dict, scenario_to_toml)
+
+FULL = """
+name = "custom"
+description = "everything set"
+duration = 5.0
+step = 0.01
+controllers = ["AFNTSMDC", "CKC"]
+
+[trajectory]
+name = "circle"
+params = { radius = 0.8, omega = 0.5 }
+
+[initial_offset]
+x = 0.05
+y = -0.02
+phi = 0.1
+
+[plant]
+dm = 1.0
+dI = 0.005
+c_v = 0.01
+n_substeps = 4
+
+[[disturbances]]
+kind = "halfsine"
+channel = "both"
+amplitude = 6.0
+t_start = 2.0
+t_end = 2.5
+frequency = 1.0
+
+[[disturbances]]
+kind = "step"
+channel = "T_d"
+amplitude = -0.5
+t_start = 3.0
+
+[[disturbances]]
+kind = "constant"
+channel = "F_d"
+amplitude = 0.2
+
+[sensor]
+seed = 7
+noise_pos = 0.001
+encoder_cpr = 4096
+delay_steps = 1
+
+[actuator]
+torque_limit = 5.0
+
+[gains.AFNTSMDC]
+rho = 0.7
+
+[metrics]
+window = [1.0, 5.0]
+settling_from = 2.0
+settling_band = { x_e = 0.01 }
+"""
+
+
+def test_builtins_are_the_paper_experiments():
+    off, load, dist = (builtin(n).validate() for n in ("offset", "load", "disturbance"))
+    assert off.trajectory_params == {"radius": 0.60, "omega": 0.70}
+    assert off.initial_offset == (-0.10, -0.10, 0.0) and off.duration == 20.0 and off.window is None
+    assert load.plant == {"dm": 3.6, "dI": 0.01}
+    assert dist.window == (11.0, 18.0) and dist.settling_reference() == 12.0
+    assert dist.disturbances == [Disturbance("halfsine", "both", 6.0, 12.0, 12.5, 1.0)]
+    assert set(BUILTINS) == {"offset", "load", "disturbance"}
+
+
+@pytest.mark.parametrize("name", ["offset", "load", "disturbance"])
+def test_builtin_round_trips_through_toml(name):
+    sc = builtin(name).validate()
+    text = scenario_to_toml(sc)
+    back = scenario_from_dict(tomllib.loads(text))
+    assert back == sc
+    assert scenario_to_toml(back) == text
+
+
+def test_full_scenario_round_trips(tmp_path):
+    p = tmp_path / "full.toml"
+    p.write_text(FULL)
+    sc = load_scenario(str(p))
+    assert sc.disturbances[1].t_end == math.inf and sc.disturbances[2].t_start == 0.0
+    assert sc.sensor == SensorSpec(seed=7, noise_pos=0.001, encoder_cpr=4096, delay_steps=1)
+    assert sc.plant["n_substeps"] == 4 and isinstance(sc.plant["n_substeps"], int)
+    q = tmp_path / "again.toml"
+    save_scenario(sc, q)
+    sc2 = load_scenario(str(q))
+    assert sc2 == sc
+    assert scenario_to_dict(sc2) == scenario_to_dict(sc)
+    assert q.read_text() == scenario_to_toml(sc)
+
+
+def test_disturbance_signals():
+    t = 0.01 * np.arange(2001)
+    F, T = disturbance_signals(builtin("disturbance").disturbances, t)
+    assert np.array_equal(F, T)
+    on = (t >= 12.0 - 1e-9) & (t <= 12.5 + 1e-9)
+    assert on.sum() == 51 and np.all(F[~on] == 0.0)
+    assert F[1225] == pytest.approx(6.0)               # 6 |sin(2 pi 12.25)|
+    assert F[1210] == pytest.approx(6 * abs(math.sin(2 * math.pi * 12.1)))
+    F2, T2 = disturbance_signals([Disturbance("step", "T_d", 2.0, 1.0, math.inf)], t)
+    assert np.all(F2 == 0) and T2[99] == 0 and np.all(T2[100:] == 2.0)
+
+
+def _bad(tmp_path, text):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(UserError) as ei:
+        load_scenario(str(p))
+    return str(ei.value)
+
+
+def test_bad_scenarios_give_one_line_messages(tmp_path):
+    m = _bad(tmp_path, 'name = "x"\nduration = [1,\n')
+    assert "malformed TOML at line 2" in m and "bad.toml" in m
+    m = _bad(tmp_path, 'name = "x"\nduration = = 3\n')
+    assert "malformed TOML at line 2, column 12" in m
+    assert "unknown key" in _bad(tmp_path, "durattion = 3.0\n")
+    m = _bad(tmp_path, "duration = -1.0\n")
+    assert "duration = -1.0 is out of range" in m
+    m = _bad(tmp_path, 'controllers = ["PID"]\n')
+    assert "'PID' is unknown" in m and "AFNTSMDC" in m
+    m = _bad(tmp_path, '[trajectory]\nname = "square"\n')
+    assert "square" in m and "circle" in m
+    m = _bad(tmp_path, "[plant]\ndm = -3.0\n")
+    assert "plant.dm = -3.0 is out of range" in m
+    assert "plant.mass is unknown" in _bad(tmp_path, "[plant]\nmass = 3.0\n")
+    assert "initial posture" in _bad(tmp_path, "[plant]\nx0 = 3.0\n")
+    assert "delay_steps" in _bad(tmp_path, "[sensor]\ndelay_steps = 2\n")
+    assert "window" in _bad(tmp_path, "[metrics]\nwindow = [5.0, 1.0]\n")
+    assert "rho" in _bad(tmp_path, "[gains.AFNTSMDC]\nrho = 5.0\n")
+    for m in (_bad(tmp_path, "[sensor]\nnoise_pos = -1.0\n"),):
+        assert "\n" not in m
+    with pytest.raises(UserError, match="unknown; allowed: offset, load, disturbance"):
+        load_scenario("nosuch")
+    with pytest.raises(UserError, match="does not exist"):
+        load_scenario(str(tmp_path / "missing.toml"))
