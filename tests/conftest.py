@@ -1,0 +1,179 @@
+"""Shared fixtures: the plant FMUs (built once per session) and a small fmpy wrapper that
+instantiates one of them with its log captured.
+
+    def test_x(plant):
+        p = plant(2, "cs", params={"dm": 3.6})   # instantiated and initialised
+        p.step(0.0, 0.01); x, = p.get("x")
+"""
+
+from ctypes import byref, c_double
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="session")
+def plant_fmu_paths():
+    """{2: path of NWMRPlant-fmi2.fmu, 3: path of NWMRPlant-fmi3.fmu}: the bundled build (made on
+    first use), or the two FMUs in $NWMR_TEST_FMU_DIR when set (to test another build)."""
+    import os
+    from pathlib import Path
+    if os.environ.get("NWMR_TEST_FMU_DIR"):
+        return {v: Path(os.environ["NWMR_TEST_FMU_DIR"]) / f"NWMRPlant-fmi{v}.fmu" for v in (2, 3)}
+    from nwmr_cosim.plant import bundled_fmu
+    return {v: bundled_fmu(v) for v in (2, 3)}
+
+
+@pytest.fixture(scope="session")
+def plant_unzipped(plant_fmu_paths, tmp_path_factory):
+    """{version: (unzip directory, ModelDescription)}: each FMU extracted once per session."""
+    from fmpy import extract, read_model_description
+    out = {}
+    for v, path in plant_fmu_paths.items():
+        d = extract(str(path), unzipdir=str(tmp_path_factory.mktemp(f"plant_fmi{v}")))
+        out[v] = (d, read_model_description(d))
+    return out
+
+
+class PlantInstance:
+    """One instance of a plant FMU through fmpy: FMI 2 or 3, "cs" or "me".
+
+    Everything the FMU logs goes to `self.log` as (status, category, message). Variables are
+    addressed by name (value references from modelDescription.xml).
+    """
+
+    def __init__(self, version, kind, unzipdir, md, name="plant", logging_on=False):
+        from fmpy.fmi2 import FMU2Model, FMU2Slave
+        from fmpy.fmi3 import FMU3Model, FMU3Slave
+        self.version, self.kind, self.md = version, kind, md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.type = {v.name: v.type for v in md.modelVariables}
+        self.states = [u.variable.derivative.name for u in md.derivatives]  # ME state order
+        self.log = []
+        cls = {(2, "cs"): FMU2Slave, (2, "me"): FMU2Model, (3, "cs"): FMU3Slave, (3, "me"): FMU3Model}[version, kind]
+        iface = md.coSimulation if kind == "cs" else md.modelExchange
+        self.fmu = cls(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=iface.modelIdentifier,
+                       instanceName=name)
+        if version == 2:
+            from fmpy import calloc, free
+            from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                                   fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+            from fmpy.logging import addLoggerProxy
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(self._log2)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            addLoggerProxy(byref(cb))  # formats the variadic message in C
+            self._callbacks = cb
+            self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        else:
+            self.fmu.instantiate(loggingOn=logging_on, logMessage=self._log3)
+        self.nx = len(self.states)
+        self.freed = False
+
+    def _log2(self, env, instance_name, status, category, message):
+        self.log.append((status, category.decode(), message.decode()))
+
+    def _log3(self, env, status, category, message):
+        self.log.append((status, category.decode(), message.decode()))
+
+    def messages(self):
+        return "\n".join(m for _, _, m in self.log)
+
+    @staticmethod
+    def status(call, *args, **kwargs):
+        """Run an fmpy call; return the FMI status: 0 (or 1) if it passed, else what fmpy raised."""
+        from fmpy.fmi1 import FMICallException
+        try:
+            call(*args, **kwargs)
+            return 0
+        except FMICallException as exc:
+            return exc.status
+
+    # ---- life cycle
+    def enter_init(self, start_time=0.0):
+        if self.version == 2:
+            self.fmu.setupExperiment(startTime=start_time)
+            return self.fmu.enterInitializationMode()
+        return self.fmu.enterInitializationMode(startTime=start_time)
+
+    def exit_init(self):
+        return self.fmu.exitInitializationMode()
+
+    def initialize(self, params=None, start_time=0.0):
+        """Set parameters (before initialisation), initialise; ME ends in continuous-time mode."""
+        if params:
+            self.set(**params)
+        self.enter_init(start_time)
+        self.exit_init()
+        if self.kind == "me":
+            if self.version == 2:
+                self.fmu.newDiscreteStates()
+            else:
+                self.fmu.updateDiscreteStates()
+            self.fmu.enterContinuousTimeMode()
+        return self
+
+    def free(self):
+        if not self.freed:
+            self.fmu.freeInstance()
+            self.freed = True
+
+    # ---- variables
+    def set(self, **values):
+        for name, value in values.items():
+            if self.type[name] in ("Real", "Float64"):
+                (self.fmu.setReal if self.version == 2 else self.fmu.setFloat64)([self.vr[name]], [float(value)])
+            else:
+                (self.fmu.setInteger if self.version == 2 else self.fmu.setInt32)([self.vr[name]], [int(value)])
+
+    def get(self, *names):
+        vrs = [self.vr[n] for n in names]
+        return (self.fmu.getReal if self.version == 2 else self.fmu.getFloat64)(vrs)
+
+    def step(self, t, h):
+        return self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    # ---- model exchange
+    def set_states(self, x):
+        buf = (c_double * self.nx)(*[float(v) for v in x])
+        self.fmu.setContinuousStates(buf, self.nx)
+
+    def get_states(self):
+        buf = (c_double * self.nx)()
+        self.fmu.getContinuousStates(buf, self.nx)
+        return np.array(buf[:])
+
+    def derivatives(self):
+        buf = (c_double * self.nx)()
+        if self.version == 2:
+            self.fmu.getDerivatives(buf, self.nx)
+        else:
+            self.fmu.getContinuousStateDerivatives(buf, self.nx)
+        return np.array(buf[:])
+
+    def directional(self, unknowns, knowns, seed):
+        return np.array(self.fmu.getDirectionalDerivative([self.vr[n] for n in unknowns],
+                                                          [self.vr[n] for n in knowns], list(seed)))
+
+
+@pytest.fixture
+def plant(plant_unzipped):
+    """Factory plant(version, kind, params=None, init=True, unzipped=None, **kw) -> PlantInstance;
+    unzipped=(directory, ModelDescription) selects another extracted FMU. All instances are
+    freed at the end of the test."""
+    made = []
+
+    def make(version, kind, params=None, init=True, unzipped=None, **kw):
+        d, md = unzipped or plant_unzipped[version]
+        p = PlantInstance(version, kind, d, md, **kw)
+        made.append(p)
+        if init:
+            p.initialize(params)
+        elif params:
+            p.set(**params)
+        return p
+
+    yield make
+    for p in made:
+        p.free()
