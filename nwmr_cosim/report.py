@@ -40,6 +40,7 @@ def paper_values_apply(sc):
     for d in (a, b):
         d.pop("duration", None)
         d.pop("controllers", None)
+        d.pop("description", None)
         d.get("metrics", {}).pop("settling_band", None)
     return a == b
 

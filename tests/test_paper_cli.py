@@ -97,3 +97,20 @@ def test_bad_inputs_exit_2_with_one_line_message(tmp_path, capsys):
     _fails(capsys, ["paper", "--settling-band", "0", "0.01", "0.01", "-o", out], "--settling-band")
     _fails(capsys, ["paper", "--fmu", str(tmp_path / "none.fmu"), "-o", out], "does not exist")
     assert not os.path.exists(os.path.join(out, "metrics.json"))
+
+
+def test_a_diverging_run_is_marked_failed_and_the_others_complete(tmp_path, capsys):
+    # design.md: the literal robust term of (32) diverges on the circle test
+    sc = tmp_path / "lit.toml"
+    sc.write_text('name = "literal"\ncontrollers = ["CKC", "AFNTSMDC"]\n'
+                  '[gains.AFNTSMDC]\nrobust_term = "literal"\n')
+    out = tmp_path / "lit"
+    rc = main(["run", str(sc), "-o", str(out), "--no-plots"])
+    capsys.readouterr()
+    assert rc == 1                                       # not a user error, but not all ok
+    m = json.loads((out / "metrics.json").read_text())["experiments"]["literal"]["controllers"]
+    assert m["CKC"]["x_e"]["rms"] is not None and "failed" not in m["CKC"]
+    assert m["AFNTSMDC"]["x_e"]["rms"] is None
+    assert 0 < m["AFNTSMDC"]["failed"]["time"] < 20 and m["AFNTSMDC"]["failed"]["reason"]
+    assert "**failed** at t =" in (out / "report.md").read_text()
+    assert (out / "literal_AFNTSMDC.csv").exists()

@@ -150,3 +150,23 @@ def test_bad_scenarios_give_one_line_messages(tmp_path):
         load_scenario("nosuch")
     with pytest.raises(UserError, match="does not exist"):
         load_scenario(str(tmp_path / "missing.toml"))
+
+
+def test_examples_load_and_round_trip():
+    import pathlib
+    files = sorted((pathlib.Path(__file__).parent.parent / "examples").glob("*.toml"))
+    scen = [f for f in files if not f.name.startswith("sweep")]
+    assert scen
+    for f in scen:
+        sc = load_scenario(str(f))
+        assert scenario_from_dict(tomllib.loads(scenario_to_toml(sc))) == sc
+
+
+def test_example_of_the_paper_gets_the_paper_values():
+    import pathlib
+    from nwmr_cosim.report import paper_values_apply
+    f = pathlib.Path(__file__).parent.parent / "examples" / "paper_offset.toml"
+    assert paper_values_apply(load_scenario(str(f)))
+    assert paper_values_apply(load_scenario(str(f)).with_duration(5.0))
+    from nwmr_cosim.scenarios import Scenario
+    assert not paper_values_apply(Scenario(name="offset", plant={"dm": 1.0}).validate())
