@@ -1,0 +1,588 @@
+"""Controllers and reference trajectories exported as FMI 2.0 co-simulation FMUs (pythonfmu).
+
+    export_controller("AFNTSMDC", "AFNTSMDC.fmu", rho=0.7)   # paper defaults for the rest
+    export_reference("circle", "Reference_circle.fmu")
+
+Controller FMU (modelIdentifier ``NWMR_<NAME>``):
+  inputs   x, y, phi, v, omega (the plant outputs the controller reads, same names as the
+           plant's) and x_r, y_r, phi_r, v_r, omega_r, dv_r, domega_r (REFERENCE_SIGNALS);
+  outputs  tau_R, tau_L and the controller's diagnostics (its DIAGNOSTICS names);
+  parameters every constructor argument with its default (the paper's value unless overridden
+           at export): a scalar is one Real, a vector gain ``alpha[1]``, ``alpha[2]``, a choice
+           (``switching``, ``robust_term``, ``pi_output``) an Integer code described in the
+           variable's description. All are ``fixed`` (set before initialisation; the
+           controller is built from them in exitInitializationMode and bad values are
+           refused there with the controller's own range message).
+  DefaultExperiment stepSize = the controller period (0.01 s).
+  One doStep(t_n, h) = one controller sample: inputs at t_n -> outputs u_n held over
+  [t_n, t_n + h]. Outputs declare no dependency on inputs (no direct feedthrough).
+
+Reference FMU (``NWMRReference_<name>``): parameters = the trajectory's parameters, outputs
+REFERENCE_SIGNALS = sample(t) at the FMU's current time.
+
+Self-contained: the FMU's resources hold the slave module, pythonfmu's Python part (as
+pythonfmu's builder ships it) and a private copy of the nwmr_cosim modules the controller or
+trajectory imports (found by following their relative imports), under a private package name
+``_nwmr_fmu_<digest>``; the slave module itself is ``nwmr_<kind>_<name>_<digest>``. The digest
+hashes the shipped sources and defaults, so two different FMUs never share a module in one
+interpreter, and two copies of the same FMU share identical code.
+
+pythonfmu 0.7 traps handled here (docs/export.md):
+* its modelDescription.xml has no InitialUnknowns and no units: the ModelStructure is
+  rewritten (outputs with dependencies="", InitialUnknowns for the calculated outputs) and
+  UnitDefinitions + units are added, so ``fmpy.validation.validate_fmu`` passes;
+* its C++ wrapper imports the slave module by name (cached in sys.modules for the life of the
+  interpreter) and inserts each instance's resources directory into sys.path: with a common
+  module name the second FMU in a process would silently run the first one's code; the
+  per-content names above prevent that;
+* an exception escaping a slave method becomes fmi2Fatal (a crash in some C hosts): the slave
+  template catches everything (nwmr_cosim/fmu_templates/slave.py);
+* the builder imports the script in the calling process and leaves its directory on sys.path:
+  both are undone after the build.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import inspect
+import io
+import json
+import os
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from .errors import UserError
+
+__all__ = ["export_controller", "export_reference", "controller_variables",
+           "reference_variables", "PLANT_SIGNALS", "REFERENCE_SIGNALS", "TORQUES",
+           "cli_export_controller", "cli_export_reference", "validate"]
+
+PLANT_SIGNALS = ("x", "y", "phi", "v", "omega")
+REFERENCE_SIGNALS = ("x_r", "y_r", "phi_r", "v_r", "omega_r", "dv_r", "domega_r")
+TORQUES = ("tau_R", "tau_L")
+STEP = 0.01
+
+_PKG_ROOT = Path(__file__).resolve().parent
+_UNITS = {   # unit -> SI base-unit exponents
+    "m": {"m": 1}, "rad": {"rad": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "kg.m2": {"kg": 1, "m": 2},
+    "m/s": {"m": 1, "s": -1}, "rad/s": {"rad": 1, "s": -1}, "m/s2": {"m": 1, "s": -2},
+    "rad/s2": {"rad": 1, "s": -2}, "N.m": {"kg": 1, "m": 2, "s": -2},
+}
+_VAR_UNITS = {
+    "x": "m", "y": "m", "phi": "rad", "v": "m/s", "omega": "rad/s",
+    "x_r": "m", "y_r": "m", "phi_r": "rad", "v_r": "m/s", "omega_r": "rad/s", "dv_r": "m/s2",
+    "domega_r": "rad/s2", "tau_R": "N.m", "tau_L": "N.m",
+    "xe": "m", "ye": "m", "phie": "rad", "v_d": "m/s", "omega_d": "rad/s",
+    "m0": "kg", "I0": "kg.m2", "r": "m", "b": "m", "period": "s",
+    "radius": "m", "x0": "m", "y0": "m", "phi0": "rad", "speed": "m/s", "size": "m",
+    "min_speed": "m/s", "waypoints": "m", "times": "s",
+}
+_DESCRIPTIONS = {
+    "x": "measured posture x_g (plant output x)", "y": "measured posture y_g (plant output y)",
+    "phi": "measured heading phi_g, continuous (plant output phi)",
+    "v": "measured forward velocity (plant output v)",
+    "omega": "measured angular velocity (plant output omega)",
+    "x_r": "reference x_r", "y_r": "reference y_r", "phi_r": "reference heading phi_r (unwrapped)",
+    "v_r": "reference velocity v_r (16)", "omega_r": "reference angular velocity omega_r (17)",
+    "dv_r": "time derivative of v_r", "domega_r": "time derivative of omega_r",
+    "tau_R": "right wheel torque command (plant input tau_R)",
+    "tau_L": "left wheel torque command (plant input tau_L)",
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# what gets shipped
+
+def _module_file(modname):
+    """nwmr_cosim.a.b -> the file of that module inside this package."""
+    parts = modname.split(".")[1:]
+    base = _PKG_ROOT.joinpath(*parts)
+    if (base / "__init__.py").is_file():
+        return base / "__init__.py"
+    f = base.with_suffix(".py")
+    if f.is_file():
+        return f
+    raise UserError(f"cannot ship module {modname}: no source file under {_PKG_ROOT}")
+
+
+def _closure(modname):
+    """The nwmr_cosim modules `modname` needs (itself + what its relative imports reach).
+
+    Returns {relative path inside the package: source text}. Package __init__ files are not
+    followed (the private copy gets empty ones), so only the modules really imported ship.
+    An absolute import of nwmr_cosim would escape the private copy and is refused.
+    """
+    todo, seen, out = [modname], set(), {}
+    while todo:
+        mod = todo.pop()
+        if mod in seen:
+            continue
+        seen.add(mod)
+        path = _module_file(mod)
+        src = path.read_text(encoding="utf-8")
+        rel = path.relative_to(_PKG_ROOT).as_posix()
+        if not rel.endswith("__init__.py"):
+            out[rel] = src
+        is_pkg = path.name == "__init__.py"
+        pkg_parts = mod.split(".") if is_pkg else mod.split(".")[:-1]
+        for node in ast.walk(ast.parse(src)):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name.split(".")[0] == "nwmr_cosim":
+                        raise UserError(f"{rel}: absolute import of {a.name} cannot be shipped")
+            elif isinstance(node, ast.ImportFrom):
+                if node.level == 0:
+                    if (node.module or "").split(".")[0] == "nwmr_cosim":
+                        raise UserError(f"{rel}: absolute import of {node.module} cannot be shipped")
+                    continue
+                base = pkg_parts[:len(pkg_parts) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+                if _module_file(target).name != "__init__.py":
+                    todo.append(target)              # from .x import y: module x
+                    continue
+                for a in node.names:                 # from . import x / from .pkg import mod
+                    sub = target + "." + a.name
+                    try:
+                        _module_file(sub)
+                    except UserError:
+                        continue                     # a name defined in the package __init__
+                    todo.append(sub)
+    return out
+
+
+def _template():
+    try:
+        from importlib.resources import files
+        return (files("nwmr_cosim.fmu_templates") / "slave.py").read_text(encoding="utf-8")
+    except Exception:   # pragma: no cover - source checkout without metadata
+        return (_PKG_ROOT / "fmu_templates" / "slave.py").read_text(encoding="utf-8")
+
+
+# ---------------------------------------------------------------------------------------------
+# parameters -> FMU variables
+
+def _choices_for(cls, pname):
+    if pname == "pi_output":
+        from .controllers.pi import PIVelocityLoop
+        return tuple(PIVelocityLoop.OUTPUTS)
+    for attr in (pname.upper(), pname.upper() + "S"):
+        ch = getattr(cls, attr, None)
+        if isinstance(ch, tuple) and ch and all(isinstance(c, str) for c in ch):
+            return ch
+    return None
+
+
+def _flatten_params(cls, values):
+    """(param specs for the slave, variable specs) from constructor values."""
+    params, variables = [], []
+    for pname, val in values.items():
+        unit = _VAR_UNITS.get(pname)
+        desc = f"{cls.__name__} parameter {pname}"
+        if val is None:
+            continue
+        if isinstance(val, str):
+            choices = _choices_for(cls, pname)
+            if choices is None or val not in choices:
+                raise UserError(f"{cls.__name__}.{pname} = {val!r} cannot be exported; allowed: "
+                                f"{', '.join(choices or ())}")
+            codes = ", ".join(f"{i} = {c}" for i, c in enumerate(choices))
+            params.append({"name": pname, "shape": "choice", "vars": [pname], "choices": list(choices)})
+            variables.append({"name": pname, "causality": "parameter", "type": "Integer",
+                              "start": choices.index(val), "description": f"{desc}: {codes}"})
+        elif isinstance(val, bool):
+            raise UserError(f"{cls.__name__}.{pname} = {val!r}: Boolean parameters cannot be exported")
+        elif isinstance(val, (int, float)):
+            params.append({"name": pname, "shape": "scalar", "vars": [pname]})
+            variables.append({"name": pname, "causality": "parameter", "start": float(val),
+                              "description": desc, "unit": unit})
+        else:
+            seq = list(val)
+            if seq and all(isinstance(e, (list, tuple)) for e in seq):
+                names = [[f"{pname}[{i + 1},{j + 1}]" for j in range(len(row))]
+                         for i, row in enumerate(seq)]
+                params.append({"name": pname, "shape": "matrix", "vars": names})
+                for i, row in enumerate(seq):
+                    for j, e in enumerate(row):
+                        variables.append({"name": names[i][j], "causality": "parameter",
+                                          "start": float(e), "description": f"{desc}, row {i + 1} column {j + 1}",
+                                          "unit": unit})
+            else:
+                names = [f"{pname}[{i + 1}]" for i in range(len(seq))]
+                params.append({"name": pname, "shape": "vector", "vars": names})
+                for i, e in enumerate(seq):
+                    variables.append({"name": names[i], "causality": "parameter", "start": float(e),
+                                      "description": f"{desc}, element {i + 1}", "unit": unit})
+    return params, variables
+
+
+def _signal(name, causality, start=0.0, description=None):
+    return {"name": name, "causality": causality, "start": start,
+            "description": description or _DESCRIPTIONS.get(name, name),
+            "unit": _VAR_UNITS.get(name)}
+
+
+def _controller_config(name, params):
+    from .controllers import CONTROLLERS, make_controller
+    ctrl = make_controller(name, **params)          # validates name and values (UserError)
+    cls = type(ctrl)
+    values = {k: getattr(ctrl, k) for k in inspect.signature(cls).parameters}
+    pspecs, pvars = _flatten_params(cls, values)
+    inputs = [_signal(n, "input") for n in PLANT_SIGNALS + REFERENCE_SIGNALS]
+    outs = [_signal(n, "output") for n in TORQUES]
+    outs += [_signal(n, "output", description=f"{cls.name} diagnostic {n} (last sample)")
+             for n in cls.DIAGNOSTICS]
+    module = cls.__module__.split(".", 1)[1]            # controllers.afntsmdc
+    return {
+        "kind": "controller", "name": cls.name, "class": cls.__name__, "module": module,
+        "model_identifier": f"NWMR_{cls.name}",
+        "description": f"nwmr-cosim {cls.name} controller (sampled, period {ctrl.period} s): "
+                       "plant outputs + reference -> wheel torques",
+        "default_experiment": {"start": 0.0, "stop": 20.0, "step": ctrl.period},
+        "params": pspecs, "variables": pvars + inputs + outs,
+    }, "nwmr_cosim." + module
+
+
+def _reference_config(name, params):
+    from .trajectories import make_trajectory
+    traj = make_trajectory(name, **params)          # validates (UserError)
+    cls = type(traj)
+    values = traj.params()
+    sig = inspect.signature(cls).parameters
+    values = {k: values.get(k, None) for k in sig if k in values}
+    pspecs, pvars = _flatten_params(cls, values)
+    pvars.append({"name": "time_grid", "causality": "parameter", "start": STEP, "unit": "s",
+                  "description": "communication points within 1e-9 grid steps of "
+                                 "t_start + k*time_grid are evaluated exactly there (0: off)"})
+    outs = [{"name": n, "causality": "output", "start": None,
+             "description": _DESCRIPTIONS[n], "unit": _VAR_UNITS[n]} for n in REFERENCE_SIGNALS]
+    return {
+        "kind": "reference", "name": traj.name, "class": cls.__name__, "module": "trajectories",
+        "model_identifier": f"NWMRReference_{traj.name}",
+        "description": f"nwmr-cosim reference trajectory '{traj.name}': x_r, y_r, phi_r, v_r, "
+                       "omega_r and their rates at the current time",
+        "default_experiment": {"start": 0.0, "stop": 20.0, "step": STEP},
+        "params": pspecs, "variables": pvars + outs,
+    }, "nwmr_cosim.trajectories"
+
+
+# ---------------------------------------------------------------------------------------------
+# build
+
+def _build(config, root_module, output):
+    sources = _closure(root_module)
+    tmpl = _template()
+    blob = json.dumps({"config": config, "sources": sources, "template": tmpl}, sort_keys=True)
+    digest = hashlib.sha256(blob.encode()).hexdigest()[:12]
+    pkg = f"_nwmr_fmu_{digest}"
+    modname = f"nwmr_{config['kind']}_{config['name'].lower()}_{digest}"
+    cfg_json = json.dumps(config, indent=1)
+    if "'''" in cfg_json:
+        raise UserError("configuration cannot be embedded (contains ''')")
+    slave_src = tmpl.replace("__NWMR_PKG__", pkg).replace("__NWMR_CONFIG__", cfg_json)
+
+    output = Path(output)
+    if output.suffix.lower() != ".fmu":
+        raise UserError(f"output '{output}' must end in .fmu")
+    out_dir = output.parent if str(output.parent) else Path(".")
+    from .io import ensure_output_dir, atomic_write_bytes
+    ensure_output_dir(out_dir)
+
+    from pythonfmu.builder import FmuBuilder
+    saved_path = list(sys.path)
+    saved_mods = set(sys.modules)
+    with tempfile.TemporaryDirectory(prefix="nwmr_export_") as td:
+        td = Path(td)
+        src_dir = td / "src"
+        (src_dir / pkg).mkdir(parents=True)
+        script = src_dir / f"{modname}.py"
+        script.write_text(slave_src, encoding="utf-8")
+        (src_dir / pkg / "__init__.py").write_text(
+            f'"""Private copy of the nwmr_cosim modules used by {config["model_identifier"]} '
+            f'(digest {digest}); not the nwmr_cosim package."""\n', encoding="utf-8")
+        for rel, text in sources.items():
+            dest = src_dir / pkg / rel
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            init = dest.parent / "__init__.py"
+            if not init.exists():
+                init.write_text("", encoding="utf-8")
+            dest.write_text(text, encoding="utf-8")
+        build_dir = td / "build"
+        build_dir.mkdir()
+        try:
+            fmu = FmuBuilder.build_FMU(script, dest=build_dir / f"{config['model_identifier']}.fmu",
+                                       project_files=[src_dir / pkg])
+        except UserError:
+            raise
+        except Exception as exc:
+            raise UserError(f"pythonfmu could not build {config['model_identifier']}: {exc}") from None
+        finally:
+            sys.path[:] = saved_path
+            for m in set(sys.modules) - saved_mods:
+                if m == modname or m.startswith(pkg):
+                    sys.modules.pop(m, None)
+        data = _postprocess(Path(fmu), config, digest)
+    atomic_write_bytes(output, data)
+    return output
+
+
+def _postprocess(fmu, config, digest):
+    """Rewrite modelDescription.xml (ModelStructure, units, DefaultExperiment); zip bytes."""
+    with zipfile.ZipFile(fmu) as z:
+        members = {i.filename: z.read(i.filename) for i in z.infolist()}
+    root = ET.fromstring(members["modelDescription.xml"])
+    root.set("generationTool", f"nwmr-cosim export_fmu (pythonfmu {_pythonfmu_version()}), "
+                               f"content digest {digest}")
+    root.set("variableNamingConvention", "structured")
+    by_name = {s["name"]: s for s in config["variables"]}
+    mv = root.find("ModelVariables")
+    svs = list(mv)
+    used_units = set()
+    outputs, initial_unknowns = [], []
+    for i, sv in enumerate(svs, start=1):
+        spec = by_name.get(sv.get("name"), {})
+        unit = spec.get("unit")
+        typ = sv.find("Real")
+        if unit and typ is not None:
+            typ.set("unit", unit)
+            used_units.add(unit)
+        if sv.get("causality") == "output":
+            outputs.append(i)
+            if sv.get("initial", "calculated") in ("calculated", "approx"):
+                initial_unknowns.append(i)
+    # UnitDefinitions go first (FMI 2.0 schema order)
+    for old in root.findall("UnitDefinitions"):
+        root.remove(old)
+    if used_units:
+        ud = ET.Element("UnitDefinitions")
+        for u in sorted(used_units):
+            el = ET.SubElement(ud, "Unit", {"name": u})
+            ET.SubElement(el, "BaseUnit", {k: str(v) for k, v in _UNITS[u].items()})
+        idx = [c.tag for c in root].index("CoSimulation") + 1
+        root.insert(idx, ud)
+    de = root.find("DefaultExperiment")
+    if de is None:
+        de = ET.Element("DefaultExperiment")
+        root.insert([c.tag for c in root].index("ModelVariables"), de)
+    d = config["default_experiment"]
+    de.attrib.clear()
+    de.set("startTime", repr(float(d["start"])))
+    de.set("stopTime", repr(float(d["stop"])))
+    de.set("stepSize", repr(float(d["step"])))
+    for old in root.findall("ModelStructure"):
+        root.remove(old)
+    ms = ET.SubElement(root, "ModelStructure")
+    if outputs:
+        o = ET.SubElement(ms, "Outputs")
+        for i in outputs:
+            ET.SubElement(o, "Unknown", {"index": str(i), "dependencies": ""})
+    if initial_unknowns:
+        iu = ET.SubElement(ms, "InitialUnknowns")
+        for i in initial_unknowns:
+            ET.SubElement(iu, "Unknown", {"index": str(i)})
+    ET.indent(root)
+    members["modelDescription.xml"] = (b'<?xml version="1.0" encoding="UTF-8"?>\n'
+                                       + ET.tostring(root, encoding="utf-8"))
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", members.pop("modelDescription.xml"))
+        for name in sorted(members):
+            z.writestr(name, members[name])
+    return buf.getvalue()
+
+
+def _pythonfmu_version():
+    try:
+        import pythonfmu
+        return pythonfmu.__version__
+    except Exception:   # pragma: no cover
+        return "?"
+
+
+# ---------------------------------------------------------------------------------------------
+# public API
+
+def export_controller(name, output=None, **params):
+    """Export controller `name` (CKC, RSMKC, CSMDC, AFNTSMDC) as an FMI 2.0 CS FMU.
+
+    params override the paper's defaults (they become the parameters' start values).
+    Returns the Path written (default ``<NAME>.fmu`` in the working directory).
+    """
+    config, root = _controller_config(name, params)
+    return _build(config, root, output or f"{config['name']}.fmu")
+
+
+def export_reference(name, output=None, **params):
+    """Export reference trajectory `name` (circle, line, figure_eight, spline) as an FMU."""
+    config, root = _reference_config(name, params)
+    return _build(config, root, output or f"Reference_{config['name']}.fmu")
+
+
+def controller_variables(name, **params):
+    """{"inputs": [...], "outputs": [...], "parameters": {var: start}} of a controller FMU."""
+    config, _ = _controller_config(name, params)
+    return _interface(config)
+
+
+def reference_variables(name, **params):
+    """The same for a reference FMU."""
+    config, _ = _reference_config(name, params)
+    return _interface(config)
+
+
+def _interface(config):
+    vs = config["variables"]
+    return {"inputs": [v["name"] for v in vs if v["causality"] == "input"],
+            "outputs": [v["name"] for v in vs if v["causality"] == "output"],
+            "parameters": {v["name"]: v["start"] for v in vs if v["causality"] == "parameter"}}
+
+
+def validate(path):
+    """fmpy's validation problems of an FMU (empty list: valid)."""
+    from fmpy.validation import validate_fmu
+    return validate_fmu(str(path))
+
+
+def _print_result(path):
+    problems = validate(path)
+    if problems:
+        raise UserError(f"exported FMU '{path}' fails validation: {'; '.join(problems)}")
+    print(path)
+    return 0
+
+
+def cli_export_controller(args):
+    """`nwmr-cosim export-controller NAME [-o FILE]`."""
+    return _print_result(export_controller(args.name, args.output))
+
+
+def cli_export_reference(args):
+    """`nwmr-cosim export-reference NAME [-o FILE]`."""
+    return _print_result(export_reference(args.name, args.output))
+
+
+# ---------------------------------------------------------------------------------------------
+# an exported controller FMU behind the Python controller interface
+
+class FMUController:
+    """A controller FMU driven through fmpy, with the Python controller interface.
+
+    ``step(t, x, y, phi, v, omega, ref)`` sets the 12 inputs, calls doStep(t, period) and
+    returns (tau_R, tau_L), so ``Master.run(FMUController(path), ...)`` runs the same loop
+    as with the Python controller. ``reset()`` (called by the master before every run)
+    instantiates on first use, later calls fmi2Reset, then sets ``parameters`` and initialises.
+    An FMI error status raises FMUError with the FMU's log.
+    """
+
+    def __init__(self, path, parameters=None, instance_name="controller"):
+        from fmpy import extract, read_model_description
+        self.path = str(path)
+        md = read_model_description(self.path)
+        if md.coSimulation is None or not md.fmiVersion.startswith("2"):
+            raise UserError(f"FMU '{self.path}' is not an FMI 2.0 co-simulation FMU")
+        self.model_description = md
+        self.name = md.modelName
+        self.vars = {v.name: v for v in md.modelVariables}
+        self.parameters = dict(parameters or {})
+        for k in self.parameters:
+            if k not in self.vars or self.vars[k].causality != "parameter":
+                raise UserError(f"{self.name}: parameter {k!r} is unknown; allowed: "
+                                + ", ".join(n for n, v in self.vars.items() if v.causality == "parameter"))
+        per = self.parameters.get("period", self.vars["period"].start if "period" in self.vars else None)
+        self.period = float(per if per is not None else md.defaultExperiment.stepSize)
+        self.inputs = [n for n in PLANT_SIGNALS + REFERENCE_SIGNALS]
+        self.outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+        self._in_vr = [self.vars[n].valueReference for n in self.inputs]
+        self._out_vr = [self.vars[n].valueReference for n in self.outputs]
+        self._unzip = extract(self.path)
+        self._fmu = None
+        self._instance_name = instance_name
+        self._log = []
+        self._last = None
+
+    def _logger(self, env, instance, status, category, message):
+        dec = (lambda b: b.decode("utf-8", "replace") if isinstance(b, bytes) else str(b or ""))
+        self._log.append(f"[{status}] {dec(category)}: {dec(message)}")
+
+    def log_text(self):
+        return "\n".join(self._log[-50:])
+
+    def _call(self, what, fn):
+        from .errors import FMUError
+        try:
+            return fn()
+        except Exception as exc:
+            raise FMUError(f"{self.name}: {what} failed ({exc})", log=self.log_text()) from None
+
+    def reset(self):
+        from fmpy import fmi2
+        md = self.model_description
+        if self._fmu is None:
+            self._fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
+                                       modelIdentifier=md.coSimulation.modelIdentifier,
+                                       instanceName=self._instance_name)
+            cb = fmi2.fmi2CallbackFunctions()
+            cb.logger = fmi2.fmi2CallbackLoggerTYPE(self._logger)
+            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
+            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+            try:
+                from fmpy.logging import addLoggerProxy
+                import ctypes
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:
+                pass
+            self._cb = cb
+            self._call("instantiate", lambda: self._fmu.instantiate(callbacks=cb))
+        else:
+            self._call("reset", self._fmu.reset)
+        fmu = self._fmu
+        self._call("setupExperiment", lambda: fmu.setupExperiment(startTime=0.0))
+        for k, val in self.parameters.items():
+            var = self.vars[k]
+            if var.type == "Integer":
+                self._call(f"set {k}", lambda: fmu.setInteger([var.valueReference], [int(val)]))
+            else:
+                self._call(f"set {k}", lambda: fmu.setReal([var.valueReference], [float(val)]))
+        self._call("enterInitializationMode", fmu.enterInitializationMode)
+        self._call("exitInitializationMode", fmu.exitInitializationMode)
+        self._last = None
+
+    def step(self, t, x, y, phi, v, omega, ref):
+        fmu = self._fmu
+        vals = [x, y, phi, v, omega, ref.x, ref.y, ref.phi, ref.v, ref.omega, ref.dv, ref.domega]
+        self._call("setReal", lambda: fmu.setReal(self._in_vr, vals))
+        self._call(f"doStep at t = {t!r}", lambda: fmu.doStep(t, self.period))
+        out = self._call("getReal", lambda: fmu.getReal(self._out_vr))
+        self._last = out
+        return out[0], out[1]
+
+    def diagnostics(self):
+        import math
+        if self._last is None:
+            return {k: math.nan for k in self.outputs[2:]}
+        return dict(zip(self.outputs[2:], self._last[2:]))
+
+    def close(self):
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            except Exception:
+                pass
+            try:
+                self._fmu.freeInstance()
+            except Exception:
+                pass
+            self._fmu = None
+        if self._unzip:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            self._unzip = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
