@@ -232,11 +232,12 @@ def _verdict(h):
 # ---- report.md ----------------------------------------------------------------------------
 
 _PAPER_NOTES = """\
-- The paper's Table 4 gives RMS values larger than its MAX values (e.g. CKC x_e: RMS 3.227 cm,
-  MAX 2.827 cm), which is impossible over one window; its Table 4 RMS values are within
-  0.1 cm of Table 3's whole-run values. The paper's Table 4 RMS therefore appears to be taken
-  over the whole 20 s run and only MAX and settling time over 11-18 s. metrics.json follows
-  design.md (all three over 11-18 s); the whole-run RMS is listed below for comparison.
+- The paper's Table 4 gives x_e and y_e RMS values larger than its MAX values for every
+  controller (e.g. CKC x_e: RMS 3.227 cm, MAX 2.827 cm), which is impossible over one window,
+  and those RMS values are within 0.1 cm of Table 3's whole-run values (its phi_e RMS values
+  are not). The paper's Table 4 x_e and y_e RMS therefore appear to be taken over the whole
+  20 s run and MAX and settling time over 11-18 s. metrics.json follows design.md (all three
+  over 11-18 s); the whole-run RMS is listed with each table for comparison.
 - The paper's text and tables differ slightly: x_e settling 0.684 s (text) vs 0.680 s
   (Table 2), 1.128 s vs 1.120 s (Table 3), 0.525 s vs 0.520 s (Table 4); the text gives CKC's
   disturbance x_e settling time as 0.520 s where Table 4 has 1.830 s.
@@ -244,7 +245,8 @@ _PAPER_NOTES = """\
   settling-time cells compare only qualitatively.
 - The hardware differs from this model: the paper's inputs are motor voltages (Figs. 6, 8, 10;
   the shock is 6.0 V), its posture comes from an encoder-based estimator with measurement
-  noise, and its platform has unmodelled motor dynamics, friction and wheel slip. Here the
+  noise, and the platform can have motor dynamics, friction and wheel slip that the paper's
+  model (and so this plant, by default) leaves out. Here the
   plant is the paper's model (1)-(2) with torque inputs, the shock (61) enters as F_d = T_d in
   N and N.m (the generalised disturbance d of (8)), and the controllers see the exact state
   unless the scenario's sensor options are set. Nothing is tuned to match the paper."""

@@ -247,3 +247,31 @@ def test_fmu_lacking_contract_variables_is_a_user_error():
         Master(fmi_version=2, names={"tau_R": "torqueRight"})
     with pytest.raises(UserError, match="not contract variables"):
         Master(fmi_version=2, names={"nope": "x"})
+
+
+def _renamed_fmu(tmp_path, fmi_version, old, new):
+    """A copy of the bundled plant whose modelDescription calls `old` `new` (same C code)."""
+    import zipfile
+    src = bundled_fmu(fmi_version=fmi_version)
+    dst = tmp_path / f"renamed{fmi_version}.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(f'name="{old}"'.encode(), f'name="{new}"'.encode())
+            zout.writestr(item, data)
+    return str(dst)
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_other_fmu_with_a_name_map(tmp_path, fmi_version):
+    path = _renamed_fmu(tmp_path, fmi_version, "tau_R", "torqueRight")
+    with pytest.raises(UserError, match="lacks the contract variables tau_R"):
+        Master(path)
+    traj = make_trajectory("circle")
+    with Master(path, names={"tau_R": "torqueRight"}) as m:
+        assert m.fmi_version == fmi_version
+        a = m.run(make_controller("CKC"), traj, 1.0, offset=(-0.1, -0.1, 0.0))
+    with Master(fmi_version=fmi_version) as m:
+        b = m.run(make_controller("CKC"), traj, 1.0, offset=(-0.1, -0.1, 0.0))
+    assert a.ok and np.array_equal(a.outputs["x"], b.outputs["x"])
