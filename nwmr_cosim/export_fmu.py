@@ -536,7 +536,7 @@ class FMUController:
             except Exception:
                 pass
             self._cb = cb
-            self._call("instantiate", lambda: self._fmu.instantiate(callbacks=cb))
+            self._call("instantiate", lambda: self._fmu.instantiate(callbacks=cb, loggingOn=True))
         else:
             self._call("reset", self._fmu.reset)
         fmu = self._fmu

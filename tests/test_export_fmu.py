@@ -1,0 +1,249 @@
+"""Exported controller and reference FMUs (nwmr_cosim.export_fmu).
+
+What must hold (issue 5): fmpy's validation passes on every exported FMU; the project's master
+stepping the controller FMU gives the same torques and trajectories as with the Python
+controller (same arithmetic, so to 1e-12; in practice bit for bit); the FMU runs where
+nwmr_cosim cannot be imported; several controller FMUs live in one process; an FMU can be
+reset and re-instantiated; no Python exception escapes the slave.
+"""
+
+import json
+import math
+import subprocess
+import sys
+import sysconfig
+import textwrap
+
+import numpy as np
+import pytest
+
+from nwmr_cosim.controllers import CONTROLLERS, make_controller
+from nwmr_cosim.export_fmu import (FMUController, REFERENCE_SIGNALS, export_controller,
+                                   export_reference, validate)
+from nwmr_cosim.master import Master
+from nwmr_cosim.trajectories import make_trajectory
+
+OFFSET = (-0.10, -0.10, 0.0)
+DURATION = 3.0       # s of the offset experiment: enough to pass the transient and the layer
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fmus")
+    out = {name: export_controller(name, d / f"{name}.fmu") for name in CONTROLLERS}
+    out["AFNTSMDC_rho07"] = export_controller("AFNTSMDC", d / "AFNTSMDC_rho07.fmu", rho=0.7)
+    out["circle"] = export_reference("circle", d / "Reference_circle.fmu")
+    return out
+
+
+@pytest.fixture(scope="module")
+def master():
+    with Master() as m:
+        yield m
+
+
+@pytest.fixture(scope="module")
+def circle():
+    return make_trajectory("circle", radius=0.60, omega=0.70)
+
+
+def _maxdiff(a, b, keys):
+    return max(float(np.max(np.abs(np.asarray(a[k]) - np.asarray(b[k])))) for k in keys)
+
+
+def test_every_exported_fmu_passes_fmpy_validation(fmus):
+    for name, path in fmus.items():
+        assert validate(path) == [], name
+
+
+def test_model_description_contract(fmus):
+    from fmpy import read_model_description
+    md = read_model_description(str(fmus["AFNTSMDC"]))
+    v = {x.name: x for x in md.modelVariables}
+    assert float(md.defaultExperiment.stepSize) == 0.01
+    assert md.coSimulation.modelIdentifier == "NWMR_AFNTSMDC"
+    for n in ("x", "y", "phi", "v", "omega") + REFERENCE_SIGNALS:
+        assert v[n].causality == "input", n
+    for n in ("tau_R", "tau_L", "s1", "s2", "c_hat1", "c_hat4", "xi1"):
+        assert v[n].causality == "output", n
+    assert v["tau_R"].unit == "N.m" and v["x"].unit == "m" and v["omega_r"].unit == "rad/s"
+    # every constructor argument is a parameter with the paper's default as start
+    assert float(v["alpha[1]"].start) == 7.0 and float(v["beta[2]"].start) == 6.0
+    assert float(v["gamma"].start) == 1.67 and float(v["rho"].start) == 0.8
+    assert float(v["c_hat0[4]"].start) == 6.0 and float(v["period"].start) == 0.01
+    assert v["switching"].type == "Integer" and "0 = sat" in v["switching"].description
+    assert all(v[n].variability == "fixed" for n in v if v[n].causality == "parameter")
+    # outputs declare no direct feedthrough
+    assert all(u.dependencies == [] for u in md.outputs)
+    # an overridden default becomes the start value
+    md7 = read_model_description(str(fmus["AFNTSMDC_rho07"]))
+    assert float({x.name: x for x in md7.modelVariables}["rho"].start) == 0.7
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_fmu_in_the_master_equals_python_controller(name, fmus, master, circle):
+    py = master.run(make_controller(name), circle, DURATION, offset=OFFSET)
+    with FMUController(fmus[name]) as fc:
+        fm = master.run(fc, circle, DURATION, offset=OFFSET)
+        again = master.run(fc, circle, DURATION, offset=OFFSET)     # fmi2Reset path
+    assert py.ok and fm.ok and again.ok
+    assert _maxdiff(py.inputs, fm.inputs, ("tau_R", "tau_L")) <= 1e-12
+    assert _maxdiff(py.outputs, fm.outputs, ("x", "y", "phi", "v", "omega")) <= 1e-12
+    assert _maxdiff(py.diagnostics, fm.diagnostics, list(py.diagnostics)) <= 1e-12
+    assert _maxdiff(py.outputs, again.outputs, ("x", "y", "phi", "v", "omega")) <= 1e-12
+    # not trivially equal: the loop did move and the torques are not constant
+    assert np.ptp(fm.inputs["tau_R"]) > 1.0
+
+
+def test_several_controller_fmus_in_one_process(fmus, circle):
+    """Three different controller FMUs (and two instances of one) stepped interleaved: each
+    runs its own code (pythonfmu's by-name module import would otherwise share one)."""
+    pairs = [("CKC", make_controller("CKC")), ("AFNTSMDC", make_controller("AFNTSMDC")),
+             ("AFNTSMDC_rho07", make_controller("AFNTSMDC", rho=0.7)),
+             ("AFNTSMDC", make_controller("AFNTSMDC")), ("CSMDC", make_controller("CSMDC"))]
+    fcs = [FMUController(fmus[k], instance_name=f"c{i}") for i, (k, _) in enumerate(pairs)]
+    try:
+        for f in fcs:
+            f.reset()
+        outs = []
+        for n in range(30):
+            t = n * 0.01
+            meas = (-0.1 + 0.003 * n, -0.1 + 0.001 * n, 0.02 * n, 0.2, 0.3)
+            ref = circle.sample(t)
+            row = []
+            for f, (_, p) in zip(fcs, pairs):
+                a, b = f.step(t, *meas, ref), p.step(t, *meas, ref)
+                assert a == pytest.approx(b, abs=1e-12, rel=0)
+                row.append(a[0])
+            outs.append(row)
+        outs = np.array(outs)
+        # the controllers really differ from one another (rho 0.7 vs 0.8 included)
+        assert np.max(np.abs(outs[:, 1] - outs[:, 2])) > 1e-3
+        assert np.max(np.abs(outs[:, 0] - outs[:, 1])) > 1e-3
+        assert np.array_equal(outs[:, 1], outs[:, 3])
+    finally:
+        for f in fcs:
+            f.close()
+
+
+def test_reinstantiation_after_free(fmus, master, circle):
+    runs = []
+    for _ in range(3):
+        with FMUController(fmus["RSMKC"]) as fc:      # instantiate, run, free, again
+            runs.append(master.run(fc, circle, 0.5, offset=OFFSET))
+    for r in runs[1:]:
+        assert _maxdiff(runs[0].inputs, r.inputs, ("tau_R", "tau_L")) == 0.0
+    import fmpy
+    a = fmpy.simulate_fmu(str(fmus["CKC"]), stop_time=0.05, start_values={"x_r": 0.1})
+    b = fmpy.simulate_fmu(str(fmus["CKC"]), stop_time=0.05, start_values={"x_r": 0.1})
+    assert np.array_equal(a["tau_R"], b["tau_R"]) and a["tau_R"][-1] != 0.0
+
+
+def test_fmu_runs_where_nwmr_cosim_cannot_be_imported(fmus, circle, tmp_path):
+    """python -I -S: no site processing, so the editable finder of nwmr_cosim is not
+    installed; site-packages is appended by hand (numpy, fmpy) without its .pth files."""
+    inputs = []
+    ctrl = make_controller("AFNTSMDC")
+    expected = []
+    for n in range(40):
+        t = n * 0.01
+        meas = [-0.1 + 0.002 * n, -0.1 + 0.002 * n, 0.01 * n, 0.3, 0.5]
+        r = circle.sample(t)
+        inputs.append(meas + [r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega])
+        expected.append(ctrl.step(t, *meas, r))
+    script = textwrap.dedent(f"""
+        import json, sys
+        sys.path.append({sysconfig.get_paths()["purelib"]!r})
+        try:
+            import nwmr_cosim
+            print(json.dumps({{"error": "nwmr_cosim importable from " + nwmr_cosim.__file__}}))
+            sys.exit(0)
+        except ImportError:
+            pass
+        from fmpy import read_model_description, extract
+        from fmpy.fmi2 import FMU2Slave
+        path = {str(fmus["AFNTSMDC"])!r}
+        md = read_model_description(path)
+        vr = {{v.name: v.valueReference for v in md.modelVariables}}
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
+        fmu.instantiate(); fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode(); fmu.exitInitializationMode()
+        names = ["x", "y", "phi", "v", "omega", "x_r", "y_r", "phi_r", "v_r", "omega_r", "dv_r", "domega_r"]
+        out = []
+        for n, row in enumerate(json.load(open(sys.argv[1]))):
+            fmu.setReal([vr[k] for k in names], row)
+            fmu.doStep(n * 0.01, 0.01)
+            out.append(fmu.getReal([vr["tau_R"], vr["tau_L"]]))
+        fmu.terminate(); fmu.freeInstance()
+        print(json.dumps({{"torques": out, "modules": sorted(m for m in sys.modules if "nwmr" in m)}}))
+    """)
+    (tmp_path / "inputs.json").write_text(json.dumps(inputs))
+    (tmp_path / "run.py").write_text(script)
+    proc = subprocess.run([sys.executable, "-I", "-S", str(tmp_path / "run.py"),
+                           str(tmp_path / "inputs.json")], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert "error" not in res, res
+    assert not any(m == "nwmr_cosim" or m.startswith("nwmr_cosim.") for m in res["modules"])
+    assert any(m.startswith("_nwmr_fmu_") for m in res["modules"])        # the private copy ran
+    assert np.max(np.abs(np.array(res["torques"]) - np.array(expected))) <= 1e-12
+
+
+def test_reference_fmu_outputs_the_trajectory(fmus, circle):
+    import fmpy
+    r = fmpy.simulate_fmu(str(fmus["circle"]), stop_time=1.0, step_size=0.01,
+                          output=list(REFERENCE_SIGNALS))
+    for row in r:
+        s = circle.sample(round(row["time"] / 0.01) * 0.01)
+        got = [row[k] for k in REFERENCE_SIGNALS]
+        assert got == [s.x, s.y, s.phi, s.v, s.omega, s.dv, s.domega]
+    # parameters of the trajectory are settable before initialisation
+    r2 = fmpy.simulate_fmu(str(fmus["circle"]), stop_time=0.5, step_size=0.01,
+                           start_values={"radius": 0.5, "omega": -0.4}, output=["v_r", "omega_r"])
+    assert r2["v_r"][-1] == pytest.approx(0.2, abs=1e-15) and r2["omega_r"][-1] == -0.4
+    assert validate(export_reference("spline", fmus["circle"].parent / "Reference_spline.fmu")) == []
+
+
+def test_bad_parameter_is_an_error_status_not_a_crash(fmus):
+    from nwmr_cosim.errors import FMUError
+    with FMUController(fmus["AFNTSMDC"], parameters={"rho": 1.5}) as fc:
+        fc.reset()                                      # the slave logs, does not raise
+        with pytest.raises(FMUError) as ei:
+            fc.step(0.0, 0, 0, 0, 0, 0, make_trajectory("circle").sample(0.0))
+        assert "rho" in str(ei.value) and "allowed" in str(ei.value)
+    with FMUController(fmus["CKC"], parameters={"pi_output": 7}) as fc:
+        fc.reset()
+        with pytest.raises(FMUError) as ei:
+            fc.step(0.0, 0, 0, 0, 0, 0, make_trajectory("circle").sample(0.0))
+        assert "pi_output" in str(ei.value)
+
+
+def test_unknown_value_reference_does_not_escape(fmus):
+    """getReal of an unknown value reference: no exception leaves the slave (which would be
+    fmi2Fatal, or a crash in a C host); it logs an error, returns NaN, and the next doStep
+    fails with the message."""
+    from nwmr_cosim.errors import FMUError
+    with FMUController(fmus["CKC"]) as fc:
+        fc.reset()
+        vals = fc._fmu.getReal([99999])
+        assert math.isnan(vals[0])
+        with pytest.raises(FMUError) as ei:
+            fc.step(0.0, 0, 0, 0, 0, 0, make_trajectory("circle").sample(0.0))
+        assert "99999" in str(ei.value)
+
+
+def test_cli_export(tmp_path, capsys):
+    from nwmr_cosim.cli import main
+    out = tmp_path / "ckc.fmu"
+    assert main(["export-controller", "ckc", "-o", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == str(out) and validate(out) == []
+    assert main(["export-reference", "figure_eight", "-o", str(tmp_path / "f8.fmu")]) == 0
+    capsys.readouterr()
+    assert main(["export-controller", "PID", "-o", str(tmp_path / "x.fmu")]) == 2
+    err = capsys.readouterr().err
+    assert "PID" in err and "AFNTSMDC" in err and "Traceback" not in err
+    assert main(["export-reference", "square", "-o", str(tmp_path / "x.fmu")]) == 2
+    assert main(["export-controller", "CKC", "-o", str(tmp_path / "x.zip")]) == 2
+    assert not (tmp_path / "x.fmu").exists() and not (tmp_path / "x.zip").exists()
