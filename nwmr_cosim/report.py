@@ -283,6 +283,30 @@ def _disagreements(scenarios, metrics, paper, claims):
     return lines
 
 
+def sampled_layer_gains(sc):
+    """Per sliding-mode controller of scenario sc, the per-sample gain g_i of s inside the
+    boundary layer (55): s[k+1] ~ (1 - g_i) s[k], so g_i > 2 means the sampled loop cannot
+    settle inside the layer and s (and the torque) chatters from sample to sample.
+
+    AFNTSMDC: g_i = T (k_i + C_i / varrho_i) with C = c_hat(0) at the reference's v_r, omega_r
+    at t = 0 (a lower bound: the adaptation only increases c_hat; the sig(s)^mu term adds more).
+    CSMDC: g_i = T k_ci / varrho_i. Returns {controller: (g_1, g_2)}.
+    """
+    from .controllers import make_controller
+    from .trajectories import make_trajectory
+    ref = make_trajectory(sc.trajectory, **sc.trajectory_params).sample(0.0)
+    out = {}
+    for name in sc.controllers:
+        c = make_controller(name, **sc.gains.get(name, {}))
+        if c.name == "AFNTSMDC" and c.switching == "sat":
+            ch = c.c_hat0
+            C = (ch[0] + ch[2] * abs(ref.v), ch[1] + ch[3] * abs(ref.omega))
+            out[c.name] = tuple(c.period * (c.K1[i] + C[i] / c.varrho[i]) for i in range(2))
+        elif c.name == "CSMDC" and c.switching == "sat":
+            out[c.name] = tuple(c.period * c.kc[i] / c.varrho[i] for i in range(2))
+    return out
+
+
 def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
     paper = load_paper_tables()
     claims = evaluate_claims(metrics, paper) if paper_mode else []
@@ -338,6 +362,19 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
                          f"{g(ef['tau_R']['total_variation'])} | {g(ef['tau_L']['total_variation'])} | "
                          f"{100 * wr['x_e']:.3f} | {100 * wr['y_e']:.3f} | {wr['phi_e']:.4f} |")
             L.append("")
+    layer = [(sc.name, c, g) for sc in scenarios for c, g in sampled_layer_gains(sc).items()]
+    if layer:
+        L += ["## Sampled boundary layer", "",
+              "Inside the boundary layer (55) the sliding variable obeys s[k+1] ~ (1 - g) s[k] at "
+              "the sample period T, with g = T (k_i + C_i/varrho_i) for AFNTSMDC (C at c_hat(0), "
+              "a lower bound) and g = T k_ci/varrho_i for CSMDC. With g > 2 the sampled loop "
+              "cannot settle inside the layer: s and the torques then chatter from sample to "
+              "sample (see the total variation above), which also leaves the steady tracking "
+              "errors these controllers show. The paper's gains with varrho = 0.04 at T = 0.01 s "
+              "are in that regime; a wider layer (controller parameter `varrho`) or a shorter "
+              "period removes it. Nothing here is tuned: the paper's values are used.", "",
+              "| experiment | controller | g_1 | g_2 |", "|---|---|---|---|"]
+        L += [f"| {e} | {c} | {g[0]:.2f} | {g[1]:.2f} |" for e, c, g in layer] + [""]
     L += ["## Sensitivity of the settling time to the band", "",
           "Settling time (s) of x_e / y_e / phi_e with the bands halved, as defined, and doubled "
           "(n.s. = not settled within the window):", "",
