@@ -17,7 +17,7 @@ noise and `sensor.seed` is not itself a distribution) is drawn from
 not on the number of workers or on the order in which samples finish.
 
 Execution: each task is one sample (all controllers on the same drawn scenario). A worker
-process keeps one `Master` per thread in a module-level cache (`_PROCESS`): the FMU is loaded
+process keeps one `Master` in a module-level cache (`_PROCESS`): the FMU is loaded
 once per worker and reset between runs (an fmpy FMU cannot be pickled; the main process never
 ships one). Any error inside a sample (an invalid drawn value, an FMU error, a divergence, an
 exception of a controller) is recorded as status "failed" with its reason and the sweep goes on.
@@ -419,20 +419,25 @@ def run_metrics(sc, ctrl_name, res):
     return out
 
 
-# per-process state of a worker: one Master per (thread, FMU); counted so tests can check it
+# per-process state of a worker: one Master per FMU, shared by the threads of the process
+# under a lock (fmpy's FMI 2 logger proxy is process-global: a second instance in the same
+# process would take over the first one's log). Counted so tests can check it.
 _PROCESS = {"masters": {}, "loads": 0, "runs": 0}
-_LOCK = threading.Lock()
+_LOCK = threading.RLock()
 
 
 def _master(cfg):
+    """The process's Master for cfg's FMU (created on first use). Call with _LOCK held."""
     from .master import Master
-    key = (threading.get_ident(), cfg.fmu, cfg.fmi_version, tuple(sorted(cfg.fmu_names.items())))
+    key = (cfg.fmu, cfg.fmi_version, tuple(sorted(cfg.fmu_names.items())))
     m = _PROCESS["masters"].get(key)
     if m is None:
+        for old in _PROCESS["masters"].values():     # another FMU: only one instance at a time
+            old.close()
+        _PROCESS["masters"].clear()
         m = Master(cfg.fmu, fmi_version=cfg.fmi_version, names=cfg.fmu_names or None)
-        with _LOCK:
-            _PROCESS["masters"][key] = m
-            _PROCESS["loads"] += 1
+        _PROCESS["masters"][key] = m
+        _PROCESS["loads"] += 1
     return m
 
 
@@ -466,14 +471,17 @@ def run_sample(cfg, i, skip=()):
             continue
         t0 = time.perf_counter()
         try:
-            res = run_one(_master(cfg), sc, c)
-            _PROCESS["runs"] += 1
+            with _LOCK:
+                res = run_one(_master(cfg), sc, c)
+                _PROCESS["runs"] += 1
             if res.ok:
                 row.update(run_metrics(sc, c, res))
                 row["status"] = "ok"
             else:
                 row["fail_time"] = res.fail_time
                 row["reason"] = _one_line(res.fail_reason or "failed")
+        except UserError as exc:
+            row["reason"] = _one_line(f"invalid run: {exc}")
         except Exception as exc:  # noqa: BLE001 - any error of one run is a result, not a crash
             row["reason"] = _one_line(f"{type(exc).__name__}: {exc}")
         row["wall_time"] = time.perf_counter() - t0
@@ -748,12 +756,13 @@ class SweepOutcome:
 
 
 def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=True,
-              stop_after=None, summary=True):
+              stop_after=None, summary=True, figures=True):
     """Run (or resume) a sweep into outdir.
 
     workers: local worker processes for a dask LocalCluster (None: one per core; 0: run in
     this process); scheduler: address of an existing dask scheduler, or "sequential".
     stop_after: stop after that many samples of this call (simulates an interruption; tests).
+    summary / figures: write summary.json + summary.md / the PNG figures at the end.
     """
     from .io import atomic_write_json, ensure_output_dir
     out = ensure_output_dir(outdir)
@@ -852,16 +861,15 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
                     "workers": {str(k): v for k, v in workers_seen.items()},
                     "lost_samples": [{"sample": i, "error": e} for i, e in lost]}
         summ = summarize(cfg, complete, run_info)
-        files += write_summary(out, cfg, summ, complete)
+        files += write_summary(out, cfg, summ, complete, figures=figures)
     return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen)
 
 
 def _check_fmu(cfg):
     """Open the FMU once here so a bad FMU is a UserError before any worker starts (this also
-    builds the bundled FMU into its cache, so workers never race to build it)."""
-    from .master import Master
-    m = Master(cfg.fmu, fmi_version=cfg.fmi_version, names=cfg.fmu_names or None)
-    m.close()
+    builds the bundled FMU into its cache, so local workers never race to build it)."""
+    with _LOCK:
+        _master(cfg)          # kept: the sequential path and the next sweep reuse it
 
 
 def _sort_rows(cfg, rows):
@@ -1025,13 +1033,13 @@ def _cell(v, m):
     return f"{v:.4g}"
 
 
-def write_summary(out, cfg, summ, rows):
+def write_summary(out, cfg, summ, rows, figures=True):
     """summary.json, summary.md and the figures (atomic writes); returns their paths."""
     from .io import atomic_write_json, atomic_write_text
     files = []
     figs = []
     try:
-        figs = _figures(out, cfg, summ, rows)
+        figs = _figures(out, cfg, summ, rows) if figures else []
     except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the summary
         print(f"sweep: figures not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     summ["figures"] = [p.name for p in figs]
@@ -1113,8 +1121,8 @@ def _figures(out, cfg, summ, rows):
     for ax in list(axes.flat)[len(METRICS):]:
         ax.axis("off")
     fig.suptitle(f"Metric distributions over {cfg.samples} samples (runs with status ok)")
-    fig.tight_layout()
-    figs.append(atomic_savefig(fig, out / "metric_distributions.png", dpi=110))
+    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.04, top=0.94, wspace=0.25, hspace=0.45)
+    figs.append(atomic_savefig(fig, out / "metric_distributions.png", dpi=80))
     plt.close(fig)
     # 2. headline metrics against the parameter that explains them best ------------------------
     if cfg.distributions:
@@ -1147,8 +1155,8 @@ def _figures(out, cfg, summ, rows):
             ax.set_ylabel(f"{m} [{unit}]")
             ax.set_title(f"{m} vs {best}", fontsize=9)
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        figs.append(atomic_savefig(fig, out / "metric_vs_parameter.png", dpi=110))
+        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.14, top=0.92, wspace=0.3)
+        figs.append(atomic_savefig(fig, out / "metric_vs_parameter.png", dpi=90))
         plt.close(fig)
     return figs
 
