@@ -6,7 +6,7 @@ instantiates one of them with its log captured.
         p.step(0.0, 0.01); x, = p.get("x")
 """
 
-from ctypes import byref, c_double
+from ctypes import CDLL, c_double
 
 import numpy as np
 import pytest
@@ -22,6 +22,33 @@ def plant_fmu_paths():
         return {v: Path(os.environ["NWMR_TEST_FMU_DIR"]) / f"NWMRPlant-fmi{v}.fmu" for v in (2, 3)}
     from nwmr_cosim.plant import bundled_fmu
     return {v: bundled_fmu(v) for v in (2, 3)}
+
+
+@pytest.fixture(scope="session")
+def fmi2_log_proxy(tmp_path_factory):
+    """A C logger for FMI 2 that formats the printf-style message and hands it to the Python
+    callable whose C pointer is the componentEnvironment: one per instance, no global state.
+
+    (fmpy.logging.addLoggerProxy keeps the Python logger in one process-global variable: all
+    FMI 2 instances then log to the last one registered, and to freed memory once that
+    callback object is garbage-collected.)"""
+    import subprocess
+    d = tmp_path_factory.mktemp("log_proxy")
+    (d / "proxy.c").write_text(r'''
+#include <stdarg.h>
+#include <stdio.h>
+typedef void (*sink_t)(void *, const char *, int, const char *, const char *);
+void log_proxy(void *env, const char *name, int status, const char *category, const char *fmt, ...) {
+    char buf[4096];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt ? fmt : "", ap);
+    va_end(ap);
+    if (env) ((sink_t)env)(NULL, name, status, category, buf);
+}
+''')
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-o", str(d / "proxy.so"), str(d / "proxy.c")], check=True)
+    return CDLL(str(d / "proxy.so")).log_proxy
 
 
 @pytest.fixture(scope="session")
@@ -42,7 +69,8 @@ class PlantInstance:
     addressed by name (value references from modelDescription.xml).
     """
 
-    def __init__(self, version, kind, unzipdir, md, name="plant", logging_on=False):
+    def __init__(self, version, kind, unzipdir, md, log_proxy=None, name="plant", logging_on=False,
+                 guid=None):
         from fmpy.fmi2 import FMU2Model, FMU2Slave
         from fmpy.fmi3 import FMU3Model, FMU3Slave
         self.version, self.kind, self.md = version, kind, md
@@ -52,24 +80,31 @@ class PlantInstance:
         self.log = []
         cls = {(2, "cs"): FMU2Slave, (2, "me"): FMU2Model, (3, "cs"): FMU3Slave, (3, "me"): FMU3Model}[version, kind]
         iface = md.coSimulation if kind == "cs" else md.modelExchange
-        self.fmu = cls(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=iface.modelIdentifier,
+        self.fmu = cls(guid=guid or md.guid, unzipDirectory=unzipdir, modelIdentifier=iface.modelIdentifier,
                        instanceName=name)
         if version == 2:
+            from ctypes import c_void_p, cast
             from fmpy import calloc, free
             from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                                    fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-            from fmpy.logging import addLoggerProxy
+            self._sink = fmi2CallbackLoggerTYPE(self._log2)  # kept alive with the instance
             cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(self._log2)
+            cb.logger = fmi2CallbackLoggerTYPE(cast(log_proxy, c_void_p).value)
+            cb.componentEnvironment = cast(self._sink, c_void_p)
             cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
             cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            addLoggerProxy(byref(cb))  # formats the variadic message in C
             self._callbacks = cb
-            self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
-        else:
-            self.fmu.instantiate(loggingOn=logging_on, logMessage=self._log3)
+        self.logging_on = logging_on
         self.nx = len(self.states)
-        self.freed = False
+        self.instantiated = self.freed = False
+
+    def instantiate(self):
+        if self.version == 2:
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=self.logging_on)
+        else:
+            self.fmu.instantiate(loggingOn=self.logging_on, logMessage=self._log3)
+        self.instantiated = True
+        return self
 
     def _log2(self, env, instance_name, status, category, message):
         self.log.append((status, category.decode(), message.decode()))
@@ -116,7 +151,10 @@ class PlantInstance:
 
     def free(self):
         if not self.freed:
-            self.fmu.freeInstance()
+            if self.instantiated:
+                self.fmu.freeInstance()
+            else:
+                self.fmu.freeLibrary()
             self.freed = True
 
     # ---- variables
@@ -158,16 +196,19 @@ class PlantInstance:
 
 
 @pytest.fixture
-def plant(plant_unzipped):
-    """Factory plant(version, kind, params=None, init=True, unzipped=None, **kw) -> PlantInstance;
-    unzipped=(directory, ModelDescription) selects another extracted FMU. All instances are
-    freed at the end of the test."""
+def plant(plant_unzipped, fmi2_log_proxy):
+    """Factory plant(version, kind, params=None, init=True, unzipped=None, instantiate=True, **kw)
+    -> PlantInstance, instantiated, parameters set and (init=True) initialised; unzipped=
+    (directory, ModelDescription) selects another extracted FMU. All are freed after the test."""
     made = []
 
-    def make(version, kind, params=None, init=True, unzipped=None, **kw):
+    def make(version, kind, params=None, init=True, unzipped=None, instantiate=True, **kw):
         d, md = unzipped or plant_unzipped[version]
-        p = PlantInstance(version, kind, d, md, **kw)
+        p = PlantInstance(version, kind, d, md, log_proxy=fmi2_log_proxy, **kw)
         made.append(p)
+        if not instantiate:
+            return p
+        p.instantiate()
         if init:
             p.initialize(params)
         elif params:
