@@ -48,7 +48,6 @@ import hashlib
 import inspect
 import io
 import json
-import os
 import shutil
 import sys
 import tempfile
@@ -227,7 +226,7 @@ def _signal(name, causality, start=0.0, description=None):
 
 
 def _controller_config(name, params):
-    from .controllers import CONTROLLERS, make_controller
+    from .controllers import make_controller
     ctrl = make_controller(name, **params)          # validates name and values (UserError)
     cls = type(ctrl)
     values = {k: getattr(ctrl, k) for k in inspect.signature(cls).parameters}

@@ -33,8 +33,6 @@ counterpart here and are refused.
 from __future__ import annotations
 
 import io
-import math
-import os
 import shutil
 import tempfile
 import zipfile
@@ -170,10 +168,10 @@ communication step of {step} s (the controller period) for {duration} s.
 
 Parameter values: one .ssv per component (resources/<component>.ssv), bound at component level.
 
-* fmpy: `fmpy.ssp.simulation.simulate_ssp("{name}.ssp", stop_time={duration}, step_size={step},
+* fmpy: `fmpy.ssp.simulation.simulate_ssp("{name}.ssp", stop_time={duration} - {step} / 2, step_size={step},
   parameter_set=nwmr_cosim.ssp.fmpy_parameter_set("{name}.ssp"))` -- fmpy ignores the SSD's
   parameter bindings, so pass them (names "component.variable"); or
-  `nwmr-cosim`-free: build an fmpy ParameterSet from the three .ssv files with those names.
+  without nwmr-cosim: build an fmpy ParameterSet from the three .ssv files with those names.
 * libcosim (libcosimpy): `CosimExecution.from_ssp_file("<unzipped dir>")`, which reads the
   DefaultExperiment and the component-level .ssv bindings.
 
@@ -293,10 +291,10 @@ def fmpy_parameter_set(ssp):
 def run_ssp_fmpy(ssp, duration=None, step=None, pass_parameters=True):
     """Run the SSP in fmpy's SSP master. Returns SSPResult on t_n = n h.
 
-    fmpy's result row n is labelled with the time *before* its step but holds the connector
-    values after it (the outputs at t_{n+1}); here it is re-labelled and the initial plant
-    outputs (read from the FMU's start values x0.. are not available from fmpy) are taken from
-    the parameter set, so t[0] holds the initial posture.
+    fmpy's result row k is labelled with the time *before* its step but holds the connector
+    values after it (the outputs at t_{k+1}); here the rows are shifted to t_{k+1}, and t[0]
+    gets the initial posture from the parameter set (fmpy records no initial outputs).
+    pass_parameters=False runs it the way fmpy reads the SSD alone (bindings ignored).
     """
     from fmpy.ssp.simulation import simulate_ssp
     vals, stop, h = _read_ssv_files(ssp)
