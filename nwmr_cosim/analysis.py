@@ -302,6 +302,14 @@ def margins(L, epsw=EPSW):
         z = val(w)
         ok_p.append(z.real < 0 and abs(z.imag) < 1e-3 * abs(z) and abs(abs(z) * g - 1.0) < 1e-3)
     gm, wpc = (gm[ok_p], wpc[ok_p]) if len(gm) else (gm, wpc)
+    if disc:
+        # stability_margins does not report a phase crossover exactly at the Nyquist frequency
+        # (z = -1, the end of the frequency axis), where a sampled real-rational loop is real;
+        # the integrator + PI loop crosses there. Added by hand: L(-1) < 0 -> gm = -1/L(-1).
+        zN = complex(Ltf(-1.0))
+        wN = math.pi / L.dt
+        if zN.real < 0 and not np.any(np.isclose(wpc, wN, rtol=1e-6)):
+            gm, wpc = np.append(gm, -1.0 / zN.real), np.append(wpc, wN)
     up = [(g, w) for g, w in zip(gm, wpc) if g > 1.0]
     lo = [(g, w) for g, w in zip(gm, wpc) if GM_LOWER_FLOOR <= g < 1.0]
     g_up, w_up = min(up) if up else (math.inf, math.nan)
@@ -342,6 +350,7 @@ def bandwidth(sys, dbdrop=-3.0):
         bw = float(ct.bandwidth(sys, dbdrop))
         return _finite(bw)
     from scipy.optimize import brentq
+    sys = ct.tf(sys)     # polynomial evaluation: much faster than StateSpace.horner per point
     T = sys.dt
     target = abs(float(np.real(sys.dcgain()))) * 10 ** (dbdrop / 20)
     w = np.logspace(-3, math.log10(math.pi / T), 4000)
@@ -401,7 +410,8 @@ def loop_metrics(loop, omega=None):
         omega = np.logspace(-2, math.log10(hi), 600)
     mimo = {}
     for key, sys in (("L", loop.L), ("S", loop.S), ("T", loop.T)):
-        sv = ct.singular_values_response(sys, omega).magnitude   # (2, 1, n) or (2, n)
+        # (as transfer functions: the frequency response is evaluated far faster)
+        sv = ct.singular_values_response(ct.tf(sys), omega).magnitude   # (2, 1, n) or (2, n)
         sv = np.asarray(sv).reshape(2, -1)
         k = int(np.argmax(sv[0]))
         mimo[f"sigma_max_{key}"] = float(sv[0, k])
@@ -429,7 +439,7 @@ def _criterion(plant, fm, fI, pi, sampled, pm_min, kind):
 
 
 def stability_sweep(factors=None, pi=None, sampled=True, pm_min=30.0, kind="circle", fmu=None,
-                    refine=12, plant=None):
+                    refine=10, plant=None):
     """Sweep the true mass and inertia (controller keeps its nominal m0, I0).
 
     The plant is m = f_m m0, I = f_I I0 (FMU parameters dm = (f_m - 1) m0, dI = (f_I - 1) I0),
@@ -899,12 +909,13 @@ LOOP_VARIANTS = {
 }
 
 
-def analyze(actuator_lag=0.02, sweep_factors=None, validate=True, fmu=None):
+def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=True, fmu=None):
     """Run the whole analysis; return (results dict for analysis.json, objects dict).
 
     Args:
         actuator_lag: T_act (s) of the "with actuator lag" variant (FMU parameter T_act).
-        sweep_factors: grid for ``stability_sweep`` (default its own).
+        sweep_factors, sweep_refine: grid and bisection steps for ``stability_sweep``
+            (default: its own).
         validate: run the two nonlinear co-simulation checks.
 
     Returns:
@@ -951,10 +962,9 @@ def analyze(actuator_lag=0.02, sweep_factors=None, validate=True, fmu=None):
                 r["sampled_lag"]["description"] = loop.description
                 res["inner_loop"][case][kind] = r
                 obj["inner_loop"][case][kind] = o
-        res["sweep"] = {"sampled": stability_sweep(pi=pi, sampled=True, plant=plant,
-                                                   factors=sweep_factors),
-                        "continuous": stability_sweep(pi=pi, sampled=False, plant=plant,
-                                                      factors=sweep_factors)}
+        res["sweep"] = {var: stability_sweep(pi=pi, sampled=smp, plant=plant, factors=sweep_factors,
+                                             refine=sweep_refine)
+                        for var, smp in (("sampled", True), ("continuous", False))}
     rsmkc = RSMKC(switching="sat")
     for case in CASES:
         pv = obj["plant"][case]["circle"]["velocity"]
