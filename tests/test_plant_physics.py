@@ -15,7 +15,7 @@ v = 0 holds. Both are tested, plus the full trajectory against an independent so
 Finding (reduction): the paper's matrices give S^T (Mbar Sdot + Vbar S) z = [m h omega^2,
 -m h v omega], i.e. m v' = (tau_R+tau_L)/r - m h omega^2 + F_d and I omega' = b(tau_R-tau_L)/r
 + m h v omega + T_d (the signs in the C model; shared/design.md prints the opposite ones). The
-paper's M̄ puts O_m at distance h *behind* O_l (Fig. 1: O_l is between the front driving wheels),
+paper's Mbar puts O_m at distance h *behind* O_l (Fig. 1: O_l is between the front driving wheels),
 and for that geometry these are the physical signs.
 """
 
