@@ -275,3 +275,26 @@ def test_other_fmu_with_a_name_map(tmp_path, fmi_version):
     with Master(fmi_version=fmi_version) as m:
         b = m.run(make_controller("CKC"), traj, 1.0, offset=(-0.1, -0.1, 0.0))
     assert a.ok and np.array_equal(a.outputs["x"], b.outputs["x"])
+
+
+def test_fmi2_log_goes_to_its_own_master_and_survives_a_freed_one():
+    """fmpy's FMI 2 logger proxy holds one process-wide logger; the master must route each
+    instance's messages to its owner and never call into a freed callback (a segfault)."""
+    import subprocess
+    import sys
+    code = (
+        "import gc\n"
+        "from nwmr_cosim.master import Master\n"
+        "m1 = Master(); m2 = Master(); f = m1._fmu\n"
+        "def bad():\n"
+        "    try: f.doStep(123.0, -1.0)\n"
+        "    except Exception: pass\n"
+        "bad()\n"
+        "assert 'DoStep must not be called' in m1.log_text(), m1.log_text()\n"
+        "assert m2.log_text() == '', m2.log_text()\n"
+        "m2.close(); del m2; gc.collect()\n"
+        "bad()\n"
+        "assert m1.log_text().count('DoStep must not be called') == 2\n"
+        "print('ok')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
