@@ -269,6 +269,23 @@ def test_fmu_state_model_exchange(plant, version):
 
 
 @pytest.mark.parametrize("version", [2, 3])
+def test_fmu_state_of_another_kind_is_refused(plant, version):
+    """A co-simulation state restored into a model-exchange instance (same GUID) would put
+    it into step mode; it is refused, also after a serialise/deserialise round trip."""
+    cs = plant(version, "cs")
+    me = plant(version, "me")
+    s = cs.fmu.getFMUState()
+    me.log.clear()
+    assert status(me.fmu.setFMUState, s) == ERROR
+    assert "the state is of a co-simulation instance, this one is model-exchange" in me.messages()
+    s2 = me.fmu.deserializeFMUState(cs.fmu.serializeFMUState(s))
+    assert status(me.fmu.setFMUState, s2) == ERROR
+    assert np.all(np.isfinite(me.derivatives()))     # still a working ME instance
+    me.fmu.freeFMUState(s2)
+    cs.fmu.freeFMUState(s)
+
+
+@pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("kind", ["cs", "me"])
 def test_reset_reproduces_a_fresh_instance(plant, version, kind):
     rng = np.random.default_rng(6)

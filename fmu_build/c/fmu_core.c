@@ -33,6 +33,7 @@ void core_reset(Instance *inst) {
     for (int i = 0; i < N_REALS; i++) inst->s.R[i] = REAL_START[i];
     for (int i = 0; i < N_INTEGERS; i++) inst->s.I[i] = INTEGER_START[i];
     inst->s.mode = MODE_INSTANTIATED;
+    inst->s.kind = inst->kind;
 }
 
 void core_log(Instance *inst, CoreStatus status, const char *category, const char *fmt, ...) {
@@ -312,6 +313,12 @@ CoreStatus core_get_snapshot(Instance *inst, void **state) {
 CoreStatus core_set_snapshot(Instance *inst, const void *state) {
     if (core_refuse(inst, ~MODE_ERROR, "SetFMUState")) return CORE_ERROR;
     if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: NULL state"); return CORE_ERROR; }
+    if (((const Snapshot *)state)->kind != (int)inst->kind) {
+        core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: the state is of a %s instance, this one is %s",
+                 ((const Snapshot *)state)->kind == KIND_CS ? "co-simulation" : "model-exchange",
+                 inst->kind == KIND_CS ? "co-simulation" : "model-exchange");
+        return CORE_ERROR;
+    }
     memcpy(&inst->s, state, sizeof(Snapshot));
     return CORE_OK;
 }

@@ -30,6 +30,7 @@ typedef struct {
     int I[N_INTEGERS];
     int mode;
     int evaluated;   /* derivatives and outputs in R are up to date */
+    int kind;        /* Kind of the instance it was taken from: ME and CS states do not mix */
 } Snapshot;
 
 typedef struct Instance Instance;
