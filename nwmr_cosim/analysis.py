@@ -820,27 +820,43 @@ def nonlinear_velocity_step(dv=0.01, domega=0.0, duration=1.0, parameters=None, 
     return out
 
 
-def fit_decay_rate(t, e, t0, t1):
-    """Decay rate (1/s) of a decaying oscillation from its envelope.
+def fit_decay_rate(t, signals, t0, t1, order=3, stride=10):
+    """Decay rate (1/s) of the slowest mode in sampled free-response data (Prony's method).
 
-    Fits log e = a - sigma t by least squares over the local maxima of e in [t0, t1] (all
-    samples if fewer than 3 maxima: a non-oscillating decay).
+    The free response of an LTI system is a sum of modes, so every component satisfies the
+    same linear recurrence y[k + n s] = a_1 y[k + (n-1) s] + ... + a_n y[k] (stride s samples);
+    the a_i are fitted by least squares over all components in the window [t0, t1], the roots
+    z_i of z^n - a_1 z^(n-1) - ... - a_n are the modes' multipliers over s samples, and the
+    slowest one gives sigma = -ln|z| / (s dt). The fit uses the data only (no model). A
+    log-linear fit of the norm over the window is returned too: its slope is biased by the
+    ripple a complex pair puts on the norm, the Prony estimate is not.
 
     Args:
-        t: times (s); e: positive signal (e.g. the error norm); t0, t1: window (s).
+        t: uniformly spaced times (s); signals: array (n_components, len(t)) or 1-D;
+        t0, t1: window (s); order: recurrence order (modes fitted); stride: samples per lag.
 
     Returns:
-        (sigma, points) with sigma in 1/s and the (t, e) points used.
+        dict: sigma (1/s, slowest mode), omega (rad/s, its frequency, 0 if real),
+        sigma_loglinear (1/s, slope of log ||signals|| over the window), roots (s-plane).
     """
-    from scipy.signal import find_peaks
-    t, e = np.asarray(t), np.asarray(e)
-    w = (t >= t0) & (t <= t1)
-    tw, ew = t[w], e[w]
-    pk, _ = find_peaks(ew)
-    if len(pk) >= 3:
-        tw, ew = tw[pk], ew[pk]
-    a = np.polyfit(tw, np.log(ew), 1)
-    return float(-a[0]), (tw, ew)
+    t = np.asarray(t, float)
+    Y = np.atleast_2d(np.asarray(signals, float))
+    w = np.nonzero((t >= t0) & (t <= t1))[0]
+    dt = t[1] - t[0]
+    Yw = Y[:, w]
+    rows, rhs = [], []
+    for y in Yw:
+        for k in range(len(y) - order * stride):
+            rows.append([y[k + (order - 1 - i) * stride] for i in range(order)])
+            rhs.append(y[k + order * stride])
+    a, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
+    z = np.roots(np.concatenate([[1.0], -a]))
+    s = np.log(z.astype(complex)) / (stride * dt)
+    k = int(np.argmax(s.real))
+    nrm = np.linalg.norm(Yw, axis=0)
+    sl = np.polyfit(t[w], np.log(nrm), 1)[0]
+    return {"sigma": float(-s[k].real), "omega": float(abs(s[k].imag)),
+            "sigma_loglinear": float(-sl), "roots": _poles_json(s)}
 
 
 def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=None,
@@ -852,11 +868,14 @@ def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=N
     at phi_r(0) = 0 that is p_e = (offset, offset, 0)), at the trim speed, with the PI
     integrators preset to the trim torques. The decay rate is fitted on ||p_e|| (x_e, y_e in
     m, phi_e in rad) over ``window`` (default: from 5 time constants of the second-slowest
-    mode to 80 % of the run).
+    mode to 90 % of the run) by ``fit_decay_rate`` (Prony fit of x_e, y_e, phi_e; the
+    log-linear slope of ||p_e|| is reported beside it).
 
     Returns:
-        dict: predicted (decay rate of the slowest cascade eigenvalue, 1/s), measured,
-        rel_error, window, t, e_norm (arrays), eigenvalues.
+        dict: predicted (decay rate of the slowest cascade eigenvalue, 1/s) and
+        predicted_omega (its frequency, rad/s), measured / measured_omega (Prony fit of the
+        co-simulated p_e), measured_loglinear, rel_error (of the decay rate), window, t,
+        e_norm (arrays), eigenvalues.
     """
     from .controllers.ckc import CKC
     from .trajectories import Circle
@@ -875,21 +894,27 @@ def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=N
                      parameters=parameters, fmu=fmu, step=ctrl.period)
     t = res["t"]
     e = np.empty_like(t)
+    pe = np.empty((3, len(t)))
     for k, tk in enumerate(t):
         r = traj.sample(tk)
         c, s = math.cos(res["phi"][k]), math.sin(res["phi"][k])
         dx, dy = r.x - res["x"][k], r.y - res["y"][k]
         xe, ye = c * dx + s * dy, -s * dx + c * dy
-        pe = math.remainder(r.phi - res["phi"][k], 2 * math.pi)
-        e[k] = math.sqrt(xe * xe + ye * ye + pe * pe)
+        phe = math.remainder(r.phi - res["phi"][k], 2 * math.pi)
+        pe[:, k] = xe, ye, phe
+        e[k] = math.sqrt(xe * xe + ye * ye + phe * phe)
     if window is None:
         rates = sorted({round(-z[0], 9) for z in cm["eigenvalues"]})
         second = next((r for r in rates if r > pred * 1.5), 10 * pred)
-        window = (5.0 / second, 0.8 * duration)
-    meas, pts = fit_decay_rate(t, e, *window)
-    return {"predicted": pred, "measured": meas, "rel_error": abs(meas - pred) / pred,
-            "window": list(window), "t": t, "e_norm": e, "eigenvalues": cm["eigenvalues"],
-            "offset": offset, "controller": ctrl.name, "fit_points": len(pts[0])}
+        t0 = 5.0 / second
+        t1 = 0.9 * duration
+        window = (t0, t1)
+    fit = fit_decay_rate(t, pe, *window)
+    meas = fit["sigma"]
+    return {"predicted": pred, "predicted_omega": cm["slowest"][1], "measured": meas,
+            "measured_omega": fit["omega"], "measured_loglinear": fit["sigma_loglinear"],
+            "rel_error": abs(meas - pred) / pred, "window": list(window), "t": t, "e_norm": e,
+            "eigenvalues": cm["eigenvalues"], "offset": offset, "controller": ctrl.name}
 
 
 # --------------------------------------------------------------------------------------------
@@ -991,8 +1016,9 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
                                 "rel_error": st["rel_error"], "operating_point": "circle"},
             "velocity_step_omega": {"step": st2["step"], "max_error": st2["max_error"],
                                     "rel_error": st2["rel_error"], "operating_point": "circle"},
-            "ckc_circle_decay": {k: dec[k] for k in ("predicted", "measured", "rel_error", "window",
-                                                     "offset", "fit_points")}}
+            "ckc_circle_decay": {k: dec[k] for k in ("predicted", "predicted_omega", "measured",
+                                                     "measured_omega", "measured_loglinear",
+                                                     "rel_error", "window", "offset")}}
         obj["validation"] = {"velocity_step_v": st, "velocity_step_omega": st2, "ckc_circle_decay": dec}
     return res, obj
 
@@ -1234,10 +1260,13 @@ def markdown(res):
               f"max |nonlinear - linear (sampled T)| = {s_['max_error']:.2e} "
               f"({100 * s_['rel_error']:.4f} % of the step) over 1 s.")
         d = v["ckc_circle_decay"]
-        a(f"- CKC on the circle from a {d['offset'] * 1e3:g} mm offset: fitted decay rate of ||p_e|| "
+        a(f"- CKC on the circle from a {d['offset'] * 1e3:g} mm offset: fitted decay rate of p_e "
           f"{d['measured']:.4f} 1/s over t = {d['window'][0]:.2f} ... {d['window'][1]:.2f} s vs "
           f"{d['predicted']:.4f} 1/s predicted by the slowest sampled-cascade eigenvalue "
-          f"({100 * d['rel_error']:.2f} % apart).")
+          f"({100 * d['rel_error']:.2f} % apart; Prony fit of x_e, y_e, phi_e; its frequency "
+          f"{d['measured_omega']:.4f} vs {d['predicted_omega']:.4f} rad/s predicted). A plain "
+          f"log-linear fit of ||p_e|| gives {d['measured_loglinear']:.4f} 1/s, biased by the ripple "
+          "the complex pair puts on the norm.")
         a("")
     a("## Figures")
     a("")
