@@ -1072,6 +1072,18 @@ def write_plots(out, res, obj):
     cp = ct.nyquist_plot(systems, label=labels, title="Nyquist, sampled PI loops at the circle")
     cp.figure.set_size_inches(7, 6)
     save(cp.figure, "nyquist_sampled.png")
+    # the same, zoomed on the critical point, with the unit circle (Ms and PM read off here)
+    plt = _fig()
+    cp = ct.nyquist_plot(systems, label=labels, title="Nyquist near -1, sampled PI loops")
+    ax = cp.axes[0, 0]
+    th = np.linspace(0, 2 * math.pi, 200)
+    ax.plot([-1.0], [0.0], "r+")
+    ax.plot(np.cos(th), np.sin(th), "k:", lw=0.8)
+    ax.set_xlim(-3, 1)
+    ax.set_ylim(-2, 2)
+    ax.set_aspect("equal")
+    cp.figure.set_size_inches(7, 6)
+    save(cp.figure, "nyquist_sampled_zoom.png")
     # singular values
     for case in CASES:
         plt = _fig()

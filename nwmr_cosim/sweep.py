@@ -50,7 +50,7 @@ import numpy as np
 from .errors import UserError
 from .sampling import make_distribution, sample_rng
 
-__all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario",
+__all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario", "run_metrics",
            "run_sample", "run_sweep", "read_results", "summarize", "write_summary", "cli_sweep",
            "METRICS", "METRIC_UNITS", "results_header"]
 
@@ -764,8 +764,37 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
     stop_after: stop after that many samples of this call (simulates an interruption; tests).
     summary / figures: write summary.json + summary.md / the PNG figures at the end.
     """
-    from .io import atomic_write_json, ensure_output_dir
+    from .io import ensure_output_dir
     out = ensure_output_dir(outdir)
+    with _dir_lock(out):
+        return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
+                          figures)
+
+
+class _dir_lock:
+    """An exclusive lock on DIR/.sweep.lock: two sweeps never append to one results.csv."""
+
+    def __init__(self, out):
+        self.path = Path(out) / ".sweep.lock"
+        self.fh = None
+
+    def __enter__(self):
+        import fcntl
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.fh.close()
+            raise UserError(f"another sweep is writing into '{self.path.parent}'; wait for it to "
+                            "end or choose another output directory") from None
+        return self
+
+    def __exit__(self, *exc):
+        self.fh.close()          # releases the lock
+
+
+def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary, figures):
+    from .io import atomic_write_json
     csv_path = out / "results.csv"
     cfg_path = out / "sweep_config.json"
     header = results_header(cfg)
