@@ -371,6 +371,26 @@ def test_non_finite_input_refused_at_next_step(plant, version):
 
 
 @pytest.mark.parametrize("version", [2, 3])
+def test_non_finite_states_refused_and_left_unchanged(plant, version):
+    m = plant(version, "me")
+    x0 = list(m.get_states())
+    dx0 = list(m.derivatives())
+    for i, bad in enumerate([math.nan, math.inf, -math.inf]):
+        x = list(x0)
+        x[3 + i % 2] = bad
+        assert status(m.set_states, x) == ERROR
+        assert "is not finite; states left unchanged" in m.messages()
+        assert list(m.get_states()) == x0            # all or nothing
+    # the instance goes on: good states are accepted and derivatives are finite
+    x = list(x0)
+    x[3] = 0.3
+    m.set_states(x)
+    assert list(m.get_states()) == x
+    assert all(math.isfinite(d) for d in m.derivatives())
+    assert dx0 != list(m.derivatives())
+
+
+@pytest.mark.parametrize("version", [2, 3])
 def test_error_paths_do_not_kill_the_host_process(plant_fmu_paths, version):
     """Bad parameter, NaN input, call out of order and an unknown value reference, in a fresh
     Python process with fmpy's default logger: all refused with status 3, exit code 0."""

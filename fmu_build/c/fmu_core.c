@@ -235,6 +235,16 @@ static int check_nx(Instance *inst, size_t n, const char *function) {
 CoreStatus core_set_states(Instance *inst, const double *x, size_t n) {
     if (core_refuse(inst, MODE_CONTINUOUS, "SetContinuousStates") || check_nx(inst, n, "SetContinuousStates") || !x)
         return CORE_ERROR;
+    /* All or nothing: a rejected vector leaves the states as they were, so the caller can go on
+       (e.g. retry with a smaller step) instead of integrating NaN. */
+    for (size_t i = 0; i < n; i++) {
+        if (!isfinite(x[i])) {
+            core_log(inst, CORE_ERROR, "logStatusError",
+                     "SetContinuousStates: state %s = %g is not finite; states left unchanged",
+                     VAR_NAMES[STATE_VR[i]], x[i]);
+            return CORE_ERROR;
+        }
+    }
     for (size_t i = 0; i < n; i++) inst->s.R[STATE_VR[i]] = x[i];
     inst->s.evaluated = 0;
     return CORE_OK;
