@@ -10,9 +10,14 @@ Controller FMU (modelIdentifier ``NWMR_<NAME>``):
   parameters every constructor argument with its default (the paper's value unless overridden
            at export): a scalar is one Real, a vector gain ``alpha[1]``, ``alpha[2]``, a choice
            (``switching``, ``robust_term``, ``pi_output``) an Integer code described in the
-           variable's description. All are ``fixed`` (set before initialisation; the
-           controller is built from them in exitInitializationMode and bad values are
-           refused there with the controller's own range message).
+           variable's description. The controller is built from them in
+           exitInitializationMode (bad values are refused there with the controller's own
+           range message). Gains and the nominal model (every numeric parameter but
+           ``period``) are ``tunable``: set between doSteps, they take effect at the next
+           doStep, integrators and estimates carrying over (``ControllerBase.retuned``); a
+           value out of range is refused (logged as an error naming it and its range, the
+           old value kept) and the next doStep returns an error.
+           ``period`` and the choices are ``fixed``.
   DefaultExperiment stepSize = the controller period (0.01 s).
   One doStep(t_n, h) = one controller sample: inputs at t_n -> outputs u_n held over
   [t_n, t_n + h]. Outputs declare no dependency on inputs (no direct feedthrough).
@@ -176,10 +181,20 @@ def _choices_for(cls, pname):
     return None
 
 
-def _flatten_params(cls, values):
-    """(param specs for the slave, variable specs) from constructor values."""
+# Controller parameters that stay fixed in an exported FMU: the period is the FMU's
+# communication step, and a choice changes the controller's structure, not a gain.
+FIXED_PARAMETERS = ("period",)
+
+
+def _flatten_params(cls, values, tunable=False):
+    """(param specs for the slave, variable specs) from constructor values.
+
+    tunable: numeric parameters (not FIXED_PARAMETERS, not choices) get variability
+    "tunable" (settable between doSteps); otherwise every parameter is "fixed".
+    """
     params, variables = [], []
     for pname, val in values.items():
+        var = "tunable" if tunable and pname not in FIXED_PARAMETERS else "fixed"
         unit = _VAR_UNITS.get(pname)
         desc = f"{cls.__name__} parameter {pname}"
         if val is None:
@@ -198,7 +213,7 @@ def _flatten_params(cls, values):
         elif isinstance(val, (int, float)):
             params.append({"name": pname, "shape": "scalar", "vars": [pname]})
             variables.append({"name": pname, "causality": "parameter", "start": float(val),
-                              "description": desc, "unit": unit})
+                              "description": desc, "unit": unit, "variability": var})
         else:
             seq = list(val)
             if seq and all(isinstance(e, (list, tuple)) for e in seq):
@@ -209,13 +224,14 @@ def _flatten_params(cls, values):
                     for j, e in enumerate(row):
                         variables.append({"name": names[i][j], "causality": "parameter",
                                           "start": float(e), "description": f"{desc}, row {i + 1} column {j + 1}",
-                                          "unit": unit})
+                                          "unit": unit, "variability": var})
             else:
                 names = [f"{pname}[{i + 1}]" for i in range(len(seq))]
                 params.append({"name": pname, "shape": "vector", "vars": names})
                 for i, e in enumerate(seq):
                     variables.append({"name": names[i], "causality": "parameter", "start": float(e),
-                                      "description": f"{desc}, element {i + 1}", "unit": unit})
+                                      "description": f"{desc}, element {i + 1}", "unit": unit,
+                                      "variability": var})
     return params, variables
 
 
@@ -230,7 +246,7 @@ def _controller_config(name, params):
     ctrl = make_controller(name, **params)          # validates name and values (UserError)
     cls = type(ctrl)
     values = {k: getattr(ctrl, k) for k in inspect.signature(cls).parameters}
-    pspecs, pvars = _flatten_params(cls, values)
+    pspecs, pvars = _flatten_params(cls, values, tunable=True)
     inputs = [_signal(n, "input") for n in PLANT_SIGNALS + REFERENCE_SIGNALS]
     outs = [_signal(n, "output") for n in TORQUES]
     outs += [_signal(n, "output", description=f"{cls.name} diagnostic {n} (last sample)")
@@ -549,6 +565,21 @@ class FMUController:
         self._call("enterInitializationMode", fmu.enterInitializationMode)
         self._call("exitInitializationMode", fmu.exitInitializationMode)
         self._last = None
+
+    def set_parameters(self, **values):
+        """Set tunable parameters during a run (between steps), e.g. ``set_parameters(ke1=2.0)``
+        or a vector element ``set_parameters(**{"K1[1]": 10.0})``. They apply from the next
+        step on; ``parameters`` (the values set at every reset) is not changed."""
+        for k in values:
+            var = self.vars.get(k)
+            if var is None or var.causality != "parameter" or var.variability != "tunable":
+                raise UserError(f"{self.name}: {k!r} is not a tunable parameter; tunable: "
+                                + ", ".join(n for n, v in self.vars.items()
+                                            if v.causality == "parameter" and v.variability == "tunable"))
+        fmu = self._fmu
+        vrs = [self.vars[k].valueReference for k in values]
+        self._call("setReal (tunable parameters)",
+                   lambda: fmu.setReal(vrs, [float(x) for x in values.values()]))
 
     def step(self, t, x, y, phi, v, omega, ref):
         fmu = self._fmu

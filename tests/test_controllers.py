@@ -638,6 +638,51 @@ def test_pickle_reset_and_diagnostics(name):
     assert _run(again, states) == _run(make_controller(name), states)
 
 
+RETUNE = {"CKC": {"ke1": 2.5, "kP": 20.0}, "RSMKC": {"kr2": 1.5, "kI": 200.0},
+          "CSMDC": {"kc": (3.0, 4.0)}, "AFNTSMDC": {"K1": (5.0, 2.0), "alpha": (6.0, 5.0)}}
+
+
+def _by_hand(name, old, changes):
+    """What retuned must give, written out per controller: a fresh controller with the new
+    gains whose integrators / estimates are copied attribute by attribute from the old one."""
+    new = make_controller(name, **{**old.params(), **changes})
+    if name in ("CKC", "RSMKC"):
+        new.pi.int_v, new.pi.int_w = old.pi.int_v, old.pi.int_w
+        new.pi.u1, new.pi.u2 = old.pi.u1, old.pi.u2
+    if name == "AFNTSMDC":
+        new.c_hat = list(old.c_hat)
+    new._last = old._last
+    return new
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_retuned_carries_the_state_and_applies_the_gains(name):
+    states = random_states(Circle(), 40, 62)
+    c = make_controller(name)
+    _run(c, states[:20])
+    got = c.retuned(**RETUNE[name])
+    want = _by_hand(name, c, RETUNE[name])
+    assert got.params() == want.params() != c.params()
+    assert got.diagnostics() == c.diagnostics()
+    a, b = _run(got, states[20:]), _run(want, states[20:])
+    assert a == b
+    # the state did carry over (a reset controller with the new gains differs; CSMDC (60)
+    # is memoryless, so there it must not) ...
+    fresh = _run(make_controller(name, **got.params()), states[20:])
+    assert (a == fresh) if name == "CSMDC" else (a != fresh)
+    # ... and the old controller is untouched and differs from the retuned one
+    same = c.retuned()
+    assert _run(same, states[20:]) == _run(c, states[20:]) != a
+
+
+def test_retuned_refuses_unknown_and_out_of_range():
+    c = AFNTSMDC()
+    with pytest.raises(UserError, match="no parameter bogus"):
+        c.retuned(bogus=1.0)
+    with pytest.raises(UserError, match="rho"):
+        c.retuned(rho=1.5)
+
+
 # ---------------------------------------------------------------- closed loop sanity (no FMU)
 
 def closed_loop(ctrl, traj, T=15.0, offset=(-0.10, -0.10, 0.0), **plant):

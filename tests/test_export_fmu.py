@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.controllers import CONTROLLERS, make_controller
+from nwmr_cosim.errors import UserError
 from nwmr_cosim.export_fmu import (FMUController, REFERENCE_SIGNALS, export_controller,
                                    export_reference, validate)
 from nwmr_cosim.master import Master
@@ -72,7 +73,10 @@ def test_model_description_contract(fmus):
     assert float(v["gamma"].start) == 1.67 and float(v["rho"].start) == 0.8
     assert float(v["c_hat0[4]"].start) == 6.0 and float(v["period"].start) == 0.01
     assert v["switching"].type == "Integer" and "0 = sat" in v["switching"].description
-    assert all(v[n].variability == "fixed" for n in v if v[n].causality == "parameter")
+    # gains and nominal model are tunable; the period and the choices are fixed
+    params = [n for n in v if v[n].causality == "parameter"]
+    assert {n for n in params if v[n].variability == "fixed"} == {"period", "switching", "robust_term"}
+    assert all(v[n].variability == "tunable" for n in ("alpha[1]", "K2[2]", "rho", "m0", "c_hat0[1]"))
     # outputs declare no direct feedthrough
     assert all(u.dependencies == [] for u in md.outputs)
     # an overridden default becomes the start value
@@ -93,6 +97,75 @@ def test_fmu_in_the_master_equals_python_controller(name, fmus, master, circle):
     assert _maxdiff(py.outputs, again.outputs, ("x", "y", "phi", "v", "omega")) <= 1e-12
     # not trivially equal: the loop did move and the torques are not constant
     assert np.ptp(fm.inputs["tau_R"]) > 1.0
+
+
+class _RetuneAt:
+    """Controller wrapper: before step number `at` of a run, change gains (Python: retuned;
+    FMU: setReal of the tunable parameters between two doSteps)."""
+
+    def __init__(self, make, at, py_changes, fmu_changes=None):
+        self.make, self.at, self.py, self.fmu = make, at, py_changes, fmu_changes
+        self.cur = make()
+        self.period = 0.01
+
+    def reset(self):
+        if self.fmu is None:
+            self.cur = self.make()          # back to the original gains
+        self.cur.reset()
+        self.k = 0
+
+    def step(self, t, *args):
+        if self.k == self.at:
+            if self.fmu is None:
+                self.cur = self.cur.retuned(**self.py)
+            else:
+                self.cur.set_parameters(**self.fmu)
+        self.k += 1
+        return self.cur.step(t, *args)
+
+    def diagnostics(self):
+        return self.cur.diagnostics()
+
+
+@pytest.mark.parametrize("name,py,fm", [
+    ("CKC", {"ke1": 2.5, "kP": 20.0}, {"ke1": 2.5, "kP": 20.0}),
+    ("AFNTSMDC", {"K1": (5.0, 4.0), "rho": 0.7}, {"K1[1]": 5.0, "rho": 0.7})])
+def test_tunable_gains_changed_mid_run_equal_python_retuned(name, py, fm, fmus, master, circle):
+    at = 120                                   # 1.2 s: integrators / c_hat are far from start
+    ref = master.run(_RetuneAt(lambda: make_controller(name), at, py), circle, DURATION, offset=OFFSET)
+    plain = master.run(make_controller(name), circle, DURATION, offset=OFFSET)
+    with FMUController(fmus[name]) as fc:
+        got = master.run(_RetuneAt(lambda: fc, at, py, fm), circle, DURATION, offset=OFFSET)
+        # fmi2Reset brings back the exported defaults
+        back = master.run(fc, circle, DURATION, offset=OFFSET)
+    assert ref.ok and got.ok and back.ok
+    assert _maxdiff(ref.inputs, got.inputs, ("tau_R", "tau_L")) <= 1e-12
+    assert _maxdiff(ref.outputs, got.outputs, ("x", "y", "phi", "v", "omega")) <= 1e-12
+    assert _maxdiff(plain.inputs, back.inputs, ("tau_R", "tau_L")) <= 1e-12
+    # the change did something, and only from step `at` on
+    d = np.abs(np.asarray(ref.inputs["tau_R"]) - np.asarray(plain.inputs["tau_R"]))
+    assert np.all(d[:at] == 0.0) and d[at:].max() > 1e-3
+
+
+def test_tunable_refusals(fmus, circle):
+    from nwmr_cosim.errors import FMUError
+    r0 = circle.sample(0.0)
+    with FMUController(fmus["AFNTSMDC"]) as fc:
+        fc.reset()
+        fc.step(0.0, -0.1, -0.1, 0.0, 0.0, 0.0, r0)
+        with pytest.raises(UserError, match="not a tunable parameter"):
+            fc.set_parameters(period=0.02)
+        fc.set_parameters(rho=1.5)            # out of range: logged, refused, next step fails
+        with pytest.raises(FMUError) as ei:
+            fc.step(0.01, -0.1, -0.1, 0.0, 0.0, 0.0, circle.sample(0.01))
+        assert "rho refused, previous value kept" in ei.value.log and "allowed" in ei.value.log
+        assert fc._fmu.getReal([fc.vars["rho"].valueReference]) == [0.8]
+        # a fixed parameter set behind the wrapper's back is refused by the slave itself
+        fc.reset()
+        fc._fmu.setReal([fc.vars["period"].valueReference], [0.02])
+        with pytest.raises(FMUError) as ei:
+            fc.step(0.0, -0.1, -0.1, 0.0, 0.0, 0.0, r0)
+        assert "period is fixed" in ei.value.log
 
 
 def test_several_controller_fmus_in_one_process(fmus, circle):

@@ -78,6 +78,8 @@ class AFNTSMDC(ControllerBase):
         self.switching = check_choice("switching", switching, self.SWITCHING)
         self._reset_state()
 
+    STATE = ("c_hat",)
+
     def _reset_state(self):
         self.c_hat = list(self.c_hat0)
 

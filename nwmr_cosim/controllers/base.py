@@ -6,6 +6,7 @@ last call's internals as one tuple, turned into a dict only when ``diagnostics()
 
 from __future__ import annotations
 
+import copy
 import math
 
 from ..errors import UserError
@@ -154,6 +155,46 @@ class ControllerBase:
     def params(self):
         """The constructor parameters as a dict (for reports and round trips)."""
         return {k: getattr(self, k) for k in self.PARAMS}
+
+    # names of the mutable internal state a subclass keeps (beside a nested PI loop ``pi``)
+    STATE: tuple = ()
+
+    def get_state(self):
+        """The internal state (integrators, estimates, last diagnostics) as a plain dict."""
+        st = {k: copy.deepcopy(getattr(self, k)) for k in self.STATE}
+        st["_last"] = self._last
+        pi = getattr(self, "pi", None)
+        if pi is not None:
+            st["pi"] = pi.get_state()
+        return st
+
+    def set_state(self, state):
+        """Restore a state returned by ``get_state`` (of a controller of the same class)."""
+        for k in self.STATE:
+            setattr(self, k, copy.deepcopy(state[k]))
+        self._last = state["_last"]
+        if "pi" in state:
+            self.pi.set_state(state["pi"])
+
+    def retuned(self, **changes):
+        """A new controller with some parameters changed and the internal state carried over.
+
+        The new values go through the constructor's range checks (UserError naming the
+        parameter). Integrators and estimates continue from where they are: this is what a
+        gain change during a run means (tunable parameters of an exported FMU). A changed
+        initial value such as AFNTSMDC's ``c_hat0`` therefore takes effect at the next reset.
+
+        Example:
+            >>> c = CKC()
+            >>> c2 = c.retuned(ke1=2.0)          # same integrator state, new gain
+        """
+        unknown = sorted(set(changes) - set(self.PARAMS))
+        if unknown:
+            raise UserError(f"{type(self).__name__} has no parameter {', '.join(unknown)}; "
+                            f"allowed: {', '.join(self.PARAMS)}")
+        new = type(self)(**{**self.params(), **changes})
+        new.set_state(self.get_state())
+        return new
 
     def __repr__(self):
         return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.params().items())})"

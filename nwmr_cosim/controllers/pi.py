@@ -52,6 +52,14 @@ class PIVelocityLoop:
         self.u1 = 0.0
         self.u2 = 0.0
 
+    def get_state(self):
+        """Integrators and last outputs as a dict (see ControllerBase.retuned)."""
+        return {"int_v": self.int_v, "int_w": self.int_w, "u1": self.u1, "u2": self.u2}
+
+    def set_state(self, state):
+        self.int_v, self.int_w = state["int_v"], state["int_w"]
+        self.u1, self.u2 = state["u1"], state["u2"]
+
     def discrete_tf(self):
         """(num, den) of U(z)/E(z) per channel, coefficients in descending powers of z."""
         T = self.period

@@ -66,8 +66,10 @@ class NWMRSlave(Fmi2Slave):
             typ = Integer if spec.get("type") == "Integer" else Real
             self._values[name] = start if start is not None else 0.0
             if caus == "parameter":
+                tunable = spec.get("variability") == "tunable"
                 var = typ(name, causality=Fmi2Causality.parameter,
-                          variability=Fmi2Variability.fixed, initial=Fmi2Initial.exact,
+                          variability=Fmi2Variability.tunable if tunable else Fmi2Variability.fixed,
+                          initial=Fmi2Initial.exact,
                           start=start, description=spec.get("description"),
                           getter=self._getter(name), setter=self._setter(name))
             elif caus == "input":
@@ -82,7 +84,7 @@ class NWMRSlave(Fmi2Slave):
                           initial=Fmi2Initial.exact if kind == "controller" else Fmi2Initial.calculated,
                           start=start if kind == "controller" else None,
                           description=spec.get("description"), getter=self._getter(name))
-            self._kinds[name] = caus
+            self._kinds[name] = "tunable" if caus == "parameter" and spec.get("variability") == "tunable" else caus
             self.register_variable(var, nested=False)
 
     # -- variable access ---------------------------------------------------------------------
@@ -130,17 +132,32 @@ class NWMRSlave(Fmi2Slave):
 
     def _set(self, what, vrs, values, typ):
         try:
+            tuned = {}
             for vr, value in zip(vrs, values):
                 var = self.vars.get(vr)
                 if var is None or not isinstance(var, typ) or var.setter is None:
                     self._fail(f"{what}: value reference {vr!r} is not a settable {typ.__name__} of this FMU")
                     continue
-                if self._obj is not None and self._kinds[var.name] == "parameter":
+                kind = self._kinds[var.name]
+                if self._obj is not None and kind == "parameter":
                     self._fail(f"{what}: parameter {var.name} is fixed; set it before initialisation")
                     continue
+                if self._obj is not None and kind == "tunable":
+                    tuned.setdefault(var.name, self._values[var.name])
                 var.setter(int(value) if typ is Integer else float(value))
+            if tuned:
+                self._retune(what, tuned)
         except Exception as exc:
             self._fail(what, exc)
+
+    def _retune(self, what, old):
+        """Tunable parameters changed after initialisation: rebuild the controller with them,
+        its integrators and estimates carried over; a refused value is put back."""
+        try:
+            self._obj = self._obj.retuned(**self._params())
+        except Exception as exc:
+            self._values.update(old)
+            self._fail(f"{what}: {', '.join(old)} refused, previous value kept", exc)
 
     def set_real(self, vrs, values):
         self._set("setReal", vrs, values, Real)
