@@ -168,6 +168,8 @@ class Master:
             from .plant import bundled_fmu
             fmu = bundled_fmu(fmi_version=fmi_version)
         self.path = str(fmu)
+        if os.path.isdir(self.path):
+            raise UserError(f"FMU '{self.path}' is a directory; give the .fmu file")
         if not os.path.isfile(self.path):
             raise UserError(f"FMU '{self.path}' does not exist")
         try:
@@ -190,6 +192,15 @@ class Master:
                    for k in REQUIRED if self.names[k] not in by_name]
         if missing:
             raise UserError(f"FMU '{self.path}' lacks the contract variables {', '.join(missing)}")
+        # right names are not enough: the loop sets inputs and parameters and reads outputs
+        want = {**dict.fromkeys(INPUTS, "input"), **dict.fromkeys(OUTPUTS, "output"),
+                **dict.fromkeys(PARAMETERS, "parameter")}
+        wrong = [f"{k} ('{self.names[k]}' is {by_name[self.names[k]].causality}, needs {want[k]})"
+                 for k in CONTRACT if self.names[k] in by_name
+                 and by_name[self.names[k]].causality != want[k]]
+        if wrong:
+            raise UserError(f"FMU '{self.path}' has contract variables of the wrong causality: "
+                            + ", ".join(wrong))
         self.vars = {k: by_name[self.names[k]] for k in CONTRACT if self.names[k] in by_name}
         self.outputs = tuple(k for k in OUTPUTS if k in self.vars)
         self._out_index = {k: i for i, k in enumerate(self.outputs)}

@@ -195,8 +195,18 @@ def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version,
     return 0
 
 
+def _workers_arg(args):
+    w = getattr(args, "workers", None)
+    if w is None:
+        return 1
+    if not (isinstance(w, int) and 1 <= w <= 256):
+        raise UserError(f"--workers = {w!r} is out of range; allowed: an integer in [1, 256]")
+    return w
+
+
 def cli_paper(args):
     from .io import ensure_output_dir
+    workers = _workers_arg(args)
     bands = _bands_arg(getattr(args, "settling_band", None))
     duration = getattr(args, "duration", None)
     if duration is not None and not (duration > 0 and duration <= 3600):
@@ -206,13 +216,14 @@ def cli_paper(args):
     fmu = getattr(args, "fmu", None)
     t0 = time.perf_counter()
     results = run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version,
-                            workers=getattr(args, "workers", 1) or 1, progress=_progress)
+                            workers=workers, progress=_progress)
     t_sim = time.perf_counter() - t0
     return _finish(str(outdir), scenarios, results, True, args, fmu, args.fmi_version, t_sim)
 
 
 def cli_run(args):
     from .io import ensure_output_dir
+    workers = _workers_arg(args)
     sc = load_scenario(args.scenario)
     sc.validate()
     duration = getattr(args, "duration", None)
@@ -225,6 +236,6 @@ def cli_run(args):
     fmu = getattr(args, "fmu", None) or sc.fmu_path
     t0 = time.perf_counter()
     results = run_scenarios([sc], fmu=fmu, fmi_version=args.fmi_version, names=sc.fmu_names or None,
-                            workers=getattr(args, "workers", 1) or 1, progress=_progress)
+                            workers=workers, progress=_progress)
     t_sim = time.perf_counter() - t0
     return _finish(str(outdir), [sc], results, False, args, fmu, args.fmi_version, t_sim)

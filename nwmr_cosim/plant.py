@@ -31,14 +31,25 @@ def bundled_fmu(fmi_version=2):
 
     Returns:
         pathlib.Path of `NWMRPlant-fmi<fmi_version>.fmu`.
+
+    Raises:
+        UserError: the FMU cannot be built (no C compiler, a compiler error) or the cache
+            directory cannot be written; the message names the directory and
+            $NWMR_COSIM_CACHE, which moves it.
     """
-    from fmu_build.build import build_fmu, source_digest
+    from fmu_build.build import BuildError, build_fmu, source_digest
     if fmi_version not in FMI_VERSIONS:
         raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
     d = cache_dir() / source_digest()[:16]
     path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
     if not path.exists():
-        build_fmu(fmi_version, d)
+        try:
+            build_fmu(fmi_version, d)
+        except BuildError as exc:
+            raise UserError(f"the bundled plant FMU cannot be built into {d}: {exc}") from None
+        except OSError as exc:
+            raise UserError(f"the plant FMU cache {d} cannot be written ({exc.strerror or exc}); "
+                            "set NWMR_COSIM_CACHE to a writable directory") from None
     return path
 
 

@@ -32,13 +32,18 @@ def load_paper_tables():
 
 
 def paper_values_apply(sc):
-    """True if scenario sc is one of the paper's experiments as built in (any duration)."""
+    """True if scenario sc is one of the paper's experiments as built in: same settings, same
+    duration and metrics window (a shortened run is not compared with the paper's 20 s
+    numbers). The controllers listed and the settling bands may differ."""
     from .scenarios import BUILTINS, builtin, scenario_to_dict
     if sc.name not in BUILTINS:
         return False
-    a, b = scenario_to_dict(sc), scenario_to_dict(builtin(sc.name).validate())
+    ref = builtin(sc.name).validate()
+    if sc.metrics_window() != ref.metrics_window():
+        return False
+    a, b = scenario_to_dict(sc), scenario_to_dict(ref)
     for d in (a, b):
-        d.pop("duration", None)
+        d.pop("duration", None)          # compared through the metrics window above
         d.pop("controllers", None)
         d.pop("description", None)
         d.get("metrics", {}).pop("settling_band", None)
@@ -69,8 +74,8 @@ def build_metrics(scenarios, results, fmu_info=None):
                 block = tracking_metrics(res.t, res.errors, win, sc.bands(), sc.settling_reference())
             else:
                 block = {k: {"rms": None, "max": None, "settling_time": None} for k in COMPONENTS}
-            if not res.ok:
-                block["failed"] = {"time": res.fail_time, "reason": res.fail_reason}
+            # a failed run keeps the nulls here (design.md's schema); its status, time and
+            # reason are in metrics_extra.json
             exp["controllers"][c] = block
             e = {"status": res.status, "fail_time": res.fail_time, "fail_reason": res.fail_reason,
                  "wall_time_s": round(res.wall_time, 5), "n_steps": res.n_steps}
@@ -115,10 +120,10 @@ def _fmt(v, comp, key):
     return f"{v:.3f}"
 
 
-def _cell_sim(block, comp, key):
+def _cell_sim(block, comp, key, failed=False):
     if block is None:
         return "—"
-    if "failed" in block:
+    if failed:
         return "failed"
     v = block[comp][key]
     if v is None and key == "settling_time":
@@ -132,8 +137,9 @@ def _unit(comp, key):
     return "rad" if comp == "phi_e" else "cm"
 
 
-def format_table(exp_name, exp_metrics, paper_exp=None, controllers=None):
-    """Markdown table in the paper's layout; cells 'sim (paper)' when paper values apply."""
+def format_table(exp_name, exp_metrics, paper_exp=None, controllers=None, failed=()):
+    """Markdown table in the paper's layout; cells 'sim (paper)' when paper values apply;
+    controllers in `failed` show 'failed'."""
     ctrls = list(controllers or exp_metrics["controllers"])
     head = "| Tracking errors | Performance metrics | " + " | ".join(ctrls) + " |"
     lines = [head, "|" + "---|" * (2 + len(ctrls))]
@@ -142,7 +148,7 @@ def format_table(exp_name, exp_metrics, paper_exp=None, controllers=None):
             name = label if key == "settling_time" else f"{label} ({_unit(comp, key)})"
             cells = []
             for c in ctrls:
-                s = _cell_sim(exp_metrics["controllers"].get(c), comp, key)
+                s = _cell_sim(exp_metrics["controllers"].get(c), comp, key, c in failed)
                 if paper_exp is not None and c in paper_exp:
                     p = paper_exp[c][comp][["rms", "max", "settling_time"].index(key)]
                     s = f"{s} ({p:.3f})"
@@ -188,7 +194,7 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC"):
             return None, f"{e}: not run"
         vals = {}
         for c, block in ctrls.items():
-            if block is None or "failed" in block:
+            if block is None:
                 vals[c] = None
                 continue
             vals[c] = block[comp][key]
@@ -206,8 +212,12 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC"):
     return holds, "; ".join(parts)
 
 
-def evaluate_claims(metrics, paper):
-    """[{claim, sim_holds, sim_detail, paper_holds, paper_detail}] for the paper's claims."""
+def evaluate_claims(metrics, paper, comparable=None):
+    """[{claim, sim_holds, sim_detail, paper_holds, paper_detail}] for the paper's claims.
+
+    comparable: the experiments run as the paper ran them (``paper_values_apply``); a claim
+    on any other experiment is not evaluated (None). Default: all.
+    """
     sim = {e: v["controllers"] for e, v in metrics["experiments"].items()}
     pap = {e: _paper_as_metrics(paper["experiments"][e]) for e in paper.get("experiments", {})}
     out = []
@@ -218,6 +228,14 @@ def evaluate_claims(metrics, paper):
                         "paper_holds": None, "paper_detail": ""})
             continue
         exps, comp, key = spec
+        off = [e for e in exps if comparable is not None and e in sim and e not in comparable]
+        if off:
+            _, pd0 = _check_min(pap, exps, comp, key)
+            out.append({"claim": claim, "sim_holds": None,
+                        "sim_detail": "not evaluated: " + ", ".join(off) + " not run as in the "
+                                      "paper (shortened horizon or changed settings)",
+                        "paper_holds": _check_min(pap, exps, comp, key)[0], "paper_detail": pd0})
+            continue
         sh, sd = _check_min(sim, exps, comp, key)
         ph, pd = _check_min(pap, exps, comp, key)
         out.append({"claim": claim, "sim_holds": sh, "sim_detail": sd,
@@ -264,7 +282,7 @@ def _disagreements(scenarios, metrics, paper, claims):
             continue
         pexp = _paper_as_metrics(paper["experiments"][sc.name])
         for c, block in metrics["experiments"][sc.name]["controllers"].items():
-            if c not in pexp or "failed" in block:
+            if c not in pexp:
                 continue
             for comp in COMPONENTS:
                 for key in ("rms", "max", "settling_time"):
@@ -307,15 +325,29 @@ def sampled_layer_gains(sc):
     return out
 
 
+def _comparable(extra):
+    return {e for e, x in extra["experiments"].items() if x["paper_values_apply"]}
+
+
+def _failed(ext):
+    return {c for c, e in ext["controllers"].items() if e["status"] != "ok"}
+
+
 def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
     paper = load_paper_tables()
-    claims = evaluate_claims(metrics, paper) if paper_mode else []
+    claims = evaluate_claims(metrics, paper, _comparable(extra)) if paper_mode else []
     st = metrics["settling"]
     L = ["# nwmr-cosim: " + ("reproduction of the paper's Sect. 4" if paper_mode else
                               f"scenario {', '.join(sc.name for sc in scenarios)}"), ""]
     fi = extra.get("fmu", {})
     L += [f"Plant FMU: `{fi.get('path', 'bundled')}` (FMI {fi.get('fmi_version', '?')}, co-simulation); "
           f"simulation wall time {fi.get('simulation_wall_time_s', float('nan')):.2f} s.", ""]
+    off = [sc.name for sc in scenarios if not extra["experiments"][sc.name]["paper_values_apply"]]
+    if paper_mode and off:
+        L += [f"**Not the paper's set-up**: {', '.join(off)} ran with a different horizon or "
+              "metrics window (or changed settings) than the paper's. Their tables show the "
+              "simulation only, without the paper's values, and the claims on them are not "
+              "evaluated.", ""]
     L += ["## Settling time", "", st["definition"], "",
           "Bands: " + ", ".join(f"{k} = {v:g} {st['band_units'][k]}" for k, v in st["band"].items())
           + "; reference times: "
@@ -345,7 +377,7 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
               f"Metrics window {exp['window'][0]:g}-{exp['window'][1]:g} s"
               + ("" if ext["window_in_run"] else " (outside this run: no values)")
               + (". Cells: simulation (paper)." if pexp is not None else "."), "",
-              format_table(sc.name, exp, pexp), ""]
+              format_table(sc.name, exp, pexp, failed=_failed(ext)), ""]
         ctrls = ext["controllers"]
         if any("effort" in e for e in ctrls.values()):
             L += ["Control effort and chattering over the window (torques in N.m; total variation "
@@ -383,7 +415,7 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
         for c, e in extra["experiments"][sc.name]["controllers"].items():
             sens = e.get("settling_sensitivity")
             block = metrics["experiments"][sc.name]["controllers"][c]
-            if not sens or "failed" in block:
+            if not sens:
                 continue
             g = lambda d: " / ".join("n.s." if d[k] is None else f"{d[k]:.2f}" for k in COMPONENTS)
             one = {k: block[k]["settling_time"] for k in COMPONENTS}
@@ -425,10 +457,10 @@ def terminal_summary(scenarios, metrics, extra, paper_mode):
         pexp = paper["experiments"].get(sc.name) if ext["paper_values_apply"] else None
         out += ["", f"{sc.name}: window {exp['window'][0]:g}-{exp['window'][1]:g} s"
                 + ("  [cells: simulation (paper)]" if pexp is not None else ""),
-                format_table(sc.name, exp, pexp)]
+                format_table(sc.name, exp, pexp, failed=_failed(ext))]
     if paper_mode:
         out += ["", "Claims of the paper (simulation):"]
-        for cl in evaluate_claims(metrics, paper):
+        for cl in evaluate_claims(metrics, paper, _comparable(extra)):
             out.append(f"  - {cl['claim']}: {_verdict(cl['sim_holds']).upper()}")
     out += ["", "settling: " + SETTLING_DEFINITION.split(";")[0] + "; bands "
             + ", ".join(f"{k} {v:g} {metrics['settling']['band_units'][k]}"

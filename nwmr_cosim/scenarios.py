@@ -280,6 +280,13 @@ _TOP_KEYS = {"name", "description", "duration", "step", "controllers", "trajecto
              "initial_offset", "plant", "disturbances", "sensor", "actuator", "gains", "metrics", "fmu"}
 
 
+def _table(where, value):
+    """value as a dict, or a one-line UserError if it is not a TOML table."""
+    if not isinstance(value, dict):
+        raise UserError(f"{where} = {value!r} must be a table (key = value pairs)")
+    return dict(value)
+
+
 def _check_keys(where, table, allowed):
     if not isinstance(table, dict):
         raise UserError(f"{where} must be a table")
@@ -305,7 +312,7 @@ def scenario_from_dict(d, check_names=True):
         _check_keys("trajectory", tr, {"name", "params"})
         sc.trajectory = tr.get("name", sc.trajectory)
         if "params" in tr:
-            sc.trajectory_params = dict(tr["params"])
+            sc.trajectory_params = _table("trajectory.params", tr["params"])
         elif sc.trajectory != "circle":
             sc.trajectory_params = {}
     if "initial_offset" in d:
@@ -314,7 +321,7 @@ def scenario_from_dict(d, check_names=True):
         sc.initial_offset = (io.get("x", 0.0), io.get("y", 0.0), io.get("phi", 0.0))
     if "plant" in d:
         _check_keys("plant", d["plant"], set(d["plant"]))
-        sc.plant = dict(d["plant"])
+        sc.plant = _table("plant", d["plant"])
     if "disturbances" in d:
         if not isinstance(d["disturbances"], list):
             raise UserError("disturbances must be an array of tables ([[disturbances]])")
@@ -343,11 +350,11 @@ def scenario_from_dict(d, check_names=True):
             sc.window = tuple(m["window"])
         sc.settling_from = m.get("settling_from")
         if "settling_band" in m:
-            sc.settling_band = dict(m["settling_band"])
+            sc.settling_band = _table("metrics.settling_band", m["settling_band"])
     if "fmu" in d:
         _check_keys("fmu", d["fmu"], {"path", "names"})
         sc.fmu_path = d["fmu"].get("path")
-        sc.fmu_names = dict(d["fmu"].get("names", {}))
+        sc.fmu_names = _table("fmu.names", d["fmu"].get("names", {}))
     return sc.validate(check_names=check_names)
 
 

@@ -249,6 +249,16 @@ def test_fmu_lacking_contract_variables_is_a_user_error():
         Master(fmi_version=2, names={"nope": "x"})
 
 
+def test_fmu_with_contract_names_of_the_wrong_causality_is_a_user_error(tmp_path):
+    # the names are there, but mapped onto variables the loop cannot use that way
+    with pytest.raises(UserError, match=r"wrong causality: tau_R \('omega_L' is output, needs input\)"):
+        Master(fmi_version=2, names={"tau_R": "omega_L"})
+    with pytest.raises(UserError, match=r"x \('m0' is parameter, needs output\)"):
+        Master(fmi_version=2, names={"x": "m0"})
+    with pytest.raises(UserError, match="is a directory"):
+        Master(str(tmp_path))
+
+
 def _renamed_fmu(tmp_path, fmi_version, old, new):
     """A copy of the bundled plant whose modelDescription calls `old` `new` (same C code)."""
     import zipfile

@@ -40,11 +40,37 @@ def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
     head = (out / "offset_AFNTSMDC.csv").read_text().splitlines()
     assert head[0].startswith("t,x,y,phi,phi_unwrapped") and len(head) == 202
     rep = (out / "report.md").read_text()
-    for needle in ("Table 2", "Table 3", "Table 4", "Settling time", "claims", "holds",
-                   "(3.298)", "disagrees"):
-        assert needle in rep
-    assert "AFNTSMDC" in cap.out and "(3.298)" in cap.out      # tables on the terminal
-    assert "[12/12]" in cap.err                                  # progress
+    # a 2 s run is not the paper's 20 s experiment: no paper values beside it, no verdicts
+    for needle in ("Scenario offset", "Settling time", "claims", "Not the paper's set-up",
+                   "not evaluated: offset, load, disturbance not run as in the paper"):
+        assert needle in rep, needle
+    assert "(3.298)" not in rep and "(3.298)" not in cap.out
+    assert ": holds in the simulation" not in rep and "does not hold in the simulation" not in rep
+    ext = json.loads((out / "metrics_extra.json").read_text())
+    assert not any(x["paper_values_apply"] for x in ext["experiments"].values())
+    assert "AFNTSMDC" in cap.out and "CANNOT BE EVALUATED" in cap.out   # tables on the terminal
+    assert "[12/12]" in cap.err                                         # progress
+
+
+def test_paper_full_horizon_is_compared_with_the_paper(tmp_path, capsys):
+    out = tmp_path / "paper"
+    assert main(["paper", "--no-plots", "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    rep = (out / "report.md").read_text()
+    for needle in ("Table 2 (offset)", "Table 3 (load)", "Table 4 (disturbance)", "(3.298)",
+                   "Where the simulation disagrees with the paper"):
+        assert needle in rep, needle
+    assert "Not the paper's set-up" not in rep and "not evaluated" not in rep
+    assert "(3.298)" in cap.out
+    m = json.loads((out / "metrics.json").read_text())
+    claims = [ln for ln in rep.splitlines() if ln.startswith("- **AFNTSMDC") or ln.startswith("- **under")]
+    assert len(claims) == 4 and all("in the simulation (" in ln for ln in claims)
+    # the claim verdict is recomputed from metrics.json: x_e RMS minimum in all three
+    rms = {e: {c: v["x_e"]["rms"] for c, v in x["controllers"].items()}
+           for e, x in m["experiments"].items()}
+    holds = all(min(r, key=r.get) == "AFNTSMDC" for r in rms.values())
+    line = next(ln for ln in claims if "smallest x_e RMS" in ln)
+    assert (": holds in the simulation" in line) == holds
 
 
 def test_run_scenario_file(tmp_path, capsys):
@@ -109,8 +135,30 @@ def test_a_diverging_run_is_marked_failed_and_the_others_complete(tmp_path, caps
     capsys.readouterr()
     assert rc == 1                                       # not a user error, but not all ok
     m = json.loads((out / "metrics.json").read_text())["experiments"]["literal"]["controllers"]
-    assert m["CKC"]["x_e"]["rms"] is not None and "failed" not in m["CKC"]
+    assert m["CKC"]["x_e"]["rms"] is not None
     assert m["AFNTSMDC"]["x_e"]["rms"] is None
-    assert 0 < m["AFNTSMDC"]["failed"]["time"] < 20 and m["AFNTSMDC"]["failed"]["reason"]
+    assert set(m["AFNTSMDC"]) == {"x_e", "y_e", "phi_e"}          # design.md's schema only
+    e = json.loads((out / "metrics_extra.json").read_text())["experiments"]["literal"]["controllers"]
+    assert e["AFNTSMDC"]["status"] == "failed" and 0 < e["AFNTSMDC"]["fail_time"] < 20
+    assert e["AFNTSMDC"]["fail_reason"] and e["CKC"]["status"] == "ok"
+    assert "| failed |" in (out / "report.md").read_text()
     assert "**failed** at t =" in (out / "report.md").read_text()
     assert (out / "literal_AFNTSMDC.csv").exists()
+
+
+def test_plant_cache_problems_are_one_line_errors(tmp_path, capsys, monkeypatch):
+    """No gcc on PATH, or a cache directory that cannot be written: exit 2 with a message
+    naming the cache, never a traceback (the FMU is built on first use)."""
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    monkeypatch.setenv("NWMR_COSIM_CACHE", str(blocker / "cache"))
+    _fails(capsys, ["paper", "--no-plots", "--duration", "0.1", "-o", str(tmp_path / "o")],
+           "cannot be written", "NWMR_COSIM_CACHE")
+    monkeypatch.setenv("NWMR_COSIM_CACHE", str(tmp_path / "cache"))
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    _fails(capsys, ["run", "offset", "--no-plots", "--duration", "0.1", "-o", str(tmp_path / "o")],
+           "cannot be built", "gcc")
+    assert not (tmp_path / "o" / "metrics.json").exists()
+    _fails(capsys, ["paper", "--workers", "-3", "-o", str(tmp_path / "o")], "--workers = -3", "[1, 256]")

@@ -167,6 +167,11 @@ def test_example_of_the_paper_gets_the_paper_values():
     from nwmr_cosim.report import paper_values_apply
     f = pathlib.Path(__file__).parent.parent / "examples" / "paper_offset.toml"
     assert paper_values_apply(load_scenario(str(f)))
-    assert paper_values_apply(load_scenario(str(f)).with_duration(5.0))
+    # a shortened run is not the paper's experiment (its window shrinks with it) ...
+    assert not paper_values_apply(load_scenario(str(f)).with_duration(5.0))
+    # ... while a longer disturbance run keeps Table 4's 11-18 s window
+    from nwmr_cosim.scenarios import builtin
+    assert paper_values_apply(builtin("disturbance").validate().with_duration(25.0))
+    assert not paper_values_apply(builtin("disturbance").validate().with_duration(15.0))
     from nwmr_cosim.scenarios import Scenario
     assert not paper_values_apply(Scenario(name="offset", plant={"dm": 1.0}).validate())
