@@ -519,9 +519,9 @@ class FMUController:
         self._log = []
         self._last = None
 
-    def _logger(self, env, instance, status, category, message):
-        dec = (lambda b: b.decode("utf-8", "replace") if isinstance(b, bytes) else str(b or ""))
-        self._log.append(f"[{status}] {dec(category)}: {dec(message)}")
+    def _log_message(self, status, category, message):
+        from .fmi2_log import format_message
+        self._log.append(format_message(status, category, message))
 
     def log_text(self):
         return "\n".join(self._log[-50:])
@@ -540,16 +540,9 @@ class FMUController:
             self._fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
                                        modelIdentifier=md.coSimulation.modelIdentifier,
                                        instanceName=self._instance_name)
-            cb = fmi2.fmi2CallbackFunctions()
-            cb.logger = fmi2.fmi2CallbackLoggerTYPE(self._logger)
-            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-            try:
-                from fmpy.logging import addLoggerProxy
-                import ctypes
-                addLoggerProxy(ctypes.byref(cb))
-            except Exception:
-                pass
+            # never a logger of its own: fmpy's proxy is process-wide (see fmi2_log)
+            from . import fmi2_log
+            cb, self._log_key = fmi2_log.callbacks(self)
             self._cb = cb
             self._call("instantiate", lambda: self._fmu.instantiate(callbacks=cb, loggingOn=True))
         else:
@@ -607,6 +600,8 @@ class FMUController:
             except Exception:
                 pass
             self._fmu = None
+            from .fmi2_log import release
+            release(getattr(self, "_log_key", None))
         if self._unzip:
             shutil.rmtree(self._unzip, ignore_errors=True)
             self._unzip = None

@@ -123,17 +123,24 @@ class PlantME:
         self._model = FMU2Model(guid=self.md.guid, unzipDirectory=self._unzip,
                                 modelIdentifier=self.md.modelExchange.modelIdentifier,
                                 instanceName="plant_me")
-        self._model.instantiate()
+        from . import fmi2_log
+        self._log = []
+        self._callbacks, self._log_key = fmi2_log.callbacks(self)
+        self._model.instantiate(callbacks=self._callbacks)
         self._alive = True
         self.parameters = {}
         self.set_parameters(parameters or {})
 
     # -- life cycle -------------------------------------------------------------------------
+    def _log_message(self, status, category, message):
+        from .fmi2_log import format_message
+        self._log = self._log[-49:] + [format_message(status, category, message)]
+
     def _call(self, what, fn, *args):
         try:
             return fn(*args)
         except Exception as exc:
-            raise FMUError(f"{what} failed: {exc}") from None
+            raise FMUError(f"{what} failed: {exc}", log="\n".join(self._log)) from None
 
     def set_parameters(self, parameters):
         """Reset the instance, set parameters (dict name -> value, SI) and initialise."""
@@ -168,6 +175,8 @@ class PlantME:
             except Exception:
                 pass
             self._alive = False
+            from .fmi2_log import release
+            release(getattr(self, "_log_key", None))
         if getattr(self, "_dir", None):
             shutil.rmtree(self._dir, ignore_errors=True)
             self._dir = None

@@ -28,17 +28,16 @@ from __future__ import annotations
 
 import collections
 import ctypes
-import itertools
 import math
 import os
 import shutil
 import tempfile
 import time
-import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import fmi2_log
 from .errors import FMUError, UserError
 
 __all__ = ["Master", "RunResult", "time_at", "CONTRACT", "INPUTS", "OUTPUTS", "PARAMETERS",
@@ -54,30 +53,6 @@ CONTRACT = INPUTS + OUTPUTS + PARAMETERS
 REQUIRED = INPUTS + ("x", "y", "phi", "v", "omega") + ("x0", "y0", "phi0")
 _ENCODER = ("theta_R", "theta_L")
 _DIVERGED = 1e12     # |x + y + phi + v + omega| beyond this counts as diverged (as non-finite does)
-
-
-# fmpy's FMI 2 logger proxy (which formats the printf-style varargs in C) keeps ONE logger per
-# process: whichever callback was registered last receives every FMI 2 instance's messages, and
-# a freed callback object crashes the process at the next message. So there is exactly one
-# Python logger, created once and never freed, and it routes each message by the instance's
-# componentEnvironment (a key into _LOG_SINKS) to the Master that owns the instance.
-_LOG_SINKS = {}
-_LOG_KEYS = itertools.count(1)
-_FMI2_LOGGER = []
-
-
-def _route_fmi2_log(env, instance, status, category, message):
-    ref = _LOG_SINKS.get(env or 0)
-    master = ref() if ref is not None else None
-    if master is not None:
-        master._log_message(status, category, message)
-
-
-def _fmi2_logger():
-    if not _FMI2_LOGGER:
-        from fmpy import fmi2
-        _FMI2_LOGGER.append(fmi2.fmi2CallbackLoggerTYPE(_route_fmi2_log))
-    return _FMI2_LOGGER[0]
 
 
 def time_at(n, h, t0=0.0):
@@ -218,19 +193,8 @@ class Master:
             from fmpy import fmi2
             fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
                                  modelIdentifier=cs.modelIdentifier, instanceName=instance_name)
-            cb = fmi2.fmi2CallbackFunctions()
-            cb.logger = _fmi2_logger()
-            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-            # the environment pointer routes this instance's messages back to this Master
-            self._log_key = next(_LOG_KEYS)
-            _LOG_SINKS[self._log_key] = weakref.ref(self)
-            cb.componentEnvironment = ctypes.c_void_p(self._log_key)
-            try:
-                from fmpy.logging import addLoggerProxy
-                addLoggerProxy(ctypes.byref(cb))   # formats the printf-style varargs in C
-            except Exception:
-                pass
+            # one process-wide logger routes this instance's messages back to this Master
+            cb, self._log_key = fmi2_log.callbacks(self)
             self._callbacks = cb
             self._guard("fmi2Instantiate", lambda: fmu.instantiate(callbacks=cb, loggingOn=False))
             names = {"set": "fmi2SetReal", "get": "fmi2GetReal", "step": "fmi2DoStep"}
@@ -266,12 +230,7 @@ class Master:
         self._log_message(status, category, message)
 
     def _log_message(self, status, category, message):
-        try:
-            label = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"][status]
-        except (IndexError, TypeError):
-            label = str(status)
-        dec = (lambda b: b.decode("utf-8", "replace") if isinstance(b, bytes) else str(b or ""))
-        self._log.append(f"[{label}] {dec(category)}: {dec(message)}".replace("\n", " "))
+        self._log.append(fmi2_log.format_message(status, category, message))
 
     def log_text(self):
         """The FMU's log messages captured since the last run started."""
@@ -337,7 +296,7 @@ class Master:
             except Exception:
                 pass
             self._fmu = None
-        _LOG_SINKS.pop(getattr(self, "_log_key", None), None)
+        fmi2_log.release(getattr(self, "_log_key", None))
 
     def close(self):
         """Free the instance and remove the extracted FMU."""

@@ -320,3 +320,31 @@ def test_cli_export(tmp_path, capsys):
     assert main(["export-reference", "square", "-o", str(tmp_path / "x.fmu")]) == 2
     assert main(["export-controller", "CKC", "-o", str(tmp_path / "x.zip")]) == 2
     assert not (tmp_path / "x.fmu").exists() and not (tmp_path / "x.zip").exists()
+
+
+def test_controller_fmu_and_plant_share_the_process_logger_safely(fmus):
+    """A freed controller FMU must not take the process's FMI 2 logger with it: the plant's
+    messages still reach its Master (before the fix: a segfault at the plant's next message)."""
+    code = textwrap.dedent(f"""
+        import gc
+        from nwmr_cosim.master import Master
+        from nwmr_cosim.export_fmu import FMUController
+        from nwmr_cosim.linearize import PlantME
+        from nwmr_cosim.trajectories import make_trajectory
+        m = Master()
+        fc = FMUController({str(fmus["CKC"])!r}); fc.reset()
+        fc.step(0.0, 0, 0, 0, 0, 0, make_trajectory("circle").sample(0.0))
+        fc._fmu.getReal([99999])               # the controller logs an error ...
+        assert "99999" in fc.log_text() and m.log_text() == "", (fc.log_text(), m.log_text())
+        fc.close(); del fc
+        lin = PlantME(); lin.close(); del lin
+        gc.collect()
+        try:
+            m._fmu.doStep(123.0, -1.0)         # ... and the plant, after the others are gone
+        except Exception:
+            pass
+        assert "DoStep must not be called" in m.log_text(), m.log_text()
+        print("ok")
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), (res.returncode, res.stderr[-2000:])
