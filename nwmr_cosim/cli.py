@@ -19,6 +19,7 @@ _COMMANDS = {
     "export-controller": ("nwmr_cosim.export_fmu", "cli_export_controller"),
     "export-reference": ("nwmr_cosim.export_fmu", "cli_export_reference"),
     "export-ssp": ("nwmr_cosim.ssp", "cli_export_ssp"),
+    "export-container": ("nwmr_cosim.container", "cli_export_container"),
     "analyze": ("nwmr_cosim.analysis", "cli_analyze"),
     "sweep": ("nwmr_cosim.sweep", "cli_sweep"),
 }
@@ -75,6 +76,13 @@ def build_parser():
     s.add_argument("scenario", nargs="?", default="offset", help="scenario (default: offset)")
     s.add_argument("-o", "--output", default=None, help="SSP file (default: SCENARIO.ssp)")
     s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
+
+    s = sub.add_parser("export-container", help="export the closed loop as one container FMU")
+    s.add_argument("scenario", nargs="?", default="offset", help="scenario (default: offset)")
+    s.add_argument("-o", "--output", default=None, help="FMU file (default: SCENARIO.fmu)")
+    s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
+    s.add_argument("--fmi-version", type=int, choices=(2, 3), default=3,
+                   help="FMI version of the container and the plant inside (default: 3)")
 
     s = sub.add_parser("analyze", help="linearised PI inner-loop analysis with python-control")
     s.add_argument("-o", "--output", default="out/analysis", help="output directory (default: out/analysis)")
