@@ -1,0 +1,200 @@
+"""The closed loop as one fmpy container FMU (nwmr_cosim.container), run by fmpy.simulate_fmu.
+
+What the container does to the loop (expected, not tolerated): it is a Jacobi master like
+fmpy's SSP master and libcosim -- every component steps, then the 14 connections are copied --
+so the plant's step n applies the torque u_{n-1} (one step of loop delay against the project's
+Master, which steps the controller and then the plant within a step). Its time is t_n = n h,
+h exact. What is its own: the initial exchange happens in exitInitializationMode *before* the
+components leave initialisation, when the plant already shows its initial posture but the
+pythonfmu reference FMU still shows its start values (zeros). So the controller's first sample
+sees (plant at t_0, reference = 0); every later sample is exact. That is neither of
+delayed_loop's couplings ("libcosim": exact first sample, ns time; "fmpy": all-zero first
+sample); it is delayed_loop's "fmpy" coupling (t_n = n h, h exact) with the first sample's
+inputs replaced by (plant at t_0, reference = 0), which FirstSample below does. Over the whole 20 s offset experiment the
+container must equal that to 1e-12 (measured: bit for bit, FMI 2 and FMI 3 container) and
+differ from both unmodified couplings and from the Python master.
+"""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from nwmr_cosim.cli import main
+from nwmr_cosim.container import export_container
+from nwmr_cosim.controllers import make_controller
+from nwmr_cosim.master import Master
+from nwmr_cosim.scenarios import builtin
+from nwmr_cosim.ssp import delayed_loop, ssp_parameters
+from nwmr_cosim.trajectories import RefSample, make_trajectory
+
+SIGNALS = ("x", "y", "phi", "v", "omega")
+TORQUES = ("tau_R", "tau_L")
+T = 20.0           # s: the whole offset experiment
+
+
+class FirstSample:
+    """A controller whose first sample sees the plant's initial outputs and an all-zero
+    reference (the container's initial exchange), whatever the master passes."""
+
+    def __init__(self, controller, plant0):
+        self.c, self.plant0, self.n = controller, plant0, 0
+
+    def reset(self):
+        self.n = 0
+        return self.c.reset()
+
+    def step(self, t, x, y, phi, v, omega, ref):
+        if self.n == 0:
+            x, y, phi, v, omega = self.plant0
+            ref = RefSample(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.n += 1
+        return self.c.step(t, x, y, phi, v, omega, ref)
+
+
+@pytest.fixture(scope="module")
+def offset():
+    sc = builtin("offset")
+    p = ssp_parameters("offset", "AFNTSMDC")[0]["plant"]
+    plant0 = (p["x0"], p["y0"], p["phi0"], 0.0, 0.0)      # the plant starts at rest
+    return sc, make_trajectory(sc.trajectory, **sc.trajectory_params), plant0
+
+
+@pytest.fixture(scope="module")
+def containers(tmp_path_factory):
+    d = tmp_path_factory.mktemp("container")
+    return {v: export_container("offset", d / f"offset-fmi{v}.fmu", "AFNTSMDC", fmi_version=v)
+            for v in (2, 3)}
+
+
+@pytest.fixture(scope="module")
+def runs(containers, offset):
+    from fmpy import simulate_fmu
+    sc = offset[0]
+    names = ([f"plant.{k}" for k in SIGNALS] + [f"controller.{k}" for k in TORQUES]
+             + ["reference.v_r", "reference.omega_r"])
+    return {v: simulate_fmu(str(f), stop_time=T, output_interval=sc.step, output=names)
+            for v, f in containers.items()}
+
+
+def _series(rows):
+    """Plant outputs at t_n and the torque the plant applied in step n (the controller output
+    after step n-1, copied to the plant; the last row's torque is applied by no step)."""
+    out = {k: rows[f"plant.{k}"] for k in SIGNALS}
+    tq = {k: rows[f"controller.{k}"][:-1] for k in TORQUES}
+    return out, tq
+
+
+def _maxdiff(a, b, keys, n=None):
+    return max(float(np.max(np.abs(a[k][:n] - b[k][:n]))) for k in keys)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_container_validates_and_holds_the_loop(containers, version):
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+    f = containers[version]
+    assert validate_fmu(str(f)) == []
+    md = read_model_description(str(f))
+    assert md.fmiVersion.startswith(str(version)) and md.coSimulation.modelIdentifier == "container_fmu"
+    var = {v.name: v for v in md.modelVariables}
+    assert var["plant.x0"].causality == "parameter" and float(var["plant.x0"].start) == -0.1
+    assert float(var["reference.radius"].start) == 0.6 and float(var["controller.rho"].start) == 0.8
+    assert var["controller.rho"].variability == "tunable"
+    assert {"plant.x", "controller.tau_R", "reference.x_r"} <= {
+        v.name for v in md.modelVariables if v.causality == "output"}
+    assert not [v for v in md.modelVariables if v.causality == "input"]
+    with zipfile.ZipFile(f) as z:
+        names = z.namelist()
+        cfg = json.loads(z.read("resources/container.json"))
+    assert "Container.zip" not in names                  # fmpy zips the archive into itself
+    assert [c["name"] for c in cfg["components"]] == ["reference", "controller", "plant"]
+    assert [c["fmiMajorVersion"] for c in cfg["components"]] == ["2", "2", str(version)]
+    assert len(cfg["connections"]) == 14 and {c["variableType"] for c in cfg["connections"]} == {"Float64"}
+    assert cfg["parallelDoStep"] is False and cfg["fixedStepSize"] == 0.01
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_container_run_equals_the_jacobi_loop_with_its_first_sample(runs, offset, version):
+    sc, traj, plant0 = offset
+    rows = runs[version]
+    n = int(round(T / sc.step)) + 1
+    assert len(rows) == n and np.array_equal(rows["time"], np.arange(n) * sc.step)
+    out, tq = _series(rows)
+    ref = delayed_loop(FirstSample(make_controller("AFNTSMDC"), plant0), traj, T, step=sc.step,
+                       offset=sc.initial_offset, coupling="fmpy")
+    assert _maxdiff(out, ref.outputs, SIGNALS) <= 1e-12
+    assert _maxdiff(tq, ref.torques, TORQUES, n - 1) <= 1e-12
+    # the container's clock (t_n = n h, h exact) is part of it: the same first sample with
+    # libcosim's nanosecond arithmetic (h off by ulps) drifts away over the 20 s
+    ns = delayed_loop(FirstSample(make_controller("AFNTSMDC"), plant0), traj, T, step=sc.step,
+                      offset=sc.initial_offset, coupling="libcosim")
+    assert _maxdiff(out, ns.outputs, ("x", "y")) > 1e-6
+    # neither unmodified coupling is the container's: the first sample matters
+    for coupling in ("libcosim", "fmpy"):
+        other = delayed_loop(make_controller("AFNTSMDC"), traj, T, step=sc.step,
+                             offset=sc.initial_offset, coupling=coupling)
+        assert _maxdiff(out, other.outputs, ("x", "y")) > 1e-4, coupling
+        assert _maxdiff(tq, other.torques, TORQUES, n - 1) > 0.1, coupling
+
+
+def test_coupling_difference_to_the_python_master(runs, offset):
+    """Sample by sample at the start of the run."""
+    sc, traj, plant0 = offset
+    with Master() as m:
+        py = m.run(make_controller("AFNTSMDC"), traj, T, offset=sc.initial_offset)
+    for rows in runs.values():
+        out, tq = _series(rows)
+        u = py.inputs["tau_R"]
+        # step 0 applies the controller's start value 0; the Python master applies u_0 at once
+        assert tq["tau_R"][0] == 0.0 and u[0] != 0.0
+        assert out["x"][1] == out["x"][0] == py.outputs["x"][0]       # zero torque: at rest
+        # the torque applied in step 1 is the first sample, taken on a zero reference ...
+        c = make_controller("AFNTSMDC")
+        c.reset()
+        first = c.step(0.0, *plant0, RefSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        assert tq["tau_R"][1] == first[0] and tq["tau_L"][1] == first[1]
+        assert abs(tq["tau_R"][1] - u[0]) > 1.0                # 4.91 against 6.96 N.m
+        # ... although the reference FMU itself is right after initialisation
+        assert rows["reference.v_r"][0] == 0.42 and rows["reference.omega_r"][0] == 0.7
+        # the delayed loop differs from the undelayed one (real difference, not rounding)
+        assert _maxdiff(out, py.outputs, ("x", "y")) > 1e-3
+
+
+def test_parameters_are_container_parameters(containers):
+    """The scenario's values are start values of container parameters mapped to the
+    components: an importer's value reaches the plant (not baked into the components)."""
+    from fmpy import simulate_fmu
+    rows = simulate_fmu(str(containers[3]), stop_time=0.05, output_interval=0.01,
+                        start_values={"plant.x0": -0.2, "plant.y0": 0.05},
+                        output=["plant.x", "plant.y"])
+    assert rows["plant.x"][0] == -0.2 and rows["plant.y"][0] == 0.05
+    assert rows["plant.x"][-1] != -0.2
+
+
+def test_cli_export_container_and_refusals(tmp_path, capsys):
+    from fmpy import read_model_description
+    out = tmp_path / "load.fmu"
+    assert main(["export-container", "load", "-o", str(out), "--controller", "ckc",
+                 "--fmi-version", "2"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    md = read_model_description(str(out))
+    var = {v.name: v for v in md.modelVariables}
+    assert md.fmiVersion == "2.0" and "CKC" in md.modelName
+    assert float(var["plant.dm"].start) == 3.6 and float(var["plant.dI"].start) == 0.01
+    assert "controller.kP" in var and not list(tmp_path.glob(".load.fmu.*"))
+    (tmp_path / "dir.fmu").mkdir()
+    (tmp_path / "file").write_text("")
+    for args, text in [(["disturbance"], "disturbances"),
+                       (["nope"], "'nope' is unknown"),
+                       (["offset", "--controller", "PID"], "'PID' is unknown"),
+                       (["offset", "-o", str(tmp_path / "x.ssp")], "must end in .fmu"),
+                       (["offset", "-o", str(tmp_path / "dir.fmu")], "is a directory"),
+                       (["offset", "-o", str(tmp_path / "file" / "x.fmu")], "cannot be written")]:
+        if "-o" not in args:
+            args = args + ["-o", str(tmp_path / "refused.fmu")]
+        assert main(["export-container"] + args) == 2, args
+        err = capsys.readouterr().err.strip()
+        assert text in err and "\n" not in err and err.startswith("nwmr-cosim: error:"), err
+    assert not (tmp_path / "refused.fmu").exists()
