@@ -53,6 +53,7 @@ import hashlib
 import inspect
 import io
 import json
+import math
 import shutil
 import sys
 import tempfile
@@ -62,20 +63,24 @@ from xml.etree import ElementTree as ET
 
 from .errors import UserError
 
-__all__ = ["export_controller", "export_reference", "controller_variables",
+__all__ = ["export_controller", "export_reference", "export_disturbance", "controller_variables",
            "reference_variables", "PLANT_SIGNALS", "REFERENCE_SIGNALS", "TORQUES",
            "cli_export_controller", "cli_export_reference", "validate"]
 
 PLANT_SIGNALS = ("x", "y", "phi", "v", "omega")
 REFERENCE_SIGNALS = ("x_r", "y_r", "phi_r", "v_r", "omega_r", "dv_r", "domega_r")
 TORQUES = ("tau_R", "tau_L")
+DISTURBANCES = ("F_d", "T_d")
 STEP = 0.01
+# a disturbance that never ends (t_end = inf) is exported with this t_end (s): XML has no inf
+T_END_NEVER = 1e300
 
 _PKG_ROOT = Path(__file__).resolve().parent
 _UNITS = {   # unit -> SI base-unit exponents
     "m": {"m": 1}, "rad": {"rad": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "kg.m2": {"kg": 1, "m": 2},
     "m/s": {"m": 1, "s": -1}, "rad/s": {"rad": 1, "s": -1}, "m/s2": {"m": 1, "s": -2},
     "rad/s2": {"rad": 1, "s": -2}, "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N": {"kg": 1, "m": 1, "s": -2}, "Hz": {"s": -1},
 }
 _VAR_UNITS = {
     "x": "m", "y": "m", "phi": "rad", "v": "m/s", "omega": "rad/s",
@@ -85,6 +90,7 @@ _VAR_UNITS = {
     "m0": "kg", "I0": "kg.m2", "r": "m", "b": "m", "period": "s",
     "radius": "m", "x0": "m", "y0": "m", "phi0": "rad", "speed": "m/s", "size": "m",
     "min_speed": "m/s", "waypoints": "m", "times": "s",
+    "F_d": "N", "T_d": "N.m", "t_start": "s", "t_end": "s", "frequency": "Hz",
 }
 _DESCRIPTIONS = {
     "x": "measured posture x_g (plant output x)", "y": "measured posture y_g (plant output y)",
@@ -96,6 +102,8 @@ _DESCRIPTIONS = {
     "dv_r": "time derivative of v_r", "domega_r": "time derivative of omega_r",
     "tau_R": "right wheel torque command (plant input tau_R)",
     "tau_L": "left wheel torque command (plant input tau_L)",
+    "F_d": "disturbance force F_d of (8) (plant input F_d)",
+    "T_d": "disturbance torque T_d of (8) (plant input T_d)",
 }
 
 
@@ -285,6 +293,36 @@ def _reference_config(name, params):
     }, "nwmr_cosim.trajectories"
 
 
+def _disturbance_config(disturbances):
+    from .scenarios import disturbance_source
+    src = disturbance_source(disturbances)
+    p = src.params()
+    if not p["kinds"]:
+        raise UserError("no disturbances to export")
+    values = {k: tuple(T_END_NEVER if (k == "t_end" and x == math.inf) else x for x in p[k])
+              for k in ("amplitude", "t_start", "t_end", "frequency")}
+    pspecs, pvars = _flatten_params(type(src), values)
+    what = "; ".join(f"[{i + 1}] {k} on {c}" for i, (k, c) in enumerate(zip(p["kinds"], p["channels"])))
+    for v in pvars:
+        v["description"] = f"disturbance {v['name']} (disturbances: {what})"
+        if v["name"].startswith("amplitude"):
+            v.pop("unit", None)            # N or N.m by channel
+    pvars.append({"name": "time_grid", "causality": "parameter", "start": STEP, "unit": "s",
+                  "description": "communication points within 1e-9 grid steps of "
+                                 "t_start + k*time_grid are evaluated exactly there (0: off)"})
+    outs = [{"name": n, "causality": "output", "start": None,
+             "description": _DESCRIPTIONS[n], "unit": _VAR_UNITS[n]} for n in DISTURBANCES]
+    return {
+        "kind": "disturbance", "name": "disturbance", "class": "DisturbanceSource",
+        "module": "disturbance_source",
+        "fixed_kwargs": {"kinds": list(p["kinds"]), "channels": list(p["channels"])},
+        "model_identifier": "NWMRDisturbance",
+        "description": f"nwmr-cosim disturbance source: F_d, T_d at the current time ({what})",
+        "default_experiment": {"start": 0.0, "stop": 20.0, "step": STEP},
+        "params": pspecs, "variables": pvars + outs,
+    }, "nwmr_cosim.disturbance_source"
+
+
 # ---------------------------------------------------------------------------------------------
 # build
 
@@ -435,6 +473,14 @@ def export_reference(name, output=None, **params):
     """Export reference trajectory `name` (circle, line, figure_eight, spline) as an FMU."""
     config, root = _reference_config(name, params)
     return _build(config, root, output or f"Reference_{config['name']}.fmu")
+
+
+def export_disturbance(disturbances, output=None):
+    """Export a scenario's disturbances (list of scenarios.Disturbance) as a source FMU with
+    outputs F_d (N) and T_d (N.m): their values at the FMU's current time, the numbers the
+    Python master applies (``scenarios.disturbance_signals``)."""
+    config, root = _disturbance_config(disturbances)
+    return _build(config, root, output or "NWMRDisturbance.fmu")
 
 
 def controller_variables(name, **params):

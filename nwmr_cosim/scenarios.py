@@ -20,7 +20,7 @@ from .errors import UserError
 
 __all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "load_scenario",
            "scenario_from_dict", "scenario_to_dict", "scenario_to_toml", "save_scenario",
-           "PLANT_PARAMETERS", "disturbance_signals", "CONTROLLER_NAMES"]
+           "PLANT_PARAMETERS", "disturbance_signals", "disturbance_source", "CONTROLLER_NAMES"]
 
 CONTROLLER_NAMES = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 
@@ -35,8 +35,7 @@ PLANT_PARAMETERS = {
     "tau_max": ("real", 0.0, 1e3, "N.m"), "v0": ("real", -10.0, 10.0, "m/s"),
     "omega0": ("real", -50.0, 50.0, "rad/s"), "n_substeps": ("int", 1, 100000, "1"),
 }
-DISTURBANCE_KINDS = ("halfsine", "step", "constant")
-CHANNELS = ("F_d", "T_d", "both")
+from .disturbance_source import CHANNELS, KINDS as DISTURBANCE_KINDS  # noqa: E402
 
 
 def _err(where, key, value, allowed):
@@ -442,22 +441,22 @@ def load_scenario(spec, check_names=True):
 # ---------------------------------------------------------------------------------------------
 # disturbance signals (vectorised, computed once per run)
 
+def disturbance_source(disturbances):
+    """The scenario's disturbances as a DisturbanceSource (the one the SSP export ships)."""
+    from .disturbance_source import DisturbanceSource
+    ds = list(disturbances)
+    return DisturbanceSource(kinds=[d.kind for d in ds], channels=[d.channel for d in ds],
+                             amplitude=[d.amplitude for d in ds], t_start=[d.t_start for d in ds],
+                             t_end=[d.t_end for d in ds], frequency=[d.frequency for d in ds])
+
+
 def disturbance_signals(disturbances, t):
-    """F_d(t_n), T_d(t_n) arrays (N, N.m) for the sample times t (numpy array)."""
+    """F_d(t_n), T_d(t_n) arrays (N, N.m) for the sample times t (numpy array).
+
+    Sampled point by point from ``disturbance_source`` (scalar math), so the exported
+    disturbance FMU produces the same numbers bit for bit."""
     import numpy as np
+    src = disturbance_source(disturbances)
     t = np.asarray(t, dtype=float)
-    F = np.zeros_like(t)
-    T = np.zeros_like(t)
-    tol = 1e-9
-    for d in disturbances:
-        on = (t >= d.t_start - tol) & (t <= d.t_end + tol)
-        if d.kind == "halfsine":
-            val = d.amplitude * np.abs(np.sin(2.0 * np.pi * d.frequency * t))
-        else:
-            val = np.full_like(t, d.amplitude)
-        val = np.where(on, val, 0.0)
-        if d.channel in ("F_d", "both"):
-            F += val
-        if d.channel in ("T_d", "both"):
-            T += val
-    return F, T
+    FT = np.array([src.sample(float(x)) for x in t.ravel()], dtype=float).reshape(t.shape + (2,))
+    return FT[..., 0], FT[..., 1]

@@ -26,8 +26,10 @@ starts every connection at 0.0 (the controller's first sample sees zeros), while
 exchanges the initial outputs before the first step. ``delayed_loop`` reproduces either
 coupling in Python with the project's controllers.
 
-Scenarios with disturbances, a sensor model or a master-side torque limit have no FMU
-counterpart here and are refused.
+Disturbances add a component ``disturbance`` (NWMRDisturbance.fmu: F_d, T_d of the
+scenario at its current time, the function the Python master samples) connected to the
+plant's F_d, T_d; that path has no delay. Scenarios with a sensor model or a master-side
+torque limit have no FMU counterpart here and are refused.
 """
 
 from __future__ import annotations
@@ -54,11 +56,13 @@ NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
 for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
 
-from .export_fmu import PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES   # noqa: E402
+from .export_fmu import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES   # noqa: E402
 
 CONNECTIONS = ([("reference", n, "controller", n) for n in REFERENCE_SIGNALS]
                + [("plant", n, "controller", n) for n in PLANT_SIGNALS]
                + [("controller", n, "plant", n) for n in TORQUES])
+# with disturbances in the scenario, a fourth component drives the plant's F_d, T_d
+DISTURBANCE_CONNECTIONS = [("disturbance", n, "plant", n) for n in DISTURBANCES]
 PLANT_FILE = "resources/NWMRPlant.fmu"
 
 
@@ -66,11 +70,11 @@ def _q(prefix, tag):
     return f"{{{NS[prefix]}}}{tag}"
 
 
-def _scenario(scenario):
+def _scenario(scenario, allow_disturbances=False):
     from .scenarios import load_scenario
     sc = load_scenario(scenario)
     problems = []
-    if sc.disturbances:
+    if sc.disturbances and not allow_disturbances:
         problems.append("disturbances (F_d, T_d signals)")
     if sc.sensor.active:
         problems.append("a sensor model")
@@ -79,18 +83,21 @@ def _scenario(scenario):
     if sc.fmu_path is not None or sc.fmu_names:
         problems.append("a user plant FMU")
     if problems:
-        raise UserError(f"scenario {sc.name!r} uses {', '.join(problems)}, which the SSP export "
-                        "cannot represent; allowed: scenarios without them (offset, load)")
+        what = "scenarios without them" + ("" if allow_disturbances else " (offset, load)")
+        raise UserError(f"scenario {sc.name!r} uses {', '.join(problems)}, which this export "
+                        f"cannot represent; allowed: {what}")
     return sc
 
 
-def ssp_parameters(scenario, controller="AFNTSMDC"):
+def ssp_parameters(scenario, controller="AFNTSMDC", allow_disturbances=False):
     """{component: {variable: value}} the SSP binds: the scenario's values (plant parameters
-    incl. the initial posture from trajectory start + offset, trajectory parameters, gains)."""
+    incl. the initial posture from trajectory start + offset, trajectory parameters, gains).
+    Disturbances are refused unless allow_disturbances (they need a disturbance component,
+    whose values are the FMU's own start values)."""
     from .controllers import make_controller
     from .export_fmu import controller_variables, reference_variables
     from .trajectories import make_trajectory
-    sc = _scenario(scenario)
+    sc = _scenario(scenario, allow_disturbances)
     ctrl = make_controller(controller, **sc.gains.get(str(controller).upper(), {}))
     traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
     ref0 = traj.sample(0.0)
@@ -121,7 +128,7 @@ def _fmu_vars(path):
     return {v.name: v for v in md.modelVariables}
 
 
-def _ssd(name, components, duration, step, description):
+def _ssd(name, components, duration, step, description, connections=CONNECTIONS):
     """components: list of (name, source, vars {name: fmpy var}, connector names)."""
     root = ET.Element(_q("ssd", "SystemStructureDescription"),
                       {"version": "1.0", "name": name, "generationTool": "nwmr-cosim"})
@@ -144,7 +151,7 @@ def _ssd(name, components, duration, step, description):
             ET.SubElement(pb, _q("ssd", "ParameterBinding"),
                           {"source": ssv, "type": "application/x-ssp-parameter-set"})
     cons = ET.SubElement(system, _q("ssd", "Connections"))
-    for a, ac, b, bc in CONNECTIONS:
+    for a, ac, b, bc in connections:
         ET.SubElement(cons, _q("ssd", "Connection"),
                       {"startElement": a, "startConnector": ac, "endElement": b, "endConnector": bc})
     de = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
@@ -184,12 +191,23 @@ differences to the Python co-simulation.
 """
 
 
+_README_DISTURBANCE = """
+Disturbances: a fourth component `disturbance` (NWMRDisturbance.fmu, pythonfmu) outputs the
+scenario's F_d (N) and T_d (N.m) at its current time, connected to the plant's F_d, T_d. Its
+value after step n-1 is the one at t_n, which the plant applies over [t_n, t_n + h]: the same
+as the Python master (no delay on this path; fmpy's connection starts at 0.0, the value at
+t = 0). Its parameters amplitude[i], t_start[i], t_end[i], frequency[i] are bound in
+resources/disturbance.ssv (pass them to fmpy like the others); a t_end of 1e300 s stands for
+"until the end".
+"""
+
+
 def export_ssp(scenario="offset", output=None, controller="AFNTSMDC"):
     """Write the SSP of `scenario` (built-in name or TOML path) with `controller`; returns the Path."""
-    from .export_fmu import export_controller, export_reference
+    from .export_fmu import export_controller, export_disturbance, export_reference
     from .io import atomic_write_bytes, ensure_output_dir
     from .plant import bundled_fmu
-    params, sc, cname, traj = ssp_parameters(scenario, controller)
+    params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
     output = Path(output or f"{sc.name}.ssp")
     if output.suffix.lower() != ".ssp":
         raise UserError(f"output '{output}' must end in .ssp")
@@ -205,21 +223,35 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC"):
         conns = {"reference": list(REFERENCE_SIGNALS),
                  "controller": list(PLANT_SIGNALS + REFERENCE_SIGNALS + TORQUES),
                  "plant": list(TORQUES + PLANT_SIGNALS)}
+        order, connections = ["reference", "controller", "plant"], list(CONNECTIONS)
+        if sc.disturbances:
+            dist_fmu = export_disturbance(sc.disturbances, td / "NWMRDisturbance.fmu")
+            files["disturbance"] = (f"resources/{dist_fmu.name}", dist_fmu)
+            conns["disturbance"] = list(DISTURBANCES)
+            conns["plant"] = list(TORQUES + DISTURBANCES + PLANT_SIGNALS)
+            # bound like the others, so a colleague edits the shock in disturbance.ssv
+            params["disturbance"] = {k: v.start for k, v in _fmu_vars(dist_fmu).items()
+                                     if v.causality == "parameter" and k != "time_grid"}
+            order.insert(0, "disturbance")
+            connections += DISTURBANCE_CONNECTIONS
         comps, ssvs = [], {}
-        for comp in ("reference", "controller", "plant"):
+        for comp in order:
             src, path = files[comp]
             variables = _fmu_vars(path)
             unknown = [k for k in params[comp] if k not in variables]
             if unknown:
                 raise UserError(f"{comp}: parameters {', '.join(unknown)} are not in {path.name}")
-            ssv_name = f"resources/{comp}.ssv"
-            ssvs[ssv_name] = _ssv(f"{sc.name}_{comp}", params[comp],
-                                  {k: variables[k].type for k in params[comp]})
+            ssv_name = f"resources/{comp}.ssv" if params[comp] else None
+            if ssv_name:
+                ssvs[ssv_name] = _ssv(f"{sc.name}_{comp}", params[comp],
+                                      {k: variables[k].type for k in params[comp]})
             comps.append((comp, src, variables, conns[comp], ssv_name))
-        ssd = _ssd(sc.name, comps, sc.duration, sc.step, sc.description or sc.name)
+        ssd = _ssd(sc.name, comps, sc.duration, sc.step, sc.description or sc.name, connections)
         readme = _README.format(name=sc.name, controller=cname, traj=traj.name,
                                 description=sc.description or "-", ref_fmu=ref_fmu.name,
                                 ctrl_fmu=ctrl_fmu.name, step=sc.step, duration=sc.duration)
+        if sc.disturbances:
+            readme += _README_DISTURBANCE
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", ssd)
@@ -371,7 +403,7 @@ def run_ssp_libcosim(ssp, duration=None, step=None, log_level="error"):
 
 
 def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
-                 offset=(0.0, 0.0, 0.0), coupling="libcosim", plant_fmu=None):
+                 offset=(0.0, 0.0, 0.0), coupling="libcosim", plant_fmu=None, disturbances=None):
     """The closed loop with a Jacobi master's coupling, in Python, on the FMI 2 plant.
 
     Step n (t_n = n h): the controller samples its inputs c_n and computes u_n; the plant
@@ -381,6 +413,9 @@ def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
                   exchanged before the first step); u_{-1} = 0 (controller start value);
       "fmpy":     c_0 = all zeros (every connection starts at 0.0), c_n as above for n >= 1;
                   u_{-1} = 0 (connection start).
+    disturbances (scenarios.Disturbance list): the disturbance component's F_d, T_d; step n
+    applies their value at t_n (exchanged after step n-1, the component's time then being
+    t_n), except that fmpy's connection gives 0.0 in step 0.
     Returns SSPResult with the same layout as run_ssp_fmpy / run_ssp_libcosim.
     """
     from fmpy import extract, read_model_description
@@ -412,6 +447,13 @@ def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
         fmu.exitInitializationMode()
         out_vr = [vr[k] for k in PLANT_SIGNALS]
         in_vr = [vr[k] for k in TORQUES]
+        d_vr = [vr[k] for k in DISTURBANCES]
+        FT = None
+        if disturbances:
+            from .scenarios import disturbance_signals
+            FT = np.column_stack(disturbance_signals(disturbances, np.arange(n_steps + 1) * step))
+            if coupling == "fmpy":
+                FT[0] = 0.0
         Y = np.empty((n_steps + 1, 5))
         U = np.zeros((n_steps + 1, 2))
         Y[0] = fmu.getReal(out_vr)
@@ -433,6 +475,8 @@ def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
                 u = controller.step(t, *Y[n], trajectory.sample(n * step))
             U[n] = u_prev
             fmu.setReal(in_vr, list(u_prev))
+            if FT is not None:
+                fmu.setReal(d_vr, [float(FT[n, 0]), float(FT[n, 1])])
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             Y[n + 1] = fmu.getReal(out_vr)
             u_prev = (float(u[0]), float(u[1]))

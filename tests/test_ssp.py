@@ -198,8 +198,45 @@ def test_cli_export_ssp_and_refusals(tmp_path, capsys):
     assert capsys.readouterr().out.strip() == str(out)
     with zipfile.ZipFile(out) as z:
         assert "resources/CSMDC.fmu" in z.namelist()
-    assert main(["export-ssp", "disturbance", "-o", str(tmp_path / "d.ssp")]) == 2
+    sc = tmp_path / "noisy.toml"
+    sc.write_text('name = "noisy"\n[sensor]\nnoise_pos = 0.001\n')
+    assert main(["export-ssp", str(sc), "-o", str(tmp_path / "d.ssp")]) == 2
     err = capsys.readouterr().err
-    assert "disturbance" in err and "Traceback" not in err
+    assert "a sensor model" in err and "Traceback" not in err
     assert main(["export-ssp", "offset", "-o", str(tmp_path / "x.ssp"), "--controller", "PID"]) == 2
     assert not (tmp_path / "d.ssp").exists() and not (tmp_path / "x.ssp").exists()
+
+
+def test_disturbance_scenario_adds_a_disturbance_component(tmp_path):
+    """The paper's shock experiment as SSP: a fourth component drives the plant's F_d, T_d.
+    Its values reach the plant at the same samples as in the Python master (no delay on that
+    path), so each master's run equals delayed_loop with the disturbances exactly; up to the
+    shock onset it equals the undisturbed loop, after it it does not."""
+    from nwmr_cosim.export_fmu import validate
+    p = export_ssp("disturbance", tmp_path / "disturbance.ssp", controller="CKC")
+    with zipfile.ZipFile(p) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+        dssv = z.read("resources/disturbance.ssv").decode()
+        (tmp_path / "d.fmu").write_bytes(z.read("resources/NWMRDisturbance.fmu"))
+    assert validate(tmp_path / "d.fmu") == []
+    comps = sorted(c.get("name") for c in root.iter(_q("ssd", "Component")))
+    assert comps == ["controller", "disturbance", "plant", "reference"]
+    cons = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+            for c in root.iter(_q("ssd", "Connection"))]
+    assert ("disturbance", "F_d", "plant", "F_d") in cons and len(cons) == 16
+    assert 'name="amplitude[1]"' in dssv and 'value="6.0"' in dssv
+    sc = builtin("disturbance")
+    traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
+    D = 12.6                                  # past the 12-12.5 s shock
+    onset = int(round(12.0 / sc.step))
+    for name, run in (("fmpy", run_ssp_fmpy), ("libcosim", run_ssp_libcosim)):
+        r = run(p, duration=D)
+        kw = dict(step=sc.step, parameters=sc.plant, offset=sc.initial_offset, coupling=name)
+        ref = delayed_loop(make_controller("CKC"), traj, D, disturbances=sc.disturbances, **kw)
+        calm = delayed_loop(make_controller("CKC"), traj, D, **kw)
+        assert _maxdiff(r.outputs, ref.outputs, SIGNALS) <= 1e-12, name
+        # the state at t = 12.00 s is the last one the shock cannot have reached
+        before = {k: v[:onset + 1] for k, v in r.outputs.items()}
+        assert _maxdiff(before, {k: v[:onset + 1] for k, v in calm.outputs.items()}, SIGNALS) == 0.0
+        after = {k: v[onset + 1:] for k, v in r.outputs.items()}
+        assert _maxdiff(after, {k: v[onset + 1:] for k, v in calm.outputs.items()}, ("v",)) > 1e-3

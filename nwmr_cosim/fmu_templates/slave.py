@@ -13,6 +13,7 @@ Semantics (FMI 2.0 co-simulation, a sampled component):
 * reference: the outputs are the reference sample at the FMU's current time: sample(t_start)
   after initialisation, sample(t_n + h) after doStep(t_n, h), with t_n + h snapped to the
   grid t_start + k * time_grid when it is within 1e-9 grid steps of it (time_grid = 0: off).
+* disturbance: the same, with outputs F_d, T_d (disturbance_source.DisturbanceSource).
 
 No Python exception leaves an FMI call (pythonfmu 0.7's C++ layer turns one into fmi2Fatal,
 and some C hosts crash on it): every entry point catches, logs with status Error and marks
@@ -219,10 +220,14 @@ class NWMRSlave(Fmi2Slave):
                 self._obj = getattr(mod, CONFIG["class"])(**kw)
                 self._obj.reset()
                 self._ref = _Ref()
+            elif CONFIG["kind"] == "disturbance":
+                mod = _import(PKG + "." + CONFIG["module"])
+                self._obj = getattr(mod, CONFIG["class"])(**CONFIG["fixed_kwargs"], **kw)
+                self._write_source(self._time)
             else:
                 mod = _import(PKG + ".trajectories")
                 self._obj = mod.make_trajectory(CONFIG["name"], **kw)
-                self._write_reference(self._time)
+                self._write_source(self._time)
         except Exception as exc:
             self._fail("exitInitializationMode: cannot build the "
                        f"{CONFIG['kind']} from its parameters", exc)
@@ -242,9 +247,12 @@ class NWMRSlave(Fmi2Slave):
                 return tg
         return t
 
-    def _write_reference(self, t):
-        s = self._obj.sample(t)
+    def _write_source(self, t):
         v = self._values
+        if CONFIG["kind"] == "disturbance":
+            v["F_d"], v["T_d"] = self._obj.sample(t)
+            return
+        s = self._obj.sample(t)
         v["x_r"], v["y_r"], v["phi_r"] = s.x, s.y, s.phi
         v["v_r"], v["omega_r"], v["dv_r"], v["domega_r"] = s.v, s.omega, s.dv, s.domega
 
@@ -254,8 +262,8 @@ class NWMRSlave(Fmi2Slave):
                 self._fail("doStep before initialisation")
             return False
         try:
-            if CONFIG["kind"] == "reference":
-                self._write_reference(self._grid_time(current_time + step_size))
+            if CONFIG["kind"] != "controller":
+                self._write_source(self._grid_time(current_time + step_size))
                 return True
             v = self._values
             period = self._obj.period
