@@ -34,12 +34,14 @@ Variables, all named ``component.variable``:
   DefaultExperiment 0..duration, stepSize = the scenario step (the controller period), which
   is also the container's fixedInternalStepSize.
 
-What the container does to the loop (read from fmpy's container source, confirmed by
-tests/test_container.py bit for bit):
+What the container does to the loop (read from the container's Rust source, container-fmu
+src/lib.rs doFixedStep/exitInitializationMode, and confirmed by tests/test_container.py bit
+for bit):
 * Jacobi, one step of loop delay: a doStep(t, k h) runs k fixed steps; each fixed step calls
-  doStep(t_n, h) on reference, controller and plant in that order (sequentially; the
-  ``parallelDoStep`` option is written as false: the container's parallel branch is
-  unimplemented), and only afterwards copies every connection. So the plant's step n applies
+  doStep(t_n, h) on reference, controller and plant in that order (sequentially;
+  ``parallelDoStep`` is written as false: with true the binary panics "not yet implemented"
+  at its first step and aborts the importing process, measured), and only afterwards copies
+  every connection. So the plant's step n applies
   the torque u_{n-1} the controller computed in the previous step (u_{-1} = 0, the
   controller's start), exactly like fmpy's SSP master and libcosim.
 * time: the components get t_n = t_start + n h and h exactly (the container's own step
@@ -60,7 +62,9 @@ load (they embed the interpreter of the host process, or start the one they find
 plant inside is the native build of this machine (x86_64-linux here) and the pythonfmu
 wrappers exist for linux64 and win64, so the container runs where all three have binaries
 (x86_64-linux for the archive built here) even though fmpy ships container binaries for more
-platforms; messages of the container itself go to stdout, not to the importer's logger;
+platforms; messages of the container itself go to stdout, not to the importer's logger
+(the components' messages do reach it); a component that cannot be instantiated takes the
+importer down (the binary has no error path there: todo!());
 scenarios with disturbances, a sensor model, a master-side torque limit or a user plant FMU
 are refused, as by export_ssp.
 
@@ -68,7 +72,10 @@ fmpy 0.3.32 traps handled here: ``write_configuration`` writes a connection's ty
 component variable's type, so FMI 2 connections come out as "Real", which the container
 binary refuses ("unknown variant `Real`") -- the connectors are passed as Float64 copies;
 ``create_container_fmu`` zips its working directory into itself, leaving an empty
-"Container.zip" entry in the FMU -- dropped when the file is written.
+"Container.zip" entry in the FMU -- dropped when the file is written; the binary takes value
+reference 0 as time and numbers the variables from 1, so the list starts with a "time"
+variable, which in an FMI 2 container is removed from the written modelDescription.xml
+(FMI Library, used by libcosim, rejects an FMI 2 independent variable without start).
 """
 
 from __future__ import annotations
@@ -90,6 +97,27 @@ _TYPES = {2: {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": 
 
 def _literal(value, typ):
     return str(int(value)) if typ in ("Integer", "Int32") else repr(float(value))
+
+
+def _drop_fmi2_time(xml):
+    """Remove the FMI 2 container's "time" variable (value reference 0) from its
+    modelDescription.xml. The container binary numbers its variables from 1 (0 is time), so
+    create_container_fmu needs it in the list, but FMI Library (libcosim, other FMIL-based
+    importers) rejects an FMI 2 causality="independent" variable without a start value with
+    an error; FMI 2 needs no independent variable. ModelStructure indices shift by one."""
+    from xml.etree import ElementTree as ET
+    root = ET.fromstring(xml)
+    mvs = root.find("ModelVariables")
+    first = mvs[0]
+    if first.get("name") != "time" or first.get("causality") != "independent":
+        return xml
+    mvs.remove(first)
+    for u in root.iter("Unknown"):
+        u.set("index", str(int(u.get("index")) - 1))
+        if u.get("dependencies"):
+            u.set("dependencies", " ".join(str(int(i) - 1) for i in u.get("dependencies").split()))
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
 
 def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3):
@@ -206,7 +234,10 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
             for info in zin.infolist():
                 if info.filename == "Container.zip":     # the archive zipped into itself
                     continue
-                zout.writestr(info, zin.read(info.filename))
+                data = zin.read(info.filename)
+                if info.filename == "modelDescription.xml" and fmi_version == 2:
+                    data = _drop_fmi2_time(data)
+                zout.writestr(info, data)
         data = buf.getvalue()
     try:
         atomic_write_bytes(output, data)

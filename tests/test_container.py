@@ -162,6 +162,33 @@ def test_coupling_difference_to_the_python_master(runs, offset):
         assert _maxdiff(out, py.outputs, ("x", "y")) > 1e-3
 
 
+def test_fmi2_container_runs_in_libcosim(containers, runs):
+    """A second importer: libcosim (FMI Library) steps the FMI 2 container exactly as fmpy
+    does (checked over 5 s here; measured over the 20 s: identical). The "time" variable the
+    container binary needs as value reference 0 is not in its FMI 2 modelDescription (FMI
+    Library rejects an independent variable without start)."""
+    from fmpy import read_model_description
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    md = read_model_description(str(containers[2]))
+    assert not [v for v in md.modelVariables if v.causality == "independent"]
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_step_size(step_size=10**7)         # 0.01 s in ns
+    i = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=str(containers[2]), instance_name="loop"))
+    vr = {v.name.decode(): v.reference for v in ex.slave_variables(i)}
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    names = [f"plant.{k}" for k in SIGNALS] + [f"controller.{k}" for k in TORQUES]
+    rows = runs[2]
+    for n in range(1, 501):                                      # the first 5 s
+        assert ex.step(1)
+        got = obs.last_real_values(i, [vr[k] for k in names])
+        assert got == [float(rows[k][n]) for k in names], n
+    del obs, ex
+
+
 def test_parameters_are_container_parameters(containers):
     """The scenario's values are start values of container parameters mapped to the
     components: an importer's value reaches the plant (not baked into the components)."""
