@@ -66,7 +66,8 @@ platforms; messages of the container itself go to stdout, not to the importer's 
 (the components' messages do reach it); a component that cannot be instantiated takes the
 importer down (the binary has no error path there: todo!());
 scenarios with disturbances, a sensor model, a master-side torque limit or a user plant FMU
-are refused, as by export_ssp.
+are refused (export_ssp handles disturbances with a fourth, disturbance-source component;
+the container does not hold one yet).
 
 fmpy 0.3.32 traps handled here: ``write_configuration`` writes a connection's type as the
 component variable's type, so FMI 2 connections come out as "Real", which the container
@@ -136,10 +137,7 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
 
     if fmi_version not in (2, 3):
         raise UserError(f"fmi_version = {fmi_version!r} is not supported; allowed: 2, 3")
-    try:
-        params, sc, cname, traj = ssp_parameters(scenario, controller)
-    except UserError as exc:
-        raise UserError(str(exc).replace("the SSP export", "the container export")) from None
+    params, sc, cname, traj = ssp_parameters(scenario, controller)     # refuses disturbances
     output = Path(output or f"{sc.name}.fmu")
     if output.suffix.lower() != ".fmu":
         raise UserError(f"output '{output}' must end in .fmu")
