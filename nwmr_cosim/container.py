@@ -6,12 +6,13 @@
 
 Built with ``fmpy.container_fmu`` (fmpy 0.3.32: ``cli.create_container_fmu`` and its prebuilt
 Rust binary ``container_fmu``). The three FMUs are the ones ``export_ssp`` puts into the SSP,
-built the same way (``ssp.ssp_parameters`` for the scenario's values, ``export_reference``,
-``export_controller``, the bundled plant), wired by ``ssp.CONNECTIONS`` (14 connections):
+built the same way (``ssp.ssp_parameters`` for the scenario's values, ``ssp.loop_fmus`` for
+the FMUs and their 14 connections; with disturbances a fourth component and 16):
 
     resources/Reference_<traj>/   pythonfmu, FMI 2.0 CS      component "reference"
     resources/<CONTROLLER>/       pythonfmu, FMI 2.0 CS      component "controller"
     resources/NWMRPlant-fmi<V>/   native C, FMI <V> CS       component "plant"
+    resources/NWMRDisturbance/    pythonfmu, FMI 2.0 CS      component "disturbance" (if any)
     resources/container.json      components, variable mappings, connections, step
     binaries/<platform>/container_fmu.*   fmpy's container (x86_64-linux/darwin/windows,
                                   aarch64-darwin; FMI 2 names linux64/darwin64/win64)
@@ -49,13 +50,10 @@ for bit):
   communication step that is not a multiple of h, or a communication point off the
   container's clock, is an error.
 * initial values: the container copies the connections once in exitInitializationMode,
-  *before* the components leave initialisation mode. The plant already outputs its initial
-  posture then; the pythonfmu reference FMU computes sample(t_start) only in its
-  exitInitializationMode and still shows its start values (all 0). So the controller's first
-  sample sees the right plant state but a zero reference (v_r = omega_r = 0 instead of
-  0.42 m/s, 0.7 rad/s on the circle): its first torque differs from the Python master's;
-  from the second sample on the inputs are exact. libcosim, which exchanges after
-  initialisation, does not have this; fmpy's SSP master zeroes the plant values too.
+  before the components leave initialisation mode. The plant outputs its initial posture
+  then, and the reference FMU sample(t_start) (source FMUs compute their outputs when read in
+  Initialization Mode), so the controller's first sample is exact: the coupling is
+  ``ssp.delayed_loop(coupling="container")`` (libcosim's, with t = n h exact).
 
 Limits: the importing process needs Python 3 with numpy that the pythonfmu components can
 load (they embed the interpreter of the host process, or start the one they find); the
@@ -65,9 +63,7 @@ wrappers exist for linux64 and win64, so the container runs where all three have
 platforms; messages of the container itself go to stdout, not to the importer's logger
 (the components' messages do reach it); a component that cannot be instantiated takes the
 importer down (the binary has no error path there: todo!());
-scenarios with disturbances, a sensor model, a master-side torque limit or a user plant FMU
-are refused (export_ssp handles disturbances with a fourth, disturbance-source component;
-the container does not hold one yet).
+scenarios with a sensor model, a master-side torque limit or a user plant FMU are refused.
 
 fmpy 0.3.32 traps handled here: ``write_configuration`` writes a connection's type as the
 component variable's type, so FMI 2 connections come out as "Real", which the container
@@ -130,14 +126,13 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     from fmpy.container_fmu.config import Component, Configuration, Connection
     from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
                                         ModelVariable, Unknown)
-    from .export_fmu import export_controller, export_reference, PLANT_SIGNALS, REFERENCE_SIGNALS
+    from .export_fmu import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
     from .io import atomic_write_bytes, ensure_output_dir
-    from .plant import bundled_fmu
-    from .ssp import CONNECTIONS, ssp_parameters
+    from .ssp import loop_fmus, ssp_parameters
 
     if fmi_version not in (2, 3):
         raise UserError(f"fmi_version = {fmi_version!r} is not supported; allowed: 2, 3")
-    params, sc, cname, traj = ssp_parameters(scenario, controller)     # refuses disturbances
+    params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
     output = Path(output or f"{sc.name}.fmu")
     if output.suffix.lower() != ".fmu":
         raise UserError(f"output '{output}' must end in .fmu")
@@ -147,12 +142,7 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     types = _TYPES[fmi_version]
     with tempfile.TemporaryDirectory(prefix="nwmr_container_") as td:
         td = Path(td)
-        files = {
-            "reference": export_reference(sc.trajectory, td / f"Reference_{traj.name}.fmu",
-                                          **sc.trajectory_params),
-            "controller": export_controller(cname, td / f"{cname}.fmu", **sc.gains.get(cname, {})),
-            "plant": Path(bundled_fmu(fmi_version)),
-        }
+        files, connections = loop_fmus(sc, cname, params, td, plant_fmi_version=fmi_version)
         comps, cvars, units = {}, {}, {}
         for name, path in files.items():
             md = read_model_description(str(path))
@@ -183,14 +173,15 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
             variables.append(mv)
             mappings[mv] = [(comps[comp], v)]
 
-        for comp in ("reference", "controller", "plant"):
+        for comp in files:
             for v in cvars[comp].values():
                 if v.causality == "parameter":
                     add(comp, v, "parameter", params[comp].get(v.name, v.start))
         for comp, names in (("plant", PLANT_SIGNALS),
                             ("controller", [v.name for v in cvars["controller"].values()
                                             if v.causality == "output"]),
-                            ("reference", REFERENCE_SIGNALS)):
+                            ("reference", REFERENCE_SIGNALS),
+                            ("disturbance", DISTURBANCES if "disturbance" in files else ())):
             for n in names:
                 add(comp, cvars[comp][n], "output")
 
@@ -221,7 +212,7 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
         config = Configuration(
             parallelDoStep=False, modelDescription=md, components=list(comps.values()),
             connections=[Connection(comps[a], f64(a, ac), comps[b], f64(b, bc))
-                         for a, ac, b, bc in CONNECTIONS],
+                         for a, ac, b, bc in connections],
             variableMappings=mappings)
         work = td / "container"
         work.mkdir()

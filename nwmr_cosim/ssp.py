@@ -7,7 +7,9 @@
 Archive layout:
 
     SystemStructure.ssd          system "NWMRLoop": components reference, controller, plant,
-                                 20 connections, DefaultExperiment (+ OSP fixed-step annotation)
+                                 14 connections (a 4th component "disturbance" and 2 more
+                                 connections when the scenario has disturbances),
+                                 DefaultExperiment (+ OSP fixed-step annotation)
     resources/Reference_<traj>.fmu, resources/<CONTROLLER>.fmu   (pythonfmu, FMI 2.0 CS)
     resources/NWMRPlant.fmu      the FMI 2.0 plant (fmpy's SSP master runs FMI 1/2 CS only)
     resources/<component>.ssv    one parameter set per component (names relative to it),
@@ -47,7 +49,8 @@ import numpy as np
 from .errors import FMUError, UserError
 
 __all__ = ["export_ssp", "ssp_parameters", "fmpy_parameter_set", "run_ssp_fmpy",
-           "run_ssp_libcosim", "delayed_loop", "SSPResult", "CONNECTIONS", "cli_export_ssp"]
+           "run_ssp_libcosim", "delayed_loop", "SSPResult", "CONNECTIONS", "DISTURBANCE_CONNECTIONS",
+           "loop_fmus", "cli_export_ssp"]
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -202,40 +205,49 @@ resources/disturbance.ssv (pass them to fmpy like the others); a t_end of 1e300 
 """
 
 
+def loop_fmus(sc, cname, params, workdir, plant_fmi_version=2):
+    """The FMUs of scenario sc's closed loop, exported into workdir, and their connections.
+
+    Returns (fmus, connections): fmus = {component: Path} in stepping order (disturbance
+    first when the scenario has disturbances, then reference, controller, plant);
+    connections = [(from, connector, to, connector)]. params (from ``ssp_parameters``) gets
+    the disturbance component's parameter values added, so they are bound like the others.
+    Shared by the SSP and the container FMU export.
+    """
+    from .export_fmu import export_controller, export_disturbance, export_reference
+    from .plant import bundled_fmu
+    workdir = Path(workdir)
+    fmus, connections = {}, list(CONNECTIONS)
+    if sc.disturbances:
+        fmus["disturbance"] = export_disturbance(sc.disturbances, workdir / "NWMRDisturbance.fmu")
+        params["disturbance"] = {k: v.start for k, v in _fmu_vars(fmus["disturbance"]).items()
+                                 if v.causality == "parameter" and k != "time_grid"}
+        connections += DISTURBANCE_CONNECTIONS
+    fmus["reference"] = export_reference(sc.trajectory, workdir / f"Reference_{sc.trajectory}.fmu",
+                                         **sc.trajectory_params)
+    fmus["controller"] = export_controller(cname, workdir / f"{cname}.fmu", **sc.gains.get(cname, {}))
+    fmus["plant"] = Path(bundled_fmu(plant_fmi_version))
+    return fmus, connections
+
+
 def export_ssp(scenario="offset", output=None, controller="AFNTSMDC"):
     """Write the SSP of `scenario` (built-in name or TOML path) with `controller`; returns the Path."""
-    from .export_fmu import export_controller, export_disturbance, export_reference
     from .io import atomic_write_bytes, ensure_output_dir
-    from .plant import bundled_fmu
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
     output = Path(output or f"{sc.name}.ssp")
     if output.suffix.lower() != ".ssp":
         raise UserError(f"output '{output}' must end in .ssp")
     ensure_output_dir(output.parent if str(output.parent) else ".")
     with tempfile.TemporaryDirectory(prefix="nwmr_ssp_") as td:
-        td = Path(td)
-        ref_fmu = export_reference(sc.trajectory, td / f"Reference_{traj.name}.fmu", **sc.trajectory_params)
-        ctrl_fmu = export_controller(cname, td / f"{cname}.fmu", **sc.gains.get(cname, {}))
-        plant_fmu = Path(bundled_fmu(2))
-        files = {"reference": (f"resources/{ref_fmu.name}", ref_fmu),
-                 "controller": (f"resources/{ctrl_fmu.name}", ctrl_fmu),
-                 "plant": (PLANT_FILE, plant_fmu)}
-        conns = {"reference": list(REFERENCE_SIGNALS),
-                 "controller": list(PLANT_SIGNALS + REFERENCE_SIGNALS + TORQUES),
-                 "plant": list(TORQUES + PLANT_SIGNALS)}
-        order, connections = ["reference", "controller", "plant"], list(CONNECTIONS)
-        if sc.disturbances:
-            dist_fmu = export_disturbance(sc.disturbances, td / "NWMRDisturbance.fmu")
-            files["disturbance"] = (f"resources/{dist_fmu.name}", dist_fmu)
-            conns["disturbance"] = list(DISTURBANCES)
-            conns["plant"] = list(TORQUES + DISTURBANCES + PLANT_SIGNALS)
-            # bound like the others, so a colleague edits the shock in disturbance.ssv
-            params["disturbance"] = {k: v.start for k, v in _fmu_vars(dist_fmu).items()
-                                     if v.causality == "parameter" and k != "time_grid"}
-            order.insert(0, "disturbance")
-            connections += DISTURBANCE_CONNECTIONS
+        fmus, connections = loop_fmus(sc, cname, params, td)
+        files = {c: (PLANT_FILE if c == "plant" else f"resources/{p.name}", p) for c, p in fmus.items()}
+        conns = {c: [] for c in fmus}           # each component's connectors
+        for a, ac, b, bc in connections:
+            for comp, name in ((a, ac), (b, bc)):
+                if name not in conns[comp]:
+                    conns[comp].append(name)
         comps, ssvs = [], {}
-        for comp in order:
+        for comp in fmus:
             src, path = files[comp]
             variables = _fmu_vars(path)
             unknown = [k for k in params[comp] if k not in variables]
@@ -248,8 +260,8 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC"):
             comps.append((comp, src, variables, conns[comp], ssv_name))
         ssd = _ssd(sc.name, comps, sc.duration, sc.step, sc.description or sc.name, connections)
         readme = _README.format(name=sc.name, controller=cname, traj=traj.name,
-                                description=sc.description or "-", ref_fmu=ref_fmu.name,
-                                ctrl_fmu=ctrl_fmu.name, step=sc.step, duration=sc.duration)
+                                description=sc.description or "-", ref_fmu=fmus["reference"].name,
+                                ctrl_fmu=fmus["controller"].name, step=sc.step, duration=sc.duration)
         if sc.disturbances:
             readme += _README_DISTURBANCE
         buf = io.BytesIO()
@@ -412,7 +424,9 @@ def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
       "libcosim": c_n = (plant outputs, reference) at t_n for every n (initial outputs are
                   exchanged before the first step); u_{-1} = 0 (controller start value);
       "fmpy":     c_0 = all zeros (every connection starts at 0.0), c_n as above for n >= 1;
-                  u_{-1} = 0 (connection start).
+                  u_{-1} = 0 (connection start);
+      "container": as "libcosim", but with t_n = n * step and h = step exactly (fmpy's
+                  container FMU counts its own steps; libcosim counts integer nanoseconds).
     disturbances (scenarios.Disturbance list): the disturbance component's F_d, T_d; step n
     applies their value at t_n (exchanged after step n-1, the component's time then being
     t_n), except that fmpy's connection gives 0.0 in step 0.
@@ -422,8 +436,8 @@ def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
     from fmpy.fmi2 import FMU2Slave
     from .plant import bundled_fmu
     from .trajectories import RefSample
-    if coupling not in ("libcosim", "fmpy"):
-        raise UserError(f"coupling = {coupling!r} is unknown; allowed: libcosim, fmpy")
+    if coupling not in ("libcosim", "fmpy", "container"):
+        raise UserError(f"coupling = {coupling!r} is unknown; allowed: libcosim, fmpy, container")
     path = str(plant_fmu or bundled_fmu(2))
     md = read_model_description(path)
     vr = {v.name: v.valueReference for v in md.modelVariables}

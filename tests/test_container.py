@@ -1,18 +1,15 @@
 """The closed loop as one fmpy container FMU (nwmr_cosim.container), run by fmpy.simulate_fmu.
 
 What the container does to the loop (expected, not tolerated): it is a Jacobi master like
-fmpy's SSP master and libcosim -- every component steps, then the 14 connections are copied --
+fmpy's SSP master and libcosim -- every component steps, then the connections are copied --
 so the plant's step n applies the torque u_{n-1} (one step of loop delay against the project's
-Master, which steps the controller and then the plant within a step). Its time is t_n = n h,
-h exact. What is its own: the initial exchange happens in exitInitializationMode *before* the
-components leave initialisation, when the plant already shows its initial posture but the
-pythonfmu reference FMU still shows its start values (zeros). So the controller's first sample
-sees (plant at t_0, reference = 0); every later sample is exact. That is neither of
-delayed_loop's couplings ("libcosim": exact first sample, ns time; "fmpy": all-zero first
-sample); it is delayed_loop's "fmpy" coupling (t_n = n h, h exact) with the first sample's
-inputs replaced by (plant at t_0, reference = 0), which FirstSample below does. Over the whole 20 s offset experiment the
-container must equal that to 1e-12 (measured: bit for bit, FMI 2 and FMI 3 container) and
-differ from both unmodified couplings and from the Python master.
+Master, which steps the controller and then the plant within a step). Its own: the initial
+exchange happens in exitInitializationMode (the controller's first sample sees the plant's
+initial posture and the reference at t_0, which the reference FMU computes in Initialization
+Mode), and its time is t_n = n h with h exact (its own step counter). That is delayed_loop's
+"container" coupling; over the whole 20 s offset experiment the container must equal it to
+1e-12 (measured: bit for bit, FMI 2 and FMI 3 container) and differ from the other couplings
+(libcosim's nanosecond time, fmpy's zero start) and from the Python master.
 """
 
 import json
@@ -26,39 +23,18 @@ from nwmr_cosim.container import export_container
 from nwmr_cosim.controllers import make_controller
 from nwmr_cosim.master import Master
 from nwmr_cosim.scenarios import builtin
-from nwmr_cosim.ssp import delayed_loop, ssp_parameters
-from nwmr_cosim.trajectories import RefSample, make_trajectory
+from nwmr_cosim.ssp import delayed_loop
+from nwmr_cosim.trajectories import make_trajectory
 
 SIGNALS = ("x", "y", "phi", "v", "omega")
 TORQUES = ("tau_R", "tau_L")
 T = 20.0           # s: the whole offset experiment
 
 
-class FirstSample:
-    """A controller whose first sample sees the plant's initial outputs and an all-zero
-    reference (the container's initial exchange), whatever the master passes."""
-
-    def __init__(self, controller, plant0):
-        self.c, self.plant0, self.n = controller, plant0, 0
-
-    def reset(self):
-        self.n = 0
-        return self.c.reset()
-
-    def step(self, t, x, y, phi, v, omega, ref):
-        if self.n == 0:
-            x, y, phi, v, omega = self.plant0
-            ref = RefSample(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.n += 1
-        return self.c.step(t, x, y, phi, v, omega, ref)
-
-
 @pytest.fixture(scope="module")
 def offset():
     sc = builtin("offset")
-    p = ssp_parameters("offset", "AFNTSMDC")[0]["plant"]
-    plant0 = (p["x0"], p["y0"], p["phi0"], 0.0, 0.0)      # the plant starts at rest
-    return sc, make_trajectory(sc.trajectory, **sc.trajectory_params), plant0
+    return sc, make_trajectory(sc.trajectory, **sc.trajectory_params)
 
 
 @pytest.fixture(scope="module")
@@ -116,32 +92,31 @@ def test_container_validates_and_holds_the_loop(containers, version):
 
 
 @pytest.mark.parametrize("version", [2, 3])
-def test_container_run_equals_the_jacobi_loop_with_its_first_sample(runs, offset, version):
-    sc, traj, plant0 = offset
+def test_container_run_equals_the_jacobi_loop_with_its_coupling(runs, offset, version):
+    sc, traj = offset
     rows = runs[version]
     n = int(round(T / sc.step)) + 1
     assert len(rows) == n and np.array_equal(rows["time"], np.arange(n) * sc.step)
     out, tq = _series(rows)
-    ref = delayed_loop(FirstSample(make_controller("AFNTSMDC"), plant0), traj, T, step=sc.step,
-                       offset=sc.initial_offset, coupling="fmpy")
+    ref = delayed_loop(make_controller("AFNTSMDC"), traj, T, step=sc.step,
+                       offset=sc.initial_offset, coupling="container")
     assert _maxdiff(out, ref.outputs, SIGNALS) <= 1e-12
     assert _maxdiff(tq, ref.torques, TORQUES, n - 1) <= 1e-12
-    # the container's clock (t_n = n h, h exact) is part of it: the same first sample with
-    # libcosim's nanosecond arithmetic (h off by ulps) drifts away over the 20 s
-    ns = delayed_loop(FirstSample(make_controller("AFNTSMDC"), plant0), traj, T, step=sc.step,
+    # the container's clock (t_n = n h, h exact) is part of it: libcosim's nanosecond
+    # arithmetic (h off by ulps, otherwise the same coupling) drifts away over the 20 s
+    ns = delayed_loop(make_controller("AFNTSMDC"), traj, T, step=sc.step,
                       offset=sc.initial_offset, coupling="libcosim")
-    assert _maxdiff(out, ns.outputs, ("x", "y")) > 1e-6
-    # neither unmodified coupling is the container's: the first sample matters
-    for coupling in ("libcosim", "fmpy"):
-        other = delayed_loop(make_controller("AFNTSMDC"), traj, T, step=sc.step,
-                             offset=sc.initial_offset, coupling=coupling)
-        assert _maxdiff(out, other.outputs, ("x", "y")) > 1e-4, coupling
-        assert _maxdiff(tq, other.torques, TORQUES, n - 1) > 0.1, coupling
+    assert 0 < _maxdiff(out, ns.outputs, ("x", "y")) < 1e-5
+    # fmpy's SSP coupling (every connection starts at 0) is not the container's
+    other = delayed_loop(make_controller("AFNTSMDC"), traj, T, step=sc.step,
+                         offset=sc.initial_offset, coupling="fmpy")
+    assert _maxdiff(out, other.outputs, ("x", "y")) > 1e-4
+    assert _maxdiff(tq, other.torques, TORQUES, n - 1) > 0.1
 
 
 def test_coupling_difference_to_the_python_master(runs, offset):
     """Sample by sample at the start of the run."""
-    sc, traj, plant0 = offset
+    sc, traj = offset
     with Master() as m:
         py = m.run(make_controller("AFNTSMDC"), traj, T, offset=sc.initial_offset)
     for rows in runs.values():
@@ -150,13 +125,9 @@ def test_coupling_difference_to_the_python_master(runs, offset):
         # step 0 applies the controller's start value 0; the Python master applies u_0 at once
         assert tq["tau_R"][0] == 0.0 and u[0] != 0.0
         assert out["x"][1] == out["x"][0] == py.outputs["x"][0]       # zero torque: at rest
-        # the torque applied in step 1 is the first sample, taken on a zero reference ...
-        c = make_controller("AFNTSMDC")
-        c.reset()
-        first = c.step(0.0, *plant0, RefSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        assert tq["tau_R"][1] == first[0] and tq["tau_L"][1] == first[1]
-        assert abs(tq["tau_R"][1] - u[0]) > 1.0                # 4.91 against 6.96 N.m
-        # ... although the reference FMU itself is right after initialisation
+        # the torque applied in step 1 is the Python master's first sample: the initial
+        # exchange gave the controller the plant's posture and the reference at t_0
+        assert tq["tau_R"][1] == u[0] and tq["tau_L"][1] == py.inputs["tau_L"][0]
         assert rows["reference.v_r"][0] == 0.42 and rows["reference.omega_r"][0] == 0.7
         # the delayed loop differs from the undelayed one (real difference, not rounding)
         assert _maxdiff(out, py.outputs, ("x", "y")) > 1e-3
@@ -213,7 +184,9 @@ def test_cli_export_container_and_refusals(tmp_path, capsys):
     assert "controller.kP" in var and not list(tmp_path.glob(".load.fmu.*"))
     (tmp_path / "dir.fmu").mkdir()
     (tmp_path / "file").write_text("")
-    for args, text in [(["disturbance"], "disturbances"),
+    noisy = tmp_path / "noisy.toml"
+    noisy.write_text('name = "noisy"\n[sensor]\nnoise_pos = 0.001\n')
+    for args, text in [([str(noisy)], "a sensor model"),
                        (["nope"], "'nope' is unknown"),
                        (["offset", "--controller", "PID"], "'PID' is unknown"),
                        (["offset", "-o", str(tmp_path / "x.ssp")], "must end in .fmu"),
@@ -225,3 +198,29 @@ def test_cli_export_container_and_refusals(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert text in err and "\n" not in err and err.startswith("nwmr-cosim: error:"), err
     assert not (tmp_path / "refused.fmu").exists()
+
+
+def test_disturbance_scenario_container(tmp_path):
+    """The shock experiment: a fourth component (the disturbance source) drives the plant's
+    F_d, T_d; the run equals the container coupling with the disturbances bit for bit and
+    leaves the undisturbed loop at the shock."""
+    from fmpy import simulate_fmu
+    f = export_container("disturbance", tmp_path / "d.fmu", "CKC", fmi_version=3)
+    with zipfile.ZipFile(f) as z:
+        cfg = json.loads(z.read("resources/container.json"))
+    assert [c["name"] for c in cfg["components"]] == ["disturbance", "reference", "controller", "plant"]
+    assert len(cfg["connections"]) == 16
+    sc = builtin("disturbance")
+    traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
+    D = 12.6
+    rows = simulate_fmu(str(f), stop_time=D, output_interval=sc.step,
+                        output=[f"plant.{k}" for k in SIGNALS] + ["disturbance.F_d"])
+    out = {k: rows[f"plant.{k}"] for k in SIGNALS}
+    kw = dict(step=sc.step, parameters=sc.plant, offset=sc.initial_offset, coupling="container")
+    ref = delayed_loop(make_controller("CKC"), traj, D, disturbances=sc.disturbances, **kw)
+    calm = delayed_loop(make_controller("CKC"), traj, D, **kw)
+    assert _maxdiff(out, ref.outputs, SIGNALS) <= 1e-12
+    onset = int(round(12.0 / sc.step))
+    assert _maxdiff(out, calm.outputs, SIGNALS, onset + 1) == 0.0
+    assert _maxdiff(out, calm.outputs, ("v",)) > 1e-3
+    assert float(np.max(rows["disturbance.F_d"])) == pytest.approx(6.0, abs=0.02)

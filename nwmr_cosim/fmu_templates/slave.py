@@ -11,7 +11,7 @@ Semantics (FMI 2.0 co-simulation, a sampled component):
   over [t_n, t_n + h]. Outputs do not depend algebraically on the inputs (no direct
   feedthrough); before the first doStep they are 0.
 * reference: the outputs are the reference sample at the FMU's current time: sample(t_start)
-  after initialisation, sample(t_n + h) after doStep(t_n, h), with t_n + h snapped to the
+  in Initialization Mode (from the parameters set so far) and after it, sample(t_n + h) after doStep(t_n, h), with t_n + h snapped to the
   grid t_start + k * time_grid when it is within 1e-9 grid steps of it (time_grid = 0: off).
 * disturbance: the same, with outputs F_d, T_d (disturbance_source.DisturbanceSource).
 
@@ -56,6 +56,7 @@ class NWMRSlave(Fmi2Slave):
         self.default_experiment = DefaultExperiment(start_time=de["start"], stop_time=de["stop"],
                                                     step_size=de["step"])
         self._failed = None
+        self._in_init = False
         self._obj = None
         self._time = 0.0
         self._t0 = 0.0
@@ -112,6 +113,8 @@ class NWMRSlave(Fmi2Slave):
             pass
 
     def get_real(self, vrs):
+        if self._obj is None and self._in_init and CONFIG["kind"] != "controller":
+            self._preview()
         out = []
         for vr in vrs:
             try:
@@ -189,7 +192,22 @@ class NWMRSlave(Fmi2Slave):
             self._fail("setupExperiment", exc)
 
     def enter_initialization_mode(self):
-        pass
+        self._in_init = True
+
+    def _preview(self):
+        """A source's outputs are 'calculated' during Initialization Mode (FMI 2, 4.2.4): a
+        master that reads them there (fmpy's container FMU does, before the components leave
+        it) gets sample(t_start) of the parameters set so far, not the start values."""
+        try:
+            self._write_source(self._time, self._build_source(self._params()))
+        except Exception:
+            pass            # bad parameters are reported by exitInitializationMode
+
+    def _build_source(self, kw):
+        if CONFIG["kind"] == "disturbance":
+            mod = _import(PKG + "." + CONFIG["module"])
+            return getattr(mod, CONFIG["class"])(**CONFIG["fixed_kwargs"], **kw)
+        return _import(PKG + ".trajectories").make_trajectory(CONFIG["name"], **kw)
 
     def _params(self):
         """Constructor keyword arguments from the parameter variables."""
@@ -211,6 +229,7 @@ class NWMRSlave(Fmi2Slave):
         return kw
 
     def exit_initialization_mode(self):
+        self._in_init = False
         if self._failed:
             return
         try:
@@ -220,13 +239,8 @@ class NWMRSlave(Fmi2Slave):
                 self._obj = getattr(mod, CONFIG["class"])(**kw)
                 self._obj.reset()
                 self._ref = _Ref()
-            elif CONFIG["kind"] == "disturbance":
-                mod = _import(PKG + "." + CONFIG["module"])
-                self._obj = getattr(mod, CONFIG["class"])(**CONFIG["fixed_kwargs"], **kw)
-                self._write_source(self._time)
             else:
-                mod = _import(PKG + ".trajectories")
-                self._obj = mod.make_trajectory(CONFIG["name"], **kw)
+                self._obj = self._build_source(kw)
                 self._write_source(self._time)
         except Exception as exc:
             self._fail("exitInitializationMode: cannot build the "
@@ -247,12 +261,13 @@ class NWMRSlave(Fmi2Slave):
                 return tg
         return t
 
-    def _write_source(self, t):
+    def _write_source(self, t, obj=None):
+        obj = self._obj if obj is None else obj
         v = self._values
         if CONFIG["kind"] == "disturbance":
-            v["F_d"], v["T_d"] = self._obj.sample(t)
+            v["F_d"], v["T_d"] = obj.sample(t)
             return
-        s = self._obj.sample(t)
+        s = obj.sample(t)
         v["x_r"], v["y_r"], v["phi_r"] = s.x, s.y, s.phi
         v["v_r"], v["omega_r"], v["dv_r"], v["domega_r"] = s.v, s.omega, s.dv, s.domega
 
