@@ -15,7 +15,53 @@ from pathlib import Path
 from .errors import UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
-           "atomic_write_csv", "atomic_savefig"]
+           "atomic_write_csv", "atomic_savefig", "read_toml", "json_safe"]
+
+
+def json_safe(obj):
+    """obj with non-finite floats replaced by None (JSON null) and numpy scalars by Python
+    numbers, recursively through dicts, lists and tuples (tuples become lists)."""
+    import math
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, float):
+        return float(obj) if math.isfinite(obj) else None
+    if hasattr(obj, "item") and type(obj).__module__ == "numpy":
+        return json_safe(obj.item())
+    return obj
+
+
+def read_toml(path, what="file"):
+    """Parse a TOML file; every problem is a one-line UserError naming the file (and for a
+    syntax error the line and column), e.g. "s.toml: malformed TOML at line 2, column 7: ...".
+
+    Args:
+        path: the file; what: what it is, for the messages ("scenario file", "sweep config").
+    Returns:
+        dict, the document.
+    """
+    import re
+    import tomllib
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{what} '{p}' does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{what} '{p}' cannot be read: {getattr(exc, 'strerror', None) or exc}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc).splitlines()[0]
+        m = re.search(r"\s*\(at line (\d+), column (\d+)\)", msg)
+        if m:
+            where, msg = f"line {m.group(1)}, column {m.group(2)}", msg[:m.start()] + msg[m.end():]
+        else:   # "(at end of document)": the last line
+            where = f"line {len(text.splitlines()) or 1} (end of file)"
+            msg = re.sub(r"\s*\(at end of document\)", "", msg)
+        raise UserError(f"{p}: malformed TOML at {where}: {msg.strip()}") from None
 
 
 def ensure_output_dir(path) -> Path:

@@ -13,7 +13,7 @@ import math
 import os
 from importlib import resources
 
-from .io import atomic_write_json, atomic_write_text
+from .io import atomic_write_json, atomic_write_text, json_safe
 from .metrics import (COMPONENTS, SETTLING_DEFINITION, effort_metrics, rms, settling_block,
                       tracking_metrics, window_mask)
 
@@ -91,18 +91,7 @@ def build_metrics(scenarios, results, fmu_info=None):
             ext["controllers"][c] = e
         metrics["experiments"][sc.name] = exp
         extra["experiments"][sc.name] = ext
-    return _clean(metrics), _clean(extra)
-
-
-def _clean(obj):
-    """Replace non-finite floats by None (JSON null) recursively."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+    return json_safe(metrics), json_safe(extra)
 
 
 def write_metrics(outdir, metrics, extra):

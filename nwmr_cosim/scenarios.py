@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import copy
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -411,24 +410,8 @@ def load_scenario(spec, check_names=True):
     p = Path(spec)
     if p.suffix.lower() != ".toml" and not p.exists():
         raise UserError(f"scenario {spec!r} is unknown; allowed: {', '.join(BUILTINS)} or a .toml file")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"scenario file '{p}' does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"scenario file '{p}' cannot be read: {getattr(exc, 'strerror', None) or exc}") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        import re
-        msg = str(exc).splitlines()[0]
-        m = re.search(r"\s*\(at line (\d+), column (\d+)\)", msg)
-        if m:
-            where, msg = f"line {m.group(1)}, column {m.group(2)}", msg[:m.start()] + msg[m.end():]
-        else:   # "(at end of document)": the last line
-            where = f"line {len(text.splitlines()) or 1} (end of file)"
-            msg = re.sub(r"\s*\(at end of document\)", "", msg)
-        raise UserError(f"{p}: malformed TOML at {where}: {msg.strip()}") from None
+    from .io import read_toml
+    doc = read_toml(p, "scenario file")
     try:
         sc = scenario_from_dict(doc, check_names=check_names)
     except UserError as exc:

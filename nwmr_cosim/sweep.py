@@ -41,13 +41,13 @@ import re
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import UserError
+from .io import json_safe
 from .sampling import make_distribution, sample_rng
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario", "run_metrics",
@@ -117,17 +117,9 @@ def _jsonable(obj):
 
 def load_config(path, samples=None):
     """Read and validate a sweep TOML file; `samples` overrides its N."""
+    from .io import read_toml
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"sweep config '{p}' does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"sweep config '{p}' cannot be read: {getattr(exc, 'strerror', None) or exc}") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{p}: malformed TOML: {str(exc).splitlines()[0]}") from None
+    doc = read_toml(p, "sweep config")
     try:
         return config_from_dict(doc, base_dir=p.parent, source=str(p), samples=samples)
     except UserError as exc:
@@ -1041,18 +1033,6 @@ def summarize(cfg, rows, run_info=None):
             "run": run_info or {}}
 
 
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def _cell(v, m):
     if v is None:
         return "-"
@@ -1072,7 +1052,7 @@ def write_summary(out, cfg, summ, rows, figures=True):
     except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the summary
         print(f"sweep: figures not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     summ["figures"] = [p.name for p in figs]
-    files.append(atomic_write_json(out / "summary.json", _clean(summ)))
+    files.append(atomic_write_json(out / "summary.json", json_safe(summ)))
     lines = [f"# Sweep summary", "",
              f"Config `{cfg.source}`, {cfg.samples} samples, master seed {cfg.seed}, "
              f"controllers {', '.join(cfg.controllers)}; {summ['rows']} runs recorded in `results.csv`.", ""]
