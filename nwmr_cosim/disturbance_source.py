@@ -41,7 +41,8 @@ def disturbance_value(kind, amplitude, t_start, t_end, frequency, t):
 class DisturbanceSource:
     """F_d(t), T_d(t) of several disturbances (summed per channel, in the order given).
 
-    Args (one entry per disturbance):
+    Args (one entry per disturbance; messages number them from 1, like the FMU's
+    ``amplitude[1]`` ...):
         kinds: "halfsine", "step" or "constant"; channels: "F_d", "T_d" or "both";
         amplitude: N (F_d) or N.m (T_d); t_start, t_end: s (t_end may be inf);
         frequency: Hz (halfsine only).
@@ -58,9 +59,9 @@ class DisturbanceSource:
                 raise ValueError(f"{k} has {len(v)} entries; allowed: {n}, one per disturbance")
         for i, (kd, ch) in enumerate(zip(kinds, channels)):
             if kd not in KINDS:
-                raise ValueError(f"kinds[{i}] = {kd!r} is unknown; allowed: {', '.join(KINDS)}")
+                raise ValueError(f"kinds[{i + 1}] = {kd!r} is unknown; allowed: {', '.join(KINDS)}")
             if ch not in CHANNELS:
-                raise ValueError(f"channels[{i}] = {ch!r} is unknown; allowed: {', '.join(CHANNELS)}")
+                raise ValueError(f"channels[{i + 1}] = {ch!r} is unknown; allowed: {', '.join(CHANNELS)}")
             if not t_end[i] >= t_start[i]:
                 raise ValueError(f"t_end[{i + 1}] = {t_end[i]!r} is out of range; allowed: >= "
                                  f"t_start[{i + 1}] = {t_start[i]!r}")

@@ -13,11 +13,11 @@ Controller FMU (modelIdentifier ``NWMR_<NAME>``):
            variable's description. The controller is built from them in
            exitInitializationMode (bad values are refused there with the controller's own
            range message). Gains and the nominal model (every numeric parameter but
-           ``period``) are ``tunable``: set between doSteps, they take effect at the next
+           ``period`` and the initial estimate ``c_hat0``) are ``tunable``: set between doSteps, they take effect at the next
            doStep, integrators and estimates carrying over (``ControllerBase.retuned``); a
            value out of range is refused (logged as an error naming it and its range, the
            old value kept) and the next doStep returns an error.
-           ``period`` and the choices are ``fixed``.
+           ``period``, ``c_hat0`` and the choices are ``fixed``.
   DefaultExperiment stepSize = the controller period (0.01 s).
   One doStep(t_n, h) = one controller sample: inputs at t_n -> outputs u_n held over
   [t_n, t_n + h]. Outputs declare no dependency on inputs (no direct feedthrough).
@@ -190,8 +190,9 @@ def _choices_for(cls, pname):
 
 
 # Controller parameters that stay fixed in an exported FMU: the period is the FMU's
-# communication step, and a choice changes the controller's structure, not a gain.
-FIXED_PARAMETERS = ("period",)
+# communication step, an initial value (c_hat0) only acts at a reset, which restores the
+# exported start values anyway, and a choice changes the controller's structure, not a gain.
+FIXED_PARAMETERS = ("period", "c_hat0")
 
 
 def _flatten_params(cls, values, tunable=False):
@@ -594,6 +595,7 @@ class FMUController:
         else:
             self._call("reset", self._fmu.reset)
         fmu = self._fmu
+        self._log.clear()           # an error's text is this run's messages only
         self._call("setupExperiment", lambda: fmu.setupExperiment(startTime=0.0))
         for k, val in self.parameters.items():
             var = self.vars[k]
@@ -608,7 +610,9 @@ class FMUController:
     def set_parameters(self, **values):
         """Set tunable parameters during a run (between steps), e.g. ``set_parameters(ke1=2.0)``
         or a vector element ``set_parameters(**{"K1[1]": 10.0})``. They apply from the next
-        step on; ``parameters`` (the values set at every reset) is not changed."""
+        step on; ``parameters`` (the values set at every reset) is not changed. A value out of
+        range raises FMUError with the slave's message; the instance is then in the error
+        state until the next ``reset()``."""
         for k in values:
             var = self.vars.get(k)
             if var is None or var.causality != "parameter" or var.variability != "tunable":
@@ -616,9 +620,17 @@ class FMUController:
                                 + ", ".join(n for n, v in self.vars.items()
                                             if v.causality == "parameter" and v.variability == "tunable"))
         fmu = self._fmu
+        if fmu is None:
+            raise UserError(f"{self.name}: set_parameters before reset(); call reset() first")
         vrs = [self.vars[k].valueReference for k in values]
+        n = len(self._log)
         self._call("setReal (tunable parameters)",
                    lambda: fmu.setReal(vrs, [float(x) for x in values.values()]))
+        # the slave logs a refusal (pythonfmu's setReal returns OK regardless): report it here
+        new = [m for m in self._log[n:] if m.startswith("[ERROR]")]
+        if new:
+            from .errors import FMUError
+            raise FMUError(f"{self.name}: set_parameters refused", log="\n".join(new))
 
     def step(self, t, x, y, phi, v, omega, ref):
         fmu = self._fmu

@@ -19,8 +19,14 @@ __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atom
 
 
 def json_safe(obj):
-    """obj with non-finite floats replaced by None (JSON null) and numpy scalars by Python
-    numbers, recursively through dicts, lists and tuples (tuples become lists)."""
+    """obj with non-finite floats replaced by None (JSON null), numpy scalars by Python
+    numbers and numpy arrays by (nested) lists, recursively through dicts, lists and tuples
+    (tuples become lists).
+
+    Example:
+        >>> json_safe({"a": float("nan"), "b": (1.0, np.float64(2.0)), "c": np.array([3, 4])})
+        {'a': None, 'b': [1.0, 2.0], 'c': [3, 4]}
+    """
     import math
     if isinstance(obj, dict):
         return {k: json_safe(v) for k, v in obj.items()}
@@ -28,8 +34,11 @@ def json_safe(obj):
         return [json_safe(v) for v in obj]
     if isinstance(obj, float):
         return float(obj) if math.isfinite(obj) else None
-    if hasattr(obj, "item") and type(obj).__module__ == "numpy":
-        return json_safe(obj.item())
+    if type(obj).__module__ == "numpy":
+        if hasattr(obj, "tolist") and getattr(obj, "ndim", 0) > 0:     # arrays
+            return json_safe(obj.tolist())
+        if hasattr(obj, "item"):                                       # scalars
+            return json_safe(obj.item())
     return obj
 
 

@@ -174,8 +174,12 @@ _CLAIM_SPECS = {
 }
 
 
-def _check_min(per_exp, exps, comp, key, who="AFNTSMDC"):
-    """(holds or None, detail): is `who` the strict minimum of comp/key in every experiment?"""
+def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
+    """(holds or None, detail): is `who` the strict minimum of comp/key in every experiment?
+
+    failed: {experiment: controllers whose run failed}; a failed run counts as infinitely
+    bad (it cannot be the minimum; it does not stop another from being it)."""
+    failed = failed or {}
     holds, parts = True, []
     for e in exps:
         ctrls = per_exp.get(e)
@@ -195,17 +199,23 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC"):
         ok = mine < math.inf and all(mine < v for v in others)
         holds = holds and ok
         unit = _unit(comp, key)
-        txt = ", ".join(f"{c} {('n.s.' if key == 'settling_time' else '—') if v is None else _fmt(v, comp, key)}"
-                        for c, v in vals.items())
+        def cell(c, v):
+            if c in failed.get(e, ()):
+                return "failed"
+            if v is None:
+                return "n.s." if key == "settling_time" else "—"
+            return _fmt(v, comp, key)
+        txt = ", ".join(f"{c} {cell(c, v)}" for c, v in vals.items())
         parts.append(f"{e} [{'holds' if ok else 'does not hold'}]: {txt} ({unit})")
     return holds, "; ".join(parts)
 
 
-def evaluate_claims(metrics, paper, comparable=None):
+def evaluate_claims(metrics, paper, comparable=None, failed=None):
     """[{claim, sim_holds, sim_detail, paper_holds, paper_detail}] for the paper's claims.
 
     comparable: the experiments run as the paper ran them (``paper_values_apply``); a claim
     on any other experiment is not evaluated (None). Default: all.
+    failed: {experiment: controllers whose run failed} (shown as "failed" in the details).
     """
     sim = {e: v["controllers"] for e, v in metrics["experiments"].items()}
     pap = {e: _paper_as_metrics(paper["experiments"][e]) for e in paper.get("experiments", {})}
@@ -225,7 +235,7 @@ def evaluate_claims(metrics, paper, comparable=None):
                                       "paper (shortened horizon or changed settings)",
                         "paper_holds": _check_min(pap, exps, comp, key)[0], "paper_detail": pd0})
             continue
-        sh, sd = _check_min(sim, exps, comp, key)
+        sh, sd = _check_min(sim, exps, comp, key, failed=failed)
         ph, pd = _check_min(pap, exps, comp, key)
         out.append({"claim": claim, "sim_holds": sh, "sim_detail": sd,
                     "paper_holds": ph, "paper_detail": pd})
@@ -322,9 +332,13 @@ def _failed(ext):
     return {c for c, e in ext["controllers"].items() if e["status"] != "ok"}
 
 
+def _failed_runs(extra):
+    return {name: _failed(ext) for name, ext in extra["experiments"].items()}
+
+
 def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
     paper = load_paper_tables()
-    claims = evaluate_claims(metrics, paper, _comparable(extra)) if paper_mode else []
+    claims = evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra)) if paper_mode else []
     st = metrics["settling"]
     L = ["# nwmr-cosim: " + ("reproduction of the paper's Sect. 4" if paper_mode else
                               f"scenario {', '.join(sc.name for sc in scenarios)}"), ""]
@@ -449,7 +463,7 @@ def terminal_summary(scenarios, metrics, extra, paper_mode):
                 format_table(sc.name, exp, pexp, failed=_failed(ext))]
     if paper_mode:
         out += ["", "Claims of the paper (simulation):"]
-        for cl in evaluate_claims(metrics, paper, _comparable(extra)):
+        for cl in evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra)):
             out.append(f"  - {cl['claim']}: {_verdict(cl['sim_holds']).upper()}")
     out += ["", "settling: " + SETTLING_DEFINITION.split(";")[0] + "; bands "
             + ", ".join(f"{k} {v:g} {metrics['settling']['band_units'][k]}"

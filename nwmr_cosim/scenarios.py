@@ -318,8 +318,7 @@ def scenario_from_dict(d, check_names=True):
         _check_keys("initial_offset", io, {"x", "y", "phi"})
         sc.initial_offset = (io.get("x", 0.0), io.get("y", 0.0), io.get("phi", 0.0))
     if "plant" in d:
-        _check_keys("plant", d["plant"], set(d["plant"]))
-        sc.plant = _table("plant", d["plant"])
+        sc.plant = _table("plant", d["plant"])     # its keys are checked by validate()
     if "disturbances" in d:
         if not isinstance(d["disturbances"], list):
             raise UserError("disturbances must be an array of tables ([[disturbances]])")
@@ -337,8 +336,7 @@ def scenario_from_dict(d, check_names=True):
         _check_keys("actuator", d["actuator"], {"torque_limit"})
         sc.torque_limit = d["actuator"].get("torque_limit", 0.0)
     if "gains" in d:
-        _check_keys("gains", d["gains"], set(d["gains"]))
-        sc.gains = {k: dict(v) if isinstance(v, dict) else v for k, v in d["gains"].items()}
+        sc.gains = {k: _table(f"gains.{k}", v) for k, v in _table("gains", d["gains"]).items()}
     if "metrics" in d:
         m = d["metrics"]
         _check_keys("metrics", m, {"window", "settling_from", "settling_band"})

@@ -198,8 +198,8 @@ _README_DISTURBANCE = """
 Disturbances: a fourth component `disturbance` (NWMRDisturbance.fmu, pythonfmu) outputs the
 scenario's F_d (N) and T_d (N.m) at its current time, connected to the plant's F_d, T_d. Its
 value after step n-1 is the one at t_n, which the plant applies over [t_n, t_n + h]: the same
-as the Python master (no delay on this path; fmpy's connection starts at 0.0, the value at
-t = 0). Its parameters amplitude[i], t_start[i], t_end[i], frequency[i] are bound in
+as the Python master (no delay on this path). fmpy's connections start at 0.0, so in fmpy
+step 0 gets no disturbance even if one is active at t = 0; libcosim applies its initial value. Its parameters amplitude[i], t_start[i], t_end[i], frequency[i] are bound in
 resources/disturbance.ssv (pass them to fmpy like the others); a t_end of 1e300 s stands for
 "until the end".
 """

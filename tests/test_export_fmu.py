@@ -75,8 +75,9 @@ def test_model_description_contract(fmus):
     assert v["switching"].type == "Integer" and "0 = sat" in v["switching"].description
     # gains and nominal model are tunable; the period and the choices are fixed
     params = [n for n in v if v[n].causality == "parameter"]
-    assert {n for n in params if v[n].variability == "fixed"} == {"period", "switching", "robust_term"}
-    assert all(v[n].variability == "tunable" for n in ("alpha[1]", "K2[2]", "rho", "m0", "c_hat0[1]"))
+    fixed = {"period", "switching", "robust_term"} | {f"c_hat0[{i}]" for i in range(1, 5)}
+    assert {n for n in params if v[n].variability == "fixed"} == fixed
+    assert all(v[n].variability == "tunable" for n in ("alpha[1]", "K2[2]", "rho", "m0", "zeta[3]"))
     # outputs declare no direct feedthrough
     assert all(u.dependencies == [] for u in md.outputs)
     # an overridden default becomes the start value
@@ -151,15 +152,25 @@ def test_tunable_refusals(fmus, circle):
     from nwmr_cosim.errors import FMUError
     r0 = circle.sample(0.0)
     with FMUController(fmus["AFNTSMDC"]) as fc:
+        with pytest.raises(UserError, match="call reset"):
+            fc.set_parameters(rho=0.7)
         fc.reset()
         fc.step(0.0, -0.1, -0.1, 0.0, 0.0, 0.0, r0)
         with pytest.raises(UserError, match="not a tunable parameter"):
             fc.set_parameters(period=0.02)
-        fc.set_parameters(rho=1.5)            # out of range: logged, refused, next step fails
-        with pytest.raises(FMUError) as ei:
-            fc.step(0.01, -0.1, -0.1, 0.0, 0.0, 0.0, circle.sample(0.01))
+        with pytest.raises(UserError, match="not a tunable parameter"):
+            fc.set_parameters(**{"c_hat0[1]": 50.0})
+        with pytest.raises(FMUError) as ei:   # out of range: refused at the call ...
+            fc.set_parameters(rho=1.5)
         assert "rho refused, previous value kept" in ei.value.log and "allowed" in ei.value.log
+        assert "Traceback" not in ei.value.log and "\n" not in ei.value.log   # one line
         assert fc._fmu.getReal([fc.vars["rho"].valueReference]) == [0.8]
+        with pytest.raises(FMUError):         # ... and the instance is in the error state
+            fc.step(0.01, -0.1, -0.1, 0.0, 0.0, 0.0, circle.sample(0.01))
+        # reset() recovers, with this run's log only
+        fc.reset()
+        fc.step(0.0, -0.1, -0.1, 0.0, 0.0, 0.0, r0)
+        assert fc.log_text() == ""
         # a fixed parameter set behind the wrapper's back is refused by the slave itself
         fc.reset()
         fc._fmu.setReal([fc.vars["period"].valueReference], [0.02])

@@ -162,3 +162,29 @@ def test_plant_cache_problems_are_one_line_errors(tmp_path, capsys, monkeypatch)
            "cannot be built", "gcc")
     assert not (tmp_path / "o" / "metrics.json").exists()
     _fails(capsys, ["paper", "--workers", "-3", "-o", str(tmp_path / "o")], "--workers = -3", "[1, 256]")
+
+
+def test_claims_name_a_failed_run_and_skip_shortened_experiments():
+    """evaluate_claims on synthetic metrics: a failed AFNTSMDC is shown as failed (not as
+    'not settled') and loses; a claim on an experiment not run as in the paper is not
+    evaluated; the verdicts follow the numbers."""
+    from nwmr_cosim.report import evaluate_claims, load_paper_tables
+    paper = load_paper_tables()
+
+    def blk(v, s):
+        return {k: {"rms": v, "max": v, "settling_time": s} for k in ("x_e", "y_e", "phi_e")}
+    exps = ("offset", "load", "disturbance")
+    good = {"experiments": {e: {"controllers": {"CKC": blk(0.02, 3.0), "RSMKC": blk(0.03, 4.0),
+                                                "CSMDC": blk(0.03, 4.0), "AFNTSMDC": blk(0.01, 1.0)}}
+                            for e in exps}}
+    assert all(c["sim_holds"] is True for c in evaluate_claims(good, paper))
+    bad = json.loads(json.dumps(good))
+    for e in exps:
+        bad["experiments"][e]["controllers"]["AFNTSMDC"] = blk(None, None)
+    cl = evaluate_claims(bad, paper, failed={e: {"AFNTSMDC"} for e in exps})
+    assert all(c["sim_holds"] is False and "AFNTSMDC failed" in c["sim_detail"] for c in cl)
+    part = evaluate_claims(good, paper, comparable={"load", "disturbance"})
+    first = next(c for c in part if "all three" in c["claim"])
+    assert first["sim_holds"] is None and "offset not run as in the paper" in first["sim_detail"]
+    only_load = next(c for c in part if "payload" in c["claim"])
+    assert only_load["sim_holds"] is True

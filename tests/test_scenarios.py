@@ -146,6 +146,16 @@ def test_bad_scenarios_give_one_line_messages(tmp_path):
     assert "rho" in _bad(tmp_path, "[gains.AFNTSMDC]\nrho = 5.0\n")
     for m in (_bad(tmp_path, "[sensor]\nnoise_pos = -1.0\n"),):
         assert "\n" not in m
+
+
+@pytest.mark.parametrize("text", [
+    "plant = 3\n", "gains = 3\n", "[gains]\nCKC = 3\n", "trajectory = 3\n",
+    "[trajectory]\nparams = 3\n", "initial_offset = 3\n", "sensor = 3\n", "actuator = 3\n",
+    "metrics = 3\n", "[metrics]\nsettling_band = 3\n", "fmu = 3\n", "[fmu]\nnames = 3\n",
+    "disturbances = 3\n", "disturbances = [3]\n", 'controllers = "CKC"\n'])
+def test_a_value_where_a_table_belongs_is_a_one_line_error(tmp_path, text):
+    m = _bad(tmp_path, text)          # UserError, not a TypeError from deep inside
+    assert "bad.toml" in m and "\n" not in m
     with pytest.raises(UserError, match="unknown; allowed: offset, load, disturbance"):
         load_scenario("nosuch")
     with pytest.raises(UserError, match="does not exist"):

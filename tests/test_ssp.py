@@ -240,3 +240,29 @@ def test_disturbance_scenario_adds_a_disturbance_component(tmp_path):
         assert _maxdiff(before, {k: v[:onset + 1] for k, v in calm.outputs.items()}, SIGNALS) == 0.0
         after = {k: v[onset + 1:] for k, v in r.outputs.items()}
         assert _maxdiff(after, {k: v[onset + 1:] for k, v in calm.outputs.items()}, ("v",)) > 1e-3
+
+
+def test_disturbance_kinds_channels_and_the_first_step(tmp_path):
+    """Constant (from t = 0), step (never ending: t_end = inf) and half-sine disturbances on
+    separate channels. Each master equals delayed_loop with its coupling bit for bit; at t = 0
+    they differ as their connections do: libcosim exchanges the disturbance's initial value,
+    fmpy's connection starts at 0.0, so in fmpy's step 0 the plant gets no force."""
+    from nwmr_cosim.scenarios import load_scenario
+    f = tmp_path / "kinds.toml"
+    f.write_text('name = "kinds"\nduration = 2.0\ncontrollers = ["CKC"]\n'
+                 '[[disturbances]]\nkind = "constant"\nchannel = "F_d"\namplitude = 5.0\n'
+                 '[[disturbances]]\nkind = "step"\nchannel = "T_d"\namplitude = -0.5\nt_start = 0.5\n'
+                 '[[disturbances]]\nkind = "halfsine"\nchannel = "both"\namplitude = 2.0\n'
+                 't_start = 1.0\nt_end = 1.5\nfrequency = 2.0\n')
+    sc = load_scenario(str(f))
+    p = export_ssp(str(f), tmp_path / "kinds.ssp", controller="CKC")
+    traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
+    v1 = {}
+    for name, run in (("fmpy", run_ssp_fmpy), ("libcosim", run_ssp_libcosim)):
+        r = run(p)
+        ref = delayed_loop(make_controller("CKC"), traj, sc.duration, step=sc.step,
+                           offset=sc.initial_offset, coupling=name, disturbances=sc.disturbances)
+        assert _maxdiff(r.outputs, ref.outputs, SIGNALS) <= 1e-12, name
+        v1[name] = r.outputs["v"][1]          # step 0: torque 0 in both (u_{-1} = 0)
+    assert v1["fmpy"] == 0.0
+    assert v1["libcosim"] == pytest.approx(5.0 / 4.5 * sc.step, rel=1e-6)    # F_d / m * h

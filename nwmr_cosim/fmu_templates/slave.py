@@ -102,9 +102,11 @@ class NWMRSlave(Fmi2Slave):
         msg = f"{CONFIG['model_identifier']}: {where}"
         if exc is not None:
             msg += f": {type(exc).__name__}: {exc}"
-            tb = traceback.format_exc(limit=3)
-            if tb and not tb.startswith("NoneType"):
-                msg += " | " + " ".join(tb.split())
+            # a range check's own message says everything; anything else gets its traceback
+            if type(exc).__name__ not in ("UserError", "ValueError"):
+                tb = traceback.format_exc(limit=3)
+                if tb and not tb.startswith("NoneType"):
+                    msg += " | " + " ".join(tb.split())
         if self._failed is None:
             self._failed = msg
         try:
@@ -156,7 +158,9 @@ class NWMRSlave(Fmi2Slave):
 
     def _retune(self, what, old):
         """Tunable parameters changed after initialisation: rebuild the controller with them,
-        its integrators and estimates carried over; a refused value is put back."""
+        its integrators and estimates carried over. A refused value is put back and the
+        instance enters the error state (its next doStep fails; fmi2Reset recovers), as after
+        any other error: setReal cannot return a status through pythonfmu 0.7."""
         try:
             self._obj = self._obj.retuned(**self._params())
         except Exception as exc:
