@@ -120,15 +120,6 @@ INTEGERS = [
 ]
 
 VARIABLES = REALS + INTEGERS
-N_REALS = len(REALS)
-STATES = [v.name for v in REALS if v.state]
 INPUTS = [v.name for v in REALS if v.causality == "input"]
 OUTPUTS = [v.name for v in REALS if v.causality == "output"]
 
-
-def value_reference(name):
-    """Value reference of the variable `name` (its position in VARIABLES)."""
-    for vr, var in enumerate(VARIABLES):
-        if var.name == name:
-            return vr
-    raise KeyError(name)

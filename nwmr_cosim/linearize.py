@@ -202,12 +202,6 @@ class PlantME:
         """Current value of a real variable (parameter, output, ...)."""
         return self._call(f"get {name}", self._model.getReal, [self.vr(name)])[0]
 
-    def default_states(self):
-        """State vector at the FMU's start values (all zero unless parameters say otherwise)."""
-        x = np.zeros(self.nx)
-        self._call("fmi2GetContinuousStates", self._model.getContinuousStates, _as_parray(x), self.nx)
-        return x
-
     def state_vector(self, states):
         """State vector (FMU order) from a dict; missing states are 0."""
         unknown = set(states) - set(self.state_names)

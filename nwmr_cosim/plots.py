@@ -14,10 +14,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 from .io import atomic_savefig  # noqa: E402
-from .metrics import wrap_angle  # noqa: E402
+from .metrics import window_mask, wrap_angle  # noqa: E402
 
 __all__ = ["tracking_figure", "inputs_figure", "errors_figure", "figure_jobs", "make_figures"]
 
@@ -68,7 +67,7 @@ def inputs_figure(runs, title, window=None):
     for c, r in runs.items():
         if not len(r.t):
             continue
-        m = np.ones(len(r.t), bool) if window is None else (r.t >= window[0] - 1e-9) & (r.t <= window[1] + 1e-9)
+        m = window_mask(r.t, window)
         axs[0].plot(r.t[m], r.inputs["tau_R"][m], **_style(c))
         axs[1].plot(r.t[m], r.inputs["tau_L"][m], **_style(c))
     axs[0].set(ylabel="tau_R (N.m)", title="(a) right wheel torque")
@@ -87,7 +86,7 @@ def errors_figure(runs, title, window):
     for c, r in runs.items():
         if not len(r.t):
             continue
-        m = (r.t >= window[0] - 1e-9) & (r.t <= window[1] + 1e-9)
+        m = window_mask(r.t, window)
         axs[0].plot(r.t[m], 100 * r.errors["x_e"][m], **_style(c))
         axs[1].plot(r.t[m], 100 * r.errors["y_e"][m], **_style(c))
         axs[2].plot(r.t[m], r.errors["phi_e"][m], **_style(c))

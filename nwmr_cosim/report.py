@@ -126,7 +126,7 @@ def _unit(comp, key):
     return "rad" if comp == "phi_e" else "cm"
 
 
-def format_table(exp_name, exp_metrics, paper_exp=None, controllers=None, failed=()):
+def format_table(exp_metrics, paper_exp=None, controllers=None, failed=()):
     """Markdown table in the paper's layout; cells 'sim (paper)' when paper values apply;
     controllers in `failed` show 'failed'."""
     ctrls = list(controllers or exp_metrics["controllers"])
@@ -380,7 +380,7 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
               f"Metrics window {exp['window'][0]:g}-{exp['window'][1]:g} s"
               + ("" if ext["window_in_run"] else " (outside this run: no values)")
               + (". Cells: simulation (paper)." if pexp is not None else "."), "",
-              format_table(sc.name, exp, pexp, failed=_failed(ext)), ""]
+              format_table(exp, pexp, failed=_failed(ext)), ""]
         ctrls = ext["controllers"]
         if any("effort" in e for e in ctrls.values()):
             L += ["Control effort and chattering over the window (torques in N.m; total variation "
@@ -460,7 +460,7 @@ def terminal_summary(scenarios, metrics, extra, paper_mode):
         pexp = paper["experiments"].get(sc.name) if ext["paper_values_apply"] else None
         out += ["", f"{sc.name}: window {exp['window'][0]:g}-{exp['window'][1]:g} s"
                 + ("  [cells: simulation (paper)]" if pexp is not None else ""),
-                format_table(sc.name, exp, pexp, failed=_failed(ext))]
+                format_table(exp, pexp, failed=_failed(ext))]
     if paper_mode:
         out += ["", "Claims of the paper (simulation):"]
         for cl in evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra)):

@@ -147,10 +147,6 @@ class Distribution:
             return values[int(rng.integers(len(values)))]
         return values[int(rng.choice(len(values), p=self._probs()))]
 
-    def draw_many(self, rng, size):
-        """`size` values from one generator (for moment checks; a sweep uses draw())."""
-        return [self.draw(rng) for _ in range(int(size))]
-
     def _probs(self):
         if "p" not in self._cache:
             w = np.asarray(self.params["weights"], dtype=float)

@@ -119,9 +119,6 @@ class ErrorTerms:
     __slots__ = ("xe", "ye", "phie", "dxe", "dye", "dphie", "xi1", "xi2", "dxi1", "dxi2",
                  "h21", "h22", "a11", "a12", "a21", "a22", "d1", "d2")
 
-    def as_dict(self):
-        return {k: getattr(self, k) for k in self.__slots__}
-
 
 def error_terms(x, y, phi, v, omega, ref, rho):
     """Evaluate (14), (18)-(19), (22)-(26) at one sample.
@@ -130,11 +127,7 @@ def error_terms(x, y, phi, v, omega, ref, rho):
     ref: RefSample; rho: the weight of (22), 0 < rho < 1. Returns ErrorTerms.
     """
     e = ErrorTerms()
-    c, s = math.cos(phi), math.sin(phi)
-    dx, dy = ref.x - x, ref.y - y
-    xe = c * dx + s * dy
-    ye = -s * dx + c * dy
-    phie = wrap_angle(ref.phi - phi)
+    xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi)
     vr, wr = ref.v, ref.omega
     ce, se = math.cos(phie), math.sin(phie)
     # (18)

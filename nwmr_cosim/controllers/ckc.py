@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from ..tracking import wrap_angle
+from ..tracking import tracking_error
 from .base import ControllerBase, check_range
 from .pi import PIVelocityLoop
 
@@ -43,11 +43,7 @@ class CKC(ControllerBase):
         self.pi.reset()
 
     def step(self, t, x, y, phi, v, omega, ref):
-        c, s = math.cos(phi), math.sin(phi)
-        dx, dy = ref.x - x, ref.y - y
-        xe = c * dx + s * dy
-        ye = -s * dx + c * dy
-        phie = wrap_angle(ref.phi - phi)
+        xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi)     # (14)
         vr = ref.v
         v_d = self.ke1 * xe + vr * math.cos(phie)
         w_d = vr * self.ke2 * ye + vr * self.ke3 * math.sin(phie) + ref.omega

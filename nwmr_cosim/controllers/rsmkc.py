@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 
-from ..tracking import wrap_angle
+from ..tracking import tracking_error
 from .base import ControllerBase, check_choice, check_range, check_vector, sat, sgn
 from .pi import PIVelocityLoop
 
@@ -61,11 +61,7 @@ class RSMKC(ControllerBase):
         self.pi.reset()
 
     def step(self, t, x, y, phi, v, omega, ref):
-        c, s = math.cos(phi), math.sin(phi)
-        dx, dy = ref.x - x, ref.y - y
-        xe = c * dx + s * dy
-        ye = -s * dx + c * dy
-        phie = wrap_angle(ref.phi - phi)
+        xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi)     # (14)
         vr, wr = ref.v, ref.omega
         kr1 = self.kr1
         q = 1.0 + ye * ye
