@@ -123,3 +123,6 @@ VARIABLES = REALS + INTEGERS
 INPUTS = [v.name for v in REALS if v.causality == "input"]
 OUTPUTS = [v.name for v in REALS if v.causality == "output"]
 
+PARAMETERS = tuple(v.name for v in VARIABLES if v.causality == "parameter")
+INTEGER_PARAMETERS = tuple(v.name for v in INTEGERS if v.causality == "parameter")
+BY_NAME = {v.name: v for v in VARIABLES}
