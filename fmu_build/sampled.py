@@ -1,0 +1,91 @@
+"""Sampled models (controllers, reference trajectories, disturbance sources) as native
+co-simulation FMUs: the description a model hands to the builder.
+
+A sampled model is two CasADi functions traced from the Python code (nwmr_cosim.codegen makes
+them) plus its variable table:
+
+    init(p) -> x0                          discrete state at the start (from the parameters)
+    step(t, u, p, x) -> (y, x_next)        one sample
+
+kind "sampled" (a controller): doStep(t_n, h) reads the inputs u at t_n, evaluates
+step(t_n, u, p, x), after it the outputs hold y_n (applied over [t_n, t_n + h]) and x = x_next.
+Before the first doStep the outputs are 0 (no direct feedthrough).
+
+kind "source" (a reference or a disturbance; no inputs, usually no state): the outputs are
+step(t, [], p, x).y at the FMU's current time t: t_start in Initialization Mode (from the
+parameters set so far) and t_n + h after doStep(t_n, h).
+
+fmu_build never imports nwmr_cosim; this module only describes, the builder lives beside it.
+"""
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Port:
+    """An input or output of a sampled model (FMI Real / Float64, continuous... sampled).
+
+    Attributes:
+        name: FMI variable name.
+        unit: SI unit string (as in fmu_build.variables.UNITS), "1" for none.
+        description: one line.
+    """
+    name: str
+    unit: str
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Param:
+    """A parameter with its valid range, the same range the Python constructor checks.
+
+    Attributes:
+        name: FMI variable name.
+        unit: SI unit string.
+        description: one line.
+        start: default value.
+        lo, hi: bounds of the valid range (None: unbounded on that side).
+        lo_open, hi_open: True when that bound itself is excluded.
+        tunable: True if it may change between doSteps (state carried over, as
+            ControllerBase.retuned); False for fixed (set before initialisation only).
+        integer: True for an integer-valued parameter (still carried as a Real in p).
+    """
+    name: str
+    unit: str
+    description: str
+    start: float
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    tunable: bool = True
+    integer: bool = False
+
+
+@dataclass(frozen=True)
+class SampledModel:
+    """Everything the native builder needs for one FMU.
+
+    Attributes:
+        model_identifier: FMI modelIdentifier and file stem, e.g. "NWMR_AFNTSMDC".
+        description: one line for modelDescription.xml.
+        kind: "sampled" (controller) or "source" (reference, disturbance); see the module doc.
+        period: s, the sample period (DefaultExperiment stepSize).
+        inputs, outputs, parameters: the variable table, in the order of u, y, p.
+        states: names of the entries of x (documentation, diagnostics).
+        init: casadi.Function init(p) -> x0.
+        step: casadi.Function step(t, u, p, x) -> (y, x_next).
+        stop_time: DefaultExperiment stopTime (s).
+    """
+    model_identifier: str
+    description: str
+    kind: str
+    period: float
+    inputs: tuple
+    outputs: tuple
+    parameters: tuple
+    states: tuple
+    init: object
+    step: object
+    stop_time: float = 20.0
+    extra: dict = field(default_factory=dict)
