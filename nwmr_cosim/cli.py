@@ -10,6 +10,7 @@ import importlib
 import sys
 
 from .errors import UserError, FMUError
+from .scenarios import duration_arg
 
 # subcommand -> (module, function)
 _COMMANDS = {
@@ -37,8 +38,16 @@ def _add_common_run_args(s):
     s.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 
+class _Parser(argparse.ArgumentParser):
+    """A bad option is one line and exit 2 like every other bad input (argparse's default
+    prints the usage block first)."""
+
+    def error(self, message):
+        self.exit(2, f"nwmr-cosim: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser():
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="nwmr-cosim",
         description="FMI co-simulation of the AFNTSMDC wheeled-robot paper.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
@@ -49,7 +58,7 @@ def build_parser():
 
     s = sub.add_parser("paper", help="reproduce Sect. 4: 3 experiments x 4 controllers")
     s.add_argument("-o", "--output", default="out/paper", help="output directory (default: out/paper)")
-    s.add_argument("--duration", type=float, default=None,
+    s.add_argument("--duration", type=duration_arg, default=None,
                    help="override the run length in s (default: the paper's 20 s)")
     s.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
                    help="which plant FMU to co-simulate (default: 2)")
@@ -60,7 +69,7 @@ def build_parser():
     s.add_argument("-o", "--output", default="out/run", help="output directory (default: out/run)")
     s.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
                    help="which bundled plant FMU to co-simulate (default: 2)")
-    s.add_argument("--duration", type=float, default=None,
+    s.add_argument("--duration", type=duration_arg, default=None,
                    help="override the scenario's run length in s")
     _add_common_run_args(s)
 

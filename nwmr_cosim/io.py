@@ -9,13 +9,20 @@ from __future__ import annotations
 import io as _io
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 
 from .errors import UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
-           "atomic_write_csv", "atomic_savefig", "read_toml", "json_safe"]
+           "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",
+           "TEMP_NAME_EXTRA"]
+
+# atomic_write_bytes writes "." + name + "." + 8 random characters (tempfile's) + ".tmp"
+# first: a result file name may be at most NAME_MAX (255 bytes) minus this.
+_TMP_RANDOM = 8
+TEMP_NAME_EXTRA = len(".") + len(".") + _TMP_RANDOM + len(".tmp")
 
 
 def json_safe(obj):
@@ -42,24 +49,105 @@ def json_safe(obj):
     return obj
 
 
+MAX_TOML_BYTES = 16 * 2**20      # a scenario or sweep config is a few kB; refuse a runaway file
+
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+          (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"))
+
+
+def _not_regular(mode):
+    """'a FIFO (named pipe)' etc. for a mode that is not a regular file, else None."""
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in _KINDS if test(mode)), "not a regular file")
+
+
+def read_regular_file(path, what="file", limit=MAX_TOML_BYTES) -> bytes:
+    """The bytes of a regular file; anything else is refused before it is opened.
+
+    A FIFO would block open() forever and a device may never end, so the path is stat'ed
+    first, opened non-blocking, and checked again on the open descriptor (it may have been
+    replaced in between).
+
+    Parameters
+    ----------
+    path : str or Path
+        the file.
+    what : str
+        what it is, for the messages ("scenario file", "sweep config").
+    limit : int
+        largest accepted size in bytes.
+
+    Returns
+    -------
+    bytes
+        the content.
+
+    Raises
+    ------
+    UserError
+        one line: missing, not a regular file (which kind), too large, unreadable.
+    """
+    p = Path(path)
+    allowed = f"allowed: a regular file of at most {limit // 2**20} MiB"
+    try:
+        kind = _not_regular(os.stat(p).st_mode)
+        if kind:
+            raise UserError(f"{what} '{p}' is {kind}; allowed: a regular file")
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise UserError(f"{what} '{p}' does not exist") from None
+    except OSError as exc:
+        raise UserError(f"{what} '{p}' cannot be read: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        kind = _not_regular(st.st_mode)
+        if kind:
+            raise UserError(f"{what} '{p}' is {kind}; allowed: a regular file")
+        if st.st_size > limit:
+            raise UserError(f"{what} '{p}' is {st.st_size} bytes; {allowed}")
+        with os.fdopen(fd, "rb") as fh:
+            fd = None
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise UserError(f"{what} '{p}' cannot be read: {exc.strerror or exc}") from None
+    finally:
+        if fd is not None:
+            os.close(fd)
+    if len(data) > limit:             # grew while being read
+        raise UserError(f"{what} '{p}' is more than {limit} bytes; {allowed}")
+    return data
+
+
 def read_toml(path, what="file"):
     """Parse a TOML file; every problem is a one-line UserError naming the file (and for a
     syntax error the line and column), e.g. "s.toml: malformed TOML at line 2, column 7: ...".
 
-    Args:
-        path: the file; what: what it is, for the messages ("scenario file", "sweep config").
-    Returns:
-        dict, the document.
+    A UTF-8 byte order mark at the start is accepted (editors on Windows write one); only a
+    regular file is read (`read_regular_file`).
+
+    Parameters
+    ----------
+    path : str or Path
+        the file.
+    what : str
+        what it is, for the messages ("scenario file", "sweep config").
+
+    Returns
+    -------
+    dict
+        the document.
     """
     import re
     import tomllib
     p = Path(path)
+    data = read_regular_file(p, what)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{what} '{p}' does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{what} '{p}' cannot be read: {getattr(exc, 'strerror', None) or exc}") from None
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{what} '{p}' cannot be read: not UTF-8 text (byte "
+                        f"0x{data[exc.start]:02x} at offset {exc.start})") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -71,6 +159,8 @@ def read_toml(path, what="file"):
             where = f"line {len(text.splitlines()) or 1} (end of file)"
             msg = re.sub(r"\s*\(at end of document\)", "", msg)
         raise UserError(f"{p}: malformed TOML at {where}: {msg.strip()}") from None
+    except RecursionError:            # thousands of nested arrays
+        raise UserError(f"{p}: malformed TOML: nested too deeply") from None
 
 
 def ensure_output_dir(path) -> Path:
