@@ -208,7 +208,7 @@ class SensorSpec:
     encoder_cpr: int = 0       # counts per wheel revolution; > 0: odometry from quantised wheel angles
     delay_steps: int = 0       # 0 or 1: one-sample measurement delay
 
-    def validate(self, where="sensor: "):
+    def validate(self, where="sensor."):
         self.seed = _num(where, "seed", self.seed, 0, 2**63 - 1, integer=True)
         for k in ("noise_pos", "noise_phi", "noise_v", "noise_omega"):
             setattr(self, k, _num(where, k, getattr(self, k), 0.0, 10.0))
@@ -562,6 +562,9 @@ def scenario_from_dict(d, check_names=True):
         for i, dd in enumerate(d["disturbances"]):
             _check_keys(f"disturbances[{i}]", dd, {f.name for f in fields(Disturbance)})
             kind = dd.get("kind", "halfsine")
+            if not isinstance(kind, str):       # it picks the defaults below (a dict key)
+                raise UserError(f"disturbances[{i}].kind = {kind!r} is unknown; allowed: "
+                                f"{', '.join(DISTURBANCE_KINDS)}")
             defaults = {"halfsine": {}, "step": {"t_end": math.inf},
                         "constant": {"t_start": 0.0, "t_end": math.inf}}.get(kind, {})
             sc.disturbances.append(Disturbance(**{**defaults, **dd}))

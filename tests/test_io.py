@@ -2,6 +2,7 @@
 
 import json
 import math
+import tomllib
 
 import numpy as np
 import pytest
@@ -44,3 +45,89 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
         atomic_write_json(target, {"bad": object()})      # not serialisable: fails mid-way
     assert json.loads(target.read_text()) == {"a": 1}      # the old file stands
     assert [p.name for p in tmp_path.iterdir()] == ["m.json"]   # no temporary left behind
+
+
+def _read_in_thread(path, timeout=20.0):
+    """read_toml(path) in a thread; a read that blocks (a FIFO opened for reading waits for
+    a writer) is unblocked by opening the FIFO for writing and reported as a failure."""
+    import os
+    import threading
+    out = {}
+
+    def target():
+        try:
+            out["value"] = read_toml(path, "scenario file")
+        except BaseException as exc:       # noqa: BLE001 - handed to the test
+            out["error"] = exc
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    th.join(timeout)
+    if th.is_alive():
+        os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        th.join(5)
+        pytest.fail(f"read_toml({path}) blocked")
+    return out
+
+
+def test_read_toml_refuses_what_is_not_a_regular_file(tmp_path):
+    import os
+    import socket
+    fifo = tmp_path / "s.toml"
+    os.mkfifo(fifo)
+    got = _read_in_thread(fifo)
+    assert isinstance(got.get("error"), UserError), got
+    assert "is a FIFO (named pipe); allowed: a regular file" in str(got["error"])
+    d = tmp_path / "d.toml"
+    d.mkdir()
+    with pytest.raises(UserError, match="is a directory"):
+        read_toml(d, "sweep config")
+    with pytest.raises(UserError, match="is a character device"):
+        read_toml("/dev/null", "scenario file")
+    sock = socket.socket(socket.AF_UNIX)
+    try:
+        sock.bind(str(tmp_path / "k.toml"))
+        with pytest.raises(UserError, match="is a socket"):
+            read_toml(tmp_path / "k.toml")
+    finally:
+        sock.close()
+    link = tmp_path / "link.toml"           # a symlink is followed: to a FIFO it is refused
+    link.symlink_to(fifo)
+    with pytest.raises(UserError, match="FIFO"):
+        read_toml(link)
+
+
+def test_read_toml_accepts_a_byte_order_mark_and_names_binary_content(tmp_path):
+    p = tmp_path / "b.toml"
+    body = 'name = "bom"\n[t]\nx = 1.5\n'
+    p.write_bytes(b"\xef\xbb\xbf" + body.encode())
+    assert read_toml(p) == tomllib.loads(body) == {"name": "bom", "t": {"x": 1.5}}
+    p.write_bytes(b"a = 1\n\x80\x81\n")
+    with pytest.raises(UserError, match=r"not UTF-8 text \(byte 0x80 at offset 6\)"):
+        read_toml(p, "thing")
+    p.write_text("a = " + "[" * 4000 + "]" * 4000 + "\n")
+    with pytest.raises(UserError, match="nested too deeply|malformed TOML"):
+        read_toml(p)
+
+
+def test_read_regular_file_refuses_a_file_above_the_limit(tmp_path):
+    from nwmr_cosim.io import read_regular_file
+    p = tmp_path / "big.toml"
+    p.write_bytes(b"#" * 11)
+    assert read_regular_file(p, limit=11) == b"#" * 11
+    with pytest.raises(UserError, match="is 11 bytes; allowed: a regular file of at most"):
+        read_regular_file(p, "scenario file", limit=10)
+
+
+def test_temp_name_extra_is_what_atomic_writes_add(tmp_path):
+    """A name of NAME_MAX - TEMP_NAME_EXTRA bytes is writable, one byte more is not (the
+    temporary file's name passes NAME_MAX): the constant the scenario name limit uses."""
+    import os
+    from nwmr_cosim.io import TEMP_NAME_EXTRA, atomic_write_text
+    if os.pathconf(tmp_path, "PC_NAME_MAX") != 255:
+        pytest.skip("file system with NAME_MAX != 255")
+    ok = "a" * (255 - TEMP_NAME_EXTRA)
+    atomic_write_text(tmp_path / ok, "x")
+    assert (tmp_path / ok).read_text() == "x"
+    with pytest.raises(OSError):
+        atomic_write_text(tmp_path / (ok + "b"), "x")
+    assert [p.name for p in tmp_path.iterdir()] == [ok]

@@ -185,3 +185,127 @@ def test_example_of_the_paper_gets_the_paper_values():
     assert not paper_values_apply(builtin("disturbance").validate().with_duration(15.0))
     from nwmr_cosim.scenarios import Scenario
     assert not paper_values_apply(Scenario(name="offset", plant={"dm": 1.0}).validate())
+
+
+# ---- issue 12: names, kinds of parameters, one duration rule, metrics window ---------------
+
+def test_name_limit_leaves_room_for_every_result_file(tmp_path):
+    """The longest allowed name gives result files (with the temporary suffix) that the file
+    system accepts; one byte more is refused at load with the limit in the message."""
+    import os
+    from nwmr_cosim.io import atomic_write_text
+    from nwmr_cosim.scenarios import NAME_FILE_SUFFIXES, Scenario, check_name
+    if os.pathconf(tmp_path, "PC_NAME_MAX") != 255:
+        pytest.skip("file system with NAME_MAX != 255")
+    longest = "n" * 223
+    assert check_name(longest) == longest
+    Scenario(name=longest).validate(check_names=False)
+    for suffix in NAME_FILE_SUFFIXES:
+        atomic_write_text(tmp_path / (longest + suffix), "x")     # a real write, not arithmetic
+    with pytest.raises(UserError, match="is 224 bytes long; allowed: 1 to 223 bytes"):
+        check_name(longest + "n")
+    with pytest.raises(UserError, match="224 bytes"):          # multi-byte characters count as bytes
+        check_name("\u00e4" * 112)
+    m = _bad(tmp_path, f'name = "{"x" * 229}"\n')
+    assert "229 bytes long" in m and "223" in m and "\n" not in m
+
+
+@pytest.mark.parametrize("name", ["", "a\\u0000b", "a/b", "a\\\\b", "a b", "a\\tb", ".hidden", "..",
+                                  "a:b", "a*b", 'a\\"b', "a\\u0007b"])
+def test_names_that_cannot_be_file_names_are_refused(tmp_path, name):
+    # name is TOML source text: "\\u0000" is the escape of a NUL, "\\t" of a tab
+    m = _bad(tmp_path, f'name = "{name}"\n')
+    assert "name = " in m and "allowed: 1 to 223 bytes" in m and "\n" not in m
+
+
+def test_good_names_pass():
+    from nwmr_cosim.scenarios import check_name
+    for name in ("offset", "run-2.b", "Versuch_\u00e4", "x" * 223):
+        assert check_name(name) == name
+    with pytest.raises(UserError, match="is not a string"):
+        check_name(3)
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('[trajectory]\nparams = { radius = "0.6" }\n', "trajectory.params.radius = '0.6' is not a number"),
+    ("[trajectory]\nparams = { radius = true }\n", "trajectory.params.radius = True is not a number"),
+    ("[trajectory]\nparams = { omega = [0.7] }\n", "trajectory.params.omega = [0.7] is not a number"),
+    ('[trajectory]\nname = "spline"\nparams = { waypoints = "abc" }\n', "trajectory.params.waypoints"),
+    ('[trajectory]\nname = "spline"\nparams = { times = [0, true] }\n', "trajectory.params.times"),
+    ('[gains.CKC]\nke1 = "1.7"\n', "gains.CKC.ke1 = '1.7' is not a number"),
+    ("[gains.CKC]\nke1 = true\n", "gains.CKC.ke1 = True is not a number"),
+    ('[gains.CKC]\nperiod = "x"\n', "gains.CKC.period = 'x' is not a number"),
+    ("[gains.CKC]\npi_output = 3\n", "gains.CKC.pi_output = 3 is not a string"),
+    ("[gains.AFNTSMDC]\nalpha = [true, 7.0]\n", "gains.AFNTSMDC.alpha = [True, 7.0] is not a number or a list"),
+    ('[gains.AFNTSMDC]\nrobust_term = true\n', "gains.AFNTSMDC.robust_term = True is not a string"),
+    ('controllers = ["CKC"]\n[gains.AFNTSMDC]\nrho = "0.7"\n', "gains.AFNTSMDC.rho"),   # not run: still checked
+    ("[plant]\ndm = true\n", "plant.dm = True is not a number"),                      # the same form
+])
+def test_strings_and_booleans_are_refused_like_plant_keys(tmp_path, text, needle):
+    m = _bad(tmp_path, text)
+    assert needle in m and "\n" not in m
+
+
+def test_parameter_kinds_still_accept_what_the_constructors_take(tmp_path):
+    p = tmp_path / "ok.toml"
+    p.write_text('[trajectory]\nparams = { radius = 1, omega = 0.5 }\n'
+                 '[gains.AFNTSMDC]\nalpha = 7\nbeta = [7.0, 6]\nrobust_term = "literal"\n'
+                 '[gains.CKC]\npi_output = "acceleration"\nke1 = 2\n')
+    sc = load_scenario(str(p))
+    assert sc.trajectory_params == {"radius": 1, "omega": 0.5}
+    p.write_text('[trajectory]\nname = "spline"\nparams = { waypoints = [[0, 0], [1, 0.5], [2, 0]], '
+                 'times = [0, 4, 8] }\n')
+    assert load_scenario(str(p)).trajectory == "spline"
+
+
+def test_huge_integers_are_out_of_range_not_overflow(tmp_path):
+    big = "9" * 400
+    assert "plant.dm = 999" in _bad(tmp_path, f"[plant]\ndm = {big}\n")
+    assert "duration = 999" in _bad(tmp_path, f"duration = {big}\n")
+    assert "gains.CKC.ke1" in _bad(tmp_path, f"[gains.CKC]\nke1 = {big}\n")
+    assert "disturbances[0].kind" in _bad(tmp_path, '[[disturbances]]\nkind = ["step"]\n')
+
+
+def test_one_duration_rule_for_the_file_and_the_command_line(tmp_path):
+    from nwmr_cosim.scenarios import check_duration
+    m_file = _bad(tmp_path, "duration = 1.234\n")
+    with pytest.raises(UserError) as ei:
+        builtin("offset").validate().with_duration(1.234)
+    for m in (m_file, str(ei.value)):
+        assert "1.234 is out of range; allowed: a whole multiple of step = 0.01 s in [0.01, 3600] s" in m
+    assert builtin("offset").validate().with_duration(1.23).n_steps == 123
+    for bad in (True, "5", math.nan, math.inf, 0.0, -1.0, 3600.01, 10**400):
+        with pytest.raises(UserError):
+            check_duration(bad, 0.01)
+    assert check_duration(7, 0.01) == 7.0 and isinstance(check_duration(7, 0.01), float)
+    assert check_duration(1.234, None) == 1.234        # the CLI parser: range only, step later
+    assert "duration = 3601" in _bad(tmp_path, "duration = 3601.0\n")
+    with pytest.raises(UserError, match="3600"):
+        builtin("offset").validate().with_duration(3601.0)      # was allowed up to 1e6 s
+
+
+def test_metrics_window_must_lie_within_the_run(tmp_path):
+    dist = builtin("disturbance").validate()
+    with pytest.raises(UserError) as ei:
+        dist.with_duration(5.0, check_window=True)
+    m = str(ei.value)
+    assert "metrics.window = [11, 18] s" in m and "duration = 5 s (set by --duration)" in m
+    with pytest.raises(UserError, match=r"window = \[11, 18\] s .* duration = 15 s"):
+        dist.with_duration(15.0, check_window=True)          # partly outside: refused too
+    assert dist.with_duration(18.0, check_window=True).window == (11.0, 18.0)
+    assert dist.with_duration(5.0).metrics_window() is None     # paper --duration: kept, says so
+    sc = builtin("offset").validate()
+    sc.settling_from = 3.0
+    with pytest.raises(UserError, match="settling_from = 3 s .* duration = 2 s"):
+        sc.with_duration(2.0, check_window=True)
+    assert "does not lie within the run of duration = 5 s" in _bad(
+        tmp_path, "duration = 5.0\n[metrics]\nwindow = [1.0, 6.0]\n")
+    assert "settling_from" in _bad(tmp_path, "duration = 5.0\n[metrics]\nsettling_from = 6.0\n")
+
+
+def test_a_scenario_file_with_a_byte_order_mark_loads(tmp_path):
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + FULL.encode())
+    q = tmp_path / "plain.toml"
+    q.write_text(FULL)
+    assert load_scenario(str(p)) == load_scenario(str(q))
