@@ -1,0 +1,59 @@
+"""Bad command-line and scenario-file input through `nwmr-cosim` (issue 12): one line,
+exit 2, never a hang."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from nwmr_cosim.cli import main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _one_line(capsys, argv, *needles):
+    with pytest.raises(SystemExit) as ei:          # argparse exits itself
+        main(argv)
+    err = capsys.readouterr().err
+    assert ei.value.code == 2, err
+    assert err.startswith("nwmr-cosim: error:") and err.count("\n") == 1, err
+    for n in needles:
+        assert n in err, err
+
+
+def test_bad_options_are_one_line(capsys, tmp_path):
+    out = str(tmp_path / "o")
+    _one_line(capsys, ["paper", "--duration", "abc", "-o", out], "argument --duration", "'abc' is not a number")
+    _one_line(capsys, ["paper", "--duration", "nan", "-o", out], "nan is out of range; allowed: (0, 3600] s")
+    _one_line(capsys, ["run", "offset", "--duration", "inf", "-o", out], "inf is out of range")
+    _one_line(capsys, ["paper", "--bogus"], "unrecognized arguments: --bogus", "--help")
+    _one_line(capsys, ["paper", "--fmi-version", "4"], "invalid choice")
+    _one_line(capsys, [], "required")
+    assert not os.path.exists(out)
+
+
+def test_paper_duration_not_a_whole_number_of_steps_is_refused(capsys, tmp_path):
+    rc = main(["paper", "--no-plots", "--duration", "1.234", "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "--duration = 1.234 is out of range; allowed: a whole multiple of step = 0.01 s" in err
+    assert not (tmp_path / "o").exists()                    # refused before any run
+
+
+def test_a_fifo_as_scenario_file_does_not_block(tmp_path):
+    fifo = tmp_path / "s.toml"
+    os.mkfifo(fifo)
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "run", str(fifo), "-o",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=120, env=env)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and "is a FIFO (named pipe); allowed: a regular file" in p.stderr
+
+
+def test_a_scenario_file_with_a_bom_runs(capsys, tmp_path):
+    sc = tmp_path / "bom.toml"
+    sc.write_bytes(b'\xef\xbb\xbfname = "bom"\nduration = 0.05\ncontrollers = ["CKC"]\n')
+    rc = main(["run", str(sc), "--no-plots", "-o", str(tmp_path / "o")])
+    assert rc == 0, capsys.readouterr().err
+    assert (tmp_path / "o" / "bom_CKC.csv").exists()
