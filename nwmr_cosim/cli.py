@@ -107,7 +107,10 @@ def build_parser():
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
+        return exc.code
     module_name, func_name = _COMMANDS[args.command]
     try:
         func = getattr(importlib.import_module(module_name), func_name)

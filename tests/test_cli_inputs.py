@@ -13,10 +13,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _one_line(capsys, argv, *needles):
-    with pytest.raises(SystemExit) as ei:          # argparse exits itself
-        main(argv)
+    rc = main(argv)                                 # argparse's exit is returned as the code
     err = capsys.readouterr().err
-    assert ei.value.code == 2, err
+    assert rc == 2, err
     assert err.startswith("nwmr-cosim: error:") and err.count("\n") == 1, err
     for n in needles:
         assert n in err, err
@@ -30,6 +29,7 @@ def test_bad_options_are_one_line(capsys, tmp_path):
     _one_line(capsys, ["paper", "--bogus"], "unrecognized arguments: --bogus", "--help")
     _one_line(capsys, ["paper", "--fmi-version", "4"], "invalid choice")
     _one_line(capsys, [], "required")
+    assert main(["--help"]) == 0 and "build-fmu" in capsys.readouterr().out
     assert not os.path.exists(out)
 
 
