@@ -22,6 +22,7 @@ _COMMANDS = {
     "export-container": ("nwmr_cosim.container", "cli_export_container"),
     "analyze": ("nwmr_cosim.analysis", "cli_analyze"),
     "sweep": ("nwmr_cosim.sweep", "cli_sweep"),
+    "claims": ("nwmr_cosim.claims", "cli_claims"),
 }
 
 
@@ -94,6 +95,18 @@ def build_parser():
     s.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
     s.add_argument("--resume", action="store_true", help="skip samples already in results.csv")
+
+    s = sub.add_parser("claims", help="where the paper's claims hold over period x boundary layer x sensing")
+    s.add_argument("-o", "--output", default="out/claims", help="output directory (default: out/claims)")
+    s.add_argument("--periods", type=float, nargs="+", metavar="S", default=None,
+                   help="controller periods in s (default: 0.01 0.005 0.002 0.001)")
+    s.add_argument("--varrho", type=float, nargs="+", metavar="X", default=None,
+                   help="boundary layers of CSMDC and AFNTSMDC (default: 0.04 0.1 0.2 0.4)")
+    s.add_argument("--sensing", nargs="+", choices=("exact", "encoder"), default=None,
+                   help="exact state and/or encoder odometry, 2048 counts/rev (default: both)")
+    s.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores; 0: this process)")
+    s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    s.add_argument("--resume", action="store_true", help="run only what runs.jsonl does not hold")
     return p
 
 

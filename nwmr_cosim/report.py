@@ -175,16 +175,24 @@ _CLAIM_SPECS = {
 
 
 def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
-    """(holds or None, detail): is `who` the strict minimum of comp/key in every experiment?
+    """(holds or None, detail, margin): is `who` the strict minimum of comp/key in every
+    experiment, and by how much?
 
     failed: {experiment: controllers whose run failed}; a failed run counts as infinitely
-    bad (it cannot be the minimum; it does not stop another from being it)."""
+    bad (it cannot be the minimum; it does not stop another from being it). A settling time
+    that is not reached (None) counts as infinite too.
+
+    margin (in the metric's SI unit, m, rad or s): per experiment the best other controller's
+    value minus `who`'s, then the smallest over the experiments, so margin > 0 exactly when the
+    claim holds and it says by how much `who` leads (or, < 0, trails) where it does worst.
+    It is +inf / -inf when only one side has a finite value in that experiment, nan when
+    neither has (and nan if any experiment's is nan); None when not evaluated."""
     failed = failed or {}
-    holds, parts = True, []
+    holds, parts, margins = True, [], []
     for e in exps:
         ctrls = per_exp.get(e)
         if not ctrls or who not in ctrls:
-            return None, f"{e}: not run"
+            return None, f"{e}: not run", None
         vals = {}
         for c, block in ctrls.items():
             if block is None:
@@ -192,12 +200,14 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
                 continue
             vals[c] = block[comp][key]
         if all(v is None for v in vals.values()) and key != "settling_time":
-            return None, f"{e}: no values"
+            return None, f"{e}: no values", None
         rank = {c: (math.inf if v is None else v) for c, v in vals.items()}
         mine = rank[who]
         others = [v for c, v in rank.items() if c != who]
         ok = mine < math.inf and all(mine < v for v in others)
         holds = holds and ok
+        best = min(others, default=math.inf)
+        margins.append(math.nan if math.isinf(best) and math.isinf(mine) else best - mine)
         unit = _unit(comp, key)
         def cell(c, v):
             if c in failed.get(e, ()):
@@ -207,11 +217,13 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
             return _fmt(v, comp, key)
         txt = ", ".join(f"{c} {cell(c, v)}" for c, v in vals.items())
         parts.append(f"{e} [{'holds' if ok else 'does not hold'}]: {txt} ({unit})")
-    return holds, "; ".join(parts)
+    margin = math.nan if any(math.isnan(m) for m in margins) else min(margins)
+    return holds, "; ".join(parts), margin
 
 
 def evaluate_claims(metrics, paper, comparable=None, failed=None):
-    """[{claim, sim_holds, sim_detail, paper_holds, paper_detail}] for the paper's claims.
+    """[{claim, sim_holds, sim_detail, sim_margin, paper_holds, paper_detail, paper_margin}]
+    for the paper's claims (margins: see ``_check_min``; None when not evaluated).
 
     comparable: the experiments run as the paper ran them (``paper_values_apply``); a claim
     on any other experiment is not evaluated (None). Default: all.
@@ -224,21 +236,22 @@ def evaluate_claims(metrics, paper, comparable=None, failed=None):
         spec = _CLAIM_SPECS.get(claim)
         if spec is None:
             out.append({"claim": claim, "sim_holds": None, "sim_detail": "not evaluated automatically",
-                        "paper_holds": None, "paper_detail": ""})
+                        "sim_margin": None, "paper_holds": None, "paper_detail": "",
+                        "paper_margin": None})
             continue
         exps, comp, key = spec
+        ph, pd, pm = _check_min(pap, exps, comp, key)
         off = [e for e in exps if comparable is not None and e in sim and e not in comparable]
         if off:
-            _, pd0 = _check_min(pap, exps, comp, key)
             out.append({"claim": claim, "sim_holds": None,
                         "sim_detail": "not evaluated: " + ", ".join(off) + " not run as in the "
                                       "paper (shortened horizon or changed settings)",
-                        "paper_holds": _check_min(pap, exps, comp, key)[0], "paper_detail": pd0})
+                        "sim_margin": None, "paper_holds": ph, "paper_detail": pd,
+                        "paper_margin": pm})
             continue
-        sh, sd = _check_min(sim, exps, comp, key, failed=failed)
-        ph, pd = _check_min(pap, exps, comp, key)
-        out.append({"claim": claim, "sim_holds": sh, "sim_detail": sd,
-                    "paper_holds": ph, "paper_detail": pd})
+        sh, sd, sm = _check_min(sim, exps, comp, key, failed=failed)
+        out.append({"claim": claim, "sim_holds": sh, "sim_detail": sd, "sim_margin": sm,
+                    "paper_holds": ph, "paper_detail": pd, "paper_margin": pm})
     return out
 
 
@@ -437,6 +450,8 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
                      "paper's Table 4 RMS appears to be, see the notes below) the smallest x_e RMS "
                      f"there is {best}'s: " + ", ".join(f"{c} {100 * v:.3f}" for c, v in vals.items())
                      + " cm.")
+        L.append("- Where in controller period, boundary layer and sensing each claim holds, and by "
+                 "how much: `nwmr-cosim claims -o DIR` writes that map (DIR/claims.md; docs/claims.md).")
         L += ["", "## Where the simulation disagrees with the paper", ""]
         dis = _disagreements(scenarios, metrics, paper, claims)
         L += dis if dis else ["- No claim verdict differs and no cell differs by more than a factor of 2."]

@@ -1,0 +1,78 @@
+"""Heat maps of `nwmr-cosim claims`: one PNG per claim, one panel per sensing, rows the
+controller period, columns the boundary-layer thickness varrho; the colour is the signed margin
+(blue: AFNTSMDC leads, red: it trails; saturated for +inf / -inf, grey where not evaluated),
+each cell annotated with the verdict, the margin and AFNTSMDC's largest sampled layer gain g.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["heat_maps"]
+
+
+def _display(m, unit):
+    """(value in the plotted unit or nan, label of the unit)."""
+    scale, label = (100.0, "cm") if unit == "m" else (1.0, unit)
+    if m is None:
+        return math.nan, label
+    return scale * m, label
+
+
+def heat_maps(out, grid, points):
+    """Write claim<i>_heatmap.png for each claim into out; returns their paths."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.colors import TwoSlopeNorm
+    from .io import atomic_savefig
+    paths = []
+    index = {(pt["period"], pt["varrho"], pt["sensing"]): pt for pt in points}
+    for idx, cl0 in enumerate(points[0]["claims"] if points else ()):
+        mats, texts = [], []
+        for s in grid.sensing:
+            M = np.full((len(grid.periods), len(grid.varrho)), np.nan)
+            T = [["" for _ in grid.varrho] for _ in grid.periods]
+            for i, p in enumerate(grid.periods):
+                for j, v in enumerate(grid.varrho):
+                    pt = index[(p, v, s)]
+                    cl = pt["claims"][idx]
+                    val, unit = _display(cl["sim_margin"], cl0["unit"])
+                    M[i, j] = val
+                    mark = {True: "holds", False: "fails", None: "n/e"}[cl["sim_holds"]]
+                    num = ("n/a" if math.isnan(val) else
+                           ("+inf" if val > 0 else "-inf") if math.isinf(val) else f"{val:+.2f}")
+                    g = max(pt["g"].get("AFNTSMDC", (math.nan,)))
+                    T[i][j] = f"{mark}\n{num}\ng {g:.2f}"
+            mats.append(M)
+            texts.append(T)
+        finite = np.concatenate([m[np.isfinite(m)] for m in mats]) if mats else np.array([])
+        lim = float(np.max(np.abs(finite))) if finite.size and np.max(np.abs(finite)) > 0 else 1.0
+        unit = _display(0.0, cl0["unit"])[1]
+        fig, axes = plt.subplots(1, len(grid.sensing), figsize=(3.2 + 3.0 * len(grid.varrho) * 0.55 * len(grid.sensing), 3.9),
+                                 squeeze=False)
+        cmap = plt.get_cmap("RdBu").copy()
+        cmap.set_bad("0.8")
+        norm = TwoSlopeNorm(vcenter=0.0, vmin=-lim, vmax=lim)
+        im = None
+        for ax, s, M, T in zip(axes.flat, grid.sensing, mats, texts):
+            shown = np.clip(np.where(np.isinf(M), np.sign(M) * lim, M), -lim, lim)
+            im = ax.imshow(np.ma.masked_invalid(shown), cmap=cmap, norm=norm, aspect="auto")
+            for i in range(M.shape[0]):
+                for j in range(M.shape[1]):
+                    ax.text(j, i, T[i][j], ha="center", va="center", fontsize=6.5)
+            ax.set_xticks(range(len(grid.varrho)), [f"{v:g}" for v in grid.varrho])
+            ax.set_yticks(range(len(grid.periods)), [f"{1000 * p:g}" for p in grid.periods])
+            ax.set_xlabel("boundary layer varrho")
+            ax.set_ylabel("controller period T (ms)")
+            ax.set_title("exact state" if s == "exact" else f"encoder ({grid.encoder_cpr} counts/rev)",
+                         fontsize=9)
+        cb = fig.colorbar(im, ax=list(axes.flat), shrink=0.9)
+        cb.set_label(f"margin ({unit}): AFNTSMDC leads > 0")
+        text = cl0["claim"]
+        fig.suptitle(f"Claim {cl0['id']}: {text}", fontsize=8.5)
+        path = out / f"claim{cl0['id']}_heatmap.png"
+        paths.append(atomic_savefig(fig, path, dpi=90))
+        plt.close(fig)
+    return paths
