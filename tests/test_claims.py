@@ -1,0 +1,189 @@
+"""`nwmr-cosim claims`: the claims at the paper's point equal `paper`'s, a 2-point grid gives
+the values of `run` for the same scenarios, resume after an interruption gives the same
+claims.json, the margins' definition on synthetic numbers, and bad input."""
+
+import json
+import math
+import shutil
+
+import pytest
+
+from nwmr_cosim.cli import main
+
+CTRLS = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
+EXPS = ("offset", "load", "disturbance")
+
+
+def _point(doc, period, varrho, sensing):
+    [pt] = [p for p in doc["points"] if (p["period"], p["varrho"], p["sensing"]) == (period, varrho, sensing)]
+    return pt
+
+
+def _paper_claims(outdir):
+    """The claims exactly as `paper`'s report.md computes them, from its files."""
+    from nwmr_cosim import report
+    metrics = json.loads((outdir / "metrics.json").read_text())
+    extra = json.loads((outdir / "metrics_extra.json").read_text())
+    return metrics, report.evaluate_claims(metrics, report.load_paper_tables(),
+                                           report._comparable(extra), report._failed_runs(extra))
+
+
+def _best_other_minus_afnt(ctrls, comp, key):
+    """Independent of report._check_min: the margin in one experiment, not-settled = inf."""
+    val = {c: (math.inf if b[comp][key] is None else b[comp][key]) for c, b in ctrls.items()}
+    best = min(v for c, v in val.items() if c != "AFNTSMDC")
+    return best - val["AFNTSMDC"]
+
+
+def test_paper_point_equals_paper(tmp_path, capsys):
+    paper_dir, claims_dir = tmp_path / "paper", tmp_path / "claims"
+    assert main(["paper", "--no-plots", "-o", str(paper_dir)]) == 0
+    assert main(["claims", "-o", str(claims_dir), "--periods", "0.01", "--varrho", "0.04",
+                 "--sensing", "exact", "--workers", "0"]) == 0
+    cap = capsys.readouterr()
+    metrics, paper_claims = _paper_claims(paper_dir)
+    doc = json.loads((claims_dir / "claims.json").read_text())
+    assert doc["schema"] == 1 and len(doc["points"]) == 1
+    pt = _point(doc, 0.01, 0.04, "exact")
+    assert [c["id"] for c in pt["claims"]] == [1, 2, 3, 4]
+    for mine, theirs in zip(pt["claims"], paper_claims):
+        assert mine["text"] == theirs["claim"]
+        assert mine["holds"] is theirs["sim_holds"] and mine["holds"] is not None
+        m = theirs["sim_margin"]
+        assert mine["margin"] == (m if math.isfinite(m) else None)
+    # the runs are the paper's, bit for bit
+    md = json.loads((claims_dir / "claims_metrics.json").read_text())
+    assert md["points"][0]["experiments"] == {e: {"controllers": metrics["experiments"][e]["controllers"]}
+                                               for e in EXPS}
+    # the margins against a direct computation on paper's metrics.json
+    px = {e: metrics["experiments"][e]["controllers"] for e in EXPS}
+    want = {1: min(_best_other_minus_afnt(px[e], "x_e", "rms") for e in EXPS),
+            2: min(_best_other_minus_afnt(px[e], "x_e", "settling_time") for e in ("offset", "load")),
+            3: _best_other_minus_afnt(px["disturbance"], "x_e", "max"),
+            4: _best_other_minus_afnt(px["load"], "phi_e", "settling_time")}
+    for cl in md["points"][0]["claims"]:
+        w = want[cl["id"]]
+        assert cl["margin"] == (w if math.isfinite(w) else ("+inf" if w > 0 else "-inf"))
+        assert (w > 0) is cl["holds"]
+    # g: the same numbers paper's report.md gives for the paper's gains at 0.01 s
+    from nwmr_cosim.report import sampled_layer_gains
+    from nwmr_cosim.scenarios import builtin
+    assert pt["g"] == {c: list(g) for c, g in sampled_layer_gains(builtin("offset")).items()
+                       if c in ("CSMDC", "AFNTSMDC")}
+    rep = (paper_dir / "report.md").read_text()
+    assert "nwmr-cosim claims" in rep
+    text = (claims_dir / "claims.md").read_text()
+    assert "## At the paper's own point" in text and "## Claim 4" in text
+    assert "at the paper's point" in cap.out
+    assert sorted(p.name for p in claims_dir.glob("*.png")) == [f"claim{i}_heatmap.png" for i in (1, 2, 3, 4)]
+
+
+def test_two_point_grid_equals_run(tmp_path):
+    from nwmr_cosim import report
+    from nwmr_cosim.claims import ClaimsGrid, grid_scenario, run_claims
+    from nwmr_cosim.scenarios import save_scenario
+    grid = ClaimsGrid(periods=(0.005,), varrho=(0.2,), sensing=("exact", "encoder")).validate()
+    outcome = run_claims(grid, tmp_path / "claims", workers=0, progress=False, figures=False)
+    assert not outcome.lost and outcome.info["runs"] == 2 * 3 * 4
+    md = json.loads((tmp_path / "claims" / "claims_metrics.json").read_text())
+    paper = report.load_paper_tables()
+    for s in ("exact", "encoder"):
+        run_metrics = {"experiments": {}}
+        for e in EXPS:
+            toml = save_scenario(grid_scenario(e, list(CTRLS), 0.005, 0.2, s, grid),
+                                 tmp_path / f"{e}_{s}.toml")
+            out = tmp_path / f"run_{e}_{s}"
+            assert main(["run", str(toml), "--no-plots", "-o", str(out)]) == 0
+            run_metrics["experiments"][e] = json.loads((out / "metrics.json").read_text())["experiments"][e]
+        [pt] = [p for p in md["points"] if p["sensing"] == s]
+        assert pt["experiments"] == {e: {"controllers": run_metrics["experiments"][e]["controllers"]}
+                                     for e in EXPS}
+        expect = report.evaluate_claims(run_metrics, paper)
+        got = _point(outcome.document, 0.005, 0.2, s)["claims"]
+        assert [c["holds"] for c in got] == [c["sim_holds"] for c in expect]
+        assert [c["margin"] for c in got] == [c["sim_margin"] if math.isfinite(c["sim_margin"]) else None
+                                              for c in expect]
+    # encoder odometry changes what the controllers see, so the numbers differ
+    a, b = md["points"]
+    assert a["experiments"]["offset"] != b["experiments"]["offset"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    from nwmr_cosim.claims import ClaimsGrid, run_claims
+    d = tmp_path_factory.mktemp("claims_full")
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("encoder",))
+    run_claims(grid, d, workers=0, progress=False, figures=False)
+    return grid, d
+
+
+def test_resume_after_stop_gives_the_same_claims(uninterrupted, tmp_path):
+    from nwmr_cosim.claims import run_claims
+    grid, full = uninterrupted
+    d = tmp_path / "c"
+    # interrupted on a dask LocalCluster of 2 workers, finished in this process
+    first = run_claims(grid, d, workers=2, progress=False, stop_after=5, figures=False)
+    assert first.info["runs"] == 5
+    assert any(c["holds"] is None for p in first.document["points"] for c in p["claims"])
+    with pytest.raises(Exception, match="--resume"):
+        run_claims(grid, d, workers=0, progress=False, figures=False)
+    again = run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    assert again.info["runs"] == 12 - 5
+    assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
+    # nothing left to do: a second resume runs nothing and writes the same file
+    assert run_claims(grid, d, workers=0, resume=True, progress=False, figures=False).info["runs"] == 0
+    assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
+
+
+def test_resume_after_losing_part_of_the_store(uninterrupted, tmp_path):
+    from nwmr_cosim.claims import run_claims
+    grid, full = uninterrupted
+    d = tmp_path / "c"
+    shutil.copytree(full, d)
+    lines = (d / "runs.jsonl").read_text().splitlines(keepends=True)
+    assert len(lines) == 12
+    kept = lines[:3] + lines[7:11] + [lines[11][:len(lines[11]) // 2]]   # 4 gone, last cut mid-write
+    (d / "runs.jsonl").write_text("".join(kept))
+    (d / "claims.json").unlink()
+    out = run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    assert out.info["runs"] == 5
+    assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
+    # the records that were kept are still there, unchanged
+    assert (d / "runs.jsonl").read_text().splitlines(keepends=True)[:7] == lines[:3] + lines[7:11]
+
+
+def test_margin_definition_on_synthetic_numbers():
+    from nwmr_cosim.report import _check_min
+
+    def blk(rms, st):
+        return {k: {"rms": rms, "max": rms, "settling_time": st} for k in ("x_e", "y_e", "phi_e")}
+    per = {"a": {"CKC": blk(0.03, 1.0), "RSMKC": blk(0.02, 2.0), "AFNTSMDC": blk(0.01, None)},
+           "b": {"CKC": blk(0.05, None), "RSMKC": blk(0.04, None), "AFNTSMDC": blk(0.045, None)}}
+    h, _, m = _check_min(per, ("a",), "x_e", "rms")
+    assert h is True and m == pytest.approx(0.01)
+    h, _, m = _check_min(per, ("a", "b"), "x_e", "rms")          # the worse experiment decides
+    assert h is False and m == pytest.approx(-0.005)
+    h, _, m = _check_min(per, ("a",), "x_e", "settling_time")     # only the others settle
+    assert h is False and m == -math.inf
+    h, _, m = _check_min(per, ("b",), "x_e", "settling_time")     # nobody settles
+    assert h is False and math.isnan(m)
+
+
+def test_lock_and_bad_input(tmp_path, capsys):
+    from nwmr_cosim.claims import ClaimsGrid, run_claims
+    from nwmr_cosim.errors import UserError
+    from nwmr_cosim.sweep import _dir_lock
+    d = tmp_path / "locked"
+    d.mkdir()
+    with _dir_lock(d):
+        with pytest.raises(UserError, match="another"):
+            run_claims(ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",)), d,
+                       workers=0, progress=False)
+    for argv, needle in ((["--periods", "0.3"], "--periods 0.3"),
+                         (["--periods", "0.003"], "not a whole number"),
+                         (["--varrho", "0"], "--varrho 0"),
+                         (["--workers", "-1"], "--workers")):
+        assert main(["claims", "-o", str(tmp_path / "bad")] + argv) == 2
+        err = capsys.readouterr().err
+        assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bad" / "runs.jsonl").exists()
