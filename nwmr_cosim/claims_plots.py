@@ -42,7 +42,7 @@ def heat_maps(out, grid, points):
                     M[i, j] = val
                     mark = {True: "holds", False: "fails", None: "n/e"}[cl["sim_holds"]]
                     num = ("n/a" if math.isnan(val) else
-                           ("+inf" if val > 0 else "-inf") if math.isinf(val) else f"{val:+.2f}")
+                           ("+inf" if val > 0 else "-inf") if math.isinf(val) else f"{val:+.3f}")
                     g = max(pt["g"].get("AFNTSMDC", (math.nan,)))
                     T[i][j] = f"{mark}\n{num}\ng {g:.2f}"
             mats.append(M)
@@ -50,10 +50,10 @@ def heat_maps(out, grid, points):
         finite = np.concatenate([m[np.isfinite(m)] for m in mats]) if mats else np.array([])
         lim = float(np.max(np.abs(finite))) if finite.size and np.max(np.abs(finite)) > 0 else 1.0
         unit = _display(0.0, cl0["unit"])[1]
-        fig, axes = plt.subplots(1, len(grid.sensing), figsize=(3.2 + 3.0 * len(grid.varrho) * 0.55 * len(grid.sensing), 3.9),
-                                 squeeze=False)
-        cmap = plt.get_cmap("RdBu").copy()
-        cmap.set_bad("0.8")
+        ns = len(grid.sensing)
+        fig, axes = plt.subplots(1, ns, figsize=(1.6 + ns * (1.2 + 0.95 * len(grid.varrho)),
+                                                 1.6 + 0.75 * len(grid.periods)), squeeze=False)
+        cmap = plt.get_cmap("RdBu").with_extremes(bad="0.8")
         norm = TwoSlopeNorm(vcenter=0.0, vmin=-lim, vmax=lim)
         im = None
         for ax, s, M, T in zip(axes.flat, grid.sensing, mats, texts):
@@ -61,17 +61,20 @@ def heat_maps(out, grid, points):
             im = ax.imshow(np.ma.masked_invalid(shown), cmap=cmap, norm=norm, aspect="auto")
             for i in range(M.shape[0]):
                 for j in range(M.shape[1]):
-                    ax.text(j, i, T[i][j], ha="center", va="center", fontsize=6.5)
+                    dark = np.isfinite(shown[i, j]) and abs(shown[i, j]) > 0.6 * lim
+                    ax.text(j, i, T[i][j], ha="center", va="center", fontsize=7,
+                            color="white" if dark else "black")
             ax.set_xticks(range(len(grid.varrho)), [f"{v:g}" for v in grid.varrho])
             ax.set_yticks(range(len(grid.periods)), [f"{1000 * p:g}" for p in grid.periods])
             ax.set_xlabel("boundary layer varrho")
             ax.set_ylabel("controller period T (ms)")
             ax.set_title("exact state" if s == "exact" else f"encoder ({grid.encoder_cpr} counts/rev)",
                          fontsize=9)
-        cb = fig.colorbar(im, ax=list(axes.flat), shrink=0.9)
+        fig.subplots_adjust(left=0.09, right=0.86, bottom=0.15, top=0.84, wspace=0.35)
+        cb = fig.colorbar(im, cax=fig.add_axes([0.89, 0.15, 0.02, 0.69]))
         cb.set_label(f"margin ({unit}): AFNTSMDC leads > 0")
-        text = cl0["claim"]
-        fig.suptitle(f"Claim {cl0['id']}: {text}", fontsize=8.5)
+        fig.suptitle(f"Claim {cl0['id']}: {cl0['claim']}\n(cell: verdict, margin, AFNTSMDC's "
+                     "largest sampled layer gain g)", fontsize=8.5)
         path = out / f"claim{cl0['id']}_heatmap.png"
         paths.append(atomic_savefig(fig, path, dpi=90))
         plt.close(fig)

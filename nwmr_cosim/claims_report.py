@@ -25,11 +25,10 @@ def format_margin(m, unit):
         return "n/a"
     if math.isinf(m):
         return "+inf" if m > 0 else "-inf"
-    if unit == "m":
-        return f"{100 * m:+.3f} cm"
-    if unit == "rad":
-        return f"{m:+.4f} rad"
-    return f"{m:+.3f} s"
+    v, label, digits = (100 * m, "cm", 3) if unit == "m" else (m, unit, 4 if unit == "rad" else 3)
+    if v != 0 and abs(v) < 0.5 * 10.0 ** -digits:        # would print as +-0.000: keep the sign
+        return f"{v:+.1e} {label}"
+    return f"{v:+.{digits}f} {label}"
 
 
 def _verdict(h):
