@@ -6,8 +6,9 @@ Times `run_claims(ClaimsGrid(), DIR, workers=K)` end to end, as `nwmr-cosim clai
 the dask LocalCluster start-up and the workers' imports and FMU loads, the 240 runs (4 periods
 x 2 sensing x 3 experiments x (CKC + RSMKC + 4 varrho x (CSMDC + AFNTSMDC))), the record
 store, claims.json, claims_metrics.json, claims.md and the four heat maps. Also printed: the
-sum of the runs' own wall times (the simulation work; divided by the wall time it is the
-parallel speed-up) and the time from the first submission to the last record (claims_run.json).
+sum of the runs' own wall times and CPU times (the simulation work: the CPU sum is what
+the machine's load does not change; divided by K, plus the start-up, it is the wall time an
+idle machine would give) and the time from the first submission to the last record (claims_run.json).
 Best of --repeat. Other load on the machine shows up as noise: print `uptime` beside it.
 """
 
@@ -35,6 +36,7 @@ def once(workers, outdir):
     return {"wall_s": wall, "runs": len(recs), "lost": len(outcome.lost),
             "failed": sum(r["status"] != "ok" for r in recs),
             "sum_run_wall_s": sum(r["wall_time_s"] for r in recs),
+            "sum_run_cpu_s": sum(r["cpu_time_s"] for r in recs),
             "execute_s": outcome.info["elapsed_s"]}
 
 
@@ -56,7 +58,8 @@ def main(argv=None):
             with tempfile.TemporaryDirectory() as d:
                 r = once(a.workers, d)
         print(f"repeat {k + 1}: wall {r['wall_s']:.1f} s for {r['runs']} runs ({r['failed']} failed, "
-              f"{r['lost']} lost); runs' own time summed {r['sum_run_wall_s']:.1f} s; "
+              f"{r['lost']} lost); runs' own time summed {r['sum_run_wall_s']:.1f} s wall, "
+              f"{r['sum_run_cpu_s']:.1f} s CPU; "
               f"submission to last record {r['execute_s']:.1f} s")
         best = r if best is None or r["wall_s"] < best["wall_s"] else best
     print(f"best wall time, default grid on {a.workers} workers: {best['wall_s']:.1f} s "

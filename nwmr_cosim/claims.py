@@ -240,7 +240,9 @@ def run_job(job):
     sc, c = job["scenario"], job["controller"]
     fmu = SimpleNamespace(fmu=job["fmu"], fmi_version=job["fmi_version"], fmu_names={})
     with sweep._LOCK:
+        cpu0 = time.process_time()
         res = run_one(sweep._master(fmu), sc, c)
+        cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
         sweep._PROCESS["runs"] += 1
     metrics, extra = build_metrics([sc], {sc.name: {c: res}})
     ext = extra["experiments"][sc.name]["controllers"][c]
@@ -248,7 +250,8 @@ def run_job(job):
     rec.update({"schema": _RECORD_SCHEMA, "status": res.status, "fail_time": res.fail_time,
                 "fail_reason": res.fail_reason,
                 "metrics": metrics["experiments"][sc.name]["controllers"][c],
-                "wall_time_s": ext["wall_time_s"], "n_steps": ext["n_steps"]})
+                "wall_time_s": ext["wall_time_s"], "cpu_time_s": round(cpu, 5),
+                "n_steps": ext["n_steps"]})
     return json_safe(rec)
 
 
