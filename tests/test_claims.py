@@ -187,3 +187,29 @@ def test_lock_and_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err
         assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bad" / "runs.jsonl").exists()
+
+
+def test_a_lost_run_is_not_a_result(uninterrupted, tmp_path, monkeypatch):
+    """An exception outside the co-simulation (here: injected) is not recorded; the point is
+    incomplete (claims null) until --resume runs it."""
+    from nwmr_cosim import claims
+    grid, full = uninterrupted
+    real = claims.run_job
+    calls = []
+
+    def flaky(job):
+        calls.append(job["key"])
+        if len(calls) == 3:
+            raise OSError("worker lost its disk")
+        return real(job)
+    monkeypatch.setattr(claims, "run_job", flaky)
+    d = tmp_path / "c"
+    out = claims.run_claims(grid, d, workers=0, progress=False, figures=False)
+    assert len(out.lost) == 1 and "worker lost its disk" in out.lost[0][1]
+    assert out.info["runs"] == 11 and len((d / "runs.jsonl").read_text().splitlines()) == 11
+    assert all(c["holds"] is None and c["margin"] is None for c in out.document["points"][0]["claims"])
+    assert "incomplete" in (d / "claims.md").read_text()
+    monkeypatch.setattr(claims, "run_job", real)
+    again = claims.run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    assert again.info["runs"] == 1 and not again.lost
+    assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
