@@ -103,9 +103,8 @@ def write_markdown(path, grid, points, info, figures=()):
     """claims.md; returns its path."""
     from .claims import PAPER_POINT
     from .metrics import DEFAULT_BANDS, SETTLING_DEFINITION
-    from .report import load_paper_tables
     from .paper import PAPER_EXPERIMENTS
-    from .report import evaluate_claims
+    from .report import evaluate_claims, load_paper_tables
     n_runs = info.get("jobs")
     L = ["# Where the paper's claims hold: controller period x boundary layer x sensing", ""]
     L += [f"Grid: controller period T (= the plant's communication step) "
