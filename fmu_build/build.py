@@ -51,7 +51,19 @@ def _c_double(x):
 
 
 def generate_header(guid):
-    """Text of model_vars.h: value references, names, causalities, start values."""
+    """Text of model_vars.h: value references, names, causalities, start values, ranges.
+
+    Parameters
+    ----------
+    guid : str
+        The model's GUID / instantiation token.
+
+    Returns
+    -------
+    str
+        The C header. The parameter ranges (VAR_MIN, VAR_MAX, VAR_UNITS) are what
+        `model_check_parameters` in nwmr_model.c checks: the same numbers as the XML min/max.
+    """
     reals, ints = V.REALS, V.INTEGERS
     vr = {v.name: i for i, v in enumerate(V.VARIABLES)}
     states = [v for v in reals if v.state]
@@ -65,6 +77,10 @@ def generate_header(guid):
         "enum { CAUSALITY_PARAMETER, CAUSALITY_INPUT, CAUSALITY_OUTPUT, CAUSALITY_LOCAL };", "",
     ]
     lines += [f"#define VR_{v.name} {vr[v.name]}" for v in V.VARIABLES]
+    # index of each state in the state vector x[] of co-simulation's RK4
+    lines += [f"#define SX_{v.name} {i}" for i, v in enumerate(states)]
+    if V.EXACT_STATES:  # the model provides model_exact_states (model.h)
+        lines += ["#define MODEL_EXACT_STATES 1"]
     names = ", ".join(f'"{v.name}"' for v in V.VARIABLES)
     caus = ", ".join(_CAUSALITY_C[v.causality] for v in V.VARIABLES)
     lines += [
@@ -76,6 +92,11 @@ def generate_header(guid):
         + ", ".join("1" if v.derivative_of else "0" for v in reals) + "};",
         "static const double REAL_START[N_REALS] = {" + ", ".join(_c_double(v.start) for v in reals) + "};",
         "static const int INTEGER_START[N_INTEGERS] = {" + ", ".join(str(int(v.start)) for v in ints) + "};",
+        "/* the inclusive valid range of each parameter (variables.py, min / max; NAN: none) */",
+        "static const double VAR_MIN[N_REALS + N_INTEGERS] = {" + ", ".join(_c_double(v.min) for v in V.VARIABLES) + "};",
+        "static const double VAR_MAX[N_REALS + N_INTEGERS] = {" + ", ".join(_c_double(v.max) for v in V.VARIABLES) + "};",
+        "static const char *const VAR_UNITS[N_REALS + N_INTEGERS] = {"
+        + ", ".join('"%s"' % ("" if v.unit == "1" else v.unit) for v in V.VARIABLES) + "};",
         "static const int STATE_VR[N_STATES] = {" + ", ".join(f"VR_{v.name}" for v in states) + "};",
         "static const int DERIVATIVE_VR[N_STATES] = {" + ", ".join(f"VR_{ders[v.name].name}" for v in states) + "};",
         "", "#endif", "",
@@ -231,13 +252,29 @@ def build_fmu(fmi_version, outdir, cc="gcc"):
         bindir = root / "binaries" / platform
         bindir.mkdir(parents=True)
         _compile(src, fmi_version, bindir / (MODEL_IDENTIFIER + fmpy.sharedLibraryExtension), cc)
-        partial = target.with_suffix(".fmu.part")
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+        _write_zip_atomically(root, target)
+    return target
+
+
+def _write_zip_atomically(root, target):
+    """Zip the tree `root` into `target` through a temporary file of a name unique to this call
+    (same directory, then os.replace): a reader never sees a half-written FMU, and builders in
+    several processes at once (first runs on an empty cache) each replace the target with a
+    whole FMU instead of moving one another's `.part` file away."""
+    fd, partial = tempfile.mkstemp(prefix=target.name + ".", suffix=".part", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
             for path in sorted(root.rglob("*")):
                 if path.is_file():
                     z.write(path, path.relative_to(root).as_posix())
-        os.replace(partial, target)  # never leave a half-written FMU behind
-    return target
+        os.chmod(partial, 0o644)  # mkstemp makes it 0600; an FMU is a normal, shareable file
+        os.replace(partial, target)
+    except BaseException:
+        try:
+            os.unlink(partial)
+        except OSError:
+            pass
+        raise
 
 
 def build_all(outdir, cc="gcc"):

@@ -27,7 +27,10 @@ class Var:
         initial: FMI `initial` attribute or None for the default of the combination.
         state: True for a continuous state.
         derivative_of: for a state derivative, the state's name.
-        min, max: the physical range written to the XML (the C model checks the combined ranges).
+        min, max: the valid range, inclusive at both ends. Every parameter has one (checked
+            below): it is written to the XML, generated into the C checks (`model_vars.h`:
+            VAR_MIN / VAR_MAX, checked by `model_check_parameters`) and is the range a scenario's
+            `[plant]` key accepts (`nwmr_cosim.scenarios.PLANT_PARAMETERS`). Not used elsewhere.
     """
     name: str
     type: str
@@ -75,25 +78,26 @@ REALS = [
     Var("F_d", "Real", "input", "continuous", 0.0, "N", "generalised disturbance force, paper d_1 in (8)"),
     Var("T_d", "Real", "input", "continuous", 0.0, "N.m", "generalised disturbance torque, paper d_2 in (8)"),
     # Table 1 and payload
-    _par("m0", 4.5, "kg", "nominal mass m_0 (Table 1)"),
-    _par("I0", 0.56, "kg.m2", "nominal moment of inertia I_0 (Table 1)"),
-    _par("r", 0.042, "m", "wheel radius r (Table 1)", min=0.0),
-    _par("b", 0.186, "m", "half the wheel track b (Table 1: 2b = 0.372 m)", min=0.0),
-    _par("h", 0.110, "m", "distance from the mass centre O_m to the axle centre O_l (Table 1)"),
-    _par("dm", 0.0, "kg", "payload mass Delta m (Sect. 4.4: 3.6)"),
-    _par("dI", 0.0, "kg.m2", "payload inertia Delta I (Sect. 4.4: 0.01)"),
+    _par("m0", 4.5, "kg", "nominal mass m_0 (Table 1)", min=1e-3, max=1e3),
+    _par("I0", 0.56, "kg.m2", "nominal moment of inertia I_0 (Table 1)", min=1e-6, max=1e2),
+    _par("r", 0.042, "m", "wheel radius r (Table 1)", min=1e-3, max=1.0),
+    _par("b", 0.186, "m", "half the wheel track b (Table 1: 2b = 0.372 m)", min=1e-3, max=5.0),
+    _par("h", 0.110, "m", "distance from the mass centre O_m to the axle centre O_l (Table 1)",
+         min=-1.0, max=1.0),
+    _par("dm", 0.0, "kg", "payload mass Delta m (Sect. 4.4: 3.6)", min=0.0, max=1e3),
+    _par("dI", 0.0, "kg.m2", "payload inertia Delta I (Sect. 4.4: 0.01)", min=0.0, max=1e2),
     # effects outside the paper's model; zero = off
-    _par("c_v", 0.0, "N.m.s/rad", "viscous friction coefficient at each wheel", min=0.0),
-    _par("c_c", 0.0, "N.m", "Coulomb friction torque at each wheel (smoothed by tanh)", min=0.0),
-    _par("w_c", 0.1, "rad/s", "wheel speed over which the Coulomb friction is smoothed", min=0.0),
-    _par("T_act", 0.0, "s", "first-order actuator lag time constant (0: no lag)", min=0.0),
-    _par("tau_max", 0.0, "N.m", "wheel torque saturation (0: no saturation)", min=0.0),
+    _par("c_v", 0.0, "N.m.s/rad", "viscous friction coefficient at each wheel", min=0.0, max=1e2),
+    _par("c_c", 0.0, "N.m", "Coulomb friction torque at each wheel (smoothed by tanh)", min=0.0, max=1e2),
+    _par("w_c", 0.1, "rad/s", "wheel speed over which the Coulomb friction is smoothed", min=1e-6, max=1e3),
+    _par("T_act", 0.0, "s", "first-order actuator lag time constant (0: no lag)", min=0.0, max=10.0),
+    _par("tau_max", 0.0, "N.m", "wheel torque saturation (0: no saturation)", min=0.0, max=1e3),
     # initial state
-    _par("x0", 0.0, "m", "initial x_g"),
-    _par("y0", 0.0, "m", "initial y_g"),
-    _par("phi0", 0.0, "rad", "initial heading phi_g"),
-    _par("v0", 0.0, "m/s", "initial forward velocity v"),
-    _par("omega0", 0.0, "rad/s", "initial angular velocity omega"),
+    _par("x0", 0.0, "m", "initial x_g", min=-1e6, max=1e6),
+    _par("y0", 0.0, "m", "initial y_g", min=-1e6, max=1e6),
+    _par("phi0", 0.0, "rad", "initial heading phi_g", min=-1e3, max=1e3),
+    _par("v0", 0.0, "m/s", "initial forward velocity v", min=-10.0, max=10.0),
+    _par("omega0", 0.0, "rad/s", "initial angular velocity omega", min=-50.0, max=50.0),
     # states: posture p, velocity z, encoders, actuator lag
     _state("x", "m", "posture x_g"),
     _state("y", "m", "posture y_g"),
@@ -114,6 +118,12 @@ STATE_UNITS = {"x": "m/s", "y": "m/s", "phi": "rad/s", "v": "m/s2", "omega": "ra
                "theta_R": "rad/s", "theta_L": "rad/s", "tau_R_lag": "N.m/s", "tau_L_lag": "N.m/s"}
 REALS += [_der(v.name, STATE_UNITS[v.name]) for v in REALS if v.state]
 
+# States that co-simulation integrates exactly over an RK4 sub-step (model_exact_states in
+# nwmr_model.c): the first-order actuator lag with the command held, whose closed form
+# tau_lag(t + s) = u + (tau_lag(t) - u) exp(-s / T_act) is stable for every T_act >= 0, where
+# RK4 would need h_sub <= 2.78 T_act. Model exchange still sees the ODE (der_tau_*_lag).
+EXACT_STATES = ("tau_R_lag", "tau_L_lag")
+
 INTEGERS = [
     Var("n_substeps", "Integer", "parameter", "fixed", 8, "1",
         "RK4 sub-steps per co-simulation communication step", min=1, max=100000),
@@ -126,3 +136,28 @@ OUTPUTS = [v.name for v in REALS if v.causality == "output"]
 PARAMETERS = tuple(v.name for v in VARIABLES if v.causality == "parameter")
 INTEGER_PARAMETERS = tuple(v.name for v in INTEGERS if v.causality == "parameter")
 BY_NAME = {v.name: v for v in VARIABLES}
+
+# name -> (lo, hi): the inclusive valid range of every parameter (SI unit: BY_NAME[name].unit)
+RANGES = {v.name: (v.min, v.max) for v in VARIABLES if v.causality == "parameter"}
+for _name, (_lo, _hi) in RANGES.items():
+    _start = BY_NAME[_name].start
+    if _lo is None or _hi is None or not _lo <= _start <= _hi:
+        raise AssertionError(f"variables.py: parameter {_name} needs an inclusive range holding its start")
+
+
+def range_text(name):
+    """The allowed range of parameter `name` as the FMU and the scenarios print it.
+
+    Parameters
+    ----------
+    name : str
+        A parameter's name (a key of RANGES).
+
+    Returns
+    -------
+    str
+        ``"[lo, hi]"`` with the bounds in %g format (the C checks use the same), e.g.
+        ``range_text("r") == "[0.001, 1]"`` (unit: ``BY_NAME[name].unit``).
+    """
+    lo, hi = RANGES[name]
+    return f"[{lo:g}, {hi:g}]"

@@ -177,6 +177,15 @@ static void derivatives(double *R, const double *x, double *dx) {
     for (int i = 0; i < N_STATES; i++) dx[i] = R[DERIVATIVE_VR[i]];
 }
 
+/* States the model integrates in closed form over a sub-step (model.h, MODEL_EXACT_STATES). */
+static void exact_states(const double *R, const double *x0, double hs, double s, double *x) {
+#ifdef MODEL_EXACT_STATES
+    model_exact_states(R, x0, hs, s, x);
+#else
+    (void)R; (void)x0; (void)hs; (void)s; (void)x;
+#endif
+}
+
 CoreStatus core_do_step(Instance *inst, double t, double h) {
     if (core_refuse(inst, MODE_STEP, "DoStep")) return CORE_ERROR;
     char msg[512];
@@ -196,14 +205,20 @@ CoreStatus core_do_step(Instance *inst, double t, double h) {
     for (int i = 0; i < N_STATES; i++) x[i] = R[STATE_VR[i]];
     for (int k = 0; k < n; k++) {
         memcpy(x0, x, sizeof x);
-        derivatives(R, x0, k1);
+        memcpy(xt, x0, sizeof x);
+        exact_states(R, x0, hs, 0.0, xt);
+        derivatives(R, xt, k1);
         for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + 0.5 * hs * k1[i];
+        exact_states(R, x0, hs, 0.5 * hs, xt);
         derivatives(R, xt, k2);
         for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + 0.5 * hs * k2[i];
+        exact_states(R, x0, hs, 0.5 * hs, xt);
         derivatives(R, xt, k3);
         for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + hs * k3[i];
+        exact_states(R, x0, hs, hs, xt);
         derivatives(R, xt, k4);
         for (int i = 0; i < N_STATES; i++) x[i] = x0[i] + hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        exact_states(R, x0, hs, hs, x);
     }
     for (int i = 0; i < N_STATES; i++) {
         if (!isfinite(x[i])) {

@@ -32,4 +32,11 @@ void model_directional(const double *R, const double *seed, double *out);
 /* Number of RK4 sub-steps for a communication step of length h. */
 int model_substeps(const double *R, const int *I, double h);
 
+#ifdef MODEL_EXACT_STATES
+/* Optional (model_vars.h defines MODEL_EXACT_STATES): overwrite in x the states the model
+ * integrates in closed form, at time s in {0, hs/2, hs} of an RK4 sub-step of length hs that
+ * starts from x0 (inputs held). At s = 0 the value fed to the first stage. */
+void model_exact_states(const double *R, const double *x0, double hs, double s, double *x);
+#endif
+
 #endif

@@ -43,21 +43,22 @@ static double friction(const double *R, double w, double *dfdw) {
 
 #define CHECK(cond, ...) do { if (!(cond)) { snprintf(msg, len, __VA_ARGS__); return 1; } } while (0)
 
+/* Each parameter against its inclusive range of the variable table (variables.py -> VAR_MIN /
+ * VAR_MAX in the generated model_vars.h, the same numbers as the XML min/max and the scenario
+ * ranges), then the cross-parameter checks. */
 int model_check_parameters(const double *R, const int *I, char *msg, size_t len) {
-    for (int vr = 0; vr < N_REALS; vr++)
-        if (VAR_CAUSALITY[vr] == CAUSALITY_PARAMETER)
-            CHECK(isfinite(R[vr]), "%s = %g is not finite; allowed: a finite number", VAR_NAMES[vr], R[vr]);
+    for (int vr = 0; vr < N_REALS + N_INTEGERS; vr++) {
+        if (VAR_CAUSALITY[vr] != CAUSALITY_PARAMETER) continue;
+        const double x = vr < N_REALS ? R[vr] : (double)I[vr - N_REALS];
+        const char *sep = VAR_UNITS[vr][0] ? " " : "";
+        CHECK(isfinite(x), "%s = %g is not finite; allowed: [%g, %g]", VAR_NAMES[vr], x, VAR_MIN[vr], VAR_MAX[vr]);
+        CHECK(x >= VAR_MIN[vr] && x <= VAR_MAX[vr], "%s = %g%s%s is out of range; allowed: [%g, %g]",
+              VAR_NAMES[vr], x, sep, VAR_UNITS[vr], VAR_MIN[vr], VAR_MAX[vr]);
+    }
+    /* Cross-parameter: the divisions by m and I. Implied by today's ranges (m0, I0 > 0 and
+     * dm, dI >= 0); kept so that widening a range (a negative payload) cannot divide by zero. */
     CHECK(P(m0) + P(dm) > 0, "m0 + dm = %g kg is out of range; allowed: m0 + dm > 0", P(m0) + P(dm));
     CHECK(P(I0) + P(dI) > 0, "I0 + dI = %g kg.m2 is out of range; allowed: I0 + dI > 0", P(I0) + P(dI));
-    CHECK(P(r) > 0, "r = %g m is out of range; allowed: r > 0", P(r));
-    CHECK(P(b) > 0, "b = %g m is out of range; allowed: b > 0", P(b));
-    CHECK(P(c_v) >= 0, "c_v = %g N.m.s/rad is out of range; allowed: c_v >= 0", P(c_v));
-    CHECK(P(c_c) >= 0, "c_c = %g N.m is out of range; allowed: c_c >= 0", P(c_c));
-    CHECK(P(w_c) > 0, "w_c = %g rad/s is out of range; allowed: w_c > 0", P(w_c));
-    CHECK(P(T_act) >= 0, "T_act = %g s is out of range; allowed: T_act >= 0 (0: no lag)", P(T_act));
-    CHECK(P(tau_max) >= 0, "tau_max = %g N.m is out of range; allowed: tau_max >= 0 (0: no saturation)", P(tau_max));
-    const int n = I[VR_n_substeps - N_REALS];
-    CHECK(n >= 1 && n <= 100000, "n_substeps = %d is out of range; allowed: 1 <= n_substeps <= 100000", n);
     return 0;
 }
 
@@ -139,11 +140,34 @@ void model_directional(const double *R, const double *seed, double *out) {
 }
 
 int model_substeps(const double *R, const int *I, double h) {
-    int n = I[VR_n_substeps - N_REALS];
-    /* RK4 is unstable for h_sub > 2.78 T_act; keep h_sub <= T_act/2 so a lag never blows up */
-    if (P(T_act) > 0.0) {
-        const double need = ceil(2.0 * h / P(T_act));
-        if (need > n) n = need > 1e6 ? 1000000 : (int)need;
-    }
-    return n;
+    (void)R; (void)h;
+    /* no T_act-dependent cap: the lag states are integrated exactly (model_exact_states) */
+    return I[VR_n_substeps - N_REALS];
+}
+
+/* The actuator lag over one RK4 sub-step of length hs with the command u = sat(tau) held:
+ * l(s) = u + (l0 - u) exp(-s / T_act), stable and exact for every T_act > 0 (RK4 on the lag ODE
+ * needs hs <= 2.78 T_act: a 20 s run at T_act = 1e-7 s took hours, below ~2e-8 s it diverged).
+ *
+ * RK4 samples the lag at s = 0, hs/2, hs/2, hs and weighs the stages 1, 2, 2, 1 (/6): for the
+ * other states the lag is a forcing integrated by Simpson's rule. With a small T_act the lag is a
+ * boundary layer that Simpson's rule misses (an error (u - l0) hs / 6 per change of command, so a
+ * tiny T_act would not converge to T_act = 0). At s = 0 the model therefore returns the value that
+ * makes the Simpson weights integrate the exponential exactly:
+ *     l_1 = (6/hs) int_0^hs l ds - 4 l(hs/2) - l(hs)
+ *         = u + (l0 - u) [6 (1 - e^-q) / q - 4 e^(-q/2) - e^-q],   q = hs / T_act,
+ * which is l0 (1 - q^4/480 + ...) for a slow lag (4th order kept) and u as T_act -> 0 (the
+ * T_act = 0 scheme). A forcing that depends on the lag only (a straight run without friction) is
+ * then integrated exactly: tests/test_plant_physics.py checks v against the closed form. */
+static double lag_at(double l0, double u, double hs, double s, double T) {
+    const double q = hs / T;
+    if (s > 0.0) return u + (l0 - u) * exp(-s / T);
+    return u + (l0 - u) * (-6.0 * expm1(-q) / q - 4.0 * exp(-0.5 * q) - exp(-q));
+}
+
+void model_exact_states(const double *R, const double *x0, double hs, double s, double *x) {
+    const double T = P(T_act);
+    if (!(T > 0.0)) return;  /* no lag: the states are frozen (derivative 0) */
+    x[SX_tau_R_lag] = lag_at(x0[SX_tau_R_lag], sat(P(tau_R), P(tau_max)), hs, s, T);
+    x[SX_tau_L_lag] = lag_at(x0[SX_tau_L_lag], sat(P(tau_L), P(tau_max)), hs, s, T);
 }
