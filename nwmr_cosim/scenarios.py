@@ -23,17 +23,15 @@ __all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "load
 
 CONTROLLER_NAMES = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 
-# plant parameters a scenario may set: name -> (kind, lo, hi, unit). The initial posture comes
-# from the trajectory start plus `initial_offset`; the FMU checks its own ranges again.
+# plant parameters a scenario may set: name -> (kind, lo, hi, unit), derived from the plant's
+# variable table (fmu_build/variables.py: the FMU's own inclusive ranges, so a value the FMU
+# would refuse is refused when the scenario is loaded). The initial posture x0, y0, phi0 comes
+# from the trajectory start plus `initial_offset`.
+from fmu_build.variables import BY_NAME as _PLANT_VARS, RANGES as _PLANT_RANGES  # noqa: E402
+_SET_BY_TRAJECTORY = ("x0", "y0", "phi0")
 PLANT_PARAMETERS = {
-    "m0": ("real", 1e-3, 1e3, "kg"), "I0": ("real", 1e-6, 1e2, "kg.m2"),
-    "r": ("real", 1e-3, 1.0, "m"), "b": ("real", 1e-3, 5.0, "m"), "h": ("real", -1.0, 1.0, "m"),
-    "dm": ("real", 0.0, 1e3, "kg"), "dI": ("real", 0.0, 1e2, "kg.m2"),
-    "c_v": ("real", 0.0, 1e2, "N.m.s/rad"), "c_c": ("real", 0.0, 1e2, "N.m"),
-    "w_c": ("real", 1e-6, 1e3, "rad/s"), "T_act": ("real", 0.0, 10.0, "s"),
-    "tau_max": ("real", 0.0, 1e3, "N.m"), "v0": ("real", -10.0, 10.0, "m/s"),
-    "omega0": ("real", -50.0, 50.0, "rad/s"), "n_substeps": ("int", 1, 100000, "1"),
-}
+    name: ("int" if _PLANT_VARS[name].type == "Integer" else "real", lo, hi, _PLANT_VARS[name].unit)
+    for name, (lo, hi) in _PLANT_RANGES.items() if name not in _SET_BY_TRAJECTORY}
 from .disturbance_source import CHANNELS, KINDS as DISTURBANCE_KINDS  # noqa: E402
 
 
@@ -169,7 +167,7 @@ class Scenario:
                                _num("initial_offset.", "phi", self.initial_offset[2], -math.pi, math.pi))
         for k, v in list(self.plant.items()):
             if k not in PLANT_PARAMETERS:
-                if k in ("x0", "y0", "phi0"):
+                if k in _SET_BY_TRAJECTORY:
                     raise UserError(f"plant.{k} cannot be set; the initial posture is the "
                                     "trajectory start plus initial_offset")
                 raise UserError(f"plant.{k} is unknown; allowed: {', '.join(PLANT_PARAMETERS)}")

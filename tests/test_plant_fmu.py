@@ -318,21 +318,21 @@ def test_reset_reproduces_a_fresh_instance(plant, version, kind):
 # ---------------------------------------------------------------- bad parameters and inputs
 
 BAD_PARAMETERS = [
-    (dict(dm=-4.5), "m0 + dm = 0 kg is out of range; allowed: m0 + dm > 0"),
-    (dict(m0=-1.0), "allowed: m0 + dm > 0"),
-    (dict(dI=-0.6), "allowed: I0 + dI > 0"),
-    (dict(I0=0.0), "allowed: I0 + dI > 0"),
-    (dict(r=0.0), "r = 0 m is out of range; allowed: r > 0"),
-    (dict(r=-0.042), "allowed: r > 0"),
-    (dict(b=0.0), "b = 0 m is out of range; allowed: b > 0"),
-    (dict(c_v=-1e-3), "c_v = -0.001 N.m.s/rad is out of range; allowed: c_v >= 0"),
-    (dict(c_c=-0.1), "allowed: c_c >= 0"),
-    (dict(w_c=0.0), "allowed: w_c > 0"),
-    (dict(T_act=-0.01), "allowed: T_act >= 0"),
-    (dict(tau_max=-1.0), "allowed: tau_max >= 0"),
-    (dict(n_substeps=0), "n_substeps = 0 is out of range; allowed: 1 <= n_substeps <= 100000"),
-    (dict(n_substeps=100001), "allowed: 1 <= n_substeps <= 100000"),
-    (dict(h=math.nan), "h = nan is not finite"),
+    (dict(dm=-4.5), "dm = -4.5 kg is out of range; allowed: [0, 1000]"),
+    (dict(m0=-1.0), "m0 = -1 kg is out of range; allowed: [0.001, 1000]"),
+    (dict(dI=-0.6), "dI = -0.6 kg.m2 is out of range; allowed: [0, 100]"),
+    (dict(I0=0.0), "I0 = 0 kg.m2 is out of range; allowed: [1e-06, 100]"),
+    (dict(r=0.0), "r = 0 m is out of range; allowed: [0.001, 1]"),
+    (dict(r=-0.042), "r = -0.042 m is out of range; allowed: [0.001, 1]"),
+    (dict(b=0.0), "b = 0 m is out of range; allowed: [0.001, 5]"),
+    (dict(c_v=-1e-3), "c_v = -0.001 N.m.s/rad is out of range; allowed: [0, 100]"),
+    (dict(c_c=-0.1), "c_c = -0.1 N.m is out of range; allowed: [0, 100]"),
+    (dict(w_c=0.0), "w_c = 0 rad/s is out of range; allowed: [1e-06, 1000]"),
+    (dict(T_act=-0.01), "T_act = -0.01 s is out of range; allowed: [0, 10]"),
+    (dict(tau_max=-1.0), "tau_max = -1 N.m is out of range; allowed: [0, 1000]"),
+    (dict(n_substeps=0), "n_substeps = 0 is out of range; allowed: [1, 100000]"),
+    (dict(n_substeps=100001), "n_substeps = 100001 is out of range; allowed: [1, 100000]"),
+    (dict(h=math.nan), "h = nan is not finite; allowed: [-1, 1]"),
     (dict(x0=math.inf), "x0 = inf is not finite"),
 ]
 
@@ -353,6 +353,81 @@ def test_bad_parameter_refused_at_initialisation(plant, version, kind, bad, text
     p.initialize()
     if kind == "cs":
         p.step(0.0, H)
+
+
+def _bound_values(name):
+    """(value, accepted) pairs at both ends of the table's inclusive range of `name`: each bound
+    itself and the next value inward are accepted, the next value outward is refused (for the
+    Integer, the next integer)."""
+    from fmu_build.variables import BY_NAME, RANGES
+    lo, hi = RANGES[name]
+    if BY_NAME[name].type == "Integer":
+        return [(lo, True), (lo + 1, True), (lo - 1, False), (hi, True), (hi - 1, True), (hi + 1, False)]
+    return [(lo, True), (np.nextafter(lo, math.inf), True), (np.nextafter(lo, -math.inf), False),
+            (hi, True), (np.nextafter(hi, -math.inf), True), (np.nextafter(hi, math.inf), False)]
+
+
+def _plant_parameter_names():
+    from fmu_build.variables import RANGES
+    return list(RANGES)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_xml_ranges_are_the_table_ranges(plant_unzipped, version):
+    """modelDescription min/max of every parameter (FMI 2 and 3) are the variable table's
+    inclusive range; every parameter has one, and nothing else is declared a parameter."""
+    from fmu_build.variables import RANGES
+    _, md = plant_unzipped[version]
+    declared = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    assert set(declared) == set(RANGES)
+    for name, (lo, hi) in RANGES.items():
+        v = declared[name]
+        assert v.min is not None and v.max is not None, name
+        assert (float(v.min), float(v.max)) == (lo, hi), name
+        assert lo <= float(v.start) <= hi, name
+
+
+@pytest.mark.parametrize("kind", ["cs", "me"])
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("name", _plant_parameter_names())
+def test_c_checks_are_the_table_ranges(plant, version, kind, name):
+    """The generated C checks accept each bound and the next value inside, refuse the next value
+    outside (every parameter, both bounds) with 'name = value unit is out of range; allowed:
+    [lo, hi]', the numbers printed as %g like the scenario messages."""
+    from fmu_build.variables import BY_NAME, range_text
+    unit = BY_NAME[name].unit
+    for value, accepted in _bound_values(name):
+        p = plant(version, kind, params={name: value}, init=False)
+        p.enter_init()
+        if accepted:
+            assert status(p.exit_init) == 0, (name, value, p.messages())
+            if kind == "cs":
+                p.step(0.0, H)
+        else:
+            assert status(p.exit_init) == ERROR, (name, value)
+            shown = f"{value:g}" + ("" if unit == "1" else " " + unit)
+            assert f"{name} = {shown} is out of range; allowed: {range_text(name)}" in p.messages(), p.messages()
+
+
+def test_scenario_ranges_are_the_table_ranges():
+    """scenarios.PLANT_PARAMETERS is the table's range of every parameter a scenario may set
+    (all but the initial posture), and a scenario value just outside the FMU's declared range is
+    refused at load time with that range; the bounds themselves load."""
+    from fmu_build.variables import BY_NAME, RANGES, range_text
+    from nwmr_cosim.errors import UserError
+    from nwmr_cosim.scenarios import PLANT_PARAMETERS, scenario_from_dict
+    assert set(PLANT_PARAMETERS) == set(RANGES) - {"x0", "y0", "phi0"}
+    for name, (kind, lo, hi, unit) in PLANT_PARAMETERS.items():
+        assert (lo, hi) == RANGES[name] and unit == BY_NAME[name].unit
+        assert kind == ("int" if BY_NAME[name].type == "Integer" else "real")
+        for value, accepted in _bound_values(name):
+            value = int(value) if kind == "int" else float(value)
+            if accepted:
+                assert scenario_from_dict({"plant": {name: value}}).plant[name] == value
+            else:
+                with pytest.raises(UserError) as ei:
+                    scenario_from_dict({"plant": {name: value}})
+                assert f"plant.{name} = {value!r} is out of range; allowed: {range_text(name)}" == str(ei.value)
 
 
 @pytest.mark.parametrize("version", [2, 3])

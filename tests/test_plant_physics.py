@@ -356,17 +356,11 @@ def test_viscous_coasting_closed_form(plant, version):
 
 
 @pytest.mark.parametrize("version", [2, 3])
-@pytest.mark.parametrize("T_act", [0.05, 0.01, 0.001])
-def test_actuator_lag_step_response(plant, plant_unzipped, version, T_act):
-    """T_act > 0, torque steps at t = 0: tau_act = tau (1 - exp(-t / T_act)).
-
-    RK4 on the linear lag is exactly tau (1 - R(z)^(n k)) after k steps, R(z) = 1 + z + z^2/2
-    + z^3/6 + z^4/24, z = -h_sub / T_act, n = max(n_substeps, ceil(2 h / T_act)) (the FMU's
-    stability rule h_sub <= T_act / 2): the FMU must equal that to rounding, and the continuous
-    step response within |discrete - continuous| + 1e-12 (1.2e-9 at T_act = 0.05 with the
-    default n_substeps; ~1e-6 at 0.01: the sub-step rule guarantees stability, not 1e-9)."""
-    _, md = plant_unzipped[version]
-    n_default = int(next(v.start for v in md.modelVariables if v.name == "n_substeps"))
+@pytest.mark.parametrize("T_act", [0.05, 0.01, 0.001, 1e-5, 1e-9])
+def test_actuator_lag_step_response(plant, version, T_act):
+    """T_act > 0, torque steps at t = 0: tau_act = tau (1 - exp(-t / T_act)), the closed form
+    the FMU integrates the lag with (every sub-step, command held), so to rounding at every
+    communication point, for slow and for tiny lags alike."""
     p = plant(version, "cs", params=dict(T_act=T_act))
     acts = [p.get("tau_R_act", "tau_L_act")]
     for k in range(100):
@@ -374,17 +368,53 @@ def test_actuator_lag_step_response(plant, plant_unzipped, version, T_act):
         p.step(k * H, H)
         acts.append(p.get("tau_R_act", "tau_L_act"))
     acts = np.array(acts)
-    t, k = H * np.arange(101), np.arange(101)
-    n = max(n_default, math.ceil(2 * H / T_act))
-    z = -H / n / T_act
-    R = 1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24
-    discrete = 1 - R ** (n * k)
-    np.testing.assert_allclose(acts[:, 0], 0.04 * discrete, rtol=1e-12, atol=1e-16)
-    np.testing.assert_allclose(acts[:, 1], -0.01 * discrete, rtol=1e-12, atol=1e-16)
-    exact = 1 - np.exp(-t / T_act)
-    np.testing.assert_allclose(acts[:, 0], 0.04 * exact, rtol=0, atol=0.04 * (np.max(np.abs(discrete - exact)) + 1e-12))
-    if T_act >= 0.05:
-        assert np.max(np.abs(acts[:, 0] / 0.04 - exact)) < 1e-8
+    exact = -np.expm1(-H * np.arange(101) / T_act)
+    np.testing.assert_allclose(acts[:, 0], 0.04 * exact, rtol=1e-13, atol=1e-17)
+    np.testing.assert_allclose(acts[:, 1], -0.01 * exact, rtol=1e-13, atol=1e-17)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("T_act", [0.0, 1e-9, 1e-7, 1e-5, 1e-3, 0.05])
+def test_actuator_lag_straight_run_analytic(plant, version, T_act):
+    """Equal torques tau held from t = 0, no friction: omega = 0 and m v' = 2 tau_lag / r, so
+    v(t) = 2 tau / (r m) (t - T_act (1 - exp(-t / T_act))) (T_act = 0: the bracket is t). RK4
+    sees the lag as a forcing; the FMU's first-stage value makes its Simpson weights integrate
+    the exponential exactly, so v is exact to rounding for every T_act. x = int v (x(t) = 2 tau /
+    (r m) (t^2/2 - T_act t + T_act^2 (1 - exp(-t/T_act)))) is within 2 a T_act^2 (a = 2 tau / (r m);
+    measured: a T_act^2 at T_act << h_sub, from RK4's mid-stage velocity prediction; it vanishes as
+    T_act -> 0) plus rounding."""
+    tau, m, r = 0.04, 4.5, 0.042
+    p = plant(version, "cs", params=dict(T_act=T_act))
+    t, Y = run_cs(p, lambda k: dict(tau_R=tau, tau_L=tau), 200)
+    a = 2 * tau / (r * m)
+    lag = T_act * -np.expm1(-t / T_act) if T_act > 0 else 0.0 * t
+    np.testing.assert_allclose(Y[:, OUT.index("v")], a * (t - lag), rtol=1e-12, atol=1e-15)
+    x = a * (t ** 2 / 2 - T_act * t + T_act * lag)
+    np.testing.assert_allclose(Y[:, OUT.index("x")], x, rtol=1e-12, atol=2 * a * T_act ** 2 + 1e-14)
+    np.testing.assert_allclose(Y[:, OUT.index("omega")], 0.0, atol=1e-15)
+
+
+def _open_loop_20s(plant, version, T_act):
+    """20 s open loop (smooth torques, ZOH at 0.01 s) from rest; outputs at each step."""
+    p = plant(version, "cs", params=dict(T_act=T_act))
+    return run_cs(p, smooth_inputs, 2000)[1]
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_tiny_actuator_lag_runs_and_converges_to_no_lag(plant, version):
+    """Issue 12 item 5: T_act = 1e-9 s (below 2e-8 s RK4's sub-step cap made a false divergence
+    at t = 0), 1e-7 and 1e-5 s (a 20 s run took minutes to hours) run the default sub-steps,
+    stay finite, and converge to the T_act = 0 run as T_act -> 0, linearly in T_act (the lag
+    delays the torque by T_act). The run time is in bench/bench_plant.py, not asserted here."""
+    ref = _open_loop_20s(plant, version, 0.0)
+    errs = {}
+    for T_act in (1e-5, 1e-7, 1e-9):
+        Y = _open_loop_20s(plant, version, T_act)
+        assert np.all(np.isfinite(Y))
+        errs[T_act] = np.max(np.abs(Y - ref) / (1.0 + np.max(np.abs(ref), axis=0)))
+    assert 0 < errs[1e-9] < 1e-8 and errs[1e-9] < errs[1e-7] < errs[1e-5] < 1e-3
+    assert errs[1e-5] / errs[1e-7] == pytest.approx(100, rel=0.05)   # first order in T_act
+    assert errs[1e-7] / errs[1e-9] == pytest.approx(100, rel=0.05)
 
 
 @pytest.mark.parametrize("version", [2, 3])
