@@ -615,3 +615,47 @@ def test_directional_derivative_refuses_non_state_non_input(plant, version):
     assert status(m.directional, ["tau_R"], ["v"], [1.0]) == ERROR        # an input as unknown
     assert status(m.directional, ["der_v"], ["v"], [1.0]) == 0
     assert "neither a state nor an input" in m.messages()
+
+
+# ---------------------------------------------------------------- the FMU cache under concurrency
+
+def test_concurrent_builders_do_not_move_each_others_files(tmp_path, monkeypatch):
+    """Issue 12 item 7, deterministic: a second build of the same FMU into the same directory
+    finishes between the first one's zip and its rename (what concurrent first runs do); both
+    succeed (every builder has its own temporary file) and leave one whole FMU, no temporary."""
+    import fmu_build.build as B
+    real_replace, nested, started = os.replace, [], []
+
+    def replace_after_another_build(src, dst):
+        if not started:
+            started.append(True)
+            nested.append(B.build_fmu(2, tmp_path))
+        return real_replace(src, dst)
+    monkeypatch.setattr(B.os, "replace", replace_after_another_build)
+    path = B.build_fmu(2, tmp_path)
+    assert nested == [path] and sorted(p.name for p in tmp_path.iterdir()) == ["NWMRPlant-fmi2.fmu"]
+    assert zipfile.ZipFile(path).testzip() is None
+
+
+def test_concurrent_first_runs_on_an_empty_cache(tmp_path):
+    """Issue 12 item 7: six processes started together on an empty NWMR_COSIM_CACHE each ask for
+    both plant FMUs (what six `nwmr-cosim run` do first): all succeed, the FMUs are whole and load,
+    and no temporary file is left in the cache."""
+    cache = tmp_path / "cache"
+    code = ("import sys; from nwmr_cosim.plant import bundled_fmu\n"
+            "sys.stdin.read()\n"                      # start together: wait for the go
+            "print(bundled_fmu(2), bundled_fmu(3))\n")
+    env = dict(os.environ, NWMR_COSIM_CACHE=str(cache), PYTHONPATH=os.getcwd())
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(6)]
+    for p in procs:
+        p.stdin.close()
+    results = [(p.wait(timeout=600), p.stdout.read(), p.stderr.read()) for p in procs]
+    assert all(rc == 0 for rc, _, _ in results), results
+    assert len({out for _, out, _ in results}) == 1
+    files = sorted(p.relative_to(cache).as_posix() for p in cache.rglob("*") if p.is_file())
+    assert [f.split("/")[-1] for f in files] == ["NWMRPlant-fmi2.fmu", "NWMRPlant-fmi3.fmu"], files
+    from fmpy import read_model_description
+    for f in files:
+        assert zipfile.ZipFile(cache / f).testzip() is None
+        assert read_model_description(str(cache / f)).modelVariables
