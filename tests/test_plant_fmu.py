@@ -659,3 +659,15 @@ def test_concurrent_first_runs_on_an_empty_cache(tmp_path):
     for f in files:
         assert zipfile.ZipFile(cache / f).testzip() is None
         assert read_model_description(str(cache / f)).modelVariables
+
+
+def test_readme_range_table_is_the_table():
+    """README's parameter range table lists every parameter with the variable table's range."""
+    import re
+    from pathlib import Path
+    from fmu_build.variables import BY_NAME, RANGES, range_text
+    text = (Path(__file__).parent.parent / "README.md").read_text()
+    rows = dict(re.findall(r"^\| (\w+) \| (\[[^\]]*\]) \| [^|]+ \|$", text, re.M))
+    assert rows == {n: range_text(n) for n in RANGES}
+    units = dict(re.findall(r"^\| (\w+) \| \[[^\]]*\] \| ([^|]+) \|$", text, re.M))
+    assert units == {n: "-" if BY_NAME[n].unit == "1" else BY_NAME[n].unit for n in RANGES}
