@@ -5,6 +5,10 @@ Value references are unique over all variables (FMI 3 needs that; FMI 2 allows i
 come first, so a Real's value reference is its index in the C array `R[]`; Integers follow,
 stored in `I[vr - N_REALS]`.
 
+Ranges: every parameter has one inclusive valid range (`Var.min`, `Var.max`; `RANGES`, and
+`range_text(name)` for messages). The XML min/max, the C checks (generated VAR_MIN / VAR_MAX),
+the scenario `[plant]` ranges (`nwmr_cosim.scenarios.PLANT_PARAMETERS`) are derived from it.
+
 Contract: shared design.md, "Plant FMU contract". Defaults leave the paper's model unchanged:
 no payload, no friction, no actuator lag, no saturation.
 """
@@ -30,7 +34,8 @@ class Var:
         min, max: the valid range, inclusive at both ends. Every parameter has one (checked
             below): it is written to the XML, generated into the C checks (`model_vars.h`:
             VAR_MIN / VAR_MAX, checked by `model_check_parameters`) and is the range a scenario's
-            `[plant]` key accepts (`nwmr_cosim.scenarios.PLANT_PARAMETERS`). Not used elsewhere.
+            `[plant]` key accepts (`nwmr_cosim.scenarios.PLANT_PARAMETERS`). Inputs, outputs and
+            states have none.
     """
     name: str
     type: str
@@ -156,8 +161,13 @@ def range_text(name):
     Returns
     -------
     str
-        ``"[lo, hi]"`` with the bounds in %g format (the C checks use the same), e.g.
-        ``range_text("r") == "[0.001, 1]"`` (unit: ``BY_NAME[name].unit``).
+        ``"[lo, hi]"`` with the bounds in %g format, as the C checks print them (the unit is
+        ``BY_NAME[name].unit``).
+
+    Examples
+    --------
+    >>> range_text("r"), range_text("I0"), range_text("n_substeps")
+    ('[0.001, 1]', '[1e-06, 100]', '[1, 100000]')
     """
     lo, hi = RANGES[name]
     return f"[{lo:g}, {hi:g}]"

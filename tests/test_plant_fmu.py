@@ -645,7 +645,9 @@ def test_concurrent_first_runs_on_an_empty_cache(tmp_path):
     code = ("import sys; from nwmr_cosim.plant import bundled_fmu\n"
             "sys.stdin.read()\n"                      # start together: wait for the go
             "print(bundled_fmu(2), bundled_fmu(3))\n")
-    env = dict(os.environ, NWMR_COSIM_CACHE=str(cache), PYTHONPATH=os.getcwd())
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # this tree's code
+    env = dict(os.environ, NWMR_COSIM_CACHE=str(cache),
+               PYTHONPATH=os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
     procs = [subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, env=env) for _ in range(6)]
     for p in procs:
