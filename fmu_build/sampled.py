@@ -76,6 +76,10 @@ class SampledModel:
         init: casadi.Function init(p) -> x0.
         step: casadi.Function step(t, u, p, x) -> (y, x_next).
         stop_time: DefaultExperiment stopTime (s).
+        extra: free-form notes (not used by the builder).
+        time_grid: kind "source" only: name of a parameter g (s); the FMU evaluates the outputs
+            after doStep(t_n, h) at t_start + k g when t_n + h is within 1e-9 g of it (masters
+            accumulate time differently; g = 0 switches it off). None: no snap.
     """
     model_identifier: str
     description: str
@@ -89,3 +93,4 @@ class SampledModel:
     step: object
     stop_time: float = 20.0
     extra: dict = field(default_factory=dict)
+    time_grid: str | None = None

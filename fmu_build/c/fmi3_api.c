@@ -48,6 +48,10 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
                                           fmi3Boolean visible, fmi3Boolean loggingOn,
                                           fmi3InstanceEnvironment instanceEnvironment, fmi3LogMessageCallback logMessage) {
     (void)resourcePath; (void)visible;
+    if (!MODEL_HAS_ME) {
+        if (logMessage) logMessage(instanceEnvironment, fmi3Error, "logStatusError", "this FMU has no model exchange interface");
+        return NULL;
+    }
     return instantiate(instanceName, instantiationToken, KIND_ME, loggingOn, instanceEnvironment, logMessage);
 }
 
@@ -115,11 +119,26 @@ static int check_n(Instance *inst, size_t nvr, size_t nvalues, const char *fn) {
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[], size_t nValues) {
     if (!instance || check_n(INST, nvr, nValues, "fmi3GetFloat64")) return fmi3Error;
-    return (fmi3Status)core_get_real(INST, vr, nvr, values);
+    int has_time = 0;
+    for (size_t i = 0; vr && i < nvr; i++) has_time |= vr[i] == TIME_VR;
+    if (!has_time) return (fmi3Status)core_get_real(INST, vr, nvr, values);
+    /* the independent variable may be inquired like any other Float64 (FMI 3.0, 2.4.7) */
+    if (!values) return fmi3Error;
+    for (size_t i = 0; i < nvr; i++) {
+        const fmi3Status st = vr[i] == TIME_VR ? (fmi3Status)core_get_time(INST, &values[i])
+                                               : (fmi3Status)core_get_real(INST, &vr[i], 1, &values[i]);
+        if (st != fmi3OK) return st;
+    }
+    return fmi3OK;
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 values[], size_t nValues) {
     if (!instance || check_n(INST, nvr, nValues, "fmi3SetFloat64")) return fmi3Error;
+    for (size_t i = 0; vr && i < nvr; i++)
+        if (vr[i] == TIME_VR) {
+            core_log(INST, CORE_ERROR, "logStatusError", "fmi3SetFloat64: time (value reference %u) is the independent variable and cannot be set", TIME_VR);
+            return fmi3Error;
+        }
     return (fmi3Status)core_set_real(INST, vr, nvr, values);
 }
 

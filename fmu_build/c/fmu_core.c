@@ -74,6 +74,17 @@ static CoreStatus fail(Instance *inst, const char *fmt, const char *detail) {
 }
 
 /* Bring derivatives and outputs in R up to date with states, inputs and parameters. */
+#ifdef MODEL_SAMPLED
+static void evaluate(Instance *inst) {
+    /* in initialisation mode the outputs follow the parameters set so far; afterwards they
+       change only in doStep */
+    if (inst->s.mode == MODE_INITIALIZATION) {
+        char msg[512];
+        if (model_sampled_start(inst->s.R, inst->s.I, inst->s.X, inst->s.t0, msg, sizeof msg))
+            core_log(inst, CORE_WARNING, "logStatusWarning", "outputs at the start time: %s", msg);
+    }
+}
+#else
 static void evaluate(Instance *inst) {
     if (inst->s.mode == MODE_INITIALIZATION) {
         model_initialize(inst->s.R, inst->s.I);  /* states follow the initial-value parameters */
@@ -85,10 +96,18 @@ static void evaluate(Instance *inst) {
         inst->s.evaluated = 1;
     }
 }
+#endif
 
 CoreStatus core_enter_initialization(Instance *inst, double start_time) {
     if (core_refuse(inst, MODE_INSTANTIATED, "EnterInitializationMode")) return CORE_ERROR;
+    if (!isfinite(start_time)) {
+        core_log(inst, CORE_ERROR, "logStatusError", "start time %g s is out of range; allowed: a finite number", start_time);
+        return CORE_ERROR;
+    }
     inst->s.time = start_time;
+#ifdef MODEL_SAMPLED
+    inst->s.t0 = start_time;
+#endif
     inst->s.mode = MODE_INITIALIZATION;
     return CORE_OK;
 }
@@ -96,12 +115,19 @@ CoreStatus core_enter_initialization(Instance *inst, double start_time) {
 CoreStatus core_exit_initialization(Instance *inst) {
     if (core_refuse(inst, MODE_INITIALIZATION, "ExitInitializationMode")) return CORE_ERROR;
     char msg[512];
+#ifdef MODEL_SAMPLED
+    /* every parameter was checked when it was set */
+    if (model_sampled_start(inst->s.R, inst->s.I, inst->s.X, inst->s.t0, msg, sizeof msg)) return fail(inst, "%s", msg);
+    inst->s.mode = MODE_STEP;
+    return CORE_OK;
+#else
     if (model_check_parameters(inst->s.R, inst->s.I, msg, sizeof msg)) return fail(inst, "%s", msg);
     model_initialize(inst->s.R, inst->s.I);
     inst->s.evaluated = 0;
     inst->s.mode = inst->kind == KIND_CS ? MODE_STEP : MODE_EVENT;
     evaluate(inst);
     return CORE_OK;
+#endif
 }
 
 CoreStatus core_terminate(Instance *inst) {
@@ -124,11 +150,35 @@ static int check_settable(Instance *inst, unsigned vr) {
     const int c = VAR_CAUSALITY[vr];
     if (c == CAUSALITY_INPUT) return 0;
     if (c == CAUSALITY_PARAMETER && (inst->s.mode & (MODE_INSTANTIATED | MODE_INITIALIZATION))) return 0;
+    if (c == CAUSALITY_PARAMETER && VAR_TUNABLE(vr) && (inst->s.mode & (MODE_EVENT | MODE_STEP))) return 0;
     core_log(inst, CORE_ERROR, "logStatusError", "variable %s (value reference %u) cannot be set in state %s%s",
              VAR_NAMES[vr], vr, mode_name(inst->s.mode),
              c == CAUSALITY_PARAMETER ? " (a fixed parameter: set it before initialisation ends)"
                                       : " (it is computed by the model)");
     return 1;
+}
+
+CoreStatus core_get_time(Instance *inst, double *value) {
+    if (core_refuse(inst, ALLOWED_GET, "GetFloat64 (time)")) return CORE_ERROR;
+    if (value) *value = inst->s.time;
+    return CORE_OK;
+}
+
+/* Refuse the whole call (nothing stored) if one of the values is invalid for its variable; the
+   instance is then in the error state, as after any other FMI error. */
+static int check_values(Instance *inst, const unsigned *vr, size_t n, const double *rvalue, const int *ivalue) {
+#ifdef MODEL_CHECK_ON_SET
+    char msg[512];
+    for (size_t i = 0; i < n; i++) {
+        if (model_check_value(vr[i], rvalue ? rvalue[i] : (double)ivalue[i], msg, sizeof msg)) {
+            fail(inst, "%s", msg);
+            return 1;
+        }
+    }
+#else
+    (void)inst; (void)vr; (void)n; (void)rvalue; (void)ivalue;
+#endif
+    return 0;
 }
 
 CoreStatus core_get_real(Instance *inst, const unsigned *vr, size_t n, double *value) {
@@ -146,6 +196,7 @@ CoreStatus core_set_real(Instance *inst, const unsigned *vr, size_t n, const dou
     if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "SetReal");
     for (size_t i = 0; i < n; i++)
         if (check_vr(inst, vr[i], 0) || check_settable(inst, vr[i])) return CORE_ERROR;
+    if (check_values(inst, vr, n, value, NULL)) return CORE_ERROR;
     for (size_t i = 0; i < n; i++) inst->s.R[vr[i]] = value[i];
     inst->s.evaluated = 0;
     return CORE_OK;
@@ -165,19 +216,14 @@ CoreStatus core_set_integer(Instance *inst, const unsigned *vr, size_t n, const 
     if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "SetInteger");
     for (size_t i = 0; i < n; i++)
         if (check_vr(inst, vr[i], 1) || check_settable(inst, vr[i])) return CORE_ERROR;
+    if (check_values(inst, vr, n, NULL, value)) return CORE_ERROR;
     for (size_t i = 0; i < n; i++) inst->s.I[vr[i] - N_REALS] = value[i];
     return CORE_OK;
 }
 
-/* ---- co-simulation: fixed-step RK4 with zero-order-hold inputs ---- */
+/* ---- co-simulation ---- */
 
-static void derivatives(double *R, const double *x, double *dx) {
-    for (int i = 0; i < N_STATES; i++) R[STATE_VR[i]] = x[i];
-    model_evaluate(R);
-    for (int i = 0; i < N_STATES; i++) dx[i] = R[DERIVATIVE_VR[i]];
-}
-
-CoreStatus core_do_step(Instance *inst, double t, double h) {
+static CoreStatus check_step(Instance *inst, double t, double h) {
     if (core_refuse(inst, MODE_STEP, "DoStep")) return CORE_ERROR;
     char msg[512];
     if (!(h > 0.0) || !isfinite(h)) {
@@ -189,6 +235,65 @@ CoreStatus core_do_step(Instance *inst, double t, double h) {
         return fail(inst, "%s", msg);
     }
     if (model_check_inputs(inst->s.R, msg, sizeof msg)) return fail(inst, "%s", msg);
+    return CORE_OK;
+}
+
+#ifdef MODEL_SAMPLED
+CoreStatus core_do_step(Instance *inst, double t, double h) {
+    if (check_step(inst, t, h) != CORE_OK) return CORE_ERROR;
+    char msg[512];
+    if (!MODEL_KIND_SOURCE && !inst->s.warned && fabs(h - MODEL_PERIOD) > 1e-9 * MODEL_PERIOD) {
+        inst->s.warned = 1;  /* once per instance: the integrators of a sampled law assume the period */
+        core_log(inst, CORE_WARNING, "logStatusWarning",
+                 "communication step %.17g s differs from the sample period %.17g s: the model's discrete "
+                 "dynamics assume the period", h, (double)MODEL_PERIOD);
+    }
+    if (model_sampled_step(inst->s.R, inst->s.I, inst->s.X, inst->s.t0, t, h, msg, sizeof msg)) return fail(inst, "%s", msg);
+    inst->s.time = t + h;
+    return CORE_OK;
+}
+
+/* a sampled model has no continuous states and no model exchange interface */
+static CoreStatus no_continuous_states(Instance *inst, const char *function) {
+    if (core_refuse(inst, 0, function)) return CORE_ERROR;
+    return CORE_ERROR;
+}
+CoreStatus core_set_time(Instance *inst, double t) { (void)t; return no_continuous_states(inst, "SetTime"); }
+CoreStatus core_set_states(Instance *inst, const double *x, size_t n) {
+    (void)x; (void)n; return no_continuous_states(inst, "SetContinuousStates");
+}
+CoreStatus core_get_states(Instance *inst, double *x, size_t n) {
+    (void)x; (void)n; return no_continuous_states(inst, "GetContinuousStates");
+}
+CoreStatus core_get_derivatives(Instance *inst, double *dx, size_t n) {
+    (void)dx; (void)n; return no_continuous_states(inst, "GetDerivatives");
+}
+CoreStatus core_get_nominals(Instance *inst, double *x, size_t n) {
+    (void)x; if (!inst) return CORE_ERROR;
+    if (n == 0) return CORE_OK;
+    core_log(inst, CORE_ERROR, "logStatusError", "GetNominalsOfContinuousStates: the model has no continuous states");
+    return CORE_ERROR;
+}
+CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, size_t n_unknown,
+                                       const unsigned *known, size_t n_known,
+                                       const double *dknown, double *dunknown) {
+    (void)unknown; (void)n_unknown; (void)known; (void)n_known; (void)dknown; (void)dunknown;
+    if (!inst) return CORE_ERROR;
+    core_log(inst, CORE_ERROR, "logStatusError", "GetDirectionalDerivative: not provided by this FMU");
+    return CORE_ERROR;
+}
+#else
+/* fixed-step RK4 with zero-order-hold inputs */
+
+static void derivatives(double *R, const double *x, double *dx) {
+    for (int i = 0; i < N_STATES; i++) R[STATE_VR[i]] = x[i];
+    model_evaluate(R);
+    for (int i = 0; i < N_STATES; i++) dx[i] = R[DERIVATIVE_VR[i]];
+}
+
+CoreStatus core_do_step(Instance *inst, double t, double h) {
+    if (check_step(inst, t, h) != CORE_OK) return CORE_ERROR;
+    char msg[512];
 
     double *R = inst->s.R, x[N_STATES], x0[N_STATES], k1[N_STATES], k2[N_STATES], k3[N_STATES], k4[N_STATES], xt[N_STATES];
     const int n = model_substeps(R, inst->s.I, h);
@@ -306,8 +411,25 @@ CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, 
     for (size_t i = 0; i < n_unknown; i++) dunknown[i] = out[unknown[i]];
     return CORE_OK;
 }
+#endif
 
 /* ---- FMU state: get/set/serialise a copy of the snapshot ---- */
+
+static void checksum(const char *p, size_t n, unsigned char out[8]) {
+    unsigned long long h = 1469598103934665603ULL;
+    for (size_t i = 0; i < n; i++) { h ^= (unsigned char)p[i]; h *= 1099511628211ULL; }
+    for (int i = 0; i < 8; i++) out[i] = (unsigned char)(h >> (8 * i));
+}
+
+/* A state that could have come from GetFMUState of an instance of this kind: known mode, never
+   the error state (GetFMUState refuses there). */
+static int snapshot_plausible(const Snapshot *s, int kind) {
+    const int cs = MODE_INITIALIZATION | MODE_INSTANTIATED | MODE_STEP | MODE_TERMINATED;
+    const int me = MODE_INITIALIZATION | MODE_INSTANTIATED | MODE_EVENT | MODE_CONTINUOUS | MODE_TERMINATED;
+    if (s->kind != kind) return 0;
+    if (s->mode == 0 || (s->mode & (s->mode - 1))) return 0;  /* exactly one mode bit */
+    return (s->mode & (kind == KIND_CS ? cs : me)) != 0;
+}
 
 #define SNAPSHOT_MAGIC "FMUCORE1"
 
@@ -323,6 +445,10 @@ CoreStatus core_get_snapshot(Instance *inst, void **state) {
 CoreStatus core_set_snapshot(Instance *inst, const void *state) {
     if (core_refuse(inst, ~MODE_ERROR, "SetFMUState")) return CORE_ERROR;
     if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: NULL state"); return CORE_ERROR; }
+    if (((const Snapshot *)state)->kind == (int)inst->kind && !snapshot_plausible(state, inst->kind)) {
+        core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: not a state of this FMU");
+        return CORE_ERROR;
+    }
     if (((const Snapshot *)state)->kind != (int)inst->kind) {
         core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: the state is of a %s instance, this one is %s",
                  ((const Snapshot *)state)->kind == KIND_CS ? "co-simulation" : "model-exchange",
@@ -339,10 +465,11 @@ CoreStatus core_free_snapshot(Instance *inst, void *state) {
     return CORE_OK;
 }
 
-/* layout: magic, model GUID (fixed width), the snapshot bytes */
+/* layout: magic, model GUID (fixed width), the snapshot bytes, an FNV-1a checksum of them */
 #define GUID_FIELD 64
+#define PAYLOAD (sizeof(SNAPSHOT_MAGIC) + GUID_FIELD)
 
-size_t core_serialized_size(void) { return sizeof(SNAPSHOT_MAGIC) + GUID_FIELD + sizeof(Snapshot); }
+size_t core_serialized_size(void) { return PAYLOAD + sizeof(Snapshot) + 8; }
 
 CoreStatus core_serialize(Instance *inst, const void *state, char *buf, size_t size) {
     if (!state || !buf || size < core_serialized_size()) {
@@ -352,7 +479,8 @@ CoreStatus core_serialize(Instance *inst, const void *state, char *buf, size_t s
     memset(buf, 0, core_serialized_size());
     memcpy(buf, SNAPSHOT_MAGIC, sizeof(SNAPSHOT_MAGIC));
     strncpy(buf + sizeof(SNAPSHOT_MAGIC), MODEL_GUID, GUID_FIELD - 1);
-    memcpy(buf + sizeof(SNAPSHOT_MAGIC) + GUID_FIELD, state, sizeof(Snapshot));
+    memcpy(buf + PAYLOAD, state, sizeof(Snapshot));
+    checksum(buf, PAYLOAD + sizeof(Snapshot), (unsigned char *)buf + PAYLOAD + sizeof(Snapshot));
     return CORE_OK;
 }
 
@@ -364,9 +492,18 @@ CoreStatus core_deserialize(Instance *inst, const char *buf, size_t size, void *
         core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: not a serialised state of this model (%zu bytes)", size);
         return CORE_ERROR;
     }
+    unsigned char sum[8];
+    checksum(buf, PAYLOAD + sizeof(Snapshot), sum);
+    Snapshot tmp;
+    memcpy(&tmp, buf + PAYLOAD, sizeof(Snapshot));
+    if (memcmp(sum, buf + PAYLOAD + sizeof(Snapshot), 8) || !snapshot_plausible(&tmp, tmp.kind == KIND_CS ? KIND_CS : KIND_ME)) {
+        /* a state of the other kind passes here; SetFMUState refuses it with its own message */
+        core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: the serialised state is corrupted (checksum or contents)");
+        return CORE_ERROR;
+    }
     Snapshot *s = *state ? (Snapshot *)*state : malloc(sizeof(Snapshot));
-    if (!s) return CORE_ERROR;
-    memcpy(s, buf + sizeof(SNAPSHOT_MAGIC) + GUID_FIELD, sizeof(Snapshot));
+    if (!s) { core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: out of memory"); return CORE_ERROR; }
+    memcpy(s, &tmp, sizeof(Snapshot));
     *state = s;
     return CORE_OK;
 }

@@ -31,6 +31,11 @@ typedef struct {
     int mode;
     int evaluated;   /* derivatives and outputs in R are up to date */
     int kind;        /* Kind of the instance it was taken from: ME and CS states do not mix */
+#ifdef MODEL_SAMPLED
+    double X[N_DISCRETE > 0 ? N_DISCRETE : 1];  /* discrete state of a sampled model */
+    double t0;       /* start time (the time grid of a source counts from it) */
+    int warned;      /* the step-size warning was logged once */
+#endif
 } Snapshot;
 
 typedef struct Instance Instance;
@@ -57,6 +62,8 @@ CoreStatus core_enter_initialization(Instance *inst, double start_time);
 CoreStatus core_exit_initialization(Instance *inst);
 CoreStatus core_terminate(Instance *inst);
 
+/* Current time (the FMI 3 independent variable). */
+CoreStatus core_get_time(Instance *inst, double *value);
 CoreStatus core_get_real(Instance *inst, const unsigned *vr, size_t n, double *value);
 CoreStatus core_set_real(Instance *inst, const unsigned *vr, size_t n, const double *value);
 CoreStatus core_get_integer(Instance *inst, const unsigned *vr, size_t n, int *value);

@@ -11,12 +11,55 @@
 #include <stddef.h>
 #include "model_vars.h"
 
+/* Check the inputs before a step or a derivative evaluation (finite values). On a violation
+ * write the message into msg and return nonzero. */
+int model_check_inputs(const double *R, char *msg, size_t len);
+
+/* Optional features, switched on by macros in model_vars.h (the plant uses none of them):
+ *
+ *   MODEL_HAS_ME 0       co-simulation only: ModelExchange instantiation is refused
+ *   MODEL_SAMPLED        a sampled model (sampled_model.c): doStep is one sample of
+ *                        model_sampled_step on the discrete state X[N_DISCRETE] instead of RK4 on
+ *                        model_evaluate; no continuous states, no directional derivatives
+ *   MODEL_CHECK_ON_SET   every value set through SetReal/SetInteger is checked by
+ *                        model_check_value before it is stored: an out-of-range value is refused
+ *                        by the setter's own return status
+ *   VAR_TUNABLE(vr)      nonzero for a parameter that may change after initialisation
+ */
+/* The FMI 3 independent variable `time` has the value reference after the last variable. */
+#define TIME_VR ((unsigned)(N_REALS + N_INTEGERS))
+
+#ifndef MODEL_HAS_ME
+#define MODEL_HAS_ME 1
+#endif
+#ifndef N_DISCRETE
+#define N_DISCRETE 0
+#endif
+#ifndef VAR_TUNABLE
+#define VAR_TUNABLE(vr) 0
+#endif
+
+#ifdef MODEL_CHECK_ON_SET
+/* Would storing value in variable vr be valid? Else write "name = value is out of range;
+ * allowed: ..." into msg and return nonzero. */
+int model_check_value(unsigned vr, double value, char *msg, size_t len);
+#endif
+
+#ifdef MODEL_SAMPLED
+/* Leaving or reading in initialisation mode, with the parameters set so far: X = init(p) and the
+ * outputs at the start time t0 (0 for a sampled model without feedthrough, the sample at t0 for a
+ * source). Returns nonzero with a message if the model cannot be evaluated. */
+int model_sampled_start(double *R, const int *I, double *X, double t0, char *msg, size_t len);
+
+/* doStep(t, h): one sample (see fmu_build/sampled.py for the timing of each kind). t0 is the
+ * start time (for the time grid). Returns nonzero with a message on failure (R and X are then
+ * unchanged). */
+int model_sampled_step(double *R, const int *I, double *X, double t0, double t, double h, char *msg, size_t len);
+#else
 /* Check the parameters; on a violation write "name = value is out of range; allowed: ..." into
  * msg and return nonzero. Called on leaving initialisation mode. */
 int model_check_parameters(const double *R, const int *I, char *msg, size_t len);
 
-/* Check the inputs before a step or a derivative evaluation (finite values). Same convention. */
-int model_check_inputs(const double *R, char *msg, size_t len);
 
 /* Set the states from the initial-value parameters. */
 void model_initialize(double *R, const int *I);
@@ -31,5 +74,6 @@ void model_directional(const double *R, const double *seed, double *out);
 
 /* Number of RK4 sub-steps for a communication step of length h. */
 int model_substeps(const double *R, const int *I, double h);
+#endif
 
 #endif
