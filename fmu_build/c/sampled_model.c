@@ -45,6 +45,7 @@ static void fmt_value(double v, int integer, char *buf, size_t len) {
     snprintf(buf, len, "%.15g", v);
     double back;
     if (sscanf(buf, "%lf", &back) != 1 || back != v) snprintf(buf, len, "%.17g", v);
+    if (strspn(buf, "-0123456789") == strlen(buf) && strlen(buf) + 3 <= len) strcat(buf, ".0");  /* 0 -> 0.0 */
 }
 
 int model_check_value(unsigned vr, double value, char *msg, size_t len) {
