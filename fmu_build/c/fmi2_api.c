@@ -129,9 +129,9 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
 }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     if (!c || !FMUstate) return fmi2Error;
-    core_free_snapshot(INST, *FMUstate);
-    *FMUstate = NULL;
-    return fmi2OK;
+    const CoreStatus status = core_free_snapshot(INST, *FMUstate);
+    if (status == CORE_OK) *FMUstate = NULL;
+    return (fmi2Status)status;
 }
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     (void)FMUstate;

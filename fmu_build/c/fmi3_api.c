@@ -216,9 +216,9 @@ fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
 }
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
     if (!instance || !FMUState) return fmi3Error;
-    core_free_snapshot(INST, *FMUState);
-    *FMUState = NULL;
-    return fmi3OK;
+    const CoreStatus status = core_free_snapshot(INST, *FMUState);
+    if (status == CORE_OK) *FMUState = NULL;
+    return (fmi3Status)status;
 }
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
     (void)FMUState;

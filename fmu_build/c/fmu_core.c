@@ -22,8 +22,11 @@ Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int 
     return inst;
 }
 
+static void free_all_states(Instance *inst);
+
 void core_free(Instance *inst) {
     if (!inst) return;
+    free_all_states(inst);  /* FMI: FreeInstance frees everything the instance allocated */
     free(inst->name);
     free(inst);
 }
@@ -433,35 +436,83 @@ static int snapshot_plausible(const Snapshot *s, int kind) {
 
 #define SNAPSHOT_MAGIC "FMUCORE1"
 
+/* An FMU state handed to the importer: the snapshot plus the list links of its owner, so the
+   owner frees forgotten states in FreeInstance; the tag catches a pointer that is not one. */
+#define BOX_TAG 0x53544154u
+typedef struct StateBox {
+    Snapshot s;
+    unsigned tag;
+    Instance *owner;
+    struct StateBox *prev, *next;
+} StateBox;
+
+static StateBox *box_of(Instance *inst, const void *state, const char *function) {
+    StateBox *b = (StateBox *)state;
+    if (!b || b->tag != BOX_TAG) {
+        core_log(inst, CORE_ERROR, "logStatusError", "%s: not an FMU state of this FMU", function);
+        return NULL;
+    }
+    return b;
+}
+
+static StateBox *new_box(Instance *inst) {
+    StateBox *b = calloc(1, sizeof(StateBox));
+    if (!b) return NULL;
+    b->tag = BOX_TAG;
+    b->owner = inst;
+    b->next = inst->states;
+    if (b->next) ((StateBox *)b->next)->prev = b;
+    inst->states = b;
+    return b;
+}
+
+static void free_box(StateBox *b) {
+    Instance *o = b->owner;
+    if (b->prev) b->prev->next = b->next; else o->states = b->next;
+    if (b->next) b->next->prev = b->prev;
+    b->tag = 0;
+    free(b);
+}
+
+static void free_all_states(Instance *inst) {
+    while (inst->states) free_box((StateBox *)inst->states);
+}
+
 CoreStatus core_get_snapshot(Instance *inst, void **state) {
-    if (core_refuse(inst, ~MODE_ERROR, "GetFMUState") || !state) return CORE_ERROR;
-    Snapshot *s = *state ? (Snapshot *)*state : malloc(sizeof(Snapshot));
-    if (!s) { core_log(inst, CORE_ERROR, "logStatusError", "GetFMUState: out of memory"); return CORE_ERROR; }
-    memcpy(s, &inst->s, sizeof(Snapshot));
-    *state = s;
+    if (core_refuse(inst, ~MODE_ERROR, "GetFMUState")) return CORE_ERROR;
+    if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "GetFMUState: NULL argument"); return CORE_ERROR; }
+    StateBox *b = *state ? box_of(inst, *state, "GetFMUState") : new_box(inst);
+    if (!b) { if (!*state) core_log(inst, CORE_ERROR, "logStatusError", "GetFMUState: out of memory"); return CORE_ERROR; }
+    memcpy(&b->s, &inst->s, sizeof(Snapshot));
+    *state = b;
     return CORE_OK;
 }
 
 CoreStatus core_set_snapshot(Instance *inst, const void *state) {
     if (core_refuse(inst, ~MODE_ERROR, "SetFMUState")) return CORE_ERROR;
     if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: NULL state"); return CORE_ERROR; }
-    if (((const Snapshot *)state)->kind == (int)inst->kind && !snapshot_plausible(state, inst->kind)) {
+    const StateBox *b = box_of(inst, state, "SetFMUState");
+    if (!b) return CORE_ERROR;
+    const Snapshot *snap = &b->s;
+    if (snap->kind == (int)inst->kind && !snapshot_plausible(snap, inst->kind)) {
         core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: not a state of this FMU");
         return CORE_ERROR;
     }
-    if (((const Snapshot *)state)->kind != (int)inst->kind) {
+    if (snap->kind != (int)inst->kind) {
         core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: the state is of a %s instance, this one is %s",
-                 ((const Snapshot *)state)->kind == KIND_CS ? "co-simulation" : "model-exchange",
+                 snap->kind == KIND_CS ? "co-simulation" : "model-exchange",
                  inst->kind == KIND_CS ? "co-simulation" : "model-exchange");
         return CORE_ERROR;
     }
-    memcpy(&inst->s, state, sizeof(Snapshot));
+    memcpy(&inst->s, snap, sizeof(Snapshot));
     return CORE_OK;
 }
 
 CoreStatus core_free_snapshot(Instance *inst, void *state) {
-    (void)inst;
-    free(state);
+    if (!state) return CORE_OK;  /* FMI: freeing NULL is a no-op */
+    StateBox *b = box_of(inst, state, "FreeFMUState");
+    if (!b) return CORE_ERROR;
+    free_box(b);
     return CORE_OK;
 }
 
@@ -472,14 +523,15 @@ CoreStatus core_free_snapshot(Instance *inst, void *state) {
 size_t core_serialized_size(void) { return PAYLOAD + sizeof(Snapshot) + 8; }
 
 CoreStatus core_serialize(Instance *inst, const void *state, char *buf, size_t size) {
-    if (!state || !buf || size < core_serialized_size()) {
+    const StateBox *b = state ? box_of(inst, state, "SerializeFMUState") : NULL;
+    if (!b || !buf || size < core_serialized_size()) {
         core_log(inst, CORE_ERROR, "logStatusError", "SerializeFMUState: buffer of %zu bytes, %zu needed", size, core_serialized_size());
         return CORE_ERROR;
     }
     memset(buf, 0, core_serialized_size());
     memcpy(buf, SNAPSHOT_MAGIC, sizeof(SNAPSHOT_MAGIC));
     strncpy(buf + sizeof(SNAPSHOT_MAGIC), MODEL_GUID, GUID_FIELD - 1);
-    memcpy(buf + PAYLOAD, state, sizeof(Snapshot));
+    memcpy(buf + PAYLOAD, &b->s, sizeof(Snapshot));
     checksum(buf, PAYLOAD + sizeof(Snapshot), (unsigned char *)buf + PAYLOAD + sizeof(Snapshot));
     return CORE_OK;
 }
@@ -501,9 +553,9 @@ CoreStatus core_deserialize(Instance *inst, const char *buf, size_t size, void *
         core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: the serialised state is corrupted (checksum or contents)");
         return CORE_ERROR;
     }
-    Snapshot *s = *state ? (Snapshot *)*state : malloc(sizeof(Snapshot));
-    if (!s) { core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: out of memory"); return CORE_ERROR; }
-    memcpy(s, &tmp, sizeof(Snapshot));
+    StateBox *s = *state ? box_of(inst, *state, "DeSerializeFMUState") : new_box(inst);
+    if (!s) { if (!*state) core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: out of memory"); return CORE_ERROR; }
+    memcpy(&s->s, &tmp, sizeof(Snapshot));
     *state = s;
     return CORE_OK;
 }

@@ -48,6 +48,7 @@ struct Instance {
     int logging_on;
     LogFunction log;
     void *env;       /* version layer's own data (callbacks, environment pointer) */
+    void *states;    /* FMU states this instance allocated and not yet freed (freed with it) */
 };
 
 Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int logging_on);
