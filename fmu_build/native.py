@@ -85,6 +85,8 @@ def check_model(model):
         _fail(f"kind = {model.kind!r} is out of range; allowed: 'sampled', 'source'")
     if not (model.period > 0 and math.isfinite(model.period)):
         _fail(f"period = {model.period!r} is out of range; allowed: > 0")
+    if model.kind == "source" and model.inputs:
+        _fail(f"inputs = {[v.name for v in model.inputs]} are out of range for kind 'source'; allowed: none")
     names = [v.name for v in (*model.inputs, *model.outputs, *model.parameters)]
     dup = sorted({n for n in names if names.count(n) > 1} | ({"time"} & set(names)))
     if dup:

@@ -6,7 +6,8 @@ native FMUs (plant and sampled, FMI 2 and 3).
   an error, FMU states left to FreeInstance) under valgrind: no crash, no memory error, no leak,
   no broken invariant.
 - fmu_runner: the generic single-FMU runner prints the same outputs, bit for bit, as fmpy
-  stepping the same FMU with the same values.
+  stepping the same FMU with the same values; it also runs an fmpy container FMU (FMI 2 and 3)
+  of native components (sine source -> integrator -> plant torque) equal to fmpy's run of it.
 """
 
 import re
@@ -140,3 +141,78 @@ def test_runner_errors_are_one_line(hosts, unzipped, version):
     assert "k=0 returned status 3" in res.stderr
     res = run_runner(hosts, d, "--step", "-1")
     assert res.returncode == 2 and "--step = -1 is out of range" in res.stderr
+
+
+def build_container(files, connections, fmi_version, output, step=0.01):
+    """A container FMU (fmpy.container_fmu, as nwmr_cosim.container does) of the FMUs in files
+    {component: path} with connections [(from, output, to, input)]; every output is exposed."""
+    import tempfile
+    import uuid
+    import zipfile
+
+    import attrs
+    from fmpy import read_model_description
+    from fmpy.container_fmu.cli import create_container_fmu
+    from fmpy.container_fmu.config import Component, Configuration, Connection
+    from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
+    from nwmr_cosim.container import _drop_fmi2_time
+    real = "Float64" if fmi_version == 3 else "Real"
+    comps, cvars = {}, {}
+    for name, path in files.items():
+        md = read_model_description(str(path))
+        comps[name] = Component(name=name, filename=Path(path), modelDescription=md)
+        cvars[name] = {v.name: v for v in md.modelVariables}
+    variables = [ModelVariable(name="time", type=real, causality="independent", variability="continuous")]
+    mappings, outputs = {}, []
+    for comp in files:
+        for v in cvars[comp].values():
+            if v.causality == "output":
+                mv = ModelVariable(name=f"{comp}.{v.name}", type=real, causality="output", variability="continuous")
+                mv.initial = "calculated"
+                variables.append(mv)
+                outputs.append(mv)
+                mappings[mv] = [(comps[comp], v)]
+    md = ModelDescription(
+        fmiVersion=f"{fmi_version}.0", modelName="TestLoop", instantiationToken="{" + str(uuid.uuid4()) + "}",
+        generationTool="test", defaultExperiment=DefaultExperiment(startTime="0.0", stopTime="1.0", stepSize=repr(step)),
+        coSimulation=CoSimulation(modelIdentifier="container_fmu", fixedInternalStepSize=step),
+        modelVariables=variables, outputs=[Unknown(variable=v, dependencies=[]) for v in outputs],
+        initialUnknowns=[Unknown(variable=v, dependencies=[]) for v in outputs])
+
+    def f64(a, n):  # the binary wants FMI 3 type names
+        return [attrs.evolve(cvars[a][n], type="Float64")]
+    config = Configuration(parallelDoStep=False, modelDescription=md, components=list(comps.values()),
+                           connections=[Connection(comps[a], f64(a, ac), comps[b], f64(b, bc))
+                                        for a, ac, b, bc in connections],
+                           variableMappings=mappings)
+    with tempfile.TemporaryDirectory() as td:
+        work, built = Path(td) / "c", Path(td) / "b.fmu"
+        work.mkdir()
+        create_container_fmu(config, work, built)
+        with zipfile.ZipFile(built) as zin, zipfile.ZipFile(output, "w", zipfile.ZIP_DEFLATED) as zout:
+            for info in zin.infolist():
+                if info.filename == "Container.zip":  # fmpy zips its work directory into itself
+                    continue
+                data = zin.read(info.filename)
+                if info.filename == "modelDescription.xml" and fmi_version == 2:
+                    data = _drop_fmi2_time(data)
+                zout.writestr(info, data)
+    return output
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_runner_runs_a_container_of_native_fmus(hosts, native_fmus, plant_fmu_paths, tmp_path, version):  # noqa: F811
+    import fmpy
+    files = {"sine": native_fmus["sine", version][0], "integ": native_fmus["integrator", version][0],
+             "plant": plant_fmu_paths[version]}
+    out = build_container(files, [("sine", "y", "integ", "u"), ("integ", "ku", "plant", "tau_R")], version,
+                          tmp_path / f"loop{version}.fmu")
+    d = fmpy.extract(str(out), unzipdir=str(tmp_path / "loop"))
+    res = run_runner(hosts, d, "--steps", 200, "--step", H)
+    assert res.returncode == 0, res.stderr
+    head, rows = parse_csv(res.stdout)
+    want = fmpy.simulate_fmu(str(out), stop_time=200 * H, output_interval=H, output=head[1:])
+    assert rows.shape == (201, len(head)) and len(want) == 201
+    for j, name in enumerate(head[1:], start=1):
+        assert np.array_equal(rows[:, j], want[name]), name
+    assert np.any(rows[:, head.index("plant.x")] != 0.0)   # the torque reached the plant

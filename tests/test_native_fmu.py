@@ -165,7 +165,8 @@ def test_builder_refuses_bad_descriptions(tmp_path):
                          (dict(period=0.0), "period = 0.0 is out of range"),
                          (dict(model_identifier="a-b"), "model_identifier = 'a-b' is out of range"),
                          (dict(states=()), "init output 0"),
-                         (dict(time_grid="nope"), "time_grid = 'nope' is out of range")):
+                         (dict(time_grid="nope"), "time_grid = 'nope' is out of range"),
+                         (dict(kind="source"), "inputs = ['u'] are out of range for kind 'source'")):
         with pytest.raises(BuildError, match=re.escape(text)):
             build_native_fmu(dataclasses.replace(m, **change), tmp_path / "x.fmu")
     bad_start = dataclasses.replace(m.parameters[0], start=0.0)

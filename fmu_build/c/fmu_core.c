@@ -389,6 +389,10 @@ CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, 
     if (core_refuse(inst, MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP | MODE_TERMINATED,
                     "GetDirectionalDerivative"))
         return CORE_ERROR;
+    if ((n_known && (!known || !dknown)) || (n_unknown && (!unknown || !dunknown))) {
+        core_log(inst, CORE_ERROR, "logStatusError", "GetDirectionalDerivative: NULL argument");
+        return CORE_ERROR;
+    }
     double seed[N_REALS] = {0}, out[N_REALS] = {0};
     for (size_t j = 0; j < n_known; j++) {
         const unsigned vr = known[j];
