@@ -109,6 +109,48 @@ static void corrupt_and_deserialize(Run *r) {
     free(b);
 }
 
+/* model-exchange and other calls a co-simulation instance must refuse or answer harmlessly */
+static void other_call(Run *r) {
+    double buf[16] = {0}, seed[4] = {1, 1, 1, 1}, out[4];
+    unsigned vr[4];
+    const unsigned n = rnd(4);
+    for (unsigned i = 0; i < n; i++) vr[i] = random_vr(r);
+    const size_t nx = rnd(12);
+    if (V2) {
+        fmi2EventInfo info;
+        fmi2Boolean a, b;
+        fmi2Status st;
+        switch (rnd(10)) {
+        case 0: check(F2(SetTime)(r->c, 0.5), "SetTime"); break;
+        case 1: check(F2(GetDerivatives)(r->c, buf, nx), "GetDerivatives"); break;
+        case 2: check(F2(SetContinuousStates)(r->c, buf, nx), "SetContinuousStates"); break;
+        case 3: check(F2(EnterEventMode)(r->c), "EnterEventMode"); break;
+        case 4: check(F2(NewDiscreteStates)(r->c, &info), "NewDiscreteStates"); break;
+        case 5: check(F2(CompletedIntegratorStep)(r->c, fmi2True, &a, &b), "CompletedIntegratorStep"); break;
+        case 6: check(F2(GetDirectionalDerivative)(r->c, vr, n, vr, n, seed, out), "GetDirectionalDerivative"); break;
+        case 7: check(F2(GetStatus)(r->c, fmi2DoStepStatus, &st), "GetStatus"); break;
+        case 8: check(F2(CancelStep)(r->c), "CancelStep"); break;
+        default: check(F2(GetNominalsOfContinuousStates)(r->c, buf, nx), "GetNominalsOfContinuousStates"); break;
+        }
+    } else {
+        fmi3Boolean a, b, c, d, e;
+        fmi3Float64 t;
+        size_t k;
+        switch (rnd(10)) {
+        case 0: check(F3(SetTime)(r->c, 0.5), "SetTime"); break;
+        case 1: check(F3(GetContinuousStateDerivatives)(r->c, buf, nx), "GetContinuousStateDerivatives"); break;
+        case 2: check(F3(SetContinuousStates)(r->c, buf, nx), "SetContinuousStates"); break;
+        case 3: check(F3(EnterEventMode)(r->c), "EnterEventMode"); break;
+        case 4: check(F3(UpdateDiscreteStates)(r->c, &a, &b, &c, &d, &e, &t), "UpdateDiscreteStates"); break;
+        case 5: check(F3(EnterStepMode)(r->c), "EnterStepMode"); break;
+        case 6: check(F3(GetDirectionalDerivative)(r->c, vr, n, vr, n, seed, n, out, n), "GetDirectionalDerivative"); break;
+        case 7: check(F3(GetNumberOfContinuousStates)(r->c, &k), "GetNumberOfContinuousStates"); break;
+        case 8: check(F3(EnterConfigurationMode)(r->c), "EnterConfigurationMode"); break;
+        default: check(F3(GetNominalsOfContinuousStates)(r->c, buf, nx), "GetNominalsOfContinuousStates"); break;
+        }
+    }
+}
+
 static void one_call(Run *r) {
     unsigned vr[4];
     double x[4];
@@ -116,7 +158,7 @@ static void one_call(Run *r) {
     const unsigned n = rnd(4);
     for (unsigned i = 0; i < n; i++) { vr[i] = random_vr(r); x[i] = random_value(); xi[i] = (int)rnd(5) - 2; }
     const int slot = (int)rnd(3);
-    switch (rnd(23)) {
+    switch (rnd(24)) {
     case 0: if (V2) check(F2(SetupExperiment)(r->c, fmi2False, 0.0, 0.0, fmi2False, 0.0), "SetupExperiment"); break;
     case 1:
         if (V2) check(F2(EnterInitializationMode)(r->c), "EnterInitializationMode");
@@ -197,6 +239,7 @@ static void one_call(Run *r) {
         if (V2) check(F2(GetReal)(r->c, NULL, 1 + n, NULL), "GetReal(NULL)");
         else check(F3(GetFloat64)(r->c, NULL, 1 + n, NULL, 1 + n), "GetFloat64(NULL)");
         break;
+    case 23: other_call(r); break;
     case 18:
         if (V2) check(F2(SetDebugLogging)(r->c, (fmi2Boolean)rnd(2), 0, NULL), "SetDebugLogging");
         else check(F3(SetDebugLogging)(r->c, (fmi3Boolean)rnd(2), 0, NULL), "SetDebugLogging");
