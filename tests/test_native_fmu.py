@@ -286,6 +286,18 @@ def test_non_finite_input_fails_the_step(native, version, bad):
     assert status(p.step, H, H) == ERROR    # error state: refused until Reset
 
 
+@pytest.mark.parametrize("version", [2, 3])
+def test_non_finite_result_fails_the_step(native, version):
+    """A finite input whose result overflows (k u = inf) fails the step, naming the output; the
+    outputs keep the last good values."""
+    p = native("integrator", version)
+    integrate(p, [1.0])
+    p.set(u=1e308)
+    assert status(p.step, H, H) == ERROR
+    assert "output ku became non-finite (inf) at t = 0.01 s" in p.messages(), p.messages()
+    assert list(p.get("y", "ku")) == [0.5, 2.0]
+
+
 # ---------------------------------------------------------------- FMU state, reset, instantiation
 
 @pytest.mark.parametrize("version", [2, 3])

@@ -70,12 +70,13 @@ static void gather_params(const double *R, const int *I, double *p) {
     }
 }
 
-static int all_finite(const double *v, int n, const char *what, double t, char *msg, size_t len) {
+/* vr: value references naming the entries (outputs), or NULL (states: named by index) */
+static int all_finite(const double *v, int n, const int *vr, const char *what, double t, char *msg, size_t len) {
     for (int i = 0; i < n; i++) {
-        if (!isfinite(v[i])) {
-            snprintf(msg, len, "the model's %s %d became non-finite (%g) at t = %.17g s", what, i, v[i], t);
-            return 0;
-        }
+        if (isfinite(v[i])) continue;
+        if (vr) snprintf(msg, len, "%s %s became non-finite (%g) at t = %.17g s", what, VAR_NAMES[vr[i]], v[i], t);
+        else snprintf(msg, len, "%s %d became non-finite (%g) at t = %.17g s", what, i, v[i], t);
+        return 0;
     }
     return 1;
 }
@@ -119,11 +120,11 @@ int model_sampled_start(double *R, const int *I, double *X, double t0, char *msg
     arg[0] = N_PARAMS ? p : NULL;
     res[0] = N_DISCRETE ? x0 : NULL;
     if (SM_INIT(arg, res, iw, w, 0)) { snprintf(msg, len, "the model's init function failed"); return 1; }
-    if (!all_finite(x0, N_DISCRETE, "initial state", t0, msg, len)) return 1;
+    if (!all_finite(x0, N_DISCRETE, NULL, "the initial discrete state", t0, msg, len)) return 1;
     double y[AT_LEAST_1(N_OUTPUTS)] = {0}, xn[AT_LEAST_1(N_DISCRETE)];
     if (MODEL_KIND_SOURCE) {
         if (eval_step(R, I, x0, t0, 0, y, xn)) { snprintf(msg, len, "the model's step function failed"); return 1; }
-        if (!all_finite(y, N_OUTPUTS, "output", t0, msg, len)) return 1;
+        if (!all_finite(y, N_OUTPUTS, OUTPUT_VR, "output", t0, msg, len)) return 1;
     }
     memcpy(X, x0, sizeof(double) * N_DISCRETE);
     for (int i = 0; i < N_OUTPUTS; i++) R[OUTPUT_VR[i]] = y[i];  /* a sampled model: 0 until the first step */
@@ -133,13 +134,13 @@ int model_sampled_start(double *R, const int *I, double *X, double t0, char *msg
 int model_sampled_step(double *R, const int *I, double *X, double t0, double t, double h, char *msg, size_t len) {
     double y[AT_LEAST_1(N_OUTPUTS)], xn[AT_LEAST_1(N_DISCRETE)];
     if (eval_step(R, I, X, t, !MODEL_KIND_SOURCE, y, xn)) { snprintf(msg, len, "the model's step function failed"); return 1; }
-    if (!all_finite(xn, N_DISCRETE, "state", t, msg, len)) return 1;
+    if (!all_finite(xn, N_DISCRETE, NULL, "discrete state", t, msg, len)) return 1;
     if (MODEL_KIND_SOURCE) {
         const double t1 = grid_time(R, I, t0, t + h);
         double unused[AT_LEAST_1(N_DISCRETE)];
         if (eval_step(R, I, xn, t1, 0, y, unused)) { snprintf(msg, len, "the model's step function failed"); return 1; }
     }
-    if (!all_finite(y, N_OUTPUTS, "output", t, msg, len)) return 1;
+    if (!all_finite(y, N_OUTPUTS, OUTPUT_VR, "output", t, msg, len)) return 1;
     memcpy(X, xn, sizeof(double) * N_DISCRETE);
     for (int i = 0; i < N_OUTPUTS; i++) R[OUTPUT_VR[i]] = y[i];
     return 0;
