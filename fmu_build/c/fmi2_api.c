@@ -32,6 +32,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     (void)fmuResourceLocation; (void)visible;
+    if (fmuType != fmi2CoSimulation && (fmuType != fmi2ModelExchange || !MODEL_HAS_ME)) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+                              "fmuType %d is not provided by this FMU", (int)fmuType);
+        return NULL;
+    }
     Env2 *env = calloc(1, sizeof(Env2));
     if (!env) return NULL;
     if (functions) env->cb = *functions;
@@ -123,9 +129,9 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
 }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     if (!c || !FMUstate) return fmi2Error;
-    core_free_snapshot(INST, *FMUstate);
-    *FMUstate = NULL;
-    return fmi2OK;
+    const CoreStatus status = core_free_snapshot(INST, *FMUstate);
+    if (status == CORE_OK) *FMUstate = NULL;
+    return (fmi2Status)status;
 }
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     (void)FMUstate;
