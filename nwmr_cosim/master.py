@@ -18,41 +18,40 @@ initialisation. An FMU call that returns Error/Fatal raises FMUError carrying th
 (captured with a logger callback). A run whose state becomes non-finite, or whose FMU call
 fails, ends early and is returned with status "failed", the time and the reason.
 
-Speed: the per-step path calls the FMU's C functions directly (ctypes function objects with
-void-pointer argument types, made once per instance) with value-reference arrays prepared
-once; getReal writes straight into the preallocated recorder row, setReal reads straight
-from it, so a step allocates nothing but the controller's own objects.
+The FMU lifecycle is ``fmu_instance`` (extraction, logger, reset, errors), the loop is
+``loop.ClosedLoop`` (Gauss-Seidel coupling here) and the sensor model ``sensors.SensorModel``,
+a stage of that loop. Speed: the loop calls the FMU's C functions directly with value-reference
+arrays prepared once and the recorder rows as buffers (see loop.py).
 """
 
 from __future__ import annotations
 
-import collections
-import ctypes
 import math
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import fmi2_log
+from fmu_build import variables as _variables
+from . import fmu_instance
 from .errors import FMUError, UserError
+from .loop import DIVERGED as _DIVERGED, ClosedLoop, uniform_clock
+from .sensors import SensorModel, sensor_active as _sensor_active
 
 __all__ = ["Master", "RunResult", "time_at", "CONTRACT", "INPUTS", "OUTPUTS", "PARAMETERS",
            "REQUIRED", "ZeroController"]
 
-INPUTS = ("tau_R", "tau_L", "F_d", "T_d")
-OUTPUTS = ("x", "y", "phi", "v", "omega", "theta_R", "theta_L", "omega_R", "omega_L",
-           "tau_R_act", "tau_L_act")
-PARAMETERS = ("m0", "I0", "r", "b", "h", "dm", "dI", "c_v", "c_c", "w_c", "T_act", "tau_max",
-              "x0", "y0", "phi0", "v0", "omega0", "n_substeps")
+# the contract lists come from the plant's variable table (fmu_build/variables.py)
+INPUTS = tuple(_variables.INPUTS)
+OUTPUTS = tuple(_variables.OUTPUTS)
+PARAMETERS = tuple(_variables.PARAMETERS)
 CONTRACT = INPUTS + OUTPUTS + PARAMETERS
 # without these the loop cannot run; the rest is recorded / settable when the FMU has it
 REQUIRED = INPUTS + ("x", "y", "phi", "v", "omega") + ("x0", "y0", "phi0")
 _ENCODER = ("theta_R", "theta_L")
-_DIVERGED = 1e12     # |x + y + phi + v + omega| beyond this counts as diverged (as non-finite does)
+_STIFF_HINT = ("; a stiff plant (large friction c_v, small w_c or T_act) may need more RK4 "
+               "sub-steps: raise the plant parameter n_substeps")
 
 
 def time_at(n, h, t0=0.0):
@@ -138,19 +137,11 @@ class Master:
     """
 
     def __init__(self, fmu=None, fmi_version=2, names=None, instance_name="plant"):
-        from fmpy import extract, read_model_description
         if fmu is None:
             from .plant import bundled_fmu
             fmu = bundled_fmu(fmi_version=fmi_version)
         self.path = str(fmu)
-        if os.path.isdir(self.path):
-            raise UserError(f"FMU '{self.path}' is a directory; give the .fmu file")
-        if not os.path.isfile(self.path):
-            raise UserError(f"FMU '{self.path}' does not exist")
-        try:
-            md = read_model_description(self.path)
-        except Exception as exc:  # fmpy raises plain Exceptions for broken archives / XML
-            raise UserError(f"FMU '{self.path}' cannot be read: {exc}") from None
+        md = fmu_instance.read_description(self.path)
         if md.coSimulation is None:
             raise UserError(f"FMU '{self.path}' does not support co-simulation")
         self.model_description = md
@@ -179,131 +170,46 @@ class Master:
         self.vars = {k: by_name[self.names[k]] for k in CONTRACT if self.names[k] in by_name}
         self.outputs = tuple(k for k in OUTPUTS if k in self.vars)
         self._out_index = {k: i for i, k in enumerate(self.outputs)}
-        self._unzip = extract(self.path)
-        self._log = collections.deque(maxlen=200)
-        self._fmu = None
+        self._inst = None
         self._used = False
-        self._instantiate(instance_name)
+        self._inst = fmu_instance.open_fmu(self.path, "cs", instance_name, model_description=md)
+        oi = self._out_index
+        self._loop = ClosedLoop(self._inst, [self.vars[k].valueReference for k in INPUTS],
+                                [self.vars[k].valueReference for k in self.outputs],
+                                [oi[k] for k in ("x", "y", "phi", "v", "omega")])
 
     # -- FMU lifecycle -----------------------------------------------------------------------
-    def _instantiate(self, instance_name):
-        md = self.model_description
-        cs = md.coSimulation
-        if self.fmi_version == 2:
-            from fmpy import fmi2
-            fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
-                                 modelIdentifier=cs.modelIdentifier, instanceName=instance_name)
-            # one process-wide logger routes this instance's messages back to this Master
-            cb, self._log_key = fmi2_log.callbacks(self)
-            self._callbacks = cb
-            self._guard("fmi2Instantiate", lambda: fmu.instantiate(callbacks=cb, loggingOn=False))
-            names = {"set": "fmi2SetReal", "get": "fmi2GetReal", "step": "fmi2DoStep"}
-            argt = {"set": [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p],
-                    "get": [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p],
-                    "step": [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]}
-        else:
-            from fmpy import fmi3
-            fmu = fmi3.FMU3Slave(guid=md.instantiationToken, unzipDirectory=self._unzip,
-                                 modelIdentifier=cs.modelIdentifier, instanceName=instance_name)
-            self._guard("fmi3InstantiateCoSimulation",
-                        lambda: fmu.instantiate(loggingOn=False, logMessage=self._logger3))
-            names = {"set": "fmi3SetFloat64", "get": "fmi3GetFloat64", "step": "fmi3DoStep"}
-            vp = ctypes.c_void_p
-            argt = {"set": [vp, vp, ctypes.c_size_t, vp, ctypes.c_size_t],
-                    "get": [vp, vp, ctypes.c_size_t, vp, ctypes.c_size_t],
-                    "step": [vp, ctypes.c_double, ctypes.c_double, ctypes.c_bool, vp, vp, vp, vp]}
-        self._fmu = fmu
-        # private ctypes function objects (dll[name] makes a new one; fmpy's stay untouched)
-        self._raw = {}
-        for k, n in names.items():
-            f = fmu.dll[n]
-            f.argtypes = argt[k]
-            f.restype = ctypes.c_int
-            self._raw[k] = f
-        vrt = ctypes.c_uint32
-        self._in_vr = (vrt * 4)(*[self.vars[k].valueReference for k in INPUTS])
-        self._out_vr = (vrt * len(self.outputs))(*[self.vars[k].valueReference for k in self.outputs])
-        self._step_flags = [ctypes.c_bool() for _ in range(3)] + [ctypes.c_double()]
-        self._used = False
+    @property
+    def instance(self):
+        """The plant's fmu_instance.FMUInstance."""
+        return self._inst
 
-    def _logger3(self, env, status, category, message):
-        self._log_message(status, category, message)
-
-    def _log_message(self, status, category, message):
-        self._log.append(fmi2_log.format_message(status, category, message))
+    @property
+    def _fmu(self):
+        # the fmpy object (tests poke at it)
+        return self._inst.fmu if self._inst is not None else None
 
     def log_text(self):
         """The FMU's log messages captured since the last run started."""
-        return "\n".join(self._log)
-
-    def _guard(self, what, fn):
-        """Run an fmpy call; an FMI error status becomes FMUError with the FMU's log."""
-        try:
-            return fn()
-        except FMUError:
-            raise
-        except Exception as exc:
-            raise FMUError(f"{what} failed ({exc})", log=self.log_text()) from None
+        return self._inst.log_text() if self._inst is not None else ""
 
     def _status(self, what, st, t=None):
-        if st > 1:   # Discard, Error, Fatal (Warning is fine)
-            label = {2: "discard", 3: "error", 4: "fatal"}.get(st, f"status {st}")
-            at = f" at t = {t:.6g} s" if t is not None else ""
-            raise FMUError(f"{what} returned {label}{at}", log=self.log_text())
+        self._inst.check(what, st, t)
 
     def _setup(self, t0, stop, params):
-        """Reset (if used before), set parameters, initialise at t0."""
-        fmu = self._fmu
-        v3 = self.fmi_version == 3
+        """Reset (if used before), set parameters (contract names), initialise at t0."""
+        inst = self._inst
         if self._used:
-            try:
-                self._guard("reset", fmu.reset)
-            except FMUError:
-                # an instance in the Fatal state cannot be reset: start a fresh one
-                self._free()
-                self._instantiate(self._fmu_instance_name)
-        self._used = True
-        self._log.clear()
-        fmu = self._fmu
-        if not v3:
-            self._guard("fmi2SetupExperiment", lambda: fmu.setupExperiment(startTime=t0, stopTime=stop))
-        reals, ints = [], []
-        for k, val in params.items():
-            var = self.vars[k]
-            (ints if var.type in ("Integer", "Int32", "Int64", "UInt32") else reals).append((var, val))
-        if reals:
-            vr = [v.valueReference for v, _ in reals]
-            vals = [float(x) for _, x in reals]
-            self._guard("set parameters", lambda: (fmu.setFloat64 if v3 else fmu.setReal)(vr, vals))
-        for var, val in ints:
-            setter = fmu.setInteger if not v3 else getattr(fmu, "set" + var.type)
-            self._guard(f"set parameter {var.name}", lambda: setter([var.valueReference], [int(val)]))
-        if v3:
-            self._guard("fmi3EnterInitializationMode",
-                        lambda: fmu.enterInitializationMode(startTime=t0, stopTime=stop))
+            inst.reset()        # a Fatal instance is instantiated anew there
         else:
-            self._guard("fmi2EnterInitializationMode", fmu.enterInitializationMode)
-        self._guard("exitInitializationMode", fmu.exitInitializationMode)
-
-    @property
-    def _fmu_instance_name(self):
-        return self._fmu.instanceName if self._fmu is not None else "plant"
-
-    def _free(self):
-        if self._fmu is not None:
-            try:
-                self._fmu.freeInstance()
-            except Exception:
-                pass
-            self._fmu = None
-        fmi2_log.release(getattr(self, "_log_key", None))
+            inst.clear_log()
+        self._used = True
+        inst.initialize(t0, stop, {self.names[k]: v for k, v in params.items()})
 
     def close(self):
-        """Free the instance and remove the extracted FMU."""
-        self._free()
-        if getattr(self, "_unzip", None):
-            shutil.rmtree(self._unzip, ignore_errors=True)
-            self._unzip = None
+        """Free the instance and release the extracted FMU."""
+        if getattr(self, "_inst", None) is not None:
+            self._inst.close()
 
     def __enter__(self):
         return self
@@ -377,23 +283,27 @@ class Master:
         n_done = N
         diag_rows = []
         measured = None
-        self._fail_n, self._fail_t = -1, t0      # an initialisation failure leaves no samples
         try:
             self._setup(t0, time_at(N, h, t0), params)
-            # outputs at t0
-            st = self._get(Y, 0)
-            self._status("getReal", st, t0)
-            sensing = sensor is not None and _sensor_active(sensor)
-            if sensing:
-                measured, n_done, fail_time, reason = self._loop_sensor(
-                    controller, refs, T, Y, U, N, h, t0, float(torque_limit), record_diagnostics,
-                    diag_rows, sensor, params)
-            else:
-                n_done, fail_time, reason = self._loop(
-                    controller, refs, T, Y, U, N, h, t0, float(torque_limit), record_diagnostics,
-                    diag_rows)
-        except FMUError as exc:
-            n_done, fail_time, reason = self._fail_n, self._fail_t, str(exc)
+            self._loop.read_outputs(Y, 0, t0)          # outputs at t0
+        except FMUError as exc:                        # an initialisation failure: no samples
+            n_done, fail_time, reason = -1, t0, str(exc)
+        else:
+            stage = None
+            if sensor is not None and _sensor_active(sensor):
+                r = float(params.get("r", self.start_value("r") or 0.042))
+                b = float(params.get("b", self.start_value("b") or 0.186))
+                enc = tuple(self._out_index[k] for k in _ENCODER) if sensor.encoder_cpr else None
+                stage = SensorModel(sensor, N, h, r, b, enc)
+            times, steps = uniform_clock(N, h, t0)
+            out = self._loop.run(controller, refs, T, Y, U, times, steps, stage=stage,
+                                 torque_limit=float(torque_limit),
+                                 record_diagnostics=record_diagnostics)
+            n_done, fail_time, reason, diag_rows = out.n_done, out.fail_time, out.reason, out.diagnostics
+            if stage is not None:
+                measured = stage.recorded()
+            if reason is not None and n_done <= 0 and _state_blew_up(reason):
+                reason += _STIFF_HINT
         if reason is not None:
             status = "failed"
         wall = time.perf_counter() - wall0
@@ -436,189 +346,7 @@ class Master:
                          diagnostics=diags, fail_time=fail_time, fail_reason=reason,
                          wall_time=wall, n_steps=N, fmi_version=self.fmi_version)
 
-    def _get(self, Y, row):
-        base = Y.ctypes.data + row * Y.strides[0]
-        if self.fmi_version == 3:
-            return self._raw["get"](self._fmu.component, ctypes.addressof(self._out_vr),
-                                    len(self.outputs), base, len(self.outputs))
-        return self._raw["get"](self._fmu.component, ctypes.addressof(self._out_vr),
-                                len(self.outputs), base)
 
-    def _loop(self, controller, refs, T, Y, U, N, h, t0, lim, record_diag, diag_rows):
-        """The ideal-sensor loop. Returns (n_done, fail_time, reason)."""
-        comp = self._fmu.component
-        v3 = self.fmi_version == 3
-        set_in, do_step, get_out = self._raw["set"], self._raw["step"], self._raw["get"]
-        in_vr, out_vr = ctypes.addressof(self._in_vr), ctypes.addressof(self._out_vr)
-        fl = [ctypes.addressof(f) for f in self._step_flags]
-        f0, f1, f2, f3 = fl
-        term = self._step_flags[1]
-        no = len(self.outputs)
-        oi = self._out_index
-        ix, iy, ip, iv, iw = oi["x"], oi["y"], oi["phi"], oi["v"], oi["omega"]
-        Yv = memoryview(Y).cast("B").cast("d")
-        Uv = memoryview(U).cast("B").cast("d")
-        Tv = memoryview(T)
-        y_base, y_row = Y.ctypes.data, Y.strides[0]
-        u_base, u_row = U.ctypes.data, U.strides[0]
-        ctrl_step = controller.step
-        diag = controller.diagnostics if record_diag else None
-        append = diag_rows.append
-        LIM = _DIVERGED
-        self._fail_n, self._fail_t = 0, t0
-        for n in range(N):
-            t = t0 + n * h
-            i = n * no
-            x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
-            s = x + y + ph + v + w
-            if not -LIM < s < LIM:
-                return n - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s"
-            Tv[n] = t
-            tR, tL = ctrl_step(t, x, y, ph, v, w, refs[n])
-            tR = float(tR); tL = float(tL)
-            if not -LIM < tR + tL < LIM:
-                return n, t, f"controller returned non-finite torque at t = {t:.6g} s"
-            if lim > 0.0:
-                tR = lim if tR > lim else (-lim if tR < -lim else tR)
-                tL = lim if tL > lim else (-lim if tL < -lim else tL)
-            j = 4 * n
-            Uv[j] = tR; Uv[j + 1] = tL
-            if diag is not None:
-                append(diag())
-            self._fail_n, self._fail_t = n, t
-            if v3:
-                st = set_in(comp, in_vr, 4, u_base + n * u_row, 4)
-                if st > 1:
-                    self._status("fmi3SetFloat64", st, t)
-                st = do_step(comp, t, h, True, f0, f1, f2, f3)
-                if st > 1:
-                    self._status("fmi3DoStep", st, t)
-                if term.value:
-                    return n, t, f"FMU requested termination at t = {t:.6g} s"
-                st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row, no)
-                if st > 1:
-                    self._status("fmi3GetFloat64", st, t)
-            else:
-                st = set_in(comp, in_vr, 4, u_base + n * u_row)
-                if st > 1:
-                    self._status("fmi2SetReal", st, t)
-                st = do_step(comp, t, h, 1)
-                if st > 1:
-                    self._status("fmi2DoStep", st, t)
-                st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row)
-                if st > 1:
-                    self._status("fmi2GetReal", st, t)
-        i = N * no
-        t = t0 + N * h
-        Tv[N] = t
-        if not -LIM < Yv[i + ix] + Yv[i + iy] + Yv[i + ip] + Yv[i + iv] + Yv[i + iw] < LIM:
-            return N - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s"
-        return N, None, None
-
-    def _loop_sensor(self, controller, refs, T, Y, U, N, h, t0, lim, record_diag, diag_rows,
-                     sensor, params):
-        """The loop with the sensor model (noise, encoder odometry, one-sample delay).
-
-        Returns (measured array, n_done, fail_time, reason).
-        """
-        comp = self._fmu.component
-        v3 = self.fmi_version == 3
-        set_in, do_step, get_out = self._raw["set"], self._raw["step"], self._raw["get"]
-        in_vr, out_vr = ctypes.addressof(self._in_vr), ctypes.addressof(self._out_vr)
-        f0, f1, f2, f3 = [ctypes.addressof(f) for f in self._step_flags]
-        term = self._step_flags[1]
-        no = len(self.outputs)
-        oi = self._out_index
-        ix, iy, ip, iv, iw = oi["x"], oi["y"], oi["phi"], oi["v"], oi["omega"]
-        Yv = memoryview(Y).cast("B").cast("d")
-        y_base, y_row = Y.ctypes.data, Y.strides[0]
-        u_base, u_row = U.ctypes.data, U.strides[0]
-        M = np.full((N + 1, 5), np.nan)
-        std = np.array([sensor.noise_pos, sensor.noise_pos, sensor.noise_phi, sensor.noise_v,
-                        sensor.noise_omega], dtype=float)
-        noise = None
-        if np.any(std > 0):
-            rng = np.random.default_rng(sensor.seed)
-            noise = (rng.standard_normal((N + 1, 5)) * std).tolist()
-        cpr = int(sensor.encoder_cpr or 0)
-        delay = int(sensor.delay_steps or 0)
-        if cpr:
-            q = 2.0 * math.pi / cpr
-            r = float(params.get("r", self.start_value("r") or 0.042))
-            b = float(params.get("b", self.start_value("b") or 0.186))
-            itR, itL = oi["theta_R"], oi["theta_L"]
-        ctrl_step = controller.step
-        diag = controller.diagnostics if record_diag else None
-        LIM = _DIVERGED
-        meas = []                      # per-sample measurement tuples (x, y, phi, v, omega)
-        est = None
-        self._fail_n, self._fail_t = 0, t0
-        for n in range(N + 1):
-            t = t0 + n * h
-            i = n * no
-            x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
-            if not -LIM < x + y + ph + v + w < LIM:
-                M[:len(meas)] = meas
-                return M, n - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s"
-            T[n] = t
-            # sensor model on sample n
-            if cpr:
-                qR = q * math.floor(Yv[i + itR] / q)
-                qL = q * math.floor(Yv[i + itL] / q)
-                if est is None:
-                    est = [x, y, ph]
-                    mv, mw = v, w
-                else:
-                    dR, dL = qR - qR_prev, qL - qL_prev
-                    mv = r * (dR + dL) / (2.0 * h)
-                    mw = r * (dR - dL) / (2.0 * b * h)
-                    a = est[2] + 0.5 * mw * h
-                    est[0] += mv * h * math.cos(a)
-                    est[1] += mv * h * math.sin(a)
-                    est[2] += mw * h
-                qR_prev, qL_prev = qR, qL
-                mx, my, mp = est
-            else:
-                mx, my, mp, mv, mw = x, y, ph, v, w
-            if noise is not None:
-                e = noise[n]
-                mx += e[0]; my += e[1]; mp += e[2]; mv += e[3]; mw += e[4]
-            meas.append((mx, my, mp, mv, mw))
-            if n == N:
-                break
-            mx, my, mp, mv, mw = meas[n - delay] if n >= delay else meas[0]
-            tR, tL = ctrl_step(t, mx, my, mp, mv, mw, refs[n])
-            tR = float(tR); tL = float(tL)
-            if not -LIM < tR + tL < LIM:
-                M[:len(meas)] = meas
-                return M, n, t, f"controller returned non-finite torque at t = {t:.6g} s"
-            if lim > 0.0:
-                tR = min(max(tR, -lim), lim)
-                tL = min(max(tL, -lim), lim)
-            U[n, 0] = tR; U[n, 1] = tL
-            if diag is not None:
-                diag_rows.append(diag())
-            self._fail_n, self._fail_t = n, t
-            try:
-                if v3:
-                    self._status("fmi3SetFloat64", set_in(comp, in_vr, 4, u_base + n * u_row, 4), t)
-                    self._status("fmi3DoStep", do_step(comp, t, h, True, f0, f1, f2, f3), t)
-                    if term.value:
-                        M[:len(meas)] = meas
-                        return M, n, t, f"FMU requested termination at t = {t:.6g} s"
-                    self._status("fmi3GetFloat64", get_out(comp, out_vr, no, y_base + (n + 1) * y_row, no), t)
-                else:
-                    self._status("fmi2SetReal", set_in(comp, in_vr, 4, u_base + n * u_row), t)
-                    self._status("fmi2DoStep", do_step(comp, t, h, 1), t)
-                    self._status("fmi2GetReal", get_out(comp, out_vr, no, y_base + (n + 1) * y_row), t)
-            except FMUError as exc:
-                M[:len(meas)] = meas
-                return M, n, t, str(exc)
-        M[:len(meas)] = meas
-        return M, N, None, None
-
-
-def _sensor_active(sensor):
-    return bool(getattr(sensor, "noise_pos", 0) or getattr(sensor, "noise_phi", 0)
-                or getattr(sensor, "noise_v", 0) or getattr(sensor, "noise_omega", 0)
-                or getattr(sensor, "encoder_cpr", 0) or getattr(sensor, "delay_steps", 0))
+def _state_blew_up(reason):
+    """The plant state (not the controller's torque) became non-finite / diverged."""
+    return "diverged plant state" in reason or "became non-finite" in reason

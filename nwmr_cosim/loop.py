@@ -1,0 +1,239 @@
+"""The one closed-loop engine: a controller steps a co-simulation plant FMU (FMI 2 or 3).
+
+One iteration per communication point t_n (n = 0..N-1):
+
+    plant outputs y(t_n) -> [stage: sensor model / connection start] -> controller.step(t_n, ...)
+    -> finite check -> clip to +/- torque_limit -> plant inputs -> doStep(t_n, h_n) -> y(t_{n+1})
+
+Two couplings (``coupling``):
+
+* ``"gauss-seidel"`` (the project's master): the torque computed from y(t_n) is applied over
+  [t_n, t_n + h] in the same step;
+* ``"jacobi"`` (fmpy's and libcosim's SSP masters, fmpy's container FMU): every component steps
+  with the values exchanged after the previous step, so the plant's step n applies the torque
+  computed at step n - 1 (one step of delay); step 0 applies ``initial_command``.
+
+The recorder rows are preallocated by the caller: ``Y`` (N+1 x outputs) holds y(t_n) in row n
+(row 0 read before the call with ``read_outputs``), ``U`` (N+1 x 4: tau_R, tau_L, F_d, T_d)
+holds in row n what the plant applied over step n (F_d, T_d prefilled by the caller), ``T``
+gets t_n. A non-finite or diverged plant state (|x + y + phi + v + omega| >= 1e12), a
+non-finite torque, an FMU error status or the FMU's terminate request end the run early.
+
+Speed: the FMU's C functions are called directly (ctypes function objects with void-pointer
+arguments from ``FMUInstance.raw_functions``), inputs are read from and outputs written to the
+recorder rows, so a step allocates nothing but the controller's own objects.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass, field
+
+from .errors import FMUError, UserError
+
+__all__ = ["ClosedLoop", "LoopOutcome", "uniform_clock", "ZeroFirstSample", "COUPLINGS",
+           "DIVERGED", "STATE"]
+
+COUPLINGS = ("gauss-seidel", "jacobi")
+DIVERGED = 1e12      # |x + y + phi + v + omega| beyond this counts as diverged (as non-finite does)
+STATE = ("x", "y", "phi", "v", "omega")
+INPUTS = ("tau_R", "tau_L", "F_d", "T_d")
+
+
+@dataclass
+class LoopOutcome:
+    """How a run ended.
+
+    Attributes
+    ----------
+    n_done : int
+        rows 0..n_done of the recorder hold valid plant outputs (-1: none).
+    fail_time : float or None
+        s, where the run ended early.
+    reason : str or None
+        why (None: ran to the end).
+    diagnostics : list of dict
+        the controller's diagnostics() per step (if asked for).
+    """
+    n_done: int
+    fail_time: float | None = None
+    reason: str | None = None
+    diagnostics: list = field(default_factory=list)
+
+
+def uniform_clock(n_steps, step, t0=0.0):
+    """(times, steps): t_n = t0 + n h (n = 0..N, one rounding per point) and h_n = h."""
+    return [t0 + n * step for n in range(n_steps + 1)], [step] * n_steps
+
+
+class ZeroFirstSample:
+    """Stage: the controller's first sample is all zeros (fmpy's SSP connections start at 0.0).
+    The reference's first sample is the caller's (pass a zero RefSample in refs[0])."""
+
+    def __call__(self, n, Yv, i, x, y, ph, v, w):
+        if n == 0:
+            return 0.0, 0.0, 0.0, 0.0, 0.0
+        return x, y, ph, v, w
+
+
+class ClosedLoop:
+    """The closed loop over one FMU instance (co-simulation).
+
+    Parameters
+    ----------
+    instance : fmu_instance.FMUInstance
+        instantiated co-simulation plant (initialise it before each ``run``).
+    input_vrs : sequence of 4 int
+        value references of tau_R, tau_L, F_d, T_d.
+    output_vrs : sequence of int
+        value references of the recorded outputs (the columns of Y).
+    state_index : sequence of 5 int
+        columns of x, y, phi, v, omega in Y.
+    """
+
+    def __init__(self, instance, input_vrs, output_vrs, state_index):
+        if len(input_vrs) != 4:
+            raise ValueError("input_vrs: tau_R, tau_L, F_d, T_d")
+        self.instance = instance
+        vrt = ctypes.c_uint32
+        self._in_vr = (vrt * 4)(*input_vrs)
+        self._out_vr = (vrt * len(output_vrs))(*output_vrs)
+        self.n_out = len(output_vrs)
+        self.state_index = tuple(state_index)
+        self._flags = [ctypes.c_bool() for _ in range(3)] + [ctypes.c_double()]
+
+    def read_outputs(self, Y, row, t=None):
+        """Outputs into row ``row`` of Y (float64, C order); FMUError on an error status."""
+        inst = self.instance
+        get = inst.raw_functions()["get"]
+        base = Y.ctypes.data + row * Y.strides[0]
+        no = self.n_out
+        if inst.fmi_version == 3:
+            st = get(inst.component, ctypes.addressof(self._out_vr), no, base, no)
+        else:
+            st = get(inst.component, ctypes.addressof(self._out_vr), no, base)
+        inst.check("getReal", st, t)
+
+    def run(self, controller, refs, T, Y, U, times, steps, coupling="gauss-seidel", stage=None,
+            torque_limit=0.0, record_diagnostics=False, initial_command=(0.0, 0.0)):
+        """Run N = len(steps) steps from the initialised instance; Y[0] must hold y(t_0).
+
+        Parameters
+        ----------
+        controller : object
+            ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)`` (N.m), ``diagnostics()``.
+        refs : sequence
+            the reference sample passed with each step (len N + 1).
+        T, Y, U : numpy arrays
+            recorder (see module docstring): T (N+1,), Y (N+1, n_out), U (N+1, 4), float64.
+        times, steps : lists of float
+            t_n (N + 1 values, s) and h_n (N values, s), e.g. ``uniform_clock(N, h, t0)``.
+        coupling : {"gauss-seidel", "jacobi"}
+        stage : callable or None
+            ``stage(n, Yv, i, x, y, phi, v, omega) -> measurement`` between plant and
+            controller (``sensors.SensorModel``, ``ZeroFirstSample``); called at n = N too.
+        torque_limit : float
+            > 0 clips each torque to +/- torque_limit (N.m).
+        record_diagnostics : bool
+            append ``controller.diagnostics()`` after every step.
+        initial_command : (float, float)
+            Jacobi only: what the plant applies in step 0 (N.m).
+
+        Returns
+        -------
+        LoopOutcome
+        """
+        if coupling not in COUPLINGS:
+            raise UserError(f"coupling = {coupling!r} is unknown; allowed: {', '.join(COUPLINGS)}")
+        inst = self.instance
+        comp = inst.component
+        v3 = inst.fmi_version == 3
+        raw = inst.raw_functions()
+        set_in, do_step, get_out = raw["set"], raw["step"], raw["get"]
+        check = inst.check
+        in_vr, out_vr = ctypes.addressof(self._in_vr), ctypes.addressof(self._out_vr)
+        f0, f1, f2, f3 = [ctypes.addressof(f) for f in self._flags]
+        term = self._flags[1]
+        no = self.n_out
+        ix, iy, ip, iv, iw = self.state_index
+        Yv = memoryview(Y).cast("B").cast("d")
+        Uv = memoryview(U).cast("B").cast("d")
+        Tv = memoryview(T)
+        y_base, y_row = Y.ctypes.data, Y.strides[0]
+        u_base, u_row = U.ctypes.data, U.strides[0]
+        ctrl_step = controller.step
+        diag_rows = []
+        diag = controller.diagnostics if record_diagnostics else None
+        append = diag_rows.append
+        jacobi = coupling == "jacobi"
+        pR, pL = float(initial_command[0]), float(initial_command[1])
+        lim = float(torque_limit)
+        LIM = DIVERGED
+        N = len(steps)
+        fail_n, fail_t = 0, times[0]
+        try:
+            for n in range(N):
+                t = times[n]
+                i = n * no
+                x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
+                if not -LIM < x + y + ph + v + w < LIM:
+                    return LoopOutcome(n - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s",
+                                       diag_rows)
+                Tv[n] = t
+                if stage is None:
+                    tR, tL = ctrl_step(t, x, y, ph, v, w, refs[n])
+                else:
+                    mx, my, mp, mv, mw = stage(n, Yv, i, x, y, ph, v, w)
+                    tR, tL = ctrl_step(t, mx, my, mp, mv, mw, refs[n])
+                tR = float(tR); tL = float(tL)
+                if not -LIM < tR + tL < LIM:
+                    return LoopOutcome(n, t, f"controller returned non-finite torque at t = {t:.6g} s",
+                                       diag_rows)
+                if lim > 0.0:
+                    tR = lim if tR > lim else (-lim if tR < -lim else tR)
+                    tL = lim if tL > lim else (-lim if tL < -lim else tL)
+                j = 4 * n
+                if jacobi:
+                    Uv[j] = pR; Uv[j + 1] = pL
+                    pR = tR; pL = tL
+                else:
+                    Uv[j] = tR; Uv[j + 1] = tL
+                if diag is not None:
+                    append(diag())
+                fail_n, fail_t = n, t
+                h = steps[n]
+                if v3:
+                    st = set_in(comp, in_vr, 4, u_base + n * u_row, 4)
+                    if st > 1:
+                        check("fmi3SetFloat64", st, t)
+                    st = do_step(comp, t, h, True, f0, f1, f2, f3)
+                    if st > 1:
+                        check("fmi3DoStep", st, t)
+                    if term.value:
+                        return LoopOutcome(n, t, f"FMU requested termination at t = {t:.6g} s",
+                                           diag_rows)
+                    st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row, no)
+                    if st > 1:
+                        check("fmi3GetFloat64", st, t)
+                else:
+                    st = set_in(comp, in_vr, 4, u_base + n * u_row)
+                    if st > 1:
+                        check("fmi2SetReal", st, t)
+                    st = do_step(comp, t, h, 1)
+                    if st > 1:
+                        check("fmi2DoStep", st, t)
+                    st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row)
+                    if st > 1:
+                        check("fmi2GetReal", st, t)
+        except FMUError as exc:
+            return LoopOutcome(fail_n, fail_t, str(exc), diag_rows)
+        i = N * no
+        t = times[N]
+        Tv[N] = t
+        x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
+        if not -LIM < x + y + ph + v + w < LIM:
+            return LoopOutcome(N - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s",
+                               diag_rows)
+        if stage is not None:
+            stage(N, Yv, i, x, y, ph, v, w)        # the last sample, for the record
+        return LoopOutcome(N, None, None, diag_rows)
