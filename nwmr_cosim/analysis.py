@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import UserError
+from .errors import FMUError, UserError
 from .linearize import PlantME, trim, velocity_subsystem
 
 __all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "inner_loop", "InnerLoop",
@@ -682,7 +682,7 @@ def _pe_state_indices(sys):
 
 
 # --------------------------------------------------------------------------------------------
-# nonlinear co-simulation (plain loop over the CS FMU, independent of master.py)
+# nonlinear co-simulation (on the closed-loop engine, loop.ClosedLoop)
 # --------------------------------------------------------------------------------------------
 class _VelocityCommand:
     """Adapter: a PIVelocityLoop driven by a fixed velocity command (for the step check)."""
@@ -711,66 +711,39 @@ def cosimulate(controller, trajectory, duration, initial=None, parameters=None, 
         dict of numpy arrays: t, x, y, phi, v, omega, tau_R, tau_L (at the communication
         points, n = 0 .. N).
     """
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-    import shutil
-    import tempfile
-    from .errors import FMUError
+    from .loop import plant_loop, uniform_clock
     if fmu is None:
         from .plant import bundled_fmu
         fmu = bundled_fmu(2)
-    md = read_model_description(str(fmu))
-    vrs = {v.name: v.valueReference for v in md.modelVariables}
-    tmp = tempfile.mkdtemp(prefix="nwmr-an-")
+    names = ("x", "y", "phi", "v", "omega")
+    loop = plant_loop(str(fmu), names, "plant_cs")
     try:
-        unzip = extract(str(fmu), unzipdir=tmp)
-        s = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant_cs")
-        s.instantiate()
+        params = dict(initial or {})
+        params.update(parameters or {})
+        for k in params:
+            if k not in loop.instance.vars:
+                raise UserError(f"unknown plant parameter {k!r}")
+        N = int(round(duration / step))
+        T = np.empty(N + 1)
+        Y = np.full((N + 1, 5), np.nan)
+        U = np.zeros((N + 1, 4))
         try:
-            s.setupExperiment(startTime=0.0)
-            params = dict(initial or {})
-            params.update(parameters or {})
-            for k, val in params.items():
-                if k not in vrs:
-                    raise UserError(f"unknown plant parameter {k!r}")
-                if k == "n_substeps":
-                    s.setInteger([vrs[k]], [int(val)])
-                else:
-                    s.setReal([vrs[k]], [float(val)])
-            s.enterInitializationMode()
-            s.exitInitializationMode()
-            N = int(round(duration / step))
-            names = ("x", "y", "phi", "v", "omega")
-            out_vr = [vrs[n] for n in names]
-            in_vr = [vrs["tau_R"], vrs["tau_L"]]
-            rec = np.zeros((N + 1, 8))
-            t_arr = np.arange(N + 1) * step
-            for k in range(N + 1):
-                t = k * step
-                y = s.getReal(out_vr)
-                ref = trajectory.sample(t) if trajectory is not None else None
-                tau = controller.step(t, *y, ref)
-                rec[k, :5] = y
-                rec[k, 5:7] = tau
-                if k == N:
-                    break
-                s.setReal(in_vr, [float(tau[0]), float(tau[1])])
-                s.doStep(t, step)
-            s.terminate()
-        except UserError:
-            raise
-        except Exception as exc:
+            loop.instance.initialize(0.0, None, params)
+            loop.read_outputs(Y, 0, 0.0)
+        except FMUError as exc:
             raise FMUError(f"co-simulation failed: {exc}") from None
-        finally:
-            try:
-                s.freeInstance()
-            except Exception:
-                pass
+        times, steps = uniform_clock(N, step)
+        refs = [trajectory.sample(t) if trajectory is not None else None for t in times]
+        out = loop.run(controller, refs, T, Y, U, times, steps)
+        if out.reason is not None:
+            raise FMUError(f"co-simulation failed: {out.reason}")
+        # the torque at t_N too (the controller's answer to the last sample; not applied)
+        U[N, :2] = controller.step(times[N], *map(float, Y[N]), refs[N])
+        loop.instance.terminate()
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    res = {n: rec[:, i] for i, n in enumerate(names)}
-    res.update(t=t_arr, tau_R=rec[:, 5], tau_L=rec[:, 6])
+        loop.instance.close()
+    res = {n: Y[:, i] for i, n in enumerate(names)}
+    res.update(t=np.arange(N + 1) * step, tau_R=U[:, 0].copy(), tau_L=U[:, 1].copy())
     return res
 
 

@@ -237,3 +237,30 @@ class ClosedLoop:
         if stage is not None:
             stage(N, Yv, i, x, y, ph, v, w)        # the last sample, for the record
         return LoopOutcome(N, None, None, diag_rows)
+
+
+def plant_loop(path, outputs=STATE, instance_name="plant"):
+    """A ClosedLoop on a freshly instantiated co-simulation plant FMU (contract names).
+
+    Parameters
+    ----------
+    path : str
+        the plant FMU (FMI 2 or 3) with inputs tau_R, tau_L, F_d, T_d.
+    outputs : sequence of str
+        recorded outputs (must include x, y, phi, v, omega).
+    instance_name : str
+
+    Returns
+    -------
+    ClosedLoop
+        ``.instance`` is the FMUInstance (initialise before ``run``, close after).
+    """
+    from .fmu_instance import open_fmu
+    inst = open_fmu(path, "cs", instance_name)
+    outputs = tuple(outputs)
+    try:
+        return ClosedLoop(inst, [inst.vr(k) for k in INPUTS], [inst.vr(k) for k in outputs],
+                          [outputs.index(k) for k in STATE])
+    except Exception:
+        inst.close()
+        raise

@@ -37,7 +37,6 @@ torque limit have no FMU counterpart here and are refused.
 from __future__ import annotations
 
 import io
-import shutil
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -432,76 +431,50 @@ def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
     t_n), except that fmpy's connection gives 0.0 in step 0.
     Returns SSPResult with the same layout as run_ssp_fmpy / run_ssp_libcosim.
     """
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+    from .loop import ZeroFirstSample, plant_loop
     from .plant import bundled_fmu
     from .trajectories import RefSample
     if coupling not in ("libcosim", "fmpy", "container"):
         raise UserError(f"coupling = {coupling!r} is unknown; allowed: libcosim, fmpy, container")
     path = str(plant_fmu or bundled_fmu(2))
-    md = read_model_description(path)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    types = {v.name: v.type for v in md.modelVariables}
     n_steps = int(round(duration / step))
     ref0 = trajectory.sample(0.0)
     params = {"x0": ref0.x + offset[0], "y0": ref0.y + offset[1], "phi0": ref0.phi + offset[2]}
     params.update(parameters or {})
-    unzip = extract(path)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="plant")
+    loop = plant_loop(path, PLANT_SIGNALS, "plant")
     try:
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        for k, v in params.items():
-            if types[k] == "Integer":
-                fmu.setInteger([vr[k]], [int(v)])
-            else:
-                fmu.setReal([vr[k]], [float(v)])
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        out_vr = [vr[k] for k in PLANT_SIGNALS]
-        in_vr = [vr[k] for k in TORQUES]
-        d_vr = [vr[k] for k in DISTURBANCES]
-        FT = None
+        loop.instance.initialize(0.0, None, params)
+        Y = np.full((n_steps + 1, 5), np.nan)
+        U = np.zeros((n_steps + 1, 4))        # tau_R, tau_L, F_d, T_d applied over step n
+        T = np.empty(n_steps + 1)
         if disturbances:
             from .scenarios import disturbance_signals
-            FT = np.column_stack(disturbance_signals(disturbances, np.arange(n_steps + 1) * step))
+            U[:, 2:] = np.column_stack(disturbance_signals(disturbances, np.arange(n_steps + 1) * step))
             if coupling == "fmpy":
-                FT[0] = 0.0
-        Y = np.empty((n_steps + 1, 5))
-        U = np.zeros((n_steps + 1, 2))
-        Y[0] = fmu.getReal(out_vr)
+                U[0, 2:] = 0.0
+        loop.read_outputs(Y, 0, 0.0)
         controller.reset()
-        zero = RefSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        u_prev = (0.0, 0.0)
-        ns = int(round(step * 1e9))
-        for n in range(n_steps):
-            t = n * step
-            h = step
-            if coupling == "libcosim":
-                # libcosim counts integer nanoseconds; the FMUs get t = count / 1e9 and
-                # h = t_{n+1} - t_n, which differ from n * step and step by a few ulps
-                t = (n * ns) / 1e9
-                h = ((n + 1) * ns) / 1e9 - t
-            if coupling == "fmpy" and n == 0:
-                u = controller.step(t, 0.0, 0.0, 0.0, 0.0, 0.0, zero)
-            else:
-                u = controller.step(t, *Y[n], trajectory.sample(n * step))
-            U[n] = u_prev
-            fmu.setReal(in_vr, list(u_prev))
-            if FT is not None:
-                fmu.setReal(d_vr, [float(FT[n, 0]), float(FT[n, 1])])
-            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            Y[n + 1] = fmu.getReal(out_vr)
-            u_prev = (float(u[0]), float(u[1]))
-        U[n_steps] = U[n_steps - 1]
-        fmu.terminate()
+        refs = [trajectory.sample(n * step) for n in range(n_steps + 1)]
+        stage = None
+        if coupling == "fmpy":        # every connection starts at 0.0
+            refs[0] = RefSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            stage = ZeroFirstSample()
+        if coupling == "libcosim":
+            # libcosim counts integer nanoseconds; the FMUs get t = count / 1e9 and
+            # h = t_{n+1} - t_n, which differ from n * step and step by a few ulps
+            ns = int(round(step * 1e9))
+            times = [(n * ns) / 1e9 for n in range(n_steps + 1)]
+            steps = [((n + 1) * ns) / 1e9 - times[n] for n in range(n_steps)]
+        else:
+            times = [n * step for n in range(n_steps + 1)]
+            steps = [step] * n_steps
+        out = loop.run(controller, refs, T, Y, U, times, steps, coupling="jacobi", stage=stage)
+        if out.reason is not None:
+            raise FMUError(f"delayed loop ({coupling}) failed: {out.reason}")
+        U[n_steps, :2] = U[n_steps - 1, :2]
+        loop.instance.terminate()
     finally:
-        try:
-            fmu.freeInstance()
-        except Exception:
-            pass
-        shutil.rmtree(unzip, ignore_errors=True)
+        loop.instance.close()
     t = np.arange(n_steps + 1) * step
     return SSPResult(f"python-{coupling}", t, {k: Y[:, i] for i, k in enumerate(PLANT_SIGNALS)},
                      {k: U[:, i] for i, k in enumerate(TORQUES)})
