@@ -54,7 +54,6 @@ import inspect
 import io
 import json
 import math
-import shutil
 import sys
 import tempfile
 import zipfile
@@ -541,9 +540,9 @@ class FMUController:
     """
 
     def __init__(self, path, parameters=None, instance_name="controller"):
-        from fmpy import extract, read_model_description
+        from .fmu_instance import read_description
         self.path = str(path)
-        md = read_model_description(self.path)
+        md = read_description(self.path)
         if md.coSimulation is None or not md.fmiVersion.startswith("2"):
             raise UserError(f"FMU '{self.path}' is not an FMI 2.0 co-simulation FMU")
         self.model_description = md
@@ -560,18 +559,17 @@ class FMUController:
         self.outputs = [v.name for v in md.modelVariables if v.causality == "output"]
         self._in_vr = [self.vars[n].valueReference for n in self.inputs]
         self._out_vr = [self.vars[n].valueReference for n in self.outputs]
-        self._unzip = extract(self.path)
-        self._fmu = None
+        self._inst = None
         self._instance_name = instance_name
-        self._log = []
         self._last = None
 
-    def _log_message(self, status, category, message):
-        from .fmi2_log import format_message
-        self._log.append(format_message(status, category, message))
+    @property
+    def _fmu(self):
+        # the fmpy FMU2Slave once reset() instantiated it (tests poke at it)
+        return self._inst.fmu if self._inst is not None else None
 
     def log_text(self):
-        return "\n".join(self._log[-50:])
+        return self._inst.log_text(last=50) if self._inst is not None else ""
 
     def _call(self, what, fn):
         from .errors import FMUError
@@ -581,30 +579,18 @@ class FMUController:
             raise FMUError(f"{self.name}: {what} failed ({exc})", log=self.log_text()) from None
 
     def reset(self):
-        from fmpy import fmi2
-        md = self.model_description
-        if self._fmu is None:
-            self._fmu = fmi2.FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
-                                       modelIdentifier=md.coSimulation.modelIdentifier,
-                                       instanceName=self._instance_name)
-            # never a logger of its own: fmpy's proxy is process-wide (see fmi2_log)
-            from . import fmi2_log
-            cb, self._log_key = fmi2_log.callbacks(self)
-            self._cb = cb
-            self._call("instantiate", lambda: self._fmu.instantiate(callbacks=cb, loggingOn=True))
+        from .fmu_instance import open_fmu
+        if self._inst is None:
+            from .errors import FMUError
+            try:
+                self._inst = open_fmu(self.path, "cs", self._instance_name,
+                                      model_description=self.model_description, logging_on=True)
+            except FMUError as exc:      # carries the slave's log (fmu_instance)
+                raise FMUError(f"{self.name}: {exc.args[0]}") from None
         else:
-            self._call("reset", self._fmu.reset)
-        fmu = self._fmu
-        self._log.clear()           # an error's text is this run's messages only
-        self._call("setupExperiment", lambda: fmu.setupExperiment(startTime=0.0))
-        for k, val in self.parameters.items():
-            var = self.vars[k]
-            if var.type == "Integer":
-                self._call(f"set {k}", lambda: fmu.setInteger([var.valueReference], [int(val)]))
-            else:
-                self._call(f"set {k}", lambda: fmu.setReal([var.valueReference], [float(val)]))
-        self._call("enterInitializationMode", fmu.enterInitializationMode)
-        self._call("exitInitializationMode", fmu.exitInitializationMode)
+            self._call("reset", self._inst.reset)
+        self._inst.clear_log()       # an error's text is this run's messages only
+        self._call("initialise", lambda: self._inst.initialize(0.0, None, self.parameters))
         self._last = None
 
     def set_parameters(self, **values):
@@ -623,11 +609,11 @@ class FMUController:
         if fmu is None:
             raise UserError(f"{self.name}: set_parameters before reset(); call reset() first")
         vrs = [self.vars[k].valueReference for k in values]
-        n = len(self._log)
+        n = self._inst.n_messages
         self._call("setReal (tunable parameters)",
                    lambda: fmu.setReal(vrs, [float(x) for x in values.values()]))
         # the slave logs a refusal (pythonfmu's setReal returns OK regardless): report it here
-        new = [m for m in self._log[n:] if m.startswith("[ERROR]")]
+        new = [m for m in self._inst.messages_since(n) if m.startswith("[ERROR]")]
         if new:
             from .errors import FMUError
             raise FMUError(f"{self.name}: set_parameters refused", log="\n".join(new))
@@ -648,21 +634,14 @@ class FMUController:
         return dict(zip(self.outputs[2:], self._last[2:]))
 
     def close(self):
-        if self._fmu is not None:
-            try:
-                self._fmu.terminate()
-            except Exception:
-                pass
-            try:
-                self._fmu.freeInstance()
-            except Exception:
-                pass
-            self._fmu = None
-            from .fmi2_log import release
-            release(getattr(self, "_log_key", None))
-        if self._unzip:
-            shutil.rmtree(self._unzip, ignore_errors=True)
-            self._unzip = None
+        if self._inst is not None:
+            if self._inst.alive:
+                try:
+                    self._inst.terminate()
+                except Exception:
+                    pass
+            self._inst.close()
+            self._inst = None
 
     def __enter__(self):
         return self

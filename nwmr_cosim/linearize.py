@@ -34,23 +34,20 @@ from __future__ import annotations
 
 import ctypes
 import math
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from fmu_build import variables as _variables
 from .errors import FMUError, UserError
 
 __all__ = ["PlantME", "OperatingPoint", "trim", "velocity_subsystem", "INPUTS", "OUTPUTS",
            "TRIM_KINDS"]
 
-INPUTS = ("tau_R", "tau_L", "F_d", "T_d")
-OUTPUTS = ("x", "y", "phi", "v", "omega", "theta_R", "theta_L", "omega_R", "omega_L",
-           "tau_R_act", "tau_L_act")
+INPUTS = tuple(_variables.INPUTS)        # names from the plant's variable table
+OUTPUTS = tuple(_variables.OUTPUTS)
 LAG_STATES = ("tau_R_lag", "tau_L_lag")
 TRIM_KINDS = ("straight", "circle")
-_INTEGER_PARAMETERS = ("n_substeps",)
 
 
 @dataclass
@@ -99,16 +96,12 @@ class PlantME:
     """
 
     def __init__(self, fmu=None, parameters=None):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Model
+        from .fmu_instance import open_fmu, read_description
         if fmu is None:
             from .plant import bundled_fmu
             fmu = bundled_fmu(2)
         self.fmu = str(fmu)
-        try:
-            self.md = read_model_description(self.fmu)
-        except Exception as exc:
-            raise UserError(f"FMU {self.fmu} cannot be read: {exc}") from None
+        self.md = read_description(self.fmu)
         if self.md.modelExchange is None:
             raise UserError(f"FMU {self.fmu} does not support model exchange")
         if not self.md.modelExchange.providesDirectionalDerivative:
@@ -118,68 +111,45 @@ class PlantME:
         self._state_vr = [self._vars[n].valueReference for n in self.state_names]
         self._der_vr = [d.variable.valueReference for d in self.md.derivatives]
         self.nx = len(self.state_names)
-        self._dir = tempfile.mkdtemp(prefix="nwmr-lin-")
-        self._unzip = extract(self.fmu, unzipdir=self._dir)
-        self._model = FMU2Model(guid=self.md.guid, unzipDirectory=self._unzip,
-                                modelIdentifier=self.md.modelExchange.modelIdentifier,
-                                instanceName="plant_me")
-        from . import fmi2_log
-        self._log = []
-        self._callbacks, self._log_key = fmi2_log.callbacks(self)
-        self._model.instantiate(callbacks=self._callbacks)
-        self._alive = True
+        self._inst = open_fmu(self.fmu, "me", "plant_me", model_description=self.md)
         self.parameters = {}
         self.set_parameters(parameters or {})
 
     # -- life cycle -------------------------------------------------------------------------
-    def _log_message(self, status, category, message):
-        from .fmi2_log import format_message
-        self._log = self._log[-49:] + [format_message(status, category, message)]
+    @property
+    def _model(self):
+        # the fmpy FMU2Model (ME calls: states, derivatives, directional derivatives)
+        return self._inst.fmu
+
+    def log_text(self):
+        """The FMU's messages since the last ``set_parameters``."""
+        return self._inst.log_text()
 
     def _call(self, what, fn, *args):
-        try:
-            return fn(*args)
-        except Exception as exc:
-            raise FMUError(f"{what} failed: {exc}", log="\n".join(self._log)) from None
+        return self._inst.call(what, fn, *args)
 
     def set_parameters(self, parameters):
-        """Reset the instance, set parameters (dict name -> value, SI) and initialise."""
+        """Reset the instance, set parameters (dict name -> value, SI; each with the setter of
+        its type in the modelDescription) and initialise."""
         for name in parameters:
             v = self._vars.get(name)
             if v is None or v.causality != "parameter":
                 allowed = ", ".join(x.name for x in self.md.modelVariables if x.causality == "parameter")
                 raise UserError(f"unknown plant parameter {name!r}; allowed: {allowed}")
-        m = self._model
-        self._call("fmi2Reset", m.reset)
-        self._call("fmi2SetupExperiment", m.setupExperiment, None, 0.0)
-        for name, value in parameters.items():
-            vr = self._vars[name].valueReference
-            if name in _INTEGER_PARAMETERS:
-                self._call(f"set {name}", m.setInteger, [vr], [int(value)])
-            else:
-                self._call(f"set {name}", m.setReal, [vr], [float(value)])
-        self._call("fmi2EnterInitializationMode", m.enterInitializationMode)
-        self._call("fmi2ExitInitializationMode", m.exitInitializationMode)
-        self._call("fmi2EnterContinuousTimeMode", m.enterContinuousTimeMode)
+        self._inst.reset()
+        self._inst.initialize(0.0, None, parameters)
         self.parameters = dict(parameters)
         self.T_act = self.get("T_act")
 
     def close(self):
-        if getattr(self, "_alive", False):
+        inst = getattr(self, "_inst", None)
+        if inst is not None and inst.alive:
             try:
-                self._model.terminate()
+                inst.terminate()
             except Exception:
                 pass
-            try:
-                self._model.freeInstance()
-            except Exception:
-                pass
-            self._alive = False
-            from .fmi2_log import release
-            release(getattr(self, "_log_key", None))
-        if getattr(self, "_dir", None):
-            shutil.rmtree(self._dir, ignore_errors=True)
-            self._dir = None
+        if inst is not None:
+            inst.close()
 
     def __enter__(self):
         return self
