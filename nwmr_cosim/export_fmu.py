@@ -586,7 +586,9 @@ class FMUController:
                 self._inst = open_fmu(self.path, "cs", self._instance_name,
                                       model_description=self.model_description, logging_on=True)
             except FMUError as exc:      # carries the slave's log (fmu_instance)
-                raise FMUError(f"{self.name}: {exc.args[0]}") from None
+                err = FMUError(f"{self.name}: {exc.args[0]}")
+                err.log = exc.log
+                raise err from None
         else:
             self._call("reset", self._inst.reset)
         self._inst.clear_log()       # an error's text is this run's messages only

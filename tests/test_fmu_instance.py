@@ -1,0 +1,348 @@
+"""The FMU-instance layer (nwmr_cosim.fmu_instance), issue 10 "What must show":
+
+- every path that runs an FMU (Master FMI 2 / 3, analysis co-simulation, SSP delayed loop,
+  FMUController, ME linearisation) reports the FMU's own message for r = -1, in a fresh process
+  and again after other FMU instances were created and freed there (the original bug:
+  analysis.cosimulate lost the message once a Master existed);
+- only fmu_instance instantiates FMUs (an AST scan of the package; the scanner is shown to
+  flag each forbidden form);
+- extracted FMU directories are shared per process and removed: at close, at interpreter
+  exit, at the exit of multiprocessing workers, and (for killed processes) by the next process.
+"""
+
+import ast
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nwmr_cosim import fmu_instance
+from nwmr_cosim.errors import FMUError, UserError
+from nwmr_cosim.master import Master
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "nwmr_cosim"
+PLANT_MSG = "r = -1 m is out of range"           # the plant's own check (nwmr_model.c)
+CTRL_MSG = "r = -1.0 is out of range"            # the controller FMU's (its constructor's) check
+
+
+def _run(code, env=None, timeout=300):
+    e = dict(os.environ, PYTHONPATH=str(ROOT))
+    e.update(env or {})
+    p = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                       text=True, cwd=str(ROOT), env=e, timeout=timeout)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return p.stdout
+
+
+# --------------------------------------------------------------------------------------------
+# (a) the FMU's own message on every path, before and after other instances lived
+# --------------------------------------------------------------------------------------------
+_PATHS = r'''
+import json, sys
+from nwmr_cosim.errors import FMUError
+from nwmr_cosim.controllers import make_controller
+from nwmr_cosim.trajectories import make_trajectory
+
+def master(v):
+    from nwmr_cosim.master import Master
+    with Master(fmi_version=v) as m:
+        res = m.run(make_controller("CKC"), make_trajectory("circle"), 0.1, parameters={"r": -1})
+    return res.fail_reason or ""
+
+def err(fn):
+    try:
+        fn()
+    except FMUError as exc:
+        return str(exc)
+    return "no error"
+
+def cosim():
+    from nwmr_cosim.analysis import cosimulate
+    return err(lambda: cosimulate(make_controller("CKC"), make_trajectory("circle"), 0.1,
+                                  parameters={"r": -1}))
+
+def ssp():
+    from nwmr_cosim.ssp import delayed_loop
+    return err(lambda: delayed_loop(make_controller("CKC"), make_trajectory("circle"), 0.1,
+                                    parameters={"r": -1}))
+
+def plant_me():
+    from nwmr_cosim.linearize import PlantME
+    return err(lambda: PlantME(parameters={"r": -1}))
+
+def controller():
+    from nwmr_cosim.export_fmu import FMUController
+    from nwmr_cosim.master import Master
+    with Master() as m, FMUController(sys.argv[2], parameters={"r": -1.0}) as fc:
+        res = m.run(fc, make_trajectory("circle"), 0.1)
+    return res.fail_reason or ""
+
+def churn():
+    """Other FMU instances of every kind, created and freed."""
+    from nwmr_cosim.master import Master
+    from nwmr_cosim.linearize import PlantME
+    from nwmr_cosim.export_fmu import FMUController
+    for v in (2, 3):
+        with Master(fmi_version=v) as m:
+            assert m.run(make_controller("CKC"), make_trajectory("circle"), 0.05).ok
+    with PlantME() as p:
+        p.derivatives({"v": 0.1}, {})
+    fc = FMUController(sys.argv[2]); fc.reset(); fc.close()
+
+path = {"master2": lambda: master(2), "master3": lambda: master(3), "cosimulate": cosim,
+        "delayed_loop": ssp, "PlantME": plant_me, "FMUController": controller}[sys.argv[1]]
+first = path()
+churn()
+second = path()
+print(json.dumps([first, second]))
+'''
+
+
+@pytest.fixture(scope="module")
+def ckc_fmu(tmp_path_factory):
+    from nwmr_cosim.export_fmu import export_controller
+    return export_controller("CKC", tmp_path_factory.mktemp("ctrl") / "CKC.fmu")
+
+
+def _messages(path, ckc_fmu, tmp_path, root=ROOT):
+    script = tmp_path / "paths.py"
+    script.write_text(_PATHS)
+    e = dict(os.environ, PYTHONPATH=str(root))
+    p = subprocess.run([sys.executable, str(script), path, str(ckc_fmu)], capture_output=True,
+                       text=True, cwd=str(root), env=e, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("path", ["master2", "master3", "cosimulate", "delayed_loop", "PlantME",
+                                  "FMUController"])
+def test_every_path_reports_the_fmus_own_message(path, ckc_fmu, tmp_path):
+    first, second = _messages(path, ckc_fmu, tmp_path)
+    want = CTRL_MSG if path == "FMUController" else PLANT_MSG
+    assert want in first, first
+    assert want in second, f"after other instances were created and freed: {second!r}"
+
+
+def test_fmu_error_carries_the_log_attribute():
+    from nwmr_cosim.linearize import PlantME
+    with pytest.raises(FMUError) as ei:
+        PlantME(parameters={"r": -1})
+    assert PLANT_MSG in ei.value.log
+
+
+# --------------------------------------------------------------------------------------------
+# (b) only fmu_instance instantiates FMUs
+# --------------------------------------------------------------------------------------------
+_FORBIDDEN = {"FMU2Slave", "FMU2Model", "FMU3Slave", "FMU3Model", "instantiate_fmu",
+              "FMU1Slave", "FMU1Model"}
+
+
+def fmu_uses(source):
+    """(line, what) of every import / use of fmpy's FMU classes, fmpy.instantiate_fmu and every
+    call of a method named ``instantiate``."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom):
+            for a in node.names:
+                if a.name in _FORBIDDEN:
+                    found.append((node.lineno, f"import {a.name}"))
+        elif isinstance(node, ast.Name) and node.id in _FORBIDDEN:
+            found.append((node.lineno, node.id))
+        elif isinstance(node, ast.Attribute) and node.attr in _FORBIDDEN:
+            found.append((node.lineno, "." + node.attr))
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+              and node.func.attr == "instantiate"):
+            found.append((node.lineno, ".instantiate("))
+        elif isinstance(node, ast.Constant) and node.value in _FORBIDDEN:   # getattr(fmi2, "FMU2Slave")
+            found.append((node.lineno, repr(node.value)))
+    return found
+
+
+def test_scanner_flags_every_forbidden_form():
+    src = textwrap.dedent("""
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy import fmi3, instantiate_fmu
+        import fmpy.fmi2 as f2
+        a = f2.FMU2Model(guid="", unzipDirectory="", modelIdentifier="")
+        b = fmi3.FMU3Slave
+        c = getattr(fmi3, "FMU3Model")
+        a.instantiate(callbacks=None)
+        instantiate_fmu("x.fmu", None)
+    """)
+    what = {w for _, w in fmu_uses(src)}
+    assert {"import FMU2Slave", "import instantiate_fmu", ".FMU2Model", ".FMU3Slave",
+            "'FMU3Model'", ".instantiate(", "instantiate_fmu"} <= what
+    assert fmu_uses("x = fmpy.read_model_description('a.fmu')\nfmu_instance.open_fmu('a')") == []
+
+
+def test_only_fmu_instance_instantiates_fmus():
+    offenders = []
+    for f in sorted(PACKAGE.rglob("*.py")):
+        if f.name == "fmu_instance.py" and f.parent == PACKAGE:
+            continue
+        for line, what in fmu_uses(f.read_text()):
+            offenders.append(f"{f.relative_to(ROOT)}:{line}: {what}")
+    assert offenders == [], "FMU instantiation outside nwmr_cosim/fmu_instance.py:\n" + "\n".join(offenders)
+
+
+# --------------------------------------------------------------------------------------------
+# (c) extraction: once per process, removed when no longer needed
+# --------------------------------------------------------------------------------------------
+def test_extraction_is_shared_and_removed_at_close():
+    before = set(fmu_instance.extraction_dirs())
+    m1, m2 = Master(), Master()
+    new = set(fmu_instance.extraction_dirs()) - before
+    assert len(new) == 1 and m1.instance.unzip_dir == m2.instance.unzip_dir   # extracted once
+    d = new.pop()
+    m1.close()
+    assert os.path.isdir(d)          # m2 still needs it
+    assert m2.run(_ctrl(), _traj(), 0.05).ok
+    m2.close()
+    assert not os.path.exists(d) and d not in fmu_instance.extraction_dirs()
+
+
+def _ctrl():
+    from nwmr_cosim.controllers import make_controller
+    return make_controller("CKC")
+
+
+def _traj():
+    from nwmr_cosim.trajectories import make_trajectory
+    return make_trajectory("circle")
+
+
+def _leftovers(tmp):
+    return sorted(p.name for p in Path(tmp).iterdir() if p.name.startswith("nwmr-fmu-"))
+
+
+def test_extraction_removed_at_exit_of_process_and_of_pool_workers(tmp_path):
+    """Instances never closed (a sweep's per-process cache): the main process and each worker
+    (fork and spawn pools) leave no extracted directory behind."""
+    from nwmr_cosim.plant import bundled_fmu
+    bundled_fmu(2), bundled_fmu(3)            # built before, so TMPDIR holds only extractions
+    script = tmp_path / "pool.py"
+    script.write_text(textwrap.dedent("""
+        import concurrent.futures as cf, multiprocessing as mp
+        from nwmr_cosim.master import Master
+        from nwmr_cosim import fmu_instance
+        KEEP = []
+
+        def work(i):
+            if not KEEP:
+                KEEP.append(Master(fmi_version=2 + i % 2))      # cached, never closed
+            return fmu_instance.extraction_dirs()
+
+        if __name__ == "__main__":
+            KEEP.append(Master())
+            seen = list(fmu_instance.extraction_dirs())
+            for method in ("fork", "spawn"):
+                with cf.ProcessPoolExecutor(2, mp_context=mp.get_context(method)) as ex:
+                    for dirs in ex.map(work, range(4)):
+                        seen += dirs
+            print(len(set(seen)))
+    """))
+    e = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp_path))
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       cwd=str(ROOT), env=e, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = p.stdout
+    assert int(out.strip()) >= 3          # the main one and the workers' own
+    assert _leftovers(tmp_path) == []
+
+
+def test_stale_extraction_of_a_killed_process_is_removed(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f"nwmr-fmu-{dead.pid}-abc"
+    (stale / "binaries").mkdir(parents=True)
+    alive = tmp_path / f"nwmr-fmu-{os.getpid()}-xyz"      # a live process's: kept
+    alive.mkdir()
+    _run("""
+        from nwmr_cosim.master import Master
+        Master().close()
+    """, env={"TMPDIR": str(tmp_path)})
+    assert not stale.exists()
+    assert alive.exists()
+
+
+# --------------------------------------------------------------------------------------------
+# the instance API itself
+# --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("version", [2, 3])
+def test_instance_state_roundtrip_and_typed_parameters(version):
+    from nwmr_cosim.plant import bundled_fmu
+    with fmu_instance.open_fmu(bundled_fmu(version), "cs", "plant") as inst:
+        assert isinstance(inst, (fmu_instance.FMI2Instance, fmu_instance.FMI3Instance))
+        assert inst.fmi_version == version
+        inst.initialize(0.0, None, {"v0": 0.3, "n_substeps": 3, "x0": 0.1})
+        vr = [inst.vr(k) for k in ("x", "y", "phi", "v", "omega")]
+        inst.set_real([inst.vr("tau_R"), inst.vr("tau_L")], [0.01, 0.02])
+        state = inst.get_state()
+        blob = inst.serialize_state(state)
+        for k in range(5):
+            inst.do_step(k * 0.01, 0.01)
+        y1 = inst.get_real(vr)
+        inst.set_state(state)
+        for k in range(5):
+            inst.do_step(k * 0.01, 0.01)
+        assert inst.get_real(vr) == y1                         # bit for bit
+        s2 = inst.deserialize_state(blob)
+        inst.set_state(s2)
+        for k in range(5):
+            inst.do_step(k * 0.01, 0.01)
+        assert inst.get_real(vr) == y1
+        inst.free_state(state)
+        # the integer parameter went through the Integer setter (a Real one would be refused)
+        inst.reset()
+        with pytest.raises(FMUError, match="n_substeps"):
+            inst.initialize(0.0, None, {"n_substeps": 0})
+        with pytest.raises(UserError, match="nope"):
+            inst.set_values({"nope": 1.0})
+
+
+def test_raw_status_check_names_call_time_and_log():
+    from nwmr_cosim.plant import bundled_fmu
+    with fmu_instance.open_fmu(bundled_fmu(2), "cs", "plant") as inst:
+        inst.initialize(0.0, None, {})
+        inst._log_message(3, b"cat", b"hello from the FMU")
+        with pytest.raises(FMUError, match=r"fmi2DoStep returned error at t = 1\.25 s: .*hello from the FMU"):
+            inst.check("fmi2DoStep", 3, 1.25)
+        inst.check("fmi2DoStep", 1, 0.0)          # Warning passes
+
+
+def test_stiff_plant_diverging_at_t0_suggests_n_substeps():
+    """Issue 12 item 10: huge friction (in range) blows the RK4 sub-steps up at t = 0; the
+    message says n_substeps can be raised, and raising it does make the run go."""
+    from nwmr_cosim.controllers import make_controller
+    from nwmr_cosim.trajectories import make_trajectory
+    with Master() as m:
+        res = m.run(make_controller("CKC"), make_trajectory("circle"), 0.5, parameters={"c_v": 1e4})
+        assert not res.ok and res.fail_time == 0.0
+        assert "non-finite" in res.fail_reason
+        assert "raise the plant parameter n_substeps" in res.fail_reason
+        ok = m.run(make_controller("CKC"), make_trajectory("circle"), 0.5,
+                   parameters={"c_v": 1e4, "n_substeps": 10000})
+        assert ok.ok, ok.fail_reason
+        # a controller's non-finite torque at t = 0 is not the plant's stiffness: no hint
+        bad = m.run(_NaNController(), make_trajectory("circle"), 0.5)
+    assert not bad.ok and "non-finite torque" in bad.fail_reason
+    assert "n_substeps" not in bad.fail_reason
+
+
+class _NaNController:
+    name = "NAN"
+
+    def reset(self):
+        pass
+
+    def step(self, t, x, y, phi, v, omega, ref):
+        return float("nan"), 0.0
+
+    def diagnostics(self):
+        return {}
