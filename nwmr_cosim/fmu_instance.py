@@ -97,6 +97,7 @@ def _extract(path, private=False):
     from fmpy import extract
     with _LOCK:
         _sweep_stale()
+        _arm()
         key = None if private else _key(path)
         if key is not None and key in _EXTRACTED and os.path.isdir(_EXTRACTED[key][0]):
             _EXTRACTED[key][1] += 1
@@ -137,12 +138,35 @@ def extraction_dirs():
         return [d for d, _ in _EXTRACTED.values()]
 
 
+_ARMED = []
+
+
+def _arm():
+    """Remove this process's extractions when it ends. multiprocessing children (dask,
+    ProcessPoolExecutor) leave through os._exit after multiprocessing's own finalizers, skipping
+    atexit, and a forked child starts with that registry cleared: so register per process, at
+    its first extraction."""
+    if _ARMED:
+        return
+    _ARMED.append(True)
+    try:
+        import multiprocessing.util as mpu
+        mpu.Finalize(None, _remove_all, exitpriority=100)
+    except Exception:   # pragma: no cover
+        pass
+
+
+def _forget_inherited():
+    # a forked child inherits the parent's table: those directories are the parent's to remove
+    global _LOCK
+    _LOCK = threading.Lock()
+    _EXTRACTED.clear()
+    _ARMED.clear()
+
+
 atexit.register(_remove_all)
-try:      # multiprocessing children (dask, ProcessPoolExecutor) skip atexit, not these
-    import multiprocessing.util as _mpu
-    _mpu.Finalize(None, _remove_all, exitpriority=100)
-except Exception:   # pragma: no cover
-    pass
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_inherited)
 
 
 def read_description(path):

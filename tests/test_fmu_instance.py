@@ -228,31 +228,41 @@ def test_extraction_removed_at_exit_of_process_and_of_pool_workers(tmp_path):
     bundled_fmu(2), bundled_fmu(3)            # built before, so TMPDIR holds only extractions
     script = tmp_path / "pool.py"
     script.write_text(textwrap.dedent("""
-        import concurrent.futures as cf, multiprocessing as mp
+        import concurrent.futures as cf, json, multiprocessing as mp, os, tempfile
         from nwmr_cosim.master import Master
         from nwmr_cosim import fmu_instance
-        KEEP = []
+        KEEP, WORKER = [], []
 
         def work(i):
-            if not KEEP:
-                KEEP.append(Master(fmi_version=2 + i % 2))      # cached, never closed
+            if not WORKER:            # a worker's per-process cache, never closed
+                WORKER.append(Master(fmi_version=2 + i % 2))
             return fmu_instance.extraction_dirs()
+
+        def workers_left():
+            mine = f"nwmr-fmu-{os.getpid()}-"
+            return [d for d in os.listdir(tempfile.gettempdir())
+                    if d.startswith("nwmr-fmu-") and not d.startswith(mine)]
 
         if __name__ == "__main__":
             KEEP.append(Master())
             seen = list(fmu_instance.extraction_dirs())
+            left = {}
             for method in ("fork", "spawn"):
                 with cf.ProcessPoolExecutor(2, mp_context=mp.get_context(method)) as ex:
                     for dirs in ex.map(work, range(4)):
                         seen += dirs
-            print(len(set(seen)))
+                left[method] = workers_left()      # before any other process could sweep
+                # a forked worker must not remove the parent's directory it inherited
+                assert os.path.isdir(KEEP[0].instance.unzip_dir), method
+            print(json.dumps([len(set(seen)), left]))
     """))
     e = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp_path))
     p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
                        cwd=str(ROOT), env=e, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
-    out = p.stdout
-    assert int(out.strip()) >= 3          # the main one and the workers' own
+    n_seen, left = json.loads(p.stdout.strip().splitlines()[-1])
+    assert n_seen >= 3                    # the main process's and the workers' own
+    assert left == {"fork": [], "spawn": []}
     assert _leftovers(tmp_path) == []
 
 
