@@ -32,7 +32,6 @@ from __future__ import annotations
 import atexit
 import collections
 import ctypes
-import itertools
 import os
 import shutil
 import tempfile

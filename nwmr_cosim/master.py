@@ -36,7 +36,7 @@ import numpy as np
 from fmu_build import variables as _variables
 from . import fmu_instance
 from .errors import FMUError, UserError
-from .loop import DIVERGED as _DIVERGED, ClosedLoop, uniform_clock
+from .loop import ClosedLoop, uniform_clock
 from .sensors import SensorModel, sensor_active as _sensor_active
 
 __all__ = ["Master", "RunResult", "time_at", "CONTRACT", "INPUTS", "OUTPUTS", "PARAMETERS",

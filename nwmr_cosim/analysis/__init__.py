@@ -1,0 +1,56 @@
+"""Linearised analysis of the PI inner loops (59) and of the CKC / RSMKC cascades, with
+python-control.
+
+What is modelled (docs/analysis.md has the engineer's account):
+
+* **Plant.** The plant FMU linearised at a trim (``linearize.py``): steady straight motion or
+  the paper's steady circle, A, B, C, D from the FMU's directional derivatives. The (v, omega)
+  subsystem is what the inner loop sees; at the circle it is coupled through the h-terms and
+  locally unstable (I omega' = ... + m h v omega).
+* **Controller interpretation of u.** ``PIVelocityLoop`` maps its output u to wheel torques by
+  a static matrix (u = commanded acceleration, tau = B^-1 M0 u, by default; ``output="force"``:
+  tau = B^-1 u). The matrix is obtained by probing the controller object itself, so the loop
+  model follows the code. The loop plant is G(s) = P_tau->z(s) Bu.
+* **PI.** Continuous C(s) = k_P + k_I / s per channel; sampled: the controller's own
+  discrete rule ``PIVelocityLoop.discrete_tf()``, C(z) = ((k_P + k_I T) z - k_P) / (z - 1), with
+  the plant sampled by ``control.c2d(G, T, "zoh")`` (the co-simulation holds the torques over
+  a step). Optional: one-sample computation delay (z^-1 in the sampled loop, a Pade
+  approximant of e^{-sT} in the continuous one) and the FMU's actuator lag (FMU parameter
+  T_act > 0, whose lag states then come with the linearisation).
+* **Loops.** MIMO L = G K (broken at the plant output), S = (I + L)^-1, T = L (I + L)^-1
+  (``control.feedback``); per channel the loop-at-a-time transfer: channel i broken at its
+  controller output with the other channel closed.
+* **Cascade.** Error kinematics (18) linearised at p_e = 0 on the circle (v_r, omega_r
+  constant: an LTI system), the outer law (CKC (56)-(57); RSMKC (58) with sgn replaced by its
+  boundary layer (55), i.e. sat(s/varrho) ~ s/varrho) and the PI inner loop on the FMU's
+  velocity linearisation, closed continuous and sampled.
+
+Margins are those of ``control.stability_margins`` (frequencies below ``EPSW`` = 0.01 rad/s are
+ignored: the double integrator gives a spurious phase crossing at DC in the sampled loop).
+Gain margins above 1 are reported as ``gm`` (gain increase tolerated), below 1 as
+``gm_lower`` (gain decrease tolerated, present when the open loop is unstable); the delay
+margin is min over gain crossovers of PM / w_gc. Stability is decided from the closed-loop
+poles, not from the margins. Sampled-loop bandwidth: ``control.bandwidth`` evaluates
+discrete systems at s = j w instead of z = e^{j w T} in python-control 0.10.2 (it fails or is
+wrong), so for discrete systems the -3 dB frequency is found on ``frequency_response`` here.
+
+Example:
+    >>> from nwmr_cosim import analysis as an
+    >>> pl = an.plant_models()                                   # doctest: +SKIP
+    >>> loop = an.inner_loop(pl["velocity"], sampled=True)       # doctest: +SKIP
+    >>> an.loop_metrics(loop)["channels"]["v"]["pm_deg"]         # doctest: +SKIP
+    67.0...
+"""
+
+from .linear import (CASES, CIRCLE, EPSW, GM_LOWER_FLOOR, SETTLING_BAND, InnerLoop, bandwidth,
+                     inner_loop, input_map, loop_metrics, margins, pi_controller, plant_models,
+                     stability_sweep)
+from .cascade import Cascade, cascade, cascade_metrics, error_kinematics, outer_gain
+from .nonlinear import (cosimulate, fit_decay_rate, nonlinear_circle_decay,
+                        nonlinear_velocity_step)
+from .report import LOOP_VARIANTS, analyze, cli_analyze, markdown, write_plots
+
+__all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "inner_loop", "InnerLoop",
+           "loop_metrics", "margins", "bandwidth", "stability_sweep", "outer_gain", "cascade",
+           "Cascade", "cascade_metrics", "cosimulate", "nonlinear_velocity_step",
+           "nonlinear_circle_decay", "fit_decay_rate", "analyze", "cli_analyze"]
