@@ -98,18 +98,25 @@ def _extract(path, private=False):
         _sweep_stale()
         _arm()
         key = None if private else _key(path)
-        if key is not None and key in _EXTRACTED and os.path.isdir(_EXTRACTED[key][0]):
-            _EXTRACTED[key][1] += 1
-            return _EXTRACTED[key][0], key
-        d = tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}-")
+        entry = _EXTRACTED.get(key) if key is not None else None
+        if entry is not None and os.path.isdir(entry[0]):
+            entry[1] += 1
+            return entry[0], key
+        # new, or removed behind our back (a temp cleaner): extract again into the same place
+        d = entry[0] if entry is not None else tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}-")
         try:
+            os.makedirs(d, exist_ok=True)
             extract(path, unzipdir=d)
         except Exception as exc:
-            shutil.rmtree(d, ignore_errors=True)
+            if entry is None:
+                shutil.rmtree(d, ignore_errors=True)
             raise UserError(f"FMU '{path}' cannot be extracted: {exc}") from None
         if key is None:
             key = ("private", d)
-        _EXTRACTED[key] = [d, 1]
+        if entry is not None:
+            entry[1] += 1
+        else:
+            _EXTRACTED[key] = [d, 1]
         return d, key
 
 

@@ -207,6 +207,22 @@ def test_extraction_is_shared_and_removed_at_close():
     assert not os.path.exists(d) and d not in fmu_instance.extraction_dirs()
 
 
+def test_extraction_removed_behind_our_back_is_restored():
+    """A temp cleaner deleting the shared directory: the next instance extracts it again, and
+    the directory is still removed when the last instance closes."""
+    import shutil
+    m1 = Master()
+    d = m1.instance.unzip_dir
+    shutil.rmtree(d)
+    m2 = Master()
+    assert m2.instance.unzip_dir == d and os.path.isdir(d)
+    assert m2.run(_ctrl(), _traj(), 0.05).ok
+    m1.close()
+    assert os.path.isdir(d)
+    m2.close()
+    assert not os.path.exists(d)
+
+
 def _ctrl():
     from nwmr_cosim.controllers import make_controller
     return make_controller("CKC")
