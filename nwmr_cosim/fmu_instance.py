@@ -259,6 +259,7 @@ class FMUInstance:
         return list(self._log)[-new:] if new > 0 else []
 
     def clear_log(self):
+        """Forget the messages so far (a run's error then carries that run's messages only)."""
         self._log.clear()
 
     # -- errors --------------------------------------------------------------------------------
@@ -336,6 +337,7 @@ class FMUInstance:
         self._log.clear()
 
     def terminate(self):
+        """fmiTerminate (the instance can then be reset or freed)."""
         self.call("terminate", self.fmu.terminate)
 
     def free(self):
@@ -384,9 +386,11 @@ class FMUInstance:
             raise UserError(f"unknown variable {name!r} in the FMU '{os.path.basename(self.path)}'") from None
 
     def get_real(self, vrs):
+        """Values (list of float, SI) of real / Float64 variables by value reference."""
         return self.call(f"get{self._REAL}", getattr(self.fmu, "get" + self._REAL), list(vrs))
 
     def set_real(self, vrs, values):
+        """Set real / Float64 variables by value reference (values in SI)."""
         return self.call(f"set{self._REAL}", getattr(self.fmu, "set" + self._REAL), list(vrs),
                          [float(x) for x in values])
 
@@ -396,12 +400,15 @@ class FMUInstance:
 
     # -- FMU state -----------------------------------------------------------------------------
     def get_state(self):
+        """A copy of the FMU's state (fmiGetFMUState); free it with ``free_state``."""
         return self.call("getFMUState", self.fmu.getFMUState)
 
     def set_state(self, state):
+        """Restore a state from ``get_state`` / ``deserialize_state``."""
         self.call("setFMUState", self.fmu.setFMUState, state)
 
     def free_state(self, state):
+        """Release a state from ``get_state``."""
         self.call("freeFMUState", self.fmu.freeFMUState, state)
 
     def serialize_state(self, state):
