@@ -50,8 +50,8 @@ CONTRACT = INPUTS + OUTPUTS + PARAMETERS
 # without these the loop cannot run; the rest is recorded / settable when the FMU has it
 REQUIRED = INPUTS + ("x", "y", "phi", "v", "omega") + ("x0", "y0", "phi0")
 _ENCODER = ("theta_R", "theta_L")
-_STIFF_HINT = ("; a stiff plant (large friction c_v, small w_c or T_act) may need more RK4 "
-               "sub-steps: raise the plant parameter n_substeps")
+_STIFF_HINT = ("; a stiff plant (large friction c_v or c_c, small w_c, small wheel radius r) "
+               "may need more RK4 sub-steps: raise the plant parameter n_substeps")
 
 
 def time_at(n, h, t0=0.0):

@@ -359,17 +359,17 @@ def test_raw_status_check_names_call_time_and_log():
 
 
 def test_stiff_plant_diverging_at_t0_suggests_n_substeps():
-    """Issue 12 item 10: huge friction (in range) blows the RK4 sub-steps up at t = 0; the
-    message says n_substeps can be raised, and raising it does make the run go."""
+    """Issue 12 item 10: large in-range friction on a small wheel (c_v = 100, r = 2 mm) blows
+    the RK4 sub-steps up at t = 0; the message says n_substeps can be raised, and raising it does make the run go."""
     from nwmr_cosim.controllers import make_controller
     from nwmr_cosim.trajectories import make_trajectory
     with Master() as m:
-        res = m.run(make_controller("CKC"), make_trajectory("circle"), 0.5, parameters={"c_v": 1e4})
+        res = m.run(make_controller("CKC"), make_trajectory("circle"), 0.5, parameters={"c_v": 100.0, "r": 0.002})
         assert not res.ok and res.fail_time == 0.0
         assert "non-finite" in res.fail_reason
         assert "raise the plant parameter n_substeps" in res.fail_reason
         ok = m.run(make_controller("CKC"), make_trajectory("circle"), 0.5,
-                   parameters={"c_v": 1e4, "n_substeps": 10000})
+                   parameters={"c_v": 100.0, "r": 0.002, "n_substeps": 100000})
         assert ok.ok, ok.fail_reason
         # a controller's non-finite torque at t = 0 is not the plant's stiffness: no hint
         bad = m.run(_NaNController(), make_trajectory("circle"), 0.5)
