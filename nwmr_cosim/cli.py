@@ -9,7 +9,7 @@ import argparse
 import importlib
 import sys
 
-from .errors import UserError, FMUError
+from .errors import EnvironmentFailure, UserError, FMUError
 
 # subcommand -> (module, function)
 _COMMANDS = {
@@ -94,6 +94,8 @@ def build_parser():
     s.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
     s.add_argument("--resume", action="store_true", help="skip samples already in results.csv")
+    s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
+                   help="seconds to connect to --scheduler and for its first worker (default: 15)")
     return p
 
 
@@ -114,6 +116,9 @@ def main(argv=None):
     except FMUError as exc:
         print(f"nwmr-cosim: FMU error: {exc}", file=sys.stderr)
         return 2
+    except EnvironmentFailure as exc:      # the machine failed, not the input: nothing recorded as a result
+        print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("nwmr-cosim: interrupted", file=sys.stderr)
         return 130

@@ -19,3 +19,19 @@ class FMUError(RuntimeError):
     def __init__(self, message, log=""):
         super().__init__(message if not log else f"{message}: {log.strip()}")
         self.log = log
+
+
+class EnvironmentFailure(RuntimeError):
+    """The machine, not the input, failed: the plant FMU cannot be built or loaded on a worker,
+    an import fails, a worker is lost, an output file cannot be written (disk full).
+
+    Never recorded as a sample's result; the CLI prints the one-line message and exits with
+    code 1 (a resume runs what was not recorded).
+
+    Attributes:
+        worker: the worker it happened on ("host:pid", a dask address) or None.
+    """
+
+    def __init__(self, message, worker=None):
+        super().__init__(message)
+        self.worker = worker

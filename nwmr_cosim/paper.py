@@ -13,8 +13,9 @@ import os
 import sys
 import time
 
-from .errors import FMUError, UserError
-from .scenarios import builtin, disturbance_signals, load_scenario
+from . import runner
+from .errors import EnvironmentFailure, UserError
+from .scenarios import builtin, load_scenario
 
 __all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
            "cli_paper", "cli_run"]
@@ -34,47 +35,49 @@ def paper_scenarios(duration=None, bands=None):
     return out
 
 
-def make_run_objects(sc, ctrl_name):
-    """(controller, trajectory) for one run of scenario sc."""
-    from .controllers import make_controller
-    from .trajectories import make_trajectory
-    gains = dict(sc.gains.get(ctrl_name, {}))
-    if "period" in gains and abs(float(gains["period"]) - sc.step) > 1e-12:
-        raise UserError(f"gains.{ctrl_name}.period = {gains['period']!r} must equal step = {sc.step:g} s "
-                        "(the controller runs once per communication step)")
-    gains["period"] = sc.step
-    return make_controller(ctrl_name, **gains), make_trajectory(sc.trajectory, **sc.trajectory_params)
-
-
-def run_one(master, sc, ctrl_name):
-    """One run of scenario sc with controller ctrl_name on an open Master."""
-    import numpy as np
-    ctrl, traj = make_run_objects(sc, ctrl_name)
-    t = sc.step * np.arange(sc.n_steps + 1)
-    dist = disturbance_signals(sc.disturbances, t) if sc.disturbances else None
-    return master.run(ctrl, traj, sc.duration, step=sc.step, parameters=sc.plant,
-                      offset=sc.initial_offset, disturbance=dist,
-                      sensor=sc.sensor if sc.sensor.active else None,
-                      torque_limit=sc.torque_limit)
-
-
-# ---- worker processes -------------------------------------------------------------------------
-_WORKER = {}
+# one run and the per-process Master live in runner.py (shared with sweep)
+make_run_objects = runner.make_run_objects
+run_one = runner.run_one
 
 
 def _worker_init(fmu, fmi_version, names):
-    from .master import Master
-    _WORKER["master"] = Master(fmu, fmi_version=fmi_version, names=names)
+    runner.master_for(fmu, fmi_version, names)
 
 
 def _worker_run(job):
     sc, ctrl_name = job
-    return sc.name, ctrl_name, run_one(_WORKER["master"], sc, ctrl_name)
+    with runner.MASTER_LOCK:
+        m = runner.master_for(*_WORKER_KEY)
+        return sc.name, ctrl_name, run_one(m, sc, ctrl_name)
+
+
+_WORKER_KEY = (None, 2, None)
 
 
 def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None):
-    """Run every (scenario, controller); returns {scenario name: {controller: RunResult}}."""
-    from .master import Master
+    """Run every (scenario, controller) on this process's Master (runner.master_for) or on
+    `workers` forked processes, each with its own.
+
+    Parameters
+    ----------
+    scenarios : list of Scenario
+    fmu : str or None
+        Plant FMU (None: the bundled one).
+    fmi_version : int
+        2 or 3.
+    names : dict or None
+        Contract name -> FMU variable name.
+    workers : int
+        Processes (1: this one).
+    progress : callable or None
+        Called with one line per finished run.
+
+    Returns
+    -------
+    dict
+        {scenario name: {controller: RunResult}}
+    """
+    global _WORKER_KEY
     jobs = [(sc, c) for sc in scenarios for c in sc.controllers]
     total = len(jobs)
     results = {sc.name: {} for sc in scenarios}
@@ -87,19 +90,18 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                      f"({res.wall_time:.3f} s, elapsed {time.perf_counter() - t_start:.2f} s)")
 
     # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
-    master = Master(fmu, fmi_version=fmi_version, names=names)
+    master = runner.master_for(fmu, fmi_version, names)
     workers = max(1, min(int(workers or 1), total))
     if workers == 1:
-        try:
+        with runner.MASTER_LOCK:
             for k, (sc, c) in enumerate(jobs, 1):
                 res = run_one(master, sc, c)
                 results[sc.name][c] = res
                 report(k, sc.name, c, res)
-        finally:
-            master.close()
         return results
     path = master.path
-    master.close()
+    runner.release_master()          # the forked workers load their own
+    _WORKER_KEY = (path, fmi_version, names)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
@@ -183,16 +185,39 @@ def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version,
     fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
                 "simulation_wall_time_s": round(t_sim, 4)}
     t0 = time.perf_counter()
-    files, metrics, extra = write_outputs(outdir, scenarios, results, paper_mode,
-                                          plots=not getattr(args, "no_plots", False),
-                                          fmu_info=fmu_info)
+    try:
+        files, metrics, extra = write_outputs(outdir, scenarios, results, paper_mode,
+                                              plots=not getattr(args, "no_plots", False),
+                                              fmu_info=fmu_info)
+    except OSError as exc:
+        # every file is written atomically: what is on disk is whole, the rest is not there
+        where = getattr(exc, "filename", None) or outdir
+        raise EnvironmentFailure(f"'{where}' cannot be written ({exc.strerror or exc}); the files "
+                                 f"already in {outdir} are whole; free space and run again") from None
     print(report.terminal_summary(scenarios, metrics, extra, paper_mode=paper_mode))
     print(f"simulation {t_sim:.2f} s, reports {time.perf_counter() - t0:.2f} s; "
           f"{len(files)} files in {outdir}")
     for sc in scenarios:
         if any(not r.ok for r in results[sc.name].values()):
-            return 1
-    return 0
+            return 1, files
+    return 0, files
+
+
+def _run_into(outdir, command, scenarios, run, finish):
+    """Lock outdir, run, write the outputs, then remove the stale outputs of a previous run
+    of this tool (only files its manifest lists) and record this run's files."""
+    from .outputs import output_lock, owned_outputs, replace_outputs
+    from .signals import sigterm_as_interrupt
+    with sigterm_as_interrupt(), output_lock(outdir, command):
+        old = owned_outputs(outdir)
+        t0 = time.perf_counter()
+        results = run()
+        rc, files = finish(results, time.perf_counter() - t0)
+        try:
+            replace_outputs(outdir, old, files, command)
+        except OSError as exc:
+            raise EnvironmentFailure(f"'{outdir}' cannot be written ({exc.strerror or exc})") from None
+    return rc
 
 
 def _workers_arg(args):
@@ -205,6 +230,8 @@ def _workers_arg(args):
 
 
 def cli_paper(args):
+    """`nwmr-cosim paper [-o DIR]`: exit 0 all runs ok, 1 a run failed or the disk is full,
+    2 bad input."""
     from .io import ensure_output_dir
     workers = _workers_arg(args)
     bands = _bands_arg(getattr(args, "settling_band", None))
@@ -214,14 +241,16 @@ def cli_paper(args):
     scenarios = paper_scenarios(duration, bands)
     outdir = ensure_output_dir(args.output)
     fmu = getattr(args, "fmu", None)
-    t0 = time.perf_counter()
-    results = run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version,
-                            workers=workers, progress=_progress)
-    t_sim = time.perf_counter() - t0
-    return _finish(str(outdir), scenarios, results, True, args, fmu, args.fmi_version, t_sim)
+    return _run_into(
+        outdir, "paper", scenarios,
+        lambda: run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version,
+                              workers=workers, progress=_progress),
+        lambda results, t_sim: _finish(str(outdir), scenarios, results, True, args, fmu,
+                                       args.fmi_version, t_sim))
 
 
 def cli_run(args):
+    """`nwmr-cosim run SCENARIO [-o DIR]`: exit codes as cli_paper."""
     from .io import ensure_output_dir
     workers = _workers_arg(args)
     sc = load_scenario(args.scenario)
@@ -234,8 +263,9 @@ def cli_run(args):
         sc.settling_band = bands
     outdir = ensure_output_dir(args.output)
     fmu = getattr(args, "fmu", None) or sc.fmu_path
-    t0 = time.perf_counter()
-    results = run_scenarios([sc], fmu=fmu, fmi_version=args.fmi_version, names=sc.fmu_names or None,
-                            workers=workers, progress=_progress)
-    t_sim = time.perf_counter() - t0
-    return _finish(str(outdir), [sc], results, False, args, fmu, args.fmi_version, t_sim)
+    return _run_into(
+        outdir, "run", [sc],
+        lambda: run_scenarios([sc], fmu=fmu, fmi_version=args.fmi_version,
+                              names=sc.fmu_names or None, workers=workers, progress=_progress),
+        lambda results, t_sim: _finish(str(outdir), [sc], results, False, args, fmu,
+                                       args.fmi_version, t_sim))

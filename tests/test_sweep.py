@@ -174,8 +174,8 @@ def test_one_and_two_dask_workers_give_the_same_results(cfg, reference, tmp_path
 
 
 def test_cli_sweep(config_path, reference, tmp_path, monkeypatch):
-    import nwmr_cosim.sweep as sweep
-    monkeypatch.setattr(sweep, "_figures", lambda *a: [])     # figures: checked once above
+    import nwmr_cosim.sweep_summary as sweep_summary
+    monkeypatch.setattr(sweep_summary, "_figures", lambda *a: [])     # figures: checked once above
     _, _, ref = reference
     out = tmp_path / "cli"
     assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--samples", "3"]) == 0

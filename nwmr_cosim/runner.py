@@ -1,0 +1,221 @@
+"""One closed-loop run of a scenario, and the process's one plant `Master`: shared by
+`nwmr-cosim paper`, `run` and `sweep` (and any later driver, e.g. `claims`).
+
+    m = master_for(None, fmi_version=2)          # this process's Master (loaded once, cached)
+    res = run_one(m, scenario, "AFNTSMDC")       # RunResult
+    row = run_metrics(scenario, "AFNTSMDC", res) # {"x_e_rms": ..., ...} (SI)
+
+The cache holds one Master at a time (fmpy's FMI 2 logger is process-global, so one instance
+per process is the safe choice); asking for another FMU closes the previous one. A Master is
+never shared across a fork: a child process that inherits the cache drops it (without freeing
+the parent's instance or removing its extracted files) and loads its own.
+
+What goes wrong while *getting* the Master (the FMU cannot be built, extracted or loaded on
+this machine, an import fails) is an environment failure of this process, not a property of
+the scenario; drivers that record results use `EnvironmentFailure` to keep the two apart.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+from .errors import EnvironmentFailure, FMUError, UserError
+
+__all__ = ["METRICS", "METRIC_UNITS", "master_for", "release_master", "process_stats",
+           "make_run_objects", "run_one", "run_metrics", "open_master", "MASTER_LOCK"]
+
+# -- the flat per-run metrics (sweep rows, claims) ---------------------------------------------
+_TRACK = ("rms", "max", "settling_time")
+_EFFORT = ("rms", "peak", "total_variation")
+METRICS = tuple([f"{c}_{k}" for c in ("x_e", "y_e", "phi_e") for k in _TRACK] +
+                [f"{w}_{k}" for w in ("tau_R", "tau_L") for k in _EFFORT])
+METRIC_UNITS = {}
+for _c, _u in (("x_e", "m"), ("y_e", "m"), ("phi_e", "rad")):
+    METRIC_UNITS.update({f"{_c}_rms": _u, f"{_c}_max": _u, f"{_c}_settling_time": "s"})
+for _w in ("tau_R", "tau_L"):
+    METRIC_UNITS.update({f"{_w}_{k}": "N.m" for k in _EFFORT})
+
+# -- the per-process Master cache --------------------------------------------------------------
+# Threads of one process share the Master under MASTER_LOCK. `loads` and `runs` are counted so
+# the sweep can report (and the tests check) that the FMU is loaded once per worker process.
+_CACHE = {"pid": None, "key": None, "master": None, "loads": 0, "runs": 0}
+_INHERITED = []          # Masters inherited over fork(): kept alive so __del__ never frees them
+MASTER_LOCK = threading.RLock()
+
+
+def open_master(fmu=None, fmi_version=2, names=None):
+    """A new Master (not cached): every failure to load the FMU is a one-line UserError.
+
+    Parameters
+    ----------
+    fmu : str or None
+        Plant FMU path (None: the bundled plant, built into its cache on first use).
+    fmi_version : int
+        2 or 3 (the bundled plant's version).
+    names : dict or None
+        Contract name -> FMU variable name.
+
+    Returns
+    -------
+    Master
+    """
+    from .master import Master
+    try:
+        return Master(fmu, fmi_version=fmi_version, names=names or None)
+    except (UserError, FMUError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exceptions for a missing binary
+        where = fmu if fmu is not None else f"bundled FMI {fmi_version}"
+        raise UserError(f"FMU '{where}' cannot be loaded on this machine: "
+                        f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+
+
+def master_for(fmu=None, fmi_version=2, names=None):
+    """This process's Master for the FMU (created on first use, then reset between runs).
+
+    Parameters
+    ----------
+    fmu, fmi_version, names
+        As for `open_master`.
+
+    Returns
+    -------
+    Master
+        The cached instance; call with MASTER_LOCK held when threads share the process.
+
+    Raises
+    ------
+    UserError
+        The FMU cannot be built or loaded (see `open_master`).
+    """
+    key = (None if fmu is None else str(fmu), int(fmi_version),
+           tuple(sorted((names or {}).items())))
+    with MASTER_LOCK:
+        if _CACHE["pid"] != os.getpid():          # inherited over fork: not ours to use or free
+            if _CACHE["master"] is not None:
+                _INHERITED.append(_CACHE["master"])
+            _CACHE.update(pid=os.getpid(), key=None, master=None, loads=0, runs=0)
+        if _CACHE["master"] is not None and _CACHE["key"] == key:
+            return _CACHE["master"]
+        release_master()
+        m = open_master(fmu, fmi_version, names)
+        _CACHE.update(key=key, master=m, loads=_CACHE["loads"] + 1)
+        return m
+
+
+def release_master():
+    """Close the cached Master (if this process owns one)."""
+    with MASTER_LOCK:
+        m = _CACHE["master"]
+        _CACHE.update(key=None, master=None)
+        if m is not None and _CACHE["pid"] == os.getpid():
+            m.close()
+
+
+def process_stats():
+    """{"pid", "loads", "runs"} of this process's cache (loads: FMU loads so far)."""
+    return {"pid": os.getpid(), "loads": _CACHE["loads"] if _CACHE["pid"] == os.getpid() else 0,
+            "runs": _CACHE["runs"] if _CACHE["pid"] == os.getpid() else 0}
+
+
+def count_run():
+    _CACHE["runs"] += 1
+
+
+# -- one run -----------------------------------------------------------------------------------
+def make_run_objects(sc, ctrl_name):
+    """(controller, trajectory) for one run of scenario sc.
+
+    Parameters
+    ----------
+    sc : Scenario
+        A validated scenario.
+    ctrl_name : str
+        CKC, RSMKC, CSMDC or AFNTSMDC.
+
+    Returns
+    -------
+    tuple
+        (controller with period = sc.step [s], reference trajectory)
+    """
+    from .controllers import make_controller
+    from .trajectories import make_trajectory
+    gains = dict(sc.gains.get(ctrl_name, {}))
+    if "period" in gains and abs(float(gains["period"]) - sc.step) > 1e-12:
+        raise UserError(f"gains.{ctrl_name}.period = {gains['period']!r} must equal step = {sc.step:g} s "
+                        "(the controller runs once per communication step)")
+    gains["period"] = sc.step
+    return make_controller(ctrl_name, **gains), make_trajectory(sc.trajectory, **sc.trajectory_params)
+
+
+def run_one(master, sc, ctrl_name):
+    """One run of scenario sc with controller ctrl_name on an open Master.
+
+    Parameters
+    ----------
+    master : Master
+    sc : Scenario
+    ctrl_name : str
+
+    Returns
+    -------
+    RunResult
+        status "failed" with fail_time [s] and reason if the run diverged or the FMU failed.
+    """
+    import numpy as np
+    from .scenarios import disturbance_signals
+    ctrl, traj = make_run_objects(sc, ctrl_name)
+    t = sc.step * np.arange(sc.n_steps + 1)
+    dist = disturbance_signals(sc.disturbances, t) if sc.disturbances else None
+    return master.run(ctrl, traj, sc.duration, step=sc.step, parameters=sc.plant,
+                      offset=sc.initial_offset, disturbance=dist,
+                      sensor=sc.sensor if sc.sensor.active else None,
+                      torque_limit=sc.torque_limit)
+
+
+def run_metrics(sc, ctrl_name, res):
+    """The paper's metrics of one run, flat (report.build_metrics over the scenario's window).
+
+    Parameters
+    ----------
+    sc : Scenario
+    ctrl_name : str
+    res : RunResult
+
+    Returns
+    -------
+    dict
+        {metric in METRICS: value (SI units, METRIC_UNITS) or None}
+    """
+    from .report import build_metrics
+    metrics, extra = build_metrics([sc], {sc.name: {ctrl_name: res}})
+    block = metrics["experiments"][sc.name]["controllers"][ctrl_name]
+    out = {}
+    for c in ("x_e", "y_e", "phi_e"):
+        for k in _TRACK:
+            out[f"{c}_{k}"] = block[c][k]
+    eff = extra["experiments"][sc.name]["controllers"][ctrl_name].get("effort") or {}
+    for w in ("tau_R", "tau_L"):
+        for k in _EFFORT:
+            out[f"{w}_{k}"] = (eff.get(w) or {}).get(k)
+    return out
+
+
+def environment_failure(exc, what="loading the plant FMU"):
+    """An EnvironmentFailure naming this worker (host and pid) for an exception.
+
+    Parameters
+    ----------
+    exc : BaseException
+    what : str
+        What was being done.
+
+    Returns
+    -------
+    EnvironmentFailure
+    """
+    import socket
+    msg = " ".join(str(exc).split()) or type(exc).__name__
+    return EnvironmentFailure(f"worker {socket.gethostname()} pid {os.getpid()}: {what} failed: {msg}",
+                              worker=f"{socket.gethostname()}:{os.getpid()}")
