@@ -106,6 +106,11 @@ def read_results(path, header=None, repair=False):
     return rows, ignored
 
 
+def _os_write(fd, data):
+    # one indirection, so a test can make the disk "full" for this writer only
+    return os.write(fd, data)
+
+
 class ResultWriter:
     """Appends complete CSV lines to results.csv: one unbuffered write per row, so a row is on
     disk whole or not at all (a failed write is cut back off the file).
@@ -131,7 +136,7 @@ class ResultWriter:
         data = line.encode("utf-8")
         size = os.fstat(self.fd).st_size
         try:
-            n = os.write(self.fd, data)
+            n = _os_write(self.fd, data)
             if n != len(data):
                 raise OSError(28, "No space left on device (short write)")
         except OSError:

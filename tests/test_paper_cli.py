@@ -22,7 +22,11 @@ def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
     expected |= {f"{e}_{c}.csv" for e in EXPS for c in CTRLS}
     expected |= {"fig5_offset_tracking.png", "fig6_offset_inputs.png", "fig7_load_tracking.png",
                  "fig8_load_inputs.png", "fig9_disturbance_errors.png", "fig10_disturbance_inputs.png"}
+    # the lock and the manifest of this run's own outputs (issue 12 item 8) are the only extras
+    expected |= {".nwmr-cosim.lock", ".nwmr-outputs.json"}
     assert files == expected                      # nothing missing, no temporary files left
+    owned = json.loads((out / ".nwmr-outputs.json").read_text())["files"]
+    assert set(owned) == expected - {".nwmr-cosim.lock", ".nwmr-outputs.json"}
     m = json.loads((out / "metrics.json").read_text())
     assert m["schema"] == 1 and "definition" in m["settling"]
     assert set(m["experiments"]) == set(EXPS)

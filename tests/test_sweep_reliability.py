@@ -1,0 +1,351 @@
+"""Issue 12, the sweep side: a resume never drops or mixes rows, the store carries its config's
+identity, environment failures are never recorded as results, a --scheduler that is not dask
+(or has no workers) gives one line within a timeout, a full disk gives one line and whole
+files, a continuous distribution on `duration` is refused at load."""
+
+import errno
+import json
+import socket
+import threading
+import time
+
+import pytest
+
+from nwmr_cosim import runner
+from nwmr_cosim.cli import main
+from nwmr_cosim.errors import EnvironmentFailure, UserError
+from nwmr_cosim.result_store import ResultWriter
+from nwmr_cosim.sweep import config_from_dict, load_config, read_results, run_sweep
+
+CONFIG = """
+base = "offset"
+controllers = ["CKC", "AFNTSMDC"]
+samples = 3
+seed = 5
+
+[scenario]
+duration = 0.3
+
+[[distributions]]
+key = "plant.dm"
+dist = "uniform"
+low = 0.0
+high = 4.0
+unit = "kg"
+"""
+
+
+@pytest.fixture
+def config_path(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text(CONFIG)
+    return p
+
+
+def _key(rows):
+    return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+
+
+def _one_line_error(capsys, argv, rc_expected, *needles):
+    rc = main(argv)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("nwmr-cosim:")]
+    assert rc == rc_expected, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for n in needles:
+        assert n in lines[0], err
+    return lines[0]
+
+
+@pytest.fixture
+def reference(config_path, tmp_path):
+    out = tmp_path / "ref"
+    run_sweep(load_config(config_path), out, scheduler="sequential", progress=False, figures=False)
+    return read_results(out / "results.csv")[0]
+
+
+# -- 1. a resume never drops a recorded row ------------------------------------------------------
+def test_resume_with_fewer_samples_is_refused_and_keeps_every_row(config_path, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0"]) == 0
+    before = (out / "results.csv").read_bytes()
+    assert len(before.splitlines()) == 1 + 3 * 2
+    capsys.readouterr()
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--workers", "0",
+                             "--resume", "--samples", "2"], 2, "holds 3 samples", "--samples >= 3")
+    assert (out / "results.csv").read_bytes() == before
+
+
+# -- 2. the store's identity ---------------------------------------------------------------------
+def test_resume_without_a_matching_identity_is_refused(config_path, tmp_path):
+    cfg = load_config(config_path)
+    out = tmp_path / "o"
+    run_sweep(cfg, out, scheduler="sequential", progress=False, figures=False, stop_after=1)
+    ident = out / "sweep_config.json"
+    doc = json.loads(ident.read_text())
+    assert doc["token"] == cfg.token() and doc["config"]["seed"] == 5
+    csv_before = (out / "results.csv").read_bytes()
+    other = load_config(config_path)
+    other.seed = 999
+    # deleted identity: refused, for the same and for another seed; nothing re-created
+    ident.unlink()
+    for c in (cfg, other):
+        with pytest.raises(UserError, match="sweep_config.json' is missing"):
+            run_sweep(c, out, scheduler="sequential", progress=False, figures=False, resume=True)
+    assert not ident.exists()
+    # corrupt identity: refused and left as it is
+    ident.write_text('{"config": {"seed": 5')
+    with pytest.raises(UserError, match="cannot be read"):
+        run_sweep(other, out, scheduler="sequential", progress=False, figures=False, resume=True)
+    assert ident.read_text() == '{"config": {"seed": 5'
+    assert (out / "results.csv").read_bytes() == csv_before
+    # another config's identity with no results yet: a fresh sweep does not take it over
+    out2 = tmp_path / "o2"
+    out2.mkdir()
+    (out2 / "sweep_config.json").write_text(json.dumps(doc))
+    with pytest.raises(UserError, match="different sweep config.*seed"):
+        run_sweep(other, out2, scheduler="sequential", progress=False, figures=False)
+    assert json.loads((out2 / "sweep_config.json").read_text()) == doc
+    assert not (out2 / "results.csv").exists()
+
+
+def test_the_identity_is_written_before_the_first_row(config_path, tmp_path, monkeypatch):
+    cfg = load_config(config_path)
+    seen = []
+    orig = ResultWriter.write
+
+    def spy(self, values):
+        seen.append((tmp_path / "o" / "sweep_config.json").exists())
+        return orig(self, values)
+    monkeypatch.setattr(ResultWriter, "write", spy)
+    run_sweep(cfg, tmp_path / "o", scheduler="sequential", progress=False, figures=False)
+    assert seen and all(seen)
+
+
+# -- 3. environment failures are not results -----------------------------------------------------
+def test_an_fmu_that_cannot_be_loaded_on_the_worker_stops_the_sweep(config_path, tmp_path,
+                                                                     monkeypatch, capsys, reference):
+    calls = {"n": 0}
+    real = runner.master_for
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] > 1:               # the main process's check passes, the "worker" cannot
+            raise UserError("the plant FMU cache /nope cannot be written (Read-only file system)")
+        return real(*a, **k)
+    runner.release_master()
+    monkeypatch.setattr(runner, "master_for", flaky)
+    out = tmp_path / "o"
+    line = _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--workers", "0"],
+                           1, "worker", "pid", "cannot be written")
+    assert "loading the plant FMU failed" in line
+    rows, _ = read_results(out / "results.csv")
+    assert rows == []                        # nothing recorded as "failed"
+    monkeypatch.setattr(runner, "master_for", real)
+    assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"]) == 0
+    assert _key(read_results(out / "results.csv")[0]) == _key(reference)
+
+
+def test_a_dask_worker_with_an_unwritable_fmu_cache_records_nothing(config_path, tmp_path,
+                                                                    capsys, reference):
+    import logging
+    from dask.distributed import LocalCluster
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    out = tmp_path / "o"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.CRITICAL,
+                      env={"NWMR_COSIM_CACHE": str(blocker / "cache")}) as cluster:
+        _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--scheduler",
+                                 cluster.scheduler_address], 1, "worker", "NWMR_COSIM_CACHE")
+    assert read_results(out / "results.csv")[0] == []
+    assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"]) == 0
+    assert _key(read_results(out / "results.csv")[0]) == _key(reference)
+
+
+def test_a_sample_own_fmu_error_stays_a_result(tmp_path):
+    doc = {"base": "offset", "samples": 1, "seed": 1, "controllers": ["CKC"],
+           "scenario": {"duration": 0.2},
+           "distributions": [{"key": "plant.I0", "dist": "choice", "values": [1e-6], "unit": "kg.m2"}]}
+    out = run_sweep(config_from_dict(doc), tmp_path / "o", scheduler="sequential", progress=False,
+                    figures=False)
+    [row] = read_results(tmp_path / "o" / "results.csv")[0]
+    assert out.failed_this_call == 1 and row["status"] == "failed" and "non-finite" in row["reason"]
+
+
+# -- 4. schedulers that are not dask, or have no workers -----------------------------------------
+class _FakeServer:
+    """A TCP server on 127.0.0.1 that accepts and then says `greeting` (or nothing), or
+    answers like an HTTP server once it has read a request."""
+
+    def __init__(self, kind):
+        self.kind = kind
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(8)
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.stop = threading.Event()
+        self.conns = []
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self):
+        while not self.stop.is_set():
+            try:
+                c, _ = self.sock.accept()
+            except OSError:
+                continue
+            self.conns.append(c)
+            if self.kind == "ssh":
+                c.sendall(b"SSH-2.0-OpenSSH_9.6p1 Ubuntu-3ubuntu13\r\n")
+            elif self.kind == "http":
+                c.settimeout(0.2)
+                try:
+                    if c.recv(4096):
+                        c.sendall(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n")
+                except OSError:
+                    pass
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(2)
+        for c in self.conns:
+            c.close()
+        self.sock.close()
+
+
+@pytest.mark.parametrize("kind", ["silent", "http", "ssh"])
+def test_a_scheduler_port_that_does_not_speak_dask_is_one_line_exit_2(kind, config_path, tmp_path,
+                                                                      capsys):
+    srv = _FakeServer(kind)
+    try:
+        t0 = time.monotonic()
+        _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"),
+                                 "--scheduler", f"tcp://127.0.0.1:{srv.port}",
+                                 "--connect-timeout", "1"], 2, f"127.0.0.1:{srv.port}")
+        assert time.monotonic() - t0 < 30
+    finally:
+        srv.close()
+    assert not (tmp_path / "o" / "results.csv").exists()      # nothing started
+
+
+def test_nothing_listening_is_one_line_exit_2(config_path, tmp_path, capsys):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"), "--scheduler",
+                             f"tcp://127.0.0.1:{port}", "--connect-timeout", "1"], 2,
+                    "cannot connect")
+
+
+def test_a_scheduler_without_workers_is_one_line_exit_1(config_path, tmp_path, capsys):
+    import logging
+    from dask.distributed import LocalCluster
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster:
+        t0 = time.monotonic()
+        _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"),
+                                 "--scheduler", cluster.scheduler_address, "--connect-timeout", "1"],
+                        1, "no workers joined within 1 s")
+        assert time.monotonic() - t0 < 30
+
+
+def test_connect_timeout_is_checked(config_path, tmp_path, capsys):
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"),
+                             "--connect-timeout", "0"], 2, "--connect-timeout = 0")
+
+
+# -- 9. disk full --------------------------------------------------------------------------------
+def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_path, tmp_path,
+                                                                      monkeypatch, capsys, reference):
+    out = tmp_path / "o"
+    count = {"n": 0}
+    # the 4th write (header + 2 rows, then the disk is full) puts half a line on disk before
+    # failing, as a real short write can: the writer must cut it back off
+    import nwmr_cosim.result_store as store
+    real_write = store._os_write
+
+    def os_write(fd, data):
+        count["n"] += 1
+        if count["n"] == 4:
+            real_write(fd, data[:10])
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, data)
+    monkeypatch.setattr(store, "_os_write", os_write)
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--workers", "0"], 1,
+                    "results.csv", "No space left on device", "--resume")
+    monkeypatch.setattr(store, "_os_write", real_write)
+    raw = (out / "results.csv").read_bytes()
+    assert raw.endswith(b"\n") and len(raw.splitlines()) == 3     # header + 2 whole rows
+    rows, ignored = read_results(out / "results.csv")
+    assert ignored == 0 and _key(rows) == _key(reference[:2])
+    assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"]) == 0
+    assert _key(read_results(out / "results.csv")[0]) == _key(reference)
+
+
+def test_disk_full_while_writing_the_summary(config_path, tmp_path, monkeypatch, capsys):
+    import nwmr_cosim.io as io_mod
+    real = io_mod.atomic_write_bytes
+
+    def full(path, data):
+        if str(path).endswith("summary.json"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, data)
+    monkeypatch.setattr(io_mod, "atomic_write_bytes", full)
+    out = tmp_path / "o"
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--workers", "0"], 1,
+                    "summary.json", "No space left on device")
+    assert len(read_results(out / "results.csv")[0]) == 6
+    assert not (out / "summary.json").exists()
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+# -- 9. a plant FMU that cannot be loaded --------------------------------------------------------
+def _broken_fmu(tmp_path, how):
+    import zipfile
+    from nwmr_cosim.plant import bundled_fmu
+    src = bundled_fmu(2)
+    dst = tmp_path / f"plant_{how}.fmu"
+    with zipfile.ZipFile(src) as zi, zipfile.ZipFile(dst, "w") as zo:
+        for item in zi.infolist():
+            data = zi.read(item)
+            if item.filename.startswith("binaries/"):
+                if how == "nobinary":
+                    continue
+                if item.filename.endswith((".so", ".dll", ".dylib")):
+                    data = b"\x7fELF this is not a shared library"
+            zo.writestr(item, data)
+    return dst
+
+
+@pytest.mark.parametrize("how", ["nobinary", "garbage"])
+def test_an_unloadable_plant_fmu_is_one_line(how, tmp_path, capsys):
+    fmu = _broken_fmu(tmp_path, how)
+    _one_line_error(capsys, ["run", "offset", "--duration", "0.1", "--no-plots", "--fmu", str(fmu),
+                             "-o", str(tmp_path / "run")], 2, str(fmu))
+    cfg = tmp_path / "s.toml"
+    # TOML: top-level keys come before the tables
+    cfg.write_text(f'fmu = "{fmu}"\n' + CONFIG)
+    _one_line_error(capsys, ["sweep", str(cfg), "-o", str(tmp_path / "sw"), "--workers", "0"], 2,
+                    str(fmu))
+    assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+# -- 10. duration cannot be a continuous distribution --------------------------------------------
+@pytest.mark.parametrize("dist", [{"dist": "uniform", "low": 1.0, "high": 2.0},
+                                  {"dist": "normal", "mean": 1.0, "std": 0.1},
+                                  {"dist": "truncnormal", "mean": 1.0, "std": 0.1, "low": 0.5,
+                                   "high": 1.5}])
+def test_a_continuous_duration_is_refused_at_load(dist):
+    doc = {"base": "offset", "samples": 2, "seed": 1,
+           "distributions": [{"key": "duration", "unit": "s", **dist}]}
+    with pytest.raises(UserError, match=r"distributions\[0\]\.dist = '\w+' is refused for 'duration'"):
+        config_from_dict(doc)
+    doc["distributions"] = [{"key": "duration", "unit": "s", "dist": "choice", "values": [1.0, 2.0]}]
+    assert config_from_dict(doc).keys == ["duration"]
+
+
+def test_environment_failure_is_not_a_user_error():
+    assert not issubclass(EnvironmentFailure, UserError)
