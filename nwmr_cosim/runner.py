@@ -17,6 +17,7 @@ the scenario; drivers that record results use `EnvironmentFailure` to keep the t
 
 from __future__ import annotations
 
+import atexit
 import os
 import threading
 
@@ -111,6 +112,10 @@ def release_master():
         _CACHE.update(key=None, master=None)
         if m is not None and _CACHE["pid"] == os.getpid():
             m.close()
+
+
+# a process that ends normally frees its instance and removes its extracted FMU directory
+atexit.register(release_master)
 
 
 def process_stats():

@@ -192,3 +192,60 @@ def test_claims_name_a_failed_run_and_skip_shortened_experiments():
     assert first["sim_holds"] is None and "offset not run as in the paper" in first["sim_detail"]
     only_load = next(c for c in part if "payload" in c["claim"])
     assert only_load["sim_holds"] is True
+
+
+def test_run_into_another_runs_directory_removes_only_its_own_stale_outputs(tmp_path, capsys):
+    """Issue 12 item 8: the second run's report is not surrounded by the first run's CSVs; a
+    file the tool did not write (listed in no manifest) is never deleted."""
+    out = tmp_path / "run"
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "mine"\nduration = 0.2\ncontrollers = ["CKC", "AFNTSMDC"]\n')
+    assert main(["run", str(sc), "-o", str(out), "--no-plots"]) == 0
+    assert (out / "mine_AFNTSMDC.csv").exists()
+    (out / "notes.txt").write_text("mine, not the tool's")
+    (out / "mine_RSMKC.csv").write_text("t\n0\n")          # user-made, same pattern as outputs
+    sc.write_text('name = "mine"\nduration = 0.2\ncontrollers = ["CKC"]\n')
+    assert main(["run", str(sc), "-o", str(out), "--no-plots"]) == 0
+    capsys.readouterr()
+    assert not (out / "mine_AFNTSMDC.csv").exists()
+    assert (out / "mine_CKC.csv").exists() and (out / "notes.txt").exists()
+    assert (out / "mine_RSMKC.csv").read_text() == "t\n0\n"
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["experiments"]["mine"]["controllers"]) == {"CKC"}
+    owned = json.loads((out / ".nwmr-outputs.json").read_text())
+    assert "mine_CKC.csv" in owned["files"] and "notes.txt" not in owned["files"]
+
+
+def test_an_output_directory_in_use_is_refused(tmp_path, capsys):
+    from nwmr_cosim.outputs import output_lock
+    out = tmp_path / "o"
+    out.mkdir()
+    with output_lock(out, "sweep"):
+        _fails(capsys, ["run", "offset", "--duration", "0.1", "--no-plots", "-o", str(out)],
+               "another nwmr-cosim command is writing into")
+    assert not (out / "metrics.json").exists()
+
+
+def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, capsys, monkeypatch):
+    import errno
+    import nwmr_cosim.io as io_mod
+    real = io_mod.atomic_write_bytes
+
+    def full(path, data):
+        if str(path).endswith("metrics.json"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, data)
+    monkeypatch.setattr(io_mod, "atomic_write_bytes", full)
+    out = tmp_path / "p"
+    rc = main(["paper", "--duration", "0.1", "--no-plots", "-o", str(out)])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("nwmr-cosim:")]
+    assert rc == 1 and len(lines) == 1 and "Traceback" not in err, err
+    assert "No space left on device" in lines[0] and "metrics.json" in lines[0]
+    assert not (out / "metrics.json").exists()
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+    csvs = sorted(out.glob("*.csv"))
+    assert len(csvs) == 12
+    for p in csvs:                       # every CSV already written is whole
+        text = p.read_text()
+        assert text.endswith("\n") and len(text.splitlines()) == 1 + 11

@@ -349,3 +349,57 @@ def test_a_continuous_duration_is_refused_at_load(dist):
 
 def test_environment_failure_is_not_a_user_error():
     assert not issubclass(EnvironmentFailure, UserError)
+
+
+# -- 9. SIGTERM and Ctrl-C -----------------------------------------------------------------------
+def _start_cli(args, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    return subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", *args], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _wait_rows(path, n, proc, limit=120):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit:
+        if path.exists() and len(path.read_bytes().splitlines()) >= 1 + n:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    raise AssertionError("no rows appeared")
+
+
+LONG = CONFIG.replace("samples = 3", "samples = 400").replace("duration = 0.3", "duration = 1.0")
+
+
+@pytest.mark.parametrize("sig,workers", [("SIGTERM", "0"), ("SIGTERM", "1"), ("SIGINT", "1")])
+def test_sigterm_and_ctrl_c_stop_cleanly(sig, workers, tmp_path):
+    import os
+    import signal
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(LONG)
+    out = tmp_path / "o"
+    proc = _start_cli(["sweep", str(cfg), "-o", str(out), "--workers", workers], tmp_path)
+    try:
+        _wait_rows(out / "results.csv", 4, proc)
+        # Ctrl-C goes to the terminal's whole process group (the workers too); SIGTERM to one
+        if sig == "SIGINT":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "nwmr-cosim: interrupted" in err
+    assert "Traceback" not in err and "leaked semaphore" not in err and "KeyboardInterrupt" not in err, err
+    rows, ignored = read_results(out / "results.csv")
+    assert ignored == 0 and len(rows) >= 4
+    assert all(r["status"] in ("ok", "failed") for r in rows)
