@@ -8,7 +8,7 @@ sequential loop (i.e. sequential / one worker <= 1.2).
 
 What is timed:
 - sequential loop: one Master in this process; per sample the drawn scenario, then per
-  controller paper.run_one + the metrics (the same work as a sweep task, no CSV, no dask).
+  controller runner.run_one + the metrics (the same work as a sweep task, no CSV, no dask).
 - sweep K workers (warm): a LocalCluster of K processes is started and warmed up with a few
   samples (imports, FMU load), then `run_sweep(..., scheduler=ADDRESS)` is timed from the first
   submission to the last row written (results.csv streaming included; summary excluded).
@@ -30,14 +30,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from nwmr_cosim.sweep import load_config, run_metrics, run_sweep, sample_scenario  # noqa: E402
+from nwmr_cosim.runner import open_master, run_metrics, run_one  # noqa: E402
+from nwmr_cosim.sweep import load_config, run_sweep, sample_scenario  # noqa: E402
 
 
 def sequential_loop(cfg):
-    from nwmr_cosim.master import Master
-    from nwmr_cosim.paper import run_one
     runs = 0
-    with Master(cfg.fmu, fmi_version=cfg.fmi_version) as m:
+    with open_master(cfg.fmu, fmi_version=cfg.fmi_version) as m:
         t0 = time.perf_counter()
         for i in range(cfg.samples):
             sc = sample_scenario(cfg, i)
