@@ -41,6 +41,8 @@ run_one = runner.run_one
 
 
 def _worker_init(fmu, fmi_version, names):
+    global _WORKER_KEY
+    _WORKER_KEY = (fmu, fmi_version, names)      # read by _worker_run (fork or spawn)
     runner.master_for(fmu, fmi_version, names)
 
 
@@ -77,7 +79,6 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     dict
         {scenario name: {controller: RunResult}}
     """
-    global _WORKER_KEY
     jobs = [(sc, c) for sc in scenarios for c in sc.controllers]
     total = len(jobs)
     results = {sc.name: {} for sc in scenarios}
@@ -100,8 +101,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                 report(k, sc.name, c, res)
         return results
     path = master.path
-    runner.release_master()          # the forked workers load their own
-    _WORKER_KEY = (path, fmi_version, names)
+    runner.release_master()          # the workers load their own (in _worker_init)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
