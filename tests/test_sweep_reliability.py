@@ -403,3 +403,20 @@ def test_sigterm_and_ctrl_c_stop_cleanly(sig, workers, tmp_path):
     rows, ignored = read_results(out / "results.csv")
     assert ignored == 0 and len(rows) >= 4
     assert all(r["status"] in ("ok", "failed") for r in rows)
+
+
+# -- 8 (part). no extracted FMU directories left behind ------------------------------------------
+def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]), TMPDIR=str(tmp))
+    r = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "sweep", str(config_path), "-o",
+                        str(tmp_path / "o"), "--workers", "2"], env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    left = [p.name for p in tmp.iterdir() if p.name != "dask-scratch-space"]
+    assert left == [], left          # before: 1 + K fmpy extraction directories per sweep
