@@ -90,8 +90,12 @@ def master_for(fmu=None, fmi_version=2, names=None):
     UserError
         The FMU cannot be built or loaded (see `open_master`).
     """
-    key = (None if fmu is None else str(fmu), int(fmi_version),
-           tuple(sorted((names or {}).items())))
+    if fmu is None:       # the bundled FMU lives in the cache directory of this moment
+        from .plant import cache_dir
+        where = ("bundled", str(cache_dir()))
+    else:
+        where = str(fmu)
+    key = (where, int(fmi_version), tuple(sorted((names or {}).items())))
     with MASTER_LOCK:
         if _CACHE["pid"] != os.getpid():          # inherited over fork: not ours to use or free
             if _CACHE["master"] is not None:
