@@ -62,6 +62,7 @@ def open_master(fmu=None, fmi_version=2, names=None):
     Master
     """
     from .master import Master
+    cwd = os.getcwd()
     try:
         return Master(fmu, fmi_version=fmi_version, names=names or None)
     except (UserError, FMUError):
@@ -70,6 +71,16 @@ def open_master(fmu=None, fmi_version=2, names=None):
         where = fmu if fmu is not None else f"bundled FMI {fmi_version}"
         raise UserError(f"FMU '{where}' cannot be loaded on this machine: "
                         f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+    finally:
+        # fmpy (0.3.x, fmi1._FMU.__init__) chdirs into the extracted binaries/ directory and
+        # does not come back when dlopen fails; that directory is then removed, leaving this
+        # process in a deleted working directory
+        try:
+            moved = os.getcwd() != cwd
+        except FileNotFoundError:
+            moved = True
+        if moved:
+            os.chdir(cwd)
 
 
 def master_for(fmu=None, fmi_version=2, names=None):

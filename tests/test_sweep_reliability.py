@@ -322,7 +322,9 @@ def _broken_fmu(tmp_path, how):
 
 @pytest.mark.parametrize("how", ["nobinary", "garbage"])
 def test_an_unloadable_plant_fmu_is_one_line(how, tmp_path, capsys):
+    import os
     fmu = _broken_fmu(tmp_path, how)
+    cwd = os.getcwd()
     _one_line_error(capsys, ["run", "offset", "--duration", "0.1", "--no-plots", "--fmu", str(fmu),
                              "-o", str(tmp_path / "run")], 2, str(fmu))
     cfg = tmp_path / "s.toml"
@@ -331,6 +333,7 @@ def test_an_unloadable_plant_fmu_is_one_line(how, tmp_path, capsys):
     _one_line_error(capsys, ["sweep", str(cfg), "-o", str(tmp_path / "sw"), "--workers", "0"], 2,
                     str(fmu))
     assert not (tmp_path / "run" / "metrics.json").exists()
+    assert os.getcwd() == cwd        # fmpy's failed load chdirs into a directory that is removed
 
 
 # -- 10. duration cannot be a continuous distribution --------------------------------------------
