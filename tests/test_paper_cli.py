@@ -22,7 +22,11 @@ def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
     expected |= {f"{e}_{c}.csv" for e in EXPS for c in CTRLS}
     expected |= {"fig5_offset_tracking.png", "fig6_offset_inputs.png", "fig7_load_tracking.png",
                  "fig8_load_inputs.png", "fig9_disturbance_errors.png", "fig10_disturbance_inputs.png"}
+    # the lock and the manifest of this run's own outputs (issue 12 item 8) are the only extras
+    expected |= {".nwmr-cosim.lock", ".nwmr-outputs.json"}
     assert files == expected                      # nothing missing, no temporary files left
+    owned = json.loads((out / ".nwmr-outputs.json").read_text())["files"]
+    assert set(owned) == expected - {".nwmr-cosim.lock", ".nwmr-outputs.json"}
     m = json.loads((out / "metrics.json").read_text())
     assert m["schema"] == 1 and "definition" in m["settling"]
     assert set(m["experiments"]) == set(EXPS)
@@ -188,3 +192,60 @@ def test_claims_name_a_failed_run_and_skip_shortened_experiments():
     assert first["sim_holds"] is None and "offset not run as in the paper" in first["sim_detail"]
     only_load = next(c for c in part if "payload" in c["claim"])
     assert only_load["sim_holds"] is True
+
+
+def test_run_into_another_runs_directory_removes_only_its_own_stale_outputs(tmp_path, capsys):
+    """Issue 12 item 8: the second run's report is not surrounded by the first run's CSVs; a
+    file the tool did not write (listed in no manifest) is never deleted."""
+    out = tmp_path / "run"
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "mine"\nduration = 0.2\ncontrollers = ["CKC", "AFNTSMDC"]\n')
+    assert main(["run", str(sc), "-o", str(out), "--no-plots"]) == 0
+    assert (out / "mine_AFNTSMDC.csv").exists()
+    (out / "notes.txt").write_text("mine, not the tool's")
+    (out / "mine_RSMKC.csv").write_text("t\n0\n")          # user-made, same pattern as outputs
+    sc.write_text('name = "mine"\nduration = 0.2\ncontrollers = ["CKC"]\n')
+    assert main(["run", str(sc), "-o", str(out), "--no-plots"]) == 0
+    capsys.readouterr()
+    assert not (out / "mine_AFNTSMDC.csv").exists()
+    assert (out / "mine_CKC.csv").exists() and (out / "notes.txt").exists()
+    assert (out / "mine_RSMKC.csv").read_text() == "t\n0\n"
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["experiments"]["mine"]["controllers"]) == {"CKC"}
+    owned = json.loads((out / ".nwmr-outputs.json").read_text())
+    assert "mine_CKC.csv" in owned["files"] and "notes.txt" not in owned["files"]
+
+
+def test_an_output_directory_in_use_is_refused(tmp_path, capsys):
+    from nwmr_cosim.outputs import output_lock
+    out = tmp_path / "o"
+    out.mkdir()
+    with output_lock(out, "sweep"):
+        _fails(capsys, ["run", "offset", "--duration", "0.1", "--no-plots", "-o", str(out)],
+               "another nwmr-cosim command is writing into")
+    assert not (out / "metrics.json").exists()
+
+
+def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, capsys, monkeypatch):
+    import errno
+    import nwmr_cosim.io as io_mod
+    real = io_mod.atomic_write_bytes
+
+    def full(path, data):
+        if str(path).endswith("metrics.json"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, data)
+    monkeypatch.setattr(io_mod, "atomic_write_bytes", full)
+    out = tmp_path / "p"
+    rc = main(["paper", "--duration", "0.1", "--no-plots", "-o", str(out)])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("nwmr-cosim:")]
+    assert rc == 1 and len(lines) == 1 and "Traceback" not in err, err
+    assert "No space left on device" in lines[0] and "metrics.json" in lines[0]
+    assert not (out / "metrics.json").exists()
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+    csvs = sorted(out.glob("*.csv"))
+    assert len(csvs) == 12
+    for p in csvs:                       # every CSV already written is whole
+        text = p.read_text()
+        assert text.endswith("\n") and len(text.splitlines()) == 1 + 11
