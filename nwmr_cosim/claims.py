@@ -234,16 +234,16 @@ def run_job(job):
     error the master reports is a result (status "failed"); an exception is not (it escapes,
     the caller counts the job as lost and does not record it).
     """
-    from . import sweep
-    from .paper import run_one
+    from . import runner, sweep_exec
     from .report import build_metrics
     sc, c = job["scenario"], job["controller"]
     fmu = SimpleNamespace(fmu=job["fmu"], fmi_version=job["fmi_version"], fmu_names={})
-    with sweep._LOCK:
+    with runner.MASTER_LOCK:
+        master = sweep_exec._master(fmu)      # a failure here is an EnvironmentFailure
         cpu0 = time.process_time()
-        res = run_one(sweep._master(fmu), sc, c)
+        res = runner.run_one(master, sc, c)
         cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
-        sweep._PROCESS["runs"] += 1
+        runner.count_run()
     metrics, extra = build_metrics([sc], {sc.name: {c: res}})
     ext = extra["experiments"][sc.name]["controllers"][c]
     rec = {k: job[k] for k in ("key", "experiment", "controller", "period", "varrho", "sensing")}
@@ -355,11 +355,12 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     (records, lost, info) : ({key: record} of every job recorded, [(key, error)] of the jobs
     lost to an exception or a worker failure, {"runs", "failed_runs", "elapsed_s", "executor"})
     """
-    from . import sweep
+    from . import sweep_exec
     from .io import ensure_output_dir
+    from .outputs import output_lock
     out = ensure_output_dir(outdir)
     wanted = {j["key"] for j in jobs}
-    with sweep._dir_lock(out):
+    with output_lock(out, "claims"):
         store = _Store(out / STORE_NAME)
         if store.path.exists() and not resume:
             raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
@@ -371,18 +372,18 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
             todo = todo[:int(stop_after)]
         fmu = SimpleNamespace(fmu=jobs[0]["fmu"] if jobs else None,
                               fmi_version=jobs[0]["fmi_version"] if jobs else 2, fmu_names={})
-        bar = sweep.Progress(len(jobs), done_before, enabled=progress, label="claims")
+        bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims")
         lost, runs, failed, driver, desc = [], 0, 0, None, "none (all runs recorded)"
         t0 = time.perf_counter()
         store.open(fresh=not have and not (resume and store.path.exists()))
         try:
             if todo:
-                sweep._check_fmu(fmu)
+                sweep_exec._check_fmu(fmu)
                 if scheduler == "sequential" or (scheduler is None and workers == 0):
                     results, desc = ((j, _guarded(j)) for j in todo), "sequential (this process)"
                 else:
                     k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
-                    driver = sweep._Dask(None, workers=k, scheduler=scheduler)
+                    driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler)
                     results, desc = _dask_results(driver.client, todo), driver.description
                 bar.t0 = t0 = time.perf_counter()
                 if progress:

@@ -235,10 +235,8 @@ def cli_paper(args):
     from .io import ensure_output_dir
     workers = _workers_arg(args)
     bands = _bands_arg(getattr(args, "settling_band", None))
-    duration = getattr(args, "duration", None)
-    if duration is not None and not (duration > 0 and duration <= 3600):
-        raise UserError(f"--duration = {duration!r} is out of range; allowed: (0, 3600] s")
-    scenarios = paper_scenarios(duration, bands)
+    # --duration is range-checked by cli's duration_arg and against the step by with_duration
+    scenarios = paper_scenarios(getattr(args, "duration", None), bands)
     outdir = ensure_output_dir(args.output)
     fmu = getattr(args, "fmu", None)
     return _run_into(
@@ -257,7 +255,7 @@ def cli_run(args):
     sc.validate()
     duration = getattr(args, "duration", None)
     if duration is not None:
-        sc = sc.with_duration(duration)
+        sc = sc.with_duration(duration, check_window=True)   # a window outside the run: refused
     bands = _bands_arg(getattr(args, "settling_band", None))
     if bands:
         sc.settling_band = bands

@@ -172,10 +172,10 @@ def test_margin_definition_on_synthetic_numbers():
 def test_lock_and_bad_input(tmp_path, capsys):
     from nwmr_cosim.claims import ClaimsGrid, run_claims
     from nwmr_cosim.errors import UserError
-    from nwmr_cosim.sweep import _dir_lock
+    from nwmr_cosim.outputs import output_lock
     d = tmp_path / "locked"
     d.mkdir()
-    with _dir_lock(d):
+    with output_lock(d, "sweep"):
         with pytest.raises(UserError, match="another"):
             run_claims(ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",)), d,
                        workers=0, progress=False)
