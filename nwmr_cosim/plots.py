@@ -55,16 +55,57 @@ def style(controller, **kw):
     return {**STYLES.get(controller, _OTHER), "lw": 1.2, "label": controller, **kw}
 
 
-def _grid(axs):
+_CACHE = {}     # (kind, layout) -> Figure, reused by the figure jobs of one process
+
+
+def _figure(kind, layout, build, reuse):
+    """A figure of this kind and layout: `build()`'s, or with reuse the one this process built
+    before, its data artists removed (axes and their ticks are about half of a figure's cost,
+    and a reused figure draws the same pixels as a new one: tests/test_plots.py)."""
+    fig = _CACHE.get((kind, layout)) if reuse else None
+    if fig is None:
+        fig = build()
+        if reuse:
+            fig.nwmr_reused = True
+            _CACHE[(kind, layout)] = fig
+        return fig
+    for ax in fig.axes:
+        for a in (*ax.lines, *ax.patches, *ax.texts, *ax.collections):
+            a.remove()
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+        ax.relim()
+        ax.set_autoscale_on(True)
+    return fig
+
+
+def _grid(axs, nx=6, ny=5):
+    """Grid, and at most nx / ny major ticks: ticks are most of a figure's drawing time (each
+    is two lines and a label), so fewer ticks draw faster."""
+    from matplotlib.ticker import MaxNLocator
     for ax in axs:
         ax.grid(True, alpha=0.3, lw=0.6)
+        ax.xaxis.set_major_locator(MaxNLocator(nx))
+        ax.yaxis.set_major_locator(MaxNLocator(ny))
 
 
 def _controllers(runs):
     return ", ".join(c for c, r in runs.items() if len(r.t))
 
 
-def tracking_figure(runs, title):
+def _tracking_axes():
+    fig = plt.figure(figsize=FIGSIZE["tracking"], dpi=DPI)
+    gs = fig.add_gridspec(3, 2, left=0.07, right=0.98, top=0.90, bottom=0.07,
+                          hspace=0.45, wspace=0.22)
+    fig.add_subplot(gs[0:2, 0])
+    fig.add_subplot(gs[2, 0])
+    ax_c, ax_d, ax_e = (fig.add_subplot(gs[i, 1]) for i in range(3))
+    ax_d.sharex(ax_c)
+    ax_e.sharex(ax_c)
+    return fig
+
+
+def tracking_figure(runs, title, reuse=False):
     """(a) trajectory, (b) orientation, (c)-(e) x_e, y_e, phi_e of every run: like Figs. 5, 7.
 
     Parameters
@@ -79,14 +120,8 @@ def tracking_figure(runs, title):
     matplotlib.figure.Figure
         Size ``FIGSIZE["tracking"]``; lengths in m (errors in cm), angles in rad, time in s.
     """
-    fig = plt.figure(figsize=FIGSIZE["tracking"], dpi=DPI)
-    gs = fig.add_gridspec(3, 2, left=0.07, right=0.98, top=0.90, bottom=0.07,
-                          hspace=0.45, wspace=0.22)
-    ax_a = fig.add_subplot(gs[0:2, 0])
-    ax_b = fig.add_subplot(gs[2, 0])
-    ax_c, ax_d, ax_e = (fig.add_subplot(gs[i, 1]) for i in range(3))
-    ax_d.sharex(ax_c)
-    ax_e.sharex(ax_c)
+    fig = _figure("tracking", (), _tracking_axes, reuse)
+    ax_a, ax_b, ax_c, ax_d, ax_e = fig.axes
     ref_done = False
     for c, r in runs.items():
         if not len(r.t):
@@ -135,7 +170,23 @@ def zoom_window(sc, window):
     return a, min(t1, a + ZOOM)
 
 
-def inputs_figure(runs, title, window=None, zoom=None):
+def _inputs_axes(n):
+    fig, axs = plt.subplots(n, 3, figsize=FIGSIZE["inputs"], dpi=DPI, squeeze=False,
+                            sharey="row", gridspec_kw={"width_ratios": (1.0, 1.0, 0.55),
+                                                       "left": 0.07, "right": 0.985, "top": 0.88,
+                                                       "bottom": 0.07, "hspace": 0.35,
+                                                       "wspace": 0.12})
+    for i in range(n):              # (a) and (b) share one time axis, the zooms another
+        for j in (0, 1):
+            if i or j:
+                axs[i, j].sharex(axs[0, 0])
+        if i:
+            axs[i, 2].sharex(axs[0, 2])
+    fig.nwmr_axs = axs
+    return fig
+
+
+def inputs_figure(runs, title, window=None, zoom=None, reuse=False):
     """Wheel torque commands, one row per controller: (a) tau_R and (b) tau_L over `window`,
     (c) both on the short `zoom` window where each sample is one step: like Figs. 6, 8, 10
     (torques in N.m, not the paper's motor volts).
@@ -163,17 +214,8 @@ def inputs_figure(runs, title, window=None, zoom=None):
     """
     ctrls = [c for c, r in runs.items() if len(r.t)] or list(runs) or ["-"]
     n = len(ctrls)
-    fig, axs = plt.subplots(n, 3, figsize=FIGSIZE["inputs"], dpi=DPI, squeeze=False,
-                            sharey="row", gridspec_kw={"width_ratios": (1.0, 1.0, 0.55),
-                                                       "left": 0.07, "right": 0.985, "top": 0.88,
-                                                       "bottom": 0.07, "hspace": 0.35,
-                                                       "wspace": 0.12})
-    for i in range(n):              # (a) and (b) share one time axis, the zooms another
-        for j in (0, 1):
-            if i or j:
-                axs[i, j].sharex(axs[0, 0])
-        if i:
-            axs[i, 2].sharex(axs[0, 2])
+    fig = _figure("inputs", (n,), lambda: _inputs_axes(n), reuse)
+    axs = fig.nwmr_axs
     t_first = next((r.t for r in runs.values() if len(r.t)), None)
     if window is None and t_first is not None:
         window = (float(t_first[0]), float(t_first[-1]))
@@ -206,12 +248,13 @@ def inputs_figure(runs, title, window=None, zoom=None):
                             fontsize=10)
     for ax in axs[-1]:
         ax.set_xlabel("t (s)")
-    _grid(axs.ravel())
+    _grid(axs[:, :2].ravel(), 5, 4)
+    _grid(axs[:, 2], 3, 4)
     fig.suptitle(title, fontsize=11)
     return fig
 
 
-def errors_figure(runs, title, window):
+def errors_figure(runs, title, window, reuse=False):
     """(a)-(c) x_e, y_e, phi_e of every run over the window: like Fig. 9 (11-18 s).
 
     Parameters
@@ -228,9 +271,11 @@ def errors_figure(runs, title, window):
     matplotlib.figure.Figure
         Size ``FIGSIZE["errors"]``; x_e, y_e in cm, phi_e in rad, time in s.
     """
-    fig, axs = plt.subplots(3, 1, figsize=FIGSIZE["errors"], dpi=DPI, sharex=True,
-                            gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.89,
-                                         "bottom": 0.08, "hspace": 0.3})
+    fig = _figure("errors", (), lambda: plt.subplots(
+        3, 1, figsize=FIGSIZE["errors"], dpi=DPI, sharex=True,
+        gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.89, "bottom": 0.08,
+                     "hspace": 0.3})[0], reuse)
+    axs = fig.axes
     for c, r in runs.items():
         if not len(r.t):
             continue
@@ -254,7 +299,8 @@ def _save(fig, outdir, name):
     # zlib level 1: a third of the default's encoding time for a few % larger files
     with plt.rc_context({"path.simplify_threshold": 1.0}):
         atomic_savefig(fig, path, dpi=DPI, pil_kwargs={"compress_level": 1})
-    plt.close(fig)
+    if not getattr(fig, "nwmr_reused", False):
+        plt.close(fig)
     return path
 
 
@@ -265,7 +311,7 @@ _CAPTIONS = {
     "tracking": "trajectory, orientation and the tracking errors x_e, y_e (cm), phi_e (rad) of "
                 "every controller against the reference.",
     "inputs": "wheel torque commands (N.m), one row per controller, drawn as the zero-order "
-              "hold the plant receives, with a 0.2 s zoom where each 10 ms sample is one step.",
+              "hold the plant receives, with a 0.2 s zoom where each sample is one step.",
     "errors": "tracking errors x_e, y_e (cm), phi_e (rad) over the metrics window.",
     "sliding": "sliding variables s_1, s_2 of CSMDC and AFNTSMDC against the boundary layer "
                "+/-varrho (shaded), at the run's controller period and at 0.001 s, with the "
@@ -276,9 +322,12 @@ _CAPTIONS = {
 def figure_caption(name):
     """One sentence on what figure file `name` (a basename written by ``figure_jobs``) shows."""
     stem = name.rsplit(".", 1)[0]
+    head = stem.split("_", 1)[0]
+    paper = f"Like the paper's Fig. {head[3:]}: " if head[:3] == "fig" and head[3:].isdigit() else ""
     for kind in ("errors_window", "tracking", "inputs", "errors", "sliding"):
         if stem.endswith("_" + kind):
-            return _CAPTIONS[kind.split("_")[0]]
+            text = _CAPTIONS[kind.split("_")[0]]
+            return paper + (text[0].upper() + text[1:] if not paper else text)
     return ""
 
 
@@ -307,7 +356,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
         runs = results[sc.name]
         whole = (0.0, sc.duration)
         if plots_sliding.sliding_controllers(runs):
-            job(lambda sc=sc, runs=runs: plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu),
+            job(lambda sc=sc, runs=runs: plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu, reuse=True),
                 f"{sc.name}_sliding.png", "slow")
         if paper_mode and sc.name in _PAPER:
             a, b, what = _PAPER[sc.name]
@@ -315,29 +364,30 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
                 win = sc.metrics_window() or whole
                 job(lambda runs=runs, win=win, a=a, what=what: errors_figure(
                     runs, f"Fig. {a}: tracking errors of {_controllers(runs)} {what} "
-                          f"({win[0]:g}-{win[1]:g} s)", win), f"fig{a}_{sc.name}_errors.png")
+                          f"({win[0]:g}-{win[1]:g} s)", win, reuse=True), f"fig{a}_{sc.name}_errors.png")
             else:
                 win = whole
                 job(lambda runs=runs, a=a, what=what: tracking_figure(
-                    runs, f"Fig. {a}: circular tracking of {_controllers(runs)} {what}"),
+                    runs, f"Fig. {a}: circular tracking of {_controllers(runs)} {what}",
+                    reuse=True),
                     f"fig{a}_{sc.name}_tracking.png")
             job(lambda runs=runs, win=win, sc=sc, b=b, what=what: inputs_figure(
                 runs, f"Fig. {b}: wheel torque commands {what}, as held by the plant "
                       f"(controller period {sc.step:g} s; the paper plots motor volts)",
-                win, zoom_window(sc, win)), f"fig{b}_{sc.name}_inputs.png")
+                win, zoom_window(sc, win), reuse=True), f"fig{b}_{sc.name}_inputs.png")
             continue
         n = sc.name
         job(lambda runs=runs, n=n: tracking_figure(
-            runs, f"{n}: tracking of {_controllers(runs)}"), f"{n}_tracking.png")
+            runs, f"{n}: tracking of {_controllers(runs)}", reuse=True), f"{n}_tracking.png")
         job(lambda runs=runs, n=n, sc=sc: inputs_figure(
             runs, f"{n}: wheel torque commands of {_controllers(runs)} "
-                  f"(controller period {sc.step:g} s)", whole, zoom_window(sc, whole)),
+                  f"(controller period {sc.step:g} s)", whole, zoom_window(sc, whole), reuse=True),
             f"{n}_inputs.png")
         win = sc.metrics_window()
         if sc.window is not None and win is not None:
             job(lambda runs=runs, n=n, win=win: errors_figure(
                 runs, f"{n}: tracking errors of {_controllers(runs)}, "
-                      f"{win[0]:g}-{win[1]:g} s", win), f"{n}_errors_window.png")
+                      f"{win[0]:g}-{win[1]:g} s", win, reuse=True), f"{n}_errors_window.png")
     return slow + jobs
 
 

@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from .plots import DPI, FIGSIZE, plt, style
+from .plots import DPI, FIGSIZE, _figure, _grid, plt, style
 
 __all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window", "faster_point_runs",
            "layer_stats", "sliding_figure", "sliding_job_figure"]
@@ -117,7 +117,7 @@ def layer_stats(t, s, varrho, window):
     return float(np.mean(a <= varrho)), float(a.max())
 
 
-def sliding_figure(title, columns, window):
+def sliding_figure(title, columns, window, reuse=False):
     """s_1 (m/s) and s_2 (rad/s) of each controller against +/-varrho: one row per
     (controller, variable), one column per controller period.
 
@@ -139,10 +139,11 @@ def sliding_figure(title, columns, window):
     ctrls = list(dict.fromkeys(c for col in columns for c in col[1]))
     rows = [(c, i) for c in ctrls for i in (0, 1)]
     nc = len(columns)
-    fig, axs = plt.subplots(len(rows), nc, figsize=FIGSIZE["sliding"], dpi=DPI, squeeze=False,
-                            sharex=True, sharey="row",
-                            gridspec_kw={"left": 0.08, "right": 0.99, "top": 0.88,
-                                         "bottom": 0.07, "hspace": 0.12, "wspace": 0.07})
+    fig = _figure("sliding", (len(rows), nc), lambda: plt.subplots(
+        len(rows), nc, figsize=FIGSIZE["sliding"], dpi=DPI, squeeze=False, sharex=True,
+        sharey="row", gridspec_kw={"left": 0.08, "right": 0.99, "top": 0.88, "bottom": 0.07,
+                                   "hspace": 0.12, "wspace": 0.07})[0], reuse)
+    axs = np.array(fig.axes, dtype=object).reshape(len(rows), nc)
     for k, (c, i) in enumerate(rows):
         unit = "m/s" if i == 0 else "rad/s"
         vmax = 0.0
@@ -168,12 +169,12 @@ def sliding_figure(title, columns, window):
                     bbox={"facecolor": "white", "alpha": 0.85, "lw": 0})
             if k == 0:
                 ax.set_title(head, fontsize=10)
-            ax.grid(True, alpha=0.3, lw=0.6)
         axs[k, 0].set_ylabel(f"{c}\ns_{i + 1} ({unit})", fontsize=9)
         if vmax > 0:
             axs[k, 0].set_ylim(-YZOOM * vmax, YZOOM * vmax)
     for ax in axs[-1]:
         ax.set_xlabel("t (s)")
+    _grid(axs.ravel(), 6, 5)
     axs[0, 0].set_xlim(*window)
     fig.suptitle(title, fontsize=11)
     return fig
@@ -189,7 +190,7 @@ def _write_sliding_csv(outdir, exp, period, runs):
                           r.inputs["tau_R"], r.inputs["tau_L"]])
 
 
-def sliding_job_figure(sc, runs, outdir, fmu=None):
+def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False):
     """The sliding-variable figure of experiment sc: its own CSMDC/AFNTSMDC runs and, when its
     period is slower than FAST_PERIOD, runs at FAST_PERIOD over the plotted window (their
     data written to outdir).
@@ -217,4 +218,4 @@ def sliding_job_figure(sc, runs, outdir, fmu=None):
              f"+/-varrho = {'/'.join(f'{v:g}' for v in vr)} (shaded),\n"
              f"at the run's controller period and a faster one; {window[0]:g}-{window[1]:g} s, "
              f"y axis +/-{YZOOM:g} varrho (s outside is clipped)")
-    return sliding_figure(title, columns, window)
+    return sliding_figure(title, columns, window, reuse=reuse)
