@@ -1,0 +1,181 @@
+"""Figures of `paper` (plots.py, plots_sliding.py): every file a complete PNG of its stated size,
+the inputs and sliding-variable figures drawing the run's own recorded numbers (compared with
+the CSVs written beside them), one colour and line style per controller in every figure, and a
+reused figure drawing the same pixels as a new one."""
+
+import io
+import itertools
+import os
+
+import matplotlib.colors as mcolors
+import numpy as np
+import pytest
+
+from nwmr_cosim import paper, plots, plots_sliding
+
+EXPS = ("offset", "load", "disturbance")
+DURATION = 2.0
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    """(outdir, scenarios, results, files) of a 2 s paper run written like `nwmr-cosim paper`."""
+    out = str(tmp_path_factory.mktemp("plots"))
+    scs = paper.paper_scenarios(DURATION)
+    res = paper.run_scenarios(scs)
+    files, _, _ = paper.write_outputs(out, scs, res, paper_mode=True)
+    return out, scs, res, files
+
+
+def _csv(path):
+    return np.genfromtxt(path, delimiter=",", names=True)
+
+
+def _png_header(path):
+    data = open(path, "rb").read()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", path
+    assert data[12:16] == b"IHDR", path
+    assert data[-8:-4] == b"IEND", path                    # complete, not a half-written file
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+EXPECTED = {"fig5_offset_tracking.png": "tracking", "fig6_offset_inputs.png": "inputs",
+            "fig7_load_tracking.png": "tracking", "fig8_load_inputs.png": "inputs",
+            "fig9_disturbance_errors.png": "errors", "fig10_disturbance_inputs.png": "inputs",
+            "offset_sliding.png": "sliding", "load_sliding.png": "sliding",
+            "disturbance_sliding.png": "sliding"}
+
+
+def test_every_figure_is_a_png_of_its_stated_size(written):
+    out, _, _, files = written
+    pngs = {os.path.basename(str(f)) for f in files if str(f).endswith(".png")}
+    assert pngs == set(EXPECTED)
+    for name, kind in EXPECTED.items():
+        assert _png_header(os.path.join(out, name)) == plots.png_size(kind), name
+    assert plots.png_size("inputs") == (1200, 850)
+
+
+def test_report_lists_every_figure_with_a_sentence(written):
+    out = written[0]
+    rep = open(os.path.join(out, "report.md"), encoding="utf-8").read()
+    for name in EXPECTED:
+        cap = plots.figure_caption(name)
+        assert len(cap) > 30 and f"`{name}`: {cap}" in rep, name
+    assert plots.figure_caption("fig6_offset_inputs.png").startswith("Like the paper's Fig. 6")
+
+
+def _inputs(sc, runs, reuse=False):
+    win = sc.metrics_window() or (0.0, sc.duration)
+    return plots.inputs_figure(runs, "t", win, plots.zoom_window(sc, win), reuse=reuse), win
+
+
+@pytest.mark.parametrize("exp", EXPS)
+def test_inputs_figure_draws_each_controllers_own_torques(written, exp):
+    out, scs, res, _ = written
+    sc = next(s for s in scs if s.name == exp)
+    fig, win = _inputs(sc, res[exp])
+    axs = fig.nwmr_axs
+    assert axs.shape == (4, 3)
+    zoom = plots.zoom_window(sc, win)
+    for i, c in enumerate(sc.controllers):
+        row = axs[i]
+        for j, key in ((0, "tau_R"), (1, "tau_L")):
+            (line,) = row[j].get_lines()                       # one line, this controller's
+            assert line.get_label() == f"{c} {key}"
+            assert line.get_drawstyle() == "steps-post"        # zero-order hold
+            assert mcolors.to_hex(line.get_color()) == plots.STYLES[c]["color"].lower()
+            d = _csv(os.path.join(out, f"{exp}_{c}.csv"))
+            m = (d["t"] >= win[0] - 1e-9) & (d["t"] <= win[1] + 1e-9)
+            np.testing.assert_array_equal(line.get_xdata(), d["t"][m])
+            np.testing.assert_array_equal(line.get_ydata(), d[key][m])
+        zl = {ln.get_label(): ln for ln in row[2].get_lines()}
+        assert set(zl) == {f"{c} tau_R zoom", f"{c} tau_L zoom"}
+        x = zl[f"{c} tau_R zoom"].get_xdata()
+        assert x[0] >= zoom[0] - 1e-9 and x[-1] <= zoom[1] + 1e-9 and 15 <= len(x) <= 21
+    # every controller's data differs from the others' (no line drawn twice)
+    ys = [axs[i, 0].get_lines()[0].get_ydata() for i in range(4)]
+    assert all(not np.array_equal(a, b) for a, b in itertools.combinations(ys, 2))
+
+
+def test_zoom_window_is_on_the_shock_or_the_middle():
+    off, _, dist = paper.paper_scenarios()
+    assert plots.zoom_window(off, (0.0, 20.0)) == pytest.approx((10.0, 10.2))
+    assert plots.zoom_window(dist, (11.0, 18.0)) == pytest.approx((12.0, 12.2))
+    assert plots.zoom_window(dist, (0.0, 2.0)) == pytest.approx((1.0, 1.2))   # shock outside
+
+
+def test_sliding_figure_draws_the_runs_and_the_faster_runs_s(written):
+    out, scs, res, _ = written
+    sc = next(s for s in scs if s.name == "load")
+    fig = plots_sliding.sliding_job_figure(sc, res["load"], out)
+    win = plots_sliding.sliding_window(sc)
+    assert win == (0.0, 1.0)
+    axs = np.array(fig.axes).reshape(4, 2)
+    fast_T = plots_sliding.FAST_PERIOD
+    for k, (c, i) in enumerate([(c, i) for c in ("CSMDC", "AFNTSMDC") for i in (1, 2)]):
+        for j, path, col in ((0, f"load_{c}.csv", f"diag_s{i}"),
+                             (1, f"load_{c}_T{fast_T:g}_sliding.csv", f"s{i}")):
+            (line,) = axs[k, j].get_lines()
+            assert line.get_label() == f"{c} s_{i}"
+            d = _csv(os.path.join(out, path))
+            m = (d["t"] >= win[0] - 1e-9) & (d["t"] <= win[1] + 1e-9)
+            np.testing.assert_array_equal(line.get_ydata(), d[col][m])
+            # the printed share of samples inside the layer, recomputed from the CSV
+            share = np.mean(np.abs(d[col][m]) <= 0.04)
+            (txt,) = axs[k, j].texts
+            assert f"{100 * share:.0f} % of samples inside the layer" in txt.get_text()
+        lo, hi = axs[k, 0].get_ylim()
+        assert (lo, hi) == pytest.approx((-0.2, 0.2))       # zoomed on the 0.04 layer
+    d = _csv(os.path.join(out, f"load_CSMDC_T{fast_T:g}_sliding.csv"))
+    assert d["t"][1] - d["t"][0] == pytest.approx(fast_T) and d["t"][-1] == pytest.approx(1.0)
+
+
+def test_each_controller_has_one_style_in_every_figure(written):
+    _, scs, res, _ = written
+    sc = scs[0]
+    runs = res[sc.name]
+    figs = [plots.tracking_figure(runs, "t"), _inputs(sc, runs)[0],
+            plots.errors_figure(runs, "t", (0.0, 1.0)),
+            plots_sliding.sliding_figure("t", [("h", {c: runs[c] for c in ("CSMDC", "AFNTSMDC")},
+                                                {"CSMDC": (0.04, 0.04), "AFNTSMDC": (0.04, 0.04)},
+                                                {})], (0.0, 1.0))]
+    seen = {}
+    for fig in figs:
+        for ax in fig.axes:
+            for ln in ax.get_lines():
+                c = ln.get_label().split(" ")[0]
+                if c not in plots.STYLES:
+                    continue
+                seen.setdefault(c, set()).add((mcolors.to_hex(ln.get_color()), ln.get_linestyle()))
+    assert set(seen) == set(plots.STYLES)
+    for c, styles in seen.items():
+        assert len(styles) == 1, (c, styles)                # one colour + dash in all figures
+    # grey print: the four grey levels (luma) differ, and so do the dash patterns
+    luma = [np.dot(mcolors.to_rgb(s["color"]), (0.299, 0.587, 0.114)) for s in plots.STYLES.values()]
+    assert min(abs(a - b) for a, b in itertools.combinations(luma, 2)) > 0.1
+    assert len({s["ls"] for s in plots.STYLES.values()}) == 4
+
+
+def _pixels(fig):
+    buf = io.BytesIO()
+    with plots.plt.rc_context({"path.simplify_threshold": 1.0}):
+        fig.savefig(buf, format="raw", dpi=plots.DPI)
+    return buf.getvalue()
+
+
+def test_a_reused_figure_draws_the_same_pixels_as_a_new_one(written):
+    _, scs, res, _ = written
+    off, load, dist = scs
+    fresh = [_pixels(plots.tracking_figure(res["load"], "t")),
+             _pixels(_inputs(load, res["load"])[0]),
+             _pixels(plots.errors_figure(res["load"], "t", (0.0, 2.0)))]
+    plots._CACHE.clear()
+    _pixels(plots.tracking_figure(res["offset"], "x", reuse=True))  # another experiment first
+    _pixels(_inputs(dist, res["disturbance"], reuse=True)[0])
+    _pixels(plots.errors_figure(res["offset"], "x", (0.5, 1.0), reuse=True))
+    again = [_pixels(plots.tracking_figure(res["load"], "t", reuse=True)),
+             _pixels(_inputs(load, res["load"], reuse=True)[0]),
+             _pixels(plots.errors_figure(res["load"], "t", (0.0, 2.0), reuse=True))]
+    assert len(plots._CACHE) == 3
+    for a, b, kind in zip(fresh, again, ("tracking", "inputs", "errors")):
+        assert a == b, kind
