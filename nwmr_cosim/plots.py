@@ -314,7 +314,7 @@ _CAPTIONS = {
               "hold the plant receives, with a 0.2 s zoom where each sample is one step.",
     "errors": "tracking errors x_e, y_e (cm), phi_e (rad) over the metrics window.",
     "sliding": "sliding variables s_1, s_2 of CSMDC and AFNTSMDC against the boundary layer "
-               "+/-varrho (shaded), at the run's controller period and at 0.001 s, with the "
+               "+/-varrho (shaded), at the run's controller period and at a faster one (0.002 s), with the "
                "share of samples inside the layer and the sampled layer gain g printed on it.",
 }
 

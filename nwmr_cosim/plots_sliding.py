@@ -25,7 +25,7 @@ from .plots import DPI, FIGSIZE, _figure, _grid, plt, style
 __all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window", "faster_point_runs",
            "layer_stats", "sliding_figure", "sliding_job_figure"]
 
-FAST_PERIOD = 0.001     # s, the claims map's fastest default period (issue 13)
+FAST_PERIOD = 0.002     # s, a period of the claims map's default grid (issue 13) where g < 2
 SPAN = 1.0              # s, plotted window: ~100 samples at 10 ms, each step visible
 YZOOM = 5.0             # y limits +/- YZOOM varrho: the layer fills a fifth of the height
 SLIDING = ("CSMDC", "AFNTSMDC")
@@ -95,7 +95,8 @@ def _varrho(sc, controller):
 
 
 def layer_stats(t, s, varrho, window):
-    """(share of samples with |s| <= varrho, max |s|) over window (t0, t1).
+    """(share of samples with |s| <= varrho, max |s|) over window (t0, t1), counted from the
+    first sample inside the layer on (the reaching phase before it is left out).
 
     Parameters
     ----------
@@ -108,12 +109,17 @@ def layer_stats(t, s, varrho, window):
     Returns
     -------
     (float, float)
-        Share in [0, 1] (nan without samples) and max |s| (nan without samples).
+        Share in [0, 1] (0 if s never enters the layer; nan without samples) and max |s| over
+        the same samples (the whole window if s never enters).
     """
     m = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
     a = np.abs(np.asarray(s)[m])
     if not a.size:
         return float("nan"), float("nan")
+    inside = a <= varrho
+    if not inside.any():
+        return 0.0, float(a.max())
+    a = a[int(np.argmax(inside)):]
     return float(np.mean(a <= varrho)), float(a.max())
 
 
@@ -162,7 +168,8 @@ def sliding_figure(title, columns, window, reuse=False):
             ax.plot(r.t[m], s[m], **style(c, drawstyle="steps-post", label=f"{c} s_{i + 1}"))
             share, smax = layer_stats(r.t, s, varrhos[c][i], window)
             g = gains.get(c)
-            ax.text(0.01, 0.94, f"{c}: {100 * share:.0f} % of samples inside the layer, "
+            ax.text(0.01, 0.94, f"{c}, from its entry into the layer on: {100 * share:.0f} % of "
+                    "samples inside, "
                     f"max |s_{i + 1}| = {smax:.3g} {unit}" + (f", g_{i + 1} = {g[i]:.2f}" if g else "")
                     + ("" if r.ok else f" (run failed at {r.fail_time:.2f} s)"),
                     transform=ax.transAxes, va="top", fontsize=8,

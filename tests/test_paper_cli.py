@@ -23,7 +23,7 @@ def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
     expected |= {"fig5_offset_tracking.png", "fig6_offset_inputs.png", "fig7_load_tracking.png",
                  "fig8_load_inputs.png", "fig9_disturbance_errors.png", "fig10_disturbance_inputs.png"}
     expected |= {f"{e}_sliding.png" for e in EXPS}          # and the faster-period runs' data
-    expected |= {f"{e}_{c}_T0.001_sliding.csv" for e in EXPS for c in ("CSMDC", "AFNTSMDC")}
+    expected |= {f"{e}_{c}_T0.002_sliding.csv" for e in EXPS for c in ("CSMDC", "AFNTSMDC")}
     assert files == expected                      # nothing missing, no temporary files left
     m = json.loads((out / "metrics.json").read_text())
     assert m["schema"] == 1 and "definition" in m["settling"]

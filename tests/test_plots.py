@@ -120,10 +120,13 @@ def test_sliding_figure_draws_the_runs_and_the_faster_runs_s(written):
             d = _csv(os.path.join(out, path))
             m = (d["t"] >= win[0] - 1e-9) & (d["t"] <= win[1] + 1e-9)
             np.testing.assert_array_equal(line.get_ydata(), d[col][m])
-            # the printed share of samples inside the layer, recomputed from the CSV
-            share = np.mean(np.abs(d[col][m]) <= 0.04)
+            # the printed share of samples inside the layer from the first one inside on,
+            # recomputed from the CSV
+            a = np.abs(d[col][m])
+            a = a[np.nonzero(a <= 0.04)[0][0]:]
             (txt,) = axs[k, j].texts
-            assert f"{100 * share:.0f} % of samples inside the layer" in txt.get_text()
+            assert (f"{100 * np.mean(a <= 0.04):.0f} % of samples inside, max |s_{i}| = "
+                    f"{a.max():.3g}") in txt.get_text()
         lo, hi = axs[k, 0].get_ylim()
         assert (lo, hi) == pytest.approx((-0.2, 0.2))       # zoomed on the 0.04 layer
     d = _csv(os.path.join(out, f"load_CSMDC_T{fast_T:g}_sliding.csv"))
