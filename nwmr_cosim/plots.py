@@ -172,16 +172,18 @@ def zoom_window(sc, window):
 
 def _inputs_axes(n):
     fig, axs = plt.subplots(n, 3, figsize=FIGSIZE["inputs"], dpi=DPI, squeeze=False,
-                            sharey="row", gridspec_kw={"width_ratios": (1.0, 1.0, 0.55),
+                            gridspec_kw={"width_ratios": (1.0, 1.0, 0.55),
                                                        "left": 0.07, "right": 0.985, "top": 0.88,
                                                        "bottom": 0.07, "hspace": 0.35,
-                                                       "wspace": 0.12})
+                                                       "wspace": 0.16})
     for i in range(n):              # (a) and (b) share one time axis, the zooms another
         for j in (0, 1):
             if i or j:
                 axs[i, j].sharex(axs[0, 0])
         if i:
             axs[i, 2].sharex(axs[0, 2])
+        axs[i, 1].sharey(axs[i, 0])     # the zoom keeps its own scale, so its steps show
+        axs[i, 1].tick_params(labelleft=False)
     fig.nwmr_axs = axs
     return fig
 
@@ -193,7 +195,7 @@ def inputs_figure(runs, title, window=None, zoom=None, reuse=False):
 
     Torques are drawn as zero-order holds (``steps-post``): the command of t_n acts on
     [t_n, t_n + h], which is what the plant receives. Each row shares its y axis, so the two
-    wheels and the zoom compare at the same scale.
+    wheels compare at the same scale; the zoom has its own.
 
     Parameters
     ----------
@@ -244,7 +246,7 @@ def inputs_figure(runs, title, window=None, zoom=None, reuse=False):
         axs[0, 0].set_title(f"(a) right wheel tau_R, {window[0]:g}-{window[1]:g} s (zoom shaded)",
                             fontsize=10)
         axs[0, 1].set_title("(b) left wheel tau_L, same window", fontsize=10)
-        axs[0, 2].set_title(f"(c) {zoom[0]:.2f}-{zoom[1]:.2f} s; tau_R dark, tau_L light",
+        axs[0, 2].set_title(f"(c) zoom {zoom[0]:.2f}-{zoom[1]:.2f} s\ntau_R dark, tau_L light",
                             fontsize=10)
     for ax in axs[-1]:
         ax.set_xlabel("t (s)")
