@@ -160,6 +160,8 @@ def sliding_figure(title, columns, window, reuse=False):
                 vr = varrhos[c][i]
                 vmax = max(vmax, vr)
                 ax.axhspan(-vr, vr, color="#E4E4E4", zorder=0)
+            if k == 0:
+                ax.set_title(head, fontsize=10)
             if r is None or not len(r.t):
                 ax.text(0.01, 0.9, f"{c}: no samples", transform=ax.transAxes, fontsize=8)
                 continue
@@ -174,8 +176,6 @@ def sliding_figure(title, columns, window, reuse=False):
                     + ("" if r.ok else f" (run failed at {r.fail_time:.2f} s)"),
                     transform=ax.transAxes, va="top", fontsize=8,
                     bbox={"facecolor": "white", "alpha": 0.85, "lw": 0})
-            if k == 0:
-                ax.set_title(head, fontsize=10)
         axs[k, 0].set_ylabel(f"{c}\ns_{i + 1} ({unit})", fontsize=9)
         if vmax > 0:
             axs[k, 0].set_ylim(-YZOOM * vmax, YZOOM * vmax)
@@ -214,12 +214,17 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False):
     columns = [(f"controller period T = {sc.step:g} s (this run)", own,
                 {c: _varrho(here, c) for c in ctrls}, sampled_layer_gains(here))]
     if sc.step > FAST_PERIOD * (1 + 1e-9):
-        fast_runs, fast_sc = faster_point_runs(sc, FAST_PERIOD, window[1], ctrls,
-                                               own[ctrls[0]].fmi_version, fmu)
-        _write_sliding_csv(outdir, sc.name, FAST_PERIOD, fast_runs)
-        columns.append((f"T = {FAST_PERIOD:g} s (extra run 0-{window[1]:g} s, same gains)",
-                        fast_runs, {c: _varrho(fast_sc, c) for c in ctrls},
-                        sampled_layer_gains(fast_sc)))
+        try:
+            fast_runs, fast_sc = faster_point_runs(sc, FAST_PERIOD, window[1], ctrls,
+                                                   own[ctrls[0]].fmi_version, fmu)
+        except Exception as exc:     # noqa: BLE001 - the figure must not cost the run's results
+            columns.append((f"T = {FAST_PERIOD:g} s: extra run not possible ({exc})"[:90], {},
+                            columns[0][2], {}))
+        else:
+            _write_sliding_csv(outdir, sc.name, FAST_PERIOD, fast_runs)
+            columns.append((f"T = {FAST_PERIOD:g} s (extra run 0-{window[1]:g} s, same gains)",
+                            fast_runs, {c: _varrho(fast_sc, c) for c in ctrls},
+                            sampled_layer_gains(fast_sc)))
     vr = sorted({v for col in columns for vv in col[2].values() for v in vv})
     title = (f"{sc.name}: sliding variables of {' and '.join(ctrls)} against the boundary layer "
              f"+/-varrho = {'/'.join(f'{v:g}' for v in vr)} (shaded),\n"

@@ -182,3 +182,16 @@ def test_a_reused_figure_draws_the_same_pixels_as_a_new_one(written):
     assert len(plots._CACHE) == 3
     for a, b, kind in zip(fresh, again, ("tracking", "inputs", "errors")):
         assert a == b, kind
+
+
+def test_a_failing_faster_run_leaves_a_note_not_a_crash(written, monkeypatch, tmp_path):
+    _, scs, res, _ = written
+
+    def boom(*a, **k):
+        raise RuntimeError("no FMU here")
+    monkeypatch.setattr(plots_sliding, "faster_point_runs", boom)
+    fig = plots_sliding.sliding_job_figure(scs[0], res["offset"], str(tmp_path))
+    axs = np.array(fig.axes).reshape(4, 2)
+    assert "extra run not possible (no FMU here)" in axs[0, 1].get_title()
+    assert all(not ax.get_lines() for ax in axs[:, 1]) and all(ax.get_lines() for ax in axs[:, 0])
+    assert not os.listdir(tmp_path)                       # no data file for a run that did not run
