@@ -102,6 +102,8 @@ def _tracking_axes():
     ax_c, ax_d, ax_e = (fig.add_subplot(gs[i, 1]) for i in range(3))
     ax_d.sharex(ax_c)
     ax_e.sharex(ax_c)
+    ax_c.tick_params(labelbottom=False)
+    ax_d.tick_params(labelbottom=False)
     return fig
 
 
@@ -174,7 +176,7 @@ def _inputs_axes(n):
     fig, axs = plt.subplots(n, 3, figsize=FIGSIZE["inputs"], dpi=DPI, squeeze=False,
                             gridspec_kw={"width_ratios": (1.0, 1.0, 0.55),
                                                        "left": 0.07, "right": 0.985, "top": 0.88,
-                                                       "bottom": 0.07, "hspace": 0.35,
+                                                       "bottom": 0.07, "hspace": 0.25,
                                                        "wspace": 0.16})
     for i in range(n):              # (a) and (b) share one time axis, the zooms another
         for j in (0, 1):
@@ -184,6 +186,9 @@ def _inputs_axes(n):
             axs[i, 2].sharex(axs[0, 2])
         axs[i, 1].sharey(axs[i, 0])     # the zoom keeps its own scale, so its steps show
         axs[i, 1].tick_params(labelleft=False)
+        if i < n - 1:                   # shared time axes: labels on the bottom row only
+            for ax in axs[i]:
+                ax.tick_params(labelbottom=False)
     fig.nwmr_axs = axs
     return fig
 
