@@ -321,8 +321,9 @@ _CAPTIONS = {
               "hold the plant receives, with a 0.2 s zoom where each sample is one step.",
     "errors": "tracking errors x_e, y_e (cm), phi_e (rad) over the metrics window.",
     "sliding": "sliding variables s_1, s_2 of CSMDC and AFNTSMDC against the boundary layer "
-               "+/-varrho (shaded), at the run's controller period and at a faster one (0.002 s), with the "
-               "share of samples inside the layer and the sampled layer gain g printed on it.",
+               "+/-varrho (shaded), at the run's controller period and at a faster one "
+               "(0.002 s), with the share of samples inside the layer and the sampled layer "
+               "gain g printed on it.",
 }
 
 
@@ -330,7 +331,8 @@ def figure_caption(name):
     """One sentence on what figure file `name` (a basename written by ``figure_jobs``) shows."""
     stem = name.rsplit(".", 1)[0]
     head = stem.split("_", 1)[0]
-    paper = f"Like the paper's Fig. {head[3:]}: " if head[:3] == "fig" and head[3:].isdigit() else ""
+    is_paper = head[:3] == "fig" and head[3:].isdigit()
+    paper = f"Like the paper's Fig. {head[3:]}: " if is_paper else ""
     for kind in ("errors_window", "tracking", "inputs", "errors", "sliding"):
         if stem.endswith("_" + kind):
             text = _CAPTIONS[kind.split("_")[0]]
@@ -363,7 +365,8 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
         runs = results[sc.name]
         whole = (0.0, sc.duration)
         if plots_sliding.sliding_controllers(runs):
-            job(lambda sc=sc, runs=runs: plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu, reuse=True),
+            job(lambda sc=sc, runs=runs: plots_sliding.sliding_job_figure(
+                sc, runs, outdir, fmu=fmu, reuse=True),
                 f"{sc.name}_sliding.png", "slow")
         if paper_mode and sc.name in _PAPER:
             a, b, what = _PAPER[sc.name]
@@ -371,7 +374,8 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
                 win = sc.metrics_window() or whole
                 job(lambda runs=runs, win=win, a=a, what=what: errors_figure(
                     runs, f"Fig. {a}: tracking errors of {_controllers(runs)} {what} "
-                          f"({win[0]:g}-{win[1]:g} s)", win, reuse=True), f"fig{a}_{sc.name}_errors.png")
+                          f"({win[0]:g}-{win[1]:g} s)", win, reuse=True),
+                    f"fig{a}_{sc.name}_errors.png")
             else:
                 win = whole
                 job(lambda runs=runs, a=a, what=what: tracking_figure(

@@ -172,7 +172,8 @@ def sliding_figure(title, columns, window, reuse=False):
             g = gains.get(c)
             ax.text(0.01, 0.94, f"{c}, from its entry into the layer on: {100 * share:.0f} % of "
                     "samples inside, "
-                    f"max |s_{i + 1}| = {smax:.3g} {unit}" + (f", g_{i + 1} = {g[i]:.2f}" if g else "")
+                    f"max |s_{i + 1}| = {smax:.3g} {unit}"
+                    + (f", g_{i + 1} = {g[i]:.2f}" if g else "")
                     + ("" if r.ok else f" (run failed at {r.fail_time:.2f} s)"),
                     transform=ax.transAxes, va="top", fontsize=8,
                     bbox={"facecolor": "white", "alpha": 0.85, "lw": 0})

@@ -154,7 +154,8 @@ def test_each_controller_has_one_style_in_every_figure(written):
     for c, styles in seen.items():
         assert len(styles) == 1, (c, styles)                # one colour + dash in all figures
     # grey print: the four grey levels (luma) differ, and so do the dash patterns
-    luma = [np.dot(mcolors.to_rgb(s["color"]), (0.299, 0.587, 0.114)) for s in plots.STYLES.values()]
+    luma = [np.dot(mcolors.to_rgb(s["color"]), (0.299, 0.587, 0.114))
+            for s in plots.STYLES.values()]
     assert min(abs(a - b) for a, b in itertools.combinations(luma, 2)) > 0.1
     assert len({s["ls"] for s in plots.STYLES.values()}) == 4
 
