@@ -196,3 +196,22 @@ def test_a_failing_faster_run_leaves_a_note_not_a_crash(written, monkeypatch, tm
     assert "extra run not possible (no FMU here)" in axs[0, 1].get_title()
     assert all(not ax.get_lines() for ax in axs[:, 1]) and all(ax.get_lines() for ax in axs[:, 0])
     assert not os.listdir(tmp_path)                       # no data file for a run that did not run
+
+
+def test_run_mode_figures_follow_the_scenario(tmp_path):
+    """A scenario already at the faster period gets a one-column sliding figure and no extra
+    runs; without CSMDC/AFNTSMDC there is no sliding figure."""
+    import dataclasses
+    from nwmr_cosim.scenarios import builtin
+    sc = dataclasses.replace(builtin("offset"), name="quick", step=plots_sliding.FAST_PERIOD,
+                             duration=0.5, controllers=["CKC", "CSMDC"]).validate()
+    res = paper.run_scenarios([sc])
+    paths = plots.make_figures(str(tmp_path), [sc], res, paper_mode=False)
+    assert sorted(os.path.basename(p) for p in paths) == [
+        "quick_inputs.png", "quick_sliding.png", "quick_tracking.png"]
+    assert sorted(os.listdir(tmp_path)) == sorted(os.path.basename(p) for p in paths)
+    fig = plots_sliding.sliding_job_figure(sc, res["quick"], str(tmp_path))
+    assert len(fig.axes) == 2 and fig.axes[0].get_lines()[0].get_label() == "CSMDC s_1"
+    only = dataclasses.replace(sc, name="ckc", controllers=["CKC"]).validate()
+    jobs = plots.figure_jobs(str(tmp_path), [only], paper.run_scenarios([only]), False)
+    assert len(jobs) == 2
