@@ -28,7 +28,8 @@ from .io import atomic_savefig  # noqa: E402
 from .metrics import window_mask, wrap_angle  # noqa: E402
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
-           "errors_figure", "zoom_window", "figure_jobs", "make_figures", "figure_caption"]
+           "errors_figure", "zoom_window", "figure_jobs", "make_figures", "figure_caption",
+           "figure_order"]
 
 DPI = 100
 FIGSIZE = {"tracking": (11.0, 8.5), "inputs": (12.0, 8.5), "errors": (9.0, 7.0),
@@ -325,6 +326,15 @@ _CAPTIONS = {
                "(0.002 s), with the share of samples inside the layer and the sampled layer "
                "gain g printed on it.",
 }
+
+
+def figure_order(names):
+    """Figure basenames in reading order: the paper's Figs. 5-10 by number, then the others in
+    the order given (the jobs run the slow ones first)."""
+    def key(n):
+        head = n.split("_", 1)[0]
+        return (0, int(head[3:])) if head[:3] == "fig" and head[3:].isdigit() else (1, 0)
+    return sorted(names, key=key)
 
 
 def figure_caption(name):

@@ -442,9 +442,9 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
         L += dis if dis else ["- No claim verdict differs and no cell differs by more than a factor of 2."]
         L += ["", "Notes on the comparison:", "", _PAPER_NOTES, ""]
     if figures:
-        from .plots import figure_caption
+        from .plots import figure_caption, figure_order
         L += ["## Figures", ""] + [f"- `{f}`: {figure_caption(f)}\n\n  ![{f}]({f})"
-                                   for f in figures] + [""]
+                                   for f in figure_order(figures)] + [""]
     L += ["## Files", "", "- `metrics.json`: RMS, MAX, settling time per run (SI: m, rad, s), schema "
           "of design.md; `metrics_extra.json`: run status, effort, chattering, whole-run RMS.",
           "- `<experiment>_<controller>.csv`: every recorded signal at t_n = n h "

@@ -62,6 +62,9 @@ def test_report_lists_every_figure_with_a_sentence(written):
         cap = plots.figure_caption(name)
         assert len(cap) > 30 and f"`{name}`: {cap}" in rep, name
     assert plots.figure_caption("fig6_offset_inputs.png").startswith("Like the paper's Fig. 6")
+    pos = [rep.index(f"`{n}`") for n in ("fig5_offset_tracking.png", "fig10_disturbance_inputs.png",
+                                          "offset_sliding.png")]
+    assert pos == sorted(pos)                               # Figs. 5-10 in order, then the new ones
 
 
 def _inputs(sc, runs, reuse=False):
