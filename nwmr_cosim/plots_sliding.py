@@ -72,7 +72,9 @@ def faster_point_runs(sc, period, t_end, controllers, fmi_version=2, fmu=None):
     controllers : list of str
     fmi_version : int
     fmu : str or None
-        Plant FMU (None: sc.fmu_path, else the bundled one).
+        Plant FMU (None: sc.fmu_path, else the bundled one). `paper --fmu FILE` does not reach
+        here yet (paper.write_outputs does not pass it to figure_jobs), so the column heading
+        names the plant the extra runs used.
 
     Returns
     -------
@@ -147,8 +149,8 @@ def sliding_figure(title, columns, window, reuse=False):
     nc = len(columns)
     fig = _figure("sliding", (len(rows), nc), lambda: plt.subplots(
         len(rows), nc, figsize=FIGSIZE["sliding"], dpi=DPI, squeeze=False, sharex=True,
-        sharey="row", gridspec_kw={"left": 0.08, "right": 0.99, "top": 0.88, "bottom": 0.07,
-                                   "hspace": 0.12, "wspace": 0.07})[0], reuse)
+        sharey="row", gridspec_kw={"left": 0.08, "right": 0.99, "top": 0.87, "bottom": 0.07,
+                                   "hspace": 0.12, "wspace": 0.1})[0], reuse)
     axs = np.array(fig.axes, dtype=object).reshape(len(rows), nc)
     for k, (c, i) in enumerate(rows):
         unit = "m/s" if i == 0 else "rad/s"
@@ -170,8 +172,7 @@ def sliding_figure(title, columns, window, reuse=False):
             ax.plot(r.t[m], s[m], **style(c, drawstyle="steps-post", label=f"{c} s_{i + 1}"))
             share, smax = layer_stats(r.t, s, varrhos[c][i], window)
             g = gains.get(c)
-            ax.text(0.01, 0.94, f"{c}, from its entry into the layer on: {100 * share:.0f} % of "
-                    "samples inside, "
+            ax.text(0.01, 0.94, f"{c}: {100 * share:.0f} % of samples inside, "
                     f"max |s_{i + 1}| = {smax:.3g} {unit}"
                     + (f", g_{i + 1} = {g[i]:.2f}" if g else "")
                     + ("" if r.ok else f" (run failed at {r.fail_time:.2f} s)"),
@@ -223,12 +224,15 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False):
                             columns[0][2], {}))
         else:
             _write_sliding_csv(outdir, sc.name, FAST_PERIOD, fast_runs)
-            columns.append((f"T = {FAST_PERIOD:g} s (extra run 0-{window[1]:g} s, same gains)",
+            plant = os.path.basename(fmu or sc.fmu_path or "") or "bundled plant FMU"
+            columns.append((f"T = {FAST_PERIOD:g} s (extra run 0-{window[1]:g} s, same gains, "
+                            f"{plant})",
                             fast_runs, {c: _varrho(fast_sc, c) for c in ctrls},
                             sampled_layer_gains(fast_sc)))
     vr = sorted({v for col in columns for vv in col[2].values() for v in vv})
     title = (f"{sc.name}: sliding variables of {' and '.join(ctrls)} against the boundary layer "
              f"+/-varrho = {'/'.join(f'{v:g}' for v in vr)} (shaded),\n"
              f"at the run's controller period and a faster one; {window[0]:g}-{window[1]:g} s, "
-             f"y axis +/-{YZOOM:g} varrho (s outside is clipped)")
+             f"y axis +/-{YZOOM:g} varrho (s outside is clipped);\nshare of samples inside and "
+             "max |s| counted from the first sample inside the layer")
     return sliding_figure(title, columns, window, reuse=reuse)
