@@ -24,6 +24,8 @@ def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
                  "fig8_load_inputs.png", "fig9_disturbance_errors.png", "fig10_disturbance_inputs.png"}
     # the lock and the manifest of this run's own outputs (issue 12 item 8) are the only extras
     expected |= {".nwmr-cosim.lock", ".nwmr-outputs.json"}
+    expected |= {f"{e}_sliding.png" for e in EXPS}          # and the faster-period runs' data
+    expected |= {f"{e}_{c}_T0.002_sliding.csv" for e in EXPS for c in ("CSMDC", "AFNTSMDC")}
     assert files == expected                      # nothing missing, no temporary files left
     owned = json.loads((out / ".nwmr-outputs.json").read_text())["files"]
     assert set(owned) == expected - {".nwmr-cosim.lock", ".nwmr-outputs.json"}
