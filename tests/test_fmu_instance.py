@@ -194,9 +194,14 @@ def test_only_fmu_instance_instantiates_fmus():
 # --------------------------------------------------------------------------------------------
 # (c) extraction: once per process, removed when no longer needed
 # --------------------------------------------------------------------------------------------
-def test_extraction_is_shared_and_removed_at_close():
+def test_extraction_is_shared_and_removed_at_close(tmp_path):
+    # a private copy of the FMU: another test's live Master (e.g. the runner's per-process
+    # cache) may already share the bundled FMU's extraction
+    import shutil
+    from nwmr_cosim.plant import bundled_fmu
+    fmu = shutil.copy(bundled_fmu(2), tmp_path / "plant.fmu")
     before = set(fmu_instance.extraction_dirs())
-    m1, m2 = Master(), Master()
+    m1, m2 = Master(fmu), Master(fmu)
     new = set(fmu_instance.extraction_dirs()) - before
     assert len(new) == 1 and m1.instance.unzip_dir == m2.instance.unzip_dir   # extracted once
     d = new.pop()
