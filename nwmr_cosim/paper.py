@@ -148,7 +148,9 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
     jobs = []
     if plots:          # the slow jobs first, so two workers finish at about the same time
         from . import plots as _plots
-        jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode)
+        fmu = (fmu_info or {}).get("path")        # the faster-period runs use the run's plant
+        jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
+                                   fmu=None if fmu in (None, "bundled") else fmu)
     n_fig = len(jobs)
     for sc in scenarios:
         for c, res in results[sc.name].items():
@@ -156,6 +158,9 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
             jobs.append(lambda res=res, path=path: atomic_write_csv(path, *res.columns()))
     done = _parallel(jobs, workers)
     figs, files = done[:n_fig], done[n_fig:]
+    if plots:      # the data of the sliding figures' faster-period runs
+        from .plots_sliding import written_sliding_csvs
+        files += written_sliding_csvs(outdir, scenarios)
     metrics, extra = report.build_metrics(scenarios, results, fmu_info=fmu_info)
     files += report.write_metrics(outdir, metrics, extra)
     files += figs

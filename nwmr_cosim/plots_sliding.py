@@ -189,10 +189,21 @@ def sliding_figure(title, columns, window, reuse=False):
     return fig
 
 
+def sliding_csv_path(outdir, exp, controller, period=FAST_PERIOD):
+    """Path of the faster-period run's data beside the sliding figure (t, s1, s2, tau_R, tau_L)."""
+    return os.path.join(outdir, f"{exp}_{controller}_T{period:g}_sliding.csv")
+
+
+def written_sliding_csvs(outdir, scenarios):
+    """The sliding CSVs that the figure jobs of `scenarios` wrote (for the run's manifest)."""
+    return [p for sc in scenarios for c in SLIDING
+            if os.path.exists(p := sliding_csv_path(outdir, sc.name, c))]
+
+
 def _write_sliding_csv(outdir, exp, period, runs):
     from .io import atomic_write_csv
     for c, r in runs.items():
-        atomic_write_csv(os.path.join(outdir, f"{exp}_{c}_T{period:g}_sliding.csv"),
+        atomic_write_csv(sliding_csv_path(outdir, exp, c, period),
                          ["t", "s1", "s2", "tau_R", "tau_L"],
                          [r.t, r.diagnostics.get("s1", np.full(len(r.t), np.nan)),
                           r.diagnostics.get("s2", np.full(len(r.t), np.nan)),

@@ -3,6 +3,7 @@ released, semaphores freed) and the CLI prints one line instead of dying silentl
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 
@@ -18,12 +19,18 @@ class sigterm_as_interrupt:
 
     def __enter__(self):
         self.old = None
+        self.pid = os.getpid()
         if threading.current_thread() is threading.main_thread():
             self.old = signal.signal(signal.SIGTERM, self._raise)
         return self
 
-    @staticmethod
-    def _raise(signum, frame):
+    def _raise(self, signum, frame):
+        if os.getpid() != self.pid:
+            # a forked worker (multiprocessing pool) inherited the handler: its parent ends it
+            # with SIGTERM (Pool.terminate); die as a worker would, without a traceback
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
         raise _Terminated("terminated (SIGTERM)")
 
     def __exit__(self, *exc):
