@@ -28,6 +28,9 @@ import math
 
 import numpy as np
 
+from .ops import NUMPY
+from .tracking import tracking_error
+
 __all__ = ["COMPONENTS", "DEFAULT_BANDS", "SETTLING_DEFINITION", "window_mask", "rms", "max_abs",
            "settling_time", "total_variation", "component_metrics", "tracking_metrics",
            "effort_metrics", "settling_block", "wrap_angle", "tracking_errors"]
@@ -46,20 +49,18 @@ SETTLING_DEFINITION = (
 
 
 def wrap_angle(a):
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(a, dtype=float)
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi      # [-pi, pi)
-    return np.where(w == -np.pi, np.pi, w)
+    """Wrap angles (rad, array-like) to (-pi, pi]: ops.wrap, the formula the controllers use."""
+    return NUMPY.wrap(a)
 
 
 def tracking_errors(x, y, phi, x_r, y_r, phi_r):
-    """The paper's (14): p_e = R(phi)^T-like rotation of p_r - p into the robot frame.
+    """The paper's (14) over arrays: tracking.tracking_error evaluated with numpy.
 
-    Returns (x_e, y_e, phi_e) with phi_e wrapped to (-pi, pi].
+    Returns (x_e, y_e, phi_e) (m, m, rad) with phi_e wrapped to (-pi, pi].
     """
-    c, s = np.cos(phi), np.sin(phi)
-    dx, dy = np.asarray(x_r) - x, np.asarray(y_r) - y
-    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(np.asarray(phi_r) - phi)
+    return tracking_error(np.asarray(x, dtype=float), np.asarray(y, dtype=float),
+                          np.asarray(phi, dtype=float), np.asarray(x_r, dtype=float),
+                          np.asarray(y_r, dtype=float), np.asarray(phi_r, dtype=float), NUMPY)
 
 
 def window_mask(t, window=None):

@@ -28,35 +28,25 @@ controller call must stay far below 50 us). Units: m, rad, s throughout.
 
 from __future__ import annotations
 
-import math
+from .ops import FLOAT, sgn, wrap_angle
 
 __all__ = ["wrap_angle", "sgn", "tracking_error", "F_vec", "G_mat", "H_mat", "xi_vec",
            "pe_dot", "xi_dot", "F_dot", "G_dot", "H_dot", "ErrorTerms", "error_terms"]
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 
+def tracking_error(x, y, phi, xr, yr, phir, o=FLOAT):
+    """(14): (x_e, y_e, phi_e) in the robot frame (m, m, rad), phi_e wrapped to (-pi, pi].
 
-def wrap_angle(a):
-    """Angle a (rad) wrapped to (-pi, pi]."""
-    return a + _TWO_PI * math.floor((_PI - a) / _TWO_PI)
-
-
-def sgn(x):
-    """sign(x) with sgn(0) = 0."""
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
-
-
-def tracking_error(x, y, phi, xr, yr, phir):
-    """(14): (x_e, y_e, phi_e) in the robot frame (m, m, rad), phi_e wrapped."""
-    c, s = math.cos(phi), math.sin(phi)
+    o: the ops namespace (FLOAT, NUMPY for arrays, SX for tracing).
+    """
+    c, s = o.cos(phi), o.sin(phi)
     dx, dy = xr - x, yr - y
-    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(phir - phi))
+    return (c * dx + s * dy, -s * dx + c * dy, o.wrap(phir - phi))
 
 
-def F_vec(phie, vr, wr):
+def F_vec(phie, vr, wr, o=FLOAT):
     """(19) F (m/s, m/s, rad/s)."""
-    return (vr * math.cos(phie), vr * math.sin(phie), wr)
+    return (vr * o.cos(phie), vr * o.sin(phie), wr)
 
 
 def G_mat(xe, ye):
@@ -64,32 +54,32 @@ def G_mat(xe, ye):
     return ((-1.0, ye), (0.0, -xe), (0.0, -1.0))
 
 
-def pe_dot(xe, ye, phie, v, omega, vr, wr):
+def pe_dot(xe, ye, phie, v, omega, vr, wr, o=FLOAT):
     """(18) p_e' = F + G z (m/s, m/s, rad/s)."""
-    return (vr * math.cos(phie) - v + ye * omega, vr * math.sin(phie) - xe * omega, wr - omega)
+    return (vr * o.cos(phie) - v + ye * omega, vr * o.sin(phie) - xe * omega, wr - omega)
 
 
-def xi_vec(xe, ye, phie, rho):
+def xi_vec(xe, ye, phie, rho, o=FLOAT):
     """(22) xi (m, rad)."""
-    return (xe, phie + rho / (abs(xe) + rho) * math.atan(ye))
+    return (xe, phie + rho / (abs(xe) + rho) * o.atan(ye))
 
 
-def H_mat(xe, ye, rho):
+def H_mat(xe, ye, rho, o=FLOAT):
     """(24) H = d xi / d p_e, 2x3."""
     a = abs(xe) + rho
     return ((1.0, 0.0, 0.0),
-            (-rho * sgn(xe) * math.atan(ye) / (a * a), rho / (a * (1.0 + ye * ye)), 1.0))
+            (-rho * o.sgn(xe) * o.atan(ye) / (a * a), rho / (a * (1.0 + ye * ye)), 1.0))
 
 
-def xi_dot(xe, ye, rho, dpe):
+def xi_dot(xe, ye, rho, dpe, o=FLOAT):
     """(23) xi' = H p_e' (m/s, rad/s)."""
-    H = H_mat(xe, ye, rho)[1]
+    H = H_mat(xe, ye, rho, o)[1]
     return (dpe[0], H[0] * dpe[0] + H[1] * dpe[1] + dpe[2])
 
 
-def F_dot(phie, dphie, vr, wr, dvr, dwr):
+def F_dot(phie, dphie, vr, wr, dvr, dwr, o=FLOAT):
     """Time derivative of F (m/s^2, m/s^2, rad/s^2)."""
-    c, s = math.cos(phie), math.sin(phie)
+    c, s = o.cos(phie), o.sin(phie)
     return (dvr * c - vr * s * dphie, dvr * s + vr * c * dphie, dwr)
 
 
@@ -98,12 +88,12 @@ def G_dot(dxe, dye):
     return ((0.0, dye), (0.0, -dxe), (0.0, 0.0))
 
 
-def H_dot(xe, ye, dxe, dye, rho):
+def H_dot(xe, ye, dxe, dye, rho, o=FLOAT):
     """Time derivative of H, 2x3."""
     a = abs(xe) + rho
     q = 1.0 + ye * ye
-    sx = sgn(xe)
-    h21 = -rho * sx * dye / (q * a * a) + 2.0 * rho * math.atan(ye) * dxe / (a * a * a)
+    sx = o.sgn(xe)
+    h21 = -rho * sx * dye / (q * a * a) + 2.0 * rho * o.atan(ye) * dxe / (a * a * a)
     h22 = -rho * sx * dxe / (a * a * q) - 2.0 * rho * ye * dye / (a * q * q)
     return ((0.0, 0.0, 0.0), (h21, h22, 0.0))
 
@@ -120,16 +110,17 @@ class ErrorTerms:
                  "h21", "h22", "a11", "a12", "a21", "a22", "d1", "d2")
 
 
-def error_terms(x, y, phi, v, omega, ref, rho):
+def error_terms(x, y, phi, v, omega, ref, rho, o=FLOAT):
     """Evaluate (14), (18)-(19), (22)-(26) at one sample.
 
     x, y (m), phi (rad), v (m/s), omega (rad/s): measured posture and velocity;
-    ref: RefSample; rho: the weight of (22), 0 < rho < 1. Returns ErrorTerms.
+    ref: RefSample; rho: the weight of (22), 0 < rho < 1; o: ops namespace (FLOAT, SX).
+    Returns ErrorTerms.
     """
     e = ErrorTerms()
-    xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi)
+    xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi, o)
     vr, wr = ref.v, ref.omega
-    ce, se = math.cos(phie), math.sin(phie)
+    ce, se = o.cos(phie), o.sin(phie)
     # (18)
     dxe = vr * ce - v + ye * omega
     dye = vr * se - xe * omega
@@ -137,8 +128,8 @@ def error_terms(x, y, phi, v, omega, ref, rho):
     # (22)-(24)
     a = abs(xe) + rho
     q = 1.0 + ye * ye
-    at = math.atan(ye)
-    sx = 1.0 if xe > 0.0 else (-1.0 if xe < 0.0 else 0.0)
+    at = o.atan(ye)
+    sx = o.sgn(xe)
     h21 = -rho * sx * at / (a * a)
     h22 = rho / (a * q)
     # H' (row 2 only; row 1 is constant)

@@ -40,7 +40,7 @@ zone evaluated at s[k]. c_hat[0] = c_hat0; diagnostics report the c_hat used at 
 from __future__ import annotations
 
 from ..tracking import error_terms
-from .base import ControllerBase, check_choice, check_range, check_vector, sat, sgn, sig
+from .base import COMMON_RANGES, ControllerBase, Range, check_choice, nonnegative, positive
 
 __all__ = ["AFNTSMDC"]
 
@@ -56,6 +56,11 @@ class AFNTSMDC(ControllerBase):
                    "tau_eq_R", "tau_eq_L", "tau_r_R", "tau_r_L", "det", "adapt1", "adapt2")
     ROBUST_TERMS = ("corrected", "literal")
     SWITCHING = ("sat", "sgn")
+    RANGES = {"alpha": positive(2), "beta": positive(2), "gamma": Range(None, 1.0, 2.0),
+              "rho": Range(None, 0.0, 1.0), "K1": positive(2), "K2": positive(2),
+              "mu": Range(None, 0.0, 1.0), "c_hat0": nonnegative(4), "zeta": nonnegative(4),
+              "epsilon": nonnegative(), "varrho": positive(2), **COMMON_RANGES}
+    STATE_VARS = ("c_hat1", "c_hat2", "c_hat3", "c_hat4")
 
     def __init__(self, alpha=(7.0, 7.0), beta=(7.0, 6.0), gamma=1.67, rho=0.8,
                  K1=(9.0, 4.0), K2=(15.0, 5.0), mu=0.8, c_hat0=(14.0, 14.0, 8.0, 6.0),
@@ -63,17 +68,10 @@ class AFNTSMDC(ControllerBase):
                  robust_term="corrected", switching="sat",
                  m0=4.5, I0=0.56, r=0.042, b=0.186, period=0.01):
         self._init_common(m0, I0, r, b, period)
-        self.alpha = check_vector("alpha", alpha, 2, 0.0)
-        self.beta = check_vector("beta", beta, 2, 0.0)
-        self.gamma = check_range("gamma", gamma, 1.0, 2.0)
-        self.rho = check_range("rho", rho, 0.0, 1.0)
-        self.K1 = check_vector("K1", K1, 2, 0.0)
-        self.K2 = check_vector("K2", K2, 2, 0.0)
-        self.mu = check_range("mu", mu, 0.0, 1.0)
-        self.c_hat0 = check_vector("c_hat0", c_hat0, 4, 0.0, lo_open=False)
-        self.zeta = check_vector("zeta", zeta, 4, 0.0, lo_open=False)
-        self.epsilon = check_range("epsilon", epsilon, 0.0, lo_open=False)
-        self.varrho = check_vector("varrho", varrho, 2, 0.0)
+        for name, value in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("rho", rho),
+                            ("K1", K1), ("K2", K2), ("mu", mu), ("c_hat0", c_hat0),
+                            ("zeta", zeta), ("epsilon", epsilon), ("varrho", varrho)):
+            setattr(self, name, self._check(name, value))
         self.robust_term = check_choice("robust_term", robust_term, self.ROBUST_TERMS)
         self.switching = check_choice("switching", switching, self.SWITCHING)
         self._reset_state()
@@ -83,8 +81,16 @@ class AFNTSMDC(ControllerBase):
     def _reset_state(self):
         self.c_hat = list(self.c_hat0)
 
+    def get_x(self):
+        return list(self.c_hat)
+
+    def set_x(self, xs):
+        self.c_hat = list(xs)
+
     def step(self, t, x, y, phi, v, omega, ref):
-        e = error_terms(x, y, phi, v, omega, ref, self.rho)
+        o = self.ops
+        sig = o.sig
+        e = error_terms(x, y, phi, v, omega, ref, self.rho, o)
         al1, al2 = self.alpha
         be1, be2 = self.beta
         g = self.gamma
@@ -100,9 +106,9 @@ class AFNTSMDC(ControllerBase):
         w1 = self.K1[0] * s1 + self.K2[0] * sig(s1, mu)
         w2 = self.K1[1] * s2 + self.K2[1] * sig(s2, mu)
         if self.switching == "sat":
-            l1, l2 = sat(s1, self.varrho[0]), sat(s2, self.varrho[1])
+            l1, l2 = o.sat(s1, self.varrho[0]), o.sat(s2, self.varrho[1])
         else:
-            l1, l2 = sgn(s1), sgn(s2)
+            l1, l2 = o.sgn(s1), o.sgn(s2)
         c1, c2, c3, c4 = self.c_hat
         av, aw = abs(v), abs(omega)
         lc1 = l1 * (c1 + c3 * av)      # (33)-(34): L C_hat
@@ -129,15 +135,13 @@ class AFNTSMDC(ControllerBase):
         # (37)-(38) with the dead zone (53)-(54), forward Euler
         T = self.period
         z = self.zeta
-        ad1 = ad2 = 0.0
-        if abs(s1) > self.epsilon:
-            ad1 = 1.0
-            self.c_hat[0] = c1 + T * z[0] * abs(s1)
-            self.c_hat[2] = c3 + T * z[2] * av * abs(s1)
-        if abs(s2) > self.epsilon:
-            ad2 = 1.0
-            self.c_hat[1] = c2 + T * z[1] * abs(s2)
-            self.c_hat[3] = c4 + T * z[3] * aw * abs(s2)
+        where = o.where
+        as1, as2 = abs(s1), abs(s2)
+        on1, on2 = as1 > self.epsilon, as2 > self.epsilon
+        ad1, ad2 = where(on1, 1.0, 0.0), where(on2, 1.0, 0.0)
+        self.c_hat = [where(on1, c1 + T * z[0] * as1, c1), where(on2, c2 + T * z[1] * as2, c2),
+                      where(on1, c3 + T * z[2] * av * as1, c3),
+                      where(on2, c4 + T * z[3] * aw * as2, c4)]
         self._last = (e.xe, e.ye, e.phie, x1, x2, dx1, dx2, s1, s2, c1, c2, c3, c4,
                       teR, teL, trR, trL, det * (-2.0 * b / (r * r * m0 * I0)), ad1, ad2)
         return teR + trR, teL + trL

@@ -1,18 +1,60 @@
-"""Small pieces shared by the controllers: parameter checks, sat (55), sig, nominal inversion.
+"""Small pieces shared by the controllers: parameter ranges and checks, nominal inversion.
 
 Every controller holds its gains as plain floats (no numpy in the per-step path) and stores the
 last call's internals as one tuple, turned into a dict only when ``diagnostics()`` is called.
+sgn, sat (55) and sig are the ops layer's primitives (``nwmr_cosim.ops``), re-exported here.
+
+Parameter ranges: each class has ONE table ``RANGES`` (name -> ``Range``); the constructor
+checks every numeric parameter against it (``ControllerBase._check``) and the native-FMU
+description (``nwmr_cosim.codegen``) declares the same ranges, so an FMU refuses exactly
+what the Python constructor refuses.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+from typing import NamedTuple
 
 from ..errors import UserError
+from ..ops import FLOAT, sat, sgn, sig
 
-__all__ = ["ControllerBase", "check_range", "check_vector", "check_choice", "sat", "sig",
-           "sgn", "nominal_torques"]
+__all__ = ["ControllerBase", "Range", "COMMON_RANGES", "check_param", "check_range",
+           "check_vector", "check_choice", "sat", "sig", "sgn", "nominal_torques"]
+
+
+class Range(NamedTuple):
+    """Valid range of one parameter: n values (None: a scalar), each lo <(=) value <(=) hi.
+
+    lo / hi None: unbounded on that side; lo_open / hi_open: that bound itself excluded.
+    """
+    n: int | None = None
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = True
+    hi_open: bool = True
+
+
+def positive(n=None):
+    """Range > 0 (n values if n)."""
+    return Range(n, 0.0)
+
+
+def nonnegative(n=None):
+    """Range >= 0 (n values if n)."""
+    return Range(n, 0.0, None, False)
+
+
+# the nominal model (11) and the sample period, shared by every controller
+COMMON_RANGES = {"m0": positive(), "I0": positive(), "r": positive(), "b": positive(),
+                 "period": positive()}
+
+
+def check_param(name, value, rng):
+    """value checked against Range rng: a float (scalar) or a tuple of rng.n floats."""
+    if rng.n is None:
+        return check_range(name, value, rng.lo, rng.hi, rng.lo_open, rng.hi_open)
+    return check_vector(name, value, rng.n, rng.lo, rng.hi, rng.lo_open, rng.hi_open)
 
 
 def _fmt(value):
@@ -87,29 +129,6 @@ def check_choice(name, value, choices):
     return value
 
 
-def sgn(x):
-    """sign(x) with sgn(0) = 0."""
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
-
-
-def sat(x, layer):
-    """(55): sgn(x) outside the boundary layer |x| > layer, x / layer inside it."""
-    if x > layer:
-        return 1.0
-    if x < -layer:
-        return -1.0
-    return x / layer
-
-
-def sig(x, a):
-    """sig(x)^a = |x|^a sgn(x) (the paper's notation, Sect. 1)."""
-    if x > 0.0:
-        return x ** a
-    if x < 0.0:
-        return -((-x) ** a)
-    return 0.0
-
-
 def nominal_torques(a1, a2, m0, I0, r, b):
     """tau = B^-1 M0 a: wheel torques (N.m) giving z' = a (m/s^2, rad/s^2) on the nominal (11).
 
@@ -129,14 +148,43 @@ class ControllerBase:
 
     name = "controller"
     DIAGNOSTICS: tuple = ()
+    RANGES: dict = COMMON_RANGES
+    # names of the discrete state carried between samples, as a flat vector (get_x / set_x):
+    # what a native FMU keeps in its state
+    STATE_VARS: tuple = ()
+    # the math namespace of step(): ops.FLOAT here; codegen traces with ops.SX
+    ops = FLOAT
+
+    def _check(self, name, value):
+        """value checked against this class's RANGES[name] (UserError naming name, range)."""
+        return check_param(name, value, self.RANGES[name])
 
     def _init_common(self, m0, I0, r, b, period):
-        self.m0 = check_range("m0", m0, 0.0)
-        self.I0 = check_range("I0", I0, 0.0)
-        self.r = check_range("r", r, 0.0)
-        self.b = check_range("b", b, 0.0)
-        self.period = check_range("period", period, 0.0)
+        self.m0 = self._check("m0", m0)
+        self.I0 = self._check("I0", I0)
+        self.r = self._check("r", r)
+        self.b = self._check("b", b)
+        self.period = self._check("period", period)
         self._last = None
+
+    def get_x(self):
+        """The discrete state as a flat list in STATE_VARS order (PI integrators first)."""
+        pi = getattr(self, "pi", None)
+        return [pi.int_v, pi.int_w] if pi is not None else []
+
+    def set_x(self, xs):
+        """Set the discrete state from a flat sequence in STATE_VARS order."""
+        pi = getattr(self, "pi", None)
+        if pi is not None:
+            pi.int_v, pi.int_w = xs[0], xs[1]
+
+    def bind_parameter(self, name, value):
+        """Set a numeric parameter without checks (codegen binds symbols), in the nested
+        PI loop too when it has that parameter."""
+        setattr(self, name, value)
+        pi = getattr(self, "pi", None)
+        if pi is not None and name in pi.RANGES:
+            setattr(pi, name, value)
 
     def reset(self):
         """Back to the initial internal state (integrators, estimates, diagnostics)."""

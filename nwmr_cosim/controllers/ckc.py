@@ -14,10 +14,8 @@ No deviation from the printed equations.
 
 from __future__ import annotations
 
-import math
-
 from ..tracking import tracking_error
-from .base import ControllerBase, check_range
+from .base import COMMON_RANGES, ControllerBase, positive
 from .pi import PIVelocityLoop
 
 __all__ = ["CKC"]
@@ -29,13 +27,16 @@ class CKC(ControllerBase):
     name = "CKC"
     PARAMS = ("ke1", "ke2", "ke3", "kP", "kI", "pi_output", "m0", "I0", "r", "b", "period")
     DIAGNOSTICS = ("xe", "ye", "phie", "v_d", "omega_d", "u1", "u2", "int_v", "int_omega")
+    RANGES = {"ke1": positive(), "ke2": positive(), "ke3": positive(),
+              **PIVelocityLoop.RANGES, **COMMON_RANGES}
+    STATE_VARS = ("int_v", "int_omega")
 
     def __init__(self, ke1=1.7, ke2=1.7, ke3=1.5, kP=30.0, kI=250.0, pi_output="acceleration",
                  m0=4.5, I0=0.56, r=0.042, b=0.186, period=0.01):
         self._init_common(m0, I0, r, b, period)
-        self.ke1 = check_range("ke1", ke1, 0.0)
-        self.ke2 = check_range("ke2", ke2, 0.0)
-        self.ke3 = check_range("ke3", ke3, 0.0)
+        self.ke1 = self._check("ke1", ke1)
+        self.ke2 = self._check("ke2", ke2)
+        self.ke3 = self._check("ke3", ke3)
         self.pi = PIVelocityLoop(kP, kI, self.period, self.m0, self.I0, self.r, self.b, pi_output)
         self.kP, self.kI, self.pi_output = self.pi.kP, self.pi.kI, self.pi.output
 
@@ -43,10 +44,11 @@ class CKC(ControllerBase):
         self.pi.reset()
 
     def step(self, t, x, y, phi, v, omega, ref):
-        xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi)     # (14)
+        o = self.ops
+        xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi, o)     # (14)
         vr = ref.v
-        v_d = self.ke1 * xe + vr * math.cos(phie)
-        w_d = vr * self.ke2 * ye + vr * self.ke3 * math.sin(phie) + ref.omega
+        v_d = self.ke1 * xe + vr * o.cos(phie)
+        w_d = vr * self.ke2 * ye + vr * self.ke3 * o.sin(phie) + ref.omega
         pi = self.pi
         tau = pi.step(v_d, w_d, v, omega)
         self._last = (xe, ye, phie, v_d, w_d, pi.u1, pi.u2, pi.int_v, pi.int_w)

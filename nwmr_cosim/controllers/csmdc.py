@@ -25,7 +25,7 @@ Reading of the printed equation and choices:
 from __future__ import annotations
 
 from ..tracking import error_terms
-from .base import ControllerBase, check_choice, check_range, check_vector, sat, sgn
+from .base import COMMON_RANGES, ControllerBase, Range, check_choice, positive
 
 __all__ = ["CSMDC"]
 
@@ -38,25 +38,28 @@ class CSMDC(ControllerBase):
     DIAGNOSTICS = ("xe", "ye", "phie", "xi1", "xi2", "dxi1", "dxi2", "s1", "s2",
                    "tau_eq_R", "tau_eq_L", "tau_r_R", "tau_r_L", "det")
     SWITCHING = ("sat", "sgn")
+    RANGES = {"kc": positive(2), "lambda_c": positive(2), "rho": Range(None, 0.0, 1.0),
+              "varrho": positive(2), **COMMON_RANGES}
 
     def __init__(self, kc=(21.0, 16.0), lambda_c=(3.0, 4.0), rho=0.8, switching="sat",
                  varrho=(0.04, 0.04), m0=4.5, I0=0.56, r=0.042, b=0.186, period=0.01):
         self._init_common(m0, I0, r, b, period)
-        self.kc = check_vector("kc", kc, 2, 0.0)
-        self.lambda_c = check_vector("lambda_c", lambda_c, 2, 0.0)
-        self.rho = check_range("rho", rho, 0.0, 1.0)
+        self.kc = self._check("kc", kc)
+        self.lambda_c = self._check("lambda_c", lambda_c)
+        self.rho = self._check("rho", rho)
         self.switching = check_choice("switching", switching, self.SWITCHING)
-        self.varrho = check_vector("varrho", varrho, 2, 0.0)
+        self.varrho = self._check("varrho", varrho)
 
     def step(self, t, x, y, phi, v, omega, ref):
-        e = error_terms(x, y, phi, v, omega, ref, self.rho)
+        o = self.ops
+        e = error_terms(x, y, phi, v, omega, ref, self.rho, o)
         lc1, lc2 = self.lambda_c
         s1 = lc1 * e.xi1 + e.dxi1
         s2 = lc2 * e.xi2 + e.dxi2
         if self.switching == "sat":
-            l1, l2 = sat(s1, self.varrho[0]), sat(s2, self.varrho[1])
+            l1, l2 = o.sat(s1, self.varrho[0]), o.sat(s2, self.varrho[1])
         else:
-            l1, l2 = sgn(s1), sgn(s2)
+            l1, l2 = o.sgn(s1), o.sgn(s2)
         q1 = lc1 * e.dxi1 + e.d1
         q2 = lc2 * e.dxi2 + e.d2
         k1, k2 = self.kc

@@ -20,7 +20,7 @@ so U(z)/E(z) = ((k_P + k_I T) z - k_P) / (z - 1) (``discrete_tf``).
 
 from __future__ import annotations
 
-from .base import check_choice, check_range, nominal_torques
+from .base import COMMON_RANGES, check_choice, check_param, nominal_torques, nonnegative, positive
 
 __all__ = ["PIVelocityLoop"]
 
@@ -33,16 +33,18 @@ class PIVelocityLoop:
     """
 
     OUTPUTS = ("acceleration", "force")
+    RANGES = {"kP": positive(), "kI": nonnegative(), **COMMON_RANGES}
 
     def __init__(self, kP=30.0, kI=250.0, period=0.01, m0=4.5, I0=0.56, r=0.042, b=0.186,
                  output="acceleration"):
-        self.kP = check_range("kP", kP, 0.0)
-        self.kI = check_range("kI", kI, 0.0, lo_open=False)
-        self.period = check_range("period", period, 0.0)
-        self.m0 = check_range("m0", m0, 0.0)
-        self.I0 = check_range("I0", I0, 0.0)
-        self.r = check_range("r", r, 0.0)
-        self.b = check_range("b", b, 0.0)
+        rg = self.RANGES
+        self.kP = check_param("kP", kP, rg["kP"])
+        self.kI = check_param("kI", kI, rg["kI"])
+        self.period = check_param("period", period, rg["period"])
+        self.m0 = check_param("m0", m0, rg["m0"])
+        self.I0 = check_param("I0", I0, rg["I0"])
+        self.r = check_param("r", r, rg["r"])
+        self.b = check_param("b", b, rg["b"])
         self.output = check_choice("pi_output", output, self.OUTPUTS)
         self.reset()
 

@@ -25,10 +25,8 @@ Choices:
 
 from __future__ import annotations
 
-import math
-
 from ..tracking import tracking_error
-from .base import ControllerBase, check_choice, check_range, check_vector, sat, sgn
+from .base import COMMON_RANGES, ControllerBase, check_choice, positive
 from .pi import PIVelocityLoop
 
 __all__ = ["RSMKC"]
@@ -43,17 +41,20 @@ class RSMKC(ControllerBase):
     DIAGNOSTICS = ("xe", "ye", "phie", "s_r1", "s_r2", "v_d", "omega_d", "det_Br", "singular",
                    "u1", "u2", "int_v", "int_omega")
     SWITCHING = ("sgn", "sat")
+    RANGES = {"kr1": positive(), "kr2": positive(), "kr3": positive(), "varrho": positive(2),
+              "det_min": positive(), **PIVelocityLoop.RANGES, **COMMON_RANGES}
+    STATE_VARS = ("int_v", "int_omega")
 
     def __init__(self, kr1=0.40, kr2=0.02, kr3=0.02, switching="sgn", varrho=(0.04, 0.04),
                  det_min=1e-3, kP=30.0, kI=250.0, pi_output="acceleration",
                  m0=4.5, I0=0.56, r=0.042, b=0.186, period=0.01):
         self._init_common(m0, I0, r, b, period)
-        self.kr1 = check_range("kr1", kr1, 0.0)
-        self.kr2 = check_range("kr2", kr2, 0.0)
-        self.kr3 = check_range("kr3", kr3, 0.0)
+        self.kr1 = self._check("kr1", kr1)
+        self.kr2 = self._check("kr2", kr2)
+        self.kr3 = self._check("kr3", kr3)
         self.switching = check_choice("switching", switching, self.SWITCHING)
-        self.varrho = check_vector("varrho", varrho, 2, 0.0)
-        self.det_min = check_range("det_min", det_min, 0.0)
+        self.varrho = self._check("varrho", varrho)
+        self.det_min = self._check("det_min", det_min)
         self.pi = PIVelocityLoop(kP, kI, self.period, self.m0, self.I0, self.r, self.b, pi_output)
         self.kP, self.kI, self.pi_output = self.pi.kP, self.pi.kI, self.pi.output
 
@@ -61,27 +62,29 @@ class RSMKC(ControllerBase):
         self.pi.reset()
 
     def step(self, t, x, y, phi, v, omega, ref):
-        xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi)     # (14)
+        o = self.ops
+        xe, ye, phie = tracking_error(x, y, phi, ref.x, ref.y, ref.phi, o)     # (14)
         vr, wr = ref.v, ref.omega
         kr1 = self.kr1
         q = 1.0 + ye * ye
-        at = math.atan(ye)
+        at = o.atan(ye)
         s1 = kr1 * phie + vr * at
         s2 = xe
         if self.switching == "sgn":
-            l1, l2 = sgn(s1), sgn(s2)
+            l1, l2 = o.sgn(s1), o.sgn(s2)
         else:
-            l1, l2 = sat(s1, self.varrho[0]), sat(s2, self.varrho[1])
+            l1, l2 = o.sat(s1, self.varrho[0]), o.sat(s2, self.varrho[1])
         # w = A_r F_r + D_r + K_r sgn(s_r)
-        w1 = vr / q * vr * math.sin(phie) + kr1 * wr + vr * at + self.kr2 * l1
-        w2 = vr * math.cos(phie) + self.kr3 * l2
+        w1 = vr / q * vr * o.sin(phie) + kr1 * wr + vr * at + self.kr2 * l1
+        w2 = vr * o.cos(phie) + self.kr3 * l2
         # B_r = [[0, b12], [-1, ye]], B_r^-1 = [[ye, -b12], [1, 0]] / det, det = b12
         b12 = -(kr1 + vr * xe / q)
-        det = b12
-        singular = 0.0
-        if abs(det) < self.det_min:
-            det = self.det_min if det >= 0.0 else -self.det_min
-            singular = 1.0
+        # singularity guard: |det| >= det_min, sign kept
+        dm = self.det_min
+        guard = abs(b12) < dm
+        where = o.where
+        det = where(guard, where(b12 >= 0.0, dm, -dm), b12)
+        singular = where(guard, 1.0, 0.0)
         v_d = -(ye * w1 - b12 * w2) / det
         w_d = -w1 / det
         pi = self.pi
