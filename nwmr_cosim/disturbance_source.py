@@ -2,8 +2,8 @@
 
 One definition serves the Python master (``scenarios.disturbance_signals`` samples it at
 t_n = n h) and the disturbance FMU of an SSP export (``export_fmu.export_disturbance``), so
-both apply the same numbers to the plant. No dependency beyond the standard library: the
-FMU ships a copy of this file.
+both apply the same numbers to the plant. No dependency beyond the standard library and
+``ops`` (the pythonfmu FMU ships a copy of both; the native FMU is traced from ``sample``).
 
 A disturbance is (kind, channel, amplitude, t_start, t_end, frequency):
   kind "halfsine": amplitude * |sin(2 pi frequency t)| for t_start <= t <= t_end (the
@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 
+from .ops import FLOAT
+
 __all__ = ["DisturbanceSource", "disturbance_value", "KINDS", "CHANNELS", "WINDOW_TOLERANCE"]
 
 KINDS = ("halfsine", "step", "constant")
@@ -29,13 +31,18 @@ CHANNELS = ("F_d", "T_d", "both")
 WINDOW_TOLERANCE = 1e-9     # s
 
 
-def disturbance_value(kind, amplitude, t_start, t_end, frequency, t):
-    """Value of one disturbance at time t (s); 0 outside [t_start, t_end]."""
-    if not (t_start - WINDOW_TOLERANCE <= t <= t_end + WINDOW_TOLERANCE):
-        return 0.0
+def disturbance_value(kind, amplitude, t_start, t_end, frequency, t, o=FLOAT):
+    """Value of one disturbance at time t (s); 0 outside [t_start, t_end].
+
+    kind is a constant (fixed at trace time); o: ops namespace (FLOAT, or SX when traced).
+    """
     if kind == "halfsine":
-        return amplitude * abs(math.sin(2.0 * math.pi * frequency * t))
-    return float(amplitude)
+        val = amplitude * abs(o.sin(2.0 * math.pi * frequency * t))
+    else:
+        val = amplitude if o is not FLOAT else float(amplitude)
+    where = o.where
+    return where(t >= t_start - WINDOW_TOLERANCE,
+                 where(t <= t_end + WINDOW_TOLERANCE, val, 0.0), 0.0)
 
 
 class DisturbanceSource:
@@ -67,11 +74,11 @@ class DisturbanceSource:
                                  f"t_start[{i + 1}] = {t_start[i]!r}")
         self.items = [tuple(x) for x in zip(kinds, channels, amplitude, t_start, t_end, frequency)]
 
-    def sample(self, t):
-        """(F_d, T_d) at time t (s)."""
+    def sample(self, t, o=FLOAT):
+        """(F_d, T_d) at time t (s); o: ops namespace (FLOAT, or SX when traced)."""
         F = T = 0.0
         for kind, ch, a, t0, t1, f in self.items:
-            val = disturbance_value(kind, a, t0, t1, f, t)
+            val = disturbance_value(kind, a, t0, t1, f, t, o)
             if ch in ("F_d", "both"):
                 F += val
             if ch in ("T_d", "both"):

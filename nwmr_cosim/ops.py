@@ -21,6 +21,8 @@ lookups are what made a naive layer 1.4x slower, design.md), and writes
   floats ``a if cond else b``), never ``if x > 0`` on a signal: ``bool`` of an SX
   expression raises, so an unconverted branch fails at trace time instead of silently
   tracing one side;
+* no constant integer powers (``x ** 3``): CasADi rewrites them as products (x*sq(x)), which
+  round differently from C's pow; write the product (``x * x * x``) in both paths;
 * choices that change the structure (``switching``, ``robust_term``, ``pi_output``) as
   ordinary Python ``if`` on constants: they are fixed at trace time.
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import UserError
+from .ops import FLOAT
 
 __all__ = ["RefSample", "Circle", "Line", "FigureEight", "Spline", "TRAJECTORIES",
            "make_trajectory"]
@@ -74,10 +75,10 @@ def _positive(name, value):
     return f
 
 
-def _from_derivatives(t, x, y, d1x, d1y, d2x, d2y, d3x, d3y, phi):
+def _from_derivatives(t, x, y, d1x, d1y, d2x, d2y, d3x, d3y, phi, o=FLOAT):
     """RefSample from the Cartesian derivatives (m, m/s, m/s^2, m/s^3) and the heading (rad)."""
     v2 = d1x * d1x + d1y * d1y
-    v = math.sqrt(v2)
+    v = o.sqrt(v2)
     cross = d1x * d2y - d2x * d1y
     dot = d1x * d2x + d1y * d2y
     omega = cross / v2
@@ -144,14 +145,16 @@ class Circle:
         """Time of one lap (s)."""
         return _TWO_PI / abs(self.omega)
 
-    def sample(self, t):
+    def sample(self, t, o=FLOAT):
+        """RefSample at t (s); o: ops namespace (FLOAT, or SX when traced)."""
         R, w = self.radius, self.omega
         a = self.phi0 + w * t
         # signed radius: the centre lies to the left for w > 0, to the right for w < 0
-        rs = R if w > 0 else -R
-        x = self.x0 + rs * (math.sin(a) - math.sin(self.phi0))
-        y = self.y0 - rs * (math.cos(a) - math.cos(self.phi0))
-        return RefSample(float(t), x, y, a, R * abs(w), w, 0.0, 0.0)
+        rs = o.where(w > 0, R, -R)
+        sin, cos = o.sin, o.cos
+        x = self.x0 + rs * (sin(a) - sin(self.phi0))
+        y = self.y0 - rs * (cos(a) - cos(self.phi0))
+        return RefSample(float(t) if o is FLOAT else t, x, y, a, R * abs(w), w, 0.0, 0.0)
 
     def __repr__(self):
         return f"Circle({', '.join(f'{k}={v!r}' for k, v in self.params().items())})"
@@ -171,10 +174,11 @@ class Line:
     def params(self):
         return dict(speed=self.speed, x0=self.x0, y0=self.y0, phi0=self.phi0)
 
-    def sample(self, t):
+    def sample(self, t, o=FLOAT):
+        """RefSample at t (s); o: ops namespace (FLOAT, or SX when traced)."""
         d = self.speed * t
-        return RefSample(float(t), self.x0 + d * math.cos(self.phi0),
-                         self.y0 + d * math.sin(self.phi0), self.phi0, self.speed, 0.0, 0.0, 0.0)
+        return RefSample(float(t) if o is FLOAT else t, self.x0 + d * o.cos(self.phi0),
+                         self.y0 + d * o.sin(self.phi0), self.phi0, self.speed, 0.0, 0.0, 0.0)
 
     def __repr__(self):
         return f"Line({', '.join(f'{k}={v!r}' for k, v in self.params().items())})"
@@ -186,6 +190,10 @@ class FigureEight:
     size a (m) is the half-width, omega w (rad/s) the phase rate (one loop takes 2 pi / w).
     Speed a w sqrt(cos^2(wt) + cos^2(2wt)) never vanishes (cos wt = 0 forces cos 2wt = -1).
     Starts at (x0, y0) heading atan2(1, 1) = pi/4 for w > 0.
+
+    Heading branch: the continuous heading stays in [-5 pi/4, pi/4] (pi/4 at w t = 0 mod 2 pi,
+    -5 pi/4 at pi), so atan2 of the tangent turned by +pi/2, minus pi/2, never crosses its
+    cut; it picks the 2 pi branch of atan2(y', x') in closed form (no table, traceable).
     """
 
     name = "figure_eight"
@@ -195,28 +203,28 @@ class FigureEight:
         self.omega = _positive("omega", omega)
         self.x0 = _finite("x0", x0)
         self.y0 = _finite("y0", y0)
-        n = 720
-        per = _TWO_PI / self.omega
-        ts = np.linspace(0.0, per, n + 1)
-        th = self.omega * ts
-        raw = np.arctan2(np.cos(2 * th), np.cos(th))
-        self._table = _HeadingTable(0.0, per / n, np.unwrap(raw), period=per)
 
     def params(self):
         return dict(size=self.size, omega=self.omega, x0=self.x0, y0=self.y0)
 
-    def sample(self, t):
+    def sample(self, t, o=FLOAT):
+        """RefSample at t (s); o: ops namespace (FLOAT, or SX when traced)."""
         a, w = self.size, self.omega
         th = w * t
-        s1, c1 = math.sin(th), math.cos(th)
-        s2, c2 = math.sin(2 * th), math.cos(2 * th)
+        sin, cos, atan2 = o.sin, o.cos, o.atan2
+        s1, c1 = sin(th), cos(th)
+        s2, c2 = sin(2 * th), cos(2 * th)
         x = self.x0 + a * s1
         y = self.y0 + 0.5 * a * s2
         d1x, d1y = a * w * c1, a * w * c2
         d2x, d2y = -a * w * w * s1, -2.0 * a * w * w * s2
-        d3x, d3y = -a * w ** 3 * c1, -4.0 * a * w ** 3 * c2
-        phi = _near_branch(math.atan2(d1y, d1x), self._table.guess(t))
-        return _from_derivatives(float(t), x, y, d1x, d1y, d2x, d2y, d3x, d3y, phi)
+        w3 = w * w * w      # not w ** 3: CasADi folds integer powers into products
+        d3x, d3y = -a * w3 * c1, -4.0 * a * w3 * c2
+        raw = atan2(d1y, d1x)
+        guess = atan2(d1x, -d1y) - 0.5 * math.pi
+        phi = raw + _TWO_PI * o.rnd((guess - raw) / _TWO_PI)
+        return _from_derivatives(float(t) if o is FLOAT else t, x, y, d1x, d1y, d2x, d2y, d3x,
+                                 d3y, phi, o)
 
     def __repr__(self):
         return f"FigureEight({', '.join(f'{k}={v!r}' for k, v in self.params().items())})"

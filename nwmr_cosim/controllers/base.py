@@ -166,6 +166,9 @@ class ControllerBase:
         self.b = self._check("b", b)
         self.period = self._check("period", period)
         self._last = None
+        # an instance attribute (not only the class default): CPython 3.11 specialises that
+        # lookup, a class attribute read through the instance costs ~10 % of a CKC step
+        self.ops = FLOAT
 
     def get_x(self):
         """The discrete state as a flat list in STATE_VARS order (PI integrators first)."""
