@@ -53,6 +53,9 @@ def _samples(n, nx, name, seed):
         else:
             sc = 10 ** rng.uniform(-4, -0.5)
             d = (rng.uniform(-sc, sc), rng.uniform(-sc, sc), rng.uniform(-3 * sc, 3 * sc))
+        if i % 10 == 3:       # next to RSMKC's singularity det B_r = -(k_r1 + v_r x_e) = 0
+            xe = -(0.40 + rng.uniform(-2e-3, 2e-3)) / r.v
+            d = (-xe * math.cos(r.phi), -xe * math.sin(r.phi), 0.0)
         u = [r.x + d[0], r.y + d[1], r.phi + d[2] + (2 * math.pi * rng.randint(-2, 2)),
              r.v + rng.uniform(-.2, .2), r.omega + rng.uniform(-.5, .5),
              r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega]
@@ -294,3 +297,63 @@ def test_generated_c_sources_equal_python(tmp_path):
     for n in range(0, 600):
         t = n * 0.01
         np.testing.assert_array_equal(f([t], [], p, [])[0], dist.sample(t))
+
+
+# ---------------------------------------------------------------------------------------------
+# a user's own controller (examples/kanayama_torque.py)
+
+def _example_class():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "examples" / "kanayama_torque.py"
+    spec = importlib.util.spec_from_file_location("kanayama_torque", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.KanayamaTorque
+
+
+def test_example_controller_runs_in_the_master():
+    from nwmr_cosim.master import Master
+    cls = _example_class()
+    with Master() as m:
+        r = m.run(cls(), make_trajectory("circle"), duration=10.0, offset=(-0.10, -0.10, 0.0))
+    assert r.ok
+    tail = slice(-200, None)
+    assert max(np.abs(r.errors[k][tail]).max() for k in ("x_e", "y_e")) < 0.01
+
+
+@pytest.mark.skipif(not have_gcc(), reason="gcc not available")
+def test_example_controller_traces_and_its_c_matches_python(tmp_path):
+    cls = _example_class()
+    with pytest.raises(UserError, match="^kz = -1"):
+        codegen.controller_model(cls, kz=-1)
+    model = codegen.controller_model(cls(kx=2.0))       # an instance: its values are defaults
+    assert model.model_identifier == "NWMR_KanayamaTorque"
+    assert model.states == ("started", "v_d_prev", "omega_d_prev")
+    by = {q.name: q for q in model.parameters}
+    assert by["kx"].start == 2.0 and by["kx"].lo == 0.0 and by["kx"].lo_open and by["kx"].tunable
+    assert not by["period"].tunable
+    assert [q.name for q in model.outputs] == ["tau_R", "tau_L", *cls.DIAGNOSTICS]
+    lib, src = compile_functions([model.init, model.step], tmp_path, "user")
+    assert set(includes(src)) <= STANDARD_HEADERS
+    init, step = CFunction(lib, model.init), CFunction(lib, model.step)
+    ctrl = cls(kx=2.0)
+    traj = make_trajectory("figure_eight")
+    p = _pvec(model)
+    (x_c,) = init(p)
+    r0 = traj.sample(0.0)
+    s = [r0.x - 0.05, r0.y + 0.05, r0.phi + 0.1, 0.0, 0.0]
+    for n in range(2000):
+        t = n * 0.01
+        if n == 900:
+            ctrl = ctrl.retuned(kz=12.0)
+            p = _pvec(model, kz=12.0)
+        r = traj.sample(t)
+        y_c, x_c = step([t], s + [r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega], p, x_c)
+        tau = ctrl.step(t, *s, r)
+        d = ctrl.diagnostics()
+        np.testing.assert_array_equal(y_c, list(tau) + [d[k] for k in cls.DIAGNOSTICS],
+                                      err_msg=f"sample {n}")
+        np.testing.assert_array_equal(x_c, ctrl.get_x())
+        s = _plant_step(s, tau)
+    assert abs(s[0] - traj.sample(20.0).x) < 0.05

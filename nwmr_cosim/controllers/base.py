@@ -214,6 +214,7 @@ class ControllerBase:
         """The internal state (integrators, estimates, last diagnostics) as a plain dict."""
         st = {k: copy.deepcopy(getattr(self, k)) for k in self.STATE}
         st["_last"] = self._last
+        st["x"] = list(self.get_x())        # the flat discrete state (user controllers)
         pi = getattr(self, "pi", None)
         if pi is not None:
             st["pi"] = pi.get_state()
@@ -226,6 +227,8 @@ class ControllerBase:
         self._last = state["_last"]
         if "pi" in state:
             self.pi.set_state(state["pi"])
+        if "x" in state:
+            self.set_x(list(state["x"]))
 
     def retuned(self, **changes):
         """A new controller with some parameters changed and the internal state carried over.
