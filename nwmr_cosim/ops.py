@@ -17,7 +17,10 @@ lookups are what made a naive layer 1.4x slower, design.md), and writes
 
 * arithmetic and comparisons with the Python operators (SX overloads them);
 * ``abs(x)`` with the builtin (SX supports it; the ``fabs`` entry is the same function);
-* every data-dependent branch as ``o.where(cond, a, b)`` (both a and b are evaluated; on
+* an indicator as ``1.0 * (cond)`` (a bool times 1.0 on floats, a 0/1 expression when
+  traced): no call on the fast path; an increment times the indicator is exact, so
+  ``c + dc * ind`` equals ``c + dc if cond else c`` bit for bit (for finite dc);
+* every other data-dependent branch as ``o.where(cond, a, b)`` (both a and b are evaluated; on
   floats ``a if cond else b``), never ``if x > 0`` on a signal: ``bool`` of an SX
   expression raises, so an unconverted branch fails at trace time instead of silently
   tracing one side;

@@ -150,7 +150,7 @@ class Circle:
         R, w = self.radius, self.omega
         a = self.phi0 + w * t
         # signed radius: the centre lies to the left for w > 0, to the right for w < 0
-        rs = o.where(w > 0, R, -R)
+        rs = R * (w / abs(w))           # = +-R exactly, branch-free (traceable, no select call)
         sin, cos = o.sin, o.cos
         x = self.x0 + rs * (sin(a) - sin(self.phi0))
         y = self.y0 - rs * (cos(a) - cos(self.phi0))

@@ -135,13 +135,12 @@ class AFNTSMDC(ControllerBase):
         # (37)-(38) with the dead zone (53)-(54), forward Euler
         T = self.period
         z = self.zeta
-        where = o.where
+        # indicator 1.0 * (cond): 1.0 / 0.0 on floats, a 0/1 expression when traced; the
+        # increment times 1.0 or 0.0 is exact, so this equals the branch bit for bit
         as1, as2 = abs(s1), abs(s2)
-        on1, on2 = as1 > self.epsilon, as2 > self.epsilon
-        ad1, ad2 = where(on1, 1.0, 0.0), where(on2, 1.0, 0.0)
-        self.c_hat = [where(on1, c1 + T * z[0] * as1, c1), where(on2, c2 + T * z[1] * as2, c2),
-                      where(on1, c3 + T * z[2] * av * as1, c3),
-                      where(on2, c4 + T * z[3] * aw * as2, c4)]
+        ad1, ad2 = 1.0 * (as1 > self.epsilon), 1.0 * (as2 > self.epsilon)
+        self.c_hat = [c1 + T * z[0] * as1 * ad1, c2 + T * z[1] * as2 * ad2,
+                      c3 + T * z[2] * av * as1 * ad1, c4 + T * z[3] * aw * as2 * ad2]
         self._last = (e.xe, e.ye, e.phie, x1, x2, dx1, dx2, s1, s2, c1, c2, c3, c4,
                       teR, teL, trR, trL, det * (-2.0 * b / (r * r * m0 * I0)), ad1, ad2)
         return teR + trR, teL + trL

@@ -82,9 +82,9 @@ class RSMKC(ControllerBase):
         # singularity guard: |det| >= det_min, sign kept
         dm = self.det_min
         guard = abs(b12) < dm
-        where = o.where
-        det = where(guard, where(b12 >= 0.0, dm, -dm), b12)
-        singular = where(guard, 1.0, 0.0)
+        # dm * (+-1.0) is exactly +-dm; 1.0 * (cond) is the 0/1 indicator (see ops)
+        det = o.where(guard, dm * (2.0 * (b12 >= 0.0) - 1.0), b12)
+        singular = 1.0 * guard
         v_d = -(ye * w1 - b12 * w2) / det
         w_d = -w1 / det
         pi = self.pi
