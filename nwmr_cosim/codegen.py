@@ -40,6 +40,7 @@ from __future__ import annotations
 import inspect
 
 from . import ops
+from .controllers.base import Range
 from .errors import UserError
 from .export_fmu import (PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES,
                          _disturbance_config,
@@ -251,7 +252,9 @@ def reference_model(trajectory, **params):
     vs = config["variables"]
     pvars = [v for v in vs if v["causality"] == "parameter"]
     outs = [v for v in vs if v["causality"] == "output"]
-    ranges = getattr(type(traj), "RANGES", {})
+    ranges = {k: (Range(None, 0.0) if v == "positive" else None)
+              for k, v in getattr(type(traj), "RANGES", {}).items()}
+    ranges["time_grid"] = Range(None, 0.0, None, False)
 
     def evaluate(bound, t):
         for k, sym in bound.items():
@@ -302,7 +305,8 @@ def disturbance_model(disturbances):
         return src.sample(t, ops.SX)
 
     return _source_model(config["model_identifier"], config["description"], pvars,
-                         config["params"], {}, outs, evaluate,
+                         config["params"], {"time_grid": Range(None, 0.0, None, False)}, outs,
+                         evaluate,
                          {"kinds": list(kinds), "channels": list(channels),
                           "constraint": "t_end[i] >= t_start[i] (checked by the Python "
                                         "DisturbanceSource; not a per-parameter range)",

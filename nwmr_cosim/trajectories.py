@@ -87,6 +87,20 @@ def _from_derivatives(t, x, y, d1x, d1y, d2x, d2y, d3x, d3y, phi, o=FLOAT):
     return RefSample(t, x, y, phi, v, omega, dv, domega)
 
 
+_CHECKS = {"finite": _finite, "positive": _positive}
+# the one range table of each traceable trajectory: "finite" (any finite number) or
+# "positive" (> 0); the constructors check through it, codegen declares it in the FMU
+RANGES_CIRCLE = {"radius": "positive", "omega": "finite", "x0": "finite", "y0": "finite",
+                 "phi0": "finite"}
+RANGES_LINE = {"speed": "positive", "x0": "finite", "y0": "finite", "phi0": "finite"}
+RANGES_FIGURE_EIGHT = {"size": "positive", "omega": "positive", "x0": "finite",
+                       "y0": "finite"}
+
+
+def _check(obj, name, value):
+    return _CHECKS[type(obj).RANGES[name]](name, value)
+
+
 def _near_branch(raw, guess):
     """raw + 2 pi k closest to guess (rad)."""
     return raw + _TWO_PI * round((guess - raw) / _TWO_PI)
@@ -125,17 +139,18 @@ class Circle:
     y_r = y0 - R (cos(phi0 + w t) - cos phi0), phi_r = phi0 + w t, v_r = R |w|, omega_r = w.
     """
 
+    RANGES = RANGES_CIRCLE
     name = "circle"
 
     def __init__(self, radius=0.60, omega=0.70, x0=0.0, y0=0.0, phi0=0.0):
-        self.radius = _positive("radius", radius)
-        self.omega = _finite("omega", omega)
+        self.radius = _check(self, "radius", radius)
+        self.omega = _check(self, "omega", omega)
         if self.omega == 0.0:
             raise UserError("omega = 0.0 is out of range; allowed: non-zero (> 0 counter-clockwise, "
                             "< 0 clockwise)")
-        self.x0 = _finite("x0", x0)
-        self.y0 = _finite("y0", y0)
-        self.phi0 = _finite("phi0", phi0)
+        self.x0 = _check(self, "x0", x0)
+        self.y0 = _check(self, "y0", y0)
+        self.phi0 = _check(self, "phi0", phi0)
 
     def params(self):
         return dict(radius=self.radius, omega=self.omega, x0=self.x0, y0=self.y0, phi0=self.phi0)
@@ -163,13 +178,14 @@ class Circle:
 class Line:
     """Straight line from (x0, y0) along heading phi0 (rad) at constant speed (m/s)."""
 
+    RANGES = RANGES_LINE
     name = "line"
 
     def __init__(self, speed=0.30, x0=0.0, y0=0.0, phi0=0.0):
-        self.speed = _positive("speed", speed)
-        self.x0 = _finite("x0", x0)
-        self.y0 = _finite("y0", y0)
-        self.phi0 = _finite("phi0", phi0)
+        self.speed = _check(self, "speed", speed)
+        self.x0 = _check(self, "x0", x0)
+        self.y0 = _check(self, "y0", y0)
+        self.phi0 = _check(self, "phi0", phi0)
 
     def params(self):
         return dict(speed=self.speed, x0=self.x0, y0=self.y0, phi0=self.phi0)
@@ -196,13 +212,14 @@ class FigureEight:
     cut; it picks the 2 pi branch of atan2(y', x') in closed form (no table, traceable).
     """
 
+    RANGES = RANGES_FIGURE_EIGHT
     name = "figure_eight"
 
     def __init__(self, size=0.60, omega=0.35, x0=0.0, y0=0.0):
-        self.size = _positive("size", size)
-        self.omega = _positive("omega", omega)
-        self.x0 = _finite("x0", x0)
-        self.y0 = _finite("y0", y0)
+        self.size = _check(self, "size", size)
+        self.omega = _check(self, "omega", omega)
+        self.x0 = _check(self, "x0", x0)
+        self.y0 = _check(self, "y0", y0)
 
     def params(self):
         return dict(size=self.size, omega=self.omega, x0=self.x0, y0=self.y0)

@@ -357,3 +357,15 @@ def test_example_controller_traces_and_its_c_matches_python(tmp_path):
         np.testing.assert_array_equal(x_c, ctrl.get_x())
         s = _plant_step(s, tau)
     assert abs(s[0] - traj.sample(20.0).x) < 0.05
+
+
+def test_source_parameter_ranges_are_the_constructors():
+    model = codegen.reference_model("figure_eight")
+    by = {q.name: q for q in model.parameters}
+    assert (by["size"].lo, by["size"].lo_open, by["omega"].lo) == (0.0, True, 0.0)
+    assert by["x0"].lo is None and by["x0"].hi is None
+    assert (by["time_grid"].lo, by["time_grid"].lo_open) == (0.0, False)
+    with pytest.raises(UserError, match="^size = 0.0 is out of range; allowed: > 0"):
+        make_trajectory("figure_eight", size=0.0)
+    dm = codegen.disturbance_model(_sources()[1][1])
+    assert {q.name: q.start for q in dm.parameters}["t_end[2]"] == 1e300   # inf -> T_END_NEVER
