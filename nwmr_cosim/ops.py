@@ -49,6 +49,7 @@ Example:
 from __future__ import annotations
 
 import math
+import types
 
 __all__ = ["Ops", "FLOAT", "NUMPY", "symbolic", "sgn", "sat", "sig", "wrap_angle", "NAMES"]
 
@@ -59,24 +60,22 @@ NAMES = ("sin", "cos", "atan", "atan2", "sqrt", "floor", "fabs", "exp", "pow", "
          "sgn", "sat", "sig", "wrap", "rnd")
 
 
-class Ops:
-    """A namespace of the primitives in NAMES (attributes; see the module doc)."""
+def Ops(kind, **fns):
+    """A namespace of the primitives in NAMES, as a plain module object.
 
-    __slots__ = NAMES + ("kind",)
-
-    def __init__(self, kind, **fns):
-        missing = [n for n in NAMES if n not in fns]
-        if missing:
-            raise TypeError(f"Ops({kind!r}) lacks {', '.join(missing)}")
-        self.kind = kind
-        for n in NAMES:
-            setattr(self, n, fns[n])
-
-    def __repr__(self):
-        return f"<ops {self.kind}>"
-
-    def __reduce__(self):          # controllers holding FLOAT stay picklable
-        return (_by_kind, (self.kind,))
+    A module, not a class instance: CPython 3.11 specialises attribute reads on exact
+    module objects (as for ``math.cos``), about 130 machine instructions less per lookup
+    than a __slots__ instance (callgrind), which is most of the layer's float-path cost.
+    Modules do not pickle: objects holding one drop it when pickled (ControllerBase).
+    """
+    missing = [n for n in NAMES if n not in fns]
+    if missing:
+        raise TypeError(f"Ops({kind!r}) lacks {', '.join(missing)}")
+    ns = types.ModuleType(f"nwmr_cosim.ops.{kind}", f"ops namespace {kind!r}")
+    ns.kind = kind
+    for n in NAMES:
+        setattr(ns, n, fns[n])
+    return ns
 
 
 # --- float definitions (the project's reference semantics) ------------------------------

@@ -170,6 +170,17 @@ class ControllerBase:
         # lookup, a class attribute read through the instance costs ~10 % of a CKC step
         self.ops = FLOAT
 
+    def __getstate__(self):
+        # the ops namespace is a module (not picklable): a float controller is rebuilt with
+        # FLOAT; a traced (SX) copy is never pickled
+        st = self.__dict__.copy()
+        st.pop("ops", None)
+        return st
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.ops = FLOAT
+
     def get_x(self):
         """The discrete state as a flat list in STATE_VARS order (PI integrators first)."""
         pi = getattr(self, "pi", None)

@@ -82,9 +82,10 @@ class RSMKC(ControllerBase):
         # singularity guard: |det| >= det_min, sign kept
         dm = self.det_min
         guard = abs(b12) < dm
-        # dm * (+-1.0) is exactly +-dm; 1.0 * (cond) is the 0/1 indicator (see ops)
-        det = o.where(guard, dm * (2.0 * (b12 >= 0.0) - 1.0), b12)
+        # 0/1 indicators (see ops): dm * (+-1.0) is exactly +-dm, and x * 1.0 + y * 0.0 is
+        # exactly x for finite y, so this is the branch bit for bit without a select call
         singular = 1.0 * guard
+        det = b12 * (1.0 - singular) + dm * (2.0 * (b12 >= 0.0) - 1.0) * singular
         v_d = -(ye * w1 - b12 * w2) / det
         w_d = -w1 / det
         pi = self.pi
