@@ -1,6 +1,14 @@
 """Per-call cost of each controller's step() in microseconds (timings live here, never in tests).
 
-    python bench/bench_controllers.py [--calls N] [--repeat R]
+    python bench/bench_controllers.py [--calls N] [--repeat R] [--only NAME]
+
+On a loaded machine wall-clock figures vary by +-30 %; machine instructions per call do not.
+``--only NAME --repeat 1`` runs just one row (NAME: a controller, Circle or FigureEight) so
+it can be counted under callgrind, the instructions of N calls being the difference of two
+runs:
+
+    valgrind --tool=callgrind --callgrind-out-file=/dev/null python bench/bench_controllers.py \
+        --only CKC --repeat 1 --calls 20000        # minus the same with --calls 0
 
 The baseline is measured in the same run: an empty Python function taking the same seven
 arguments, and the reference sample alone (Circle.sample). Each figure is the best of R
@@ -40,8 +48,18 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--only", help="run one row only (a controller, Circle, FigureEight)")
     a = ap.parse_args(argv)
     states = _states(FigureEight(), 256)
+    if a.only:
+        if a.only in ("Circle", "FigureEight"):
+            obj = Circle() if a.only == "Circle" else FigureEight()
+            fn = lambda t, *rest: obj.sample(t)          # noqa: E731
+        else:
+            fn = make_controller(a.only).step
+        for i in range(a.calls):
+            fn(*states[i % len(states)])
+        return
 
     def empty(t, x, y, phi, v, omega, ref):
         return None
