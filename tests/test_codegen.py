@@ -127,6 +127,16 @@ def test_variables_match_the_pythonfmu_fmus():
         assert {q.name: q.start for q in model.parameters} == vs["parameters"]
         assert model.model_identifier == f"NWMR_{name}" and model.kind == "sampled"
         assert model.period == 0.01
+        # same units and descriptions as the pythonfmu FMU's variables
+        from nwmr_cosim.export_fmu import _controller_config
+        config, _ = _controller_config(name, {})
+        table = {v["name"]: v for v in config["variables"]}
+        for q in model.inputs + model.outputs + model.parameters:
+            assert q.description == table[q.name]["description"]
+            assert q.unit == (table[q.name].get("unit") or "1")
+        tunable = {q.name for q in model.parameters if q.tunable}
+        assert tunable == {v["name"] for v in config["variables"]
+                           if v.get("variability") == "tunable"}
     for name in codegen.TRACEABLE_REFERENCES:
         model = codegen.reference_model(name)
         vs = reference_variables(name)
