@@ -264,7 +264,11 @@ def reference_model(trajectory, **params):
 
     return _source_model(config["model_identifier"], config["description"], pvars,
                          config["params"], ranges, outs, evaluate,
-                         {"class": f"{type(traj).__module__}.{type(traj).__qualname__}"})
+                         {"class": f"{type(traj).__module__}.{type(traj).__qualname__}",
+                          "finite": "every parameter must be finite (lo / hi None means no "
+                                    "other bound)",
+                          **({"constraint": "omega != 0 (not a range: > 0 counter-clockwise, "
+                                            "< 0 clockwise)"} if traj.name == "circle" else {})})
 
 
 def disturbance_model(disturbances):
