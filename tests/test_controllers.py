@@ -713,3 +713,20 @@ def test_closed_loop_converges_on_circle_from_paper_offset(name, plant):
 def test_literal_32_diverges_on_circle():
     e = closed_loop(AFNTSMDC(robust_term="literal"), Circle(), T=20.0)
     assert len(e) < 2000 or np.max(np.abs(e[-100:, 1:3])) > 0.5
+
+
+def test_recorded_errors_are_the_controllers_formula():
+    """metrics.tracking_errors (arrays, ops.NUMPY) is tracking.tracking_error (floats): one
+    implementation of (14) and of the wrap, equal element for element, +-pi edges included."""
+    from nwmr_cosim.metrics import tracking_errors
+    rng = np.random.default_rng(0)
+    n = 20000
+    cols = [rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-20, 20, n),
+            rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-20, 20, n)]
+    edges = np.array([math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 0.0, 2 * math.pi, 1e-300])
+    cols[5][:len(edges)] = cols[2][:len(edges)] + edges
+    arr = tracking_errors(*cols)
+    ref = np.array([tk.tracking_error(*(float(c[i]) for c in cols)) for i in range(n)]).T
+    for k in range(3):
+        np.testing.assert_array_equal(arr[k], ref[k])
+    assert np.all(arr[2] > -math.pi) and np.all(arr[2] <= math.pi)
