@@ -37,7 +37,9 @@ whose math goes through ``self.ops`` (ControllerBase provides all but ``step``).
 
 from __future__ import annotations
 
+import contextlib
 import inspect
+import math
 
 from . import ops
 from .controllers.base import Range
@@ -133,6 +135,62 @@ def _controller_instance(controller, params):
         else controller
 
 
+@contextlib.contextmanager
+def _trace_errors(label):
+    """A Python branch on a traced value as a one-line UserError naming the fix."""
+    try:
+        yield
+    except RuntimeError as exc:
+        if "truth value" not in str(exc):
+            raise
+        raise UserError(f"{label}: the code branches on a signal (an if / and / or / min / max "
+                        "on a traced value); write it as o.where(cond, a, b) or a 0/1 "
+                        "indicator 1.0 * (cond), see docs/controllers.md") from None
+
+
+def _check_trace(label, names, pairs):
+    """UserError unless the traced and the float values are equal (NaN equal to NaN).
+
+    pairs: iterable of (traced sequence, float sequence). Catches code that bypasses the
+    ops layer: math.cos of a symbol silently gives a NaN constant, an integer power rounds
+    differently, a branch on a constant copy of a signal...
+    """
+    for n, (traced, ref) in enumerate(pairs):
+        for k, (a, b) in enumerate(zip(traced, ref)):
+            a, b = float(a), float(b)
+            if not (a == b or (math.isnan(a) and math.isnan(b))):
+                raise UserError(
+                    f"{label}: the traced function differs from the Python float path at "
+                    f"check sample {n} ({names[k]} = {a!r}, Python {b!r}); do all math "
+                    "through the ops layer (o.sin, o.where, ...; no math.*, no if on a "
+                    "signal, no x ** 3), see docs/controllers.md")
+
+
+def _self_check_controller(name, step, init, parameters, outputs, states, period, make):
+    """Run the traced step against a fresh float controller (``make()``) over a short
+    closed-loop-like input sequence (circle reference, offset start, state carried)."""
+    import numpy as np
+    from .trajectories import Circle
+    ctrl = make()
+    p = np.array([q.start for q in parameters])
+    x = np.array(init(p)).ravel()
+    names = list(outputs) + [f"x_next {s}" for s in states]
+    traj = Circle()
+    pairs = []
+    for n in range(25):
+        t = n * period
+        r = traj.sample(t)
+        e = 0.1 * math.cos(0.7 * n)
+        u = [r.x - e, r.y + 0.5 * e, r.phi + 0.3 * e, r.v * (1.0 - e), r.omega + e,
+             r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega]
+        y, x = (np.array(m).ravel() for m in step(t, u, p, x))
+        tau = ctrl.step(t, *u[:5], r)
+        d = ctrl.diagnostics()
+        pairs.append((list(y) + list(x),
+                      list(tau) + [d[k] for k in ctrl.DIAGNOSTICS] + list(ctrl.get_x())))
+    _check_trace(name, names, pairs)
+
+
 def controller_model(controller, **params):
     """Trace a controller into a SampledModel (kind "sampled").
 
@@ -181,11 +239,15 @@ def controller_model(controller, **params):
     ctrl.set_x([x[i] for i in range(nx)])
     xm, ym, phim, vm, wm = (u[i] for i in range(5))
     ref = RefSample(t, *(u[5 + i] for i in range(len(REFERENCE_SIGNALS))))
-    tau = ctrl.step(t, xm, ym, phim, vm, wm, ref)
-    diag = ctrl.diagnostics()
+    with _trace_errors(name):
+        tau = ctrl.step(t, xm, ym, phim, vm, wm, ref)
+        diag = ctrl.diagnostics()
     y = _vec(list(tau) + [diag[k] for k in cls.DIAGNOSTICS])
     step = ca.Function(f"NWMR_{name}_step", [t, u, p, x], [y, _vec(ctrl.get_x())],
                        ["t", "u", "p", "x"], ["y", "x_next"])
+
+    _self_check_controller(name, step, init, parameters, ("tau_R", "tau_L", *cls.DIAGNOSTICS),
+                           cls.STATE_VARS, period, lambda: cls(**values))
 
     inputs = tuple(_port(_signal(n, "input")) for n in PLANT_SIGNALS + REFERENCE_SIGNALS)
     outputs = tuple(_port(_signal(n, "output")) for n in TORQUES)
@@ -259,16 +321,26 @@ def reference_model(trajectory, **params):
     def evaluate(bound, t):
         for k, sym in bound.items():
             setattr(traj, k, sym)
-        r = traj.sample(t, ops.SX)
+        with _trace_errors(traj.name):
+            r = traj.sample(t, ops.SX)
         return r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega
 
-    return _source_model(config["model_identifier"], config["description"], pvars,
+    fresh = type(traj)(**traj.params())        # float copy for the self-check
+    model = _source_model(config["model_identifier"], config["description"], pvars,
                          config["params"], ranges, outs, evaluate,
                          {"class": f"{type(traj).__module__}.{type(traj).__qualname__}",
                           "finite": "every parameter must be finite (lo / hi None means no "
                                     "other bound)",
                           **({"constraint": "omega != 0 (not a range: > 0 counter-clockwise, "
                                             "< 0 clockwise)"} if traj.name == "circle" else {})})
+    import numpy as np
+    p = [q.start for q in model.parameters]
+    ts = (0.0, 0.37, 5.0, 12.34, 61.5)
+    _check_trace(traj.name, [q.name for q in model.outputs],
+                 [(list(np.array(model.step(t, [], p, [])[0]).ravel()),
+                   [getattr(r, k) for k in ("x", "y", "phi", "v", "omega", "dv", "domega")])
+                  for t, r in ((t, fresh.sample(t)) for t in ts)])
+    return model
 
 
 def disturbance_model(disturbances):

@@ -379,3 +379,28 @@ def test_source_parameter_ranges_are_the_constructors():
         make_trajectory("figure_eight", size=0.0)
     dm = codegen.disturbance_model(_sources()[1][1])
     assert {q.name: q.start for q in dm.parameters}["t_end[2]"] == 1e300   # inf -> T_END_NEVER
+
+
+def test_code_bypassing_the_ops_layer_is_refused():
+    """math.cos of a symbol silently gives NaN; the build-time self-check catches it."""
+    import math as _m
+    cls = _example_class()
+
+    class Sloppy(cls):
+        name = "Sloppy"
+
+        def step(self, t, x, y, phi, v, omega, ref):
+            tau = super().step(t, x, y, phi, v, omega, ref)
+            return tau[0] + 0.0 * _m.cos(phi), tau[1]
+
+    class Branchy(cls):
+        name = "Branchy"
+
+        def step(self, t, x, y, phi, v, omega, ref):
+            tau = super().step(t, x, y, phi, v, omega, ref)
+            return (tau[0] if x > 0 else -tau[0]), tau[1]
+
+    with pytest.raises(UserError, match=r"^Sloppy: the traced function differs .*tau_R = nan"):
+        codegen.controller_model(Sloppy)
+    with pytest.raises(UserError, match="^Branchy: the code branches on a signal"):
+        codegen.controller_model(Branchy)
