@@ -156,6 +156,9 @@ def _check_trace(label, names, pairs):
     differently, a branch on a constant copy of a signal...
     """
     for n, (traced, ref) in enumerate(pairs):
+        if len(traced) != len(ref):
+            raise UserError(f"{label}: the traced function gives {len(traced)} values, the "
+                            f"Python float path {len(ref)}; allowed: the same ({names})")
         for k, (a, b) in enumerate(zip(traced, ref)):
             a, b = float(a), float(b)
             if not (a == b or (math.isnan(a) and math.isnan(b))):

@@ -404,3 +404,27 @@ def test_code_bypassing_the_ops_layer_is_refused():
         codegen.controller_model(Sloppy)
     with pytest.raises(UserError, match="^Branchy: the code branches on a signal"):
         codegen.controller_model(Branchy)
+
+
+def test_reference_time_grid_snap():
+    """time_grid as in the pythonfmu reference FMU: a t within 1e-9 grid steps of k * grid is
+    evaluated at k * grid; time_grid = 0 turns the snap off."""
+    model = codegen.reference_model("figure_eight")
+    traj = make_trajectory("figure_eight")
+    names = [q.name for q in model.parameters]
+    p = _pvec(model)
+    p_off = p.copy()
+    p_off[names.index("time_grid")] = 0.0
+    for k in (0, 1, 250, 1999):
+        t = k * 0.01
+        exact = [getattr(traj.sample(t), a) for a in ("x", "y", "phi", "v", "omega", "dv",
+                                                      "domega")]
+        for dt in (3e-12, -3e-12):
+            y = np.array(model.step(t + dt, [], p, [])[0]).ravel()
+            np.testing.assert_array_equal(y, exact)
+            y_off = np.array(model.step(t + dt, [], p_off, [])[0]).ravel()
+            r = traj.sample(t + dt)
+            np.testing.assert_array_equal(y_off, [r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega])
+        # outside the tolerance: not snapped
+        y = np.array(model.step(t + 1e-6, [], p, [])[0]).ravel()
+        assert y[0] == traj.sample(t + 1e-6).x
