@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from ..errors import FMUError, UserError
+from ..metrics import tracking_errors
 from .cascade import cascade, cascade_metrics
 from .linear import CIRCLE, _ct, _poles_json, inner_loop, input_map, plant_models
 
@@ -198,16 +199,10 @@ def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=N
                               "v0": r0.v, "omega0": r0.omega},
                      parameters=parameters, fmu=fmu, step=ctrl.period)
     t = res["t"]
-    e = np.empty_like(t)
-    pe = np.empty((3, len(t)))
-    for k, tk in enumerate(t):
-        r = traj.sample(tk)
-        c, s = math.cos(res["phi"][k]), math.sin(res["phi"][k])
-        dx, dy = r.x - res["x"][k], r.y - res["y"][k]
-        xe, ye = c * dx + s * dy, -s * dx + c * dy
-        phe = math.remainder(r.phi - res["phi"][k], 2 * math.pi)
-        pe[:, k] = xe, ye, phe
-        e[k] = math.sqrt(xe * xe + ye * ye + phe * phe)
+    refs = [traj.sample(tk) for tk in t]
+    pe = np.array(tracking_errors(res["x"], res["y"], res["phi"], [r.x for r in refs],
+                                  [r.y for r in refs], [r.phi for r in refs]))      # (14)
+    e = np.sqrt((pe * pe).sum(axis=0))
     if window is None:
         rates = sorted({round(-z[0], 9) for z in cm["eigenvalues"]})
         second = next((r for r in rates if r > pred * 1.5), 10 * pred)
