@@ -327,7 +327,8 @@ def sampled_layer_gains(sc):
     ref = make_trajectory(sc.trajectory, **sc.trajectory_params).sample(0.0)
     out = {}
     for name in sc.controllers:
-        c = make_controller(name, **sc.gains.get(name, {}))
+        # the controller as it runs: once per communication step (runner.make_run_objects)
+        c = make_controller(name, **{**sc.gains.get(name, {}), "period": sc.step})
         if c.name == "AFNTSMDC" and c.switching == "sat":
             ch = c.c_hat0
             C = (ch[0] + ch[2] * abs(ref.v), ch[1] + ch[3] * abs(ref.omega))

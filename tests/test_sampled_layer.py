@@ -24,6 +24,18 @@ def test_gains_follow_the_formula():
     assert max(sampled_layer_gains(sc)["AFNTSMDC"]) < 2
 
 
+def test_gains_use_the_scenario_step_as_the_period():
+    """The controllers run once per communication step, so g follows the scenario's step even
+    when the gains do not set `period` (a `run` scenario with step = 0.002 s)."""
+    import dataclasses
+    sc = builtin("offset")
+    g10 = sampled_layer_gains(sc)
+    fast = dataclasses.replace(sc, step=0.002)
+    g2 = sampled_layer_gains(fast)
+    for c in ("AFNTSMDC", "CSMDC"):
+        assert g2[c] == pytest.approx(tuple(0.2 * g for g in g10[c]), rel=1e-12)
+
+
 @pytest.mark.parametrize("name", ["AFNTSMDC", "CSMDC"])
 def test_prediction_holds_in_cosimulation(name):
     traj = make_trajectory("circle")
