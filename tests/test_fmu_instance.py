@@ -212,14 +212,16 @@ def test_extraction_is_shared_and_removed_at_close(tmp_path):
     assert not os.path.exists(d) and d not in fmu_instance.extraction_dirs()
 
 
-def test_extraction_removed_behind_our_back_is_restored():
+def test_extraction_removed_behind_our_back_is_restored(tmp_path):
     """A temp cleaner deleting the shared directory: the next instance extracts it again, and
     the directory is still removed when the last instance closes."""
     import shutil
-    m1 = Master()
+    from nwmr_cosim.plant import bundled_fmu
+    fmu = shutil.copy(bundled_fmu(2), tmp_path / "plant.fmu")   # no other test shares it
+    m1 = Master(fmu)
     d = m1.instance.unzip_dir
     shutil.rmtree(d)
-    m2 = Master()
+    m2 = Master(fmu)
     assert m2.instance.unzip_dir == d and os.path.isdir(d)
     assert m2.run(_ctrl(), _traj(), 0.05).ok
     m1.close()
