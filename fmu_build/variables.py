@@ -139,6 +139,8 @@ INPUTS = [v.name for v in REALS if v.causality == "input"]
 OUTPUTS = [v.name for v in REALS if v.causality == "output"]
 
 PARAMETERS = tuple(v.name for v in VARIABLES if v.causality == "parameter")
+# every name a master may map onto an FMU variable (the plant contract of design.md)
+CONTRACT = tuple(INPUTS) + tuple(OUTPUTS) + PARAMETERS
 INTEGER_PARAMETERS = tuple(v.name for v in INTEGERS if v.causality == "parameter")
 BY_NAME = {v.name: v for v in VARIABLES}
 

@@ -180,7 +180,7 @@ def grid_scenario(experiment, controllers, period, varrho, sensing, grid):
     if grid.duration is not None:
         sc.duration = grid.duration
     sc.controllers = list(controllers)
-    # the period is written into the gains so that report.sampled_layer_gains sees it too
+    # the period is written into the gains so that scenarios.sampled_layer_gains sees it too
     sc.gains = {c: {"period": period, "varrho": [varrho, varrho]}
                 for c in controllers if c in LAYER_CONTROLLERS}
     if sensing == "encoder":
@@ -438,7 +438,7 @@ def _comparable(grid):
 
 
 def _layer_gains(period, varrho, grid):
-    from .report import sampled_layer_gains
+    from .scenarios import sampled_layer_gains
     sc = grid_scenario("offset", list(LAYER_CONTROLLERS), period, varrho, "exact", grid)
     return {c: list(g) for c, g in sampled_layer_gains(sc).items()}
 

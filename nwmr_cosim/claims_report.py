@@ -140,7 +140,7 @@ def write_markdown(path, grid, points, info, figures=()):
                  f"{format_margin(pc['paper_margin'], cl['unit'])}.")
     L += ["", "## Sampled boundary-layer gain g", "",
           "Per point g_1/g_2 of AFNTSMDC (A; C_i at c_hat(0) and the reference speeds, a lower "
-          "bound) and CSMDC (C; T k_ci/varrho), from `report.sampled_layer_gains`; it does not "
+          "bound) and CSMDC (C; T k_ci/varrho), from `scenarios.sampled_layer_gains`; it does not "
           "depend on the sensing. g > 2: s[k+1] ~ (1 - g) s[k] diverges inside the layer.", ""]
     L += _g_table(grid, points) + [""]
     figs = {f.split("_")[0]: f for f in figures}

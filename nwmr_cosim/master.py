@@ -46,7 +46,7 @@ __all__ = ["Master", "RunResult", "time_at", "CONTRACT", "INPUTS", "OUTPUTS", "P
 INPUTS = tuple(_variables.INPUTS)
 OUTPUTS = tuple(_variables.OUTPUTS)
 PARAMETERS = tuple(_variables.PARAMETERS)
-CONTRACT = INPUTS + OUTPUTS + PARAMETERS
+CONTRACT = tuple(_variables.CONTRACT)
 # without these the loop cannot run; the rest is recorded / settable when the FMU has it
 REQUIRED = INPUTS + ("x", "y", "phi", "v", "omega") + ("x0", "y0", "phi0")
 _ENCODER = ("theta_R", "theta_L")

@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from .io import atomic_savefig  # noqa: E402
 from .metrics import window_mask, wrap_angle  # noqa: E402
+from .report import figure_caption, figure_order  # noqa: E402,F401  (captions are report text)
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
            "errors_figure", "zoom_window", "figure_jobs", "make_figures", "figure_caption",
@@ -314,41 +315,6 @@ def _save(fig, outdir, name):
 
 _PAPER = {"offset": (5, 6, "with initial posture offset"), "load": (7, 8, "with load uncertainty"),
           "disturbance": (9, 10, "under external disturbance")}
-
-_CAPTIONS = {
-    "tracking": "trajectory, orientation and the tracking errors x_e, y_e (cm), phi_e (rad) of "
-                "every controller against the reference.",
-    "inputs": "wheel torque commands (N.m), one row per controller, drawn as the zero-order "
-              "hold the plant receives, with a 0.2 s zoom where each sample is one step.",
-    "errors": "tracking errors x_e, y_e (cm), phi_e (rad) over the metrics window.",
-    "sliding": "sliding variables s_1, s_2 of CSMDC and AFNTSMDC against the boundary layer "
-               "+/-varrho (shaded), at the run's controller period and at a faster one "
-               "(0.002 s), with the share of samples inside the layer and the sampled layer "
-               "gain g printed on it.",
-}
-
-
-def figure_order(names):
-    """Figure basenames in reading order: the paper's Figs. 5-10 by number, then the others in
-    the order given (the jobs run the slow ones first)."""
-    def key(n):
-        head = n.split("_", 1)[0]
-        return (0, int(head[3:])) if head[:3] == "fig" and head[3:].isdigit() else (1, 0)
-    return sorted(names, key=key)
-
-
-def figure_caption(name):
-    """One sentence on what figure file `name` (a basename written by ``figure_jobs``) shows."""
-    stem = name.rsplit(".", 1)[0]
-    head = stem.split("_", 1)[0]
-    is_paper = head[:3] == "fig" and head[3:].isdigit()
-    paper = f"Like the paper's Fig. {head[3:]}: " if is_paper else ""
-    for kind in ("errors_window", "tracking", "inputs", "errors", "sliding"):
-        if stem.endswith("_" + kind):
-            text = _CAPTIONS[kind.split("_")[0]]
-            return paper + (text[0].upper() + text[1:] if not paper else text)
-    return ""
-
 
 def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
     """Zero-argument callables, each writing one figure and returning its path; the slowest

@@ -1,7 +1,7 @@
 """The sliding-variable figure: s_1, s_2 of CSMDC and AFNTSMDC against the boundary layer
 +/-varrho of (55), at the run's controller period and at a faster one for contrast.
 
-Inside the layer the sampled loop obeys s[k+1] ~ (1 - g) s[k] (report.sampled_layer_gains);
+Inside the layer the sampled loop obeys s[k+1] ~ (1 - g) s[k] (scenarios.sampled_layer_gains);
 with the paper's gains, varrho = 0.04 and T = 0.01 s, g > 2, so s cannot settle in the layer and
 chatters from sample to sample. The faster point (``FAST_PERIOD``) has g < 2. Its runs are extra
 simulations made here, only over the plotted window (a 2 s span), by ``faster_point_runs`` —
@@ -219,7 +219,7 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False):
     -------
     matplotlib.figure.Figure
     """
-    from .report import sampled_layer_gains
+    from .scenarios import sampled_layer_gains
     ctrls = sliding_controllers(runs)
     window = sliding_window(sc)
     own = {c: runs[c] for c in ctrls}

@@ -313,28 +313,39 @@ def _disagreements(scenarios, metrics, paper, claims):
     return lines
 
 
-def sampled_layer_gains(sc):
-    """Per sliding-mode controller of scenario sc, the per-sample gain g_i of s inside the
-    boundary layer (55): s[k+1] ~ (1 - g_i) s[k], so g_i > 2 means the sampled loop cannot
-    settle inside the layer and s (and the torque) chatters from sample to sample.
+_CAPTIONS = {
+    "tracking": "trajectory, orientation and the tracking errors x_e, y_e (cm), phi_e (rad) of "
+                "every controller against the reference.",
+    "inputs": "wheel torque commands (N.m), one row per controller, drawn as the zero-order "
+              "hold the plant receives, with a 0.2 s zoom where each sample is one step.",
+    "errors": "tracking errors x_e, y_e (cm), phi_e (rad) over the metrics window.",
+    "sliding": "sliding variables s_1, s_2 of CSMDC and AFNTSMDC against the boundary layer "
+               "+/-varrho (shaded), at the run's controller period and at a faster one "
+               "(0.002 s), with the share of samples inside the layer and the sampled layer "
+               "gain g printed on it.",
+}
 
-    AFNTSMDC: g_i = T (k_i + C_i / varrho_i) with C = c_hat(0) at the reference's v_r, omega_r
-    at t = 0 (a lower bound: the adaptation only increases c_hat; the sig(s)^mu term adds more).
-    CSMDC: g_i = T k_ci / varrho_i. Returns {controller: (g_1, g_2)}.
-    """
-    from .controllers import make_controller
-    from .trajectories import make_trajectory
-    ref = make_trajectory(sc.trajectory, **sc.trajectory_params).sample(0.0)
-    out = {}
-    for name in sc.controllers:
-        c = make_controller(name, **sc.gains.get(name, {}))
-        if c.name == "AFNTSMDC" and c.switching == "sat":
-            ch = c.c_hat0
-            C = (ch[0] + ch[2] * abs(ref.v), ch[1] + ch[3] * abs(ref.omega))
-            out[c.name] = tuple(c.period * (c.K1[i] + C[i] / c.varrho[i]) for i in range(2))
-        elif c.name == "CSMDC" and c.switching == "sat":
-            out[c.name] = tuple(c.period * c.kc[i] / c.varrho[i] for i in range(2))
-    return out
+
+def figure_order(names):
+    """Figure basenames in reading order: the paper's Figs. 5-10 by number, then the others in
+    the order given (the jobs run the slow ones first)."""
+    def key(n):
+        head = n.split("_", 1)[0]
+        return (0, int(head[3:])) if head[:3] == "fig" and head[3:].isdigit() else (1, 0)
+    return sorted(names, key=key)
+
+
+def figure_caption(name):
+    """One sentence on what figure file `name` (a basename written by ``figure_jobs``) shows."""
+    stem = name.rsplit(".", 1)[0]
+    head = stem.split("_", 1)[0]
+    is_paper = head[:3] == "fig" and head[3:].isdigit()
+    paper = f"Like the paper's Fig. {head[3:]}: " if is_paper else ""
+    for kind in ("errors_window", "tracking", "inputs", "errors", "sliding"):
+        if stem.endswith("_" + kind):
+            text = _CAPTIONS[kind.split("_")[0]]
+            return paper + (text[0].upper() + text[1:] if not paper else text)
+    return ""
 
 
 def _comparable(extra):
@@ -410,6 +421,7 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
                          f"{g(ef['tau_R']['total_variation'])} | {g(ef['tau_L']['total_variation'])} | "
                          f"{100 * wr['x_e']:.3f} | {100 * wr['y_e']:.3f} | {wr['phi_e']:.4f} |")
             L.append("")
+    from .scenarios import sampled_layer_gains
     layer = [(sc.name, c, g) for sc in scenarios for c, g in sampled_layer_gains(sc).items()]
     if layer:
         L += ["## Sampled boundary layer", "",
@@ -457,7 +469,6 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
         L += dis if dis else ["- No claim verdict differs and no cell differs by more than a factor of 2."]
         L += ["", "Notes on the comparison:", "", _PAPER_NOTES, ""]
     if figures:
-        from .plots import figure_caption, figure_order
         L += ["## Figures", ""] + [f"- `{f}`: {figure_caption(f)}\n\n  ![{f}]({f})"
                                    for f in figure_order(figures)] + [""]
     L += ["## Files", "", "- `metrics.json`: RMS, MAX, settling time per run (SI: m, rad, s), schema "

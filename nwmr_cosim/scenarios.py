@@ -367,7 +367,7 @@ class Scenario:
             self.settling_band[k] = _num("metrics.settling_band.", k, v, 0.0, 100.0, lo_open=True)
         if self.fmu_path is not None and not isinstance(self.fmu_path, str):
             raise UserError(f"fmu.path = {self.fmu_path!r} must be a string")
-        from .master import CONTRACT
+        from fmu_build.variables import CONTRACT    # the variable table, not the master
         for k, v in self.fmu_names.items():
             if k not in CONTRACT:
                 raise UserError(f"fmu.names.{k} is not a contract variable; allowed: {', '.join(CONTRACT)}")
@@ -678,3 +678,27 @@ def disturbance_signals(disturbances, t):
     t = np.asarray(t, dtype=float)
     FT = np.array([src.sample(float(x)) for x in t.ravel()], dtype=float).reshape(t.shape + (2,))
     return FT[..., 0], FT[..., 1]
+
+
+def sampled_layer_gains(sc):
+    """Per sliding-mode controller of scenario sc, the per-sample gain g_i of s inside the
+    boundary layer (55): s[k+1] ~ (1 - g_i) s[k], so g_i > 2 means the sampled loop cannot
+    settle inside the layer and s (and the torque) chatters from sample to sample.
+
+    AFNTSMDC: g_i = T (k_i + C_i / varrho_i) with C = c_hat(0) at the reference's v_r, omega_r
+    at t = 0 (a lower bound: the adaptation only increases c_hat; the sig(s)^mu term adds more).
+    CSMDC: g_i = T k_ci / varrho_i. Returns {controller: (g_1, g_2)}.
+    """
+    from .controllers import make_controller
+    from .trajectories import make_trajectory
+    ref = make_trajectory(sc.trajectory, **sc.trajectory_params).sample(0.0)
+    out = {}
+    for name in sc.controllers:
+        c = make_controller(name, **sc.gains.get(name, {}))
+        if c.name == "AFNTSMDC" and c.switching == "sat":
+            ch = c.c_hat0
+            C = (ch[0] + ch[2] * abs(ref.v), ch[1] + ch[3] * abs(ref.omega))
+            out[c.name] = tuple(c.period * (c.K1[i] + C[i] / c.varrho[i]) for i in range(2))
+        elif c.name == "CSMDC" and c.switching == "sat":
+            out[c.name] = tuple(c.period * c.kc[i] / c.varrho[i] for i in range(2))
+    return out

@@ -66,7 +66,7 @@ def test_paper_point_equals_paper(tmp_path, capsys):
         assert cl["margin"] == (w if math.isfinite(w) else ("+inf" if w > 0 else "-inf"))
         assert (w > 0) is cl["holds"]
     # g: the same numbers paper's report.md gives for the paper's gains at 0.01 s
-    from nwmr_cosim.report import sampled_layer_gains
+    from nwmr_cosim.scenarios import sampled_layer_gains
     from nwmr_cosim.scenarios import builtin
     assert pt["g"] == {c: list(g) for c, g in sampled_layer_gains(builtin("offset")).items()
                        if c in ("CSMDC", "AFNTSMDC")}

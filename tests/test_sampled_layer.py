@@ -7,7 +7,7 @@ import pytest
 
 from nwmr_cosim.controllers import make_controller
 from nwmr_cosim.master import Master
-from nwmr_cosim.report import sampled_layer_gains
+from nwmr_cosim.scenarios import sampled_layer_gains
 from nwmr_cosim.scenarios import builtin
 from nwmr_cosim.trajectories import make_trajectory
 
