@@ -91,9 +91,10 @@ void model_evaluate(double *R) {
     const double a_R = P(tau_R_act) - friction(R, P(omega_R), &d);
     const double a_L = P(tau_L_act) - friction(R, P(omega_L), &d);
 
-    P(der_x) = v * cos(phi);                                        /* (4) */
+    P(der_x) = v * cos(phi);                          /* (4)-(5): p' = S(p) z */
     P(der_y) = v * sin(phi);
     P(der_phi) = omega;
+    /* (1)-(2) reduced by S^T as in (7): (8) with M, B, d of (9), plus the h-terms */
     P(der_v) = ((a_R + a_L) / r - m * h * omega * omega + P(F_d)) / m;
     P(der_omega) = (b * (a_R - a_L) / r + m * h * v * omega + P(T_d)) / I;
     P(der_theta_R) = P(omega_R);
