@@ -25,6 +25,12 @@ in DIR/runs.jsonl, keyed by a hash of everything that determines the run (scenar
 controller, FMU), so --resume runs only what is missing and never mixes two configurations.
 claims.json depends on the records only: the same grid gives the same file, however it was
 interrupted and resumed and on however many workers.
+
+Examples
+--------
+>>> from nwmr_cosim.claims import claims_document
+>>> claims_document([])["schema"]
+1
 """
 
 from __future__ import annotations

@@ -33,6 +33,13 @@ builder should pass as t.
 A traceable user controller (``examples/kanayama.py``): a class with ``name``, ``period``,
 ``DIAGNOSTICS``, ``STATE_VARS``, ``RANGES``, ``get_x`` / ``set_x``, ``reset`` and a ``step``
 whose math goes through ``self.ops`` (ControllerBase provides all but ``step``).
+
+Examples
+--------
+>>> from nwmr_cosim.codegen import controller_model
+>>> model = controller_model("CKC")
+>>> type(model).__name__
+'SampledModel'
 """
 
 from __future__ import annotations

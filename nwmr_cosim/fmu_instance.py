@@ -25,6 +25,16 @@ fmpy's ``FMU2Slave`` / ``FMU2Model`` / ``FMU3Slave`` / ``FMU3Model`` and their `
   (Warning passes, as in fmpy). ``check(what, status, t)`` does the same for raw calls.
 - **Hot path**: ``raw_functions()`` gives private ctypes function objects for set-real, do-step
   and get-real with void-pointer argument types, so a master calls the C functions directly.
+
+Examples
+--------
+>>> from nwmr_cosim.plant import bundled_fmu
+>>> from nwmr_cosim.fmu_instance import open_fmu
+>>> inst = open_fmu(bundled_fmu(2), kind="cs", instance_name="doc")
+>>> _ = inst.initialize(parameters={"x0": 1.0})
+>>> inst.get_real([inst.vr("x")])      # m
+[1.0]
+>>> inst.close()
 """
 
 from __future__ import annotations

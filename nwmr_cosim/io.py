@@ -2,6 +2,12 @@
 flushed and fsync'ed, then ``os.replace``), so an interrupted command never leaves a
 half-written metrics.json, CSV or PNG behind. An output directory that cannot be created or
 written raises UserError with a one-line message.
+
+Examples
+--------
+>>> from nwmr_cosim.io import json_safe
+>>> json_safe({"a": float("nan"), "c": (1, 2)})
+{'a': None, 'c': [1, 2]}
 """
 
 from __future__ import annotations
@@ -30,9 +36,11 @@ def json_safe(obj):
     numbers and numpy arrays by (nested) lists, recursively through dicts, lists and tuples
     (tuples become lists).
 
-    Example:
-        >>> json_safe({"a": float("nan"), "b": (1.0, np.float64(2.0)), "c": np.array([3, 4])})
-        {'a': None, 'b': [1.0, 2.0], 'c': [3, 4]}
+    Examples
+    --------
+    >>> import numpy as np
+    >>> json_safe({"a": float("nan"), "b": (1.0, np.float64(2.0)), "c": np.array([3, 4])})
+    {'a': None, 'b': [1.0, 2.0], 'c': [3, 4]}
     """
     import math
     if isinstance(obj, dict):

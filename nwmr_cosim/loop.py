@@ -22,6 +22,12 @@ non-finite torque, an FMU error status or the FMU's terminate request end the ru
 Speed: the FMU's C functions are called directly (ctypes function objects with void-pointer
 arguments from ``FMUInstance.raw_functions``), inputs are read from and outputs written to the
 recorder rows, so a step allocates nothing but the controller's own objects.
+
+Examples
+--------
+>>> from nwmr_cosim.loop import uniform_clock
+>>> uniform_clock(3, 0.01)             # t_n (s), h_n (s)
+([0.0, 0.01, 0.02, 0.03], [0.01, 0.01, 0.01])
 """
 
 from __future__ import annotations

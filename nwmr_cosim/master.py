@@ -22,6 +22,18 @@ The FMU lifecycle is ``fmu_instance`` (extraction, logger, reset, errors), the l
 ``loop.ClosedLoop`` (Gauss-Seidel coupling here) and the sensor model ``sensors.SensorModel``,
 a stage of that loop. Speed: the loop calls the FMU's C functions directly with value-reference
 arrays prepared once and the recorder rows as buffers (see loop.py).
+
+Examples
+--------
+>>> from nwmr_cosim.master import Master
+>>> from nwmr_cosim.plant import bundled_fmu
+>>> from nwmr_cosim.controllers import make_controller
+>>> from nwmr_cosim.trajectories import make_trajectory
+>>> m = Master(bundled_fmu(2))
+>>> res = m.run(make_controller("CKC"), make_trajectory("circle"), 0.1)   # 0.1 s, h = 0.01 s
+>>> res.ok, res.n_steps
+(True, 10)
+>>> m.close()
 """
 
 from __future__ import annotations

@@ -20,6 +20,15 @@ paper's experiments, the usual 5 % criterion applied to the initial error) and 0
 phi_e (the heading error that moves a point 0.5 m ahead, about the 0.6 m circle radius, by
 5 mm). The reference time is the window start, except in the disturbance experiment where
 it is the shock onset (12 s): the settling time there is the recovery time after the shock.
+
+Examples
+--------
+>>> import numpy as np
+>>> from nwmr_cosim import metrics
+>>> round(float(metrics.rms(np.array([3.0, 4.0]))), 6)     # same unit as the signal
+3.535534
+>>> float(metrics.max_abs(np.array([-2.0, 1.0])))
+2.0
 """
 
 from __future__ import annotations

@@ -44,6 +44,12 @@ Example:
     (0.5, -1.0, -2.0)
     >>> ops.FLOAT.wrap(-math.pi) == math.pi
     True
+
+Examples
+--------
+>>> from nwmr_cosim import ops
+>>> ops.sat(0.5, 1.0), ops.sat(3.0, 1.0), ops.sgn(-2.0)    # sat of (55), layer 1.0
+(0.5, 1.0, -1.0)
 """
 
 from __future__ import annotations

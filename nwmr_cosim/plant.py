@@ -7,6 +7,13 @@ and an unchanged one is not.
 Example:
     >>> from nwmr_cosim.plant import bundled_fmu
     >>> path = bundled_fmu(fmi_version=2)       # doctest: +SKIP
+
+Examples
+--------
+>>> import os
+>>> from nwmr_cosim.plant import bundled_fmu
+>>> os.path.basename(bundled_fmu(2))
+'NWMRPlant-fmi2.fmu'
 """
 
 import os

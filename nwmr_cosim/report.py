@@ -4,6 +4,12 @@ paper's claims checked on the simulated numbers, the settling-time definition, a
 simulation disagrees with the hardware paper.
 
 JSON is SI (m, rad, s); tables use cm for x_e, y_e like the paper.
+
+Examples
+--------
+>>> from nwmr_cosim.report import figure_order
+>>> figure_order(["x.png", "fig6_offset_inputs.png", "fig5_offset_tracking.png"])
+['fig5_offset_tracking.png', 'fig6_offset_inputs.png', 'x.png']
 """
 
 from __future__ import annotations

@@ -23,6 +23,14 @@ Distributions (parameters in the unit given by ``unit``):
 Units: each distribution states its ``unit``; it must be the SI unit of the scenario value it
 sets or one of the scaled units of ``UNIT_SCALE`` (cm, mm, g, deg, deg/s, ms, ...), which are
 converted to SI before the value enters the scenario.
+
+Examples
+--------
+>>> from nwmr_cosim import sampling
+>>> d = sampling.make_distribution({"dist": "uniform", "low": 1.0, "high": 2.0, "unit": "kg"},
+...                                si_unit="kg")
+>>> round(d.draw(sampling.sample_rng(7, 0)), 6)          # kg
+1.625095
 """
 
 from __future__ import annotations

@@ -6,6 +6,15 @@ are TOML files (every key, unit and range: docs/scenarios.md). `load_scenario(pa
 reads one, `scenario_to_toml(sc)` writes one back (round trip: `from_dict(to_dict(sc)) == sc`).
 Every bad value raises UserError with a one-line message naming the key, the value and the
 allowed range (and for TOML syntax errors the file and line).
+
+Examples
+--------
+>>> from nwmr_cosim.scenarios import builtin, sampled_layer_gains
+>>> sc = builtin("offset")
+>>> sc.controllers, sc.step            # controller period (s)
+(['CKC', 'RSMKC', 'CSMDC', 'AFNTSMDC'], 0.01)
+>>> {c: tuple(round(g, 2) for g in gs) for c, gs in sampled_layer_gains(sc).items()}
+{'CSMDC': (5.25, 4.0), 'AFNTSMDC': (4.43, 4.59)}
 """
 
 from __future__ import annotations

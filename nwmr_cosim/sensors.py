@@ -16,6 +16,12 @@ The paper's experiments use none of these (exact measurements); they serve the r
 sweeps. A stage is a callable ``stage(n, Yv, i, x, y, phi, v, omega) -> (mx, my, mphi, mv,
 momega)`` (Yv: the output recorder as a flat memoryview, i: the row's offset in it) called at
 every communication point n = 0..N, the last one for the record only.
+
+Examples
+--------
+>>> from nwmr_cosim.sensors import sensor_active
+>>> sensor_active(None)                # no sensor model: the loop feeds exact outputs
+False
 """
 
 from __future__ import annotations

@@ -24,6 +24,12 @@ differentiable at 0; there sgn(0) = 0 is used, a set of measure zero along a tra
 Matrices are returned as tuples of row tuples of floats; the controllers use ``error_terms``,
 which evaluates everything one step needs in closed form with Python floats (no numpy: a
 controller call must stay far below 50 us). Units: m, rad, s throughout.
+
+Examples
+--------
+>>> from nwmr_cosim.tracking import tracking_error
+>>> tracking_error(0.0, 0.0, 0.0, 1.0, 2.0, 0.5)   # x_e (m), y_e (m), phi_e (rad) of (14)
+(1.0, 2.0, 0.5)
 """
 
 from __future__ import annotations

@@ -26,6 +26,13 @@ Built-ins (names in TRAJECTORIES, built by ``make_trajectory``):
   time, knot times from the chord lengths at a nominal speed (or given). The derivatives are
   those of the spline itself; outside [t_0, t_end] the path continues along the end tangents
   as straight lines (C2 there because a natural spline has zero curvature at its ends).
+
+Examples
+--------
+>>> from nwmr_cosim.trajectories import make_trajectory
+>>> ref = make_trajectory("circle").sample(0.0)
+>>> ref.v, ref.omega          # m/s, rad/s: (16)-(17)
+(0.42, 0.7)
 """
 
 from __future__ import annotations

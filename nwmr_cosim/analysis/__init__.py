@@ -40,6 +40,13 @@ Example:
     >>> loop = an.inner_loop(pl["velocity"], sampled=True)       # doctest: +SKIP
     >>> an.loop_metrics(loop)["channels"]["v"]["pm_deg"]         # doctest: +SKIP
     67.0...
+
+Examples
+--------
+>>> from nwmr_cosim.analysis import pi_controller
+>>> C = pi_controller()                # (59): k_P + k_I / s
+>>> C.num[0][0].tolist(), C.den[0][0].tolist()
+([30.0, 250.0], [1.0, 0.0])
 """
 
 from .linear import (CASES, CIRCLE, EPSW, GM_LOWER_FLOOR, SETTLING_BAND, InnerLoop, bandwidth,

@@ -6,6 +6,20 @@
 API of every controller (docs/architecture.md): ``step(t, x, y, phi, v, omega, ref) ->
 (tau_R, tau_L)`` in N.m, ``reset()``, ``diagnostics() -> dict[str, float]``, ``name``,
 ``period`` (0.01 s), ``params()``.
+
+Examples
+--------
+>>> from nwmr_cosim.controllers import make_controller, CONTROLLERS
+>>> CONTROLLERS
+('CKC', 'RSMKC', 'CSMDC', 'AFNTSMDC')
+>>> ctrl = make_controller("AFNTSMDC")
+>>> ctrl.period, ctrl.STATE_VARS          # s, the discrete state a native FMU keeps
+(0.01, ('c_hat1', 'c_hat2', 'c_hat3', 'c_hat4'))
+>>> from nwmr_cosim.trajectories import make_trajectory
+>>> ref = make_trajectory("circle").sample(0.0)
+>>> tau_R, tau_L = ctrl.step(0.0, 0.0, -0.05, 0.0, 0.0, 0.0, ref)   # N.m
+>>> round(tau_R, 6), round(tau_L, 6)
+(4.696512, 0.918219)
 """
 
 from __future__ import annotations

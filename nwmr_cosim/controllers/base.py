@@ -8,6 +8,16 @@ Parameter ranges: each class has ONE table ``RANGES`` (name -> ``Range``); the c
 checks every numeric parameter against it (``ControllerBase._check``) and the native-FMU
 description (``nwmr_cosim.codegen``) declares the same ranges, so an FMU refuses exactly
 what the Python constructor refuses.
+
+Examples
+--------
+>>> from nwmr_cosim.controllers.base import check_range
+>>> check_range("k", 2.0, lo=0.0)
+2.0
+>>> check_range("k", -1.0, lo=0.0)
+Traceback (most recent call last):
+    ...
+nwmr_cosim.errors.UserError: ...
 """
 
 from __future__ import annotations
@@ -249,9 +259,23 @@ class ControllerBase:
         gain change during a run means (tunable parameters of an exported FMU). A changed
         initial value such as AFNTSMDC's ``c_hat0`` therefore takes effect at the next reset.
 
-        Example:
-            >>> c = CKC()
-            >>> c2 = c.retuned(ke1=2.0)          # same integrator state, new gain
+        Parameters
+        ----------
+        **changes
+            Parameter name -> new value (the constructor's units and ranges).
+
+        Returns
+        -------
+        ControllerBase
+            A new controller of the same class.
+
+        Examples
+        --------
+        >>> from nwmr_cosim.controllers import CKC
+        >>> c = CKC()
+        >>> c2 = c.retuned(ke1=2.0)          # same integrator state, new gain
+        >>> c2.ke1, c2.get_x() == c.get_x()
+        (2.0, True)
         """
         unknown = sorted(set(changes) - set(self.PARAMS))
         if unknown:
