@@ -25,6 +25,12 @@ in DIR/runs.jsonl, keyed by a hash of everything that determines the run (scenar
 controller, FMU), so --resume runs only what is missing and never mixes two configurations.
 claims.json depends on the records only: the same grid gives the same file, however it was
 interrupted and resumed and on however many workers.
+
+Examples
+--------
+>>> from nwmr_cosim.claims import claims_document
+>>> claims_document([])["schema"]
+1
 """
 
 from __future__ import annotations
@@ -180,7 +186,7 @@ def grid_scenario(experiment, controllers, period, varrho, sensing, grid):
     if grid.duration is not None:
         sc.duration = grid.duration
     sc.controllers = list(controllers)
-    # the period is written into the gains so that report.sampled_layer_gains sees it too
+    # the period is written into the gains so that scenarios.sampled_layer_gains sees it too
     sc.gains = {c: {"period": period, "varrho": [varrho, varrho]}
                 for c in controllers if c in LAYER_CONTROLLERS}
     if sensing == "encoder":
@@ -438,7 +444,7 @@ def _comparable(grid):
 
 
 def _layer_gains(period, varrho, grid):
-    from .report import sampled_layer_gains
+    from .scenarios import sampled_layer_gains
     sc = grid_scenario("offset", list(LAYER_CONTROLLERS), period, varrho, "exact", grid)
     return {c: list(g) for c, g in sampled_layer_gains(sc).items()}
 

@@ -1,6 +1,6 @@
 """The operations layer: one set of math primitives for Python floats and CasADi SX symbols.
 
-The controllers, the tracking-error model (14)-(26), the trajectories' ``sample(t)`` and the
+The controllers, the tracking-error model (tracking.py), the trajectories' ``sample(t)`` and the
 disturbance sources do all their math through an ``Ops`` namespace, so the same Python code
 runs fast on floats (the co-simulation path) and can be traced symbolically with CasADi into
 C (``nwmr_cosim.codegen``, the native FMUs of issue 11):
@@ -44,6 +44,12 @@ Example:
     (0.5, -1.0, -2.0)
     >>> ops.FLOAT.wrap(-math.pi) == math.pi
     True
+
+Examples
+--------
+>>> from nwmr_cosim import ops
+>>> ops.sat(0.5, 1.0), ops.sat(3.0, 1.0), ops.sgn(-2.0)    # sat of (55), layer 1.0
+(0.5, 1.0, -1.0)
 """
 
 from __future__ import annotations
