@@ -39,6 +39,15 @@ def _add_common_run_args(s):
     s.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 
+def _add_export_args(s, default_version, what=""):
+    """--backend and --fmi-version of the export commands."""
+    s.add_argument("--backend", choices=("native", "pythonfmu"), default="native",
+                   help="native: C, no Python at the importer (default); pythonfmu: Python "
+                        "inside, FMI 2 only, needs Python and numpy in the importer")
+    s.add_argument("--fmi-version", type=int, choices=(2, 3), default=default_version,
+                   help=f"FMI version {what} (default: {default_version})".replace("  ", " "))
+
+
 class _Parser(argparse.ArgumentParser):
     """A bad option is one line and exit 2 like every other bad input (argparse's default
     prints the usage block first)."""
@@ -74,25 +83,27 @@ def build_parser():
                    help="override the scenario's run length in s")
     _add_common_run_args(s)
 
-    s = sub.add_parser("export-controller", help="export a controller as an FMI 2.0 CS FMU")
-    s.add_argument("name", help="CKC, RSMKC, CSMDC or AFNTSMDC")
+    s = sub.add_parser("export-controller", help="export a controller as a co-simulation FMU")
+    s.add_argument("name", help="CKC, RSMKC, CSMDC, AFNTSMDC or FILE.py:CLASS (native only)")
     s.add_argument("-o", "--output", default=None, help="FMU file (default: NAME.fmu)")
+    _add_export_args(s, 2)
 
     s = sub.add_parser("export-reference", help="export a reference trajectory as an FMU")
-    s.add_argument("name", help="trajectory name, e.g. circle")
+    s.add_argument("name", help="circle, line, figure_eight (spline: --backend pythonfmu)")
     s.add_argument("-o", "--output", default=None, help="FMU file (default: Reference_NAME.fmu)")
+    _add_export_args(s, 2)
 
     s = sub.add_parser("export-ssp", help="export the closed loop as an SSP")
     s.add_argument("scenario", nargs="?", default="offset", help="scenario (default: offset)")
     s.add_argument("-o", "--output", default=None, help="SSP file (default: SCENARIO.ssp)")
     s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
+    _add_export_args(s, 2, what="of the FMUs inside (3: not runnable in fmpy's SSP master)")
 
     s = sub.add_parser("export-container", help="export the closed loop as one container FMU")
     s.add_argument("scenario", nargs="?", default="offset", help="scenario (default: offset)")
     s.add_argument("-o", "--output", default=None, help="FMU file (default: SCENARIO.fmu)")
     s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
-    s.add_argument("--fmi-version", type=int, choices=(2, 3), default=3,
-                   help="FMI version of the container and the plant inside (default: 3)")
+    _add_export_args(s, 3, what="of the container and the native FMUs inside")
 
     s = sub.add_parser("analyze", help="linearised PI inner-loop analysis with python-control")
     s.add_argument("-o", "--output", default="out/analysis", help="output directory (default: out/analysis)")

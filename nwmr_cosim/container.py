@@ -9,17 +9,18 @@ Rust binary ``container_fmu``). The three FMUs are the ones ``export_ssp`` puts 
 built the same way (``ssp.ssp_parameters`` for the scenario's values, ``ssp.loop_fmus`` for
 the FMUs and their 14 connections; with disturbances a fourth component and 16):
 
-    resources/Reference_<traj>/   pythonfmu, FMI 2.0 CS      component "reference"
-    resources/<CONTROLLER>/       pythonfmu, FMI 2.0 CS      component "controller"
+    resources/Reference_<traj>/   native C, FMI <V> CS       component "reference"
+    resources/<CONTROLLER>/       native C, FMI <V> CS       component "controller"
     resources/NWMRPlant-fmi<V>/   native C, FMI <V> CS       component "plant"
-    resources/NWMRDisturbance/    pythonfmu, FMI 2.0 CS      component "disturbance" (if any)
+    resources/NWMRDisturbance/    native C, FMI <V> CS       component "disturbance" (if any)
     resources/container.json      components, variable mappings, connections, step
     binaries/<platform>/container_fmu.*   fmpy's container (x86_64-linux/darwin/windows,
                                   aarch64-darwin; FMI 2 names linux64/darwin64/win64)
 
-fmi_version selects the container's own interface (2 or 3) and the plant inside it (the same
-version); the pythonfmu components are FMI 2 either way (the container hosts FMI 2 and FMI 3
-components side by side).
+fmi_version selects the container's own interface (2 or 3) and the FMUs inside it (the same
+version). With backend="pythonfmu" reference, controller and disturbance are pythonfmu FMUs,
+FMI 2 either way (the container hosts FMI 2 and FMI 3 components side by side), and the
+importer needs Python.
 
 Variables, all named ``component.variable``:
   parameters  every parameter of the three components, start = the scenario's value where the
@@ -55,12 +56,10 @@ for bit):
   Initialization Mode), so the controller's first sample is exact: the coupling is
   ``ssp.delayed_loop(coupling="container")`` (libcosim's, with t = n h exact).
 
-Limits: the importing process needs Python 3 with numpy that the pythonfmu components can
-load (they embed the interpreter of the host process, or start the one they find); the
-plant inside is the native build of this machine (x86_64-linux here) and the pythonfmu
-wrappers exist for linux64 and win64, so the container runs where all three have binaries
+Limits: the native FMUs inside are built on this machine (x86_64-linux here; each carries
+sources/ to be rebuilt elsewhere), so the container runs where all components have binaries
 (x86_64-linux for the archive built here) even though fmpy ships container binaries for more
-platforms; messages of the container itself go to stdout, not to the importer's logger
+platforms; with backend="pythonfmu" the importing process also needs Python 3 with numpy; messages of the container itself go to stdout, not to the importer's logger
 (the components' messages do reach it); a component that cannot be instantiated takes the
 importer down (the binary has no error path there: todo!());
 scenarios with a sensor model, a master-side torque limit or a user plant FMU are refused.
@@ -117,9 +116,28 @@ def _drop_fmi2_time(xml):
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
 
-def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3):
-    """Write the closed loop of `scenario` (built-in name or TOML path) with `controller` as
-    one container FMU (FMI `fmi_version` = 2 or 3 CS); returns the Path."""
+def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3,
+                     backend="native"):
+    """Write a scenario's closed loop as one container FMU.
+
+    Parameters
+    ----------
+    scenario : str
+        Built-in name or TOML path.
+    output : str or Path, optional
+        The .fmu to write (default ``<scenario>.fmu``).
+    controller : str
+        CKC, RSMKC, CSMDC, AFNTSMDC.
+    fmi_version : {2, 3}
+        FMI version of the container, the plant and (backend native) every component.
+    backend : {"native", "pythonfmu"}
+        How reference, controller and disturbance are built (pythonfmu: FMI 2.0 components,
+        the importer needs Python 3 and numpy).
+
+    Returns
+    -------
+    Path
+    """
     import attrs
     from fmpy import read_model_description
     from fmpy.container_fmu.cli import create_container_fmu
@@ -132,6 +150,8 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
 
     if fmi_version not in (2, 3):
         raise UserError(f"fmi_version = {fmi_version!r} is not supported; allowed: 2, 3")
+    if backend not in ("native", "pythonfmu"):
+        raise UserError(f"backend = {backend!r} is unknown; allowed: native, pythonfmu")
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
     output = Path(output or f"{sc.name}.fmu")
     if output.suffix.lower() != ".fmu":
@@ -142,7 +162,7 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     types = _TYPES[fmi_version]
     with tempfile.TemporaryDirectory(prefix="nwmr_container_") as td:
         td = Path(td)
-        files, connections = loop_fmus(sc, cname, params, td, plant_fmi_version=fmi_version)
+        files, connections = loop_fmus(sc, cname, params, td, fmi_version, backend)
         comps, cvars, units = {}, {}, {}
         for name, path in files.items():
             md = read_model_description(str(path))
@@ -194,7 +214,8 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
             modelName=f"NWMRLoop_{sc.name}_{cname}",
             instantiationToken=token,
             description=(f"nwmr-cosim closed loop, scenario {sc.name!r} ({sc.description or '-'}): "
-                         f"{cname} on the {traj.name} reference, Jacobi coupling (fmpy container)"),
+                         f"{cname} on the {traj.name} reference, Jacobi coupling (fmpy "
+                         f"container, {backend} components)"),
             generationTool="nwmr-cosim (fmpy.container_fmu)",
             defaultExperiment=DefaultExperiment(startTime="0.0", stopTime=repr(float(sc.duration)),
                                                 stepSize=repr(float(sc.step))),
@@ -236,7 +257,7 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
 
 
 def cli_export_container(args):
-    """`nwmr-cosim export-container [SCENARIO] [-o FILE] [--controller NAME]`."""
+    """`nwmr-cosim export-container [SCENARIO] [-o FILE] [--controller NAME] [--backend B] [--fmi-version V]`."""
     print(export_container(args.scenario, args.output, args.controller,
-                           fmi_version=getattr(args, "fmi_version", 3)))
+                           fmi_version=args.fmi_version, backend=args.backend))
     return 0

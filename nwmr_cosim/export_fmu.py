@@ -1,7 +1,18 @@
-"""Controllers and reference trajectories exported as FMI 2.0 co-simulation FMUs (pythonfmu).
+"""Controllers, reference trajectories and disturbance sources exported as co-simulation FMUs.
 
-    export_controller("AFNTSMDC", "AFNTSMDC.fmu", rho=0.7)   # paper defaults for the rest
+    export_controller("AFNTSMDC", "AFNTSMDC.fmu", rho=0.7)   # native FMI 2.0, paper defaults
+    export_controller("CKC", "CKC3.fmu", fmi_version=3)      # native FMI 3.0
+    export_controller("examples/kanayama_torque.py:KanayamaTorque", "K.fmu")   # a user class
     export_reference("circle", "Reference_circle.fmu")
+    export_controller("AFNTSMDC", "A.fmu", backend="pythonfmu")   # FMI 2.0, Python inside
+
+Two backends (docs/export.md): "native" (the default; ``export_native``: C generated from the
+traced Python code, no Python at the importer, FMI 2.0 or 3.0) and "pythonfmu" (this
+module's builder below: the Python code inside a pythonfmu 0.7 FMU, FMI 2.0 only, the
+importer needs Python 3 and numpy; built-in controllers and every reference incl. spline).
+Both write the same variable table (this module's ``_controller_config`` /
+``_reference_config`` / ``_disturbance_config``, which codegen reuses). The rest of this
+docstring describes the pythonfmu FMUs.
 
 Controller FMU (modelIdentifier ``NWMR_<NAME>``):
   inputs   x, y, phi, v, omega (the plant outputs the controller reads, same names as the
@@ -62,7 +73,8 @@ from xml.etree import ElementTree as ET
 
 from .errors import UserError
 
-__all__ = ["export_controller", "export_reference", "export_disturbance", "controller_variables",
+__all__ = ["export_controller", "export_reference", "export_disturbance", "BACKENDS",
+           "controller_variables",
            "reference_variables", "PLANT_SIGNALS", "REFERENCE_SIGNALS", "TORQUES",
            "cli_export_controller", "cli_export_reference", "validate"]
 
@@ -459,26 +471,103 @@ def _pythonfmu_version():
 # ---------------------------------------------------------------------------------------------
 # public API
 
-def export_controller(name, output=None, **params):
-    """Export controller `name` (CKC, RSMKC, CSMDC, AFNTSMDC) as an FMI 2.0 CS FMU.
+BACKENDS = ("native", "pythonfmu")
 
-    params override the paper's defaults (they become the parameters' start values).
-    Returns the Path written (default ``<NAME>.fmu`` in the working directory).
+
+def _check_backend(backend, fmi_version):
+    if backend not in BACKENDS:
+        raise UserError(f"backend = {backend!r} is unknown; allowed: {', '.join(BACKENDS)}")
+    if fmi_version not in (2, 3):
+        raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2, 3")
+    if backend == "pythonfmu" and fmi_version != 2:
+        raise UserError(f"fmi_version = {fmi_version} is out of range for backend pythonfmu; "
+                        "allowed: 2 (pythonfmu 0.7 writes FMI 2.0 only; use backend native)")
+
+
+def export_controller(name, output=None, backend="native", fmi_version=2, **params):
+    """Export a controller as a co-simulation FMU.
+
+    Parameters
+    ----------
+    name : str, class or instance
+        CKC, RSMKC, CSMDC, AFNTSMDC, ``"FILE.py:CLASS"``, or (native only) a traceable
+        controller class or instance (``examples/kanayama_torque.py``).
+    output : str or Path, optional
+        The .fmu to write (default ``<NAME>.fmu`` in the working directory).
+    backend : {"native", "pythonfmu"}
+        native: C generated from the traced controller, no Python at the importer; pythonfmu:
+        the Python controller inside the FMU (built-in names only, FMI 2.0, the importer needs
+        Python 3 and numpy).
+    fmi_version : {2, 3}
+        FMI version (pythonfmu: 2 only).
+    **params
+        Override the defaults (the paper's values); they become the parameters' start values.
+
+    Returns
+    -------
+    Path
+        The FMU written.
     """
+    _check_backend(backend, fmi_version)
+    if backend == "native":
+        from .export_native import controller_fmu
+        return controller_fmu(name, output, fmi_version, params)
+    if not isinstance(name, str) or ":" in name:
+        from .controllers import CONTROLLERS
+        raise UserError(f"controller = {name!r} cannot be exported with backend pythonfmu; "
+                        f"allowed: {', '.join(CONTROLLERS)} (backend native takes a class)")
     config, root = _controller_config(name, params)
     return _build(config, root, output or f"{config['name']}.fmu")
 
 
-def export_reference(name, output=None, **params):
-    """Export reference trajectory `name` (circle, line, figure_eight, spline) as an FMU."""
+def export_reference(name, output=None, backend="native", fmi_version=2, **params):
+    """Export reference trajectory `name` as a co-simulation FMU (outputs REFERENCE_SIGNALS).
+
+    Parameters
+    ----------
+    name : str
+        circle, line, figure_eight (both backends) or spline (pythonfmu only).
+    output : str or Path, optional
+        Default ``Reference_<name>.fmu``.
+    backend : {"native", "pythonfmu"}
+    fmi_version : {2, 3}
+        pythonfmu: 2 only.
+    **params
+        Trajectory parameters (their start values).
+
+    Returns
+    -------
+    Path
+    """
+    _check_backend(backend, fmi_version)
+    if backend == "native":
+        from .export_native import reference_fmu
+        return reference_fmu(name, output, fmi_version, params)
     config, root = _reference_config(name, params)
     return _build(config, root, output or f"Reference_{config['name']}.fmu")
 
 
-def export_disturbance(disturbances, output=None):
-    """Export a scenario's disturbances (list of scenarios.Disturbance) as a source FMU with
-    outputs F_d (N) and T_d (N.m): their values at the FMU's current time, the numbers the
-    Python master applies (``scenarios.disturbance_signals``)."""
+def export_disturbance(disturbances, output=None, backend="native", fmi_version=2):
+    """Export a scenario's disturbances as a source FMU (``NWMRDisturbance``).
+
+    Parameters
+    ----------
+    disturbances : list of scenarios.Disturbance
+    output : str or Path, optional
+        Default ``NWMRDisturbance.fmu``.
+    backend : {"native", "pythonfmu"}
+    fmi_version : {2, 3}
+
+    Returns
+    -------
+    Path
+        Outputs F_d (N) and T_d (N.m): their values at the FMU's current time, the numbers
+        the Python master applies (``scenarios.disturbance_signals``).
+    """
+    _check_backend(backend, fmi_version)
+    if backend == "native":
+        from .export_native import disturbance_fmu
+        return disturbance_fmu(disturbances, output, fmi_version)
     config, root = _disturbance_config(disturbances)
     return _build(config, root, output or "NWMRDisturbance.fmu")
 
@@ -517,13 +606,15 @@ def _print_result(path):
 
 
 def cli_export_controller(args):
-    """`nwmr-cosim export-controller NAME [-o FILE]`."""
-    return _print_result(export_controller(args.name, args.output))
+    """`nwmr-cosim export-controller NAME|FILE.py:CLASS [-o FILE] [--backend B] [--fmi-version V]`."""
+    return _print_result(export_controller(args.name, args.output, backend=args.backend,
+                                           fmi_version=args.fmi_version))
 
 
 def cli_export_reference(args):
-    """`nwmr-cosim export-reference NAME [-o FILE]`."""
-    return _print_result(export_reference(args.name, args.output))
+    """`nwmr-cosim export-reference NAME [-o FILE] [--backend B] [--fmi-version V]`."""
+    return _print_result(export_reference(args.name, args.output, backend=args.backend,
+                                          fmi_version=args.fmi_version))
 
 
 # ---------------------------------------------------------------------------------------------

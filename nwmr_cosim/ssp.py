@@ -10,8 +10,10 @@ Archive layout:
                                  14 connections (a 4th component "disturbance" and 2 more
                                  connections when the scenario has disturbances),
                                  DefaultExperiment (+ OSP fixed-step annotation)
-    resources/Reference_<traj>.fmu, resources/<CONTROLLER>.fmu   (pythonfmu, FMI 2.0 CS)
-    resources/NWMRPlant.fmu      the FMI 2.0 plant (fmpy's SSP master runs FMI 1/2 CS only)
+    resources/Reference_<traj>.fmu, resources/<CONTROLLER>.fmu   (native C, FMI 2.0 CS by
+                                 default; backend="pythonfmu": pythonfmu, FMI 2.0 CS)
+    resources/NWMRPlant.fmu      the FMI 2.0 plant (fmpy's SSP master runs FMI 1/2 CS only;
+                                 fmi_version=3 puts FMI 3.0 FMUs in, for other SSP tools)
     resources/<component>.ssv    one parameter set per component (names relative to it),
                                  bound by a component-level ParameterBinding
     resources/README.md          how to run it, what each master does to the loop
@@ -170,10 +172,9 @@ _README = """# {name}.ssp: the nwmr-cosim closed loop ({controller} on the '{tra
 
 Scenario `{name}`: {description}
 
-Components: `reference` ({ref_fmu}), `controller` ({ctrl_fmu}), `plant` (NWMRPlant.fmu, FMI 2.0,
-native C). The reference and controller FMUs are pythonfmu FMUs: the host needs Python 3 with
-numpy, in the same interpreter (fmpy, libcosimpy) or one the FMU can start. Run with a fixed
-communication step of {step} s (the controller period) for {duration} s.
+Components: `reference` ({ref_fmu}), `controller` ({ctrl_fmu}), `plant` (NWMRPlant.fmu, FMI {version}.0,
+native C). {inside} Run with a fixed communication step of {step} s (the controller period)
+for {duration} s.
 
 Parameter values: one .ssv per component (resources/<component>.ssv), bound at component level.
 
@@ -193,8 +194,16 @@ differences to the Python co-simulation.
 """
 
 
+_INSIDE = {
+    "native": "The reference and controller FMUs (and the disturbance source) are native C "
+              "FMUs generated from the Python code: no Python is needed to run them.",
+    "pythonfmu": "The reference and controller FMUs (and the disturbance source) are pythonfmu "
+                 "FMUs (FMI 2.0): the host needs Python 3 with numpy, in the same interpreter "
+                 "(fmpy, libcosimpy) or one the FMU can start."}
+
+
 _README_DISTURBANCE = """
-Disturbances: a fourth component `disturbance` (NWMRDisturbance.fmu, pythonfmu) outputs the
+Disturbances: a fourth component `disturbance` (NWMRDisturbance.fmu) outputs the
 scenario's F_d (N) and T_d (N.m) at its current time, connected to the plant's F_d, T_d. Its
 value after step n-1 is the one at t_n, which the plant applies over [t_n, t_n + h]: the same
 as the Python master (no delay on this path). fmpy's connections start at 0.0, so in fmpy
@@ -204,41 +213,82 @@ resources/disturbance.ssv (pass them to fmpy like the others); a t_end of 1e300 
 """
 
 
-def loop_fmus(sc, cname, params, workdir, plant_fmi_version=2):
+def loop_fmus(sc, cname, params, workdir, fmi_version=2, backend="native"):
     """The FMUs of scenario sc's closed loop, exported into workdir, and their connections.
 
-    Returns (fmus, connections): fmus = {component: Path} in stepping order (disturbance
-    first when the scenario has disturbances, then reference, controller, plant);
-    connections = [(from, connector, to, connector)]. params (from ``ssp_parameters``) gets
-    the disturbance component's parameter values added, so they are bound like the others.
-    Shared by the SSP and the container FMU export.
+    Parameters
+    ----------
+    sc : scenarios.Scenario
+    cname : str
+        Controller name.
+    params : dict
+        From ``ssp_parameters``; gets the disturbance component's parameter values added, so
+        they are bound like the others.
+    workdir : Path
+    fmi_version : {2, 3}
+        FMI version of the plant and, with backend native, of every component (pythonfmu
+        components are FMI 2.0 whatever this is).
+    backend : {"native", "pythonfmu"}
+        How the reference, controller and disturbance FMUs are built (export_fmu).
+
+    Returns
+    -------
+    (fmus, connections)
+        fmus = {component: Path} in stepping order (disturbance first when the scenario has
+        disturbances, then reference, controller, plant); connections = [(from, connector,
+        to, connector)]. Shared by the SSP and the container FMU export.
     """
     from .export_fmu import export_controller, export_disturbance, export_reference
     from .plant import bundled_fmu
     workdir = Path(workdir)
+    kw = dict(backend=backend, fmi_version=fmi_version if backend == "native" else 2)
     fmus, connections = {}, list(CONNECTIONS)
     if sc.disturbances:
-        fmus["disturbance"] = export_disturbance(sc.disturbances, workdir / "NWMRDisturbance.fmu")
+        fmus["disturbance"] = export_disturbance(sc.disturbances, workdir / "NWMRDisturbance.fmu",
+                                                 **kw)
         params["disturbance"] = {k: v.start for k, v in _fmu_vars(fmus["disturbance"]).items()
                                  if v.causality == "parameter" and k != "time_grid"}
         connections += DISTURBANCE_CONNECTIONS
     fmus["reference"] = export_reference(sc.trajectory, workdir / f"Reference_{sc.trajectory}.fmu",
-                                         **sc.trajectory_params)
-    fmus["controller"] = export_controller(cname, workdir / f"{cname}.fmu", **sc.gains.get(cname, {}))
-    fmus["plant"] = Path(bundled_fmu(plant_fmi_version))
+                                         **kw, **sc.trajectory_params)
+    fmus["controller"] = export_controller(cname, workdir / f"{cname}.fmu", **kw,
+                                           **sc.gains.get(cname, {}))
+    fmus["plant"] = Path(bundled_fmu(fmi_version))
     return fmus, connections
 
 
-def export_ssp(scenario="offset", output=None, controller="AFNTSMDC"):
-    """Write the SSP of `scenario` (built-in name or TOML path) with `controller`; returns the Path."""
+def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="native",
+               fmi_version=2):
+    """Write the SSP of a scenario's closed loop.
+
+    Parameters
+    ----------
+    scenario : str
+        Built-in name or TOML path.
+    output : str or Path, optional
+        The .ssp to write (default ``<scenario>.ssp``).
+    controller : str
+        CKC, RSMKC, CSMDC, AFNTSMDC.
+    backend : {"native", "pythonfmu"}
+        How the reference, controller and disturbance FMUs are built (export_fmu).
+    fmi_version : {2, 3}
+        FMI version of the FMUs inside (pythonfmu: 2). Keep 2 to run it in fmpy's SSP master
+        (FMI 1/2 co-simulation only) and libcosim (libcosimpy 0.0.6: FMI 1/2).
+
+    Returns
+    -------
+    Path
+    """
+    from .export_fmu import _check_backend
     from .io import atomic_write_bytes, ensure_output_dir
+    _check_backend(backend, fmi_version)
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
     output = Path(output or f"{sc.name}.ssp")
     if output.suffix.lower() != ".ssp":
         raise UserError(f"output '{output}' must end in .ssp")
     ensure_output_dir(output.parent if str(output.parent) else ".")
     with tempfile.TemporaryDirectory(prefix="nwmr_ssp_") as td:
-        fmus, connections = loop_fmus(sc, cname, params, td)
+        fmus, connections = loop_fmus(sc, cname, params, td, fmi_version, backend)
         files = {c: (PLANT_FILE if c == "plant" else f"resources/{p.name}", p) for c, p in fmus.items()}
         conns = {c: [] for c in fmus}           # each component's connectors
         for a, ac, b, bc in connections:
@@ -260,7 +310,8 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC"):
         ssd = _ssd(sc.name, comps, sc.duration, sc.step, sc.description or sc.name, connections)
         readme = _README.format(name=sc.name, controller=cname, traj=traj.name,
                                 description=sc.description or "-", ref_fmu=fmus["reference"].name,
-                                ctrl_fmu=fmus["controller"].name, step=sc.step, duration=sc.duration)
+                                ctrl_fmu=fmus["controller"].name, step=sc.step, duration=sc.duration,
+                                version=fmi_version, inside=_INSIDE[backend])
         if sc.disturbances:
             readme += _README_DISTURBANCE
         buf = io.BytesIO()
@@ -481,6 +532,7 @@ def delayed_loop(controller, trajectory, duration, step=0.01, parameters=None,
 
 
 def cli_export_ssp(args):
-    """`nwmr-cosim export-ssp [SCENARIO] [-o FILE] [--controller NAME]`."""
-    print(export_ssp(args.scenario, args.output, args.controller))
+    """`nwmr-cosim export-ssp [SCENARIO] [-o FILE] [--controller NAME] [--backend B] [--fmi-version V]`."""
+    print(export_ssp(args.scenario, args.output, args.controller, backend=args.backend,
+                     fmi_version=args.fmi_version))
     return 0

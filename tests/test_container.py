@@ -86,7 +86,10 @@ def test_container_validates_and_holds_the_loop(containers, version):
         cfg = json.loads(z.read("resources/container.json"))
     assert "Container.zip" not in names                  # fmpy zips the archive into itself
     assert [c["name"] for c in cfg["components"]] == ["reference", "controller", "plant"]
-    assert [c["fmiMajorVersion"] for c in cfg["components"]] == ["2", "2", str(version)]
+    # native components of the container's own FMI version (no pythonfmu inside)
+    assert [c["fmiMajorVersion"] for c in cfg["components"]] == [str(version)] * 3
+    assert not [n for n in names if n.endswith("slavemodule.txt") or "/pythonfmu/" in n]
+    assert len([n for n in names if n.endswith("/sources/sampled_casadi.c")]) == 2
     assert len(cfg["connections"]) == 14 and {c["variableType"] for c in cfg["connections"]} == {"Float64"}
     assert cfg["parallelDoStep"] is False and cfg["fixedStepSize"] == 0.01
 

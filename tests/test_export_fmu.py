@@ -1,4 +1,5 @@
-"""Exported controller and reference FMUs (nwmr_cosim.export_fmu).
+"""Exported controller and reference FMUs of the pythonfmu backend (nwmr_cosim.export_fmu,
+backend="pythonfmu"; the native backend is tests/test_export_native.py).
 
 What must hold (issue 5): fmpy's validation passes on every exported FMU; the project's master
 stepping the controller FMU gives the same torques and trajectories as with the Python
@@ -13,6 +14,7 @@ import subprocess
 import sys
 import sysconfig
 import textwrap
+import zipfile
 
 import numpy as np
 import pytest
@@ -31,9 +33,10 @@ DURATION = 3.0       # s of the offset experiment: enough to pass the transient 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
     d = tmp_path_factory.mktemp("fmus")
-    out = {name: export_controller(name, d / f"{name}.fmu") for name in CONTROLLERS}
-    out["AFNTSMDC_rho07"] = export_controller("AFNTSMDC", d / "AFNTSMDC_rho07.fmu", rho=0.7)
-    out["circle"] = export_reference("circle", d / "Reference_circle.fmu")
+    py = dict(backend="pythonfmu")
+    out = {name: export_controller(name, d / f"{name}.fmu", **py) for name in CONTROLLERS}
+    out["AFNTSMDC_rho07"] = export_controller("AFNTSMDC", d / "AFNTSMDC_rho07.fmu", rho=0.7, **py)
+    out["circle"] = export_reference("circle", d / "Reference_circle.fmu", **py)
     return out
 
 
@@ -287,7 +290,8 @@ def test_reference_fmu_outputs_the_trajectory(fmus, circle):
     r2 = fmpy.simulate_fmu(str(fmus["circle"]), stop_time=0.5, step_size=0.01,
                            start_values={"radius": 0.5, "omega": -0.4}, output=["v_r", "omega_r"])
     assert r2["v_r"][-1] == pytest.approx(0.2, abs=1e-15) and r2["omega_r"][-1] == -0.4
-    assert validate(export_reference("spline", fmus["circle"].parent / "Reference_spline.fmu")) == []
+    assert validate(export_reference("spline", fmus["circle"].parent / "Reference_spline.fmu",
+                                     backend="pythonfmu")) == []
 
 
 def test_bad_parameter_is_an_error_status_not_a_crash(fmus):
@@ -321,9 +325,12 @@ def test_unknown_value_reference_does_not_escape(fmus):
 def test_cli_export(tmp_path, capsys):
     from nwmr_cosim.cli import main
     out = tmp_path / "ckc.fmu"
-    assert main(["export-controller", "ckc", "-o", str(out)]) == 0
+    assert main(["export-controller", "ckc", "-o", str(out), "--backend", "pythonfmu"]) == 0
     assert capsys.readouterr().out.strip() == str(out) and validate(out) == []
-    assert main(["export-reference", "figure_eight", "-o", str(tmp_path / "f8.fmu")]) == 0
+    with zipfile.ZipFile(out) as z:             # the pythonfmu build, not the native one
+        assert "resources/slavemodule.txt" in z.namelist()
+    assert main(["export-reference", "spline", "-o", str(tmp_path / "s.fmu"),
+                 "--backend", "pythonfmu"]) == 0
     capsys.readouterr()
     assert main(["export-controller", "PID", "-o", str(tmp_path / "x.fmu")]) == 2
     err = capsys.readouterr().err
