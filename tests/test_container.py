@@ -227,3 +227,21 @@ def test_disturbance_scenario_container(tmp_path):
     assert _maxdiff(out, calm.outputs, SIGNALS, onset + 1) == 0.0
     assert _maxdiff(out, calm.outputs, ("v",)) > 1e-3
     assert float(np.max(rows["disturbance.F_d"])) == pytest.approx(6.0, abs=0.02)
+
+
+def test_pythonfmu_backend_container(tmp_path, offset):
+    """backend="pythonfmu": the old components (FMI 2.0, Python inside) in an FMI 3 container,
+    same coupling, bit for bit (2 s)."""
+    from fmpy import simulate_fmu
+    sc, traj = offset
+    f = export_container("offset", tmp_path / "py.fmu", "CKC", fmi_version=3, backend="pythonfmu")
+    with zipfile.ZipFile(f) as z:
+        cfg = json.loads(z.read("resources/container.json"))
+        assert any(n.endswith("slavemodule.txt") for n in z.namelist())
+    assert [c["fmiMajorVersion"] for c in cfg["components"]] == ["2", "2", "3"]
+    D = 2.0
+    rows = simulate_fmu(str(f), stop_time=D, output_interval=sc.step,
+                        output=[f"plant.{k}" for k in SIGNALS])
+    ref = delayed_loop(make_controller("CKC"), traj, D, step=sc.step,
+                       offset=sc.initial_offset, coupling="container")
+    assert _maxdiff({k: rows[f"plant.{k}"] for k in SIGNALS}, ref.outputs, SIGNALS) <= 1e-12

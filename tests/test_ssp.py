@@ -266,3 +266,46 @@ def test_disturbance_kinds_channels_and_the_first_step(tmp_path):
         v1[name] = r.outputs["v"][1]          # step 0: torque 0 in both (u_{-1} = 0)
     assert v1["fmpy"] == 0.0
     assert v1["libcosim"] == pytest.approx(5.0 / 4.5 * sc.step, rel=1e-6)    # F_d / m * h
+
+
+def test_ssp_components_are_native_by_default(ssp):
+    """The default archive holds native C FMUs (no pythonfmu part): the runs above are of
+    generated C, equal to the Python controller's loop with each master's coupling."""
+    with zipfile.ZipFile(ssp) as z:
+        for f in ("resources/AFNTSMDC.fmu", "resources/Reference_circle.fmu"):
+            (ssp.parent / "inner.fmu").write_bytes(z.read(f))
+            with zipfile.ZipFile(ssp.parent / "inner.fmu") as inner:
+                names = inner.namelist()
+            assert "sources/sampled_casadi.c" in names, f
+            assert not [n for n in names if "pythonfmu" in n or n.endswith(".py")], f
+
+
+def test_pythonfmu_backend_ssp_still_runs_in_both_masters(tmp_path, offset):
+    """backend="pythonfmu" keeps the old components (Python inside, FMI 2.0): same loop,
+    same coupling, bit for bit (2 s here: the Python slaves are slow)."""
+    sc, traj = offset
+    p = export_ssp("offset", tmp_path / "py.ssp", controller="CKC", backend="pythonfmu")
+    with zipfile.ZipFile(p) as z:
+        (tmp_path / "c.fmu").write_bytes(z.read("resources/CKC.fmu"))
+    with zipfile.ZipFile(tmp_path / "c.fmu") as inner:
+        assert "resources/slavemodule.txt" in inner.namelist()
+    D = 2.0
+    for name, run in (("fmpy", run_ssp_fmpy), ("libcosim", run_ssp_libcosim)):
+        r = run(p, duration=D)
+        ref = delayed_loop(make_controller("CKC"), traj, D, step=sc.step,
+                           offset=sc.initial_offset, coupling=name)
+        assert _maxdiff(r.outputs, ref.outputs, SIGNALS) <= 1e-12, name
+        assert _maxdiff(r.torques, ref.torques, ("tau_R", "tau_L")) <= 1e-12, name
+
+
+def test_fmi3_ssp_holds_fmi3_fmus(tmp_path):
+    """--fmi-version 3: the same system with FMI 3.0 components (for SSP tools that run
+    FMI 3; fmpy's SSP master runs FMI 1/2 only and libcosimpy 0.0.6 refuses it)."""
+    from fmpy import read_model_description
+    from fmpy.ssp.ssd import read_ssd
+    p = export_ssp("offset", tmp_path / "o3.ssp", controller="CKC", fmi_version=3)
+    read_ssd(str(p))
+    with zipfile.ZipFile(p) as z:
+        for f in ("resources/CKC.fmu", "resources/Reference_circle.fmu", "resources/NWMRPlant.fmu"):
+            (tmp_path / "x.fmu").write_bytes(z.read(f))
+            assert read_model_description(str(tmp_path / "x.fmu")).fmiVersion == "3.0", f
