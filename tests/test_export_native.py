@@ -13,6 +13,7 @@ Checked against independent things:
 """
 
 import re
+import shutil
 import subprocess
 import zipfile
 from pathlib import Path
@@ -297,6 +298,45 @@ def test_c_host_runs_the_native_offset_container_like_fmpy(runner, offset_contai
                         want["reference.x_r"], want["reference.y_r"], want["reference.phi_r"])
     late = want["time"] >= 10.0
     assert max(float(np.max(np.abs(a[late]))) for a in e[:2]) < 0.02
+
+
+@pytest.fixture(scope="module")
+def fuzzer(tmp_path_factory):
+    import fmpy
+    exe = tmp_path_factory.mktemp("c_host") / "fmi_fuzz"
+    res = subprocess.run(["gcc", "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-g", "-Wall", "-Wextra",
+                          "-Wno-format-truncation", "-Werror",
+                          f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o", str(exe),
+                          str(C_HOST / "fmi_fuzz.c"), "-ldl", "-lm"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    return exe
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH")
+@pytest.mark.parametrize("what, version", [("AFNTSMDC", 2), ("AFNTSMDC", 3), (KANAYAMA, 2),
+                                           ("circle", 3), ("disturbance", 2)])
+def test_exported_fmus_survive_random_call_sequences(fuzzer, tmp_path, what, version):
+    """The exported FMUs (not only the test models of test_native_c_host) under
+    tests/c_host/fmi_fuzz: 1000 instantiate/free cycles of random FMI calls, valgrind-clean."""
+    import fmpy
+    f = tmp_path / "x.fmu"
+    if what == "circle":
+        export_reference("circle", f, fmi_version=version)
+    elif what == "disturbance":
+        export_disturbance(builtin("disturbance").disturbances, f, fmi_version=version)
+    else:
+        export_controller(what, f, fmi_version=version)
+    d = fmpy.extract(str(f), unzipdir=str(tmp_path / "x"))
+    res = subprocess.run(["valgrind", "-q", "--leak-check=full", "--show-leak-kinds=definite,indirect",
+                          "--errors-for-leak-kinds=definite,indirect", "--error-exitcode=99",
+                          str(fuzzer), str(d), "--cycles", "1000", "--seed", "11"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    m = re.search(r"cycles=1000 calls=(\d+) error_statuses=(\d+) steps_ok=(\d+) states_restored=(\d+) "
+                  r"wrong_guids=(\d+) states_left_to_free_instance=(\d+) violations=0", res.stdout)
+    assert m, res.stdout
+    calls, errors, steps, restored, guids, left = map(int, m.groups())
+    assert errors > 1000 and steps > 100 and restored > 50 and guids > 10 and left > 50, res.stdout
 
 
 def test_report_worst_back_to_back(capsys):
