@@ -107,7 +107,9 @@ print(json.dumps([first, second]))
 @pytest.fixture(scope="module")
 def ckc_fmu(tmp_path_factory):
     from nwmr_cosim.export_fmu import export_controller
-    return export_controller("CKC", tmp_path_factory.mktemp("ctrl") / "CKC.fmu")
+    # the pythonfmu FMU this test was written for (its refusal is logged, the run records it);
+    # a native FMU refuses r = -1 at the setter itself, which FMUController.reset raises
+    return export_controller("CKC", tmp_path_factory.mktemp("ctrl") / "CKC.fmu", backend="pythonfmu")
 
 
 def _messages(path, ckc_fmu, tmp_path, root=ROOT):
