@@ -40,6 +40,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from .errors import UserError
+from .claims_store import RECORD_SCHEMA as _RECORD_SCHEMA, RunStore as _Store
 from .io import json_safe
 
 __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
@@ -53,7 +54,6 @@ ENCODER_CPR = 2048                                 # counts per wheel revolution
 PAPER_POINT = (0.01, 0.04, "exact")                # Sect. 4.2 period, Remark 3 layer, state
 LAYER_CONTROLLERS = ("CSMDC", "AFNTSMDC")          # the ones with a boundary layer
 STORE_NAME = "runs.jsonl"
-_RECORD_SCHEMA = 1
 
 
 # =============================================================================================
@@ -190,10 +190,29 @@ def grid_scenario(experiment, controllers, period, varrho, sensing, grid):
     return sc.validate()
 
 
-def _job_key(sc, controller, grid):
+def fmu_identity(grid):
+    """What identifies the plant FMU's content: the bundled plant's source digest (its cache
+    key), or the sha256 of a given FMU file; so a rebuilt plant or another file at the same
+    path never reuses the records of the old one. An unreadable file: "unreadable" (the run
+    then fails to load it, nothing is recorded)."""
+    if not grid.fmu:
+        from fmu_build.build import source_digest
+        return f"bundled:{source_digest()[:16]}"
+    try:
+        h = hashlib.sha256()
+        with open(grid.fmu, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+        return f"sha256:{h.hexdigest()}"
+    except OSError:
+        return "unreadable"
+
+
+def _job_key(sc, controller, grid, fmu_id=None):
     from .scenarios import scenario_to_dict
     doc = {"record_schema": _RECORD_SCHEMA, "scenario": scenario_to_dict(sc),
-           "controller": controller, "fmu": grid.fmu or "bundled", "fmi_version": grid.fmi_version}
+           "controller": controller, "fmu": grid.fmu or "bundled", "fmi_version": grid.fmi_version,
+           "fmu_content": fmu_id if fmu_id is not None else fmu_identity(grid)}
     text = json.dumps(json_safe(doc), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
@@ -204,14 +223,14 @@ def grid_jobs(grid):
     so that workers finish together."""
     from .paper import PAPER_EXPERIMENTS
     from .report import PAPER_CONTROLLERS
-    jobs = []
+    jobs, fmu_id = [], fmu_identity(grid)
     for s in grid.sensing:
         for p in sorted(grid.periods):
             for e in PAPER_EXPERIMENTS:
                 for c in PAPER_CONTROLLERS:
                     for v in (grid.varrho if c in LAYER_CONTROLLERS else (None,)):
                         sc = grid_scenario(e, [c], p, v, s, grid)
-                        jobs.append({"key": _job_key(sc, c, grid), "experiment": e, "controller": c,
+                        jobs.append({"key": _job_key(sc, c, grid, fmu_id), "experiment": e, "controller": c,
                                      "period": p, "varrho": v, "sensing": s, "scenario": sc,
                                      "fmu": grid.fmu, "fmi_version": grid.fmi_version})
     return jobs
@@ -258,52 +277,6 @@ def run_job(job):
 # =============================================================================================
 # execution: the one adapter to the sweep's machinery, and the record store
 
-class _Store:
-    """DIR/runs.jsonl: one complete JSON line per run, flushed and fsync'ed per line."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-        self.fh = None
-
-    def load(self):
-        """{key: record} of the complete lines (a truncated last line, the trace of an
-        interrupted write, is cut off the file); the first record of a key wins."""
-        data = self.path.read_bytes()
-        if data and not data.endswith(b"\n"):
-            cut = data.rfind(b"\n") + 1
-            with open(self.path, "r+b") as fh:
-                fh.truncate(cut)
-            print(f"claims: ignored a truncated last line of {self.path}", file=sys.stderr)
-            data = data[:cut]
-        out = {}
-        for ln, line in enumerate(data.decode("utf-8", "replace").splitlines(), 1):
-            try:
-                rec = json.loads(line)
-                key = rec["key"]
-            except (ValueError, KeyError, TypeError):
-                raise UserError(f"'{self.path}' line {ln} is not a run record; the file is "
-                                "damaged (move it away to start again)") from None
-            if rec.get("schema") == _RECORD_SCHEMA:
-                out.setdefault(key, rec)
-        return out
-
-    def open(self, fresh):
-        self.fh = open(self.path, "w" if fresh else "a", encoding="utf-8")
-
-    def append(self, rec):
-        self.fh.write(json.dumps(rec, sort_keys=True, allow_nan=False) + "\n")
-        self.fh.flush()
-        try:
-            os.fsync(self.fh.fileno())
-        except OSError:
-            pass
-
-    def close(self):
-        if self.fh is not None:
-            self.fh.close()
-            self.fh = None
-
-
 def _claims_task(job):
     """The dask task (module level, so workers import it)."""
     return run_job(job)
@@ -330,7 +303,8 @@ def _dask_results(client, todo):
         yield job, rec
 
 
-def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress=True):
+def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress=True,
+             connect_timeout=None):
     """Run the jobs not yet recorded in outdir; the only function that uses the sweep's
     execution machinery (re-point it when that moves).
 
@@ -349,6 +323,9 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         Run at most that many jobs in this call (simulates an interruption; tests).
     progress : bool
         Progress bar on stderr.
+    connect_timeout : float or None
+        With `scheduler`: s for the connection and handshake, and for the first worker
+        (None: the sweep's default, 15 s).
 
     Returns
     -------
@@ -372,10 +349,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
             todo = todo[:int(stop_after)]
         fmu = SimpleNamespace(fmu=jobs[0]["fmu"] if jobs else None,
                               fmi_version=jobs[0]["fmi_version"] if jobs else 2, fmu_names={})
-        bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims")
-        lost, runs, failed, driver, desc = [], 0, 0, None, "none (all runs recorded)"
+        lost, runs, failed, driver, desc, bar = [], 0, 0, None, "none (all runs recorded)", None
         t0 = time.perf_counter()
-        store.open(fresh=not have and not (resume and store.path.exists()))
         try:
             if todo:
                 sweep_exec._check_fmu(fmu)
@@ -383,8 +358,13 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                     results, desc = ((j, _guarded(j)) for j in todo), "sequential (this process)"
                 else:
                     k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
-                    driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler)
+                    driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
+                                              connect_timeout=connect_timeout
+                                              or sweep_exec.DEFAULT_CONNECT_TIMEOUT)
                     results, desc = _dask_results(driver.client, todo), driver.description
+                # the bar only once the executor is up: a scheduler that does not answer
+                # gets its one line, not a bar and a line
+                bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims")
                 bar.t0 = t0 = time.perf_counter()
                 if progress:
                     print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)
@@ -402,7 +382,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
             store.close()
             if driver is not None:
                 driver.close()
-            if todo:
+            if bar is not None:
                 bar.close()
     info = {"runs": runs, "failed_runs": failed, "elapsed_s": round(time.perf_counter() - t0, 3),
             "executor": desc, "lost": len(lost), "jobs": len(jobs)}
@@ -546,14 +526,14 @@ class ClaimsOutcome:
 
 
 def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progress=True,
-               stop_after=None, figures=True):
+               stop_after=None, figures=True, connect_timeout=None):
     """Run (or resume) the claims map of `grid` into outdir and write its files.
 
     Parameters
     ----------
     grid : ClaimsGrid
     outdir : path
-    workers, scheduler, resume, stop_after, progress : see ``_execute``
+    workers, scheduler, resume, stop_after, progress, connect_timeout : see ``_execute``
     figures : bool
         Write the heat maps (one PNG per claim).
 
@@ -565,11 +545,16 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     grid = grid.validate()
     jobs = grid_jobs(grid)
     records, lost, info = _execute(jobs, workers, scheduler, resume, outdir,
-                                   stop_after=stop_after, progress=progress)
+                                   stop_after=stop_after, progress=progress,
+                                   connect_timeout=connect_timeout)
     points = evaluate_grid(grid, jobs, records)
     doc = claims_document(points)
-    files = write_outputs(Path(outdir), grid, points, doc, metrics_document(grid, points),
-                          info, figures=figures)
+    try:
+        files = write_outputs(Path(outdir), grid, points, doc, metrics_document(grid, points),
+                              info, figures=figures)
+    except OSError as exc:     # disk full: one line, exit 1; runs.jsonl and each file stay whole
+        from .result_store import write_failure
+        raise write_failure(getattr(exc, "filename", None) or outdir, exc) from None
     return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
 
 
@@ -581,12 +566,15 @@ def cli_claims(args):
     if workers is not None and not 0 <= workers <= 256:
         raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
                         "(0: in this process)")
+    timeout = getattr(args, "connect_timeout", None)
+    if timeout is not None and not 0 < timeout <= 3600:
+        raise UserError(f"--connect-timeout = {timeout!r} is out of range; allowed: (0, 3600] s")
     grid = ClaimsGrid(periods=tuple(args.periods or DEFAULT_PERIODS),
                       varrho=tuple(args.varrho or DEFAULT_VARRHO),
                       sensing=tuple(args.sensing or SENSING))
     outcome = run_claims(grid, args.output, workers=workers,
                          scheduler=getattr(args, "scheduler", None),
-                         resume=bool(getattr(args, "resume", False)))
+                         resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
     print(terminal_summary(outcome.points))
     print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
           f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")

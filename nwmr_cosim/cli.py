@@ -118,6 +118,8 @@ def build_parser():
     s.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores; 0: this process)")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
     s.add_argument("--resume", action="store_true", help="run only what runs.jsonl does not hold")
+    s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
+                   help="seconds to connect to --scheduler and for its first worker (default: 15)")
     return p
 
 

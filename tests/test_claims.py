@@ -213,3 +213,95 @@ def test_a_lost_run_is_not_a_result(uninterrupted, tmp_path, monkeypatch):
     again = claims.run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
     assert again.info["runs"] == 1 and not again.lost
     assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
+
+
+# -- review r1: disk full, a scheduler that does not answer, the FMU's content in the key --------
+def _one_line(err):
+    return "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path, monkeypatch):
+    """ENOSPC on the 4th record: one EnvironmentFailure, the 3 records before it whole, the
+    failed one cut back off; a resume gives the uninterrupted claims.json."""
+    from nwmr_cosim import claims, claims_store
+    from nwmr_cosim.errors import EnvironmentFailure
+    grid, full = uninterrupted
+    real, calls = claims_store._os_write, []
+
+    def full_disk(fd, data):
+        calls.append(1)
+        if len(calls) >= 4:
+            real(fd, data[: len(data) // 2])          # half a line reaches the disk
+            raise OSError(28, "No space left on device")
+        return real(fd, data)
+    monkeypatch.setattr(claims_store, "_os_write", full_disk)
+    d = tmp_path / "c"
+    with pytest.raises(EnvironmentFailure, match="runs.jsonl' cannot be written .No space left"):
+        claims.run_claims(grid, d, workers=0, progress=False, figures=False)
+    data = (d / "runs.jsonl").read_bytes()
+    assert data.endswith(b"\n") and len(data.splitlines()) == 3
+    assert all(json.loads(line)["key"] for line in data.splitlines())
+    monkeypatch.setattr(claims_store, "_os_write", real)
+    again = claims.run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    assert again.info["runs"] == 9 and not again.lost
+    assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
+
+
+def test_disk_full_writing_the_map_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
+    from nwmr_cosim import claims_report
+    real = claims_report.atomic_write_json
+
+    def full_disk(path, doc):
+        if path.name == "claims_metrics.json":
+            raise OSError(28, "No space left on device")
+        return real(path, doc)
+    monkeypatch.setattr(claims_report, "atomic_write_json", full_disk)
+    d = tmp_path / "c"
+    rc = main(["claims", "-o", str(d), "--periods", "0.01", "--varrho", "0.1", "--sensing", "exact",
+               "--workers", "0"])
+    err = capsys.readouterr().err.strip().splitlines()[-1:]
+    assert rc == 1 and "No space left on device" in err[0] and "--resume" in err[0]
+    assert len((d / "runs.jsonl").read_text().splitlines()) == 12     # every run recorded
+
+
+def test_a_scheduler_that_does_not_answer_leaves_no_store(tmp_path, capsys):
+    """One line, exit 2, within --connect-timeout, and no runs.jsonl behind (which made the next
+    call without --resume refuse the directory)."""
+    import socket
+    import time
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)                                     # accepts, never speaks
+    d = tmp_path / "c"
+    try:
+        t0 = time.monotonic()
+        rc = main(["claims", "-o", str(d), "--periods", "0.01", "--varrho", "0.1", "--sensing",
+                   "exact", "--scheduler", f"tcp://127.0.0.1:{srv.getsockname()[1]}",
+                   "--connect-timeout", "1"])
+        assert time.monotonic() - t0 < 30
+    finally:
+        srv.close()
+    err = capsys.readouterr().err
+    assert rc == 2 and "no dask handshake within 1 s" in err
+    assert _one_line(err)
+    assert not (d / "runs.jsonl").exists()
+    assert main(["claims", "-o", str(d), "--connect-timeout", "0"]) == 2
+    assert "--connect-timeout = 0.0 is out of range" in capsys.readouterr().err
+
+
+def test_the_fmu_content_is_part_of_the_run_key(tmp_path, monkeypatch):
+    """Another FMU file at the same path, or a rebuilt bundled plant, never reuses the records
+    of the old one (--resume would have mixed two plants in one map)."""
+    from fmu_build import build
+    from nwmr_cosim.claims import ClaimsGrid, grid_jobs
+    f = tmp_path / "plant.fmu"
+    f.write_bytes(b"one")
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",), fmu=str(f)).validate()
+    k1 = [j["key"] for j in grid_jobs(grid)]
+    f.write_bytes(b"two")
+    k2 = [j["key"] for j in grid_jobs(grid)]
+    assert len(set(k1)) == len(k1) == 12 and not set(k1) & set(k2)
+    bundled = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",)).validate()
+    b1 = [j["key"] for j in grid_jobs(bundled)]
+    monkeypatch.setattr(build, "source_digest", lambda: "0" * 64)
+    assert not set(b1) & {j["key"] for j in grid_jobs(bundled)}
