@@ -572,9 +572,11 @@ def cli_claims(args):
     grid = ClaimsGrid(periods=tuple(args.periods or DEFAULT_PERIODS),
                       varrho=tuple(args.varrho or DEFAULT_VARRHO),
                       sensing=tuple(args.sensing or SENSING))
-    outcome = run_claims(grid, args.output, workers=workers,
-                         scheduler=getattr(args, "scheduler", None),
-                         resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
+    from .signals import sigterm_as_interrupt
+    with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
+        outcome = run_claims(grid, args.output, workers=workers,
+                             scheduler=getattr(args, "scheduler", None),
+                             resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
     print(terminal_summary(outcome.points))
     print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
           f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")

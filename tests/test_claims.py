@@ -305,3 +305,37 @@ def test_the_fmu_content_is_part_of_the_run_key(tmp_path, monkeypatch):
     b1 = [j["key"] for j in grid_jobs(bundled)]
     monkeypatch.setattr(build, "source_digest", lambda: "0" * 64)
     assert not set(b1) & {j["key"] for j in grid_jobs(bundled)}
+
+
+@pytest.mark.parametrize("workers", ["0", "2"])
+def test_sigterm_stops_a_claims_map_cleanly(workers, tmp_path):
+    """SIGTERM: one line, exit 130, workers shut down (no leaked semaphores), every record
+    whole; before, the process died silently with the dask workers' semaphores leaked."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    out = tmp_path / "c"
+    proc = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", "claims", "-o", str(out),
+                             "--periods", "0.002", "0.001", "--workers", workers], cwd=tmp_path,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        while not ((out / "runs.jsonl").exists() and (out / "runs.jsonl").read_bytes().count(b"\n") >= 2):
+            assert proc.poll() is None and time.monotonic() - t0 < 120, proc.communicate()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "nwmr-cosim: interrupted" in err
+    assert "Traceback" not in err and "leaked semaphore" not in err, err
+    data = (out / "runs.jsonl").read_bytes()
+    assert data.endswith(b"\n") and all(json.loads(x)["key"] for x in data.splitlines())
