@@ -108,7 +108,7 @@ def run_sample(cfg, i, skip=()):
                     row["reason"] = _one_line(res.fail_reason or "failed")
             except UserError as exc:
                 row["reason"] = _one_line(f"invalid run: {exc}")
-            except (ImportError, MemoryError) as exc:
+            except (ImportError, MemoryError, OSError) as exc:   # the machine's, not the sample's
                 raise runner.environment_failure(exc, f"running sample {i}") from None
             except Exception as exc:  # noqa: BLE001 - any error of one run is a result, not a crash
                 row["reason"] = _one_line(f"{type(exc).__name__}: {exc}")
