@@ -191,21 +191,10 @@ def grid_scenario(experiment, controllers, period, varrho, sensing, grid):
 
 
 def fmu_identity(grid):
-    """What identifies the plant FMU's content: the bundled plant's source digest (its cache
-    key), or the sha256 of a given FMU file; so a rebuilt plant or another file at the same
-    path never reuses the records of the old one. An unreadable file: "unreadable" (the run
-    then fails to load it, nothing is recorded)."""
-    if not grid.fmu:
-        from fmu_build.build import source_digest
-        return f"bundled:{source_digest()[:16]}"
-    try:
-        h = hashlib.sha256()
-        with open(grid.fmu, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-        return f"sha256:{h.hexdigest()}"
-    except OSError:
-        return "unreadable"
+    """The plant FMU's content (``plant.fmu_digest``): a rebuilt plant or another file at the
+    same path never reuses the records of the old one."""
+    from .plant import fmu_digest
+    return fmu_digest(grid.fmu or None)
 
 
 def _job_key(sc, controller, grid, fmu_id=None):

@@ -53,6 +53,34 @@ def bundled_fmu(fmi_version=2):
     return path
 
 
+def fmu_digest(fmu=None):
+    """What identifies a plant FMU's content, for result stores that must not mix two plants.
+
+    Parameters
+    ----------
+    fmu : str or path or None
+        A plant FMU file; None: the bundled plant.
+
+    Returns
+    -------
+    str
+        "bundled:<source digest>" (the bundled plant's cache key: its variable table and C
+        sources), "sha256:<hex>" of the file, or "unreadable" (loading it then fails anyway).
+    """
+    import hashlib
+    if fmu is None:
+        from fmu_build.build import source_digest
+        return f"bundled:{source_digest()[:16]}"
+    h = hashlib.sha256()
+    try:
+        with open(fmu, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    except OSError:
+        return "unreadable"
+    return f"sha256:{h.hexdigest()}"
+
+
 def build_fmus(outdir):
     """Build both plant FMUs into outdir; return their paths [fmi2, fmi3]."""
     from fmu_build.build import build_all, BuildError

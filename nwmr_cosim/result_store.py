@@ -165,7 +165,11 @@ class ResultWriter:
 
 # -- identity and resume -------------------------------------------------------------------------
 def _identity(cfg):
-    return {"schema": 1, "config": jsonable(cfg.normalised()), "token": cfg.token()}
+    from .plant import fmu_digest
+    # the FMU's content too: the config names it by path ("bundled" or a file), and a rebuilt
+    # plant or another file at that path must not add its rows to the old plant's
+    return {"schema": 1, "config": jsonable(cfg.normalised()), "token": cfg.token(),
+            "fmu_content": fmu_digest(cfg.fmu or None)}
 
 
 def _read_identity(path):
@@ -220,6 +224,12 @@ def open_store(out, cfg, resume):
         raise UserError(f"{'--resume: ' if resume else ''}'{out}' was made by a different sweep "
                         f"config (differs in: {', '.join(changed)}); use the same config or "
                         "another output directory")
+    if old is not None and old.get("fmu_content", ident["fmu_content"]) != ident["fmu_content"]:
+        # (an identity written before the content was recorded has none: accepted)
+        raise UserError(f"{'--resume: ' if resume else ''}the plant FMU "
+                        f"'{cfg.fmu or 'bundled'}' is not the one '{out}' was made with (its "
+                        f"content differs: {ident['fmu_content'][:23]} against "
+                        f"{str(old['fmu_content'])[:23]}); use that FMU or another output directory")
     if old is None and cfg_path.exists():
         raise UserError(f"'{cfg_path}' {why}; this directory's sweep identity is unknown, so "
                         "nothing is added to it: choose another output directory")

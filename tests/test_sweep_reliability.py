@@ -109,6 +109,26 @@ def test_resume_without_a_matching_identity_is_refused(config_path, tmp_path):
     assert not (out2 / "results.csv").exists()
 
 
+def test_resume_with_another_plant_fmu_at_the_same_path_is_refused(tmp_path, capsys):
+    """review r1: the identity named the FMU by path only, so another file at that path (or a
+    rebuilt bundled plant) added its rows to the old plant's."""
+    import shutil
+    from nwmr_cosim.plant import bundled_fmu
+    fmu = tmp_path / "plant.fmu"
+    shutil.copy(bundled_fmu(2), fmu)
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('fmu = "plant.fmu"\n' + CONFIG)
+    out = tmp_path / "o"
+    assert main(["sweep", str(cfg), "-o", str(out), "--workers", "0", "--samples", "1"]) == 0
+    capsys.readouterr()
+    with open(fmu, "ab") as fh:              # another file at the same path (zip still valid)
+        fh.write(b"\0" * 16)
+    rows_before = (out / "results.csv").read_bytes()
+    _one_line_error(capsys, ["sweep", str(cfg), "-o", str(out), "--workers", "0", "--resume"], 2,
+                    "plant FMU", "content differs")
+    assert (out / "results.csv").read_bytes() == rows_before
+
+
 def test_the_identity_is_written_before_the_first_row(config_path, tmp_path, monkeypatch):
     cfg = load_config(config_path)
     seen = []
