@@ -19,7 +19,7 @@ in the metric's SI unit, over the claim's experiments the smallest, so margin > 
 the claim holds. The claims are about the paper's 20 s runs: with a shorter `duration` (tests)
 they are not evaluated (null), as in `paper --duration`.
 
-Runs are jobs of the sweep's execution machinery (``_execute``: output-directory lock, dask
+Runs are jobs of the sweep's execution machinery (``_execute``; run_claims holds the output-directory lock over the runs and the files; dask
 LocalCluster or scheduler, per-process Master cache, progress bar) recorded one JSON line each
 in DIR/runs.jsonl, keyed by a hash of everything that determines the run (scenario,
 controller, FMU), so --resume runs only what is missing and never mixes two configurations.
@@ -308,6 +308,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     resume : bool
         Continue the records in outdir/runs.jsonl (without it an existing store is an error).
     outdir : path
+        The output directory, locked by the caller.
     stop_after : int or None
         Run at most that many jobs in this call (simulates an interruption; tests).
     progress : bool
@@ -322,57 +323,54 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     lost to an exception or a worker failure, {"runs", "failed_runs", "elapsed_s", "executor"})
     """
     from . import sweep_exec
-    from .io import ensure_output_dir
-    from .outputs import output_lock
-    out = ensure_output_dir(outdir)
+    out = Path(outdir)
     wanted = {j["key"] for j in jobs}
-    with output_lock(out, "claims"):
-        store = _Store(out / STORE_NAME)
-        if store.path.exists() and not resume:
-            raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
-                            "claims map, or choose another output directory")
-        have = store.load() if resume and store.path.exists() else {}
-        todo = [j for j in jobs if j["key"] not in have]
-        done_before = len(jobs) - len(todo)
-        if stop_after is not None:
-            todo = todo[:int(stop_after)]
-        fmu = SimpleNamespace(fmu=jobs[0]["fmu"] if jobs else None,
-                              fmi_version=jobs[0]["fmi_version"] if jobs else 2, fmu_names={})
-        lost, runs, failed, driver, desc, bar = [], 0, 0, None, "none (all runs recorded)", None
-        t0 = time.perf_counter()
-        try:
-            if todo:
-                sweep_exec._check_fmu(fmu)
-                if scheduler == "sequential" or (scheduler is None and workers == 0):
-                    results, desc = ((j, _guarded(j)) for j in todo), "sequential (this process)"
-                else:
-                    k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
-                    driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
-                                              connect_timeout=connect_timeout
-                                              or sweep_exec.DEFAULT_CONNECT_TIMEOUT)
-                    results, desc = _dask_results(driver.client, todo), driver.description
-                # the bar only once the executor is up: a scheduler that does not answer
-                # gets its one line, not a bar and a line
-                bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims")
-                bar.t0 = t0 = time.perf_counter()
-                if progress:
-                    print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)
-                for job, rec in results:
-                    if "lost" in rec:
-                        lost.append((job["key"], rec["lost"]))
-                        bar.update(0, 0)
-                        continue
-                    store.append(rec)
-                    have[job["key"]] = rec
-                    runs += 1
-                    failed += rec["status"] != "ok"
-                    bar.update(1, rec["status"] != "ok")
-        finally:
-            store.close()
-            if driver is not None:
-                driver.close()
-            if bar is not None:
-                bar.close()
+    store = _Store(out / STORE_NAME)
+    if store.path.exists() and not resume:
+        raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
+                        "claims map, or choose another output directory")
+    have = store.load() if resume and store.path.exists() else {}
+    todo = [j for j in jobs if j["key"] not in have]
+    done_before = len(jobs) - len(todo)
+    if stop_after is not None:
+        todo = todo[:int(stop_after)]
+    fmu = SimpleNamespace(fmu=jobs[0]["fmu"] if jobs else None,
+                          fmi_version=jobs[0]["fmi_version"] if jobs else 2, fmu_names={})
+    lost, runs, failed, driver, desc, bar = [], 0, 0, None, "none (all runs recorded)", None
+    t0 = time.perf_counter()
+    try:
+        if todo:
+            sweep_exec._check_fmu(fmu)
+            if scheduler == "sequential" or (scheduler is None and workers == 0):
+                results, desc = ((j, _guarded(j)) for j in todo), "sequential (this process)"
+            else:
+                k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
+                driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
+                                          connect_timeout=connect_timeout
+                                          or sweep_exec.DEFAULT_CONNECT_TIMEOUT)
+                results, desc = _dask_results(driver.client, todo), driver.description
+            # the bar only once the executor is up: a scheduler that does not answer
+            # gets its one line, not a bar and a line
+            bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims")
+            bar.t0 = t0 = time.perf_counter()
+            if progress:
+                print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)
+            for job, rec in results:
+                if "lost" in rec:
+                    lost.append((job["key"], rec["lost"]))
+                    bar.update(0, 0)
+                    continue
+                store.append(rec)
+                have[job["key"]] = rec
+                runs += 1
+                failed += rec["status"] != "ok"
+                bar.update(1, rec["status"] != "ok")
+    finally:
+        store.close()
+        if driver is not None:
+            driver.close()
+        if bar is not None:
+            bar.close()
     info = {"runs": runs, "failed_runs": failed, "elapsed_s": round(time.perf_counter() - t0, 3),
             "executor": desc, "lost": len(lost), "jobs": len(jobs)}
     return {k: r for k, r in have.items() if k in wanted}, lost, info
@@ -531,19 +529,25 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     ClaimsOutcome
     """
     from .claims_report import write_outputs
+    from .io import ensure_output_dir
+    from .outputs import output_lock
     grid = grid.validate()
     jobs = grid_jobs(grid)
-    records, lost, info = _execute(jobs, workers, scheduler, resume, outdir,
-                                   stop_after=stop_after, progress=progress,
-                                   connect_timeout=connect_timeout)
-    points = evaluate_grid(grid, jobs, records)
-    doc = claims_document(points)
-    try:
-        files = write_outputs(Path(outdir), grid, points, doc, metrics_document(grid, points),
-                              info, figures=figures)
-    except OSError as exc:     # disk full: one line, exit 1; runs.jsonl and each file stay whole
-        from .result_store import write_failure
-        raise write_failure(getattr(exc, "filename", None) or outdir, exc) from None
+    out = ensure_output_dir(outdir)
+    # the lock covers the files too: another claims call into DIR (another grid, --resume)
+    # must not write its claims.json between this one's claims.json and claims.md
+    with output_lock(out, "claims"):
+        records, lost, info = _execute(jobs, workers, scheduler, resume, out,
+                                       stop_after=stop_after, progress=progress,
+                                       connect_timeout=connect_timeout)
+        points = evaluate_grid(grid, jobs, records)
+        doc = claims_document(points)
+        try:
+            files = write_outputs(out, grid, points, doc, metrics_document(grid, points),
+                                  info, figures=figures)
+        except OSError as exc:     # disk full: one line, exit 1; runs.jsonl, each file whole
+            from .result_store import write_failure
+            raise write_failure(getattr(exc, "filename", None) or out, exc) from None
     return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
 
 

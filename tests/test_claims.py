@@ -339,3 +339,25 @@ def test_sigterm_stops_a_claims_map_cleanly(workers, tmp_path):
     assert "Traceback" not in err and "leaked semaphore" not in err, err
     data = (out / "runs.jsonl").read_bytes()
     assert data.endswith(b"\n") and all(json.loads(x)["key"] for x in data.splitlines())
+
+
+def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch):
+    """Another command into DIR is refused until claims.json, claims.md, ... are all written
+    (the lock was released before them, so a second claims call with another grid could write
+    its claims.json between this one's claims.json and claims.md)."""
+    from nwmr_cosim import claims_report
+    from nwmr_cosim.claims import ClaimsGrid, run_claims
+    from nwmr_cosim.errors import UserError
+    from nwmr_cosim.outputs import output_lock
+    real, seen = claims_report.write_outputs, []
+
+    def probe(out, *a, **k):
+        with pytest.raises(UserError, match="another nwmr-cosim command"):
+            with output_lock(out, "claims"):
+                pass
+        seen.append(out)
+        return real(out, *a, **k)
+    monkeypatch.setattr(claims_report, "write_outputs", probe)
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
+    run_claims(grid, tmp_path / "c", workers=0, progress=False, figures=False)
+    assert seen == [tmp_path / "c"]
