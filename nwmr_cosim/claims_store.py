@@ -29,7 +29,9 @@ class RunStore:
     def load(self):
         """{key: record} of the complete lines (a truncated last line, the trace of an
         interrupted write, is cut off the file); the first record of a key wins."""
-        data = self.path.read_bytes()
+        from .io import read_regular_file
+        # a FIFO in its place would block the read forever: refused like a scenario FIFO
+        data = read_regular_file(self.path, "claims record store", limit=2**40)
         if data and not data.endswith(b"\n"):
             cut = data.rfind(b"\n") + 1
             with open(self.path, "r+b") as fh:

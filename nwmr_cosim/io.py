@@ -109,7 +109,16 @@ def read_regular_file(path, what="file", limit=MAX_TOML_BYTES) -> bytes:
             raise UserError(f"{what} '{p}' is {st.st_size} bytes; {allowed}")
         with os.fdopen(fd, "rb") as fh:
             fd = None
-            data = fh.read(limit + 1)
+            # in chunks: read(limit + 1) allocates limit bytes up front (a MemoryError for
+            # the result stores' large limits)
+            chunks, n = [], 0
+            while n <= limit:
+                b = fh.read(min(1 << 24, limit + 1 - n))
+                if not b:
+                    break
+                chunks.append(b)
+                n += len(b)
+            data = b"".join(chunks)
     except OSError as exc:
         raise UserError(f"{what} '{p}' cannot be read: {exc.strerror or exc}") from None
     finally:

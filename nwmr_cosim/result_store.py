@@ -78,8 +78,9 @@ def _parse(v):
 def read_results(path, header=None, repair=False):
     """Rows of results.csv as dicts (complete lines only). With repair=True a truncated last
     line (an interrupted write) is cut off the file. Returns (rows, n_ignored_lines)."""
+    from .io import read_regular_file
     p = Path(path)
-    data = p.read_bytes()
+    data = read_regular_file(p, "sweep results", limit=2**40)   # a FIFO would block forever
     ignored = 0
     if data and not data.endswith(b"\n"):
         cut = data.rfind(b"\n") + 1
@@ -173,12 +174,16 @@ def _identity(cfg):
 
 
 def _read_identity(path):
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    from .io import read_regular_file
+    if not os.path.lexists(path):
         return None, "is missing"
-    except (OSError, ValueError) as exc:
-        return None, f"cannot be read ({getattr(exc, 'strerror', None) or type(exc).__name__})"
+    try:
+        doc = json.loads(read_regular_file(path, "sweep identity", limit=2**30).decode("utf-8"))
+    except UserError as exc:                 # not a regular file (a FIFO would block), unreadable
+        msg, head = str(exc), f"sweep identity '{path}' "
+        return None, msg[len(head):] if msg.startswith(head) else f"cannot be read ({msg})"
+    except ValueError as exc:
+        return None, f"cannot be read ({type(exc).__name__})"
     if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict) or "token" not in doc:
         return None, "is not a sweep identity (no config and token)"
     return doc, None

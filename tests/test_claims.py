@@ -361,3 +361,19 @@ def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch)
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
     run_claims(grid, tmp_path / "c", workers=0, progress=False, figures=False)
     assert seen == [tmp_path / "c"]
+
+
+def test_a_fifo_in_place_of_runs_jsonl_is_refused_not_waited_on(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    out = tmp_path / "c"
+    out.mkdir()
+    os.mkfifo(out / "runs.jsonl")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "claims", "-o", str(out), "--resume",
+                        "--periods", "0.01", "--varrho", "0.1", "--sensing", "exact", "--workers", "0"],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "is a FIFO (named pipe); allowed: a regular file" in p.stderr
+    assert _one_line(p.stderr)

@@ -466,3 +466,26 @@ def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, t
     assert r.returncode == 0, r.stderr
     left = [p.name for p in tmp.iterdir() if p.name != "dask-scratch-space"]
     assert left == [], left          # before: 1 + K fmpy extraction directories per sweep
+
+
+@pytest.mark.parametrize("name", ["results.csv", "sweep_config.json"])
+def test_a_fifo_in_place_of_a_store_file_is_refused_not_waited_on(name, config_path, tmp_path):
+    """review r1: the store files were read with read_bytes / read_text, which block forever
+    on a FIFO; refused like a FIFO scenario file."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    out = tmp_path / "o"
+    out.mkdir()
+    if name == "results.csv":
+        run_sweep(load_config(config_path), out, scheduler="sequential", progress=False, figures=False)
+        (out / name).unlink()
+    os.mkfifo(out / name)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "sweep", str(config_path), "-o",
+                        str(out), "--workers", "0", "--resume"], env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert "is a FIFO (named pipe); allowed: a regular file" in p.stderr
+    assert "Traceback" not in p.stderr and p.stderr.count("nwmr-cosim:") == 1
