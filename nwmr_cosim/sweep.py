@@ -50,8 +50,9 @@ def cli_sweep(args):
     timeout = DEFAULT_CONNECT_TIMEOUT if timeout is None else timeout
     if not (timeout > 0 and timeout <= 3600):
         raise UserError(f"--connect-timeout = {timeout!r} is out of range; allowed: (0, 3600] s")
-    if workers is not None and workers < 0:
-        raise UserError(f"--workers = {workers!r} is out of range; allowed: >= 0 (0: in this process)")
+    if workers is not None and not 0 <= workers <= 256:      # the same rule as claims
+        raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
+                        "(0: in this process)")
     if scheduler and workers:
         print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
               file=sys.stderr)

@@ -489,3 +489,11 @@ def test_a_fifo_in_place_of_a_store_file_is_refused_not_waited_on(name, config_p
     assert p.returncode == 2, p.stderr
     assert "is a FIFO (named pipe); allowed: a regular file" in p.stderr
     assert "Traceback" not in p.stderr and p.stderr.count("nwmr-cosim:") == 1
+
+
+@pytest.mark.parametrize("k", ["-1", "100000"])
+def test_workers_out_of_range_is_one_line(k, config_path, tmp_path, capsys):
+    """review r1: --workers 100000 started that many local processes (claims refuses > 256)."""
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"), "--workers", k],
+                    2, f"--workers = {k} is out of range; allowed: an integer in [0, 256]")
+    assert not (tmp_path / "o" / "results.csv").exists()
