@@ -361,7 +361,9 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                     bar.update(0, 0)
                     continue
                 store.append(rec)
-                have[job["key"]] = rec
+                # as a resume reads it back (sorted keys): the files then do not depend on
+                # which records were run in this call and which were loaded
+                have[job["key"]] = json.loads(json.dumps(rec, sort_keys=True))
                 runs += 1
                 failed += rec["status"] != "ok"
                 bar.update(1, rec["status"] != "ok")

@@ -377,3 +377,14 @@ def test_a_fifo_in_place_of_runs_jsonl_is_refused_not_waited_on(tmp_path):
                        env=env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "is a FIFO (named pipe); allowed: a regular file" in p.stderr
     assert _one_line(p.stderr)
+
+
+def test_resume_gives_the_same_claims_metrics_json(uninterrupted, tmp_path):
+    """review r1: claims_metrics.json's key order depended on whether a record was run in this
+    call or read back from runs.jsonl, so a resumed map differed from an uninterrupted one."""
+    from nwmr_cosim.claims import run_claims
+    grid, full = uninterrupted
+    d = tmp_path / "c"
+    run_claims(grid, d, workers=0, progress=False, stop_after=5, figures=False)
+    run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    assert (d / "claims_metrics.json").read_bytes() == (full / "claims_metrics.json").read_bytes()
