@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["heat_maps"]
+__all__ = ["heat_maps", "cell_text"]
 
 
 def _display(m, unit):
@@ -17,6 +17,16 @@ def _display(m, unit):
     if m is None:
         return math.nan, label
     return scale * m, label
+
+
+def cell_text(cl, unit, g):
+    """A cell's three lines: verdict, margin as claims.md prints it (``format_margin``, so a
+    margin below the last digit keeps its sign: -5.7e-05, not -0.000), AFNTSMDC's g."""
+    from .claims_report import format_margin
+    mark = {True: "holds", False: "fails", None: "n/e"}[cl["sim_holds"]]
+    num = format_margin(cl["sim_margin"], unit)
+    num = num.rsplit(" ", 1)[0] if num[:1] in "+-" and " " in num else num   # the unit is on the colour bar
+    return f"{mark}\n{num}\ng {g:.2f}"
 
 
 def heat_maps(out, grid, points):
@@ -38,13 +48,8 @@ def heat_maps(out, grid, points):
                 for j, v in enumerate(grid.varrho):
                     pt = index[(p, v, s)]
                     cl = pt["claims"][idx]
-                    val, unit = _display(cl["sim_margin"], cl0["unit"])
-                    M[i, j] = val
-                    mark = {True: "holds", False: "fails", None: "n/e"}[cl["sim_holds"]]
-                    num = ("n/a" if math.isnan(val) else
-                           ("+inf" if val > 0 else "-inf") if math.isinf(val) else f"{val:+.3f}")
-                    g = max(pt["g"].get("AFNTSMDC", (math.nan,)))
-                    T[i][j] = f"{mark}\n{num}\ng {g:.2f}"
+                    M[i, j] = _display(cl["sim_margin"], cl0["unit"])[0]
+                    T[i][j] = cell_text(cl, cl0["unit"], max(pt["g"].get("AFNTSMDC", (math.nan,))))
             mats.append(M)
             texts.append(T)
         finite = np.concatenate([m[np.isfinite(m)] for m in mats]) if mats else np.array([])

@@ -388,3 +388,13 @@ def test_resume_gives_the_same_claims_metrics_json(uninterrupted, tmp_path):
     run_claims(grid, d, workers=0, progress=False, stop_after=5, figures=False)
     run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
     assert (d / "claims_metrics.json").read_bytes() == (full / "claims_metrics.json").read_bytes()
+
+
+def test_heat_map_cells_print_margins_as_claims_md_does():
+    """review r1: the heat map printed a margin of -5.7e-07 m as "-0.000" (claims.md: -5.7e-05 cm),
+    a second formatting of the same number."""
+    from nwmr_cosim.claims_plots import cell_text
+    assert cell_text({"sim_holds": False, "sim_margin": -5.7e-07}, "m", 1.83) == "fails\n-5.7e-05\ng 1.83"
+    assert cell_text({"sim_holds": True, "sim_margin": 0.0001}, "m", 0.5) == "holds\n+0.010\ng 0.50"
+    assert cell_text({"sim_holds": False, "sim_margin": -math.inf}, "s", 4.6) == "fails\n-inf\ng 4.60"
+    assert cell_text({"sim_holds": None, "sim_margin": None}, "s", 4.6).startswith("n/e\n")
