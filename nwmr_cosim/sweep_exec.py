@@ -494,7 +494,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             writer.close()
         if driver is not None:
             driver.close()
-        if todo:
+        if todo and driver is not None:    # no bar for a failure before any work: one line
             bar.close()
     elapsed = time.perf_counter() - t0
     files = [csv_path, cfg_path]

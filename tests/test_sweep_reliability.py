@@ -497,3 +497,14 @@ def test_workers_out_of_range_is_one_line(k, config_path, tmp_path, capsys):
     _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"), "--workers", k],
                     2, f"--workers = {k} is out of range; allowed: an integer in [0, 256]")
     assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_a_bad_fmu_is_exactly_one_line_on_stderr(tmp_path, capsys):
+    """review r1: an FMU refused before any work printed an empty progress bar above the one
+    line (the other tests count only the lines that start with "nwmr-cosim:")."""
+    (tmp_path / "garbage.fmu").write_text("not a zip")
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('fmu = "garbage.fmu"\n' + CONFIG)
+    assert main(["sweep", str(cfg), "-o", str(tmp_path / "o"), "--workers", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("nwmr-cosim: error: FMU") and "cannot be read" in err, err
