@@ -398,3 +398,19 @@ def test_heat_map_cells_print_margins_as_claims_md_does():
     assert cell_text({"sim_holds": True, "sim_margin": 0.0001}, "m", 0.5) == "holds\n+0.010\ng 0.50"
     assert cell_text({"sim_holds": False, "sim_margin": -math.inf}, "s", 4.6) == "fails\n-inf\ng 4.60"
     assert cell_text({"sim_holds": None, "sim_margin": None}, "s", 4.6).startswith("n/e\n")
+
+
+def test_a_scheduler_without_workers_is_one_line_exit_1(tmp_path, capsys):
+    import logging
+    import time
+    from dask.distributed import LocalCluster
+    d = tmp_path / "c"
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster:
+        t0 = time.monotonic()
+        rc = main(["claims", "-o", str(d), "--periods", "0.01", "--varrho", "0.1", "--sensing",
+                   "exact", "--scheduler", cluster.scheduler_address, "--connect-timeout", "1"])
+        assert time.monotonic() - t0 < 30
+    err = capsys.readouterr().err
+    assert rc == 1 and "no workers joined within 1 s" in err and _one_line(err), err
+    assert not (d / "runs.jsonl").exists()
