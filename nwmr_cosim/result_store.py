@@ -78,8 +78,9 @@ def _parse(v):
 def read_results(path, header=None, repair=False):
     """Rows of results.csv as dicts (complete lines only). With repair=True a truncated last
     line (an interrupted write) is cut off the file. Returns (rows, n_ignored_lines)."""
+    from .io import read_regular_file
     p = Path(path)
-    data = p.read_bytes()
+    data = read_regular_file(p, "sweep results", limit=2**40)   # a FIFO would block forever
     ignored = 0
     if data and not data.endswith(b"\n"):
         cut = data.rfind(b"\n") + 1
@@ -165,16 +166,24 @@ class ResultWriter:
 
 # -- identity and resume -------------------------------------------------------------------------
 def _identity(cfg):
-    return {"schema": 1, "config": jsonable(cfg.normalised()), "token": cfg.token()}
+    from .plant import fmu_digest
+    # the FMU's content too: the config names it by path ("bundled" or a file), and a rebuilt
+    # plant or another file at that path must not add its rows to the old plant's
+    return {"schema": 1, "config": jsonable(cfg.normalised()), "token": cfg.token(),
+            "fmu_content": fmu_digest(cfg.fmu or None)}
 
 
 def _read_identity(path):
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    from .io import read_regular_file
+    if not os.path.lexists(path):
         return None, "is missing"
-    except (OSError, ValueError) as exc:
-        return None, f"cannot be read ({getattr(exc, 'strerror', None) or type(exc).__name__})"
+    try:
+        doc = json.loads(read_regular_file(path, "sweep identity", limit=2**30).decode("utf-8"))
+    except UserError as exc:                 # not a regular file (a FIFO would block), unreadable
+        msg, head = str(exc), f"sweep identity '{path}' "
+        return None, msg[len(head):] if msg.startswith(head) else f"cannot be read ({msg})"
+    except ValueError as exc:
+        return None, f"cannot be read ({type(exc).__name__})"
     if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict) or "token" not in doc:
         return None, "is not a sweep identity (no config and token)"
     return doc, None
@@ -220,6 +229,12 @@ def open_store(out, cfg, resume):
         raise UserError(f"{'--resume: ' if resume else ''}'{out}' was made by a different sweep "
                         f"config (differs in: {', '.join(changed)}); use the same config or "
                         "another output directory")
+    if old is not None and old.get("fmu_content", ident["fmu_content"]) != ident["fmu_content"]:
+        # (an identity written before the content was recorded has none: accepted)
+        raise UserError(f"{'--resume: ' if resume else ''}the plant FMU "
+                        f"'{cfg.fmu or 'bundled'}' is not the one '{out}' was made with (its "
+                        f"content differs: {ident['fmu_content'][:23]} against "
+                        f"{str(old['fmu_content'])[:23]}); use that FMU or another output directory")
     if old is None and cfg_path.exists():
         raise UserError(f"'{cfg_path}' {why}; this directory's sweep identity is unknown, so "
                         "nothing is added to it: choose another output directory")

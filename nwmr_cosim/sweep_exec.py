@@ -108,7 +108,7 @@ def run_sample(cfg, i, skip=()):
                     row["reason"] = _one_line(res.fail_reason or "failed")
             except UserError as exc:
                 row["reason"] = _one_line(f"invalid run: {exc}")
-            except (ImportError, MemoryError) as exc:
+            except (ImportError, MemoryError, OSError) as exc:   # the machine's, not the sample's
                 raise runner.environment_failure(exc, f"running sample {i}") from None
             except Exception as exc:  # noqa: BLE001 - any error of one run is a result, not a crash
                 row["reason"] = _one_line(f"{type(exc).__name__}: {exc}")
@@ -494,7 +494,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             writer.close()
         if driver is not None:
             driver.close()
-        if todo:
+        if todo and driver is not None:    # no bar for a failure before any work: one line
             bar.close()
     elapsed = time.perf_counter() - t0
     files = [csv_path, cfg_path]

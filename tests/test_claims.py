@@ -213,3 +213,204 @@ def test_a_lost_run_is_not_a_result(uninterrupted, tmp_path, monkeypatch):
     again = claims.run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
     assert again.info["runs"] == 1 and not again.lost
     assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
+
+
+# -- review r1: disk full, a scheduler that does not answer, the FMU's content in the key --------
+def _one_line(err):
+    return "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path, monkeypatch):
+    """ENOSPC on the 4th record: one EnvironmentFailure, the 3 records before it whole, the
+    failed one cut back off; a resume gives the uninterrupted claims.json."""
+    from nwmr_cosim import claims, claims_store
+    from nwmr_cosim.errors import EnvironmentFailure
+    grid, full = uninterrupted
+    real, calls = claims_store._os_write, []
+
+    def full_disk(fd, data):
+        calls.append(1)
+        if len(calls) >= 4:
+            real(fd, data[: len(data) // 2])          # half a line reaches the disk
+            raise OSError(28, "No space left on device")
+        return real(fd, data)
+    monkeypatch.setattr(claims_store, "_os_write", full_disk)
+    d = tmp_path / "c"
+    with pytest.raises(EnvironmentFailure, match="runs.jsonl' cannot be written .No space left"):
+        claims.run_claims(grid, d, workers=0, progress=False, figures=False)
+    data = (d / "runs.jsonl").read_bytes()
+    assert data.endswith(b"\n") and len(data.splitlines()) == 3
+    assert all(json.loads(line)["key"] for line in data.splitlines())
+    monkeypatch.setattr(claims_store, "_os_write", real)
+    again = claims.run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    assert again.info["runs"] == 9 and not again.lost
+    assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
+
+
+def test_disk_full_writing_the_map_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
+    from nwmr_cosim import claims_report
+    real = claims_report.atomic_write_json
+
+    def full_disk(path, doc):
+        if path.name == "claims_metrics.json":
+            raise OSError(28, "No space left on device")
+        return real(path, doc)
+    monkeypatch.setattr(claims_report, "atomic_write_json", full_disk)
+    d = tmp_path / "c"
+    rc = main(["claims", "-o", str(d), "--periods", "0.01", "--varrho", "0.1", "--sensing", "exact",
+               "--workers", "0"])
+    err = capsys.readouterr().err.strip().splitlines()[-1:]
+    assert rc == 1 and "No space left on device" in err[0] and "--resume" in err[0]
+    assert len((d / "runs.jsonl").read_text().splitlines()) == 12     # every run recorded
+
+
+def test_a_scheduler_that_does_not_answer_leaves_no_store(tmp_path, capsys):
+    """One line, exit 2, within --connect-timeout, and no runs.jsonl behind (which made the next
+    call without --resume refuse the directory)."""
+    import socket
+    import time
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)                                     # accepts, never speaks
+    d = tmp_path / "c"
+    try:
+        t0 = time.monotonic()
+        rc = main(["claims", "-o", str(d), "--periods", "0.01", "--varrho", "0.1", "--sensing",
+                   "exact", "--scheduler", f"tcp://127.0.0.1:{srv.getsockname()[1]}",
+                   "--connect-timeout", "1"])
+        assert time.monotonic() - t0 < 30
+    finally:
+        srv.close()
+    err = capsys.readouterr().err
+    assert rc == 2 and "no dask handshake within 1 s" in err
+    assert _one_line(err)
+    assert not (d / "runs.jsonl").exists()
+    assert main(["claims", "-o", str(d), "--connect-timeout", "0"]) == 2
+    assert "--connect-timeout = 0.0 is out of range" in capsys.readouterr().err
+
+
+def test_the_fmu_content_is_part_of_the_run_key(tmp_path, monkeypatch):
+    """Another FMU file at the same path, or a rebuilt bundled plant, never reuses the records
+    of the old one (--resume would have mixed two plants in one map)."""
+    from fmu_build import build
+    from nwmr_cosim.claims import ClaimsGrid, grid_jobs
+    f = tmp_path / "plant.fmu"
+    f.write_bytes(b"one")
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",), fmu=str(f)).validate()
+    k1 = [j["key"] for j in grid_jobs(grid)]
+    f.write_bytes(b"two")
+    k2 = [j["key"] for j in grid_jobs(grid)]
+    assert len(set(k1)) == len(k1) == 12 and not set(k1) & set(k2)
+    bundled = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",)).validate()
+    b1 = [j["key"] for j in grid_jobs(bundled)]
+    monkeypatch.setattr(build, "source_digest", lambda: "0" * 64)
+    assert not set(b1) & {j["key"] for j in grid_jobs(bundled)}
+
+
+@pytest.mark.parametrize("workers", ["0", "2"])
+def test_sigterm_stops_a_claims_map_cleanly(workers, tmp_path):
+    """SIGTERM: one line, exit 130, workers shut down (no leaked semaphores), every record
+    whole; before, the process died silently with the dask workers' semaphores leaked."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    out = tmp_path / "c"
+    proc = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", "claims", "-o", str(out),
+                             "--periods", "0.002", "0.001", "--workers", workers], cwd=tmp_path,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        while not ((out / "runs.jsonl").exists() and (out / "runs.jsonl").read_bytes().count(b"\n") >= 2):
+            assert proc.poll() is None and time.monotonic() - t0 < 120, proc.communicate()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "nwmr-cosim: interrupted" in err
+    assert "Traceback" not in err and "leaked semaphore" not in err, err
+    data = (out / "runs.jsonl").read_bytes()
+    assert data.endswith(b"\n") and all(json.loads(x)["key"] for x in data.splitlines())
+
+
+def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch):
+    """Another command into DIR is refused until claims.json, claims.md, ... are all written
+    (the lock was released before them, so a second claims call with another grid could write
+    its claims.json between this one's claims.json and claims.md)."""
+    from nwmr_cosim import claims_report
+    from nwmr_cosim.claims import ClaimsGrid, run_claims
+    from nwmr_cosim.errors import UserError
+    from nwmr_cosim.outputs import output_lock
+    real, seen = claims_report.write_outputs, []
+
+    def probe(out, *a, **k):
+        with pytest.raises(UserError, match="another nwmr-cosim command"):
+            with output_lock(out, "claims"):
+                pass
+        seen.append(out)
+        return real(out, *a, **k)
+    monkeypatch.setattr(claims_report, "write_outputs", probe)
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
+    run_claims(grid, tmp_path / "c", workers=0, progress=False, figures=False)
+    assert seen == [tmp_path / "c"]
+
+
+def test_a_fifo_in_place_of_runs_jsonl_is_refused_not_waited_on(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    out = tmp_path / "c"
+    out.mkdir()
+    os.mkfifo(out / "runs.jsonl")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "claims", "-o", str(out), "--resume",
+                        "--periods", "0.01", "--varrho", "0.1", "--sensing", "exact", "--workers", "0"],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "is a FIFO (named pipe); allowed: a regular file" in p.stderr
+    assert _one_line(p.stderr)
+
+
+def test_resume_gives_the_same_claims_metrics_json(uninterrupted, tmp_path):
+    """review r1: claims_metrics.json's key order depended on whether a record was run in this
+    call or read back from runs.jsonl, so a resumed map differed from an uninterrupted one."""
+    from nwmr_cosim.claims import run_claims
+    grid, full = uninterrupted
+    d = tmp_path / "c"
+    run_claims(grid, d, workers=0, progress=False, stop_after=5, figures=False)
+    run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    assert (d / "claims_metrics.json").read_bytes() == (full / "claims_metrics.json").read_bytes()
+
+
+def test_heat_map_cells_print_margins_as_claims_md_does():
+    """review r1: the heat map printed a margin of -5.7e-07 m as "-0.000" (claims.md: -5.7e-05 cm),
+    a second formatting of the same number."""
+    from nwmr_cosim.claims_plots import cell_text
+    assert cell_text({"sim_holds": False, "sim_margin": -5.7e-07}, "m", 1.83) == "fails\n-5.7e-05\ng 1.83"
+    assert cell_text({"sim_holds": True, "sim_margin": 0.0001}, "m", 0.5) == "holds\n+0.010\ng 0.50"
+    assert cell_text({"sim_holds": False, "sim_margin": -math.inf}, "s", 4.6) == "fails\n-inf\ng 4.60"
+    assert cell_text({"sim_holds": None, "sim_margin": None}, "s", 4.6).startswith("n/e\n")
+
+
+def test_a_scheduler_without_workers_is_one_line_exit_1(tmp_path, capsys):
+    import logging
+    import time
+    from dask.distributed import LocalCluster
+    d = tmp_path / "c"
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster:
+        t0 = time.monotonic()
+        rc = main(["claims", "-o", str(d), "--periods", "0.01", "--varrho", "0.1", "--sensing",
+                   "exact", "--scheduler", cluster.scheduler_address, "--connect-timeout", "1"])
+        assert time.monotonic() - t0 < 30
+    err = capsys.readouterr().err
+    assert rc == 1 and "no workers joined within 1 s" in err and _one_line(err), err
+    assert not (d / "runs.jsonl").exists()

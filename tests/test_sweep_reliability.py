@@ -109,6 +109,26 @@ def test_resume_without_a_matching_identity_is_refused(config_path, tmp_path):
     assert not (out2 / "results.csv").exists()
 
 
+def test_resume_with_another_plant_fmu_at_the_same_path_is_refused(tmp_path, capsys):
+    """review r1: the identity named the FMU by path only, so another file at that path (or a
+    rebuilt bundled plant) added its rows to the old plant's."""
+    import shutil
+    from nwmr_cosim.plant import bundled_fmu
+    fmu = tmp_path / "plant.fmu"
+    shutil.copy(bundled_fmu(2), fmu)
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('fmu = "plant.fmu"\n' + CONFIG)
+    out = tmp_path / "o"
+    assert main(["sweep", str(cfg), "-o", str(out), "--workers", "0", "--samples", "1"]) == 0
+    capsys.readouterr()
+    with open(fmu, "ab") as fh:              # another file at the same path (zip still valid)
+        fh.write(b"\0" * 16)
+    rows_before = (out / "results.csv").read_bytes()
+    _one_line_error(capsys, ["sweep", str(cfg), "-o", str(out), "--workers", "0", "--resume"], 2,
+                    "plant FMU", "content differs")
+    assert (out / "results.csv").read_bytes() == rows_before
+
+
 def test_the_identity_is_written_before_the_first_row(config_path, tmp_path, monkeypatch):
     cfg = load_config(config_path)
     seen = []
@@ -159,6 +179,29 @@ def test_a_dask_worker_with_an_unwritable_fmu_cache_records_nothing(config_path,
         _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--scheduler",
                                  cluster.scheduler_address], 1, "worker", "NWMR_COSIM_CACHE")
     assert read_results(out / "results.csv")[0] == []
+    assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"]) == 0
+    assert _key(read_results(out / "results.csv")[0]) == _key(reference)
+
+
+def test_an_os_error_during_a_run_is_not_a_result(config_path, tmp_path, monkeypatch, capsys,
+                                                  reference):
+    """review r1: an OSError in the middle of a run (too many open files, the worker's temp
+    folder full) is the machine's failure: it was recorded as the run's "failed" row, which
+    --resume never retries."""
+    real, calls = runner.run_one, []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise OSError(24, "Too many open files")
+        return real(*a, **k)
+    monkeypatch.setattr(runner, "run_one", flaky)
+    out = tmp_path / "o"
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--workers", "0"], 1,
+                    "Too many open files")
+    rows, _ = read_results(out / "results.csv")
+    assert len(rows) == 2 and all(r["status"] == "ok" for r in rows)
+    monkeypatch.setattr(runner, "run_one", real)
     assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"]) == 0
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
@@ -423,3 +466,45 @@ def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, t
     assert r.returncode == 0, r.stderr
     left = [p.name for p in tmp.iterdir() if p.name != "dask-scratch-space"]
     assert left == [], left          # before: 1 + K fmpy extraction directories per sweep
+
+
+@pytest.mark.parametrize("name", ["results.csv", "sweep_config.json"])
+def test_a_fifo_in_place_of_a_store_file_is_refused_not_waited_on(name, config_path, tmp_path):
+    """review r1: the store files were read with read_bytes / read_text, which block forever
+    on a FIFO; refused like a FIFO scenario file."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    out = tmp_path / "o"
+    out.mkdir()
+    if name == "results.csv":
+        run_sweep(load_config(config_path), out, scheduler="sequential", progress=False, figures=False)
+        (out / name).unlink()
+    os.mkfifo(out / name)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "sweep", str(config_path), "-o",
+                        str(out), "--workers", "0", "--resume"], env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert "is a FIFO (named pipe); allowed: a regular file" in p.stderr
+    assert "Traceback" not in p.stderr and p.stderr.count("nwmr-cosim:") == 1
+
+
+@pytest.mark.parametrize("k", ["-1", "100000"])
+def test_workers_out_of_range_is_one_line(k, config_path, tmp_path, capsys):
+    """review r1: --workers 100000 started that many local processes (claims refuses > 256)."""
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"), "--workers", k],
+                    2, f"--workers = {k} is out of range; allowed: an integer in [0, 256]")
+    assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_a_bad_fmu_is_exactly_one_line_on_stderr(tmp_path, capsys):
+    """review r1: an FMU refused before any work printed an empty progress bar above the one
+    line (the other tests count only the lines that start with "nwmr-cosim:")."""
+    (tmp_path / "garbage.fmu").write_text("not a zip")
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('fmu = "garbage.fmu"\n' + CONFIG)
+    assert main(["sweep", str(cfg), "-o", str(tmp_path / "o"), "--workers", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("nwmr-cosim: error: FMU") and "cannot be read" in err, err
