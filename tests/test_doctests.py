@@ -8,7 +8,7 @@ import pytest
 
 MODULES = ["nwmr_cosim.trajectories", "nwmr_cosim.controllers", "nwmr_cosim.controllers.base",
            "nwmr_cosim.tracking", "nwmr_cosim.metrics", "nwmr_cosim.ops", "nwmr_cosim.codegen",
-           "nwmr_cosim.scenarios", "nwmr_cosim.plant", "nwmr_cosim.fmu_instance",
+           "nwmr_cosim.scenarios", "nwmr_cosim.scenario_rules", "nwmr_cosim.plant", "nwmr_cosim.fmu_instance",
            "nwmr_cosim.loop", "nwmr_cosim.sensors", "nwmr_cosim.master", "nwmr_cosim.analysis",
            "nwmr_cosim.sampling", "nwmr_cosim.io", "nwmr_cosim.report", "nwmr_cosim.claims"]
 

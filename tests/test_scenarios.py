@@ -194,7 +194,8 @@ def test_name_limit_leaves_room_for_every_result_file(tmp_path):
     system accepts; one byte more is refused at load with the limit in the message."""
     import os
     from nwmr_cosim.io import atomic_write_text
-    from nwmr_cosim.scenarios import NAME_FILE_SUFFIXES, Scenario, check_name
+    from nwmr_cosim.scenario_rules import NAME_FILE_SUFFIXES, check_name
+    from nwmr_cosim.scenarios import Scenario
     if os.pathconf(tmp_path, "PC_NAME_MAX") != 255:
         pytest.skip("file system with NAME_MAX != 255")
     longest = "n" * 223
