@@ -1,0 +1,251 @@
+"""A controller FMU (FMI 2.0 or 3.0 co-simulation) that steps like a Python controller.
+
+    with FMUController("NWMR_AFNTSMDC.fmu", parameters={"rho": 0.7}) as fc:
+        res = master.run(fc, trajectory, 20.0)          # the same loop as a Python controller
+
+The FMU has the controller contract of ``export_fmu`` (native or pythonfmu): inputs
+PLANT_SIGNALS + REFERENCE_SIGNALS (12 Reals), outputs tau_R, tau_L and the controller's
+diagnostics. One ``step(t, ...)`` is one controller sample: set the 12 inputs, doStep(t,
+period), read the outputs (inputs at t_n -> torques u_n held over [t_n, t_n + h]).
+
+Hot path (issue 11, item 8): a step makes three C calls through ``fmu_instance``'s raw ctypes
+functions (one set-real of all 12 inputs, do-step, one get-real of every output) on buffers
+prepared once, so it allocates nothing but the returned tuple. All outputs (torques and
+diagnostics) come back in that one get-real call: ``diagnostics()`` then only builds the dict
+from the buffer, and only when the loop asks for it (``record_diagnostics``). Reading 2 or
+2 + len(DIAGNOSTICS) values in one call costs the same within the noise (bench/bench_native.py).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+
+from .errors import FMUError, UserError
+from .export_fmu import PLANT_SIGNALS, REFERENCE_SIGNALS
+
+__all__ = ["FMUController"]
+
+
+class FMUController:
+    """A controller FMU driven through ``fmu_instance``, with the Python controller interface.
+
+    ``step(t, x, y, phi, v, omega, ref)`` sets the 12 inputs, calls doStep(t, period) and
+    returns (tau_R, tau_L) in N.m, so ``Master.run(FMUController(path), ...)`` runs the same
+    loop as with the Python controller. ``reset()`` (called by the master before every run)
+    instantiates on first use, later calls fmiReset, then sets ``parameters`` and initialises.
+    An FMI error status raises FMUError with the FMU's log.
+
+    Parameters
+    ----------
+    path : str or Path
+        The controller FMU (FMI 2.0 or 3.0, co-simulation).
+    parameters : dict, optional
+        FMU parameter name -> value, set at every reset (SI; vector elements as ``K1[1]``).
+    instance_name : str
+        FMI instance name.
+    """
+
+    def __init__(self, path, parameters=None, instance_name="controller"):
+        from .fmu_instance import read_description
+        self.path = str(path)
+        md = read_description(self.path)
+        major = str(md.fmiVersion).split(".")[0]
+        if md.coSimulation is None or major not in ("2", "3"):
+            raise UserError(f"FMU '{self.path}' is not an FMI 2.0 or 3.0 co-simulation FMU")
+        self.model_description = md
+        self.fmi_version = int(major)
+        self.name = md.modelName
+        self.vars = {v.name: v for v in md.modelVariables}
+        missing = [n for n in PLANT_SIGNALS + REFERENCE_SIGNALS
+                   if n not in self.vars or self.vars[n].causality != "input"]
+        if missing:
+            raise UserError(f"FMU '{self.path}' is not a controller FMU: it lacks the inputs "
+                            + ", ".join(missing))
+        self.inputs = list(PLANT_SIGNALS + REFERENCE_SIGNALS)
+        self.outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+        if self.outputs[:2] != ["tau_R", "tau_L"]:
+            raise UserError(f"FMU '{self.path}' is not a controller FMU: its first outputs are "
+                            f"{self.outputs[:2]}; allowed: tau_R, tau_L")
+        self.parameters = {}
+        self.period = float(md.defaultExperiment.stepSize) if md.defaultExperiment else 0.01
+        self.use_parameters(parameters or {})
+        vrt = ctypes.c_uint32
+        n_in, n_out = len(self.inputs), len(self.outputs)
+        self._in_vr = (vrt * n_in)(*[self.vars[n].valueReference for n in self.inputs])
+        self._out_vr = (vrt * n_out)(*[self.vars[n].valueReference for n in self.outputs])
+        self._in_buf = (ctypes.c_double * n_in)()
+        self._out_buf = (ctypes.c_double * n_out)()
+        self._in = memoryview(self._in_buf).cast("B").cast("d")
+        self._out = memoryview(self._out_buf).cast("B").cast("d")
+        self._flags = [ctypes.c_bool() for _ in range(3)] + [ctypes.c_double()]
+        self._diag_names = tuple(self.outputs[2:])
+        self._inst = None
+        self._instance_name = instance_name
+        self._stepped = False
+        self._raw = None
+
+    # -- configuration ---------------------------------------------------------------------
+    def use_parameters(self, parameters):
+        """Replace the parameters set at every reset (validated by name; the FMU checks the
+        values). A ``period`` among them is also the doStep step size (s).
+
+        Parameters
+        ----------
+        parameters : dict
+            FMU parameter name -> value (SI).
+        """
+        for k in parameters:
+            if k not in self.vars or self.vars[k].causality != "parameter":
+                raise UserError(f"{self.name}: parameter {k!r} is unknown; allowed: "
+                                + ", ".join(n for n, v in self.vars.items()
+                                            if v.causality == "parameter"))
+        self.parameters = dict(parameters)
+        per = self.parameters.get("period")
+        if per is None and "period" in self.vars and self.vars["period"].start is not None:
+            per = self.vars["period"].start
+        if per is not None:
+            self.period = float(per)
+
+    @property
+    def _fmu(self):
+        # the fmpy object once reset() instantiated it (tests poke at it)
+        return self._inst.fmu if self._inst is not None else None
+
+    @property
+    def instance(self):
+        """The fmu_instance.FMUInstance (None before the first reset)."""
+        return self._inst
+
+    def log_text(self):
+        """The FMU's last messages (one a line)."""
+        return self._inst.log_text(last=50) if self._inst is not None else ""
+
+    def _call(self, what, fn):
+        try:
+            return fn()
+        except FMUError as exc:
+            err = FMUError(f"{self.name}: {exc.args[0]}")
+            err.log = exc.log
+            raise err from None
+        except Exception as exc:
+            raise FMUError(f"{self.name}: {what} failed ({exc})", log=self.log_text()) from None
+
+    def reset(self):
+        """Instantiate (first call) or fmiReset, set ``parameters``, initialise at t = 0."""
+        from .fmu_instance import open_fmu
+        if self._inst is None:
+            try:
+                self._inst = open_fmu(self.path, "cs", self._instance_name,
+                                      model_description=self.model_description, logging_on=True)
+            except FMUError as exc:      # carries the slave's log (fmu_instance)
+                err = FMUError(f"{self.name}: {exc.args[0]}")
+                err.log = exc.log
+                raise err from None
+        else:
+            self._call("reset", self._inst.reset)
+        self._inst.clear_log()       # an error's text is this run's messages only
+        self._call("initialise", lambda: self._inst.initialize(0.0, None, self.parameters))
+        self._stepped = False
+        self._bind()
+
+    def _bind(self):
+        """Arguments of the three hot-path calls for this instantiation."""
+        inst = self._inst
+        raw = inst.raw_functions()
+        comp = inst.component
+        in_vr, out_vr = ctypes.addressof(self._in_vr), ctypes.addressof(self._out_vr)
+        in_buf, out_buf = ctypes.addressof(self._in_buf), ctypes.addressof(self._out_buf)
+        self._raw = (raw["set"], raw["step"], raw["get"], comp, in_vr, out_vr, in_buf, out_buf,
+                     [ctypes.addressof(f) for f in self._flags])
+
+    def set_parameters(self, **values):
+        """Set tunable parameters during a run (between steps), e.g. ``set_parameters(ke1=2.0)``
+        or a vector element ``set_parameters(**{"K1[1]": 10.0})``. They apply from the next
+        step on; ``parameters`` (the values set at every reset) is not changed. A value out of
+        range raises FMUError with the slave's message (the native FMU refuses it by the
+        setter's own status; a pythonfmu FMU logs it); the instance is then in the error
+        state until the next ``reset()``."""
+        for k in values:
+            var = self.vars.get(k)
+            if var is None or var.causality != "parameter" or var.variability != "tunable":
+                raise UserError(f"{self.name}: {k!r} is not a tunable parameter; tunable: "
+                                + ", ".join(n for n, v in self.vars.items()
+                                            if v.causality == "parameter" and v.variability == "tunable"))
+        if self._inst is None:
+            raise UserError(f"{self.name}: set_parameters before reset(); call reset() first")
+        vrs = [self.vars[k].valueReference for k in values]
+        n = self._inst.n_messages
+        self._call("set tunable parameters",
+                   lambda: self._inst.set_real(vrs, [float(x) for x in values.values()]))
+        # pythonfmu's setReal returns OK after logging a refusal: report it here
+        new = [m for m in self._inst.messages_since(n) if m.startswith("[ERROR]")]
+        if new:
+            raise FMUError(f"{self.name}: set_parameters refused", log="\n".join(new))
+
+    # -- the hot path ------------------------------------------------------------------------
+    def step(self, t, x, y, phi, v, omega, ref):
+        """One sample: (tau_R, tau_L) in N.m from the measurement and the reference at t (s)."""
+        b = self._in
+        b[0] = x; b[1] = y; b[2] = phi; b[3] = v; b[4] = omega
+        b[5] = ref.x; b[6] = ref.y; b[7] = ref.phi; b[8] = ref.v; b[9] = ref.omega
+        b[10] = ref.dv; b[11] = ref.domega
+        set_in, do_step, get_out, comp, in_vr, out_vr, in_buf, out_buf, fl = self._raw
+        ni, no = 12, len(self._out_buf)
+        if self.fmi_version == 3:
+            st = set_in(comp, in_vr, ni, in_buf, ni)
+            if st > 1:
+                self._fail("fmi3SetFloat64", st, t)
+            st = do_step(comp, t, self.period, True, fl[0], fl[1], fl[2], fl[3])
+            if st > 1:
+                self._fail("fmi3DoStep", st, t)
+            st = get_out(comp, out_vr, no, out_buf, no)
+            if st > 1:
+                self._fail("fmi3GetFloat64", st, t)
+        else:
+            st = set_in(comp, in_vr, ni, in_buf)
+            if st > 1:
+                self._fail("fmi2SetReal", st, t)
+            st = do_step(comp, t, self.period, 1)
+            if st > 1:
+                self._fail("fmi2DoStep", st, t)
+            st = get_out(comp, out_vr, no, out_buf)
+            if st > 1:
+                self._fail("fmi2GetReal", st, t)
+        self._stepped = True
+        o = self._out
+        return o[0], o[1]
+
+    def _fail(self, what, status, t):
+        from .fmu_instance import STATUS_LABELS
+        label = STATUS_LABELS.get(status, f"status {status}")
+        raise FMUError(f"{self.name}: {what} at t = {t!r} returned {label}", log=self.log_text())
+
+    def outputs_now(self):
+        """All outputs of the last step (list of float, ``outputs`` order; SI)."""
+        return list(self._out)
+
+    def diagnostics(self):
+        """{diagnostic: value of the last step} (NaN before the first step)."""
+        if not self._stepped:
+            return {k: math.nan for k in self._diag_names}
+        return dict(zip(self._diag_names, self._out[2:]))
+
+    # -- life cycle ----------------------------------------------------------------------------
+    def close(self):
+        """Terminate and free the instance (reset() instantiates anew)."""
+        self._raw = None
+        if self._inst is not None:
+            if self._inst.alive:
+                try:
+                    self._inst.terminate()
+                except Exception:
+                    pass
+            self._inst.close()
+            self._inst = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
