@@ -37,6 +37,13 @@ def _add_common_run_args(s):
                    help="absolute settling bands for x_e (m), y_e (m), phi_e (rad) "
                         "(default: 0.005 0.005 0.01)")
     s.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    _add_backend_arg(s)
+
+
+def _add_backend_arg(s):
+    s.add_argument("--backend", choices=("python", "native"), default="python",
+                   help="python: the Python controllers (default); native: their native FMUs "
+                        "generated with CasADi (built once into the cache)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -106,6 +113,8 @@ def build_parser():
     s.add_argument("--resume", action="store_true", help="skip samples already in results.csv")
     s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
+    s.add_argument("--backend", choices=("python", "native"), default=None,
+                   help="python (default) or native controller FMUs; overrides the config's backend")
 
     s = sub.add_parser("claims", help="where the paper's claims hold over period x boundary layer x sensing")
     s.add_argument("-o", "--output", default="out/claims", help="output directory (default: out/claims)")

@@ -40,9 +40,10 @@ make_run_objects = runner.make_run_objects
 run_one = runner.run_one
 
 
-def _worker_init(fmu, fmi_version, names):
-    global _WORKER_KEY
+def _worker_init(fmu, fmi_version, names, backend="python"):
+    global _WORKER_KEY, _WORKER_BACKEND
     _WORKER_KEY = (fmu, fmi_version, names)      # read by _worker_run (fork or spawn)
+    _WORKER_BACKEND = backend
     runner.master_for(fmu, fmi_version, names)
 
 
@@ -50,13 +51,15 @@ def _worker_run(job):
     sc, ctrl_name = job
     with runner.MASTER_LOCK:
         m = runner.master_for(*_WORKER_KEY)
-        return sc.name, ctrl_name, run_one(m, sc, ctrl_name)
+        return sc.name, ctrl_name, run_one(m, sc, ctrl_name, _WORKER_BACKEND)
 
 
 _WORKER_KEY = (None, 2, None)
+_WORKER_BACKEND = "python"
 
 
-def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None):
+def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
+                  backend="python"):
     """Run every (scenario, controller) on this process's Master (runner.master_for) or on
     `workers` forked processes, each with its own.
 
@@ -73,6 +76,9 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         Processes (1: this one).
     progress : callable or None
         Called with one line per finished run.
+    backend : {"python", "native"}
+        The Python controllers, or their native FMUs (built into the cache first, here,
+        of the plant's FMI version; see native_backend).
 
     Returns
     -------
@@ -92,11 +98,14 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
 
     # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
     master = runner.master_for(fmu, fmi_version, names)
+    if backend == "native":          # built before any fork, so workers never race to build
+        from .native_backend import prepare
+        prepare(scenarios, master.fmi_version)
     workers = max(1, min(int(workers or 1), total))
     if workers == 1:
         with runner.MASTER_LOCK:
             for k, (sc, c) in enumerate(jobs, 1):
-                res = run_one(master, sc, c)
+                res = run_one(master, sc, c, backend)
                 results[sc.name][c] = res
                 report(k, sc.name, c, res)
         return results
@@ -106,7 +115,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     from concurrent.futures import ProcessPoolExecutor
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(path, fmi_version, names)) as ex:
+                             initargs=(path, fmi_version, names, backend)) as ex:
         for k, (sname, cname, res) in enumerate(ex.map(_worker_run, jobs, chunksize=1), 1):
             results[sname][cname] = res
             report(k, sname, cname, res)
@@ -185,10 +194,14 @@ def _progress(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
-def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version, t_sim):
+def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version, t_sim,
+            backend="python"):
     from . import report
+    from .native_backend import describe, prepare
+    fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
     fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
-                "simulation_wall_time_s": round(t_sim, 4)}
+                "simulation_wall_time_s": round(t_sim, 4),
+                "controller_backend": describe(backend, fmus, fmi_version)}
     t0 = time.perf_counter()
     try:
         files, metrics, extra = write_outputs(outdir, scenarios, results, paper_mode,
@@ -234,11 +247,17 @@ def _workers_arg(args):
     return w
 
 
+def _backend_arg(args):
+    from .native_backend import check_backend
+    return check_backend(getattr(args, "backend", None) or "python")
+
+
 def cli_paper(args):
     """`nwmr-cosim paper [-o DIR]`: exit 0 all runs ok, 1 a run failed or the disk is full,
     2 bad input."""
     from .io import ensure_output_dir
     workers = _workers_arg(args)
+    backend = _backend_arg(args)
     bands = _bands_arg(getattr(args, "settling_band", None))
     # --duration is range-checked by cli's duration_arg and against the step by with_duration
     scenarios = paper_scenarios(getattr(args, "duration", None), bands)
@@ -247,15 +266,16 @@ def cli_paper(args):
     return _run_into(
         outdir, "paper", scenarios,
         lambda: run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version,
-                              workers=workers, progress=_progress),
+                              workers=workers, progress=_progress, backend=backend),
         lambda results, t_sim: _finish(str(outdir), scenarios, results, True, args, fmu,
-                                       args.fmi_version, t_sim))
+                                       args.fmi_version, t_sim, backend))
 
 
 def cli_run(args):
     """`nwmr-cosim run SCENARIO [-o DIR]`: exit codes as cli_paper."""
     from .io import ensure_output_dir
     workers = _workers_arg(args)
+    backend = _backend_arg(args)
     sc = load_scenario(args.scenario)
     sc.validate()
     duration = getattr(args, "duration", None)
@@ -269,6 +289,7 @@ def cli_run(args):
     return _run_into(
         outdir, "run", [sc],
         lambda: run_scenarios([sc], fmu=fmu, fmi_version=args.fmi_version,
-                              names=sc.fmu_names or None, workers=workers, progress=_progress),
+                              names=sc.fmu_names or None, workers=workers, progress=_progress,
+                              backend=backend),
         lambda results, t_sim: _finish(str(outdir), [sc], results, False, args, fmu,
-                                       args.fmi_version, t_sim))
+                                       args.fmi_version, t_sim, backend))

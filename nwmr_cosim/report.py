@@ -358,6 +358,10 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
     fi = extra.get("fmu", {})
     L += [f"Plant FMU: `{fi.get('path', 'bundled')}` (FMI {fi.get('fmi_version', '?')}, co-simulation); "
           f"simulation wall time {fi.get('simulation_wall_time_s', float('nan')):.2f} s.", ""]
+    cb = fi.get("controller_backend")
+    if cb:      # which controllers ran: the Python code or its native FMUs (--backend)
+        L += [f"Controller backend: {cb['name']} ({cb['what']}"
+              + (f", FMI {cb['fmi_version']}" if cb.get("fmi_version") else "") + ").", ""]
     off = [sc.name for sc in scenarios if not extra["experiments"][sc.name]["paper_values_apply"]]
     if paper_mode and off:
         L += [f"**Not the paper's set-up**: {', '.join(off)} ran with a different horizon or "

@@ -24,7 +24,7 @@ import threading
 from .errors import EnvironmentFailure, FMUError, UserError
 
 __all__ = ["METRICS", "METRIC_UNITS", "master_for", "release_master", "process_stats",
-           "make_run_objects", "run_one", "run_metrics", "open_master", "MASTER_LOCK"]
+           "make_run_objects", "run_gains", "run_one", "run_metrics", "open_master", "MASTER_LOCK"]
 
 # -- the flat per-run metrics (sweep rows, claims) ---------------------------------------------
 _TRACK = ("rms", "max", "settling_time")
@@ -144,7 +144,28 @@ def count_run():
 
 
 # -- one run -----------------------------------------------------------------------------------
-def make_run_objects(sc, ctrl_name):
+def run_gains(sc, ctrl_name):
+    """The constructor parameters of ctrl_name in a run of scenario sc: its gains with
+    period = sc.step (s).
+
+    Parameters
+    ----------
+    sc : Scenario
+    ctrl_name : str
+
+    Returns
+    -------
+    dict
+    """
+    gains = dict(sc.gains.get(ctrl_name, {}))
+    if "period" in gains and abs(float(gains["period"]) - sc.step) > 1e-12:
+        raise UserError(f"gains.{ctrl_name}.period = {gains['period']!r} must equal step = {sc.step:g} s "
+                        "(the controller runs once per communication step)")
+    gains["period"] = sc.step
+    return gains
+
+
+def make_run_objects(sc, ctrl_name, backend="python", fmi_version=2):
     """(controller, trajectory) for one run of scenario sc.
 
     Parameters
@@ -153,6 +174,11 @@ def make_run_objects(sc, ctrl_name):
         A validated scenario.
     ctrl_name : str
         CKC, RSMKC, CSMDC or AFNTSMDC.
+    backend : {"python", "native"}
+        python: the Python controller; native: this process's FMUController of the
+        controller's native FMU (native_backend), with the scenario's gains.
+    fmi_version : int
+        FMI version of the native controller FMU (2 or 3).
 
     Returns
     -------
@@ -161,15 +187,17 @@ def make_run_objects(sc, ctrl_name):
     """
     from .controllers import make_controller
     from .trajectories import make_trajectory
-    gains = dict(sc.gains.get(ctrl_name, {}))
-    if "period" in gains and abs(float(gains["period"]) - sc.step) > 1e-12:
-        raise UserError(f"gains.{ctrl_name}.period = {gains['period']!r} must equal step = {sc.step:g} s "
-                        "(the controller runs once per communication step)")
-    gains["period"] = sc.step
-    return make_controller(ctrl_name, **gains), make_trajectory(sc.trajectory, **sc.trajectory_params)
+    traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
+    if backend == "native":
+        from .native_backend import controller_for
+        return controller_for(sc, ctrl_name, fmi_version), traj
+    if backend != "python":
+        from .native_backend import check_backend
+        check_backend(backend)
+    return make_controller(ctrl_name, **run_gains(sc, ctrl_name)), traj
 
 
-def run_one(master, sc, ctrl_name):
+def run_one(master, sc, ctrl_name, backend="python"):
     """One run of scenario sc with controller ctrl_name on an open Master.
 
     Parameters
@@ -177,6 +205,8 @@ def run_one(master, sc, ctrl_name):
     master : Master
     sc : Scenario
     ctrl_name : str
+    backend : {"python", "native"}
+        The Python controller or its native FMU (of the plant's FMI version).
 
     Returns
     -------
@@ -185,7 +215,7 @@ def run_one(master, sc, ctrl_name):
     """
     import numpy as np
     from .scenarios import disturbance_signals
-    ctrl, traj = make_run_objects(sc, ctrl_name)
+    ctrl, traj = make_run_objects(sc, ctrl_name, backend, master.fmi_version)
     t = sc.step * np.arange(sc.n_steps + 1)
     dist = disturbance_signals(sc.disturbances, t) if sc.disturbances else None
     return master.run(ctrl, traj, sc.duration, step=sc.step, parameters=sc.plant,
