@@ -8,23 +8,123 @@ PLANT_SIGNALS + REFERENCE_SIGNALS (12 Reals), outputs tau_R, tau_L and the contr
 diagnostics. One ``step(t, ...)`` is one controller sample: set the 12 inputs, doStep(t,
 period), read the outputs (inputs at t_n -> torques u_n held over [t_n, t_n + h]).
 
-Hot path (issue 11, item 8): a step makes three C calls through ``fmu_instance``'s raw ctypes
-functions (one set-real of all 12 inputs, do-step, one get-real of every output) on buffers
+Hot path (issue 11, item 8): a step is one set-real of all 12 inputs, the do-step and one
+get-real of every output, called through ``fmu_instance``'s raw C functions on buffers
 prepared once, so it allocates nothing but the returned tuple. All outputs (torques and
-diagnostics) come back in that one get-real call: ``diagnostics()`` then only builds the dict
-from the buffer, and only when the loop asks for it (``record_diagnostics``). Reading 2 or
-2 + len(DIAGNOSTICS) values in one call costs the same within the noise (bench/bench_native.py).
+diagnostics) come back in that one get-real call: ``diagnostics()`` only builds the dict from
+the buffer, and only when the loop asks for it (``record_diagnostics``).
+
+A ctypes call costs about 0.5 us here, as much as the native AFNTSMDC sample itself, so the
+three calls go through one: a 30-line C trampoline (``_TRAMPOLINE_C``, compiled once with gcc
+into the plant cache directory, atomically) takes a context struct (the three function
+pointers, the instance, the buffers) as its only argument; Python stores t and the 12 inputs
+into the input buffer (a ctypes double argument costs ~0.12 us, a buffer store ~0.03 us). Without a C
+compiler the three ctypes calls are made from Python (same values, slower).
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
+import hashlib
 import math
+import os
+import subprocess
+import tempfile
+import threading
 
 from .errors import FMUError, UserError
 from .export_fmu import PLANT_SIGNALS, REFERENCE_SIGNALS
 
 __all__ = ["FMUController"]
+
+_TRAMPOLINE_C = r"""
+#include <stddef.h>
+#include <stdbool.h>
+typedef int (*set2_t)(void *, const unsigned *, size_t, const double *);
+typedef int (*get2_t)(void *, const unsigned *, size_t, double *);
+typedef int (*step2_t)(void *, double, double, int);
+typedef int (*set3_t)(void *, const unsigned *, size_t, const double *, size_t);
+typedef int (*get3_t)(void *, const unsigned *, size_t, double *, size_t);
+typedef int (*step3_t)(void *, double, double, bool, bool *, bool *, bool *, double *);
+typedef struct {
+    void *set, *step, *get, *comp;
+    const unsigned *in_vr, *out_vr;
+    double *in, *out;
+    size_t ni, no;
+    double h;
+    long v3;
+    bool f0, f1, f2;
+    double f3;
+} ctx_t;
+/* one controller sample: c->in holds t (s) and then the 12 inputs;
+   0, or 16 * call (1 set, 2 doStep, 3 get) + status (> Warning) */
+__attribute__((visibility("default")))
+int nwmr_ctrl_step(ctx_t *c) {
+    const double t = c->in[0];
+    const double *u = c->in + 1;
+    int st;
+    if (c->v3) {
+        if ((st = ((set3_t)c->set)(c->comp, c->in_vr, c->ni, u, c->ni)) > 1) return 16 + st;
+        if ((st = ((step3_t)c->step)(c->comp, t, c->h, true, &c->f0, &c->f1, &c->f2, &c->f3)) > 1)
+            return 32 + st;
+        if ((st = ((get3_t)c->get)(c->comp, c->out_vr, c->no, c->out, c->no)) > 1) return 48 + st;
+    } else {
+        if ((st = ((set2_t)c->set)(c->comp, c->in_vr, c->ni, u)) > 1) return 16 + st;
+        if ((st = ((step2_t)c->step)(c->comp, t, c->h, 1)) > 1) return 32 + st;
+        if ((st = ((get2_t)c->get)(c->comp, c->out_vr, c->no, c->out)) > 1) return 48 + st;
+    }
+    return 0;
+}
+"""
+
+
+class _Ctx(ctypes.Structure):
+    _fields_ = [("set", ctypes.c_void_p), ("step", ctypes.c_void_p), ("get", ctypes.c_void_p),
+                ("comp", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("out_vr", ctypes.c_void_p),
+                ("inp", ctypes.c_void_p), ("out", ctypes.c_void_p), ("ni", ctypes.c_size_t),
+                ("no", ctypes.c_size_t), ("h", ctypes.c_double), ("v3", ctypes.c_long),
+                ("f0", ctypes.c_bool), ("f1", ctypes.c_bool), ("f2", ctypes.c_bool),
+                ("f3", ctypes.c_double)]
+
+
+_TRAMP = []
+_TRAMP_LOCK = threading.Lock()
+
+
+def _trampoline():
+    """The ctypes function nwmr_ctrl_step (compiled on first use), or None without gcc."""
+    with _TRAMP_LOCK:
+        if _TRAMP:
+            return _TRAMP[0]
+        f = None
+        try:
+            f = _load_trampoline()
+        except (OSError, subprocess.SubprocessError):
+            f = None
+        _TRAMP.append(f)
+        return f
+
+
+def _load_trampoline():
+    from .plant import cache_dir
+    digest = hashlib.sha256(_TRAMPOLINE_C.encode()).hexdigest()[:16]
+    d = cache_dir() / "native"
+    lib = d / f"nwmr_ctrl_step-{digest}.so"
+    if not lib.is_file():
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            src = os.path.join(tmp, "t.c")
+            out = os.path.join(tmp, "t.so")
+            with open(src, "w") as fh:
+                fh.write(_TRAMPOLINE_C)
+            subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", out, src],
+                           check=True, capture_output=True, timeout=120)
+            os.replace(out, lib)           # atomic: concurrent builders write the same bytes
+    f = ctypes.CDLL(str(lib)).nwmr_ctrl_step
+    f.argtypes = [ctypes.c_void_p]
+    f.restype = ctypes.c_int
+    return f
 
 
 class FMUController:
@@ -44,9 +144,12 @@ class FMUController:
         FMU parameter name -> value, set at every reset (SI; vector elements as ``K1[1]``).
     instance_name : str
         FMI instance name.
+    fast : bool
+        Step through the C trampoline (one ctypes call a sample) when gcc is available;
+        False: three ctypes calls from Python (the reference path, same values).
     """
 
-    def __init__(self, path, parameters=None, instance_name="controller"):
+    def __init__(self, path, parameters=None, instance_name="controller", fast=True):
         from .fmu_instance import read_description
         self.path = str(path)
         md = read_description(self.path)
@@ -74,16 +177,19 @@ class FMUController:
         n_in, n_out = len(self.inputs), len(self.outputs)
         self._in_vr = (vrt * n_in)(*[self.vars[n].valueReference for n in self.inputs])
         self._out_vr = (vrt * n_out)(*[self.vars[n].valueReference for n in self.outputs])
-        self._in_buf = (ctypes.c_double * n_in)()
+        self._in_buf = (ctypes.c_double * (n_in + 1))()      # t, then the inputs
         self._out_buf = (ctypes.c_double * n_out)()
         self._in = memoryview(self._in_buf).cast("B").cast("d")
         self._out = memoryview(self._out_buf).cast("B").cast("d")
         self._flags = [ctypes.c_bool() for _ in range(3)] + [ctypes.c_double()]
         self._diag_names = tuple(self.outputs[2:])
+        self._diag_dict = self._dict_maker(self._diag_names, 2)
+        self.diagnostics = functools.partial(self._diag_dict, self._out)   # no method layer
         self._inst = None
         self._instance_name = instance_name
-        self._stepped = False
         self._raw = None
+        self._ctx = None
+        self.fast = bool(fast)
 
     # -- configuration ---------------------------------------------------------------------
     def use_parameters(self, parameters):
@@ -106,6 +212,8 @@ class FMUController:
             per = self.vars["period"].start
         if per is not None:
             self.period = float(per)
+            if getattr(self, "_ctx", None) is not None:
+                self._ctx.h = self.period
 
     @property
     def _fmu(self):
@@ -146,7 +254,8 @@ class FMUController:
             self._call("reset", self._inst.reset)
         self._inst.clear_log()       # an error's text is this run's messages only
         self._call("initialise", lambda: self._inst.initialize(0.0, None, self.parameters))
-        self._stepped = False
+        for i in range(len(self._out_buf)):       # NaN until the first step
+            self._out[i] = math.nan
         self._bind()
 
     def _bind(self):
@@ -155,9 +264,45 @@ class FMUController:
         raw = inst.raw_functions()
         comp = inst.component
         in_vr, out_vr = ctypes.addressof(self._in_vr), ctypes.addressof(self._out_vr)
-        in_buf, out_buf = ctypes.addressof(self._in_buf), ctypes.addressof(self._out_buf)
+        in_buf = ctypes.addressof(self._in_buf) + ctypes.sizeof(ctypes.c_double)   # after t
+        out_buf = ctypes.addressof(self._out_buf)
         self._raw = (raw["set"], raw["step"], raw["get"], comp, in_vr, out_vr, in_buf, out_buf,
                      [ctypes.addressof(f) for f in self._flags])
+        tramp = _trampoline() if self.fast else None
+        if tramp is not None:
+            vp = lambda f: ctypes.cast(f, ctypes.c_void_p).value      # noqa: E731
+            self._ctx = _Ctx(vp(raw["set"]), vp(raw["step"]), vp(raw["get"]), comp, in_vr,
+                             out_vr, ctypes.addressof(self._in_buf), out_buf,
+                             len(self._in_buf) - 1, len(self._out_buf),
+                             self.period, self.fmi_version == 3)
+            self.step = self._fast_step(tramp, ctypes.addressof(self._ctx))
+        else:
+            self.__dict__.pop("step", None)      # the Python-level three calls
+
+    def _fast_step(self, call, ctx):
+        """``step`` through the trampoline: one ctypes call per sample."""
+        out = self._out
+        fail = self._fail_code
+
+        b = self._in
+
+        def step(t, x, y, phi, v, omega, ref):
+            # stores into the buffer: a ctypes double argument costs ~0.12 us, a store ~0.03
+            b[0] = t; b[1] = x; b[2] = y; b[3] = phi; b[4] = v; b[5] = omega
+            b[6] = ref.x; b[7] = ref.y; b[8] = ref.phi; b[9] = ref.v; b[10] = ref.omega
+            b[11] = ref.dv; b[12] = ref.domega
+            st = call(ctx)
+            if st:
+                fail(st, t)
+            return out[0], out[1]
+        step.__doc__ = FMUController.step.__doc__
+        return step
+
+    def _fail_code(self, code, t):
+        what = {1: "SetReal", 2: "DoStep", 3: "GetReal"}[code >> 4]
+        if self.fmi_version == 3:
+            what = what.replace("Real", "Float64")
+        self._fail(f"fmi{self.fmi_version}{what}", code & 15, t)
 
     def set_parameters(self, **values):
         """Set tunable parameters during a run (between steps), e.g. ``set_parameters(ke1=2.0)``
@@ -186,10 +331,10 @@ class FMUController:
     # -- the hot path ------------------------------------------------------------------------
     def step(self, t, x, y, phi, v, omega, ref):
         """One sample: (tau_R, tau_L) in N.m from the measurement and the reference at t (s)."""
-        b = self._in
-        b[0] = x; b[1] = y; b[2] = phi; b[3] = v; b[4] = omega
-        b[5] = ref.x; b[6] = ref.y; b[7] = ref.phi; b[8] = ref.v; b[9] = ref.omega
-        b[10] = ref.dv; b[11] = ref.domega
+        b = self._in           # b[0] is the time slot of the trampoline
+        b[1] = x; b[2] = y; b[3] = phi; b[4] = v; b[5] = omega
+        b[6] = ref.x; b[7] = ref.y; b[8] = ref.phi; b[9] = ref.v; b[10] = ref.omega
+        b[11] = ref.dv; b[12] = ref.domega
         set_in, do_step, get_out, comp, in_vr, out_vr, in_buf, out_buf, fl = self._raw
         ni, no = 12, len(self._out_buf)
         if self.fmi_version == 3:
@@ -212,7 +357,6 @@ class FMUController:
             st = get_out(comp, out_vr, no, out_buf)
             if st > 1:
                 self._fail("fmi2GetReal", st, t)
-        self._stepped = True
         o = self._out
         return o[0], o[1]
 
@@ -227,14 +371,20 @@ class FMUController:
 
     def diagnostics(self):
         """{diagnostic: value of the last step} (NaN before the first step)."""
-        if not self._stepped:
-            return {k: math.nan for k in self._diag_names}
-        return dict(zip(self._diag_names, self._out[2:]))
+        return self._diag_dict(self._out)
+
+    @staticmethod
+    def _dict_maker(names, first):
+        """A function out -> {names[k]: out[first + k]}: a dict display costs 0.4 us a call
+        for six values, dict(zip(...)) 1.0 us (the loop calls it at every step)."""
+        items = ", ".join(f"{n!r}: o[{first + k}]" for k, n in enumerate(names))
+        return eval(f"lambda o: {{{items}}}")      # noqa: S307 - names are repr()-quoted
 
     # -- life cycle ----------------------------------------------------------------------------
     def close(self):
         """Terminate and free the instance (reset() instantiates anew)."""
-        self._raw = None
+        self._raw = self._ctx = None
+        self.__dict__.pop("step", None)
         if self._inst is not None:
             if self._inst.alive:
                 try:
