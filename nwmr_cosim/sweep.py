@@ -43,7 +43,7 @@ def cli_sweep(args):
     samples = getattr(args, "samples", None)
     if samples is not None and samples < 1:
         raise UserError(f"--samples = {samples!r} is out of range; allowed: >= 1")
-    cfg = load_config(args.config, samples=samples)
+    cfg = load_config(args.config, samples=samples, backend=getattr(args, "backend", None))
     workers = getattr(args, "workers", None)
     scheduler = getattr(args, "scheduler", None)
     timeout = getattr(args, "connect_timeout", None)

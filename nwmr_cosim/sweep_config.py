@@ -38,7 +38,7 @@ __all__ = ["SweepConfig", "load_config", "config_from_dict", "parse_key", "draw_
 DEFAULT_HEADLINE = ("x_e_rms", "y_e_rms", "phi_e_rms", "y_e_max")
 
 _TOP_KEYS = {"base", "scenario", "samples", "seed", "controllers", "distributions", "fmu",
-             "fmi_version", "summary"}
+             "fmi_version", "summary", "backend"}
 # values that must stay a whole number of steps: only a `choice` of such values can vary them
 _DISCRETE_ONLY = {"duration"}
 
@@ -57,6 +57,7 @@ class SweepConfig:
     headline: tuple = DEFAULT_HEADLINE
     source: str = "<config>"
     sensor_seed_per_sample: bool = False
+    backend: str = "python"        # "python" or "native" controllers (native_backend)
 
     @property
     def keys(self):
@@ -68,7 +69,10 @@ class SweepConfig:
                 "distributions": [{"key": k, **d.describe()} for k, _, d in self.distributions],
                 "fmu": self.fmu or "bundled", "fmi_version": self.fmi_version,
                 "fmu_names": dict(self.fmu_names),
-                "sensor_seed_per_sample": self.sensor_seed_per_sample}
+                "sensor_seed_per_sample": self.sensor_seed_per_sample,
+                # the native controllers are expected bit-identical, but a resume never mixes
+                # two backends' results (absent for python: earlier sweeps keep their token)
+                **({"backend": self.backend} if self.backend != "python" else {})}
 
     def token(self):
         text = json.dumps(jsonable(self.normalised()), sort_keys=True)
@@ -86,13 +90,15 @@ def jsonable(obj):
     return obj
 
 
-def load_config(path, samples=None):
-    """Read and validate a sweep TOML file; `samples` overrides its N."""
+def load_config(path, samples=None, backend=None):
+    """Read and validate a sweep TOML file; `samples` overrides its N, `backend` its
+    backend ("python" or "native")."""
     from .io import read_toml
     p = Path(path)
     doc = read_toml(p, "sweep config")
     try:
-        return config_from_dict(doc, base_dir=p.parent, source=str(p), samples=samples)
+        return config_from_dict(doc, base_dir=p.parent, source=str(p), samples=samples,
+                                backend=backend)
     except UserError as exc:
         raise UserError(f"{p}: {exc}") from None
 
@@ -115,8 +121,9 @@ def _deep_merge(a, b):
     return out
 
 
-def config_from_dict(doc, base_dir=".", source="<config>", samples=None):
-    """Validate the TOML document of a sweep config; returns a SweepConfig."""
+def config_from_dict(doc, base_dir=".", source="<config>", samples=None, backend=None):
+    """Validate the TOML document of a sweep config; returns a SweepConfig (backend, if
+    given, overrides the document's ``backend``)."""
     from .scenarios import BUILTINS, builtin, load_scenario, scenario_from_dict, scenario_to_dict
     if not isinstance(doc, dict):
         raise UserError("the sweep config must be a table")
@@ -243,10 +250,14 @@ def config_from_dict(doc, base_dir=".", source="<config>", samples=None):
     noisy = any(noise.get(k, 0) for k in ("noise_pos", "noise_phi", "noise_v", "noise_omega")) or \
         any(c.startswith("sensor.noise") for c, _, _ in out)
     per_sample_seed = noisy and "sensor.seed" not in seen
+    if backend is None:
+        backend = doc.get("backend", "python")
+    if backend not in ("python", "native"):
+        raise UserError(f"backend = {backend!r} is unknown; allowed: 'python', 'native'")
     return SweepConfig(base=base_doc, distributions=out, controllers=controllers, samples=n,
                        seed=seed, fmu=fmu, fmi_version=int(fmi_version),
                        fmu_names=dict(sc.fmu_names), headline=headline, source=source,
-                       sensor_seed_per_sample=per_sample_seed)
+                       sensor_seed_per_sample=per_sample_seed, backend=backend)
 
 
 _SEG = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
