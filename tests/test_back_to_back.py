@@ -1,0 +1,233 @@
+"""Back-to-back (model in the loop vs software in the loop, issue 11 item 5): the native
+controller FMUs generated from the Python controllers against the Python controllers.
+
+For each of the four controllers and each of the paper's three experiments (20 s, 2000
+samples):
+- open loop: the inputs the Python controller saw in the closed-loop run (measured plant
+  outputs + reference at every sample) and its outputs (torques and diagnostics) are recorded;
+  the native FMU (FMI 2 and FMI 3) is fed the recorded inputs sample by sample through
+  FMUController; its outputs equal the Python controller's at every sample to 1e-12 relative.
+  Measured: bit-identical (worst relative difference 0.0, every sample, both FMI versions).
+- closed loop: ``runner.run_one(..., backend="native")`` through the project's master gives
+  the Python run's metrics to 1e-9 relative; measured: equal (the same torques, so the same
+  plant trajectory, bit for bit).
+
+Every FMU is built once per session into a private cache (NWMR_COSIM_CACHE).
+"""
+
+import numpy as np
+import pytest
+
+from nwmr_cosim import native_backend, runner
+from nwmr_cosim.controllers import CONTROLLERS
+from nwmr_cosim.errors import UserError
+from nwmr_cosim.paper import PAPER_EXPERIMENTS, paper_scenarios
+
+REL = 1e-12          # open loop, per sample (measured: 0.0)
+REL_METRICS = 1e-9   # closed-loop metrics (measured: 0.0)
+
+
+@pytest.fixture(scope="module")
+def native_cache(tmp_path_factory):
+    """A private cache for the native controller FMUs (the plant stays in the user's)."""
+    from nwmr_cosim.plant import bundled_fmu
+    plant = {v: bundled_fmu(v) for v in (2, 3)}          # built where the suite builds it
+    d = tmp_path_factory.mktemp("native_cache")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(native_backend, "_cache_root", lambda: d / "native")
+    native_backend._BUILT.clear()
+    yield d, plant
+    native_backend.release_all()
+    native_backend._BUILT.clear()
+    mp.undo()
+
+
+class _Recorder:
+    """Wraps a Python controller and records what it saw and what it returned."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.name, self.period = ctrl, ctrl.name, ctrl.period
+        self.rows = []
+
+    def reset(self):
+        self.ctrl.reset()
+        self.rows = []
+
+    def step(self, t, x, y, phi, v, omega, ref):
+        tau = self.ctrl.step(t, x, y, phi, v, omega, ref)
+        self.rows.append(((t, x, y, phi, v, omega, ref), tuple(tau), self.ctrl.diagnostics()))
+        return tau
+
+    def diagnostics(self):
+        return self.ctrl.diagnostics()
+
+
+def _run_python(master, sc, name):
+    """(RunResult, recorder) of the Python controller in the closed loop of scenario sc."""
+    import nwmr_cosim.runner as r
+    ctrl, traj = r.make_run_objects(sc, name)
+    rec = _Recorder(ctrl)
+    orig = r.make_run_objects
+    try:
+        r.make_run_objects = lambda *a, **k: (rec, traj)
+        res = r.run_one(master, sc, name)
+    finally:
+        r.make_run_objects = orig
+    return res, rec
+
+
+@pytest.fixture(scope="module")
+def python_runs(native_cache):
+    """{(experiment, controller): (RunResult, recorded rows)} on the FMI 2 plant."""
+    m = runner.master_for(None, 2)
+    out = {}
+    with runner.MASTER_LOCK:
+        for sc in paper_scenarios():
+            for c in CONTROLLERS:
+                res, rec = _run_python(m, sc, c)
+                assert res.ok, (sc.name, c, res.fail_reason)
+                out[sc.name, c] = (res, rec.rows)
+    return out
+
+
+def _worst_rel(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    scale = np.maximum(np.abs(b), 1e-300)
+    d = np.abs(a - b) / scale
+    d[(a == b) | (np.isnan(a) & np.isnan(b))] = 0.0
+    return float(np.max(d))
+
+
+def _replay(fc, rows):
+    """The FMU's outputs (all of them) for the recorded inputs, sample by sample."""
+    fc.reset()
+    out = []
+    for (t, x, y, phi, v, omega, ref), _, _ in rows:
+        fc.step(t, x, y, phi, v, omega, ref)
+        out.append(fc.outputs_now())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_native_fmu_fed_the_recorded_inputs_reproduces_python_outputs(name, fmi_version,
+                                                                      python_runs):
+    from nwmr_cosim.fmu_controller import FMUController
+    worst = {}
+    for exp in PAPER_EXPERIMENTS:
+        sc = [s for s in paper_scenarios() if s.name == exp][0]
+        path = native_backend.native_fmu(name, runner.run_gains(sc, name), fmi_version)
+        params = native_backend.fmu_parameters(name, runner.run_gains(sc, name))
+        _, rows = python_runs[exp, name]
+        assert len(rows) == sc.n_steps == 2000
+        for fast in (True, False):        # the trampoline and the three-call path
+            with FMUController(path, parameters=params, fast=fast) as fc:
+                names = fc.outputs[2:]
+                assert sorted(names) == sorted(rows[0][2])
+                want = np.array([list(tau) + [d[k] for k in names] for _, tau, d in rows])
+                got = _replay(fc, rows)
+            worst[exp, fast] = _worst_rel(got, want)
+        # the torques really move (not a trivially equal constant)
+        assert np.ptp(want[:, 0]) > 0.1 and np.ptp(want[:, 1]) > 0.1
+    w = max(worst.values())
+    assert w <= REL, f"{name} FMI {fmi_version}: worst relative difference {w:.3g} ({worst})"
+    # measured when written: bit-identical on every sample of every experiment
+    assert w == 0.0, f"{name} FMI {fmi_version}: not bit-identical, worst relative {w:.3g}"
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_closed_loop_native_metrics_equal_python(name, python_runs):
+    m = runner.master_for(None, 2)
+    with runner.MASTER_LOCK:
+        for sc in paper_scenarios():
+            py, _ = python_runs[sc.name, name]
+            nat = runner.run_one(m, sc, name, backend="native")
+            assert nat.ok and nat.controller == name
+            a, b = runner.run_metrics(sc, name, nat), runner.run_metrics(sc, name, py)
+            worst = max(0.0 if a[k] == b[k] else abs(a[k] - b[k]) / max(abs(b[k]), 1e-300)
+                        for k in b if b[k] is not None)
+            assert all((a[k] is None) == (b[k] is None) for k in b)
+            assert worst <= REL_METRICS, f"{sc.name} {name}: worst relative {worst:.3g}"
+            # same torques, so the same plant trajectory: bit for bit
+            for k in ("tau_R", "tau_L"):
+                assert np.array_equal(nat.inputs[k], py.inputs[k]), (sc.name, name, k)
+            for k in py.diagnostics:
+                assert np.array_equal(nat.diagnostics[k], py.diagnostics[k], equal_nan=True)
+
+
+def test_closed_loop_fmi3_plant_and_controller(native_cache):
+    """FMI 3 plant with FMI 3 controller FMUs (the backend follows the plant's version)."""
+    sc = paper_scenarios()[0]
+    m = runner.master_for(None, 3)
+    try:
+        with runner.MASTER_LOCK:
+            for name in ("CKC", "AFNTSMDC"):
+                py = runner.run_one(m, sc, name)
+                nat = runner.run_one(m, sc, name, backend="native")
+                assert native_backend.controller_for(sc, name, 3).fmi_version == 3
+                assert py.ok and nat.ok
+                assert runner.run_metrics(sc, name, nat) == runner.run_metrics(sc, name, py)
+    finally:
+        runner.release_master()
+
+
+def test_scenario_gains_are_fmu_parameters_not_a_rebuild(native_cache):
+    """Non-default gains: the same FMU file (gains are parameters), the Python controller's
+    result; a structural choice is a different FMU."""
+    from nwmr_cosim.scenarios import builtin
+    sc = builtin("offset").validate()
+    sc.gains = {"AFNTSMDC": {"rho": 0.7, "K1": [5.0, 4.0]}, "CKC": {"kP": 20.0}}
+    base = builtin("offset").validate()
+    m = runner.master_for(None, 2)
+    with runner.MASTER_LOCK:
+        for name in ("AFNTSMDC", "CKC"):
+            assert native_backend.native_fmu(name, runner.run_gains(sc, name)) == \
+                native_backend.native_fmu(name, runner.run_gains(base, name))
+            py = runner.run_one(m, sc, name)
+            nat = runner.run_one(m, sc, name, backend="native")
+            plain = runner.run_one(m, base, name)
+            assert np.array_equal(nat.inputs["tau_R"], py.inputs["tau_R"])
+            assert not np.array_equal(plain.inputs["tau_R"], py.inputs["tau_R"])
+    other = native_backend.native_fmu("CKC", {"pi_output": "force"})
+    assert other != native_backend.native_fmu("CKC", {})
+
+
+def test_untraceable_controller_is_one_line_user_error(native_cache, monkeypatch):
+    from nwmr_cosim import controllers
+    from nwmr_cosim.controllers import CKC
+    from nwmr_cosim.scenarios import builtin
+
+    class Branchy(CKC):
+        name = "BRANCHY"
+
+        def step(self, t, x, y, phi, v, omega, ref):
+            if x > ref.x:                   # a Python branch on a signal: cannot be traced
+                x = ref.x
+            return super().step(t, x, y, phi, v, omega, ref)
+
+    monkeypatch.setitem(controllers._CLASSES, "BRANCHY", Branchy)
+    sc = builtin("offset").validate()
+    with pytest.raises(UserError) as ei:
+        native_backend.controller_for(sc, "BRANCHY")
+    msg = str(ei.value)
+    assert "\n" not in msg and "BRANCHY" in msg and "cannot be traced" in msg
+
+
+def test_unknown_backend_is_user_error():
+    from nwmr_cosim.scenarios import builtin
+    with pytest.raises(UserError, match="allowed: python, native"):
+        runner.make_run_objects(builtin("offset").validate(), "CKC", backend="numba")
+
+
+def test_cache_build_is_atomic_and_reused(native_cache, tmp_path, monkeypatch):
+    """A second resolve reuses the file (no rebuild); no temporary file is left behind."""
+    d, _ = native_cache
+    p1 = native_backend.native_fmu("CSMDC", {}, 2)
+    mtime = p1.stat().st_mtime_ns
+    native_backend._BUILT.clear()                       # a fresh process: finds the file
+    p2 = native_backend.native_fmu("CSMDC", {}, 2)
+    assert p1 == p2 and p2.stat().st_mtime_ns == mtime
+    assert p1.parent == d / "native"
+    assert not [f for f in p1.parent.iterdir() if f.name.startswith(".")]
+    assert p1.stat().st_size > 0
