@@ -231,3 +231,47 @@ def test_cache_build_is_atomic_and_reused(native_cache, tmp_path, monkeypatch):
     assert p1.parent == d / "native"
     assert not [f for f in p1.parent.iterdir() if f.name.startswith(".")]
     assert p1.stat().st_size > 0
+
+
+def test_cli_run_backend_native_writes_the_python_metrics(native_cache, tmp_path, capsys):
+    import json
+    from nwmr_cosim.cli import main
+    out = {}
+    for b in ("python", "native"):
+        d = tmp_path / b
+        assert main(["run", "offset", "-o", str(d), "--backend", b, "--no-plots"]) == 0
+        out[b] = (json.loads((d / "metrics.json").read_text()),
+                  json.loads((d / "metrics_extra.json").read_text())["fmu"]["controller_backend"],
+                  (d / "report.md").read_text())
+    assert out["native"][0] == out["python"][0]
+    assert out["native"][1]["name"] == "native" and out["python"][1]["name"] == "python"
+    assert set(out["native"][1]["fmus"]) == set(CONTROLLERS)
+    assert "Controller backend: native" in out["native"][2]
+    capsys.readouterr()
+    assert main(["run", "offset", "-o", str(tmp_path / "x"), "--backend", "numba"]) == 2
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_sweep_resume_never_mixes_backends(native_cache, tmp_path):
+    from nwmr_cosim.sweep import config_from_dict, run_sweep
+    doc = {"base": "offset", "controllers": ["CKC"], "samples": 2, "seed": 1, "scenario":
+           {"duration": 1.0},
+           "distributions": [{"key": "plant.dm", "dist": "uniform", "low": 0.0, "high": 1.0,
+                              "unit": "kg"}]}
+    py = config_from_dict(doc)
+    nat = config_from_dict(doc, backend="native")
+    assert nat.backend == "native" and py.token() != nat.token()
+    assert config_from_dict(doc, backend="python").token() == py.token()
+    a = run_sweep(py, tmp_path / "a", scheduler="sequential", progress=False, figures=False)
+    b = run_sweep(nat, tmp_path / "b", scheduler="sequential", progress=False, figures=False)
+    ra = (tmp_path / "a" / "results.csv").read_text().splitlines()
+    rb = (tmp_path / "b" / "results.csv").read_text().splitlines()
+    wall = ra[0].split(",").index("wall_time")
+    strip = lambda rows: [[c for i, c in enumerate(r.split(",")) if i != wall] for r in rows]  # noqa: E731
+    assert strip(ra) == strip(rb) and len(ra) == 3
+    assert b.summary["run"]["backend"] == "native" and a.summary["run"]["backend"] == "python"
+    with pytest.raises(UserError):
+        run_sweep(nat, tmp_path / "a", scheduler="sequential", progress=False, resume=True,
+                  figures=False)
+    with pytest.raises(UserError, match="backend"):
+        config_from_dict({**doc, "backend": "fast"})
