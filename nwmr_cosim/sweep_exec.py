@@ -98,7 +98,7 @@ def run_sample(cfg, i, skip=()):
         with runner.MASTER_LOCK:
             master = _master(cfg)
             try:
-                res = runner.run_one(master, sc, c, cfg.backend)
+                res = runner.run_one(master, sc, c, getattr(cfg, "backend", "python"))
                 runner.count_run()
                 if res.ok:
                     row.update(runner.run_metrics(sc, c, res))
@@ -509,7 +509,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             run_info = {"elapsed_s": round(elapsed, 3), "runs": runs, "failed_runs": failed,
                         "runs_per_s": round(runs / elapsed, 3) if elapsed > 0 and runs else None,
                         "executor": driver.description if driver else "none (all samples done)",
-                        "backend": cfg.backend,
+                        "backend": getattr(cfg, "backend", "python"),
                         "workers": {str(k): v for k, v in workers_seen.items()},
                         "lost_samples": [{"sample": i, "error": e} for i, e in lost]}
             summ = summarize(cfg, complete, run_info)
@@ -526,7 +526,7 @@ def _check_fmu(cfg):
         m = runner.master_for(cfg.fmu, cfg.fmi_version, cfg.fmu_names or None)
     except FMUError as exc:
         raise UserError(f"plant FMU: {exc}") from None
-    if cfg.backend == "native":      # build the controller FMUs here, before any worker
+    if getattr(cfg, "backend", "python") == "native":   # build them here, before any worker
         from .native_backend import prepare
         from .scenarios import scenario_from_dict
         prepare([scenario_from_dict(cfg.base)], m.fmi_version)
