@@ -37,6 +37,7 @@ def native_cache(tmp_path_factory):
     mp.setattr(native_backend, "_cache_root", lambda: d / "native")
     native_backend._BUILT.clear()
     yield d, plant
+    runner.release_master()        # later tests expect no cached Master holding the plant
     native_backend.release_all()
     native_backend._BUILT.clear()
     mp.undo()
