@@ -357,7 +357,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 results, desc = _dask_results(driver.client, todo), driver.description
             # the bar only once the executor is up: a scheduler that does not answer
             # gets its one line, not a bar and a line
-            bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims")
+            bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims",
+                                      unit="runs")
             bar.t0 = t0 = time.perf_counter()
             if progress:
                 print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)

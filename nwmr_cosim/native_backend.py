@@ -36,8 +36,8 @@ from pathlib import Path
 
 from .errors import UserError
 
-__all__ = ["BACKENDS", "check_backend", "native_fmu", "fmu_parameters", "controller_for",
-           "prepare", "describe", "release_all"]
+__all__ = ["BACKENDS", "NativeBuildError", "check_backend", "native_fmu", "fmu_parameters",
+           "controller_for", "prepare", "describe", "release_all"]
 
 BACKENDS = ("python", "native")
 
@@ -46,6 +46,13 @@ _MODELS = {}         # (name, choices, full gains or None) -> (model, key)
 _BUILT = {}          # (model key, fmi_version) -> Path
 _CTRL = {"pid": None, "by_path": {}}
 _INHERITED = []      # controllers inherited over fork(): kept alive so __del__ never frees them
+
+
+class NativeBuildError(UserError):
+    """A traced controller's FMU cannot be built or cached on this machine (no compiler, the
+    cache not writable): the machine's failure, not the scenario's. A UserError (exit 2) where
+    the user runs it (`run`, `paper`, the sweep's check before any worker); on a sweep worker
+    ``sweep_exec.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
 
 
 def check_backend(backend):
@@ -118,16 +125,16 @@ def _build(model, key, fmi_version):
         fd, tmp = tempfile.mkstemp(prefix=f".{model.model_identifier}-", suffix=".fmu", dir=d)
         os.close(fd)
     except OSError as exc:
-        raise UserError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
+        raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
                         "set NWMR_COSIM_CACHE to a writable directory") from None
     try:
         build_native_fmu(model, tmp, fmi_version=fmi_version)
         os.replace(tmp, path)        # atomic: a concurrent builder's identical file may win
     except BuildError as exc:
-        raise UserError(f"--backend native: the {model.model_identifier} FMU cannot be built "
+        raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be built "
                         f"into {d}: {exc}") from None
     except OSError as exc:
-        raise UserError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
+        raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
                         "set NWMR_COSIM_CACHE to a writable directory") from None
     finally:
         if os.path.exists(tmp):

@@ -15,7 +15,7 @@ import json
 import os
 from pathlib import Path
 
-from .errors import UserError
+from .errors import EnvironmentFailure, UserError
 
 __all__ = ["output_lock", "owned_outputs", "replace_outputs", "LOCK_FILE", "MANIFEST_FILE"]
 
@@ -45,8 +45,14 @@ class output_lock:
         try:
             self.fh = open(self.path, "a+")
         except OSError as exc:
-            raise UserError(f"output directory '{self.path.parent}' cannot be locked: "
-                            f"{exc.strerror or exc}") from None
+            import errno
+            if isinstance(exc, PermissionError) or exc.errno == errno.EROFS:
+                # the user's choice of directory (not writable): exit 2
+                raise UserError(f"output directory '{self.path.parent}' cannot be locked: "
+                                f"{exc.strerror or exc}") from None
+            # disk full, an I/O error: the machine's, not the input's (exit 1)
+            raise EnvironmentFailure(f"output directory '{self.path.parent}' cannot be locked: "
+                                     f"{exc.strerror or exc}") from None
         try:
             fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from . import runner
 from .errors import EnvironmentFailure, FMUError, UserError
+from .native_backend import NativeBuildError
 from .result_store import (CONFIG_FILE, RESULTS_FILE, ResultWriter, open_store, output_lock,
                            read_results, results_header, rewrite_sorted, row_values, sort_rows,
                            write_failure)
@@ -106,6 +107,9 @@ def run_sample(cfg, i, skip=()):
                 else:
                     row["fail_time"] = res.fail_time
                     row["reason"] = _one_line(res.fail_reason or "failed")
+            except NativeBuildError as exc:    # this machine cannot build the controller FMU
+                raise runner.environment_failure(exc, f"building a controller FMU for sample {i}") \
+                    from None
             except UserError as exc:
                 row["reason"] = _one_line(f"invalid run: {exc}")
             except (ImportError, MemoryError, OSError) as exc:   # the machine's, not the sample's
@@ -124,10 +128,12 @@ def _dask_task(cfg, i, skip):
 
 # -- progress ------------------------------------------------------------------------------------
 class Progress:
-    """A text progress bar on stderr: samples done, failed runs, throughput, ETA."""
+    """A text progress bar on stderr: items done (`unit`: "samples" of a sweep, "runs" of a
+    claims map), failed runs, throughput, ETA."""
 
-    def __init__(self, total, done=0, stream=None, enabled=True, label="sweep"):
+    def __init__(self, total, done=0, stream=None, enabled=True, label="sweep", unit="samples"):
         self.total, self.done, self.start_done = total, done, done
+        self.unit = unit
         self.runs = self.failed = 0
         self.stream = stream or sys.stderr
         self.enabled = enabled
@@ -159,7 +165,7 @@ class Progress:
         fill = int(w * self.done / self.total) if self.total else w
         bar = "#" * fill + "-" * (w - fill)
         eta_s = f"{eta:5.0f} s" if math.isfinite(eta) else "    ? s"
-        return (f"{self.label} [{bar}] {self.done}/{self.total} samples | {self.runs} runs, "
+        return (f"{self.label} [{bar}] {self.done}/{self.total} {self.unit} | {self.runs} runs, "
                 f"{self.failed} failed | {self.runs / dt:.1f} runs/s | ETA {eta_s}")
 
     def _show(self, now):

@@ -5,6 +5,7 @@ files, a continuous distribution on `duration` is refused at load."""
 
 import errno
 import json
+import os
 import socket
 import threading
 import time
@@ -508,3 +509,140 @@ def test_a_bad_fmu_is_exactly_one_line_on_stderr(tmp_path, capsys):
     assert main(["sweep", str(cfg), "-o", str(tmp_path / "o"), "--workers", "0"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("nwmr-cosim: error: FMU") and "cannot be read" in err, err
+
+
+# -- review f1: the bar's unit, a lock that cannot be created, a native build on a worker ----------
+def test_the_progress_bar_names_its_unit():
+    import io
+    from nwmr_cosim.sweep_exec import Progress
+    assert "3/10 samples |" in Progress(10, 3, stream=io.StringIO()).line()
+    assert "3/10 runs |" in Progress(10, 3, stream=io.StringIO(), unit="runs").line()
+
+
+def test_claims_shows_runs_not_samples(tmp_path, monkeypatch, capsys):
+    """The claims bar counted runs but called them samples."""
+    from nwmr_cosim import claims
+    grid = claims.ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
+    monkeypatch.setattr(claims, "run_job", lambda job: {"lost": "skipped by the test"})
+    claims.run_claims(grid, tmp_path / "c", workers=0, progress=True, figures=False)
+    err = capsys.readouterr().err
+    assert "12/12 runs |" in err and "samples" not in err, err
+
+
+@pytest.mark.parametrize("err, exc", [(errno.ENOSPC, EnvironmentFailure), (errno.EIO, EnvironmentFailure),
+                                      (errno.EACCES, UserError), (errno.EROFS, UserError)])
+def test_a_lock_file_that_cannot_be_created(err, exc, tmp_path, monkeypatch):
+    """Disk full is the machine's (exit 1); a directory the user cannot write is theirs (2)."""
+    import builtins
+    from nwmr_cosim import outputs
+    real = builtins.open
+
+    def failing(path, *a, **k):
+        if str(path).endswith(outputs.LOCK_FILE):
+            raise OSError(err, os.strerror(err), str(path)) if err not in (errno.EACCES,) \
+                else PermissionError(err, os.strerror(err), str(path))
+        return real(path, *a, **k)
+    monkeypatch.setattr(builtins, "open", failing)
+    with pytest.raises(exc, match="cannot be locked: " + os.strerror(err)) as info:
+        with outputs.output_lock(tmp_path, "sweep"):
+            pass
+    assert type(info.value) is exc
+
+
+def test_disk_full_at_the_lock_is_exit_1(config_path, tmp_path, monkeypatch, capsys):
+    import builtins
+    from nwmr_cosim import outputs
+    real = builtins.open
+
+    def failing(path, *a, **k):
+        if str(path).endswith(outputs.LOCK_FILE):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, *a, **k)
+    monkeypatch.setattr(builtins, "open", failing)
+    _one_line_error(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"), "--workers", "0"],
+                    1, "cannot be locked", "No space left")
+
+
+NATIVE_CONFIG = """
+base = "offset"
+controllers = ["RSMKC"]
+samples = 4
+seed = 3
+backend = "native"
+
+[scenario]
+duration = 0.2
+
+[[distributions]]
+key = "gains.RSMKC.switching"
+dist = "choice"
+values = ["sgn", "sat"]
+unit = "1"
+"""
+
+
+@pytest.fixture
+def native_cache(tmp_path, monkeypatch):
+    from nwmr_cosim import native_backend
+    monkeypatch.setattr(native_backend, "_cache_root", lambda: tmp_path / "native_cache")
+    native_backend._BUILT.clear()
+    yield tmp_path / "native_cache"
+    runner.release_master()
+    native_backend.release_all()
+    native_backend._BUILT.clear()
+
+
+def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatch, capsys,
+                                                            native_cache):
+    """review f1: the main process builds the base scenario's controller FMU; a sample whose
+    drawn `switching` needs another build, which fails on the worker (no gcc), was recorded as
+    an "invalid run" row that --resume never retried."""
+    import fmu_build.native as fbn
+    from fmu_build.build import BuildError
+    cfgp = tmp_path / "n.toml"
+    cfgp.write_text(NATIVE_CONFIG)
+    cfg = load_config(cfgp)
+    from nwmr_cosim.sweep_config import draw_sample
+    draws = [draw_sample(cfg, i)["gains.RSMKC.switching"] for i in range(cfg.samples)]
+    assert set(draws) == {"sgn", "sat"}, draws            # both choices are drawn
+    real = fbn.build_native_fmu
+    built = []
+
+    def no_gcc(*a, **k):
+        built.append(1)
+        if len(built) > 1:            # the main process's build passes, the "worker" has no gcc
+            raise BuildError("gcc: command not found")
+        return real(*a, **k)
+    monkeypatch.setattr(fbn, "build_native_fmu", no_gcc)
+    out = tmp_path / "o"
+    line = _one_line_error(capsys, ["sweep", str(cfgp), "-o", str(out), "--workers", "0"], 1,
+                           "worker", "pid", "gcc: command not found")
+    assert "building a controller FMU" in line
+    rows, _ = read_results(out / "results.csv")
+    assert all(r["status"] == "ok" for r in rows) and len(rows) < cfg.samples
+    monkeypatch.setattr(fbn, "build_native_fmu", real)
+    assert main(["sweep", str(cfgp), "-o", str(out), "--workers", "0", "--resume"]) == 0
+    rows, _ = read_results(out / "results.csv")
+    assert len(rows) == cfg.samples and all(r["status"] == "ok" for r in rows)
+
+
+def test_a_trace_failure_of_the_sample_own_values_stays_a_result(tmp_path, monkeypatch,
+                                                                 native_cache):
+    """The other side: a sample whose values cannot be traced is that sample's result."""
+    from nwmr_cosim import native_backend
+    cfgp = tmp_path / "n.toml"
+    cfgp.write_text(NATIVE_CONFIG)
+    cfg = load_config(cfgp)
+    real = native_backend._trace
+
+    def picky(name, choices, full=None):
+        if dict(choices).get("switching") == "sat":
+            raise UserError(f"--backend native: controller {name} cannot be traced to C (test)")
+        return real(name, choices, full)
+    monkeypatch.setattr(native_backend, "_trace", picky)
+    out = tmp_path / "o"
+    run_sweep(cfg, out, scheduler="sequential", progress=False, figures=False)
+    rows, _ = read_results(out / "results.csv")
+    assert len(rows) == cfg.samples
+    failed = [r for r in rows if r["status"] != "ok"]
+    assert failed and all("cannot be traced" in r["reason"] for r in failed)
