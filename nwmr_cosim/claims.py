@@ -284,18 +284,22 @@ def _guarded(job):
         return {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
 
 
-def _dask_results(client, todo):
+def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
+    from .sweep_exec import cancel_quietly, completed
     futs = {client.submit(_claims_task, j, key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
             for j in todo}
-    for fut in as_completed(list(futs)):
-        job = futs[fut]
-        try:
-            rec = fut.result()
-        except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
-            rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
-        fut.release()
-        yield job, rec
+    try:
+        for fut in completed(client, as_completed(list(futs)), limit, "claims"):
+            job = futs[fut]
+            try:
+                rec = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
+                rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+            fut.release()
+            yield job, rec
+    finally:                          # an exception on its way out: no more work for the workers
+        cancel_quietly(client, list(futs))
 
 
 def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress=True,
@@ -354,7 +358,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
                                           or sweep_exec.DEFAULT_CONNECT_TIMEOUT)
-                results, desc = _dask_results(driver.client, todo), driver.description
+                results, desc = _dask_results(driver.client, todo, driver.timeout), driver.description
             # the bar only once the executor is up: a scheduler that does not answer
             # gets its one line, not a bar and a line
             bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims",
@@ -375,6 +379,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 failed += rec["status"] != "ok"
                 bar.update(1, rec["status"] != "ok")
     finally:
+        if driver is not None:
+            results.close()               # its futures cancelled before the workers go
         store.close()
         if driver is not None:
             driver.close()

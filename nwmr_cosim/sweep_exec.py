@@ -37,7 +37,7 @@ from .runner import METRICS
 from .sweep_config import draw_sample, sample_scenario
 
 __all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
-           "DEFAULT_CONNECT_TIMEOUT"]
+           "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
 
 DEFAULT_CONNECT_TIMEOUT = 15.0     # s: TCP connect + dask handshake, and the wait for workers
 
@@ -294,6 +294,59 @@ def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT):
     return client
 
 
+def _workers_alive(client, timeout):
+    """Number of workers the scheduler knows now (0 when it cannot be asked within timeout)."""
+    try:
+        return len(client.nthreads(callback_timeout=timeout))
+    except Exception:  # noqa: BLE001 - a scheduler that went away has no workers for us
+        return 0
+
+
+def completed(client, ac, limit, what="sweep"):
+    """The futures of a dask ``as_completed`` as they finish (it may grow meanwhile), with the
+    wait bounded: when no worker has been alive for more than `limit` s (all left or were
+    killed, the scheduler went away) the tasks would wait forever in dask's "no-worker" state,
+    so stop instead.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    ac : distributed.as_completed
+    limit : float
+        Seconds without any worker before giving up (the connect timeout).
+    what : str
+        The command, for the message.
+
+    Yields
+    ------
+    distributed.Future
+
+    Raises
+    ------
+    EnvironmentFailure
+        No worker for `limit` s (exit 1); what was recorded stays, a resume runs the rest.
+    """
+    since, check = None, 0.0
+    while not ac.is_empty():
+        batch = ac.next_batch(block=False)
+        if batch:
+            yield from batch
+            continue
+        now = time.monotonic()
+        if now >= check:               # ask the scheduler twice a second, not at every poll
+            check = now + 0.5
+            if _workers_alive(client, max(limit, 1.0)):
+                since = None
+            elif since is None:
+                since = now
+            elif now - since > limit:
+                raise EnvironmentFailure(
+                    f"{what}: no dask worker has been alive for {limit:g} s (all workers left or "
+                    f"were killed); the results recorded so far are kept, `--resume` runs the "
+                    f"rest once workers are back")
+        time.sleep(0.02)
+
+
 class _Dask:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
@@ -302,6 +355,7 @@ class _Dask:
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
         self.cluster = None
+        self.timeout = float(connect_timeout)
         if scheduler:
             self.client = connect_scheduler(scheduler, connect_timeout)
             self.description = f"dask scheduler {scheduler}"
@@ -331,34 +385,72 @@ class _Dask:
                 return False
             f = client.submit(_dask_task, cfg_future, i, skip, key=f"nwmr-sample-{token}-{i}",
                               pure=False, retries=1)
-            pending[f.key] = i
+            pending[f.key] = (i, f)
             ac.add(f)
             return True
 
-        for _ in range(window):
-            if not submit():
-                break
-        for fut in ac:
-            i = pending.pop(fut.key)
-            try:
-                res = fut.result()
-            except EnvironmentFailure:
-                raise                 # not a result: stop, a resume runs this sample
-            except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
-                res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
-            yield res
-            fut.release()
-            submit()
+        try:
+            for _ in range(window):
+                if not submit():
+                    break
+            for fut in completed(client, ac, self.timeout):
+                i, _ = pending.pop(fut.key)
+                try:
+                    res = fut.result()
+                except EnvironmentFailure:
+                    raise                 # not a result: stop, a resume runs this sample
+                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
+                    res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
+                yield res
+                fut.release()
+                submit()
+        finally:                          # an exception (or the caller's) on its way out
+            cancel_quietly(client, [f for _, f in pending.values()])
 
     def close(self):
+        """Shut the client (and our LocalCluster) down within bounded time: an exception on
+        its way out must not wait on a busy or stuck worker (see ``_close_cluster``)."""
         import logging
         # a shutdown under way (Ctrl-C) makes dask log connection errors: not the user's concern
         logging.getLogger("distributed").setLevel(logging.CRITICAL)
         try:
             self.client.close()
+        except Exception:  # noqa: BLE001 - a client that cannot say goodbye: the exit still goes on
+            pass
         finally:
             if self.cluster is not None:
-                self.cluster.close()
+                _close_cluster(self.cluster)
+
+
+def cancel_quietly(client, futures):
+    """Cancel the futures still pending (an exception is leaving the results loop): the
+    scheduler then stops sending work to the workers that are about to be shut down."""
+    try:
+        client.cancel([f for f in futures if not f.done()], force=True)
+    except Exception:  # noqa: BLE001 - a scheduler already gone has nothing left to cancel
+        pass
+
+
+def _close_cluster(cluster):
+    """Close a LocalCluster (its nannies terminate, then kill, a worker stuck in a task); a
+    worker process still alive when that fails is killed, so the command ends with its one
+    line and never waits on it."""
+    import multiprocessing
+    pids = set()
+    for nanny in getattr(cluster, "workers", {}).values():   # this cluster's processes only
+        pid = getattr(getattr(getattr(nanny, "process", None), "process", None), "pid", None)
+        if pid:
+            pids.add(pid)
+    procs = [p for p in multiprocessing.active_children() if p.pid in pids]
+    try:
+        cluster.close()
+    except Exception:  # noqa: BLE001 - TimeoutError, a comm error: fall through to the kill
+        pass
+    for p in procs:
+        p.join(timeout=0.5)
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=5)
 
 
 class _sigint_ignored:
@@ -454,7 +546,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
     if stop_after is not None:
         todo = todo[:int(stop_after)]
 
-    driver = writer = None
+    driver = writer = results = None
     bar = Progress(cfg.samples, n_done_before, enabled=progress)
     lost, workers_seen, runs, failed = [], {}, 0, 0
     t0 = time.perf_counter()
@@ -476,7 +568,8 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
         except OSError as exc:
             raise write_failure(csv_path, exc) from None
         if driver is not None:
-            for res in driver.results(todo):
+            results = driver.results(todo)
+            for res in results:
                 if "lost" in res:
                     lost.append((res["sample"], res["lost"]))
                     bar.update(0, 0)
@@ -496,6 +589,8 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                 w["fmu_loads"] = max(w["fmu_loads"], res["loads"])
                 bar.update(len(res["rows"]), nf)
     finally:
+        if results is not None:
+            results.close()                # its futures cancelled before the workers go
         if writer is not None:
             writer.close()
         if driver is not None:
