@@ -286,7 +286,7 @@ def _guarded(job):
 
 def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
-    from .sweep_exec import cancel_quietly, completed
+    from .dask_cluster import cancel_quietly, completed
     futs = {client.submit(_claims_task, j, key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
             for j in todo}
     try:
