@@ -63,7 +63,7 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
 NAMES = ("sin", "cos", "atan", "atan2", "sqrt", "floor", "fabs", "exp", "pow", "where",
-         "sgn", "sat", "sig", "wrap", "rnd")
+         "sgn", "sat", "sig", "wrap", "rnd", "guard")
 
 
 def Ops(kind, **fns):
@@ -114,6 +114,14 @@ def wrap_angle(a):
     return a + _TWO_PI * math.floor((_PI - a) / _TWO_PI)
 
 
+def guard(x, m):
+    """(x, 0.0) if |x| >= m, else (+m or -m with the sign of x (+m at 0), 1.0): a value kept
+    at least m away from zero, and whether it was moved (float; RSMKC's det guard)."""
+    if abs(x) < m:
+        return (m if x >= 0.0 else -m), 1.0
+    return x, 0.0
+
+
 def _where(cond, a, b):
     return a if cond else b
 
@@ -124,7 +132,7 @@ def _rnd(x):
 
 FLOAT = Ops("float", sin=math.sin, cos=math.cos, atan=math.atan, atan2=math.atan2,
             sqrt=math.sqrt, floor=math.floor, fabs=abs, exp=math.exp, pow=pow, where=_where,
-            sgn=sgn, sat=sat, sig=sig, wrap=wrap_angle, rnd=_rnd)
+            sgn=sgn, sat=sat, sig=sig, wrap=wrap_angle, rnd=_rnd, guard=guard)
 
 
 def _make_numpy():
@@ -145,9 +153,14 @@ def _make_numpy():
         a = np.asarray(a, dtype=float)
         return a + _TWO_PI * np.floor((_PI - a) / _TWO_PI)
 
+    def n_guard(x, m):
+        x = np.asarray(x, dtype=float)
+        g = np.abs(x) < m
+        return np.where(g, np.where(x >= 0.0, m, -m), x), g.astype(float)
+
     return Ops("numpy", sin=np.sin, cos=np.cos, atan=np.arctan, atan2=np.arctan2,
                sqrt=np.sqrt, floor=np.floor, fabs=np.abs, exp=np.exp, pow=np.power,
-               where=np.where, sgn=n_sgn, sat=n_sat, sig=n_sig, wrap=n_wrap,
+               where=np.where, sgn=n_sgn, sat=n_sat, sig=n_sig, wrap=n_wrap, guard=n_guard,
                rnd=lambda x: np.floor(np.asarray(x, dtype=float) + 0.5))
 
 
@@ -171,9 +184,13 @@ def _make_sx():
     def s_wrap(a):
         return a + _TWO_PI * ca.floor((_PI - a) / _TWO_PI)
 
+    def s_guard(x, m):
+        g = abs(x) < m
+        return if_else(g, if_else(x >= 0.0, m, -m), x), if_else(g, 1.0, 0.0)
+
     return Ops("sx", sin=ca.sin, cos=ca.cos, atan=ca.atan, atan2=ca.atan2, sqrt=ca.sqrt,
                floor=ca.floor, fabs=abs, exp=ca.exp, pow=lambda x, a: x ** a, where=s_where,
-               sgn=s_sgn, sat=s_sat, sig=s_sig, wrap=s_wrap,
+               sgn=s_sgn, sat=s_sat, sig=s_sig, wrap=s_wrap, guard=s_guard,
                rnd=lambda x: ca.floor(x + 0.5))
 
 

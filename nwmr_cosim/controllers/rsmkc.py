@@ -79,13 +79,8 @@ class RSMKC(ControllerBase):
         w2 = vr * o.cos(phie) + self.kr3 * l2
         # B_r = [[0, b12], [-1, ye]], B_r^-1 = [[ye, -b12], [1, 0]] / det, det = b12
         b12 = -(kr1 + vr * xe / q)
-        # singularity guard: |det| >= det_min, sign kept
-        dm = self.det_min
-        guard = abs(b12) < dm
-        # 0/1 indicators (see ops): dm * (+-1.0) is exactly +-dm, and x * 1.0 + y * 0.0 is
-        # exactly x for finite y, so this is the branch bit for bit without a select call
-        singular = 1.0 * guard
-        det = b12 * (1.0 - singular) + dm * (2.0 * (b12 >= 0.0) - 1.0) * singular
+        # singularity guard: |det| >= det_min, sign kept (a primitive of the layer: one call)
+        det, singular = o.guard(b12, self.det_min)
         v_d = -(ye * w1 - b12 * w2) / det
         w_d = -w1 / det
         pi = self.pi
