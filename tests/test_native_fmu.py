@@ -25,13 +25,7 @@ ERROR = 3
 H = M.PERIOD
 
 
-def status(call, *args, **kwargs):
-    from fmpy.fmi1 import FMICallException
-    try:
-        call(*args, **kwargs)
-        return 0
-    except FMICallException as exc:
-        return exc.status
+status = PlantInstance.status      # the FMI status of an fmpy call (conftest)
 
 
 @pytest.fixture(scope="module")

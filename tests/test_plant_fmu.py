@@ -13,6 +13,7 @@ from ctypes import byref, c_double, c_int, c_size_t, c_void_p
 
 import numpy as np
 import pytest
+from conftest import PlantInstance
 
 ERROR = 3
 OUT = ["x", "y", "phi", "v", "omega", "theta_R", "theta_L"]
@@ -20,13 +21,7 @@ IN = ["tau_R", "tau_L", "F_d", "T_d"]
 H = 0.01
 
 
-def status(call, *args, **kwargs):
-    from fmpy.fmi1 import FMICallException
-    try:
-        call(*args, **kwargs)
-        return 0
-    except FMICallException as exc:
-        return exc.status
+status = PlantInstance.status      # the FMI status of an fmpy call (conftest)
 
 
 def random_inputs(rng, n):
