@@ -207,17 +207,26 @@ def _guid():
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "nwmr-cosim:" + source_digest())) + "}"
 
 
-def _compile(src_dir, fmi_version, out_lib, cc="gcc"):
-    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
-           f"-I{fmi_headers()}", f"-I{src_dir}", "-o", str(out_lib)]
-    cmd += [str(src_dir / f) for f in SOURCES[fmi_version]] + ["-lm"]
-    # the FMI headers mark the API functions for export; everything else stays hidden
+def compile_shared(src_dir, files, out_lib, what, cc="gcc", warnings=()):
+    """Compile files (names in src_dir) into the shared library out_lib with gcc, -lm only.
+
+    The FMI headers mark the API functions for export; everything else stays hidden.
+    `what` names the build in the error ("the FMI 2 plant"); `warnings` adds flags after
+    -Wall -Wextra (e.g. -Wno-unused-parameter for generated code).
+    """
+    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", *warnings, "-Werror",
+           "-fvisibility=hidden", f"-I{fmi_headers()}", f"-I{src_dir}", "-o", str(out_lib)]
+    cmd += [str(src_dir / f) for f in files] + ["-lm"]
     try:
         res = subprocess.run(cmd, capture_output=True, text=True)
     except FileNotFoundError:
         raise BuildError(f"C compiler '{cc}' not found; install gcc (Debian: apt-get install gcc)") from None
     if res.returncode != 0:
-        raise BuildError(f"compiling the FMI {fmi_version} plant failed:\n{' '.join(cmd)}\n{res.stderr}")
+        raise BuildError(f"compiling {what} failed:\n{' '.join(cmd)}\n{res.stderr}")
+
+
+def _compile(src_dir, fmi_version, out_lib, cc="gcc"):
+    compile_shared(src_dir, SOURCES[fmi_version], out_lib, f"the FMI {fmi_version} plant", cc)
 
 
 def build_fmu(fmi_version, outdir, cc="gcc"):

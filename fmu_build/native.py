@@ -17,14 +17,13 @@ import math
 import os
 import re
 import shutil
-import subprocess
 import tempfile
 import uuid
 import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from .build import BuildError, fmi_headers
+from .build import BuildError, compile_shared
 from .sampled import SampledModel
 from .variables import UNITS
 
@@ -322,15 +321,8 @@ def _guid(model, casadi_c):
 
 def compile_binary(src_dir, fmi_version, out_lib, cc="gcc"):
     """Compile the sources in src_dir into the shared library out_lib (gcc, -lm only)."""
-    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Wno-unused-parameter", "-Werror",
-           "-fvisibility=hidden", f"-I{fmi_headers()}", f"-I{src_dir}", "-o", str(out_lib)]
-    cmd += [str(src_dir / f) for f in sources(fmi_version)] + ["-lm"]
-    try:
-        res = subprocess.run(cmd, capture_output=True, text=True)
-    except FileNotFoundError:
-        raise BuildError(f"C compiler '{cc}' not found; install gcc (Debian: apt-get install gcc)") from None
-    if res.returncode != 0:
-        raise BuildError(f"compiling the FMI {fmi_version} sampled FMU failed:\n{' '.join(cmd)}\n{res.stderr}")
+    compile_shared(src_dir, sources(fmi_version), out_lib, f"the FMI {fmi_version} sampled FMU", cc,
+                   warnings=("-Wno-unused-parameter",))
 
 
 def build_native_fmu(model, output, fmi_version=2, cc="gcc"):

@@ -12,6 +12,23 @@ import numpy as np
 import pytest
 
 
+@pytest.fixture
+def disk_full_at(monkeypatch):
+    """disk_full_at(suffix): from now on, an atomic write of a file whose name ends in suffix
+    fails with ENOSPC (the rest are written), as a full disk would fail it."""
+    import errno
+    import nwmr_cosim.io as io_mod
+    real = io_mod.atomic_write_bytes
+
+    def arm(suffix):
+        def full(path, data):
+            if str(path).endswith(suffix):
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+            return real(path, data)
+        monkeypatch.setattr(io_mod, "atomic_write_bytes", full)
+    return arm
+
+
 @pytest.fixture(scope="session")
 def plant_fmu_paths():
     """{2: path of NWMRPlant-fmi2.fmu, 3: path of NWMRPlant-fmi3.fmu}: the bundled build (made on

@@ -327,16 +327,8 @@ def test_exported_fmus_survive_random_call_sequences(fuzzer, tmp_path, what, ver
     else:
         export_controller(what, f, fmi_version=version)
     d = fmpy.extract(str(f), unzipdir=str(tmp_path / "x"))
-    res = subprocess.run(["valgrind", "-q", "--leak-check=full", "--show-leak-kinds=definite,indirect",
-                          "--errors-for-leak-kinds=definite,indirect", "--error-exitcode=99",
-                          str(fuzzer), str(d), "--cycles", "1000", "--seed", "11"],
-                         capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stdout + res.stderr
-    m = re.search(r"cycles=1000 calls=(\d+) error_statuses=(\d+) steps_ok=(\d+) states_restored=(\d+) "
-                  r"wrong_guids=(\d+) states_left_to_free_instance=(\d+) violations=0", res.stdout)
-    assert m, res.stdout
-    calls, errors, steps, restored, guids, left = map(int, m.groups())
-    assert errors > 1000 and steps > 100 and restored > 50 and guids > 10 and left > 50, res.stdout
+    from test_native_c_host import fuzz_under_valgrind
+    fuzz_under_valgrind(fuzzer, d, seed=11)
 
 
 def test_report_worst_back_to_back(capsys):

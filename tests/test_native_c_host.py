@@ -71,16 +71,22 @@ def test_no_python_in_hosts_or_binaries(hosts, unzipped):
 @pytest.mark.parametrize("name", ["integrator", "sine", "plant"])
 def test_random_call_sequences_under_valgrind(hosts, unzipped, name, version):
     d, _ = unzipped[name, version]
+    fuzz_under_valgrind(hosts["fuzz"], d, seed=7 + version)
+
+
+def fuzz_under_valgrind(fuzzer, unzip_dir, seed):
+    """tests/c_host/fmi_fuzz on an extracted FMU under valgrind: 1000 instantiate/free cycles
+    of random FMI calls; asserts no violation, no leak or memory error, and that the sequences
+    reached every region (errors, successful steps, restored and forgotten states)."""
     res = subprocess.run(["valgrind", "-q", "--leak-check=full", "--show-leak-kinds=definite,indirect",
                           "--errors-for-leak-kinds=definite,indirect", "--error-exitcode=99",
-                          str(hosts["fuzz"]), str(d), "--cycles", "1000", "--seed", str(7 + version)],
+                          str(fuzzer), str(unzip_dir), "--cycles", "1000", "--seed", str(seed)],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout + res.stderr
     m = re.search(r"cycles=1000 calls=(\d+) error_statuses=(\d+) steps_ok=(\d+) states_restored=(\d+) "
                   r"wrong_guids=(\d+) states_left_to_free_instance=(\d+) violations=0", res.stdout)
     assert m, res.stdout
     calls, errors, steps, restored, guids, left = map(int, m.groups())
-    # the sequences reached every region: errors, successful steps, restored and forgotten states
     assert errors > 1000 and steps > 100 and restored > 50 and guids > 10 and left > 50, res.stdout
     assert "definitely lost" not in res.stderr and "Invalid" not in res.stderr, res.stderr
 

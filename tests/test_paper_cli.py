@@ -228,16 +228,8 @@ def test_an_output_directory_in_use_is_refused(tmp_path, capsys):
     assert not (out / "metrics.json").exists()
 
 
-def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, capsys, monkeypatch):
-    import errno
-    import nwmr_cosim.io as io_mod
-    real = io_mod.atomic_write_bytes
-
-    def full(path, data):
-        if str(path).endswith("metrics.json"):
-            raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        return real(path, data)
-    monkeypatch.setattr(io_mod, "atomic_write_bytes", full)
+def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, capsys, disk_full_at):
+    disk_full_at("metrics.json")
     out = tmp_path / "p"
     rc = main(["paper", "--duration", "0.1", "--no-plots", "-o", str(out)])
     err = capsys.readouterr().err

@@ -329,15 +329,8 @@ def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_pat
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
 
-def test_disk_full_while_writing_the_summary(config_path, tmp_path, monkeypatch, capsys):
-    import nwmr_cosim.io as io_mod
-    real = io_mod.atomic_write_bytes
-
-    def full(path, data):
-        if str(path).endswith("summary.json"):
-            raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        return real(path, data)
-    monkeypatch.setattr(io_mod, "atomic_write_bytes", full)
+def test_disk_full_while_writing_the_summary(config_path, tmp_path, disk_full_at, capsys):
+    disk_full_at("summary.json")
     out = tmp_path / "o"
     _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--workers", "0"], 1,
                     "summary.json", "No space left on device")
