@@ -41,6 +41,7 @@ __all__ = ["FMUController"]
 _TRAMPOLINE_C = r"""
 #include <stddef.h>
 #include <stdbool.h>
+#include <string.h>
 typedef int (*set2_t)(void *, const unsigned *, size_t, const double *);
 typedef int (*get2_t)(void *, const unsigned *, size_t, double *);
 typedef int (*step2_t)(void *, double, double, int);
@@ -56,6 +57,8 @@ typedef struct {
     long v3;
     bool f0, f1, f2;
     double f3;
+    double *rec;          /* while rec_left > 0: each sample's outputs are copied here */
+    size_t rec_left;
 } ctx_t;
 /* one controller sample: c->in holds t (s) and then the 12 inputs;
    0, or 16 * call (1 set, 2 doStep, 3 get) + status (> Warning) */
@@ -74,6 +77,11 @@ int nwmr_ctrl_step(ctx_t *c) {
         if ((st = ((step2_t)c->step)(c->comp, t, c->h, 1)) > 1) return 32 + st;
         if ((st = ((get2_t)c->get)(c->comp, c->out_vr, c->no, c->out)) > 1) return 48 + st;
     }
+    if (c->rec_left) {
+        memcpy(c->rec, c->out, c->no * sizeof(double));
+        c->rec += c->no;
+        c->rec_left--;
+    }
     return 0;
 }
 """
@@ -85,7 +93,7 @@ class _Ctx(ctypes.Structure):
                 ("inp", ctypes.c_void_p), ("out", ctypes.c_void_p), ("ni", ctypes.c_size_t),
                 ("no", ctypes.c_size_t), ("h", ctypes.c_double), ("v3", ctypes.c_long),
                 ("f0", ctypes.c_bool), ("f1", ctypes.c_bool), ("f2", ctypes.c_bool),
-                ("f3", ctypes.c_double)]
+                ("f3", ctypes.c_double), ("rec", ctypes.c_void_p), ("rec_left", ctypes.c_size_t)]
 
 
 _TRAMP = []
@@ -189,6 +197,8 @@ class FMUController:
         self._instance_name = instance_name
         self._raw = None
         self._ctx = None
+        self._rec = None          # start_recording's array (the trampoline writes into it)
+        self._rec_n = 0
         self.fast = bool(fast)
 
     # -- configuration ---------------------------------------------------------------------
@@ -277,7 +287,9 @@ class FMUController:
                              self.period, self.fmi_version == 3)
             self.step = self._fast_step(tramp, ctypes.addressof(self._ctx))
         else:
+            self._ctx = None
             self.__dict__.pop("step", None)      # the Python-level three calls
+        self._rec = None                         # a reset ends any recording
 
     def _fast_step(self, call, ctx):
         """``step`` through the trampoline: one ctypes call per sample."""
@@ -373,6 +385,59 @@ class FMUController:
         """{diagnostic: value of the last step} (NaN before the first step)."""
         return self._diag_dict(self._out)
 
+    def start_recording(self, n_steps):
+        """Record the outputs of each of the next ``n_steps`` samples into an array, from C.
+
+        The loop (``loop.ClosedLoop.run`` with ``record_diagnostics``) calls this instead of
+        ``diagnostics()`` after every step: building a dict of 20 diagnostics costs 1.0 us a
+        step, as much as the native AFNTSMDC sample, while the trampoline's copy is free.
+
+        Parameters
+        ----------
+        n_steps : int
+            samples to record (later samples are not recorded).
+
+        Returns
+        -------
+        bool
+            False when there is no trampoline (no gcc, or ``fast=False``): use diagnostics().
+        """
+        import numpy as np
+        if self._ctx is None:
+            return False
+        n = max(int(n_steps), 0)
+        self._rec = np.empty((n, len(self._out_buf)))
+        self._rec_n = n
+        self._ctx.rec = self._rec.ctypes.data
+        self._ctx.rec_left = n
+        return True
+
+    def recorded(self, rows):
+        """Stop recording; {diagnostic: array} of the first ``rows`` recorded samples.
+
+        Parameters
+        ----------
+        rows : int
+            samples wanted (at most those recorded since ``start_recording``).
+
+        Returns
+        -------
+        dict
+            {name in ``outputs[2:]``: float64 array (rows,)}, the values ``diagnostics()``
+            returned after each of those samples.
+        """
+        rec = getattr(self, "_rec", None)
+        if rec is None:
+            return {}
+        done = self._rec_n
+        if self._ctx is not None:
+            done -= self._ctx.rec_left
+            self._ctx.rec_left = 0
+            self._ctx.rec = None
+        self._rec = None
+        rows = max(0, min(int(rows), done))
+        return {name: rec[:rows, 2 + k] for k, name in enumerate(self._diag_names)}
+
     @staticmethod
     def _dict_maker(names, first):
         """A function out -> {names[k]: out[first + k]}: a dict display costs 0.4 us a call
@@ -383,7 +448,7 @@ class FMUController:
     # -- life cycle ----------------------------------------------------------------------------
     def close(self):
         """Terminate and free the instance (reset() instantiates anew)."""
-        self._raw = self._ctx = None
+        self._raw = self._ctx = self._rec = None
         self.__dict__.pop("step", None)
         if self._inst is not None:
             if self._inst.alive:

@@ -58,13 +58,14 @@ class LoopOutcome:
         s, where the run ended early.
     reason : str or None
         why (None: ran to the end).
-    diagnostics : list of dict
-        the controller's diagnostics() per step (if asked for).
+    diagnostics : dict
+        {diagnostic name: array (one value per step that reached the plant, 0..rows-1)}, if
+        asked for; empty when no step did.
     """
     n_done: int
     fail_time: float | None = None
     reason: str | None = None
-    diagnostics: list = field(default_factory=list)
+    diagnostics: dict = field(default_factory=dict)
 
 
 def uniform_clock(n_steps, step, t0=0.0):
@@ -141,7 +142,10 @@ class ClosedLoop:
         torque_limit : float
             > 0 clips each torque to +/- torque_limit (N.m).
         record_diagnostics : bool
-            append ``controller.diagnostics()`` after every step.
+            record the controller's diagnostics after every step: through
+            ``controller.start_recording(N)`` / ``controller.recorded(rows)`` when it has them
+            and the first returns True (``FMUController``: its C trampoline copies the outputs
+            into an array, no Python per step), else ``controller.diagnostics()`` (a dict).
         initial_command : (float, float)
             Jacobi only: what the plant applies in step 0 (N.m).
 
@@ -151,6 +155,26 @@ class ClosedLoop:
         """
         if coupling not in COUPLINGS:
             raise UserError(f"coupling = {coupling!r} is unknown; allowed: {', '.join(COUPLINGS)}")
+        recorder = False
+        diag_rows = []
+        if record_diagnostics:
+            start = getattr(controller, "start_recording", None)
+            recorder = bool(start(len(steps))) if start is not None else False
+        diag = diag_rows.append if record_diagnostics and not recorder else None
+        n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
+                                                   coupling, stage, torque_limit, diag,
+                                                   initial_command)
+        diagnostics = {}
+        if recorder:
+            diagnostics = controller.recorded(rows) if rows else {}
+        elif diag_rows:
+            diagnostics = _columns(diag_rows[:rows])
+        return LoopOutcome(n_done, fail_t, reason, diagnostics)
+
+    def _steps(self, controller, refs, T, Y, U, times, steps, coupling, stage, torque_limit,
+               append, initial_command):
+        """The steps of ``run``: (n_done, fail time, reason, rows), where rows is the number of
+        steps whose command reached the plant (their diagnostics are recorded)."""
         inst = self.instance
         comp = inst.component
         v3 = inst.fmi_version == 3
@@ -168,23 +192,20 @@ class ClosedLoop:
         y_base, y_row = Y.ctypes.data, Y.strides[0]
         u_base, u_row = U.ctypes.data, U.strides[0]
         ctrl_step = controller.step
-        diag_rows = []
-        diag = controller.diagnostics if record_diagnostics else None
-        append = diag_rows.append
+        diag = controller.diagnostics if append is not None else None
         jacobi = coupling == "jacobi"
         pR, pL = float(initial_command[0]), float(initial_command[1])
         lim = float(torque_limit)
         LIM = DIVERGED
         N = len(steps)
-        fail_n, fail_t = 0, times[0]
+        fail_n, t = -1, times[0]       # fail_n: the last step whose command went out
         try:
             for n in range(N):
                 t = times[n]
                 i = n * no
                 x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
                 if not -LIM < x + y + ph + v + w < LIM:
-                    return LoopOutcome(n - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s",
-                                       diag_rows)
+                    return n - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s", n
                 Tv[n] = t
                 if stage is None:
                     tR, tL = ctrl_step(t, x, y, ph, v, w, refs[n])
@@ -193,8 +214,7 @@ class ClosedLoop:
                     tR, tL = ctrl_step(t, mx, my, mp, mv, mw, refs[n])
                 tR = float(tR); tL = float(tL)
                 if not -LIM < tR + tL < LIM:
-                    return LoopOutcome(n, t, f"controller returned non-finite torque at t = {t:.6g} s",
-                                       diag_rows)
+                    return n, t, f"controller returned non-finite torque at t = {t:.6g} s", n
                 if lim > 0.0:
                     tR = lim if tR > lim else (-lim if tR < -lim else tR)
                     tL = lim if tL > lim else (-lim if tL < -lim else tL)
@@ -206,7 +226,7 @@ class ClosedLoop:
                     Uv[j] = tR; Uv[j + 1] = tL
                 if diag is not None:
                     append(diag())
-                fail_n, fail_t = n, t
+                fail_n = n
                 h = steps[n]
                 if v3:
                     st = set_in(comp, in_vr, 4, u_base + n * u_row, 4)
@@ -216,8 +236,7 @@ class ClosedLoop:
                     if st > 1:
                         check("fmi3DoStep", st, t)
                     if term.value:
-                        return LoopOutcome(n, t, f"FMU requested termination at t = {t:.6g} s",
-                                           diag_rows)
+                        return n, t, f"FMU requested termination at t = {t:.6g} s", n + 1
                     st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row, no)
                     if st > 1:
                         check("fmi3GetFloat64", st, t)
@@ -231,18 +250,25 @@ class ClosedLoop:
                     st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row)
                     if st > 1:
                         check("fmi2GetReal", st, t)
-        except FMUError as exc:
-            return LoopOutcome(fail_n, fail_t, str(exc), diag_rows)
+        except FMUError as exc:          # t: the step that failed (controller or plant)
+            return max(fail_n, 0), t, str(exc), fail_n + 1
         i = N * no
         t = times[N]
         Tv[N] = t
         x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
         if not -LIM < x + y + ph + v + w < LIM:
-            return LoopOutcome(N - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s",
-                               diag_rows)
+            return N - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s", N
         if stage is not None:
             stage(N, Yv, i, x, y, ph, v, w)        # the last sample, for the record
-        return LoopOutcome(N, None, None, diag_rows)
+        return N, None, None, N
+
+
+def _columns(rows):
+    """[{name: value} per step] -> {name: float64 array} (names of the first row)."""
+    import numpy as np
+    k = len(rows)
+    return {name: np.fromiter((float(d.get(name, np.nan)) for d in rows), float, k)
+            for name in rows[0]}
 
 
 def plant_loop(path, outputs=STATE, instance_name="plant"):

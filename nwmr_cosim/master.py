@@ -51,7 +51,7 @@ from .errors import FMUError, UserError
 from .loop import ClosedLoop, uniform_clock
 from .sensors import SensorModel, sensor_active as _sensor_active
 
-__all__ = ["Master", "RunResult", "time_at", "CONTRACT", "INPUTS", "OUTPUTS", "PARAMETERS",
+__all__ = ["Master", "RunResult", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT", "INPUTS", "OUTPUTS", "PARAMETERS",
            "REQUIRED", "ZeroController"]
 
 # the contract lists come from the plant's variable table (fmu_build/variables.py)
@@ -69,6 +69,69 @@ _STIFF_HINT = ("; a stiff plant (large friction c_v or c_c, small w_c, small whe
 def time_at(n, h, t0=0.0):
     """Communication point n: t0 + n*h (one rounding per point, no accumulated drift)."""
     return t0 + n * h
+
+
+@dataclass(frozen=True)
+class ReferenceGrid:
+    """A trajectory sampled on a run's clock, reusable by every run on that clock.
+
+    Attributes
+    ----------
+    samples : tuple of RefSample
+        the reference at t_n = t0 + n h, n = 0..n_steps.
+    columns : dict
+        x_r, y_r, phi_r (m, m, rad), v_r, omega_r (m/s, rad/s): read-only float64 arrays.
+    n_steps : int
+    step : float
+        h (s).
+    t0 : float
+        s.
+    source : str
+        repr of the trajectory sampled (Master.run refuses the grid for another one).
+    """
+    samples: tuple
+    columns: dict
+    n_steps: int
+    step: float
+    t0: float
+    source: str
+
+
+def reference_grid(trajectory, n_steps, step, t0=0.0):
+    """Sample ``trajectory`` at t_n = t0 + n h (n = 0..n_steps) for ``Master.run``.
+
+    Parameters
+    ----------
+    trajectory : object
+        ``sample(t) -> RefSample`` (trajectories.py).
+    n_steps : int
+    step : float
+        h (s).
+    t0 : float
+        s.
+
+    Returns
+    -------
+    ReferenceGrid
+
+    Examples
+    --------
+    >>> from nwmr_cosim.trajectories import make_trajectory
+    >>> g = reference_grid(make_trajectory("circle"), 2, 0.01)
+    >>> len(g.samples), float(g.columns["v_r"][0])        # n_steps + 1 samples; m/s
+    (3, 0.42)
+    """
+    n_steps = int(n_steps)
+    refs = tuple(trajectory.sample(time_at(n, step, t0)) for n in range(n_steps + 1))
+    m = len(refs)
+    cols = {"x_r": np.fromiter((r.x for r in refs), float, m),
+            "y_r": np.fromiter((r.y for r in refs), float, m),
+            "phi_r": np.fromiter((r.phi for r in refs), float, m),
+            "v_r": np.fromiter((r.v for r in refs), float, m),
+            "omega_r": np.fromiter((r.omega for r in refs), float, m)}
+    for c in cols.values():
+        c.flags.writeable = False          # shared by the runs that reuse the grid
+    return ReferenceGrid(refs, cols, n_steps, float(step), float(t0), repr(trajectory))
 
 
 class ZeroController:
@@ -245,7 +308,7 @@ class Master:
     # -- the loop ----------------------------------------------------------------------------
     def run(self, controller, trajectory, duration, step=0.01, parameters=None,
             offset=(0.0, 0.0, 0.0), disturbance=None, sensor=None, torque_limit=0.0,
-            record_diagnostics=True, t0=0.0):
+            record_diagnostics=True, t0=0.0, references=None):
         """One closed-loop run; returns a RunResult (status "failed" on divergence/FMU error).
 
         Args:
@@ -259,6 +322,8 @@ class Master:
             sensor: None or an object with noise_pos, noise_phi, noise_v, noise_omega, seed,
                 encoder_cpr and delay_steps (see scenarios.SensorSpec).
             torque_limit: > 0 clips each commanded torque to +/- torque_limit (N.m).
+            references: None, or ``reference_grid(trajectory, N, step, t0)`` made earlier (the
+                runs of one scenario share it: sampling 2,001 points costs milliseconds).
         """
         h = float(step)
         if not (h > 0 and math.isfinite(h)):
@@ -271,7 +336,17 @@ class Master:
             if k not in self.vars:
                 raise UserError(f"plant parameter {k!r} is not in the FMU '{os.path.basename(self.path)}'; "
                                 f"allowed: {', '.join(k for k in PARAMETERS if k in self.vars)}")
-        ref0 = trajectory.sample(t0)
+        if references is None:
+            references = reference_grid(trajectory, N, h, t0)
+        elif (references.n_steps, references.step, references.t0) != (N, h, float(t0)):
+            raise UserError(f"references: grid of {references.n_steps} steps of "
+                            f"{references.step:g} s from {references.t0:g} s; this run needs "
+                            f"{N} steps of {h:g} s from {float(t0):g} s")
+        elif references.source != repr(trajectory):
+            raise UserError(f"references: sampled from {references.source}, not from the run's "
+                            f"trajectory {trajectory!r}")
+        refs = references.samples
+        ref0 = refs[0]
         params["x0"] = ref0.x + offset[0]
         params["y0"] = ref0.y + offset[1]
         params["phi0"] = ref0.phi + offset[2]
@@ -287,13 +362,12 @@ class Master:
             F_d, T_d = disturbance
             U[:, 2] = np.asarray(F_d, dtype=float)[:N + 1]
             U[:, 3] = np.asarray(T_d, dtype=float)[:N + 1]
-        refs = [trajectory.sample(time_at(n, h, t0)) for n in range(N + 1)]
 
         controller.reset()
         wall0 = time.perf_counter()
         status, fail_time, reason = "ok", None, None
         n_done = N
-        diag_rows = []
+        diag_rows = {}
         measured = None
         try:
             self._setup(t0, time_at(N, h, t0), params)
@@ -329,26 +403,18 @@ class Master:
             U[m - 1, :2] = U[m - 2, :2]      # the last row holds the last command (ZOH)
         outputs = {k: Y[:, i].copy() for i, k in enumerate(self.outputs)}
         inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
-        rr = refs[:m]
-        reference = {"x_r": np.fromiter((r.x for r in rr), float, m),
-                     "y_r": np.fromiter((r.y for r in rr), float, m),
-                     "phi_r": np.fromiter((r.phi for r in rr), float, m),
-                     "v_r": np.fromiter((r.v for r in rr), float, m),
-                     "omega_r": np.fromiter((r.omega for r in rr), float, m)}
+        reference = {k: c[:m].copy() for k, c in references.columns.items()}
         from .metrics import tracking_errors
         xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
                                      reference["x_r"], reference["y_r"], reference["phi_r"])
         diags = {}
-        if diag_rows:
-            keys = list(diag_rows[0].keys())
-            k_rows = len(diag_rows)
-            for k in keys:
-                col = np.full(m, np.nan)
-                vals = np.fromiter((float(d.get(k, np.nan)) for d in diag_rows), float, k_rows)
-                col[:min(k_rows, m)] = vals[:m]
-                if k_rows < m and k_rows:
-                    col[k_rows:] = col[k_rows - 1]
-                diags[k] = col
+        for k, vals in diag_rows.items():      # one value per step; the last row holds the last
+            k_rows = len(vals)
+            col = np.full(m, np.nan)
+            col[:min(k_rows, m)] = vals[:m]
+            if k_rows < m:
+                col[k_rows:] = col[k_rows - 1]
+            diags[k] = col
         meas = None
         if measured is not None:
             meas = {k: measured[:m, i].copy() for i, k in enumerate(("x", "y", "phi", "v", "omega"))}

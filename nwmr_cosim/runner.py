@@ -213,15 +213,40 @@ def run_one(master, sc, ctrl_name, backend="python"):
     RunResult
         status "failed" with fail_time [s] and reason if the run diverged or the FMU failed.
     """
-    import numpy as np
-    from .scenarios import disturbance_signals
     ctrl, traj = make_run_objects(sc, ctrl_name, backend, master.fmi_version)
-    t = sc.step * np.arange(sc.n_steps + 1)
-    dist = disturbance_signals(sc.disturbances, t) if sc.disturbances else None
+    refs, dist = _run_inputs(sc, traj)
     return master.run(ctrl, traj, sc.duration, step=sc.step, parameters=sc.plant,
                       offset=sc.initial_offset, disturbance=dist,
                       sensor=sc.sensor if sc.sensor.active else None,
-                      torque_limit=sc.torque_limit)
+                      torque_limit=sc.torque_limit, references=refs)
+
+
+# The controllers of one scenario run on the same reference and disturbance samples (a sweep
+# sample runs four controllers, paper three experiments x four): they are sampled once, keyed
+# by value (repr of floats round-trips), for the last few scenarios of this process.
+_INPUTS = {}
+_INPUTS_MAX = 8
+
+
+def _run_inputs(sc, traj):
+    """(master.ReferenceGrid, (F_d, T_d) or None) of scenario sc, sampled once per value."""
+    import numpy as np
+    from .master import reference_grid
+    from .scenarios import disturbance_signals
+    key = (repr(traj), sc.n_steps, sc.step, repr(sc.disturbances))
+    hit = _INPUTS.get(key)
+    if hit is None:
+        refs = reference_grid(traj, sc.n_steps, sc.step)
+        dist = None
+        if sc.disturbances:
+            t = sc.step * np.arange(sc.n_steps + 1)
+            dist = disturbance_signals(sc.disturbances, t)
+            for a in dist:
+                a.flags.writeable = False
+        if len(_INPUTS) >= _INPUTS_MAX:
+            _INPUTS.pop(next(iter(_INPUTS)))
+        hit = _INPUTS[key] = (refs, dist)
+    return hit
 
 
 def run_metrics(sc, ctrl_name, res):

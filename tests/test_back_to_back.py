@@ -276,3 +276,85 @@ def test_sweep_resume_never_mixes_backends(native_cache, tmp_path):
                   figures=False)
     with pytest.raises(UserError, match="backend"):
         config_from_dict({**doc, "backend": "fast"})
+
+
+def test_recorded_diagnostics_equal_the_per_step_dicts_also_on_a_failed_run(native_cache):
+    """The trampoline's recorder (outputs copied in C, no Python per step) gives the columns of
+    the diagnostics() dicts, also when the run stops early: a NaN measurement from t = 0.57 s
+    fails the controller FMU's doStep (the native FMU refuses a non-finite input)."""
+    import math
+    from nwmr_cosim.fmu_controller import FMUController
+    from nwmr_cosim.master import Master
+    from nwmr_cosim.trajectories import make_trajectory
+
+    class Poisoned(FMUController):
+        def _fast_step(self, call, ctx):
+            step = super()._fast_step(call, ctx)
+            return lambda t, x, *a: step(t, math.nan if t >= 0.565 else x, *a)
+
+        def step(self, t, x, *a):
+            return super().step(t, math.nan if t >= 0.565 else x, *a)
+
+        def recorded(self, rows):
+            self.used_recorder = True
+            return super().recorded(rows)
+
+    sc = paper_scenarios()[0]
+    gains = runner.run_gains(sc, "AFNTSMDC")
+    path = native_backend.native_fmu("AFNTSMDC", gains, 2)
+    params = native_backend.fmu_parameters("AFNTSMDC", gains)
+    traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
+    got = {}
+    with Master() as m:
+        for fast in (True, False):
+            with Poisoned(path, parameters=params, fast=fast) as fc:
+                fc.used_recorder = False
+                res = m.run(fc, traj, 2.0, offset=sc.initial_offset)
+                got[fast] = (res, fc.used_recorder)
+    (a, used_a), (b, used_b) = got[True], got[False]
+    assert used_a and not used_b            # the trampoline recorded; the slow path built dicts
+    assert a.status == b.status == "failed" and a.fail_time == b.fail_time == 57 * 0.01   # t_57: the step that failed
+    assert "DoStep" in a.fail_reason
+    assert len(a.t) == len(b.t) == 57 and sorted(a.diagnostics) == sorted(b.diagnostics)
+    assert len(a.diagnostics) == len(fc.outputs) - 2
+    for k in b.diagnostics:
+        assert np.array_equal(a.diagnostics[k], b.diagnostics[k], equal_nan=True), k
+        assert np.isfinite(a.diagnostics[k]).all(), k
+    assert np.ptp(a.diagnostics["s1"]) > 0.0
+
+
+def test_reference_grid_must_match_the_run():
+    """A ReferenceGrid is refused for another clock or another trajectory (never mixed)."""
+    from nwmr_cosim.master import Master, reference_grid
+    from nwmr_cosim.controllers import make_controller
+    from nwmr_cosim.trajectories import make_trajectory
+    circle = make_trajectory("circle")
+    with Master() as m:
+        ok = m.run(make_controller("CKC"), circle, 0.1, references=reference_grid(circle, 10, 0.01))
+        plain = m.run(make_controller("CKC"), circle, 0.1)
+        assert ok.ok and np.array_equal(ok.outputs["x"], plain.outputs["x"])
+        with pytest.raises(UserError, match="this run needs 10 steps"):
+            m.run(make_controller("CKC"), circle, 0.1, references=reference_grid(circle, 20, 0.01))
+        other = make_trajectory("circle", radius=0.5)
+        with pytest.raises(UserError, match="not from the run's trajectory"):
+            m.run(make_controller("CKC"), other, 0.1, references=reference_grid(circle, 10, 0.01))
+
+
+def test_run_inputs_are_shared_by_value_only():
+    """runner samples a scenario's reference and disturbances once: the same values hit the
+    memo, a different disturbance amplitude does not (never another scenario's samples)."""
+    from nwmr_cosim.scenarios import builtin, disturbance_signals
+    from nwmr_cosim.trajectories import make_trajectory
+    a = builtin("disturbance").validate()
+    b = builtin("disturbance").validate()
+    c = builtin("disturbance").validate()
+    c.disturbances[0].amplitude = 2.5
+    traj = lambda sc: make_trajectory(sc.trajectory, **sc.trajectory_params)   # noqa: E731
+    ra, da = runner._run_inputs(a, traj(a))
+    rb, db = runner._run_inputs(b, traj(b))
+    rc, dc = runner._run_inputs(c, traj(c))
+    assert ra is rb and da is db
+    t = c.step * np.arange(c.n_steps + 1)
+    want = disturbance_signals(c.disturbances, t)
+    assert np.array_equal(dc[0], want[0]) and np.array_equal(dc[1], want[1])
+    assert not np.array_equal(dc[0], da[0])
