@@ -40,17 +40,19 @@ def per_step(m, sc, ctrl):
 
 
 def closed_loop(m, sc, names, repeat):
-    out = {}
-    zero = min(per_step(m, sc, ZeroController()) for _ in range(repeat))
-    for c in names:
-        py, _ = runner.make_run_objects(sc, c)
-        nat, _ = runner.make_run_objects(sc, c, "native", m.fmi_version)
-        a, b = [], []
-        for _ in range(repeat):              # alternate
-            a.append(per_step(m, sc, py))
-            b.append(per_step(m, sc, nat))
+    """zero (us/step) and {controller: (a, b)}: best of ``repeat``, zero, a and b alternating."""
+    zero, out = [], {}
+    objs = {c: (runner.make_run_objects(sc, c)[0],
+                runner.make_run_objects(sc, c, "native", m.fmi_version)[0]) for c in names}
+    rows = {c: ([], []) for c in names}
+    for _ in range(repeat):                  # alternate, so a load change hits all alike
+        zero.append(per_step(m, sc, ZeroController()))
+        for c, (py, nat) in objs.items():
+            rows[c][0].append(per_step(m, sc, py))
+            rows[c][1].append(per_step(m, sc, nat))
+    for c, (a, b) in rows.items():
         out[c] = (min(a), min(b))
-    return zero, out
+    return min(zero), out
 
 
 def container(sc_name, controller, repeat, fmi_version=2):

@@ -9,131 +9,27 @@ diagnostics. One ``step(t, ...)`` is one controller sample: set the 12 inputs, d
 period), read the outputs (inputs at t_n -> torques u_n held over [t_n, t_n + h]).
 
 Hot path (issue 11, item 8): a step is one set-real of all 12 inputs, the do-step and one
-get-real of every output, called through ``fmu_instance``'s raw C functions on buffers
-prepared once, so it allocates nothing but the returned tuple. All outputs (torques and
-diagnostics) come back in that one get-real call: ``diagnostics()`` only builds the dict from
-the buffer, and only when the loop asks for it (``record_diagnostics``).
-
-A ctypes call costs about 0.5 us here, as much as the native AFNTSMDC sample itself, so the
-three calls go through one: a 30-line C trampoline (``_TRAMPOLINE_C``, compiled once with gcc
-into the plant cache directory, atomically) takes a context struct (the three function
-pointers, the instance, the buffers) as its only argument; Python stores t and the 12 inputs
-into the input buffer (a ctypes double argument costs ~0.12 us, a buffer store ~0.03 us). Without a C
-compiler the three ctypes calls are made from Python (same values, slower).
+get-real of every output, on buffers prepared once, so it allocates nothing but the returned
+tuple. The three calls are one ctypes call to ``trampoline``'s ``nwmr_ctrl_step`` (a ctypes
+call costs about 0.45 us here, as much as the native AFNTSMDC sample itself); Python stores t
+and the 12 inputs into the input buffer (a ctypes double argument costs ~0.12 us, a buffer
+store ~0.03 us). Without a C compiler the three ctypes calls are made from Python (same
+values, slower). All outputs (torques and diagnostics) come back in the one get-real call;
+while the loop records (``start_recording``) the C copies them into the next row of an array,
+so recording costs no Python per step; ``diagnostics()`` builds the dict from the buffer.
 """
 
 from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import math
-import os
-import subprocess
-import tempfile
-import threading
 
+from . import trampoline
 from .errors import FMUError, UserError
 from .export_fmu import PLANT_SIGNALS, REFERENCE_SIGNALS
 
 __all__ = ["FMUController"]
-
-_TRAMPOLINE_C = r"""
-#include <stddef.h>
-#include <stdbool.h>
-#include <string.h>
-typedef int (*set2_t)(void *, const unsigned *, size_t, const double *);
-typedef int (*get2_t)(void *, const unsigned *, size_t, double *);
-typedef int (*step2_t)(void *, double, double, int);
-typedef int (*set3_t)(void *, const unsigned *, size_t, const double *, size_t);
-typedef int (*get3_t)(void *, const unsigned *, size_t, double *, size_t);
-typedef int (*step3_t)(void *, double, double, bool, bool *, bool *, bool *, double *);
-typedef struct {
-    void *set, *step, *get, *comp;
-    const unsigned *in_vr, *out_vr;
-    double *in, *out;
-    size_t ni, no;
-    double h;
-    long v3;
-    bool f0, f1, f2;
-    double f3;
-    double *rec;          /* while rec_left > 0: each sample's outputs are copied here */
-    size_t rec_left;
-} ctx_t;
-/* one controller sample: c->in holds t (s) and then the 12 inputs;
-   0, or 16 * call (1 set, 2 doStep, 3 get) + status (> Warning) */
-__attribute__((visibility("default")))
-int nwmr_ctrl_step(ctx_t *c) {
-    const double t = c->in[0];
-    const double *u = c->in + 1;
-    int st;
-    if (c->v3) {
-        if ((st = ((set3_t)c->set)(c->comp, c->in_vr, c->ni, u, c->ni)) > 1) return 16 + st;
-        if ((st = ((step3_t)c->step)(c->comp, t, c->h, true, &c->f0, &c->f1, &c->f2, &c->f3)) > 1)
-            return 32 + st;
-        if ((st = ((get3_t)c->get)(c->comp, c->out_vr, c->no, c->out, c->no)) > 1) return 48 + st;
-    } else {
-        if ((st = ((set2_t)c->set)(c->comp, c->in_vr, c->ni, u)) > 1) return 16 + st;
-        if ((st = ((step2_t)c->step)(c->comp, t, c->h, 1)) > 1) return 32 + st;
-        if ((st = ((get2_t)c->get)(c->comp, c->out_vr, c->no, c->out)) > 1) return 48 + st;
-    }
-    if (c->rec_left) {
-        memcpy(c->rec, c->out, c->no * sizeof(double));
-        c->rec += c->no;
-        c->rec_left--;
-    }
-    return 0;
-}
-"""
-
-
-class _Ctx(ctypes.Structure):
-    _fields_ = [("set", ctypes.c_void_p), ("step", ctypes.c_void_p), ("get", ctypes.c_void_p),
-                ("comp", ctypes.c_void_p), ("in_vr", ctypes.c_void_p), ("out_vr", ctypes.c_void_p),
-                ("inp", ctypes.c_void_p), ("out", ctypes.c_void_p), ("ni", ctypes.c_size_t),
-                ("no", ctypes.c_size_t), ("h", ctypes.c_double), ("v3", ctypes.c_long),
-                ("f0", ctypes.c_bool), ("f1", ctypes.c_bool), ("f2", ctypes.c_bool),
-                ("f3", ctypes.c_double), ("rec", ctypes.c_void_p), ("rec_left", ctypes.c_size_t)]
-
-
-_TRAMP = []
-_TRAMP_LOCK = threading.Lock()
-
-
-def _trampoline():
-    """The ctypes function nwmr_ctrl_step (compiled on first use), or None without gcc."""
-    with _TRAMP_LOCK:
-        if _TRAMP:
-            return _TRAMP[0]
-        f = None
-        try:
-            f = _load_trampoline()
-        except (OSError, subprocess.SubprocessError):
-            f = None
-        _TRAMP.append(f)
-        return f
-
-
-def _load_trampoline():
-    from .plant import cache_dir
-    digest = hashlib.sha256(_TRAMPOLINE_C.encode()).hexdigest()[:16]
-    d = cache_dir() / "native"
-    lib = d / f"nwmr_ctrl_step-{digest}.so"
-    if not lib.is_file():
-        d.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=d) as tmp:
-            src = os.path.join(tmp, "t.c")
-            out = os.path.join(tmp, "t.so")
-            with open(src, "w") as fh:
-                fh.write(_TRAMPOLINE_C)
-            subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", out, src],
-                           check=True, capture_output=True, timeout=120)
-            os.replace(out, lib)           # atomic: concurrent builders write the same bytes
-    f = ctypes.CDLL(str(lib)).nwmr_ctrl_step
-    f.argtypes = [ctypes.c_void_p]
-    f.restype = ctypes.c_int
-    return f
-
 
 class FMUController:
     """A controller FMU driven through ``fmu_instance``, with the Python controller interface.
@@ -278,10 +174,11 @@ class FMUController:
         out_buf = ctypes.addressof(self._out_buf)
         self._raw = (raw["set"], raw["step"], raw["get"], comp, in_vr, out_vr, in_buf, out_buf,
                      [ctypes.addressof(f) for f in self._flags])
-        tramp = _trampoline() if self.fast else None
-        if tramp is not None:
+        fns = trampoline.functions() if self.fast else None
+        if fns is not None:
+            tramp = fns[1]
             vp = lambda f: ctypes.cast(f, ctypes.c_void_p).value      # noqa: E731
-            self._ctx = _Ctx(vp(raw["set"]), vp(raw["step"]), vp(raw["get"]), comp, in_vr,
+            self._ctx = trampoline.CtrlCtx(vp(raw["set"]), vp(raw["step"]), vp(raw["get"]), comp, in_vr,
                              out_vr, ctypes.addressof(self._in_buf), out_buf,
                              len(self._in_buf) - 1, len(self._out_buf),
                              self.period, self.fmi_version == 3)
@@ -311,10 +208,10 @@ class FMUController:
         return step
 
     def _fail_code(self, code, t):
-        what = {1: "SetReal", 2: "DoStep", 3: "GetReal"}[code >> 4]
-        if self.fmi_version == 3:
-            what = what.replace("Real", "Float64")
-        self._fail(f"fmi{self.fmi_version}{what}", code & 15, t)
+        if code == trampoline.TERMINATE:
+            raise FMUError(f"{self.name}: the FMU requested termination at t = {t!r}",
+                           log=self.log_text())
+        self._fail(*trampoline.call_name(code, self.fmi_version), t)
 
     def set_parameters(self, **values):
         """Set tunable parameters during a run (between steps), e.g. ``set_parameters(ke1=2.0)``

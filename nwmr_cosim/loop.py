@@ -33,9 +33,15 @@ Examples
 from __future__ import annotations
 
 import ctypes
+import operator
+import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from . import trampoline
 from .errors import FMUError, UserError
+from .trampoline import TERMINATE, call_name
 
 __all__ = ["ClosedLoop", "LoopOutcome", "uniform_clock", "ZeroFirstSample", "COUPLINGS",
            "DIVERGED", "STATE"]
@@ -61,11 +67,14 @@ class LoopOutcome:
     diagnostics : dict
         {diagnostic name: array (one value per step that reached the plant, 0..rows-1)}, if
         asked for; empty when no step did.
+    elapsed : float
+        s, wall time of the steps (without turning the recorded diagnostics into columns).
     """
     n_done: int
     fail_time: float | None = None
     reason: str | None = None
     diagnostics: dict = field(default_factory=dict)
+    elapsed: float = 0.0
 
 
 def uniform_clock(n_steps, step, t0=0.0):
@@ -107,7 +116,7 @@ class ClosedLoop:
         self._out_vr = (vrt * len(output_vrs))(*output_vrs)
         self.n_out = len(output_vrs)
         self.state_index = tuple(state_index)
-        self._flags = [ctypes.c_bool() for _ in range(3)] + [ctypes.c_double()]
+        self.fast = True          # False: the plant's three calls from Python (trampoline.py)
 
     def read_outputs(self, Y, row, t=None):
         """Outputs into row ``row`` of Y (float64, C order); FMUError on an error status."""
@@ -161,36 +170,92 @@ class ClosedLoop:
             start = getattr(controller, "start_recording", None)
             recorder = bool(start(len(steps))) if start is not None else False
         diag = diag_rows.append if record_diagnostics and not recorder else None
+        t0 = time.perf_counter()
         n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
                                                    coupling, stage, torque_limit, diag,
                                                    initial_command)
+        elapsed = time.perf_counter() - t0
         diagnostics = {}
         if recorder:
             diagnostics = controller.recorded(rows) if rows else {}
         elif diag_rows:
             diagnostics = _columns(diag_rows[:rows])
-        return LoopOutcome(n_done, fail_t, reason, diagnostics)
+        return LoopOutcome(n_done, fail_t, reason, diagnostics, elapsed)
+
+    def _plant_ctx(self, Y, U, times, steps):
+        """trampoline.PlantCtx of one run: the recorder rows and the clock (float64 arrays)."""
+        for name, a in (("Y", Y), ("U", U), ("times", times), ("steps", steps)):
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"{name}: a C-contiguous float64 array is needed")
+        N = len(steps)          # the C writes rows 1..N of Y and reads rows 0..N-1 of U
+        if (Y.ndim != 2 or Y.shape[0] < N + 1 or Y.shape[1] != self.n_out or U.ndim != 2
+                or U.shape[0] < N or U.shape[1] != 4 or len(times) < N):
+            raise ValueError(f"recorder: Y needs ({N + 1}, {self.n_out}), U ({N}, 4), times "
+                             f"{N} values; got Y {Y.shape}, U {U.shape}, {len(times)} times")
+        inst = self.instance
+        raw = inst.raw_functions()
+        vp = lambda f: ctypes.cast(f, ctypes.c_void_p).value      # noqa: E731
+        return trampoline.PlantCtx(
+            vp(raw["set"]), vp(raw["step"]), vp(raw["get"]), inst.component,
+            ctypes.addressof(self._in_vr), ctypes.addressof(self._out_vr), U.ctypes.data,
+            times.ctypes.data, steps.ctypes.data, Y.ctypes.data, 4, self.n_out,
+            U.strides[0] // 8, Y.strides[0] // 8, 0, inst.fmi_version == 3)
+
+    def _plant_step(self, ctx):
+        """f(address of ctx) -> code: the C ``nwmr_plant_step``, or the same three calls made
+        from Python when there is no C compiler (the reference path, same values)."""
+        fns = trampoline.functions() if self.fast else None
+        if fns is not None:
+            return fns[0]
+        raw = self.instance.raw_functions()
+        set_in, do_step, get_out = raw["set"], raw["step"], raw["get"]
+        comp, in_vr, out_vr = ctx.comp, ctx.in_vr, ctx.out_vr
+        no, v3 = ctx.no, ctx.v3
+        fl = [ctypes.addressof(ctx) + getattr(trampoline.PlantCtx, k).offset
+              for k in ("f0", "f1", "f2", "f3")]
+
+        def step(_):
+            n = ctx.n
+            ctx.n = n + 1
+            u = ctx.u + 8 * ctx.u_stride * n
+            y = ctx.y + 8 * ctx.y_stride * (n + 1)
+            t = ctypes.c_double.from_address(ctx.times + 8 * n).value
+            h = ctypes.c_double.from_address(ctx.steps + 8 * n).value
+            if v3:
+                if (st := set_in(comp, in_vr, 4, u, 4)) > 1:
+                    return 16 + st
+                if (st := do_step(comp, t, h, True, *fl)) > 1:
+                    return 32 + st
+                if ctx.f1:
+                    return TERMINATE
+                if (st := get_out(comp, out_vr, no, y, no)) > 1:
+                    return 48 + st
+            else:
+                if (st := set_in(comp, in_vr, 4, u)) > 1:
+                    return 16 + st
+                if (st := do_step(comp, t, h, 1)) > 1:
+                    return 32 + st
+                if (st := get_out(comp, out_vr, no, y)) > 1:
+                    return 48 + st
+            return 0
+        return step
 
     def _steps(self, controller, refs, T, Y, U, times, steps, coupling, stage, torque_limit,
                append, initial_command):
         """The steps of ``run``: (n_done, fail time, reason, rows), where rows is the number of
         steps whose command reached the plant (their diagnostics are recorded)."""
         inst = self.instance
-        comp = inst.component
-        v3 = inst.fmi_version == 3
-        raw = inst.raw_functions()
-        set_in, do_step, get_out = raw["set"], raw["step"], raw["get"]
+        ver = inst.fmi_version
         check = inst.check
-        in_vr, out_vr = ctypes.addressof(self._in_vr), ctypes.addressof(self._out_vr)
-        f0, f1, f2, f3 = [ctypes.addressof(f) for f in self._flags]
-        term = self._flags[1]
         no = self.n_out
         ix, iy, ip, iv, iw = self.state_index
         Yv = memoryview(Y).cast("B").cast("d")
         Uv = memoryview(U).cast("B").cast("d")
         Tv = memoryview(T)
-        y_base, y_row = Y.ctypes.data, Y.strides[0]
-        u_base, u_row = U.ctypes.data, U.strides[0]
+        tn, hn = np.ascontiguousarray(times, float), np.ascontiguousarray(steps, float)
+        ctx = self._plant_ctx(Y, U, tn, hn)
+        pstep = self._plant_step(ctx)
+        pctx = ctypes.addressof(ctx)
         ctrl_step = controller.step
         diag = controller.diagnostics if append is not None else None
         jacobi = coupling == "jacobi"
@@ -227,29 +292,11 @@ class ClosedLoop:
                 if diag is not None:
                     append(diag())
                 fail_n = n
-                h = steps[n]
-                if v3:
-                    st = set_in(comp, in_vr, 4, u_base + n * u_row, 4)
-                    if st > 1:
-                        check("fmi3SetFloat64", st, t)
-                    st = do_step(comp, t, h, True, f0, f1, f2, f3)
-                    if st > 1:
-                        check("fmi3DoStep", st, t)
-                    if term.value:
+                st = pstep(pctx)            # U row n in, doStep(t_n, h_n), Y row n + 1 out
+                if st:
+                    if st == TERMINATE:
                         return n, t, f"FMU requested termination at t = {t:.6g} s", n + 1
-                    st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row, no)
-                    if st > 1:
-                        check("fmi3GetFloat64", st, t)
-                else:
-                    st = set_in(comp, in_vr, 4, u_base + n * u_row)
-                    if st > 1:
-                        check("fmi2SetReal", st, t)
-                    st = do_step(comp, t, h, 1)
-                    if st > 1:
-                        check("fmi2DoStep", st, t)
-                    st = get_out(comp, out_vr, no, y_base + (n + 1) * y_row)
-                    if st > 1:
-                        check("fmi2GetReal", st, t)
+                    check(*call_name(st, ver), t)
         except FMUError as exc:          # t: the step that failed (controller or plant)
             return max(fail_n, 0), t, str(exc), fail_n + 1
         i = N * no
@@ -264,11 +311,20 @@ class ClosedLoop:
 
 
 def _columns(rows):
-    """[{name: value} per step] -> {name: float64 array} (names of the first row)."""
+    """[{name: value} per step] -> {name: float64 array} (names of the first row; a name a
+    later row lacks is NaN there)."""
     import numpy as np
-    k = len(rows)
-    return {name: np.fromiter((float(d.get(name, np.nan)) for d in rows), float, k)
-            for name in rows[0]}
+    names = list(rows[0])
+    if not names:
+        return {}
+    get = operator.itemgetter(*names)
+    try:         # every row has the first row's names (the usual case): one array
+        a = np.array([get(d) for d in rows], dtype=float).reshape(len(rows), len(names))
+    except (KeyError, TypeError, ValueError):
+        k = len(rows)
+        return {n: np.fromiter((float(d.get(n, np.nan)) for d in rows), float, k)
+                for n in names}
+    return {n: a[:, i] for i, n in enumerate(names)}
 
 
 def plant_loop(path, outputs=STATE, instance_name="plant"):

@@ -163,7 +163,7 @@ class RunResult:
     diagnostics: dict = field(default_factory=dict)
     fail_time: float | None = None
     fail_reason: str | None = None
-    wall_time: float = 0.0
+    wall_time: float = 0.0            # s: set-up and the steps (not the recording into columns)
     n_steps: int = 0
     fmi_version: int = 2
 
@@ -369,6 +369,7 @@ class Master:
         n_done = N
         diag_rows = {}
         measured = None
+        post = 0.0           # s after the steps (the diagnostics' columns): not in wall_time
         try:
             self._setup(t0, time_at(N, h, t0), params)
             self._loop.read_outputs(Y, 0, t0)          # outputs at t0
@@ -382,9 +383,11 @@ class Master:
                 enc = tuple(self._out_index[k] for k in _ENCODER) if sensor.encoder_cpr else None
                 stage = SensorModel(sensor, N, h, r, b, enc)
             times, steps = uniform_clock(N, h, t0)
+            t_loop = time.perf_counter()
             out = self._loop.run(controller, refs, T, Y, U, times, steps, stage=stage,
                                  torque_limit=float(torque_limit),
                                  record_diagnostics=record_diagnostics)
+            post = time.perf_counter() - t_loop - out.elapsed
             n_done, fail_time, reason, diag_rows = out.n_done, out.fail_time, out.reason, out.diagnostics
             if stage is not None:
                 measured = stage.recorded()
@@ -392,7 +395,7 @@ class Master:
                 reason += _STIFF_HINT
         if reason is not None:
             status = "failed"
-        wall = time.perf_counter() - wall0
+        wall = time.perf_counter() - wall0 - post
 
         # results ---------------------------------------------------------------------------
         m = n_done + 1                       # rows 0..n_done hold valid outputs

@@ -308,3 +308,48 @@ def test_fmi2_log_goes_to_its_own_master_and_survives_a_freed_one():
         "print('ok')\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+
+
+def test_plant_trampoline_and_python_calls_give_the_same_runs(master):
+    """The loop's plant step through trampoline.nwmr_plant_step (one ctypes call) and the same
+    three calls made from Python (the path without a C compiler) agree bit for bit: a full run
+    with a payload and a disturbance, and a run whose doStep fails (NaN F_d at t = 0.40 s)."""
+    from nwmr_cosim import trampoline
+    assert trampoline.functions() is not None          # gcc is there: the C path is tested
+    n = 201
+    F = np.sin(np.arange(n) * 0.05)
+    bad = F.copy()
+    bad[40] = np.nan
+    traj = make_trajectory("circle")
+    got = {}
+    try:
+        for fast in (True, False):
+            master._loop.fast = fast
+            ok = master.run(make_controller("AFNTSMDC"), traj, 2.0, parameters={"dm": 3.6},
+                            offset=(-0.1, -0.1, 0.0), disturbance=(F, -0.5 * F))
+            failed = master.run(make_controller("CKC"), traj, 2.0, disturbance=(bad, 0 * F))
+            got[fast] = (ok, failed)
+    finally:
+        master._loop.fast = True
+    (a, fa), (b, fb) = got[True], got[False]
+    assert a.ok and b.ok and np.ptp(a.outputs["x"]) > 0.1
+    for k in a.outputs:
+        assert np.array_equal(a.outputs[k], b.outputs[k]), k
+    for k in a.diagnostics:
+        assert np.array_equal(a.diagnostics[k], b.diagnostics[k]), k
+    assert np.array_equal(a.inputs["tau_R"], b.inputs["tau_R"])
+    assert fa.status == fb.status == "failed"
+    assert fa.fail_time == fb.fail_time == pytest.approx(0.40)
+    assert fa.fail_reason == fb.fail_reason and "DoStep" in fa.fail_reason
+    assert np.array_equal(fa.outputs["x"], fb.outputs["x"]) and len(fa.t) == 41
+
+
+def test_loop_refuses_a_recorder_the_c_step_would_overrun(master2):
+    """ClosedLoop checks the recorder's shape before the C writes into it."""
+    from nwmr_cosim.loop import uniform_clock
+    loop = master2._loop
+    times, steps = uniform_clock(10, 0.01)
+    Y = np.zeros((5, loop.n_out))                       # needs 11 rows
+    with pytest.raises(ValueError, match="recorder: Y needs"):
+        loop.run(ZeroController(), [None] * 11, np.zeros(11), Y, np.zeros((11, 4)),
+                 times, steps)
