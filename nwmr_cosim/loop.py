@@ -19,9 +19,11 @@ holds in row n what the plant applied over step n (F_d, T_d prefilled by the cal
 gets t_n. A non-finite or diverged plant state (|x + y + phi + v + omega| >= 1e12), a
 non-finite torque, an FMU error status or the FMU's terminate request end the run early.
 
-Speed: the FMU's C functions are called directly (ctypes function objects with void-pointer
-arguments from ``FMUInstance.raw_functions``), inputs are read from and outputs written to the
-recorder rows, so a step allocates nothing but the controller's own objects.
+Speed: the plant's step n (set the inputs from row n of U, doStep, get the outputs into row
+n + 1 of Y) is one ctypes call to ``trampoline.nwmr_plant_step`` (three ctypes calls from
+Python when there is no C compiler, ``ClosedLoop.fast = False``; the same values), inputs are
+read from and outputs written to the recorder rows, so a step allocates nothing but the
+controller's own objects.
 
 Examples
 --------

@@ -10,7 +10,8 @@ MODULES = ["nwmr_cosim.trajectories", "nwmr_cosim.controllers", "nwmr_cosim.cont
            "nwmr_cosim.tracking", "nwmr_cosim.metrics", "nwmr_cosim.ops", "nwmr_cosim.codegen",
            "nwmr_cosim.scenarios", "nwmr_cosim.scenario_rules", "nwmr_cosim.plant", "nwmr_cosim.fmu_instance",
            "nwmr_cosim.loop", "nwmr_cosim.sensors", "nwmr_cosim.master", "nwmr_cosim.analysis",
-           "nwmr_cosim.sampling", "nwmr_cosim.io", "nwmr_cosim.report", "nwmr_cosim.claims"]
+           "nwmr_cosim.sampling", "nwmr_cosim.io", "nwmr_cosim.report", "nwmr_cosim.claims",
+           "nwmr_cosim.trampoline"]
 
 
 @pytest.mark.parametrize("name", MODULES)
