@@ -51,8 +51,8 @@ from .errors import FMUError, UserError
 from .loop import ClosedLoop, uniform_clock
 from .sensors import SensorModel, sensor_active as _sensor_active
 
-__all__ = ["Master", "RunResult", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT", "INPUTS", "OUTPUTS", "PARAMETERS",
-           "REQUIRED", "ZeroController"]
+__all__ = ["Master", "RunResult", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
+           "INPUTS", "OUTPUTS", "PARAMETERS", "REQUIRED", "ZeroController"]
 
 # the contract lists come from the plant's variable table (fmu_build/variables.py)
 INPUTS = tuple(_variables.INPUTS)
