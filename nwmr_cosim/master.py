@@ -351,7 +351,7 @@ class Master:
         params["y0"] = ref0.y + offset[1]
         params["phi0"] = ref0.phi + offset[2]
         if sensor is not None and getattr(sensor, "encoder_cpr", 0) and not all(k in self.vars for k in _ENCODER):
-            raise UserError(f"encoder quantisation needs the outputs theta_R, theta_L, which the FMU lacks")
+            raise UserError("encoder quantisation needs the outputs theta_R, theta_L, which the FMU lacks")
 
         # preallocated recorder ---------------------------------------------------------------
         no = len(self.outputs)
