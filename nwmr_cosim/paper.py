@@ -59,7 +59,7 @@ _WORKER_BACKEND = "python"
 
 
 def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
-                  backend="python"):
+                  backend="python", meanwhile=None):
     """Run every (scenario, controller) on this process's Master (runner.master_for) or on
     `workers` forked processes, each with its own.
 
@@ -79,6 +79,11 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     backend : {"python", "native"}
         The Python controllers, or their native FMUs (built into the cache first, here,
         of the plant's FMI version; see native_backend).
+    meanwhile : callable or None
+        Zero-argument work for this process while the runs go on (paper: importing matplotlib
+        and preparing the figures, ~0.5 s that would otherwise leave the second core idle).
+        With it, workers = 1 means one forked process, not this one; the results are the same
+        (each run is deterministic and sees only its own Master).
 
     Returns
     -------
@@ -102,23 +107,41 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         from .native_backend import prepare
         prepare(scenarios, master.fmi_version)
     workers = max(1, min(int(workers or 1), total))
-    if workers == 1:
+    import multiprocessing as mp
+    forked = "fork" in mp.get_all_start_methods()
+    if workers == 1 and (meanwhile is None or not forked):
         with runner.MASTER_LOCK:
             for k, (sc, c) in enumerate(jobs, 1):
                 res = run_one(master, sc, c, backend)
                 results[sc.name][c] = res
                 report(k, sc.name, c, res)
+        if meanwhile is not None:
+            meanwhile()
         return results
     path = master.path
     runner.release_master()          # the workers load their own (in _worker_init)
-    import multiprocessing as mp
+    import threading
     from concurrent.futures import ProcessPoolExecutor
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
+    ctx = mp.get_context("fork") if forked else mp.get_context("spawn")
+    finished, lock = [0], threading.Lock()
+
+    def done(fut):                   # in the executor's thread: progress as each run ends
+        if fut.cancelled() or fut.exception() is not None:
+            return
+        with lock:
+            finished[0] += 1
+            report(finished[0], *fut.result())
+
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                              initargs=(path, fmi_version, names, backend)) as ex:
-        for k, (sname, cname, res) in enumerate(ex.map(_worker_run, jobs, chunksize=1), 1):
+        futures = [ex.submit(_worker_run, j) for j in jobs]
+        for f in futures:
+            f.add_done_callback(done)
+        if meanwhile is not None:
+            meanwhile()
+        for f in futures:            # in job order: the results' order is the scenarios'
+            sname, cname, res = f.result()
             results[sname][cname] = res
-            report(k, sname, cname, res)
     return results
 
 
@@ -188,6 +211,15 @@ def _bands_arg(values):
             raise UserError(f"--settling-band {k} = {v!r} is out of range; allowed: > 0 (m, m, rad)")
         bands[k] = float(v)
     return bands
+
+
+def _figures_meanwhile(args):
+    """The work of `run_scenarios(meanwhile=...)`: import matplotlib (plots), unless --no-plots."""
+    if getattr(args, "no_plots", False):
+        return None
+    def prepare():
+        from . import plots  # noqa: F401  (imported once here; the figure workers fork from it)
+    return prepare
 
 
 def _progress(msg):
@@ -266,7 +298,8 @@ def cli_paper(args):
     return _run_into(
         outdir, "paper", scenarios,
         lambda: run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version,
-                              workers=workers, progress=_progress, backend=backend),
+                              workers=workers, progress=_progress, backend=backend,
+                              meanwhile=_figures_meanwhile(args)),
         lambda results, t_sim: _finish(str(outdir), scenarios, results, True, args, fmu,
                                        args.fmi_version, t_sim, backend))
 
@@ -290,6 +323,6 @@ def cli_run(args):
         outdir, "run", [sc],
         lambda: run_scenarios([sc], fmu=fmu, fmi_version=args.fmi_version,
                               names=sc.fmu_names or None, workers=workers, progress=_progress,
-                              backend=backend),
+                              backend=backend, meanwhile=_figures_meanwhile(args)),
         lambda results, t_sim: _finish(str(outdir), [sc], results, False, args, fmu,
                                        args.fmi_version, t_sim, backend))
