@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 
 from . import runner
@@ -59,7 +60,7 @@ _WORKER_BACKEND = "python"
 
 
 def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
-                  backend="python", meanwhile=None):
+                  backend="python", meanwhile=None, extra=()):
     """Run every (scenario, controller) on this process's Master (runner.master_for) or on
     `workers` forked processes, each with its own.
 
@@ -84,53 +85,60 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         and preparing the figures, ~0.5 s that would otherwise leave the second core idle).
         With it, workers = 1 means one forked process, not this one; the results are the same
         (each run is deterministic and sees only its own Master).
+    extra : list of Scenario
+        Run after `scenarios`, in the same processes, for the figures (the sliding figures'
+        faster-period runs); counted apart in the progress lines ("[+k/n]").
 
     Returns
     -------
     dict
-        {scenario name: {controller: RunResult}}
+        {scenario name: {controller: RunResult}} of `scenarios` and `extra`
     """
-    jobs = [(sc, c) for sc in scenarios for c in sc.controllers]
+    main = [(sc, c) for sc in scenarios for c in sc.controllers]
+    jobs = main + [(sc, c) for sc in extra for c in sc.controllers]
     total = len(jobs)
-    results = {sc.name: {} for sc in scenarios}
+    results = {sc.name: {} for sc in (*scenarios, *extra)}
     t_start = time.perf_counter()
+    extra_names = {sc.name for sc in extra}
+    counts, count_lock = {False: 0, True: 0}, threading.Lock()
+    n_of = {False: len(main), True: total - len(main)}
 
-    def report(k, sname, cname, res):
-        if progress is not None:
-            state = "ok" if res.ok else f"FAILED at t = {res.fail_time:.3f} s: {res.fail_reason}"
-            progress(f"[{k:2d}/{total}] {sname:<12s} {cname:<9s} {state} "
-                     f"({res.wall_time:.3f} s, elapsed {time.perf_counter() - t_start:.2f} s)")
+    def report(sname, cname, res):
+        if progress is None:
+            return
+        with count_lock:                      # the pool calls this from its own thread
+            x = sname in extra_names
+            counts[x] += 1
+            k = f"+{counts[x]}" if x else f"{counts[x]:2d}"
+        state = "ok" if res.ok else f"FAILED at t = {res.fail_time:.3f} s: {res.fail_reason}"
+        progress(f"[{k}/{n_of[x]}] {sname:<12s} {cname:<9s} {state} "
+                 f"({res.wall_time:.3f} s, elapsed {time.perf_counter() - t_start:.2f} s)")
 
     # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
     master = runner.master_for(fmu, fmi_version, names)
     if backend == "native":          # built before any fork, so workers never race to build
         from .native_backend import prepare
-        prepare(scenarios, master.fmi_version)
+        prepare([*scenarios, *extra], master.fmi_version)
     workers = max(1, min(int(workers or 1), total))
     import multiprocessing as mp
     forked = "fork" in mp.get_all_start_methods()
     if workers == 1 and (meanwhile is None or not forked):
         with runner.MASTER_LOCK:
-            for k, (sc, c) in enumerate(jobs, 1):
+            for sc, c in jobs:
                 res = run_one(master, sc, c, backend)
                 results[sc.name][c] = res
-                report(k, sc.name, c, res)
+                report(sc.name, c, res)
         if meanwhile is not None:
             meanwhile()
         return results
     path = master.path
     runner.release_master()          # the workers load their own (in _worker_init)
-    import threading
     from concurrent.futures import ProcessPoolExecutor
     ctx = mp.get_context("fork") if forked else mp.get_context("spawn")
-    finished, lock = [0], threading.Lock()
 
     def done(fut):                   # in the executor's thread: progress as each run ends
-        if fut.cancelled() or fut.exception() is not None:
-            return
-        with lock:
-            finished[0] += 1
-            report(finished[0], *fut.result())
+        if not fut.cancelled() and fut.exception() is None:
+            report(*fut.result())
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                              initargs=(path, fmi_version, names, backend)) as ex:
@@ -168,10 +176,13 @@ def _parallel(jobs, workers):
         _JOBS = []
 
 
-def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=None, workers=None):
+def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=None, workers=None,
+                  faster=None):
     """metrics.json, metrics_extra.json, one CSV per run, PNG figures and report.md.
 
     CSVs and figures are written by `workers` forked processes (default: min(2, CPUs)).
+    `faster`: the sliding figures' faster-period runs if already made ({name: {controller:
+    RunResult}}, see plots.figure_jobs); `results` holds the experiments' runs only.
     """
     from . import report
     from .io import atomic_write_csv
@@ -182,7 +193,7 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         from . import plots as _plots
         fmu = (fmu_info or {}).get("path")        # the faster-period runs use the run's plant
         jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
-                                   fmu=None if fmu in (None, "bundled") else fmu)
+                                   fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
     n_fig = len(jobs)
     for sc in scenarios:
         for c, res in results[sc.name].items():
@@ -213,21 +224,47 @@ def _bands_arg(values):
     return bands
 
 
-def _figures_meanwhile(args):
-    """The work of `run_scenarios(meanwhile=...)`: import matplotlib (plots), unless --no-plots."""
-    if getattr(args, "no_plots", False):
-        return None
-    def prepare():
-        from . import plots  # noqa: F401  (imported once here; the figure workers fork from it)
-    return prepare
-
-
 def _progress(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
+def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
+    """The run phase of `paper` / `run`: the scenarios' runs and, with figures and the Python
+    controllers, the sliding figures' faster-period runs (sliding_runs.faster_scenarios) in
+    the same pool, while this process imports matplotlib and builds the figures
+    (plots.prewarm, as run_scenarios' `meanwhile`): the import then costs no wall time.
+
+    Returns
+    -------
+    (dict, dict, float)
+        {scenario: {controller: RunResult}} of `scenarios`, the same of the faster runs, and
+        the wall time (s) from the start to the end of the last run.
+    """
+    plots = not getattr(args, "no_plots", False)
+    fast = []
+    if plots and backend == "python":
+        from .sliding_runs import faster_scenarios
+        fast = faster_scenarios(scenarios)
+    t0 = time.perf_counter()
+    last = [t0]
+
+    def progress(msg):               # called as each run ends
+        last[0] = time.perf_counter()
+        _progress(msg)
+
+    def prepare():
+        from . import plots as _plots
+        _plots.prewarm(scenarios, paper_mode)
+
+    res = run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version, names=names,
+                        workers=workers, progress=progress, backend=backend,
+                        meanwhile=prepare if plots else None, extra=fast)
+    main = {sc.name: res[sc.name] for sc in scenarios}
+    return main, {f.name: res[f.name] for f in fast}, last[0] - t0
+
+
 def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version, t_sim,
-            backend="python"):
+            backend="python", faster=None):
     from . import report
     from .native_backend import describe, prepare
     fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
@@ -238,7 +275,7 @@ def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version,
     try:
         files, metrics, extra = write_outputs(outdir, scenarios, results, paper_mode,
                                               plots=not getattr(args, "no_plots", False),
-                                              fmu_info=fmu_info)
+                                              fmu_info=fmu_info, faster=faster)
     except OSError as exc:
         # every file is written atomically: what is on disk is whole, the rest is not there
         where = getattr(exc, "filename", None) or outdir
@@ -253,16 +290,15 @@ def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version,
     return 0, files
 
 
-def _run_into(outdir, command, scenarios, run, finish):
-    """Lock outdir, run, write the outputs, then remove the stale outputs of a previous run
-    of this tool (only files its manifest lists) and record this run's files."""
+def _run_into(outdir, command, run, finish):
+    """Lock outdir, run (-> (results, faster runs, simulation wall time)), write the outputs,
+    then remove the stale outputs of a previous run of this tool (only files its manifest
+    lists) and record this run's files."""
     from .outputs import output_lock, owned_outputs, replace_outputs
     from .signals import sigterm_as_interrupt
     with sigterm_as_interrupt(), output_lock(outdir, command):
         old = owned_outputs(outdir)
-        t0 = time.perf_counter()
-        results = run()
-        rc, files = finish(results, time.perf_counter() - t0)
+        rc, files = finish(*run())
         try:
             replace_outputs(outdir, old, files, command)
         except OSError as exc:
@@ -296,12 +332,10 @@ def cli_paper(args):
     outdir = ensure_output_dir(args.output)
     fmu = getattr(args, "fmu", None)
     return _run_into(
-        outdir, "paper", scenarios,
-        lambda: run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version,
-                              workers=workers, progress=_progress, backend=backend,
-                              meanwhile=_figures_meanwhile(args)),
-        lambda results, t_sim: _finish(str(outdir), scenarios, results, True, args, fmu,
-                                       args.fmi_version, t_sim, backend))
+        outdir, "paper",
+        lambda: _runs(scenarios, args, True, fmu, None, workers, backend),
+        lambda results, faster, t_sim: _finish(str(outdir), scenarios, results, True, args,
+                                               fmu, args.fmi_version, t_sim, backend, faster))
 
 
 def cli_run(args):
@@ -320,9 +354,7 @@ def cli_run(args):
     outdir = ensure_output_dir(args.output)
     fmu = getattr(args, "fmu", None) or sc.fmu_path
     return _run_into(
-        outdir, "run", [sc],
-        lambda: run_scenarios([sc], fmu=fmu, fmi_version=args.fmi_version,
-                              names=sc.fmu_names or None, workers=workers, progress=_progress,
-                              backend=backend, meanwhile=_figures_meanwhile(args)),
-        lambda results, t_sim: _finish(str(outdir), [sc], results, False, args, fmu,
-                                       args.fmi_version, t_sim, backend))
+        outdir, "run",
+        lambda: _runs([sc], args, False, fmu, sc.fmu_names or None, workers, backend),
+        lambda results, faster, t_sim: _finish(str(outdir), [sc], results, False, args, fmu,
+                                               args.fmi_version, t_sim, backend, faster))

@@ -29,7 +29,8 @@ from .metrics import window_mask, wrap_angle  # noqa: E402
 from .report import figure_caption, figure_order  # noqa: E402,F401  (captions are report text)
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
-           "errors_figure", "zoom_window", "figure_jobs", "make_figures", "figure_caption",
+           "errors_figure", "zoom_window", "figure_jobs", "figure_templates", "prewarm",
+           "make_figures", "figure_caption",
            "figure_order"]
 
 DPI = 100
@@ -263,6 +264,12 @@ def inputs_figure(runs, title, window=None, zoom=None, reuse=False):
     return fig
 
 
+def _errors_axes():
+    return plt.subplots(3, 1, figsize=FIGSIZE["errors"], dpi=DPI, sharex=True,
+                        gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.89, "bottom": 0.08,
+                                     "hspace": 0.3})[0]
+
+
 def errors_figure(runs, title, window, reuse=False):
     """(a)-(c) x_e, y_e, phi_e of every run over the window: like Fig. 9 (11-18 s).
 
@@ -280,10 +287,7 @@ def errors_figure(runs, title, window, reuse=False):
     matplotlib.figure.Figure
         Size ``FIGSIZE["errors"]``; x_e, y_e in cm, phi_e in rad, time in s.
     """
-    fig = _figure("errors", (), lambda: plt.subplots(
-        3, 1, figsize=FIGSIZE["errors"], dpi=DPI, sharex=True,
-        gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.89, "bottom": 0.08,
-                     "hspace": 0.3})[0], reuse)
+    fig = _figure("errors", (), _errors_axes, reuse)
     axs = fig.axes
     for c, r in runs.items():
         if not len(r.t):
@@ -316,9 +320,9 @@ def _save(fig, outdir, name):
 _PAPER = {"offset": (5, 6, "with initial posture offset"), "load": (7, 8, "with load uncertainty"),
           "disturbance": (9, 10, "under external disturbance")}
 
-def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
+def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
     """Zero-argument callables, each writing one figure and returning its path; the slowest
-    (the sliding-variable figures, which run the faster-period simulations) first.
+    (the sliding-variable figures, with the faster-period runs) first.
 
     Parameters
     ----------
@@ -330,8 +334,14 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
         Paper file names and figure numbers (Figs. 5-10).
     fmu : str or None
         Plant FMU of the faster-period runs (None: the scenario's ``fmu_path``, else bundled).
+    faster : dict or None
+        {scenario name: {controller: RunResult}} holding the faster-period runs already made
+        (``sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
+        scenario without them runs them itself.
     """
     from . import plots_sliding
+    from .sliding_runs import faster_name
+    faster = faster or {}
     jobs, slow = [], []
 
     def job(make, name, kind="normal"):
@@ -341,8 +351,9 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
         runs = results[sc.name]
         whole = (0.0, sc.duration)
         if plots_sliding.sliding_controllers(runs):
-            job(lambda sc=sc, runs=runs: plots_sliding.sliding_job_figure(
-                sc, runs, outdir, fmu=fmu, reuse=True),
+            job(lambda sc=sc, runs=runs, fast=faster.get(faster_name(sc)):
+                plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu, reuse=True,
+                                                 faster=fast),
                 f"{sc.name}_sliding.png", "slow")
         if paper_mode and sc.name in _PAPER:
             a, b, what = _PAPER[sc.name]
@@ -376,6 +387,50 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
                 runs, f"{n}: tracking errors of {_controllers(runs)}, "
                       f"{win[0]:g}-{win[1]:g} s", win, reuse=True), f"{n}_errors_window.png")
     return slow + jobs
+
+
+def figure_templates(scenarios, paper_mode):
+    """{(kind, layout): build} of the figures that ``figure_jobs`` of `scenarios` will reuse,
+    predicted from the scenarios alone (every run with samples): what ``prewarm`` builds
+    before the runs end. A wrong guess (a run that failed at its start) only costs speed: that
+    job builds its own figure."""
+    from . import plots_sliding
+    out = {}
+    for sc in scenarios:
+        rows, nc = plots_sliding.sliding_layout(sc)
+        if rows:
+            out[("sliding", (rows, nc))] = lambda rows=rows, nc=nc: plots_sliding.sliding_axes(rows,
+                                                                                              nc)
+        n = len(sc.controllers) or 1
+        out[("inputs", (n,))] = lambda n=n: _inputs_axes(n)
+        if paper_mode and sc.name in _PAPER:
+            kind = "errors" if sc.name == "disturbance" else "tracking"
+        else:
+            kind = "tracking"
+            if sc.window is not None:
+                out[("errors", ())] = _errors_axes
+        out[(kind, ())] = _errors_axes if kind == "errors" else _tracking_axes
+    return out
+
+
+def prewarm(scenarios, paper_mode):
+    """Build the reusable figures of `scenarios` (``figure_templates``) in this process, before
+    the figure jobs fork from it.
+
+    Building a figure's axes costs a third to half of drawing it; built once here (while the
+    runs go on in another process: paper._runs), the forked figure workers inherit them
+    instead of each building its own. Drawing them here as well would warm more (tick
+    artists, text caches) but costs as much as it saves in the workers, and makes this
+    process, not the runs, the longer of the two (bench/bench_figures.py --command).
+    Reused figures draw the same pixels as new ones (tests/test_plots.py).
+
+    Parameters
+    ----------
+    scenarios : list of Scenario
+    paper_mode : bool
+    """
+    for (kind, layout), build in figure_templates(scenarios, paper_mode).items():
+        _figure(kind, layout, build, reuse=True)
 
 
 def make_figures(outdir, scenarios, results, paper_mode, fmu=None):

@@ -4,9 +4,10 @@
 Inside the layer the sampled loop obeys s[k+1] ~ (1 - g) s[k] (scenarios.sampled_layer_gains);
 with the paper's gains, varrho = 0.04 and T = 0.01 s, g > 2, so s cannot settle in the layer and
 chatters from sample to sample. The faster point (``FAST_PERIOD``) has g < 2. Its runs are extra
-simulations made here, only over the plotted window (a 2 s span), by ``faster_point_runs`` —
-the one function that calls the runner, so it can be re-pointed when the runner moves. When
-the claims map (issue 13) exists, its runs are the natural source instead.
+simulations from 0 to the end of the plotted window (``sliding_runs``, no matplotlib): `paper`
+and `run` make them beside the experiment's own runs (``sliding_runs.faster_scenarios``) and
+pass them in; a figure without them runs them itself (``faster_point_runs``). When the claims
+map (issue 13) exists, its runs are the natural source instead.
 
 The run's own s_1, s_2 are its CSV's ``diag_s1``, ``diag_s2``; the faster runs' s_1, s_2 are
 written beside the figure as ``<experiment>_<controller>_T<period>_sliding.csv`` (t, s1, s2,
@@ -15,80 +16,26 @@ tau_R, tau_L), so every plotted number is in a file.
 
 from __future__ import annotations
 
-import copy
 import os
 
 import numpy as np
 
 from .plots import DPI, FIGSIZE, _figure, _grid, plt, style
+# the runs and window of this figure live in sliding_runs (no matplotlib: paper runs them
+# beside the experiments' runs); faster_point_runs is looked up here, so tests can replace it
+from .sliding_runs import (FAST_PERIOD, SLIDING, SPAN, at_period as _at_period,  # noqa: F401
+                           faster_name, faster_point_runs, has_faster as _has_faster,
+                           sliding_window)
 
 __all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window", "faster_point_runs",
-           "layer_stats", "sliding_figure", "sliding_job_figure"]
+           "layer_stats", "sliding_axes", "sliding_layout", "sliding_figure", "sliding_job_figure"]
 
-FAST_PERIOD = 0.002     # s, a period of the claims map's default grid (issue 13) where g < 2
-SPAN = 1.0              # s, plotted window: ~100 samples at 10 ms, each step visible
 YZOOM = 5.0             # y limits +/- YZOOM varrho: the layer fills a fifth of the height
-SLIDING = ("CSMDC", "AFNTSMDC")
 
 
 def sliding_controllers(runs):
     """The controllers of `runs` with recorded s_1, s_2 (CSMDC, AFNTSMDC)."""
     return [c for c in SLIDING if c in runs and len(runs[c].t) and "s1" in runs[c].diagnostics]
-
-
-def sliding_window(sc):
-    """(t0, t1), s: SPAN seconds from 0.2 s before the settling reference time (the shock
-    onset of the disturbance experiment, else 0), kept inside the run."""
-    a = max(0.0, sc.settling_reference() - 0.2)
-    a = max(0.0, min(a, sc.duration - SPAN))
-    return a, min(sc.duration, a + SPAN)
-
-
-def _at_period(sc, period, duration=None):
-    """A copy of scenario sc with controller period `period` (set in every controller's gains,
-    so sampled_layer_gains and the runner both see it) and optionally a shorter horizon."""
-    fast = copy.deepcopy(sc)
-    fast.step = float(period)
-    if duration is not None:
-        fast.duration = round(duration / period) * period
-    fast.gains = {c: {**fast.gains.get(c, {}), "period": fast.step} for c in fast.controllers}
-    fast.window, fast.settling_from = None, None     # no metrics are taken from these runs
-    return fast
-
-
-def faster_point_runs(sc, period, t_end, controllers, fmi_version=2, fmu=None):
-    """Run `controllers` on scenario sc at controller period `period` from 0 to `t_end`.
-
-    Calls ``nwmr_cosim.paper.run_scenarios([scenario], fmu=..., fmi_version=..., names=...)``
-    (one process), read-only: the only place the figures run simulations.
-
-    Parameters
-    ----------
-    sc : Scenario
-    period : float
-        Controller period = communication step, s.
-    t_end : float
-        Horizon, s.
-    controllers : list of str
-    fmi_version : int
-    fmu : str or None
-        Plant FMU (None: sc.fmu_path, else the bundled one). `paper --fmu FILE` does not reach
-        here yet (paper.write_outputs does not pass it to figure_jobs), so the column heading
-        names the plant the extra runs used.
-
-    Returns
-    -------
-    (dict, Scenario)
-        {controller: RunResult} and the scenario that ran.
-    """
-    from .paper import run_scenarios
-    fast = _at_period(sc, period, t_end)
-    fast.controllers = list(controllers)
-    fast.name = f"{sc.name}_T{period:g}"
-    fast.validate()
-    res = run_scenarios([fast], fmu=fmu or sc.fmu_path, fmi_version=fmi_version,
-                        names=sc.fmu_names or None)
-    return res[fast.name], fast
 
 
 def _varrho(sc, controller):
@@ -125,6 +72,24 @@ def layer_stats(t, s, varrho, window):
     return float(np.mean(a <= varrho)), float(a.max())
 
 
+def sliding_axes(nrows, ncols):
+    """The empty sliding-variable figure: nrows x ncols axes, shared time axis, one y axis
+    per row (``plots.prewarm`` builds it ahead of the data)."""
+    return plt.subplots(nrows, ncols, figsize=FIGSIZE["sliding"], dpi=DPI, squeeze=False,
+                        sharex=True, sharey="row",
+                        gridspec_kw={"left": 0.08, "right": 0.99, "top": 0.87, "bottom": 0.07,
+                                     "hspace": 0.12, "wspace": 0.1})[0]
+
+
+def sliding_layout(sc):
+    """(rows, columns) of scenario sc's sliding-variable figure when all its runs have samples:
+    two rows per sliding controller, a second column when its period is slower than
+    FAST_PERIOD (the key of the figure ``plots.prewarm`` builds ahead)."""
+    n = sum(c in SLIDING for c in sc.controllers)
+    return 2 * n, 2 if _has_faster(sc) else 1
+
+
+
 def sliding_figure(title, columns, window, reuse=False):
     """s_1 (m/s) and s_2 (rad/s) of each controller against +/-varrho: one row per
     (controller, variable), one column per controller period.
@@ -147,10 +112,7 @@ def sliding_figure(title, columns, window, reuse=False):
     ctrls = list(dict.fromkeys(c for col in columns for c in col[1]))
     rows = [(c, i) for c in ctrls for i in (0, 1)]
     nc = len(columns)
-    fig = _figure("sliding", (len(rows), nc), lambda: plt.subplots(
-        len(rows), nc, figsize=FIGSIZE["sliding"], dpi=DPI, squeeze=False, sharex=True,
-        sharey="row", gridspec_kw={"left": 0.08, "right": 0.99, "top": 0.87, "bottom": 0.07,
-                                   "hspace": 0.12, "wspace": 0.1})[0], reuse)
+    fig = _figure("sliding", (len(rows), nc), lambda: sliding_axes(len(rows), nc), reuse)
     axs = np.array(fig.axes, dtype=object).reshape(len(rows), nc)
     for k, (c, i) in enumerate(rows):
         unit = "m/s" if i == 0 else "rad/s"
@@ -210,26 +172,45 @@ def _write_sliding_csv(outdir, exp, period, runs):
                           r.inputs["tau_R"], r.inputs["tau_L"]])
 
 
-def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False):
+def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
     """The sliding-variable figure of experiment sc: its own CSMDC/AFNTSMDC runs and, when its
-    period is slower than FAST_PERIOD, runs at FAST_PERIOD over the plotted window (their
-    data written to outdir).
+    period is slower than FAST_PERIOD, runs at FAST_PERIOD over 0 to the end of the plotted
+    window (their data written to outdir).
+
+    Parameters
+    ----------
+    sc : Scenario
+    runs : dict
+        {controller: RunResult} of sc.
+    outdir : str
+    fmu : str or None
+        Plant of the faster runs when they are made here.
+    reuse : bool
+        Reuse this process's figure of the same layout (plots._figure).
+    faster : dict or None
+        {controller: RunResult} of ``sliding_runs.faster_scenarios``' scenario of sc, when
+        they were run beside sc (paper); None, or other controllers than those drawn: run here.
 
     Returns
     -------
     matplotlib.figure.Figure
     """
     from .scenarios import sampled_layer_gains
+    from .sliding_runs import faster_scenario
     ctrls = sliding_controllers(runs)
     window = sliding_window(sc)
     own = {c: runs[c] for c in ctrls}
     here = _at_period(sc, sc.step)
     columns = [(f"controller period T = {sc.step:g} s (this run)", own,
                 {c: _varrho(here, c) for c in ctrls}, sampled_layer_gains(here))]
-    if sc.step > FAST_PERIOD * (1 + 1e-9):
+    if _has_faster(sc):
         try:
-            fast_runs, fast_sc = faster_point_runs(sc, FAST_PERIOD, window[1], ctrls,
-                                                   own[ctrls[0]].fmi_version, fmu)
+            if faster is not None and list(faster) == ctrls:
+                fast_runs = faster
+                fast_sc = faster_scenario(sc, FAST_PERIOD, window[1], ctrls)
+            else:
+                fast_runs, fast_sc = faster_point_runs(sc, FAST_PERIOD, window[1], ctrls,
+                                                       own[ctrls[0]].fmi_version, fmu)
         except Exception as exc:     # noqa: BLE001 - the figure must not cost the run's results
             columns.append((f"T = {FAST_PERIOD:g} s: extra run not possible ({exc})"[:90], {},
                             columns[0][2], {}))
