@@ -1,37 +1,72 @@
-"""CPU and wall time of each figure job of `nwmr-cosim paper` (timings live here, never in tests).
+"""CPU and wall time of each figure job of `nwmr-cosim paper`, and of the whole command
+(timings live here, never in tests).
 
     PYTHONPATH=$PWD python bench/bench_figures.py [-o DIR] [--repeat R]
+    PYTHONPATH=$PWD python bench/bench_figures.py --command N [--tree DIR ...]
 
-Runs the paper's 3 x 4 runs once, then each figure job of ``plots.figure_jobs`` R times in this
-process (serially) and prints the best CPU time (process_time: less sensitive to other load on
-the machine than wall time) and wall time per figure, and their sums. The sliding-variable jobs
-include their faster-period simulations.
+Default: runs the paper's 3 x 4 runs once, then each figure job of ``plots.figure_jobs`` R
+times in this process (serially) and prints the best CPU time (process_time: less sensitive
+to other load on the machine than wall time) and wall time per figure, and their sums. Here
+the sliding-variable jobs include their faster-period runs (`paper` makes those beside the
+experiments' runs instead).
+
+``--command N``: runs ``python -m nwmr_cosim.cli paper -o DIR`` N times from each source tree
+given with ``--tree`` (default: this one; several trees alternate, so a before/after pair sees
+the same load) and prints wall, user and sys time (the command and its child processes) per
+run, best and median, with the 1-minute load average before each run: on a shared 2-core
+machine other work inflates wall time, so compare runs taken together.
 """
 
 import argparse
 import os
+import resource
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--output", default=None)
-    ap.add_argument("--repeat", type=int, default=2)
-    args = ap.parse_args(argv)
+def _one_command(tree, out):
+    """(wall, user, sys) in s of one `paper` run from source tree `tree`."""
+    env = {**os.environ, "PYTHONPATH": tree}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "paper", "-o", out], cwd=tree,
+                   env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, after.ru_utime - before.ru_utime, after.ru_stime - before.ru_stime
+
+
+def bench_command(trees, n, out):
+    """Print per-run and best/median wall, user, sys of `paper` for each tree."""
+    rows = {t: [] for t in trees}
+    for i in range(n):
+        for t in trees:
+            load = os.getloadavg()[0]
+            w, u, s = _one_command(t, os.path.join(out, f"paper_{trees.index(t)}"))
+            rows[t].append((w, u, s))
+            print(f"{t}: run {i + 1}: {w:.2f} s wall, {u:.2f} s user, {s:.2f} s sys "
+                  f"(load average {load:.2f})", flush=True)
+    for t, r in rows.items():
+        w, u, s = zip(*r)
+        print(f"{t}: wall best {min(w):.2f} median {statistics.median(w):.2f} s; user best "
+              f"{min(u):.2f} median {statistics.median(u):.2f} s; sys median "
+              f"{statistics.median(s):.2f} s; {len(r)} runs, {os.cpu_count()} CPUs")
+
+
+def bench_jobs(out, repeat):
     t0 = time.perf_counter()
     from nwmr_cosim import paper, plots
     t_import = time.perf_counter() - t0
-    out = args.output or tempfile.mkdtemp(prefix="bench_figures_")
-    os.makedirs(out, exist_ok=True)
     scs = paper.paper_scenarios()
     res = paper.run_scenarios(scs)
     jobs = plots.figure_jobs(out, scs, res, paper_mode=True)
     rows = []
     for j in jobs:
         best_c = best_w = float("inf")
-        for _ in range(max(1, args.repeat)):
+        for _ in range(max(1, repeat)):
             c0, w0 = time.process_time(), time.perf_counter()
             path = j()
             best_c = min(best_c, time.process_time() - c0)
@@ -43,6 +78,24 @@ def main(argv=None):
         print(f"{name:34s} {c:8.3f} {w:8.3f}")
     print(f"{'sum':34s} {sum(r[1] for r in rows):8.3f} {sum(r[2] for r in rows):8.3f}")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--output", default=None)
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--command", type=int, default=0, metavar="N",
+                    help="time the whole `paper` command N times instead")
+    ap.add_argument("--tree", action="append", default=None,
+                    help="source tree to run `paper` from (repeatable; default: this one)")
+    args = ap.parse_args(argv)
+    out = args.output or tempfile.mkdtemp(prefix="bench_figures_")
+    os.makedirs(out, exist_ok=True)
+    if args.command:
+        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        bench_command([os.path.abspath(t) for t in (args.tree or [here])], args.command, out)
+    else:
+        bench_jobs(out, args.repeat)
     return 0
 
 
