@@ -243,3 +243,37 @@ def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, c
     for p in csvs:                       # every CSV already written is whole
         text = p.read_text()
         assert text.endswith("\n") and len(text.splitlines()) == 1 + 11
+
+
+def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monkeypatch):
+    """run_scenarios(meanwhile=...) runs in a forked worker while this process does the
+    meanwhile work; extra scenarios come after, counted apart: every run bit-for-bit as here."""
+    import numpy as np
+    from nwmr_cosim import paper
+    from nwmr_cosim.sliding_runs import faster_scenarios
+    scs = paper.paper_scenarios(1.0)
+    fast = faster_scenarios(scs)
+    here = paper.run_scenarios(scs + fast)
+    real = paper.run_one
+
+    def run_one(*a, **k):               # tags each result with the process that made it
+        res = real(*a, **k)
+        res.made_in = os.getpid()
+        return res
+    monkeypatch.setattr(paper, "run_one", run_one)
+    seen, lines = [], []
+    got = paper.run_scenarios(scs, meanwhile=lambda: seen.append(os.getpid()),
+                              progress=lines.append, extra=fast)
+    assert seen == [os.getpid()]
+    made = {r.made_in for runs in got.values() for r in runs.values()}
+    assert len(made) == 1 and os.getpid() not in made           # one forked worker
+    assert list(got) == [sc.name for sc in scs + fast]
+    for name, runs in here.items():
+        assert list(got[name]) == list(runs)
+        for c, r in runs.items():
+            (h1, c1), (h2, c2) = r.columns(), got[name][c].columns()
+            assert h1 == h2 and all(np.array_equal(a, b) for a, b in zip(c1, c2)), (name, c)
+    assert len(lines) == 18
+    assert sum(ln.startswith("[12/12]") for ln in lines) == 1
+    assert sum(ln.startswith("[+6/6]") for ln in lines) == 1
+    assert all("_T0.002" in ln for ln in lines if ln.startswith("[+"))

@@ -11,7 +11,7 @@ import matplotlib.colors as mcolors
 import numpy as np
 import pytest
 
-from nwmr_cosim import paper, plots, plots_sliding
+from nwmr_cosim import paper, plots, plots_sliding, sliding_runs
 
 EXPS = ("offset", "load", "disturbance")
 DURATION = 2.0
@@ -218,3 +218,70 @@ def test_run_mode_figures_follow_the_scenario(tmp_path):
     only = dataclasses.replace(sc, name="ckc", controllers=["CKC"]).validate()
     jobs = plots.figure_jobs(str(tmp_path), [only], paper.run_scenarios([only]), False)
     assert len(jobs) == 2
+
+
+def test_figures_built_ahead_are_the_ones_the_jobs_use_and_draw_the_same(written, tmp_path):
+    """plots.prewarm predicts every (kind, layout) of figure_jobs from the scenarios alone: the
+    jobs after it build no figure of their own, and write the same pixels as jobs without it."""
+    _, scs, res, _ = written
+    faster = paper.run_scenarios([], extra=sliding_runs.faster_scenarios(scs))
+    pngs = {}
+    for d, ahead in (("new", False), ("ahead", True)):
+        plots._CACHE.clear()
+        plots.plt.close("all")
+        if ahead:
+            plots.prewarm(scs, paper_mode=True)
+            built = dict(plots._CACHE)
+            assert set(built) == {("sliding", (4, 2)), ("inputs", (4,)), ("tracking", ()),
+                                  ("errors", ())}
+        os.makedirs(tmp_path / d)
+        pngs[d] = sorted(j() for j in plots.figure_jobs(str(tmp_path / d), scs, res, True,
+                                                         faster=faster))
+    assert plots._CACHE == built                      # the same Figure objects, no new ones
+    assert len(pngs["new"]) == len(EXPECTED)
+    for a, b in zip(pngs["new"], pngs["ahead"]):
+        assert os.path.basename(a) == os.path.basename(b)
+        assert np.array_equal(_decode(a), _decode(b)), a
+    plots._CACHE.clear()
+    plots.plt.close("all")
+
+
+def _decode(path):
+    from PIL import Image
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGBA"))
+
+
+def test_faster_runs_made_beside_the_experiment_are_the_ones_the_figure_would_make(written,
+                                                                                 tmp_path):
+    """The faster-period runs of sliding_runs.faster_scenarios, run in the experiments' pool,
+    give the sliding figure and its CSVs exactly what the figure's own runs give."""
+    out, scs, res, _ = written
+    sc = next(s for s in scs if s.name == "disturbance")
+    (fast,) = sliding_runs.faster_scenarios([sc])
+    assert fast.name == "disturbance_T0.002" and fast.controllers == ["CSMDC", "AFNTSMDC"]
+    assert fast.duration == pytest.approx(plots_sliding.sliding_window(sc)[1])
+    ahead = paper.run_scenarios([], extra=[fast])[fast.name]
+    dirs = [tmp_path / "own", tmp_path / "ahead"]
+    for d, given in zip(dirs, (None, ahead)):
+        os.makedirs(d)
+        fig = plots_sliding.sliding_job_figure(sc, res[sc.name], str(d), faster=given)
+        d.joinpath("fig.raw").write_bytes(_pixels(fig))
+        plots.plt.close(fig)
+    for name in ("fig.raw", "disturbance_CSMDC_T0.002_sliding.csv",
+                 "disturbance_AFNTSMDC_T0.002_sliding.csv"):
+        assert (dirs[0] / name).read_bytes() == (dirs[1] / name).read_bytes(), name
+    # runs of other controllers than the figure draws are not taken: the figure runs its own
+    calls = []
+    real = plots_sliding.faster_point_runs
+
+    def counting(*a, **k):
+        calls.append(a[3])
+        return real(*a, **k)
+    plots_sliding.faster_point_runs = counting
+    try:
+        plots.plt.close(plots_sliding.sliding_job_figure(sc, res[sc.name], str(dirs[1]),
+                                                         faster={"CSMDC": ahead["CSMDC"]}))
+    finally:
+        plots_sliding.faster_point_runs = real
+    assert calls == [["CSMDC", "AFNTSMDC"]]
