@@ -155,25 +155,90 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
 
 # ---- outputs ----------------------------------------------------------------------------------
 
-_JOBS = []
+def _take(counter, n):
+    """The next job index from the shared counter, or None when all are taken."""
+    with counter.get_lock():
+        i = counter.value
+        counter.value = i + 1 if i < n else n
+    return i if i < n else None
 
 
-def _do_job(i):
-    return str(_JOBS[i]())
+def _stop_all(counter, n):
+    with counter.get_lock():
+        counter.value = n
+
+
+def _job_child(jobs, counter, conn):
+    """A forked job process: take jobs until none is left, send (i, ok, path or exception)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    while (i := _take(counter, len(jobs))) is not None:
+        try:
+            conn.send((i, True, str(jobs[i]())))
+        except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
+            _stop_all(counter, len(jobs))
+            try:
+                conn.send((i, False, exc))
+            except Exception:     # noqa: BLE001 - an exception that does not pickle
+                conn.send((i, False, RuntimeError(f"{type(exc).__name__}: {exc}")))
+    conn.send(None)
+    conn.close()
 
 
 def _parallel(jobs, workers):
-    """Run zero-argument callables, in `workers` forked processes when possible."""
-    global _JOBS
+    """Run zero-argument callables on `workers` processes: this one and `workers - 1` forked
+    ones, each taking the next job from a shared counter (this process, where matplotlib is
+    imported and the figures are built, draws as well instead of waiting; its jobs also skip
+    the copy-on-write cost of a fork). Returns str(result) in job order; the first exception
+    (in job order) is raised once every process has stopped, and a forked process that dies
+    is an error, never a wait."""
     import multiprocessing as mp
+    from multiprocessing.connection import wait
     if workers <= 1 or len(jobs) < 2 or "fork" not in mp.get_all_start_methods():
         return [str(j()) for j in jobs]
-    _JOBS = jobs
+    ctx = mp.get_context("fork")
+    n = len(jobs)
+    counter = ctx.Value("i", 0)
+    done, errors, children = {}, {}, []
     try:
-        with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
-            return pool.map(_do_job, range(len(jobs)), chunksize=1)
+        for _ in range(min(workers, n) - 1):
+            r, w = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_job_child, args=(jobs, counter, w), daemon=True)
+            proc.start()
+            w.close()
+            children.append((proc, r))
+        while (i := _take(counter, n)) is not None:
+            try:
+                done[i] = str(jobs[i]())
+            except Exception as exc:  # noqa: BLE001 - raised below, in job order
+                _stop_all(counter, n)
+                errors[i] = exc
+        for proc, conn in children:
+            while True:
+                wait([conn, proc.sentinel])
+                try:
+                    msg = conn.recv() if conn.poll() else None
+                except EOFError:          # gone without its end mark: killed, or crashed
+                    proc.join(5)
+                    raise RuntimeError(f"an output worker (pid {proc.pid}) ended with exit "
+                                       f"code {proc.exitcode} before its jobs were done") from None
+                if msg is None:
+                    break
+                i, ok, value = msg
+                (done if ok else errors)[i] = value
     finally:
-        _JOBS = []
+        for proc, conn in children:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
+            conn.close()
+    if errors:
+        raise errors[min(errors)]
+    missing = [i for i in range(n) if i not in done]
+    if missing:
+        raise RuntimeError(f"output jobs {missing} were not done")
+    return [done[i] for i in range(n)]
 
 
 def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=None, workers=None,
