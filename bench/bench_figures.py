@@ -4,11 +4,12 @@
     PYTHONPATH=$PWD python bench/bench_figures.py [-o DIR] [--repeat R]
     PYTHONPATH=$PWD python bench/bench_figures.py --command N [--tree DIR ...]
 
-Default: runs the paper's 3 x 4 runs once, then each figure job of ``plots.figure_jobs`` R
-times in this process (serially) and prints the best CPU time (process_time: less sensitive
-to other load on the machine than wall time) and wall time per figure, and their sums. Here
-the sliding-variable jobs include their faster-period runs (`paper` makes those beside the
-experiments' runs instead).
+Default: runs the paper's 3 x 4 runs and the sliding figures' faster-period runs once (as
+`paper` does, beside each other), builds the figures (``plots.prewarm``), then runs each
+figure job of ``plots.figure_jobs`` R times in this process (serially) and prints the best
+CPU time (process_time: less sensitive to other load on the machine than wall time) and wall
+time per figure, and their sums. The first repetition of a job is the one `paper` pays in a
+fresh process; later ones reuse the figure.
 
 ``--command N``: runs ``python -m nwmr_cosim.cli paper -o DIR`` N times from each source tree
 given with ``--tree`` (default: this one; several trees alternate, so a before/after pair sees
@@ -60,9 +61,16 @@ def bench_jobs(out, repeat):
     t0 = time.perf_counter()
     from nwmr_cosim import paper, plots
     t_import = time.perf_counter() - t0
+    from nwmr_cosim.sliding_runs import faster_scenarios
     scs = paper.paper_scenarios()
     res = paper.run_scenarios(scs)
-    jobs = plots.figure_jobs(out, scs, res, paper_mode=True)
+    c0, w0 = time.process_time(), time.perf_counter()
+    faster = paper.run_scenarios([], extra=faster_scenarios(scs))
+    t_fast = time.process_time() - c0, time.perf_counter() - w0
+    c0, w0 = time.process_time(), time.perf_counter()
+    plots.prewarm(scs, paper_mode=True)
+    t_pre = time.process_time() - c0, time.perf_counter() - w0
+    jobs = plots.figure_jobs(out, scs, res, paper_mode=True, faster=faster)
     rows = []
     for j in jobs:
         best_c = best_w = float("inf")
@@ -73,6 +81,8 @@ def bench_jobs(out, repeat):
             best_w = min(best_w, time.perf_counter() - w0)
         rows.append((os.path.basename(path), best_c, best_w))
     print(f"import nwmr_cosim.paper + plots (matplotlib): {t_import:.3f} s wall")
+    print(f"faster-period runs of the sliding figures: {t_fast[0]:.3f} s cpu, {t_fast[1]:.3f} s "
+          f"wall; plots.prewarm: {t_pre[0]:.3f} s cpu, {t_pre[1]:.3f} s wall")
     print(f"{'figure':34s} {'cpu (s)':>8s} {'wall (s)':>8s}")
     for name, c, w in rows:
         print(f"{name:34s} {c:8.3f} {w:8.3f}")
