@@ -83,8 +83,9 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     meanwhile : callable or None
         Zero-argument work for this process while the runs go on (paper: importing matplotlib
         and preparing the figures, ~0.5 s that would otherwise leave the second core idle).
-        With it, workers = 1 means one forked process, not this one; the results are the same
-        (each run is deterministic and sees only its own Master).
+        With it, workers = 1 means one forked process, not this one, and once `meanwhile`
+        returns this process runs the jobs no worker has started yet, from the last one back;
+        the results are the same (each run is deterministic and sees only its own Master).
     extra : list of Scenario
         Run after `scenarios`, in the same processes, for the figures (the sliding figures'
         faster-period runs); counted apart in the progress lines ("[+k/n]").
@@ -145,10 +146,21 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         futures = [ex.submit(_worker_run, j) for j in jobs]
         for f in futures:
             f.add_done_callback(done)
+        here = {}
         if meanwhile is not None:
             meanwhile()
-        for f in futures:            # in job order: the results' order is the scenarios'
-            sname, cname, res = f.result()
+            # then this process takes the runs not yet started, from the last one back, while
+            # the workers go on from the front (a run is in one place: cancel() fails once
+            # a worker holds it)
+            for k in range(len(jobs) - 1, -1, -1):
+                if not futures[k].cancel():
+                    break
+                sc, c = jobs[k]
+                with runner.MASTER_LOCK:
+                    here[k] = run_one(runner.master_for(fmu, fmi_version, names), sc, c, backend)
+                report(sc.name, c, here[k])
+        for k, f in enumerate(futures):   # in job order: the results' order is the scenarios'
+            sname, cname, res = (jobs[k][0].name, jobs[k][1], here[k]) if k in here else f.result()
             results[sname][cname] = res
     return results
 

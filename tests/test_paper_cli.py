@@ -3,6 +3,7 @@ giving its one-line message and exit code 2."""
 
 import json
 import os
+import time
 
 import pytest
 
@@ -247,7 +248,8 @@ def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, c
 
 def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monkeypatch):
     """run_scenarios(meanwhile=...) runs in a forked worker while this process does the
-    meanwhile work; extra scenarios come after, counted apart: every run bit-for-bit as here."""
+    meanwhile work, then this process takes the runs not started yet from the end; extra
+    scenarios come after, counted apart: every run bit-for-bit as in this process alone."""
     import numpy as np
     from nwmr_cosim import paper
     from nwmr_cosim.sliding_runs import faster_scenarios
@@ -262,11 +264,18 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
         return res
     monkeypatch.setattr(paper, "run_one", run_one)
     seen, lines = [], []
-    got = paper.run_scenarios(scs, meanwhile=lambda: seen.append(os.getpid()),
-                              progress=lines.append, extra=fast)
+
+    def meanwhile():                     # until the worker has made its first run
+        seen.append(os.getpid())
+        t_end = time.monotonic() + 60
+        while not lines and time.monotonic() < t_end:
+            time.sleep(0.001)
+    got = paper.run_scenarios(scs, meanwhile=meanwhile, progress=lines.append, extra=fast)
     assert seen == [os.getpid()]
-    made = {r.made_in for runs in got.values() for r in runs.values()}
-    assert len(made) == 1 and os.getpid() not in made           # one forked worker
+    made = [r.made_in for runs in got.values() for r in runs.values()]
+    assert made[0] != os.getpid() and os.getpid() in made and len(set(made)) == 2
+    k = made.index(os.getpid()) if os.getpid() in made else len(made)
+    assert set(made[k:]) <= {os.getpid()}                       # this process: the last runs
     assert list(got) == [sc.name for sc in scs + fast]
     for name, runs in here.items():
         assert list(got[name]) == list(runs)
