@@ -168,28 +168,61 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
 # ---- outputs ----------------------------------------------------------------------------------
 
 def _take(counter, n):
-    """The next job index from the shared counter, or None when all are taken."""
+    """The next index of a group of n jobs from its shared counter, or None when all are taken."""
     with counter.get_lock():
         i = counter.value
         counter.value = i + 1 if i < n else n
     return i if i < n else None
 
 
-def _stop_all(counter, n):
-    with counter.get_lock():
-        counter.value = n
+class _Dispenser:
+    """Jobs handed out once each across forked processes: process p first takes the jobs of
+    its own group (the figure kinds given to it), then the common ones, then the others'."""
+
+    def __init__(self, ctx, groups):
+        self.groups = groups                          # per process, then the common group
+        self.counters = [ctx.Value("i", 0) for _ in groups]
+
+    def take(self, p):
+        last = len(self.groups) - 1
+        for g in (p, last, *range(last)):
+            i = _take(self.counters[g], len(self.groups[g]))
+            if i is not None:
+                return self.groups[g][i]
+        return None
+
+    def stop(self):
+        for c, g in zip(self.counters, self.groups):
+            with c.get_lock():
+                c.value = len(g)
 
 
-def _job_child(jobs, counter, conn):
+def _groups(kinds, nproc):
+    """Job indices per process and common: each kind (a figure kind; None: no kind) goes
+    whole to one process, the one with the fewest jobs so far (most numerous kinds first), so
+    a kind's first, dearer draw is paid once; kind-less jobs are common."""
+    by_kind = {}
+    for i, k in enumerate(kinds):
+        by_kind.setdefault(k, []).append(i)
+    common = by_kind.pop(None, [])
+    groups = [[] for _ in range(nproc)]
+    for k in sorted(by_kind, key=lambda k: (-len(by_kind[k]), by_kind[k][0])):
+        min(groups, key=len).extend(by_kind[k])
+    for g in groups:
+        g.sort()
+    return groups + [common]
+
+
+def _job_child(jobs, dispenser, p, conn):
     """A forked job process: take jobs until none is left, send (i, ok, path or exception)."""
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    while (i := _take(counter, len(jobs))) is not None:
+    while (i := dispenser.take(p)) is not None:
         try:
             conn.send((i, True, str(jobs[i]())))
         except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
-            _stop_all(counter, len(jobs))
+            dispenser.stop()
             try:
                 conn.send((i, False, exc))
             except Exception:     # noqa: BLE001 - an exception that does not pickle
@@ -198,33 +231,35 @@ def _job_child(jobs, counter, conn):
     conn.close()
 
 
-def _parallel(jobs, workers):
+def _parallel(jobs, workers, kinds=None):
     """Run zero-argument callables on `workers` processes: this one and `workers - 1` forked
-    ones, each taking the next job from a shared counter (this process, where matplotlib is
-    imported and the figures are built, draws as well instead of waiting; its jobs also skip
-    the copy-on-write cost of a fork). Returns str(result) in job order; the first exception
-    (in job order) is raised once every process has stopped, and a forked process that dies
-    is an error, never a wait."""
+    ones. Jobs of one kind (`kinds[i]`, e.g. the figure kind; None: any process) go to one
+    process first (its first figure of a kind costs about 1.4 times a later one), the others
+    are taken in turn from shared counters; a process out of work takes another's. This
+    process, where matplotlib is imported and the figures are built, draws as well instead of
+    waiting. Returns str(result) in job order; the first exception (in job order) is raised
+    once every process has stopped, and a forked process that dies is an error, never a wait."""
     import multiprocessing as mp
     from multiprocessing.connection import wait
     if workers <= 1 or len(jobs) < 2 or "fork" not in mp.get_all_start_methods():
         return [str(j()) for j in jobs]
     ctx = mp.get_context("fork")
     n = len(jobs)
-    counter = ctx.Value("i", 0)
+    nproc = min(workers, n)
+    dispenser = _Dispenser(ctx, _groups(kinds or [None] * n, nproc))
     done, errors, children = {}, {}, []
     try:
-        for _ in range(min(workers, n) - 1):
+        for p in range(1, nproc):
             r, w = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_job_child, args=(jobs, counter, w), daemon=True)
+            proc = ctx.Process(target=_job_child, args=(jobs, dispenser, p, w), daemon=True)
             proc.start()
             w.close()
             children.append((proc, r))
-        while (i := _take(counter, n)) is not None:
+        while (i := dispenser.take(0)) is not None:
             try:
                 done[i] = str(jobs[i]())
             except Exception as exc:  # noqa: BLE001 - raised below, in job order
-                _stop_all(counter, n)
+                dispenser.stop()
                 errors[i] = exc
         for proc, conn in children:
             while True:
@@ -276,7 +311,7 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         for c, res in results[sc.name].items():
             path = os.path.join(outdir, f"{sc.name}_{c}.csv")
             jobs.append(lambda res=res, path=path: atomic_write_csv(path, *res.columns()))
-    done = _parallel(jobs, workers)
+    done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs])
     figs, files = done[:n_fig], done[n_fig:]
     if plots:      # the data of the sliding figures' faster-period runs
         from .plots_sliding import written_sliding_csvs

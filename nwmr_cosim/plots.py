@@ -321,8 +321,9 @@ _PAPER = {"offset": (5, 6, "with initial posture offset"), "load": (7, 8, "with 
           "disturbance": (9, 10, "under external disturbance")}
 
 def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
-    """Zero-argument callables, each writing one figure and returning its path; the slowest
-    (the sliding-variable figures, with the faster-period runs) first.
+    """Zero-argument callables, each writing one figure and returning its path, with the
+    figure's kind as attribute ``kind`` ("sliding", "tracking", "inputs", "errors"); the
+    slowest (the sliding-variable figures) first.
 
     Parameters
     ----------
@@ -344,8 +345,11 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
     faster = faster or {}
     jobs, slow = [], []
 
-    def job(make, name, kind="normal"):
-        (slow if kind == "slow" else jobs).append(lambda: _save(make(), outdir, name))
+    def job(make, name, kind):
+        def write():
+            return _save(make(), outdir, name)
+        write.kind = kind           # the figure kind: paper._parallel draws a kind in one place
+        (slow if kind == "sliding" else jobs).append(write)
 
     for sc in scenarios:
         runs = results[sc.name]
@@ -354,7 +358,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
             job(lambda sc=sc, runs=runs, fast=faster.get(faster_name(sc)):
                 plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu, reuse=True,
                                                  faster=fast),
-                f"{sc.name}_sliding.png", "slow")
+                f"{sc.name}_sliding.png", "sliding")
         if paper_mode and sc.name in _PAPER:
             a, b, what = _PAPER[sc.name]
             if sc.name == "disturbance":
@@ -362,30 +366,32 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
                 job(lambda runs=runs, win=win, a=a, what=what: errors_figure(
                     runs, f"Fig. {a}: tracking errors of {_controllers(runs)} {what} "
                           f"({win[0]:g}-{win[1]:g} s)", win, reuse=True),
-                    f"fig{a}_{sc.name}_errors.png")
+                    f"fig{a}_{sc.name}_errors.png", "errors")
             else:
                 win = whole
                 job(lambda runs=runs, a=a, what=what: tracking_figure(
                     runs, f"Fig. {a}: circular tracking of {_controllers(runs)} {what}",
                     reuse=True),
-                    f"fig{a}_{sc.name}_tracking.png")
+                    f"fig{a}_{sc.name}_tracking.png", "tracking")
             job(lambda runs=runs, win=win, sc=sc, b=b, what=what: inputs_figure(
                 runs, f"Fig. {b}: wheel torque commands {what}, as held by the plant "
                       f"(controller period {sc.step:g} s; the paper plots motor volts)",
-                win, zoom_window(sc, win), reuse=True), f"fig{b}_{sc.name}_inputs.png")
+                win, zoom_window(sc, win), reuse=True), f"fig{b}_{sc.name}_inputs.png", "inputs")
             continue
         n = sc.name
         job(lambda runs=runs, n=n: tracking_figure(
-            runs, f"{n}: tracking of {_controllers(runs)}", reuse=True), f"{n}_tracking.png")
+            runs, f"{n}: tracking of {_controllers(runs)}", reuse=True), f"{n}_tracking.png",
+            "tracking")
         job(lambda runs=runs, n=n, sc=sc: inputs_figure(
             runs, f"{n}: wheel torque commands of {_controllers(runs)} "
                   f"(controller period {sc.step:g} s)", whole, zoom_window(sc, whole), reuse=True),
-            f"{n}_inputs.png")
+            f"{n}_inputs.png", "inputs")
         win = sc.metrics_window()
         if sc.window is not None and win is not None:
             job(lambda runs=runs, n=n, win=win: errors_figure(
                 runs, f"{n}: tracking errors of {_controllers(runs)}, "
-                      f"{win[0]:g}-{win[1]:g} s", win, reuse=True), f"{n}_errors_window.png")
+                      f"{win[0]:g}-{win[1]:g} s", win, reuse=True), f"{n}_errors_window.png",
+                "errors")
     return slow + jobs
 
 
