@@ -148,7 +148,15 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
             f.add_done_callback(done)
         here = {}
         if meanwhile is not None:
-            meanwhile()
+            # the executor's thread here feeds the worker its next run and takes the result:
+            # with the default 5 ms GIL switch interval it waits that long behind `meanwhile`
+            # at every run (measured: a third of the runs not done when meanwhile ends)
+            interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(interval, 0.0005))
+            try:
+                meanwhile()
+            finally:
+                sys.setswitchinterval(interval)
             # then this process takes the runs not yet started, from the last one back, while
             # the workers go on from the front (a run is in one place: cancel() fails once
             # a worker holds it)
