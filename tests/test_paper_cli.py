@@ -286,3 +286,32 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
     assert sum(ln.startswith("[12/12]") for ln in lines) == 1
     assert sum(ln.startswith("[+6/6]") for ln in lines) == 1
     assert all("_T0.002" in ln for ln in lines if ln.startswith("[+"))
+
+
+def test_output_jobs_share_two_processes_keep_order_and_never_hang():
+    """paper._parallel: this process and a forked one each take their kind first; results come
+    back in job order; a job's exception is raised here; a worker that dies is an error."""
+    from nwmr_cosim.paper import _parallel
+
+    def slow(i):
+        time.sleep(0.05)
+        return f"{i}:{os.getpid()}"
+    jobs = [lambda i=i: slow(i) for i in range(6)]
+    kinds = ["a", "a", "b", "b", None, None]
+    got = _parallel(jobs, 2, kinds)
+    assert [g.split(":")[0] for g in got] == [str(i) for i in range(6)]
+    pid = {g.split(":")[0]: int(g.split(":")[1]) for g in got}
+    assert pid["0"] == pid["1"] == os.getpid() and pid["2"] == pid["3"] != os.getpid()
+
+    def fails():
+        raise ValueError("disk says no")
+    with pytest.raises(ValueError, match="disk says no"):
+        _parallel([jobs[0], fails, jobs[1]], 2, ["a", "b", "a"])
+    me = os.getpid()
+
+    def dies():                       # only ever in the forked worker, never in pytest itself
+        if os.getpid() != me:
+            os._exit(3)
+        return "ran here"
+    with pytest.raises(RuntimeError, match="exit code 3 before its jobs were done"):
+        _parallel([lambda: time.sleep(0.3), dies, jobs[1]], 2, ["a", "b", "a"])
