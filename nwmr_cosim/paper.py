@@ -276,8 +276,10 @@ def _parallel(jobs, workers, kinds=None):
                     msg = conn.recv() if conn.poll() else None
                 except EOFError:          # gone without its end mark: killed, or crashed
                     proc.join(5)
-                    raise RuntimeError(f"an output worker (pid {proc.pid}) ended with exit "
-                                       f"code {proc.exitcode} before its jobs were done") from None
+                    raise EnvironmentFailure(
+                        f"an output worker (pid {proc.pid}) ended with exit code "
+                        f"{proc.exitcode} before its jobs were done; the files already "
+                        "written are whole; run again") from None
                 if msg is None:
                     break
                 i, ok, value = msg
@@ -292,7 +294,7 @@ def _parallel(jobs, workers, kinds=None):
         raise errors[min(errors)]
     missing = [i for i in range(n) if i not in done]
     if missing:
-        raise RuntimeError(f"output jobs {missing} were not done")
+        raise EnvironmentFailure(f"output jobs {missing} were not done; run again")
     return [done[i] for i in range(n)]
 
 

@@ -291,6 +291,7 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
 def test_output_jobs_share_two_processes_keep_order_and_never_hang():
     """paper._parallel: this process and a forked one each take their kind first; results come
     back in job order; a job's exception is raised here; a worker that dies is an error."""
+    from nwmr_cosim.errors import EnvironmentFailure
     from nwmr_cosim.paper import _parallel
 
     def slow(i):
@@ -313,5 +314,5 @@ def test_output_jobs_share_two_processes_keep_order_and_never_hang():
         if os.getpid() != me:
             os._exit(3)
         return "ran here"
-    with pytest.raises(RuntimeError, match="exit code 3 before its jobs were done"):
+    with pytest.raises(EnvironmentFailure, match="exit code 3 before its jobs were done"):
         _parallel([lambda: time.sleep(0.3), dies, jobs[1]], 2, ["a", "b", "a"])
