@@ -258,6 +258,11 @@ def _parallel(jobs, workers, kinds=None):
     nproc = min(workers, n)
     dispenser = _Dispenser(ctx, _groups(kinds or [None] * n, nproc))
     done, errors, children = {}, {}, []
+    import gc
+    # what exists now (matplotlib, the runs, the figures) outlives the jobs: kept out of the
+    # cyclic collector's full passes here and in the forked process (a full pass over it
+    # costs ~0.07 s and, after a fork, copies every page it touches)
+    gc.freeze()
     try:
         for p in range(1, nproc):
             r, w = ctx.Pipe(duplex=False)
@@ -292,6 +297,7 @@ def _parallel(jobs, workers, kinds=None):
                 proc.terminate()
             proc.join()
             conn.close()
+        gc.unfreeze()
     if errors:
         raise errors[min(errors)]
     missing = [i for i in range(n) if i not in done]
