@@ -29,7 +29,8 @@ from .metrics import window_mask, wrap_angle  # noqa: E402
 from .report import figure_caption, figure_order  # noqa: E402,F401  (captions are report text)
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
-           "errors_figure", "zoom_window", "figure_jobs", "make_figures", "figure_caption",
+           "errors_figure", "zoom_window", "figure_jobs", "figure_templates", "prewarm",
+           "make_figures", "figure_caption",
            "figure_order"]
 
 DPI = 100
@@ -263,6 +264,12 @@ def inputs_figure(runs, title, window=None, zoom=None, reuse=False):
     return fig
 
 
+def _errors_axes():
+    return plt.subplots(3, 1, figsize=FIGSIZE["errors"], dpi=DPI, sharex=True,
+                        gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.89, "bottom": 0.08,
+                                     "hspace": 0.3})[0]
+
+
 def errors_figure(runs, title, window, reuse=False):
     """(a)-(c) x_e, y_e, phi_e of every run over the window: like Fig. 9 (11-18 s).
 
@@ -280,10 +287,7 @@ def errors_figure(runs, title, window, reuse=False):
     matplotlib.figure.Figure
         Size ``FIGSIZE["errors"]``; x_e, y_e in cm, phi_e in rad, time in s.
     """
-    fig = _figure("errors", (), lambda: plt.subplots(
-        3, 1, figsize=FIGSIZE["errors"], dpi=DPI, sharex=True,
-        gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.89, "bottom": 0.08,
-                     "hspace": 0.3})[0], reuse)
+    fig = _figure("errors", (), _errors_axes, reuse)
     axs = fig.axes
     for c, r in runs.items():
         if not len(r.t):
@@ -316,9 +320,10 @@ def _save(fig, outdir, name):
 _PAPER = {"offset": (5, 6, "with initial posture offset"), "load": (7, 8, "with load uncertainty"),
           "disturbance": (9, 10, "under external disturbance")}
 
-def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
-    """Zero-argument callables, each writing one figure and returning its path; the slowest
-    (the sliding-variable figures, which run the faster-period simulations) first.
+def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
+    """Zero-argument callables, each writing one figure and returning its path, with the
+    figure's kind as attribute ``kind`` ("sliding", "tracking", "inputs", "errors"); the
+    slowest (the sliding-variable figures) first.
 
     Parameters
     ----------
@@ -330,20 +335,30 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
         Paper file names and figure numbers (Figs. 5-10).
     fmu : str or None
         Plant FMU of the faster-period runs (None: the scenario's ``fmu_path``, else bundled).
+    faster : dict or None
+        {scenario name: {controller: RunResult}} holding the faster-period runs already made
+        (``sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
+        scenario without them runs them itself.
     """
     from . import plots_sliding
+    from .sliding_runs import faster_name
+    faster = faster or {}
     jobs, slow = [], []
 
-    def job(make, name, kind="normal"):
-        (slow if kind == "slow" else jobs).append(lambda: _save(make(), outdir, name))
+    def job(make, name, kind):
+        def write():
+            return _save(make(), outdir, name)
+        write.kind = kind           # the figure kind: paper._parallel draws a kind in one place
+        (slow if kind == "sliding" else jobs).append(write)
 
     for sc in scenarios:
         runs = results[sc.name]
         whole = (0.0, sc.duration)
         if plots_sliding.sliding_controllers(runs):
-            job(lambda sc=sc, runs=runs: plots_sliding.sliding_job_figure(
-                sc, runs, outdir, fmu=fmu, reuse=True),
-                f"{sc.name}_sliding.png", "slow")
+            job(lambda sc=sc, runs=runs, fast=faster.get(faster_name(sc)):
+                plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu, reuse=True,
+                                                 faster=fast),
+                f"{sc.name}_sliding.png", "sliding")
         if paper_mode and sc.name in _PAPER:
             a, b, what = _PAPER[sc.name]
             if sc.name == "disturbance":
@@ -351,31 +366,77 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None):
                 job(lambda runs=runs, win=win, a=a, what=what: errors_figure(
                     runs, f"Fig. {a}: tracking errors of {_controllers(runs)} {what} "
                           f"({win[0]:g}-{win[1]:g} s)", win, reuse=True),
-                    f"fig{a}_{sc.name}_errors.png")
+                    f"fig{a}_{sc.name}_errors.png", "errors")
             else:
                 win = whole
                 job(lambda runs=runs, a=a, what=what: tracking_figure(
                     runs, f"Fig. {a}: circular tracking of {_controllers(runs)} {what}",
                     reuse=True),
-                    f"fig{a}_{sc.name}_tracking.png")
+                    f"fig{a}_{sc.name}_tracking.png", "tracking")
             job(lambda runs=runs, win=win, sc=sc, b=b, what=what: inputs_figure(
                 runs, f"Fig. {b}: wheel torque commands {what}, as held by the plant "
                       f"(controller period {sc.step:g} s; the paper plots motor volts)",
-                win, zoom_window(sc, win), reuse=True), f"fig{b}_{sc.name}_inputs.png")
+                win, zoom_window(sc, win), reuse=True), f"fig{b}_{sc.name}_inputs.png", "inputs")
             continue
         n = sc.name
         job(lambda runs=runs, n=n: tracking_figure(
-            runs, f"{n}: tracking of {_controllers(runs)}", reuse=True), f"{n}_tracking.png")
+            runs, f"{n}: tracking of {_controllers(runs)}", reuse=True), f"{n}_tracking.png",
+            "tracking")
         job(lambda runs=runs, n=n, sc=sc: inputs_figure(
             runs, f"{n}: wheel torque commands of {_controllers(runs)} "
                   f"(controller period {sc.step:g} s)", whole, zoom_window(sc, whole), reuse=True),
-            f"{n}_inputs.png")
+            f"{n}_inputs.png", "inputs")
         win = sc.metrics_window()
         if sc.window is not None and win is not None:
             job(lambda runs=runs, n=n, win=win: errors_figure(
                 runs, f"{n}: tracking errors of {_controllers(runs)}, "
-                      f"{win[0]:g}-{win[1]:g} s", win, reuse=True), f"{n}_errors_window.png")
+                      f"{win[0]:g}-{win[1]:g} s", win, reuse=True), f"{n}_errors_window.png",
+                "errors")
     return slow + jobs
+
+
+def figure_templates(scenarios, paper_mode):
+    """{(kind, layout): build} of the figures that ``figure_jobs`` of `scenarios` will reuse,
+    predicted from the scenarios alone (every run with samples): what ``prewarm`` builds
+    before the runs end. A wrong guess (a run that failed at its start) only costs speed: that
+    job builds its own figure."""
+    from . import plots_sliding
+    out = {}
+    for sc in scenarios:
+        rows, nc = plots_sliding.sliding_layout(sc)
+        if rows:
+            out[("sliding", (rows, nc))] = lambda rows=rows, nc=nc: plots_sliding.sliding_axes(rows,
+                                                                                              nc)
+        n = len(sc.controllers) or 1
+        out[("inputs", (n,))] = lambda n=n: _inputs_axes(n)
+        if paper_mode and sc.name in _PAPER:
+            kind = "errors" if sc.name == "disturbance" else "tracking"
+        else:
+            kind = "tracking"
+            if sc.window is not None:
+                out[("errors", ())] = _errors_axes
+        out[(kind, ())] = _errors_axes if kind == "errors" else _tracking_axes
+    return out
+
+
+def prewarm(scenarios, paper_mode):
+    """Build the reusable figures of `scenarios` (``figure_templates``) in this process, before
+    the figure jobs fork from it.
+
+    Building a figure's axes costs a third to half of drawing it; built once here (while the
+    runs go on in another process: paper._runs), the forked figure workers inherit them
+    instead of each building its own. Drawing them here as well would warm more (tick
+    artists, text caches) but costs as much as it saves in the workers, and makes this
+    process, not the runs, the longer of the two (bench/bench_figures.py --command).
+    Reused figures draw the same pixels as new ones (tests/test_plots.py).
+
+    Parameters
+    ----------
+    scenarios : list of Scenario
+    paper_mode : bool
+    """
+    for (kind, layout), build in figure_templates(scenarios, paper_mode).items():
+        _figure(kind, layout, build, reuse=True)
 
 
 def make_figures(outdir, scenarios, results, paper_mode, fmu=None):

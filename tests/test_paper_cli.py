@@ -3,6 +3,7 @@ giving its one-line message and exit code 2."""
 
 import json
 import os
+import time
 
 import pytest
 
@@ -243,3 +244,75 @@ def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, c
     for p in csvs:                       # every CSV already written is whole
         text = p.read_text()
         assert text.endswith("\n") and len(text.splitlines()) == 1 + 11
+
+
+def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monkeypatch):
+    """run_scenarios(meanwhile=...) runs in a forked worker while this process does the
+    meanwhile work, then this process takes the runs not started yet from the end; extra
+    scenarios come after, counted apart: every run bit-for-bit as in this process alone."""
+    import numpy as np
+    from nwmr_cosim import paper
+    from nwmr_cosim.sliding_runs import faster_scenarios
+    scs = paper.paper_scenarios(1.0)
+    fast = faster_scenarios(scs)
+    here = paper.run_scenarios(scs + fast)
+    real = paper.run_one
+
+    def run_one(*a, **k):               # tags each result with the process that made it
+        res = real(*a, **k)
+        res.made_in = os.getpid()
+        return res
+    monkeypatch.setattr(paper, "run_one", run_one)
+    seen, lines = [], []
+
+    def meanwhile():                     # until the worker has made its first run
+        seen.append(os.getpid())
+        t_end = time.monotonic() + 60
+        while not lines and time.monotonic() < t_end:
+            time.sleep(0.001)
+    got = paper.run_scenarios(scs, meanwhile=meanwhile, progress=lines.append, extra=fast)
+    assert seen == [os.getpid()]
+    made = [r.made_in for runs in got.values() for r in runs.values()]
+    assert made[0] != os.getpid() and os.getpid() in made and len(set(made)) == 2
+    k = made.index(os.getpid()) if os.getpid() in made else len(made)
+    assert set(made[k:]) <= {os.getpid()}                       # this process: the last runs
+    assert list(got) == [sc.name for sc in scs + fast]
+    for name, runs in here.items():
+        assert list(got[name]) == list(runs)
+        for c, r in runs.items():
+            (h1, c1), (h2, c2) = r.columns(), got[name][c].columns()
+            assert h1 == h2 and all(np.array_equal(a, b) for a, b in zip(c1, c2)), (name, c)
+    assert len(lines) == 18
+    assert sum(ln.startswith("[12/12]") for ln in lines) == 1
+    assert sum(ln.startswith("[+6/6]") for ln in lines) == 1
+    assert all("_T0.002" in ln for ln in lines if ln.startswith("[+"))
+
+
+def test_output_jobs_share_two_processes_keep_order_and_never_hang():
+    """paper._parallel: this process and a forked one each take their kind first; results come
+    back in job order; a job's exception is raised here; a worker that dies is an error."""
+    from nwmr_cosim.errors import EnvironmentFailure
+    from nwmr_cosim.paper import _parallel
+
+    def slow(i):
+        time.sleep(0.05)
+        return f"{i}:{os.getpid()}"
+    jobs = [lambda i=i: slow(i) for i in range(6)]
+    kinds = ["a", "a", "b", "b", None, None]
+    got = _parallel(jobs, 2, kinds)
+    assert [g.split(":")[0] for g in got] == [str(i) for i in range(6)]
+    pid = {g.split(":")[0]: int(g.split(":")[1]) for g in got}
+    assert pid["0"] == pid["1"] == os.getpid() and pid["2"] == pid["3"] != os.getpid()
+
+    def fails():
+        raise ValueError("disk says no")
+    with pytest.raises(ValueError, match="disk says no"):
+        _parallel([jobs[0], fails, jobs[1]], 2, ["a", "b", "a"])
+    me = os.getpid()
+
+    def dies():                       # only ever in the forked worker, never in pytest itself
+        if os.getpid() != me:
+            os._exit(3)
+        return "ran here"
+    with pytest.raises(EnvironmentFailure, match="exit code 3 before its jobs were done"):
+        _parallel([lambda: time.sleep(0.3), dies, jobs[1]], 2, ["a", "b", "a"])
