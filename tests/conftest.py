@@ -235,3 +235,15 @@ def plant(plant_unzipped, fmi2_log_proxy):
     yield make
     for p in made:
         p.free()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _close_figures():
+    """Each test module starts with no pyplot figure left by another (plots reuses a figure
+    per kind within a process; across modules they would pile up past matplotlib's 20)."""
+    yield
+    import sys
+    if "nwmr_cosim.plots" in sys.modules:
+        sys.modules["nwmr_cosim.plots"]._CACHE.clear()
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close("all")
