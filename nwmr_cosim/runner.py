@@ -226,6 +226,7 @@ def run_one(master, sc, ctrl_name, backend="python"):
 # by value (repr of floats round-trips), for the last few scenarios of this process.
 _INPUTS = {}
 _INPUTS_MAX = 8
+_INPUTS_LOCK = threading.Lock()
 
 
 def _run_inputs(sc, traj):
@@ -234,7 +235,8 @@ def _run_inputs(sc, traj):
     from .master import reference_grid
     from .scenarios import disturbance_signals
     key = (repr(traj), sc.n_steps, sc.step, repr(sc.disturbances))
-    hit = _INPUTS.get(key)
+    with _INPUTS_LOCK:
+        hit = _INPUTS.get(key)
     if hit is None:
         refs = reference_grid(traj, sc.n_steps, sc.step)
         dist = None
@@ -243,9 +245,11 @@ def _run_inputs(sc, traj):
             dist = disturbance_signals(sc.disturbances, t)
             for a in dist:
                 a.flags.writeable = False
-        if len(_INPUTS) >= _INPUTS_MAX:
-            _INPUTS.pop(next(iter(_INPUTS)))
-        hit = _INPUTS[key] = (refs, dist)
+        hit = (refs, dist)
+        with _INPUTS_LOCK:            # threads of a dask worker share the memo
+            if len(_INPUTS) >= _INPUTS_MAX:
+                _INPUTS.pop(next(iter(_INPUTS)))
+            _INPUTS[key] = hit
     return hit
 
 
