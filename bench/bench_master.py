@@ -4,7 +4,8 @@ tests):
   (a) a bare fmpy loop on the plant: fmu.setReal(inputs) + fmu.doStep + fmu.getReal(outputs)
   (b) the master with a zero controller
   (c) the master with AFNTSMDC
-  (a') the same bare loop with fmpy's ctypes functions called directly (what (b) does)
+  (a') the same bare loop with fmpy's ctypes functions called directly (three ctypes calls
+       a step; (b) makes one, to trampoline.nwmr_plant_step, so b < a' is possible)
 
 and the ratios b/a and c/a (target b/a <= 1.3), then the wall time of the twelve 20 s runs of
 `nwmr-cosim paper` (in-process, 1 and 2 workers; target < 3 s) and of the whole command.
