@@ -148,6 +148,7 @@ class FMUController:
     def reset(self):
         """Instantiate (first call) or fmiReset, set ``parameters``, initialise at t = 0."""
         from .fmu_instance import open_fmu
+        self._disarm()               # the instance may be freed below (fmiReset of a Fatal one)
         if self._inst is None:
             try:
                 self._inst = open_fmu(self.path, "cs", self._instance_name,
@@ -174,6 +175,7 @@ class FMUController:
         out_buf = ctypes.addressof(self._out_buf)
         self._raw = (raw["set"], raw["step"], raw["get"], comp, in_vr, out_vr, in_buf, out_buf,
                      [ctypes.addressof(f) for f in self._flags])
+        self._disarm()
         fns = trampoline.functions() if self.fast else None
         if fns is not None:
             tramp = fns[1]
@@ -187,6 +189,16 @@ class FMUController:
             self._ctx = None
             self.__dict__.pop("step", None)      # the Python-level three calls
         self._rec = None                         # a reset ends any recording
+
+    def _disarm(self):
+        """Make the current trampoline context call no FMU function any more (its instance is
+        being closed or reset): a ``step`` kept from before then raises FMUError instead of
+        calling a freed instance through a freed context."""
+        c = self._ctx
+        if c is not None:
+            c.comp = None
+            c.rec = None
+            c.rec_left = 0
 
     def _fast_step(self, call, ctx):
         """``step`` through the trampoline: one ctypes call per sample."""
@@ -205,9 +217,14 @@ class FMUController:
                 fail(st, t)
             return out[0], out[1]
         step.__doc__ = FMUController.step.__doc__
+        step.context = self._ctx      # kept alive with the function (ctx is only its address)
         return step
 
     def _fail_code(self, code, t):
+        if code == trampoline.CLOSED:
+            raise FMUError(f"{self.name}: step at t = {t!r} through a step function kept from "
+                           "before close() or reset() (or a reset that failed); call reset() "
+                           "and use the controller's current step")
         if code == trampoline.TERMINATE:
             raise FMUError(f"{self.name}: the FMU requested termination at t = {t!r}",
                            log=self.log_text())
@@ -345,6 +362,7 @@ class FMUController:
     # -- life cycle ----------------------------------------------------------------------------
     def close(self):
         """Terminate and free the instance (reset() instantiates anew)."""
+        self._disarm()
         self._raw = self._ctx = self._rec = None
         self.__dict__.pop("step", None)
         if self._inst is not None:

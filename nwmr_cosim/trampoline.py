@@ -13,7 +13,8 @@ instance, the buffers) as its only argument:
   copied into the next row of the recording array).
 
 Both return 0, or 16 * call + status for the first call that returned more than Warning
-(call 1 set, 2 doStep, 3 get; 64: the FMU asked to terminate). The C is compiled once with gcc
+(call 1 set, 2 doStep, 3 get; 64: the FMU asked to terminate; 128: the controller context was
+disarmed, its instance closed or reset, so no FMU function is called). The C is compiled once with gcc
 into the cache directory (``$NWMR_COSIM_CACHE/native/nwmr_step-<hash>.so``, written to a
 temporary file and renamed, so concurrent builders never load a partial library). Without a C
 compiler ``functions()`` is None and the callers make the three ctypes calls from Python
@@ -35,9 +36,10 @@ import subprocess
 import tempfile
 import threading
 
-__all__ = ["functions", "PlantCtx", "CtrlCtx", "call_name", "TERMINATE"]
+__all__ = ["functions", "PlantCtx", "CtrlCtx", "call_name", "TERMINATE", "CLOSED"]
 
 TERMINATE = 64
+CLOSED = 128     # nwmr_ctrl_step on a context whose comp is NULL (FMUController disarms it)
 
 _C = r"""
 #include <stddef.h>
@@ -102,9 +104,10 @@ typedef struct {
     size_t rec_left;
 } ctrl_ctx;
 
-/* one controller sample */
+/* one controller sample; a context whose instance was closed or reset has comp = NULL */
 __attribute__((visibility("default")))
 int nwmr_ctrl_step(ctrl_ctx *c) {
+    if (!c->comp) return 128;
     int st = sample(c->set, c->step, c->get, c->comp, c->v3, c->in_vr, c->ni, c->in + 1,
                     c->out_vr, c->no, c->out, c->in[0], c->h, &c->f0, &c->f1, &c->f2, &c->f3);
     if (st) return st;

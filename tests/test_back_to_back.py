@@ -358,3 +358,47 @@ def test_run_inputs_are_shared_by_value_only():
     want = disturbance_signals(c.disturbances, t)
     assert np.array_equal(dc[0], want[0]) and np.array_equal(dc[1], want[1])
     assert not np.array_equal(dc[0], da[0])
+
+
+def test_a_step_kept_from_before_close_or_reset_raises_instead_of_crashing(native_cache):
+    """FMUController.step is a closure over the trampoline context's address: a step function
+    kept from before close() (or reset()) must not call the freed instance through the freed
+    context (it crashed the process: SIGSEGV); it raises FMUError, and the current step works.
+    Run in a child process so a crash is a failed assertion, not a dead test session."""
+    import subprocess
+    import sys
+    sc = paper_scenarios()[0]
+    gains = runner.run_gains(sc, "AFNTSMDC")
+    path = native_backend.native_fmu("AFNTSMDC", gains, 2)
+    params = native_backend.fmu_parameters("AFNTSMDC", gains)
+    code = (
+        "import gc, sys\n"
+        "from nwmr_cosim.errors import FMUError\n"
+        "from nwmr_cosim.fmu_controller import FMUController\n"
+        "from nwmr_cosim.trajectories import make_trajectory\n"
+        "ref = make_trajectory('circle').sample(0.0)\n"
+        f"fc = FMUController({str(path)!r}, parameters={params!r})\n"
+        "fc.reset()\n"
+        "kept = fc.step\n"
+        "first = kept(0.0, 0, 0, 0, 0, 0, ref)\n"
+        "fc.reset()\n"
+        "try:\n"
+        "    kept(0.0, 0, 0, 0, 0, 0, ref)\n"
+        "    print('no error after reset')\n"
+        "except FMUError as e:\n"
+        "    print('reset:', 'kept from before' in str(e))\n"
+        "print('current:', fc.step(0.0, 0, 0, 0, 0, 0, ref) == first)\n"
+        "kept = fc.step\n"
+        "fc.close()\n"
+        "gc.collect()\n"
+        "junk = [bytearray(200) for _ in range(20000)]\n"
+        "try:\n"
+        "    kept(0.01, 0, 0, 0, 0, 0, ref)\n"
+        "    print('no error after close')\n"
+        "except FMUError as e:\n"
+        "    print('close:', 'kept from before' in str(e))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
+    assert res.stdout.split("\n")[:3] == ["reset: True", "current: True", "close: True"], \
+        res.stdout
