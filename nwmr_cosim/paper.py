@@ -146,32 +146,40 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         futures = [ex.submit(_worker_run, j) for j in jobs]
         for f in futures:
             f.add_done_callback(done)
-        here = {}
-        if meanwhile is not None:
-            # the executor's thread here feeds the worker its next run and takes the result:
-            # with the default 5 ms GIL switch interval it waits that long behind this
-            # thread's work at every run (measured: a third of the runs not done when
-            # meanwhile ended)
-            interval = sys.getswitchinterval()
-            sys.setswitchinterval(min(interval, 0.0005))
-            try:
-                meanwhile()
-                # then this process takes the runs not yet started, from the last one back,
-                # while the workers go on from the front (a run is in one place: cancel()
-                # fails once a worker holds it)
-                for k in range(len(jobs) - 1, -1, -1):
-                    if not futures[k].cancel():
-                        break
-                    sc, c = jobs[k]
-                    with runner.MASTER_LOCK:
-                        m = runner.master_for(fmu, fmi_version, names)
-                        here[k] = run_one(m, sc, c, backend)
-                    report(sc.name, c, here[k])
-            finally:
-                sys.setswitchinterval(interval)
-        for k, f in enumerate(futures):   # in job order: the results' order is the scenarios'
-            sname, cname, res = (jobs[k][0].name, jobs[k][1], here[k]) if k in here else f.result()
-            results[sname][cname] = res
+        try:
+            here = {}
+            if meanwhile is not None:
+                # the executor's thread here feeds the worker its next run and takes the result:
+                # with the default 5 ms GIL switch interval it waits that long behind this
+                # thread's work at every run (measured: a third of the runs not done when
+                # meanwhile ended)
+                interval = sys.getswitchinterval()
+                sys.setswitchinterval(min(interval, 0.0005))
+                try:
+                    meanwhile()
+                    # then this process takes the runs not yet started, from the last one back,
+                    # while the workers go on from the front (a run is in one place: cancel()
+                    # fails once a worker holds it)
+                    for k in range(len(jobs) - 1, -1, -1):
+                        if not futures[k].cancel():
+                            break
+                        sc, c = jobs[k]
+                        with runner.MASTER_LOCK:
+                            m = runner.master_for(fmu, fmi_version, names)
+                            here[k] = run_one(m, sc, c, backend)
+                        report(sc.name, c, here[k])
+                finally:
+                    sys.setswitchinterval(interval)
+            for k, f in enumerate(futures):   # in job order: the results' order is the scenarios'
+                sname, cname, res = ((jobs[k][0].name, jobs[k][1], here[k]) if k in here
+                                     else f.result())
+                results[sname][cname] = res
+        except BaseException:
+            # a job that raised, a meanwhile that raised, ^C: the runs not started are
+            # dropped here (leaving the pool waits only for the ones a worker holds)
+            for f in futures:
+                f.cancel()
+            raise
     return results
 
 

@@ -316,3 +316,35 @@ def test_output_jobs_share_two_processes_keep_order_and_never_hang():
         return "ran here"
     with pytest.raises(EnvironmentFailure, match="exit code 3 before its jobs were done"):
         _parallel([lambda: time.sleep(0.3), dies, jobs[1]], 2, ["a", "b", "a"])
+
+
+@pytest.mark.parametrize("what", ["a job raises", "meanwhile raises"])
+def test_a_run_that_raises_or_a_failing_meanwhile_drops_the_runs_not_started(monkeypatch, what):
+    """run_scenarios on worker processes: when a job raises (not a failed run: an exception)
+    or the meanwhile work raises, the exception comes back without first running every
+    queued run (they are cancelled; only the runs a worker already holds finish)."""
+    from nwmr_cosim import paper
+    scs = paper.paper_scenarios(0.1)           # 12 runs
+    real = paper.run_one
+
+    def run_one(m, sc, c, *a):                 # in the forked workers (and here)
+        if what == "a job raises" and (sc.name, c) == ("offset", "CKC"):
+            raise RuntimeError("boom")
+        time.sleep(0.25)
+        return real(m, sc, c, *a)
+    monkeypatch.setattr(paper, "run_one", run_one)
+
+    def meanwhile():
+        raise ValueError("no figures today")
+    lines = []
+    workers = 2 if what == "a job raises" else 1
+    if what == "a job raises":
+        with pytest.raises(RuntimeError, match="boom"):
+            paper.run_scenarios(scs, workers=workers, progress=lines.append)
+    else:
+        with pytest.raises(ValueError, match="no figures today"):
+            paper.run_scenarios(scs, workers=workers, progress=lines.append,
+                                meanwhile=meanwhile)
+    # all 11 or 12 runs ran before; now at most those the workers hold (one each) and the
+    # pool's call queue (workers + 1) finish
+    assert len(lines) <= 2 * workers + 1, lines
