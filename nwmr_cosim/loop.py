@@ -173,9 +173,14 @@ class ClosedLoop:
             recorder = bool(start(len(steps))) if start is not None else False
         diag = diag_rows.append if record_diagnostics and not recorder else None
         t0 = time.perf_counter()
-        n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
-                                                   coupling, stage, torque_limit, diag,
-                                                   initial_command)
+        try:
+            n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
+                                                       coupling, stage, torque_limit, diag,
+                                                       initial_command)
+        except BaseException:
+            if recorder:              # not left armed: later samples are no run's diagnostics
+                controller.recorded(0)
+            raise
         elapsed = time.perf_counter() - t0
         diagnostics = {}
         if recorder:

@@ -402,3 +402,27 @@ def test_a_step_kept_from_before_close_or_reset_raises_instead_of_crashing(nativ
     assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
     assert res.stdout.split("\n")[:3] == ["reset: True", "current: True", "close: True"], \
         res.stdout
+
+
+def test_a_loop_that_raises_does_not_leave_the_recorder_armed(native_cache):
+    """ClosedLoop.run arms FMUController's C recorder (start_recording); when the loop raises
+    (here: a recorder too short for the clock) the recording is stopped, so later samples
+    (another loop, the user's own steps) are not copied into a dead run's array."""
+    from nwmr_cosim.fmu_controller import FMUController
+    from nwmr_cosim.loop import uniform_clock
+    from nwmr_cosim.master import Master
+    from nwmr_cosim.trajectories import make_trajectory
+    sc = paper_scenarios()[0]
+    gains = runner.run_gains(sc, "AFNTSMDC")
+    path = native_backend.native_fmu("AFNTSMDC", gains, 2)
+    params = native_backend.fmu_parameters("AFNTSMDC", gains)
+    refs = [make_trajectory("circle").sample(0.01 * n) for n in range(11)]
+    times, steps = uniform_clock(10, 0.01)
+    with Master() as m, FMUController(path, parameters=params) as fc:
+        fc.reset()
+        loop = m._loop
+        with pytest.raises(ValueError, match="recorder: Y needs"):
+            loop.run(fc, refs, np.zeros(11), np.zeros((5, loop.n_out)), np.zeros((11, 4)),
+                     times, steps, record_diagnostics=True)
+        assert fc._ctx is not None and fc._ctx.rec_left == 0 and not fc._ctx.rec
+        assert fc.recorded(10) == {}
