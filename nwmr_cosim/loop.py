@@ -230,20 +230,20 @@ class ClosedLoop:
             h = ctypes.c_double.from_address(ctx.steps + 8 * n).value
             if v3:
                 if (st := set_in(comp, in_vr, 4, u, 4)) > 1:
-                    return 16 + st
+                    return trampoline.code(1, st)
                 if (st := do_step(comp, t, h, True, *fl)) > 1:
-                    return 32 + st
+                    return trampoline.code(2, st)
                 if ctx.f1:
                     return TERMINATE
                 if (st := get_out(comp, out_vr, no, y, no)) > 1:
-                    return 48 + st
+                    return trampoline.code(3, st)
             else:
                 if (st := set_in(comp, in_vr, 4, u)) > 1:
-                    return 16 + st
+                    return trampoline.code(1, st)
                 if (st := do_step(comp, t, h, 1)) > 1:
-                    return 32 + st
+                    return trampoline.code(2, st)
                 if (st := get_out(comp, out_vr, no, y)) > 1:
-                    return 48 + st
+                    return trampoline.code(3, st)
             return 0
         return step
 

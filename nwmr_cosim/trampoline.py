@@ -12,18 +12,19 @@ instance, the buffers) as its only argument:
   inputs from its buffer, doStep(t, period), outputs into its buffer (and, while recording,
   copied into the next row of the recording array).
 
-Both return 0, or 16 * call + status for the first call that returned more than Warning
-(call 1 set, 2 doStep, 3 get; 64: the FMU asked to terminate; 128: the controller context was
-disarmed, its instance closed or reset, so no FMU function is called). The C is compiled once with gcc
-into the cache directory (``$NWMR_COSIM_CACHE/native/nwmr_step-<hash>.so``, written to a
-temporary file and renamed, so concurrent builders never load a partial library). Without a C
-compiler ``functions()`` is None and the callers make the three ctypes calls from Python
+Both return 0, or 4 * status + call for the first call that returned more than Warning
+(call 1 set, 2 doStep, 3 get; the status as the FMU returned it, any int, capped at 2**28 so
+the code cannot overflow or pass for another call), or a code with call bits 0: 64, the FMU
+asked to terminate; 128, the controller context was disarmed, its instance closed or reset,
+so no FMU function is called. The C is compiled once with gcc into the cache directory
+(``$NWMR_COSIM_CACHE/native/nwmr_step-<hash>.so``, written to a temporary file and renamed,
+so concurrent builders never load a partial library). Without a C compiler ``functions()`` is None and the callers make the three ctypes calls from Python
 (same values, slower).
 
 Examples
 --------
 >>> from nwmr_cosim.trampoline import call_name
->>> call_name(2 * 16 + 3, 2)          # what failed, and with which status
+>>> call_name(4 * 3 + 2, 2)           # what failed, and with which status
 ('fmi2DoStep', 3)
 """
 
@@ -36,7 +37,7 @@ import subprocess
 import tempfile
 import threading
 
-__all__ = ["functions", "PlantCtx", "CtrlCtx", "call_name", "TERMINATE", "CLOSED"]
+__all__ = ["functions", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
 
 TERMINATE = 64
 CLOSED = 128     # nwmr_ctrl_step on a context whose comp is NULL (FMUController disarms it)
@@ -52,21 +53,24 @@ typedef int (*set3_t)(void *, const unsigned *, size_t, const double *, size_t);
 typedef int (*get3_t)(void *, const unsigned *, size_t, double *, size_t);
 typedef int (*step3_t)(void *, double, double, bool, bool *, bool *, bool *, double *);
 
-/* set in[0..ni), doStep(t, h), get out[0..no): 0, or 16 * call + status (> Warning) */
+/* 4 * status + call: exact for any status an FMU returns (call bits 0: 64, 128 are ours) */
+static int code(int call, int st) { return 4 * (st < (1 << 28) ? st : (1 << 28)) + call; }
+
+/* set in[0..ni), doStep(t, h), get out[0..no): 0, or code(call, status > Warning) */
 static int sample(void *set, void *step, void *get, void *comp, long v3,
                   const unsigned *in_vr, size_t ni, const double *in,
                   const unsigned *out_vr, size_t no, double *out, double t, double h,
                   bool *f0, bool *f1, bool *f2, double *f3) {
     int st;
     if (v3) {
-        if ((st = ((set3_t)set)(comp, in_vr, ni, in, ni)) > 1) return 16 + st;
-        if ((st = ((step3_t)step)(comp, t, h, true, f0, f1, f2, f3)) > 1) return 32 + st;
+        if ((st = ((set3_t)set)(comp, in_vr, ni, in, ni)) > 1) return code(1, st);
+        if ((st = ((step3_t)step)(comp, t, h, true, f0, f1, f2, f3)) > 1) return code(2, st);
         if (*f1) return 64;                       /* terminateSimulation */
-        if ((st = ((get3_t)get)(comp, out_vr, no, out, no)) > 1) return 48 + st;
+        if ((st = ((get3_t)get)(comp, out_vr, no, out, no)) > 1) return code(3, st);
     } else {
-        if ((st = ((set2_t)set)(comp, in_vr, ni, in)) > 1) return 16 + st;
-        if ((st = ((step2_t)step)(comp, t, h, 1)) > 1) return 32 + st;
-        if ((st = ((get2_t)get)(comp, out_vr, no, out)) > 1) return 48 + st;
+        if ((st = ((set2_t)set)(comp, in_vr, ni, in)) > 1) return code(1, st);
+        if ((st = ((step2_t)step)(comp, t, h, 1)) > 1) return code(2, st);
+        if ((st = ((get2_t)get)(comp, out_vr, no, out)) > 1) return code(3, st);
     }
     return 0;
 }
@@ -142,13 +146,19 @@ class CtrlCtx(ctypes.Structure):
 _CALLS = {1: "SetReal", 2: "DoStep", 3: "GetReal"}
 
 
+def code(call, status):
+    """The C functions' return code of FMI call ``call`` (1 set, 2 doStep, 3 get) that
+    returned ``status`` (> Warning): 4 * status + call, the status capped at 2**28."""
+    return 4 * min(status, 1 << 28) + call
+
+
 def call_name(code, fmi_version):
     """(FMI function name, status) of a non-zero, non-TERMINATE return code.
 
     Parameters
     ----------
     code : int
-        16 * call + status, as returned by the C functions.
+        4 * status + call, as returned by the C functions.
     fmi_version : int
         2 or 3.
 
@@ -157,10 +167,10 @@ def call_name(code, fmi_version):
     tuple
         ("fmi2SetReal" / "fmi3SetFloat64" / ..., FMI status)
     """
-    what = _CALLS[code >> 4]
+    what = _CALLS[code & 3]
     if fmi_version == 3:
         what = what.replace("Real", "Float64")
-    return f"fmi{fmi_version}{what}", code & 15
+    return f"fmi{fmi_version}{what}", code >> 2
 
 
 _LIB = []

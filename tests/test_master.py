@@ -353,3 +353,52 @@ def test_loop_refuses_a_recorder_the_c_step_would_overrun(master2):
     with pytest.raises(ValueError, match="recorder: Y needs"):
         loop.run(ZeroController(), [None] * 11, np.zeros(11), Y, np.zeros((11, 4)),
                  times, steps)
+
+
+@pytest.mark.parametrize("status", [3, 5, 17, 32, 100, 2**31 - 1])
+def test_any_error_status_of_the_plant_is_reported_as_that_call_and_status(status):
+    """The plant step's C (and its Python twin) encode the failing call and the FMU's status in
+    one int: a status above 15 must not pass for another call (17: a doStep error read as a
+    get-real Warning and ignored), for the terminate request (32 -> 64) or crash the decoding
+    (100: KeyError). A fake FMI 2 plant (ctypes callbacks) whose doStep returns `status` at
+    t = 0.03 s: the run fails there, naming fmi2DoStep and the status, on both paths."""
+    import ctypes
+    from nwmr_cosim.fmu_instance import FMUInstance, STATUS_LABELS
+    from nwmr_cosim.loop import ClosedLoop, uniform_clock
+
+    io = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                          ctypes.c_void_p)
+    calls = []
+
+    def do_step(comp, t, h, flag):
+        calls.append(t)
+        return status if abs(t - 0.03) < 1e-9 else 0
+
+    class Fake:
+        fmi_version = 2
+        component = 12345                     # never dereferenced by the fake functions
+        check = FMUInstance.check
+
+        def __init__(self):
+            self.raw = {"set": io(lambda *a: 0), "get": io(lambda *a: 0),
+                        "step": ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double,
+                                                 ctypes.c_double, ctypes.c_int)(do_step)}
+
+        def raw_functions(self):
+            return self.raw
+
+        def log_text(self, last=None):
+            return ""
+
+    times, steps = uniform_clock(10, 0.01)
+    shown = min(status, 2**28)                # the code caps the status (no int overflow)
+    label = STATUS_LABELS.get(shown, f"status {shown}")
+    for fast in (True, False):
+        calls.clear()
+        loop = ClosedLoop(Fake(), [0, 1, 2, 3], [4, 5, 6, 7, 8], [0, 1, 2, 3, 4])
+        loop.fast = fast
+        out = loop.run(ZeroController(), [None] * 11, np.zeros(11), np.zeros((11, 5)),
+                       np.zeros((11, 4)), times, steps)
+        assert out.fail_time == pytest.approx(0.03) and len(calls) == 4, (fast, out, calls)
+        assert out.n_done == 3
+        assert out.reason.startswith(f"fmi2DoStep returned {label} at t = 0.03 s"), out.reason
