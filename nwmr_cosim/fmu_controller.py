@@ -270,6 +270,8 @@ class FMUController:
             st = do_step(comp, t, self.period, True, fl[0], fl[1], fl[2], fl[3])
             if st > 1:
                 self._fail("fmi3DoStep", st, t)
+            if self._flags[1].value:         # terminateSimulation, as the trampoline checks
+                self._fail_code(trampoline.TERMINATE, t)
             st = get_out(comp, out_vr, no, out_buf, no)
             if st > 1:
                 self._fail("fmi3GetFloat64", st, t)

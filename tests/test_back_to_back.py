@@ -426,3 +426,46 @@ def test_a_loop_that_raises_does_not_leave_the_recorder_armed(native_cache):
                      times, steps, record_diagnostics=True)
         assert fc._ctx is not None and fc._ctx.rec_left == 0 and not fc._ctx.rec
         assert fc.recorded(10) == {}
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_an_fmi3_controller_that_asks_to_terminate_stops_on_both_paths(native_cache, fast):
+    """fmi3DoStep's terminateSimulation: the trampoline stops the sample (FMUError "requested
+    termination"); the path without the trampoline must do the same, not go on with the
+    outputs of a simulation that asked to end. The FMU's doStep is wrapped (a ctypes callback
+    around the real one) to raise the flag at t = 0.02 s."""
+    import ctypes
+    from nwmr_cosim.errors import FMUError
+    from nwmr_cosim.fmu_controller import FMUController
+    from nwmr_cosim.trajectories import make_trajectory
+    sc = paper_scenarios()[0]
+    gains = runner.run_gains(sc, "AFNTSMDC")
+    path = native_backend.native_fmu("AFNTSMDC", gains, 3)
+    params = native_backend.fmu_parameters("AFNTSMDC", gains)
+    B = ctypes.POINTER(ctypes.c_bool)
+    proto = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                             ctypes.c_bool, B, B, B, ctypes.POINTER(ctypes.c_double))
+    ref = make_trajectory("circle").sample(0.0)
+    with FMUController(path, parameters=params, fast=fast) as fc:
+        fc.reset()
+        real = proto(ctypes.cast(fc.instance.raw_functions()["step"], ctypes.c_void_p).value)
+
+        def do_step(comp, t, h, no_set, ev, term, early, last):
+            st = real(comp, t, h, no_set, ev, term, early, last)
+            if t >= 0.015:
+                term[0] = True
+            return st
+        wrapped = proto(do_step)
+        addr = ctypes.cast(wrapped, ctypes.c_void_p).value
+        if fast:
+            assert fc._ctx is not None
+            fc._ctx.step = addr
+        else:
+            r = list(fc._raw)
+            r[1] = lambda comp, t, h, ns, *fl: wrapped(comp, t, h, ns, *(
+                ctypes.cast(f, B) for f in fl[:3]), ctypes.cast(fl[3], ctypes.POINTER(ctypes.c_double)))
+            fc._raw = tuple(r)
+        fc.step(0.0, 0, 0, 0, 0, 0, ref)
+        fc.step(0.01, 0, 0, 0, 0, 0, ref)
+        with pytest.raises(FMUError, match="requested termination at t = 0.02"):
+            fc.step(0.02, 0, 0, 0, 0, 0, ref)
