@@ -194,6 +194,8 @@ class ClosedLoop:
         for name, a in (("Y", Y), ("U", U), ("times", times), ("steps", steps)):
             if a.dtype != np.float64 or not a.flags.c_contiguous:
                 raise ValueError(f"{name}: a C-contiguous float64 array is needed")
+        if not Y.flags.writeable:       # the C writes through the address, past the flag
+            raise ValueError("Y: a writeable array is needed")
         N = len(steps)          # the C writes rows 1..N of Y and reads rows 0..N-1 of U
         if (Y.ndim != 2 or Y.shape[0] < N + 1 or Y.shape[1] != self.n_out or U.ndim != 2
                 or U.shape[0] < N or U.shape[1] != 4 or len(times) < N):

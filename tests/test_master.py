@@ -355,6 +355,23 @@ def test_loop_refuses_a_recorder_the_c_step_would_overrun(master2):
                  times, steps)
 
 
+def test_loop_refuses_a_read_only_recorder(master2, tmp_path):
+    """The C plant step writes Y through its address, past numpy's read-only flag: a read-only
+    Y (a frozen array; a file mapped read-only, where the write is a SIGSEGV) is refused."""
+    from nwmr_cosim.loop import uniform_clock
+    loop = master2._loop
+    times, steps = uniform_clock(10, 0.01)
+    Y = np.zeros((11, loop.n_out))
+    master2._setup(0.0, 0.1, {})
+    loop.read_outputs(Y, 0, 0.0)
+    Y.flags.writeable = False
+    before = Y.copy()
+    with pytest.raises(ValueError, match="Y: a writeable array is needed"):
+        loop.run(ZeroController(), [None] * 11, np.zeros(11), Y, np.zeros((11, 4)),
+                 times, steps)
+    assert np.array_equal(Y, before)
+
+
 @pytest.mark.parametrize("status", [3, 5, 17, 32, 100, 2**31 - 1])
 def test_any_error_status_of_the_plant_is_reported_as_that_call_and_status(status):
     """The plant step's C (and its Python twin) encode the failing call and the FMU's status in
