@@ -173,9 +173,14 @@ class ClosedLoop:
             recorder = bool(start(len(steps))) if start is not None else False
         diag = diag_rows.append if record_diagnostics and not recorder else None
         t0 = time.perf_counter()
-        n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
-                                                   coupling, stage, torque_limit, diag,
-                                                   initial_command)
+        try:
+            n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
+                                                       coupling, stage, torque_limit, diag,
+                                                       initial_command)
+        except BaseException:
+            if recorder:              # not left armed: later samples are no run's diagnostics
+                controller.recorded(0)
+            raise
         elapsed = time.perf_counter() - t0
         diagnostics = {}
         if recorder:
@@ -189,6 +194,8 @@ class ClosedLoop:
         for name, a in (("Y", Y), ("U", U), ("times", times), ("steps", steps)):
             if a.dtype != np.float64 or not a.flags.c_contiguous:
                 raise ValueError(f"{name}: a C-contiguous float64 array is needed")
+        if not Y.flags.writeable:       # the C writes through the address, past the flag
+            raise ValueError("Y: a writeable array is needed")
         N = len(steps)          # the C writes rows 1..N of Y and reads rows 0..N-1 of U
         if (Y.ndim != 2 or Y.shape[0] < N + 1 or Y.shape[1] != self.n_out or U.ndim != 2
                 or U.shape[0] < N or U.shape[1] != 4 or len(times) < N):
@@ -225,20 +232,20 @@ class ClosedLoop:
             h = ctypes.c_double.from_address(ctx.steps + 8 * n).value
             if v3:
                 if (st := set_in(comp, in_vr, 4, u, 4)) > 1:
-                    return 16 + st
+                    return trampoline.code(1, st)
                 if (st := do_step(comp, t, h, True, *fl)) > 1:
-                    return 32 + st
+                    return trampoline.code(2, st)
                 if ctx.f1:
                     return TERMINATE
                 if (st := get_out(comp, out_vr, no, y, no)) > 1:
-                    return 48 + st
+                    return trampoline.code(3, st)
             else:
                 if (st := set_in(comp, in_vr, 4, u)) > 1:
-                    return 16 + st
+                    return trampoline.code(1, st)
                 if (st := do_step(comp, t, h, 1)) > 1:
-                    return 32 + st
+                    return trampoline.code(2, st)
                 if (st := get_out(comp, out_vr, no, y)) > 1:
-                    return 48 + st
+                    return trampoline.code(3, st)
             return 0
         return step
 

@@ -358,3 +358,114 @@ def test_run_inputs_are_shared_by_value_only():
     want = disturbance_signals(c.disturbances, t)
     assert np.array_equal(dc[0], want[0]) and np.array_equal(dc[1], want[1])
     assert not np.array_equal(dc[0], da[0])
+
+
+def test_a_step_kept_from_before_close_or_reset_raises_instead_of_crashing(native_cache):
+    """FMUController.step is a closure over the trampoline context's address: a step function
+    kept from before close() (or reset()) must not call the freed instance through the freed
+    context (it crashed the process: SIGSEGV); it raises FMUError, and the current step works.
+    Run in a child process so a crash is a failed assertion, not a dead test session."""
+    import subprocess
+    import sys
+    sc = paper_scenarios()[0]
+    gains = runner.run_gains(sc, "AFNTSMDC")
+    path = native_backend.native_fmu("AFNTSMDC", gains, 2)
+    params = native_backend.fmu_parameters("AFNTSMDC", gains)
+    code = (
+        "import gc, sys\n"
+        "from nwmr_cosim.errors import FMUError\n"
+        "from nwmr_cosim.fmu_controller import FMUController\n"
+        "from nwmr_cosim.trajectories import make_trajectory\n"
+        "ref = make_trajectory('circle').sample(0.0)\n"
+        f"fc = FMUController({str(path)!r}, parameters={params!r})\n"
+        "fc.reset()\n"
+        "kept = fc.step\n"
+        "first = kept(0.0, 0, 0, 0, 0, 0, ref)\n"
+        "fc.reset()\n"
+        "try:\n"
+        "    kept(0.0, 0, 0, 0, 0, 0, ref)\n"
+        "    print('no error after reset')\n"
+        "except FMUError as e:\n"
+        "    print('reset:', 'kept from before' in str(e))\n"
+        "print('current:', fc.step(0.0, 0, 0, 0, 0, 0, ref) == first)\n"
+        "kept = fc.step\n"
+        "fc.close()\n"
+        "gc.collect()\n"
+        "junk = [bytearray(200) for _ in range(20000)]\n"
+        "try:\n"
+        "    kept(0.01, 0, 0, 0, 0, 0, ref)\n"
+        "    print('no error after close')\n"
+        "except FMUError as e:\n"
+        "    print('close:', 'kept from before' in str(e))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
+    assert res.stdout.split("\n")[:3] == ["reset: True", "current: True", "close: True"], \
+        res.stdout
+
+
+def test_a_loop_that_raises_does_not_leave_the_recorder_armed(native_cache):
+    """ClosedLoop.run arms FMUController's C recorder (start_recording); when the loop raises
+    (here: a recorder too short for the clock) the recording is stopped, so later samples
+    (another loop, the user's own steps) are not copied into a dead run's array."""
+    from nwmr_cosim.fmu_controller import FMUController
+    from nwmr_cosim.loop import uniform_clock
+    from nwmr_cosim.master import Master
+    from nwmr_cosim.trajectories import make_trajectory
+    sc = paper_scenarios()[0]
+    gains = runner.run_gains(sc, "AFNTSMDC")
+    path = native_backend.native_fmu("AFNTSMDC", gains, 2)
+    params = native_backend.fmu_parameters("AFNTSMDC", gains)
+    refs = [make_trajectory("circle").sample(0.01 * n) for n in range(11)]
+    times, steps = uniform_clock(10, 0.01)
+    with Master() as m, FMUController(path, parameters=params) as fc:
+        fc.reset()
+        loop = m._loop
+        with pytest.raises(ValueError, match="recorder: Y needs"):
+            loop.run(fc, refs, np.zeros(11), np.zeros((5, loop.n_out)), np.zeros((11, 4)),
+                     times, steps, record_diagnostics=True)
+        assert fc._ctx is not None and fc._ctx.rec_left == 0 and not fc._ctx.rec
+        assert fc.recorded(10) == {}
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_an_fmi3_controller_that_asks_to_terminate_stops_on_both_paths(native_cache, fast):
+    """fmi3DoStep's terminateSimulation: the trampoline stops the sample (FMUError "requested
+    termination"); the path without the trampoline must do the same, not go on with the
+    outputs of a simulation that asked to end. The FMU's doStep is wrapped (a ctypes callback
+    around the real one) to raise the flag at t = 0.02 s."""
+    import ctypes
+    from nwmr_cosim.errors import FMUError
+    from nwmr_cosim.fmu_controller import FMUController
+    from nwmr_cosim.trajectories import make_trajectory
+    sc = paper_scenarios()[0]
+    gains = runner.run_gains(sc, "AFNTSMDC")
+    path = native_backend.native_fmu("AFNTSMDC", gains, 3)
+    params = native_backend.fmu_parameters("AFNTSMDC", gains)
+    B = ctypes.POINTER(ctypes.c_bool)
+    proto = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                             ctypes.c_bool, B, B, B, ctypes.POINTER(ctypes.c_double))
+    ref = make_trajectory("circle").sample(0.0)
+    with FMUController(path, parameters=params, fast=fast) as fc:
+        fc.reset()
+        real = proto(ctypes.cast(fc.instance.raw_functions()["step"], ctypes.c_void_p).value)
+
+        def do_step(comp, t, h, no_set, ev, term, early, last):
+            st = real(comp, t, h, no_set, ev, term, early, last)
+            if t >= 0.015:
+                term[0] = True
+            return st
+        wrapped = proto(do_step)
+        addr = ctypes.cast(wrapped, ctypes.c_void_p).value
+        if fast:
+            assert fc._ctx is not None
+            fc._ctx.step = addr
+        else:
+            r = list(fc._raw)
+            r[1] = lambda comp, t, h, ns, *fl: wrapped(comp, t, h, ns, *(
+                ctypes.cast(f, B) for f in fl[:3]), ctypes.cast(fl[3], ctypes.POINTER(ctypes.c_double)))
+            fc._raw = tuple(r)
+        fc.step(0.0, 0, 0, 0, 0, 0, ref)
+        fc.step(0.01, 0, 0, 0, 0, 0, ref)
+        with pytest.raises(FMUError, match="requested termination at t = 0.02"):
+            fc.step(0.02, 0, 0, 0, 0, 0, ref)
