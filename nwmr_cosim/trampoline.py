@@ -17,9 +17,10 @@ Both return 0, or 4 * status + call for the first call that returned more than W
 the code cannot overflow or pass for another call), or a code with call bits 0: 64, the FMU
 asked to terminate; 128, the controller context was disarmed, its instance closed or reset,
 so no FMU function is called. The C is compiled once with gcc into the cache directory
-(``$NWMR_COSIM_CACHE/native/nwmr_step-<hash>.so``, written to a temporary file and renamed,
-so concurrent builders never load a partial library). Without a C compiler ``functions()`` is None and the callers make the three ctypes calls from Python
-(same values, slower).
+(``$NWMR_COSIM_CACHE/native/nwmr_step-<hash>-<machine>.so``, written to a temporary file and
+renamed, so concurrent builders never load a partial library). Without a C compiler
+``functions()`` is None and the callers make the three ctypes calls from Python (same
+values, slower).
 
 Examples
 --------
@@ -196,7 +197,9 @@ def functions():
 
 def _load():
     from .plant import cache_dir
-    digest = hashlib.sha256(_C.encode()).hexdigest()[:16]
+    import platform
+    # a cache directory shared by machines of other architectures holds their builds beside
+    digest = hashlib.sha256(_C.encode()).hexdigest()[:16] + "-" + platform.machine()
     d = cache_dir() / "native"
     lib = d / f"nwmr_step-{digest}.so"
     if not lib.is_file():
