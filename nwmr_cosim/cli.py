@@ -32,7 +32,8 @@ def _add_common_run_args(s):
     s.add_argument("--fmu", default=None,
                    help="plant FMU to use instead of the bundled one (needs the contract variables)")
     s.add_argument("--workers", type=int, default=1,
-                   help="worker processes for the runs (default: 1; each loads the FMU once)")
+                   help="worker processes for the runs (default: 1; each loads the FMU once; with "
+                        "figures this process also runs what is left after preparing them)")
     s.add_argument("--settling-band", type=float, nargs=3, metavar=("X", "Y", "PHI"), default=None,
                    help="absolute settling bands for x_e (m), y_e (m), phi_e (rad) "
                         "(default: 0.005 0.005 0.01)")
