@@ -175,15 +175,14 @@ class FMUController:
         out_buf = ctypes.addressof(self._out_buf)
         self._raw = (raw["set"], raw["step"], raw["get"], comp, in_vr, out_vr, in_buf, out_buf,
                      [ctypes.addressof(f) for f in self._flags])
-        self._disarm()
         fns = trampoline.functions() if self.fast else None
         if fns is not None:
             tramp = fns[1]
             vp = lambda f: ctypes.cast(f, ctypes.c_void_p).value      # noqa: E731
-            self._ctx = trampoline.CtrlCtx(vp(raw["set"]), vp(raw["step"]), vp(raw["get"]), comp, in_vr,
-                             out_vr, ctypes.addressof(self._in_buf), out_buf,
-                             len(self._in_buf) - 1, len(self._out_buf),
-                             self.period, self.fmi_version == 3)
+            self._ctx = trampoline.CtrlCtx(
+                vp(raw["set"]), vp(raw["step"]), vp(raw["get"]), comp, in_vr, out_vr,
+                ctypes.addressof(self._in_buf), out_buf, len(self._in_buf) - 1,
+                len(self._out_buf), self.period, self.fmi_version == 3)
             self.step = self._fast_step(tramp, ctypes.addressof(self._ctx))
         else:
             self._ctx = None
@@ -262,29 +261,10 @@ class FMUController:
         b[6] = ref.x; b[7] = ref.y; b[8] = ref.phi; b[9] = ref.v; b[10] = ref.omega
         b[11] = ref.dv; b[12] = ref.domega
         set_in, do_step, get_out, comp, in_vr, out_vr, in_buf, out_buf, fl = self._raw
-        ni, no = 12, len(self._out_buf)
-        if self.fmi_version == 3:
-            st = set_in(comp, in_vr, ni, in_buf, ni)
-            if st > 1:
-                self._fail("fmi3SetFloat64", st, t)
-            st = do_step(comp, t, self.period, True, fl[0], fl[1], fl[2], fl[3])
-            if st > 1:
-                self._fail("fmi3DoStep", st, t)
-            if self._flags[1].value:         # terminateSimulation, as the trampoline checks
-                self._fail_code(trampoline.TERMINATE, t)
-            st = get_out(comp, out_vr, no, out_buf, no)
-            if st > 1:
-                self._fail("fmi3GetFloat64", st, t)
-        else:
-            st = set_in(comp, in_vr, ni, in_buf)
-            if st > 1:
-                self._fail("fmi2SetReal", st, t)
-            st = do_step(comp, t, self.period, 1)
-            if st > 1:
-                self._fail("fmi2DoStep", st, t)
-            st = get_out(comp, out_vr, no, out_buf)
-            if st > 1:
-                self._fail("fmi2GetReal", st, t)
+        st = trampoline.sample(set_in, do_step, get_out, comp, self.fmi_version == 3, in_vr, 12,
+                               in_buf, out_vr, len(self._out_buf), out_buf, t, self.period, fl)
+        if st:
+            self._fail_code(st, t)
         o = self._out
         return o[0], o[1]
 

@@ -217,36 +217,18 @@ class ClosedLoop:
         if fns is not None:
             return fns[0]
         raw = self.instance.raw_functions()
-        set_in, do_step, get_out = raw["set"], raw["step"], raw["get"]
-        comp, in_vr, out_vr = ctx.comp, ctx.in_vr, ctx.out_vr
-        no, v3 = ctx.no, ctx.v3
+        fns = raw["set"], raw["step"], raw["get"]
+        head = (ctx.comp, ctx.v3, ctx.in_vr, 4)
         fl = [ctypes.addressof(ctx) + getattr(trampoline.PlantCtx, k).offset
               for k in ("f0", "f1", "f2", "f3")]
 
         def step(_):
             n = ctx.n
             ctx.n = n + 1
-            u = ctx.u + 8 * ctx.u_stride * n
-            y = ctx.y + 8 * ctx.y_stride * (n + 1)
             t = ctypes.c_double.from_address(ctx.times + 8 * n).value
             h = ctypes.c_double.from_address(ctx.steps + 8 * n).value
-            if v3:
-                if (st := set_in(comp, in_vr, 4, u, 4)) > 1:
-                    return trampoline.code(1, st)
-                if (st := do_step(comp, t, h, True, *fl)) > 1:
-                    return trampoline.code(2, st)
-                if ctx.f1:
-                    return TERMINATE
-                if (st := get_out(comp, out_vr, no, y, no)) > 1:
-                    return trampoline.code(3, st)
-            else:
-                if (st := set_in(comp, in_vr, 4, u)) > 1:
-                    return trampoline.code(1, st)
-                if (st := do_step(comp, t, h, 1)) > 1:
-                    return trampoline.code(2, st)
-                if (st := get_out(comp, out_vr, no, y)) > 1:
-                    return trampoline.code(3, st)
-            return 0
+            return trampoline.sample(*fns, *head, ctx.u + 8 * ctx.u_stride * n, ctx.out_vr,
+                                     ctx.no, ctx.y + 8 * ctx.y_stride * (n + 1), t, h, fl)
         return step
 
     def _steps(self, controller, refs, T, Y, U, times, steps, coupling, stage, torque_limit,

@@ -153,6 +153,51 @@ def code(call, status):
     return 4 * min(status, 1 << 28) + call
 
 
+def sample(set_in, do_step, get_out, comp, v3, in_vr, ni, inp, out_vr, no, out, t, h, flags):
+    """The C ``sample`` made from Python, for the callers' path without a C compiler: set the
+    ni inputs at address ``inp``, doStep(t, h), get the no outputs into address ``out``.
+
+    Parameters
+    ----------
+    set_in, do_step, get_out : ctypes functions
+        ``FMUInstance.raw_functions()``'s "set", "step", "get".
+    comp : int
+        the instance.
+    v3 : bool
+        FMI 3 (else 2).
+    in_vr, out_vr, inp, out : int
+        addresses of the value references and of the values.
+    ni, no : int
+        numbers of inputs and outputs.
+    t, h : float
+        s.
+    flags : list of 4 int
+        FMI 3 doStep's output flags (addresses of 3 bools and a double).
+
+    Returns
+    -------
+    int
+        0, or the same code the C returns (``code``, ``TERMINATE``).
+    """
+    if v3:
+        if (st := set_in(comp, in_vr, ni, inp, ni)) > 1:
+            return code(1, st)
+        if (st := do_step(comp, t, h, True, *flags)) > 1:
+            return code(2, st)
+        if ctypes.c_bool.from_address(flags[1]).value:       # terminateSimulation
+            return TERMINATE
+        if (st := get_out(comp, out_vr, no, out, no)) > 1:
+            return code(3, st)
+    else:
+        if (st := set_in(comp, in_vr, ni, inp)) > 1:
+            return code(1, st)
+        if (st := do_step(comp, t, h, 1)) > 1:
+            return code(2, st)
+        if (st := get_out(comp, out_vr, no, out)) > 1:
+            return code(3, st)
+    return 0
+
+
 def call_name(code, fmi_version):
     """(FMI function name, status) of a non-zero, non-TERMINATE return code.
 
