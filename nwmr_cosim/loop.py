@@ -186,7 +186,7 @@ class ClosedLoop:
         if recorder:
             diagnostics = controller.recorded(rows) if rows else {}
         elif diag_rows:
-            diagnostics = _columns(diag_rows[:rows])
+            diagnostics = _columns(diag_rows)      # one dict per step that reached the plant
         return LoopOutcome(n_done, fail_t, reason, diagnostics, elapsed)
 
     def _plant_ctx(self, Y, U, times, steps):
