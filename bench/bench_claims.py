@@ -25,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from nwmr_cosim.claims import ClaimsGrid, run_claims  # noqa: E402
+from nwmr_cosim.claims.map import ClaimsGrid, run_claims  # noqa: E402
 
 
 def once(workers, outdir):

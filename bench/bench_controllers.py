@@ -22,7 +22,7 @@ import sys
 import timeit
 
 from nwmr_cosim.controllers import CONTROLLERS, make_controller
-from nwmr_cosim.trajectories import Circle, FigureEight
+from nwmr_cosim.laws.trajectories import Circle, FigureEight
 
 
 def _states(traj, n, seed=0):

@@ -59,9 +59,10 @@ def bench_command(trees, n, out):
 
 def bench_jobs(out, repeat):
     t0 = time.perf_counter()
-    from nwmr_cosim import paper, plots
+    from nwmr_cosim.paper import study as paper
+    from nwmr_cosim.paper import plots
     t_import = time.perf_counter() - t0
-    from nwmr_cosim.sliding_runs import faster_scenarios
+    from nwmr_cosim.paper.sliding_runs import faster_scenarios
     scs = paper.paper_scenarios()
     res = paper.run_scenarios(scs)
     c0, w0 = time.process_time(), time.perf_counter()
@@ -80,7 +81,7 @@ def bench_jobs(out, repeat):
             best_c = min(best_c, time.process_time() - c0)
             best_w = min(best_w, time.perf_counter() - w0)
         rows.append((os.path.basename(path), best_c, best_w))
-    print(f"import nwmr_cosim.paper + plots (matplotlib): {t_import:.3f} s wall")
+    print(f"import nwmr_cosim.paper.study + plots (matplotlib): {t_import:.3f} s wall")
     print(f"faster-period runs of the sliding figures: {t_fast[0]:.3f} s cpu, {t_fast[1]:.3f} s "
           f"wall; plots.prewarm: {t_pre[0]:.3f} s cpu, {t_pre[1]:.3f} s wall")
     print(f"{'figure':34s} {'cpu (s)':>8s} {'wall (s)':>8s}")

@@ -26,10 +26,10 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
 from nwmr_cosim.controllers import make_controller
-from nwmr_cosim.master import OUTPUTS, Master, ZeroController
-from nwmr_cosim.paper import paper_scenarios, run_scenarios
-from nwmr_cosim.plant import bundled_fmu
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.sim.master import OUTPUTS, Master, ZeroController
+from nwmr_cosim.paper.study import paper_scenarios, run_scenarios
+from nwmr_cosim.fmi.plant import bundled_fmu
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 
 def bare_fmpy(fmi_version, N, h=0.01):

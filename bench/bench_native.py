@@ -7,7 +7,7 @@ timings live here, never in tests):
     (a) the Python controller
     (b) the native controller FMU through FMUController (target b/a <= 0.6 for AFNTSMDC)
     (c) the native container FMU (reference + controller + plant) stepped by fmpy
-        (nwmr_cosim.container.export_container with backend="native"; when this tree's
+        (nwmr_cosim.export.container.export_container with backend="native"; when this tree's
         export_container has no native backend, the pythonfmu container is measured and
         labelled as such)
   sweep runs/s, native vs Python, on the same config (examples/sweep.toml, sequential
@@ -25,10 +25,11 @@ import sys
 import tempfile
 import time
 
-from nwmr_cosim import native_backend, runner
-from nwmr_cosim.master import ZeroController
-from nwmr_cosim.scenarios import builtin
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.sim import native as native_backend
+from nwmr_cosim.sim import runner
+from nwmr_cosim.sim.master import ZeroController
+from nwmr_cosim.scenario.scenario import builtin
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 
 def per_step(m, sc, ctrl):
@@ -59,7 +60,7 @@ def container(sc_name, controller, repeat, fmi_version=2):
     """(us per step, label) of the container FMU stepped by fmpy.simulate_fmu."""
     import inspect
     import fmpy
-    from nwmr_cosim.container import export_container
+    from nwmr_cosim.export.container import export_container
     label = "native container"
     kw = {}
     if "backend" in inspect.signature(export_container).parameters:
@@ -79,7 +80,7 @@ def container(sc_name, controller, repeat, fmi_version=2):
 
 
 def sweep_rate(samples, repeat):
-    from nwmr_cosim.sweep import load_config, run_sweep
+    from nwmr_cosim.sweep.sweep import load_config, run_sweep
     here = os.path.dirname(os.path.abspath(__file__))
     cfg_path = os.path.join(here, "..", "examples", "sweep.toml")
     rates = {"python": [], "native": []}

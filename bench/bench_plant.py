@@ -19,7 +19,7 @@ import time
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from nwmr_cosim.plant import bundled_fmu
+from nwmr_cosim.fmi.plant import bundled_fmu
 
 
 def _per_call(fn, n):

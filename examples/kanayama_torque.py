@@ -1,5 +1,5 @@
 """A user's own controller written against the ops layer, so it runs in the Python master AND
-traces to C for a native FMU (``nwmr_cosim.codegen.controller_model(KanayamaTorque)``).
+traces to C for a native FMU (``nwmr_cosim.export.codegen.controller_model(KanayamaTorque)``).
 
 Law (Kanayama et al. 1990 kinematic law + a direct computed-torque velocity loop; not one of
 the paper's controllers):
@@ -25,14 +25,14 @@ Run it in the project's master like any controller:
 
     >>> import sys; sys.path.insert(0, "examples")
     >>> from kanayama_torque import KanayamaTorque
-    >>> from nwmr_cosim.trajectories import Circle
+    >>> from nwmr_cosim.laws.trajectories import Circle
     >>> c = KanayamaTorque()
     >>> tau_R, tau_L = c.step(0.0, -0.1, -0.1, 0.0, 0.0, 0.0, Circle().sample(0.0))
 """
 
 from nwmr_cosim.controllers.base import (COMMON_RANGES, ControllerBase, nominal_torques,
                                          positive)
-from nwmr_cosim.tracking import tracking_error
+from nwmr_cosim.laws.tracking import tracking_error
 
 
 class KanayamaTorque(ControllerBase):

@@ -1,7 +1,7 @@
 """Sampled models (controllers, reference trajectories, disturbance sources) as native
 co-simulation FMUs: the description a model hands to the builder.
 
-A sampled model is two CasADi functions traced from the Python code (nwmr_cosim.codegen makes
+A sampled model is two CasADi functions traced from the Python code (nwmr_cosim.export.codegen makes
 them) plus its variable table:
 
     init(p) -> x0                          discrete state at the start (from the parameters)

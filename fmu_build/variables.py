@@ -7,7 +7,7 @@ stored in `I[vr - N_REALS]`.
 
 Ranges: every parameter has one inclusive valid range (`Var.min`, `Var.max`; `RANGES`, and
 `range_text(name)` for messages). The XML min/max, the C checks (generated VAR_MIN / VAR_MAX),
-the scenario `[plant]` ranges (`nwmr_cosim.scenarios.PLANT_PARAMETERS`) are derived from it.
+the scenario `[plant]` ranges (`nwmr_cosim.scenario.scenario.PLANT_PARAMETERS`) are derived from it.
 
 Contract: shared design.md, "Plant FMU contract". Defaults leave the paper's model unchanged:
 no payload, no friction, no actuator lag, no saturation.
@@ -34,7 +34,7 @@ class Var:
         min, max: the valid range, inclusive at both ends. Every parameter has one (checked
             below): it is written to the XML, generated into the C checks (`model_vars.h`:
             VAR_MIN / VAR_MAX, checked by `model_check_parameters`) and is the range a scenario's
-            `[plant]` key accepts (`nwmr_cosim.scenarios.PLANT_PARAMETERS`). Inputs, outputs and
+            `[plant]` key accepts (`nwmr_cosim.scenario.scenario.PLANT_PARAMETERS`). Inputs, outputs and
             states have none.
     """
     name: str

@@ -9,21 +9,21 @@ import argparse
 import importlib
 import sys
 
-from .errors import EnvironmentFailure, UserError, FMUError
-from .scenarios import duration_arg
+from .core.errors import EnvironmentFailure, UserError, FMUError
+from .scenario.scenario import duration_arg
 
 # subcommand -> (module, function)
 _COMMANDS = {
-    "build-fmu": ("nwmr_cosim.plant", "cli_build_fmu"),
-    "paper": ("nwmr_cosim.paper", "cli_paper"),
-    "run": ("nwmr_cosim.paper", "cli_run"),
-    "export-controller": ("nwmr_cosim.export_fmu", "cli_export_controller"),
-    "export-reference": ("nwmr_cosim.export_fmu", "cli_export_reference"),
-    "export-ssp": ("nwmr_cosim.ssp", "cli_export_ssp"),
-    "export-container": ("nwmr_cosim.container", "cli_export_container"),
+    "build-fmu": ("nwmr_cosim.fmi.plant", "cli_build_fmu"),
+    "paper": ("nwmr_cosim.paper.study", "cli_paper"),
+    "run": ("nwmr_cosim.paper.study", "cli_run"),
+    "export-controller": ("nwmr_cosim.export.fmus", "cli_export_controller"),
+    "export-reference": ("nwmr_cosim.export.fmus", "cli_export_reference"),
+    "export-ssp": ("nwmr_cosim.export.ssp", "cli_export_ssp"),
+    "export-container": ("nwmr_cosim.export.container", "cli_export_container"),
     "analyze": ("nwmr_cosim.analysis", "cli_analyze"),
-    "sweep": ("nwmr_cosim.sweep", "cli_sweep"),
-    "claims": ("nwmr_cosim.claims", "cli_claims"),
+    "sweep": ("nwmr_cosim.sweep.sweep", "cli_sweep"),
+    "claims": ("nwmr_cosim.claims.map", "cli_claims"),
 }
 
 

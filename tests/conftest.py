@@ -17,7 +17,7 @@ def disk_full_at(monkeypatch):
     """disk_full_at(suffix): from now on, an atomic write of a file whose name ends in suffix
     fails with ENOSPC (the rest are written), as a full disk would fail it."""
     import errno
-    import nwmr_cosim.io as io_mod
+    import nwmr_cosim.core.io as io_mod
     real = io_mod.atomic_write_bytes
 
     def arm(suffix):
@@ -37,7 +37,7 @@ def plant_fmu_paths():
     from pathlib import Path
     if os.environ.get("NWMR_TEST_FMU_DIR"):
         return {v: Path(os.environ["NWMR_TEST_FMU_DIR"]) / f"NWMRPlant-fmi{v}.fmu" for v in (2, 3)}
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     return {v: bundled_fmu(v) for v in (2, 3)}
 
 
@@ -243,7 +243,7 @@ def _close_figures():
     per kind within a process; across modules they would pile up past matplotlib's 20)."""
     yield
     import sys
-    if "nwmr_cosim.plots" in sys.modules:
-        sys.modules["nwmr_cosim.plots"]._CACHE.clear()
+    if "nwmr_cosim.paper.plots" in sys.modules:
+        sys.modules["nwmr_cosim.paper.plots"]._CACHE.clear()
     if "matplotlib.pyplot" in sys.modules:
         sys.modules["matplotlib.pyplot"].close("all")

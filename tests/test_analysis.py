@@ -14,9 +14,9 @@ from nwmr_cosim import analysis as an
 from nwmr_cosim.controllers.ckc import CKC
 from nwmr_cosim.controllers.pi import PIVelocityLoop
 from nwmr_cosim.controllers.rsmkc import RSMKC
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.tracking import pe_dot
-from nwmr_cosim.trajectories import RefSample
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.laws.tracking import pe_dot
+from nwmr_cosim.laws.trajectories import RefSample
 
 KP, KI, T = 30.0, 250.0, 0.01
 

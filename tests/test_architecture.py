@@ -104,28 +104,28 @@ def test_imports_follow_the_layers():
 def test_the_named_edges_of_issue_10_are_gone():
     # the first stage does not reach into the master, the report does not rebuild upstream objects
     g = import_graph()
-    assert "nwmr_cosim.master" not in g["nwmr_cosim.scenarios"]
-    assert not {"nwmr_cosim.controllers", "nwmr_cosim.trajectories"} & g["nwmr_cosim.report"]
+    assert "nwmr_cosim.sim.master" not in g["nwmr_cosim.scenario.scenario"]
+    assert not {"nwmr_cosim.controllers", "nwmr_cosim.laws.trajectories"} & g["nwmr_cosim.paper.report"]
 
 
 def test_the_checker_sees_a_new_edge_against_the_direction():
     # the check must be able to fail: a lazy relative import of a higher layer from a lower
     # module, and an importlib string, are both found and reported with the edge named
     layers, mods = page_layers(), _modules()
-    low, high = "nwmr_cosim.controllers.base", "nwmr_cosim.runner"
+    low, high = "nwmr_cosim.controllers.base", "nwmr_cosim.sim.runner"
     assert layers[high] > layers[low]
     src = "def f():\n    from ..runner import run_one\n    return run_one\n"
     graph = {low: edges_of(low, False, src, mods)}
     assert graph[low] == {high}
     assert edges_against(layers, graph) == [
         f"{low} (layer {layers[low]}) imports {high} (layer {layers[high]})"]
-    graph = {"nwmr_cosim.ops": edges_of("nwmr_cosim.ops", False, 'M = "nwmr_cosim.paper"\n', mods)}
+    graph = {"nwmr_cosim.core.ops": edges_of("nwmr_cosim.core.ops", False, 'M = "nwmr_cosim.paper.study"\n', mods)}
     assert edges_against(layers, graph) != []
     # a same-layer or downward edge is allowed
     assert edges_against(layers, {high: {low}}) == []
 
 
 def test_a_row_naming_no_module_and_a_missing_row_are_seen():
-    layers = page_layers("| 0 | `nwmr_cosim.errors` | x |\n| 1 | `nwmr_cosim.nothing` | y |\n")
+    layers = page_layers("| 0 | `nwmr_cosim.core.errors` | x |\n| 1 | `nwmr_cosim.nothing` | y |\n")
     assert set(layers) - set(_modules()) == {"nwmr_cosim.nothing"}
-    assert "nwmr_cosim.runner" in set(_modules()) - set(layers)
+    assert "nwmr_cosim.sim.runner" in set(_modules()) - set(layers)

@@ -18,10 +18,13 @@ Every FMU is built once per session into a private cache (NWMR_COSIM_CACHE).
 import numpy as np
 import pytest
 
-from nwmr_cosim import native_backend, runner
+from nwmr_cosim.sim import native as native_backend
+from nwmr_cosim.sim import runner
+from nwmr_cosim.sim.evaluate import run_metrics
+from nwmr_cosim.scenario.scenario import run_gains
 from nwmr_cosim.controllers import CONTROLLERS
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.paper import PAPER_EXPERIMENTS, paper_scenarios
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.paper.study import PAPER_EXPERIMENTS, paper_scenarios
 
 REL = 1e-12          # open loop, per sample (measured: 0.0)
 REL_METRICS = 1e-9   # closed-loop metrics (measured: 0.0)
@@ -30,7 +33,7 @@ REL_METRICS = 1e-9   # closed-loop metrics (measured: 0.0)
 @pytest.fixture(scope="module")
 def native_cache(tmp_path_factory):
     """A private cache for the native controller FMUs (the plant stays in the user's)."""
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     plant = {v: bundled_fmu(v) for v in (2, 3)}          # built where the suite builds it
     d = tmp_path_factory.mktemp("native_cache")
     mp = pytest.MonkeyPatch()
@@ -65,7 +68,7 @@ class _Recorder:
 
 def _run_python(master, sc, name):
     """(RunResult, recorder) of the Python controller in the closed loop of scenario sc."""
-    import nwmr_cosim.runner as r
+    import nwmr_cosim.sim.runner as r
     ctrl, traj = r.make_run_objects(sc, name)
     rec = _Recorder(ctrl)
     orig = r.make_run_objects
@@ -114,12 +117,12 @@ def _replay(fc, rows):
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_native_fmu_fed_the_recorded_inputs_reproduces_python_outputs(name, fmi_version,
                                                                       python_runs):
-    from nwmr_cosim.fmu_controller import FMUController
+    from nwmr_cosim.fmi.controller import FMUController
     worst = {}
     for exp in PAPER_EXPERIMENTS:
         sc = [s for s in paper_scenarios() if s.name == exp][0]
-        path = native_backend.native_fmu(name, runner.run_gains(sc, name), fmi_version)
-        params = native_backend.fmu_parameters(name, runner.run_gains(sc, name))
+        path = native_backend.native_fmu(name, run_gains(sc, name), fmi_version)
+        params = native_backend.fmu_parameters(name, run_gains(sc, name))
         _, rows = python_runs[exp, name]
         assert len(rows) == sc.n_steps == 2000
         for fast in (True, False):        # the trampoline and the three-call path
@@ -145,7 +148,7 @@ def test_closed_loop_native_metrics_equal_python(name, python_runs):
             py, _ = python_runs[sc.name, name]
             nat = runner.run_one(m, sc, name, backend="native")
             assert nat.ok and nat.controller == name
-            a, b = runner.run_metrics(sc, name, nat), runner.run_metrics(sc, name, py)
+            a, b = run_metrics(sc, name, nat), run_metrics(sc, name, py)
             worst = max(0.0 if a[k] == b[k] else abs(a[k] - b[k]) / max(abs(b[k]), 1e-300)
                         for k in b if b[k] is not None)
             assert all((a[k] is None) == (b[k] is None) for k in b)
@@ -168,7 +171,7 @@ def test_closed_loop_fmi3_plant_and_controller(native_cache):
                 nat = runner.run_one(m, sc, name, backend="native")
                 assert native_backend.controller_for(sc, name, 3).fmi_version == 3
                 assert py.ok and nat.ok
-                assert runner.run_metrics(sc, name, nat) == runner.run_metrics(sc, name, py)
+                assert run_metrics(sc, name, nat) == run_metrics(sc, name, py)
     finally:
         runner.release_master()
 
@@ -176,15 +179,15 @@ def test_closed_loop_fmi3_plant_and_controller(native_cache):
 def test_scenario_gains_are_fmu_parameters_not_a_rebuild(native_cache):
     """Non-default gains: the same FMU file (gains are parameters), the Python controller's
     result; a structural choice is a different FMU."""
-    from nwmr_cosim.scenarios import builtin
+    from nwmr_cosim.scenario.scenario import builtin
     sc = builtin("offset").validate()
     sc.gains = {"AFNTSMDC": {"rho": 0.7, "K1": [5.0, 4.0]}, "CKC": {"kP": 20.0}}
     base = builtin("offset").validate()
     m = runner.master_for(None, 2)
     with runner.MASTER_LOCK:
         for name in ("AFNTSMDC", "CKC"):
-            assert native_backend.native_fmu(name, runner.run_gains(sc, name)) == \
-                native_backend.native_fmu(name, runner.run_gains(base, name))
+            assert native_backend.native_fmu(name, run_gains(sc, name)) == \
+                native_backend.native_fmu(name, run_gains(base, name))
             py = runner.run_one(m, sc, name)
             nat = runner.run_one(m, sc, name, backend="native")
             plain = runner.run_one(m, base, name)
@@ -197,7 +200,7 @@ def test_scenario_gains_are_fmu_parameters_not_a_rebuild(native_cache):
 def test_untraceable_controller_is_one_line_user_error(native_cache, monkeypatch):
     from nwmr_cosim import controllers
     from nwmr_cosim.controllers import CKC
-    from nwmr_cosim.scenarios import builtin
+    from nwmr_cosim.scenario.scenario import builtin
 
     class Branchy(CKC):
         name = "BRANCHY"
@@ -216,7 +219,7 @@ def test_untraceable_controller_is_one_line_user_error(native_cache, monkeypatch
 
 
 def test_unknown_backend_is_user_error():
-    from nwmr_cosim.scenarios import builtin
+    from nwmr_cosim.scenario.scenario import builtin
     with pytest.raises(UserError, match="allowed: python, native"):
         runner.make_run_objects(builtin("offset").validate(), "CKC", backend="numba")
 
@@ -254,7 +257,7 @@ def test_cli_run_backend_native_writes_the_python_metrics(native_cache, tmp_path
 
 
 def test_sweep_resume_never_mixes_backends(native_cache, tmp_path):
-    from nwmr_cosim.sweep import config_from_dict, run_sweep
+    from nwmr_cosim.sweep.sweep import config_from_dict, run_sweep
     doc = {"base": "offset", "controllers": ["CKC"], "samples": 2, "seed": 1, "scenario":
            {"duration": 1.0},
            "distributions": [{"key": "plant.dm", "dist": "uniform", "low": 0.0, "high": 1.0,
@@ -283,9 +286,9 @@ def test_recorded_diagnostics_equal_the_per_step_dicts_also_on_a_failed_run(nati
     the diagnostics() dicts, also when the run stops early: a NaN measurement from t = 0.57 s
     fails the controller FMU's doStep (the native FMU refuses a non-finite input)."""
     import math
-    from nwmr_cosim.fmu_controller import FMUController
-    from nwmr_cosim.master import Master
-    from nwmr_cosim.trajectories import make_trajectory
+    from nwmr_cosim.fmi.controller import FMUController
+    from nwmr_cosim.sim.master import Master
+    from nwmr_cosim.laws.trajectories import make_trajectory
 
     class Poisoned(FMUController):
         def _fast_step(self, call, ctx):
@@ -300,7 +303,7 @@ def test_recorded_diagnostics_equal_the_per_step_dicts_also_on_a_failed_run(nati
             return super().recorded(rows)
 
     sc = paper_scenarios()[0]
-    gains = runner.run_gains(sc, "AFNTSMDC")
+    gains = run_gains(sc, "AFNTSMDC")
     path = native_backend.native_fmu("AFNTSMDC", gains, 2)
     params = native_backend.fmu_parameters("AFNTSMDC", gains)
     traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
@@ -325,9 +328,9 @@ def test_recorded_diagnostics_equal_the_per_step_dicts_also_on_a_failed_run(nati
 
 def test_reference_grid_must_match_the_run():
     """A ReferenceGrid is refused for another clock or another trajectory (never mixed)."""
-    from nwmr_cosim.master import Master, reference_grid
+    from nwmr_cosim.sim.master import Master, reference_grid
     from nwmr_cosim.controllers import make_controller
-    from nwmr_cosim.trajectories import make_trajectory
+    from nwmr_cosim.laws.trajectories import make_trajectory
     circle = make_trajectory("circle")
     with Master() as m:
         ok = m.run(make_controller("CKC"), circle, 0.1, references=reference_grid(circle, 10, 0.01))
@@ -343,8 +346,8 @@ def test_reference_grid_must_match_the_run():
 def test_run_inputs_are_shared_by_value_only():
     """runner samples a scenario's reference and disturbances once: the same values hit the
     memo, a different disturbance amplitude does not (never another scenario's samples)."""
-    from nwmr_cosim.scenarios import builtin, disturbance_signals
-    from nwmr_cosim.trajectories import make_trajectory
+    from nwmr_cosim.scenario.scenario import builtin, disturbance_signals
+    from nwmr_cosim.laws.trajectories import make_trajectory
     a = builtin("disturbance").validate()
     b = builtin("disturbance").validate()
     c = builtin("disturbance").validate()
@@ -368,14 +371,14 @@ def test_a_step_kept_from_before_close_or_reset_raises_instead_of_crashing(nativ
     import subprocess
     import sys
     sc = paper_scenarios()[0]
-    gains = runner.run_gains(sc, "AFNTSMDC")
+    gains = run_gains(sc, "AFNTSMDC")
     path = native_backend.native_fmu("AFNTSMDC", gains, 2)
     params = native_backend.fmu_parameters("AFNTSMDC", gains)
     code = (
         "import gc, sys\n"
-        "from nwmr_cosim.errors import FMUError\n"
-        "from nwmr_cosim.fmu_controller import FMUController\n"
-        "from nwmr_cosim.trajectories import make_trajectory\n"
+        "from nwmr_cosim.core.errors import FMUError\n"
+        "from nwmr_cosim.fmi.controller import FMUController\n"
+        "from nwmr_cosim.laws.trajectories import make_trajectory\n"
         "ref = make_trajectory('circle').sample(0.0)\n"
         f"fc = FMUController({str(path)!r}, parameters={params!r})\n"
         "fc.reset()\n"
@@ -408,12 +411,12 @@ def test_a_loop_that_raises_does_not_leave_the_recorder_armed(native_cache):
     """ClosedLoop.run arms FMUController's C recorder (start_recording); when the loop raises
     (here: a recorder too short for the clock) the recording is stopped, so later samples
     (another loop, the user's own steps) are not copied into a dead run's array."""
-    from nwmr_cosim.fmu_controller import FMUController
-    from nwmr_cosim.loop import uniform_clock
-    from nwmr_cosim.master import Master
-    from nwmr_cosim.trajectories import make_trajectory
+    from nwmr_cosim.fmi.controller import FMUController
+    from nwmr_cosim.sim.loop import uniform_clock
+    from nwmr_cosim.sim.master import Master
+    from nwmr_cosim.laws.trajectories import make_trajectory
     sc = paper_scenarios()[0]
-    gains = runner.run_gains(sc, "AFNTSMDC")
+    gains = run_gains(sc, "AFNTSMDC")
     path = native_backend.native_fmu("AFNTSMDC", gains, 2)
     params = native_backend.fmu_parameters("AFNTSMDC", gains)
     refs = [make_trajectory("circle").sample(0.01 * n) for n in range(11)]
@@ -435,11 +438,11 @@ def test_an_fmi3_controller_that_asks_to_terminate_stops_on_both_paths(native_ca
     outputs of a simulation that asked to end. The FMU's doStep is wrapped (a ctypes callback
     around the real one) to raise the flag at t = 0.02 s."""
     import ctypes
-    from nwmr_cosim.errors import FMUError
-    from nwmr_cosim.fmu_controller import FMUController
-    from nwmr_cosim.trajectories import make_trajectory
+    from nwmr_cosim.core.errors import FMUError
+    from nwmr_cosim.fmi.controller import FMUController
+    from nwmr_cosim.laws.trajectories import make_trajectory
     sc = paper_scenarios()[0]
-    gains = runner.run_gains(sc, "AFNTSMDC")
+    gains = run_gains(sc, "AFNTSMDC")
     path = native_backend.native_fmu("AFNTSMDC", gains, 3)
     params = native_backend.fmu_parameters("AFNTSMDC", gains)
     B = ctypes.POINTER(ctypes.c_bool)

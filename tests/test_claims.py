@@ -21,7 +21,7 @@ def _point(doc, period, varrho, sensing):
 
 def _paper_claims(outdir):
     """The claims exactly as `paper`'s report.md computes them, from its files."""
-    from nwmr_cosim import report
+    from nwmr_cosim.paper import report
     metrics = json.loads((outdir / "metrics.json").read_text())
     extra = json.loads((outdir / "metrics_extra.json").read_text())
     return metrics, report.evaluate_claims(metrics, report.load_paper_tables(),
@@ -66,8 +66,8 @@ def test_paper_point_equals_paper(tmp_path, capsys):
         assert cl["margin"] == (w if math.isfinite(w) else ("+inf" if w > 0 else "-inf"))
         assert (w > 0) is cl["holds"]
     # g: the same numbers paper's report.md gives for the paper's gains at 0.01 s
-    from nwmr_cosim.scenarios import sampled_layer_gains
-    from nwmr_cosim.scenarios import builtin
+    from nwmr_cosim.scenario.scenario import sampled_layer_gains
+    from nwmr_cosim.scenario.scenario import builtin
     assert pt["g"] == {c: list(g) for c, g in sampled_layer_gains(builtin("offset")).items()
                        if c in ("CSMDC", "AFNTSMDC")}
     rep = (paper_dir / "report.md").read_text()
@@ -79,9 +79,9 @@ def test_paper_point_equals_paper(tmp_path, capsys):
 
 
 def test_two_point_grid_equals_run(tmp_path):
-    from nwmr_cosim import report
-    from nwmr_cosim.claims import ClaimsGrid, grid_scenario, run_claims
-    from nwmr_cosim.scenarios import save_scenario
+    from nwmr_cosim.paper import report
+    from nwmr_cosim.claims.map import ClaimsGrid, grid_scenario, run_claims
+    from nwmr_cosim.scenario.scenario import save_scenario
     grid = ClaimsGrid(periods=(0.005,), varrho=(0.2,), sensing=("exact", "encoder")).validate()
     outcome = run_claims(grid, tmp_path / "claims", workers=0, progress=False, figures=False)
     assert not outcome.lost and outcome.info["runs"] == 2 * 3 * 4
@@ -110,7 +110,7 @@ def test_two_point_grid_equals_run(tmp_path):
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    from nwmr_cosim.claims import ClaimsGrid, run_claims
+    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
     d = tmp_path_factory.mktemp("claims_full")
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("encoder",))
     run_claims(grid, d, workers=0, progress=False, figures=False)
@@ -118,7 +118,7 @@ def uninterrupted(tmp_path_factory):
 
 
 def test_resume_after_stop_gives_the_same_claims(uninterrupted, tmp_path):
-    from nwmr_cosim.claims import run_claims
+    from nwmr_cosim.claims.map import run_claims
     grid, full = uninterrupted
     d = tmp_path / "c"
     # interrupted on a dask LocalCluster of 2 workers, finished in this process
@@ -136,7 +136,7 @@ def test_resume_after_stop_gives_the_same_claims(uninterrupted, tmp_path):
 
 
 def test_resume_after_losing_part_of_the_store(uninterrupted, tmp_path):
-    from nwmr_cosim.claims import run_claims
+    from nwmr_cosim.claims.map import run_claims
     grid, full = uninterrupted
     d = tmp_path / "c"
     shutil.copytree(full, d)
@@ -153,7 +153,7 @@ def test_resume_after_losing_part_of_the_store(uninterrupted, tmp_path):
 
 
 def test_margin_definition_on_synthetic_numbers():
-    from nwmr_cosim.report import _check_min
+    from nwmr_cosim.paper.report import _check_min
 
     def blk(rms, st):
         return {k: {"rms": rms, "max": rms, "settling_time": st} for k in ("x_e", "y_e", "phi_e")}
@@ -170,9 +170,9 @@ def test_margin_definition_on_synthetic_numbers():
 
 
 def test_lock_and_bad_input(tmp_path, capsys):
-    from nwmr_cosim.claims import ClaimsGrid, run_claims
-    from nwmr_cosim.errors import UserError
-    from nwmr_cosim.outputs import output_lock
+    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
+    from nwmr_cosim.core.errors import UserError
+    from nwmr_cosim.core.outputs import output_lock
     d = tmp_path / "locked"
     d.mkdir()
     with output_lock(d, "sweep"):
@@ -192,7 +192,7 @@ def test_lock_and_bad_input(tmp_path, capsys):
 def test_a_lost_run_is_not_a_result(uninterrupted, tmp_path, monkeypatch):
     """An exception outside the co-simulation (here: injected) is not recorded; the point is
     incomplete (claims null) until --resume runs it."""
-    from nwmr_cosim import claims
+    from nwmr_cosim.claims import map as claims
     grid, full = uninterrupted
     real = claims.run_job
     calls = []
@@ -223,8 +223,9 @@ def _one_line(err):
 def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path, monkeypatch):
     """ENOSPC on the 4th record: one EnvironmentFailure, the 3 records before it whole, the
     failed one cut back off; a resume gives the uninterrupted claims.json."""
-    from nwmr_cosim import claims, claims_store
-    from nwmr_cosim.errors import EnvironmentFailure
+    from nwmr_cosim.claims import map as claims
+    from nwmr_cosim.claims import store as claims_store
+    from nwmr_cosim.core.errors import EnvironmentFailure
     grid, full = uninterrupted
     real, calls = claims_store._os_write, []
 
@@ -248,7 +249,7 @@ def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path
 
 
 def test_disk_full_writing_the_map_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
-    from nwmr_cosim import claims_report
+    from nwmr_cosim.claims import report as claims_report
     real = claims_report.atomic_write_json
 
     def full_disk(path, doc):
@@ -293,7 +294,7 @@ def test_the_fmu_content_is_part_of_the_run_key(tmp_path, monkeypatch):
     """Another FMU file at the same path, or a rebuilt bundled plant, never reuses the records
     of the old one (--resume would have mixed two plants in one map)."""
     from fmu_build import build
-    from nwmr_cosim.claims import ClaimsGrid, grid_jobs
+    from nwmr_cosim.claims.map import ClaimsGrid, grid_jobs
     f = tmp_path / "plant.fmu"
     f.write_bytes(b"one")
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",), fmu=str(f)).validate()
@@ -345,10 +346,10 @@ def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch)
     """Another command into DIR is refused until claims.json, claims.md, ... are all written
     (the lock was released before them, so a second claims call with another grid could write
     its claims.json between this one's claims.json and claims.md)."""
-    from nwmr_cosim import claims_report
-    from nwmr_cosim.claims import ClaimsGrid, run_claims
-    from nwmr_cosim.errors import UserError
-    from nwmr_cosim.outputs import output_lock
+    from nwmr_cosim.claims import report as claims_report
+    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
+    from nwmr_cosim.core.errors import UserError
+    from nwmr_cosim.core.outputs import output_lock
     real, seen = claims_report.write_outputs, []
 
     def probe(out, *a, **k):
@@ -382,7 +383,7 @@ def test_a_fifo_in_place_of_runs_jsonl_is_refused_not_waited_on(tmp_path):
 def test_resume_gives_the_same_claims_metrics_json(uninterrupted, tmp_path):
     """review r1: claims_metrics.json's key order depended on whether a record was run in this
     call or read back from runs.jsonl, so a resumed map differed from an uninterrupted one."""
-    from nwmr_cosim.claims import run_claims
+    from nwmr_cosim.claims.map import run_claims
     grid, full = uninterrupted
     d = tmp_path / "c"
     run_claims(grid, d, workers=0, progress=False, stop_after=5, figures=False)
@@ -393,7 +394,7 @@ def test_resume_gives_the_same_claims_metrics_json(uninterrupted, tmp_path):
 def test_heat_map_cells_print_margins_as_claims_md_does():
     """review r1: the heat map printed a margin of -5.7e-07 m as "-0.000" (claims.md: -5.7e-05 cm),
     a second formatting of the same number."""
-    from nwmr_cosim.claims_plots import cell_text
+    from nwmr_cosim.claims.plots import cell_text
     assert cell_text({"sim_holds": False, "sim_margin": -5.7e-07}, "m", 1.83) == "fails\n-5.7e-05\ng 1.83"
     assert cell_text({"sim_holds": True, "sim_margin": 0.0001}, "m", 0.5) == "holds\n+0.010\ng 0.50"
     assert cell_text({"sim_holds": False, "sim_margin": -math.inf}, "s", 4.6) == "fails\n-inf\ng 4.60"

@@ -1,4 +1,4 @@
-"""nwmr_cosim.codegen: the traced CasADi functions and their generated C against the Python
+"""nwmr_cosim.export.codegen: the traced CasADi functions and their generated C against the Python
 float path (the second implementation is the Python code itself, evaluated on floats).
 
 Exact equality is asserted everywhere (design.md found bit-for-bit agreement of the SX trace
@@ -15,12 +15,12 @@ casadi = pytest.importorskip("casadi")
 
 from codegen_c import STANDARD_HEADERS, CFunction, compile_functions, have_gcc, includes  # noqa: E402
 
-from nwmr_cosim import codegen  # noqa: E402
+from nwmr_cosim.export import codegen
 from nwmr_cosim.controllers import CONTROLLERS, make_controller  # noqa: E402
-from nwmr_cosim.disturbance_source import DisturbanceSource  # noqa: E402
-from nwmr_cosim.errors import UserError  # noqa: E402
-from nwmr_cosim.export_fmu import controller_variables, reference_variables  # noqa: E402
-from nwmr_cosim.trajectories import FigureEight, make_trajectory  # noqa: E402
+from nwmr_cosim.laws.disturbance import DisturbanceSource  # noqa: E402
+from nwmr_cosim.core.errors import UserError  # noqa: E402
+from nwmr_cosim.export.fmus import controller_variables, reference_variables  # noqa: E402
+from nwmr_cosim.laws.trajectories import FigureEight, make_trajectory  # noqa: E402
 
 # every controller with every choice it has (structure constants of the trace)
 CONFIGS = [("CKC", {}), ("CKC", {"pi_output": "force"}),
@@ -68,7 +68,7 @@ def _samples(n, nx, name, seed):
 
 
 def _python_step(ctrl, t, u, x):
-    from nwmr_cosim.trajectories import RefSample
+    from nwmr_cosim.laws.trajectories import RefSample
     ctrl.set_x(list(x))
     tau = ctrl.step(t, *u[:5], RefSample(t, *u[5:]))
     d = ctrl.diagnostics()
@@ -128,8 +128,8 @@ def test_variables_match_the_pythonfmu_fmus():
         assert model.model_identifier == f"NWMR_{name}" and model.kind == "sampled"
         assert model.period == 0.01
         # same units and descriptions as the pythonfmu FMU's variables
-        from nwmr_cosim.export_fmu import _controller_config
-        config, _ = _controller_config(name, {})
+        from nwmr_cosim.export.variables import controller_config
+        config, _ = controller_config(name, {})
         table = {v["name"]: v for v in config["variables"]}
         for q in model.inputs + model.outputs + model.parameters:
             assert q.description == table[q.name]["description"]
@@ -204,7 +204,7 @@ def test_reference_function_equals_sample(name, kw):
 
 
 def _sources():
-    from nwmr_cosim.scenarios import builtin
+    from nwmr_cosim.scenario.scenario import builtin
     return [("paper shock", builtin("disturbance").disturbances),
             ("steps", DisturbanceSource(kinds=("step", "constant", "halfsine"),
                                         channels=("F_d", "T_d", "both"),
@@ -214,7 +214,7 @@ def _sources():
 
 @pytest.mark.parametrize("label,dist", _sources(), ids=["shock", "steps"])
 def test_disturbance_function_equals_sample(label, dist):
-    from nwmr_cosim.scenarios import disturbance_source
+    from nwmr_cosim.scenario.scenario import disturbance_source
     model = codegen.disturbance_model(dist)
     src = dist if isinstance(dist, DisturbanceSource) else disturbance_source(dist)
     ts = _ref_rows(None, 2000, 2) + [e + d for it in src.items for e in it[3:5]
@@ -323,7 +323,7 @@ def _example_class():
 
 
 def test_example_controller_runs_in_the_master():
-    from nwmr_cosim.master import Master
+    from nwmr_cosim.sim.master import Master
     cls = _example_class()
     with Master() as m:
         r = m.run(cls(), make_trajectory("circle"), duration=10.0, offset=(-0.10, -0.10, 0.0))

@@ -1,4 +1,4 @@
-"""The closed loop as one fmpy container FMU (nwmr_cosim.container), run by fmpy.simulate_fmu.
+"""The closed loop as one fmpy container FMU (nwmr_cosim.export.container), run by fmpy.simulate_fmu.
 
 What the container does to the loop (expected, not tolerated): it is a Jacobi master like
 fmpy's SSP master and libcosim -- every component steps, then the connections are copied --
@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.cli import main
-from nwmr_cosim.container import export_container
+from nwmr_cosim.export.container import export_container
 from nwmr_cosim.controllers import make_controller
-from nwmr_cosim.master import Master
-from nwmr_cosim.scenarios import builtin
-from nwmr_cosim.ssp import delayed_loop
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.sim.master import Master
+from nwmr_cosim.scenario.scenario import builtin
+from nwmr_cosim.export.ssp import delayed_loop
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 SIGNALS = ("x", "y", "phi", "v", "omega")
 TORQUES = ("tau_R", "tau_L")

@@ -2,7 +2,7 @@
 
 The references here are written from the paper's matrices with numpy (rotation matrix for
 (14), a numerical Jacobian of (22) for H, matrix products for (30)) and share no code with
-nwmr_cosim.tracking. s' is obtained by propagating the nominal model (11)+(4) with RK4 over
+nwmr_cosim.laws.tracking. s' is obtained by propagating the nominal model (11)+(4) with RK4 over
 +-h under a held torque and differencing s, never from the controller's own formulas.
 """
 
@@ -12,11 +12,11 @@ import pickle
 import numpy as np
 import pytest
 
-from nwmr_cosim import tracking as tk
+from nwmr_cosim.laws import tracking as tk
 from nwmr_cosim.controllers import (AFNTSMDC, CKC, CONTROLLERS, CSMDC, RSMKC, PIVelocityLoop,
                                     make_controller)
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.trajectories import Circle, FigureEight, RefSample
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.laws.trajectories import Circle, FigureEight, RefSample
 
 M0, I0, R, B = 4.5, 0.56, 0.042, 0.186
 M0_MAT = np.diag([M0, I0])
@@ -178,7 +178,7 @@ class RobotPath:
         return p
 
     def quantities(self, t, rho):
-        """Everything as plain arrays from nwmr_cosim.tracking's small functions."""
+        """Everything as plain arrays from nwmr_cosim.laws.tracking's small functions."""
         ref = self.traj.sample(t)
         p = self.p(t)
         v, w = self.z(t)
@@ -718,7 +718,7 @@ def test_literal_32_diverges_on_circle():
 def test_recorded_errors_are_the_controllers_formula():
     """metrics.tracking_errors (arrays, ops.NUMPY) is tracking.tracking_error (floats): one
     implementation of (14) and of the wrap, equal element for element, +-pi edges included."""
-    from nwmr_cosim.metrics import tracking_errors
+    from nwmr_cosim.laws.metrics import tracking_errors
     rng = np.random.default_rng(0)
     n = 20000
     cols = [rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-20, 20, n),

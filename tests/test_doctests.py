@@ -6,12 +6,12 @@ import importlib
 
 import pytest
 
-MODULES = ["nwmr_cosim.trajectories", "nwmr_cosim.controllers", "nwmr_cosim.controllers.base",
-           "nwmr_cosim.tracking", "nwmr_cosim.metrics", "nwmr_cosim.ops", "nwmr_cosim.codegen",
-           "nwmr_cosim.scenarios", "nwmr_cosim.scenario_rules", "nwmr_cosim.plant", "nwmr_cosim.fmu_instance",
-           "nwmr_cosim.loop", "nwmr_cosim.sensors", "nwmr_cosim.master", "nwmr_cosim.analysis",
-           "nwmr_cosim.sampling", "nwmr_cosim.io", "nwmr_cosim.report", "nwmr_cosim.claims",
-           "nwmr_cosim.trampoline"]
+MODULES = ["nwmr_cosim.laws.trajectories", "nwmr_cosim.controllers", "nwmr_cosim.controllers.base",
+           "nwmr_cosim.laws.tracking", "nwmr_cosim.laws.metrics", "nwmr_cosim.core.ops", "nwmr_cosim.export.codegen",
+           "nwmr_cosim.scenario.scenario", "nwmr_cosim.scenario.rules", "nwmr_cosim.fmi.plant", "nwmr_cosim.fmi.instance",
+           "nwmr_cosim.sim.loop", "nwmr_cosim.sim.sensors", "nwmr_cosim.sim.master", "nwmr_cosim.analysis",
+           "nwmr_cosim.core.sampling", "nwmr_cosim.core.io", "nwmr_cosim.paper.report", "nwmr_cosim.claims.map",
+           "nwmr_cosim.fmi.trampoline"]
 
 
 @pytest.mark.parametrize("name", MODULES)

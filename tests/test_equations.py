@@ -21,8 +21,8 @@ N_EQUATIONS = 61
 EQUATION_FILES = sorted(
     [p.relative_to(ROOT).as_posix() for p in (ROOT / "nwmr_cosim" / "controllers").glob("*.py")]
     + [p.relative_to(ROOT).as_posix() for p in (ROOT / "nwmr_cosim" / "analysis").glob("*.py")]
-    + ["nwmr_cosim/tracking.py", "nwmr_cosim/trajectories.py", "nwmr_cosim/disturbance_source.py",
-       "nwmr_cosim/ops.py", "nwmr_cosim/metrics.py", "fmu_build/c/nwmr_model.c", "models/NWMR.mo"])
+    + ["nwmr_cosim/laws/tracking.py", "nwmr_cosim/laws/trajectories.py", "nwmr_cosim/laws/disturbance.py",
+       "nwmr_cosim/core/ops.py", "nwmr_cosim/laws/metrics.py", "fmu_build/c/nwmr_model.c", "models/NWMR.mo"])
 MODULE = "(module)"
 
 
@@ -128,7 +128,7 @@ def test_every_equation_of_the_paper_is_on_the_page():
 
 def test_the_checks_can_fail():
     rows, _ = page_rows(PAGE.read_text(encoding="utf-8"))
-    path = "nwmr_cosim/tracking.py"
+    path = "nwmr_cosim/laws/tracking.py"
     n, _, symbol = next(r for r in rows if r[1] == path and r[2] != MODULE)
     original = _read(path)
     body = symbol_source(path, original, symbol)

@@ -1,4 +1,4 @@
-"""Exported controller and reference FMUs of the pythonfmu backend (nwmr_cosim.export_fmu,
+"""Exported controller and reference FMUs of the pythonfmu backend (nwmr_cosim.export.fmus,
 backend="pythonfmu"; the native backend is tests/test_export_native.py).
 
 What must hold (issue 5): fmpy's validation passes on every exported FMU; the project's master
@@ -20,11 +20,12 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.controllers import CONTROLLERS, make_controller
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.export_fmu import (FMUController, REFERENCE_SIGNALS, export_controller,
-                                   export_reference, validate)
-from nwmr_cosim.master import Master
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.export.fmus import export_controller, export_reference, validate
+from nwmr_cosim.fmi.controller import FMUController
+from nwmr_cosim.fmi.ports import REFERENCE_SIGNALS
+from nwmr_cosim.sim.master import Master
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 OFFSET = (-0.10, -0.10, 0.0)
 DURATION = 3.0       # s of the offset experiment: enough to pass the transient and the layer
@@ -152,7 +153,7 @@ def test_tunable_gains_changed_mid_run_equal_python_retuned(name, py, fm, fmus, 
 
 
 def test_tunable_refusals(fmus, circle):
-    from nwmr_cosim.errors import FMUError
+    from nwmr_cosim.core.errors import FMUError
     r0 = circle.sample(0.0)
     with FMUController(fmus["AFNTSMDC"]) as fc:
         with pytest.raises(UserError, match="call reset"):
@@ -295,7 +296,7 @@ def test_reference_fmu_outputs_the_trajectory(fmus, circle):
 
 
 def test_bad_parameter_is_an_error_status_not_a_crash(fmus):
-    from nwmr_cosim.errors import FMUError
+    from nwmr_cosim.core.errors import FMUError
     with FMUController(fmus["AFNTSMDC"], parameters={"rho": 1.5}) as fc:
         fc.reset()                                      # the slave logs, does not raise
         with pytest.raises(FMUError) as ei:
@@ -312,7 +313,7 @@ def test_unknown_value_reference_does_not_escape(fmus):
     """getReal of an unknown value reference: no exception leaves the slave (which would be
     fmi2Fatal, or a crash in a C host); it logs an error, returns NaN, and the next doStep
     fails with the message."""
-    from nwmr_cosim.errors import FMUError
+    from nwmr_cosim.core.errors import FMUError
     with FMUController(fmus["CKC"]) as fc:
         fc.reset()
         vals = fc._fmu.getReal([99999])
@@ -345,10 +346,10 @@ def test_controller_fmu_and_plant_share_the_process_logger_safely(fmus):
     messages still reach its Master (before the fix: a segfault at the plant's next message)."""
     code = textwrap.dedent(f"""
         import gc
-        from nwmr_cosim.master import Master
-        from nwmr_cosim.export_fmu import FMUController
-        from nwmr_cosim.linearize import PlantME
-        from nwmr_cosim.trajectories import make_trajectory
+        from nwmr_cosim.sim.master import Master
+        from nwmr_cosim.fmi.controller import FMUController
+        from nwmr_cosim.analysis.linearize import PlantME
+        from nwmr_cosim.laws.trajectories import make_trajectory
         m = Master()
         fc = FMUController({str(fmus["CKC"])!r}); fc.reset()
         fc.step(0.0, 0, 0, 0, 0, 0, make_trajectory("circle").sample(0.0))

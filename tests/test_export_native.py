@@ -1,4 +1,4 @@
-"""The export commands' native backend (nwmr_cosim.export_native via export_fmu): C FMUs
+"""The export commands' native backend (nwmr_cosim.export.native via export_fmu): C FMUs
 generated from the Python code, FMI 2.0 and 3.0, that need no Python at the importer.
 
 Checked against independent things:
@@ -22,11 +22,11 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.cli import main
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.export_fmu import export_controller, export_disturbance, export_reference, validate
-from nwmr_cosim.fmu_instance import open_fmu
-from nwmr_cosim.scenarios import builtin, disturbance_signals, load_scenario
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.export.fmus import export_controller, export_disturbance, export_reference, validate
+from nwmr_cosim.fmi.instance import open_fmu
+from nwmr_cosim.scenario.scenario import builtin, disturbance_signals, load_scenario
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 KANAYAMA = f"{ROOT / 'examples' / 'kanayama_torque.py'}:KanayamaTorque"
@@ -201,8 +201,8 @@ def test_user_controller_fmu_in_the_master_equals_its_python_class(tmp_path):
     """KanayamaTorque exported from its file (FILE.py:CLASS) and stepped sample by sample with
     the plant outputs and references the Python closed loop recorded: the same torques and
     diagnostics, bit for bit, over the 20 s offset experiment."""
-    from nwmr_cosim.export_native import resolve_controller
-    from nwmr_cosim.master import Master
+    from nwmr_cosim.export.native import resolve_controller
+    from nwmr_cosim.sim.master import Master
     cls = resolve_controller(KANAYAMA)
     sc = builtin("offset")
     traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
@@ -250,7 +250,7 @@ def runner(tmp_path_factory):
 @pytest.fixture(scope="module")
 def offset_containers(tmp_path_factory):
     import fmpy
-    from nwmr_cosim.container import export_container
+    from nwmr_cosim.export.container import export_container
     d = tmp_path_factory.mktemp("native_container")
     out = {}
     for v in (2, 3):
@@ -293,7 +293,7 @@ def test_c_host_runs_the_native_offset_container_like_fmpy(runner, offset_contai
     for j, name in enumerate(head[1:], start=1):
         assert np.array_equal(rows[:, j], want[name]), name
     # and it is the closed loop: the robot converged onto the circle
-    from nwmr_cosim.metrics import tracking_errors
+    from nwmr_cosim.laws.metrics import tracking_errors
     e = tracking_errors(want["plant.x"], want["plant.y"], want["plant.phi"],
                         want["reference.x_r"], want["reference.y_r"], want["reference.phi_r"])
     late = want["time"] >= 10.0

@@ -1,4 +1,4 @@
-"""The FMU-instance layer (nwmr_cosim.fmu_instance), issue 10 "What must show":
+"""The FMU-instance layer (nwmr_cosim.fmi.instance), issue 10 "What must show":
 
 - every path that runs an FMU (Master FMI 2 / 3, analysis co-simulation, SSP delayed loop,
   FMUController, ME linearisation) reports the FMU's own message for r = -1, in a fresh process
@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nwmr_cosim import fmu_instance
-from nwmr_cosim.errors import FMUError, UserError
-from nwmr_cosim.master import Master
+from nwmr_cosim.fmi import instance as fmu_instance
+from nwmr_cosim.core.errors import FMUError, UserError
+from nwmr_cosim.sim.master import Master
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "nwmr_cosim"
@@ -45,12 +45,12 @@ def _run(code, env=None, timeout=300):
 # --------------------------------------------------------------------------------------------
 _PATHS = r'''
 import json, sys
-from nwmr_cosim.errors import FMUError
+from nwmr_cosim.core.errors import FMUError
 from nwmr_cosim.controllers import make_controller
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 def master(v):
-    from nwmr_cosim.master import Master
+    from nwmr_cosim.sim.master import Master
     with Master(fmi_version=v) as m:
         res = m.run(make_controller("CKC"), make_trajectory("circle"), 0.1, parameters={"r": -1})
     return res.fail_reason or ""
@@ -68,26 +68,26 @@ def cosim():
                                   parameters={"r": -1}))
 
 def ssp():
-    from nwmr_cosim.ssp import delayed_loop
+    from nwmr_cosim.export.ssp import delayed_loop
     return err(lambda: delayed_loop(make_controller("CKC"), make_trajectory("circle"), 0.1,
                                     parameters={"r": -1}))
 
 def plant_me():
-    from nwmr_cosim.linearize import PlantME
+    from nwmr_cosim.analysis.linearize import PlantME
     return err(lambda: PlantME(parameters={"r": -1}))
 
 def controller():
-    from nwmr_cosim.export_fmu import FMUController
-    from nwmr_cosim.master import Master
+    from nwmr_cosim.fmi.controller import FMUController
+    from nwmr_cosim.sim.master import Master
     with Master() as m, FMUController(sys.argv[2], parameters={"r": -1.0}) as fc:
         res = m.run(fc, make_trajectory("circle"), 0.1)
     return res.fail_reason or ""
 
 def churn():
     """Other FMU instances of every kind, created and freed."""
-    from nwmr_cosim.master import Master
-    from nwmr_cosim.linearize import PlantME
-    from nwmr_cosim.export_fmu import FMUController
+    from nwmr_cosim.sim.master import Master
+    from nwmr_cosim.analysis.linearize import PlantME
+    from nwmr_cosim.fmi.controller import FMUController
     for v in (2, 3):
         with Master(fmi_version=v) as m:
             assert m.run(make_controller("CKC"), make_trajectory("circle"), 0.05).ok
@@ -106,7 +106,7 @@ print(json.dumps([first, second]))
 
 @pytest.fixture(scope="module")
 def ckc_fmu(tmp_path_factory):
-    from nwmr_cosim.export_fmu import export_controller
+    from nwmr_cosim.export.fmus import export_controller
     # the pythonfmu FMU this test was written for (its refusal is logged, the run records it);
     # a native FMU refuses r = -1 at the setter itself, which FMUController.reset raises
     return export_controller("CKC", tmp_path_factory.mktemp("ctrl") / "CKC.fmu", backend="pythonfmu")
@@ -132,7 +132,7 @@ def test_every_path_reports_the_fmus_own_message(path, ckc_fmu, tmp_path):
 
 
 def test_fmu_error_carries_the_log_attribute():
-    from nwmr_cosim.linearize import PlantME
+    from nwmr_cosim.analysis.linearize import PlantME
     with pytest.raises(FMUError) as ei:
         PlantME(parameters={"r": -1})
     assert PLANT_MSG in ei.value.log
@@ -190,7 +190,7 @@ def test_only_fmu_instance_instantiates_fmus():
             continue
         for line, what in fmu_uses(f.read_text()):
             offenders.append(f"{f.relative_to(ROOT)}:{line}: {what}")
-    assert offenders == [], "FMU instantiation outside nwmr_cosim/fmu_instance.py:\n" + "\n".join(offenders)
+    assert offenders == [], "FMU instantiation outside nwmr_cosim/fmi/instance.py:\n" + "\n".join(offenders)
 
 
 # --------------------------------------------------------------------------------------------
@@ -200,7 +200,7 @@ def test_extraction_is_shared_and_removed_at_close(tmp_path):
     # a private copy of the FMU: another test's live Master (e.g. the runner's per-process
     # cache) may already share the bundled FMU's extraction
     import shutil
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     fmu = shutil.copy(bundled_fmu(2), tmp_path / "plant.fmu")
     before = set(fmu_instance.extraction_dirs())
     m1, m2 = Master(fmu), Master(fmu)
@@ -218,7 +218,7 @@ def test_extraction_removed_behind_our_back_is_restored(tmp_path):
     """A temp cleaner deleting the shared directory: the next instance extracts it again, and
     the directory is still removed when the last instance closes."""
     import shutil
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     fmu = shutil.copy(bundled_fmu(2), tmp_path / "plant.fmu")   # no other test shares it
     m1 = Master(fmu)
     d = m1.instance.unzip_dir
@@ -238,7 +238,7 @@ def _ctrl():
 
 
 def _traj():
-    from nwmr_cosim.trajectories import make_trajectory
+    from nwmr_cosim.laws.trajectories import make_trajectory
     return make_trajectory("circle")
 
 
@@ -249,13 +249,13 @@ def _leftovers(tmp):
 def test_extraction_removed_at_exit_of_process_and_of_pool_workers(tmp_path):
     """Instances never closed (a sweep's per-process cache): the main process and each worker
     (fork and spawn pools) leave no extracted directory behind."""
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     bundled_fmu(2), bundled_fmu(3)            # built before, so TMPDIR holds only extractions
     script = tmp_path / "pool.py"
     script.write_text(textwrap.dedent("""
         import concurrent.futures as cf, json, multiprocessing as mp, os, tempfile
-        from nwmr_cosim.master import Master
-        from nwmr_cosim import fmu_instance
+        from nwmr_cosim.sim.master import Master
+        from nwmr_cosim.fmi import instance as fmu_instance
         KEEP, WORKER = [], []
 
         def work(i):
@@ -294,7 +294,7 @@ def test_extraction_removed_at_exit_of_process_and_of_pool_workers(tmp_path):
 def test_dask_sweep_leaves_no_extracted_fmu(tmp_path):
     """Issue 12 item 8: `nwmr-cosim sweep --workers 2` left 1 + K extracted FMU directories in
     the temp folder (the main process's and each dask worker's cached Master)."""
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     bundled_fmu(2)
     tmp = tmp_path / "tmp"
     tmp.mkdir()
@@ -315,7 +315,7 @@ def test_stale_extraction_of_a_killed_process_is_removed(tmp_path):
     alive = tmp_path / f"nwmr-fmu-{os.getpid()}-xyz"      # a live process's: kept
     alive.mkdir()
     _run("""
-        from nwmr_cosim.master import Master
+        from nwmr_cosim.sim.master import Master
         Master().close()
     """, env={"TMPDIR": str(tmp_path)})
     assert not stale.exists()
@@ -327,7 +327,7 @@ def test_stale_extraction_of_a_killed_process_is_removed(tmp_path):
 # --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("version", [2, 3])
 def test_instance_state_roundtrip_and_typed_parameters(version):
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     with fmu_instance.open_fmu(bundled_fmu(version), "cs", "plant") as inst:
         assert isinstance(inst, (fmu_instance.FMI2Instance, fmu_instance.FMI3Instance))
         assert inst.fmi_version == version
@@ -358,7 +358,7 @@ def test_instance_state_roundtrip_and_typed_parameters(version):
 
 
 def test_raw_status_check_names_call_time_and_log():
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     with fmu_instance.open_fmu(bundled_fmu(2), "cs", "plant") as inst:
         inst.initialize(0.0, None, {})
         inst._log_message(3, b"cat", b"hello from the FMU")
@@ -371,7 +371,7 @@ def test_stiff_plant_diverging_at_t0_suggests_n_substeps():
     """Issue 12 item 10: large in-range friction on a small wheel (c_v = 100, r = 2 mm) blows
     the RK4 sub-steps up at t = 0; the message says n_substeps can be raised, and raising it does make the run go."""
     from nwmr_cosim.controllers import make_controller
-    from nwmr_cosim.trajectories import make_trajectory
+    from nwmr_cosim.laws.trajectories import make_trajectory
     with Master() as m:
         res = m.run(make_controller("CKC"), make_trajectory("circle"), 0.5, parameters={"c_v": 100.0, "r": 0.002})
         assert not res.ok and res.fail_time == 0.0

@@ -32,7 +32,7 @@ duration = 0.3
 WORKERS_LEAVE = """
 import logging, sys, threading, time
 from pathlib import Path
-from nwmr_cosim import runner
+from nwmr_cosim.sim import runner
 
 real = runner.run_one
 def slow(*a, **k):
@@ -108,7 +108,7 @@ def test_all_workers_leaving_mid_run_stops_with_one_line(kind, tmp_path):
         assert "lost" in last and "--resume" in last, err
     # what was recorded is whole, and a resume (in this process) completes it
     if kind == "sweep":
-        from nwmr_cosim.sweep import load_config, read_results, run_sweep
+        from nwmr_cosim.sweep.sweep import load_config, read_results, run_sweep
         rows, _ = read_results(out / "results.csv")
         assert 1 <= len(rows) < 8 and all(r["status"] == "ok" for r in rows)
         run_sweep(load_config(toml), out, scheduler="sequential", resume=True, progress=False,
@@ -117,7 +117,7 @@ def test_all_workers_leaving_mid_run_stops_with_one_line(kind, tmp_path):
     else:
         data = (out / "runs.jsonl").read_bytes()
         assert data.endswith(b"\n") and all(json.loads(x)["key"] for x in data.splitlines())
-        from nwmr_cosim import claims
+        from nwmr_cosim.claims import map as claims
         grid = claims.ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
         again = claims.run_claims(grid, out, workers=0, resume=True, progress=False, figures=False)
         assert not again.lost and again.info["runs"] == 12 - len(data.splitlines())
@@ -125,8 +125,8 @@ def test_all_workers_leaving_mid_run_stops_with_one_line(kind, tmp_path):
 
 STUCK = """
 import signal, sys, time
-from nwmr_cosim import claims
-from nwmr_cosim.claims_store import RunStore
+from nwmr_cosim.claims import map as claims
+from nwmr_cosim.claims.store import RunStore
 
 real_job = claims.run_job
 def stuck_job(job):

@@ -1,4 +1,4 @@
-"""Result-file helpers (nwmr_cosim.io): JSON cleaning, TOML errors, atomic writes."""
+"""Result-file helpers (nwmr_cosim.core.io): JSON cleaning, TOML errors, atomic writes."""
 
 import json
 import math
@@ -7,8 +7,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.io import atomic_write_json, json_safe, read_toml
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.core.io import atomic_write_json, json_safe, read_toml
 
 
 def test_json_safe_cleans_recursively_and_round_trips():
@@ -110,7 +110,7 @@ def test_read_toml_accepts_a_byte_order_mark_and_names_binary_content(tmp_path):
 
 
 def test_read_regular_file_refuses_a_file_above_the_limit(tmp_path):
-    from nwmr_cosim.io import read_regular_file
+    from nwmr_cosim.core.io import read_regular_file
     p = tmp_path / "big.toml"
     p.write_bytes(b"#" * 11)
     assert read_regular_file(p, limit=11) == b"#" * 11
@@ -122,7 +122,7 @@ def test_temp_name_extra_is_what_atomic_writes_add(tmp_path):
     """A name of NAME_MAX - TEMP_NAME_EXTRA bytes is writable, one byte more is not (the
     temporary file's name passes NAME_MAX): the constant the scenario name limit uses."""
     import os
-    from nwmr_cosim.io import TEMP_NAME_EXTRA, atomic_write_text
+    from nwmr_cosim.core.io import TEMP_NAME_EXTRA, atomic_write_text
     if os.pathconf(tmp_path, "PC_NAME_MAX") != 255:
         pytest.skip("file system with NAME_MAX != 255")
     ok = "a" * (255 - TEMP_NAME_EXTRA)

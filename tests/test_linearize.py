@@ -1,4 +1,4 @@
-"""Trim and linearisation of the plant FMU (nwmr_cosim.linearize).
+"""Trim and linearisation of the plant FMU (nwmr_cosim.analysis.linearize).
 
 References independent of the FMU's C code:
 * central finite differences of the FMU's own derivatives (fmi2GetDerivatives);
@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.linearize import PlantME, trim, velocity_subsystem
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.analysis.linearize import PlantME, trim, velocity_subsystem
 
 M0, I0, R, B, H = 4.5, 0.56, 0.042, 0.186, 0.110
 

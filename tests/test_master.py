@@ -11,11 +11,11 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
 from nwmr_cosim.controllers import make_controller
-from nwmr_cosim.errors import FMUError, UserError
-from nwmr_cosim.master import OUTPUTS, Master, ZeroController, time_at
-from nwmr_cosim.plant import bundled_fmu
-from nwmr_cosim.scenarios import Disturbance, SensorSpec, disturbance_signals
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.core.errors import FMUError, UserError
+from nwmr_cosim.sim.master import OUTPUTS, Master, ZeroController, time_at
+from nwmr_cosim.fmi.plant import bundled_fmu
+from nwmr_cosim.scenario.scenario import Disturbance, SensorSpec, disturbance_signals
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 
 @pytest.fixture(scope="module", params=[2, 3])
@@ -294,7 +294,7 @@ def test_fmi2_log_goes_to_its_own_master_and_survives_a_freed_one():
     import sys
     code = (
         "import gc\n"
-        "from nwmr_cosim.master import Master\n"
+        "from nwmr_cosim.sim.master import Master\n"
         "m1 = Master(); m2 = Master(); f = m1._fmu\n"
         "def bad():\n"
         "    try: f.doStep(123.0, -1.0)\n"
@@ -314,7 +314,7 @@ def test_plant_trampoline_and_python_calls_give_the_same_runs(master):
     """The loop's plant step through trampoline.nwmr_plant_step (one ctypes call) and the same
     three calls made from Python (the path without a C compiler) agree bit for bit: a full run
     with a payload and a disturbance, and a run whose doStep fails (NaN F_d at t = 0.40 s)."""
-    from nwmr_cosim import trampoline
+    from nwmr_cosim.fmi import trampoline
     assert trampoline.functions() is not None          # gcc is there: the C path is tested
     n = 201
     F = np.sin(np.arange(n) * 0.05)
@@ -346,7 +346,7 @@ def test_plant_trampoline_and_python_calls_give_the_same_runs(master):
 
 def test_loop_refuses_a_recorder_the_c_step_would_overrun(master2):
     """ClosedLoop checks the recorder's shape before the C writes into it."""
-    from nwmr_cosim.loop import uniform_clock
+    from nwmr_cosim.sim.loop import uniform_clock
     loop = master2._loop
     times, steps = uniform_clock(10, 0.01)
     Y = np.zeros((5, loop.n_out))                       # needs 11 rows
@@ -358,7 +358,7 @@ def test_loop_refuses_a_recorder_the_c_step_would_overrun(master2):
 def test_loop_refuses_a_read_only_recorder(master2, tmp_path):
     """The C plant step writes Y through its address, past numpy's read-only flag: a read-only
     Y (a frozen array; a file mapped read-only, where the write is a SIGSEGV) is refused."""
-    from nwmr_cosim.loop import uniform_clock
+    from nwmr_cosim.sim.loop import uniform_clock
     loop = master2._loop
     times, steps = uniform_clock(10, 0.01)
     Y = np.zeros((11, loop.n_out))
@@ -380,8 +380,8 @@ def test_any_error_status_of_the_plant_is_reported_as_that_call_and_status(statu
     (100: KeyError). A fake FMI 2 plant (ctypes callbacks) whose doStep returns `status` at
     t = 0.03 s: the run fails there, naming fmi2DoStep and the status, on both paths."""
     import ctypes
-    from nwmr_cosim.fmu_instance import FMUInstance, STATUS_LABELS
-    from nwmr_cosim.loop import ClosedLoop, uniform_clock
+    from nwmr_cosim.fmi.instance import FMUInstance, STATUS_LABELS
+    from nwmr_cosim.sim.loop import ClosedLoop, uniform_clock
 
     io = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
                           ctypes.c_void_p)
@@ -429,7 +429,7 @@ def test_the_ctypes_contexts_have_the_c_structs_layout(struct, tmp_path):
     import ctypes
     import shutil
     import subprocess
-    from nwmr_cosim import trampoline
+    from nwmr_cosim.fmi import trampoline
     if shutil.which("gcc") is None:
         pytest.skip("no gcc: the trampoline is not used")
     cls = {"plant_ctx": trampoline.PlantCtx, "ctrl_ctx": trampoline.CtrlCtx}[struct]

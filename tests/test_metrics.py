@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from nwmr_cosim.metrics import (DEFAULT_BANDS, component_metrics, effort_metrics, max_abs, rms,
+from nwmr_cosim.laws.metrics import (DEFAULT_BANDS, component_metrics, effort_metrics, max_abs, rms,
                                 settling_block, settling_time, total_variation, tracking_errors,
                                 tracking_metrics, window_mask, wrap_angle)
 

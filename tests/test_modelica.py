@@ -7,7 +7,7 @@ What is checked
   2. The harnesses simulate in rumoca and follow an independent numpy transcription of the
      equations (classic RK4), default and non-default parameters; overrides of tunable
      parameters (dm, dI, c_v) propagate into the derived m = m0 + dm, I = I0 + dI.
-  3. Modelica vs FMU (skipped until `nwmr_cosim.plant` exists):
+  3. Modelica vs FMU (skipped until `nwmr_cosim.fmi.plant` exists):
      a. SampledHarness (torques sampled at t = k*0.01 and held) vs the FMI 2 CS FMU with the
         same torque set at each communication point: identical input signals, so the only
         differences are the two integrators' errors;
@@ -287,9 +287,9 @@ def test_tunable_parameter_overrides_propagate(session):
 @pytest.fixture(scope="module")
 def fmu2():
     try:
-        from nwmr_cosim.plant import bundled_fmu
+        from nwmr_cosim.fmi.plant import bundled_fmu
     except ImportError as exc:
-        pytest.skip(f"plant FMU not available yet (nwmr_cosim.plant: {exc})")
+        pytest.skip(f"plant FMU not available yet (nwmr_cosim.fmi.plant: {exc})")
     fmpy = pytest.importorskip("fmpy")
     path = bundled_fmu(fmi_version=2)
     md = fmpy.read_model_description(path)

@@ -150,7 +150,7 @@ def test_runner_errors_are_one_line(hosts, unzipped, version):
 
 
 def build_container(files, connections, fmi_version, output, step=0.01):
-    """A container FMU (fmpy.container_fmu, as nwmr_cosim.container does) of the FMUs in files
+    """A container FMU (fmpy.container_fmu, as nwmr_cosim.export.container does) of the FMUs in files
     {component: path} with connections [(from, output, to, input)]; every output is exposed."""
     import tempfile
     import uuid
@@ -161,7 +161,7 @@ def build_container(files, connections, fmi_version, output, step=0.01):
     from fmpy.container_fmu.cli import create_container_fmu
     from fmpy.container_fmu.config import Component, Configuration, Connection
     from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
-    from nwmr_cosim.container import _drop_fmi2_time
+    from nwmr_cosim.export.container import _drop_fmi2_time
     real = "Float64" if fmi_version == 3 else "Real"
     comps, cvars = {}, {}
     for name, path in files.items():

@@ -175,7 +175,7 @@ def test_claims_name_a_failed_run_and_skip_shortened_experiments():
     """evaluate_claims on synthetic metrics: a failed AFNTSMDC is shown as failed (not as
     'not settled') and loses; a claim on an experiment not run as in the paper is not
     evaluated; the verdicts follow the numbers."""
-    from nwmr_cosim.report import evaluate_claims, load_paper_tables
+    from nwmr_cosim.paper.report import evaluate_claims, load_paper_tables
     paper = load_paper_tables()
 
     def blk(v, s):
@@ -220,7 +220,7 @@ def test_run_into_another_runs_directory_removes_only_its_own_stale_outputs(tmp_
 
 
 def test_an_output_directory_in_use_is_refused(tmp_path, capsys):
-    from nwmr_cosim.outputs import output_lock
+    from nwmr_cosim.core.outputs import output_lock
     out = tmp_path / "o"
     out.mkdir()
     with output_lock(out, "sweep"):
@@ -251,8 +251,8 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
     meanwhile work, then this process takes the runs not started yet from the end; extra
     scenarios come after, counted apart: every run bit-for-bit as in this process alone."""
     import numpy as np
-    from nwmr_cosim import paper
-    from nwmr_cosim.sliding_runs import faster_scenarios
+    from nwmr_cosim.paper import study as paper
+    from nwmr_cosim.paper.sliding_runs import faster_scenarios
     scs = paper.paper_scenarios(1.0)
     fast = faster_scenarios(scs)
     here = paper.run_scenarios(scs + fast)
@@ -291,8 +291,8 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
 def test_output_jobs_share_two_processes_keep_order_and_never_hang():
     """paper._parallel: this process and a forked one each take their kind first; results come
     back in job order; a job's exception is raised here; a worker that dies is an error."""
-    from nwmr_cosim.errors import EnvironmentFailure
-    from nwmr_cosim.paper import _parallel
+    from nwmr_cosim.core.errors import EnvironmentFailure
+    from nwmr_cosim.paper.study import _parallel
 
     def slow(i):
         time.sleep(0.05)
@@ -323,7 +323,7 @@ def test_a_run_that_raises_or_a_failing_meanwhile_drops_the_runs_not_started(mon
     """run_scenarios on worker processes: when a job raises (not a failed run: an exception)
     or the meanwhile work raises, the exception comes back without first running every
     queued run (they are cancelled; only the runs a worker already holds finish)."""
-    from nwmr_cosim import paper
+    from nwmr_cosim.paper import study as paper
     scs = paper.paper_scenarios(0.1)           # 12 runs
     real = paper.run_one
 

@@ -409,8 +409,8 @@ def test_scenario_ranges_are_the_table_ranges():
     (all but the initial posture), and a scenario value just outside the FMU's declared range is
     refused at load time with that range; the bounds themselves load."""
     from fmu_build.variables import BY_NAME, RANGES, range_text
-    from nwmr_cosim.errors import UserError
-    from nwmr_cosim.scenarios import PLANT_PARAMETERS, scenario_from_dict
+    from nwmr_cosim.core.errors import UserError
+    from nwmr_cosim.scenario.scenario import PLANT_PARAMETERS, scenario_from_dict
     assert set(PLANT_PARAMETERS) == set(RANGES) - {"x0", "y0", "phi0"}
     for name, (kind, lo, hi, unit) in PLANT_PARAMETERS.items():
         assert (lo, hi) == RANGES[name] and unit == BY_NAME[name].unit
@@ -637,7 +637,7 @@ def test_concurrent_first_runs_on_an_empty_cache(tmp_path):
     both plant FMUs (what six `nwmr-cosim run` do first): all succeed, the FMUs are whole and load,
     and no temporary file is left in the cache."""
     cache = tmp_path / "cache"
-    code = ("import sys; from nwmr_cosim.plant import bundled_fmu\n"
+    code = ("import sys; from nwmr_cosim.fmi.plant import bundled_fmu\n"
             "sys.stdin.read()\n"                      # start together: wait for the go
             "print(bundled_fmu(2), bundled_fmu(3))\n")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # this tree's code

@@ -11,7 +11,10 @@ import matplotlib.colors as mcolors
 import numpy as np
 import pytest
 
-from nwmr_cosim import paper, plots, plots_sliding, sliding_runs
+from nwmr_cosim.paper import study as paper
+from nwmr_cosim.paper import plots
+from nwmr_cosim.paper import sliding as plots_sliding
+from nwmr_cosim.paper import sliding_runs
 
 EXPS = ("offset", "load", "disturbance")
 DURATION = 2.0
@@ -205,7 +208,7 @@ def test_run_mode_figures_follow_the_scenario(tmp_path):
     """A scenario already at the faster period gets a one-column sliding figure and no extra
     runs; without CSMDC/AFNTSMDC there is no sliding figure."""
     import dataclasses
-    from nwmr_cosim.scenarios import builtin
+    from nwmr_cosim.scenario.scenario import builtin
     sc = dataclasses.replace(builtin("offset"), name="quick", step=plots_sliding.FAST_PERIOD,
                              duration=0.5, controllers=["CKC", "CSMDC"]).validate()
     res = paper.run_scenarios([sc])

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.controllers import make_controller
-from nwmr_cosim.master import Master
-from nwmr_cosim.scenarios import sampled_layer_gains
-from nwmr_cosim.scenarios import builtin
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.sim.master import Master
+from nwmr_cosim.scenario.scenario import sampled_layer_gains
+from nwmr_cosim.scenario.scenario import builtin
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 
 def test_gains_follow_the_formula():

@@ -6,8 +6,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.scenarios import (BUILTINS, Disturbance, SensorSpec, builtin, disturbance_signals,
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.scenario.scenario import (BUILTINS, Disturbance, SensorSpec, builtin, disturbance_signals,
                                   load_scenario, save_scenario, scenario_from_dict,
                                   scenario_to_dict, scenario_to_toml)
 
@@ -174,16 +174,16 @@ def test_examples_load_and_round_trip():
 
 def test_example_of_the_paper_gets_the_paper_values():
     import pathlib
-    from nwmr_cosim.report import paper_values_apply
+    from nwmr_cosim.scenario.scenario import paper_values_apply
     f = pathlib.Path(__file__).parent.parent / "examples" / "paper_offset.toml"
     assert paper_values_apply(load_scenario(str(f)))
     # a shortened run is not the paper's experiment (its window shrinks with it) ...
     assert not paper_values_apply(load_scenario(str(f)).with_duration(5.0))
     # ... while a longer disturbance run keeps Table 4's 11-18 s window
-    from nwmr_cosim.scenarios import builtin
+    from nwmr_cosim.scenario.scenario import builtin
     assert paper_values_apply(builtin("disturbance").validate().with_duration(25.0))
     assert not paper_values_apply(builtin("disturbance").validate().with_duration(15.0))
-    from nwmr_cosim.scenarios import Scenario
+    from nwmr_cosim.scenario.scenario import Scenario
     assert not paper_values_apply(Scenario(name="offset", plant={"dm": 1.0}).validate())
 
 
@@ -193,9 +193,9 @@ def test_name_limit_leaves_room_for_every_result_file(tmp_path):
     """The longest allowed name gives result files (with the temporary suffix) that the file
     system accepts; one byte more is refused at load with the limit in the message."""
     import os
-    from nwmr_cosim.io import atomic_write_text
-    from nwmr_cosim.scenario_rules import NAME_FILE_SUFFIXES, check_name
-    from nwmr_cosim.scenarios import Scenario
+    from nwmr_cosim.core.io import atomic_write_text
+    from nwmr_cosim.scenario.rules import NAME_FILE_SUFFIXES, check_name
+    from nwmr_cosim.scenario.scenario import Scenario
     if os.pathconf(tmp_path, "PC_NAME_MAX") != 255:
         pytest.skip("file system with NAME_MAX != 255")
     longest = "n" * 223
@@ -220,7 +220,7 @@ def test_names_that_cannot_be_file_names_are_refused(tmp_path, name):
 
 
 def test_good_names_pass():
-    from nwmr_cosim.scenarios import check_name
+    from nwmr_cosim.scenario.scenario import check_name
     for name in ("offset", "run-2.b", "Versuch_\u00e4", "x" * 223):
         assert check_name(name) == name
     with pytest.raises(UserError, match="is not a string"):
@@ -268,7 +268,7 @@ def test_huge_integers_are_out_of_range_not_overflow(tmp_path):
 
 
 def test_one_duration_rule_for_the_file_and_the_command_line(tmp_path):
-    from nwmr_cosim.scenarios import check_duration
+    from nwmr_cosim.scenario.scenario import check_duration
     m_file = _bad(tmp_path, "duration = 1.234\n")
     with pytest.raises(UserError) as ei:
         builtin("offset").validate().with_duration(1.234)

@@ -16,12 +16,12 @@ import pytest
 from xml.etree import ElementTree as ET
 
 from nwmr_cosim.controllers import make_controller
-from nwmr_cosim.master import Master
-from nwmr_cosim.metrics import tracking_errors
-from nwmr_cosim.scenarios import builtin
-from nwmr_cosim.ssp import (CONNECTIONS, NS, _q, delayed_loop, export_ssp, run_ssp_fmpy,
+from nwmr_cosim.sim.master import Master
+from nwmr_cosim.laws.metrics import tracking_errors
+from nwmr_cosim.scenario.scenario import builtin
+from nwmr_cosim.export.ssp import (CONNECTIONS, NS, _q, delayed_loop, export_ssp, run_ssp_fmpy,
                             run_ssp_libcosim)
-from nwmr_cosim.trajectories import make_trajectory
+from nwmr_cosim.laws.trajectories import make_trajectory
 
 SIGNALS = ("x", "y", "phi", "v", "omega")
 
@@ -212,7 +212,7 @@ def test_disturbance_scenario_adds_a_disturbance_component(tmp_path):
     Its values reach the plant at the same samples as in the Python master (no delay on that
     path), so each master's run equals delayed_loop with the disturbances exactly; up to the
     shock onset it equals the undisturbed loop, after it it does not."""
-    from nwmr_cosim.export_fmu import validate
+    from nwmr_cosim.export.fmus import validate
     p = export_ssp("disturbance", tmp_path / "disturbance.ssp", controller="CKC")
     with zipfile.ZipFile(p) as z:
         root = ET.fromstring(z.read("SystemStructure.ssd"))
@@ -247,7 +247,7 @@ def test_disturbance_kinds_channels_and_the_first_step(tmp_path):
     separate channels. Each master equals delayed_loop with its coupling bit for bit; at t = 0
     they differ as their connections do: libcosim exchanges the disturbance's initial value,
     fmpy's connection starts at 0.0, so in fmpy's step 0 the plant gets no force."""
-    from nwmr_cosim.scenarios import load_scenario
+    from nwmr_cosim.scenario.scenario import load_scenario
     f = tmp_path / "kinds.toml"
     f.write_text('name = "kinds"\nduration = 2.0\ncontrollers = ["CKC"]\n'
                  '[[disturbances]]\nkind = "constant"\nchannel = "F_d"\namplitude = 5.0\n'

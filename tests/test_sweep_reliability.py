@@ -12,11 +12,11 @@ import time
 
 import pytest
 
-from nwmr_cosim import runner
+from nwmr_cosim.sim import runner
 from nwmr_cosim.cli import main
-from nwmr_cosim.errors import EnvironmentFailure, UserError
-from nwmr_cosim.result_store import ResultWriter
-from nwmr_cosim.sweep import config_from_dict, load_config, read_results, run_sweep
+from nwmr_cosim.core.errors import EnvironmentFailure, UserError
+from nwmr_cosim.sweep.store import ResultWriter
+from nwmr_cosim.sweep.sweep import config_from_dict, load_config, read_results, run_sweep
 
 CONFIG = """
 base = "offset"
@@ -114,7 +114,7 @@ def test_resume_with_another_plant_fmu_at_the_same_path_is_refused(tmp_path, cap
     """review r1: the identity named the FMU by path only, so another file at that path (or a
     rebuilt bundled plant) added its rows to the old plant's."""
     import shutil
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     fmu = tmp_path / "plant.fmu"
     shutil.copy(bundled_fmu(2), fmu)
     cfg = tmp_path / "s.toml"
@@ -308,7 +308,7 @@ def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_pat
     count = {"n": 0}
     # the 4th write (header + 2 rows, then the disk is full) puts half a line on disk before
     # failing, as a real short write can: the writer must cut it back off
-    import nwmr_cosim.result_store as store
+    import nwmr_cosim.sweep.store as store
     real_write = store._os_write
 
     def os_write(fd, data):
@@ -342,7 +342,7 @@ def test_disk_full_while_writing_the_summary(config_path, tmp_path, disk_full_at
 # -- 9. a plant FMU that cannot be loaded --------------------------------------------------------
 def _broken_fmu(tmp_path, how):
     import zipfile
-    from nwmr_cosim.plant import bundled_fmu
+    from nwmr_cosim.fmi.plant import bundled_fmu
     src = bundled_fmu(2)
     dst = tmp_path / f"plant_{how}.fmu"
     with zipfile.ZipFile(src) as zi, zipfile.ZipFile(dst, "w") as zo:
@@ -507,14 +507,14 @@ def test_a_bad_fmu_is_exactly_one_line_on_stderr(tmp_path, capsys):
 # -- review f1: the bar's unit, a lock that cannot be created, a native build on a worker ----------
 def test_the_progress_bar_names_its_unit():
     import io
-    from nwmr_cosim.sweep_exec import Progress
+    from nwmr_cosim.sweep.execute import Progress
     assert "3/10 samples |" in Progress(10, 3, stream=io.StringIO()).line()
     assert "3/10 runs |" in Progress(10, 3, stream=io.StringIO(), unit="runs").line()
 
 
 def test_claims_shows_runs_not_samples(tmp_path, monkeypatch, capsys):
     """The claims bar counted runs but called them samples."""
-    from nwmr_cosim import claims
+    from nwmr_cosim.claims import map as claims
     grid = claims.ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
     monkeypatch.setattr(claims, "run_job", lambda job: {"lost": "skipped by the test"})
     claims.run_claims(grid, tmp_path / "c", workers=0, progress=True, figures=False)
@@ -527,7 +527,7 @@ def test_claims_shows_runs_not_samples(tmp_path, monkeypatch, capsys):
 def test_a_lock_file_that_cannot_be_created(err, exc, tmp_path, monkeypatch):
     """Disk full is the machine's (exit 1); a directory the user cannot write is theirs (2)."""
     import builtins
-    from nwmr_cosim import outputs
+    from nwmr_cosim.core import outputs
     real = builtins.open
 
     def failing(path, *a, **k):
@@ -544,7 +544,7 @@ def test_a_lock_file_that_cannot_be_created(err, exc, tmp_path, monkeypatch):
 
 def test_disk_full_at_the_lock_is_exit_1(config_path, tmp_path, monkeypatch, capsys):
     import builtins
-    from nwmr_cosim import outputs
+    from nwmr_cosim.core import outputs
     real = builtins.open
 
     def failing(path, *a, **k):
@@ -576,7 +576,7 @@ unit = "1"
 
 @pytest.fixture
 def native_cache(tmp_path, monkeypatch):
-    from nwmr_cosim import native_backend
+    from nwmr_cosim.sim import native as native_backend
     monkeypatch.setattr(native_backend, "_cache_root", lambda: tmp_path / "native_cache")
     native_backend._BUILT.clear()
     yield tmp_path / "native_cache"
@@ -595,7 +595,7 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     cfgp = tmp_path / "n.toml"
     cfgp.write_text(NATIVE_CONFIG)
     cfg = load_config(cfgp)
-    from nwmr_cosim.sweep_config import draw_sample
+    from nwmr_cosim.sweep.config import draw_sample
     draws = [draw_sample(cfg, i)["gains.RSMKC.switching"] for i in range(cfg.samples)]
     assert set(draws) == {"sgn", "sat"}, draws            # both choices are drawn
     real = fbn.build_native_fmu
@@ -622,7 +622,7 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
 def test_a_trace_failure_of_the_sample_own_values_stays_a_result(tmp_path, monkeypatch,
                                                                  native_cache):
     """The other side: a sample whose values cannot be traced is that sample's result."""
-    from nwmr_cosim import native_backend
+    from nwmr_cosim.sim import native as native_backend
     cfgp = tmp_path / "n.toml"
     cfgp.write_text(NATIVE_CONFIG)
     cfg = load_config(cfgp)

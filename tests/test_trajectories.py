@@ -6,8 +6,8 @@ import pickle
 import numpy as np
 import pytest
 
-from nwmr_cosim.errors import UserError
-from nwmr_cosim.trajectories import (TRAJECTORIES, Circle, FigureEight, Line, RefSample, Spline,
+from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.laws.trajectories import (TRAJECTORIES, Circle, FigureEight, Line, RefSample, Spline,
                                      make_trajectory)
 
 WAYPOINTS = [(0.0, 0.0), (1.0, 0.4), (1.6, 1.5), (0.7, 2.2), (-0.5, 1.6), (-0.2, 0.6)]

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import UserError
+from ..core.errors import UserError
 from .linear import (CIRCLE, SETTLING_BAND, _ct, _finite, _poles_json, input_map, pi_controller,
                      plant_models)
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..linearize import PlantME, trim, velocity_subsystem
+from .linearize import PlantME, trim, velocity_subsystem
 
 CASES = {"nominal": {}, "payload": {"dm": 3.6, "dI": 0.01}}
 EPSW = 1e-2            # rad/s: crossings below this are treated as static (DC)

@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 
-from ..errors import FMUError, UserError
-from ..metrics import tracking_errors
+from ..core.errors import FMUError, UserError
+from ..laws.metrics import tracking_errors
 from .cascade import cascade, cascade_metrics
 from .linear import CIRCLE, _ct, _poles_json, inner_loop, input_map, plant_models
 
@@ -44,9 +44,9 @@ def cosimulate(controller, trajectory, duration, initial=None, parameters=None, 
         dict of numpy arrays: t, x, y, phi, v, omega, tau_R, tau_L (at the communication
         points, n = 0 .. N).
     """
-    from ..loop import plant_loop, uniform_clock
+    from ..sim.loop import plant_loop, uniform_clock
     if fmu is None:
-        from ..plant import bundled_fmu
+        from ..fmi.plant import bundled_fmu
         fmu = bundled_fmu(2)
     names = ("x", "y", "phi", "v", "omega")
     loop = plant_loop(str(fmu), names, "plant_cs")
@@ -184,7 +184,7 @@ def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=N
         e_norm (arrays), eigenvalues.
     """
     from ..controllers.ckc import CKC
-    from ..trajectories import Circle
+    from ..laws.trajectories import Circle
     ctrl = copy.deepcopy(controller) if controller is not None else CKC()
     traj = Circle(**CIRCLE)
     pl = plant_models(parameters, "circle", fmu=fmu, fd_check=False)

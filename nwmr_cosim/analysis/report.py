@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from ..linearize import PlantME
+from .linearize import PlantME
 from .cascade import cascade, cascade_metrics
 from .linear import (CASES, CIRCLE, EPSW, SETTLING_BAND, _ct, _poles_json, inner_loop,
                      input_map, loop_metrics, plant_models, stability_sweep)
@@ -137,7 +137,7 @@ def write_plots(out, res, obj):
         list of file names written.
     """
     ct = _ct()
-    from ..io import atomic_savefig
+    from ..core.io import atomic_savefig
     files = []
     loops = obj["inner_loop"]
 
@@ -389,7 +389,7 @@ def cli_analyze(args):
 
     Raises UserError (one line) if DIR cannot be created or written.
     """
-    from ..io import ensure_output_dir, atomic_write_json, atomic_write_text
+    from ..core.io import ensure_output_dir, atomic_write_json, atomic_write_text
     out = ensure_output_dir(args.output)
     res, obj = analyze()
     res["figures"] = write_plots(out, res, obj)

@@ -15,7 +15,7 @@ Examples
 >>> ctrl = make_controller("AFNTSMDC")
 >>> ctrl.period, ctrl.STATE_VARS          # s, the discrete state a native FMU keeps
 (0.01, ('c_hat1', 'c_hat2', 'c_hat3', 'c_hat4'))
->>> from nwmr_cosim.trajectories import make_trajectory
+>>> from nwmr_cosim.laws.trajectories import make_trajectory
 >>> ref = make_trajectory("circle").sample(0.0)
 >>> tau_R, tau_L = ctrl.step(0.0, 0.0, -0.05, 0.0, 0.0, 0.0, ref)   # N.m
 >>> round(tau_R, 6), round(tau_L, 6)
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import inspect
 
-from ..errors import UserError
+from ..core.errors import UserError
 from .afntsmdc import AFNTSMDC
 from .ckc import CKC
 from .csmdc import CSMDC

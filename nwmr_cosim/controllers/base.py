@@ -2,11 +2,11 @@
 
 Every controller holds its gains as plain floats (no numpy in the per-step path) and stores the
 last call's internals as one tuple, turned into a dict only when ``diagnostics()`` is called.
-sgn, sat (55) and sig are the ops layer's primitives (``nwmr_cosim.ops``), re-exported here.
+sgn, sat (55) and sig are the ops layer's primitives (``nwmr_cosim.core.ops``), re-exported here.
 
 Parameter ranges: each class has ONE table ``RANGES`` (name -> ``Range``); the constructor
 checks every numeric parameter against it (``ControllerBase._check``) and the native-FMU
-description (``nwmr_cosim.codegen``) declares the same ranges, so an FMU refuses exactly
+description (``nwmr_cosim.export.codegen``) declares the same ranges, so an FMU refuses exactly
 what the Python constructor refuses.
 
 Examples
@@ -17,7 +17,7 @@ Examples
 >>> check_range("k", -1.0, lo=0.0)
 Traceback (most recent call last):
     ...
-nwmr_cosim.errors.UserError: ...
+nwmr_cosim.core.errors.UserError: ...
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import copy
 import math
 from typing import NamedTuple
 
-from ..errors import UserError
-from ..ops import FLOAT, sat, sgn, sig
+from ..core.errors import UserError
+from ..core.ops import FLOAT, sat, sgn, sig
 
 __all__ = ["ControllerBase", "Range", "COMMON_RANGES", "check_param", "check_range",
            "check_vector", "check_choice", "sat", "sig", "sgn", "nominal_torques"]

@@ -14,7 +14,7 @@ No deviation from the printed equations.
 
 from __future__ import annotations
 
-from ..tracking import tracking_error
+from ..laws.tracking import tracking_error
 from .base import COMMON_RANGES, ControllerBase, positive
 from .pi import PIVelocityLoop
 

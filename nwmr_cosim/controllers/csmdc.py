@@ -24,7 +24,7 @@ Reading of the printed equation and choices:
 
 from __future__ import annotations
 
-from ..tracking import error_terms
+from ..laws.tracking import error_terms
 from .base import COMMON_RANGES, ControllerBase, Range, check_choice, positive
 
 __all__ = ["CSMDC"]

@@ -25,7 +25,7 @@ Choices:
 
 from __future__ import annotations
 
-from ..tracking import tracking_error
+from ..laws.tracking import tracking_error
 from .base import COMMON_RANGES, ControllerBase, check_choice, positive
 from .pi import PIVelocityLoop
 

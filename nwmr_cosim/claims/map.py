@@ -1,0 +1,596 @@
+"""`nwmr-cosim claims`: where in (controller period, boundary-layer thickness, sensing) the
+paper's four claims hold, and by how much.
+
+    grid = ClaimsGrid(periods=(0.01, 0.001), varrho=(0.04, 0.4)).validate()
+    outcome = run_claims(grid, "out/claims", workers=2)       # claims.json, claims.md, PNGs
+
+A grid point is (period, varrho, sensing). At each point the paper's three experiments run
+with its four controllers: the scenario's `step` is the controller period and the plant's
+communication step; varrho (both components) is the boundary layer (55) of CSMDC and AFNTSMDC
+(CKC and RSMKC do not have one, so they run once per (period, sensing) and are shared by the
+points that differ only in varrho); sensing "exact" gives the controllers the plant's state,
+"encoder" the odometry of the scenario's sensor model from wheel angles quantised to
+`encoder_cpr` counts per wheel revolution (default ENCODER_CPR = 2048, stated in every output:
+the paper's Maxon encoders are not specified further).
+
+Every claim is evaluated at every point by ``report.evaluate_claims``, the code `paper` uses,
+with its margin (``report._check_min``): the best other controller's value minus AFNTSMDC's,
+in the metric's SI unit, over the claim's experiments the smallest, so margin > 0 exactly where
+the claim holds. The claims are about the paper's 20 s runs: with a shorter `duration` (tests)
+they are not evaluated (null), as in `paper --duration`.
+
+Runs are jobs of the sweep's execution machinery (``_execute``; run_claims holds the output-directory lock over the runs and the files; dask
+LocalCluster or scheduler, per-process Master cache, progress bar) recorded one JSON line each
+in DIR/runs.jsonl, keyed by a hash of everything that determines the run (scenario,
+controller, FMU), so --resume runs only what is missing and never mixes two configurations.
+claims.json depends on the records only: the same grid gives the same file, however it was
+interrupted and resumed and on however many workers.
+
+Examples
+--------
+>>> from nwmr_cosim.claims.map import claims_document
+>>> claims_document([])["schema"]
+1
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+from ..core.errors import UserError
+from .store import RECORD_SCHEMA as _RECORD_SCHEMA, RunStore as _Store
+from ..core.io import json_safe
+
+__all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
+           "ClaimsGrid", "grid_scenario", "grid_jobs", "run_job", "evaluate_grid", "run_claims",
+           "claims_document", "cli_claims"]
+
+DEFAULT_PERIODS = (0.01, 0.005, 0.002, 0.001)      # s
+DEFAULT_VARRHO = (0.04, 0.1, 0.2, 0.4)             # boundary-layer thickness of (55)
+SENSING = ("exact", "encoder")
+ENCODER_CPR = 2048                                 # counts per wheel revolution
+PAPER_POINT = (0.01, 0.04, "exact")                # Sect. 4.2 period, Remark 3 layer, state
+LAYER_CONTROLLERS = ("CSMDC", "AFNTSMDC")          # the ones with a boundary layer
+STORE_NAME = "runs.jsonl"
+
+
+# =============================================================================================
+# the grid
+
+@dataclass(frozen=True)
+class ClaimsGrid:
+    """The grid of a claims map.
+
+    Parameters
+    ----------
+    periods : tuple of float
+        Controller periods = communication steps, s; each in [1e-4, 0.1] and dividing the run.
+    varrho : tuple of float
+        Boundary-layer thicknesses of CSMDC and AFNTSMDC (both components), in (0, 10].
+    sensing : tuple of str
+        "exact" and/or "encoder".
+    encoder_cpr : int
+        Encoder counts per wheel revolution for "encoder", >= 1.
+    duration : float or None
+        Run length, s; None: each experiment's own (the paper's 20 s). Shorter: claims null.
+    fmu : str or None
+        Plant FMU path (None: the bundled one); fmi_version: 2 or 3.
+    """
+    periods: tuple = DEFAULT_PERIODS
+    varrho: tuple = DEFAULT_VARRHO
+    sensing: tuple = SENSING
+    encoder_cpr: int = ENCODER_CPR
+    duration: float | None = None
+    fmu: str | None = None
+    fmi_version: int = 2
+
+    def validate(self):
+        """A normalised copy (floats, duplicates removed, order kept); raises UserError."""
+        from ..paper.study import PAPER_EXPERIMENTS
+        from ..scenario.scenario import builtin
+        periods = _unique([_number("--periods", p, 1e-4, 0.1) for p in _seq("--periods", self.periods)])
+        varrho = _unique([_number("--varrho", v, 0.0, 10.0, lo_open=True)
+                          for v in _seq("--varrho", self.varrho)])
+        sensing = _unique(list(_seq("--sensing", self.sensing)))
+        for s in sensing:
+            if s not in SENSING:
+                raise UserError(f"--sensing {s!r} is unknown; allowed: {', '.join(SENSING)}")
+        cpr = self.encoder_cpr
+        if isinstance(cpr, bool) or not isinstance(cpr, int) or not 1 <= cpr <= 10**9:
+            raise UserError(f"encoder_cpr = {cpr!r} is out of range; allowed: an integer in [1, 1e9]")
+        dur = None if self.duration is None else _number("duration", self.duration, 0.0, 3600.0,
+                                                         lo_open=True)
+        for p in periods:
+            for e in PAPER_EXPERIMENTS:
+                d = dur if dur is not None else builtin(e).duration
+                n = round(d / p)
+                if n < 1 or abs(n * p - d) > 1e-9 * max(1.0, d):
+                    raise UserError(f"--periods {p:g}: the {e} run of {d:g} s is not a whole "
+                                    "number of such periods; allowed: a period that divides it")
+        if self.fmi_version not in (2, 3) or isinstance(self.fmi_version, bool):
+            raise UserError(f"fmi_version = {self.fmi_version!r} is out of range; allowed: 2 or 3")
+        return ClaimsGrid(tuple(periods), tuple(varrho), tuple(sensing), int(cpr), dur,
+                          None if self.fmu is None else str(self.fmu), int(self.fmi_version))
+
+    def points(self):
+        """[(period, varrho, sensing)] in output order (sensing, then period, then varrho)."""
+        return [(p, v, s) for s in self.sensing for p in self.periods for v in self.varrho]
+
+    def identity(self):
+        """Everything the grid's results depend on (JSON)."""
+        return {"periods": list(self.periods), "varrho": list(self.varrho),
+                "sensing": list(self.sensing), "encoder_cpr": self.encoder_cpr,
+                "duration": self.duration, "fmu": self.fmu or "bundled",
+                "fmi_version": self.fmi_version}
+
+
+def _seq(name, v):
+    if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
+        v = (v,)
+    v = tuple(v)
+    if not v:
+        raise UserError(f"{name} is empty; allowed: one or more values")
+    return v
+
+
+def _number(name, v, lo, hi, lo_open=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+            or v < lo or v > hi or (lo_open and v == lo):
+        raise UserError(f"{name} {v!r} is out of range; allowed: {'(' if lo_open else '['}{lo:g}, {hi:g}]")
+    return float(v)
+
+
+def _unique(xs):
+    out = []
+    for x in xs:
+        if x not in out:
+            out.append(x)
+    return out
+
+
+# =============================================================================================
+# jobs: one run of one experiment with one controller
+
+def grid_scenario(experiment, controllers, period, varrho, sensing, grid):
+    """The validated Scenario of `experiment` at one grid point for `controllers`.
+
+    Parameters
+    ----------
+    experiment : str
+        offset, load or disturbance.
+    controllers : list of str
+        The controllers it lists; only CSMDC / AFNTSMDC get `varrho` (and their period) as gains.
+    period : float
+        Controller period = communication step, s.
+    varrho : float or None
+        Boundary-layer thickness (None only when no layer controller is listed).
+    sensing : str
+        "exact" or "encoder" (``grid.encoder_cpr`` counts per revolution).
+    grid : ClaimsGrid
+
+    Returns
+    -------
+    Scenario
+    """
+    from ..scenario.scenario import builtin
+    sc = builtin(experiment)
+    sc.step = period
+    if grid.duration is not None:
+        sc.duration = grid.duration
+    sc.controllers = list(controllers)
+    # the period is written into the gains so that scenarios.sampled_layer_gains sees it too
+    sc.gains = {c: {"period": period, "varrho": [varrho, varrho]}
+                for c in controllers if c in LAYER_CONTROLLERS}
+    if sensing == "encoder":
+        sc.sensor.encoder_cpr = grid.encoder_cpr
+    if grid.fmu:
+        sc.fmu_path = grid.fmu
+    return sc.validate()
+
+
+def fmu_identity(grid):
+    """The plant FMU's content (``plant.fmu_digest``): a rebuilt plant or another file at the
+    same path never reuses the records of the old one."""
+    from ..fmi.plant import fmu_digest
+    return fmu_digest(grid.fmu or None)
+
+
+def _job_key(sc, controller, grid, fmu_id=None):
+    from ..scenario.scenario import scenario_to_dict
+    doc = {"record_schema": _RECORD_SCHEMA, "scenario": scenario_to_dict(sc),
+           "controller": controller, "fmu": grid.fmu or "bundled", "fmi_version": grid.fmi_version,
+           "fmu_content": fmu_id if fmu_id is not None else fmu_identity(grid)}
+    text = json.dumps(json_safe(doc), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def grid_jobs(grid):
+    """The runs of the grid, each once: [{key, experiment, controller, period, varrho (None for
+    CKC and RSMKC), sensing, scenario, fmu, fmi_version}], the longest (shortest period) first
+    so that workers finish together."""
+    from ..paper.study import PAPER_EXPERIMENTS
+    from ..paper.report import PAPER_CONTROLLERS
+    jobs, fmu_id = [], fmu_identity(grid)
+    for s in grid.sensing:
+        for p in sorted(grid.periods):
+            for e in PAPER_EXPERIMENTS:
+                for c in PAPER_CONTROLLERS:
+                    for v in (grid.varrho if c in LAYER_CONTROLLERS else (None,)):
+                        sc = grid_scenario(e, [c], p, v, s, grid)
+                        jobs.append({"key": _job_key(sc, c, grid, fmu_id), "experiment": e, "controller": c,
+                                     "period": p, "varrho": v, "sensing": s, "scenario": sc,
+                                     "fmu": grid.fmu, "fmi_version": grid.fmi_version})
+    return jobs
+
+
+def _job_of(jobs, period, varrho, sensing, experiment, controller):
+    v = varrho if controller in LAYER_CONTROLLERS else None
+    for j in jobs:
+        if (j["period"], j["varrho"], j["sensing"], j["experiment"], j["controller"]) == \
+                (period, v, sensing, experiment, controller):
+            return j
+    raise KeyError((period, varrho, sensing, experiment, controller))
+
+
+def run_job(job):
+    """Run one job in this process with the process's cached Master (the sweep's cache).
+
+    Returns the record stored in runs.jsonl: the job's identity, status, failure time and
+    reason, the metrics.json block of the run (SI) and its wall time. A diverged run or an FMU
+    error the master reports is a result (status "failed"); an exception is not (it escapes,
+    the caller counts the job as lost and does not record it).
+    """
+    from ..sim import runner
+    from ..sweep import execute as sweep_exec
+    from ..sim.evaluate import build_metrics
+    sc, c = job["scenario"], job["controller"]
+    fmu = SimpleNamespace(fmu=job["fmu"], fmi_version=job["fmi_version"], fmu_names={})
+    with runner.MASTER_LOCK:
+        master = sweep_exec._master(fmu)      # a failure here is an EnvironmentFailure
+        cpu0 = time.process_time()
+        res = runner.run_one(master, sc, c)
+        cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
+        runner.count_run()
+    metrics, extra = build_metrics([sc], {sc.name: {c: res}})
+    ext = extra["experiments"][sc.name]["controllers"][c]
+    rec = {k: job[k] for k in ("key", "experiment", "controller", "period", "varrho", "sensing")}
+    rec.update({"schema": _RECORD_SCHEMA, "status": res.status, "fail_time": res.fail_time,
+                "fail_reason": res.fail_reason,
+                "metrics": metrics["experiments"][sc.name]["controllers"][c],
+                "wall_time_s": ext["wall_time_s"], "cpu_time_s": round(cpu, 5),
+                "n_steps": ext["n_steps"]})
+    return json_safe(rec)
+
+
+# =============================================================================================
+# execution: the one adapter to the sweep's machinery, and the record store
+
+def _claims_task(job):
+    """The dask task (module level, so workers import it)."""
+    return run_job(job)
+
+
+def _guarded(job):
+    try:
+        return run_job(job)
+    except Exception as exc:  # noqa: BLE001 - not a result: reported as lost, retried on --resume
+        return {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+
+
+def _dask_results(client, todo, limit):
+    from dask.distributed import as_completed
+    from ..sweep.cluster import cancel_quietly, completed
+    futs = {client.submit(_claims_task, j, key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
+            for j in todo}
+    try:
+        for fut in completed(client, as_completed(list(futs)), limit, "claims"):
+            job = futs[fut]
+            try:
+                rec = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
+                rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+            fut.release()
+            yield job, rec
+    finally:                          # an exception on its way out: no more work for the workers
+        cancel_quietly(client, list(futs))
+
+
+def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress=True,
+             connect_timeout=None):
+    """Run the jobs not yet recorded in outdir; the only function that uses the sweep's
+    execution machinery (re-point it when that moves).
+
+    Parameters
+    ----------
+    jobs : list of dict
+        From ``grid_jobs``.
+    workers : int or None
+        Local dask worker processes (None: one per core; 0: in this process).
+    scheduler : str or None
+        Address of a dask scheduler, or "sequential" (this process).
+    resume : bool
+        Continue the records in outdir/runs.jsonl (without it an existing store is an error).
+    outdir : path
+        The output directory, locked by the caller.
+    stop_after : int or None
+        Run at most that many jobs in this call (simulates an interruption; tests).
+    progress : bool
+        Progress bar on stderr.
+    connect_timeout : float or None
+        With `scheduler`: s for the connection and handshake, and for the first worker
+        (None: the sweep's default, 15 s).
+
+    Returns
+    -------
+    (records, lost, info) : ({key: record} of every job recorded, [(key, error)] of the jobs
+    lost to an exception or a worker failure, {"runs", "failed_runs", "elapsed_s", "executor"})
+    """
+    from ..sweep import execute as sweep_exec
+    out = Path(outdir)
+    wanted = {j["key"] for j in jobs}
+    store = _Store(out / STORE_NAME)
+    if store.path.exists() and not resume:
+        raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
+                        "claims map, or choose another output directory")
+    have = store.load() if resume and store.path.exists() else {}
+    todo = [j for j in jobs if j["key"] not in have]
+    done_before = len(jobs) - len(todo)
+    if stop_after is not None:
+        todo = todo[:int(stop_after)]
+    fmu = SimpleNamespace(fmu=jobs[0]["fmu"] if jobs else None,
+                          fmi_version=jobs[0]["fmi_version"] if jobs else 2, fmu_names={})
+    lost, runs, failed, driver, desc, bar = [], 0, 0, None, "none (all runs recorded)", None
+    t0 = time.perf_counter()
+    try:
+        if todo:
+            sweep_exec._check_fmu(fmu)
+            if scheduler == "sequential" or (scheduler is None and workers == 0):
+                results, desc = ((j, _guarded(j)) for j in todo), "sequential (this process)"
+            else:
+                k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
+                driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
+                                          connect_timeout=connect_timeout
+                                          or sweep_exec.DEFAULT_CONNECT_TIMEOUT)
+                results, desc = _dask_results(driver.client, todo, driver.timeout), driver.description
+            # the bar only once the executor is up: a scheduler that does not answer
+            # gets its one line, not a bar and a line
+            bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims",
+                                      unit="runs")
+            bar.t0 = t0 = time.perf_counter()
+            if progress:
+                print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)
+            for job, rec in results:
+                if "lost" in rec:
+                    lost.append((job["key"], rec["lost"]))
+                    bar.update(0, 0)
+                    continue
+                store.append(rec)
+                # as a resume reads it back (sorted keys): the files then do not depend on
+                # which records were run in this call and which were loaded
+                have[job["key"]] = json.loads(json.dumps(rec, sort_keys=True))
+                runs += 1
+                failed += rec["status"] != "ok"
+                bar.update(1, rec["status"] != "ok")
+    finally:
+        if driver is not None:
+            results.close()               # its futures cancelled before the workers go
+        store.close()
+        if driver is not None:
+            driver.close()
+        if bar is not None:
+            bar.close()
+    info = {"runs": runs, "failed_runs": failed, "elapsed_s": round(time.perf_counter() - t0, 3),
+            "executor": desc, "lost": len(lost), "jobs": len(jobs)}
+    return {k: r for k, r in have.items() if k in wanted}, lost, info
+
+
+# =============================================================================================
+# evaluation
+
+def _claim_specs():
+    """[(id, text, (experiments, component, key), SI unit)] of the paper's claims."""
+    from ..paper.report import _CLAIM_SPECS, load_paper_tables
+    out = []
+    for i, text in enumerate(load_paper_tables()["claims"], 1):
+        spec = _CLAIM_SPECS.get(text)
+        unit = None if spec is None else ("s" if spec[2] == "settling_time" else
+                                          "rad" if spec[1] == "phi_e" else "m")
+        out.append((i, text, spec, unit))
+    return out
+
+
+def _comparable(grid):
+    """The experiments run with the paper's horizon and metrics window (the claims' premise)."""
+    from ..paper.study import PAPER_EXPERIMENTS
+    from ..scenario.scenario import builtin
+    out = set()
+    for e in PAPER_EXPERIMENTS:
+        ref = builtin(e)
+        sc = grid_scenario(e, ["CKC"], ref.step, None, "exact", grid)
+        if sc.duration == ref.duration and sc.metrics_window() == ref.metrics_window():
+            out.add(e)
+    return out
+
+
+def _layer_gains(period, varrho, grid):
+    from ..scenario.scenario import sampled_layer_gains
+    sc = grid_scenario("offset", list(LAYER_CONTROLLERS), period, varrho, "exact", grid)
+    return {c: list(g) for c, g in sampled_layer_gains(sc).items()}
+
+
+def evaluate_grid(grid, jobs, records):
+    """Per grid point its runs' metrics and the paper's claims on them.
+
+    Parameters
+    ----------
+    grid : ClaimsGrid
+    jobs : list of dict (``grid_jobs(grid)``)
+    records : {key: record} (``_execute``)
+
+    Returns
+    -------
+    list of dict
+        [{period, varrho, sensing, g, complete, experiments, status, claims}] where experiments
+        is metrics.json's {experiment: {"controllers": {controller: block}}} and claims is
+        ``report.evaluate_claims``'s list extended with id and unit.
+    """
+    from ..paper.study import PAPER_EXPERIMENTS
+    from ..paper.report import PAPER_CONTROLLERS, evaluate_claims, load_paper_tables
+    paper = load_paper_tables()
+    comparable = _comparable(grid)
+    specs = _claim_specs()
+    points = []
+    for p, v, s in grid.points():
+        exps, status, failed, missing = {}, {}, {}, 0
+        for e in PAPER_EXPERIMENTS:
+            exps[e] = {"controllers": {}}
+            for c in PAPER_CONTROLLERS:
+                rec = records.get(_job_of(jobs, p, v, s, e, c)["key"])
+                if rec is None:
+                    missing += 1
+                    continue
+                exps[e]["controllers"][c] = rec["metrics"]
+                status.setdefault(e, {})[c] = {k: rec[k] for k in ("status", "fail_time", "fail_reason")}
+                if rec["status"] != "ok":
+                    failed.setdefault(e, set()).add(c)
+        claims = evaluate_claims({"experiments": exps}, paper, comparable, failed)
+        for (i, _, _, unit), cl in zip(specs, claims):
+            cl.update({"id": i, "unit": unit})
+            if missing:
+                cl.update({"sim_holds": None, "sim_margin": None,
+                           "sim_detail": f"incomplete: {missing} runs missing (run again with --resume)"})
+        points.append({"period": p, "varrho": v, "sensing": s, "g": _layer_gains(p, v, grid),
+                       "complete": not missing, "experiments": exps, "status": status,
+                       "claims": claims})
+    return points
+
+
+def claims_document(points):
+    """claims.json (schema of design.md) from ``evaluate_grid``'s points; margins that are
+    not finite (one side never settles or failed) are null there, their sign is in
+    claims_metrics.json."""
+    return json_safe({"schema": 1, "points": [
+        {"period": pt["period"], "varrho": pt["varrho"], "sensing": pt["sensing"], "g": pt["g"],
+         "claims": [{"id": cl["id"], "text": cl["claim"], "holds": cl["sim_holds"],
+                     "margin": cl["sim_margin"]} for cl in pt["claims"]]}
+        for pt in points]})
+
+
+def _signed(x):
+    """A margin for JSON keeping its sign when it is not finite."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return None if x is None else "nan"
+    if math.isinf(x):
+        return "+inf" if x > 0 else "-inf"
+    return x
+
+
+def metrics_document(grid, points):
+    """claims_metrics.json: the grid, every point's metrics, run status and claim details."""
+    from ..laws.metrics import settling_block
+    from ..scenario.scenario import builtin
+    doc = {"schema": 1, "grid": grid.identity(), "paper_point": list(PAPER_POINT),
+           "margin": "best other controller's value minus AFNTSMDC's, in the metric's SI unit, the "
+                     "smallest over the claim's experiments: > 0 exactly where the claim holds; "
+                     "+inf / -inf: only AFNTSMDC / only the others reach a finite value "
+                     "(settling), nan: neither",
+           "settling": settling_block(builtin("offset").bands(),
+                                      {e: builtin(e).settling_reference()
+                                       for e in ("offset", "load", "disturbance")}),
+           "points": []}
+    for pt in points:
+        doc["points"].append({
+            "period": pt["period"], "varrho": pt["varrho"], "sensing": pt["sensing"], "g": pt["g"],
+            "complete": pt["complete"], "status": pt["status"], "experiments": pt["experiments"],
+            "claims": [{"id": cl["id"], "holds": cl["sim_holds"], "margin": _signed(cl["sim_margin"]),
+                        "unit": cl["unit"], "detail": cl["sim_detail"]} for cl in pt["claims"]]})
+    return json_safe(doc)
+
+
+# =============================================================================================
+# driver and CLI
+
+@dataclass
+class ClaimsOutcome:
+    outdir: Path
+    files: list
+    document: dict               # claims.json
+    points: list                 # evaluate_grid's
+    lost: list
+    info: dict = field(default_factory=dict)
+
+
+def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progress=True,
+               stop_after=None, figures=True, connect_timeout=None):
+    """Run (or resume) the claims map of `grid` into outdir and write its files.
+
+    Parameters
+    ----------
+    grid : ClaimsGrid
+    outdir : path
+    workers, scheduler, resume, stop_after, progress, connect_timeout : see ``_execute``
+    figures : bool
+        Write the heat maps (one PNG per claim).
+
+    Returns
+    -------
+    ClaimsOutcome
+    """
+    from .report import write_outputs
+    from ..core.io import ensure_output_dir
+    from ..core.outputs import output_lock
+    grid = grid.validate()
+    jobs = grid_jobs(grid)
+    out = ensure_output_dir(outdir)
+    # the lock covers the files too: another claims call into DIR (another grid, --resume)
+    # must not write its claims.json between this one's claims.json and claims.md
+    with output_lock(out, "claims"):
+        records, lost, info = _execute(jobs, workers, scheduler, resume, out,
+                                       stop_after=stop_after, progress=progress,
+                                       connect_timeout=connect_timeout)
+        points = evaluate_grid(grid, jobs, records)
+        doc = claims_document(points)
+        try:
+            files = write_outputs(out, grid, points, doc, metrics_document(grid, points),
+                                  info, figures=figures)
+        except OSError as exc:     # disk full: one line, exit 1; runs.jsonl, each file whole
+            from ..sweep.store import write_failure
+            raise write_failure(getattr(exc, "filename", None) or out, exc) from None
+    return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
+
+
+def cli_claims(args):
+    """`nwmr-cosim claims [-o DIR] [--periods S...] [--varrho X...] [--sensing ...]
+    [--workers K] [--scheduler ADDR] [--resume]`; exit 1 when runs were lost (incomplete map)."""
+    from .report import terminal_summary
+    workers = getattr(args, "workers", None)
+    if workers is not None and not 0 <= workers <= 256:
+        raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
+                        "(0: in this process)")
+    timeout = getattr(args, "connect_timeout", None)
+    if timeout is not None and not 0 < timeout <= 3600:
+        raise UserError(f"--connect-timeout = {timeout!r} is out of range; allowed: (0, 3600] s")
+    grid = ClaimsGrid(periods=tuple(args.periods or DEFAULT_PERIODS),
+                      varrho=tuple(args.varrho or DEFAULT_VARRHO),
+                      sensing=tuple(args.sensing or SENSING))
+    from ..core.signals import sigterm_as_interrupt
+    with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
+        outcome = run_claims(grid, args.output, workers=workers,
+                             scheduler=getattr(args, "scheduler", None),
+                             resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
+    print(terminal_summary(outcome.points))
+    print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
+          f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")
+    if outcome.lost:
+        print(f"claims: {len(outcome.lost)} runs lost (first: {outcome.lost[0][1]}); run again "
+              "with --resume to do them", file=sys.stderr)
+        return 1
+    return 0

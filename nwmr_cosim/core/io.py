@@ -1,0 +1,240 @@
+"""Result-file helpers: every file is written atomically (temporary file in the same directory,
+flushed and fsync'ed, then ``os.replace``), so an interrupted command never leaves a
+half-written metrics.json, CSV or PNG behind. An output directory that cannot be created or
+written raises UserError with a one-line message.
+
+Examples
+--------
+>>> from nwmr_cosim.core.io import json_safe
+>>> json_safe({"a": float("nan"), "c": (1, 2)})
+{'a': None, 'c': [1, 2]}
+"""
+
+from __future__ import annotations
+
+import io as _io
+import json
+import os
+import stat
+import tempfile
+from pathlib import Path
+
+from .errors import UserError
+
+__all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
+           "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",
+           "TEMP_NAME_EXTRA"]
+
+# atomic_write_bytes writes "." + name + "." + 8 random characters (tempfile's) + ".tmp"
+# first: a result file name may be at most NAME_MAX (255 bytes) minus this.
+_TMP_RANDOM = 8
+TEMP_NAME_EXTRA = len(".") + len(".") + _TMP_RANDOM + len(".tmp")
+
+
+def json_safe(obj):
+    """obj with non-finite floats replaced by None (JSON null), numpy scalars by Python
+    numbers and numpy arrays by (nested) lists, recursively through dicts, lists and tuples
+    (tuples become lists).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> json_safe({"a": float("nan"), "b": (1.0, np.float64(2.0)), "c": np.array([3, 4])})
+    {'a': None, 'b': [1.0, 2.0], 'c': [3, 4]}
+    """
+    import math
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, float):
+        return float(obj) if math.isfinite(obj) else None
+    if type(obj).__module__ == "numpy":
+        if hasattr(obj, "tolist") and getattr(obj, "ndim", 0) > 0:     # arrays
+            return json_safe(obj.tolist())
+        if hasattr(obj, "item"):                                       # scalars
+            return json_safe(obj.item())
+    return obj
+
+
+MAX_TOML_BYTES = 16 * 2**20      # a scenario or sweep config is a few kB; refuse a runaway file
+
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+          (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"))
+
+
+def _not_regular(mode):
+    """'a FIFO (named pipe)' etc. for a mode that is not a regular file, else None."""
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in _KINDS if test(mode)), "not a regular file")
+
+
+def read_regular_file(path, what="file", limit=MAX_TOML_BYTES) -> bytes:
+    """The bytes of a regular file; anything else is refused before it is opened.
+
+    A FIFO would block open() forever and a device may never end, so the path is stat'ed
+    first, opened non-blocking, and checked again on the open descriptor (it may have been
+    replaced in between).
+
+    Parameters
+    ----------
+    path : str or Path
+        the file.
+    what : str
+        what it is, for the messages ("scenario file", "sweep config").
+    limit : int
+        largest accepted size in bytes.
+
+    Returns
+    -------
+    bytes
+        the content.
+
+    Raises
+    ------
+    UserError
+        one line: missing, not a regular file (which kind), too large, unreadable.
+    """
+    p = Path(path)
+    allowed = f"allowed: a regular file of at most {limit // 2**20} MiB"
+    try:
+        kind = _not_regular(os.stat(p).st_mode)
+        if kind:
+            raise UserError(f"{what} '{p}' is {kind}; allowed: a regular file")
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise UserError(f"{what} '{p}' does not exist") from None
+    except OSError as exc:
+        raise UserError(f"{what} '{p}' cannot be read: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        kind = _not_regular(st.st_mode)
+        if kind:
+            raise UserError(f"{what} '{p}' is {kind}; allowed: a regular file")
+        if st.st_size > limit:
+            raise UserError(f"{what} '{p}' is {st.st_size} bytes; {allowed}")
+        with os.fdopen(fd, "rb") as fh:
+            fd = None
+            # in chunks: read(limit + 1) allocates limit bytes up front (a MemoryError for
+            # the result stores' large limits)
+            chunks, n = [], 0
+            while n <= limit:
+                b = fh.read(min(1 << 24, limit + 1 - n))
+                if not b:
+                    break
+                chunks.append(b)
+                n += len(b)
+            data = b"".join(chunks)
+    except OSError as exc:
+        raise UserError(f"{what} '{p}' cannot be read: {exc.strerror or exc}") from None
+    finally:
+        if fd is not None:
+            os.close(fd)
+    if len(data) > limit:             # grew while being read
+        raise UserError(f"{what} '{p}' is more than {limit} bytes; {allowed}")
+    return data
+
+
+def read_toml(path, what="file"):
+    """Parse a TOML file; every problem is a one-line UserError naming the file (and for a
+    syntax error the line and column), e.g. "s.toml: malformed TOML at line 2, column 7: ...".
+
+    A UTF-8 byte order mark at the start is accepted (editors on Windows write one); only a
+    regular file is read (`read_regular_file`).
+
+    Parameters
+    ----------
+    path : str or Path
+        the file.
+    what : str
+        what it is, for the messages ("scenario file", "sweep config").
+
+    Returns
+    -------
+    dict
+        the document.
+    """
+    import re
+    import tomllib
+    p = Path(path)
+    data = read_regular_file(p, what)
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{what} '{p}' cannot be read: not UTF-8 text (byte "
+                        f"0x{data[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc).splitlines()[0]
+        m = re.search(r"\s*\(at line (\d+), column (\d+)\)", msg)
+        if m:
+            where, msg = f"line {m.group(1)}, column {m.group(2)}", msg[:m.start()] + msg[m.end():]
+        else:   # "(at end of document)": the last line
+            where = f"line {len(text.splitlines()) or 1} (end of file)"
+            msg = re.sub(r"\s*\(at end of document\)", "", msg)
+        raise UserError(f"{p}: malformed TOML at {where}: {msg.strip()}") from None
+    except RecursionError:            # thousands of nested arrays
+        raise UserError(f"{p}: malformed TOML: nested too deeply") from None
+
+
+def ensure_output_dir(path) -> Path:
+    """Create `path` (with parents) and check that a file can be written into it."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".nwmr-probe-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        reason = exc.strerror or exc.__class__.__name__
+        raise UserError(f"output directory '{p}' cannot be written: {reason}") from None
+    return p
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write `data` to `path` via a temporary file and os.replace (atomic on POSIX)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def atomic_write_text(path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path, obj) -> Path:
+    """JSON with NaN/inf refused (the files hold finite numbers or null only)."""
+    return atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+
+
+def atomic_write_csv(path, header, columns) -> Path:
+    """Write equally long 1-D columns as CSV with a one-line header; floats as repr (the
+    shortest string that reads back to the same double, so the file is lossless)."""
+    import numpy as np
+    rows = np.column_stack([np.asarray(c, dtype=float) for c in columns]).tolist() if columns else []
+    lines = [",".join(header)]
+    lines += [",".join(map(repr, r)) for r in rows]
+    return atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def atomic_savefig(fig, path, **kwargs) -> Path:
+    """Save a matplotlib figure as PNG atomically."""
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", **kwargs)
+    return atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,398 @@
+"""Trace controllers, reference trajectories and disturbance sources into CasADi functions:
+the ``fmu_build.sampled.SampledModel`` a native (C, no Python) FMU is built from (issue 11).
+
+    controller_model("AFNTSMDC", rho=0.7)      # a built-in name, a class or an instance
+    reference_model("circle", radius=0.5)      # a built-in name or a trajectory instance
+    disturbance_model(scenario.disturbances)   # scenario Disturbance list or DisturbanceSource
+
+The Python code is the only source of every law: the object's own ``step`` / ``sample`` runs
+once on CasADi SX symbols (its ``ops`` namespace switched to ``ops.SX``), the parameters
+bound to symbols, so the traced functions compute exactly what the float path computes.
+Structural choices (``switching``, ``robust_term``, ``pi_output``, disturbance kinds and
+channels) are constants of the trace; they stay FMU parameters with the same Integer codes as
+the pythonfmu FMUs, but their range is the single exported value.
+
+The variable table is the pythonfmu FMUs' (``export_fmu``): same names, units, descriptions
+and tunable / fixed split (FIXED_PARAMETERS); each parameter's range is the class's RANGES
+entry, the table its constructor checks. Functions (``SampledModel.init`` / ``.step``):
+
+    init(p) -> x0                  p: parameters in table order; x0: STATE_VARS
+    step(t, u, p, x) -> (y, x_next)
+
+Controllers (kind "sampled"): u = PLANT_SIGNALS + REFERENCE_SIGNALS, y = (tau_R, tau_L) +
+DIAGNOSTICS, x = STATE_VARS (the PI integrators int_v, int_omega for CKC / RSMKC, c_hat1..4
+for AFNTSMDC, none for CSMDC), so a tunable parameter changed between steps keeps the state
+(``ControllerBase.retuned``).
+
+References and disturbances (kind "source"): no inputs, no state; y = REFERENCE_SIGNALS or
+(F_d, T_d) at the time argument. They keep the pythonfmu FMUs' ``time_grid`` parameter: a t
+within 1e-9 grid steps of k * time_grid is evaluated at k * time_grid exactly. The grid is
+anchored at t = 0 (the step function has no t_start); SampledModel.extra says what the
+builder should pass as t.
+
+A traceable user controller (``examples/kanayama.py``): a class with ``name``, ``period``,
+``DIAGNOSTICS``, ``STATE_VARS``, ``RANGES``, ``get_x`` / ``set_x``, ``reset`` and a ``step``
+whose math goes through ``self.ops`` (ControllerBase provides all but ``step``).
+
+Examples
+--------
+>>> from nwmr_cosim.export.codegen import controller_model
+>>> model = controller_model("CKC")
+>>> type(model).__name__
+'SampledModel'
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import math
+
+from ..core import ops
+from ..controllers.base import Range
+from ..core.errors import UserError
+from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
+from .variables import disturbance_config, flatten_params, reference_config, signal
+from ..laws.trajectories import RefSample
+
+__all__ = ["controller_model", "reference_model", "disturbance_model", "TRACEABLE_REFERENCES"]
+
+TRACEABLE_REFERENCES = ("circle", "line", "figure_eight")
+TIME_NOTE = ("step(t, ...) of a source expects t = t_start + n*h computed as a product (not an "
+             "accumulated sum); the time_grid snap is anchored at t = 0")
+
+
+def _sampled_types():
+    # fmu_build is a top-level package of the project (never imports nwmr_cosim)
+    from fmu_build.sampled import Param, Port, SampledModel
+    return Port, Param, SampledModel
+
+
+def _port(spec):
+    Port, _, _ = _sampled_types()
+    return Port(spec["name"], spec.get("unit") or "1", spec.get("description") or "")
+
+
+def _param(var, rng):
+    """A Param from an export_fmu variable dict and a Range (or None: unbounded)."""
+    _, Param, _ = _sampled_types()
+    integer = var.get("type") == "Integer"
+    kw = {}
+    if rng is not None:
+        kw = dict(lo=rng.lo, hi=rng.hi, lo_open=rng.lo_open if rng.lo is not None else False,
+                  hi_open=rng.hi_open if rng.hi is not None else False)
+    if integer:          # a choice: only the exported code is allowed
+        kw = dict(lo=float(var["start"]), hi=float(var["start"]))
+    return Param(var["name"], var.get("unit") or "1", var.get("description") or "",
+                 float(var["start"]), tunable=var.get("variability") == "tunable",
+                 integer=integer, **kw)
+
+
+def _symbols(pspecs, pvars, ranges):
+    """(p symbol vector, {param name: symbol or tuple of symbols}, Params) in pvars order."""
+    import casadi as ca
+    index = {v["name"]: i for i, v in enumerate(pvars)}
+    p = ca.SX.sym("p", len(pvars))
+    bound, params = {}, [None] * len(pvars)
+    for spec in pspecs:
+        name, shape, names = spec["name"], spec["shape"], spec["vars"]
+        rng = ranges.get(name)
+        if shape == "scalar":
+            bound[name] = p[index[names[0]]]
+        elif shape == "vector":
+            bound[name] = tuple(p[index[n]] for n in names)
+        elif shape == "matrix":
+            raise UserError(f"parameter {name} (a matrix) cannot be traced; allowed: scalars "
+                            "and vectors")
+        for n in (names if shape != "matrix" else []):
+            params[index[n]] = _param(pvars[index[n]], rng)
+    for i, v in enumerate(pvars):      # parameters outside pspecs (time_grid)
+        if params[i] is None:
+            params[i] = _param(v, ranges.get(v["name"]))
+    return p, bound, tuple(params)
+
+
+def _vec(values):
+    import casadi as ca
+    return ca.vertcat(*[ca.SX(v) if isinstance(v, (int, float)) else v for v in values]) \
+        if values else ca.SX(0, 1)
+
+
+def _snap(t, grid):
+    """t snapped to k * grid when within 1e-9 grid steps of it (grid <= 0: off), in SX."""
+    o = ops.SX
+    tg = o.rnd(t / grid) * grid
+    return o.where(grid > 0.0, o.where(abs(t - tg) <= 1e-9 * grid, tg, t), t)
+
+
+# ---------------------------------------------------------------------------------------------
+# controllers
+
+def _controller_instance(controller, params):
+    from ..controllers import make_controller
+    if isinstance(controller, str):
+        return make_controller(controller, **params)
+    if inspect.isclass(controller):
+        return controller(**params)
+    if params:      # an instance with overrides: same class, its values + the overrides
+        base = controller.params() if hasattr(controller, "params") else {}
+        return type(controller)(**{**base, **params})
+    return type(controller)(**controller.params()) if hasattr(controller, "params") \
+        else controller
+
+
+@contextlib.contextmanager
+def _trace_errors(label):
+    """A Python branch on a traced value as a one-line UserError naming the fix."""
+    try:
+        yield
+    except RuntimeError as exc:
+        if "truth value" not in str(exc):
+            raise
+        raise UserError(f"{label}: the code branches on a signal (an if / and / or / min / max "
+                        "on a traced value); write it as o.where(cond, a, b) or a 0/1 "
+                        "indicator 1.0 * (cond), see docs/controllers.md") from None
+
+
+def _check_trace(label, names, pairs):
+    """UserError unless the traced and the float values are equal (NaN equal to NaN).
+
+    pairs: iterable of (traced sequence, float sequence). Catches code that bypasses the
+    ops layer: math.cos of a symbol silently gives a NaN constant, an integer power rounds
+    differently, a branch on a constant copy of a signal...
+    """
+    for n, (traced, ref) in enumerate(pairs):
+        if len(traced) != len(ref):
+            raise UserError(f"{label}: the traced function gives {len(traced)} values, the "
+                            f"Python float path {len(ref)}; allowed: the same ({names})")
+        for k, (a, b) in enumerate(zip(traced, ref)):
+            a, b = float(a), float(b)
+            if not (a == b or (math.isnan(a) and math.isnan(b))):
+                raise UserError(
+                    f"{label}: the traced function differs from the Python float path at "
+                    f"check sample {n} ({names[k]} = {a!r}, Python {b!r}); do all math "
+                    "through the ops layer (o.sin, o.where, ...; no math.*, no if on a "
+                    "signal, no x ** 3), see docs/controllers.md")
+
+
+def _self_check_controller(name, step, init, parameters, outputs, states, period, make):
+    """Run the traced step against a fresh float controller (``make()``) over a short
+    closed-loop-like input sequence (circle reference, offset start, state carried)."""
+    import numpy as np
+    from ..laws.trajectories import Circle
+    ctrl = make()
+    p = np.array([q.start for q in parameters])
+    x = np.array(init(p)).ravel()
+    names = list(outputs) + [f"x_next {s}" for s in states]
+    traj = Circle()
+    pairs = []
+    for n in range(25):
+        t = n * period
+        r = traj.sample(t)
+        e = 0.1 * math.cos(0.7 * n)
+        u = [r.x - e, r.y + 0.5 * e, r.phi + 0.3 * e, r.v * (1.0 - e), r.omega + e,
+             r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega]
+        y, x = (np.array(m).ravel() for m in step(t, u, p, x))
+        tau = ctrl.step(t, *u[:5], r)
+        d = ctrl.diagnostics()
+        pairs.append((list(y) + list(x),
+                      list(tau) + [d[k] for k in ctrl.DIAGNOSTICS] + list(ctrl.get_x())))
+    _check_trace(name, names, pairs)
+
+
+def controller_model(controller, **params):
+    """Trace a controller into a SampledModel (kind "sampled").
+
+    Parameters
+    ----------
+    controller : str, class or instance
+        A built-in name (CKC, RSMKC, CSMDC, AFNTSMDC), a traceable controller class, or an
+        instance (its parameter values become the defaults; a fresh copy is traced, the
+        instance itself is left untouched).
+    **params
+        Constructor parameters overriding the defaults (checked by the constructor:
+        UserError naming the parameter and its range).
+
+    Returns
+    -------
+    fmu_build.sampled.SampledModel
+        model_identifier ``NWMR_<name>``; period = the controller's sample period (s).
+    """
+    import casadi as ca
+    _, _, SampledModel = _sampled_types()
+    ctrl = _controller_instance(controller, params)
+    cls = type(ctrl)
+    values = {k: getattr(ctrl, k) for k in inspect.signature(cls).parameters}
+    pspecs, pvars = flatten_params(cls, values, tunable=True)
+    ranges = getattr(cls, "RANGES", {})
+    p, bound, parameters = _symbols(pspecs, pvars, ranges)
+    name = getattr(cls, "name", cls.__name__)
+    period = float(ctrl.period)
+
+    # the traced copy: numeric parameters -> symbols, math -> SX
+    bind = getattr(ctrl, "bind_parameter", None) or (lambda k, v: setattr(ctrl, k, v))
+    for k, sym in bound.items():
+        bind(k, sym)
+    ctrl.ops = ops.SX
+    ctrl.reset()
+    x0 = _vec(ctrl.get_x())
+    nx = len(cls.STATE_VARS)
+    if x0.numel() != nx:
+        raise UserError(f"{name}: get_x() gives {x0.numel()} values; allowed: {nx}, one per "
+                        f"STATE_VARS entry")
+    init = ca.Function(f"NWMR_{name}_init", [p], [x0], ["p"], ["x0"])
+
+    t = ca.SX.sym("t")
+    u = ca.SX.sym("u", len(PLANT_SIGNALS) + len(REFERENCE_SIGNALS))
+    x = ca.SX.sym("x", nx)
+    ctrl.set_x([x[i] for i in range(nx)])
+    xm, ym, phim, vm, wm = (u[i] for i in range(5))
+    ref = RefSample(t, *(u[5 + i] for i in range(len(REFERENCE_SIGNALS))))
+    with _trace_errors(name):
+        tau = ctrl.step(t, xm, ym, phim, vm, wm, ref)
+        diag = ctrl.diagnostics()
+    y = _vec(list(tau) + [diag[k] for k in cls.DIAGNOSTICS])
+    step = ca.Function(f"NWMR_{name}_step", [t, u, p, x], [y, _vec(ctrl.get_x())],
+                       ["t", "u", "p", "x"], ["y", "x_next"])
+
+    _self_check_controller(name, step, init, parameters, ("tau_R", "tau_L", *cls.DIAGNOSTICS),
+                           cls.STATE_VARS, period, lambda: cls(**values))
+
+    inputs = tuple(_port(signal(n, "input")) for n in PLANT_SIGNALS + REFERENCE_SIGNALS)
+    outputs = tuple(_port(signal(n, "output")) for n in TORQUES)
+    outputs += tuple(_port(signal(n, "output", description=f"{name} diagnostic {n} "
+                                                            "(last sample)"))
+                     for n in cls.DIAGNOSTICS)
+    return SampledModel(
+        model_identifier=f"NWMR_{name}",
+        description=f"nwmr-cosim {name} controller (sampled, period {period} s): "
+                    "plant outputs + reference -> wheel torques",
+        kind="sampled", period=period, inputs=inputs, outputs=outputs, parameters=parameters,
+        states=tuple(cls.STATE_VARS), init=init, step=step,
+        extra={"class": f"{cls.__module__}.{cls.__qualname__}",
+               "period_parameter": "period",
+               "choices": {k: v for k, v in values.items() if isinstance(v, str)}})
+
+
+# ---------------------------------------------------------------------------------------------
+# sources
+
+def _source_model(identifier, description, pvars, pspecs, ranges, outputs, evaluate, extra):
+    import casadi as ca
+    _, _, SampledModel = _sampled_types()
+    p, bound, parameters = _symbols(pspecs, pvars, ranges)
+    names = [v["name"] for v in pvars]
+    grid = p[names.index("time_grid")]
+    t = ca.SX.sym("t")
+    y = _vec(list(evaluate(bound, _snap(t, grid))))
+    init = ca.Function(f"{identifier}_init", [p], [ca.SX(0, 1)], ["p"], ["x0"])
+    step = ca.Function(f"{identifier}_step", [t, ca.SX(0, 1), p, ca.SX(0, 1)],
+                       [y, ca.SX(0, 1)], ["t", "u", "p", "x"], ["y", "x_next"])
+    return SampledModel(
+        model_identifier=identifier, description=description, kind="source", period=0.01,
+        inputs=(), outputs=tuple(_port(v) for v in outputs), parameters=parameters, states=(),
+        init=init, step=step, extra={"time": TIME_NOTE, **extra})
+
+
+def reference_model(trajectory, **params):
+    """Trace a reference trajectory's ``sample(t)`` into a SampledModel (kind "source").
+
+    Parameters
+    ----------
+    trajectory : str or trajectory instance
+        One of TRACEABLE_REFERENCES (circle, line, figure_eight) or an instance of one
+        (its parameters become the defaults). ``spline`` is not traceable yet (segment
+        search and heading table): UserError.
+    **params
+        Trajectory parameters overriding the defaults (checked by its constructor).
+
+    Returns
+    -------
+    fmu_build.sampled.SampledModel
+        outputs REFERENCE_SIGNALS (m, m, rad, m/s, rad/s, m/s2, rad/s2) at the time argument.
+    """
+    from ..laws.trajectories import make_trajectory
+    if isinstance(trajectory, str):
+        traj = make_trajectory(trajectory, **params)
+    else:
+        traj = type(trajectory)(**{**trajectory.params(), **params})
+    if traj.name not in TRACEABLE_REFERENCES:
+        raise UserError(f"reference = {traj.name!r} cannot be traced to C; allowed: "
+                        f"{', '.join(TRACEABLE_REFERENCES)} (use --backend pythonfmu)")
+    config, _ = reference_config(traj.name, traj.params())
+    vs = config["variables"]
+    pvars = [v for v in vs if v["causality"] == "parameter"]
+    outs = [v for v in vs if v["causality"] == "output"]
+    ranges = {k: (Range(None, 0.0) if v == "positive" else None)
+              for k, v in getattr(type(traj), "RANGES", {}).items()}
+    ranges["time_grid"] = Range(None, 0.0, None, False)
+
+    def evaluate(bound, t):
+        for k, sym in bound.items():
+            setattr(traj, k, sym)
+        with _trace_errors(traj.name):
+            r = traj.sample(t, ops.SX)
+        return r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega
+
+    fresh = type(traj)(**traj.params())        # float copy for the self-check
+    model = _source_model(config["model_identifier"], config["description"], pvars,
+                         config["params"], ranges, outs, evaluate,
+                         {"class": f"{type(traj).__module__}.{type(traj).__qualname__}",
+                          "finite": "every parameter must be finite (lo / hi None means no "
+                                    "other bound)",
+                          **({"constraint": "omega != 0 (not a range: > 0 counter-clockwise, "
+                                            "< 0 clockwise)"} if traj.name == "circle" else {})})
+    import numpy as np
+    p = [q.start for q in model.parameters]
+    ts = (0.0, 0.37, 5.0, 12.34, 61.5)
+    _check_trace(traj.name, [q.name for q in model.outputs],
+                 [(list(np.array(model.step(t, [], p, [])[0]).ravel()),
+                   [getattr(r, k) for k in ("x", "y", "phi", "v", "omega", "dv", "domega")])
+                  for t, r in ((t, fresh.sample(t)) for t in ts)])
+    return model
+
+
+def disturbance_model(disturbances):
+    """Trace a disturbance source's ``sample(t)`` into a SampledModel (kind "source").
+
+    Parameters
+    ----------
+    disturbances : list of scenarios.Disturbance, or a DisturbanceSource
+        Kinds and channels are fixed by the trace; amplitude[i] (N or N.m), t_start[i],
+        t_end[i] (s; an infinite t_end is exported as export_fmu.T_END_NEVER) and
+        frequency[i] (Hz) are parameters, numbered from 1 as in the pythonfmu FMU.
+
+    Returns
+    -------
+    fmu_build.sampled.SampledModel
+        outputs F_d (N), T_d (N.m) at the time argument.
+    """
+    from ..laws.disturbance import DisturbanceSource
+    if isinstance(disturbances, DisturbanceSource):
+        from types import SimpleNamespace
+        p = disturbances.params()
+        disturbances = [SimpleNamespace(kind=k, channel=c, amplitude=a, t_start=t0, t_end=t1,
+                                        frequency=f)
+                        for k, c, a, t0, t1, f in zip(*(p[n] for n in (
+                            "kinds", "channels", "amplitude", "t_start", "t_end", "frequency")))]
+    config, _ = disturbance_config(disturbances)
+    vs = config["variables"]
+    pvars = [v for v in vs if v["causality"] == "parameter"]
+    outs = [v for v in vs if v["causality"] == "output"]
+    kinds, channels = config["fixed_kwargs"]["kinds"], config["fixed_kwargs"]["channels"]
+
+    def evaluate(bound, t):
+        n = len(kinds)
+        src = DisturbanceSource(kinds=kinds, channels=channels, amplitude=[0.0] * n,
+                                t_start=[0.0] * n, t_end=[0.0] * n, frequency=[0.0] * n)
+        src.items = [(k, c, bound["amplitude"][i], bound["t_start"][i], bound["t_end"][i],
+                      bound["frequency"][i]) for i, (k, c) in enumerate(zip(kinds, channels))]
+        return src.sample(t, ops.SX)
+
+    return _source_model(config["model_identifier"], config["description"], pvars,
+                         config["params"], {"time_grid": Range(None, 0.0, None, False)}, outs,
+                         evaluate,
+                         {"kinds": list(kinds), "channels": list(channels),
+                          "constraint": "t_end[i] >= t_start[i] (checked by the Python "
+                                        "DisturbanceSource; not a per-parameter range)",
+                          "t_end_never": T_END_NEVER})

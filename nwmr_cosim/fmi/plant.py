@@ -1,0 +1,110 @@
+"""The plant FMU: where the built NWMRPlant FMUs live and how to get them.
+
+`bundled_fmu()` builds the FMU from the C sources in `fmu_build/` the first time it is asked
+for and keeps it in a cache keyed by a hash of those sources, so an edited model is rebuilt
+and an unchanged one is not.
+
+Example:
+    >>> from nwmr_cosim.fmi.plant import bundled_fmu
+    >>> path = bundled_fmu(fmi_version=2)       # doctest: +SKIP
+
+Examples
+--------
+>>> import os
+>>> from nwmr_cosim.fmi.plant import bundled_fmu
+>>> os.path.basename(bundled_fmu(2))
+'NWMRPlant-fmi2.fmu'
+"""
+
+import os
+from pathlib import Path
+
+from ..core.errors import UserError
+
+FMI_VERSIONS = (2, 3)
+
+
+def cache_dir():
+    """Directory of built FMUs: $NWMR_COSIM_CACHE, else ~/.cache/nwmr-cosim."""
+    root = os.environ.get("NWMR_COSIM_CACHE") or Path.home() / ".cache" / "nwmr-cosim"
+    return Path(root)
+
+
+def bundled_fmu(fmi_version=2):
+    """Path of the plant FMU (model exchange + co-simulation), built on first use.
+
+    Args:
+        fmi_version: 2 or 3.
+
+    Returns:
+        pathlib.Path of `NWMRPlant-fmi<fmi_version>.fmu`.
+
+    Raises:
+        UserError: the FMU cannot be built (no C compiler, a compiler error) or the cache
+            directory cannot be written; the message names the directory and
+            $NWMR_COSIM_CACHE, which moves it.
+    """
+    from fmu_build.build import BuildError, build_fmu, source_digest
+    if fmi_version not in FMI_VERSIONS:
+        raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
+    d = cache_dir() / source_digest()[:16]
+    path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
+    if not path.exists():
+        try:
+            build_fmu(fmi_version, d)
+        except BuildError as exc:
+            raise UserError(f"the bundled plant FMU cannot be built into {d}: {exc}") from None
+        except OSError as exc:
+            raise UserError(f"the plant FMU cache {d} cannot be written ({exc.strerror or exc}); "
+                            "set NWMR_COSIM_CACHE to a writable directory") from None
+    return path
+
+
+def fmu_digest(fmu=None):
+    """What identifies a plant FMU's content, for result stores that must not mix two plants.
+
+    Parameters
+    ----------
+    fmu : str or path or None
+        A plant FMU file; None: the bundled plant.
+
+    Returns
+    -------
+    str
+        "bundled:<source digest>" (the bundled plant's cache key: its variable table and C
+        sources), "sha256:<hex>" of the file, or "unreadable" (loading it then fails anyway).
+    """
+    import hashlib
+    if fmu is None:
+        from fmu_build.build import source_digest
+        return f"bundled:{source_digest()[:16]}"
+    h = hashlib.sha256()
+    try:
+        with open(fmu, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    except OSError:
+        return "unreadable"
+    return f"sha256:{h.hexdigest()}"
+
+
+def build_fmus(outdir):
+    """Build both plant FMUs into outdir; return their paths [fmi2, fmi3]."""
+    from fmu_build.build import build_all, BuildError
+    try:
+        Path(outdir).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"output directory {outdir} cannot be created: {exc.strerror}") from None
+    if not os.access(outdir, os.W_OK):
+        raise UserError(f"output directory {outdir} is not writable")
+    try:
+        return build_all(outdir)
+    except BuildError as exc:
+        raise UserError(str(exc)) from None
+
+
+def cli_build_fmu(args):
+    """`nwmr-cosim build-fmu -o DIR`: build both FMUs and print their paths."""
+    for path in build_fmus(args.output):
+        print(path)
+    return 0

@@ -1,0 +1,448 @@
+"""metrics.json (schema of shared design.md), metrics_extra.json, report.md and the terminal
+tables: the paper's Tables 2-4 layout, each simulated cell beside the paper's value, the
+paper's claims checked on the simulated numbers, the settling-time definition, and where the
+simulation disagrees with the hardware paper.
+
+JSON is SI (m, rad, s); tables use cm for x_e, y_e like the paper.
+
+Examples
+--------
+>>> from nwmr_cosim.paper.report import figure_order
+>>> figure_order(["x.png", "fig6_offset_inputs.png", "fig5_offset_tracking.png"])
+['fig5_offset_tracking.png', 'fig6_offset_inputs.png', 'x.png']
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from importlib import resources
+
+from ..core.io import atomic_write_json, atomic_write_text, json_safe
+from ..laws.metrics import (COMPONENTS, SETTLING_DEFINITION, effort_metrics, rms, settling_block,
+                      tracking_metrics, window_mask)
+
+__all__ = ["load_paper_tables", "write_metrics", "write_report",
+           "format_table", "evaluate_claims", "terminal_summary"]
+
+PAPER_CONTROLLERS = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
+_METRIC_ROWS = (("rms", "RMS"), ("max", "MAX"), ("settling_time", "Settling time (s)"))
+_LABEL = {"x_e": "x_e", "y_e": "y_e", "phi_e": "ϕ_e"}
+
+
+def load_paper_tables():
+    """The paper's Tables 1-4 and claims (package copy of shared/paper_tables.json)."""
+    text = resources.files("nwmr_cosim").joinpath("data/paper_tables.json").read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+# ---- metrics.json -------------------------------------------------------------------------
+
+def write_metrics(outdir, metrics, extra):
+    return [atomic_write_json(os.path.join(outdir, "metrics.json"), metrics),
+            atomic_write_json(os.path.join(outdir, "metrics_extra.json"), extra)]
+
+
+# ---- tables -------------------------------------------------------------------------------
+
+def _fmt(v, comp, key):
+    if v is None:
+        return "—"
+    if key != "settling_time" and comp != "phi_e":
+        v = 100.0 * v                       # m -> cm
+    return f"{v:.3f}"
+
+
+def _cell_sim(block, comp, key, failed=False):
+    if block is None:
+        return "—"
+    if failed:
+        return "failed"
+    v = block[comp][key]
+    if v is None and key == "settling_time":
+        return "not settled"
+    return _fmt(v, comp, key)
+
+
+def _unit(comp, key):
+    if key == "settling_time":
+        return "s"
+    return "rad" if comp == "phi_e" else "cm"
+
+
+def format_table(exp_metrics, paper_exp=None, controllers=None, failed=()):
+    """Markdown table in the paper's layout; cells 'sim (paper)' when paper values apply;
+    controllers in `failed` show 'failed'."""
+    ctrls = list(controllers or exp_metrics["controllers"])
+    head = "| Tracking errors | Performance metrics | " + " | ".join(ctrls) + " |"
+    lines = [head, "|" + "---|" * (2 + len(ctrls))]
+    for comp in COMPONENTS:
+        for i, (key, label) in enumerate(_METRIC_ROWS):
+            name = label if key == "settling_time" else f"{label} ({_unit(comp, key)})"
+            cells = []
+            for c in ctrls:
+                s = _cell_sim(exp_metrics["controllers"].get(c), comp, key, c in failed)
+                if paper_exp is not None and c in paper_exp:
+                    p = paper_exp[c][comp][["rms", "max", "settling_time"].index(key)]
+                    s = f"{s} ({p:.3f})"
+                cells.append(s)
+            lines.append(f"| {_LABEL[comp] if i == 0 else ''} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _paper_as_metrics(paper_exp):
+    """The paper's table for one experiment in metrics.json's shape (SI)."""
+    out = {}
+    for c in PAPER_CONTROLLERS:
+        if c not in paper_exp:
+            continue
+        out[c] = {}
+        for comp in COMPONENTS:
+            r, m, s = paper_exp[c][comp]
+            f = 1.0 if comp == "phi_e" else 0.01
+            out[c][comp] = {"rms": r * f, "max": m * f, "settling_time": s}
+    return out
+
+
+# ---- claims -------------------------------------------------------------------------------
+
+_CLAIM_SPECS = {
+    "AFNTSMDC has the smallest x_e RMS in all three experiments":
+        (("offset", "load", "disturbance"), "x_e", "rms"),
+    "AFNTSMDC has the shortest x_e settling time in the offset and load experiments":
+        (("offset", "load"), "x_e", "settling_time"),
+    "AFNTSMDC has the smallest x_e MAX after the shock (disturbance experiment, 11-18 s window)":
+        (("disturbance",), "x_e", "max"),
+    "under the payload AFNTSMDC has the shortest phi_e settling time":
+        (("load",), "phi_e", "settling_time"),
+}
+
+
+def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
+    """(holds or None, detail, margin): is `who` the strict minimum of comp/key in every
+    experiment, and by how much?
+
+    failed: {experiment: controllers whose run failed}; a failed run counts as infinitely
+    bad (it cannot be the minimum; it does not stop another from being it). A settling time
+    that is not reached (None) counts as infinite too.
+
+    margin (in the metric's SI unit, m, rad or s): per experiment the best other controller's
+    value minus `who`'s, then the smallest over the experiments, so margin > 0 exactly when the
+    claim holds and it says by how much `who` leads (or, < 0, trails) where it does worst.
+    It is +inf / -inf when only one side has a finite value in that experiment, nan when
+    neither has (and nan if any experiment's is nan); None when not evaluated."""
+    failed = failed or {}
+    holds, parts, margins = True, [], []
+    for e in exps:
+        ctrls = per_exp.get(e)
+        if not ctrls or who not in ctrls:
+            return None, f"{e}: not run", None
+        vals = {}
+        for c, block in ctrls.items():
+            if block is None:
+                vals[c] = None
+                continue
+            vals[c] = block[comp][key]
+        if all(v is None for v in vals.values()) and key != "settling_time":
+            return None, f"{e}: no values", None
+        rank = {c: (math.inf if v is None else v) for c, v in vals.items()}
+        mine = rank[who]
+        others = [v for c, v in rank.items() if c != who]
+        ok = mine < math.inf and all(mine < v for v in others)
+        holds = holds and ok
+        best = min(others, default=math.inf)
+        margins.append(math.nan if math.isinf(best) and math.isinf(mine) else best - mine)
+        unit = _unit(comp, key)
+        def cell(c, v):
+            if c in failed.get(e, ()):
+                return "failed"
+            if v is None:
+                return "n.s." if key == "settling_time" else "—"
+            return _fmt(v, comp, key)
+        txt = ", ".join(f"{c} {cell(c, v)}" for c, v in vals.items())
+        parts.append(f"{e} [{'holds' if ok else 'does not hold'}]: {txt} ({unit})")
+    margin = math.nan if any(math.isnan(m) for m in margins) else min(margins)
+    return holds, "; ".join(parts), margin
+
+
+def evaluate_claims(metrics, paper, comparable=None, failed=None):
+    """[{claim, sim_holds, sim_detail, sim_margin, paper_holds, paper_detail, paper_margin}]
+    for the paper's claims (margins: see ``_check_min``; None when not evaluated).
+
+    comparable: the experiments run as the paper ran them (``paper_values_apply``); a claim
+    on any other experiment is not evaluated (None). Default: all.
+    failed: {experiment: controllers whose run failed} (shown as "failed" in the details).
+    """
+    sim = {e: v["controllers"] for e, v in metrics["experiments"].items()}
+    pap = {e: _paper_as_metrics(paper["experiments"][e]) for e in paper.get("experiments", {})}
+    out = []
+    for claim in paper.get("claims", []):
+        spec = _CLAIM_SPECS.get(claim)
+        if spec is None:
+            out.append({"claim": claim, "sim_holds": None, "sim_detail": "not evaluated automatically",
+                        "sim_margin": None, "paper_holds": None, "paper_detail": "",
+                        "paper_margin": None})
+            continue
+        exps, comp, key = spec
+        ph, pd, pm = _check_min(pap, exps, comp, key)
+        off = [e for e in exps if comparable is not None and e in sim and e not in comparable]
+        if off:
+            out.append({"claim": claim, "sim_holds": None,
+                        "sim_detail": "not evaluated: " + ", ".join(off) + " not run as in the "
+                                      "paper (shortened horizon or changed settings)",
+                        "sim_margin": None, "paper_holds": ph, "paper_detail": pd,
+                        "paper_margin": pm})
+            continue
+        sh, sd, sm = _check_min(sim, exps, comp, key, failed=failed)
+        out.append({"claim": claim, "sim_holds": sh, "sim_detail": sd, "sim_margin": sm,
+                    "paper_holds": ph, "paper_detail": pd, "paper_margin": pm})
+    return out
+
+
+def _verdict(h):
+    return {True: "holds", False: "does not hold", None: "cannot be evaluated"}[h]
+
+
+# ---- report.md ----------------------------------------------------------------------------
+
+_PAPER_NOTES = """\
+- The paper's Table 4 gives x_e and y_e RMS values larger than its MAX values for every
+  controller (e.g. CKC x_e: RMS 3.227 cm, MAX 2.827 cm), which is impossible over one window,
+  and those RMS values are within 0.1 cm of Table 3's whole-run values (its phi_e RMS values
+  are not). The paper's Table 4 x_e and y_e RMS therefore appear to be taken over the whole
+  20 s run and MAX and settling time over 11-18 s. metrics.json follows design.md (all three
+  over 11-18 s); the whole-run RMS is listed with each table for comparison.
+- The paper's text and tables differ slightly: x_e settling 0.684 s (text) vs 0.680 s
+  (Table 2), 1.128 s vs 1.120 s (Table 3), 0.525 s vs 0.520 s (Table 4); the text gives CKC's
+  disturbance x_e settling time as 0.520 s where Table 4 has 1.830 s.
+- The paper does not define its settling time; the definition used here is stated above, so
+  settling-time cells compare only qualitatively.
+- The hardware differs from this model: the paper's inputs are motor voltages (Figs. 6, 8, 10;
+  the shock is 6.0 V), its posture comes from an encoder-based estimator with measurement
+  noise, and the platform can have motor dynamics, friction and wheel slip that the paper's
+  model (and so this plant, by default) leaves out. Here the
+  plant is the paper's model (1)-(2) with torque inputs, the shock (61) enters as F_d = T_d in
+  N and N.m (the generalised disturbance d of (8)), and the controllers see the exact state
+  unless the scenario's sensor options are set. Nothing is tuned to match the paper."""
+
+
+def _disagreements(scenarios, metrics, paper, claims):
+    lines = []
+    for cl in claims:
+        if cl["sim_holds"] is not None and cl["paper_holds"] is not None and cl["sim_holds"] != cl["paper_holds"]:
+            lines.append(f"- Claim \"{cl['claim']}\": {_verdict(cl['paper_holds'])} in the paper's tables, "
+                         f"{_verdict(cl['sim_holds'])} in the simulation.")
+    far = []
+    for sc in scenarios:
+        if not paper_values_apply(sc) or sc.name not in paper.get("experiments", {}):
+            continue
+        pexp = _paper_as_metrics(paper["experiments"][sc.name])
+        for c, block in metrics["experiments"][sc.name]["controllers"].items():
+            if c not in pexp:
+                continue
+            for comp in COMPONENTS:
+                for key in ("rms", "max", "settling_time"):
+                    s, p = block[comp][key], pexp[c][comp][key]
+                    if s is None or p is None or p == 0:
+                        continue
+                    ratio = s / p
+                    if ratio > 2.0 or ratio < 0.5:
+                        far.append((sc.name, c, comp, key, s, p, ratio))
+    if far:
+        lines.append(f"- {len(far)} cells differ from the paper by more than a factor of 2 "
+                     "(simulation / paper):")
+        for e, c, comp, key, s, p, ratio in far:
+            lines.append(f"  - {e} {c} {comp} {key}: {_fmt(s, comp, key)} vs {_fmt(p, comp, key)} "
+                         f"{_unit(comp, key)} (x{ratio:.2f})")
+    return lines
+
+
+_CAPTIONS = {
+    "tracking": "trajectory, orientation and the tracking errors x_e, y_e (cm), phi_e (rad) of "
+                "every controller against the reference.",
+    "inputs": "wheel torque commands (N.m), one row per controller, drawn as the zero-order "
+              "hold the plant receives, with a 0.2 s zoom where each sample is one step.",
+    "errors": "tracking errors x_e, y_e (cm), phi_e (rad) over the metrics window.",
+    "sliding": "sliding variables s_1, s_2 of CSMDC and AFNTSMDC against the boundary layer "
+               "+/-varrho (shaded), at the run's controller period and at a faster one "
+               "(0.002 s), with the share of samples inside the layer and the sampled layer "
+               "gain g printed on it.",
+}
+
+
+def figure_order(names):
+    """Figure basenames in reading order: the paper's Figs. 5-10 by number, then the others in
+    the order given (the jobs run the slow ones first)."""
+    def key(n):
+        head = n.split("_", 1)[0]
+        return (0, int(head[3:])) if head[:3] == "fig" and head[3:].isdigit() else (1, 0)
+    return sorted(names, key=key)
+
+
+def figure_caption(name):
+    """One sentence on what figure file `name` (a basename written by ``figure_jobs``) shows."""
+    stem = name.rsplit(".", 1)[0]
+    head = stem.split("_", 1)[0]
+    is_paper = head[:3] == "fig" and head[3:].isdigit()
+    paper = f"Like the paper's Fig. {head[3:]}: " if is_paper else ""
+    for kind in ("errors_window", "tracking", "inputs", "errors", "sliding"):
+        if stem.endswith("_" + kind):
+            text = _CAPTIONS[kind.split("_")[0]]
+            return paper + (text[0].upper() + text[1:] if not paper else text)
+    return ""
+
+
+def _comparable(extra):
+    return {e for e, x in extra["experiments"].items() if x["paper_values_apply"]}
+
+
+def _failed(ext):
+    return {c for c, e in ext["controllers"].items() if e["status"] != "ok"}
+
+
+def _failed_runs(extra):
+    return {name: _failed(ext) for name, ext in extra["experiments"].items()}
+
+
+def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
+    paper = load_paper_tables()
+    claims = evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra)) if paper_mode else []
+    st = metrics["settling"]
+    L = ["# nwmr-cosim: " + ("reproduction of the paper's Sect. 4" if paper_mode else
+                              f"scenario {', '.join(sc.name for sc in scenarios)}"), ""]
+    fi = extra.get("fmu", {})
+    L += [f"Plant FMU: `{fi.get('path', 'bundled')}` (FMI {fi.get('fmi_version', '?')}, co-simulation); "
+          f"simulation wall time {fi.get('simulation_wall_time_s', float('nan')):.2f} s.", ""]
+    cb = fi.get("controller_backend")
+    if cb:      # which controllers ran: the Python code or its native FMUs (--backend)
+        L += [f"Controller backend: {cb['name']} ({cb['what']}"
+              + (f", FMI {cb['fmi_version']}" if cb.get("fmi_version") else "") + ").", ""]
+    off = [sc.name for sc in scenarios if not extra["experiments"][sc.name]["paper_values_apply"]]
+    if paper_mode and off:
+        L += [f"**Not the paper's set-up**: {', '.join(off)} ran with a different horizon or "
+              "metrics window (or changed settings) than the paper's. Their tables show the "
+              "simulation only, without the paper's values, and the claims on them are not "
+              "evaluated.", ""]
+    L += ["## Settling time", "", st["definition"], "",
+          "Bands: " + ", ".join(f"{k} = {v:g} {st['band_units'][k]}" for k, v in st["band"].items())
+          + "; reference times: "
+          + ", ".join(f"{k} {v:g} s" for k, v in st.get("reference_time", {}).items()) + ".", "",
+          "Default bands: 5 mm for x_e and y_e (5 % of the 0.10 m initial offset, the usual 5 % "
+          "criterion applied to the initial error) and 0.01 rad for phi_e (the heading error that "
+          "moves a point 0.5 m ahead, about the circle radius, by 5 mm). In the disturbance "
+          "experiment the settling time is counted from the shock onset (12 s): it is the "
+          "recovery time after the shock. Configurable: `--settling-band X Y PHI` or "
+          "`[metrics.settling_band]` in a scenario.", ""]
+    # run status
+    L += ["## Runs", "", "| experiment | controller | status | wall time (s) |", "|---|---|---|---|"]
+    for sc in scenarios:
+        for c, e in extra["experiments"][sc.name]["controllers"].items():
+            state = "ok" if e["status"] == "ok" else \
+                f"**failed** at t = {e['fail_time']:.3f} s: {e['fail_reason']}"
+            L.append(f"| {sc.name} | {c} | {state} | {e['wall_time_s']:.3f} |")
+    L.append("")
+    # tables
+    tables_no = {"offset": 2, "load": 3, "disturbance": 4}
+    for sc in scenarios:
+        exp = metrics["experiments"][sc.name]
+        ext = extra["experiments"][sc.name]
+        pexp = paper["experiments"].get(sc.name) if ext["paper_values_apply"] else None
+        title = f"Table {tables_no[sc.name]} ({sc.name})" if pexp is not None else f"Scenario {sc.name}"
+        L += [f"## {title}", "", sc.description, "",
+              f"Metrics window {exp['window'][0]:g}-{exp['window'][1]:g} s"
+              + ("" if ext["window_in_run"] else " (outside this run: no values)")
+              + (". Cells: simulation (paper)." if pexp is not None else "."), "",
+              format_table(exp, pexp, failed=_failed(ext)), ""]
+        ctrls = ext["controllers"]
+        if any("effort" in e for e in ctrls.values()):
+            L += ["Control effort and chattering over the window (torques in N.m; total variation "
+                  "= sum of |tau[n+1] - tau[n]|); whole-run RMS of the errors:", "",
+                  "| controller | RMS tau_R | RMS tau_L | peak tau_R | peak tau_L | TV tau_R | TV tau_L "
+                  "| whole-run RMS x_e (cm) | y_e (cm) | phi_e (rad) |", "|---" * 10 + "|"]
+            for c, e in ctrls.items():
+                if "effort" not in e:
+                    continue
+                ef, wr = e["effort"], e["rms_whole_run"]
+                g = lambda v: "—" if v is None else f"{v:.3f}"
+                L.append(f"| {c} | {g(ef['tau_R']['rms'])} | {g(ef['tau_L']['rms'])} | "
+                         f"{g(ef['tau_R']['peak'])} | {g(ef['tau_L']['peak'])} | "
+                         f"{g(ef['tau_R']['total_variation'])} | {g(ef['tau_L']['total_variation'])} | "
+                         f"{100 * wr['x_e']:.3f} | {100 * wr['y_e']:.3f} | {wr['phi_e']:.4f} |")
+            L.append("")
+    from ..scenario.scenario import sampled_layer_gains
+    layer = [(sc.name, c, g) for sc in scenarios for c, g in sampled_layer_gains(sc).items()]
+    if layer:
+        L += ["## Sampled boundary layer", "",
+              "Inside the boundary layer (55) the sliding variable obeys s[k+1] ~ (1 - g) s[k] at "
+              "the sample period T, with g = T (k_i + C_i/varrho_i) for AFNTSMDC (C at c_hat(0), "
+              "a lower bound) and g = T k_ci/varrho_i for CSMDC. With g > 2 the sampled loop "
+              "cannot settle inside the layer: s and the torques then chatter from sample to "
+              "sample (see the total variation above), which also leaves the steady tracking "
+              "errors these controllers show. The paper's gains with varrho = 0.04 at T = 0.01 s "
+              "are in that regime; a wider layer (controller parameter `varrho`) or a shorter "
+              "period removes it. Nothing here is tuned: the paper's values are used.", "",
+              "| experiment | controller | g_1 | g_2 |", "|---|---|---|---|"]
+        L += [f"| {e} | {c} | {g[0]:.2f} | {g[1]:.2f} |" for e, c, g in layer] + [""]
+    L += ["## Sensitivity of the settling time to the band", "",
+          "Settling time (s) of x_e / y_e / phi_e with the bands halved, as defined, and doubled "
+          "(n.s. = not settled within the window):", "",
+          "| experiment | controller | bands x0.5 | bands x1 | bands x2 |", "|---|---|---|---|---|"]
+    for sc in scenarios:
+        for c, e in extra["experiments"][sc.name]["controllers"].items():
+            sens = e.get("settling_sensitivity")
+            block = metrics["experiments"][sc.name]["controllers"][c]
+            if not sens:
+                continue
+            g = lambda d: " / ".join("n.s." if d[k] is None else f"{d[k]:.2f}" for k in COMPONENTS)
+            one = {k: block[k]["settling_time"] for k in COMPONENTS}
+            L.append(f"| {sc.name} | {c} | {g(sens['x0.5'])} | {g(one)} | {g(sens['x2'])} |")
+    L.append("")
+    if paper_mode:
+        L += ["## The paper's claims", ""]
+        for cl in claims:
+            L.append(f"- **{cl['claim']}**: {_verdict(cl['sim_holds'])} in the simulation "
+                     f"({cl['sim_detail']}). In the paper's tables: {_verdict(cl['paper_holds'])}.")
+        dist = extra["experiments"].get("disturbance", {}).get("controllers", {})
+        if dist and all("rms_whole_run" in e for e in dist.values()):
+            vals = {c: e["rms_whole_run"]["x_e"] for c, e in dist.items()}
+            best = min(vals, key=vals.get)
+            L.append("- Variant: with the whole-run RMS for the disturbance experiment (which the "
+                     "paper's Table 4 RMS appears to be, see the notes below) the smallest x_e RMS "
+                     f"there is {best}'s: " + ", ".join(f"{c} {100 * v:.3f}" for c, v in vals.items())
+                     + " cm.")
+        L.append("- Where in controller period, boundary layer and sensing each claim holds, and by "
+                 "how much: `nwmr-cosim claims -o DIR` writes that map (DIR/claims.md; docs/claims.md).")
+        L += ["", "## Where the simulation disagrees with the paper", ""]
+        dis = _disagreements(scenarios, metrics, paper, claims)
+        L += dis if dis else ["- No claim verdict differs and no cell differs by more than a factor of 2."]
+        L += ["", "Notes on the comparison:", "", _PAPER_NOTES, ""]
+    if figures:
+        L += ["## Figures", ""] + [f"- `{f}`: {figure_caption(f)}\n\n  ![{f}]({f})"
+                                   for f in figure_order(figures)] + [""]
+    L += ["## Files", "", "- `metrics.json`: RMS, MAX, settling time per run (SI: m, rad, s), schema "
+          "of design.md; `metrics_extra.json`: run status, effort, chattering, whole-run RMS.",
+          "- `<experiment>_<controller>.csv`: every recorded signal at t_n = n h "
+          "(phi wrapped to (-pi, pi], phi_unwrapped continuous; torques are the commands held "
+          "over [t_n, t_n + h]).", ""]
+    return atomic_write_text(os.path.join(outdir, "report.md"), "\n".join(L))
+
+
+def terminal_summary(scenarios, metrics, extra, paper_mode):
+    paper = load_paper_tables()
+    out = []
+    for sc in scenarios:
+        exp = metrics["experiments"][sc.name]
+        ext = extra["experiments"][sc.name]
+        pexp = paper["experiments"].get(sc.name) if ext["paper_values_apply"] else None
+        out += ["", f"{sc.name}: window {exp['window'][0]:g}-{exp['window'][1]:g} s"
+                + ("  [cells: simulation (paper)]" if pexp is not None else ""),
+                format_table(exp, pexp, failed=_failed(ext))]
+    if paper_mode:
+        out += ["", "Claims of the paper (simulation):"]
+        for cl in evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra)):
+            out.append(f"  - {cl['claim']}: {_verdict(cl['sim_holds']).upper()}")
+    out += ["", "settling: " + SETTLING_DEFINITION.split(";")[0] + "; bands "
+            + ", ".join(f"{k} {v:g} {metrics['settling']['band_units'][k]}"
+                        for k, v in metrics["settling"]["band"].items())]
+    return "\n".join(out)

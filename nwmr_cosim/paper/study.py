@@ -1,0 +1,499 @@
+"""`nwmr-cosim paper` (Sect. 4: 3 experiments x 4 controllers) and `nwmr-cosim run SCENARIO`.
+
+    results = run_scenarios([builtin("offset")], fmi_version=2)   # {exp: {ctrl: RunResult}}
+    write_outputs("out/paper", scenarios, results, paper_mode=True)
+
+Each worker process loads the plant FMU once (an fmpy FMU cannot be pickled) and resets it
+between runs; a run that diverges or hits an FMU error is marked failed and the others go on.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+
+from ..sim import runner
+from ..sim.evaluate import build_metrics
+from ..core.errors import EnvironmentFailure, UserError
+from ..scenario.scenario import builtin, load_scenario
+
+__all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
+           "cli_paper", "cli_run"]
+
+PAPER_EXPERIMENTS = ("offset", "load", "disturbance")
+
+
+def paper_scenarios(duration=None, bands=None):
+    out = []
+    for name in PAPER_EXPERIMENTS:
+        sc = builtin(name).validate()
+        if duration is not None:
+            sc = sc.with_duration(duration)
+        if bands:
+            sc.settling_band = dict(bands)
+        out.append(sc)
+    return out
+
+
+# one run and the per-process Master live in runner.py (shared with sweep)
+make_run_objects = runner.make_run_objects
+run_one = runner.run_one
+
+
+def _worker_init(fmu, fmi_version, names, backend="python"):
+    global _WORKER_KEY, _WORKER_BACKEND
+    _WORKER_KEY = (fmu, fmi_version, names)      # read by _worker_run (fork or spawn)
+    _WORKER_BACKEND = backend
+    runner.master_for(fmu, fmi_version, names)
+
+
+def _worker_run(job):
+    sc, ctrl_name = job
+    with runner.MASTER_LOCK:
+        m = runner.master_for(*_WORKER_KEY)
+        return sc.name, ctrl_name, run_one(m, sc, ctrl_name, _WORKER_BACKEND)
+
+
+_WORKER_KEY = (None, 2, None)
+_WORKER_BACKEND = "python"
+
+
+def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
+                  backend="python", meanwhile=None, extra=()):
+    """Run every (scenario, controller) on this process's Master (runner.master_for) or on
+    `workers` forked processes, each with its own.
+
+    Parameters
+    ----------
+    scenarios : list of Scenario
+    fmu : str or None
+        Plant FMU (None: the bundled one).
+    fmi_version : int
+        2 or 3.
+    names : dict or None
+        Contract name -> FMU variable name.
+    workers : int
+        Processes (1: this one).
+    progress : callable or None
+        Called with one line per finished run.
+    backend : {"python", "native"}
+        The Python controllers, or their native FMUs (built into the cache first, here,
+        of the plant's FMI version; see native_backend).
+    meanwhile : callable or None
+        Zero-argument work for this process while the runs go on (paper: importing matplotlib
+        and preparing the figures, ~0.5 s that would otherwise leave the second core idle).
+        With it, workers = 1 means one forked process, not this one, and once `meanwhile`
+        returns this process runs the jobs no worker has started yet, from the last one back;
+        the results are the same (each run is deterministic and sees only its own Master).
+    extra : list of Scenario
+        Run after `scenarios`, in the same processes, for the figures (the sliding figures'
+        faster-period runs); counted apart in the progress lines ("[+k/n]").
+
+    Returns
+    -------
+    dict
+        {scenario name: {controller: RunResult}} of `scenarios` and `extra`
+    """
+    main = [(sc, c) for sc in scenarios for c in sc.controllers]
+    jobs = main + [(sc, c) for sc in extra for c in sc.controllers]
+    total = len(jobs)
+    results = {sc.name: {} for sc in (*scenarios, *extra)}
+    t_start = time.perf_counter()
+    extra_names = {sc.name for sc in extra}
+    counts, count_lock = {False: 0, True: 0}, threading.Lock()
+    n_of = {False: len(main), True: total - len(main)}
+
+    def report(sname, cname, res):
+        if progress is None:
+            return
+        with count_lock:                      # the pool calls this from its own thread
+            x = sname in extra_names
+            counts[x] += 1
+            k = f"+{counts[x]}" if x else f"{counts[x]:2d}"
+        state = "ok" if res.ok else f"FAILED at t = {res.fail_time:.3f} s: {res.fail_reason}"
+        progress(f"[{k}/{n_of[x]}] {sname:<12s} {cname:<9s} {state} "
+                 f"({res.wall_time:.3f} s, elapsed {time.perf_counter() - t_start:.2f} s)")
+
+    # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
+    master = runner.master_for(fmu, fmi_version, names)
+    if backend == "native":          # built before any fork, so workers never race to build
+        from ..sim.native import prepare
+        prepare([*scenarios, *extra], master.fmi_version)
+    workers = max(1, min(int(workers or 1), total))
+    import multiprocessing as mp
+    forked = "fork" in mp.get_all_start_methods()
+    if workers == 1 and (meanwhile is None or not forked):
+        with runner.MASTER_LOCK:
+            for sc, c in jobs:
+                res = run_one(master, sc, c, backend)
+                results[sc.name][c] = res
+                report(sc.name, c, res)
+        if meanwhile is not None:
+            meanwhile()
+        return results
+    path = master.path
+    runner.release_master()          # the workers load their own (in _worker_init)
+    from concurrent.futures import ProcessPoolExecutor
+    ctx = mp.get_context("fork") if forked else mp.get_context("spawn")
+
+    def done(fut):                   # in the executor's thread: progress as each run ends
+        if not fut.cancelled() and fut.exception() is None:
+            report(*fut.result())
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                             initargs=(path, fmi_version, names, backend)) as ex:
+        futures = [ex.submit(_worker_run, j) for j in jobs]
+        for f in futures:
+            f.add_done_callback(done)
+        try:
+            here = {}
+            if meanwhile is not None:
+                # the executor's thread here feeds the worker its next run and takes the result:
+                # with the default 5 ms GIL switch interval it waits that long behind this
+                # thread's work at every run (measured: a third of the runs not done when
+                # meanwhile ended)
+                interval = sys.getswitchinterval()
+                sys.setswitchinterval(min(interval, 0.0005))
+                try:
+                    meanwhile()
+                    # then this process takes the runs not yet started, from the last one back,
+                    # while the workers go on from the front (a run is in one place: cancel()
+                    # fails once a worker holds it)
+                    for k in range(len(jobs) - 1, -1, -1):
+                        if not futures[k].cancel():
+                            break
+                        sc, c = jobs[k]
+                        with runner.MASTER_LOCK:
+                            m = runner.master_for(fmu, fmi_version, names)
+                            here[k] = run_one(m, sc, c, backend)
+                        report(sc.name, c, here[k])
+                finally:
+                    sys.setswitchinterval(interval)
+            for k, f in enumerate(futures):   # in job order: the results' order is the scenarios'
+                sname, cname, res = ((jobs[k][0].name, jobs[k][1], here[k]) if k in here
+                                     else f.result())
+                results[sname][cname] = res
+        except BaseException:
+            # a job that raised, a meanwhile that raised, ^C: the runs not started are
+            # dropped here (leaving the pool waits only for the ones a worker holds)
+            for f in futures:
+                f.cancel()
+            raise
+    return results
+
+
+# ---- outputs ----------------------------------------------------------------------------------
+
+def _take(counter, n):
+    """The next index of a group of n jobs from its shared counter, or None when all are taken."""
+    with counter.get_lock():
+        i = counter.value
+        counter.value = i + 1 if i < n else n
+    return i if i < n else None
+
+
+class _Dispenser:
+    """Jobs handed out once each across forked processes: process p first takes the jobs of
+    its own group (the figure kinds given to it), then the common ones, then the others'."""
+
+    def __init__(self, ctx, groups):
+        self.groups = groups                          # per process, then the common group
+        self.counters = [ctx.Value("i", 0) for _ in groups]
+
+    def take(self, p):
+        last = len(self.groups) - 1
+        for g in (p, last, *range(last)):
+            i = _take(self.counters[g], len(self.groups[g]))
+            if i is not None:
+                return self.groups[g][i]
+        return None
+
+    def stop(self):
+        for c, g in zip(self.counters, self.groups):
+            with c.get_lock():
+                c.value = len(g)
+
+
+def _groups(kinds, nproc):
+    """Job indices per process and common: each kind (a figure kind; None: no kind) goes
+    whole to one process, the one with the fewest jobs so far (most numerous kinds first), so
+    a kind's first, dearer draw is paid once; kind-less jobs are common."""
+    by_kind = {}
+    for i, k in enumerate(kinds):
+        by_kind.setdefault(k, []).append(i)
+    common = by_kind.pop(None, [])
+    groups = [[] for _ in range(nproc)]
+    for k in sorted(by_kind, key=lambda k: (-len(by_kind[k]), by_kind[k][0])):
+        min(groups, key=len).extend(by_kind[k])
+    for g in groups:
+        g.sort()
+    return groups + [common]
+
+
+def _job_child(jobs, dispenser, p, conn):
+    """A forked job process: take jobs until none is left, send (i, ok, path or exception)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    while (i := dispenser.take(p)) is not None:
+        try:
+            conn.send((i, True, str(jobs[i]())))
+        except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
+            dispenser.stop()
+            try:
+                conn.send((i, False, exc))
+            except Exception:     # noqa: BLE001 - an exception that does not pickle
+                conn.send((i, False, RuntimeError(f"{type(exc).__name__}: {exc}")))
+    conn.send(None)
+    conn.close()
+
+
+def _parallel(jobs, workers, kinds=None):
+    """Run zero-argument callables on `workers` processes: this one and `workers - 1` forked
+    ones. Jobs of one kind (`kinds[i]`, e.g. the figure kind; None: any process) go to one
+    process first (its first figure of a kind costs about 1.4 times a later one), the others
+    are taken in turn from shared counters; a process out of work takes another's. This
+    process, where matplotlib is imported and the figures are built, draws as well instead of
+    waiting. Returns str(result) in job order; the first exception (in job order) is raised
+    once every process has stopped, and a forked process that dies is an error, never a wait."""
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+    if workers <= 1 or len(jobs) < 2 or "fork" not in mp.get_all_start_methods():
+        return [str(j()) for j in jobs]
+    ctx = mp.get_context("fork")
+    n = len(jobs)
+    nproc = min(workers, n)
+    dispenser = _Dispenser(ctx, _groups(kinds or [None] * n, nproc))
+    done, errors, children = {}, {}, []
+    import gc
+    # what exists now (matplotlib, the runs, the figures) outlives the jobs: kept out of the
+    # cyclic collector's full passes here and in the forked process (a full pass over it
+    # costs ~0.07 s and, after a fork, copies every page it touches)
+    gc.freeze()
+    try:
+        for p in range(1, nproc):
+            r, w = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_job_child, args=(jobs, dispenser, p, w), daemon=True)
+            proc.start()
+            w.close()
+            children.append((proc, r))
+        while (i := dispenser.take(0)) is not None:
+            try:
+                done[i] = str(jobs[i]())
+            except Exception as exc:  # noqa: BLE001 - raised below, in job order
+                dispenser.stop()
+                errors[i] = exc
+        for proc, conn in children:
+            while True:
+                wait([conn, proc.sentinel])
+                try:
+                    msg = conn.recv() if conn.poll() else None
+                except EOFError:          # gone without its end mark: killed, or crashed
+                    proc.join(5)
+                    raise EnvironmentFailure(
+                        f"an output worker (pid {proc.pid}) ended with exit code "
+                        f"{proc.exitcode} before its jobs were done; the files already "
+                        "written are whole; run again") from None
+                if msg is None:
+                    break
+                i, ok, value = msg
+                (done if ok else errors)[i] = value
+    finally:
+        for proc, conn in children:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
+            conn.close()
+        gc.unfreeze()
+    if errors:
+        raise errors[min(errors)]
+    missing = [i for i in range(n) if i not in done]
+    if missing:
+        raise EnvironmentFailure(f"output jobs {missing} were not done; run again")
+    return [done[i] for i in range(n)]
+
+
+def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=None, workers=None,
+                  faster=None):
+    """metrics.json, metrics_extra.json, one CSV per run, PNG figures and report.md.
+
+    CSVs and figures are written by `workers` forked processes (default: min(2, CPUs)).
+    `faster`: the sliding figures' faster-period runs if already made ({name: {controller:
+    RunResult}}, see plots.figure_jobs); `results` holds the experiments' runs only.
+    """
+    from . import report
+    from ..core.io import atomic_write_csv
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    jobs = []
+    if plots:          # the slow jobs first, so two workers finish at about the same time
+        from .. import plots as _plots
+        fmu = (fmu_info or {}).get("path")        # the faster-period runs use the run's plant
+        jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
+                                   fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
+    n_fig = len(jobs)
+    for sc in scenarios:
+        for c, res in results[sc.name].items():
+            path = os.path.join(outdir, f"{sc.name}_{c}.csv")
+            jobs.append(lambda res=res, path=path: atomic_write_csv(path, *res.columns()))
+    done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs])
+    figs, files = done[:n_fig], done[n_fig:]
+    if plots:      # the data of the sliding figures' faster-period runs
+        from .sliding import written_sliding_csvs
+        files += written_sliding_csvs(outdir, scenarios)
+    metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
+    files += report.write_metrics(outdir, metrics, extra)
+    files += figs
+    files.append(report.write_report(outdir, scenarios, metrics, extra, paper_mode=paper_mode,
+                                     figures=[os.path.basename(f) for f in figs]))
+    return files, metrics, extra
+
+
+def _bands_arg(values):
+    if values is None:
+        return None
+    from ..laws.metrics import COMPONENTS
+    bands = {}
+    for k, v in zip(COMPONENTS, values):
+        if not v > 0 or v != v or v == float("inf"):
+            raise UserError(f"--settling-band {k} = {v!r} is out of range; allowed: > 0 (m, m, rad)")
+        bands[k] = float(v)
+    return bands
+
+
+def _progress(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
+    """The run phase of `paper` / `run`: the scenarios' runs and, with figures and the Python
+    controllers, the sliding figures' faster-period runs (sliding_runs.faster_scenarios) in
+    the same pool, while this process imports matplotlib and builds the figures
+    (plots.prewarm, as run_scenarios' `meanwhile`): the import then costs no wall time.
+
+    Returns
+    -------
+    (dict, dict, float)
+        {scenario: {controller: RunResult}} of `scenarios`, the same of the faster runs, and
+        the wall time (s) from the start to the end of the last run.
+    """
+    plots = not getattr(args, "no_plots", False)
+    fast = []
+    if plots and backend == "python":
+        from .sliding_runs import faster_scenarios
+        fast = faster_scenarios(scenarios)
+    t0 = time.perf_counter()
+    last = [t0]
+
+    def progress(msg):               # called as each run ends
+        last[0] = time.perf_counter()
+        _progress(msg)
+
+    def prepare():
+        from .. import plots as _plots
+        _plots.prewarm(scenarios, paper_mode)
+
+    res = run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version, names=names,
+                        workers=workers, progress=progress, backend=backend,
+                        meanwhile=prepare if plots else None, extra=fast)
+    main = {sc.name: res[sc.name] for sc in scenarios}
+    return main, {f.name: res[f.name] for f in fast}, last[0] - t0
+
+
+def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version, t_sim,
+            backend="python", faster=None):
+    from . import report
+    from ..sim.native import describe, prepare
+    fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
+    fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
+                "simulation_wall_time_s": round(t_sim, 4),
+                "controller_backend": describe(backend, fmus, fmi_version)}
+    t0 = time.perf_counter()
+    try:
+        files, metrics, extra = write_outputs(outdir, scenarios, results, paper_mode,
+                                              plots=not getattr(args, "no_plots", False),
+                                              fmu_info=fmu_info, faster=faster)
+    except OSError as exc:
+        # every file is written atomically: what is on disk is whole, the rest is not there
+        where = getattr(exc, "filename", None) or outdir
+        raise EnvironmentFailure(f"'{where}' cannot be written ({exc.strerror or exc}); the files "
+                                 f"already in {outdir} are whole; free space and run again") from None
+    print(report.terminal_summary(scenarios, metrics, extra, paper_mode=paper_mode))
+    print(f"simulation {t_sim:.2f} s, reports {time.perf_counter() - t0:.2f} s; "
+          f"{len(files)} files in {outdir}")
+    for sc in scenarios:
+        if any(not r.ok for r in results[sc.name].values()):
+            return 1, files
+    return 0, files
+
+
+def _run_into(outdir, command, run, finish):
+    """Lock outdir, run (-> (results, faster runs, simulation wall time)), write the outputs,
+    then remove the stale outputs of a previous run of this tool (only files its manifest
+    lists) and record this run's files."""
+    from ..core.outputs import output_lock, owned_outputs, replace_outputs
+    from ..core.signals import sigterm_as_interrupt
+    with sigterm_as_interrupt(), output_lock(outdir, command):
+        old = owned_outputs(outdir)
+        rc, files = finish(*run())
+        try:
+            replace_outputs(outdir, old, files, command)
+        except OSError as exc:
+            raise EnvironmentFailure(f"'{outdir}' cannot be written ({exc.strerror or exc})") from None
+    return rc
+
+
+def _workers_arg(args):
+    w = getattr(args, "workers", None)
+    if w is None:
+        return 1
+    if not (isinstance(w, int) and 1 <= w <= 256):
+        raise UserError(f"--workers = {w!r} is out of range; allowed: an integer in [1, 256]")
+    return w
+
+
+def _backend_arg(args):
+    from ..sim.native import check_backend
+    return check_backend(getattr(args, "backend", None) or "python")
+
+
+def cli_paper(args):
+    """`nwmr-cosim paper [-o DIR]`: exit 0 all runs ok, 1 a run failed or the disk is full,
+    2 bad input."""
+    from ..core.io import ensure_output_dir
+    workers = _workers_arg(args)
+    backend = _backend_arg(args)
+    bands = _bands_arg(getattr(args, "settling_band", None))
+    # --duration is range-checked by cli's duration_arg and against the step by with_duration
+    scenarios = paper_scenarios(getattr(args, "duration", None), bands)
+    outdir = ensure_output_dir(args.output)
+    fmu = getattr(args, "fmu", None)
+    return _run_into(
+        outdir, "paper",
+        lambda: _runs(scenarios, args, True, fmu, None, workers, backend),
+        lambda results, faster, t_sim: _finish(str(outdir), scenarios, results, True, args,
+                                               fmu, args.fmi_version, t_sim, backend, faster))
+
+
+def cli_run(args):
+    """`nwmr-cosim run SCENARIO [-o DIR]`: exit codes as cli_paper."""
+    from ..core.io import ensure_output_dir
+    workers = _workers_arg(args)
+    backend = _backend_arg(args)
+    sc = load_scenario(args.scenario)
+    sc.validate()
+    duration = getattr(args, "duration", None)
+    if duration is not None:
+        sc = sc.with_duration(duration, check_window=True)   # a window outside the run: refused
+    bands = _bands_arg(getattr(args, "settling_band", None))
+    if bands:
+        sc.settling_band = bands
+    outdir = ensure_output_dir(args.output)
+    fmu = getattr(args, "fmu", None) or sc.fmu_path
+    return _run_into(
+        outdir, "run",
+        lambda: _runs([sc], args, False, fmu, sc.fmu_names or None, workers, backend),
+        lambda results, faster, t_sim: _finish(str(outdir), [sc], results, False, args, fmu,
+                                               args.fmi_version, t_sim, backend, faster))

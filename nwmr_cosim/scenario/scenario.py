@@ -1,0 +1,531 @@
+"""Scenarios: what one experiment runs (trajectory, initial offset, plant parameters,
+disturbances, sensor and actuator options, controllers and gains, metrics window).
+
+The paper's experiments are built in (`BUILTINS`: offset, load, disturbance); user scenarios
+are TOML files (every key, unit and range: docs/scenarios.md). `load_scenario(path_or_name)`
+reads one, `scenario_to_toml(sc)` writes one back (round trip: `from_dict(to_dict(sc)) == sc`).
+Every bad value raises UserError with a one-line message naming the key, the value and the
+allowed range (and for TOML syntax errors the file and line).
+
+Examples
+--------
+>>> from nwmr_cosim.scenario.scenario import builtin, sampled_layer_gains
+>>> sc = builtin("offset")
+>>> sc.controllers, sc.step            # controller period (s)
+(['CKC', 'RSMKC', 'CSMDC', 'AFNTSMDC'], 0.01)
+>>> {c: tuple(round(g, 2) for g in gs) for c, gs in sampled_layer_gains(sc).items()}
+{'CSMDC': (5.25, 4.0), 'AFNTSMDC': (4.43, 4.59)}
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+from ..laws.disturbance import CHANNELS, KINDS as DISTURBANCE_KINDS
+from ..core.errors import UserError
+from .rules import (CONTROLLER_NAMES, PLANT_PARAMETERS, _SET_BY_TRAJECTORY,
+                             _controller_class, _controller_names, _num, _trajectory_class,
+                             check_duration, check_name, check_parameter_kinds, duration_arg)
+
+__all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "load_scenario",
+           "scenario_from_dict", "scenario_to_dict", "scenario_to_toml", "save_scenario",
+           "PLANT_PARAMETERS", "disturbance_signals", "disturbance_source", "CONTROLLER_NAMES",
+           "check_duration", "duration_arg", "check_name", "check_parameter_kinds"]
+
+@dataclass
+class Disturbance:
+    """One disturbance on the plant's generalised inputs F_d (N) and/or T_d (N.m).
+
+    kind "halfsine": amplitude*|sin(2 pi frequency t)| for t_start <= t <= t_end (the shock (61));
+    "step" and "constant": amplitude for t_start <= t <= t_end (a step defaults to t_end = inf,
+    i.e. on until the end; a constant defaults to the whole run). Sampled at t_n = n h and held
+    over the step (zero-order hold like every plant input).
+    """
+    kind: str = "halfsine"
+    channel: str = "both"
+    amplitude: float = 6.0
+    t_start: float = 12.0
+    t_end: float = 12.5
+    frequency: float = 1.0
+
+    def validate(self, where="disturbances: "):
+        if self.kind not in DISTURBANCE_KINDS:
+            raise UserError(f"{where}kind = {self.kind!r} is unknown; allowed: {', '.join(DISTURBANCE_KINDS)}")
+        if self.channel not in CHANNELS:
+            raise UserError(f"{where}channel = {self.channel!r} is unknown; allowed: {', '.join(CHANNELS)}")
+        self.amplitude = _num(where, "amplitude", self.amplitude, -1e4, 1e4)
+        self.t_start = _num(where, "t_start", self.t_start, 0.0, 1e6)
+        self.t_end = _num(where, "t_end", self.t_end, self.t_start, math.inf) if self.t_end != math.inf else math.inf
+        self.frequency = _num(where, "frequency", self.frequency, 0.0, 1e3, lo_open=True)
+
+
+@dataclass
+class SensorSpec:
+    """Measurement model between plant outputs and controller (all off by default)."""
+    seed: int = 0              # seed of the noise generator (numpy default_rng)
+    noise_pos: float = 0.0     # m, std of white Gaussian noise on x and y
+    noise_phi: float = 0.0     # rad, on phi
+    noise_v: float = 0.0       # m/s, on v
+    noise_omega: float = 0.0   # rad/s, on omega
+    encoder_cpr: int = 0       # counts per wheel revolution; > 0: odometry from quantised wheel angles
+    delay_steps: int = 0       # 0 or 1: one-sample measurement delay
+
+    def validate(self, where="sensor."):
+        self.seed = _num(where, "seed", self.seed, 0, 2**63 - 1, integer=True)
+        for k in ("noise_pos", "noise_phi", "noise_v", "noise_omega"):
+            setattr(self, k, _num(where, k, getattr(self, k), 0.0, 10.0))
+        self.encoder_cpr = _num(where, "encoder_cpr", self.encoder_cpr, 0, 10**9, integer=True)
+        self.delay_steps = _num(where, "delay_steps", self.delay_steps, 0, 1, integer=True)
+
+    @property
+    def active(self):
+        return bool(self.noise_pos or self.noise_phi or self.noise_v or self.noise_omega
+                    or self.encoder_cpr or self.delay_steps)
+
+
+@dataclass
+class Scenario:
+    name: str = "scenario"
+    description: str = ""
+    duration: float = 20.0                                   # s
+    step: float = 0.01                                       # s, communication = controller period
+    trajectory: str = "circle"
+    trajectory_params: dict = field(default_factory=lambda: {"radius": 0.60, "omega": 0.70})
+    initial_offset: tuple = (-0.10, -0.10, 0.0)              # m, m, rad from the reference start
+    plant: dict = field(default_factory=dict)
+    disturbances: list = field(default_factory=list)
+    sensor: SensorSpec = field(default_factory=SensorSpec)
+    torque_limit: float = 0.0                                # N.m, 0 = no master-side saturation
+    controllers: list = field(default_factory=lambda: list(CONTROLLER_NAMES))
+    gains: dict = field(default_factory=dict)
+    window: tuple | None = None                              # s, None = whole run
+    settling_from: float | None = None                       # s, None = window start
+    settling_band: dict = field(default_factory=dict)        # per component, SI; missing = default
+    fmu_path: str | None = None
+    fmu_names: dict = field(default_factory=dict)            # contract name -> FMU variable name
+
+    # -- derived ---------------------------------------------------------------------------
+    @property
+    def n_steps(self):
+        return int(round(self.duration / self.step))
+
+    def metrics_window(self):
+        """The window actually used: declared window clipped to [0, duration] (None: empty)."""
+        t0, t1 = self.window if self.window is not None else (0.0, self.duration)
+        t1 = min(t1, self.n_steps * self.step)
+        return (t0, t1) if t1 > t0 else None
+
+    def settling_reference(self):
+        if self.settling_from is not None:
+            return self.settling_from
+        return self.window[0] if self.window is not None else 0.0
+
+    def bands(self):
+        from ..laws.metrics import DEFAULT_BANDS
+        return {**DEFAULT_BANDS, **self.settling_band}
+
+    def with_duration(self, duration, check_window=False, key="--duration"):
+        """A copy with another run length (`paper --duration`, `run --duration`).
+
+        Parameters
+        ----------
+        duration : float
+            s; the rule of the TOML key (`check_duration`): (0, 3600] and a whole multiple
+            of this scenario's step.
+        check_window : bool
+            True: refuse a metrics window or settling reference outside the new run
+            (`check_window`); `run --duration` should pass True. False keeps the window
+            (`paper --duration 2`: its report says the shortened experiments are not the
+            paper's and the disturbance window beyond the run gives null metrics).
+        key : str
+            name of the override in messages.
+
+        Returns
+        -------
+        Scenario
+            the copy (the rest is not re-validated).
+        """
+        sc = copy.deepcopy(self)
+        sc.duration = check_duration(duration, sc.step, key=key)
+        if check_window:
+            sc.check_window(why=f" (set by {key})")
+        return sc
+
+    def check_window(self, why=""):
+        """Refuse a metrics window or settling reference that does not lie within the run.
+
+        Parameters
+        ----------
+        why : str
+            appended to the duration in the message (e.g. " (set by --duration)").
+
+        Raises
+        ------
+        UserError
+            naming the window (s) and the duration (s).
+        """
+        if self.window is not None:
+            t0, t1 = self.window
+            if not (0.0 <= t0 < t1 <= self.duration):
+                raise UserError(f"metrics.window = [{t0:g}, {t1:g}] s does not lie within the run "
+                                f"of duration = {self.duration:g} s{why}; allowed: "
+                                "0 <= t0 < t1 <= duration (the metrics would be computed "
+                                "outside the run)")
+        if self.settling_from is not None and not 0.0 <= self.settling_from <= self.duration:
+            raise UserError(f"metrics.settling_from = {self.settling_from:g} s does not lie within "
+                            f"the run of duration = {self.duration:g} s{why}; allowed: "
+                            "[0, duration]")
+
+    # -- validation ------------------------------------------------------------------------
+    def validate(self, check_names=True):
+        """Check every value; raises UserError. Returns self (values normalised to float)."""
+        check_name(self.name)
+        if not isinstance(self.description, str):
+            raise UserError(f"description = {self.description!r} is not a string")
+        self.step = _num("", "step", self.step, 1e-4, 0.1)
+        self.duration = check_duration(self.duration, self.step)
+        if not isinstance(self.trajectory_params, dict):
+            raise UserError("trajectory.params must be a table")
+        if len(self.initial_offset) != 3:
+            raise UserError(f"initial_offset = {self.initial_offset!r} needs x, y, phi")
+        self.initial_offset = (_num("initial_offset.", "x", self.initial_offset[0], -100.0, 100.0),
+                               _num("initial_offset.", "y", self.initial_offset[1], -100.0, 100.0),
+                               _num("initial_offset.", "phi", self.initial_offset[2], -math.pi, math.pi))
+        for k, v in list(self.plant.items()):
+            if k not in PLANT_PARAMETERS:
+                if k in _SET_BY_TRAJECTORY:
+                    raise UserError(f"plant.{k} cannot be set; the initial posture is the "
+                                    "trajectory start plus initial_offset")
+                raise UserError(f"plant.{k} is unknown; allowed: {', '.join(PLANT_PARAMETERS)}")
+            kind, lo, hi, _ = PLANT_PARAMETERS[k]
+            self.plant[k] = _num("plant.", k, v, lo, hi, integer=(kind == "int"))
+        for i, d in enumerate(self.disturbances):
+            d.validate(where=f"disturbances[{i}].")
+        self.sensor.validate()
+        self.torque_limit = _num("actuator.", "torque_limit", self.torque_limit, 0.0, 1e3)
+        if not self.controllers:
+            raise UserError("controllers is empty; allowed: one or more of " + ", ".join(CONTROLLER_NAMES))
+        names = _controller_names() if check_names else CONTROLLER_NAMES
+        for c in self.controllers:
+            if c not in names:
+                raise UserError(f"controller {c!r} is unknown; allowed: {', '.join(names)}")
+        if len(set(self.controllers)) != len(self.controllers):
+            raise UserError(f"controllers = {self.controllers!r} lists a controller twice")
+        for c, g in self.gains.items():
+            if c not in names:
+                raise UserError(f"gains.{c}: controller {c!r} is unknown; allowed: {', '.join(names)}")
+            if not isinstance(g, dict):
+                raise UserError(f"gains.{c} must be a table of parameter = value")
+        if self.window is not None:
+            if len(self.window) != 2:
+                raise UserError(f"metrics.window = {list(self.window)!r} needs [t0, t1]")
+            self.window = (_num("metrics.", "window[0]", self.window[0]),
+                           _num("metrics.", "window[1]", self.window[1]))
+        if self.settling_from is not None:
+            self.settling_from = _num("metrics.", "settling_from", self.settling_from)
+        self.check_window()
+        from ..laws.metrics import COMPONENTS
+        for k, v in list(self.settling_band.items()):
+            if k not in COMPONENTS:
+                raise UserError(f"metrics.settling_band.{k} is unknown; allowed: {', '.join(COMPONENTS)}")
+            self.settling_band[k] = _num("metrics.settling_band.", k, v, 0.0, 100.0, lo_open=True)
+        if self.fmu_path is not None and not isinstance(self.fmu_path, str):
+            raise UserError(f"fmu.path = {self.fmu_path!r} must be a string")
+        from fmu_build.variables import CONTRACT    # the variable table, not the master
+        for k, v in self.fmu_names.items():
+            if k not in CONTRACT:
+                raise UserError(f"fmu.names.{k} is not a contract variable; allowed: {', '.join(CONTRACT)}")
+            if not isinstance(v, str):
+                raise UserError(f"fmu.names.{k} = {v!r} must be a string")
+        if check_names:
+            self.check_objects()
+        return self
+
+    def check_objects(self):
+        """Build the trajectory and every controller once, so bad parameters fail up front."""
+        from ..laws.trajectories import make_trajectory
+        check_parameter_kinds("trajectory.params.", _trajectory_class(self.trajectory),
+                              self.trajectory_params)
+        make_trajectory(self.trajectory, **self.trajectory_params)
+        from ..controllers import make_controller
+        for c, g in self.gains.items():       # also gains of controllers not run
+            check_parameter_kinds(f"gains.{c}.", _controller_class(c), g)
+        for c in self.controllers:
+            make_controller(c, **self.gains.get(c, {}))
+
+
+# ---------------------------------------------------------------------------------------------
+# built-in experiments (Sect. 4.3 and 4.4; design.md)
+
+def _offset():
+    return Scenario(name="offset",
+                    description="Sect. 4.3 / Table 2: circle r = 0.60 m at 0.70 rad/s, initial "
+                                "posture offset (-0.10, -0.10, 0), 20 s, metrics over the whole run")
+
+
+def _load():
+    return replace(_offset(), name="load", plant={"dm": 3.6, "dI": 0.01},
+                   description="Sect. 4.4 / Table 3: as offset plus a 3.60 kg payload, "
+                               "Delta M = diag(3.60, 0.01)")
+
+
+def _disturbance():
+    return replace(_load(), name="disturbance",
+                   disturbances=[Disturbance("halfsine", "both", 6.0, 12.0, 12.5, 1.0)],
+                   window=(11.0, 18.0), settling_from=12.0,
+                   description="Sect. 4.4 / Table 4: as load plus the shock (61) "
+                               "F_d = T_d = 6|sin(2 pi t)| for 12 <= t <= 12.5 s; metrics 11-18 s, "
+                               "settling time from the shock onset (12 s)")
+
+
+BUILTINS = {"offset": _offset, "load": _load, "disturbance": _disturbance}
+
+
+def builtin(name):
+    try:
+        return BUILTINS[name]()
+    except KeyError:
+        raise UserError(f"scenario {name!r} is unknown; allowed: {', '.join(BUILTINS)} "
+                        "or a .toml file") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# TOML I/O
+
+_TOP_KEYS = {"name", "description", "duration", "step", "controllers", "trajectory",
+             "initial_offset", "plant", "disturbances", "sensor", "actuator", "gains", "metrics", "fmu"}
+
+
+def _table(where, value):
+    """value as a dict, or a one-line UserError if it is not a TOML table."""
+    if not isinstance(value, dict):
+        raise UserError(f"{where} = {value!r} must be a table (key = value pairs)")
+    return dict(value)
+
+
+def _check_keys(where, table, allowed):
+    if not isinstance(table, dict):
+        raise UserError(f"{where} must be a table")
+    for k in table:
+        if k not in allowed:
+            raise UserError(f"{where}{'.' if where else ''}{k} is an unknown key; allowed: "
+                            f"{', '.join(sorted(allowed))}")
+
+
+def scenario_from_dict(d, check_names=True):
+    """Build and validate a Scenario from the TOML document structure."""
+    _check_keys("", d, _TOP_KEYS)
+    sc = Scenario()
+    for k in ("name", "description", "duration", "step"):
+        if k in d:
+            setattr(sc, k, d[k])
+    if "controllers" in d:
+        if not isinstance(d["controllers"], list):
+            raise UserError(f"controllers = {d['controllers']!r} must be a list of names")
+        sc.controllers = list(d["controllers"])
+    if "trajectory" in d:
+        tr = d["trajectory"]
+        _check_keys("trajectory", tr, {"name", "params"})
+        sc.trajectory = tr.get("name", sc.trajectory)
+        if "params" in tr:
+            sc.trajectory_params = _table("trajectory.params", tr["params"])
+        elif sc.trajectory != "circle":
+            sc.trajectory_params = {}
+    if "initial_offset" in d:
+        io = d["initial_offset"]
+        _check_keys("initial_offset", io, {"x", "y", "phi"})
+        sc.initial_offset = (io.get("x", 0.0), io.get("y", 0.0), io.get("phi", 0.0))
+    if "plant" in d:
+        sc.plant = _table("plant", d["plant"])     # its keys are checked by validate()
+    if "disturbances" in d:
+        if not isinstance(d["disturbances"], list):
+            raise UserError("disturbances must be an array of tables ([[disturbances]])")
+        sc.disturbances = []
+        for i, dd in enumerate(d["disturbances"]):
+            _check_keys(f"disturbances[{i}]", dd, {f.name for f in fields(Disturbance)})
+            kind = dd.get("kind", "halfsine")
+            if not isinstance(kind, str):       # it picks the defaults below (a dict key)
+                raise UserError(f"disturbances[{i}].kind = {kind!r} is unknown; allowed: "
+                                f"{', '.join(DISTURBANCE_KINDS)}")
+            defaults = {"halfsine": {}, "step": {"t_end": math.inf},
+                        "constant": {"t_start": 0.0, "t_end": math.inf}}.get(kind, {})
+            sc.disturbances.append(Disturbance(**{**defaults, **dd}))
+    if "sensor" in d:
+        _check_keys("sensor", d["sensor"], {f.name for f in fields(SensorSpec)})
+        sc.sensor = SensorSpec(**d["sensor"])
+    if "actuator" in d:
+        _check_keys("actuator", d["actuator"], {"torque_limit"})
+        sc.torque_limit = d["actuator"].get("torque_limit", 0.0)
+    if "gains" in d:
+        sc.gains = {k: _table(f"gains.{k}", v) for k, v in _table("gains", d["gains"]).items()}
+    if "metrics" in d:
+        m = d["metrics"]
+        _check_keys("metrics", m, {"window", "settling_from", "settling_band"})
+        if "window" in m:
+            if not isinstance(m["window"], list):
+                raise UserError(f"metrics.window = {m['window']!r} must be [t0, t1]")
+            sc.window = tuple(m["window"])
+        sc.settling_from = m.get("settling_from")
+        if "settling_band" in m:
+            sc.settling_band = _table("metrics.settling_band", m["settling_band"])
+    if "fmu" in d:
+        _check_keys("fmu", d["fmu"], {"path", "names"})
+        sc.fmu_path = d["fmu"].get("path")
+        sc.fmu_names = _table("fmu.names", d["fmu"].get("names", {}))
+    return sc.validate(check_names=check_names)
+
+
+def scenario_to_dict(sc):
+    """The TOML document structure of a Scenario (None values omitted; TOML has no null)."""
+    d = {"name": sc.name, "description": sc.description, "duration": sc.duration,
+         "step": sc.step, "controllers": list(sc.controllers),
+         "trajectory": {"name": sc.trajectory, "params": dict(sc.trajectory_params)},
+         "initial_offset": dict(zip(("x", "y", "phi"), sc.initial_offset))}
+    if sc.plant:
+        d["plant"] = dict(sc.plant)
+    if sc.disturbances:
+        d["disturbances"] = []
+        for dist in sc.disturbances:
+            d["disturbances"].append({f.name: getattr(dist, f.name) for f in fields(Disturbance)})
+    d["sensor"] = {f.name: getattr(sc.sensor, f.name) for f in fields(SensorSpec)}
+    d["actuator"] = {"torque_limit": sc.torque_limit}
+    if sc.gains:
+        d["gains"] = {k: dict(v) for k, v in sc.gains.items()}
+    m = {}
+    if sc.window is not None:
+        m["window"] = list(sc.window)
+    if sc.settling_from is not None:
+        m["settling_from"] = sc.settling_from
+    if sc.settling_band:
+        m["settling_band"] = dict(sc.settling_band)
+    if m:
+        d["metrics"] = m
+    if sc.fmu_path is not None or sc.fmu_names:
+        d["fmu"] = {}
+        if sc.fmu_path is not None:
+            d["fmu"]["path"] = sc.fmu_path
+        if sc.fmu_names:
+            d["fmu"]["names"] = dict(sc.fmu_names)
+    return d
+
+
+def scenario_to_toml(sc):
+    import tomli_w
+    return tomli_w.dumps(scenario_to_dict(sc))
+
+
+def save_scenario(sc, path):
+    from ..core.io import atomic_write_text
+    return atomic_write_text(path, scenario_to_toml(sc))
+
+
+def load_scenario(spec, check_names=True):
+    """A built-in name (offset, load, disturbance) or the path of a TOML file."""
+    if isinstance(spec, Scenario):
+        return spec
+    spec = str(spec)
+    if spec in BUILTINS:
+        return builtin(spec)
+    p = Path(spec)
+    if p.suffix.lower() != ".toml" and not p.exists():
+        raise UserError(f"scenario {spec!r} is unknown; allowed: {', '.join(BUILTINS)} or a .toml file")
+    from ..core.io import read_toml
+    doc = read_toml(p, "scenario file")
+    try:
+        sc = scenario_from_dict(doc, check_names=check_names)
+    except UserError as exc:
+        raise UserError(f"{p}: {exc}") from None
+    if sc.fmu_path is not None and not Path(sc.fmu_path).is_absolute():
+        sc.fmu_path = str((p.parent / sc.fmu_path).resolve())
+    return sc
+
+
+# ---------------------------------------------------------------------------------------------
+# disturbance signals (vectorised, computed once per run)
+
+def disturbance_source(disturbances):
+    """The scenario's disturbances as a DisturbanceSource (the one the SSP export ships)."""
+    from ..laws.disturbance import DisturbanceSource
+    ds = list(disturbances)
+    return DisturbanceSource(kinds=[d.kind for d in ds], channels=[d.channel for d in ds],
+                             amplitude=[d.amplitude for d in ds], t_start=[d.t_start for d in ds],
+                             t_end=[d.t_end for d in ds], frequency=[d.frequency for d in ds])
+
+
+def disturbance_signals(disturbances, t):
+    """F_d(t_n), T_d(t_n) arrays (N, N.m) for the sample times t (numpy array).
+
+    Sampled point by point from ``disturbance_source`` (scalar math), so the exported
+    disturbance FMU produces the same numbers bit for bit."""
+    import numpy as np
+    src = disturbance_source(disturbances)
+    t = np.asarray(t, dtype=float)
+    FT = np.array([src.sample(float(x)) for x in t.ravel()], dtype=float).reshape(t.shape + (2,))
+    return FT[..., 0], FT[..., 1]
+
+
+def sampled_layer_gains(sc):
+    """Per sliding-mode controller of scenario sc, the per-sample gain g_i of s inside the
+    boundary layer (55): s[k+1] ~ (1 - g_i) s[k], so g_i > 2 means the sampled loop cannot
+    settle inside the layer and s (and the torque) chatters from sample to sample.
+
+    AFNTSMDC: g_i = T (k_i + C_i / varrho_i) with C = c_hat(0) at the reference's v_r, omega_r
+    at t = 0 (a lower bound: the adaptation only increases c_hat; the sig(s)^mu term adds more).
+    CSMDC: g_i = T k_ci / varrho_i. Returns {controller: (g_1, g_2)}.
+    """
+    from ..controllers import make_controller
+    from ..laws.trajectories import make_trajectory
+    ref = make_trajectory(sc.trajectory, **sc.trajectory_params).sample(0.0)
+    out = {}
+    for name in sc.controllers:
+        # the controller as it runs: once per communication step (runner.make_run_objects)
+        c = make_controller(name, **{**sc.gains.get(name, {}), "period": sc.step})
+        if c.name == "AFNTSMDC" and c.switching == "sat":
+            ch = c.c_hat0
+            C = (ch[0] + ch[2] * abs(ref.v), ch[1] + ch[3] * abs(ref.omega))
+            out[c.name] = tuple(c.period * (c.K1[i] + C[i] / c.varrho[i]) for i in range(2))
+        elif c.name == "CSMDC" and c.switching == "sat":
+            out[c.name] = tuple(c.period * c.kc[i] / c.varrho[i] for i in range(2))
+    return out
+
+
+def run_gains(sc, ctrl_name):
+    """The constructor parameters of ctrl_name in a run of scenario sc: its gains with
+    period = sc.step (s).
+
+    Parameters
+    ----------
+    sc : Scenario
+    ctrl_name : str
+
+    Returns
+    -------
+    dict
+    """
+    gains = dict(sc.gains.get(ctrl_name, {}))
+    if "period" in gains and abs(float(gains["period"]) - sc.step) > 1e-12:
+        raise UserError(f"gains.{ctrl_name}.period = {gains['period']!r} must equal step = {sc.step:g} s "
+                        "(the controller runs once per communication step)")
+    gains["period"] = sc.step
+    return gains
+
+
+def paper_values_apply(sc):
+    """True if scenario sc is one of the paper's experiments as built in: same settings, same
+    duration and metrics window (a shortened run is not compared with the paper's 20 s
+    numbers). The controllers listed and the settling bands may differ."""
+    if sc.name not in BUILTINS:
+        return False
+    ref = builtin(sc.name).validate()
+    if sc.metrics_window() != ref.metrics_window():
+        return False
+    a, b = scenario_to_dict(sc), scenario_to_dict(ref)
+    for d in (a, b):
+        d.pop("duration", None)          # compared through the metrics window above
+        d.pop("controllers", None)
+        d.pop("description", None)
+        d.get("metrics", {}).pop("settling_band", None)
+    return a == b

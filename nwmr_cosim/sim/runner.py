@@ -1,0 +1,241 @@
+"""One closed-loop run of a scenario, and the process's one plant `Master`: shared by
+`nwmr-cosim paper`, `run` and `sweep` (and any later driver, e.g. `claims`).
+
+    m = master_for(None, fmi_version=2)          # this process's Master (loaded once, cached)
+    res = run_one(m, scenario, "AFNTSMDC")       # RunResult
+    row = run_metrics(scenario, "AFNTSMDC", res) # {"x_e_rms": ..., ...} (SI)
+
+The cache holds one Master at a time (fmpy's FMI 2 logger is process-global, so one instance
+per process is the safe choice); asking for another FMU closes the previous one. A Master is
+never shared across a fork: a child process that inherits the cache drops it (without freeing
+the parent's instance or removing its extracted files) and loads its own.
+
+What goes wrong while *getting* the Master (the FMU cannot be built, extracted or loaded on
+this machine, an import fails) is an environment failure of this process, not a property of
+the scenario; drivers that record results use `EnvironmentFailure` to keep the two apart.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import threading
+
+from ..controllers import make_controller
+from ..core.errors import EnvironmentFailure, FMUError, UserError
+from ..laws.trajectories import make_trajectory
+from ..scenario.scenario import run_gains
+
+__all__ = ["master_for", "release_master", "process_stats",
+           "make_run_objects", "run_one", "open_master", "MASTER_LOCK"]
+
+# -- the per-process Master cache --------------------------------------------------------------
+# Threads of one process share the Master under MASTER_LOCK. `loads` and `runs` are counted so
+# the sweep can report (and the tests check) that the FMU is loaded once per worker process.
+_CACHE = {"pid": None, "key": None, "master": None, "loads": 0, "runs": 0}
+_INHERITED = []          # Masters inherited over fork(): kept alive so __del__ never frees them
+MASTER_LOCK = threading.RLock()
+
+
+def open_master(fmu=None, fmi_version=2, names=None):
+    """A new Master (not cached): every failure to load the FMU is a one-line UserError.
+
+    Parameters
+    ----------
+    fmu : str or None
+        Plant FMU path (None: the bundled plant, built into its cache on first use).
+    fmi_version : int
+        2 or 3 (the bundled plant's version).
+    names : dict or None
+        Contract name -> FMU variable name.
+
+    Returns
+    -------
+    Master
+    """
+    from .master import Master
+    cwd = os.getcwd()
+    try:
+        return Master(fmu, fmi_version=fmi_version, names=names or None)
+    except (UserError, FMUError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exceptions for a missing binary
+        where = fmu if fmu is not None else f"bundled FMI {fmi_version}"
+        raise UserError(f"FMU '{where}' cannot be loaded on this machine: "
+                        f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+    finally:
+        # fmpy (0.3.x, fmi1._FMU.__init__) chdirs into the extracted binaries/ directory and
+        # does not come back when dlopen fails; that directory is then removed, leaving this
+        # process in a deleted working directory
+        try:
+            moved = os.getcwd() != cwd
+        except FileNotFoundError:
+            moved = True
+        if moved:
+            os.chdir(cwd)
+
+
+def master_for(fmu=None, fmi_version=2, names=None):
+    """This process's Master for the FMU (created on first use, then reset between runs).
+
+    Parameters
+    ----------
+    fmu, fmi_version, names
+        As for `open_master`.
+
+    Returns
+    -------
+    Master
+        The cached instance; call with MASTER_LOCK held when threads share the process.
+
+    Raises
+    ------
+    UserError
+        The FMU cannot be built or loaded (see `open_master`).
+    """
+    if fmu is None:       # the bundled FMU lives in the cache directory of this moment
+        from ..fmi.plant import cache_dir
+        where = ("bundled", str(cache_dir()))
+    else:
+        where = str(fmu)
+    key = (where, int(fmi_version), tuple(sorted((names or {}).items())))
+    with MASTER_LOCK:
+        if _CACHE["pid"] != os.getpid():          # inherited over fork: not ours to use or free
+            if _CACHE["master"] is not None:
+                _INHERITED.append(_CACHE["master"])
+            _CACHE.update(pid=os.getpid(), key=None, master=None, loads=0, runs=0)
+        if _CACHE["master"] is not None and _CACHE["key"] == key:
+            return _CACHE["master"]
+        release_master()
+        m = open_master(fmu, fmi_version, names)
+        _CACHE.update(key=key, master=m, loads=_CACHE["loads"] + 1)
+        return m
+
+
+def release_master():
+    """Close the cached Master (if this process owns one)."""
+    with MASTER_LOCK:
+        m = _CACHE["master"]
+        _CACHE.update(key=None, master=None)
+        if m is not None and _CACHE["pid"] == os.getpid():
+            m.close()
+
+
+# a process that ends normally frees its instance and removes its extracted FMU directory
+atexit.register(release_master)
+
+
+def process_stats():
+    """{"pid", "loads", "runs"} of this process's cache (loads: FMU loads so far)."""
+    return {"pid": os.getpid(), "loads": _CACHE["loads"] if _CACHE["pid"] == os.getpid() else 0,
+            "runs": _CACHE["runs"] if _CACHE["pid"] == os.getpid() else 0}
+
+
+def count_run():
+    _CACHE["runs"] += 1
+
+
+# -- one run -----------------------------------------------------------------------------------
+def make_run_objects(sc, ctrl_name, backend="python", fmi_version=2):
+    """(controller, trajectory) for one run of scenario sc.
+
+    Parameters
+    ----------
+    sc : Scenario
+        A validated scenario.
+    ctrl_name : str
+        CKC, RSMKC, CSMDC or AFNTSMDC.
+    backend : {"python", "native"}
+        python: the Python controller; native: this process's FMUController of the
+        controller's native FMU (native_backend), with the scenario's gains.
+    fmi_version : int
+        FMI version of the native controller FMU (2 or 3).
+
+    Returns
+    -------
+    tuple
+        (controller with period = sc.step [s], reference trajectory)
+    """
+    traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
+    if backend == "native":
+        from .native import controller_for
+        return controller_for(sc, ctrl_name, fmi_version), traj
+    if backend != "python":
+        from .native import check_backend
+        check_backend(backend)
+    return make_controller(ctrl_name, **run_gains(sc, ctrl_name)), traj
+
+
+def run_one(master, sc, ctrl_name, backend="python"):
+    """One run of scenario sc with controller ctrl_name on an open Master.
+
+    Parameters
+    ----------
+    master : Master
+    sc : Scenario
+    ctrl_name : str
+    backend : {"python", "native"}
+        The Python controller or its native FMU (of the plant's FMI version).
+
+    Returns
+    -------
+    RunResult
+        status "failed" with fail_time [s] and reason if the run diverged or the FMU failed.
+    """
+    ctrl, traj = make_run_objects(sc, ctrl_name, backend, master.fmi_version)
+    refs, dist = _run_inputs(sc, traj)
+    return master.run(ctrl, traj, sc.duration, step=sc.step, parameters=sc.plant,
+                      offset=sc.initial_offset, disturbance=dist,
+                      sensor=sc.sensor if sc.sensor.active else None,
+                      torque_limit=sc.torque_limit, references=refs)
+
+
+# The controllers of one scenario run on the same reference and disturbance samples (a sweep
+# sample runs four controllers, paper three experiments x four): they are sampled once, keyed
+# by value (repr of floats round-trips), for the last few scenarios of this process.
+_INPUTS = {}
+_INPUTS_MAX = 8
+_INPUTS_LOCK = threading.Lock()
+
+
+def _run_inputs(sc, traj):
+    """(master.ReferenceGrid, (F_d, T_d) or None) of scenario sc, sampled once per value."""
+    import numpy as np
+    from .master import reference_grid
+    from ..scenario.scenario import disturbance_signals
+    key = (repr(traj), sc.n_steps, sc.step, repr(sc.disturbances))
+    with _INPUTS_LOCK:
+        hit = _INPUTS.get(key)
+    if hit is None:
+        refs = reference_grid(traj, sc.n_steps, sc.step)
+        dist = None
+        if sc.disturbances:
+            t = sc.step * np.arange(sc.n_steps + 1)
+            dist = disturbance_signals(sc.disturbances, t)
+            for a in dist:
+                a.flags.writeable = False
+        hit = (refs, dist)
+        with _INPUTS_LOCK:            # threads of a dask worker share the memo
+            if len(_INPUTS) >= _INPUTS_MAX:
+                _INPUTS.pop(next(iter(_INPUTS)))
+            _INPUTS[key] = hit
+    return hit
+
+
+def environment_failure(exc, what="loading the plant FMU"):
+    """An EnvironmentFailure naming this worker (host and pid) for an exception.
+
+    Parameters
+    ----------
+    exc : BaseException
+    what : str
+        What was being done.
+
+    Returns
+    -------
+    EnvironmentFailure
+    """
+    import socket
+    msg = " ".join(str(exc).split()) or type(exc).__name__
+    return EnvironmentFailure(f"worker {socket.gethostname()} pid {os.getpid()}: {what} failed: {msg}",
+                              worker=f"{socket.gethostname()}:{os.getpid()}")

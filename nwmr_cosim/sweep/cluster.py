@@ -1,0 +1,222 @@
+"""Talking to dask with bounded waits: connect to a scheduler (a raw handshake probe first,
+since dask's own client waits forever on a silent socket), iterate finished futures while
+checking that some worker is still alive, cancel what is left, shut a LocalCluster down.
+
+Every wait here has a limit (issue 12): a port that does not speak dask, a scheduler without
+workers, all workers leaving mid-run each end in one line (UserError: exit 2 for a bad
+address; EnvironmentFailure: exit 1 for a cluster that cannot do the work).
+"""
+
+from __future__ import annotations
+
+import time
+
+from ..core.errors import EnvironmentFailure, UserError
+
+__all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "completed", "cancel_quietly",
+           "sigint_ignored", "close_cluster"]
+
+
+DEFAULT_CONNECT_TIMEOUT = 15.0     # s: TCP connect + dask handshake, and the wait for workers
+
+
+def _one_line(text, limit=2000):
+    s = " ".join(str(text).split())
+    return s if len(s) <= limit else s[:limit - 3] + "..."
+
+
+def _probe_dask(address, timeout):
+    """Connect to a tcp:// address and read the scheduler's first (handshake) message within
+    `timeout` s. A dask server speaks first; a silent socket, an HTTP server (waiting for a
+    request) or an SSH banner (read as an absurd frame length) is refused here, because
+    dask's own client waits forever on the first and tries to allocate exabytes on the last."""
+    import socket
+    import struct
+    from urllib.parse import urlsplit
+    if "://" not in address:
+        address = "tcp://" + address
+    u = urlsplit(address)
+    if u.scheme != "tcp":
+        return            # other transports (tls, ucx, inproc): left to dask's own timeout
+    what = f"--scheduler {address}"
+    try:
+        host, port = u.hostname, u.port
+    except ValueError:
+        host = port = None
+    if not host or not port:
+        raise UserError(f"{what} is malformed; allowed: tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786)")
+    deadline = time.monotonic() + timeout
+
+    def left():
+        t = deadline - time.monotonic()
+        if t <= 0:
+            raise socket.timeout()
+        return t
+
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as s:
+            def read(n):
+                buf = b""
+                while len(buf) < n:
+                    s.settimeout(left())
+                    chunk = s.recv(min(n - len(buf), 1 << 16))
+                    if not chunk:
+                        raise ConnectionResetError("the server closed the connection")
+                    buf += chunk
+                return buf
+            (n,) = struct.unpack("Q", read(8))
+            if not 0 < n <= 1 << 20:
+                raise UserError(f"{what} does not speak the dask protocol (its first bytes are "
+                                f"{(struct.pack('Q', n))!r}); give the scheduler's address, "
+                                "usually port 8786, not the dashboard's 8787")
+            read(n)
+    except UserError:
+        raise
+    except socket.timeout:
+        raise UserError(f"{what}: no dask handshake within {timeout:g} s (a silent port, or not "
+                        "a dask scheduler: the dashboard is 8787, the scheduler usually 8786); "
+                        "--connect-timeout sets the limit") from None
+    except OSError as exc:
+        raise UserError(f"{what}: cannot connect ({exc.strerror or exc}); start one with "
+                        "`dask scheduler` and workers with `dask worker ADDRESS`") from None
+
+
+def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT):
+    """A dask Client on an existing scheduler, with bounded waits.
+
+    Parameters
+    ----------
+    address : str
+        tcp://HOST:PORT of a dask scheduler.
+    timeout : float
+        Seconds for the TCP connection and the dask handshake, and again for the first worker.
+
+    Returns
+    -------
+    distributed.Client
+
+    Raises
+    ------
+    UserError
+        Nothing listens there, or it is not a dask scheduler (exit 2).
+    EnvironmentFailure
+        The scheduler has no workers within the timeout (exit 1).
+    """
+    from dask.distributed import Client
+    _probe_dask(address, timeout)
+    try:
+        client = Client(address, timeout=f"{timeout}s")
+    except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, a protocol error
+        raise UserError(f"--scheduler {address}: cannot connect ({_one_line(exc, 300)})") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except Exception:  # noqa: BLE001 - dask raises TimeoutError (asyncio's or the builtin)
+        client.close()
+        raise EnvironmentFailure(f"--scheduler {address}: no workers joined within {timeout:g} s; "
+                                 "start some with `dask worker ADDRESS --nthreads 1`") from None
+    return client
+
+
+def _workers_alive(client, timeout):
+    """Number of workers the scheduler knows now (0 when it cannot be asked within timeout)."""
+    try:
+        return len(client.nthreads(callback_timeout=timeout))
+    except Exception:  # noqa: BLE001 - a scheduler that went away has no workers for us
+        return 0
+
+
+def completed(client, ac, limit, what="sweep"):
+    """The futures of a dask ``as_completed`` as they finish (it may grow meanwhile), with the
+    wait bounded: when no worker has been alive for more than `limit` s (all left or were
+    killed, the scheduler went away) the tasks would wait forever in dask's "no-worker" state,
+    so stop instead.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    ac : distributed.as_completed
+    limit : float
+        Seconds without any worker before giving up (the connect timeout).
+    what : str
+        The command, for the message.
+
+    Yields
+    ------
+    distributed.Future
+
+    Raises
+    ------
+    EnvironmentFailure
+        No worker for `limit` s (exit 1); what was recorded stays, a resume runs the rest.
+    """
+    since, check = None, 0.0
+    while not ac.is_empty():
+        batch = ac.next_batch(block=False)
+        if batch:
+            yield from batch
+            continue
+        now = time.monotonic()
+        if now >= check:               # ask the scheduler twice a second, not at every poll
+            check = now + 0.5
+            if _workers_alive(client, max(limit, 1.0)):
+                since = None
+            elif since is None:
+                since = now
+            elif now - since > limit:
+                raise EnvironmentFailure(
+                    f"{what}: no dask worker has been alive for {limit:g} s (all workers left or "
+                    f"were killed); the results recorded so far are kept, `--resume` runs the "
+                    f"rest once workers are back")
+        time.sleep(0.02)
+
+
+def cancel_quietly(client, futures):
+    """Cancel the futures still pending (an exception is leaving the results loop): the
+    scheduler then stops sending work to the workers that are about to be shut down."""
+    try:
+        client.cancel([f for f in futures if not f.done()], force=True)
+    except Exception:  # noqa: BLE001 - a scheduler already gone has nothing left to cancel
+        pass
+
+
+def close_cluster(cluster):
+    """Close a LocalCluster (its nannies terminate, then kill, a worker stuck in a task); a
+    worker process still alive when that fails is killed, so the command ends with its one
+    line and never waits on it."""
+    import multiprocessing
+    pids = set()
+    for nanny in getattr(cluster, "workers", {}).values():   # this cluster's processes only
+        pid = getattr(getattr(getattr(nanny, "process", None), "process", None), "pid", None)
+        if pid:
+            pids.add(pid)
+    procs = [p for p in multiprocessing.active_children() if p.pid in pids]
+    try:
+        cluster.close()
+    except Exception:  # noqa: BLE001 - TimeoutError, a comm error: fall through to the kill
+        pass
+    for p in procs:
+        p.join(timeout=0.5)
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=5)
+
+
+class sigint_ignored:
+    """SIGINT ignored while worker processes are started (they inherit SIG_IGN), so Ctrl-C
+    reaches only this process, which shuts the cluster down: no traceback from every worker."""
+
+    def __enter__(self):
+        import signal
+        import threading
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            self.old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+        if self.old is not None:
+            signal.signal(signal.SIGINT, self.old)
+
+
+# -- the driver ----------------------------------------------------------------------------------

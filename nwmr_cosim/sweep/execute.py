@@ -1,0 +1,440 @@
+"""Sweep execution: run the samples (in this process, on a dask LocalCluster, or on an existing
+dask cluster) and stream their rows into the result store.
+
+    outcome = run_sweep(cfg, "out/sweep", workers=2)                     # LocalCluster
+    outcome = run_sweep(cfg, "out/sweep", scheduler="tcp://host:8786")   # existing cluster
+    outcome = run_sweep(cfg, "out/sweep", scheduler="sequential")        # this process
+
+Each task is one sample (all controllers on the same drawn scenario). A worker process keeps
+one `Master` in the runner's per-process cache: the FMU is loaded once per worker and reset
+between runs (an fmpy FMU cannot be pickled; the main process never ships one).
+
+Two kinds of failure are kept apart (docs/sweep.md, "Failures and interruptions"):
+- a sample's own failure (an invalid drawn value, an FMU error or a divergence during its run,
+  an exception of a controller) is a result: status "failed" with its reason;
+- an environment failure (the plant FMU cannot be built or loaded on a worker, an import
+  fails, a worker is lost, results.csv cannot be written) is never written as a result: the
+  sweep stops with `EnvironmentFailure` (exit 1, one line naming the worker) and a `--resume`
+  runs those samples. A lost worker's sample is retried once by dask, then reported as lost.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..sim import runner
+from .cluster import (DEFAULT_CONNECT_TIMEOUT, cancel_quietly, close_cluster, completed,
+                           connect_scheduler, sigint_ignored)
+from ..core.errors import EnvironmentFailure, FMUError, UserError
+from ..sim.native import NativeBuildError
+from .store import (CONFIG_FILE, RESULTS_FILE, ResultWriter, open_store, output_lock,
+                           read_results, results_header, rewrite_sorted, row_values, sort_rows,
+                           write_failure)
+from ..laws.metrics import METRICS
+from ..sim.evaluate import run_metrics
+from .config import draw_sample, sample_scenario
+
+__all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
+           "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
+
+
+
+def _one_line(text, limit=2000):
+    s = " ".join(str(text).split())
+    return s if len(s) <= limit else s[:limit - 3] + "..."
+
+
+def _master(cfg):
+    """This process's Master for cfg's FMU; a failure to get it is an environment failure."""
+    try:
+        return runner.master_for(cfg.fmu, cfg.fmi_version, cfg.fmu_names or None)
+    except Exception as exc:  # noqa: BLE001 - whatever stops this machine from loading the FMU
+        raise runner.environment_failure(exc) from None
+
+
+def run_sample(cfg, i, skip=()):
+    """Run every controller of cfg on sample i in this process (with the cached Master).
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    i : int
+        Sample index.
+    skip : iterable of str
+        Controllers already recorded for this sample.
+
+    Returns
+    -------
+    dict
+        {"sample", "values" (SI), "rows": [{controller, status, fail_time [s], reason,
+        wall_time [s], metrics...}], "pid", "loads"}.
+
+    Raises
+    ------
+    EnvironmentFailure
+        The FMU cannot be loaded here, or an import fails: not a result of the sample.
+    """
+    draws = draw_sample(cfg, i)
+    rows = []
+    todo = [c for c in cfg.controllers if c not in skip]
+    try:
+        sc = sample_scenario(cfg, i, draws)
+    except UserError as exc:
+        sc, why = None, f"invalid sample: {exc}"
+    except ImportError as exc:
+        raise runner.environment_failure(exc, "importing") from None
+    except Exception as exc:  # noqa: BLE001 - recorded, never aborts the sweep
+        sc, why = None, f"invalid sample: {type(exc).__name__}: {exc}"
+    for c in todo:
+        row = {"controller": c, "status": "failed", "fail_time": None, "reason": "", "wall_time": None}
+        row.update({m: None for m in METRICS})
+        if sc is None:
+            row["reason"] = _one_line(why)
+            rows.append(row)
+            continue
+        t0 = time.perf_counter()
+        with runner.MASTER_LOCK:
+            master = _master(cfg)
+            try:
+                res = runner.run_one(master, sc, c, getattr(cfg, "backend", "python"))
+                runner.count_run()
+                if res.ok:
+                    row.update(run_metrics(sc, c, res))
+                    row["status"] = "ok"
+                else:
+                    row["fail_time"] = res.fail_time
+                    row["reason"] = _one_line(res.fail_reason or "failed")
+            except NativeBuildError as exc:    # this machine cannot build the controller FMU
+                raise runner.environment_failure(exc, f"building a controller FMU for sample {i}") \
+                    from None
+            except UserError as exc:
+                row["reason"] = _one_line(f"invalid run: {exc}")
+            except (ImportError, MemoryError, OSError) as exc:   # the machine's, not the sample's
+                raise runner.environment_failure(exc, f"running sample {i}") from None
+            except Exception as exc:  # noqa: BLE001 - any error of one run is a result, not a crash
+                row["reason"] = _one_line(f"{type(exc).__name__}: {exc}")
+        row["wall_time"] = time.perf_counter() - t0
+        rows.append(row)
+    st = runner.process_stats()
+    return {"sample": int(i), "values": draws, "rows": rows, "pid": st["pid"], "loads": st["loads"]}
+
+
+def _dask_task(cfg, i, skip):
+    return run_sample(cfg, i, skip)
+
+
+# -- progress ------------------------------------------------------------------------------------
+class Progress:
+    """A text progress bar on stderr: items done (`unit`: "samples" of a sweep, "runs" of a
+    claims map), failed runs, throughput, ETA."""
+
+    def __init__(self, total, done=0, stream=None, enabled=True, label="sweep", unit="samples"):
+        self.total, self.done, self.start_done = total, done, done
+        self.unit = unit
+        self.runs = self.failed = 0
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.label = label
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+        self._shown = None
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def update(self, runs, failed):
+        self.done += 1
+        self.runs += runs
+        self.failed += failed
+        now = time.perf_counter()
+        if not self.enabled:
+            return
+        step = 0.1 if self.tty else 5.0
+        if now - self._last >= step or self.done == self.total:
+            self._last = now
+            self._show(now)
+            self._shown = self.done
+
+    def line(self, now=None):
+        now = time.perf_counter() if now is None else now
+        dt = max(now - self.t0, 1e-9)
+        rate = (self.done - self.start_done) / dt
+        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        w = 24
+        fill = int(w * self.done / self.total) if self.total else w
+        bar = "#" * fill + "-" * (w - fill)
+        eta_s = f"{eta:5.0f} s" if math.isfinite(eta) else "    ? s"
+        return (f"{self.label} [{bar}] {self.done}/{self.total} {self.unit} | {self.runs} runs, "
+                f"{self.failed} failed | {self.runs / dt:.1f} runs/s | ETA {eta_s}")
+
+    def _show(self, now):
+        self.stream.write(("\r" + self.line(now)) if self.tty else (self.line(now) + "\n"))
+        self.stream.flush()
+
+    def close(self):
+        if self.enabled:
+            if self._shown != self.done:
+                self._show(time.perf_counter())
+            if self.tty:
+                self.stream.write("\n")
+            self.stream.flush()
+
+    @property
+    def elapsed(self):
+        return time.perf_counter() - self.t0
+
+
+# -- executors -----------------------------------------------------------------------------------
+class _Sequential:
+    """Runs the samples in this process, in index order."""
+    nworkers = 0
+    description = "sequential (this process)"
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+
+    def results(self, todo):
+        for i, skip in todo:
+            yield run_sample(self.cfg, i, skip)
+
+    def close(self):
+        pass
+
+
+class _Dask:
+    """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
+
+    def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
+        import logging
+        from dask.distributed import Client, LocalCluster
+        self.cfg = cfg
+        self.cluster = None
+        self.timeout = float(connect_timeout)
+        if scheduler:
+            self.client = connect_scheduler(scheduler, connect_timeout)
+            self.description = f"dask scheduler {scheduler}"
+        else:
+            k = int(workers) if workers else (os.cpu_count() or 1)
+            with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
+                self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
+                                            dashboard_address=None, silence_logs=logging.CRITICAL)
+            self.client = Client(self.cluster)
+            self.description = f"dask LocalCluster, {k} worker processes"
+        self.nworkers = sum(self.client.nthreads().values()) or 1
+
+    def results(self, todo):
+        from dask.distributed import as_completed
+        client, cfg = self.client, self.cfg
+        [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
+        token = cfg.token()
+        it = iter(todo)
+        window = max(4 * self.nworkers, 8)
+        pending = {}
+        ac = as_completed()
+
+        def submit():
+            try:
+                i, skip = next(it)
+            except StopIteration:
+                return False
+            f = client.submit(_dask_task, cfg_future, i, skip, key=f"nwmr-sample-{token}-{i}",
+                              pure=False, retries=1)
+            pending[f.key] = (i, f)
+            ac.add(f)
+            return True
+
+        try:
+            for _ in range(window):
+                if not submit():
+                    break
+            for fut in completed(client, ac, self.timeout):
+                i, _ = pending.pop(fut.key)
+                try:
+                    res = fut.result()
+                except EnvironmentFailure:
+                    raise                 # not a result: stop, a resume runs this sample
+                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
+                    res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
+                yield res
+                fut.release()
+                submit()
+        finally:                          # an exception (or the caller's) on its way out
+            cancel_quietly(client, [f for _, f in pending.values()])
+
+    def close(self):
+        """Shut the client (and our LocalCluster) down within bounded time: an exception on
+        its way out must not wait on a busy or stuck worker (see ``_close_cluster``)."""
+        import logging
+        # a shutdown under way (Ctrl-C) makes dask log connection errors: not the user's concern
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        try:
+            self.client.close()
+        except Exception:  # noqa: BLE001 - a client that cannot say goodbye: the exit still goes on
+            pass
+        finally:
+            if self.cluster is not None:
+                close_cluster(self.cluster)
+
+
+@dataclass
+class SweepOutcome:
+    """What run_sweep did: files written, summary, this call's runs, lost samples, timing."""
+    outdir: Path
+    files: list
+    summary: dict
+    runs_this_call: int
+    failed_this_call: int
+    lost_samples: list
+    elapsed_s: float
+    workers: dict              # pid -> {"samples", "fmu_loads"}
+
+
+def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=True,
+              stop_after=None, summary=True, figures=True, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
+    """Run (or resume) a sweep into outdir.
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    outdir : path
+    workers : int or None
+        Local worker processes for a dask LocalCluster (None: one per core; 0: this process).
+    scheduler : str or None
+        Address of an existing dask scheduler, or "sequential".
+    resume : bool
+        Continue the sweep in outdir (same config identity required).
+    progress : bool
+        Progress bar on stderr.
+    stop_after : int or None
+        Stop after that many samples of this call (simulates an interruption; tests).
+    summary, figures : bool
+        Write summary.json + summary.md / the PNG figures at the end.
+    connect_timeout : float
+        Seconds for connecting to `scheduler` and for its first worker.
+
+    Returns
+    -------
+    SweepOutcome
+
+    Raises
+    ------
+    UserError
+        Bad input or a directory that holds another sweep (exit 2).
+    EnvironmentFailure
+        A worker cannot run samples, or results.csv cannot be written (exit 1); the rows
+        written so far are whole.
+    """
+    from ..core.io import ensure_output_dir
+    out = ensure_output_dir(outdir)
+    with output_lock(out, "sweep"):
+        return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
+                          figures, connect_timeout)
+
+
+def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary, figures,
+               connect_timeout):
+    csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
+    header = results_header(cfg)
+    try:
+        done, fresh, ignored = open_store(out, cfg, resume)
+    except OSError as exc:
+        raise write_failure(cfg_path, exc) from None
+    if ignored and progress:
+        print(f"sweep: ignored a truncated last line of {csv_path}", file=sys.stderr)
+    todo = []
+    for i in range(cfg.samples):
+        have = done.get(i, set())
+        if not set(cfg.controllers) <= have:
+            todo.append((i, tuple(sorted(have))))
+    n_done_before = cfg.samples - len(todo)
+    if stop_after is not None:
+        todo = todo[:int(stop_after)]
+
+    driver = writer = results = None
+    bar = Progress(cfg.samples, n_done_before, enabled=progress)
+    lost, workers_seen, runs, failed = [], {}, 0, 0
+    t0 = time.perf_counter()
+    try:
+        if todo:
+            _check_fmu(cfg)
+            if scheduler == "sequential" or (scheduler is None and workers == 0):
+                driver = _Sequential(cfg)
+            else:
+                driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), len(todo))
+                               if scheduler is None else None, scheduler=scheduler,
+                               connect_timeout=connect_timeout)
+            bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
+            if progress:
+                print(f"sweep: {len(todo)} of {cfg.samples} samples to run x "
+                      f"{len(cfg.controllers)} controllers on {driver.description}", file=sys.stderr)
+        try:
+            writer = ResultWriter(csv_path, header, fresh)
+        except OSError as exc:
+            raise write_failure(csv_path, exc) from None
+        if driver is not None:
+            results = driver.results(todo)
+            for res in results:
+                if "lost" in res:
+                    lost.append((res["sample"], res["lost"]))
+                    bar.update(0, 0)
+                    continue
+                nf = 0
+                try:
+                    for row in res["rows"]:
+                        writer.write(row_values(cfg, res["sample"], res["values"], row))
+                        nf += row["status"] != "ok"
+                except OSError as exc:
+                    raise write_failure(csv_path, exc) from None
+                writer.sync()
+                runs += len(res["rows"])
+                failed += nf
+                w = workers_seen.setdefault(res["pid"], {"samples": 0, "fmu_loads": 0})
+                w["samples"] += 1
+                w["fmu_loads"] = max(w["fmu_loads"], res["loads"])
+                bar.update(len(res["rows"]), nf)
+    finally:
+        if results is not None:
+            results.close()                # its futures cancelled before the workers go
+        if writer is not None:
+            writer.close()
+        if driver is not None:
+            driver.close()
+        if todo and driver is not None:    # no bar for a failure before any work: one line
+            bar.close()
+    elapsed = time.perf_counter() - t0
+    files = [csv_path, cfg_path]
+    summ = {}
+    if summary:
+        from .summary import summarize, write_summary
+        rows, _ = read_results(csv_path, header)
+        complete = sort_rows(cfg, rows)
+        try:
+            if stop_after is None:
+                rewrite_sorted(csv_path, header, complete)
+            run_info = {"elapsed_s": round(elapsed, 3), "runs": runs, "failed_runs": failed,
+                        "runs_per_s": round(runs / elapsed, 3) if elapsed > 0 and runs else None,
+                        "executor": driver.description if driver else "none (all samples done)",
+                        "backend": getattr(cfg, "backend", "python"),
+                        "workers": {str(k): v for k, v in workers_seen.items()},
+                        "lost_samples": [{"sample": i, "error": e} for i, e in lost]}
+            summ = summarize(cfg, complete, run_info)
+            files += write_summary(out, cfg, summ, complete, figures=figures)
+        except OSError as exc:
+            raise write_failure(getattr(exc, "filename", None) or out, exc) from None
+    return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen)
+
+
+def _check_fmu(cfg):
+    """Open the FMU once here so a bad FMU is a UserError before any worker starts (this also
+    builds the bundled FMU into its cache, so local workers never race to build it)."""
+    try:
+        m = runner.master_for(cfg.fmu, cfg.fmi_version, cfg.fmu_names or None)
+    except FMUError as exc:
+        raise UserError(f"plant FMU: {exc}") from None
+    if getattr(cfg, "backend", "python") == "native":   # build them here, before any worker
+        from ..sim.native import prepare
+        from ..scenario.scenario import scenario_from_dict
+        prepare([scenario_from_dict(cfg.base)], m.fmi_version)

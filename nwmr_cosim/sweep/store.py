@@ -1,0 +1,287 @@
+"""The sweep's result store: DIR/results.csv (one row per sample and controller), its
+identity DIR/sweep_config.json, and the lock that keeps two writers out of one directory.
+
+Rules kept here (docs/sweep.md, "Output files"):
+- the identity (the normalised config and its hash) is written atomically before the first
+  row, and never overwritten; a directory whose identity is missing, unreadable or different
+  is never appended to;
+- rows are appended as complete lines, one write + flush per row; a truncated last line (an
+  interrupted write) is cut off on resume; a recorded row is never dropped;
+- the final rewrite (sorted by sample and controller) is atomic.
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _io
+import json
+import math
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import EnvironmentFailure, UserError
+from ..core.outputs import output_lock  # noqa: F401 - re-exported: the sweep takes its lock here
+from ..laws.metrics import METRICS
+from .config import jsonable
+
+__all__ = ["results_header", "row_values", "read_results", "ResultWriter", "output_lock",
+           "open_store", "sort_rows", "rewrite_sorted", "CONFIG_FILE", "RESULTS_FILE"]
+
+RESULTS_FILE = "results.csv"
+CONFIG_FILE = "sweep_config.json"
+_FIXED_HEAD = ("sample", "controller", "status")
+_TAIL = ("fail_time", "wall_time", "reason")
+
+
+def results_header(cfg):
+    return list(_FIXED_HEAD) + cfg.keys + list(METRICS) + list(_TAIL)
+
+
+def _fmt(v):
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, np.floating):
+        return repr(float(v))
+    return str(v)
+
+
+def csv_line(values):
+    buf = _io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow([_fmt(v) for v in values])
+    return buf.getvalue()
+
+
+def row_values(cfg, sample, values, row):
+    return ([sample, row["controller"], row["status"]] + [values.get(k) for k in cfg.keys]
+            + [row.get(m) for m in METRICS] + [row.get("fail_time"), row.get("wall_time"),
+                                               row.get("reason", "")])
+
+
+def _parse(v):
+    if v == "":
+        return None
+    try:
+        return int(v) if re.fullmatch(r"-?\d+", v) else float(v)
+    except ValueError:
+        return {"true": True, "false": False}.get(v, v)
+
+
+def read_results(path, header=None, repair=False):
+    """Rows of results.csv as dicts (complete lines only). With repair=True a truncated last
+    line (an interrupted write) is cut off the file. Returns (rows, n_ignored_lines)."""
+    from ..core.io import read_regular_file
+    p = Path(path)
+    data = read_regular_file(p, "sweep results", limit=2**40)   # a FIFO would block forever
+    ignored = 0
+    if data and not data.endswith(b"\n"):
+        cut = data.rfind(b"\n") + 1
+        data = data[:cut]
+        ignored = 1
+        if repair:
+            with open(p, "r+b") as fh:
+                fh.truncate(cut)
+    lines = data.decode("utf-8", "replace").splitlines()
+    if not lines:
+        return [], ignored
+    head = next(csv.reader([lines[0]]))
+    if header is not None and head != list(header):
+        raise UserError(f"'{p}' has other columns than this sweep config writes; use another "
+                        "output directory or the config that made it")
+    rows = []
+    for ln, rec in enumerate(csv.reader(lines[1:]), 2):
+        if len(rec) != len(head):
+            raise UserError(f"'{p}' line {ln} has {len(rec)} fields, expected {len(head)}; "
+                            "the file is damaged")
+        r = {k: (_parse(v) if k not in ("controller", "status", "reason") else v)
+             for k, v in zip(head, rec)}
+        rows.append(r)
+    return rows, ignored
+
+
+def _os_write(fd, data):
+    # one indirection, so a test can make the disk "full" for this writer only
+    return os.write(fd, data)
+
+
+class ResultWriter:
+    """Appends complete CSV lines to results.csv: one unbuffered write per row, so a row is on
+    disk whole or not at all (a failed write is cut back off the file).
+
+    Parameters
+    ----------
+    path : path
+        results.csv.
+    header : list of str
+        Written first when `fresh`.
+    fresh : bool
+        Create the file (else append).
+    """
+
+    def __init__(self, path, header, fresh):
+        self.path = Path(path)
+        self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND | (os.O_TRUNC if fresh else 0),
+                          0o644)
+        if fresh:
+            self.write_line(csv_line(header))
+
+    def write_line(self, line):
+        data = line.encode("utf-8")
+        size = os.fstat(self.fd).st_size
+        try:
+            n = _os_write(self.fd, data)
+            if n != len(data):
+                raise OSError(28, "No space left on device (short write)")
+        except OSError:
+            try:
+                os.ftruncate(self.fd, size)      # never leave half a row behind
+            except OSError:
+                pass
+            raise
+
+    def write(self, values):
+        """Append one row (a list of cell values in header order)."""
+        self.write_line(csv_line(values))
+
+    def sync(self):
+        try:
+            os.fsync(self.fd)
+        except OSError:
+            pass
+
+    def close(self):
+        if self.fd is not None:
+            self.sync()
+            os.close(self.fd)
+            self.fd = None
+
+
+# -- identity and resume -------------------------------------------------------------------------
+def _identity(cfg):
+    from ..fmi.plant import fmu_digest
+    # the FMU's content too: the config names it by path ("bundled" or a file), and a rebuilt
+    # plant or another file at that path must not add its rows to the old plant's
+    return {"schema": 1, "config": jsonable(cfg.normalised()), "token": cfg.token(),
+            "fmu_content": fmu_digest(cfg.fmu or None)}
+
+
+def _read_identity(path):
+    from ..core.io import read_regular_file
+    if not os.path.lexists(path):
+        return None, "is missing"
+    try:
+        doc = json.loads(read_regular_file(path, "sweep identity", limit=2**30).decode("utf-8"))
+    except UserError as exc:                 # not a regular file (a FIFO would block), unreadable
+        msg, head = str(exc), f"sweep identity '{path}' "
+        return None, msg[len(head):] if msg.startswith(head) else f"cannot be read ({msg})"
+    except ValueError as exc:
+        return None, f"cannot be read ({type(exc).__name__})"
+    if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict) or "token" not in doc:
+        return None, "is not a sweep identity (no config and token)"
+    return doc, None
+
+
+def open_store(out, cfg, resume):
+    """Check DIR against cfg and prepare it for appending.
+
+    Writes DIR/sweep_config.json (atomically) if the directory holds no sweep yet; on resume
+    requires it to exist and match cfg. Never overwrites it, never appends to a results.csv
+    of another config, never drops a recorded row.
+
+    Parameters
+    ----------
+    out : Path
+        The locked output directory.
+    cfg : SweepConfig
+    resume : bool
+
+    Returns
+    -------
+    tuple
+        (done, fresh, ignored): done = {sample: set of controllers on disk}; fresh = True when
+        results.csv must be created (header written); ignored = 1 if a truncated last line
+        was cut off.
+
+    Raises
+    ------
+    UserError
+        Another sweep's directory, an identity that is missing or does not match, or fewer
+        samples asked for than are on disk.
+    """
+    from ..core.io import atomic_write_json
+    csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
+    ident = _identity(cfg)
+    if csv_path.exists() and not resume:
+        raise UserError(f"'{csv_path}' already exists; pass --resume to continue that sweep, "
+                        "or choose another output directory")
+    old, why = _read_identity(cfg_path)
+    if old is not None and old["config"] != ident["config"]:
+        changed = sorted(k for k in set(ident["config"]) | set(old["config"])
+                         if ident["config"].get(k) != old["config"].get(k))
+        raise UserError(f"{'--resume: ' if resume else ''}'{out}' was made by a different sweep "
+                        f"config (differs in: {', '.join(changed)}); use the same config or "
+                        "another output directory")
+    if old is not None and old.get("fmu_content", ident["fmu_content"]) != ident["fmu_content"]:
+        # (an identity written before the content was recorded has none: accepted)
+        raise UserError(f"{'--resume: ' if resume else ''}the plant FMU "
+                        f"'{cfg.fmu or 'bundled'}' is not the one '{out}' was made with (its "
+                        f"content differs: {ident['fmu_content'][:23]} against "
+                        f"{str(old['fmu_content'])[:23]}); use that FMU or another output directory")
+    if old is None and cfg_path.exists():
+        raise UserError(f"'{cfg_path}' {why}; this directory's sweep identity is unknown, so "
+                        "nothing is added to it: choose another output directory")
+    if not csv_path.exists():
+        if old is None:
+            atomic_write_json(cfg_path, ident)        # the identity comes before the first row
+        return {}, True, 0
+    if old is None:
+        raise UserError(f"--resume: '{cfg_path}' {why}, so '{csv_path}' cannot be matched to "
+                        "this config; nothing is added to it: choose another output directory")
+    rows, ignored = read_results(csv_path, results_header(cfg), repair=True)
+    done = {}
+    for r in rows:
+        done.setdefault(int(r["sample"]), set()).add(r["controller"])
+    beyond = sorted(i for i in done if i >= cfg.samples)
+    if beyond:
+        raise UserError(f"--resume: '{csv_path}' holds {max(done) + 1} samples (rows up to sample "
+                        f"{beyond[-1]}); --samples {cfg.samples} would drop recorded rows; allowed: "
+                        f"--samples >= {beyond[-1] + 1}")
+    fresh = not rows and csv_path.stat().st_size == 0
+    return done, fresh, ignored
+
+
+def sort_rows(cfg, rows):
+    """One row per (sample, controller) (the first written wins), sorted by sample and the
+    config's controller order."""
+    order = {c: k for k, c in enumerate(cfg.controllers)}
+    seen, out = set(), []
+    for r in rows:
+        key = (int(r["sample"]), r["controller"])
+        if key in seen or r["controller"] not in order:
+            continue
+        seen.add(key)
+        out.append(r)
+    out.sort(key=lambda r: (int(r["sample"]), order[r["controller"]]))
+    return out
+
+
+def rewrite_sorted(path, header, rows):
+    """Rewrite results.csv atomically with the given (sorted) rows."""
+    from ..core.io import atomic_write_text
+    text = csv_line(header) + "".join(csv_line([r.get(k) for k in header]) for r in rows)
+    atomic_write_text(path, text)
+
+
+def write_failure(path, exc):
+    """EnvironmentFailure for an OSError while writing a result file (disk full, I/O error)."""
+    reason = getattr(exc, "strerror", None) or str(exc)
+    return EnvironmentFailure(f"'{path}' cannot be written ({reason}); the rows and files "
+                              "already written are whole; free space and run again with --resume")
