@@ -22,11 +22,12 @@ DURATION = 2.0
 
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
-    """(outdir, scenarios, results, files) of a 2 s paper run written like `nwmr-cosim paper`."""
+    """(outdir, scenarios, results, files) of a 2 s paper run written like `nwmr-cosim paper`:
+    results hold the sliding figures' faster-period runs too, under their own names."""
     out = str(tmp_path_factory.mktemp("plots"))
     scs = paper.paper_scenarios(DURATION)
-    res = paper.run_scenarios(scs)
-    files, _, _ = paper.write_outputs(out, scs, res, paper_mode=True)
+    res = paper.run_scenarios(scs, extra=sliding_runs.faster_scenarios(scs))
+    files, _, _ = paper.write_outputs(out, scs, res, paper_mode=True, faster=res)
     return out, scs, res, files
 
 
@@ -113,7 +114,8 @@ def test_zoom_window_is_on_the_shock_or_the_middle():
 def test_sliding_figure_draws_the_runs_and_the_faster_runs_s(written):
     out, scs, res, _ = written
     sc = next(s for s in scs if s.name == "load")
-    fig = plots_sliding.sliding_job_figure(sc, res["load"], out)
+    fig = plots_sliding.sliding_job_figure(sc, res["load"], out,
+                                           faster=res[sliding_runs.faster_name(sc)])
     win = plots_sliding.sliding_window(sc)
     assert win == (0.0, 1.0)
     axs = np.array(fig.axes).reshape(4, 2)
@@ -191,15 +193,19 @@ def test_a_reused_figure_draws_the_same_pixels_as_a_new_one(written):
         assert a == b, kind
 
 
-def test_a_failing_faster_run_leaves_a_note_not_a_crash(written, monkeypatch, tmp_path):
+def test_a_figure_without_its_faster_runs_leaves_a_note_and_never_simulates(written, monkeypatch,
+                                                                           tmp_path):
     _, scs, res, _ = written
 
     def boom(*a, **k):
-        raise RuntimeError("no FMU here")
-    monkeypatch.setattr(plots_sliding, "faster_point_runs", boom)
+        raise AssertionError("a figure started a simulation")
+    from nwmr_cosim.sim import runner
+    monkeypatch.setattr(runner, "run_one", boom)
+    monkeypatch.setattr(runner, "master_for", boom)
+    monkeypatch.setattr(paper, "run_scenarios", boom)
     fig = plots_sliding.sliding_job_figure(scs[0], res["offset"], str(tmp_path))
     axs = np.array(fig.axes).reshape(4, 2)
-    assert "extra run not possible (no FMU here)" in axs[0, 1].get_title()
+    assert "extra run not possible (not made before the figure)" in axs[0, 1].get_title()
     assert all(not ax.get_lines() for ax in axs[:, 1]) and all(ax.get_lines() for ax in axs[:, 0])
     assert not os.listdir(tmp_path)                       # no data file for a run that did not run
 
@@ -265,8 +271,12 @@ def test_faster_runs_made_beside_the_experiment_are_the_ones_the_figure_would_ma
     assert fast.name == "disturbance_T0.002" and fast.controllers == ["CSMDC", "AFNTSMDC"]
     assert fast.duration == pytest.approx(plots_sliding.sliding_window(sc)[1])
     ahead = paper.run_scenarios([], extra=[fast])[fast.name]
+    # what the figure itself ran before figures stopped simulating: the one scenario alone
+    alone = sliding_runs.faster_scenario(sc, plots_sliding.FAST_PERIOD, fast.duration,
+                                         fast.controllers)
+    own = paper.run_scenarios([alone])[alone.name]
     dirs = [tmp_path / "own", tmp_path / "ahead"]
-    for d, given in zip(dirs, (None, ahead)):
+    for d, given in zip(dirs, (own, ahead)):
         os.makedirs(d)
         fig = plots_sliding.sliding_job_figure(sc, res[sc.name], str(d), faster=given)
         d.joinpath("fig.raw").write_bytes(_pixels(fig))
@@ -274,17 +284,11 @@ def test_faster_runs_made_beside_the_experiment_are_the_ones_the_figure_would_ma
     for name in ("fig.raw", "disturbance_CSMDC_T0.002_sliding.csv",
                  "disturbance_AFNTSMDC_T0.002_sliding.csv"):
         assert (dirs[0] / name).read_bytes() == (dirs[1] / name).read_bytes(), name
-    # runs of other controllers than the figure draws are not taken: the figure runs its own
-    calls = []
-    real = plots_sliding.faster_point_runs
-
-    def counting(*a, **k):
-        calls.append(a[3])
-        return real(*a, **k)
-    plots_sliding.faster_point_runs = counting
-    try:
-        plots.plt.close(plots_sliding.sliding_job_figure(sc, res[sc.name], str(dirs[1]),
-                                                         faster={"CSMDC": ahead["CSMDC"]}))
-    finally:
-        plots_sliding.faster_point_runs = real
-    assert calls == [["CSMDC", "AFNTSMDC"]]
+    # runs of other controllers than the figure draws are not taken: a note, no data file
+    fresh = tmp_path / "partial"
+    os.makedirs(fresh)
+    fig = plots_sliding.sliding_job_figure(sc, res[sc.name], str(fresh),
+                                           faster={"CSMDC": ahead["CSMDC"]})
+    assert "not made before the figure" in fig.axes[1].get_title()
+    plots.plt.close(fig)
+    assert not os.listdir(fresh)

@@ -338,7 +338,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
     faster : dict or None
         {scenario name: {controller: RunResult}} holding the faster-period runs already made
         (``sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
-        scenario without them runs them itself.
+        scenario without them says so (figures never simulate).
     """
     from . import sliding as plots_sliding
     from .sliding_runs import faster_name
@@ -439,6 +439,7 @@ def prewarm(scenarios, paper_mode):
         _figure(kind, layout, build, reuse=True)
 
 
-def make_figures(outdir, scenarios, results, paper_mode, fmu=None):
-    """Write the figures in this process; returns their paths."""
-    return [j() for j in figure_jobs(outdir, scenarios, results, paper_mode, fmu=fmu)]
+def make_figures(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
+    """Write the figures in this process; returns their paths (``figure_jobs``' arguments)."""
+    return [j() for j in figure_jobs(outdir, scenarios, results, paper_mode, fmu=fmu,
+                                     faster=faster)]

@@ -19,9 +19,9 @@ import math
 import os
 from importlib import resources
 
-from ..core.io import atomic_write_json, atomic_write_text, json_safe
-from ..laws.metrics import (COMPONENTS, SETTLING_DEFINITION, effort_metrics, rms, settling_block,
-                      tracking_metrics, window_mask)
+from ..core.io import atomic_write_json, atomic_write_text
+from ..laws.metrics import COMPONENTS, SETTLING_DEFINITION
+from ..scenario.scenario import paper_values_apply
 
 __all__ = ["load_paper_tables", "write_metrics", "write_report",
            "format_table", "evaluate_claims", "terminal_summary"]

@@ -24,10 +24,10 @@ from .plots import DPI, FIGSIZE, _figure, _grid, plt, style
 # the runs and window of this figure live in sliding_runs (no matplotlib: paper runs them
 # beside the experiments' runs); faster_point_runs is looked up here, so tests can replace it
 from .sliding_runs import (FAST_PERIOD, SLIDING, SPAN, at_period as _at_period,  # noqa: F401
-                           faster_name, faster_point_runs, has_faster as _has_faster,
+                           faster_name, faster_problem, has_faster as _has_faster,
                            sliding_window)
 
-__all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window", "faster_point_runs",
+__all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window",
            "layer_stats", "sliding_axes", "sliding_layout", "sliding_figure", "sliding_job_figure"]
 
 YZOOM = 5.0             # y limits +/- YZOOM varrho: the layer fills a fifth of the height
@@ -188,8 +188,9 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
     reuse : bool
         Reuse this process's figure of the same layout (plots._figure).
     faster : dict or None
-        {controller: RunResult} of ``sliding_runs.faster_scenarios``' scenario of sc, when
-        they were run beside sc (paper); None, or other controllers than those drawn: run here.
+        {controller: RunResult} of ``sliding_runs.faster_scenarios``' scenario of sc, run
+        beside sc by ``paper.study``. A figure never simulates: without them (None, or other
+        controllers than those drawn) the faster column is a note saying why.
 
     Returns
     -------
@@ -204,17 +205,15 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
     columns = [(f"controller period T = {sc.step:g} s (this run)", own,
                 {c: _varrho(here, c) for c in ctrls}, sampled_layer_gains(here))]
     if _has_faster(sc):
-        try:
-            if faster is not None and list(faster) == ctrls:
-                fast_runs = faster
-                fast_sc = faster_scenario(sc, FAST_PERIOD, window[1], ctrls)
-            else:
-                fast_runs, fast_sc = faster_point_runs(sc, FAST_PERIOD, window[1], ctrls,
-                                                       own[ctrls[0]].fmi_version, fmu)
-        except Exception as exc:     # noqa: BLE001 - the figure must not cost the run's results
-            columns.append((f"T = {FAST_PERIOD:g} s: extra run not possible ({exc})"[:90], {},
+        problem = faster_problem(sc, ctrls)
+        if problem is None and not (faster is not None and list(faster) == ctrls):
+            problem = "not made before the figure"
+        if problem is not None:
+            columns.append((f"T = {FAST_PERIOD:g} s: extra run not possible ({problem})"[:90], {},
                             columns[0][2], {}))
         else:
+            fast_runs = faster
+            fast_sc = faster_scenario(sc, FAST_PERIOD, window[1], ctrls)
             _write_sliding_csv(outdir, sc.name, FAST_PERIOD, fast_runs)
             plant = os.path.basename(fmu or sc.fmu_path or "") or "bundled plant FMU"
             columns.append((f"T = {FAST_PERIOD:g} s (extra run 0-{window[1]:g} s, same gains, "

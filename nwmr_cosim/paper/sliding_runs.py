@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 
 __all__ = ["FAST_PERIOD", "SPAN", "SLIDING", "sliding_window", "has_faster", "faster_name",
-           "faster_scenario", "faster_scenarios", "faster_point_runs"]
+           "faster_scenario", "faster_scenarios", "faster_problem"]
 
 FAST_PERIOD = 0.002     # s, a period of the claims map's default grid (issue 13) where g < 2
 SPAN = 1.0              # s, plotted window: ~100 samples at 10 ms, each step visible
@@ -61,7 +61,7 @@ def faster_scenario(sc, period, t_end, controllers):
 
 def faster_scenarios(scenarios):
     """The faster-period scenarios of the sliding figures of `scenarios`, to run beside them
-    (a scenario that cannot be made is left out: its figure then runs it and notes why not).
+    (a scenario that cannot be made is left out: its figure notes why, ``faster_problem``).
 
     Parameters
     ----------
@@ -85,32 +85,21 @@ def faster_scenarios(scenarios):
     return out
 
 
-def faster_point_runs(sc, period, t_end, controllers, fmi_version=2, fmu=None):
-    """Run `controllers` on scenario sc at controller period `period` from 0 to `t_end`.
-
-    Calls ``nwmr_cosim.paper.study.run_scenarios([scenario], fmu=..., fmi_version=..., names=...)``
-    (one process), read-only: used by a sliding figure whose runs were not made beside the
-    experiment's (``faster_scenarios``).
+def faster_problem(sc, controllers):
+    """Why the faster-period scenario of sc's sliding figure cannot be made, or None.
 
     Parameters
     ----------
     sc : Scenario
-    period : float
-        Controller period = communication step, s.
-    t_end : float
-        Horizon, s.
     controllers : list of str
-    fmi_version : int
-    fmu : str or None
-        Plant FMU (None: sc.fmu_path, else the bundled one).
 
     Returns
     -------
-    (dict, Scenario)
-        {controller: RunResult} and the scenario that ran.
+    str or None
+        The message of the refusal (a UserError of ``faster_scenario``), None if it can be made.
     """
-    from .study import run_scenarios
-    fast = faster_scenario(sc, period, t_end, controllers)
-    res = run_scenarios([fast], fmu=fmu or sc.fmu_path, fmi_version=fmi_version,
-                        names=sc.fmu_names or None)
-    return res[fast.name], fast
+    try:
+        faster_scenario(sc, FAST_PERIOD, sliding_window(sc)[1], controllers)
+    except Exception as exc:     # noqa: BLE001 - any refusal becomes the figure's note
+        return str(exc)
+    return None

@@ -18,6 +18,7 @@ from ..sim import runner
 from ..sim.evaluate import build_metrics
 from ..core.errors import EnvironmentFailure, UserError
 from ..scenario.scenario import builtin, load_scenario
+from .sliding_runs import faster_scenarios
 
 __all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
            "cli_paper", "cli_run"]
@@ -380,10 +381,10 @@ def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
         the wall time (s) from the start to the end of the last run.
     """
     plots = not getattr(args, "no_plots", False)
-    fast = []
-    if plots and backend == "python":
-        from .sliding_runs import faster_scenarios
-        fast = faster_scenarios(scenarios)
+    fast = faster_scenarios(scenarios) if plots else []
+    # The sliding figures show the Python controllers' sliding variables at the faster period
+    # whatever the backend: with native controllers they run after the experiments' runs.
+    extra, after = (fast, []) if backend == "python" else ([], fast)
     t0 = time.perf_counter()
     last = [t0]
 
@@ -397,7 +398,10 @@ def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
 
     res = run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version, names=names,
                         workers=workers, progress=progress, backend=backend,
-                        meanwhile=prepare if plots else None, extra=fast)
+                        meanwhile=prepare if plots else None, extra=extra)
+    if after:
+        res.update(run_scenarios([], fmu=fmu, fmi_version=args.fmi_version, names=names,
+                                 workers=workers, progress=progress, extra=after))
     main = {sc.name: res[sc.name] for sc in scenarios}
     return main, {f.name: res[f.name] for f in fast}, last[0] - t0
 
