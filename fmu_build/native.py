@@ -308,7 +308,7 @@ def build_description_fmi3(model):
 
 # ---- build ----
 
-def _guid(model, casadi_c):
+def model_guid(model, casadi_c):
     """Hash of everything that goes into the binary and the variable table."""
     h = hashlib.sha256()
     h.update(casadi_c.encode())
@@ -358,7 +358,7 @@ def build_native_fmu(model, output, fmi_version=2, cc="gcc"):
         raise BuildError(f"output = {str(output)!r} is out of range; allowed: a file name ending in .fmu")
     check_model(model)
     casadi_c, sizes = generate_casadi(model)
-    guid = _guid(model, casadi_c)
+    guid = model_guid(model, casadi_c)
     output.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "fmu"

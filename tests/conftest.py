@@ -243,7 +243,7 @@ def _close_figures():
     per kind within a process; across modules they would pile up past matplotlib's 20)."""
     yield
     import sys
-    if "nwmr_cosim.paper.plots" in sys.modules:
-        sys.modules["nwmr_cosim.paper.plots"]._CACHE.clear()
+    if "nwmr_cosim.paper.canvas" in sys.modules:
+        sys.modules["nwmr_cosim.paper.canvas"].CACHE.clear()
     if "matplotlib.pyplot" in sys.modules:
         sys.modules["matplotlib.pyplot"].close("all")

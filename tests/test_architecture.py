@@ -1,11 +1,16 @@
-"""docs/architecture.md is kept true by this test: its layer table is the allowed import
-direction, read from the page itself, and the real import graph of the package must obey it.
+"""docs/architecture.md is kept true by this test: the real import graph of `nwmr_cosim` and
+`fmu_build`, computed with `ast` from the sources (imports inside functions count, and so
+does a string constant that is exactly a module's dotted name, as in the front door's table of
+lazy names), must obey four rules:
 
-A module may import modules of its own layer or of lower layers (lower numbers), never of a
-higher one; every module of the packages must have a row, and every row a module. A new
-module, or a new import against the direction, fails here with the edge named. Imports inside
-functions count (a lazy import is still a dependency), and so does a string constant that is
-exactly a module's dotted name (the CLI's importlib dispatch table).
+1. no import cycle between modules;
+2. no import cycle between packages, and every import between packages goes down the page's
+   layer table (one row per package: a package imports only packages of lower layers);
+3. an import inside a function is kept only for a heavy optional dependency (HEAVY) or with a
+   one-line reason in a comment on its line;
+4. no module imports another module's `_private` name.
+
+Each rule has a test that it fails on a planted violation.
 """
 
 import ast
@@ -17,6 +22,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "architecture.md"
 PACKAGES = ("nwmr_cosim", "fmu_build")
+# imported where they are used: each costs 0.3-3 s or hundreds of MB, and most commands never
+# need it (CasADi only traces controllers, matplotlib only draws, dask only distributes)
+HEAVY = {"casadi", "matplotlib", "dask", "distributed", "pythonfmu", "libcosimpy", "rumoca",
+         "pymoca", "ecospy", "PIL"}
+SHIPPED = ("nwmr_cosim", "export", "templates")   # copied into pythonfmu FMUs, never imported
 
 
 def _modules():
@@ -25,58 +35,143 @@ def _modules():
     for pkg in PACKAGES:
         for path in sorted((ROOT / pkg).rglob("*.py")):
             parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if tuple(parts[:3]) == SHIPPED:
+                continue
             if parts[-1] == "__init__":
                 parts = parts[:-1]
-            if "fmu_templates" in parts:      # shipped inside FMUs, never imported by the package
-                continue
             mods[".".join(parts)] = path
     return mods
 
 
 def _resolve(mod, is_package, node):
-    """Absolute dotted names an import statement (or a module-name string) refers to."""
+    """(absolute dotted names an import statement or module-name string refers to, names)."""
     if isinstance(node, ast.Import):
-        return [a.name for a in node.names]
+        return [a.name for a in node.names], []
     if isinstance(node, ast.Constant):
-        return [node.value]
+        return [node.value], []
     base = mod.split(".") if is_package else mod.split(".")[:-1]
     if node.level:
         base = base[:len(base) - node.level + 1]
         prefix = ".".join(base + ([node.module] if node.module else []))
     else:
         prefix = node.module or ""
-    return [prefix] + [f"{prefix}.{a.name}" for a in node.names]
+    return [prefix] + [f"{prefix}.{a.name}" for a in node.names], [a.name for a in node.names]
 
 
-def edges_of(mod, is_package, source, mods):
-    """Package modules that module `mod` (its source text) imports."""
-    deps = set()
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.Constant) and not (isinstance(node.value, str) and node.value in mods):
+def _known(name, mods):
+    while name and name not in mods:      # the longest known module the name lies in
+        name = name.rpartition(".")[0]
+    return name
+
+
+def imports_of(mod, is_package, source, mods):
+    """Every import of module `mod` (its source text): dicts with the package modules it
+    reaches (`deps`), its top-level external module (`external`), the names it imports,
+    whether it sits inside a function, its line and that line's comment."""
+    tree = ast.parse(source)
+    lines = source.splitlines()
+    inside = set()
+    for fn in ast.walk(tree):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            for node in ast.walk(fn):
+                if node is not fn:
+                    inside.add(id(node))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant):
+            if not (isinstance(node.value, str) and node.value in mods):
+                continue
+        elif not isinstance(node, (ast.Import, ast.ImportFrom)):
             continue
-        if not isinstance(node, (ast.Import, ast.ImportFrom, ast.Constant)):
-            continue
-        for name in _resolve(mod, is_package, node):
-            while name and name not in mods:      # the longest known module the name lies in
-                name = name.rpartition(".")[0]
-            if name and name != mod and name not in PACKAGES:
-                deps.add(name)
-    return deps
+        targets, names = _resolve(mod, is_package, node)
+        deps = {k for k in (_known(t, mods) for t in targets) if k and k != mod and k not in PACKAGES}
+        external = None
+        if not isinstance(node, ast.Constant) and not deps and not getattr(node, "level", 0):
+            first = targets[0].split(".")[0]
+            if first not in PACKAGES:
+                external = first
+        line = lines[node.lineno - 1] if not isinstance(node, ast.Constant) else ""
+        out.append({"deps": deps, "external": external, "names": names,
+                    "function": id(node) in inside and not isinstance(node, ast.Constant),
+                    "line": node.lineno, "comment": line.partition("#")[2].strip(),
+                    "from_module": targets[0] if isinstance(node, ast.ImportFrom) else None})
+    return out
 
 
-def import_graph():
-    """{module: set of package modules it imports}, from the source (any nesting level)."""
+def _all_imports():
     mods = _modules()
-    return {m: edges_of(m, p.name == "__init__.py", p.read_text(encoding="utf-8"), mods)
+    return {m: imports_of(m, p.name == "__init__.py", p.read_text(encoding="utf-8"), mods)
             for m, p in mods.items()}
 
 
+def import_graph(imports=None):
+    """{module: set of package modules it imports}, from the source (any nesting level)."""
+    imports = _all_imports() if imports is None else imports
+    return {m: set().union(*[i["deps"] for i in imps]) if imps else set()
+            for m, imps in imports.items()}
+
+
+def cycles(graph):
+    """The strongly connected components with more than one node (Tarjan), sorted."""
+    index, low, stack, on, out, n = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = n[0]
+        n[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def package_of(mod):
+    """nwmr_cosim.sim.loop -> nwmr_cosim.sim; nwmr_cosim.cli -> nwmr_cosim.cli (a module on
+    top); fmu_build.* -> fmu_build; the package faces themselves -> themselves."""
+    parts = mod.split(".")
+    if parts[0] == "fmu_build":
+        return "fmu_build"
+    if len(parts) == 1:
+        return mod
+    return ".".join(parts[:2])
+
+
+def package_graph(graph):
+    pg = {}
+    for m, deps in graph.items():
+        a = package_of(m)
+        pg.setdefault(a, set())
+        for d in deps:
+            b = package_of(d)
+            if b != a:
+                pg[a].add(b)
+    return pg
+
+
 def page_layers(text=None):
-    """{module: layer} from the page's table rows `| <layer> | `module` | ...`."""
+    """{package: layer} from the page's table rows `| <layer> | `package` | ...`."""
     text = PAGE.read_text(encoding="utf-8") if text is None else text
     rows = re.findall(r"^\|\s*(\d+)\s*\|\s*`([\w.]+)`\s*\|", text, re.M)
     if not rows:
-        pytest.fail("docs/architecture.md has no layer table (rows '| <layer> | `module` | ... |')")
+        pytest.fail("docs/architecture.md has no layer table (rows '| <layer> | `package` | ... |')")
     layers = {}
     for n, m in rows:
         assert m not in layers, f"docs/architecture.md lists {m} twice"
@@ -84,48 +179,127 @@ def page_layers(text=None):
     return layers
 
 
-def edges_against(layers, graph):
-    """Every import from a lower layer to a higher one, as readable lines."""
-    return sorted(f"{m} (layer {layers[m]}) imports {d} (layer {layers[d]})"
-                  for m, deps in graph.items() for d in deps
-                  if m in layers and d in layers and layers[d] > layers[m])
+def edges_against(layers, pgraph):
+    """Every import between packages that does not go to a strictly lower layer."""
+    return sorted(f"{a} (layer {layers[a]}) imports {b} (layer {layers[b]})"
+                  for a, deps in pgraph.items() for b in deps
+                  if a in layers and b in layers and layers[b] >= layers[a])
 
 
-def test_every_module_has_a_layer_and_every_row_a_module():
-    layers, mods = page_layers(), set(_modules())
-    assert sorted(mods - set(layers)) == [], "modules missing from docs/architecture.md's table"
-    assert sorted(set(layers) - mods) == [], "rows of docs/architecture.md name no module"
+def lazy_without_reason(imports):
+    """Imports inside functions that are neither of a HEAVY module nor carry a reason."""
+    bad = []
+    for m, imps in imports.items():
+        for i in imps:
+            if not i["function"]:
+                continue
+            heavy = i["external"] in HEAVY
+            if not heavy and not i["comment"]:
+                what = ", ".join(sorted(i["deps"])) or i["external"]
+                bad.append(f"{m}:{i['line']} imports {what} inside a function without a reason")
+    return sorted(bad)
 
 
-def test_imports_follow_the_layers():
-    assert edges_against(page_layers(), import_graph()) == []
+def private_imports(imports):
+    """`from other_module import _name` of a package module (not the module itself)."""
+    bad = []
+    for m, imps in imports.items():
+        for i in imps:
+            if i["from_module"] is None or not i["deps"]:
+                continue
+            for n in i["names"]:
+                if n.startswith("_") and not n.startswith("__"):
+                    bad.append(f"{m}:{i['line']} imports {n} from {i['from_module']}")
+    return sorted(bad)
 
 
-def test_the_named_edges_of_issue_10_are_gone():
-    # the first stage does not reach into the master, the report does not rebuild upstream objects
+# ---------------------------------------------------------------------------------------------
+# the rules on the real code
+
+def test_no_module_cycles():
+    assert cycles(import_graph()) == []
+
+
+def test_every_package_has_a_row_and_imports_go_down_the_layers():
+    layers = page_layers()
+    pgraph = package_graph(import_graph())
+    assert sorted(set(pgraph) - set(layers)) == [], "packages missing from docs/architecture.md"
+    assert sorted(set(layers) - set(pgraph)) == [], "rows of docs/architecture.md name no package"
+    assert cycles(pgraph) == []
+    assert edges_against(layers, pgraph) == []
+
+
+def test_imports_inside_functions_are_heavy_or_give_a_reason():
+    assert lazy_without_reason(_all_imports()) == []
+
+
+def test_no_module_imports_a_private_name_of_another():
+    assert private_imports(_all_imports()) == []
+
+
+def test_the_named_edges_of_issue_10_and_18_are_gone():
     g = import_graph()
     assert "nwmr_cosim.sim.master" not in g["nwmr_cosim.scenario.scenario"]
     assert not {"nwmr_cosim.controllers", "nwmr_cosim.laws.trajectories"} & g["nwmr_cosim.paper.report"]
+    # what computes never imports what presents; figures never start a simulation
+    assert not any(d.startswith("nwmr_cosim.paper") for d in g["nwmr_cosim.sim.runner"])
+    for fig in ("nwmr_cosim.paper.plots", "nwmr_cosim.paper.sliding"):
+        assert not any(d.startswith(("nwmr_cosim.sim", "nwmr_cosim.paper.study")) for d in g[fig]), fig
 
 
-def test_the_checker_sees_a_new_edge_against_the_direction():
-    # the check must be able to fail: a lazy relative import of a higher layer from a lower
-    # module, and an importlib string, are both found and reported with the edge named
-    layers, mods = page_layers(), _modules()
+# ---------------------------------------------------------------------------------------------
+# each check fails on a planted violation
+
+def _planted(mod, src):
+    mods = _modules()
+    return {mod: imports_of(mod, False, src, mods)}
+
+
+def test_a_planted_module_cycle_is_found():
+    g = import_graph()
     low, high = "nwmr_cosim.controllers.base", "nwmr_cosim.sim.runner"
-    assert layers[high] > layers[low]
-    src = "def f():\n    from ..runner import run_one\n    return run_one\n"
-    graph = {low: edges_of(low, False, src, mods)}
-    assert graph[low] == {high}
-    assert edges_against(layers, graph) == [
-        f"{low} (layer {layers[low]}) imports {high} (layer {layers[high]})"]
-    graph = {"nwmr_cosim.core.ops": edges_of("nwmr_cosim.core.ops", False, 'M = "nwmr_cosim.paper.study"\n', mods)}
-    assert edges_against(layers, graph) != []
-    # a same-layer or downward edge is allowed
-    assert edges_against(layers, {high: {low}}) == []
+    assert low in g[high] or any(low in g[d] for d in g[high])   # high reaches low today
+    src = "def f():\n    from ...sim.runner import run_one  # planted\n    return run_one\n"
+    g[low] = g[low] | import_graph(_planted(low, src))[low]
+    found = cycles(g)
+    assert any(low in c and high in c for c in found), found
+    # a string that is exactly a module name counts as an import
+    g2 = import_graph()
+    g2["nwmr_cosim.core.ops"] |= import_graph(_planted("nwmr_cosim.core.ops", 'M = "nwmr_cosim.cli"\n'))["nwmr_cosim.core.ops"]
+    assert "nwmr_cosim.cli" in g2["nwmr_cosim.core.ops"]
 
 
-def test_a_row_naming_no_module_and_a_missing_row_are_seen():
-    layers = page_layers("| 0 | `nwmr_cosim.core.errors` | x |\n| 1 | `nwmr_cosim.nothing` | y |\n")
-    assert set(layers) - set(_modules()) == {"nwmr_cosim.nothing"}
-    assert "nwmr_cosim.sim.runner" in set(_modules()) - set(layers)
+def test_a_planted_package_edge_against_the_layers_is_found():
+    layers = page_layers()
+    pg = package_graph(import_graph())
+    assert edges_against(layers, pg) == []
+    pg["nwmr_cosim.laws"].add("nwmr_cosim.paper")
+    assert edges_against(layers, pg) == [
+        f"nwmr_cosim.laws (layer {layers['nwmr_cosim.laws']}) imports nwmr_cosim.paper "
+        f"(layer {layers['nwmr_cosim.paper']})"]
+    pg["nwmr_cosim.paper"].add("nwmr_cosim.laws")
+    assert ["nwmr_cosim.laws", "nwmr_cosim.paper"] in cycles(pg)
+
+
+def test_a_planted_lazy_import_without_reason_is_found():
+    src = ("import math\n"
+           "def f():\n    import json\n    from ..core.errors import UserError\n"
+           "    import casadi\n    from .rules import check_name  # the rules import this module\n"
+           "    return json, UserError, casadi, check_name\n")
+    bad = lazy_without_reason(_planted("nwmr_cosim.scenario.scenario", src))
+    assert bad == ["nwmr_cosim.scenario.scenario:3 imports json inside a function without a reason",
+                   "nwmr_cosim.scenario.scenario:4 imports nwmr_cosim.core.errors inside a "
+                   "function without a reason"]
+
+
+def test_a_planted_private_import_is_found():
+    src = "from ..core.io import json_safe, _tmp_name\nfrom os import _exit\n"
+    assert private_imports(_planted("nwmr_cosim.sim.runner", src)) == [
+        "nwmr_cosim.sim.runner:1 imports _tmp_name from nwmr_cosim.core.io"]
+
+
+def test_a_row_naming_no_package_and_a_missing_row_are_seen():
+    layers = page_layers("| 0 | `nwmr_cosim.core` | x |\n| 1 | `nwmr_cosim.nothing` | y |\n")
+    pg = package_graph(import_graph())
+    assert set(layers) - set(pg) == {"nwmr_cosim.nothing"}
+    assert "nwmr_cosim.sim" in set(pg) - set(layers)

@@ -23,7 +23,7 @@ from nwmr_cosim.export.container import export_container
 from nwmr_cosim.controllers import make_controller
 from nwmr_cosim.sim.master import Master
 from nwmr_cosim.scenario.scenario import builtin
-from nwmr_cosim.export.ssp import delayed_loop
+from nwmr_cosim.sim.delayed import delayed_loop
 from nwmr_cosim.laws.trajectories import make_trajectory
 
 SIGNALS = ("x", "y", "phi", "v", "omega")

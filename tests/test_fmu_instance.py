@@ -68,7 +68,7 @@ def cosim():
                                   parameters={"r": -1}))
 
 def ssp():
-    from nwmr_cosim.export.ssp import delayed_loop
+    from nwmr_cosim.sim.delayed import delayed_loop
     return err(lambda: delayed_loop(make_controller("CKC"), make_trajectory("circle"), 0.1,
                                     parameters={"r": -1}))
 

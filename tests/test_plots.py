@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.paper import study as paper
-from nwmr_cosim.paper import plots
+from nwmr_cosim.paper import canvas, plots
 from nwmr_cosim.paper import sliding as plots_sliding
 from nwmr_cosim.paper import sliding_runs
 
@@ -181,14 +181,14 @@ def test_a_reused_figure_draws_the_same_pixels_as_a_new_one(written):
     fresh = [_pixels(plots.tracking_figure(res["load"], "t")),
              _pixels(_inputs(load, res["load"])[0]),
              _pixels(plots.errors_figure(res["load"], "t", (0.0, 2.0)))]
-    plots._CACHE.clear()
+    canvas.CACHE.clear()
     _pixels(plots.tracking_figure(res["offset"], "x", reuse=True))  # another experiment first
     _pixels(_inputs(dist, res["disturbance"], reuse=True)[0])
     _pixels(plots.errors_figure(res["offset"], "x", (0.5, 1.0), reuse=True))
     again = [_pixels(plots.tracking_figure(res["load"], "t", reuse=True)),
              _pixels(_inputs(load, res["load"], reuse=True)[0]),
              _pixels(plots.errors_figure(res["load"], "t", (0.0, 2.0), reuse=True))]
-    assert len(plots._CACHE) == 3
+    assert len(canvas.CACHE) == 3
     for a, b, kind in zip(fresh, again, ("tracking", "inputs", "errors")):
         assert a == b, kind
 
@@ -236,22 +236,22 @@ def test_figures_built_ahead_are_the_ones_the_jobs_use_and_draw_the_same(written
     faster = paper.run_scenarios([], extra=sliding_runs.faster_scenarios(scs))
     pngs = {}
     for d, ahead in (("new", False), ("ahead", True)):
-        plots._CACHE.clear()
+        canvas.CACHE.clear()
         plots.plt.close("all")
         if ahead:
             plots.prewarm(scs, paper_mode=True)
-            built = dict(plots._CACHE)
+            built = dict(canvas.CACHE)
             assert set(built) == {("sliding", (4, 2)), ("inputs", (4,)), ("tracking", ()),
                                   ("errors", ())}
         os.makedirs(tmp_path / d)
         pngs[d] = sorted(j() for j in plots.figure_jobs(str(tmp_path / d), scs, res, True,
                                                          faster=faster))
-    assert plots._CACHE == built                      # the same Figure objects, no new ones
+    assert canvas.CACHE == built                      # the same Figure objects, no new ones
     assert len(pngs["new"]) == len(EXPECTED)
     for a, b in zip(pngs["new"], pngs["ahead"]):
         assert os.path.basename(a) == os.path.basename(b)
         assert np.array_equal(_decode(a), _decode(b)), a
-    plots._CACHE.clear()
+    canvas.CACHE.clear()
     plots.plt.close("all")
 
 

@@ -6,10 +6,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
 
 from ..core.errors import UserError
-from .linear import (CIRCLE, SETTLING_BAND, _ct, _finite, _poles_json, input_map, pi_controller,
+from .linear import (CIRCLE, SETTLING_BAND, finite, poles_json, input_map, pi_controller,
                      plant_models)
 
 
@@ -94,7 +95,6 @@ def cascade(controller=None, plant_velocity=None, v_r=None, omega_r=None, sample
         >>> cas = cascade(CKC(), sampled=True)                    # doctest: +SKIP
         >>> cascade_metrics(cas)["decay_rate"]                    # 1/s
     """
-    ct = _ct()
     if controller is None:
         from ..controllers.ckc import CKC
         controller = CKC()
@@ -145,20 +145,19 @@ def cascade_metrics(cas, band=SETTLING_BAND, horizon=60.0):
         tracking-error norm ||p_e|| of the linear response from p_e(0) = (1, 1, 0) mm (as the
         co-simulation check) is above band * ||p_e(0)||), ``band``.
     """
-    ct = _ct()
     sys = cas.closed_loop
     p = ct.poles(sys)
     s = np.log(p.astype(complex)) / cas.dt if cas.sampled else p.astype(complex)
     k = int(np.argmax(s.real))
     rate = float(-s[k].real)
     stable = bool(np.all(s.real < 0))
-    out = {"stable": stable, "eigenvalues": _poles_json(s), "decay_rate": rate,
+    out = {"stable": stable, "eigenvalues": poles_json(s), "decay_rate": rate,
            "slowest": [float(s[k].real), float(abs(s[k].imag))],
-           "time_constant": _finite(1.0 / rate) if rate > 0 else None,
-           "settling_time_rule": _finite(math.log(1.0 / band) / rate) if rate > 0 else None,
+           "time_constant": finite(1.0 / rate) if rate > 0 else None,
+           "settling_time_rule": finite(math.log(1.0 / band) / rate) if rate > 0 else None,
            "band": band}
     if cas.sampled:
-        out["eigenvalues_z"] = _poles_json(p)
+        out["eigenvalues_z"] = poles_json(p)
     if stable:
         # initial state: p_e = (1, 1, 0) mm in the robot frame (at phi = 0 the global offset
         # (-1, -1) mm of the check equals p_e = (1, 1)), everything else at trim

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
 
 from .linearize import PlantME, trim, velocity_subsystem
@@ -17,11 +18,6 @@ EPSW = 1e-2            # rad/s: crossings below this are treated as static (DC)
 GM_LOWER_FLOOR = 1e-3  # lower gain margins below -60 dB are DC artefacts of the double integrator
 CIRCLE = dict(radius=0.60, omega=0.70)   # the paper's circle, Sect. 4.3
 SETTLING_BAND = 0.02   # step_info / cascade settling band (fraction)
-
-
-def _ct():
-    import control as ct
-    return ct
 
 
 def _pi_default(pi):
@@ -110,7 +106,6 @@ def pi_controller(pi=None, sampled=False, computation_delay=False, pade_order=3)
     Returns:
         control.TransferFunction.
     """
-    ct = _ct()
     pi = _pi_default(pi)
     T = pi.period
     if sampled:
@@ -167,7 +162,6 @@ def inner_loop(plant_velocity, pi=None, sampled=False, computation_delay=False, 
         >>> loop = inner_loop(pl["velocity"], sampled=True)      # doctest: +SKIP
         >>> control.poles(loop.T)                                # closed-loop poles (z-plane)
     """
-    ct = _ct()
     pi = _pi_default(pi)
     Bu = input_map(pi)
     Gc = ct.series(ct.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), Bu), plant_velocity)
@@ -200,13 +194,13 @@ def inner_loop(plant_velocity, pi=None, sampled=False, computation_delay=False, 
 # --------------------------------------------------------------------------------------------
 # metrics
 # --------------------------------------------------------------------------------------------
-def _finite(x):
+def finite(x):
     x = float(x)
     return x if math.isfinite(x) else None
 
 
 def _stable(sys):
-    p = _ct().poles(sys)
+    p = ct.poles(sys)
     if sys.isdtime(strict=True):
         return bool(np.all(np.abs(p) < 1.0)), p
     return bool(np.all(p.real < 0.0)), p
@@ -232,7 +226,6 @@ def margins(L, epsw=EPSW):
         74.98...
     """
     import warnings
-    ct = _ct()
     with warnings.catch_warnings():
         # 'best' may fall back to 'frd' for discrete loops and says so; the result is checked below
         warnings.simplefilter("ignore", UserWarning)
@@ -283,12 +276,12 @@ def margins(L, epsw=EPSW):
     d = np.abs(1.0 + Ltf.frequency_response(w).complex.ravel())
     sm_min = min(float(np.min(sm)) if len(sm) else math.inf, float(np.min(d)),
                  1.0 if not L.isdtime(strict=True) else math.inf)
-    return {"gm": _finite(g_up), "gm_db": _finite(20 * math.log10(g_up)) if math.isfinite(g_up) else None,
-            "w_pc": _finite(w_up),
-            "gm_lower": _finite(g_lo), "gm_lower_db": _finite(20 * math.log10(g_lo)) if math.isfinite(g_lo) else None,
-            "w_pc_lower": _finite(w_lo),
-            "pm_deg": _finite(pm_min), "w_gc": _finite(w_gc), "delay_margin_s": _finite(dm),
-            "ms": _finite(1.0 / sm_min) if sm_min > 0 else None}
+    return {"gm": finite(g_up), "gm_db": finite(20 * math.log10(g_up)) if math.isfinite(g_up) else None,
+            "w_pc": finite(w_up),
+            "gm_lower": finite(g_lo), "gm_lower_db": finite(20 * math.log10(g_lo)) if math.isfinite(g_lo) else None,
+            "w_pc_lower": finite(w_lo),
+            "pm_deg": finite(pm_min), "w_gc": finite(w_gc), "delay_margin_s": finite(dm),
+            "ms": finite(1.0 / sm_min) if sm_min > 0 else None}
 
 
 def bandwidth(sys, dbdrop=-3.0):
@@ -298,10 +291,9 @@ def bandwidth(sys, dbdrop=-3.0):
     is dbdrop below the DC gain, from ``frequency_response`` (control.bandwidth evaluates
     discrete systems at s = j w in python-control 0.10.2). None if the gain never drops.
     """
-    ct = _ct()
     if not sys.isdtime(strict=True):
         bw = float(ct.bandwidth(sys, dbdrop))
-        return _finite(bw)
+        return finite(bw)
     from scipy.optimize import brentq
     sys = ct.tf(sys)     # polynomial evaluation: much faster than StateSpace.horner per point
     T = sys.dt
@@ -318,16 +310,15 @@ def bandwidth(sys, dbdrop=-3.0):
     return float(brentq(f, w[i - 1], w[i]))
 
 
-def _poles_json(p):
+def poles_json(p):
     p = sorted(np.atleast_1d(p), key=lambda z: (z.real, z.imag))
     return [[float(z.real), float(z.imag)] for z in p]
 
 
 def _step_info(sys, dt):
-    ct = _ct()
     kw = {"timepts": np.arange(0.0, 3.0 + dt / 2, dt)} if dt else {}
     info = ct.step_info(sys, SettlingTimeThreshold=SETTLING_BAND, **kw)
-    return {k: _finite(v) for k, v in info.items()}
+    return {k: finite(v) for k, v in info.items()}
 
 
 def loop_metrics(loop, omega=None):
@@ -345,11 +336,10 @@ def loop_metrics(loop, omega=None):
         ``mimo``: peak singular values of L, S (= MIMO Ms), T and the frequencies of the
         peaks.
     """
-    ct = _ct()
     stable, p = _stable(loop.T)
-    out = {"stable": stable, "closed_loop_poles": _poles_json(p)}
+    out = {"stable": stable, "closed_loop_poles": poles_json(p)}
     if loop.sampled:
-        out["closed_loop_poles_s"] = _poles_json(np.log(p.astype(complex)) / loop.dt)
+        out["closed_loop_poles_s"] = poles_json(np.log(p.astype(complex)) / loop.dt)
     out["channels"] = {}
     for i, name in enumerate(("v", "omega")):
         Li = loop.channels[name]
@@ -424,7 +414,7 @@ def stability_sweep(factors=None, pi=None, sampled=True, pm_min=30.0, kind="circ
             rows = []
             for f in factors:
                 st, pm, ok = ev(float(f))
-                rows.append([float(f), st, _finite(pm) if st else None])
+                rows.append([float(f), st, finite(pm) if st else None])
             lim = {}
             for key, idx in (("pm", 2), ("stab", 1)):
                 for side in ("low", "high"):

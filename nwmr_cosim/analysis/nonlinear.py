@@ -3,6 +3,8 @@ engine (``loop.ClosedLoop``) against the linear predictions."""
 
 from __future__ import annotations
 
+import control as ct
+
 import copy
 import math
 
@@ -11,7 +13,7 @@ import numpy as np
 from ..core.errors import FMUError, UserError
 from ..laws.metrics import tracking_errors
 from .cascade import cascade, cascade_metrics
-from .linear import CIRCLE, _ct, _poles_json, inner_loop, input_map, plant_models
+from .linear import CIRCLE, poles_json, inner_loop, input_map, plant_models
 
 
 # --------------------------------------------------------------------------------------------
@@ -104,7 +106,6 @@ def nonlinear_velocity_step(dv=0.01, domega=0.0, duration=1.0, parameters=None, 
         ``max_error`` (max |nonlinear - linear| over both channels, m/s or rad/s),
         ``rel_error`` (max_error / step size), ``step``.
     """
-    ct = _ct()
     from ..controllers.pi import PIVelocityLoop
     pi = copy.deepcopy(pi) if pi is not None else PIVelocityLoop()
     pl = plant_models(parameters, kind, fmu=fmu, fd_check=False)
@@ -162,7 +163,7 @@ def fit_decay_rate(t, signals, t0, t1, order=3, stride=10):
     nrm = np.linalg.norm(Yw, axis=0)
     sl = np.polyfit(t[w], np.log(nrm), 1)[0]
     return {"sigma": float(-s[k].real), "omega": float(abs(s[k].imag)),
-            "sigma_loglinear": float(-sl), "roots": _poles_json(s)}
+            "sigma_loglinear": float(-sl), "roots": poles_json(s)}
 
 
 def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=None,

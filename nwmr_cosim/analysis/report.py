@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import math
 
+import control as ct
 import numpy as np
 
 from .linearize import PlantME
 from .cascade import cascade, cascade_metrics
-from .linear import (CASES, CIRCLE, EPSW, SETTLING_BAND, _ct, _poles_json, inner_loop,
+from .linear import (CASES, CIRCLE, EPSW, SETTLING_BAND, poles_json, inner_loop,
                      input_map, loop_metrics, plant_models, stability_sweep)
 from .nonlinear import nonlinear_circle_decay, nonlinear_velocity_step
 
@@ -68,7 +69,7 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
                 res["plant"][case][kind] = {
                     "trim": pl["op"].to_json(), "linear": _ss_json(pl["full"]),
                     "fd_max_abs_difference": pl["fd_error"],
-                    "velocity_eigenvalues": _poles_json(np.linalg.eigvals(pl["velocity"].A))}
+                    "velocity_eigenvalues": poles_json(np.linalg.eigvals(pl["velocity"].A))}
                 r, o = {}, {}
                 for var, kw in LOOP_VARIANTS.items():
                     loop = inner_loop(pl["velocity"], pi, **kw)
@@ -136,7 +137,6 @@ def write_plots(out, res, obj):
     Returns:
         list of file names written.
     """
-    ct = _ct()
     from ..core.io import atomic_savefig
     files = []
     loops = obj["inner_loop"]

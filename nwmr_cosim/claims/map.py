@@ -46,6 +46,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from ..core.errors import UserError
+from .defaults import (DEFAULT_PERIODS, DEFAULT_VARRHO, ENCODER_CPR, LAYER_CONTROLLERS,
+                       PAPER_POINT, SENSING, STORE_NAME)
 from .store import RECORD_SCHEMA as _RECORD_SCHEMA, RunStore as _Store
 from ..core.io import json_safe
 
@@ -53,13 +55,6 @@ __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER
            "ClaimsGrid", "grid_scenario", "grid_jobs", "run_job", "evaluate_grid", "run_claims",
            "claims_document", "cli_claims"]
 
-DEFAULT_PERIODS = (0.01, 0.005, 0.002, 0.001)      # s
-DEFAULT_VARRHO = (0.04, 0.1, 0.2, 0.4)             # boundary-layer thickness of (55)
-SENSING = ("exact", "encoder")
-ENCODER_CPR = 2048                                 # counts per wheel revolution
-PAPER_POINT = (0.01, 0.04, "exact")                # Sect. 4.2 period, Remark 3 layer, state
-LAYER_CONTROLLERS = ("CSMDC", "AFNTSMDC")          # the ones with a boundary layer
-STORE_NAME = "runs.jsonl"
 
 
 # =============================================================================================
@@ -397,10 +392,10 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
 
 def _claim_specs():
     """[(id, text, (experiments, component, key), SI unit)] of the paper's claims."""
-    from ..paper.report import _CLAIM_SPECS, load_paper_tables
+    from ..paper.report import CLAIM_SPECS, load_paper_tables
     out = []
     for i, text in enumerate(load_paper_tables()["claims"], 1):
-        spec = _CLAIM_SPECS.get(text)
+        spec = CLAIM_SPECS.get(text)
         unit = None if spec is None else ("s" if spec[2] == "settling_time" else
                                           "rad" if spec[1] == "phi_e" else "m")
         out.append((i, text, spec, unit))

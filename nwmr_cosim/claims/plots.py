@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 
+from .defaults import format_margin
+
 __all__ = ["heat_maps", "cell_text"]
 
 
@@ -22,7 +24,6 @@ def _display(m, unit):
 def cell_text(cl, unit, g):
     """A cell's three lines: verdict, margin as claims.md prints it (``format_margin``, so a
     margin below the last digit keeps its sign: -5.7e-05, not -0.000), AFNTSMDC's g."""
-    from .report import format_margin
     mark = {True: "holds", False: "fails", None: "n/e"}[cl["sim_holds"]]
     num = format_margin(cl["sim_margin"], unit)
     num = num.rsplit(" ", 1)[0] if num[:1] in "+-" and " " in num else num   # the unit is on the colour bar

@@ -11,24 +11,9 @@ from __future__ import annotations
 import math
 
 from ..core.io import atomic_write_json, atomic_write_text
+from .defaults import PAPER_POINT, format_margin
 
-__all__ = ["write_outputs", "write_markdown", "terminal_summary", "format_margin"]
-
-
-def format_margin(m, unit):
-    """A margin for people: x_e/y_e in cm, phi_e in rad, times in s; +inf/-inf/nan as text."""
-    if m is None:
-        return "—"
-    if isinstance(m, str):
-        m = float(m)
-    if math.isnan(m):
-        return "n/a"
-    if math.isinf(m):
-        return "+inf" if m > 0 else "-inf"
-    v, label, digits = (100 * m, "cm", 3) if unit == "m" else (m, unit, 4 if unit == "rad" else 3)
-    if v != 0 and abs(v) < 0.5 * 10.0 ** -digits:        # would print as +-0.000: keep the sign
-        return f"{v:+.1e} {label}"
-    return f"{v:+.{digits}f} {label}"
+__all__ = ["write_outputs", "write_markdown", "terminal_summary"]
 
 
 def _verdict(h):
@@ -45,7 +30,6 @@ def _g_max(pt, ctrl="AFNTSMDC"):
 
 
 def _is_paper_point(pt):
-    from .map import PAPER_POINT
     return (pt["period"], pt["varrho"], pt["sensing"]) == PAPER_POINT
 
 
@@ -101,7 +85,6 @@ def _alignment(points, idx):
 
 def write_markdown(path, grid, points, info, figures=()):
     """claims.md; returns its path."""
-    from .map import PAPER_POINT
     from ..laws.metrics import DEFAULT_BANDS, SETTLING_DEFINITION
     from ..paper.study import PAPER_EXPERIMENTS
     from ..paper.report import evaluate_claims, load_paper_tables

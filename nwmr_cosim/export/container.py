@@ -54,7 +54,7 @@ for bit):
   before the components leave initialisation mode. The plant outputs its initial posture
   then, and the reference FMU sample(t_start) (source FMUs compute their outputs when read in
   Initialization Mode), so the controller's first sample is exact: the coupling is
-  ``ssp.delayed_loop(coupling="container")`` (libcosim's, with t = n h exact).
+  ``sim.delayed.delayed_loop(coupling="container")`` (libcosim's, with t = n h exact).
 
 Limits: the native FMUs inside are built on this machine (x86_64-linux here; each carries
 sources/ to be rebuilt elsewhere), so the container runs where all components have binaries

@@ -132,13 +132,6 @@ def reference_variables(name, **params):
     return interface(config)
 
 
-def interface(config):
-    vs = config["variables"]
-    return {"inputs": [v["name"] for v in vs if v["causality"] == "input"],
-            "outputs": [v["name"] for v in vs if v["causality"] == "output"],
-            "parameters": {v["name"]: v["start"] for v in vs if v["causality"] == "parameter"}}
-
-
 def validate(path):
     """fmpy's validation problems of an FMU (empty list: valid)."""
     from fmpy.validation import validate_fmu

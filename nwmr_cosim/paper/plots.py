@@ -19,77 +19,20 @@ from __future__ import annotations
 
 import os
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from ..core.io import atomic_savefig  # noqa: E402
-from ..laws.metrics import window_mask, wrap_angle  # noqa: E402
-from .report import figure_caption, figure_order  # noqa: E402,F401  (captions are report text)
+from ..core.io import atomic_savefig
+from ..laws.metrics import window_mask, wrap_angle
+from . import sliding as plots_sliding
+from .canvas import DPI, FIGSIZE, STYLES, grid, plt, png_size, reusable_figure, style
+from .report import figure_caption, figure_order  # noqa: F401  (captions are report text)
+from .sliding_runs import faster_name
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
            "errors_figure", "zoom_window", "figure_jobs", "figure_templates", "prewarm",
            "make_figures", "figure_caption",
            "figure_order"]
 
-DPI = 100
-FIGSIZE = {"tracking": (11.0, 8.5), "inputs": (12.0, 8.5), "errors": (9.0, 7.0),
-           "sliding": (12.0, 8.5)}
-# grey levels (luma) 0.34, 0.64, 0.47, 0.0: distinct in a grey print, and the dashes differ too
-STYLES = {"CKC": {"color": "#0072B2", "ls": "-"},
-          "RSMKC": {"color": "#E69F00", "ls": "--"},
-          "CSMDC": {"color": "#D55E00", "ls": "-."},
-          "AFNTSMDC": {"color": "#000000", "ls": ":"}}
-_OTHER = {"color": "#777777", "ls": "-"}
 _REF = {"color": "#BBBBBB", "ls": "-", "lw": 3.0}
 ZOOM = 0.2      # s, the inputs figures' zoom window: 20 samples at the paper's 10 ms
-
-
-def png_size(kind):
-    """(width, height) in pixels of a figure of this kind ("tracking", "inputs", "errors",
-    "sliding")."""
-    w, h = FIGSIZE[kind]
-    return int(round(w * DPI)), int(round(h * DPI))
-
-
-def style(controller, **kw):
-    """Line keywords of a controller (its fixed colour and line style) plus `kw`."""
-    return {**STYLES.get(controller, _OTHER), "lw": 1.2, "label": controller, **kw}
-
-
-_CACHE = {}     # (kind, layout) -> Figure, reused by the figure jobs of one process
-
-
-def _figure(kind, layout, build, reuse):
-    """A figure of this kind and layout: `build()`'s, or with reuse the one this process built
-    before, its data artists removed (axes and their ticks are about half of a figure's cost,
-    and a reused figure draws the same pixels as a new one: tests/test_plots.py)."""
-    fig = _CACHE.get((kind, layout)) if reuse else None
-    if fig is None:
-        fig = build()
-        if reuse:
-            fig.nwmr_reused = True
-            _CACHE[(kind, layout)] = fig
-        return fig
-    for ax in fig.axes:
-        for a in (*ax.lines, *ax.patches, *ax.texts, *ax.collections):
-            a.remove()
-        if ax.get_legend() is not None:
-            ax.get_legend().remove()
-        ax.relim()
-        ax.set_autoscale_on(True)
-    return fig
-
-
-def _grid(axs, nx=6, ny=5):
-    """Grid, and at most nx / ny major ticks: ticks are most of a figure's drawing time (each
-    is two lines and a label), so fewer ticks draw faster."""
-    from matplotlib.ticker import MaxNLocator
-    for ax in axs:
-        ax.grid(True, alpha=0.3, lw=0.6)
-        ax.xaxis.set_major_locator(MaxNLocator(nx))
-        ax.yaxis.set_major_locator(MaxNLocator(ny))
 
 
 def _controllers(runs):
@@ -125,7 +68,7 @@ def tracking_figure(runs, title, reuse=False):
     matplotlib.figure.Figure
         Size ``FIGSIZE["tracking"]``; lengths in m (errors in cm), angles in rad, time in s.
     """
-    fig = _figure("tracking", (), _tracking_axes, reuse)
+    fig = reusable_figure("tracking", (), _tracking_axes, reuse)
     ax_a, ax_b, ax_c, ax_d, ax_e = fig.axes
     ref_done = False
     for c, r in runs.items():
@@ -146,7 +89,7 @@ def tracking_figure(runs, title, reuse=False):
     ax_c.set(ylabel="x_e (cm)", title="(c) x-axis tracking error x_e")
     ax_d.set(ylabel="y_e (cm)", title="(d) y-axis tracking error y_e")
     ax_e.set(xlabel="t (s)", ylabel="phi_e (rad)", title="(e) orientation error phi_e")
-    _grid((ax_a, ax_b, ax_c, ax_d, ax_e))
+    grid((ax_a, ax_b, ax_c, ax_d, ax_e))
     ax_a.legend(fontsize=8, loc="upper right")
     fig.suptitle(title)
     return fig
@@ -224,7 +167,7 @@ def inputs_figure(runs, title, window=None, zoom=None, reuse=False):
     """
     ctrls = [c for c, r in runs.items() if len(r.t)] or list(runs) or ["-"]
     n = len(ctrls)
-    fig = _figure("inputs", (n,), lambda: _inputs_axes(n), reuse)
+    fig = reusable_figure("inputs", (n,), lambda: _inputs_axes(n), reuse)
     axs = fig.nwmr_axs
     t_first = next((r.t for r in runs.values() if len(r.t)), None)
     if window is None and t_first is not None:
@@ -258,8 +201,8 @@ def inputs_figure(runs, title, window=None, zoom=None, reuse=False):
                             fontsize=10)
     for ax in axs[-1]:
         ax.set_xlabel("t (s)")
-    _grid(axs[:, :2].ravel(), 5, 4)
-    _grid(axs[:, 2], 3, 4)
+    grid(axs[:, :2].ravel(), 5, 4)
+    grid(axs[:, 2], 3, 4)
     fig.suptitle(title, fontsize=11)
     return fig
 
@@ -287,7 +230,7 @@ def errors_figure(runs, title, window, reuse=False):
     matplotlib.figure.Figure
         Size ``FIGSIZE["errors"]``; x_e, y_e in cm, phi_e in rad, time in s.
     """
-    fig = _figure("errors", (), _errors_axes, reuse)
+    fig = reusable_figure("errors", (), _errors_axes, reuse)
     axs = fig.axes
     for c, r in runs.items():
         if not len(r.t):
@@ -299,7 +242,7 @@ def errors_figure(runs, title, window, reuse=False):
     axs[0].set(ylabel="x_e (cm)", title="(a) x-axis tracking error x_e")
     axs[1].set(ylabel="y_e (cm)", title="(b) y-axis tracking error y_e")
     axs[2].set(ylabel="phi_e (rad)", xlabel="t (s)", title="(c) orientation error phi_e")
-    _grid(axs)
+    grid(axs)
     axs[0].legend(fontsize=8, ncol=4, loc="upper right")
     fig.suptitle(title)
     return fig
@@ -340,8 +283,6 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         (``sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
         scenario without them says so (figures never simulate).
     """
-    from . import sliding as plots_sliding
-    from .sliding_runs import faster_name
     faster = faster or {}
     jobs, slow = [], []
 
@@ -400,7 +341,6 @@ def figure_templates(scenarios, paper_mode):
     predicted from the scenarios alone (every run with samples): what ``prewarm`` builds
     before the runs end. A wrong guess (a run that failed at its start) only costs speed: that
     job builds its own figure."""
-    from . import sliding as plots_sliding
     out = {}
     for sc in scenarios:
         rows, nc = plots_sliding.sliding_layout(sc)
@@ -436,7 +376,7 @@ def prewarm(scenarios, paper_mode):
     paper_mode : bool
     """
     for (kind, layout), build in figure_templates(scenarios, paper_mode).items():
-        _figure(kind, layout, build, reuse=True)
+        reusable_figure(kind, layout, build, reuse=True)
 
 
 def make_figures(outdir, scenarios, results, paper_mode, fmu=None, faster=None):

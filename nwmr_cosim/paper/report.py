@@ -107,7 +107,7 @@ def _paper_as_metrics(paper_exp):
 
 # ---- claims -------------------------------------------------------------------------------
 
-_CLAIM_SPECS = {
+CLAIM_SPECS = {
     "AFNTSMDC has the smallest x_e RMS in all three experiments":
         (("offset", "load", "disturbance"), "x_e", "rms"),
     "AFNTSMDC has the shortest x_e settling time in the offset and load experiments":
@@ -178,7 +178,7 @@ def evaluate_claims(metrics, paper, comparable=None, failed=None):
     pap = {e: _paper_as_metrics(paper["experiments"][e]) for e in paper.get("experiments", {})}
     out = []
     for claim in paper.get("claims", []):
-        spec = _CLAIM_SPECS.get(claim)
+        spec = CLAIM_SPECS.get(claim)
         if spec is None:
             out.append({"claim": claim, "sim_holds": None, "sim_detail": "not evaluated automatically",
                         "sim_margin": None, "paper_holds": None, "paper_detail": "",

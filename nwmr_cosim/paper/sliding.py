@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from .plots import DPI, FIGSIZE, _figure, _grid, plt, style
+from .canvas import DPI, FIGSIZE, grid, plt, reusable_figure, style
 # the runs and window of this figure live in sliding_runs (no matplotlib: paper runs them
 # beside the experiments' runs); faster_point_runs is looked up here, so tests can replace it
 from .sliding_runs import (FAST_PERIOD, SLIDING, SPAN, at_period as _at_period,  # noqa: F401
@@ -112,7 +112,7 @@ def sliding_figure(title, columns, window, reuse=False):
     ctrls = list(dict.fromkeys(c for col in columns for c in col[1]))
     rows = [(c, i) for c in ctrls for i in (0, 1)]
     nc = len(columns)
-    fig = _figure("sliding", (len(rows), nc), lambda: sliding_axes(len(rows), nc), reuse)
+    fig = reusable_figure("sliding", (len(rows), nc), lambda: sliding_axes(len(rows), nc), reuse)
     axs = np.array(fig.axes, dtype=object).reshape(len(rows), nc)
     for k, (c, i) in enumerate(rows):
         unit = "m/s" if i == 0 else "rad/s"
@@ -145,7 +145,7 @@ def sliding_figure(title, columns, window, reuse=False):
             axs[k, 0].set_ylim(-YZOOM * vmax, YZOOM * vmax)
     for ax in axs[-1]:
         ax.set_xlabel("t (s)")
-    _grid(axs.ravel(), 6, 5)
+    grid(axs.ravel(), 6, 5)
     axs[0, 0].set_xlim(*window)
     fig.suptitle(title, fontsize=11)
     return fig
@@ -186,7 +186,7 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
     fmu : str or None
         Plant of the faster runs when they are made here.
     reuse : bool
-        Reuse this process's figure of the same layout (plots._figure).
+        Reuse this process's figure of the same layout (canvas.reusable_figure).
     faster : dict or None
         {controller: RunResult} of ``sliding_runs.faster_scenarios``' scenario of sc, run
         beside sc by ``paper.study``. A figure never simulates: without them (None, or other

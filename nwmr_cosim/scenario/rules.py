@@ -27,17 +27,17 @@ CONTROLLER_NAMES = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 # variable table (fmu_build/variables.py: the FMU's own inclusive ranges, so a value the FMU
 # would refuse is refused when the scenario is loaded). The initial posture x0, y0, phi0 comes
 # from the trajectory start plus `initial_offset`.
-_SET_BY_TRAJECTORY = ("x0", "y0", "phi0")
+SET_BY_TRAJECTORY = ("x0", "y0", "phi0")
 PLANT_PARAMETERS = {
     name: ("int" if _PLANT_VARS[name].type == "Integer" else "real", lo, hi, _PLANT_VARS[name].unit)
-    for name, (lo, hi) in _PLANT_RANGES.items() if name not in _SET_BY_TRAJECTORY}
+    for name, (lo, hi) in _PLANT_RANGES.items() if name not in SET_BY_TRAJECTORY}
 
 
 def _err(where, key, value, allowed):
     return UserError(f"{where}{key} = {value!r} is out of range; allowed: {allowed}")
 
 
-def _num(where, key, value, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
+def num(where, key, value, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and not isinstance(value, int)):
         raise UserError(f"{where}{key} = {value!r} is not {'an integer' if integer else 'a number'}")
     # an integer beyond the double range (TOML integers are unbounded in tomllib) is out of
@@ -165,13 +165,13 @@ def check_name(name):
     return name
 
 
-def _trajectory_class(name):
+def trajectory_class(name):
     from .. import trajectories as tr
     by_name = {cls.name: cls for cls in (tr.Circle, tr.Line, tr.FigureEight, tr.Spline)}
     return by_name.get(str(name).lower().replace("-", "_"))     # make_trajectory's lookup
 
 
-def _controller_class(name):
+def controller_class(name):
     from .. import controllers
     name = str(name).upper()                                     # make_controller's lookup
     return getattr(controllers, name) if name in controllers.CONTROLLERS else None
@@ -237,7 +237,7 @@ def check_parameter_kinds(where, cls, params):
             raise UserError(f"{where}{k} = {v!r} is not {what}")
 
 
-def _controller_names():
+def controller_names():
     try:
         from ..controllers import CONTROLLERS
         return tuple(CONTROLLERS)

@@ -26,8 +26,8 @@ from pathlib import Path
 
 from ..laws.disturbance import CHANNELS, KINDS as DISTURBANCE_KINDS
 from ..core.errors import UserError
-from .rules import (CONTROLLER_NAMES, PLANT_PARAMETERS, _SET_BY_TRAJECTORY,
-                             _controller_class, _controller_names, _num, _trajectory_class,
+from .rules import (CONTROLLER_NAMES, PLANT_PARAMETERS, SET_BY_TRAJECTORY,
+                             controller_class, controller_names, num, trajectory_class,
                              check_duration, check_name, check_parameter_kinds, duration_arg)
 
 __all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "load_scenario",
@@ -56,10 +56,10 @@ class Disturbance:
             raise UserError(f"{where}kind = {self.kind!r} is unknown; allowed: {', '.join(DISTURBANCE_KINDS)}")
         if self.channel not in CHANNELS:
             raise UserError(f"{where}channel = {self.channel!r} is unknown; allowed: {', '.join(CHANNELS)}")
-        self.amplitude = _num(where, "amplitude", self.amplitude, -1e4, 1e4)
-        self.t_start = _num(where, "t_start", self.t_start, 0.0, 1e6)
-        self.t_end = _num(where, "t_end", self.t_end, self.t_start, math.inf) if self.t_end != math.inf else math.inf
-        self.frequency = _num(where, "frequency", self.frequency, 0.0, 1e3, lo_open=True)
+        self.amplitude = num(where, "amplitude", self.amplitude, -1e4, 1e4)
+        self.t_start = num(where, "t_start", self.t_start, 0.0, 1e6)
+        self.t_end = num(where, "t_end", self.t_end, self.t_start, math.inf) if self.t_end != math.inf else math.inf
+        self.frequency = num(where, "frequency", self.frequency, 0.0, 1e3, lo_open=True)
 
 
 @dataclass
@@ -74,11 +74,11 @@ class SensorSpec:
     delay_steps: int = 0       # 0 or 1: one-sample measurement delay
 
     def validate(self, where="sensor."):
-        self.seed = _num(where, "seed", self.seed, 0, 2**63 - 1, integer=True)
+        self.seed = num(where, "seed", self.seed, 0, 2**63 - 1, integer=True)
         for k in ("noise_pos", "noise_phi", "noise_v", "noise_omega"):
-            setattr(self, k, _num(where, k, getattr(self, k), 0.0, 10.0))
-        self.encoder_cpr = _num(where, "encoder_cpr", self.encoder_cpr, 0, 10**9, integer=True)
-        self.delay_steps = _num(where, "delay_steps", self.delay_steps, 0, 1, integer=True)
+            setattr(self, k, num(where, k, getattr(self, k), 0.0, 10.0))
+        self.encoder_cpr = num(where, "encoder_cpr", self.encoder_cpr, 0, 10**9, integer=True)
+        self.delay_steps = num(where, "delay_steps", self.delay_steps, 0, 1, integer=True)
 
     @property
     def active(self):
@@ -185,30 +185,30 @@ class Scenario:
         check_name(self.name)
         if not isinstance(self.description, str):
             raise UserError(f"description = {self.description!r} is not a string")
-        self.step = _num("", "step", self.step, 1e-4, 0.1)
+        self.step = num("", "step", self.step, 1e-4, 0.1)
         self.duration = check_duration(self.duration, self.step)
         if not isinstance(self.trajectory_params, dict):
             raise UserError("trajectory.params must be a table")
         if len(self.initial_offset) != 3:
             raise UserError(f"initial_offset = {self.initial_offset!r} needs x, y, phi")
-        self.initial_offset = (_num("initial_offset.", "x", self.initial_offset[0], -100.0, 100.0),
-                               _num("initial_offset.", "y", self.initial_offset[1], -100.0, 100.0),
-                               _num("initial_offset.", "phi", self.initial_offset[2], -math.pi, math.pi))
+        self.initial_offset = (num("initial_offset.", "x", self.initial_offset[0], -100.0, 100.0),
+                               num("initial_offset.", "y", self.initial_offset[1], -100.0, 100.0),
+                               num("initial_offset.", "phi", self.initial_offset[2], -math.pi, math.pi))
         for k, v in list(self.plant.items()):
             if k not in PLANT_PARAMETERS:
-                if k in _SET_BY_TRAJECTORY:
+                if k in SET_BY_TRAJECTORY:
                     raise UserError(f"plant.{k} cannot be set; the initial posture is the "
                                     "trajectory start plus initial_offset")
                 raise UserError(f"plant.{k} is unknown; allowed: {', '.join(PLANT_PARAMETERS)}")
             kind, lo, hi, _ = PLANT_PARAMETERS[k]
-            self.plant[k] = _num("plant.", k, v, lo, hi, integer=(kind == "int"))
+            self.plant[k] = num("plant.", k, v, lo, hi, integer=(kind == "int"))
         for i, d in enumerate(self.disturbances):
             d.validate(where=f"disturbances[{i}].")
         self.sensor.validate()
-        self.torque_limit = _num("actuator.", "torque_limit", self.torque_limit, 0.0, 1e3)
+        self.torque_limit = num("actuator.", "torque_limit", self.torque_limit, 0.0, 1e3)
         if not self.controllers:
             raise UserError("controllers is empty; allowed: one or more of " + ", ".join(CONTROLLER_NAMES))
-        names = _controller_names() if check_names else CONTROLLER_NAMES
+        names = controller_names() if check_names else CONTROLLER_NAMES
         for c in self.controllers:
             if c not in names:
                 raise UserError(f"controller {c!r} is unknown; allowed: {', '.join(names)}")
@@ -222,16 +222,16 @@ class Scenario:
         if self.window is not None:
             if len(self.window) != 2:
                 raise UserError(f"metrics.window = {list(self.window)!r} needs [t0, t1]")
-            self.window = (_num("metrics.", "window[0]", self.window[0]),
-                           _num("metrics.", "window[1]", self.window[1]))
+            self.window = (num("metrics.", "window[0]", self.window[0]),
+                           num("metrics.", "window[1]", self.window[1]))
         if self.settling_from is not None:
-            self.settling_from = _num("metrics.", "settling_from", self.settling_from)
+            self.settling_from = num("metrics.", "settling_from", self.settling_from)
         self.check_window()
         from ..laws.metrics import COMPONENTS
         for k, v in list(self.settling_band.items()):
             if k not in COMPONENTS:
                 raise UserError(f"metrics.settling_band.{k} is unknown; allowed: {', '.join(COMPONENTS)}")
-            self.settling_band[k] = _num("metrics.settling_band.", k, v, 0.0, 100.0, lo_open=True)
+            self.settling_band[k] = num("metrics.settling_band.", k, v, 0.0, 100.0, lo_open=True)
         if self.fmu_path is not None and not isinstance(self.fmu_path, str):
             raise UserError(f"fmu.path = {self.fmu_path!r} must be a string")
         from fmu_build.variables import CONTRACT    # the variable table, not the master
@@ -247,12 +247,12 @@ class Scenario:
     def check_objects(self):
         """Build the trajectory and every controller once, so bad parameters fail up front."""
         from ..laws.trajectories import make_trajectory
-        check_parameter_kinds("trajectory.params.", _trajectory_class(self.trajectory),
+        check_parameter_kinds("trajectory.params.", trajectory_class(self.trajectory),
                               self.trajectory_params)
         make_trajectory(self.trajectory, **self.trajectory_params)
         from ..controllers import make_controller
         for c, g in self.gains.items():       # also gains of controllers not run
-            check_parameter_kinds(f"gains.{c}.", _controller_class(c), g)
+            check_parameter_kinds(f"gains.{c}.", controller_class(c), g)
         for c in self.controllers:
             make_controller(c, **self.gains.get(c, {}))
 

@@ -12,7 +12,7 @@ directory (``plant.cache_dir()/native``, moved by $NWMR_COSIM_CACHE), once per m
   gain (and the period) is an FMU parameter, set from the scenario's gains at every reset. So a
   sweep over gains builds nothing after the first sample.
 - **Cache key**: the FMU's GUID, a hash of the generated C (CasADi's and the variable table)
-  and of the fixed C sources (``fmu_build.native._guid``): an edited controller or builder is
+  and of the fixed C sources (``fmu_build.native.model_guid``): an edited controller or builder is
   rebuilt, an unchanged one is not. File ``NWMR_<NAME>-<key>-fmi<v>.fmu``.
 - **Concurrency**: a build goes to a private temporary file in the cache directory and is
   renamed into place (``os.replace``, atomic on one file system): processes building the same
@@ -84,7 +84,7 @@ def _split_gains(name, gains):
 def _trace(name, choices, full=None):
     """(SampledModel, key) memoised; full: gains to build in (when the variable table of the
     default build does not cover the scenario's parameters)."""
-    from fmu_build.native import _guid, generate_casadi
+    from fmu_build.native import generate_casadi, model_guid
     from ..export.codegen import controller_model
     mkey = (name, choices, full)
     with _LOCK:
@@ -102,7 +102,7 @@ def _trace(name, choices, full=None):
             raise UserError(f"--backend native: controller {name} cannot be traced to C ("
                             f"{' '.join(str(exc).split())[:300] or type(exc).__name__}); use "
                             "--backend python") from None
-        key = _guid(model, casadi_c).strip("{}")[:18]
+        key = model_guid(model, casadi_c).strip("{}")[:18]
         _MODELS[mkey] = (model, key)
         return model, key
 

@@ -1,0 +1,38 @@
+"""What a claims map is made of by default, and how its margins read.
+
+The default grid (controller periods x boundary layers x sensing), the paper's own point
+(Sect. 4.2 period, Remark 3 layer, exact state), the controllers with a boundary layer, the
+record store's file name, and ``format_margin``: margins are signed, in the metric's SI unit
+(claims.json), and read by people in cm / rad / s (claims.md, the heat maps).
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
+           "LAYER_CONTROLLERS", "STORE_NAME", "format_margin"]
+
+DEFAULT_PERIODS = (0.01, 0.005, 0.002, 0.001)      # s
+DEFAULT_VARRHO = (0.04, 0.1, 0.2, 0.4)             # boundary-layer thickness of (55)
+SENSING = ("exact", "encoder")
+ENCODER_CPR = 2048                                 # counts per wheel revolution
+PAPER_POINT = (0.01, 0.04, "exact")                # Sect. 4.2 period, Remark 3 layer, state
+LAYER_CONTROLLERS = ("CSMDC", "AFNTSMDC")          # the ones with a boundary layer
+STORE_NAME = "runs.jsonl"
+
+
+def format_margin(m, unit):
+    """A margin for people: x_e/y_e in cm, phi_e in rad, times in s; +inf/-inf/nan as text."""
+    if m is None:
+        return "—"
+    if isinstance(m, str):
+        m = float(m)
+    if math.isnan(m):
+        return "n/a"
+    if math.isinf(m):
+        return "+inf" if m > 0 else "-inf"
+    v, label, digits = (100 * m, "cm", 3) if unit == "m" else (m, unit, 4 if unit == "rad" else 3)
+    if v != 0 and abs(v) < 0.5 * 10.0 ** -digits:        # would print as +-0.000: keep the sign
+        return f"{v:+.1e} {label}"
+    return f"{v:+.{digits}f} {label}"
