@@ -22,6 +22,8 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from . import variables as V
+import fmpy
+import argparse
 
 MODEL_IDENTIFIER = "NWMRPlant"
 C_DIR = Path(__file__).parent / "c"
@@ -39,7 +41,6 @@ class BuildError(RuntimeError):
 
 def fmi_headers():
     """Directory of the FMI 2/3 headers shipped with fmpy."""
-    import fmpy
     d = Path(fmpy.__file__).parent / "c-code"
     if not (d / "fmi2Functions.h").exists():
         raise BuildError(f"the FMI headers are not in {d}; reinstall fmpy")
@@ -237,7 +238,6 @@ def build_fmu(fmi_version, outdir, cc="gcc"):
         outdir: output directory (created if missing).
         cc: C compiler command.
     """
-    import fmpy
     if fmi_version not in (2, 3):
         raise ValueError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
     outdir = Path(outdir)
@@ -292,7 +292,6 @@ def build_all(outdir, cc="gcc"):
 
 
 def main(argv=None):
-    import argparse
     p = argparse.ArgumentParser(prog="python -m fmu_build", description=__doc__.split("\n\n")[0])
     p.add_argument("-o", "--output", default="fmus", help="output directory (default: fmus)")
     p.add_argument("--cc", default=os.environ.get("CC", "gcc"), help="C compiler (default: $CC or gcc)")

@@ -26,6 +26,7 @@ from xml.sax.saxutils import quoteattr
 from .build import BuildError, compile_shared
 from .sampled import SampledModel
 from .variables import UNITS
+import fmpy
 
 C_DIR = Path(__file__).parent / "c"
 CORE_SOURCES = ["fmu_core.c", "sampled_model.c"]
@@ -350,7 +351,6 @@ def build_native_fmu(model, output, fmi_version=2, cc="gcc"):
         The description is invalid (one line naming the field and the allowed values) or the
         compiler failed (its output).
     """
-    import fmpy
     if fmi_version not in (2, 3):
         raise BuildError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
     output = Path(output)

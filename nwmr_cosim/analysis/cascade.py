@@ -12,6 +12,7 @@ import numpy as np
 from ..core.errors import UserError
 from .linear import (CIRCLE, SETTLING_BAND, finite, poles_json, input_map, pi_controller,
                      plant_models)
+from ..controllers.ckc import CKC
 
 
 # --------------------------------------------------------------------------------------------
@@ -96,7 +97,6 @@ def cascade(controller=None, plant_velocity=None, v_r=None, omega_r=None, sample
         >>> cascade_metrics(cas)["decay_rate"]                    # 1/s
     """
     if controller is None:
-        from ..controllers.ckc import CKC
         controller = CKC()
     v_r = CIRCLE["radius"] * CIRCLE["omega"] if v_r is None else v_r
     omega_r = CIRCLE["omega"] if omega_r is None else omega_r

@@ -12,6 +12,9 @@ import control as ct
 import numpy as np
 
 from .linearize import PlantME, trim, velocity_subsystem
+from ..controllers.pi import PIVelocityLoop
+import warnings
+from scipy.optimize import brentq
 
 CASES = {"nominal": {}, "payload": {"dm": 3.6, "dI": 0.01}}
 EPSW = 1e-2            # rad/s: crossings below this are treated as static (DC)
@@ -21,7 +24,6 @@ SETTLING_BAND = 0.02   # step_info / cascade settling band (fraction)
 
 
 def _pi_default(pi):
-    from ..controllers.pi import PIVelocityLoop
     return pi if pi is not None else PIVelocityLoop()
 
 
@@ -82,7 +84,6 @@ def input_map(pi=None):
         numpy array, column j = (tau_R, tau_L) for u = e_j (N.m per m/s^2 and per rad/s^2 for
         "acceleration"; per N and per N.m for "force").
     """
-    from ..controllers.pi import PIVelocityLoop
     pi = _pi_default(pi)
     probe = PIVelocityLoop(kP=1.0, kI=0.0, period=pi.period, m0=pi.m0, I0=pi.I0, r=pi.r, b=pi.b,
                            output=pi.output)
@@ -225,7 +226,6 @@ def margins(L, epsw=EPSW):
         >>> margins(control.tf([30, 250], [1, 0, 0]))["pm_deg"]   # integrator + PI
         74.98...
     """
-    import warnings
     with warnings.catch_warnings():
         # 'best' may fall back to 'frd' for discrete loops and says so; the result is checked below
         warnings.simplefilter("ignore", UserWarning)
@@ -294,7 +294,6 @@ def bandwidth(sys, dbdrop=-3.0):
     if not sys.isdtime(strict=True):
         bw = float(ct.bandwidth(sys, dbdrop))
         return finite(bw)
-    from scipy.optimize import brentq
     sys = ct.tf(sys)     # polynomial evaluation: much faster than StateSpace.horner per point
     T = sys.dt
     target = abs(float(np.real(sys.dcgain()))) * 10 ** (dbdrop / 20)

@@ -40,6 +40,9 @@ import numpy as np
 
 from fmu_build import variables as _variables
 from ..core.errors import FMUError, UserError
+from ..fmi.instance import open_fmu, read_description
+import control as ct
+from ..fmi.plant import bundled_fmu
 
 __all__ = ["PlantME", "OperatingPoint", "trim", "velocity_subsystem", "INPUTS", "OUTPUTS",
            "TRIM_KINDS"]
@@ -96,9 +99,7 @@ class PlantME:
     """
 
     def __init__(self, fmu=None, parameters=None):
-        from ..fmi.instance import open_fmu, read_description
         if fmu is None:
-            from ..fmi.plant import bundled_fmu
             fmu = bundled_fmu(2)
         self.fmu = str(fmu)
         self.md = read_description(self.fmu)
@@ -288,7 +289,6 @@ class PlantME:
             >>> sys.state_labels[:5]                               # doctest: +SKIP
             ['x', 'y', 'phi', 'v', 'omega']
         """
-        import control as ct
         states = list(states) if states is not None else self.linear_states()
         A, B, C, D = self.jacobians(op, method, inputs, outputs, states, eps)
         kind = op.kind if isinstance(op, OperatingPoint) else "op"
@@ -373,7 +373,6 @@ def velocity_subsystem(sys, inputs=("tau_R", "tau_L"), outputs=("v", "omega")):
     Returns:
         control.StateSpace with states v, omega (+ tau_R_lag, tau_L_lag if present).
     """
-    import control as ct
     names = list(sys.state_labels)
     keep = [n for n in names if n in ("v", "omega") + LAG_STATES]
     drop = [n for n in names if n not in keep]

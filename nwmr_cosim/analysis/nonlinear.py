@@ -6,7 +6,6 @@ from __future__ import annotations
 import control as ct
 
 import copy
-import math
 
 import numpy as np
 
@@ -14,6 +13,11 @@ from ..core.errors import FMUError, UserError
 from ..laws.metrics import tracking_errors
 from .cascade import cascade, cascade_metrics
 from .linear import CIRCLE, poles_json, inner_loop, input_map, plant_models
+from ..sim.loop import plant_loop, uniform_clock
+from ..controllers.pi import PIVelocityLoop
+from ..controllers.ckc import CKC
+from ..laws.trajectories import Circle
+from ..fmi.plant import bundled_fmu
 
 
 # --------------------------------------------------------------------------------------------
@@ -46,9 +50,7 @@ def cosimulate(controller, trajectory, duration, initial=None, parameters=None, 
         dict of numpy arrays: t, x, y, phi, v, omega, tau_R, tau_L (at the communication
         points, n = 0 .. N).
     """
-    from ..sim.loop import plant_loop, uniform_clock
     if fmu is None:
-        from ..fmi.plant import bundled_fmu
         fmu = bundled_fmu(2)
     names = ("x", "y", "phi", "v", "omega")
     loop = plant_loop(str(fmu), names, "plant_cs")
@@ -106,7 +108,6 @@ def nonlinear_velocity_step(dv=0.01, domega=0.0, duration=1.0, parameters=None, 
         ``max_error`` (max |nonlinear - linear| over both channels, m/s or rad/s),
         ``rel_error`` (max_error / step size), ``step``.
     """
-    from ..controllers.pi import PIVelocityLoop
     pi = copy.deepcopy(pi) if pi is not None else PIVelocityLoop()
     pl = plant_models(parameters, kind, fmu=fmu, fd_check=False)
     op = pl["op"]
@@ -184,8 +185,6 @@ def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=N
         co-simulated p_e), measured_loglinear, rel_error (of the decay rate), window, t,
         e_norm (arrays), eigenvalues.
     """
-    from ..controllers.ckc import CKC
-    from ..laws.trajectories import Circle
     ctrl = copy.deepcopy(controller) if controller is not None else CKC()
     traj = Circle(**CIRCLE)
     pl = plant_models(parameters, "circle", fmu=fmu, fd_check=False)

@@ -13,6 +13,11 @@ from .cascade import cascade, cascade_metrics
 from .linear import (CASES, CIRCLE, EPSW, SETTLING_BAND, poles_json, inner_loop,
                      input_map, loop_metrics, plant_models, stability_sweep)
 from .nonlinear import nonlinear_circle_decay, nonlinear_velocity_step
+from ..controllers.ckc import CKC
+from ..controllers.rsmkc import RSMKC
+from ..controllers.pi import PIVelocityLoop
+from ..core.io import atomic_savefig
+from ..core.io import ensure_output_dir, atomic_write_json, atomic_write_text
 
 
 # the whole analysis and the CLI
@@ -44,9 +49,6 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
         (results, objects): results holds only JSON-able numbers; objects holds the
         python-control systems (plants, loops, cascades) keyed like results.
     """
-    from ..controllers.ckc import CKC
-    from ..controllers.rsmkc import RSMKC
-    from ..controllers.pi import PIVelocityLoop
     pi = PIVelocityLoop()
     res = {"schema": 1,
            "settings": {"period_s": pi.period, "kP": pi.kP, "kI": pi.kI, "pi_output": pi.output,
@@ -137,7 +139,6 @@ def write_plots(out, res, obj):
     Returns:
         list of file names written.
     """
-    from ..core.io import atomic_savefig
     files = []
     loops = obj["inner_loop"]
 
@@ -389,7 +390,6 @@ def cli_analyze(args):
 
     Raises UserError (one line) if DIR cannot be created or written.
     """
-    from ..core.io import ensure_output_dir, atomic_write_json, atomic_write_text
     out = ensure_output_dir(args.output)
     res, obj = analyze()
     res["figures"] = write_plots(out, res, obj)

@@ -50,6 +50,25 @@ from .defaults import (DEFAULT_PERIODS, DEFAULT_VARRHO, ENCODER_CPR, LAYER_CONTR
                        PAPER_POINT, SENSING, STORE_NAME)
 from .store import RECORD_SCHEMA as _RECORD_SCHEMA, RunStore as _Store
 from ..core.io import json_safe
+from ..paper.study import PAPER_EXPERIMENTS
+from ..scenario.scenario import builtin
+from ..fmi.plant import fmu_digest
+from ..scenario.scenario import scenario_to_dict
+from ..paper.report import PAPER_CONTROLLERS
+from ..sim import runner
+from ..sweep import execute as sweep_exec
+from ..sim.evaluate import build_metrics
+from ..sweep.cluster import cancel_quietly, completed
+from ..paper.report import CLAIM_SPECS, load_paper_tables
+from ..scenario.scenario import sampled_layer_gains
+from ..paper.report import evaluate_claims
+from ..laws.metrics import settling_block
+from .report import write_outputs
+from ..core.io import ensure_output_dir
+from ..core.outputs import output_lock
+from .report import terminal_summary
+from ..core.signals import sigterm_as_interrupt
+from ..sweep.store import write_failure
 
 __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
            "ClaimsGrid", "grid_scenario", "grid_jobs", "run_job", "evaluate_grid", "run_claims",
@@ -89,8 +108,6 @@ class ClaimsGrid:
 
     def validate(self):
         """A normalised copy (floats, duplicates removed, order kept); raises UserError."""
-        from ..paper.study import PAPER_EXPERIMENTS
-        from ..scenario.scenario import builtin
         periods = _unique([_number("--periods", p, 1e-4, 0.1) for p in _seq("--periods", self.periods)])
         varrho = _unique([_number("--varrho", v, 0.0, 10.0, lo_open=True)
                           for v in _seq("--varrho", self.varrho)])
@@ -175,7 +192,6 @@ def grid_scenario(experiment, controllers, period, varrho, sensing, grid):
     -------
     Scenario
     """
-    from ..scenario.scenario import builtin
     sc = builtin(experiment)
     sc.step = period
     if grid.duration is not None:
@@ -194,12 +210,10 @@ def grid_scenario(experiment, controllers, period, varrho, sensing, grid):
 def fmu_identity(grid):
     """The plant FMU's content (``plant.fmu_digest``): a rebuilt plant or another file at the
     same path never reuses the records of the old one."""
-    from ..fmi.plant import fmu_digest
     return fmu_digest(grid.fmu or None)
 
 
 def _job_key(sc, controller, grid, fmu_id=None):
-    from ..scenario.scenario import scenario_to_dict
     doc = {"record_schema": _RECORD_SCHEMA, "scenario": scenario_to_dict(sc),
            "controller": controller, "fmu": grid.fmu or "bundled", "fmi_version": grid.fmi_version,
            "fmu_content": fmu_id if fmu_id is not None else fmu_identity(grid)}
@@ -211,8 +225,6 @@ def grid_jobs(grid):
     """The runs of the grid, each once: [{key, experiment, controller, period, varrho (None for
     CKC and RSMKC), sensing, scenario, fmu, fmi_version}], the longest (shortest period) first
     so that workers finish together."""
-    from ..paper.study import PAPER_EXPERIMENTS
-    from ..paper.report import PAPER_CONTROLLERS
     jobs, fmu_id = [], fmu_identity(grid)
     for s in grid.sensing:
         for p in sorted(grid.periods):
@@ -243,9 +255,6 @@ def run_job(job):
     error the master reports is a result (status "failed"); an exception is not (it escapes,
     the caller counts the job as lost and does not record it).
     """
-    from ..sim import runner
-    from ..sweep import execute as sweep_exec
-    from ..sim.evaluate import build_metrics
     sc, c = job["scenario"], job["controller"]
     fmu = SimpleNamespace(fmu=job["fmu"], fmi_version=job["fmi_version"], fmu_names={})
     with runner.MASTER_LOCK:
@@ -282,7 +291,6 @@ def _guarded(job):
 
 def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
-    from ..sweep.cluster import cancel_quietly, completed
     futs = {client.submit(_claims_task, j, key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
             for j in todo}
     try:
@@ -328,7 +336,6 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     (records, lost, info) : ({key: record} of every job recorded, [(key, error)] of the jobs
     lost to an exception or a worker failure, {"runs", "failed_runs", "elapsed_s", "executor"})
     """
-    from ..sweep import execute as sweep_exec
     out = Path(outdir)
     wanted = {j["key"] for j in jobs}
     store = _Store(out / STORE_NAME)
@@ -392,7 +399,6 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
 
 def _claim_specs():
     """[(id, text, (experiments, component, key), SI unit)] of the paper's claims."""
-    from ..paper.report import CLAIM_SPECS, load_paper_tables
     out = []
     for i, text in enumerate(load_paper_tables()["claims"], 1):
         spec = CLAIM_SPECS.get(text)
@@ -404,8 +410,6 @@ def _claim_specs():
 
 def _comparable(grid):
     """The experiments run with the paper's horizon and metrics window (the claims' premise)."""
-    from ..paper.study import PAPER_EXPERIMENTS
-    from ..scenario.scenario import builtin
     out = set()
     for e in PAPER_EXPERIMENTS:
         ref = builtin(e)
@@ -416,7 +420,6 @@ def _comparable(grid):
 
 
 def _layer_gains(period, varrho, grid):
-    from ..scenario.scenario import sampled_layer_gains
     sc = grid_scenario("offset", list(LAYER_CONTROLLERS), period, varrho, "exact", grid)
     return {c: list(g) for c, g in sampled_layer_gains(sc).items()}
 
@@ -437,8 +440,6 @@ def evaluate_grid(grid, jobs, records):
         is metrics.json's {experiment: {"controllers": {controller: block}}} and claims is
         ``report.evaluate_claims``'s list extended with id and unit.
     """
-    from ..paper.study import PAPER_EXPERIMENTS
-    from ..paper.report import PAPER_CONTROLLERS, evaluate_claims, load_paper_tables
     paper = load_paper_tables()
     comparable = _comparable(grid)
     specs = _claim_specs()
@@ -490,8 +491,6 @@ def _signed(x):
 
 def metrics_document(grid, points):
     """claims_metrics.json: the grid, every point's metrics, run status and claim details."""
-    from ..laws.metrics import settling_block
-    from ..scenario.scenario import builtin
     doc = {"schema": 1, "grid": grid.identity(), "paper_point": list(PAPER_POINT),
            "margin": "best other controller's value minus AFNTSMDC's, in the metric's SI unit, the "
                      "smallest over the claim's experiments: > 0 exactly where the claim holds; "
@@ -539,9 +538,6 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     -------
     ClaimsOutcome
     """
-    from .report import write_outputs
-    from ..core.io import ensure_output_dir
-    from ..core.outputs import output_lock
     grid = grid.validate()
     jobs = grid_jobs(grid)
     out = ensure_output_dir(outdir)
@@ -557,7 +553,6 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
             files = write_outputs(out, grid, points, doc, metrics_document(grid, points),
                                   info, figures=figures)
         except OSError as exc:     # disk full: one line, exit 1; runs.jsonl, each file whole
-            from ..sweep.store import write_failure
             raise write_failure(getattr(exc, "filename", None) or out, exc) from None
     return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
 
@@ -565,7 +560,6 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
 def cli_claims(args):
     """`nwmr-cosim claims [-o DIR] [--periods S...] [--varrho X...] [--sensing ...]
     [--workers K] [--scheduler ADDR] [--resume]`; exit 1 when runs were lost (incomplete map)."""
-    from .report import terminal_summary
     workers = getattr(args, "workers", None)
     if workers is not None and not 0 <= workers <= 256:
         raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
@@ -576,7 +570,6 @@ def cli_claims(args):
     grid = ClaimsGrid(periods=tuple(args.periods or DEFAULT_PERIODS),
                       varrho=tuple(args.varrho or DEFAULT_VARRHO),
                       sensing=tuple(args.sensing or SENSING))
-    from ..core.signals import sigterm_as_interrupt
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         outcome = run_claims(grid, args.output, workers=workers,
                              scheduler=getattr(args, "scheduler", None),

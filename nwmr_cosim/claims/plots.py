@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 
 from .defaults import format_margin
+import numpy as np
+from ..core.io import atomic_savefig
 
 __all__ = ["heat_maps", "cell_text"]
 
@@ -35,9 +37,7 @@ def heat_maps(out, grid, points):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
     from matplotlib.colors import TwoSlopeNorm
-    from ..core.io import atomic_savefig
     paths = []
     index = {(pt["period"], pt["varrho"], pt["sensing"]): pt for pt in points}
     for idx, cl0 in enumerate(points[0]["claims"] if points else ()):

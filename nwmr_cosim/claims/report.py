@@ -8,10 +8,14 @@ Units: JSON is SI (margins in m, rad or s); claims.md shows x_e margins in cm li
 
 from __future__ import annotations
 
-import math
 
 from ..core.io import atomic_write_json, atomic_write_text
 from .defaults import PAPER_POINT, format_margin
+from ..laws.metrics import DEFAULT_BANDS, SETTLING_DEFINITION
+from ..paper.study import PAPER_EXPERIMENTS
+from ..paper.report import evaluate_claims, load_paper_tables
+import sys
+from .plots import heat_maps
 
 __all__ = ["write_outputs", "write_markdown", "terminal_summary"]
 
@@ -85,9 +89,6 @@ def _alignment(points, idx):
 
 def write_markdown(path, grid, points, info, figures=()):
     """claims.md; returns its path."""
-    from ..laws.metrics import DEFAULT_BANDS, SETTLING_DEFINITION
-    from ..paper.study import PAPER_EXPERIMENTS
-    from ..paper.report import evaluate_claims, load_paper_tables
     n_runs = info.get("jobs")
     L = ["# Where the paper's claims hold: controller period x boundary layer x sensing", ""]
     L += [f"Grid: controller period T (= the plant's communication step) "
@@ -168,11 +169,9 @@ def write_markdown(path, grid, points, info, figures=()):
 def write_outputs(out, grid, points, doc, metrics_doc, info, figures=True):
     """Every file of a claims map into out; returns their paths (claims.json last written is
     the complete one: the heat maps come first, so a plotting error never leaves it stale)."""
-    import sys
     files, figs = [], []
     if figures:
         try:
-            from .plots import heat_maps
             figs = heat_maps(out, grid, points)
         except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the results
             print(f"claims: heat maps not written: {type(exc).__name__}: {exc}", file=sys.stderr)

@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 
 from ..core.errors import UserError
+from ..core.io import read_regular_file
+from ..sweep.store import write_failure
 
 __all__ = ["RunStore", "RECORD_SCHEMA"]
 
@@ -29,7 +31,6 @@ class RunStore:
     def load(self):
         """{key: record} of the complete lines (a truncated last line, the trace of an
         interrupted write, is cut off the file); the first record of a key wins."""
-        from ..core.io import read_regular_file
         # a FIFO in its place would block the read forever: refused like a scenario FIFO
         data = read_regular_file(self.path, "claims record store", limit=2**40)
         if data and not data.endswith(b"\n"):
@@ -54,7 +55,6 @@ class RunStore:
         """One complete line, or nothing: a failed write (disk full) is cut back off the file
         and raised as an EnvironmentFailure. The file is created by the first record, so a call
         that records nothing (a scheduler that does not answer) leaves no store behind."""
-        from ..sweep.store import write_failure
         data = (json.dumps(rec, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
         try:
             if self.fh is None:

@@ -20,6 +20,10 @@ import tempfile
 from pathlib import Path
 
 from .errors import UserError
+import math
+import re
+import tomllib
+import numpy as np
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
            "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",
@@ -42,7 +46,6 @@ def json_safe(obj):
     >>> json_safe({"a": float("nan"), "b": (1.0, np.float64(2.0)), "c": np.array([3, 4])})
     {'a': None, 'b': [1.0, 2.0], 'c': [3, 4]}
     """
-    import math
     if isinstance(obj, dict):
         return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -156,8 +159,6 @@ def read_toml(path, what="file"):
     dict
         the document.
     """
-    import re
-    import tomllib
     p = Path(path)
     data = read_regular_file(p, what)
     try:
@@ -226,7 +227,6 @@ def atomic_write_json(path, obj) -> Path:
 def atomic_write_csv(path, header, columns) -> Path:
     """Write equally long 1-D columns as CSV with a one-line header; floats as repr (the
     shortest string that reads back to the same double, so the file is lossless)."""
-    import numpy as np
     rows = np.column_stack([np.asarray(c, dtype=float) for c in columns]).tolist() if columns else []
     lines = [",".join(header)]
     lines += [",".join(map(repr, r)) for r in rows]

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import types
+import numpy as np
 
 __all__ = ["Ops", "FLOAT", "NUMPY", "symbolic", "sgn", "sat", "sig", "wrap_angle", "NAMES"]
 
@@ -136,7 +137,6 @@ FLOAT = Ops("float", sin=math.sin, cos=math.cos, atan=math.atan, atan2=math.atan
 
 
 def _make_numpy():
-    import numpy as np
 
     def n_sgn(x):
         return np.sign(np.asarray(x, dtype=float))

@@ -16,6 +16,9 @@ import os
 from pathlib import Path
 
 from .errors import EnvironmentFailure, UserError
+import fcntl
+from .io import atomic_write_json
+import errno
 
 __all__ = ["output_lock", "owned_outputs", "replace_outputs", "LOCK_FILE", "MANIFEST_FILE"]
 
@@ -41,11 +44,9 @@ class output_lock:
         self.fh = None
 
     def __enter__(self):
-        import fcntl
         try:
             self.fh = open(self.path, "a+")
         except OSError as exc:
-            import errno
             if isinstance(exc, PermissionError) or exc.errno == errno.EROFS:
                 # the user's choice of directory (not writable): exit 2
                 raise UserError(f"output directory '{self.path.parent}' cannot be locked: "
@@ -107,7 +108,6 @@ def replace_outputs(out, old, files, command):
     list of str
         The names removed.
     """
-    from .io import atomic_write_json
     out = Path(out)
     new = sorted({Path(f).name for f in files})
     removed = []

@@ -54,6 +54,13 @@ from ..core.errors import UserError
 from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
 from .variables import disturbance_config, flatten_params, reference_config, signal
 from ..laws.trajectories import RefSample
+from fmu_build.sampled import Param, Port, SampledModel
+from ..controllers import make_controller
+import numpy as np
+from ..laws.trajectories import Circle
+from ..laws.trajectories import make_trajectory
+from ..laws.disturbance import DisturbanceSource
+from types import SimpleNamespace
 
 __all__ = ["controller_model", "reference_model", "disturbance_model", "TRACEABLE_REFERENCES"]
 
@@ -64,7 +71,6 @@ TIME_NOTE = ("step(t, ...) of a source expects t = t_start + n*h computed as a p
 
 def _sampled_types():
     # fmu_build is a top-level package of the project (never imports nwmr_cosim)
-    from fmu_build.sampled import Param, Port, SampledModel
     return Port, Param, SampledModel
 
 
@@ -129,7 +135,6 @@ def _snap(t, grid):
 # controllers
 
 def _controller_instance(controller, params):
-    from ..controllers import make_controller
     if isinstance(controller, str):
         return make_controller(controller, **params)
     if inspect.isclass(controller):
@@ -178,8 +183,6 @@ def _check_trace(label, names, pairs):
 def _self_check_controller(name, step, init, parameters, outputs, states, period, make):
     """Run the traced step against a fresh float controller (``make()``) over a short
     closed-loop-like input sequence (circle reference, offset start, state carried)."""
-    import numpy as np
-    from ..laws.trajectories import Circle
     ctrl = make()
     p = np.array([q.start for q in parameters])
     x = np.array(init(p)).ravel()
@@ -311,7 +314,6 @@ def reference_model(trajectory, **params):
     fmu_build.sampled.SampledModel
         outputs REFERENCE_SIGNALS (m, m, rad, m/s, rad/s, m/s2, rad/s2) at the time argument.
     """
-    from ..laws.trajectories import make_trajectory
     if isinstance(trajectory, str):
         traj = make_trajectory(trajectory, **params)
     else:
@@ -342,7 +344,6 @@ def reference_model(trajectory, **params):
                                     "other bound)",
                           **({"constraint": "omega != 0 (not a range: > 0 counter-clockwise, "
                                             "< 0 clockwise)"} if traj.name == "circle" else {})})
-    import numpy as np
     p = [q.start for q in model.parameters]
     ts = (0.0, 0.37, 5.0, 12.34, 61.5)
     _check_trace(traj.name, [q.name for q in model.outputs],
@@ -367,9 +368,7 @@ def disturbance_model(disturbances):
     fmu_build.sampled.SampledModel
         outputs F_d (N), T_d (N.m) at the time argument.
     """
-    from ..laws.disturbance import DisturbanceSource
     if isinstance(disturbances, DisturbanceSource):
-        from types import SimpleNamespace
         p = disturbances.params()
         disturbances = [SimpleNamespace(kind=k, channel=c, amplitude=a, t_start=t0, t_end=t1,
                                         frequency=f)

@@ -84,6 +84,16 @@ import zipfile
 from pathlib import Path
 
 from ..core.errors import UserError
+from xml.etree import ElementTree as ET
+import attrs
+from fmpy import read_model_description
+from fmpy.container_fmu.cli import create_container_fmu
+from fmpy.container_fmu.config import Component, Configuration, Connection
+from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
+from ..core.io import atomic_write_bytes, ensure_output_dir
+from .ssp import loop_fmus, ssp_parameters
+from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
+                                    ModelVariable, Unknown)
 
 __all__ = ["export_container", "cli_export_container"]
 
@@ -101,7 +111,6 @@ def _drop_fmi2_time(xml):
     create_container_fmu needs it in the list, but FMI Library (libcosim, other FMIL-based
     importers) rejects an FMI 2 causality="independent" variable without a start value with
     an error; FMI 2 needs no independent variable. ModelStructure indices shift by one."""
-    from xml.etree import ElementTree as ET
     root = ET.fromstring(xml)
     mvs = root.find("ModelVariables")
     first = mvs[0]
@@ -138,16 +147,6 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     -------
     Path
     """
-    import attrs
-    from fmpy import read_model_description
-    from fmpy.container_fmu.cli import create_container_fmu
-    from fmpy.container_fmu.config import Component, Configuration, Connection
-    from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
-                                        ModelVariable, Unknown)
-    from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
-    from ..core.io import atomic_write_bytes, ensure_output_dir
-    from .ssp import loop_fmus, ssp_parameters
-
     if fmi_version not in (2, 3):
         raise UserError(f"fmi_version = {fmi_version!r} is not supported; allowed: 2, 3")
     if backend not in ("native", "pythonfmu"):

@@ -19,6 +19,7 @@ from ..controllers import CONTROLLERS
 from ..core.errors import UserError
 from . import native, pythonfmu
 from .variables import controller_config, disturbance_config, interface, reference_config
+from fmpy.validation import validate_fmu
 
 __all__ = ["export_controller", "export_reference", "export_disturbance", "BACKENDS",
            "check_backend", "controller_variables", "reference_variables", "validate"]
@@ -134,7 +135,6 @@ def reference_variables(name, **params):
 
 def validate(path):
     """fmpy's validation problems of an FMU (empty list: valid)."""
-    from fmpy.validation import validate_fmu
     return validate_fmu(str(path))
 
 

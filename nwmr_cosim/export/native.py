@@ -20,6 +20,13 @@ import re
 from pathlib import Path
 
 from ..core.errors import EnvironmentFailure, UserError
+from fmu_build.build import BuildError
+from fmu_build.native import build_native_fmu
+from ..core.io import ensure_output_dir
+from . import codegen
+from ..laws.trajectories import make_trajectory
+from .variables import disturbance_config
+from ..controllers import make_controller
 
 __all__ = ["resolve_controller", "controller_fmu", "reference_fmu", "disturbance_fmu",
            "FMI_VERSIONS"]
@@ -78,7 +85,6 @@ def resolve_controller(spec):
 def _instance(controller, params):
     """The controller object with params applied (constructor checks: UserError)."""
     if isinstance(controller, str):
-        from ..controllers import make_controller
         return make_controller(controller, **params)
     cls = controller if inspect.isclass(controller) else type(controller)
     base = {} if inspect.isclass(controller) else controller.params()
@@ -111,9 +117,6 @@ def _trace(label, make):
 
 
 def _build(model, output, fmi_version):
-    from fmu_build.build import BuildError
-    from fmu_build.native import build_native_fmu
-    from ..core.io import ensure_output_dir
     output = Path(output)
     if output.suffix.lower() != ".fmu":
         raise UserError(f"output '{output}' must end in .fmu")
@@ -131,7 +134,6 @@ def _build(model, output, fmi_version):
 
 def controller_fmu(controller, output, fmi_version, params):
     """Native controller FMU. Returns the Path (default ``<name>.fmu``)."""
-    from . import codegen
     ctrl = _instance(resolve_controller(controller), params)
     name = getattr(ctrl, "name", type(ctrl).__name__)
     model = _trace(name, lambda: codegen.controller_model(ctrl))
@@ -140,8 +142,6 @@ def controller_fmu(controller, output, fmi_version, params):
 
 def reference_fmu(trajectory, output, fmi_version, params):
     """Native reference FMU (circle, line, figure_eight). Returns the Path."""
-    from . import codegen
-    from ..laws.trajectories import make_trajectory
     traj = make_trajectory(trajectory, **params) if isinstance(trajectory, str) else trajectory
     model = _trace(traj.name, lambda: codegen.reference_model(traj))
     return _build(model, output or f"Reference_{traj.name}.fmu", fmi_version)
@@ -149,8 +149,6 @@ def reference_fmu(trajectory, output, fmi_version, params):
 
 def disturbance_fmu(disturbances, output, fmi_version):
     """Native disturbance source FMU (NWMRDisturbance: F_d, T_d). Returns the Path."""
-    from . import codegen
-    from .variables import disturbance_config
     disturbance_config(disturbances)        # the same checks as the pythonfmu FMU's
     model = _trace("disturbance", lambda: codegen.disturbance_model(disturbances))
     return _build(model, output or "NWMRDisturbance.fmu", fmi_version)

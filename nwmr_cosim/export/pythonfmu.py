@@ -59,6 +59,7 @@ from xml.etree import ElementTree as ET
 from ..core.errors import UserError
 from ..core.io import atomic_write_bytes, ensure_output_dir
 from .variables import UNITS
+from importlib.resources import files
 
 __all__ = ["build", "pythonfmu_version"]
 
@@ -127,7 +128,6 @@ def _closure(modname):
 
 def _template():
     try:
-        from importlib.resources import files
         return (files("nwmr_cosim.export.templates") / "slave.py").read_text(encoding="utf-8")
     except Exception:   # pragma: no cover - source checkout without metadata
         return (_PKG_ROOT / "export" / "templates" / "slave.py").read_text(encoding="utf-8")

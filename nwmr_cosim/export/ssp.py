@@ -61,6 +61,17 @@ for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
 
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES   # noqa: E402
+from ..scenario.scenario import load_scenario
+from ..controllers import make_controller
+from .fmus import controller_variables, reference_variables
+from ..laws.trajectories import make_trajectory
+from fmpy import read_model_description
+from .fmus import export_controller, export_disturbance, export_reference
+from ..fmi.plant import bundled_fmu
+from .fmus import check_backend
+from ..core.io import atomic_write_bytes, ensure_output_dir
+from fmpy.ssp.ssd import Parameter, ParameterSet
+from fmpy.ssp.simulation import simulate_ssp
 
 CONNECTIONS = ([("reference", n, "controller", n) for n in REFERENCE_SIGNALS]
                + [("plant", n, "controller", n) for n in PLANT_SIGNALS]
@@ -75,7 +86,6 @@ def _q(prefix, tag):
 
 
 def _scenario(scenario, allow_disturbances=False):
-    from ..scenario.scenario import load_scenario
     sc = load_scenario(scenario)
     problems = []
     if sc.disturbances and not allow_disturbances:
@@ -98,9 +108,6 @@ def ssp_parameters(scenario, controller="AFNTSMDC", allow_disturbances=False):
     incl. the initial posture from trajectory start + offset, trajectory parameters, gains).
     Disturbances are refused unless allow_disturbances (they need a disturbance component,
     whose values are the FMU's own start values)."""
-    from ..controllers import make_controller
-    from .fmus import controller_variables, reference_variables
-    from ..laws.trajectories import make_trajectory
     sc = _scenario(scenario, allow_disturbances)
     ctrl = make_controller(controller, **sc.gains.get(str(controller).upper(), {}))
     traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
@@ -127,7 +134,6 @@ def _ssv(name, values, types):
 
 
 def _fmu_vars(path):
-    from fmpy import read_model_description
     md = read_model_description(str(path))
     return {v.name: v for v in md.modelVariables}
 
@@ -238,8 +244,6 @@ def loop_fmus(sc, cname, params, workdir, fmi_version=2, backend="native"):
         disturbances, then reference, controller, plant); connections = [(from, connector,
         to, connector)]. Shared by the SSP and the container FMU export.
     """
-    from .fmus import export_controller, export_disturbance, export_reference
-    from ..fmi.plant import bundled_fmu
     workdir = Path(workdir)
     kw = dict(backend=backend, fmi_version=fmi_version if backend == "native" else 2)
     fmus, connections = {}, list(CONNECTIONS)
@@ -279,8 +283,6 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="n
     -------
     Path
     """
-    from .fmus import check_backend
-    from ..core.io import atomic_write_bytes, ensure_output_dir
     check_backend(backend, fmi_version)
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
     output = Path(output or f"{sc.name}.ssp")
@@ -370,7 +372,6 @@ def _read_ssv_files(ssp):
 def fmpy_parameter_set(ssp):
     """The SSP's component-level parameter values as an fmpy ParameterSet with the names
     "component.variable" that fmpy's simulate_ssp(parameter_set=...) expects."""
-    from fmpy.ssp.ssd import Parameter, ParameterSet
     vals, _, _ = _read_ssv_files(ssp)
     ps = ParameterSet(name="nwmr-cosim")
     for comp, d in vals.items():
@@ -390,7 +391,6 @@ def run_ssp_fmpy(ssp, duration=None, step=None, pass_parameters=True):
     gets the initial posture from the parameter set (fmpy records no initial outputs).
     pass_parameters=False runs it the way fmpy reads the SSD alone (bindings ignored).
     """
-    from fmpy.ssp.simulation import simulate_ssp
     vals, stop, h = _read_ssv_files(ssp)
     duration = float(duration if duration is not None else stop)
     h = float(step if step is not None else h)

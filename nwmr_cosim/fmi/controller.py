@@ -28,6 +28,10 @@ import math
 from . import trampoline
 from ..core.errors import FMUError, UserError
 from .ports import PLANT_SIGNALS, REFERENCE_SIGNALS
+from .instance import read_description
+from .instance import open_fmu
+from .instance import STATUS_LABELS
+import numpy as np
 
 __all__ = ["FMUController"]
 
@@ -54,7 +58,6 @@ class FMUController:
     """
 
     def __init__(self, path, parameters=None, instance_name="controller", fast=True):
-        from .instance import read_description
         self.path = str(path)
         md = read_description(self.path)
         major = str(md.fmiVersion).split(".")[0]
@@ -147,7 +150,6 @@ class FMUController:
 
     def reset(self):
         """Instantiate (first call) or fmiReset, set ``parameters``, initialise at t = 0."""
-        from .instance import open_fmu
         self._disarm()               # the instance may be freed below (fmiReset of a Fatal one)
         if self._inst is None:
             try:
@@ -269,7 +271,6 @@ class FMUController:
         return o[0], o[1]
 
     def _fail(self, what, status, t):
-        from .instance import STATUS_LABELS
         label = STATUS_LABELS.get(status, f"status {status}")
         raise FMUError(f"{self.name}: {what} at t = {t!r} returned {label}", log=self.log_text())
 
@@ -298,7 +299,6 @@ class FMUController:
         bool
             False when there is no trampoline (no gcc, or ``fast=False``): use diagnostics().
         """
-        import numpy as np
         if self._ctx is None:
             return False
         n = max(int(n_steps), 0)

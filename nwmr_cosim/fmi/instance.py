@@ -50,6 +50,11 @@ import weakref
 
 from . import log as fmi2_log
 from ..core.errors import FMUError, UserError
+from fmpy import extract
+from fmpy import read_model_description
+from fmpy import fmi2
+from fmpy import fmi3
+import multiprocessing.util as mpu
 
 __all__ = ["FMUInstance", "FMI2Instance", "FMI3Instance", "open_fmu", "read_description",
            "extraction_dirs", "STATUS_LABELS"]
@@ -103,7 +108,6 @@ def _sweep_stale():
 
 def _extract(path, private=False):
     """(directory, key) of the extracted FMU; key is None for a private copy."""
-    from fmpy import extract
     with _LOCK:
         _sweep_stale()
         _arm()
@@ -166,7 +170,6 @@ def _arm():
         return
     _ARMED.append(True)
     try:
-        import multiprocessing.util as mpu
         mpu.Finalize(None, _remove_all, exitpriority=100)
     except Exception:   # pragma: no cover
         pass
@@ -187,7 +190,6 @@ if hasattr(os, "register_at_fork"):
 
 def read_description(path):
     """fmpy's ModelDescription of an FMU file; a missing / unreadable file is a UserError."""
-    from fmpy import read_model_description
     path = str(path)
     if os.path.isdir(path):
         raise UserError(f"FMU '{path}' is a directory; give the .fmu file")
@@ -437,7 +439,6 @@ class FMI2Instance(FMUInstance):
     _REAL = "Real"
 
     def _instantiate(self):
-        from fmpy import fmi2
         cls = fmi2.FMU2Slave if self.kind == "cs" else fmi2.FMU2Model
         fmu = cls(guid=self.model_description.guid, unzipDirectory=self.unzip_dir,
                   modelIdentifier=self.model_identifier, instanceName=self.instance_name)
@@ -484,7 +485,6 @@ class FMI3Instance(FMUInstance):
     _REAL = "Float64"
 
     def _instantiate(self):
-        from fmpy import fmi3
         cls = fmi3.FMU3Slave if self.kind == "cs" else fmi3.FMU3Model
         fmu = cls(guid=self.model_description.instantiationToken, unzipDirectory=self.unzip_dir,
                   modelIdentifier=self.model_identifier, instanceName=self.instance_name)

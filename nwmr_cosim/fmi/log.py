@@ -19,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import itertools
 import weakref
+from fmpy import fmi2
 
 __all__ = ["callbacks", "release", "format_message"]
 
@@ -37,7 +38,6 @@ def _route(env, instance, status, category, message):
 
 def _logger():
     if not _LOGGER:
-        from fmpy import fmi2
         _LOGGER.append(fmi2.fmi2CallbackLoggerTYPE(_route))
     return _LOGGER[0]
 
@@ -48,7 +48,6 @@ def callbacks(owner):
     The owner keeps the returned structure alive as long as the instance lives and calls
     ``release(key)`` after freeing it. Messages of an instance whose owner is gone are dropped.
     """
-    from fmpy import fmi2
     cb = fmi2.fmi2CallbackFunctions()
     cb.logger = _logger()
     cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
@@ -57,7 +56,7 @@ def callbacks(owner):
     _SINKS[key] = weakref.ref(owner)
     cb.componentEnvironment = ctypes.c_void_p(key)
     try:
-        from fmpy.logging import addLoggerProxy
+        from fmpy.logging import addLoggerProxy  # fmpy's C logger proxy is optional: absent on some builds
         addLoggerProxy(ctypes.byref(cb))     # the same never-freed logger every time
     except Exception:
         pass

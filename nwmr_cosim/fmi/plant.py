@@ -20,6 +20,9 @@ import os
 from pathlib import Path
 
 from ..core.errors import UserError
+from fmu_build.build import BuildError, build_fmu, source_digest
+import hashlib
+from fmu_build.build import build_all
 
 FMI_VERSIONS = (2, 3)
 
@@ -44,7 +47,6 @@ def bundled_fmu(fmi_version=2):
             directory cannot be written; the message names the directory and
             $NWMR_COSIM_CACHE, which moves it.
     """
-    from fmu_build.build import BuildError, build_fmu, source_digest
     if fmi_version not in FMI_VERSIONS:
         raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
     d = cache_dir() / source_digest()[:16]
@@ -74,9 +76,7 @@ def fmu_digest(fmu=None):
         "bundled:<source digest>" (the bundled plant's cache key: its variable table and C
         sources), "sha256:<hex>" of the file, or "unreadable" (loading it then fails anyway).
     """
-    import hashlib
     if fmu is None:
-        from fmu_build.build import source_digest
         return f"bundled:{source_digest()[:16]}"
     h = hashlib.sha256()
     try:
@@ -90,7 +90,6 @@ def fmu_digest(fmu=None):
 
 def build_fmus(outdir):
     """Build both plant FMUs into outdir; return their paths [fmi2, fmi3]."""
-    from fmu_build.build import build_all, BuildError
     try:
         Path(outdir).mkdir(parents=True, exist_ok=True)
     except OSError as exc:

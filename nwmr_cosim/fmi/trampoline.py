@@ -37,6 +37,8 @@ import os
 import subprocess
 import tempfile
 import threading
+from .plant import cache_dir
+import platform
 
 __all__ = ["functions", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
 
@@ -241,8 +243,6 @@ def functions():
 
 
 def _load():
-    from .plant import cache_dir
-    import platform
     # a cache directory shared by machines of other architectures holds their builds beside
     digest = hashlib.sha256(_C.encode()).hexdigest()[:16] + "-" + platform.machine()
     d = cache_dir() / "native"

@@ -45,6 +45,7 @@ import numpy as np
 
 from ..core.errors import UserError
 from ..core.ops import FLOAT
+import inspect
 
 __all__ = ["RefSample", "Circle", "Line", "FigureEight", "Spline", "TRAJECTORIES",
            "make_trajectory"]
@@ -421,6 +422,5 @@ def make_trajectory(name, **params):
     try:
         return cls(**params)
     except TypeError as exc:
-        import inspect
         allowed = [p for p in inspect.signature(cls).parameters]
         raise UserError(f"{cls.__name__}: {exc}; allowed parameters: {', '.join(allowed)}") from None

@@ -22,6 +22,7 @@ from importlib import resources
 from ..core.io import atomic_write_json, atomic_write_text
 from ..laws.metrics import COMPONENTS, SETTLING_DEFINITION
 from ..scenario.scenario import paper_values_apply
+from ..scenario.scenario import sampled_layer_gains
 
 __all__ = ["load_paper_tables", "write_metrics", "write_report",
            "format_table", "evaluate_claims", "terminal_summary"]
@@ -370,7 +371,6 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
                          f"{g(ef['tau_R']['total_variation'])} | {g(ef['tau_L']['total_variation'])} | "
                          f"{100 * wr['x_e']:.3f} | {100 * wr['y_e']:.3f} | {wr['phi_e']:.4f} |")
             L.append("")
-    from ..scenario.scenario import sampled_layer_gains
     layer = [(sc.name, c, g) for sc in scenarios for c, g in sampled_layer_gains(sc).items()]
     if layer:
         L += ["## Sampled boundary layer", "",

@@ -26,6 +26,10 @@ from .canvas import DPI, FIGSIZE, grid, plt, reusable_figure, style
 from .sliding_runs import (FAST_PERIOD, SLIDING, SPAN, at_period as _at_period,  # noqa: F401
                            faster_name, faster_problem, has_faster as _has_faster,
                            sliding_window)
+from ..controllers import make_controller
+from ..core.io import atomic_write_csv
+from ..scenario.scenario import sampled_layer_gains
+from .sliding_runs import faster_scenario
 
 __all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window",
            "layer_stats", "sliding_axes", "sliding_layout", "sliding_figure", "sliding_job_figure"]
@@ -39,7 +43,6 @@ def sliding_controllers(runs):
 
 
 def _varrho(sc, controller):
-    from ..controllers import make_controller
     return tuple(make_controller(controller, **sc.gains.get(controller, {})).varrho)
 
 
@@ -163,7 +166,6 @@ def written_sliding_csvs(outdir, scenarios):
 
 
 def _write_sliding_csv(outdir, exp, period, runs):
-    from ..core.io import atomic_write_csv
     for c, r in runs.items():
         atomic_write_csv(sliding_csv_path(outdir, exp, c, period),
                          ["t", "s1", "s2", "tau_R", "tau_L"],
@@ -196,8 +198,6 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
     -------
     matplotlib.figure.Figure
     """
-    from ..scenario.scenario import sampled_layer_gains
-    from .sliding_runs import faster_scenario
     ctrls = sliding_controllers(runs)
     window = sliding_window(sc)
     own = {c: runs[c] for c in ctrls}

@@ -19,6 +19,21 @@ from ..sim.evaluate import build_metrics
 from ..core.errors import EnvironmentFailure, UserError
 from ..scenario.scenario import builtin, load_scenario
 from .sliding_runs import faster_scenarios
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+import signal
+from multiprocessing.connection import wait
+import gc
+from . import report
+from ..core.io import atomic_write_csv
+from ..laws.metrics import COMPONENTS
+from . import plots as _plots
+from ..sim.native import describe, prepare
+from ..core.outputs import output_lock, owned_outputs, replace_outputs
+from ..core.signals import sigterm_as_interrupt
+from ..sim.native import check_backend
+from ..core.io import ensure_output_dir
+from .sliding import written_sliding_csvs
 
 __all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
            "cli_paper", "cli_run"]
@@ -120,10 +135,8 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
     master = runner.master_for(fmu, fmi_version, names)
     if backend == "native":          # built before any fork, so workers never race to build
-        from ..sim.native import prepare
         prepare([*scenarios, *extra], master.fmi_version)
     workers = max(1, min(int(workers or 1), total))
-    import multiprocessing as mp
     forked = "fork" in mp.get_all_start_methods()
     if workers == 1 and (meanwhile is None or not forked):
         with runner.MASTER_LOCK:
@@ -136,7 +149,6 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         return results
     path = master.path
     runner.release_master()          # the workers load their own (in _worker_init)
-    from concurrent.futures import ProcessPoolExecutor
     ctx = mp.get_context("fork") if forked else mp.get_context("spawn")
 
     def done(fut):                   # in the executor's thread: progress as each run ends
@@ -235,7 +247,6 @@ def _groups(kinds, nproc):
 
 def _job_child(jobs, dispenser, p, conn):
     """A forked job process: take jobs until none is left, send (i, ok, path or exception)."""
-    import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     while (i := dispenser.take(p)) is not None:
@@ -259,8 +270,6 @@ def _parallel(jobs, workers, kinds=None):
     process, where matplotlib is imported and the figures are built, draws as well instead of
     waiting. Returns str(result) in job order; the first exception (in job order) is raised
     once every process has stopped, and a forked process that dies is an error, never a wait."""
-    import multiprocessing as mp
-    from multiprocessing.connection import wait
     if workers <= 1 or len(jobs) < 2 or "fork" not in mp.get_all_start_methods():
         return [str(j()) for j in jobs]
     ctx = mp.get_context("fork")
@@ -268,7 +277,6 @@ def _parallel(jobs, workers, kinds=None):
     nproc = min(workers, n)
     dispenser = _Dispenser(ctx, _groups(kinds or [None] * n, nproc))
     done, errors, children = {}, {}, []
-    import gc
     # what exists now (matplotlib, the runs, the figures) outlives the jobs: kept out of the
     # cyclic collector's full passes here and in the forked process (a full pass over it
     # costs ~0.07 s and, after a fork, copies every page it touches)
@@ -324,13 +332,10 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
     `faster`: the sliding figures' faster-period runs if already made ({name: {controller:
     RunResult}}, see plots.figure_jobs); `results` holds the experiments' runs only.
     """
-    from . import report
-    from ..core.io import atomic_write_csv
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
     jobs = []
     if plots:          # the slow jobs first, so two workers finish at about the same time
-        from .. import plots as _plots
         fmu = (fmu_info or {}).get("path")        # the faster-period runs use the run's plant
         jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
                                    fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
@@ -342,7 +347,6 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
     done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs])
     figs, files = done[:n_fig], done[n_fig:]
     if plots:      # the data of the sliding figures' faster-period runs
-        from .sliding import written_sliding_csvs
         files += written_sliding_csvs(outdir, scenarios)
     metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
     files += report.write_metrics(outdir, metrics, extra)
@@ -355,7 +359,6 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
 def _bands_arg(values):
     if values is None:
         return None
-    from ..laws.metrics import COMPONENTS
     bands = {}
     for k, v in zip(COMPONENTS, values):
         if not v > 0 or v != v or v == float("inf"):
@@ -393,7 +396,6 @@ def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
         _progress(msg)
 
     def prepare():
-        from .. import plots as _plots
         _plots.prewarm(scenarios, paper_mode)
 
     res = run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version, names=names,
@@ -408,8 +410,6 @@ def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
 
 def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version, t_sim,
             backend="python", faster=None):
-    from . import report
-    from ..sim.native import describe, prepare
     fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
     fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
                 "simulation_wall_time_s": round(t_sim, 4),
@@ -437,8 +437,6 @@ def _run_into(outdir, command, run, finish):
     """Lock outdir, run (-> (results, faster runs, simulation wall time)), write the outputs,
     then remove the stale outputs of a previous run of this tool (only files its manifest
     lists) and record this run's files."""
-    from ..core.outputs import output_lock, owned_outputs, replace_outputs
-    from ..core.signals import sigterm_as_interrupt
     with sigterm_as_interrupt(), output_lock(outdir, command):
         old = owned_outputs(outdir)
         rc, files = finish(*run())
@@ -459,14 +457,12 @@ def _workers_arg(args):
 
 
 def _backend_arg(args):
-    from ..sim.native import check_backend
     return check_backend(getattr(args, "backend", None) or "python")
 
 
 def cli_paper(args):
     """`nwmr-cosim paper [-o DIR]`: exit 0 all runs ok, 1 a run failed or the disk is full,
     2 bad input."""
-    from ..core.io import ensure_output_dir
     workers = _workers_arg(args)
     backend = _backend_arg(args)
     bands = _bands_arg(getattr(args, "settling_band", None))
@@ -483,7 +479,6 @@ def cli_paper(args):
 
 def cli_run(args):
     """`nwmr-cosim run SCENARIO [-o DIR]`: exit codes as cli_paper."""
-    from ..core.io import ensure_output_dir
     workers = _workers_arg(args)
     backend = _backend_arg(args)
     sc = load_scenario(args.scenario)

@@ -20,6 +20,11 @@ import math
 from fmu_build.variables import BY_NAME as _PLANT_VARS, RANGES as _PLANT_RANGES
 
 from ..core.errors import UserError
+import argparse
+from ..core.io import TEMP_NAME_EXTRA
+from ..laws import trajectories as tr
+from .. import controllers
+import inspect
 
 CONTROLLER_NAMES = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 
@@ -105,7 +110,6 @@ def check_duration(value, step=None, key="duration"):
 
 def duration_arg(text):
     """argparse type of `--duration`: check_duration without the step (known later)."""
-    import argparse
     try:
         value = float(text)
     except ValueError:
@@ -127,7 +131,6 @@ _NAME_FORBIDDEN = '/\\:*?"<>|'      # path separators and what Windows file name
 
 
 def _name_max_bytes():
-    from ..core.io import TEMP_NAME_EXTRA
     return _FS_NAME_MAX - TEMP_NAME_EXTRA - max(len(s.encode()) for s in NAME_FILE_SUFFIXES)
 
 
@@ -166,13 +169,11 @@ def check_name(name):
 
 
 def trajectory_class(name):
-    from .. import trajectories as tr
     by_name = {cls.name: cls for cls in (tr.Circle, tr.Line, tr.FigureEight, tr.Spline)}
     return by_name.get(str(name).lower().replace("-", "_"))     # make_trajectory's lookup
 
 
 def controller_class(name):
-    from .. import controllers
     name = str(name).upper()                                     # make_controller's lookup
     return getattr(controllers, name) if name in controllers.CONTROLLERS else None
 
@@ -226,7 +227,6 @@ def check_parameter_kinds(where, cls, params):
     """
     if cls is None:
         return
-    import inspect
     sig = inspect.signature(cls).parameters
     for k, v in params.items():
         p = sig.get(k)
@@ -238,8 +238,4 @@ def check_parameter_kinds(where, cls, params):
 
 
 def controller_names():
-    try:
-        from ..controllers import CONTROLLERS
-        return tuple(CONTROLLERS)
-    except ImportError:
-        return CONTROLLER_NAMES
+    return tuple(controllers.CONTROLLERS)

@@ -29,6 +29,15 @@ from ..core.errors import UserError
 from .rules import (CONTROLLER_NAMES, PLANT_PARAMETERS, SET_BY_TRAJECTORY,
                              controller_class, controller_names, num, trajectory_class,
                              check_duration, check_name, check_parameter_kinds, duration_arg)
+from ..laws.metrics import DEFAULT_BANDS
+from ..laws.metrics import COMPONENTS
+from ..laws.trajectories import make_trajectory
+from ..controllers import make_controller
+import tomli_w
+from ..core.io import atomic_write_text
+from ..core.io import read_toml
+from ..laws.disturbance import DisturbanceSource
+import numpy as np
 
 __all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "load_scenario",
            "scenario_from_dict", "scenario_to_dict", "scenario_to_toml", "save_scenario",
@@ -124,7 +133,6 @@ class Scenario:
         return self.window[0] if self.window is not None else 0.0
 
     def bands(self):
-        from ..laws.metrics import DEFAULT_BANDS
         return {**DEFAULT_BANDS, **self.settling_band}
 
     def with_duration(self, duration, check_window=False, key="--duration"):
@@ -227,7 +235,6 @@ class Scenario:
         if self.settling_from is not None:
             self.settling_from = num("metrics.", "settling_from", self.settling_from)
         self.check_window()
-        from ..laws.metrics import COMPONENTS
         for k, v in list(self.settling_band.items()):
             if k not in COMPONENTS:
                 raise UserError(f"metrics.settling_band.{k} is unknown; allowed: {', '.join(COMPONENTS)}")
@@ -246,11 +253,9 @@ class Scenario:
 
     def check_objects(self):
         """Build the trajectory and every controller once, so bad parameters fail up front."""
-        from ..laws.trajectories import make_trajectory
         check_parameter_kinds("trajectory.params.", trajectory_class(self.trajectory),
                               self.trajectory_params)
         make_trajectory(self.trajectory, **self.trajectory_params)
-        from ..controllers import make_controller
         for c, g in self.gains.items():       # also gains of controllers not run
             check_parameter_kinds(f"gains.{c}.", controller_class(c), g)
         for c in self.controllers:
@@ -413,12 +418,10 @@ def scenario_to_dict(sc):
 
 
 def scenario_to_toml(sc):
-    import tomli_w
     return tomli_w.dumps(scenario_to_dict(sc))
 
 
 def save_scenario(sc, path):
-    from ..core.io import atomic_write_text
     return atomic_write_text(path, scenario_to_toml(sc))
 
 
@@ -432,7 +435,6 @@ def load_scenario(spec, check_names=True):
     p = Path(spec)
     if p.suffix.lower() != ".toml" and not p.exists():
         raise UserError(f"scenario {spec!r} is unknown; allowed: {', '.join(BUILTINS)} or a .toml file")
-    from ..core.io import read_toml
     doc = read_toml(p, "scenario file")
     try:
         sc = scenario_from_dict(doc, check_names=check_names)
@@ -448,7 +450,6 @@ def load_scenario(spec, check_names=True):
 
 def disturbance_source(disturbances):
     """The scenario's disturbances as a DisturbanceSource (the one the SSP export ships)."""
-    from ..laws.disturbance import DisturbanceSource
     ds = list(disturbances)
     return DisturbanceSource(kinds=[d.kind for d in ds], channels=[d.channel for d in ds],
                              amplitude=[d.amplitude for d in ds], t_start=[d.t_start for d in ds],
@@ -460,7 +461,6 @@ def disturbance_signals(disturbances, t):
 
     Sampled point by point from ``disturbance_source`` (scalar math), so the exported
     disturbance FMU produces the same numbers bit for bit."""
-    import numpy as np
     src = disturbance_source(disturbances)
     t = np.asarray(t, dtype=float)
     FT = np.array([src.sample(float(x)) for x in t.ravel()], dtype=float).reshape(t.shape + (2,))
@@ -476,8 +476,6 @@ def sampled_layer_gains(sc):
     at t = 0 (a lower bound: the adaptation only increases c_hat; the sig(s)^mu term adds more).
     CSMDC: g_i = T k_ci / varrho_i. Returns {controller: (g_1, g_2)}.
     """
-    from ..controllers import make_controller
-    from ..laws.trajectories import make_trajectory
     ref = make_trajectory(sc.trajectory, **sc.trajectory_params).sample(0.0)
     out = {}
     for name in sc.controllers:

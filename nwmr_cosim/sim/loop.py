@@ -44,6 +44,7 @@ import numpy as np
 from ..fmi import trampoline
 from ..core.errors import FMUError, UserError
 from ..fmi.trampoline import TERMINATE, call_name
+from ..fmi.instance import open_fmu
 
 __all__ = ["ClosedLoop", "LoopOutcome", "uniform_clock", "ZeroFirstSample", "COUPLINGS",
            "DIVERGED", "STATE"]
@@ -304,7 +305,6 @@ class ClosedLoop:
 def _columns(rows):
     """[{name: value} per step] -> {name: float64 array} (names of the first row; a name a
     later row lacks is NaN there)."""
-    import numpy as np
     names = list(rows[0])
     if not names:
         return {}
@@ -334,7 +334,6 @@ def plant_loop(path, outputs=STATE, instance_name="plant"):
     ClosedLoop
         ``.instance`` is the FMUInstance (initialise before ``run``, close after).
     """
-    from ..fmi.instance import open_fmu
     inst = open_fmu(path, "cs", instance_name)
     outputs = tuple(outputs)
     try:

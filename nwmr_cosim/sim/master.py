@@ -50,6 +50,9 @@ from ..fmi import instance as fmu_instance
 from ..core.errors import FMUError, UserError
 from .loop import ClosedLoop, uniform_clock
 from .sensors import SensorModel, sensor_active as _sensor_active
+from ..laws.metrics import wrap_angle
+from ..laws.metrics import tracking_errors
+from ..fmi.plant import bundled_fmu
 
 __all__ = ["Master", "RunResult", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
            "INPUTS", "OUTPUTS", "PARAMETERS", "REQUIRED", "ZeroController"]
@@ -174,7 +177,6 @@ class RunResult:
     def columns(self):
         """(header, columns) for a CSV: time, outputs, phi wrapped, inputs, reference, errors,
         measurements and diagnostics."""
-        from ..laws.metrics import wrap_angle
         head, cols = ["t"], [self.t]
         for k, v in self.outputs.items():
             if k == "phi":
@@ -213,7 +215,6 @@ class Master:
 
     def __init__(self, fmu=None, fmi_version=2, names=None, instance_name="plant"):
         if fmu is None:
-            from ..fmi.plant import bundled_fmu
             fmu = bundled_fmu(fmi_version=fmi_version)
         self.path = str(fmu)
         md = fmu_instance.read_description(self.path)
@@ -407,7 +408,6 @@ class Master:
         outputs = {k: Y[:, i].copy() for i, k in enumerate(self.outputs)}
         inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
         reference = {k: c[:m].copy() for k, c in references.columns.items()}
-        from ..laws.metrics import tracking_errors
         xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
                                      reference["x_r"], reference["y_r"], reference["phi_r"])
         diags = {}

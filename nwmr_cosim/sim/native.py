@@ -32,7 +32,6 @@ import inspect
 import os
 import tempfile
 import threading
-from pathlib import Path
 
 from ..core.errors import UserError
 
@@ -73,7 +72,6 @@ def check_backend(backend):
 
 def _split_gains(name, gains):
     """(controller instance with the gains, structural choices as a sorted tuple)."""
-    from ..controllers import make_controller
     ctrl = make_controller(name, **gains)          # validates names and ranges (UserError)
     cls = type(ctrl)
     values = {k: getattr(ctrl, k) for k in inspect.signature(cls).parameters}
@@ -84,8 +82,6 @@ def _split_gains(name, gains):
 def _trace(name, choices, full=None):
     """(SampledModel, key) memoised; full: gains to build in (when the variable table of the
     default build does not cover the scenario's parameters)."""
-    from fmu_build.native import generate_casadi, model_guid
-    from ..export.codegen import controller_model
     mkey = (name, choices, full)
     with _LOCK:
         hit = _MODELS.get(mkey)
@@ -108,14 +104,11 @@ def _trace(name, choices, full=None):
 
 
 def _cache_root():
-    from ..fmi.plant import cache_dir
     return cache_dir() / "native"
 
 
 def _build(model, key, fmi_version):
     """The cached FMU file of a traced model (built on a miss, atomically)."""
-    from fmu_build.build import BuildError
-    from fmu_build.native import build_native_fmu
     d = _cache_root()
     path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}.fmu"
     if path.is_file():
@@ -143,7 +136,6 @@ def _build(model, key, fmi_version):
 
 
 def _flat(values, cls):
-    from ..export.variables import flatten_params
     _, pvars = flatten_params(cls, values, tunable=True)
     return {v["name"]: v["start"] for v in pvars if v.get("type") != "Integer"}
 
@@ -221,8 +213,6 @@ def controller_for(sc, ctrl_name, fmi_version=2):
         Its ``parameters`` are the scenario's gains (set at the master's reset); ``name`` is
         the controller's name, as a Python controller's.
     """
-    from ..fmi.controller import FMUController
-    from ..scenario.scenario import run_gains
     path, params = _resolve(ctrl_name, run_gains(sc, ctrl_name), fmi_version)
     with _LOCK:
         if _CTRL["pid"] != os.getpid():      # inherited over fork: not ours to use or free
@@ -251,7 +241,6 @@ def prepare(scenarios, fmi_version=2):
     dict
         {controller: FMU path (str)} (the last scenario's, when they differ).
     """
-    from ..scenario.scenario import run_gains
     out = {}
     for sc in scenarios:
         for c in sc.controllers:
@@ -291,5 +280,14 @@ def release_all():
 
 
 import atexit  # noqa: E402 - registered after the definitions it calls
+from ..controllers import make_controller
+from fmu_build.native import generate_casadi, model_guid
+from ..export.codegen import controller_model
+from ..fmi.plant import cache_dir
+from fmu_build.build import BuildError
+from fmu_build.native import build_native_fmu
+from ..export.variables import flatten_params
+from ..fmi.controller import FMUController
+from ..scenario.scenario import run_gains
 
 atexit.register(release_all)

@@ -25,6 +25,14 @@ from ..controllers import make_controller
 from ..core.errors import EnvironmentFailure, FMUError, UserError
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import run_gains
+from .master import Master
+import numpy as np
+from .master import reference_grid
+from ..scenario.scenario import disturbance_signals
+import socket
+from ..fmi.plant import cache_dir
+from .native import controller_for
+from .native import check_backend
 
 __all__ = ["master_for", "release_master", "process_stats",
            "make_run_objects", "run_one", "open_master", "MASTER_LOCK"]
@@ -53,7 +61,6 @@ def open_master(fmu=None, fmi_version=2, names=None):
     -------
     Master
     """
-    from .master import Master
     cwd = os.getcwd()
     try:
         return Master(fmu, fmi_version=fmi_version, names=names or None)
@@ -94,7 +101,6 @@ def master_for(fmu=None, fmi_version=2, names=None):
         The FMU cannot be built or loaded (see `open_master`).
     """
     if fmu is None:       # the bundled FMU lives in the cache directory of this moment
-        from ..fmi.plant import cache_dir
         where = ("bundled", str(cache_dir()))
     else:
         where = str(fmu)
@@ -158,10 +164,8 @@ def make_run_objects(sc, ctrl_name, backend="python", fmi_version=2):
     """
     traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
     if backend == "native":
-        from .native import controller_for
         return controller_for(sc, ctrl_name, fmi_version), traj
     if backend != "python":
-        from .native import check_backend
         check_backend(backend)
     return make_controller(ctrl_name, **run_gains(sc, ctrl_name)), traj
 
@@ -200,9 +204,6 @@ _INPUTS_LOCK = threading.Lock()
 
 def _run_inputs(sc, traj):
     """(master.ReferenceGrid, (F_d, T_d) or None) of scenario sc, sampled once per value."""
-    import numpy as np
-    from .master import reference_grid
-    from ..scenario.scenario import disturbance_signals
     key = (repr(traj), sc.n_steps, sc.step, repr(sc.disturbances))
     with _INPUTS_LOCK:
         hit = _INPUTS.get(key)
@@ -235,7 +236,6 @@ def environment_failure(exc, what="loading the plant FMU"):
     -------
     EnvironmentFailure
     """
-    import socket
     msg = " ".join(str(exc).split()) or type(exc).__name__
     return EnvironmentFailure(f"worker {socket.gethostname()} pid {os.getpid()}: {what} failed: {msg}",
                               worker=f"{socket.gethostname()}:{os.getpid()}")

@@ -12,6 +12,12 @@ from __future__ import annotations
 import time
 
 from ..core.errors import EnvironmentFailure, UserError
+import socket
+import struct
+from urllib.parse import urlsplit
+import multiprocessing
+import signal
+import threading
 
 __all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "completed", "cancel_quietly",
            "sigint_ignored", "close_cluster"]
@@ -30,9 +36,6 @@ def _probe_dask(address, timeout):
     `timeout` s. A dask server speaks first; a silent socket, an HTTP server (waiting for a
     request) or an SSH banner (read as an absurd frame length) is refused here, because
     dask's own client waits forever on the first and tries to allocate exabytes on the last."""
-    import socket
-    import struct
-    from urllib.parse import urlsplit
     if "://" not in address:
         address = "tcp://" + address
     u = urlsplit(address)
@@ -183,7 +186,6 @@ def close_cluster(cluster):
     """Close a LocalCluster (its nannies terminate, then kill, a worker stuck in a task); a
     worker process still alive when that fails is killed, so the command ends with its one
     line and never waits on it."""
-    import multiprocessing
     pids = set()
     for nanny in getattr(cluster, "workers", {}).values():   # this cluster's processes only
         pid = getattr(getattr(getattr(nanny, "process", None), "process", None), "pid", None)
@@ -206,15 +208,12 @@ class sigint_ignored:
     reaches only this process, which shuts the cluster down: no traceback from every worker."""
 
     def __enter__(self):
-        import signal
-        import threading
         self.old = None
         if threading.current_thread() is threading.main_thread():
             self.old = signal.signal(signal.SIGINT, signal.SIG_IGN)
         return self
 
     def __exit__(self, *exc):
-        import signal
         if self.old is not None:
             signal.signal(signal.SIGINT, self.old)
 

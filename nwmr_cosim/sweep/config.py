@@ -31,6 +31,10 @@ import numpy as np
 from ..core.errors import UserError
 from ..laws.metrics import METRICS
 from ..core.sampling import make_distribution, sample_rng
+from ..core.io import read_toml
+from ..scenario.scenario import BUILTINS, builtin, load_scenario, scenario_from_dict, scenario_to_dict
+from ..scenario.scenario import PLANT_PARAMETERS
+from ..controllers import CONTROLLERS
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "parse_key", "draw_sample",
            "sample_scenario", "DEFAULT_HEADLINE", "jsonable"]
@@ -93,7 +97,6 @@ def jsonable(obj):
 def load_config(path, samples=None, backend=None):
     """Read and validate a sweep TOML file; `samples` overrides its N, `backend` its
     backend ("python" or "native")."""
-    from ..core.io import read_toml
     p = Path(path)
     doc = read_toml(p, "sweep config")
     try:
@@ -124,7 +127,6 @@ def _deep_merge(a, b):
 def config_from_dict(doc, base_dir=".", source="<config>", samples=None, backend=None):
     """Validate the TOML document of a sweep config; returns a SweepConfig (backend, if
     given, overrides the document's ``backend``)."""
-    from ..scenario.scenario import BUILTINS, builtin, load_scenario, scenario_from_dict, scenario_to_dict
     if not isinstance(doc, dict):
         raise UserError("the sweep config must be a table")
     for k in doc:
@@ -294,7 +296,6 @@ _REFUSED = {"name", "description", "controllers", "fmu"}
 
 def _target_unit(path, doc, where):
     """The SI unit of the scenario value at path (None: unknown, the unit is a label)."""
-    from ..scenario.scenario import PLANT_PARAMETERS
     head = path[0]
     if head in _REFUSED:
         raise UserError(f"{where}{head} cannot be a distribution; allowed: numeric scenario values "
@@ -307,7 +308,6 @@ def _target_unit(path, doc, where):
                             + ", ".join("plant." + k for k in PLANT_PARAMETERS))
         return PLANT_PARAMETERS[path[1]][3]
     if head == "gains":
-        from ..controllers import CONTROLLERS
         if n != 3 or path[1] not in CONTROLLERS or not isinstance(path[2], str):
             raise UserError(f"{where}needs gains.<CONTROLLER>.<parameter>; controllers: {', '.join(CONTROLLERS)}")
         return None
@@ -369,7 +369,6 @@ def draw_sample(cfg, i):
 
 def sample_scenario(cfg, i, draws=None):
     """The validated Scenario of sample i (UserError if a drawn value is out of range)."""
-    from ..scenario.scenario import scenario_from_dict
     draws = draw_sample(cfg, i) if draws is None else draws
     doc = copy.deepcopy(cfg.base)
     for k, path, _ in cfg.distributions:

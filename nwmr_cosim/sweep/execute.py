@@ -38,6 +38,11 @@ from .store import (CONFIG_FILE, RESULTS_FILE, ResultWriter, open_store, output_
 from ..laws.metrics import METRICS
 from ..sim.evaluate import run_metrics
 from .config import draw_sample, sample_scenario
+import logging
+from ..core.io import ensure_output_dir
+from .summary import summarize, write_summary
+from ..sim.native import prepare
+from ..scenario.scenario import scenario_from_dict
 
 __all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
            "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
@@ -208,7 +213,6 @@ class _Dask:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
     def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
-        import logging
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
         self.cluster = None
@@ -267,7 +271,6 @@ class _Dask:
     def close(self):
         """Shut the client (and our LocalCluster) down within bounded time: an exception on
         its way out must not wait on a busy or stuck worker (see ``_close_cluster``)."""
-        import logging
         # a shutdown under way (Ctrl-C) makes dask log connection errors: not the user's concern
         logging.getLogger("distributed").setLevel(logging.CRITICAL)
         try:
@@ -327,7 +330,6 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         A worker cannot run samples, or results.csv cannot be written (exit 1); the rows
         written so far are whole.
     """
-    from ..core.io import ensure_output_dir
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
         return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
@@ -408,7 +410,6 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
     files = [csv_path, cfg_path]
     summ = {}
     if summary:
-        from .summary import summarize, write_summary
         rows, _ = read_results(csv_path, header)
         complete = sort_rows(cfg, rows)
         try:
@@ -435,6 +436,4 @@ def _check_fmu(cfg):
     except FMUError as exc:
         raise UserError(f"plant FMU: {exc}") from None
     if getattr(cfg, "backend", "python") == "native":   # build them here, before any worker
-        from ..sim.native import prepare
-        from ..scenario.scenario import scenario_from_dict
         prepare([scenario_from_dict(cfg.base)], m.fmi_version)

@@ -26,6 +26,10 @@ from ..core.errors import EnvironmentFailure, UserError
 from ..core.outputs import output_lock  # noqa: F401 - re-exported: the sweep takes its lock here
 from ..laws.metrics import METRICS
 from .config import jsonable
+from ..core.io import read_regular_file
+from ..fmi.plant import fmu_digest
+from ..core.io import atomic_write_json
+from ..core.io import atomic_write_text
 
 __all__ = ["results_header", "row_values", "read_results", "ResultWriter", "output_lock",
            "open_store", "sort_rows", "rewrite_sorted", "CONFIG_FILE", "RESULTS_FILE"]
@@ -78,7 +82,6 @@ def _parse(v):
 def read_results(path, header=None, repair=False):
     """Rows of results.csv as dicts (complete lines only). With repair=True a truncated last
     line (an interrupted write) is cut off the file. Returns (rows, n_ignored_lines)."""
-    from ..core.io import read_regular_file
     p = Path(path)
     data = read_regular_file(p, "sweep results", limit=2**40)   # a FIFO would block forever
     ignored = 0
@@ -166,7 +169,6 @@ class ResultWriter:
 
 # -- identity and resume -------------------------------------------------------------------------
 def _identity(cfg):
-    from ..fmi.plant import fmu_digest
     # the FMU's content too: the config names it by path ("bundled" or a file), and a rebuilt
     # plant or another file at that path must not add its rows to the old plant's
     return {"schema": 1, "config": jsonable(cfg.normalised()), "token": cfg.token(),
@@ -174,7 +176,6 @@ def _identity(cfg):
 
 
 def _read_identity(path):
-    from ..core.io import read_regular_file
     if not os.path.lexists(path):
         return None, "is missing"
     try:
@@ -216,7 +217,6 @@ def open_store(out, cfg, resume):
         Another sweep's directory, an identity that is missing or does not match, or fewer
         samples asked for than are on disk.
     """
-    from ..core.io import atomic_write_json
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
     ident = _identity(cfg)
     if csv_path.exists() and not resume:
@@ -275,7 +275,6 @@ def sort_rows(cfg, rows):
 
 def rewrite_sorted(path, header, rows):
     """Rewrite results.csv atomically with the given (sorted) rows."""
-    from ..core.io import atomic_write_text
     text = csv_line(header) + "".join(csv_line([r.get(k) for k in header]) for r in rows)
     atomic_write_text(path, text)
 

@@ -20,6 +20,10 @@ import numpy as np
 
 from ..core.io import json_safe
 from ..laws.metrics import METRIC_UNITS, METRICS
+from ..laws.metrics import settling_block
+from ..scenario.scenario import scenario_from_dict
+from ..core.io import atomic_write_json, atomic_write_text
+from ..core.io import atomic_savefig
 
 __all__ = ["summarize", "write_summary", "spearman"]
 
@@ -76,8 +80,6 @@ def _metric_value(r, m):
 
 def summarize(cfg, rows, run_info=None):
     """The summary.json document from the (sorted, de-duplicated) result rows."""
-    from ..laws.metrics import settling_block
-    from ..scenario.scenario import scenario_from_dict
     sc = scenario_from_dict(cfg.base)
     numeric = [k for k in cfg.keys
                if any(isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool) for r in rows)]
@@ -152,7 +154,6 @@ def _cell(v, m):
 
 def write_summary(out, cfg, summ, rows, figures=True):
     """summary.json, summary.md and the figures (atomic writes); returns their paths."""
-    from ..core.io import atomic_write_json, atomic_write_text
     files = []
     figs = []
     try:
@@ -215,7 +216,6 @@ def _figures(out, cfg, summ, rows):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from ..core.io import atomic_savefig
     figs = []
     ctrls = cfg.controllers
     # 1. distributions of every metric per controller ------------------------------------------

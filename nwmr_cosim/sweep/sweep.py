@@ -24,6 +24,7 @@ from ..sim.evaluate import run_metrics
 from .config import SweepConfig, config_from_dict, draw_sample, load_config, sample_scenario
 from .execute import DEFAULT_CONNECT_TIMEOUT, SweepOutcome, run_sample, run_sweep
 from .summary import summarize, write_summary
+from ..core.signals import sigterm_as_interrupt
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario",
            "run_metrics", "run_sample", "run_sweep", "SweepOutcome", "read_results", "summarize",
@@ -40,7 +41,6 @@ def cli_sweep(args):
         0: every sample recorded; 1: samples lost to worker crashes or an environment failure
         (raised as EnvironmentFailure, printed by the CLI); 2: bad input (UserError).
     """
-    from ..core.signals import sigterm_as_interrupt
     samples = getattr(args, "samples", None)
     if samples is not None and samples < 1:
         raise UserError(f"--samples = {samples!r} is out of range; allowed: >= 1")
