@@ -1,30 +1,121 @@
 """The `nwmr-cosim` command line (contract: shared design.md, "CLI contract").
 
-This module only parses arguments; each subcommand calls one function `cli_<name>(args)` of
-the module that does the work, so a reader can go from a command straight to its code.
-A `UserError` becomes a one-line message and exit code 2, never a traceback.
+This module parses arguments and calls the library: each subcommand is one handler below
+that passes plain arguments to one public function (the same ones `import nwmr_cosim as nc`
+offers) and prints what it returned. A `UserError` becomes a one-line message and exit code 2,
+never a traceback.
 """
 
 import argparse
 import importlib
 import sys
 
-from .core.errors import EnvironmentFailure, UserError, FMUError
+from .core.errors import EnvironmentFailure, FMUError, UserError
 from .scenario.scenario import duration_arg
 
-# subcommand -> (module, function)
-_COMMANDS = {
-    "build-fmu": ("nwmr_cosim.fmi.plant", "cli_build_fmu"),
-    "paper": ("nwmr_cosim.paper.study", "cli_paper"),
-    "run": ("nwmr_cosim.paper.study", "cli_run"),
-    "export-controller": ("nwmr_cosim.export.fmus", "cli_export_controller"),
-    "export-reference": ("nwmr_cosim.export.fmus", "cli_export_reference"),
-    "export-ssp": ("nwmr_cosim.export.ssp", "cli_export_ssp"),
-    "export-container": ("nwmr_cosim.export.container", "cli_export_container"),
-    "analyze": ("nwmr_cosim.analysis", "cli_analyze"),
-    "sweep": ("nwmr_cosim.sweep.sweep", "cli_sweep"),
-    "claims": ("nwmr_cosim.claims.map", "cli_claims"),
-}
+
+# Each handler imports its command's modules when it runs: `nwmr-cosim --help` and each command
+# load only what that command needs, and a missing dependency of one command (say python-control
+# for analyze) breaks that command alone, with one line (main's ImportError branch).
+def _lib(name):
+    return importlib.import_module(name)
+
+
+def _build_fmu(a):
+    for path in _lib("nwmr_cosim.fmi.plant").build_fmus(a.output):
+        print(path)
+    return 0
+
+
+def _paper(a):
+    return _lib("nwmr_cosim.paper.study").write_paper(
+        a.output, duration=a.duration, fmi_version=a.fmi_version, fmu=a.fmu, workers=a.workers,
+        settling_band=a.settling_band, plots=not a.no_plots, backend=a.backend)
+
+
+def _run(a):
+    return _lib("nwmr_cosim.paper.study").write_run(
+        a.scenario, a.output, duration=a.duration, fmi_version=a.fmi_version, fmu=a.fmu,
+        workers=a.workers, settling_band=a.settling_band, plots=not a.no_plots, backend=a.backend)
+
+
+def _print_valid(path):
+    problems = _lib("nwmr_cosim.export.fmus").validate(path)
+    if problems:
+        raise UserError(f"exported FMU '{path}' fails validation: {'; '.join(problems)}")
+    print(path)
+    return 0
+
+
+def _export_controller(a):
+    return _print_valid(_lib("nwmr_cosim.export.fmus").export_controller(
+        a.name, a.output, backend=a.backend, fmi_version=a.fmi_version))
+
+
+def _export_reference(a):
+    return _print_valid(_lib("nwmr_cosim.export.fmus").export_reference(
+        a.name, a.output, backend=a.backend, fmi_version=a.fmi_version))
+
+
+def _export_ssp(a):
+    print(_lib("nwmr_cosim.export.ssp").export_ssp(a.scenario, a.output, a.controller, backend=a.backend,
+                                        fmi_version=a.fmi_version))
+    return 0
+
+
+def _export_container(a):
+    print(_lib("nwmr_cosim.export.container").export_container(a.scenario, a.output, a.controller,
+                                                    fmi_version=a.fmi_version, backend=a.backend))
+    return 0
+
+
+def _analyze(a):
+    for path in _lib("nwmr_cosim.analysis.report").write_analysis(a.output):
+        print(path)
+    return 0
+
+
+def _sweep(a):
+    if a.scheduler and a.workers:
+        print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
+              file=sys.stderr)
+    cfg, outcome = _lib("nwmr_cosim.sweep.sweep").sweep(
+        a.config, a.output, samples=a.samples, workers=a.workers, scheduler=a.scheduler,
+        resume=a.resume, connect_timeout=a.connect_timeout, backend=a.backend)
+    s = outcome.summary
+    print(f"{'controller':<10s} {'runs':>5s} {'failed':>6s} {'y_e_rms median/p95/worst [cm]':>32s}")
+    for c in cfg.controllers:
+        b = s["per_controller"][c]
+        st = b["metrics"]["y_e_rms"]
+        cells = "/".join("-" if st[k] is None else f"{100 * st[k]:.3f}" for k in ("median", "p95", "worst"))
+        print(f"{c:<10s} {b['runs']:>5d} {b['failed']:>6d} {cells:>32s}")
+    print(f"{outcome.runs_this_call} runs in {outcome.elapsed_s:.1f} s; "
+          f"{len(outcome.files)} files in {outcome.outdir}")
+    if outcome.lost_samples:
+        print(f"sweep: {len(outcome.lost_samples)} samples lost to worker errors (first: "
+              f"{outcome.lost_samples[0][1]}); run again with --resume to retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _claims(a):
+    outcome = _lib("nwmr_cosim.claims.map").claims_map(
+        a.output, periods=a.periods, varrho=a.varrho, sensing=a.sensing, workers=a.workers,
+        scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout)
+    print(_lib("nwmr_cosim.claims.report").terminal_summary(outcome.points))
+    print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
+          f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")
+    if outcome.lost:
+        print(f"claims: {len(outcome.lost)} runs lost (first: {outcome.lost[0][1]}); run again "
+              "with --resume to do them", file=sys.stderr)
+        return 1
+    return 0
+
+
+_COMMANDS = {"build-fmu": _build_fmu, "paper": _paper, "run": _run,
+             "export-controller": _export_controller, "export-reference": _export_reference,
+             "export-ssp": _export_ssp, "export-container": _export_container,
+             "analyze": _analyze, "sweep": _sweep, "claims": _claims}
 
 
 def _add_common_run_args(s):
@@ -149,15 +240,13 @@ def main(argv=None):
         args = build_parser().parse_args(argv)
     except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
         return exc.code
-    module_name, func_name = _COMMANDS[args.command]
+    handler = _COMMANDS[args.command]
     try:
-        func = getattr(importlib.import_module(module_name), func_name)
-    except (ImportError, AttributeError) as exc:
+        return handler(args) or 0
+    except ImportError as exc:
         # A missing dependency of one subcommand must not look like a crash of the tool.
         print(f"nwmr-cosim: error: '{args.command}' is not available: {exc}", file=sys.stderr)
         return 2
-    try:
-        return func(args) or 0
     except UserError as exc:
         print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
         return 2

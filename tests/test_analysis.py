@@ -227,7 +227,7 @@ def test_cli_bad_output_dir(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(UserError) as exc:
-        an.cli_analyze(types.SimpleNamespace(output=str(f / "sub")))
+        an.write_analysis(str(f / "sub"))
     assert "\n" not in str(exc.value) and "cannot be written" in str(exc.value)
     from nwmr_cosim.cli import main
     assert main(["analyze", "-o", str(f / "sub")]) == 2
@@ -239,7 +239,7 @@ def test_cli_writes_results(tmp_path, monkeypatch):
     real = an.analyze
     monkeypatch.setattr(an.report, "analyze", lambda: real(sweep_factors=[0.1, 1.0, 20.0], sweep_refine=2,
                                                     validate=False))
-    assert an.cli_analyze(types.SimpleNamespace(output=str(tmp_path))) == 0
+    assert an.write_analysis(str(tmp_path))
     res = json.loads((tmp_path / "analysis.json").read_text())
     c = res["inner_loop"]["nominal"]["circle"]
     for var in ("continuous", "sampled", "sampled_delay", "sampled_lag"):

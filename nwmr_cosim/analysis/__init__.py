@@ -55,9 +55,9 @@ from .linear import (CASES, CIRCLE, EPSW, GM_LOWER_FLOOR, SETTLING_BAND, InnerLo
 from .cascade import Cascade, cascade, cascade_metrics, error_kinematics, outer_gain
 from .nonlinear import (cosimulate, fit_decay_rate, nonlinear_circle_decay,
                         nonlinear_velocity_step)
-from .report import LOOP_VARIANTS, analyze, cli_analyze, markdown, write_plots
+from .report import LOOP_VARIANTS, analyze, write_analysis, markdown, write_plots
 
 __all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "inner_loop", "InnerLoop",
            "loop_metrics", "margins", "bandwidth", "stability_sweep", "outer_gain", "cascade",
            "Cascade", "cascade_metrics", "cosimulate", "nonlinear_velocity_step",
-           "nonlinear_circle_decay", "fit_decay_rate", "analyze", "cli_analyze"]
+           "nonlinear_circle_decay", "fit_decay_rate", "analyze", "write_analysis"]

@@ -385,18 +385,24 @@ def markdown(res):
     return "\n".join(lines)
 
 
-def cli_analyze(args):
-    """`nwmr-cosim analyze -o DIR`: analysis.json, analysis.md and PNG plots into DIR.
+def write_analysis(output="out/analysis"):
+    """The linearised PI inner-loop analysis written into `output`: analysis.json,
+    analysis.md and the PNG plots.
 
-    Raises UserError (one line) if DIR cannot be created or written.
+    Parameters
+    ----------
+    output : str or Path
+        Output directory (created).
+
+    Returns
+    -------
+    list of Path
+        analysis.json, analysis.md, then the figures. A directory that cannot be created or
+        written raises UserError (one line).
     """
-    out = ensure_output_dir(args.output)
+    out = ensure_output_dir(output)
     res, obj = analyze()
     res["figures"] = write_plots(out, res, obj)
     atomic_write_json(out / "analysis.json", res)
     atomic_write_text(out / "analysis.md", markdown(res))
-    print(out / "analysis.json")
-    print(out / "analysis.md")
-    for f in res["figures"]:
-        print(out / f)
-    return 0
+    return [out / "analysis.json", out / "analysis.md"] + [out / f for f in res["figures"]]

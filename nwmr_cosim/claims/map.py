@@ -66,13 +66,12 @@ from ..laws.metrics import settling_block
 from .report import write_outputs
 from ..core.io import ensure_output_dir
 from ..core.outputs import output_lock
-from .report import terminal_summary
 from ..core.signals import sigterm_as_interrupt
 from ..sweep.store import write_failure
 
 __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
            "ClaimsGrid", "grid_scenario", "grid_jobs", "run_job", "evaluate_grid", "run_claims",
-           "claims_document", "cli_claims"]
+           "claims_document", "claims_map"]
 
 
 
@@ -557,28 +556,42 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
 
 
-def cli_claims(args):
-    """`nwmr-cosim claims [-o DIR] [--periods S...] [--varrho X...] [--sensing ...]
-    [--workers K] [--scheduler ADDR] [--resume]`; exit 1 when runs were lost (incomplete map)."""
-    workers = getattr(args, "workers", None)
+def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, workers=None,
+               scheduler=None, resume=False, connect_timeout=None):
+    """Where the paper's claims hold over controller period x boundary layer x sensing,
+    written into `output` (claims.json, claims.md, claims_metrics.json, heat maps, runs.jsonl).
+
+    Parameters
+    ----------
+    output : str or Path
+    periods : sequence of float or None
+        Controller periods, s (None: 0.01 0.005 0.002 0.001).
+    varrho : sequence of float or None
+        Boundary layers of CSMDC and AFNTSMDC (None: 0.04 0.1 0.2 0.4).
+    sensing : sequence of {"exact", "encoder"} or None
+        None: both.
+    workers : int or None
+        Local worker processes in [0, 256] (None: cores; 0: this process).
+    scheduler : str or None
+        Address of an existing dask scheduler.
+    resume : bool
+        Run only what runs.jsonl does not hold.
+    connect_timeout : float or None
+        Seconds to connect to the scheduler and for its first worker, in (0, 3600].
+
+    Returns
+    -------
+    ClaimsOutcome
+        ``lost`` lists the runs lost (an incomplete map). Bad input raises UserError.
+    """
     if workers is not None and not 0 <= workers <= 256:
         raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
                         "(0: in this process)")
-    timeout = getattr(args, "connect_timeout", None)
-    if timeout is not None and not 0 < timeout <= 3600:
-        raise UserError(f"--connect-timeout = {timeout!r} is out of range; allowed: (0, 3600] s")
-    grid = ClaimsGrid(periods=tuple(args.periods or DEFAULT_PERIODS),
-                      varrho=tuple(args.varrho or DEFAULT_VARRHO),
-                      sensing=tuple(args.sensing or SENSING))
+    if connect_timeout is not None and not 0 < connect_timeout <= 3600:
+        raise UserError(f"--connect-timeout = {connect_timeout!r} is out of range; allowed: (0, 3600] s")
+    grid = ClaimsGrid(periods=tuple(periods or DEFAULT_PERIODS),
+                      varrho=tuple(varrho or DEFAULT_VARRHO),
+                      sensing=tuple(sensing or SENSING))
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
-        outcome = run_claims(grid, args.output, workers=workers,
-                             scheduler=getattr(args, "scheduler", None),
-                             resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
-    print(terminal_summary(outcome.points))
-    print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
-          f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")
-    if outcome.lost:
-        print(f"claims: {len(outcome.lost)} runs lost (first: {outcome.lost[0][1]}); run again "
-              "with --resume to do them", file=sys.stderr)
-        return 1
-    return 0
+        return run_claims(grid, output, workers=workers, scheduler=scheduler,
+                          resume=bool(resume), connect_timeout=connect_timeout)

@@ -95,7 +95,7 @@ from .ssp import loop_fmus, ssp_parameters
 from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
                                     ModelVariable, Unknown)
 
-__all__ = ["export_container", "cli_export_container"]
+__all__ = ["export_container"]
 
 _TYPES = {2: {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer"},
           3: {"Real": "Float64", "Float64": "Float64", "Integer": "Int32", "Int32": "Int32"}}
@@ -253,10 +253,3 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     except OSError as exc:
         raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
     return output
-
-
-def cli_export_container(args):
-    """`nwmr-cosim export-container [SCENARIO] [-o FILE] [--controller NAME] [--backend B] [--fmi-version V]`."""
-    print(export_container(args.scenario, args.output, args.controller,
-                           fmi_version=args.fmi_version, backend=args.backend))
-    return 0

@@ -51,7 +51,7 @@ from ..core.errors import FMUError, UserError
 
 __all__ = ["export_ssp", "ssp_parameters", "fmpy_parameter_set", "run_ssp_fmpy",
            "run_ssp_libcosim", "SSPResult", "CONNECTIONS", "DISTURBANCE_CONNECTIONS",
-           "loop_fmus", "cli_export_ssp"]
+           "loop_fmus"]
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -462,10 +462,3 @@ def run_ssp_libcosim(ssp, duration=None, step=None, log_level="error"):
         col[n] = col[n - 1]
         torques[k] = col
     return SSPResult("libcosim", t, outputs, torques)
-
-
-def cli_export_ssp(args):
-    """`nwmr-cosim export-ssp [SCENARIO] [-o FILE] [--controller NAME] [--backend B] [--fmi-version V]`."""
-    print(export_ssp(args.scenario, args.output, args.controller, backend=args.backend,
-                     fmi_version=args.fmi_version))
-    return 0

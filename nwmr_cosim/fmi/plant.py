@@ -100,10 +100,3 @@ def build_fmus(outdir):
         return build_all(outdir)
     except BuildError as exc:
         raise UserError(str(exc)) from None
-
-
-def cli_build_fmu(args):
-    """`nwmr-cosim build-fmu -o DIR`: build both FMUs and print their paths."""
-    for path in build_fmus(args.output):
-        print(path)
-    return 0

@@ -27,16 +27,13 @@ import gc
 from . import report
 from ..core.io import atomic_write_csv
 from ..laws.metrics import COMPONENTS
-from . import plots as _plots
-from ..sim.native import describe, prepare
+from ..sim.native import check_backend, describe, prepare
 from ..core.outputs import output_lock, owned_outputs, replace_outputs
 from ..core.signals import sigterm_as_interrupt
-from ..sim.native import check_backend
 from ..core.io import ensure_output_dir
-from .sliding import written_sliding_csvs
 
 __all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
-           "cli_paper", "cli_run"]
+           "write_paper", "write_run"]
 
 PAPER_EXPERIMENTS = ("offset", "load", "disturbance")
 
@@ -336,6 +333,7 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         workers = min(2, os.cpu_count() or 1)
     jobs = []
     if plots:          # the slow jobs first, so two workers finish at about the same time
+        from . import plots as _plots  # matplotlib: only with figures (and imported by prewarm)
         fmu = (fmu_info or {}).get("path")        # the faster-period runs use the run's plant
         jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
                                    fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
@@ -347,6 +345,7 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
     done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs])
     figs, files = done[:n_fig], done[n_fig:]
     if plots:      # the data of the sliding figures' faster-period runs
+        from .sliding import written_sliding_csvs  # matplotlib: only with figures
         files += written_sliding_csvs(outdir, scenarios)
     metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
     files += report.write_metrics(outdir, metrics, extra)
@@ -371,7 +370,7 @@ def _progress(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
-def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
+def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backend):
     """The run phase of `paper` / `run`: the scenarios' runs and, with figures and the Python
     controllers, the sliding figures' faster-period runs (sliding_runs.faster_scenarios) in
     the same pool, while this process imports matplotlib and builds the figures
@@ -383,7 +382,6 @@ def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
         {scenario: {controller: RunResult}} of `scenarios`, the same of the faster runs, and
         the wall time (s) from the start to the end of the last run.
     """
-    plots = not getattr(args, "no_plots", False)
     fast = faster_scenarios(scenarios) if plots else []
     # The sliding figures show the Python controllers' sliding variables at the faster period
     # whatever the backend: with native controllers they run after the experiments' runs.
@@ -395,20 +393,21 @@ def _runs(scenarios, args, paper_mode, fmu, names, workers, backend):
         last[0] = time.perf_counter()
         _progress(msg)
 
-    def prepare():
+    def warm():
+        from . import plots as _plots  # matplotlib is imported here, while the runs go on
         _plots.prewarm(scenarios, paper_mode)
 
-    res = run_scenarios(scenarios, fmu=fmu, fmi_version=args.fmi_version, names=names,
+    res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
                         workers=workers, progress=progress, backend=backend,
-                        meanwhile=prepare if plots else None, extra=extra)
+                        meanwhile=warm if plots else None, extra=extra)
     if after:
-        res.update(run_scenarios([], fmu=fmu, fmi_version=args.fmi_version, names=names,
+        res.update(run_scenarios([], fmu=fmu, fmi_version=fmi_version, names=names,
                                  workers=workers, progress=progress, extra=after))
     main = {sc.name: res[sc.name] for sc in scenarios}
     return main, {f.name: res[f.name] for f in fast}, last[0] - t0
 
 
-def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version, t_sim,
+def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version, t_sim,
             backend="python", faster=None):
     fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
     fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
@@ -417,7 +416,7 @@ def _finish(outdir, scenarios, results, paper_mode, args, fmu_path, fmi_version,
     t0 = time.perf_counter()
     try:
         files, metrics, extra = write_outputs(outdir, scenarios, results, paper_mode,
-                                              plots=not getattr(args, "no_plots", False),
+                                              plots=plots,
                                               fmu_info=fmu_info, faster=faster)
     except OSError as exc:
         # every file is written atomically: what is on disk is whole, the rest is not there
@@ -447,52 +446,89 @@ def _run_into(outdir, command, run, finish):
     return rc
 
 
-def _workers_arg(args):
-    w = getattr(args, "workers", None)
-    if w is None:
+def _check_workers(workers):
+    if workers is None:
         return 1
-    if not (isinstance(w, int) and 1 <= w <= 256):
-        raise UserError(f"--workers = {w!r} is out of range; allowed: an integer in [1, 256]")
-    return w
+    if not (isinstance(workers, int) and 1 <= workers <= 256):
+        raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [1, 256]")
+    return workers
 
 
-def _backend_arg(args):
-    return check_backend(getattr(args, "backend", None) or "python")
+def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, workers=1,
+                settling_band=None, plots=True, backend="python"):
+    """Sect. 4 of the paper: 3 experiments x 4 controllers, written into `output`
+    (metrics.json, metrics_extra.json, one CSV per run, the figures, report.md).
 
+    Parameters
+    ----------
+    output : str or Path
+        Output directory (created; a previous run's files are replaced whole).
+    duration : float or None
+        Run length, s (None: the paper's 20 s).
+    fmi_version : {2, 3}
+        Which plant FMU to co-simulate.
+    fmu : str or None
+        A plant FMU with the contract variables instead of the bundled one.
+    workers : int
+        Worker processes for the runs, in [1, 256].
+    settling_band : sequence of 3 float or None
+        Absolute settling bands of x_e (m), y_e (m), phi_e (rad); None: 0.005, 0.005, 0.01.
+    plots : bool
+        Write the PNG figures.
+    backend : {"python", "native"}
+        The Python controllers or their native FMUs.
 
-def cli_paper(args):
-    """`nwmr-cosim paper [-o DIR]`: exit 0 all runs ok, 1 a run failed or the disk is full,
-    2 bad input."""
-    workers = _workers_arg(args)
-    backend = _backend_arg(args)
-    bands = _bands_arg(getattr(args, "settling_band", None))
-    # --duration is range-checked by cli's duration_arg and against the step by with_duration
-    scenarios = paper_scenarios(getattr(args, "duration", None), bands)
-    outdir = ensure_output_dir(args.output)
-    fmu = getattr(args, "fmu", None)
+    Returns
+    -------
+    int
+        0: every run ok; 1: a run failed. Bad input raises UserError.
+    """
+    workers = _check_workers(workers)
+    backend = check_backend(backend or "python")
+    bands = _bands_arg(settling_band)
+    # duration is range-checked by cli's duration_arg and against the step by with_duration
+    scenarios = paper_scenarios(duration, bands)
+    outdir = ensure_output_dir(output)
     return _run_into(
         outdir, "paper",
-        lambda: _runs(scenarios, args, True, fmu, None, workers, backend),
-        lambda results, faster, t_sim: _finish(str(outdir), scenarios, results, True, args,
-                                               fmu, args.fmi_version, t_sim, backend, faster))
+        lambda: _runs(scenarios, True, plots, fmi_version, fmu, None, workers, backend),
+        lambda results, faster, t_sim: _finish(str(outdir), scenarios, results, True, plots,
+                                               fmu, fmi_version, t_sim, backend, faster))
 
 
-def cli_run(args):
-    """`nwmr-cosim run SCENARIO [-o DIR]`: exit codes as cli_paper."""
-    workers = _workers_arg(args)
-    backend = _backend_arg(args)
-    sc = load_scenario(args.scenario)
+def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None, workers=1,
+              settling_band=None, plots=True, backend="python"):
+    """One user scenario (TOML file or built-in name), written into `output` like `write_paper`.
+
+    Parameters
+    ----------
+    scenario : str or Path
+        Scenario TOML file, or offset, load, disturbance.
+    output, fmi_version, workers, settling_band, plots, backend
+        As ``write_paper``.
+    duration : float or None
+        Override the scenario's run length, s (its metrics window must stay inside).
+    fmu : str or None
+        Plant FMU (default: the scenario's ``fmu``, else the bundled one).
+
+    Returns
+    -------
+    int
+        As ``write_paper``.
+    """
+    workers = _check_workers(workers)
+    backend = check_backend(backend or "python")
+    sc = load_scenario(scenario)
     sc.validate()
-    duration = getattr(args, "duration", None)
     if duration is not None:
         sc = sc.with_duration(duration, check_window=True)   # a window outside the run: refused
-    bands = _bands_arg(getattr(args, "settling_band", None))
+    bands = _bands_arg(settling_band)
     if bands:
         sc.settling_band = bands
-    outdir = ensure_output_dir(args.output)
-    fmu = getattr(args, "fmu", None) or sc.fmu_path
+    outdir = ensure_output_dir(output)
+    fmu = fmu or sc.fmu_path
     return _run_into(
         outdir, "run",
-        lambda: _runs([sc], args, False, fmu, sc.fmu_names or None, workers, backend),
-        lambda results, faster, t_sim: _finish(str(outdir), [sc], results, False, args, fmu,
-                                               args.fmi_version, t_sim, backend, faster))
+        lambda: _runs([sc], False, plots, fmi_version, fmu, sc.fmu_names or None, workers, backend),
+        lambda results, faster, t_sim: _finish(str(outdir), [sc], results, False, plots, fmu,
+                                               fmi_version, t_sim, backend, faster))

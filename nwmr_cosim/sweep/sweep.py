@@ -28,27 +28,41 @@ from ..core.signals import sigterm_as_interrupt
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario",
            "run_metrics", "run_sample", "run_sweep", "SweepOutcome", "read_results", "summarize",
-           "write_summary", "cli_sweep", "METRICS", "METRIC_UNITS", "results_header"]
+           "write_summary", "sweep", "METRICS", "METRIC_UNITS", "results_header"]
 
 
-def cli_sweep(args):
-    """`nwmr-cosim sweep CONFIG.toml -o DIR [--samples N] [--workers K] [--scheduler ADDR]
-    [--resume] [--connect-timeout S]`.
+def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None, resume=False,
+          connect_timeout=None, backend=None):
+    """A Monte Carlo sweep from a config file, into `output` (results.csv, summary.json, ...).
+
+    Parameters
+    ----------
+    config : str or Path
+        Sweep TOML file (examples/sweep.toml).
+    output : str or Path
+        Output directory.
+    samples : int or None
+        Override the config's number of samples N (>= 1).
+    workers : int or None
+        Local worker processes in [0, 256] (None: cores; 0: this process).
+    scheduler : str or None
+        Address of an existing dask scheduler (tcp://HOST:PORT).
+    resume : bool
+        Skip the samples results.csv already holds.
+    connect_timeout : float or None
+        Seconds to connect to the scheduler and for its first worker, in (0, 3600] (None: 15).
+    backend : {"python", "native"} or None
+        Overrides the config's controller backend.
 
     Returns
     -------
-    int
-        0: every sample recorded; 1: samples lost to worker crashes or an environment failure
-        (raised as EnvironmentFailure, printed by the CLI); 2: bad input (UserError).
+    (SweepConfig, SweepOutcome)
+        Bad input raises UserError; a machine failure EnvironmentFailure.
     """
-    samples = getattr(args, "samples", None)
     if samples is not None and samples < 1:
         raise UserError(f"--samples = {samples!r} is out of range; allowed: >= 1")
-    cfg = load_config(args.config, samples=samples, backend=getattr(args, "backend", None))
-    workers = getattr(args, "workers", None)
-    scheduler = getattr(args, "scheduler", None)
-    timeout = getattr(args, "connect_timeout", None)
-    timeout = DEFAULT_CONNECT_TIMEOUT if timeout is None else timeout
+    cfg = load_config(config, samples=samples, backend=backend)
+    timeout = DEFAULT_CONNECT_TIMEOUT if connect_timeout is None else connect_timeout
     if not (timeout > 0 and timeout <= 3600):
         raise UserError(f"--connect-timeout = {timeout!r} is out of range; allowed: (0, 3600] s")
     if workers is not None and not 0 <= workers <= 256:      # the same rule as claims
@@ -58,19 +72,6 @@ def cli_sweep(args):
         print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
               file=sys.stderr)
     with sigterm_as_interrupt():
-        outcome = run_sweep(cfg, args.output, workers=workers, scheduler=scheduler,
-                            resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
-    s = outcome.summary
-    print(f"{'controller':<10s} {'runs':>5s} {'failed':>6s} {'y_e_rms median/p95/worst [cm]':>32s}")
-    for c in cfg.controllers:
-        b = s["per_controller"][c]
-        st = b["metrics"]["y_e_rms"]
-        cells = "/".join("-" if st[k] is None else f"{100 * st[k]:.3f}" for k in ("median", "p95", "worst"))
-        print(f"{c:<10s} {b['runs']:>5d} {b['failed']:>6d} {cells:>32s}")
-    print(f"{outcome.runs_this_call} runs in {outcome.elapsed_s:.1f} s; "
-          f"{len(outcome.files)} files in {outcome.outdir}")
-    if outcome.lost_samples:
-        print(f"sweep: {len(outcome.lost_samples)} samples lost to worker errors (first: "
-              f"{outcome.lost_samples[0][1]}); run again with --resume to retry them", file=sys.stderr)
-        return 1
-    return 0
+        outcome = run_sweep(cfg, output, workers=workers, scheduler=scheduler,
+                            resume=bool(resume), connect_timeout=timeout)
+    return cfg, outcome
