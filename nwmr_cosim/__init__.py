@@ -2,6 +2,76 @@
 
 Reproduces "Finite-time tracking control for nonholonomic wheeled mobile robot using adaptive
 fast nonsingular terminal sliding mode" (AFNTSMDC) with the plant as a native FMU.
+
+``import nwmr_cosim as nc`` gives the public API (``nc.__all__``), the functions the CLI calls:
+
+- scenarios: ``nc.Scenario``, ``nc.builtin("offset")``, ``nc.load_scenario("my.toml")``;
+- the laws: ``nc.make_controller("AFNTSMDC", rho=0.7)``, ``nc.make_trajectory("circle")``;
+- runs: ``nc.run(scenario, controllers=[...])`` -> ``nc.Results`` (numpy arrays, metrics,
+  ``.plot()``); ``nc.write_paper(dir)`` and ``nc.write_run(scenario, dir)`` write what the
+  ``paper`` and ``run`` commands write;
+- the plant FMUs: ``nc.bundled_fmu(2)``, ``nc.build_fmus(dir)``;
+- export: ``nc.export_controller``, ``nc.export_reference``, ``nc.export_disturbance``,
+  ``nc.export_ssp``, ``nc.export_container``, ``nc.validate_fmu``;
+- analysis: ``nc.analyze()``, ``nc.write_analysis(dir)``;
+- studies: ``nc.sweep(config, dir)``, ``nc.run_sweep``, ``nc.load_sweep_config``,
+  ``nc.claims_map(dir, periods=...)``.
+
+The names load on first use (PEP 562), so ``import nwmr_cosim`` stays cheap for worker
+processes and for the pythonfmu FMUs that ship parts of the package. See docs/python.md.
 """
 
+import importlib
+
 __version__ = "0.1.0"
+
+# public name -> (module, attribute): the one table of the front door
+_API = {
+    "Scenario": ("nwmr_cosim.scenario.scenario", "Scenario"),
+    "BUILTINS": ("nwmr_cosim.scenario.scenario", "BUILTINS"),
+    "builtin": ("nwmr_cosim.scenario.scenario", "builtin"),
+    "load_scenario": ("nwmr_cosim.scenario.scenario", "load_scenario"),
+    "save_scenario": ("nwmr_cosim.scenario.scenario", "save_scenario"),
+    "CONTROLLERS": ("nwmr_cosim.controllers", "CONTROLLERS"),
+    "make_controller": ("nwmr_cosim.controllers", "make_controller"),
+    "make_trajectory": ("nwmr_cosim.laws.trajectories", "make_trajectory"),
+    "run": ("nwmr_cosim.api", "run"),
+    "Results": ("nwmr_cosim.api", "Results"),
+    "write_paper": ("nwmr_cosim.paper.study", "write_paper"),
+    "write_run": ("nwmr_cosim.paper.study", "write_run"),
+    "bundled_fmu": ("nwmr_cosim.fmi.plant", "bundled_fmu"),
+    "build_fmus": ("nwmr_cosim.fmi.plant", "build_fmus"),
+    "export_controller": ("nwmr_cosim.export.fmus", "export_controller"),
+    "export_reference": ("nwmr_cosim.export.fmus", "export_reference"),
+    "export_disturbance": ("nwmr_cosim.export.fmus", "export_disturbance"),
+    "validate_fmu": ("nwmr_cosim.export.fmus", "validate"),
+    "export_ssp": ("nwmr_cosim.export.ssp", "export_ssp"),
+    "export_container": ("nwmr_cosim.export.container", "export_container"),
+    "FMUController": ("nwmr_cosim.fmi.controller", "FMUController"),
+    "analyze": ("nwmr_cosim.analysis.report", "analyze"),
+    "write_analysis": ("nwmr_cosim.analysis.report", "write_analysis"),
+    "sweep": ("nwmr_cosim.sweep.sweep", "sweep"),
+    "run_sweep": ("nwmr_cosim.sweep.sweep", "run_sweep"),
+    "load_sweep_config": ("nwmr_cosim.sweep.sweep", "load_config"),
+    "claims_map": ("nwmr_cosim.claims.map", "claims_map"),
+    "ClaimsGrid": ("nwmr_cosim.claims.map", "ClaimsGrid"),
+    "UserError": ("nwmr_cosim.core.errors", "UserError"),
+    "FMUError": ("nwmr_cosim.core.errors", "FMUError"),
+    "EnvironmentFailure": ("nwmr_cosim.core.errors", "EnvironmentFailure"),
+}
+
+__all__ = sorted(_API) + ["__version__"]
+
+
+def __getattr__(name):
+    try:
+        module, attr = _API[name]
+    except KeyError:
+        raise AttributeError(f"module 'nwmr_cosim' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), attr)
+    globals()[name] = value          # the next lookup is a plain attribute
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_API))

@@ -35,7 +35,7 @@ from .native import controller_for
 from .native import check_backend
 
 __all__ = ["master_for", "release_master", "process_stats",
-           "make_run_objects", "run_one", "open_master", "MASTER_LOCK"]
+           "make_run_objects", "run_one", "run_controller", "open_master", "MASTER_LOCK"]
 
 # -- the per-process Master cache --------------------------------------------------------------
 # Threads of one process share the Master under MASTER_LOCK. `loads` and `runs` are counted so
@@ -187,11 +187,34 @@ def run_one(master, sc, ctrl_name, backend="python"):
         status "failed" with fail_time [s] and reason if the run diverged or the FMU failed.
     """
     ctrl, traj = make_run_objects(sc, ctrl_name, backend, master.fmi_version)
+    return run_controller(master, sc, ctrl, traj)
+
+
+def run_controller(master, sc, controller, trajectory=None):
+    """One run of scenario sc with a controller object (a user's class, ``nc.run``).
+
+    Parameters
+    ----------
+    master : Master
+    sc : Scenario
+        A validated scenario; its step must equal the controller's period.
+    controller : object
+        ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)`` [N.m], ``reset()``, ``name``.
+    trajectory : object or None
+        The reference (None: the scenario's).
+
+    Returns
+    -------
+    RunResult
+    """
+    traj = trajectory or make_trajectory(sc.trajectory, **sc.trajectory_params)
     refs, dist = _run_inputs(sc, traj)
-    return master.run(ctrl, traj, sc.duration, step=sc.step, parameters=sc.plant,
+    # a user's controller need not report diagnostics (the built-in ones do)
+    return master.run(controller, traj, sc.duration, step=sc.step, parameters=sc.plant,
                       offset=sc.initial_offset, disturbance=dist,
                       sensor=sc.sensor if sc.sensor.active else None,
-                      torque_limit=sc.torque_limit, references=refs)
+                      torque_limit=sc.torque_limit, references=refs,
+                      record_diagnostics=hasattr(controller, "diagnostics"))
 
 
 # The controllers of one scenario run on the same reference and disturbance samples (a sweep
