@@ -6,7 +6,7 @@ paper and export packages, below the CLI: ``Results.plot`` draws with the paper'
 
 >>> import nwmr_cosim as nc
 >>> res = nc.run("offset", controllers=["CKC"], duration=1.0)
->>> res["CKC"].ok, res["CKC"].t[-1]
+>>> res["CKC"].ok, float(res["CKC"].t[-1])
 (True, 1.0)
 >>> round(res.metrics["CKC"]["x_e"]["rms"], 4) > 0
 True

@@ -11,7 +11,7 @@ MODULES = ["nwmr_cosim.laws.trajectories", "nwmr_cosim.controllers", "nwmr_cosim
            "nwmr_cosim.scenario.scenario", "nwmr_cosim.scenario.rules", "nwmr_cosim.fmi.plant", "nwmr_cosim.fmi.instance",
            "nwmr_cosim.sim.loop", "nwmr_cosim.sim.sensors", "nwmr_cosim.sim.master", "nwmr_cosim.analysis",
            "nwmr_cosim.core.sampling", "nwmr_cosim.core.io", "nwmr_cosim.paper.report", "nwmr_cosim.claims.map",
-           "nwmr_cosim.fmi.trampoline"]
+           "nwmr_cosim.fmi.trampoline", "nwmr_cosim.api"]
 
 
 @pytest.mark.parametrize("name", MODULES)
@@ -21,6 +21,22 @@ def test_examples_run(name):
                           verbose=False, report=True)
     assert res.attempted > 0, f"{name} has no Examples"
     assert res.failed == 0
+
+
+def test_docs_python_md_runs():
+    """docs/python.md: the three jobs from Python, as the page shows them."""
+    from pathlib import Path
+    page = Path(__file__).resolve().parents[1] / "docs" / "python.md"
+    res = doctest.testfile(str(page), module_relative=False, verbose=False, report=True,
+                           optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert res.attempted >= 15 and res.failed == 0
+
+
+def test_the_front_door_reaches_every_public_name():
+    import nwmr_cosim as nc
+    assert all(hasattr(nc, n) for n in nc.__all__)
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        nc.nothing
 
 
 def test_a_failing_example_is_reported():

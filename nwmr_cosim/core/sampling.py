@@ -26,7 +26,7 @@ converted to SI before the value enters the scenario.
 
 Examples
 --------
->>> from nwmr_cosim import sampling
+>>> from nwmr_cosim.core import sampling
 >>> d = sampling.make_distribution({"dist": "uniform", "low": 1.0, "high": 2.0, "unit": "kg"},
 ...                                si_unit="kg")
 >>> round(d.draw(sampling.sample_rng(7, 0)), 6)          # kg

@@ -24,7 +24,7 @@ it is the shock onset (12 s): the settling time there is the recovery time after
 Examples
 --------
 >>> import numpy as np
->>> from nwmr_cosim import metrics
+>>> from nwmr_cosim.laws import metrics
 >>> round(float(metrics.rms(np.array([3.0, 4.0]))), 6)     # same unit as the signal
 3.535534
 >>> float(metrics.max_abs(np.array([-2.0, 1.0])))
