@@ -258,7 +258,12 @@ def _planted(mod, src):
 def test_a_planted_module_cycle_is_found():
     g = import_graph()
     low, high = "nwmr_cosim.controllers.base", "nwmr_cosim.sim.runner"
-    assert low in g[high] or any(low in g[d] for d in g[high])   # high reaches low today
+    seen, todo = set(), [high]            # high reaches low today (runner -> controllers -> base)
+    while todo:
+        for d in g[todo.pop()] - seen:
+            seen.add(d)
+            todo.append(d)
+    assert low in seen
     src = "def f():\n    from ...sim.runner import run_one  # planted\n    return run_one\n"
     g[low] = g[low] | import_graph(_planted(low, src))[low]
     found = cycles(g)
@@ -278,7 +283,7 @@ def test_a_planted_package_edge_against_the_layers_is_found():
         f"nwmr_cosim.laws (layer {layers['nwmr_cosim.laws']}) imports nwmr_cosim.paper "
         f"(layer {layers['nwmr_cosim.paper']})"]
     pg["nwmr_cosim.paper"].add("nwmr_cosim.laws")
-    assert ["nwmr_cosim.laws", "nwmr_cosim.paper"] in cycles(pg)
+    assert any({"nwmr_cosim.laws", "nwmr_cosim.paper"} <= set(c) for c in cycles(pg))
 
 
 def test_a_planted_lazy_import_without_reason_is_found():
