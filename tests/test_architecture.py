@@ -264,7 +264,7 @@ def test_a_planted_module_cycle_is_found():
             seen.add(d)
             todo.append(d)
     assert low in seen
-    src = "def f():\n    from ...sim.runner import run_one  # planted\n    return run_one\n"
+    src = "def f():\n    from ..sim.runner import run_one  # planted\n    return run_one\n"
     g[low] = g[low] | import_graph(_planted(low, src))[low]
     found = cycles(g)
     assert any(low in c and high in c for c in found), found
