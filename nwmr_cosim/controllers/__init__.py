@@ -41,8 +41,23 @@ CONTROLLERS = tuple(_CLASSES)
 
 
 def make_controller(name, **params):
-    """Build a controller by name (case-insensitive) with keyword parameters; UserError if
-    the name or a parameter name is unknown (the message lists the valid ones)."""
+    """Build a controller by name with the paper's gains, or yours.
+
+    Parameters
+    ----------
+    name : str
+        CKC, RSMKC, CSMDC or AFNTSMDC (case-insensitive).
+    **params
+        Constructor parameters (gains, ``period`` in s, the literal-form switches); each is
+        checked against the class's ``RANGES``.
+
+    Returns
+    -------
+    ControllerBase
+        ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)`` in N.m, one call per sample.
+        An unknown name or parameter, or a value out of range, raises UserError listing what
+        is allowed.
+    """
     cls = _CLASSES.get(str(name).upper())
     if cls is None:
         raise UserError(f"controller = {name!r} is unknown; allowed: {', '.join(CONTROLLERS)}")

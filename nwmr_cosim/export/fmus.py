@@ -134,7 +134,17 @@ def reference_variables(name, **params):
 
 
 def validate(path):
-    """fmpy's validation problems of an FMU (empty list: valid)."""
+    """fmpy's validation of an FMU.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    list of str
+        The problems found (empty: valid).
+    """
     return validate_fmu(str(path))
 
 

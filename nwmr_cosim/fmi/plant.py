@@ -89,7 +89,18 @@ def fmu_digest(fmu=None):
 
 
 def build_fmus(outdir):
-    """Build both plant FMUs into outdir; return their paths [fmi2, fmi3]."""
+    """Build both plant FMUs (model exchange and co-simulation, with sources/) into outdir.
+
+    Parameters
+    ----------
+    outdir : str or Path
+        Created if missing; must be writable (else UserError).
+
+    Returns
+    -------
+    list of Path
+        [NWMRPlant-fmi2.fmu, NWMRPlant-fmi3.fmu]
+    """
     try:
         Path(outdir).mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -415,7 +415,21 @@ TRAJECTORIES = tuple(_CLASSES)
 
 
 def make_trajectory(name, **params):
-    """Build a trajectory by name (one of TRAJECTORIES, case-insensitive)."""
+    """Build a reference trajectory by name.
+
+    Parameters
+    ----------
+    name : str
+        One of TRAJECTORIES: circle, line, figure_eight, spline (case-insensitive).
+    **params
+        Its parameters (radius in m, omega in rad/s for the circle, ...).
+
+    Returns
+    -------
+    object
+        ``sample(t) -> RefSample`` (m, rad, m/s, rad/s and their rates). An unknown name or
+        parameter raises UserError.
+    """
     cls = _CLASSES.get(str(name).lower().replace("-", "_"))
     if cls is None:
         raise UserError(f"trajectory = {name!r} is unknown; allowed: {', '.join(TRAJECTORIES)}")

@@ -97,6 +97,41 @@ class SensorSpec:
 
 @dataclass
 class Scenario:
+    """One experiment: the reference, the plant, the controllers and how the run is measured.
+
+    Parameters
+    ----------
+    name, description : str
+    duration : float
+        Run length, s.
+    step : float
+        Communication step = controller period, s, in [1e-4, 0.1].
+    trajectory : str
+        circle, line, figure_eight or spline, with ``trajectory_params``.
+    initial_offset : tuple of 3 float
+        Robot start minus the reference start: x (m), y (m), phi (rad).
+    plant : dict
+        Plant FMU parameters by contract name (SI; ranges from ``fmu_build.variables``).
+    disturbances : list of Disturbance
+    sensor : SensorSpec
+        Noise, encoder odometry, delay (all off by default).
+    torque_limit : float
+        Master-side saturation, N.m (0: none).
+    controllers : list of str
+        Which controllers run; ``gains`` overrides their parameters by name.
+    window : tuple or None
+        Metrics window, s (None: the whole run); ``settling_from`` and ``settling_band``
+        (per component, m / rad) define the settling time (docs/scenarios.md).
+    fmu_path, fmu_names
+        Another plant FMU and its names for the contract variables.
+
+    Examples
+    --------
+    >>> sc = Scenario(name="short", duration=2.0, controllers=["CKC"]).validate()
+    >>> sc.n_steps, sc.metrics_window()
+    (200, (0.0, 2.0))
+    """
+
     name: str = "scenario"
     description: str = ""
     duration: float = 20.0                                   # s
@@ -290,6 +325,25 @@ BUILTINS = {"offset": _offset, "load": _load, "disturbance": _disturbance}
 
 
 def builtin(name):
+    """A fresh copy of one of the paper's experiments.
+
+    Parameters
+    ----------
+    name : {"offset", "load", "disturbance"}
+        Sect. 4.3 (initial offset), 4.4 (payload dm = 3.6 kg, dI = 0.01 kg.m2), 4.5 (the
+        shock (61) at 15 s).
+
+    Returns
+    -------
+    Scenario
+        Not yet validated (``.validate()`` returns it checked); changing it changes no other.
+
+    Examples
+    --------
+    >>> sc = builtin("load").validate()
+    >>> sc.plant["dm"], sc.duration, sc.step
+    (3.6, 20.0, 0.01)
+    """
     try:
         return BUILTINS[name]()
     except KeyError:
@@ -422,11 +476,36 @@ def scenario_to_toml(sc):
 
 
 def save_scenario(sc, path):
+    """Write scenario sc as a TOML file that ``load_scenario`` reads back to an equal scenario.
+
+    Parameters
+    ----------
+    sc : Scenario
+    path : str or Path
+        The .toml file (written atomically).
+
+    Returns
+    -------
+    Path
+    """
     return atomic_write_text(path, scenario_to_toml(sc))
 
 
 def load_scenario(spec, check_names=True):
-    """A built-in name (offset, load, disturbance) or the path of a TOML file."""
+    """A scenario from a built-in name or a TOML file (docs/scenarios.md lists the keys).
+
+    Parameters
+    ----------
+    spec : str, Path or Scenario
+        offset, load, disturbance, or the path of a .toml file; a Scenario is returned as is.
+    check_names : bool
+        Refuse controller names that are not CKC, RSMKC, CSMDC, AFNTSMDC.
+
+    Returns
+    -------
+    Scenario
+        A file's errors raise UserError naming the file, key, value and allowed range.
+    """
     if isinstance(spec, Scenario):
         return spec
     spec = str(spec)

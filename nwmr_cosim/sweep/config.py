@@ -95,8 +95,22 @@ def jsonable(obj):
 
 
 def load_config(path, samples=None, backend=None):
-    """Read and validate a sweep TOML file; `samples` overrides its N, `backend` its
-    backend ("python" or "native")."""
+    """Read and validate a sweep TOML file (docs/sweep.md lists its keys).
+
+    Parameters
+    ----------
+    path : str or Path
+        The config, e.g. examples/sweep.toml.
+    samples : int or None
+        Override its number of samples N.
+    backend : {"python", "native"} or None
+        Override its controller backend.
+
+    Returns
+    -------
+    SweepConfig
+        An error raises UserError naming the file, key and allowed range.
+    """
     p = Path(path)
     doc = read_toml(p, "sweep config")
     try:
