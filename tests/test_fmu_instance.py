@@ -186,7 +186,7 @@ def test_scanner_flags_every_forbidden_form():
 def test_only_fmu_instance_instantiates_fmus():
     offenders = []
     for f in sorted(PACKAGE.rglob("*.py")):
-        if f.name == "fmu_instance.py" and f.parent == PACKAGE:
+        if f == PACKAGE / "fmi" / "instance.py":
             continue
         for line, what in fmu_uses(f.read_text()):
             offenders.append(f"{f.relative_to(ROOT)}:{line}: {what}")

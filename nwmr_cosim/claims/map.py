@@ -63,7 +63,7 @@ from ..paper.report import CLAIM_SPECS, load_paper_tables
 from ..scenario.scenario import sampled_layer_gains
 from ..paper.report import evaluate_claims
 from ..laws.metrics import settling_block
-from .report import write_outputs
+from . import report as claims_report
 from ..core.io import ensure_output_dir
 from ..core.outputs import output_lock
 from ..core.signals import sigterm_as_interrupt
@@ -549,7 +549,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
         points = evaluate_grid(grid, jobs, records)
         doc = claims_document(points)
         try:
-            files = write_outputs(out, grid, points, doc, metrics_document(grid, points),
+            files = claims_report.write_outputs(out, grid, points, doc, metrics_document(grid, points),
                                   info, figures=figures)
         except OSError as exc:     # disk full: one line, exit 1; runs.jsonl, each file whole
             raise write_failure(getattr(exc, "filename", None) or out, exc) from None

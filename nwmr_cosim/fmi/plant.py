@@ -20,7 +20,8 @@ import os
 from pathlib import Path
 
 from ..core.errors import UserError
-from fmu_build.build import BuildError, build_fmu, source_digest
+import fmu_build.build
+from fmu_build.build import BuildError, build_fmu
 import hashlib
 from fmu_build.build import build_all
 
@@ -49,7 +50,7 @@ def bundled_fmu(fmi_version=2):
     """
     if fmi_version not in FMI_VERSIONS:
         raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
-    d = cache_dir() / source_digest()[:16]
+    d = cache_dir() / fmu_build.build.source_digest()[:16]
     path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
     if not path.exists():
         try:
@@ -77,7 +78,7 @@ def fmu_digest(fmu=None):
         sources), "sha256:<hex>" of the file, or "unreadable" (loading it then fails anyway).
     """
     if fmu is None:
-        return f"bundled:{source_digest()[:16]}"
+        return f"bundled:{fmu_build.build.source_digest()[:16]}"
     h = hashlib.sha256()
     try:
         with open(fmu, "rb") as fh:

@@ -28,12 +28,23 @@ outside the ops layer) is a one-line UserError naming it.
 
 from __future__ import annotations
 
+import atexit
 import inspect
 import os
 import tempfile
 import threading
 
+import fmu_build.native
+from fmu_build.build import BuildError
+from fmu_build.native import generate_casadi, model_guid
+
+from ..controllers import make_controller
 from ..core.errors import UserError
+from ..export.codegen import controller_model
+from ..export.variables import flatten_params
+from ..fmi.controller import FMUController
+from ..fmi.plant import cache_dir
+from ..scenario.scenario import run_gains
 
 __all__ = ["BACKENDS", "NativeBuildError", "check_backend", "native_fmu", "fmu_parameters",
            "controller_for", "prepare", "describe", "release_all"]
@@ -121,7 +132,7 @@ def _build(model, key, fmi_version):
         raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
                         "set NWMR_COSIM_CACHE to a writable directory") from None
     try:
-        build_native_fmu(model, tmp, fmi_version=fmi_version)
+        fmu_build.native.build_native_fmu(model, tmp, fmi_version=fmi_version)
         os.replace(tmp, path)        # atomic: a concurrent builder's identical file may win
     except BuildError as exc:
         raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be built "
@@ -278,16 +289,5 @@ def release_all():
                 fc.close()
         _CTRL.update(pid=os.getpid(), by_path={})
 
-
-import atexit  # noqa: E402 - registered after the definitions it calls
-from ..controllers import make_controller
-from fmu_build.native import generate_casadi, model_guid
-from ..export.codegen import controller_model
-from ..fmi.plant import cache_dir
-from fmu_build.build import BuildError
-from fmu_build.native import build_native_fmu
-from ..export.variables import flatten_params
-from ..fmi.controller import FMUController
-from ..scenario.scenario import run_gains
 
 atexit.register(release_all)
