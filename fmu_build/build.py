@@ -10,6 +10,7 @@ fmpy ships, zip. The GUID / instantiation token is a hash of everything that goe
 binary, so a changed model never passes for the old one.
 """
 
+import argparse
 import hashlib
 import os
 import shutil
@@ -21,9 +22,9 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from . import variables as V
 import fmpy
-import argparse
+
+from . import variables as V
 
 MODEL_IDENTIFIER = "NWMRPlant"
 C_DIR = Path(__file__).parent / "c"

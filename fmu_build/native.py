@@ -23,10 +23,11 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+import fmpy
+
 from .build import BuildError, compile_shared
 from .sampled import SampledModel
 from .variables import UNITS
-import fmpy
 
 C_DIR = Path(__file__).parent / "c"
 CORE_SOURCES = ["fmu_core.c", "sampled_model.c"]

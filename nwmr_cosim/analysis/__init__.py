@@ -49,13 +49,30 @@ Examples
 ([30.0, 250.0], [1.0, 0.0])
 """
 
-from .linear import (CASES, CIRCLE, EPSW, GM_LOWER_FLOOR, SETTLING_BAND, InnerLoop, bandwidth,
-                     inner_loop, input_map, loop_metrics, margins, pi_controller, plant_models,
-                     stability_sweep)
 from .cascade import Cascade, cascade, cascade_metrics, error_kinematics, outer_gain
-from .nonlinear import (cosimulate, fit_decay_rate, nonlinear_circle_decay,
-                        nonlinear_velocity_step)
-from .report import LOOP_VARIANTS, analyze, write_analysis, markdown, write_plots
+from .linear import (
+                     CASES,
+                     CIRCLE,
+                     EPSW,
+                     GM_LOWER_FLOOR,
+                     SETTLING_BAND,
+                     InnerLoop,
+                     bandwidth,
+                     inner_loop,
+                     input_map,
+                     loop_metrics,
+                     margins,
+                     pi_controller,
+                     plant_models,
+                     stability_sweep,
+)
+from .nonlinear import (
+                     cosimulate,
+                     fit_decay_rate,
+                     nonlinear_circle_decay,
+                     nonlinear_velocity_step,
+)
+from .report import LOOP_VARIANTS, analyze, markdown, write_analysis, write_plots
 
 __all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "inner_loop", "InnerLoop",
            "loop_metrics", "margins", "bandwidth", "stability_sweep", "outer_gain", "cascade",

@@ -9,10 +9,17 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
-from ..core.errors import UserError
-from .linear import (CIRCLE, SETTLING_BAND, finite, poles_json, input_map, pi_controller,
-                     plant_models)
 from ..controllers.ckc import CKC
+from ..core.errors import UserError
+from .linear import (
+    CIRCLE,
+    SETTLING_BAND,
+    finite,
+    input_map,
+    pi_controller,
+    plant_models,
+    poles_json,
+)
 
 
 # --------------------------------------------------------------------------------------------

@@ -6,15 +6,15 @@ See ``nwmr_cosim.analysis`` for what is modelled."""
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import control as ct
 import numpy as np
-
-from .linearize import PlantME, trim, velocity_subsystem
-from ..controllers.pi import PIVelocityLoop
-import warnings
 from scipy.optimize import brentq
+
+from ..controllers.pi import PIVelocityLoop
+from .linearize import PlantME, trim, velocity_subsystem
 
 CASES = {"nominal": {}, "payload": {"dm": 3.6, "dI": 0.01}}
 EPSW = 1e-2            # rad/s: crossings below this are treated as static (DC)

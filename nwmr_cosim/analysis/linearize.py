@@ -36,12 +36,13 @@ import ctypes
 import math
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
 
 from fmu_build import variables as _variables
+
 from ..core.errors import FMUError, UserError
 from ..fmi.instance import open_fmu, read_description
-import control as ct
 from ..fmi.plant import bundled_fmu
 
 __all__ = ["PlantME", "OperatingPoint", "trim", "velocity_subsystem", "INPUTS", "OUTPUTS",

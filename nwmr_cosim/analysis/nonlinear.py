@@ -3,21 +3,20 @@ engine (``loop.ClosedLoop``) against the linear predictions."""
 
 from __future__ import annotations
 
-import control as ct
-
 import copy
 
+import control as ct
 import numpy as np
 
-from ..core.errors import FMUError, UserError
-from ..laws.metrics import tracking_errors
-from .cascade import cascade, cascade_metrics
-from .linear import CIRCLE, poles_json, inner_loop, input_map, plant_models
-from ..sim.loop import plant_loop, uniform_clock
-from ..controllers.pi import PIVelocityLoop
 from ..controllers.ckc import CKC
-from ..laws.trajectories import Circle
+from ..controllers.pi import PIVelocityLoop
+from ..core.errors import FMUError, UserError
 from ..fmi.plant import bundled_fmu
+from ..laws.metrics import tracking_errors
+from ..laws.trajectories import Circle
+from ..sim.loop import plant_loop, uniform_clock
+from .cascade import cascade, cascade_metrics
+from .linear import CIRCLE, inner_loop, input_map, plant_models, poles_json
 
 
 # --------------------------------------------------------------------------------------------

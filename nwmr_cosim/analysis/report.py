@@ -8,16 +8,30 @@ import math
 import control as ct
 import numpy as np
 
-from .linearize import PlantME
-from .cascade import cascade, cascade_metrics
-from .linear import (CASES, CIRCLE, EPSW, SETTLING_BAND, poles_json, inner_loop,
-                     input_map, loop_metrics, plant_models, stability_sweep)
-from .nonlinear import nonlinear_circle_decay, nonlinear_velocity_step
 from ..controllers.ckc import CKC
-from ..controllers.rsmkc import RSMKC
 from ..controllers.pi import PIVelocityLoop
-from ..core.io import atomic_savefig
-from ..core.io import ensure_output_dir, atomic_write_json, atomic_write_text
+from ..controllers.rsmkc import RSMKC
+from ..core.io import (
+    atomic_savefig,
+    atomic_write_json,
+    atomic_write_text,
+    ensure_output_dir,
+)
+from .cascade import cascade, cascade_metrics
+from .linear import (
+    CASES,
+    CIRCLE,
+    EPSW,
+    SETTLING_BAND,
+    inner_loop,
+    input_map,
+    loop_metrics,
+    plant_models,
+    poles_json,
+    stability_sweep,
+)
+from .linearize import PlantME
+from .nonlinear import nonlinear_circle_decay, nonlinear_velocity_step
 
 
 # the whole analysis and the CLI

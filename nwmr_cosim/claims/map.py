@@ -46,28 +46,36 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from ..core.errors import UserError
-from .defaults import (DEFAULT_PERIODS, DEFAULT_VARRHO, ENCODER_CPR, LAYER_CONTROLLERS,
-                       PAPER_POINT, SENSING, STORE_NAME)
-from .store import RECORD_SCHEMA as _RECORD_SCHEMA, RunStore as _Store
-from ..core.io import json_safe
-from ..paper.study import PAPER_EXPERIMENTS
-from ..scenario.scenario import builtin
-from ..fmi.plant import fmu_digest
-from ..scenario.scenario import scenario_to_dict
-from ..paper.report import PAPER_CONTROLLERS
-from ..sim import runner
-from ..sweep import execute as sweep_exec
-from ..sim.evaluate import build_metrics
-from ..sweep.cluster import cancel_quietly, completed
-from ..paper.report import CLAIM_SPECS, load_paper_tables
-from ..scenario.scenario import sampled_layer_gains
-from ..paper.report import evaluate_claims
-from ..laws.metrics import settling_block
-from . import report as claims_report
-from ..core.io import ensure_output_dir
+from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock
 from ..core.signals import sigterm_as_interrupt
+from ..fmi.plant import fmu_digest
+from ..laws.metrics import settling_block
+from ..paper.report import (
+    CLAIM_SPECS,
+    PAPER_CONTROLLERS,
+    evaluate_claims,
+    load_paper_tables,
+)
+from ..paper.study import PAPER_EXPERIMENTS
+from ..scenario.scenario import builtin, sampled_layer_gains, scenario_to_dict
+from ..sim import runner
+from ..sim.evaluate import build_metrics
+from ..sweep import execute as sweep_exec
+from ..sweep.cluster import cancel_quietly, completed
 from ..sweep.store import write_failure
+from . import report as claims_report
+from .defaults import (
+    DEFAULT_PERIODS,
+    DEFAULT_VARRHO,
+    ENCODER_CPR,
+    LAYER_CONTROLLERS,
+    PAPER_POINT,
+    SENSING,
+    STORE_NAME,
+)
+from .store import RECORD_SCHEMA as _RECORD_SCHEMA
+from .store import RunStore as _Store
 
 __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
            "ClaimsGrid", "grid_scenario", "grid_jobs", "run_job", "evaluate_grid", "run_claims",

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import math
 
-from .defaults import format_margin
 import numpy as np
+
 from ..core.io import atomic_savefig
+from .defaults import format_margin
 
 __all__ = ["heat_maps", "cell_text"]
 

@@ -8,13 +8,13 @@ Units: JSON is SI (margins in m, rad or s); claims.md shows x_e margins in cm li
 
 from __future__ import annotations
 
+import sys
 
 from ..core.io import atomic_write_json, atomic_write_text
-from .defaults import PAPER_POINT, format_margin
 from ..laws.metrics import DEFAULT_BANDS, SETTLING_DEFINITION
-from ..paper.study import PAPER_EXPERIMENTS
 from ..paper.report import evaluate_claims, load_paper_tables
-import sys
+from ..paper.study import PAPER_EXPERIMENTS
+from .defaults import PAPER_POINT, format_margin
 from .plots import heat_maps
 
 __all__ = ["write_outputs", "write_markdown", "terminal_summary"]

@@ -40,7 +40,14 @@ zone evaluated at s[k]. c_hat[0] = c_hat0; diagnostics report the c_hat used at 
 from __future__ import annotations
 
 from ..laws.tracking import error_terms
-from .base import COMMON_RANGES, ControllerBase, Range, check_choice, nonnegative, positive
+from .base import (
+    COMMON_RANGES,
+    ControllerBase,
+    Range,
+    check_choice,
+    nonnegative,
+    positive,
+)
 
 __all__ = ["AFNTSMDC"]
 

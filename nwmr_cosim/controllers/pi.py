@@ -20,7 +20,14 @@ so U(z)/E(z) = ((k_P + k_I T) z - k_P) / (z - 1) (``discrete_tf``).
 
 from __future__ import annotations
 
-from .base import COMMON_RANGES, check_choice, check_param, nominal_torques, nonnegative, positive
+from .base import (
+    COMMON_RANGES,
+    check_choice,
+    check_param,
+    nominal_torques,
+    nonnegative,
+    positive,
+)
 
 __all__ = ["PIVelocityLoop"]
 

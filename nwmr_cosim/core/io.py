@@ -14,16 +14,17 @@ from __future__ import annotations
 
 import io as _io
 import json
+import math
 import os
+import re
 import stat
 import tempfile
+import tomllib
 from pathlib import Path
 
-from .errors import UserError
-import math
-import re
-import tomllib
 import numpy as np
+
+from .errors import UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
            "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import types
+
 import numpy as np
 
 __all__ = ["Ops", "FLOAT", "NUMPY", "symbolic", "sgn", "sat", "sig", "wrap_angle", "NAMES"]

@@ -11,14 +11,14 @@ a file it did not write.
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import os
 from pathlib import Path
 
 from .errors import EnvironmentFailure, UserError
-import fcntl
 from .io import atomic_write_json
-import errno
 
 __all__ = ["output_lock", "owned_outputs", "replace_outputs", "LOCK_FILE", "MANIFEST_FILE"]
 

@@ -47,20 +47,20 @@ from __future__ import annotations
 import contextlib
 import inspect
 import math
+from types import SimpleNamespace
 
-from ..core import ops
+import numpy as np
+
+from fmu_build.sampled import Param, Port, SampledModel
+
+from ..controllers import make_controller
 from ..controllers.base import Range
+from ..core import ops
 from ..core.errors import UserError
 from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
-from .variables import disturbance_config, flatten_params, reference_config, signal
-from ..laws.trajectories import RefSample
-from fmu_build.sampled import Param, Port, SampledModel
-from ..controllers import make_controller
-import numpy as np
-from ..laws.trajectories import Circle
-from ..laws.trajectories import make_trajectory
 from ..laws.disturbance import DisturbanceSource
-from types import SimpleNamespace
+from ..laws.trajectories import Circle, RefSample, make_trajectory
+from .variables import disturbance_config, flatten_params, reference_config, signal
 
 __all__ = ["controller_model", "reference_model", "disturbance_model", "TRACEABLE_REFERENCES"]
 

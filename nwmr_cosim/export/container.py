@@ -82,18 +82,24 @@ import tempfile
 import uuid
 import zipfile
 from pathlib import Path
-
-from ..core.errors import UserError
 from xml.etree import ElementTree as ET
+
 import attrs
 from fmpy import read_model_description
 from fmpy.container_fmu.cli import create_container_fmu
 from fmpy.container_fmu.config import Component, Configuration, Connection
-from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
+from fmpy.model_description import (
+    CoSimulation,
+    DefaultExperiment,
+    ModelDescription,
+    ModelVariable,
+    Unknown,
+)
+
+from ..core.errors import UserError
 from ..core.io import atomic_write_bytes, ensure_output_dir
+from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
 from .ssp import loop_fmus, ssp_parameters
-from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
-                                    ModelVariable, Unknown)
 
 __all__ = ["export_container"]
 

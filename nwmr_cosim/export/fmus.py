@@ -15,11 +15,17 @@ Both write the same variable table (``export.variables``).
 
 from __future__ import annotations
 
+from fmpy.validation import validate_fmu
+
 from ..controllers import CONTROLLERS
 from ..core.errors import UserError
 from . import native, pythonfmu
-from .variables import controller_config, disturbance_config, interface, reference_config
-from fmpy.validation import validate_fmu
+from .variables import (
+    controller_config,
+    disturbance_config,
+    interface,
+    reference_config,
+)
 
 __all__ = ["export_controller", "export_reference", "export_disturbance", "BACKENDS",
            "check_backend", "controller_variables", "reference_variables", "validate"]

@@ -19,14 +19,15 @@ import inspect
 import re
 from pathlib import Path
 
-from ..core.errors import EnvironmentFailure, UserError
 from fmu_build.build import BuildError
 from fmu_build.native import build_native_fmu
-from ..core.io import ensure_output_dir
-from . import codegen
-from ..laws.trajectories import make_trajectory
-from .variables import disturbance_config
+
 from ..controllers import make_controller
+from ..core.errors import EnvironmentFailure, UserError
+from ..core.io import ensure_output_dir
+from ..laws.trajectories import make_trajectory
+from . import codegen
+from .variables import disturbance_config
 
 __all__ = ["resolve_controller", "controller_fmu", "reference_fmu", "disturbance_fmu",
            "FMI_VERSIONS"]

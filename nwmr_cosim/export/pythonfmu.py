@@ -53,13 +53,13 @@ import json
 import sys
 import tempfile
 import zipfile
+from importlib.resources import files
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from ..core.errors import UserError
 from ..core.io import atomic_write_bytes, ensure_output_dir
 from .variables import UNITS
-from importlib.resources import files
 
 __all__ = ["build", "pythonfmu_version"]
 

@@ -60,18 +60,24 @@ NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
 for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
 
-from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES   # noqa: E402
-from ..scenario.scenario import load_scenario
-from ..controllers import make_controller
-from .fmus import controller_variables, reference_variables
-from ..laws.trajectories import make_trajectory
 from fmpy import read_model_description
-from .fmus import export_controller, export_disturbance, export_reference
-from ..fmi.plant import bundled_fmu
-from .fmus import check_backend
-from ..core.io import atomic_write_bytes, ensure_output_dir
-from fmpy.ssp.ssd import Parameter, ParameterSet
 from fmpy.ssp.simulation import simulate_ssp
+from fmpy.ssp.ssd import Parameter, ParameterSet
+
+from ..controllers import make_controller
+from ..core.io import atomic_write_bytes, ensure_output_dir
+from ..fmi.plant import bundled_fmu
+from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES  # noqa: E402
+from ..laws.trajectories import make_trajectory
+from ..scenario.scenario import load_scenario
+from .fmus import (
+    check_backend,
+    controller_variables,
+    export_controller,
+    export_disturbance,
+    export_reference,
+    reference_variables,
+)
 
 CONNECTIONS = ([("reference", n, "controller", n) for n in REFERENCE_SIGNALS]
                + [("plant", n, "controller", n) for n in PLANT_SIGNALS]

@@ -17,7 +17,14 @@ import math
 from ..controllers import make_controller
 from ..controllers.pi import PIVelocityLoop
 from ..core.errors import UserError
-from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, STEP, T_END_NEVER, TORQUES
+from ..fmi.ports import (
+    DISTURBANCES,
+    PLANT_SIGNALS,
+    REFERENCE_SIGNALS,
+    STEP,
+    T_END_NEVER,
+    TORQUES,
+)
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import disturbance_source
 

@@ -25,13 +25,12 @@ import ctypes
 import functools
 import math
 
-from . import trampoline
-from ..core.errors import FMUError, UserError
-from .ports import PLANT_SIGNALS, REFERENCE_SIGNALS
-from .instance import read_description
-from .instance import open_fmu
-from .instance import STATUS_LABELS
 import numpy as np
+
+from ..core.errors import FMUError, UserError
+from . import trampoline
+from .instance import STATUS_LABELS, open_fmu, read_description
+from .ports import PLANT_SIGNALS, REFERENCE_SIGNALS
 
 __all__ = ["FMUController"]
 

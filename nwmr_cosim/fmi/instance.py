@@ -42,19 +42,17 @@ from __future__ import annotations
 import atexit
 import collections
 import ctypes
+import multiprocessing.util as mpu
 import os
 import shutil
 import tempfile
 import threading
 import weakref
 
-from . import log as fmi2_log
+from fmpy import extract, fmi2, fmi3, read_model_description
+
 from ..core.errors import FMUError, UserError
-from fmpy import extract
-from fmpy import read_model_description
-from fmpy import fmi2
-from fmpy import fmi3
-import multiprocessing.util as mpu
+from . import log as fmi2_log
 
 __all__ = ["FMUInstance", "FMI2Instance", "FMI3Instance", "open_fmu", "read_description",
            "extraction_dirs", "STATUS_LABELS"]

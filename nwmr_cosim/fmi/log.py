@@ -19,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import itertools
 import weakref
+
 from fmpy import fmi2
 
 __all__ = ["callbacks", "release", "format_message"]

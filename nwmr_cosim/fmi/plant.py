@@ -16,14 +16,14 @@ Examples
 'NWMRPlant-fmi2.fmu'
 """
 
+import hashlib
 import os
 from pathlib import Path
 
-from ..core.errors import UserError
 import fmu_build.build
-from fmu_build.build import BuildError, build_fmu
-import hashlib
-from fmu_build.build import build_all
+from fmu_build.build import BuildError, build_all, build_fmu
+
+from ..core.errors import UserError
 
 FMI_VERSIONS = (2, 3)
 

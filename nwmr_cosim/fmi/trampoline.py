@@ -34,11 +34,12 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import subprocess
 import tempfile
 import threading
+
 from .plant import cache_dir
-import platform
 
 __all__ = ["functions", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
 

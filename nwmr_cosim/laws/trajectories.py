@@ -38,6 +38,7 @@ Examples
 from __future__ import annotations
 
 import bisect
+import inspect
 import math
 from dataclasses import dataclass
 
@@ -45,7 +46,6 @@ import numpy as np
 
 from ..core.errors import UserError
 from ..core.ops import FLOAT
-import inspect
 
 __all__ = ["RefSample", "Circle", "Line", "FigureEight", "Spline", "TRAJECTORIES",
            "make_trajectory"]

@@ -21,8 +21,7 @@ from importlib import resources
 
 from ..core.io import atomic_write_json, atomic_write_text
 from ..laws.metrics import COMPONENTS, SETTLING_DEFINITION
-from ..scenario.scenario import paper_values_apply
-from ..scenario.scenario import sampled_layer_gains
+from ..scenario.scenario import paper_values_apply, sampled_layer_gains
 
 __all__ = ["load_paper_tables", "write_metrics", "write_report",
            "format_table", "evaluate_claims", "terminal_summary"]

@@ -20,16 +20,24 @@ import os
 
 import numpy as np
 
-from .canvas import DPI, FIGSIZE, grid, plt, reusable_figure, style
-# the runs and window of this figure live in sliding_runs (no matplotlib: paper runs them
-# beside the experiments' runs); faster_point_runs is looked up here, so tests can replace it
-from .sliding_runs import (FAST_PERIOD, SLIDING, SPAN, at_period as _at_period,  # noqa: F401
-                           faster_name, faster_problem, has_faster as _has_faster,
-                           sliding_window)
 from ..controllers import make_controller
 from ..core.io import atomic_write_csv
 from ..scenario.scenario import sampled_layer_gains
-from .sliding_runs import faster_scenario
+from .canvas import DPI, FIGSIZE, grid, plt, reusable_figure, style
+
+# the runs and window of this figure live in sliding_runs (no matplotlib: paper runs them
+# beside the experiments' runs); faster_point_runs is looked up here, so tests can replace it
+from .sliding_runs import (  # noqa: F401
+    FAST_PERIOD,
+    SLIDING,
+    SPAN,
+    faster_name,
+    faster_problem,
+    faster_scenario,
+    sliding_window,
+)
+from .sliding_runs import at_period as _at_period
+from .sliding_runs import has_faster as _has_faster
 
 __all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window",
            "layer_stats", "sliding_axes", "sliding_layout", "sliding_figure", "sliding_job_figure"]

@@ -9,28 +9,27 @@ between runs; a run that diverges or hits an FMU error is marked failed and the 
 
 from __future__ import annotations
 
+import gc
+import multiprocessing as mp
 import os
+import signal
 import sys
 import threading
 import time
-
-from ..sim import runner
-from ..sim.evaluate import build_metrics
-from ..core.errors import EnvironmentFailure, UserError
-from ..scenario.scenario import builtin, load_scenario
-from .sliding_runs import faster_scenarios
-import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
-import signal
 from multiprocessing.connection import wait
-import gc
-from . import report
-from ..core.io import atomic_write_csv
-from ..laws.metrics import COMPONENTS
-from ..sim.native import check_backend, describe, prepare
+
+from ..core.errors import EnvironmentFailure, UserError
+from ..core.io import atomic_write_csv, ensure_output_dir
 from ..core.outputs import output_lock, owned_outputs, replace_outputs
 from ..core.signals import sigterm_as_interrupt
-from ..core.io import ensure_output_dir
+from ..laws.metrics import COMPONENTS
+from ..scenario.scenario import builtin, load_scenario
+from ..sim import runner
+from ..sim.evaluate import build_metrics
+from ..sim.native import check_backend, describe, prepare
+from . import report
+from .sliding_runs import faster_scenarios
 
 __all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
            "write_paper", "write_run"]

@@ -15,16 +15,17 @@ Examples
 
 from __future__ import annotations
 
+import argparse
+import inspect
 import math
 
-from fmu_build.variables import BY_NAME as _PLANT_VARS, RANGES as _PLANT_RANGES
+from fmu_build.variables import BY_NAME as _PLANT_VARS
+from fmu_build.variables import RANGES as _PLANT_RANGES
 
+from .. import controllers
 from ..core.errors import UserError
-import argparse
 from ..core.io import TEMP_NAME_EXTRA
 from ..laws import trajectories as tr
-from .. import controllers
-import inspect
 
 CONTROLLER_NAMES = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 

@@ -24,20 +24,29 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from ..laws.disturbance import CHANNELS, KINDS as DISTURBANCE_KINDS
-from ..core.errors import UserError
-from .rules import (CONTROLLER_NAMES, PLANT_PARAMETERS, SET_BY_TRAJECTORY,
-                             controller_class, controller_names, num, trajectory_class,
-                             check_duration, check_name, check_parameter_kinds, duration_arg)
-from ..laws.metrics import DEFAULT_BANDS
-from ..laws.metrics import COMPONENTS
-from ..laws.trajectories import make_trajectory
-from ..controllers import make_controller
-import tomli_w
-from ..core.io import atomic_write_text
-from ..core.io import read_toml
-from ..laws.disturbance import DisturbanceSource
 import numpy as np
+import tomli_w
+
+from ..controllers import make_controller
+from ..core.errors import UserError
+from ..core.io import atomic_write_text, read_toml
+from ..laws.disturbance import CHANNELS, DisturbanceSource
+from ..laws.disturbance import KINDS as DISTURBANCE_KINDS
+from ..laws.metrics import COMPONENTS, DEFAULT_BANDS
+from ..laws.trajectories import make_trajectory
+from .rules import (
+    CONTROLLER_NAMES,
+    PLANT_PARAMETERS,
+    SET_BY_TRAJECTORY,
+    check_duration,
+    check_name,
+    check_parameter_kinds,
+    controller_class,
+    controller_names,
+    duration_arg,
+    num,
+    trajectory_class,
+)
 
 __all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "load_scenario",
            "scenario_from_dict", "scenario_to_dict", "scenario_to_toml", "save_scenario",
@@ -276,7 +285,7 @@ class Scenario:
             self.settling_band[k] = num("metrics.settling_band.", k, v, 0.0, 100.0, lo_open=True)
         if self.fmu_path is not None and not isinstance(self.fmu_path, str):
             raise UserError(f"fmu.path = {self.fmu_path!r} must be a string")
-        from fmu_build.variables import CONTRACT    # the variable table, not the master
+        from fmu_build.variables import CONTRACT  # the variable table, not the master
         for k, v in self.fmu_names.items():
             if k not in CONTRACT:
                 raise UserError(f"fmu.names.{k} is not a contract variable; allowed: {', '.join(CONTRACT)}")

@@ -6,8 +6,15 @@ flat row of one run (sweep rows, claims records), computed from the recorded sig
 from __future__ import annotations
 
 from ..core.io import json_safe
-from ..laws.metrics import (COMPONENTS, EFFORT_KEYS, TRACK_KEYS, effort_metrics, rms,
-                            settling_block, tracking_metrics)
+from ..laws.metrics import (
+    COMPONENTS,
+    EFFORT_KEYS,
+    TRACK_KEYS,
+    effort_metrics,
+    rms,
+    settling_block,
+    tracking_metrics,
+)
 from ..scenario.scenario import paper_values_apply
 
 __all__ = ["build_metrics", "run_metrics"]

@@ -41,10 +41,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..fmi import trampoline
 from ..core.errors import FMUError, UserError
-from ..fmi.trampoline import TERMINATE, call_name
+from ..fmi import trampoline
 from ..fmi.instance import open_fmu
+from ..fmi.trampoline import TERMINATE, call_name
 
 __all__ = ["ClosedLoop", "LoopOutcome", "uniform_clock", "ZeroFirstSample", "COUPLINGS",
            "DIVERGED", "STATE"]

@@ -46,13 +46,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fmu_build import variables as _variables
-from ..fmi import instance as fmu_instance
+
 from ..core.errors import FMUError, UserError
-from .loop import ClosedLoop, uniform_clock
-from .sensors import SensorModel, sensor_active as _sensor_active
-from ..laws.metrics import wrap_angle
-from ..laws.metrics import tracking_errors
+from ..fmi import instance as fmu_instance
 from ..fmi.plant import bundled_fmu
+from ..laws.metrics import tracking_errors, wrap_angle
+from .loop import ClosedLoop, uniform_clock
+from .sensors import SensorModel
+from .sensors import sensor_active as _sensor_active
 
 __all__ = ["Master", "RunResult", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
            "INPUTS", "OUTPUTS", "PARAMETERS", "REQUIRED", "ZeroController"]

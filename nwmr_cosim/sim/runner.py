@@ -19,20 +19,18 @@ from __future__ import annotations
 
 import atexit
 import os
+import socket
 import threading
+
+import numpy as np
 
 from ..controllers import make_controller
 from ..core.errors import EnvironmentFailure, FMUError, UserError
-from ..laws.trajectories import make_trajectory
-from ..scenario.scenario import run_gains
-from .master import Master
-import numpy as np
-from .master import reference_grid
-from ..scenario.scenario import disturbance_signals
-import socket
 from ..fmi.plant import cache_dir
-from .native import controller_for
-from .native import check_backend
+from ..laws.trajectories import make_trajectory
+from ..scenario.scenario import disturbance_signals, run_gains
+from .master import Master, reference_grid
+from .native import check_backend, controller_for
 
 __all__ = ["master_for", "release_master", "process_stats",
            "make_run_objects", "run_one", "run_controller", "open_master", "MASTER_LOCK"]

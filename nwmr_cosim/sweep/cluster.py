@@ -9,15 +9,15 @@ address; EnvironmentFailure: exit 1 for a cluster that cannot do the work).
 
 from __future__ import annotations
 
-import time
-
-from ..core.errors import EnvironmentFailure, UserError
-import socket
-import struct
-from urllib.parse import urlsplit
 import multiprocessing
 import signal
+import socket
+import struct
 import threading
+import time
+from urllib.parse import urlsplit
+
+from ..core.errors import EnvironmentFailure, UserError
 
 __all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "completed", "cancel_quietly",
            "sigint_ignored", "close_cluster"]

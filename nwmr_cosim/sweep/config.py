@@ -28,13 +28,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import UserError
-from ..laws.metrics import METRICS
-from ..core.sampling import make_distribution, sample_rng
-from ..core.io import read_toml
-from ..scenario.scenario import BUILTINS, builtin, load_scenario, scenario_from_dict, scenario_to_dict
-from ..scenario.scenario import PLANT_PARAMETERS
 from ..controllers import CONTROLLERS
+from ..core.errors import UserError
+from ..core.io import read_toml
+from ..core.sampling import make_distribution, sample_rng
+from ..laws.metrics import METRICS
+from ..scenario.scenario import (
+    BUILTINS,
+    PLANT_PARAMETERS,
+    builtin,
+    load_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "parse_key", "draw_sample",
            "sample_scenario", "DEFAULT_HEADLINE", "jsonable"]

@@ -20,6 +20,7 @@ Two kinds of failure are kept apart (docs/sweep.md, "Failures and interruptions"
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
@@ -27,22 +28,36 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..sim import runner
-from .cluster import (DEFAULT_CONNECT_TIMEOUT, cancel_quietly, close_cluster, completed,
-                           connect_scheduler, sigint_ignored)
 from ..core.errors import EnvironmentFailure, FMUError, UserError
-from ..sim.native import NativeBuildError
-from .store import (CONFIG_FILE, RESULTS_FILE, ResultWriter, open_store, output_lock,
-                           read_results, results_header, rewrite_sorted, row_values, sort_rows,
-                           write_failure)
-from ..laws.metrics import METRICS
-from ..sim.evaluate import run_metrics
-from .config import draw_sample, sample_scenario
-import logging
 from ..core.io import ensure_output_dir
-from .summary import summarize, write_summary
-from ..sim.native import prepare
+from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
+from ..sim import runner
+from ..sim.evaluate import run_metrics
+from ..sim.native import NativeBuildError, prepare
+from .cluster import (
+    DEFAULT_CONNECT_TIMEOUT,
+    cancel_quietly,
+    close_cluster,
+    completed,
+    connect_scheduler,
+    sigint_ignored,
+)
+from .config import draw_sample, sample_scenario
+from .store import (
+    CONFIG_FILE,
+    RESULTS_FILE,
+    ResultWriter,
+    open_store,
+    output_lock,
+    read_results,
+    results_header,
+    rewrite_sorted,
+    row_values,
+    sort_rows,
+    write_failure,
+)
+from .summary import summarize, write_summary
 
 __all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
            "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]

@@ -23,13 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import EnvironmentFailure, UserError
+from ..core.io import atomic_write_json, atomic_write_text, read_regular_file
 from ..core.outputs import output_lock  # noqa: F401 - re-exported: the sweep takes its lock here
+from ..fmi.plant import fmu_digest
 from ..laws.metrics import METRICS
 from .config import jsonable
-from ..core.io import read_regular_file
-from ..fmi.plant import fmu_digest
-from ..core.io import atomic_write_json
-from ..core.io import atomic_write_text
 
 __all__ = ["results_header", "row_values", "read_results", "ResultWriter", "output_lock",
            "open_store", "sort_rows", "rewrite_sorted", "CONFIG_FILE", "RESULTS_FILE"]

@@ -18,12 +18,9 @@ import sys
 
 import numpy as np
 
-from ..core.io import json_safe
-from ..laws.metrics import METRIC_UNITS, METRICS
-from ..laws.metrics import settling_block
+from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text, json_safe
+from ..laws.metrics import METRIC_UNITS, METRICS, settling_block
 from ..scenario.scenario import scenario_from_dict
-from ..core.io import atomic_write_json, atomic_write_text
-from ..core.io import atomic_savefig
 
 __all__ = ["summarize", "write_summary", "spearman"]
 

@@ -18,13 +18,19 @@ from __future__ import annotations
 import sys
 
 from ..core.errors import UserError
-from .store import read_results, results_header
+from ..core.signals import sigterm_as_interrupt
 from ..laws.metrics import METRIC_UNITS, METRICS
 from ..sim.evaluate import run_metrics
-from .config import SweepConfig, config_from_dict, draw_sample, load_config, sample_scenario
+from .config import (
+    SweepConfig,
+    config_from_dict,
+    draw_sample,
+    load_config,
+    sample_scenario,
+)
 from .execute import DEFAULT_CONNECT_TIMEOUT, SweepOutcome, run_sample, run_sweep
+from .store import read_results, results_header
 from .summary import summarize, write_summary
-from ..core.signals import sigterm_as_interrupt
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario",
            "run_metrics", "run_sample", "run_sweep", "SweepOutcome", "read_results", "summarize",
