@@ -278,16 +278,24 @@ def _claims_task(job):
 
 
 def _guarded(job):
+    from nwmr_cosim.provenance import digest, identity
     try:
-        return run_job(job)
+        rec = run_job(job)
+        rec["provenance"] = digest(identity(job["fmu"]))
+        return rec
     except Exception as exc:  # noqa: BLE001 - not a result: reported as lost, retried on --resume
         return {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
 
 
 def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
+    from nwmr_cosim.provenance import check_result, check_workers, checked_call, identity
     from .dask_cluster import cancel_quietly, completed
-    futs = {client.submit(_claims_task, j, key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
+    fmu = todo[0]["fmu"] if todo else None
+    mine = identity(fmu)            # every worker must run this code and plant (issue 21)
+    check_workers(client, fmu, mine, limit, "claims")
+    futs = {client.submit(checked_call, fmu, mine, _claims_task, j, key=f"nwmr-claims-{j['key']}",
+                          pure=False, retries=1): j
             for j in todo}
     try:
         for fut in completed(client, as_completed(list(futs)), limit, "claims"):
@@ -296,6 +304,8 @@ def _dask_results(client, todo, limit):
                 rec = fut.result()
             except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
                 rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+            if "lost" not in rec:
+                check_result("claims", rec, mine)   # a refused worker stops the map here
             fut.release()
             yield job, rec
     finally:                          # an exception on its way out: no more work for the workers
@@ -339,7 +349,9 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     if store.path.exists() and not resume:
         raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
                         "claims map, or choose another output directory")
-    have = store.load() if resume and store.path.exists() else {}
+    from nwmr_cosim.provenance import digest, identity
+    tag = digest(identity(jobs[0]["fmu"] if jobs else None))
+    have = store.load(provenance=tag) if resume and store.path.exists() else {}
     todo = [j for j in jobs if j["key"] not in have]
     done_before = len(jobs) - len(todo)
     if stop_after is not None:

@@ -26,17 +26,22 @@ class RunStore:
         self.path = Path(path)
         self.fh = None
 
-    def load(self):
+    def load(self, provenance=None):
         """{key: record} of the complete lines (a truncated last line, the trace of an
-        interrupted write, is cut off the file); the first record of a key wins."""
+        interrupted write, is cut off the file); the first record of a key wins.
+
+        Parameters
+        ----------
+        provenance : str or None
+            ``provenance.digest`` of this process's code and plant: a record with another one
+            (or none) is refused, and the file is then left as it is (None: not checked).
+        """
         from .io import read_regular_file
         # a FIFO in its place would block the read forever: refused like a scenario FIFO
         data = read_regular_file(self.path, "claims record store", limit=2**40)
+        cut = None
         if data and not data.endswith(b"\n"):
             cut = data.rfind(b"\n") + 1
-            with open(self.path, "r+b") as fh:
-                fh.truncate(cut)
-            print(f"claims: ignored a truncated last line of {self.path}", file=sys.stderr)
             data = data[:cut]
         out = {}
         for ln, line in enumerate(data.decode("utf-8", "replace").splitlines(), 1):
@@ -46,8 +51,18 @@ class RunStore:
             except (ValueError, KeyError, TypeError):
                 raise UserError(f"'{self.path}' line {ln} is not a run record; the file is "
                                 "damaged (move it away to start again)") from None
+            if provenance is not None and rec.get("provenance") != provenance:
+                raise UserError(f"--resume: '{self.path}' line {ln} was computed by other code or "
+                                f"another plant (provenance {rec.get('provenance') or 'none'}, this "
+                                f"code and plant: {provenance}); nothing is added to it or "
+                                "deleted: resume with the code that made it, or choose another "
+                                "output directory")
             if rec.get("schema") == RECORD_SCHEMA:
                 out.setdefault(key, rec)
+        if cut is not None:          # only once every record is accepted
+            with open(self.path, "r+b") as fh:
+                fh.truncate(cut)
+            print(f"claims: ignored a truncated last line of {self.path}", file=sys.stderr)
         return out
 
     def append(self, rec):

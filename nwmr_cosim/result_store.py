@@ -33,7 +33,7 @@ __all__ = ["results_header", "row_values", "read_results", "ResultWriter", "outp
 RESULTS_FILE = "results.csv"
 CONFIG_FILE = "sweep_config.json"
 _FIXED_HEAD = ("sample", "controller", "status")
-_TAIL = ("fail_time", "wall_time", "reason")
+_TAIL = ("fail_time", "wall_time", "reason", "provenance")   # provenance: the code + plant digest
 
 
 def results_header(cfg):
@@ -60,10 +60,12 @@ def csv_line(values):
     return buf.getvalue()
 
 
-def row_values(cfg, sample, values, row):
+def row_values(cfg, sample, values, row, provenance=None):
+    """The cells of one row in header order; provenance: ``provenance.digest`` of the code and
+    plant that computed it."""
     return ([sample, row["controller"], row["status"]] + [values.get(k) for k in cfg.keys]
             + [row.get(m) for m in METRICS] + [row.get("fail_time"), row.get("wall_time"),
-                                               row.get("reason", "")])
+                                               row.get("reason", ""), provenance])
 
 
 def _parse(v):
@@ -101,7 +103,7 @@ def read_results(path, header=None, repair=False):
         if len(rec) != len(head):
             raise UserError(f"'{p}' line {ln} has {len(rec)} fields, expected {len(head)}; "
                             "the file is damaged")
-        r = {k: (_parse(v) if k not in ("controller", "status", "reason") else v)
+        r = {k: (_parse(v) if k not in ("controller", "status", "reason", "provenance") else v)
              for k, v in zip(head, rec)}
         rows.append(r)
     return rows, ignored
@@ -189,7 +191,7 @@ def _read_identity(path):
     return doc, None
 
 
-def open_store(out, cfg, resume):
+def open_store(out, cfg, resume, provenance=None):
     """Check DIR against cfg and prepare it for appending.
 
     Writes DIR/sweep_config.json (atomically) if the directory holds no sweep yet; on resume
@@ -202,6 +204,9 @@ def open_store(out, cfg, resume):
         The locked output directory.
     cfg : SweepConfig
     resume : bool
+    provenance : str or None
+        ``provenance.digest`` of this process's code and plant: on resume every recorded row
+        must carry it (None: not checked).
 
     Returns
     -------
@@ -213,8 +218,9 @@ def open_store(out, cfg, resume):
     Raises
     ------
     UserError
-        Another sweep's directory, an identity that is missing or does not match, or fewer
-        samples asked for than are on disk.
+        Another sweep's directory, an identity that is missing or does not match, fewer
+        samples asked for than are on disk, or a row computed by other code or another plant
+        (nothing is changed then: a truncated last line stays too).
     """
     from .io import atomic_write_json
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
@@ -245,7 +251,10 @@ def open_store(out, cfg, resume):
     if old is None:
         raise UserError(f"--resume: '{cfg_path}' {why}, so '{csv_path}' cannot be matched to "
                         "this config; nothing is added to it: choose another output directory")
-    rows, ignored = read_results(csv_path, results_header(cfg), repair=True)
+    header = results_header(cfg)
+    if provenance is not None:
+        _check_provenance(csv_path, header, provenance)
+    rows, ignored = read_results(csv_path, header, repair=True)
     done = {}
     for r in rows:
         done.setdefault(int(r["sample"]), set()).add(r["controller"])
@@ -256,6 +265,25 @@ def open_store(out, cfg, resume):
                         f"--samples >= {beyond[-1] + 1}")
     fresh = not rows and csv_path.stat().st_size == 0
     return done, fresh, ignored
+
+
+def _check_provenance(csv_path, header, provenance):
+    """Refuse a results.csv holding a row of other code or another plant (issue 21)."""
+    from .io import read_regular_file
+    head = read_regular_file(csv_path, "sweep results", limit=2**40).split(b"\n", 1)[0]
+    if next(csv.reader([head.decode("utf-8", "replace")]), None) == \
+            [h for h in header if h != "provenance"]:
+        raise UserError(f"--resume: '{csv_path}' was written by an nwmr-cosim that did not "
+                        "record which code computed its rows (no provenance column), so they "
+                        f"cannot be matched to this code ({provenance}); nothing is added to it "
+                        "or deleted: choose another output directory")
+    rows, _ = read_results(csv_path, header)
+    for ln, r in enumerate(rows, 2):
+        if r.get("provenance") != provenance:
+            raise UserError(f"--resume: '{csv_path}' line {ln} was computed by other code or "
+                            f"another plant (provenance {r.get('provenance') or 'empty'!s}, this "
+                            f"code and plant: {provenance}); nothing is added to it or deleted: "
+                            "resume with the code that made it, or choose another output directory")
 
 
 def sort_rows(cfg, rows):

@@ -196,8 +196,12 @@ class _Sequential:
         self.cfg = cfg
 
     def results(self, todo):
+        from nwmr_cosim.provenance import digest, identity
+        tag = digest(identity(self.cfg.fmu or None))
         for i, skip in todo:
-            yield run_sample(self.cfg, i, skip)
+            res = run_sample(self.cfg, i, skip)
+            res["provenance"] = tag
+            yield res
 
     def close(self):
         pass
@@ -219,6 +223,7 @@ class _Dask:
             k = int(workers) if workers else (os.cpu_count() or 1)
             with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
                 self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
+                                            host="127.0.0.1",   # never beyond loopback (issue 23)
                                             dashboard_address=None, silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
@@ -226,7 +231,11 @@ class _Dask:
 
     def results(self, todo):
         from dask.distributed import as_completed
+        from nwmr_cosim.provenance import check_result, check_workers, checked_call, identity
         client, cfg = self.client, self.cfg
+        fmu = cfg.fmu or None
+        mine = identity(fmu)          # every worker must run this code and plant (issue 21)
+        check_workers(client, fmu, mine, self.timeout, "sweep")
         [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
         token = cfg.token()
         it = iter(todo)
@@ -239,8 +248,8 @@ class _Dask:
                 i, skip = next(it)
             except StopIteration:
                 return False
-            f = client.submit(_dask_task, cfg_future, i, skip, key=f"nwmr-sample-{token}-{i}",
-                              pure=False, retries=1)
+            f = client.submit(checked_call, fmu, mine, _dask_task, cfg_future, i, skip,
+                              key=f"nwmr-sample-{token}-{i}", pure=False, retries=1)
             pending[f.key] = (i, f)
             ac.add(f)
             return True
@@ -257,6 +266,8 @@ class _Dask:
                     raise                 # not a result: stop, a resume runs this sample
                 except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
                     res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
+                if "lost" not in res:
+                    check_result("sweep", res, mine)   # a refused worker stops the sweep here
                 yield res
                 fut.release()
                 submit()
@@ -337,8 +348,10 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                connect_timeout):
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
     header = results_header(cfg)
+    from nwmr_cosim.provenance import digest, identity
     try:
-        done, fresh, ignored = open_store(out, cfg, resume)
+        done, fresh, ignored = open_store(out, cfg, resume,
+                                          provenance=digest(identity(cfg.fmu or None)))
     except OSError as exc:
         raise write_failure(cfg_path, exc) from None
     if ignored and progress:
@@ -383,7 +396,8 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                 nf = 0
                 try:
                     for row in res["rows"]:
-                        writer.write(row_values(cfg, res["sample"], res["values"], row))
+                        writer.write(row_values(cfg, res["sample"], res["values"], row,
+                                                res["provenance"]))
                         nf += row["status"] != "ok"
                 except OSError as exc:
                     raise write_failure(csv_path, exc) from None
