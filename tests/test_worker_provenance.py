@@ -1,0 +1,216 @@
+"""Issue 21, item 1: a dask worker that runs other code or another plant than the client is
+refused before it runs anything, nothing it computed is stored, every stored row and record
+carries the digest of the code and plant that produced it, and `--resume` refuses rows of
+another one.
+
+The worker test runs a real second worker from a modified copy of the package (one gain
+default and one plant equation changed) beside a correct one on a scheduler on 127.0.0.1.
+"""
+
+import json
+import shutil
+
+import pytest
+
+from nwmr_cosim.cli import main
+from nwmr_cosim.errors import UserError
+from nwmr_cosim.sweep import load_config, read_results, run_sweep
+
+from dask_procs import ROOT, Procs, env_with
+
+CONFIG = """
+base = "offset"
+controllers = ["CKC", "AFNTSMDC"]
+samples = 6
+seed = 11
+
+[scenario]
+duration = 0.3
+
+[[distributions]]
+key = "plant.dm"
+dist = "uniform"
+low = 0.0
+high = 4.0
+unit = "kg"
+"""
+
+CLAIMS = ["--periods", "0.01", "--varrho", "0.04", "--sensing", "exact"]
+
+
+@pytest.fixture
+def config_path(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text(CONFIG)
+    return p
+
+
+def _key(r):
+    return (r["sample"], r["controller"])
+
+
+def _values(r):
+    return {k: v for k, v in r.items() if k not in ("wall_time", "provenance")}
+
+
+def _one_line(capsys, rc, rc_expected, *needles):
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("nwmr-cosim:")]
+    assert rc == rc_expected, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for n in needles:
+        assert n in lines[0], err
+    return lines[0]
+
+
+def _modified_copy(dest):
+    """The package and fmu_build copied to dest, with CKC's default ke1 and the sign of the
+    plant's m h omega^2 term changed (a stale or edited checkout on a worker machine)."""
+    for pkg in ("nwmr_cosim", "fmu_build"):
+        shutil.copytree(ROOT / pkg, dest / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    for rel, old, new in (("nwmr_cosim/controllers/ckc.py", "ke1=1.7,", "ke1=2.3,"),
+                          ("fmu_build/c/nwmr_model.c",
+                           "P(der_v) = ((a_R + a_L) / r - m * h * omega * omega",
+                           "P(der_v) = ((a_R + a_L) / r + m * h * omega * omega")):
+        f = dest / rel
+        text = f.read_text()
+        assert text.count(old) == 1, rel
+        f.write_text(text.replace(old, new))
+    return dest
+
+
+@pytest.mark.slow
+def test_a_worker_with_other_code_is_refused_and_nothing_it_computed_is_stored(
+        config_path, tmp_path, tmp_path_factory, capsys):
+    ref_dir = tmp_path / "ref"
+    run_sweep(load_config(config_path), ref_dir, scheduler="sequential", progress=False,
+              figures=False)
+    reference = {_key(r): r for r in read_results(ref_dir / "results.csv")[0]}
+    copy = _modified_copy(tmp_path_factory.mktemp("stale_checkout"))
+    with Procs(tmp_path) as procs:
+        addr = procs.scheduler()
+        good = procs.worker(addr, name="good")
+        procs.worker(addr, name="modified", env=env_with(copy))
+        names = procs.wait_workers(addr, 2)
+        bad = names["modified"]
+
+        out = tmp_path / "sweep"
+        rc = main(["sweep", str(config_path), "-o", str(out), "--scheduler", addr,
+                   "--connect-timeout", "20"])
+        line = _one_line(capsys, rc, 1, f"worker {bad} refused", "nothing it computed is stored")
+        assert "sources" in line and "plant" in line           # both differ, and it says so
+        rows, _ = read_results(out / "results.csv")
+        for r in rows:                                         # only the good worker's, if any
+            assert _values(r) == _values(reference[_key(r)])
+
+        # claims on the modified worker alone: refused, nothing recorded
+        procs.stop(good)
+        from dask.distributed import Client
+        with Client(addr, timeout="20s") as c:
+            for _ in range(200):
+                if len(c.nthreads()) == 1:
+                    break
+                import time
+                time.sleep(0.1)
+            assert list(c.nthreads()) == [bad]
+        cl = tmp_path / "claims"
+        rc = main(["claims", "-o", str(cl), *CLAIMS, "--scheduler", addr, "--connect-timeout", "20"])
+        _one_line(capsys, rc, 1, f"worker {bad} refused")
+        assert not (cl / "runs.jsonl").exists()
+
+        # the per-task guard itself (a worker that joins after the check above): refused
+        # without running the task, and the worker never loaded a plant FMU
+        from nwmr_cosim import runner
+        from nwmr_cosim.provenance import checked_call, identity
+        mine = identity(None)
+        with Client(addr, timeout="20s") as c:
+            res = c.submit(checked_call, None, mine, runner.process_stats, workers=[bad],
+                           allow_other_workers=False, pure=False).result(timeout=60)
+            assert res["worker"] == bad and "pid" not in res
+            assert res["refused"]["code"] != mine["code"]
+            assert res["refused"]["plant"] != mine["plant"]
+            stats = c.submit(runner.process_stats, workers=[bad], allow_other_workers=False,
+                             pure=False).result(timeout=60)
+            assert stats["loads"] == 0 and stats["runs"] == 0
+
+
+@pytest.mark.slow
+def test_rows_from_correct_workers_carry_the_digest_and_equal_the_sequential_ones(
+        config_path, tmp_path):
+    from nwmr_cosim.provenance import digest, identity
+    ref_dir = tmp_path / "ref"
+    run_sweep(load_config(config_path), ref_dir, scheduler="sequential", progress=False,
+              figures=False)
+    tag = digest(identity(None))
+    reference = read_results(ref_dir / "results.csv")[0]
+    with Procs(tmp_path) as procs:
+        addr = procs.scheduler()
+        procs.worker(addr, name="a")
+        procs.worker(addr, name="b")
+        procs.wait_workers(addr, 2)
+        out = tmp_path / "o"
+        assert main(["sweep", str(config_path), "-o", str(out), "--scheduler", addr]) == 0
+    rows = read_results(out / "results.csv")[0]
+    assert [_values(r) for r in rows] == [_values(r) for r in reference]
+    assert {r["provenance"] for r in rows} == {r["provenance"] for r in reference} == {tag}
+
+
+# -- resume refuses rows and records of another digest (fast) -----------------------------------
+def test_resume_refuses_a_row_of_other_code_and_changes_nothing(config_path, tmp_path, capsys):
+    out = tmp_path / "o"
+    run_sweep(load_config(config_path), out, scheduler="sequential", progress=False,
+              figures=False, stop_after=2, summary=False)
+    csv = out / "results.csv"
+    lines = csv.read_text().splitlines(keepends=True)
+    tag = lines[2].rstrip("\n").rsplit(",", 1)[1]
+    lines[2] = lines[2].replace(tag, "0.1.0+0000000000000000")
+    csv.write_text("".join(lines) + "3,CKC,ok,1.")          # and a truncated last line
+    before = csv.read_bytes()
+    rc = main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"])
+    _one_line(capsys, rc, 2, "line 3", "other code or another plant", "0.1.0+0000000000000000",
+              tag)
+    assert csv.read_bytes() == before                        # nothing cut, nothing added
+
+
+def test_resume_refuses_a_store_without_provenance(config_path, tmp_path, capsys):
+    out = tmp_path / "o"
+    run_sweep(load_config(config_path), out, scheduler="sequential", progress=False,
+              figures=False, stop_after=1, summary=False)
+    csv = out / "results.csv"
+    old = "".join(ln.rsplit(",", 1)[0] + "\n" for ln in csv.read_text().splitlines())
+    csv.write_text(old)                  # as the code before this column wrote it
+    rc = main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"])
+    _one_line(capsys, rc, 2, "no provenance column")
+    assert csv.read_text() == old
+
+
+def test_claims_resume_refuses_a_record_of_other_code(tmp_path, capsys):
+    from nwmr_cosim.claims import ClaimsGrid, run_claims
+    from nwmr_cosim.provenance import digest, identity
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.04,), sensing=("exact",))
+    out = tmp_path / "c"
+    run_claims(grid, out, workers=0, progress=False, figures=False, stop_after=2)
+    store = out / "runs.jsonl"
+    recs = [json.loads(ln) for ln in store.read_text().splitlines()]
+    assert {r["provenance"] for r in recs} == {digest(identity(None))}
+    recs[1]["provenance"] = "0.1.0+ffffffffffffffff"
+    text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in recs) + '{"key": "abc'
+    store.write_text(text)
+    with pytest.raises(UserError) as exc:
+        run_claims(grid, out, workers=0, progress=False, figures=False, resume=True)
+    assert "line 2" in str(exc.value) and "other code or another plant" in str(exc.value)
+    assert store.read_text() == text
+
+
+def test_a_task_result_without_the_client_digest_is_refused():
+    from nwmr_cosim.errors import EnvironmentFailure
+    from nwmr_cosim.provenance import check_result, checked_call, identity
+    mine = identity(None)
+    assert check_result("sweep", checked_call(None, mine, dict, {"x": 1}), mine)
+    other = dict(mine, code="0" * 64)
+    res = checked_call(None, other, pytest.fail, "must not run")
+    assert res["refused"] == mine
+    with pytest.raises(EnvironmentFailure, match="refused"):
+        check_result("sweep", res, other)
+    with pytest.raises(EnvironmentFailure, match="cannot report its code"):
+        check_result("sweep", {"sample": 1, "rows": []}, mine)       # an old worker's result
