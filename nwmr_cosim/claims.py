@@ -313,7 +313,7 @@ def _dask_results(client, todo, limit):
 
 
 def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress=True,
-             connect_timeout=None):
+             connect_timeout=None, security=None):
     """Run the jobs not yet recorded in outdir; the only function that uses the sweep's
     execution machinery (re-point it when that moves).
 
@@ -336,6 +336,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     connect_timeout : float or None
         With `scheduler`: s for the connection and handshake, and for the first worker
         (None: the sweep's default, 15 s).
+    security : distributed.Security or None
+        For a tls:// scheduler (``cluster_security.scheduler_security``).
 
     Returns
     -------
@@ -369,7 +371,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
                 driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
-                                          or sweep_exec.DEFAULT_CONNECT_TIMEOUT)
+                                          or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
+                                          security=security)
                 results, desc = _dask_results(driver.client, todo, driver.timeout), driver.description
             # the bar only once the executor is up: a scheduler that does not answer
             # gets its one line, not a bar and a line
@@ -540,7 +543,7 @@ class ClaimsOutcome:
 
 
 def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progress=True,
-               stop_after=None, figures=True, connect_timeout=None):
+               stop_after=None, figures=True, connect_timeout=None, tls=None):
     """Run (or resume) the claims map of `grid` into outdir and write its files.
 
     Parameters
@@ -550,6 +553,8 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     workers, scheduler, resume, stop_after, progress, connect_timeout : see ``_execute``
     figures : bool
         Write the heat maps (one PNG per claim).
+    tls : dict or None
+        With a tls:// `scheduler`: {"ca_file", "cert", "key"} PEM paths (as for ``run_sweep``).
 
     Returns
     -------
@@ -558,7 +563,9 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     from .claims_report import write_outputs
     from .io import ensure_output_dir
     from .outputs import output_lock
+    from nwmr_cosim.cluster_security import scheduler_security
     grid = grid.validate()
+    security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     jobs = grid_jobs(grid)
     out = ensure_output_dir(outdir)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
@@ -566,7 +573,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     with output_lock(out, "claims"):
         records, lost, info = _execute(jobs, workers, scheduler, resume, out,
                                        stop_after=stop_after, progress=progress,
-                                       connect_timeout=connect_timeout)
+                                       connect_timeout=connect_timeout, security=security)
         points = evaluate_grid(grid, jobs, records)
         doc = claims_document(points)
         try:
@@ -576,6 +583,10 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
             from .result_store import write_failure
             raise write_failure(getattr(exc, "filename", None) or out, exc) from None
     return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
+
+
+def _tls_args(args):
+    return {k: getattr(args, f"tls_{k}", None) for k in ("ca_file", "cert", "key")}
 
 
 def cli_claims(args):
@@ -596,7 +607,8 @@ def cli_claims(args):
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         outcome = run_claims(grid, args.output, workers=workers,
                              scheduler=getattr(args, "scheduler", None),
-                             resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
+                             resume=bool(getattr(args, "resume", False)), connect_timeout=timeout,
+                             tls=_tls_args(args))
     print(terminal_summary(outcome.points))
     print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
           f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")

@@ -56,6 +56,19 @@ def _add_export_args(s, default_version, what=""):
                    help=f"FMI version {what} (default: {default_version})".replace("  ", " "))
 
 
+def _add_tls_args(s):
+    """Mutual TLS for --scheduler tls://HOST:PORT (docs/sweep.md, "Security")."""
+    s.add_argument("--tls-ca-file", default=None, metavar="PEM",
+                   help="with --scheduler tls://: the cluster's CA certificate (default: dask's "
+                        "distributed.comm.tls.ca-file)")
+    s.add_argument("--tls-cert", default=None, metavar="PEM",
+                   help="with --scheduler tls://: this client's certificate (default: dask's "
+                        "distributed.comm.tls.client.cert)")
+    s.add_argument("--tls-key", default=None, metavar="PEM",
+                   help="with --scheduler tls://: this client's private key (default: dask's "
+                        "distributed.comm.tls.client.key, or the key inside --tls-cert)")
+
+
 class _Parser(argparse.ArgumentParser):
     """A bad option is one line and exit 2 like every other bad input (argparse's default
     prints the usage block first)."""
@@ -127,6 +140,7 @@ def build_parser():
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
     s.add_argument("--backend", choices=("python", "native"), default=None,
                    help="python (default) or native controller FMUs; overrides the config's backend")
+    _add_tls_args(s)
 
     s = sub.add_parser("claims", help="where the paper's claims hold over period x boundary layer x sensing")
     s.add_argument("-o", "--output", default="out/claims", help="output directory (default: out/claims)")
@@ -141,6 +155,7 @@ def build_parser():
     s.add_argument("--resume", action="store_true", help="run only what runs.jsonl does not hold")
     s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
+    _add_tls_args(s)
     return p
 
 

@@ -25,7 +25,7 @@ def _one_line(text, limit=2000):
     return s if len(s) <= limit else s[:limit - 3] + "..."
 
 
-def _probe_dask(address, timeout):
+def _probe_dask(address, timeout, security=None):
     """Connect to a tcp:// address and read the scheduler's first (handshake) message within
     `timeout` s. A dask server speaks first; a silent socket, an HTTP server (waiting for a
     request) or an SSH banner (read as an absurd frame length) is refused here, because
@@ -36,8 +36,11 @@ def _probe_dask(address, timeout):
     if "://" not in address:
         address = "tcp://" + address
     u = urlsplit(address)
+    if u.scheme == "tls" and security is not None:
+        from nwmr_cosim.cluster_security import probe_tls
+        return probe_tls(address, security, timeout)
     if u.scheme != "tcp":
-        return            # other transports (tls, ucx, inproc): left to dask's own timeout
+        return            # other transports (ucx, inproc): left to dask's own timeout
     what = f"--scheduler {address}"
     try:
         host, port = u.hostname, u.port
@@ -73,6 +76,11 @@ def _probe_dask(address, timeout):
     except UserError:
         raise
     except socket.timeout:
+        from nwmr_cosim.cluster_security import speaks_tls
+        if speaks_tls(host, port, min(2.0, timeout)):     # a TLS server is silent until hello
+            raise UserError(f"{what} speaks TLS, not plain TCP; use tls://{host}:{port} with "
+                            "--tls-ca-file, --tls-cert and --tls-key (docs/sweep.md, "
+                            "\"Security\")") from None
         raise UserError(f"{what}: no dask handshake within {timeout:g} s (a silent port, or not "
                         "a dask scheduler: the dashboard is 8787, the scheduler usually 8786); "
                         "--connect-timeout sets the limit") from None
@@ -81,15 +89,17 @@ def _probe_dask(address, timeout):
                         "`dask scheduler` and workers with `dask worker ADDRESS`") from None
 
 
-def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT):
+def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT, security=None):
     """A dask Client on an existing scheduler, with bounded waits.
 
     Parameters
     ----------
     address : str
-        tcp://HOST:PORT of a dask scheduler.
+        tcp://HOST:PORT or tls://HOST:PORT of a dask scheduler.
     timeout : float
         Seconds for the TCP connection and the dask handshake, and again for the first worker.
+    security : distributed.Security or None
+        For tls:// (``cluster_security.scheduler_security``): mutual TLS; None: dask's default.
 
     Returns
     -------
@@ -103,9 +113,9 @@ def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT):
         The scheduler has no workers within the timeout (exit 1).
     """
     from dask.distributed import Client
-    _probe_dask(address, timeout)
+    _probe_dask(address, timeout, security)
     try:
-        client = Client(address, timeout=f"{timeout}s")
+        client = Client(address, timeout=f"{timeout}s", security=security)
     except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, a protocol error
         raise UserError(f"--scheduler {address}: cannot connect ({_one_line(exc, 300)})") from None
     try:

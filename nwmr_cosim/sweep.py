@@ -58,7 +58,8 @@ def cli_sweep(args):
               file=sys.stderr)
     with sigterm_as_interrupt():
         outcome = run_sweep(cfg, args.output, workers=workers, scheduler=scheduler,
-                            resume=bool(getattr(args, "resume", False)), connect_timeout=timeout)
+                            resume=bool(getattr(args, "resume", False)), connect_timeout=timeout,
+                            tls={k: getattr(args, f"tls_{k}", None) for k in ("ca_file", "cert", "key")})
     s = outcome.summary
     print(f"{'controller':<10s} {'runs':>5s} {'failed':>6s} {'y_e_rms median/p95/worst [cm]':>32s}")
     for c in cfg.controllers:

@@ -210,14 +210,15 @@ class _Sequential:
 class _Dask:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
-    def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
+    def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
+                 security=None):
         import logging
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
         self.cluster = None
         self.timeout = float(connect_timeout)
         if scheduler:
-            self.client = connect_scheduler(scheduler, connect_timeout)
+            self.client = connect_scheduler(scheduler, connect_timeout, security)
             self.description = f"dask scheduler {scheduler}"
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
@@ -303,7 +304,8 @@ class SweepOutcome:
 
 
 def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=True,
-              stop_after=None, summary=True, figures=True, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
+              stop_after=None, summary=True, figures=True, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
+              tls=None):
     """Run (or resume) a sweep into outdir.
 
     Parameters
@@ -324,6 +326,9 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         Write summary.json + summary.md / the PNG figures at the end.
     connect_timeout : float
         Seconds for connecting to `scheduler` and for its first worker.
+    tls : dict or None
+        With a tls:// `scheduler`: {"ca_file", "cert", "key"} PEM paths (None entries: dask's
+        configuration; see ``cluster_security.scheduler_security``).
 
     Returns
     -------
@@ -337,15 +342,17 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         A worker cannot run samples, or results.csv cannot be written (exit 1); the rows
         written so far are whole.
     """
+    from nwmr_cosim.cluster_security import scheduler_security
     from .io import ensure_output_dir
+    security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
         return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
-                          figures, connect_timeout)
+                          figures, connect_timeout, security)
 
 
 def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary, figures,
-               connect_timeout):
+               connect_timeout, security=None):
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
     header = results_header(cfg)
     from nwmr_cosim.provenance import digest, identity
@@ -377,7 +384,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             else:
                 driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), len(todo))
                                if scheduler is None else None, scheduler=scheduler,
-                               connect_timeout=connect_timeout)
+                               connect_timeout=connect_timeout, security=security)
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
             if progress:
                 print(f"sweep: {len(todo)} of {cfg.samples} samples to run x "

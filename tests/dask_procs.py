@@ -59,7 +59,8 @@ class Procs:
         f = self.tmp / f"scheduler-{len(self.procs)}.json"
         p = self.start(f"scheduler-{len(self.procs)}",
                        ["-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port",
-                        "0", "--no-dashboard", "--protocol", protocol, "--scheduler-file", str(f),
+                        "0", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                        "--protocol", protocol, "--scheduler-file", str(f),
                         *extra], env=env)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -74,7 +75,8 @@ class Procs:
     def worker(self, address, *extra, name="w", env=None):
         return self.start(f"worker-{name}", ["-m", "distributed.cli.dask_worker", address,
                                              "--nthreads", "1", "--nworkers", "1", "--host",
-                                             "127.0.0.1", "--no-dashboard", "--name", name,
+                                             "127.0.0.1", "--no-dashboard", "--dashboard-address",
+                                             "127.0.0.1:0", "--name", name,
                                              "--death-timeout", "60", *extra], env=env)
 
     def wait_workers(self, address, n, timeout=90, security=None):
