@@ -344,3 +344,61 @@ def test_the_local_cluster_listens_on_loopback_only(config_path):
         drv.close()
     assert len(workers) == 2 and len(listening) >= 3, listening   # scheduler + 2 workers at least
     assert all(ip in ("127.0.0.1", "::1") for _, ip, _ in listening), listening
+
+
+# -- the commands of docs/sweep.md, "A mutual-TLS cluster", as written ----------------------------
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _doc_commands():
+    from dask_procs import ROOT
+    text = (ROOT / "docs" / "sweep.md").read_text()
+    part = text.split("### A mutual-TLS cluster", 1)[1].split("\n### ", 1)[0]
+    return [ln[4:] for ln in part.splitlines() if ln.startswith("    ") and ln.strip()]
+
+
+@pytest.mark.slow
+def test_the_documented_tls_commands_work_as_written(tmp_path):
+    import shutil
+    from dask_procs import ROOT
+    if not shutil.which("openssl") or not shutil.which("dask") or not shutil.which("nwmr-cosim"):
+        pytest.skip("needs the openssl, dask and nwmr-cosim commands")
+    cmds = _doc_commands()
+    assert [c.split()[0] for c in cmds] == ["openssl", "printf", "for", "chmod", "dask", "dask",
+                                            "nwmr-cosim"]
+    port, http = _free_port(), _free_port()
+    env = env_with()
+
+    def local(c):       # the documented host and ports -> free ones on 127.0.0.1
+        return (c.replace("SCHEDULER:8786", f"127.0.0.1:{port}").replace("--port 8786", f"--port {port}")
+                .replace("127.0.0.1:8787", f"127.0.0.1:{http}")
+                .replace("examples/sweep.toml", str(ROOT / "examples" / "sweep.toml"))
+                .replace("--samples 20", "--samples 2"))
+    with Procs(tmp_path) as procs:
+        for c in cmds:
+            c = local(c)
+            if c.startswith("dask "):
+                p = subprocess.Popen(["bash", "-c", "exec " + c], cwd=tmp_path, env=env,
+                                     stdout=open(tmp_path / "dask.log", "a"),
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+                p.log_path = tmp_path / "dask.log"
+                procs.procs.append(p)
+                if "scheduler" in c:                 # the worker needs it listening
+                    deadline = time.monotonic() + 60
+                    while time.monotonic() < deadline:
+                        try:
+                            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                            break
+                        except OSError:
+                            time.sleep(0.2)
+                continue
+            r = subprocess.run(["bash", "-c", c], cwd=tmp_path, env=env, capture_output=True,
+                               text=True, timeout=300)
+            assert r.returncode == 0, (c, r.stderr[-3000:], (tmp_path / "dask.log").read_text()
+                                       if (tmp_path / "dask.log").exists() else "")
+    rows = read_results(tmp_path / "out" / "sweep" / "results.csv")[0]
+    assert len(rows) == 8 and {r["status"] for r in rows} == {"ok"}
+    assert f"on dask scheduler tls://127.0.0.1:{port}" in r.stderr
