@@ -402,7 +402,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         if bar is not None:
             bar.close()
     info = {"runs": runs, "failed_runs": failed, "elapsed_s": round(time.perf_counter() - t0, 3),
-            "executor": desc, "lost": len(lost), "jobs": len(jobs)}
+            "executor": desc, "lost": len(lost), "jobs": len(jobs), "provenance": tag}
     return {k: r for k, r in have.items() if k in wanted}, lost, info
 
 

@@ -438,6 +438,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                         "runs_per_s": round(runs / elapsed, 3) if elapsed > 0 and runs else None,
                         "executor": driver.description if driver else "none (all samples done)",
                         "backend": getattr(cfg, "backend", "python"),
+                        "provenance": digest(identity(cfg.fmu or None)),
                         "workers": {str(k): v for k, v in workers_seen.items()},
                         "lost_samples": [{"sample": i, "error": e} for i, e in lost]}
             summ = summarize(cfg, complete, run_info)
