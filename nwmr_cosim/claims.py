@@ -45,6 +45,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
+from nwmr_cosim.cluster_security import scheduler_security
+from nwmr_cosim.provenance import check_result, check_workers, checked_call, digest, identity
+
 from .errors import UserError
 from .claims_store import RECORD_SCHEMA as _RECORD_SCHEMA, RunStore as _Store
 from .io import json_safe
@@ -278,7 +281,6 @@ def _claims_task(job):
 
 
 def _guarded(job):
-    from nwmr_cosim.provenance import digest, identity
     try:
         rec = run_job(job)
         rec["provenance"] = digest(identity(job["fmu"]))
@@ -289,7 +291,6 @@ def _guarded(job):
 
 def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
-    from nwmr_cosim.provenance import check_result, check_workers, checked_call, identity
     from .dask_cluster import cancel_quietly, completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
@@ -351,7 +352,6 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     if store.path.exists() and not resume:
         raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
                         "claims map, or choose another output directory")
-    from nwmr_cosim.provenance import digest, identity
     tag = digest(identity(jobs[0]["fmu"] if jobs else None))
     have = store.load(provenance=tag) if resume and store.path.exists() else {}
     todo = [j for j in jobs if j["key"] not in have]
@@ -563,7 +563,6 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     from .claims_report import write_outputs
     from .io import ensure_output_dir
     from .outputs import output_lock
-    from nwmr_cosim.cluster_security import scheduler_security
     grid = grid.validate()
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     jobs = grid_jobs(grid)

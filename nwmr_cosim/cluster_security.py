@@ -72,7 +72,8 @@ def scheduler_security(scheduler, tls=None):
     given = {k: v for k, v in given.items() if v is not None}
     if not scheduler or scheduler == "sequential" or _scheme(scheduler) != "tls":
         if given:
-            raise UserError(f"{', '.join(given)} need --scheduler tls://HOST:PORT (got "
+            raise UserError(f"{', '.join(given)} need{'s' if len(given) == 1 else ''} "
+                            f"--scheduler tls://HOST:PORT (got "
                             f"{'no --scheduler' if not scheduler else '--scheduler ' + scheduler}); "
                             "allowed: certificate options only with a TLS scheduler")
         return None

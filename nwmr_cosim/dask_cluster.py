@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import time
 
+from nwmr_cosim.cluster_security import probe_tls, speaks_tls
+
 from .errors import EnvironmentFailure, UserError
 
 __all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "completed", "cancel_quietly",
@@ -37,7 +39,6 @@ def _probe_dask(address, timeout, security=None):
         address = "tcp://" + address
     u = urlsplit(address)
     if u.scheme == "tls" and security is not None:
-        from nwmr_cosim.cluster_security import probe_tls
         return probe_tls(address, security, timeout)
     if u.scheme != "tcp":
         return            # other transports (ucx, inproc): left to dask's own timeout
@@ -76,7 +77,6 @@ def _probe_dask(address, timeout, security=None):
     except UserError:
         raise
     except socket.timeout:
-        from nwmr_cosim.cluster_security import speaks_tls
         if speaks_tls(host, port, min(2.0, timeout)):     # a TLS server is silent until hello
             raise UserError(f"{what} speaks TLS, not plain TCP; use tls://{host}:{port} with "
                             "--tls-ca-file, --tls-cert and --tls-key (docs/sweep.md, "

@@ -27,6 +27,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from nwmr_cosim.cluster_security import scheduler_security
+from nwmr_cosim.provenance import check_result, check_workers, checked_call, digest, identity
+
 from . import runner
 from .dask_cluster import (DEFAULT_CONNECT_TIMEOUT, cancel_quietly, close_cluster, completed,
                            connect_scheduler, sigint_ignored)
@@ -196,7 +199,6 @@ class _Sequential:
         self.cfg = cfg
 
     def results(self, todo):
-        from nwmr_cosim.provenance import digest, identity
         tag = digest(identity(self.cfg.fmu or None))
         for i, skip in todo:
             res = run_sample(self.cfg, i, skip)
@@ -232,7 +234,6 @@ class _Dask:
 
     def results(self, todo):
         from dask.distributed import as_completed
-        from nwmr_cosim.provenance import check_result, check_workers, checked_call, identity
         client, cfg = self.client, self.cfg
         fmu = cfg.fmu or None
         mine = identity(fmu)          # every worker must run this code and plant (issue 21)
@@ -342,7 +343,6 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         A worker cannot run samples, or results.csv cannot be written (exit 1); the rows
         written so far are whole.
     """
-    from nwmr_cosim.cluster_security import scheduler_security
     from .io import ensure_output_dir
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     out = ensure_output_dir(outdir)
@@ -355,7 +355,6 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                connect_timeout, security=None):
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
     header = results_header(cfg)
-    from nwmr_cosim.provenance import digest, identity
     try:
         done, fresh, ignored = open_store(out, cfg, resume,
                                           provenance=digest(identity(cfg.fmu or None)))

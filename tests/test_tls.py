@@ -294,9 +294,9 @@ def test_tls_options_are_checked_before_anything_is_written(certs, config_path, 
     base = ["sweep", str(config_path), "-o", str(o)]
     tls = "tls://127.0.0.1:9"
     _one_line(capsys, base + ["--scheduler", "tcp://127.0.0.1:9", "--tls-ca-file", str(certs.ca)],
-              2, "--tls-ca-file need --scheduler tls://")
+              2, "--tls-ca-file needs --scheduler tls://")
     _one_line(capsys, base + ["--workers", "0", "--tls-cert", str(certs.client)], 2,
-              "--tls-cert need --scheduler tls://", "no --scheduler")
+              "--tls-cert needs --scheduler tls://", "no --scheduler")
     _one_line(capsys, base + ["--scheduler", tls], 2, "needs the cluster's CA", "--tls-ca-file",
               "DASK_DISTRIBUTED__COMM__TLS__CA_FILE")
     _one_line(capsys, base + ["--scheduler", tls, "--tls-ca-file", str(certs.ca)], 2,
