@@ -9,6 +9,7 @@ default and one plant equation changed) beside a correct one on a scheduler on 1
 
 import json
 import shutil
+import time
 
 import pytest
 
@@ -110,7 +111,6 @@ def test_a_worker_with_other_code_is_refused_and_nothing_it_computed_is_stored(
             for _ in range(200):
                 if len(c.nthreads()) == 1:
                     break
-                import time
                 time.sleep(0.1)
             assert list(c.nthreads()) == [bad]
         cl = tmp_path / "claims"
