@@ -170,7 +170,7 @@ def checked_call(fmu, expected, func, *args):
 
 def _differs(mine, theirs):
     if not isinstance(theirs, dict):
-        return "it cannot report its code (an nwmr-cosim without code digests)"
+        return "it cannot report its code: an nwmr-cosim without code digests"
     parts = []
     if theirs.get("version") != mine["version"]:
         parts.append(f"version {theirs.get('version')} (here {mine['version']})")
