@@ -75,13 +75,17 @@ def _analyze(a):
     return 0
 
 
+def _tls(a):
+    return {k: getattr(a, f"tls_{k}", None) for k in ("ca_file", "cert", "key")}
+
+
 def _sweep(a):
     if a.scheduler and a.workers:
         print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
               file=sys.stderr)
     cfg, outcome = _lib("nwmr_cosim.sweep.sweep").sweep(
         a.config, a.output, samples=a.samples, workers=a.workers, scheduler=a.scheduler,
-        resume=a.resume, connect_timeout=a.connect_timeout, backend=a.backend)
+        resume=a.resume, connect_timeout=a.connect_timeout, backend=a.backend, tls=_tls(a))
     s = outcome.summary
     print(f"{'controller':<10s} {'runs':>5s} {'failed':>6s} {'y_e_rms median/p95/worst [cm]':>32s}")
     for c in cfg.controllers:
@@ -101,7 +105,7 @@ def _sweep(a):
 def _claims(a):
     outcome = _lib("nwmr_cosim.claims.map").claims_map(
         a.output, periods=a.periods, varrho=a.varrho, sensing=a.sensing, workers=a.workers,
-        scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout)
+        scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout, tls=_tls(a))
     print(_lib("nwmr_cosim.claims.report").terminal_summary(outcome.points))
     print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
           f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")
@@ -145,6 +149,19 @@ def _add_export_args(s, default_version, what=""):
                         "inside, FMI 2 only, needs Python and numpy in the importer")
     s.add_argument("--fmi-version", type=int, choices=(2, 3), default=default_version,
                    help=f"FMI version {what} (default: {default_version})".replace("  ", " "))
+
+
+def _add_tls_args(s):
+    """Mutual TLS for --scheduler tls://HOST:PORT (docs/sweep.md, "Security")."""
+    s.add_argument("--tls-ca-file", default=None, metavar="PEM",
+                   help="with --scheduler tls://: the cluster's CA certificate (default: dask's "
+                        "distributed.comm.tls.ca-file)")
+    s.add_argument("--tls-cert", default=None, metavar="PEM",
+                   help="with --scheduler tls://: this client's certificate (default: dask's "
+                        "distributed.comm.tls.client.cert)")
+    s.add_argument("--tls-key", default=None, metavar="PEM",
+                   help="with --scheduler tls://: this client's private key (default: dask's "
+                        "distributed.comm.tls.client.key, or the key inside --tls-cert)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -218,6 +235,7 @@ def build_parser():
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
     s.add_argument("--backend", choices=("python", "native"), default=None,
                    help="python (default) or native controller FMUs; overrides the config's backend")
+    _add_tls_args(s)
 
     s = sub.add_parser("claims", help="where the paper's claims hold over period x boundary layer x sensing")
     s.add_argument("-o", "--output", default="out/claims", help="output directory (default: out/claims)")
@@ -232,6 +250,7 @@ def build_parser():
     s.add_argument("--resume", action="store_true", help="run only what runs.jsonl does not hold")
     s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
+    _add_tls_args(s)
     return p
 
 

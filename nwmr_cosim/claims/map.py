@@ -63,6 +63,8 @@ from ..sim import runner
 from ..sim.evaluate import build_metrics
 from ..sweep import execute as sweep_exec
 from ..sweep.cluster import cancel_quietly, completed
+from ..sweep.provenance import check_result, check_workers, checked_call, digest, identity
+from ..sweep.security import scheduler_security
 from ..sweep.store import write_failure
 from . import report as claims_report
 from .defaults import (
@@ -291,14 +293,20 @@ def _claims_task(job):
 
 def _guarded(job):
     try:
-        return run_job(job)
+        rec = run_job(job)
+        rec["provenance"] = digest(identity(job["fmu"]))
+        return rec
     except Exception as exc:  # noqa: BLE001 - not a result: reported as lost, retried on --resume
         return {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
 
 
 def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
-    futs = {client.submit(_claims_task, j, key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
+    fmu = todo[0]["fmu"] if todo else None
+    mine = identity(fmu)            # every worker must run this code and plant (issue 21)
+    check_workers(client, fmu, mine, limit, "claims")
+    futs = {client.submit(checked_call, fmu, mine, _claims_task, j, key=f"nwmr-claims-{j['key']}",
+                          pure=False, retries=1): j
             for j in todo}
     try:
         for fut in completed(client, as_completed(list(futs)), limit, "claims"):
@@ -307,6 +315,8 @@ def _dask_results(client, todo, limit):
                 rec = fut.result()
             except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
                 rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+            if "lost" not in rec:
+                check_result("claims", rec, mine)   # a refused worker stops the map here
             fut.release()
             yield job, rec
     finally:                          # an exception on its way out: no more work for the workers
@@ -314,7 +324,7 @@ def _dask_results(client, todo, limit):
 
 
 def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress=True,
-             connect_timeout=None):
+             connect_timeout=None, security=None):
     """Run the jobs not yet recorded in outdir; the only function that uses the sweep's
     execution machinery (re-point it when that moves).
 
@@ -337,6 +347,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     connect_timeout : float or None
         With `scheduler`: s for the connection and handshake, and for the first worker
         (None: the sweep's default, 15 s).
+    security : distributed.Security or None
+        For a tls:// scheduler (``cluster_security.scheduler_security``).
 
     Returns
     -------
@@ -349,7 +361,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     if store.path.exists() and not resume:
         raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
                         "claims map, or choose another output directory")
-    have = store.load() if resume and store.path.exists() else {}
+    tag = digest(identity(jobs[0]["fmu"] if jobs else None))
+    have = store.load(provenance=tag) if resume and store.path.exists() else {}
     todo = [j for j in jobs if j["key"] not in have]
     done_before = len(jobs) - len(todo)
     if stop_after is not None:
@@ -367,7 +380,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
                 driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
-                                          or sweep_exec.DEFAULT_CONNECT_TIMEOUT)
+                                          or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
+                                          security=security)
                 results, desc = _dask_results(driver.client, todo, driver.timeout), driver.description
             # the bar only once the executor is up: a scheduler that does not answer
             # gets its one line, not a bar and a line
@@ -397,7 +411,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         if bar is not None:
             bar.close()
     info = {"runs": runs, "failed_runs": failed, "elapsed_s": round(time.perf_counter() - t0, 3),
-            "executor": desc, "lost": len(lost), "jobs": len(jobs)}
+            "executor": desc, "lost": len(lost), "jobs": len(jobs), "provenance": tag}
     return {k: r for k, r in have.items() if k in wanted}, lost, info
 
 
@@ -530,7 +544,7 @@ class ClaimsOutcome:
 
 
 def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progress=True,
-               stop_after=None, figures=True, connect_timeout=None):
+               stop_after=None, figures=True, connect_timeout=None, tls=None):
     """Run (or resume) the claims map of `grid` into outdir and write its files.
 
     Parameters
@@ -540,12 +554,15 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     workers, scheduler, resume, stop_after, progress, connect_timeout : see ``_execute``
     figures : bool
         Write the heat maps (one PNG per claim).
+    tls : dict or None
+        With a tls:// `scheduler`: {"ca_file", "cert", "key"} PEM paths (as for ``run_sweep``).
 
     Returns
     -------
     ClaimsOutcome
     """
     grid = grid.validate()
+    security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     jobs = grid_jobs(grid)
     out = ensure_output_dir(outdir)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
@@ -553,7 +570,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     with output_lock(out, "claims"):
         records, lost, info = _execute(jobs, workers, scheduler, resume, out,
                                        stop_after=stop_after, progress=progress,
-                                       connect_timeout=connect_timeout)
+                                       connect_timeout=connect_timeout, security=security)
         points = evaluate_grid(grid, jobs, records)
         doc = claims_document(points)
         try:
@@ -565,7 +582,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
 
 
 def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, workers=None,
-               scheduler=None, resume=False, connect_timeout=None):
+               scheduler=None, resume=False, connect_timeout=None, tls=None):
     """Where the paper's claims hold over controller period x boundary layer x sensing,
     written into `output` (claims.json, claims.md, claims_metrics.json, heat maps, runs.jsonl).
 
@@ -586,6 +603,8 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
         Run only what runs.jsonl does not hold.
     connect_timeout : float or None
         Seconds to connect to the scheduler and for its first worker, in (0, 3600].
+    tls : dict or None
+        {"ca_file", "cert", "key"}: paths for a tls:// scheduler (None entries: dask's config).
 
     Returns
     -------
@@ -602,4 +621,4 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
                       sensing=tuple(sensing or SENSING))
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         return run_claims(grid, output, workers=workers, scheduler=scheduler,
-                          resume=bool(resume), connect_timeout=connect_timeout)
+                          resume=bool(resume), connect_timeout=connect_timeout, tls=tls)

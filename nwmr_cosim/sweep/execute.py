@@ -44,6 +44,8 @@ from .cluster import (
     sigint_ignored,
 )
 from .config import draw_sample, sample_scenario
+from .provenance import check_result, check_workers, checked_call, digest, identity
+from .security import scheduler_security
 from .store import (
     CONFIG_FILE,
     RESULTS_FILE,
@@ -217,8 +219,11 @@ class _Sequential:
         self.cfg = cfg
 
     def results(self, todo):
+        tag = digest(identity(self.cfg.fmu or None))
         for i, skip in todo:
-            yield run_sample(self.cfg, i, skip)
+            res = run_sample(self.cfg, i, skip)
+            res["provenance"] = tag
+            yield res
 
     def close(self):
         pass
@@ -227,18 +232,20 @@ class _Sequential:
 class _Dask:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
-    def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
+    def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
+                 security=None):
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
         self.cluster = None
         self.timeout = float(connect_timeout)
         if scheduler:
-            self.client = connect_scheduler(scheduler, connect_timeout)
+            self.client = connect_scheduler(scheduler, connect_timeout, security)
             self.description = f"dask scheduler {scheduler}"
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
             with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
                 self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
+                                            host="127.0.0.1",   # never beyond loopback (issue 23)
                                             dashboard_address=None, silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
@@ -247,6 +254,9 @@ class _Dask:
     def results(self, todo):
         from dask.distributed import as_completed
         client, cfg = self.client, self.cfg
+        fmu = cfg.fmu or None
+        mine = identity(fmu)          # every worker must run this code and plant (issue 21)
+        check_workers(client, fmu, mine, self.timeout, "sweep")
         [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
         token = cfg.token()
         it = iter(todo)
@@ -259,8 +269,8 @@ class _Dask:
                 i, skip = next(it)
             except StopIteration:
                 return False
-            f = client.submit(_dask_task, cfg_future, i, skip, key=f"nwmr-sample-{token}-{i}",
-                              pure=False, retries=1)
+            f = client.submit(checked_call, fmu, mine, _dask_task, cfg_future, i, skip,
+                              key=f"nwmr-sample-{token}-{i}", pure=False, retries=1)
             pending[f.key] = (i, f)
             ac.add(f)
             return True
@@ -277,6 +287,8 @@ class _Dask:
                     raise                 # not a result: stop, a resume runs this sample
                 except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
                     res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
+                if "lost" not in res:
+                    check_result("sweep", res, mine)   # a refused worker stops the sweep here
                 yield res
                 fut.release()
                 submit()
@@ -311,7 +323,8 @@ class SweepOutcome:
 
 
 def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=True,
-              stop_after=None, summary=True, figures=True, connect_timeout=DEFAULT_CONNECT_TIMEOUT):
+              stop_after=None, summary=True, figures=True, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
+              tls=None):
     """Run (or resume) a sweep into outdir.
 
     Parameters
@@ -332,6 +345,9 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         Write summary.json + summary.md / the PNG figures at the end.
     connect_timeout : float
         Seconds for connecting to `scheduler` and for its first worker.
+    tls : dict or None
+        With a tls:// `scheduler`: {"ca_file", "cert", "key"} PEM paths (None entries: dask's
+        configuration; see ``cluster_security.scheduler_security``).
 
     Returns
     -------
@@ -345,18 +361,20 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         A worker cannot run samples, or results.csv cannot be written (exit 1); the rows
         written so far are whole.
     """
+    security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
         return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
-                          figures, connect_timeout)
+                          figures, connect_timeout, security)
 
 
 def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary, figures,
-               connect_timeout):
+               connect_timeout, security=None):
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
     header = results_header(cfg)
     try:
-        done, fresh, ignored = open_store(out, cfg, resume)
+        done, fresh, ignored = open_store(out, cfg, resume,
+                                          provenance=digest(identity(cfg.fmu or None)))
     except OSError as exc:
         raise write_failure(cfg_path, exc) from None
     if ignored and progress:
@@ -382,7 +400,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             else:
                 driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), len(todo))
                                if scheduler is None else None, scheduler=scheduler,
-                               connect_timeout=connect_timeout)
+                               connect_timeout=connect_timeout, security=security)
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
             if progress:
                 print(f"sweep: {len(todo)} of {cfg.samples} samples to run x "
@@ -401,7 +419,8 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                 nf = 0
                 try:
                     for row in res["rows"]:
-                        writer.write(row_values(cfg, res["sample"], res["values"], row))
+                        writer.write(row_values(cfg, res["sample"], res["values"], row,
+                                                res["provenance"]))
                         nf += row["status"] != "ok"
                 except OSError as exc:
                     raise write_failure(csv_path, exc) from None
@@ -434,6 +453,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                         "runs_per_s": round(runs / elapsed, 3) if elapsed > 0 and runs else None,
                         "executor": driver.description if driver else "none (all samples done)",
                         "backend": getattr(cfg, "backend", "python"),
+                        "provenance": digest(identity(cfg.fmu or None)),
                         "workers": {str(k): v for k, v in workers_seen.items()},
                         "lost_samples": [{"sample": i, "error": e} for i, e in lost]}
             summ = summarize(cfg, complete, run_info)

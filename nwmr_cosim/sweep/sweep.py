@@ -38,7 +38,7 @@ __all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sam
 
 
 def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None, resume=False,
-          connect_timeout=None, backend=None):
+          connect_timeout=None, backend=None, tls=None):
     """A Monte Carlo sweep from a config file, into `output` (results.csv, summary.json, ...).
 
     Parameters
@@ -59,6 +59,8 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
         Seconds to connect to the scheduler and for its first worker, in (0, 3600] (None: 15).
     backend : {"python", "native"} or None
         Overrides the config's controller backend.
+    tls : dict or None
+        {"ca_file", "cert", "key"}: paths for a tls:// scheduler (None entries: dask's config).
 
     Returns
     -------
@@ -79,5 +81,5 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
               file=sys.stderr)
     with sigterm_as_interrupt():
         outcome = run_sweep(cfg, output, workers=workers, scheduler=scheduler,
-                            resume=bool(resume), connect_timeout=timeout)
+                            resume=bool(resume), connect_timeout=timeout, tls=tls)
     return cfg, outcome
