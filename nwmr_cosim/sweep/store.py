@@ -267,7 +267,6 @@ def open_store(out, cfg, resume, provenance=None):
 
 def _check_provenance(csv_path, header, provenance):
     """Refuse a results.csv holding a row of other code or another plant (issue 21)."""
-    from .io import read_regular_file
     head = read_regular_file(csv_path, "sweep results", limit=2**40).split(b"\n", 1)[0]
     if next(csv.reader([head.decode("utf-8", "replace")]), None) == \
             [h for h in header if h != "provenance"]:
