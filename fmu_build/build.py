@@ -207,16 +207,31 @@ def _guid():
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "nwmr-cosim:" + source_digest())) + "}"
 
 
-def compile_shared(src_dir, files, out_lib, what, cc="gcc", warnings=()):
+def compile_shared(src_dir, files, out_lib, what, cc="gcc", warnings=(), file_warnings=None):
     """Compile files (names in src_dir) into the shared library out_lib with gcc, -lm only.
 
+    ISO C99 with -pedantic -Wall -Wextra -Werror: the sources must build on any C99 compiler
+    (buildDescription.xml declares C99), so a GNU extension fails the build here first.
     The FMI headers mark the API functions for export; everything else stays hidden.
     `what` names the build in the error ("the FMI 2 plant"); `warnings` adds flags after
-    -Wall -Wextra (e.g. -Wno-unused-parameter for generated code).
+    -Wall -Wextra for every file; `file_warnings` {file: flags} for one file only (CasADi's
+    generated code has unused parameters: -Wno-unused-parameter for that file and no other).
+    Each file is compiled to its own object (its own flags), then all are linked.
     """
-    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", *warnings, "-Werror",
-           "-fvisibility=hidden", f"-I{fmi_headers()}", f"-I{src_dir}", "-o", str(out_lib)]
-    cmd += [str(src_dir / f) for f in files] + ["-lm"]
+    base = [cc, "-std=c99", "-pedantic", "-O2", "-fPIC", "-Wall", "-Wextra", *warnings, "-Werror",
+            "-fvisibility=hidden", f"-I{fmi_headers()}", f"-I{src_dir}"]
+    file_warnings = file_warnings or {}
+    with tempfile.TemporaryDirectory(prefix="nwmr_cc_") as objdir:
+        objs = []
+        for f in files:
+            obj = str(Path(objdir) / (Path(f).stem + ".o"))
+            _run_cc(base[:7] + list(file_warnings.get(f, ())) + base[7:] + ["-c", str(src_dir / f), "-o", obj],
+                    cc, what)
+            objs.append(obj)
+        _run_cc([cc, "-shared", "-o", str(out_lib), *objs, "-lm"], cc, what)
+
+
+def _run_cc(cmd, cc, what):
     try:
         res = subprocess.run(cmd, capture_output=True, text=True)
     except FileNotFoundError:

@@ -322,7 +322,7 @@ def _guid(model, casadi_c):
 def compile_binary(src_dir, fmi_version, out_lib, cc="gcc"):
     """Compile the sources in src_dir into the shared library out_lib (gcc, -lm only)."""
     compile_shared(src_dir, sources(fmi_version), out_lib, f"the FMI {fmi_version} sampled FMU", cc,
-                   warnings=("-Wno-unused-parameter",))
+                   file_warnings={GENERATED: ("-Wno-unused-parameter",)})
 
 
 def build_native_fmu(model, output, fmi_version=2, cc="gcc"):

@@ -247,3 +247,14 @@ def _close_figures():
         sys.modules["nwmr_cosim.plots"]._CACHE.clear()
     if "matplotlib.pyplot" in sys.modules:
         sys.modules["matplotlib.pyplot"].close("all")
+
+
+@pytest.fixture(scope="session")
+def exported(tmp_path_factory):
+    """Every exported FMU and SSP but the container, FMI 2 and 3 (tests/exported.py), written
+    once per session: list of exported.Artefact."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent))
+    from exported import export_all
+    return export_all(tmp_path_factory.mktemp("exported"))

@@ -27,7 +27,7 @@ typedef enum { KIND_ME = 0, KIND_CS = 1 } Kind;
 typedef struct {
     double time;
     double R[N_REALS];
-    int I[N_INTEGERS];
+    int I[N_INTEGERS > 0 ? N_INTEGERS : 1];  /* ISO C has no zero-size array (sources without Integers) */
     int mode;
     int evaluated;   /* derivatives and outputs in R are up to date */
     int kind;        /* Kind of the instance it was taken from: ME and CS states do not mix */
