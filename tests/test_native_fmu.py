@@ -314,7 +314,7 @@ def test_fmu_state_roundtrip_restores_discrete_state(native, version):
         bad[i] ^= 0x10
         q.log.clear()
         assert status(q.fmu.deserializeFMUState, bytes(bad)) == ERROR, i
-        assert "DeSerializeFMUState" in q.messages()
+        assert ("fmi2DeSerializeFMUstate" if version == 2 else "fmi3DeserializeFMUState") in q.messages()
     assert status(q.fmu.deserializeFMUState, buf[:-1]) == ERROR
     assert status(q.fmu.deserializeFMUState, b"") == ERROR
     q.fmu.setFMUState(s2)

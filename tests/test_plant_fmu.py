@@ -167,7 +167,7 @@ def test_unknown_value_references_refused(plant, version):
     set_i = p.fmu.setInteger if version == 2 else p.fmu.setInt32
     for vr in (nvars + 5, 10 ** 6, 2 ** 32 - 1):
         p.log.clear()
-        assert status(get_r, [vr]) == ERROR and f"unknown Real value reference {vr}" in p.messages()
+        assert status(get_r, [vr]) == ERROR and f"unknown {'Real' if version == 2 else 'Float64'} value reference {vr}" in p.messages()
         assert status(set_r, [vr], [1.0]) == ERROR
         assert status(get_i, [vr]) == ERROR
     assert status(get_i, [p.vr["x"]]) == ERROR            # a Real is not an Integer

@@ -15,6 +15,15 @@ static void log_fmi2(Instance *inst, CoreStatus status, const char *category, co
         env->cb.logger(env->cb.componentEnvironment, inst->name, (fmi2Status)status, category, "%s", message);
 }
 
+/* fmu_core's messages name the fmi2 function called (CoreName order) */
+static const char *const NAMES2[FN_COUNT] = {
+    "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate", "fmi2GetReal (time)",
+    "fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2SetInteger", "fmi2DoStep", "fmi2SetTime",
+    "fmi2SetContinuousStates", "fmi2GetContinuousStates", "fmi2GetDerivatives",
+    "fmi2GetNominalsOfContinuousStates", "fmi2GetDirectionalDerivative", "fmi2GetFMUstate",
+    "fmi2SetFMUstate", "fmi2FreeFMUstate", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate",
+    "Real", "Integer"};
+
 #define INST ((Instance *)c)
 #define GUARD(allowed, fn) if (core_refuse(INST, (allowed), fn)) return fmi2Error
 
@@ -41,7 +50,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Env2 *env = calloc(1, sizeof(Env2));
     if (!env) return NULL;
     if (functions) env->cb = *functions;
-    Instance *inst = core_new(instanceName, fmuType == fmi2CoSimulation ? KIND_CS : KIND_ME, log_fmi2, env, loggingOn);
+    Instance *inst = core_new(instanceName, fmuType == fmi2CoSimulation ? KIND_CS : KIND_ME, log_fmi2, env, loggingOn, NAMES2);
     if (!inst) { free(env); return NULL; }
     if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
         core_log(inst, CORE_ERROR, "logStatusError", "GUID '%s' does not match this FMU's '%s'",

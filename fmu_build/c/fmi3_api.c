@@ -15,6 +15,15 @@ static void log_fmi3(Instance *inst, CoreStatus status, const char *category, co
     if (env && env->log) env->log(env->env, (fmi3Status)status, category, message);
 }
 
+/* fmu_core's messages name the fmi3 function called (CoreName order) */
+static const char *const NAMES3[FN_COUNT] = {
+    "fmi3EnterInitializationMode", "fmi3ExitInitializationMode", "fmi3Terminate", "fmi3GetFloat64 (time)",
+    "fmi3GetFloat64", "fmi3SetFloat64", "fmi3GetInt32", "fmi3SetInt32", "fmi3DoStep", "fmi3SetTime",
+    "fmi3SetContinuousStates", "fmi3GetContinuousStates", "fmi3GetContinuousStateDerivatives",
+    "fmi3GetNominalsOfContinuousStates", "fmi3GetDirectionalDerivative", "fmi3GetFMUState",
+    "fmi3SetFMUState", "fmi3FreeFMUState", "fmi3SerializeFMUState", "fmi3DeserializeFMUState",
+    "Float64", "Int32"};
+
 #define INST ((Instance *)instance)
 #define GUARD(allowed, fn) if (core_refuse(INST, (allowed), fn)) return fmi3Error
 
@@ -33,7 +42,7 @@ static fmi3Instance instantiate(fmi3String name, fmi3String token, Kind kind, fm
     if (!env) return NULL;
     env->env = environment;
     env->log = logMessage;
-    Instance *inst = core_new(name, kind, log_fmi3, env, loggingOn);
+    Instance *inst = core_new(name, kind, log_fmi3, env, loggingOn, NAMES3);
     if (!inst) { free(env); return NULL; }
     if (!token || strcmp(token, MODEL_GUID) != 0) {
         core_log(inst, CORE_ERROR, "logStatusError", "instantiationToken '%s' does not match this FMU's '%s'",

@@ -6,9 +6,13 @@
 #include <string.h>
 #include "fmu_core.h"
 
+/* the name of FMI function (or type) f as the importer called it (fmu_core.h) */
+#define FN(inst, f) ((inst) ? (inst)->names[f] : "")
+
 #define ALLOWED_GET (MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP | MODE_TERMINATED | MODE_ERROR)
 
-Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int logging_on) {
+Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int logging_on,
+                   const char *const *names) {
     Instance *inst = calloc(1, sizeof(Instance));
     if (!inst) return NULL;
     inst->name = malloc(strlen(name ? name : "") + 1);
@@ -18,6 +22,7 @@ Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int 
     inst->log = log;
     inst->env = env;
     inst->logging_on = logging_on;
+    inst->names = names;
     core_reset(inst);
     return inst;
 }
@@ -102,7 +107,7 @@ static void evaluate(Instance *inst) {
 #endif
 
 CoreStatus core_enter_initialization(Instance *inst, double start_time) {
-    if (core_refuse(inst, MODE_INSTANTIATED, "EnterInitializationMode")) return CORE_ERROR;
+    if (core_refuse(inst, MODE_INSTANTIATED, FN(inst, FN_ENTER_INIT))) return CORE_ERROR;
     if (!isfinite(start_time)) {
         core_log(inst, CORE_ERROR, "logStatusError", "start time %g s is out of range; allowed: a finite number", start_time);
         return CORE_ERROR;
@@ -116,7 +121,7 @@ CoreStatus core_enter_initialization(Instance *inst, double start_time) {
 }
 
 CoreStatus core_exit_initialization(Instance *inst) {
-    if (core_refuse(inst, MODE_INITIALIZATION, "ExitInitializationMode")) return CORE_ERROR;
+    if (core_refuse(inst, MODE_INITIALIZATION, FN(inst, FN_EXIT_INIT))) return CORE_ERROR;
     char msg[512];
 #ifdef MODEL_SAMPLED
     /* every parameter was checked when it was set */
@@ -134,7 +139,7 @@ CoreStatus core_exit_initialization(Instance *inst) {
 }
 
 CoreStatus core_terminate(Instance *inst) {
-    if (core_refuse(inst, MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, "Terminate")) return CORE_ERROR;
+    if (core_refuse(inst, MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, FN(inst, FN_TERMINATE))) return CORE_ERROR;
     inst->s.mode = MODE_TERMINATED;
     return CORE_OK;
 }
@@ -143,7 +148,7 @@ static int check_vr(Instance *inst, unsigned vr, int integer) {
     const unsigned lo = integer ? N_REALS : 0, hi = integer ? N_REALS + N_INTEGERS : N_REALS;
     if (vr >= lo && vr < hi) return 0;
     core_log(inst, CORE_ERROR, "logStatusError", "unknown %s value reference %u",
-             integer ? "Integer" : "Real", vr);
+             FN(inst, integer ? FN_TYPE_INTEGER : FN_TYPE_REAL), vr);
     return 1;
 }
 
@@ -162,7 +167,7 @@ static int check_settable(Instance *inst, unsigned vr) {
 }
 
 CoreStatus core_get_time(Instance *inst, double *value) {
-    if (core_refuse(inst, ALLOWED_GET, "GetFloat64 (time)")) return CORE_ERROR;
+    if (core_refuse(inst, ALLOWED_GET, FN(inst, FN_GET_TIME))) return CORE_ERROR;
     if (value) *value = inst->s.time;
     return CORE_OK;
 }
@@ -185,8 +190,8 @@ static int check_values(Instance *inst, const unsigned *vr, size_t n, const doub
 }
 
 CoreStatus core_get_real(Instance *inst, const unsigned *vr, size_t n, double *value) {
-    if (core_refuse(inst, ALLOWED_GET, "GetReal")) return CORE_ERROR;
-    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "GetReal");
+    if (core_refuse(inst, ALLOWED_GET, FN(inst, FN_GET_REAL))) return CORE_ERROR;
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", FN(inst, FN_GET_REAL));
     for (size_t i = 0; i < n; i++) if (check_vr(inst, vr[i], 0)) return CORE_ERROR;
     if (inst->s.mode != MODE_ERROR) evaluate(inst);
     for (size_t i = 0; i < n; i++) value[i] = inst->s.R[vr[i]];
@@ -194,9 +199,9 @@ CoreStatus core_get_real(Instance *inst, const unsigned *vr, size_t n, double *v
 }
 
 CoreStatus core_set_real(Instance *inst, const unsigned *vr, size_t n, const double *value) {
-    if (core_refuse(inst, MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, "SetReal"))
+    if (core_refuse(inst, MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, FN(inst, FN_SET_REAL)))
         return CORE_ERROR;
-    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "SetReal");
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", FN(inst, FN_SET_REAL));
     for (size_t i = 0; i < n; i++)
         if (check_vr(inst, vr[i], 0) || check_settable(inst, vr[i])) return CORE_ERROR;
     if (check_values(inst, vr, n, value, NULL)) return CORE_ERROR;
@@ -206,17 +211,17 @@ CoreStatus core_set_real(Instance *inst, const unsigned *vr, size_t n, const dou
 }
 
 CoreStatus core_get_integer(Instance *inst, const unsigned *vr, size_t n, int *value) {
-    if (core_refuse(inst, ALLOWED_GET, "GetInteger")) return CORE_ERROR;
-    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "GetInteger");
+    if (core_refuse(inst, ALLOWED_GET, FN(inst, FN_GET_INTEGER))) return CORE_ERROR;
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", FN(inst, FN_GET_INTEGER));
     for (size_t i = 0; i < n; i++) if (check_vr(inst, vr[i], 1)) return CORE_ERROR;
     for (size_t i = 0; i < n; i++) value[i] = inst->s.I[vr[i] - N_REALS];
     return CORE_OK;
 }
 
 CoreStatus core_set_integer(Instance *inst, const unsigned *vr, size_t n, const int *value) {
-    if (core_refuse(inst, MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, "SetInteger"))
+    if (core_refuse(inst, MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP, FN(inst, FN_SET_INTEGER)))
         return CORE_ERROR;
-    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", "SetInteger");
+    if (n && (!vr || !value)) return fail(inst, "%s: NULL argument", FN(inst, FN_SET_INTEGER));
     for (size_t i = 0; i < n; i++)
         if (check_vr(inst, vr[i], 1) || check_settable(inst, vr[i])) return CORE_ERROR;
     if (check_values(inst, vr, n, NULL, value)) return CORE_ERROR;
@@ -227,7 +232,7 @@ CoreStatus core_set_integer(Instance *inst, const unsigned *vr, size_t n, const 
 /* ---- co-simulation ---- */
 
 static CoreStatus check_step(Instance *inst, double t, double h) {
-    if (core_refuse(inst, MODE_STEP, "DoStep")) return CORE_ERROR;
+    if (core_refuse(inst, MODE_STEP, FN(inst, FN_DO_STEP))) return CORE_ERROR;
     char msg[512];
     if (!(h > 0.0) || !isfinite(h)) {
         snprintf(msg, sizeof msg, "communication step size %g s is out of range; allowed: 0 < h < inf", h);
@@ -261,20 +266,20 @@ static CoreStatus no_continuous_states(Instance *inst, const char *function) {
     if (core_refuse(inst, 0, function)) return CORE_ERROR;
     return CORE_ERROR;
 }
-CoreStatus core_set_time(Instance *inst, double t) { (void)t; return no_continuous_states(inst, "SetTime"); }
+CoreStatus core_set_time(Instance *inst, double t) { (void)t; return no_continuous_states(inst, FN(inst, FN_SET_TIME)); }
 CoreStatus core_set_states(Instance *inst, const double *x, size_t n) {
-    (void)x; (void)n; return no_continuous_states(inst, "SetContinuousStates");
+    (void)x; (void)n; return no_continuous_states(inst, FN(inst, FN_SET_STATES));
 }
 CoreStatus core_get_states(Instance *inst, double *x, size_t n) {
-    (void)x; (void)n; return no_continuous_states(inst, "GetContinuousStates");
+    (void)x; (void)n; return no_continuous_states(inst, FN(inst, FN_GET_STATES));
 }
 CoreStatus core_get_derivatives(Instance *inst, double *dx, size_t n) {
-    (void)dx; (void)n; return no_continuous_states(inst, "GetDerivatives");
+    (void)dx; (void)n; return no_continuous_states(inst, FN(inst, FN_GET_DERIVATIVES));
 }
 CoreStatus core_get_nominals(Instance *inst, double *x, size_t n) {
     (void)x; if (!inst) return CORE_ERROR;
     if (n == 0) return CORE_OK;
-    core_log(inst, CORE_ERROR, "logStatusError", "GetNominalsOfContinuousStates: the model has no continuous states");
+    core_log(inst, CORE_ERROR, "logStatusError", "%s: the model has no continuous states", FN(inst, FN_GET_NOMINALS));
     return CORE_ERROR;
 }
 CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, size_t n_unknown,
@@ -282,7 +287,7 @@ CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, 
                                        const double *dknown, double *dunknown) {
     (void)unknown; (void)n_unknown; (void)known; (void)n_known; (void)dknown; (void)dunknown;
     if (!inst) return CORE_ERROR;
-    core_log(inst, CORE_ERROR, "logStatusError", "GetDirectionalDerivative: not provided by this FMU");
+    core_log(inst, CORE_ERROR, "logStatusError", "%s: not provided by this FMU", FN(inst, FN_DIRECTIONAL));
     return CORE_ERROR;
 }
 #else
@@ -344,7 +349,7 @@ CoreStatus core_do_step(Instance *inst, double t, double h) {
 /* ---- model exchange ---- */
 
 CoreStatus core_set_time(Instance *inst, double t) {
-    if (core_refuse(inst, MODE_EVENT | MODE_CONTINUOUS, "SetTime")) return CORE_ERROR;
+    if (core_refuse(inst, MODE_EVENT | MODE_CONTINUOUS, FN(inst, FN_SET_TIME))) return CORE_ERROR;
     inst->s.time = t;
     return CORE_OK;
 }
@@ -356,14 +361,14 @@ static int check_nx(Instance *inst, size_t n, const char *function) {
 }
 
 CoreStatus core_set_states(Instance *inst, const double *x, size_t n) {
-    if (core_refuse(inst, MODE_CONTINUOUS, "SetContinuousStates") || check_nx(inst, n, "SetContinuousStates") || !x)
+    if (core_refuse(inst, MODE_CONTINUOUS, FN(inst, FN_SET_STATES)) || check_nx(inst, n, FN(inst, FN_SET_STATES)) || !x)
         return CORE_ERROR;
     /* All or nothing: a rejected vector leaves the states as they were, so the caller can go on
        (e.g. retry with a smaller step) instead of integrating NaN. */
     for (size_t i = 0; i < n; i++) {
         if (!isfinite(x[i])) {
             core_log(inst, CORE_ERROR, "logStatusError",
-                     "SetContinuousStates: state %s = %g is not finite; states left unchanged",
+                     "%s: state %s = %g is not finite; states left unchanged", FN(inst, FN_SET_STATES),
                      VAR_NAMES[STATE_VR[i]], x[i]);
             return CORE_ERROR;
         }
@@ -374,7 +379,7 @@ CoreStatus core_set_states(Instance *inst, const double *x, size_t n) {
 }
 
 CoreStatus core_get_states(Instance *inst, double *x, size_t n) {
-    if (core_refuse(inst, ALLOWED_GET, "GetContinuousStates") || check_nx(inst, n, "GetContinuousStates") || !x)
+    if (core_refuse(inst, ALLOWED_GET, FN(inst, FN_GET_STATES)) || check_nx(inst, n, FN(inst, FN_GET_STATES)) || !x)
         return CORE_ERROR;
     if (inst->s.mode != MODE_ERROR) evaluate(inst);
     for (size_t i = 0; i < n; i++) x[i] = inst->s.R[STATE_VR[i]];
@@ -382,7 +387,7 @@ CoreStatus core_get_states(Instance *inst, double *x, size_t n) {
 }
 
 CoreStatus core_get_derivatives(Instance *inst, double *dx, size_t n) {
-    if (core_refuse(inst, ALLOWED_GET & ~MODE_ERROR, "GetDerivatives") || check_nx(inst, n, "GetDerivatives") || !dx)
+    if (core_refuse(inst, ALLOWED_GET & ~MODE_ERROR, FN(inst, FN_GET_DERIVATIVES)) || check_nx(inst, n, FN(inst, FN_GET_DERIVATIVES)) || !dx)
         return CORE_ERROR;
     char msg[512];
     if (model_check_inputs(inst->s.R, msg, sizeof msg)) return fail(inst, "%s", msg);
@@ -392,7 +397,7 @@ CoreStatus core_get_derivatives(Instance *inst, double *dx, size_t n) {
 }
 
 CoreStatus core_get_nominals(Instance *inst, double *x, size_t n) {
-    if (core_refuse(inst, ~0, "GetNominalsOfContinuousStates") || check_nx(inst, n, "GetNominalsOfContinuousStates") || !x)
+    if (core_refuse(inst, ~0, FN(inst, FN_GET_NOMINALS)) || check_nx(inst, n, FN(inst, FN_GET_NOMINALS)) || !x)
         return CORE_ERROR;
     for (size_t i = 0; i < n; i++) x[i] = 1.0;
     return CORE_OK;
@@ -402,10 +407,10 @@ CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, 
                                        const unsigned *known, size_t n_known,
                                        const double *dknown, double *dunknown) {
     if (core_refuse(inst, MODE_INITIALIZATION | MODE_EVENT | MODE_CONTINUOUS | MODE_STEP | MODE_TERMINATED,
-                    "GetDirectionalDerivative"))
+                    FN(inst, FN_DIRECTIONAL)))
         return CORE_ERROR;
     if ((n_known && (!known || !dknown)) || (n_unknown && (!unknown || !dunknown))) {
-        core_log(inst, CORE_ERROR, "logStatusError", "GetDirectionalDerivative: NULL argument");
+        core_log(inst, CORE_ERROR, "logStatusError", "%s: NULL argument", FN(inst, FN_DIRECTIONAL));
         return CORE_ERROR;
     }
     double seed[N_REALS] = {0}, out[N_REALS] = {0};
@@ -414,7 +419,7 @@ CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, 
         if (check_vr(inst, vr, 0)) return CORE_ERROR;
         if (!VAR_IS_STATE[vr] && VAR_CAUSALITY[vr] != CAUSALITY_INPUT) {
             core_log(inst, CORE_ERROR, "logStatusError",
-                     "GetDirectionalDerivative: known %s is neither a state nor an input", VAR_NAMES[vr]);
+                     "%s: known %s is neither a state nor an input", FN(inst, FN_DIRECTIONAL), VAR_NAMES[vr]);
             return CORE_ERROR;
         }
         seed[vr] += dknown[j];
@@ -424,7 +429,7 @@ CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, 
         if (check_vr(inst, vr, 0)) return CORE_ERROR;
         if (!VAR_IS_DERIVATIVE[vr] && VAR_CAUSALITY[vr] != CAUSALITY_OUTPUT) {
             core_log(inst, CORE_ERROR, "logStatusError",
-                     "GetDirectionalDerivative: unknown %s is neither a state derivative nor an output", VAR_NAMES[vr]);
+                     "%s: unknown %s is neither a state derivative nor an output", FN(inst, FN_DIRECTIONAL), VAR_NAMES[vr]);
             return CORE_ERROR;
         }
     }
@@ -498,27 +503,27 @@ static void free_all_states(Instance *inst) {
 }
 
 CoreStatus core_get_snapshot(Instance *inst, void **state) {
-    if (core_refuse(inst, ~MODE_ERROR, "GetFMUState")) return CORE_ERROR;
-    if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "GetFMUState: NULL argument"); return CORE_ERROR; }
-    StateBox *b = *state ? box_of(inst, *state, "GetFMUState") : new_box(inst);
-    if (!b) { if (!*state) core_log(inst, CORE_ERROR, "logStatusError", "GetFMUState: out of memory"); return CORE_ERROR; }
+    if (core_refuse(inst, ~MODE_ERROR, FN(inst, FN_GET_STATE))) return CORE_ERROR;
+    if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "%s: NULL argument", FN(inst, FN_GET_STATE)); return CORE_ERROR; }
+    StateBox *b = *state ? box_of(inst, *state, FN(inst, FN_GET_STATE)) : new_box(inst);
+    if (!b) { if (!*state) core_log(inst, CORE_ERROR, "logStatusError", "%s: out of memory", FN(inst, FN_GET_STATE)); return CORE_ERROR; }
     memcpy(&b->s, &inst->s, sizeof(Snapshot));
     *state = b;
     return CORE_OK;
 }
 
 CoreStatus core_set_snapshot(Instance *inst, const void *state) {
-    if (core_refuse(inst, ~MODE_ERROR, "SetFMUState")) return CORE_ERROR;
-    if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: NULL state"); return CORE_ERROR; }
-    const StateBox *b = box_of(inst, state, "SetFMUState");
+    if (core_refuse(inst, ~MODE_ERROR, FN(inst, FN_SET_STATE))) return CORE_ERROR;
+    if (!state) { core_log(inst, CORE_ERROR, "logStatusError", "%s: NULL state", FN(inst, FN_SET_STATE)); return CORE_ERROR; }
+    const StateBox *b = box_of(inst, state, FN(inst, FN_SET_STATE));
     if (!b) return CORE_ERROR;
     const Snapshot *snap = &b->s;
     if (snap->kind == (int)inst->kind && !snapshot_plausible(snap, inst->kind)) {
-        core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: not a state of this FMU");
+        core_log(inst, CORE_ERROR, "logStatusError", "%s: not a state of this FMU", FN(inst, FN_SET_STATE));
         return CORE_ERROR;
     }
     if (snap->kind != (int)inst->kind) {
-        core_log(inst, CORE_ERROR, "logStatusError", "SetFMUState: the state is of a %s instance, this one is %s",
+        core_log(inst, CORE_ERROR, "logStatusError", "%s: the state is of a %s instance, this one is %s", FN(inst, FN_SET_STATE),
                  snap->kind == KIND_CS ? "co-simulation" : "model-exchange",
                  inst->kind == KIND_CS ? "co-simulation" : "model-exchange");
         return CORE_ERROR;
@@ -529,7 +534,7 @@ CoreStatus core_set_snapshot(Instance *inst, const void *state) {
 
 CoreStatus core_free_snapshot(Instance *inst, void *state) {
     if (!state) return CORE_OK;  /* FMI: freeing NULL is a no-op */
-    StateBox *b = box_of(inst, state, "FreeFMUState");
+    StateBox *b = box_of(inst, state, FN(inst, FN_FREE_STATE));
     if (!b) return CORE_ERROR;
     free_box(b);
     return CORE_OK;
@@ -542,9 +547,9 @@ CoreStatus core_free_snapshot(Instance *inst, void *state) {
 size_t core_serialized_size(void) { return PAYLOAD + sizeof(Snapshot) + 8; }
 
 CoreStatus core_serialize(Instance *inst, const void *state, char *buf, size_t size) {
-    const StateBox *b = state ? box_of(inst, state, "SerializeFMUState") : NULL;
+    const StateBox *b = state ? box_of(inst, state, FN(inst, FN_SERIALIZE)) : NULL;
     if (!b || !buf || size < core_serialized_size()) {
-        core_log(inst, CORE_ERROR, "logStatusError", "SerializeFMUState: buffer of %zu bytes, %zu needed", size, core_serialized_size());
+        core_log(inst, CORE_ERROR, "logStatusError", "%s: buffer of %zu bytes, %zu needed", FN(inst, FN_SERIALIZE), size, core_serialized_size());
         return CORE_ERROR;
     }
     memset(buf, 0, core_serialized_size());
@@ -560,7 +565,7 @@ CoreStatus core_deserialize(Instance *inst, const char *buf, size_t size, void *
     strncpy(guid, MODEL_GUID, GUID_FIELD - 1);
     if (!buf || !state || size != core_serialized_size() || memcmp(buf, SNAPSHOT_MAGIC, sizeof(SNAPSHOT_MAGIC)) ||
         memcmp(buf + sizeof(SNAPSHOT_MAGIC), guid, GUID_FIELD)) {
-        core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: not a serialised state of this model (%zu bytes)", size);
+        core_log(inst, CORE_ERROR, "logStatusError", "%s: not a serialised state of this model (%zu bytes)", FN(inst, FN_DESERIALIZE), size);
         return CORE_ERROR;
     }
     unsigned char sum[8];
@@ -569,11 +574,11 @@ CoreStatus core_deserialize(Instance *inst, const char *buf, size_t size, void *
     memcpy(&tmp, buf + PAYLOAD, sizeof(Snapshot));
     if (memcmp(sum, buf + PAYLOAD + sizeof(Snapshot), 8) || !snapshot_plausible(&tmp, tmp.kind == KIND_CS ? KIND_CS : KIND_ME)) {
         /* a state of the other kind passes here; SetFMUState refuses it with its own message */
-        core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: the serialised state is corrupted (checksum or contents)");
+        core_log(inst, CORE_ERROR, "logStatusError", "%s: the serialised state is corrupted (checksum or contents)", FN(inst, FN_DESERIALIZE));
         return CORE_ERROR;
     }
-    StateBox *s = *state ? box_of(inst, *state, "DeSerializeFMUState") : new_box(inst);
-    if (!s) { if (!*state) core_log(inst, CORE_ERROR, "logStatusError", "DeSerializeFMUState: out of memory"); return CORE_ERROR; }
+    StateBox *s = *state ? box_of(inst, *state, FN(inst, FN_DESERIALIZE)) : new_box(inst);
+    if (!s) { if (!*state) core_log(inst, CORE_ERROR, "logStatusError", "%s: out of memory", FN(inst, FN_DESERIALIZE)); return CORE_ERROR; }
     memcpy(&s->s, &tmp, sizeof(Snapshot));
     *state = s;
     return CORE_OK;

@@ -38,6 +38,16 @@ typedef struct {
 #endif
 } Snapshot;
 
+/* The words the core's messages use for the FMI function (or type) a call came through: each
+ * version layer hands core_new its own table, so an FMI 3 binary says fmi3SetFloat64 where an
+ * FMI 2 one says fmi2SetReal (a message names the function the importer called). */
+typedef enum {
+    FN_ENTER_INIT, FN_EXIT_INIT, FN_TERMINATE, FN_GET_TIME, FN_GET_REAL, FN_SET_REAL, FN_GET_INTEGER,
+    FN_SET_INTEGER, FN_DO_STEP, FN_SET_TIME, FN_SET_STATES, FN_GET_STATES, FN_GET_DERIVATIVES,
+    FN_GET_NOMINALS, FN_DIRECTIONAL, FN_GET_STATE, FN_SET_STATE, FN_FREE_STATE, FN_SERIALIZE,
+    FN_DESERIALIZE, FN_TYPE_REAL, FN_TYPE_INTEGER, FN_COUNT
+} CoreName;
+
 typedef struct Instance Instance;
 typedef void (*LogFunction)(Instance *inst, CoreStatus status, const char *category, const char *message);
 
@@ -49,9 +59,11 @@ struct Instance {
     LogFunction log;
     void *env;       /* version layer's own data (callbacks, environment pointer) */
     void *states;    /* FMU states this instance allocated and not yet freed (freed with it) */
+    const char *const *names;  /* [FN_COUNT]: the version layer's function and type names */
 };
 
-Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int logging_on);
+Instance *core_new(const char *name, Kind kind, LogFunction log, void *env, int logging_on,
+                   const char *const *names);
 void core_free(Instance *inst);
 void core_reset(Instance *inst);
 void core_log(Instance *inst, CoreStatus status, const char *category, const char *fmt, ...);
