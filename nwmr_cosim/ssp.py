@@ -14,8 +14,10 @@ Archive layout:
                                  default; backend="pythonfmu": pythonfmu, FMI 2.0 CS)
     resources/NWMRPlant.fmu      the FMI 2.0 plant (fmpy's SSP master runs FMI 1/2 CS only;
                                  fmi_version=3 puts FMI 3.0 FMUs in, for other SSP tools)
-    resources/<component>.ssv    one parameter set per component (names relative to it),
-                                 bound by a component-level ParameterBinding
+    resources/<component>.ssv    the scenario's one parameter set (named after the scenario),
+                                 one file per component (names relative to it), each bound
+                                 by a component-level ParameterBinding: ecos applies a set by
+                                 name (--parameterSet), libcosim every component binding
     resources/README.md          how to run it, what each master does to the loop
 
 Connections (all component to component, as libcosim requires):
@@ -49,7 +51,7 @@ import numpy as np
 
 from .errors import FMUError, UserError
 
-__all__ = ["export_ssp", "ssp_parameters", "fmpy_parameter_set", "run_ssp_fmpy",
+__all__ = ["export_ssp", "ssp_parameters", "parameter_set_name", "fmpy_parameter_set", "run_ssp_fmpy",
            "run_ssp_libcosim", "delayed_loop", "SSPResult", "CONNECTIONS", "DISTURBANCE_CONNECTIONS",
            "loop_fmus", "cli_export_ssp"]
 
@@ -113,15 +115,25 @@ def ssp_parameters(scenario, controller="AFNTSMDC", allow_disturbances=False):
     return {"reference": refp, "controller": ctrlp, "plant": plant}, sc, ctrl.name, traj
 
 
+# the SSP 1.0 value element for each type an FMU declares (fmpy's names: FMI 2 Real / Integer /
+# Boolean / Enumeration, FMI 3 Float64 / Int32 / Boolean)
+_SSV_TYPES = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
+              "Enumeration": "Integer", "Boolean": "Boolean"}
+
+
 def _ssv(name, values, types):
+    """One .ssv file of parameter set `name`; types {variable: type the FMU declares}."""
     root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": name})
     ps = ET.SubElement(root, _q("ssv", "Parameters"))
     for k, v in values.items():
+        typ = _SSV_TYPES.get(types.get(k))
+        if typ is None:
+            raise UserError(f"parameter {k} has type {types.get(k)!r}; allowed in an SSP 1.0 "
+                            f"parameter set: {', '.join(sorted(_SSV_TYPES))}")
         p = ET.SubElement(ps, _q("ssv", "Parameter"), {"name": k})
-        if types.get(k) == "Integer":
-            ET.SubElement(p, _q("ssv", "Integer"), {"value": str(int(v))})
-        else:
-            ET.SubElement(p, _q("ssv", "Real"), {"value": repr(float(v))})
+        text = {"Integer": lambda x: str(int(x)), "Boolean": lambda x: "true" if x else "false",
+                "Real": lambda x: repr(float(x))}[typ](v)
+        ET.SubElement(p, _q("ssv", typ), {"value": text})
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
@@ -176,7 +188,9 @@ Components: `reference` ({ref_fmu}), `controller` ({ctrl_fmu}), `plant` (NWMRPla
 native C). {inside} Run with a fixed communication step of {step} s (the controller period)
 for {duration} s.
 
-Parameter values: one .ssv per component (resources/<component>.ssv), bound at component level.
+Parameter values: one parameter set named `{name}`, written as one .ssv file per component
+(resources/<component>.ssv, each with that name), bound at component level; values are typed
+as the FMU declares them (ssv:Real for Real / Float64, ssv:Integer for Integer / Int32).
 
 * fmpy: `fmpy.ssp.simulation.simulate_ssp("{name}.ssp", stop_time={duration} - {step} / 2, step_size={step},
   parameter_set=nwmr_cosim.ssp.fmpy_parameter_set("{name}.ssp"))` -- fmpy ignores the SSD's
@@ -184,12 +198,16 @@ Parameter values: one .ssv per component (resources/<component>.ssv), bound at c
   without nwmr-cosim: build an fmpy ParameterSet from the three .ssv files with those names.
 * libcosim (libcosimpy): `CosimExecution.from_ssp_file("<unzipped dir>")`, which reads the
   DefaultExperiment and the component-level .ssv bindings.
+* ecos (ecospy): `ecos simulate --path {name}.ssp --stepSize {step} --stopTime {duration}
+  --parameterSet {name}` (or `EcosSimulation(ssp_path=..., step_size={step}).init(parameter_set="{name}")`).
+  ecos applies no parameter set unless it is named, even when the SSP has only one: without
+  `--parameterSet` the robot starts at the FMU's default posture (0, 0).
 
-Coupling: both masters exchange values only between steps, so the plant applies the torque
+Coupling: all three masters exchange values only between steps, so the plant applies the torque
 computed one step earlier (one step of delay around the loop compared with the nwmr-cosim
 Python master, which calls the controller and then steps the plant within the same step).
-fmpy starts every connection at 0.0 (the controller's first sample sees zeros); libcosim
-passes the initial outputs before the first step. See docs/export.md for the measured
+fmpy starts every connection at 0.0 (the controller's first sample sees zeros); libcosim and
+ecos pass the initial outputs before the first step. See docs/export.md for the measured
 differences to the Python co-simulation.
 """
 
@@ -304,7 +322,10 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="n
                 raise UserError(f"{comp}: parameters {', '.join(unknown)} are not in {path.name}")
             ssv_name = f"resources/{comp}.ssv" if params[comp] else None
             if ssv_name:
-                ssvs[ssv_name] = _ssv(f"{sc.name}_{comp}", params[comp],
+                # one parameter set, named after the scenario, spread over the components'
+                # files: ecos applies the set of one name (--parameterSet), libcosim every
+                # component-level binding, fmpy what fmpy_parameter_set collects
+                ssvs[ssv_name] = _ssv(sc.name, params[comp],
                                       {k: variables[k].type for k in params[comp]})
             comps.append((comp, src, variables, conns[comp], ssv_name))
         ssd = _ssd(sc.name, comps, sc.duration, sc.step, sc.description or sc.name, connections)
@@ -354,10 +375,12 @@ def _read_ssv_files(ssp):
                     continue
                 ps = ET.fromstring(z.read(src))
                 for p in ps.iter(_q("ssv", "Parameter")):
-                    for typ in ("Real", "Integer"):
+                    for typ in ("Real", "Integer", "Boolean"):
                         e = p.find(_q("ssv", typ))
                         if e is not None:
-                            vals[p.get("name")] = float(e.get("value")) if typ == "Real" else int(e.get("value"))
+                            v = e.get("value")
+                            vals[p.get("name")] = (float(v) if typ == "Real" else int(v) if typ == "Integer"
+                                                   else v in ("true", "1"))
             out[comp.get("name")] = vals
         de = ssd.find(_q("ssd", "DefaultExperiment"))
         stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
@@ -367,16 +390,32 @@ def _read_ssv_files(ssp):
     return out, stop, step
 
 
+def parameter_set_name(ssp):
+    """The name of the SSP's parameter set (export_ssp writes one, named after the scenario), or
+    None when it binds no parameters; the value to pass to ecos's ``--parameterSet``.
+
+    Raises UserError if the component files carry more than one name."""
+    names = set()
+    with zipfile.ZipFile(ssp) as z:
+        ssd = ET.fromstring(z.read("SystemStructure.ssd"))
+        for pb in ssd.iter(_q("ssd", "ParameterBinding")):
+            if pb.get("source"):
+                names.add(ET.fromstring(z.read(pb.get("source"))).get("name"))
+    if len(names) > 1:
+        raise UserError(f"'{ssp}' has parameter sets {', '.join(sorted(map(str, names)))}; allowed: one")
+    return next(iter(names), None)
+
+
 def fmpy_parameter_set(ssp):
     """The SSP's component-level parameter values as an fmpy ParameterSet with the names
     "component.variable" that fmpy's simulate_ssp(parameter_set=...) expects."""
     from fmpy.ssp.ssd import Parameter, ParameterSet
     vals, _, _ = _read_ssv_files(ssp)
-    ps = ParameterSet(name="nwmr-cosim")
+    ps = ParameterSet(name=parameter_set_name(ssp) or "nwmr-cosim")
     for comp, d in vals.items():
         for k, v in d.items():
             p = Parameter(name=f"{comp}.{k}")
-            p.type = "Integer" if isinstance(v, int) else "Real"
+            p.type = "Boolean" if isinstance(v, bool) else "Integer" if isinstance(v, int) else "Real"
             p.value = v
             ps.parameters.append(p)
     return ps
