@@ -133,6 +133,7 @@ def test_fmutool_checks_every_fmu_and_every_ssp_member(exported, tmp_path):
     assert n == 20 + 2 * (3 + 4)      # 20 FMUs; SSPs: 3 (offset) and 4 (disturbance) members
 
 
+@pytest.mark.slow
 def test_fmutool_check_can_fail(exported, tmp_path):
     """The pass criterion reads fmutool's output: an FMU with two variables of one name fails."""
     _need("fmutool")
@@ -267,6 +268,7 @@ def test_ecos_command_line_needs_the_parameter_set(exported, tmp_path, version):
 # ---------------------------------------------------------------------------------------------
 # the parameter set
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_ssp_has_one_parameter_set_typed_as_the_fmus_declare(exported, version):
     from fmpy import read_model_description
