@@ -36,7 +36,7 @@ def ecos_unavailable():
     """None if ecospy can run here, else a one-line reason (package or system library missing)."""
     try:
         import ecospy  # noqa: F401  (loads libecosc.so, which needs libtbb.so.12)
-    except ModuleNotFoundError:
+    except ImportError:
         return "ecospy is not installed (pip install ecospy)"
     except OSError as exc:
         first = (str(exc).splitlines() or [""])[0]

@@ -83,6 +83,30 @@ def _need(tool):
                             reason="fmu-manipulation-toolbox not installed (pip install fmu-manipulation-toolbox)")
 
 
+def test_a_missing_ecos_library_is_one_line(monkeypatch):
+    """Without libtbb12 (or ecospy) the ecos tests skip with this reason, and the runner raises it."""
+    import builtins
+    import sys
+    from nwmr_cosim.errors import EnvironmentFailure
+    from nwmr_cosim.ssp_ecos import ecos_unavailable, run_ssp_ecos
+    real = builtins.__import__
+
+    def no_tbb(name, *args, **kw):
+        if name == "ecospy":
+            raise OSError("libtbb.so.12: cannot open shared object file: No such file or directory")
+        return real(name, *args, **kw)
+    monkeypatch.delitem(sys.modules, "ecospy", raising=False)
+    monkeypatch.setattr(builtins, "__import__", no_tbb)
+    reason = ecos_unavailable()
+    assert reason == ("ecospy cannot load its library (libtbb.so.12: cannot open shared object file: "
+                      "No such file or directory); Debian: apt-get install libtbb12")
+    with pytest.raises(EnvironmentFailure, match="apt-get install libtbb12"):
+        run_ssp_ecos("any.ssp")
+    monkeypatch.setattr(builtins, "__import__", real)
+    monkeypatch.setitem(sys.modules, "ecospy", None)
+    assert ecos_unavailable() == "ecospy is not installed (pip install ecospy)"
+
+
 def test_docs_table():
     text = (R.ROOT / "docs" / "export.md").read_text()
     assert table() in text, "docs/export.md's importer table differs from tests/test_importers.py:\n" + table()
