@@ -291,7 +291,8 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="n
         How the reference, controller and disturbance FMUs are built (export_fmu).
     fmi_version : {2, 3}
         FMI version of the FMUs inside (pythonfmu: 2). Keep 2 to run it in fmpy's SSP master
-        (FMI 1/2 co-simulation only) and libcosim (libcosimpy 0.0.6: FMI 1/2).
+        (FMI 1/2 co-simulation only) and libcosim (libcosimpy 0.0.6: FMI 1/2); ecos
+        (ssp_ecos) runs both.
 
     Returns
     -------
