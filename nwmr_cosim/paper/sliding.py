@@ -5,9 +5,8 @@ Inside the layer the sampled loop obeys s[k+1] ~ (1 - g) s[k] (scenarios.sampled
 with the paper's gains, varrho = 0.04 and T = 0.01 s, g > 2, so s cannot settle in the layer and
 chatters from sample to sample. The faster point (``FAST_PERIOD``) has g < 2. Its runs are extra
 simulations from 0 to the end of the plotted window (``sliding_runs``, no matplotlib): `paper`
-and `run` make them beside the experiment's own runs (``sliding_runs.faster_scenarios``) and
-pass them in; a figure without them runs them itself (``faster_point_runs``). When the claims
-map (issue 13) exists, its runs are the natural source instead.
+and `run` make them before any figure (``sliding_runs.faster_scenarios``) and pass them in; a
+figure never simulates, and one without them says so in its faster column.
 
 The run's own s_1, s_2 are its CSV's ``diag_s1``, ``diag_s2``; the faster runs' s_1, s_2 are
 written beside the figure as ``<experiment>_<controller>_T<period>_sliding.csv`` (t, s1, s2,
@@ -26,7 +25,7 @@ from ..scenario.scenario import sampled_layer_gains
 from .canvas import DPI, FIGSIZE, grid, plt, reusable_figure, style
 
 # the runs and window of this figure live in sliding_runs (no matplotlib: paper runs them
-# beside the experiments' runs); faster_point_runs is looked up here, so tests can replace it
+# before the figures)
 from .sliding_runs import (  # noqa: F401
     FAST_PERIOD,
     SLIDING,
