@@ -3,7 +3,7 @@ python-control.
 
 What is modelled (docs/analysis.md has the engineer's account):
 
-* **Plant.** The plant FMU linearised at a trim (``linearize.py``): steady straight motion or
+* **Plant.** The plant FMU linearised at a trim (``analysis/linearize.py``): steady straight motion or
   the paper's steady circle, A, B, C, D from the FMU's directional derivatives. The (v, omega)
   subsystem is what the inner loop sees; at the circle it is coupled through the h-terms and
   locally unstable (I omega' = ... + m h v omega).

@@ -348,7 +348,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         With `scheduler`: s for the connection and handshake, and for the first worker
         (None: the sweep's default, 15 s).
     security : distributed.Security or None
-        For a tls:// scheduler (``cluster_security.scheduler_security``).
+        For a tls:// scheduler (``sweep.security.scheduler_security``).
 
     Returns
     -------

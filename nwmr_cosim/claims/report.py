@@ -1,7 +1,7 @@
 """The files of `nwmr-cosim claims`: claims.json (schema of design.md), claims_metrics.json
 (every point's metrics, run status and claim details), claims_run.json (this call's timing),
 claims.md (per claim a grid of holds / does not hold with margins beside the sampled
-boundary-layer gain g) and the heat maps (claims_plots.py). All written atomically.
+boundary-layer gain g) and the heat maps (claims/plots.py). All written atomically.
 
 Units: JSON is SI (margins in m, rad or s); claims.md shows x_e margins in cm like the paper.
 """
@@ -124,7 +124,7 @@ def write_markdown(path, grid, points, info, figures=()):
                  f"{format_margin(pc['paper_margin'], cl['unit'])}.")
     L += ["", "## Sampled boundary-layer gain g", "",
           "Per point g_1/g_2 of AFNTSMDC (A; C_i at c_hat(0) and the reference speeds, a lower "
-          "bound) and CSMDC (C; T k_ci/varrho), from `scenarios.sampled_layer_gains`; it does not "
+          "bound) and CSMDC (C; T k_ci/varrho), from `scenario.scenario.sampled_layer_gains`; it does not "
           "depend on the sensing. g > 2: s[k+1] ~ (1 - g) s[k] diverges inside the layer.", ""]
     L += _g_table(grid, points) + [""]
     figs = {f.split("_")[0]: f for f in figures}

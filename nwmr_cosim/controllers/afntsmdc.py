@@ -1,6 +1,6 @@
 """AFNTSMDC: adaptive fast nonsingular terminal sliding mode dynamic control, Sect. 3.
 
-Implements (error model from tracking.py: (14), (18)-(19), (22)-(26)):
+Implements (error model from laws/tracking.py: (14), (18)-(19), (22)-(26)):
 
     s = xi' + alpha xi + beta sig(xi)^gamma                                           (27)
     s' = H' p_e' + H (F' + G' z + G M0^-1 (B tau - delta)) + alpha xi'

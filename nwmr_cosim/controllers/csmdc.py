@@ -1,6 +1,6 @@
 """CSMDC: conventional sliding mode dynamic control, Sect. 4.1.
 
-Implements (error model from tracking.py: (14), (18)-(19), (22)-(26)):
+Implements (error model from laws/tracking.py: (14), (18)-(19), (22)-(26)):
 
     s_csm  = lambda_c xi + xi'                                                       (60)
     tau_eq2 = -(H G M0^-1 B)^-1 (lambda_c xi' + H' p_e' + H (F' + G' z))             (60)

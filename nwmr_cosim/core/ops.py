@@ -1,6 +1,6 @@
 """The operations layer: one set of math primitives for Python floats and CasADi SX symbols.
 
-The controllers, the tracking-error model (tracking.py), the trajectories' ``sample(t)`` and the
+The controllers, the tracking-error model (laws/tracking.py), the trajectories' ``sample(t)`` and the
 disturbance sources do all their math through an ``Ops`` namespace, so the same Python code
 runs fast on floats (the co-simulation path) and can be traced symbolically with CasADi into
 C (``nwmr_cosim.export.codegen``, the native FMUs of issue 11):

@@ -12,7 +12,7 @@ Structural choices (``switching``, ``robust_term``, ``pi_output``, disturbance k
 channels) are constants of the trace; they stay FMU parameters with the same Integer codes as
 the pythonfmu FMUs, but their range is the single exported value.
 
-The variable table is the pythonfmu FMUs' (``export_fmu``): same names, units, descriptions
+The variable table is the pythonfmu FMUs' (``export.fmus``): same names, units, descriptions
 and tunable / fixed split (FIXED_PARAMETERS); each parameter's range is the class's RANGES
 entry, the table its constructor checks. Functions (``SampledModel.init`` / ``.step``):
 

@@ -6,7 +6,7 @@
 
 Built with ``fmpy.container_fmu`` (fmpy 0.3.32: ``cli.create_container_fmu`` and its prebuilt
 Rust binary ``container_fmu``). The three FMUs are the ones ``export_ssp`` puts into the SSP,
-built the same way (``ssp.ssp_parameters`` for the scenario's values, ``ssp.loop_fmus`` for
+built the same way (``export.ssp.ssp_parameters`` for the scenario's values, ``export.ssp.loop_fmus`` for
 the FMUs and their 14 connections; with disturbances a fourth component and 16):
 
     resources/Reference_<traj>/   native C, FMI <V> CS       component "reference"

@@ -6,7 +6,7 @@
     export_reference("circle", "Reference_circle.fmu")
     export_controller("AFNTSMDC", "A.fmu", backend="pythonfmu")   # FMI 2.0, Python inside
 
-Two backends (docs/export.md): "native" (the default; ``export_native``: C generated from the
+Two backends (docs/export.md): "native" (the default; ``export.native``: C generated from the
 traced Python code, no Python at the importer, FMI 2.0 or 3.0) and "pythonfmu" (this
 module's builder below: the Python code inside a pythonfmu 0.7 FMU, FMI 2.0 only, the
 importer needs Python 3 and numpy; built-in controllers and every reference incl. spline).
@@ -118,7 +118,7 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
     -------
     Path
         Outputs F_d (N) and T_d (N.m): their values at the FMU's current time, the numbers
-        the Python master applies (``scenarios.disturbance_signals``).
+        the Python master applies (``scenario.scenario.disturbance_signals``).
     """
     check_backend(backend, fmi_version)
     if backend == "native":

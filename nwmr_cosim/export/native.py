@@ -1,9 +1,9 @@
 """Native (C, no Python at the importer) FMUs of controllers, references and disturbance
-sources: ``codegen`` traces the Python object into a ``fmu_build.sampled.SampledModel``,
+sources: ``export.codegen`` traces the Python object into a ``fmu_build.sampled.SampledModel``,
 ``fmu_build.native.build_native_fmu`` turns it into an FMI 2.0 or 3.0 co-simulation FMU
 (binary built here with gcc, linked with -lm only; ``sources/`` inside).
 
-This is the ``backend="native"`` side of ``export_fmu.export_controller`` /
+This is the ``backend="native"`` side of ``export.fmus.export_controller`` /
 ``export_reference`` / ``export_disturbance`` (the default); call those, not this module.
 
 A controller is given as a built-in name (CKC, RSMKC, CSMDC, AFNTSMDC), a traceable class or

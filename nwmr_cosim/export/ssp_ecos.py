@@ -90,7 +90,7 @@ def run_ssp_ecos(ssp, duration=None, step=None, parameter_set="auto"):
     duration, step : float, optional
         s; default the SSP's DefaultExperiment stop time and OSP base step.
     parameter_set : str or None
-        "auto": the SSP's one parameter set (``ssp.parameter_set_name``); None: none (what
+        "auto": the SSP's one parameter set (``export.ssp.parameter_set_name``); None: none (what
         ``ecos simulate`` without ``--parameterSet`` does); else that name.
 
     Returns

@@ -3,14 +3,14 @@
     with FMUController("NWMR_AFNTSMDC.fmu", parameters={"rho": 0.7}) as fc:
         res = master.run(fc, trajectory, 20.0)          # the same loop as a Python controller
 
-The FMU has the controller contract of ``export_fmu`` (native or pythonfmu): inputs
+The FMU has the controller contract of ``export.fmus`` (native or pythonfmu): inputs
 PLANT_SIGNALS + REFERENCE_SIGNALS (12 Reals), outputs tau_R, tau_L and the controller's
 diagnostics. One ``step(t, ...)`` is one controller sample: set the 12 inputs, doStep(t,
 period), read the outputs (inputs at t_n -> torques u_n held over [t_n, t_n + h]).
 
 Hot path (issue 11, item 8): a step is one set-real of all 12 inputs, the do-step and one
 get-real of every output, on buffers prepared once, so it allocates nothing but the returned
-tuple. The three calls are one ctypes call to ``trampoline``'s ``nwmr_ctrl_step`` (a ctypes
+tuple. The three calls are one ctypes call to ``fmi.trampoline``'s ``nwmr_ctrl_step`` (a ctypes
 call costs about 0.45 us here, as much as the native AFNTSMDC sample itself); Python stores t
 and the 12 inputs into the input buffer (a ctypes double argument costs ~0.12 us, a buffer
 store ~0.03 us). Without a C compiler the three ctypes calls are made from Python (same
@@ -35,7 +35,7 @@ from .ports import PLANT_SIGNALS, REFERENCE_SIGNALS
 __all__ = ["FMUController"]
 
 class FMUController:
-    """A controller FMU driven through ``fmu_instance``, with the Python controller interface.
+    """A controller FMU driven through ``fmi.instance``, with the Python controller interface.
 
     ``step(t, x, y, phi, v, omega, ref)`` sets the 12 inputs, calls doStep(t, period) and
     returns (tau_R, tau_L) in N.m, so ``Master.run(FMUController(path), ...)`` runs the same

@@ -18,7 +18,7 @@ fmpy's ``FMU2Slave`` / ``FMU2Model`` / ``FMU3Slave`` / ``FMU3Model`` and their `
   killed with SIGKILL) is removed by the next process that extracts. An FMU whose
   modelDescription says ``canBeInstantiatedOnlyOncePerProcess`` gets a private copy per
   instance (a second load of the same file would share its globals).
-- **Logging**: FMI 2 instances take their callbacks from ``fmi2_log`` (the one process-wide
+- **Logging**: FMI 2 instances take their callbacks from ``fmi.log`` (the one process-wide
   logger fmpy's varargs proxy allows); FMI 3 instances get a callback that routes through a
   weak reference. Either way messages land in the instance's own log (``log_text()``).
 - **Errors**: a call that returns Discard / Error / Fatal raises ``FMUError`` with the FMU's log

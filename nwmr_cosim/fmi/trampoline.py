@@ -8,7 +8,7 @@ instance, the buffers) as its only argument:
 
 * ``nwmr_plant_step(plant_ctx *)``: the plant's step n of ``loop.ClosedLoop``: inputs from row
   n of the recorder U, doStep(t_n, h_n), outputs into row n + 1 of Y; n advances by one.
-* ``nwmr_ctrl_step(ctrl_ctx *)``: one sample of ``fmu_controller.FMUController``: t and the 12
+* ``nwmr_ctrl_step(ctrl_ctx *)``: one sample of ``fmi.controller.FMUController``: t and the 12
   inputs from its buffer, doStep(t, period), outputs into its buffer (and, while recording,
   copied into the next row of the recording array).
 

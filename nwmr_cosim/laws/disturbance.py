@@ -1,7 +1,7 @@
 """The disturbance signals F_d(t) (N) and T_d(t) (N.m) of a scenario, as a source object.
 
-One definition serves the Python master (``scenarios.disturbance_signals`` samples it at
-t_n = n h) and the disturbance FMU of an SSP export (``export_fmu.export_disturbance``), so
+One definition serves the Python master (``scenario.scenario.disturbance_signals`` samples it at
+t_n = n h) and the disturbance FMU of an SSP export (``export.fmus.export_disturbance``), so
 both apply the same numbers to the plant. No dependency beyond the standard library and
 ``ops`` (the pythonfmu FMU ships a copy of both; the native FMU is traced from ``sample``).
 

@@ -4,7 +4,7 @@ backend, written atomically).
 Paper mode: fig5/fig7 trajectory, orientation and the three errors for offset/load, fig6/fig8
 the wheel torques, fig9 the 11-18 s zoom of the errors under the shock, fig10 its torques, and
 per experiment `<experiment>_sliding.png` (s_1, s_2 of CSMDC and AFNTSMDC against the boundary
-layer, at the run's period and a faster one: ``plots_sliding``). Run mode: <scenario>_tracking.png,
+layer, at the run's period and a faster one: ``paper.sliding``). Run mode: <scenario>_tracking.png,
 <scenario>_inputs.png, <scenario>_sliding.png when CSMDC or AFNTSMDC ran and, when the metrics
 window is not the whole run, <scenario>_errors_window.png.
 
@@ -280,7 +280,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         Plant FMU of the faster-period runs (None: the scenario's ``fmu_path``, else bundled).
     faster : dict or None
         {scenario name: {controller: RunResult}} holding the faster-period runs already made
-        (``sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
+        (``paper.sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
         scenario without them says so (figures never simulate).
     """
     faster = faster or {}
@@ -337,7 +337,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
 
 
 def figure_templates(scenarios, paper_mode):
-    """{(kind, layout): build} of the figures that ``figure_jobs`` of `scenarios` will reuse,
+    """{(kind, layout): build} of the figures that ``figure_jobs`` of `scenario.scenario` will reuse,
     predicted from the scenarios alone (every run with samples): what ``prewarm`` builds
     before the runs end. A wrong guess (a run that failed at its start) only costs speed: that
     job builds its own figure."""
@@ -360,7 +360,7 @@ def figure_templates(scenarios, paper_mode):
 
 
 def prewarm(scenarios, paper_mode):
-    """Build the reusable figures of `scenarios` (``figure_templates``) in this process, before
+    """Build the reusable figures of `scenario.scenario` (``figure_templates``) in this process, before
     the figure jobs fork from it.
 
     Building a figure's axes costs a third to half of drawing it; built once here (while the

@@ -4,8 +4,8 @@
 Inside the layer the sampled loop obeys s[k+1] ~ (1 - g) s[k] (scenarios.sampled_layer_gains);
 with the paper's gains, varrho = 0.04 and T = 0.01 s, g > 2, so s cannot settle in the layer and
 chatters from sample to sample. The faster point (``FAST_PERIOD``) has g < 2. Its runs are extra
-simulations from 0 to the end of the plotted window (``sliding_runs``, no matplotlib): `paper`
-and `run` make them before any figure (``sliding_runs.faster_scenarios``) and pass them in; a
+simulations from 0 to the end of the plotted window (``paper.sliding_runs``, no matplotlib): `paper`
+and `run` make them before any figure (``paper.sliding_runs.faster_scenarios``) and pass them in; a
 figure never simulates, and one without them says so in its faster column.
 
 The run's own s_1, s_2 are its CSV's ``diag_s1``, ``diag_s2``; the faster runs' s_1, s_2 are
@@ -167,7 +167,7 @@ def sliding_csv_path(outdir, exp, controller, period=FAST_PERIOD):
 
 
 def written_sliding_csvs(outdir, scenarios):
-    """The sliding CSVs that the figure jobs of `scenarios` wrote (for the run's manifest)."""
+    """The sliding CSVs that the figure jobs of `scenario.scenario` wrote (for the run's manifest)."""
     return [p for sc in scenarios for c in SLIDING
             if os.path.exists(p := sliding_csv_path(outdir, sc.name, c))]
 
@@ -197,7 +197,7 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
     reuse : bool
         Reuse this process's figure of the same layout (canvas.reusable_figure).
     faster : dict or None
-        {controller: RunResult} of ``sliding_runs.faster_scenarios``' scenario of sc, run
+        {controller: RunResult} of ``paper.sliding_runs.faster_scenarios``' scenario of sc, run
         beside sc by ``paper.study``. A figure never simulates: without them (None, or other
         controllers than those drawn) the faster column is a note saying why.
 

@@ -49,7 +49,7 @@ def paper_scenarios(duration=None, bands=None):
     return out
 
 
-# one run and the per-process Master live in runner.py (shared with sweep)
+# one run and the per-process Master live in sim/runner.py (shared with sweep)
 make_run_objects = runner.make_run_objects
 run_one = runner.run_one
 
@@ -100,7 +100,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         returns this process runs the jobs no worker has started yet, from the last one back;
         the results are the same (each run is deterministic and sees only its own Master).
     extra : list of Scenario
-        Run after `scenarios`, in the same processes, for the figures (the sliding figures'
+        Run after `scenario.scenario`, in the same processes, for the figures (the sliding figures'
         faster-period runs); counted apart in the progress lines ("[+k/n]").
 
     Returns

@@ -547,7 +547,7 @@ def disturbance_source(disturbances):
 def disturbance_signals(disturbances, t):
     """F_d(t_n), T_d(t_n) arrays (N, N.m) for the sample times t (numpy array).
 
-    Sampled point by point from ``disturbance_source`` (scalar math), so the exported
+    Sampled point by point from ``laws.disturbance`` (scalar math), so the exported
     disturbance FMU produces the same numbers bit for bit."""
     src = disturbance_source(disturbances)
     t = np.asarray(t, dtype=float)

@@ -20,7 +20,7 @@ gets t_n. A non-finite or diverged plant state (|x + y + phi + v + omega| >= 1e1
 non-finite torque, an FMU error status or the FMU's terminate request end the run early.
 
 Speed: the plant's step n (set the inputs from row n of U, doStep, get the outputs into row
-n + 1 of Y) is one ctypes call to ``trampoline.nwmr_plant_step`` (three ctypes calls from
+n + 1 of Y) is one ctypes call to ``fmi.trampoline.nwmr_plant_step`` (three ctypes calls from
 Python when there is no C compiler, ``ClosedLoop.fast = False``; the same values), inputs are
 read from and outputs written to the recorder rows, so a step allocates nothing but the
 controller's own objects.
@@ -119,7 +119,7 @@ class ClosedLoop:
         self._out_vr = (vrt * len(output_vrs))(*output_vrs)
         self.n_out = len(output_vrs)
         self.state_index = tuple(state_index)
-        self.fast = True          # False: the plant's three calls from Python (trampoline.py)
+        self.fast = True          # False: the plant's three calls from Python (fmi/trampoline.py)
 
     def read_outputs(self, Y, row, t=None):
         """Outputs into row ``row`` of Y (float64, C order); FMUError on an error status."""

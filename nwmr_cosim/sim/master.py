@@ -18,10 +18,10 @@ initialisation. An FMU call that returns Error/Fatal raises FMUError carrying th
 (captured with a logger callback). A run whose state becomes non-finite, or whose FMU call
 fails, ends early and is returned with status "failed", the time and the reason.
 
-The FMU lifecycle is ``fmu_instance`` (extraction, logger, reset, errors), the loop is
+The FMU lifecycle is ``fmi.instance`` (extraction, logger, reset, errors), the loop is
 ``loop.ClosedLoop`` (Gauss-Seidel coupling here) and the sensor model ``sensors.SensorModel``,
 a stage of that loop. Speed: the loop calls the FMU's C functions directly with value-reference
-arrays prepared once and the recorder rows as buffers (see loop.py).
+arrays prepared once and the recorder rows as buffers (see sim/loop.py).
 
 Examples
 --------
@@ -107,7 +107,7 @@ def reference_grid(trajectory, n_steps, step, t0=0.0):
     Parameters
     ----------
     trajectory : object
-        ``sample(t) -> RefSample`` (trajectories.py).
+        ``sample(t) -> RefSample`` (laws/trajectories.py).
     n_steps : int
     step : float
         h (s).

@@ -3,7 +3,7 @@
     fc = controller_for(scenario, "AFNTSMDC", fmi_version=2)   # a cached FMUController
     res = master.run(fc, trajectory, scenario.duration, ...)   # the same loop as Python
 
-Each controller is traced by ``codegen.controller_model`` (the Python controller is the only
+Each controller is traced by ``export.codegen.controller_model`` (the Python controller is the only
 source of the law) and built by ``fmu_build.native.build_native_fmu`` into the plant's cache
 directory (``plant.cache_dir()/native``, moved by $NWMR_COSIM_CACHE), once per machine:
 
@@ -19,7 +19,7 @@ directory (``plant.cache_dir()/native``, moved by $NWMR_COSIM_CACHE), once per m
   FMU at once each write their own file and the last rename wins with identical content; a
   reader never sees a partial FMU.
 - **Per process**: the trace and key are memoised, and one ``FMUController`` per FMU file is
-  kept (instantiated once, reset between runs), like the plant's Master in ``runner``; a
+  kept (instantiated once, reset between runs), like the plant's Master in ``sim.runner``; a
   forked child drops the inherited ones (never frees the parent's instances) and opens its own.
 
 A controller that cannot be traced (a Python branch on a signal, a matrix parameter, math
@@ -62,7 +62,7 @@ class NativeBuildError(UserError):
     """A traced controller's FMU cannot be built or cached on this machine (no compiler, the
     cache not writable): the machine's failure, not the scenario's. A UserError (exit 2) where
     the user runs it (`run`, `paper`, the sweep's check before any worker); on a sweep worker
-    ``sweep_exec.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
+    ``sweep.execute.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
 
 
 def check_backend(backend):

@@ -9,7 +9,7 @@ file or inline `[scenario]` table), `[[distributions]]` of scenario values addre
 keys ("plant.dm", "initial_offset.x", "disturbances[0].amplitude", "sensor.noise_pos", ...),
 the controllers to compare, `samples` and the master `seed`.
 
-Determinism: sample i draws from ``default_rng(SeedSequence([seed, i]))`` (sampling.py), the
+Determinism: sample i draws from ``default_rng(SeedSequence([seed, i]))`` (core/sampling.py), the
 distributions in file order; the sensor-noise seed of sample i (when the scenario has sensor
 noise and `sensor.seed` is not itself a distribution) is drawn from
 ``SeedSequence([seed, i, 1])``. So a sample's values and results depend on (config, i) only,

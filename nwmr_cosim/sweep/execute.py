@@ -347,7 +347,7 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         Seconds for connecting to `scheduler` and for its first worker.
     tls : dict or None
         With a tls:// `scheduler`: {"ca_file", "cert", "key"} PEM paths (None entries: dask's
-        configuration; see ``cluster_security.scheduler_security``).
+        configuration; see ``sweep.security.scheduler_security``).
 
     Returns
     -------

@@ -6,11 +6,11 @@
     outcome = run_sweep(cfg, "out/sweep", scheduler="sequential")        # in this process
 
 The work is split by job (this module keeps the public names and the CLI):
-- `sweep_config`: the config file, its validation and the samples' draws;
-- `sweep_exec`: running the samples (sequential, LocalCluster, a dask scheduler);
-- `result_store`: results.csv, the config identity sweep_config.json, the directory lock;
-- `sweep_summary`: summary.json, summary.md and the figures;
-- `runner`: one run of a scenario and the per-process Master (shared with paper and run).
+- `sweep.config`: the config file, its validation and the samples' draws;
+- `sweep.execute`: running the samples (sequential, LocalCluster, a dask scheduler);
+- `sweep.store`: results.csv, the config identity sweep_config.json, the directory lock;
+- `sweep.summary`: summary.json, summary.md and the figures;
+- `sim.runner`: one run of a scenario and the per-process Master (shared with paper and run).
 """
 
 from __future__ import annotations
