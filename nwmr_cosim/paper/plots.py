@@ -337,7 +337,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
 
 
 def figure_templates(scenarios, paper_mode):
-    """{(kind, layout): build} of the figures that ``figure_jobs`` of `scenario.scenario` will reuse,
+    """{(kind, layout): build} of the figures that ``figure_jobs`` of `scenarios` will reuse,
     predicted from the scenarios alone (every run with samples): what ``prewarm`` builds
     before the runs end. A wrong guess (a run that failed at its start) only costs speed: that
     job builds its own figure."""
@@ -360,7 +360,7 @@ def figure_templates(scenarios, paper_mode):
 
 
 def prewarm(scenarios, paper_mode):
-    """Build the reusable figures of `scenario.scenario` (``figure_templates``) in this process, before
+    """Build the reusable figures of `scenarios` (``figure_templates``) in this process, before
     the figure jobs fork from it.
 
     Building a figure's axes costs a third to half of drawing it; built once here (while the

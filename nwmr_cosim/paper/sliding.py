@@ -167,7 +167,7 @@ def sliding_csv_path(outdir, exp, controller, period=FAST_PERIOD):
 
 
 def written_sliding_csvs(outdir, scenarios):
-    """The sliding CSVs that the figure jobs of `scenario.scenario` wrote (for the run's manifest)."""
+    """The sliding CSVs that the figure jobs of `scenarios` wrote (for the run's manifest)."""
     return [p for sc in scenarios for c in SLIDING
             if os.path.exists(p := sliding_csv_path(outdir, sc.name, c))]
 

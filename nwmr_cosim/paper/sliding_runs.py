@@ -60,7 +60,7 @@ def faster_scenario(sc, period, t_end, controllers):
 
 
 def faster_scenarios(scenarios):
-    """The faster-period scenarios of the sliding figures of `scenario.scenario`, to run beside them
+    """The faster-period scenarios of the sliding figures of `scenarios`, to run beside them
     (a scenario that cannot be made is left out: its figure notes why, ``faster_problem``).
 
     Parameters

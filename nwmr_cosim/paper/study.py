@@ -100,7 +100,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         returns this process runs the jobs no worker has started yet, from the last one back;
         the results are the same (each run is deterministic and sees only its own Master).
     extra : list of Scenario
-        Run after `scenario.scenario`, in the same processes, for the figures (the sliding figures'
+        Run after `scenarios`, in the same processes, for the figures (the sliding figures'
         faster-period runs); counted apart in the progress lines ("[+k/n]").
 
     Returns
