@@ -26,7 +26,7 @@ from . import variables as V
 MODEL_IDENTIFIER = "NWMRPlant"
 C_DIR = Path(__file__).parent / "c"
 SOURCES = {2: ["fmu_core.c", "nwmr_model.c", "fmi2_api.c"], 3: ["fmu_core.c", "nwmr_model.c", "fmi3_api.c"]}
-HEADERS = ["model.h", "fmu_core.h"]
+HEADERS = ["model.h", "fmu_core.h", "rk4.h"]
 DESCRIPTION = ("Nonholonomic wheeled mobile robot of the AFNTSMDC paper (Sect. 2): kinematics (4)-(5) and "
                "dynamics (1)-(2) reduced by S(p); SI units")
 _CAUSALITY_C = {"parameter": "CAUSALITY_PARAMETER", "input": "CAUSALITY_INPUT",

@@ -28,7 +28,7 @@ from .sampled import SampledModel
 from .variables import UNITS
 
 C_DIR = Path(__file__).parent / "c"
-CORE_SOURCES = ["fmu_core.c", "sampled_model.c"]
+CORE_SOURCES = ["fmu_core.c", "sampled_model.c", "sampled_params.c"]
 GENERATED = "sampled_casadi.c"
 HEADERS = ["model.h", "fmu_core.h"]
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -239,10 +239,11 @@ def _experiment(model):
     return f'  <DefaultExperiment startTime="0" stopTime="{float(model.stop_time)!r}" stepSize="{float(model.period)!r}"/>'
 
 
-def model_description_fmi2(model, guid):
-    """Text of the FMI 2.0 (co-simulation) modelDescription.xml."""
+def model_description_fmi2(model, guid, files=None):
+    """Text of the FMI 2.0 (co-simulation) modelDescription.xml (files: the C sources, default
+    a sampled model's)."""
     reals, ints = _layout(model)
-    files = "".join(f'<File name="{f}"/>' for f in sources(2))
+    files = "".join(f'<File name="{f}"/>' for f in (files or sources(2)))
     x = _header(model, 2, guid)
     x.append(f'  <CoSimulation modelIdentifier="{model.model_identifier}" canHandleVariableCommunicationStepSize="true"'
              ' canGetAndSetFMUstate="true" canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true">'
@@ -299,8 +300,8 @@ def model_description_fmi3(model, guid):
     return "\n".join(x)
 
 
-def build_description_fmi3(model):
-    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in sources(3))
+def build_description_fmi3(model, files=None):
+    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in (files or sources(3)))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
             f'  <BuildConfiguration modelIdentifier="{model.model_identifier}">\n    <SourceFileSet language="C99">\n'
             f'{files}\n    </SourceFileSet>\n  </BuildConfiguration>\n</fmiBuildDescription>\n')

@@ -51,7 +51,7 @@ from .errors import FMUError, UserError
 from .loop import ClosedLoop, uniform_clock
 from .sensors import SensorModel, sensor_active as _sensor_active
 
-__all__ = ["Master", "RunResult", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
+__all__ = ["Master", "RunResult", "assemble_result", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
            "INPUTS", "OUTPUTS", "PARAMETERS", "REQUIRED", "ZeroController"]
 
 # the contract lists come from the plant's variable table (fmu_build/variables.py)
@@ -397,35 +397,64 @@ class Master:
             status = "failed"
         wall = time.perf_counter() - wall0 - post
 
-        # results ---------------------------------------------------------------------------
-        m = n_done + 1                       # rows 0..n_done hold valid outputs
-        T = T[:m]                            # written by the loop: the t passed to doStep
-        Y = Y[:m]
-        U = U[:m]
-        if m >= 2:
-            U[m - 1, :2] = U[m - 2, :2]      # the last row holds the last command (ZOH)
-        outputs = {k: Y[:, i].copy() for i, k in enumerate(self.outputs)}
-        inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
-        reference = {k: c[:m].copy() for k, c in references.columns.items()}
-        from .metrics import tracking_errors
-        xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
-                                     reference["x_r"], reference["y_r"], reference["phi_r"])
-        diags = {}
-        for k, vals in diag_rows.items():      # one value per step; the last row holds the last
-            k_rows = len(vals)
-            col = np.full(m, np.nan)
-            col[:min(k_rows, m)] = vals[:m]
-            if k_rows < m:
-                col[k_rows:] = col[k_rows - 1]
-            diags[k] = col
-        meas = None
-        if measured is not None:
-            meas = {k: measured[:m, i].copy() for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
-        return RunResult(controller=getattr(controller, "name", type(controller).__name__),
-                         status=status, t=T, outputs=outputs, inputs=inputs, reference=reference,
-                         errors={"x_e": xe, "y_e": ye, "phi_e": pe}, measured=meas,
-                         diagnostics=diags, fail_time=fail_time, fail_reason=reason,
-                         wall_time=wall, n_steps=N, fmi_version=self.fmi_version)
+        return assemble_result(getattr(controller, "name", type(controller).__name__), status,
+                               T, Y, U, n_done, self.outputs, references.columns, diag_rows,
+                               measured, fail_time, reason, wall, N, self.fmi_version)
+
+
+def assemble_result(name, status, T, Y, U, n_done, output_names, reference_columns, diag_rows,
+                    measured, fail_time, reason, wall, n_steps, fmi_version):
+    """The RunResult of one run from the recorder arrays (the master's, and the closed-loop
+    FMU's whole native run, nwmr_cosim.closed_loop_fmu, which fills the same arrays in C).
+
+    Parameters
+    ----------
+    name, status : str
+    T, Y, U : numpy arrays
+        t_n (s), plant outputs (columns ``output_names``), tau_R, tau_L, F_d, T_d applied over
+        step n; rows 0..n_done valid.
+    n_done : int
+        last valid row (-1: none).
+    reference_columns : dict
+        x_r .. omega_r over the whole grid (sliced here).
+    diag_rows : dict
+        {diagnostic: values of the steps whose command reached the plant}.
+    measured : array (N + 1, 5) or None
+    fail_time, reason, wall, n_steps, fmi_version
+        as in RunResult.
+
+    Returns
+    -------
+    RunResult
+    """
+    m = n_done + 1                       # rows 0..n_done hold valid outputs
+    T = T[:m]                            # written by the loop: the t passed to doStep
+    Y = Y[:m]
+    U = U[:m]
+    if m >= 2:
+        U[m - 1, :2] = U[m - 2, :2]      # the last row holds the last command (ZOH)
+    outputs = {k: Y[:, i].copy() for i, k in enumerate(output_names)}
+    inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
+    reference = {k: c[:m].copy() for k, c in reference_columns.items()}
+    from .metrics import tracking_errors
+    xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
+                                 reference["x_r"], reference["y_r"], reference["phi_r"])
+    diags = {}
+    for k, vals in diag_rows.items():      # one value per step; the last row holds the last
+        k_rows = len(vals)
+        col = np.full(m, np.nan)
+        col[:min(k_rows, m)] = vals[:m]
+        if k_rows < m:
+            col[k_rows:] = col[k_rows - 1]
+        diags[k] = col
+    meas = None
+    if measured is not None:
+        meas = {k: measured[:m, i].copy() for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
+    return RunResult(controller=name,
+                     status=status, t=T, outputs=outputs, inputs=inputs, reference=reference,
+                     errors={"x_e": xe, "y_e": ye, "phi_e": pe}, measured=meas,
+                     diagnostics=diags, fail_time=fail_time, fail_reason=reason,
+                     wall_time=wall, n_steps=n_steps, fmi_version=fmi_version)
 
 
 def _state_blew_up(reason):

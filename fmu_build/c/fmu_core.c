@@ -245,12 +245,14 @@ static CoreStatus check_step(Instance *inst, double t, double h) {
 CoreStatus core_do_step(Instance *inst, double t, double h) {
     if (check_step(inst, t, h) != CORE_OK) return CORE_ERROR;
     char msg[512];
+#ifndef MODEL_STEP_MULTIPLES  /* a closed loop checks h itself: a whole number of periods */
     if (!MODEL_KIND_SOURCE && !inst->s.warned && fabs(h - MODEL_PERIOD) > 1e-9 * MODEL_PERIOD) {
         inst->s.warned = 1;  /* once per instance: the integrators of a sampled law assume the period */
         core_log(inst, CORE_WARNING, "logStatusWarning",
                  "communication step %.17g s differs from the sample period %.17g s: the model's discrete "
                  "dynamics assume the period", h, (double)MODEL_PERIOD);
     }
+#endif
     if (model_sampled_step(inst->s.R, inst->s.I, inst->s.X, inst->s.t0, t, h, msg, sizeof msg)) return fail(inst, "%s", msg);
     inst->s.time = t + h;
     return CORE_OK;
@@ -286,56 +288,17 @@ CoreStatus core_directional_derivative(Instance *inst, const unsigned *unknown, 
     return CORE_ERROR;
 }
 #else
-/* fixed-step RK4 with zero-order-hold inputs */
-
-static void derivatives(double *R, const double *x, double *dx) {
-    for (int i = 0; i < N_STATES; i++) R[STATE_VR[i]] = x[i];
-    model_evaluate(R);
-    for (int i = 0; i < N_STATES; i++) dx[i] = R[DERIVATIVE_VR[i]];
-}
-
-/* States the model integrates in closed form over a sub-step (model.h, MODEL_EXACT_STATES). */
-static void exact_states(const double *R, const double *x0, double hs, double s, double *x) {
-#ifdef MODEL_EXACT_STATES
-    model_exact_states(R, x0, hs, s, x);
-#else
-    (void)R; (void)x0; (void)hs; (void)s; (void)x;
-#endif
-}
+/* fixed-step RK4 with zero-order-hold inputs (rk4.h) */
+#include "rk4.h"
 
 CoreStatus core_do_step(Instance *inst, double t, double h) {
     if (check_step(inst, t, h) != CORE_OK) return CORE_ERROR;
     char msg[512];
-
-    double *R = inst->s.R, x[N_STATES], x0[N_STATES], k1[N_STATES], k2[N_STATES], k3[N_STATES], k4[N_STATES], xt[N_STATES];
-    const int n = model_substeps(R, inst->s.I, h);
-    const double hs = h / n;
-    for (int i = 0; i < N_STATES; i++) x[i] = R[STATE_VR[i]];
-    for (int k = 0; k < n; k++) {
-        memcpy(x0, x, sizeof x);
-        memcpy(xt, x0, sizeof x);
-        exact_states(R, x0, hs, 0.0, xt);
-        derivatives(R, xt, k1);
-        for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + 0.5 * hs * k1[i];
-        exact_states(R, x0, hs, 0.5 * hs, xt);
-        derivatives(R, xt, k2);
-        for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + 0.5 * hs * k2[i];
-        exact_states(R, x0, hs, 0.5 * hs, xt);
-        derivatives(R, xt, k3);
-        for (int i = 0; i < N_STATES; i++) xt[i] = x0[i] + hs * k3[i];
-        exact_states(R, x0, hs, hs, xt);
-        derivatives(R, xt, k4);
-        for (int i = 0; i < N_STATES; i++) x[i] = x0[i] + hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-        exact_states(R, x0, hs, hs, x);
+    const int bad = rk4_advance(inst->s.R, inst->s.I, h);
+    if (bad >= 0) {
+        snprintf(msg, sizeof msg, "state %s became non-finite in the step from t = %g s", VAR_NAMES[STATE_VR[bad]], t);
+        return fail(inst, "%s", msg);
     }
-    for (int i = 0; i < N_STATES; i++) {
-        if (!isfinite(x[i])) {
-            snprintf(msg, sizeof msg, "state %s became non-finite in the step from t = %g s", VAR_NAMES[STATE_VR[i]], t);
-            return fail(inst, "%s", msg);
-        }
-        R[STATE_VR[i]] = x[i];
-    }
-    model_evaluate(R);
     inst->s.evaluated = 1;
     inst->s.time = t + h;
     return CORE_OK;

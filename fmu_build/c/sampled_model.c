@@ -39,29 +39,7 @@ int model_check_inputs(const double *R, char *msg, size_t len) {
     return 0;
 }
 
-/* Python's repr of a float for the usual values: the shortest of %.15g / %.17g that reads back */
-static void fmt_value(double v, int integer, char *buf, size_t len) {
-    if (integer) { snprintf(buf, len, "%d", (int)v); return; }
-    snprintf(buf, len, "%.15g", v);
-    double back;
-    if (sscanf(buf, "%lf", &back) != 1 || back != v) snprintf(buf, len, "%.17g", v);
-    if (strspn(buf, "-0123456789") == strlen(buf) && strlen(buf) + 3 <= len) strcat(buf, ".0");  /* 0 -> 0.0 */
-}
-
-int model_check_value(unsigned vr, double value, char *msg, size_t len) {
-    if (vr >= (unsigned)(N_REALS + N_INTEGERS)) return 0;
-    const int k = VAR_PARAM_INDEX[vr];
-    if (k < 0) return 0;  /* inputs are checked at the step, where a non-finite value fails it */
-    const int flags = PARAM_FLAGS[k];
-    int ok = isfinite(value);
-    if (ok && (flags & PARAM_HAS_LO)) ok = (flags & PARAM_LO_OPEN) ? value > PARAM_LO[k] : value >= PARAM_LO[k];
-    if (ok && (flags & PARAM_HAS_HI)) ok = (flags & PARAM_HI_OPEN) ? value < PARAM_HI[k] : value <= PARAM_HI[k];
-    if (ok) return 0;
-    char v[40];
-    fmt_value(value, vr >= (unsigned)N_REALS, v, sizeof v);
-    snprintf(msg, len, "%s = %s is out of range; allowed: %s", VAR_NAMES[vr], v, PARAM_ALLOWED[k]);
-    return 1;
-}
+/* model_check_value: sampled_params.c (shared with the closed loop) */
 
 static void gather_params(const double *R, const int *I, double *p) {
     for (int k = 0; k < N_PARAMS; k++) {
