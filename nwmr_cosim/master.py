@@ -212,6 +212,7 @@ class Master:
     """
 
     def __init__(self, fmu=None, fmi_version=2, names=None, instance_name="plant"):
+        self.bundled = fmu is None and not names     # the plant closed_loop_fmu compiles in
         if fmu is None:
             from .plant import bundled_fmu
             fmu = bundled_fmu(fmi_version=fmi_version)

@@ -276,8 +276,9 @@ def describe(backend, fmus=None, fmi_version=2):
     if backend == "python":
         return {"name": "python", "what": "the Python controllers (nwmr_cosim.controllers)"}
     return {"name": "native", "fmi_version": int(fmi_version),
-            "what": "native controller FMUs generated from the Python controllers by CasADi "
-                    "(codegen), stepped through FMUController in the same master loop",
+            "what": "native C generated from the Python controllers by CasADi (codegen): each "
+                    "run of the bundled plant in one C call through the closed-loop FMU "
+                    "(closed_loop_fmu), else the controller FMUs below in the master loop",
             "fmus": dict(fmus or {})}
 
 

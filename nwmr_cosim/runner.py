@@ -24,7 +24,7 @@ import threading
 from .errors import EnvironmentFailure, FMUError, UserError
 
 __all__ = ["METRICS", "METRIC_UNITS", "master_for", "release_master", "process_stats",
-           "make_run_objects", "run_gains", "run_one", "run_metrics", "open_master", "MASTER_LOCK"]
+           "make_run_objects", "run_gains", "run_one", "run_master", "run_metrics", "open_master", "MASTER_LOCK"]
 
 # -- the flat per-run metrics (sweep rows, claims) ---------------------------------------------
 _TRACK = ("rms", "max", "settling_time")
@@ -206,13 +206,26 @@ def run_one(master, sc, ctrl_name, backend="python"):
     sc : Scenario
     ctrl_name : str
     backend : {"python", "native"}
-        The Python controller or its native FMU (of the plant's FMI version).
+        The Python controller, or native: with the bundled plant and a traceable reference the
+        whole run in one C call through the closed-loop FMU (closed_loop_fmu, issue 19; the
+        same results bit for bit), else the native controller FMU in the master's loop (of the
+        plant's FMI version).
 
     Returns
     -------
     RunResult
         status "failed" with fail_time [s] and reason if the run diverged or the FMU failed.
     """
+    if backend == "native" and getattr(master, "bundled", False):
+        from .closed_loop_fmu import run_native, supports
+        if supports(sc):
+            return run_native(sc, ctrl_name, master.fmi_version)
+    return run_master(master, sc, ctrl_name, backend)
+
+
+def run_master(master, sc, ctrl_name, backend="python"):
+    """``run_one`` in the master's loop (Master.run), whatever the backend: the Python
+    controller or the native controller FMU stepped through FMUController."""
     ctrl, traj = make_run_objects(sc, ctrl_name, backend, master.fmi_version)
     refs, dist = _run_inputs(sc, traj)
     return master.run(ctrl, traj, sc.duration, step=sc.step, parameters=sc.plant,

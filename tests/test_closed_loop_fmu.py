@@ -1,0 +1,381 @@
+"""The closed loop as one native FMU (issue 19): fmu_build.closed_loop, nwmr_cosim.closed_loop_fmu.
+
+Checked against independent things, bit for bit (numpy.array_equal, no tolerance):
+- an exported closed-loop FMU (FMI 2 and 3), stepped by fmpy one controller period at a time,
+  against ``nwmr-cosim run`` of the same scenario (runner.run_master: the master's loop, with the
+  Python controller and with the native controller FMU): plant outputs, reference, tracking
+  errors, applied torques and disturbance, measurements and diagnostics, for the four
+  controllers; with coupling = 1 (Jacobi) against ``ssp.delayed_loop(coupling="container")``;
+- the whole native run in one C call (``run_native``, what ``--backend native`` runs now)
+  against the master's native path it replaces (``run_master(..., "native")``), for the four
+  controllers x the paper's three experiments, FMI 2 and 3, and sensor scenarios (encoder
+  odometry, delay, noise, torque limit, disturbances);
+- FMU state get/set/serialise and Reset reproduce the outputs of an uninterrupted run;
+- the project's plain C host (tests/c_host/fmu_runner, no libpython) prints the same outputs as
+  fmpy; tests/c_host/fmi_fuzz finds nothing under valgrind (1000 random cycles, FMI 2 and 3).
+"""
+
+import shutil
+import subprocess
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nwmr_cosim import runner
+from nwmr_cosim.closed_loop_fmu import export_closed_loop, run_native, supports
+from nwmr_cosim.controllers import CONTROLLERS
+from nwmr_cosim.errors import UserError
+from nwmr_cosim.fmu_instance import open_fmu
+from nwmr_cosim.scenarios import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+CTRLS = list(CONTROLLERS)
+SENSOR_TOML = """
+name = "sensor_det"
+description = "encoder odometry, one-sample delay, torque limit, a torque step"
+duration = 6.0
+controllers = ["CKC", "RSMKC", "CSMDC", "AFNTSMDC"]
+[trajectory]
+name = "figure_eight"
+params = { size = 0.60, omega = 0.35 }
+[initial_offset]
+x = -0.05
+y = 0.05
+phi = 0.1
+[plant]
+dm = 1.2
+[sensor]
+encoder_cpr = 2048
+delay_steps = 1
+[actuator]
+torque_limit = 1.5
+[[disturbances]]
+kind = "step"
+channel = "T_d"
+amplitude = -0.3
+t_start = 2.0
+[[disturbances]]
+kind = "halfsine"
+channel = "both"
+amplitude = 2.0
+frequency = 1.0
+t_start = 3.0
+t_end = 3.5
+"""
+
+
+@pytest.fixture(scope="module")
+def sensor_toml(tmp_path_factory):
+    p = tmp_path_factory.mktemp("scen") / "sensor_det.toml"
+    p.write_text(SENSOR_TOML)
+    return str(p)
+
+
+def _scenario(spec, duration=None):
+    sc = load_scenario(spec)
+    sc.validate()
+    return sc.with_duration(duration) if duration else sc
+
+
+def _master(version):
+    return runner.master_for(None, version)
+
+
+def _eq(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+
+
+def _step_fmu(path, n_steps, h, k=1):
+    """Outputs of the FMU after initialisation and after each doStep(n h, k h) (fmpy)."""
+    inst = open_fmu(path, "cs", "loop")
+    try:
+        inst.initialize(0.0, None, {})
+        outs = [v.name for v in inst.model_description.modelVariables if v.causality == "output"]
+        vrs = [inst.vr(n) for n in outs]
+        rows = [inst.get_real(vrs)]
+        for n in range(0, n_steps, k):
+            inst.do_step(n * h, k * h)
+            rows.append(inst.get_real(vrs))
+        inst.terminate()
+        return outs, np.array(rows)
+    finally:
+        inst.close()
+
+
+def _check_against_run(outs, rows, res):
+    """FMU rows (row j: after j periods) against a RunResult, every column."""
+    col = {n: rows[:, i] for i, n in enumerate(outs)}
+    N = res.n_steps
+    assert rows.shape[0] == N + 1 and res.ok
+    checked = 0
+    for k, v in res.outputs.items():
+        assert _eq(col[k], v), k
+        checked += 1
+    for k, v in res.reference.items():
+        assert _eq(col[k], v), k
+        checked += 1
+    for k, v in res.errors.items():
+        assert _eq(col[k], v), k
+        checked += 1
+    for k, v in res.inputs.items():       # applied over period n: the FMU shows it after it
+        assert _eq(col[k][1:], v[:N]), k
+        assert col[k][0] == 0.0
+        checked += 1
+    for k, v in res.diagnostics.items():
+        assert _eq(col["diag_" + k][1:], v[:N]), k
+        checked += 1
+    if res.measured is not None:
+        for k, v in res.measured.items():
+            assert _eq(col[k + "_meas"][1:], v[:N]), k
+            checked += 1
+    assert checked >= 11 + 5 + 3 + 4 + len(res.diagnostics)
+
+
+def _export(tmp_path, spec, ctrl, version, **kw):
+    return export_closed_loop(spec, tmp_path / f"loop_{ctrl}_{version}.fmu", ctrl, version, **kw)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_exported_sensor_loop_equals_run(tmp_path, sensor_toml, version):
+    """Deterministic sensor stage, torque limit and disturbances: the exported FMU stepped by
+    fmpy equals the master's run with the Python controller and with the native one."""
+    sc = _scenario(sensor_toml)
+    path = _export(tmp_path, sensor_toml, "AFNTSMDC", version)
+    with zipfile.ZipFile(path) as z:
+        names = z.namelist()
+    assert "sources/closed_loop_casadi.c" in names and not any(n.endswith(".fmu") for n in names)
+    outs, rows = _step_fmu(path, sc.n_steps, sc.step)
+    m = _master(version)
+    for backend in ("python", "native"):
+        res = runner.run_master(m, sc, "AFNTSMDC", backend)
+        assert res.measured is not None and min(np.abs(res.inputs["tau_R"])) <= 1.5
+        _check_against_run(outs, rows, res)
+    # doStep over 5 periods at once lands on the same samples
+    outs5, rows5 = _step_fmu(path, sc.n_steps, sc.step, k=5)
+    assert _eq(rows5, rows[::5])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("ctrl", CTRLS)
+def test_exported_offset_loop_equals_run(tmp_path, ctrl, version):
+    sc = _scenario("offset")
+    path = _export(tmp_path, "offset", ctrl, version)
+    outs, rows = _step_fmu(path, sc.n_steps, sc.step)
+    m = _master(version)
+    for backend in ("python", "native"):
+        _check_against_run(outs, rows, runner.run_master(m, sc, ctrl, backend))
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_jacobi_coupling_equals_delayed_loop(tmp_path, version):
+    from nwmr_cosim.controllers import make_controller
+    from nwmr_cosim.ssp import delayed_loop
+    from nwmr_cosim.trajectories import make_trajectory
+    sc = _scenario("disturbance", duration=8.0)
+    path = _export(tmp_path, "disturbance", "CKC", version, coupling="jacobi")
+    outs, rows = _step_fmu(path, sc.n_steps, sc.step)
+    col = {n: rows[:, i] for i, n in enumerate(outs)}
+    want = delayed_loop(make_controller("CKC", period=sc.step), make_trajectory(sc.trajectory, **sc.trajectory_params),
+                        sc.duration, sc.step, parameters=sc.plant, offset=sc.initial_offset,
+                        coupling="container", disturbances=sc.disturbances)
+    for k, v in want.outputs.items():
+        assert _eq(col[k], v), k
+    for k, v in want.torques.items():
+        assert _eq(col[k][1:], v[:sc.n_steps]), k
+    # and it is not the Gauss-Seidel loop
+    gs = runner.run_master(_master(version), sc, "CKC", "python")
+    assert not _eq(col["x"], gs.outputs["x"])
+
+
+def test_refusals_are_one_line(tmp_path):
+    noisy = ROOT / "examples" / "sensors_figure_eight.toml"
+    for spec, ctrl, kw, words in ((str(noisy), "CKC", {}, "sensor noise"),
+                                  ("offset", "NOPE", {}, "allowed: CKC"),
+                                  ("offset", "CKC", {"fmi_version": 1}, "allowed: 2, 3"),
+                                  ("offset", "CKC", {"coupling": "x"}, "allowed: gauss-seidel, jacobi")):
+        with pytest.raises(UserError) as e:
+            export_closed_loop(spec, tmp_path / "x.fmu", ctrl, **kw)
+        assert words in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(UserError, match="must end in .fmu"):
+        export_closed_loop("offset", tmp_path / "x.zip", "CKC")
+
+
+def test_state_serialisation_and_reset_reproduce_the_run(tmp_path):
+    sc = _scenario("load", duration=2.0)
+    path = _export(tmp_path, "load", "AFNTSMDC", 3)
+    outs, want = _step_fmu(path, sc.n_steps, sc.step)
+    h = sc.step
+    inst = open_fmu(path, "cs", "loop")
+    try:
+        vrs = [inst.vr(n) for n in outs]
+        for _ in range(2):          # the second time after Reset
+            inst.initialize(0.0, None, {})
+            for n in range(100):
+                inst.do_step(n * h, h)
+            s = inst.get_state()
+            blob = inst.serialize_state(s)
+            for n in range(100, 150):
+                inst.do_step(n * h, h)
+            assert _eq(inst.get_real(vrs), want[150])
+            inst.set_state(s)
+            for n in range(100, 200):
+                inst.do_step(n * h, h)
+            assert _eq(inst.get_real(vrs), want[200])
+            s2 = inst.deserialize_state(blob)
+            inst.set_state(s2)
+            inst.do_step(100 * h, h)
+            assert _eq(inst.get_real(vrs), want[101])
+            inst.free_state(s)
+            inst.free_state(s2)
+            inst.reset()
+    finally:
+        inst.close()
+
+
+def test_bad_parameter_and_step_are_refused(tmp_path):
+    from nwmr_cosim.errors import FMUError
+    path = _export(tmp_path, "offset", "CKC", 2)
+    inst = open_fmu(path, "cs", "loop", logging_on=True)
+    try:
+        with pytest.raises(FMUError):
+            inst.initialize(0.0, None, {"m0": -1.0})
+        assert "m0 = -1.0 is out of range; allowed: >= 0.001 and <= 1000" in inst.log_text()
+        inst.reset()
+        inst.initialize(0.0, None, {})
+        with pytest.raises(FMUError):
+            inst.do_step(0.0, 0.015)
+        assert "allowed: a whole multiple of the loop period 0.01" in inst.log_text()
+    finally:
+        inst.close()
+
+
+# ---- whole native runs ----------------------------------------------------------------------
+
+def _same_result(a, b):
+    assert (a.status, a.fail_time, a.n_steps) == (b.status, b.fail_time, b.n_steps)
+    assert _eq(a.t, b.t)
+    for grp in ("outputs", "inputs", "reference", "errors", "diagnostics"):
+        A, B = getattr(a, grp), getattr(b, grp)
+        assert list(A) == list(B), grp
+        for k in A:
+            assert _eq(A[k], B[k]), (grp, k)
+    assert (a.measured is None) == (b.measured is None)
+    for k in (a.measured or {}):
+        assert _eq(a.measured[k], b.measured[k]), k
+
+
+def _metrics_equal(sc, c, a, b):
+    ma, mb = runner.run_metrics(sc, c, a), runner.run_metrics(sc, c, b)
+    assert ma == mb and any(v is not None for v in ma.values())
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_whole_native_run_equals_the_master_native_run(version):
+    sc = _scenario("offset", duration=5.0)
+    m = _master(version)
+    assert supports(sc)
+    want = runner.run_master(m, sc, "AFNTSMDC", "native")
+    got = runner.run_one(m, sc, "AFNTSMDC", "native")       # what --backend native runs now
+    _same_result(want, got)
+    _metrics_equal(sc, "AFNTSMDC", want, got)
+    again = run_native(sc, "AFNTSMDC", version)             # the reset instance, the same run
+    _same_result(got, again)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("spec", ["offset", "load", "disturbance", "sensors", "sensor_det"])
+def test_whole_native_runs_all_controllers(version, spec, sensor_toml):
+    path = {"sensors": str(ROOT / "examples" / "sensors_figure_eight.toml"),
+            "sensor_det": sensor_toml}.get(spec, spec)
+    sc = _scenario(path)
+    m = _master(version)
+    for c in CTRLS:
+        want = runner.run_master(m, sc, c, "native")
+        got = run_native(sc, c, version)
+        _same_result(want, got)
+        _metrics_equal(sc, c, want, got)
+
+
+def test_failed_runs_end_where_the_master_ends(tmp_path):
+    """A plant that blows up (a tiny inertia, the sweep's failure case) and one refused at
+    initialisation fail at the same sample with the same recorded rows as the master's native
+    run."""
+    m = _master(2)
+    for plant, words in (({"I0": 1e-6}, "non-finite"), ({"c_v": -1.0}, "c_v")):
+        sc = _scenario("offset", duration=1.0)
+        sc.plant = plant
+        want = runner.run_master(m, sc, "CKC", "native")
+        got = run_native(sc, "CKC", 2)
+        assert want.status == "failed" and words in got.fail_reason, got.fail_reason
+        _same_result(want, got)
+
+
+def test_master_with_a_user_plant_keeps_the_master_loop():
+    sc = _scenario("offset", duration=1.0)
+    assert supports(sc)
+    sc.fmu_path = "user.fmu"
+    assert not supports(sc)
+    spline = _scenario("offset", duration=1.0)
+    spline.trajectory, spline.trajectory_params = "spline", {}
+    assert not supports(spline)
+
+
+# ---- the plain C host and the fuzzer ----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def c_hosts(tmp_path_factory):
+    import fmpy
+    d = tmp_path_factory.mktemp("c_host")
+    out = {}
+    for name, src in (("runner", "fmu_runner.c"), ("fuzz", "fmi_fuzz.c")):
+        exe = d / name
+        res = subprocess.run(["gcc", "-std=c99", "-D_DEFAULT_SOURCE", "-O1", "-g", "-Wall", "-Wextra",
+                              "-Wno-format-truncation", "-Werror", f"-I{Path(fmpy.__file__).parent / 'c-code'}",
+                              "-o", str(exe), str(ROOT / "tests" / "c_host" / src), "-ldl", "-lm"],
+                             capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+        out[name] = exe
+    return out
+
+
+@pytest.fixture(scope="module")
+def unzipped_loops(tmp_path_factory, sensor_toml):
+    d = tmp_path_factory.mktemp("loops")
+    out = {}
+    for v in (2, 3):
+        fmu = export_closed_loop(sensor_toml, d / f"loop{v}.fmu", "AFNTSMDC", v)
+        target = d / f"loop{v}"
+        with zipfile.ZipFile(fmu) as z:
+            z.extractall(target)
+        out[v] = (fmu, target)
+    return out
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_c_host_equals_fmpy(c_hosts, unzipped_loops, version):
+    fmu, d = unzipped_loops[version]
+    res = subprocess.run([str(c_hosts["runner"]), str(d), "--steps", "300", "--step", "0.01"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.strip().splitlines()
+    head = lines[0].split(",")
+    got = np.array([[float(x) for x in line.split(",")] for line in lines[1:]])
+    outs, want = _step_fmu(fmu, 300, 0.01)
+    ints = [v.name for v in open_fmu(fmu, "cs", "x").model_description.modelVariables
+            if v.causality == "output" and v.type in ("Integer", "Int32")]
+    assert head == ["time"] + outs and not ints
+    assert _eq(got[:, 1:], want)
+    assert _eq(got[:, 0], np.arange(301) * 0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH (Debian: apt-get install valgrind)")
+@pytest.mark.parametrize("version", [2, 3])
+def test_random_call_sequences_under_valgrind(c_hosts, unzipped_loops, version):
+    from test_native_c_host import fuzz_under_valgrind
+    fuzz_under_valgrind(c_hosts["fuzz"], unzipped_loops[version][1], seed=19 + version)
