@@ -107,11 +107,19 @@ def build_parser():
     s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
     _add_export_args(s, 2, what="of the FMUs inside (3: not runnable in fmpy's SSP master)")
 
-    s = sub.add_parser("export-container", help="export the closed loop as one container FMU")
+    s = sub.add_parser("export-container", help="export the closed loop as one FMU")
     s.add_argument("scenario", nargs="?", default="offset", help="scenario (default: offset)")
     s.add_argument("-o", "--output", default=None, help="FMU file (default: SCENARIO.fmu)")
     s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
-    _add_export_args(s, 3, what="of the container and the native FMUs inside")
+    s.add_argument("--container", choices=("native", "fmpy"), default="native",
+                   help="native: one C binary of plant, controller, reference, disturbance and "
+                        "sensor stage, Gauss-Seidel like `run` (default); fmpy: fmpy's container "
+                        "FMU of separate FMUs, Jacobi (needed for --backend pythonfmu; its defects: "
+                        "docs/export.md)")
+    s.add_argument("--coupling", choices=("gauss-seidel", "jacobi"), default=None,
+                   help="--container native: gauss-seidel (default, equals `run`) or jacobi (one "
+                        "step of delay, equals the SSP masters)")
+    _add_export_args(s, 3, what="of the FMU (and of the FMUs inside an fmpy container)")
 
     s = sub.add_parser("analyze", help="linearised PI inner-loop analysis with python-control")
     s.add_argument("-o", "--output", default="out/analysis", help="output directory (default: out/analysis)")

@@ -213,6 +213,7 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     from nwmr_cosim.scenarios import CONTROLLER_NAMES, load_scenario
     if fmi_version not in (2, 3):
         raise UserError(f"fmi_version = {fmi_version!r} is not supported; allowed: 2, 3")
+    controller = str(controller).upper()
     if controller not in CONTROLLER_NAMES:
         raise UserError(f"controller = {controller!r} is unknown; allowed: {', '.join(CONTROLLER_NAMES)}")
     sc = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
@@ -358,6 +359,7 @@ def run_native(sc, ctrl_name, fmi_version=2):
         backend "native" before issue 19): outputs, torques, reference, errors, measurements
         and diagnostics; status "failed" with fail_time and reason as the master's.
     """
+    from nwmr_cosim.fmi2_log import format_message
     from nwmr_cosim.master import OUTPUTS, _STIFF_HINT, _state_blew_up, assemble_result
     from nwmr_cosim.sensors import SensorModel
     path = _fmu_for(sc, ctrl_name, fmi_version)
@@ -404,10 +406,11 @@ def run_native(sc, ctrl_name, fmi_version=2):
             if code != CL_OK:
                 t = n_at * h
                 text = msg.value.decode(errors="replace")
-                if code == CL_CONTROLLER:
-                    reason = f"{ctrl_name}: {text}"
+                line = format_message(3, "logStatusError", text)
+                if code == CL_CONTROLLER:      # the master's words for a failed FMU sample
+                    reason = f"{ctrl_name}: fmi{fmi_version}DoStep at t = {t!r} returned error: {line}"
                 elif code == CL_PLANT:
-                    reason = f"doStep returned Error at t = {t:.6g} s: {text}"
+                    reason = f"fmi{fmi_version}DoStep returned error at t = {t:.6g} s: {line}"
                 else:
                     reason = text
                 fail_time = t

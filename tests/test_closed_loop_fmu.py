@@ -204,6 +204,32 @@ def test_refusals_are_one_line(tmp_path):
         export_closed_loop("offset", tmp_path / "x.zip", "CKC")
 
 
+def test_cli_export_container_writes_the_closed_loop_fmu(tmp_path, capsys):
+    from fmpy import read_model_description
+    from nwmr_cosim.cli import main
+    out = tmp_path / "load.fmu"
+    assert main(["export-container", "load", "-o", str(out), "--controller", "ckc", "--fmi-version", "2"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    md = read_model_description(str(out))
+    var = {v.name: v for v in md.modelVariables}
+    assert md.fmiVersion == "2.0" and md.coSimulation.modelIdentifier == "NWMRLoop_load_CKC"
+    assert float(var["dm"].start) == 3.6 and float(var["dI"].start) == 0.01
+    assert int(var["coupling"].start) == 0 and "controller.kP" in var and "plant.dm" not in var
+    with zipfile.ZipFile(out) as z:
+        assert not any(n.endswith(".fmu") or "container" in n for n in z.namelist())
+    out3 = tmp_path / "j.fmu"
+    assert main(["export-container", "offset", "-o", str(out3), "--coupling", "jacobi"]) == 0
+    md3 = read_model_description(str(out3))
+    assert md3.fmiVersion == "3.0" and int({v.name: v for v in md3.modelVariables}["coupling"].start) == 1
+    capsys.readouterr()
+    for args, text in ((["--backend", "pythonfmu"], "needs --container fmpy"),
+                       (["--container", "fmpy", "--coupling", "gauss-seidel"], "allowed: jacobi")):
+        assert main(["export-container", "offset", "-o", str(tmp_path / "r.fmu")] + args) == 2
+        err = capsys.readouterr().err.strip()
+        assert text in err and "\n" not in err, err
+    assert not (tmp_path / "r.fmu").exists()
+
+
 def test_state_serialisation_and_reset_reproduce_the_run(tmp_path):
     sc = _scenario("load", duration=2.0)
     path = _export(tmp_path, "load", "AFNTSMDC", 3)

@@ -178,7 +178,7 @@ def test_cli_export_container_and_refusals(tmp_path, capsys):
     from fmpy import read_model_description
     out = tmp_path / "load.fmu"
     assert main(["export-container", "load", "-o", str(out), "--controller", "ckc",
-                 "--fmi-version", "2"]) == 0
+                 "--fmi-version", "2", "--container", "fmpy"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     md = read_model_description(str(out))
     var = {v.name: v for v in md.modelVariables}
@@ -197,7 +197,7 @@ def test_cli_export_container_and_refusals(tmp_path, capsys):
                        (["offset", "-o", str(tmp_path / "file" / "x.fmu")], "cannot be written")]:
         if "-o" not in args:
             args = args + ["-o", str(tmp_path / "refused.fmu")]
-        assert main(["export-container"] + args) == 2, args
+        assert main(["export-container", "--container", "fmpy"] + args) == 2, args
         err = capsys.readouterr().err.strip()
         assert text in err and "\n" not in err and err.startswith("nwmr-cosim: error:"), err
     assert not (tmp_path / "refused.fmu").exists()
