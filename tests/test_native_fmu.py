@@ -92,14 +92,14 @@ def test_validate_and_contents(native_fmus, name, version):
     path, d, md = native_fmus[name, version]
     assert validate_fmu(str(path)) == []
     names = zipfile.ZipFile(path).namelist()
-    for f in ("fmu_core.c", "sampled_model.c", "sampled_casadi.c", f"fmi{version}_api.c", "fmu_core.h", "model.h",
-              "model_vars.h"):
+    for f in ("fmu_core.c", "sampled_model.c", "sampled_params.c", "sampled_casadi.c", f"fmi{version}_api.c",
+              "fmu_core.h", "model.h", "model_vars.h"):
         assert f"sources/{f}" in names
     assert ("sources/buildDescription.xml" in names) == (version == 3)
     if version == 2:
         xml = zipfile.ZipFile(path).read("modelDescription.xml").decode()
-        assert set(re.findall(r'<File name="([^"]+)"', xml)) == {"fmu_core.c", "sampled_model.c", "sampled_casadi.c",
-                                                                "fmi2_api.c"}
+        assert set(re.findall(r'<File name="([^"]+)"', xml)) == {"fmu_core.c", "sampled_model.c", "sampled_params.c",
+                                                                "sampled_casadi.c", "fmi2_api.c"}
     assert md.modelExchange is None and md.coSimulation is not None
     units = {v.name: v.unit for v in md.modelVariables}
     want = {"integrator": {"u": "m/s", "y": "m", "k": None, "x_start": "m", "T": "s"},
