@@ -50,6 +50,7 @@ _LOCK = threading.RLock()
 _BUILT = {}           # (structure key, fmi_version) -> Path
 _LOOPS = {"pid": None, "by_path": {}}
 _INHERITED = []       # instances inherited over fork(): kept alive so __del__ never frees them
+LAST_CALL = {"s": 0.0}    # s, wall time of the last run's one C call (bench/bench_closed_loop.py)
 # the codes of nwmr_closed_loop_run (closed_loop_model.c)
 CL_OK, CL_DIVERGED, CL_TORQUE, CL_CONTROLLER, CL_PLANT = range(5)
 
@@ -398,8 +399,10 @@ def run_native(sc, ctrl_name, fmi_version=2):
         except FMUError as exc:
             n_done, fail_time, reason, rows = -1, 0.0, str(exc), 0
         else:
+            t_call = time.perf_counter()
             code = lp.fn(inst.component, N, _ptr(T), _ptr(Y), _ptr(U), _ptr(D), _ptr(M), _ptr(REF), _ptr(noise),
                          info, msg, len(msg))
+            LAST_CALL["s"] = time.perf_counter() - t_call
             if code < 0:
                 raise FMUError(f"closed loop: {msg.value.decode(errors='replace')}")
             n_done, rows, n_at = info[0], info[1], info[3]
