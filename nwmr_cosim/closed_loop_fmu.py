@@ -244,11 +244,45 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
 
 # ---- whole native runs ----------------------------------------------------------------------
 
+def _memo(table, key, make, size=64):
+    """make() memoised in table under key (the last `size` keys): the per-run set-up of a sweep
+    repeats the same gains and trajectory for every sample (the constructors' checks and the
+    variable tables cost ~1 ms a run otherwise)."""
+    with _LOCK:
+        hit = table.get(key)
+    if hit is None:
+        hit = make()
+        with _LOCK:
+            if len(table) >= size:
+                table.pop(next(iter(table)))
+            table[key] = hit
+    return hit
+
+
+_CTRL_MEMO, _SRC_MEMO = {}, {}
+
+
+def _controller_part(sc, ctrl_name):
+    """(structural choices, {controller.<p>: value}) of the scenario's gains, memoised."""
+    from nwmr_cosim.native_backend import _flat, _split_gains
+    from nwmr_cosim.runner import run_gains
+    gains = run_gains(sc, ctrl_name)
+
+    def make():
+        ctrl, values, choices = _split_gains(ctrl_name, gains)
+        return choices, {f"controller.{k}": v for k, v in _flat(values, type(ctrl)).items()}
+    return _memo(_CTRL_MEMO, (ctrl_name, repr(sorted(gains.items()))), make)
+
+
+def _source_part(sc):
+    """{reference.<p>, disturbance.<p>: value} of the scenario, memoised."""
+    key = (sc.trajectory, repr(sorted(sc.trajectory_params.items())), repr(sc.disturbances))
+    return _memo(_SRC_MEMO, key, lambda: _source_values(sc))
+
+
 def _structure(sc, ctrl_name):
     """What the whole-run FMU of (sc, ctrl_name) is built from, as a hashable key."""
-    from nwmr_cosim.native_backend import _split_gains
-    from nwmr_cosim.runner import run_gains
-    _, _, choices = _split_gains(ctrl_name, run_gains(sc, ctrl_name))
+    choices, _ = _controller_part(sc, ctrl_name)
     return (ctrl_name, choices, sc.trajectory,
             tuple((d.kind, d.channel) for d in sc.disturbances))
 
@@ -366,9 +400,8 @@ def run_native(sc, ctrl_name, fmi_version=2):
     path = _fmu_for(sc, ctrl_name, fmi_version)
     N, h = sc.n_steps, float(sc.step)
     values = _loop_values(sc)
-    _, flat = _controller_model(sc, ctrl_name)
-    values.update({f"controller.{k}": v for k, v in flat.items()})
-    values.update(_source_values(sc))
+    values.update(_controller_part(sc, ctrl_name)[1])
+    values.update(_source_part(sc))
     with _LOCK:
         lp = _loop(path)
         inst = lp.inst
