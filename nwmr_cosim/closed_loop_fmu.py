@@ -19,8 +19,7 @@ generator; the whole-run path below takes the master's own noise samples), a use
 
 Whole native runs (``run_native``; ``runner.run_one`` with ``backend="native"``): one FMU per
 structure (controller and its structural choices, trajectory kind, disturbance kinds and
-channels, FMI version), cached in ``plant.cache_dir()/native`` under its GUID like the
-controller FMUs; every numeric value (plant, offset, gains, trajectory and disturbance
+channels, FMI version), cached beside the controller FMUs (``native_backend._cache_root()``) under its GUID; every numeric value (plant, offset, gains, trajectory and disturbance
 parameters, sensor, torque limit) is a parameter set at each reset. One instance per FMU per
 process (a forked child opens its own). The run is one call of ``nwmr_closed_loop_run`` in the
 FMU's binary: all N periods, every recorded value written into the arrays the master records
@@ -42,7 +41,7 @@ import numpy as np
 
 from nwmr_cosim.errors import EnvironmentFailure, FMUError, UserError
 
-__all__ = ["loop_model", "export_closed_loop", "run_native", "supports", "COUPLINGS",
+__all__ = ["loop_model", "export_closed_loop", "run_native", "supports", "prepare", "COUPLINGS",
            "release_all"]
 
 COUPLINGS = ("gauss-seidel", "jacobi")
@@ -291,8 +290,7 @@ def _fmu_for(sc, ctrl_name, fmi_version):
     """The cached whole-run FMU file of the structure of (sc, ctrl_name) (built on a miss)."""
     from fmu_build.build import BuildError
     from fmu_build.closed_loop import build_closed_loop_fmu, generate_casadi, guid
-    from nwmr_cosim.native_backend import NativeBuildError
-    from nwmr_cosim.plant import cache_dir
+    from nwmr_cosim.native_backend import NativeBuildError, _cache_root
     skey = (_structure(sc, ctrl_name), int(fmi_version))
     with _LOCK:
         path = _BUILT.get(skey)
@@ -301,7 +299,7 @@ def _fmu_for(sc, ctrl_name, fmi_version):
         model = loop_model(sc, ctrl_name, structure_only=True)
         casadi_c, _ = generate_casadi(model)
         key = guid(model, casadi_c).strip("{}")[:18]
-        d = cache_dir() / "native"
+        d = _cache_root()                 # the native controller FMUs' directory
         path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}.fmu"
         if not path.is_file():
             try:
@@ -350,6 +348,17 @@ class _Loop:
         if self.inst is not None:
             self.inst.close()
             self.inst = None
+
+
+def prepare(sc, ctrl_name, fmi_version=2):
+    """Build (or find) the whole-run FMU of (sc, ctrl_name) in this process, before workers fork
+    (``native_backend.prepare``); nothing when ``supports(sc)`` does not hold.
+
+    Returns
+    -------
+    Path or None
+    """
+    return _fmu_for(sc, ctrl_name, fmi_version) if supports(sc) else None
 
 
 def _loop(path):

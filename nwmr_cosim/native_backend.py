@@ -251,11 +251,13 @@ def prepare(scenarios, fmi_version=2):
     dict
         {controller: FMU path (str)} (the last scenario's, when they differ).
     """
+    from .closed_loop_fmu import prepare as prepare_loop
     from .runner import run_gains
     out = {}
     for sc in scenarios:
         for c in sc.controllers:
             out[c] = str(_resolve(c, run_gains(sc, c), fmi_version)[0])
+            prepare_loop(sc, c, fmi_version)       # the whole-run FMU (closed_loop_fmu)
     return out
 
 

@@ -576,13 +576,16 @@ unit = "1"
 
 @pytest.fixture
 def native_cache(tmp_path, monkeypatch):
-    from nwmr_cosim import native_backend
+    from nwmr_cosim import closed_loop_fmu, native_backend
     monkeypatch.setattr(native_backend, "_cache_root", lambda: tmp_path / "native_cache")
     native_backend._BUILT.clear()
+    closed_loop_fmu._BUILT.clear()          # the whole-run FMUs live in the same cache
     yield tmp_path / "native_cache"
     runner.release_master()
     native_backend.release_all()
     native_backend._BUILT.clear()
+    closed_loop_fmu.release_all()
+    closed_loop_fmu._BUILT.clear()
 
 
 def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatch, capsys,
@@ -590,6 +593,7 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     """review f1: the main process builds the base scenario's controller FMU; a sample whose
     drawn `switching` needs another build, which fails on the worker (no gcc), was recorded as
     an "invalid run" row that --resume never retried."""
+    import fmu_build.closed_loop as fbl
     import fmu_build.native as fbn
     from fmu_build.build import BuildError
     cfgp = tmp_path / "n.toml"
@@ -598,15 +602,19 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     from nwmr_cosim.sweep_config import draw_sample
     draws = [draw_sample(cfg, i)["gains.RSMKC.switching"] for i in range(cfg.samples)]
     assert set(draws) == {"sgn", "sat"}, draws            # both choices are drawn
-    real = fbn.build_native_fmu
-    built = []
+    def no_gcc(real):
+        built = []
 
-    def no_gcc(*a, **k):
-        built.append(1)
-        if len(built) > 1:            # the main process's build passes, the "worker" has no gcc
-            raise BuildError("gcc: command not found")
-        return real(*a, **k)
-    monkeypatch.setattr(fbn, "build_native_fmu", no_gcc)
+        def build(*a, **k):
+            built.append(1)
+            if len(built) > 1:        # the main process's build passes, the "worker" has no gcc
+                raise BuildError("gcc: command not found")
+            return real(*a, **k)
+        return build
+    real, real_loop = fbn.build_native_fmu, fbl.build_closed_loop_fmu
+    monkeypatch.setattr(fbn, "build_native_fmu", no_gcc(real))
+    # --backend native runs through the whole-run FMU (closed_loop_fmu), built the same way
+    monkeypatch.setattr(fbl, "build_closed_loop_fmu", no_gcc(real_loop))
     out = tmp_path / "o"
     line = _one_line_error(capsys, ["sweep", str(cfgp), "-o", str(out), "--workers", "0"], 1,
                            "worker", "pid", "gcc: command not found")
@@ -614,6 +622,7 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     rows, _ = read_results(out / "results.csv")
     assert all(r["status"] == "ok" for r in rows) and len(rows) < cfg.samples
     monkeypatch.setattr(fbn, "build_native_fmu", real)
+    monkeypatch.setattr(fbl, "build_closed_loop_fmu", real_loop)
     assert main(["sweep", str(cfgp), "-o", str(out), "--workers", "0", "--resume"]) == 0
     rows, _ = read_results(out / "results.csv")
     assert len(rows) == cfg.samples and all(r["status"] == "ok" for r in rows)
