@@ -12,7 +12,8 @@ Checked against independent things, bit for bit (numpy.array_equal, no tolerance
   odometry, delay, noise, torque limit, disturbances);
 - FMU state get/set/serialise and Reset reproduce the outputs of an uninterrupted run;
 - the project's plain C host (tests/c_host/fmu_runner, no libpython) prints the same outputs as
-  fmpy; tests/c_host/fmi_fuzz finds nothing under valgrind (1000 random cycles, FMI 2 and 3).
+  fmpy; tests/c_host/fmi_fuzz finds nothing under valgrind (1000 random cycles, FMI 2 and 3);
+- libcosim (FMI 2) and ecos (FMI 2 and 3) step it to the same values as fmpy.
 """
 
 import shutil
@@ -397,6 +398,15 @@ def test_c_host_equals_fmpy(c_hosts, unzipped_loops, version):
     assert head == ["time"] + outs and not ints
     assert _eq(got[:, 1:], want)
     assert _eq(got[:, 0], np.arange(301) * 0.01)
+    # no Python in the binary (the host links none either: libc, libdl, libm)
+    [so] = list(Path(d, "binaries").rglob("*.so"))
+    ldd = subprocess.run(["ldd", str(so)], capture_output=True, text=True, check=True).stdout
+    und = subprocess.run(["nm", "-D", "--undefined-only", str(so)], capture_output=True, text=True, check=True).stdout
+    assert "python" not in ldd.lower() and und.strip() and " Py" not in und
+    defined = subprocess.run(["nm", "-D", "--defined-only", str(so)], capture_output=True, text=True, check=True).stdout
+    exported = {line.split()[-1] for line in defined.splitlines() if " T " in line}
+    assert "nwmr_closed_loop_run" in exported and f"fmi{version}DoStep" in exported
+    assert not any(s.startswith(("cl_", "model_", "core_", "casadi")) for s in exported), exported
 
 
 @pytest.mark.slow
@@ -405,3 +415,48 @@ def test_c_host_equals_fmpy(c_hosts, unzipped_loops, version):
 def test_random_call_sequences_under_valgrind(c_hosts, unzipped_loops, version):
     from test_native_c_host import fuzz_under_valgrind
     fuzz_under_valgrind(c_hosts["fuzz"], unzipped_loops[version][1], seed=19 + version)
+
+
+# ---- other importers ----------------------------------------------------------------------
+
+def test_runs_in_libcosim_and_ecos(tmp_path):
+    """libcosim (FMI 2; libcosimpy 0.0.6 loads no FMI 3) and ecos (FMI 2 and 3) step the exported
+    loop to the same values as fmpy, bit for bit: the loop counts its own periods, whatever time
+    arithmetic the importer uses (libcosim: integer nanoseconds)."""
+    libcosim = pytest.importorskip("libcosimpy.CosimExecution")
+    ecospy = pytest.importorskip("ecospy")
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    names, n = ["x", "phi", "tau_R", "F_d", "x_e", "diag_s1"], 200
+    fmus = {v: _export(tmp_path, "disturbance", "AFNTSMDC", v) for v in (2, 3)}
+    outs, want = _step_fmu(fmus[2], n, 0.01)
+    want = want[1:, [outs.index(k) for k in names]]
+    _, want3 = _step_fmu(fmus[3], n, 0.01)
+    assert _eq(want3[1:, [outs.index(k) for k in names]], want)
+    log_output_level(CosimLogLevel.ERROR)
+    ex = libcosim.CosimExecution.from_step_size(int(1e7))
+    i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmus[2]), instance_name="loop"))
+    vr = {v.name.decode(): v.reference for v in ex.slave_variables(i)}
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    rows = []
+    for _ in range(n):
+        assert ex.step(1)
+        rows.append(obs.last_real_values(i, [vr[k] for k in names]))
+    del obs, ex
+    assert _eq(rows, want)
+    for v in (2, 3):
+        s = ecospy.EcosSimulationStructure()
+        s.add_model("loop", str(fmus[v]))
+        sim = ecospy.EcosSimulation(step_size=0.01, structure=s)
+        try:
+            sim.init()
+            rows = []
+            for _ in range(n):
+                sim.step(1)
+                rows.append([sim.get_real(f"loop::{k}") for k in names])
+            sim.terminate()
+        finally:
+            sim.free()
+        assert _eq(rows, want), v
