@@ -20,7 +20,7 @@ _COMMANDS = {
     "export-controller": ("nwmr_cosim.export_fmu", "cli_export_controller"),
     "export-reference": ("nwmr_cosim.export_fmu", "cli_export_reference"),
     "export-ssp": ("nwmr_cosim.ssp", "cli_export_ssp"),
-    "export-container": ("nwmr_cosim.container", "cli_export_container"),
+    "export-container": ("nwmr_cosim.closed_loop_fmu", "cli_export_container"),
     "analyze": ("nwmr_cosim.analysis", "cli_analyze"),
     "sweep": ("nwmr_cosim.sweep", "cli_sweep"),
     "claims": ("nwmr_cosim.claims", "cli_claims"),

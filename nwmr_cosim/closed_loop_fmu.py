@@ -42,7 +42,7 @@ import numpy as np
 from nwmr_cosim.errors import EnvironmentFailure, FMUError, UserError
 
 __all__ = ["loop_model", "export_closed_loop", "run_native", "supports", "prepare", "COUPLINGS",
-           "release_all"]
+           "release_all", "cli_export_container"]
 
 COUPLINGS = ("gauss-seidel", "jacobi")
 _LOCK = threading.RLock()
@@ -239,6 +239,28 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
         raise EnvironmentFailure(f"building {model.model_identifier} failed: {first}") from None
     except OSError as exc:
         raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
+
+
+def cli_export_container(args):
+    """`nwmr-cosim export-container [SCENARIO] [-o FILE] [--controller NAME] [--container C]
+    [--coupling K] [--backend B] [--fmi-version V]`: the project's closed-loop FMU
+    (closed_loop_fmu, default) or fmpy's container FMU (``--container fmpy``)."""
+    container = getattr(args, "container", "fmpy")
+    coupling = getattr(args, "coupling", None)
+    if container == "native":
+        if args.backend != "native":
+            raise UserError(f"--backend {args.backend} needs --container fmpy (the native closed-loop "
+                            "FMU compiles every component into one C binary)")
+        print(export_closed_loop(args.scenario, args.output, args.controller,
+                                 fmi_version=args.fmi_version, coupling=coupling or "gauss-seidel"))
+        return 0
+    if coupling not in (None, "jacobi"):
+        raise UserError(f"--coupling {coupling} is not available with --container fmpy; allowed: jacobi "
+                        "(fmpy's container always couples its FMUs with one step of delay)")
+    from nwmr_cosim.container import export_container
+    print(export_container(args.scenario, args.output, args.controller,
+                           fmi_version=args.fmi_version, backend=args.backend))
+    return 0
 
 
 # ---- whole native runs ----------------------------------------------------------------------

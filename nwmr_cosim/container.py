@@ -257,22 +257,7 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
 
 
 def cli_export_container(args):
-    """`nwmr-cosim export-container [SCENARIO] [-o FILE] [--controller NAME] [--container C]
-    [--coupling K] [--backend B] [--fmi-version V]`: the project's closed-loop FMU
-    (closed_loop_fmu, default) or fmpy's container FMU (``--container fmpy``)."""
-    container = getattr(args, "container", "fmpy")
-    coupling = getattr(args, "coupling", None)
-    if container == "native":
-        if args.backend != "native":
-            raise UserError(f"--backend {args.backend} needs --container fmpy (the native closed-loop "
-                            "FMU compiles every component into one C binary)")
-        from .closed_loop_fmu import export_closed_loop
-        print(export_closed_loop(args.scenario, args.output, args.controller,
-                                 fmi_version=args.fmi_version, coupling=coupling or "gauss-seidel"))
-        return 0
-    if coupling not in (None, "jacobi"):
-        raise UserError(f"--coupling {coupling} is not available with --container fmpy; allowed: jacobi "
-                        "(fmpy's container always couples its FMUs with one step of delay)")
+    """`nwmr-cosim export-container [SCENARIO] [-o FILE] [--controller NAME] [--backend B] [--fmi-version V]`."""
     print(export_container(args.scenario, args.output, args.controller,
                            fmi_version=args.fmi_version, backend=args.backend))
     return 0
