@@ -83,6 +83,8 @@ class ClaimsGrid:
         Run length, s; None: each experiment's own (the paper's 20 s). Shorter: claims null.
     fmu : str or None
         Plant FMU path (None: the bundled one); fmi_version: 2 or 3.
+    backend : str
+        "python" or "native" (runner.run_one: the whole run through the closed-loop FMU).
     """
     periods: tuple = DEFAULT_PERIODS
     varrho: tuple = DEFAULT_VARRHO
@@ -91,6 +93,7 @@ class ClaimsGrid:
     duration: float | None = None
     fmu: str | None = None
     fmi_version: int = 2
+    backend: str = "python"
 
     def validate(self):
         """A normalised copy (floats, duplicates removed, order kept); raises UserError."""
@@ -117,8 +120,10 @@ class ClaimsGrid:
                                     "number of such periods; allowed: a period that divides it")
         if self.fmi_version not in (2, 3) or isinstance(self.fmi_version, bool):
             raise UserError(f"fmi_version = {self.fmi_version!r} is out of range; allowed: 2 or 3")
+        from .native_backend import check_backend
         return ClaimsGrid(tuple(periods), tuple(varrho), tuple(sensing), int(cpr), dur,
-                          None if self.fmu is None else str(self.fmu), int(self.fmi_version))
+                          None if self.fmu is None else str(self.fmu), int(self.fmi_version),
+                          check_backend(self.backend))
 
     def points(self):
         """[(period, varrho, sensing)] in output order (sensing, then period, then varrho)."""
@@ -129,7 +134,8 @@ class ClaimsGrid:
         return {"periods": list(self.periods), "varrho": list(self.varrho),
                 "sensing": list(self.sensing), "encoder_cpr": self.encoder_cpr,
                 "duration": self.duration, "fmu": self.fmu or "bundled",
-                "fmi_version": self.fmi_version}
+                "fmi_version": self.fmi_version,
+                **({"backend": self.backend} if self.backend != "python" else {})}
 
 
 def _seq(name, v):
@@ -208,6 +214,8 @@ def _job_key(sc, controller, grid, fmu_id=None):
     doc = {"record_schema": _RECORD_SCHEMA, "scenario": scenario_to_dict(sc),
            "controller": controller, "fmu": grid.fmu or "bundled", "fmi_version": grid.fmi_version,
            "fmu_content": fmu_id if fmu_id is not None else fmu_identity(grid)}
+    if grid.backend != "python":      # python keys as before: existing records stay valid
+        doc["backend"] = grid.backend
     text = json.dumps(json_safe(doc), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
@@ -227,7 +235,8 @@ def grid_jobs(grid):
                         sc = grid_scenario(e, [c], p, v, s, grid)
                         jobs.append({"key": _job_key(sc, c, grid, fmu_id), "experiment": e, "controller": c,
                                      "period": p, "varrho": v, "sensing": s, "scenario": sc,
-                                     "fmu": grid.fmu, "fmi_version": grid.fmi_version})
+                                     "fmu": grid.fmu, "fmi_version": grid.fmi_version,
+                                     "backend": grid.backend})
     return jobs
 
 
@@ -255,7 +264,7 @@ def run_job(job):
     with runner.MASTER_LOCK:
         master = sweep_exec._master(fmu)      # a failure here is an EnvironmentFailure
         cpu0 = time.process_time()
-        res = runner.run_one(master, sc, c)
+        res = runner.run_one(master, sc, c, job.get("backend", "python"))
         cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
         runner.count_run()
     metrics, extra = build_metrics([sc], {sc.name: {c: res}})
@@ -549,6 +558,9 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     grid = grid.validate()
     jobs = grid_jobs(grid)
     out = ensure_output_dir(outdir)
+    if grid.backend == "native" and jobs:    # build before workers fork (they would race)
+        from .native_backend import prepare
+        prepare([j["scenario"] for j in jobs], grid.fmi_version)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
     # must not write its claims.json between this one's claims.json and claims.md
     with output_lock(out, "claims"):
@@ -579,7 +591,8 @@ def cli_claims(args):
         raise UserError(f"--connect-timeout = {timeout!r} is out of range; allowed: (0, 3600] s")
     grid = ClaimsGrid(periods=tuple(args.periods or DEFAULT_PERIODS),
                       varrho=tuple(args.varrho or DEFAULT_VARRHO),
-                      sensing=tuple(args.sensing or SENSING))
+                      sensing=tuple(args.sensing or SENSING),
+                      backend=getattr(args, "backend", None) or "python")
     from .signals import sigterm_as_interrupt
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         outcome = run_claims(grid, args.output, workers=workers,

@@ -149,6 +149,9 @@ def build_parser():
     s.add_argument("--resume", action="store_true", help="run only what runs.jsonl does not hold")
     s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
+    s.add_argument("--backend", choices=("python", "native"), default="python",
+                   help="python controllers (default) or native: each run in one C call through "
+                        "the closed-loop FMU (the same results)")
     return p
 
 

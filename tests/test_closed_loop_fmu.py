@@ -460,3 +460,23 @@ def test_runs_in_libcosim_and_ecos(tmp_path):
         finally:
             sim.free()
         assert _eq(rows, want), v
+
+
+@pytest.mark.slow
+def test_claims_native_equals_python(tmp_path):
+    """`claims --backend native` (each run one C call through the closed-loop FMU) gives the
+    Python controllers' claims map: the same points, claims and metrics; its records are keyed
+    apart (a folder never mixes the two)."""
+    import json
+    from nwmr_cosim.claims import ClaimsGrid, grid_jobs, run_claims
+    grids = {b: ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("encoder",), backend=b) for b in ("python", "native")}
+    out = {b: run_claims(g, tmp_path / b, workers=0, progress=False, figures=False) for b, g in grids.items()}
+    assert out["python"].document["points"] == out["native"].document["points"]
+    md = {b: json.loads((tmp_path / b / "claims_metrics.json").read_text()) for b in grids}
+    assert md["python"]["points"] == md["native"]["points"] and md["python"]["points"]
+    keys = {b: {j["key"] for j in grid_jobs(g.validate())} for b, g in grids.items()}
+    assert not keys["python"] & keys["native"]
+    assert "backend" not in grids["python"].validate().identity()
+    assert grids["native"].validate().identity()["backend"] == "native"
+    with pytest.raises(UserError, match="allowed: python, native"):
+        ClaimsGrid(backend="nope").validate()
