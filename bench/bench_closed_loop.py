@@ -15,7 +15,9 @@ tests). The 20 s AFNTSMDC offset run (2000 steps), us per closed-loop step:
 (b), (a) and the whole (n) are RunResult.wall_time / N (set-up and the steps). Each is measured
 alternately (L, n, b, a, L, n, ...) and the best of --repeat is kept. Then the sweep on
 examples/sweep.toml with --backend native (sequential executor, one core): runs/s through the
-closed-loop FMU vs through the master's loop (runner.run_one patched to run_master), alternating.
+closed-loop FMU vs through the master's loop (runner.run_one patched to run_master), alternating;
+and a claims grid (2 periods x 1 boundary layer x 2 sensings) with the Python controllers, native
+through the closed-loop FMU and native through the master's loop.
 `uptime` is printed before and after.
 
     python bench/bench_closed_loop.py [--repeat 21] [--samples 10] [--fmi-version 2]
@@ -38,6 +40,7 @@ from nwmr_cosim.scenarios import builtin
 
 HERE = Path(__file__).resolve().parent
 CTRL = "AFNTSMDC"
+MASTER_LOOP = "native (master's loop)"
 
 
 def uptime():
@@ -108,11 +111,33 @@ def sweep_rates(samples, repeat):
     return max(rates["closed loop"]), max(rates["master"])
 
 
+def claims_times(repeat, periods=(0.01, 0.005)):
+    """(s) of a claims grid (periods x varrho 0.1 x both sensings, 20 s runs, this process):
+    python, native through the closed-loop FMU, native through the master's loop; alternating,
+    best of repeat."""
+    from nwmr_cosim.claims import ClaimsGrid, run_claims
+    real = runner.run_one
+    times = {"python": [], "native": [], MASTER_LOOP: []}
+    for _ in range(repeat):
+        for how in times:
+            grid = ClaimsGrid(periods=periods, varrho=(0.1,), backend="python" if how == "python" else "native")
+            runner.run_one = runner.run_master if "master" in how else real
+            try:
+                with tempfile.TemporaryDirectory() as d:
+                    t0 = time.perf_counter()
+                    out = run_claims(grid, d, workers=0, progress=False, figures=False)
+                    times[how].append(time.perf_counter() - t0)
+            finally:
+                runner.run_one = real
+    return {k: min(v) for k, v in times.items()}, out.info["runs"]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=21)
     ap.add_argument("--samples", type=int, default=10, help="sweep samples per measurement (0: no sweep)")
     ap.add_argument("--fmi-version", type=int, choices=(2, 3), default=2)
+    ap.add_argument("--no-claims", dest="claims", action="store_false", help="skip the claims grid")
     args = ap.parse_args(argv)
     print("before:", uptime())
     sc = builtin("offset").validate()
@@ -163,6 +188,12 @@ def main(argv=None):
         cl, ms = sweep_rates(args.samples, max(2, args.repeat // 7))
         print(f"sweep examples/sweep.toml, {args.samples} samples, --backend native, sequential (one core): "
               f"closed-loop FMU {cl:.1f} runs/s, master's loop {ms:.1f} runs/s, ratio {cl / ms:.2f} (target >= 2)")
+    if args.claims:
+        t, runs = claims_times(max(2, args.repeat // 7))
+        print(f"claims grid (periods 0.01 0.005, varrho 0.1, exact + encoder: {runs} runs of 20 s, this process): "
+              + ", ".join(f"{k} {v:.2f} s" for k, v in t.items())
+              + f"; python / native = {t['python'] / t['native']:.2f}, native master's loop / native = "
+                f"{t[MASTER_LOOP] / t['native']:.2f}")
     print("after: ", uptime())
     return 0
 
