@@ -13,7 +13,8 @@ Checked against independent things, bit for bit (numpy.array_equal, no tolerance
 - FMU state get/set/serialise and Reset reproduce the outputs of an uninterrupted run;
 - the project's plain C host (tests/c_host/fmu_runner, no libpython) prints the same outputs as
   fmpy; tests/c_host/fmi_fuzz finds nothing under valgrind (1000 random cycles, FMI 2 and 3);
-- libcosim (FMI 2) and ecos (FMI 2 and 3) step it to the same values as fmpy.
+- libcosim (FMI 2) and ecos (FMI 2 and 3) step it to the same values as fmpy; `fmpy compile`
+  rebuilds it from sources/ to the same values.
 """
 
 import shutil
@@ -480,3 +481,23 @@ def test_claims_native_equals_python(tmp_path):
     assert grids["native"].validate().identity()["backend"] == "native"
     with pytest.raises(UserError, match="allowed: python, native"):
         ClaimsGrid(backend="nope").validate()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake, not on PATH")
+@pytest.mark.parametrize("version", [2, 3])
+def test_fmpy_compile_rebuilds_bit_for_bit(tmp_path, version):
+    """`fmpy compile` rebuilds the binary from sources/ (the plant's C, the generated C, the
+    generic layer); the rebuilt FMU steps to the same values."""
+    import sys
+    path = _export(tmp_path, "disturbance", "CSMDC", version)
+    copy = tmp_path / f"copy{version}.fmu"
+    shutil.copy(path, copy)
+    res = subprocess.run([sys.executable, "-m", "fmpy", "compile", str(copy)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+    def binary(p):
+        z = zipfile.ZipFile(p)
+        return z.read(next(n for n in z.namelist() if n.startswith("binaries/")))
+    assert binary(copy) != binary(path)
+    assert _eq(_step_fmu(copy, 300, 0.01)[1], _step_fmu(path, 300, 0.01)[1])
