@@ -11,6 +11,7 @@ tests). The 20 s AFNTSMDC offset run (2000 steps), us per closed-loop step:
       native controller FMU through FMUController in the master's Python loop
   (a) the master with the Python controller
   (f) the closed-loop FMU stepped by fmpy.simulate_fmu (one doStep a period)
+  (e) the closed-loop FMU in ecos (step(N): ecos's own C++ loop, one doStep a period)
 
 (b), (a) and the whole (n) are RunResult.wall_time / N (set-up and the steps). Each is measured
 alternately (L, n, b, a, L, n, ...) and the best of --repeat is kept. Then the sweep on
@@ -90,6 +91,29 @@ def check_limit(out, want, n_out):
     same = all(np.array_equal(Y[:, i], want.outputs[k]) for i, k in enumerate(want.outputs))
     same = same and np.array_equal(U[:, 0], want.inputs["tau_R"][:N]) and np.array_equal(U[:, 1], want.inputs["tau_L"][:N])
     return same
+
+
+def ecos_per_step(fmu, sc, repeat):
+    """us per step of ecos running the closed-loop FMU (all N steps in one step(N) call,
+    without instantiation), or None without ecospy."""
+    try:
+        import ecospy
+    except ImportError:
+        return None
+    best = float("inf")
+    for _ in range(repeat):
+        s = ecospy.EcosSimulationStructure()
+        s.add_model("loop", str(fmu))
+        sim = ecospy.EcosSimulation(step_size=sc.step, structure=s)
+        try:
+            sim.init()
+            t0 = time.perf_counter()
+            sim.step(sc.n_steps)
+            best = min(best, (time.perf_counter() - t0) / sc.n_steps * 1e6)
+            sim.terminate()
+        finally:
+            sim.free()
+    return best
 
 
 def sweep_rates(samples, repeat):
@@ -174,6 +198,7 @@ def main(argv=None):
             res = fmpy.simulate_fmu(str(fpath), stop_time=sc.duration, step_size=sc.step, output_interval=sc.step,
                                     output=["x"])
             f_best = min(f_best, (time.perf_counter() - t0) / (len(res) - 1) * 1e6)
+        e_best = ecos_per_step(fpath, sc, max(3, args.repeat // 3))
     L = best["L"]
     print(f"20 s AFNTSMDC offset run, FMI {v}, {N} steps, us per step (best of {args.repeat}, alternating):")
     print(f"  (L) C host, plant + controller FMUs via FMI calls  {L:7.3f}   trajectory == master native: {same}")
@@ -183,6 +208,8 @@ def main(argv=None):
     print(f"  (b) master, native controller FMU                 {best['b']:7.3f}   b/n = {best['b'] / best['n']:.2f}")
     print(f"  (a) master, Python controller                     {best['a']:7.3f}   a/n = {best['a'] / best['n']:.2f}")
     print(f"  (f) closed-loop FMU stepped by fmpy.simulate_fmu  {f_best:7.3f}   (best of {max(3, args.repeat // 3)})")
+    if e_best is not None:
+        print(f"  (e) closed-loop FMU in ecos (step(N), one call)   {e_best:7.3f}   (best of {max(3, args.repeat // 3)})")
     runner.release_master()
     if args.samples:
         cl, ms = sweep_rates(args.samples, max(2, args.repeat // 7))
