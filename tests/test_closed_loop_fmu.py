@@ -264,6 +264,61 @@ def test_state_serialisation_and_reset_reproduce_the_run(tmp_path):
         inst.close()
 
 
+class _Retuned:
+    """A controller FMU whose tunable gains change from sample n_at on (set_parameters), in the
+    master's loop: the independent side of the closed-loop FMU's tunable gains."""
+
+    def __init__(self, fc, n_at, h, values):
+        self.fc, self.n_at, self.h, self.values = fc, n_at, h, values
+        self.name, self.period = fc.name, fc.period
+
+    def reset(self):
+        self.fc.reset()
+        self.done = False
+
+    def step(self, t, *args):
+        if not self.done and t >= self.n_at * self.h - 1e-12:
+            self.fc.set_parameters(**self.values)
+            self.done = True
+        return self.fc.step(t, *args)
+
+    def diagnostics(self):
+        return self.fc.diagnostics()
+
+
+def test_tunable_gains_change_between_steps_as_in_the_controller_fmu(tmp_path):
+    """A tunable gain set between doSteps applies from the next sample on, the state kept: the
+    exported loop equals the master's loop whose controller FMU gets the same set_parameters."""
+    sc = _scenario("offset", duration=2.0)
+    path = _export(tmp_path, "offset", "CKC", 2)
+    new = {"kP": 12.0, "ke2": 2.5}
+    inst = open_fmu(path, "cs", "loop")
+    try:
+        inst.initialize(0.0, None, {})
+        outs = [v.name for v in inst.model_description.modelVariables if v.causality == "output"]
+        vrs = [inst.vr(n) for n in outs]
+        rows = [inst.get_real(vrs)]
+        for n in range(sc.n_steps):
+            if n == 100:
+                inst.set_real([inst.vr(f"controller.{k}") for k in new], list(new.values()))
+            inst.do_step(n * sc.step, sc.step)
+            rows.append(inst.get_real(vrs))
+        from nwmr_cosim.errors import FMUError
+        with pytest.raises(FMUError):           # a fixed parameter stays fixed
+            inst.set_real([inst.vr("dm")], [1.0])
+    finally:
+        inst.close()
+    rows = np.array(rows)
+    m = _master(2)
+    fc, traj = runner.make_run_objects(sc, "CKC", "native", 2)
+    refs, _ = runner._run_inputs(sc, traj)
+    res = m.run(_Retuned(fc, 100, sc.step, new), traj, sc.duration, step=sc.step, parameters=sc.plant,
+                offset=sc.initial_offset, references=refs)
+    _check_against_run(outs, rows, res)
+    plain = runner.run_master(m, sc, "CKC", "native")
+    assert _eq(plain.outputs["x"][:101], res.outputs["x"][:101]) and not _eq(plain.outputs["x"], res.outputs["x"])
+
+
 def test_bad_parameter_and_step_are_refused(tmp_path):
     from nwmr_cosim.errors import FMUError
     path = _export(tmp_path, "offset", "CKC", 2)
