@@ -195,7 +195,11 @@ def test_jacobi_coupling_equals_delayed_loop(tmp_path, version):
 
 def test_refusals_are_one_line(tmp_path):
     noisy = ROOT / "examples" / "sensors_figure_eight.toml"
+    spline = tmp_path / "spline.toml"
+    spline.write_text('name = "sp"\n[trajectory]\nname = "spline"\n'
+                      'params = { waypoints = [[0.0, 0.0], [1.0, 0.5], [2.0, 0.0]], speed = 0.3 }\n')
     for spec, ctrl, kw, words in ((str(noisy), "CKC", {}, "sensor noise"),
+                                  (str(spline), "CKC", {}, "allowed: circle, line, figure_eight"),
                                   ("offset", "NOPE", {}, "allowed: CKC"),
                                   ("offset", "CKC", {"fmi_version": 1}, "allowed: 2, 3"),
                                   ("offset", "CKC", {"coupling": "x"}, "allowed: gauss-seidel, jacobi")):
