@@ -443,6 +443,7 @@ def unzipped_loops(tmp_path_factory, sensor_toml):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_c_host_equals_fmpy(c_hosts, unzipped_loops, version):
     fmu, d = unzipped_loops[version]
@@ -479,6 +480,7 @@ def test_random_call_sequences_under_valgrind(c_hosts, unzipped_loops, version):
 
 # ---- other importers ----------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_runs_in_libcosim_and_ecos(tmp_path):
     """libcosim (FMI 2; libcosimpy 0.0.6 loads no FMI 3) and ecos (FMI 2 and 3) step the exported
     loop to the same values as fmpy, bit for bit: the loop counts its own periods, whatever time
