@@ -25,7 +25,6 @@ through the closed-loop FMU and native through the master's loop.
 """
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile

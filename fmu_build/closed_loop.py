@@ -30,6 +30,7 @@ fmu_build never imports nwmr_cosim: nwmr_cosim.closed_loop_fmu makes the Sampled
 import dataclasses
 import hashlib
 import math
+import re
 import shutil
 import tempfile
 import uuid
@@ -216,7 +217,6 @@ def generate_casadi(model):
     for f in fs:
         cg.add(f)
     text = cg.dump()
-    import re
     includes = set(re.findall(r"#include\s*[<\"]([^>\"]+)", text))
     if includes - {"math.h"}:
         raise BuildError(f"CasADi's generated C includes {sorted(includes)}; allowed: math.h only")
@@ -262,7 +262,8 @@ def generate_header(model, guid, sizes):
                          ("x_meas", ("x_meas", "y_meas", "phi_meas", "v_meas", "omega_meas")),
                          *((("diag_" + ctrl.outputs[2].name, ["diag_" + p.name for p in ctrl.outputs[2:]]),) if ndiag else ())):
         i = order.index(first)
-        assert order[i:i + len(names)] == list(names), names
+        if order[i:i + len(names)] != list(names):
+            raise BuildError(f"the outputs {list(names)} are not contiguous in the table (closed_loop_model.c needs them so)")
 
     def pvrs(prefix, params):
         return [str(vr[f"{prefix}.{p.name}"]) if p.name != "time_grid" else "-1" for p in params]
@@ -288,9 +289,10 @@ def generate_header(model, guid, sizes):
                     ("X_PREV", 2), ("X_MPREV", 5), ("X_JAC", 2)):
         L.append(f"#define {name} {off}")
         off += n
-    L += [f"#define CL_N_DISCRETE {off}", ""]
-    text = text.replace(f"#define N_DISCRETE 0\n", f"#define N_DISCRETE {off}\n")
-    assert f"#define N_DISCRETE {off}\n" in text
+    L.append("")
+    if "#define N_DISCRETE 0\n" not in text:
+        raise BuildError("native.generate_header no longer writes N_DISCRETE 0 for a model without states")
+    text = text.replace("#define N_DISCRETE 0\n", f"#define N_DISCRETE {off}\n")
     return text.replace("\n#endif\n", "\n" + "\n".join(L) + "\n#endif\n")
 
 
