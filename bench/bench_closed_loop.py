@@ -134,7 +134,7 @@ def sweep_rates(samples, repeat):
     return max(rates["closed loop"]), max(rates["master"])
 
 
-def claims_times(repeat, periods=(0.01, 0.005)):
+def claims_times(repeat, periods=(0.01, 0.005), varrho=(0.1,)):
     """(s) of a claims grid (periods x varrho 0.1 x both sensings, 20 s runs, this process):
     python, native through the closed-loop FMU, native through the master's loop; alternating,
     best of repeat."""
@@ -143,7 +143,7 @@ def claims_times(repeat, periods=(0.01, 0.005)):
     times = {"python": [], "native": [], MASTER_LOOP: []}
     for _ in range(repeat):
         for how in times:
-            grid = ClaimsGrid(periods=periods, varrho=(0.1,), backend="python" if how == "python" else "native")
+            grid = ClaimsGrid(periods=periods, varrho=varrho, backend="python" if how == "python" else "native")
             runner.run_one = runner.run_master if "master" in how else real
             try:
                 with tempfile.TemporaryDirectory() as d:
@@ -161,6 +161,8 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=10, help="sweep samples per measurement (0: no sweep)")
     ap.add_argument("--fmi-version", type=int, choices=(2, 3), default=2)
     ap.add_argument("--no-claims", dest="claims", action="store_false", help="skip the claims grid")
+    ap.add_argument("--claims-default", action="store_true",
+                    help="also the claims command's default grid, once each way (minutes)")
     args = ap.parse_args(argv)
     print("before:", uptime())
     sc = builtin("offset").validate()
@@ -214,6 +216,13 @@ def main(argv=None):
         cl, ms = sweep_rates(args.samples, max(2, args.repeat // 7))
         print(f"sweep examples/sweep.toml, {args.samples} samples, --backend native, sequential (one core): "
               f"closed-loop FMU {cl:.1f} runs/s, master's loop {ms:.1f} runs/s, ratio {cl / ms:.2f} (target >= 2)")
+    if args.claims_default:
+        from nwmr_cosim.claims import DEFAULT_PERIODS, DEFAULT_VARRHO
+        t, runs = claims_times(1, DEFAULT_PERIODS, DEFAULT_VARRHO)
+        print(f"claims default grid ({runs} runs, this process, once each): "
+              + ", ".join(f"{k} {v:.1f} s" for k, v in t.items())
+              + f"; python / native = {t['python'] / t['native']:.2f}, native master's loop / native = "
+                f"{t[MASTER_LOOP] / t['native']:.2f}")
     if args.claims:
         t, runs = claims_times(max(2, args.repeat // 7))
         print(f"claims grid (periods 0.01 0.005, varrho 0.1, exact + encoder: {runs} runs of 20 s, this process): "
