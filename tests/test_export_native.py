@@ -250,7 +250,7 @@ def runner(tmp_path_factory):
 @pytest.fixture(scope="module")
 def offset_containers(tmp_path_factory):
     import fmpy
-    from nwmr_cosim.export.container import export_container
+    from nwmr_cosim.export.container import export_fmpy_container as export_container
     d = tmp_path_factory.mktemp("native_container")
     out = {}
     for v in (2, 3):

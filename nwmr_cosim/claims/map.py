@@ -60,7 +60,9 @@ from ..paper.report import (
 from ..paper.study import PAPER_EXPERIMENTS
 from ..scenario.scenario import builtin, sampled_layer_gains, scenario_to_dict
 from ..sim import runner
+from ..sim.closed_loop import prepare_all as prepare
 from ..sim.evaluate import build_metrics
+from ..sim.native import check_backend
 from ..sweep import execute as sweep_exec
 from ..sweep.cluster import cancel_quietly, completed
 from ..sweep.provenance import check_result, check_workers, checked_call, digest, identity
@@ -106,6 +108,8 @@ class ClaimsGrid:
         Run length, s; None: each experiment's own (the paper's 20 s). Shorter: claims null.
     fmu : str or None
         Plant FMU path (None: the bundled one); fmi_version: 2 or 3.
+    backend : str
+        "python" or "native" (runner.run_one: the whole run through the closed-loop FMU).
     """
     periods: tuple = DEFAULT_PERIODS
     varrho: tuple = DEFAULT_VARRHO
@@ -114,6 +118,7 @@ class ClaimsGrid:
     duration: float | None = None
     fmu: str | None = None
     fmi_version: int = 2
+    backend: str = "python"
 
     def validate(self):
         """A normalised copy (floats, duplicates removed, order kept); raises UserError."""
@@ -139,7 +144,8 @@ class ClaimsGrid:
         if self.fmi_version not in (2, 3) or isinstance(self.fmi_version, bool):
             raise UserError(f"fmi_version = {self.fmi_version!r} is out of range; allowed: 2 or 3")
         return ClaimsGrid(tuple(periods), tuple(varrho), tuple(sensing), int(cpr), dur,
-                          None if self.fmu is None else str(self.fmu), int(self.fmi_version))
+                          None if self.fmu is None else str(self.fmu), int(self.fmi_version),
+                          check_backend(self.backend))
 
     def points(self):
         """[(period, varrho, sensing)] in output order (sensing, then period, then varrho)."""
@@ -150,7 +156,8 @@ class ClaimsGrid:
         return {"periods": list(self.periods), "varrho": list(self.varrho),
                 "sensing": list(self.sensing), "encoder_cpr": self.encoder_cpr,
                 "duration": self.duration, "fmu": self.fmu or "bundled",
-                "fmi_version": self.fmi_version}
+                "fmi_version": self.fmi_version,
+                **({"backend": self.backend} if self.backend != "python" else {})}
 
 
 def _seq(name, v):
@@ -226,6 +233,8 @@ def _job_key(sc, controller, grid, fmu_id=None):
     doc = {"record_schema": _RECORD_SCHEMA, "scenario": scenario_to_dict(sc),
            "controller": controller, "fmu": grid.fmu or "bundled", "fmi_version": grid.fmi_version,
            "fmu_content": fmu_id if fmu_id is not None else fmu_identity(grid)}
+    if grid.backend != "python":      # python keys as before: existing records stay valid
+        doc["backend"] = grid.backend
     text = json.dumps(json_safe(doc), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
@@ -243,7 +252,8 @@ def grid_jobs(grid):
                         sc = grid_scenario(e, [c], p, v, s, grid)
                         jobs.append({"key": _job_key(sc, c, grid, fmu_id), "experiment": e, "controller": c,
                                      "period": p, "varrho": v, "sensing": s, "scenario": sc,
-                                     "fmu": grid.fmu, "fmi_version": grid.fmi_version})
+                                     "fmu": grid.fmu, "fmi_version": grid.fmi_version,
+                                     "backend": grid.backend})
     return jobs
 
 
@@ -269,7 +279,7 @@ def run_job(job):
     with runner.MASTER_LOCK:
         master = sweep_exec._master(fmu)      # a failure here is an EnvironmentFailure
         cpu0 = time.process_time()
-        res = runner.run_one(master, sc, c)
+        res = runner.run_one(master, sc, c, job.get("backend", "python"))
         cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
         runner.count_run()
     metrics, extra = build_metrics([sc], {sc.name: {c: res}})
@@ -565,6 +575,8 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     jobs = grid_jobs(grid)
     out = ensure_output_dir(outdir)
+    if grid.backend == "native" and jobs:    # build before workers fork (they would race)
+        prepare([j["scenario"] for j in jobs], grid.fmi_version)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
     # must not write its claims.json between this one's claims.json and claims.md
     with output_lock(out, "claims"):
@@ -582,7 +594,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
 
 
 def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, workers=None,
-               scheduler=None, resume=False, connect_timeout=None, tls=None):
+               scheduler=None, resume=False, connect_timeout=None, tls=None, backend=None):
     """Where the paper's claims hold over controller period x boundary layer x sensing,
     written into `output` (claims.json, claims.md, claims_metrics.json, heat maps, runs.jsonl).
 
@@ -605,6 +617,9 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
         Seconds to connect to the scheduler and for its first worker, in (0, 3600].
     tls : dict or None
         {"ca_file", "cert", "key"}: paths for a tls:// scheduler (None entries: dask's config).
+    backend : {"python", "native"} or None
+        The Python controllers (default) or native: each run in one C call through the
+        closed-loop FMU (the same results).
 
     Returns
     -------
@@ -618,7 +633,8 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
         raise UserError(f"--connect-timeout = {connect_timeout!r} is out of range; allowed: (0, 3600] s")
     grid = ClaimsGrid(periods=tuple(periods or DEFAULT_PERIODS),
                       varrho=tuple(varrho or DEFAULT_VARRHO),
-                      sensing=tuple(sensing or SENSING))
+                      sensing=tuple(sensing or SENSING),
+                      backend=backend or "python")
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         return run_claims(grid, output, workers=workers, scheduler=scheduler,
                           resume=bool(resume), connect_timeout=connect_timeout, tls=tls)

@@ -34,6 +34,16 @@ def cache_dir():
     return Path(root)
 
 
+def native_cache_dir():
+    """Directory of the native controller and closed-loop FMUs: ``cache_dir()/native``.
+
+    Returns
+    -------
+    Path
+    """
+    return cache_dir() / "native"
+
+
 def bundled_fmu(fmi_version=2):
     """Path of the plant FMU (model exchange + co-simulation), built on first use.
 

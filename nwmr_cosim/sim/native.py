@@ -29,21 +29,17 @@ outside the ops layer) is a one-line UserError naming it.
 from __future__ import annotations
 
 import atexit
-import inspect
 import os
 import tempfile
 import threading
 
 import fmu_build.native
 from fmu_build.build import BuildError
-from fmu_build.native import generate_casadi, model_guid
 
-from ..controllers import make_controller
-from ..core.errors import UserError
-from ..export.codegen import controller_model
-from ..export.variables import flatten_params
+from ..core.errors import NativeBuildError, UserError
+from ..export import codegen
+from ..fmi import plant
 from ..fmi.controller import FMUController
-from ..fmi.plant import cache_dir
 from ..scenario.scenario import run_gains
 
 __all__ = ["BACKENDS", "NativeBuildError", "check_backend", "native_fmu", "fmu_parameters",
@@ -52,17 +48,9 @@ __all__ = ["BACKENDS", "NativeBuildError", "check_backend", "native_fmu", "fmu_p
 BACKENDS = ("python", "native")
 
 _LOCK = threading.RLock()
-_MODELS = {}         # (name, choices, full gains or None) -> (model, key)
 _BUILT = {}          # (model key, fmi_version) -> Path
 _CTRL = {"pid": None, "by_path": {}}
 _INHERITED = []      # controllers inherited over fork(): kept alive so __del__ never frees them
-
-
-class NativeBuildError(UserError):
-    """A traced controller's FMU cannot be built or cached on this machine (no compiler, the
-    cache not writable): the machine's failure, not the scenario's. A UserError (exit 2) where
-    the user runs it (`run`, `paper`, the sweep's check before any worker); on a sweep worker
-    ``sweep.execute.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
 
 
 def check_backend(backend):
@@ -81,46 +69,9 @@ def check_backend(backend):
     return backend
 
 
-def _split_gains(name, gains):
-    """(controller instance with the gains, structural choices as a sorted tuple)."""
-    ctrl = make_controller(name, **gains)          # validates names and ranges (UserError)
-    cls = type(ctrl)
-    values = {k: getattr(ctrl, k) for k in inspect.signature(cls).parameters}
-    choices = tuple(sorted((k, v) for k, v in values.items() if isinstance(v, str)))
-    return ctrl, values, choices
-
-
-def _trace(name, choices, full=None):
-    """(SampledModel, key) memoised; full: gains to build in (when the variable table of the
-    default build does not cover the scenario's parameters)."""
-    mkey = (name, choices, full)
-    with _LOCK:
-        hit = _MODELS.get(mkey)
-        if hit is not None:
-            return hit
-        params = dict(full) if full is not None else dict(choices)
-        try:
-            model = controller_model(name, **params)
-            casadi_c, _ = generate_casadi(model)
-        except UserError as exc:
-            raise UserError(f"--backend native: controller {name} cannot be traced to C: "
-                            f"{exc}") from None
-        except Exception as exc:  # noqa: BLE001 - CasADi raises RuntimeError / NotImplemented...
-            raise UserError(f"--backend native: controller {name} cannot be traced to C ("
-                            f"{' '.join(str(exc).split())[:300] or type(exc).__name__}); use "
-                            "--backend python") from None
-        key = model_guid(model, casadi_c).strip("{}")[:18]
-        _MODELS[mkey] = (model, key)
-        return model, key
-
-
-def _cache_root():
-    return cache_dir() / "native"
-
-
 def _build(model, key, fmi_version):
     """The cached FMU file of a traced model (built on a miss, atomically)."""
-    d = _cache_root()
+    d = plant.native_cache_dir()
     path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}.fmu"
     if path.is_file():
         return path
@@ -146,21 +97,16 @@ def _build(model, key, fmi_version):
     return path
 
 
-def _flat(values, cls):
-    _, pvars = flatten_params(cls, values, tunable=True)
-    return {v["name"]: v["start"] for v in pvars if v.get("type") != "Integer"}
-
-
 def _resolve(name, gains, fmi_version):
     """(FMU path, FMU parameter values) for controller name with the gains."""
-    ctrl, values, choices = _split_gains(name, gains)
-    flat = _flat(values, type(ctrl))
-    model, key = _trace(name, choices)
+    ctrl, values, choices = codegen.split_gains(name, gains)
+    flat = codegen.flat_parameters(values, type(ctrl))
+    model, key = codegen.trace_controller(name, choices)
     have = {p.name for p in model.parameters}
     if not set(flat) <= have:          # the table depends on the values: build them in
         full = tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
                             for k, v in values.items()))
-        model, key = _trace(name, choices, full)
+        model, key = codegen.trace_controller(name, choices, full)
     with _LOCK:
         bkey = (key, int(fmi_version))
         path = _BUILT.get(bkey)
@@ -204,8 +150,8 @@ def fmu_parameters(name, gains=None):
     -------
     dict
     """
-    ctrl, values, _ = _split_gains(name, dict(gains or {}))
-    return _flat(values, type(ctrl))
+    ctrl, values, _ = codegen.split_gains(name, dict(gains or {}))
+    return codegen.flat_parameters(values, type(ctrl))
 
 
 def controller_for(sc, ctrl_name, fmi_version=2):
@@ -276,8 +222,9 @@ def describe(backend, fmus=None, fmi_version=2):
     if backend == "python":
         return {"name": "python", "what": "the Python controllers (nwmr_cosim.controllers)"}
     return {"name": "native", "fmi_version": int(fmi_version),
-            "what": "native controller FMUs generated from the Python controllers by CasADi "
-                    "(codegen), stepped through FMUController in the same master loop",
+            "what": "native C generated from the Python controllers by CasADi (codegen): each "
+                    "run of the bundled plant in one C call through the closed-loop FMU "
+                    "(sim.closed_loop), else the controller FMUs below in the master loop",
             "fmus": dict(fmus or {})}
 
 
