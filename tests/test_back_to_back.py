@@ -18,7 +18,7 @@ Every FMU is built once per session into a private cache (NWMR_COSIM_CACHE).
 import numpy as np
 import pytest
 
-from nwmr_cosim.fmi import plant
+from nwmr_cosim.fmi import plant as fmi_plant
 from nwmr_cosim.sim import native as native_backend
 from nwmr_cosim.sim import runner
 from nwmr_cosim.sim.evaluate import run_metrics
@@ -38,7 +38,7 @@ def native_cache(tmp_path_factory):
     plant = {v: bundled_fmu(v) for v in (2, 3)}          # built where the suite builds it
     d = tmp_path_factory.mktemp("native_cache")
     mp = pytest.MonkeyPatch()
-    mp.setattr(plant, "native_cache_dir", lambda: d / "native")
+    mp.setattr(fmi_plant, "native_cache_dir", lambda: d / "native")
     native_backend._BUILT.clear()
     yield d, plant
     runner.release_master()        # later tests expect no cached Master holding the plant
