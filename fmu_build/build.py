@@ -249,10 +249,19 @@ def _compile(src_dir, fmi_version, out_lib, cc="gcc"):
 def build_fmu(fmi_version, outdir, cc="gcc"):
     """Build NWMRPlant-fmi<version>.fmu into outdir and return its path.
 
-    Args:
-        fmi_version: 2 or 3.
-        outdir: output directory (created if missing).
-        cc: C compiler command.
+    Parameters
+    ----------
+    fmi_version : int
+        2 or 3.
+    outdir : str or pathlib.Path
+        Output directory (created if missing).
+    cc : str
+        C compiler command.
+
+    Returns
+    -------
+    pathlib.Path
+        ``outdir / "NWMRPlant-fmi<fmi_version>.fmu"``.
     """
     if fmi_version not in (2, 3):
         raise ValueError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")

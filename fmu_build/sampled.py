@@ -25,10 +25,14 @@ from dataclasses import dataclass, field
 class Port:
     """An input or output of a sampled model (FMI Real / Float64, continuous... sampled).
 
-    Attributes:
-        name: FMI variable name.
-        unit: SI unit string (as in fmu_build.variables.UNITS), "1" for none.
-        description: one line.
+    Attributes
+    ----------
+    name : str
+        FMI variable name.
+    unit : str
+        SI unit string (as in fmu_build.variables.UNITS), "1" for none.
+    description : str
+        One line.
     """
     name: str
     unit: str
@@ -39,16 +43,25 @@ class Port:
 class Param:
     """A parameter with its valid range, the same range the Python constructor checks.
 
-    Attributes:
-        name: FMI variable name.
-        unit: SI unit string.
-        description: one line.
-        start: default value.
-        lo, hi: bounds of the valid range (None: unbounded on that side).
-        lo_open, hi_open: True when that bound itself is excluded.
-        tunable: True if it may change between doSteps (state carried over, as
-            ControllerBase.retuned); False for fixed (set before initialisation only).
-        integer: True for an integer-valued parameter (still carried as a Real in p).
+    Attributes
+    ----------
+    name : str
+        FMI variable name.
+    unit : str
+        SI unit string.
+    description : str
+        One line.
+    start : float
+        Default value, in ``unit``.
+    lo, hi : float or None
+        Bounds of the valid range, in ``unit`` (None: unbounded on that side).
+    lo_open, hi_open : bool
+        True when that bound itself is excluded.
+    tunable : bool
+        True if it may change between doSteps (state carried over, as
+        ControllerBase.retuned); False for fixed (set before initialisation only).
+    integer : bool
+        True for an integer-valued parameter (still carried as a Real in p).
     """
     name: str
     unit: str
@@ -66,20 +79,34 @@ class Param:
 class SampledModel:
     """Everything the native builder needs for one FMU.
 
-    Attributes:
-        model_identifier: FMI modelIdentifier and file stem, e.g. "NWMR_AFNTSMDC".
-        description: one line for modelDescription.xml.
-        kind: "sampled" (controller) or "source" (reference, disturbance); see the module doc.
-        period: s, the sample period (DefaultExperiment stepSize).
-        inputs, outputs, parameters: the variable table, in the order of u, y, p.
-        states: names of the entries of x (documentation, diagnostics).
-        init: casadi.Function init(p) -> x0.
-        step: casadi.Function step(t, u, p, x) -> (y, x_next).
-        stop_time: DefaultExperiment stopTime (s).
-        extra: free-form notes (not used by the builder).
-        time_grid: kind "source" only: name of a parameter g (s); the FMU evaluates the outputs
-            after doStep(t_n, h) at t_start + k g when t_n + h is within 1e-9 g of it (masters
-            accumulate time differently; g = 0 switches it off). None: no snap.
+    Attributes
+    ----------
+    model_identifier : str
+        FMI modelIdentifier and file stem, e.g. "NWMR_AFNTSMDC".
+    description : str
+        One line for modelDescription.xml.
+    kind : str
+        "sampled" (controller) or "source" (reference, disturbance); see the module doc.
+    period : float
+        The sample period, s (DefaultExperiment stepSize).
+    inputs, outputs : tuple of Port
+        The variable table of u and y, in their order.
+    parameters : tuple of Param
+        The variable table of p, in its order.
+    states : tuple of str
+        Names of the entries of x (documentation, diagnostics).
+    init : casadi.Function
+        init(p) -> x0.
+    step : casadi.Function
+        step(t, u, p, x) -> (y, x_next); t in s.
+    stop_time : float
+        DefaultExperiment stopTime, s.
+    extra : dict
+        Free-form notes (not used by the builder).
+    time_grid : str or None
+        Kind "source" only: name of a parameter g (s); the FMU evaluates the outputs
+        after doStep(t_n, h) at t_start + k g when t_n + h is within 1e-9 g of it (masters
+        accumulate time differently; g = 0 switches it off). None: no snap.
     """
     model_identifier: str
     description: str

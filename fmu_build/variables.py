@@ -20,22 +20,34 @@ from dataclasses import dataclass
 class Var:
     """One model variable.
 
-    Attributes:
-        name: FMI name, also the C macro suffix (`VR_<name>`).
-        type: "Real" or "Integer".
-        causality: "parameter", "input", "output" or "local".
-        variability: "fixed", "tunable", "continuous" or "discrete".
-        start: start value (None for calculated variables).
-        unit: SI unit string, one of UNITS.
-        description: one line, with the paper's symbol where there is one.
-        initial: FMI `initial` attribute or None for the default of the combination.
-        state: True for a continuous state.
-        derivative_of: for a state derivative, the state's name.
-        min, max: the valid range, inclusive at both ends. Every parameter has one (checked
-            below): it is written to the XML, generated into the C checks (`model_vars.h`:
-            VAR_MIN / VAR_MAX, checked by `model_check_parameters`) and is the range a scenario's
-            `[plant]` key accepts (`nwmr_cosim.scenario.scenario.PLANT_PARAMETERS`). Inputs, outputs and
-            states have none.
+    Attributes
+    ----------
+    name : str
+        FMI name, also the C macro suffix (`VR_<name>`).
+    type : str
+        "Real" or "Integer".
+    causality : str
+        "parameter", "input", "output" or "local".
+    variability : str
+        "fixed", "tunable", "continuous" or "discrete".
+    start : float, int or None
+        Start value, in ``unit`` (None for calculated variables).
+    unit : str
+        SI unit string, one of UNITS.
+    description : str
+        One line, with the paper's symbol where there is one.
+    initial : str or None
+        FMI `initial` attribute or None for the default of the combination.
+    state : bool
+        True for a continuous state.
+    derivative_of : str or None
+        For a state derivative, the state's name.
+    min, max : float or None
+        The valid range, in ``unit``, inclusive at both ends. Every parameter has one (checked
+        below): it is written to the XML, generated into the C checks (`model_vars.h`:
+        VAR_MIN / VAR_MAX, checked by `model_check_parameters`) and is the range a scenario's
+        `[plant]` key accepts (`nwmr_cosim.scenario.scenario.PLANT_PARAMETERS`). Inputs, outputs and
+        states have none.
     """
     name: str
     type: str

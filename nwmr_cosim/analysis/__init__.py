@@ -34,15 +34,13 @@ poles, not from the margins. Sampled-loop bandwidth: ``control.bandwidth`` evalu
 discrete systems at s = j w instead of z = e^{j w T} in python-control 0.10.2 (it fails or is
 wrong), so for discrete systems the -3 dB frequency is found on ``frequency_response`` here.
 
-Example:
-    >>> from nwmr_cosim import analysis as an
-    >>> pl = an.plant_models()                                   # doctest: +SKIP
-    >>> loop = an.inner_loop(pl["velocity"], sampled=True)       # doctest: +SKIP
-    >>> an.loop_metrics(loop)["channels"]["v"]["pm_deg"]         # doctest: +SKIP
-    67.0...
-
 Examples
 --------
+>>> from nwmr_cosim import analysis as an
+>>> pl = an.plant_models()                                   # doctest: +SKIP
+>>> loop = an.inner_loop(pl["velocity"], sampled=True)       # doctest: +SKIP
+>>> an.loop_metrics(loop)["channels"]["v"]["pm_deg"]         # doctest: +SKIP
+67.0...
 >>> from nwmr_cosim.analysis import pi_controller
 >>> C = pi_controller()                # (59): k_P + k_I / s
 >>> C.num[0][0].tolist(), C.den[0][0].tolist()

@@ -28,14 +28,23 @@ from .linear import (
 def outer_gain(controller, v_r, omega_r):
     """Jacobian K_o = d z_d / d p_e (2x3) of a kinematic outer law at p_e = 0 on a circle.
 
-    Args:
-        controller: a ``CKC`` or ``RSMKC`` (its gains are used; RSMKC is linearised with its
-            boundary layer sat(s/varrho) ~ s/varrho, whatever its ``switching`` setting).
-        v_r (m/s), omega_r (rad/s): the reference speed and yaw rate.
+    Parameters
+    ----------
+    controller : CKC or RSMKC
+        Its gains are used; RSMKC is linearised with its boundary layer
+        sat(s/varrho) ~ s/varrho, whatever its ``switching`` setting.
+    v_r : float
+        The reference speed, m/s.
+    omega_r : float
+        The reference yaw rate, rad/s.
 
-    Returns:
-        numpy array [[d v_d/d x_e, d v_d/d y_e, d v_d/d phi_e], [d omega_d/...]] (1/s, m/s, ...).
+    Returns
+    -------
+    numpy.ndarray
+        [[d v_d/d x_e, d v_d/d y_e, d v_d/d phi_e], [d omega_d/...]] (1/s, m/s, ...).
 
+    Notes
+    -----
     CKC (57): v_d = k_e1 x_e + v_r cos phi_e, omega_d = omega_r + v_r (k_e2 y_e + k_e3 sin phi_e).
     RSMKC (58) at p_e = 0 (B_r = [[0, -k_r1], [-1, 0]], A_r F_r + D_r = [k_r1 omega_r, v_r]):
         d v_d     = (k_r3/varrho_2) x_e + omega_r y_e
@@ -68,12 +77,21 @@ def error_kinematics(v_r, omega_r):
 class Cascade:
     """Linearised cascade (outer law + PI inner loop + plant) along the circle.
 
-    Attributes:
-        closed_loop: StateSpace, input w (2: added to z_d, m/s and rad/s), outputs p_e
-            (x_e, y_e, phi_e) and (v, omega); states p_e, plant velocity states, PI states.
-        plant: the augmented open-loop plant u -> (p_e, dz) (continuous or ZOH-sampled).
-        K_outer: the outer-law Jacobian (2x3).
-        sampled, dt: discrete or not; sampling time (s).
+    Attributes
+    ----------
+    closed_loop : control.StateSpace
+        Input w (2: added to z_d, m/s and rad/s), outputs p_e (x_e, y_e, phi_e; m, m, rad)
+        and (v, omega; m/s, rad/s); states p_e, plant velocity states, PI states.
+    plant : control.StateSpace
+        The augmented open-loop plant u -> (p_e, dz) (continuous or ZOH-sampled).
+    K_outer : numpy.ndarray
+        The outer-law Jacobian (2x3; units as ``outer_gain``).
+    sampled : bool
+        Discrete or not.
+    dt : float
+        Sampling time, s (0 for continuous).
+    controller : str
+        Name of the outer law ("CKC" or "RSMKC").
     """
     closed_loop: object
     plant: object
@@ -87,21 +105,33 @@ def cascade(controller=None, plant_velocity=None, v_r=None, omega_r=None, sample
             computation_delay=False, parameters=None, fmu=None):
     """The CKC / RSMKC cascade linearised on the circle, with the PI inner loop closed.
 
-    Args:
-        controller: ``CKC()`` (default) or ``RSMKC()`` (its PI is used for the inner loop).
-        plant_velocity: velocity linearisation tau -> (v, omega) at the circle (default:
-            trimmed on the FMU with ``parameters``).
-        v_r, omega_r: reference speed (m/s) and yaw rate (rad/s) (default: the paper's circle).
-        sampled: ZOH-sample the plant and use the discrete PI (the co-simulation); else
-            continuous.
-        computation_delay: one sample of delay at the PI output.
+    Parameters
+    ----------
+    controller : CKC or RSMKC or None
+        ``CKC()`` (default) or ``RSMKC()`` (its PI is used for the inner loop).
+    plant_velocity : control.StateSpace or None
+        Velocity linearisation tau (N.m) -> (v, omega) (m/s, rad/s) at the circle (default:
+        trimmed on the FMU with ``parameters``).
+    v_r, omega_r : float or None
+        Reference speed (m/s) and yaw rate (rad/s) (default: the paper's circle).
+    sampled : bool
+        ZOH-sample the plant and use the discrete PI (the co-simulation); else
+        continuous.
+    computation_delay : bool
+        One sample of delay at the PI output.
+    parameters : dict or None
+        FMU parameters (SI units) of the trim when ``plant_velocity`` is None.
+    fmu : str or pathlib.Path or None
+        Plant FMU of that trim (default: bundled).
 
-    Returns:
-        Cascade.
+    Returns
+    -------
+    Cascade
 
-    Example:
-        >>> cas = cascade(CKC(), sampled=True)                    # doctest: +SKIP
-        >>> cascade_metrics(cas)["decay_rate"]                    # 1/s
+    Examples
+    --------
+    >>> cas = cascade(CKC(), sampled=True)                    # doctest: +SKIP
+    >>> cascade_metrics(cas)["decay_rate"]                    # 1/s
     """
     if controller is None:
         controller = CKC()
@@ -139,13 +169,18 @@ def cascade(controller=None, plant_velocity=None, v_r=None, omega_r=None, sample
 def cascade_metrics(cas, band=SETTLING_BAND, horizon=60.0):
     """Eigenvalues, decay rate and settling time of the linearised cascade.
 
-    Args:
-        cas: Cascade.
-        band: settling band as a fraction of the initial error norm.
-        horizon: simulated time (s) for the settling time from the linear initial response.
+    Parameters
+    ----------
+    cas : Cascade
+    band : float
+        Settling band as a fraction of the initial error norm (dimensionless).
+    horizon : float
+        Simulated time, s, for the settling time from the linear initial response.
 
-    Returns:
-        dict: ``eigenvalues`` ([re, im], continuous-equivalent s = log(z)/T when sampled; also
+    Returns
+    -------
+    dict
+        ``eigenvalues`` ([re, im], continuous-equivalent s = log(z)/T when sampled; also
         ``eigenvalues_z``), ``stable``, ``decay_rate`` (1/s: -max Re s, the slowest mode),
         ``slowest`` ([re, im]), ``time_constant`` (s), ``settling_time_rule`` (s: ln(1/band) /
         decay rate, the slowest mode alone), ``settling_time_linear`` (s: last time the

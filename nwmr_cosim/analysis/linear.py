@@ -34,24 +34,34 @@ def plant_models(parameters=None, kind="circle", v=None, omega=None, fmu=None, p
                  fd_check=True):
     """Trim and linearise the plant FMU.
 
-    Args:
-        parameters: FMU parameters (dict, SI), e.g. ``CASES["payload"]`` or ``{"T_act": 0.02}``.
-        kind: "circle" (default: the paper's circle, v = 0.42 m/s, omega = 0.70 rad/s) or
-            "straight" (v = 0.42 m/s, omega = 0).
-        v, omega: override the trim speed (m/s) and yaw rate (rad/s).
-        fmu: path of the plant FMU (default: bundled); plant: an open ``PlantME`` to reuse
-            (its parameters are set to ``parameters``).
-        fd_check: also linearise by central finite differences and report the difference.
+    Parameters
+    ----------
+    parameters : dict or None
+        FMU parameters (SI units), e.g. ``CASES["payload"]`` or ``{"T_act": 0.02}``.
+    kind : str
+        "circle" (default: the paper's circle, v = 0.42 m/s, omega = 0.70 rad/s) or
+        "straight" (v = 0.42 m/s, omega = 0).
+    v, omega : float or None
+        Override the trim speed (m/s) and yaw rate (rad/s).
+    fmu : str or pathlib.Path or None
+        Path of the plant FMU (default: bundled).
+    plant : PlantME or None
+        An open ``PlantME`` to reuse (its parameters are set to ``parameters``).
+    fd_check : bool
+        Also linearise by central finite differences and report the difference.
 
-    Returns:
-        dict: ``op`` (OperatingPoint), ``full`` (control.StateSpace, all states, inputs
+    Returns
+    -------
+    dict
+        ``op`` (OperatingPoint), ``full`` (control.StateSpace, all states, inputs
         tau_R, tau_L, F_d, T_d, all outputs), ``fd`` (the same by finite differences, or None),
         ``fd_error`` (max abs difference of A, B, C, D), ``velocity`` (StateSpace tau -> (v,
         omega)).
 
-    Example:
-        >>> pl = plant_models(CASES["payload"])                   # doctest: +SKIP
-        >>> pl["velocity"].A                                      # 1/s
+    Examples
+    --------
+    >>> pl = plant_models(CASES["payload"])                   # doctest: +SKIP
+    >>> pl["velocity"].A                                      # 1/s
     """
     v = CIRCLE["radius"] * CIRCLE["omega"] if v is None else v
     omega = CIRCLE["omega"] if omega is None else omega
@@ -77,11 +87,15 @@ def plant_models(parameters=None, kind="circle", v=None, omega=None, fmu=None, p
 def input_map(pi=None):
     """Bu (2x2): wheel torques (N.m) per unit controller output u, probed from the PI object.
 
-    Args:
-        pi: ``PIVelocityLoop`` (default: the paper's, output="acceleration").
+    Parameters
+    ----------
+    pi : PIVelocityLoop or None
+        Default: the paper's, output="acceleration".
 
-    Returns:
-        numpy array, column j = (tau_R, tau_L) for u = e_j (N.m per m/s^2 and per rad/s^2 for
+    Returns
+    -------
+    numpy.ndarray
+        2x2, column j = (tau_R, tau_L) for u = e_j (N.m per m/s^2 and per rad/s^2 for
         "acceleration"; per N and per N.m for "force").
     """
     pi = _pi_default(pi)
@@ -97,15 +111,23 @@ def input_map(pi=None):
 def pi_controller(pi=None, sampled=False, computation_delay=False, pade_order=3):
     """One channel of the PI (59) as a transfer function e -> u.
 
-    Args:
-        pi: ``PIVelocityLoop`` (gains kP, kI, period T).
-        sampled: False: C(s) = kP + kI/s; True: the controller's discrete rule
-            ``pi.discrete_tf()`` with sampling time T.
-        computation_delay: append one sample of delay (z^-1, or a Pade approximant of
-            e^{-sT} of order ``pade_order`` in continuous time).
+    Parameters
+    ----------
+    pi : PIVelocityLoop or None
+        Gains kP, kI, period T, s (default: the paper's).
+    sampled : bool
+        False: C(s) = kP + kI/s; True: the controller's discrete rule
+        ``pi.discrete_tf()`` with sampling time T.
+    computation_delay : bool
+        Append one sample of delay (z^-1, or a Pade approximant of
+        e^{-sT} of order ``pade_order`` in continuous time).
+    pade_order : int
+        Order of that Pade approximant.
 
-    Returns:
-        control.TransferFunction.
+    Returns
+    -------
+    control.TransferFunction
+        e -> u (unit of u per m/s or rad/s of velocity error).
     """
     pi = _pi_default(pi)
     T = pi.period
@@ -125,14 +147,24 @@ def pi_controller(pi=None, sampled=False, computation_delay=False, pade_order=3)
 class InnerLoop:
     """The PI inner loop as python-control objects.
 
-    Attributes:
-        G: loop plant u -> (v, omega) (StateSpace; discrete if sampled).
-        K: diagonal PI controller e -> u (StateSpace).
-        L: MIMO loop G K at the plant output.
-        S, T: output sensitivity and complementary sensitivity (T: (v_d, omega_d) -> (v, omega)).
-        channels: dict "v"/"omega" -> SISO loop-at-a-time transfer (other channel closed).
-        sampled, dt: whether discrete, and the sampling time (s; 0 for continuous).
-        description: dict describing the case (computation delay, lag, pi output).
+    Attributes
+    ----------
+    G : control.StateSpace
+        Loop plant u -> (v, omega) (m/s, rad/s; discrete if sampled).
+    K : control.StateSpace
+        Diagonal PI controller e -> u.
+    L : control.StateSpace
+        MIMO loop G K at the plant output.
+    S, T : control.StateSpace
+        Output sensitivity and complementary sensitivity (T: (v_d, omega_d) -> (v, omega)).
+    channels : dict
+        "v"/"omega" -> SISO loop-at-a-time transfer (other channel closed).
+    sampled : bool
+        Whether discrete.
+    dt : float
+        The sampling time, s (0 for continuous).
+    description : dict
+        Describes the case (computation delay, lag, pi output).
     """
     G: object
     K: object
@@ -148,20 +180,28 @@ class InnerLoop:
 def inner_loop(plant_velocity, pi=None, sampled=False, computation_delay=False, pade_order=3):
     """Build the PI inner loop on a linearised velocity plant.
 
-    Args:
-        plant_velocity: continuous StateSpace tau (tau_R, tau_L) -> (v, omega), from
-            ``plant_models(...)["velocity"]`` (includes the lag states if T_act > 0).
-        pi: ``PIVelocityLoop`` (default: paper gains kP = 30, kI = 250, T = 0.01 s,
-            u = acceleration).
-        sampled: ZOH-sample the plant (``control.c2d``) and use the discrete PI.
-        computation_delay: one sample of delay at the controller output.
+    Parameters
+    ----------
+    plant_velocity : control.StateSpace
+        Continuous, tau (tau_R, tau_L; N.m) -> (v, omega; m/s, rad/s), from
+        ``plant_models(...)["velocity"]`` (includes the lag states if T_act > 0).
+    pi : PIVelocityLoop or None
+        Default: paper gains kP = 30, kI = 250, T = 0.01 s, u = acceleration.
+    sampled : bool
+        ZOH-sample the plant (``control.c2d``) and use the discrete PI.
+    computation_delay : bool
+        One sample of delay at the controller output.
+    pade_order : int
+        Order of the Pade approximant of that delay in continuous time (``pi_controller``).
 
-    Returns:
-        InnerLoop.
+    Returns
+    -------
+    InnerLoop
 
-    Example:
-        >>> loop = inner_loop(pl["velocity"], sampled=True)      # doctest: +SKIP
-        >>> control.poles(loop.T)                                # closed-loop poles (z-plane)
+    Examples
+    --------
+    >>> loop = inner_loop(pl["velocity"], sampled=True)      # doctest: +SKIP
+    >>> control.poles(loop.T)                                # closed-loop poles (z-plane)
     """
     pi = _pi_default(pi)
     Bu = input_map(pi)
@@ -210,21 +250,27 @@ def _stable(sys):
 def margins(L, epsw=EPSW):
     """Gain, phase and delay margins of a SISO loop transfer.
 
-    Args:
-        L: SISO loop transfer (continuous or discrete).
-        epsw: crossings below this frequency (rad/s) are ignored (as static gain).
+    Parameters
+    ----------
+    L : control.LTI
+        SISO loop transfer (continuous or discrete).
+    epsw : float
+        Crossings below this frequency (rad/s) are ignored (as static gain).
 
-    Returns:
-        dict: gm (gain increase tolerated, >1, None = infinite), gm_db, w_pc (rad/s) of it;
+    Returns
+    -------
+    dict
+        gm (gain increase tolerated, >1, None = infinite), gm_db, w_pc (rad/s) of it;
         gm_lower (gain decrease tolerated, <1, None if none) and w_pc_lower; pm_deg (smallest
         phase margin), w_gc (rad/s, the crossover of that margin), delay_margin_s
         (min PM / w_gc over crossovers, s), ms (sensitivity peak 1/min|1 + L|, from
         python-control's sm and a frequency grid). Lower gain margins below GM_LOWER_FLOOR
         (-60 dB) are dropped (DC artefacts of the double integrator in the sampled loop).
 
-    Example:
-        >>> margins(control.tf([30, 250], [1, 0, 0]))["pm_deg"]   # integrator + PI
-        74.98...
+    Examples
+    --------
+    >>> margins(control.tf([30, 250], [1, 0, 0]))["pm_deg"]   # integrator + PI
+    74.98...
     """
     with warnings.catch_warnings():
         # 'best' may fall back to 'frd' for discrete loops and says so; the result is checked below
@@ -323,13 +369,17 @@ def _step_info(sys, dt):
 def loop_metrics(loop, omega=None):
     """Every number of one inner-loop case.
 
-    Args:
-        loop: InnerLoop.
-        omega: frequencies (rad/s) for the singular values (default logspace(-2, 3) and,
-            for a sampled loop, up to the Nyquist frequency pi/T).
+    Parameters
+    ----------
+    loop : InnerLoop
+    omega : array_like or None
+        Frequencies (rad/s) for the singular values (default logspace(-2, 3) and,
+        for a sampled loop, up to the Nyquist frequency pi/T).
 
-    Returns:
-        dict: ``stable``, ``closed_loop_poles`` ([re, im] pairs; z-plane if sampled, with
+    Returns
+    -------
+    dict
+        ``stable``, ``closed_loop_poles`` ([re, im] pairs; z-plane if sampled, with
         ``closed_loop_poles_s`` = log(z)/T), per channel (``channels`` "v", "omega": margins,
         crossover ``w_gc``, ``bandwidth`` (rad/s), ``step`` = control.step_info of T_ii),
         ``mimo``: peak singular values of L, S (= MIMO Ms), T and the frequencies of the
@@ -390,13 +440,29 @@ def stability_sweep(factors=None, pi=None, sampled=True, pm_min=30.0, kind="circ
     FMU. Along each direction the first factor (going outward from 1) where the loop is
     unstable or min PM < pm_min is located by bisection in log f.
 
-    Args:
-        factors: grid of factors (default logspace(-1.5, 1.5, 31): 0.03 ... 32).
-        pi: PIVelocityLoop; sampled: discrete (default) or continuous loop; pm_min: deg.
-        kind: operating point ("circle" or "straight"); refine: bisection steps.
+    Parameters
+    ----------
+    factors : array_like or None
+        Grid of factors, dimensionless (default logspace(-1.5, 1.5, 31): 0.03 ... 32).
+    pi : PIVelocityLoop or None
+        Default: the paper's.
+    sampled : bool
+        Discrete (default) or continuous loop.
+    pm_min : float
+        Smallest acceptable phase margin, deg.
+    kind : str
+        Operating point ("circle" or "straight").
+    fmu : str or pathlib.Path or None
+        Plant FMU (default: bundled); not used when ``plant`` is given.
+    refine : int
+        Bisection steps.
+    plant : PlantME or None
+        An open ``PlantME`` to reuse (default: one opened and closed here).
 
-    Returns:
-        dict with, for "mass" and "inertia": ``grid`` (factor, stable, pm_deg rows) and
+    Returns
+    -------
+    dict
+        For "mass" and "inertia": ``grid`` (factor, stable, pm_deg rows) and
         ``limits``: ``pm_below_min_low`` / ``pm_below_min_high`` (the factor below / above
         which PM < pm_min or unstable; None if not within the grid), ``unstable_low`` /
         ``unstable_high`` (where stability is lost; None if not within the grid).

@@ -20,14 +20,15 @@ the operating point (phi enters only the x, y rows). The lag states tau_R_lag, t
 frozen (derivative 0, no effect on anything) when the FMU parameter T_act = 0: they are
 dropped from the linear model then and kept when T_act > 0.
 
-Example:
-    >>> from nwmr_cosim.analysis.linearize import PlantME, trim
-    >>> with PlantME() as plant:                                 # doctest: +SKIP
-    ...     op = trim(plant, "circle", v=0.42, omega=0.70)
-    ...     sys = plant.linearize(op)                            # control.StateSpace
-    ...     sys_fd = plant.linearize(op, method="fd")
-    >>> op.inputs["tau_R"], sys.A.shape                          # doctest: +SKIP
-    (0.0116..., (7, 7))
+Examples
+--------
+>>> from nwmr_cosim.analysis.linearize import PlantME, trim
+>>> with PlantME() as plant:                                 # doctest: +SKIP
+...     op = trim(plant, "circle", v=0.42, omega=0.70)
+...     sys = plant.linearize(op)                            # control.StateSpace
+...     sys_fd = plant.linearize(op, method="fd")
+>>> op.inputs["tau_R"], sys.A.shape                          # doctest: +SKIP
+(0.0116..., (7, 7))
 """
 
 from __future__ import annotations
@@ -58,13 +59,20 @@ TRIM_KINDS = ("straight", "circle")
 class OperatingPoint:
     """A trim of the plant.
 
-    Attributes:
-        kind: "straight" or "circle".
-        states: dict state name -> value (SI: m, rad, m/s, rad/s, N.m).
-        inputs: dict input name -> value (tau_R, tau_L in N.m, F_d in N, T_d in N.m).
-        parameters: the FMU parameters the trim was computed for (only those changed).
-        residual: max |v'|, |omega'| (and lag derivatives) at the trim (m/s^2, rad/s^2).
-        iterations: Newton iterations used.
+    Attributes
+    ----------
+    kind : str
+        "straight" or "circle".
+    states : dict
+        State name -> value (SI: m, rad, m/s, rad/s, N.m).
+    inputs : dict
+        Input name -> value (tau_R, tau_L in N.m, F_d in N, T_d in N.m).
+    parameters : dict
+        The FMU parameters the trim was computed for (only those changed; SI units).
+    residual : float
+        max |v'|, |omega'| (and lag derivatives) at the trim (m/s^2, rad/s^2).
+    iterations : int
+        Newton iterations used.
     """
     kind: str
     states: dict
@@ -86,17 +94,21 @@ def _as_parray(a):
 class PlantME:
     """The plant FMU instantiated for model exchange, for evaluation and linearisation.
 
-    Args:
-        fmu: path of the FMI 2.0 plant FMU (default: the bundled one, ``plant.bundled_fmu(fmi_version=2)``).
-        parameters: dict of FMU parameter values (SI units), e.g. ``{"dm": 3.6, "dI": 0.01}``.
-
     Use as a context manager (or call ``close()``) so the instance is freed and the extracted
     FMU directory removed. ``set_parameters`` re-initialises the instance with new parameters.
 
-    Example:
-        >>> with PlantME(parameters={"dm": 3.6, "dI": 0.01}) as p:      # doctest: +SKIP
-        ...     p.derivatives({"v": 0.4}, {"tau_R": 0.0})["v"]
-        0.0
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or None
+        Path of the FMI 2.0 plant FMU (default: the bundled one, ``fmi.plant.bundled_fmu(fmi_version=2)``).
+    parameters : dict or None
+        FMU parameter values (SI units), e.g. ``{"dm": 3.6, "dI": 0.01}``.
+
+    Examples
+    --------
+    >>> with PlantME(parameters={"dm": 3.6, "dI": 0.01}) as p:      # doctest: +SKIP
+    ...     p.derivatives({"v": 0.4}, {"tau_R": 0.0})["v"]
+    0.0
     """
 
     def __init__(self, fmu=None, parameters=None):
@@ -229,16 +241,24 @@ class PlantME:
                   eps=1e-6):
         """(A, B, C, D) as numpy arrays at operating point op.
 
-        Args:
-            op: OperatingPoint (or a dict with "states" and "inputs").
-            method: "directional" (fmi2GetDirectionalDerivative, exact) or "fd" (central
-                finite differences of fmi2GetDerivatives / fmi2GetReal, step
-                eps * max(1, |value|)).
-            inputs, outputs: names (sequence).
-            states: state names kept (default ``linear_states()``).
-            eps: relative finite-difference step (only for "fd").
+        Parameters
+        ----------
+        op : OperatingPoint or dict
+            The operating point (a dict needs "states" and "inputs").
+        method : str
+            "directional" (fmi2GetDirectionalDerivative, exact) or "fd" (central
+            finite differences of fmi2GetDerivatives / fmi2GetReal, step
+            eps * max(1, |value|)).
+        inputs, outputs : sequence of str
+            Input and output names.
+        states : sequence of str or None
+            State names kept (default ``linear_states()``).
+        eps : float
+            Relative finite-difference step, dimensionless (only for "fd").
 
-        Returns:
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray)
             A (n x n, 1/s), B (n x m), C (p x n), D (p x m) in SI units.
         """
         states = list(states) if states is not None else self.linear_states()
@@ -279,16 +299,24 @@ class PlantME:
                   eps=1e-6, name=None):
         """The plant linearised at op as a ``control.StateSpace`` with named signals.
 
-        Args: as ``jacobians``; name: system name (default "plant_<kind>_<method>").
+        Parameters
+        ----------
+        op, method, inputs, outputs, states, eps
+            As ``jacobians``.
+        name : str or None
+            System name (default "plant_<kind>_<method>").
 
-        Returns:
-            control.StateSpace, continuous time: d(dx)/dt = A dx + B du, dy = C dx + D du,
+        Returns
+        -------
+        control.StateSpace
+            Continuous time: d(dx)/dt = A dx + B du, dy = C dx + D du,
             states/inputs/outputs named after the FMU variables (SI units).
 
-        Example:
-            >>> sys = plant.linearize(op)                          # doctest: +SKIP
-            >>> sys.state_labels[:5]                               # doctest: +SKIP
-            ['x', 'y', 'phi', 'v', 'omega']
+        Examples
+        --------
+        >>> sys = plant.linearize(op)                          # doctest: +SKIP
+        >>> sys.state_labels[:5]                               # doctest: +SKIP
+        ['x', 'y', 'phi', 'v', 'omega']
         """
         states = list(states) if states is not None else self.linear_states()
         A, B, C, D = self.jacobians(op, method, inputs, outputs, states, eps)
@@ -304,20 +332,33 @@ def trim(plant, kind="circle", v=0.42, omega=0.70, phi=0.0, tol=1e-12, max_iter=
     wheel torques tau_R, tau_L by Newton's method with the FMU's directional derivatives, at
     constant forward speed v and yaw rate omega (F_d = T_d = 0).
 
-    Args:
-        plant: a ``PlantME`` (its parameters, e.g. payload dm/dI, apply).
-        kind: "straight" (omega forced to 0) or "circle".
-        v: forward speed (m/s); omega: yaw rate (rad/s, ignored for "straight");
-        phi: heading (rad) at which the posture states are set (x = y = 0).
-        tol: residual tolerance on |v'|, |omega'| (m/s^2, rad/s^2).
+    Parameters
+    ----------
+    plant : PlantME
+        Its parameters (e.g. payload dm/dI) apply.
+    kind : str
+        "straight" (omega forced to 0) or "circle".
+    v : float
+        Forward speed, m/s.
+    omega : float
+        Yaw rate, rad/s (ignored for "straight").
+    phi : float
+        Heading, rad, at which the posture states are set (x = y = 0).
+    tol : float
+        Residual tolerance on |v'|, |omega'| (m/s^2, rad/s^2).
+    max_iter : int
+        Newton iterations before the trim is given up (FMUError).
 
-    Returns:
-        OperatingPoint with states (x, y, phi, v, omega, theta_R = theta_L = 0 and the lag
+    Returns
+    -------
+    OperatingPoint
+        With states (x, y, phi, v, omega, theta_R = theta_L = 0 and the lag
         states) and inputs (tau_R, tau_L in N.m, F_d = T_d = 0).
 
-    Example:
-        >>> op = trim(plant, "circle", v=0.42, omega=0.70)        # doctest: +SKIP
-        >>> op.inputs["tau_R"] + op.inputs["tau_L"]               # = r m h omega^2 (N.m)
+    Examples
+    --------
+    >>> op = trim(plant, "circle", v=0.42, omega=0.70)        # doctest: +SKIP
+    >>> op.inputs["tau_R"] + op.inputs["tau_L"]               # = r m h omega^2 (N.m)
     """
     if kind not in TRIM_KINDS:
         raise UserError(f"trim kind = {kind!r} is out of range; allowed: 'straight', 'circle'")
@@ -367,12 +408,19 @@ def velocity_subsystem(sys, inputs=("tau_R", "tau_L"), outputs=("v", "omega")):
     The velocity (and lag) states do not depend on the posture or encoder states (checked:
     the corresponding block of A must be zero), so they form a subsystem of their own.
 
-    Args:
-        sys: the ``control.StateSpace`` of ``PlantME.linearize`` (named states).
-        inputs: input names kept; outputs: output names (states v, omega and their outputs).
+    Parameters
+    ----------
+    sys : control.StateSpace
+        The linearisation of ``PlantME.linearize`` (named states).
+    inputs : sequence of str
+        Input names kept.
+    outputs : sequence of str
+        Output names kept (states v, omega and their outputs).
 
-    Returns:
-        control.StateSpace with states v, omega (+ tau_R_lag, tau_L_lag if present).
+    Returns
+    -------
+    control.StateSpace
+        States v, omega (+ tau_R_lag, tau_L_lag if present); SI units.
     """
     names = list(sys.state_labels)
     keep = [n for n in names if n in ("v", "omega") + LAG_STATES]

@@ -39,15 +39,28 @@ def cosimulate(controller, trajectory, duration, initial=None, parameters=None, 
     At t_n = n h: read outputs, ``tau = controller.step(t_n, x, y, phi, v, omega, ref(t_n))``,
     set tau_R, tau_L (held over the step), ``doStep(t_n, h)``.
 
-    Args:
-        controller: object with ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)``.
-        trajectory: object with ``sample(t)`` (RefSample), or None (ref passed as None).
-        duration: s; initial: dict of FMU start parameters (x0, y0, phi0, v0, omega0);
-        parameters: other FMU parameters; step: h (s).
+    Parameters
+    ----------
+    controller : object
+        With ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)`` (N.m).
+    trajectory : object or None
+        With ``sample(t)`` (RefSample), or None (ref passed as None).
+    duration : float
+        Run length, s.
+    initial : dict or None
+        FMU start parameters (x0, y0, phi0, v0, omega0; m, m, rad, m/s, rad/s).
+    parameters : dict or None
+        Other FMU parameters (SI units).
+    fmu : str or pathlib.Path or None
+        Plant FMU (default: the bundled FMI 2 one).
+    step : float
+        h, s.
 
-    Returns:
-        dict of numpy arrays: t, x, y, phi, v, omega, tau_R, tau_L (at the communication
-        points, n = 0 .. N).
+    Returns
+    -------
+    dict
+        numpy arrays t (s), x, y (m), phi (rad), v (m/s), omega (rad/s), tau_R, tau_L (N.m)
+        at the communication points, n = 0 .. N.
     """
     if fmu is None:
         fmu = bundled_fmu(2)
@@ -102,10 +115,29 @@ def nonlinear_velocity_step(dv=0.01, domega=0.0, duration=1.0, parameters=None, 
     omega_r + domega). The linear prediction is the step response of the sampled closed loop
     T (``inner_loop(..., sampled=True)``) at the same sample times.
 
-    Returns:
-        dict: t, v_nl, omega_nl, v_lin, omega_lin (deviations from trim, arrays) and
-        ``max_error`` (max |nonlinear - linear| over both channels, m/s or rad/s),
-        ``rel_error`` (max_error / step size), ``step``.
+    Parameters
+    ----------
+    dv : float
+        Step of the speed command, m/s.
+    domega : float
+        Step of the yaw-rate command, rad/s.
+    duration : float
+        Run length, s.
+    parameters : dict or None
+        FMU parameters (SI units).
+    pi : PIVelocityLoop or None
+        The PI (a copy is used; default: the paper's).
+    kind : str
+        Trim: "circle" or "straight".
+    fmu : str or pathlib.Path or None
+        Plant FMU (default: bundled).
+
+    Returns
+    -------
+    dict
+        t (s), v_nl, omega_nl, v_lin, omega_lin (deviations from trim, arrays, m/s and
+        rad/s) and ``max_error`` (max |nonlinear - linear| over both channels, m/s or rad/s),
+        ``rel_error`` (max_error / step size), ``step``, ``kind``.
     """
     pi = copy.deepcopy(pi) if pi is not None else PIVelocityLoop()
     pl = plant_models(parameters, kind, fmu=fmu, fd_check=False)
@@ -138,13 +170,25 @@ def fit_decay_rate(t, signals, t0, t1, order=3, stride=10):
     log-linear fit of the norm over the window is returned too: its slope is biased by the
     ripple a complex pair puts on the norm, the Prony estimate is not.
 
-    Args:
-        t: uniformly spaced times (s); signals: array (n_components, len(t)) or 1-D;
-        t0, t1: window (s); order: recurrence order (modes fitted); stride: samples per lag.
+    Parameters
+    ----------
+    t : array_like
+        Uniformly spaced times, s.
+    signals : array_like
+        (n_components, len(t)) or 1-D.
+    t0, t1 : float
+        The window, s.
+    order : int
+        Recurrence order (modes fitted).
+    stride : int
+        Samples per lag.
 
-    Returns:
-        dict: sigma (1/s, slowest mode), omega (rad/s, its frequency, 0 if real),
-        sigma_loglinear (1/s, slope of log ||signals|| over the window), roots (s-plane).
+    Returns
+    -------
+    dict
+        sigma (1/s, slowest mode), omega (rad/s, its frequency, 0 if real),
+        sigma_loglinear (1/s, slope of log ||signals|| over the window), roots (s-plane,
+        [re, im] in 1/s and rad/s).
     """
     t = np.asarray(t, float)
     Y = np.atleast_2d(np.asarray(signals, float))
@@ -178,8 +222,27 @@ def nonlinear_circle_decay(controller=None, offset=1e-3, duration=20.0, window=N
     mode to 90 % of the run) by ``fit_decay_rate`` (Prony fit of x_e, y_e, phi_e; the
     log-linear slope of ||p_e|| is reported beside it).
 
-    Returns:
-        dict: predicted (decay rate of the slowest cascade eigenvalue, 1/s) and
+    Parameters
+    ----------
+    controller : CKC or RSMKC or None
+        The law (a copy is used; default ``CKC()``).
+    offset : float
+        Initial offset, m.
+    duration : float
+        Run length, s.
+    window : (float, float) or None
+        Fit window, s (default above).
+    parameters : dict or None
+        FMU parameters (SI units).
+    fmu : str or pathlib.Path or None
+        Plant FMU (default: bundled).
+    sampled : bool
+        Predict from the sampled (ZOH) cascade, else from the continuous one.
+
+    Returns
+    -------
+    dict
+        predicted (decay rate of the slowest cascade eigenvalue, 1/s) and
         predicted_omega (its frequency, rad/s), measured / measured_omega (Prony fit of the
         co-simulated p_e), measured_loglinear, rel_error (of the decay rate), window, t,
         e_norm (arrays), eigenvalues.

@@ -53,14 +53,24 @@ LOOP_VARIANTS = {
 def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=True, fmu=None):
     """Run the whole analysis; return (results dict for analysis.json, objects dict).
 
-    Args:
-        actuator_lag: T_act (s) of the "with actuator lag" variant (FMU parameter T_act).
-        sweep_factors, sweep_refine: grid and bisection steps for ``stability_sweep``
-            (default: its own).
-        validate: run the two nonlinear co-simulation checks.
+    Parameters
+    ----------
+    actuator_lag : float
+        T_act, s, of the "with actuator lag" variant (FMU parameter T_act).
+    sweep_factors : array_like or None
+        Grid of mass and inertia factors for ``stability_sweep`` (default: its own).
+    sweep_refine : int
+        Bisection steps for ``stability_sweep``.
+    validate : bool
+        Run the two nonlinear co-simulation checks.
+    fmu : str or pathlib.Path or None
+        Plant FMU (default: bundled).
 
-    Returns:
-        (results, objects): results holds only JSON-able numbers; objects holds the
+    Returns
+    -------
+    (dict, dict)
+        (results, objects): results holds only JSON-able numbers (units as the functions
+        that make them: ``loop_metrics``, ``cascade_metrics``, ...); objects holds the
         python-control systems (plants, loops, cascades) keyed like results.
     """
     pi = PIVelocityLoop()
@@ -147,11 +157,17 @@ def _fig(title=None):
 def write_plots(out, res, obj):
     """Bode, Nyquist, singular-value, step, sweep and cascade-decay PNGs (atomic writes).
 
-    Args:
-        out: output directory (pathlib.Path); res, obj: the two dicts of ``analyze``.
+    Parameters
+    ----------
+    out : pathlib.Path
+        Output directory.
+    res, obj : dict
+        The two dicts of ``analyze``.
 
-    Returns:
-        list of file names written.
+    Returns
+    -------
+    list of str
+        File names written.
     """
     files = []
     loops = obj["inner_loop"]

@@ -12,8 +12,10 @@ class UserError(Exception):
 class FMUError(RuntimeError):
     """An FMU call returned an error status.
 
-    Attributes:
-        log: the text the FMU logged before and during the failing call.
+    Attributes
+    ----------
+    log : str
+        The text the FMU logged before and during the failing call.
     """
 
     def __init__(self, message, log=""):
@@ -28,8 +30,10 @@ class EnvironmentFailure(RuntimeError):
     Never recorded as a sample's result; the CLI prints the one-line message and exits with
     code 1 (a resume runs what was not recorded).
 
-    Attributes:
-        worker: the worker it happened on ("host:pid", a dask address) or None.
+    Attributes
+    ----------
+    worker : str or None
+        The worker it happened on ("host:pid", a dask address) or None.
     """
 
     def __init__(self, message, worker=None):

@@ -38,16 +38,13 @@ Primitives (floats: exact definitions below, SX: the same selects):
     rnd(x)      x rounded to the nearest integer (floor(x + 0.5); ties, never hit where it
                 is used, go up)
 
-Example:
-    >>> from nwmr_cosim.core import ops
-    >>> ops.FLOAT.sat(0.02, 0.04), ops.FLOAT.sgn(-3.0), ops.FLOAT.sig(-4.0, 0.5)
-    (0.5, -1.0, -2.0)
-    >>> ops.FLOAT.wrap(-math.pi) == math.pi
-    True
-
 Examples
 --------
 >>> from nwmr_cosim.core import ops
+>>> ops.FLOAT.sat(0.02, 0.04), ops.FLOAT.sgn(-3.0), ops.FLOAT.sig(-4.0, 0.5)
+(0.5, -1.0, -2.0)
+>>> ops.FLOAT.wrap(-math.pi) == math.pi
+True
 >>> ops.sat(0.5, 1.0), ops.sat(3.0, 1.0), ops.sgn(-2.0)    # sat of (55), layer 1.0
 (0.5, 1.0, -1.0)
 """

@@ -8,10 +8,11 @@ the instance's componentEnvironment (a key into a table of weak references) to i
 ``_log_message(status, category, message)``. Every FMI 2 instance this package creates gets
 its callbacks from ``callbacks(owner)``; none registers a logger of its own.
 
-Example:
-    >>> cb, key = callbacks(self)            # doctest: +SKIP
-    >>> fmu.instantiate(callbacks=cb)        # doctest: +SKIP
-    >>> release(key)                         # after fmi2FreeInstance
+Examples
+--------
+>>> cb, key = callbacks(self)            # doctest: +SKIP
+>>> fmu.instantiate(callbacks=cb)        # doctest: +SKIP
+>>> release(key)                         # after fmi2FreeInstance
 """
 
 from __future__ import annotations

@@ -4,15 +4,11 @@
 for and keeps it in a cache keyed by a hash of those sources, so an edited model is rebuilt
 and an unchanged one is not.
 
-Example:
-    >>> from nwmr_cosim.fmi.plant import bundled_fmu
-    >>> path = bundled_fmu(fmi_version=2)       # doctest: +SKIP
-
 Examples
 --------
 >>> import os
 >>> from nwmr_cosim.fmi.plant import bundled_fmu
->>> os.path.basename(bundled_fmu(2))
+>>> os.path.basename(bundled_fmu(fmi_version=2))
 'NWMRPlant-fmi2.fmu'
 """
 
@@ -37,16 +33,22 @@ def cache_dir():
 def bundled_fmu(fmi_version=2):
     """Path of the plant FMU (model exchange + co-simulation), built on first use.
 
-    Args:
-        fmi_version: 2 or 3.
+    Parameters
+    ----------
+    fmi_version : int
+        2 or 3.
 
-    Returns:
-        pathlib.Path of `NWMRPlant-fmi<fmi_version>.fmu`.
+    Returns
+    -------
+    pathlib.Path
+        Path of `NWMRPlant-fmi<fmi_version>.fmu`.
 
-    Raises:
-        UserError: the FMU cannot be built (no C compiler, a compiler error) or the cache
-            directory cannot be written; the message names the directory and
-            $NWMR_COSIM_CACHE, which moves it.
+    Raises
+    ------
+    UserError
+        The FMU cannot be built (no C compiler, a compiler error) or the cache
+        directory cannot be written; the message names the directory and
+        $NWMR_COSIM_CACHE, which moves it.
     """
     if fmi_version not in FMI_VERSIONS:
         raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")

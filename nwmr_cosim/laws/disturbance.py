@@ -11,11 +11,12 @@ A disturbance is (kind, channel, amplitude, t_start, t_end, frequency):
   channel "F_d", "T_d" or "both". The window edges have a tolerance of 1e-9 s, so a sample
   time computed as n h is inside the window it should be.
 
-Example:
-    >>> src = DisturbanceSource(kinds=("halfsine",), channels=("both",), amplitude=(6.0,),
-    ...                         t_start=(12.0,), t_end=(12.5,), frequency=(1.0,))
-    >>> src.sample(12.25)                  # (F_d in N, T_d in N.m)
-    (6.0, 6.0)
+Examples
+--------
+>>> src = DisturbanceSource(kinds=("halfsine",), channels=("both",), amplitude=(6.0,),
+...                         t_start=(12.0,), t_end=(12.5,), frequency=(1.0,))
+>>> src.sample(12.25)                  # (F_d in N, T_d in N.m)
+(6.0, 6.0)
 """
 
 from __future__ import annotations

@@ -206,12 +206,17 @@ class RunResult:
 class Master:
     """Loads a plant FMU once and runs closed loops on it.
 
-    Args:
-        fmu: path of a plant FMU with the contract variables (None: the bundled plant).
-        fmi_version: 2 or 3 (used for the bundled plant; a user FMU's own version is read from
-            its modelDescription.xml).
-        names: optional map contract name -> variable name in the FMU.
-        instance_name: FMI instance name.
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or None
+        Path of a plant FMU with the contract variables (None: the bundled plant).
+    fmi_version : int
+        2 or 3 (used for the bundled plant; a user FMU's own version is read from
+        its modelDescription.xml).
+    names : dict or None
+        Optional map contract name -> variable name in the FMU.
+    instance_name : str
+        FMI instance name.
     """
 
     def __init__(self, fmu=None, fmi_version=2, names=None, instance_name="plant"):
@@ -313,19 +318,40 @@ class Master:
             record_diagnostics=True, t0=0.0, references=None):
         """One closed-loop run; returns a RunResult (status "failed" on divergence/FMU error).
 
-        Args:
-            controller: object with step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L), reset().
-            trajectory: object with sample(t) -> RefSample.
-            duration: run length (s); N = round(duration / step) steps.
-            step: communication step = controller period (s).
-            parameters: plant parameters {contract name: value} (x0, y0, phi0 come from offset).
-            offset: initial posture minus the reference posture at t0 (m, m, rad).
-            disturbance: None or (F_d, T_d) arrays of length N+1 sampled at t_n (N, N.m).
-            sensor: None or an object with noise_pos, noise_phi, noise_v, noise_omega, seed,
-                encoder_cpr and delay_steps (see scenarios.SensorSpec).
-            torque_limit: > 0 clips each commanded torque to +/- torque_limit (N.m).
-            references: None, or ``reference_grid(trajectory, N, step, t0)`` made earlier (the
-                runs of one scenario share it: sampling 2,001 points costs milliseconds).
+        Parameters
+        ----------
+        controller : object
+            With step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L) (N.m), reset().
+        trajectory : object
+            With sample(t) -> RefSample (t in s).
+        duration : float
+            Run length, s; N = round(duration / step) steps.
+        step : float
+            Communication step = controller period, s.
+        parameters : dict or None
+            Plant parameters {contract name: value} in the FMU's units (x0, y0, phi0 come
+            from offset).
+        offset : (float, float, float)
+            Initial posture minus the reference posture at t0 (m, m, rad).
+        disturbance : (numpy.ndarray, numpy.ndarray) or None
+            (F_d, T_d) arrays of length N+1 sampled at t_n (N, N.m).
+        sensor : object or None
+            An object with noise_pos, noise_phi, noise_v, noise_omega, seed,
+            encoder_cpr and delay_steps (see ``scenario.scenario.SensorSpec``).
+        torque_limit : float
+            > 0 clips each commanded torque to +/- torque_limit (N.m); 0: no limit.
+        record_diagnostics : bool
+            Record the controller's diagnostics as columns of the result.
+        t0 : float
+            Start time, s.
+        references : ReferenceGrid or None
+            None, or ``reference_grid(trajectory, N, step, t0)`` made earlier (the
+            runs of one scenario share it: sampling 2,001 points costs milliseconds).
+
+        Returns
+        -------
+        RunResult
+            Status "failed" on divergence or an FMU error.
         """
         h = float(step)
         if not (h > 0 and math.isfinite(h)):
