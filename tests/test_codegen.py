@@ -7,6 +7,7 @@ and the float code); the worst relative difference is printed (pytest -s) for th
 
 import math
 import random
+import zlib
 
 import numpy as np
 import pytest
@@ -87,7 +88,9 @@ def test_sx_function_equals_float_path(name, kw):
     model = codegen.controller_model(name, **kw)
     ctrl = make_controller(name, **kw)
     nx = len(model.states)
-    rows, xs = _samples(N_SAMPLES, nx, name, seed=hash((name,) + tuple(kw.values())) % 1000)
+    # crc32, not hash(): str hashes are salted per process, and a failure must be replayable
+    seed = zlib.crc32(IDS[CONFIGS.index((name, kw))].encode())
+    rows, xs = _samples(N_SAMPLES, nx, name, seed=seed)
     T = np.array([[t for t, _ in rows]])
     U = np.array([u for _, u in rows]).T
     P = np.tile(_pvec(model)[:, None], (1, len(rows)))
@@ -96,8 +99,8 @@ def test_sx_function_equals_float_path(name, kw):
     ref_y, ref_x = zip(*(_python_step(ctrl, t, u, x) for (t, u), x in zip(rows, xs)))
     ref_y, ref_x = np.array(ref_y).T, np.array(ref_x).T.reshape(nx, len(rows))
     _record(f"SX {'/'.join(IDS[CONFIGS.index((name, kw))].split('-'))}", ref_y, Y)
-    np.testing.assert_array_equal(Y, ref_y)
-    np.testing.assert_array_equal(XN, ref_x)
+    np.testing.assert_array_equal(Y, ref_y, err_msg=f"outputs, _samples seed={seed}")
+    np.testing.assert_array_equal(XN, ref_x, err_msg=f"next states, _samples seed={seed}")
     # init(p) is the Python reset state
     ctrl.reset()
     np.testing.assert_array_equal(np.array(model.init(_pvec(model))).ravel(), ctrl.get_x())
