@@ -1,5 +1,6 @@
 """Result-file helpers (nwmr_cosim.core.io): JSON cleaning, TOML errors, atomic writes."""
 
+import errno
 import json
 import math
 import tomllib
@@ -7,6 +8,7 @@ import tomllib
 import numpy as np
 import pytest
 
+import nwmr_cosim.core.io as io_mod
 from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.core.io import atomic_write_json, json_safe, read_toml
 
@@ -38,12 +40,22 @@ def test_read_toml_names_file_line_and_column(tmp_path):
     assert read_toml(p) == {"a": 1, "t": {"b": "c"}}
 
 
-def test_atomic_write_leaves_no_partial_file(tmp_path):
+def test_atomic_write_leaves_no_partial_file(tmp_path, monkeypatch):
     target = tmp_path / "m.json"
     atomic_write_json(target, {"a": 1})
-    with pytest.raises(Exception):
-        atomic_write_json(target, {"bad": object()})      # not serialisable: fails mid-way
+    with pytest.raises(TypeError, match="Object of type object is not JSON serializable"):
+        atomic_write_json(target, {"bad": object()})      # not serialisable: fails before writing
     assert json.loads(target.read_text()) == {"a": 1}      # the old file stands
+    assert [p.name for p in tmp_path.iterdir()] == ["m.json"]
+    # a failure mid-way: the temporary file is written, then the disk fails before the rename
+
+    def no_space(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    with monkeypatch.context() as m:
+        m.setattr(io_mod.os, "fsync", no_space)
+        with pytest.raises(OSError, match="No space left on device"):
+            atomic_write_json(target, {"b": 2})
+    assert json.loads(target.read_text()) == {"a": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["m.json"]   # no temporary left behind
 
 

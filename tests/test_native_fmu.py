@@ -126,6 +126,7 @@ def test_binary_needs_no_python(native_fmus, version):
         assert "python" not in ldd.lower(), ldd
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_fmpy_compile_rebuilds(native_fmus, native, fmi2_log_proxy, tmp_path, version):
     """`fmpy compile` rebuilds the binary from sources/; the rebuilt FMU runs bit for bit the same."""
@@ -344,14 +345,23 @@ def test_wrong_guid_and_model_exchange_refused(native_fmus, fmi2_log_proxy, vers
     from fmpy.fmi3 import FMU3Model
     _, d, md = native_fmus["integrator", version]
     p = PlantInstance(version, "cs", d, md, log_proxy=fmi2_log_proxy, guid="{00000000-0000-0000-0000-000000000000}")
-    with pytest.raises(Exception):
+    # fmpy raises a bare Exception when fmi*Instantiate returns NULL: the type must be exactly
+    # that (not a subclass such as OSError from loading the library) and the FMU must say why
+    with pytest.raises(Exception, match="^Failed to instantiate") as refused:
         p.instantiate()
+    assert refused.type is Exception
     assert "does not match" in p.messages()
     p.fmu.freeLibrary()
     me = (FMU2Model if version == 2 else FMU3Model)(guid=md.guid, unzipDirectory=d,
                                                     modelIdentifier=md.coSimulation.modelIdentifier)
-    with pytest.raises(Exception):
-        me.instantiate()
+    p.log.clear()       # p's logger (its library is freed, its callbacks live on) hears the ME refusal
+    with pytest.raises(Exception, match="^Failed to instantiate") as refused:
+        if version == 2:
+            me.instantiate(callbacks=p._callbacks)
+        else:
+            me.instantiate(logMessage=p._log3)
+    assert refused.type is Exception
+    assert ("fmuType 0 is not provided" if version == 2 else "no model exchange interface") in p.messages()
     me.freeLibrary()
 
 
