@@ -70,6 +70,7 @@ def test_sampled_gain_margin_hand_derived(plants):
     assert an.margins(loop.channels["v"])["gm"] == pytest.approx(gm, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_sampling_shrinks_margins(plants):
     """ZOH adds a lag of about w T / 2 at the crossover; one computation delay another w T."""
     for kind in ("straight", "circle"):
@@ -120,6 +121,7 @@ def test_payload_lowers_v_crossover(plants):
     assert mp["w_gc"] < mn["w_gc"]
 
 
+@pytest.mark.slow
 def test_sweep_finds_sampled_gain_limit():
     """Lighter plant = higher loop gain: the sampled loop goes unstable at f_m = 1 / GM = 1/6.4.
     A coarse grid with a few bisection steps must bracket it."""
@@ -233,6 +235,7 @@ def test_cli_bad_output_dir(tmp_path):
     assert main(["analyze", "-o", str(f / "sub")]) == 2
 
 
+@pytest.mark.slow
 def test_cli_writes_results(tmp_path, monkeypatch):
     """The CLI writes analysis.json (finite numbers / null only), analysis.md and the PNGs;
     a reduced sweep and no co-simulation keep it short."""

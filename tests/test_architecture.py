@@ -220,6 +220,7 @@ def test_no_module_cycles():
     assert cycles(import_graph()) == []
 
 
+@pytest.mark.slow
 def test_every_package_has_a_row_and_imports_go_down_the_layers():
     layers = page_layers()
     pgraph = package_graph(import_graph())
@@ -229,14 +230,17 @@ def test_every_package_has_a_row_and_imports_go_down_the_layers():
     assert edges_against(layers, pgraph) == []
 
 
+@pytest.mark.slow
 def test_imports_inside_functions_are_heavy_or_give_a_reason():
     assert lazy_without_reason(_all_imports()) == []
 
 
+@pytest.mark.slow
 def test_no_module_imports_a_private_name_of_another():
     assert private_imports(_all_imports()) == []
 
 
+@pytest.mark.slow
 def test_the_named_edges_of_issue_10_and_18_are_gone():
     g = import_graph()
     assert "nwmr_cosim.sim.master" not in g["nwmr_cosim.scenario.scenario"]
@@ -255,6 +259,7 @@ def _planted(mod, src):
     return {mod: imports_of(mod, False, src, mods)}
 
 
+@pytest.mark.slow
 def test_a_planted_module_cycle_is_found():
     g = import_graph()
     low, high = "nwmr_cosim.controllers.base", "nwmr_cosim.sim.runner"
@@ -274,6 +279,7 @@ def test_a_planted_module_cycle_is_found():
     assert "nwmr_cosim.cli" in g2["nwmr_cosim.core.ops"]
 
 
+@pytest.mark.slow
 def test_a_planted_package_edge_against_the_layers_is_found():
     layers = page_layers()
     pg = package_graph(import_graph())
@@ -303,6 +309,7 @@ def test_a_planted_private_import_is_found():
         "nwmr_cosim.sim.runner:1 imports _tmp_name from nwmr_cosim.core.io"]
 
 
+@pytest.mark.slow
 def test_a_row_naming_no_package_and_a_missing_row_are_seen():
     layers = page_layers("| 0 | `nwmr_cosim.core` | x |\n| 1 | `nwmr_cosim.nothing` | y |\n")
     pg = package_graph(import_graph())

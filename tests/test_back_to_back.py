@@ -113,6 +113,7 @@ def _replay(fc, rows):
     return np.array(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_native_fmu_fed_the_recorded_inputs_reproduces_python_outputs(name, fmi_version,
@@ -140,7 +141,8 @@ def test_native_fmu_fed_the_recorded_inputs_reproduces_python_outputs(name, fmi_
     assert w == 0.0, f"{name} FMI {fmi_version}: not bit-identical, worst relative {w:.3g}"
 
 
-@pytest.mark.parametrize("name", CONTROLLERS)
+@pytest.mark.parametrize("name", [n if n == "AFNTSMDC" else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in CONTROLLERS])
 def test_closed_loop_native_metrics_equal_python(name, python_runs):
     m = runner.master_for(None, 2)
     with runner.MASTER_LOCK:
@@ -160,6 +162,7 @@ def test_closed_loop_native_metrics_equal_python(name, python_runs):
                 assert np.array_equal(nat.diagnostics[k], py.diagnostics[k], equal_nan=True)
 
 
+@pytest.mark.slow
 def test_closed_loop_fmi3_plant_and_controller(native_cache):
     """FMI 3 plant with FMI 3 controller FMUs (the backend follows the plant's version)."""
     sc = paper_scenarios()[0]
@@ -176,6 +179,7 @@ def test_closed_loop_fmi3_plant_and_controller(native_cache):
         runner.release_master()
 
 
+@pytest.mark.slow
 def test_scenario_gains_are_fmu_parameters_not_a_rebuild(native_cache):
     """Non-default gains: the same FMU file (gains are parameters), the Python controller's
     result; a structural choice is a different FMU."""
@@ -237,6 +241,7 @@ def test_cache_build_is_atomic_and_reused(native_cache, tmp_path, monkeypatch):
     assert p1.stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_cli_run_backend_native_writes_the_python_metrics(native_cache, tmp_path, capsys):
     import json
     from nwmr_cosim.cli import main
@@ -256,6 +261,7 @@ def test_cli_run_backend_native_writes_the_python_metrics(native_cache, tmp_path
     assert "Traceback" not in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sweep_resume_never_mixes_backends(native_cache, tmp_path):
     from nwmr_cosim.sweep.sweep import config_from_dict, run_sweep
     doc = {"base": "offset", "controllers": ["CKC"], "samples": 2, "seed": 1, "scenario":
@@ -431,6 +437,7 @@ def test_a_loop_that_raises_does_not_leave_the_recorder_armed(native_cache):
         assert fc.recorded(10) == {}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fast", [True, False])
 def test_an_fmi3_controller_that_asks_to_terminate_stops_on_both_paths(native_cache, fast):
     """fmi3DoStep's terminateSimulation: the trampoline stops the sample (FMUError "requested

@@ -35,6 +35,7 @@ def _best_other_minus_afnt(ctrls, comp, key):
     return best - val["AFNTSMDC"]
 
 
+@pytest.mark.slow
 def test_paper_point_equals_paper(tmp_path, capsys):
     paper_dir, claims_dir = tmp_path / "paper", tmp_path / "claims"
     assert main(["paper", "--no-plots", "-o", str(paper_dir)]) == 0
@@ -78,6 +79,7 @@ def test_paper_point_equals_paper(tmp_path, capsys):
     assert sorted(p.name for p in claims_dir.glob("*.png")) == [f"claim{i}_heatmap.png" for i in (1, 2, 3, 4)]
 
 
+@pytest.mark.slow
 def test_two_point_grid_equals_run(tmp_path):
     from nwmr_cosim.paper import report
     from nwmr_cosim.claims.map import ClaimsGrid, grid_scenario, run_claims
@@ -117,6 +119,7 @@ def uninterrupted(tmp_path_factory):
     return grid, d
 
 
+@pytest.mark.slow
 def test_resume_after_stop_gives_the_same_claims(uninterrupted, tmp_path):
     from nwmr_cosim.claims.map import run_claims
     grid, full = uninterrupted
@@ -189,6 +192,7 @@ def test_lock_and_bad_input(tmp_path, capsys):
     assert not (tmp_path / "bad" / "runs.jsonl").exists()
 
 
+@pytest.mark.slow
 def test_a_lost_run_is_not_a_result(uninterrupted, tmp_path, monkeypatch):
     """An exception outside the co-simulation (here: injected) is not recorded; the point is
     incomplete (claims null) until --resume runs it."""
@@ -220,6 +224,7 @@ def _one_line(err):
     return "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path, monkeypatch):
     """ENOSPC on the 4th record: one EnvironmentFailure, the 3 records before it whole, the
     failed one cut back off; a resume gives the uninterrupted claims.json."""
@@ -248,6 +253,7 @@ def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path
     assert (d / "claims.json").read_bytes() == (full / "claims.json").read_bytes()
 
 
+@pytest.mark.slow
 def test_disk_full_writing_the_map_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
     from nwmr_cosim.claims import report as claims_report
     real = claims_report.atomic_write_json
@@ -265,6 +271,7 @@ def test_disk_full_writing_the_map_is_one_line_exit_1(tmp_path, monkeypatch, cap
     assert len((d / "runs.jsonl").read_text().splitlines()) == 12     # every run recorded
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_does_not_answer_leaves_no_store(tmp_path, capsys):
     """One line, exit 2, within --connect-timeout, and no runs.jsonl behind (which made the next
     call without --resume refuse the directory)."""
@@ -308,6 +315,7 @@ def test_the_fmu_content_is_part_of_the_run_key(tmp_path, monkeypatch):
     assert not set(b1) & {j["key"] for j in grid_jobs(bundled)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", ["0", "2"])
 def test_sigterm_stops_a_claims_map_cleanly(workers, tmp_path):
     """SIGTERM: one line, exit 130, workers shut down (no leaked semaphores), every record
@@ -342,6 +350,7 @@ def test_sigterm_stops_a_claims_map_cleanly(workers, tmp_path):
     assert data.endswith(b"\n") and all(json.loads(x)["key"] for x in data.splitlines())
 
 
+@pytest.mark.slow
 def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch):
     """Another command into DIR is refused until claims.json, claims.md, ... are all written
     (the lock was released before them, so a second claims call with another grid could write
@@ -364,6 +373,7 @@ def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch)
     assert seen == [tmp_path / "c"]
 
 
+@pytest.mark.slow
 def test_a_fifo_in_place_of_runs_jsonl_is_refused_not_waited_on(tmp_path):
     import os
     import subprocess
@@ -380,6 +390,7 @@ def test_a_fifo_in_place_of_runs_jsonl_is_refused_not_waited_on(tmp_path):
     assert _one_line(p.stderr)
 
 
+@pytest.mark.slow
 def test_resume_gives_the_same_claims_metrics_json(uninterrupted, tmp_path):
     """review r1: claims_metrics.json's key order depended on whether a record was run in this
     call or read back from runs.jsonl, so a resumed map differed from an uninterrupted one."""
@@ -401,6 +412,7 @@ def test_heat_map_cells_print_margins_as_claims_md_does():
     assert cell_text({"sim_holds": None, "sim_margin": None}, "s", 4.6).startswith("n/e\n")
 
 
+@pytest.mark.slow
 def test_a_scheduler_without_workers_is_one_line_exit_1(tmp_path, capsys):
     import logging
     import time

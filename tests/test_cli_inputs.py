@@ -41,6 +41,7 @@ def test_paper_duration_not_a_whole_number_of_steps_is_refused(capsys, tmp_path)
     assert not (tmp_path / "o").exists()                    # refused before any run
 
 
+@pytest.mark.slow
 def test_a_fifo_as_scenario_file_does_not_block(tmp_path):
     fifo = tmp_path / "s.toml"
     os.mkfifo(fifo)

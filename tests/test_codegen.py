@@ -248,6 +248,7 @@ def _plant_step(s, tau, h=0.01, m=4.5, I=0.56, r=0.042, b=0.186):
             v + h * dv, w + h * dw]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not have_gcc(), reason="gcc not available")
 @pytest.mark.parametrize("name,kw", CONFIGS, ids=IDS)
 def test_generated_c_equals_python_in_closed_loop(name, kw, tmp_path):
@@ -289,6 +290,7 @@ def test_generated_c_equals_python_in_closed_loop(name, kw, tmp_path):
         assert abs(s[0] - traj.sample(15.0).x) < 0.2     # the loop really tracked
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not have_gcc(), reason="gcc not available")
 def test_generated_c_sources_equal_python(tmp_path):
     models = [(codegen.reference_model(n), make_trajectory(n)) for n in codegen.TRACEABLE_REFERENCES]
@@ -335,6 +337,7 @@ def test_example_controller_runs_in_the_master():
     assert max(np.abs(r.errors[k][tail]).max() for k in ("x_e", "y_e")) < 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not have_gcc(), reason="gcc not available")
 def test_example_controller_traces_and_its_c_matches_python(tmp_path):
     cls = _example_class()

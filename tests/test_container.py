@@ -174,6 +174,7 @@ def test_parameters_are_container_parameters(containers):
     assert rows["plant.x"][-1] != -0.2
 
 
+@pytest.mark.slow
 def test_cli_export_container_and_refusals(tmp_path, capsys):
     from fmpy import read_model_description
     out = tmp_path / "load.fmu"
@@ -203,6 +204,7 @@ def test_cli_export_container_and_refusals(tmp_path, capsys):
     assert not (tmp_path / "refused.fmu").exists()
 
 
+@pytest.mark.slow
 def test_disturbance_scenario_container(tmp_path):
     """The shock experiment: a fourth component (the disturbance source) drives the plant's
     F_d, T_d; the run equals the container coupling with the disturbances bit for bit and
@@ -229,6 +231,7 @@ def test_disturbance_scenario_container(tmp_path):
     assert float(np.max(rows["disturbance.F_d"])) == pytest.approx(6.0, abs=0.02)
 
 
+@pytest.mark.slow
 def test_pythonfmu_backend_container(tmp_path, offset):
     """backend="pythonfmu": the old components (FMI 2.0, Python inside) in an FMI 3 container,
     same coupling, bit for bit (2 s)."""

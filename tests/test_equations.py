@@ -14,6 +14,8 @@ import re
 import tokenize
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "equations.md"
 TAG = re.compile(r"\((\d{1,2})\)")
@@ -126,6 +128,7 @@ def test_every_equation_of_the_paper_is_on_the_page():
     assert sorted(set(range(1, N_EQUATIONS + 1)) - named) == []
 
 
+@pytest.mark.slow
 def test_the_checks_can_fail():
     rows, _ = page_rows(PAGE.read_text(encoding="utf-8"))
     path = "nwmr_cosim/laws/tracking.py"

@@ -56,6 +56,7 @@ def _maxdiff(a, b, keys):
     return max(float(np.max(np.abs(np.asarray(a[k]) - np.asarray(b[k])))) for k in keys)
 
 
+@pytest.mark.slow
 def test_every_exported_fmu_passes_fmpy_validation(fmus):
     for name, path in fmus.items():
         assert validate(path) == [], name
@@ -227,6 +228,7 @@ def test_reinstantiation_after_free(fmus, master, circle):
     assert np.array_equal(a["tau_R"], b["tau_R"]) and a["tau_R"][-1] != 0.0
 
 
+@pytest.mark.slow
 def test_fmu_runs_where_nwmr_cosim_cannot_be_imported(fmus, circle, tmp_path):
     """python -I -S: no site processing, so the editable finder of nwmr_cosim is not
     installed; site-packages is appended by hand (numpy, fmpy) without its .pth files."""
@@ -279,6 +281,7 @@ def test_fmu_runs_where_nwmr_cosim_cannot_be_imported(fmus, circle, tmp_path):
     assert np.max(np.abs(np.array(res["torques"]) - np.array(expected))) <= 1e-12
 
 
+@pytest.mark.slow
 def test_reference_fmu_outputs_the_trajectory(fmus, circle):
     import fmpy
     r = fmpy.simulate_fmu(str(fmus["circle"]), stop_time=1.0, step_size=0.01,
@@ -323,6 +326,7 @@ def test_unknown_value_reference_does_not_escape(fmus):
         assert "99999" in str(ei.value)
 
 
+@pytest.mark.slow
 def test_cli_export(tmp_path, capsys):
     from nwmr_cosim.cli import main
     out = tmp_path / "ckc.fmu"
@@ -341,6 +345,7 @@ def test_cli_export(tmp_path, capsys):
     assert not (tmp_path / "x.fmu").exists() and not (tmp_path / "x.zip").exists()
 
 
+@pytest.mark.slow
 def test_controller_fmu_and_plant_share_the_process_logger_safely(fmus):
     """A freed controller FMU must not take the process's FMI 2 logger with it: the plant's
     messages still reach its Master (before the fix: a segfault at the plant's next message)."""

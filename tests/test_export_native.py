@@ -71,6 +71,7 @@ def _source_rows(path, params=None, accumulate=False, n=N, h=H):
 # ---------------------------------------------------------------------------------------------
 # what the commands write
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_cli_exports_native_fmus_that_validate(tmp_path, capsys, version):
     from fmpy import read_model_description
@@ -88,6 +89,7 @@ def test_cli_exports_native_fmus_that_validate(tmp_path, capsys, version):
     assert read_model_description(str(tmp_path / "d.fmu")).fmiVersion == "2.0"
 
 
+@pytest.mark.slow
 def test_controller_fmu_declares_the_contract(tmp_path):
     from fmpy import read_model_description
     f = export_controller("AFNTSMDC", tmp_path / "A.fmu", fmi_version=3, rho=0.7)
@@ -151,6 +153,7 @@ def test_refusals_are_one_line(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------------
 # back to back: sources against the Python code
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("name, params", [("circle", {}), ("circle", {"radius": 0.5, "omega": -0.3}),
                                           ("line", {}), ("figure_eight", {})])
@@ -168,6 +171,7 @@ def test_reference_fmu_equals_trajectories(tmp_path, name, params, version, accu
     assert np.ptp(rows[:, 0]) > 0.1           # it moved
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("scenario", ["disturbance", "kinds"])
 def test_disturbance_fmu_equals_disturbance_source(tmp_path, scenario, version):
@@ -197,6 +201,7 @@ def test_disturbance_fmu_equals_disturbance_source(tmp_path, scenario, version):
 # ---------------------------------------------------------------------------------------------
 # the user controller of examples/
 
+@pytest.mark.slow
 def test_user_controller_fmu_in_the_master_equals_its_python_class(tmp_path):
     """KanayamaTorque exported from its file (FILE.py:CLASS) and stepped sample by sample with
     the plant outputs and references the Python closed loop recorded: the same torques and
@@ -266,6 +271,7 @@ def _no_python(path):
     return "python" not in ldd.lower() and und.strip() and not re.search(r"^\s*U\s+_?Py", und, re.M)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_c_host_runs_the_native_offset_container_like_fmpy(runner, offset_containers, version):
     """20 s of the offset experiment (AFNTSMDC) in the C host equals fmpy.simulate_fmu of the
@@ -312,6 +318,7 @@ def fuzzer(tmp_path_factory):
     return exe
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH")
 @pytest.mark.parametrize("what, version", [("AFNTSMDC", 2), ("AFNTSMDC", 3), (KANAYAMA, 2),
                                            ("circle", 3), ("disturbance", 2)])
@@ -331,6 +338,7 @@ def test_exported_fmus_survive_random_call_sequences(fuzzer, tmp_path, what, ver
     fuzz_under_valgrind(fuzzer, d, seed=11)
 
 
+@pytest.mark.slow       # reports on the slow tests above; without them it only skips
 def test_report_worst_back_to_back(capsys):
     """Prints the worst relative differences measured above (run with -s)."""
     if not WORST:

@@ -122,6 +122,7 @@ def _messages(path, ckc_fmu, tmp_path, root=ROOT):
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["master2", "master3", "cosimulate", "delayed_loop", "PlantME",
                                   "FMUController"])
 def test_every_path_reports_the_fmus_own_message(path, ckc_fmu, tmp_path):
@@ -183,6 +184,7 @@ def test_scanner_flags_every_forbidden_form():
     assert fmu_uses("x = fmpy.read_model_description('a.fmu')\nfmu_instance.open_fmu('a')") == []
 
 
+@pytest.mark.slow
 def test_only_fmu_instance_instantiates_fmus():
     offenders = []
     for f in sorted(PACKAGE.rglob("*.py")):
@@ -246,6 +248,7 @@ def _leftovers(tmp):
     return sorted(p.name for p in Path(tmp).iterdir() if p.name.startswith("nwmr-fmu-"))
 
 
+@pytest.mark.slow
 def test_extraction_removed_at_exit_of_process_and_of_pool_workers(tmp_path):
     """Instances never closed (a sweep's per-process cache): the main process and each worker
     (fork and spawn pools) leave no extracted directory behind."""
@@ -291,6 +294,7 @@ def test_extraction_removed_at_exit_of_process_and_of_pool_workers(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_dask_sweep_leaves_no_extracted_fmu(tmp_path):
     """Issue 12 item 8: `nwmr-cosim sweep --workers 2` left 1 + K extracted FMU directories in
     the temp folder (the main process's and each dask worker's cached Master)."""
@@ -307,6 +311,7 @@ def test_dask_sweep_leaves_no_extracted_fmu(tmp_path):
     assert left == []
 
 
+@pytest.mark.slow
 def test_stale_extraction_of_a_killed_process_is_removed(tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -367,6 +372,7 @@ def test_raw_status_check_names_call_time_and_log():
         inst.check("fmi2DoStep", 1, 0.0)          # Warning passes
 
 
+@pytest.mark.slow
 def test_stiff_plant_diverging_at_t0_suggests_n_substeps():
     """Issue 12 item 10: large in-range friction on a small wheel (c_v = 100, r = 2 mm) blows
     the RK4 sub-steps up at t = 0; the message says n_substeps can be raised, and raising it does make the run go."""

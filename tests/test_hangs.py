@@ -91,6 +91,7 @@ def _run(script, *args, cwd):
     return proc.returncode, err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["sweep", "claims"])
 def test_all_workers_leaving_mid_run_stops_with_one_line(kind, tmp_path):
     out = tmp_path / "out"
@@ -150,6 +151,7 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.slow
 def test_an_exception_with_a_worker_stuck_in_a_task_ends_the_command(tmp_path):
     rc, err = _run(STUCK, tmp_path / "out", cwd=tmp_path)
     assert rc == 3, err

@@ -117,6 +117,7 @@ def test_time_at_is_one_rounding_of_n_times_h_after_1e5_steps():
     assert time_at(3, 0.1, t0=1.0) == 1.0 + 3 * 0.1
 
 
+@pytest.mark.slow
 def test_run_of_1e5_steps_uses_t_equal_n_h(master2):
     h = 0.01
     N = 10**5
@@ -287,6 +288,7 @@ def test_other_fmu_with_a_name_map(tmp_path, fmi_version):
     assert a.ok and np.array_equal(a.outputs["x"], b.outputs["x"])
 
 
+@pytest.mark.slow
 def test_fmi2_log_goes_to_its_own_master_and_survives_a_freed_one():
     """fmpy's FMI 2 logger proxy holds one process-wide logger; the master must route each
     instance's messages to its owner and never call into a freed callback (a segfault)."""

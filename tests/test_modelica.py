@@ -251,6 +251,7 @@ def test_time_varying_input_override_is_not_supported():
 
 # ------------------------------------------------------ 2. rumoca vs numpy reference
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["NWMR.Examples.OpenLoopHarness",
                                   "NWMR.Examples.OpenLoopHarnessLoaded"])
 def test_harness_matches_independent_reference(session, name):
@@ -265,6 +266,7 @@ def test_harness_matches_independent_reference(session, name):
     _assert_close("rumoca " + name, mo, "numpy RK4", ref_f, mo_err, ref_err, STATES)
 
 
+@pytest.mark.slow
 def test_tunable_parameter_overrides_propagate(session):
     """dm, dI, c_v set at simulate time (no recompilation) must reach m = m0 + dm etc."""
     model = _load(session, "NWMR.Examples.OpenLoopHarness")
@@ -427,6 +429,7 @@ def test_sampled_harness_matches_fmpy_simulate_fmu(session, fmu2):
                   mo_err, fmu_err, OUTPUTS)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,n_sub", [("NWMR.Examples.OpenLoopHarness", 5),
                                         ("NWMR.Examples.OpenLoopHarnessLoaded", 20)])
 def test_continuous_harness_matches_fmu_me(session, fmu2, name, n_sub):

@@ -21,6 +21,10 @@ import pytest
 from conftest import PlantInstance
 from test_native_fmu import native_fmus  # noqa: F401  (fixture)
 
+# every test here needs the C hosts compiled and the native FMUs built (several s before the
+# first test); the FMUs themselves have fast tests in test_native_fmu.py and test_plant_fmu.py
+pytestmark = pytest.mark.slow
+
 C_HOST = Path(__file__).parent / "c_host"
 H = 0.01
 
@@ -66,6 +70,7 @@ def test_no_python_in_hosts_or_binaries(hosts, unzipped):
         assert not re.search(r"^\s*U\s+_?Py", und, re.M), (f, und)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH (Debian: apt-get install valgrind)")
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("name", ["integrator", "sine", "plant"])

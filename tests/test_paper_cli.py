@@ -13,6 +13,7 @@ CTRLS = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 EXPS = ("offset", "load", "disturbance")
 
 
+@pytest.mark.slow
 def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
     out = tmp_path / "paper"
     rc = main(["paper", "--duration", "2", "-o", str(out)])
@@ -59,6 +60,7 @@ def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
     assert "[12/12]" in cap.err                                         # progress
 
 
+@pytest.mark.slow
 def test_paper_full_horizon_is_compared_with_the_paper(tmp_path, capsys):
     out = tmp_path / "paper"
     assert main(["paper", "--no-plots", "-o", str(out)]) == 0
@@ -80,6 +82,7 @@ def test_paper_full_horizon_is_compared_with_the_paper(tmp_path, capsys):
     assert (": holds in the simulation" in line) == holds
 
 
+@pytest.mark.slow
 def test_run_scenario_file(tmp_path, capsys):
     sc = tmp_path / "s.toml"
     sc.write_text('name = "mine"\nduration = 1.0\ncontrollers = ["CKC", "AFNTSMDC"]\n'
@@ -132,6 +135,7 @@ def test_bad_inputs_exit_2_with_one_line_message(tmp_path, capsys):
     assert not os.path.exists(os.path.join(out, "metrics.json"))
 
 
+@pytest.mark.slow
 def test_a_diverging_run_is_marked_failed_and_the_others_complete(tmp_path, capsys):
     # design.md: the literal robust term of (32) diverges on the circle test
     sc = tmp_path / "lit.toml"
@@ -288,6 +292,7 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
     assert all("_T0.002" in ln for ln in lines if ln.startswith("[+"))
 
 
+@pytest.mark.slow
 def test_output_jobs_share_two_processes_keep_order_and_never_hang():
     """paper._parallel: this process and a forked one each take their kind first; results come
     back in job order; a job's exception is raised here; a worker that dies is an error."""
@@ -318,6 +323,7 @@ def test_output_jobs_share_two_processes_keep_order_and_never_hang():
         _parallel([lambda: time.sleep(0.3), dies, jobs[1]], 2, ["a", "b", "a"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("what", ["a job raises", "meanwhile raises"])
 def test_a_run_that_raises_or_a_failing_meanwhile_drops_the_runs_not_started(monkeypatch, what):
     """run_scenarios on worker processes: when a job raises (not a failed run: an exception)

@@ -84,6 +84,7 @@ def test_fmpy_validate_and_contents(plant_fmu_paths, plant_unzipped, version):
         assert var[name].causality == "output" and var[name].unit == unit
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake, not on PATH")
 @pytest.mark.parametrize("version", [2, 3])
 def test_fmpy_compile_rebuilds_from_sources(plant, plant_fmu_paths, plant_unzipped, tmp_path, version):
@@ -460,6 +461,7 @@ def test_non_finite_states_refused_and_left_unchanged(plant, version):
     assert dx0 != list(m.derivatives())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_error_paths_do_not_kill_the_host_process(plant_fmu_paths, version):
     """Bad parameter, NaN input, call out of order and an unknown value reference, in a fresh
@@ -614,6 +616,7 @@ def test_directional_derivative_refuses_non_state_non_input(plant, version):
 
 # ---------------------------------------------------------------- the FMU cache under concurrency
 
+@pytest.mark.slow
 def test_concurrent_builders_do_not_move_each_others_files(tmp_path, monkeypatch):
     """Issue 12 item 7, deterministic: a second build of the same FMU into the same directory
     finishes between the first one's zip and its rename (what concurrent first runs do); both
@@ -632,6 +635,7 @@ def test_concurrent_builders_do_not_move_each_others_files(tmp_path, monkeypatch
     assert zipfile.ZipFile(path).testzip() is None
 
 
+@pytest.mark.slow
 def test_concurrent_first_runs_on_an_empty_cache(tmp_path):
     """Issue 12 item 7: six processes started together on an empty NWMR_COSIM_CACHE each ask for
     both plant FMUs (what six `nwmr-cosim run` do first): all succeed, the FMUs are whole and load,

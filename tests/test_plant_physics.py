@@ -400,6 +400,7 @@ def _open_loop_20s(plant, version, T_act):
     return run_cs(p, smooth_inputs, 2000)[1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_tiny_actuator_lag_runs_and_converges_to_no_lag(plant, version):
     """Issue 12 item 5: T_act = 1e-9 s (below 2e-8 s RK4's sub-step cap made a false divergence

@@ -220,6 +220,7 @@ int main(int argc, char **argv) {
 ERROR_LOGS_PER_ROUND = 15
 
 
+@pytest.mark.slow
 def test_plant_under_valgrind(plant_fmu_paths, tmp_path):
     import fmpy
     from fmpy import extract, read_model_description

@@ -175,6 +175,7 @@ def _pixels(fig):
     return buf.getvalue()
 
 
+@pytest.mark.slow
 def test_a_reused_figure_draws_the_same_pixels_as_a_new_one(written):
     _, scs, res, _ = written
     off, load, dist = scs
@@ -210,6 +211,7 @@ def test_a_figure_without_its_faster_runs_leaves_a_note_and_never_simulates(writ
     assert not os.listdir(tmp_path)                       # no data file for a run that did not run
 
 
+@pytest.mark.slow
 def test_run_mode_figures_follow_the_scenario(tmp_path):
     """A scenario already at the faster period gets a one-column sliding figure and no extra
     runs; without CSMDC/AFNTSMDC there is no sliding figure."""
@@ -229,6 +231,7 @@ def test_run_mode_figures_follow_the_scenario(tmp_path):
     assert len(jobs) == 2
 
 
+@pytest.mark.slow
 def test_figures_built_ahead_are_the_ones_the_jobs_use_and_draw_the_same(written, tmp_path):
     """plots.prewarm predicts every (kind, layout) of figure_jobs from the scenarios alone: the
     jobs after it build no figure of their own, and write the same pixels as jobs without it."""
@@ -261,6 +264,7 @@ def _decode(path):
         return np.asarray(im.convert("RGBA"))
 
 
+@pytest.mark.slow
 def test_faster_runs_made_beside_the_experiment_are_the_ones_the_figure_would_make(written,
                                                                                  tmp_path):
     """The faster-period runs of sliding_runs.faster_scenarios, run in the experiments' pool,

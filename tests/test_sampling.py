@@ -52,6 +52,7 @@ def _truncnorm_moments(mu, sd, lo, hi):
     return mean, var
 
 
+@pytest.mark.slow
 def test_uniform(draws):
     x = draws["plant.dm"]
     lo, hi = 0.5, 4.0
@@ -62,6 +63,7 @@ def test_uniform(draws):
     _close(x.var(ddof=1), var, math.sqrt((mu4 - var ** 2) / N), "uniform variance")
 
 
+@pytest.mark.slow
 def test_normal_converted_to_si(draws):
     x = draws["initial_offset.x"]                 # drawn in cm, stored in m
     mu, sd = -0.10, 0.03
@@ -71,6 +73,7 @@ def test_normal_converted_to_si(draws):
     _close(skew, 0.0, math.sqrt(6 / N), "normal skewness")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key,mu,sd,lo,hi", [("plant.c_v", 0.02, 0.03, 0.0, 0.05),
                                              ("plant.c_c", 0.0, 0.01, 0.02, 0.04)])
 def test_truncnormal(draws, key, mu, sd, lo, hi):
@@ -86,6 +89,7 @@ def test_truncnormal(draws, key, mu, sd, lo, hi):
     assert np.mean(x == lo) < 1e-3 and np.mean(x == hi) < 1e-3
 
 
+@pytest.mark.slow
 def test_choice(draws):
     x = draws["plant.dI"]
     p = {0.0: 0.25, 0.01: 0.5, 0.05: 0.25}

@@ -183,6 +183,7 @@ def test_which_parameter_bindings_each_master_honours(ssp, tmp_path):
                   ("libcosim", "system"): 0.0, ("fmpy", "ignored"): 0.0, ("fmpy", "passed"): -0.1}
 
 
+@pytest.mark.slow
 def test_load_scenario_binds_the_payload(tmp_path):
     p = export_ssp("load", tmp_path / "load.ssp", controller="CKC")
     with zipfile.ZipFile(p) as z:
@@ -192,6 +193,7 @@ def test_load_scenario_binds_the_payload(tmp_path):
     assert vals["dm"] == 3.6 and vals["dI"] == 0.01
 
 
+@pytest.mark.slow
 def test_cli_export_ssp_and_refusals(tmp_path, capsys):
     from nwmr_cosim.cli import main
     out = tmp_path / "o.ssp"
@@ -208,6 +210,7 @@ def test_cli_export_ssp_and_refusals(tmp_path, capsys):
     assert not (tmp_path / "d.ssp").exists() and not (tmp_path / "x.ssp").exists()
 
 
+@pytest.mark.slow
 def test_disturbance_scenario_adds_a_disturbance_component(tmp_path):
     """The paper's shock experiment as SSP: a fourth component drives the plant's F_d, T_d.
     Its values reach the plant at the same samples as in the Python master (no delay on that
@@ -243,6 +246,7 @@ def test_disturbance_scenario_adds_a_disturbance_component(tmp_path):
         assert _maxdiff(after, {k: v[onset + 1:] for k, v in calm.outputs.items()}, ("v",)) > 1e-3
 
 
+@pytest.mark.slow
 def test_disturbance_kinds_channels_and_the_first_step(tmp_path):
     """Constant (from t = 0), step (never ending: t_end = inf) and half-sine disturbances on
     separate channels. Each master equals delayed_loop with its coupling bit for bit; at t = 0
@@ -281,6 +285,7 @@ def test_ssp_components_are_native_by_default(ssp):
             assert not [n for n in names if "pythonfmu" in n or n.endswith(".py")], f
 
 
+@pytest.mark.slow
 def test_pythonfmu_backend_ssp_still_runs_in_both_masters(tmp_path, offset):
     """backend="pythonfmu" keeps the old components (Python inside, FMI 2.0): same loop,
     same coupling, bit for bit (2 s here: the Python slaves are slow)."""
@@ -299,6 +304,7 @@ def test_pythonfmu_backend_ssp_still_runs_in_both_masters(tmp_path, offset):
         assert _maxdiff(r.torques, ref.torques, ("tau_R", "tau_L")) <= 1e-12, name
 
 
+@pytest.mark.slow
 def test_fmi3_ssp_holds_fmi3_fmus(tmp_path):
     """--fmi-version 3: the same system with FMI 3.0 components (for SSP tools that run
     FMI 3; fmpy's SSP master runs FMI 1/2 only and libcosimpy 0.0.6 refuses it)."""

@@ -157,6 +157,7 @@ def test_resume_refuses_another_config(cfg, reference, tmp_path, config_path):
         run_sweep(other, tmp_path, scheduler="sequential", progress=False, figures=False, resume=True)
 
 
+@pytest.mark.slow
 def test_one_and_two_dask_workers_give_the_same_results(cfg, reference, tmp_path):
     _, _, ref = reference
     for k in (1, 2):

@@ -66,6 +66,7 @@ def reference(config_path, tmp_path):
 
 
 # -- 1. a resume never drops a recorded row ------------------------------------------------------
+@pytest.mark.slow
 def test_resume_with_fewer_samples_is_refused_and_keeps_every_row(config_path, tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0"]) == 0
@@ -110,6 +111,7 @@ def test_resume_without_a_matching_identity_is_refused(config_path, tmp_path):
     assert not (out2 / "results.csv").exists()
 
 
+@pytest.mark.slow
 def test_resume_with_another_plant_fmu_at_the_same_path_is_refused(tmp_path, capsys):
     """review r1: the identity named the FMU by path only, so another file at that path (or a
     rebuilt bundled plant) added its rows to the old plant's."""
@@ -144,6 +146,7 @@ def test_the_identity_is_written_before_the_first_row(config_path, tmp_path, mon
 
 
 # -- 3. environment failures are not results -----------------------------------------------------
+@pytest.mark.slow
 def test_an_fmu_that_cannot_be_loaded_on_the_worker_stops_the_sweep(config_path, tmp_path,
                                                                      monkeypatch, capsys, reference):
     calls = {"n": 0}
@@ -167,6 +170,7 @@ def test_an_fmu_that_cannot_be_loaded_on_the_worker_stops_the_sweep(config_path,
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
 
+@pytest.mark.slow
 def test_a_dask_worker_with_an_unwritable_fmu_cache_records_nothing(config_path, tmp_path,
                                                                     capsys, reference):
     import logging
@@ -184,6 +188,7 @@ def test_a_dask_worker_with_an_unwritable_fmu_cache_records_nothing(config_path,
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
 
+@pytest.mark.slow
 def test_an_os_error_during_a_run_is_not_a_result(config_path, tmp_path, monkeypatch, capsys,
                                                   reference):
     """review r1: an OSError in the middle of a run (too many open files, the worker's temp
@@ -259,7 +264,8 @@ class _FakeServer:
         self.sock.close()
 
 
-@pytest.mark.parametrize("kind", ["silent", "http", "ssh"])
+@pytest.mark.parametrize("kind", [pytest.param("silent", marks=pytest.mark.slow),
+                                  pytest.param("http", marks=pytest.mark.slow), "ssh"])
 def test_a_scheduler_port_that_does_not_speak_dask_is_one_line_exit_2(kind, config_path, tmp_path,
                                                                       capsys):
     srv = _FakeServer(kind)
@@ -284,6 +290,7 @@ def test_nothing_listening_is_one_line_exit_2(config_path, tmp_path, capsys):
                     "cannot connect")
 
 
+@pytest.mark.slow
 def test_a_scheduler_without_workers_is_one_line_exit_1(config_path, tmp_path, capsys):
     import logging
     from dask.distributed import LocalCluster
@@ -302,6 +309,7 @@ def test_connect_timeout_is_checked(config_path, tmp_path, capsys):
 
 
 # -- 9. disk full --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_path, tmp_path,
                                                                       monkeypatch, capsys, reference):
     out = tmp_path / "o"
@@ -329,6 +337,7 @@ def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_pat
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
 
+@pytest.mark.slow
 def test_disk_full_while_writing_the_summary(config_path, tmp_path, disk_full_at, capsys):
     disk_full_at("summary.json")
     out = tmp_path / "o"
@@ -417,6 +426,7 @@ def _wait_rows(path, n, proc, limit=120):
 LONG = CONFIG.replace("samples = 3", "samples = 400").replace("duration = 0.3", "duration = 1.0")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig,workers", [("SIGTERM", "0"), ("SIGTERM", "1"), ("SIGINT", "1")])
 def test_sigterm_and_ctrl_c_stop_cleanly(sig, workers, tmp_path):
     import os
@@ -446,6 +456,7 @@ def test_sigterm_and_ctrl_c_stop_cleanly(sig, workers, tmp_path):
 
 
 # -- 8 (part). no extracted FMU directories left behind ------------------------------------------
+@pytest.mark.slow
 def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, tmp_path):
     import os
     import subprocess
@@ -462,6 +473,7 @@ def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, t
     assert left == [], left          # before: 1 + K fmpy extraction directories per sweep
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["results.csv", "sweep_config.json"])
 def test_a_fifo_in_place_of_a_store_file_is_refused_not_waited_on(name, config_path, tmp_path):
     """review r1: the store files were read with read_bytes / read_text, which block forever
@@ -585,6 +597,7 @@ def native_cache(tmp_path, monkeypatch):
     native_backend._BUILT.clear()
 
 
+@pytest.mark.slow
 def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatch, capsys,
                                                             native_cache):
     """review f1: the main process builds the base scenario's controller FMU; a sample whose
@@ -619,6 +632,7 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     assert len(rows) == cfg.samples and all(r["status"] == "ok" for r in rows)
 
 
+@pytest.mark.slow
 def test_a_trace_failure_of_the_sample_own_values_stays_a_result(tmp_path, monkeypatch,
                                                                  native_cache):
     """The other side: a sample whose values cannot be traced is that sample's result."""
