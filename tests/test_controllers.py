@@ -700,7 +700,8 @@ def closed_loop(ctrl, traj, T=15.0, offset=(-0.10, -0.10, 0.0), **plant):
     return np.array(errs)
 
 
-@pytest.mark.parametrize("plant", [{}, dict(m=M0 + 3.6, I=I0 + 0.01, h=0.110)],
+@pytest.mark.parametrize("plant", [{}, pytest.param(dict(m=M0 + 3.6, I=I0 + 0.01, h=0.110),
+                                                   marks=pytest.mark.slow)],
                          ids=["nominal", "payload_and_h_terms"])
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_closed_loop_converges_on_circle_from_paper_offset(name, plant):

@@ -23,6 +23,7 @@ def test_examples_run(name):
     assert res.failed == 0
 
 
+@pytest.mark.slow       # runs, exports and analyses; the api module's own examples stay fast
 def test_docs_python_md_runs():
     """docs/python.md: the three jobs from Python, as the page shows them."""
     from pathlib import Path

@@ -126,6 +126,7 @@ def controller_unzipped(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow       # builds a native controller FMU (FMI 2 and 3) first
 @pytest.mark.parametrize("version", [2, 3])
 def test_sampled_fmu_out_of_range_value_is_sticky_and_a_fixed_one_is_not(plant, controller_unzipped, version):
     c = plant(version, "cs", unzipped=controller_unzipped[version])

@@ -383,7 +383,7 @@ def test_xml_ranges_are_the_table_ranges(plant_unzipped, version):
         assert lo <= float(v.start) <= hi, name
 
 
-@pytest.mark.parametrize("kind", ["cs", "me"])
+@pytest.mark.parametrize("kind", ["cs", pytest.param("me", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("name", _plant_parameter_names())
 def test_c_checks_are_the_table_ranges(plant, version, kind, name):

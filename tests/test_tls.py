@@ -272,7 +272,8 @@ class _TLSServer:
         self.sock.close()
 
 
-@pytest.mark.parametrize("kind", ["silent", "expired scheduler certificate"])
+@pytest.mark.parametrize("kind", [pytest.param("silent", marks=pytest.mark.slow),
+                                  "expired scheduler certificate"])
 def test_a_tls_port_without_a_valid_dask_scheduler_is_one_line(kind, certs, config_path,
                                                                tmp_path, capsys):
     srv = (_TLSServer() if kind == "silent"
