@@ -42,7 +42,9 @@ from .tracking import tracking_error
 
 __all__ = ["METRICS", "METRIC_UNITS", "TRACK_KEYS", "EFFORT_KEYS", "COMPONENTS", "DEFAULT_BANDS", "SETTLING_DEFINITION", "window_mask", "rms", "max_abs",
            "settling_time", "total_variation", "component_metrics", "tracking_metrics",
-           "effort_metrics", "settling_block", "wrap_angle", "tracking_errors"]
+           "effort_metrics", "settling_block", "wrap_angle", "tracking_errors",
+           "RESOLUTION_CPR", "resolution", "metric_resolution", "RESOLUTION_DEFINITION",
+           "compare"]
 
 COMPONENTS = ("x_e", "y_e", "phi_e")
 DEFAULT_BANDS = {"x_e": 0.005, "y_e": 0.005, "phi_e": 0.01}
@@ -152,6 +154,74 @@ def settling_block(bands=None, reference_times=None):
     if reference_times is not None:
         block["reference_time"] = {k: float(v) for k, v in reference_times.items()}
     return block
+
+
+# -- the resolution of a comparison ---------------------------------------------------------------
+# The paper measured with wheel encoders (Maxon, resolution not stated); this project takes
+# 2048 counts per wheel revolution (claims.defaults.ENCODER_CPR) for them. A difference below
+# one count cannot be told apart on that hardware, so it decides no claim, whatever the
+# sensing of the simulated controllers: with exact sensing the same resolution applies, as
+# the claims are the paper's, about what its measurement shows.
+RESOLUTION_CPR = 2048
+
+RESOLUTION_DEFINITION = (
+    "two values of a metric tie when they differ by less than its resolution: position "
+    "(x_e, y_e RMS and MAX) one encoder count at the wheel, 2 pi r / cpr; heading (phi_e) one "
+    "count of one wheel, 2 pi r / (cpr 2 b); time (settling) one sample period h of the run "
+    "(settling times are whole multiples of h, so only equal ones tie). cpr = the encoder's "
+    "counts per revolution with encoder sensing, else 2048 (the project's assumption for the "
+    "paper's encoders, also used for exact sensing); r, b = the plant's wheel radius and half "
+    "track. A metric that is not reached (settling) or a failed run counts as infinite; two "
+    "infinite values tie.")
+
+
+def resolution(step, encoder_cpr=None, wheel_radius=0.042, half_track=0.186):
+    """The resolution of each unit of the metrics, SI: {"m", "rad", "s"} (RESOLUTION_DEFINITION).
+
+    Parameters
+    ----------
+    step : float
+        Sample period h of the run, s.
+    encoder_cpr : int or None
+        Counts per wheel revolution (None or 0: RESOLUTION_CPR).
+    wheel_radius, half_track : float
+        r and b of the plant, m (Table 1: 0.042 m, 0.372 / 2 m).
+
+    Examples
+    --------
+    >>> res = resolution(0.01)
+    >>> round(100 * res["m"], 5), round(res["rad"], 7), res["s"]   # cm, rad, s
+    (0.01289, 0.0003464, 0.01)
+    """
+    cpr = int(encoder_cpr or RESOLUTION_CPR)
+    count = 2.0 * math.pi / cpr
+    return {"m": wheel_radius * count, "rad": wheel_radius * count / (2.0 * half_track),
+            "s": float(step)}
+
+
+def metric_resolution(res, comp, key):
+    """The resolution (SI) of metric `key` of component `comp` from ``resolution``'s dict."""
+    return res["s"] if key == "settling_time" else res[UNITS[comp]]
+
+
+def compare(a, b, res):
+    """-1 if a is smaller than b by at least res, +1 if larger by at least res, 0 a tie.
+
+    None and nan count as +inf (not reached, failed); two infinite values tie. The test is
+    |a - b| < res (1 - 1e-9) for a tie, so that a difference of exactly one resolution (one
+    sample in a settling time, computed with rounding) is resolved; res = 0 ties only equal
+    values.
+    """
+    a = math.inf if a is None or a != a else a
+    b = math.inf if b is None or b != b else b
+    if a == b:
+        return 0
+    if math.isinf(a) or math.isinf(b):
+        return -1 if a < b else 1
+    d = a - b
+    if abs(d) < res * (1.0 - 1e-9):
+        return 0
+    return -1 if d < 0 else 1
 
 
 # -- the flat per-run metric names and units (sweep rows, claims) ---------------------------------------------

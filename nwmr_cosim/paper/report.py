@@ -20,11 +20,20 @@ import os
 from importlib import resources
 
 from ..core.io import atomic_write_json, atomic_write_text
-from ..laws.metrics import COMPONENTS, SETTLING_DEFINITION
+from ..laws.metrics import (
+    COMPONENTS,
+    RESOLUTION_DEFINITION,
+    SETTLING_DEFINITION,
+    compare,
+    metric_resolution,
+    resolution,
+)
 from ..scenario.scenario import paper_values_apply, sampled_layer_gains
+from ..sim.evaluate import scenario_resolution
 
 __all__ = ["load_paper_tables", "write_metrics", "write_report",
-           "format_table", "evaluate_claims", "terminal_summary"]
+           "format_table", "evaluate_claims", "terminal_summary", "READINGS",
+           "reading_controllers", "reading_pins", "PAPER_RESOLUTION", "CLAIM_SOURCES"]
 
 PAPER_CONTROLLERS = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 _METRIC_ROWS = (("rms", "RMS"), ("max", "MAX"), ("settling_time", "Settling time (s)"))
@@ -118,26 +127,96 @@ CLAIM_SPECS = {
         (("load",), "phi_e", "settling_time"),
 }
 
+# where each claim comes from in the paper (paper.txt): its sentences, or its table alone
+CLAIM_SOURCES = {
+    "AFNTSMDC has the smallest x_e RMS in all three experiments":
+        "§4.3: \"the AFNTSMDC obtains the smallest RMS with a value of 1.918 cm in X-axis "
+        "tracking error\"; §4.4: \"the smallest RMS of 2.806 cm in the X-axis tracking error "
+        "listed in Table 3\"; the disturbance leg from Table 4's x_e RMS row only (no sentence)",
+    "AFNTSMDC has the shortest x_e settling time in the offset and load experiments":
+        "§4.3: \"the convergence of X-axis tracking error under AFNTSMDC is with a settling time "
+        "of 0.684 s which is 788%, 603%, and 249% faster than that of the CKC, RSMKC, and "
+        "CSMDC\"; §4.4: \"the AFNTSMDC maintains its advantages with the shortest settling time "
+        "with a value of 1.128 s\"",
+    "AFNTSMDC has the smallest x_e MAX after the shock (disturbance experiment, 11-18 s window)":
+        "§4.4: \"the tracking error under the AFNTSMDC has a MAX peak value of 1.624 cm, which "
+        "is 74%, 66%, and 25% smaller than the MAX peaks values under the CKC, RSMKC, and "
+        "CSMDC\" (Fig. 9a, the 11-18 s data)",
+    "under the payload AFNTSMDC has the shortest phi_e settling time":
+        "Table 3 alone (phi_e settling-time row: no sentence of the paper states it)",
+}
 
-def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
-    """(holds or None, detail, margin): is `who` the strict minimum of comp/key in every
-    experiment, and by how much?
+# The two readings of the metrics: "paper" (the default) takes each metric over the samples
+# the scenario says (the built-in disturbance experiment: RMS over the whole run, MAX and
+# settling over 11-18 s, as the paper's Table 4 reads); "window" takes all three over the
+# metrics window (what design.md said before; metrics.json's "window_reading").
+READINGS = ("paper", "window")
+READING_TEXT = {"paper": "the paper's reading (disturbance: RMS over the whole 20 s run, MAX "
+                         "and settling time over 11-18 s)",
+                "window": "every metric over the window (disturbance: RMS, MAX and settling "
+                          "time over 11-18 s)"}
+
+# the resolution of the paper's tables: its encoders (RESOLUTION_CPR assumed) and its 0.01 s
+# sampling period (Sect. 4.2)
+PAPER_RESOLUTION = resolution(0.01)
+
+
+def reading_controllers(exp, reading="paper"):
+    """{controller: block} of one experiment of metrics.json under `reading` ("paper": the
+    controllers' blocks; "window": its "window_reading" where it has one)."""
+    if reading not in READINGS:
+        raise ValueError(f"reading {reading!r}; allowed: {', '.join(READINGS)}")
+    if reading == "window" and "window_reading" in exp:
+        return exp["window_reading"]["controllers"]
+    return exp["controllers"]
+
+
+def reading_pins(paper):
+    """Lines saying which of the paper's table cells pin each reading, from its tables."""
+    t3, t4 = paper["experiments"]["load"], paper["experiments"]["disturbance"]
+    rows = []
+    for c in PAPER_CONTROLLERS:
+        if c in t3 and c in t4:
+            r4, m4 = t4[c]["x_e"][0], t4[c]["x_e"][1]
+            ry4, my4 = t4[c]["y_e"][0], t4[c]["y_e"][1]
+            rows.append(f"{c} x_e RMS {r4:.3f} > MAX {m4:.3f} (Table 3 RMS {t3[c]['x_e'][0]:.3f}), "
+                        f"y_e RMS {ry4:.3f} > MAX {my4:.3f} (Table 3 {t3[c]['y_e'][0]:.3f})")
+    return [
+        "Table 4's x_e and y_e RMS cells exceed the MAX cells of the same rows, which no "
+        "single window allows, and equal Table 3's whole-run RMS to 0.1 cm (all in cm): "
+        + "; ".join(rows) + ". So its RMS is over the whole 20 s run.",
+        "§4.4 gives the window for the rest: \"the data collected from the 11th to 18th are "
+        "intercepted from a 20-second experiment\"; Table 4's MAX cells (AFNTSMDC 1.624 cm, "
+        "the sentence's \"MAX peak value of 1.624 cm\") and settling times are of that window.",
+        "The other reading (every metric over 11-18 s) is the one those RMS cells rule out; it "
+        "is shown beside, as metrics.json's \"window_reading\".",
+    ]
+
+
+def _claim_check(per_exp, exps, comp, key, who="AFNTSMDC", failed=None, res=0.0):
+    """(holds or None, verdict, detail, margin): is `who` the smallest of comp/key in every
+    experiment by at least the resolution `res` (SI)?
+
+    Per experiment ``laws.metrics.compare`` of `who`'s value with the best other's: smaller
+    by at least res wins, within res ties, else loses. verdict: "does not hold" if it loses in
+    some experiment, else "tie" if it ties in some, else "holds"; holds is True only for
+    "holds" (a claim of "smallest" does not hold by a tie); None when not evaluated.
 
     failed: {experiment: controllers whose run failed}; a failed run counts as infinitely
     bad (it cannot be the minimum; it does not stop another from being it). A settling time
     that is not reached (None) counts as infinite too.
 
     margin (in the metric's SI unit, m, rad or s): per experiment the best other controller's
-    value minus `who`'s, then the smallest over the experiments, so margin > 0 exactly when the
-    claim holds and it says by how much `who` leads (or, < 0, trails) where it does worst.
-    It is +inf / -inf when only one side has a finite value in that experiment, nan when
-    neither has (and nan if any experiment's is nan); None when not evaluated."""
+    value minus `who`'s, then the smallest over the experiments, so margin > 0 exactly when
+    `who` is the strict minimum everywhere, and it says by how much `who` leads (or, < 0,
+    trails) where it does worst. It is +inf / -inf when only one side has a finite value in
+    that experiment, nan when neither has (and nan if any experiment's is nan)."""
     failed = failed or {}
-    holds, parts, margins = True, [], []
+    parts, margins, outcomes = [], [], []
     for e in exps:
         ctrls = per_exp.get(e)
         if not ctrls or who not in ctrls:
-            return None, f"{e}: not run", None
+            return None, None, f"{e}: not run", None
         vals = {}
         for c, block in ctrls.items():
             if block is None:
@@ -145,13 +224,13 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
                 continue
             vals[c] = block[comp][key]
         if all(v is None for v in vals.values()) and key != "settling_time":
-            return None, f"{e}: no values", None
+            return None, None, f"{e}: no values", None
         rank = {c: (math.inf if v is None else v) for c, v in vals.items()}
         mine = rank[who]
         others = [v for c, v in rank.items() if c != who]
-        ok = mine < math.inf and all(mine < v for v in others)
-        holds = holds and ok
         best = min(others, default=math.inf)
+        outcome = compare(mine, best, res)
+        outcomes.append(outcome)
         margins.append(math.nan if math.isinf(best) and math.isinf(mine) else best - mine)
         unit = _unit(comp, key)
         def cell(c, v):
@@ -161,47 +240,109 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None):
                 return "n.s." if key == "settling_time" else "—"
             return _fmt(v, comp, key)
         txt = ", ".join(f"{c} {cell(c, v)}" for c, v in vals.items())
-        parts.append(f"{e} [{'holds' if ok else 'does not hold'}]: {txt} ({unit})")
+        word = {-1: "holds", 0: "tie", 1: "does not hold"}[outcome]
+        parts.append(f"{e} [{word}]: {txt} ({unit})")
+    verdict = "does not hold" if 1 in outcomes else "tie" if 0 in outcomes else "holds"
     margin = math.nan if any(math.isnan(m) for m in margins) else min(margins)
-    return holds, "; ".join(parts), margin
+    return verdict == "holds", verdict, "; ".join(parts), margin
 
 
-def evaluate_claims(metrics, paper, comparable=None, failed=None):
-    """[{claim, sim_holds, sim_detail, sim_margin, paper_holds, paper_detail, paper_margin}]
-    for the paper's claims (margins: see ``_check_min``; None when not evaluated).
+def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None, res=0.0):
+    """(holds or None, detail, margin) of ``_claim_check`` (res = 0: strictly smallest)."""
+    holds, _, detail, margin = _claim_check(per_exp, exps, comp, key, who, failed, res)
+    return holds, detail, margin
+
+
+def evaluate_claims(metrics, paper, comparable=None, failed=None, reading="paper",
+                    resolution=None):
+    """[{claim, source, resolution, sim_holds, sim_verdict, sim_detail, sim_margin,
+    paper_holds, paper_verdict, paper_detail, paper_margin}] for the paper's claims (verdicts
+    and margins: see ``_claim_check``; None when not evaluated).
 
     comparable: the experiments run as the paper ran them (``paper_values_apply``); a claim
     on any other experiment is not evaluated (None). Default: all.
     failed: {experiment: controllers whose run failed} (shown as "failed" in the details).
+    reading: "paper" or "window" (``reading_controllers``); the paper's side is its tables.
+    resolution: {"m", "rad", "s"} of the simulated runs (``sim.evaluate.scenario_resolution``;
+    None: PAPER_RESOLUTION); "resolution" in the output is the one of the claim's metric
+    (SI). The paper's own tables are compared at PAPER_RESOLUTION.
     """
-    sim = {e: v["controllers"] for e, v in metrics["experiments"].items()}
+    res = PAPER_RESOLUTION if resolution is None else resolution
+    sim = {e: reading_controllers(v, reading) for e, v in metrics["experiments"].items()}
     pap = {e: _paper_as_metrics(paper["experiments"][e]) for e in paper.get("experiments", {})}
     out = []
     for claim in paper.get("claims", []):
         spec = CLAIM_SPECS.get(claim)
         if spec is None:
-            out.append({"claim": claim, "sim_holds": None, "sim_detail": "not evaluated automatically",
-                        "sim_margin": None, "paper_holds": None, "paper_detail": "",
-                        "paper_margin": None})
+            out.append({"claim": claim, "source": CLAIM_SOURCES.get(claim, ""), "resolution": None,
+                        "sim_holds": None, "sim_verdict": None,
+                        "sim_detail": "not evaluated automatically",
+                        "sim_margin": None, "paper_holds": None, "paper_verdict": None,
+                        "paper_detail": "", "paper_margin": None})
             continue
         exps, comp, key = spec
-        ph, pd, pm = _check_min(pap, exps, comp, key)
+        r_sim = metric_resolution(res, comp, key)
+        ph, pv, pd, pm = _claim_check(pap, exps, comp, key,
+                                      res=metric_resolution(PAPER_RESOLUTION, comp, key))
+        base = {"claim": claim, "source": CLAIM_SOURCES.get(claim, ""), "resolution": r_sim}
         off = [e for e in exps if comparable is not None and e in sim and e not in comparable]
         if off:
-            out.append({"claim": claim, "sim_holds": None,
+            out.append({**base, "sim_holds": None, "sim_verdict": None,
                         "sim_detail": "not evaluated: " + ", ".join(off) + " not run as in the "
                                       "paper (shortened horizon or changed settings)",
-                        "sim_margin": None, "paper_holds": ph, "paper_detail": pd,
-                        "paper_margin": pm})
+                        "sim_margin": None, "paper_holds": ph, "paper_verdict": pv,
+                        "paper_detail": pd, "paper_margin": pm})
             continue
-        sh, sd, sm = _check_min(sim, exps, comp, key, failed=failed)
-        out.append({"claim": claim, "sim_holds": sh, "sim_detail": sd, "sim_margin": sm,
-                    "paper_holds": ph, "paper_detail": pd, "paper_margin": pm})
+        sh, sv, sd, sm = _claim_check(sim, exps, comp, key, failed=failed, res=r_sim)
+        out.append({**base, "sim_holds": sh, "sim_verdict": sv, "sim_detail": sd,
+                    "sim_margin": sm, "paper_holds": ph, "paper_verdict": pv,
+                    "paper_detail": pd, "paper_margin": pm})
     return out
 
 
-def _verdict(h):
+def _verdict(h, verdict=None):
+    if verdict == "tie":
+        return "ties within the resolution (so does not hold)"
     return {True: "holds", False: "does not hold", None: "cannot be evaluated"}[h]
+
+
+def margin_text(m, unit):
+    """A signed margin for people: m in cm, rad, s; +inf / -inf / n/a; "—" for None."""
+    if m is None:
+        return "—"
+    if math.isnan(m):
+        return "n/a"
+    if math.isinf(m):
+        return "+inf" if m > 0 else "-inf"
+    v, label, digits = (100 * m, "cm", 3) if unit == "m" else (m, unit, 4 if unit == "rad" else 3)
+    if v != 0 and abs(v) < 0.5 * 10.0 ** -digits:        # would print as +-0.000: keep the sign
+        return f"{v:+.1e} {label}"
+    return f"{v:+.{digits}f} {label}"
+
+
+def claim_unit(claim):
+    """The SI unit of a claim's margin (m, rad or s), None if it is not evaluated."""
+    spec = CLAIM_SPECS.get(claim)
+    if spec is None:
+        return None
+    return "s" if spec[2] == "settling_time" else "rad" if spec[1] == "phi_e" else "m"
+
+
+def _readings_summary(by_reading):
+    """Generated lines: how many claims hold under each reading, and where they differ."""
+    L = []
+    for r in READINGS:
+        held = [i + 1 for i, cl in enumerate(by_reading[r]) if cl["sim_holds"]]
+        L.append(f"- Under {READING_TEXT[r]}: {len(held)} of {len(by_reading[r])} claims hold"
+                 + (f" (claim {', '.join(map(str, held))})" if held else "") + ".")
+    for i, (a, b) in enumerate(zip(by_reading["paper"], by_reading["window"]), 1):
+        if a["sim_verdict"] != b["sim_verdict"] or a["sim_margin"] != b["sim_margin"]:
+            u = claim_unit(a["claim"])
+            L.append(f"- Claim {i} depends on the reading: {a['sim_verdict']} by "
+                     f"{margin_text(a['sim_margin'], u)} read the paper's way (the paper's own "
+                     f"tables: {margin_text(a['paper_margin'], u)}), {b['sim_verdict']} by "
+                     f"{margin_text(b['sim_margin'], u)} with every metric over the window.")
+    return L
 
 
 # ---- report.md ----------------------------------------------------------------------------
@@ -210,9 +351,11 @@ _PAPER_NOTES = """\
 - The paper's Table 4 gives x_e and y_e RMS values larger than its MAX values for every
   controller (e.g. CKC x_e: RMS 3.227 cm, MAX 2.827 cm), which is impossible over one window,
   and those RMS values are within 0.1 cm of Table 3's whole-run values (its phi_e RMS values
-  are not). The paper's Table 4 x_e and y_e RMS therefore appear to be taken over the whole
-  20 s run and MAX and settling time over 11-18 s. metrics.json follows design.md (all three
-  over 11-18 s); the whole-run RMS is listed with each table for comparison.
+  are not). The paper's Table 4 x_e and y_e RMS are therefore taken over the whole 20 s run
+  and MAX and settling time over 11-18 s; Table 4 here (and metrics.json, whose
+  "metric_windows" says so) reads it that way, and metrics.json's "window_reading" has all
+  three over 11-18 s. The paper's Table 4 phi_e RMS (0.003-0.008 rad) is not its whole-run
+  value (Table 3: 0.017-0.065 rad): that row may be over the window; the claims do not use it.
 - The paper's text and tables differ slightly: x_e settling 0.684 s (text) vs 0.680 s
   (Table 2), 1.128 s vs 1.120 s (Table 3), 0.525 s vs 0.520 s (Table 4); the text gives CKC's
   disturbance x_e settling time as 0.520 s where Table 4 has 1.830 s.
@@ -305,9 +448,19 @@ def _failed_runs(extra):
     return {name: _failed(ext) for name, ext in extra["experiments"].items()}
 
 
+def claims_resolution(scenarios):
+    """The resolution of the comparisons of a set of runs: the coarsest of its scenarios'
+    (``sim.evaluate.scenario_resolution``; PAPER_RESOLUTION if there are none)."""
+    if not scenarios:
+        return dict(PAPER_RESOLUTION)
+    per = [scenario_resolution(sc) for sc in scenarios]
+    return {k: max(r[k] for r in per) for k in per[0]}
+
+
 def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
     paper = load_paper_tables()
-    claims = evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra)) if paper_mode else []
+    claims = evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra),
+                             resolution=claims_resolution(scenarios)) if paper_mode else []
     st = metrics["settling"]
     L = ["# nwmr-cosim: " + ("reproduction of the paper's Sect. 4" if paper_mode else
                               f"scenario {', '.join(sc.name for sc in scenarios)}"), ""]
@@ -398,18 +551,32 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
             L.append(f"| {sc.name} | {c} | {g(sens['x0.5'])} | {g(one)} | {g(sens['x2'])} |")
     L.append("")
     if paper_mode:
-        L += ["## The paper's claims", ""]
-        for cl in claims:
-            L.append(f"- **{cl['claim']}**: {_verdict(cl['sim_holds'])} in the simulation "
-                     f"({cl['sim_detail']}). In the paper's tables: {_verdict(cl['paper_holds'])}.")
-        dist = extra["experiments"].get("disturbance", {}).get("controllers", {})
-        if dist and all("rms_whole_run" in e for e in dist.values()):
-            vals = {c: e["rms_whole_run"]["x_e"] for c, e in dist.items()}
-            best = min(vals, key=vals.get)
-            L.append("- Variant: with the whole-run RMS for the disturbance experiment (which the "
-                     "paper's Table 4 RMS appears to be, see the notes below) the smallest x_e RMS "
-                     f"there is {best}'s: " + ", ".join(f"{c} {100 * v:.3f}" for c, v in vals.items())
-                     + " cm.")
+        res = claims_resolution(scenarios)
+        window_claims = evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra),
+                                        reading="window", resolution=res)
+        L += ["## The paper's claims", "",
+              "Each claim is read the way the paper's numbers pin it (the default): "
+              + READING_TEXT["paper"] + ". Beside it, the other reading: "
+              + READING_TEXT["window"] + ". What pins the reading:", ""]
+        L += [f"- {x}" for x in reading_pins(paper)]
+        L += ["", "Resolution: " + RESOLUTION_DEFINITION + " Here: position "
+              f"{100 * res['m']:.4f} cm, heading {res['rad']:.2e} rad, time {res['s']:g} s "
+              f"(the paper's tables: {100 * PAPER_RESOLUTION['m']:.4f} cm, "
+              f"{PAPER_RESOLUTION['rad']:.2e} rad, {PAPER_RESOLUTION['s']:g} s). Margins: the "
+              "best other controller's value minus AFNTSMDC's, the smallest over the claim's "
+              "experiments (cm, rad, s).", ""]
+        for cl, wl in zip(claims, window_claims):
+            u = claim_unit(cl["claim"])
+            L.append(f"- **{cl['claim']}**: {_verdict(cl['sim_holds'], cl['sim_verdict'])} in the "
+                     f"simulation ({cl['sim_detail']}), margin {margin_text(cl['sim_margin'], u)}. "
+                     f"In the paper's tables: {_verdict(cl['paper_holds'], cl['paper_verdict'])}, "
+                     f"margin {margin_text(cl['paper_margin'], u)}. Source: {cl['source']}.")
+            L.append(f"  - Every metric over the window: {_verdict(wl['sim_holds'], wl['sim_verdict'])}, "
+                     f"margin {margin_text(wl['sim_margin'], u)}"
+                     + (f" ({wl['sim_detail']})." if wl["sim_detail"] != cl["sim_detail"] else
+                        " (the same numbers)."))
+        L += ["", "What the reading changes, at this run:", ""]
+        L += _readings_summary({"paper": claims, "window": window_claims})
         L.append("- Where in controller period, boundary layer and sensing each claim holds, and by "
                  "how much: `nwmr-cosim claims -o DIR` writes that map (DIR/claims.md; docs/claims.md).")
         L += ["", "## Where the simulation disagrees with the paper", ""]
@@ -439,8 +606,9 @@ def terminal_summary(scenarios, metrics, extra, paper_mode):
                 format_table(exp, pexp, failed=_failed(ext))]
     if paper_mode:
         out += ["", "Claims of the paper (simulation):"]
-        for cl in evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra)):
-            out.append(f"  - {cl['claim']}: {_verdict(cl['sim_holds']).upper()}")
+        for cl in evaluate_claims(metrics, paper, _comparable(extra), _failed_runs(extra),
+                                  resolution=claims_resolution(scenarios)):
+            out.append(f"  - {cl['claim']}: {_verdict(cl['sim_holds'], cl['sim_verdict']).upper()}")
     out += ["", "settling: " + SETTLING_DEFINITION.split(";")[0] + "; bands "
             + ", ".join(f"{k} {v:g} {metrics['settling']['band_units'][k]}"
                         for k, v in metrics["settling"]["band"].items())]

@@ -131,6 +131,10 @@ class Scenario:
     window : tuple or None
         Metrics window, s (None: the whole run); ``settling_from`` and ``settling_band``
         (per component, m / rad) define the settling time (docs/scenarios.md).
+    rms_over : {"window", "run"}
+        The samples of the RMS: the metrics window (default) or the whole run (the built-in
+        disturbance experiment, as the paper's Table 4 reads); MAX and settling always use the
+        window.
     fmu_path, fmu_names
         Another plant FMU and its names for the contract variables.
 
@@ -157,6 +161,9 @@ class Scenario:
     window: tuple | None = None                              # s, None = whole run
     settling_from: float | None = None                       # s, None = window start
     settling_band: dict = field(default_factory=dict)        # per component, SI; missing = default
+    # "run": RMS over the whole run, MAX and settling over the window (the paper's Table 4:
+    # its x_e / y_e RMS exceed their MAX and equal Table 3's whole-run values); "window": all
+    rms_over: str = "window"
     fmu_path: str | None = None
     fmu_names: dict = field(default_factory=dict)            # contract name -> FMU variable name
 
@@ -170,6 +177,13 @@ class Scenario:
         t0, t1 = self.window if self.window is not None else (0.0, self.duration)
         t1 = min(t1, self.n_steps * self.step)
         return (t0, t1) if t1 > t0 else None
+
+    def rms_window(self):
+        """The samples of the RMS: the whole run with ``rms_over = "run"``, else the metrics
+        window (None: empty, as ``metrics_window``)."""
+        if self.rms_over == "run":
+            return (0.0, self.n_steps * self.step)
+        return self.metrics_window()
 
     def settling_reference(self):
         if self.settling_from is not None:
@@ -279,6 +293,8 @@ class Scenario:
         if self.settling_from is not None:
             self.settling_from = num("metrics.", "settling_from", self.settling_from)
         self.check_window()
+        if self.rms_over not in ("window", "run"):
+            raise UserError(f"metrics.rms_over = {self.rms_over!r} is unknown; allowed: window, run")
         for k, v in list(self.settling_band.items()):
             if k not in COMPONENTS:
                 raise UserError(f"metrics.settling_band.{k} is unknown; allowed: {', '.join(COMPONENTS)}")
@@ -324,10 +340,10 @@ def _load():
 def _disturbance():
     return replace(_load(), name="disturbance",
                    disturbances=[Disturbance("halfsine", "both", 6.0, 12.0, 12.5, 1.0)],
-                   window=(11.0, 18.0), settling_from=12.0,
+                   window=(11.0, 18.0), settling_from=12.0, rms_over="run",
                    description="Sect. 4.4 / Table 4: as load plus the shock (61) "
-                               "F_d = T_d = 6|sin(2 pi t)| for 12 <= t <= 12.5 s; metrics 11-18 s, "
-                               "settling time from the shock onset (12 s)")
+                               "F_d = T_d = 6|sin(2 pi t)| for 12 <= t <= 12.5 s; RMS over the "
+                               "whole run, MAX 11-18 s, settling time from the shock onset (12 s)")
 
 
 BUILTINS = {"offset": _offset, "load": _load, "disturbance": _disturbance}
@@ -431,7 +447,7 @@ def scenario_from_dict(d, check_names=True):
         sc.gains = {k: _table(f"gains.{k}", v) for k, v in _table("gains", d["gains"]).items()}
     if "metrics" in d:
         m = d["metrics"]
-        _check_keys("metrics", m, {"window", "settling_from", "settling_band"})
+        _check_keys("metrics", m, {"window", "settling_from", "settling_band", "rms_over"})
         if "window" in m:
             if not isinstance(m["window"], list):
                 raise UserError(f"metrics.window = {m['window']!r} must be [t0, t1]")
@@ -439,6 +455,7 @@ def scenario_from_dict(d, check_names=True):
         sc.settling_from = m.get("settling_from")
         if "settling_band" in m:
             sc.settling_band = _table("metrics.settling_band", m["settling_band"])
+        sc.rms_over = m.get("rms_over", "window")
     if "fmu" in d:
         _check_keys("fmu", d["fmu"], {"path", "names"})
         sc.fmu_path = d["fmu"].get("path")
@@ -469,6 +486,8 @@ def scenario_to_dict(sc):
         m["settling_from"] = sc.settling_from
     if sc.settling_band:
         m["settling_band"] = dict(sc.settling_band)
+    if sc.rms_over != "window":
+        m["rms_over"] = sc.rms_over
     if m:
         d["metrics"] = m
     if sc.fmu_path is not None or sc.fmu_names:

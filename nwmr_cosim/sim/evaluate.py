@@ -11,17 +11,35 @@ from ..laws.metrics import (
     EFFORT_KEYS,
     TRACK_KEYS,
     effort_metrics,
+    resolution,
     rms,
     settling_block,
     tracking_metrics,
+    window_mask,
 )
 from ..scenario.scenario import paper_values_apply
 
-__all__ = ["build_metrics", "run_metrics"]
+__all__ = ["build_metrics", "run_metrics", "scenario_resolution"]
+
+
+def scenario_resolution(sc):
+    """The resolution of the comparisons of scenario sc's metrics (``laws.metrics.resolution``):
+    its step, its encoder's counts per revolution (or the default with other sensing) and its
+    plant's wheel radius and half track."""
+    return resolution(sc.step, sc.sensor.encoder_cpr or None,
+                      float(sc.plant.get("r", 0.042)), float(sc.plant.get("b", 0.186)))
 
 
 def build_metrics(scenarios, results, fmu_info=None):
-    """(metrics, extra): metrics.json exactly per design.md; extra = everything else."""
+    """(metrics, extra): metrics.json per design.md; extra = everything else.
+
+    Per experiment, besides design.md's "window" and "controllers": "rms_over" (the
+    scenario's: "window" or "run") and "metric_windows" ({metric: [t0, t1]}, the samples
+    each of RMS, MAX and settling time is taken over). With rms_over = "run" (the paper's
+    reading of its Table 4, the built-in disturbance experiment) the controllers' RMS is over
+    the whole run, and "window_reading" holds the other reading: every metric over the
+    window ({"metric_windows", "controllers"}). MAX and settling times are the same in both.
+    """
     bands = scenarios[0].bands() if scenarios else {}
     settling = settling_block(bands, {sc.name: sc.settling_reference() for sc in scenarios})
     per_exp_bands = {sc.name: sc.bands() for sc in scenarios}
@@ -33,6 +51,14 @@ def build_metrics(scenarios, results, fmu_info=None):
         win = sc.metrics_window()
         declared = list(sc.window) if sc.window is not None else [0.0, sc.duration]
         exp = {"window": list(win) if win is not None else declared, "controllers": {}}
+        rwin = sc.rms_window() if win is not None else None
+        exp["rms_over"] = sc.rms_over
+        exp["metric_windows"] = {"rms": list(rwin) if rwin is not None else exp["window"],
+                                 "max": exp["window"], "settling_time": exp["window"]}
+        alt = sc.rms_over != "window"
+        if alt:
+            exp["window_reading"] = {"metric_windows": {k: exp["window"] for k in TRACK_KEYS},
+                                     "controllers": {}}
         ext = {"window": exp["window"], "window_in_run": win is not None,
                "settling_reference_time": sc.settling_reference(), "bands": sc.bands(),
                "description": sc.description, "duration": sc.duration, "step": sc.step,
@@ -44,6 +70,11 @@ def build_metrics(scenarios, results, fmu_info=None):
                 block = {k: {"rms": None, "max": None, "settling_time": None} for k in COMPONENTS}
             # a failed run keeps the nulls here (design.md's schema); its status, time and
             # reason are in metrics_extra.json
+            if alt:
+                exp["window_reading"]["controllers"][c] = block
+                if res.ok and win is not None:
+                    m = window_mask(res.t, rwin)
+                    block = {k: {**v, "rms": rms(res.errors[k][m])} for k, v in block.items()}
             exp["controllers"][c] = block
             e = {"status": res.status, "fail_time": res.fail_time, "fail_reason": res.fail_reason,
                  "wall_time_s": round(res.wall_time, 5), "n_steps": res.n_steps}
