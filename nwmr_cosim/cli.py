@@ -105,7 +105,8 @@ def _sweep(a):
 def _claims(a):
     outcome = _lib("nwmr_cosim.claims.map").claims_map(
         a.output, periods=a.periods, varrho=a.varrho, sensing=a.sensing, workers=a.workers,
-        scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout, tls=_tls(a))
+        scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout, tls=_tls(a),
+        bands=a.bands)
     print(_lib("nwmr_cosim.claims.report").terminal_summary(outcome.points))
     print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
           f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")
@@ -245,6 +246,8 @@ def build_parser():
                    help="boundary layers of CSMDC and AFNTSMDC (default: 0.04 0.1 0.2 0.4)")
     s.add_argument("--sensing", nargs="+", choices=("exact", "encoder"), default=None,
                    help="exact state and/or encoder odometry, 2048 counts/rev (default: both)")
+    s.add_argument("--bands", type=float, nargs="+", metavar="F", default=None,
+                   help="factors of the settling bands, a dimension of the map (default: 0.5 1 2)")
     s.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores; 0: this process)")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
     s.add_argument("--resume", action="store_true", help="run only what runs.jsonl does not hold")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
-           "LAYER_CONTROLLERS", "STORE_NAME", "format_margin"]
+           "LAYER_CONTROLLERS", "STORE_NAME", "DEFAULT_BAND_FACTORS", "format_margin"]
 
 DEFAULT_PERIODS = (0.01, 0.005, 0.002, 0.001)      # s
 DEFAULT_VARRHO = (0.04, 0.1, 0.2, 0.4)             # boundary-layer thickness of (55)
@@ -20,6 +20,9 @@ ENCODER_CPR = 2048                                 # counts per wheel revolution
 PAPER_POINT = (0.01, 0.04, "exact")                # Sect. 4.2 period, Remark 3 layer, state
 LAYER_CONTROLLERS = ("CSMDC", "AFNTSMDC")          # the ones with a boundary layer
 STORE_NAME = "runs.jsonl"
+# the settling band as a dimension: factors of the scenario's bands (5 mm, 5 mm, 0.01 rad);
+# the paper does not define its settling time, so no one band is the paper's
+DEFAULT_BAND_FACTORS = (0.5, 1.0, 2.0)
 
 
 def format_margin(m, unit):

@@ -50,17 +50,20 @@ from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock
 from ..core.signals import sigterm_as_interrupt
 from ..fmi.plant import fmu_digest
-from ..laws.metrics import settling_block
+from ..laws.metrics import RESOLUTION_DEFINITION, settling_block, tracking_metrics
 from ..paper.report import (
     CLAIM_SPECS,
     PAPER_CONTROLLERS,
+    READING_TEXT,
+    READINGS,
+    dominance,
     evaluate_claims,
     load_paper_tables,
 )
 from ..paper.study import PAPER_EXPERIMENTS
 from ..scenario.scenario import builtin, sampled_layer_gains, scenario_to_dict
 from ..sim import runner
-from ..sim.evaluate import build_metrics
+from ..sim.evaluate import build_metrics, scenario_resolution
 from ..sweep import execute as sweep_exec
 from ..sweep.cluster import cancel_quietly, completed
 from ..sweep.provenance import check_result, check_workers, checked_call, digest, identity
@@ -68,6 +71,7 @@ from ..sweep.security import scheduler_security
 from ..sweep.store import write_failure
 from . import report as claims_report
 from .defaults import (
+    DEFAULT_BAND_FACTORS,
     DEFAULT_PERIODS,
     DEFAULT_VARRHO,
     ENCODER_CPR,
@@ -106,6 +110,10 @@ class ClaimsGrid:
         Run length, s; None: each experiment's own (the paper's 20 s). Shorter: claims null.
     fmu : str or None
         Plant FMU path (None: the bundled one); fmi_version: 2 or 3.
+    bands : tuple of float
+        Factors of the scenarios' settling bands, each in (0, 100]: the band dimension (every
+        run's settling times are taken with each; the runs do not depend on it). The map's
+        main verdicts are at factor 1, which is always computed.
     """
     periods: tuple = DEFAULT_PERIODS
     varrho: tuple = DEFAULT_VARRHO
@@ -114,6 +122,7 @@ class ClaimsGrid:
     duration: float | None = None
     fmu: str | None = None
     fmi_version: int = 2
+    bands: tuple = DEFAULT_BAND_FACTORS
 
     def validate(self):
         """A normalised copy (floats, duplicates removed, order kept); raises UserError."""
@@ -138,8 +147,11 @@ class ClaimsGrid:
                                     "number of such periods; allowed: a period that divides it")
         if self.fmi_version not in (2, 3) or isinstance(self.fmi_version, bool):
             raise UserError(f"fmi_version = {self.fmi_version!r} is out of range; allowed: 2 or 3")
+        bands = _unique([_number("--bands", f, 0.0, 100.0, lo_open=True)
+                         for f in _seq("--bands", self.bands)])
         return ClaimsGrid(tuple(periods), tuple(varrho), tuple(sensing), int(cpr), dur,
-                          None if self.fmu is None else str(self.fmu), int(self.fmi_version))
+                          None if self.fmu is None else str(self.fmu), int(self.fmi_version),
+                          tuple(bands))
 
     def points(self):
         """[(period, varrho, sensing)] in output order (sensing, then period, then varrho)."""
@@ -150,7 +162,11 @@ class ClaimsGrid:
         return {"periods": list(self.periods), "varrho": list(self.varrho),
                 "sensing": list(self.sensing), "encoder_cpr": self.encoder_cpr,
                 "duration": self.duration, "fmu": self.fmu or "bundled",
-                "fmi_version": self.fmi_version}
+                "fmi_version": self.fmi_version, "bands": list(self.bands)}
+
+    def band_factors(self):
+        """The band factors evaluated: the grid's, with 1 (the main verdicts) first if absent."""
+        return self.bands if 1.0 in self.bands else (1.0,) + tuple(self.bands)
 
 
 def _seq(name, v):
@@ -222,8 +238,15 @@ def fmu_identity(grid):
     return fmu_digest(grid.fmu or None)
 
 
+def band_key(f):
+    """A band factor as the records' and files' key: "0.5", "1", "2"."""
+    return f"{f:g}"
+
+
 def _job_key(sc, controller, grid, fmu_id=None):
+    # the record holds the settling times for these factors: another set is another record
     doc = {"record_schema": _RECORD_SCHEMA, "scenario": scenario_to_dict(sc),
+           "bands": [band_key(f) for f in sorted(grid.band_factors())],
            "controller": controller, "fmu": grid.fmu or "bundled", "fmi_version": grid.fmi_version,
            "fmu_content": fmu_id if fmu_id is not None else fmu_identity(grid)}
     text = json.dumps(json_safe(doc), sort_keys=True)
@@ -243,7 +266,8 @@ def grid_jobs(grid):
                         sc = grid_scenario(e, [c], p, v, s, grid)
                         jobs.append({"key": _job_key(sc, c, grid, fmu_id), "experiment": e, "controller": c,
                                      "period": p, "varrho": v, "sensing": s, "scenario": sc,
-                                     "fmu": grid.fmu, "fmi_version": grid.fmi_version})
+                                     "fmu": grid.fmu, "fmi_version": grid.fmi_version,
+                                     "bands": tuple(grid.band_factors())})
     return jobs
 
 
@@ -260,7 +284,10 @@ def run_job(job):
     """Run one job in this process with the process's cached Master (the sweep's cache).
 
     Returns the record stored in runs.jsonl: the job's identity, status, failure time and
-    reason, the metrics.json block of the run (SI) and its wall time. A diverged run or an FMU
+    reason, the metrics.json block of the run (SI), its all-window reading where the
+    scenario reads otherwise ("window_reading"), its settling times with each of the job's
+    band factors times the scenario's bands ("settling_by_band", what `run` gives with those
+    bands in the scenario) and its wall time. A diverged run or an FMU
     error the master reports is a result (status "failed"); an exception is not (it escapes,
     the caller counts the job as lost and does not record it).
     """
@@ -280,6 +307,16 @@ def run_job(job):
                 "metrics": metrics["experiments"][sc.name]["controllers"][c],
                 "wall_time_s": ext["wall_time_s"], "cpu_time_s": round(cpu, 5),
                 "n_steps": ext["n_steps"]})
+    wr = metrics["experiments"][sc.name].get("window_reading")
+    if wr is not None:
+        rec["window_reading"] = wr["controllers"][c]
+    win, by_band = sc.metrics_window(), {}
+    if res.ok and win is not None:
+        for f in job.get("bands", (1.0,)):
+            tm = tracking_metrics(res.t, res.errors, win, {b: f * x for b, x in sc.bands().items()},
+                                  sc.settling_reference())
+            by_band[band_key(f)] = {k: v["settling_time"] for k, v in tm.items()}
+    rec["settling_by_band"] = by_band
     return json_safe(rec)
 
 
@@ -445,6 +482,19 @@ def _layer_gains(period, varrho, grid):
     return {c: list(g) for c, g in sampled_layer_gains(sc).items()}
 
 
+def _resolution(period, sensing, grid):
+    """The comparisons' resolution at a grid point (``sim.evaluate.scenario_resolution``)."""
+    return scenario_resolution(grid_scenario("offset", ["CKC"], period, None, sensing, grid))
+
+
+def _with_band(block, by_band, f):
+    """A metrics block with the settling times of band factor f (factor 1: the block's own)."""
+    if block is None or f == 1.0:
+        return block
+    st = by_band.get(band_key(f)) or {}
+    return {k: {**v, "settling_time": st.get(k)} for k, v in block.items()}
+
+
 def evaluate_grid(grid, jobs, records):
     """Per grid point its runs' metrics and the paper's claims on them.
 
@@ -457,16 +507,21 @@ def evaluate_grid(grid, jobs, records):
     Returns
     -------
     list of dict
-        [{period, varrho, sensing, g, complete, experiments, status, claims}] where experiments
-        is metrics.json's {experiment: {"controllers": {controller: block}}} and claims is
-        ``report.evaluate_claims``'s list extended with id and unit.
+        [{period, varrho, sensing, g, resolution, complete, experiments, window_reading,
+        settling_by_band, dominance, status, claims, variants}] where experiments is metrics.json's
+        {experiment: {"controllers": {controller: block}}}, window_reading the all-window
+        blocks {experiment: {controller: block}} where they differ, claims is
+        ``report.evaluate_claims``'s list extended with id and unit under the paper's reading
+        at band factor 1, and variants {(reading, band factor): claims} every reading and
+        band factor (``grid.band_factors``); dominance ``report.dominance`` per experiment
+        (the paper's reading, band factor 1).
     """
     paper = load_paper_tables()
     comparable = _comparable(grid)
     specs = _claim_specs()
     points = []
     for p, v, s in grid.points():
-        exps, status, failed, missing = {}, {}, {}, 0
+        exps, wread, sbb, status, failed, missing = {}, {}, {}, {}, {}, 0
         for e in PAPER_EXPERIMENTS:
             exps[e] = {"controllers": {}}
             for c in PAPER_CONTROLLERS:
@@ -475,30 +530,72 @@ def evaluate_grid(grid, jobs, records):
                     missing += 1
                     continue
                 exps[e]["controllers"][c] = rec["metrics"]
+                if "window_reading" in rec:
+                    wread.setdefault(e, {})[c] = rec["window_reading"]
+                sbb.setdefault(e, {})[c] = rec.get("settling_by_band", {})
                 status.setdefault(e, {})[c] = {k: rec[k] for k in ("status", "fail_time", "fail_reason")}
                 if rec["status"] != "ok":
                     failed.setdefault(e, set()).add(c)
-        claims = evaluate_claims({"experiments": exps}, paper, comparable, failed)
-        for (i, _, _, unit), cl in zip(specs, claims):
-            cl.update({"id": i, "unit": unit})
-            if missing:
-                cl.update({"sim_holds": None, "sim_margin": None,
-                           "sim_detail": f"incomplete: {missing} runs missing (run again with --resume)"})
+        res = _resolution(p, s, grid)
+        variants = {}
+        for f in grid.band_factors():
+            doc = {"experiments": {}}
+            for e, x in exps.items():
+                ctrls = x["controllers"]
+                doc["experiments"][e] = {"controllers": {
+                    c: _with_band(b, sbb.get(e, {}).get(c, {}), f) for c, b in ctrls.items()}}
+                if e in wread:
+                    doc["experiments"][e]["window_reading"] = {"controllers": {
+                        c: _with_band(wread[e].get(c, b), sbb.get(e, {}).get(c, {}), f)
+                        for c, b in ctrls.items()}}
+            for r in READINGS:
+                claims = evaluate_claims(doc, paper, comparable, failed, reading=r, resolution=res)
+                for (i, _, _, unit), cl in zip(specs, claims):
+                    cl.update({"id": i, "unit": unit})
+                    if missing:
+                        cl.update({"sim_holds": None, "sim_verdict": None, "sim_margin": None,
+                                   "sim_detail": f"incomplete: {missing} runs missing (run again "
+                                                 "with --resume)"})
+                variants[(r, f)] = claims
+        dom = {e: dominance(x["controllers"], res) for e, x in exps.items()
+               if set(x["controllers"]) == set(PAPER_CONTROLLERS)}
         points.append({"period": p, "varrho": v, "sensing": s, "g": _layer_gains(p, v, grid),
-                       "complete": not missing, "experiments": exps, "status": status,
-                       "claims": claims})
+                       "resolution": res, "dominance": dom, "complete": not missing, "experiments": exps,
+                       "window_reading": wread, "settling_by_band": sbb, "status": status,
+                       "claims": variants[("paper", 1.0)], "variants": variants})
     return points
 
 
-def claims_document(points):
+def _variant_list(pt, margin=lambda m: m):
+    return [{"reading": r, "band_factor": f,
+             "claims": [{"id": cl["id"], "holds": cl["sim_holds"], "verdict": cl["sim_verdict"],
+                         "margin": margin(cl["sim_margin"])} for cl in claims]}
+            for (r, f), claims in pt.get("variants", {}).items()]
+
+
+def claims_document(points, grid=None):
     """claims.json (schema of design.md) from ``evaluate_grid``'s points; margins that are
     not finite (one side never settles or failed) are null there, their sign is in
-    claims_metrics.json."""
-    return json_safe({"schema": 1, "points": [
+    claims_metrics.json.
+
+    Beyond design.md's fields: per claim its verdict ("holds", "tie", "does not hold"), the
+    resolution of its comparisons (SI, the metric's unit) and its source in the paper; per
+    point "variants", the claims under every reading and band factor (holds and margin at
+    "paper", factor 1 are the point's claims); at the top the readings, the band factors and
+    the resolution's definition."""
+    doc = {"schema": 1, "points": [
         {"period": pt["period"], "varrho": pt["varrho"], "sensing": pt["sensing"], "g": pt["g"],
          "claims": [{"id": cl["id"], "text": cl["claim"], "holds": cl["sim_holds"],
-                     "margin": cl["sim_margin"]} for cl in pt["claims"]]}
-        for pt in points]})
+                     "margin": cl["sim_margin"], "verdict": cl.get("sim_verdict"),
+                     "resolution": cl.get("resolution"), "source": cl.get("source")}
+                    for cl in pt["claims"]],
+         "variants": _variant_list(pt)}
+        for pt in points]}
+    if grid is not None:
+        doc.update({"readings": dict(READING_TEXT), "default_reading": "paper",
+                    "band_factors": list(grid.band_factors()),
+                    "resolution": RESOLUTION_DEFINITION})
+    return json_safe(doc)
 
 
 def _signed(x):
@@ -525,8 +622,16 @@ def metrics_document(grid, points):
         doc["points"].append({
             "period": pt["period"], "varrho": pt["varrho"], "sensing": pt["sensing"], "g": pt["g"],
             "complete": pt["complete"], "status": pt["status"], "experiments": pt["experiments"],
+            "window_reading": pt.get("window_reading", {}),
+            "settling_by_band": pt.get("settling_by_band", {}), "resolution": pt.get("resolution"),
+            "dominance": {e: {**d, "metrics": {k: {**m, "value": _signed(m["value"]),
+                                                      "lead": _signed(m["lead"])}
+                                                  for k, m in d["metrics"].items()}}
+                          for e, d in pt.get("dominance", {}).items()},
             "claims": [{"id": cl["id"], "holds": cl["sim_holds"], "margin": _signed(cl["sim_margin"]),
-                        "unit": cl["unit"], "detail": cl["sim_detail"]} for cl in pt["claims"]]})
+                        "verdict": cl.get("sim_verdict"), "unit": cl["unit"],
+                        "detail": cl["sim_detail"]} for cl in pt["claims"]],
+            "variants": _variant_list(pt, _signed)})
     return json_safe(doc)
 
 
@@ -572,7 +677,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
                                        stop_after=stop_after, progress=progress,
                                        connect_timeout=connect_timeout, security=security)
         points = evaluate_grid(grid, jobs, records)
-        doc = claims_document(points)
+        doc = claims_document(points, grid)
         try:
             files = claims_report.write_outputs(out, grid, points, doc, metrics_document(grid, points),
                                   info, figures=figures)
@@ -582,7 +687,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
 
 
 def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, workers=None,
-               scheduler=None, resume=False, connect_timeout=None, tls=None):
+               scheduler=None, resume=False, connect_timeout=None, tls=None, bands=None):
     """Where the paper's claims hold over controller period x boundary layer x sensing,
     written into `output` (claims.json, claims.md, claims_metrics.json, heat maps, runs.jsonl).
 
@@ -605,6 +710,8 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
         Seconds to connect to the scheduler and for its first worker, in (0, 3600].
     tls : dict or None
         {"ca_file", "cert", "key"}: paths for a tls:// scheduler (None entries: dask's config).
+    bands : sequence of float or None
+        Factors of the settling bands, each in (0, 100] (None: 0.5 1 2).
 
     Returns
     -------
@@ -618,7 +725,8 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
         raise UserError(f"--connect-timeout = {connect_timeout!r} is out of range; allowed: (0, 3600] s")
     grid = ClaimsGrid(periods=tuple(periods or DEFAULT_PERIODS),
                       varrho=tuple(varrho or DEFAULT_VARRHO),
-                      sensing=tuple(sensing or SENSING))
+                      sensing=tuple(sensing or SENSING),
+                      bands=tuple(bands or DEFAULT_BAND_FACTORS))
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         return run_claims(grid, output, workers=workers, scheduler=scheduler,
                           resume=bool(resume), connect_timeout=connect_timeout, tls=tls)

@@ -11,8 +11,16 @@ from __future__ import annotations
 import sys
 
 from ..core.io import atomic_write_json, atomic_write_text
-from ..laws.metrics import DEFAULT_BANDS, SETTLING_DEFINITION
-from ..paper.report import evaluate_claims, load_paper_tables
+from ..laws.metrics import DEFAULT_BANDS, RESOLUTION_DEFINITION, SETTLING_DEFINITION
+from ..paper.report import (
+    PAPER_RESOLUTION,
+    READING_TEXT,
+    READINGS,
+    evaluate_claims,
+    load_paper_tables,
+    paper_dominance,
+    reading_pins,
+)
 from ..paper.study import PAPER_EXPERIMENTS
 from .defaults import PAPER_POINT, format_margin
 from .plots import heat_maps
@@ -24,8 +32,95 @@ def _verdict(h):
     return {True: "holds", False: "does not hold", None: "not evaluated"}[h]
 
 
-def _mark(h):
+def _mark(h, verdict=None):
+    if verdict == "tie":
+        return "="
     return {True: "✓", False: "✗", None: "?"}[h]
+
+
+def _verdict_v(cl):
+    """A claim's verdict for people, a tie named as such."""
+    if cl.get("sim_verdict") == "tie":
+        return "tie within the resolution (does not hold)"
+    return _verdict(cl["sim_holds"])
+
+
+_METRIC_LABEL = {"rms": "RMS", "max": "MAX", "settling_time": "settling"}
+_UNIT = {"x_e": "m", "y_e": "m", "phi_e": "rad"}
+
+
+def _fmt_value(v, metric):
+    comp, key = metric.split("_", 1)[0] + "_e", metric.split("_", 2)[-1]
+    key = "settling_time" if metric.endswith("settling_time") else key
+    unit = "s" if key == "settling_time" else _UNIT[comp]
+    return format_margin(v, unit).lstrip("+")
+
+
+def _band_label(f):
+    return f"x{f:g}"
+
+
+def _count(points, idx, variant):
+    """(holds, ties, evaluated) of claim idx over the points, for variant (reading, factor)."""
+    cls = [pt["variants"][variant][idx] for pt in points if variant in pt.get("variants", {})]
+    ev = [c for c in cls if c["sim_holds"] is not None]
+    return (sum(bool(c["sim_holds"]) for c in ev), sum(c.get("sim_verdict") == "tie" for c in ev),
+            len(ev))
+
+
+def headline(grid, points):
+    """Per claim: points where it holds (and ties) under each reading and band factor."""
+    facs = grid.band_factors()
+    L = ["| claim | " + " | ".join(f"{r} reading, bands {_band_label(f)}" for r in READINGS
+                                   for f in facs) + " |",
+         "|---" * (1 + len(READINGS) * len(facs)) + "|"]
+    for idx, cl in enumerate(points[0]["claims"] if points else ()):
+        cells = []
+        for r in READINGS:
+            for f in facs:
+                n, t, ev = _count(points, idx, (r, f))
+                cells.append(f"{n}/{ev}" + (f" ({t} tie{'s' if t != 1 else ''})" if t else ""))
+        L.append(f"| {cl['id']} | " + " | ".join(cells) + " |")
+    return L
+
+
+def _point_label(pt):
+    return f"T = {pt['period']:g} s, varrho = {pt['varrho']:g}, {pt['sensing']}"
+
+
+def _changes(points, idx, variants):
+    """Lines for the points where claim idx's verdict differs between the variants."""
+    L = []
+    for pt in points:
+        cls = [pt["variants"][v][idx] for v in variants if v in pt.get("variants", {})]
+        if len({c.get("sim_verdict") for c in cls}) > 1:
+            L.append(f"- {_point_label(pt)}: " + "; ".join(
+                f"{v[0]} {_band_label(v[1])} {_mark(c['sim_holds'], c.get('sim_verdict'))} "
+                f"{format_margin(c['sim_margin'], c['unit'])}" for v, c in zip(variants, cls)))
+    return L
+
+
+def _dominance_table(dom_by_exp, exps):
+    """Markdown: rows the nine metrics, columns the experiments, cells best (lead); last row
+    AFNTSMDC's wins / ties / losses."""
+    L = ["| metric | " + " | ".join(exps) + " |", "|---" * (1 + len(exps)) + "|"]
+    first = next(iter(dom_by_exp.values()))
+    for metric in first["metrics"]:
+        comp = metric[:metric.index("_e_") + 2]
+        key = metric[len(comp) + 1:]
+        cells = []
+        for e in exps:
+            d = dom_by_exp[e]["metrics"][metric]
+            unit = "s" if key == "settling_time" else _UNIT[comp]
+            if d["tied"]:
+                cells.append(f"tie {'='.join([d['best']] + d['tied'])}")
+            else:
+                cells.append(f"{d['best']} by {format_margin(d['lead'], unit).lstrip('+')}")
+        L.append(f"| {comp} {_METRIC_LABEL[key]} | " + " | ".join(cells) + " |")
+    L.append("| **AFNTSMDC wins / ties / loses** | " + " | ".join(
+        f"{dom_by_exp[e]['wins']} / {dom_by_exp[e]['ties']} / {dom_by_exp[e]['loses']}"
+        for e in exps) + " |")
+    return L
 
 
 def _g_max(pt, ctrl="AFNTSMDC"):
@@ -52,7 +147,7 @@ def _claim_grid(grid, points, idx, sensing):
             pt = next(q for q in points if (q["period"], q["varrho"], q["sensing"]) == (p, v, sensing))
             cl = pt["claims"][idx]
             g = _g_max(pt)
-            cell = f"{_mark(cl['sim_holds'])} {format_margin(cl['sim_margin'], cl['unit'])}"
+            cell = f"{_mark(cl['sim_holds'], cl.get('sim_verdict'))} {format_margin(cl['sim_margin'], cl['unit'])}"
             if g is not None and g > 2:
                 cell += " †"
             if _is_paper_point(pt):
@@ -102,7 +197,8 @@ def write_markdown(path, grid, points, info, figures=()):
         L += [f"**Run length {grid.duration:g} s instead of the paper's**: the claims are about "
               "the paper's 20 s runs and are not evaluated.", ""]
     L += ["How to read it: each claim is checked at each point with the code of `nwmr-cosim "
-          "paper` (`report.evaluate_claims`). ✓ holds, ✗ does not hold, ? not evaluated. The "
+          "paper` (`report.evaluate_claims`). ✓ holds, = ties within the resolution (so does "
+          "not hold: \"smallest\" does not hold by a tie), ✗ does not hold, ? not evaluated. The "
           "margin is the best other controller's value minus AFNTSMDC's on the claim's metric, "
           "the smallest over the claim's experiments: positive by how much AFNTSMDC leads, "
           "negative by how much it trails where it does worst (x_e in cm, times in s; +inf / "
@@ -110,18 +206,43 @@ def write_markdown(path, grid, points, info, figures=()):
           "† marks points where AFNTSMDC's sampled boundary-layer gain g = T (k_i + C_i/varrho) "
           "exceeds 2 in some component (the sampled loop cannot settle inside the layer, s "
           "chatters). The paper's own point (T = 0.01 s, varrho = 0.04, exact state) is bold.", ""]
+    paper = load_paper_tables()
+    L += ["## Readings, resolution and bands", "",
+          f"Main verdicts: {READING_TEXT['paper']}, bands x1. Beside them: "
+          f"{READING_TEXT['window']}. What pins the paper's reading:", ""]
+    L += [f"- {x}" for x in reading_pins(paper)]
+    res = points[0]["resolution"] if points and points[0].get("resolution") else None
+    L += ["", "Resolution: " + RESOLUTION_DEFINITION + " Per point: "
+          + ", ".join(sorted({f"{_sensing_label(pt['sensing'], grid)} at T = {pt['period']:g} s: "
+                              f"{100 * pt['resolution']['m']:.4f} cm, {pt['resolution']['rad']:.2e} "
+                              f"rad, {pt['resolution']['s']:g} s" for pt in points
+                              if pt.get("resolution")}))
+          + f" (the paper's tables: {100 * PAPER_RESOLUTION['m']:.4f} cm, "
+          f"{PAPER_RESOLUTION['rad']:.2e} rad, {PAPER_RESOLUTION['s']:g} s)." if res else "", "",
+          "Settling bands: factors " + ", ".join(_band_label(f) for f in grid.band_factors())
+          + " of " + ", ".join(f"{k} {v:g}" for k, v in DEFAULT_BANDS.items()) + " (m, m, rad). "
+          "The paper does not define its settling time (docs/claims.md).", "",
+          "## Where each claim holds, per reading and band", "",
+          "Points where the claim holds / points evaluated (ties: within the resolution, not "
+          "holding):", ""]
+    L += headline(grid, points) + [""]
     pp = next((pt for pt in points if _is_paper_point(pt)), None)
-    paper_claims = evaluate_claims({"experiments": {}}, load_paper_tables())
+    paper_claims = evaluate_claims({"experiments": {}}, paper)
     L += ["## At the paper's own point", ""]
     if pp is None:
         L += [f"Not in this grid (it is T = {PAPER_POINT[0]:g} s, varrho = {PAPER_POINT[1]:g}, "
               "exact state).", ""]
     for idx, cl in enumerate(pp["claims"] if pp else ()):
         pc = paper_claims[idx]
-        L.append(f"- **{cl['id']}. {cl['claim']}**: {_verdict(cl['sim_holds'])}, margin "
+        L.append(f"- **{cl['id']}. {cl['claim']}**: {_verdict_v(cl)}, margin "
                  f"{format_margin(cl['sim_margin'], cl['unit'])} ({cl['sim_detail']}). In the "
                  f"paper's tables: {_verdict(pc['paper_holds'])}, margin "
-                 f"{format_margin(pc['paper_margin'], cl['unit'])}.")
+                 f"{format_margin(pc['paper_margin'], cl['unit'])}. Source: {cl.get('source', '')}.")
+        others = [(v, pp["variants"][v][idx]) for v in pp.get("variants", {}) if v != ("paper", 1.0)]
+        if others:
+            L.append("  - Other readings and bands: " + "; ".join(
+                f"{v[0]} {_band_label(v[1])}: {_mark(c['sim_holds'], c.get('sim_verdict'))} "
+                f"{format_margin(c['sim_margin'], c['unit'])}" for v, c in others) + ".")
     L += ["", "## Sampled boundary-layer gain g", "",
           "Per point g_1/g_2 of AFNTSMDC (A; C_i at c_hat(0) and the reference speeds, a lower "
           "bound) and CSMDC (C; T k_ci/varrho), from `scenario.scenario.sampled_layer_gains`; it does not "
@@ -133,9 +254,36 @@ def write_markdown(path, grid, points, info, figures=()):
         for s in grid.sensing:
             L += [f"{_sensing_label(s, grid).capitalize()}:", ""] + _claim_grid(grid, points, idx, s) + [""]
         L += ["Holds at " + "; ".join(_alignment(points, idx)) + ".", ""]
+        wgrid = "window", 1.0
+        if any(wgrid in pt.get("variants", {}) for pt in points):
+            L += [f"With {READING_TEXT['window']} (bands x1):", ""]
+            for s in grid.sensing:
+                L += [f"{_sensing_label(s, grid).capitalize()}:", ""] + _claim_grid(
+                    grid, [{**pt, "claims": pt["variants"][wgrid]} for pt in points], idx, s) + [""]
+        variants = [("paper", f) for f in grid.band_factors()]
+        ch = _changes(points, idx, variants)
+        L += ["Where the verdict changes with the band (the paper's reading): "
+              + ("" if ch else "nowhere on this grid."), ""] + ch + ([""] if ch else [])
+        ch = _changes(points, idx, [("paper", 1.0), ("window", 1.0)])
+        L += ["Where the verdict changes with the reading (bands x1): "
+              + ("" if ch else "nowhere on this grid."), ""] + ch + ([""] if ch else [])
         fig = figs.get(f"claim{cl['id']}")
         if fig:
             L += [f"![claim {cl['id']}]({fig})", ""]
+    L += ["## Which controller is best, metric by metric", "",
+          "Per experiment and each of the nine metrics (x_e, y_e, phi_e: RMS, MAX, settling "
+          "time; the paper's reading, bands x1): the best controller and its lead over the next "
+          "(or a tie within the resolution), and how many metrics AFNTSMDC wins, ties and loses "
+          "against the best other controller.", "",
+          "The paper's own Tables 2-4 (at its resolution):", ""]
+    L += _dominance_table({e: paper_dominance(paper, e) for e in PAPER_EXPERIMENTS},
+                          PAPER_EXPERIMENTS) + [""]
+    for pt in points:
+        dom = pt.get("dominance") or {}
+        if set(dom) != set(PAPER_EXPERIMENTS):
+            continue
+        L += [f"{_point_label(pt)}" + (" (the paper's point)" if _is_paper_point(pt) else "") + ":",
+              ""] + _dominance_table(dom, PAPER_EXPERIMENTS) + [""]
     bad = [(pt, e, c, st) for pt in points for e, d in pt["status"].items() for c, st in d.items()
            if st["status"] != "ok"]
     incomplete = [pt for pt in points if not pt["complete"]]
@@ -187,7 +335,7 @@ def terminal_summary(points):
     """A few lines: per claim, where it holds, and the paper's point."""
     if not points:
         return "no points"
-    out = ["Claims of the paper over the grid (✓ points / evaluated points):"]
+    out = ["Claims of the paper over the grid (✓ points / evaluated points; the paper's reading, bands x1):"]
     for idx, cl in enumerate(points[0]["claims"]):
         ev = [pt for pt in points if pt["claims"][idx]["sim_holds"] is not None]
         n = sum(pt["claims"][idx]["sim_holds"] for pt in ev)
@@ -195,4 +343,8 @@ def terminal_summary(points):
         tail = "" if pp is None else (f"; at the paper's point {_verdict(pp['sim_holds'])} "
                                       f"({format_margin(pp['sim_margin'], pp['unit'])})")
         out.append(f"  {cl['id']}. {cl['claim']}: {n}/{len(ev)}{tail}")
+        var = sorted(points[0].get("variants", {}), key=lambda v: (READINGS.index(v[0]), v[1]))
+        if var:
+            out.append("     " + ", ".join(f"{r} {_band_label(f)} {_count(points, idx, (r, f))[0]}"
+                                           for r, f in var))
     return "\n".join(out)

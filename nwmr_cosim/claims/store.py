@@ -18,7 +18,7 @@ from ..sweep.store import write_failure
 
 __all__ = ["RunStore", "RECORD_SCHEMA"]
 
-RECORD_SCHEMA = 1
+RECORD_SCHEMA = 2          # 2: the all-window reading and the settling time per band factor
 
 
 class RunStore:

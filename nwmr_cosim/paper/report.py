@@ -33,7 +33,8 @@ from ..sim.evaluate import scenario_resolution
 
 __all__ = ["load_paper_tables", "write_metrics", "write_report",
            "format_table", "evaluate_claims", "terminal_summary", "READINGS",
-           "reading_controllers", "reading_pins", "PAPER_RESOLUTION", "CLAIM_SOURCES"]
+           "reading_controllers", "reading_pins", "PAPER_RESOLUTION", "CLAIM_SOURCES",
+           "dominance", "paper_dominance", "margin_text", "claim_unit", "READING_TEXT"]
 
 PAPER_CONTROLLERS = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 _METRIC_ROWS = (("rms", "RMS"), ("max", "MAX"), ("settling_time", "Settling time (s)"))
@@ -251,6 +252,51 @@ def _check_min(per_exp, exps, comp, key, who="AFNTSMDC", failed=None, res=0.0):
     """(holds or None, detail, margin) of ``_claim_check`` (res = 0: strictly smallest)."""
     holds, _, detail, margin = _claim_check(per_exp, exps, comp, key, who, failed, res)
     return holds, detail, margin
+
+
+def dominance(ctrls, res, who="AFNTSMDC"):
+    """Who is best on each of the nine tracking metrics, by how much, and how `who` fares.
+
+    Parameters
+    ----------
+    ctrls : {controller: metrics block} (None or a missing value: infinite, as in the claims)
+    res : {"m", "rad", "s"}
+        Resolution (``laws.metrics.resolution``): within it two values tie.
+    who : str
+
+    Returns
+    -------
+    dict
+        {"metrics": {"<comp>_<key>": {"best": controller with the smallest value, "tied":
+        [others within the resolution of it], "value": its value, "lead": the next
+        controller's value minus it (SI; inf if only it is finite, nan if none is), "who":
+        "wins" | "ties" | "loses"}}, "wins": n, "ties": n, "loses": n}
+    """
+    out, count = {}, {"wins": 0, "ties": 0, "loses": 0}
+    for comp in COMPONENTS:
+        for key in ("rms", "max", "settling_time"):
+            r = metric_resolution(res, comp, key)
+            val = {c: (math.inf if b is None or b[comp][key] is None else b[comp][key])
+                   for c, b in ctrls.items()}
+            order = sorted(val, key=lambda c: (val[c], list(val).index(c)))
+            best = order[0]
+            nxt = val[order[1]] if len(order) > 1 else math.inf
+            lead = math.nan if math.isinf(val[best]) else nxt - val[best]
+            tied = [c for c in order[1:] if compare(val[c], val[best], r) == 0]
+            if who in val:
+                others = min((v for c, v in val.items() if c != who), default=math.inf)
+                w = {-1: "wins", 0: "ties", 1: "loses"}[compare(val[who], others, r)]
+                count[w] += 1
+            else:
+                w = None
+            out[f"{comp}_{key}"] = {"best": best, "tied": tied, "value": val[best], "lead": lead,
+                                    "who": w}
+    return {"metrics": out, **count}
+
+
+def paper_dominance(paper, experiment):
+    """``dominance`` of the paper's own table for one experiment, at PAPER_RESOLUTION."""
+    return dominance(_paper_as_metrics(paper["experiments"][experiment]), PAPER_RESOLUTION)
 
 
 def evaluate_claims(metrics, paper, comparable=None, failed=None, reading="paper",
