@@ -27,7 +27,8 @@ def _display(m, unit):
 def cell_text(cl, unit, g):
     """A cell's three lines: verdict, margin as claims.md prints it (``format_margin``, so a
     margin below the last digit keeps its sign: -5.7e-05, not -0.000), AFNTSMDC's g."""
-    mark = {True: "holds", False: "fails", None: "n/e"}[cl["sim_holds"]]
+    mark = "tie" if cl.get("sim_verdict") == "tie" else \
+        {True: "holds", False: "fails", None: "n/e"}[cl["sim_holds"]]
     num = format_margin(cl["sim_margin"], unit)
     num = num.rsplit(" ", 1)[0] if num[:1] in "+-" and " " in num else num   # the unit is on the colour bar
     return f"{mark}\n{num}\ng {g:.2f}"

@@ -374,6 +374,42 @@ def claim_unit(claim):
     return "s" if spec[2] == "settling_time" else "rad" if spec[1] == "phi_e" else "m"
 
 
+def _with_band(metrics, extra, factor):
+    """metrics.json with the settling times of the bands times `factor` (metrics_extra's
+    settling_sensitivity), or None where a run lacks them."""
+    out = json.loads(json.dumps(metrics))
+    for e, exp in out["experiments"].items():
+        ext = extra["experiments"][e]["controllers"]
+        for c, block in exp["controllers"].items():
+            sens = (ext.get(c) or {}).get("settling_sensitivity", {}).get(f"x{factor:g}")
+            if sens is None:
+                return None
+            for k in COMPONENTS:
+                block[k]["settling_time"] = sens[k]
+    return out
+
+
+def _band_summary(metrics, extra, paper, res, claims):
+    """Generated lines: the settling claims with the bands halved and doubled."""
+    L = []
+    for f in (0.5, 2.0):
+        m = _with_band(metrics, extra, f)
+        if m is None:
+            continue
+        alt = evaluate_claims(m, paper, _comparable(extra), _failed_runs(extra), resolution=res)
+        for i, (a, b) in enumerate(zip(claims, alt), 1):
+            if CLAIM_SPECS.get(a["claim"], (None, None, None))[2] != "settling_time":
+                continue
+            u = claim_unit(a["claim"])
+            L.append(f"- Claim {i} with the settling bands x{f:g}: {b['sim_verdict']} by "
+                     f"{margin_text(b['sim_margin'], u)} (as defined: {a['sim_verdict']} by "
+                     f"{margin_text(a['sim_margin'], u)}).")
+    if L:
+        L.append("- The paper does not define its settling time, so no one band is the paper's "
+                 "(docs/claims.md).")
+    return L
+
+
 def _readings_summary(by_reading):
     """Generated lines: how many claims hold under each reading, and where they differ."""
     L = []
@@ -623,6 +659,7 @@ def write_report(outdir, scenarios, metrics, extra, paper_mode, figures=()):
                         " (the same numbers)."))
         L += ["", "What the reading changes, at this run:", ""]
         L += _readings_summary({"paper": claims, "window": window_claims})
+        L += _band_summary(metrics, extra, paper, res, claims)
         L.append("- Where in controller period, boundary layer and sensing each claim holds, and by "
                  "how much: `nwmr-cosim claims -o DIR` writes that map (DIR/claims.md; docs/claims.md).")
         L += ["", "## Where the simulation disagrees with the paper", ""]
