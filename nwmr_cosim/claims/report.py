@@ -49,13 +49,6 @@ _METRIC_LABEL = {"rms": "RMS", "max": "MAX", "settling_time": "settling"}
 _UNIT = {"x_e": "m", "y_e": "m", "phi_e": "rad"}
 
 
-def _fmt_value(v, metric):
-    comp, key = metric.split("_", 1)[0] + "_e", metric.split("_", 2)[-1]
-    key = "settling_time" if metric.endswith("settling_time") else key
-    unit = "s" if key == "settling_time" else _UNIT[comp]
-    return format_margin(v, unit).lstrip("+")
-
-
 def _band_label(f):
     return f"x{f:g}"
 

@@ -212,8 +212,8 @@ def compare(a, b, res):
     sample in a settling time, computed with rounding) is resolved; res = 0 ties only equal
     values.
     """
-    a = math.inf if a is None or a != a else a
-    b = math.inf if b is None or b != b else b
+    a = math.inf if a is None or math.isnan(a) else a
+    b = math.inf if b is None or math.isnan(b) else b
     if a == b:
         return 0
     if math.isinf(a) or math.isinf(b):

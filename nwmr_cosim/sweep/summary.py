@@ -135,6 +135,10 @@ def summarize(cfg, rows, run_info=None):
                           "+infinity (null in JSON, counted in not_settled)",
             "settling": settling_block(sc.bands(), {"base": sc.settling_reference()}),
             "window": list(sc.metrics_window() or (0.0, sc.duration)),
+            # RMS may be over the whole run (rms_over = "run", the paper's Table 4 reading)
+            "metric_windows": {"rms": list(sc.rms_window() or (0.0, sc.duration)),
+                               "max": list(sc.metrics_window() or (0.0, sc.duration)),
+                               "settling_time": list(sc.metrics_window() or (0.0, sc.duration))},
             "rows": len(rows),
             "per_controller": per, "explained_by": explained,
             "run": run_info or {}}
