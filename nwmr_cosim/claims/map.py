@@ -14,9 +14,13 @@ points that differ only in varrho); sensing "exact" gives the controllers the pl
 the paper's Maxon encoders are not specified further).
 
 Every claim is evaluated at every point by ``report.evaluate_claims``, the code `paper` uses,
-with its margin (``report._check_min``): the best other controller's value minus AFNTSMDC's,
-in the metric's SI unit, over the claim's experiments the smallest, so margin > 0 exactly where
-the claim holds. The claims are about the paper's 20 s runs: with a shorter `duration` (tests)
+with its margin (``report._claim_check``): the best other controller's value minus AFNTSMDC's,
+in the metric's SI unit, over the claim's experiments the smallest; within the point's
+resolution (``laws.metrics.resolution``: one encoder count, one sample) it is a tie, which does
+not hold. Each point is evaluated under both readings ("paper": the disturbance RMS over the
+whole run, as the paper's Table 4 reads; "window": all over 11-18 s) and with every band
+factor of the grid (the settling band as a dimension); the main verdicts are the paper's
+reading at factor 1. The claims are about the paper's 20 s runs: with a shorter `duration` (tests)
 they are not evaluated (null), as in `paper --duration`.
 
 Runs are jobs of the sweep's execution machinery (``_execute``; run_claims holds the output-directory lock over the runs and the files; dask
