@@ -5,7 +5,7 @@ Checked against independent things, bit for bit (numpy.array_equal, no tolerance
   against ``nwmr-cosim run`` of the same scenario (runner.run_master: the master's loop, with the
   Python controller and with the native controller FMU): plant outputs, reference, tracking
   errors, applied torques and disturbance, measurements and diagnostics, for the four
-  controllers; with coupling = 1 (Jacobi) against ``ssp.delayed_loop(coupling="container")``;
+  controllers; with coupling = 1 (Jacobi) against ``sim.delayed.delayed_loop(coupling="container")``;
 - the whole native run in one C call (``run_native``, what ``--backend native`` runs now)
   against the master's native path it replaces (``run_master(..., "native")``), for the four
   controllers x the paper's three experiments, FMI 2 and 3, and sensor scenarios (encoder
@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.sim import runner
+from nwmr_cosim.sim.evaluate import run_metrics
 from nwmr_cosim.export.closed_loop import export_closed_loop, supports
 from nwmr_cosim.sim.closed_loop import run_native
 from nwmr_cosim.controllers import CONTROLLERS
@@ -176,7 +177,7 @@ def test_exported_offset_loop_equals_run(tmp_path, ctrl, version):
 @pytest.mark.parametrize("version", [2, 3])
 def test_jacobi_coupling_equals_delayed_loop(tmp_path, version):
     from nwmr_cosim.controllers import make_controller
-    from nwmr_cosim.export.ssp import delayed_loop
+    from nwmr_cosim.sim.delayed import delayed_loop
     from nwmr_cosim.laws.trajectories import make_trajectory
     sc = _scenario("disturbance", duration=8.0)
     path = _export(tmp_path, "disturbance", "CKC", version, coupling="jacobi")
@@ -357,7 +358,7 @@ def _same_result(a, b):
 
 
 def _metrics_equal(sc, c, a, b):
-    ma, mb = runner.run_metrics(sc, c, a), runner.run_metrics(sc, c, b)
+    ma, mb = run_metrics(sc, c, a), run_metrics(sc, c, b)
     assert ma == mb and any(v is not None for v in ma.values())
 
 

@@ -23,8 +23,10 @@ import threading
 import time
 
 import numpy as np
+
+import fmu_build.closed_loop
 from fmu_build.build import BuildError
-from fmu_build.closed_loop import build_closed_loop_fmu, generate_casadi, guid
+from fmu_build.closed_loop import generate_casadi, guid
 
 from ..core.errors import FMUError, NativeBuildError
 from ..export import codegen
@@ -111,7 +113,7 @@ def _fmu_for(sc, ctrl_name, fmi_version):
                 raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
                                        "set NWMR_COSIM_CACHE to a writable directory") from None
             try:
-                build_closed_loop_fmu(model, tmp, fmi_version=int(fmi_version))
+                fmu_build.closed_loop.build_closed_loop_fmu(model, tmp, fmi_version=int(fmi_version))
                 os.replace(tmp, path)   # atomic: a concurrent builder's identical file may win
             except BuildError as exc:
                 raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be "

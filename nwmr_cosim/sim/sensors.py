@@ -34,7 +34,7 @@ __all__ = ["SensorModel", "sensor_active"]
 
 
 def sensor_active(sensor):
-    """True if the spec (scenarios.SensorSpec or None) changes what the controller sees."""
+    """True if the spec (scenario.scenario.SensorSpec or None) changes what the controller sees."""
     return bool(getattr(sensor, "noise_pos", 0) or getattr(sensor, "noise_phi", 0)
                 or getattr(sensor, "noise_v", 0) or getattr(sensor, "noise_omega", 0)
                 or getattr(sensor, "encoder_cpr", 0) or getattr(sensor, "delay_steps", 0))
@@ -45,7 +45,7 @@ class SensorModel:
 
     Parameters
     ----------
-    spec : scenarios.SensorSpec
+    spec : scenario.scenario.SensorSpec
         noise_pos (m), noise_phi (rad), noise_v (m/s), noise_omega (rad/s), seed, encoder_cpr
         (counts per wheel revolution), delay_steps.
     n_steps : int
