@@ -18,20 +18,17 @@ from __future__ import annotations
 import atexit
 import ctypes
 import os
-import tempfile
 import threading
 import time
 
 import numpy as np
 
 import fmu_build.closed_loop
-from fmu_build.build import BuildError
 from fmu_build.closed_loop import generate_casadi, guid
 
-from ..core.errors import FMUError, NativeBuildError
+from ..core.errors import FMUError
 from ..export import codegen
 from ..export.closed_loop import loop_model, loop_values, source_values, supports
-from ..fmi import plant
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.log import format_message
 from ..scenario.scenario import run_gains
@@ -102,25 +99,9 @@ def _fmu_for(sc, ctrl_name, fmi_version):
         model = loop_model(sc, ctrl_name, structure_only=True)
         casadi_c, _ = generate_casadi(model)
         key = guid(model, casadi_c).strip("{}")[:18]
-        d = plant.native_cache_dir()      # the native controller FMUs' directory
-        path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}.fmu"
-        if not path.is_file():
-            try:
-                d.mkdir(parents=True, exist_ok=True)
-                fd, tmp = tempfile.mkstemp(prefix=f".{model.model_identifier}-", suffix=".fmu", dir=d)
-                os.close(fd)
-            except OSError as exc:
-                raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
-                                       "set NWMR_COSIM_CACHE to a writable directory") from None
-            try:
-                fmu_build.closed_loop.build_closed_loop_fmu(model, tmp, fmi_version=int(fmi_version))
-                os.replace(tmp, path)   # atomic: a concurrent builder's identical file may win
-            except BuildError as exc:
-                raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be "
-                                       f"built into {d}: {exc}") from None
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
+        # beside the controller FMUs; through the module attribute: the tests replace the builder
+        path = native.build_cached(model, key, int(fmi_version), lambda m, p, v:
+                                   fmu_build.closed_loop.build_closed_loop_fmu(m, p, fmi_version=v))
         _BUILT[skey] = path
         return path
 

@@ -43,7 +43,7 @@ from ..fmi.controller import FMUController
 from ..scenario.scenario import run_gains
 
 __all__ = ["BACKENDS", "NativeBuildError", "check_backend", "native_fmu", "fmu_parameters",
-           "controller_for", "prepare", "describe", "release_all"]
+           "controller_for", "prepare", "describe", "release_all", "build_cached"]
 
 BACKENDS = ("python", "native")
 
@@ -70,7 +70,34 @@ def check_backend(backend):
 
 
 def _build(model, key, fmi_version):
-    """The cached FMU file of a traced model (built on a miss, atomically)."""
+    """The cached controller FMU file of a traced model (built on a miss, atomically)."""
+    # through the module attribute: the tests replace the builder there
+    return build_cached(model, key, fmi_version,
+                        lambda m, path, v: fmu_build.native.build_native_fmu(m, path, fmi_version=v))
+
+
+def build_cached(model, key, fmi_version, build):
+    """The file ``<model_identifier>-<key>-fmi<v>.fmu`` in the native cache, built on a miss.
+
+    A build goes to a private temporary file in the cache directory and is renamed into place
+    (``os.replace``, atomic on one file system): processes building the same FMU at once each
+    write their own file and the last rename wins with identical content.
+
+    Parameters
+    ----------
+    model : object
+        What ``build`` builds; its ``model_identifier`` names the file.
+    key : str
+        The content key (from the model's GUID).
+    fmi_version : int
+    build : callable
+        ``build(model, path, fmi_version)``; raises fmu_build's BuildError.
+
+    Returns
+    -------
+    Path
+        A failure of the machine (no compiler, the cache not writable) raises NativeBuildError.
+    """
     d = plant.native_cache_dir()
     path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}.fmu"
     if path.is_file():
@@ -83,7 +110,7 @@ def _build(model, key, fmi_version):
         raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
                         "set NWMR_COSIM_CACHE to a writable directory") from None
     try:
-        fmu_build.native.build_native_fmu(model, tmp, fmi_version=fmi_version)
+        build(model, tmp, fmi_version)
         os.replace(tmp, path)        # atomic: a concurrent builder's identical file may win
     except BuildError as exc:
         raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be built "
