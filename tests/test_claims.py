@@ -349,19 +349,21 @@ def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch)
     from nwmr_cosim.claims import report as claims_report
     from nwmr_cosim.claims.map import ClaimsGrid, run_claims
     from nwmr_cosim.core.errors import UserError
-    from nwmr_cosim.core.outputs import output_lock
+    from nwmr_cosim.core.outputs import STAGING_DIR, output_lock
     real, seen = claims_report.write_outputs, []
 
     def probe(out, *a, **k):
         with pytest.raises(UserError, match="another nwmr-cosim command"):
-            with output_lock(out, "claims"):
+            with output_lock(tmp_path / "c", "claims"):
                 pass
         seen.append(out)
         return real(out, *a, **k)
     monkeypatch.setattr(claims_report, "write_outputs", probe)
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
     run_claims(grid, tmp_path / "c", workers=0, progress=False, figures=False)
-    assert seen == [tmp_path / "c"]
+    # written into DIR's staging folder, then switched in (issue 21 item 2), under the lock
+    assert seen == [tmp_path / "c" / STAGING_DIR]
+    assert (tmp_path / "c" / "claims.md").is_file() and not (tmp_path / "c" / STAGING_DIR).exists()
 
 
 def test_a_fifo_in_place_of_runs_jsonl_is_refused_not_waited_on(tmp_path):

@@ -229,21 +229,23 @@ def test_an_output_directory_in_use_is_refused(tmp_path, capsys):
     assert not (out / "metrics.json").exists()
 
 
-def test_disk_full_in_paper_is_one_line_and_written_files_stay_whole(tmp_path, capsys, disk_full_at):
-    disk_full_at("metrics.json")
+def test_disk_full_in_paper_is_one_line_and_the_previous_set_stays_whole(tmp_path, capsys,
+                                                                         disk_full_at):
+    """The set is written into a staging folder first (issue 21 item 2): a write that fails
+    leaves the folder's previous set as it was, never the new CSVs beside the old report."""
     out = tmp_path / "p"
+    assert main(["paper", "--duration", "0.2", "--no-plots", "-o", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    disk_full_at("metrics.json")
     rc = main(["paper", "--duration", "0.1", "--no-plots", "-o", str(out)])
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.startswith("nwmr-cosim:")]
     assert rc == 1 and len(lines) == 1 and "Traceback" not in err, err
     assert "No space left on device" in lines[0] and "metrics.json" in lines[0]
-    assert not (out / "metrics.json").exists()
-    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
-    csvs = sorted(out.glob("*.csv"))
-    assert len(csvs) == 12
-    for p in csvs:                       # every CSV already written is whole
-        text = p.read_text()
-        assert text.endswith("\n") and len(text.splitlines()) == 1 + 11
+    assert f"'{out / 'metrics.json'}'" in lines[0]       # the user's path, not the staging one
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert len([p for p in out.glob("*.csv")]) == 12
 
 
 def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monkeypatch):

@@ -47,7 +47,7 @@ from types import SimpleNamespace
 
 from ..core.errors import UserError
 from ..core.io import ensure_output_dir, json_safe
-from ..core.outputs import output_lock
+from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import sigterm_as_interrupt
 from ..fmi.plant import fmu_digest
 from ..laws.metrics import settling_block
@@ -567,6 +567,8 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     out = ensure_output_dir(outdir)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
     # must not write its claims.json between this one's claims.json and claims.md
+    # The files are written into a staging folder and switched in at once (core.outputs): an
+    # interruption, kill -9 included, never leaves a new claims.json beside an old claims.md.
     with output_lock(out, "claims"):
         records, lost, info = _execute(jobs, workers, scheduler, resume, out,
                                        stop_after=stop_after, progress=progress,
@@ -574,10 +576,15 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
         points = evaluate_grid(grid, jobs, records)
         doc = claims_document(points)
         try:
-            files = claims_report.write_outputs(out, grid, points, doc, metrics_document(grid, points),
-                                  info, figures=figures)
-        except OSError as exc:     # disk full: one line, exit 1; runs.jsonl, each file whole
-            raise write_failure(getattr(exc, "filename", None) or out, exc) from None
+            with staged_outputs(out, "claims") as stage:
+                files = claims_report.write_outputs(stage.path, grid, points, doc,
+                                                    metrics_document(grid, points), info,
+                                                    figures=figures)
+                stage.commit(files)
+        except OSError as exc:     # disk full: one line, exit 1; runs.jsonl and the old set whole
+            name = getattr(exc, "filename", None)
+            raise write_failure(out / Path(name).name if name else out, exc) from None
+        files = [out / Path(f).name for f in files]
     return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
 
 

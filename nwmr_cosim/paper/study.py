@@ -21,7 +21,7 @@ from multiprocessing.connection import wait
 
 from ..core.errors import EnvironmentFailure, UserError
 from ..core.io import atomic_write_csv, ensure_output_dir
-from ..core.outputs import output_lock, owned_outputs, replace_outputs
+from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import sigterm_as_interrupt
 from ..laws.metrics import COMPONENTS
 from ..scenario.scenario import builtin, load_scenario
@@ -407,21 +407,23 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
 
 
 def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version, t_sim,
-            backend="python", faster=None):
+            backend="python", faster=None, stage=None):
+    """Write the outputs into `stage` (the staging folder of outdir; None: outdir itself)."""
     fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
     fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
                 "simulation_wall_time_s": round(t_sim, 4),
                 "controller_backend": describe(backend, fmus, fmi_version)}
     t0 = time.perf_counter()
     try:
-        files, metrics, extra = write_outputs(outdir, scenarios, results, paper_mode,
+        files, metrics, extra = write_outputs(str(stage or outdir), scenarios, results, paper_mode,
                                               plots=plots,
                                               fmu_info=fmu_info, faster=faster)
     except OSError as exc:
-        # every file is written atomically: what is on disk is whole, the rest is not there
-        where = getattr(exc, "filename", None) or outdir
+        # the set is written into the staging folder first: outdir keeps the previous set whole
+        name = getattr(exc, "filename", None)
+        where = os.path.join(outdir, os.path.basename(name)) if name else outdir
         raise EnvironmentFailure(f"'{where}' cannot be written ({exc.strerror or exc}); the files "
-                                 f"already in {outdir} are whole; free space and run again") from None
+                                 f"in {outdir} are unchanged; free space and run again") from None
     print(report.terminal_summary(scenarios, metrics, extra, paper_mode=paper_mode))
     print(f"simulation {t_sim:.2f} s, reports {time.perf_counter() - t0:.2f} s; "
           f"{len(files)} files in {outdir}")
@@ -432,14 +434,15 @@ def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version
 
 
 def _run_into(outdir, command, run, finish):
-    """Lock outdir, run (-> (results, faster runs, simulation wall time)), write the outputs,
-    then remove the stale outputs of a previous run of this tool (only files its manifest
-    lists) and record this run's files."""
+    """Lock outdir, run (-> (results, faster runs, simulation wall time)), write the outputs
+    into its staging folder (finish(results, faster, t_sim, stage)), then switch outdir to
+    them: the previous run's set (only files its manifest lists) is replaced whole, and an
+    interruption at any point leaves one complete set (core.outputs.staged_outputs)."""
     with sigterm_as_interrupt(), output_lock(outdir, command):
-        old = owned_outputs(outdir)
-        rc, files = finish(*run())
         try:
-            replace_outputs(outdir, old, files, command)
+            with staged_outputs(outdir, command) as stage:
+                rc, files = finish(*run(), stage.path)
+                stage.commit(files)
         except OSError as exc:
             raise EnvironmentFailure(f"'{outdir}' cannot be written ({exc.strerror or exc})") from None
     return rc
@@ -491,8 +494,9 @@ def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, work
     return _run_into(
         outdir, "paper",
         lambda: _runs(scenarios, True, plots, fmi_version, fmu, None, workers, backend),
-        lambda results, faster, t_sim: _finish(str(outdir), scenarios, results, True, plots,
-                                               fmu, fmi_version, t_sim, backend, faster))
+        lambda results, faster, t_sim, stage: _finish(str(outdir), scenarios, results, True, plots,
+                                                      fmu, fmi_version, t_sim, backend, faster,
+                                                      stage))
 
 
 def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None, workers=1,
@@ -529,5 +533,6 @@ def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None
     return _run_into(
         outdir, "run",
         lambda: _runs([sc], False, plots, fmi_version, fmu, sc.fmu_names or None, workers, backend),
-        lambda results, faster, t_sim: _finish(str(outdir), [sc], results, False, plots, fmu,
-                                               fmi_version, t_sim, backend, faster))
+        lambda results, faster, t_sim, stage: _finish(str(outdir), [sc], results, False, plots,
+                                                      fmu, fmi_version, t_sim, backend, faster,
+                                                      stage))

@@ -1,0 +1,191 @@
+"""Issue 21 item 2: an interrupted `paper`, `run` or `claims` never mixes two configurations
+in one folder. A first command writes the old set; a second one with another configuration
+(another duration, another grid) is paused at a chosen point of its write (a patched write or
+rename in a subprocess) and sent SIGINT (to its process group, as Ctrl-C is), SIGTERM or
+SIGKILL. Afterwards the folder holds the complete old set or the complete new set, or, only
+when kill -9 lands inside the switch, a set marked incomplete that `recover_outputs` (run by
+the next command into the folder) completes.
+
+Which set a file belongs to is read from its bytes: every case starts from a byte copy of the
+old set, and the new configuration changes every file of it."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from nwmr_cosim.core.outputs import (
+    INCOMPLETE_FILE,
+    MANIFEST_FILE,
+    STAGING_DIR,
+    outputs_state,
+    owned_outputs,
+    recover_outputs,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Runs the CLI with one pause: "write:NAME" before the file NAME is written (in whichever
+# process writes it), "move:K" before the K-th rename of the switch. The pause writes the
+# flag file and waits (bounded) for the go file.
+DRIVER = r"""
+import os, sys, time
+from pathlib import Path
+import nwmr_cosim.core.io as io
+import nwmr_cosim.core.outputs as outputs
+flag, go = Path(os.environ["T_FLAG"]), Path(os.environ["T_GO"])
+kind, arg = os.environ["T_POINT"].split(":", 1)
+
+def pause():
+    flag.write_text(str(os.getpid()))
+    t = time.monotonic()
+    while not go.exists() and time.monotonic() - t < 60:
+        time.sleep(0.02)
+
+if kind == "write":
+    real = io.atomic_write_bytes
+    def patched(path, data):
+        if Path(path).name == arg:
+            pause()
+        return real(path, data)
+    io.atomic_write_bytes = patched
+else:
+    real_move, n = outputs._move, [0]
+    def patched_move(src, dst):
+        n[0] += 1
+        if n[0] == int(arg):
+            pause()
+        return real_move(src, dst)
+    outputs._move = patched_move
+from nwmr_cosim.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+COMMANDS = {
+    "paper": (["paper", "--duration", "2", "--no-plots"], ["paper", "--duration", "1", "--no-plots"],
+              "load_CKC.csv"),
+    "run": (["run", "offset", "--duration", "2", "--no-plots"],
+            ["run", "offset", "--duration", "1", "--no-plots"], "offset_CSMDC.csv"),
+    # the reported case: claims.json replaced, claims_metrics.json and claims.md not yet
+    "claims": (["claims", "--periods", "0.01", "--varrho", "0.4", "--sensing", "exact",
+                "--workers", "0"],
+               ["claims", "--periods", "0.01", "--varrho", "0.4", "0.2", "--sensing", "exact",
+                "--workers", "0", "--resume"], "claims_metrics.json"),
+}
+
+
+def _env(tmp):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    env["T_FLAG"], env["T_GO"] = str(tmp / "flag"), str(tmp / "go")
+    return env
+
+
+def _cli(args, out):
+    r = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", *args, "-o", str(out)],
+                       capture_output=True, text=True, env=_env(out.parent), timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def _snapshot(d):
+    """{name: bytes} of the visible files of d (runs.jsonl is the claims store, not the set)."""
+    return {n: (d / n).read_bytes() for n in os.listdir(d)
+            if not n.startswith(".") and n != "runs.jsonl" and (d / n).is_file()}
+
+
+@pytest.fixture(scope="module")
+def baselines(tmp_path_factory):
+    """Per command: the old set's folder and the names of the new set (an uninterrupted run
+    of the new configuration over a copy of the old folder)."""
+    base = tmp_path_factory.mktemp("baselines")
+    out = {}
+    for cmd, (old_args, new_args, _) in COMMANDS.items():
+        old = base / f"{cmd}-old"
+        _cli(old_args, old)
+        new = base / f"{cmd}-new"
+        shutil.copytree(old, new)
+        _cli(new_args, new)
+        out[cmd] = (old, set(_snapshot(new)))
+    return out
+
+
+def _classify(d, old, new_names):
+    """"old", "new", "marked" (an unfinished switch, marked) or "mix: ..."."""
+    snap = _snapshot(d)
+    names = set(snap)
+    if outputs_state(d) != "complete" or INCOMPLETE_FILE in names:
+        assert outputs_state(d) in ("switching", "incomplete") and INCOMPLETE_FILE in names, \
+            (outputs_state(d), sorted(names))
+        return "marked"
+    assert owned_outputs(d) == names, "the manifest names exactly the files there"
+    same = {n for n in names if old.get(n) == snap[n]}
+    if same == names == set(old):
+        return "old"
+    if not same and names == new_names:
+        return "new"
+    return f"mix: old {sorted(same)}, new {sorted(names - same)}, missing {sorted(set(old) - names)}"
+
+
+POINTS = ("staging", "commit", "switch")
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
+
+
+def _interrupt(tmp, cmd, point, sig, baselines):
+    old_dir, new_names = baselines[cmd]
+    old = _snapshot(old_dir)
+    d = tmp / "out"
+    shutil.copytree(old_dir, d)
+    _, new_args, mid = COMMANDS[cmd]
+    env = _env(tmp)
+    env["T_POINT"] = {"staging": f"write:{mid}", "commit": f"write:{MANIFEST_FILE}",
+                      "switch": "move:2"}[point]
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, *new_args, "-o", str(d)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        while not (tmp / "flag").exists():
+            assert proc.poll() is None, f"ended before the pause: {proc.communicate()[1][-2000:]}"
+            assert time.monotonic() - t0 < 300, "never reached the pause"
+            time.sleep(0.02)
+        if sig == signal.SIGTERM:
+            os.kill(proc.pid, sig)               # kill PID
+        else:
+            os.killpg(proc.pid, sig)             # Ctrl-C, kill -9 of the whole command
+        time.sleep(0.3)
+        (tmp / "go").write_text("")
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return d, old, new_names, proc.returncode, err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
+@pytest.mark.parametrize("point", POINTS)
+@pytest.mark.parametrize("cmd", sorted(COMMANDS))
+def test_an_interrupted_write_leaves_one_complete_set(tmp_path, baselines, cmd, point, sig):
+    d, old, new_names, rc, err = _interrupt(tmp_path, cmd, point, sig, baselines)
+    got = _classify(d, old, new_names)
+    if sig == signal.SIGKILL:
+        assert rc == -signal.SIGKILL
+        # before the commit point the old set stands; inside the switch the set is marked
+        assert got == {"staging": "old", "commit": "old", "switch": "marked"}[point], got
+        # the next command into the folder first completes or discards (recover_outputs)
+        recover_outputs(d)
+        assert _classify(d, old, new_names) == ("new" if point == "switch" else "old")
+        assert not (d / STAGING_DIR).exists()
+    else:
+        # SIGINT / SIGTERM: one line, exit 130; once the set is recorded (the commit point)
+        # the switch is finished before the interrupt is raised
+        assert rc == 130, err[-2000:]
+        assert "Traceback" not in err and err.strip().splitlines()[-1] == "nwmr-cosim: interrupted"
+        assert got == ("old" if point == "staging" else "new"), got
+        assert not (d / STAGING_DIR).exists()
