@@ -69,6 +69,39 @@ def _finite_real(value):
 MAX_DURATION = 3600.0          # s, longest run a scenario (or --duration) may ask for
 DEFAULT_STEP = 0.01            # s, the paper's controller period (Sect. 4.2)
 
+# A run holds its whole time series in memory (the metrics, the figures and the CSV are made
+# from it) and writes one CSV row per step: duration / step is limited so that an in-range
+# duration and step never exhaust the machine (issue 21: 3600 s at 1e-4 s grew to 6 GB and
+# ended in a MemoryError; it would have needed about 64 GB and a 28 GB CSV per controller).
+MAX_STEPS = 1_000_000          # steps per run: e.g. 100 s at 1e-4 s, 3600 s at 0.0036 s
+# measured (tracemalloc, AFNTSMDC with its diagnostics, 46 CSV columns), 2026-12-18
+RUN_BYTES_PER_STEP = 1800      # peak memory of one run while it runs
+CSV_BYTES_PER_STEP = 790       # its CSV
+
+
+def check_steps(duration, step, key="duration"):
+    """Refuse a run of more than MAX_STEPS steps, with its estimated memory and CSV size.
+
+    Parameters
+    ----------
+    duration, step : float
+        s (a whole number of steps, `check_duration`).
+    key : str
+        the duration's name in the message ("duration", "--duration").
+
+    Raises
+    ------
+    UserError
+        one line: the steps, the estimated sizes and the limit.
+    """
+    n = round(duration / step)
+    if n > MAX_STEPS:
+        raise UserError(f"{key or 'duration'} = {duration:g} s at step = {step:g} s is {n} steps "
+                        f"per run, about {n * RUN_BYTES_PER_STEP / 1e9:.1f} GB of memory and a "
+                        f"{n * CSV_BYTES_PER_STEP / 1e9:.1f} GB CSV per controller; allowed: at "
+                        f"most {MAX_STEPS} steps per run (duration / step: here duration <= "
+                        f"{MAX_STEPS * step:g} s, or step >= {duration / MAX_STEPS:g} s)")
+
 
 def check_duration(value, step=None, key="duration"):
     """The one rule for a run length, used by the TOML key and by `--duration`.
@@ -106,6 +139,7 @@ def check_duration(value, step=None, key="duration"):
         if abs(n * step - value) > 1e-9 * max(1.0, value):
             raise UserError(f"{shown} is out of range; allowed: a whole multiple of step = "
                             f"{step:g} s in [{step:g}, {MAX_DURATION:g}] s (e.g. {max(n, 1) * step:g})")
+        check_steps(value, step, key)
     return value
 
 

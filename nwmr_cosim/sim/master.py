@@ -51,6 +51,7 @@ from ..core.errors import FMUError, UserError
 from ..fmi import instance as fmu_instance
 from ..fmi.plant import bundled_fmu
 from ..laws.metrics import tracking_errors, wrap_angle
+from ..scenario.rules import check_steps
 from .loop import ClosedLoop, uniform_clock
 from .sensors import SensorModel
 from .sensors import sensor_active as _sensor_active
@@ -333,6 +334,7 @@ class Master:
         N = int(round(duration / h))
         if N < 1:
             raise UserError(f"duration = {duration!r} is out of range; allowed: at least one step of {h:g} s")
+        check_steps(N * h, h)        # the recorder below holds every step (a Scenario checks it too)
         params = dict(parameters or {})
         for k in params:
             if k not in self.vars:

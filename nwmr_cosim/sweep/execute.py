@@ -368,6 +368,37 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
                           figures, connect_timeout, security)
 
 
+def _todo(cfg, done, stop_after):
+    """The samples still to run, lazily: (iterator of (i, controllers already recorded), their
+    number). Memory does not grow with cfg.samples (up to 1e8; a list of them took ~110 bytes
+    each before any work, issue 21): only the samples `done` holds are looked at to count.
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    done : dict
+        {sample: set of controllers recorded} (``store.open_store``).
+    stop_after : int or None
+        At most that many (a simulated interruption).
+    """
+    ctrls = set(cfg.controllers)
+    complete = sum(1 for i, have in done.items() if 0 <= i < cfg.samples and ctrls <= have)
+    n = cfg.samples - complete
+    if stop_after is not None:
+        n = min(n, max(0, int(stop_after)))
+
+    def gen():
+        left = n
+        for i in range(cfg.samples):
+            if left <= 0:
+                return
+            have = done.get(i, set())
+            if not ctrls <= have:
+                left -= 1
+                yield i, tuple(sorted(have))
+    return gen(), n
+
+
 def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary, figures,
                connect_timeout, security=None):
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
@@ -379,31 +410,25 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
         raise write_failure(cfg_path, exc) from None
     if ignored and progress:
         print(f"sweep: ignored a truncated last line of {csv_path}", file=sys.stderr)
-    todo = []
-    for i in range(cfg.samples):
-        have = done.get(i, set())
-        if not set(cfg.controllers) <= have:
-            todo.append((i, tuple(sorted(have))))
-    n_done_before = cfg.samples - len(todo)
-    if stop_after is not None:
-        todo = todo[:int(stop_after)]
+    todo, n_todo = _todo(cfg, done, stop_after)
+    n_done_before = cfg.samples - _todo(cfg, done, None)[1]
 
     driver = writer = results = None
     bar = Progress(cfg.samples, n_done_before, enabled=progress)
     lost, workers_seen, runs, failed = [], {}, 0, 0
     t0 = time.perf_counter()
     try:
-        if todo:
+        if n_todo:
             _check_fmu(cfg)
             if scheduler == "sequential" or (scheduler is None and workers == 0):
                 driver = _Sequential(cfg)
             else:
-                driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), len(todo))
+                driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), n_todo)
                                if scheduler is None else None, scheduler=scheduler,
                                connect_timeout=connect_timeout, security=security)
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
             if progress:
-                print(f"sweep: {len(todo)} of {cfg.samples} samples to run x "
+                print(f"sweep: {n_todo} of {cfg.samples} samples to run x "
                       f"{len(cfg.controllers)} controllers on {driver.description}", file=sys.stderr)
         try:
             writer = ResultWriter(csv_path, header, fresh)
@@ -438,7 +463,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             writer.close()
         if driver is not None:
             driver.close()
-        if todo and driver is not None:    # no bar for a failure before any work: one line
+        if n_todo and driver is not None:  # no bar for a failure before any work: one line
             bar.close()
     elapsed = time.perf_counter() - t0
     files = [csv_path, cfg_path]
