@@ -48,7 +48,7 @@ from types import SimpleNamespace
 from ..core.errors import UserError
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
-from ..core.signals import sigterm_as_interrupt
+from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
 from ..fmi.plant import fmu_digest
 from ..laws.metrics import settling_block
 from ..paper.report import (
@@ -391,6 +391,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
             if progress:
                 print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)
             for job, rec in results:
+                raise_if_interrupted()     # one a __del__ swallowed (core.signals)
                 if "lost" in rec:
                     lost.append((job["key"], rec["lost"]))
                     bar.update(0, 0)

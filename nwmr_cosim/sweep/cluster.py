@@ -13,11 +13,14 @@ import multiprocessing
 import signal
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 from urllib.parse import urlsplit
 
 from ..core.errors import EnvironmentFailure, UserError
+from ..core.signals import raise_if_interrupted
 from .security import probe_tls, speaks_tls
 
 __all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "completed", "cancel_quietly",
@@ -163,6 +166,7 @@ def completed(client, ac, limit, what="sweep"):
     """
     since, check = None, 0.0
     while not ac.is_empty():
+        raise_if_interrupted()         # a Ctrl-C whose KeyboardInterrupt a __del__ swallowed
         batch = ac.next_batch(block=False)
         if batch:
             yield from batch
@@ -214,17 +218,44 @@ def close_cluster(cluster):
 
 class sigint_ignored:
     """SIGINT ignored while worker processes are started (they inherit SIG_IGN), so Ctrl-C
-    reaches only this process, which shuts the cluster down: no traceback from every worker."""
+    reaches only this process, which shuts the cluster down: no traceback from every worker.
+
+    This process ignores SIGINT too meanwhile (a LocalCluster start takes 1-2 s, more under
+    load): a Ctrl-C then was discarded and the sweep ran to its end (issue 21 item 9). A
+    Ctrl-C goes to the terminal's whole process group, so a sentinel child started before
+    (a `sleep`, SIGINT at its default) witnesses it: when it died of SIGINT, leaving the
+    block raises KeyboardInterrupt (the caller closes what it started)."""
 
     def __enter__(self):
-        self.old = None
+        self.old = self.sentinel = None
         if threading.current_thread() is threading.main_thread():
+            if signal.getsignal(signal.SIGINT) not in (signal.SIG_IGN, None):
+                self.sentinel = _sentinel()
             self.old = signal.signal(signal.SIGINT, signal.SIG_IGN)
         return self
 
     def __exit__(self, *exc):
         if self.old is not None:
             signal.signal(signal.SIGINT, self.old)
+        if self.sentinel is not None:
+            p, self.sentinel = self.sentinel, None
+            seen = p.poll() == -signal.SIGINT
+            if p.returncode is None:
+                p.kill()
+            p.wait(5)
+            if seen and exc[0] is None:
+                raise KeyboardInterrupt
+
+
+def _sentinel():
+    """A child in this process group whose only job is to die of SIGINT (None if none starts)."""
+    try:
+        # sys.executable, not `sleep`: present wherever this runs; -S -I: no site, no user code
+        return subprocess.Popen([sys.executable, "-S", "-I", "-c", "import time; time.sleep(3600)"],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, close_fds=True)
+    except OSError:
+        return None
 
 
 # -- the driver ----------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from ..core.errors import EnvironmentFailure, FMUError, UserError
 from ..core.io import ensure_output_dir
+from ..core.signals import raise_if_interrupted
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
@@ -243,10 +244,15 @@ class _Dask:
             self.description = f"dask scheduler {scheduler}"
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
-            with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
-                self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
-                                            host="127.0.0.1",   # never beyond loopback (issue 23)
-                                            dashboard_address=None, silence_logs=logging.CRITICAL)
+            try:
+                with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
+                    self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
+                                                host="127.0.0.1",   # never beyond loopback (issue 23)
+                                                dashboard_address=None, silence_logs=logging.CRITICAL)
+            except BaseException:        # a Ctrl-C during the start (sigint_ignored saw it)
+                if self.cluster is not None:
+                    close_cluster(self.cluster)
+                raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
         self.nworkers = sum(self.client.nthreads().values()) or 1
@@ -437,6 +443,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
         if driver is not None:
             results = driver.results(todo)
             for res in results:
+                raise_if_interrupted()     # one a __del__ swallowed (core.signals)
                 if "lost" in res:
                     lost.append((res["sample"], res["lost"]))
                     bar.update(0, 0)
