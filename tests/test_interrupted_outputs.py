@@ -189,3 +189,29 @@ def test_an_interrupted_write_leaves_one_complete_set(tmp_path, baselines, cmd, 
         assert "Traceback" not in err and err.strip().splitlines()[-1] == "nwmr-cosim: interrupted"
         assert got == ("old" if point == "staging" else "new"), got
         assert not (d / STAGING_DIR).exists()
+
+
+def test_a_switch_whose_staged_files_are_gone_is_replaced_whole(tmp_path):
+    """kill -9 inside the switch, then the staging folder removed by hand: the folder stays
+    marked incomplete (never read as complete) and the next set replaces both sets whole."""
+    import json
+
+    from nwmr_cosim.core.outputs import output_lock, staged_outputs
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "a.csv").write_text("old a\n")
+    (d / "b.csv").write_text("new b\n")                     # moved in before the kill
+    (d / "old_only.csv").write_text("old\n")
+    (d / INCOMPLETE_FILE).write_text("marked\n")
+    (d / "notes.txt").write_text("the user's\n")
+    (d / MANIFEST_FILE).write_text(json.dumps({"schema": 1, "command": "run", "state": "switching",
+                                               "files": ["a.csv", "b.csv"], "remove": ["old_only.csv"]}))
+    assert recover_outputs(d) == "incomplete"
+    assert outputs_state(d) == "incomplete" and (d / INCOMPLETE_FILE).exists()
+    assert owned_outputs(d) == {"a.csv", "b.csv", "old_only.csv"}
+    with output_lock(d, "run"), staged_outputs(d, "run") as stage:
+        (stage.path / "c.csv").write_text("newest\n")
+        stage.commit([stage.path / "c.csv"])
+    assert sorted(p.name for p in d.iterdir() if not p.name.startswith(".")) == ["c.csv", "notes.txt"]
+    assert outputs_state(d) == "complete" and owned_outputs(d) == {"c.csv"}
+    assert not (d / STAGING_DIR).exists()

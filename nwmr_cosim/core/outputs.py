@@ -228,21 +228,26 @@ def _roll_forward(out, doc):
     Each step may have been done before (a repeated call is harmless). Returns the removed
     names; raises OSError when a file of the new set is in neither place."""
     stage = out / STAGING_DIR
-    removed = [n for n in doc["remove"] if _remove_stale(out / n)]
-    missing = []
-    for name in doc["files"]:
-        src = stage / name
-        if os.path.lexists(src):
-            _move(src, out / name)
-        elif not (out / name).is_file():
-            missing.append(name)
+    # the staging folder goes only after the set is recorded complete: without it, which
+    # files in DIR are the new set's cannot be told
+    if not stage.is_dir():
+        missing = list(doc["files"])
+    else:
+        removed = [n for n in doc["remove"] if _remove_stale(out / n)]
+        missing = []
+        for name in doc["files"]:
+            src = stage / name
+            if os.path.lexists(src):
+                _move(src, out / name)
+            elif not (out / name).is_file():
+                missing.append(name)
     if missing:
         atomic_write_json(out / MANIFEST_FILE, {"schema": 1, "command": doc["command"],
                                                 "files": doc["files"], "remove": doc["remove"],
                                                 "state": "incomplete"})
         raise FileNotFoundError(errno.ENOENT, f"{len(missing)} files of the new set are missing "
-                                f"(e.g. {missing[0]}); the next run into it replaces the set",
-                                str(out))
+                                f"(e.g. {missing[0] if missing else STAGING_DIR}); the next run "
+                                "into it replaces the set", str(out))
     _fsync_dir(out)
     try:
         (out / INCOMPLETE_FILE).unlink()
@@ -262,12 +267,18 @@ def recover_outputs(out):
     Returns
     -------
     str or None
-        "completed", "discarded" or None (nothing to do).
+        "completed", "discarded", "incomplete" (a switch whose staged files are gone: left
+        marked, for the next set to replace) or None (nothing to do).
     """
     out = Path(out)
     doc = _manifest(out)
     if doc is not None and doc["state"] == "switching":
-        _roll_forward(out, doc)
+        try:
+            _roll_forward(out, doc)
+        except FileNotFoundError:
+            # the staging folder was removed by hand: the set stays marked incomplete, and the
+            # command that called this replaces it whole (owned_outputs names both sets)
+            return "incomplete"
         return "completed"
     what = None
     if os.path.lexists(out / STAGING_DIR):
