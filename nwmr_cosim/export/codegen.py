@@ -47,10 +47,12 @@ from __future__ import annotations
 import contextlib
 import inspect
 import math
+import threading
 from types import SimpleNamespace
 
 import numpy as np
 
+from fmu_build.native import generate_casadi, model_guid
 from fmu_build.sampled import Param, Port, SampledModel
 
 from ..controllers import make_controller
@@ -395,3 +397,47 @@ def disturbance_model(disturbances):
                           "constraint": "t_end[i] >= t_start[i] (checked by the Python "
                                         "DisturbanceSource; not a per-parameter range)",
                           "t_end_never": T_END_NEVER})
+
+
+# ---- controllers traced with a scenario's gains (the native backend and the closed-loop FMU) --
+# The trace and its key are memoised per process: a sweep over gains traces each structure once.
+_TRACE_LOCK = threading.RLock()
+_MODELS = {}         # (name, choices, full gains or None) -> (model, key)
+
+
+def split_gains(name, gains):
+    """(controller instance with the gains, structural choices as a sorted tuple)."""
+    ctrl = make_controller(name, **gains)          # validates names and ranges (UserError)
+    cls = type(ctrl)
+    values = {k: getattr(ctrl, k) for k in inspect.signature(cls).parameters}
+    choices = tuple(sorted((k, v) for k, v in values.items() if isinstance(v, str)))
+    return ctrl, values, choices
+
+
+def trace_controller(name, choices, full=None):
+    """(SampledModel, key) memoised; full: gains to build in (when the variable table of the
+    default build does not cover the scenario's parameters)."""
+    mkey = (name, choices, full)
+    with _TRACE_LOCK:
+        hit = _MODELS.get(mkey)
+        if hit is not None:
+            return hit
+        params = dict(full) if full is not None else dict(choices)
+        try:
+            model = controller_model(name, **params)
+            casadi_c, _ = generate_casadi(model)
+        except UserError as exc:
+            raise UserError(f"--backend native: controller {name} cannot be traced to C: "
+                            f"{exc}") from None
+        except Exception as exc:  # noqa: BLE001 - CasADi raises RuntimeError / NotImplemented...
+            raise UserError(f"--backend native: controller {name} cannot be traced to C ("
+                            f"{' '.join(str(exc).split())[:300] or type(exc).__name__}); use "
+                            "--backend python") from None
+        key = model_guid(model, casadi_c).strip("{}")[:18]
+        _MODELS[mkey] = (model, key)
+        return model, key
+
+
+def flat_parameters(values, cls):
+    _, pvars = flatten_params(cls, values, tunable=True)
+    return {v["name"]: v["start"] for v in pvars if v.get("type") != "Integer"}

@@ -99,9 +99,10 @@ from fmpy.model_description import (
 from ..core.errors import UserError
 from ..core.io import atomic_write_bytes, ensure_output_dir
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
+from .closed_loop import export_closed_loop
 from .ssp import loop_fmus, ssp_parameters
 
-__all__ = ["export_container"]
+__all__ = ["export_container", "export_fmpy_container"]
 
 _TYPES = {2: {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer"},
           3: {"Real": "Float64", "Float64": "Float64", "Integer": "Int32", "Int32": "Int32"}}
@@ -132,8 +133,50 @@ def _drop_fmi2_time(xml):
 
 
 def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3,
-                     backend="native"):
-    """Write a scenario's closed loop as one container FMU.
+                     backend="native", container="native", coupling=None):
+    """Write a scenario's closed loop as one FMU: the project's closed-loop FMU (default) or
+    fmpy's container of the component FMUs.
+
+    Parameters
+    ----------
+    scenario : str
+        Built-in name or TOML path.
+    output : str or Path, optional
+        The .fmu to write (default ``<scenario>.fmu``).
+    controller : str
+        CKC, RSMKC, CSMDC, AFNTSMDC.
+    fmi_version : {2, 3}
+    backend : {"native", "pythonfmu"}
+        pythonfmu components need ``container="fmpy"``.
+    container : {"native", "fmpy"}
+        native: ``export.closed_loop`` (plant, controller, reference, disturbance and the
+        sensor stage compiled into one binary; Gauss-Seidel like ``nwmr-cosim run``); fmpy:
+        fmpy's container binary around the component FMUs (Jacobi, one step of delay; its
+        defects are listed in docs/export.md).
+    coupling : {"gauss-seidel", "jacobi"} or None
+        Of the native closed-loop FMU (default gauss-seidel); fmpy's container is always jacobi.
+
+    Returns
+    -------
+    Path
+    """
+    if container not in ("native", "fmpy"):
+        raise UserError(f"container = {container!r} is unknown; allowed: native, fmpy")
+    if container == "native":
+        if backend != "native":
+            raise UserError(f"--backend {backend} needs --container fmpy (the native closed-loop "
+                            "FMU compiles every component into one C binary)")
+        return export_closed_loop(scenario, output, controller, fmi_version=fmi_version,
+                                  coupling=coupling or "gauss-seidel")
+    if coupling not in (None, "jacobi"):
+        raise UserError(f"--coupling {coupling} is not available with --container fmpy; allowed: "
+                        "jacobi (fmpy's container always couples its FMUs with one step of delay)")
+    return export_fmpy_container(scenario, output, controller, fmi_version, backend)
+
+
+def export_fmpy_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3,
+                          backend="native"):
+    """Write a scenario's closed loop as fmpy's container FMU of the component FMUs.
 
     Parameters
     ----------

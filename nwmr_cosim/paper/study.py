@@ -27,7 +27,8 @@ from ..laws.metrics import COMPONENTS
 from ..scenario.scenario import builtin, load_scenario
 from ..sim import runner
 from ..sim.evaluate import build_metrics
-from ..sim.native import check_backend, describe, prepare
+from ..sim.closed_loop import prepare_all as prepare
+from ..sim.native import check_backend, describe
 from . import report
 from .sliding_runs import faster_scenarios
 

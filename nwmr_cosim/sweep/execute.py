@@ -28,14 +28,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..core.errors import EnvironmentFailure, FMUError, UserError
+from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError
 from ..core.io import ensure_output_dir
 from ..core.signals import raise_if_interrupted
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
 from ..sim.evaluate import run_metrics
-from ..sim.native import NativeBuildError, prepare
+from ..sim.closed_loop import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,

@@ -1,0 +1,292 @@
+"""Whole native runs in one C call (issue 19): ``--backend native`` runs each run of the
+bundled plant with a traceable reference through the closed-loop FMU of ``export.closed_loop``.
+
+    res = run_native(scenario, "AFNTSMDC", fmi_version=2)      # a RunResult, as Master.run's
+
+One FMU per structure (controller and its structural choices, trajectory kind, disturbance
+kinds and channels, FMI version), cached beside the controller FMUs
+(``fmi.plant.native_cache_dir()``) under its GUID; every numeric value (plant, offset, gains,
+trajectory and disturbance parameters, sensor, torque limit) is a parameter set at each reset.
+One instance per FMU per process (a forked child opens its own). The run is one call of
+``nwmr_closed_loop_run`` in the FMU's binary: all N periods, every recorded value written into
+the arrays the master records (``sim.master.assemble_result`` makes the RunResult from them),
+bit-identical to the master's loop with the native controller FMU (tests/test_closed_loop_fmu.py).
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import os
+import tempfile
+import threading
+import time
+
+import numpy as np
+from fmu_build.build import BuildError
+from fmu_build.closed_loop import build_closed_loop_fmu, generate_casadi, guid
+
+from ..core.errors import FMUError, NativeBuildError
+from ..export import codegen
+from ..export.closed_loop import loop_model, loop_values, source_values, supports
+from ..fmi import plant
+from ..fmi.instance import open_fmu, read_description
+from ..fmi.log import format_message
+from ..scenario.scenario import run_gains
+from . import native
+from .master import OUTPUTS, STIFF_HINT, assemble_result, state_blew_up
+from .sensors import SensorModel
+
+__all__ = ["supports", "prepare", "prepare_all", "run_native", "release_all", "LAST_CALL"]
+
+_LOCK = threading.RLock()
+_BUILT = {}           # (structure key, fmi_version) -> Path
+_LOOPS = {"pid": None, "by_path": {}}
+_INHERITED = []       # instances inherited over fork(): kept alive so __del__ never frees them
+LAST_CALL = {"s": 0.0}    # s, wall time of the last run's one C call (bench/bench_closed_loop.py)
+# the codes of nwmr_closed_loop_run (closed_loop_model.c)
+CL_OK, CL_DIVERGED, CL_TORQUE, CL_CONTROLLER, CL_PLANT = range(5)
+
+
+def _memo(table, key, make, size=64):
+    """make() memoised in table under key (the last `size` keys): the per-run set-up of a sweep
+    repeats the same gains and trajectory for every sample (the constructors' checks and the
+    variable tables cost ~1 ms a run otherwise)."""
+    with _LOCK:
+        hit = table.get(key)
+    if hit is None:
+        hit = make()
+        with _LOCK:
+            if len(table) >= size:
+                table.pop(next(iter(table)))
+            table[key] = hit
+    return hit
+
+
+_CTRL_MEMO, _SRC_MEMO = {}, {}
+
+
+def _controller_part(sc, ctrl_name):
+    """(structural choices, {controller.<p>: value}) of the scenario's gains, memoised."""
+    gains = run_gains(sc, ctrl_name)
+
+    def make():
+        ctrl, values, choices = codegen.split_gains(ctrl_name, gains)
+        return choices, {f"controller.{k}": v
+                         for k, v in codegen.flat_parameters(values, type(ctrl)).items()}
+    return _memo(_CTRL_MEMO, (ctrl_name, repr(sorted(gains.items()))), make)
+
+
+def _source_part(sc):
+    """{reference.<p>, disturbance.<p>: value} of the scenario, memoised."""
+    key = (sc.trajectory, repr(sorted(sc.trajectory_params.items())), repr(sc.disturbances))
+    return _memo(_SRC_MEMO, key, lambda: source_values(sc))
+
+
+def _structure(sc, ctrl_name):
+    """What the whole-run FMU of (sc, ctrl_name) is built from, as a hashable key."""
+    choices, _ = _controller_part(sc, ctrl_name)
+    return (ctrl_name, choices, sc.trajectory,
+            tuple((d.kind, d.channel) for d in sc.disturbances))
+
+
+def _fmu_for(sc, ctrl_name, fmi_version):
+    """The cached whole-run FMU file of the structure of (sc, ctrl_name) (built on a miss)."""
+    skey = (_structure(sc, ctrl_name), int(fmi_version))
+    with _LOCK:
+        path = _BUILT.get(skey)
+        if path is not None and path.is_file():
+            return path
+        model = loop_model(sc, ctrl_name, structure_only=True)
+        casadi_c, _ = generate_casadi(model)
+        key = guid(model, casadi_c).strip("{}")[:18]
+        d = plant.native_cache_dir()      # the native controller FMUs' directory
+        path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}.fmu"
+        if not path.is_file():
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(prefix=f".{model.model_identifier}-", suffix=".fmu", dir=d)
+                os.close(fd)
+            except OSError as exc:
+                raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
+                                       "set NWMR_COSIM_CACHE to a writable directory") from None
+            try:
+                build_closed_loop_fmu(model, tmp, fmi_version=int(fmi_version))
+                os.replace(tmp, path)   # atomic: a concurrent builder's identical file may win
+            except BuildError as exc:
+                raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be "
+                                       f"built into {d}: {exc}") from None
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+        _BUILT[skey] = path
+        return path
+
+
+class _Loop:
+    """One instance of a whole-run FMU, reset between runs."""
+
+    def __init__(self, path):
+        self.path = str(path)
+        md = read_description(self.path)
+        self.inst = open_fmu(self.path, "cs", "closed_loop", model_description=md, logging_on=False)
+        self.used = False
+        self.names = {v.name for v in md.modelVariables}
+        self.n_ctrl = 2 + sum(1 for v in md.modelVariables if v.name.startswith("diag_"))
+        self.diag_names = [v.name[5:] for v in md.modelVariables if v.name.startswith("diag_")]
+        self._bind()
+
+    def _bind(self):
+        f = self.inst.fmu.dll["nwmr_closed_loop_run"]
+        vp, dp, ip = ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int)
+        f.argtypes = [vp, ctypes.c_int, dp, dp, dp, dp, dp, dp, dp, ip, ctypes.c_char_p, ctypes.c_size_t]
+        f.restype = ctypes.c_int
+        self.fn = f
+        self.fmu = self.inst.fmu
+
+    def close(self):
+        if self.inst is not None:
+            self.inst.close()
+            self.inst = None
+
+
+def prepare(sc, ctrl_name, fmi_version=2):
+    """Build (or find) the whole-run FMU of (sc, ctrl_name) in this process, before workers fork
+    (``prepare_all``); nothing when ``supports(sc)`` does not hold.
+
+    Returns
+    -------
+    Path or None
+    """
+    return _fmu_for(sc, ctrl_name, fmi_version) if supports(sc) else None
+
+
+def _loop(path):
+    with _LOCK:
+        if _LOOPS["pid"] != os.getpid():      # inherited over fork: not ours to use or free
+            _INHERITED.extend(_LOOPS["by_path"].values())
+            _LOOPS.update(pid=os.getpid(), by_path={})
+        lp = _LOOPS["by_path"].get(str(path))
+        if lp is None:
+            lp = _LOOPS["by_path"][str(path)] = _Loop(path)
+        return lp
+
+
+def release_all():
+    """Free this process's whole-run instances."""
+    with _LOCK:
+        if _LOOPS["pid"] == os.getpid():
+            for lp in _LOOPS["by_path"].values():
+                lp.close()
+        _LOOPS.update(pid=os.getpid(), by_path={})
+
+
+def _ptr(a):
+    return None if a is None else a.ctypes.data
+
+
+def run_native(sc, ctrl_name, fmi_version=2):
+    """One run of scenario sc with controller ctrl_name, all of it in one C call.
+
+    Parameters
+    ----------
+    sc : Scenario
+        validated; ``supports(sc)`` must hold.
+    ctrl_name : str
+    fmi_version : int
+        2 or 3 (of the closed-loop FMU).
+
+    Returns
+    -------
+    master.RunResult
+        bit-identical to ``Master.run`` with the native controller FMU (runner.run_one with
+        backend "native" before issue 19): outputs, torques, reference, errors, measurements
+        and diagnostics; status "failed" with fail_time and reason as the master's.
+    """
+    path = _fmu_for(sc, ctrl_name, fmi_version)
+    N, h = sc.n_steps, float(sc.step)
+    values = loop_values(sc)
+    values.update(_controller_part(sc, ctrl_name)[1])
+    values.update(_source_part(sc))
+    with _LOCK:
+        lp = _loop(path)
+        inst = lp.inst
+        wall0 = time.perf_counter()
+        if lp.used:
+            inst.reset()
+            if inst.fmu is not lp.fmu:      # a Fatal instance was instantiated anew
+                lp._bind()
+        inst.clear_log()
+        lp.used = True
+        T = np.empty(N + 1)
+        Y = np.full((N + 1, len(OUTPUTS)), np.nan)
+        U = np.zeros((N + 1, 4))
+        D = np.empty((N, lp.n_ctrl))
+        REF = np.full((N + 1, 7), np.nan)
+        sensor = sc.sensor if sc.sensor.active else None
+        M = np.full((N + 1, 5), np.nan) if sensor is not None else None
+        noise = None
+        if sensor is not None:
+            sm = SensorModel(sensor, N, h, encoder_index=(0, 1))    # its noise draw: the master's samples
+            if sm.noise is not None:
+                noise = np.ascontiguousarray(sm.noise, dtype=float)
+        info = (ctypes.c_int * 4)()
+        msg = ctypes.create_string_buffer(1024)
+        n_done, fail_time, reason, rows = N, None, None, N
+        try:
+            inst.initialize(0.0, N * h, values)
+        except FMUError as exc:
+            n_done, fail_time, reason, rows = -1, 0.0, str(exc), 0
+        else:
+            t_call = time.perf_counter()
+            code = lp.fn(inst.component, N, _ptr(T), _ptr(Y), _ptr(U), _ptr(D), _ptr(M), _ptr(REF), _ptr(noise),
+                         info, msg, len(msg))
+            LAST_CALL["s"] = time.perf_counter() - t_call
+            if code < 0:
+                raise FMUError(f"closed loop: {msg.value.decode(errors='replace')}")
+            n_done, rows, n_at = info[0], info[1], info[3]
+            if code != CL_OK:
+                t = n_at * h
+                text = msg.value.decode(errors="replace")
+                line = format_message(3, "logStatusError", text)
+                if code == CL_CONTROLLER:      # the master's words for a failed FMU sample
+                    reason = f"{ctrl_name}: fmi{fmi_version}DoStep at t = {t!r} returned error: {line}"
+                elif code == CL_PLANT:
+                    reason = f"fmi{fmi_version}DoStep returned error at t = {t:.6g} s: {line}"
+                else:
+                    reason = text
+                fail_time = t
+                if n_done <= 0 and state_blew_up(reason):
+                    reason += STIFF_HINT
+        wall = time.perf_counter() - wall0
+    diag_rows = {k: D[:rows, 2 + i] for i, k in enumerate(lp.diag_names)} if rows > 0 else {}
+    cols = {"x_r": REF[:, 0], "y_r": REF[:, 1], "phi_r": REF[:, 2], "v_r": REF[:, 3], "omega_r": REF[:, 4]}
+    return assemble_result(ctrl_name, "failed" if reason is not None else "ok", T, Y, U, n_done,
+                           OUTPUTS, cols, diag_rows, M, fail_time, reason, wall, N, int(fmi_version))
+
+
+
+
+def prepare_all(scenarios, fmi_version=2):
+    """Build (or find) every native FMU the scenarios' runs need, in this process, before
+    workers fork (so they do not race to build): the controller FMUs (``native.prepare``) and
+    the whole-run closed-loop FMUs.
+
+    Parameters
+    ----------
+    scenarios : list of Scenario
+    fmi_version : int
+
+    Returns
+    -------
+    dict
+        {controller: controller FMU path (str)}, as ``native.prepare``.
+    """
+    out = native.prepare(scenarios, fmi_version)
+    for sc in scenarios:
+        for c in sc.controllers:
+            prepare(sc, c, fmi_version)
+    return out
+
+
+atexit.register(release_all)
