@@ -1,4 +1,4 @@
-"""Issue 21 item 2: an interrupted `paper`, `run` or `claims` never mixes two configurations
+"""Issue 21 item 2: an interrupted `paper`, `run`, `claims` (or a sweep's summary) never mixes two configurations
 in one folder. A first command writes the old set; a second one with another configuration
 (another duration, another grid) is paused at a chosen point of its write (a patched write or
 rename in a subprocess) and sent SIGINT (to its process group, as Ctrl-C is), SIGTERM or
@@ -29,6 +29,7 @@ from nwmr_cosim.core.outputs import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
+STORES = ("runs.jsonl", "results.csv", "sweep_config.json")
 
 # Runs the CLI with one pause: "write:NAME" before the file NAME is written (in whichever
 # process writes it), "move:K" before the K-th rename of the switch. The pause writes the
@@ -76,6 +77,10 @@ COMMANDS = {
                 "--workers", "0"],
                ["claims", "--periods", "0.01", "--varrho", "0.4", "0.2", "--sensing", "exact",
                 "--workers", "0", "--resume"], "claims_metrics.json"),
+    # the same class: a sweep's summary files (results.csv is its store, not the set)
+    "sweep": (["sweep", str(ROOT / "examples" / "sweep.toml"), "--samples", "2", "--workers", "0"],
+              ["sweep", str(ROOT / "examples" / "sweep.toml"), "--samples", "3", "--workers", "0",
+               "--resume"], "summary.md"),
 }
 
 
@@ -93,9 +98,10 @@ def _cli(args, out):
 
 
 def _snapshot(d):
-    """{name: bytes} of the visible files of d (runs.jsonl is the claims store, not the set)."""
+    """{name: bytes} of the visible files of d but the stores (claims' runs.jsonl, the sweep's
+    results.csv and sweep_config.json: appended record by record, not part of the set)."""
     return {n: (d / n).read_bytes() for n in os.listdir(d)
-            if not n.startswith(".") and n != "runs.jsonl" and (d / n).is_file()}
+            if not n.startswith(".") and n not in STORES and (d / n).is_file()}
 
 
 @pytest.fixture(scope="module")

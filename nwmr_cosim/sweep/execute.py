@@ -30,6 +30,7 @@ from pathlib import Path
 
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError
 from ..core.io import ensure_output_dir
+from ..core.outputs import STAGING_DIR, staged_outputs
 from ..core.signals import raise_if_interrupted
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
@@ -489,9 +490,17 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                         "workers": {str(k): v for k, v in workers_seen.items()},
                         "lost_samples": [{"sample": i, "error": e} for i, e in lost]}
             summ = summarize(cfg, complete, run_info)
-            files += write_summary(out, cfg, summ, complete, figures=figures)
+            # staged and switched in whole (core.outputs): an interrupted summary never leaves
+            # a new summary.json beside an old summary.md (issue 21 item 2)
+            with staged_outputs(out, "sweep") as stage:
+                written = write_summary(stage.path, cfg, summ, complete, figures=figures)
+                stage.commit(written)
+            files += [out / Path(p).name for p in written]
         except OSError as exc:
-            raise write_failure(getattr(exc, "filename", None) or out, exc) from None
+            name = getattr(exc, "filename", None)
+            if name and Path(name).parent == out / STAGING_DIR:
+                name = out / Path(name).name          # the user's path, not the staging one
+            raise write_failure(name or out, exc) from None
     return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen)
 
 
