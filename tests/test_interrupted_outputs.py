@@ -93,7 +93,7 @@ def _env(tmp):
 
 def _cli(args, out):
     r = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", *args, "-o", str(out)],
-                       capture_output=True, text=True, env=_env(out.parent), timeout=600)
+                       capture_output=True, text=True, env=_env(out.parent), timeout=600, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
 
 

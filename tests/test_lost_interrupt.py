@@ -112,10 +112,9 @@ class _AsCompleted:
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")   # the dropped one
 def test_a_ctrl_c_a_finalizer_swallowed_still_stops_the_wait_loop():
     got = []
-    with pytest.raises(KeyboardInterrupt):
-        with sigterm_as_interrupt():
-            for x in completed(None, _AsCompleted(5), 1.0):
-                got.append(x)
+    with pytest.raises(KeyboardInterrupt), sigterm_as_interrupt():
+        for x in completed(None, _AsCompleted(5), 1.0):
+            got.append(x)  # noqa: PERF402 - the items seen before the interrupt
     assert len(got) < 5
     # the record ends with the command: a later command is not interrupted by it
     with sigterm_as_interrupt():

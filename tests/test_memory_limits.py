@@ -55,7 +55,7 @@ def test_the_cli_refuses_the_reported_run_at_once(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     r = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "run", str(sc), "-o",
                         str(tmp_path / "out"), "--no-plots"], capture_output=True, text=True,
-                       env=env, preexec_fn=limit, timeout=300)
+                       env=env, preexec_fn=limit, timeout=300, check=False)
     assert r.returncode == 2, r.stderr[-2000:]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "36000000 steps per run" in lines[0] and "Traceback" not in r.stderr
