@@ -51,8 +51,8 @@ from types import SimpleNamespace
 
 from ..core.errors import UserError
 from ..core.io import ensure_output_dir, json_safe
-from ..core.outputs import output_lock
-from ..core.signals import sigterm_as_interrupt
+from ..core.outputs import output_lock, staged_outputs
+from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
 from ..fmi.plant import fmu_digest
 from ..laws.metrics import RESOLUTION_DEFINITION, settling_block, tracking_metrics
 from ..paper.report import (
@@ -441,6 +441,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
             if progress:
                 print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)
             for job, rec in results:
+                raise_if_interrupted()     # one a __del__ swallowed (core.signals)
                 if "lost" in rec:
                     lost.append((job["key"], rec["lost"]))
                     bar.update(0, 0)
@@ -687,6 +688,8 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
         prepare([j["scenario"] for j in jobs], grid.fmi_version)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
     # must not write its claims.json between this one's claims.json and claims.md
+    # The files are written into a staging folder and switched in at once (core.outputs): an
+    # interruption, kill -9 included, never leaves a new claims.json beside an old claims.md.
     with output_lock(out, "claims"):
         records, lost, info = _execute(jobs, workers, scheduler, resume, out,
                                        stop_after=stop_after, progress=progress,
@@ -694,10 +697,15 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
         points = evaluate_grid(grid, jobs, records)
         doc = claims_document(points, grid)
         try:
-            files = claims_report.write_outputs(out, grid, points, doc, metrics_document(grid, points),
-                                  info, figures=figures)
-        except OSError as exc:     # disk full: one line, exit 1; runs.jsonl, each file whole
-            raise write_failure(getattr(exc, "filename", None) or out, exc) from None
+            with staged_outputs(out, "claims") as stage:
+                files = claims_report.write_outputs(stage.path, grid, points, doc,
+                                                    metrics_document(grid, points), info,
+                                                    figures=figures)
+                stage.commit(files)
+        except OSError as exc:     # disk full: one line, exit 1; runs.jsonl and the old set whole
+            name = getattr(exc, "filename", None)
+            raise write_failure(out / Path(name).name if name else out, exc) from None
+        files = [out / Path(f).name for f in files]
     return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
 
 

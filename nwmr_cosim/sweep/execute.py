@@ -30,6 +30,8 @@ from pathlib import Path
 
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError
 from ..core.io import ensure_output_dir
+from ..core.outputs import STAGING_DIR, staged_outputs
+from ..core.signals import raise_if_interrupted
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
@@ -243,10 +245,15 @@ class _Dask:
             self.description = f"dask scheduler {scheduler}"
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
-            with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
-                self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
-                                            host="127.0.0.1",   # never beyond loopback (issue 23)
-                                            dashboard_address=None, silence_logs=logging.CRITICAL)
+            try:
+                with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
+                    self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
+                                                host="127.0.0.1",   # never beyond loopback (issue 23)
+                                                dashboard_address=None, silence_logs=logging.CRITICAL)
+            except BaseException:        # a Ctrl-C during the start (sigint_ignored saw it)
+                if self.cluster is not None:
+                    close_cluster(self.cluster)
+                raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
         self.nworkers = sum(self.client.nthreads().values()) or 1
@@ -368,6 +375,37 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
                           figures, connect_timeout, security)
 
 
+def _todo(cfg, done, stop_after):
+    """The samples still to run, lazily: (iterator of (i, controllers already recorded), their
+    number). Memory does not grow with cfg.samples (up to 1e8; a list of them took ~110 bytes
+    each before any work, issue 21): only the samples `done` holds are looked at to count.
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    done : dict
+        {sample: set of controllers recorded} (``store.open_store``).
+    stop_after : int or None
+        At most that many (a simulated interruption).
+    """
+    ctrls = set(cfg.controllers)
+    complete = sum(1 for i, have in done.items() if 0 <= i < cfg.samples and ctrls <= have)
+    n = cfg.samples - complete
+    if stop_after is not None:
+        n = min(n, max(0, int(stop_after)))
+
+    def gen():
+        left = n
+        for i in range(cfg.samples):
+            if left <= 0:
+                return
+            have = done.get(i, set())
+            if not ctrls <= have:
+                left -= 1
+                yield i, tuple(sorted(have))
+    return gen(), n
+
+
 def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary, figures,
                connect_timeout, security=None):
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
@@ -379,31 +417,25 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
         raise write_failure(cfg_path, exc) from None
     if ignored and progress:
         print(f"sweep: ignored a truncated last line of {csv_path}", file=sys.stderr)
-    todo = []
-    for i in range(cfg.samples):
-        have = done.get(i, set())
-        if not set(cfg.controllers) <= have:
-            todo.append((i, tuple(sorted(have))))
-    n_done_before = cfg.samples - len(todo)
-    if stop_after is not None:
-        todo = todo[:int(stop_after)]
+    todo, n_todo = _todo(cfg, done, stop_after)
+    n_done_before = cfg.samples - _todo(cfg, done, None)[1]
 
     driver = writer = results = None
     bar = Progress(cfg.samples, n_done_before, enabled=progress)
     lost, workers_seen, runs, failed = [], {}, 0, 0
     t0 = time.perf_counter()
     try:
-        if todo:
+        if n_todo:
             _check_fmu(cfg)
             if scheduler == "sequential" or (scheduler is None and workers == 0):
                 driver = _Sequential(cfg)
             else:
-                driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), len(todo))
+                driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), n_todo)
                                if scheduler is None else None, scheduler=scheduler,
                                connect_timeout=connect_timeout, security=security)
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
             if progress:
-                print(f"sweep: {len(todo)} of {cfg.samples} samples to run x "
+                print(f"sweep: {n_todo} of {cfg.samples} samples to run x "
                       f"{len(cfg.controllers)} controllers on {driver.description}", file=sys.stderr)
         try:
             writer = ResultWriter(csv_path, header, fresh)
@@ -412,6 +444,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
         if driver is not None:
             results = driver.results(todo)
             for res in results:
+                raise_if_interrupted()     # one a __del__ swallowed (core.signals)
                 if "lost" in res:
                     lost.append((res["sample"], res["lost"]))
                     bar.update(0, 0)
@@ -438,7 +471,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             writer.close()
         if driver is not None:
             driver.close()
-        if todo and driver is not None:    # no bar for a failure before any work: one line
+        if n_todo and driver is not None:  # no bar for a failure before any work: one line
             bar.close()
     elapsed = time.perf_counter() - t0
     files = [csv_path, cfg_path]
@@ -457,9 +490,17 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                         "workers": {str(k): v for k, v in workers_seen.items()},
                         "lost_samples": [{"sample": i, "error": e} for i, e in lost]}
             summ = summarize(cfg, complete, run_info)
-            files += write_summary(out, cfg, summ, complete, figures=figures)
+            # staged and switched in whole (core.outputs): an interrupted summary never leaves
+            # a new summary.json beside an old summary.md (issue 21 item 2)
+            with staged_outputs(out, "sweep") as stage:
+                written = write_summary(stage.path, cfg, summ, complete, figures=figures)
+                stage.commit(written)
+            files += [out / Path(p).name for p in written]
         except OSError as exc:
-            raise write_failure(getattr(exc, "filename", None) or out, exc) from None
+            name = getattr(exc, "filename", None)
+            if name and Path(name).parent == out / STAGING_DIR:
+                name = out / Path(name).name          # the user's path, not the staging one
+            raise write_failure(name or out, exc) from None
     return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen)
 
 
