@@ -3,6 +3,9 @@ errors on a large draw, truncation bounds), units convert to SI, and sample i's 
 on (master seed, i) only."""
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -146,3 +149,67 @@ def test_units_convert():
     d = make_distribution({"dist": "uniform", "low": 0, "high": 1, "unit": "deg"}, si_unit="rad")
     assert d.to_si(180.0) == pytest.approx(math.pi)
     assert sample_rng(1, 2).random() == np.random.default_rng(np.random.SeedSequence([1, 2])).random()
+
+
+# -- parameters whose arithmetic overflows (issue 21, item 3) -----------------------------------
+# Each parameter is finite on its own; what the sampler computes from them (the spread, the
+# standardised bounds, a draw, its SI value, the weights' sum) is not. Before the check these
+# raised OverflowError in numpy (uniform), drew inf (normal), or failed in every sample.
+BIG = 1.7e308
+
+
+@pytest.mark.parametrize("table,si,needle", [
+    ({"dist": "uniform", "low": -BIG, "high": BIG, "unit": "kg"}, "kg", "high - low"),
+    ({"dist": "uniform", "low": 1e308, "high": 1.5e308, "unit": "km"}, "m", "in m"),
+    ({"dist": "normal", "mean": 0.0, "std": 1e307, "unit": "kg"}, "kg", "mean +- 40 std"),
+    ({"dist": "normal", "mean": BIG, "std": 1e306, "unit": "kg"}, "kg", "mean +- 40 std"),
+    ({"dist": "normal", "mean": 1e307, "std": 1.0, "unit": "km"}, "m", "mean +- 40 std"),
+    ({"dist": "truncnormal", "mean": 1e308, "std": 1.0, "low": -BIG, "high": BIG, "unit": "kg"},
+     "kg", "(low - mean) / std"),
+    ({"dist": "truncnormal", "mean": 0.0, "std": 5e-324, "low": -1.0, "high": 1.0, "unit": "kg"},
+     "kg", "(low - mean) / std"),
+    ({"dist": "truncnormal", "mean": 0.0, "std": 1.0, "low": -1e308, "high": 1e308, "unit": "km"},
+     "m", "in m"),
+    ({"dist": "choice", "values": [1.0, 1e308], "unit": "km"}, "m", "values[1]"),
+    ({"dist": "choice", "values": [1, 10 ** 400], "unit": "kg"}, "kg", "values[1]"),
+    ({"dist": "choice", "values": [1, 2], "weights": [BIG, BIG], "unit": "kg"}, "kg",
+     "sum of weights"),
+    ({"dist": "uniform", "low": 0, "high": 10 ** 400, "unit": "kg"}, "kg", "high = 1000"),
+    ({"dist": "normal", "mean": 0, "std": 10 ** 400, "unit": "kg"}, "kg", "std = 1000"),
+])
+def test_parameters_whose_arithmetic_overflows_are_refused(table, si, needle):
+    with pytest.raises(UserError) as e:
+        make_distribution(table, where="distributions[0].", si_unit=si)
+    msg = str(e.value)
+    assert needle in msg and "distributions[0]." in msg and "\n" not in msg, msg
+
+
+def test_large_but_representable_parameters_draw_finite_values():
+    # the edge of what is accepted: every draw and its mean stay finite
+    for t in ({"dist": "uniform", "low": -8e307, "high": 8e307, "unit": "kg"},
+              {"dist": "uniform", "low": 1e308, "high": 1.7e308, "unit": "kg"},
+              {"dist": "normal", "mean": 0.0, "std": 1e306, "unit": "kg"},
+              {"dist": "truncnormal", "mean": 0.0, "std": 1e300, "low": -1e307, "high": 1e307,
+               "unit": "kg"}):
+        d = make_distribution(t, si_unit="kg")
+        xs = [d.draw(sample_rng(3, i)) for i in range(200)]
+        assert all(math.isfinite(x) for x in xs) and math.isfinite(d.mean()), t
+    d = make_distribution({"dist": "uniform", "low": 1.0, "high": 3.0, "unit": "kg"}, si_unit="kg")
+    assert d.mean() == 2.0
+
+
+def test_sweep_with_overflowing_uniform_is_one_line_exit_2(tmp_path):
+    cfg = tmp_path / "ov.toml"
+    cfg.write_text('base = "offset"\ncontrollers = ["CKC"]\nsamples = 2\nseed = 1\n'
+                   '[[distributions]]\nkey = "plant.dm"\ndist = "uniform"\n'
+                   'low = -1.7e308\nhigh = 1.7e308\nunit = "kg"\n')
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "PYTHONPATH": root}
+    for workers in ("0", "1"):
+        out = tmp_path / f"o{workers}"
+        p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "sweep", str(cfg), "-o",
+                            str(out), "--workers", workers], capture_output=True, text=True,
+                           timeout=300, env=env)
+        assert p.returncode == 2, p.stderr
+        assert p.stderr.count("\n") == 1 and "high - low" in p.stderr, p.stderr
+        assert not out.exists()

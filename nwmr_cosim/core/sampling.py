@@ -20,6 +20,12 @@ Distributions (parameters in the unit given by ``unit``):
     choice        values [, weights]           values non-empty; weights >= 0, same length,
                                                positive sum (default: equal)
 
+Every parameter must be a finite float64, and so must everything computed from it: the
+spread high - low, the standardised bounds (low - mean) / std, mean +- Z_MAX std of a normal
+(every draw it can make), the sum of the weights, and each value the distribution can draw
+converted to SI. A config whose arithmetic would overflow is refused when it is read, so no
+sample can fail on it later (issue 21).
+
 Units: each distribution states its ``unit``; it must be the SI unit of the scenario value it
 sets or one of the scaled units of ``UNIT_SCALE`` (cm, mm, g, deg, deg/s, ms, ...), which are
 converted to SI before the value enters the scenario.
@@ -192,7 +198,9 @@ class Distribution:
         """The analytic mean in `unit` (None for a non-numeric choice)."""
         p = self.params
         if self.kind == "uniform":
-            return 0.5 * (p["low"] + p["high"])
+            # halves first: low + high overflows for two large bounds of one sign (the same
+            # float as 0.5 * (low + high) whenever that one is finite)
+            return 0.5 * p["low"] + 0.5 * p["high"]
         if self.kind == "normal":
             return p["mean"]
         if self.kind == "truncnormal":
@@ -208,8 +216,25 @@ def _is_num(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+# |z| of a standard normal draw stays below this: numpy's ziggurat tail is -log(U) / 3.65 with
+# U of 53 bits, so |z| < 11; a normal whose mean +- Z_MAX std is finite never draws an overflow.
+Z_MAX = 40.0
+
+
+def _as_float(v):
+    """float(v), or None if v is not a number or has no finite float64 (TOML integers are
+    unbounded: float(10**400) raises OverflowError)."""
+    if not _is_num(v):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
+
+
 def _num(where, key, v, positive=False):
-    if not _is_num(v) or not math.isfinite(v):
+    if _as_float(v) is None:
         raise UserError(f"{where}{key} = {v!r} is not a finite number")
     if positive and not v > 0:
         raise UserError(f"{where}{key} = {v!r} is out of range; allowed: > 0")
@@ -268,7 +293,7 @@ def make_distribution(table, where="", si_unit=None):
         for j, v in enumerate(vals):
             if isinstance(v, (dict, list)):
                 raise UserError(f"{where}values[{j}] = {v!r} must be a number, string or boolean")
-            if _is_num(v) and not math.isfinite(v):
+            if _is_num(v) and _as_float(v) is None:
                 raise UserError(f"{where}values[{j}] = {v!r} is not finite")
         p["values"] = list(vals)
         if "weights" in table:
@@ -281,7 +306,50 @@ def make_distribution(table, where="", si_unit=None):
                 raise UserError(f"{where}weights = {table['weights']!r} is out of range; allowed: "
                                 "numbers >= 0 with a positive sum")
             p["weights"] = w
+    _check_arithmetic(where, kind, p, unit, si, scale)
     return Distribution(kind=kind, params=p, unit=unit, si_unit=si, scale=scale)
+
+
+def _check_arithmetic(where, kind, p, unit, si, scale):
+    """Refuse parameters whose draws, SI values, spread or mean overflow float64 (each one
+    finite on its own is not enough: U[-1.7e308, 1.7e308) has high - low = inf)."""
+    def refuse(what, allowed):
+        raise UserError(f"{where}{what} overflows float64; allowed: {allowed}")
+
+    in_si = f" (in {si}: x {scale:g})" if scale != 1.0 else ""
+    if kind in ("uniform", "truncnormal"):
+        lo, hi = p["low"], p["high"]
+        if kind == "uniform" and not math.isfinite(hi - lo):     # numpy draws low + (high - low) u
+            refuse(f"high - low = {hi!r} - {lo!r}", "low and high whose difference is a finite "
+                   "number (|high - low| < 1.7e308)")
+        if not (math.isfinite(lo * scale) and math.isfinite(hi * scale)):
+            refuse(f"low, high = [{lo!r}, {hi!r}] {unit}{in_si}", "values finite in SI")
+    if kind == "normal":
+        mu, sd = p["mean"], p["std"]
+        reach = abs(mu) + Z_MAX * sd
+        if not (math.isfinite(reach) and math.isfinite(reach * scale)):
+            refuse(f"mean +- {Z_MAX:g} std = {mu!r} +- {Z_MAX:g} x {sd!r} {unit}{in_si}",
+                   f"mean and std with |mean| + {Z_MAX:g} std finite in SI (the range of the "
+                   "draws)")
+    if kind == "truncnormal":
+        mu, sd, lo, hi = p["mean"], p["std"], p["low"], p["high"]
+        a, b = (lo - mu) / sd, (hi - mu) / sd
+        if not (math.isfinite(a) and math.isfinite(b)):
+            refuse(f"(low - mean) / std, (high - mean) / std = ({lo!r} - {mu!r}) / {sd!r}, "
+                   f"({hi!r} - {mu!r}) / {sd!r}", "mean and std for which the truncation bounds "
+                   "are a finite number of std from the mean")
+    if kind == "choice":
+        for j, v in enumerate(p["values"]):
+            if not _is_num(v):
+                continue
+            f = _as_float(v)
+            if f is None:
+                raise UserError(f"{where}values[{j}] = {v!r} is not a finite number")
+            if not math.isfinite(f * scale):
+                refuse(f"values[{j}] = {v!r} {unit}{in_si}", "values finite in SI")
+        if "weights" in p and not math.isfinite(sum(p["weights"])):
+            refuse(f"the sum of weights = {p['weights']!r}", "weights with a finite sum (they "
+                   "are normalised by it)")
 
 
 def _unit_hint(si_unit):
