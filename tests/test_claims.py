@@ -415,3 +415,59 @@ def test_a_scheduler_without_workers_is_one_line_exit_1(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 1 and "no workers joined within 1 s" in err and _one_line(err), err
     assert not (d / "runs.jsonl").exists()
+
+
+# -- damaged runs.jsonl (issue 21, item 5) ------------------------------------------------------
+def _set(k, v):
+    def f(r):
+        r[k] = v
+        return r
+    return f
+
+
+def _drop(k):
+    def f(r):
+        r.pop(k)
+        return r
+    return f
+
+
+def _metric(v):
+    def f(r):
+        r["metrics"]["y_e"]["rms"] = v
+        return r
+    return f
+
+
+@pytest.mark.parametrize("damage,needle", [
+    (_set("key", ["a"]), "key = ['a'] is not a run key"),                  # before: TypeError
+    (_drop("status"), "status = None"),                                     # KeyError
+    (_set("metrics", "abc"), "metrics = 'abc' is not a table"),             # TypeError
+    (_drop("metrics"), "metrics = None"),                                   # KeyError
+    (_set("status", "done"), "status = 'done'"),                            # kept
+    (_metric(-1.0), "metrics.y_e.rms = -1.0"),                               # kept
+    (_metric("0.1"), "metrics.y_e.rms = '0.1'"),                             # kept, then TypeError
+    (_set("fail_time", -5), "fail_time = -5"),
+    (_set("n_steps", 1.5), "n_steps = 1.5"),
+    (_set("experiment", "load"), "experiment = 'load' is not that of the run its key"),
+    (lambda r: [r], "a list, not a record"),
+])
+def test_a_damaged_record_is_refused_naming_file_and_line(uninterrupted, tmp_path, damage, needle):
+    import copy
+
+    from nwmr_cosim.claims.map import run_claims
+    from nwmr_cosim.core.errors import UserError
+    grid, full = uninterrupted
+    d = tmp_path / "c"
+    d.mkdir()
+    lines = (full / "runs.jsonl").read_text().splitlines(keepends=True)
+    lines[2] = json.dumps(damage(copy.deepcopy(json.loads(lines[2]))), sort_keys=True) + "\n"
+    text = "".join(lines[:6]) + lines[6][:30]               # and a truncated last line
+    (d / "runs.jsonl").write_text(text)
+    with pytest.raises(UserError) as e:
+        run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
+    msg = str(e.value)
+    assert "runs.jsonl' line 3: " in msg and needle in msg and "damaged" in msg, msg
+    assert "\n" not in msg
+    assert (d / "runs.jsonl").read_text() == text              # nothing changed
+    assert not (d / "claims.json").exists()

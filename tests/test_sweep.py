@@ -238,3 +238,68 @@ def test_example_config_loads():
             "initial_offset.x", "initial_offset.y", "initial_offset.phi"} <= keys
     sc = sample_scenario(cfg, 0)
     assert sc.duration == 20.0 and sc.window == (0.0, 20.0)
+
+
+# -- damaged results.csv (issue 21, item 5) -----------------------------------------------------
+def _edit_cell(text, line, col, value):
+    """results.csv text with the cell (line, column name) replaced (line 1 is the header)."""
+    lines = text.splitlines(keepends=True)
+    head = next(csv.reader([lines[0]]))
+    row = next(csv.reader([lines[line - 1]]))
+    row[head.index(col)] = value
+    lines[line - 1] = ",".join(row) + "\n"
+    return "".join(lines)
+
+
+def _extra_row(text, col, value):
+    """results.csv text with a copy of its first row appended, its cell col set to value."""
+    lines = text.splitlines(keepends=True)
+    return _edit_cell("".join(lines + [lines[1]]), len(lines) + 1, col, value)
+
+
+@pytest.mark.parametrize("damage,line,needle", [
+    (lambda t: _edit_cell(t, 3, "sample", "abc"), 3, "sample = 'abc'"),
+    (lambda t: _edit_cell(t, 3, "sample", "nan"), 3, "sample = 'nan'"),
+    (lambda t: _edit_cell(t, 3, "sample", "inf"), 3, "sample = 'inf'"),
+    (lambda t: _extra_row(t, "sample", "-3"), 2 * N + 2, "sample = '-3'"),
+    (lambda t: _extra_row(t, "sample", "1.7"), 2 * N + 2, "sample = '1.7'"),
+    (lambda t: _extra_row(t, "controller", "PID"), 2 * N + 2, "controller = 'PID'"),
+    (lambda t: _edit_cell(t, 2, "status", ""), 2, "status = ''"),
+    (lambda t: _edit_cell(t, 2, "status", "done"), 2, "status = 'done'"),
+    (lambda t: _edit_cell(t, 2, "y_e_rms", "abc"), 2, "y_e_rms = 'abc'"),
+    (lambda t: _edit_cell(t, 2, "y_e_rms", "nan"), 2, "y_e_rms = 'nan'"),
+    (lambda t: _edit_cell(t, 2, "x_e_max", "-0.5"), 2, "x_e_max = '-0.5'"),
+    (lambda t: _edit_cell(t, 2, "wall_time", "inf"), 2, "wall_time = 'inf'"),
+    (lambda t: _edit_cell(t, 2, "plant.dm", "99.0"), 2, "plant.dm = '99.0'"),       # U[0, 4) kg
+    (lambda t: _edit_cell(t, 2, "initial_offset.x", "inf"), 2, "initial_offset.x = 'inf'"),
+    (lambda t: _edit_cell(t, 2, "plant.I0", "0.3"), 2, "plant.I0 = '0.3'"),         # a choice
+])
+def test_a_damaged_row_is_refused_naming_file_and_line(cfg, reference, tmp_path, damage, line,
+                                                       needle):
+    """Before: ValueError / OverflowError tracebacks, or the row kept and counted (a sample -3
+    made the summary show 7 runs of 6)."""
+    src, _, _ = reference
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "sweep_config.json").write_bytes((src / "sweep_config.json").read_bytes())
+    text = damage((src / "results.csv").read_text())
+    (out / "results.csv").write_text(text + "0,CKC,o")     # and a truncated last line
+    with pytest.raises(UserError) as e:
+        run_sweep(cfg, out, scheduler="sequential", progress=False, figures=False, resume=True)
+    msg = str(e.value)
+    assert f"results.csv' line {line}: {needle}" in msg and "damaged" in msg, msg
+    # nothing changed: neither the damaged row nor the truncated line is touched
+    assert (out / "results.csv").read_text() == text + "0,CKC,o"
+    assert not (out / "summary.json").exists()
+
+
+def test_a_damaged_row_is_one_line_exit_2(config_path, reference, tmp_path, capsys):
+    src, _, _ = reference
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "sweep_config.json").write_bytes((src / "sweep_config.json").read_bytes())
+    (out / "results.csv").write_text(_extra_row((src / "results.csv").read_text(), "sample", "-3"))
+    rc = main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("nwmr-cosim: error:") and err.count("\n") == 1, err
+    assert "line 14: sample = '-3' is not a sample index" in err

@@ -362,7 +362,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
                         "claims map, or choose another output directory")
     tag = digest(identity(jobs[0]["fmu"] if jobs else None))
-    have = store.load(provenance=tag) if resume and store.path.exists() else {}
+    have = store.load(provenance=tag, expected={j["key"]: j for j in jobs}) \
+        if resume and store.path.exists() else {}
     todo = [j for j in jobs if j["key"] not in have]
     done_before = len(jobs) - len(todo)
     if stop_after is not None:

@@ -8,17 +8,79 @@ loaded; a record is never changed or dropped. The file is created by the first r
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
 
 from ..core.errors import UserError
 from ..core.io import read_regular_file
+from ..laws.metrics import COMPONENTS, TRACK_KEYS
 from ..sweep.store import write_failure
 
-__all__ = ["RunStore", "RECORD_SCHEMA"]
+__all__ = ["RunStore", "RECORD_SCHEMA", "IDENTITY_FIELDS", "record_problem"]
 
 RECORD_SCHEMA = 1
+# the fields a record copies from its job (map.run_job): with the key they name the run
+IDENTITY_FIELDS = ("experiment", "controller", "period", "varrho", "sensing")
+_STATUSES = ("ok", "failed")
+
+
+def _is_num(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _nonneg(v, none=False):
+    return (none and v is None) or (_is_num(v) and math.isfinite(v) and v >= 0)
+
+
+def record_problem(rec):
+    """What is wrong with one decoded line of runs.jsonl as a record of RECORD_SCHEMA (None:
+    nothing). Every field the map reads is checked, with its type and range, so a damaged
+    record is refused where it is read, not met as a TypeError or KeyError later."""
+    if not isinstance(rec, dict):
+        return f"a {type(rec).__name__}, not a record (a JSON object)"
+    key = rec.get("key")
+    if not isinstance(key, str) or not key:
+        return f"key = {key!r} is not a run key (a non-empty string)"
+    if rec.get("schema") != RECORD_SCHEMA:
+        return None                  # another schema's record: kept, not read (load)
+    for f in ("experiment", "controller", "sensing"):
+        if not isinstance(rec.get(f), str) or not rec[f]:
+            return f"{f} = {rec.get(f)!r} is not a name (a non-empty string)"
+    if not (_nonneg(rec.get("period")) and rec["period"] > 0):
+        return f"period = {rec.get('period')!r} is not a number > 0 (s)"
+    if not _nonneg(rec.get("varrho"), none=True):
+        return f"varrho = {rec.get('varrho')!r} is not null or a number >= 0"
+    if rec.get("status") not in _STATUSES:
+        return f"status = {rec.get('status')!r} is not one of {', '.join(_STATUSES)}"
+    if not _nonneg(rec.get("fail_time"), none=True):
+        return f"fail_time = {rec.get('fail_time')!r} is not null or a number >= 0 (s)"
+    if not (rec.get("fail_reason") is None or isinstance(rec["fail_reason"], str)):
+        return f"fail_reason = {rec['fail_reason']!r} is not null or a string"
+    for f in ("wall_time_s", "cpu_time_s"):
+        if not _nonneg(rec.get(f)):
+            return f"{f} = {rec.get(f)!r} is not a number >= 0 (s)"
+    n = rec.get("n_steps")
+    if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
+        return f"n_steps = {n!r} is not an integer >= 0"
+    m = rec.get("metrics")
+    if not isinstance(m, dict) or set(m) != set(COMPONENTS):
+        return (f"metrics = {repr(m)[:80]} is not a table of {', '.join(COMPONENTS)}"
+                if not isinstance(m, dict) else
+                f"metrics has the components {', '.join(sorted(map(str, m)))}; allowed: "
+                f"{', '.join(COMPONENTS)}")
+    for c in COMPONENTS:
+        b = m[c]
+        if not isinstance(b, dict) or set(b) != set(TRACK_KEYS):
+            return f"metrics.{c} = {repr(b)[:80]} is not a table of {', '.join(TRACK_KEYS)}"
+        for k in TRACK_KEYS:
+            if not _nonneg(b[k], none=True):
+                return f"metrics.{c}.{k} = {b[k]!r} is not null or a number >= 0"
+    prov = rec.get("provenance")
+    if not (prov is None or isinstance(prov, str)):
+        return f"provenance = {prov!r} is not a string"
+    return None
 
 
 class RunStore:
@@ -28,15 +90,21 @@ class RunStore:
         self.path = Path(path)
         self.fh = None
 
-    def load(self, provenance=None):
+    def load(self, provenance=None, expected=None):
         """{key: record} of the complete lines (a truncated last line, the trace of an
         interrupted write, is cut off the file); the first record of a key wins.
+
+        Every complete line is validated (``record_problem``): a damaged record is refused with
+        a UserError naming the file and line, and the file is then left as it is.
 
         Parameters
         ----------
         provenance : str or None
             ``provenance.digest`` of this process's code and plant: a record with another one
             (or none) is refused, and the file is then left as it is (None: not checked).
+        expected : dict or None
+            {key: job} of the runs this call wants: a record of such a key must carry the job's
+            IDENTITY_FIELDS (a key is a digest of its job, so anything else is damage).
         """
         # a FIFO in its place would block the read forever: refused like a scenario FIFO
         data = read_regular_file(self.path, "claims record store", limit=2**40)
@@ -45,13 +113,25 @@ class RunStore:
             cut = data.rfind(b"\n") + 1
             data = data[:cut]
         out = {}
-        for ln, line in enumerate(data.decode("utf-8", "replace").splitlines(), 1):
+        for ln, line in enumerate(data.decode("utf-8", "replace").split("\n")[:-1], 1):
             try:
                 rec = json.loads(line)
-                key = rec["key"]
-            except (ValueError, KeyError, TypeError):
+            except ValueError:
                 raise UserError(f"'{self.path}' line {ln} is not a run record; the file is "
                                 "damaged (move it away to start again)") from None
+            why = record_problem(rec)
+            if why is None and expected is not None and rec.get("schema") == RECORD_SCHEMA \
+                    and rec["key"] in expected:
+                job = expected[rec["key"]]
+                bad = [f for f in IDENTITY_FIELDS if rec[f] != job[f]]
+                if bad:
+                    why = (f"{bad[0]} = {rec[bad[0]]!r} is not that of the run its key "
+                           f"{rec['key']} names ({job[bad[0]]!r})")
+            if why is not None:
+                raise UserError(f"'{self.path}' line {ln}: {why}; the file is damaged (a "
+                                "record is never changed: move it away to start again, or "
+                                "choose another output directory)")
+            key = rec["key"]
             if provenance is not None and rec.get("provenance") != provenance:
                 raise UserError(f"--resume: '{self.path}' line {ln} was computed by other code or "
                                 f"another plant (provenance {rec.get('provenance') or 'none'}, this "

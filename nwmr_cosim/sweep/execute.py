@@ -444,7 +444,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
     files = [csv_path, cfg_path]
     summ = {}
     if summary:
-        rows, _ = read_results(csv_path, header)
+        rows, _ = read_results(csv_path, header, cfg=cfg)
         complete = sort_rows(cfg, rows)
         try:
             if stop_after is None:

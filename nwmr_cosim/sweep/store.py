@@ -79,34 +79,118 @@ def _parse(v):
         return {"true": True, "false": False}.get(v, v)
 
 
-def read_results(path, header=None, repair=False):
+_STATUSES = ("ok", "failed")
+_SAMPLE = re.compile(r"0|[1-9]\d*")
+
+
+def _finite_or_empty(v, allowed):
+    """None if the cell v is empty or a finite number >= 0, else the complaint."""
+    if v == "":
+        return None
+    try:
+        x = float(v)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x >= 0):
+        return f"{v!r} is not {allowed}"
+    return None
+
+
+def _draw_check(key, d):
+    """A check of one parameter cell against what distribution d can draw (in SI)."""
+    if d.kind == "choice":
+        cells = {_fmt(d.to_si(v)) for v in d.params["values"]}
+        shown = ", ".join(sorted(cells))[:200]
+
+        def check(v):
+            return None if v in cells else f"{v!r} is not one of the values drawn ({shown})"
+        return check
+    lo, hi = -math.inf, math.inf
+    if d.kind in ("uniform", "truncnormal"):
+        # the draw x in [low, high] times the scale: rounding is monotonic, so x * scale lies
+        # in [low * scale, high * scale] exactly
+        lo, hi = d.to_si(d.params["low"]), d.to_si(d.params["high"])
+
+    def check(v):
+        try:
+            x = float(v)
+        except ValueError:
+            x = math.nan
+        if not (math.isfinite(x) and lo <= x <= hi):
+            rng = "a finite number" if d.kind == "normal" else f"a number in [{lo!r}, {hi!r}]"
+            return f"{v!r} is not {rng} (what {key} draws, {d.si_unit or d.unit})"
+        return None
+    return check
+
+
+def _row_checks(head, cfg):
+    """{column: check(cell) -> complaint or None} for the columns of head this module knows
+    (every column the writer writes; with cfg the parameters and controllers too)."""
+    checks = {}
+    for k in head:
+        if k == "sample":
+            checks[k] = lambda v: None if _SAMPLE.fullmatch(v) else \
+                f"{v!r} is not a sample index (an integer >= 0)"
+        elif k == "status":
+            checks[k] = lambda v: None if v in _STATUSES else \
+                f"{v!r} is not a status ({', '.join(_STATUSES)})"
+        elif k in METRICS or k in ("fail_time", "wall_time"):
+            checks[k] = lambda v: _finite_or_empty(v, "empty or a finite number >= 0")
+        elif k == "controller":
+            names = tuple(cfg.controllers) if cfg is not None else None
+            checks[k] = lambda v, names=names: None if (v in names if names else v) else \
+                f"{v!r} is not a controller of this sweep ({', '.join(names or ('a name',))})"
+    if cfg is not None:
+        for key, _, d in cfg.distributions:
+            if key in checks or key not in head:
+                continue
+            checks[key] = _draw_check(key, d)
+    return checks
+
+
+def read_results(path, header=None, repair=False, cfg=None):
     """Rows of results.csv as dicts (complete lines only). With repair=True a truncated last
-    line (an interrupted write) is cut off the file. Returns (rows, n_ignored_lines)."""
+    line (an interrupted write) is cut off the file. Returns (rows, n_ignored_lines).
+
+    Every complete line is validated (issue 21): a row whose sample is not an index, whose
+    status or controller is unknown, whose metric or time is not empty or a finite number
+    >= 0, or (with cfg, the SweepConfig of the store) whose parameter is not a value its
+    distribution draws, is refused with a UserError naming the file, line and column; the
+    file is then not changed (a truncated last line stays too).
+    """
     p = Path(path)
     data = read_regular_file(p, "sweep results", limit=2**40)   # a FIFO would block forever
-    ignored = 0
+    if header is None and cfg is not None:
+        header = results_header(cfg)
+    ignored, cut = 0, None
     if data and not data.endswith(b"\n"):
         cut = data.rfind(b"\n") + 1
         data = data[:cut]
         ignored = 1
-        if repair:
-            with open(p, "r+b") as fh:
-                fh.truncate(cut)
     lines = data.decode("utf-8", "replace").splitlines()
-    if not lines:
-        return [], ignored
-    head = next(csv.reader([lines[0]]))
-    if header is not None and head != list(header):
-        raise UserError(f"'{p}' has other columns than this sweep config writes; use another "
-                        "output directory or the config that made it")
     rows = []
-    for ln, rec in enumerate(csv.reader(lines[1:]), 2):
-        if len(rec) != len(head):
-            raise UserError(f"'{p}' line {ln} has {len(rec)} fields, expected {len(head)}; "
-                            "the file is damaged")
-        r = {k: (_parse(v) if k not in ("controller", "status", "reason", "provenance") else v)
-             for k, v in zip(head, rec)}
-        rows.append(r)
+    if lines:
+        head = next(csv.reader([lines[0]]))
+        if header is not None and head != list(header):
+            raise UserError(f"'{p}' has other columns than this sweep config writes; use "
+                            "another output directory or the config that made it")
+        checks = _row_checks(head, cfg)
+        for ln, rec in enumerate(csv.reader(lines[1:]), 2):
+            if len(rec) != len(head):
+                raise UserError(f"'{p}' line {ln} has {len(rec)} fields, expected {len(head)}; "
+                                "the file is damaged")
+            for k, v in zip(head, rec):
+                why = checks[k](v) if k in checks else None
+                if why is not None:
+                    raise UserError(f"'{p}' line {ln}: {k} = {why}; the file is damaged (a "
+                                    "recorded row is never changed: move the file away, or "
+                                    "choose another output directory)")
+            r = {k: (_parse(v) if k not in ("controller", "status", "reason", "provenance")
+                     else v) for k, v in zip(head, rec)}
+            rows.append(r)
+    if cut is not None and repair:       # only once every complete row is accepted
+        with open(p, "r+b") as fh:
+            fh.truncate(cut)
     return rows, ignored
 
 
@@ -252,7 +336,7 @@ def open_store(out, cfg, resume, provenance=None):
     header = results_header(cfg)
     if provenance is not None:
         _check_provenance(csv_path, header, provenance)
-    rows, ignored = read_results(csv_path, header, repair=True)
+    rows, ignored = read_results(csv_path, header, repair=True, cfg=cfg)
     done = {}
     for r in rows:
         done.setdefault(int(r["sample"]), set()).add(r["controller"])
