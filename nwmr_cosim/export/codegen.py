@@ -47,6 +47,7 @@ from __future__ import annotations
 import contextlib
 import inspect
 import math
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -133,6 +134,57 @@ def _snap(t, grid):
 
 # ---------------------------------------------------------------------------------------------
 # controllers
+
+# A controller's name becomes the FMU's modelIdentifier NWMR_<name>: a C identifier, and the
+# file name of its binary (binaries/<platform>/NWMR_<name>.so) within a file system's 255 bytes.
+MAX_NAME = 200
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+class InterfaceError(UserError):
+    """A user object that does not give what the FMU needs (a wrong count or shape): its own
+    mistake, not a limit of the trace, so no other backend is suggested."""
+
+
+def controller_name(ctrl):
+    """The name of a controller (class or instance) as an FMU can carry it (UserError if not)."""
+    cls = ctrl if inspect.isclass(ctrl) else type(ctrl)
+    name = getattr(ctrl, "name", cls.__name__)
+    if not isinstance(name, str) or not _IDENT.fullmatch(name):
+        raise InterfaceError(f"controller name = {repr(name)[:60]} is out of range; allowed: letters, "
+                        "digits and _, not starting with a digit (it names the FMU, "
+                        "NWMR_<name>, and its C functions)")
+    if len(name) > MAX_NAME:
+        raise InterfaceError(f"controller name '{name[:24]}...' is {len(name)} characters long; "
+                        f"allowed: at most {MAX_NAME} (it names the FMU's binary file, "
+                        "NWMR_<name>.so)")
+    return name
+
+
+def _scalars(what, values, expect, n=None):
+    """values (a sequence, or a CasADi column) as a list of scalars; UserError in the user's
+    terms (what the code returned, what is expected) when it is something else."""
+    if hasattr(values, "numel") and hasattr(values, "shape"):       # an SX / DM / ndarray
+        if len(values.shape) > 1 and min(values.shape) > 1:
+            raise InterfaceError(f"{what} must {expect}, got a {values.shape[0]} x "
+                            f"{values.shape[1]} matrix")
+        values = [values[i] for i in range(int(values.numel() if callable(values.numel)
+                                                else values.size))]
+    elif isinstance(values, (str, bytes, dict)) or not hasattr(values, "__len__"):
+        raise InterfaceError(f"{what} must {expect}, got {type(values).__name__} "
+                        f"{repr(values)[:40]}")
+    values = list(values)
+    if n is not None and len(values) != n:
+        raise InterfaceError(f"{what} must {expect}, got {len(values)} value"
+                        f"{'s' if len(values) != 1 else ''}")
+    for k, v in enumerate(values):
+        size = v.numel() if hasattr(v, "numel") and callable(v.numel) else getattr(v, "size", 1)
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) or hasattr(v, "is_scalar")
+                                       or hasattr(v, "dtype")) or size != 1:
+            raise InterfaceError(f"{what} must {expect}; value {k} is {type(v).__name__} "
+                            f"{repr(v)[:40]}, not a scalar")
+    return values
+
 
 def _controller_instance(controller, params):
     if isinstance(controller, str):
@@ -229,7 +281,7 @@ def controller_model(controller, **params):
     pspecs, pvars = flatten_params(cls, values, tunable=True)
     ranges = getattr(cls, "RANGES", {})
     p, bound, parameters = _symbols(pspecs, pvars, ranges)
-    name = getattr(cls, "name", cls.__name__)
+    name = controller_name(ctrl)
     period = float(ctrl.period)
 
     # the traced copy: numeric parameters -> symbols, math -> SX
@@ -254,8 +306,19 @@ def controller_model(controller, **params):
     with _trace_errors(name):
         tau = ctrl.step(t, xm, ym, phim, vm, wm, ref)
         diag = ctrl.diagnostics()
-    y = _vec(list(tau) + [diag[k] for k in cls.DIAGNOSTICS])
-    step = ca.Function(f"NWMR_{name}_step", [t, u, p, x], [y, _vec(ctrl.get_x())],
+    # what the user's code returned, checked in its terms (the FMU builder would only see a
+    # y of the wrong shape)
+    tau = _scalars(f"{name}: step", tau, "return the two wheel torques (tau_R, tau_L)", 2)
+    if not isinstance(diag, dict) or any(k not in diag for k in cls.DIAGNOSTICS):
+        missing = [k for k in cls.DIAGNOSTICS if not isinstance(diag, dict) or k not in diag]
+        raise InterfaceError(f"{name}: diagnostics() must give a dict of every DIAGNOSTICS name; "
+                        f"missing: {', '.join(missing)}")
+    diags = _scalars(f"{name}: diagnostics()", [diag[k] for k in cls.DIAGNOSTICS],
+                     "give one number per DIAGNOSTICS name")
+    x_next = _vec(_scalars(f"{name}: get_x() after step", ctrl.get_x(),
+                           f"give one value per STATE_VARS entry ({nx})", nx))
+    y = _vec(tau + diags)
+    step = ca.Function(f"NWMR_{name}_step", [t, u, p, x], [y, x_next],
                        ["t", "u", "p", "x"], ["y", "x_next"])
 
     _self_check_controller(name, step, init, parameters, ("tau_R", "tau_L", *cls.DIAGNOSTICS),

@@ -97,8 +97,8 @@ from fmpy.model_description import (
 )
 
 from ..core.errors import UserError
-from ..core.io import atomic_write_bytes, ensure_output_dir
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
+from .outfile import output_file, write_output
 from .ssp import loop_fmus, ssp_parameters
 
 __all__ = ["export_container"]
@@ -158,12 +158,7 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     if backend not in ("native", "pythonfmu"):
         raise UserError(f"backend = {backend!r} is unknown; allowed: native, pythonfmu")
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
-    output = Path(output or f"{sc.name}.fmu")
-    if output.suffix.lower() != ".fmu":
-        raise UserError(f"output '{output}' must end in .fmu")
-    if output.is_dir():
-        raise UserError(f"output '{output}' is a directory")
-    ensure_output_dir(output.parent if str(output.parent) else ".")
+    output = output_file(output, ".fmu", f"{sc.name}.fmu")
     types = _TYPES[fmi_version]
     with tempfile.TemporaryDirectory(prefix="nwmr_container_") as td:
         td = Path(td)
@@ -254,8 +249,4 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
                     data = _drop_fmi2_time(data)
                 zout.writestr(info, data)
         data = buf.getvalue()
-    try:
-        atomic_write_bytes(output, data)
-    except OSError as exc:
-        raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
-    return output
+    return write_output(output, data)

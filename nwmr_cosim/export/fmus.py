@@ -74,7 +74,7 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
         raise UserError(f"controller = {name!r} cannot be exported with backend pythonfmu; "
                         f"allowed: {', '.join(CONTROLLERS)} (backend native takes a class)")
     config, root = controller_config(name, params)
-    return pythonfmu.build(config, root, output or f"{config['name']}.fmu")
+    return pythonfmu.build(config, root, output, f"{config['name']}.fmu")
 
 
 def export_reference(name, output=None, backend="native", fmi_version=2, **params):
@@ -100,7 +100,7 @@ def export_reference(name, output=None, backend="native", fmi_version=2, **param
     if backend == "native":
         return native.reference_fmu(name, output, fmi_version, params)
     config, root = reference_config(name, params)
-    return pythonfmu.build(config, root, output or f"Reference_{config['name']}.fmu")
+    return pythonfmu.build(config, root, output, f"Reference_{config['name']}.fmu")
 
 
 def export_disturbance(disturbances, output=None, backend="native", fmi_version=2):
@@ -124,7 +124,7 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
     if backend == "native":
         return native.disturbance_fmu(disturbances, output, fmi_version)
     config, root = disturbance_config(disturbances)
-    return pythonfmu.build(config, root, output or "NWMRDisturbance.fmu")
+    return pythonfmu.build(config, root, output, "NWMRDisturbance.fmu")
 
 
 def controller_variables(name, **params):

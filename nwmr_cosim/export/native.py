@@ -20,13 +20,13 @@ import re
 from pathlib import Path
 
 from fmu_build.build import BuildError
-from fmu_build.native import build_native_fmu
+from fmu_build.native import build_native_fmu, check_model
 
 from ..controllers import make_controller
 from ..core.errors import EnvironmentFailure, UserError
-from ..core.io import ensure_output_dir
 from ..laws.trajectories import make_trajectory
 from . import codegen
+from .outfile import output_file, prepare_parent
 from .variables import disturbance_config
 
 __all__ = ["resolve_controller", "controller_fmu", "reference_fmu", "disturbance_fmu",
@@ -107,6 +107,8 @@ def _trace(label, make):
     """make() -> SampledModel; a failure of the trace as one line naming the fix."""
     try:
         return make()
+    except codegen.InterfaceError:   # the object's own mistake: no other backend helps
+        raise
     except UserError as exc:
         msg = str(exc)
         raise UserError(msg if "pythonfmu" in msg else f"{msg}; or {_PYTHONFMU_HINT}") from None
@@ -118,12 +120,15 @@ def _trace(label, make):
 
 
 def _build(model, output, fmi_version):
-    output = Path(output)
-    if output.suffix.lower() != ".fmu":
-        raise UserError(f"output '{output}' must end in .fmu")
-    if output.is_dir():
-        raise UserError(f"output '{output}' is a directory")
-    ensure_output_dir(output.parent if str(output.parent) else ".")
+    """Build the FMU of a traced model into a checked output (``outfile.output_file``)."""
+    try:
+        # the model is what the user's object traced to: a description the builder refuses
+        # is the input's fault (codegen words the usual ones in the user's terms first)
+        check_model(model)
+    except BuildError as exc:
+        first = (str(exc).splitlines() or [""])[0]
+        raise UserError(f"{model.model_identifier}: {first}") from None
+    prepare_parent(output)
     try:
         return build_native_fmu(model, output, fmi_version=fmi_version)
     except BuildError as exc:      # gcc missing or failing: the machine, not the input
@@ -136,20 +141,23 @@ def _build(model, output, fmi_version):
 def controller_fmu(controller, output, fmi_version, params):
     """Native controller FMU. Returns the Path (default ``<name>.fmu``)."""
     ctrl = _instance(resolve_controller(controller), params)
-    name = getattr(ctrl, "name", type(ctrl).__name__)
+    name = codegen.controller_name(ctrl)
+    output = output_file(output, ".fmu", f"{name}.fmu")      # before the trace: fail fast
     model = _trace(name, lambda: codegen.controller_model(ctrl))
-    return _build(model, output or f"{name}.fmu", fmi_version)
+    return _build(model, output, fmi_version)
 
 
 def reference_fmu(trajectory, output, fmi_version, params):
     """Native reference FMU (circle, line, figure_eight). Returns the Path."""
     traj = make_trajectory(trajectory, **params) if isinstance(trajectory, str) else trajectory
+    output = output_file(output, ".fmu", f"Reference_{traj.name}.fmu")
     model = _trace(traj.name, lambda: codegen.reference_model(traj))
-    return _build(model, output or f"Reference_{traj.name}.fmu", fmi_version)
+    return _build(model, output, fmi_version)
 
 
 def disturbance_fmu(disturbances, output, fmi_version):
     """Native disturbance source FMU (NWMRDisturbance: F_d, T_d). Returns the Path."""
     disturbance_config(disturbances)        # the same checks as the pythonfmu FMU's
+    output = output_file(output, ".fmu", "NWMRDisturbance.fmu")
     model = _trace("disturbance", lambda: codegen.disturbance_model(disturbances))
-    return _build(model, output or "NWMRDisturbance.fmu", fmi_version)
+    return _build(model, output, fmi_version)

@@ -58,7 +58,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from ..core.errors import UserError
-from ..core.io import atomic_write_bytes, ensure_output_dir
+from .outfile import output_file, write_output
 from .variables import UNITS
 
 __all__ = ["build", "pythonfmu_version"]
@@ -136,7 +136,9 @@ def _template():
 # ---------------------------------------------------------------------------------------------
 # build
 
-def build(config, root_module, output):
+def build(config, root_module, output, default=None):
+    """Build the pythonfmu FMU of an export config into `output` (None: `default`, else
+    ``<name>.fmu``), checked by ``outfile.output_file``; returns its Path."""
     sources = _closure(root_module)
     tmpl = _template()
     blob = json.dumps({"config": config, "sources": sources, "template": tmpl}, sort_keys=True)
@@ -148,11 +150,7 @@ def build(config, root_module, output):
         raise UserError("configuration cannot be embedded (contains ''')")
     slave_src = tmpl.replace("__NWMR_PKG__", pkg).replace("__NWMR_CONFIG__", cfg_json)
 
-    output = Path(output)
-    if output.suffix.lower() != ".fmu":
-        raise UserError(f"output '{output}' must end in .fmu")
-    out_dir = output.parent if str(output.parent) else Path(".")
-    ensure_output_dir(out_dir)
+    output = output_file(output, ".fmu", default or f"{config['name']}.fmu")
 
     from pythonfmu.builder import FmuBuilder
     saved_path = list(sys.path)
@@ -188,8 +186,7 @@ def build(config, root_module, output):
                 if m == modname or m.startswith(pkg):
                     sys.modules.pop(m, None)
         data = _postprocess(Path(fmu), config, digest)
-    atomic_write_bytes(output, data)
-    return output
+    return write_output(output, data)
 
 
 def _postprocess(fmu, config, digest):

@@ -67,7 +67,6 @@ from fmpy.ssp.simulation import simulate_ssp
 from fmpy.ssp.ssd import Parameter, ParameterSet
 
 from ..controllers import make_controller
-from ..core.io import atomic_write_bytes, ensure_output_dir
 from ..fmi.plant import bundled_fmu
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES  # noqa: E402
 from ..laws.trajectories import make_trajectory
@@ -80,6 +79,7 @@ from .fmus import (
     export_reference,
     reference_variables,
 )
+from .outfile import output_file, write_output
 
 CONNECTIONS = ([("reference", n, "controller", n) for n in REFERENCE_SIGNALS]
                + [("plant", n, "controller", n) for n in PLANT_SIGNALS]
@@ -310,10 +310,7 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="n
     """
     check_backend(backend, fmi_version)
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
-    output = Path(output or f"{sc.name}.ssp")
-    if output.suffix.lower() != ".ssp":
-        raise UserError(f"output '{output}' must end in .ssp")
-    ensure_output_dir(output.parent if str(output.parent) else ".")
+    output = output_file(output, ".ssp", f"{sc.name}.ssp")
     with tempfile.TemporaryDirectory(prefix="nwmr_ssp_") as td:
         fmus, connections = loop_fmus(sc, cname, params, td, fmi_version, backend)
         files = {c: (PLANT_FILE if c == "plant" else f"resources/{p.name}", p) for c, p in fmus.items()}
@@ -353,8 +350,7 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="n
                 z.writestr(k, v)
             z.writestr("resources/README.md", readme)
         data = buf.getvalue()
-    atomic_write_bytes(output, data)
-    return output
+    return write_output(output, data)
 
 
 # ---------------------------------------------------------------------------------------------
