@@ -14,6 +14,7 @@ import argparse
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -228,18 +229,33 @@ def compile_shared(src_dir, files, out_lib, what, cc="gcc", warnings=(), file_wa
         for f in files:
             obj = str(Path(objdir) / (Path(f).stem + ".o"))
             _run_cc(base[:7] + list(file_warnings.get(f, ())) + base[7:] + ["-c", str(src_dir / f), "-o", obj],
-                    cc, what)
+                    cc, what, objdir)
             objs.append(obj)
-        _run_cc([cc, "-shared", "-o", str(out_lib), *objs, "-lm"], cc, what)
+        _run_cc([cc, "-shared", "-o", str(out_lib), *objs, "-lm"], cc, what, objdir)
 
 
-def _run_cc(cmd, cc, what):
+def _run_cc(cmd, cc, what, tmpdir=None):
+    """Run one compiler command. gcc runs in a process group of its own with its temporary
+    files in `tmpdir` (removed with it): on any exception while it runs (Ctrl-C, SIGTERM
+    raised as KeyboardInterrupt) the whole group (gcc, cc1, as, ld) is killed and waited for,
+    so no compiler keeps running, or leaves files in $TMPDIR, after its caller has stopped."""
+    env = dict(os.environ, TMPDIR=str(tmpdir)) if tmpdir is not None else None
     try:
-        res = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=env, process_group=0)
     except FileNotFoundError:
         raise BuildError(f"C compiler '{cc}' not found; install gcc (Debian: apt-get install gcc)") from None
-    if res.returncode != 0:
-        raise BuildError(f"compiling {what} failed:\n{' '.join(cmd)}\n{res.stderr}")
+    try:
+        _, err = proc.communicate()
+    except BaseException:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except OSError:
+            pass
+        proc.wait()
+        raise
+    if proc.returncode != 0:
+        raise BuildError(f"compiling {what} failed:\n{' '.join(cmd)}\n{err}")
 
 
 def _compile(src_dir, fmi_version, out_lib, cc="gcc"):

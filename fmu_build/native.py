@@ -380,9 +380,16 @@ def build_native_fmu(model, output, fmi_version=2, cc="gcc"):
         bindir.mkdir(parents=True)
         compile_binary(src, fmi_version, bindir / (model.model_identifier + fmpy.sharedLibraryExtension), cc)
         partial = output.with_name(output.name + ".part")
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-            for path in sorted(root.rglob("*")):
-                if path.is_file():
-                    z.write(path, path.relative_to(root).as_posix())
-        os.replace(partial, output)  # never leave a half-written FMU behind
+        try:
+            with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+                for path in sorted(root.rglob("*")):
+                    if path.is_file():
+                        z.write(path, path.relative_to(root).as_posix())
+            os.replace(partial, output)  # never leave a half-written FMU behind
+        except BaseException:            # an interrupt or a full disk: no .part left either
+            try:
+                os.unlink(partial)
+            except OSError:
+                pass
+            raise
     return output

@@ -11,6 +11,7 @@ import importlib
 import sys
 
 from .core.errors import EnvironmentFailure, FMUError, UserError
+from .core.signals import run_stoppable
 from .scenario.scenario import duration_arg
 
 
@@ -21,8 +22,10 @@ def _lib(name):
     return importlib.import_module(name)
 
 
+# The commands that build C (CasADi's code generation and gcc) run in a child process that
+# Ctrl-C and SIGTERM always stop (core.signals.run_stoppable: CasADi can swallow a signal).
 def _build_fmu(a):
-    for path in _lib("nwmr_cosim.fmi.plant").build_fmus(a.output):
+    for path in run_stoppable(_lib("nwmr_cosim.fmi.plant").build_fmus, a.output):
         print(path)
     return 0
 
@@ -48,24 +51,26 @@ def _print_valid(path):
 
 
 def _export_controller(a):
-    return _print_valid(_lib("nwmr_cosim.export.fmus").export_controller(
-        a.name, a.output, backend=a.backend, fmi_version=a.fmi_version))
+    return _print_valid(run_stoppable(_lib("nwmr_cosim.export.fmus").export_controller,
+                                      a.name, a.output, backend=a.backend,
+                                      fmi_version=a.fmi_version))
 
 
 def _export_reference(a):
-    return _print_valid(_lib("nwmr_cosim.export.fmus").export_reference(
-        a.name, a.output, backend=a.backend, fmi_version=a.fmi_version))
+    return _print_valid(run_stoppable(_lib("nwmr_cosim.export.fmus").export_reference,
+                                      a.name, a.output, backend=a.backend,
+                                      fmi_version=a.fmi_version))
 
 
 def _export_ssp(a):
-    print(_lib("nwmr_cosim.export.ssp").export_ssp(a.scenario, a.output, a.controller, backend=a.backend,
-                                        fmi_version=a.fmi_version))
+    print(run_stoppable(_lib("nwmr_cosim.export.ssp").export_ssp, a.scenario, a.output,
+                        a.controller, backend=a.backend, fmi_version=a.fmi_version))
     return 0
 
 
 def _export_container(a):
-    print(_lib("nwmr_cosim.export.container").export_container(a.scenario, a.output, a.controller,
-                                                    fmi_version=a.fmi_version, backend=a.backend))
+    print(run_stoppable(_lib("nwmr_cosim.export.container").export_container, a.scenario,
+                        a.output, a.controller, fmi_version=a.fmi_version, backend=a.backend))
     return 0
 
 
