@@ -46,6 +46,8 @@ class Param:
         start: default value.
         lo, hi: bounds of the valid range (None: unbounded on that side).
         lo_open, hi_open: True when that bound itself is excluded.
+        nonzero: True when 0 is excluded too (a range that is not one interval: a circle's
+            omega, whose sign is its direction); the setter refuses it like a bound.
         tunable: True if it may change between doSteps (state carried over, as
             ControllerBase.retuned); False for fixed (set before initialisation only).
         integer: True for an integer-valued parameter (still carried as a Real in p).
@@ -58,6 +60,7 @@ class Param:
     hi: float | None = None
     lo_open: bool = False
     hi_open: bool = False
+    nonzero: bool = False
     tunable: bool = True
     integer: bool = False
 

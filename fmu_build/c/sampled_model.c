@@ -56,6 +56,7 @@ int model_check_value(unsigned vr, double value, char *msg, size_t len) {
     int ok = isfinite(value);
     if (ok && (flags & PARAM_HAS_LO)) ok = (flags & PARAM_LO_OPEN) ? value > PARAM_LO[k] : value >= PARAM_LO[k];
     if (ok && (flags & PARAM_HAS_HI)) ok = (flags & PARAM_HI_OPEN) ? value < PARAM_HI[k] : value <= PARAM_HI[k];
+    if (ok && (flags & PARAM_NONZERO)) ok = value != 0.0;
     if (ok) return 0;
     char v[40];
     fmt_value(value, vr >= (unsigned)N_REALS, v, sizeof v);

@@ -48,6 +48,7 @@ import contextlib
 import inspect
 import math
 import re
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
@@ -88,11 +89,17 @@ def _param(var, rng):
     if rng is not None:
         kw = dict(lo=rng.lo, hi=rng.hi, lo_open=rng.lo_open if rng.lo is not None else False,
                   hi_open=rng.hi_open if rng.hi is not None else False)
+    if getattr(rng, "nonzero", False):      # _NONZERO: any finite value but 0
+        kw["nonzero"] = True
     if integer:          # a choice: only the exported code is allowed
         kw = dict(lo=float(var["start"]), hi=float(var["start"]))
     return Param(var["name"], var.get("unit") or "1", var.get("description") or "",
                  float(var["start"]), tunable=var.get("variability") == "tunable",
                  integer=integer, **kw)
+
+
+# the range "nonzero" of trajectories.RANGES_*: unbounded, 0 excluded (Param.nonzero)
+_NONZERO = SimpleNamespace(lo=None, hi=None, lo_open=False, hi_open=False, nonzero=True)
 
 
 def _symbols(pspecs, pvars, ranges):
@@ -200,9 +207,16 @@ def _controller_instance(controller, params):
 
 @contextlib.contextmanager
 def _trace_errors(label):
-    """A Python branch on a traced value as a one-line UserError naming the fix."""
+    """A Python branch on a traced value as a one-line UserError naming the fix.
+
+    CasADi's 20-line FutureWarning about a numpy function called on a casadi value (user code
+    that calls numpy on a traced signal) is silenced here: the trace either works (the legacy
+    behaviour gives a casadi value, checked against the float path) or fails with one line."""
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"\s*casadi: a numpy function was called",
+                                    category=FutureWarning)
+            yield
     except RuntimeError as exc:
         if "truth value" not in str(exc):
             raise
@@ -388,7 +402,7 @@ def reference_model(trajectory, **params):
     vs = config["variables"]
     pvars = [v for v in vs if v["causality"] == "parameter"]
     outs = [v for v in vs if v["causality"] == "output"]
-    ranges = {k: (Range(None, 0.0) if v == "positive" else None)
+    ranges = {k: {"positive": Range(None, 0.0), "nonzero": _NONZERO}.get(v)
               for k, v in getattr(type(traj), "RANGES", {}).items()}
     ranges["time_grid"] = Range(None, 0.0, None, False)
 
@@ -405,8 +419,9 @@ def reference_model(trajectory, **params):
                          {"class": f"{type(traj).__module__}.{type(traj).__qualname__}",
                           "finite": "every parameter must be finite (lo / hi None means no "
                                     "other bound)",
-                          **({"constraint": "omega != 0 (not a range: > 0 counter-clockwise, "
-                                            "< 0 clockwise)"} if traj.name == "circle" else {})})
+                          **({"constraint": "omega != 0 (> 0 counter-clockwise, < 0 "
+                                            "clockwise): Param.nonzero, refused by the "
+                                            "setter"} if traj.name == "circle" else {})})
     p = [q.start for q in model.parameters]
     ts = (0.0, 0.37, 5.0, 12.34, 61.5)
     _check_trace(traj.name, [q.name for q in model.outputs],

@@ -95,10 +95,19 @@ def _from_derivatives(t, x, y, d1x, d1y, d2x, d2y, d3x, d3y, phi, o=FLOAT):
     return RefSample(t, x, y, phi, v, omega, dv, domega)
 
 
-_CHECKS = {"finite": _finite, "positive": _positive}
-# the one range table of each traceable trajectory: "finite" (any finite number) or
-# "positive" (> 0); the constructors check through it, codegen declares it in the FMU
-RANGES_CIRCLE = {"radius": "positive", "omega": "finite", "x0": "finite", "y0": "finite",
+def _nonzero(name, value):
+    f = _finite(name, value)
+    if f == 0.0:
+        raise UserError(f"{name} = {value!r} is out of range; allowed: non-zero (> 0 "
+                        "counter-clockwise, < 0 clockwise)")
+    return f
+
+
+_CHECKS = {"finite": _finite, "positive": _positive, "nonzero": _nonzero}
+# the one range table of each traceable trajectory: "finite" (any finite number), "positive"
+# (> 0) or "nonzero" (!= 0: the circle's omega, whose sign is the direction); the constructors
+# check through it, codegen declares it in the FMU, whose setter refuses the same values
+RANGES_CIRCLE = {"radius": "positive", "omega": "nonzero", "x0": "finite", "y0": "finite",
                  "phi0": "finite"}
 RANGES_LINE = {"speed": "positive", "x0": "finite", "y0": "finite", "phi0": "finite"}
 RANGES_FIGURE_EIGHT = {"size": "positive", "omega": "positive", "x0": "finite",
@@ -153,9 +162,6 @@ class Circle:
     def __init__(self, radius=0.60, omega=0.70, x0=0.0, y0=0.0, phi0=0.0):
         self.radius = _check(self, "radius", radius)
         self.omega = _check(self, "omega", omega)
-        if self.omega == 0.0:
-            raise UserError("omega = 0.0 is out of range; allowed: non-zero (> 0 counter-clockwise, "
-                            "< 0 clockwise)")
         self.x0 = _check(self, "x0", x0)
         self.y0 = _check(self, "y0", y0)
         self.phi0 = _check(self, "phi0", phi0)

@@ -487,6 +487,7 @@ def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, work
     bands = _bands_arg(settling_band)
     # duration is range-checked by cli's duration_arg and against the step by with_duration
     scenarios = paper_scenarios(duration, bands)
+    runner.master_for(fmu, fmi_version, None)      # a bad plant FMU: refused before the folder
     outdir = ensure_output_dir(output)
     return _run_into(
         outdir, "paper",
@@ -524,8 +525,9 @@ def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None
     bands = _bands_arg(settling_band)
     if bands:
         sc.settling_band = bands
-    outdir = ensure_output_dir(output)
     fmu = fmu or sc.fmu_path
+    runner.master_for(fmu, fmi_version, sc.fmu_names or None)   # refused before the folder
+    outdir = ensure_output_dir(output)
     return _run_into(
         outdir, "run",
         lambda: _runs([sc], False, plots, fmi_version, fmu, sc.fmu_names or None, workers, backend),

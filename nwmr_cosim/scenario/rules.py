@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import inspect
 import math
+import unicodedata
 
 from fmu_build.variables import BY_NAME as _PLANT_VARS
 from fmu_build.variables import RANGES as _PLANT_RANGES
@@ -167,6 +168,34 @@ def check_name(name):
     if size > limit:
         raise UserError(f"name = {shown!r} is {size} bytes long; {allowed}")
     return name
+
+
+DESCRIPTION_MAX = 2000      # characters: one line of report.md, README.md of an SSP, a table cell
+
+
+def check_description(text):
+    """A scenario description that can be written into report.md and the SSP's README as is.
+
+    One line of printable text (spaces of any kind allowed): a NUL, a newline, a tab, an
+    escape sequence or a Unicode format character (bidirectional overrides) would be written
+    raw into the Markdown and change what it shows. At most DESCRIPTION_MAX characters.
+
+    Returns
+    -------
+    str
+        text, unchanged.
+    """
+    if not isinstance(text, str):
+        raise UserError(f"description = {text!r} is not a string")
+    for i, ch in enumerate(text):
+        if not (ch.isprintable() or unicodedata.category(ch) == "Zs"):
+            raise UserError(f"description holds the control character {ch!r} at position {i}; "
+                            "allowed: one line of printable text (no NUL, newline, tab or "
+                            "escape character)")
+    if len(text) > DESCRIPTION_MAX:
+        raise UserError(f"description is {len(text)} characters long; allowed: at most "
+                        f"{DESCRIPTION_MAX} (one line of the report)")
+    return text
 
 
 def trajectory_class(name):

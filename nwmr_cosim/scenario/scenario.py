@@ -38,6 +38,7 @@ from .rules import (
     CONTROLLER_NAMES,
     PLANT_PARAMETERS,
     SET_BY_TRAJECTORY,
+    check_description,
     check_duration,
     check_name,
     check_parameter_kinds,
@@ -235,8 +236,7 @@ class Scenario:
     def validate(self, check_names=True):
         """Check every value; raises UserError. Returns self (values normalised to float)."""
         check_name(self.name)
-        if not isinstance(self.description, str):
-            raise UserError(f"description = {self.description!r} is not a string")
+        check_description(self.description)
         self.step = num("", "step", self.step, 1e-4, 0.1)
         self.duration = check_duration(self.duration, self.step)
         if not isinstance(self.trajectory_params, dict):

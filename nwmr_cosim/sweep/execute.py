@@ -362,6 +362,7 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         written so far are whole.
     """
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
+    _check_fmu(cfg)                    # so is a bad plant FMU (the folder is not created)
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
         return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
