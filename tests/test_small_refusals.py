@@ -132,3 +132,23 @@ def test_the_reference_fmu_refuses_omega_zero_at_the_setter(tmp_path, version):
         assert inst.get_real([inst.vr("omega_r")])[0] == -0.3
     finally:
         inst.close()
+
+
+def test_an_address_without_a_scheduler_creates_no_output_folder(tmp_path, capsys):
+    import socket
+    with socket.socket() as s:               # a port of this machine where nothing listens
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('base = "offset"\ncontrollers = ["CKC"]\nsamples = 2\nseed = 1\n'
+                   '[[distributions]]\nkey = "plant.dm"\ndist = "uniform"\n'
+                   'low = 0.0\nhigh = 1.0\nunit = "kg"\n')
+    addr = f"tcp://127.0.0.1:{port}"
+    for argv in (["sweep", str(cfg), "--scheduler", addr, "--connect-timeout", "2"],
+                 ["claims", "--periods", "0.01", "--varrho", "0.1", "--sensing", "exact",
+                  "--scheduler", addr, "--connect-timeout", "2"]):
+        out = tmp_path / "out"
+        assert main(argv + ["-o", str(out)]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"--scheduler {addr}: cannot connect" in err, err
+        assert not out.exists(), (argv, list(out.iterdir()))  # before: a folder + lock (+ identity)

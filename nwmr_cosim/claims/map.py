@@ -62,7 +62,7 @@ from ..scenario.scenario import builtin, sampled_layer_gains, scenario_to_dict
 from ..sim import runner
 from ..sim.evaluate import build_metrics
 from ..sweep import execute as sweep_exec
-from ..sweep.cluster import cancel_quietly, completed
+from ..sweep.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
 from ..sweep.provenance import check_result, check_workers, checked_call, digest, identity
 from ..sweep.security import scheduler_security
 from ..sweep.store import write_failure
@@ -565,6 +565,8 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     grid = grid.validate()
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     jobs = grid_jobs(grid)
+    # an address without a scheduler: refused before the folder is created
+    probe_scheduler(scheduler, connect_timeout or DEFAULT_CONNECT_TIMEOUT, security)
     out = ensure_output_dir(outdir)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
     # must not write its claims.json between this one's claims.json and claims.md

@@ -20,8 +20,8 @@ from urllib.parse import urlsplit
 from ..core.errors import EnvironmentFailure, UserError
 from .security import probe_tls, speaks_tls
 
-__all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "completed", "cancel_quietly",
-           "sigint_ignored", "close_cluster"]
+__all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "probe_scheduler", "completed",
+           "cancel_quietly", "sigint_ignored", "close_cluster"]
 
 
 DEFAULT_CONNECT_TIMEOUT = 15.0     # s: TCP connect + dask handshake, and the wait for workers
@@ -89,6 +89,15 @@ def _probe_dask(address, timeout, security=None):
     except OSError as exc:
         raise UserError(f"{what}: cannot connect ({exc.strerror or exc}); start one with "
                         "`dask scheduler` and workers with `dask worker ADDRESS`") from None
+
+
+def probe_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT, security=None):
+    """Check, within `timeout` s, that a dask scheduler answers at `address` (the handshake of
+    ``connect_scheduler``, nothing kept open): so a sweep or claims map can refuse an address
+    where nothing answers before it creates its output folder (issue 21). UserError if not;
+    "sequential" and None are not addresses and pass."""
+    if address and address != "sequential":
+        _probe_dask(address, timeout, security)
 
 
 def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT, security=None):

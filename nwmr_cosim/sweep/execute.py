@@ -41,6 +41,7 @@ from .cluster import (
     close_cluster,
     completed,
     connect_scheduler,
+    probe_scheduler,
     sigint_ignored,
 )
 from .config import draw_sample, sample_scenario
@@ -363,6 +364,7 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
     """
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     _check_fmu(cfg)                    # so is a bad plant FMU (the folder is not created)
+    probe_scheduler(scheduler, connect_timeout, security)     # and an address without a scheduler
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
         return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
