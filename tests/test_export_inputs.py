@@ -125,8 +125,8 @@ def user(tmp_path):
     ("Three", ["Three: step must return the two wheel torques (tau_R, tau_L), got 3 values"]),
     ("One", ["One: step must return the two wheel torques (tau_R, tau_L), got 1 value"]),
     ("NoDiag", ["NoDiag: diagnostics() must give a dict of every DIAGNOSTICS name; missing: xe"]),
-    ("StateGrows", ["StateGrows: get_x() after step must give one value per STATE_VARS entry "
-                    "(3), got 4 values"]),
+    ("StateGrows", [("StateGrows: get_x() after step must give one value per STATE_VARS entry "
+                     "(3), got 4 values")]),
     ("Long", ["controller name 'LLLL", "is 300 characters long; allowed: at most 200"]),
     ("Dashed", ["controller name = 'my-controller' is out of range; allowed: letters, digits"]),
 ])

@@ -209,7 +209,7 @@ def test_sweep_with_overflowing_uniform_is_one_line_exit_2(tmp_path):
         out = tmp_path / f"o{workers}"
         p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "sweep", str(cfg), "-o",
                             str(out), "--workers", workers], capture_output=True, text=True,
-                           timeout=300, env=env)
+                           timeout=300, env=env, check=False)
         assert p.returncode == 2, p.stderr
         assert p.stderr.count("\n") == 1 and "high - low" in p.stderr, p.stderr
         assert not out.exists()

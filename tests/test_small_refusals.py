@@ -45,7 +45,7 @@ def test_numpy_on_a_traced_value_is_one_line(tmp_path):
     p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "export-controller",
                         f"{user}:NumpyThenFloat", "-o", str(tmp_path / "x.fmu")],
                        env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
-                       text=True, timeout=300)
+                       text=True, timeout=300, check=False)
     assert p.returncode == 2, p.stderr
     assert p.stderr.count("\n") == 1, p.stderr            # before: 21 lines
     assert p.stderr.startswith("nwmr-cosim: error: NumpyThenFloat: the traced function differs")

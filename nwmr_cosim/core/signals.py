@@ -14,6 +14,7 @@ KeyboardInterrupt (the CLI's one line, exit 130).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import shutil
@@ -25,7 +26,7 @@ import time
 
 from .errors import EnvironmentFailure
 
-__all__ = ["sigterm_as_interrupt", "run_stoppable", "STOP_GRACE"]
+__all__ = ["STOP_GRACE", "run_stoppable", "sigterm_as_interrupt"]
 
 STOP_GRACE = 1.0        # s a child has to stop on its own before its process group is killed
 _IN_CHILD = False
@@ -115,10 +116,8 @@ def _child(r, w, tmp, fn, args, kwargs):
         code = 1
     finally:
         for f in (sys.stdout, sys.stderr):
-            try:
+            with contextlib.suppress(Exception):       # a closed stream: nothing to flush
                 f.flush()
-            except Exception:  # noqa: BLE001
-                pass
         os._exit(code)          # no atexit handlers, no finalisers of the parent's objects
 
 
@@ -147,8 +146,12 @@ def run_stoppable(fn, *args, **kwargs):
     EnvironmentFailure
         The child died without an answer (a crash in native code, the OOM killer).
     """
-    if _IN_CHILD or not hasattr(os, "fork"):
-        return fn(*args, **kwargs)
+    if _IN_CHILD or not hasattr(os, "fork") or threading.active_count() > 1:
+        # a fork of a process with other threads may inherit a lock one of them held (and
+        # wait on it for ever): then in this process, with SIGTERM as Ctrl-C (the CLI has one
+        # thread, so its exports always take the child)
+        with sigterm_as_interrupt():
+            return fn(*args, **kwargs)
     tmp = tempfile.mkdtemp(prefix="nwmr_job_")
     try:
         with sigterm_as_interrupt():

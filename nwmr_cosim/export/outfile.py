@@ -22,7 +22,7 @@ from pathlib import Path
 from ..core.errors import EnvironmentFailure, UserError
 from ..core.io import atomic_write_bytes, ensure_output_dir
 
-__all__ = ["output_file", "write_output", "prepare_parent"]
+__all__ = ["output_file", "prepare_parent", "write_output"]
 
 # the longest temporary name next to the output: core.io.atomic_write_bytes writes
 # ".NAME.<8 random>.tmp", fmu_build.native "NAME.part"
