@@ -60,7 +60,7 @@ def container(sc_name, controller, repeat, fmi_version=2):
     """(us per step, label) of the container FMU stepped by fmpy.simulate_fmu."""
     import inspect
     import fmpy
-    from nwmr_cosim.export.container import export_container
+    from nwmr_cosim.export.container import export_fmpy_container as export_container
     label = "native container"
     kw = {}
     if "backend" in inspect.signature(export_container).parameters:

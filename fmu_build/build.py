@@ -30,7 +30,7 @@ from . import variables as V
 MODEL_IDENTIFIER = "NWMRPlant"
 C_DIR = Path(__file__).parent / "c"
 SOURCES = {2: ["fmu_core.c", "nwmr_model.c", "fmi2_api.c"], 3: ["fmu_core.c", "nwmr_model.c", "fmi3_api.c"]}
-HEADERS = ["model.h", "fmu_core.h"]
+HEADERS = ["model.h", "fmu_core.h", "rk4.h"]
 DESCRIPTION = ("Nonholonomic wheeled mobile robot of the AFNTSMDC paper (Sect. 2): kinematics (4)-(5) and "
                "dynamics (1)-(2) reduced by S(p); SI units")
 _CAUSALITY_C = {"parameter": "CAUSALITY_PARAMETER", "input": "CAUSALITY_INPUT",
@@ -265,10 +265,19 @@ def _compile(src_dir, fmi_version, out_lib, cc="gcc"):
 def build_fmu(fmi_version, outdir, cc="gcc"):
     """Build NWMRPlant-fmi<version>.fmu into outdir and return its path.
 
-    Args:
-        fmi_version: 2 or 3.
-        outdir: output directory (created if missing).
-        cc: C compiler command.
+    Parameters
+    ----------
+    fmi_version : int
+        2 or 3.
+    outdir : str or pathlib.Path
+        Output directory (created if missing).
+    cc : str
+        C compiler command.
+
+    Returns
+    -------
+    pathlib.Path
+        ``outdir / "NWMRPlant-fmi<fmi_version>.fmu"``.
     """
     if fmi_version not in (2, 3):
         raise ValueError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")

@@ -70,7 +70,8 @@ def _export_ssp(a):
 
 def _export_container(a):
     print(run_stoppable(_lib("nwmr_cosim.export.container").export_container, a.scenario,
-                        a.output, a.controller, fmi_version=a.fmi_version, backend=a.backend))
+                        a.output, a.controller, fmi_version=a.fmi_version, backend=a.backend,
+                        container=a.container, coupling=a.coupling))
     return 0
 
 
@@ -110,7 +111,8 @@ def _sweep(a):
 def _claims(a):
     outcome = _lib("nwmr_cosim.claims.map").claims_map(
         a.output, periods=a.periods, varrho=a.varrho, sensing=a.sensing, workers=a.workers,
-        scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout, tls=_tls(a))
+        scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout, tls=_tls(a),
+        backend=a.backend, bands=a.bands)
     print(_lib("nwmr_cosim.claims.report").terminal_summary(outcome.points))
     print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
           f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")
@@ -220,11 +222,19 @@ def build_parser():
     s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
     _add_export_args(s, 2, what="of the FMUs inside (3: not runnable in fmpy's SSP master)")
 
-    s = sub.add_parser("export-container", help="export the closed loop as one container FMU")
+    s = sub.add_parser("export-container", help="export the closed loop as one FMU")
     s.add_argument("scenario", nargs="?", default="offset", help="scenario (default: offset)")
     s.add_argument("-o", "--output", default=None, help="FMU file (default: SCENARIO.fmu)")
     s.add_argument("--controller", default="AFNTSMDC", help="controller in the loop (default: AFNTSMDC)")
-    _add_export_args(s, 3, what="of the container and the native FMUs inside")
+    s.add_argument("--container", choices=("native", "fmpy"), default="native",
+                   help="native: one C binary of plant, controller, reference, disturbance and "
+                        "sensor stage, Gauss-Seidel like `run` (default); fmpy: fmpy's container "
+                        "FMU of separate FMUs, Jacobi (needed for --backend pythonfmu; its defects: "
+                        "docs/export.md)")
+    s.add_argument("--coupling", choices=("gauss-seidel", "jacobi"), default=None,
+                   help="--container native: gauss-seidel (default, equals `run`) or jacobi (one "
+                        "step of delay, equals the SSP masters)")
+    _add_export_args(s, 3, what="of the FMU (and of the FMUs inside an fmpy container)")
 
     s = sub.add_parser("analyze", help="linearised PI inner-loop analysis with python-control")
     s.add_argument("-o", "--output", default="out/analysis", help="output directory (default: out/analysis)")
@@ -250,12 +260,17 @@ def build_parser():
                    help="boundary layers of CSMDC and AFNTSMDC (default: 0.04 0.1 0.2 0.4)")
     s.add_argument("--sensing", nargs="+", choices=("exact", "encoder"), default=None,
                    help="exact state and/or encoder odometry, 2048 counts/rev (default: both)")
+    s.add_argument("--bands", type=float, nargs="+", metavar="F", default=None,
+                   help="factors of the settling bands, a dimension of the map (default: 0.5 1 2)")
     s.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores; 0: this process)")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
     s.add_argument("--resume", action="store_true", help="run only what runs.jsonl does not hold")
     s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
     _add_tls_args(s)
+    s.add_argument("--backend", choices=("python", "native"), default="python",
+                   help="python controllers (default) or native: each run in one C call through "
+                        "the closed-loop FMU (the same results)")
     return p
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.cli import main
-from nwmr_cosim.export.container import export_container
+from nwmr_cosim.export.container import export_fmpy_container as export_container
 from nwmr_cosim.controllers import make_controller
 from nwmr_cosim.sim.master import Master
 from nwmr_cosim.scenario.scenario import builtin
@@ -174,11 +174,12 @@ def test_parameters_are_container_parameters(containers):
     assert rows["plant.x"][-1] != -0.2
 
 
+@pytest.mark.slow
 def test_cli_export_container_and_refusals(tmp_path, capsys):
     from fmpy import read_model_description
     out = tmp_path / "load.fmu"
     assert main(["export-container", "load", "-o", str(out), "--controller", "ckc",
-                 "--fmi-version", "2"]) == 0
+                 "--fmi-version", "2", "--container", "fmpy"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     md = read_model_description(str(out))
     var = {v.name: v for v in md.modelVariables}
@@ -197,12 +198,13 @@ def test_cli_export_container_and_refusals(tmp_path, capsys):
                        (["offset", "-o", str(tmp_path / "file" / "x.fmu")], "cannot be written")]:
         if "-o" not in args:
             args = args + ["-o", str(tmp_path / "refused.fmu")]
-        assert main(["export-container"] + args) == 2, args
+        assert main(["export-container", "--container", "fmpy"] + args) == 2, args
         err = capsys.readouterr().err.strip()
         assert text in err and "\n" not in err and err.startswith("nwmr-cosim: error:"), err
     assert not (tmp_path / "refused.fmu").exists()
 
 
+@pytest.mark.slow
 def test_disturbance_scenario_container(tmp_path):
     """The shock experiment: a fourth component (the disturbance source) drives the plant's
     F_d, T_d; the run equals the container coupling with the disturbances bit for bit and
@@ -229,6 +231,7 @@ def test_disturbance_scenario_container(tmp_path):
     assert float(np.max(rows["disturbance.F_d"])) == pytest.approx(6.0, abs=0.02)
 
 
+@pytest.mark.slow
 def test_pythonfmu_backend_container(tmp_path, offset):
     """backend="pythonfmu": the old components (FMI 2.0, Python inside) in an FMI 3 container,
     same coupling, bit for bit (2 s)."""

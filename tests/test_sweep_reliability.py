@@ -66,6 +66,7 @@ def reference(config_path, tmp_path):
 
 
 # -- 1. a resume never drops a recorded row ------------------------------------------------------
+@pytest.mark.slow
 def test_resume_with_fewer_samples_is_refused_and_keeps_every_row(config_path, tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0"]) == 0
@@ -110,6 +111,7 @@ def test_resume_without_a_matching_identity_is_refused(config_path, tmp_path):
     assert not (out2 / "results.csv").exists()
 
 
+@pytest.mark.slow
 def test_resume_with_another_plant_fmu_at_the_same_path_is_refused(tmp_path, capsys):
     """review r1: the identity named the FMU by path only, so another file at that path (or a
     rebuilt bundled plant) added its rows to the old plant's."""
@@ -144,6 +146,7 @@ def test_the_identity_is_written_before_the_first_row(config_path, tmp_path, mon
 
 
 # -- 3. environment failures are not results -----------------------------------------------------
+@pytest.mark.slow
 def test_an_fmu_that_cannot_be_loaded_on_the_worker_stops_the_sweep(config_path, tmp_path,
                                                                      monkeypatch, capsys, reference):
     calls = {"n": 0}
@@ -167,6 +170,7 @@ def test_an_fmu_that_cannot_be_loaded_on_the_worker_stops_the_sweep(config_path,
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
 
+@pytest.mark.slow
 def test_a_dask_worker_with_an_unwritable_fmu_cache_records_nothing(config_path, tmp_path,
                                                                     capsys, reference):
     import logging
@@ -184,6 +188,7 @@ def test_a_dask_worker_with_an_unwritable_fmu_cache_records_nothing(config_path,
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
 
+@pytest.mark.slow
 def test_an_os_error_during_a_run_is_not_a_result(config_path, tmp_path, monkeypatch, capsys,
                                                   reference):
     """review r1: an OSError in the middle of a run (too many open files, the worker's temp
@@ -259,7 +264,8 @@ class _FakeServer:
         self.sock.close()
 
 
-@pytest.mark.parametrize("kind", ["silent", "http", "ssh"])
+@pytest.mark.parametrize("kind", [pytest.param("silent", marks=pytest.mark.slow),
+                                  pytest.param("http", marks=pytest.mark.slow), "ssh"])
 def test_a_scheduler_port_that_does_not_speak_dask_is_one_line_exit_2(kind, config_path, tmp_path,
                                                                       capsys):
     srv = _FakeServer(kind)
@@ -284,6 +290,7 @@ def test_nothing_listening_is_one_line_exit_2(config_path, tmp_path, capsys):
                     "cannot connect")
 
 
+@pytest.mark.slow
 def test_a_scheduler_without_workers_is_one_line_exit_1(config_path, tmp_path, capsys):
     import logging
     from dask.distributed import LocalCluster
@@ -302,6 +309,7 @@ def test_connect_timeout_is_checked(config_path, tmp_path, capsys):
 
 
 # -- 9. disk full --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_path, tmp_path,
                                                                       monkeypatch, capsys, reference):
     out = tmp_path / "o"
@@ -329,6 +337,7 @@ def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_pat
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
 
+@pytest.mark.slow
 def test_disk_full_while_writing_the_summary(config_path, tmp_path, disk_full_at, capsys):
     disk_full_at("summary.json")
     out = tmp_path / "o"
@@ -417,6 +426,7 @@ def _wait_rows(path, n, proc, limit=120):
 LONG = CONFIG.replace("samples = 3", "samples = 400").replace("duration = 0.3", "duration = 1.0")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig,workers", [("SIGTERM", "0"), ("SIGTERM", "1"), ("SIGINT", "1")])
 def test_sigterm_and_ctrl_c_stop_cleanly(sig, workers, tmp_path):
     import os
@@ -446,6 +456,7 @@ def test_sigterm_and_ctrl_c_stop_cleanly(sig, workers, tmp_path):
 
 
 # -- 8 (part). no extracted FMU directories left behind ------------------------------------------
+@pytest.mark.slow
 def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, tmp_path):
     import os
     import subprocess
@@ -462,6 +473,7 @@ def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, t
     assert left == [], left          # before: 1 + K fmpy extraction directories per sweep
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["results.csv", "sweep_config.json"])
 def test_a_fifo_in_place_of_a_store_file_is_refused_not_waited_on(name, config_path, tmp_path):
     """review r1: the store files were read with read_bytes / read_text, which block forever
@@ -576,20 +588,27 @@ unit = "1"
 
 @pytest.fixture
 def native_cache(tmp_path, monkeypatch):
+    from nwmr_cosim.fmi import plant
+    from nwmr_cosim.sim import closed_loop as closed_loop_fmu
     from nwmr_cosim.sim import native as native_backend
-    monkeypatch.setattr(native_backend, "_cache_root", lambda: tmp_path / "native_cache")
+    monkeypatch.setattr(plant, "native_cache_dir", lambda: tmp_path / "native_cache")
     native_backend._BUILT.clear()
+    closed_loop_fmu._BUILT.clear()          # the whole-run FMUs live in the same cache
     yield tmp_path / "native_cache"
     runner.release_master()
     native_backend.release_all()
     native_backend._BUILT.clear()
+    closed_loop_fmu.release_all()
+    closed_loop_fmu._BUILT.clear()
 
 
+@pytest.mark.slow
 def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatch, capsys,
                                                             native_cache):
     """review f1: the main process builds the base scenario's controller FMU; a sample whose
     drawn `switching` needs another build, which fails on the worker (no gcc), was recorded as
     an "invalid run" row that --resume never retried."""
+    import fmu_build.closed_loop as fbl
     import fmu_build.native as fbn
     from fmu_build.build import BuildError
     cfgp = tmp_path / "n.toml"
@@ -598,15 +617,19 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     from nwmr_cosim.sweep.config import draw_sample
     draws = [draw_sample(cfg, i)["gains.RSMKC.switching"] for i in range(cfg.samples)]
     assert set(draws) == {"sgn", "sat"}, draws            # both choices are drawn
-    real = fbn.build_native_fmu
-    built = []
+    def no_gcc(real):
+        built = []
 
-    def no_gcc(*a, **k):
-        built.append(1)
-        if len(built) > 1:            # the main process's build passes, the "worker" has no gcc
-            raise BuildError("gcc: command not found")
-        return real(*a, **k)
-    monkeypatch.setattr(fbn, "build_native_fmu", no_gcc)
+        def build(*a, **k):
+            built.append(1)
+            if len(built) > 1:        # the main process's build passes, the "worker" has no gcc
+                raise BuildError("gcc: command not found")
+            return real(*a, **k)
+        return build
+    real, real_loop = fbn.build_native_fmu, fbl.build_closed_loop_fmu
+    monkeypatch.setattr(fbn, "build_native_fmu", no_gcc(real))
+    # --backend native runs through the whole-run FMU (closed_loop_fmu), built the same way
+    monkeypatch.setattr(fbl, "build_closed_loop_fmu", no_gcc(real_loop))
     out = tmp_path / "o"
     line = _one_line_error(capsys, ["sweep", str(cfgp), "-o", str(out), "--workers", "0"], 1,
                            "worker", "pid", "gcc: command not found")
@@ -614,25 +637,27 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     rows, _ = read_results(out / "results.csv")
     assert all(r["status"] == "ok" for r in rows) and len(rows) < cfg.samples
     monkeypatch.setattr(fbn, "build_native_fmu", real)
+    monkeypatch.setattr(fbl, "build_closed_loop_fmu", real_loop)
     assert main(["sweep", str(cfgp), "-o", str(out), "--workers", "0", "--resume"]) == 0
     rows, _ = read_results(out / "results.csv")
     assert len(rows) == cfg.samples and all(r["status"] == "ok" for r in rows)
 
 
+@pytest.mark.slow
 def test_a_trace_failure_of_the_sample_own_values_stays_a_result(tmp_path, monkeypatch,
                                                                  native_cache):
     """The other side: a sample whose values cannot be traced is that sample's result."""
-    from nwmr_cosim.sim import native as native_backend
+    from nwmr_cosim.export import codegen
     cfgp = tmp_path / "n.toml"
     cfgp.write_text(NATIVE_CONFIG)
     cfg = load_config(cfgp)
-    real = native_backend._trace
+    real = codegen.trace_controller
 
     def picky(name, choices, full=None):
         if dict(choices).get("switching") == "sat":
             raise UserError(f"--backend native: controller {name} cannot be traced to C (test)")
         return real(name, choices, full)
-    monkeypatch.setattr(native_backend, "_trace", picky)
+    monkeypatch.setattr(codegen, "trace_controller", picky)
     out = tmp_path / "o"
     run_sweep(cfg, out, scheduler="sequential", progress=False, figures=False)
     rows, _ = read_results(out / "results.csv")

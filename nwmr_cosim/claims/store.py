@@ -20,7 +20,7 @@ from ..sweep.store import write_failure
 
 __all__ = ["RunStore", "RECORD_SCHEMA", "IDENTITY_FIELDS", "record_problem"]
 
-RECORD_SCHEMA = 1
+RECORD_SCHEMA = 2          # 2: the all-window reading and the settling time per band factor
 # the fields a record copies from its job (map.run_job): with the key they name the run
 IDENTITY_FIELDS = ("experiment", "controller", "period", "varrho", "sensing")
 _STATUSES = ("ok", "failed")
@@ -32,6 +32,23 @@ def _is_num(v):
 
 def _nonneg(v, none=False):
     return (none and v is None) or (_is_num(v) and math.isfinite(v) and v >= 0)
+
+
+def _block_problem(name, m):
+    """What is wrong with a metrics block {x_e, y_e, phi_e: {rms, max, settling_time}}."""
+    if not isinstance(m, dict) or set(m) != set(COMPONENTS):
+        return (f"{name} = {repr(m)[:80]} is not a table of {', '.join(COMPONENTS)}"
+                if not isinstance(m, dict) else
+                f"{name} has the components {', '.join(sorted(map(str, m)))}; allowed: "
+                f"{', '.join(COMPONENTS)}")
+    for c in COMPONENTS:
+        b = m[c]
+        if not isinstance(b, dict) or set(b) != set(TRACK_KEYS):
+            return f"{name}.{c} = {repr(b)[:80]} is not a table of {', '.join(TRACK_KEYS)}"
+        for k in TRACK_KEYS:
+            if not _nonneg(b[k], none=True):
+                return f"{name}.{c}.{k} = {b[k]!r} is not null or a number >= 0"
+    return None
 
 
 def record_problem(rec):
@@ -65,18 +82,23 @@ def record_problem(rec):
     if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
         return f"n_steps = {n!r} is not an integer >= 0"
     m = rec.get("metrics")
-    if not isinstance(m, dict) or set(m) != set(COMPONENTS):
-        return (f"metrics = {repr(m)[:80]} is not a table of {', '.join(COMPONENTS)}"
-                if not isinstance(m, dict) else
-                f"metrics has the components {', '.join(sorted(map(str, m)))}; allowed: "
-                f"{', '.join(COMPONENTS)}")
-    for c in COMPONENTS:
-        b = m[c]
-        if not isinstance(b, dict) or set(b) != set(TRACK_KEYS):
-            return f"metrics.{c} = {repr(b)[:80]} is not a table of {', '.join(TRACK_KEYS)}"
-        for k in TRACK_KEYS:
-            if not _nonneg(b[k], none=True):
-                return f"metrics.{c}.{k} = {b[k]!r} is not null or a number >= 0"
+    why = _block_problem("metrics", m)
+    if why is not None:
+        return why
+    if "window_reading" in rec:
+        why = _block_problem("window_reading", rec["window_reading"])
+        if why is not None:
+            return why
+    sb = rec.get("settling_by_band")
+    if not isinstance(sb, dict):
+        return f"settling_by_band = {repr(sb)[:80]} is not a table of band factors"
+    for f, t in sb.items():
+        if not isinstance(t, dict) or set(t) != set(COMPONENTS):
+            return (f"settling_by_band.{f} = {repr(t)[:80]} is not a table of "
+                    f"{', '.join(COMPONENTS)}")
+        for c in COMPONENTS:
+            if not _nonneg(t[c], none=True):
+                return f"settling_by_band.{f}.{c} = {t[c]!r} is not null or a number >= 0"
     prov = rec.get("provenance")
     if not (prov is None or isinstance(prov, str)):
         return f"provenance = {prov!r} is not a string"

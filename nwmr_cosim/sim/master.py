@@ -55,7 +55,7 @@ from .loop import ClosedLoop, uniform_clock
 from .sensors import SensorModel
 from .sensors import sensor_active as _sensor_active
 
-__all__ = ["Master", "RunResult", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
+__all__ = ["Master", "RunResult", "assemble_result", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
            "INPUTS", "OUTPUTS", "PARAMETERS", "REQUIRED", "ZeroController"]
 
 # the contract lists come from the plant's variable table (fmu_build/variables.py)
@@ -66,7 +66,7 @@ CONTRACT = tuple(_variables.CONTRACT)
 # without these the loop cannot run; the rest is recorded / settable when the FMU has it
 REQUIRED = INPUTS + ("x", "y", "phi", "v", "omega") + ("x0", "y0", "phi0")
 _ENCODER = ("theta_R", "theta_L")
-_STIFF_HINT = ("; a stiff plant (large friction c_v or c_c, small w_c, small wheel radius r) "
+STIFF_HINT = ("; a stiff plant (large friction c_v or c_c, small w_c, small wheel radius r) "
                "may need more RK4 sub-steps: raise the plant parameter n_substeps")
 
 
@@ -206,15 +206,21 @@ class RunResult:
 class Master:
     """Loads a plant FMU once and runs closed loops on it.
 
-    Args:
-        fmu: path of a plant FMU with the contract variables (None: the bundled plant).
-        fmi_version: 2 or 3 (used for the bundled plant; a user FMU's own version is read from
-            its modelDescription.xml).
-        names: optional map contract name -> variable name in the FMU.
-        instance_name: FMI instance name.
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or None
+        Path of a plant FMU with the contract variables (None: the bundled plant).
+    fmi_version : int
+        2 or 3 (used for the bundled plant; a user FMU's own version is read from
+        its modelDescription.xml).
+    names : dict or None
+        Optional map contract name -> variable name in the FMU.
+    instance_name : str
+        FMI instance name.
     """
 
     def __init__(self, fmu=None, fmi_version=2, names=None, instance_name="plant"):
+        self.bundled = fmu is None and not names     # the plant sim.closed_loop compiles in
         if fmu is None:
             fmu = bundled_fmu(fmi_version=fmi_version)
         self.path = str(fmu)
@@ -313,19 +319,40 @@ class Master:
             record_diagnostics=True, t0=0.0, references=None):
         """One closed-loop run; returns a RunResult (status "failed" on divergence/FMU error).
 
-        Args:
-            controller: object with step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L), reset().
-            trajectory: object with sample(t) -> RefSample.
-            duration: run length (s); N = round(duration / step) steps.
-            step: communication step = controller period (s).
-            parameters: plant parameters {contract name: value} (x0, y0, phi0 come from offset).
-            offset: initial posture minus the reference posture at t0 (m, m, rad).
-            disturbance: None or (F_d, T_d) arrays of length N+1 sampled at t_n (N, N.m).
-            sensor: None or an object with noise_pos, noise_phi, noise_v, noise_omega, seed,
-                encoder_cpr and delay_steps (see scenarios.SensorSpec).
-            torque_limit: > 0 clips each commanded torque to +/- torque_limit (N.m).
-            references: None, or ``reference_grid(trajectory, N, step, t0)`` made earlier (the
-                runs of one scenario share it: sampling 2,001 points costs milliseconds).
+        Parameters
+        ----------
+        controller : object
+            With step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L) (N.m), reset().
+        trajectory : object
+            With sample(t) -> RefSample (t in s).
+        duration : float
+            Run length, s; N = round(duration / step) steps.
+        step : float
+            Communication step = controller period, s.
+        parameters : dict or None
+            Plant parameters {contract name: value} in the FMU's units (x0, y0, phi0 come
+            from offset).
+        offset : (float, float, float)
+            Initial posture minus the reference posture at t0 (m, m, rad).
+        disturbance : (numpy.ndarray, numpy.ndarray) or None
+            (F_d, T_d) arrays of length N+1 sampled at t_n (N, N.m).
+        sensor : object or None
+            An object with noise_pos, noise_phi, noise_v, noise_omega, seed,
+            encoder_cpr and delay_steps (see ``scenario.scenario.SensorSpec``).
+        torque_limit : float
+            > 0 clips each commanded torque to +/- torque_limit (N.m); 0: no limit.
+        record_diagnostics : bool
+            Record the controller's diagnostics as columns of the result.
+        t0 : float
+            Start time, s.
+        references : ReferenceGrid or None
+            None, or ``reference_grid(trajectory, N, step, t0)`` made earlier (the
+            runs of one scenario share it: sampling 2,001 points costs milliseconds).
+
+        Returns
+        -------
+        RunResult
+            Status "failed" on divergence or an FMU error.
         """
         h = float(step)
         if not (h > 0 and math.isfinite(h)):
@@ -393,42 +420,71 @@ class Master:
             n_done, fail_time, reason, diag_rows = out.n_done, out.fail_time, out.reason, out.diagnostics
             if stage is not None:
                 measured = stage.recorded()
-            if reason is not None and n_done <= 0 and _state_blew_up(reason):
-                reason += _STIFF_HINT
+            if reason is not None and n_done <= 0 and state_blew_up(reason):
+                reason += STIFF_HINT
         if reason is not None:
             status = "failed"
         wall = time.perf_counter() - wall0 - post
 
-        # results ---------------------------------------------------------------------------
-        m = n_done + 1                       # rows 0..n_done hold valid outputs
-        T = T[:m]                            # written by the loop: the t passed to doStep
-        Y = Y[:m]
-        U = U[:m]
-        if m >= 2:
-            U[m - 1, :2] = U[m - 2, :2]      # the last row holds the last command (ZOH)
-        outputs = {k: Y[:, i].copy() for i, k in enumerate(self.outputs)}
-        inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
-        reference = {k: c[:m].copy() for k, c in references.columns.items()}
-        xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
-                                     reference["x_r"], reference["y_r"], reference["phi_r"])
-        diags = {}
-        for k, vals in diag_rows.items():      # one value per step; the last row holds the last
-            k_rows = len(vals)
-            col = np.full(m, np.nan)
-            col[:min(k_rows, m)] = vals[:m]
-            if k_rows < m:
-                col[k_rows:] = col[k_rows - 1]
-            diags[k] = col
-        meas = None
-        if measured is not None:
-            meas = {k: measured[:m, i].copy() for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
-        return RunResult(controller=getattr(controller, "name", type(controller).__name__),
-                         status=status, t=T, outputs=outputs, inputs=inputs, reference=reference,
-                         errors={"x_e": xe, "y_e": ye, "phi_e": pe}, measured=meas,
-                         diagnostics=diags, fail_time=fail_time, fail_reason=reason,
-                         wall_time=wall, n_steps=N, fmi_version=self.fmi_version)
+        return assemble_result(getattr(controller, "name", type(controller).__name__), status,
+                               T, Y, U, n_done, self.outputs, references.columns, diag_rows,
+                               measured, fail_time, reason, wall, N, self.fmi_version)
 
 
-def _state_blew_up(reason):
+def assemble_result(name, status, T, Y, U, n_done, output_names, reference_columns, diag_rows,
+                    measured, fail_time, reason, wall, n_steps, fmi_version):
+    """The RunResult of one run from the recorder arrays (the master's, and the closed-loop
+    FMU's whole native run, nwmr_cosim.sim.closed_loop, which fills the same arrays in C).
+
+    Parameters
+    ----------
+    name, status : str
+    T, Y, U : numpy arrays
+        t_n (s), plant outputs (columns ``output_names``), tau_R, tau_L, F_d, T_d applied over
+        step n; rows 0..n_done valid.
+    n_done : int
+        last valid row (-1: none).
+    reference_columns : dict
+        x_r .. omega_r over the whole grid (sliced here).
+    diag_rows : dict
+        {diagnostic: values of the steps whose command reached the plant}.
+    measured : array (N + 1, 5) or None
+    fail_time, reason, wall, n_steps, fmi_version
+        as in RunResult.
+
+    Returns
+    -------
+    RunResult
+    """
+    m = n_done + 1                       # rows 0..n_done hold valid outputs
+    T = T[:m]                            # written by the loop: the t passed to doStep
+    Y = Y[:m]
+    U = U[:m]
+    if m >= 2:
+        U[m - 1, :2] = U[m - 2, :2]      # the last row holds the last command (ZOH)
+    outputs = {k: Y[:, i].copy() for i, k in enumerate(output_names)}
+    inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
+    reference = {k: c[:m].copy() for k, c in reference_columns.items()}
+    xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
+                                 reference["x_r"], reference["y_r"], reference["phi_r"])
+    diags = {}
+    for k, vals in diag_rows.items():      # one value per step; the last row holds the last
+        k_rows = len(vals)
+        col = np.full(m, np.nan)
+        col[:min(k_rows, m)] = vals[:m]
+        if k_rows < m:
+            col[k_rows:] = col[k_rows - 1]
+        diags[k] = col
+    meas = None
+    if measured is not None:
+        meas = {k: measured[:m, i].copy() for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
+    return RunResult(controller=name,
+                     status=status, t=T, outputs=outputs, inputs=inputs, reference=reference,
+                     errors={"x_e": xe, "y_e": ye, "phi_e": pe}, measured=meas,
+                     diagnostics=diags, fail_time=fail_time, fail_reason=reason,
+                     wall_time=wall, n_steps=n_steps, fmi_version=fmi_version)
+
+
+def state_blew_up(reason):
     """The plant state (not the controller's torque) became non-finite / diverged."""
     return "diverged plant state" in reason or "became non-finite" in reason

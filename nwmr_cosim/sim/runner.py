@@ -31,9 +31,10 @@ from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import disturbance_signals, run_gains
 from .master import Master, reference_grid
 from .native import check_backend, controller_for
+from .closed_loop import run_native, supports
 
 __all__ = ["master_for", "release_master", "process_stats",
-           "make_run_objects", "run_one", "run_controller", "open_master", "MASTER_LOCK"]
+           "make_run_objects", "run_one", "run_master", "run_controller", "open_master", "MASTER_LOCK"]
 
 # -- the per-process Master cache --------------------------------------------------------------
 # Threads of one process share the Master under MASTER_LOCK. `loads` and `runs` are counted so
@@ -177,13 +178,25 @@ def run_one(master, sc, ctrl_name, backend="python"):
     sc : Scenario
     ctrl_name : str
     backend : {"python", "native"}
-        The Python controller or its native FMU (of the plant's FMI version).
+        The Python controller, or native: with the bundled plant and a traceable reference the
+        whole run in one C call through the closed-loop FMU (sim.closed_loop, issue 19; the
+        same results bit for bit), else the native controller FMU in the master's loop (of the
+        plant's FMI version).
 
     Returns
     -------
     RunResult
         status "failed" with fail_time [s] and reason if the run diverged or the FMU failed.
     """
+    if backend == "native" and getattr(master, "bundled", False):
+        if supports(sc):
+            return run_native(sc, ctrl_name, master.fmi_version)
+    return run_master(master, sc, ctrl_name, backend)
+
+
+def run_master(master, sc, ctrl_name, backend="python"):
+    """``run_one`` in the master's loop (Master.run), whatever the backend: the Python
+    controller or the native controller FMU stepped through FMUController."""
     ctrl, traj = make_run_objects(sc, ctrl_name, backend, master.fmi_version)
     return run_controller(master, sc, ctrl, traj)
 
