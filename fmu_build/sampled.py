@@ -57,6 +57,9 @@ class Param:
         Bounds of the valid range, in ``unit`` (None: unbounded on that side).
     lo_open, hi_open : bool
         True when that bound itself is excluded.
+    nonzero : bool
+        True when 0 is excluded too (a range that is not one interval: a circle's omega,
+        whose sign is its direction); the setter refuses it like a bound.
     tunable : bool
         True if it may change between doSteps (state carried over, as
         ControllerBase.retuned); False for fixed (set before initialisation only).
@@ -71,6 +74,7 @@ class Param:
     hi: float | None = None
     lo_open: bool = False
     hi_open: bool = False
+    nonzero: bool = False
     tunable: bool = True
     integer: bool = False
 

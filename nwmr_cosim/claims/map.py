@@ -71,7 +71,7 @@ from ..sim.closed_loop import prepare_all as prepare
 from ..sim.evaluate import build_metrics, scenario_resolution
 from ..sim.native import check_backend
 from ..sweep import execute as sweep_exec
-from ..sweep.cluster import cancel_quietly, completed
+from ..sweep.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
 from ..sweep.provenance import check_result, check_workers, checked_call, digest, identity
 from ..sweep.security import scheduler_security
 from ..sweep.store import write_failure
@@ -412,7 +412,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
                         "claims map, or choose another output directory")
     tag = digest(identity(jobs[0]["fmu"] if jobs else None))
-    have = store.load(provenance=tag) if resume and store.path.exists() else {}
+    have = store.load(provenance=tag, expected={j["key"]: j for j in jobs}) \
+        if resume and store.path.exists() else {}
     todo = [j for j in jobs if j["key"] not in have]
     done_before = len(jobs) - len(todo)
     if stop_after is not None:
@@ -683,6 +684,8 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     grid = grid.validate()
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     jobs = grid_jobs(grid)
+    # an address without a scheduler: refused before the folder is created
+    probe_scheduler(scheduler, connect_timeout or DEFAULT_CONNECT_TIMEOUT, security)
     out = ensure_output_dir(outdir)
     if grid.backend == "native" and jobs:    # build before workers fork (they would race)
         prepare([j["scenario"] for j in jobs], grid.fmi_version)

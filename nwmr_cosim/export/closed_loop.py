@@ -27,10 +27,10 @@ from fmu_build.build import BuildError
 from fmu_build.closed_loop import ClosedLoopModel, build_closed_loop_fmu
 
 from ..core.errors import EnvironmentFailure, UserError
-from ..core.io import ensure_output_dir
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import CONTROLLER_NAMES, load_scenario, run_gains
 from . import codegen
+from .outfile import output_file, prepare_parent
 from .variables import disturbance_config, reference_config
 
 __all__ = ["COUPLINGS", "supports", "loop_model", "loop_values", "source_values", "noisy",
@@ -197,13 +197,9 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     if sc.fmu_path:
         raise UserError(f"scenario {sc.name!r} uses the plant FMU {sc.fmu_path!r}; the closed-loop FMU "
                         "compiles the bundled plant in (use export-container --container fmpy)")
-    output = Path(output or f"{sc.name}.fmu")
-    if output.suffix.lower() != ".fmu":
-        raise UserError(f"output '{output}' must end in .fmu")
-    if output.is_dir():
-        raise UserError(f"output '{output}' is a directory")
-    ensure_output_dir(output.parent if str(output.parent) else ".")
+    output = output_file(output, ".fmu", f"{sc.name}.fmu")     # the check of every export
     model = loop_model(sc, controller, coupling)
+    prepare_parent(output)
     try:
         return build_closed_loop_fmu(model, output, fmi_version=fmi_version)
     except BuildError as exc:

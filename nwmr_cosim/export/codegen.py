@@ -47,7 +47,9 @@ from __future__ import annotations
 import contextlib
 import inspect
 import math
+import re
 import threading
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
@@ -89,11 +91,17 @@ def _param(var, rng):
     if rng is not None:
         kw = dict(lo=rng.lo, hi=rng.hi, lo_open=rng.lo_open if rng.lo is not None else False,
                   hi_open=rng.hi_open if rng.hi is not None else False)
+    if getattr(rng, "nonzero", False):      # _NONZERO: any finite value but 0
+        kw["nonzero"] = True
     if integer:          # a choice: only the exported code is allowed
         kw = dict(lo=float(var["start"]), hi=float(var["start"]))
     return Param(var["name"], var.get("unit") or "1", var.get("description") or "",
                  float(var["start"]), tunable=var.get("variability") == "tunable",
                  integer=integer, **kw)
+
+
+# the range "nonzero" of trajectories.RANGES_*: unbounded, 0 excluded (Param.nonzero)
+_NONZERO = SimpleNamespace(lo=None, hi=None, lo_open=False, hi_open=False, nonzero=True)
 
 
 def _symbols(pspecs, pvars, ranges):
@@ -136,6 +144,57 @@ def _snap(t, grid):
 # ---------------------------------------------------------------------------------------------
 # controllers
 
+# A controller's name becomes the FMU's modelIdentifier NWMR_<name>: a C identifier, and the
+# file name of its binary (binaries/<platform>/NWMR_<name>.so) within a file system's 255 bytes.
+MAX_NAME = 200
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+class InterfaceError(UserError):
+    """A user object that does not give what the FMU needs (a wrong count or shape): its own
+    mistake, not a limit of the trace, so no other backend is suggested."""
+
+
+def controller_name(ctrl):
+    """The name of a controller (class or instance) as an FMU can carry it (UserError if not)."""
+    cls = ctrl if inspect.isclass(ctrl) else type(ctrl)
+    name = getattr(ctrl, "name", cls.__name__)
+    if not isinstance(name, str) or not _IDENT.fullmatch(name):
+        raise InterfaceError(f"controller name = {repr(name)[:60]} is out of range; allowed: letters, "
+                        "digits and _, not starting with a digit (it names the FMU, "
+                        "NWMR_<name>, and its C functions)")
+    if len(name) > MAX_NAME:
+        raise InterfaceError(f"controller name '{name[:24]}...' is {len(name)} characters long; "
+                        f"allowed: at most {MAX_NAME} (it names the FMU's binary file, "
+                        "NWMR_<name>.so)")
+    return name
+
+
+def _scalars(what, values, expect, n=None):
+    """values (a sequence, or a CasADi column) as a list of scalars; UserError in the user's
+    terms (what the code returned, what is expected) when it is something else."""
+    if hasattr(values, "numel") and hasattr(values, "shape"):       # an SX / DM / ndarray
+        if len(values.shape) > 1 and min(values.shape) > 1:
+            raise InterfaceError(f"{what} must {expect}, got a {values.shape[0]} x "
+                            f"{values.shape[1]} matrix")
+        values = [values[i] for i in range(int(values.numel() if callable(values.numel)
+                                                else values.size))]
+    elif isinstance(values, (str, bytes, dict)) or not hasattr(values, "__len__"):
+        raise InterfaceError(f"{what} must {expect}, got {type(values).__name__} "
+                        f"{repr(values)[:40]}")
+    values = list(values)
+    if n is not None and len(values) != n:
+        raise InterfaceError(f"{what} must {expect}, got {len(values)} value"
+                        f"{'s' if len(values) != 1 else ''}")
+    for k, v in enumerate(values):
+        size = v.numel() if hasattr(v, "numel") and callable(v.numel) else getattr(v, "size", 1)
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) or hasattr(v, "is_scalar")
+                                       or hasattr(v, "dtype")) or size != 1:
+            raise InterfaceError(f"{what} must {expect}; value {k} is {type(v).__name__} "
+                            f"{repr(v)[:40]}, not a scalar")
+    return values
+
+
 def _controller_instance(controller, params):
     if isinstance(controller, str):
         return make_controller(controller, **params)
@@ -150,9 +209,16 @@ def _controller_instance(controller, params):
 
 @contextlib.contextmanager
 def _trace_errors(label):
-    """A Python branch on a traced value as a one-line UserError naming the fix."""
+    """A Python branch on a traced value as a one-line UserError naming the fix.
+
+    CasADi's 20-line FutureWarning about a numpy function called on a casadi value (user code
+    that calls numpy on a traced signal) is silenced here: the trace either works (the legacy
+    behaviour gives a casadi value, checked against the float path) or fails with one line."""
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"\s*casadi: a numpy function was called",
+                                    category=FutureWarning)
+            yield
     except RuntimeError as exc:
         if "truth value" not in str(exc):
             raise
@@ -231,7 +297,7 @@ def controller_model(controller, **params):
     pspecs, pvars = flatten_params(cls, values, tunable=True)
     ranges = getattr(cls, "RANGES", {})
     p, bound, parameters = _symbols(pspecs, pvars, ranges)
-    name = getattr(cls, "name", cls.__name__)
+    name = controller_name(ctrl)
     period = float(ctrl.period)
 
     # the traced copy: numeric parameters -> symbols, math -> SX
@@ -256,8 +322,19 @@ def controller_model(controller, **params):
     with _trace_errors(name):
         tau = ctrl.step(t, xm, ym, phim, vm, wm, ref)
         diag = ctrl.diagnostics()
-    y = _vec(list(tau) + [diag[k] for k in cls.DIAGNOSTICS])
-    step = ca.Function(f"NWMR_{name}_step", [t, u, p, x], [y, _vec(ctrl.get_x())],
+    # what the user's code returned, checked in its terms (the FMU builder would only see a
+    # y of the wrong shape)
+    tau = _scalars(f"{name}: step", tau, "return the two wheel torques (tau_R, tau_L)", 2)
+    if not isinstance(diag, dict) or any(k not in diag for k in cls.DIAGNOSTICS):
+        missing = [k for k in cls.DIAGNOSTICS if not isinstance(diag, dict) or k not in diag]
+        raise InterfaceError(f"{name}: diagnostics() must give a dict of every DIAGNOSTICS name; "
+                        f"missing: {', '.join(missing)}")
+    diags = _scalars(f"{name}: diagnostics()", [diag[k] for k in cls.DIAGNOSTICS],
+                     "give one number per DIAGNOSTICS name")
+    x_next = _vec(_scalars(f"{name}: get_x() after step", ctrl.get_x(),
+                           f"give one value per STATE_VARS entry ({nx})", nx))
+    y = _vec(tau + diags)
+    step = ca.Function(f"NWMR_{name}_step", [t, u, p, x], [y, x_next],
                        ["t", "u", "p", "x"], ["y", "x_next"])
 
     _self_check_controller(name, step, init, parameters, ("tau_R", "tau_L", *cls.DIAGNOSTICS),
@@ -327,7 +404,7 @@ def reference_model(trajectory, **params):
     vs = config["variables"]
     pvars = [v for v in vs if v["causality"] == "parameter"]
     outs = [v for v in vs if v["causality"] == "output"]
-    ranges = {k: (Range(None, 0.0) if v == "positive" else None)
+    ranges = {k: {"positive": Range(None, 0.0), "nonzero": _NONZERO}.get(v)
               for k, v in getattr(type(traj), "RANGES", {}).items()}
     ranges["time_grid"] = Range(None, 0.0, None, False)
 
@@ -344,8 +421,9 @@ def reference_model(trajectory, **params):
                          {"class": f"{type(traj).__module__}.{type(traj).__qualname__}",
                           "finite": "every parameter must be finite (lo / hi None means no "
                                     "other bound)",
-                          **({"constraint": "omega != 0 (not a range: > 0 counter-clockwise, "
-                                            "< 0 clockwise)"} if traj.name == "circle" else {})})
+                          **({"constraint": "omega != 0 (> 0 counter-clockwise, < 0 "
+                                            "clockwise): Param.nonzero, refused by the "
+                                            "setter"} if traj.name == "circle" else {})})
     p = [q.start for q in model.parameters]
     ts = (0.0, 0.37, 5.0, 12.34, 61.5)
     _check_trace(traj.name, [q.name for q in model.outputs],

@@ -43,6 +43,7 @@ from .cluster import (
     close_cluster,
     completed,
     connect_scheduler,
+    probe_scheduler,
     sigint_ignored,
 )
 from .config import draw_sample, sample_scenario
@@ -369,6 +370,8 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         written so far are whole.
     """
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
+    _check_fmu(cfg)                    # so is a bad plant FMU (the folder is not created)
+    probe_scheduler(scheduler, connect_timeout, security)     # and an address without a scheduler
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
         return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
@@ -477,7 +480,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
     files = [csv_path, cfg_path]
     summ = {}
     if summary:
-        rows, _ = read_results(csv_path, header)
+        rows, _ = read_results(csv_path, header, cfg=cfg)
         complete = sort_rows(cfg, rows)
         try:
             if stop_after is None:
