@@ -8,7 +8,7 @@ record store's file name, and ``format_margin``: margins are signed, in the metr
 
 from __future__ import annotations
 
-import math
+from ..paper.report import margin_text
 
 __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
            "LAYER_CONTROLLERS", "STORE_NAME", "DEFAULT_BAND_FACTORS", "format_margin"]
@@ -26,16 +26,20 @@ DEFAULT_BAND_FACTORS = (0.5, 1.0, 2.0)
 
 
 def format_margin(m, unit):
-    """A margin for people: x_e/y_e in cm, phi_e in rad, times in s; +inf/-inf/nan as text."""
-    if m is None:
-        return "—"
-    if isinstance(m, str):
-        m = float(m)
-    if math.isnan(m):
-        return "n/a"
-    if math.isinf(m):
-        return "+inf" if m > 0 else "-inf"
-    v, label, digits = (100 * m, "cm", 3) if unit == "m" else (m, unit, 4 if unit == "rad" else 3)
-    if v != 0 and abs(v) < 0.5 * 10.0 ** -digits:        # would print as +-0.000: keep the sign
-        return f"{v:+.1e} {label}"
-    return f"{v:+.{digits}f} {label}"
+    """A margin for people: x_e/y_e in cm, phi_e in rad, times in s; +inf/-inf/nan as text.
+
+    ``paper.report.margin_text`` (the one formatter of report.md and claims.md), also for a
+    margin that a JSON file holds as a string ("inf", "nan").
+
+    Parameters
+    ----------
+    m : float, str or None
+        Signed margin in the metric's SI unit.
+    unit : str
+        "m", "rad" or "s".
+
+    Returns
+    -------
+    str
+    """
+    return margin_text(float(m) if isinstance(m, str) else m, unit)
