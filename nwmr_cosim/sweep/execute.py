@@ -428,8 +428,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
     lost, workers_seen, runs, failed = [], {}, 0, 0
     t0 = time.perf_counter()
     try:
-        if n_todo:
-            _check_fmu(cfg)
+        if n_todo:              # the plant FMU was checked (and built) by run_sweep already
             if scheduler == "sequential" or (scheduler is None and workers == 0):
                 driver = _Sequential(cfg)
             else:
