@@ -142,6 +142,7 @@ def _export(tmp_path, spec, ctrl, version, **kw):
     return export_closed_loop(spec, tmp_path / f"loop_{ctrl}_{version}.fmu", ctrl, version, **kw)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_exported_sensor_loop_equals_run(tmp_path, sensor_toml, version):
     """Deterministic sensor stage, torque limit and disturbances: the exported FMU stepped by
@@ -212,6 +213,7 @@ def test_refusals_are_one_line(tmp_path):
         export_closed_loop("offset", tmp_path / "x.zip", "CKC")
 
 
+@pytest.mark.slow
 def test_cli_export_container_writes_the_closed_loop_fmu(tmp_path, capsys):
     from fmpy import read_model_description
     from nwmr_cosim.cli import main
@@ -238,6 +240,7 @@ def test_cli_export_container_writes_the_closed_loop_fmu(tmp_path, capsys):
     assert not (tmp_path / "r.fmu").exists()
 
 
+@pytest.mark.slow
 def test_state_serialisation_and_reset_reproduce_the_run(tmp_path):
     sc = _scenario("load", duration=2.0)
     path = _export(tmp_path, "load", "AFNTSMDC", 3)
@@ -292,6 +295,7 @@ class _Retuned:
         return self.fc.diagnostics()
 
 
+@pytest.mark.slow
 def test_tunable_gains_change_between_steps_as_in_the_controller_fmu(tmp_path):
     """A tunable gain set between doSteps applies from the next sample on, the state kept: the
     exported loop equals the master's loop whose controller FMU gets the same set_parameters."""

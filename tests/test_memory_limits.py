@@ -72,6 +72,7 @@ def _csv_peak(path, rows, ncols=20):
         tracemalloc.stop()
 
 
+@pytest.mark.slow
 def test_the_csv_writer_does_not_hold_the_whole_text(tmp_path):
     """Peak memory of writing 4x the rows is about the same (the rows go out in blocks); it
     was ~4.6 kB per row of a run's 46 columns, all of it at once."""
