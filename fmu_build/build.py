@@ -206,7 +206,8 @@ def source_digest():
     return h.hexdigest()
 
 
-def _guid():
+def plant_guid():
+    """The plant FMUs' GUID: a UUID5 of the digest of the sources they are built from."""
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "nwmr-cosim:" + source_digest())) + "}"
 
 
@@ -283,7 +284,7 @@ def build_fmu(fmi_version, outdir, cc="gcc"):
         raise ValueError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    guid = _guid()
+    guid = plant_guid()
     target = outdir / f"{MODEL_IDENTIFIER}-fmi{fmi_version}.fmu"
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "fmu"
@@ -302,11 +303,11 @@ def build_fmu(fmi_version, outdir, cc="gcc"):
         bindir = root / "binaries" / platform
         bindir.mkdir(parents=True)
         _compile(src, fmi_version, bindir / (MODEL_IDENTIFIER + fmpy.sharedLibraryExtension), cc)
-        _write_zip_atomically(root, target)
+        write_zip_atomically(root, target)
     return target
 
 
-def _write_zip_atomically(root, target):
+def write_zip_atomically(root, target):
     """Zip the tree `root` into `target` through a temporary file of a name unique to this call
     (same directory, then os.replace): a reader never sees a half-written FMU, and builders in
     several processes at once (first runs on an empty cache) each replace the target with a

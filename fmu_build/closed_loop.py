@@ -353,7 +353,7 @@ def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc"):
             shutil.copy(C_DIR / f, src / f)
         (src / GENERATED).write_text(casadi_c)
         (src / "model_vars.h").write_text(generate_header(model, g, sizes))
-        (src / PLANT_HEADER).write_text(plant_build.generate_header(plant_build._guid()))
+        (src / PLANT_HEADER).write_text(plant_build.generate_header(plant_build.plant_guid()))
         files = sources(fmi_version)
         if fmi_version == 2:
             xml = native.model_description_fmi2(sm, g, files)
@@ -370,5 +370,5 @@ def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc"):
         compile_shared(src, files, bindir / (model.model_identifier + fmpy.sharedLibraryExtension),
                        f"the FMI {fmi_version} closed loop", cc, warnings=("-Wno-unused-parameter",
                                                                              "-Wno-unused-function"))
-        plant_build._write_zip_atomically(root, output)
+        plant_build.write_zip_atomically(root, output)
     return output

@@ -14,18 +14,16 @@ parameters (R[] in C), then Integer parameters (I[]), then, in FMI 3, `time`.
 
 import hashlib
 import math
-import os
 import re
 import shutil
 import tempfile
 import uuid
-import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import fmpy
 
-from .build import BuildError, compile_shared
+from .build import BuildError, compile_shared, write_zip_atomically
 from .sampled import SampledModel
 from .variables import UNITS
 
@@ -386,17 +384,5 @@ def build_native_fmu(model, output, fmi_version=2, cc="gcc"):
         bindir = root / "binaries" / platform
         bindir.mkdir(parents=True)
         compile_binary(src, fmi_version, bindir / (model.model_identifier + fmpy.sharedLibraryExtension), cc)
-        partial = output.with_name(output.name + ".part")
-        try:
-            with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-                for path in sorted(root.rglob("*")):
-                    if path.is_file():
-                        z.write(path, path.relative_to(root).as_posix())
-            os.replace(partial, output)  # never leave a half-written FMU behind
-        except BaseException:            # an interrupt or a full disk: no .part left either
-            try:
-                os.unlink(partial)
-            except OSError:
-                pass
-            raise
+        write_zip_atomically(root, output)   # a reader never sees a half-written FMU
     return output

@@ -25,7 +25,7 @@ from ..core.io import atomic_write_bytes, ensure_output_dir
 __all__ = ["output_file", "prepare_parent", "write_output"]
 
 # the longest temporary name next to the output: core.io.atomic_write_bytes writes
-# ".NAME.<8 random>.tmp", fmu_build.native "NAME.part"
+# ".NAME.<8 random>.tmp", fmu_build.build.write_zip_atomically "NAME.<8 random>.part"
 _TEMP_ROOM = 16
 
 
