@@ -12,7 +12,6 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -21,7 +20,7 @@ from urllib.parse import urlsplit
 
 from ..core.errors import EnvironmentFailure, UserError
 from ..core.signals import raise_if_interrupted
-from .security import probe_tls, speaks_tls
+from .security import dask_greeting, probe_tls, speaks_tls
 
 __all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "probe_scheduler", "completed",
            "cancel_quietly", "sigint_ignored", "close_cluster"]
@@ -64,21 +63,10 @@ def _probe_dask(address, timeout, security=None):
 
     try:
         with socket.create_connection((host, port), timeout=timeout) as s:
-            def read(n):
-                buf = b""
-                while len(buf) < n:
-                    s.settimeout(left())
-                    chunk = s.recv(min(n - len(buf), 1 << 16))
-                    if not chunk:
-                        raise ConnectionResetError("the server closed the connection")
-                    buf += chunk
-                return buf
-            (n,) = struct.unpack("Q", read(8))
-            if not 0 < n <= 1 << 20:
-                raise UserError(f"{what} does not speak the dask protocol (its first bytes are "
-                                f"{(struct.pack('Q', n))!r}); give the scheduler's address, "
-                                "usually port 8786, not the dashboard's 8787")
-            read(n)
+            n = dask_greeting(s, left)
+            if n is None:
+                raise UserError(f"{what} does not speak the dask protocol; give the scheduler's "
+                                "address, usually port 8786, not the dashboard's 8787")
     except UserError:
         raise
     except socket.timeout:

@@ -30,7 +30,7 @@ from urllib.parse import urlsplit
 
 from ..core.errors import UserError
 
-__all__ = ["scheduler_security", "probe_tls", "speaks_tls", "TLS_OPTIONS"]
+__all__ = ["dask_greeting", "scheduler_security", "probe_tls", "speaks_tls", "TLS_OPTIONS"]
 
 # option -> (Security field, dask config key, environment variable)
 TLS_OPTIONS = {
@@ -122,6 +122,38 @@ def _host_port(address, what):
     return host, port
 
 
+def dask_greeting(sock, left):
+    """Read the first frame a dask scheduler sends on a new connection (plain or TLS).
+
+    Parameters
+    ----------
+    sock : socket.socket or ssl.SSLSocket
+    left : callable
+        Seconds left until the caller's deadline (raises socket.timeout when none are): every
+        recv is bounded by it.
+
+    Returns
+    -------
+    int or None
+        The frame's length in bytes, None when its 8-byte header is no dask frame length.
+        A closed connection raises ConnectionResetError.
+    """
+    def read(n):
+        buf = b""
+        while len(buf) < n:
+            sock.settimeout(left())
+            chunk = sock.recv(min(n - len(buf), 1 << 16))
+            if not chunk:
+                raise ConnectionResetError("the server closed the connection")
+            buf += chunk
+        return buf
+    (n,) = struct.unpack("Q", read(8))
+    if not 0 < n <= 1 << 20:
+        return None
+    read(n)
+    return n
+
+
 def probe_tls(address, security, timeout):
     """Connect to a tls:// address, complete the TLS handshake (both certificates checked) and
     read the scheduler's first dask message, all within `timeout` s.
@@ -168,21 +200,9 @@ def probe_tls(address, security, timeout):
             raw.settimeout(left())
             with ctx.wrap_socket(raw, server_hostname=None) as s:
                 stage = "greeting"
-
-                def read(n):
-                    buf = b""
-                    while len(buf) < n:
-                        s.settimeout(left())
-                        chunk = s.recv(min(n - len(buf), 1 << 16))
-                        if not chunk:
-                            raise ConnectionResetError("closed")
-                        buf += chunk
-                    return buf
-                (n,) = struct.unpack("Q", read(8))
-                if not 0 < n <= 1 << 20:
+                if dask_greeting(s, left) is None:
                     raise UserError(f"{what} completes TLS but does not speak the dask protocol; "
                                     "give the scheduler's address (usually port 8786)")
-                read(n)
     except UserError:
         raise
     except socket.timeout:
