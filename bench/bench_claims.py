@@ -25,7 +25,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from nwmr_cosim.claims.map import ClaimsGrid, run_claims  # noqa: E402
+from nwmr_cosim.claims.grid import ClaimsGrid  # noqa: E402
+
+from nwmr_cosim.claims.map import run_claims
 
 
 def once(workers, outdir):

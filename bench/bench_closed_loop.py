@@ -142,7 +142,8 @@ def claims_times(repeat, periods=(0.01, 0.005), varrho=(0.1,)):
     """(s) of a claims grid (periods x varrho 0.1 x both sensings, 20 s runs, this process):
     python, native through the closed-loop FMU, native through the master's loop; alternating,
     best of repeat."""
-    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid
+    from nwmr_cosim.claims.map import run_claims
     real = runner.run_one
     times = {"python": [], "native": [], MASTER_LOOP: []}
     for _ in range(repeat):
@@ -221,7 +222,7 @@ def main(argv=None):
         print(f"sweep examples/sweep.toml, {args.samples} samples, --backend native, sequential (one core): "
               f"closed-loop FMU {cl:.1f} runs/s, master's loop {ms:.1f} runs/s, ratio {cl / ms:.2f} (target >= 2)")
     if args.claims_default:
-        from nwmr_cosim.claims.map import DEFAULT_PERIODS, DEFAULT_VARRHO
+        from nwmr_cosim.claims.defaults import DEFAULT_PERIODS, DEFAULT_VARRHO
         t, runs = claims_times(1, DEFAULT_PERIODS, DEFAULT_VARRHO)
         print(f"claims default grid ({runs} runs, this process, once each): "
               + ", ".join(f"{k} {v:.1f} s" for k, v in t.items())

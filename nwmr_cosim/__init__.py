@@ -54,7 +54,7 @@ _API = {
     "run_sweep": ("nwmr_cosim.sweep.sweep", "run_sweep"),
     "load_sweep_config": ("nwmr_cosim.sweep.sweep", "load_config"),
     "claims_map": ("nwmr_cosim.claims.map", "claims_map"),
-    "ClaimsGrid": ("nwmr_cosim.claims.map", "ClaimsGrid"),
+    "ClaimsGrid": ("nwmr_cosim.claims.grid", "ClaimsGrid"),
     "UserError": ("nwmr_cosim.core.errors", "UserError"),
     "FMUError": ("nwmr_cosim.core.errors", "FMUError"),
     "EnvironmentFailure": ("nwmr_cosim.core.errors", "EnvironmentFailure"),

@@ -82,7 +82,8 @@ def test_paper_point_equals_paper(tmp_path, capsys):
 @pytest.mark.slow
 def test_two_point_grid_equals_run(tmp_path):
     from nwmr_cosim.paper import report
-    from nwmr_cosim.claims.map import ClaimsGrid, grid_scenario, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid, grid_scenario
+    from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.scenario.scenario import save_scenario
     grid = ClaimsGrid(periods=(0.005,), varrho=(0.2,), sensing=("exact", "encoder")).validate()
     outcome = run_claims(grid, tmp_path / "claims", workers=0, progress=False, figures=False)
@@ -112,7 +113,8 @@ def test_two_point_grid_equals_run(tmp_path):
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid
+    from nwmr_cosim.claims.map import run_claims
     d = tmp_path_factory.mktemp("claims_full")
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("encoder",))
     run_claims(grid, d, workers=0, progress=False, figures=False)
@@ -173,7 +175,8 @@ def test_margin_definition_on_synthetic_numbers():
 
 
 def test_lock_and_bad_input(tmp_path, capsys):
-    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid
+    from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.core.errors import UserError
     from nwmr_cosim.core.outputs import output_lock
     d = tmp_path / "locked"
@@ -301,7 +304,7 @@ def test_the_fmu_content_is_part_of_the_run_key(tmp_path, monkeypatch):
     """Another FMU file at the same path, or a rebuilt bundled plant, never reuses the records
     of the old one (--resume would have mixed two plants in one map)."""
     from fmu_build import build
-    from nwmr_cosim.claims.map import ClaimsGrid, grid_jobs
+    from nwmr_cosim.claims.grid import ClaimsGrid, grid_jobs
     f = tmp_path / "plant.fmu"
     f.write_bytes(b"one")
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",), fmu=str(f)).validate()
@@ -356,7 +359,8 @@ def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch)
     (the lock was released before them, so a second claims call with another grid could write
     its claims.json between this one's claims.json and claims.md)."""
     from nwmr_cosim.claims import report as claims_report
-    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid
+    from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.core.errors import UserError
     from nwmr_cosim.core.outputs import STAGING_DIR, output_lock
     real, seen = claims_report.write_outputs, []

@@ -119,7 +119,8 @@ def test_the_paper_dominance_counts_equal_a_direct_count_of_its_tables():
 
 @pytest.mark.slow
 def test_the_band_dimension_gives_the_verdicts_of_run_with_the_band_in_the_scenario(tmp_path):
-    from nwmr_cosim.claims.map import ClaimsGrid, grid_scenario, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid, grid_scenario
+    from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.paper import report
     from nwmr_cosim.scenario.scenario import save_scenario
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.04,), sensing=("exact",), bands=(0.5, 2.0)).validate()

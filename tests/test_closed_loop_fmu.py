@@ -536,7 +536,8 @@ def test_claims_native_equals_python(tmp_path):
     Python controllers' claims map: the same points, claims and metrics; its records are keyed
     apart (a folder never mixes the two)."""
     import json
-    from nwmr_cosim.claims.map import ClaimsGrid, grid_jobs, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid, grid_jobs
+    from nwmr_cosim.claims.map import run_claims
     grids = {b: ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("encoder",), backend=b) for b in ("python", "native")}
     out = {b: run_claims(g, tmp_path / b, workers=0, progress=False, figures=False) for b, g in grids.items()}
     assert out["python"].document["points"] == out["native"].document["points"]

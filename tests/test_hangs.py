@@ -119,7 +119,8 @@ def test_all_workers_leaving_mid_run_stops_with_one_line(kind, tmp_path):
         data = (out / "runs.jsonl").read_bytes()
         assert data.endswith(b"\n") and all(json.loads(x)["key"] for x in data.splitlines())
         from nwmr_cosim.claims import map as claims
-        grid = claims.ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
+        from nwmr_cosim.claims.grid import ClaimsGrid
+        grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
         again = claims.run_claims(grid, out, workers=0, resume=True, progress=False, figures=False)
         assert not again.lost and again.info["runs"] == 12 - len(data.splitlines())
 
@@ -127,6 +128,7 @@ def test_all_workers_leaving_mid_run_stops_with_one_line(kind, tmp_path):
 STUCK = """
 import signal, sys, time
 from nwmr_cosim.claims import map as claims
+from nwmr_cosim.claims.grid import ClaimsGrid
 from nwmr_cosim.claims.store import RunStore
 
 real_job = claims.run_job
@@ -142,7 +144,7 @@ def boom(self, rec):
 
 if __name__ == "__main__":
     RunStore.append = boom
-    grid = claims.ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
     try:
         claims.run_claims(grid, sys.argv[1], workers=2, progress=False, figures=False)
     except RuntimeError as exc:

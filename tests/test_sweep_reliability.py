@@ -527,7 +527,8 @@ def test_the_progress_bar_names_its_unit():
 def test_claims_shows_runs_not_samples(tmp_path, monkeypatch, capsys):
     """The claims bar counted runs but called them samples."""
     from nwmr_cosim.claims import map as claims
-    grid = claims.ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
+    from nwmr_cosim.claims.grid import ClaimsGrid
+    grid = ClaimsGrid(periods=(0.01,), varrho=(0.1,), sensing=("exact",))
     monkeypatch.setattr(claims, "run_job", lambda job: {"lost": "skipped by the test"})
     claims.run_claims(grid, tmp_path / "c", workers=0, progress=True, figures=False)
     err = capsys.readouterr().err

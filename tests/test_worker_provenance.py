@@ -185,7 +185,8 @@ def test_resume_refuses_a_store_without_provenance(config_path, tmp_path, capsys
 
 
 def test_claims_resume_refuses_a_record_of_other_code(tmp_path, capsys):
-    from nwmr_cosim.claims.map import ClaimsGrid, run_claims
+    from nwmr_cosim.claims.grid import ClaimsGrid
+    from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.sweep.provenance import digest, identity
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.04,), sensing=("exact",))
     out = tmp_path / "c"
