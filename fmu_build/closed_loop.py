@@ -176,7 +176,7 @@ def check_model(model):
     """Refuse a ClosedLoopModel the builder cannot turn into a valid FMU (BuildError)."""
     if not isinstance(model, ClosedLoopModel):
         raise BuildError(f"model = {type(model).__name__} is out of range; allowed: a ClosedLoopModel")
-    if not native._IDENT.match(model.model_identifier):
+    if not native.IDENT.match(model.model_identifier):
         raise BuildError(f"model_identifier = {model.model_identifier!r} is out of range; allowed: a C identifier")
     ctrl, ref, dist = model.controller, model.reference, model.disturbance
     native.check_model(ctrl)
@@ -199,9 +199,9 @@ def check_model(model):
     if dup:
         raise BuildError(f"variable names {dup} are used twice")
     for p in params:
-        if not native._in_range(p, float(p.start)) or (p.integer and float(p.start) != int(p.start)):
+        if not native.in_range(p, float(p.start)) or (p.integer and float(p.start) != int(p.start)):
             raise BuildError(f"parameter {p.name}: start {p.start!r} is out of its own range; allowed: "
-                             f"{native._describe(p)}")
+                             f"{native.describe(p)}")
 
 
 # ---- C generation ----
@@ -209,11 +209,11 @@ def check_model(model):
 def generate_casadi(model):
     """(C text of the four functions, {name: (sz_arg, sz_res, sz_iw, sz_w)})."""
     import casadi as ca
-    fs = [native._dense(model.controller.init, "cl_ctrl_init"),
-          native._dense(model.controller.step, "cl_ctrl_step"),
-          native._dense(model.reference.step, "cl_ref_step")]
+    fs = [native.dense(model.controller.init, "cl_ctrl_init"),
+          native.dense(model.controller.step, "cl_ctrl_step"),
+          native.dense(model.reference.step, "cl_ref_step")]
     if model.disturbance is not None:
-        fs.append(native._dense(model.disturbance.step, "cl_dist_step"))
+        fs.append(native.dense(model.disturbance.step, "cl_dist_step"))
     cg = ca.CodeGenerator(GENERATED, {"with_header": False, "casadi_real": "double",
                                       "casadi_int": "long long int"})
     for f in fs:
@@ -236,7 +236,7 @@ def generate_header(model, guid, sizes):
     text = native.generate_header(
         dataclasses.replace(sm, kind="sampled"), guid,
         {"sm_init": (1, 1, 0, 0), "sm_step": (1, 1, 0, 0)})
-    reals, ints = native._layout(sm)
+    reals, ints = native.layout(sm)
     allv = reals + ints
     vr = {v.name: i for i, (v, _) in enumerate(allv)}
     L = ["", "/* ---- the closed loop (fmu_build/closed_loop.py) ---- */", "#define MODEL_STEP_MULTIPLES 1"]

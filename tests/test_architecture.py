@@ -200,6 +200,46 @@ def lazy_without_reason(imports):
     return sorted(bad)
 
 
+def private_attributes(mod, is_package, source, mods):
+    """`alias._name` where alias is a package module this module imported (``import
+    fmu_build.native``, ``from . import native``): the same reach into another module's
+    private names as an import of them."""
+    tree = ast.parse(source)
+    aliases = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:              # import a.b binds a; import a.b as c binds c
+                if a.asname:
+                    aliases[a.asname] = a.name
+                else:
+                    aliases[a.name.split(".")[0]] = a.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom):
+            targets, names = _resolve(mod, is_package, node)
+            for a, full in zip(node.names, targets[1:]):
+                if full in mods:
+                    aliases[a.asname or a.name] = full
+    def dotted(node):
+        parts = []
+        while isinstance(node, ast.Attribute):
+            parts.append(node.attr)
+            node = node.value
+        return ".".join([node.id] + parts[::-1]) if isinstance(node, ast.Name) else None
+
+    bad = []
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                and not node.attr.startswith("__")):
+            continue
+        name = dotted(node.value)
+        if name is None or name.split(".")[0] not in aliases:
+            continue
+        first, _, rest = name.partition(".")
+        full = aliases[first] + ("." + rest if rest else "")
+        if full in mods and full != mod:
+            bad.append(f"{mod}:{node.lineno} uses {node.attr} of {full}")
+    return bad
+
+
 def private_imports(imports):
     """`from other_module import _name` of a package module (not the module itself)."""
     bad = []
@@ -238,6 +278,10 @@ def test_imports_inside_functions_are_heavy_or_give_a_reason():
 @pytest.mark.slow
 def test_no_module_imports_a_private_name_of_another():
     assert private_imports(_all_imports()) == []
+    mods = _modules()
+    assert sorted(b for m, p in mods.items()
+                  for b in private_attributes(m, p.name == "__init__.py", p.read_text(encoding="utf-8"),
+                                              mods)) == []
 
 
 @pytest.mark.slow
@@ -307,6 +351,10 @@ def test_a_planted_private_import_is_found():
     src = "from ..core.io import json_safe, _tmp_name\nfrom os import _exit\n"
     assert private_imports(_planted("nwmr_cosim.sim.runner", src)) == [
         "nwmr_cosim.sim.runner:1 imports _tmp_name from nwmr_cosim.core.io"]
+    src = "import fmu_build.build\nfrom ..core import io\nx = io._tmp(fmu_build.build._guid, io.ok)\n"
+    assert sorted(private_attributes("nwmr_cosim.sim.runner", False, src, _modules())) == [
+        "nwmr_cosim.sim.runner:3 uses _guid of fmu_build.build",
+        "nwmr_cosim.sim.runner:3 uses _tmp of nwmr_cosim.core.io"]
 
 
 @pytest.mark.slow

@@ -330,8 +330,8 @@ def test_dask_config_supplies_what_the_options_do_not(certs):
 @pytest.mark.slow
 def test_the_local_cluster_listens_on_loopback_only(config_path):
     import psutil
-    from nwmr_cosim.sweep.execute import _Dask
-    drv = _Dask(load_config(config_path), workers=2)
+    from nwmr_cosim.sweep.execute import DaskDriver
+    drv = DaskDriver(load_config(config_path), workers=2)
     try:
         me = psutil.Process()
         # this process (scheduler, nannies, HTTP server) and the worker processes only:

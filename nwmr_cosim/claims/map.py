@@ -88,7 +88,7 @@ def run_job(job):
     sc, c = job["scenario"], job["controller"]
     fmu = SimpleNamespace(fmu=job["fmu"], fmi_version=job["fmi_version"], fmu_names={})
     with runner.MASTER_LOCK:
-        master = sweep_exec._master(fmu)      # a failure here is an EnvironmentFailure
+        master = sweep_exec.plant_master(fmu)      # a failure here is an EnvironmentFailure
         cpu0 = time.process_time()
         res = runner.run_one(master, sc, c, job.get("backend", "python"))
         cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
@@ -205,12 +205,12 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     t0 = time.perf_counter()
     try:
         if todo:
-            sweep_exec._check_fmu(fmu)
+            sweep_exec.check_fmu(fmu)
             if scheduler == "sequential" or (scheduler is None and workers == 0):
                 results, desc = ((j, _guarded(j)) for j in todo), "sequential (this process)"
             else:
                 k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
-                driver = sweep_exec._Dask(None, workers=k, scheduler=scheduler,
+                driver = sweep_exec.DaskDriver(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
                                           or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
                                           security=security)

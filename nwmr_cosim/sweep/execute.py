@@ -74,7 +74,7 @@ def _one_line(text, limit=2000):
     return s if len(s) <= limit else s[:limit - 3] + "..."
 
 
-def _master(cfg):
+def plant_master(cfg):
     """This process's Master for cfg's FMU; a failure to get it is an environment failure."""
     try:
         return runner.master_for(cfg.fmu, cfg.fmi_version, cfg.fmu_names or None)
@@ -124,7 +124,7 @@ def run_sample(cfg, i, skip=()):
             continue
         t0 = time.perf_counter()
         with runner.MASTER_LOCK:
-            master = _master(cfg)
+            master = plant_master(cfg)
             try:
                 res = runner.run_one(master, sc, c, getattr(cfg, "backend", "python"))
                 runner.count_run()
@@ -232,7 +232,7 @@ class _Sequential:
         pass
 
 
-class _Dask:
+class DaskDriver:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
     def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
@@ -370,7 +370,7 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         written so far are whole.
     """
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
-    _check_fmu(cfg)                    # so is a bad plant FMU (the folder is not created)
+    check_fmu(cfg)                    # so is a bad plant FMU (the folder is not created)
     probe_scheduler(scheduler, connect_timeout, security)     # and an address without a scheduler
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
@@ -432,7 +432,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             if scheduler == "sequential" or (scheduler is None and workers == 0):
                 driver = _Sequential(cfg)
             else:
-                driver = _Dask(cfg, workers=min(workers or (os.cpu_count() or 1), n_todo)
+                driver = DaskDriver(cfg, workers=min(workers or (os.cpu_count() or 1), n_todo)
                                if scheduler is None else None, scheduler=scheduler,
                                connect_timeout=connect_timeout, security=security)
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
@@ -506,7 +506,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
     return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen)
 
 
-def _check_fmu(cfg):
+def check_fmu(cfg):
     """Open the FMU once here so a bad FMU is a UserError before any worker starts (this also
     builds the bundled FMU into its cache, so local workers never race to build it)."""
     try:
