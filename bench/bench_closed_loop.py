@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from nwmr_cosim.export.closed_loop import export_closed_loop
-from nwmr_cosim.sim import closed_loop as closed_loop_fmu
+from nwmr_cosim.sim import whole_run as closed_loop_fmu
 from nwmr_cosim.scenario.scenario import run_gains
-from nwmr_cosim.sim import native as native_backend
+from nwmr_cosim.sim import native_controllers as native_backend
 from nwmr_cosim.sim import runner
 from nwmr_cosim.fmi.plant import bundled_fmu
 from nwmr_cosim.scenario.scenario import builtin
@@ -121,7 +121,7 @@ def ecos_per_step(fmu, sc, repeat):
 
 def sweep_rates(samples, repeat):
     """(runs/s through the closed-loop FMU, runs/s through the master's loop), native backend."""
-    from nwmr_cosim.sweep.sweep import load_config, run_sweep
+    from nwmr_cosim.montecarlo.sweep import load_config, run_sweep
     cfg_path = HERE.parent / "examples" / "sweep.toml"
     real = runner.run_one
     rates = {"closed loop": [], "master": []}

@@ -60,7 +60,7 @@ def bench_command(trees, n, out):
 def bench_jobs(out, repeat):
     t0 = time.perf_counter()
     from nwmr_cosim.paper import study as paper
-    from nwmr_cosim.paper import plots
+    from nwmr_cosim.paper import figures as plots
     t_import = time.perf_counter() - t0
     from nwmr_cosim.paper.sliding_runs import faster_scenarios
     scs = paper.paper_scenarios()

@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time
 
-from nwmr_cosim.sim import native as native_backend
+from nwmr_cosim.sim import native_controllers as native_backend
 from nwmr_cosim.sim import runner
 from nwmr_cosim.sim.master import ZeroController
 from nwmr_cosim.scenario.scenario import builtin
@@ -80,7 +80,7 @@ def container(sc_name, controller, repeat, fmi_version=2):
 
 
 def sweep_rate(samples, repeat):
-    from nwmr_cosim.sweep.sweep import load_config, run_sweep
+    from nwmr_cosim.montecarlo.sweep import load_config, run_sweep
     here = os.path.dirname(os.path.abspath(__file__))
     cfg_path = os.path.join(here, "..", "examples", "sweep.toml")
     rates = {"python": [], "native": []}

@@ -30,9 +30,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from nwmr_cosim.sim.evaluate import run_metrics  # noqa: E402
+from nwmr_cosim.sim.scoring import run_metrics  # noqa: E402
 from nwmr_cosim.sim.runner import open_master, run_one  # noqa: E402
-from nwmr_cosim.sweep.sweep import load_config, run_sweep, sample_scenario  # noqa: E402
+from nwmr_cosim.montecarlo.sweep import load_config, run_sweep, sample_scenario  # noqa: E402
 
 
 def sequential_loop(cfg):

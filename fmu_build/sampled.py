@@ -30,7 +30,7 @@ class Port:
     name : str
         FMI variable name.
     unit : str
-        SI unit string (as in fmu_build.variables.UNITS), "1" for none.
+        SI unit string (as in fmu_build.plant_variables.UNITS), "1" for none.
     description : str
         One line.
     """

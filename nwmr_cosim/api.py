@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from .core.errors import UserError
 from .scenario.scenario import Scenario, load_scenario
 from .sim import runner
-from .sim.evaluate import build_metrics
+from .sim.scoring import build_metrics
 
 __all__ = ["run", "Results"]
 
@@ -65,14 +65,14 @@ class Results:
         -------
         matplotlib.figure.Figure
         """
-        from .paper import plots  # matplotlib: only when a figure is asked for
+        from .paper import figures  # matplotlib: only when a figure is asked for
         name = self.scenario.name
         if kind == "tracking":
-            return plots.tracking_figure(self.runs, f"{name}: tracking")
+            return figures.tracking_figure(self.runs, f"{name}: tracking")
         if kind == "inputs":
             whole = (0.0, self.scenario.duration)
-            return plots.inputs_figure(self.runs, f"{name}: wheel torque commands", whole,
-                                       plots.zoom_window(self.scenario, whole))
+            return figures.inputs_figure(self.runs, f"{name}: wheel torque commands", whole,
+                                       figures.zoom_window(self.scenario, whole))
         raise UserError(f"kind = {kind!r} is unknown; allowed: tracking, inputs")
 
 

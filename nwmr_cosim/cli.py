@@ -76,7 +76,7 @@ def _export_container(a):
 
 
 def _analyze(a):
-    for path in _lib("nwmr_cosim.analysis.report").write_analysis(a.output):
+    for path in _lib("nwmr_cosim.analysis.pipeline").write_analysis(a.output):
         print(path)
     return 0
 
@@ -89,7 +89,7 @@ def _sweep(a):
     if a.scheduler and a.workers:
         print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
               file=sys.stderr)
-    cfg, outcome = _lib("nwmr_cosim.sweep.sweep").sweep(
+    cfg, outcome = _lib("nwmr_cosim.montecarlo.sweep").sweep(
         a.config, a.output, samples=a.samples, workers=a.workers, scheduler=a.scheduler,
         resume=a.resume, connect_timeout=a.connect_timeout, backend=a.backend, tls=_tls(a))
     s = outcome.summary
@@ -113,7 +113,7 @@ def _claims(a):
         a.output, periods=a.periods, varrho=a.varrho, sensing=a.sensing, workers=a.workers,
         scheduler=a.scheduler, resume=a.resume, connect_timeout=a.connect_timeout, tls=_tls(a),
         backend=a.backend, bands=a.bands)
-    print(_lib("nwmr_cosim.claims.report").terminal_summary(outcome.points))
+    print(_lib("nwmr_cosim.claims.writer").terminal_summary(outcome.points))
     print(f"{outcome.info['runs']} runs in {outcome.info['elapsed_s']:.1f} s on "
           f"{outcome.info['executor']}; {len(outcome.files)} files in {outcome.outdir}")
     if outcome.lost:

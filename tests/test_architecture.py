@@ -144,7 +144,7 @@ def cycles(graph):
 
 
 def package_of(mod):
-    """nwmr_cosim.sim.loop -> nwmr_cosim.sim; nwmr_cosim.cli -> nwmr_cosim.cli (a module on
+    """nwmr_cosim.sim.engine -> nwmr_cosim.sim; nwmr_cosim.cli -> nwmr_cosim.cli (a module on
     top); fmu_build.* -> fmu_build; the package faces themselves -> themselves."""
     parts = mod.split(".")
     if parts[0] == "fmu_build":
@@ -202,7 +202,7 @@ def lazy_without_reason(imports):
 
 def private_attributes(mod, is_package, source, mods):
     """`alias._name` where alias is a package module this module imported (``import
-    fmu_build.native``, ``from . import native``): the same reach into another module's
+    fmu_build.sampled_fmu``, ``from . import native``): the same reach into another module's
     private names as an import of them."""
     tree = ast.parse(source)
     aliases = {}
@@ -288,10 +288,10 @@ def test_no_module_imports_a_private_name_of_another():
 def test_the_named_edges_of_issue_10_and_18_are_gone():
     g = import_graph()
     assert "nwmr_cosim.sim.master" not in g["nwmr_cosim.scenario.scenario"]
-    assert not {"nwmr_cosim.controllers", "nwmr_cosim.laws.trajectories"} & g["nwmr_cosim.paper.report"]
+    assert not {"nwmr_cosim.controllers", "nwmr_cosim.laws.trajectories"} & g["nwmr_cosim.paper.tables"]
     # what computes never imports what presents; figures never start a simulation
     assert not any(d.startswith("nwmr_cosim.paper") for d in g["nwmr_cosim.sim.runner"])
-    for fig in ("nwmr_cosim.paper.plots", "nwmr_cosim.paper.sliding"):
+    for fig in ("nwmr_cosim.paper.figures", "nwmr_cosim.paper.sliding"):
         assert not any(d.startswith(("nwmr_cosim.sim", "nwmr_cosim.paper.study")) for d in g[fig]), fig
 
 

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.fmi import plant as fmi_plant
-from nwmr_cosim.sim import native as native_backend
+from nwmr_cosim.sim import native_controllers as native_backend
 from nwmr_cosim.sim import runner
-from nwmr_cosim.sim.evaluate import run_metrics
+from nwmr_cosim.sim.scoring import run_metrics
 from nwmr_cosim.scenario.scenario import run_gains
 from nwmr_cosim.controllers import CONTROLLERS
 from nwmr_cosim.core.errors import UserError
@@ -264,7 +264,7 @@ def test_cli_run_backend_native_writes_the_python_metrics(native_cache, tmp_path
 
 @pytest.mark.slow
 def test_sweep_resume_never_mixes_backends(native_cache, tmp_path):
-    from nwmr_cosim.sweep.sweep import config_from_dict, run_sweep
+    from nwmr_cosim.montecarlo.sweep import config_from_dict, run_sweep
     doc = {"base": "offset", "controllers": ["CKC"], "samples": 2, "seed": 1, "scenario":
            {"duration": 1.0},
            "distributions": [{"key": "plant.dm", "dist": "uniform", "low": 0.0, "high": 1.0,
@@ -415,11 +415,11 @@ def test_a_step_kept_from_before_close_or_reset_raises_instead_of_crashing(nativ
 
 
 def test_a_loop_that_raises_does_not_leave_the_recorder_armed(native_cache):
-    """ClosedLoop.run arms FMUController's C recorder (start_recording); when the loop raises
+    """LoopEngine.run arms FMUController's C recorder (start_recording); when the loop raises
     (here: a recorder too short for the clock) the recording is stopped, so later samples
     (another loop, the user's own steps) are not copied into a dead run's array."""
     from nwmr_cosim.fmi.controller import FMUController
-    from nwmr_cosim.sim.loop import uniform_clock
+    from nwmr_cosim.sim.engine import uniform_clock
     from nwmr_cosim.sim.master import Master
     from nwmr_cosim.laws.trajectories import make_trajectory
     sc = paper_scenarios()[0]

@@ -21,7 +21,7 @@ def _point(doc, period, varrho, sensing):
 
 def _paper_claims(outdir):
     """The claims exactly as `paper`'s report.md computes them, from its files."""
-    from nwmr_cosim.paper import report
+    from nwmr_cosim.paper import tables as report
     metrics = json.loads((outdir / "metrics.json").read_text())
     extra = json.loads((outdir / "metrics_extra.json").read_text())
     return metrics, report.evaluate_claims(metrics, report.load_paper_tables(),
@@ -81,7 +81,7 @@ def test_paper_point_equals_paper(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_two_point_grid_equals_run(tmp_path):
-    from nwmr_cosim.paper import report
+    from nwmr_cosim.paper import tables as report
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_scenario
     from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.scenario.scenario import save_scenario
@@ -158,7 +158,7 @@ def test_resume_after_losing_part_of_the_store(uninterrupted, tmp_path):
 
 
 def test_margin_definition_on_synthetic_numbers():
-    from nwmr_cosim.paper.report import _check_min
+    from nwmr_cosim.paper.tables import _check_min
 
     def blk(rms, st):
         return {k: {"rms": rms, "max": rms, "settling_time": st} for k in ("x_e", "y_e", "phi_e")}
@@ -232,7 +232,7 @@ def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path
     """ENOSPC on the 4th record: one EnvironmentFailure, the 3 records before it whole, the
     failed one cut back off; a resume gives the uninterrupted claims.json."""
     from nwmr_cosim.claims import map as claims
-    from nwmr_cosim.claims import store as claims_store
+    from nwmr_cosim.claims import run_records as claims_store
     from nwmr_cosim.core.errors import EnvironmentFailure
     grid, full = uninterrupted
     real, calls = claims_store._os_write, []
@@ -258,7 +258,7 @@ def test_disk_full_in_the_store_keeps_every_record_whole(uninterrupted, tmp_path
 
 @pytest.mark.slow
 def test_disk_full_writing_the_map_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
-    from nwmr_cosim.claims import report as claims_report
+    from nwmr_cosim.claims import writer as claims_report
     real = claims_report.atomic_write_json
 
     def full_disk(path, doc):
@@ -358,7 +358,7 @@ def test_the_lock_is_held_while_the_map_files_are_written(tmp_path, monkeypatch)
     """Another command into DIR is refused until claims.json, claims.md, ... are all written
     (the lock was released before them, so a second claims call with another grid could write
     its claims.json between this one's claims.json and claims.md)."""
-    from nwmr_cosim.claims import report as claims_report
+    from nwmr_cosim.claims import writer as claims_report
     from nwmr_cosim.claims.grid import ClaimsGrid
     from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.core.errors import UserError
@@ -411,7 +411,7 @@ def test_resume_gives_the_same_claims_metrics_json(uninterrupted, tmp_path):
 def test_heat_map_cells_print_margins_as_claims_md_does():
     """review r1: the heat map printed a margin of -5.7e-07 m as "-0.000" (claims.md: -5.7e-05 cm),
     a second formatting of the same number."""
-    from nwmr_cosim.claims.plots import cell_text
+    from nwmr_cosim.claims.heatmaps import cell_text
     assert cell_text({"sim_holds": False, "sim_margin": -5.7e-07}, "m", 1.83) == "fails\n-5.7e-05\ng 1.83"
     assert cell_text({"sim_holds": True, "sim_margin": 0.0001}, "m", 0.5) == "holds\n+0.010\ng 0.50"
     assert cell_text({"sim_holds": False, "sim_margin": -math.inf}, "s", 4.6) == "fails\n-inf\ng 4.60"

@@ -1,4 +1,4 @@
-"""The closed loop as one native FMU (issue 19): fmu_build.closed_loop, nwmr_cosim.export.closed_loop / nwmr_cosim.sim.closed_loop.
+"""The closed loop as one native FMU (issue 19): fmu_build.loop_fmu, nwmr_cosim.export.closed_loop / nwmr_cosim.sim.whole_run.
 
 Checked against independent things, bit for bit (numpy.array_equal, no tolerance):
 - an exported closed-loop FMU (FMI 2 and 3), stepped by fmpy one controller period at a time,
@@ -26,9 +26,9 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.sim import runner
-from nwmr_cosim.sim.evaluate import run_metrics
+from nwmr_cosim.sim.scoring import run_metrics
 from nwmr_cosim.export.closed_loop import export_closed_loop, supports
-from nwmr_cosim.sim.closed_loop import run_native
+from nwmr_cosim.sim.whole_run import run_native
 from nwmr_cosim.controllers import CONTROLLERS
 from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.fmi.instance import open_fmu

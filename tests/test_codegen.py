@@ -131,7 +131,7 @@ def test_variables_match_the_pythonfmu_fmus():
         assert model.model_identifier == f"NWMR_{name}" and model.kind == "sampled"
         assert model.period == 0.01
         # same units and descriptions as the pythonfmu FMU's variables
-        from nwmr_cosim.export.variables import controller_config
+        from nwmr_cosim.export.interfaces import controller_config
         config, _ = controller_config(name, {})
         table = {v["name"]: v for v in config["variables"]}
         for q in model.inputs + model.outputs + model.parameters:

@@ -1,4 +1,4 @@
-"""The export commands' native backend (nwmr_cosim.export.native via export_fmu): C FMUs
+"""The export commands' native backend (nwmr_cosim.export.native_fmus via export_fmu): C FMUs
 generated from the Python code, FMI 2.0 and 3.0, that need no Python at the importer.
 
 Checked against independent things:
@@ -206,7 +206,7 @@ def test_user_controller_fmu_in_the_master_equals_its_python_class(tmp_path):
     """KanayamaTorque exported from its file (FILE.py:CLASS) and stepped sample by sample with
     the plant outputs and references the Python closed loop recorded: the same torques and
     diagnostics, bit for bit, over the 20 s offset experiment."""
-    from nwmr_cosim.export.native import resolve_controller
+    from nwmr_cosim.export.native_fmus import resolve_controller
     from nwmr_cosim.sim.master import Master
     cls = resolve_controller(KANAYAMA)
     sc = builtin("offset")

@@ -109,7 +109,7 @@ def test_all_workers_leaving_mid_run_stops_with_one_line(kind, tmp_path):
         assert "lost" in last and "--resume" in last, err
     # what was recorded is whole, and a resume (in this process) completes it
     if kind == "sweep":
-        from nwmr_cosim.sweep.sweep import load_config, read_results, run_sweep
+        from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
         rows, _ = read_results(out / "results.csv")
         assert 1 <= len(rows) < 8 and all(r["status"] == "ok" for r in rows)
         run_sweep(load_config(toml), out, scheduler="sequential", resume=True, progress=False,
@@ -129,7 +129,7 @@ STUCK = """
 import signal, sys, time
 from nwmr_cosim.claims import map as claims
 from nwmr_cosim.claims.grid import ClaimsGrid
-from nwmr_cosim.claims.store import RunStore
+from nwmr_cosim.claims.run_records import RunStore
 
 real_job = claims.run_job
 def stuck_job(job):

@@ -6,7 +6,7 @@ here as MSVC would refuse it).
 CasADi's generated file (sampled_casadi.c) is the one exception, and only for one warning:
 its functions keep the calling convention (arg, res, iw, w, mem) whether they use every
 argument or not, so -Wunused-parameter fires. It is compiled with -Wno-unused-parameter (as
-fmu_build.native builds it) and the test checks that this is the only warning it gives.
+fmu_build.sampled_fmu builds it) and the test checks that this is the only warning it gives.
 """
 
 import re

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from nwmr_cosim.core.signals import raise_if_interrupted, sigterm_as_interrupt
-from nwmr_cosim.sweep.cluster import completed
+from nwmr_cosim.montecarlo.cluster import completed
 
 ROOT = Path(__file__).resolve().parents[1]
 

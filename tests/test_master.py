@@ -347,8 +347,8 @@ def test_plant_trampoline_and_python_calls_give_the_same_runs(master):
 
 
 def test_loop_refuses_a_recorder_the_c_step_would_overrun(master2):
-    """ClosedLoop checks the recorder's shape before the C writes into it."""
-    from nwmr_cosim.sim.loop import uniform_clock
+    """LoopEngine checks the recorder's shape before the C writes into it."""
+    from nwmr_cosim.sim.engine import uniform_clock
     loop = master2._loop
     times, steps = uniform_clock(10, 0.01)
     Y = np.zeros((5, loop.n_out))                       # needs 11 rows
@@ -360,7 +360,7 @@ def test_loop_refuses_a_recorder_the_c_step_would_overrun(master2):
 def test_loop_refuses_a_read_only_recorder(master2, tmp_path):
     """The C plant step writes Y through its address, past numpy's read-only flag: a read-only
     Y (a frozen array; a file mapped read-only, where the write is a SIGSEGV) is refused."""
-    from nwmr_cosim.sim.loop import uniform_clock
+    from nwmr_cosim.sim.engine import uniform_clock
     loop = master2._loop
     times, steps = uniform_clock(10, 0.01)
     Y = np.zeros((11, loop.n_out))
@@ -383,7 +383,7 @@ def test_any_error_status_of_the_plant_is_reported_as_that_call_and_status(statu
     t = 0.03 s: the run fails there, naming fmi2DoStep and the status, on both paths."""
     import ctypes
     from nwmr_cosim.fmi.instance import FMUInstance, STATUS_LABELS
-    from nwmr_cosim.sim.loop import ClosedLoop, uniform_clock
+    from nwmr_cosim.sim.engine import LoopEngine, uniform_clock
 
     io = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
                           ctypes.c_void_p)
@@ -414,7 +414,7 @@ def test_any_error_status_of_the_plant_is_reported_as_that_call_and_status(statu
     label = STATUS_LABELS.get(shown, f"status {shown}")
     for fast in (True, False):
         calls.clear()
-        loop = ClosedLoop(Fake(), [0, 1, 2, 3], [4, 5, 6, 7, 8], [0, 1, 2, 3, 4])
+        loop = LoopEngine(Fake(), [0, 1, 2, 3], [4, 5, 6, 7, 8], [0, 1, 2, 3, 4])
         loop.fast = fast
         out = loop.run(ZeroController(), [None] * 11, np.zeros(11), np.zeros((11, 5)),
                        np.zeros((11, 4)), times, steps)

@@ -85,8 +85,8 @@ def test_the_csv_writer_does_not_hold_the_whole_text(tmp_path):
 
 
 def _sweep_peak(out, samples):
-    from nwmr_cosim.sweep.config import config_from_dict
-    from nwmr_cosim.sweep.execute import run_sweep
+    from nwmr_cosim.montecarlo.config import config_from_dict
+    from nwmr_cosim.montecarlo.execute import run_sweep
     cfg = config_from_dict({
         "base": "offset", "samples": samples, "seed": 1, "controllers": ["CKC"],
         "scenario": {"duration": 0.05, "metrics": {"window": [0.0, 0.05]}},

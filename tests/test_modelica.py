@@ -3,7 +3,7 @@
 What is checked
   1. rumoca parses and compiles the package without diagnostics; the plant is structurally
      balanced (equations == unknowns, matched, no algebraic loops) with the FMU's states,
-     inputs, outputs, parameter names, units and defaults (fmu_build/variables.py).
+     inputs, outputs, parameter names, units and defaults (fmu_build/plant_variables.py).
   2. The harnesses simulate in rumoca and follow an independent numpy transcription of the
      equations (classic RK4), default and non-default parameters; overrides of tunable
      parameters (dm, dI, c_v) propagate into the derived m = m0 + dm, I = I0 + dI.
@@ -221,7 +221,7 @@ def test_plant_interface_matches_fmu_variable_table(session):
     assert plant.inputs.names == INPUTS
     assert set(plant.outputs.names) | set(STATES[:7]) == set(OUTPUTS)
 
-    variables = pytest.importorskip("fmu_build.variables")
+    variables = pytest.importorskip("fmu_build.plant_variables")
     table = {v.name: v for v in variables.REALS}
     for p in PARAMS:
         info = plant.parameters[p]

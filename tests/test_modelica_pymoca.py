@@ -175,7 +175,7 @@ def test_pymoca_compiles_the_plant_balanced():
     assert [s.symbol.name() for s in m.inputs] == TM.INPUTS
     assert len(m.equations) == len(m.der_states) + len(m.alg_states)
     values = {p.symbol.name(): p.value for p in m.parameters}
-    from fmu_build.variables import REALS
+    from fmu_build.plant_variables import REALS
     table = {v.name: v for v in REALS}
     for k in TM.PARAMS:                      # defaults identical to the FMU's
         assert float(values[k]) == table[k].start, k

@@ -1,4 +1,4 @@
-"""Native sampled FMUs (fmu_build.native) of two small CasADi models (tests/native_models.py):
+"""Native sampled FMUs (fmu_build.sampled_fmu) of two small CasADi models (tests/native_models.py):
 FMI 2.0 and 3.0 co-simulation, fmpy validation, packaging (sources/, buildDescription.xml,
 only libm, no Python symbol), `fmpy compile`, the timing contract of kinds "sampled" and
 "source" against closed-form values, tunable and fixed parameters, the setter's own range
@@ -19,7 +19,7 @@ import pytest
 from conftest import PlantInstance
 import native_models as M
 from fmu_build.build import BuildError
-from fmu_build.native import build_native_fmu
+from fmu_build.sampled_fmu import build_native_fmu
 
 ERROR = 3
 H = M.PERIOD

@@ -355,7 +355,7 @@ def _bound_values(name):
     """(value, accepted) pairs at both ends of the table's inclusive range of `name`: each bound
     itself and the next value inward are accepted, the next value outward is refused (for the
     Integer, the next integer)."""
-    from fmu_build.variables import BY_NAME, RANGES
+    from fmu_build.plant_variables import BY_NAME, RANGES
     lo, hi = RANGES[name]
     if BY_NAME[name].type == "Integer":
         return [(lo, True), (lo + 1, True), (lo - 1, False), (hi, True), (hi - 1, True), (hi + 1, False)]
@@ -364,7 +364,7 @@ def _bound_values(name):
 
 
 def _plant_parameter_names():
-    from fmu_build.variables import RANGES
+    from fmu_build.plant_variables import RANGES
     return list(RANGES)
 
 
@@ -372,7 +372,7 @@ def _plant_parameter_names():
 def test_xml_ranges_are_the_table_ranges(plant_unzipped, version):
     """modelDescription min/max of every parameter (FMI 2 and 3) are the variable table's
     inclusive range; every parameter has one, and nothing else is declared a parameter."""
-    from fmu_build.variables import RANGES
+    from fmu_build.plant_variables import RANGES
     _, md = plant_unzipped[version]
     declared = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
     assert set(declared) == set(RANGES)
@@ -390,7 +390,7 @@ def test_c_checks_are_the_table_ranges(plant, version, kind, name):
     """The generated C checks accept each bound and the next value inside, refuse the next value
     outside (every parameter, both bounds) with 'name = value unit is out of range; allowed:
     [lo, hi]', the numbers printed as %g like the scenario messages."""
-    from fmu_build.variables import BY_NAME, range_text
+    from fmu_build.plant_variables import BY_NAME, range_text
     unit = BY_NAME[name].unit
     for value, accepted in _bound_values(name):
         p = plant(version, kind, params={name: value}, init=False)
@@ -409,7 +409,7 @@ def test_scenario_ranges_are_the_table_ranges():
     """scenarios.PLANT_PARAMETERS is the table's range of every parameter a scenario may set
     (all but the initial posture), and a scenario value just outside the FMU's declared range is
     refused at load time with that range; the bounds themselves load."""
-    from fmu_build.variables import BY_NAME, RANGES, range_text
+    from fmu_build.plant_variables import BY_NAME, RANGES, range_text
     from nwmr_cosim.core.errors import UserError
     from nwmr_cosim.scenario.scenario import PLANT_PARAMETERS, scenario_from_dict
     assert set(PLANT_PARAMETERS) == set(RANGES) - {"x0", "y0", "phi0"}
@@ -666,7 +666,7 @@ def test_readme_range_table_is_the_table():
     """README's parameter range table lists every parameter with the variable table's range."""
     import re
     from pathlib import Path
-    from fmu_build.variables import BY_NAME, RANGES, range_text
+    from fmu_build.plant_variables import BY_NAME, RANGES, range_text
     text = (Path(__file__).parent.parent / "README.md").read_text()
     rows = dict(re.findall(r"^\| (\w+) \| (\[[^\]]*\]) \| [^|]+ \|$", text, re.M))
     assert rows == {n: range_text(n) for n in RANGES}

@@ -1,4 +1,4 @@
-"""Figures of `paper` (plots.py, plots_sliding.py): every file a complete PNG of its stated size,
+"""Figures of `paper` (figures.py, plots_sliding.py): every file a complete PNG of its stated size,
 the inputs and sliding-variable figures drawing the run's own recorded numbers (compared with
 the CSVs written beside them), one colour and line style per controller in every figure, and a
 reused figure drawing the same pixels as a new one."""
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.paper import study as paper
-from nwmr_cosim.paper import canvas, plots
+from nwmr_cosim.paper import canvas, figures
 from nwmr_cosim.paper import sliding as plots_sliding
 from nwmr_cosim.paper import sliding_runs
 
@@ -55,17 +55,17 @@ def test_every_figure_is_a_png_of_its_stated_size(written):
     pngs = {os.path.basename(str(f)) for f in files if str(f).endswith(".png")}
     assert pngs == set(EXPECTED)
     for name, kind in EXPECTED.items():
-        assert _png_header(os.path.join(out, name)) == plots.png_size(kind), name
-    assert plots.png_size("inputs") == (1200, 850)
+        assert _png_header(os.path.join(out, name)) == figures.png_size(kind), name
+    assert figures.png_size("inputs") == (1200, 850)
 
 
 def test_report_lists_every_figure_with_a_sentence(written):
     out = written[0]
     rep = open(os.path.join(out, "report.md"), encoding="utf-8").read()
     for name in EXPECTED:
-        cap = plots.figure_caption(name)
+        cap = figures.figure_caption(name)
         assert len(cap) > 30 and f"`{name}`: {cap}" in rep, name
-    assert plots.figure_caption("fig6_offset_inputs.png").startswith("Like the paper's Fig. 6")
+    assert figures.figure_caption("fig6_offset_inputs.png").startswith("Like the paper's Fig. 6")
     pos = [rep.index(f"`{n}`") for n in ("fig5_offset_tracking.png", "fig10_disturbance_inputs.png",
                                           "offset_sliding.png")]
     assert pos == sorted(pos)                               # Figs. 5-10 in order, then the new ones
@@ -73,7 +73,7 @@ def test_report_lists_every_figure_with_a_sentence(written):
 
 def _inputs(sc, runs, reuse=False):
     win = sc.metrics_window() or (0.0, sc.duration)
-    return plots.inputs_figure(runs, "t", win, plots.zoom_window(sc, win), reuse=reuse), win
+    return figures.inputs_figure(runs, "t", win, figures.zoom_window(sc, win), reuse=reuse), win
 
 
 @pytest.mark.parametrize("exp", EXPS)
@@ -83,14 +83,14 @@ def test_inputs_figure_draws_each_controllers_own_torques(written, exp):
     fig, win = _inputs(sc, res[exp])
     axs = fig.nwmr_axs
     assert axs.shape == (4, 3)
-    zoom = plots.zoom_window(sc, win)
+    zoom = figures.zoom_window(sc, win)
     for i, c in enumerate(sc.controllers):
         row = axs[i]
         for j, key in ((0, "tau_R"), (1, "tau_L")):
             (line,) = row[j].get_lines()                       # one line, this controller's
             assert line.get_label() == f"{c} {key}"
             assert line.get_drawstyle() == "steps-post"        # zero-order hold
-            assert mcolors.to_hex(line.get_color()) == plots.STYLES[c]["color"].lower()
+            assert mcolors.to_hex(line.get_color()) == figures.STYLES[c]["color"].lower()
             d = _csv(os.path.join(out, f"{exp}_{c}.csv"))
             m = (d["t"] >= win[0] - 1e-9) & (d["t"] <= win[1] + 1e-9)
             np.testing.assert_array_equal(line.get_xdata(), d["t"][m])
@@ -106,9 +106,9 @@ def test_inputs_figure_draws_each_controllers_own_torques(written, exp):
 
 def test_zoom_window_is_on_the_shock_or_the_middle():
     off, _, dist = paper.paper_scenarios()
-    assert plots.zoom_window(off, (0.0, 20.0)) == pytest.approx((10.0, 10.2))
-    assert plots.zoom_window(dist, (11.0, 18.0)) == pytest.approx((12.0, 12.2))
-    assert plots.zoom_window(dist, (0.0, 2.0)) == pytest.approx((1.0, 1.2))   # shock outside
+    assert figures.zoom_window(off, (0.0, 20.0)) == pytest.approx((10.0, 10.2))
+    assert figures.zoom_window(dist, (11.0, 18.0)) == pytest.approx((12.0, 12.2))
+    assert figures.zoom_window(dist, (0.0, 2.0)) == pytest.approx((1.0, 1.2))   # shock outside
 
 
 def test_sliding_figure_draws_the_runs_and_the_faster_runs_s(written):
@@ -145,8 +145,8 @@ def test_each_controller_has_one_style_in_every_figure(written):
     _, scs, res, _ = written
     sc = scs[0]
     runs = res[sc.name]
-    figs = [plots.tracking_figure(runs, "t"), _inputs(sc, runs)[0],
-            plots.errors_figure(runs, "t", (0.0, 1.0)),
+    figs = [figures.tracking_figure(runs, "t"), _inputs(sc, runs)[0],
+            figures.errors_figure(runs, "t", (0.0, 1.0)),
             plots_sliding.sliding_figure("t", [("h", {c: runs[c] for c in ("CSMDC", "AFNTSMDC")},
                                                 {"CSMDC": (0.04, 0.04), "AFNTSMDC": (0.04, 0.04)},
                                                 {})], (0.0, 1.0))]
@@ -155,23 +155,23 @@ def test_each_controller_has_one_style_in_every_figure(written):
         for ax in fig.axes:
             for ln in ax.get_lines():
                 c = ln.get_label().split(" ")[0]
-                if c not in plots.STYLES:
+                if c not in figures.STYLES:
                     continue
                 seen.setdefault(c, set()).add((mcolors.to_hex(ln.get_color()), ln.get_linestyle()))
-    assert set(seen) == set(plots.STYLES)
+    assert set(seen) == set(figures.STYLES)
     for c, styles in seen.items():
         assert len(styles) == 1, (c, styles)                # one colour + dash in all figures
     # grey print: the four grey levels (luma) differ, and so do the dash patterns
     luma = [np.dot(mcolors.to_rgb(s["color"]), (0.299, 0.587, 0.114))
-            for s in plots.STYLES.values()]
+            for s in figures.STYLES.values()]
     assert min(abs(a - b) for a, b in itertools.combinations(luma, 2)) > 0.1
-    assert len({s["ls"] for s in plots.STYLES.values()}) == 4
+    assert len({s["ls"] for s in figures.STYLES.values()}) == 4
 
 
 def _pixels(fig):
     buf = io.BytesIO()
-    with plots.plt.rc_context({"path.simplify_threshold": 1.0}):
-        fig.savefig(buf, format="raw", dpi=plots.DPI)
+    with figures.plt.rc_context({"path.simplify_threshold": 1.0}):
+        fig.savefig(buf, format="raw", dpi=figures.DPI)
     return buf.getvalue()
 
 
@@ -179,16 +179,16 @@ def _pixels(fig):
 def test_a_reused_figure_draws_the_same_pixels_as_a_new_one(written):
     _, scs, res, _ = written
     off, load, dist = scs
-    fresh = [_pixels(plots.tracking_figure(res["load"], "t")),
+    fresh = [_pixels(figures.tracking_figure(res["load"], "t")),
              _pixels(_inputs(load, res["load"])[0]),
-             _pixels(plots.errors_figure(res["load"], "t", (0.0, 2.0)))]
+             _pixels(figures.errors_figure(res["load"], "t", (0.0, 2.0)))]
     canvas.CACHE.clear()
-    _pixels(plots.tracking_figure(res["offset"], "x", reuse=True))  # another experiment first
+    _pixels(figures.tracking_figure(res["offset"], "x", reuse=True))  # another experiment first
     _pixels(_inputs(dist, res["disturbance"], reuse=True)[0])
-    _pixels(plots.errors_figure(res["offset"], "x", (0.5, 1.0), reuse=True))
-    again = [_pixels(plots.tracking_figure(res["load"], "t", reuse=True)),
+    _pixels(figures.errors_figure(res["offset"], "x", (0.5, 1.0), reuse=True))
+    again = [_pixels(figures.tracking_figure(res["load"], "t", reuse=True)),
              _pixels(_inputs(load, res["load"], reuse=True)[0]),
-             _pixels(plots.errors_figure(res["load"], "t", (0.0, 2.0), reuse=True))]
+             _pixels(figures.errors_figure(res["load"], "t", (0.0, 2.0), reuse=True))]
     assert len(canvas.CACHE) == 3
     for a, b, kind in zip(fresh, again, ("tracking", "inputs", "errors")):
         assert a == b, kind
@@ -220,34 +220,34 @@ def test_run_mode_figures_follow_the_scenario(tmp_path):
     sc = dataclasses.replace(builtin("offset"), name="quick", step=plots_sliding.FAST_PERIOD,
                              duration=0.5, controllers=["CKC", "CSMDC"]).validate()
     res = paper.run_scenarios([sc])
-    paths = plots.make_figures(str(tmp_path), [sc], res, paper_mode=False)
+    paths = figures.make_figures(str(tmp_path), [sc], res, paper_mode=False)
     assert sorted(os.path.basename(p) for p in paths) == [
         "quick_inputs.png", "quick_sliding.png", "quick_tracking.png"]
     assert sorted(os.listdir(tmp_path)) == sorted(os.path.basename(p) for p in paths)
     fig = plots_sliding.sliding_job_figure(sc, res["quick"], str(tmp_path))
     assert len(fig.axes) == 2 and fig.axes[0].get_lines()[0].get_label() == "CSMDC s_1"
     only = dataclasses.replace(sc, name="ckc", controllers=["CKC"]).validate()
-    jobs = plots.figure_jobs(str(tmp_path), [only], paper.run_scenarios([only]), False)
+    jobs = figures.figure_jobs(str(tmp_path), [only], paper.run_scenarios([only]), False)
     assert len(jobs) == 2
 
 
 @pytest.mark.slow
 def test_figures_built_ahead_are_the_ones_the_jobs_use_and_draw_the_same(written, tmp_path):
-    """plots.prewarm predicts every (kind, layout) of figure_jobs from the scenarios alone: the
+    """figures.prewarm predicts every (kind, layout) of figure_jobs from the scenarios alone: the
     jobs after it build no figure of their own, and write the same pixels as jobs without it."""
     _, scs, res, _ = written
     faster = paper.run_scenarios([], extra=sliding_runs.faster_scenarios(scs))
     pngs = {}
     for d, ahead in (("new", False), ("ahead", True)):
         canvas.CACHE.clear()
-        plots.plt.close("all")
+        figures.plt.close("all")
         if ahead:
-            plots.prewarm(scs, paper_mode=True)
+            figures.prewarm(scs, paper_mode=True)
             built = dict(canvas.CACHE)
             assert set(built) == {("sliding", (4, 2)), ("inputs", (4,)), ("tracking", ()),
                                   ("errors", ())}
         os.makedirs(tmp_path / d)
-        pngs[d] = sorted(j() for j in plots.figure_jobs(str(tmp_path / d), scs, res, True,
+        pngs[d] = sorted(j() for j in figures.figure_jobs(str(tmp_path / d), scs, res, True,
                                                          faster=faster))
     assert canvas.CACHE == built                      # the same Figure objects, no new ones
     assert len(pngs["new"]) == len(EXPECTED)
@@ -255,7 +255,7 @@ def test_figures_built_ahead_are_the_ones_the_jobs_use_and_draw_the_same(written
         assert os.path.basename(a) == os.path.basename(b)
         assert np.array_equal(_decode(a), _decode(b)), a
     canvas.CACHE.clear()
-    plots.plt.close("all")
+    figures.plt.close("all")
 
 
 def _decode(path):
@@ -284,7 +284,7 @@ def test_faster_runs_made_beside_the_experiment_are_the_ones_the_figure_would_ma
         os.makedirs(d)
         fig = plots_sliding.sliding_job_figure(sc, res[sc.name], str(d), faster=given)
         d.joinpath("fig.raw").write_bytes(_pixels(fig))
-        plots.plt.close(fig)
+        figures.plt.close(fig)
     for name in ("fig.raw", "disturbance_CSMDC_T0.002_sliding.csv",
                  "disturbance_AFNTSMDC_T0.002_sliding.csv"):
         assert (dirs[0] / name).read_bytes() == (dirs[1] / name).read_bytes(), name
@@ -294,5 +294,5 @@ def test_faster_runs_made_beside_the_experiment_are_the_ones_the_figure_would_ma
     fig = plots_sliding.sliding_job_figure(sc, res[sc.name], str(fresh),
                                            faster={"CSMDC": ahead["CSMDC"]})
     assert "not made before the figure" in fig.axes[1].get_title()
-    plots.plt.close(fig)
+    figures.plt.close(fig)
     assert not os.listdir(fresh)

@@ -12,7 +12,7 @@ import pytest
 
 from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.core.sampling import make_distribution, norm_cdf, norm_ppf, sample_rng, truncnorm_mean
-from nwmr_cosim.sweep.sweep import config_from_dict, draw_sample
+from nwmr_cosim.montecarlo.sweep import config_from_dict, draw_sample
 
 N = 20000
 

@@ -11,7 +11,7 @@ import pytest
 
 from nwmr_cosim.cli import main
 from nwmr_cosim.core.errors import UserError
-from nwmr_cosim.sweep.sweep import (METRICS, config_from_dict, load_config, read_results, run_sweep,
+from nwmr_cosim.montecarlo.sweep import (METRICS, config_from_dict, load_config, read_results, run_sweep,
                               sample_scenario)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,7 +175,7 @@ def test_one_and_two_dask_workers_give_the_same_results(cfg, reference, tmp_path
 
 
 def test_cli_sweep(config_path, reference, tmp_path, monkeypatch):
-    import nwmr_cosim.sweep.summary as sweep_summary
+    import nwmr_cosim.montecarlo.summary as sweep_summary
     monkeypatch.setattr(sweep_summary, "_figures", lambda *a: [])     # figures: checked once above
     _, _, ref = reference
     out = tmp_path / "cli"

@@ -15,8 +15,8 @@ import pytest
 from nwmr_cosim.sim import runner
 from nwmr_cosim.cli import main
 from nwmr_cosim.core.errors import EnvironmentFailure, UserError
-from nwmr_cosim.sweep.store import ResultWriter
-from nwmr_cosim.sweep.sweep import config_from_dict, load_config, read_results, run_sweep
+from nwmr_cosim.montecarlo.result_store import ResultWriter
+from nwmr_cosim.montecarlo.sweep import config_from_dict, load_config, read_results, run_sweep
 
 CONFIG = """
 base = "offset"
@@ -316,7 +316,7 @@ def test_disk_full_during_a_sweep_is_one_line_and_the_rows_stay_whole(config_pat
     count = {"n": 0}
     # the 4th write (header + 2 rows, then the disk is full) puts half a line on disk before
     # failing, as a real short write can: the writer must cut it back off
-    import nwmr_cosim.sweep.store as store
+    import nwmr_cosim.montecarlo.result_store as store
     real_write = store._os_write
 
     def os_write(fd, data):
@@ -519,7 +519,7 @@ def test_a_bad_fmu_is_exactly_one_line_on_stderr(tmp_path, capsys):
 # -- review f1: the bar's unit, a lock that cannot be created, a native build on a worker ----------
 def test_the_progress_bar_names_its_unit():
     import io
-    from nwmr_cosim.sweep.execute import Progress
+    from nwmr_cosim.montecarlo.execute import Progress
     assert "3/10 samples |" in Progress(10, 3, stream=io.StringIO()).line()
     assert "3/10 runs |" in Progress(10, 3, stream=io.StringIO(), unit="runs").line()
 
@@ -590,8 +590,8 @@ unit = "1"
 @pytest.fixture
 def native_cache(tmp_path, monkeypatch):
     from nwmr_cosim.fmi import plant
-    from nwmr_cosim.sim import closed_loop as closed_loop_fmu
-    from nwmr_cosim.sim import native as native_backend
+    from nwmr_cosim.sim import whole_run as closed_loop_fmu
+    from nwmr_cosim.sim import native_controllers as native_backend
     monkeypatch.setattr(plant, "native_cache_dir", lambda: tmp_path / "native_cache")
     native_backend._BUILT.clear()
     closed_loop_fmu._BUILT.clear()          # the whole-run FMUs live in the same cache
@@ -609,13 +609,13 @@ def test_a_native_build_failure_on_a_worker_is_not_a_result(tmp_path, monkeypatc
     """review f1: the main process builds the base scenario's controller FMU; a sample whose
     drawn `switching` needs another build, which fails on the worker (no gcc), was recorded as
     an "invalid run" row that --resume never retried."""
-    import fmu_build.closed_loop as fbl
-    import fmu_build.native as fbn
+    import fmu_build.loop_fmu as fbl
+    import fmu_build.sampled_fmu as fbn
     from fmu_build.build import BuildError
     cfgp = tmp_path / "n.toml"
     cfgp.write_text(NATIVE_CONFIG)
     cfg = load_config(cfgp)
-    from nwmr_cosim.sweep.config import draw_sample
+    from nwmr_cosim.montecarlo.config import draw_sample
     draws = [draw_sample(cfg, i)["gains.RSMKC.switching"] for i in range(cfg.samples)]
     assert set(draws) == {"sgn", "sat"}, draws            # both choices are drawn
     def no_gcc(real):

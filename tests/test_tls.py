@@ -21,7 +21,7 @@ from types import SimpleNamespace
 import pytest
 
 from nwmr_cosim.cli import main
-from nwmr_cosim.sweep.sweep import load_config, read_results, run_sweep
+from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
 
 from dask_procs import Procs, env_with
 
@@ -314,7 +314,7 @@ def test_tls_options_are_checked_before_anything_is_written(certs, config_path, 
 
 def test_dask_config_supplies_what_the_options_do_not(certs):
     import dask
-    from nwmr_cosim.sweep.security import scheduler_security
+    from nwmr_cosim.montecarlo.security import scheduler_security
     with dask.config.set({"distributed.comm.tls.ca-file": str(certs.ca),
                           "distributed.comm.tls.client.cert": str(certs.client),
                           "distributed.comm.tls.client.key": str(certs.client_key)}):
@@ -330,7 +330,7 @@ def test_dask_config_supplies_what_the_options_do_not(certs):
 @pytest.mark.slow
 def test_the_local_cluster_listens_on_loopback_only(config_path):
     import psutil
-    from nwmr_cosim.sweep.execute import DaskDriver
+    from nwmr_cosim.montecarlo.execute import DaskDriver
     drv = DaskDriver(load_config(config_path), workers=2)
     try:
         me = psutil.Process()

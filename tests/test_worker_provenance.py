@@ -15,7 +15,7 @@ import pytest
 
 from nwmr_cosim.cli import main
 from nwmr_cosim.core.errors import UserError
-from nwmr_cosim.sweep.sweep import load_config, read_results, run_sweep
+from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
 
 from dask_procs import ROOT, Procs, env_with
 
@@ -121,7 +121,7 @@ def test_a_worker_with_other_code_is_refused_and_nothing_it_computed_is_stored(
         # the per-task guard itself (a worker that joins after the check above): refused
         # without running the task, and the worker never loaded a plant FMU
         from nwmr_cosim.sim import runner
-        from nwmr_cosim.sweep.provenance import checked_call, identity
+        from nwmr_cosim.montecarlo.provenance import checked_call, identity
         mine = identity(None)
         with Client(addr, timeout="20s") as c:
             res = c.submit(checked_call, None, mine, runner.process_stats, workers=[bad],
@@ -137,7 +137,7 @@ def test_a_worker_with_other_code_is_refused_and_nothing_it_computed_is_stored(
 @pytest.mark.slow
 def test_rows_from_correct_workers_carry_the_digest_and_equal_the_sequential_ones(
         config_path, tmp_path):
-    from nwmr_cosim.sweep.provenance import digest, identity
+    from nwmr_cosim.montecarlo.provenance import digest, identity
     ref_dir = tmp_path / "ref"
     run_sweep(load_config(config_path), ref_dir, scheduler="sequential", progress=False,
               figures=False)
@@ -187,7 +187,7 @@ def test_resume_refuses_a_store_without_provenance(config_path, tmp_path, capsys
 def test_claims_resume_refuses_a_record_of_other_code(tmp_path, capsys):
     from nwmr_cosim.claims.grid import ClaimsGrid
     from nwmr_cosim.claims.map import run_claims
-    from nwmr_cosim.sweep.provenance import digest, identity
+    from nwmr_cosim.montecarlo.provenance import digest, identity
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.04,), sensing=("exact",))
     out = tmp_path / "c"
     run_claims(grid, out, workers=0, progress=False, figures=False, stop_after=2)
@@ -205,7 +205,7 @@ def test_claims_resume_refuses_a_record_of_other_code(tmp_path, capsys):
 
 def test_a_task_result_without_the_client_digest_is_refused():
     from nwmr_cosim.core.errors import EnvironmentFailure
-    from nwmr_cosim.sweep.provenance import check_result, checked_call, identity
+    from nwmr_cosim.montecarlo.provenance import check_result, checked_call, identity
     mine = identity(None)
     assert check_result("sweep", checked_call(None, mine, dict, {"x": 1}), mine)
     other = dict(mine, code="0" * 64)

@@ -1,7 +1,7 @@
 /* Between the closed-loop model (closed_loop_model.c, its own variable table model_vars.h) and
  * the plant compiled inside it (closed_loop_plant.c, the plant's table plant_vars.h): plain
  * arrays only, so neither needs the other's table. PR is the plant's R[] (value references of
- * fmu_build/variables.py, PVR_* in model_vars.h), n_substeps its one Integer.
+ * fmu_build/plant_variables.py, PVR_* in model_vars.h), n_substeps its one Integer.
  */
 #ifndef CLOSED_LOOP_H
 #define CLOSED_LOOP_H

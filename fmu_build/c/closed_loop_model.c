@@ -2,7 +2,7 @@
  * (closed_loop_plant.c: nwmr_model.c and the plant FMU's RK4), the CasADi-generated C of the
  * controller, the reference and the disturbance (closed_loop_casadi.c) and the deterministic
  * sensor stage, in one FMU with no other FMU loaded. The tables (model_vars.h) are written by
- * fmu_build/closed_loop.py.
+ * fmu_build/loop_fmu.py.
  *
  * One loop period from t_n = t0 + n h (h = the controller's period parameter; n counted, never
  * accumulated), exactly one iteration of nwmr_cosim.loop.ClosedLoop (the master):

@@ -1,6 +1,6 @@
 /* A sampled model (controller, reference, disturbance source) behind model.h: the model is two
  * CasADi-generated functions (sampled_casadi.c) and the table model_vars.h, both written by
- * fmu_build/native.py from a fmu_build.sampled.SampledModel.
+ * fmu_build/sampled_fmu.py from a fmu_build.sampled.SampledModel.
  *
  *     SM_INIT(p) -> x0                    discrete state at the start
  *     SM_STEP(t, u, p, x) -> (y, x_next)  one sample

@@ -1,5 +1,5 @@
 /* The per-parameter range check of MODEL_CHECK_ON_SET for the models whose table is the
- * sampled layer's (model_vars.h from fmu_build/native.py or fmu_build/closed_loop.py:
+ * sampled layer's (model_vars.h from fmu_build/sampled_fmu.py or fmu_build/loop_fmu.py:
  * VAR_PARAM_INDEX, PARAM_FLAGS, PARAM_LO, PARAM_HI, PARAM_ALLOWED): one home for the sampled
  * models (sampled_model.c) and the closed loop (closed_loop_model.c).
  */

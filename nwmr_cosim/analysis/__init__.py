@@ -70,7 +70,7 @@ from .nonlinear import (
                      nonlinear_circle_decay,
                      nonlinear_velocity_step,
 )
-from .report import LOOP_VARIANTS, analyze, markdown, write_analysis, write_plots
+from .pipeline import LOOP_VARIANTS, analyze, markdown, write_analysis, write_plots
 
 __all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "inner_loop", "InnerLoop",
            "loop_metrics", "margins", "bandwidth", "stability_sweep", "outer_gain", "cascade",

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import control as ct
 import numpy as np
 
-from fmu_build import variables as _variables
+from fmu_build import plant_variables as _variables
 
 from ..core.errors import FMUError, UserError
 from ..fmi.instance import open_fmu, read_description

@@ -1,5 +1,5 @@
 """Nonlinear checks of the linear analysis: co-simulations of the plant FMU on the closed-loop
-engine (``loop.ClosedLoop``) against the linear predictions."""
+engine (``loop.LoopEngine``) against the linear predictions."""
 
 from __future__ import annotations
 
@@ -14,13 +14,13 @@ from ..core.errors import FMUError, UserError
 from ..fmi.plant import bundled_fmu
 from ..laws.metrics import tracking_errors
 from ..laws.trajectories import Circle
-from ..sim.loop import plant_loop, uniform_clock
+from ..sim.engine import plant_loop, uniform_clock
 from .cascade import cascade, cascade_metrics
 from .linear import CIRCLE, inner_loop, input_map, plant_models, poles_json
 
 
 # --------------------------------------------------------------------------------------------
-# nonlinear co-simulation (on the closed-loop engine, loop.ClosedLoop)
+# nonlinear co-simulation (on the closed-loop engine, loop.LoopEngine)
 # --------------------------------------------------------------------------------------------
 class _VelocityCommand:
     """Adapter: a PIVelocityLoop driven by a fixed velocity command (for the step check)."""

@@ -8,7 +8,7 @@ record store's file name, and ``format_margin``: margins are signed, in the metr
 
 from __future__ import annotations
 
-from ..paper.report import margin_text
+from ..paper.tables import margin_text
 
 __all__ = ["DEFAULT_PERIODS", "DEFAULT_VARRHO", "SENSING", "ENCODER_CPR", "PAPER_POINT",
            "LAYER_CONTROLLERS", "STORE_NAME", "DEFAULT_BAND_FACTORS", "format_margin"]
@@ -28,7 +28,7 @@ DEFAULT_BAND_FACTORS = (0.5, 1.0, 2.0)
 def format_margin(m, unit):
     """A margin for people: x_e/y_e in cm, phi_e in rad, times in s; +inf/-inf/nan as text.
 
-    ``paper.report.margin_text`` (the one formatter of report.md and claims.md), also for a
+    ``paper.tables.margin_text`` (the one formatter of report.md and claims.md), also for a
     margin that a JSON file holds as a string ("inf", "nan").
 
     Parameters

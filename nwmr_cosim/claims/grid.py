@@ -13,12 +13,12 @@ from dataclasses import dataclass
 from ..core.errors import UserError
 from ..core.io import json_safe
 from ..fmi.plant import fmu_digest
-from ..paper.report import (
+from ..paper.tables import (
     PAPER_CONTROLLERS,
 )
 from ..paper.study import PAPER_EXPERIMENTS
 from ..scenario.scenario import builtin, scenario_to_dict
-from ..sim.native import check_backend
+from ..sim.native_controllers import check_backend
 from .defaults import (
     DEFAULT_BAND_FACTORS,
     DEFAULT_PERIODS,
@@ -27,7 +27,7 @@ from .defaults import (
     LAYER_CONTROLLERS,
     SENSING,
 )
-from .store import RECORD_SCHEMA as _RECORD_SCHEMA
+from .run_records import RECORD_SCHEMA as _RECORD_SCHEMA
 
 __all__ = ["ClaimsGrid", "grid_scenario", "fmu_identity", "band_key", "grid_jobs", "job_of"]
 

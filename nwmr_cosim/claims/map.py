@@ -30,7 +30,7 @@ controller, FMU), so --resume runs only what is missing and never mixes two conf
 claims.json depends on the records only: the same grid gives the same file, however it was
 interrupted and resumed and on however many workers.
 
-The grid and its runs are ``claims.grid``, the verdicts ``claims.evaluate``; this module runs
+The grid and its runs are ``claims.grid``, the verdicts ``claims.verdicts``; this module runs
 the map and writes it.
 """
 
@@ -50,14 +50,14 @@ from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
 from ..laws.metrics import tracking_metrics
 from ..sim import runner
-from ..sim.closed_loop import prepare_all as prepare
-from ..sim.evaluate import build_metrics
-from ..sweep import execute as sweep_exec
-from ..sweep.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
-from ..sweep.provenance import check_result, check_workers, checked_call, digest, identity
-from ..sweep.security import scheduler_security
-from ..sweep.store import write_failure
-from . import report as claims_report
+from ..sim.whole_run import prepare_all as prepare
+from ..sim.scoring import build_metrics
+from ..montecarlo import execute as sweep_exec
+from ..montecarlo.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
+from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
+from ..montecarlo.security import scheduler_security
+from ..montecarlo.result_store import write_failure
+from . import writer as claims_report
 from .defaults import (
     DEFAULT_BAND_FACTORS,
     DEFAULT_PERIODS,
@@ -65,10 +65,10 @@ from .defaults import (
     SENSING,
     STORE_NAME,
 )
-from .evaluate import claims_document, evaluate_grid, metrics_document
+from .verdicts import claims_document, evaluate_grid, metrics_document
 from .grid import ClaimsGrid, band_key, grid_jobs
-from .store import RECORD_SCHEMA as _RECORD_SCHEMA
-from .store import RunStore as _Store
+from .run_records import RECORD_SCHEMA as _RECORD_SCHEMA
+from .run_records import RunStore as _Store
 
 __all__ = ["run_job", "run_claims", "claims_map", "ClaimsOutcome"]
 
@@ -179,7 +179,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         With `scheduler`: s for the connection and handshake, and for the first worker
         (None: the sweep's default, 15 s).
     security : distributed.Security or None
-        For a tls:// scheduler (``sweep.security.scheduler_security``).
+        For a tls:// scheduler (``montecarlo.security.scheduler_security``).
 
     Returns
     -------

@@ -2,17 +2,17 @@
 
     export_closed_loop("offset", "offset.fmu", controller="AFNTSMDC", fmi_version=3)
 
-The FMU (``fmu_build.closed_loop``) holds the plant's C, the CasADi-generated C of the
+The FMU (``fmu_build.loop_fmu``) holds the plant's C, the CasADi-generated C of the
 controller, the reference and the disturbance (traced by ``export.codegen`` from the Python
 code, as the native controller / reference / disturbance FMUs are) and the deterministic sensor
 stage; doStep of one controller period is one iteration of the master's loop
-(``sim.loop.ClosedLoop``), Gauss-Seidel by default, so an exported closed loop reproduces
+(``sim.engine.LoopEngine``), Gauss-Seidel by default, so an exported closed loop reproduces
 ``nwmr-cosim run`` of the same scenario bit for bit (tests/test_closed_loop_fmu.py).
 ``coupling="jacobi"`` gives the Jacobi coupling with one step of delay of fmpy's container and
 the SSP masters (``sim.delayed.delayed_loop(coupling="container")``).
 
 Not covered (refused with one line): sensor noise in an exported FMU (the FMU has no random
-generator; the whole native runs of ``sim.closed_loop`` take the master's own noise samples),
+generator; the whole native runs of ``sim.whole_run`` take the master's own noise samples),
 a user plant FMU (the plant is compiled in), the spline reference (not traceable).
 """
 
@@ -24,14 +24,14 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from fmu_build.build import BuildError
-from fmu_build.closed_loop import ClosedLoopModel, build_closed_loop_fmu
+from fmu_build.loop_fmu import ClosedLoopModel, build_closed_loop_fmu
 
 from ..core.errors import EnvironmentFailure, UserError
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import CONTROLLER_NAMES, load_scenario, run_gains
 from . import codegen
 from .outfile import output_file, prepare_parent
-from .variables import disturbance_config, reference_config
+from .interfaces import disturbance_config, reference_config
 
 __all__ = ["COUPLINGS", "supports", "loop_model", "loop_values", "source_values", "noisy",
            "export_closed_loop"]
@@ -129,7 +129,7 @@ def loop_model(sc, ctrl_name, coupling="gauss-seidel", structure_only=False):
 
     Returns
     -------
-    fmu_build.closed_loop.ClosedLoopModel
+    fmu_build.loop_fmu.ClosedLoopModel
     """
     if not _traceable_reference(sc):
         raise UserError(f"trajectory = {sc.trajectory!r} cannot be compiled into the closed-loop FMU; "

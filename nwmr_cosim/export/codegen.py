@@ -54,7 +54,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from fmu_build.native import generate_casadi, model_guid
+from fmu_build.sampled_fmu import generate_casadi, model_guid
 from fmu_build.sampled import Param, Port, SampledModel
 
 from ..controllers import make_controller
@@ -64,7 +64,7 @@ from ..core.errors import UserError
 from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
 from ..laws.disturbance import DisturbanceSource
 from ..laws.trajectories import Circle, RefSample, make_trajectory
-from .variables import disturbance_config, flatten_params, reference_config, signal
+from .interfaces import disturbance_config, flatten_params, reference_config, signal
 
 __all__ = ["controller_model", "reference_model", "disturbance_model", "TRACEABLE_REFERENCES"]
 

@@ -6,11 +6,11 @@
     export_reference("circle", "Reference_circle.fmu")
     export_controller("AFNTSMDC", "A.fmu", backend="pythonfmu")   # FMI 2.0, Python inside
 
-Two backends (docs/export.md): "native" (the default; ``export.native``: C generated from the
+Two backends (docs/export.md): "native" (the default; ``export.native_fmus``: C generated from the
 traced Python code, no Python at the importer, FMI 2.0 or 3.0) and "pythonfmu" (this
 module's builder below: the Python code inside a pythonfmu 0.7 FMU, FMI 2.0 only, the
 importer needs Python 3 and numpy; built-in controllers and every reference incl. spline).
-Both write the same variable table (``export.variables``).
+Both write the same variable table (``export.interfaces``).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from fmpy.validation import validate_fmu
 
 from ..controllers import CONTROLLERS
 from ..core.errors import UserError
-from . import native, pythonfmu
-from .variables import (
+from . import native_fmus, pythonfmu
+from .interfaces import (
     controller_config,
     disturbance_config,
     interface,
@@ -69,7 +69,7 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
     """
     check_backend(backend, fmi_version)
     if backend == "native":
-        return native.controller_fmu(name, output, fmi_version, params)
+        return native_fmus.controller_fmu(name, output, fmi_version, params)
     if not isinstance(name, str) or ":" in name:
         raise UserError(f"controller = {name!r} cannot be exported with backend pythonfmu; "
                         f"allowed: {', '.join(CONTROLLERS)} (backend native takes a class)")
@@ -98,7 +98,7 @@ def export_reference(name, output=None, backend="native", fmi_version=2, **param
     """
     check_backend(backend, fmi_version)
     if backend == "native":
-        return native.reference_fmu(name, output, fmi_version, params)
+        return native_fmus.reference_fmu(name, output, fmi_version, params)
     config, root = reference_config(name, params)
     return pythonfmu.build(config, root, output, f"Reference_{config['name']}.fmu")
 
@@ -122,7 +122,7 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
     """
     check_backend(backend, fmi_version)
     if backend == "native":
-        return native.disturbance_fmu(disturbances, output, fmi_version)
+        return native_fmus.disturbance_fmu(disturbances, output, fmi_version)
     config, root = disturbance_config(disturbances)
     return pythonfmu.build(config, root, output, "NWMRDisturbance.fmu")
 

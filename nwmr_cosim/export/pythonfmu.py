@@ -59,7 +59,7 @@ from xml.etree import ElementTree as ET
 
 from ..core.errors import UserError
 from .outfile import output_file, write_output
-from .variables import UNITS
+from .interfaces import UNITS
 
 __all__ = ["build", "pythonfmu_version"]
 

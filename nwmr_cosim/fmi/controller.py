@@ -284,7 +284,7 @@ class FMUController:
     def start_recording(self, n_steps):
         """Record the outputs of each of the next ``n_steps`` samples into an array, from C.
 
-        The loop (``loop.ClosedLoop.run`` with ``record_diagnostics``) calls this instead of
+        The loop (``loop.LoopEngine.run`` with ``record_diagnostics``) calls this instead of
         ``diagnostics()`` after every step: building a dict of 20 diagnostics costs 1.0 us a
         step, as much as the native AFNTSMDC sample, while the trampoline's copy is free.
 

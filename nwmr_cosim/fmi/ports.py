@@ -1,6 +1,6 @@
 """The port names of the exported FMUs (controller, reference, disturbance, closed loop).
 
-The plant's own variable table is ``fmu_build.variables``; these are the signals an exported
+The plant's own variable table is ``fmu_build.plant_variables``; these are the signals an exported
 controller reads and writes, in the order its FMU declares them. They are the same names as
 the plant's outputs and inputs, so a controller FMU connects to the plant FMU by name.
 """

@@ -6,7 +6,7 @@ calls (set the inputs, doStep, get the outputs), so both hot paths go through on
 that makes the three calls and takes a context struct (the FMU's function pointers, the
 instance, the buffers) as its only argument:
 
-* ``nwmr_plant_step(plant_ctx *)``: the plant's step n of ``loop.ClosedLoop``: inputs from row
+* ``nwmr_plant_step(plant_ctx *)``: the plant's step n of ``loop.LoopEngine``: inputs from row
   n of the recorder U, doStep(t_n, h_n), outputs into row n + 1 of Y; n advances by one.
 * ``nwmr_ctrl_step(ctrl_ctx *)``: one sample of ``fmi.controller.FMUController``: t and the 12
   inputs from its buffer, doStep(t, period), outputs into its buffer (and, while recording,

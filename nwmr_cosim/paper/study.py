@@ -26,10 +26,10 @@ from ..core.signals import sigterm_as_interrupt
 from ..laws.metrics import COMPONENTS
 from ..scenario.scenario import builtin, load_scenario
 from ..sim import runner
-from ..sim.evaluate import build_metrics
-from ..sim.closed_loop import prepare_all as prepare
-from ..sim.native import check_backend, describe
-from . import report
+from ..sim.scoring import build_metrics
+from ..sim.whole_run import prepare_all as prepare
+from ..sim.native_controllers import check_backend, describe
+from . import tables
 from .sliding_runs import faster_scenarios
 
 __all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
@@ -333,7 +333,7 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         workers = min(2, os.cpu_count() or 1)
     jobs = []
     if plots:          # the slow jobs first, so two workers finish at about the same time
-        from . import plots as _plots  # matplotlib: only with figures (and imported by prewarm)
+        from . import figures as _plots  # matplotlib: only with figures (and imported by prewarm)
         fmu = (fmu_info or {}).get("path")        # the faster-period runs use the run's plant
         jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
                                    fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
@@ -348,9 +348,9 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         from .sliding import written_sliding_csvs  # matplotlib: only with figures
         files += written_sliding_csvs(outdir, scenarios)
     metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
-    files += report.write_metrics(outdir, metrics, extra)
+    files += tables.write_metrics(outdir, metrics, extra)
     files += figs
-    files.append(report.write_report(outdir, scenarios, metrics, extra, paper_mode=paper_mode,
+    files.append(tables.write_report(outdir, scenarios, metrics, extra, paper_mode=paper_mode,
                                      figures=[os.path.basename(f) for f in figs]))
     return files, metrics, extra
 
@@ -394,7 +394,7 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
         _progress(msg)
 
     def warm():
-        from . import plots as _plots  # matplotlib is imported here, while the runs go on
+        from . import figures as _plots  # matplotlib is imported here, while the runs go on
         _plots.prewarm(scenarios, paper_mode)
 
     res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
@@ -425,7 +425,7 @@ def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version
         where = os.path.join(outdir, os.path.basename(name)) if name else outdir
         raise EnvironmentFailure(f"'{where}' cannot be written ({exc.strerror or exc}); the files "
                                  f"in {outdir} are unchanged; free space and run again") from None
-    print(report.terminal_summary(scenarios, metrics, extra, paper_mode=paper_mode))
+    print(tables.terminal_summary(scenarios, metrics, extra, paper_mode=paper_mode))
     print(f"simulation {t_sim:.2f} s, reports {time.perf_counter() - t0:.2f} s; "
           f"{len(files)} files in {outdir}")
     for sc in scenarios:

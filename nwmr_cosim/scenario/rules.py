@@ -20,8 +20,8 @@ import inspect
 import math
 import unicodedata
 
-from fmu_build.variables import BY_NAME as _PLANT_VARS
-from fmu_build.variables import RANGES as _PLANT_RANGES
+from fmu_build.plant_variables import BY_NAME as _PLANT_VARS
+from fmu_build.plant_variables import RANGES as _PLANT_RANGES
 
 from .. import controllers
 from ..core.errors import UserError
@@ -31,7 +31,7 @@ from ..laws import trajectories as tr
 CONTROLLER_NAMES = ("CKC", "RSMKC", "CSMDC", "AFNTSMDC")
 
 # plant parameters a scenario may set: name -> (kind, lo, hi, unit), derived from the plant's
-# variable table (fmu_build/variables.py: the FMU's own inclusive ranges, so a value the FMU
+# variable table (fmu_build/plant_variables.py: the FMU's own inclusive ranges, so a value the FMU
 # would refuse is refused when the scenario is loaded). The initial posture x0, y0, phi0 comes
 # from the trajectory start plus `initial_offset`.
 SET_BY_TRAJECTORY = ("x0", "y0", "phi0")

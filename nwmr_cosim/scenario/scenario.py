@@ -121,7 +121,7 @@ class Scenario:
     initial_offset : tuple of 3 float
         Robot start minus the reference start: x (m), y (m), phi (rad).
     plant : dict
-        Plant FMU parameters by contract name (SI; ranges from ``fmu_build.variables``).
+        Plant FMU parameters by contract name (SI; ranges from ``fmu_build.plant_variables``).
     disturbances : list of Disturbance
     sensor : SensorSpec
         Noise, encoder odometry, delay (all off by default).
@@ -301,7 +301,7 @@ class Scenario:
             self.settling_band[k] = num("metrics.settling_band.", k, v, 0.0, 100.0, lo_open=True)
         if self.fmu_path is not None and not isinstance(self.fmu_path, str):
             raise UserError(f"fmu.path = {self.fmu_path!r} must be a string")
-        from fmu_build.variables import CONTRACT  # the variable table, not the master
+        from fmu_build.plant_variables import CONTRACT  # the variable table, not the master
         for k, v in self.fmu_names.items():
             if k not in CONTRACT:
                 raise UserError(f"fmu.names.{k} is not a contract variable; allowed: {', '.join(CONTRACT)}")

@@ -14,7 +14,7 @@ from ..fmi.plant import bundled_fmu
 from ..fmi.ports import PLANT_SIGNALS, TORQUES
 from ..laws.trajectories import RefSample
 from ..scenario.scenario import disturbance_signals
-from .loop import ZeroFirstSample, plant_loop
+from .engine import ZeroFirstSample, plant_loop
 
 __all__ = ["delayed_loop"]
 

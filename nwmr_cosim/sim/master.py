@@ -19,9 +19,9 @@ initialisation. An FMU call that returns Error/Fatal raises FMUError carrying th
 fails, ends early and is returned with status "failed", the time and the reason.
 
 The FMU lifecycle is ``fmi.instance`` (extraction, logger, reset, errors), the loop is
-``loop.ClosedLoop`` (Gauss-Seidel coupling here) and the sensor model ``sensors.SensorModel``,
+``loop.LoopEngine`` (Gauss-Seidel coupling here) and the sensor model ``sensors.SensorModel``,
 a stage of that loop. Speed: the loop calls the FMU's C functions directly with value-reference
-arrays prepared once and the recorder rows as buffers (see sim/loop.py).
+arrays prepared once and the recorder rows as buffers (see sim/engine.py).
 
 Examples
 --------
@@ -45,21 +45,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fmu_build import variables as _variables
+from fmu_build import plant_variables as _variables
 
 from ..core.errors import FMUError, UserError
 from ..fmi import instance as fmu_instance
 from ..fmi.plant import bundled_fmu
 from ..laws.metrics import tracking_errors, wrap_angle
 from ..scenario.rules import check_steps
-from .loop import ClosedLoop, uniform_clock
+from .engine import LoopEngine, uniform_clock
 from .sensors import SensorModel
 from .sensors import sensor_active as _sensor_active
 
 __all__ = ["Master", "RunResult", "assemble_result", "ReferenceGrid", "reference_grid", "time_at", "CONTRACT",
            "INPUTS", "OUTPUTS", "PARAMETERS", "REQUIRED", "ZeroController"]
 
-# the contract lists come from the plant's variable table (fmu_build/variables.py)
+# the contract lists come from the plant's variable table (fmu_build/plant_variables.py)
 INPUTS = tuple(_variables.INPUTS)
 OUTPUTS = tuple(_variables.OUTPUTS)
 PARAMETERS = tuple(_variables.PARAMETERS)
@@ -221,7 +221,7 @@ class Master:
     """
 
     def __init__(self, fmu=None, fmi_version=2, names=None, instance_name="plant"):
-        self.bundled = fmu is None and not names     # the plant sim.closed_loop compiles in
+        self.bundled = fmu is None and not names     # the plant sim.whole_run compiles in
         if fmu is None:
             fmu = bundled_fmu(fmi_version=fmi_version)
         self.path = str(fmu)
@@ -258,7 +258,7 @@ class Master:
         self._used = False
         self._inst = fmu_instance.open_fmu(self.path, "cs", instance_name, model_description=md)
         oi = self._out_index
-        self._loop = ClosedLoop(self._inst, [self.vars[k].valueReference for k in INPUTS],
+        self._loop = LoopEngine(self._inst, [self.vars[k].valueReference for k in INPUTS],
                                 [self.vars[k].valueReference for k in self.outputs],
                                 [oi[k] for k in ("x", "y", "phi", "v", "omega")])
 
@@ -436,7 +436,7 @@ class Master:
 def assemble_result(name, status, T, Y, U, n_done, output_names, reference_columns, diag_rows,
                     measured, fail_time, reason, wall, n_steps, fmi_version):
     """The RunResult of one run from the recorder arrays (the master's, and the closed-loop
-    FMU's whole native run, nwmr_cosim.sim.closed_loop, which fills the same arrays in C).
+    FMU's whole native run, nwmr_cosim.sim.whole_run, which fills the same arrays in C).
 
     Parameters
     ----------

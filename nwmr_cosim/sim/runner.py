@@ -30,8 +30,8 @@ from ..fmi.plant import cache_dir
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import disturbance_signals, run_gains
 from .master import Master, reference_grid
-from .native import check_backend, controller_for
-from .closed_loop import run_native, supports
+from .native_controllers import check_backend, controller_for
+from .whole_run import run_native, supports
 
 __all__ = ["master_for", "release_master", "process_stats",
            "make_run_objects", "run_one", "run_master", "run_controller", "open_master", "MASTER_LOCK"]
@@ -179,7 +179,7 @@ def run_one(master, sc, ctrl_name, backend="python"):
     ctrl_name : str
     backend : {"python", "native"}
         The Python controller, or native: with the bundled plant and a traceable reference the
-        whole run in one C call through the closed-loop FMU (sim.closed_loop, issue 19; the
+        whole run in one C call through the closed-loop FMU (sim.whole_run, issue 19; the
         same results bit for bit), else the native controller FMU in the master's loop (of the
         plant's FMI version).
 

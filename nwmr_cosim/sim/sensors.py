@@ -1,5 +1,5 @@
 """The sensor model between the plant's outputs and the controller: a stage of the closed loop
-(``loop.ClosedLoop``).
+(``loop.LoopEngine``).
 
 Per communication point n it turns the true plant outputs into a measurement
 (x, y, phi, v, omega):

@@ -35,8 +35,8 @@ from ..core.signals import raise_if_interrupted
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
-from ..sim.evaluate import run_metrics
-from ..sim.closed_loop import prepare_all as prepare
+from ..sim.scoring import run_metrics
+from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
@@ -49,7 +49,7 @@ from .cluster import (
 from .config import draw_sample, sample_scenario
 from .provenance import check_result, check_workers, checked_call, digest, identity
 from .security import scheduler_security
-from .store import (
+from .result_store import (
     CONFIG_FILE,
     RESULTS_FILE,
     ResultWriter,
@@ -355,7 +355,7 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         Seconds for connecting to `scheduler` and for its first worker.
     tls : dict or None
         With a tls:// `scheduler`: {"ca_file", "cert", "key"} PEM paths (None entries: dask's
-        configuration; see ``sweep.security.scheduler_security``).
+        configuration; see ``montecarlo.security.scheduler_security``).
 
     Returns
     -------

@@ -4,7 +4,7 @@
     res = master.run(fc, trajectory, scenario.duration, ...)   # the same loop as Python
 
 Each controller is traced by ``export.codegen.controller_model`` (the Python controller is the only
-source of the law) and built by ``fmu_build.native.build_native_fmu`` into the plant's cache
+source of the law) and built by ``fmu_build.sampled_fmu.build_native_fmu`` into the plant's cache
 directory (``plant.cache_dir()/native``, moved by $NWMR_COSIM_CACHE), once per machine:
 
 - **What is built**: one FMU per (controller, structural choices, FMI version). The choices
@@ -12,7 +12,7 @@ directory (``plant.cache_dir()/native``, moved by $NWMR_COSIM_CACHE), once per m
   gain (and the period) is an FMU parameter, set from the scenario's gains at every reset. So a
   sweep over gains builds nothing after the first sample.
 - **Cache key**: the FMU's GUID, a hash of the generated C (CasADi's and the variable table)
-  and of the fixed C sources (``fmu_build.native.model_guid``): an edited controller or builder is
+  and of the fixed C sources (``fmu_build.sampled_fmu.model_guid``): an edited controller or builder is
   rebuilt, an unchanged one is not. File ``NWMR_<NAME>-<key>-fmi<v>.fmu``.
 - **Concurrency**: a build goes to a private temporary file in the cache directory and is
   renamed into place (``os.replace``, atomic on one file system): processes building the same
@@ -33,7 +33,7 @@ import os
 import tempfile
 import threading
 
-import fmu_build.native
+import fmu_build.sampled_fmu
 from fmu_build.build import BuildError
 
 from ..core.errors import NativeBuildError, UserError
@@ -73,7 +73,7 @@ def _build(model, key, fmi_version):
     """The cached controller FMU file of a traced model (built on a miss, atomically)."""
     # through the module attribute: the tests replace the builder there
     return build_cached(model, key, fmi_version,
-                        lambda m, path, v: fmu_build.native.build_native_fmu(m, path, fmi_version=v))
+                        lambda m, path, v: fmu_build.sampled_fmu.build_native_fmu(m, path, fmi_version=v))
 
 
 def build_cached(model, key, fmi_version, build):
@@ -251,7 +251,7 @@ def describe(backend, fmus=None, fmi_version=2):
     return {"name": "native", "fmi_version": int(fmi_version),
             "what": "native C generated from the Python controllers by CasADi (codegen): each "
                     "run of the bundled plant in one C call through the closed-loop FMU "
-                    "(sim.closed_loop), else the controller FMUs below in the master loop",
+                    "(sim.whole_run), else the controller FMUs below in the master loop",
             "fmus": dict(fmus or {})}
 
 

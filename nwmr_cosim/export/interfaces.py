@@ -1,5 +1,5 @@
 """The variable table of the exported FMUs: one config per controller, reference trajectory or
-disturbance source, read by both backends (``export.native`` through ``export.codegen``, and
+disturbance source, read by both backends (``export.native_fmus`` through ``export.codegen``, and
 ``export.pythonfmu``), so both FMUs of one object declare the same variables, units, ranges and
 start values.
 

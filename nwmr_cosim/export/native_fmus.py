@@ -1,6 +1,6 @@
 """Native (C, no Python at the importer) FMUs of controllers, references and disturbance
 sources: ``export.codegen`` traces the Python object into a ``fmu_build.sampled.SampledModel``,
-``fmu_build.native.build_native_fmu`` turns it into an FMI 2.0 or 3.0 co-simulation FMU
+``fmu_build.sampled_fmu.build_native_fmu`` turns it into an FMI 2.0 or 3.0 co-simulation FMU
 (binary built here with gcc, linked with -lm only; ``sources/`` inside).
 
 This is the ``backend="native"`` side of ``export.fmus.export_controller`` /
@@ -20,14 +20,14 @@ import re
 from pathlib import Path
 
 from fmu_build.build import BuildError
-from fmu_build.native import build_native_fmu, check_model
+from fmu_build.sampled_fmu import build_native_fmu, check_model
 
 from ..controllers import make_controller
 from ..core.errors import EnvironmentFailure, UserError
 from ..laws.trajectories import make_trajectory
 from . import codegen
 from .outfile import output_file, prepare_parent
-from .variables import disturbance_config
+from .interfaces import disturbance_config
 
 __all__ = ["resolve_controller", "controller_fmu", "reference_fmu", "disturbance_fmu",
            "FMI_VERSIONS"]

@@ -7,7 +7,7 @@ JSON is SI (m, rad, s); tables use cm for x_e, y_e like the paper.
 
 Examples
 --------
->>> from nwmr_cosim.paper.report import figure_order
+>>> from nwmr_cosim.paper.tables import figure_order
 >>> figure_order(["x.png", "fig6_offset_inputs.png", "fig5_offset_tracking.png"])
 ['fig5_offset_tracking.png', 'fig6_offset_inputs.png', 'x.png']
 """
@@ -29,7 +29,7 @@ from ..laws.metrics import (
     resolution,
 )
 from ..scenario.scenario import paper_values_apply, sampled_layer_gains
-from ..sim.evaluate import scenario_resolution
+from ..sim.scoring import scenario_resolution
 
 __all__ = ["load_paper_tables", "write_metrics", "write_report",
            "format_table", "evaluate_claims", "terminal_summary", "READINGS",
@@ -309,7 +309,7 @@ def evaluate_claims(metrics, paper, comparable=None, failed=None, reading="paper
     on any other experiment is not evaluated (None). Default: all.
     failed: {experiment: controllers whose run failed} (shown as "failed" in the details).
     reading: "paper" or "window" (``reading_controllers``); the paper's side is its tables.
-    resolution: {"m", "rad", "s"} of the simulated runs (``sim.evaluate.scenario_resolution``;
+    resolution: {"m", "rad", "s"} of the simulated runs (``sim.scoring.scenario_resolution``;
     None: PAPER_RESOLUTION); "resolution" in the output is the one of the claim's metric
     (SI). The paper's own tables are compared at PAPER_RESOLUTION.
     """
@@ -532,7 +532,7 @@ def _failed_runs(extra):
 
 def claims_resolution(scenarios):
     """The resolution of the comparisons of a set of runs: the coarsest of its scenarios'
-    (``sim.evaluate.scenario_resolution``; PAPER_RESOLUTION if there are none)."""
+    (``sim.scoring.scenario_resolution``; PAPER_RESOLUTION if there are none)."""
     if not scenarios:
         return dict(PAPER_RESOLUTION)
     per = [scenario_resolution(sc) for sc in scenarios]

@@ -21,13 +21,13 @@ non-finite torque, an FMU error status or the FMU's terminate request end the ru
 
 Speed: the plant's step n (set the inputs from row n of U, doStep, get the outputs into row
 n + 1 of Y) is one ctypes call to ``fmi.trampoline.nwmr_plant_step`` (three ctypes calls from
-Python when there is no C compiler, ``ClosedLoop.fast = False``; the same values), inputs are
+Python when there is no C compiler, ``LoopEngine.fast = False``; the same values), inputs are
 read from and outputs written to the recorder rows, so a step allocates nothing but the
 controller's own objects.
 
 Examples
 --------
->>> from nwmr_cosim.sim.loop import uniform_clock
+>>> from nwmr_cosim.sim.engine import uniform_clock
 >>> uniform_clock(3, 0.01)             # t_n (s), h_n (s)
 ([0.0, 0.01, 0.02, 0.03], [0.01, 0.01, 0.01])
 """
@@ -46,7 +46,7 @@ from ..fmi import trampoline
 from ..fmi.instance import open_fmu
 from ..fmi.trampoline import TERMINATE, call_name
 
-__all__ = ["ClosedLoop", "LoopOutcome", "uniform_clock", "ZeroFirstSample", "COUPLINGS",
+__all__ = ["LoopEngine", "LoopOutcome", "uniform_clock", "ZeroFirstSample", "COUPLINGS",
            "DIVERGED", "STATE"]
 
 COUPLINGS = ("gauss-seidel", "jacobi")
@@ -95,7 +95,7 @@ class ZeroFirstSample:
         return x, y, ph, v, w
 
 
-class ClosedLoop:
+class LoopEngine:
     """The closed loop over one FMU instance (co-simulation).
 
     Parameters
@@ -319,7 +319,7 @@ def _columns(rows):
 
 
 def plant_loop(path, outputs=STATE, instance_name="plant"):
-    """A ClosedLoop on a freshly instantiated co-simulation plant FMU (contract names).
+    """A LoopEngine on a freshly instantiated co-simulation plant FMU (contract names).
 
     Parameters
     ----------
@@ -331,13 +331,13 @@ def plant_loop(path, outputs=STATE, instance_name="plant"):
 
     Returns
     -------
-    ClosedLoop
+    LoopEngine
         ``.instance`` is the FMUInstance (initialise before ``run``, close after).
     """
     inst = open_fmu(path, "cs", instance_name)
     outputs = tuple(outputs)
     try:
-        return ClosedLoop(inst, [inst.vr(k) for k in INPUTS], [inst.vr(k) for k in outputs],
+        return LoopEngine(inst, [inst.vr(k) for k in INPUTS], [inst.vr(k) for k in outputs],
                           [outputs.index(k) for k in STATE])
     except Exception:
         inst.close()

@@ -101,7 +101,7 @@ def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT, security=None):
     timeout : float
         Seconds for the TCP connection and the dask handshake, and again for the first worker.
     security : distributed.Security or None
-        For tls:// (``sweep.security.scheduler_security``): mutual TLS; None: dask's default.
+        For tls:// (``montecarlo.security.scheduler_security``): mutual TLS; None: dask's default.
 
     Returns
     -------

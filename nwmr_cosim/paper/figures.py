@@ -23,7 +23,7 @@ from ..core.io import atomic_savefig
 from ..laws.metrics import window_mask, wrap_angle
 from . import sliding as plots_sliding
 from .canvas import DPI, FIGSIZE, STYLES, grid, plt, png_size, reusable_figure, style
-from .report import figure_caption, figure_order  # noqa: F401  (captions are report text)
+from .tables import figure_caption, figure_order  # noqa: F401  (captions are report text)
 from .sliding_runs import faster_name
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",

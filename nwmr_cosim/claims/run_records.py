@@ -16,7 +16,7 @@ from pathlib import Path
 from ..core.errors import UserError
 from ..core.io import read_regular_file
 from ..laws.metrics import COMPONENTS, TRACK_KEYS
-from ..sweep.store import write_failure
+from ..montecarlo.result_store import write_failure
 
 __all__ = ["RunStore", "RECORD_SCHEMA", "IDENTITY_FIELDS", "record_problem"]
 

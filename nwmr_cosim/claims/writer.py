@@ -1,7 +1,7 @@
 """The files of `nwmr-cosim claims`: claims.json (schema of design.md), claims_metrics.json
 (every point's metrics, run status and claim details), claims_run.json (this call's timing),
 claims.md (per claim a grid of holds / does not hold with margins beside the sampled
-boundary-layer gain g) and the heat maps (claims/plots.py). All written atomically.
+boundary-layer gain g) and the heat maps (claims/heatmaps.py). All written atomically.
 
 Units: JSON is SI (margins in m, rad or s); claims.md shows x_e margins in cm like the paper.
 """
@@ -12,7 +12,7 @@ import sys
 
 from ..core.io import atomic_write_json, atomic_write_text
 from ..laws.metrics import DEFAULT_BANDS, RESOLUTION_DEFINITION, SETTLING_DEFINITION
-from ..paper.report import (
+from ..paper.tables import (
     PAPER_RESOLUTION,
     READING_TEXT,
     READINGS,
@@ -23,7 +23,7 @@ from ..paper.report import (
 )
 from ..paper.study import PAPER_EXPERIMENTS
 from .defaults import PAPER_POINT, format_margin
-from .plots import heat_maps
+from .heatmaps import heat_maps
 
 __all__ = ["write_outputs", "write_markdown", "terminal_summary"]
 

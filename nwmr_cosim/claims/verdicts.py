@@ -4,7 +4,7 @@ band factor (``evaluate_grid``), claims.json (``claims_document``) and claims_me
 
 Examples
 --------
->>> from nwmr_cosim.claims.evaluate import claims_document
+>>> from nwmr_cosim.claims.verdicts import claims_document
 >>> claims_document([])["schema"]
 1
 """
@@ -15,7 +15,7 @@ import math
 
 from ..core.io import json_safe
 from ..laws.metrics import RESOLUTION_DEFINITION, settling_block
-from ..paper.report import (
+from ..paper.tables import (
     CLAIM_SPECS,
     PAPER_CONTROLLERS,
     READING_TEXT,
@@ -26,7 +26,7 @@ from ..paper.report import (
 )
 from ..paper.study import PAPER_EXPERIMENTS
 from ..scenario.scenario import builtin, sampled_layer_gains
-from ..sim.evaluate import scenario_resolution
+from ..sim.scoring import scenario_resolution
 from .defaults import (
     LAYER_CONTROLLERS,
     PAPER_POINT,
@@ -67,7 +67,7 @@ def _layer_gains(period, varrho, grid):
 
 
 def _resolution(period, sensing, grid):
-    """The comparisons' resolution at a grid point (``sim.evaluate.scenario_resolution``)."""
+    """The comparisons' resolution at a grid point (``sim.scoring.scenario_resolution``)."""
     return scenario_resolution(grid_scenario("offset", ["CKC"], period, None, sensing, grid))
 
 

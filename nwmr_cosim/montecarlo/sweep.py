@@ -6,10 +6,10 @@
     outcome = run_sweep(cfg, "out/sweep", scheduler="sequential")        # in this process
 
 The work is split by job (this module keeps the public names and the CLI):
-- `sweep.config`: the config file, its validation and the samples' draws;
-- `sweep.execute`: running the samples (sequential, LocalCluster, a dask scheduler);
-- `sweep.store`: results.csv, the config identity sweep_config.json, the directory lock;
-- `sweep.summary`: summary.json, summary.md and the figures;
+- `montecarlo.config`: the config file, its validation and the samples' draws;
+- `montecarlo.execute`: running the samples (sequential, LocalCluster, a dask scheduler);
+- `montecarlo.result_store`: results.csv, the config identity sweep_config.json, the directory lock;
+- `montecarlo.summary`: summary.json, summary.md and the figures;
 - `sim.runner`: one run of a scenario and the per-process Master (shared with paper and run).
 """
 
@@ -20,7 +20,7 @@ import sys
 from ..core.errors import UserError
 from ..core.signals import sigterm_as_interrupt
 from ..laws.metrics import METRIC_UNITS, METRICS
-from ..sim.evaluate import run_metrics
+from ..sim.scoring import run_metrics
 from .config import (
     SweepConfig,
     config_from_dict,
@@ -29,7 +29,7 @@ from .config import (
     sample_scenario,
 )
 from .execute import DEFAULT_CONNECT_TIMEOUT, SweepOutcome, run_sample, run_sweep
-from .store import read_results, results_header
+from .result_store import read_results, results_header
 from .summary import summarize, write_summary
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario",

@@ -4,7 +4,7 @@ and a disturbance source (the ``SampledModel`` functions of the native FMUs) and
 stage, compiled into one binary by the generic FMI layer (fmu_core.c in its sampled mode,
 closed_loop_model.c as the model). No other FMU is loaded at run time.
 
-    from fmu_build.closed_loop import ClosedLoopModel, build_closed_loop_fmu
+    from fmu_build.loop_fmu import ClosedLoopModel, build_closed_loop_fmu
     model = ClosedLoopModel("NWMRLoop_offset_AFNTSMDC", "...", controller=ctrl_model,
                             reference=ref_model, disturbance=None, values={"dm": 3.6})
     build_closed_loop_fmu(model, "offset.fmu", fmi_version=3)
@@ -16,7 +16,7 @@ Variable table (value references: outputs, Real parameters, Integer parameters, 
                 x_e, y_e, phi_e of (14), tau_R, tau_L (what the plant applied over the last
                 period, after torque_limit), F_d, T_d, the measurement x_meas .. omega_meas,
                 and diag_<name> for each of the controller's diagnostics
-    parameters  the plant's (fmu_build.variables, same ranges; x0, y0, phi0 replaced by
+    parameters  the plant's (fmu_build.plant_variables, same ranges; x0, y0, phi0 replaced by
                 offset_x, offset_y, offset_phi from the reference start, as the master sets
                 them), torque_limit, coupling (0 Gauss-Seidel, 1 Jacobi with one step of delay),
                 sensor.encoder_cpr, sensor.delay_steps, and controller.<p>, reference.<p>,
@@ -40,8 +40,8 @@ from pathlib import Path
 import fmpy
 
 from . import build as plant_build
-from . import native
-from . import variables as V
+from . import sampled_fmu
+from . import plant_variables as V
 from .build import BuildError, compile_shared
 from .sampled import Param, Port, SampledModel
 
@@ -164,7 +164,7 @@ def table(model):
 
 
 def as_sampled(model):
-    """The table as a SampledModel (no inputs), for native.py's XML writers."""
+    """The table as a SampledModel (no inputs), for sampled_fmu.py's XML writers."""
     outs, params = table(model)
     return SampledModel(model_identifier=model.model_identifier, description=model.description,
                         kind="sampled", period=model.period, inputs=(), outputs=outs,
@@ -176,11 +176,11 @@ def check_model(model):
     """Refuse a ClosedLoopModel the builder cannot turn into a valid FMU (BuildError)."""
     if not isinstance(model, ClosedLoopModel):
         raise BuildError(f"model = {type(model).__name__} is out of range; allowed: a ClosedLoopModel")
-    if not native.IDENT.match(model.model_identifier):
+    if not sampled_fmu.IDENT.match(model.model_identifier):
         raise BuildError(f"model_identifier = {model.model_identifier!r} is out of range; allowed: a C identifier")
     ctrl, ref, dist = model.controller, model.reference, model.disturbance
-    native.check_model(ctrl)
-    native.check_model(ref)
+    sampled_fmu.check_model(ctrl)
+    sampled_fmu.check_model(ref)
     if ctrl.kind != "sampled" or [p.name for p in ctrl.inputs] != ["x", "y", "phi", "v", "omega", *_REF_OUT]:
         raise BuildError("controller: allowed: a sampled model with the inputs x, y, phi, v, omega and the reference")
     if [p.name for p in ctrl.outputs[:2]] != ["tau_R", "tau_L"]:
@@ -190,7 +190,7 @@ def check_model(model):
     if ref.kind != "source" or tuple(p.name for p in ref.outputs) != _REF_OUT:
         raise BuildError(f"reference: allowed: a source with the outputs {', '.join(_REF_OUT)}")
     if dist is not None:
-        native.check_model(dist)
+        sampled_fmu.check_model(dist)
         if dist.kind != "source" or [p.name for p in dist.outputs] != ["F_d", "T_d"]:
             raise BuildError("disturbance: allowed: a source with the outputs F_d, T_d, or None")
     outs, params = table(model)
@@ -199,9 +199,9 @@ def check_model(model):
     if dup:
         raise BuildError(f"variable names {dup} are used twice")
     for p in params:
-        if not native.in_range(p, float(p.start)) or (p.integer and float(p.start) != int(p.start)):
+        if not sampled_fmu.in_range(p, float(p.start)) or (p.integer and float(p.start) != int(p.start)):
             raise BuildError(f"parameter {p.name}: start {p.start!r} is out of its own range; allowed: "
-                             f"{native.describe(p)}")
+                             f"{sampled_fmu.describe(p)}")
 
 
 # ---- C generation ----
@@ -209,11 +209,11 @@ def check_model(model):
 def generate_casadi(model):
     """(C text of the four functions, {name: (sz_arg, sz_res, sz_iw, sz_w)})."""
     import casadi as ca
-    fs = [native.dense(model.controller.init, "cl_ctrl_init"),
-          native.dense(model.controller.step, "cl_ctrl_step"),
-          native.dense(model.reference.step, "cl_ref_step")]
+    fs = [sampled_fmu.dense(model.controller.init, "cl_ctrl_init"),
+          sampled_fmu.dense(model.controller.step, "cl_ctrl_step"),
+          sampled_fmu.dense(model.reference.step, "cl_ref_step")]
     if model.disturbance is not None:
-        fs.append(native.dense(model.disturbance.step, "cl_dist_step"))
+        fs.append(sampled_fmu.dense(model.disturbance.step, "cl_dist_step"))
     cg = ca.CodeGenerator(GENERATED, {"with_header": False, "casadi_real": "double",
                                       "casadi_int": "long long int"})
     for f in fs:
@@ -223,7 +223,7 @@ def generate_casadi(model):
     if includes - {"math.h"}:
         raise BuildError(f"CasADi's generated C includes {sorted(includes)}; allowed: math.h only")
     sizes = {f.name(): (f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w()) for f in fs}
-    return "/* Generated by fmu_build/closed_loop.py with CasADi's code generator: do not edit. */\n" + text, sizes
+    return "/* Generated by fmu_build/loop_fmu.py with CasADi's code generator: do not edit. */\n" + text, sizes
 
 
 def _c_ident(name):
@@ -233,13 +233,13 @@ def _c_ident(name):
 def generate_header(model, guid, sizes):
     """Text of the closed loop's model_vars.h (the sampled layer's tables + the loop's)."""
     sm = as_sampled(model)
-    text = native.generate_header(
+    text = sampled_fmu.generate_header(
         dataclasses.replace(sm, kind="sampled"), guid,
         {"sm_init": (1, 1, 0, 0), "sm_step": (1, 1, 0, 0)})
-    reals, ints = native.layout(sm)
+    reals, ints = sampled_fmu.layout(sm)
     allv = reals + ints
     vr = {v.name: i for i, (v, _) in enumerate(allv)}
-    L = ["", "/* ---- the closed loop (fmu_build/closed_loop.py) ---- */", "#define MODEL_STEP_MULTIPLES 1"]
+    L = ["", "/* ---- the closed loop (fmu_build/loop_fmu.py) ---- */", "#define MODEL_STEP_MULTIPLES 1"]
     plant_vr = {v.name: i for i, v in enumerate(V.VARIABLES)}
     L.append(f"#define PLANT_N_REALS {len(V.REALS)}")
     L += [f"#define PVR_{v.name} {plant_vr[v.name]}" for v in V.REALS]
@@ -293,7 +293,7 @@ def generate_header(model, guid, sizes):
         off += n
     L.append("")
     if "#define N_DISCRETE 0\n" not in text:
-        raise BuildError("native.generate_header no longer writes N_DISCRETE 0 for a model without states")
+        raise BuildError("sampled_fmu.generate_header no longer writes N_DISCRETE 0 for a model without states")
     text = text.replace("#define N_DISCRETE 0\n", f"#define N_DISCRETE {off}\n")
     return text.replace("\n#endif\n", "\n" + "\n".join(L) + "\n#endif\n")
 
@@ -356,13 +356,13 @@ def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc"):
         (src / PLANT_HEADER).write_text(plant_build.generate_header(plant_build.plant_guid()))
         files = sources(fmi_version)
         if fmi_version == 2:
-            xml = native.model_description_fmi2(sm, g, files)
+            xml = sampled_fmu.model_description_fmi2(sm, g, files)
             platform = fmpy.platform
         else:
-            xml = native.model_description_fmi3(sm, g)
-            (src / "buildDescription.xml").write_text(native.build_description_fmi3(sm, files))
+            xml = sampled_fmu.model_description_fmi3(sm, g)
+            (src / "buildDescription.xml").write_text(sampled_fmu.build_description_fmi3(sm, files))
             platform = fmpy.platform_tuple
-        xml = xml.replace('generationTool="nwmr-cosim fmu_build.native"', 'generationTool="nwmr-cosim fmu_build.closed_loop"')
+        xml = xml.replace('generationTool="nwmr-cosim fmu_build.sampled_fmu"', 'generationTool="nwmr-cosim fmu_build.loop_fmu"')
         # outputs depend on nothing the importer sets while stepping; says the loop's coupling
         (root / "modelDescription.xml").write_text(xml)
         bindir = root / "binaries" / platform

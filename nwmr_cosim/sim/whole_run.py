@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-import fmu_build.closed_loop
-from fmu_build.closed_loop import generate_casadi, guid
+import fmu_build.loop_fmu
+from fmu_build.loop_fmu import generate_casadi, guid
 
 from ..core.errors import FMUError
 from ..export import codegen
@@ -32,7 +32,7 @@ from ..export.closed_loop import loop_model, loop_values, source_values, support
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.log import format_message
 from ..scenario.scenario import run_gains
-from . import native
+from . import native_controllers
 from .master import OUTPUTS, STIFF_HINT, assemble_result, state_blew_up
 from .sensors import SensorModel
 
@@ -100,8 +100,8 @@ def _fmu_for(sc, ctrl_name, fmi_version):
         casadi_c, _ = generate_casadi(model)
         key = guid(model, casadi_c).strip("{}")[:18]
         # beside the controller FMUs; through the module attribute: the tests replace the builder
-        path = native.build_cached(model, key, int(fmi_version), lambda m, p, v:
-                                   fmu_build.closed_loop.build_closed_loop_fmu(m, p, fmi_version=v))
+        path = native_controllers.build_cached(model, key, int(fmi_version), lambda m, p, v:
+                                   fmu_build.loop_fmu.build_closed_loop_fmu(m, p, fmi_version=v))
         _BUILT[skey] = path
         return path
 
@@ -252,7 +252,7 @@ def run_native(sc, ctrl_name, fmi_version=2):
 
 def prepare_all(scenarios, fmi_version=2):
     """Build (or find) every native FMU the scenarios' runs need, in this process, before
-    workers fork (so they do not race to build): the controller FMUs (``native.prepare``) and
+    workers fork (so they do not race to build): the controller FMUs (``native_controllers.prepare``) and
     the whole-run closed-loop FMUs.
 
     Parameters
@@ -263,9 +263,9 @@ def prepare_all(scenarios, fmi_version=2):
     Returns
     -------
     dict
-        {controller: controller FMU path (str)}, as ``native.prepare``.
+        {controller: controller FMU path (str)}, as ``native_controllers.prepare``.
     """
-    out = native.prepare(scenarios, fmi_version)
+    out = native_controllers.prepare(scenarios, fmi_version)
     for sc in scenarios:
         for c in sc.controllers:
             prepare(sc, c, fmi_version)
