@@ -1,7 +1,7 @@
 /* (L) of bench/bench_closed_loop.py: the limit of the master's native loop. A plain C program
  * (libc, libdl, libm) that dlopens the native plant FMU and the native controller FMU (FMI 2,
  * both extracted) and runs the closed loop calling their FMI functions directly, with the
- * master's coupling and the master's calls (loop.ClosedLoop with FMUController): per step the
+ * master's coupling and the master's calls (sim.engine.LoopEngine with FMUController): per step the
  * plant state check, the controller's set-real of its 12 inputs, doStep(t_n, h) and get-real of
  * all its outputs, then the plant's set-real of tau_R, tau_L, F_d, T_d, doStep(t_n, h) and
  * get-real of all its outputs. No disturbance, no sensor, no torque limit (the offset run).

@@ -5,7 +5,7 @@ rebuilds them elsewhere).
     python -m fmu_build -o DIR
 
 Steps: generate `model_vars.h` and the modelDescription.xml of each FMI version from
-`variables.py`, compile the sources with the system C compiler against the FMI headers that
+`plant_variables.py`, compile the sources with the system C compiler against the FMI headers that
 fmpy ships, zip. The GUID / instantiation token is a hash of everything that goes into the
 binary, so a changed model never passes for the old one.
 """
@@ -95,7 +95,7 @@ def generate_header(guid):
         + ", ".join("1" if v.derivative_of else "0" for v in reals) + "};",
         "static const double REAL_START[N_REALS] = {" + ", ".join(_c_double(v.start) for v in reals) + "};",
         "static const int INTEGER_START[N_INTEGERS] = {" + ", ".join(str(int(v.start)) for v in ints) + "};",
-        "/* the inclusive valid range of each parameter (variables.py, min / max; NAN: none) */",
+        "/* the inclusive valid range of each parameter (plant_variables.py, min / max; NAN: none) */",
         "static const double VAR_MIN[N_REALS + N_INTEGERS] = {" + ", ".join(_c_double(v.min) for v in V.VARIABLES) + "};",
         "static const double VAR_MAX[N_REALS + N_INTEGERS] = {" + ", ".join(_c_double(v.max) for v in V.VARIABLES) + "};",
         "static const char *const VAR_UNITS[N_REALS + N_INTEGERS] = {"

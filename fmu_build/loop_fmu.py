@@ -24,7 +24,8 @@ Variable table (value references: outputs, Real parameters, Integer parameters, 
                 tunable gains stay tunable; reference and disturbance parameters are fixed; the
                 sources' time_grid is not exposed: the loop's clock t0 + n h is exact)
 
-fmu_build never imports nwmr_cosim: nwmr_cosim.closed_loop_fmu makes the SampledModels.
+fmu_build never imports nwmr_cosim: nwmr_cosim.export.codegen traces the SampledModels and
+nwmr_cosim.export.closed_loop assembles the ClosedLoopModel (nwmr_cosim.sim.whole_run runs it).
 """
 
 import dataclasses

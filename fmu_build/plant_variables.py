@@ -161,7 +161,7 @@ RANGES = {v.name: (v.min, v.max) for v in VARIABLES if v.causality == "parameter
 for _name, (_lo, _hi) in RANGES.items():
     _start = BY_NAME[_name].start
     if _lo is None or _hi is None or not _lo <= _start <= _hi:
-        raise AssertionError(f"variables.py: parameter {_name} needs an inclusive range holding its start")
+        raise AssertionError(f"plant_variables.py: parameter {_name} needs an inclusive range holding its start")
 
 
 def range_text(name):

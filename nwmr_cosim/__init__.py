@@ -23,7 +23,7 @@ processes and for the pythonfmu FMUs that ship parts of the package. See docs/py
 
 import importlib
 
-__version__ = "0.1.0"
+from .core.version import __version__
 
 # public name -> (module, attribute): the one table of the front door
 _API = {

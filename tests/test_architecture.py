@@ -8,12 +8,21 @@ lazy names), must obey four rules:
    layer table (one row per package: a package imports only packages of lower layers);
 3. an import inside a function is kept only for a heavy optional dependency (HEAVY) or with a
    one-line reason in a comment on its line;
-4. no module imports another module's `_private` name.
+4. no module imports another module's `_private` name, nor reads a private attribute it does
+   not define itself (``plant._vars``: an object another module made), unless the line says
+   why (a third-party library's private API);
+5. no two modules share a file name (``__init__``/``__main__`` aside), so a file's name says
+   which job it is;
+6. no module imports a package root (``import nwmr_cosim``, ``from .. import __version__``):
+   that arrow goes up through the front door;
+7. no public name of ``nc`` is the name of a top-level module or subpackage of ``nwmr_cosim``
+   (``nc.sweep`` the function and ``nwmr_cosim.sweep`` the package would share one attribute).
 
 Each rule has a test that it fails on a planted violation.
 """
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -29,6 +38,13 @@ HEAVY = {"casadi", "matplotlib", "dask", "distributed", "pythonfmu", "libcosimpy
 SHIPPED = ("nwmr_cosim", "export", "templates")   # copied into pythonfmu FMUs, never imported
 
 
+@functools.cache
+def _parse(source):
+    # each module is parsed once per session; the rules only read the trees
+    return ast.parse(source)
+
+
+@functools.cache
 def _modules():
     """{dotted name: path} of every module of the packages (package __init__ as the package)."""
     mods = {}
@@ -68,7 +84,7 @@ def imports_of(mod, is_package, source, mods):
     """Every import of module `mod` (its source text): dicts with the package modules it
     reaches (`deps`), its top-level external module (`external`), the names it imports,
     whether it sits inside a function, its line and that line's comment."""
-    tree = ast.parse(source)
+    tree = _parse(source)
     lines = source.splitlines()
     inside = set()
     for fn in ast.walk(tree):
@@ -98,10 +114,15 @@ def imports_of(mod, is_package, source, mods):
     return out
 
 
-def _all_imports():
+@functools.cache
+def _all_imports_cached():
     mods = _modules()
     return {m: imports_of(m, p.name == "__init__.py", p.read_text(encoding="utf-8"), mods)
             for m, p in mods.items()}
+
+
+def _all_imports():
+    return {m: [dict(i) for i in imps] for m, imps in _all_imports_cached().items()}
 
 
 def import_graph(imports=None):
@@ -204,7 +225,7 @@ def private_attributes(mod, is_package, source, mods):
     """`alias._name` where alias is a package module this module imported (``import
     fmu_build.sampled_fmu``, ``from . import native``): the same reach into another module's
     private names as an import of them."""
-    tree = ast.parse(source)
+    tree = _parse(source)
     aliases = {}
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -238,6 +259,72 @@ def private_attributes(mod, is_package, source, mods):
         if full in mods and full != mod:
             bad.append(f"{mod}:{node.lineno} uses {node.attr} of {full}")
     return bad
+
+
+def foreign_private_reads(mod, source):
+    """`expr._name` where expr is not self / cls and this module never binds `_name` (no def,
+    class, assignment, argument or import of it): a private attribute of an object another
+    module made. A comment on the line is the reason that keeps it (a library's private API)."""
+    tree = _parse(source)
+    lines = source.splitlines()
+    owned = set()
+    for n in ast.walk(tree):
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            owned.add(n.name)
+        elif isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
+            owned.add(n.id)
+        elif isinstance(n, ast.Attribute) and isinstance(n.ctx, (ast.Store, ast.Del)):
+            owned.add(n.attr)
+        elif isinstance(n, ast.arg):
+            owned.add(n.arg)
+        elif isinstance(n, ast.alias):
+            owned.add(n.asname or n.name.split(".")[0])
+    bad = []
+    for n in ast.walk(tree):
+        if not (isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")):
+            continue
+        if isinstance(n.value, ast.Name) and n.value.id in ("self", "cls"):
+            continue
+        if n.attr in owned or lines[n.lineno - 1].partition("#")[2].strip():
+            continue
+        bad.append(f"{mod}:{n.lineno} reads {ast.unparse(n)}")
+    return sorted(set(bad))
+
+
+def shared_file_names(paths):
+    """{file name: [paths]} of the module files that share a name (``__init__``/``__main__``
+    aside)."""
+    by = {}
+    for p in paths:
+        if p.name not in ("__init__.py", "__main__.py"):
+            by.setdefault(p.name, []).append(p.relative_to(ROOT).as_posix())
+    return {k: sorted(v) for k, v in sorted(by.items()) if len(v) > 1}
+
+
+def root_imports(mod, is_package, source, mods):
+    """Import statements of `mod` that reach a package root itself (``import nwmr_cosim``,
+    ``from nwmr_cosim import __version__``, ``from .. import x`` where x is no module), not
+    one of its modules. (A string naming the package, as importlib.resources' anchor of the
+    package data, imports none of its names.)"""
+    bad = []
+    for node in ast.walk(_parse(source)):
+        if isinstance(node, ast.Import):
+            hits = [a.name for a in node.names if a.name in PACKAGES]
+        elif isinstance(node, ast.ImportFrom):
+            targets, names = _resolve(mod, is_package, node)
+            if targets[0] not in PACKAGES:
+                continue
+            hits = [f"{targets[0]}.{n}" for n, full in zip(names, targets[1:]) if full not in mods]
+        else:
+            continue
+        bad += [f"{mod}:{node.lineno} imports {h} (a package root)" for h in hits]
+    return bad
+
+
+def names_that_are_modules(public, mods):
+    """Public names of the front door that equal a top-level module or subpackage of it."""
+    tops = {m.split(".")[1] for m in mods if m.startswith("nwmr_cosim.")}
+    return sorted(set(public) & tops)
 
 
 def private_imports(imports):
@@ -282,6 +369,57 @@ def test_no_module_imports_a_private_name_of_another():
     assert sorted(b for m, p in mods.items()
                   for b in private_attributes(m, p.name == "__init__.py", p.read_text(encoding="utf-8"),
                                               mods)) == []
+
+
+def test_no_module_reads_a_private_attribute_it_does_not_define():
+    assert sorted(b for m, p in _modules().items()
+                  for b in foreign_private_reads(m, p.read_text(encoding="utf-8"))) == []
+
+
+def test_no_two_modules_share_a_file_name():
+    paths = [p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")]
+    assert len(paths) > 50
+    assert shared_file_names(paths) == {}
+
+
+def test_no_module_imports_a_package_root():
+    mods = _modules()
+    assert sorted(b for m, p in mods.items() if m not in PACKAGES
+                  for b in root_imports(m, p.name == "__init__.py", p.read_text(encoding="utf-8"),
+                                        mods)) == []
+
+
+def test_no_public_name_is_a_module_of_the_package():
+    import nwmr_cosim as nc
+    assert names_that_are_modules(nc.__all__, _modules()) == []
+
+
+def unlisted_modules(text, mods):
+    """Modules of nwmr_cosim / fmu_build whose file name the page's tree (the block from
+    ``nwmr_cosim/`` to the layer table) does not name, and the folders it does not name."""
+    tree = text[text.index("    nwmr_cosim/\n"):text.index("## Packages by layer")]
+    words = set(re.findall(r"[\w.]+", tree))
+    out = []
+    for m in mods:
+        parts = m.split(".")
+        if len(parts) > 1 and parts[-1] != "__main__" and not {parts[-1], parts[-1] + ".py"} & words:
+            out.append(m)
+    return sorted(out)
+
+
+def test_the_page_names_every_module():
+    assert unlisted_modules(PAGE.read_text(encoding="utf-8"), _modules()) == []
+    assert unlisted_modules("    nwmr_cosim/\n  sim/ engine runner\n## Packages by layer",
+                            ["nwmr_cosim.sim", "nwmr_cosim.sim.engine", "nwmr_cosim.sim.loop"]) == [
+        "nwmr_cosim.sim.loop"]
+
+
+def test_the_version_has_one_value():
+    import tomllib
+    import nwmr_cosim as nc
+    from nwmr_cosim.core.version import __version__
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    assert nc.__version__ == __version__ == project["version"]
 
 
 @pytest.mark.slow
@@ -355,6 +493,42 @@ def test_a_planted_private_import_is_found():
     assert sorted(private_attributes("nwmr_cosim.sim.runner", False, src, _modules())) == [
         "nwmr_cosim.sim.runner:3 uses _guid of fmu_build.build",
         "nwmr_cosim.sim.runner:3 uses _tmp of nwmr_cosim.core.io"]
+
+
+def test_a_planted_foreign_private_read_is_found():
+    src = ("class A:\n    def __init__(self):\n        self._mine = 1\n"
+           "def f(plant, owner, a):\n    v = plant._vars['m0']\n    owner._log_message(3)\n"
+           "    os._exit(0)  # the child must not run the parent's atexit handlers\n"
+           "    return a._mine, self._x\n")
+    assert foreign_private_reads("nwmr_cosim.x", src) == [
+        "nwmr_cosim.x:5 reads plant._vars", "nwmr_cosim.x:6 reads owner._log_message"]
+
+
+def test_planted_shared_file_names_are_found():
+    paths = [ROOT / "nwmr_cosim" / "sim" / "report.py", ROOT / "nwmr_cosim" / "paper" / "report.py",
+             ROOT / "nwmr_cosim" / "sim" / "__init__.py", ROOT / "nwmr_cosim" / "paper" / "__init__.py",
+             ROOT / "fmu_build" / "__main__.py", ROOT / "nwmr_cosim" / "__main__.py",
+             ROOT / "nwmr_cosim" / "api.py"]
+    assert shared_file_names(paths) == {"report.py": ["nwmr_cosim/paper/report.py",
+                                                      "nwmr_cosim/sim/report.py"]}
+
+
+def test_planted_root_imports_are_found():
+    mods = _modules()
+    src = ("import nwmr_cosim\nimport nwmr_cosim.core.io\nfrom nwmr_cosim import __version__\n"
+           "from .. import core, __version__\nfrom ..core import io\nimport fmu_build\n"
+           "from . import runner\n")
+    assert root_imports("nwmr_cosim.sim.x", False, src, mods) == [
+        "nwmr_cosim.sim.x:1 imports nwmr_cosim (a package root)",
+        "nwmr_cosim.sim.x:3 imports nwmr_cosim.__version__ (a package root)",
+        "nwmr_cosim.sim.x:4 imports nwmr_cosim.__version__ (a package root)",
+        "nwmr_cosim.sim.x:6 imports fmu_build (a package root)"]
+
+
+def test_a_planted_public_name_that_is_a_module_is_found():
+    mods = _modules()
+    assert names_that_are_modules(["run", "sweep", "claims", "montecarlo", "Scenario"], mods) == [
+        "claims", "montecarlo"]
 
 
 @pytest.mark.slow

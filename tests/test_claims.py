@@ -21,15 +21,16 @@ def _point(doc, period, varrho, sensing):
 
 def _paper_claims(outdir):
     """The claims exactly as `paper`'s report.md computes them, from its files."""
+    from nwmr_cosim.laws import paper_claims
     from nwmr_cosim.paper import tables as report
     metrics = json.loads((outdir / "metrics.json").read_text())
     extra = json.loads((outdir / "metrics_extra.json").read_text())
-    return metrics, report.evaluate_claims(metrics, report.load_paper_tables(),
-                                           report._comparable(extra), report._failed_runs(extra))
+    return metrics, paper_claims.evaluate_claims(metrics, paper_claims.load_paper_tables(),
+                                                 report._comparable(extra), report._failed_runs(extra))
 
 
 def _best_other_minus_afnt(ctrls, comp, key):
-    """Independent of report._check_min: the margin in one experiment, not-settled = inf."""
+    """Independent of paper_claims.check_min: the margin in one experiment, not-settled = inf."""
     val = {c: (math.inf if b[comp][key] is None else b[comp][key]) for c, b in ctrls.items()}
     best = min(v for c, v in val.items() if c != "AFNTSMDC")
     return best - val["AFNTSMDC"]
@@ -81,7 +82,7 @@ def test_paper_point_equals_paper(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_two_point_grid_equals_run(tmp_path):
-    from nwmr_cosim.paper import tables as report
+    from nwmr_cosim.laws import paper_claims as report
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_scenario
     from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.scenario.scenario import save_scenario
@@ -158,7 +159,7 @@ def test_resume_after_losing_part_of_the_store(uninterrupted, tmp_path):
 
 
 def test_margin_definition_on_synthetic_numbers():
-    from nwmr_cosim.paper.tables import _check_min
+    from nwmr_cosim.laws.paper_claims import check_min as _check_min
 
     def blk(rms, st):
         return {k: {"rms": rms, "max": rms, "settling_time": st} for k in ("x_e", "y_e", "phi_e")}

@@ -78,7 +78,7 @@ def _blk(v, st):
 
 def test_a_tie_within_the_resolution_does_not_count_as_a_win():
     from nwmr_cosim.laws.metrics import compare, resolution
-    from nwmr_cosim.paper.tables import dominance, evaluate_claims, load_paper_tables
+    from nwmr_cosim.laws.paper_claims import dominance, evaluate_claims, load_paper_tables
     paper = load_paper_tables()
     res = resolution(0.01)
     r = res["m"]
@@ -100,7 +100,7 @@ def test_a_tie_within_the_resolution_does_not_count_as_a_win():
 
 def test_the_paper_dominance_counts_equal_a_direct_count_of_its_tables():
     from nwmr_cosim.laws.metrics import resolution
-    from nwmr_cosim.paper.tables import load_paper_tables, paper_dominance
+    from nwmr_cosim.laws.paper_claims import load_paper_tables, paper_dominance
     paper = load_paper_tables()
     res = resolution(0.01)
     for e in EXPS:
@@ -121,7 +121,7 @@ def test_the_paper_dominance_counts_equal_a_direct_count_of_its_tables():
 def test_the_band_dimension_gives_the_verdicts_of_run_with_the_band_in_the_scenario(tmp_path):
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_scenario
     from nwmr_cosim.claims.map import run_claims
-    from nwmr_cosim.paper import tables as report
+    from nwmr_cosim.laws import paper_claims as report
     from nwmr_cosim.scenario.scenario import save_scenario
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.04,), sensing=("exact",), bands=(0.5, 2.0)).validate()
     outcome = run_claims(grid, tmp_path / "claims", workers=0, progress=False, figures=False)

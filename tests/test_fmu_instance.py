@@ -366,7 +366,7 @@ def test_raw_status_check_names_call_time_and_log():
     from nwmr_cosim.fmi.plant import bundled_fmu
     with fmu_instance.open_fmu(bundled_fmu(2), "cs", "plant") as inst:
         inst.initialize(0.0, None, {})
-        inst._log_message(3, b"cat", b"hello from the FMU")
+        inst.log_message(3, b"cat", b"hello from the FMU")
         with pytest.raises(FMUError, match=r"fmi2DoStep returned error at t = 1\.25 s: .*hello from the FMU"):
             inst.check("fmi2DoStep", 3, 1.25)
         inst.check("fmi2DoStep", 1, 0.0)          # Warning passes

@@ -179,7 +179,7 @@ def test_claims_name_a_failed_run_and_skip_shortened_experiments():
     """evaluate_claims on synthetic metrics: a failed AFNTSMDC is shown as failed (not as
     'not settled') and loses; a claim on an experiment not run as in the paper is not
     evaluated; the verdicts follow the numbers."""
-    from nwmr_cosim.paper.tables import evaluate_claims, load_paper_tables
+    from nwmr_cosim.laws.paper_claims import evaluate_claims, load_paper_tables
     paper = load_paper_tables()
 
     def blk(v, s):

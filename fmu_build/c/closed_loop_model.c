@@ -5,7 +5,7 @@
  * fmu_build/loop_fmu.py.
  *
  * One loop period from t_n = t0 + n h (h = the controller's period parameter; n counted, never
- * accumulated), exactly one iteration of nwmr_cosim.loop.ClosedLoop (the master):
+ * accumulated), exactly one iteration of nwmr_cosim.sim.engine.LoopEngine (the master):
  *
  *   plant state check (|x + y + phi + v + omega| < 1e12)
  *   -> sensor stage at t_n (encoder quantisation and odometry, a delay of 0 or 1 sample)
@@ -36,7 +36,7 @@
 #define CL_TWO_PI (2.0 * CL_PI)
 #define DIVERGED 1e12
 
-/* what ended a period early (nwmr_closed_loop_run's codes; nwmr_cosim/closed_loop_fmu.py) */
+/* what ended a period early (nwmr_closed_loop_run's codes; nwmr_cosim/sim/whole_run.py) */
 enum { CL_OK = 0, CL_DIVERGED = 1, CL_TORQUE = 2, CL_CONTROLLER = 3, CL_PLANT = 4 };
 
 int CTRL_INIT(const double **arg, double **res, long long int *iw, double *w, int mem);
@@ -275,7 +275,7 @@ int model_sampled_step(double *R, const int *I, double *X, double t0, double t, 
     return 0;
 }
 
-/* A whole run in one call, for nwmr_cosim.closed_loop_fmu: from a freshly initialised instance
+/* A whole run in one call, for nwmr_cosim.sim.whole_run: from a freshly initialised instance
  * (FMI 2 component or FMI 3 instance, in step mode at sample 0), up to n_steps periods, every
  * recorded value written into the master's arrays (C order):
  *   T[N+1] t_n;  Y[(N+1) x N_PLANT_OUT] plant outputs at t_n (row 0: at t0);
@@ -283,7 +283,7 @@ int model_sampled_step(double *R, const int *I, double *X, double t0, double t, 
  *   outputs of sample n;  M[(N+1) x 5] or NULL: the measurement at t_n (the last row for the
  *   record);  REF[(N+1) x 7] or NULL: the reference at t_n;  noise[(N+1) x 5] or NULL: added to the measurement (the master's samples).
  * info[0..3] = n_done (rows 0..n_done of Y are valid), rows (samples whose command went out, as
- * loop.ClosedLoop), the code (CL_*) and the sample where the run ended. Returns the code, or -1
+ * sim.engine.LoopEngine), the code (CL_*) and the sample where the run ended. Returns the code, or -1
  * for a call the instance is not ready for (msg says why). A run that ends early leaves the
  * instance in the error state, as a failed doStep does. */
 __attribute__((visibility("default")))

@@ -43,7 +43,7 @@ static double friction(const double *R, double w, double *dfdw) {
 
 #define CHECK(cond, ...) do { if (!(cond)) { snprintf(msg, len, __VA_ARGS__); return 1; } } while (0)
 
-/* Each parameter against its inclusive range of the variable table (variables.py -> VAR_MIN /
+/* Each parameter against its inclusive range of the variable table (plant_variables.py -> VAR_MIN /
  * VAR_MAX in the generated model_vars.h, the same numbers as the XML min/max and the scenario
  * ranges), then the cross-parameter checks. */
 int model_check_parameters(const double *R, const int *I, char *msg, size_t len) {

@@ -419,7 +419,7 @@ def loop_metrics(loop, omega=None):
 # sweep
 # --------------------------------------------------------------------------------------------
 def _criterion(plant, fm, fI, pi, sampled, pm_min, kind):
-    m0, I0 = plant._vars["m0"].start, plant._vars["I0"].start
+    m0, I0 = plant.variables["m0"].start, plant.variables["I0"].start
     m0, I0 = float(m0), float(I0)
     # the mass / inertia scaled through m0, I0: dm, dI are a payload, >= 0 (fmu_build/plant_variables.py)
     pl = plant_models({"m0": fm * m0, "I0": fI * I0}, kind=kind, plant=plant,

@@ -104,6 +104,13 @@ class PlantME:
     parameters : dict or None
         FMU parameter values (SI units), e.g. ``{"dm": 3.6, "dI": 0.01}``.
 
+    Attributes
+    ----------
+    variables : dict
+        {name: fmpy ModelVariable} of the FMU's modelDescription (start values, causality).
+    state_names : list of str
+        The continuous states in the FMU's order.
+
     Examples
     --------
     >>> with PlantME(parameters={"dm": 3.6, "dI": 0.01}) as p:      # doctest: +SKIP
@@ -120,9 +127,9 @@ class PlantME:
             raise UserError(f"FMU {self.fmu} does not support model exchange")
         if not self.md.modelExchange.providesDirectionalDerivative:
             raise UserError(f"FMU {self.fmu} does not provide directional derivatives")
-        self._vars = {v.name: v for v in self.md.modelVariables}
+        self.variables = {v.name: v for v in self.md.modelVariables}
         self.state_names = [d.variable.derivative.name for d in self.md.derivatives]
-        self._state_vr = [self._vars[n].valueReference for n in self.state_names]
+        self._state_vr = [self.variables[n].valueReference for n in self.state_names]
         self._der_vr = [d.variable.valueReference for d in self.md.derivatives]
         self.nx = len(self.state_names)
         self._inst = open_fmu(self.fmu, "me", "plant_me", model_description=self.md)
@@ -146,7 +153,7 @@ class PlantME:
         """Reset the instance, set parameters (dict name -> value, SI; each with the setter of
         its type in the modelDescription) and initialise."""
         for name in parameters:
-            v = self._vars.get(name)
+            v = self.variables.get(name)
             if v is None or v.causality != "parameter":
                 allowed = ", ".join(x.name for x in self.md.modelVariables if x.causality == "parameter")
                 raise UserError(f"unknown plant parameter {name!r}; allowed: {allowed}")
@@ -178,7 +185,7 @@ class PlantME:
     def vr(self, name):
         """Value reference of a variable, by name."""
         try:
-            return self._vars[name].valueReference
+            return self.variables[name].valueReference
         except KeyError:
             raise UserError(f"unknown plant variable {name!r}") from None
 

@@ -13,9 +13,7 @@ from dataclasses import dataclass
 from ..core.errors import UserError
 from ..core.io import json_safe
 from ..fmi.plant import fmu_digest
-from ..paper.tables import (
-    PAPER_CONTROLLERS,
-)
+from ..laws.paper_claims import PAPER_CONTROLLERS
 from ..paper.study import PAPER_EXPERIMENTS
 from ..scenario.scenario import builtin, scenario_to_dict
 from ..sim.native_controllers import check_backend

@@ -13,8 +13,8 @@ points that differ only in varrho); sensing "exact" gives the controllers the pl
 `encoder_cpr` counts per wheel revolution (default ENCODER_CPR = 2048, stated in every output:
 the paper's Maxon encoders are not specified further).
 
-Every claim is evaluated at every point by ``report.evaluate_claims``, the code `paper` uses,
-with its margin (``report._claim_check``): the best other controller's value minus AFNTSMDC's,
+Every claim is evaluated at every point by ``laws.paper_claims.evaluate_claims``, the code `paper` uses,
+with its margin (``laws.paper_claims.claim_check``): the best other controller's value minus AFNTSMDC's,
 in the metric's SI unit, over the claim's experiments the smallest; within the point's
 resolution (``laws.metrics.resolution``: one encoder count, one sample) it is a tie, which does
 not hold. Each point is evaluated under both readings ("paper": the disturbance RMS over the

@@ -15,7 +15,7 @@ import math
 
 from ..core.io import json_safe
 from ..laws.metrics import RESOLUTION_DEFINITION, settling_block
-from ..paper.tables import (
+from ..laws.paper_claims import (
     CLAIM_SPECS,
     PAPER_CONTROLLERS,
     READING_TEXT,
@@ -95,9 +95,9 @@ def evaluate_grid(grid, jobs, records):
         settling_by_band, dominance, status, claims, variants}] where experiments is metrics.json's
         {experiment: {"controllers": {controller: block}}}, window_reading the all-window
         blocks {experiment: {controller: block}} where they differ, claims is
-        ``report.evaluate_claims``'s list extended with id and unit under the paper's reading
+        ``laws.paper_claims.evaluate_claims``'s list extended with id and unit under the paper's reading
         at band factor 1, and variants {(reading, band factor): claims} every reading and
-        band factor (``grid.band_factors``); dominance ``report.dominance`` per experiment
+        band factor (``grid.band_factors``); dominance ``laws.paper_claims.dominance`` per experiment
         (the paper's reading, band factor 1).
     """
     paper = load_paper_tables()

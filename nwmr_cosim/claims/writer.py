@@ -12,15 +12,15 @@ import sys
 
 from ..core.io import atomic_write_json, atomic_write_text
 from ..laws.metrics import DEFAULT_BANDS, RESOLUTION_DEFINITION, SETTLING_DEFINITION
-from ..paper.tables import (
+from ..laws.paper_claims import (
     PAPER_RESOLUTION,
     READING_TEXT,
     READINGS,
     evaluate_claims,
     load_paper_tables,
     paper_dominance,
-    reading_pins,
 )
+from ..paper.tables import reading_pins
 from ..paper.study import PAPER_EXPERIMENTS
 from .defaults import PAPER_POINT, format_margin
 from .heatmaps import heat_maps
@@ -190,7 +190,7 @@ def write_markdown(path, grid, points, info, figures=()):
         L += [f"**Run length {grid.duration:g} s instead of the paper's**: the claims are about "
               "the paper's 20 s runs and are not evaluated.", ""]
     L += ["How to read it: each claim is checked at each point with the code of `nwmr-cosim "
-          "paper` (`report.evaluate_claims`). ✓ holds, = ties within the resolution (so does "
+          "paper` (`laws.paper_claims.evaluate_claims`). ✓ holds, = ties within the resolution (so does "
           "not hold: \"smallest\" does not hold by a tie), ✗ does not hold, ? not evaluated. The "
           "margin is the best other controller's value minus AFNTSMDC's on the claim's metric, "
           "the smallest over the claim's experiments: positive by how much AFNTSMDC leads, "

@@ -254,7 +254,17 @@ class FMUInstance:
         self._instantiate()
 
     # -- log -----------------------------------------------------------------------------------
-    def _log_message(self, status, category, message):
+    def log_message(self, status, category, message):
+        """Keep one message of the FMU (the sink ``fmi.log`` routes this instance's FMI 2
+        messages to; FMI 3 instances call it from their own callback).
+
+        Parameters
+        ----------
+        status : int
+            FMI status of the message (0 OK ... 4 Fatal).
+        category, message : bytes or str
+            As the FMU passed them.
+        """
         self._log.append(fmi2_log.format_message(status, category, message))
         self.n_messages += 1
 
@@ -491,7 +501,7 @@ class FMI3Instance(FMUInstance):
         def log(env, status, category, message):
             owner = ref()
             if owner is not None:
-                owner._log_message(status, category, message)
+                owner.log_message(status, category, message)
 
         name = "fmi3InstantiateCoSimulation" if self.kind == "cs" else "fmi3InstantiateModelExchange"
         self.call(name, lambda: fmu.instantiate(loggingOn=self.logging_on, logMessage=log))

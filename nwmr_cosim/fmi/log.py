@@ -5,7 +5,7 @@ process: whichever callback was registered last receives every FMI 2 instance's 
 a freed callback object crashes the process at the next message from any instance. So there
 is exactly one Python logger here, created once and never freed; it routes each message by
 the instance's componentEnvironment (a key into a table of weak references) to its owner's
-``_log_message(status, category, message)``. Every FMI 2 instance this package creates gets
+``log_message(status, category, message)``. Every FMI 2 instance this package creates gets
 its callbacks from ``callbacks(owner)``; none registers a logger of its own.
 
 Examples
@@ -35,7 +35,7 @@ def _route(env, instance, status, category, message):
     ref = _SINKS.get(env or 0)
     owner = ref() if ref is not None else None
     if owner is not None:
-        owner._log_message(status, category, message)
+        owner.log_message(status, category, message)
 
 
 def _logger():

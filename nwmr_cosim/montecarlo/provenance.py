@@ -5,7 +5,7 @@ A worker started from another checkout (an edited gain default, an edited plant 
 joins the scheduler computes other numbers under the same config; nothing in the task or its
 result would show it. So each worker proves, before it runs anything, that its identity
 
-    {"version": nwmr_cosim.__version__,
+    {"version": core.version.__version__,
      "code":    sha256 of every .py, .c and .h file of the nwmr_cosim and fmu_build packages
                 it imports (relative path, size and bytes; __pycache__ left out),
      "plant":   plant.fmu_digest of the plant FMU it will load (the bundled plant's source
@@ -34,10 +34,11 @@ import os
 import socket
 import threading
 from pathlib import Path
-import fmu_build
-import nwmr_cosim
+
+import fmu_build.build
 
 from ..core.errors import EnvironmentFailure
+from ..core.version import __version__, package_dir
 from ..fmi.plant import fmu_digest
 
 __all__ = ["identity", "digest", "code_digest", "checked_call", "check_result", "check_workers",
@@ -50,7 +51,7 @@ _PLANT = {}                 # (pid, fmu, stat) -> plant digest
 
 
 def _package_dirs():
-    return [Path(nwmr_cosim.__file__).resolve().parent, Path(fmu_build.__file__).resolve().parent]
+    return [package_dir(), Path(fmu_build.build.__file__).resolve().parent]
 
 
 def code_digest():
@@ -109,7 +110,7 @@ def identity(fmu=None):
     dict
         {"version", "code", "plant"} (see the module docstring).
     """
-    return {"version": nwmr_cosim.__version__, "code": code_digest(),
+    return {"version": __version__, "code": code_digest(),
             "plant": _plant_digest(None if fmu is None else str(fmu))}
 
 
@@ -251,7 +252,7 @@ def check_workers(client, fmu, mine, timeout, what="sweep"):
     """
     try:
         # Client.run has no timeout of its own; its coroutine under client.sync has
-        answers = client.sync(client._run, identity, fmu, on_error="return",
+        answers = client.sync(client._run, identity, fmu, on_error="return",  # dask's Client._run: see above
                               callback_timeout=timeout)
     except Exception:  # noqa: BLE001 - a timeout, a scheduler gone: the per-task check decides
         return
