@@ -17,6 +17,7 @@ NWMR-COSIM-INCOMPLETE.txt) that the next command into DIR completes before anyth
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import json
@@ -24,6 +25,7 @@ import os
 import shutil
 import signal
 import threading
+import weakref
 from pathlib import Path
 
 from .errors import EnvironmentFailure, UserError
@@ -39,9 +41,29 @@ INCOMPLETE_FILE = "NWMR-COSIM-INCOMPLETE.txt"
 _RESERVED = (".", "..", LOCK_FILE, MANIFEST_FILE, STAGING_DIR, INCOMPLETE_FILE)
 
 
+_HELD = weakref.WeakSet()        # the output_locks this process holds
+
+
+def _drop_inherited_locks():
+    """In a forked child: close the inherited descriptors of the output locks. The lock stays
+    the parent's (flock: released when every descriptor of it is closed), and a child that
+    outlives its killed parent never keeps DIR locked (issue 28 item 1)."""
+    for lock in list(_HELD):
+        if lock.fh is not None:
+            with contextlib.suppress(OSError):
+                lock.fh.close()
+            lock.fh = None
+    _HELD.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_drop_inherited_locks)
+
+
 class output_lock:
     """An exclusive lock on DIR/.nwmr-cosim.lock (flock; released when the process ends, even
-    on kill -9): two commands never write into one output directory at the same time.
+    on kill -9, and never held by a forked child): two commands never write into one output
+    directory at the same time.
 
     Parameters
     ----------
@@ -73,10 +95,14 @@ class output_lock:
             self.fh.close()
             raise UserError(f"another nwmr-cosim command is writing into '{self.path.parent}'; "
                             f"wait for it to end or give {self.what} another output directory") from None
+        _HELD.add(self)
         return self
 
     def __exit__(self, *exc):
-        self.fh.close()          # releases the lock
+        _HELD.discard(self)
+        if self.fh is not None:
+            self.fh.close()      # releases the lock
+            self.fh = None
 
 
 def owned_outputs(out):

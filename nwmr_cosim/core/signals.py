@@ -17,11 +17,22 @@ Ctrl-C or SIGTERM the parent asks the child to stop (SIGTERM: its ``finally`` bl
 partial files and kill its gcc), gives it STOP_GRACE seconds, then kills the child's whole
 process group, removes the private TMPDIR with whatever was left in it, and raises
 KeyboardInterrupt (the CLI's one line, exit 130).
+
+Children die with their parent (issue 28 items 1, 3): a kill -9 of a command never leaves a
+forked worker running (a `paper` run worker blocked on its result pipe held the output
+directory's lock for half an hour; an export's child finished and wrote its FMU over a later
+export's). ``die_with_parent`` asks the kernel for a signal when the parent dies (Linux
+``prctl(PR_SET_PDEATHSIG)``; elsewhere a thread that polls the parent's pid), and exits at once
+if the parent is already gone. SIGHUP (a closed terminal) is handled like SIGTERM.
+
+Temporary folders carry their owner's pid (``pid_tempdir``): a process killed with kill -9
+cannot remove its own, so the next one removes those of dead pids (``remove_stale_tempdirs``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import pickle
 import shutil
@@ -33,9 +44,12 @@ import time
 
 from .errors import EnvironmentFailure
 
-__all__ = ["STOP_GRACE", "run_stoppable", "sigterm_as_interrupt", "raise_if_interrupted"]
+__all__ = ["STOP_GRACE", "run_stoppable", "sigterm_as_interrupt", "raise_if_interrupted",
+           "die_with_parent", "pid_alive", "pid_tempdir", "remove_stale_tempdirs", "JOB_PREFIX"]
 
 STOP_GRACE = 1.0        # s a child has to stop on its own before its process group is killed
+JOB_PREFIX = "nwmr_job_"   # run_stoppable's private TMPDIR: nwmr_job_<pid>-<random>
+_PR_SET_PDEATHSIG = 1
 _IN_CHILD = False
 
 # the signal received while a sigterm_as_interrupt is active (outermost one resets it)
@@ -58,12 +72,13 @@ def raise_if_interrupted():
 
 
 class sigterm_as_interrupt:
-    """Context manager: while active, SIGTERM raises KeyboardInterrupt in the main thread, and
-    both SIGTERM and SIGINT are recorded for `raise_if_interrupted`. SIGINT keeps Python's
-    behaviour (KeyboardInterrupt), and stays ignored when it was (a job started with `&`)."""
+    """Context manager: while active, SIGTERM (and SIGHUP, a closed terminal: issue 28 item 3)
+    raises KeyboardInterrupt in the main thread, and SIGTERM, SIGHUP and SIGINT are recorded for
+    `raise_if_interrupted`. SIGINT keeps Python's behaviour (KeyboardInterrupt), and SIGINT and
+    SIGHUP stay ignored when they were (a job started with `&`, `nohup`)."""
 
     def __enter__(self):
-        self.old = self.old_int = None
+        self.old = self.old_int = self.old_hup = None
         self.pid = os.getpid()
         self.armed = threading.current_thread() is threading.main_thread()
         if self.armed:
@@ -73,6 +88,8 @@ class sigterm_as_interrupt:
             self.old = signal.signal(signal.SIGTERM, self._raise)
             if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
                 self.old_int = signal.signal(signal.SIGINT, self._interrupt)
+            if hasattr(signal, "SIGHUP") and signal.getsignal(signal.SIGHUP) is signal.SIG_DFL:
+                self.old_hup = signal.signal(signal.SIGHUP, self._raise)
         return self
 
     def _interrupt(self, signum, frame):
@@ -84,17 +101,19 @@ class sigterm_as_interrupt:
         if os.getpid() != self.pid:
             # a forked worker (multiprocessing pool) inherited the handler: its parent ends it
             # with SIGTERM (Pool.terminate); die as a worker would, without a traceback
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            os.kill(os.getpid(), signal.SIGTERM)
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
             return
-        _STATE["signal"] = signum
-        raise _Terminated("terminated (SIGTERM)")
+        _STATE["signal"] = signal.SIGTERM      # SIGHUP: the same stop
+        raise _Terminated(f"terminated ({signal.Signals(signum).name})")
 
     def __exit__(self, *exc):
         if self.old is not None:
             signal.signal(signal.SIGTERM, self.old)
         if self.old_int is not None:
             signal.signal(signal.SIGINT, self.old_int)
+        if self.old_hup is not None:
+            signal.signal(signal.SIGHUP, self.old_hup)
         if self.armed:
             _STATE["depth"] -= 1
             if _STATE["depth"] == 0:
@@ -130,8 +149,111 @@ def _stop_child(pid):
             pass
 
 
-def _child(r, w, tmp, fn, args, kwargs):
-    """The forked child: run fn, send ("ok", value) or ("err", exception) down the pipe."""
+# ---- children that die with their parent; temporaries of dead pids ----------------------------
+
+def pid_alive(pid):
+    """Whether a process `pid` exists (a zombie counts: its parent has not reaped it yet)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:          # EPERM: someone else's live process
+        return True
+    return True
+
+
+def _pdeathsig(sig):
+    """prctl(PR_SET_PDEATHSIG, sig) on Linux; False where it is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent, on_death, period=0.1):
+    """A daemon thread that calls on_death() once `parent` is no longer this process's parent
+    (it died: the child was handed to init or a subreaper)."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period)
+        on_death()
+    threading.Thread(target=watch, name="nwmr-parent-watch", daemon=True).start()
+
+
+def die_with_parent(parent, sig=signal.SIGKILL, watch=False):
+    """In a forked child: receive `sig` when the parent `parent` (its pid, taken before the
+    fork) dies, kill -9 included; exit at once if it is already gone (the race between the
+    fork and this call).
+
+    Parameters
+    ----------
+    parent : int
+        The parent's pid, read in the parent before the fork (os.getppid() in the child would
+        already be init's if the parent died before this call).
+    sig : signal.Signals
+        SIGKILL (a worker with nothing to clean up: its temporaries carry its pid, see
+        `remove_stale_tempdirs`) or SIGTERM (a child whose ``finally`` blocks clean up).
+    watch : bool
+        Also start a thread that polls the parent (the signal can be held by native code;
+        where prctl is missing it is the only way): it sends `sig` to this process.
+    """
+    ok = _pdeathsig(sig)
+    if os.getppid() != parent:
+        os._exit(1)             # the parent is gone already: nobody wants the result
+    if watch or not ok:
+        _watch_parent(parent, lambda: os.kill(os.getpid(), sig))
+
+
+def pid_tempdir(prefix, dir=None):
+    """mkdtemp named ``<prefix><pid>-<random>``: what `remove_stale_tempdirs` can tell apart.
+
+    Parameters
+    ----------
+    prefix : str
+    dir : path or None
+        The parent folder (None: tempfile.gettempdir()).
+
+    Returns
+    -------
+    str
+    """
+    return tempfile.mkdtemp(prefix=f"{prefix}{os.getpid()}-", dir=dir)
+
+
+def remove_stale_tempdirs(prefix, dir=None):
+    """Remove the `pid_tempdir` folders of `prefix` whose process no longer exists (killed
+    with kill -9, by the OOM killer: it could not remove them itself).
+
+    Returns
+    -------
+    list of str
+        The names removed.
+    """
+    tmp = dir or tempfile.gettempdir()
+    try:
+        names = os.listdir(tmp)
+    except OSError:
+        return []
+    removed = []
+    for name in names:
+        if not name.startswith(prefix):
+            continue
+        pid = name[len(prefix):].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
+            shutil.rmtree(os.path.join(tmp, name), ignore_errors=True)
+            removed.append(name)
+    return removed
+
+
+def _child(r, w, parent, tmp, fn, args, kwargs):
+    """The forked child: run fn, send ("ok", value) or ("err", exception) down the pipe. When
+    the parent dies (kill -9, SIGHUP of a terminal) the child gets SIGTERM (its ``finally``
+    blocks kill its gcc and remove partial files); if that does not end it within STOP_GRACE
+    (native code holding the signal) its watcher removes the private TMPDIR and kills its
+    process group. It never writes a result its parent will not take."""
     global _IN_CHILD
     code = 0
     try:
@@ -140,19 +262,37 @@ def _child(r, w, tmp, fn, args, kwargs):
         _IN_CHILD = True
         signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent decides, by SIGTERM
         signal.signal(signal.SIGTERM, _raise_terminated)
+        if hasattr(signal, "SIGHUP"):
+            signal.signal(signal.SIGHUP, _raise_terminated)
+
+        def orphaned():
+            if not deathsig:
+                os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(STOP_GRACE)
+            shutil.rmtree(tmp, ignore_errors=True)
+            os.killpg(os.getpgid(0), signal.SIGKILL)
+
+        deathsig = _pdeathsig(signal.SIGTERM)
+        if os.getppid() != parent:
+            os._exit(1)
+        _watch_parent(parent, orphaned, period=0.05)
         os.environ["TMPDIR"] = tmp                          # gcc's temporaries too
         tempfile.tempdir = tmp
         try:
             out = ("ok", fn(*args, **kwargs))
         except BaseException as exc:  # noqa: BLE001 - sent to the parent, raised there
             out = ("err", exc)
-        try:
-            data = pickle.dumps(out)
-        except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
-            data = pickle.dumps(("err", RuntimeError(f"{type(out[1]).__name__}: {out[1]}")))
-        view = memoryview(data)
-        while view:
-            view = view[os.write(w, view):]
+        if os.getppid() != parent:
+            code = 1                  # nobody reads: the private TMPDIR is ours to remove
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            try:
+                data = pickle.dumps(out)
+            except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
+                data = pickle.dumps(("err", RuntimeError(f"{type(out[1]).__name__}: {out[1]}")))
+            view = memoryview(data)
+            while view:       # the parent reads until EOF; dead, the write fails (EPIPE)
+                view = view[os.write(w, view):]
     except BaseException:  # noqa: BLE001 - nothing may escape a forked child
         code = 1
     finally:
@@ -163,7 +303,12 @@ def _child(r, w, tmp, fn, args, kwargs):
 
 
 def _raise_terminated(signum, frame):
-    raise _Terminated("terminated (SIGTERM)")
+    # once: a second SIGTERM (the parent's stop after its death signal) must not cut the
+    # cleanup of the first short; the parent's SIGKILL of the group is the backstop
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    raise _Terminated(f"terminated ({signal.Signals(signum).name})")
 
 
 def run_stoppable(fn, *args, **kwargs):
@@ -183,7 +328,7 @@ def run_stoppable(fn, *args, **kwargs):
     Raises
     ------
     KeyboardInterrupt
-        On Ctrl-C or SIGTERM: the child's process group is gone and its TMPDIR removed.
+        On Ctrl-C, SIGTERM or SIGHUP: the child's process group is gone and its TMPDIR removed.
     EnvironmentFailure
         The child died without an answer (a crash in native code, the OOM killer).
     """
@@ -193,13 +338,15 @@ def run_stoppable(fn, *args, **kwargs):
         # thread, so its exports always take the child)
         with sigterm_as_interrupt():
             return fn(*args, **kwargs)
-    tmp = tempfile.mkdtemp(prefix="nwmr_job_")
+    remove_stale_tempdirs(JOB_PREFIX)       # of exports killed with kill -9 before
+    tmp = pid_tempdir(JOB_PREFIX)
     try:
         with sigterm_as_interrupt():
             r, w = os.pipe()
+            parent = os.getpid()
             pid = os.fork()
             if pid == 0:
-                _child(r, w, tmp, fn, args, kwargs)
+                _child(r, w, parent, tmp, fn, args, kwargs)
             os.close(w)
             try:
                 try:

@@ -45,13 +45,13 @@ import ctypes
 import multiprocessing.util as mpu
 import os
 import shutil
-import tempfile
 import threading
 import weakref
 
 from fmpy import extract, fmi2, fmi3, read_model_description
 
 from ..core.errors import FMUError, UserError
+from ..core.signals import pid_tempdir, remove_stale_tempdirs
 from . import log as fmi2_log
 
 __all__ = ["FMUInstance", "FMI2Instance", "FMI3Instance", "open_fmu", "read_description",
@@ -76,32 +76,12 @@ def _key(path):
     return (os.path.realpath(path), st.st_size, st.st_mtime_ns)
 
 
-def _pid_alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:          # EPERM: someone else's live process
-        return True
-    return True
-
-
 def _sweep_stale():
     """Remove extraction directories of processes that no longer exist (killed workers)."""
     if _SWEPT:
         return
     _SWEPT.append(True)
-    tmp = tempfile.gettempdir()
-    try:
-        names = os.listdir(tmp)
-    except OSError:
-        return
-    for name in names:
-        if not name.startswith(_PREFIX):
-            continue
-        pid = name[len(_PREFIX):].split("-", 1)[0]
-        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-            shutil.rmtree(os.path.join(tmp, name), ignore_errors=True)
+    remove_stale_tempdirs(_PREFIX)
 
 
 def _extract(path, private=False):
@@ -115,7 +95,7 @@ def _extract(path, private=False):
             entry[1] += 1
             return entry[0], key
         # new, or removed behind our back (a temp cleaner): extract again into the same place
-        d = entry[0] if entry is not None else tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}-")
+        d = entry[0] if entry is not None else pid_tempdir(_PREFIX)
         try:
             os.makedirs(d, exist_ok=True)
             extract(path, unzipdir=d)

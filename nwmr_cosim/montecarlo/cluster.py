@@ -10,6 +10,7 @@ address; EnvironmentFailure: exit 1 for a cluster that cannot do the work).
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import socket
 import subprocess
@@ -244,11 +245,19 @@ class sigint_ignored:
                 raise KeyboardInterrupt
 
 
+_SENTINEL = ("import os, sys, time\n"
+             "end = time.monotonic() + 3600\n"
+             "while os.getppid() == int(sys.argv[1]) and time.monotonic() < end:\n"
+             "    time.sleep(0.2)\n")
+
+
 def _sentinel():
     """A child in this process group whose only job is to die of SIGINT (None if none starts)."""
     try:
         # sys.executable, not `sleep`: present wherever this runs; -S -I: no site, no user code
-        return subprocess.Popen([sys.executable, "-S", "-I", "-c", "import time; time.sleep(3600)"],
+        # it ends with its parent too (a kill -9 of the command must leave no process behind;
+        # issue 28): it polls its parent's pid, given as its argument, for at most an hour
+        return subprocess.Popen([sys.executable, "-S", "-I", "-c", _SENTINEL, str(os.getpid())],
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, close_fds=True)
     except OSError:

@@ -22,7 +22,7 @@ from multiprocessing.connection import wait
 from ..core.errors import EnvironmentFailure, UserError
 from ..core.io import atomic_write_csv, ensure_output_dir
 from ..core.outputs import output_lock, staged_outputs
-from ..core.signals import sigterm_as_interrupt
+from ..core.signals import die_with_parent, sigterm_as_interrupt
 from ..laws.metrics import COMPONENTS
 from ..scenario.scenario import builtin, load_scenario
 from ..sim import runner
@@ -55,8 +55,12 @@ make_run_objects = runner.make_run_objects
 run_one = runner.run_one
 
 
-def _worker_init(fmu, fmi_version, names, backend="python"):
+def _worker_init(fmu, fmi_version, names, backend="python", parent=None):
     global _WORKER_KEY, _WORKER_BACKEND
+    if parent is not None:
+        # a kill -9 of the command must not leave this worker blocked on its result pipe (the
+        # other workers hold its read end: no EPIPE), holding the output lock (issue 28 item 1)
+        die_with_parent(parent)
     _WORKER_KEY = (fmu, fmi_version, names)      # read by _worker_run (fork or spawn)
     _WORKER_BACKEND = backend
     runner.master_for(fmu, fmi_version, names)
@@ -153,7 +157,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
             report(*fut.result())
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(path, fmi_version, names, backend)) as ex:
+                             initargs=(path, fmi_version, names, backend, os.getpid())) as ex:
         futures = [ex.submit(_worker_run, j) for j in jobs]
         for f in futures:
             f.add_done_callback(done)
@@ -242,8 +246,9 @@ def _groups(kinds, nproc):
     return groups + [common]
 
 
-def _job_child(jobs, dispenser, p, conn):
+def _job_child(jobs, dispenser, p, conn, parent):
     """A forked job process: take jobs until none is left, send (i, ok, path or exception)."""
+    die_with_parent(parent)           # never outlives a killed command (issue 28 item 1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     while (i := dispenser.take(p)) is not None:
@@ -281,7 +286,8 @@ def _parallel(jobs, workers, kinds=None):
     try:
         for p in range(1, nproc):
             r, w = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_job_child, args=(jobs, dispenser, p, w), daemon=True)
+            proc = ctx.Process(target=_job_child, args=(jobs, dispenser, p, w, os.getpid()),
+                               daemon=True)
             proc.start()
             w.close()
             children.append((proc, r))
