@@ -2,12 +2,14 @@
 NWMRPlant-fmi3.fmu (each model exchange + co-simulation, with `sources/` so `fmpy compile`
 rebuilds them elsewhere).
 
-    python -m fmu_build -o DIR
+    python -m fmu_build -o DIR [--platforms x86_64-linux,x86_64-windows,aarch64-linux]
 
 Steps: generate `model_vars.h` and the modelDescription.xml of each FMI version from
-`variables.py`, compile the sources with the system C compiler against the FMI headers that
-fmpy ships, zip. The GUID / instantiation token is a hash of everything that goes into the
-binary, so a changed model never passes for the old one.
+`plant_variables.py`, compile the sources against the FMI headers that fmpy ships for every
+platform at once (`compile_binaries`: the one native build of the plant, the sampled-model
+FMUs and the closed loop; this machine's gcc and the cross compilers), zip. The GUID /
+instantiation token is a hash of everything that goes into the binary, so a changed model
+never passes for the old one.
 """
 
 import argparse
@@ -18,8 +20,10 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 import uuid
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -211,59 +215,295 @@ def plant_guid():
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "nwmr-cosim:" + source_digest())) + "}"
 
 
-def compile_shared(src_dir, files, out_lib, what, cc="gcc", warnings=(), file_warnings=None):
-    """Compile files (names in src_dir) into the shared library out_lib with gcc, -lm only.
+# ---- platforms: one home for every native build (plant, sampled models, closed loop) ----
+
+@dataclass(frozen=True)
+class Platform:
+    """One binary platform an FMU can carry.
+
+    Attributes
+    ----------
+    name : str
+        The FMI 3 platform tuple, also the folder of FMI 3 binaries.
+    fmi2_folder : str
+        The folder of FMI 2 binaries. FMI 2 names only x86 platforms; for aarch64 Linux the
+        FMUs use the FMI 3 tuple ``aarch64-linux`` (what FMI Library looks in for a non-x86 FMI 2
+        platform): fmpy 0.3.32 (``fmpy.platform``) and the Reference FMUs' fmusim
+        (``FMI_PLATFORM`` = system + bits) look in ``linux64`` on aarch64 too, a folder that
+        already holds the x86_64 binary, so on aarch64 the FMI 3 FMU is the one to use with
+        them (docs/export.md, "Platforms").
+    cross_cc : str
+        The cross compiler used when this machine is another platform.
+    package : str
+        The Debian package(s) providing it, for the one line that says it is missing.
+    suffix : str
+        The shared library's file suffix.
+    glibc : str or None
+        The glibc version node libm's functions are bound to (the oldest the platform has), so
+        the binary loads on glibc 2.17 and later; None: not a glibc platform.
+    """
+    name: str
+    fmi2_folder: str
+    cross_cc: str
+    package: str
+    suffix: str
+    glibc: str | None
+
+    def folder(self, fmi_version):
+        return self.name if fmi_version == 3 else self.fmi2_folder
+
+
+PLATFORMS = (
+    Platform("x86_64-linux", "linux64", "x86_64-linux-gnu-gcc", "gcc-x86-64-linux-gnu", ".so", "GLIBC_2.2.5"),
+    Platform("x86_64-windows", "win64", "x86_64-w64-mingw32-gcc", "gcc-mingw-w64-x86-64", ".dll", None),
+    Platform("aarch64-linux", "aarch64-linux", "aarch64-linux-gnu-gcc",
+             "gcc-aarch64-linux-gnu and libc6-dev-arm64-cross", ".so", "GLIBC_2.17"),
+)
+BY_NAME = {p.name: p for p in PLATFORMS}
+HOST = fmpy.platform_tuple
+PLATFORMS_ENV = "NWMR_COSIM_PLATFORMS"
+# libm's functions that got a new symbol version after glibc 2.17 (2.27: the float ones, 2.29:
+# exp, exp2, log, log2, pow without the SVID error wrapper). The old version is the same code
+# behind a wrapper that only differs for results that overflow or are NaN (errno, matherr);
+# tests/test_platforms.py checks the two give the same bits on this machine.
+GLIBC_PINNED = ("exp", "exp2", "log", "log2", "pow", "expf", "exp2f", "logf", "log2f", "powf")
+
+
+class PlatformError(BuildError):
+    """A platform name that is not one of PLATFORMS (the caller's mistake, not the machine's)."""
+
+
+def compiler_for(platform, cc="gcc"):
+    """The C compiler command for `platform` on this machine: `cc` for the host, else the cross
+    compiler."""
+    return cc if platform.name == HOST else platform.cross_cc
+
+
+def missing_line(platform, cc="gcc"):
+    """The one line saying a platform cannot be built here, naming its Debian package."""
+    return (f"platform {platform.name}: its compiler {compiler_for(platform, cc)} is not installed "
+            f"(Debian: apt-get install {platform.package})")
+
+
+def _names(platforms):
+    if isinstance(platforms, str):
+        platforms = [s for s in platforms.replace(",", " ").split()]
+    names = list(dict.fromkeys(str(p) for p in platforms))
+    bad = [n for n in names if n not in BY_NAME]
+    if bad or not names:
+        raise PlatformError(f"platforms = {', '.join(bad) or 'none'} unknown; allowed: one or more of "
+                            f"{', '.join(BY_NAME)}, or 'host' (this machine's, {HOST})")
+    return names
+
+
+def resolve_platforms(platforms=None, cc="gcc", report=None):
+    """The platforms one build produces, in PLATFORMS order.
+
+    Parameters
+    ----------
+    platforms : None, "host", str or iterable of str
+        None: ``$NWMR_COSIM_PLATFORMS`` if set, else every platform whose compiler is installed
+        (each one left out is reported: one line naming it and its Debian package); "host": this
+        machine's only; else names of PLATFORMS ("x86_64-linux,aarch64-linux" or a list), each of
+        which must have its compiler.
+    cc : str
+        The host's C compiler.
+    report : callable or None
+        Called with each line about a platform left out (default: print to stderr).
+
+    Returns
+    -------
+    tuple of str
+
+    Raises
+    ------
+    PlatformError
+        An unknown name. BuildError: a named platform whose compiler is missing.
+    """
+    if platforms is None and os.environ.get(PLATFORMS_ENV):
+        platforms = os.environ[PLATFORMS_ENV]
+    if isinstance(platforms, str) and platforms.strip() == "host":
+        platforms = [HOST]
+    if platforms is None:
+        have = []
+        for p in PLATFORMS:
+            if shutil.which(compiler_for(p, cc)) or p.name == HOST:   # the host's: fails loudly below
+                have.append(p.name)
+            else:
+                (report or (lambda line: print(f"nwmr-cosim: {line}; the FMU goes without it",
+                                               file=sys.stderr)))(missing_line(p, cc))
+        return tuple(have)
+    names = _names(platforms)
+    for n in names:
+        if n != HOST and not shutil.which(compiler_for(BY_NAME[n], cc)):
+            raise BuildError(missing_line(BY_NAME[n], cc))
+    return tuple(p.name for p in PLATFORMS if p.name in names)
+
+
+def platform_key(platforms):
+    """A file-name-safe key of a resolved platform set (part of every build cache's key)."""
+    return "+".join(platforms)
+
+
+def _glibc_pins(platform):
+    return "".join(f'__asm__(".symver {f},{f}@{platform.glibc}");\n' for f in GLIBC_PINNED)
+
+
+def compile_binaries(src_dir, files, root, model_identifier, fmi_version, what, platforms=None,
+                     cc="gcc", warnings=(), file_warnings=None, pin_glibc=True):
+    """Compile `files` (names in src_dir) into ``root/binaries/<folder>/<model_identifier><suffix>``
+    for each platform, all platforms at once, and list them in ``root/documentation/platforms.txt``.
 
     ISO C99 with -pedantic -Wall -Wextra -Werror: the sources must build on any C99 compiler
     (buildDescription.xml declares C99), so a GNU extension fails the build here first.
-    The FMI headers mark the API functions for export; everything else stays hidden.
-    `what` names the build in the error ("the FMI 2 plant"); `warnings` adds flags after
-    -Wall -Wextra for every file; `file_warnings` {file: flags} for one file only (CasADi's
-    generated code has unused parameters: -Wno-unused-parameter for that file and no other).
-    Each file is compiled to its own object (its own flags), then all are linked.
+    The FMI headers mark the API functions for export; everything else stays hidden
+    (-fvisibility=hidden; on Windows only what is marked dllexport is exported). Linked with -lm
+    only (on Windows -static-libgcc: the DLL then needs only KERNEL32 and msvcrt). On glibc
+    platforms libm's functions are bound to their oldest version (a header given with -include,
+    not part of sources/), so no binary needs more than glibc 2.17.
+
+    Each platform's build is one sequence (each file to its own object with its own flags,
+    then the link); the sequences of all platforms run at the same time as child processes.
+
+    Parameters
+    ----------
+    src_dir : Path
+    files : list of str
+    root : Path
+        The FMU's tree.
+    model_identifier : str
+    fmi_version : {2, 3}
+    what : str
+        Names the build in an error ("the FMI 2 plant").
+    platforms : see resolve_platforms
+    cc : str
+        The host's C compiler.
+    warnings : tuple of str
+        Flags after -Wall -Wextra for every file.
+    file_warnings : dict
+        {file: flags} for one file only (CasADi's generated code has unused parameters).
+    pin_glibc : bool
+        False only to compare pinned and unpinned builds (tests).
+
+    Returns
+    -------
+    tuple of str
+        The platforms built.
     """
-    base = [cc, "-std=c99", "-pedantic", "-O2", "-fPIC", "-Wall", "-Wextra", *warnings, "-Werror",
-            "-fvisibility=hidden", f"-I{fmi_headers()}", f"-I{src_dir}"]
+    missing = []
+    names = resolve_platforms(platforms, cc, report=missing.append)
+    for line in missing:
+        print(f"nwmr-cosim: {line}; {model_identifier} goes without it", file=sys.stderr)
     file_warnings = file_warnings or {}
-    with tempfile.TemporaryDirectory(prefix="nwmr_cc_") as objdir:
-        objs = []
-        for f in files:
-            obj = str(Path(objdir) / (Path(f).stem + ".o"))
-            _run_cc(base[:7] + list(file_warnings.get(f, ())) + base[7:] + ["-c", str(src_dir / f), "-o", obj],
-                    cc, what, objdir)
-            objs.append(obj)
-        _run_cc([cc, "-shared", "-o", str(out_lib), *objs, "-lm"], cc, what, objdir)
+    root = Path(root)
+    objroot = Path(tempfile.mkdtemp(prefix="nwmr_cc_"))
+    try:
+        jobs = []
+        for name in names:
+            p = BY_NAME[name]
+            compiler = compiler_for(p, cc)
+            objdir = objroot / name
+            objdir.mkdir()
+            pre = []
+            if pin_glibc and p.glibc:
+                (objdir / "glibc_pins.h").write_text(_glibc_pins(p))
+                pre = ["-include", str(objdir / "glibc_pins.h")]
+            base = [compiler, "-std=c99", "-pedantic", "-O2", "-Wall", "-Wextra", *warnings, "-Werror",
+                    *([] if p.suffix == ".dll" else ["-fPIC", "-fvisibility=hidden"]),
+                    f"-I{fmi_headers()}", f"-I{src_dir}", *pre]
+            cmds, objs = [], []
+            for f in files:
+                obj = str(objdir / (Path(f).stem + ".o"))
+                cmds.append(base[:6] + list(file_warnings.get(f, ())) + base[6:]
+                            + ["-c", str(Path(src_dir) / f), "-o", obj])
+                objs.append(obj)
+            bindir = root / "binaries" / p.folder(fmi_version)
+            bindir.mkdir(parents=True, exist_ok=True)
+            link = [compiler, "-shared", "-o", str(bindir / (model_identifier + p.suffix)), *objs]
+            link += ["-static-libgcc"] if p.suffix == ".dll" else ["-lm"]
+            cmds.append(link)
+            jobs.append((p, compiler, cmds, objdir))
+        _run_parallel(jobs, what)
+    finally:
+        shutil.rmtree(objroot, ignore_errors=True)
+    write_platform_doc(root, model_identifier, fmi_version, names, missing)
+    return names
 
 
-def _run_cc(cmd, cc, what, tmpdir=None):
-    """Run one compiler command. gcc runs in a process group of its own with its temporary
-    files in `tmpdir` (removed with it): on any exception while it runs (Ctrl-C, SIGTERM
-    raised as KeyboardInterrupt) the whole group (gcc, cc1, as, ld) is killed and waited for,
-    so no compiler keeps running, or leaves files in $TMPDIR, after its caller has stopped."""
-    env = dict(os.environ, TMPDIR=str(tmpdir)) if tmpdir is not None else None
-    try:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env=env, process_group=0)
-    except FileNotFoundError:
-        raise BuildError(f"C compiler '{cc}' not found; install gcc (Debian: apt-get install gcc)") from None
-    try:
-        _, err = proc.communicate()
-    except BaseException:
+def write_platform_doc(root, model_identifier, fmi_version, names, missing=()):
+    """``documentation/platforms.txt``: the platforms the FMU holds, and those it does not."""
+    doc = Path(root) / "documentation"
+    doc.mkdir(parents=True, exist_ok=True)
+    lines = [f"{model_identifier}: binaries for these platforms (built by nwmr-cosim):", ""]
+    for n in names:
+        p = BY_NAME[n]
+        lines.append(f"  {n:<16s} binaries/{p.folder(fmi_version)}/{model_identifier}{p.suffix}")
+    if missing:
+        lines += ["", "Not included (compiler not installed where this FMU was built):"]
+        lines += [f"  {line}" for line in missing]
+    lines += ["", "Any other platform: build the binary from sources/ (C99, see "
+              + ("sources/buildDescription.xml" if fmi_version == 3 else "the SourceFiles in modelDescription.xml")
+              + ")."]
+    if fmi_version == 2 and "aarch64-linux" in names:
+        lines += ["FMI 2 has no aarch64 platform name: the aarch64 binary is in binaries/aarch64-linux "
+                  "(FMI Library's name); fmpy and fmusim look in binaries/linux64 on aarch64, so use "
+                  "the FMI 3 FMU there."]
+    (doc / "platforms.txt").write_text("\n".join(lines) + "\n")
+
+
+def _run_parallel(jobs, what):
+    """Run each job's commands in order, all jobs at once. Every compiler runs in a process group
+    of its own with its temporary files in the job's folder: on any exception while they run
+    (a failure of another job, Ctrl-C, SIGTERM raised as KeyboardInterrupt) every group still
+    running (gcc, cc1, as, ld) is killed and waited for, so no compiler keeps running, or leaves
+    files in $TMPDIR, after its caller has stopped. Output goes to files, never to pipes nobody
+    reads while another job is waited for."""
+    queues = [list(cmds) for _, _, cmds, _ in jobs]
+    active = {}
+
+    def start(i):
+        p, compiler, _, objdir = jobs[i]
+        cmd = queues[i].pop(0)
+        err = open(objdir / f"err{len(queues[i])}.txt", "w+")
         try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except OSError:
-            pass
-        proc.wait()
-        raise
-    if proc.returncode != 0:
-        raise BuildError(f"compiling {what} failed:\n{' '.join(cmd)}\n{err}")
+            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=err, stderr=err, text=True,
+                                    env=dict(os.environ, TMPDIR=str(objdir)), process_group=0)
+        except FileNotFoundError:
+            err.close()
+            if p.name == HOST:
+                raise BuildError(f"C compiler '{compiler}' not found; install gcc (Debian: apt-get install gcc)") from None
+            raise BuildError(missing_line(p, compiler)) from None
+        active[i] = (proc, err, cmd)
+
+    try:
+        for i in range(len(jobs)):
+            start(i)
+        while active:
+            done = [i for i, (proc, _, _) in active.items() if proc.poll() is not None]
+            if not done:
+                time.sleep(0.005)
+                continue
+            for i in done:
+                proc, err, cmd = active.pop(i)
+                err.seek(0)
+                text = err.read()
+                err.close()
+                if proc.returncode != 0:
+                    plat = "" if jobs[i][0].name == HOST else f" for {jobs[i][0].name}"
+                    raise BuildError(f"compiling {what}{plat} failed:\n{' '.join(cmd)}\n{text}")
+                if queues[i]:
+                    start(i)
+    finally:
+        for proc, err, _ in active.values():
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except OSError:
+                pass
+            proc.wait()
+            err.close()
 
 
-def _compile(src_dir, fmi_version, out_lib, cc="gcc"):
-    compile_shared(src_dir, SOURCES[fmi_version], out_lib, f"the FMI {fmi_version} plant", cc)
-
-
-def build_fmu(fmi_version, outdir, cc="gcc"):
+def build_fmu(fmi_version, outdir, cc="gcc", platforms=None):
     """Build NWMRPlant-fmi<version>.fmu into outdir and return its path.
 
     Parameters
@@ -273,7 +513,10 @@ def build_fmu(fmi_version, outdir, cc="gcc"):
     outdir : str or pathlib.Path
         Output directory (created if missing).
     cc : str
-        C compiler command.
+        The host's C compiler command.
+    platforms : None, "host", str or iterable of str
+        The binaries it carries (``resolve_platforms``; default: every platform whose
+        compiler is installed).
 
     Returns
     -------
@@ -295,14 +538,11 @@ def build_fmu(fmi_version, outdir, cc="gcc"):
         (src / "model_vars.h").write_text(generate_header(guid))
         if fmi_version == 2:
             (root / "modelDescription.xml").write_text(model_description_fmi2(guid))
-            platform = fmpy.platform
         else:
             (root / "modelDescription.xml").write_text(model_description_fmi3(guid))
             (src / "buildDescription.xml").write_text(build_description_fmi3())
-            platform = fmpy.platform_tuple
-        bindir = root / "binaries" / platform
-        bindir.mkdir(parents=True)
-        _compile(src, fmi_version, bindir / (MODEL_IDENTIFIER + fmpy.sharedLibraryExtension), cc)
+        compile_binaries(src, SOURCES[fmi_version], root, MODEL_IDENTIFIER, fmi_version,
+                         f"the FMI {fmi_version} plant", platforms, cc)
         write_zip_atomically(root, target)
     return target
 
@@ -328,18 +568,22 @@ def write_zip_atomically(root, target):
         raise
 
 
-def build_all(outdir, cc="gcc"):
+def build_all(outdir, cc="gcc", platforms=None):
     """Build both plant FMUs into outdir; return their paths [fmi2, fmi3]."""
-    return [build_fmu(v, outdir, cc) for v in (2, 3)]
+    platforms = resolve_platforms(platforms, cc)     # one report of a missing compiler, not two
+    return [build_fmu(v, outdir, cc, platforms) for v in (2, 3)]
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m fmu_build", description=__doc__.split("\n\n")[0])
     p.add_argument("-o", "--output", default="fmus", help="output directory (default: fmus)")
     p.add_argument("--cc", default=os.environ.get("CC", "gcc"), help="C compiler (default: $CC or gcc)")
+    p.add_argument("--platforms", default=None,
+                   help=f"comma-separated binaries to build: {', '.join(BY_NAME)} or host (default: "
+                        "every platform whose compiler is installed)")
     args = p.parse_args(argv)
     try:
-        for path in build_all(args.output, args.cc):
+        for path in build_all(args.output, args.cc, args.platforms):
             print(path)
     except (BuildError, OSError) as exc:
         print(f"fmu_build: error: {exc}", file=sys.stderr)

@@ -25,7 +25,7 @@ def _lib(name):
 # The commands that build C (CasADi's code generation and gcc) run in a child process that
 # Ctrl-C and SIGTERM always stop (core.signals.run_stoppable: CasADi can swallow a signal).
 def _build_fmu(a):
-    for path in run_stoppable(_lib("nwmr_cosim.fmi.plant").build_fmus, a.output):
+    for path in run_stoppable(_lib("nwmr_cosim.fmi.plant").build_fmus, a.output, a.platforms):
         print(path)
     return 0
 
@@ -53,25 +53,26 @@ def _print_valid(path):
 def _export_controller(a):
     return _print_valid(run_stoppable(_lib("nwmr_cosim.export.fmus").export_controller,
                                       a.name, a.output, backend=a.backend,
-                                      fmi_version=a.fmi_version))
+                                      fmi_version=a.fmi_version, platforms=a.platforms))
 
 
 def _export_reference(a):
     return _print_valid(run_stoppable(_lib("nwmr_cosim.export.fmus").export_reference,
                                       a.name, a.output, backend=a.backend,
-                                      fmi_version=a.fmi_version))
+                                      fmi_version=a.fmi_version, platforms=a.platforms))
 
 
 def _export_ssp(a):
     print(run_stoppable(_lib("nwmr_cosim.export.ssp").export_ssp, a.scenario, a.output,
-                        a.controller, backend=a.backend, fmi_version=a.fmi_version))
+                        a.controller, backend=a.backend, fmi_version=a.fmi_version,
+                        platforms=a.platforms))
     return 0
 
 
 def _export_container(a):
     print(run_stoppable(_lib("nwmr_cosim.export.container").export_container, a.scenario,
                         a.output, a.controller, fmi_version=a.fmi_version, backend=a.backend,
-                        container=a.container, coupling=a.coupling))
+                        container=a.container, coupling=a.coupling, platforms=a.platforms))
     return 0
 
 
@@ -152,10 +153,20 @@ def _add_backend_arg(s):
 def _add_export_args(s, default_version, what=""):
     """--backend and --fmi-version of the export commands."""
     s.add_argument("--backend", choices=("native", "pythonfmu"), default="native",
-                   help="native: C, no Python at the importer (default); pythonfmu: Python "
-                        "inside, FMI 2 only, needs Python and numpy in the importer")
+                   help="native: C, no Python at the importer, Linux, Windows and aarch64 "
+                        "binaries (default); pythonfmu: Python inside, FMI 2 only, Linux only "
+                        "(x86_64-linux), needs Python and numpy in the importer")
     s.add_argument("--fmi-version", type=int, choices=(2, 3), default=default_version,
                    help=f"FMI version {what} (default: {default_version})".replace("  ", " "))
+    _add_platforms_arg(s)
+
+
+def _add_platforms_arg(s):
+    """--platforms of the commands that build native binaries (docs/export.md, "Platforms")."""
+    s.add_argument("--platforms", default=None, metavar="LIST",
+                   help="comma-separated binaries to put in the FMU: x86_64-linux, x86_64-windows, "
+                        "aarch64-linux, or host (default: every platform whose compiler is "
+                        "installed; each one left out is named on stderr)")
 
 
 def _add_tls_args(s):
@@ -188,6 +199,7 @@ def build_parser():
 
     s = sub.add_parser("build-fmu", help="build NWMRPlant-fmi2.fmu and NWMRPlant-fmi3.fmu")
     s.add_argument("-o", "--output", default="fmus", help="output directory (default: fmus)")
+    _add_platforms_arg(s)
 
     s = sub.add_parser("paper", help="reproduce Sect. 4: 3 experiments x 4 controllers")
     s.add_argument("-o", "--output", default="out/paper", help="output directory (default: out/paper)")

@@ -6,10 +6,17 @@ instantiates one of them with its log captured.
         p.step(0.0, 0.01); x, = p.get("x")
 """
 
+import os
 from ctypes import CDLL, c_double
 
 import numpy as np
 import pytest
+
+# Native exports default to every platform whose compiler is installed (issue 26). The suite
+# builds hundreds of FMUs and only tests/test_platforms.py (and the cross-platform runs) read
+# the other platforms' binaries: their builds name the platforms they need, the test of the
+# default removes this variable, and every other build makes this machine's binary only.
+os.environ.setdefault("NWMR_COSIM_PLATFORMS", "host")
 
 
 @pytest.fixture

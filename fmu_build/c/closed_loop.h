@@ -8,6 +8,18 @@
 
 #include <stddef.h>
 
+/* The closed loop's one entry point beyond the FMI functions (nwmr_closed_loop_run) is exported
+ * the way the FMI headers export theirs: dllexport from a Windows DLL (where only what is marked
+ * is exported), default visibility where the build hides everything else (-fvisibility=hidden),
+ * nothing for another compiler. */
+#if defined(_WIN32) || defined(__CYGWIN__)
+#define NWMR_EXPORT __declspec(dllexport)
+#elif defined(__GNUC__) && __GNUC__ >= 4
+#define NWMR_EXPORT __attribute__((visibility("default")))
+#else
+#define NWMR_EXPORT
+#endif
+
 /* Number of Reals of the plant's table (the closed loop checks its own copy against it). */
 int cl_plant_n_reals(void);
 

@@ -286,7 +286,7 @@ int model_sampled_step(double *R, const int *I, double *X, double t0, double t, 
  * loop.ClosedLoop), the code (CL_*) and the sample where the run ended. Returns the code, or -1
  * for a call the instance is not ready for (msg says why). A run that ends early leaves the
  * instance in the error state, as a failed doStep does. */
-__attribute__((visibility("default")))
+NWMR_EXPORT
 int nwmr_closed_loop_run(void *instance, int n_steps, double *T, double *Y, double *U, double *D, double *M,
                          double *REF, const double *noise, int *info, char *msg, size_t len) {
     Instance *inst = (Instance *)instance;

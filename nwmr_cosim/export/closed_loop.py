@@ -27,6 +27,7 @@ from fmu_build.build import BuildError
 from fmu_build.loop_fmu import ClosedLoopModel, build_closed_loop_fmu
 
 from ..core.errors import EnvironmentFailure, UserError
+from ..fmi.plant import check_platforms
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import CONTROLLER_NAMES, load_scenario, run_gains
 from . import codegen
@@ -163,7 +164,7 @@ def _with_starts(model, values):
 
 
 def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3,
-                       coupling="gauss-seidel"):
+                       coupling="gauss-seidel", platforms=None):
     """Write a scenario's closed loop as one native co-simulation FMU.
 
     Parameters
@@ -178,6 +179,9 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     coupling : {"gauss-seidel", "jacobi"}
         The loop's coupling (a parameter of the FMU: 0 / 1); gauss-seidel reproduces
         ``nwmr-cosim run``, jacobi ``sim.delayed.delayed_loop(coupling="container")``.
+    platforms : None, "host", str or iterable of str
+        Its binaries: x86_64-linux, x86_64-windows, aarch64-linux (default: every platform whose
+        compiler is installed; ``fmi.plant.check_platforms``).
 
     Returns
     -------
@@ -185,6 +189,7 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     """
     if fmi_version not in (2, 3):
         raise UserError(f"fmi_version = {fmi_version!r} is not supported; allowed: 2, 3")
+    platforms = check_platforms(platforms)
     controller = str(controller).upper()
     if controller not in CONTROLLER_NAMES:
         raise UserError(f"controller = {controller!r} is unknown; allowed: {', '.join(CONTROLLER_NAMES)}")
@@ -201,7 +206,7 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     model = loop_model(sc, controller, coupling)
     prepare_parent(output)
     try:
-        return build_closed_loop_fmu(model, output, fmi_version=fmi_version)
+        return build_closed_loop_fmu(model, output, fmi_version=fmi_version, platforms=platforms)
     except BuildError as exc:
         first = (str(exc).splitlines() or [""])[0]
         raise EnvironmentFailure(f"building {model.model_identifier} failed: {first}") from None

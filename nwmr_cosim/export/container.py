@@ -133,7 +133,7 @@ def _drop_fmi2_time(xml):
 
 
 def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3,
-                     backend="native", container="native", coupling=None):
+                     backend="native", container="native", coupling=None, platforms=None):
     """Write a scenario's closed loop as one FMU: the project's closed-loop FMU (default) or
     fmpy's container of the component FMUs.
 
@@ -155,6 +155,10 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
         defects are listed in docs/export.md).
     coupling : {"gauss-seidel", "jacobi"} or None
         Of the native closed-loop FMU (default gauss-seidel); fmpy's container is always jacobi.
+    platforms : None, "host", str or iterable of str
+        The binaries of the native closed-loop FMU, or of the native component FMUs inside
+        fmpy's container (default: every platform whose compiler is installed). fmpy's container
+        binary itself exists for x86_64-linux and x86_64-windows (and macOS) only.
 
     Returns
     -------
@@ -167,15 +171,15 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
             raise UserError(f"--backend {backend} needs --container fmpy (the native closed-loop "
                             "FMU compiles every component into one C binary)")
         return export_closed_loop(scenario, output, controller, fmi_version=fmi_version,
-                                  coupling=coupling or "gauss-seidel")
+                                  coupling=coupling or "gauss-seidel", platforms=platforms)
     if coupling not in (None, "jacobi"):
         raise UserError(f"--coupling {coupling} is not available with --container fmpy; allowed: "
                         "jacobi (fmpy's container always couples its FMUs with one step of delay)")
-    return export_fmpy_container(scenario, output, controller, fmi_version, backend)
+    return export_fmpy_container(scenario, output, controller, fmi_version, backend, platforms)
 
 
 def export_fmpy_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_version=3,
-                          backend="native"):
+                          backend="native", platforms=None):
     """Write a scenario's closed loop as fmpy's container FMU of the component FMUs.
 
     Parameters
@@ -191,6 +195,8 @@ def export_fmpy_container(scenario="offset", output=None, controller="AFNTSMDC",
     backend : {"native", "pythonfmu"}
         How reference, controller and disturbance are built (pythonfmu: FMI 2.0 components,
         the importer needs Python 3 and numpy).
+    platforms : None, "host", str or iterable of str
+        The binaries of the native component FMUs (``export.ssp.loop_fmus``).
 
     Returns
     -------
@@ -205,7 +211,7 @@ def export_fmpy_container(scenario="offset", output=None, controller="AFNTSMDC",
     types = _TYPES[fmi_version]
     with tempfile.TemporaryDirectory(prefix="nwmr_container_") as td:
         td = Path(td)
-        files, connections = loop_fmus(sc, cname, params, td, fmi_version, backend)
+        files, connections = loop_fmus(sc, cname, params, td, fmi_version, backend, platforms)
         comps, cvars, units = {}, {}, {}
         for name, path in files.items():
             md = read_model_description(str(path))

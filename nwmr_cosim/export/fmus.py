@@ -19,6 +19,7 @@ from fmpy.validation import validate_fmu
 
 from ..controllers import CONTROLLERS
 from ..core.errors import UserError
+from ..fmi.plant import check_platforms
 from . import native_fmus, pythonfmu
 from .interfaces import (
     controller_config,
@@ -33,7 +34,16 @@ __all__ = ["export_controller", "export_reference", "export_disturbance", "BACKE
 BACKENDS = ("native", "pythonfmu")
 
 
-def check_backend(backend, fmi_version):
+def check_backend(backend, fmi_version, platforms=None):
+    """Check an export's backend, FMI version and platforms before any work.
+
+    Returns
+    -------
+    tuple of str or None
+        The native backend's platforms (``fmi.plant.check_platforms``); None for pythonfmu,
+        whose FMUs are Linux-only (x86_64-linux: pythonfmu's binary runs the Python inside, so
+        the importer needs Linux with Python 3 and numpy).
+    """
     if backend not in BACKENDS:
         raise UserError(f"backend = {backend!r} is unknown; allowed: {', '.join(BACKENDS)}")
     if fmi_version not in (2, 3):
@@ -41,9 +51,16 @@ def check_backend(backend, fmi_version):
     if backend == "pythonfmu" and fmi_version != 2:
         raise UserError(f"fmi_version = {fmi_version} is out of range for backend pythonfmu; "
                         "allowed: 2 (pythonfmu 0.7 writes FMI 2.0 only; use backend native)")
+    if backend == "pythonfmu":
+        if platforms is not None and check_platforms(platforms) != ("x86_64-linux",):
+            raise UserError(f"platforms = {platforms!r} is out of range for backend pythonfmu, which "
+                            "builds Linux-only FMUs; allowed: x86_64-linux (backend native builds "
+                            "x86_64-linux, x86_64-windows and aarch64-linux)")
+        return None
+    return check_platforms(platforms)
 
 
-def export_controller(name, output=None, backend="native", fmi_version=2, **params):
+def export_controller(name, output=None, backend="native", fmi_version=2, platforms=None, **params):
     """Export a controller as a co-simulation FMU.
 
     Parameters
@@ -59,6 +76,10 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
         Python 3 and numpy).
     fmi_version : {2, 3}
         FMI version (pythonfmu: 2 only).
+    platforms : None, "host", str or iterable of str
+        The binaries of a native FMU: x86_64-linux, x86_64-windows, aarch64-linux (default:
+        every platform whose compiler is installed; docs/export.md, "Platforms"). pythonfmu
+        FMUs are Linux-only (x86_64-linux).
     **params
         Override the defaults (the paper's values); they become the parameters' start values.
 
@@ -67,9 +88,9 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
     Path
         The FMU written.
     """
-    check_backend(backend, fmi_version)
+    platforms = check_backend(backend, fmi_version, platforms)
     if backend == "native":
-        return native_fmus.controller_fmu(name, output, fmi_version, params)
+        return native_fmus.controller_fmu(name, output, fmi_version, params, platforms)
     if not isinstance(name, str) or ":" in name:
         raise UserError(f"controller = {name!r} cannot be exported with backend pythonfmu; "
                         f"allowed: {', '.join(CONTROLLERS)} (backend native takes a class)")
@@ -77,7 +98,7 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
     return pythonfmu.build(config, root, output, f"{config['name']}.fmu")
 
 
-def export_reference(name, output=None, backend="native", fmi_version=2, **params):
+def export_reference(name, output=None, backend="native", fmi_version=2, platforms=None, **params):
     """Export reference trajectory `name` as a co-simulation FMU (outputs REFERENCE_SIGNALS).
 
     Parameters
@@ -89,6 +110,10 @@ def export_reference(name, output=None, backend="native", fmi_version=2, **param
     backend : {"native", "pythonfmu"}
     fmi_version : {2, 3}
         pythonfmu: 2 only.
+    platforms : None, "host", str or iterable of str
+        The binaries of a native FMU: x86_64-linux, x86_64-windows, aarch64-linux (default:
+        every platform whose compiler is installed; docs/export.md, "Platforms"). pythonfmu
+        FMUs are Linux-only (x86_64-linux).
     **params
         Trajectory parameters (their start values).
 
@@ -96,14 +121,14 @@ def export_reference(name, output=None, backend="native", fmi_version=2, **param
     -------
     Path
     """
-    check_backend(backend, fmi_version)
+    platforms = check_backend(backend, fmi_version, platforms)
     if backend == "native":
-        return native_fmus.reference_fmu(name, output, fmi_version, params)
+        return native_fmus.reference_fmu(name, output, fmi_version, params, platforms)
     config, root = reference_config(name, params)
     return pythonfmu.build(config, root, output, f"Reference_{config['name']}.fmu")
 
 
-def export_disturbance(disturbances, output=None, backend="native", fmi_version=2):
+def export_disturbance(disturbances, output=None, backend="native", fmi_version=2, platforms=None):
     """Export a scenario's disturbances as a source FMU (``NWMRDisturbance``).
 
     Parameters
@@ -113,6 +138,10 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
         Default ``NWMRDisturbance.fmu``.
     backend : {"native", "pythonfmu"}
     fmi_version : {2, 3}
+    platforms : None, "host", str or iterable of str
+        The binaries of a native FMU: x86_64-linux, x86_64-windows, aarch64-linux (default:
+        every platform whose compiler is installed; docs/export.md, "Platforms"). pythonfmu
+        FMUs are Linux-only (x86_64-linux).
 
     Returns
     -------
@@ -120,9 +149,9 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
         Outputs F_d (N) and T_d (N.m): their values at the FMU's current time, the numbers
         the Python master applies (``scenario.scenario.disturbance_signals``).
     """
-    check_backend(backend, fmi_version)
+    platforms = check_backend(backend, fmi_version, platforms)
     if backend == "native":
-        return native_fmus.disturbance_fmu(disturbances, output, fmi_version)
+        return native_fmus.disturbance_fmu(disturbances, output, fmi_version, platforms)
     config, root = disturbance_config(disturbances)
     return pythonfmu.build(config, root, output, "NWMRDisturbance.fmu")
 

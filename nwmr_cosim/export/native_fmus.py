@@ -119,7 +119,7 @@ def _trace(label, make):
                         f"{_PYTHONFMU_HINT}") from None
 
 
-def _build(model, output, fmi_version):
+def _build(model, output, fmi_version, platforms=None):
     """Build the FMU of a traced model into a checked output (``outfile.output_file``)."""
     try:
         # the model is what the user's object traced to: a description the builder refuses
@@ -130,7 +130,7 @@ def _build(model, output, fmi_version):
         raise UserError(f"{model.model_identifier}: {first}") from None
     prepare_parent(output)
     try:
-        return build_native_fmu(model, output, fmi_version=fmi_version)
+        return build_native_fmu(model, output, fmi_version=fmi_version, platforms=platforms)
     except BuildError as exc:      # gcc missing or failing: the machine, not the input
         first = (str(exc).splitlines() or [""])[0]
         raise EnvironmentFailure(f"building {model.model_identifier} failed: {first}") from None
@@ -138,26 +138,26 @@ def _build(model, output, fmi_version):
         raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
 
 
-def controller_fmu(controller, output, fmi_version, params):
+def controller_fmu(controller, output, fmi_version, params, platforms=None):
     """Native controller FMU. Returns the Path (default ``<name>.fmu``)."""
     ctrl = _instance(resolve_controller(controller), params)
     name = codegen.controller_name(ctrl)
     output = output_file(output, ".fmu", f"{name}.fmu")      # before the trace: fail fast
     model = _trace(name, lambda: codegen.controller_model(ctrl))
-    return _build(model, output, fmi_version)
+    return _build(model, output, fmi_version, platforms)
 
 
-def reference_fmu(trajectory, output, fmi_version, params):
+def reference_fmu(trajectory, output, fmi_version, params, platforms=None):
     """Native reference FMU (circle, line, figure_eight). Returns the Path."""
     traj = make_trajectory(trajectory, **params) if isinstance(trajectory, str) else trajectory
     output = output_file(output, ".fmu", f"Reference_{traj.name}.fmu")
     model = _trace(traj.name, lambda: codegen.reference_model(traj))
-    return _build(model, output, fmi_version)
+    return _build(model, output, fmi_version, platforms)
 
 
-def disturbance_fmu(disturbances, output, fmi_version):
+def disturbance_fmu(disturbances, output, fmi_version, platforms=None):
     """Native disturbance source FMU (NWMRDisturbance: F_d, T_d). Returns the Path."""
     disturbance_config(disturbances)        # the same checks as the pythonfmu FMU's
     output = output_file(output, ".fmu", "NWMRDisturbance.fmu")
     model = _trace("disturbance", lambda: codegen.disturbance_model(disturbances))
-    return _build(model, output, fmi_version)
+    return _build(model, output, fmi_version, platforms)

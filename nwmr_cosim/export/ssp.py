@@ -67,7 +67,7 @@ from fmpy.ssp.simulation import simulate_ssp
 from fmpy.ssp.ssd import Parameter, ParameterSet
 
 from ..controllers import make_controller
-from ..fmi.plant import bundled_fmu
+from ..fmi.plant import bundled_fmu, check_platforms
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES  # noqa: E402
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import load_scenario
@@ -243,7 +243,7 @@ resources/disturbance.ssv (pass them to fmpy like the others); a t_end of 1e300 
 """
 
 
-def loop_fmus(sc, cname, params, workdir, fmi_version=2, backend="native"):
+def loop_fmus(sc, cname, params, workdir, fmi_version=2, backend="native", platforms=None):
     """The FMUs of scenario sc's closed loop, exported into workdir, and their connections.
 
     Parameters
@@ -260,6 +260,10 @@ def loop_fmus(sc, cname, params, workdir, fmi_version=2, backend="native"):
         components are FMI 2.0 whatever this is).
     backend : {"native", "pythonfmu"}
         How the reference, controller and disturbance FMUs are built (export_fmu).
+    platforms : None, "host", str or iterable of str
+        With backend native: the binaries of every FMU, the plant's too (default: every platform
+        whose compiler is installed); pythonfmu components are Linux-only, and so is then the
+        plant.
 
     Returns
     -------
@@ -269,7 +273,9 @@ def loop_fmus(sc, cname, params, workdir, fmi_version=2, backend="native"):
         to, connector)]. Shared by the SSP and the container FMU export.
     """
     workdir = Path(workdir)
-    kw = dict(backend=backend, fmi_version=fmi_version if backend == "native" else 2)
+    native = backend == "native"
+    platforms = check_platforms(platforms) if native else "host"     # one report of a missing compiler
+    kw = dict(backend=backend, fmi_version=fmi_version if native else 2, platforms=platforms if native else None)
     fmus, connections = {}, list(CONNECTIONS)
     if sc.disturbances:
         fmus["disturbance"] = export_disturbance(sc.disturbances, workdir / "NWMRDisturbance.fmu",
@@ -281,12 +287,12 @@ def loop_fmus(sc, cname, params, workdir, fmi_version=2, backend="native"):
                                          **kw, **sc.trajectory_params)
     fmus["controller"] = export_controller(cname, workdir / f"{cname}.fmu", **kw,
                                            **sc.gains.get(cname, {}))
-    fmus["plant"] = Path(bundled_fmu(fmi_version))
+    fmus["plant"] = Path(bundled_fmu(fmi_version, platforms=platforms))
     return fmus, connections
 
 
 def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="native",
-               fmi_version=2):
+               fmi_version=2, platforms=None):
     """Write the SSP of a scenario's closed loop.
 
     Parameters
@@ -303,16 +309,18 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="n
         FMI version of the FMUs inside (pythonfmu: 2). Keep 2 to run it in fmpy's SSP master
         (FMI 1/2 co-simulation only) and libcosim (libcosimpy 0.0.6: FMI 1/2); ecos
         (ssp_ecos) runs both.
+    platforms : None, "host", str or iterable of str
+        The binaries of the native FMUs inside (``loop_fmus``).
 
     Returns
     -------
     Path
     """
-    check_backend(backend, fmi_version)
+    platforms = check_backend(backend, fmi_version, platforms)
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)
     output = output_file(output, ".ssp", f"{sc.name}.ssp")
     with tempfile.TemporaryDirectory(prefix="nwmr_ssp_") as td:
-        fmus, connections = loop_fmus(sc, cname, params, td, fmi_version, backend)
+        fmus, connections = loop_fmus(sc, cname, params, td, fmi_version, backend, platforms)
         files = {c: (PLANT_FILE if c == "plant" else f"resources/{p.name}", p) for c, p in fmus.items()}
         conns = {c: [] for c in fmus}           # each component's connectors
         for a, ac, b, bc in connections:

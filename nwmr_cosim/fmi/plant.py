@@ -17,9 +17,9 @@ import os
 from pathlib import Path
 
 import fmu_build.build
-from fmu_build.build import BuildError, build_all, build_fmu
+from fmu_build.build import BuildError, PlatformError, build_all, build_fmu, platform_key, resolve_platforms
 
-from ..core.errors import UserError
+from ..core.errors import EnvironmentFailure, UserError
 
 FMI_VERSIONS = (2, 3)
 
@@ -40,13 +40,44 @@ def native_cache_dir():
     return cache_dir() / "native"
 
 
-def bundled_fmu(fmi_version=2):
+def check_platforms(platforms):
+    """The platforms an export builds (``fmu_build.build.resolve_platforms``), checked once.
+
+    Parameters
+    ----------
+    platforms : None, "host", str or iterable of str
+        None: every platform whose compiler is installed (one line on stderr for each one left
+        out); "host": this machine's; else names ("x86_64-linux,x86_64-windows,aarch64-linux").
+
+    Returns
+    -------
+    tuple of str
+
+    Raises
+    ------
+    UserError
+        An unknown platform name (one line with the allowed ones).
+    EnvironmentFailure
+        A named platform whose compiler is not installed (one line naming its Debian package).
+    """
+    try:
+        return resolve_platforms(platforms)
+    except PlatformError as exc:
+        raise UserError(str(exc)) from None
+    except BuildError as exc:
+        raise EnvironmentFailure(str(exc)) from None
+
+
+def bundled_fmu(fmi_version=2, platforms="host"):
     """Path of the plant FMU (model exchange + co-simulation), built on first use.
 
     Parameters
     ----------
     fmi_version : int
         2 or 3.
+    platforms : "host", None, str or iterable of str
+        The binaries it carries (``check_platforms``); the cache keeps one FMU per platform set,
+        so a set never gets an FMU built for fewer platforms.
 
     Returns
     -------
@@ -62,11 +93,12 @@ def bundled_fmu(fmi_version=2):
     """
     if fmi_version not in FMI_VERSIONS:
         raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
-    d = cache_dir() / fmu_build.build.source_digest()[:16]
+    names = check_platforms(platforms)
+    d = cache_dir() / fmu_build.build.source_digest()[:16] / platform_key(names)
     path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
     if not path.exists():
         try:
-            build_fmu(fmi_version, d)
+            build_fmu(fmi_version, d, platforms=names)
         except BuildError as exc:
             raise UserError(f"the bundled plant FMU cannot be built into {d}: {exc}") from None
         except OSError as exc:
@@ -101,19 +133,23 @@ def fmu_digest(fmu=None):
     return f"sha256:{h.hexdigest()}"
 
 
-def build_fmus(outdir):
+def build_fmus(outdir, platforms=None):
     """Build both plant FMUs (model exchange and co-simulation, with sources/) into outdir.
 
     Parameters
     ----------
     outdir : str or Path
         Created if missing; must be writable (else UserError).
+    platforms : None, "host", str or iterable of str
+        The binaries each FMU carries (``check_platforms``; default: every platform whose
+        compiler is installed).
 
     Returns
     -------
     list of Path
         [NWMRPlant-fmi2.fmu, NWMRPlant-fmi3.fmu]
     """
+    names = check_platforms(platforms)      # before the folder: a bad name creates nothing
     try:
         Path(outdir).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -121,6 +157,6 @@ def build_fmus(outdir):
     if not os.access(outdir, os.W_OK):
         raise UserError(f"output directory {outdir} is not writable")
     try:
-        return build_all(outdir)
+        return build_all(outdir, platforms=names)
     except BuildError as exc:
         raise UserError(str(exc)) from None

@@ -34,7 +34,7 @@ import tempfile
 import threading
 
 import fmu_build.sampled_fmu
-from fmu_build.build import BuildError
+from fmu_build.build import HOST, BuildError
 
 from ..core.errors import NativeBuildError, UserError
 from ..export import codegen
@@ -73,11 +73,13 @@ def _build(model, key, fmi_version):
     """The cached controller FMU file of a traced model (built on a miss, atomically)."""
     # through the module attribute: the tests replace the builder there
     return build_cached(model, key, fmi_version,
-                        lambda m, path, v: fmu_build.sampled_fmu.build_native_fmu(m, path, fmi_version=v))
+                        lambda m, path, v: fmu_build.sampled_fmu.build_native_fmu(m, path, fmi_version=v,
+                                                                                  platforms="host"))
 
 
 def build_cached(model, key, fmi_version, build):
-    """The file ``<model_identifier>-<key>-fmi<v>.fmu`` in the native cache, built on a miss.
+    """The file ``<model_identifier>-<key>-fmi<v>-<host platform>.fmu`` in the native cache, built
+    on a miss (``build`` must build this machine's binary only).
 
     A build goes to a private temporary file in the cache directory and is renamed into place
     (``os.replace``, atomic on one file system): processes building the same FMU at once each
@@ -99,7 +101,8 @@ def build_cached(model, key, fmi_version, build):
         A failure of the machine (no compiler, the cache not writable) raises NativeBuildError.
     """
     d = plant.native_cache_dir()
-    path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}.fmu"
+    # the platform set is part of the key: these FMUs hold this machine's binary only
+    path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}-{HOST}.fmu"
     if path.is_file():
         return path
     try:

@@ -101,7 +101,8 @@ def _fmu_for(sc, ctrl_name, fmi_version):
         key = guid(model, casadi_c).strip("{}")[:18]
         # beside the controller FMUs; through the module attribute: the tests replace the builder
         path = native_controllers.build_cached(model, key, int(fmi_version), lambda m, p, v:
-                                   fmu_build.loop_fmu.build_closed_loop_fmu(m, p, fmi_version=v))
+                                   fmu_build.loop_fmu.build_closed_loop_fmu(m, p, fmi_version=v,
+                                                                                      platforms="host"))
         _BUILT[skey] = path
         return path
 
