@@ -24,6 +24,10 @@ RECORD_SCHEMA = 2          # 2: the all-window reading and the settling time per
 # the fields a record copies from its job (map.run_job): with the key they name the run
 IDENTITY_FIELDS = ("experiment", "controller", "period", "varrho", "sensing")
 _STATUSES = ("ok", "failed")
+# every field map.run_job writes (window_reading only where the scenario reads otherwise)
+_FIELDS = frozenset(("key", "schema", *IDENTITY_FIELDS, "status", "fail_time", "fail_reason",
+                     "metrics", "wall_time_s", "cpu_time_s", "n_steps", "window_reading",
+                     "settling_by_band", "provenance"))
 
 
 def _is_num(v):
@@ -69,12 +73,20 @@ def record_problem(rec):
         return f"period = {rec.get('period')!r} is not a number > 0 (s)"
     if not _nonneg(rec.get("varrho"), none=True):
         return f"varrho = {rec.get('varrho')!r} is not null or a number >= 0"
+    extra = sorted(set(rec) - _FIELDS)
+    if extra:
+        return f"{extra[0]} is not a field of a run record (allowed: {', '.join(sorted(_FIELDS))})"
     if rec.get("status") not in _STATUSES:
         return f"status = {rec.get('status')!r} is not one of {', '.join(_STATUSES)}"
     if not _nonneg(rec.get("fail_time"), none=True):
         return f"fail_time = {rec.get('fail_time')!r} is not null or a number >= 0 (s)"
     if not (rec.get("fail_reason") is None or isinstance(rec["fail_reason"], str)):
         return f"fail_reason = {rec['fail_reason']!r} is not null or a string"
+    if rec["status"] == "ok" and (rec.get("fail_time") is not None
+                                  or rec.get("fail_reason") is not None):
+        return "status ok with a fail_time or fail_reason (an ok run has none)"
+    if rec["status"] == "failed" and not isinstance(rec.get("fail_reason"), str):
+        return "status failed without a fail_reason (every failure names one)"
     for f in ("wall_time_s", "cpu_time_s"):
         if not _nonneg(rec.get(f)):
             return f"{f} = {rec.get(f)!r} is not a number >= 0 (s)"
@@ -105,6 +117,43 @@ def record_problem(rec):
     return None
 
 
+def _encode(rec):
+    """The line ``append`` writes for rec (bytes, with its newline)."""
+    return (json.dumps(rec, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
+
+
+def _no_twice(pairs):
+    names = [k for k, _ in pairs]
+    if len(set(names)) != len(names):
+        twice = next(k for k in names if names.count(k) > 1)
+        raise ValueError(f"the name {twice!r} is given twice")
+    return dict(pairs)
+
+
+def _no_constant(name):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _decode(raw):
+    """(record, None) of one line of runs.jsonl (bytes without its newline), or (None,
+    reason) when it is not a line ``append`` writes."""
+    try:
+        rec = json.loads(raw.decode("utf-8"), object_pairs_hook=_no_twice,
+                         parse_constant=_no_constant)
+    except UnicodeDecodeError:
+        return None, "not UTF-8 text"
+    except ValueError as exc:
+        return None, str(exc).split("\n")[0][:120]
+    try:
+        same = _encode(rec) == raw + b"\n"
+    except (TypeError, ValueError):
+        same = False
+    if not same:
+        return None, ("not written as this program writes a record: a value does not read "
+                      "back as it stands, or the spacing or order of its names differs")
+    return rec, None
+
+
 class RunStore:
     """DIR/runs.jsonl: one complete JSON line per run, flushed and fsync'ed per line."""
 
@@ -114,10 +163,14 @@ class RunStore:
 
     def load(self, provenance=None, expected=None):
         """{key: record} of the complete lines (a truncated last line, the trace of an
-        interrupted write, is cut off the file); the first record of a key wins.
+        interrupted write, is cut off the file).
 
-        Every complete line is validated (``record_problem``): a damaged record is refused with
-        a UserError naming the file and line, and the file is then left as it is.
+        The file is read strictly (issue 28): every complete line must be one ``append``
+        writes (UTF-8, JSON with no NaN or duplicated name, byte for byte the text
+        ``json.dumps(record, sort_keys=True)`` gives, so a number reads back as the number
+        written) of a record ``record_problem`` accepts, and no key twice (of one schema). A
+        damaged line is refused with a UserError naming the file, line and reason, and the
+        file is then left as it is.
 
         Parameters
         ----------
@@ -134,14 +187,17 @@ class RunStore:
         if data and not data.endswith(b"\n"):
             cut = data.rfind(b"\n") + 1
             data = data[:cut]
-        out = {}
-        for ln, line in enumerate(data.decode("utf-8", "replace").split("\n")[:-1], 1):
-            try:
-                rec = json.loads(line)
-            except ValueError:
-                raise UserError(f"'{self.path}' line {ln} is not a run record; the file is "
-                                "damaged (move it away to start again)") from None
+        out, first = {}, {}
+        for ln, raw in enumerate(data.split(b"\n")[:-1], 1):
+            rec, why = _decode(raw)
+            if rec is None:
+                raise UserError(f"'{self.path}' line {ln} is not a run record ({why}); the file "
+                                "is damaged (move it away to start again)") from None
             why = record_problem(rec)
+            if why is None and (rec["key"], rec.get("schema")) in first:
+                # a record of another schema may be followed by this schema's of its key
+                why = (f"key {rec['key']} is recorded twice (first on line "
+                       f"{first[rec['key'], rec.get('schema')]})")
             if why is None and expected is not None and rec.get("schema") == RECORD_SCHEMA \
                     and rec["key"] in expected:
                 job = expected[rec["key"]]
@@ -154,6 +210,7 @@ class RunStore:
                                 "record is never changed: move it away to start again, or "
                                 "choose another output directory)")
             key = rec["key"]
+            first[key, rec.get("schema")] = ln
             if provenance is not None and rec.get("provenance") != provenance:
                 raise UserError(f"--resume: '{self.path}' line {ln} was computed by other code or "
                                 f"another plant (provenance {rec.get('provenance') or 'none'}, this "
@@ -161,7 +218,7 @@ class RunStore:
                                 "deleted: resume with the code that made it, or choose another "
                                 "output directory")
             if rec.get("schema") == RECORD_SCHEMA:
-                out.setdefault(key, rec)
+                out[key] = rec
         if cut is not None:          # only once every record is accepted
             with open(self.path, "r+b") as fh:
                 fh.truncate(cut)
@@ -172,7 +229,7 @@ class RunStore:
         """One complete line, or nothing: a failed write (disk full) is cut back off the file
         and raised as an EnvironmentFailure. The file is created by the first record, so a call
         that records nothing (a scheduler that does not answer) leaves no store behind."""
-        data = (json.dumps(rec, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
+        data = _encode(rec)
         try:
             if self.fh is None:
                 self.fh = open(self.path, "ab", buffering=0)

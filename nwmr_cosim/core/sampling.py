@@ -295,6 +295,8 @@ def make_distribution(table, where="", si_unit=None):
                 raise UserError(f"{where}values[{j}] = {v!r} must be a number, string or boolean")
             if _is_num(v) and _as_float(v) is None:
                 raise UserError(f"{where}values[{j}] = {v!r} is not finite")
+            if isinstance(v, str):
+                _check_choice_text(where, j, v)
         p["values"] = list(vals)
         if "weights" in table:
             w = table["weights"]
@@ -308,6 +310,24 @@ def make_distribution(table, where="", si_unit=None):
             p["weights"] = w
     _check_arithmetic(where, kind, p, unit, si, scale)
     return Distribution(kind=kind, params=p, unit=unit, si_unit=si, scale=scale)
+
+
+def _check_choice_text(where, j, v):
+    """A string value of a choice is one printable line that reads as no number or boolean:
+    it becomes one cell of results.csv, which must read back as this very string (issue 28:
+    a \\n, \\f, \\x85 or \\u2028 once split a row; "1.5" would read back as a number)."""
+    shown = repr(v) if len(v) <= 60 else repr(v[:57]) + "..."
+    if not v or len(v) > 200 or not v.isprintable():
+        raise UserError(f"{where}values[{j}] = {shown} is refused; allowed: a string of 1 to 200 "
+                        "printable characters (no line break, tab or control character)")
+    try:
+        float(v)
+        reads_as = "a number"
+    except ValueError:
+        reads_as = "a boolean" if v in ("true", "false") else None
+    if reads_as is not None:
+        raise UserError(f"{where}values[{j}] = {shown} is a string that reads as {reads_as}; "
+                        "allowed: a name, or the value without quotes")
 
 
 def _check_arithmetic(where, kind, p, unit, si, scale):

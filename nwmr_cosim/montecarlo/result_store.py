@@ -57,8 +57,16 @@ def _fmt(v):
 
 
 def csv_line(values):
+    """One row as the store writes it: one physical line, cells quoted where they hold a comma
+    or a quote (QUOTE_MINIMAL). A cell holding \\n or \\r is never written (ValueError): one
+    row is one line, so a truncated row is always the last line alone (every text cell is one
+    line already: a reason is made one line, a choice's string is refused at load)."""
+    cells = [_fmt(v) for v in values]
+    for c in cells:
+        if "\n" in c or "\r" in c:
+            raise ValueError(f"results.csv: a cell holds a line break ({c[:80]!r})")
     buf = _io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerow([_fmt(v) for v in values])
+    csv.writer(buf, lineterminator="\n").writerow(cells)
     return buf.getvalue()
 
 
@@ -71,40 +79,56 @@ def row_values(cfg, sample, values, row, provenance=None):
 
 
 def _parse(v):
+    """The value of a cell of a column of unknown type, read back exactly: an integer or a
+    float only when the writer writes that number as this very text (so " 1_0.5 ", which
+    float() reads as 10.5, stays the string it is)."""
     if v == "":
         return None
+    if v in ("true", "false"):
+        return v == "true"
+    x = _number(v)
+    return v if x is None else x
+
+
+def _number(v):
+    """The int or float whose cell text (``_fmt``) is exactly v, else None."""
+    if _INT.fullmatch(v):
+        return int(v)
     try:
-        return int(v) if re.fullmatch(r"-?\d+", v) else float(v)
+        x = float(v)
     except ValueError:
-        return {"true": True, "false": False}.get(v, v)
+        return None
+    return x if _fmt(x) == v else None
 
 
 _STATUSES = ("ok", "failed")
 _SAMPLE = re.compile(r"0|[1-9]\d*")
+_INT = re.compile(r"0|-?[1-9]\d*")
+_TEXT_COLUMNS = ("controller", "status", "reason", "provenance")
 
 
 def _finite_or_empty(v, allowed):
-    """None if the cell v is empty or a finite number >= 0, else the complaint."""
+    """None if the cell v is empty or a finite number >= 0 as the writer writes it, else the
+    complaint."""
     if v == "":
         return None
-    try:
-        x = float(v)
-    except ValueError:
-        x = math.nan
-    if not (math.isfinite(x) and x >= 0):
+    x = _number(v)
+    if x is None or isinstance(x, int) or not (math.isfinite(x) and x >= 0):
         return f"{v!r} is not {allowed}"
     return None
 
 
 def _draw_check(key, d):
-    """A check of one parameter cell against what distribution d can draw (in SI)."""
+    """(check, read) of one parameter cell: check(cell) -> complaint or None against what
+    distribution d can draw (in SI), read(cell) -> the value drawn."""
     if d.kind == "choice":
-        cells = {_fmt(d.to_si(v)) for v in d.params["values"]}
+        # a choice's values read back as themselves (a string value "1.5" stays a string)
+        cells = {_fmt(d.to_si(v)): d.to_si(v) for v in d.params["values"]}
         shown = ", ".join(sorted(cells))[:200]
 
         def check(v):
             return None if v in cells else f"{v!r} is not one of the values drawn ({shown})"
-        return check
+        return check, cells.__getitem__
     lo, hi = -math.inf, math.inf
     if d.kind in ("uniform", "truncnormal"):
         # the draw x in [low, high] times the scale: rounding is monotonic, so x * scale lies
@@ -112,21 +136,20 @@ def _draw_check(key, d):
         lo, hi = d.to_si(d.params["low"]), d.to_si(d.params["high"])
 
     def check(v):
-        try:
-            x = float(v)
-        except ValueError:
-            x = math.nan
-        if not (math.isfinite(x) and lo <= x <= hi):
+        x = _number(v)
+        if isinstance(x, int) or x is None or not (math.isfinite(x) and lo <= x <= hi):
             rng = "a finite number" if d.kind == "normal" else f"a number in [{lo!r}, {hi!r}]"
-            return f"{v!r} is not {rng} (what {key} draws, {d.si_unit or d.unit})"
+            return (f"{v!r} is not {rng} written as this program writes it (what {key} draws, "
+                    f"{d.si_unit or d.unit})")
         return None
-    return check
+    return check, float
 
 
 def _row_checks(head, cfg):
     """{column: check(cell) -> complaint or None} for the columns of head this module knows
-    (every column the writer writes; with cfg the parameters and controllers too)."""
-    checks = {}
+    (every column the writer writes; with cfg the parameters and controllers too), and
+    {column: read(cell) -> value} of the parameters with cfg."""
+    checks, reads = {}, {}
     for k in head:
         if k == "sample":
             checks[k] = lambda v: None if _SAMPLE.fullmatch(v) else \
@@ -144,51 +167,118 @@ def _row_checks(head, cfg):
         for key, _, d in cfg.distributions:
             if key in checks or key not in head:
                 continue
-            checks[key] = _draw_check(key, d)
-    return checks
+            checks[key], reads[key] = _draw_check(key, d)
+    return checks, reads
+
+
+def _impossible(r):
+    """What makes the row r (cells as read) one the writer never writes, or None."""
+    if "status" not in r:
+        return None
+    if r["status"] == "ok":
+        for k in ("fail_time", "reason"):
+            if r.get(k):
+                return f"status ok with {k} = {r[k]!r} (an ok row has none)"
+        if r.get("wall_time") == "":
+            return "status ok without a wall_time (every run is timed)"
+    else:
+        if "reason" in r and not r["reason"]:
+            return "status failed without a reason (every failure names one)"
+        full = [m for m in METRICS if r.get(m)]
+        if full:
+            return f"status failed with {full[0]} = {r[full[0]]!r} (a failed row has no metrics)"
+    return None
+
+
+def _csv_text(cells):
+    buf = _io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(cells)
+    return buf.getvalue()
+
+
+def _records(text):
+    """The records of text as [(line number, raw line, cells)], one per line ending in "\\n"
+    (the writer writes no line break inside a cell), and whether a last line without its
+    "\\n" (a truncated write) was left out. Lines are split at "\\n" only, never by
+    str.splitlines, which also breaks at \\f, \\x85, \\u2028 ... inside a cell (issue 28).
+    Raises ValueError((line, reason)) for a line csv cannot read as one record."""
+    lines = text.split("\n")
+    out = []
+    for ln, line in enumerate(lines[:-1], 1):
+        try:
+            recs = list(csv.reader([line], strict=True))
+        except csv.Error as exc:
+            raise ValueError(ln, f"not a CSV record ({exc})") from None
+        if len(recs) != 1:
+            raise ValueError(ln, "not one CSV record")
+        out.append((ln, line + "\n", recs[0]))
+    return out, lines[-1] != ""
 
 
 def read_results(path, header=None, repair=False, cfg=None):
     """Rows of results.csv as dicts (complete lines only). With repair=True a truncated last
     line (an interrupted write) is cut off the file. Returns (rows, n_ignored_lines).
 
-    Every complete line is validated (issue 21): a row whose sample is not an index, whose
-    status or controller is unknown, whose metric or time is not empty or a finite number
-    >= 0, or (with cfg, the SweepConfig of the store) whose parameter is not a value its
-    distribution draws, is refused with a UserError naming the file, line and column; the
-    file is then not changed (a truncated last line stays too).
+    The file is read strictly (issues 21, 28): every complete record must be one the writer
+    writes, cell for cell: a sample index, a known status and controller, metrics and times
+    empty or a finite number >= 0 written as ``repr(float)`` writes it (a cell " 1_0.5 ",
+    which float() reads as 10.5, is refused), with cfg (the SweepConfig of the store) each
+    parameter a value its distribution draws, a status its other cells agree with (an ok row
+    has no failure, a failed row a reason and no metrics), no (sample, controller) twice,
+    UTF-8 text. Anything else is refused with a UserError naming the file, line and reason;
+    the file is then not changed (a truncated last line stays too). Every row the writer
+    writes reads back as the values it was given (a choice's string stays a string).
     """
     p = Path(path)
     data = read_regular_file(p, "sweep results", limit=2**40)   # a FIFO would block forever
     if header is None and cfg is not None:
         header = results_header(cfg)
-    ignored, cut = 0, None
-    if data and not data.endswith(b"\n"):
-        cut = data.rfind(b"\n") + 1
-        data = data[:cut]
-        ignored = 1
-    lines = data.decode("utf-8", "replace").splitlines()
+
+    def damaged(ln, why):
+        return UserError(f"'{p}' line {ln}: {why}; the file is damaged (a recorded row is never "
+                         "changed: move the file away, or choose another output directory)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise damaged(data.count(b"\n", 0, exc.start) + 1, "not UTF-8 text") from None
+    try:
+        recs, truncated = _records(text)
+    except ValueError as exc:
+        raise damaged(*exc.args) from None
+    ignored = 1 if truncated else 0
     rows = []
-    if lines:
-        head = next(csv.reader([lines[0]]))
+    if recs:
+        head = recs[0][2]
         if header is not None and head != list(header):
             raise UserError(f"'{p}' has other columns than this sweep config writes; use "
                             "another output directory or the config that made it")
-        checks = _row_checks(head, cfg)
-        for ln, rec in enumerate(csv.reader(lines[1:]), 2):
+        checks, reads = _row_checks(head, cfg)
+        seen = {}
+        for ln, raw, rec in recs[1:]:
             if len(rec) != len(head):
                 raise UserError(f"'{p}' line {ln} has {len(rec)} fields, expected {len(head)}; "
                                 "the file is damaged")
+            if _csv_text(rec) != raw:
+                raise damaged(ln, "not written as this program writes a row (its quoting or "
+                                  "line end differs)")
             for k, v in zip(head, rec):
                 why = checks[k](v) if k in checks else None
                 if why is not None:
-                    raise UserError(f"'{p}' line {ln}: {k} = {why}; the file is damaged (a "
-                                    "recorded row is never changed: move the file away, or "
-                                    "choose another output directory)")
-            r = {k: (_parse(v) if k not in ("controller", "status", "reason", "provenance")
-                     else v) for k, v in zip(head, rec)}
-            rows.append(r)
-    if cut is not None and repair:       # only once every complete row is accepted
+                    raise damaged(ln, f"{k} = {why}")
+            cells = dict(zip(head, rec))
+            why = _impossible(cells)
+            if why is not None:
+                raise damaged(ln, why)
+            if "sample" in cells and "controller" in cells:
+                key = (cells["sample"], cells["controller"])
+                if key in seen:
+                    raise damaged(ln, f"sample {key[0]}, controller {key[1]} is recorded twice "
+                                      f"(first on line {seen[key]})")
+                seen[key] = ln
+            rows.append({k: (v if k in _TEXT_COLUMNS else
+                             reads[k](v) if k in reads else _parse(v)) for k, v in cells.items()})
+    if truncated and repair:       # only once every complete row is accepted
+        cut = len("".join(raw for _, raw, _ in recs).encode("utf-8"))
         with open(p, "r+b") as fh:
             fh.truncate(cut)
     return rows, ignored
