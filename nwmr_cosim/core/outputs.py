@@ -31,7 +31,7 @@ from pathlib import Path
 from .errors import EnvironmentFailure, UserError
 from .io import atomic_write_bytes, atomic_write_json
 
-__all__ = ["output_lock", "owned_outputs", "replace_outputs", "staged_outputs", "recover_outputs",
+__all__ = ["output_lock", "check_owner", "owned_outputs", "replace_outputs", "staged_outputs", "recover_outputs",
            "outputs_state", "LOCK_FILE", "MANIFEST_FILE", "STAGING_DIR", "INCOMPLETE_FILE"]
 
 LOCK_FILE = ".nwmr-cosim.lock"
@@ -96,6 +96,11 @@ class output_lock:
             raise UserError(f"another nwmr-cosim command is writing into '{self.path.parent}'; "
                             f"wait for it to end or give {self.what} another output directory") from None
         _HELD.add(self)
+        try:
+            check_owner(self.path.parent, self.what)
+        except BaseException:
+            self.__exit__()
+            raise
         return self
 
     def __exit__(self, *exc):
@@ -103,6 +108,38 @@ class output_lock:
         if self.fh is not None:
             self.fh.close()      # releases the lock
             self.fh = None
+
+
+# commands whose sets may replace each other in one DIR (a `run` into a `paper` folder
+# replaces its set: the same study); any other pair is refused (issue 28 item 6)
+_FAMILY = {"paper": "paper", "run": "paper", "sweep": "sweep", "claims": "claims"}
+
+
+def check_owner(out, command):
+    """Refuse `command` into DIR when DIR holds the result set of a command of another kind
+    (a `sweep` or `claims` into a `paper` folder would replace the paper's files by its own).
+
+    Parameters
+    ----------
+    out : path
+        The output directory.
+    command : str
+        "paper", "run", "sweep" or "claims".
+
+    Raises
+    ------
+    UserError
+        One line naming DIR, the command whose set it holds and its number of files.
+    """
+    doc = _manifest(out)
+    if doc is None or not doc["files"]:
+        return
+    theirs = doc["command"]
+    if _FAMILY.get(theirs, theirs) != _FAMILY.get(command, command):
+        raise UserError(f"output directory '{out}' holds the results of `{theirs}` "
+                        f"({len(doc['files'])} files, listed in {MANIFEST_FILE}); {command} "
+                        f"never replaces another command's results: give {command} another "
+                        "output directory")
 
 
 def owned_outputs(out):
