@@ -279,11 +279,14 @@ def foreign_private_reads(mod, source):
             owned.add(n.arg)
         elif isinstance(n, ast.alias):
             owned.add(n.asname or n.name.split(".")[0])
+    # a library module's documented underscore names (os._exit, sys._getframe) are its API
+    libraries = {a.asname or a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
+                 for a in n.names if a.name.split(".")[0] not in PACKAGES}
     bad = []
     for n in ast.walk(tree):
         if not (isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")):
             continue
-        if isinstance(n.value, ast.Name) and n.value.id in ("self", "cls"):
+        if isinstance(n.value, ast.Name) and n.value.id in ({"self", "cls"} | libraries):
             continue
         if n.attr in owned or lines[n.lineno - 1].partition("#")[2].strip():
             continue
@@ -498,10 +501,12 @@ def test_a_planted_private_import_is_found():
 def test_a_planted_foreign_private_read_is_found():
     src = ("class A:\n    def __init__(self):\n        self._mine = 1\n"
            "def f(plant, owner, a):\n    v = plant._vars['m0']\n    owner._log_message(3)\n"
-           "    os._exit(0)  # the child must not run the parent's atexit handlers\n"
-           "    return a._mine, self._x\n")
+           "    os._exit(0)\n    client.sync(client._run)  # dask's private coroutine: no timeout\n"
+           "    return a._mine, self._x, import_module('os')._exit\n"
+           "import os\n")
     assert foreign_private_reads("nwmr_cosim.x", src) == [
-        "nwmr_cosim.x:5 reads plant._vars", "nwmr_cosim.x:6 reads owner._log_message"]
+        "nwmr_cosim.x:5 reads plant._vars", "nwmr_cosim.x:6 reads owner._log_message",
+        "nwmr_cosim.x:9 reads import_module('os')._exit"]
 
 
 def test_planted_shared_file_names_are_found():
