@@ -215,3 +215,86 @@ def test_a_task_result_without_the_client_digest_is_refused():
         check_result("sweep", res, other)
     with pytest.raises(EnvironmentFailure, match="cannot report its code"):
         check_result("sweep", {"sample": 1, "rows": []}, mine)       # an old worker's result
+
+
+# -- issue 28 item 2: the identity covers the code of every task ---------------------------------
+def _copy(dest):
+    for pkg in ("nwmr_cosim", "fmu_build"):
+        shutil.copytree(ROOT / pkg, dest / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    return dest
+
+
+EDIT_LATER = """
+import json, sys
+from pathlib import Path
+from nwmr_cosim.montecarlo.provenance import CHANGED, checked_call, code_digest, identity
+
+mine = identity(None)                     # the first check: claims.map not imported yet
+assert "nwmr_cosim.claims.map" not in sys.modules
+f = Path(sys.argv[1]) / "nwmr_cosim" / "claims" / "map.py"
+original = f.read_bytes()
+f.write_bytes(original + b"\\nEDITED = True\\n")          # edited after the worker started
+
+def task():
+    import nwmr_cosim.claims.map as m     # imported now: the edited file
+    return {"edited": getattr(m, "EDITED", False)}
+
+out = {"after_edit": checked_call(None, mine, task)}
+f.write_bytes(original)                   # back as it was (a new inode, a new ctime)
+out["restored"] = checked_call(None, mine, lambda: {"ran": True})
+out["changed_prefix"] = code_digest().startswith(CHANGED)
+print(json.dumps(out))
+"""
+
+
+def test_a_worker_whose_code_changes_on_disk_after_its_first_check_is_refused(tmp_path):
+    """Before: the code digest was computed once, at the first identity check; a module
+    imported later was read from disk as it was then, and its task ran the edited code under
+    the client's digest."""
+    import subprocess
+    import sys
+    copy = _copy(tmp_path / "checkout")
+    script = tmp_path / "worker.py"
+    script.write_text(EDIT_LATER)
+    r = subprocess.run([sys.executable, str(script), str(copy)], env=env_with(copy),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    refused = out["after_edit"]
+    assert "refused" in refused and "edited" not in refused, refused     # the task never ran
+    assert refused["refused"]["code"].startswith("changed-on-disk:")
+    # the same bytes again: its loaded modules are what the client expects once more
+    assert out["restored"].get("ran") is True and not out["changed_prefix"], out
+
+
+def test_the_refusal_of_a_changed_worker_says_so():
+    from nwmr_cosim.montecarlo.provenance import CHANGED, identity, refusal
+    mine = identity(None)
+    theirs = dict(mine, code=f"{CHANGED}:{'1' * 64}")
+    msg = str(refusal("claims", "tcp://127.0.0.1:1", mine, theirs))
+    assert "sources changed on disk after it started" in msg and "\n" not in msg
+
+
+@pytest.mark.slow
+def test_a_worker_edited_between_a_sweep_and_claims_is_refused_and_nothing_is_stored(
+        config_path, tmp_path, tmp_path_factory, capsys):
+    """The issue's case: a worker started from a copy runs a sweep (its first check), then the
+    copy's claims/map.py is edited: `claims --scheduler` is refused, no record is stored."""
+    copy = _copy(tmp_path_factory.mktemp("worker_checkout"))
+    with Procs(tmp_path) as procs:
+        addr = procs.scheduler()
+        procs.worker(addr, name="w", env=env_with(copy))
+        names = procs.wait_workers(addr, 1)
+        out = tmp_path / "sweep"
+        assert main(["sweep", str(config_path), "-o", str(out), "--scheduler", addr,
+                     "--connect-timeout", "20"]) == 0, capsys.readouterr().err
+        capsys.readouterr()
+        f = copy / "nwmr_cosim" / "claims" / "map.py"
+        f.write_text(f.read_text() + "\n# edited after the worker started\n")
+        cl = tmp_path / "claims"
+        rc = main(["claims", "-o", str(cl), *CLAIMS, "--scheduler", addr,
+                   "--connect-timeout", "20"])
+        line = _one_line(capsys, rc, 1, f"worker {names['w']} refused",
+                         "sources changed on disk after it started")
+        assert "nothing it computed is stored" in line
+        assert not (cl / "runs.jsonl").exists()

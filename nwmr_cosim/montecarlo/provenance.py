@@ -7,7 +7,9 @@ result would show it. So each worker proves, before it runs anything, that its i
 
     {"version": nwmr_cosim.__version__,
      "code":    sha256 of every .py, .c and .h file of the nwmr_cosim and fmu_build packages
-                it imports (relative path, size and bytes; __pycache__ left out),
+                it imports (relative path, size and sha256; __pycache__ left out), looked at
+                again for every task: "changed-on-disk:..." once they differ from what they
+                were when the process started (issue 28 item 2),
      "plant":   plant.fmu_digest of the plant FMU it will load (the bundled plant's source
                 digest, or the sha256 of the FMU file at the config's path on that machine)}
 
@@ -32,6 +34,7 @@ import hashlib
 import json
 import os
 import socket
+import sys
 import threading
 from pathlib import Path
 import fmu_build
@@ -40,41 +43,109 @@ import nwmr_cosim
 from ..core.errors import EnvironmentFailure
 from ..fmi.plant import fmu_digest
 
-__all__ = ["identity", "digest", "code_digest", "checked_call", "check_result", "check_workers",
+__all__ = ["identity", "digest", "code_digest", "CHANGED", "checked_call", "check_result", "check_workers",
            "refusal", "SOURCE_SUFFIXES"]
 
 SOURCE_SUFFIXES = (".py", ".c", ".h")
+CHANGED = "changed-on-disk"     # the code digest of a process whose sources changed after it started
 _LOCK = threading.Lock()
-_CODE = {}                  # pid -> code digest (the files this process imported from)
 _PLANT = {}                 # (pid, fmu, stat) -> plant digest
+# the sources as this process first saw them: {path: (stat key, sha256)}, and their digest.
+# Not per pid: a forked child runs the modules its parent loaded, so it has the parent's start.
+_START = {}
+_SEEN = {}                  # path -> (stat key, sha256) of the latest look (a hash per change)
 
 
 def _package_dirs():
     return [Path(nwmr_cosim.__file__).resolve().parent, Path(fmu_build.__file__).resolve().parent]
 
 
+def _stat_key(st):
+    # ctime changes with every write and cannot be set back (mtime can: touch -d, cp -p)
+    return (st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+
+
+def _walk(top, rel, files):
+    with os.scandir(top) as it:
+        entries = sorted(it, key=lambda e: e.name)
+    for e in entries:
+        if e.is_dir(follow_symlinks=False):
+            if e.name != "__pycache__":
+                _walk(e.path, f"{rel}{e.name}/", files)
+        elif e.name.endswith(SOURCE_SUFFIXES):
+            files[rel + e.name] = e.path
+
+
+def _source_files():
+    """{relative name: path} of the package trees' sources on disk (__pycache__ left out),
+    and of every nwmr_cosim / fmu_build module loaded in this process from elsewhere."""
+    files = {}
+    for root in _package_dirs():
+        _walk(str(root), f"{root.name}/", files)
+    inside = set(files.values())
+    for name, mod in list(sys.modules.items()):
+        if name.startswith(("nwmr_cosim", "fmu_build")):
+            f = getattr(mod, "__file__", None)
+            if f and f not in inside and os.path.realpath(f) not in inside:
+                files[f"loaded:{name}"] = f
+    return files
+
+
+def _hash(path):
+    """(stat key, sha256) of one file, hashed only when its stat changed since the last look."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    key = _stat_key(st)
+    seen = _SEEN.get(path)
+    if seen is not None and seen[0] == key:
+        return seen
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError:
+        return None
+    seen = (key, hashlib.sha256(data).hexdigest(), len(data))
+    _SEEN[path] = seen
+    return seen
+
+
+def _digest_of(files):
+    h = hashlib.sha256()
+    for rel in sorted(files):
+        got = files[rel]
+        h.update(f"{rel}\0{'-' if got is None else got[2]}\0{'-' if got is None else got[1]}\0"
+                 .encode())
+    return h.hexdigest()
+
+
 def code_digest():
-    """sha256 (hex) of the sources of nwmr_cosim and fmu_build as this process imports them.
+    """sha256 (hex) of the sources of nwmr_cosim and fmu_build as this process runs them.
+
+    Checked again at every call (every task: issue 28 item 2): the package trees on disk and
+    every loaded module's file are compared, by (size, mtime, ctime, inode) and a hash of
+    each file whose stat changed, with what this process saw at its first call. A worker
+    imports modules lazily (a claims task imports claims.grid long after its first identity
+    check), so a file edited on disk after the worker started would run edited code under the
+    client's digest; such a process answers CHANGED + the digest on disk, which no client
+    expects: it is refused for good (its loaded modules are the old ones), until the files are
+    back as they were.
 
     Returns
     -------
     str
-        64 hex digits; computed once per process (the modules it runs are the ones it imported
-        at start, not files edited later).
+        64 hex digits, or CHANGED + ":" + 64 hex digits.
     """
-    pid = os.getpid()
     with _LOCK:
-        if pid not in _CODE:
-            h = hashlib.sha256()
-            for root in _package_dirs():
-                files = sorted(p for p in root.rglob("*") if p.suffix in SOURCE_SUFFIXES
-                               and "__pycache__" not in p.parts and p.is_file())
-                for p in files:
-                    data = p.read_bytes()
-                    rel = f"{root.name}/{p.relative_to(root).as_posix()}"
-                    h.update(f"{rel}\0{len(data)}\0".encode() + data)
-            _CODE[pid] = h.hexdigest()
-        return _CODE[pid]
+        files = {rel: _hash(path) for rel, path in _source_files().items()}
+        now = _digest_of(files)
+        if not _START:
+            _START["digest"] = now
+            _START["files"] = files
+        if now == _START["digest"]:
+            return now
+        return f"{CHANGED}:{now}"
 
 
 def _plant_digest(fmu):
@@ -173,7 +244,9 @@ def _differs(mine, theirs):
     parts = []
     if theirs.get("version") != mine["version"]:
         parts.append(f"version {theirs.get('version')} (here {mine['version']})")
-    if theirs.get("code") != mine["code"]:
+    if str(theirs.get("code")).startswith(CHANGED):
+        parts.append("sources changed on disk after it started")
+    elif theirs.get("code") != mine["code"]:
         parts.append(f"sources {str(theirs.get('code'))[:12]} (here {mine['code'][:12]})")
     if theirs.get("plant") != mine["plant"]:
         parts.append(f"plant {str(theirs.get('plant'))[:24]} (here {mine['plant'][:24]})")
@@ -259,3 +332,6 @@ def check_workers(client, fmu, mine, timeout, what="sweep"):
         theirs = answers[addr]
         if theirs != mine:
             raise refusal(what, addr, mine, theirs if isinstance(theirs, dict) else None)
+
+
+code_digest()     # this process's start: the sources it imports from now on are compared to it
