@@ -7,8 +7,8 @@ fast nonsingular terminal sliding mode" (AFNTSMDC) with the plant as a native FM
 
 - scenarios: ``nc.Scenario``, ``nc.builtin("offset")``, ``nc.load_scenario("my.toml")``;
 - the laws: ``nc.make_controller("AFNTSMDC", rho=0.7)``, ``nc.make_trajectory("circle")``;
-- runs: ``nc.run(scenario, controllers=[...])`` -> ``nc.Results`` (numpy arrays, metrics,
-  ``.plot()``); ``nc.write_paper(dir)`` and ``nc.write_run(scenario, dir)`` write what the
+- runs: ``nc.run(scenario, controllers=[...])`` -> ``nc.Results`` of ``nc.RunResult`` (numpy
+  arrays by signal name, metrics, ``.to_pandas()``, ``.plot()``); ``nc.write_paper(dir)`` and ``nc.write_run(scenario, dir)`` write what the
   ``paper`` and ``run`` commands write;
 - the plant FMUs: ``nc.bundled_fmu(2)``, ``nc.build_fmus(dir)``;
 - export: ``nc.export_controller``, ``nc.export_reference``, ``nc.export_disturbance``,
@@ -37,6 +37,7 @@ _API = {
     "make_trajectory": ("nwmr_cosim.laws.trajectories", "make_trajectory"),
     "run": ("nwmr_cosim.api", "run"),
     "Results": ("nwmr_cosim.api", "Results"),
+    "RunResult": ("nwmr_cosim.sim.master", "RunResult"),
     "write_paper": ("nwmr_cosim.paper.study", "write_paper"),
     "write_run": ("nwmr_cosim.paper.study", "write_run"),
     "bundled_fmu": ("nwmr_cosim.fmi.plant", "bundled_fmu"),

@@ -16,15 +16,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from .core.errors import UserError
+from .core.frames import require_pandas
 from .scenario.scenario import Scenario, load_scenario
 from .sim import runner
+from .sim.master import RunResult
 from .sim.scoring import build_metrics
 
-__all__ = ["run", "Results"]
+__all__ = ["run", "Results", "RunResult", "control_plot"]
 
 
-@dataclass
+@dataclass(repr=False)
 class Results:
     """The runs of one scenario, by controller name.
 
@@ -33,13 +37,21 @@ class Results:
     scenario : Scenario
         The scenario that ran (validated; its duration as run).
     runs : dict
-        {controller name: RunResult}. A RunResult holds numpy arrays, one row per
-        communication point: ``t`` [s], ``outputs`` (x, y [m], phi [rad], v [m/s], omega
-        [rad/s], wheel angles and speeds), ``inputs`` (tau_R, tau_L [N.m], F_d [N], T_d [N.m]),
-        ``reference``, ``errors`` (x_e, y_e [m], phi_e [rad], (14)) and ``diagnostics``.
+        {controller name: RunResult}: numpy arrays, one row per communication point, every
+        signal by name (``res["CKC"]["x_e"]``, ``res["CKC"].time``); see ``nc.RunResult``.
     metrics : dict
         {controller: {"x_e" | "y_e" | "phi_e": {"rms", "max", "settling_time"}}} over the
         scenario's metrics window, SI units: the blocks of metrics.json.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> res = nc.run("offset", controllers=["CKC", "RSMKC"], duration=0.2)
+    >>> res
+    Results('offset', 0.2 s: CKC ok, RSMKC ok)
+    >>> df = res.to_pandas()           # index (controller, t), one column per signal
+    >>> df.index.names, df.loc["RSMKC"].shape[0]
+    (FrozenList(['controller', 't']), 21)
     """
 
     scenario: Scenario
@@ -52,8 +64,29 @@ class Results:
     def __iter__(self):
         return iter(self.runs)
 
+    def __len__(self):
+        return len(self.runs)
+
+    def __repr__(self):
+        runs = ", ".join(f"{k} {r.status}" for k, r in self.runs.items())
+        return f"Results({self.scenario.name!r}, {self.scenario.duration:g} s: {runs})"
+
+    def to_pandas(self):
+        """All runs as one DataFrame: wide in signals, the runs stacked.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Index (``controller``, ``t`` [s]), one column per signal (``RunResult.to_pandas``;
+            a signal one controller does not record, such as another's diagnostics, is NaN in
+            its rows). pandas is an optional dependency, imported here.
+        """
+        pd = require_pandas("Results.to_pandas")
+        return pd.concat({name: run.to_pandas() for name, run in self.runs.items()},
+                         names=["controller"])
+
     def plot(self, kind="tracking"):
-        """A matplotlib figure of the runs, as in the paper's figures.
+        """The runs in one figure, as in the paper's figures.
 
         Parameters
         ----------
@@ -63,17 +96,32 @@ class Results:
 
         Returns
         -------
-        matplotlib.figure.Figure
+        control.ControlPlot
+            ``.figure`` (matplotlib), ``.axes`` (1 x n array) and ``.lines`` (per axes), as
+            python-control's plots return them.
         """
+        if kind not in ("tracking", "inputs"):
+            raise UserError(f"kind = {kind!r} is unknown; allowed: tracking, inputs")
         from .paper import figures  # matplotlib: only when a figure is asked for
         name = self.scenario.name
         if kind == "tracking":
-            return figures.tracking_figure(self.runs, f"{name}: tracking")
-        if kind == "inputs":
+            fig = figures.tracking_figure(self.runs, f"{name}: tracking")
+        else:
             whole = (0.0, self.scenario.duration)
-            return figures.inputs_figure(self.runs, f"{name}: wheel torque commands", whole,
-                                       figures.zoom_window(self.scenario, whole))
-        raise UserError(f"kind = {kind!r} is unknown; allowed: tracking, inputs")
+            fig = figures.inputs_figure(self.runs, f"{name}: wheel torque commands", whole,
+                                        figures.zoom_window(self.scenario, whole))
+        return control_plot(fig)
+
+
+def control_plot(fig):
+    """A matplotlib figure as a ``control.ControlPlot`` (axes in a 1 x n array)."""
+    import control as ct  # only with a figure: control costs ~0.5 s
+    axes = np.empty((1, len(fig.axes)), dtype=object)
+    lines = np.empty_like(axes)
+    for i, ax in enumerate(fig.axes):
+        axes[0, i] = ax
+        lines[0, i] = list(ax.get_lines())
+    return ct.ControlPlot(lines, axes, fig)
 
 
 def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, backend="python"):

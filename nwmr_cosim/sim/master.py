@@ -48,6 +48,7 @@ import numpy as np
 from fmu_build import plant_variables as _variables
 
 from ..core.errors import FMUError, UserError
+from ..core.frames import require_pandas
 from ..fmi import instance as fmu_instance
 from ..fmi.plant import bundled_fmu
 from ..laws.metrics import tracking_errors, wrap_angle
@@ -154,9 +155,59 @@ class ZeroController:
         return {}
 
 
-@dataclass
+# the signals .plot() draws when none are named: the tracking errors (14) and the torques
+PLOT_SIGNALS = ("x_e", "y_e", "phi_e", "tau_R", "tau_L")
+
+
+@dataclass(repr=False)
 class RunResult:
-    """What one run recorded. Arrays have one row per communication point t_n (n = 0..N)."""
+    """What one run recorded: numpy arrays, one row per communication point t_n (n = 0..N).
+
+    A run reads like python-control's ``TimeResponseData``: ``run.time`` (= ``run.t``, s) is the
+    time vector and every recorded signal has a name (``run.signal_names``) and is reached as
+    ``run["x_e"]`` or ``run.x_e`` (the recorded array itself, no copy). The names are those of
+    the groups below: outputs (``x``, ``y`` [m], ``phi`` [rad, continuous], ``v`` [m/s],
+    ``omega`` [rad/s], wheel angles and speeds, ``tau_R_act``, ``tau_L_act``), inputs
+    (``tau_R``, ``tau_L`` [N.m] as commanded after saturation, ``F_d`` [N], ``T_d`` [N.m]),
+    reference (``x_r`` .. ``omega_r``), errors (``x_e``, ``y_e`` [m], ``phi_e`` [rad], (14)),
+    what a sensor model gave the controller as ``<name>_meas`` and the controller's
+    diagnostics as ``diag_<name>``, as in the run's CSV (which adds wrapped ``phi``, ``phi_r``).
+
+    Attributes
+    ----------
+    controller : str
+        The controller's name.
+    status : {"ok", "failed"}
+        "failed": the run stopped early at ``fail_time`` (s) for ``fail_reason``.
+    t : numpy.ndarray
+        t_n, s.
+    outputs, inputs, reference, errors : dict of numpy.ndarray
+        The signal groups above, by name.
+    measured : dict of numpy.ndarray or None
+        x, y, phi, v, omega as the controller saw them (only with a sensor model).
+    diagnostics : dict of numpy.ndarray
+        The controller's ``diagnostics()`` per step.
+    fail_time : float or None
+    fail_reason : str or None
+    wall_time : float
+        s: set-up and the steps (not the recording into columns).
+    n_steps : int
+        Steps run.
+    fmi_version : int
+        The plant FMU's FMI version.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> run = nc.run("offset", controllers=["CKC"], duration=0.5)["CKC"]
+    >>> run
+    RunResult('CKC', ok, t = 0 .. 0.5 s, 51 samples, ... signals)
+    >>> float(run["x_e"][0]) == float(run.x_e[0]) == float(run.errors["x_e"][0])
+    True
+    >>> df = run.to_pandas()                  # wide: one row per sample, one column per signal
+    >>> df.index.name, df.shape[0], "tau_R" in df.columns
+    ('t', 51, True)
+    """
     controller: str
     status: str                       # "ok" or "failed"
     t: np.ndarray
@@ -171,6 +222,85 @@ class RunResult:
     wall_time: float = 0.0            # s: set-up and the steps (not the recording into columns)
     n_steps: int = 0
     fmi_version: int = 2
+
+    def __repr__(self):
+        n = len(self.t)
+        span = f"t = {self.t[0]:g} .. {self.t[-1]:g} s" if n else "no samples"
+        state = "ok" if self.ok else f"failed at t = {self.fail_time} s: {self.fail_reason}"
+        return (f"RunResult({self.controller!r}, {state}, {span}, {n} samples, "
+                f"{len(self.signal_names)} signals)")
+
+    @property
+    def time(self):
+        """The time vector t_n, s (python-control's name for ``t``)."""
+        return self.t
+
+    def signals(self):
+        """{name: array} of every recorded signal, in the run CSV's order (the arrays
+        themselves, not copies; built on each call, nothing is stored)."""
+        out = {**self.outputs, **self.inputs, **self.reference, **self.errors}
+        out.update({k + "_meas": v for k, v in (self.measured or {}).items()})
+        out.update({"diag_" + k: v for k, v in self.diagnostics.items()})
+        return out
+
+    @property
+    def signal_names(self):
+        """The names ``run[name]`` accepts (list of str)."""
+        return list(self.signals())
+
+    def __getitem__(self, name):
+        sig = self.signals()
+        if name not in sig:
+            raise UserError(f"signal {name!r} is not recorded in this run; allowed: {', '.join(sig)}")
+        return sig[name]
+
+    def __getattr__(self, name):
+        # only reached when normal lookup fails; the guard keeps copy/pickle (no fields yet) sane
+        if name.startswith("_") or "outputs" not in self.__dict__:
+            raise AttributeError(name)
+        sig = self.signals()
+        if name in sig:
+            return sig[name]
+        raise AttributeError(f"'RunResult' object has no attribute or signal {name!r}")
+
+    def to_pandas(self):
+        """The run as one wide pandas DataFrame.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Indexed by ``t`` (s), one row per communication point and one column per signal
+            (``signal_names``, SI units). pandas is imported here (optional dependency).
+        """
+        pd = require_pandas("RunResult.to_pandas")
+        return pd.DataFrame(self.signals(), index=pd.Index(self.t, name="t"))
+
+    def plot(self, signals=None, **kwargs):
+        """A time-response plot of named signals (python-control's ``time_response_plot``).
+
+        Parameters
+        ----------
+        signals : sequence of str or None
+            Names from ``signal_names``, one subplot each (None: x_e, y_e, phi_e, tau_R,
+            tau_L).
+        **kwargs
+            Passed on to ``control.time_response_plot`` (e.g. ``ax``, ``title``).
+
+        Returns
+        -------
+        control.ControlPlot
+            ``.figure``, ``.axes`` (one row per signal), ``.lines``.
+        """
+        names = list(PLOT_SIGNALS if signals is None else
+                     ([signals] if isinstance(signals, str) else signals))
+        if not names:
+            raise UserError("signals = [] is empty; allowed: names from run.signal_names")
+        data = np.vstack([np.asarray(self[n], dtype=float) for n in names])
+        import control as ct  # the plot only: control costs ~0.5 s, runs never need it
+        kwargs.setdefault("title", f"{self.controller}: " + ", ".join(names))
+        resp = ct.TimeResponseData(self.t, data, output_labels=names, sysname=self.controller,
+                                    issiso=False, plot_inputs=False)
+        return resp.plot(**kwargs)
 
     @property
     def ok(self):
