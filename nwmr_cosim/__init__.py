@@ -13,7 +13,8 @@ fast nonsingular terminal sliding mode" (AFNTSMDC) with the plant as a native FM
 - the plant FMUs: ``nc.bundled_fmu(2)``, ``nc.build_fmus(dir)``;
 - export: ``nc.export_controller``, ``nc.export_reference``, ``nc.export_disturbance``,
   ``nc.export_ssp``, ``nc.export_container``, ``nc.validate_fmu``;
-- analysis: ``nc.analyze()``, ``nc.write_analysis(dir)``;
+- analysis: ``nc.inner_loop()``, ``nc.cascade_loop()`` (python-control systems),
+  ``nc.loop_margins(L)``, ``nc.analyze()``, ``nc.write_analysis(dir)``;
 - studies: ``nc.sweep(config, dir)``, ``nc.run_sweep``, ``nc.load_sweep_config``,
   ``nc.claims_map(dir, periods=...)``.
 
@@ -50,6 +51,9 @@ _API = {
     "export_container": ("nwmr_cosim.export.container", "export_container"),
     "FMUController": ("nwmr_cosim.fmi.controller", "FMUController"),
     "analyze": ("nwmr_cosim.analysis.pipeline", "analyze"),
+    "inner_loop": ("nwmr_cosim.analysis.loops", "inner_loop"),
+    "cascade_loop": ("nwmr_cosim.analysis.loops", "cascade_loop"),
+    "loop_margins": ("nwmr_cosim.analysis.loops", "loop_margins"),
     "write_analysis": ("nwmr_cosim.analysis.pipeline", "write_analysis"),
     "sweep": ("nwmr_cosim.montecarlo.sweep", "sweep"),
     "run_sweep": ("nwmr_cosim.montecarlo.sweep", "run_sweep"),

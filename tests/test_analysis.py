@@ -52,7 +52,7 @@ def test_fmu_loop_straight_v_channel_is_integrator_pi(plants):
     """On straight motion the v channel on the FMU linearisation is exactly z' = u (u =
     acceleration, tau = B^-1 M0 u): its margins are the hand-derived ones."""
     wc, pm = _hand_pm(KP, KI)
-    loop = an.inner_loop(plants["straight"]["velocity"])
+    loop = an.pi_loop(plants["straight"]["velocity"])
     m = an.margins(loop.channels["v"])
     assert m["pm_deg"] == pytest.approx(pm, abs=1e-6)
     assert m["w_gc"] == pytest.approx(wc, rel=1e-8)
@@ -66,7 +66,7 @@ def test_sampled_gain_margin_hand_derived(plants):
     m = an.margins(Ld)
     assert m["gm"] == pytest.approx(gm, rel=1e-9)
     assert m["w_pc"] == pytest.approx(math.pi / T)
-    loop = an.inner_loop(plants["straight"]["velocity"], sampled=True)
+    loop = an.pi_loop(plants["straight"]["velocity"], sampled=True)
     assert an.margins(loop.channels["v"])["gm"] == pytest.approx(gm, rel=1e-6)
 
 
@@ -75,9 +75,9 @@ def test_sampling_shrinks_margins(plants):
     """ZOH adds a lag of about w T / 2 at the crossover; one computation delay another w T."""
     for kind in ("straight", "circle"):
         pv = plants[kind]["velocity"]
-        mc = an.loop_metrics(an.inner_loop(pv))
-        md = an.loop_metrics(an.inner_loop(pv, sampled=True))
-        mdd = an.loop_metrics(an.inner_loop(pv, sampled=True, computation_delay=True))
+        mc = an.loop_metrics(an.pi_loop(pv))
+        md = an.loop_metrics(an.pi_loop(pv, sampled=True))
+        mdd = an.loop_metrics(an.pi_loop(pv, sampled=True, computation_delay=True))
         for ch in ("v", "omega"):
             c, d, dd = mc["channels"][ch], md["channels"][ch], mdd["channels"][ch]
             assert d["pm_deg"] < c["pm_deg"]
@@ -112,8 +112,8 @@ def test_discrete_pi_model_matches_controller_code():
 
 def test_payload_lowers_v_crossover(plants):
     pl = an.plant_models(an.CASES["payload"], "straight", fd_check=False)
-    mn = an.margins(an.inner_loop(plants["straight"]["velocity"]).channels["v"])
-    mp = an.margins(an.inner_loop(pl["velocity"]).channels["v"])
+    mn = an.margins(an.pi_loop(plants["straight"]["velocity"]).channels["v"])
+    mp = an.margins(an.pi_loop(pl["velocity"]).channels["v"])
     # loop gain scaled by m0 / m = 4.5 / 8.1: hand result for kP, kI scaled by that factor
     k = 4.5 / 8.1
     wc, pm = _hand_pm(KP * k, KI * k)

@@ -11,7 +11,8 @@ MODULES = ["nwmr_cosim.laws.trajectories", "nwmr_cosim.controllers", "nwmr_cosim
            "nwmr_cosim.scenario.scenario", "nwmr_cosim.scenario.rules", "nwmr_cosim.fmi.plant", "nwmr_cosim.fmi.instance",
            "nwmr_cosim.sim.engine", "nwmr_cosim.sim.sensors", "nwmr_cosim.sim.master", "nwmr_cosim.analysis",
            "nwmr_cosim.core.sampling", "nwmr_cosim.core.io", "nwmr_cosim.paper.tables", "nwmr_cosim.claims.verdicts",
-           "nwmr_cosim.fmi.trampoline", "nwmr_cosim.api", "nwmr_cosim.core.frames"]
+           "nwmr_cosim.fmi.trampoline", "nwmr_cosim.api", "nwmr_cosim.core.frames",
+           "nwmr_cosim.analysis.loops"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -38,7 +38,7 @@ Examples
 --------
 >>> from nwmr_cosim import analysis as an
 >>> pl = an.plant_models()                                   # doctest: +SKIP
->>> loop = an.inner_loop(pl["velocity"], sampled=True)       # doctest: +SKIP
+>>> loop = an.pi_loop(pl["velocity"], sampled=True)       # doctest: +SKIP
 >>> an.loop_metrics(loop)["channels"]["v"]["pm_deg"]         # doctest: +SKIP
 67.0...
 >>> from nwmr_cosim.analysis import pi_controller
@@ -56,7 +56,7 @@ from .linear import (
                      SETTLING_BAND,
                      InnerLoop,
                      bandwidth,
-                     inner_loop,
+                     pi_loop,
                      input_map,
                      loop_metrics,
                      margins,
@@ -70,9 +70,11 @@ from .nonlinear import (
                      nonlinear_circle_decay,
                      nonlinear_velocity_step,
 )
+from .loops import cascade_loop, inner_loop, loop_margins
 from .pipeline import LOOP_VARIANTS, analyze, markdown, write_analysis, write_plots
 
-__all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "inner_loop", "InnerLoop",
+__all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "pi_loop", "InnerLoop",
+           "inner_loop", "cascade_loop", "loop_margins",
            "loop_metrics", "margins", "bandwidth", "stability_sweep", "outer_gain", "cascade",
            "Cascade", "cascade_metrics", "cosimulate", "nonlinear_velocity_step",
            "nonlinear_circle_decay", "fit_decay_rate", "analyze", "write_analysis"]

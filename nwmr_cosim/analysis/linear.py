@@ -177,7 +177,7 @@ class InnerLoop:
     description: dict = field(default_factory=dict)
 
 
-def inner_loop(plant_velocity, pi=None, sampled=False, computation_delay=False, pade_order=3):
+def pi_loop(plant_velocity, pi=None, sampled=False, computation_delay=False, pade_order=3):
     """Build the PI inner loop on a linearised velocity plant.
 
     Parameters
@@ -200,7 +200,7 @@ def inner_loop(plant_velocity, pi=None, sampled=False, computation_delay=False, 
 
     Examples
     --------
-    >>> loop = inner_loop(pl["velocity"], sampled=True)      # doctest: +SKIP
+    >>> loop = pi_loop(pl["velocity"], sampled=True)      # doctest: +SKIP
     >>> control.poles(loop.T)                                # closed-loop poles (z-plane)
     """
     pi = _pi_default(pi)
@@ -424,7 +424,7 @@ def _criterion(plant, fm, fI, pi, sampled, pm_min, kind):
     # the mass / inertia scaled through m0, I0: dm, dI are a payload, >= 0 (fmu_build/plant_variables.py)
     pl = plant_models({"m0": fm * m0, "I0": fI * I0}, kind=kind, plant=plant,
                       fd_check=False)
-    loop = inner_loop(pl["velocity"], pi, sampled=sampled)
+    loop = pi_loop(pl["velocity"], pi, sampled=sampled)
     stable, _ = _stable(loop.T)
     pms = [margins(loop.channels[c])["pm_deg"] for c in ("v", "omega")]
     pm = min(p for p in pms if p is not None) if any(p is not None for p in pms) else math.inf

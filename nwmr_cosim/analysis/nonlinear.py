@@ -16,7 +16,7 @@ from ..laws.metrics import tracking_errors
 from ..laws.trajectories import Circle
 from ..sim.engine import plant_loop, uniform_clock
 from .cascade import cascade, cascade_metrics
-from .linear import CIRCLE, inner_loop, input_map, plant_models, poles_json
+from .linear import CIRCLE, input_map, pi_loop, plant_models, poles_json
 
 
 # --------------------------------------------------------------------------------------------
@@ -113,7 +113,7 @@ def nonlinear_velocity_step(dv=0.01, domega=0.0, duration=1.0, parameters=None, 
     The FMU starts on the trim (v0, omega0 of the circle or straight motion) with the PI
     integrators preset to the trim torques; at t = 0 the command steps to (v_r + dv,
     omega_r + domega). The linear prediction is the step response of the sampled closed loop
-    T (``inner_loop(..., sampled=True)``) at the same sample times.
+    T (``pi_loop(..., sampled=True)``) at the same sample times.
 
     Parameters
     ----------
@@ -147,7 +147,7 @@ def nonlinear_velocity_step(dv=0.01, domega=0.0, duration=1.0, parameters=None, 
     ctrl = _VelocityCommand(pi, v0 + dv, w0 + domega)
     res = cosimulate(ctrl, None, duration, initial={"v0": v0, "omega0": w0},
                      parameters=parameters, fmu=fmu, step=pi.period)
-    loop = inner_loop(pl["velocity"], pi, sampled=True)
+    loop = pi_loop(pl["velocity"], pi, sampled=True)
     t = res["t"]
     resp = ct.forced_response(loop.T, t, np.vstack([np.full_like(t, dv), np.full_like(t, domega)]))
     y = np.asarray(resp.outputs)

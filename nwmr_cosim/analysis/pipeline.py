@@ -23,7 +23,7 @@ from .linear import (
     CIRCLE,
     EPSW,
     SETTLING_BAND,
-    inner_loop,
+    pi_loop,
     input_map,
     loop_metrics,
     plant_models,
@@ -98,13 +98,13 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
                     "velocity_eigenvalues": poles_json(np.linalg.eigvals(pl["velocity"].A))}
                 r, o = {}, {}
                 for var, kw in LOOP_VARIANTS.items():
-                    loop = inner_loop(pl["velocity"], pi, **kw)
+                    loop = pi_loop(pl["velocity"], pi, **kw)
                     o[var] = loop
                     r[var] = loop_metrics(loop)
                     r[var]["description"] = loop.description
                 pl_lag = plant_models(dict(params, T_act=actuator_lag), kind, plant=plant,
                                       fd_check=False)
-                loop = inner_loop(pl_lag["velocity"], pi, sampled=True)
+                loop = pi_loop(pl_lag["velocity"], pi, sampled=True)
                 o["sampled_lag"] = loop
                 r["sampled_lag"] = loop_metrics(loop)
                 r["sampled_lag"]["description"] = loop.description
