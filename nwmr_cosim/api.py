@@ -16,9 +16,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .core.errors import UserError
-from .scenario.scenario import Scenario, load_scenario
+import math
+
+from .core import args
+from .core.errors import UserError, UserTypeError
+from .scenario.scenario import Scenario, scenario_argument
 from .sim import runner
+from .sim.native_controllers import BACKENDS, check_backend
 from .sim.scoring import build_metrics
 
 __all__ = ["run", "Results"]
@@ -83,10 +87,13 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
     ----------
     scenario : Scenario, str or Path
         A Scenario, a built-in name (offset, load, disturbance) or a scenario TOML file.
-    controllers : list or None
-        Names (CKC, RSMKC, CSMDC, AFNTSMDC) and/or controller objects with ``name``,
-        ``period`` [s] equal to the scenario's step, ``reset()`` and
-        ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)`` [N.m]. None: the scenario's.
+    controllers : str, list or None
+        A name (CKC, RSMKC, CSMDC, AFNTSMDC), or a list of names and/or controller objects with
+        ``name``, ``period`` [s] equal to the scenario's step, ``reset()`` and
+        ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)`` [N.m] (two real numbers).
+        None: the scenario's. Each run is keyed by the name (an object's ``name``, else its
+        class name); two controllers with one name are refused (UserError), so no run is
+        lost: give your objects distinct names.
     duration : float or None
         Override the run length, s.
     fmi_version : {2, 3}
@@ -100,33 +107,109 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
     -------
     Results
         The runs (numpy arrays), their metrics and ``plot()``. A run that diverged has
-        status "failed" with its time and reason; bad input raises UserError.
+        status "failed" with its time and reason.
+
+    Raises
+    ------
+    UserError
+        A bad argument, one line naming it (``UserTypeError``, also a TypeError, for a wrong
+        type), and a controller object whose ``step`` returns anything but two real numbers.
+        No argument is changed (the scenario is copied).
     """
-    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    sc = scenario_argument(scenario)      # a copy: the caller's is not changed
     sc = sc.validate()
     if duration is not None:
-        sc = sc.with_duration(duration, check_window=True)
-    wanted = list(sc.controllers) if controllers is None else list(controllers)
-    names = [c for c in wanted if isinstance(c, str)]
-    objects = [c for c in wanted if not isinstance(c, str)]
-    for obj in objects:
-        if not (callable(getattr(obj, "step", None)) and callable(getattr(obj, "reset", None))):
-            raise UserError(f"controller {obj!r} has no step() and reset(); give a name "
-                            "(CKC, RSMKC, CSMDC, AFNTSMDC) or a controller object")
-        if abs(float(getattr(obj, "period", sc.step)) - sc.step) > 1e-12:
-            raise UserError(f"controller {getattr(obj, 'name', obj)!r}: period = {obj.period!r} "
-                            f"must equal the scenario's step = {sc.step:g} s")
+        sc = sc.with_duration(args.real("duration", duration, 0.0, lo_open=True, unit="s"),
+                              check_window=True, key=args.arg("duration"))
+    fmi_version = args.choice("fmi_version", fmi_version, (2, 3))
+    fmu = args.optional(args.path, "fmu", fmu, "a plant FMU file")
+    if fmu is not None and not fmu.is_file():
+        raise UserError(f"fmu = '{fmu}' does not exist or is not a file; allowed: a plant FMU file")
+    backend = check_backend(args.choice("backend", backend, BACKENDS))
+    wanted = _controllers(sc, controllers)
+    names = [c for _, c in wanted if isinstance(c, str)]
     if names:
-        sc.controllers = names
+        sc.controllers = names          # sc is this call's copy
         sc = sc.validate()
     master = runner.master_for(fmu or sc.fmu_path, fmi_version, sc.fmu_names or None)
     runs = {}
     with runner.MASTER_LOCK:
-        for c in wanted:
+        for key, c in wanted:
             if isinstance(c, str):
-                runs[c] = runner.run_one(master, sc, c, backend)
+                runs[key] = runner.run_one(master, sc, c, backend)
             else:
-                name = str(getattr(c, "name", type(c).__name__))
-                runs[name] = runner.run_controller(master, sc, c)
+                runs[key] = runner.run_controller(master, sc, _Checked(c, key))
     metrics, _ = build_metrics([sc], {sc.name: runs})
     return Results(sc, runs, metrics["experiments"][sc.name]["controllers"])
+
+
+def _controllers(sc, controllers):
+    """[(key, name or object)] of nc.run's ``controllers``, each checked; keys are unique."""
+    if controllers is None:
+        wanted = list(sc.controllers)
+    elif isinstance(controllers, str):
+        wanted = [controllers]           # one name, not its letters
+    elif isinstance(controllers, (list, tuple)):
+        wanted = list(controllers)
+    else:
+        raise UserTypeError(f"controllers = {args.shown(controllers)} is not a name or a list; "
+                            "allowed: a name (CKC, RSMKC, CSMDC, AFNTSMDC) or a list of names "
+                            "and controller objects")
+    if not wanted:
+        raise UserError("controllers = [] is empty; allowed: one or more names (CKC, RSMKC, "
+                        "CSMDC, AFNTSMDC) or controller objects")
+    out = []
+    for i, c in enumerate(wanted):
+        if isinstance(c, str):
+            out.append((c, c))
+            continue
+        if not (callable(getattr(c, "step", None)) and callable(getattr(c, "reset", None))):
+            raise UserTypeError(f"controllers[{i}] = {args.shown(c)} is neither a name nor an "
+                                "object with step() and reset(); allowed: CKC, RSMKC, CSMDC, "
+                                "AFNTSMDC or a controller object")
+        key = getattr(c, "name", None)
+        key = key if isinstance(key, str) and key else type(c).__name__
+        period = getattr(c, "period", sc.step)
+        where = f"controllers[{i}] ({key!r}): period"
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or not math.isfinite(period):
+            raise UserError(f"{where} = {args.shown(period)} is not a finite number; allowed: "
+                            f"the scenario's step = {sc.step:g} s")
+        if abs(float(period) - sc.step) > 1e-12:
+            raise UserError(f"{where} = {period!r} must equal the scenario's step = {sc.step:g} s")
+        out.append((key, c))
+    keys = [k for k, _ in out]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    if twice:
+        raise UserError(f"controllers = {args.shown(keys)} names {', '.join(map(repr, twice))} "
+                        "twice; allowed: distinct names (each run is keyed by its controller's "
+                        "name; give your objects distinct `name`s)")
+    return out
+
+
+class _Checked:
+    """A user's controller whose step is checked: two real numbers, else one UserError line
+    (a None, a string, three values or a complex number would fail deep in the loop)."""
+
+    def __init__(self, ctrl, key):
+        self._ctrl, self._key = ctrl, key
+        self.name, self.period = key, getattr(ctrl, "period", None)
+        if hasattr(ctrl, "diagnostics"):
+            self.diagnostics = ctrl.diagnostics
+
+    def reset(self):
+        return self._ctrl.reset()
+
+    def step(self, t, *a):
+        out = self._ctrl.step(t, *a)
+        try:
+            tR, tL = out
+            if not (args.is_real(tR) and args.is_real(tL)):
+                raise TypeError
+        except (TypeError, ValueError):
+            kind = UserError if isinstance(out, (tuple, list)) and len(out) != 2 else UserTypeError
+            raise kind(f"controller {self._key!r}: step(t = {t:g} s, ...) returned "
+                       f"{args.shown(out)}; allowed: (tau_R, tau_L), two real numbers in N.m") from None
+        return tR, tL
+
+    def __getattr__(self, name):      # params(), STATE_VARS, ...: the user's object
+        return getattr(self._ctrl, name)

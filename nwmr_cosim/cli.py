@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-from .core.errors import EnvironmentFailure, FMUError, UserError
+from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling
 from .core.signals import run_stoppable
 from .scenario.scenario import duration_arg
 
@@ -281,7 +281,8 @@ def main(argv=None):
         return exc.code
     handler = _COMMANDS[args.command]
     try:
-        return handler(args) or 0
+        with cli_spelling():          # messages name the flags (--samples), not Python's names
+            return handler(args) or 0
     except ImportError as exc:
         # A missing dependency of one subcommand must not look like a crash of the tool.
         print(f"nwmr-cosim: error: '{args.command}' is not available: {exc}", file=sys.stderr)

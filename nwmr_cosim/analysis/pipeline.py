@@ -9,6 +9,7 @@ import control as ct
 import numpy as np
 
 from ..controllers.ckc import CKC
+from ..core import args
 from ..controllers.pi import PIVelocityLoop
 from ..controllers.rsmkc import RSMKC
 from ..core.io import (
@@ -73,6 +74,12 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
         that make them: ``loop_metrics``, ``cascade_metrics``, ...); objects holds the
         python-control systems (plants, loops, cascades) keyed like results.
     """
+    actuator_lag = args.real("actuator_lag", actuator_lag, 0.0, 10.0, unit="s")   # T_act's range
+    if sweep_factors is not None:
+        sweep_factors = args.reals("sweep_factors", sweep_factors, 0.0, 1e3, lo_open=True)
+    sweep_refine = args.integer("sweep_refine", sweep_refine, 0, 60)
+    validate = args.flag("validate", validate)
+    fmu = args.optional(args.path, "fmu", fmu, "a plant FMU file")
     pi = PIVelocityLoop()
     res = {"schema": 1,
            "settings": {"period_s": pi.period, "kP": pi.kP, "kI": pi.kI, "pi_output": pi.output,

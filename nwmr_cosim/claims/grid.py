@@ -10,7 +10,7 @@ import json
 import math
 from dataclasses import dataclass
 
-from ..core.errors import UserError
+from ..core.errors import UserError, UserTypeError, arg
 from ..core.io import json_safe
 from ..fmi.plant import fmu_digest
 from ..paper.tables import (
@@ -72,13 +72,13 @@ class ClaimsGrid:
 
     def validate(self):
         """A normalised copy (floats, duplicates removed, order kept); raises UserError."""
-        periods = _unique([_number("--periods", p, 1e-4, 0.1) for p in _seq("--periods", self.periods)])
-        varrho = _unique([_number("--varrho", v, 0.0, 10.0, lo_open=True)
-                          for v in _seq("--varrho", self.varrho)])
-        sensing = _unique(list(_seq("--sensing", self.sensing)))
+        periods = _unique([_number(arg("periods"), p, 1e-4, 0.1) for p in _seq(arg("periods"), self.periods)])
+        varrho = _unique([_number(arg("varrho"), v, 0.0, 10.0, lo_open=True)
+                          for v in _seq(arg("varrho"), self.varrho)])
+        sensing = _unique(list(_seq(arg("sensing"), self.sensing, strings=True)))
         for s in sensing:
             if s not in SENSING:
-                raise UserError(f"--sensing {s!r} is unknown; allowed: {', '.join(SENSING)}")
+                raise UserError(f"{arg('sensing')} {s!r} is unknown; allowed: {', '.join(SENSING)}")
         cpr = self.encoder_cpr
         if isinstance(cpr, bool) or not isinstance(cpr, int) or not 1 <= cpr <= 10**9:
             raise UserError(f"encoder_cpr = {cpr!r} is out of range; allowed: an integer in [1, 1e9]")
@@ -89,12 +89,12 @@ class ClaimsGrid:
                 d = dur if dur is not None else builtin(e).duration
                 n = round(d / p)
                 if n < 1 or abs(n * p - d) > 1e-9 * max(1.0, d):
-                    raise UserError(f"--periods {p:g}: the {e} run of {d:g} s is not a whole "
+                    raise UserError(f"{arg('periods')} {p:g}: the {e} run of {d:g} s is not a whole "
                                     "number of such periods; allowed: a period that divides it")
         if self.fmi_version not in (2, 3) or isinstance(self.fmi_version, bool):
             raise UserError(f"fmi_version = {self.fmi_version!r} is out of range; allowed: 2 or 3")
-        bands = _unique([_number("--bands", f, 0.0, 100.0, lo_open=True)
-                         for f in _seq("--bands", self.bands)])
+        bands = _unique([_number(arg("bands"), f, 0.0, 100.0, lo_open=True)
+                         for f in _seq(arg("bands"), self.bands)])
         return ClaimsGrid(tuple(periods), tuple(varrho), tuple(sensing), int(cpr), dur,
                           None if self.fmu is None else str(self.fmu), int(self.fmi_version),
                           check_backend(self.backend), tuple(bands))
@@ -116,8 +116,12 @@ class ClaimsGrid:
         return self.bands if 1.0 in self.bands else (1.0,) + tuple(self.bands)
 
 
-def _seq(name, v):
-    if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
+def _seq(name, v, strings=False):
+    """v as a non-empty tuple (a single number is one value; a string is refused where
+    numbers belong, and is one value of a list of names)."""
+    if isinstance(v, (str, bytes)) and not strings:
+        raise UserTypeError(f"{name} = {v!r} is not a list of numbers; allowed: one or more numbers")
+    if isinstance(v, (str, bytes, dict)) or not hasattr(v, "__iter__"):
         v = (v,)
     v = tuple(v)
     if not v:
@@ -126,6 +130,9 @@ def _seq(name, v):
 
 
 def _number(name, v, lo, hi, lo_open=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise UserTypeError(f"{name} {v!r} is not a number; allowed: numbers in "
+                            f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
             or v < lo or v > hi or (lo_open and v == lo):
         raise UserError(f"{name} {v!r} is out of range; allowed: {'(' if lo_open else '['}{lo:g}, {hi:g}]")

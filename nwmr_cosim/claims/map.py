@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
+from ..core import args
 from ..core.errors import UserError
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
@@ -53,7 +54,13 @@ from ..sim import runner
 from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import build_metrics
 from ..montecarlo import execute as sweep_exec
-from ..montecarlo.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
+from ..montecarlo.cluster import (
+    DEFAULT_CONNECT_TIMEOUT,
+    cancel_quietly,
+    completed,
+    probe_scheduler,
+    study_options,
+)
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
 from ..montecarlo.security import scheduler_security
 from ..montecarlo.result_store import write_failure
@@ -213,7 +220,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 driver = sweep_exec.DaskDriver(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
                                           or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
-                                          security=security)
+                                          security=security, what="claims_map")
                 results, desc = _dask_results(driver.client, todo, driver.timeout), driver.description
             # the bar only once the executor is up: a scheduler that does not answer
             # gets its one line, not a bar and a line
@@ -345,16 +352,15 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
     ClaimsOutcome
         ``lost`` lists the runs lost (an incomplete map). Bad input raises UserError.
     """
-    if workers is not None and not 0 <= workers <= 256:
-        raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
-                        "(0: in this process)")
-    if connect_timeout is not None and not 0 < connect_timeout <= 3600:
-        raise UserError(f"--connect-timeout = {connect_timeout!r} is out of range; allowed: (0, 3600] s")
-    grid = ClaimsGrid(periods=tuple(periods or DEFAULT_PERIODS),
-                      varrho=tuple(varrho or DEFAULT_VARRHO),
-                      sensing=tuple(sensing or SENSING),
-                      backend=backend or "python",
-                      bands=tuple(bands or DEFAULT_BAND_FACTORS))
+    args.path("output", output, "a directory")
+    workers, scheduler, connect_timeout, tls, resume = study_options(
+        workers, scheduler, connect_timeout, tls, resume)       # the same rules as sweep
+    # None is the default; an empty list is refused by the grid (it is not "everything")
+    grid = ClaimsGrid(periods=DEFAULT_PERIODS if periods is None else periods,
+                      varrho=DEFAULT_VARRHO if varrho is None else varrho,
+                      sensing=SENSING if sensing is None else sensing,
+                      backend="python" if backend is None else backend,
+                      bands=DEFAULT_BAND_FACTORS if bands is None else bands).validate()
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         return run_claims(grid, output, workers=workers, scheduler=scheduler,
                           resume=bool(resume), connect_timeout=connect_timeout, tls=tls)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import inspect
 
-from ..core.errors import UserError
+from ..core.errors import UserError, UserTypeError
 from .afntsmdc import AFNTSMDC
 from .ckc import CKC
 from .csmdc import CSMDC
@@ -58,7 +58,9 @@ def make_controller(name, **params):
         An unknown name or parameter, or a value out of range, raises UserError listing what
         is allowed.
     """
-    cls = _CLASSES.get(str(name).upper())
+    if not isinstance(name, str):
+        raise UserTypeError(f"name = {name!r:.60} is not a string; allowed: {', '.join(CONTROLLERS)}")
+    cls = _CLASSES.get(name.upper())
     if cls is None:
         raise UserError(f"controller = {name!r} is unknown; allowed: {', '.join(CONTROLLERS)}")
     allowed = list(inspect.signature(cls).parameters)

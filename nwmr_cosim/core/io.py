@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import args
 from .errors import UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
@@ -182,9 +183,13 @@ def read_toml(path, what="file"):
         raise UserError(f"{p}: malformed TOML: nested too deeply") from None
 
 
-def ensure_output_dir(path) -> Path:
-    """Create `path` (with parents) and check that a file can be written into it."""
-    p = Path(path)
+def ensure_output_dir(path, name="output") -> Path:
+    """Create `path` (with parents) and check that a file can be written into it; `name` is
+    the argument's name in the messages (a path of the wrong type is a UserTypeError)."""
+    p = args.path(name, path, "a directory")
+    if p.exists() and not p.is_dir():
+        raise UserError(f"{args.arg(name)} = '{p}' is not a directory; allowed: a directory "
+                        "(created if missing)")
     try:
         p.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".nwmr-probe-", dir=p)

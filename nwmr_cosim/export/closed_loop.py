@@ -28,7 +28,7 @@ from fmu_build.loop_fmu import ClosedLoopModel, build_closed_loop_fmu
 
 from ..core.errors import EnvironmentFailure, UserError
 from ..laws.trajectories import make_trajectory
-from ..scenario.scenario import CONTROLLER_NAMES, load_scenario, run_gains
+from ..scenario.scenario import CONTROLLER_NAMES, run_gains, scenario_argument
 from . import codegen
 from .outfile import output_file, prepare_parent
 from .interfaces import disturbance_config, reference_config
@@ -188,7 +188,7 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     controller = str(controller).upper()
     if controller not in CONTROLLER_NAMES:
         raise UserError(f"controller = {controller!r} is unknown; allowed: {', '.join(CONTROLLER_NAMES)}")
-    sc = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
+    sc = scenario_argument(scenario)      # a copy: validate() normalises it
     sc.validate()
     if noisy(sc):
         raise UserError(f"scenario {sc.name!r} has sensor noise, which the closed-loop FMU does not "

@@ -96,7 +96,8 @@ from fmpy.model_description import (
     Unknown,
 )
 
-from ..core.errors import UserError
+from ..core import args
+from ..core.errors import UserError, arg
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS
 from .closed_loop import export_closed_loop
 from .outfile import output_file, write_output
@@ -160,16 +161,20 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     -------
     Path
     """
-    if container not in ("native", "fmpy"):
-        raise UserError(f"container = {container!r} is unknown; allowed: native, fmpy")
+    args.choice("container", container, ("native", "fmpy"))
+    args.choice("fmi_version", fmi_version, (2, 3))
+    args.choice("backend", backend, ("native", "pythonfmu"))
+    if coupling is not None:
+        args.choice("coupling", coupling, ("gauss-seidel", "jacobi"))
     if container == "native":
         if backend != "native":
-            raise UserError(f"--backend {backend} needs --container fmpy (the native closed-loop "
-                            "FMU compiles every component into one C binary)")
+            raise UserError(f"{arg('backend')} {backend} needs {arg('container')} fmpy (the native "
+                            "closed-loop FMU compiles every component into one C binary)")
         return export_closed_loop(scenario, output, controller, fmi_version=fmi_version,
                                   coupling=coupling or "gauss-seidel")
     if coupling not in (None, "jacobi"):
-        raise UserError(f"--coupling {coupling} is not available with --container fmpy; allowed: "
+        raise UserError(f"{arg('coupling')} {coupling} is not available with {arg('container')} "
+                        "fmpy; allowed: "
                         "jacobi (fmpy's container always couples its FMUs with one step of delay)")
     return export_fmpy_container(scenario, output, controller, fmi_version, backend)
 

@@ -15,10 +15,15 @@ Both write the same variable table (``export.interfaces``).
 
 from __future__ import annotations
 
+import copy
+import zipfile
+
 from fmpy.validation import validate_fmu
 
 from ..controllers import CONTROLLERS
-from ..core.errors import UserError
+from ..core import args
+from ..core.errors import UserError, UserTypeError
+from ..scenario.scenario import Disturbance
 from . import native_fmus, pythonfmu
 from .interfaces import (
     controller_config,
@@ -34,10 +39,9 @@ BACKENDS = ("native", "pythonfmu")
 
 
 def check_backend(backend, fmi_version):
-    if backend not in BACKENDS:
-        raise UserError(f"backend = {backend!r} is unknown; allowed: {', '.join(BACKENDS)}")
-    if fmi_version not in (2, 3):
-        raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2, 3")
+    """Refuse an unknown backend, an FMI version other than 2 or 3, and pythonfmu with 3."""
+    args.choice("backend", backend, BACKENDS)
+    args.choice("fmi_version", fmi_version, (2, 3))
     if backend == "pythonfmu" and fmi_version != 2:
         raise UserError(f"fmi_version = {fmi_version} is out of range for backend pythonfmu; "
                         "allowed: 2 (pythonfmu 0.7 writes FMI 2.0 only; use backend native)")
@@ -68,6 +72,13 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
         The FMU written.
     """
     check_backend(backend, fmi_version)
+    if not (isinstance(name, (str, type)) or callable(getattr(name, "step", None))):
+        raise UserTypeError(f"name = {args.shown(name)} is not a controller; allowed: "
+                            f"{', '.join(CONTROLLERS)}, 'FILE.py:CLASS', or a controller class or "
+                            "instance (with step and reset)")
+    if isinstance(name, str):
+        args.text("name", name, f"{', '.join(CONTROLLERS)} or 'FILE.py:CLASS'")
+    args.optional(args.path, "output", output, "a file name ending in .fmu")
     if backend == "native":
         return native_fmus.controller_fmu(name, output, fmi_version, params)
     if not isinstance(name, str) or ":" in name:
@@ -97,6 +108,8 @@ def export_reference(name, output=None, backend="native", fmi_version=2, **param
     Path
     """
     check_backend(backend, fmi_version)
+    args.text("name", name, "circle, line, figure_eight, spline")
+    args.optional(args.path, "output", output, "a file name ending in .fmu")
     if backend == "native":
         return native_fmus.reference_fmu(name, output, fmi_version, params)
     config, root = reference_config(name, params)
@@ -121,6 +134,14 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
         the Python master applies (``scenario.scenario.disturbance_signals``).
     """
     check_backend(backend, fmi_version)
+    if not isinstance(disturbances, (list, tuple)) or not all(
+            isinstance(d, Disturbance) for d in disturbances):
+        raise UserTypeError(f"disturbances = {args.shown(disturbances)} is not a list of "
+                            "Disturbance; allowed: a scenario's disturbances "
+                            "(e.g. nc.builtin('disturbance').disturbances)")
+    for i, d in enumerate(disturbances):
+        copy.deepcopy(d).validate(where=f"disturbances[{i}].")      # the caller's is not changed
+    args.optional(args.path, "output", output, "a file name ending in .fmu")
     if backend == "native":
         return native_fmus.disturbance_fmu(disturbances, output, fmi_version)
     config, root = disturbance_config(disturbances)
@@ -150,7 +171,21 @@ def validate(path):
     -------
     list of str
         The problems found (empty: valid).
+
+    Raises
+    ------
+    UserError
+        path is not a path, does not exist or is not an FMU (a zip archive).
     """
-    return validate_fmu(str(path))
+    p = args.path("path", path, "an .fmu file")
+    if not p.is_file():
+        raise UserError(f"path = '{p}' does not exist or is not a file; allowed: an .fmu file")
+    if not zipfile.is_zipfile(p):
+        raise UserError(f"path = '{p}' is not an FMU (not a zip archive); allowed: an .fmu file")
+    try:
+        return validate_fmu(str(p))
+    except (zipfile.BadZipFile, OSError, KeyError) as exc:     # a damaged archive
+        raise UserError(f"path = '{p}' is not a readable FMU ({type(exc).__name__}: "
+                        f"{args.shown(str(exc), 100)})") from None
 
 

@@ -19,6 +19,8 @@ import errno
 import os
 from pathlib import Path
 
+from ..core import args
+
 from ..core.errors import EnvironmentFailure, UserError
 from ..core.io import atomic_write_bytes, ensure_output_dir
 
@@ -61,7 +63,8 @@ def output_file(output, suffix, default):
     UserError
         One line naming the output and what is allowed.
     """
-    p = Path(output) if output not in (None, "") else Path(default)
+    p = args.path("output", output, f"a file name ending in {suffix}") \
+        if output not in (None, "") else Path(default)
     allowed = f"allowed: a file name ending in {suffix}"
     name = p.name
     if not name.endswith(suffix):

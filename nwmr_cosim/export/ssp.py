@@ -70,7 +70,7 @@ from ..controllers import make_controller
 from ..fmi.plant import bundled_fmu
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES  # noqa: E402
 from ..laws.trajectories import make_trajectory
-from ..scenario.scenario import load_scenario
+from ..scenario.scenario import scenario_argument
 from .fmus import (
     check_backend,
     controller_variables,
@@ -94,7 +94,7 @@ def _q(prefix, tag):
 
 
 def _scenario(scenario, allow_disturbances=False):
-    sc = load_scenario(scenario)
+    sc = scenario_argument(scenario)
     problems = []
     if sc.disturbances and not allow_disturbances:
         problems.append("disturbances (F_d, T_d signals)")

@@ -27,7 +27,8 @@ import math
 
 import numpy as np
 
-from ..core.errors import FMUError, UserError
+from ..core import args
+from ..core.errors import FMUError, UserError, UserTypeError
 from . import trampoline
 from .instance import STATUS_LABELS, open_fmu, read_description
 from .ports import PLANT_SIGNALS, REFERENCE_SIGNALS
@@ -57,7 +58,12 @@ class FMUController:
     """
 
     def __init__(self, path, parameters=None, instance_name="controller", fast=True):
-        self.path = str(path)
+        self.path = str(args.path("path", path, "a controller .fmu file"))
+        if parameters is not None and not isinstance(parameters, dict):
+            raise UserTypeError(f"parameters = {args.shown(parameters)} is not a dict; allowed: "
+                                "None or {parameter name: value}")
+        args.text("instance_name", instance_name)
+        args.flag("fast", fast)
         md = read_description(self.path)
         major = str(md.fmiVersion).split(".")[0]
         if md.coSimulation is None or major not in ("2", "3"):

@@ -48,6 +48,7 @@ import shutil
 import tempfile
 import threading
 import weakref
+import zipfile
 
 from fmpy import extract, fmi2, fmi3, read_model_description
 
@@ -193,6 +194,8 @@ def read_description(path):
         raise UserError(f"FMU '{path}' is a directory; give the .fmu file")
     if not os.path.isfile(path):
         raise UserError(f"FMU '{path}' does not exist")
+    if not zipfile.is_zipfile(path):
+        raise UserError(f"FMU '{path}' is not an FMU (not a zip archive); give the .fmu file")
     try:
         return read_model_description(path)
     except Exception as exc:  # fmpy raises plain Exceptions for broken archives / XML

@@ -19,6 +19,7 @@ from pathlib import Path
 import fmu_build.build
 from fmu_build.build import BuildError, build_all, build_fmu
 
+from ..core import args
 from ..core.errors import UserError
 
 FMI_VERSIONS = (2, 3)
@@ -60,8 +61,7 @@ def bundled_fmu(fmi_version=2):
         directory cannot be written; the message names the directory and
         $NWMR_COSIM_CACHE, which moves it.
     """
-    if fmi_version not in FMI_VERSIONS:
-        raise UserError(f"fmi_version = {fmi_version!r} is out of range; allowed: 2 or 3")
+    args.choice("fmi_version", fmi_version, FMI_VERSIONS)
     d = cache_dir() / fmu_build.build.source_digest()[:16]
     path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
     if not path.exists():
@@ -114,6 +114,10 @@ def build_fmus(outdir):
     list of Path
         [NWMRPlant-fmi2.fmu, NWMRPlant-fmi3.fmu]
     """
+    outdir = args.path("outdir", outdir, "a directory")
+    if outdir.exists() and not outdir.is_dir():
+        raise UserError(f"outdir = '{outdir}' is not a directory; allowed: a directory (created "
+                        "if missing)")
     try:
         Path(outdir).mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.errors import UserError
+from ..core.errors import UserError, UserTypeError
 from ..core.ops import FLOAT
 
 __all__ = ["RefSample", "Circle", "Line", "FigureEight", "Spline", "TRAJECTORIES",
@@ -436,11 +436,15 @@ def make_trajectory(name, **params):
         ``sample(t) -> RefSample`` (m, rad, m/s, rad/s and their rates). An unknown name or
         parameter raises UserError.
     """
-    cls = _CLASSES.get(str(name).lower().replace("-", "_"))
+    if not isinstance(name, str):
+        raise UserTypeError(f"name = {name!r:.60} is not a string; allowed: {', '.join(TRAJECTORIES)}")
+    cls = _CLASSES.get(name.lower().replace("-", "_"))
     if cls is None:
         raise UserError(f"trajectory = {name!r} is unknown; allowed: {', '.join(TRAJECTORIES)}")
     try:
         return cls(**params)
+    except UserError:
+        raise
     except TypeError as exc:
         allowed = [p for p in inspect.signature(cls).parameters]
         raise UserError(f"{cls.__name__}: {exc}; allowed parameters: {', '.join(allowed)}") from None

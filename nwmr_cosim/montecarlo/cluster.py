@@ -18,7 +18,8 @@ import threading
 import time
 from urllib.parse import urlsplit
 
-from ..core.errors import EnvironmentFailure, UserError
+from ..core import args
+from ..core.errors import EnvironmentFailure, UserError, UserTypeError, arg
 from ..core.signals import raise_if_interrupted
 from .security import dask_greeting, probe_tls, speaks_tls
 
@@ -46,7 +47,7 @@ def _probe_dask(address, timeout, security=None):
         return probe_tls(address, security, timeout)
     if u.scheme != "tcp":
         return            # other transports (ucx, inproc): left to dask's own timeout
-    what = f"--scheduler {address}"
+    what = f"{arg('scheduler')} {address}"
     try:
         host, port = u.hostname, u.port
     except ValueError:
@@ -72,11 +73,11 @@ def _probe_dask(address, timeout, security=None):
     except socket.timeout:
         if speaks_tls(host, port, min(2.0, timeout)):     # a TLS server is silent until hello
             raise UserError(f"{what} speaks TLS, not plain TCP; use tls://{host}:{port} with "
-                            "--tls-ca-file, --tls-cert and --tls-key (docs/sweep.md, "
+                            f"{arg('tls', 'ca_file')}, {arg('tls', 'cert')} and {arg('tls', 'key')} (docs/sweep.md, "
                             "\"Security\")") from None
         raise UserError(f"{what}: no dask handshake within {timeout:g} s (a silent port, or not "
                         "a dask scheduler: the dashboard is 8787, the scheduler usually 8786); "
-                        "--connect-timeout sets the limit") from None
+                        f"{arg('connect_timeout')} sets the limit") from None
     except OSError as exc:
         raise UserError(f"{what}: cannot connect ({exc.strerror or exc}); start one with "
                         "`dask scheduler` and workers with `dask worker ADDRESS`") from None
@@ -119,12 +120,12 @@ def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT, security=None):
     try:
         client = Client(address, timeout=f"{timeout}s", security=security)
     except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, a protocol error
-        raise UserError(f"--scheduler {address}: cannot connect ({_one_line(exc, 300)})") from None
+        raise UserError(f"{arg('scheduler')} {address}: cannot connect ({_one_line(exc, 300)})") from None
     try:
         client.wait_for_workers(1, timeout=timeout)
     except Exception:  # noqa: BLE001 - dask raises TimeoutError (asyncio's or the builtin)
         client.close()
-        raise EnvironmentFailure(f"--scheduler {address}: no workers joined within {timeout:g} s; "
+        raise EnvironmentFailure(f"{arg('scheduler')} {address}: no workers joined within {timeout:g} s; "
                                  "start some with `dask worker ADDRESS --nthreads 1`") from None
     return client
 
@@ -211,6 +212,88 @@ def close_cluster(cluster):
         if p.is_alive():
             p.kill()
             p.join(timeout=5)
+
+
+def study_options(workers=None, scheduler=None, connect_timeout=None, tls=None, resume=False):
+    """The options every study (sweep, claims map) shares, checked at the door.
+
+    Returns
+    -------
+    (workers, scheduler, connect_timeout, tls, resume)
+        workers an int in [0, 256] or None, scheduler a non-empty str or None,
+        connect_timeout a float in (0, 3600] s or None, tls None or a dict of the keys
+        ca_file, cert, key (paths or None), resume a bool.
+
+    Raises
+    ------
+    UserError
+        One line naming the argument (``arg``: Python's name, the flag under the CLI).
+    """
+    workers = args.optional(args.integer, "workers", workers, 0, 256, " (0: in this process)")
+    if scheduler is not None:
+        args.text("scheduler", scheduler, "tcp://HOST:PORT, tls://HOST:PORT or 'sequential'")
+    connect_timeout = args.optional(args.real, "connect_timeout", connect_timeout, 0.0, 3600.0,
+                                    lo_open=True, unit="s")
+    if tls is not None:
+        if not isinstance(tls, dict):
+            raise UserTypeError(f"tls = {args.shown(tls)} is not a dict; allowed: None or "
+                                "{'ca_file': PEM, 'cert': PEM, 'key': PEM} (None entries: dask's "
+                                "configuration)")
+        unknown = [k for k in tls if k not in ("ca_file", "cert", "key")]
+        if unknown:
+            raise UserError(f"tls = {args.shown(tls)} has the unknown key {args.shown(unknown[0])}; "
+                            "allowed: ca_file, cert, key")
+        tls = {k: args.optional(args.path, "tls", v, "a PEM file") for k, v in tls.items()}
+        tls = {k: None if v is None else str(v) for k, v in tls.items()}
+    resume = args.flag("resume", resume)
+    return workers, scheduler, connect_timeout, tls, resume
+
+
+GUARD_HINT = ('put the script\'s code under `if __name__ == "__main__":` (docs/python.md, '
+              '"Studies")')
+
+
+class script_kept_from_workers:
+    """While a LocalCluster lives, its worker processes do not run the caller's script.
+
+    dask starts local workers with multiprocessing's spawn (or forkserver) method, which
+    re-imports ``__main__`` from its file (or module name) in every new worker, and so runs a
+    script's top level again: a script without ``if __name__ == "__main__":`` that clears its
+    output folder first deleted the live sweep's folder (issue 27). The tasks are this
+    package's functions, never the script's, so the workers need nothing from it: for the
+    cluster's lifetime (a worker restarted mid-study is spawned too) ``__main__`` shows spawn
+    neither its file nor its module name, and each worker starts from a bare ``__main__``.
+
+    A call from a process that is itself re-running a script's top level for its parent (a
+    user's own spawn without the guard) is refused with one line saying what to add.
+    """
+
+    def __init__(self, what="sweep"):
+        self.what = what
+        self.main, self.saved = None, {}
+
+    def __enter__(self):
+        main = sys.modules.get("__main__")
+        if (main is not None and getattr(main, "__name__", None) == "__mp_main__"
+                and multiprocessing.parent_process() is not None):
+            raise UserError(f"{self.what} with a local cluster was started by a process that "
+                            "re-runs the script's top level for its parent (multiprocessing "
+                            f"spawn); {GUARD_HINT}")
+        if main is not None:
+            self.main = main
+            self.saved = {k: main.__dict__[k] for k in ("__file__", "__spec__") if k in main.__dict__}
+            main.__dict__.pop("__file__", None)
+            main.__spec__ = None        # spawn reads getattr(__main__.__spec__, "name", None)
+        return self
+
+    def __exit__(self, *exc):
+        main, self.main = self.main, None
+        if main is not None:
+            main.__dict__.pop("__file__", None)
+            main.__dict__.pop("__spec__", None)
+            main.__dict__.update(self.saved)
+            if "__spec__" not in self.saved:
+                main.__spec__ = None
 
 
 class sigint_ignored:

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..controllers import CONTROLLERS
+from ..core import args
 from ..core.errors import UserError
 from ..core.io import read_toml
 from ..core.sampling import make_distribution, sample_rng
@@ -117,7 +118,10 @@ def load_config(path, samples=None, backend=None):
     SweepConfig
         An error raises UserError naming the file, key and allowed range.
     """
-    p = Path(path)
+    p = args.path("path", path, "a sweep TOML file")
+    args.optional(args.integer, "samples", samples, 1, 10**8)
+    if backend is not None:
+        args.choice("backend", backend, ("python", "native"))
     doc = read_toml(p, "sweep config")
     try:
         return config_from_dict(doc, base_dir=p.parent, source=str(p), samples=samples,
@@ -199,7 +203,7 @@ def config_from_dict(doc, base_dir=".", source="<config>", samples=None, backend
         samples = doc["samples"]
         n = _int("samples", samples, 1, 10**8)
     else:
-        n = _int("--samples", samples, 1, 10**8)
+        n = _int(args.arg("samples"), samples, 1, 10**8)
     if "seed" not in doc:
         raise UserError("seed is missing; allowed: an integer in [0, 2^63 - 1] (every draw comes from it)")
     seed = _int("seed", doc["seed"], 0, 2**63 - 1)

@@ -28,7 +28,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError
+from ..core import args
+from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError, UserTypeError
 from ..core.io import ensure_output_dir
 from ..core.outputs import STAGING_DIR, staged_outputs
 from ..core.signals import raise_if_interrupted
@@ -44,9 +45,11 @@ from .cluster import (
     completed,
     connect_scheduler,
     probe_scheduler,
+    script_kept_from_workers,
     sigint_ignored,
+    study_options,
 )
-from .config import draw_sample, sample_scenario
+from .config import SweepConfig, draw_sample, sample_scenario
 from .provenance import check_result, check_workers, checked_call, digest, identity
 from .security import scheduler_security
 from .result_store import (
@@ -236,16 +239,17 @@ class DaskDriver:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
     def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
-                 security=None):
+                 security=None, what="sweep"):
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
-        self.cluster = None
+        self.cluster = self.main_hidden = None
         self.timeout = float(connect_timeout)
         if scheduler:
             self.client = connect_scheduler(scheduler, connect_timeout, security)
             self.description = f"dask scheduler {scheduler}"
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
+            self.main_hidden = script_kept_from_workers(what).__enter__()
             try:
                 with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
                     self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
@@ -254,6 +258,7 @@ class DaskDriver:
             except BaseException:        # a Ctrl-C during the start (sigint_ignored saw it)
                 if self.cluster is not None:
                     close_cluster(self.cluster)
+                self.main_hidden.__exit__(None, None, None)
                 raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
@@ -315,6 +320,8 @@ class DaskDriver:
         finally:
             if self.cluster is not None:
                 close_cluster(self.cluster)
+            if self.main_hidden is not None:
+                self.main_hidden.__exit__(None, None, None)
 
 
 @dataclass
@@ -369,10 +376,20 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         A worker cannot run samples, or results.csv cannot be written (exit 1); the rows
         written so far are whole.
     """
+    if not isinstance(cfg, SweepConfig):
+        raise UserTypeError(f"cfg = {args.shown(cfg)} is not a SweepConfig; allowed: "
+                            "nc.load_sweep_config(path) (or nc.sweep(path, ...))")
+    args.path("outdir", outdir, "a directory")
+    workers, scheduler, connect_timeout, tls, resume = study_options(
+        workers, scheduler, connect_timeout, tls, resume)
+    connect_timeout = DEFAULT_CONNECT_TIMEOUT if connect_timeout is None else connect_timeout
+    for name, value in (("progress", progress), ("summary", summary), ("figures", figures)):
+        args.flag(name, value)
+    stop_after = args.optional(args.integer, "stop_after", stop_after, 0, 10**8)
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
     check_fmu(cfg)                    # so is a bad plant FMU (the folder is not created)
     probe_scheduler(scheduler, connect_timeout, security)     # and an address without a scheduler
-    out = ensure_output_dir(outdir)
+    out = ensure_output_dir(outdir, "outdir")
     with output_lock(out, "sweep"):
         return _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summary,
                           figures, connect_timeout, security)

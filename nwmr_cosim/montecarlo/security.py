@@ -28,7 +28,7 @@ import struct
 import time
 from urllib.parse import urlsplit
 
-from ..core.errors import UserError
+from ..core.errors import UserError, arg
 
 __all__ = ["dask_greeting", "scheduler_security", "probe_tls", "speaks_tls", "TLS_OPTIONS"]
 
@@ -68,13 +68,14 @@ def scheduler_security(scheduler, tls=None):
         A certificate option without a tls:// scheduler, a tls:// scheduler without a CA or a
         client certificate, a file that cannot be read, a key that does not fit its certificate.
     """
-    given = {opt: (tls or {}).get(arg) for opt, arg in _ARG.items()}
+    given = {opt: (tls or {}).get(k) for opt, k in _ARG.items()}
     given = {k: v for k, v in given.items() if v is not None}
     if not scheduler or scheduler == "sequential" or _scheme(scheduler) != "tls":
         if given:
-            raise UserError(f"{', '.join(given)} need{'s' if len(given) == 1 else ''} "
-                            f"--scheduler tls://HOST:PORT (got "
-                            f"{'no --scheduler' if not scheduler else '--scheduler ' + scheduler}); "
+            named = [arg("tls", _ARG[o]) for o in given]
+            raise UserError(f"{', '.join(named)} need{'s' if len(given) == 1 else ''} "
+                            f"{arg('scheduler')} tls://HOST:PORT (got "
+                            f"{'no ' + arg('scheduler') if not scheduler else arg('scheduler') + ' ' + scheduler}); "
                             "allowed: certificate options only with a TLS scheduler")
         return None
     from distributed import Security
@@ -84,12 +85,13 @@ def scheduler_security(scheduler, tls=None):
         if not getattr(sec, field):
             what = ("the cluster's CA certificate (to check the scheduler's)" if opt == "--tls-ca-file"
                     else "this client's certificate (dask's TLS is mutual: the scheduler asks for it)")
-            raise UserError(f"--scheduler {scheduler} needs {what}: give {opt} FILE.pem (or set "
+            raise UserError(f"{arg('scheduler')} {scheduler} needs {what}: give "
+                            f"{arg('tls', _ARG[opt])} FILE.pem (or set "
                             f"dask's {key}, environment {env})")
     for opt, (field, key, _) in TLS_OPTIONS.items():
         path = getattr(sec, field)
         if path and "\n" not in path:       # dask also takes the PEM text itself
-            src = opt if opt in given else key
+            src = arg("tls", _ARG[opt]) if opt in given else key
             if not os.path.isfile(path):
                 raise UserError(f"{src} '{path}' is not a file; allowed: a PEM file")
             if not os.access(path, os.R_OK):
@@ -97,11 +99,12 @@ def scheduler_security(scheduler, tls=None):
     try:
         sec.get_connection_args("client")["ssl_context"]
     except ssl.SSLError as exc:
-        raise UserError(f"--scheduler {scheduler}: the TLS files do not load ({_ssl_reason(exc)}): "
-                        "--tls-ca-file and --tls-cert must be PEM certificates and --tls-key the "
-                        "private key of --tls-cert") from None
+        ca, cert, key = (arg("tls", k) for k in ("ca_file", "cert", "key"))
+        raise UserError(f"{arg('scheduler')} {scheduler}: the TLS files do not load "
+                        f"({_ssl_reason(exc)}): {ca} and {cert} must be PEM certificates and "
+                        f"{key} the private key of {cert}") from None
     except (OSError, ValueError) as exc:
-        raise UserError(f"--scheduler {scheduler}: the TLS files do not load "
+        raise UserError(f"{arg('scheduler')} {scheduler}: the TLS files do not load "
                         f"({getattr(exc, 'strerror', None) or exc})") from None
     return sec
 
@@ -172,7 +175,7 @@ def probe_tls(address, security, timeout):
     UserError
         One line naming the address and what failed.
     """
-    what = f"--scheduler {address}"
+    what = f"{arg('scheduler')} {address}"
     host, port = _host_port(address, what)
     ctx = security.get_connection_args("client")["ssl_context"]
     deadline = time.monotonic() + timeout
@@ -208,9 +211,9 @@ def probe_tls(address, security, timeout):
     except socket.timeout:
         if stage == "greeting":
             raise UserError(f"{what}: TLS handshake done but no dask greeting within {timeout:g} s "
-                            "(not a dask scheduler?); --connect-timeout sets the limit") from None
+                            f"(not a dask scheduler?); {arg('connect_timeout')} sets the limit") from None
         raise UserError(f"{what}: no TLS handshake within {timeout:g} s (a silent port, or not a "
-                        "TLS dask scheduler); --connect-timeout sets the limit") from None
+                        f"TLS dask scheduler); {arg('connect_timeout')} sets the limit") from None
     except ssl.SSLCertVerificationError as exc:
         raise UserError(f"{what}: the scheduler's certificate is not accepted ({_ssl_reason(exc)}); "
                         f"it must be signed by the CA of --tls-ca-file ({security.tls_ca_file}) "

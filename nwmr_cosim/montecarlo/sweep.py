@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import sys
 
-from ..core.errors import UserError
+from ..core import args
 from ..core.signals import sigterm_as_interrupt
 from ..laws.metrics import METRIC_UNITS, METRICS
 from ..sim.scoring import run_metrics
+from .cluster import study_options
 from .config import (
     SweepConfig,
     config_from_dict,
@@ -67,15 +68,12 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
     (SweepConfig, SweepOutcome)
         Bad input raises UserError; a machine failure EnvironmentFailure.
     """
-    if samples is not None and samples < 1:
-        raise UserError(f"--samples = {samples!r} is out of range; allowed: >= 1")
+    args.path("config", config, "a sweep TOML file")
+    args.path("output", output, "a directory")
+    workers, scheduler, connect_timeout, tls, resume = study_options(
+        workers, scheduler, connect_timeout, tls, resume)       # the same rules as claims_map
     cfg = load_config(config, samples=samples, backend=backend)
     timeout = DEFAULT_CONNECT_TIMEOUT if connect_timeout is None else connect_timeout
-    if not (timeout > 0 and timeout <= 3600):
-        raise UserError(f"--connect-timeout = {timeout!r} is out of range; allowed: (0, 3600] s")
-    if workers is not None and not 0 <= workers <= 256:      # the same rule as claims
-        raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
-                        "(0: in this process)")
     if scheduler and workers:
         print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
               file=sys.stderr)

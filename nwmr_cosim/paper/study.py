@@ -19,12 +19,13 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing.connection import wait
 
+from ..core import args
 from ..core.errors import EnvironmentFailure, UserError
 from ..core.io import atomic_write_csv, ensure_output_dir
 from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import sigterm_as_interrupt
 from ..laws.metrics import COMPONENTS
-from ..scenario.scenario import builtin, load_scenario
+from ..scenario.scenario import builtin, scenario_argument
 from ..sim import runner
 from ..sim.scoring import build_metrics
 from ..sim.whole_run import prepare_all as prepare
@@ -43,7 +44,7 @@ def paper_scenarios(duration=None, bands=None):
     for name in PAPER_EXPERIMENTS:
         sc = builtin(name).validate()
         if duration is not None:
-            sc = sc.with_duration(duration)
+            sc = sc.with_duration(duration, key=args.arg("duration"))
         if bands:
             sc.settling_band = dict(bands)
         out.append(sc)
@@ -358,12 +359,11 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
 def _bands_arg(values):
     if values is None:
         return None
-    bands = {}
-    for k, v in zip(COMPONENTS, values):
-        if not v > 0 or v != v or v == float("inf"):
-            raise UserError(f"--settling-band {k} = {v!r} is out of range; allowed: > 0 (m, m, rad)")
-        bands[k] = float(v)
-    return bands
+    vals = args.reals("settling_band", values, 0.0, lo_open=True, unit="(m, m, rad)")
+    if len(vals) != len(COMPONENTS):
+        raise UserError(f"{args.arg('settling_band')} = {args.shown(values)} has {len(vals)} "
+                        f"values; allowed: {len(COMPONENTS)} bands > 0 for x_e, y_e (m), phi_e (rad)")
+    return dict(zip(COMPONENTS, vals))
 
 
 def _progress(msg):
@@ -452,9 +452,16 @@ def _run_into(outdir, command, run, finish):
 def _check_workers(workers):
     if workers is None:
         return 1
-    if not (isinstance(workers, int) and 1 <= workers <= 256):
-        raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [1, 256]")
-    return workers
+    return args.integer("workers", workers, 1, 256)
+
+
+def _door(output, duration, fmi_version, fmu, plots):
+    """The checks write_paper and write_run share (one line naming the argument)."""
+    args.path("output", output, "a directory")
+    args.optional(args.real, "duration", duration, 0.0, lo_open=True, unit="s")
+    args.choice("fmi_version", fmi_version, (2, 3))
+    args.optional(args.path, "fmu", fmu, "a plant FMU file")
+    args.flag("plots", plots)
 
 
 def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, workers=1,
@@ -486,6 +493,7 @@ def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, work
     int
         0: every run ok; 1: a run failed. Bad input raises UserError.
     """
+    _door(output, duration, fmi_version, fmu, plots)
     workers = _check_workers(workers)
     backend = check_backend(backend or "python")
     bands = _bands_arg(settling_band)
@@ -521,12 +529,13 @@ def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None
     int
         As ``write_paper``.
     """
+    _door(output, duration, fmi_version, fmu, plots)
     workers = _check_workers(workers)
     backend = check_backend(backend or "python")
-    sc = load_scenario(scenario)
+    sc = scenario_argument(scenario)
     sc.validate()
-    if duration is not None:
-        sc = sc.with_duration(duration, check_window=True)   # a window outside the run: refused
+    if duration is not None:   # a window outside the run: refused
+        sc = sc.with_duration(duration, check_window=True, key=args.arg("duration"))
     bands = _bands_arg(settling_band)
     if bands:
         sc.settling_band = bands

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -28,7 +29,8 @@ import numpy as np
 import tomli_w
 
 from ..controllers import make_controller
-from ..core.errors import UserError
+from ..core import args
+from ..core.errors import UserError, UserTypeError
 from ..core.io import atomic_write_text, read_toml
 from ..laws.disturbance import CHANNELS, DisturbanceSource
 from ..laws.disturbance import KINDS as DISTURBANCE_KINDS
@@ -194,7 +196,7 @@ class Scenario:
     def bands(self):
         return {**DEFAULT_BANDS, **self.settling_band}
 
-    def with_duration(self, duration, check_window=False, key="--duration"):
+    def with_duration(self, duration, check_window=False, key="duration"):
         """A copy with another run length (`paper --duration`, `run --duration`).
 
         Parameters
@@ -249,6 +251,7 @@ class Scenario:
     # -- validation ------------------------------------------------------------------------
     def validate(self, check_names=True):
         """Check every value; raises UserError. Returns self (values normalised to float)."""
+        self._check_kinds()
         check_name(self.name)
         check_description(self.description)
         self.step = num("", "step", self.step, 1e-4, 0.1)
@@ -311,6 +314,33 @@ class Scenario:
             self.check_objects()
         return self
 
+    # the containers' kinds: a list where a dict belongs (settling_band=[1]) would fail deep
+    # inside with an AttributeError
+    _KINDS = {"trajectory_params": (dict, "a dict"), "plant": (dict, "a dict"),
+              "disturbances": ((list, tuple), "a list of Disturbance"),
+              "sensor": (SensorSpec, "a SensorSpec"), "controllers": ((list, tuple), "a list of names"),
+              "gains": (dict, "a dict {controller: {parameter: value}}"),
+              "window": ((tuple, list, type(None)), "None or (t0, t1) in s"),
+              "initial_offset": ((tuple, list), "(x, y, phi) in m, m, rad"),
+              "settling_band": (dict, "a dict {x_e | y_e | phi_e: band}"),
+              "fmu_names": (dict, "a dict {contract name: FMU variable name}"),
+              "trajectory": (str, "a trajectory name"), "rms_over": (str, "window or run")}
+
+    def _check_kinds(self):
+        for key, (kind, what) in self._KINDS.items():
+            value = getattr(self, key)
+            if not isinstance(value, kind):
+                raise UserTypeError(f"{key} = {args.shown(value)} is not {what}")
+        for i, d in enumerate(self.disturbances):
+            if not isinstance(d, Disturbance):
+                raise UserTypeError(f"disturbances[{i}] = {args.shown(d)} is not a Disturbance")
+        for i, c in enumerate(self.controllers):
+            if not isinstance(c, str):
+                raise UserTypeError(f"controllers[{i}] = {args.shown(c)} is not a name; allowed: "
+                                    + ", ".join(CONTROLLER_NAMES))
+        self.controllers = list(self.controllers)
+        self.initial_offset = tuple(self.initial_offset)
+
     def check_objects(self):
         """Build the trajectory and every controller once, so bad parameters fail up front."""
         check_parameter_kinds("trajectory.params.", trajectory_class(self.trajectory),
@@ -369,10 +399,11 @@ def builtin(name):
     >>> sc.plant["dm"], sc.duration, sc.step
     (3.6, 20.0, 0.01)
     """
+    args.text("name", name, f"one of {', '.join(BUILTINS)}")
     try:
         return BUILTINS[name]()
     except KeyError:
-        raise UserError(f"scenario {name!r} is unknown; allowed: {', '.join(BUILTINS)} "
+        raise UserError(f"scenario {args.shown(name)} is unknown; allowed: {', '.join(BUILTINS)} "
                         "or a .toml file") from None
 
 
@@ -515,8 +546,21 @@ def save_scenario(sc, path):
     Returns
     -------
     Path
+
+    Raises
+    ------
+    UserError
+        sc is not a valid Scenario (checked on a copy: sc is not changed), path is not a path
+        or is a directory.
     """
-    return atomic_write_text(path, scenario_to_toml(sc))
+    if not isinstance(sc, Scenario):
+        raise UserTypeError(f"sc = {args.shown(sc)} is not a Scenario; allowed: an nc.Scenario "
+                            "(nc.builtin, nc.load_scenario)")
+    target = args.path("path", path, "a .toml file")
+    if target.is_dir():
+        raise UserError(f"path = '{target}' is a directory; allowed: a .toml file")
+    checked = copy.deepcopy(sc).validate()
+    return atomic_write_text(target, scenario_to_toml(checked))
 
 
 def load_scenario(spec, check_names=True):
@@ -525,7 +569,7 @@ def load_scenario(spec, check_names=True):
     Parameters
     ----------
     spec : str, Path or Scenario
-        offset, load, disturbance, or the path of a .toml file; a Scenario is returned as is.
+        offset, load, disturbance, or the path of a .toml file; a Scenario is copied.
     check_names : bool
         Refuse controller names that are not CKC, RSMKC, CSMDC, AFNTSMDC.
 
@@ -534,9 +578,17 @@ def load_scenario(spec, check_names=True):
     Scenario
         A file's errors raise UserError naming the file, key, value and allowed range.
     """
+    return scenario_argument(spec, check_names, name="spec")
+
+
+def scenario_argument(spec, check_names=True, name="scenario"):
+    """``load_scenario`` of a public function's argument called `name`: a Scenario is copied
+    (the function may normalise and change its copy, never the caller's), a str or Path is a
+    built-in name or a TOML file; anything else is a UserTypeError naming `name`."""
     if isinstance(spec, Scenario):
-        return spec
-    spec = str(spec)
+        return copy.deepcopy(spec)
+    spec = os.fspath(args.path(name, spec, "a Scenario, a built-in name (offset, load, "
+                                           "disturbance) or a .toml file"))
     if spec in BUILTINS:
         return builtin(spec)
     p = Path(spec)

@@ -36,6 +36,8 @@ import threading
 import fmu_build.sampled_fmu
 from fmu_build.build import BuildError
 
+from ..core import args
+from ..core.errors import arg
 from ..core.errors import NativeBuildError, UserError
 from ..export import codegen
 from ..fmi import plant
@@ -64,9 +66,7 @@ def check_backend(backend):
     -------
     str
     """
-    if backend not in BACKENDS:
-        raise UserError(f"--backend = {backend!r} is unknown; allowed: {', '.join(BACKENDS)}")
-    return backend
+    return args.choice("backend", backend, BACKENDS)
 
 
 def _build(model, key, fmi_version):
@@ -113,7 +113,7 @@ def build_cached(model, key, fmi_version, build):
         build(model, tmp, fmi_version)
         os.replace(tmp, path)        # atomic: a concurrent builder's identical file may win
     except BuildError as exc:
-        raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be built "
+        raise NativeBuildError(f"{arg('backend')} native: the {model.model_identifier} FMU cannot be built "
                         f"into {d}: {exc}") from None
     except OSError as exc:
         raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
