@@ -56,6 +56,7 @@ _API = {
     "claims_map": ("nwmr_cosim.claims.map", "claims_map"),
     "ClaimsGrid": ("nwmr_cosim.claims.grid", "ClaimsGrid"),
     "UserError": ("nwmr_cosim.core.errors", "UserError"),
+    "UserTypeError": ("nwmr_cosim.core.errors", "UserTypeError"),
     "FMUError": ("nwmr_cosim.core.errors", "FMUError"),
     "EnvironmentFailure": ("nwmr_cosim.core.errors", "EnvironmentFailure"),
 }

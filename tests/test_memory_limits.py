@@ -32,8 +32,10 @@ def test_a_run_beyond_the_step_limit_is_refused_when_read(duration, step, steps)
     assert "allowed: at most 1000000 steps per run" in msg
     # the same rule for --duration on a scenario of that step
     base = Scenario(name="s", duration=1.0, step=step, controllers=["CKC"]).validate()
+    with pytest.raises(UserError, match=f"^duration = {duration:g} s at step = {step:g} s is {steps} steps"):
+        base.with_duration(duration)          # from Python: the parameter's name
     with pytest.raises(UserError, match=f"--duration = {duration:g} s at step = {step:g} s is {steps} steps"):
-        base.with_duration(duration)
+        base.with_duration(duration, key="--duration")      # what the CLI names
 
 
 def test_the_longest_runs_allowed_stay_allowed():

@@ -290,7 +290,7 @@ def test_metrics_window_must_lie_within_the_run(tmp_path):
     with pytest.raises(UserError) as ei:
         dist.with_duration(5.0, check_window=True)
     m = str(ei.value)
-    assert "metrics.window = [11, 18] s" in m and "duration = 5 s (set by --duration)" in m
+    assert "metrics.window = [11, 18] s" in m and "duration = 5 s (set by duration)" in m
     with pytest.raises(UserError, match=r"window = \[11, 18\] s .* duration = 15 s"):
         dist.with_duration(15.0, check_window=True)          # partly outside: refused too
     assert dist.with_duration(18.0, check_window=True).window == (11.0, 18.0)

@@ -74,6 +74,15 @@ class UserTypeError(UserError, TypeError):
 
     Both a ``UserError`` (one line, exit 2) and a ``TypeError``, as python-control's
     ``ControlArgument``.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> try:
+    ...     nc.bundled_fmu("2")
+    ... except TypeError as exc:
+    ...     print(type(exc).__name__, isinstance(exc, nc.UserError))
+    UserTypeError True
     """
 
 

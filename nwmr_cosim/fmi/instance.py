@@ -195,7 +195,7 @@ def read_description(path):
     if not os.path.isfile(path):
         raise UserError(f"FMU '{path}' does not exist")
     if not zipfile.is_zipfile(path):
-        raise UserError(f"FMU '{path}' is not an FMU (not a zip archive); give the .fmu file")
+        raise UserError(f"FMU '{path}' cannot be read: not an FMU (not a zip archive)")
     try:
         return read_model_description(path)
     except Exception as exc:  # fmpy raises plain Exceptions for broken archives / XML
