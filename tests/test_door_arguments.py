@@ -29,7 +29,7 @@ SWEEP = "examples/sweep.toml"
 NOT_CALLED = {
     "__version__", "BUILTINS", "CONTROLLERS",                    # data
     "UserError", "UserTypeError", "FMUError", "EnvironmentFailure",   # exception types
-    "Results",       # made by nc.run, not by the user
+    "Results", "RunResult",       # made by nc.run, not by the user
 }
 
 
@@ -187,6 +187,18 @@ CASES = [
     ("analyze", "sweep_factors empty", lambda d: nc.analyze(sweep_factors=[]), "sweep_factors", V),
     ("analyze", "sweep_refine", lambda d: nc.analyze(sweep_refine=-1), "sweep_refine", V),
     ("analyze", "fmu int", lambda d: nc.analyze(fmu=3), "fmu", T),
+    ("inner_loop", "channel", lambda d: nc.inner_loop(channel="x"), "channel", V),
+    ("inner_loop", "closed str", lambda d: nc.inner_loop(closed="yes"), "closed", V),
+    ("inner_loop", "actuator_lag nan", lambda d: nc.inner_loop(actuator_lag=math.nan),
+     "actuator_lag", V),
+    ("inner_loop", "case int", lambda d: nc.inner_loop(case=3), "case", V),
+    ("cascade_loop", "controller", lambda d: nc.cascade_loop(controller="PID"), "PID", V),
+    ("cascade_loop", "sampled int", lambda d: nc.cascade_loop(sampled=1), "sampled", V),
+    ("cascade_loop", "case", lambda d: nc.cascade_loop(case="heavy"), "case", V),
+    ("loop_margins", "none", lambda d: nc.loop_margins(None), "L", V),
+    ("loop_margins", "int", lambda d: nc.loop_margins(3), "L", V),
+    ("loop_margins", "epsw", lambda d: nc.loop_margins(_tf(), epsw=-1.0), "epsw", V),
+    ("loop_margins", "epsw nan", lambda d: nc.loop_margins(_tf(), epsw=math.nan), "epsw", V),
     ("write_analysis", "none", lambda d: nc.write_analysis(None), "output", T),
     ("write_analysis", "int", lambda d: nc.write_analysis(3), "output", T),
     ("write_analysis", "a file", lambda d: nc.write_analysis(_file(d)), "output", V),
@@ -234,6 +246,11 @@ def _file(d, name="a-file"):
     p = d / name
     p.write_text("not what was asked for\n")
     return p
+
+
+def _tf():
+    import control as ct
+    return ct.tf([1.0], [1.0, 1.0])
 
 
 def _cfg():

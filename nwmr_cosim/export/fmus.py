@@ -23,6 +23,7 @@ from fmpy.validation import validate_fmu
 from ..controllers import CONTROLLERS
 from ..core import args
 from ..core.errors import UserError, UserTypeError
+from ..fmi.plant import check_platforms
 from ..scenario.scenario import Disturbance
 from . import native_fmus, pythonfmu
 from .interfaces import (
@@ -38,16 +39,31 @@ __all__ = ["export_controller", "export_reference", "export_disturbance", "BACKE
 BACKENDS = ("native", "pythonfmu")
 
 
-def check_backend(backend, fmi_version):
-    """Refuse an unknown backend, an FMI version other than 2 or 3, and pythonfmu with 3."""
+def check_backend(backend, fmi_version, platforms=None):
+    """Check an export's backend, FMI version and platforms before any work.
+
+    Returns
+    -------
+    tuple of str or None
+        The native backend's platforms (``fmi.plant.check_platforms``); None for pythonfmu,
+        whose FMUs are Linux-only (x86_64-linux: pythonfmu's binary runs the Python inside, so
+        the importer needs Linux with Python 3 and numpy).
+    """
     args.choice("backend", backend, BACKENDS)
     args.choice("fmi_version", fmi_version, (2, 3))
     if backend == "pythonfmu" and fmi_version != 2:
         raise UserError(f"fmi_version = {fmi_version} is out of range for backend pythonfmu; "
                         "allowed: 2 (pythonfmu 0.7 writes FMI 2.0 only; use backend native)")
+    if backend == "pythonfmu":
+        if platforms is not None and check_platforms(platforms) != ("x86_64-linux",):
+            raise UserError(f"platforms = {platforms!r} is out of range for backend pythonfmu, which "
+                            "builds Linux-only FMUs; allowed: x86_64-linux (backend native builds "
+                            "x86_64-linux, x86_64-windows and aarch64-linux)")
+        return None
+    return check_platforms(platforms)
 
 
-def export_controller(name, output=None, backend="native", fmi_version=2, **params):
+def export_controller(name, output=None, backend="native", fmi_version=2, platforms=None, **params):
     """Export a controller as a co-simulation FMU.
 
     Parameters
@@ -63,6 +79,10 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
         Python 3 and numpy).
     fmi_version : {2, 3}
         FMI version (pythonfmu: 2 only).
+    platforms : None, "host", str or iterable of str
+        The binaries of a native FMU: x86_64-linux, x86_64-windows, aarch64-linux (default:
+        every platform whose compiler is installed; docs/export.md, "Platforms"). pythonfmu
+        FMUs are Linux-only (x86_64-linux).
     **params
         Override the defaults (the paper's values); they become the parameters' start values.
 
@@ -71,7 +91,7 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
     Path
         The FMU written.
     """
-    check_backend(backend, fmi_version)
+    platforms = check_backend(backend, fmi_version, platforms)
     if not (isinstance(name, (str, type)) or callable(getattr(name, "step", None))):
         raise UserTypeError(f"name = {args.shown(name)} is not a controller; allowed: "
                             f"{', '.join(CONTROLLERS)}, 'FILE.py:CLASS', or a controller class or "
@@ -80,7 +100,7 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
         args.text("name", name, f"{', '.join(CONTROLLERS)} or 'FILE.py:CLASS'")
     args.optional(args.path, "output", output, "a file name ending in .fmu")
     if backend == "native":
-        return native_fmus.controller_fmu(name, output, fmi_version, params)
+        return native_fmus.controller_fmu(name, output, fmi_version, params, platforms)
     if not isinstance(name, str) or ":" in name:
         raise UserError(f"controller = {name!r} cannot be exported with backend pythonfmu; "
                         f"allowed: {', '.join(CONTROLLERS)} (backend native takes a class)")
@@ -88,7 +108,7 @@ def export_controller(name, output=None, backend="native", fmi_version=2, **para
     return pythonfmu.build(config, root, output, f"{config['name']}.fmu")
 
 
-def export_reference(name, output=None, backend="native", fmi_version=2, **params):
+def export_reference(name, output=None, backend="native", fmi_version=2, platforms=None, **params):
     """Export reference trajectory `name` as a co-simulation FMU (outputs REFERENCE_SIGNALS).
 
     Parameters
@@ -100,6 +120,10 @@ def export_reference(name, output=None, backend="native", fmi_version=2, **param
     backend : {"native", "pythonfmu"}
     fmi_version : {2, 3}
         pythonfmu: 2 only.
+    platforms : None, "host", str or iterable of str
+        The binaries of a native FMU: x86_64-linux, x86_64-windows, aarch64-linux (default:
+        every platform whose compiler is installed; docs/export.md, "Platforms"). pythonfmu
+        FMUs are Linux-only (x86_64-linux).
     **params
         Trajectory parameters (their start values).
 
@@ -107,16 +131,16 @@ def export_reference(name, output=None, backend="native", fmi_version=2, **param
     -------
     Path
     """
-    check_backend(backend, fmi_version)
+    platforms = check_backend(backend, fmi_version, platforms)
     args.text("name", name, "circle, line, figure_eight, spline")
     args.optional(args.path, "output", output, "a file name ending in .fmu")
     if backend == "native":
-        return native_fmus.reference_fmu(name, output, fmi_version, params)
+        return native_fmus.reference_fmu(name, output, fmi_version, params, platforms)
     config, root = reference_config(name, params)
     return pythonfmu.build(config, root, output, f"Reference_{config['name']}.fmu")
 
 
-def export_disturbance(disturbances, output=None, backend="native", fmi_version=2):
+def export_disturbance(disturbances, output=None, backend="native", fmi_version=2, platforms=None):
     """Export a scenario's disturbances as a source FMU (``NWMRDisturbance``).
 
     Parameters
@@ -126,6 +150,10 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
         Default ``NWMRDisturbance.fmu``.
     backend : {"native", "pythonfmu"}
     fmi_version : {2, 3}
+    platforms : None, "host", str or iterable of str
+        The binaries of a native FMU: x86_64-linux, x86_64-windows, aarch64-linux (default:
+        every platform whose compiler is installed; docs/export.md, "Platforms"). pythonfmu
+        FMUs are Linux-only (x86_64-linux).
 
     Returns
     -------
@@ -133,7 +161,7 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
         Outputs F_d (N) and T_d (N.m): their values at the FMU's current time, the numbers
         the Python master applies (``scenario.scenario.disturbance_signals``).
     """
-    check_backend(backend, fmi_version)
+    platforms = check_backend(backend, fmi_version, platforms)
     if not isinstance(disturbances, (list, tuple)) or not all(
             isinstance(d, Disturbance) for d in disturbances):
         raise UserTypeError(f"disturbances = {args.shown(disturbances)} is not a list of "
@@ -143,7 +171,7 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
         copy.deepcopy(d).validate(where=f"disturbances[{i}].")      # the caller's is not changed
     args.optional(args.path, "output", output, "a file name ending in .fmu")
     if backend == "native":
-        return native_fmus.disturbance_fmu(disturbances, output, fmi_version)
+        return native_fmus.disturbance_fmu(disturbances, output, fmi_version, platforms)
     config, root = disturbance_config(disturbances)
     return pythonfmu.build(config, root, output, "NWMRDisturbance.fmu")
 

@@ -17,10 +17,10 @@ import os
 from pathlib import Path
 
 import fmu_build.build
-from fmu_build.build import BuildError, build_all, build_fmu
+from fmu_build.build import BuildError, PlatformError, build_all, build_fmu, platform_key, resolve_platforms
 
 from ..core import args
-from ..core.errors import UserError
+from ..core.errors import EnvironmentFailure, UserError
 
 FMI_VERSIONS = (2, 3)
 
@@ -41,13 +41,44 @@ def native_cache_dir():
     return cache_dir() / "native"
 
 
-def bundled_fmu(fmi_version=2):
+def check_platforms(platforms):
+    """The platforms an export builds (``fmu_build.build.resolve_platforms``), checked once.
+
+    Parameters
+    ----------
+    platforms : None, "host", str or iterable of str
+        None: every platform whose compiler is installed (one line on stderr for each one left
+        out); "host": this machine's; else names ("x86_64-linux,x86_64-windows,aarch64-linux").
+
+    Returns
+    -------
+    tuple of str
+
+    Raises
+    ------
+    UserError
+        An unknown platform name (one line with the allowed ones).
+    EnvironmentFailure
+        A named platform whose compiler is not installed (one line naming its Debian package).
+    """
+    try:
+        return resolve_platforms(platforms)
+    except PlatformError as exc:
+        raise UserError(str(exc)) from None
+    except BuildError as exc:
+        raise EnvironmentFailure(str(exc)) from None
+
+
+def bundled_fmu(fmi_version=2, platforms="host"):
     """Path of the plant FMU (model exchange + co-simulation), built on first use.
 
     Parameters
     ----------
     fmi_version : int
         2 or 3.
+    platforms : "host", None, str or iterable of str
+        The binaries it carries (``check_platforms``); the cache keeps one FMU per platform set,
+        so a set never gets an FMU built for fewer platforms.
 
     Returns
     -------
@@ -62,11 +93,12 @@ def bundled_fmu(fmi_version=2):
         $NWMR_COSIM_CACHE, which moves it.
     """
     args.choice("fmi_version", fmi_version, FMI_VERSIONS)
-    d = cache_dir() / fmu_build.build.source_digest()[:16]
+    names = check_platforms(platforms)
+    d = cache_dir() / fmu_build.build.source_digest()[:16] / platform_key(names)
     path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
     if not path.exists():
         try:
-            build_fmu(fmi_version, d)
+            build_fmu(fmi_version, d, platforms=names)
         except BuildError as exc:
             raise UserError(f"the bundled plant FMU cannot be built into {d}: {exc}") from None
         except OSError as exc:
@@ -101,13 +133,16 @@ def fmu_digest(fmu=None):
     return f"sha256:{h.hexdigest()}"
 
 
-def build_fmus(outdir):
+def build_fmus(outdir, platforms=None):
     """Build both plant FMUs (model exchange and co-simulation, with sources/) into outdir.
 
     Parameters
     ----------
     outdir : str or Path
         Created if missing; must be writable (else UserError).
+    platforms : None, "host", str or iterable of str
+        The binaries each FMU carries (``check_platforms``; default: every platform whose
+        compiler is installed).
 
     Returns
     -------
@@ -118,6 +153,7 @@ def build_fmus(outdir):
     if outdir.exists() and not outdir.is_dir():
         raise UserError(f"outdir = '{outdir}' is not a directory; allowed: a directory (created "
                         "if missing)")
+    names = check_platforms(platforms)      # before the folder: a bad name creates nothing
     try:
         Path(outdir).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -125,6 +161,6 @@ def build_fmus(outdir):
     if not os.access(outdir, os.W_OK):
         raise UserError(f"output directory {outdir} is not writable")
     try:
-        return build_all(outdir)
+        return build_all(outdir, platforms=names)
     except BuildError as exc:
         raise UserError(str(exc)) from None
