@@ -291,8 +291,9 @@ def _names(platforms):
     names = list(dict.fromkeys(str(p) for p in platforms))
     bad = [n for n in names if n not in BY_NAME]
     if bad or not names:
-        raise PlatformError(f"platforms = {', '.join(bad) or 'none'} unknown; allowed: one or more of "
-                            f"{', '.join(BY_NAME)}, or 'host' (this machine's, {HOST})")
+        what = f"{', '.join(repr(b) for b in bad)} {'is' if len(bad) == 1 else 'are'} unknown" if bad else "names none"
+        raise PlatformError(f"platforms: {what}; allowed: one or more of {', '.join(BY_NAME)}, or 'host' "
+                            f"(this machine's, {HOST})")
     return names
 
 

@@ -65,6 +65,40 @@ def test_unknown_platform_on_the_command_line_exit_2_one_line_nothing_created(tm
     assert not out.exists()
 
 
+@pytest.mark.parametrize("cmd", [["export-controller", "CKC"], ["export-reference", "circle"],
+                                 ["export-container", "offset"], ["export-ssp", "offset"]])
+def test_unknown_platform_in_an_export_exit_2_one_line_nothing_written(cmd, tmp_path, capsys):
+    out = tmp_path / ("x.ssp" if cmd[0] == "export-ssp" else "x.fmu")
+    assert cli.main([*cmd, "-o", str(out), "--platforms", "x86_64-linux,riscv64-linux"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'riscv64-linux' is unknown" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_pythonfmu_is_linux_only_and_says_so(tmp_path, capsys):
+    out = tmp_path / "x.fmu"
+    assert cli.main(["export-controller", "CKC", "-o", str(out), "--backend", "pythonfmu",
+                     "--platforms", "aarch64-linux"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Linux-only" in err and "x86_64-linux" in err, err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_the_plant_cache_keeps_one_fmu_per_platform_set(tmp_path, monkeypatch):
+    """A cached host-only plant is never handed out for a request of more platforms."""
+    from nwmr_cosim.fmi.plant import bundled_fmu
+    monkeypatch.setenv("NWMR_COSIM_CACHE", str(tmp_path))
+    avail = available_platforms()
+    host = bundled_fmu(3)
+    assert set(binaries(host)) == {B.HOST}
+    every = bundled_fmu(3, platforms=avail)
+    assert every != host and set(binaries(every)) == set(avail)
+    stamp = (host.stat().st_mtime_ns, every.stat().st_mtime_ns)
+    assert (bundled_fmu(3), bundled_fmu(3, platforms=list(reversed(avail)))) == (host, every)
+    assert (host.stat().st_mtime_ns, every.stat().st_mtime_ns) == stamp      # reused, not rebuilt
+
+
 def _without_cross_compilers(monkeypatch):
     """The cross compilers as if not installed (a name that is on no PATH)."""
     gone = tuple(dataclasses.replace(p, cross_cc=f"nwmr-no-such-{p.name}-gcc") for p in B.PLATFORMS)
