@@ -2,9 +2,9 @@
 in one folder. A first command writes the old set; a second one with another configuration
 (another duration, another grid) is paused at a chosen point of its write (a patched write or
 rename in a subprocess) and sent SIGINT (to its process group, as Ctrl-C is), SIGTERM or
-SIGKILL. Afterwards the folder holds the complete old set or the complete new set, or, only
-when kill -9 lands inside the switch, a set marked incomplete that `recover_outputs` (run by
-the next command into the folder) completes.
+SIGKILL. Afterwards the folder holds the complete old set or the complete new set, kill -9
+inside the switch included (issue 28 item 8: the switch is one renameat2 RENAME_EXCHANGE;
+before, a kill -9 there left a marked mix for the next command to complete).
 
 Which set a file belongs to is read from its bytes: every case starts from a byte copy of the
 old set, and the new configuration changes every file of it."""
@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 STORES = ("runs.jsonl", "results.csv", "sweep_config.json")
 
 # Runs the CLI with one pause: "write:NAME" before the file NAME is written (in whichever
-# process writes it), "move:K" before the K-th rename of the switch. The pause writes the
+# process writes it), "swap:before" / "swap:after" around the switch itself. The pause writes the
 # flag file and waits (bounded) for the go file.
 DRIVER = r"""
 import os, sys, time
@@ -56,13 +56,16 @@ if kind == "write":
         return real(path, data)
     io.atomic_write_bytes = patched
 else:
-    real_move, n = outputs._move, [0]
-    def patched_move(src, dst):
-        n[0] += 1
-        if n[0] == int(arg):
+    # "swap:before" / "swap:after": the one step that switches the set (issue 28 item 8)
+    real_exchange = outputs._exchange
+    def patched_exchange(a, b):
+        if arg == "before":
             pause()
-        return real_move(src, dst)
-    outputs._move = patched_move
+        done = real_exchange(a, b)
+        if arg == "after":
+            pause()
+        return done
+    outputs._exchange = patched_exchange
 from nwmr_cosim.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -137,7 +140,7 @@ def _classify(d, old, new_names):
     return f"mix: old {sorted(same)}, new {sorted(names - same)}, missing {sorted(set(old) - names)}"
 
 
-POINTS = ("staging", "commit", "switch")
+POINTS = ("staging", "commit", "swap", "swapped")
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
 
 
@@ -149,7 +152,7 @@ def _interrupt(tmp, cmd, point, sig, baselines):
     _, new_args, mid = COMMANDS[cmd]
     env = _env(tmp)
     env["T_POINT"] = {"staging": f"write:{mid}", "commit": f"write:{MANIFEST_FILE}",
-                      "switch": "move:2"}[point]
+                      "swap": "swap:before", "swapped": "swap:after"}[point]
     proc = subprocess.Popen([sys.executable, "-c", DRIVER, *new_args, "-o", str(d)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
@@ -180,21 +183,28 @@ def _interrupt(tmp, cmd, point, sig, baselines):
 def test_an_interrupted_write_leaves_one_complete_set(tmp_path, baselines, cmd, point, sig):
     d, old, new_names, rc, err = _interrupt(tmp_path, cmd, point, sig, baselines)
     got = _classify(d, old, new_names)
+    assert not (d / INCOMPLETE_FILE).exists()      # never a marked mix (issue 28 item 8)
     if sig == signal.SIGKILL:
         assert rc == -signal.SIGKILL
-        # before the commit point the old set stands; inside the switch the set is marked
-        assert got == {"staging": "old", "commit": "old", "switch": "marked"}[point], got
-        # the next command into the folder first completes or discards (recover_outputs)
+        # whole without any recovery: the old set up to the swap, the new one after it
+        assert got == ("new" if point == "swapped" else "old"), got
+        # the next command into the folder only tidies (the staging folder, stale links)
         recover_outputs(d)
-        assert _classify(d, old, new_names) == ("new" if point == "switch" else "old")
+        assert _classify(d, old, new_names) == got
         assert not (d / STAGING_DIR).exists()
+        assert _dangling(d) == []
     else:
-        # SIGINT / SIGTERM: one line, exit 130; once the set is recorded (the commit point)
-        # the switch is finished before the interrupt is raised
+        # SIGINT / SIGTERM: one line, exit 130; once the switch has begun it is finished
+        # before the interrupt is raised
         assert rc == 130, err[-2000:]
         assert "Traceback" not in err and err.strip().splitlines()[-1] == "nwmr-cosim: interrupted"
-        assert got == ("old" if point == "staging" else "new"), got
+        assert got == ("old" if point in ("staging", "commit") else "new"), got
         assert not (d / STAGING_DIR).exists()
+        assert _dangling(d) == []
+
+
+def _dangling(d):
+    return sorted(n for n in os.listdir(d) if os.path.islink(d / n) and not (d / n).exists())
 
 
 def test_a_switch_whose_staged_files_are_gone_is_replaced_whole(tmp_path):

@@ -239,7 +239,7 @@ def test_disk_full_in_paper_is_one_line_and_the_previous_set_stays_whole(tmp_pat
     leaves the folder's previous set as it was, never the new CSVs beside the old report."""
     out = tmp_path / "p"
     assert main(["paper", "--duration", "0.2", "--no-plots", "-o", str(out)]) == 0
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     capsys.readouterr()
     disk_full_at("metrics.json")
     rc = main(["paper", "--duration", "0.1", "--no-plots", "-o", str(out)])
@@ -248,7 +248,7 @@ def test_disk_full_in_paper_is_one_line_and_the_previous_set_stays_whole(tmp_pat
     assert rc == 1 and len(lines) == 1 and "Traceback" not in err, err
     assert "No space left on device" in lines[0] and "metrics.json" in lines[0]
     assert f"'{out / 'metrics.json'}'" in lines[0]       # the user's path, not the staging one
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     assert len([p for p in out.glob("*.csv")]) == 12
 
 

@@ -4,11 +4,13 @@ same directory removes its own stale outputs (a CSV of a controller no longer ru
 never a file it did not write.
 
 A command writes its whole set of files into DIR/.nwmr-staging first and then switches
-(`staged_outputs`): an interruption at any point, kill -9 included, leaves DIR holding the
-complete old set or the complete new set, or, only when kill -9 lands inside the switch (a
-few renames), a set marked incomplete (the manifest's state "switching" and a visible
-NWMR-COSIM-INCOMPLETE.txt) that the next command into DIR completes before anything else
-(`recover_outputs`). Two configurations are never mixed in one folder unmarked (issue 21).
+(`staged_outputs`). The live set is the folder DIR/.nwmr-set, and each result name in DIR is
+a relative link into it (DIR/metrics.json -> .nwmr-set/metrics.json: the paths of
+design.md stay valid); the switch swaps the two folders in one renameat2(RENAME_EXCHANGE)
+(issue 28 item 8), so every file any reader opens through DIR is of one set, kill -9
+included. What remains, and where RENAME_EXCHANGE is missing: `staged_outputs`. A folder
+written before (the set's files in DIR itself) is converted by the next command into it,
+its set kept whole all along (hard links). Two configurations are never mixed (issue 21).
 
     with output_lock(out, "run"), staged_outputs(out, "run") as stage:
         files = ...write the new outputs into stage.path...
@@ -18,27 +20,34 @@ NWMR-COSIM-INCOMPLETE.txt) that the next command into DIR completes before anyth
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
 import fcntl
 import json
 import os
 import shutil
 import signal
+import sys
 import threading
 import weakref
 from pathlib import Path
 
 from .errors import EnvironmentFailure, UserError
-from .io import atomic_write_bytes, atomic_write_json
+from .io import atomic_write_json
 
-__all__ = ["output_lock", "check_owner", "owned_outputs", "replace_outputs", "staged_outputs", "recover_outputs",
-           "outputs_state", "LOCK_FILE", "MANIFEST_FILE", "STAGING_DIR", "INCOMPLETE_FILE"]
+__all__ = ["output_lock", "check_owner", "owned_outputs", "staged_outputs", "recover_outputs",
+           "outputs_state", "exchange_supported", "LOCK_FILE", "MANIFEST_FILE", "STAGING_DIR",
+           "SET_DIR", "INCOMPLETE_FILE"]
 
 LOCK_FILE = ".nwmr-cosim.lock"
 MANIFEST_FILE = ".nwmr-outputs.json"
 STAGING_DIR = ".nwmr-staging"
-INCOMPLETE_FILE = "NWMR-COSIM-INCOMPLETE.txt"
-_RESERVED = (".", "..", LOCK_FILE, MANIFEST_FILE, STAGING_DIR, INCOMPLETE_FILE)
+SET_DIR = ".nwmr-set"              # the live set; DIR's result names are links into it
+_PREV_DIR = ".nwmr-previous"       # the old set for an instant, where RENAME_EXCHANGE is missing
+_MIGRATE_DIR = ".nwmr-migrating"   # a set of the layout before issue 28, linked into SET_DIR
+INCOMPLETE_FILE = "NWMR-COSIM-INCOMPLETE.txt"     # written by versions before issue 28 only
+_RESERVED = (".", "..", LOCK_FILE, MANIFEST_FILE, STAGING_DIR, SET_DIR, _PREV_DIR, _MIGRATE_DIR,
+             INCOMPLETE_FILE)
 
 
 _HELD = weakref.WeakSet()        # the output_locks this process holds
@@ -170,11 +179,14 @@ def _plain_names(names):
             and n not in _RESERVED]
 
 
-def _manifest(out):
+def _manifest(out, path=None):
     """DIR's manifest as {"command", "files", "remove", "state"}, or None (none, unreadable).
-    A manifest without "state" (written before issue 21) was written after its set: complete."""
+    A manifest without "state" (written before issue 21) was written after its set: complete.
+    DIR/.nwmr-outputs.json is a link to the live set's own manifest (SET_DIR/...), or, in a
+    folder of the layout before issue 28, a regular file."""
     try:
-        doc = json.loads((Path(out) / MANIFEST_FILE).read_text(encoding="utf-8"))
+        doc = json.loads((Path(path) if path else Path(out) / MANIFEST_FILE)
+                         .read_text(encoding="utf-8"))
         files = doc["files"]
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -193,41 +205,7 @@ def outputs_state(out):
     return None if doc is None else doc["state"]
 
 
-def replace_outputs(out, old, files, command):
-    """Remove the previous run's outputs that this run did not rewrite, then record this run's.
-
-    Parameters
-    ----------
-    out : path
-        The output directory (locked).
-    old : set of str
-        owned_outputs(out) read before this run wrote anything.
-    files : list of path
-        The files this run wrote (inside out).
-    command : str
-        "paper" or "run", recorded in the manifest.
-
-    Returns
-    -------
-    list of str
-        The names removed.
-    """
-    out = Path(out)
-    new = sorted({Path(f).name for f in files})
-    removed = []
-    for name in sorted(old - set(new)):
-        p = out / name
-        if p.is_file() and not p.is_symlink():
-            try:
-                p.unlink()
-                removed.append(name)
-            except OSError:
-                pass             # a leftover is harmless; the report lists the current files
-    atomic_write_json(out / MANIFEST_FILE, {"schema": 1, "command": command, "files": new})
-    return removed
-
-
-# ---- the staged set and its switch (issue 21 item 2) --------------------------------------------
+# ---- the staged set and its switch (issue 21 item 2, issue 28 item 8) --------------------------
 
 def _fsync_dir(path):
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
@@ -238,33 +216,125 @@ def _fsync_dir(path):
 
 
 def _move(src, dst):
-    """One file of the switch (a rename inside DIR's file system: atomic per file)."""
+    """One rename of the switch (inside DIR's file system: atomic)."""
     os.replace(src, dst)
 
 
-def _remove_stale(path):
-    if path.is_file() and not path.is_symlink():
-        try:
-            path.unlink()
-            return True
-        except OSError:
-            pass             # a leftover is harmless; the manifest lists the current files
-    return False
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+_SYS_RENAMEAT2 = {"x86_64": 316, "aarch64": 276, "armv7l": 382, "ppc64le": 357, "s390x": 347,
+                  "riscv64": 276}
+_UNSUPPORTED = {errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP}
 
 
-_INCOMPLETE_TEXT = (
-    "This folder is between two sets of nwmr-cosim outputs: a `{command}` was killed while it\n"
-    "replaced the previous set, so some files may be the previous run's and some the new run's.\n"
-    "Do not use them. The next nwmr-cosim paper, run or claims into this folder completes the\n"
-    "new set first (Python: nwmr_cosim.core.outputs.recover_outputs(DIR)).\n")
+def _libc_renameat2():
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+    fn = getattr(libc, "renameat2", None)       # glibc >= 2.28
+    if fn is not None:
+        fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+        return fn
+    nr = _SYS_RENAMEAT2.get(os.uname().machine)
+    if nr is None or not hasattr(libc, "syscall"):
+        return None
+    return lambda *a: libc.syscall(nr, *a)
+
+
+def _exchange(a, b):
+    """Swap the directories a and b in one step (Linux renameat2 RENAME_EXCHANGE): a reader
+    resolving b sees the old one or the new one, never neither. False where the kernel, the
+    C library or the file system (some FUSE and network ones) do not support it."""
+    if not sys.platform.startswith("linux"):
+        return False
+    fn = _libc_renameat2()
+    if fn is None:
+        return False
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    e = ctypes.get_errno()
+    if e in _UNSUPPORTED:
+        return False
+    raise OSError(e, os.strerror(e), str(b))
+
+
+def exchange_supported(directory):
+    """Whether the switch of a set in `directory` is one RENAME_EXCHANGE (True) or the
+    fallback of two renames (False): tried on two empty folders there."""
+    d = Path(directory)
+    a, b = d / ".nwmr-probe-a", d / ".nwmr-probe-b"
+    try:
+        a.mkdir()
+        b.mkdir()
+        return _exchange(a, b)
+    finally:
+        for x in (a, b):
+            with contextlib.suppress(OSError):
+                x.rmdir()
+
+
+def _link_target(name):
+    return f"{SET_DIR}/{name}"
+
+
+def _is_ours(path, name):
+    """DIR/name is the link this module makes (into SET_DIR, same name)."""
+    try:
+        return os.path.islink(path) and os.readlink(path) == _link_target(name)
+    except OSError:
+        return False
+
+
+def _point(out, name):
+    """DIR/name becomes the link SET_DIR/name (a new link renamed over whatever was there:
+    a reader opens the old file or the link, never nothing)."""
+    path = out / name
+    if _is_ours(path, name):
+        return
+    tmp = out / f".nwmr-link-{os.getpid()}-{threading.get_ident() % 100000}"
+    with contextlib.suppress(FileNotFoundError):
+        tmp.unlink()
+    os.symlink(_link_target(name), tmp)
+    _move(tmp, path)
+
+
+def _live_names(out):
+    """The names of the live set (SET_DIR's own manifest), or None without SET_DIR."""
+    doc = _manifest(out, out / SET_DIR / MANIFEST_FILE)
+    if doc is None:
+        return None
+    return [n for n in doc["files"] if os.path.lexists(out / SET_DIR / n)]
+
+
+def _reconcile(out):
+    """DIR's links are exactly the live set's: a link for each of its files and the manifest,
+    none left for a name of another set (what a kill -9 between the links and the switch
+    leaves). Returns the names whose links were removed."""
+    names = _live_names(out)
+    if names is None:
+        return []
+    for n in names:
+        _point(out, n)
+    _point(out, MANIFEST_FILE)
+    keep = set(names) | {MANIFEST_FILE}
+    removed = []
+    for n in sorted(os.listdir(out)):
+        if n not in keep and _is_ours(out / n, n):
+            with contextlib.suppress(FileNotFoundError):
+                (out / n).unlink()
+                removed.append(n)
+    if outputs_state(out) == "complete":
+        with contextlib.suppress(FileNotFoundError):
+            (out / INCOMPLETE_FILE).unlink()     # a marker of the layout before issue 28
+    return removed
 
 
 class _signals_deferred:
-    """While active (main thread only), SIGINT and SIGTERM are held and delivered to their
-    previous handlers on exit: the switch's few renames are never cut in half by Ctrl-C (a
-    KeyboardInterrupt raised between two renames would leave a mix)."""
+    """While active (main thread only), SIGINT, SIGTERM and SIGHUP are held and delivered to
+    their previous handlers on exit: the switch's few steps are never cut in half by Ctrl-C."""
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
     def __enter__(self):
         self.old, self.got = {}, []
@@ -285,73 +355,135 @@ class _signals_deferred:
                 os.kill(os.getpid(), s)
 
 
-def _roll_forward(out, doc):
-    """Complete a switch recorded in the manifest (state "switching"): every name of the new
-    set still in the staging folder is moved into DIR, the old set's other names removed.
-    Each step may have been done before (a repeated call is harmless). Returns the removed
-    names; raises OSError when a file of the new set is in neither place."""
+# -- folders written before issue 28: files in DIR itself ------------------------------------------
+
+def _remove_stale(path):
+    if path.is_file() and not path.is_symlink():
+        try:
+            path.unlink()
+            return True
+        except OSError:
+            pass             # a leftover is harmless; the manifest lists the current files
+    return False
+
+
+def _legacy_roll_forward(out, doc):
+    """Complete a switch of the layout before issue 28 that kill -9 interrupted (manifest
+    state "switching": the new set's files moved one by one from the staging folder into
+    DIR). Raises FileNotFoundError when a file of the new set is in neither place."""
     stage = out / STAGING_DIR
-    # the staging folder goes only after the set is recorded complete: without it, which
-    # files in DIR are the new set's cannot be told
     if not stage.is_dir():
         missing = list(doc["files"])
     else:
-        removed = [n for n in doc["remove"] if _remove_stale(out / n)]
+        for n in doc["remove"]:
+            _remove_stale(out / n)
         missing = []
         for name in doc["files"]:
             src = stage / name
             if os.path.lexists(src):
-                _move(src, out / name)
+                os.replace(src, out / name)
             elif not (out / name).is_file():
                 missing.append(name)
     if missing:
         atomic_write_json(out / MANIFEST_FILE, {"schema": 1, "command": doc["command"],
                                                 "files": doc["files"], "remove": doc["remove"],
                                                 "state": "incomplete"})
-        raise FileNotFoundError(errno.ENOENT, f"{len(missing)} files of the new set are missing "
-                                f"(e.g. {missing[0] if missing else STAGING_DIR}); the next run "
-                                "into it replaces the set", str(out))
+        raise FileNotFoundError(errno.ENOENT, f"{len(missing)} files of the new set are missing",
+                                str(out))
     _fsync_dir(out)
-    try:
+    with contextlib.suppress(FileNotFoundError):
         (out / INCOMPLETE_FILE).unlink()
-    except FileNotFoundError:
-        pass
     atomic_write_json(out / MANIFEST_FILE, {"schema": 1, "command": doc["command"],
                                             "files": doc["files"], "state": "complete"})
     shutil.rmtree(stage, ignore_errors=True)
-    return removed
+
+
+def _migrate(out):
+    """A folder of the layout before issue 28 (the set's files in DIR, a regular manifest):
+    its set is hard-linked into SET_DIR (the same files, so a reader sees that set all along)
+    and each of DIR's names replaced by its link. Returns "completed" / "incomplete" when a
+    legacy switch was completed or could not be, else None."""
+    what = None
+    doc = _manifest(out)
+    if doc is not None and doc["state"] == "switching":
+        try:
+            _legacy_roll_forward(out, doc)
+            what = "completed"
+        except FileNotFoundError:
+            what = "incomplete"
+        doc = _manifest(out)
+    shutil.rmtree(out / STAGING_DIR, ignore_errors=True)
+    mig = out / _MIGRATE_DIR
+    shutil.rmtree(mig, ignore_errors=True)
+    mig.mkdir()
+    names = []
+    if doc is not None:
+        # an incomplete legacy switch owns both its sets: the next set replaces them whole
+        for n in sorted(set(doc["files"]) | set(doc["remove"])):
+            src = out / n
+            if src.is_file() and not src.is_symlink():
+                try:
+                    os.link(src, mig / n)
+                except OSError:      # a file system without hard links: a copy
+                    shutil.copy2(src, mig / n)
+                names.append(n)
+    # a legacy switch that could not be completed stays marked (NWMR-COSIM-INCOMPLETE.txt
+    # too) until a complete set replaces it
+    state = "incomplete" if doc is not None and doc["state"] == "incomplete" else "complete"
+    atomic_write_json(mig / MANIFEST_FILE, {"schema": 2, "command": doc["command"] if doc else None,
+                                            "files": names, "state": state})
+    _fsync_dir(mig)
+    os.rename(mig, out / SET_DIR)
+    _fsync_dir(out)
+    _reconcile(out)
+    return what
 
 
 def recover_outputs(out):
-    """Bring DIR (locked by the caller) to a complete set: a switch that kill -9 interrupted
-    (manifest state "switching") is completed; a staging folder never committed (the command
-    was interrupted while it wrote) is discarded, with it the old set is the complete one.
+    """Bring DIR (locked by the caller) to one complete set with its links: a staging folder
+    never switched is discarded (the live set stays), the fallback's two renames are finished,
+    links of another set's names are removed, a folder of the layout before issue 28 is
+    converted (a legacy switch that kill -9 interrupted is completed first).
 
     Returns
     -------
     str or None
-        "completed", "discarded", "incomplete" (a switch whose staged files are gone: left
-        marked, for the next set to replace) or None (nothing to do).
+        "completed" (a switch finished), "discarded" (a staging folder removed),
+        "incomplete" (a legacy switch whose staged files are gone: its files stay, owned, for
+        the next set to replace) or None (nothing to do).
     """
     out = Path(out)
-    doc = _manifest(out)
-    if doc is not None and doc["state"] == "switching":
-        try:
-            _roll_forward(out, doc)
-        except FileNotFoundError:
-            # the staging folder was removed by hand: the set stays marked incomplete, and the
-            # command that called this replaces it whole (owned_outputs names both sets)
-            return "incomplete"
-        return "completed"
     what = None
-    if os.path.lexists(out / STAGING_DIR):
-        if (out / STAGING_DIR).is_dir() and not (out / STAGING_DIR).is_symlink():
-            shutil.rmtree(out / STAGING_DIR, ignore_errors=True)
+    live = out / SET_DIR
+    prev = out / _PREV_DIR
+    stage = out / STAGING_DIR
+    if os.path.lexists(prev):
+        # killed between the fallback's two renames: the staged set was complete (its
+        # manifest is written before), so it goes in; else the previous one goes back
+        if not live.is_dir():
+            if _manifest(out, stage / MANIFEST_FILE) is not None:
+                _move(stage, live)
+                what = "completed"
+            else:
+                _move(prev, live)
+        shutil.rmtree(prev, ignore_errors=True)
+    if os.path.lexists(out / _MIGRATE_DIR) and not live.is_dir():
+        shutil.rmtree(out / _MIGRATE_DIR, ignore_errors=True)
+    if not live.is_dir():
+        legacy = _manifest(out)
+        if legacy is not None or os.path.lexists(stage):
+            if legacy is None and os.path.lexists(stage):
+                what = what or "discarded"
+            got = _migrate(out)
+            return got or what
+        return what
+    if os.path.lexists(stage):
+        if stage.is_dir() and not stage.is_symlink():
+            shutil.rmtree(stage, ignore_errors=True)
         else:
-            (out / STAGING_DIR).unlink()
-        what = "discarded"
-    if doc is not None and doc["state"] == "complete" and (out / INCOMPLETE_FILE).is_file():
-        (out / INCOMPLETE_FILE).unlink()     # a marker of a completed switch
+            stage.unlink()
+        what = what or "discarded"
+    _reconcile(out)
     return what
 
 
@@ -360,12 +492,26 @@ class staged_outputs:
     which a command writes its whole set, and `commit`, the switch. Leaving without commit
     (an error, Ctrl-C, SIGTERM) removes the staging folder: DIR keeps its old set whole.
 
+    The layout (issue 28 item 8): the live set is the folder DIR/.nwmr-set with its own
+    manifest, and each result name of DIR is a relative link into it (DIR/metrics.json ->
+    .nwmr-set/metrics.json), so the paths readers use stay DIR/<name>. The switch swaps the
+    staging folder and DIR/.nwmr-set in one renameat2(RENAME_EXCHANGE): every file a reader
+    opens through DIR is of one set, kill -9 included, and no marker, no recovery is needed for
+    the set to be whole. What remains: the set of names in DIR is not switched with it; links of
+    the new set's new names are made just before the swap (until then they dangle: opening
+    one fails, ENOENT, as for a file the old set does not have) and those of names only the old
+    set had are removed just after it (dangling meanwhile). A kill -9 between leaves such
+    dangling links until the next command into DIR. Where RENAME_EXCHANGE is missing (not
+    Linux, a kernel before 3.15, a file system without it), the switch is two renames
+    (.nwmr-set -> .nwmr-previous, .nwmr-staging -> .nwmr-set): between them every link
+    dangles (no file at all, never a mix) and a kill -9 there is finished by the next command.
+
     Parameters
     ----------
     out : path
         The output directory.
     command : str
-        "paper", "run" or "claims", recorded in the manifest.
+        "paper", "run", "claims" or "sweep", recorded in the manifest.
 
     Attributes
     ----------
@@ -389,9 +535,10 @@ class staged_outputs:
         return self
 
     def commit(self, files):
-        """Switch DIR to the staged set: record it (state "switching", the commit point), mark
-        DIR incomplete, move each file in, remove the old set's other files, record it
-        complete. SIGINT / SIGTERM are held meanwhile and raised once it is done.
+        """Switch DIR to the staged set: write its manifest into the staging folder, make the
+        links of its new names, swap it with the live set, remove the links of the old set's
+        other names and the old set. SIGINT / SIGTERM / SIGHUP are held meanwhile and raised
+        once it is done.
 
         Parameters
         ----------
@@ -401,21 +548,35 @@ class staged_outputs:
         Returns
         -------
         list of str
-            The names of the old set removed.
+            The names of the old set no longer in DIR.
         """
         names = sorted({Path(f).name for f in files})
         for f in files:
             if Path(f).resolve().parent != self.path.resolve():
                 raise ValueError(f"{f} is not in the staging folder {self.path}")
+        if MANIFEST_FILE in names or any(n in _RESERVED for n in names):
+            raise ValueError(f"a reserved name in the set: {names}")
+        atomic_write_json(self.path / MANIFEST_FILE, {"schema": 2, "command": self.command,
+                                                      "files": names, "state": "complete"})
         _fsync_dir(self.path)
-        doc = {"command": self.command, "files": names,
-               "remove": sorted(self.old - set(names)), "state": "switching"}
+        out, live = self.out, self.out / SET_DIR
         with _signals_deferred():
-            atomic_write_json(self.out / MANIFEST_FILE, {"schema": 1, **doc})
             self.committed = True
-            atomic_write_bytes(self.out / INCOMPLETE_FILE,
-                               _INCOMPLETE_TEXT.format(command=self.command).encode())
-            return _roll_forward(self.out, doc)
+            for n in names:              # dangling until the swap: the old set has no such file
+                _point(out, n)
+            _point(out, MANIFEST_FILE)
+            if not live.is_dir():
+                _move(self.path, live)
+            elif _exchange(self.path, live):
+                pass                     # the staging folder holds the old set now
+            else:
+                _move(live, out / _PREV_DIR)
+                _move(self.path, live)
+                shutil.rmtree(out / _PREV_DIR, ignore_errors=True)
+            _fsync_dir(out)
+            _reconcile(out)
+            shutil.rmtree(self.path, ignore_errors=True)
+        return sorted(self.old - set(names))
 
     def __exit__(self, *exc):
         if not self.committed:
