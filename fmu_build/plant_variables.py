@@ -154,6 +154,37 @@ PARAMETERS = tuple(v.name for v in VARIABLES if v.causality == "parameter")
 # every name a master may map onto an FMU variable (the plant contract of design.md)
 CONTRACT = tuple(INPUTS) + tuple(OUTPUTS) + PARAMETERS
 INTEGER_PARAMETERS = tuple(v.name for v in INTEGERS if v.causality == "parameter")
+
+
+def shared_target(names):
+    """The first FMU variable that a name map puts two contract variables onto, or None.
+
+    Parameters
+    ----------
+    names : dict
+        contract name -> FMU variable name; a contract name not in it keeps its own name.
+
+    Returns
+    -------
+    tuple or None
+        (FMU variable, [contract names]) (issue 28: ``{tau_R = "tau_L"}`` drove both wheels'
+        torques into tau_L, so the right wheel never got one).
+
+    Examples
+    --------
+    >>> shared_target({"tau_R": "tau_L"})
+    ('tau_L', ['tau_R', 'tau_L'])
+    >>> shared_target({"tau_R": "tau_L", "tau_L": "tau_R"}) is None
+    True
+    """
+    onto = {}
+    for k in CONTRACT:
+        onto.setdefault(names.get(k, k), []).append(k)
+    for k in CONTRACT:            # in contract order, so the message names the mapped one first
+        v = names.get(k, k)
+        if len(onto[v]) > 1:
+            return v, sorted(onto[v], key=lambda n: (n != k, CONTRACT.index(n)))
+    return None
 BY_NAME = {v.name: v for v in VARIABLES}
 
 # name -> (lo, hi): the inclusive valid range of every parameter (SI unit: BY_NAME[name].unit)

@@ -608,7 +608,8 @@ def test_bad_parameters_raise_usererror_naming_param_and_range(name, param, valu
     with pytest.raises(UserError) as exc:
         make_controller(name, **{param: value})
     msg = str(exc.value)
-    assert msg.startswith(f"{param} = ") and "is out of range; allowed:" in msg
+    assert msg.startswith(f"{param} = ") and ("is out of range; allowed:" in msg or (
+        "nan is not allowed (NaN is not a number); allowed:" in msg and math.isnan(value)))
     assert fragment in msg
 
 

@@ -253,9 +253,9 @@ def test_fmu_lacking_contract_variables_is_a_user_error():
 def test_fmu_with_contract_names_of_the_wrong_causality_is_a_user_error(tmp_path):
     # the names are there, but mapped onto variables the loop cannot use that way
     with pytest.raises(UserError, match=r"wrong causality: tau_R \('omega_L' is output, needs input\)"):
-        Master(fmi_version=2, names={"tau_R": "omega_L"})
+        Master(fmi_version=2, names={"tau_R": "omega_L", "omega_L": "tau_R"})   # a swap
     with pytest.raises(UserError, match=r"x \('m0' is parameter, needs output\)"):
-        Master(fmi_version=2, names={"x": "m0"})
+        Master(fmi_version=2, names={"x": "m0", "m0": "x"})
     with pytest.raises(UserError, match="is a directory"):
         Master(str(tmp_path))
 

@@ -272,6 +272,48 @@ class _TLSServer:
         self.sock.close()
 
 
+class _ClosingTLSServer(_TLSServer):
+    """A TLS server that is not dask: it completes the handshake, then closes the connection
+    (with close_notify, or dropping the TCP connection)."""
+
+    def __init__(self, cert, key, notify):
+        self.notify = notify
+        super().__init__(cert, key)
+
+    def _serve(self):
+        while not self.stop.is_set():
+            try:
+                c, _ = self.sock.accept()
+            except OSError:
+                continue
+            c.settimeout(2)
+            try:
+                t = self.ctx.wrap_socket(c, server_side=True)
+                if self.notify:
+                    t.unwrap().close()
+                else:
+                    t.close()
+            except (OSError, ssl.SSLError):
+                c.close()
+
+
+@pytest.mark.parametrize("notify", [True, False])
+def test_a_tls_server_that_is_not_dask_and_closes_is_not_a_refused_certificate(
+        notify, certs, config_path, tmp_path, capsys):
+    # before: "the scheduler refused this client's certificate" (issue 28, item 17)
+    srv = _ClosingTLSServer(certs.scheduler, certs.scheduler_key, notify)
+    try:
+        line = _one_line(capsys, ["sweep", str(config_path), "-o", str(tmp_path / "o"),
+                                  "--scheduler", f"tls://127.0.0.1:{srv.port}",
+                                  "--connect-timeout", "2",
+                                  *_tls(certs.ca, certs.client, certs.client_key)],
+                         2, f"127.0.0.1:{srv.port}", "not a dask scheduler", limit=10)
+    finally:
+        srv.close()
+    assert "refused" not in line and "certificate" not in line, line
+    assert _no_row(tmp_path / "o")
+
+
 @pytest.mark.parametrize("kind", [pytest.param("silent", marks=pytest.mark.slow),
                                   "expired scheduler certificate"])
 def test_a_tls_port_without_a_valid_dask_scheduler_is_one_line(kind, certs, config_path,

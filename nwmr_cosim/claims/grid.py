@@ -10,7 +10,7 @@ import json
 import math
 from dataclasses import dataclass
 
-from ..core.errors import UserError
+from ..core.errors import UserError, interval_text, out_of_range
 from ..core.io import json_safe
 from ..fmi.plant import fmu_digest
 from ..paper.tables import (
@@ -128,7 +128,9 @@ def _seq(name, v):
 def _number(name, v, lo, hi, lo_open=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
             or v < lo or v > hi or (lo_open and v == lo):
-        raise UserError(f"{name} {v!r} is out of range; allowed: {'(' if lo_open else '['}{lo:g}, {hi:g}]")
+        if isinstance(v, float) and math.isnan(v):
+            raise out_of_range(name, v, interval_text(lo, hi, lo_open))
+        raise UserError(f"{name} {v!r} is out of range; allowed: {interval_text(lo, hi, lo_open)}")
     return float(v)
 
 

@@ -26,7 +26,7 @@ import copy
 import math
 from typing import NamedTuple
 
-from ..core.errors import UserError
+from ..core.errors import UserError, out_of_range
 from ..core.ops import FLOAT, sat, sgn, sig
 
 __all__ = ["ControllerBase", "Range", "COMMON_RANGES", "check_param", "check_range",
@@ -100,6 +100,8 @@ def check_range(name, value, lo=None, hi=None, lo_open=True, hi_open=True):
     except (TypeError, ValueError):
         raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}") from None
     if isinstance(value, bool) or not _in_range(f, lo, hi, lo_open, hi_open):
+        if math.isnan(f):
+            raise out_of_range(name, math.nan, allowed)
         raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}")
     return f
 

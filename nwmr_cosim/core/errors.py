@@ -1,4 +1,7 @@
-"""Exceptions that the command line turns into one-line messages."""
+"""Exceptions that the command line turns into one-line messages, and the one refusal of a
+value out of its range (``out_of_range``, ``interval_text``)."""
+
+import math
 
 
 class UserError(Exception):
@@ -46,3 +49,32 @@ class NativeBuildError(UserError):
     cache not writable): the machine's failure, not the scenario's. A UserError (exit 2) where
     the user runs it (`run`, `paper`, the sweep's check before any worker); on a sweep worker
     ``montecarlo.execute.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
+
+
+def interval_text(lo, hi, lo_open=False, hi_open=False):
+    """The allowed range in a message: "[0, 100]", "(0, 1e+04]"; an infinite bound is left out
+    (">= 0", "<= 5", "a finite number"), never printed as "[-inf, inf]".
+
+    Examples
+    --------
+    >>> interval_text(0.0, 100.0, lo_open=True), interval_text(-math.inf, math.inf)
+    ('(0, 100]', 'a finite number')
+    >>> interval_text(0.0, math.inf)
+    'a finite number >= 0'
+    """
+    low, high = lo is not None and math.isfinite(lo), hi is not None and math.isfinite(hi)
+    if low and high:
+        return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    if low:
+        return f"a finite number {'>' if lo_open else '>='} {lo:g}"
+    if high:
+        return f"a finite number {'<' if hi_open else '<='} {hi:g}"
+    return "a finite number"
+
+
+def out_of_range(name, value, allowed):
+    """The UserError of name = value outside `allowed` (a text); NaN is named as such (it lies
+    in no range: "nan is out of range; allowed: [-inf, inf]" read as a contradiction)."""
+    if isinstance(value, float) and math.isnan(value):
+        return UserError(f"{name} = nan is not allowed (NaN is not a number); allowed: {allowed}")
+    return UserError(f"{name} = {value!r} is out of range; allowed: {allowed}")

@@ -28,7 +28,7 @@ from .errors import UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
            "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",
-           "TEMP_NAME_EXTRA"]
+           "TEMP_NAME_EXTRA", "check_regular_file", "check_depth", "MAX_DEPTH"]
 
 # atomic_write_bytes writes "." + name + "." + 8 random characters (tempfile's) + ".tmp"
 # first: a result file name may be at most NAME_MAX (255 bytes) minus this.
@@ -73,6 +73,26 @@ def _not_regular(mode):
     if stat.S_ISREG(mode):
         return None
     return next((what for test, what in _KINDS if test(mode)), "not a regular file")
+
+
+def check_regular_file(path, what="file"):
+    """Refuse, with one line, a path that does not exist or is not a regular file (a FIFO, a
+    device such as /dev/zero, a directory, a socket: each named, never "does not exist"),
+    without opening it.
+
+    Raises
+    ------
+    UserError
+    """
+    p = Path(path)
+    try:
+        kind = _not_regular(os.stat(p).st_mode)
+    except FileNotFoundError:
+        raise UserError(f"{what} '{p}' does not exist") from None
+    except OSError as exc:
+        raise UserError(f"{what} '{p}' cannot be read: {exc.strerror or exc}") from None
+    if kind:
+        raise UserError(f"{what} '{p}' is {kind}; allowed: a regular file")
 
 
 def read_regular_file(path, what="file", limit=MAX_TOML_BYTES) -> bytes:
@@ -141,6 +161,43 @@ def read_regular_file(path, what="file", limit=MAX_TOML_BYTES) -> bytes:
     return data
 
 
+# A scenario or sweep document nests at most a few levels (gains.AFNTSMDC.rho, the waypoints
+# of a spline in the scenario of a sweep): anything deeper is refused before a recursive walk
+# (repr, deepcopy, a merge) meets it (issue 28: 4 kB of dotted keys ended in a RecursionError).
+MAX_DEPTH = 32
+
+
+def check_depth(doc, what="document", limit=MAX_DEPTH):
+    """Refuse (UserError, one line naming the key path) a document of tables and arrays nested
+    deeper than `limit` levels; a table or array that contains itself (a Python object
+    only) is refused the same way. Iterative: any depth is measured without recursion.
+
+    Parameters
+    ----------
+    doc : dict or list
+        The parsed document (TOML, JSON or a Python dict).
+    what : str
+        What it is, for the message.
+    limit : int
+        The deepest nesting allowed (a flat table is depth 1).
+    """
+    stack = [(doc, 1, ())]
+    while stack:
+        node, depth, path = stack.pop()
+        if isinstance(node, dict):
+            items = node.items()
+        elif isinstance(node, (list, tuple)):
+            items = enumerate(node)
+        else:
+            continue
+        if depth > limit:
+            shown = ".".join(str(k) for k in path[:6]) + (" ..." if len(path) > 6 else "")
+            raise UserError(f"{what}: {shown} nests tables or arrays more than {limit} levels "
+                            f"deep; allowed: at most {limit} levels")
+        stack.extend((v, depth + 1, path + (k,)) for k, v in items
+                     if isinstance(v, (dict, list, tuple)))
+
+
 def read_toml(path, what="file"):
     """Parse a TOML file; every problem is a one-line UserError naming the file (and for a
     syntax error the line and column), e.g. "s.toml: malformed TOML at line 2, column 7: ...".
@@ -168,7 +225,7 @@ def read_toml(path, what="file"):
         raise UserError(f"{what} '{p}' cannot be read: not UTF-8 text (byte "
                         f"0x{data[exc.start]:02x} at offset {exc.start})") from None
     try:
-        return tomllib.loads(text)
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         msg = str(exc).splitlines()[0]
         m = re.search(r"\s*\(at line (\d+), column (\d+)\)", msg)
@@ -180,6 +237,8 @@ def read_toml(path, what="file"):
         raise UserError(f"{p}: malformed TOML at {where}: {msg.strip()}") from None
     except RecursionError:            # thousands of nested arrays
         raise UserError(f"{p}: malformed TOML: nested too deeply") from None
+    check_depth(doc, str(p))
+    return doc
 
 
 def ensure_output_dir(path) -> Path:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
+import os
 import re
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from fmu_build.sampled_fmu import build_native_fmu, check_model
 
 from ..controllers import make_controller
 from ..core.errors import EnvironmentFailure, UserError
+from ..core.io import check_regular_file
 from ..laws.trajectories import make_trajectory
 from . import codegen
 from .outfile import output_file, prepare_parent
@@ -63,6 +65,8 @@ def resolve_controller(spec):
         return spec
     path, cname = Path(m["file"]), m["cls"]
     if not path.is_file():
+        if os.path.lexists(path):         # /dev/zero, a FIFO, a directory: named, not "missing"
+            check_regular_file(path, "controller file")
         raise UserError(f"controller file '{path}' does not exist; allowed: FILE.py:CLASS with "
                         "an existing file, or CKC, RSMKC, CSMDC, AFNTSMDC")
     modname = f"nwmr_user_controller_{abs(hash(str(path.resolve())))}"

@@ -51,6 +51,7 @@ import weakref
 from fmpy import extract, fmi2, fmi3, read_model_description
 
 from ..core.errors import FMUError, UserError
+from ..core.io import check_regular_file
 from ..core.signals import pid_tempdir, remove_stale_tempdirs
 from . import log as fmi2_log
 
@@ -171,8 +172,7 @@ def read_description(path):
     path = str(path)
     if os.path.isdir(path):
         raise UserError(f"FMU '{path}' is a directory; give the .fmu file")
-    if not os.path.isfile(path):
-        raise UserError(f"FMU '{path}' does not exist")
+    check_regular_file(path, "FMU")     # /dev/zero is a character device, not missing
     try:
         return read_model_description(path)
     except Exception as exc:  # fmpy raises plain Exceptions for broken archives / XML

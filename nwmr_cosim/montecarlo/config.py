@@ -30,7 +30,7 @@ import numpy as np
 
 from ..controllers import CONTROLLERS
 from ..core.errors import UserError
-from ..core.io import read_toml
+from ..core.io import check_depth, read_toml
 from ..core.sampling import make_distribution, sample_rng
 from ..laws.metrics import METRICS
 from ..scenario.scenario import (
@@ -149,6 +149,7 @@ def config_from_dict(doc, base_dir=".", source="<config>", samples=None, backend
     given, overrides the document's ``backend``)."""
     if not isinstance(doc, dict):
         raise UserError("the sweep config must be a table")
+    check_depth(doc, "sweep config")   # bounds the deep merge below (and every repr, copy)
     for k in doc:
         if k not in _TOP_KEYS:
             raise UserError(f"{k} is an unknown key; allowed: {', '.join(sorted(_TOP_KEYS))}")

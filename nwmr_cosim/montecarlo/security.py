@@ -217,21 +217,36 @@ def probe_tls(address, security, timeout):
                         "and be valid now") from None
     except ssl.SSLError as exc:
         reason = _ssl_reason(exc)
-        if "alert" in reason or stage == "greeting":
+        if _refuses_certificate(reason):
             raise UserError(f"{what}: the scheduler refused this client's certificate ({reason}); "
                             "--tls-cert must be signed by the cluster's CA and be valid now") from None
+        if stage == "greeting":      # closed (or broke off) without a word on certificates
+            raise UserError(_NO_GREETING.format(what=what, why=reason)) from None
         raise UserError(f"{what}: TLS handshake failed ({reason}): not a TLS dask scheduler "
                         "(a tcp:// one?)") from None
-    except (ConnectionResetError, BrokenPipeError):
+    except (ConnectionResetError, BrokenPipeError) as exc:
         if stage == "greeting":
-            raise UserError(f"{what}: the scheduler closed the connection after the TLS handshake: "
-                            "it refused this client's certificate (--tls-cert must be signed by "
-                            "the cluster's CA and be valid now)") from None
+            # a refused certificate comes as a TLS alert (above); a bare close is no refusal
+            # (issue 28: a TLS server that is not dask was reported as refusing the certificate)
+            raise UserError(_NO_GREETING.format(what=what, why=exc.strerror or exc)) from None
         raise UserError(f"{what}: the connection was closed during the TLS handshake (not a TLS "
                         "dask scheduler?)") from None
     except OSError as exc:
         raise UserError(f"{what}: cannot connect ({exc.strerror or exc}); start one with "
                         "`dask scheduler --protocol tls ...` (docs/sweep.md, \"Security\")") from None
+
+
+_NO_GREETING = ("{what} completes TLS but closed the connection without a dask greeting "
+                "({why}): not a dask scheduler; give the scheduler's address (usually port 8786)")
+# the TLS alerts with which a server refuses the client's certificate (RFC 8446, 6.2)
+_CERT_ALERTS = ("bad certificate", "unsupported certificate", "certificate revoked",
+                "certificate expired", "certificate unknown", "unknown ca", "access denied",
+                "certificate required", "handshake failure", "decrypt error")
+
+
+def _refuses_certificate(reason):
+    """Whether an SSLError's reason is a TLS alert refusing this client's certificate."""
+    return "alert" in reason and any(a in reason for a in _CERT_ALERTS)
 
 
 def speaks_tls(host, port, timeout):

@@ -24,7 +24,7 @@ from fmu_build.plant_variables import BY_NAME as _PLANT_VARS
 from fmu_build.plant_variables import RANGES as _PLANT_RANGES
 
 from .. import controllers
-from ..core.errors import UserError
+from ..core.errors import UserError, interval_text, out_of_range
 from ..core.io import TEMP_NAME_EXTRA
 from ..laws import trajectories as tr
 
@@ -41,7 +41,7 @@ PLANT_PARAMETERS = {
 
 
 def _err(where, key, value, allowed):
-    return UserError(f"{where}{key} = {value!r} is out of range; allowed: {allowed}")
+    return out_of_range(f"{where}{key}", value, allowed)
 
 
 def num(where, key, value, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
@@ -50,8 +50,7 @@ def num(where, key, value, lo=-math.inf, hi=math.inf, lo_open=False, integer=Fal
     # an integer beyond the double range (TOML integers are unbounded in tomllib) is out of
     # range, not an OverflowError from math.isfinite
     if not _finite_real(value) or value < lo or value > hi or (lo_open and value == lo):
-        lb = "(" if lo_open else "["
-        raise _err(where, key, value, f"{lb}{lo:g}, {hi:g}]")
+        raise _err(where, key, value, interval_text(lo, hi, lo_open))
     return int(value) if integer else float(value)
 
 
@@ -133,7 +132,10 @@ def check_duration(value, step=None, key="duration"):
     lo = step if step is not None else 0.0
     if not _finite_real(value) or value > MAX_DURATION or value < lo or value <= 0.0:
         low = f"[{step:g}" if step is not None else "(0"
-        raise UserError(f"{shown} is out of range; allowed: {low}, {MAX_DURATION:g}] s")
+        allowed = f"{low}, {MAX_DURATION:g}] s"
+        if key:
+            raise out_of_range(key, value, allowed)
+        raise UserError(f"{shown} is out of range; allowed: {allowed}")
     value = float(value)
     if step is not None:
         n = round(value / step)

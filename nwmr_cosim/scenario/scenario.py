@@ -29,7 +29,7 @@ import tomli_w
 
 from ..controllers import make_controller
 from ..core.errors import UserError
-from ..core.io import atomic_write_text, read_toml
+from ..core.io import atomic_write_text, check_depth, read_toml
 from ..laws.disturbance import CHANNELS, DisturbanceSource
 from ..laws.disturbance import KINDS as DISTURBANCE_KINDS
 from ..laws.metrics import COMPONENTS, DEFAULT_BANDS
@@ -301,12 +301,17 @@ class Scenario:
             self.settling_band[k] = num("metrics.settling_band.", k, v, 0.0, 100.0, lo_open=True)
         if self.fmu_path is not None and not isinstance(self.fmu_path, str):
             raise UserError(f"fmu.path = {self.fmu_path!r} must be a string")
-        from fmu_build.plant_variables import CONTRACT  # the variable table, not the master
+        from fmu_build.plant_variables import CONTRACT, shared_target  # the table, not the master
         for k, v in self.fmu_names.items():
             if k not in CONTRACT:
                 raise UserError(f"fmu.names.{k} is not a contract variable; allowed: {', '.join(CONTRACT)}")
             if not isinstance(v, str):
                 raise UserError(f"fmu.names.{k} = {v!r} must be a string")
+        clash = shared_target(self.fmu_names)
+        if clash is not None:
+            raise UserError(f"fmu.names: {' and '.join(clash[1])} are all mapped onto the FMU "
+                            f"variable {clash[0]!r}; allowed: one contract variable per FMU "
+                            "variable (a contract variable not in names keeps its own name)")
         if check_names:
             self.check_objects()
         return self
@@ -401,6 +406,8 @@ def _check_keys(where, table, allowed):
 
 def scenario_from_dict(d, check_names=True):
     """Build and validate a Scenario from the TOML document structure."""
+    if isinstance(d, dict):
+        check_depth(d, "scenario")     # before any repr or copy meets a deep nesting
     _check_keys("", d, _TOP_KEYS)
     sc = Scenario()
     for k in ("name", "description", "duration", "step"):

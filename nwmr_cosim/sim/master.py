@@ -236,6 +236,10 @@ class Master:
         bad = [k for k in names if k not in CONTRACT]
         if bad:
             raise UserError(f"name map: {', '.join(bad)} not contract variables; allowed: {', '.join(CONTRACT)}")
+        clash = _variables.shared_target(names)
+        if clash is not None:
+            raise UserError(f"name map: {' and '.join(clash[1])} are all mapped onto the FMU "
+                            f"variable {clash[0]!r}; allowed: one contract variable per FMU variable")
         self.names = {k: names.get(k, k) for k in CONTRACT}
         by_name = {v.name: v for v in md.modelVariables}
         missing = [f"{k}" + (f" (as '{self.names[k]}')" if self.names[k] != k else "")
