@@ -56,6 +56,11 @@ class Results:
     >>> df = res.to_pandas()           # index (controller, t), one column per signal
     >>> df.index.names, df.loc["RSMKC"].shape[0]
     (FrozenList(['controller', 't']), 21)
+
+    Raises
+    ------
+    KeyError
+        ``res[name]`` of a controller that did not run.
     """
 
     scenario: Scenario
@@ -163,6 +168,12 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
         A bad argument, one line naming it (``UserTypeError``, also a TypeError, for a wrong
         type), and a controller object whose ``step`` returns anything but two real numbers.
         No argument is changed (the scenario is copied).
+
+    Examples
+    --------
+    >>> res = nc.run("offset", controllers="CKC", duration=0.2)
+    >>> res["CKC"].status, float(res["CKC"].time[-1])
+    ('ok', 0.2)
     """
     sc = scenario_argument(scenario)      # a copy: the caller's is not changed
     sc = sc.validate()

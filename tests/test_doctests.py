@@ -4,6 +4,8 @@ have at least one example, and every example must pass."""
 import doctest
 import importlib
 
+import nwmr_cosim
+
 import pytest
 
 MODULES = ["nwmr_cosim.laws.trajectories", "nwmr_cosim.controllers", "nwmr_cosim.controllers.base",
@@ -13,14 +15,15 @@ MODULES = ["nwmr_cosim.laws.trajectories", "nwmr_cosim.controllers", "nwmr_cosim
            "nwmr_cosim.core.sampling", "nwmr_cosim.core.io", "nwmr_cosim.paper.tables", "nwmr_cosim.laws.paper_claims",
            "nwmr_cosim.claims.verdicts",
            "nwmr_cosim.fmi.trampoline", "nwmr_cosim.api", "nwmr_cosim.core.frames",
-           "nwmr_cosim.analysis.loops", "nwmr_cosim.core.version"]
+           "nwmr_cosim.analysis.loops", "nwmr_cosim.core.version", "nwmr_cosim"]
 
 
 @pytest.mark.parametrize("name", MODULES)
 def test_examples_run(name):
     mod = importlib.import_module(name)
+    # ``nc`` is in every example's namespace, as python-control's doctests have ``ct``
     res = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE,
-                          verbose=False, report=True)
+                          verbose=False, report=True, extraglobs={"nc": nwmr_cosim})
     assert res.attempted > 0, f"{name} has no Examples"
     assert res.failed == 0
 

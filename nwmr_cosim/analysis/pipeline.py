@@ -73,6 +73,21 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
         (results, objects): results holds only JSON-able numbers (units as the functions
         that make them: ``loop_metrics``, ``cascade_metrics``, ...); objects holds the
         python-control systems (plants, loops, cascades) keyed like results.
+
+    Raises
+    ------
+    UserError
+        A bad argument, one line naming it (``UserTypeError`` for a wrong type), or a plant FMU
+        without model exchange or directional derivatives.
+
+    Examples
+    --------
+    The whole analysis takes about 20 s (``nc.analyze()``); the arguments are checked first:
+
+    >>> nc.analyze(actuator_lag=-1)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: actuator_lag = -1 is out of range; allowed: ...
     """
     actuator_lag = args.real("actuator_lag", actuator_lag, 0.0, 10.0, unit="s")   # T_act's range
     if sweep_factors is not None:
@@ -436,6 +451,20 @@ def write_analysis(output="out/analysis"):
     list of Path
         analysis.json, analysis.md, then the figures. A directory that cannot be created or
         written raises UserError (one line).
+
+    Raises
+    ------
+    UserError
+        output is not a path, or its folder cannot be written (``UserTypeError`` for a wrong type).
+
+    Examples
+    --------
+    ``nc.write_analysis("out/analysis")`` writes the files in about 20 s; a bad folder is one line:
+
+    >>> nc.write_analysis(None)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserTypeError: output = None is not a path; allowed: ...
     """
     out = ensure_output_dir(output)
     res, obj = analyze()

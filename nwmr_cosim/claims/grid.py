@@ -50,13 +50,32 @@ class ClaimsGrid:
     duration : float or None
         Run length, s; None: each experiment's own (the paper's 20 s). Shorter: claims null.
     fmu : str or None
-        Plant FMU path (None: the bundled one); fmi_version: 2 or 3.
+        Plant FMU path (None: the bundled one).
+    fmi_version : int
+        The plant FMU's FMI version, 2 or 3.
     backend : str
         "python" or "native" (runner.run_one: the whole run through the closed-loop FMU).
     bands : tuple of float
         Factors of the scenarios' settling bands, each in (0, 100]: the band dimension (every
         run's settling times are taken with each; the runs do not depend on it). The map's
         main verdicts are at factor 1, which is always computed.
+
+    Raises
+    ------
+    UserError
+        From ``validate()``: an empty dimension, a value out of its range, a period that does
+        not divide the run, an unknown sensing or backend, a bad plant FMU.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> g = nc.ClaimsGrid(periods=(0.01, 0.005), varrho=(0.04,), sensing=("exact",)).validate()
+    >>> g.periods, g.bands
+    ((0.01, 0.005), (0.5, 1.0, 2.0))
+    >>> nc.ClaimsGrid(periods=(0.0,)).validate()
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: periods 0.0 is out of range; allowed: [0.0001, 0.1]
     """
     periods: tuple = DEFAULT_PERIODS
     varrho: tuple = DEFAULT_VARRHO

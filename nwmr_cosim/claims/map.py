@@ -351,6 +351,24 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
     -------
     ClaimsOutcome
         ``lost`` lists the runs lost (an incomplete map). Bad input raises UserError.
+
+    Raises
+    ------
+    UserError
+        A bad argument (an empty or out-of-range grid dimension, a bad scheduler or TLS option),
+        one line naming it; a script without ``if __name__ == "__main__":`` that would start
+        local workers.
+    EnvironmentFailure
+        The machine failed (a worker or scheduler lost, a worker with other code).
+
+    Examples
+    --------
+    The default map runs 192 runs (minutes); every dimension is checked before any run:
+
+    >>> nc.claims_map("out/claims", periods=[])
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: periods is empty; allowed: one or more values
     """
     args.path("output", output, "a directory")
     workers, scheduler, connect_timeout, tls, resume = study_options(

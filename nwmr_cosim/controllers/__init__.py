@@ -57,6 +57,21 @@ def make_controller(name, **params):
         ``step(t, x, y, phi, v, omega, ref) -> (tau_R, tau_L)`` in N.m, one call per sample.
         An unknown name or parameter, or a value out of range, raises UserError listing what
         is allowed.
+
+    Raises
+    ------
+    UserError
+        An unknown name or parameter, or a value out of its range.
+
+    Examples
+    --------
+    >>> c = nc.make_controller("AFNTSMDC", rho=0.7)
+    >>> c.name, c.period
+    ('AFNTSMDC', 0.01)
+    >>> nc.make_controller("AFNTSMDC", rho=-1)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: rho = -1 is out of range; allowed: > 0 and < 1
     """
     if not isinstance(name, str):
         raise UserTypeError(f"name = {name!r:.60} is not a string; allowed: {', '.join(CONTROLLERS)}")

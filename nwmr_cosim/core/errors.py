@@ -68,6 +68,15 @@ class UserError(ValueError):
     The message is one line that names the thing and the allowed range; the CLI prints it
     and exits with code 2, without a traceback. A ``ValueError``; ``UserTypeError`` is the
     wrong-type kind.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> try:
+    ...     nc.builtin("nope")
+    ... except ValueError as exc:           # a UserError is a ValueError
+    ...     print(type(exc).__name__, "|", exc)
+    UserError | scenario 'nope' is unknown; allowed: offset, load, disturbance or a .toml file
     """
 
 
@@ -95,6 +104,13 @@ class FMUError(RuntimeError):
     ----------
     log : str
         The text the FMU logged before and during the failing call.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> err = nc.FMUError("fmi2DoStep returned error at t = 1 s", log="[ERROR] model: x diverged")
+    >>> str(err), isinstance(err, RuntimeError)
+    ('fmi2DoStep returned error at t = 1 s: [ERROR] model: x diverged', True)
     """
 
     def __init__(self, message, log=""):
@@ -113,6 +129,13 @@ class EnvironmentFailure(RuntimeError):
     ----------
     worker : str or None
         The worker it happened on ("host:pid", a dask address) or None.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> err = nc.EnvironmentFailure("disk full", worker="host:12")
+    >>> err.worker, isinstance(err, RuntimeError), isinstance(err, nc.UserError)
+    ('host:12', True, False)
     """
 
     def __init__(self, message, worker=None):

@@ -164,6 +164,19 @@ def export_container(scenario="offset", output=None, controller="AFNTSMDC", fmi_
     Returns
     -------
     Path
+
+    Raises
+    ------
+    UserError
+        A bad argument (unknown scenario, controller, backend, container kind or coupling, a bad
+        output path), one line naming it.
+
+    Examples
+    --------
+    >>> nc.export_container(scenario="nope")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: scenario 'nope' is unknown; allowed: offset, load, disturbance or a .toml file
     """
     args.choice("container", container, ("native", "fmpy"))
     args.choice("fmi_version", fmi_version, (2, 3))

@@ -90,6 +90,22 @@ def export_controller(name, output=None, backend="native", fmi_version=2, platfo
     -------
     Path
         The FMU written.
+
+    Raises
+    ------
+    UserError
+        An unknown controller or backend, a gain out of its range, a bad output path, one line
+        naming it (``UserTypeError`` for a wrong type).
+
+    Examples
+    --------
+    ``nc.export_controller("AFNTSMDC", "ctrl.fmu", rho=0.7)`` writes the native FMU (a C build, a
+    few seconds); what is not a controller is refused first:
+
+    >>> nc.export_controller(None)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserTypeError: name = None is not a controller; allowed: ...
     """
     platforms = check_backend(backend, fmi_version, platforms)
     if not (isinstance(name, (str, type)) or callable(getattr(name, "step", None))):
@@ -130,6 +146,18 @@ def export_reference(name, output=None, backend="native", fmi_version=2, platfor
     Returns
     -------
     Path
+
+    Raises
+    ------
+    UserError
+        An unknown trajectory or backend, a trajectory parameter out of range, a bad output path.
+
+    Examples
+    --------
+    >>> nc.export_reference("square")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: trajectory = 'square' is unknown; allowed: circle, line, figure_eight, spline
     """
     platforms = check_backend(backend, fmi_version, platforms)
     args.text("name", name, "circle, line, figure_eight, spline")
@@ -160,6 +188,19 @@ def export_disturbance(disturbances, output=None, backend="native", fmi_version=
     Path
         Outputs F_d (N) and T_d (N.m): their values at the FMU's current time, the numbers
         the Python master applies (``scenario.scenario.disturbance_signals``).
+
+    Raises
+    ------
+    UserError
+        disturbances is not a list of ``Disturbance`` (``UserTypeError``), a bad backend, FMI
+        version or output path.
+
+    Examples
+    --------
+    >>> nc.export_disturbance("x")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserTypeError: disturbances = 'x' is not a list of Disturbance; allowed: ...
     """
     platforms = check_backend(backend, fmi_version, platforms)
     if not isinstance(disturbances, (list, tuple)) or not all(
@@ -204,6 +245,15 @@ def validate(path):
     ------
     UserError
         path is not a path, does not exist or is not an FMU (a zip archive).
+
+    Examples
+    --------
+    >>> nc.validate_fmu(nc.bundled_fmu(2))
+    []
+    >>> nc.validate_fmu("/etc/passwd")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: path = '/etc/passwd' is not an FMU (not a zip archive); allowed: an .fmu file
     """
     p = args.path("path", path, "an .fmu file")
     if not p.is_file():

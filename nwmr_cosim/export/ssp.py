@@ -315,6 +315,18 @@ def export_ssp(scenario="offset", output=None, controller="AFNTSMDC", backend="n
     Returns
     -------
     Path
+
+    Raises
+    ------
+    UserError
+        An unknown scenario, controller or backend, a bad FMI version or output path.
+
+    Examples
+    --------
+    >>> nc.export_ssp(controller="nope")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: controller = 'nope' is unknown; allowed: CKC, RSMKC, CSMDC, AFNTSMDC
     """
     platforms = check_backend(backend, fmi_version, platforms)
     params, sc, cname, traj = ssp_parameters(scenario, controller, allow_disturbances=True)

@@ -55,6 +55,24 @@ class FMUController:
     fast : bool
         Step through the C trampoline (one ctypes call a sample) when gcc is available;
         False: three ctypes calls from Python (the reference path, same values).
+
+    Raises
+    ------
+    UserError
+        The path does not exist or is not a controller FMU with the controller's ports.
+    FMUError
+        An FMI call of the FMU returned an error status (the FMU's log in the message).
+
+    Examples
+    --------
+    ``FMUController(nc.export_controller("CKC", "ckc.fmu"))`` steps the exported FMU where a
+    Python controller would step; a missing file is one line:
+
+    >>> import nwmr_cosim as nc
+    >>> nc.FMUController("/nonexistent.fmu")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: FMU '/nonexistent.fmu' does not exist
     """
 
     def __init__(self, path, parameters=None, instance_name="controller", fast=True):

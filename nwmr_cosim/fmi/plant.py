@@ -91,6 +91,15 @@ def bundled_fmu(fmi_version=2, platforms="host"):
         The FMU cannot be built (no C compiler, a compiler error) or the cache
         directory cannot be written; the message names the directory and
         $NWMR_COSIM_CACHE, which moves it.
+
+    Examples
+    --------
+    >>> nc.bundled_fmu(2).name
+    'NWMRPlant-fmi2.fmu'
+    >>> nc.bundled_fmu(4)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: fmi_version = 4 is unknown; allowed: 2, 3
     """
     args.choice("fmi_version", fmi_version, FMI_VERSIONS)
     names = check_platforms(platforms)
@@ -148,6 +157,19 @@ def build_fmus(outdir, platforms=None):
     -------
     list of Path
         [NWMRPlant-fmi2.fmu, NWMRPlant-fmi3.fmu]
+
+    Raises
+    ------
+    UserError
+        outdir is not a path or cannot be written, a platform is unknown, or the C build fails
+        (``UserTypeError`` for a wrong type).
+
+    Examples
+    --------
+    >>> nc.build_fmus(None)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserTypeError: outdir = None is not a path; allowed: ...
     """
     outdir = args.path("outdir", outdir, "a directory")
     if outdir.exists() and not outdir.is_dir():

@@ -435,6 +435,18 @@ def make_trajectory(name, **params):
     object
         ``sample(t) -> RefSample`` (m, rad, m/s, rad/s and their rates). An unknown name or
         parameter raises UserError.
+
+    Raises
+    ------
+    UserError
+        An unknown name or parameter, or a value out of its range.
+
+    Examples
+    --------
+    >>> ref = nc.make_trajectory("circle")
+    >>> s = ref.sample(0.0)
+    >>> round(s.v, 3) > 0
+    True
     """
     if not isinstance(name, str):
         raise UserTypeError(f"name = {name!r:.60} is not a string; allowed: {', '.join(TRAJECTORIES)}")

@@ -117,6 +117,18 @@ def load_config(path, samples=None, backend=None):
     -------
     SweepConfig
         An error raises UserError naming the file, key and allowed range.
+
+    Raises
+    ------
+    UserError
+        The file does not exist or a key or value of it is refused.
+
+    Examples
+    --------
+    >>> nc.load_sweep_config("missing.toml")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: sweep config 'missing.toml' does not exist
     """
     p = args.path("path", path, "a sweep TOML file")
     args.optional(args.integer, "samples", samples, 1, 10**8)

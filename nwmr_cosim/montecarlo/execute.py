@@ -375,6 +375,16 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
     EnvironmentFailure
         A worker cannot run samples, or results.csv cannot be written (exit 1); the rows
         written so far are whole.
+
+    Examples
+    --------
+    ``nc.run_sweep(nc.load_sweep_config("examples/sweep.toml"), "out/sweep")``; what is not a
+    config is refused first:
+
+    >>> nc.run_sweep(None, "out/sweep")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserTypeError: cfg = None is not a SweepConfig; allowed: ...
     """
     if not isinstance(cfg, SweepConfig):
         raise UserTypeError(f"cfg = {args.shown(cfg)} is not a SweepConfig; allowed: "

@@ -67,6 +67,24 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
     -------
     (SweepConfig, SweepOutcome)
         Bad input raises UserError; a machine failure EnvironmentFailure.
+
+    Raises
+    ------
+    UserError
+        The config file or a bad argument, one line naming it; a script without
+        ``if __name__ == "__main__":`` that would start local workers.
+    EnvironmentFailure
+        The machine failed (a worker or scheduler lost, a worker with other code).
+
+    Examples
+    --------
+    ``nc.sweep("examples/sweep.toml", "out/sweep", workers=2)`` runs the samples on a local dask
+    cluster; the config is read before anything starts:
+
+    >>> nc.sweep("missing.toml")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: sweep config 'missing.toml' does not exist
     """
     args.path("config", config, "a sweep TOML file")
     args.path("output", output, "a directory")

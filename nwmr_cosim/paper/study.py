@@ -498,6 +498,24 @@ def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, work
     -------
     int
         0: every run ok; 1: a run failed. Bad input raises UserError.
+
+    Raises
+    ------
+    UserError
+        A bad argument, one line naming it, or an output folder another command holds.
+    EnvironmentFailure
+        The machine failed (a worker process lost, a full disk); the folder keeps its previous
+        complete set.
+
+    Examples
+    --------
+    ``nc.write_paper("out/paper")`` runs the paper's 12 runs (about a minute); a bad argument is
+    refused before any run:
+
+    >>> nc.write_paper(duration=-1)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: duration = -1 is out of range; allowed: ...
     """
     _door(output, duration, fmi_version, fmu, plots)
     workers = _check_workers(workers)
@@ -534,6 +552,23 @@ def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None
     -------
     int
         As ``write_paper``.
+
+    Raises
+    ------
+    UserError
+        A bad argument, one line naming it, or an output folder another command holds.
+    EnvironmentFailure
+        The machine failed (a worker process lost, a full disk); the folder keeps its previous
+        complete set.
+
+    Examples
+    --------
+    >>> import contextlib, io, os, tempfile
+    >>> with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
+    ...     code = nc.write_run("offset", d, duration=0.05, plots=False)
+    ...     files = sorted(os.listdir(d))
+    >>> code, "metrics.json" in files, "report.md" in files, "offset_CKC.csv" in files
+    (0, True, True, True)
     """
     _door(output, duration, fmi_version, fmu, plots)
     workers = _check_workers(workers)

@@ -113,39 +113,63 @@ class Scenario:
 
     Parameters
     ----------
-    name, description : str
+    name : str
+        The scenario's name (the prefix of its CSV files, a table's title).
+    description : str
+        One line for the report.
     duration : float
-        Run length, s.
+        Run length, s, in [0.01, 3600].
     step : float
         Communication step = controller period, s, in [1e-4, 0.1].
     trajectory : str
         circle, line, figure_eight or spline, with ``trajectory_params``.
+    trajectory_params : dict
+        The trajectory's parameters by name (SI; ``nc.make_trajectory``'s keywords, e.g.
+        ``{"radius": 0.6, "omega": 0.7}``); empty: its defaults.
     initial_offset : tuple of 3 float
         Robot start minus the reference start: x (m), y (m), phi (rad).
     plant : dict
         Plant FMU parameters by contract name (SI; ranges from ``fmu_build.plant_variables``).
     disturbances : list of Disturbance
+        The disturbance sources (61) on the plant (kind, channel, amplitude, t_start, t_end,
+        frequency; the built-in experiment: a 6.0 half-sine at 12-12.5 s); empty: none.
     sensor : SensorSpec
         Noise, encoder odometry, delay (all off by default).
     torque_limit : float
         Master-side saturation, N.m (0: none).
     controllers : list of str
-        Which controllers run; ``gains`` overrides their parameters by name.
+        Which controllers run, by name (CKC, RSMKC, CSMDC, AFNTSMDC).
+    gains : dict
+        {controller name: {parameter: value}}: overrides of the controllers' paper defaults
+        (``nc.make_controller``'s keywords, checked against each controller's ranges).
     window : tuple or None
-        Metrics window, s (None: the whole run); ``settling_from`` and ``settling_band``
-        (per component, m / rad) define the settling time (docs/scenarios.md).
+        Metrics window (start, end), s (None: the whole run).
+    settling_from : float or None
+        The time the settling time is counted from, s (None: the window's start; the
+        built-in disturbance experiment: the shock onset, 12 s).
+    settling_band : dict
+        {"x_e": m, "y_e": m, "phi_e": rad}: the bands of the settling time (empty: the
+        defaults 5 mm, 5 mm, 0.01 rad; docs/scenarios.md).
     rms_over : {"window", "run"}
         The samples of the RMS: the metrics window (default) or the whole run (the built-in
         disturbance experiment, as the paper's Table 4 reads); MAX and settling always use the
         window.
-    fmu_path, fmu_names
-        Another plant FMU and its names for the contract variables.
+    fmu_path : str or None
+        Another plant FMU (None: the bundled one).
+    fmu_names : dict
+        {contract name: that FMU's variable name} where its names differ.
 
     Examples
     --------
     >>> sc = Scenario(name="short", duration=2.0, controllers=["CKC"]).validate()
     >>> sc.n_steps, sc.metrics_window()
     (200, (0.0, 2.0))
+
+    Raises
+    ------
+    UserError
+        From ``validate()`` (which ``nc.run`` and the writers call): a value out of its range or
+        an unknown name, one line naming the field and what is allowed.
     """
 
     name: str = "scenario"
@@ -403,6 +427,11 @@ def builtin(name):
     >>> sc = builtin("load").validate()
     >>> sc.plant["dm"], sc.duration, sc.step
     (3.6, 20.0, 0.01)
+
+    Raises
+    ------
+    UserError
+        name is not a built-in scenario.
     """
     args.text("name", name, f"one of {', '.join(BUILTINS)}")
     try:
@@ -559,6 +588,14 @@ def save_scenario(sc, path):
     UserError
         sc is not a valid Scenario (checked on a copy: sc is not changed), path is not a path
         or is a directory.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     path = nc.save_scenario(nc.builtin("offset"), pathlib.Path(d) / "mine.toml")
+    ...     nc.load_scenario(path) == nc.load_scenario("offset")
+    True
     """
     if not isinstance(sc, Scenario):
         raise UserTypeError(f"sc = {args.shown(sc)} is not a Scenario; allowed: an nc.Scenario "
@@ -584,6 +621,21 @@ def load_scenario(spec, check_names=True):
     -------
     Scenario
         A file's errors raise UserError naming the file, key, value and allowed range.
+
+    Raises
+    ------
+    UserError
+        spec is neither a built-in name nor a readable scenario file, or a key or value of the
+        file is refused (the message names the key and the allowed range).
+
+    Examples
+    --------
+    >>> nc.load_scenario("offset").duration
+    20.0
+    >>> nc.load_scenario("nope")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: scenario 'nope' is unknown; allowed: offset, load, disturbance or a .toml file
     """
     return scenario_argument(spec, check_names, name="spec")
 

@@ -207,6 +207,11 @@ class RunResult:
     >>> df = run.to_pandas()                  # wide: one row per sample, one column per signal
     >>> df.index.name, df.shape[0], "tau_R" in df.columns
     ('t', 51, True)
+
+    Raises
+    ------
+    UserError
+        ``run[name]`` of a signal it did not record (``AttributeError`` for ``run.name``).
     """
     controller: str
     status: str                       # "ok" or "failed"
