@@ -8,6 +8,7 @@ never a traceback.
 
 import argparse
 import importlib
+import os
 import sys
 
 from .core.errors import EnvironmentFailure, FMUError, UserError
@@ -274,14 +275,64 @@ def build_parser():
     return p
 
 
+def _usable_streams():
+    """A closed stdout or stderr (`2>&-`) is None in Python: give it /dev/null, so a progress
+    bar or a message does not end the command with an AttributeError."""
+    for name in ("stdout", "stderr"):
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(os.devnull, "w"))
+
+
+def _stdout_gone(stream):
+    """Point stdout's descriptor at /dev/null and drop what its buffer holds: the
+    interpreter's own flush at exit must not fail a second time, with a traceback."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+class _StdoutFailure(Exception):
+    """A write to standard output failed (a closed pipe, a full device)."""
+
+
+class _GuardedStdout:
+    """sys.stdout while a command runs: a failed write or flush becomes _StdoutFailure, so
+    main can tell a closed `| head` or `> /dev/full` from a file the command could not write."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, text):
+        try:
+            return self.stream.write(text)
+        except OSError as exc:
+            raise _StdoutFailure(exc.strerror or str(exc)) from None
+
+    def flush(self):
+        try:
+            self.stream.flush()
+        except OSError as exc:
+            raise _StdoutFailure(exc.strerror or str(exc)) from None
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
 def main(argv=None):
+    _usable_streams()
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
         return exc.code
     handler = _COMMANDS[args.command]
+    real_stdout, sys.stdout = sys.stdout, _GuardedStdout(sys.stdout)
     try:
-        return handler(args) or 0
+        rc = handler(args) or 0
+        sys.stdout.flush()           # here, not at exit: a closed pipe or a full device is one line
+        return rc
     except ImportError as exc:
         # A missing dependency of one subcommand must not look like a crash of the tool.
         print(f"nwmr-cosim: error: '{args.command}' is not available: {exc}", file=sys.stderr)
@@ -298,6 +349,16 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("nwmr-cosim: interrupted", file=sys.stderr)
         return 130
+    except _StdoutFailure as exc:           # `| head` gone, `> /dev/full`: the results are on disk
+        _stdout_gone(real_stdout)
+        print(f"nwmr-cosim: error: cannot write to standard output: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:                  # a file no layer below named (a full disk): one line
+        where = f"'{exc.filename}': " if exc.filename is not None else ""
+        print(f"nwmr-cosim: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
+    finally:
+        sys.stdout = real_stdout
 
 
 if __name__ == "__main__":

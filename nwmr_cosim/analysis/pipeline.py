@@ -16,6 +16,7 @@ from ..core.io import (
     atomic_write_json,
     atomic_write_text,
     ensure_output_dir,
+    write_failure,
 )
 from .cascade import cascade, cascade_metrics
 from .linear import (
@@ -432,7 +433,10 @@ def write_analysis(output="out/analysis"):
     """
     out = ensure_output_dir(output)
     res, obj = analyze()
-    res["figures"] = write_plots(out, res, obj)
-    atomic_write_json(out / "analysis.json", res)
-    atomic_write_text(out / "analysis.md", markdown(res))
+    try:
+        res["figures"] = write_plots(out, res, obj)
+        atomic_write_json(out / "analysis.json", res)
+        atomic_write_text(out / "analysis.md", markdown(res))
+    except OSError as exc:          # a full disk: the machine's (exit 1), naming the folder
+        raise write_failure(exc, out) from None
     return [out / "analysis.json", out / "analysis.md"] + [out / f for f in res["figures"]]

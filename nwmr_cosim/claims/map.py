@@ -53,7 +53,8 @@ from ..sim import runner
 from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import build_metrics
 from ..montecarlo import execute as sweep_exec
-from ..montecarlo.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
+from ..montecarlo.cluster import (DEFAULT_CONNECT_TIMEOUT, cancel_quietly, client_lost, completed,
+                                  probe_scheduler, scheduler_loss_is_failure)
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
 from ..montecarlo.security import scheduler_security
 from ..montecarlo.result_store import write_failure
@@ -140,16 +141,19 @@ def _dask_results(client, todo, limit):
                           pure=False, retries=1): j
             for j in todo}
     try:
-        for fut in completed(client, as_completed(list(futs)), limit, "claims"):
-            job = futs[fut]
-            try:
-                rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
-                rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
-            if "lost" not in rec:
-                check_result("claims", rec, mine)   # a refused worker stops the map here
-            fut.release()
-            yield job, rec
+        with scheduler_loss_is_failure(client, "claims"):
+            for fut in completed(client, as_completed(list(futs)), limit, "claims"):
+                job = futs[fut]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
+                    if client_lost(client):
+                        raise             # the scheduler, not a worker: the whole call stops
+                    rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+                if "lost" not in rec:
+                    check_result("claims", rec, mine)   # a refused worker stops the map here
+                fut.release()
+                yield job, rec
     finally:                          # an exception on its way out: no more work for the workers
         cancel_quietly(client, list(futs))
 

@@ -12,6 +12,7 @@ Examples
 
 from __future__ import annotations
 
+import errno
 import io as _io
 import json
 import math
@@ -24,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UserError
+from .errors import EnvironmentFailure, UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
            "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",
-           "TEMP_NAME_EXTRA"]
+           "TEMP_NAME_EXTRA", "write_failure"]
 
 # atomic_write_bytes writes "." + name + "." + 8 random characters (tempfile's) + ".tmp"
 # first: a result file name may be at most NAME_MAX (255 bytes) minus this.
@@ -258,3 +259,48 @@ def atomic_savefig(fig, path, **kwargs) -> Path:
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", **kwargs)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+# the machine's failures while writing, whatever the path: not the user's input
+_MACHINE_ERRNOS = (errno.ENOSPC, errno.EIO, errno.EDQUOT, errno.EROFS, errno.ENOMEM)
+
+
+def write_failure(exc, output):
+    """The one-line error for an OSError raised while an export builds or writes `output`.
+
+    A full disk, a quota, an I/O error (``_MACHINE_ERRNOS``) is the machine's failure
+    (EnvironmentFailure, exit 1); any other refusal is about the path (UserError, exit 2). The
+    message names the path the error is about: the output, or the temporary folder (TMPDIR)
+    when the build's scratch space is what failed, so a full /tmp is not blamed on the output.
+
+    Parameters
+    ----------
+    exc : OSError
+    output : Path
+        The output (file or directory) the command writes.
+
+    Returns
+    -------
+    EnvironmentFailure or UserError
+        To be raised by the caller (``raise write_failure(exc, out) from None``).
+
+    Examples
+    --------
+    >>> import errno, tempfile
+    >>> e = write_failure(OSError(errno.ENOSPC, "No space left on device",
+    ...                           tempfile.gettempdir() + "/x.c"), Path("out/CKC.fmu"))
+    >>> type(e).__name__, str(e).startswith("the temporary folder")
+    ('EnvironmentFailure', True)
+    """
+    reason = exc.strerror or str(exc)
+    where = Path(exc.filename) if isinstance(exc.filename, (str, bytes, os.PathLike)) else None
+    out_dir = Path(os.path.abspath(output if Path(output).is_dir() else Path(output).parent))
+    tmp = Path(os.path.abspath(tempfile.gettempdir()))
+    if where is not None and not Path(os.path.abspath(where)).is_relative_to(out_dir) \
+            and Path(os.path.abspath(where)).is_relative_to(tmp):
+        what = f"the temporary folder '{tmp}' (TMPDIR) cannot be written"
+    else:
+        what = f"output '{output}' cannot be written"
+    if exc.errno in _MACHINE_ERRNOS:
+        return EnvironmentFailure(f"{what}: {reason}")
+    return UserError(f"{what}: {reason}")

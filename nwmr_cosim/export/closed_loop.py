@@ -30,7 +30,7 @@ from ..core.errors import EnvironmentFailure, UserError
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import CONTROLLER_NAMES, load_scenario, run_gains
 from . import codegen
-from .outfile import output_file, prepare_parent
+from .outfile import output_file, prepare_parent, write_failure
 from .interfaces import disturbance_config, reference_config
 
 __all__ = ["COUPLINGS", "supports", "loop_model", "loop_values", "source_values", "noisy",
@@ -206,4 +206,4 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
         first = (str(exc).splitlines() or [""])[0]
         raise EnvironmentFailure(f"building {model.model_identifier} failed: {first}") from None
     except OSError as exc:
-        raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
+        raise write_failure(exc, output) from None

@@ -26,7 +26,7 @@ from ..controllers import make_controller
 from ..core.errors import EnvironmentFailure, UserError
 from ..laws.trajectories import make_trajectory
 from . import codegen
-from .outfile import output_file, prepare_parent
+from .outfile import output_file, prepare_parent, write_failure
 from .interfaces import disturbance_config
 
 __all__ = ["resolve_controller", "controller_fmu", "reference_fmu", "disturbance_fmu",
@@ -135,7 +135,7 @@ def _build(model, output, fmi_version):
         first = (str(exc).splitlines() or [""])[0]
         raise EnvironmentFailure(f"building {model.model_identifier} failed: {first}") from None
     except OSError as exc:
-        raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
+        raise write_failure(exc, output) from None
 
 
 def controller_fmu(controller, output, fmi_version, params):

@@ -15,14 +15,13 @@ so a refused input leaves no folder behind.
 
 from __future__ import annotations
 
-import errno
 import os
 from pathlib import Path
 
-from ..core.errors import EnvironmentFailure, UserError
-from ..core.io import atomic_write_bytes, ensure_output_dir
+from ..core.errors import UserError
+from ..core.io import atomic_write_bytes, ensure_output_dir, write_failure
 
-__all__ = ["output_file", "prepare_parent", "write_output"]
+__all__ = ["output_file", "prepare_parent", "write_output", "write_failure"]  # write_failure: core.io's
 
 # the longest temporary name next to the output: core.io.atomic_write_bytes writes
 # ".NAME.<8 random>.tmp", fmu_build.build.write_zip_atomically "NAME.<8 random>.part"
@@ -108,8 +107,5 @@ def write_output(path, data):
     try:
         atomic_write_bytes(path, data)
     except OSError as exc:
-        reason = exc.strerror or str(exc)
-        if exc.errno in (errno.ENOSPC, errno.EIO, errno.EDQUOT):
-            raise EnvironmentFailure(f"output '{path}' cannot be written: {reason}") from None
-        raise UserError(f"output '{path}' cannot be written: {reason}") from None
+        raise write_failure(exc, path) from None
     return path

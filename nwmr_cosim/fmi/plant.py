@@ -20,6 +20,7 @@ import fmu_build.build
 from fmu_build.build import BuildError, build_all, build_fmu
 
 from ..core.errors import UserError
+from ..core.io import write_failure
 
 FMI_VERSIONS = (2, 3)
 
@@ -124,3 +125,5 @@ def build_fmus(outdir):
         return build_all(outdir)
     except BuildError as exc:
         raise UserError(str(exc)) from None
+    except OSError as exc:          # a full disk: the machine's (exit 1), naming the folder
+        raise write_failure(exc, Path(outdir)) from None

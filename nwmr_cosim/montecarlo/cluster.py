@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
+from contextlib import contextmanager
 import socket
 import subprocess
 import sys
@@ -23,7 +24,8 @@ from ..core.signals import raise_if_interrupted
 from .security import dask_greeting, probe_tls, speaks_tls
 
 __all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "probe_scheduler", "completed",
-           "cancel_quietly", "sigint_ignored", "close_cluster"]
+           "cancel_quietly", "sigint_ignored", "close_cluster", "scheduler_loss_is_failure", "client_lost",
+           "mute_dask_logs", "restore_dask_logs"]
 
 
 DEFAULT_CONNECT_TIMEOUT = 15.0     # s: TCP connect + dask handshake, and the wait for workers
@@ -164,6 +166,8 @@ def completed(client, ac, limit, what="sweep"):
     since, check = None, 0.0
     while not ac.is_empty():
         raise_if_interrupted()         # a Ctrl-C whose KeyboardInterrupt a __del__ swallowed
+        if client_lost(client):
+            raise _lost_scheduler(what)
         batch = ac.next_batch(block=False)
         if batch:
             yield from batch
@@ -181,6 +185,66 @@ def completed(client, ac, limit, what="sweep"):
                     f"were killed); the results recorded so far are kept, `--resume` runs the "
                     f"rest once workers are back")
         time.sleep(0.02)
+
+
+def client_lost(client):
+    """True once the client's link to the scheduler is gone (killed, shut down, unreachable):
+    dask keeps trying to reconnect in the background, but the tasks of this call are lost."""
+    return getattr(client, "status", "running") in ("closing", "closed", "connecting", "failed")
+
+
+def _lost_scheduler(what):
+    return EnvironmentFailure(
+        f"{what}: the connection to the dask scheduler was lost mid-run (the scheduler stopped "
+        f"or the network failed); the results recorded so far are kept, `--resume` runs the "
+        f"rest once a scheduler is back")
+
+
+# dask logs a broken or closing connection as a traceback, each module on a logger of its own
+# (dask's config gives some of them a level, so muting "distributed" alone does not reach them)
+_DASK_LOGGERS = ("distributed", "distributed.client", "distributed.core", "distributed.batched",
+                 "distributed.comm", "distributed.utils", "distributed.worker", "distributed.nanny")
+
+
+def mute_dask_logs():
+    """Raise dask's loggers to CRITICAL; return their levels for ``restore_dask_logs``."""
+    import logging
+    saved = [(lg, lg.level) for lg in map(logging.getLogger, _DASK_LOGGERS)]
+    for lg, _ in saved:
+        lg.setLevel(logging.CRITICAL)
+    return saved
+
+
+def restore_dask_logs(saved):
+    for lg, level in saved:
+        lg.setLevel(level)
+
+
+@contextmanager
+def scheduler_loss_is_failure(client, what="sweep"):
+    """Turn dask's errors of a lost scheduler (``ClosedClientError`` from a submit,
+    ``CommClosedError``, the futures' ``CancelledError``) into one EnvironmentFailure (exit 1,
+    one line): the machine failed, not the input, and nothing of it is recorded as a result.
+    An error while the client is still connected passes through unchanged.
+
+    Dask logs the broken connection as a traceback before it raises, and again while the
+    client shuts down: its loggers are muted for the block, and stay muted after a loss (the
+    shutdown that follows is noise), so the command's own line is all the user sees.
+    """
+    saved = mute_dask_logs()
+    lost = False
+    try:
+        yield
+    except (EnvironmentFailure, UserError, KeyboardInterrupt):
+        raise
+    except Exception as exc:
+        if client_lost(client) or type(exc).__name__ in ("ClosedClientError", "CommClosedError"):
+            lost = True
+            raise _lost_scheduler(what) from None
+        raise
+    finally:
+        if not lost:
+            restore_dask_logs(saved)
 
 
 def cancel_quietly(client, futures):

@@ -40,9 +40,12 @@ from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
+    client_lost,
     close_cluster,
     completed,
     connect_scheduler,
+    mute_dask_logs,
+    scheduler_loss_is_failure,
     probe_scheduler,
     sigint_ignored,
 )
@@ -284,30 +287,34 @@ class DaskDriver:
             return True
 
         try:
-            for _ in range(window):
-                if not submit():
-                    break
-            for fut in completed(client, ac, self.timeout):
-                i, _ = pending.pop(fut.key)
-                try:
-                    res = fut.result()
-                except EnvironmentFailure:
-                    raise                 # not a result: stop, a resume runs this sample
-                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
-                    res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
-                if "lost" not in res:
-                    check_result("sweep", res, mine)   # a refused worker stops the sweep here
-                yield res
-                fut.release()
-                submit()
+            with scheduler_loss_is_failure(client, "sweep"):
+                for _ in range(window):
+                    if not submit():
+                        break
+                for fut in completed(client, ac, self.timeout):
+                    i, _ = pending.pop(fut.key)
+                    try:
+                        res = fut.result()
+                    except EnvironmentFailure:
+                        raise             # not a result: stop, a resume runs this sample
+                    except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
+                        if client_lost(client):
+                            raise         # the scheduler, not a worker: the whole call stops
+                        res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
+                    if "lost" not in res:
+                        check_result("sweep", res, mine)   # a refused worker stops the sweep here
+                    yield res
+                    fut.release()
+                    submit()
         finally:                          # an exception (or the caller's) on its way out
             cancel_quietly(client, [f for _, f in pending.values()])
 
     def close(self):
         """Shut the client (and our LocalCluster) down within bounded time: an exception on
         its way out must not wait on a busy or stuck worker (see ``_close_cluster``)."""
-        # a shutdown under way (Ctrl-C) makes dask log connection errors: not the user's concern
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        # a shutdown under way (Ctrl-C, a lost scheduler) makes dask log connection errors:
+        # not the user's concern
+        mute_dask_logs()
         try:
             self.client.close()
         except Exception:  # noqa: BLE001 - a client that cannot say goodbye: the exit still goes on

@@ -1,0 +1,167 @@
+"""Issue 28, items 11-15: every failure of a command is one line with the right exit code and
+no traceback: a dask scheduler lost mid-study, a full disk or a closed standard stream, a user
+controller file that raises a BaseException, calls sys.exit or os._exit or returns NaN, and a
+Ctrl-C during the command's first imports.
+
+Each command runs as a real subprocess (`python -m nwmr_cosim.cli`), so what is checked is what
+a user's terminal shows.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dask_procs import ROOT, Procs, env_with
+
+SWEEP = """
+base = "offset"
+controllers = ["CKC"]
+samples = {n}
+seed = 3
+
+[scenario]
+duration = {d}
+
+[[distributions]]
+key = "plant.dm"
+dist = "uniform"
+low = 0.0
+high = 4.0
+unit = "kg"
+"""
+
+
+def cli(args, tmp, *, stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=300, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", *map(str, args)], cwd=tmp,
+                          stdout=stdout, stderr=stderr, timeout=timeout, text=True,
+                          env=env or env_with(TMPDIR=tmp), **kw)
+
+
+def one_line(err, *needles):
+    """The stderr of a failed command: no traceback, and its last line is the command's own."""
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("nwmr-cosim:")]
+    assert len(lines) == 1, err
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+# ---- item 11: a scheduler killed mid-study ---------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["sweep", "claims"])
+def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(SWEEP.format(n=400, d=2.0))
+    out = tmp_path / "out"
+    with Procs(tmp_path) as procs:
+        addr = procs.scheduler()
+        procs.worker(addr, name="w1")
+        procs.wait_workers(addr, 1)
+        args = (["sweep", cfg] if command == "sweep" else
+                ["claims", "--periods", "0.01,0.02,0.05", "--varrho", "0.02,0.04,0.08",
+                 "--sensing", "exact,encoder"])
+        errf = open(tmp_path / "err.txt", "w")
+        p = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", *map(str, args), "-o",
+                              str(out), "--scheduler", addr], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                             stderr=errf, env=env_with(TMPDIR=tmp_path), text=True)
+        errf.close()
+        store = out / ("results.csv" if command == "sweep" else "runs.jsonl")
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and p.poll() is None:
+            if store.exists() and store.stat().st_size > 200:
+                break
+            time.sleep(0.05)
+        assert p.poll() is None, (tmp_path / "err.txt").read_text()
+        sched = procs.procs[0]
+        os.killpg(sched.pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        rc = p.wait(timeout=120)
+        waited = time.monotonic() - t0
+    err = (tmp_path / "err.txt").read_text()
+    assert rc == 1, err
+    one_line(err, "scheduler", "--resume")
+    assert waited < 60, waited          # bounded: the loss is seen, not waited out for ever
+    assert store.exists()               # what was recorded stays
+
+
+# ---- item 13: standard streams ------------------------------------------------------------
+
+def test_sweep_with_stderr_closed_runs_to_the_end(tmp_path):
+    """`nwmr-cosim sweep ... 2>&-`: Python starts with sys.stderr None."""
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(SWEEP.format(n=3, d=0.2))
+    cmd = (f"{sys.executable} -m nwmr_cosim.cli sweep '{cfg}' -o '{tmp_path / 'o'}' "
+           "--workers 0 2>&-")
+    p = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=300, env=env_with(TMPDIR=tmp_path))
+    assert p.returncode == 0, p.stdout
+    rows = (tmp_path / "o" / "results.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3, rows          # header + 3 samples x 1 controller
+    assert (tmp_path / "o" / "summary.json").exists()
+
+
+def test_sweep_into_a_closed_pipe_is_one_line(tmp_path):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(SWEEP.format(n=2, d=0.2))
+    r, w = os.pipe()
+    os.close(r)                               # the reader is gone (`| true`)
+    try:
+        p = cli(["sweep", cfg, "-o", tmp_path / "o", "--workers", "0"], tmp_path, stdout=w)
+    finally:
+        os.close(w)
+    assert p.returncode == 1, p.stderr
+    one_line(p.stderr, "standard output")
+    assert (tmp_path / "o" / "summary.json").exists()    # the results were written first
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full on this machine")
+@pytest.mark.parametrize("args", [["build-fmu", "-o", "fmus"],
+                                  ["export-controller", "CKC", "-o", "c.fmu"]])
+def test_stdout_on_a_full_device_is_one_line(tmp_path, args):
+    with open("/dev/full", "w") as full:
+        p = cli(args, tmp_path, stdout=full)
+    assert p.returncode == 1, p.stderr
+    one_line(p.stderr, "standard output", "No space left")
+
+
+# ---- item 12: a full disk --------------------------------------------------------------------
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 16 KiB tmpfs: a real file system that fills up (needs root and mount; skips otherwise)."""
+    d = tmp_path / "small"
+    d.mkdir()
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16k", "tmpfs", str(d)],
+                       capture_output=True, text=True)
+    if p.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {p.stderr.strip() or p.returncode}")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+@pytest.mark.parametrize("args", [["build-fmu", "-o", "{d}/fmus"], ["analyze", "-o", "{d}/an"],
+                                  ["export-controller", "CKC", "--backend", "native",
+                                   "-o", "{d}/CKC.fmu"]])
+def test_a_full_disk_is_one_line_exit_1(tmp_path, full_disk, args):
+    p = cli([a.format(d=full_disk) for a in args], tmp_path)
+    assert p.returncode == 1, p.stderr
+    one_line(p.stderr, "No space left", str(full_disk))
+
+
+def test_a_full_temporary_folder_is_not_blamed_on_the_output(tmp_path, full_disk):
+    p = cli(["export-controller", "CKC", "--backend", "native", "-o", tmp_path / "CKC.fmu"],
+            tmp_path, env=env_with(TMPDIR=full_disk))
+    assert p.returncode == 1, p.stderr
+    line = one_line(p.stderr)
+    assert "TMPDIR" in line or "temporary" in line, line
+    assert "output" not in line.split(":")[1], line
+    assert not (tmp_path / "CKC.fmu").exists()
