@@ -1,5 +1,7 @@
 """Exceptions that the command line turns into one-line messages."""
 
+from contextlib import contextmanager
+
 
 class UserError(Exception):
     """Bad input from the user (a value out of range, an unknown name, a malformed file).
@@ -46,3 +48,42 @@ class NativeBuildError(UserError):
     cache not writable): the machine's failure, not the scenario's. A UserError (exit 2) where
     the user runs it (`run`, `paper`, the sweep's check before any worker); on a sweep worker
     ``montecarlo.execute.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
+
+
+@contextmanager
+def user_code(what):
+    """A block that runs a user's code (a controller file's import, its constructor, its law):
+    a ``SystemExit`` (``sys.exit(3)``) or another ``BaseException`` it raises becomes one
+    UserError naming it, instead of ending the command with that code or a traceback.
+    A Ctrl-C (KeyboardInterrupt) passes through; so does every ``Exception``, which the
+    caller words itself.
+
+    Parameters
+    ----------
+    what : str
+        The code, for the message ("controller file 'my.py'").
+
+    Raises
+    ------
+    UserError
+        For a BaseException that is neither an Exception nor a KeyboardInterrupt.
+
+    Examples
+    --------
+    >>> import sys
+    >>> try:
+    ...     with user_code("controller file 'my.py'"):
+    ...         sys.exit(3)
+    ... except UserError as exc:
+    ...     print(exc)
+    controller file 'my.py' raised SystemExit(3); allowed: a controller returns its values or raises an Exception, it never ends the process
+    """
+    try:
+        yield
+    except (Exception, KeyboardInterrupt, GeneratorExit):
+        raise
+    except BaseException as exc:  # noqa: BLE001 - SystemExit and user BaseException subclasses
+        arg = exc.args[0] if len(exc.args) == 1 else ", ".join(map(repr, exc.args))
+        raise UserError(f"{what} raised {type(exc).__name__}({arg}); allowed: a controller "
+                        "returns its values or raises an Exception, it never ends the process") \
+            from None

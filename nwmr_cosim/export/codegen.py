@@ -264,6 +264,12 @@ def _self_check_controller(name, step, init, parameters, outputs, states, period
         u = [r.x - e, r.y + 0.5 * e, r.phi + 0.3 * e, r.v * (1.0 - e), r.omega + e,
              r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega]
         y, x = (np.array(m).ravel() for m in step(t, u, p, x))
+        bad = [k for k, v in zip(names, list(y) + list(x)) if not math.isfinite(float(v))]
+        if bad:      # the FMU would refuse its first doStep (a non-finite output is an error)
+            raise InterfaceError(
+                f"{name}: the law gives a non-finite {bad[0]} ({float((list(y) + list(x))[names.index(bad[0])])!r})"
+                f" at t = {t:g} s of the export's check (circle reference, offset start, "
+                f"default parameters); allowed: finite torques, diagnostics and states")
         tau = ctrl.step(t, *u[:5], r)
         d = ctrl.diagnostics()
         pairs.append((list(y) + list(x),

@@ -23,7 +23,7 @@ from fmu_build.build import BuildError
 from fmu_build.sampled_fmu import build_native_fmu, check_model
 
 from ..controllers import make_controller
-from ..core.errors import EnvironmentFailure, UserError
+from ..core.errors import EnvironmentFailure, UserError, user_code
 from ..laws.trajectories import make_trajectory
 from . import codegen
 from .outfile import output_file, prepare_parent, write_failure
@@ -69,7 +69,10 @@ def resolve_controller(spec):
     try:
         mspec = importlib.util.spec_from_file_location(modname, path)
         module = importlib.util.module_from_spec(mspec)
-        mspec.loader.exec_module(module)
+        with user_code(f"controller file '{path}' (its import)"):
+            mspec.loader.exec_module(module)
+    except UserError:
+        raise
     except Exception as exc:
         first = (str(exc).splitlines() or [""])[0]
         raise UserError(f"controller file '{path}' cannot be imported "
@@ -95,7 +98,8 @@ def _instance(controller, params):
         raise UserError(f"{getattr(cls, 'name', cls.__name__)}: unknown parameter "
                         f"{', '.join(unknown)}; allowed: {', '.join(allowed)}")
     try:
-        return cls(**{**base, **params})
+        with user_code(f"{cls.__name__}(...)"):
+            return cls(**{**base, **params})
     except UserError:
         raise
     except Exception as exc:
@@ -106,7 +110,8 @@ def _instance(controller, params):
 def _trace(label, make):
     """make() -> SampledModel; a failure of the trace as one line naming the fix."""
     try:
-        return make()
+        with user_code(label):
+            return make()
     except codegen.InterfaceError:   # the object's own mistake: no other backend helps
         raise
     except UserError as exc:
