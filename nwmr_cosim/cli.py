@@ -6,14 +6,38 @@ offers) and prints what it returned. A `UserError` becomes a one-line message an
 never a traceback.
 """
 
-import argparse
-import importlib
 import os
+import signal
 import sys
+
+
+def _interrupted_early(signum, frame):
+    os.write(2, b"nwmr-cosim: interrupted\n")
+    os._exit(130)
+
+
+_SIGINT_SEEN = []
+
+
+def _interrupt(signum, frame):
+    """Python's own Ctrl-C, remembered: a KeyboardInterrupt inside a C extension's import
+    surfaces as an ImportError (numpy's "PyCapsule_Import could not import ..."), which is then
+    reported as the interruption it was."""
+    _SIGINT_SEEN.append(signum)
+    raise KeyboardInterrupt
+
+
+# The command (`nwmr-cosim ...`, `python -m nwmr_cosim.cli`), not a library import: a Ctrl-C
+# while the modules below load ends it with main's one line, not an import's traceback.
+_EARLY = __name__ == "__main__" or os.path.basename(sys.argv[0] or "") == "nwmr-cosim"
+if _EARLY:
+    signal.signal(signal.SIGINT, _interrupted_early)
+
+import argparse  # noqa: E402 - after the handler
+import importlib  # noqa: E402
 
 from .core.errors import EnvironmentFailure, FMUError, UserError
 from .core.signals import run_stoppable
-from .scenario.scenario import duration_arg
 
 
 # Each handler imports its command's modules when it runs: `nwmr-cosim --help` and each command
@@ -192,6 +216,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
+    from .scenario.scenario import duration_arg  # numpy: not before main's Ctrl-C handling
     p = _Parser(
         prog="nwmr-cosim",
         description="FMI co-simulation of the AFNTSMDC wheeled-robot paper.")
@@ -333,12 +358,30 @@ class _GuardedStdout:
         return getattr(self.stream, name)
 
 
+def _not_available(exc, command):
+    """A missing dependency of one subcommand must not look like a crash of the tool (exit 2,
+    its first line); an import a Ctrl-C broke is the interruption (exit 130)."""
+    if _SIGINT_SEEN:
+        print("nwmr-cosim: interrupted", file=sys.stderr)
+        return 130
+    first = (str(exc).strip().splitlines() or [""])[0]
+    print(f"nwmr-cosim: error: '{command}' is not available: {first}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None):
     _usable_streams()
+    if _EARLY and signal.getsignal(signal.SIGINT) is _interrupted_early:
+        signal.signal(signal.SIGINT, _interrupt)   # from here: KeyboardInterrupt
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
         return exc.code
+    except KeyboardInterrupt:        # Ctrl-C while the parser's modules load
+        print("nwmr-cosim: interrupted", file=sys.stderr)
+        return 130
+    except ImportError as exc:
+        return _not_available(exc, "nwmr-cosim")
     handler = _COMMANDS[args.command]
     real_stdout, sys.stdout = sys.stdout, _GuardedStdout(sys.stdout)
     try:
@@ -346,9 +389,7 @@ def main(argv=None):
         sys.stdout.flush()           # here, not at exit: a closed pipe or a full device is one line
         return rc
     except ImportError as exc:
-        # A missing dependency of one subcommand must not look like a crash of the tool.
-        print(f"nwmr-cosim: error: '{args.command}' is not available: {exc}", file=sys.stderr)
-        return 2
+        return _not_available(exc, args.command)
     except UserError as exc:
         print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
         return 2

@@ -165,3 +165,66 @@ def test_a_full_temporary_folder_is_not_blamed_on_the_output(tmp_path, full_disk
     assert "TMPDIR" in line or "temporary" in line, line
     assert "output" not in line.split(":")[1], line
     assert not (tmp_path / "CKC.fmu").exists()
+
+
+# ---- item 14: user controller files ----------------------------------------------------------
+
+KANAYAMA = ROOT / "examples" / "kanayama_torque.py"
+
+
+def _user_file(tmp_path, body, where):
+    """examples/kanayama_torque.py with `body` run at `where` ("import" or "step")."""
+    src = KANAYAMA.read_text()
+    if where == "import":
+        src = src + "\n" + body + "\n"
+    else:
+        src = src.replace("    def step(self, t, x, y, phi, v, omega, ref):\n",
+                          "    def step(self, t, x, y, phi, v, omega, ref):\n"
+                          + "".join(f"        {ln}\n" for ln in body.splitlines()))
+    f = tmp_path / "mine.py"
+    f.write_text("import os, sys\n" + src)
+    return f
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("where,body,needle", [
+    ("import", "sys.exit(3)", "SystemExit(3)"),
+    ("step", "sys.exit(3)", "SystemExit(3)"),
+    ("import", "class Stop(BaseException):\n    pass\nraise Stop('no')", "Stop(no)"),
+    ("step", "class Stop(BaseException):\n    pass\nraise Stop('no')", "Stop(no)"),
+    ("step", "os._exit(4)", "os._exit(4)"),
+    ("step", "return float('nan'), 0.0", "non-finite"),
+])
+def test_a_user_controller_that_ends_the_process_or_returns_nan_is_one_line_exit_2(
+        tmp_path, where, body, needle):
+    f = _user_file(tmp_path, body, where)
+    out = tmp_path / "K.fmu"
+    p = cli(["export-controller", f"{f}:KanayamaTorque", "--backend", "native", "-o", out],
+            tmp_path)
+    assert p.returncode == 2, p.stderr
+    one_line(p.stderr, needle)
+    assert not out.exists()
+    assert not [n for n in os.listdir(tmp_path) if n.startswith("nwmr_job_")]
+
+
+# ---- item 15: Ctrl-C during the first imports ------------------------------------------------
+
+@pytest.mark.slow
+def test_ctrl_c_in_the_first_instants_is_one_line(tmp_path):
+    """SIGINT at 20 instants from 0.2 to 0.6 s after the start of `nwmr-cosim analyze` (the
+    command's imports: numpy, python-control; before 0.2 s the interpreter's own start-up,
+    site-packages' .pth files, may still be running, which is not this project's code):
+    never a traceback, exit 130 and one line."""
+    import random
+    rng = random.Random(15)
+    for k in range(20):
+        p = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", "analyze", "-o",
+                              str(tmp_path / f"a{k}")], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env=env_with(TMPDIR=tmp_path))
+        time.sleep(0.2 + 0.4 * rng.random())
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+        assert "Traceback" not in err, (k, err)
+        if p.returncode != 0:
+            assert p.returncode == 130, (k, p.returncode, err)
+            assert err.strip().splitlines()[-1] == "nwmr-cosim: interrupted", (k, err)

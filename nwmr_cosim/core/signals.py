@@ -42,7 +42,7 @@ import tempfile
 import threading
 import time
 
-from .errors import EnvironmentFailure
+from .errors import EnvironmentFailure, UserError
 
 __all__ = ["STOP_GRACE", "run_stoppable", "sigterm_as_interrupt", "raise_if_interrupted",
            "die_with_parent", "pid_alive", "pid_tempdir", "remove_stale_tempdirs", "JOB_PREFIX"]
@@ -280,8 +280,11 @@ def _child(r, w, parent, tmp, fn, args, kwargs):
         tempfile.tempdir = tmp
         try:
             out = ("ok", fn(*args, **kwargs))
-        except BaseException as exc:  # noqa: BLE001 - sent to the parent, raised there
+        except (Exception, KeyboardInterrupt) as exc:  # sent to the parent, raised there
             out = ("err", exc)
+        except BaseException as exc:  # noqa: BLE001 - sys.exit or a BaseException of code it ran
+            out = ("err", UserError(_ended_itself(f"raised {type(exc).__name__}"
+                                                  f"({', '.join(map(str, exc.args))})")))
         if os.getppid() != parent:
             code = 1                  # nobody reads: the private TMPDIR is ours to remove
             shutil.rmtree(tmp, ignore_errors=True)
@@ -289,7 +292,8 @@ def _child(r, w, parent, tmp, fn, args, kwargs):
             try:
                 data = pickle.dumps(out)
             except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
-                data = pickle.dumps(("err", RuntimeError(f"{type(out[1]).__name__}: {out[1]}")))
+                first = (str(out[1]).splitlines() or [""])[0]
+                data = pickle.dumps(("err", UserError(f"{type(out[1]).__name__}: {first}")))
             view = memoryview(data)
             while view:       # the parent reads until EOF; dead, the write fails (EPIPE)
                 view = view[os.write(w, view):]
@@ -300,6 +304,12 @@ def _child(r, w, parent, tmp, fn, args, kwargs):
             with contextlib.suppress(Exception):       # a closed stream: nothing to flush
                 f.flush()
         os._exit(code)          # no atexit handlers, no finalisers of the parent's objects
+
+
+def _ended_itself(how):
+    return (f"the code this command ran (a user controller file?) {how} instead of returning "
+            "or raising an Exception; allowed: a controller returns its values or raises an "
+            "Exception, it never ends the process")
 
 
 def _raise_terminated(signum, frame):
@@ -368,8 +378,9 @@ def run_stoppable(fn, *args, **kwargs):
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if not chunks:
-        how = (f"signal {signal.Signals(os.WTERMSIG(status)).name}" if os.WIFSIGNALED(status)
-               else f"exit code {os.WEXITSTATUS(status)}")
+        if os.WIFEXITED(status):      # our child always answers: the code it ran called os._exit
+            raise UserError(_ended_itself(f"called os._exit({os.WEXITSTATUS(status)})"))
+        how = f"signal {signal.Signals(os.WTERMSIG(status)).name}"
         raise EnvironmentFailure(f"the worker process of this command died ({how}) without "
                                  "an answer")
     kind, value = pickle.loads(b"".join(chunks))
