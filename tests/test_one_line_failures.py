@@ -65,8 +65,8 @@ def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
         procs.worker(addr, name="w1")
         procs.wait_workers(addr, 1)
         args = (["sweep", cfg] if command == "sweep" else
-                ["claims", "--periods", "0.01,0.02,0.05", "--varrho", "0.02,0.04,0.08",
-                 "--sensing", "exact,encoder"])
+                ["claims", "--periods", "0.01", "0.02", "0.05", "--varrho", "0.02", "0.04", "0.08",
+                 "--sensing", "exact", "encoder"])
         errf = open(tmp_path / "err.txt", "w")
         p = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", *map(str, args), "-o",
                               str(out), "--scheduler", addr], cwd=tmp_path, stdout=subprocess.DEVNULL,
@@ -75,7 +75,7 @@ def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
         store = out / ("results.csv" if command == "sweep" else "runs.jsonl")
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and p.poll() is None:
-            if store.exists() and store.stat().st_size > 200:
+            if store.exists() and len(store.read_bytes().splitlines()) >= 3:
                 break
             time.sleep(0.05)
         assert p.poll() is None, (tmp_path / "err.txt").read_text()

@@ -136,10 +136,11 @@ def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
-    check_workers(client, fmu, mine, limit, "claims")
-    futs = {client.submit(checked_call, fmu, mine, _claims_task, j, key=f"nwmr-claims-{j['key']}",
-                          pure=False, retries=1): j
-            for j in todo}
+    with scheduler_loss_is_failure(client, "claims"):
+        check_workers(client, fmu, mine, limit, "claims")
+        futs = {client.submit(checked_call, fmu, mine, _claims_task, j,
+                              key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
+                for j in todo}
     try:
         with scheduler_loss_is_failure(client, "claims"):
             for fut in completed(client, as_completed(list(futs)), limit, "claims"):

@@ -248,6 +248,13 @@ def _check_trace(label, names, pairs):
                     "signal, no x ** 3), see docs/controllers.md")
 
 
+def _finite(v):
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return True          # not a number at all: _check_trace words that mistake
+
+
 def _self_check_controller(name, step, init, parameters, outputs, states, period, make):
     """Run the traced step against a fresh float controller (``make()``) over a short
     closed-loop-like input sequence (circle reference, offset start, state carried)."""
@@ -264,16 +271,16 @@ def _self_check_controller(name, step, init, parameters, outputs, states, period
         u = [r.x - e, r.y + 0.5 * e, r.phi + 0.3 * e, r.v * (1.0 - e), r.omega + e,
              r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega]
         y, x = (np.array(m).ravel() for m in step(t, u, p, x))
-        bad = [k for k, v in zip(names, list(y) + list(x)) if not math.isfinite(float(v))]
-        if bad:      # the FMU would refuse its first doStep (a non-finite output is an error)
-            raise InterfaceError(
-                f"{name}: the law gives a non-finite {bad[0]} ({float((list(y) + list(x))[names.index(bad[0])])!r})"
-                f" at t = {t:g} s of the export's check (circle reference, offset start, "
-                f"default parameters); allowed: finite torques, diagnostics and states")
         tau = ctrl.step(t, *u[:5], r)
         d = ctrl.diagnostics()
-        pairs.append((list(y) + list(x),
-                      list(tau) + [d[k] for k in ctrl.DIAGNOSTICS] + list(ctrl.get_x())))
+        want = list(tau) + [d[k] for k in ctrl.DIAGNOSTICS] + list(ctrl.get_x())
+        bad = [(k, v) for k, v in zip(names, want) if not _finite(v)]
+        if bad:      # the law itself: its FMU would refuse its first doStep (non-finite output)
+            raise InterfaceError(
+                f"{name}: the law gives a non-finite {bad[0][0]} ({bad[0][1]!r}) at t = {t:g} s "
+                f"of the export's check (circle reference, offset start, default parameters); "
+                f"allowed: finite torques, diagnostics and states")
+        pairs.append((list(y) + list(x), want))
     _check_trace(name, names, pairs)
 
 

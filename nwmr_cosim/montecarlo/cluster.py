@@ -9,6 +9,7 @@ address; EnvironmentFailure: exit 1 for a cluster that cannot do the work).
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import os
 import signal
@@ -209,7 +210,6 @@ _DASK_LOGGERS = ("distributed", "distributed.client", "distributed.core", "distr
 
 def mute_dask_logs():
     """Raise dask's loggers to CRITICAL; return their levels for ``restore_dask_logs``."""
-    import logging
     saved = [(lg, lg.level) for lg in map(logging.getLogger, _DASK_LOGGERS)]
     for lg, _ in saved:
         lg.setLevel(logging.CRITICAL)

@@ -264,30 +264,30 @@ class DaskDriver:
 
     def results(self, todo):
         from dask.distributed import as_completed
-        client, cfg = self.client, self.cfg
-        fmu = cfg.fmu or None
-        mine = identity(fmu)          # every worker must run this code and plant (issue 21)
-        check_workers(client, fmu, mine, self.timeout, "sweep")
-        [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
-        token = cfg.token()
-        it = iter(todo)
-        window = max(4 * self.nworkers, 8)
-        pending = {}
-        ac = as_completed()
+        with scheduler_loss_is_failure(self.client, "sweep"):   # from the first call on
+            client, cfg = self.client, self.cfg
+            fmu = cfg.fmu or None
+            mine = identity(fmu)          # every worker must run this code and plant (issue 21)
+            check_workers(client, fmu, mine, self.timeout, "sweep")
+            [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
+            token = cfg.token()
+            it = iter(todo)
+            window = max(4 * self.nworkers, 8)
+            pending = {}
+            ac = as_completed()
 
-        def submit():
+            def submit():
+                try:
+                    i, skip = next(it)
+                except StopIteration:
+                    return False
+                f = client.submit(checked_call, fmu, mine, _dask_task, cfg_future, i, skip,
+                                  key=f"nwmr-sample-{token}-{i}", pure=False, retries=1)
+                pending[f.key] = (i, f)
+                ac.add(f)
+                return True
+
             try:
-                i, skip = next(it)
-            except StopIteration:
-                return False
-            f = client.submit(checked_call, fmu, mine, _dask_task, cfg_future, i, skip,
-                              key=f"nwmr-sample-{token}-{i}", pure=False, retries=1)
-            pending[f.key] = (i, f)
-            ac.add(f)
-            return True
-
-        try:
-            with scheduler_loss_is_failure(client, "sweep"):
                 for _ in range(window):
                     if not submit():
                         break
@@ -306,8 +306,8 @@ class DaskDriver:
                     yield res
                     fut.release()
                     submit()
-        finally:                          # an exception (or the caller's) on its way out
-            cancel_quietly(client, [f for _, f in pending.values()])
+            finally:                          # an exception (or the caller's) on its way out
+                cancel_quietly(client, [f for _, f in pending.values()])
 
     def close(self):
         """Shut the client (and our LocalCluster) down within bounded time: an exception on
