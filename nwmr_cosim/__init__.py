@@ -7,13 +7,14 @@ fast nonsingular terminal sliding mode" (AFNTSMDC) with the plant as a native FM
 
 - scenarios: ``nc.Scenario``, ``nc.builtin("offset")``, ``nc.load_scenario("my.toml")``;
 - the laws: ``nc.make_controller("AFNTSMDC", rho=0.7)``, ``nc.make_trajectory("circle")``;
-- runs: ``nc.run(scenario, controllers=[...])`` -> ``nc.Results`` (numpy arrays, metrics,
-  ``.plot()``); ``nc.write_paper(dir)`` and ``nc.write_run(scenario, dir)`` write what the
+- runs: ``nc.run(scenario, controllers=[...])`` -> ``nc.Results`` of ``nc.RunResult`` (numpy
+  arrays by signal name, metrics, ``.to_pandas()``, ``.plot()``); ``nc.write_paper(dir)`` and ``nc.write_run(scenario, dir)`` write what the
   ``paper`` and ``run`` commands write;
 - the plant FMUs: ``nc.bundled_fmu(2)``, ``nc.build_fmus(dir)``;
 - export: ``nc.export_controller``, ``nc.export_reference``, ``nc.export_disturbance``,
   ``nc.export_ssp``, ``nc.export_container``, ``nc.validate_fmu``;
-- analysis: ``nc.analyze()``, ``nc.write_analysis(dir)``;
+- analysis: ``nc.inner_loop()``, ``nc.cascade_loop()`` (python-control systems),
+  ``nc.loop_margins(L)``, ``nc.analyze()``, ``nc.write_analysis(dir)``;
 - studies: ``nc.sweep(config, dir)``, ``nc.run_sweep``, ``nc.load_sweep_config``,
   ``nc.claims_map(dir, periods=...)``.
 
@@ -37,6 +38,7 @@ _API = {
     "make_trajectory": ("nwmr_cosim.laws.trajectories", "make_trajectory"),
     "run": ("nwmr_cosim.api", "run"),
     "Results": ("nwmr_cosim.api", "Results"),
+    "RunResult": ("nwmr_cosim.sim.master", "RunResult"),
     "write_paper": ("nwmr_cosim.paper.study", "write_paper"),
     "write_run": ("nwmr_cosim.paper.study", "write_run"),
     "bundled_fmu": ("nwmr_cosim.fmi.plant", "bundled_fmu"),
@@ -49,6 +51,9 @@ _API = {
     "export_container": ("nwmr_cosim.export.container", "export_container"),
     "FMUController": ("nwmr_cosim.fmi.controller", "FMUController"),
     "analyze": ("nwmr_cosim.analysis.pipeline", "analyze"),
+    "inner_loop": ("nwmr_cosim.analysis.loops", "inner_loop"),
+    "cascade_loop": ("nwmr_cosim.analysis.loops", "cascade_loop"),
+    "loop_margins": ("nwmr_cosim.analysis.loops", "loop_margins"),
     "write_analysis": ("nwmr_cosim.analysis.pipeline", "write_analysis"),
     "sweep": ("nwmr_cosim.montecarlo.sweep", "sweep"),
     "run_sweep": ("nwmr_cosim.montecarlo.sweep", "run_sweep"),
@@ -56,6 +61,7 @@ _API = {
     "claims_map": ("nwmr_cosim.claims.map", "claims_map"),
     "ClaimsGrid": ("nwmr_cosim.claims.grid", "ClaimsGrid"),
     "UserError": ("nwmr_cosim.core.errors", "UserError"),
+    "UserTypeError": ("nwmr_cosim.core.errors", "UserTypeError"),
     "FMUError": ("nwmr_cosim.core.errors", "FMUError"),
     "EnvironmentFailure": ("nwmr_cosim.core.errors", "EnvironmentFailure"),
 }

@@ -10,6 +10,7 @@ import os
 import signal
 import sys
 
+<<<<<<< HEAD
 
 def _interrupted_early(signum, frame):
     os.write(2, b"nwmr-cosim: interrupted\n")
@@ -37,6 +38,9 @@ import argparse  # noqa: E402 - after the handler
 import importlib  # noqa: E402
 
 from .core.errors import EnvironmentFailure, FMUError, UserError
+=======
+from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling
+>>>>>>> main
 from .core.signals import run_stoppable
 
 
@@ -377,9 +381,16 @@ def main(argv=None):
         args = build_parser().parse_args(argv)
     except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
         return exc.code
+<<<<<<< HEAD
     except KeyboardInterrupt:        # Ctrl-C while the parser's modules load
         print("nwmr-cosim: interrupted", file=sys.stderr)
         return 130
+=======
+    handler = _COMMANDS[args.command]
+    try:
+        with cli_spelling():          # messages name the flags (--samples), not Python's names
+            return handler(args) or 0
+>>>>>>> main
     except ImportError as exc:
         return _not_available(exc, "nwmr-cosim")
     handler = _COMMANDS[args.command]
