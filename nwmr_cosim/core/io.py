@@ -25,12 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-<<<<<<< HEAD
-from .errors import EnvironmentFailure, UserError
-=======
 from . import args
-from .errors import UserError
->>>>>>> main
+from .errors import EnvironmentFailure, UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
            "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",
