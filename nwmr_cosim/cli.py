@@ -10,7 +10,6 @@ import os
 import signal
 import sys
 
-<<<<<<< HEAD
 
 def _interrupted_early(signum, frame):
     os.write(2, b"nwmr-cosim: interrupted\n")
@@ -37,10 +36,7 @@ if _EARLY:
 import argparse  # noqa: E402 - after the handler
 import importlib  # noqa: E402
 
-from .core.errors import EnvironmentFailure, FMUError, UserError
-=======
 from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling
->>>>>>> main
 from .core.signals import run_stoppable
 
 
@@ -381,22 +377,16 @@ def main(argv=None):
         args = build_parser().parse_args(argv)
     except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
         return exc.code
-<<<<<<< HEAD
     except KeyboardInterrupt:        # Ctrl-C while the parser's modules load
         print("nwmr-cosim: interrupted", file=sys.stderr)
         return 130
-=======
-    handler = _COMMANDS[args.command]
-    try:
-        with cli_spelling():          # messages name the flags (--samples), not Python's names
-            return handler(args) or 0
->>>>>>> main
     except ImportError as exc:
         return _not_available(exc, "nwmr-cosim")
     handler = _COMMANDS[args.command]
     real_stdout, sys.stdout = sys.stdout, _GuardedStdout(sys.stdout)
     try:
-        rc = handler(args) or 0
+        with cli_spelling():          # messages name the flags (--samples), not Python's names
+            rc = handler(args) or 0
         sys.stdout.flush()           # here, not at exit: a closed pipe or a full device is one line
         return rc
     except ImportError as exc:

@@ -54,18 +54,15 @@ from ..sim import runner
 from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import build_metrics
 from ..montecarlo import execute as sweep_exec
-<<<<<<< HEAD
-from ..montecarlo.cluster import (DEFAULT_CONNECT_TIMEOUT, cancel_quietly, client_lost, completed,
-                                  probe_scheduler, scheduler_loss_is_failure)
-=======
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
+    client_lost,
     completed,
     probe_scheduler,
+    scheduler_loss_is_failure,
     study_options,
 )
->>>>>>> main
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
 from ..montecarlo.security import scheduler_security
 from ..montecarlo.result_store import write_failure
