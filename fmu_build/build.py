@@ -30,7 +30,7 @@ from . import plant_variables as V
 MODEL_IDENTIFIER = "NWMRPlant"
 C_DIR = Path(__file__).parent / "c"
 SOURCES = {2: ["fmu_core.c", "nwmr_model.c", "fmi2_api.c"], 3: ["fmu_core.c", "nwmr_model.c", "fmi3_api.c"]}
-HEADERS = ["model.h", "fmu_core.h", "rk4.h"]
+HEADERS = ["fp_contract.h", "model.h", "fmu_core.h", "rk4.h"]
 DESCRIPTION = ("Nonholonomic wheeled mobile robot of the AFNTSMDC paper (Sect. 2): kinematics (4)-(5) and "
                "dynamics (1)-(2) reduced by S(p); SI units")
 _CAUSALITY_C = {"parameter": "CAUSALITY_PARAMETER", "input": "CAUSALITY_INPUT",
@@ -194,7 +194,9 @@ def build_description_fmi3():
     files = "\n".join(f'      <SourceFile name="{f}"/>' for f in SOURCES[3])
     return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
             f'  <BuildConfiguration modelIdentifier="{MODEL_IDENTIFIER}">\n    <SourceFileSet language="C99">\n'
-            f'{files}\n    </SourceFileSet>\n  </BuildConfiguration>\n</fmiBuildDescription>\n')
+            f'{files}\n    </SourceFileSet>\n'
+            '    <Library name="m" external="true" description="the C maths library: -lm on Unix, part of the C runtime on Windows"/>\n'
+            '  </BuildConfiguration>\n</fmiBuildDescription>\n')
 
 
 def source_digest():

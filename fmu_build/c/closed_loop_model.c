@@ -24,6 +24,7 @@
  * other FMU) holds the plant's whole variable array, the controller state, n, the odometry and
  * the delay and Jacobi buffers.
  */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>

@@ -4,6 +4,7 @@
  * clash with it, and it is integrated by the same RK4 as the plant FMU's doStep (rk4.h): the
  * same operations in the same order, hence the same bits as the plant FMU in the master's loop.
  */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include "plant_vars.h"   /* defines MODEL_VARS_H: model.h's include of model_vars.h is then empty */
 #define model_check_parameters cl_plant_check_parameters
 #define model_check_inputs cl_plant_check_inputs

@@ -1,4 +1,5 @@
 /* FMI 2.0 API layer: maps the fmi2 functions onto fmu_core. No model knowledge. */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"

@@ -1,5 +1,6 @@
 /* FMI 3.0 API layer: maps the fmi3 functions onto fmu_core. No model knowledge.
  * The model uses Float64 and Int32 variables only; every other type is refused with an error. */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <stdlib.h>
 #include <string.h>
 #include "fmi3Functions.h"

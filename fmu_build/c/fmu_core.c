@@ -1,4 +1,5 @@
 /* Version-independent FMU machinery (see fmu_core.h). */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>

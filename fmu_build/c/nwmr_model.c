@@ -16,6 +16,7 @@
  * a first-order actuator lag and a torque saturation. Encoders: theta_R' = (v + b omega)/r,
  * theta_L' = (v - b omega)/r.
  */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <math.h>
 #include <stdio.h>
 #include "model.h"

@@ -17,6 +17,7 @@
  *            time grid t0 + k g when the model names a time-grid parameter g > 0 and t_n + h is
  *            within 1e-9 g of a grid point).
  */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>

@@ -3,6 +3,7 @@
  * VAR_PARAM_INDEX, PARAM_FLAGS, PARAM_LO, PARAM_HI, PARAM_ALLOWED): one home for the sampled
  * models (sampled_model.c) and the closed loop (closed_loop_model.c).
  */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>

@@ -7,7 +7,6 @@
 #ifndef FMU_HOST_H
 #define FMU_HOST_H
 
-#include <dlfcn.h>
 #include <limits.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -15,6 +14,53 @@
 #include <string.h>
 #include "fmi2FunctionTypes.h"
 #include "fmi3FunctionTypes.h"
+
+/* The platform the host is built for: where it looks for the FMU's binary (overridable with -D,
+ * or at run time with host_load's `platform`), and how it loads it. Cross-built for Windows
+ * (mingw-w64, run under wine) and aarch64 Linux (run under qemu-aarch64). */
+#if defined(_WIN32)
+#include <windows.h>
+#define HOST_EXT ".dll"
+#ifndef HOST_PLATFORM_FMI2
+#define HOST_PLATFORM_FMI2 "win64"
+#endif
+#ifndef HOST_PLATFORM_FMI3
+#define HOST_PLATFORM_FMI3 "x86_64-windows"
+#endif
+/* msvcrt's strtod is not correctly rounded everywhere; mingw-w64's own is */
+#define strtod __mingw_strtod
+static inline void *host_dlopen(const char *path) { return (void *)LoadLibraryA(path); }
+static inline void *host_dlsym(void *lib, const char *name) { return (void *)(size_t)GetProcAddress((HMODULE)lib, name); }
+static inline void host_dlclose(void *lib) { FreeLibrary((HMODULE)lib); }
+static inline const char *host_dlerror(void) {
+    static char buf[64];
+    snprintf(buf, sizeof buf, "LoadLibrary failed, error %lu", (unsigned long)GetLastError());
+    return buf;
+}
+static inline char *host_realpath(const char *p, char *out) { return _fullpath(out, p, PATH_MAX); }
+#else
+#include <dlfcn.h>
+#define HOST_EXT ".so"
+#ifndef HOST_PLATFORM_FMI2
+#if defined(__aarch64__)
+#define HOST_PLATFORM_FMI2 "aarch64-linux"
+#else
+#define HOST_PLATFORM_FMI2 "linux64"
+#endif
+#endif
+#ifndef HOST_PLATFORM_FMI3
+#if defined(__aarch64__)
+#define HOST_PLATFORM_FMI3 "aarch64-linux"
+#else
+#define HOST_PLATFORM_FMI3 "x86_64-linux"
+#endif
+#endif
+static inline void *host_dlopen(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static inline void *host_dlsym(void *lib, const char *name) { return dlsym(lib, name); }
+static inline void host_dlclose(void *lib) { dlclose(lib); }
+static inline const char *host_dlerror(void) { return dlerror(); }
+static inline char *host_realpath(const char *p, char *out) { return realpath(p, out); }
+#endif
 
 typedef struct {
     char name[256];
@@ -106,10 +152,11 @@ static inline char host_type_of(const char *tag, size_t n) {
     return 0;
 }
 
-/* Read dir/modelDescription.xml and dlopen the binary. Returns 0, or nonzero with err filled. */
-static inline int host_load(HostFMU *m, const char *dir, char *err, size_t len) {
+/* Read dir/modelDescription.xml and load the binary from binaries/<platform>/ (NULL: the
+ * host's own platform folder). Returns 0, or nonzero with err filled. */
+static inline int host_load_from(HostFMU *m, const char *dir, const char *platform, char *err, size_t len) {
     memset(m, 0, sizeof *m);
-    if (!realpath(dir, m->dir)) { snprintf(err, len, "%s: no such directory", dir); return 1; }
+    if (!host_realpath(dir, m->dir)) { snprintf(err, len, "%s: no such directory", dir); return 1; }
     char path[PATH_MAX + 64];
     snprintf(path, sizeof path, "%s/modelDescription.xml", m->dir);
     char *xml = host_read_file(path);
@@ -143,20 +190,25 @@ static inline int host_load(HostFMU *m, const char *dir, char *err, size_t len) 
         }
     }
     free(xml);
-    snprintf(path, sizeof path, "%s/binaries/%s/%s.so", m->dir, m->version == 2 ? "linux64" : "x86_64-linux", m->id);
-    m->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!m->lib) { snprintf(err, len, "dlopen: %s", dlerror()); free(m->vars); m->vars = NULL; return 1; }
+    if (!platform) platform = m->version == 2 ? HOST_PLATFORM_FMI2 : HOST_PLATFORM_FMI3;
+    snprintf(path, sizeof path, "%s/binaries/%s/%s%s", m->dir, platform, m->id, HOST_EXT);
+    m->lib = host_dlopen(path);
+    if (!m->lib) { snprintf(err, len, "loading %s: %s", path, host_dlerror()); free(m->vars); m->vars = NULL; return 1; }
     return 0;
 }
 
+static inline int host_load(HostFMU *m, const char *dir, char *err, size_t len) {
+    return host_load_from(m, dir, NULL, err, len);
+}
+
 static inline void host_unload(HostFMU *m) {
-    if (m->lib) dlclose(m->lib);
+    if (m->lib) host_dlclose(m->lib);
     free(m->vars);
     memset(m, 0, sizeof *m);
 }
 
 static inline void * host_sym(HostFMU *m, const char *name) {
-    void *f = dlsym(m->lib, name);
+    void *f = host_dlsym(m->lib, name);
     if (!f) { fprintf(stderr, "%s: missing function %s\n", m->id, name); exit(2); }
     return f;
 }
@@ -168,7 +220,12 @@ static inline const HostVar *host_find(const HostFMU *m, const char *name) {
 
 /* FMI 2: file URI of the resources directory; FMI 3: its path with a trailing slash */
 static inline void host_resources(const HostFMU *m, char *out, size_t len) {
+#if defined(_WIN32)
+    snprintf(out, len, m->version == 2 ? "file:///%s/resources" : "%s\\resources\\", m->dir);
+    if (m->version == 2) for (char *c = out; *c; c++) if (*c == '\\') *c = '/';
+#else
     snprintf(out, len, m->version == 2 ? "file://%s/resources" : "%s/resources/", m->dir);
+#endif
 }
 
 #endif

@@ -1,6 +1,7 @@
 /* fmu_runner: run one co-simulation FMU (FMI 2.0 or 3.0) from C, no Python in the process.
  *
- *     fmu_runner DIR [--steps N] [--step H] [--start T0] [-v] [NAME=VALUE ...]
+ *     fmu_runner DIR [--steps N] [--step H] [--start T0] [--inputs CSV] [--platform FOLDER] [-v]
+ *                [NAME=VALUE ...]
  *
  * DIR is the extracted FMU. NAME=VALUE sets a variable before initialisation (Real/Float64,
  * Integer/Int32, Boolean true/false/1/0). The FMU is initialised at T0 (default 0), stepped N
@@ -9,6 +10,11 @@
  * Integer/Int32) is printed as CSV with %.17g: "time,<outputs...>". FMU messages go to stderr
  * (errors and warnings always, everything with -v). Exit status 0 on success, 1 when an FMI call
  * fails (the message names it), 2 on a usage error.
+ *
+ * --inputs CSV: a header "time,NAME,..." and one row per communication point; row n's values are
+ * set just before doStep(t_n, h) (after the outputs at t_n are printed); the time column must be
+ * t_n within 1e-9 (1 + |t_n|). --platform FOLDER loads binaries/FOLDER/ instead of the host's own
+ * platform folder. Builds for Linux (x86_64, aarch64) and Windows (mingw-w64): tests/c_host/README.md.
  */
 #include <math.h>
 #include "fmu_host.h"
@@ -36,15 +42,56 @@ static void log3_cb(fmi3InstanceEnvironment env, fmi3Status st, fmi3String cat, 
     fprintf(stderr, "fmu_runner: %s returned status %d\n", what, st_); rc = 1; goto done; } } while (0)
 
 static int usage(void) {
-    fprintf(stderr, "usage: fmu_runner DIR [--steps N] [--step H] [--start T0] [-v] [NAME=VALUE ...]\n");
+    fprintf(stderr, "usage: fmu_runner DIR [--steps N] [--step H] [--start T0] [--inputs CSV] [--platform FOLDER] [-v] [NAME=VALUE ...]\n");
     return 2;
+}
+
+/* The input table of --inputs: names (the header after "time") and rows x (1 + names) values. */
+typedef struct { char names[64][256]; int ncol; double *v; long nrow; } Inputs;
+
+static int read_inputs(const char *path, Inputs *in) {
+    memset(in, 0, sizeof *in);
+    char *text = host_read_file(path);
+    if (!text) { fprintf(stderr, "fmu_runner: --inputs = %s: cannot read the file\n", path); return 2; }
+    char *line = strtok(text, "\r\n");
+    if (!line || strncmp(line, "time,", 5)) {
+        fprintf(stderr, "fmu_runner: --inputs = %s: the header must start with time,\n", path); free(text); return 2;
+    }
+    for (char *c = line + 5, *next; c && *c; c = next) {
+        next = strchr(c, ',');
+        if (next) *next++ = 0;
+        if (in->ncol == 64) { fprintf(stderr, "fmu_runner: --inputs = %s: more than 64 columns\n", path); free(text); return 2; }
+        snprintf(in->names[in->ncol++], 256, "%s", c);
+    }
+    long cap = 0;
+    while ((line = strtok(NULL, "\r\n"))) {
+        if (in->nrow == cap) {
+            cap = cap ? 2 * cap : 1024;
+            double *nv = realloc(in->v, sizeof(double) * (size_t)cap * (size_t)(in->ncol + 1));
+            if (!nv) { free(text); return 2; }
+            in->v = nv;
+        }
+        char *c = line;
+        for (int j = 0; j <= in->ncol; j++) {
+            char *end;
+            in->v[in->nrow * (in->ncol + 1) + j] = strtod(c, &end);
+            if (end == c || (j < in->ncol ? *end != ',' : *end != 0)) {
+                fprintf(stderr, "fmu_runner: --inputs = %s: row %ld is not %d numbers\n", path, in->nrow + 1, in->ncol + 1);
+                free(text); return 2;
+            }
+            c = end + 1;
+        }
+        in->nrow++;
+    }
+    free(text);
+    return 0;
 }
 
 int main(int argc, char **argv) {
     if (argc < 2) return usage();
     long steps = 100;
     double h = 0.01, t0 = 0.0;
-    const char *sets[1024];
+    const char *sets[1024], *inputs_path = NULL, *platform = NULL;
     int nsets = 0;
     for (int i = 2; i < argc; i++) {
         char *end;
@@ -58,12 +105,29 @@ int main(int argc, char **argv) {
         } else if (!strcmp(argv[i], "--start") && i + 1 < argc) {
             t0 = strtod(argv[++i], &end);
             if (*end || !isfinite(t0)) { fprintf(stderr, "fmu_runner: --start = %s is out of range; allowed: a finite number\n", argv[i]); return 2; }
-        } else if (strchr(argv[i], '=') && nsets < 1024) sets[nsets++] = argv[i];
+        } else if (!strcmp(argv[i], "--inputs") && i + 1 < argc) inputs_path = argv[++i];
+        else if (!strcmp(argv[i], "--platform") && i + 1 < argc) platform = argv[++i];
+        else if (strchr(argv[i], '=') && nsets < 1024) sets[nsets++] = argv[i];
         else return usage();
     }
     HostFMU m;
     char err[1024];
-    if (host_load(&m, argv[1], err, sizeof err)) { fprintf(stderr, "fmu_runner: %s\n", err); return 2; }
+    Inputs in;
+    memset(&in, 0, sizeof in);
+    if (inputs_path && read_inputs(inputs_path, &in)) { free(in.v); return 2; }
+    if (host_load_from(&m, argv[1], platform, err, sizeof err)) { fprintf(stderr, "fmu_runner: %s\n", err); free(in.v); return 2; }
+    const HostVar *in_vars[64];
+    for (int j = 0; j < in.ncol; j++) {
+        in_vars[j] = host_find(&m, in.names[j]);
+        if (!in_vars[j] || in_vars[j]->type != 'R') {
+            fprintf(stderr, "fmu_runner: --inputs column %s is not a Real variable of %s\n", in.names[j], m.id);
+            free(in.v); host_unload(&m); return 2;
+        }
+    }
+    if (inputs_path && in.nrow < steps) {
+        fprintf(stderr, "fmu_runner: --inputs = %s has %ld rows; allowed: at least --steps = %ld\n", inputs_path, in.nrow, steps);
+        free(in.v); host_unload(&m); return 2;
+    }
     char res[PATH_MAX + 32];
     host_resources(&m, res, sizeof res);
     int outs[4096], nout = 0, rc = 0;
@@ -138,6 +202,17 @@ int main(int argc, char **argv) {
         }
         printf("\n");
         if (n == steps) break;
+        if (in.ncol) {
+            const double *row = in.v + n * (in.ncol + 1);
+            if (fabs(row[0] - t) > 1e-9 * (1 + fabs(t))) {
+                fprintf(stderr, "fmu_runner: --inputs row %ld has time %.17g; allowed: %.17g\n", n + 1, row[0], t);
+                rc = 2; goto done;
+            }
+            for (int j = 0; j < in.ncol; j++) {
+                if (m.version == 2) CALL(((fmi2SetRealTYPE *)host_sym(&m, "fmi2SetReal"))(c, &in_vars[j]->vr, 1, row + 1 + j), "fmi2SetReal");
+                else CALL(((fmi3SetFloat64TYPE *)host_sym(&m, "fmi3SetFloat64"))(c, &in_vars[j]->vr, 1, row + 1 + j, 1), "fmi3SetFloat64");
+            }
+        }
         if (m.version == 2) {
             CALL(((fmi2DoStepTYPE *)host_sym(&m, "fmi2DoStep"))(c, t, h, fmi2True), "fmi2DoStep");
         } else {
@@ -154,5 +229,6 @@ done:
     if (m.version == 2) ((fmi2FreeInstanceTYPE *)host_sym(&m, "fmi2FreeInstance"))(c);
     else ((fmi3FreeInstanceTYPE *)host_sym(&m, "fmi3FreeInstance"))(c);
     host_unload(&m);
+    free(in.v);
     return rc;
 }
