@@ -37,12 +37,10 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import fmpy
-
 from . import build as plant_build
 from . import sampled_fmu
 from . import plant_variables as V
-from .build import BuildError, compile_shared
+from .build import BuildError, compile_binaries
 from .sampled import Param, Port, SampledModel
 
 C_DIR = Path(__file__).parent / "c"
@@ -311,7 +309,12 @@ def guid(model, casadi_c):
     return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "nwmr-cosim-closed-loop:" + h.hexdigest())) + "}"
 
 
-def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc"):
+# the generated C has unused parameters, the plant's C included in closed_loop_plant.c unused
+# functions (its FMI-facing parts)
+WARNINGS = ("-Wno-unused-parameter", "-Wno-unused-function")
+
+
+def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc", platforms=None):
     """Build the closed-loop co-simulation FMU.
 
     Parameters
@@ -323,7 +326,10 @@ def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc"):
     fmi_version : int
         2 (FMI 2.0 CS) or 3 (FMI 3.0 CS).
     cc : str
-        C compiler command.
+        The host's C compiler command.
+    platforms : None, "host", str or iterable of str
+        The binaries it carries (``fmu_build.build.resolve_platforms``; default: every
+        platform whose compiler is installed).
 
     Returns
     -------
@@ -357,18 +363,12 @@ def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc"):
         files = sources(fmi_version)
         if fmi_version == 2:
             xml = sampled_fmu.model_description_fmi2(sm, g, files)
-            platform = fmpy.platform
         else:
             xml = sampled_fmu.model_description_fmi3(sm, g)
             (src / "buildDescription.xml").write_text(sampled_fmu.build_description_fmi3(sm, files))
-            platform = fmpy.platform_tuple
         xml = xml.replace('generationTool="nwmr-cosim fmu_build.sampled_fmu"', 'generationTool="nwmr-cosim fmu_build.loop_fmu"')
-        # outputs depend on nothing the importer sets while stepping; says the loop's coupling
         (root / "modelDescription.xml").write_text(xml)
-        bindir = root / "binaries" / platform
-        bindir.mkdir(parents=True)
-        compile_shared(src, files, bindir / (model.model_identifier + fmpy.sharedLibraryExtension),
-                       f"the FMI {fmi_version} closed loop", cc, warnings=("-Wno-unused-parameter",
-                                                                             "-Wno-unused-function"))
+        compile_binaries(src, files, root, model.model_identifier, fmi_version,
+                         f"the FMI {fmi_version} closed loop", platforms, cc, warnings=WARNINGS)
         plant_build.write_zip_atomically(root, output)
     return output
