@@ -16,8 +16,8 @@ and the closed loop, FMI 2 and 3, over the paper's three experiments (2000 steps
   the initial offset moves the Linux run itself (test_windows_within_the_c_librarys_maths); the
   measured differences are in docs/export.md.
 
-A binary the FMU ships for the platform is used; an FMU without one gets it built here from its
-own sources/ with the cross compiler (-std=c99 -O2, the project's flags).
+The binaries are the ones each FMU ships (found by their ELF / PE header, so the FMI 2 aarch64
+folder is whatever the export chose).
 Without the cross compiler, qemu or wine the tests skip with one line naming the package.
 """
 
@@ -29,8 +29,6 @@ import platform_hosts as P
 pytestmark = pytest.mark.slow     # builds ~10 FMUs and runs ~60 host runs (wine: ~5 s to start)
 
 CROSS = ("aarch64-linux", "x86_64-windows")
-# the project's own build flags (fmu_build.build.compile_shared) for a binary the FMU lacks
-PROJECT_FLAGS = ["-std=c99", "-O2", "-fvisibility=hidden"]
 WINDOWS_BOUND = 1e-12     # relative to the column's largest magnitude over the run
 
 
@@ -64,8 +62,11 @@ def wine(tmp_path_factory):
 
 
 def binary_folder(case, target):
-    """The folder holding case's binary for target: shipped, or built from its sources/ now."""
-    return P.shipped_folder(case.dir, target) or P.build_from_sources(case.dir, target, PROJECT_FLAGS)
+    """The folder holding the binary for target that the FMU ships (every export carries each
+    platform whose compiler is installed, and these tests run only where it is)."""
+    folder = P.shipped_folder(case.dir, target)
+    assert folder, f"{case.fmu.name} ships no {target} binary: {sorted(p.name for p in (case.dir / 'binaries').iterdir())}"
+    return folder
 
 
 def test_split_runs_reproduce_the_closed_loop(x86_runs):
