@@ -33,6 +33,11 @@ DEBIAN = {"gcc": "gcc", "aarch64-linux-gnu-gcc": "gcc-aarch64-linux-gnu libc6-de
 ELF_MACHINE = {62: "x86_64-linux", 183: "aarch64-linux"}
 
 
+def installed():
+    """The targets this machine can build and run."""
+    return [t for t in TARGETS if missing(t) is None]
+
+
 def missing(target):
     """One line naming what this machine lacks to build and run for target, or None."""
     cc, runner, *_ = TARGETS[target]
@@ -219,14 +224,15 @@ class Case:
         return ["--steps", self.steps, "--step", repr(self.step), *self.sets]
 
 
-def experiment_cases(workdir, host_x86, versions=(2, 3), experiments=EXPERIMENTS):
+def experiment_cases(workdir, host_x86, versions=(2, 3), experiments=EXPERIMENTS, platforms="host"):
     """{(kind, version, experiment): Case} for the plant, the AFNTSMDC controller and the closed
     loop, FMI 2 and 3, over the paper's three experiments.
 
     The closed-loop FMU of each experiment is run by the x86_64 Linux host; its rows give the
     plant's inputs (the torques and disturbance it applied over [t_n, t_n+1]: row n + 1) and the
     controller's (the posture and reference at t_n: row n), so the plant and the controller FMUs
-    each run the experiment alone."""
+    each run the experiment alone. `platforms`: the binaries the FMUs carry (the exports'
+    argument; the suite's default is the host's only, tests/conftest.py)."""
     import fmpy
     from fmu_build.build import build_fmu
     from nwmr_cosim.export.closed_loop import export_closed_loop
@@ -238,13 +244,14 @@ def experiment_cases(workdir, host_x86, versions=(2, 3), experiments=EXPERIMENTS
         return Path(fmpy.extract(str(path), unzipdir=str(workdir / path.stem)))
     out = {}
     for v in versions:
-        plant = build_fmu(v, workdir / f"plant{v}")
-        ctrl = export_controller(CONTROLLER, workdir / f"{CONTROLLER}_fmi{v}.fmu", fmi_version=v)
+        plant = build_fmu(v, workdir / f"plant{v}", platforms=platforms)
+        ctrl = export_controller(CONTROLLER, workdir / f"{CONTROLLER}_fmi{v}.fmu", fmi_version=v,
+                                 platforms=platforms)
         plant_dir, ctrl_dir = extract(plant), extract(ctrl)
         for e in experiments:
             sc = builtin(e)
             n, h = sc.n_steps, sc.step
-            loop = export_closed_loop(e, workdir / f"loop_{e}_fmi{v}.fmu", CONTROLLER, v)
+            loop = export_closed_loop(e, workdir / f"loop_{e}_fmi{v}.fmu", CONTROLLER, v, platforms=platforms)
             loop_dir = extract(loop)
             out["closed_loop", v, e] = Case("closed_loop", v, e, loop, loop_dir, [], None, n, h)
             rc, text, err = run_host("x86_64-linux", host_x86, loop_dir, out["closed_loop", v, e].args())

@@ -44,7 +44,7 @@ def host_x86(work):
 
 @pytest.fixture(scope="module")
 def cases(work, host_x86):
-    return P.experiment_cases(work, host_x86)
+    return P.experiment_cases(work, host_x86, platforms=P.installed())
 
 
 @pytest.fixture(scope="module")
