@@ -276,7 +276,7 @@ def test_bad_argument_is_one_user_error_line(name, case, call, word, wrong_type,
     with pytest.raises(nc.UserError) as info:
         call(tmp_path)
     msg = str(info.value)
-    assert "\n" not in msg and msg.strip(), msg
+    assert len(msg.splitlines()) == 1 and msg.strip(), msg
     assert word in msg, msg
     # Python's parameter names, never the command line's flags
     assert not re.search(r"(^|[\s(])--[a-z]", msg), msg

@@ -60,13 +60,29 @@ def arg(name, key=None):
     return name if key is None else f"{name}[{key!r}]"
 
 
+# what str.splitlines breaks at: escaped in a message, so a name or path the user gave (a file
+# name holding a newline) never makes it two lines
+_LINE_BREAKS = str.maketrans({c: repr(c)[1:-1] for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"})
+
+
 class UserError(ValueError):
     """Bad input from the user (a value out of range, an unknown name, a malformed file).
 
-    The message is one line that names the thing and the allowed range; the CLI prints it
-    and exits with code 2, without a traceback. A ``ValueError``; ``UserTypeError`` is the
-    wrong-type kind.
+    The message is one line that names the thing and the allowed range (line breaks in it,
+    e.g. from a path the user gave, are escaped); the CLI prints it and exits with code 2,
+    without a traceback. A ``ValueError``; ``UserTypeError`` is the wrong-type kind.
+
+    Examples
+    --------
+    >>> msg = str(UserError("path = a" + chr(10) + "b does not exist"))
+    >>> len(msg.splitlines()), msg
+    (1, 'path = a\\\\nb does not exist')
     """
+
+    def __init__(self, *messages):
+        if len(messages) == 1 and isinstance(messages[0], str):
+            messages = (messages[0].translate(_LINE_BREAKS),)
+        super().__init__(*messages)
 
 
 class UserTypeError(UserError, TypeError):
