@@ -99,7 +99,7 @@ def generate_header(guid):
         + ", ".join("1" if v.derivative_of else "0" for v in reals) + "};",
         "static const double REAL_START[N_REALS] = {" + ", ".join(_c_double(v.start) for v in reals) + "};",
         "static const int INTEGER_START[N_INTEGERS] = {" + ", ".join(str(int(v.start)) for v in ints) + "};",
-        "/* the inclusive valid range of each parameter (variables.py, min / max; NAN: none) */",
+        "/* the inclusive valid range of each parameter (plant_variables.py, min / max; NAN: none) */",
         "static const double VAR_MIN[N_REALS + N_INTEGERS] = {" + ", ".join(_c_double(v.min) for v in V.VARIABLES) + "};",
         "static const double VAR_MAX[N_REALS + N_INTEGERS] = {" + ", ".join(_c_double(v.max) for v in V.VARIABLES) + "};",
         "static const char *const VAR_UNITS[N_REALS + N_INTEGERS] = {"
@@ -291,8 +291,9 @@ def _names(platforms):
     names = list(dict.fromkeys(str(p) for p in platforms))
     bad = [n for n in names if n not in BY_NAME]
     if bad or not names:
-        raise PlatformError(f"platforms = {', '.join(bad) or 'none'} unknown; allowed: one or more of "
-                            f"{', '.join(BY_NAME)}, or 'host' (this machine's, {HOST})")
+        what = f"{', '.join(repr(b) for b in bad)} {'is' if len(bad) == 1 else 'are'} unknown" if bad else "names none"
+        raise PlatformError(f"platforms: {what}; allowed: one or more of {', '.join(BY_NAME)}, or 'host' "
+                            f"(this machine's, {HOST})")
     return names
 
 

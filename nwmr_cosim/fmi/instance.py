@@ -52,6 +52,7 @@ import zipfile
 from fmpy import extract, fmi2, fmi3, read_model_description
 
 from ..core.errors import FMUError, UserError
+from ..core.io import check_regular_file
 from ..core.signals import pid_tempdir, remove_stale_tempdirs
 from . import log as fmi2_log
 
@@ -172,8 +173,7 @@ def read_description(path):
     path = str(path)
     if os.path.isdir(path):
         raise UserError(f"FMU '{path}' is a directory; give the .fmu file")
-    if not os.path.isfile(path):
-        raise UserError(f"FMU '{path}' does not exist")
+    check_regular_file(path, "FMU")     # /dev/zero is a character device, not missing
     if not zipfile.is_zipfile(path):
         raise UserError(f"FMU '{path}' cannot be read: not an FMU (not a zip archive)")
     try:
@@ -237,7 +237,17 @@ class FMUInstance:
         self._instantiate()
 
     # -- log -----------------------------------------------------------------------------------
-    def _log_message(self, status, category, message):
+    def log_message(self, status, category, message):
+        """Keep one message of the FMU (the sink ``fmi.log`` routes this instance's FMI 2
+        messages to; FMI 3 instances call it from their own callback).
+
+        Parameters
+        ----------
+        status : int
+            FMI status of the message (0 OK ... 4 Fatal).
+        category, message : bytes or str
+            As the FMU passed them.
+        """
         self._log.append(fmi2_log.format_message(status, category, message))
         self.n_messages += 1
 
@@ -474,7 +484,7 @@ class FMI3Instance(FMUInstance):
         def log(env, status, category, message):
             owner = ref()
             if owner is not None:
-                owner._log_message(status, category, message)
+                owner.log_message(status, category, message)
 
         name = "fmi3InstantiateCoSimulation" if self.kind == "cs" else "fmi3InstantiateModelExchange"
         self.call(name, lambda: fmu.instantiate(loggingOn=self.logging_on, logMessage=log))
