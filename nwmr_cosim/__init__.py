@@ -24,7 +24,7 @@ processes and for the pythonfmu FMUs that ship parts of the package. See docs/py
 
 import importlib
 
-__version__ = "0.1.0"
+from .core.version import __version__
 
 # public name -> (module, attribute): the one table of the front door
 _API = {
@@ -61,6 +61,7 @@ _API = {
     "claims_map": ("nwmr_cosim.claims.map", "claims_map"),
     "ClaimsGrid": ("nwmr_cosim.claims.grid", "ClaimsGrid"),
     "UserError": ("nwmr_cosim.core.errors", "UserError"),
+    "UserTypeError": ("nwmr_cosim.core.errors", "UserTypeError"),
     "FMUError": ("nwmr_cosim.core.errors", "FMUError"),
     "EnvironmentFailure": ("nwmr_cosim.core.errors", "EnvironmentFailure"),
 }

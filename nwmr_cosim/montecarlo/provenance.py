@@ -5,7 +5,7 @@ A worker started from another checkout (an edited gain default, an edited plant 
 joins the scheduler computes other numbers under the same config; nothing in the task or its
 result would show it. So each worker proves, before it runs anything, that its identity
 
-    {"version": nwmr_cosim.__version__,
+    {"version": core.version.__version__,
      "code":    sha256 of every .py, .c and .h file of the nwmr_cosim and fmu_build packages
                 it imports (relative path, size and sha256; __pycache__ left out), looked at
                 again for every task: "changed-on-disk:..." once they differ from what they
@@ -37,10 +37,11 @@ import socket
 import sys
 import threading
 from pathlib import Path
-import fmu_build
-import nwmr_cosim
+
+import fmu_build.build
 
 from ..core.errors import EnvironmentFailure
+from ..core.version import __version__, package_dir
 from ..fmi.plant import fmu_digest
 
 __all__ = ["identity", "digest", "code_digest", "CHANGED", "checked_call", "check_result", "check_workers",
@@ -57,7 +58,7 @@ _SEEN = {}                  # path -> (stat key, sha256) of the latest look (a h
 
 
 def _package_dirs():
-    return [Path(nwmr_cosim.__file__).resolve().parent, Path(fmu_build.__file__).resolve().parent]
+    return [package_dir(), Path(fmu_build.build.__file__).resolve().parent]
 
 
 def _stat_key(st):
@@ -180,7 +181,7 @@ def identity(fmu=None):
     dict
         {"version", "code", "plant"} (see the module docstring).
     """
-    return {"version": nwmr_cosim.__version__, "code": code_digest(),
+    return {"version": __version__, "code": code_digest(),
             "plant": _plant_digest(None if fmu is None else str(fmu))}
 
 
@@ -324,7 +325,7 @@ def check_workers(client, fmu, mine, timeout, what="sweep"):
     """
     try:
         # Client.run has no timeout of its own; its coroutine under client.sync has
-        answers = client.sync(client._run, identity, fmu, on_error="return",
+        answers = client.sync(client._run, identity, fmu, on_error="return",  # dask's Client._run: see above
                               callback_timeout=timeout)
     except Exception:  # noqa: BLE001 - a timeout, a scheduler gone: the per-task check decides
         return
