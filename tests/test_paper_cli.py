@@ -356,3 +356,68 @@ def test_a_run_that_raises_or_a_failing_meanwhile_drops_the_runs_not_started(mon
     # all 11 or 12 runs ran before; now at most those the workers hold (one each) and the
     # pool's call queue (workers + 1) finish
     assert len(lines) <= 2 * workers + 1, lines
+
+
+def test_native_paper_runs_the_faster_period_runs_in_the_same_pool(monkeypatch):
+    """`paper --backend native`: the sliding figures' faster-period runs go into the one
+    run_scenarios call (one pool) with the experiments' native runs, as Python runs (issue 29
+    item 4: run afterwards, one after another, they made native slower than Python)."""
+    from nwmr_cosim.paper import study as paper
+    from nwmr_cosim.paper.sliding_runs import faster_scenarios
+    calls = []
+
+    def record(scenarios, **kw):
+        calls.append((scenarios, kw))
+        return {sc.name: {} for sc in (*scenarios, *kw.get("extra", ()))}
+
+    monkeypatch.setattr(paper, "run_scenarios", record)
+    scs = paper.paper_scenarios(1.0)
+    paper._runs(scs, True, True, 2, None, None, 2, "native")
+    assert len(calls) == 1
+    (got, kw), = calls
+    assert got == scs and kw["backend"] == "native" and kw["meanwhile"] is not None
+    assert [f.name for f in kw["extra"]] == [f.name for f in faster_scenarios(scs)]
+    assert kw["extra_backend"] == "python"
+
+
+def test_run_scenarios_runs_each_job_with_its_own_backend(monkeypatch):
+    from nwmr_cosim.paper import study as paper
+    from nwmr_cosim.paper.sliding_runs import faster_scenarios
+    from nwmr_cosim.sim import runner
+    seen = []
+    real = runner.run_one
+
+    def spy(master, sc, c, backend="python"):
+        seen.append((sc.name, c, backend))
+        return real(master, sc, c, "python")          # the backend is what is checked here
+
+    monkeypatch.setattr(paper, "run_one", spy)
+    monkeypatch.setattr(paper, "prepare", lambda scs, v: seen.append(("prepare",
+                                                                      [s.name for s in scs])))
+    scs = paper.paper_scenarios(0.1)[:1]
+    fast = faster_scenarios(paper.paper_scenarios(1.0)[:1])
+    res = paper.run_scenarios(scs, backend="native", extra=fast, extra_backend="python")
+    assert seen[0] == ("prepare", ["offset"])       # only the native runs' FMUs are built
+    assert seen[1:] == ([("offset", c, "native") for c in scs[0].controllers]
+                        + [(fast[0].name, c, "python") for c in fast[0].controllers])
+    assert set(res) == {"offset", fast[0].name}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("argv", [["paper", "--no-plots", "--duration", "0.5"],
+                                  ["run", "offset", "--no-plots", "--duration", "0.5"]])
+def test_no_plotting_import_on_the_paths_that_draw_nothing(tmp_path, argv):
+    """`--no-plots` never imports matplotlib (about 0.5 s of a short command, issue 29 item 4):
+    checked in a fresh interpreter, where nothing else could have imported it."""
+    import subprocess
+    import sys
+    code = ("import sys\nfrom nwmr_cosim.cli import main\n"
+            f"rc = main({argv + ['-o', str(tmp_path / 'out')]!r})\n"
+            "print('MPL', sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))\n"
+            "sys.exit(rc)\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "PYTHONPATH": root})
+    assert p.returncode == 0, p.stderr
+    assert "MPL []" in p.stdout, p.stdout[-500:]
+    assert (tmp_path / "out" / "metrics.json").exists()

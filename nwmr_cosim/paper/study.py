@@ -56,30 +56,28 @@ make_run_objects = runner.make_run_objects
 run_one = runner.run_one
 
 
-def _worker_init(fmu, fmi_version, names, backend="python", parent=None):
-    global _WORKER_KEY, _WORKER_BACKEND
+def _worker_init(fmu, fmi_version, names, parent=None):
+    global _WORKER_KEY
     if parent is not None:
         # a kill -9 of the command must not leave this worker blocked on its result pipe (the
         # other workers hold its read end: no EPIPE), holding the output lock (issue 28 item 1)
         die_with_parent(parent)
     _WORKER_KEY = (fmu, fmi_version, names)      # read by _worker_run (fork or spawn)
-    _WORKER_BACKEND = backend
     runner.master_for(fmu, fmi_version, names)
 
 
 def _worker_run(job):
-    sc, ctrl_name = job
+    sc, ctrl_name, backend = job
     with runner.MASTER_LOCK:
         m = runner.master_for(*_WORKER_KEY)
-        return sc.name, ctrl_name, run_one(m, sc, ctrl_name, _WORKER_BACKEND)
+        return sc.name, ctrl_name, run_one(m, sc, ctrl_name, backend)
 
 
 _WORKER_KEY = (None, 2, None)
-_WORKER_BACKEND = "python"
 
 
 def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
-                  backend="python", meanwhile=None, extra=()):
+                  backend="python", meanwhile=None, extra=(), extra_backend=None):
     """Run every (scenario, controller) on this process's Master (runner.master_for) or on
     `workers` forked processes, each with its own.
 
@@ -108,14 +106,20 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     extra : list of Scenario
         Run after `scenarios`, in the same processes, for the figures (the sliding figures'
         faster-period runs); counted apart in the progress lines ("[+k/n]").
+    extra_backend : {"python", "native"} or None
+        The backend of the `extra` runs (None: `backend`). The sliding figures show the Python
+        controllers' sliding variables, so `paper` runs them with "python" whatever `backend`,
+        in the same pool as the native runs (issue 29 item 4: one after another afterwards,
+        they made the native backend slower than the Python one).
 
     Returns
     -------
     dict
         {scenario name: {controller: RunResult}} of `scenarios` and `extra`
     """
-    main = [(sc, c) for sc in scenarios for c in sc.controllers]
-    jobs = main + [(sc, c) for sc in extra for c in sc.controllers]
+    extra_backend = extra_backend or backend
+    main = [(sc, c, backend) for sc in scenarios for c in sc.controllers]
+    jobs = main + [(sc, c, extra_backend) for sc in extra for c in sc.controllers]
     total = len(jobs)
     results = {sc.name: {} for sc in (*scenarios, *extra)}
     t_start = time.perf_counter()
@@ -136,14 +140,15 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
 
     # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
     master = runner.master_for(fmu, fmi_version, names)
-    if backend == "native":          # built before any fork, so workers never race to build
-        prepare([*scenarios, *extra], master.fmi_version)
+    native = [sc for sc, _, b in jobs if b == "native"]
+    if native:                       # built before any fork, so workers never race to build
+        prepare(list({id(sc): sc for sc in native}.values()), master.fmi_version)
     workers = max(1, min(int(workers or 1), total))
     forked = "fork" in mp.get_all_start_methods()
     if workers == 1 and (meanwhile is None or not forked):
         with runner.MASTER_LOCK:
-            for sc, c in jobs:
-                res = run_one(master, sc, c, backend)
+            for sc, c, b in jobs:
+                res = run_one(master, sc, c, b)
                 results[sc.name][c] = res
                 report(sc.name, c, res)
         if meanwhile is not None:
@@ -158,7 +163,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
             report(*fut.result())
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(path, fmi_version, names, backend, os.getpid())) as ex:
+                             initargs=(path, fmi_version, names, os.getpid())) as ex:
         futures = [ex.submit(_worker_run, j) for j in jobs]
         for f in futures:
             f.add_done_callback(done)
@@ -179,10 +184,10 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                     for k in range(len(jobs) - 1, -1, -1):
                         if not futures[k].cancel():
                             break
-                        sc, c = jobs[k]
+                        sc, c, b = jobs[k]
                         with runner.MASTER_LOCK:
                             m = runner.master_for(fmu, fmi_version, names)
-                            here[k] = run_one(m, sc, c, backend)
+                            here[k] = run_one(m, sc, c, b)
                         report(sc.name, c, here[k])
                 finally:
                     sys.setswitchinterval(interval)
@@ -389,9 +394,6 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
         the wall time (s) from the start to the end of the last run.
     """
     fast = faster_scenarios(scenarios) if plots else []
-    # The sliding figures show the Python controllers' sliding variables at the faster period
-    # whatever the backend: with native controllers they run after the experiments' runs.
-    extra, after = (fast, []) if backend == "python" else ([], fast)
     t0 = time.perf_counter()
     last = [t0]
 
@@ -405,10 +407,10 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
 
     res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
                         workers=workers, progress=progress, backend=backend,
-                        meanwhile=warm if plots else None, extra=extra)
-    if after:
-        res.update(run_scenarios([], fmu=fmu, fmi_version=fmi_version, names=names,
-                                 workers=workers, progress=progress, extra=after))
+                        meanwhile=warm if plots else None, extra=fast,
+                        # the sliding figures show the Python controllers' sliding variables
+                        # at the faster period whatever the backend: same pool, Python runs
+                        extra_backend="python")
     main = {sc.name: res[sc.name] for sc in scenarios}
     return main, {f.name: res[f.name] for f in fast}, last[0] - t0
 
