@@ -131,7 +131,7 @@ def test_resume_after_stop_gives_the_same_claims(uninterrupted, tmp_path):
     first = run_claims(grid, d, workers=2, progress=False, stop_after=5, figures=False)
     assert first.info["runs"] == 5
     assert any(c["holds"] is None for p in first.document["points"] for c in p["claims"])
-    with pytest.raises(Exception, match="--resume"):
+    with pytest.raises(Exception, match=r"resume=True"):
         run_claims(grid, d, workers=0, progress=False, figures=False)
     again = run_claims(grid, d, workers=0, resume=True, progress=False, figures=False)
     assert again.info["runs"] == 12 - 5

@@ -136,7 +136,7 @@ def test_interrupted_then_resumed_is_identical(cfg, reference, tmp_path):
     assert len(lines) == 1 + 4
     # ... and the last write cut off mid-line, and sample 1 only half done
     p.write_text("".join(lines[:-1]) + lines[-1][:25])
-    with pytest.raises(UserError, match="--resume"):
+    with pytest.raises(UserError, match=r"resume=True"):
         run_sweep(cfg, tmp_path, scheduler="sequential", progress=False, figures=False)
     second = run_sweep(cfg, tmp_path, scheduler="sequential", progress=False, figures=False, resume=True)
     assert second.runs_this_call == 2 * N - 3            # only the missing (sample, controller)s

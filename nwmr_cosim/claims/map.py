@@ -45,7 +45,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from ..core import args
-from ..core.errors import UserError
+from ..core.errors import UserError, given
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
@@ -197,7 +197,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     wanted = {j["key"] for j in jobs}
     store = _Store(out / STORE_NAME)
     if store.path.exists() and not resume:
-        raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
+        raise UserError(f"'{store.path}' already exists; pass {given('resume')} to continue that "
                         "claims map, or choose another output directory")
     tag = digest(identity(jobs[0]["fmu"] if jobs else None))
     have = store.load(provenance=tag, expected={j["key"]: j for j in jobs}) \

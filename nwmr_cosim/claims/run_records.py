@@ -13,6 +13,7 @@ import os
 import sys
 from pathlib import Path
 
+from ..core.errors import given
 from ..core.errors import UserError
 from ..core.io import read_regular_file
 from ..laws.metrics import COMPONENTS, TRACK_KEYS
@@ -212,7 +213,7 @@ class RunStore:
             key = rec["key"]
             first[key, rec.get("schema")] = ln
             if provenance is not None and rec.get("provenance") != provenance:
-                raise UserError(f"--resume: '{self.path}' line {ln} was computed by other code or "
+                raise UserError(f"{given('resume')}: '{self.path}' line {ln} was computed by other code or "
                                 f"another plant (provenance {rec.get('provenance') or 'none'}, this "
                                 f"code and plant: {provenance}); nothing is added to it or "
                                 "deleted: resume with the code that made it, or choose another "

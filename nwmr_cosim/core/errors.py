@@ -67,6 +67,19 @@ def arg(name, key=None):
 _LINE_BREAKS = str.maketrans({c: repr(c)[1:-1] for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"})
 
 
+def given(name, value=True):
+    """An argument with its value as the caller writes it: ``resume=True`` / ``--resume``,
+    ``backend='python'`` / ``--backend python`` (for messages that say what to pass).
+
+    >>> given("resume"), given("backend", "python")
+    ('resume=True', "backend='python'")
+    """
+    if _CLI[0]:
+        flag = "--" + name.replace("_", "-")
+        return flag if value is True else f"{flag} {value}"
+    return f"{name}={value!r}"
+
+
 class UserError(ValueError):
     """Bad input from the user (a value out of range, an unknown name, a malformed file).
 

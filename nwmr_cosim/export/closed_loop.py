@@ -25,6 +25,7 @@ from types import SimpleNamespace
 from fmu_build.build import BuildError
 from fmu_build.loop_fmu import ClosedLoopModel, build_closed_loop_fmu
 
+from ..core.errors import given
 from ..core.errors import EnvironmentFailure, UserError
 from ..fmi.plant import check_platforms
 from ..laws.trajectories import make_trajectory
@@ -197,10 +198,10 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     if noisy(sc):
         raise UserError(f"scenario {sc.name!r} has sensor noise, which the closed-loop FMU does not "
                         "generate; allowed: noise_pos = noise_phi = noise_v = noise_omega = 0 (or "
-                        "export-container --container fmpy)")
+                        f"{given('container', 'fmpy')})")
     if sc.fmu_path:
         raise UserError(f"scenario {sc.name!r} uses the plant FMU {sc.fmu_path!r}; the closed-loop FMU "
-                        "compiles the bundled plant in (use export-container --container fmpy)")
+                        f"compiles the bundled plant in (use {given('container', 'fmpy')})")
     output = output_file(output, ".fmu", f"{sc.name}.fmu")     # the check of every export
     model = loop_model(sc, controller, coupling)
     prepare_parent(output)

@@ -60,6 +60,7 @@ from fmu_build.sampled import Param, Port, SampledModel
 from ..controllers import make_controller
 from ..controllers.base import Range
 from ..core import ops
+from ..core.errors import given
 from ..core.errors import UserError
 from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
 from ..laws.disturbance import DisturbanceSource
@@ -399,7 +400,7 @@ def reference_model(trajectory, **params):
         traj = type(trajectory)(**{**trajectory.params(), **params})
     if traj.name not in TRACEABLE_REFERENCES:
         raise UserError(f"reference = {traj.name!r} cannot be traced to C; allowed: "
-                        f"{', '.join(TRACEABLE_REFERENCES)} (use --backend pythonfmu)")
+                        f"{', '.join(TRACEABLE_REFERENCES)} (use {given('backend', 'pythonfmu')})")
     config, _ = reference_config(traj.name, traj.params())
     vs = config["variables"]
     pvars = [v for v in vs if v["causality"] == "parameter"]
@@ -505,12 +506,12 @@ def trace_controller(name, choices, full=None):
             model = controller_model(name, **params)
             casadi_c, _ = generate_casadi(model)
         except UserError as exc:
-            raise UserError(f"--backend native: controller {name} cannot be traced to C: "
+            raise UserError(f"{given('backend', 'native')}: controller {name} cannot be traced to C: "
                             f"{exc}") from None
         except Exception as exc:  # noqa: BLE001 - CasADi raises RuntimeError / NotImplemented...
-            raise UserError(f"--backend native: controller {name} cannot be traced to C ("
+            raise UserError(f"{given('backend', 'native')}: controller {name} cannot be traced to C ("
                             f"{' '.join(str(exc).split())[:300] or type(exc).__name__}); use "
-                            "--backend python") from None
+                            f"{given('backend', 'python')}") from None
         key = model_guid(model, casadi_c).strip("{}")[:18]
         _MODELS[mkey] = (model, key)
         return model, key

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.errors import arg, given
 from ..core.errors import EnvironmentFailure, UserError
 from ..core.io import atomic_write_json, atomic_write_text, read_regular_file
 from ..core.outputs import output_lock  # noqa: F401 - re-exported: the sweep takes its lock here
@@ -398,18 +399,18 @@ def open_store(out, cfg, resume, provenance=None):
     csv_path, cfg_path = out / RESULTS_FILE, out / CONFIG_FILE
     ident = _identity(cfg)
     if csv_path.exists() and not resume:
-        raise UserError(f"'{csv_path}' already exists; pass --resume to continue that sweep, "
+        raise UserError(f"'{csv_path}' already exists; pass {given('resume')} to continue that sweep, "
                         "or choose another output directory")
     old, why = _read_identity(cfg_path)
     if old is not None and old["config"] != ident["config"]:
         changed = sorted(k for k in set(ident["config"]) | set(old["config"])
                          if ident["config"].get(k) != old["config"].get(k))
-        raise UserError(f"{'--resume: ' if resume else ''}'{out}' was made by a different sweep "
+        raise UserError(f"{given('resume') + ': ' if resume else ''}'{out}' was made by a different sweep "
                         f"config (differs in: {', '.join(changed)}); use the same config or "
                         "another output directory")
     if old is not None and old.get("fmu_content", ident["fmu_content"]) != ident["fmu_content"]:
         # (an identity written before the content was recorded has none: accepted)
-        raise UserError(f"{'--resume: ' if resume else ''}the plant FMU "
+        raise UserError(f"{given('resume') + ': ' if resume else ''}the plant FMU "
                         f"'{cfg.fmu or 'bundled'}' is not the one '{out}' was made with (its "
                         f"content differs: {ident['fmu_content'][:23]} against "
                         f"{str(old['fmu_content'])[:23]}); use that FMU or another output directory")
@@ -421,7 +422,7 @@ def open_store(out, cfg, resume, provenance=None):
             atomic_write_json(cfg_path, ident)        # the identity comes before the first row
         return {}, True, 0
     if old is None:
-        raise UserError(f"--resume: '{cfg_path}' {why}, so '{csv_path}' cannot be matched to "
+        raise UserError(f"{given('resume')}: '{cfg_path}' {why}, so '{csv_path}' cannot be matched to "
                         "this config; nothing is added to it: choose another output directory")
     header = results_header(cfg)
     if provenance is not None:
@@ -432,9 +433,9 @@ def open_store(out, cfg, resume, provenance=None):
         done.setdefault(int(r["sample"]), set()).add(r["controller"])
     beyond = sorted(i for i in done if i >= cfg.samples)
     if beyond:
-        raise UserError(f"--resume: '{csv_path}' holds {max(done) + 1} samples (rows up to sample "
-                        f"{beyond[-1]}); --samples {cfg.samples} would drop recorded rows; allowed: "
-                        f"--samples >= {beyond[-1] + 1}")
+        raise UserError(f"{given('resume')}: '{csv_path}' holds {max(done) + 1} samples (rows up to sample "
+                        f"{beyond[-1]}); {given('samples', cfg.samples)} would drop recorded rows; "
+                        f"allowed: {arg('samples')} >= {beyond[-1] + 1}")
     fresh = not rows and csv_path.stat().st_size == 0
     return done, fresh, ignored
 
@@ -444,14 +445,14 @@ def _check_provenance(csv_path, header, provenance):
     head = read_regular_file(csv_path, "sweep results", limit=2**40).split(b"\n", 1)[0]
     if next(csv.reader([head.decode("utf-8", "replace")]), None) == \
             [h for h in header if h != "provenance"]:
-        raise UserError(f"--resume: '{csv_path}' was written by an nwmr-cosim that did not "
+        raise UserError(f"{given('resume')}: '{csv_path}' was written by an nwmr-cosim that did not "
                         "record which code computed its rows (no provenance column), so they "
                         f"cannot be matched to this code ({provenance}); nothing is added to it "
                         "or deleted: choose another output directory")
     rows, _ = read_results(csv_path, header)
     for ln, r in enumerate(rows, 2):
         if r.get("provenance") != provenance:
-            raise UserError(f"--resume: '{csv_path}' line {ln} was computed by other code or "
+            raise UserError(f"{given('resume')}: '{csv_path}' line {ln} was computed by other code or "
                             f"another plant (provenance {r.get('provenance') or 'empty'!s}, this "
                             f"code and plant: {provenance}); nothing is added to it or deleted: "
                             "resume with the code that made it, or choose another output directory")
@@ -482,4 +483,4 @@ def write_failure(path, exc):
     """EnvironmentFailure for an OSError while writing a result file (disk full, I/O error)."""
     reason = getattr(exc, "strerror", None) or str(exc)
     return EnvironmentFailure(f"'{path}' cannot be written ({reason}); the rows and files "
-                              "already written are whole; free space and run again with --resume")
+                              f"already written are whole; free space and run again with {given('resume')}")
