@@ -2,7 +2,7 @@
 (timings live here, never in tests).
 
     PYTHONPATH=$PWD python bench/bench_figures.py [-o DIR] [--repeat R]
-    PYTHONPATH=$PWD python bench/bench_figures.py --command N [--tree DIR ...]
+    PYTHONPATH=$PWD python bench/bench_figures.py --command N [--tree DIR ...] [--backend B ...]
 
 Default: runs the paper's 3 x 4 runs and the sliding figures' faster-period runs once (as
 `paper` does, beside each other), builds the figures (``plots.prewarm``), then runs each
@@ -15,7 +15,10 @@ fresh process; later ones reuse the figure.
 given with ``--tree`` (default: this one; several trees alternate, so a before/after pair sees
 the same load) and prints wall, user and sys time (the command and its child processes) per
 run, best and median, with the 1-minute load average before each run: on a shared 2-core
-machine other work inflates wall time, so compare runs taken together.
+machine other work inflates wall time, so compare runs taken together. ``--backend``
+(repeatable: python, native) alternates the backends too, each (tree, backend) pair in turn in
+every round; user + sys is the CPU time of the command and its children (the run workers and
+the figure process), which other load inflates far less than wall time.
 """
 
 import argparse
@@ -28,33 +31,38 @@ import tempfile
 import time
 
 
-def _one_command(tree, out):
+def _one_command(tree, out, backend=None):
     """(wall, user, sys) in s of one `paper` run from source tree `tree`."""
     env = {**os.environ, "PYTHONPATH": tree}
+    extra = ["--backend", backend] if backend else []
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "paper", "-o", out], cwd=tree,
+    subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "paper", "-o", out, *extra], cwd=tree,
                    env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, after.ru_utime - before.ru_utime, after.ru_stime - before.ru_stime
 
 
-def bench_command(trees, n, out):
-    """Print per-run and best/median wall, user, sys of `paper` for each tree."""
-    rows = {t: [] for t in trees}
+def bench_command(trees, n, out, backends=(None,)):
+    """Print per-run and best/median wall, user, sys of `paper` for each tree and backend."""
+    keys = [(t, b) for t in trees for b in backends]
+    rows = {k: [] for k in keys}
     for i in range(n):
-        for t in trees:
+        for k in keys:
+            t, b = k
             load = os.getloadavg()[0]
-            w, u, s = _one_command(t, os.path.join(out, f"paper_{trees.index(t)}"))
-            rows[t].append((w, u, s))
-            print(f"{t}: run {i + 1}: {w:.2f} s wall, {u:.2f} s user, {s:.2f} s sys "
-                  f"(load average {load:.2f})", flush=True)
-    for t, r in rows.items():
+            w, u, s = _one_command(t, os.path.join(out, f"paper_{keys.index(k)}"), b)
+            rows[k].append((w, u, s))
+            print(f"{t} [{b or 'default'}]: run {i + 1}: {w:.2f} s wall, {u:.2f} s user, "
+                  f"{s:.2f} s sys (load average {load:.2f})", flush=True)
+    for (t, b), r in rows.items():
         w, u, s = zip(*r)
-        print(f"{t}: wall best {min(w):.2f} median {statistics.median(w):.2f} s; user best "
-              f"{min(u):.2f} median {statistics.median(u):.2f} s; sys median "
-              f"{statistics.median(s):.2f} s; {len(r)} runs, {os.cpu_count()} CPUs")
+        cpu = [a + c for a, c in zip(u, s)]
+        print(f"{t} [{b or 'default'}]: wall best {min(w):.2f} median {statistics.median(w):.2f} "
+              f"s; user best {min(u):.2f} median {statistics.median(u):.2f} s; user+sys best "
+              f"{min(cpu):.2f} median {statistics.median(cpu):.2f} s; {len(r)} runs, "
+              f"{os.cpu_count()} CPUs")
 
 
 def bench_jobs(out, repeat):
@@ -99,12 +107,15 @@ def main(argv=None):
                     help="time the whole `paper` command N times instead")
     ap.add_argument("--tree", action="append", default=None,
                     help="source tree to run `paper` from (repeatable; default: this one)")
+    ap.add_argument("--backend", action="append", default=None, choices=("python", "native"),
+                    help="--backend of `paper` (repeatable, alternating; default: its default)")
     args = ap.parse_args(argv)
     out = args.output or tempfile.mkdtemp(prefix="bench_figures_")
     os.makedirs(out, exist_ok=True)
     if args.command:
         here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        bench_command([os.path.abspath(t) for t in (args.tree or [here])], args.command, out)
+        bench_command([os.path.abspath(t) for t in (args.tree or [here])], args.command, out,
+                      tuple(args.backend or [None]))
     else:
         bench_jobs(out, args.repeat)
     return 0
