@@ -28,6 +28,7 @@ SPEED = re.compile("|".join([
     # "Wall time (...): 15.6 s", "CPU time ... 4.9 s": the number within the sentence after
     r"\b(?:[Ww]all|CPU|cpu)[ -]time\b[^;]{0,160}?" + NUM + r"\s?s\b",
     NUM + r"\s(?:runs|steps|samples|tasks|calls)(?:/s|\sper\ssecond|\sa\ssecond)\b",
+    NUM + r"\s(?:runs|steps|samples|tasks)\s(?:in|took)\s(?:about\s)?" + NUM + r"\s?(?:ms|s|min)\b",
     NUM + r"x(?![\w.])",                                          # 1.8x, 3x (not 4 x 4, 0x1F)
 ]))
 BENCH = re.compile(r"\bbench/([\w.-]+\.(?:py|c))\b")
@@ -124,7 +125,8 @@ def test_every_speed_figure_names_its_bench_and_date():
     "AFNTSMDC takes 3.62 us/step.", "a ctypes call costs ~0.45 us here",
     "142 runs/s against 239", "2.86 s wall with Python", "took 4.9 s of CPU",
     "native 1.21x", "two workers give 1.8x one worker's", "about 1.4 ms a run",
-    "2.5 ms per task", "c_s = 5.3 ms/task", "0.05 s of wall time in the C host", "160 runs per second",
+    "2.5 ms per task", "c_s = 5.3 ms/task", "240 runs in 91 s",
+    "0.05 s of wall time in the C host", "160 runs per second",
     "Wall time (bench/bench_claims.py: default grid, 2 workers): 15.6 s at a load of 1.2",
 ])
 def test_speed_figures_are_caught(text):
