@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -32,7 +33,7 @@ from ..core import args
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError, UserTypeError
 from ..core.io import ensure_output_dir
 from ..core.outputs import STAGING_DIR, staged_outputs
-from ..core.signals import raise_if_interrupted
+from ..core.signals import pid_tempdir, raise_if_interrupted, remove_stale_tempdirs
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
@@ -66,6 +67,8 @@ from .result_store import (
     write_failure,
 )
 from .summary import summarize, write_summary
+
+SCRATCH_PREFIX = "nwmr_dask_"     # a LocalCluster's scratch folder: nwmr_dask_<pid>-<random>
 
 __all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
            "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
@@ -242,7 +245,7 @@ class DaskDriver:
                  security=None, what="sweep"):
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
-        self.cluster = self.main_hidden = None
+        self.cluster = self.main_hidden = self.scratch = None
         self.timeout = float(connect_timeout)
         if scheduler:
             self.client = connect_scheduler(scheduler, connect_timeout, security)
@@ -250,15 +253,25 @@ class DaskDriver:
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
             self.main_hidden = script_kept_from_workers(what).__enter__()
+            # the workers' scratch space in a folder named by this pid, removed on close, and
+            # by the next sweep or claims if this process is killed (issue 28: dask's default,
+            # $TMPDIR/dask-scratch-space, stays behind)
+            remove_stale_tempdirs(SCRATCH_PREFIX)
+            self.scratch = pid_tempdir(SCRATCH_PREFIX)
             try:
-                with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
+                import dask
+                # the scheduler's and nannies' scratch too (dask.config's temporary-directory)
+                with sigint_ignored(), dask.config.set({"temporary-directory": self.scratch}):
+                    # workers inherit SIG_IGN: Ctrl-C stops the sweep, not each worker
                     self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
                                                 host="127.0.0.1",   # never beyond loopback (issue 23)
-                                                dashboard_address=None, silence_logs=logging.CRITICAL)
+                                                dashboard_address=None, silence_logs=logging.CRITICAL,
+                                                local_directory=self.scratch)
             except BaseException:        # a Ctrl-C during the start (sigint_ignored saw it)
                 if self.cluster is not None:
                     close_cluster(self.cluster)
                 self.main_hidden.__exit__(None, None, None)
+                shutil.rmtree(self.scratch, ignore_errors=True)
                 raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
@@ -322,6 +335,8 @@ class DaskDriver:
                 close_cluster(self.cluster)
             if self.main_hidden is not None:
                 self.main_hidden.__exit__(None, None, None)
+            if self.scratch is not None:
+                shutil.rmtree(self.scratch, ignore_errors=True)
 
 
 @dataclass
