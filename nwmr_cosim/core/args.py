@@ -11,7 +11,7 @@ exception from deep inside. Empty lists, NaN, infinities and out-of-range values
 >>> args.real("duration", float("nan"), lo=0.0)
 Traceback (most recent call last):
 ...
-nwmr_cosim.core.errors.UserError: duration = nan is out of range; allowed: a finite number in [0, inf]
+nwmr_cosim.core.errors.UserError: duration = nan is not allowed (NaN is not a number); allowed: a finite number >= 0
 >>> args.integer("workers", "2", 1, 256)
 Traceback (most recent call last):
 ...
@@ -24,7 +24,7 @@ import math
 import os
 from pathlib import Path
 
-from .errors import UserError, UserTypeError, arg  # noqa: F401 - arg: re-exported for the checks
+from .errors import UserError, UserTypeError, arg, interval_text, out_of_range  # noqa: F401 - arg: re-exported for the checks
 
 __all__ = ["real", "integer", "choice", "flag", "path", "text", "reals", "optional", "shown", "refuse", "is_real", "arg"]
 
@@ -50,22 +50,17 @@ def _is_real(v):
         and getattr(v, "ndim", 1) == 0)
 
 
-def _interval(lo, hi, lo_open, hi_open):
-    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-
-
 def real(name, value, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False, unit="", key=None):
     """value as a finite float in the interval, else UserError (UserTypeError: not a number)."""
-    where = f"{arg(name, key)} = {shown(value)}"
-    rng = _interval(lo, hi, lo_open, hi_open) + (f" {unit}" if unit else "")
+    rng = interval_text(lo, hi, lo_open, hi_open) + (f" {unit}" if unit else "")
     if not _is_real(value):
-        raise UserTypeError(f"{where} is not a number; allowed: a number in {rng}")
+        raise UserTypeError(f"{arg(name, key)} = {shown(value)} is not a number; allowed: {rng}")
     try:
         f = float(value)
     except OverflowError:
         f = math.inf
     if not math.isfinite(f) or f < lo or f > hi or (lo_open and f == lo) or (hi_open and f == hi):
-        raise UserError(f"{where} is out of range; allowed: a finite number in {rng}")
+        raise out_of_range(arg(name, key), f if math.isnan(f) else value, rng)
     return f
 
 
@@ -125,8 +120,8 @@ def path(name, value, what="a path"):
 
 def reals(name, value, lo=-math.inf, hi=math.inf, lo_open=False, unit="", maximum=1000):
     """A non-empty list or tuple of finite floats in the interval, as a list."""
-    rng = _interval(lo, hi, lo_open, False) + (f" {unit}" if unit else "")
-    allowed = f"allowed: a non-empty list of numbers in {rng}"
+    rng = interval_text(lo, hi, lo_open, False) + (f" {unit}" if unit else "")
+    allowed = f"allowed: a non-empty list of numbers, each {rng}"
     if _is_real(value) or isinstance(value, (str, bytes, dict, set)) or not hasattr(value, "__len__"):
         raise UserTypeError(f"{arg(name)} = {shown(value)} is not a list of numbers; {allowed}")
     items = list(value)
