@@ -62,13 +62,42 @@ def arg(name, key=None):
     return name if key is None else f"{name}[{key!r}]"
 
 
+# what str.splitlines breaks at: escaped in a message, so a name or path the user gave (a file
+# name holding a newline) never makes it two lines
+_LINE_BREAKS = str.maketrans({c: repr(c)[1:-1] for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"})
+
+
+def given(name, value=True):
+    """An argument with its value as the caller writes it: ``resume=True`` / ``--resume``,
+    ``backend='python'`` / ``--backend python`` (for messages that say what to pass).
+
+    >>> given("resume"), given("backend", "python")
+    ('resume=True', "backend='python'")
+    """
+    if _CLI[0]:
+        flag = "--" + name.replace("_", "-")
+        return flag if value is True else f"{flag} {value}"
+    return f"{name}={value!r}"
+
+
 class UserError(ValueError):
     """Bad input from the user (a value out of range, an unknown name, a malformed file).
 
-    The message is one line that names the thing and the allowed range; the CLI prints it
-    and exits with code 2, without a traceback. A ``ValueError``; ``UserTypeError`` is the
-    wrong-type kind.
+    The message is one line that names the thing and the allowed range (line breaks in it,
+    e.g. from a path the user gave, are escaped); the CLI prints it and exits with code 2,
+    without a traceback. A ``ValueError``; ``UserTypeError`` is the wrong-type kind.
+
+    Examples
+    --------
+    >>> msg = str(UserError("path = a" + chr(10) + "b does not exist"))
+    >>> len(msg.splitlines()), msg
+    (1, 'path = a\\\\nb does not exist')
     """
+
+    def __init__(self, *messages):
+        if len(messages) == 1 and isinstance(messages[0], str):
+            messages = (messages[0].translate(_LINE_BREAKS),)
+        super().__init__(*messages)
 
 
 class UserTypeError(UserError, TypeError):
@@ -125,6 +154,45 @@ class NativeBuildError(UserError):
     cache not writable): the machine's failure, not the scenario's. A UserError (exit 2) where
     the user runs it (`run`, `paper`, the sweep's check before any worker); on a sweep worker
     ``montecarlo.execute.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
+
+
+@contextlib.contextmanager
+def user_code(what):
+    """A block that runs a user's code (a controller file's import, its constructor, its law):
+    a ``SystemExit`` (``sys.exit(3)``) or another ``BaseException`` it raises becomes one
+    UserError naming it, instead of ending the command with that code or a traceback.
+    A Ctrl-C (KeyboardInterrupt) passes through; so does every ``Exception``, which the
+    caller words itself.
+
+    Parameters
+    ----------
+    what : str
+        The code, for the message ("controller file 'my.py'").
+
+    Raises
+    ------
+    UserError
+        For a BaseException that is neither an Exception nor a KeyboardInterrupt.
+
+    Examples
+    --------
+    >>> import sys
+    >>> try:
+    ...     with user_code("controller file 'my.py'"):
+    ...         sys.exit(3)
+    ... except UserError as exc:
+    ...     print(exc)
+    controller file 'my.py' raised SystemExit(3); allowed: a controller returns its values or raises an Exception, it never ends the process
+    """
+    try:
+        yield
+    except (Exception, KeyboardInterrupt, GeneratorExit):
+        raise
+    except BaseException as exc:  # noqa: BLE001 - SystemExit and user BaseException subclasses
+        arg = exc.args[0] if len(exc.args) == 1 else ", ".join(map(repr, exc.args))
+        raise UserError(f"{what} raised {type(exc).__name__}({arg}); allowed: a controller "
+                        "returns its values or raises an Exception, it never ends the process") \
+            from None
 
 
 def interval_text(lo, hi, lo_open=False, hi_open=False):

@@ -60,6 +60,7 @@ from fmu_build.sampled import Param, Port, SampledModel
 from ..controllers import make_controller
 from ..controllers.base import Range
 from ..core import ops
+from ..core.errors import given
 from ..core.errors import UserError
 from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
 from ..laws.disturbance import DisturbanceSource
@@ -248,6 +249,13 @@ def _check_trace(label, names, pairs):
                     "signal, no x ** 3), see docs/controllers.md")
 
 
+def _finite(v):
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return True          # not a number at all: _check_trace words that mistake
+
+
 def _self_check_controller(name, step, init, parameters, outputs, states, period, make):
     """Run the traced step against a fresh float controller (``make()``) over a short
     closed-loop-like input sequence (circle reference, offset start, state carried)."""
@@ -266,8 +274,14 @@ def _self_check_controller(name, step, init, parameters, outputs, states, period
         y, x = (np.array(m).ravel() for m in step(t, u, p, x))
         tau = ctrl.step(t, *u[:5], r)
         d = ctrl.diagnostics()
-        pairs.append((list(y) + list(x),
-                      list(tau) + [d[k] for k in ctrl.DIAGNOSTICS] + list(ctrl.get_x())))
+        want = list(tau) + [d[k] for k in ctrl.DIAGNOSTICS] + list(ctrl.get_x())
+        bad = [(k, v) for k, v in zip(names, want) if not _finite(v)]
+        if bad:      # the law itself: its FMU would refuse its first doStep (non-finite output)
+            raise InterfaceError(
+                f"{name}: the law gives a non-finite {bad[0][0]} ({bad[0][1]!r}) at t = {t:g} s "
+                f"of the export's check (circle reference, offset start, default parameters); "
+                f"allowed: finite torques, diagnostics and states")
+        pairs.append((list(y) + list(x), want))
     _check_trace(name, names, pairs)
 
 
@@ -399,7 +413,7 @@ def reference_model(trajectory, **params):
         traj = type(trajectory)(**{**trajectory.params(), **params})
     if traj.name not in TRACEABLE_REFERENCES:
         raise UserError(f"reference = {traj.name!r} cannot be traced to C; allowed: "
-                        f"{', '.join(TRACEABLE_REFERENCES)} (use --backend pythonfmu)")
+                        f"{', '.join(TRACEABLE_REFERENCES)} (use {given('backend', 'pythonfmu')})")
     config, _ = reference_config(traj.name, traj.params())
     vs = config["variables"]
     pvars = [v for v in vs if v["causality"] == "parameter"]
@@ -505,12 +519,12 @@ def trace_controller(name, choices, full=None):
             model = controller_model(name, **params)
             casadi_c, _ = generate_casadi(model)
         except UserError as exc:
-            raise UserError(f"--backend native: controller {name} cannot be traced to C: "
+            raise UserError(f"{given('backend', 'native')}: controller {name} cannot be traced to C: "
                             f"{exc}") from None
         except Exception as exc:  # noqa: BLE001 - CasADi raises RuntimeError / NotImplemented...
-            raise UserError(f"--backend native: controller {name} cannot be traced to C ("
+            raise UserError(f"{given('backend', 'native')}: controller {name} cannot be traced to C ("
                             f"{' '.join(str(exc).split())[:300] or type(exc).__name__}); use "
-                            "--backend python") from None
+                            f"{given('backend', 'python')}") from None
         key = model_guid(model, casadi_c).strip("{}")[:18]
         _MODELS[mkey] = (model, key)
         return model, key
