@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -32,7 +33,7 @@ from ..core import args
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError, UserTypeError
 from ..core.io import ensure_output_dir
 from ..core.outputs import STAGING_DIR, staged_outputs
-from ..core.signals import raise_if_interrupted
+from ..core.signals import pid_tempdir, raise_if_interrupted, remove_stale_tempdirs
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
@@ -41,9 +42,12 @@ from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
+    client_lost,
     close_cluster,
     completed,
     connect_scheduler,
+    mute_dask_logs,
+    scheduler_loss_is_failure,
     probe_scheduler,
     script_kept_from_workers,
     sigint_ignored,
@@ -66,6 +70,8 @@ from .result_store import (
     write_failure,
 )
 from .summary import summarize, write_summary
+
+SCRATCH_PREFIX = "nwmr_dask_"     # a LocalCluster's scratch folder: nwmr_dask_<pid>-<random>
 
 __all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
            "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
@@ -242,7 +248,7 @@ class DaskDriver:
                  security=None, what="sweep"):
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
-        self.cluster = self.main_hidden = None
+        self.cluster = self.main_hidden = self.scratch = None
         self.timeout = float(connect_timeout)
         if scheduler:
             self.client = connect_scheduler(scheduler, connect_timeout, security)
@@ -250,15 +256,25 @@ class DaskDriver:
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
             self.main_hidden = script_kept_from_workers(what).__enter__()
+            # the workers' scratch space in a folder named by this pid, removed on close, and
+            # by the next sweep or claims if this process is killed (issue 28: dask's default,
+            # $TMPDIR/dask-scratch-space, stays behind)
+            remove_stale_tempdirs(SCRATCH_PREFIX)
+            self.scratch = pid_tempdir(SCRATCH_PREFIX)
             try:
-                with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
+                import dask
+                # the scheduler's and nannies' scratch too (dask.config's temporary-directory)
+                with sigint_ignored(), dask.config.set({"temporary-directory": self.scratch}):
+                    # workers inherit SIG_IGN: Ctrl-C stops the sweep, not each worker
                     self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
                                                 host="127.0.0.1",   # never beyond loopback (issue 23)
-                                                dashboard_address=None, silence_logs=logging.CRITICAL)
+                                                dashboard_address=None, silence_logs=logging.CRITICAL,
+                                                local_directory=self.scratch)
             except BaseException:        # a Ctrl-C during the start (sigint_ignored saw it)
                 if self.cluster is not None:
                     close_cluster(self.cluster)
                 self.main_hidden.__exit__(None, None, None)
+                shutil.rmtree(self.scratch, ignore_errors=True)
                 raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
@@ -266,53 +282,57 @@ class DaskDriver:
 
     def results(self, todo):
         from dask.distributed import as_completed
-        client, cfg = self.client, self.cfg
-        fmu = cfg.fmu or None
-        mine = identity(fmu)          # every worker must run this code and plant (issue 21)
-        check_workers(client, fmu, mine, self.timeout, "sweep")
-        [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
-        token = cfg.token()
-        it = iter(todo)
-        window = max(4 * self.nworkers, 8)
-        pending = {}
-        ac = as_completed()
+        with scheduler_loss_is_failure(self.client, "sweep"):   # from the first call on
+            client, cfg = self.client, self.cfg
+            fmu = cfg.fmu or None
+            mine = identity(fmu)          # every worker must run this code and plant (issue 21)
+            check_workers(client, fmu, mine, self.timeout, "sweep")
+            [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
+            token = cfg.token()
+            it = iter(todo)
+            window = max(4 * self.nworkers, 8)
+            pending = {}
+            ac = as_completed()
 
-        def submit():
-            try:
-                i, skip = next(it)
-            except StopIteration:
-                return False
-            f = client.submit(checked_call, fmu, mine, _dask_task, cfg_future, i, skip,
-                              key=f"nwmr-sample-{token}-{i}", pure=False, retries=1)
-            pending[f.key] = (i, f)
-            ac.add(f)
-            return True
-
-        try:
-            for _ in range(window):
-                if not submit():
-                    break
-            for fut in completed(client, ac, self.timeout):
-                i, _ = pending.pop(fut.key)
+            def submit():
                 try:
-                    res = fut.result()
-                except EnvironmentFailure:
-                    raise                 # not a result: stop, a resume runs this sample
-                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
-                    res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
-                if "lost" not in res:
-                    check_result("sweep", res, mine)   # a refused worker stops the sweep here
-                yield res
-                fut.release()
-                submit()
-        finally:                          # an exception (or the caller's) on its way out
-            cancel_quietly(client, [f for _, f in pending.values()])
+                    i, skip = next(it)
+                except StopIteration:
+                    return False
+                f = client.submit(checked_call, fmu, mine, _dask_task, cfg_future, i, skip,
+                                  key=f"nwmr-sample-{token}-{i}", pure=False, retries=1)
+                pending[f.key] = (i, f)
+                ac.add(f)
+                return True
+
+            try:
+                for _ in range(window):
+                    if not submit():
+                        break
+                for fut in completed(client, ac, self.timeout):
+                    i, _ = pending.pop(fut.key)
+                    try:
+                        res = fut.result()
+                    except EnvironmentFailure:
+                        raise             # not a result: stop, a resume runs this sample
+                    except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
+                        if client_lost(client):
+                            raise         # the scheduler, not a worker: the whole call stops
+                        res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
+                    if "lost" not in res:
+                        check_result("sweep", res, mine)   # a refused worker stops the sweep here
+                    yield res
+                    fut.release()
+                    submit()
+            finally:                          # an exception (or the caller's) on its way out
+                cancel_quietly(client, [f for _, f in pending.values()])
 
     def close(self):
         """Shut the client (and our LocalCluster) down within bounded time: an exception on
         its way out must not wait on a busy or stuck worker (see ``_close_cluster``)."""
-        # a shutdown under way (Ctrl-C) makes dask log connection errors: not the user's concern
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        # a shutdown under way (Ctrl-C, a lost scheduler) makes dask log connection errors:
+        # not the user's concern
+        mute_dask_logs()
         try:
             self.client.close()
         except Exception:  # noqa: BLE001 - a client that cannot say goodbye: the exit still goes on
@@ -322,6 +342,8 @@ class DaskDriver:
                 close_cluster(self.cluster)
             if self.main_hidden is not None:
                 self.main_hidden.__exit__(None, None, None)
+            if self.scratch is not None:
+                shutil.rmtree(self.scratch, ignore_errors=True)
 
 
 @dataclass
