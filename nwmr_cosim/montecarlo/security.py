@@ -216,13 +216,14 @@ def probe_tls(address, security, timeout):
                         f"TLS dask scheduler); {arg('connect_timeout')} sets the limit") from None
     except ssl.SSLCertVerificationError as exc:
         raise UserError(f"{what}: the scheduler's certificate is not accepted ({_ssl_reason(exc)}); "
-                        f"it must be signed by the CA of --tls-ca-file ({security.tls_ca_file}) "
+                        f"it must be signed by the CA of {arg('tls', 'ca_file')} ({security.tls_ca_file}) "
                         "and be valid now") from None
     except ssl.SSLError as exc:
         reason = _ssl_reason(exc)
         if _refuses_certificate(reason):
             raise UserError(f"{what}: the scheduler refused this client's certificate ({reason}); "
-                            "--tls-cert must be signed by the cluster's CA and be valid now") from None
+                            f"{arg('tls', 'cert')} must be signed by the cluster's CA and be valid "
+                            "now") from None
         if stage == "greeting":      # closed (or broke off) without a word on certificates
             raise UserError(_NO_GREETING.format(what=what, why=reason)) from None
         raise UserError(f"{what}: TLS handshake failed ({reason}): not a TLS dask scheduler "
