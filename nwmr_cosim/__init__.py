@@ -12,7 +12,8 @@ fast nonsingular terminal sliding mode" (AFNTSMDC) with the plant as a native FM
   ``paper`` and ``run`` commands write;
 - the plant FMUs: ``nc.bundled_fmu(2)``, ``nc.build_fmus(dir)``;
 - export: ``nc.export_controller``, ``nc.export_reference``, ``nc.export_disturbance``,
-  ``nc.export_ssp``, ``nc.export_container``, ``nc.validate_fmu``;
+  ``nc.export_ssp``, ``nc.export_container``, ``nc.validate_fmu``; ``nc.cross_check(dir)``
+  writes them in the FMI cross-check repository's layout;
 - analysis: ``nc.inner_loop()``, ``nc.cascade_loop()`` (python-control systems),
   ``nc.loop_margins(L)``, ``nc.analyze()``, ``nc.write_analysis(dir)``;
 - studies: ``nc.sweep(config, dir)``, ``nc.run_sweep``, ``nc.load_sweep_config``,
@@ -49,6 +50,7 @@ _API = {
     "validate_fmu": ("nwmr_cosim.export.fmus", "validate"),
     "export_ssp": ("nwmr_cosim.export.ssp", "export_ssp"),
     "export_container": ("nwmr_cosim.export.container", "export_container"),
+    "cross_check": ("nwmr_cosim.sim.cross_check", "cross_check"),
     "FMUController": ("nwmr_cosim.fmi.controller", "FMUController"),
     "analyze": ("nwmr_cosim.analysis.pipeline", "analyze"),
     "inner_loop": ("nwmr_cosim.analysis.loops", "inner_loop"),

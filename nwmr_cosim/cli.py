@@ -76,6 +76,13 @@ def _export_container(a):
     return 0
 
 
+def _cross_check(a):
+    print(run_stoppable(_lib("nwmr_cosim.sim.cross_check").cross_check, a.output, a.experiment,
+                        a.controller, fmi_versions=a.fmi_version or (2, 3), platforms=a.platforms,
+                        **({} if a.duration is None else {"duration": a.duration})))
+    return 0
+
+
 def _analyze(a):
     for path in _lib("nwmr_cosim.analysis.pipeline").write_analysis(a.output):
         print(path)
@@ -127,6 +134,7 @@ def _claims(a):
 _COMMANDS = {"build-fmu": _build_fmu, "paper": _paper, "run": _run,
              "export-controller": _export_controller, "export-reference": _export_reference,
              "export-ssp": _export_ssp, "export-container": _export_container,
+             "cross-check": _cross_check,
              "analyze": _analyze, "sweep": _sweep, "claims": _claims}
 
 
@@ -247,6 +255,19 @@ def build_parser():
                    help="--container native: gauss-seidel (default, equals `run`) or jacobi (one "
                         "step of delay, equals the SSP masters)")
     _add_export_args(s, 3, what="of the FMU (and of the FMUs inside an fmpy container)")
+
+    s = sub.add_parser("cross-check", help="the native FMUs in the FMI cross-check repository's layout")
+    s.add_argument("-o", "--output", required=True, help="repository folder to create (fmus/... inside)")
+    s.add_argument("--experiment", default="offset",
+                   help="the run the references come from: offset, load, disturbance or a TOML file "
+                        "(default: offset)")
+    s.add_argument("--controller", default="AFNTSMDC", help="controller (default: AFNTSMDC)")
+    s.add_argument("--duration", type=duration_arg, default=None,
+                   help="run length in s (default: 9.99, 1000 samples; at most the experiment's; "
+                        "fmpy steps a run of more than 1000 samples at twice the period)")
+    s.add_argument("--fmi-version", type=int, choices=(2, 3), action="append", default=None,
+                   help="FMI version (repeatable; default: 2 and 3)")
+    _add_platforms_arg(s)
 
     s = sub.add_parser("analyze", help="linearised PI inner-loop analysis with python-control")
     s.add_argument("-o", "--output", default="out/analysis", help="output directory (default: out/analysis)")

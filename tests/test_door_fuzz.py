@@ -106,6 +106,9 @@ TARGETS = {
     "export_container": {p: (lambda v, p=p: nc.export_container(**{"output": "c.fmu", p: v}))
                          for p in ("scenario", "output", "controller", "fmi_version", "backend",
                                    "container", "coupling")},
+    "cross_check": {p: (lambda v, p=p: nc.cross_check(**{"output": "xc", p: v}))
+                    for p in ("output", "experiment", "controller", "fmi_versions", "platforms",
+                              "duration")},
     "FMUController": {"path": lambda v: nc.FMUController(v)},
     "analyze": {p: (lambda v, p=p: nc.analyze(**{p: v})) for p in (
         "actuator_lag", "sweep_factors", "sweep_refine", "validate", "fmu")},
@@ -160,6 +163,7 @@ def stubbed(tmp_path_factory):
     import nwmr_cosim.montecarlo.execute as execute
     import nwmr_cosim.montecarlo.sweep as msweep
     import nwmr_cosim.paper.study as study
+    import nwmr_cosim.sim.cross_check as xcheck
     import nwmr_cosim.sim.runner as runner
     mp = pytest.MonkeyPatch()
     for mod, name in [(runner, "run_one"), (runner, "run_controller"), (study, "_run_into"),
@@ -168,7 +172,8 @@ def stubbed(tmp_path_factory):
                       (fmus.pythonfmu, "build"), (ssp, "loop_fmus"),
                       (container, "export_closed_loop"), (container, "export_fmpy_container"),
                       (pipeline, "PlantME"), (pipeline, "analyze"), (loops, "plant_models"),
-                      (msweep, "run_sweep"), (execute, "_run_sweep"), (cmap, "run_claims")]:
+                      (msweep, "run_sweep"), (execute, "_run_sweep"), (cmap, "run_claims"),
+                      (xcheck, "project_signals")]:
         mp.setattr(mod, name, _accepted)
     d = tmp_path_factory.mktemp("fuzz")
     mp.chdir(d)

@@ -20,7 +20,7 @@ import fmu_build.build
 from fmu_build.build import BuildError, PlatformError, build_all, build_fmu, platform_key, resolve_platforms
 
 from ..core import args
-from ..core.errors import EnvironmentFailure, UserError
+from ..core.errors import EnvironmentFailure, UserError, UserTypeError, arg
 
 FMI_VERSIONS = (2, 3)
 
@@ -61,6 +61,11 @@ def check_platforms(platforms):
     EnvironmentFailure
         A named platform whose compiler is not installed (one line naming its Debian package).
     """
+    if platforms is not None and not isinstance(platforms, str) and not (
+            isinstance(platforms, (list, tuple, set, frozenset))
+            and all(isinstance(p, str) for p in platforms)):
+        raise UserTypeError(f"{arg('platforms')} = {platforms!r} is not a list of names; allowed: "
+                            "x86_64-linux, x86_64-windows, aarch64-linux or 'host'")
     try:
         return resolve_platforms(platforms)
     except PlatformError as exc:
