@@ -45,7 +45,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from ..core import args
-from ..core.errors import UserError
+from ..core.errors import UserError, given
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
@@ -57,8 +57,10 @@ from ..montecarlo import execute as sweep_exec
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
+    client_lost,
     completed,
     probe_scheduler,
+    scheduler_loss_is_failure,
     study_options,
 )
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
@@ -142,21 +144,25 @@ def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
-    check_workers(client, fmu, mine, limit, "claims")
-    futs = {client.submit(checked_call, fmu, mine, _claims_task, j, key=f"nwmr-claims-{j['key']}",
-                          pure=False, retries=1): j
-            for j in todo}
+    with scheduler_loss_is_failure(client, "claims"):
+        check_workers(client, fmu, mine, limit, "claims")
+        futs = {client.submit(checked_call, fmu, mine, _claims_task, j,
+                              key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
+                for j in todo}
     try:
-        for fut in completed(client, as_completed(list(futs)), limit, "claims"):
-            job = futs[fut]
-            try:
-                rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
-                rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
-            if "lost" not in rec:
-                check_result("claims", rec, mine)   # a refused worker stops the map here
-            fut.release()
-            yield job, rec
+        with scheduler_loss_is_failure(client, "claims"):
+            for fut in completed(client, as_completed(list(futs)), limit, "claims"):
+                job = futs[fut]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
+                    if client_lost(client):
+                        raise             # the scheduler, not a worker: the whole call stops
+                    rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+                if "lost" not in rec:
+                    check_result("claims", rec, mine)   # a refused worker stops the map here
+                fut.release()
+                yield job, rec
     finally:                          # an exception on its way out: no more work for the workers
         cancel_quietly(client, list(futs))
 
@@ -197,7 +203,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
     wanted = {j["key"] for j in jobs}
     store = _Store(out / STORE_NAME)
     if store.path.exists() and not resume:
-        raise UserError(f"'{store.path}' already exists; pass --resume to continue that "
+        raise UserError(f"'{store.path}' already exists; pass {given('resume')} to continue that "
                         "claims map, or choose another output directory")
     tag = digest(identity(jobs[0]["fmu"] if jobs else None))
     have = store.load(provenance=tag, expected={j["key"]: j for j in jobs}) \

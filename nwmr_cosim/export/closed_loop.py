@@ -25,12 +25,13 @@ from types import SimpleNamespace
 from fmu_build.build import BuildError
 from fmu_build.loop_fmu import ClosedLoopModel, build_closed_loop_fmu
 
+from ..core.errors import given
 from ..core.errors import EnvironmentFailure, UserError
 from ..fmi.plant import check_platforms
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import CONTROLLER_NAMES, run_gains, scenario_argument
 from . import codegen
-from .outfile import output_file, prepare_parent
+from .outfile import output_file, prepare_parent, write_failure
 from .interfaces import disturbance_config, reference_config
 
 __all__ = ["COUPLINGS", "supports", "loop_model", "loop_values", "source_values", "noisy",
@@ -197,10 +198,10 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
     if noisy(sc):
         raise UserError(f"scenario {sc.name!r} has sensor noise, which the closed-loop FMU does not "
                         "generate; allowed: noise_pos = noise_phi = noise_v = noise_omega = 0 (or "
-                        "export-container --container fmpy)")
+                        f"{given('container', 'fmpy')})")
     if sc.fmu_path:
         raise UserError(f"scenario {sc.name!r} uses the plant FMU {sc.fmu_path!r}; the closed-loop FMU "
-                        "compiles the bundled plant in (use export-container --container fmpy)")
+                        f"compiles the bundled plant in (use {given('container', 'fmpy')})")
     output = output_file(output, ".fmu", f"{sc.name}.fmu")     # the check of every export
     model = loop_model(sc, controller, coupling)
     prepare_parent(output)
@@ -210,4 +211,4 @@ def export_closed_loop(scenario="offset", output=None, controller="AFNTSMDC", fm
         first = (str(exc).splitlines() or [""])[0]
         raise EnvironmentFailure(f"building {model.model_identifier} failed: {first}") from None
     except OSError as exc:
-        raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
+        raise write_failure(exc, output) from None
