@@ -243,15 +243,17 @@ def _differs(mine, theirs):
     if not isinstance(theirs, dict):
         return "it cannot report its code: an nwmr-cosim without code digests"
     parts = []
+    changed = str(theirs.get("code")).startswith(CHANGED)
     if theirs.get("version") != mine["version"]:
         parts.append(f"version {theirs.get('version')} (here {mine['version']})")
-    if str(theirs.get("code")).startswith(CHANGED):
-        parts.append("sources changed on disk after it started")
-    elif theirs.get("code") != mine["code"]:
+    if theirs.get("code") != mine["code"] and not changed:
         parts.append(f"sources {str(theirs.get('code'))[:12]} (here {mine['code'][:12]})")
     if theirs.get("plant") != mine["plant"]:
         parts.append(f"plant {str(theirs.get('plant'))[:24]} (here {mine['plant'][:24]})")
-    return "its " + ", ".join(parts or ["identity"]) + " differ"
+    text = "its " + ", ".join(parts) + " differ" if parts or not changed else ""
+    if changed:     # its loaded modules are not the files on disk: restart it
+        text = "its sources changed on disk after it started" + (f"; {text}" if text else "")
+    return text or "its identity differs"
 
 
 def refusal(what, worker, mine, theirs):
