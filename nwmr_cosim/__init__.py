@@ -51,6 +51,7 @@ _API = {
     "export_container": ("nwmr_cosim.export.container", "export_container"),
     "FMUController": ("nwmr_cosim.fmi.controller", "FMUController"),
     "analyze": ("nwmr_cosim.analysis.pipeline", "analyze"),
+    "AnalysisResult": ("nwmr_cosim.analysis.pipeline", "AnalysisResult"),
     "inner_loop": ("nwmr_cosim.analysis.loops", "inner_loop"),
     "cascade_loop": ("nwmr_cosim.analysis.loops", "cascade_loop"),
     "loop_margins": ("nwmr_cosim.analysis.loops", "loop_margins"),

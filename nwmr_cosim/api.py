@@ -16,16 +16,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from .core.errors import UserError
-from .core.frames import require_pandas
+from .core.frames import control_plot, require_pandas
 from .scenario.scenario import Scenario, load_scenario
 from .sim import runner
 from .sim.master import RunResult
 from .sim.scoring import build_metrics
 
-__all__ = ["run", "Results", "RunResult", "control_plot"]
+__all__ = ["run", "Results", "RunResult"]
 
 
 @dataclass(repr=False)
@@ -111,17 +109,6 @@ class Results:
             fig = figures.inputs_figure(self.runs, f"{name}: wheel torque commands", whole,
                                         figures.zoom_window(self.scenario, whole))
         return control_plot(fig)
-
-
-def control_plot(fig):
-    """A matplotlib figure as a ``control.ControlPlot`` (axes in a 1 x n array)."""
-    import control as ct  # only with a figure: control costs ~0.5 s
-    axes = np.empty((1, len(fig.axes)), dtype=object)
-    lines = np.empty_like(axes)
-    for i, ax in enumerate(fig.axes):
-        axes[0, i] = ax
-        lines[0, i] = list(ax.get_lines())
-    return ct.ControlPlot(lines, axes, fig)
 
 
 def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, backend="python"):

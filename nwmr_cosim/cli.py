@@ -90,10 +90,10 @@ def _sweep(a):
     if a.scheduler and a.workers:
         print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
               file=sys.stderr)
-    cfg, outcome = _lib("nwmr_cosim.montecarlo.sweep").sweep(
+    outcome = _lib("nwmr_cosim.montecarlo.sweep").sweep(
         a.config, a.output, samples=a.samples, workers=a.workers, scheduler=a.scheduler,
         resume=a.resume, connect_timeout=a.connect_timeout, backend=a.backend, tls=_tls(a))
-    s = outcome.summary
+    s, cfg = outcome.summary, outcome.config
     print(f"{'controller':<10s} {'runs':>5s} {'failed':>6s} {'y_e_rms median/p95/worst [cm]':>32s}")
     for c in cfg.controllers:
         b = s["per_controller"][c]

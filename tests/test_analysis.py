@@ -240,7 +240,7 @@ def test_cli_writes_results(tmp_path, monkeypatch):
     """The CLI writes analysis.json (finite numbers / null only), analysis.md and the PNGs;
     a reduced sweep and no co-simulation keep it short."""
     real = an.analyze
-    monkeypatch.setattr(an.report, "analyze", lambda: real(sweep_factors=[0.1, 1.0, 20.0], sweep_refine=2,
+    monkeypatch.setattr(an.pipeline, "analyze", lambda: real(sweep_factors=[0.1, 1.0, 20.0], sweep_refine=2,
                                                     validate=False))
     assert an.write_analysis(str(tmp_path))
     res = json.loads((tmp_path / "analysis.json").read_text())

@@ -71,10 +71,10 @@ from .nonlinear import (
                      nonlinear_velocity_step,
 )
 from .loops import cascade_loop, inner_loop, loop_margins
-from .pipeline import LOOP_VARIANTS, analyze, markdown, write_analysis, write_plots
+from .pipeline import LOOP_VARIANTS, AnalysisResult, analyze, markdown, write_analysis, write_plots
 
 __all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "pi_loop", "InnerLoop",
            "inner_loop", "cascade_loop", "loop_margins",
            "loop_metrics", "margins", "bandwidth", "stability_sweep", "outer_gain", "cascade",
            "Cascade", "cascade_metrics", "cosimulate", "nonlinear_velocity_step",
-           "nonlinear_circle_decay", "fit_decay_rate", "analyze", "write_analysis"]
+           "nonlinear_circle_decay", "fit_decay_rate", "analyze", "AnalysisResult", "write_analysis"]

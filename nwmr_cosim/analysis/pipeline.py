@@ -1,22 +1,27 @@
 """The whole analysis (``nwmr-cosim analyze``): runs the linear models and the nonlinear
-checks, writes analysis.json, analysis.md and the figures."""
+checks into an ``AnalysisResult``, writes analysis.json, analysis.md and the figures
+(drawn by ``analysis.loop_figures``)."""
 
 from __future__ import annotations
 
+import copy
 import math
+from dataclasses import dataclass
 
-import control as ct
 import numpy as np
 
 from ..controllers.ckc import CKC
 from ..controllers.pi import PIVelocityLoop
 from ..controllers.rsmkc import RSMKC
+from ..core.errors import UserError
+from ..core.frames import require_pandas
 from ..core.io import (
     atomic_savefig,
     atomic_write_json,
     atomic_write_text,
     ensure_output_dir,
 )
+from .loop_figures import FIGURES, KINDS
 from .cascade import cascade, cascade_metrics
 from .linear import (
     CASES,
@@ -51,7 +56,8 @@ LOOP_VARIANTS = {
 
 
 def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=True, fmu=None):
-    """Run the whole analysis; return (results dict for analysis.json, objects dict).
+    """Run the whole analysis: the plant linearisations, the PI inner loops, the mass /
+    inertia sweep, the cascades and (``validate``) the nonlinear co-simulation checks.
 
     Parameters
     ----------
@@ -68,10 +74,18 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
 
     Returns
     -------
-    (dict, dict)
-        (results, objects): results holds only JSON-able numbers (units as the functions
-        that make them: ``loop_metrics``, ``cascade_metrics``, ...); objects holds the
-        python-control systems (plants, loops, cascades) keyed like results.
+    AnalysisResult
+        The numbers of analysis.json (``to_dict()``), the loops and cascades as
+        python-control systems, ``margins()``, ``to_pandas()`` and ``plot()``.
+
+    Examples
+    --------
+    >>> import nwmr_cosim as nc
+    >>> a = nc.analyze(sweep_factors=[0.5, 2.0], sweep_refine=1, validate=False)
+    >>> a
+    AnalysisResult(2 cases x 2 trims x 4 loop models; sampled nominal circle: PM v 67.0 deg, omega ... deg)
+    >>> round(a.margins("v")["pm_deg"], 1), a.to_dict()["schema"]
+    (67.0, 1)
     """
     pi = PIVelocityLoop()
     res = {"schema": 1,
@@ -143,137 +157,173 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
                                                      "measured_omega", "measured_loglinear",
                                                      "rel_error", "window", "offset")}}
         obj["validation"] = {"velocity_step_v": st, "velocity_step_omega": st2, "ckc_circle_decay": dec}
-    return res, obj
+    return AnalysisResult(res, obj["plant"], obj["inner_loop"], obj["cascade"], obj.get("validation"))
 
 
-def _fig(title=None):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    plt.close("all")
-    return plt
+@dataclass(repr=False)
+class AnalysisResult:
+    """The whole analysis of ``nc.analyze()``: numbers, python-control systems, figures.
+
+    Attributes
+    ----------
+    data : dict
+        Every number, JSON-able (what analysis.json holds; see ``to_dict``).
+    plants : dict
+        {case: {trim: ``plant_models`` dict}}: the FMU's trim and linearisation (``"full"``,
+        ``"velocity"``: control.StateSpace).
+    inner_loops : dict
+        {case: {trim: {model: InnerLoop}}}, model "continuous", "sampled", "sampled_delay",
+        "sampled_lag" (InnerLoop: G, K, L, S, T as control.StateSpace, ``channels``).
+    cascades : dict
+        {case: {"CKC" | "RSMKC_sat": {"continuous" | "sampled": Cascade}}}.
+    validation : dict or None
+        The nonlinear co-simulation checks' time series (None: ``validate=False``).
+    """
+    data: dict
+    plants: dict
+    inner_loops: dict
+    cascades: dict
+    validation: dict | None = None
+
+    def __repr__(self):
+        L = self.data["inner_loop"]
+        n_models = len(next(iter(next(iter(L.values())).values())))
+        ch = L["nominal"]["circle"]["sampled"]["channels"]
+        pm = ", ".join(f"{c} {_f(m['pm_deg'], '{:.1f}')} deg" for c, m in ch.items())
+        return (f"AnalysisResult({len(L)} cases x {len(L['nominal'])} trims x {n_models} loop models; "
+                f"sampled nominal circle: PM {pm})")
+
+    def to_dict(self):
+        """What analysis.json holds (a deep copy; ``write_analysis`` adds the figure list).
+
+        Returns
+        -------
+        dict
+            JSON-able numbers and None only (units as ``loop_metrics``, ``cascade_metrics``).
+        """
+        return copy.deepcopy(self.data)
+
+    def _pick(self, name, value, allowed):
+        if value not in allowed:
+            raise UserError(f"{name} = {value!r} is unknown; allowed: {', '.join(map(str, allowed))}")
+        return value
+
+    def loop(self, channel="v", case="nominal", trim="circle", model="sampled", closed=False):
+        """One inner loop as a python-control system.
+
+        Parameters
+        ----------
+        channel : {"v", "omega"} or None
+            A channel's loop-at-a-time transfer (SISO) or the MIMO loop (None).
+        case : {"nominal", "payload"}
+        trim : {"circle", "straight"}
+        model : {"continuous", "sampled", "sampled_delay", "sampled_lag"}
+        closed : bool
+            The closed loop T instead of the loop transfer L.
+
+        Returns
+        -------
+        control.StateSpace
+        """
+        lp = self.inner_loops[self._pick("case", case, self.inner_loops)]
+        lp = lp[self._pick("trim", trim, lp)]
+        lp = lp[self._pick("model", model, lp)]
+        if channel is None:
+            return lp.T if closed else lp.L
+        i = ("v", "omega").index(self._pick("channel", channel, ("v", "omega")))
+        return lp.T[i, i] if closed else lp.channels[channel]
+
+    def margins(self, channel="v", case="nominal", trim="circle", model="sampled"):
+        """Margins and bandwidth of one channel (the numbers of analysis.json).
+
+        Returns
+        -------
+        dict
+            pm_deg, w_gc, gm, gm_db, w_pc, gm_lower, gm_lower_db, w_pc_lower, delay_margin_s,
+            ms, bandwidth (rad/s, of the closed loop T_ii), step (control.step_info); floats
+            or None (see ``loop_margins``).
+        """
+        L = self.data["inner_loop"]
+        d = L[self._pick("case", case, L)]
+        d = d[self._pick("trim", trim, d)]
+        d = d[self._pick("model", model, d)]
+        return copy.deepcopy(d["channels"][self._pick("channel", channel, ("v", "omega"))])
+
+    def to_pandas(self):
+        """The inner loops' margins and bandwidths as one long DataFrame.
+
+        Returns
+        -------
+        pandas.DataFrame
+            One row per (case, trim, model, channel), columns pm_deg, w_gc (rad/s), gm,
+            gm_db, w_pc, gm_lower, gm_lower_db, w_pc_lower, delay_margin_s (s), ms,
+            bandwidth (rad/s), settling_time_s, overshoot_pct, stable.
+        """
+        pd = require_pandas("AnalysisResult.to_pandas")
+        rows = []
+        for case, by_trim in self.data["inner_loop"].items():
+            for trim_, by_model in by_trim.items():
+                for model, m in by_model.items():
+                    for ch, c in m["channels"].items():
+                        st = c.get("step") or {}
+                        rows.append({"case": case, "trim": trim_, "model": model, "channel": ch,
+                                     **{k: v for k, v in c.items() if k != "step"},
+                                     "settling_time_s": st.get("SettlingTime"),
+                                     "overshoot_pct": st.get("Overshoot"), "stable": m["stable"]})
+        return pd.DataFrame(rows)
+
+    def plot(self, kind="bode", **kwargs):
+        """One of the analysis figures.
+
+        Parameters
+        ----------
+        kind : {"bode", "nyquist", "singular_values", "step", "sweep", "cascade_decay"}
+            bode: the loop transfers of ``channel`` ("v" or "omega") with crossover and margins
+            marked; nyquist (``zoom=True``: near -1); singular_values of ``case``'s MIMO loop;
+            step: the closed-loop steps; sweep: the mass / inertia sweep; cascade_decay: CKC's
+            decay against the cascade (needs ``validate=True``).
+        **kwargs
+            The kind's options (``analysis.loop_figures``).
+
+        Returns
+        -------
+        control.ControlPlot
+        """
+        draw = KINDS.get(kind)
+        if draw is None:
+            raise UserError(f"kind = {kind!r} is unknown; allowed: {', '.join(KINDS)}")
+        cp = draw(self, **kwargs)
+        if cp is None:
+            raise UserError(f"kind = {kind!r} needs the co-simulation checks: nc.analyze(validate=True)")
+        return cp
 
 
-def write_plots(out, res, obj):
-    """Bode, Nyquist, singular-value, step, sweep and cascade-decay PNGs (atomic writes).
+def write_plots(out, result):
+    """The analysis figures as PNGs (``FIGURES``; atomic writes).
 
     Parameters
     ----------
     out : pathlib.Path
         Output directory.
-    res, obj : dict
-        The two dicts of ``analyze``.
+    result : AnalysisResult
 
     Returns
     -------
     list of str
         File names written.
     """
+    import matplotlib
+    matplotlib.use("Agg")          # files only: no display
+    import matplotlib.pyplot as plt
     files = []
-    loops = obj["inner_loop"]
-
-    def save(fig, name):
-        fig.tight_layout()
-        atomic_savefig(fig, out / name, dpi=110)
+    for name, (kind, kw) in FIGURES.items():
+        cp = KINDS[kind](result, **kw)
+        if cp is None:             # no validation: no decay figure
+            continue
+        cp.figure.tight_layout()
+        atomic_savefig(cp.figure, out / name, dpi=110)
+        plt.close(cp.figure)
         files.append(name)
-
-    T = res["settings"]["period_s"]
-    wn = math.pi / T
-    w = np.logspace(-1, math.log10(wn * 0.999), 400)
-    # Bode: loop-at-a-time transfers, circle, nominal/payload, continuous/sampled
-    for ch in ("v", "omega"):
-        plt = _fig()
-        systems, labels = [], []
-        for case in CASES:
-            for var in ("continuous", "sampled", "sampled_delay"):
-                systems.append(loops[case]["circle"][var].channels[ch])
-                labels.append(f"{case} {var}")
-        cp = ct.bode_plot(systems, omega=w, label=labels, display_margins=False,
-                          title=f"Loop transfer L_{ch} (channel {ch} broken, other closed), circle")
-        cp.figure.set_size_inches(8, 6)
-        save(cp.figure, f"bode_L_{ch}.png")
-    # Nyquist of the sampled loops
-    plt = _fig()
-    systems = [loops[c]["circle"]["sampled"].channels[ch] for c in CASES for ch in ("v", "omega")]
-    labels = [f"{c} L_{ch}" for c in CASES for ch in ("v", "omega")]
-    cp = ct.nyquist_plot(systems, label=labels, title="Nyquist, sampled PI loops at the circle")
-    cp.figure.set_size_inches(7, 6)
-    save(cp.figure, "nyquist_sampled.png")
-    # the same, zoomed on the critical point, with the unit circle (Ms and PM read off here)
-    plt = _fig()
-    cp = ct.nyquist_plot(systems, label=labels, title="Nyquist near -1, sampled PI loops")
-    ax = cp.axes[0, 0]
-    th = np.linspace(0, 2 * math.pi, 200)
-    ax.plot([-1.0], [0.0], "r+")
-    ax.plot(np.cos(th), np.sin(th), "k:", lw=0.8)
-    ax.set_xlim(-3, 1)
-    ax.set_ylim(-2, 2)
-    ax.set_aspect("equal")
-    cp.figure.set_size_inches(7, 6)
-    save(cp.figure, "nyquist_sampled_zoom.png")
-    # singular values
-    for case in CASES:
-        plt = _fig()
-        lp = loops[case]["circle"]["sampled"]
-        cp = ct.singular_values_plot([lp.L, lp.S, lp.T], omega=w, label=["L = G K", "S", "T"],
-                                     title=f"Singular values, sampled MIMO loop, {case}, circle")
-        cp.figure.set_size_inches(8, 5)
-        save(cp.figure, f"singular_values_{case}.png")
-    # step responses: linear closed loop T_ii, and the nonlinear co-simulation check
-    plt = _fig()
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-    for i, ch in enumerate(("v", "omega")):
-        ax = axs[i]
-        for case in CASES:
-            for var, ls in (("continuous", "-"), ("sampled", "--"), ("sampled_delay", ":")):
-                lp = loops[case]["circle"][var]
-                tt = np.arange(0, 1.0 + T / 2, T) if lp.sampled else np.linspace(0, 1.0, 1001)
-                r = ct.step_response(lp.T[i, i], tt)
-                ax.plot(r.time, np.asarray(r.outputs).ravel(), ls, label=f"{case} {var}",
-                        drawstyle="steps-post" if lp.sampled else "default")
-        val = obj.get("validation", {}).get(f"velocity_step_{ch}")
-        if val is not None:
-            stp = val["step"][i]
-            ax.plot(val["t"], val[f"{ch}_nl"] / stp, "k.", ms=3, label="FMU co-sim (nominal)")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel(f"{ch} / {ch}_d step")
-        ax.set_title(f"Closed-loop step, channel {ch}")
-        ax.grid(True)
-        ax.legend(fontsize=7)
-    save(fig, "step_inner.png")
-    # sweep
-    plt = _fig()
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-    for i, which in enumerate(("mass", "inertia")):
-        ax = axs[i]
-        for var in ("continuous", "sampled"):
-            g = res["sweep"][var][which]["grid"]
-            f = [r[0] for r in g]
-            pm = [r[2] if r[1] and r[2] is not None else np.nan for r in g]
-            ax.semilogx(f, pm, "o-", ms=3, label=var)
-        ax.axhline(res["sweep"]["sampled"]["pm_min_deg"], color="r", lw=0.8)
-        ax.set_xlabel(f"{which} factor (plant / controller nominal)")
-        ax.set_ylabel("min phase margin (deg); gaps: unstable")
-        ax.grid(True, which="both")
-        ax.legend()
-    save(fig, "sweep_pm.png")
-    # cascade decay
-    dec = obj.get("validation", {}).get("ckc_circle_decay")
-    if dec is not None:
-        plt = _fig()
-        fig, ax = plt.subplots(figsize=(7, 4))
-        ax.semilogy(dec["t"], dec["e_norm"], label="FMU co-sim ||p_e||")
-        t0 = dec["window"][0]
-        k0 = int(np.searchsorted(dec["t"], t0))
-        ax.semilogy(dec["t"], dec["e_norm"][k0] * np.exp(-dec["predicted"] * (dec["t"] - dec["t"][k0])),
-                    "--", label=f"exp(-{dec['predicted']:.3f} t), slowest cascade eigenvalue")
-        ax.axvspan(*dec["window"], color="0.9", label="fit window")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("||p_e|| (m, rad)")
-        ax.set_title("CKC on the circle from a 1 mm offset")
-        ax.grid(True, which="both")
-        ax.legend(fontsize=8)
-        save(fig, "cascade_decay.png")
     return files
 
 
@@ -431,8 +481,9 @@ def write_analysis(output="out/analysis"):
         written raises UserError (one line).
     """
     out = ensure_output_dir(output)
-    res, obj = analyze()
-    res["figures"] = write_plots(out, res, obj)
+    result = analyze()
+    res = result.to_dict()
+    res["figures"] = write_plots(out, result)
     atomic_write_json(out / "analysis.json", res)
     atomic_write_text(out / "analysis.md", markdown(res))
     return [out / "analysis.json", out / "analysis.md"] + [out / f for f in res["figures"]]

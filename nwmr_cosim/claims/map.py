@@ -45,6 +45,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from ..core.errors import UserError
+from ..core.frames import control_plot, require_pandas
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
@@ -65,6 +66,7 @@ from .defaults import (
     SENSING,
     STORE_NAME,
 )
+from .heatmaps import claim_heatmap
 from .verdicts import claims_document, evaluate_grid, metrics_document
 from .grid import ClaimsGrid, band_key, grid_jobs
 from .run_records import RECORD_SCHEMA as _RECORD_SCHEMA
@@ -251,14 +253,73 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
 # =============================================================================================
 # driver and CLI
 
-@dataclass
+@dataclass(repr=False)
 class ClaimsOutcome:
+    """What a claims map did and found (``to_pandas()``, ``plot()``).
+
+    Attributes
+    ----------
+    outdir : pathlib.Path
+    files : list of pathlib.Path
+        Files written.
+    document : dict
+        claims.json's content.
+    points : list of dict
+        Per grid point its metrics and claims (``verdicts.evaluate_grid``).
+    lost : list
+        Runs lost to worker errors (an incomplete map; run again with resume).
+    info : dict
+        runs, elapsed_s, executor of this call.
+    grid : ClaimsGrid or None
+        The grid that ran.
+    """
     outdir: Path
     files: list
     document: dict               # claims.json
     points: list                 # evaluate_grid's
     lost: list
     info: dict = field(default_factory=dict)
+    grid: object = None
+
+    def __repr__(self):
+        return (f"ClaimsOutcome({str(self.outdir)!r}: {len(self.points)} grid points, "
+                f"{len(self.points[0]['claims']) if self.points else 0} claims, {len(self.lost)} runs lost)")
+
+    def to_pandas(self):
+        """The verdicts as one long DataFrame: one row per (grid point, claim).
+
+        Returns
+        -------
+        pandas.DataFrame
+            Columns period_s, varrho, sensing, claim_id, claim, unit, holds (True / False /
+            None: not evaluated), verdict, margin (the claim's unit, SI: AFNTSMDC's lead over
+            the best other controller, > 0 when it leads), complete; the paper's reading at
+            band factor 1, as claims.md's main tables.
+        """
+        pd = require_pandas("ClaimsOutcome.to_pandas")
+        rows = [{"period_s": pt["period"], "varrho": pt["varrho"], "sensing": pt["sensing"],
+                 "claim_id": cl["id"], "claim": cl["claim"], "unit": cl["unit"],
+                 "holds": cl["sim_holds"], "verdict": cl["sim_verdict"], "margin": cl["sim_margin"],
+                 "complete": pt["complete"]}
+                for pt in self.points for cl in pt["claims"]]
+        return pd.DataFrame(rows)
+
+    def plot(self, claim=1):
+        """The heat map of one claim over period x varrho, one panel per sensing.
+
+        Parameters
+        ----------
+        claim : int
+            The claim's id (1 ..), as in claims.md.
+
+        Returns
+        -------
+        control.ControlPlot
+        """
+        ids = [cl["id"] for cl in self.points[0]["claims"]] if self.points else []
+        if isinstance(claim, bool) or claim not in ids:
+            raise UserError(f"claim = {claim!r} is unknown; allowed: {', '.join(map(str, ids)) or 'none'}")
+        return control_plot(claim_heatmap(self.grid, self.points, ids.index(claim)))
 
 
 def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progress=True,
@@ -307,7 +368,7 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
             name = getattr(exc, "filename", None)
             raise write_failure(out / Path(name).name if name else out, exc) from None
         files = [out / Path(f).name for f in files]
-    return ClaimsOutcome(Path(outdir), files, doc, points, lost, info)
+    return ClaimsOutcome(Path(outdir), files, doc, points, lost, info, grid)
 
 
 def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, workers=None,

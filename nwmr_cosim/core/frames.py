@@ -1,9 +1,12 @@
-"""pandas for the result objects' ``to_pandas()``: an optional dependency, imported on first
-use, so runs, workers and the FMUs that ship parts of the package never pay for it."""
+"""What the result objects' ``to_pandas()`` and ``plot()`` share: pandas (an optional
+dependency, imported on first use, so runs, workers and the FMUs that ship parts of the package
+never pay for it) and a matplotlib figure as python-control's ``ControlPlot``."""
 
 from __future__ import annotations
 
-__all__ = ["require_pandas"]
+import numpy as np
+
+__all__ = ["require_pandas", "control_plot"]
 
 
 def require_pandas(what):
@@ -35,3 +38,36 @@ def require_pandas(what):
         raise ImportError(f"{what}() needs pandas, which is not installed: "
                           "pip install pandas (or pip install nwmr-cosim[pandas])") from None
     return pandas
+
+
+def control_plot(fig):
+    """A matplotlib figure as a ``control.ControlPlot``, what python-control's plots return.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+
+    Returns
+    -------
+    control.ControlPlot
+        ``.figure``, ``.axes`` (a 1 x n array of the figure's axes), ``.lines`` (per axes, the
+        list of its lines).
+
+    Examples
+    --------
+    >>> import matplotlib
+    >>> matplotlib.use("Agg")
+    >>> import matplotlib.pyplot as plt
+    >>> fig, axs = plt.subplots(1, 2)
+    >>> _ = axs[0].plot([0, 1], [1, 2])
+    >>> cp = control_plot(fig)
+    >>> cp.axes.shape, len(cp.lines[0, 0]), len(cp.lines[0, 1])
+    ((1, 2), 1, 0)
+    """
+    import control as ct  # only with a figure: control costs ~0.5 s to import
+    axes = np.empty((1, len(fig.axes)), dtype=object)
+    lines = np.empty_like(axes)
+    for i, ax in enumerate(fig.axes):
+        axes[0, i] = ax
+        lines[0, i] = list(ax.get_lines())
+    return ct.ControlPlot(lines, axes, fig)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError
+from ..core.frames import control_plot, require_pandas
 from ..core.io import ensure_output_dir
 from ..core.outputs import STAGING_DIR, staged_outputs
 from ..core.signals import raise_if_interrupted
@@ -62,7 +63,7 @@ from .result_store import (
     sort_rows,
     write_failure,
 )
-from .summary import summarize, write_summary
+from .summary import distributions_figure, parameter_figure, summarize, write_summary
 
 __all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
            "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
@@ -317,9 +318,29 @@ class DaskDriver:
                 close_cluster(self.cluster)
 
 
-@dataclass
+@dataclass(repr=False)
 class SweepOutcome:
-    """What run_sweep did: files written, summary, this call's runs, lost samples, timing."""
+    """What a sweep did and found: files written, summary, this call's runs, lost samples,
+    timing, and its rows (``to_pandas()``, ``plot()``).
+
+    Attributes
+    ----------
+    outdir : pathlib.Path
+    files : list of pathlib.Path
+        Files written by this call.
+    summary : dict
+        summary.json's content ({} without a summary).
+    runs_this_call, failed_this_call : int
+    lost_samples : list of (int, str)
+        Samples lost to worker errors (run again with resume).
+    elapsed_s : float
+    workers : dict
+        pid -> {"samples", "fmu_loads"}.
+    config : SweepConfig or None
+        The sweep's configuration.
+    rows : list of dict or None
+        results.csv's rows, sorted (None: not read by this call; ``to_pandas`` reads the file).
+    """
     outdir: Path
     files: list
     summary: dict
@@ -328,6 +349,55 @@ class SweepOutcome:
     lost_samples: list
     elapsed_s: float
     workers: dict              # pid -> {"samples", "fmu_loads"}
+    config: object = None
+    rows: list | None = None
+
+    def __repr__(self):
+        n = self.summary.get("rows", "?") if self.summary else "?"
+        return (f"SweepOutcome({str(self.outdir)!r}: {n} runs recorded, {self.runs_this_call} this "
+                f"call, {len(self.lost_samples)} lost)")
+
+    def _rows(self):
+        if self.rows is None:
+            self.rows = sort_rows(self.config, read_results(self.outdir / RESULTS_FILE,
+                                                            cfg=self.config)[0])
+        return self.rows
+
+    def to_pandas(self):
+        """results.csv as a DataFrame: long, one row per (sample, controller) run.
+
+        Returns
+        -------
+        pandas.DataFrame
+            The columns of results.csv: sample, controller, the drawn parameters (SI units of
+            the results), status, fail_time, reason, wall_time and every metric (SI units;
+            NaN where a run failed or did not settle).
+        """
+        pd = require_pandas("SweepOutcome.to_pandas")
+        return pd.DataFrame(self._rows())
+
+    def plot(self, kind="distributions"):
+        """A figure of the sweep (those of summary.md).
+
+        Parameters
+        ----------
+        kind : {"distributions", "parameters"}
+            distributions: box plots of every metric per controller; parameters: the headline
+            metrics against the parameter that explains each best (needs drawn parameters).
+
+        Returns
+        -------
+        control.ControlPlot
+        """
+        if kind not in ("distributions", "parameters"):
+            raise UserError(f"kind = {kind!r} is unknown; allowed: distributions, parameters")
+        if kind == "distributions":
+            return control_plot(distributions_figure(self.config, self._rows()))
+        fig = parameter_figure(self.config, self.summary or summarize(self.config, self._rows()),
+                               self._rows())
+        if fig is None:
+            raise UserError("kind = 'parameters' needs drawn parameters; this sweep's config has none")
+        return control_plot(fig)
 
 
 def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=True,
@@ -503,7 +573,8 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             if name and Path(name).parent == out / STAGING_DIR:
                 name = out / Path(name).name          # the user's path, not the staging one
             raise write_failure(name or out, exc) from None
-    return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen)
+    return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen, cfg,
+                        complete if summary else None)
 
 
 def check_fmu(cfg):

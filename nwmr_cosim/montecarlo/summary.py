@@ -213,13 +213,21 @@ def write_summary(out, cfg, summ, rows, figures=True):
     return files + figs
 
 
-def _figures(out, cfg, summ, rows):
-    import matplotlib
-    matplotlib.use("Agg")
+def distributions_figure(cfg, rows):
+    """Box plots of every metric per controller over the runs with status ok.
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    rows : list of dict
+        results.csv's rows (``read_results``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
-    figs = []
     ctrls = cfg.controllers
-    # 1. distributions of every metric per controller ------------------------------------------
     ncol = 3
     nrow = int(math.ceil(len(METRICS) / ncol))
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 2.8 * nrow), squeeze=False)
@@ -240,42 +248,71 @@ def _figures(out, cfg, summ, rows):
         ax.axis("off")
     fig.suptitle(f"Metric distributions over {cfg.samples} samples (runs with status ok)")
     fig.subplots_adjust(left=0.05, right=0.98, bottom=0.04, top=0.94, wspace=0.25, hspace=0.45)
-    figs.append(atomic_savefig(fig, out / "metric_distributions.png", dpi=80))
-    plt.close(fig)
-    # 2. headline metrics against the parameter that explains them best ------------------------
-    if cfg.distributions:
-        fig, axes = plt.subplots(1, len(cfg.headline), figsize=(4.5 * len(cfg.headline), 3.8),
-                                 squeeze=False)
-        for ax, m in zip(axes.flat, cfg.headline):
-            ex = summ["explained_by"][m]
-            score = {}
-            for c, e in ex.items():
-                for k, v in e["all"].items():
-                    score.setdefault(k, []).append(abs(v["spearman"]))
-            if not score:
-                ax.set_title(f"{m}: no numeric parameter varies")
-                continue
-            best = max(score, key=lambda k: np.mean(score[k]))
-            unit = "cm" if METRIC_UNITS[m] == "m" else METRIC_UNITS[m]
-            f = 100.0 if METRIC_UNITS[m] == "m" else 1.0
-            for c in ctrls:
-                pts = [(r[best], _metric_value(r, m)) for r in rows
-                       if r["controller"] == c and r["status"] == "ok"
-                       and isinstance(r.get(best), (int, float)) and _metric_value(r, m) is not None
-                       and math.isfinite(_metric_value(r, m))]
-                if pts:
-                    xs, ys = zip(*pts)
-                    rho = ex.get(c, {}).get("all", {}).get(best, {}).get("spearman")
-                    lab = c + (f" (rho {rho:+.2f})" if rho is not None else "")
-                    ax.scatter(xs, [f * y for y in ys], s=10, alpha=0.7, label=lab)
-            su = summ["parameter_units_in_results"].get(best) or ""
-            ax.set_xlabel(f"{best} [{su}]" if su else best)
-            ax.set_ylabel(f"{m} [{unit}]")
-            ax.set_title(f"{m} vs {best}", fontsize=9)
-            ax.legend(fontsize=7)
-        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.14, top=0.92, wspace=0.3)
-        figs.append(atomic_savefig(fig, out / "metric_vs_parameter.png", dpi=90))
+    return fig
+
+
+def parameter_figure(cfg, summ, rows):
+    """The headline metrics against the parameter that explains them best (Spearman), or
+    None when the config draws no parameter.
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    summ : dict
+        summary.json's content (``summarize``).
+    rows : list of dict
+        results.csv's rows.
+
+    Returns
+    -------
+    matplotlib.figure.Figure or None
+    """
+    if not cfg.distributions:
+        return None
+    import matplotlib.pyplot as plt
+    ctrls = cfg.controllers
+    fig, axes = plt.subplots(1, len(cfg.headline), figsize=(4.5 * len(cfg.headline), 3.8),
+                             squeeze=False)
+    for ax, m in zip(axes.flat, cfg.headline):
+        ex = summ["explained_by"][m]
+        score = {}
+        for c, e in ex.items():
+            for k, v in e["all"].items():
+                score.setdefault(k, []).append(abs(v["spearman"]))
+        if not score:
+            ax.set_title(f"{m}: no numeric parameter varies")
+            continue
+        best = max(score, key=lambda k: np.mean(score[k]))
+        unit = "cm" if METRIC_UNITS[m] == "m" else METRIC_UNITS[m]
+        f = 100.0 if METRIC_UNITS[m] == "m" else 1.0
+        for c in ctrls:
+            pts = [(r[best], _metric_value(r, m)) for r in rows
+                   if r["controller"] == c and r["status"] == "ok"
+                   and isinstance(r.get(best), (int, float)) and _metric_value(r, m) is not None
+                   and math.isfinite(_metric_value(r, m))]
+            if pts:
+                xs, ys = zip(*pts)
+                rho = ex.get(c, {}).get("all", {}).get(best, {}).get("spearman")
+                lab = c + (f" (rho {rho:+.2f})" if rho is not None else "")
+                ax.scatter(xs, [f * y for y in ys], s=10, alpha=0.7, label=lab)
+        su = summ["parameter_units_in_results"].get(best) or ""
+        ax.set_xlabel(f"{best} [{su}]" if su else best)
+        ax.set_ylabel(f"{m} [{unit}]")
+        ax.set_title(f"{m} vs {best}", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.subplots_adjust(left=0.06, right=0.98, bottom=0.14, top=0.92, wspace=0.3)
+    return fig
+
+
+def _figures(out, cfg, summ, rows):
+    import matplotlib
+    matplotlib.use("Agg")          # files only: no display
+    import matplotlib.pyplot as plt
+    figs = []
+    for name, fig in (("metric_distributions.png", distributions_figure(cfg, rows)),
+                      ("metric_vs_parameter.png", parameter_figure(cfg, summ, rows))):
+        if fig is None:
+            continue
+        figs.append(atomic_savefig(fig, out / name, dpi=80 if name.startswith("metric_d") else 90))
         plt.close(fig)
     return figs
-
-

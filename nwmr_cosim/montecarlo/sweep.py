@@ -64,7 +64,9 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
 
     Returns
     -------
-    (SweepConfig, SweepOutcome)
+    SweepOutcome
+        Files written, the summary, the runs lost, ``config`` (the SweepConfig), the rows of
+        results.csv (``to_pandas()``: one row per (sample, controller) run) and ``plot()``.
         Bad input raises UserError; a machine failure EnvironmentFailure.
     """
     if samples is not None and samples < 1:
@@ -82,4 +84,4 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
     with sigterm_as_interrupt():
         outcome = run_sweep(cfg, output, workers=workers, scheduler=scheduler,
                             resume=bool(resume), connect_timeout=timeout, tls=tls)
-    return cfg, outcome
+    return outcome
