@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..controllers.ckc import CKC
+from ..core import args
 from ..controllers.pi import PIVelocityLoop
 from ..controllers.rsmkc import RSMKC
 from ..core.errors import UserError
@@ -87,6 +88,12 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
     >>> round(a.margins("v")["pm_deg"], 1), a.to_dict()["schema"]
     (67.0, 1)
     """
+    actuator_lag = args.real("actuator_lag", actuator_lag, 0.0, 10.0, unit="s")   # T_act's range
+    if sweep_factors is not None:
+        sweep_factors = args.reals("sweep_factors", sweep_factors, 0.0, 1e3, lo_open=True)
+    sweep_refine = args.integer("sweep_refine", sweep_refine, 0, 60)
+    validate = args.flag("validate", validate)
+    fmu = args.optional(args.path, "fmu", fmu, "a plant FMU file")
     pi = PIVelocityLoop()
     res = {"schema": 1,
            "settings": {"period_s": pi.period, "kP": pi.kP, "kI": pi.kI, "pi_output": pi.output,

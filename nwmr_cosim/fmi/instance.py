@@ -47,10 +47,12 @@ import os
 import shutil
 import threading
 import weakref
+import zipfile
 
 from fmpy import extract, fmi2, fmi3, read_model_description
 
 from ..core.errors import FMUError, UserError
+from ..core.io import check_regular_file
 from ..core.signals import pid_tempdir, remove_stale_tempdirs
 from . import log as fmi2_log
 
@@ -171,8 +173,9 @@ def read_description(path):
     path = str(path)
     if os.path.isdir(path):
         raise UserError(f"FMU '{path}' is a directory; give the .fmu file")
-    if not os.path.isfile(path):
-        raise UserError(f"FMU '{path}' does not exist")
+    check_regular_file(path, "FMU")     # /dev/zero is a character device, not missing
+    if not zipfile.is_zipfile(path):
+        raise UserError(f"FMU '{path}' cannot be read: not an FMU (not a zip archive)")
     try:
         return read_model_description(path)
     except Exception as exc:  # fmpy raises plain Exceptions for broken archives / XML
