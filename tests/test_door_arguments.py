@@ -30,6 +30,7 @@ NOT_CALLED = {
     "__version__", "BUILTINS", "CONTROLLERS",                    # data
     "UserError", "UserTypeError", "FMUError", "EnvironmentFailure",   # exception types
     "Results", "RunResult",       # made by nc.run, not by the user
+    "AnalysisResult",             # made by nc.analyze
 }
 
 
