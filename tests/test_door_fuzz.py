@@ -135,7 +135,7 @@ TARGETS = {
 }
 
 NOT_CALLED = {"__version__", "BUILTINS", "CONTROLLERS", "UserError", "UserTypeError",
-              "FMUError", "EnvironmentFailure", "Results", "RunResult"}
+              "FMUError", "EnvironmentFailure", "Results", "RunResult", "AnalysisResult"}
 
 _CFG = []
 

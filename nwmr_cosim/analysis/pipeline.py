@@ -15,7 +15,7 @@ from ..core import args
 from ..controllers.pi import PIVelocityLoop
 from ..controllers.rsmkc import RSMKC
 from ..core.errors import UserError
-from ..core.frames import require_pandas
+from ..core.frames import require_pandas, use_file_backend
 from ..core.io import (
     atomic_savefig,
     atomic_write_json,
@@ -320,8 +320,7 @@ def write_plots(out, result):
     list of str
         File names written.
     """
-    import matplotlib
-    matplotlib.use("Agg")          # files only: no display
+    use_file_backend()             # files only: Agg, unless a notebook draws
     import matplotlib.pyplot as plt
     files = []
     for name, (kind, kw) in FIGURES.items():

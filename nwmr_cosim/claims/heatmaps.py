@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from ..core.frames import use_file_backend
 from ..core.io import atomic_savefig
 from .defaults import format_margin
 
@@ -98,8 +99,7 @@ def claim_heatmap(grid, points, idx):
 
 def heat_maps(out, grid, points):
     """Write claim<i>_heatmap.png for each claim into out; returns their paths."""
-    import matplotlib
-    matplotlib.use("Agg")          # files only: no display
+    use_file_backend()             # files only: Agg, unless a notebook draws
     import matplotlib.pyplot as plt
     paths = []
     for idx, cl0 in enumerate(points[0]["claims"] if points else ()):

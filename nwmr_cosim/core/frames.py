@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["require_pandas", "control_plot"]
+__all__ = ["require_pandas", "control_plot", "use_file_backend"]
 
 
 def require_pandas(what):
@@ -71,3 +71,27 @@ def control_plot(fig):
         axes[0, i] = ax
         lines[0, i] = list(ax.get_lines())
     return ct.ControlPlot(lines, axes, fig)
+
+
+# backends that draw into a notebook: writing files must not switch them off
+_NOTEBOOK_BACKENDS = ("inline", "ipympl", "nbagg", "widget")
+
+
+def use_file_backend():
+    """Draw on matplotlib's Agg backend, unless a notebook's backend is in use.
+
+    The figure writers need no display (Agg), but ``matplotlib.use("Agg")`` in a Jupyter
+    kernel would switch its inline backend off for the rest of the session, and every later
+    ``plot()`` would show nothing. The backend is read without resolving it (no GUI import).
+
+    Examples
+    --------
+    >>> use_file_backend()
+    >>> import matplotlib
+    >>> matplotlib.get_backend().lower() in ("agg", "module://matplotlib_inline.backend_inline")
+    True
+    """
+    import matplotlib
+    chosen = str(dict.__getitem__(matplotlib.rcParams, "backend")).lower()
+    if not any(k in chosen for k in _NOTEBOOK_BACKENDS):
+        matplotlib.use("Agg")

@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 
+from ..core.frames import use_file_backend
 from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text, json_safe
 from ..laws.metrics import METRIC_UNITS, METRICS, settling_block
 from ..scenario.scenario import scenario_from_dict
@@ -305,8 +306,7 @@ def parameter_figure(cfg, summ, rows):
 
 
 def _figures(out, cfg, summ, rows):
-    import matplotlib
-    matplotlib.use("Agg")          # files only: no display
+    use_file_backend()             # files only: Agg, unless a notebook draws
     import matplotlib.pyplot as plt
     figs = []
     for name, fig in (("metric_distributions.png", distributions_figure(cfg, rows)),

@@ -6,9 +6,9 @@ Shared by the paper's figures (``plots``) and the sliding-variable figure (``sli
 
 from __future__ import annotations
 
-import matplotlib
+from ..core.frames import use_file_backend
 
-matplotlib.use("Agg")
+use_file_backend()               # Agg, but never a notebook's inline backend switched off
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
