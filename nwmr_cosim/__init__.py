@@ -53,6 +53,7 @@ _API = {
     "cross_check": ("nwmr_cosim.sim.cross_check", "cross_check"),
     "FMUController": ("nwmr_cosim.fmi.controller", "FMUController"),
     "analyze": ("nwmr_cosim.analysis.pipeline", "analyze"),
+    "AnalysisResult": ("nwmr_cosim.analysis.pipeline", "AnalysisResult"),
     "inner_loop": ("nwmr_cosim.analysis.loops", "inner_loop"),
     "cascade_loop": ("nwmr_cosim.analysis.loops", "cascade_loop"),
     "loop_margins": ("nwmr_cosim.analysis.loops", "loop_margins"),
