@@ -30,6 +30,7 @@ NOT_CALLED = {
     "__version__", "BUILTINS", "CONTROLLERS",                    # data
     "UserError", "UserTypeError", "FMUError", "EnvironmentFailure",   # exception types
     "Results", "RunResult",       # made by nc.run, not by the user
+    "AnalysisResult",             # made by nc.analyze
 }
 
 
@@ -168,6 +169,11 @@ CASES = [
      "backend", V),
     ("export_ssp", "fmi_version", lambda d: nc.export_ssp("offset", d / "a.ssp", fmi_version=4),
      "fmi_version", V),
+    ("cross_check", "output", lambda d: nc.cross_check(None), "output", T),
+    ("cross_check", "controller", lambda d: nc.cross_check(d / "xc", controller="PID"), "PID", V),
+    ("cross_check", "fmi_versions", lambda d: nc.cross_check(d / "xc", fmi_versions=[4]), "fmi_versions", V),
+    ("cross_check", "duration", lambda d: nc.cross_check(d / "xc", duration=30.0), "duration", V),
+    ("cross_check", "experiment", lambda d: nc.cross_check(d / "xc", experiment="nope"), "nope", V),
     ("export_container", "controller",
      lambda d: nc.export_container("offset", d / "a.fmu", controller="PID"), "PID", V),
     ("export_container", "container",
