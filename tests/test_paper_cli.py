@@ -26,11 +26,15 @@ def test_paper_short_horizon_produces_every_file(tmp_path, capsys):
                  "fig8_load_inputs.png", "fig9_disturbance_errors.png", "fig10_disturbance_inputs.png"}
     # the lock and the manifest of this run's own outputs (issue 12 item 8) are the only extras
     expected |= {".nwmr-cosim.lock", ".nwmr-outputs.json"}
+    # and the live set itself: DIR's names are links into DIR/.nwmr-set (issue 28 item 8)
+    expected |= {".nwmr-set"}
     expected |= {f"{e}_sliding.png" for e in EXPS}          # and the faster-period runs' data
     expected |= {f"{e}_{c}_T0.002_sliding.csv" for e in EXPS for c in ("CSMDC", "AFNTSMDC")}
     assert files == expected                      # nothing missing, no temporary files left
+    inside = set(os.listdir(out / ".nwmr-set"))
+    assert inside == expected - {".nwmr-cosim.lock", ".nwmr-set"}, inside ^ expected
     owned = json.loads((out / ".nwmr-outputs.json").read_text())["files"]
-    assert set(owned) == expected - {".nwmr-cosim.lock", ".nwmr-outputs.json"}
+    assert set(owned) == expected - {".nwmr-cosim.lock", ".nwmr-outputs.json", ".nwmr-set"}
     m = json.loads((out / "metrics.json").read_text())
     assert m["schema"] == 1 and "definition" in m["settling"]
     assert set(m["experiments"]) == set(EXPS)
