@@ -379,10 +379,18 @@ def test_source_parameter_ranges_are_the_constructors():
     model = codegen.reference_model("figure_eight")
     by = {q.name: q for q in model.parameters}
     assert (by["size"].lo, by["size"].lo_open, by["omega"].lo) == (0.0, True, 0.0)
-    assert by["x0"].lo is None and by["x0"].hi is None
+    # the physical bounds (issue 28 item 18) are declared too, so the FMU refuses what the
+    # constructor refuses
+    assert (by["size"].hi, by["omega"].hi) == (1e4, 100.0)
+    assert (by["x0"].lo, by["x0"].hi) == (-1e6, 1e6)
     assert (by["time_grid"].lo, by["time_grid"].lo_open) == (0.0, False)
-    with pytest.raises(UserError, match="^size = 0.0 is out of range; allowed: > 0"):
+    with pytest.raises(UserError, match=r"^size = 0.0 is out of range; allowed: \(0, 10000\]"):
         make_trajectory("figure_eight", size=0.0)
+    with pytest.raises(UserError, match=r"^x0 = 2000000.0 is out of range; allowed: a number "
+                                        r"in \[-1e\+06, 1e\+06\]"):
+        make_trajectory("figure_eight", x0=2e6)
+    circle = {q.name: q for q in codegen.reference_model("circle").parameters}
+    assert (circle["omega"].lo, circle["omega"].hi, circle["omega"].nonzero) == (-100.0, 100.0, True)
     dm = codegen.disturbance_model(_sources()[1][1])
     assert {q.name: q.start for q in dm.parameters}["t_end[2]"] == 1e300   # inf -> T_END_NEVER
 

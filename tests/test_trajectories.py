@@ -2,6 +2,7 @@
 
 import math
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -216,3 +217,150 @@ def test_refsample_is_frozen_slots():
     with pytest.raises(AttributeError):
         s.x = 1.0
     assert not hasattr(s, "__dict__")
+
+
+# -- issue 28 item 9: a linear-cost spline, bounded at load ---------------------------------------
+
+def _dense_natural_x(ts, xs):
+    """The natural spline's coefficients of x(t) as one dense 4n system (independent)."""
+    n = len(ts) - 1
+    A, rhs, row = np.zeros((4 * n, 4 * n)), np.zeros(4 * n), 0
+    for i in range(n):
+        h = ts[i + 1] - ts[i]
+        A[row, 4 * i:4 * i + 4] = [1, 0, 0, 0]; rhs[row] = xs[i]; row += 1
+        A[row, 4 * i:4 * i + 4] = [1, h, h ** 2, h ** 3]; rhs[row] = xs[i + 1]; row += 1
+    for i in range(n - 1):
+        h = ts[i + 1] - ts[i]
+        A[row, 4 * i:4 * i + 4] = [0, 1, 2 * h, 3 * h ** 2]; A[row, 4 * i + 5] = -1; row += 1
+        A[row, 4 * i:4 * i + 4] = [0, 0, 2, 6 * h]; A[row, 4 * i + 6] = -2; row += 1
+    A[row, 2] = 2; row += 1
+    A[row, 4 * (n - 1):4 * n] = [0, 0, 2, 6 * (ts[-1] - ts[-2])]
+    return np.linalg.solve(A, rhs).reshape(n, 4)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 40])
+def test_tridiagonal_solve_equals_the_dense_solve(n):
+    from nwmr_cosim.laws.trajectories import tridiagonal_solve
+    rng = np.random.default_rng(n)
+    lower, upper = rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, n)
+    diag = 2.0 * (lower + upper) + rng.uniform(0.0, 1.0, n)        # as a spline's: dominant
+    rhs = rng.normal(size=n)
+    A = np.diag(diag) + np.diag(lower[1:], -1) + np.diag(upper[:-1], 1)
+    assert tridiagonal_solve(lower, diag, upper, rhs) == pytest.approx(np.linalg.solve(A, rhs),
+                                                                       rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_random_spline_matches_the_dense_natural_spline(seed):
+    rng = np.random.default_rng(seed)
+    n = 30
+    ts = np.cumsum(rng.uniform(0.5, 2.0, n))
+    pts = np.stack([np.cumsum(rng.uniform(0.3, 1.0, n)), rng.uniform(-0.2, 0.2, n)], 1)
+    sp = Spline(pts.tolist(), times=ts.tolist(), min_speed=1e-9)
+    cx, cy = _dense_natural_x(ts, pts[:, 0]), _dense_natural_x(ts, pts[:, 1])
+    assert np.array(sp._cx) == pytest.approx(cx, rel=1e-9, abs=1e-9)
+    assert np.array(sp._cy) == pytest.approx(cy, rel=1e-9, abs=1e-9)
+
+
+def test_a_long_spline_solves_no_dense_system(monkeypatch):
+    def dense(*a, **k):
+        raise AssertionError("the spline solves a dense system")
+    monkeypatch.setattr(np.linalg, "solve", dense)
+    x = np.arange(3000) * 0.1
+    sp = Spline(np.stack([x, np.sin(0.3 * x)], 1).tolist(), speed=0.3)
+    assert sp.sample(sp.times[1500]).x == pytest.approx(150.0, abs=1e-9)
+
+
+@pytest.mark.slow
+def test_a_long_spline_costs_linear_memory_and_no_dense_solve(monkeypatch):
+    # before: a dense (n-1)^2 solve: 6,000 waypoints took 39 s and 660 MB, 300,000 asked 671 GiB
+    import tracemalloc
+
+    from nwmr_cosim.laws import trajectories as tr
+
+    def dense(*a, **k):
+        raise AssertionError("the spline solves a dense system")
+    monkeypatch.setattr(np.linalg, "solve", dense)
+    peaks = {}
+    for n in (2000, 6000):
+        x = np.arange(n) * 0.1
+        pts = np.stack([x, np.sin(0.3 * x)], 1).tolist()
+        tracemalloc.start()
+        try:
+            sp = Spline(pts, speed=0.3)
+            peaks[n] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    per_waypoint = (peaks[6000] - peaks[2000]) / 4000        # the cost of one more waypoint
+    assert per_waypoint < tr.SPLINE_BYTES_PER_WAYPOINT, per_waypoint
+    assert peaks[6000] < 6000 * tr.SPLINE_BYTES_PER_WAYPOINT + 16e6, peaks
+    for i in (0, 1234, n - 1):                          # it still interpolates
+        s = sp.sample(sp.times[i])
+        assert (s.x, s.y) == pytest.approx(tuple(pts[i]), abs=1e-9)
+    m = tr._natural_cubic(np.array(sp.times), np.array(pts)[:, 1])
+    assert m[0] == 0.0 and m[-1] == 0.0                  # natural ends
+
+
+def test_the_waypoint_limit_keeps_a_spline_within_the_memory_of_the_longest_run():
+    from nwmr_cosim.laws import trajectories as tr
+    from nwmr_cosim.scenario import rules
+    assert tr.MAX_WAYPOINTS * tr.SPLINE_BYTES_PER_WAYPOINT <= rules.MAX_STEPS * rules.RUN_BYTES_PER_STEP
+
+
+@pytest.mark.parametrize("where", ["constructor", pytest.param("scenario", marks=pytest.mark.slow)])
+def test_more_waypoints_than_the_limit_are_refused_at_load(where):
+    from nwmr_cosim.laws.trajectories import MAX_WAYPOINTS
+    from nwmr_cosim.scenario.scenario import scenario_from_dict
+    pts = np.stack([0.001 * np.arange(MAX_WAYPOINTS + 1), np.zeros(MAX_WAYPOINTS + 1)], 1)
+    with pytest.raises(UserError) as e:
+        if where == "constructor":
+            Spline(pts)
+        else:
+            scenario_from_dict({"trajectory": {"name": "spline",
+                                               "params": {"waypoints": pts.tolist()}}})
+    msg = str(e.value)
+    assert f"({MAX_WAYPOINTS + 1} of them)" in msg and f"2 to {MAX_WAYPOINTS}" in msg, msg
+    assert len(msg) < 700 and "\n" not in msg
+
+
+# -- issue 28 item 18: physically meaningful ranges, refused at load -----------------------------
+
+@pytest.mark.parametrize("name,params,key", [
+    ("circle", {"x0": 1e300}, "x0"), ("circle", {"y0": -2e6}, "y0"),
+    ("circle", {"phi0": 1e4}, "phi0"), ("circle", {"radius": 1e5}, "radius"),
+    ("circle", {"omega": 1e3}, "omega"), ("circle", {"omega": -1e3}, "omega"),
+    ("line", {"speed": 1e9}, "speed"), ("line", {"x0": 1e300}, "x0"),
+    ("figure_eight", {"size": 1e300}, "size"), ("figure_eight", {"omega": 1e200}, "omega"),
+    ("spline", {"waypoints": [[0.0, 0.0], [1e300, 0.0]]}, "waypoints"),
+    ("spline", {"waypoints": [[0.0, 0.0], [1.0, 0.0]], "speed": 1e-300}, "speed"),
+    ("spline", {"waypoints": [[0.0, 0.0], [1.0, 0.0]], "times": [0.0, 1e300]}, "times"),
+    ("spline", {"waypoints": [[0.0, 0.0], [1.0, 0.0]], "min_speed": 1e9}, "min_speed"),
+])
+def test_a_trajectory_parameter_beyond_its_physical_range_is_refused(name, params, key):
+    from nwmr_cosim.scenario.scenario import scenario_from_dict
+    with pytest.raises(UserError) as e:
+        scenario_from_dict({"trajectory": {"name": name, "params": params}})
+    msg = str(e.value)
+    assert key in msg and "allowed" in msg and "\n" not in msg, msg
+
+
+def test_the_position_and_heading_limits_are_the_plants_own():
+    from fmu_build.plant_variables import RANGES
+    from nwmr_cosim.laws import trajectories as tr
+    assert RANGES["x0"] == RANGES["y0"] == (-tr.POSITION_LIMIT, tr.POSITION_LIMIT)
+    assert RANGES["phi0"] == (-tr.HEADING_LIMIT, tr.HEADING_LIMIT)
+
+
+def test_a_trajectory_at_x0_1e300_exits_2_at_load(tmp_path):
+    # before: exit 1 (the run failed)
+    import subprocess
+    import sys
+    f = tmp_path / "far.toml"
+    f.write_text('duration = 0.1\n[trajectory]\nname = "circle"\nparams = {x0 = 1e300}\n')
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "run", str(f), "-o",
+                        str(tmp_path / "o"), "--no-plots"], capture_output=True, text=True,
+                       timeout=120, cwd=root)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "x0 = 1e+300" in r.stderr and "[-1e+06, 1e+06]" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()

@@ -181,21 +181,29 @@ def check_depth(doc, what="document", limit=MAX_DEPTH):
     limit : int
         The deepest nesting allowed (a flat table is depth 1).
     """
-    stack = [(doc, 1, ())]
-    while stack:
-        node, depth, path = stack.pop()
-        if isinstance(node, dict):
-            items = node.items()
-        elif isinstance(node, (list, tuple)):
-            items = enumerate(node)
-        else:
-            continue
+    stack = [(doc, 1)]
+    while stack:                 # depth first, paths left out (one tuple per container)
+        node, depth = stack.pop()
         if depth > limit:
+            path = _deep_path(doc, limit)
             shown = ".".join(str(k) for k in path[:6]) + (" ..." if len(path) > 6 else "")
             raise UserError(f"{what}: {shown} nests tables or arrays more than {limit} levels "
                             f"deep; allowed: at most {limit} levels")
+        values = node.values() if isinstance(node, dict) else node
+        stack.extend((v, depth + 1) for v in values if isinstance(v, (dict, list, tuple)))
+
+
+def _deep_path(doc, limit):
+    """The keys down to the first container deeper than limit (check_depth found one)."""
+    stack = [(doc, 1, ())]
+    while stack:
+        node, depth, path = stack.pop()
+        if depth > limit:
+            return path
+        items = node.items() if isinstance(node, dict) else enumerate(node)
         stack.extend((v, depth + 1, path + (k,)) for k, v in items
                      if isinstance(v, (dict, list, tuple)))
+    return ()
 
 
 def read_toml(path, what="file"):

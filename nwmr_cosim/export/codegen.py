@@ -63,7 +63,7 @@ from ..core import ops
 from ..core.errors import UserError
 from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
 from ..laws.disturbance import DisturbanceSource
-from ..laws.trajectories import Circle, RefSample, make_trajectory
+from ..laws.trajectories import Circle, RefSample, make_trajectory, range_of
 from .interfaces import disturbance_config, flatten_params, reference_config, signal
 
 __all__ = ["controller_model", "reference_model", "disturbance_model", "TRACEABLE_REFERENCES"]
@@ -100,8 +100,12 @@ def _param(var, rng):
                  integer=integer, **kw)
 
 
-# the range "nonzero" of trajectories.RANGES_*: unbounded, 0 excluded (Param.nonzero)
-_NONZERO = SimpleNamespace(lo=None, hi=None, lo_open=False, hi_open=False, nonzero=True)
+def _trajectory_range(kind, name):
+    """The range of a trajectory parameter as the constructor checks it (trajectories.range_of:
+    its kind and its physical bound; "nonzero" excludes 0, Param.nonzero)."""
+    lo, hi, lo_open = range_of(kind, name)
+    return SimpleNamespace(lo=lo if math.isfinite(lo) else None, hi=hi if math.isfinite(hi) else None,
+                           lo_open=lo_open, hi_open=False, nonzero=kind == "nonzero")
 
 
 def _symbols(pspecs, pvars, ranges):
@@ -404,8 +408,7 @@ def reference_model(trajectory, **params):
     vs = config["variables"]
     pvars = [v for v in vs if v["causality"] == "parameter"]
     outs = [v for v in vs if v["causality"] == "output"]
-    ranges = {k: {"positive": Range(None, 0.0), "nonzero": _NONZERO}.get(v)
-              for k, v in getattr(type(traj), "RANGES", {}).items()}
+    ranges = {k: _trajectory_range(v, k) for k, v in getattr(type(traj), "RANGES", {}).items()}
     ranges["time_grid"] = Range(None, 0.0, None, False)
 
     def evaluate(bound, t):

@@ -44,11 +44,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.errors import UserError
+from ..core.errors import UserError, out_of_range
 from ..core.ops import FLOAT
 
 __all__ = ["RefSample", "Circle", "Line", "FigureEight", "Spline", "TRAJECTORIES",
-           "make_trajectory"]
+           "make_trajectory", "range_of", "tridiagonal_solve", "LIMITS", "MAX_WAYPOINTS"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -66,20 +66,42 @@ class RefSample:
     domega: float   # rad/s^2, d omega_r / dt
 
 
-def _finite(name, value):
+# Physically meaningful bounds of the trajectory parameters (issue 28: x0 = 1e300 passed the
+# load and failed in the run). A position is bounded by the plant's own x0, y0 range and a
+# heading by its phi0 range (fmu_build/plant_variables.py; the reference's start is the
+# plant's initial posture), a length (radius, size) by 10 km, a speed by 100 m/s and a turn
+# rate by 100 rad/s (far beyond a wheeled robot: the plant's own v0, omega0 ranges are 10 m/s
+# and 50 rad/s), a knot time by 1e6 s.
+POSITION_LIMIT = 1e6     # m
+HEADING_LIMIT = 1e3      # rad
+LENGTH_LIMIT = 1e4       # m
+SPEED_LIMIT = 100.0      # m/s
+RATE_LIMIT = 100.0       # rad/s
+TIME_LIMIT = 1e6         # s
+LIMITS = {"x0": POSITION_LIMIT, "y0": POSITION_LIMIT, "phi0": HEADING_LIMIT,
+          "radius": LENGTH_LIMIT, "size": LENGTH_LIMIT, "speed": SPEED_LIMIT,
+          "omega": RATE_LIMIT, "min_speed": SPEED_LIMIT}
+
+
+def _finite(name, value, limit=None):
+    """value as a float in [-limit, limit] (limit: LIMITS[name], None: any finite number)."""
+    limit = LIMITS.get(name) if limit is None else limit
+    allowed = f"a number in [{-limit:g}, {limit:g}]" if limit else "a finite number"
     try:
         f = float(value)
     except (TypeError, ValueError):
-        raise UserError(f"{name} = {value!r} is out of range; allowed: a finite number") from None
-    if not math.isfinite(f):
-        raise UserError(f"{name} = {value!r} is out of range; allowed: a finite number")
+        raise UserError(f"{name} = {value!r} is out of range; allowed: {allowed}") from None
+    if not math.isfinite(f) or (limit and abs(f) > limit):
+        raise out_of_range(name, f if math.isnan(f) else value, allowed)
     return f
 
 
 def _positive(name, value):
     f = _finite(name, value)
     if f <= 0.0:
-        raise UserError(f"{name} = {value!r} is out of range; allowed: > 0")
+        limit = LIMITS.get(name)
+        raise UserError(f"{name} = {value!r} is out of range; allowed: "
+                        + (f"(0, {limit:g}]" if limit else "> 0"))
     return f
 
 
@@ -101,6 +123,13 @@ def _nonzero(name, value):
         raise UserError(f"{name} = {value!r} is out of range; allowed: non-zero (> 0 "
                         "counter-clockwise, < 0 clockwise)")
     return f
+
+
+def range_of(kind, name):
+    """(lo, hi, lo_open) of a RANGES kind for parameter name, with its LIMITS bound: what the
+    constructor accepts, declared by codegen in the exported FMU too."""
+    limit = LIMITS.get(name, math.inf)
+    return (0.0 if kind == "positive" else -limit), limit, kind == "positive"
 
 
 _CHECKS = {"finite": _finite, "positive": _positive, "nonzero": _nonzero}
@@ -133,9 +162,9 @@ class _HeadingTable:
     def __init__(self, t0, dt, phis, period=None):
         self.t0 = t0
         self.dt = dt
-        self.phis = [float(p) for p in phis]
+        self.phis = np.asarray(phis, dtype=float)      # 8 bytes a sample (a spline has many)
         self.period = period          # s; heading advances by phis[-1]-phis[0] per period
-        self.turn = self.phis[-1] - self.phis[0] if period else 0.0
+        self.turn = float(self.phis[-1] - self.phis[0]) if period else 0.0
 
     def guess(self, t):
         shift = 0.0
@@ -146,7 +175,7 @@ class _HeadingTable:
         i = (t - self.t0) / self.dt
         n = len(self.phis) - 1
         j = min(max(int(round(i)), 0), n)
-        return self.phis[j] + shift
+        return float(self.phis[j]) + shift
 
 
 class Circle:
@@ -261,37 +290,116 @@ class FigureEight:
         return f"FigureEight({', '.join(f'{k}={v!r}' for k, v in self.params().items())})"
 
 
+def _short(value, limit=200):
+    """repr(value) cut to limit characters (a message names a long list by its start)."""
+    if isinstance(value, np.ndarray):
+        value = value[:limit].tolist()
+    if isinstance(value, (list, tuple)) and len(value) > limit:
+        value = list(value[:limit])          # never the repr of a million waypoints
+    r = " ".join(repr(value).split())        # one line
+    return r if len(r) <= limit else r[:limit - 3] + "..."
+
+
+def tridiagonal_solve(lower, diag, upper, rhs):
+    """x with lower[i] x[i-1] + diag[i] x[i] + upper[i] x[i+1] = rhs[i] (lower[0] and
+    upper[-1] unused): the Thomas algorithm, O(n) time and memory (issue 28: the dense
+    (n-1)^2 solve asked 671 GiB for 300,000 waypoints). No pivoting: stable for the strictly
+    diagonally dominant system of a natural cubic spline, 2 (h_{i-1} + h_i) > h_{i-1} + h_i.
+
+    Parameters
+    ----------
+    lower, diag, upper, rhs : sequences of n floats
+
+    Returns
+    -------
+    numpy.ndarray
+        x, n floats.
+    """
+    a, b, c, d = (np.asarray(v, dtype=float).tolist() for v in (lower, diag, upper, rhs))
+    n = len(b)
+    cp, dp = [0.0] * n, [0.0] * n
+    cp[0], dp[0] = c[0] / b[0], d[0] / b[0]
+    for i in range(1, n):                  # forward elimination
+        den = b[i] - a[i] * cp[i - 1]
+        cp[i] = c[i] / den
+        dp[i] = (d[i] - a[i] * dp[i - 1]) / den
+    x = dp
+    for i in range(n - 2, -1, -1):         # back substitution, in place
+        x[i] = dp[i] - cp[i] * x[i + 1]
+    return np.array(x)
+
+
 def _natural_cubic(ts, vals):
-    """Second derivatives at the knots of the natural cubic spline through (ts, vals)."""
+    """Second derivatives at the knots of the natural cubic spline through (ts, vals): m_0 =
+    m_n = 0 and, for 0 < i < n, h_{i-1} m_{i-1} + 2 (h_{i-1} + h_i) m_i + h_i m_{i+1}
+    = 6 (slope_i - slope_{i-1}), a tridiagonal system."""
+    ts, vals = np.asarray(ts, dtype=float), np.asarray(vals, dtype=float)
     n = len(ts) - 1
-    h = np.diff(ts)
-    if n == 1:
-        return np.zeros(2)
-    A = np.zeros((n - 1, n - 1))
-    rhs = np.zeros(n - 1)
-    for i in range(1, n):
-        A[i - 1, i - 1] = 2.0 * (h[i - 1] + h[i])
-        if i > 1:
-            A[i - 1, i - 2] = h[i - 1]
-        if i < n - 1:
-            A[i - 1, i] = h[i]
-        rhs[i - 1] = 6.0 * ((vals[i + 1] - vals[i]) / h[i] - (vals[i] - vals[i - 1]) / h[i - 1])
     m = np.zeros(n + 1)
-    m[1:n] = np.linalg.solve(A, rhs)
+    if n == 1:
+        return m
+    h = np.diff(ts)
+    slope = np.diff(vals) / h
+    m[1:n] = tridiagonal_solve(h[:-1], 2.0 * (h[:-1] + h[1:]), h[1:],
+                               6.0 * (slope[1:] - slope[:-1]))
     return m
 
 
 def _cubic_coeffs(ts, vals, m):
-    """Per segment (c0, c1, c2, c3) of c0 + c1 u + c2 u^2 + c3 u^3 with u = t - t_i."""
-    out = []
-    for i in range(len(ts) - 1):
-        h = ts[i + 1] - ts[i]
-        c0 = vals[i]
-        c1 = (vals[i + 1] - vals[i]) / h - h * (2.0 * m[i] + m[i + 1]) / 6.0
-        c2 = m[i] / 2.0
-        c3 = (m[i + 1] - m[i]) / (6.0 * h)
-        out.append((float(c0), float(c1), float(c2), float(c3)))
-    return out
+    """Per segment [c0, c1, c2, c3] of c0 + c1 u + c2 u^2 + c3 u^3 with u = t - t_i (a list of
+    lists of floats: sample(t) indexes one per call)."""
+    ts, vals = np.asarray(ts, dtype=float), np.asarray(vals, dtype=float)
+    h = np.diff(ts)
+    c1 = (vals[1:] - vals[:-1]) / h - h * (2.0 * m[:-1] + m[1:]) / 6.0
+    c3 = (m[1:] - m[:-1]) / (6.0 * h)
+    return np.stack([vals[:-1], c1, m[:-1] / 2.0, c3], axis=1).tolist()
+
+
+def _speed_minima(cx, cy, h):
+    """(v_min, u_min) per segment: the least speed |(x', y')(u)| over u in [0, h_i], found at
+    u = 0, h_i or a real root in (0, h_i) of d(speed^2)/du. speed^2 is a quartic, its
+    derivative a cubic whose roots are the eigenvalues of its companion matrix (what
+    numpy.roots computes), here for every segment at once."""
+    cx, cy = np.asarray(cx, dtype=float), np.asarray(cy, dtype=float)
+    p = np.stack([cx[:, 1], 2.0 * cx[:, 2], 3.0 * cx[:, 3]], axis=1)      # x'(u), ascending
+    q = np.stack([cy[:, 1], 2.0 * cy[:, 2], 3.0 * cy[:, 3]], axis=1)
+    s = np.zeros((len(h), 5))                                              # speed^2, ascending
+    for i in range(3):
+        for j in range(3):
+            s[:, i + j] += p[:, i] * p[:, j] + q[:, i] * q[:, j]
+    d = s[:, 1:] * np.arange(1.0, 5.0)                                     # its derivative
+    roots = np.full((len(h), 3), np.nan)
+    cubic = d[:, 3] != 0.0
+    if np.any(cubic):
+        dc = d[cubic]
+        comp = np.zeros((len(dc), 3, 3))
+        comp[:, 0, :] = -dc[:, 2::-1] / dc[:, 3:4]
+        comp[:, 1, 0] = comp[:, 2, 1] = 1.0
+        r = np.linalg.eigvals(comp)
+        roots[cubic] = np.where(np.abs(r.imag) < 1e-12, r.real, np.nan)
+    for k in np.flatnonzero(~cubic):       # lower degree: a straight or uniform segment
+        c = np.trim_zeros(d[k, ::-1], "f")
+        r = np.atleast_1d(np.roots(c)) if len(c) > 1 else np.array([])
+        r = [x.real for x in r if abs(x.imag) < 1e-12]
+        roots[k, :len(r)] = r
+    inside = (roots > 0.0) & (roots < h[:, None])
+    U = np.concatenate([np.zeros((len(h), 1)), h[:, None], np.where(inside, roots, 0.0)], axis=1)
+    V = (((s[:, 4:5] * U + s[:, 3:4]) * U + s[:, 2:3]) * U + s[:, 1:2]) * U + s[:, 0:1]
+    j = np.argmin(V, axis=1)
+    rows = np.arange(len(h))
+    return np.sqrt(np.maximum(V[rows, j], 0.0)), U[rows, j]
+
+
+# A spline holds per waypoint its heading table (HEADING_SAMPLES floats per segment), its
+# coefficients and its knots: at the peak of its construction 2,231 bytes per waypoint more
+# for each waypoint (tracemalloc, 3,000 to 30,000 waypoints, 2026-12-21; about 7 MB of block
+# temporaries besides; tests/test_trajectories.py measures it again). Its waypoints are
+# limited so that a spline never needs more memory than the longest run is allowed
+# (scenario.rules: MAX_STEPS x RUN_BYTES_PER_STEP = 1.8 GB): MAX_WAYPOINTS. Building one takes
+# about 0.2 ms per waypoint (the heading table), so the limit takes a few minutes at most.
+HEADING_SAMPLES = 200
+SPLINE_BYTES_PER_WAYPOINT = 2300
+MAX_WAYPOINTS = 1_000_000 * 1800 // SPLINE_BYTES_PER_WAYPOINT      # 782,608
 
 
 class Spline:
@@ -312,16 +420,21 @@ class Spline:
         try:
             pts = np.array(waypoints, dtype=float)
         except (TypeError, ValueError):
-            raise UserError(f"waypoints = {waypoints!r} is out of range; allowed: a list of "
-                            "(x, y) pairs in m") from None
-        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2 or not np.all(np.isfinite(pts)):
-            raise UserError(f"waypoints = {waypoints!r} is out of range; allowed: at least two "
-                            "finite (x, y) pairs in m")
+            raise UserError(f"waypoints = {_short(waypoints)} is out of range; allowed: a list "
+                            "of (x, y) pairs in m") from None
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2 or not np.all(np.isfinite(pts)) \
+                or pts.shape[0] > MAX_WAYPOINTS or np.any(np.abs(pts) > POSITION_LIMIT):
+            n = pts.shape[0] if pts.ndim else 0
+            raise UserError(f"waypoints = {_short(waypoints)} ({n} of them) is out of range; allowed: 2 to "
+                            f"{MAX_WAYPOINTS} (x, y) pairs in m, each in [{-POSITION_LIMIT:g}, "
+                            f"{POSITION_LIMIT:g}] (at most {MAX_WAYPOINTS}: a spline's memory, "
+                            f"about {SPLINE_BYTES_PER_WAYPOINT} bytes per waypoint, stays "
+                            "within that of the longest run)")
         self.min_speed = _positive("min_speed", min_speed)
         chords = np.hypot(*np.diff(pts, axis=0).T)
         if np.any(chords <= 0.0):
             i = int(np.argmin(chords))
-            raise UserError(f"waypoints = {waypoints!r} is out of range; allowed: consecutive "
+            raise UserError(f"waypoints = {_short(waypoints)} is out of range; allowed: consecutive "
                             f"waypoints distinct (waypoints {i} and {i + 1} coincide)")
         if times is None:
             self.speed = _positive("speed", speed)
@@ -333,9 +446,13 @@ class Spline:
             except (TypeError, ValueError):
                 ts = None
             if ts is None or ts.shape != (len(pts),) or not np.all(np.isfinite(ts)) \
-                    or np.any(np.diff(ts) <= 0.0):
-                raise UserError(f"times = {times!r} is out of range; allowed: {len(pts)} strictly "
-                                "increasing finite values in s, one per waypoint")
+                    or np.any(np.diff(ts) <= 0.0) or np.any(np.abs(ts) > TIME_LIMIT):
+                raise UserError(f"times = {_short(times)} is out of range; allowed: {len(pts)} strictly "
+                                f"increasing values in s, one per waypoint, each in "
+                                f"[{-TIME_LIMIT:g}, {TIME_LIMIT:g}]")
+        if times is None and (ts[-1] - ts[0] > TIME_LIMIT or not np.all(np.diff(ts) > 0.0)):
+            raise UserError(f"speed = {self.speed!r} makes the path last {ts[-1] - ts[0]:.6g} s; "
+                            f"allowed: a path of at most {TIME_LIMIT:g} s (a larger speed)")
         self.waypoints = [tuple(map(float, p)) for p in pts]
         self.times = [float(t) for t in ts]
         self._cx = _cubic_coeffs(ts, pts[:, 0], _natural_cubic(ts, pts[:, 0]))
@@ -357,35 +474,40 @@ class Spline:
         return d
 
     def _check_speed(self):
-        for i, ((_, a1, a2, a3), (_, b1, b2, b3)) in enumerate(zip(self._cx, self._cy)):
-            h = self.times[i + 1] - self.times[i]
-            # speed^2(u) = (a1 + 2 a2 u + 3 a3 u^2)^2 + (b1 + ...)^2, a quartic in u
-            px = np.poly1d([3 * a3, 2 * a2, a1])
-            py = np.poly1d([3 * b3, 2 * b2, b1])
-            sp2 = px * px + py * py
-            cand = [0.0, h] + [float(u.real) for u in sp2.deriv().roots
-                               if abs(u.imag) < 1e-12 and 0.0 < u.real < h]
-            u_min = min(cand, key=lambda u: sp2(u))
-            v_min = math.sqrt(max(sp2(u_min), 0.0))
-            if v_min <= self.min_speed:
-                raise UserError(
-                    f"waypoints = {self.waypoints!r} give a path that stops or reverses "
-                    f"(v_r = {v_min:.3g} m/s at t = {self.times[i] + u_min:.3f} s); allowed: "
-                    f"v_r > min_speed = {self.min_speed} m/s everywhere; space the waypoints "
-                    "more evenly or avoid sharp turn-backs")
+        v, u = _speed_minima(self._cx, self._cy, np.diff(self.times))
+        bad = np.flatnonzero(v <= self.min_speed)
+        if len(bad):
+            i = int(bad[0])
+            v_min, u_min = float(v[i]), float(u[i])
+            raise UserError(
+                f"waypoints = {_short(self.waypoints)} give a path that stops or reverses "
+                f"(v_r = {v_min:.3g} m/s at t = {self.times[i] + u_min:.3f} s, between waypoints "
+                f"{i} and {i + 1}); allowed: v_r > min_speed = {self.min_speed} m/s everywhere; "
+                "space the waypoints more evenly or avoid sharp turn-backs")
 
     def _build_heading_table(self):
         t0, t1 = self.times[0], self.times[-1]
-        n = max(64, 200 * (len(self.times) - 1))
-        ts = np.linspace(t0, t1, n + 1)
-        raw = []
-        for t in ts:
-            _, _, d1x, d1y, _, _, _, _ = self._eval(float(t))
-            raw.append(math.atan2(d1y, d1x))
-        self._table = _HeadingTable(t0, (t1 - t0) / n, np.unwrap(raw))
+        n = max(64, HEADING_SAMPLES * (len(self.times) - 1))
+        knots = np.asarray(self.times)
+        cx, cy = np.asarray(self._cx), np.asarray(self._cy)
+        phis = np.empty(n + 1)
+        last = None
+        for j0 in range(0, n + 1, 1 << 16):    # in blocks: the temporaries stay small
+            ts = t0 + (t1 - t0) / n * np.arange(j0, min(j0 + (1 << 16), n + 1))
+            ts[ts > t1] = t1
+            i = np.clip(np.searchsorted(knots, ts, side="right") - 1, 0, len(cx) - 1)
+            u = ts - knots[i]
+            d1x = cx[i, 1] + u * (2 * cx[i, 2] + 3 * cx[i, 3] * u)
+            d1y = cy[i, 1] + u * (2 * cy[i, 2] + 3 * cy[i, 3] * u)
+            raw = np.arctan2(d1y, d1x)
+            block = np.unwrap(raw if last is None else np.concatenate(([last], raw)))
+            block = block if last is None else block[1:]
+            phis[j0:j0 + len(block)] = block
+            last = block[-1]
+        self._table = _HeadingTable(t0, (t1 - t0) / n, phis)
         # the heading of the straight continuations
-        self._phi_start = self._table.phis[0]
-        self._phi_end = self._table.phis[-1]
+        self._phi_start = float(self._table.phis[0])
+        self._phi_end = float(self._table.phis[-1])
 
     def _eval(self, t):
         """x, y and their first three derivatives at t inside [t_0, t_end]."""
