@@ -12,8 +12,11 @@ Examples
 'NWMRPlant-fmi2.fmu'
 """
 
+import contextlib
+import fcntl
 import hashlib
 import os
+import tempfile
 from pathlib import Path
 
 import fmu_build.build
@@ -68,6 +71,88 @@ def check_platforms(platforms):
         raise EnvironmentFailure(str(exc)) from None
 
 
+# -- verified cache entries (issue 28: a corrupted cached plant FMU was used for ever) ----------
+# Every cached build gets its sha256 written beside it ("<file>.sha256") once it is in place;
+# a cache entry is used only when its content still has that digest, else it is rebuilt. The
+# check and the rebuild run under a lock per entry, so two processes never pair one build's
+# file with another's digest.
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _digest_path(path):
+    return path.with_name(path.name + ".sha256")
+
+
+def is_verified(path):
+    """Whether the cached file at path is the one built there: it exists and its sha256 is the
+    one recorded beside it at build time (a missing or unreadable record is no match).
+
+    Parameters
+    ----------
+    path : Path
+
+    Returns
+    -------
+    bool
+    """
+    try:
+        want = _digest_path(path).read_text(encoding="ascii").strip()
+        return _sha256(path) == want
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+@contextlib.contextmanager
+def _entry_lock(path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f".{path.name}.lock"), "a") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)      # released when the file closes
+        yield
+
+
+def verified_build(path, build):
+    """path, a cached build: used as it is when ``is_verified``, else built again by
+    ``build()`` (which must put a whole file at path, atomically) and its sha256 recorded
+    beside it, under a lock of this entry.
+
+    Parameters
+    ----------
+    path : Path
+        The cache entry.
+    build : callable
+        Builds it; its exceptions pass through (the entry is then left unverified).
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    if is_verified(path):
+        return path
+    with _entry_lock(path):
+        if not is_verified(path):            # another process may have built it meanwhile
+            build()
+            digest = _sha256(path)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".sha256.tmp",
+                                       dir=path.parent)
+            try:
+                with os.fdopen(fd, "w", encoding="ascii") as fh:
+                    fh.write(digest + "\n")
+                os.chmod(tmp, 0o644)
+                os.replace(tmp, _digest_path(path))
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
+    return path
+
+
 def bundled_fmu(fmi_version=2, platforms="host"):
     """Path of the plant FMU (model exchange + co-simulation), built on first use.
 
@@ -96,9 +181,9 @@ def bundled_fmu(fmi_version=2, platforms="host"):
     names = check_platforms(platforms)
     d = cache_dir() / fmu_build.build.source_digest()[:16] / platform_key(names)
     path = d / f"NWMRPlant-fmi{fmi_version}.fmu"
-    if not path.exists():
+    if not is_verified(path):               # missing, or damaged since it was built: rebuilt
         try:
-            build_fmu(fmi_version, d, platforms=names)
+            verified_build(path, lambda: build_fmu(fmi_version, d, platforms=names))
         except BuildError as exc:
             raise UserError(f"the bundled plant FMU cannot be built into {d}: {exc}") from None
         except OSError as exc:

@@ -82,8 +82,9 @@ def build_cached(model, key, fmi_version, build):
     on a miss (``build`` must build this machine's binary only).
 
     A build goes to a private temporary file in the cache directory and is renamed into place
-    (``os.replace``, atomic on one file system): processes building the same FMU at once each
-    write their own file and the last rename wins with identical content.
+    (``os.replace``, atomic on one file system), under a lock of the entry, and its sha256 is
+    recorded beside it (``fmi.plant.verified_build``): an entry whose content no longer has
+    that digest (damaged on disk) is built again, never used.
 
     Parameters
     ----------
@@ -103,18 +104,18 @@ def build_cached(model, key, fmi_version, build):
     d = plant.native_cache_dir()
     # the platform set is part of the key: these FMUs hold this machine's binary only
     path = d / f"{model.model_identifier}-{key}-fmi{fmi_version}-{HOST}.fmu"
-    if path.is_file():
+    if plant.is_verified(path):     # a damaged entry (issue 28) is rebuilt, as the plant's is
         return path
-    try:
-        d.mkdir(parents=True, exist_ok=True)
+    tmp = None
+
+    def build_here():
+        nonlocal tmp
         fd, tmp = tempfile.mkstemp(prefix=f".{model.model_identifier}-", suffix=".fmu", dir=d)
         os.close(fd)
-    except OSError as exc:
-        raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
-                        "set NWMR_COSIM_CACHE to a writable directory") from None
-    try:
         build(model, tmp, fmi_version)
-        os.replace(tmp, path)        # atomic: a concurrent builder's identical file may win
+        os.replace(tmp, path)        # atomic
+    try:
+        plant.verified_build(path, build_here)
     except BuildError as exc:
         raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be built "
                         f"into {d}: {exc}") from None
@@ -122,7 +123,7 @@ def build_cached(model, key, fmi_version, build):
         raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
                         "set NWMR_COSIM_CACHE to a writable directory") from None
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
     return path
 
