@@ -9,6 +9,7 @@ import control as ct
 import numpy as np
 
 from ..controllers.ckc import CKC
+from ..core import args
 from ..controllers.pi import PIVelocityLoop
 from ..controllers.rsmkc import RSMKC
 from ..core.io import (
@@ -23,7 +24,7 @@ from .linear import (
     CIRCLE,
     EPSW,
     SETTLING_BAND,
-    inner_loop,
+    pi_loop,
     input_map,
     loop_metrics,
     plant_models,
@@ -73,6 +74,12 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
         that make them: ``loop_metrics``, ``cascade_metrics``, ...); objects holds the
         python-control systems (plants, loops, cascades) keyed like results.
     """
+    actuator_lag = args.real("actuator_lag", actuator_lag, 0.0, 10.0, unit="s")   # T_act's range
+    if sweep_factors is not None:
+        sweep_factors = args.reals("sweep_factors", sweep_factors, 0.0, 1e3, lo_open=True)
+    sweep_refine = args.integer("sweep_refine", sweep_refine, 0, 60)
+    validate = args.flag("validate", validate)
+    fmu = args.optional(args.path, "fmu", fmu, "a plant FMU file")
     pi = PIVelocityLoop()
     res = {"schema": 1,
            "settings": {"period_s": pi.period, "kP": pi.kP, "kI": pi.kI, "pi_output": pi.output,
@@ -98,13 +105,13 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
                     "velocity_eigenvalues": poles_json(np.linalg.eigvals(pl["velocity"].A))}
                 r, o = {}, {}
                 for var, kw in LOOP_VARIANTS.items():
-                    loop = inner_loop(pl["velocity"], pi, **kw)
+                    loop = pi_loop(pl["velocity"], pi, **kw)
                     o[var] = loop
                     r[var] = loop_metrics(loop)
                     r[var]["description"] = loop.description
                 pl_lag = plant_models(dict(params, T_act=actuator_lag), kind, plant=plant,
                                       fd_check=False)
-                loop = inner_loop(pl_lag["velocity"], pi, sampled=True)
+                loop = pi_loop(pl_lag["velocity"], pi, sampled=True)
                 o["sampled_lag"] = loop
                 r["sampled_lag"] = loop_metrics(loop)
                 r["sampled_lag"]["description"] = loop.description

@@ -47,6 +47,7 @@ import os
 import shutil
 import threading
 import weakref
+import zipfile
 
 from fmpy import extract, fmi2, fmi3, read_model_description
 
@@ -173,6 +174,8 @@ def read_description(path):
     if os.path.isdir(path):
         raise UserError(f"FMU '{path}' is a directory; give the .fmu file")
     check_regular_file(path, "FMU")     # /dev/zero is a character device, not missing
+    if not zipfile.is_zipfile(path):
+        raise UserError(f"FMU '{path}' cannot be read: not an FMU (not a zip archive)")
     try:
         return read_model_description(path)
     except Exception as exc:  # fmpy raises plain Exceptions for broken archives / XML
