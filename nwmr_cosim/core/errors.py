@@ -67,8 +67,28 @@ class UserError(ValueError):
 
     The message is one line that names the thing and the allowed range; the CLI prints it
     and exits with code 2, without a traceback. A ``ValueError``; ``UserTypeError`` is the
-    wrong-type kind.
+    wrong-type kind. Whatever text the message quotes (an unknown key "a\\nb" of a TOML file),
+    a character that is not printable is shown escaped (``one_line``), so the message stays
+    one line (issue 28: the fuzzing of the loaders found two-line messages).
     """
+
+    def __init__(self, *args):
+        if args and isinstance(args[0], str):
+            args = (one_line(args[0]),) + args[1:]
+        super().__init__(*args)
+
+
+def one_line(text):
+    """text with every non-printable character but the space escaped as Python writes it
+    (\\n, \\x85, \\u2028, ...): one line whatever it holds.
+
+    >>> one_line("a\\nb\\u2028c d")
+    'a\\\\nb\\\\u2028c d'
+    """
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii")
+                   for c in text)
 
 
 class UserTypeError(UserError, TypeError):
