@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling
+from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling, one_line
 from .core.signals import run_stoppable
 from .scenario.scenario import duration_arg
 
@@ -187,7 +187,8 @@ class _Parser(argparse.ArgumentParser):
     prints the usage block first)."""
 
     def error(self, message):
-        self.exit(2, f"nwmr-cosim: error: {message} (see '{self.prog} --help')\n")
+        # an argument may hold any character: shown escaped, the message stays one line
+        self.exit(2, f"nwmr-cosim: error: {one_line(message)} (see '{self.prog} --help')\n")
 
 
 def build_parser():
@@ -302,11 +303,11 @@ def main(argv=None):
     except UserError as exc:
         print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
         return 2
-    except FMUError as exc:
-        print(f"nwmr-cosim: FMU error: {exc}", file=sys.stderr)
+    except FMUError as exc:                # its log may hold line breaks: one line still
+        print(f"nwmr-cosim: FMU error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except EnvironmentFailure as exc:      # the machine failed, not the input: nothing recorded as a result
-        print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
+        print(f"nwmr-cosim: error: {one_line(str(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("nwmr-cosim: interrupted", file=sys.stderr)
