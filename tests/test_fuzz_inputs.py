@@ -15,7 +15,7 @@ from unittest import mock
 
 import pytest
 import tomli_w
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from nwmr_cosim.core.errors import UserError
@@ -121,6 +121,9 @@ def _scenario_text(text):
 
 @_budget(FAST)
 @given(doc=SCENARIO)
+@example(doc={"sensor": {"a\nb": 1}})             # found by the slow set: two lines
+@example(doc={"initial_offset": {"a\u2028b": 0.0}})
+@example(doc={"duration": {"k": {"k": {"k": {}}}}})
 def test_any_scenario_dict_is_a_scenario_or_one_user_error(doc):
     _scenario_dict(doc)
 
@@ -270,6 +273,8 @@ def test_any_claims_options_are_a_grid_or_one_user_error(kw):
 
 @_budget(FAST)
 @given(words=st.lists(OPTION_WORDS, max_size=6))
+@example(words=["\r"])                              # found by the slow set: two lines
+@example(words=["--periods", "nan"])
 def test_any_claims_command_line_is_exit_2_and_one_line_or_valid(words):
     _claims_cli(words)
 

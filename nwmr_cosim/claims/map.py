@@ -13,8 +13,8 @@ points that differ only in varrho); sensing "exact" gives the controllers the pl
 `encoder_cpr` counts per wheel revolution (default ENCODER_CPR = 2048, stated in every output:
 the paper's Maxon encoders are not specified further).
 
-Every claim is evaluated at every point by ``report.evaluate_claims``, the code `paper` uses,
-with its margin (``report._claim_check``): the best other controller's value minus AFNTSMDC's,
+Every claim is evaluated at every point by ``laws.paper_claims.evaluate_claims``, the code `paper` uses,
+with its margin (``laws.paper_claims.claim_check``): the best other controller's value minus AFNTSMDC's,
 in the metric's SI unit, over the claim's experiments the smallest; within the point's
 resolution (``laws.metrics.resolution``: one encoder count, one sample) it is a tie, which does
 not hold. Each point is evaluated under both readings ("paper": the disturbance RMS over the
@@ -57,8 +57,10 @@ from ..montecarlo import execute as sweep_exec
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
+    client_lost,
     completed,
     probe_scheduler,
+    scheduler_loss_is_failure,
     study_options,
 )
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
@@ -142,21 +144,25 @@ def _dask_results(client, todo, limit):
     from dask.distributed import as_completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
-    check_workers(client, fmu, mine, limit, "claims")
-    futs = {client.submit(checked_call, fmu, mine, _claims_task, j, key=f"nwmr-claims-{j['key']}",
-                          pure=False, retries=1): j
-            for j in todo}
+    with scheduler_loss_is_failure(client, "claims"):
+        check_workers(client, fmu, mine, limit, "claims")
+        futs = {client.submit(checked_call, fmu, mine, _claims_task, j,
+                              key=f"nwmr-claims-{j['key']}", pure=False, retries=1): j
+                for j in todo}
     try:
-        for fut in completed(client, as_completed(list(futs)), limit, "claims"):
-            job = futs[fut]
-            try:
-                rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
-                rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
-            if "lost" not in rec:
-                check_result("claims", rec, mine)   # a refused worker stops the map here
-            fut.release()
-            yield job, rec
+        with scheduler_loss_is_failure(client, "claims"):
+            for fut in completed(client, as_completed(list(futs)), limit, "claims"):
+                job = futs[fut]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
+                    if client_lost(client):
+                        raise             # the scheduler, not a worker: the whole call stops
+                    rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
+                if "lost" not in rec:
+                    check_result("claims", rec, mine)   # a refused worker stops the map here
+                fut.release()
+                yield job, rec
     finally:                          # an exception on its way out: no more work for the workers
         cancel_quietly(client, list(futs))
 
