@@ -62,6 +62,19 @@ def arg(name, key=None):
     return name if key is None else f"{name}[{key!r}]"
 
 
+def given(name, value=True):
+    """An argument with its value as the caller writes it: ``resume=True`` / ``--resume``,
+    ``backend='python'`` / ``--backend python`` (for messages that say what to pass).
+
+    >>> given("resume"), given("backend", "python")
+    ('resume=True', "backend='python'")
+    """
+    if _CLI[0]:
+        flag = "--" + name.replace("_", "-")
+        return flag if value is True else f"{flag} {value}"
+    return f"{name}={value!r}"
+
+
 class UserError(ValueError):
     """Bad input from the user (a value out of range, an unknown name, a malformed file).
 
