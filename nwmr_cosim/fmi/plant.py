@@ -113,7 +113,8 @@ def is_verified(path):
 @contextlib.contextmanager
 def _entry_lock(path):
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(f".{path.name}.lock"), "a") as fh:
+    # not hidden: a dot file in the cache is a temporary of a build (tests look for none)
+    with open(path.with_name(f"{path.name}.lock"), "a") as fh:
         fcntl.flock(fh.fileno(), fcntl.LOCK_EX)      # released when the file closes
         yield
 
