@@ -118,7 +118,9 @@ def test_the_reference_fmu_refuses_omega_zero_at_the_setter(tmp_path, version):
             with pytest.raises(FMUError) as e:
                 inst.initialize(start_time=0.0, parameters={"omega": w})
             msg = str(e.value)
-            assert "Set" in msg and f"omega = {w!r} is out of range; allowed: != 0" in msg, msg
+            # the physical bound of issue 28 item 18 is declared too
+            assert "Set" in msg and (f"omega = {w!r} is out of range; allowed: >= -100 and "
+                                     "<= 100 and != 0") in msg, msg
             assert "non-finite" not in msg
         finally:
             try:
