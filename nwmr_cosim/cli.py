@@ -36,7 +36,7 @@ if _EARLY:
 import argparse  # noqa: E402 - after the handler
 import importlib  # noqa: E402
 
-from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling
+from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling, one_line
 from .core.signals import run_stoppable
 
 
@@ -101,6 +101,13 @@ def _export_container(a):
     return 0
 
 
+def _cross_check(a):
+    print(run_stoppable(_lib("nwmr_cosim.sim.cross_check").cross_check, a.output, a.experiment,
+                        a.controller, fmi_versions=a.fmi_version or (2, 3), platforms=a.platforms,
+                        **({} if a.duration is None else {"duration": a.duration})))
+    return 0
+
+
 def _analyze(a):
     for path in _lib("nwmr_cosim.analysis.pipeline").write_analysis(a.output):
         print(path)
@@ -115,10 +122,10 @@ def _sweep(a):
     if a.scheduler and a.workers:
         print("sweep: --workers is ignored with --scheduler (the cluster's workers are used)",
               file=sys.stderr)
-    cfg, outcome = _lib("nwmr_cosim.montecarlo.sweep").sweep(
+    outcome = _lib("nwmr_cosim.montecarlo.sweep").sweep(
         a.config, a.output, samples=a.samples, workers=a.workers, scheduler=a.scheduler,
         resume=a.resume, connect_timeout=a.connect_timeout, backend=a.backend, tls=_tls(a))
-    s = outcome.summary
+    s, cfg = outcome.summary, outcome.config
     print(f"{'controller':<10s} {'runs':>5s} {'failed':>6s} {'y_e_rms median/p95/worst [cm]':>32s}")
     for c in cfg.controllers:
         b = s["per_controller"][c]
@@ -152,6 +159,7 @@ def _claims(a):
 _COMMANDS = {"build-fmu": _build_fmu, "paper": _paper, "run": _run,
              "export-controller": _export_controller, "export-reference": _export_reference,
              "export-ssp": _export_ssp, "export-container": _export_container,
+             "cross-check": _cross_check,
              "analyze": _analyze, "sweep": _sweep, "claims": _claims}
 
 
@@ -212,7 +220,8 @@ class _Parser(argparse.ArgumentParser):
     prints the usage block first)."""
 
     def error(self, message):
-        self.exit(2, f"nwmr-cosim: error: {message} (see '{self.prog} --help')\n")
+        # an argument may hold any character: shown escaped, the message stays one line
+        self.exit(2, f"nwmr-cosim: error: {one_line(message)} (see '{self.prog} --help')\n")
 
 
 def build_parser():
@@ -273,6 +282,19 @@ def build_parser():
                    help="--container native: gauss-seidel (default, equals `run`) or jacobi (one "
                         "step of delay, equals the SSP masters)")
     _add_export_args(s, 3, what="of the FMU (and of the FMUs inside an fmpy container)")
+
+    s = sub.add_parser("cross-check", help="the native FMUs in the FMI cross-check repository's layout")
+    s.add_argument("-o", "--output", required=True, help="repository folder to create (fmus/... inside)")
+    s.add_argument("--experiment", default="offset",
+                   help="the run the references come from: offset, load, disturbance or a TOML file "
+                        "(default: offset)")
+    s.add_argument("--controller", default="AFNTSMDC", help="controller (default: AFNTSMDC)")
+    s.add_argument("--duration", type=duration_arg, default=None,
+                   help="run length in s (default: 9.99, 1000 samples; at most the experiment's; "
+                        "fmpy steps a run of more than 1000 samples at twice the period)")
+    s.add_argument("--fmi-version", type=int, choices=(2, 3), action="append", default=None,
+                   help="FMI version (repeatable; default: 2 and 3)")
+    _add_platforms_arg(s)
 
     s = sub.add_parser("analyze", help="linearised PI inner-loop analysis with python-control")
     s.add_argument("-o", "--output", default="out/analysis", help="output directory (default: out/analysis)")
@@ -394,11 +416,11 @@ def main(argv=None):
     except UserError as exc:
         print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
         return 2
-    except FMUError as exc:
-        print(f"nwmr-cosim: FMU error: {exc}", file=sys.stderr)
+    except FMUError as exc:                # its log may hold line breaks: one line still
+        print(f"nwmr-cosim: FMU error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except EnvironmentFailure as exc:      # the machine failed, not the input: nothing recorded as a result
-        print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
+        print(f"nwmr-cosim: error: {one_line(str(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("nwmr-cosim: interrupted", file=sys.stderr)
