@@ -36,7 +36,7 @@ if _EARLY:
 import argparse  # noqa: E402 - after the handler
 import importlib  # noqa: E402
 
-from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling
+from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling, one_line
 from .core.signals import run_stoppable
 
 
@@ -220,7 +220,8 @@ class _Parser(argparse.ArgumentParser):
     prints the usage block first)."""
 
     def error(self, message):
-        self.exit(2, f"nwmr-cosim: error: {message} (see '{self.prog} --help')\n")
+        # an argument may hold any character: shown escaped, the message stays one line
+        self.exit(2, f"nwmr-cosim: error: {one_line(message)} (see '{self.prog} --help')\n")
 
 
 def build_parser():
@@ -415,11 +416,11 @@ def main(argv=None):
     except UserError as exc:
         print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
         return 2
-    except FMUError as exc:
-        print(f"nwmr-cosim: FMU error: {exc}", file=sys.stderr)
+    except FMUError as exc:                # its log may hold line breaks: one line still
+        print(f"nwmr-cosim: FMU error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except EnvironmentFailure as exc:      # the machine failed, not the input: nothing recorded as a result
-        print(f"nwmr-cosim: error: {exc}", file=sys.stderr)
+        print(f"nwmr-cosim: error: {one_line(str(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("nwmr-cosim: interrupted", file=sys.stderr)
