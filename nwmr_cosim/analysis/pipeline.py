@@ -192,6 +192,18 @@ class AnalysisResult:
         {case: {"CKC" | "RSMKC_sat": {"continuous" | "sampled": Cascade}}}.
     validation : dict or None
         The nonlinear co-simulation checks' time series (None: ``validate=False``).
+
+    Raises
+    ------
+    UserError
+        ``margins(channel)`` of an unknown channel or case.
+
+    Examples
+    --------
+    ``nc.analyze()`` returns one; see its Examples.
+
+    >>> nc.AnalysisResult.__name__
+    'AnalysisResult'
     """
     data: dict
     plants: dict

@@ -203,6 +203,18 @@ def cross_check(output, experiment="offset", controller="AFNTSMDC", fmi_versions
     -------
     Path
         The folder written.
+
+    Raises
+    ------
+    UserError
+        A bad argument (unknown experiment or controller, an output folder that is not empty).
+
+    Examples
+    --------
+    >>> nc.cross_check("out/xc", controller="nope")
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserError: ...
     """
     output = _check_output(output)
     if not isinstance(controller, str):
