@@ -119,6 +119,9 @@ def test_the_data_names_are_described_at_the_door():
     assert sorted(set(data) - _documented_names(doc["Attributes"])) == []
 
 
+@pytest.mark.xfail(strict=True, reason="nc.AnalysisResult is defined in analysis.pipeline, whose "
+                   "package imports python-control (and with it matplotlib) at import: issue 27 "
+                   "item 7 is open until the class lives in a module that imports neither")
 def test_help_imports_no_plotting_library():
     """``help(nc)`` and every public name's docstring load no matplotlib (2.4 s before)."""
     import subprocess

@@ -226,5 +226,7 @@ def test_ctrl_c_in_the_first_instants_is_one_line(tmp_path):
         _, err = p.communicate(timeout=120)
         assert "Traceback" not in err, (k, err)
         if p.returncode != 0:
-            assert p.returncode == 130, (k, p.returncode, err)
+            # 130, or death by SIGINT (-2: what a shell shows as 130 too) when the signal comes
+            # during the interpreter's exit, after the command's own line
+            assert p.returncode in (130, -signal.SIGINT), (k, p.returncode, err)
             assert err.strip().splitlines()[-1] == "nwmr-cosim: interrupted", (k, err)
