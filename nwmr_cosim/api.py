@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from .core.errors import UserError
 from .scenario.scenario import Scenario, load_scenario
 from .sim import runner
-from .sim.scoring import build_metrics
+from .sim.scoring import controller_metrics
 
 __all__ = ["run", "Results"]
 
@@ -128,5 +128,4 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
             else:
                 name = str(getattr(c, "name", type(c).__name__))
                 runs[name] = runner.run_controller(master, sc, c)
-    metrics, _ = build_metrics([sc], {sc.name: runs})
-    return Results(sc, runs, metrics["experiments"][sc.name]["controllers"])
+    return Results(sc, runs, controller_metrics(sc, runs))

@@ -36,7 +36,7 @@
 #define CL_TWO_PI (2.0 * CL_PI)
 #define DIVERGED 1e12
 
-/* what ended a period early (nwmr_closed_loop_run's codes; nwmr_cosim/closed_loop_fmu.py) */
+/* what ended a period early (nwmr_closed_loop_run's codes; nwmr_cosim/sim/whole_run.py) */
 enum { CL_OK = 0, CL_DIVERGED = 1, CL_TORQUE = 2, CL_CONTROLLER = 3, CL_PLANT = 4 };
 
 int CTRL_INIT(const double **arg, double **res, long long int *iw, double *w, int mem);
@@ -275,15 +275,17 @@ int model_sampled_step(double *R, const int *I, double *X, double t0, double t, 
     return 0;
 }
 
-/* A whole run in one call, for nwmr_cosim.closed_loop_fmu: from a freshly initialised instance
+/* A whole run in one call, for nwmr_cosim.sim.whole_run: from a freshly initialised instance
  * (FMI 2 component or FMI 3 instance, in step mode at sample 0), up to n_steps periods, every
- * recorded value written into the master's arrays (C order):
- *   T[N+1] t_n;  Y[(N+1) x N_PLANT_OUT] plant outputs at t_n (row 0: at t0);
- *   U[(N+1) x 4] tau_R, tau_L, F_d, T_d applied over period n;  D[N x CTRL_NY] the controller's
- *   outputs of sample n;  M[(N+1) x 5] or NULL: the measurement at t_n (the last row for the
- *   record);  REF[(N+1) x 7] or NULL: the reference at t_n;  noise[(N+1) x 5] or NULL: added to the measurement (the master's samples).
+ * recorded value written into the master's arrays, one column after the other (each column
+ * S = n_steps + 1 doubles long, so that Python's result columns are views, not copies):
+ *   T[S] t_n;  Y[N_PLANT_OUT columns] plant outputs at t_n (row 0: at t0);
+ *   U[4 columns] tau_R, tau_L, F_d, T_d applied over period n;  D[CTRL_NY columns] the
+ *   controller's outputs of sample n (rows 0..N-1);  M[5 columns] or NULL: the measurement at t_n
+ *   (the last row for the record);  REF[7 columns] or NULL: the reference at t_n;
+ *   noise[S x 5] (row after row) or NULL: added to the measurement (the master's samples).
  * info[0..3] = n_done (rows 0..n_done of Y are valid), rows (samples whose command went out, as
- * loop.ClosedLoop), the code (CL_*) and the sample where the run ended. Returns the code, or -1
+ * loop.LoopEngine), the code (CL_*) and the sample where the run ended. Returns the code, or -1
  * for a call the instance is not ready for (msg says why). A run that ends early leaves the
  * instance in the error state, as a failed doStep does. */
 __attribute__((visibility("default")))
@@ -301,25 +303,25 @@ int nwmr_closed_loop_run(void *instance, int n_steps, double *T, double *Y, doub
     double *R = inst->s.R, *X = inst->s.X;
     const int *I = inst->s.I;
     const double t0 = inst->s.t0, h = R[CTRL_PERIOD_VR];
+    const size_t S = (size_t)n_steps + 1;   /* the length of every column */
     msg[0] = 0;
     T[0] = t0;
-    for (int i = 0; i < N_PLANT_OUT; i++) Y[i] = R[OUT_PLANT + i];
-    if (REF) memcpy(REF, R + OUT_REF, 7 * sizeof(double));
+    for (int i = 0; i < N_PLANT_OUT; i++) Y[S * i] = R[OUT_PLANT + i];
+    if (REF) for (int j = 0; j < 7; j++) REF[S * j] = R[OUT_REF + j];
     int code = CL_OK, n = 0, u_rows = 0;
     for (; n < n_steps; n++) {
         code = loop_step(R, I, X, t0, noise ? noise + 5 * n : NULL, msg, len);
         if (code == CL_DIVERGED) break;
         T[n] = t0 + n * h;
-        if (M) memcpy(M + 5 * n, R + OUT_MEAS, 5 * sizeof(double));
+        if (M) for (int j = 0; j < 5; j++) M[S * j + n] = R[OUT_MEAS + j];
         if (code == CL_TORQUE || code == CL_CONTROLLER) break;
-        double *u = U + 4 * n;
-        u[0] = R[OUT_TAU]; u[1] = R[OUT_TAU + 1]; u[2] = R[OUT_DIST]; u[3] = R[OUT_DIST + 1];
+        U[n] = R[OUT_TAU]; U[S + n] = R[OUT_TAU + 1]; U[2 * S + n] = R[OUT_DIST]; U[3 * S + n] = R[OUT_DIST + 1];
         u_rows = n + 1;
-        D[CTRL_NY * n] = R[OUT_TAU]; D[CTRL_NY * n + 1] = R[OUT_TAU + 1];
-        for (int i = 0; i < N_DIAG; i++) D[CTRL_NY * n + 2 + i] = R[OUT_DIAG + i];
+        D[n] = R[OUT_TAU]; D[S + n] = R[OUT_TAU + 1];
+        for (int i = 0; i < N_DIAG; i++) D[S * (2 + i) + n] = R[OUT_DIAG + i];
         if (code == CL_PLANT) break;
-        for (int i = 0; i < N_PLANT_OUT; i++) Y[N_PLANT_OUT * (n + 1) + i] = R[OUT_PLANT + i];
-        if (REF) memcpy(REF + 7 * (n + 1), R + OUT_REF, 7 * sizeof(double));
+        for (int i = 0; i < N_PLANT_OUT; i++) Y[S * i + n + 1] = R[OUT_PLANT + i];
+        if (REF) for (int j = 0; j < 7; j++) REF[S * j + n + 1] = R[OUT_REF + j];
     }
     int n_done, rows;
     switch (code) {
@@ -337,15 +339,16 @@ int nwmr_closed_loop_run(void *instance, int n_steps, double *T, double *Y, doub
             code = CL_DIVERGED; n_done = n_steps - 1;
             snprintf(msg, len, "non-finite or diverged plant state at t = %.6g s", T[n_steps]);
         } else if (M) {  /* the last sample, for the record (on a copy: the instance stays as doStep leaves it) */
-            double Xc[N_DISCRETE], seen[5];
+            double Xc[N_DISCRETE], seen[5], last[5];
             memcpy(Xc, X, sizeof Xc);
-            sensor(R, I, Xc, (double)n_steps, h, noise ? noise + 5 * n_steps : NULL, M + 5 * n_steps, seen);
+            sensor(R, I, Xc, (double)n_steps, h, noise ? noise + 5 * n_steps : NULL, last, seen);
+            for (int j = 0; j < 5; j++) M[S * j + n_steps] = last[j];
         }
     }
     for (int r = u_rows; r <= n_done; r++) {  /* rows the plant did not step: the master's prefilled disturbance */
         double d[2];
         if (dist_at(R, I, t0 + r * h, d)) d[0] = d[1] = NAN;
-        U[4 * r] = 0.0; U[4 * r + 1] = 0.0; U[4 * r + 2] = d[0]; U[4 * r + 3] = d[1];
+        U[r] = 0.0; U[S + r] = 0.0; U[2 * S + r] = d[0]; U[3 * S + r] = d[1];
     }
     info[0] = n_done; info[1] = rows; info[2] = code; info[3] = n;
     inst->s.time = t0 + (code == CL_OK ? n_steps : n) * h;

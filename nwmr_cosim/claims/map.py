@@ -51,7 +51,7 @@ from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
 from ..laws.metrics import tracking_metrics
 from ..sim import runner
 from ..sim.whole_run import prepare_all as prepare
-from ..sim.scoring import build_metrics
+from ..sim.scoring import run_blocks
 from ..montecarlo import execute as sweep_exec
 from ..montecarlo.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
@@ -93,17 +93,14 @@ def run_job(job):
         res = runner.run_one(master, sc, c, job.get("backend", "python"))
         cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
         runner.count_run()
-    metrics, extra = build_metrics([sc], {sc.name: {c: res}})
-    ext = extra["experiments"][sc.name]["controllers"][c]
+    block, window_block = run_blocks(sc, res)     # build_metrics' blocks of this one run
     rec = {k: job[k] for k in ("key", "experiment", "controller", "period", "varrho", "sensing")}
     rec.update({"schema": _RECORD_SCHEMA, "status": res.status, "fail_time": res.fail_time,
-                "fail_reason": res.fail_reason,
-                "metrics": metrics["experiments"][sc.name]["controllers"][c],
-                "wall_time_s": ext["wall_time_s"], "cpu_time_s": round(cpu, 5),
-                "n_steps": ext["n_steps"]})
-    wr = metrics["experiments"][sc.name].get("window_reading")
-    if wr is not None:
-        rec["window_reading"] = wr["controllers"][c]
+                "fail_reason": res.fail_reason, "metrics": block,
+                "wall_time_s": round(res.wall_time, 5), "cpu_time_s": round(cpu, 5),
+                "n_steps": res.n_steps})
+    if window_block is not None:
+        rec["window_reading"] = window_block
     win, by_band = sc.metrics_window(), {}
     if res.ok and win is not None:
         for f in job.get("bands", (1.0,)):

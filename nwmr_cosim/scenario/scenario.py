@@ -312,7 +312,15 @@ class Scenario:
         return self
 
     def check_objects(self):
-        """Build the trajectory and every controller once, so bad parameters fail up front."""
+        """Build the trajectory and every controller once, so bad parameters fail up front.
+
+        A set of values that passed is remembered (by value: repr of floats round-trips):
+        ``nc.run`` and each sweep sample validate the same gains again, and the constructors'
+        checks cost ~0.4 ms a scenario (issue 29)."""
+        key = (self.trajectory, repr(sorted(self.trajectory_params.items())),
+               tuple(self.controllers), repr(sorted(self.gains.items())))
+        if key in _CHECKED:
+            return
         check_parameter_kinds("trajectory.params.", trajectory_class(self.trajectory),
                               self.trajectory_params)
         make_trajectory(self.trajectory, **self.trajectory_params)
@@ -320,6 +328,14 @@ class Scenario:
             check_parameter_kinds(f"gains.{c}.", controller_class(c), g)
         for c in self.controllers:
             make_controller(c, **self.gains.get(c, {}))
+        if len(_CHECKED) >= 256:
+            _CHECKED.pop(next(iter(_CHECKED)))
+        _CHECKED[key] = True
+
+
+# the value sets check_objects accepted (a dict as an ordered set; bounded; the GIL makes each
+# membership test and insertion atomic, and a lost insertion only costs a re-check)
+_CHECKED = {}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -624,13 +640,29 @@ def paper_values_apply(sc):
     numbers). The controllers listed and the settling bands may differ."""
     if sc.name not in BUILTINS:
         return False
-    ref = builtin(sc.name).validate()
-    if sc.metrics_window() != ref.metrics_window():
+    ref_window, b = _paper_reference(sc.name)
+    if sc.metrics_window() != ref_window:
         return False
-    a, b = scenario_to_dict(sc), scenario_to_dict(ref)
-    for d in (a, b):
-        d.pop("duration", None)          # compared through the metrics window above
-        d.pop("controllers", None)
-        d.pop("description", None)
-        d.get("metrics", {}).pop("settling_band", None)
-    return a == b
+    return _compared_part(sc) == b
+
+
+def _compared_part(sc):
+    d = scenario_to_dict(sc)
+    d.pop("duration", None)          # compared through the metrics window
+    d.pop("controllers", None)
+    d.pop("description", None)
+    d.get("metrics", {}).pop("settling_band", None)
+    return d
+
+
+_PAPER_REFERENCE = {}
+
+
+def _paper_reference(name):
+    """(metrics window, compared part) of built-in `name`, computed once per process: the
+    built-ins are constants, and nc.run asks for every run (~0.5 ms each, issue 29)."""
+    hit = _PAPER_REFERENCE.get(name)
+    if hit is None:
+        ref = builtin(name).validate()
+        hit = _PAPER_REFERENCE[name] = (ref.metrics_window(), _compared_part(ref))
+    return hit

@@ -464,9 +464,12 @@ def assemble_result(name, status, T, Y, U, n_done, output_names, reference_colum
     U = U[:m]
     if m >= 2:
         U[m - 1, :2] = U[m - 2, :2]      # the last row holds the last command (ZOH)
-    outputs = {k: Y[:, i].copy() for i, k in enumerate(output_names)}
-    inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
-    reference = {k: c[:m].copy() for k, c in reference_columns.items()}
+    # a column the caller wrote contiguously (Y, U in column-major order: the whole native
+    # run's) is taken as it is; the master's rows are copied into columns
+    outputs = {k: np.ascontiguousarray(Y[:, i]) for i, k in enumerate(output_names)}
+    inputs = {k: np.ascontiguousarray(U[:, i]) for i, k in enumerate(INPUTS)}
+    # the master's reference columns are the shared read-only grid's: copied
+    reference = {k: c[:m] if c.flags.writeable else c[:m].copy() for k, c in reference_columns.items()}
     xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
                                  reference["x_r"], reference["y_r"], reference["phi_r"])
     diags = {}
@@ -479,7 +482,7 @@ def assemble_result(name, status, T, Y, U, n_done, output_names, reference_colum
         diags[k] = col
     meas = None
     if measured is not None:
-        meas = {k: measured[:m, i].copy() for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
+        meas = {k: np.ascontiguousarray(measured[:m, i]) for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
     return RunResult(controller=name,
                      status=status, t=T, outputs=outputs, inputs=inputs, reference=reference,
                      errors={"x_e": xe, "y_e": ye, "phi_e": pe}, measured=meas,

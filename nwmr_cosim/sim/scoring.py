@@ -19,7 +19,7 @@ from ..laws.metrics import (
 )
 from ..scenario.scenario import paper_values_apply
 
-__all__ = ["build_metrics", "run_metrics", "scenario_resolution"]
+__all__ = ["build_metrics", "controller_metrics", "run_blocks", "run_metrics", "scenario_resolution"]
 
 
 def scenario_resolution(sc):
@@ -64,17 +64,9 @@ def build_metrics(scenarios, results, fmu_info=None):
                "description": sc.description, "duration": sc.duration, "step": sc.step,
                "paper_values_apply": paper_values_apply(sc), "controllers": {}}
         for c, res in results[sc.name].items():
-            if res.ok and win is not None:
-                block = tracking_metrics(res.t, res.errors, win, sc.bands(), sc.settling_reference())
-            else:
-                block = {k: {"rms": None, "max": None, "settling_time": None} for k in COMPONENTS}
-            # a failed run keeps the nulls here (design.md's schema); its status, time and
-            # reason are in metrics_extra.json
+            block, window_block = _tracking_blocks(sc, res, win, rwin)
             if alt:
-                exp["window_reading"]["controllers"][c] = block
-                if res.ok and win is not None:
-                    m = window_mask(res.t, rwin)
-                    block = {k: {**v, "rms": rms(res.errors[k][m])} for k, v in block.items()}
+                exp["window_reading"]["controllers"][c] = window_block
             exp["controllers"][c] = block
             e = {"status": res.status, "fail_time": res.fail_time, "fail_reason": res.fail_reason,
                  "wall_time_s": round(res.wall_time, 5), "n_steps": res.n_steps}
@@ -107,14 +99,65 @@ def run_metrics(sc, ctrl_name, res):
     dict
         {metric in METRICS: value (SI units, METRIC_UNITS) or None}
     """
-    metrics, extra = build_metrics([sc], {sc.name: {ctrl_name: res}})
-    block = metrics["experiments"][sc.name]["controllers"][ctrl_name]
+    win = sc.metrics_window()
+    block, _ = _tracking_blocks(sc, res, win, sc.rms_window() if win is not None else None)
+    block = json_safe(block)
     out = {}
     for c in ("x_e", "y_e", "phi_e"):
         for k in TRACK_KEYS:
             out[f"{c}_{k}"] = block[c][k]
-    eff = extra["experiments"][sc.name]["controllers"][ctrl_name].get("effort") or {}
+    eff = {}
+    if res.ok and len(res.t):
+        eff = json_safe(effort_metrics(res.t, res.inputs["tau_R"], res.inputs["tau_L"], win))
     for w in ("tau_R", "tau_L"):
         for k in EFFORT_KEYS:
             out[f"{w}_{k}"] = (eff.get(w) or {}).get(k)
     return out
+
+
+def controller_metrics(sc, runs):
+    """metrics.json's "controllers" block of scenario sc's runs, without the rest of the
+    document (``nc.run``'s ``Results.metrics``; the same values as ``build_metrics``).
+
+    Parameters
+    ----------
+    sc : Scenario
+    runs : dict
+        {controller: RunResult}
+
+    Returns
+    -------
+    dict
+        {controller: {"x_e" | "y_e" | "phi_e": {"rms", "max", "settling_time"}}}
+    """
+    win = sc.metrics_window()
+    rwin = sc.rms_window() if win is not None else None
+    return json_safe({c: _tracking_blocks(sc, res, win, rwin)[0] for c, res in runs.items()})
+
+
+def run_blocks(sc, res):
+    """(the run's block of metrics.json's "controllers", its "window_reading" block or None
+    where the scenario reads RMS over the whole run), JSON-safe: what ``build_metrics`` gives
+    for this one run, without the rest of the document (claims records, issue 29)."""
+    win = sc.metrics_window()
+    block, window_block = _tracking_blocks(sc, res, win, sc.rms_window() if win is not None else None)
+    return json_safe(block), json_safe(window_block)
+
+
+def _tracking_blocks(sc, res, win, rwin):
+    """(the controller's block of metrics.json, the block of its "window_reading" or None):
+    one home for both build_metrics and the flat row (run_metrics), so a sweep row and
+    metrics.json agree bit for bit."""
+    if res.ok and win is not None:
+        block = tracking_metrics(res.t, res.errors, win, sc.bands(), sc.settling_reference())
+    else:
+        # a failed run keeps the nulls (design.md's schema); its status, time and reason are
+        # in metrics_extra.json
+        block = {k: {"rms": None, "max": None, "settling_time": None} for k in COMPONENTS}
+    if sc.rms_over == "window":
+        return block, None
+    window_block = block
+    if res.ok and win is not None:
+        m = window_mask(res.t, rwin)
+        block = {k: {**v, "rms": rms(res.errors[k][m])} for k, v in block.items()}
+    return block, window_block

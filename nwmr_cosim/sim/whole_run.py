@@ -201,13 +201,15 @@ def run_native(sc, ctrl_name, fmi_version=2):
                 lp._bind()
         inst.clear_log()
         lp.used = True
+        # column after column (C writes each column contiguously): the RunResult's columns are
+        # views of these, not copies (issue 29); .T gives the master's (row, column) indexing
         T = np.empty(N + 1)
-        Y = np.full((N + 1, len(OUTPUTS)), np.nan)
-        U = np.zeros((N + 1, 4))
-        D = np.empty((N, lp.n_ctrl))
-        REF = np.full((N + 1, 7), np.nan)
+        Y = np.full((len(OUTPUTS), N + 1), np.nan)
+        U = np.zeros((4, N + 1))
+        D = np.empty((lp.n_ctrl, N + 1))
+        REF = np.full((7, N + 1), np.nan)
         sensor = sc.sensor if sc.sensor.active else None
-        M = np.full((N + 1, 5), np.nan) if sensor is not None else None
+        M = np.full((5, N + 1), np.nan) if sensor is not None else None
         noise = None
         if sensor is not None:
             sm = SensorModel(sensor, N, h, encoder_index=(0, 1))    # its noise draw: the master's samples
@@ -242,10 +244,11 @@ def run_native(sc, ctrl_name, fmi_version=2):
                 if n_done <= 0 and state_blew_up(reason):
                     reason += STIFF_HINT
         wall = time.perf_counter() - wall0
-    diag_rows = {k: D[:rows, 2 + i] for i, k in enumerate(lp.diag_names)} if rows > 0 else {}
-    cols = {"x_r": REF[:, 0], "y_r": REF[:, 1], "phi_r": REF[:, 2], "v_r": REF[:, 3], "omega_r": REF[:, 4]}
-    return assemble_result(ctrl_name, "failed" if reason is not None else "ok", T, Y, U, n_done,
-                           OUTPUTS, cols, diag_rows, M, fail_time, reason, wall, N, int(fmi_version))
+    diag_rows = {k: D[2 + i, :rows] for i, k in enumerate(lp.diag_names)} if rows > 0 else {}
+    cols = {"x_r": REF[0], "y_r": REF[1], "phi_r": REF[2], "v_r": REF[3], "omega_r": REF[4]}
+    return assemble_result(ctrl_name, "failed" if reason is not None else "ok", T, Y.T, U.T, n_done,
+                           OUTPUTS, cols, diag_rows, None if M is None else M.T, fail_time, reason,
+                           wall, N, int(fmi_version))
 
 
 
