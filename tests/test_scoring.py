@@ -4,8 +4,15 @@ document (scoring.build_metrics) gives for that run, including a failed run, a r
 is read over the whole run (the disturbance experiment) and a window beyond the run."""
 
 import dataclasses
+import struct
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from nwmr_cosim.fmi import trampoline
 
 from nwmr_cosim.laws.metrics import EFFORT_KEYS, TRACK_KEYS
 from nwmr_cosim.scenario.scenario import builtin
@@ -53,3 +60,71 @@ def test_run_blocks_and_controller_metrics_equal_the_document(runs):
         seen_window_reading |= window_block is not None and res.ok
         assert controller_metrics(sc, {c: res}) == exp["controllers"]
     assert seen_window_reading          # the disturbance experiment's other reading was checked
+
+
+# ---- the metrics in C (fmi.trampoline's nwmr_run_metrics) equal numpy's, bit for bit ---------
+
+def _python_row(monkeypatch, sc, c, res):
+    with monkeypatch.context() as mp:
+        mp.setattr(trampoline, "metrics_function", lambda: None)
+        return run_metrics(sc, c, res)
+
+
+def _same(a, b):
+    """Equal dicts of floats/None, to the last bit (0.0 and -0.0 told apart)."""
+    assert a.keys() == b.keys()
+    for k in a:
+        x, y = a[k], b[k]
+        assert (x is None) == (y is None), k
+        if x is not None:
+            assert struct.pack("<d", x) == struct.pack("<d", y), (k, x, y)
+
+
+needs_c = pytest.mark.skipif(trampoline.metrics_function() is None, reason="no C compiler")
+
+
+@needs_c
+def test_c_metrics_equal_numpy_on_runs(runs, monkeypatch):
+    for sc, c, res in runs:
+        _same(run_metrics(sc, c, res), _python_row(monkeypatch, sc, c, res))
+
+
+@pytest.mark.slow
+@needs_c
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(1, 3000), scale=st.floats(-6, 6), seed=st.integers(0, 2**32 - 1),
+       lo=st.floats(-1.0, 25.0), width=st.floats(0.0, 30.0), t_ref=st.floats(-1.0, 25.0),
+       band=st.floats(1e-6, 2.0), over_run=st.booleans(), holes=st.integers(0, 3))
+def test_c_metrics_equal_numpy_on_random_signals(monkeypatch, n, scale, seed, lo, width, t_ref, band,
+                                                  over_run, holes):
+    """Random signals (magnitudes over 12 decades, NaN and inf holes), windows partly or wholly
+    outside the run, any reference time and band: the C row is numpy's."""
+    rng = np.random.default_rng(seed)
+    h = 0.01
+    t = h * np.arange(n)
+    sig = [rng.standard_normal(n) * 10.0 ** (scale + rng.uniform(-3, 3, n)) for _ in range(5)]
+    for _ in range(holes):                     # a NaN or an inf somewhere
+        sig[int(rng.integers(5))][int(rng.integers(n))] = rng.choice([np.nan, np.inf, -np.inf])
+    sc = builtin("offset").validate()
+    sc.duration = max(h, round(n * h, 10))
+    sc.window = (lo, lo + width)
+    sc.settling_from = t_ref
+    sc.rms_over = "run" if over_run else "window"
+    sc.settling_band = {"x_e": band, "y_e": 2 * band, "phi_e": band / 3}
+    res = SimpleNamespace(ok=True, t=t, errors={"x_e": sig[0], "y_e": sig[1], "phi_e": sig[2]},
+                          inputs={"tau_R": sig[3], "tau_L": sig[4]})
+    _same(run_metrics(sc, "CKC", res), _python_row(monkeypatch, sc, "CKC", res))
+
+
+@needs_c
+def test_c_metrics_on_a_long_signal(monkeypatch):
+    """Longer than numpy's 8192-element buffer: the summation order still matches."""
+    rng = np.random.default_rng(7)
+    n = 100_003
+    t = 0.01 * np.arange(n)
+    sig = [rng.standard_normal(n) for _ in range(5)]
+    sc = builtin("offset").validate()
+    sc.duration, sc.window, sc.settling_from = n * 0.01, (0.0, n * 0.01), 0.0
+    res = SimpleNamespace(ok=True, t=t, errors={"x_e": sig[0], "y_e": sig[1], "phi_e": sig[2]},
+                          inputs={"tau_R": sig[3], "tau_L": sig[4]})
+    _same(run_metrics(sc, "CKC", res), _python_row(monkeypatch, sc, "CKC", res))

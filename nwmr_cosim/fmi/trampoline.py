@@ -1,4 +1,6 @@
-"""C hot paths of the loop: one ctypes call per FMU sample instead of three.
+"""C hot paths of the loop: one ctypes call per FMU sample instead of three; and the flat
+metrics of one run (``nwmr_run_metrics``, for ``sim.scoring``: numpy's summation order, so the
+values are numpy's bit for bit, tests/test_scoring.py).
 
 A ctypes call costs about 0.45 us here (argument conversion, the GIL release), as much as the
 native AFNTSMDC sample itself and a fifth of the plant's RK4 step. One FMU sample is three
@@ -41,7 +43,7 @@ import threading
 
 from .plant import cache_dir
 
-__all__ = ["functions", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
+__all__ = ["functions", "metrics_function", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
 
 TERMINATE = 64
 CLOSED = 128     # nwmr_ctrl_step on a context whose comp is NULL (FMUController disarms it)
@@ -125,6 +127,114 @@ int nwmr_ctrl_step(ctrl_ctx *c) {
         c->rec_left--;
     }
     return 0;
+}
+
+/* ---- the metrics of one run (sim.scoring.run_metrics), numpy's arithmetic bit for bit ---- */
+#include <math.h>
+
+/* numpy's pairwise summation of a contiguous float64 array (add.reduce: identity 0, blocks
+ * of 128 with 8 accumulators, halves rounded to a multiple of 8), over v[idx[0..n)] (or v[0..n)
+ * without idx), each term f(v): 0 the value, 1 its square, 2 |v[i+1] - v[i]| (the differences
+ * of the selected values, n of them from n + 1 selected) */
+static double term(const double *v, const long *idx, long i, int f) {
+    if (f == 2) {
+        const double a = idx ? v[idx[i]] : v[i], b = idx ? v[idx[i + 1]] : v[i + 1];
+        return fabs(b - a);
+    }
+    const double x = idx ? v[idx[i]] : v[i];
+    return f == 1 ? x * x : x;
+}
+
+static double pairwise(const double *v, const long *idx, long off, long n, int f) {
+    if (n < 8) {
+        double r = 0.0;
+        for (long i = 0; i < n; i++) r += term(v, idx, off + i, f);
+        return r;
+    }
+    if (n <= 128) {
+        double r[8];
+        long i;
+        for (int j = 0; j < 8; j++) r[j] = term(v, idx, off + j, f);
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++) r[j] += term(v, idx, off + i + j, f);
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++) res += term(v, idx, off + i, f);
+        return res;
+    }
+    long n2 = n / 2;
+    n2 -= n2 % 8;
+    return pairwise(v, idx, off, n2, f) + pairwise(v, idx, off + n2, n - n2, f);
+}
+
+/* 0.0 + the sum, as add.reduce starts from its identity */
+static double np_sum(const double *v, const long *idx, long n, int f) { return 0.0 + pairwise(v, idx, 0, n, f); }
+
+/* metrics.rms / max_abs / total_variation over v[idx[0..n)]; NaN for None (an empty selection) */
+static double sel_rms(const double *v, const long *idx, long n) {
+    return n ? sqrt(np_sum(v, idx, n, 1) / (double)n) : NAN;
+}
+static double sel_max(const double *v, const long *idx, long n) {
+    if (!n) return NAN;
+    double m = fabs(v[idx[0]]);
+    for (long i = 1; i < n; i++) {
+        const double a = fabs(v[idx[i]]);
+        if (isnan(a)) return a;               /* np.max propagates NaN */
+        if (a > m) m = a;
+    }
+    return m;
+}
+static double sel_tv(const double *v, const long *idx, long n) {
+    return n > 1 ? np_sum(v, idx, n - 1, 2) : 0.0;
+}
+
+/* the indices of t within [lo - 1e-9, hi + 1e-9] (metrics.window_mask), their number */
+static long select(const double *t, long n, double lo, double hi, long *idx) {
+    long k = 0;
+    const double a = lo - 1e-9, b = hi + 1e-9;
+    for (long i = 0; i < n; i++) if (t[i] >= a && t[i] <= b) idx[k++] = i;
+    return k;
+}
+
+/* metrics.settling_time over the selected samples idx[0..k) from t_ref on */
+static double settling(const double *t, const double *e, const long *idx, long k, double band, double t_ref) {
+    const double from = t_ref - 1e-9;
+    long first = -1, last_out = -1, last = -1;
+    for (long j = 0; j < k; j++) {
+        const long i = idx[j];
+        if (!(t[i] >= from)) continue;
+        if (first < 0) first = j;
+        last = j;
+        if (!(fabs(e[i]) <= band)) last_out = j;
+    }
+    if (first < 0 || last_out == last) return NAN;
+    long kk = last_out < 0 ? first : last_out + 1;
+    while (!(t[idx[kk]] >= from)) kk++;       /* the next considered sample */
+    const double s = t[idx[kk]] - t_ref;
+    return s > 0.0 ? s : 0.0;
+}
+
+/* out[0..9): x_e, y_e, phi_e x (rms over the window, max, settling time); out[9..15): tau_R,
+ * tau_L x (rms, peak, total variation) over the window; out[15..18): the RMS over the RMS
+ * window w[2..4). w = (t0, t1, rms t0, rms t1, t_ref, band x_e, y_e, phi_e); idx: n longs of
+ * scratch. NaN stands for None. */
+__attribute__((visibility("default")))
+void nwmr_run_metrics(const double *t, const double *xe, const double *ye, const double *pe,
+                      const double *tR, const double *tL, long n, const double *w, long *idx,
+                      double *out) {
+    const double *E[3] = {xe, ye, pe}, *Ut[2] = {tR, tL};
+    const long k = select(t, n, w[0], w[1], idx);
+    for (int c = 0; c < 3; c++) {
+        out[3 * c] = sel_rms(E[c], idx, k);
+        out[3 * c + 1] = sel_max(E[c], idx, k);
+        out[3 * c + 2] = k ? settling(t, E[c], idx, k, w[5 + c], w[4]) : NAN;
+    }
+    for (int u = 0; u < 2; u++) {
+        out[9 + 3 * u] = sel_rms(Ut[u], idx, k);
+        out[9 + 3 * u + 1] = sel_max(Ut[u], idx, k);
+        out[9 + 3 * u + 2] = sel_tv(Ut[u], idx, k);
+    }
+    const long kr = select(t, n, w[2], w[3], idx);
+    for (int c = 0; c < 3; c++) out[15 + c] = sel_rms(E[c], idx, kr);
 }
 """
 
@@ -226,14 +336,7 @@ _LIB = []
 _LOCK = threading.Lock()
 
 
-def functions():
-    """(nwmr_plant_step, nwmr_ctrl_step) as ctypes functions of one pointer argument, compiled
-    on first use; None when this machine cannot compile or load them (no gcc, read-only cache).
-
-    Returns
-    -------
-    tuple or None
-    """
+def _library():
     with _LOCK:
         if not _LIB:
             try:
@@ -243,9 +346,35 @@ def functions():
         return _LIB[0]
 
 
+def functions():
+    """(nwmr_plant_step, nwmr_ctrl_step) as ctypes functions of one pointer argument, compiled
+    on first use; None when this machine cannot compile or load them (no gcc, read-only cache).
+
+    Returns
+    -------
+    tuple or None
+    """
+    lib = _library()
+    return None if lib is None else lib[:2]
+
+
+def metrics_function():
+    """``nwmr_run_metrics`` (the flat metrics of one run with numpy's summation order, for
+    ``sim.scoring``) as a ctypes function, or None without a C compiler.
+
+    Returns
+    -------
+    ctypes function or None
+        ``f(t, x_e, y_e, phi_e, tau_R, tau_L, n, w, idx, out)``: addresses of float64 arrays
+        (idx: n int64 of scratch, out: 18 float64), n the number of samples; see the C.
+    """
+    lib = _library()
+    return None if lib is None else lib[2]
+
+
 def _load():
     # a cache directory shared by machines of other architectures holds their builds beside
-    digest = hashlib.sha256(_C.encode()).hexdigest()[:16] + "-" + platform.machine()
+    digest = hashlib.sha256((_C + "-ffp-contract=off").encode()).hexdigest()[:16] + "-" + platform.machine()
     d = cache_dir() / "native"
     lib = d / f"nwmr_step-{digest}.so"
     if not lib.is_file():
@@ -255,8 +384,9 @@ def _load():
             out = os.path.join(tmp, "t.so")
             with open(src, "w") as fh:
                 fh.write(_C)
-            subprocess.run(["gcc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", out, src],
-                           check=True, capture_output=True, timeout=120)
+            # no contraction into FMAs: the metrics must round as numpy does
+            subprocess.run(["gcc", "-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared", "-o", out,
+                            src, "-lm"], check=True, capture_output=True, timeout=120)
             os.replace(out, lib)           # atomic: concurrent builders write the same bytes
     so = ctypes.CDLL(str(lib))
     out = []
@@ -265,4 +395,8 @@ def _load():
         f.argtypes = [ctypes.c_void_p]
         f.restype = ctypes.c_int
         out.append(f)
+    f = so.nwmr_run_metrics
+    f.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_long] + [ctypes.c_void_p] * 3
+    f.restype = None
+    out.append(f)
     return tuple(out)

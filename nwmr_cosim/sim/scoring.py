@@ -5,7 +5,12 @@ flat row of one run (sweep rows, claims records), computed from the recorded sig
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from ..core.io import json_safe
+from ..fmi import trampoline
 from ..laws.metrics import (
     COMPONENTS,
     EFFORT_KEYS,
@@ -100,6 +105,9 @@ def run_metrics(sc, ctrl_name, res):
         {metric in METRICS: value (SI units, METRIC_UNITS) or None}
     """
     win = sc.metrics_window()
+    fast = _c_metrics(sc, res, win)
+    if fast is not None:
+        return fast
     block, _ = _tracking_blocks(sc, res, win, sc.rms_window() if win is not None else None)
     block = json_safe(block)
     out = {}
@@ -113,6 +121,38 @@ def run_metrics(sc, ctrl_name, res):
         for k in EFFORT_KEYS:
             out[f"{w}_{k}"] = (eff.get(w) or {}).get(k)
     return out
+
+
+_FLAT_TRACK = [f"{c}_{k}" for c in COMPONENTS for k in TRACK_KEYS]
+_FLAT_EFFORT = [f"{w}_{k}" for w in ("tau_R", "tau_L") for k in EFFORT_KEYS]
+
+
+def _c_metrics(sc, res, win):
+    """run_metrics' row computed in C (``fmi.trampoline.metrics_function``: numpy's summation
+    order, the same values bit for bit, ~40x faster: a sweep's per-run metrics cost 5 % of the
+    run in numpy), or None where the C is not available or the run has no metrics to compute."""
+    f = trampoline.metrics_function()
+    if f is None or not res.ok or win is None or not len(res.t):
+        return None
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in
+              (res.t, res.errors["x_e"], res.errors["y_e"], res.errors["phi_e"],
+               res.inputs["tau_R"], res.inputs["tau_L"])]
+    n = len(arrays[0])
+    if any(len(a) != n for a in arrays):
+        return None
+    rwin = sc.rms_window()
+    bands = sc.bands()
+    w = np.array([win[0], win[1], rwin[0], rwin[1], float(sc.settling_reference()),
+                  bands["x_e"], bands["y_e"], bands["phi_e"]], dtype=float)
+    if not all(b > 0 for b in w[5:]):
+        return None                   # settling_time's own refusal, in Python
+    idx = np.empty(n, dtype=np.int64)
+    out = np.empty(18)
+    f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data)
+    vals = out.tolist()
+    if sc.rms_over != "window":
+        vals[0], vals[3], vals[6] = vals[15:18]
+    return {k: v if math.isfinite(v) else None for k, v in zip(_FLAT_TRACK + _FLAT_EFFORT, vals)}
 
 
 def controller_metrics(sc, runs):
