@@ -249,7 +249,8 @@ def build_parser():
     s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
     s.add_argument("--backend", choices=("python", "native"), default=None,
-                   help="python (default) or native controller FMUs; overrides the config's backend")
+                   help="native controllers (default where a C compiler is; the same results, "
+                        "faster) or python; overrides the config's backend; --resume keeps the sweep's")
     _add_tls_args(s)
 
     s = sub.add_parser("claims", help="where the paper's claims hold over period x boundary layer x sensing")
@@ -268,9 +269,10 @@ def build_parser():
     s.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="seconds to connect to --scheduler and for its first worker (default: 15)")
     _add_tls_args(s)
-    s.add_argument("--backend", choices=("python", "native"), default="python",
-                   help="python controllers (default) or native: each run in one C call through "
-                        "the closed-loop FMU (the same results)")
+    s.add_argument("--backend", choices=("python", "native"), default=None,
+                   help="native: each run in one C call through the closed-loop FMU (default "
+                        "where a C compiler is; the same results) or the python controllers; "
+                        "--resume keeps the map's")
     return p
 
 

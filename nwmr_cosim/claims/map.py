@@ -40,16 +40,17 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
-from ..core.errors import UserError
+from ..core.errors import NativeBuildError, UserError
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
 from ..laws.metrics import tracking_metrics
 from ..sim import runner
+from ..sim.native_controllers import default_backend, fall_back
 from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import run_blocks
 from ..montecarlo import execute as sweep_exec
@@ -70,7 +71,7 @@ from .grid import ClaimsGrid, band_key, grid_jobs
 from .run_records import RECORD_SCHEMA as _RECORD_SCHEMA
 from .run_records import RunStore as _Store
 
-__all__ = ["run_job", "run_claims", "claims_map", "ClaimsOutcome"]
+__all__ = ["run_job", "run_claims", "claims_map", "recorded_backend", "ClaimsOutcome"]
 
 
 
@@ -114,41 +115,83 @@ def run_job(job):
 # =============================================================================================
 # execution: the one adapter to the sweep's machinery, and the record store
 
-def _claims_task(job):
-    """The dask task (module level, so workers import it)."""
-    return run_job(job)
+def _claims_batch(jobs):
+    """The dask task (module level, so workers import it): the records of a batch of jobs, or
+    {"lost": ...} in place of one whose run raised (the others of the batch are kept)."""
+    return {"records": [_guarded(j, provenance=False) for j in jobs]}
 
 
-def _guarded(job):
+def _guarded(job, provenance=True):
     try:
         rec = run_job(job)
-        rec["provenance"] = digest(identity(job["fmu"]))
+        if provenance:
+            rec["provenance"] = digest(identity(job["fmu"]))
         return rec
     except Exception as exc:  # noqa: BLE001 - not a result: reported as lost, retried on --resume
         return {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
 
 
-def _dask_results(client, todo, limit):
+def _sequential_batches(todo):
+    """[(job, record)] lists in this process, one per batch (the store syncs once per batch)."""
+    sizer = sweep_exec.BatchSizer(len(todo), 1)
+    i = 0
+    while i < len(todo):
+        n = sizer.next() or 1
+        batch = [(j, _guarded(j)) for j in todo[i:i + n]]
+        sizer.observe(len(batch), sum(r.get("wall_time_s") or 0.0 for _, r in batch))
+        i += n
+        yield batch
+
+
+def _dask_batches(client, todo, limit, nworkers):
+    """[(job, record)] lists, one per dask task of several jobs (sweep_exec.BatchSizer: sized
+    from the measured run times so the scheduler's per-task cost stays small)."""
     from dask.distributed import as_completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
     check_workers(client, fmu, mine, limit, "claims")
-    futs = {client.submit(checked_call, fmu, mine, _claims_task, j, key=f"nwmr-claims-{j['key']}",
-                          pure=False, retries=1): j
-            for j in todo}
+    sizer = sweep_exec.BatchSizer(len(todo), nworkers)
+    pos = [0]
+    pending = {}
+    ac = as_completed()
+
+    def submit():
+        n = sizer.next()
+        jobs = todo[pos[0]:pos[0] + n]
+        if not jobs:
+            return False
+        pos[0] += len(jobs)
+        f = client.submit(checked_call, fmu, mine, _claims_batch, jobs,
+                          key=f"nwmr-claims-{jobs[0]['key']}-{len(jobs)}", pure=False, retries=1)
+        pending[f.key] = (jobs, f)
+        ac.add(f)
+        return True
+
     try:
-        for fut in completed(client, as_completed(list(futs)), limit, "claims"):
-            job = futs[fut]
+        for _ in range(max(2 * nworkers, 4)):
+            if not submit():
+                break
+        for fut in completed(client, ac, limit, "claims"):
+            jobs, _ = pending.pop(fut.key)
             try:
-                rec = fut.result()
+                out = fut.result()
             except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
-                rec = {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
-            if "lost" not in rec:
-                check_result("claims", rec, mine)   # a refused worker stops the map here
+                why = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
+                out = {"records": [{"lost": why} for _ in jobs]}
+            if "refused" in out:
+                check_result("claims", out, mine)   # raises: a refused worker stops the map
+            recs = out["records"]
+            if any("lost" not in r for r in recs):
+                tag = check_result("claims", out, mine)   # a refused worker stops the map here
+                for r in recs:
+                    if "lost" not in r:
+                        r["provenance"] = tag
+            sizer.observe(len(jobs), sum(r.get("wall_time_s") or 0.0 for r in recs))
             fut.release()
-            yield job, rec
+            yield list(zip(jobs, recs))
+            submit()
     finally:                          # an exception on its way out: no more work for the workers
-        cancel_quietly(client, list(futs))
+        cancel_quietly(client, [f for _, f in pending.values()])
 
 
 def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress=True,
@@ -204,14 +247,17 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         if todo:
             sweep_exec.check_fmu(fmu)
             if scheduler == "sequential" or (scheduler is None and workers == 0):
-                results, desc = ((j, _guarded(j)) for j in todo), "sequential (this process)"
+                results, desc = _sequential_batches(todo), "sequential (this process)"
             else:
                 k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
                 driver = sweep_exec.DaskDriver(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
                                           or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
                                           security=security)
-                results, desc = _dask_results(driver.client, todo, driver.timeout), driver.description
+                results = _dask_batches(driver.client, todo, driver.timeout, driver.nworkers)
+                desc = driver.description
+                if driver.start_s:
+                    desc += f" (started in {driver.start_s:.1f} s)"
             # the bar only once the executor is up: a scheduler that does not answer
             # gets its one line, not a bar and a line
             bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims",
@@ -219,19 +265,23 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
             bar.t0 = t0 = time.perf_counter()
             if progress:
                 print(f"claims: {len(todo)} of {len(jobs)} runs to do on {desc}", file=sys.stderr)
-            for job, rec in results:
+            for batch in results:
                 raise_if_interrupted()     # one a __del__ swallowed (core.signals)
-                if "lost" in rec:
-                    lost.append((job["key"], rec["lost"]))
-                    bar.update(0, 0)
-                    continue
-                store.append(rec)
-                # as a resume reads it back (sorted keys): the files then do not depend on
-                # which records were run in this call and which were loaded
-                have[job["key"]] = json.loads(json.dumps(rec, sort_keys=True))
-                runs += 1
-                failed += rec["status"] != "ok"
-                bar.update(1, rec["status"] != "ok")
+                for job, rec in batch:
+                    if "lost" in rec:
+                        lost.append((job["key"], rec["lost"]))
+                        bar.update(0, 0)
+                        continue
+                    store.append(rec, sync=False)
+                    # as a resume reads it back (sorted keys): the files then do not depend on
+                    # which records were run in this call and which were loaded
+                    have[job["key"]] = json.loads(json.dumps(rec, sort_keys=True))
+                    runs += 1
+                    failed += rec["status"] != "ok"
+                    bar.update(1, rec["status"] != "ok")
+                # durable once per batch: what a crash of the machine loses since the last
+                # sync, --resume runs again (each record depends only on its job)
+                store.sync()
     finally:
         if driver is not None:
             results.close()               # its futures cancelled before the workers go
@@ -241,6 +291,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         if bar is not None:
             bar.close()
     info = {"runs": runs, "failed_runs": failed, "elapsed_s": round(time.perf_counter() - t0, 3),
+            "cluster_start_s": round(driver.start_s, 3) if driver is not None else 0.0,
             "executor": desc, "lost": len(lost), "jobs": len(jobs), "provenance": tag}
     return {k: r for k, r in have.items() if k in wanted}, lost, info
 
@@ -259,7 +310,7 @@ class ClaimsOutcome:
 
 
 def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progress=True,
-               stop_after=None, figures=True, connect_timeout=None, tls=None):
+               stop_after=None, figures=True, connect_timeout=None, tls=None, auto=False):
     """Run (or resume) the claims map of `grid` into outdir and write its files.
 
     Parameters
@@ -271,6 +322,9 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
         Write the heat maps (one PNG per claim).
     tls : dict or None
         With a tls:// `scheduler`: {"ca_file", "cert", "key"} PEM paths (as for ``run_sweep``).
+    auto : bool
+        The grid's native backend was chosen by default: where its FMUs cannot be built, the
+        map runs the Python controllers (one line on stderr) instead of stopping.
 
     Returns
     -------
@@ -283,7 +337,13 @@ def run_claims(grid, outdir, workers=None, scheduler=None, resume=False, progres
     probe_scheduler(scheduler, connect_timeout or DEFAULT_CONNECT_TIMEOUT, security)
     out = ensure_output_dir(outdir)
     if grid.backend == "native" and jobs:    # build before workers fork (they would race)
-        prepare([j["scenario"] for j in jobs], grid.fmi_version)
+        try:
+            prepare([j["scenario"] for j in jobs], grid.fmi_version)
+        except NativeBuildError as exc:
+            if not auto:
+                raise
+            grid = replace(grid, backend=fall_back("claims", exc))
+            jobs = grid_jobs(grid)
     # the lock covers the files too: another claims call into DIR (another grid, --resume)
     # must not write its claims.json between this one's claims.json and claims.md
     # The files are written into a staging folder and switched in at once (core.outputs): an
@@ -332,8 +392,9 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
     tls : dict or None
         {"ca_file", "cert", "key"}: paths for a tls:// scheduler (None entries: dask's config).
     backend : {"python", "native"} or None
-        The Python controllers (default) or native: each run in one C call through the
-        closed-loop FMU (the same results).
+        native: each run in one C call through the closed-loop FMU, or the Python controllers
+        (the same results). None: the map's own on ``resume``, else native where a C compiler
+        is on PATH (``native_controllers.default_backend``; python with one line otherwise).
     bands : sequence of float or None
         Factors of the settling bands, each in (0, 100] (None: 0.5 1 2).
 
@@ -352,6 +413,35 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
                       sensing=tuple(sensing or SENSING),
                       backend=backend or "python",
                       bands=tuple(bands or DEFAULT_BAND_FACTORS))
+    auto = backend is None
+    if auto:      # the recorded map's backend on --resume, else native where a compiler is
+        grid = replace(grid, backend=(resume and recorded_backend(grid, output))
+                       or default_backend("claims"))
     with sigterm_as_interrupt():    # SIGTERM like Ctrl-C: workers shut down, one line, exit 130
         return run_claims(grid, output, workers=workers, scheduler=scheduler,
-                          resume=bool(resume), connect_timeout=connect_timeout, tls=tls)
+                          resume=bool(resume), connect_timeout=connect_timeout, tls=tls, auto=auto)
+
+
+def recorded_backend(grid, outdir):
+    """The backend whose records of this grid DIR/runs.jsonl holds ("python" first), or None.
+
+    Parameters
+    ----------
+    grid : ClaimsGrid
+    outdir : path
+
+    Returns
+    -------
+    str or None
+    """
+    have = _Store(Path(outdir) / STORE_NAME).keys()
+    if not have:
+        return None
+    for b in ("python", "native"):
+        try:
+            keys = {j["key"] for j in grid_jobs(replace(grid, backend=b).validate())}
+        except UserError:
+            return None                  # a bad grid: refused by run_claims with its line
+        if keys & have:
+            return b
+    return None

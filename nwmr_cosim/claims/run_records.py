@@ -106,7 +106,8 @@ def record_problem(rec):
 
 
 class RunStore:
-    """DIR/runs.jsonl: one complete JSON line per run, flushed and fsync'ed per line."""
+    """DIR/runs.jsonl: one complete JSON line per run, written whole per line and fsync'ed per
+    line or per batch of lines."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -168,10 +169,27 @@ class RunStore:
             print(f"claims: ignored a truncated last line of {self.path}", file=sys.stderr)
         return out
 
-    def append(self, rec):
+    def keys(self):
+        """The keys of the complete lines that parse, without validating or repairing anything
+        (which backend a resume without --backend continues, issue 29); empty without a file."""
+        if not self.path.is_file():
+            return set()
+        data = read_regular_file(self.path, "claims record store", limit=2**40)
+        out = set()
+        for line in data.split(b"\n")[:-1]:
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(rec, dict) and isinstance(rec.get("key"), str):
+                out.add(rec["key"])
+        return out
+
+    def append(self, rec, sync=True):
         """One complete line, or nothing: a failed write (disk full) is cut back off the file
         and raised as an EnvironmentFailure. The file is created by the first record, so a call
-        that records nothing (a scheduler that does not answer) leaves no store behind."""
+        that records nothing (a scheduler that does not answer) leaves no store behind.
+        sync=False leaves the fsync to ``sync()`` (once per batch of records, issue 29)."""
         data = (json.dumps(rec, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
         try:
             if self.fh is None:
@@ -189,6 +207,13 @@ class RunStore:
                 raise
         except OSError as exc:
             raise write_failure(self.path, exc) from None
+        if sync:
+            self.sync()
+
+    def sync(self):
+        """Make the records written so far durable (fsync)."""
+        if self.fh is None:
+            return
         try:
             os.fsync(self.fh.fileno())
         except OSError:

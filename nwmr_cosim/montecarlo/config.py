@@ -33,6 +33,7 @@ from ..core.errors import UserError
 from ..core.io import read_toml
 from ..core.sampling import make_distribution, sample_rng
 from ..laws.metrics import METRICS
+from ..sim.native_controllers import AUTO
 from ..scenario.scenario import (
     BUILTINS,
     PLANT_PARAMETERS,
@@ -67,7 +68,8 @@ class SweepConfig:
     headline: tuple = DEFAULT_HEADLINE
     source: str = "<config>"
     sensor_seed_per_sample: bool = False
-    backend: str = "python"        # "python" or "native" controllers (native_backend)
+    backend: str = "python"        # "python" or "native" controllers (native_backend); "auto"
+                                   # until run_sweep chooses (native_controllers.default_backend)
 
     @property
     def keys(self):
@@ -273,8 +275,8 @@ def config_from_dict(doc, base_dir=".", source="<config>", samples=None, backend
         any(c.startswith("sensor.noise") for c, _, _ in out)
     per_sample_seed = noisy and "sensor.seed" not in seen
     if backend is None:
-        backend = doc.get("backend", "python")
-    if backend not in ("python", "native"):
+        backend = doc.get("backend", AUTO)
+    if backend not in ("python", "native", AUTO):
         raise UserError(f"backend = {backend!r} is unknown; allowed: 'python', 'native'")
     return SweepConfig(base=base_doc, distributions=out, controllers=controllers, samples=n,
                        seed=seed, fmu=fmu, fmi_version=int(fmi_version),

@@ -5,7 +5,8 @@ dask cluster) and stream their rows into the result store.
     outcome = run_sweep(cfg, "out/sweep", scheduler="tcp://host:8786")   # existing cluster
     outcome = run_sweep(cfg, "out/sweep", scheduler="sequential")        # this process
 
-Each task is one sample (all controllers on the same drawn scenario). A worker process keeps
+Each task is a batch of samples (each sample: all controllers on the same drawn scenario; the
+batch sized from the measured run times, ``BatchSizer``). A worker process keeps
 one `Master` in the runner's per-process cache: the FMU is loaded once per worker and reset
 between runs (an fmpy FMU cannot be pickled; the main process never ships one).
 
@@ -25,7 +26,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError
@@ -36,6 +37,7 @@ from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
 from ..sim.scoring import run_metrics
+from ..sim.native_controllers import AUTO, default_backend, fall_back
 from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -52,6 +54,7 @@ from .security import scheduler_security
 from .result_store import (
     CONFIG_FILE,
     RESULTS_FILE,
+    recorded_backend,
     ResultWriter,
     open_store,
     output_lock,
@@ -64,7 +67,7 @@ from .result_store import (
 )
 from .summary import summarize, write_summary
 
-__all__ = ["run_sample", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
+__all__ = ["run_sample", "run_batch", "BatchSizer", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
            "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
 
 
@@ -149,8 +152,82 @@ def run_sample(cfg, i, skip=()):
     return {"sample": int(i), "values": draws, "rows": rows, "pid": st["pid"], "loads": st["loads"]}
 
 
-def _dask_task(cfg, i, skip):
-    return run_sample(cfg, i, skip)
+def run_batch(cfg, items):
+    """``run_sample`` for each (sample, controllers already recorded) of items, in order: one
+    task of a sweep (dask or this process).
+
+    Returns
+    -------
+    dict
+        {"results": [run_sample's dict, ...]}
+    """
+    return {"results": [run_sample(cfg, i, skip) for i, skip in items]}
+
+
+# The work one task carries (issue 29): the scheduler's cost per task (~1-3 ms measured on a
+# LocalCluster here, bench/bench_workers.py, docs/sweep.md) must stay well under 5 % of it, and
+# each worker must still get several tasks so none waits at the end.
+TASK_SECONDS = 0.25        # s of runs a task aims at
+TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batches are sized
+
+
+class BatchSizer:
+    """Sizes tasks from the measured run times: until a sample has been timed, one sample a
+    task; then as many samples as take about ``target_s``, at most ``remaining / (per_worker x
+    workers)`` so that every worker gets several tasks.
+
+    Parameters
+    ----------
+    total : int
+        Samples (or runs) to do.
+    workers : int
+        Workers that share them (0 or 1: one process).
+    target_s : float or None
+        s of run time a task aims at (None: ``TASK_SECONDS``).
+    per_worker : int or None
+        Tasks left per worker at least (None: ``TASKS_PER_WORKER``; 0: no such limit).
+    """
+
+    def __init__(self, total, workers, target_s=None, per_worker=None):
+        self.left = int(total)
+        self.workers = max(1, int(workers))
+        self.target_s = float(TASK_SECONDS if target_s is None else target_s)
+        self.per_worker = int(TASKS_PER_WORKER if per_worker is None else per_worker)
+        self.items = 0
+        self.seconds = 0.0
+
+    def observe(self, items, seconds):
+        """items done in `seconds` of run time (the rows' wall times, not the queueing)."""
+        self.items += int(items)
+        self.seconds += max(0.0, float(seconds))
+
+    def next(self):
+        """The size of the next task (>= 1), taken from what is left."""
+        if self.left <= 0:
+            return 0
+        if not self.items or self.seconds <= 0.0:
+            n = 1
+        else:
+            n = int(self.target_s / (self.seconds / self.items))
+            if self.per_worker > 0:
+                n = min(n, self.left // (self.per_worker * self.workers))
+        n = max(1, min(n, self.left))
+        self.left -= n
+        return n
+
+
+def _take(it, n):
+    out = []
+    for _ in range(n):
+        try:
+            out.append(next(it))
+        except StopIteration:
+            break
+    return out
+
+
+def _run_seconds(res):
+    return sum(r.get("wall_time") or 0.0 for r in res.get("rows", ()))
 
 
 # -- progress ------------------------------------------------------------------------------------
@@ -217,16 +294,28 @@ class _Sequential:
     """Runs the samples in this process, in index order."""
     nworkers = 0
     description = "sequential (this process)"
+    start_s = 0.0
 
-    def __init__(self, cfg):
+    def __init__(self, cfg, n_todo=0):
         self.cfg = cfg
+        self.n_todo = n_todo
 
-    def results(self, todo):
+    def batches(self, todo):
+        """Lists of results, one per batch (the store is synced once per batch)."""
         tag = digest(identity(self.cfg.fmu or None))
-        for i, skip in todo:
-            res = run_sample(self.cfg, i, skip)
-            res["provenance"] = tag
-            yield res
+        sizer = BatchSizer(self.n_todo, 1)
+        it = iter(todo)
+        while True:
+            items = _take(it, sizer.next() or 1)
+            if not items:
+                return
+            out = []
+            for i, skip in items:
+                res = run_sample(self.cfg, i, skip)
+                res["provenance"] = tag
+                sizer.observe(1, _run_seconds(res))
+                out.append(res)
+            yield out
 
     def close(self):
         pass
@@ -246,6 +335,7 @@ class DaskDriver:
             self.description = f"dask scheduler {scheduler}"
         else:
             k = int(workers) if workers else (os.cpu_count() or 1)
+            t_start = time.perf_counter()
             try:
                 with sigint_ignored():   # workers inherit it: Ctrl-C stops the sweep, not each worker
                     self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
@@ -257,9 +347,13 @@ class DaskDriver:
                 raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
+            self.start_s = time.perf_counter() - t_start   # paid once per call, reported
         self.nworkers = sum(self.client.nthreads().values()) or 1
 
-    def results(self, todo):
+    start_s = 0.0               # s to start the LocalCluster (0: an existing scheduler)
+
+    def batches(self, todo, n_todo):
+        """Lists of results, one per task of several samples (``BatchSizer``)."""
         from dask.distributed import as_completed
         client, cfg = self.client, self.cfg
         fmu = cfg.fmu or None
@@ -268,18 +362,18 @@ class DaskDriver:
         [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
         token = cfg.token()
         it = iter(todo)
-        window = max(4 * self.nworkers, 8)
+        sizer = BatchSizer(n_todo, self.nworkers)
+        window = max(2 * self.nworkers, 4)      # tasks in flight: every worker has the next one
         pending = {}
         ac = as_completed()
 
         def submit():
-            try:
-                i, skip = next(it)
-            except StopIteration:
+            items = _take(it, sizer.next())
+            if not items:
                 return False
-            f = client.submit(checked_call, fmu, mine, _dask_task, cfg_future, i, skip,
-                              key=f"nwmr-sample-{token}-{i}", pure=False, retries=1)
-            pending[f.key] = (i, f)
+            f = client.submit(checked_call, fmu, mine, run_batch, cfg_future, items,
+                              key=f"nwmr-batch-{token}-{items[0][0]}-{len(items)}", pure=False, retries=1)
+            pending[f.key] = (items, f)
             ac.add(f)
             return True
 
@@ -288,16 +382,23 @@ class DaskDriver:
                 if not submit():
                     break
             for fut in completed(client, ac, self.timeout):
-                i, _ = pending.pop(fut.key)
+                items, _ = pending.pop(fut.key)
                 try:
-                    res = fut.result()
+                    out = fut.result()
                 except EnvironmentFailure:
-                    raise                 # not a result: stop, a resume runs this sample
+                    raise                 # not a result: stop, a resume runs these samples
                 except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
-                    res = {"sample": i, "lost": _one_line(f"{type(exc).__name__}: {exc}")}
-                if "lost" not in res:
-                    check_result("sweep", res, mine)   # a refused worker stops the sweep here
-                yield res
+                    why = _one_line(f"{type(exc).__name__}: {exc}")
+                    out = {"results": [{"sample": i, "lost": why} for i, _ in items]}
+                if "refused" in out:
+                    check_result("sweep", out, mine)     # raises: a refused worker stops the sweep
+                batch = out["results"]
+                if batch and "lost" not in batch[0]:
+                    tag = check_result("sweep", out, mine)   # a refused worker stops the sweep here
+                    for res in batch:
+                        res["provenance"] = tag
+                    sizer.observe(len(batch), sum(_run_seconds(r) for r in batch))
+                yield batch
                 fut.release()
                 submit()
         finally:                          # an exception (or the caller's) on its way out
@@ -328,6 +429,8 @@ class SweepOutcome:
     lost_samples: list
     elapsed_s: float
     workers: dict              # pid -> {"samples", "fmu_loads"}
+    backend: str = "python"    # the controllers' backend the samples ran with
+    cluster_start_s: float = 0.0   # s to start the LocalCluster (paid once per call)
 
 
 def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=True,
@@ -370,7 +473,16 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         written so far are whole.
     """
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
-    check_fmu(cfg)                    # so is a bad plant FMU (the folder is not created)
+    auto = cfg.backend == AUTO
+    if auto:      # no --backend: the recorded sweep's on --resume, else native where it builds
+        cfg = replace(cfg, backend=(resume and recorded_backend(outdir)) or default_backend("sweep"))
+    try:
+        check_fmu(cfg)                # so is a bad plant FMU (the folder is not created)
+    except NativeBuildError as exc:
+        if not (auto and cfg.backend == "native"):
+            raise
+        cfg = replace(cfg, backend=fall_back("sweep", exc))
+        check_fmu(cfg)
     probe_scheduler(scheduler, connect_timeout, security)     # and an address without a scheduler
     out = ensure_output_dir(outdir)
     with output_lock(out, "sweep"):
@@ -430,42 +542,48 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
     try:
         if n_todo:              # the plant FMU was checked (and built) by run_sweep already
             if scheduler == "sequential" or (scheduler is None and workers == 0):
-                driver = _Sequential(cfg)
+                driver = _Sequential(cfg, n_todo)
             else:
                 driver = DaskDriver(cfg, workers=min(workers or (os.cpu_count() or 1), n_todo)
                                if scheduler is None else None, scheduler=scheduler,
                                connect_timeout=connect_timeout, security=security)
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
             if progress:
+                started = f" (started in {driver.start_s:.1f} s)" if driver.start_s else ""
                 print(f"sweep: {n_todo} of {cfg.samples} samples to run x "
-                      f"{len(cfg.controllers)} controllers on {driver.description}", file=sys.stderr)
+                      f"{len(cfg.controllers)} controllers on {driver.description}{started}",
+                      file=sys.stderr)
         try:
             writer = ResultWriter(csv_path, header, fresh)
         except OSError as exc:
             raise write_failure(csv_path, exc) from None
         if driver is not None:
-            results = driver.results(todo)
-            for res in results:
+            results = driver.batches(todo) if isinstance(driver, _Sequential) else driver.batches(todo, n_todo)
+            for batch in results:
                 raise_if_interrupted()     # one a __del__ swallowed (core.signals)
-                if "lost" in res:
-                    lost.append((res["sample"], res["lost"]))
-                    bar.update(0, 0)
-                    continue
-                nf = 0
-                try:
-                    for row in res["rows"]:
-                        writer.write(row_values(cfg, res["sample"], res["values"], row,
-                                                res["provenance"]))
-                        nf += row["status"] != "ok"
-                except OSError as exc:
-                    raise write_failure(csv_path, exc) from None
+                for res in batch:
+                    if "lost" in res:
+                        lost.append((res["sample"], res["lost"]))
+                        bar.update(0, 0)
+                        continue
+                    nf = 0
+                    try:
+                        for row in res["rows"]:
+                            writer.write(row_values(cfg, res["sample"], res["values"], row,
+                                                    res["provenance"]))
+                            nf += row["status"] != "ok"
+                    except OSError as exc:
+                        raise write_failure(csv_path, exc) from None
+                    runs += len(res["rows"])
+                    failed += nf
+                    w = workers_seen.setdefault(res["pid"], {"samples": 0, "fmu_loads": 0})
+                    w["samples"] += 1
+                    w["fmu_loads"] = max(w["fmu_loads"], res["loads"])
+                    bar.update(len(res["rows"]), nf)
+                # durable once per batch: a kill loses nothing written (the kernel has it); a
+                # crash of the machine may lose the batch since the last sync, which --resume
+                # runs again (the same rows: each sample draws from its own seed)
                 writer.sync()
-                runs += len(res["rows"])
-                failed += nf
-                w = workers_seen.setdefault(res["pid"], {"samples": 0, "fmu_loads": 0})
-                w["samples"] += 1
-                w["fmu_loads"] = max(w["fmu_loads"], res["loads"])
-                bar.update(len(res["rows"]), nf)
     finally:
         if results is not None:
             results.close()                # its futures cancelled before the workers go
@@ -487,6 +605,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             run_info = {"elapsed_s": round(elapsed, 3), "runs": runs, "failed_runs": failed,
                         "runs_per_s": round(runs / elapsed, 3) if elapsed > 0 and runs else None,
                         "executor": driver.description if driver else "none (all samples done)",
+                        "cluster_start_s": round(driver.start_s, 3) if driver else 0.0,
                         "backend": getattr(cfg, "backend", "python"),
                         "provenance": digest(identity(cfg.fmu or None)),
                         "workers": {str(k): v for k, v in workers_seen.items()},
@@ -503,7 +622,8 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             if name and Path(name).parent == out / STAGING_DIR:
                 name = out / Path(name).name          # the user's path, not the staging one
             raise write_failure(name or out, exc) from None
-    return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen)
+    return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen,
+                        getattr(cfg, "backend", "python"), driver.start_s if driver else 0.0)
 
 
 def check_fmu(cfg):

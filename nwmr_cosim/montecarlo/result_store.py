@@ -29,7 +29,7 @@ from ..fmi.plant import fmu_digest
 from ..laws.metrics import METRICS
 from .config import jsonable
 
-__all__ = ["results_header", "row_values", "read_results", "ResultWriter", "output_lock",
+__all__ = ["recorded_backend", "results_header", "row_values", "read_results", "ResultWriter", "output_lock",
            "open_store", "sort_rows", "rewrite_sorted", "CONFIG_FILE", "RESULTS_FILE"]
 
 RESULTS_FILE = "results.csv"
@@ -393,3 +393,13 @@ def write_failure(path, exc):
     reason = getattr(exc, "strerror", None) or str(exc)
     return EnvironmentFailure(f"'{path}' cannot be written ({reason}); the rows and files "
                               "already written are whole; free space and run again with --resume")
+
+
+def recorded_backend(out):
+    """The controller backend of the sweep recorded in DIR ("python" or "native"), or None
+    when DIR holds no readable sweep identity: a resume without --backend keeps it (issue 29:
+    the default became native; a sweep begun with the Python controllers goes on with them)."""
+    old, _ = _read_identity(Path(out) / CONFIG_FILE)
+    if old is None or not isinstance(old.get("config"), dict):
+        return None
+    return old["config"].get("backend", "python")

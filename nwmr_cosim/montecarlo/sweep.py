@@ -58,7 +58,8 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
     connect_timeout : float or None
         Seconds to connect to the scheduler and for its first worker, in (0, 3600] (None: 15).
     backend : {"python", "native"} or None
-        Overrides the config's controller backend.
+        Overrides the config's controller backend. Neither given: the sweep's own on
+        ``resume``, else native where a C compiler is on PATH (python with one line otherwise).
     tls : dict or None
         {"ca_file", "cert", "key"}: paths for a tls:// scheduler (None entries: dask's config).
 

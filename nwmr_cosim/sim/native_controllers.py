@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import atexit
 import os
+import shutil
+import sys
 import tempfile
 import threading
 
@@ -42,7 +44,7 @@ from ..fmi import plant
 from ..fmi.controller import FMUController
 from ..scenario.scenario import run_gains
 
-__all__ = ["BACKENDS", "NativeBuildError", "check_backend", "native_fmu", "fmu_parameters",
+__all__ = ["AUTO", "BACKENDS", "NativeBuildError", "check_backend", "default_backend", "fall_back", "native_fmu", "fmu_parameters",
            "controller_for", "prepare", "describe", "release_all", "build_cached"]
 
 BACKENDS = ("python", "native")
@@ -67,6 +69,40 @@ def check_backend(backend):
     if backend not in BACKENDS:
         raise UserError(f"--backend = {backend!r} is unknown; allowed: {', '.join(BACKENDS)}")
     return backend
+
+
+AUTO = "auto"        # sweep and claims without --backend: native where it can be built
+
+
+def default_backend(what):
+    """The backend of a study (``sweep``, ``claims``) that names none: "native" where a C
+    compiler is on PATH (the built-in controllers' native FMUs give the Python laws' results
+    bit for bit, tests/test_back_to_back.py, and each build is paid once per machine, in the
+    cache), else "python" with one line on stderr saying so.
+
+    Parameters
+    ----------
+    what : str
+        The command, for the line.
+
+    Returns
+    -------
+    str
+    """
+    if shutil.which("gcc") is not None:
+        return "native"
+    print(f"{what}: no C compiler (gcc) on PATH: running the Python controllers "
+          "(the same results, slower; --backend python chooses them without this line)",
+          file=sys.stderr)
+    return "python"
+
+
+def fall_back(what, exc):
+    """"python" after the native FMUs of a study without --backend could not be built (one
+    line on stderr naming why)."""
+    print(f"{what}: the native controllers cannot be built here ({' '.join(str(exc).split())[:300]}): "
+          "running the Python controllers (the same results, slower)", file=sys.stderr)
+    return "python"
 
 
 def _build(model, key, fmi_version):

@@ -1,0 +1,130 @@
+"""Sweeps run in batches of samples (issue 29): a batched sweep writes the same rows as a sweep of
+one sample a task, in this process and on dask; a sweep killed in the middle of a batch and
+resumed writes the rows of a clean run; the batch sizes follow the measured run times."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from nwmr_cosim.montecarlo import execute
+from nwmr_cosim.montecarlo.execute import BatchSizer
+from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CONFIG = """
+base = "offset"
+controllers = ["CKC", "AFNTSMDC"]
+samples = 12
+seed = 7
+
+[scenario]
+duration = 0.5
+
+[[distributions]]
+key = "plant.dm"
+dist = "uniform"
+low = 0.0
+high = 4.0
+unit = "kg"
+
+# an invalid sample now and then (negative friction): a recorded failure inside a batch
+[[distributions]]
+key = "plant.c_v"
+dist = "normal"
+mean = 0.02
+std = 0.02
+unit = "N.m.s/rad"
+"""
+
+
+def _key(rows):
+    """The rows without the wall time (the only column that may differ between runs)."""
+    return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+
+
+@pytest.fixture
+def config_path(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text(CONFIG)
+    return p
+
+
+def _sweep(cfg, out, monkeypatch, target_s, per_worker, **kw):
+    with monkeypatch.context() as mp:
+        mp.setattr(execute, "TASK_SECONDS", target_s)
+        mp.setattr(execute, "TASKS_PER_WORKER", per_worker)
+        run_sweep(cfg, out, progress=False, figures=False, **kw)
+    rows, ignored = read_results(out / "results.csv")
+    assert ignored == 0
+    return rows
+
+
+def test_batch_sizes_follow_the_measured_run_times():
+    s = BatchSizer(100, 2, target_s=0.5, per_worker=4)
+    assert s.next() == 1                       # nothing measured yet: one sample
+    s.observe(1, 0.01)                         # 10 ms a sample -> 50 for 0.5 s, capped by 99 // 8
+    assert s.next() == 12
+    s.observe(12, 1.2)                         # now 100 ms a sample -> 5
+    assert s.next() == 5
+    sizes = [s.next() for _ in range(200)]
+    assert sum(sizes) == 100 - 18 and all(n >= 1 for n in sizes if n) and sizes[-1] == 0
+    slow = BatchSizer(10, 1, target_s=0.5, per_worker=0)
+    slow.observe(1, 3.0)                       # a sample longer than the target: one a task
+    assert [slow.next() for _ in range(3)] == [1, 1, 1]
+
+
+def test_a_batched_sweep_equals_a_per_sample_sweep(config_path, tmp_path, monkeypatch):
+    cfg = load_config(config_path)
+    one = _sweep(cfg, tmp_path / "one", monkeypatch, 0.0, 0, scheduler="sequential")
+    big = _sweep(cfg, tmp_path / "big", monkeypatch, 1e9, 0, scheduler="sequential")
+    assert len(one) == 2 * cfg.samples and any(r["status"] == "failed" for r in one)
+    assert _key(big) == _key(one)
+
+
+@pytest.mark.slow
+def test_a_batched_dask_sweep_equals_a_per_sample_sweep(config_path, tmp_path, monkeypatch):
+    cfg = load_config(config_path)
+    one = _sweep(cfg, tmp_path / "one", monkeypatch, 0.0, 0, scheduler="sequential")
+    batched = _sweep(cfg, tmp_path / "dask", monkeypatch, 1e9, 1, workers=2)
+    assert _key(batched) == _key(one)
+
+
+@pytest.mark.slow
+def test_a_resume_after_a_kill_mid_batch_equals_a_clean_run(tmp_path, monkeypatch):
+    """kill -9 while a batch runs (rows of earlier batches on disk, the running batch's not):
+    --resume runs what is missing, and the file then holds the clean run's rows."""
+    doc = CONFIG.replace("samples = 12", "samples = 300").replace("duration = 0.5", "duration = 1.0")
+    cfg_path = tmp_path / "long.toml"
+    cfg_path.write_text(doc)
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", "sweep", str(cfg_path), "-o", str(out),
+                             "--workers", "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    csv = out / "results.csv"
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120:
+            if csv.exists() and len(csv.read_bytes().splitlines()) > 1:
+                break
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    at_kill, _ = read_results(csv)
+    cfg = load_config(cfg_path)
+    assert 0 < len(at_kill) < 2 * cfg.samples          # killed with work left
+    run_sweep(cfg, out, scheduler="sequential", resume=True, progress=False, figures=False)
+    resumed, ignored = read_results(csv)
+    clean = _sweep(cfg, tmp_path / "clean", monkeypatch, 0.0, 0, scheduler="sequential")
+    assert ignored == 0 and _key(resumed) == _key(clean)
