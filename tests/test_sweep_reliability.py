@@ -80,7 +80,7 @@ def test_resume_with_fewer_samples_is_refused_and_keeps_every_row(config_path, t
 
 # -- 2. the store's identity ---------------------------------------------------------------------
 def test_resume_without_a_matching_identity_is_refused(config_path, tmp_path):
-    cfg = load_config(config_path)
+    cfg = load_config(config_path, backend="python")     # a chosen backend has a token
     out = tmp_path / "o"
     run_sweep(cfg, out, scheduler="sequential", progress=False, figures=False, stop_after=1)
     ident = out / "sweep_config.json"

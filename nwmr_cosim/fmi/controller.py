@@ -220,6 +220,16 @@ class FMUController:
         step.context = self._ctx      # kept alive with the function (ctx is only its address)
         return step
 
+    def loop_context(self):
+        """The trampoline context of this instance (``trampoline.CtrlCtx``), for a loop that
+        steps the controller from C (``sim.engine``, ``nwmr_loop_run``); None without one."""
+        return self._ctx
+
+    def failure(self, code, t):
+        """Raise the FMUError of a failed sample at t (s) whose trampoline code is `code`, as
+        ``step`` raises it (for a loop that stepped the controller from C)."""
+        self._fail_code(code, t)
+
     def _fail_code(self, code, t):
         if code == trampoline.CLOSED:
             raise FMUError(f"{self.name}: step at t = {t!r} through a step function kept from "

@@ -43,7 +43,7 @@ import threading
 
 from .plant import cache_dir
 
-__all__ = ["functions", "metrics_function", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
+__all__ = ["functions", "loop_function", "metrics_function", "LoopCtx", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
 
 TERMINATE = 64
 CLOSED = 128     # nwmr_ctrl_step on a context whose comp is NULL (FMUController disarms it)
@@ -126,6 +126,58 @@ int nwmr_ctrl_step(ctrl_ctx *c) {
         c->rec += c->no;
         c->rec_left--;
     }
+    return 0;
+}
+
+/* ---- the master's whole loop in C (sim.engine: a controller FMU with its ctrl_ctx, the
+ * Gauss-Seidel coupling, no sensor stage): per step the plant state check, the controller's
+ * sample (t, the state, the reference row), the torque check and limit, the plant's step; the
+ * same operations, in the same order, as the engine's Python loop ---- */
+typedef struct {
+    plant_ctx *p;
+    ctrl_ctx *c;
+    const double *ref;                    /* rows of 7: x, y, phi, v, omega, dv, domega at t_n */
+    double *T;                            /* t_n */
+    long N, ix, iy, ip, iv, iw;
+    double lim;
+    long n;                               /* out: the step where the run ended (N: none did) */
+    long code;                            /* out: the failed call's code */
+} loop_ctx;
+
+/* 0: N steps done; 1: diverged or non-finite plant state at step n; 2: non-finite torque at n;
+ * 3: the controller's sample n failed (code: nwmr_ctrl_step's); 4: the plant's step n (code:
+ * nwmr_plant_step's) */
+__attribute__((visibility("default")))
+int nwmr_loop_run(loop_ctx *L) {
+    plant_ctx *p = L->p;
+    ctrl_ctx *c = L->c;
+    for (long n = 0; n < L->N; n++) {
+        const double t = p->times[n];
+        const double *y = p->y + n * p->y_stride;
+        const double x = y[L->ix], yy = y[L->iy], ph = y[L->ip], v = y[L->iv], w = y[L->iw];
+        const double s = x + yy + ph + v + w;
+        L->n = n;
+        if (!(-1e12 < s && s < 1e12)) return 1;
+        L->T[n] = t;
+        double *in = c->in;
+        in[0] = t; in[1] = x; in[2] = yy; in[3] = ph; in[4] = v; in[5] = w;
+        memcpy(in + 6, L->ref + 7 * n, 7 * sizeof(double));
+        int st = nwmr_ctrl_step(c);
+        if (st) { L->code = st; return 3; }
+        double tR = c->out[0], tL = c->out[1];
+        if (!(-1e12 < tR + tL && tR + tL < 1e12)) return 2;
+        const double lim = L->lim;
+        if (lim > 0.0) {
+            tR = tR > lim ? lim : (tR < -lim ? -lim : tR);
+            tL = tL > lim ? lim : (tL < -lim ? -lim : tL);
+        }
+        double *u = (double *)p->u + n * p->u_stride;
+        u[0] = tR; u[1] = tL;
+        p->n = n;
+        st = nwmr_plant_step(p);
+        if (st) { L->code = st; return 4; }
+    }
+    L->n = L->N;
     return 0;
 }
 
@@ -257,6 +309,12 @@ class CtrlCtx(ctypes.Structure):
                 ("rec_left", _S)]
 
 
+class LoopCtx(ctypes.Structure):
+    """The context of ``nwmr_loop_run`` (fields as in the C struct)."""
+    _fields_ = [("p", _P), ("c", _P), ("ref", _P), ("T", _P), ("N", _L), ("ix", _L), ("iy", _L),
+                ("ip", _L), ("iv", _L), ("iw", _L), ("lim", _D), ("n", _L), ("code", _L)]
+
+
 _CALLS = {1: "SetReal", 2: "DoStep", 3: "GetReal"}
 
 
@@ -358,6 +416,13 @@ def functions():
     return None if lib is None else lib[:2]
 
 
+def loop_function():
+    """``nwmr_loop_run`` (the master's whole loop for a controller FMU, ``sim.engine``) as a
+    ctypes function of one pointer argument (a ``LoopCtx``), or None without a C compiler."""
+    lib = _library()
+    return None if lib is None else lib[3]
+
+
 def metrics_function():
     """``nwmr_run_metrics`` (the flat metrics of one run with numpy's summation order, for
     ``sim.scoring``) as a ctypes function, or None without a C compiler.
@@ -398,5 +463,9 @@ def _load():
     f = so.nwmr_run_metrics
     f.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_long] + [ctypes.c_void_p] * 3
     f.restype = None
+    out.append(f)
+    f = so.nwmr_loop_run
+    f.argtypes = [ctypes.c_void_p]
+    f.restype = ctypes.c_int
     out.append(f)
     return tuple(out)

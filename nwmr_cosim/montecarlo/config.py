@@ -77,6 +77,9 @@ class SweepConfig:
 
     def normalised(self):
         """Everything that determines the results, except the number of samples."""
+        if self.backend == AUTO:      # the identity needs the backend: run_sweep chooses it first
+            raise ValueError("SweepConfig.backend is 'auto': choose it first "
+                             "(run_sweep does: native_controllers.default_backend)")
         return {"base": self.base, "controllers": list(self.controllers), "seed": self.seed,
                 "distributions": [{"key": k, **d.describe()} for k, _, d in self.distributions],
                 "fmu": self.fmu or "bundled", "fmi_version": self.fmi_version,

@@ -16,6 +16,7 @@ The work is split by job (this module keeps the public names and the CLI):
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 
 from ..core.errors import UserError
 from ..core.signals import sigterm_as_interrupt
@@ -83,4 +84,4 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
     with sigterm_as_interrupt():
         outcome = run_sweep(cfg, output, workers=workers, scheduler=scheduler,
                             resume=bool(resume), connect_timeout=timeout, tls=tls)
-    return cfg, outcome
+    return replace(cfg, backend=outcome.backend), outcome

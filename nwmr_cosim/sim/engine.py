@@ -134,7 +134,7 @@ class LoopEngine:
         inst.check("getReal", st, t)
 
     def run(self, controller, refs, T, Y, U, times, steps, coupling="gauss-seidel", stage=None,
-            torque_limit=0.0, record_diagnostics=False, initial_command=(0.0, 0.0)):
+            torque_limit=0.0, record_diagnostics=False, initial_command=(0.0, 0.0), ref_rows=None):
         """Run N = len(steps) steps from the initialised instance; Y[0] must hold y(t_0).
 
         Parameters
@@ -160,6 +160,12 @@ class LoopEngine:
             into an array, no Python per step), else ``controller.diagnostics()`` (a dict).
         initial_command : (float, float)
             Jacobi only: what the plant applies in step 0 (N.m).
+        ref_rows : numpy.ndarray or None
+            refs as an (N + 1) x 7 float64 array (x, y, phi, v, omega, dv, domega): with it, a
+            controller FMU with a trampoline context (``FMUController.loop_context``), the
+            Gauss-Seidel coupling, no stage and the diagnostics recorded from C (or none), the
+            whole loop runs in C (``trampoline.nwmr_loop_run``, issue 29): the same operations
+            in the same order, the same results and messages.
 
         Returns
         -------
@@ -175,9 +181,18 @@ class LoopEngine:
         diag = diag_rows.append if record_diagnostics and not recorder else None
         t0 = time.perf_counter()
         try:
-            n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
-                                                       coupling, stage, torque_limit, diag,
-                                                       initial_command)
+            cctx = None
+            if ref_rows is not None and stage is None and coupling == "gauss-seidel" \
+                    and diag is None and self.fast:
+                cctx = getattr(controller, "loop_context", lambda: None)()
+            loop = trampoline.loop_function() if cctx is not None else None
+            if loop is not None:
+                n_done, fail_t, reason, rows = self._c_steps(loop, controller, cctx, ref_rows, T, Y, U,
+                                                             times, steps, torque_limit)
+            else:
+                n_done, fail_t, reason, rows = self._steps(controller, refs, T, Y, U, times, steps,
+                                                           coupling, stage, torque_limit, diag,
+                                                           initial_command)
         except BaseException:
             if recorder:              # not left armed: later samples are no run's diagnostics
                 controller.recorded(0)
@@ -231,6 +246,51 @@ class LoopEngine:
             return trampoline.sample(*fns, *head, ctx.u + 8 * ctx.u_stride * n, ctx.out_vr,
                                      ctx.no, ctx.y + 8 * ctx.y_stride * (n + 1), t, h, fl)
         return step
+
+    def _c_steps(self, loop, controller, cctx, ref_rows, T, Y, U, times, steps, torque_limit):
+        """``_steps`` of a controller FMU in one C call (``nwmr_loop_run``): the same returns."""
+        N = len(steps)
+        tn, hn = np.ascontiguousarray(times, float), np.ascontiguousarray(steps, float)
+        ref = np.ascontiguousarray(ref_rows, float)
+        if ref.shape != (N + 1, 7) or T.dtype != np.float64 or not T.flags.c_contiguous \
+                or not T.flags.writeable or len(T) < N + 1:
+            raise ValueError(f"ref_rows needs ({N + 1}, 7) and T {N + 1} writeable float64 values")
+        ctx = self._plant_ctx(Y, U, tn, hn)
+        lctx = trampoline.LoopCtx(ctypes.addressof(ctx), ctypes.addressof(cctx), ref.ctypes.data,
+                                  T.ctypes.data, N, *self.state_index, float(torque_limit), 0, 0)
+        how = loop(ctypes.addressof(lctx))
+        n = lctx.n
+        if how == 0:
+            return self._last_sample(T, Y, times, None, N)
+        t = times[n]
+        if how == 1:
+            return n - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s", n
+        if how == 2:
+            return n, t, f"controller returned non-finite torque at t = {t:.6g} s", n
+        try:
+            if how == 3:
+                controller.failure(lctx.code, t)
+            if lctx.code == TERMINATE:
+                return n, t, f"FMU requested termination at t = {t:.6g} s", n + 1
+            self.instance.check(*call_name(lctx.code, self.instance.fmi_version), t)
+        except FMUError as exc:      # as the Python loop catches it
+            fail_n = n - 1 if how == 3 else n
+            return max(fail_n, 0), t, str(exc), fail_n + 1
+        raise RuntimeError(f"nwmr_loop_run: code {lctx.code} at step {n} raised no FMUError")
+
+    def _last_sample(self, T, Y, times, stage, N):
+        """After N steps: t_N, the final state check and the stage's last sample."""
+        i = N * self.n_out
+        ix, iy, ip, iv, iw = self.state_index
+        Yv = memoryview(Y).cast("B").cast("d")
+        t = times[N]
+        T[N] = t
+        x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
+        if not -DIVERGED < x + y + ph + v + w < DIVERGED:
+            return N - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s", N
+        if stage is not None:
+            stage(N, Yv, i, x, y, ph, v, w)        # the last sample, for the record
+        return N, None, None, N
 
     def _steps(self, controller, refs, T, Y, U, times, steps, coupling, stage, torque_limit,
                append, initial_command):
@@ -291,15 +351,7 @@ class LoopEngine:
                     check(*call_name(st, ver), t)
         except FMUError as exc:          # t: the step that failed (controller or plant)
             return max(fail_n, 0), t, str(exc), fail_n + 1
-        i = N * no
-        t = times[N]
-        Tv[N] = t
-        x = Yv[i + ix]; y = Yv[i + iy]; ph = Yv[i + ip]; v = Yv[i + iv]; w = Yv[i + iw]
-        if not -LIM < x + y + ph + v + w < LIM:
-            return N - 1, t, f"non-finite or diverged plant state at t = {t:.6g} s", N
-        if stage is not None:
-            stage(N, Yv, i, x, y, ph, v, w)        # the last sample, for the record
-        return N, None, None, N
+        return self._last_sample(T, Y, times, stage, N)
 
 
 def _columns(rows):

@@ -93,6 +93,9 @@ class ReferenceGrid:
         s.
     source : str
         repr of the trajectory sampled (Master.run refuses the grid for another one).
+    rows : numpy.ndarray or None
+        the samples as an (n_steps + 1) x 7 read-only float64 array (x, y, phi, v, omega, dv,
+        domega): the loop in C reads them (``engine.LoopEngine.run``'s ref_rows).
     """
     samples: tuple
     columns: dict
@@ -100,6 +103,7 @@ class ReferenceGrid:
     step: float
     t0: float
     source: str
+    rows: object = None
 
 
 def reference_grid(trajectory, n_steps, step, t0=0.0):
@@ -134,9 +138,10 @@ def reference_grid(trajectory, n_steps, step, t0=0.0):
             "phi_r": np.fromiter((r.phi for r in refs), float, m),
             "v_r": np.fromiter((r.v for r in refs), float, m),
             "omega_r": np.fromiter((r.omega for r in refs), float, m)}
-    for c in cols.values():
+    rows = np.array([(r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega) for r in refs], dtype=float)
+    for c in (*cols.values(), rows):
         c.flags.writeable = False          # shared by the runs that reuse the grid
-    return ReferenceGrid(refs, cols, n_steps, float(step), float(t0), repr(trajectory))
+    return ReferenceGrid(refs, cols, n_steps, float(step), float(t0), repr(trajectory), rows)
 
 
 class ZeroController:
@@ -417,7 +422,7 @@ class Master:
             t_loop = time.perf_counter()
             out = self._loop.run(controller, refs, T, Y, U, times, steps, stage=stage,
                                  torque_limit=float(torque_limit),
-                                 record_diagnostics=record_diagnostics)
+                                 record_diagnostics=record_diagnostics, ref_rows=references.rows)
             post = time.perf_counter() - t_loop - out.elapsed
             n_done, fail_time, reason, diag_rows = out.n_done, out.fail_time, out.reason, out.diagnostics
             if stage is not None:

@@ -1,0 +1,189 @@
+"""Issue 29: the doors and the studies against the limit L, side by side in one run.
+
+L is bench/loop_limit.c (a plain C host stepping the native plant and AFNTSMDC FMUs through
+their FMI calls, bench_closed_loop.py's (L)) on the 20 s AFNTSMDC offset run, us per step. Every
+figure below is a ratio to L measured in the same run, in alternating rounds (L, the next
+path, L, ...), best of --repeat; `uptime` before and after.
+
+  door        nc.run("offset", controllers=["AFNTSMDC"], backend="native"): the whole call / N
+              (target <= 1.15 L); its one C call alone; run_master with a user's plant FMU (a
+              copy of the bundled plant at another path, so the master's loop runs), native
+              controller (target <= 1.6 L) and Python controller
+  sweep       examples/sweep.toml, --backend native, this process (one core): runs/s against
+              1 / (N L) (target >= 90 %); and --backend python
+  claims      a claims grid (periods 0.01 0.005, varrho 0.1, both sensings), this process,
+              native: runs/s against 1 / (sum of the runs' steps x L) per run
+  workers     (--workers) sweep and claims on a LocalCluster of 1 and of 2 workers, both
+              backends: runs/s of 2 over 1 (target >= 1.8 on a quiet 2-core machine), the
+              cluster start-up (reported apart, paid once per call)
+  scheduler   (--workers) the per-task cost of dask here: a LocalCluster of one worker runs
+              --tasks empty tasks one after another (submit, run, result): s per task; the
+              efficiency model of docs/sweep.md from it
+
+    python bench/bench_studies.py [--repeat 11] [--samples 40] [--workers] [--tasks 400]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(1, str(HERE))
+
+import bench_closed_loop as bcl  # noqa: E402
+
+import nwmr_cosim as nc  # noqa: E402
+from nwmr_cosim.fmi.plant import bundled_fmu  # noqa: E402
+from nwmr_cosim.scenario.scenario import builtin  # noqa: E402
+from nwmr_cosim.sim import runner, whole_run  # noqa: E402
+
+CTRL = "AFNTSMDC"
+SWEEP = HERE.parent / "examples" / "sweep.toml"
+
+
+def uptime():
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def door(user_fmu, N):
+    """{path: us per step} of one round."""
+    out = {}
+    t0 = time.perf_counter()
+    nc.run("offset", controllers=[CTRL], backend="native")
+    out["nc.run native (whole call)"] = (time.perf_counter() - t0) / N * 1e6
+    out["  its one C call"] = whole_run.LAST_CALL["s"] / N * 1e6
+    t0 = time.perf_counter()
+    nc.run("offset", controllers=[CTRL], backend="native", fmu=str(user_fmu))
+    out["nc.run, user's plant FMU, native controller"] = (time.perf_counter() - t0) / N * 1e6
+    t0 = time.perf_counter()
+    nc.run("offset", controllers=[CTRL], backend="python", fmu=str(user_fmu))
+    out["nc.run, user's plant FMU, Python controller"] = (time.perf_counter() - t0) / N * 1e6
+    return out
+
+
+def sweep_rate(samples, backend, workers=0, scheduler="sequential"):
+    """(runs/s of the samples, cluster start-up s, steps per run)."""
+    from nwmr_cosim.montecarlo.sweep import load_config, run_sweep
+    cfg = load_config(str(SWEEP), samples=samples, backend=backend)
+    with tempfile.TemporaryDirectory() as d:
+        kw = {"scheduler": "sequential"} if not workers else {"workers": workers}
+        out = run_sweep(cfg, d, progress=False, summary=False, figures=False, **kw)
+    return out.runs_this_call / out.elapsed_s, out.cluster_start_s
+
+
+def claims_rate(backend, workers=0, periods=(0.01, 0.005)):
+    """(runs/s, cluster start-up s, total steps of the runs, runs)."""
+    from nwmr_cosim.claims.grid import ClaimsGrid, grid_jobs
+    from nwmr_cosim.claims.map import run_claims
+    grid = ClaimsGrid(periods=periods, varrho=(0.1,), backend=backend)
+    steps = sum(j["scenario"].n_steps for j in grid_jobs(grid.validate()))
+    with tempfile.TemporaryDirectory() as d:
+        out = run_claims(grid, d, workers=workers, progress=False, figures=False)
+    return out.info["runs"] / out.info["elapsed_s"], out.info.get("cluster_start_s", 0.0), steps, out.info["runs"]
+
+
+def scheduler_cost(tasks):
+    """s per empty task, one after another, on a LocalCluster of one worker (submit -> result)."""
+    from dask.distributed import Client, LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+        for _ in range(20):
+            client.submit(int, 0, pure=False).result()
+        t0 = time.perf_counter()
+        for _ in range(tasks):
+            client.submit(int, 0, pure=False).result()
+        serial = (time.perf_counter() - t0) / tasks
+        t0 = time.perf_counter()       # many in flight: the scheduler's throughput
+        futs = [client.submit(int, i, pure=False) for i in range(tasks)]
+        client.gather(futs)
+        flight = (time.perf_counter() - t0) / tasks
+    return serial, flight
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=11)
+    ap.add_argument("--samples", type=int, default=40)
+    ap.add_argument("--workers", action="store_true", help="also 1 vs 2 workers and the scheduler's cost")
+    ap.add_argument("--tasks", type=int, default=400)
+    args = ap.parse_args(argv)
+    print(time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "bench/bench_studies.py")
+    print("before:", uptime())
+    sc = builtin("offset").validate()
+    N = sc.n_steps
+    with tempfile.TemporaryDirectory() as td:
+        d = Path(td)
+        exe = bcl.build_limit(d)
+        head, sets = bcl.limit_setup(d, sc, 2)
+        user_fmu = d / "user_plant.fmu"
+        shutil.copy(bundled_fmu(2), user_fmu)
+        lim_out = d / "out.bin"
+        door(user_fmu, N)                         # warm-up: builds, loads
+        sweep_rate(4, "native")
+        sweep_rate(2, "python")
+        claims_rate("native", periods=(0.01,))
+        rows = {}
+        Ls = []
+        for _ in range(args.repeat):
+            Ls.append(bcl.run_limit(exe, head, sets, lim_out))
+            for k, v in door(user_fmu, N).items():
+                rows.setdefault(k, []).append(v)
+        rounds = max(2, args.repeat // 4)
+        sw = {"native": [], "python": []}
+        cl = []
+        for _ in range(rounds):
+            Ls.append(bcl.run_limit(exe, head, sets, lim_out))
+            sw["native"].append(sweep_rate(args.samples, "native")[0])
+            Ls.append(bcl.run_limit(exe, head, sets, lim_out))
+            sw["python"].append(sweep_rate(max(4, args.samples // 4), "python")[0])
+            Ls.append(bcl.run_limit(exe, head, sets, lim_out))
+            r, _, steps, runs = claims_rate("native")
+            cl.append(r)
+        L = min(Ls)
+    print(f"L = {L:.3f} us/step (best of {len(Ls)}: C host, plant + AFNTSMDC FMUs via FMI calls)")
+    print(f"door, 20 s AFNTSMDC offset run ({N} steps), best of {args.repeat}, us per step and / L:")
+    for k, v in rows.items():
+        target = {"nc.run native (whole call)": "  (target <= 1.15)",
+                  "nc.run, user's plant FMU, native controller": "  (target <= 1.6)"}.get(k, "")
+        print(f"  {k:46s} {min(v):7.3f}  {min(v) / L:5.2f} L{target}")
+    limit = 1e6 / (N * L)
+    print(f"sweep examples/sweep.toml, this process, best of {rounds}: native {max(sw['native']):.1f} runs/s "
+          f"= {100 * max(sw['native']) / limit:.0f} % of 1/(N L) = {limit:.1f} runs/s (target >= 90 %); "
+          f"python {max(sw['python']):.1f} runs/s")
+    climit = runs * 1e6 / (steps * L)
+    print(f"claims grid (periods 0.01 0.005, varrho 0.1, both sensings: {runs} runs, {steps} steps), this "
+          f"process, native, best of {rounds}: {max(cl):.1f} runs/s = {100 * max(cl) / climit:.0f} % of "
+          f"{climit:.1f} runs/s (1 / (steps x L) per run)")
+    if args.workers:
+        serial, flight = scheduler_cost(args.tasks)
+        print(f"dask per-task cost here ({args.tasks} empty tasks, one worker): {1e3 * serial:.2f} ms "
+              f"one after another (submit -> result), {1e3 * flight:.2f} ms each with all in flight")
+        for what in ("sweep", "claims"):
+            for backend in ("native", "python"):
+                best = {1: 0.0, 2: 0.0}
+                start = {1: [], 2: []}
+                for _ in range(max(2, rounds // 2)):
+                    for k in (1, 2):
+                        if what == "sweep":
+                            r, s = sweep_rate(args.samples * (2 if backend == "native" else 1), backend, workers=k)
+                        else:
+                            r, s, _, _ = claims_rate(backend, workers=k)
+                        best[k] = max(best[k], r)
+                        start[k].append(s)
+                print(f"{what} {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
+                      f"{best[2] / best[1]:.2f}x (target >= 1.8 on a quiet machine); cluster start-up "
+                      f"{min(start[1]):.1f} / {min(start[2]):.1f} s (paid once a call, not in runs/s)")
+    print("after: ", uptime())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
