@@ -423,9 +423,9 @@ def test_any_error_status_of_the_plant_is_reported_as_that_call_and_status(statu
         assert out.reason.startswith(f"fmi2DoStep returned {label} at t = 0.03 s"), out.reason
 
 
-@pytest.mark.parametrize("struct", ["plant_ctx", "ctrl_ctx"])
+@pytest.mark.parametrize("struct", ["plant_ctx", "ctrl_ctx", "loop_ctx"])
 def test_the_ctypes_contexts_have_the_c_structs_layout(struct, tmp_path):
-    """trampoline.PlantCtx / CtrlCtx mirror the C structs field by field: the same offsets
+    """trampoline.PlantCtx / CtrlCtx / LoopCtx mirror the C structs field by field: the same offsets
     and size as gcc gives them on this machine (a field reordered or retyped on one side only
     would have the C read the wrong memory)."""
     import ctypes
@@ -434,7 +434,8 @@ def test_the_ctypes_contexts_have_the_c_structs_layout(struct, tmp_path):
     from nwmr_cosim.fmi import trampoline
     if shutil.which("gcc") is None:
         pytest.skip("no gcc: the trampoline is not used")
-    cls = {"plant_ctx": trampoline.PlantCtx, "ctrl_ctx": trampoline.CtrlCtx}[struct]
+    cls = {"plant_ctx": trampoline.PlantCtx, "ctrl_ctx": trampoline.CtrlCtx,
+           "loop_ctx": trampoline.LoopCtx}[struct]
     cnames = {"inp": "in"}                 # `in` is a Python keyword
     fields = [cnames.get(f, f) for f, _ in cls._fields_]
     prints = "".join(f'printf("%zu\\n", offsetof({struct}, {f}));\n' for f in fields)
@@ -443,7 +444,7 @@ def test_the_ctypes_contexts_have_the_c_structs_layout(struct, tmp_path):
                    + f"int main(void) {{\n{prints}printf(\"%zu\\n\", sizeof({struct}));\n"
                    "return 0; }\n")
     exe = tmp_path / "layout"
-    subprocess.run(["gcc", "-std=c99", "-o", str(exe), str(src)], check=True, timeout=120,
+    subprocess.run(["gcc", "-std=c99", "-o", str(exe), str(src), "-lm"], check=True, timeout=120,
                    capture_output=True)
     got = [int(x) for x in subprocess.run([str(exe)], capture_output=True, text=True,
                                           check=True, timeout=60).stdout.split()]

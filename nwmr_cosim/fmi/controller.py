@@ -220,11 +220,6 @@ class FMUController:
         step.context = self._ctx      # kept alive with the function (ctx is only its address)
         return step
 
-    def loop_context(self):
-        """The trampoline context of this instance (``trampoline.CtrlCtx``), for a loop that
-        steps the controller from C (``sim.engine``, ``nwmr_loop_run``); None without one."""
-        return self._ctx
-
     def failure(self, code, t):
         """Raise the FMUError of a failed sample at t (s) whose trampoline code is `code`, as
         ``step`` raises it (for a loop that stepped the controller from C)."""

@@ -162,7 +162,7 @@ class LoopEngine:
             Jacobi only: what the plant applies in step 0 (N.m).
         ref_rows : numpy.ndarray or None
             refs as an (N + 1) x 7 float64 array (x, y, phi, v, omega, dv, domega): with it, a
-            controller FMU with a trampoline context (``FMUController.loop_context``), the
+            controller whose step is an FMUController's trampoline step (``step.context``), the
             Gauss-Seidel coupling, no stage and the diagnostics recorded from C (or none), the
             whole loop runs in C (``trampoline.nwmr_loop_run``, issue 29): the same operations
             in the same order, the same results and messages.
@@ -184,7 +184,9 @@ class LoopEngine:
             cctx = None
             if ref_rows is not None and stage is None and coupling == "gauss-seidel" \
                     and diag is None and self.fast:
-                cctx = getattr(controller, "loop_context", lambda: None)()
+                # the trampoline context the controller's step itself calls: a step that is
+                # wrapped or overridden (no .context) keeps the Python loop, which calls it
+                cctx = getattr(controller.step, "context", None)
             loop = trampoline.loop_function() if cctx is not None else None
             if loop is not None:
                 n_done, fail_t, reason, rows = self._c_steps(loop, controller, cctx, ref_rows, T, Y, U,
