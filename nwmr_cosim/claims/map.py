@@ -44,6 +44,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
+from ..core import args
 from ..core.errors import NativeBuildError, UserError
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
@@ -54,7 +55,13 @@ from ..sim.native_controllers import default_backend, fall_back
 from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import run_blocks
 from ..montecarlo import execute as sweep_exec
-from ..montecarlo.cluster import DEFAULT_CONNECT_TIMEOUT, cancel_quietly, completed, probe_scheduler
+from ..montecarlo.cluster import (
+    DEFAULT_CONNECT_TIMEOUT,
+    cancel_quietly,
+    completed,
+    probe_scheduler,
+    study_options,
+)
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
 from ..montecarlo.security import scheduler_security
 from ..montecarlo.result_store import write_failure
@@ -253,7 +260,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 driver = sweep_exec.DaskDriver(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
                                           or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
-                                          security=security)
+                                          security=security, what="claims_map")
                 results = _dask_batches(driver.client, todo, driver.timeout, driver.nworkers)
                 desc = driver.description
                 if driver.start_s:
@@ -403,16 +410,15 @@ def claims_map(output="out/claims", periods=None, varrho=None, sensing=None, wor
     ClaimsOutcome
         ``lost`` lists the runs lost (an incomplete map). Bad input raises UserError.
     """
-    if workers is not None and not 0 <= workers <= 256:
-        raise UserError(f"--workers = {workers!r} is out of range; allowed: an integer in [0, 256] "
-                        "(0: in this process)")
-    if connect_timeout is not None and not 0 < connect_timeout <= 3600:
-        raise UserError(f"--connect-timeout = {connect_timeout!r} is out of range; allowed: (0, 3600] s")
-    grid = ClaimsGrid(periods=tuple(periods or DEFAULT_PERIODS),
-                      varrho=tuple(varrho or DEFAULT_VARRHO),
-                      sensing=tuple(sensing or SENSING),
-                      backend=backend or "python",
-                      bands=tuple(bands or DEFAULT_BAND_FACTORS))
+    args.path("output", output, "a directory")
+    workers, scheduler, connect_timeout, tls, resume = study_options(
+        workers, scheduler, connect_timeout, tls, resume)       # the same rules as sweep
+    # None is the default; an empty list is refused by the grid (it is not "everything")
+    grid = ClaimsGrid(periods=DEFAULT_PERIODS if periods is None else periods,
+                      varrho=DEFAULT_VARRHO if varrho is None else varrho,
+                      sensing=SENSING if sensing is None else sensing,
+                      backend="python" if backend is None else backend,
+                      bands=DEFAULT_BAND_FACTORS if bands is None else bands).validate()
     auto = backend is None
     if auto:      # the recorded map's backend on --resume, else native where a compiler is
         grid = replace(grid, backend=(resume and recorded_backend(grid, output))

@@ -47,6 +47,7 @@ import os
 import shutil
 import threading
 import weakref
+import zipfile
 
 from fmpy import extract, fmi2, fmi3, read_model_description
 
@@ -173,6 +174,8 @@ def read_description(path):
         raise UserError(f"FMU '{path}' is a directory; give the .fmu file")
     if not os.path.isfile(path):
         raise UserError(f"FMU '{path}' does not exist")
+    if not zipfile.is_zipfile(path):
+        raise UserError(f"FMU '{path}' cannot be read: not an FMU (not a zip archive)")
     try:
         return read_model_description(path)
     except Exception as exc:  # fmpy raises plain Exceptions for broken archives / XML

@@ -38,6 +38,8 @@ import threading
 import fmu_build.sampled_fmu
 from fmu_build.build import HOST, BuildError
 
+from ..core import args
+from ..core.errors import arg
 from ..core.errors import NativeBuildError, UserError
 from ..export import codegen
 from ..fmi import plant
@@ -66,9 +68,7 @@ def check_backend(backend):
     -------
     str
     """
-    if backend not in BACKENDS:
-        raise UserError(f"--backend = {backend!r} is unknown; allowed: {', '.join(BACKENDS)}")
-    return backend
+    return args.choice("backend", backend, BACKENDS)
 
 
 AUTO = "auto"        # sweep and claims without --backend: native where it can be built
@@ -152,7 +152,7 @@ def build_cached(model, key, fmi_version, build):
         build(model, tmp, fmi_version)
         os.replace(tmp, path)        # atomic: a concurrent builder's identical file may win
     except BuildError as exc:
-        raise NativeBuildError(f"--backend native: the {model.model_identifier} FMU cannot be built "
+        raise NativeBuildError(f"{arg('backend')} native: the {model.model_identifier} FMU cannot be built "
                         f"into {d}: {exc}") from None
     except OSError as exc:
         raise NativeBuildError(f"the native FMU cache {d} cannot be written ({exc.strerror or exc}); "
