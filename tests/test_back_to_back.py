@@ -272,9 +272,8 @@ def test_sweep_resume_never_mixes_backends(native_cache, tmp_path):
     py = config_from_dict(doc, backend="python")
     nat = config_from_dict(doc, backend="native")
     assert nat.backend == "native" and py.token() != nat.token()
-    assert config_from_dict(doc).backend == "auto"      # chosen by run_sweep (issue 29)
-    with pytest.raises(ValueError, match="auto"):
-        config_from_dict(doc).token()                   # never an identity of an unchosen backend
+    unnamed = config_from_dict(doc)                      # run_sweep chooses (issue 29)
+    assert not unnamed.backend_given and config_from_dict(doc, backend="python").backend_given
     a = run_sweep(py, tmp_path / "a", scheduler="sequential", progress=False, figures=False)
     b = run_sweep(nat, tmp_path / "b", scheduler="sequential", progress=False, figures=False)
     ra = (tmp_path / "a" / "results.csv").read_text().splitlines()

@@ -54,7 +54,7 @@ def test_the_default_is_native_with_a_compiler_and_python_with_one_line_without(
 
 def test_a_config_without_backend_is_chosen_at_run_time(cfg_path, tmp_path, monkeypatch, capsys):
     cfg = load_config(cfg_path)
-    assert cfg.backend == native_controllers.AUTO
+    assert not cfg.backend_given
     monkeypatch.setattr(native_controllers.shutil, "which", lambda name: None)
     out = run_sweep(cfg, tmp_path / "o", scheduler="sequential", progress=False, figures=False)
     assert out.backend == "python" and recorded_backend(tmp_path / "o") == "python"

@@ -34,7 +34,6 @@ from ..core.errors import UserError
 from ..core.io import read_toml
 from ..core.sampling import make_distribution, sample_rng
 from ..laws.metrics import METRICS
-from ..sim.native_controllers import AUTO
 from ..scenario.scenario import (
     BUILTINS,
     PLANT_PARAMETERS,
@@ -69,8 +68,10 @@ class SweepConfig:
     headline: tuple = DEFAULT_HEADLINE
     source: str = "<config>"
     sensor_seed_per_sample: bool = False
-    backend: str = "python"        # "python" or "native" controllers (native_backend); "auto"
-                                   # until run_sweep chooses (native_controllers.default_backend)
+    backend: str = "python"        # "python" or "native" controllers (native_backend)
+    # False: neither the file nor --backend named one; run_sweep then chooses (issue 29:
+    # native_controllers.default_backend, or the recorded sweep's on --resume). Not identity.
+    backend_given: bool = True
 
     @property
     def keys(self):
@@ -78,9 +79,6 @@ class SweepConfig:
 
     def normalised(self):
         """Everything that determines the results, except the number of samples."""
-        if self.backend == AUTO:      # the identity needs the backend: run_sweep chooses it first
-            raise ValueError("SweepConfig.backend is 'auto': choose it first "
-                             "(run_sweep does: native_controllers.default_backend)")
         return {"base": self.base, "controllers": list(self.controllers), "seed": self.seed,
                 "distributions": [{"key": k, **d.describe()} for k, _, d in self.distributions],
                 "fmu": self.fmu or "bundled", "fmi_version": self.fmi_version,
@@ -282,13 +280,16 @@ def config_from_dict(doc, base_dir=".", source="<config>", samples=None, backend
         any(c.startswith("sensor.noise") for c, _, _ in out)
     per_sample_seed = noisy and "sensor.seed" not in seen
     if backend is None:
-        backend = doc.get("backend", AUTO)
-    if backend not in ("python", "native", AUTO):
+        backend = doc.get("backend")
+    given = backend is not None
+    backend = "python" if backend is None else backend
+    if backend not in ("python", "native"):
         raise UserError(f"backend = {backend!r} is unknown; allowed: 'python', 'native'")
     return SweepConfig(base=base_doc, distributions=out, controllers=controllers, samples=n,
                        seed=seed, fmu=fmu, fmi_version=int(fmi_version),
                        fmu_names=dict(sc.fmu_names), headline=headline, source=source,
-                       sensor_seed_per_sample=per_sample_seed, backend=backend)
+                       sensor_seed_per_sample=per_sample_seed, backend=backend,
+                       backend_given=given)
 
 
 _SEG = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")

@@ -38,7 +38,7 @@ from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
 from ..sim.scoring import run_metrics
-from ..sim.native_controllers import AUTO, default_backend, fall_back
+from ..sim.native_controllers import default_backend, fall_back
 from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -490,15 +490,16 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
         args.flag(name, value)
     stop_after = args.optional(args.integer, "stop_after", stop_after, 0, 10**8)
     security = scheduler_security(scheduler, tls)     # bad TLS input: refused before any file
-    auto = cfg.backend == AUTO
-    if auto:      # no --backend: the recorded sweep's on --resume, else native where it builds
-        cfg = replace(cfg, backend=(resume and recorded_backend(outdir)) or default_backend("sweep"))
+    auto = not getattr(cfg, "backend_given", True)
+    if auto:      # no backend named: the recorded sweep's on --resume, else native where it builds
+        cfg = replace(cfg, backend=(resume and recorded_backend(outdir)) or default_backend("sweep"),
+                      backend_given=True)
     try:
         check_fmu(cfg)                # so is a bad plant FMU (the folder is not created)
     except NativeBuildError as exc:
         if not (auto and cfg.backend == "native"):
             raise
-        cfg = replace(cfg, backend=fall_back("sweep", exc))
+        cfg = replace(cfg, backend=fall_back("sweep", exc), backend_given=True)
         check_fmu(cfg)
     probe_scheduler(scheduler, connect_timeout, security)     # and an address without a scheduler
     out = ensure_output_dir(outdir, "outdir")

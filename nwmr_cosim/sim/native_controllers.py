@@ -46,7 +46,7 @@ from ..fmi import plant
 from ..fmi.controller import FMUController
 from ..scenario.scenario import run_gains
 
-__all__ = ["AUTO", "BACKENDS", "NativeBuildError", "check_backend", "default_backend", "fall_back", "native_fmu", "fmu_parameters",
+__all__ = ["BACKENDS", "NativeBuildError", "check_backend", "default_backend", "fall_back", "native_fmu", "fmu_parameters",
            "controller_for", "prepare", "describe", "release_all", "build_cached"]
 
 BACKENDS = ("python", "native")
@@ -69,9 +69,6 @@ def check_backend(backend):
     str
     """
     return args.choice("backend", backend, BACKENDS)
-
-
-AUTO = "auto"        # sweep and claims without --backend: native where it can be built
 
 
 def default_backend(what):
