@@ -5,7 +5,7 @@
  * fmu_build/loop_fmu.py.
  *
  * One loop period from t_n = t0 + n h (h = the controller's period parameter; n counted, never
- * accumulated), exactly one iteration of nwmr_cosim.loop.ClosedLoop (the master):
+ * accumulated), exactly one iteration of nwmr_cosim.sim.engine.LoopEngine (the master):
  *
  *   plant state check (|x + y + phi + v + omega| < 1e12)
  *   -> sensor stage at t_n (encoder quantisation and odometry, a delay of 0 or 1 sample)
@@ -24,6 +24,7 @@
  * other FMU) holds the plant's whole variable array, the controller state, n, the odometry and
  * the delay and Jacobi buffers.
  */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
@@ -285,7 +286,7 @@ int model_sampled_step(double *R, const int *I, double *X, double t0, double t, 
  *   (the last row for the record);  REF[7 columns] or NULL: the reference at t_n;
  *   noise[S x 5] (row after row) or NULL: added to the measurement (the master's samples).
  * info[0..3] = n_done (rows 0..n_done of Y are valid), rows (samples whose command went out, as
- * loop.LoopEngine), the code (CL_*) and the sample where the run ended. Returns the code, or -1
+ * sim.engine.LoopEngine), the code (CL_*) and the sample where the run ended. Returns the code, or -1
  * for a call the instance is not ready for (msg says why). A run that ends early leaves the
  * instance in the error state, as a failed doStep does. */
 NWMR_EXPORT

@@ -16,6 +16,7 @@
  * a first-order actuator lag and a torque saturation. Encoders: theta_R' = (v + b omega)/r,
  * theta_L' = (v - b omega)/r.
  */
+#include "fp_contract.h"   /* first: no FMA contraction, whatever the flags */
 #include <math.h>
 #include <stdio.h>
 #include "model.h"
@@ -43,7 +44,7 @@ static double friction(const double *R, double w, double *dfdw) {
 
 #define CHECK(cond, ...) do { if (!(cond)) { snprintf(msg, len, __VA_ARGS__); return 1; } } while (0)
 
-/* Each parameter against its inclusive range of the variable table (variables.py -> VAR_MIN /
+/* Each parameter against its inclusive range of the variable table (plant_variables.py -> VAR_MIN /
  * VAR_MAX in the generated model_vars.h, the same numbers as the XML min/max and the scenario
  * ranges), then the cross-parameter checks. */
 int model_check_parameters(const double *R, const int *I, char *msg, size_t len) {

@@ -10,12 +10,10 @@ import json
 import math
 from dataclasses import dataclass
 
-from ..core.errors import UserError, UserTypeError, arg
+from ..core.errors import UserError, UserTypeError, arg, interval_text, out_of_range
 from ..core.io import json_safe
 from ..fmi.plant import fmu_digest
-from ..paper.tables import (
-    PAPER_CONTROLLERS,
-)
+from ..laws.paper_claims import PAPER_CONTROLLERS
 from ..paper.study import PAPER_EXPERIMENTS
 from ..scenario.scenario import builtin, scenario_to_dict
 from ..sim.native_controllers import check_backend
@@ -135,7 +133,9 @@ def _number(name, v, lo, hi, lo_open=False):
                             f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
             or v < lo or v > hi or (lo_open and v == lo):
-        raise UserError(f"{name} {v!r} is out of range; allowed: {'(' if lo_open else '['}{lo:g}, {hi:g}]")
+        if isinstance(v, float) and math.isnan(v):
+            raise out_of_range(name, v, interval_text(lo, hi, lo_open))
+        raise UserError(f"{name} {v!r} is out of range; allowed: {interval_text(lo, hi, lo_open)}")
     return float(v)
 
 

@@ -13,8 +13,8 @@ points that differ only in varrho); sensing "exact" gives the controllers the pl
 `encoder_cpr` counts per wheel revolution (default ENCODER_CPR = 2048, stated in every output:
 the paper's Maxon encoders are not specified further).
 
-Every claim is evaluated at every point by ``report.evaluate_claims``, the code `paper` uses,
-with its margin (``report._claim_check``): the best other controller's value minus AFNTSMDC's,
+Every claim is evaluated at every point by ``laws.paper_claims.evaluate_claims``, the code `paper` uses,
+with its margin (``laws.paper_claims.claim_check``): the best other controller's value minus AFNTSMDC's,
 in the metric's SI unit, over the claim's experiments the smallest; within the point's
 resolution (``laws.metrics.resolution``: one encoder count, one sample) it is a tie, which does
 not hold. Each point is evaluated under both readings ("paper": the disturbance RMS over the
@@ -58,8 +58,10 @@ from ..montecarlo import execute as sweep_exec
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
+    client_lost,
     completed,
     probe_scheduler,
+    scheduler_loss_is_failure,
     study_options,
 )
 from ..montecarlo.provenance import check_result, check_workers, checked_call, digest, identity
@@ -156,7 +158,8 @@ def _dask_batches(client, todo, limit, nworkers):
     from dask.distributed import as_completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
-    check_workers(client, fmu, mine, limit, "claims")
+    with scheduler_loss_is_failure(client, "claims"):
+        check_workers(client, fmu, mine, limit, "claims")
     sizer = sweep_exec.BatchSizer(len(todo), nworkers)
     pos = [0]
     pending = {}
@@ -175,28 +178,31 @@ def _dask_batches(client, todo, limit, nworkers):
         return True
 
     try:
-        for _ in range(max(2 * nworkers, 4)):
-            if not submit():
-                break
-        for fut in completed(client, ac, limit, "claims"):
-            jobs, _ = pending.pop(fut.key)
-            try:
-                out = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
-                why = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
-                out = {"records": [{"lost": why} for _ in jobs]}
-            if "refused" in out:
-                check_result("claims", out, mine)   # raises: a refused worker stops the map
-            recs = out["records"]
-            if any("lost" not in r for r in recs):
-                tag = check_result("claims", out, mine)   # a refused worker stops the map here
-                for r in recs:
-                    if "lost" not in r:
-                        r["provenance"] = tag
-            sizer.observe(len(jobs), sum(r.get("wall_time_s") or 0.0 for r in recs))
-            fut.release()
-            yield list(zip(jobs, recs))
-            submit()
+        with scheduler_loss_is_failure(client, "claims"):
+            for _ in range(max(2 * nworkers, 4)):
+                if not submit():
+                    break
+            for fut in completed(client, ac, limit, "claims"):
+                jobs, _ = pending.pop(fut.key)
+                try:
+                    out = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result
+                    if client_lost(client):
+                        raise             # the scheduler, not a worker: the whole call stops
+                    why = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
+                    out = {"records": [{"lost": why} for _ in jobs]}
+                if "refused" in out:
+                    check_result("claims", out, mine)   # raises: a refused worker stops the map
+                recs = out["records"]
+                if any("lost" not in r for r in recs):
+                    tag = check_result("claims", out, mine)   # a refused worker stops the map here
+                    for r in recs:
+                        if "lost" not in r:
+                            r["provenance"] = tag
+                sizer.observe(len(jobs), sum(r.get("wall_time_s") or 0.0 for r in recs))
+                fut.release()
+                yield list(zip(jobs, recs))
+                submit()
     finally:                          # an exception on its way out: no more work for the workers
         cancel_quietly(client, [f for _, f in pending.values()])
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
+import os
 import re
 from pathlib import Path
 
@@ -23,10 +24,11 @@ from fmu_build.build import BuildError
 from fmu_build.sampled_fmu import build_native_fmu, check_model
 
 from ..controllers import make_controller
-from ..core.errors import EnvironmentFailure, UserError
+from ..core.errors import EnvironmentFailure, UserError, user_code
+from ..core.io import check_regular_file
 from ..laws.trajectories import make_trajectory
 from . import codegen
-from .outfile import output_file, prepare_parent
+from .outfile import output_file, prepare_parent, write_failure
 from .interfaces import disturbance_config
 
 __all__ = ["resolve_controller", "controller_fmu", "reference_fmu", "disturbance_fmu",
@@ -63,13 +65,18 @@ def resolve_controller(spec):
         return spec
     path, cname = Path(m["file"]), m["cls"]
     if not path.is_file():
+        if os.path.lexists(path):         # /dev/zero, a FIFO, a directory: named, not "missing"
+            check_regular_file(path, "controller file")
         raise UserError(f"controller file '{path}' does not exist; allowed: FILE.py:CLASS with "
                         "an existing file, or CKC, RSMKC, CSMDC, AFNTSMDC")
     modname = f"nwmr_user_controller_{abs(hash(str(path.resolve())))}"
     try:
         mspec = importlib.util.spec_from_file_location(modname, path)
         module = importlib.util.module_from_spec(mspec)
-        mspec.loader.exec_module(module)
+        with user_code(f"controller file '{path}' (its import)"):
+            mspec.loader.exec_module(module)
+    except UserError:
+        raise
     except Exception as exc:
         first = (str(exc).splitlines() or [""])[0]
         raise UserError(f"controller file '{path}' cannot be imported "
@@ -95,7 +102,8 @@ def _instance(controller, params):
         raise UserError(f"{getattr(cls, 'name', cls.__name__)}: unknown parameter "
                         f"{', '.join(unknown)}; allowed: {', '.join(allowed)}")
     try:
-        return cls(**{**base, **params})
+        with user_code(f"{cls.__name__}(...)"):
+            return cls(**{**base, **params})
     except UserError:
         raise
     except Exception as exc:
@@ -106,7 +114,8 @@ def _instance(controller, params):
 def _trace(label, make):
     """make() -> SampledModel; a failure of the trace as one line naming the fix."""
     try:
-        return make()
+        with user_code(label):
+            return make()
     except codegen.InterfaceError:   # the object's own mistake: no other backend helps
         raise
     except UserError as exc:
@@ -135,7 +144,7 @@ def _build(model, output, fmi_version, platforms=None):
         first = (str(exc).splitlines() or [""])[0]
         raise EnvironmentFailure(f"building {model.model_identifier} failed: {first}") from None
     except OSError as exc:
-        raise UserError(f"output '{output}' cannot be written: {exc.strerror or exc}") from None
+        raise write_failure(exc, output) from None
 
 
 def controller_fmu(controller, output, fmi_version, params, platforms=None):

@@ -21,6 +21,7 @@ from fmu_build.build import BuildError, PlatformError, build_all, build_fmu, pla
 
 from ..core import args
 from ..core.errors import EnvironmentFailure, UserError
+from ..core.io import write_failure
 
 FMI_VERSIONS = (2, 3)
 
@@ -164,3 +165,5 @@ def build_fmus(outdir, platforms=None):
         return build_all(outdir, platforms=names)
     except BuildError as exc:
         raise UserError(str(exc)) from None
+    except OSError as exc:          # a full disk: the machine's (exit 1), naming the folder
+        raise write_failure(exc, Path(outdir)) from None

@@ -43,9 +43,12 @@ from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
+    client_lost,
     close_cluster,
     completed,
     connect_scheduler,
+    mute_dask_logs,
+    scheduler_loss_is_failure,
     probe_scheduler,
     script_kept_from_workers,
     sigint_ignored,
@@ -360,60 +363,65 @@ class DaskDriver:
     def batches(self, todo, n_todo):
         """Lists of results, one per task of several samples (``BatchSizer``)."""
         from dask.distributed import as_completed
-        client, cfg = self.client, self.cfg
-        fmu = cfg.fmu or None
-        mine = identity(fmu)          # every worker must run this code and plant (issue 21)
-        check_workers(client, fmu, mine, self.timeout, "sweep")
-        [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
-        token = cfg.token()
-        it = iter(todo)
-        sizer = BatchSizer(n_todo, self.nworkers)
-        window = max(2 * self.nworkers, 4)      # tasks in flight: every worker has the next one
-        pending = {}
-        ac = as_completed()
+        with scheduler_loss_is_failure(self.client, "sweep"):   # from the first call on
+            client, cfg = self.client, self.cfg
+            fmu = cfg.fmu or None
+            mine = identity(fmu)          # every worker must run this code and plant (issue 21)
+            check_workers(client, fmu, mine, self.timeout, "sweep")
+            [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
+            token = cfg.token()
+            it = iter(todo)
+            sizer = BatchSizer(n_todo, self.nworkers)
+            window = max(2 * self.nworkers, 4)      # tasks in flight: every worker has the next one
+            pending = {}
+            ac = as_completed()
 
-        def submit():
-            items = _take(it, sizer.next())
-            if not items:
-                return False
-            f = client.submit(checked_call, fmu, mine, run_batch, cfg_future, items,
-                              key=f"nwmr-batch-{token}-{items[0][0]}-{len(items)}", pure=False, retries=1)
-            pending[f.key] = (items, f)
-            ac.add(f)
-            return True
+            def submit():
+                items = _take(it, sizer.next())
+                if not items:
+                    return False
+                f = client.submit(checked_call, fmu, mine, run_batch, cfg_future, items,
+                                  key=f"nwmr-batch-{token}-{items[0][0]}-{len(items)}", pure=False,
+                                  retries=1)
+                pending[f.key] = (items, f)
+                ac.add(f)
+                return True
 
-        try:
-            for _ in range(window):
-                if not submit():
-                    break
-            for fut in completed(client, ac, self.timeout):
-                items, _ = pending.pop(fut.key)
-                try:
-                    out = fut.result()
-                except EnvironmentFailure:
-                    raise                 # not a result: stop, a resume runs these samples
-                except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
-                    why = _one_line(f"{type(exc).__name__}: {exc}")
-                    out = {"results": [{"sample": i, "lost": why} for i, _ in items]}
-                if "refused" in out:
-                    check_result("sweep", out, mine)     # raises: a refused worker stops the sweep
-                batch = out["results"]
-                if batch and "lost" not in batch[0]:
-                    tag = check_result("sweep", out, mine)   # a refused worker stops the sweep here
-                    for res in batch:
-                        res["provenance"] = tag
-                    sizer.observe(len(batch), sum(_run_seconds(r) for r in batch))
-                yield batch
-                fut.release()
-                submit()
-        finally:                          # an exception (or the caller's) on its way out
-            cancel_quietly(client, [f for _, f in pending.values()])
+            try:
+                for _ in range(window):
+                    if not submit():
+                        break
+                for fut in completed(client, ac, self.timeout):
+                    items, _ = pending.pop(fut.key)
+                    try:
+                        out = fut.result()
+                    except EnvironmentFailure:
+                        raise             # not a result: stop, a resume runs these samples
+                    except Exception as exc:  # noqa: BLE001 - a lost worker: not a result, retried on --resume
+                        if client_lost(client):
+                            raise         # the scheduler, not a worker: the whole call stops
+                        why = _one_line(f"{type(exc).__name__}: {exc}")
+                        out = {"results": [{"sample": i, "lost": why} for i, _ in items]}
+                    if "refused" in out:
+                        check_result("sweep", out, mine)     # raises: a refused worker stops the sweep
+                    batch = out["results"]
+                    if batch and "lost" not in batch[0]:
+                        tag = check_result("sweep", out, mine)   # a refused worker stops the sweep here
+                        for res in batch:
+                            res["provenance"] = tag
+                        sizer.observe(len(batch), sum(_run_seconds(r) for r in batch))
+                    yield batch
+                    fut.release()
+                    submit()
+            finally:                          # an exception (or the caller's) on its way out
+                cancel_quietly(client, [f for _, f in pending.values()])
 
     def close(self):
         """Shut the client (and our LocalCluster) down within bounded time: an exception on
         its way out must not wait on a busy or stuck worker (see ``_close_cluster``)."""
-        # a shutdown under way (Ctrl-C) makes dask log connection errors: not the user's concern
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        # a shutdown under way (Ctrl-C, a lost scheduler) makes dask log connection errors:
+        # not the user's concern
+        mute_dask_logs()
         try:
             self.client.close()
         except Exception:  # noqa: BLE001 - a client that cannot say goodbye: the exit still goes on
