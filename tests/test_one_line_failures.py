@@ -64,9 +64,11 @@ def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
         addr = procs.scheduler()
         procs.worker(addr, name="w1")
         procs.wait_workers(addr, 1)
-        args = (["sweep", cfg] if command == "sweep" else
+        # --backend python: the default native backend would first build its FMUs (minutes on a
+        # loaded machine with an empty cache), and the scheduler must die mid-study, not before
+        args = (["sweep", cfg, "--backend", "python"] if command == "sweep" else
                 ["claims", "--periods", "0.01", "0.02", "0.05", "--varrho", "0.02", "0.04", "0.08",
-                 "--sensing", "exact", "encoder"])
+                 "--sensing", "exact", "encoder", "--backend", "python"])
         errf = open(tmp_path / "err.txt", "w")
         p = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", *map(str, args), "-o",
                               str(out), "--scheduler", addr], cwd=tmp_path, stdout=subprocess.DEVNULL,
