@@ -128,3 +128,14 @@ def test_a_resume_after_a_kill_mid_batch_equals_a_clean_run(tmp_path, monkeypatc
     resumed, ignored = read_results(csv)
     clean = _sweep(cfg, tmp_path / "clean", monkeypatch, 0.0, 0, scheduler="sequential")
     assert ignored == 0 and _key(resumed) == _key(clean)
+
+
+def test_tasks_grow_with_the_cluster_so_the_scheduler_keeps_up():
+    """The one scheduler serves every worker: tasks of a large cluster carry more work (the
+    scheduler at most half busy), a small cluster's the floor TASK_SECONDS."""
+    assert BatchSizer(100, 2).target_s == execute.TASK_SECONDS
+    big = BatchSizer(10**6, 256)
+    assert big.target_s == pytest.approx(2 * 256 * execute.SCHEDULER_TASK_S)
+    assert 256 * execute.SCHEDULER_TASK_S / big.target_s <= 0.5
+    big.observe(1, 0.02)                         # 20 ms a sample -> a task of target_s / 0.02
+    assert big.next() == int(big.target_s / 0.02)

@@ -173,8 +173,13 @@ def run_batch(cfg, items):
 # The work one task carries (issue 29): the scheduler's cost per task (~1-3 ms measured on a
 # LocalCluster here, bench/bench_workers.py, docs/sweep.md) must stay well under 5 % of it, and
 # each worker must still get several tasks so none waits at the end.
-TASK_SECONDS = 0.25        # s of runs a task aims at
+TASK_SECONDS = 0.25        # s of runs a task aims at, at least
 TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batches are sized
+# s of the scheduler's time per task with many in flight (bench/bench_studies.py --workers:
+# 5.3 ms on this 2-core machine under load 4.7, 2026-12-21): one scheduler serves W workers,
+# so a task of tau s keeps it busy a fraction W x SCHEDULER_TASK_S / tau; tasks aim at twice
+# that, so that it is at most half busy (docs/sweep.md, "Tasks, batches and efficiency")
+SCHEDULER_TASK_S = 0.0053
 
 
 class BatchSizer:
@@ -189,7 +194,8 @@ class BatchSizer:
     workers : int
         Workers that share them (0 or 1: one process).
     target_s : float or None
-        s of run time a task aims at (None: ``TASK_SECONDS``).
+        s of run time a task aims at (None: ``TASK_SECONDS``, or ``2 x workers x
+        SCHEDULER_TASK_S`` when longer: the scheduler at most half busy).
     per_worker : int or None
         Tasks left per worker at least (None: ``TASKS_PER_WORKER``; 0: no such limit).
     """
@@ -197,7 +203,8 @@ class BatchSizer:
     def __init__(self, total, workers, target_s=None, per_worker=None):
         self.left = int(total)
         self.workers = max(1, int(workers))
-        self.target_s = float(TASK_SECONDS if target_s is None else target_s)
+        self.target_s = float(max(TASK_SECONDS, 2.0 * self.workers * SCHEDULER_TASK_S)
+                              if target_s is None else target_s)
         self.per_worker = int(TASKS_PER_WORKER if per_worker is None else per_worker)
         self.items = 0
         self.seconds = 0.0
