@@ -16,7 +16,6 @@ The work is split by job (this module keeps the public names and the CLI):
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 
 from ..core import args
 from ..core.signals import sigterm_as_interrupt
@@ -67,7 +66,9 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
 
     Returns
     -------
-    (SweepConfig, SweepOutcome)
+    SweepOutcome
+        Files written, the summary, the runs lost, ``config`` (the SweepConfig), the rows of
+        results.csv (``to_pandas()``: one row per (sample, controller) run) and ``plot()``.
         Bad input raises UserError; a machine failure EnvironmentFailure.
     """
     args.path("config", config, "a sweep TOML file")
@@ -82,4 +83,4 @@ def sweep(config, output="out/sweep", samples=None, workers=None, scheduler=None
     with sigterm_as_interrupt():
         outcome = run_sweep(cfg, output, workers=workers, scheduler=scheduler,
                             resume=bool(resume), connect_timeout=timeout, tls=tls)
-    return replace(cfg, backend=outcome.backend), outcome
+    return outcome
