@@ -62,11 +62,6 @@ def arg(name, key=None):
     return name if key is None else f"{name}[{key!r}]"
 
 
-# what str.splitlines breaks at: escaped in a message, so a name or path the user gave (a file
-# name holding a newline) never makes it two lines
-_LINE_BREAKS = str.maketrans({c: repr(c)[1:-1] for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"})
-
-
 def given(name, value=True):
     """An argument with its value as the caller writes it: ``resume=True`` / ``--resume``,
     ``backend='python'`` / ``--backend python`` (for messages that say what to pass).
@@ -84,8 +79,9 @@ class UserError(ValueError):
     """Bad input from the user (a value out of range, an unknown name, a malformed file).
 
     The message is one line that names the thing and the allowed range (line breaks in it,
-    e.g. from a path the user gave, are escaped); the CLI prints it and exits with code 2,
-    without a traceback. A ``ValueError``; ``UserTypeError`` is the wrong-type kind.
+    e.g. from a path the user gave, and every other non-printable character are escaped:
+    ``one_line``); the CLI prints it and exits with code 2, without a traceback. A
+    ``ValueError``; ``UserTypeError`` is the wrong-type kind.
 
     Examples
     --------
@@ -96,8 +92,22 @@ class UserError(ValueError):
 
     def __init__(self, *messages):
         if len(messages) == 1 and isinstance(messages[0], str):
-            messages = (messages[0].translate(_LINE_BREAKS),)
+            messages = (one_line(messages[0]),)
         super().__init__(*messages)
+
+
+def one_line(text):
+    """text with every non-printable character but the space escaped as Python writes it
+    (\\n, \\x85, \\u2028, ...): one line whatever it holds (issue 28: the fuzzing of the
+    loaders found an unknown key "a<newline>b" over two lines).
+
+    >>> one_line("a" + chr(10) + "b" + chr(0x2028) + "c d")
+    'a\\\\nb\\\\u2028c d'
+    """
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii")
+                   for c in text)
 
 
 class UserTypeError(UserError, TypeError):
