@@ -27,7 +27,7 @@ from .scenario.scenario import Scenario, scenario_argument
 from .sim import runner
 from .sim.master import RunResult
 from .sim.native_controllers import BACKENDS, check_backend
-from .sim.scoring import build_metrics
+from .sim.scoring import controller_metrics
 
 __all__ = ["run", "Results", "RunResult"]
 
@@ -187,8 +187,7 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
                 runs[key] = runner.run_one(master, sc, c, backend)
             else:
                 runs[key] = runner.run_controller(master, sc, _Checked(c, key))
-    metrics, _ = build_metrics([sc], {sc.name: runs})
-    return Results(sc, runs, metrics["experiments"][sc.name]["controllers"])
+    return Results(sc, runs, controller_metrics(sc, runs))
 
 
 def _controllers(sc, controllers):

@@ -69,6 +69,9 @@ class SweepConfig:
     source: str = "<config>"
     sensor_seed_per_sample: bool = False
     backend: str = "python"        # "python" or "native" controllers (native_backend)
+    # False: neither the file nor --backend named one; run_sweep then chooses (issue 29:
+    # native_controllers.default_backend, or the recorded sweep's on --resume). Not identity.
+    backend_given: bool = True
 
     @property
     def keys(self):
@@ -290,13 +293,16 @@ def config_from_dict(doc, base_dir=".", source="<config>", samples=None, backend
         any(c.startswith("sensor.noise") for c, _, _ in out)
     per_sample_seed = noisy and "sensor.seed" not in seen
     if backend is None:
-        backend = doc.get("backend", "python")
+        backend = doc.get("backend")
+    given = backend is not None
+    backend = "python" if backend is None else backend
     if backend not in ("python", "native"):
         raise UserError(f"backend = {backend!r} is unknown; allowed: 'python', 'native'")
     return SweepConfig(base=base_doc, distributions=out, controllers=controllers, samples=n,
                        seed=seed, fmu=fmu, fmi_version=int(fmi_version),
                        fmu_names=dict(sc.fmu_names), headline=headline, source=source,
-                       sensor_seed_per_sample=per_sample_seed, backend=backend)
+                       sensor_seed_per_sample=per_sample_seed, backend=backend,
+                       backend_given=given)
 
 
 _SEG = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")

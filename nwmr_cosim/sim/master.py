@@ -94,6 +94,9 @@ class ReferenceGrid:
         s.
     source : str
         repr of the trajectory sampled (Master.run refuses the grid for another one).
+    rows : numpy.ndarray or None
+        the samples as an (n_steps + 1) x 7 read-only float64 array (x, y, phi, v, omega, dv,
+        domega): the loop in C reads them (``engine.LoopEngine.run``'s ref_rows).
     """
     samples: tuple
     columns: dict
@@ -101,6 +104,7 @@ class ReferenceGrid:
     step: float
     t0: float
     source: str
+    rows: object = None
 
 
 def reference_grid(trajectory, n_steps, step, t0=0.0):
@@ -135,9 +139,10 @@ def reference_grid(trajectory, n_steps, step, t0=0.0):
             "phi_r": np.fromiter((r.phi for r in refs), float, m),
             "v_r": np.fromiter((r.v for r in refs), float, m),
             "omega_r": np.fromiter((r.omega for r in refs), float, m)}
-    for c in cols.values():
+    rows = np.array([(r.x, r.y, r.phi, r.v, r.omega, r.dv, r.domega) for r in refs], dtype=float)
+    for c in (*cols.values(), rows):
         c.flags.writeable = False          # shared by the runs that reuse the grid
-    return ReferenceGrid(refs, cols, n_steps, float(step), float(t0), repr(trajectory))
+    return ReferenceGrid(refs, cols, n_steps, float(step), float(t0), repr(trajectory), rows)
 
 
 class ZeroController:
@@ -556,7 +561,7 @@ class Master:
             t_loop = time.perf_counter()
             out = self._loop.run(controller, refs, T, Y, U, times, steps, stage=stage,
                                  torque_limit=float(torque_limit),
-                                 record_diagnostics=record_diagnostics)
+                                 record_diagnostics=record_diagnostics, ref_rows=references.rows)
             post = time.perf_counter() - t_loop - out.elapsed
             n_done, fail_time, reason, diag_rows = out.n_done, out.fail_time, out.reason, out.diagnostics
             if stage is not None:
@@ -603,9 +608,12 @@ def assemble_result(name, status, T, Y, U, n_done, output_names, reference_colum
     U = U[:m]
     if m >= 2:
         U[m - 1, :2] = U[m - 2, :2]      # the last row holds the last command (ZOH)
-    outputs = {k: Y[:, i].copy() for i, k in enumerate(output_names)}
-    inputs = {k: U[:, i].copy() for i, k in enumerate(INPUTS)}
-    reference = {k: c[:m].copy() for k, c in reference_columns.items()}
+    # a column the caller wrote contiguously (Y, U in column-major order: the whole native
+    # run's) is taken as it is; the master's rows are copied into columns
+    outputs = {k: np.ascontiguousarray(Y[:, i]) for i, k in enumerate(output_names)}
+    inputs = {k: np.ascontiguousarray(U[:, i]) for i, k in enumerate(INPUTS)}
+    # the master's reference columns are the shared read-only grid's: copied
+    reference = {k: c[:m] if c.flags.writeable else c[:m].copy() for k, c in reference_columns.items()}
     xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
                                  reference["x_r"], reference["y_r"], reference["phi_r"])
     diags = {}
@@ -618,7 +626,7 @@ def assemble_result(name, status, T, Y, U, n_done, output_names, reference_colum
         diags[k] = col
     meas = None
     if measured is not None:
-        meas = {k: measured[:m, i].copy() for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
+        meas = {k: np.ascontiguousarray(measured[:m, i]) for i, k in enumerate(("x", "y", "phi", "v", "omega"))}
     return RunResult(controller=name,
                      status=status, t=T, outputs=outputs, inputs=inputs, reference=reference,
                      errors={"x_e": xe, "y_e": ye, "phi_e": pe}, measured=meas,
