@@ -35,6 +35,7 @@ if _EARLY:
 
 import argparse  # noqa: E402 - after the handler
 import importlib  # noqa: E402
+import traceback  # noqa: E402
 
 from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling, one_line
 from .core.signals import run_stoppable
@@ -382,12 +383,24 @@ class _GuardedStdout:
         return getattr(self.stream, name)
 
 
+def _interrupted(exc=None):
+    """Exit 130 with one line. When the Ctrl-C broke an import (a C extension half loaded:
+    numpy's can crash the interpreter's own exit, "Fatal Python error ... finalizing"), the
+    command ends here at once: nothing of it has run, there is nothing to clean up."""
+    print("nwmr-cosim: interrupted", file=sys.stderr)
+    broke_import = exc is None or any("importlib" in f.filename
+                                      for f in traceback.extract_tb(exc.__traceback__))
+    if _EARLY and broke_import:
+        sys.stderr.flush()
+        os._exit(130)
+    return 130
+
+
 def _not_available(exc, command):
     """A missing dependency of one subcommand must not look like a crash of the tool (exit 2,
     its first line); an import a Ctrl-C broke is the interruption (exit 130)."""
     if _SIGINT_SEEN:
-        print("nwmr-cosim: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted()
     first = (str(exc).strip().splitlines() or [""])[0]
     print(f"nwmr-cosim: error: '{command}' is not available: {first}", file=sys.stderr)
     return 2
@@ -401,9 +414,8 @@ def main(argv=None):
         args = build_parser().parse_args(argv)
     except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
         return exc.code
-    except KeyboardInterrupt:        # Ctrl-C while the parser's modules load
-        print("nwmr-cosim: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C while the parser's modules load
+        return _interrupted(exc)
     except ImportError as exc:
         return _not_available(exc, "nwmr-cosim")
     handler = _COMMANDS[args.command]
@@ -424,9 +436,8 @@ def main(argv=None):
     except EnvironmentFailure as exc:      # the machine failed, not the input: nothing recorded as a result
         print(f"nwmr-cosim: error: {one_line(str(exc))}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("nwmr-cosim: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc)
     except _StdoutFailure as exc:           # `| head` gone, `> /dev/full`: the results are on disk
         _stdout_gone(real_stdout)
         print(f"nwmr-cosim: error: cannot write to standard output: {exc}", file=sys.stderr)

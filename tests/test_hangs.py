@@ -61,7 +61,7 @@ if __name__ == "__main__":
             argv = ["sweep", sys.argv[3], "-o", str(out)]
         else:
             argv = ["claims", "-o", str(out), "--periods", "0.01", "--varrho", "0.1",
-                    "--sensing", "exact"]
+                    "--sensing", "exact", "--backend", "python"]   # as the resume below
         t0 = time.monotonic()
         rc = main(argv + ["--scheduler", cluster.scheduler_address, "--connect-timeout", "2"])
         print(f"rc={rc} after {time.monotonic() - t0:.1f} s", file=sys.stderr)
@@ -139,7 +139,7 @@ def stuck_job(job):
     return real_job(job)
 claims.run_job = stuck_job            # in the spawned workers too (they re-run this file)
 
-def boom(self, rec):
+def boom(self, rec, **kwargs):
     raise RuntimeError("injected after the cluster started")
 
 if __name__ == "__main__":

@@ -61,7 +61,8 @@ low = 0.0
 high = 3.0
 unit = "kg"
 """
-CLAIMS = ["--periods", "0.01", "--varrho", "0.04", "0.2", "--sensing", "exact"]
+# python as run_claims' grid below (the CLI's default is native where gcc is: other keys)
+CLAIMS = ["--periods", "0.01", "--varrho", "0.04", "0.2", "--sensing", "exact", "--backend", "python"]
 
 
 # -- running, killing, checking ------------------------------------------------------------------

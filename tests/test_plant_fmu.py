@@ -654,8 +654,12 @@ def test_concurrent_first_runs_on_an_empty_cache(tmp_path):
     results = [(p.wait(timeout=600), p.stdout.read(), p.stderr.read()) for p in procs]
     assert all(rc == 0 for rc, _, _ in results), results
     assert len({out for _, out, _ in results}) == 1
-    files = sorted(p.relative_to(cache).as_posix() for p in cache.rglob("*") if p.is_file())
-    assert [f.split("/")[-1] for f in files] == ["NWMRPlant-fmi2.fmu", "NWMRPlant-fmi3.fmu"], files
+    every = sorted(p.relative_to(cache).as_posix() for p in cache.rglob("*") if p.is_file())
+    files = [f for f in every if f.endswith(".fmu")]
+    assert [f.split("/")[-1] for f in files] == ["NWMRPlant-fmi2.fmu", "NWMRPlant-fmi3.fmu"], every
+    # beside each: its recorded hash (issue 28 item 16) and the lock of its entry; nothing else
+    assert sorted(set(every) - set(files)) == sorted(
+        f + x for f in files for x in (".lock", ".sha256")), every
     from fmpy import read_model_description
     for f in files:
         assert zipfile.ZipFile(cache / f).testzip() is None

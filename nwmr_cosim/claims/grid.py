@@ -150,6 +150,9 @@ def _number(name, v, lo, hi, lo_open=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise UserTypeError(f"{name} {v!r} is not a number; allowed: numbers in "
                             f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
+    if isinstance(v, int) and abs(v) > 1e300:     # float() of it would raise OverflowError
+        raise UserError(f"{name}: an integer beyond the float range is out of range; allowed: "
+                        f"{interval_text(lo, hi, lo_open)}")
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
             or v < lo or v > hi or (lo_open and v == lo):
         if isinstance(v, float) and math.isnan(v):
