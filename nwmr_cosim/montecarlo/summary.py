@@ -20,6 +20,7 @@ import numpy as np
 
 from ..core.frames import use_file_backend
 from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text, json_safe
+from ..core.signals import raise_if_interrupted
 from ..laws.metrics import METRIC_UNITS, METRICS, settling_block
 from ..scenario.scenario import scenario_from_dict
 
@@ -161,6 +162,9 @@ def write_summary(out, cfg, summ, rows, figures=True):
     try:
         figs = _figures(out, cfg, summ, rows) if figures else []
     except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the summary
+        # but a Ctrl-C that broke matplotlib's import (it surfaces as an ImportError) is the
+        # interruption, not a set without figures
+        raise_if_interrupted()
         print(f"sweep: figures not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     summ["figures"] = [p.name for p in figs]
     files.append(atomic_write_json(out / "summary.json", json_safe(summ)))
