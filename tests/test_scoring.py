@@ -17,7 +17,8 @@ from nwmr_cosim.fmi import trampoline
 from nwmr_cosim.laws.metrics import EFFORT_KEYS, TRACK_KEYS
 from nwmr_cosim.scenario.scenario import builtin
 from nwmr_cosim.sim import runner
-from nwmr_cosim.sim.scoring import build_metrics, controller_metrics, run_blocks, run_metrics
+from nwmr_cosim.sim.scoring import build_metrics, controller_metrics, run_blocks, run_metrics, settling_by_band
+from nwmr_cosim.laws.metrics import tracking_metrics
 
 
 def _flat_from_document(sc, c, res):
@@ -87,6 +88,46 @@ needs_c = pytest.mark.skipif(trampoline.metrics_function() is None, reason="no C
 def test_c_metrics_equal_numpy_on_runs(runs, monkeypatch):
     for sc, c, res in runs:
         _same(run_metrics(sc, c, res), _python_row(monkeypatch, sc, c, res))
+
+
+def _same_tree(a, b):
+    """Equal nested dicts of floats/None, to the last bit."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys()
+        for k in a:
+            _same_tree(a[k], b[k])
+    else:
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert struct.pack("<d", a) == struct.pack("<d", b), (a, b)
+
+
+@needs_c
+def test_c_blocks_and_settling_by_band_equal_numpy_on_runs(runs, monkeypatch):
+    """claims records' blocks and settling times per band factor, in C, are numpy's bit for bit
+    (the whole-run reading of the disturbance experiment and a failed run included), and the
+    settling times are laws.metrics.tracking_metrics' with the bands scaled."""
+    factors = (0.5, 1.0, 2.0, 3.7)
+    checked = 0
+    for sc, c, res in runs:
+        fast = run_blocks(sc, res), settling_by_band(sc, res, factors)
+        with monkeypatch.context() as mp:
+            mp.setattr(trampoline, "metrics_function", lambda: None)
+            slow = run_blocks(sc, res), settling_by_band(sc, res, factors)
+        _same_tree(fast[0][0], slow[0][0])
+        assert (fast[0][1] is None) == (slow[0][1] is None)
+        if fast[0][1] is not None:
+            _same_tree(fast[0][1], slow[0][1])
+        _same_tree(fast[1], slow[1])
+        if res.ok and sc.metrics_window() is not None:
+            for f in factors:
+                tm = tracking_metrics(res.t, res.errors, sc.metrics_window(),
+                                      {b: f * x for b, x in sc.bands().items()}, sc.settling_reference())
+                _same_tree(fast[1][f], {k: v["settling_time"] for k, v in tm.items()})
+                checked += 1
+        else:
+            assert fast[1] == {}
+    assert checked
 
 
 @pytest.mark.slow

@@ -50,11 +50,10 @@ from ..core.frames import control_plot, require_pandas
 from ..core.io import ensure_output_dir, json_safe
 from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
-from ..laws.metrics import tracking_metrics
 from ..sim import runner
 from ..sim.native_controllers import default_backend, fall_back
 from ..sim.whole_run import prepare_all as prepare
-from ..sim.scoring import run_blocks
+from ..sim.scoring import run_blocks, settling_by_band
 from ..montecarlo import execute as sweep_exec
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -113,13 +112,8 @@ def run_job(job):
                 "n_steps": res.n_steps})
     if window_block is not None:
         rec["window_reading"] = window_block
-    win, by_band = sc.metrics_window(), {}
-    if res.ok and win is not None:
-        for f in job.get("bands", (1.0,)):
-            tm = tracking_metrics(res.t, res.errors, win, {b: f * x for b, x in sc.bands().items()},
-                                  sc.settling_reference())
-            by_band[band_key(f)] = {k: v["settling_time"] for k, v in tm.items()}
-    rec["settling_by_band"] = by_band
+    rec["settling_by_band"] = {band_key(f): v for f, v in
+                               settling_by_band(sc, res, job.get("bands", (1.0,))).items()}
     return json_safe(rec)
 
 
@@ -129,14 +123,14 @@ def run_job(job):
 def _claims_batch(jobs):
     """The dask task (module level, so workers import it): the records of a batch of jobs, or
     {"lost": ...} in place of one whose run raised (the others of the batch are kept)."""
-    return {"records": [_guarded(j, provenance=False) for j in jobs]}
+    return {"records": [_guarded(j) for j in jobs]}
 
 
-def _guarded(job, provenance=True):
+def _guarded(job, provenance=None):
     try:
         rec = run_job(job)
-        if provenance:
-            rec["provenance"] = digest(identity(job["fmu"]))
+        if provenance is not None:
+            rec["provenance"] = provenance
         return rec
     except Exception as exc:  # noqa: BLE001 - not a result: reported as lost, retried on --resume
         return {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
@@ -144,11 +138,14 @@ def _guarded(job, provenance=True):
 
 def _sequential_batches(todo):
     """[(job, record)] lists in this process, one per batch (the store syncs once per batch)."""
-    sizer = sweep_exec.BatchSizer(len(todo), 1)
+    sizer = sweep_exec.BatchSizer(len(todo), 1, per_worker=0)
     i = 0
     while i < len(todo):
         n = sizer.next() or 1
-        batch = [(j, _guarded(j)) for j in todo[i:i + n]]
+        # this process's identity once a batch, as a worker proves it once a task (its code
+        # digest looks at every source file: ~1 ms, a sixth of a run when it was per record)
+        tag = digest(identity(todo[i]["fmu"]))
+        batch = [(j, _guarded(j, tag)) for j in todo[i:i + n]]
         sizer.observe(len(batch), sum(r.get("wall_time_s") or 0.0 for _, r in batch))
         i += n
         yield batch
@@ -268,7 +265,12 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                 driver = sweep_exec.DaskDriver(None, workers=k, scheduler=scheduler,
                                           connect_timeout=connect_timeout
                                           or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
-                                          security=security, what="claims_map")
+                                          security=security, what="claims_map",
+                                          warm=sweep_exec.warm_for(
+                                              fmu.fmu, fmu.fmi_version, None,
+                                              [(j["scenario"], j["controller"]) for j in todo
+                                               if j.get("backend") == "native" and not j["fmu"]],
+                                              checked_call, _claims_batch))
                 results = _dask_batches(driver.client, todo, driver.timeout, driver.nworkers)
                 desc = driver.description
                 if driver.start_s:

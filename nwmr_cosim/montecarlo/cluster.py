@@ -26,12 +26,27 @@ from ..core.errors import EnvironmentFailure, UserError, UserTypeError, arg
 from ..core.signals import raise_if_interrupted
 from .security import dask_greeting, probe_tls, speaks_tls
 
-__all__ = ["DEFAULT_CONNECT_TIMEOUT", "connect_scheduler", "probe_scheduler", "completed",
+__all__ = ["DEFAULT_CONNECT_TIMEOUT", "LOCAL_CLUSTER_CONFIG", "run_on_workers", "connect_scheduler", "probe_scheduler", "completed",
            "cancel_quietly", "sigint_ignored", "close_cluster", "scheduler_loss_is_failure", "client_lost",
            "mute_dask_logs", "restore_dask_logs"]
 
 
 DEFAULT_CONNECT_TIMEOUT = 15.0     # s: TCP connect + dask handshake, and the wait for workers
+
+# The dask settings of the LocalClusters the studies start (issue 29). A task is a batch of C
+# calls (~0.25 s); dask's statistical profiler (a stack sample every 10 ms in each worker), its
+# 20 ms event-loop tick and 100 ms memory monitor, and the 0.5 s system monitor cost about 3 %
+# of a core in each worker and as much again in this process, which hosts the scheduler and
+# the nannies (an idle one-worker cluster: 0.095 s of main-process and 0.093 s of worker CPU
+# in 3 s, against 0.018 and 0.011 with these; bench/bench_studies.py --workers measures the
+# studies). On a machine with one core per worker that CPU is taken from the workers. None of
+# them is read by the studies; the nanny's memory limit still acts (once a second).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
 
 
 def _one_line(text, limit=2000):
@@ -256,6 +271,18 @@ def cancel_quietly(client, futures):
         client.cancel([f for f in futures if not f.done()], force=True)
     except Exception:  # noqa: BLE001 - a scheduler already gone has nothing left to cancel
         pass
+
+
+def run_on_workers(client, func, *args, timeout=DEFAULT_CONNECT_TIMEOUT):
+    """func(*args) on every worker the scheduler knows now, within `timeout` s: {address:
+    result or the exception}, or {} when the call itself fails (a timeout, a lost scheduler:
+    the tasks that follow report what is wrong)."""
+    try:
+        # Client.run has no timeout of its own; its coroutine under client.sync has
+        return client.sync(client._run, func, *args, on_error="return",  # dask's Client._run: see above
+                           callback_timeout=timeout)
+    except Exception:  # noqa: BLE001 - see the docstring
+        return {}
 
 
 def close_cluster(cluster):

@@ -29,6 +29,7 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from types import SimpleNamespace
 
 from ..core import args
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError, UserTypeError
@@ -41,9 +42,11 @@ from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
 from ..sim.scoring import run_metrics
 from ..sim.native_controllers import default_backend, fall_back
+from ..sim.whole_run import adopt, built_paths
 from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
+    LOCAL_CLUSTER_CONFIG,
     cancel_quietly,
     client_lost,
     close_cluster,
@@ -52,6 +55,7 @@ from .cluster import (
     mute_dask_logs,
     scheduler_loss_is_failure,
     probe_scheduler,
+    run_on_workers,
     script_kept_from_workers,
     sigint_ignored,
     study_options,
@@ -160,6 +164,34 @@ def run_sample(cfg, i, skip=()):
         rows.append(row)
     st = runner.process_stats()
     return {"sample": int(i), "values": draws, "rows": rows, "pid": st["pid"], "loads": st["loads"]}
+
+
+def warm_worker(fmu, fmi_version, fmu_names, built, *tasks):
+    """A local worker's start (``DaskDriver``'s `warm`): the task functions `tasks` arrived, so
+    their modules are imported; this machine's whole-run FMU paths are taken
+    (``whole_run.adopt``: no controller traced again); the plant FMU is opened. A failure is
+    left to the first task, which reports it as an environment failure.
+
+    Parameters
+    ----------
+    fmu, fmi_version, fmu_names
+        The plant (``plant_master``'s).
+    built : dict
+        ``whole_run.built_paths()`` of the main process.
+    *tasks : callable
+        The functions the tasks will call.
+    """
+    adopt(built)
+    try:
+        plant_master(SimpleNamespace(fmu=fmu, fmi_version=fmi_version, fmu_names=fmu_names))
+    except EnvironmentFailure:
+        pass
+
+
+def warm_for(fmu, fmi_version, fmu_names, runs, *tasks):
+    """DaskDriver's `warm` for a study on the plant `fmu` whose tasks call `tasks`; runs:
+    (scenario, controller) of each structure of its whole runs (``whole_run.built_paths``)."""
+    return (fmu, fmi_version, fmu_names, built_paths(runs, fmi_version), *tasks)
 
 
 def run_batch(cfg, items):
@@ -342,7 +374,7 @@ class DaskDriver:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
     def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
-                 security=None, what="sweep"):
+                 security=None, what="sweep", warm=None):
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
         self.cluster = self.main_hidden = self.scratch = None
@@ -362,7 +394,8 @@ class DaskDriver:
             try:
                 import dask
                 # the scheduler's and nannies' scratch too (dask.config's temporary-directory)
-                with sigint_ignored(), dask.config.set({"temporary-directory": self.scratch}):
+                with sigint_ignored(), dask.config.set({"temporary-directory": self.scratch,
+                                                        **LOCAL_CLUSTER_CONFIG}):
                     # workers inherit SIG_IGN: Ctrl-C stops the sweep, not each worker
                     self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
                                                 host="127.0.0.1",   # never beyond loopback (issue 23)
@@ -376,6 +409,11 @@ class DaskDriver:
                 raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
+            # each worker imports the task's modules and opens the plant while the cluster
+            # starts, all at once: paid once per call and reported with the start-up, not by
+            # each worker's first task (~0.9 s of CPU a worker, issue 29)
+            if warm is not None:
+                run_on_workers(self.client, warm_worker, *warm, timeout=self.timeout)
             self.start_s = time.perf_counter() - t_start   # paid once per call, reported
         self.nworkers = sum(self.client.nthreads().values()) or 1
 
@@ -618,6 +656,18 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
                           figures, connect_timeout, security)
 
 
+def _structures(cfg):
+    """(base scenario, controller) of the sweep's whole runs: a drawn value changes numbers,
+    never a run's structure (its FMU), so the base's stand for every sample's."""
+    if getattr(cfg, "backend", "python") != "native" or cfg.fmu:
+        return []
+    try:
+        sc = scenario_from_dict(cfg.base)
+    except UserError:
+        return []                     # every sample says so in its row
+    return [(sc, c) for c in cfg.controllers]
+
+
 def _todo(cfg, done, stop_after):
     """The samples still to run, lazily: (iterator of (i, controllers already recorded), their
     number). Memory does not grow with cfg.samples (up to 1e8; a list of them took ~110 bytes
@@ -674,7 +724,9 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             else:
                 driver = DaskDriver(cfg, workers=min(workers or (os.cpu_count() or 1), n_todo)
                                if scheduler is None else None, scheduler=scheduler,
-                               connect_timeout=connect_timeout, security=security)
+                               connect_timeout=connect_timeout, security=security,
+                               warm=warm_for(cfg.fmu, cfg.fmi_version, cfg.fmu_names or None,
+                                             _structures(cfg), checked_call, run_batch))
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
             if progress:
                 started = f" (started in {driver.start_s:.1f} s)" if driver.start_s else ""

@@ -24,7 +24,8 @@ from ..laws.metrics import (
 )
 from ..scenario.scenario import paper_values_apply
 
-__all__ = ["build_metrics", "controller_metrics", "run_blocks", "run_metrics", "scenario_resolution"]
+__all__ = ["build_metrics", "controller_metrics", "run_blocks", "run_metrics", "scenario_resolution",
+           "settling_by_band"]
 
 
 def scenario_resolution(sc):
@@ -127,10 +128,11 @@ _FLAT_TRACK = [f"{c}_{k}" for c in COMPONENTS for k in TRACK_KEYS]
 _FLAT_EFFORT = [f"{w}_{k}" for w in ("tau_R", "tau_L") for k in EFFORT_KEYS]
 
 
-def _c_metrics(sc, res, win):
-    """run_metrics' row computed in C (``fmi.trampoline.metrics_function``: numpy's summation
-    order, the same values bit for bit, ~40x faster: a sweep's per-run metrics cost 5 % of the
-    run in numpy), or None where the C is not available or the run has no metrics to compute."""
+def _c_values(sc, res, win, bands=None):
+    """The 18 raw values of ``nwmr_run_metrics`` over the run (NaN for None; the layout of its
+    C comment), with the scenario's bands or `bands`; None where the C is not available or the
+    run has no metrics to compute (the callers then take numpy's way, which also refuses a
+    band <= 0 with its own message)."""
     f = trampoline.metrics_function()
     if f is None or not res.ok or win is None or not len(res.t):
         return None
@@ -141,7 +143,7 @@ def _c_metrics(sc, res, win):
     if any(len(a) != n for a in arrays):
         return None
     rwin = sc.rms_window()
-    bands = sc.bands()
+    bands = sc.bands() if bands is None else bands
     w = np.array([win[0], win[1], rwin[0], rwin[1], float(sc.settling_reference()),
                   bands["x_e"], bands["y_e"], bands["phi_e"]], dtype=float)
     if not all(b > 0 for b in w[5:]):
@@ -149,10 +151,27 @@ def _c_metrics(sc, res, win):
     idx = np.empty(n, dtype=np.int64)
     out = np.empty(18)
     f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data)
-    vals = out.tolist()
+    return [v if math.isfinite(v) else None for v in out.tolist()]
+
+
+def _c_metrics(sc, res, win):
+    """run_metrics' row computed in C (``fmi.trampoline.metrics_function``: numpy's summation
+    order, the same values bit for bit, ~40x faster: a sweep's per-run metrics cost 5 % of the
+    run in numpy), or None where the C is not available or the run has no metrics to compute."""
+    vals = _c_values(sc, res, win)
+    if vals is None:
+        return None
     if sc.rms_over != "window":
         vals[0], vals[3], vals[6] = vals[15:18]
-    return {k: v if math.isfinite(v) else None for k, v in zip(_FLAT_TRACK + _FLAT_EFFORT, vals)}
+    return dict(zip(_FLAT_TRACK + _FLAT_EFFORT, vals))
+
+
+def _c_block(vals, rms_from=0):
+    """metrics.json's block {component: {rms, max, settling_time}} of _c_values' list, the RMS
+    from vals[rms_from + 3 c] (0: over the window; 15 with step 1: over the RMS window)."""
+    step = 3 if rms_from == 0 else 1
+    return {k: {"rms": vals[rms_from + step * i], "max": vals[3 * i + 1],
+                "settling_time": vals[3 * i + 2]} for i, k in enumerate(COMPONENTS)}
 
 
 def controller_metrics(sc, runs):
@@ -178,10 +197,47 @@ def controller_metrics(sc, runs):
 def run_blocks(sc, res):
     """(the run's block of metrics.json's "controllers", its "window_reading" block or None
     where the scenario reads RMS over the whole run), JSON-safe: what ``build_metrics`` gives
-    for this one run, without the rest of the document (claims records, issue 29)."""
+    for this one run, without the rest of the document (claims records, issue 29); in C where
+    it is there (the same values bit for bit, tests/test_scoring.py)."""
     win = sc.metrics_window()
+    vals = _c_values(sc, res, win)
+    if vals is not None:
+        if sc.rms_over == "window":
+            return _c_block(vals), None
+        return _c_block(vals, 15), _c_block(vals)
     block, window_block = _tracking_blocks(sc, res, win, sc.rms_window() if win is not None else None)
     return json_safe(block), json_safe(window_block)
+
+
+def settling_by_band(sc, res, factors):
+    """{factor: {component: settling time [s] or None}} of one run with each factor times the
+    scenario's bands (over its metrics window, from its settling reference: what ``run`` gives
+    with those bands in the scenario), JSON-safe; {} for a failed run or an empty window. In C
+    where it is there (bit for bit numpy's, tests/test_scoring.py).
+
+    Parameters
+    ----------
+    sc : Scenario
+    res : RunResult
+    factors : iterable of float
+
+    Returns
+    -------
+    dict
+    """
+    win = sc.metrics_window()
+    if not res.ok or win is None:
+        return {}
+    out = {}
+    for f in factors:
+        bands = {b: f * x for b, x in sc.bands().items()}
+        vals = _c_values(sc, res, win, bands)
+        if vals is not None:
+            out[f] = {k: vals[3 * i + 2] for i, k in enumerate(COMPONENTS)}
+        else:
+            tm = tracking_metrics(res.t, res.errors, win, bands, sc.settling_reference())
+            out[f] = json_safe({k: v["settling_time"] for k, v in tm.items()})
+    return out
 
 
 def _tracking_blocks(sc, res, win, rwin):

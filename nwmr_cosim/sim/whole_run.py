@@ -20,6 +20,7 @@ import ctypes
 import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -36,7 +37,8 @@ from . import native_controllers
 from .master import OUTPUTS, STIFF_HINT, assemble_result, state_blew_up
 from .sensors import SensorModel
 
-__all__ = ["supports", "prepare", "prepare_all", "run_native", "release_all", "LAST_CALL"]
+__all__ = ["supports", "prepare", "prepare_all", "run_native", "release_all", "built_paths", "adopt",
+           "LAST_CALL"]
 
 _LOCK = threading.RLock()
 _BUILT = {}           # (structure key, fmi_version) -> Path
@@ -143,6 +145,51 @@ def prepare(sc, ctrl_name, fmi_version=2):
     Path or None
     """
     return _fmu_for(sc, ctrl_name, fmi_version) if supports(sc) else None
+
+
+def built_paths(runs, fmi_version=2):
+    """{structure key: path (str)} of the whole-run FMUs of `runs` (built or found here, as
+    ``prepare``), for ``adopt`` in the local workers of this machine: the keys ``_fmu_for``
+    computes by tracing each controller with CasADi.
+
+    Parameters
+    ----------
+    runs : iterable of (Scenario, str)
+        (validated scenario, controller); those ``supports`` refuses are left out.
+    fmi_version : int
+
+    Returns
+    -------
+    dict
+    """
+    out = {}
+    for sc, c in runs:
+        if supports(sc):
+            skey = (_structure(sc, c), int(fmi_version))
+            if skey not in out:
+                out[skey] = str(_fmu_for(sc, c, fmi_version))
+    return out
+
+
+def adopt(paths):
+    """Take another process's ``built_paths`` of this machine and open each FMU's instance: a
+    local worker then runs its first run of each structure without tracing the controller
+    again and without loading the FMU (~50 ms of CasADi and ~20 ms of loading a structure,
+    paid in each worker's first task otherwise; issue 29). A path that is not a file is left
+    out: its structure is traced and built as before.
+
+    Parameters
+    ----------
+    paths : dict
+        {structure key: path}.
+    """
+    for k, p in paths.items():
+        path = Path(p)
+        if not path.is_file():
+            continue
+        with _LOCK:
+            _BUILT.setdefault(k, path)
+        _loop(_BUILT[k])
 
 
 def _loop(path):
