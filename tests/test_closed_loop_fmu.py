@@ -569,3 +569,38 @@ def test_fmpy_compile_rebuilds_bit_for_bit(tmp_path, version):
         return z.read(next(n for n in z.namelist() if n.startswith("binaries/")))
     assert binary(copy) != binary(path)
     assert _eq(_step_fmu(copy, 300, 0.01)[1], _step_fmu(path, 300, 0.01)[1])
+
+
+def test_a_sweep_row_of_a_whole_run_is_the_run_results_metrics():
+    """whole_run.run_native_row (the sweep's row without the RunResult, issue 29) gives the
+    outcome and scoring.run_metrics of run_native's result bit for bit: exact sensing and an
+    encoder, RMS over the window and over the whole run, a run that blows up and one refused
+    at initialisation."""
+    import struct
+    from nwmr_cosim.sim.whole_run import run_native_row
+    cases = []
+    for spec, ctrl in (("offset", "AFNTSMDC"), ("disturbance", "CKC"), ("offset", "CSMDC")):
+        cases.append((_scenario(spec, duration=2.0), ctrl))
+    enc = _scenario("offset", duration=2.0)
+    enc.sensor.encoder_cpr = 2048
+    enc.validate()
+    cases.append((enc, "RSMKC"))
+    for plant in ({"I0": 1e-6}, {"c_v": -1.0}):
+        sc = _scenario("offset", duration=1.0)
+        sc.plant = plant
+        cases.append((sc, "CKC"))
+    seen = set()
+    for sc, ctrl in cases:
+        res = run_native(sc, ctrl, 2)
+        status, fail_time, reason, _, metrics = run_native_row(sc, ctrl, 2)
+        assert (status, fail_time, reason) == (res.status, res.fail_time, res.fail_reason)
+        want = run_metrics(sc, ctrl, res)
+        assert metrics.keys() == want.keys()
+        for k, v in want.items():
+            assert (v is None) == (metrics[k] is None), k
+            if v is not None:
+                assert struct.pack("<d", v) == struct.pack("<d", metrics[k]), (sc.name, ctrl, k)
+        seen.add(status)
+        seen.add(sc.rms_over)
+        seen.add(sc.sensor.active)
+    assert seen >= {"ok", "failed", "run", "window", True, False}

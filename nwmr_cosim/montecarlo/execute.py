@@ -40,7 +40,6 @@ from ..core.signals import pid_tempdir, raise_if_interrupted, remove_stale_tempd
 from ..laws.metrics import METRICS
 from ..scenario.scenario import scenario_from_dict
 from ..sim import runner
-from ..sim.scoring import run_metrics
 from ..sim.native_controllers import default_backend, fall_back
 from ..sim.whole_run import adopt, built_paths
 from ..sim.whole_run import prepare_all as prepare
@@ -132,6 +131,7 @@ def run_sample(cfg, i, skip=()):
         raise runner.environment_failure(exc, "importing") from None
     except Exception as exc:  # noqa: BLE001 - recorded, never aborts the sweep
         sc, why = None, f"invalid sample: {type(exc).__name__}: {exc}"
+    backend = getattr(cfg, "backend", "python")
     for c in todo:
         row = {"controller": c, "status": "failed", "fail_time": None, "reason": "", "wall_time": None}
         row.update({m: None for m in METRICS})
@@ -143,14 +143,14 @@ def run_sample(cfg, i, skip=()):
         with runner.MASTER_LOCK:
             master = plant_master(cfg)
             try:
-                res = runner.run_one(master, sc, c, getattr(cfg, "backend", "python"))
+                status, fail_time, reason, _, metrics = runner.run_one_row(master, sc, c, backend)
                 runner.count_run()
-                if res.ok:
-                    row.update(run_metrics(sc, c, res))
+                if status == "ok":
+                    row.update(metrics)
                     row["status"] = "ok"
                 else:
-                    row["fail_time"] = res.fail_time
-                    row["reason"] = _one_line(res.fail_reason or "failed")
+                    row["fail_time"] = fail_time
+                    row["reason"] = _one_line(reason or "failed")
             except NativeBuildError as exc:    # this machine cannot build the controller FMU
                 raise runner.environment_failure(exc, f"building a controller FMU for sample {i}") \
                     from None

@@ -31,7 +31,8 @@ from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import disturbance_signals, run_gains
 from .master import Master, reference_grid
 from .native_controllers import check_backend, controller_for
-from .whole_run import run_native, supports
+from .scoring import run_metrics
+from .whole_run import run_native, run_native_row, supports
 
 __all__ = ["master_for", "release_master", "process_stats",
            "make_run_objects", "run_one", "run_master", "run_controller", "open_master", "MASTER_LOCK"]
@@ -192,6 +193,18 @@ def run_one(master, sc, ctrl_name, backend="python"):
         if supports(sc):
             return run_native(sc, ctrl_name, master.fmi_version)
     return run_master(master, sc, ctrl_name, backend)
+
+
+def run_one_row(master, sc, ctrl_name, backend="python"):
+    """``run_one`` for a sweep row: (status, fail_time, fail_reason, wall_time, metrics) with
+    metrics = ``scoring.run_metrics`` of the run ({} for a failed run). A whole native run
+    skips building the RunResult (``whole_run.run_native_row``: the same values)."""
+    if backend == "native" and getattr(master, "bundled", False) and supports(sc):
+        status, fail_time, reason, wall, metrics = run_native_row(sc, ctrl_name, master.fmi_version)
+        return status, fail_time, reason, wall, (metrics if status == "ok" else {})
+    res = run_one(master, sc, ctrl_name, backend)
+    return (res.status, res.fail_time, res.fail_reason, res.wall_time,
+            run_metrics(sc, ctrl_name, res) if res.ok else {})
 
 
 def run_master(master, sc, ctrl_name, backend="python"):

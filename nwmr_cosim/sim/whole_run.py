@@ -20,6 +20,7 @@ import ctypes
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,12 +33,14 @@ from ..export import codegen
 from ..export.closed_loop import loop_model, loop_values, source_values, supports
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.log import format_message
+from ..laws.metrics import tracking_errors
 from ..scenario.scenario import run_gains
 from . import native_controllers
 from .master import OUTPUTS, STIFF_HINT, assemble_result, state_blew_up
+from .scoring import run_metrics
 from .sensors import SensorModel
 
-__all__ = ["supports", "prepare", "prepare_all", "run_native", "release_all", "built_paths", "adopt",
+__all__ = ["supports", "prepare", "prepare_all", "run_native", "run_native_row", "RunView", "release_all", "built_paths", "adopt",
            "LAST_CALL"]
 
 _LOCK = threading.RLock()
@@ -216,24 +219,9 @@ def _ptr(a):
     return None if a is None else a.ctypes.data
 
 
-def run_native(sc, ctrl_name, fmi_version=2):
-    """One run of scenario sc with controller ctrl_name, all of it in one C call.
-
-    Parameters
-    ----------
-    sc : Scenario
-        validated; ``supports(sc)`` must hold.
-    ctrl_name : str
-    fmi_version : int
-        2 or 3 (of the closed-loop FMU).
-
-    Returns
-    -------
-    master.RunResult
-        bit-identical to ``Master.run`` with the native controller FMU (runner.run_one with
-        backend "native" before issue 19): outputs, torques, reference, errors, measurements
-        and diagnostics; status "failed" with fail_time and reason as the master's.
-    """
+def _call(sc, ctrl_name, fmi_version):
+    """One whole run in one C call: the recorder arrays as C wrote them and the outcome,
+    (T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, diagnostic names)."""
     path = _fmu_for(sc, ctrl_name, fmi_version)
     N, h = sc.n_steps, float(sc.step)
     values = loop_values(sc)
@@ -292,13 +280,68 @@ def run_native(sc, ctrl_name, fmi_version=2):
                 if n_done <= 0 and state_blew_up(reason):
                     reason += STIFF_HINT
         wall = time.perf_counter() - wall0
-    diag_rows = {k: D[2 + i, :rows] for i, k in enumerate(lp.diag_names)} if rows > 0 else {}
+    return T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, lp.diag_names
+
+
+def run_native(sc, ctrl_name, fmi_version=2):
+    """One run of scenario sc with controller ctrl_name, all of it in one C call.
+
+    Parameters
+    ----------
+    sc : Scenario
+        validated; ``supports(sc)`` must hold.
+    ctrl_name : str
+    fmi_version : int
+        2 or 3 (of the closed-loop FMU).
+
+    Returns
+    -------
+    master.RunResult
+        bit-identical to ``Master.run`` with the native controller FMU (runner.run_one with
+        backend "native" before issue 19): outputs, torques, reference, errors, measurements
+        and diagnostics; status "failed" with fail_time and reason as the master's.
+    """
+    T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, diag_names = _call(sc, ctrl_name, fmi_version)
+    diag_rows = {k: D[2 + i, :rows] for i, k in enumerate(diag_names)} if rows > 0 else {}
     cols = {"x_r": REF[0], "y_r": REF[1], "phi_r": REF[2], "v_r": REF[3], "omega_r": REF[4]}
     return assemble_result(ctrl_name, "failed" if reason is not None else "ok", T, Y.T, U.T, n_done,
                            OUTPUTS, cols, diag_rows, None if M is None else M.T, fail_time, reason,
-                           wall, N, int(fmi_version))
+                           wall, sc.n_steps, int(fmi_version))
 
 
+_IX, _IY, _IPHI = (OUTPUTS.index(k) for k in ("x", "y", "phi"))
+
+
+def run_native_row(sc, ctrl_name, fmi_version=2):
+    """``run_native`` for what a sweep row keeps: the outcome and the flat metrics, without
+    building the RunResult (its columns, diagnostics and measurements: ~0.3 ms of a 6 ms run,
+    issue 29). The metrics are ``scoring.run_metrics`` of ``run_native``'s result, bit for bit
+    (the same arrays: the run's rows, the last command held as ``assemble_result`` holds it,
+    the errors (14) of ``laws.metrics.tracking_errors``; tests/test_closed_loop_fmu.py).
+
+    Returns
+    -------
+    (status, fail_time, fail_reason, wall_time, metrics)
+        metrics: {metric in METRICS: value or None} (``scoring.run_metrics``).
+    """
+    T, Y, U, _, REF, _, n_done, _, fail_time, reason, wall, _ = _call(sc, ctrl_name, fmi_version)
+    m = n_done + 1
+    status = "failed" if reason is not None else "ok"
+    if m >= 2:
+        U[:2, m - 1] = U[:2, m - 2]      # the last row holds the last command (assemble_result)
+    xe, ye, pe = tracking_errors(Y[_IX, :m], Y[_IY, :m], Y[_IPHI, :m], REF[0, :m], REF[1, :m], REF[2, :m])
+    res = RunView(status == "ok", T[:m], {"x_e": xe, "y_e": ye, "phi_e": pe},
+                  {"tau_R": U[0, :m], "tau_L": U[1, :m]})
+    return status, fail_time, reason, wall, run_metrics(sc, ctrl_name, res)
+
+
+@dataclass(frozen=True, slots=True)
+class RunView:
+    """What ``scoring.run_metrics`` reads of a RunResult (ok, t, errors, inputs)."""
+    ok: bool
+    t: np.ndarray
+    errors: dict
+    inputs: dict
 
 
 def prepare_all(scenarios, fmi_version=2):
