@@ -58,6 +58,7 @@ def config_path(tmp_path):
 def _sweep(cfg, out, monkeypatch, target_s, per_worker, **kw):
     with monkeypatch.context() as mp:
         mp.setattr(execute, "TASK_SECONDS", target_s)
+        mp.setattr(execute, "SEQUENTIAL_BATCH_SECONDS", target_s)
         mp.setattr(execute, "TASKS_PER_WORKER", per_worker)
         run_sweep(cfg, out, progress=False, figures=False, **kw)
     rows, ignored = read_results(out / "results.csv")

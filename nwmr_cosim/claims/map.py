@@ -138,7 +138,7 @@ def _guarded(job, provenance=None):
 
 def _sequential_batches(todo):
     """[(job, record)] lists in this process, one per batch (the store syncs once per batch)."""
-    sizer = sweep_exec.BatchSizer(len(todo), 1, per_worker=0)
+    sizer = sweep_exec.BatchSizer(len(todo), 1, target_s=sweep_exec.SEQUENTIAL_BATCH_SECONDS, per_worker=0)
     i = 0
     while i < len(todo):
         n = sizer.next() or 1

@@ -211,6 +211,10 @@ def run_batch(cfg, items):
 # each worker must still get several tasks so none waits at the end.
 TASK_SECONDS = 0.25        # s of runs a task aims at, at least
 TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batches are sized
+# In this process a batch costs only its fsync (0.5-6 ms on this machine, shared disk) and
+# is what a crash of the machine may lose (a kill loses nothing written): 1 s of runs keeps
+# the fsyncs under 1 % of the work (they were 2-5 % of a short sweep with 0.25 s batches)
+SEQUENTIAL_BATCH_SECONDS = 1.0
 # s of the scheduler's time per task with many in flight (bench/bench_studies.py --workers:
 # 5.3 ms on this 2-core machine under load 4.7, 2026-12-21): one scheduler serves W workers,
 # so a task of tau s keeps it busy a fraction W x SCHEDULER_TASK_S / tau; tasks aim at twice
@@ -352,7 +356,7 @@ class _Sequential:
     def batches(self, todo):
         """Lists of results, one per batch (the store is synced once per batch)."""
         tag = digest(identity(self.cfg.fmu or None))
-        sizer = BatchSizer(self.n_todo, 1)
+        sizer = BatchSizer(self.n_todo, 1, target_s=SEQUENTIAL_BATCH_SECONDS, per_worker=0)
         it = iter(todo)
         while True:
             items = _take(it, sizer.next() or 1)
