@@ -15,7 +15,11 @@ path, L, ...), best of --repeat; `uptime` before and after.
               native: runs/s against 1 / (sum of the runs' steps x L) per run
   workers     (--workers) sweep and claims on a LocalCluster of 1 and of 2 workers, both
               backends: runs/s of 2 over 1 (target >= 1.8 on a quiet 2-core machine), the
-              cluster start-up (reported apart, paid once per call)
+              cluster start-up (reported apart, paid once per call; the workers' warm-up, imports
+              and FMUs, is part of it). The claims grid here is larger than the in-process one
+              (native: all four default periods, 96 runs; python: 0.01 0.005 0.002, 72 runs), so
+              that one worker has seconds of work: the 48 runs of the in-process grid take
+              0.5 s native, where the last tasks' imbalance alone is several per cent
   scheduler   (--workers) the per-task cost of dask here: a LocalCluster of one worker runs
               --tasks empty tasks one after another (submit, run, result): s per task; the
               efficiency model of docs/sweep.md from it
@@ -46,6 +50,8 @@ from nwmr_cosim.scenario.scenario import builtin  # noqa: E402
 from nwmr_cosim.sim import runner, whole_run  # noqa: E402
 
 CTRL = "AFNTSMDC"
+# the claims grids of the 1 against 2 workers comparison (see the docstring)
+WORKER_PERIODS = {"native": (0.01, 0.005, 0.002, 0.001), "python": (0.01, 0.005, 0.002)}
 SWEEP = HERE.parent / "examples" / "sweep.toml"
 
 
@@ -91,10 +97,14 @@ def claims_rate(backend, workers=0, periods=(0.01, 0.005)):
 
 
 def scheduler_cost(tasks):
-    """s per empty task, one after another, on a LocalCluster of one worker (submit -> result)."""
+    """s per empty task, one after another, on a LocalCluster of one worker (submit -> result),
+    with the studies' dask settings (montecarlo.cluster.LOCAL_CLUSTER_CONFIG)."""
+    import dask
     from dask.distributed import Client, LocalCluster
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+    from nwmr_cosim.montecarlo.cluster import LOCAL_CLUSTER_CONFIG
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), \
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                         silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
         for _ in range(20):
             client.submit(int, 0, pure=False).result()
         t0 = time.perf_counter()
@@ -175,10 +185,11 @@ def main(argv=None):
                         if what == "sweep":
                             r, s = sweep_rate(args.samples * (2 if backend == "native" else 1), backend, workers=k)
                         else:
-                            r, s, _, _ = claims_rate(backend, workers=k)
+                            r, s, _, _ = claims_rate(backend, workers=k, periods=WORKER_PERIODS[backend])
                         best[k] = max(best[k], r)
                         start[k].append(s)
-                print(f"{what} {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
+                grid = "" if what == "sweep" else f" (periods {' '.join(map(str, WORKER_PERIODS[backend]))})"
+                print(f"{what}{grid} {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
                       f"{best[2] / best[1]:.2f}x (target >= 1.8 on a quiet machine); cluster start-up "
                       f"{min(start[1]):.1f} / {min(start[2]):.1f} s (paid once a call, not in runs/s)")
     print("after: ", uptime())
