@@ -42,12 +42,9 @@ Examples
 ['disturbance', 'load', 'offset']
 """
 
-import ast
 import importlib
-import inspect
 
 from .core.version import __version__
-from .core.version import package_dir as _package_dir
 
 # public name -> (module, attribute): the one table of the front door
 _API = {
@@ -75,7 +72,7 @@ _API = {
     "cross_check": ("nwmr_cosim.sim.cross_check", "cross_check"),
     "FMUController": ("nwmr_cosim.fmi.controller", "FMUController"),
     "analyze": ("nwmr_cosim.analysis.pipeline", "analyze"),
-    "AnalysisResult": ("nwmr_cosim.analysis.pipeline", "AnalysisResult"),
+    "AnalysisResult": ("nwmr_cosim.analysis.result", "AnalysisResult"),
     "inner_loop": ("nwmr_cosim.analysis.loops", "inner_loop"),
     "cascade_loop": ("nwmr_cosim.analysis.loops", "cascade_loop"),
     "loop_margins": ("nwmr_cosim.analysis.loops", "loop_margins"),
@@ -94,73 +91,12 @@ _API = {
 __all__ = sorted(_API) + ["__version__"]
 
 
-# Functions whose module imports python-control, which imports matplotlib and scipy at its
-# own import (2-20 s): the door hands out a stand-in with the function's docstring and
-# signature, read from its source, that imports the module on the first call. So help(nc), a
-# notebook's tab completion and ``nc.inner_loop?`` load no plotting library.
-_DEFERRED = {"inner_loop", "cascade_loop", "loop_margins", "analyze", "write_analysis"}
-
-
-def _deferred(name, module, attr):
-    """A function that calls ``module.attr``, importing it on the first call, with its
-    docstring and signature from the module's source (the module itself is not imported)."""
-    # the file itself: find_spec would import the parent package (nwmr_cosim.analysis imports all)
-    path = _package_dir().joinpath(*module.split(".")[1:]).with_suffix(".py")
-    tree = ast.parse(path.read_text(encoding="utf-8"))
-    node = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == attr)
-
-    def call(*args, **kwargs):
-        return getattr(importlib.import_module(module), attr)(*args, **kwargs)
-
-    call.__name__ = call.__qualname__ = attr
-    call.__module__ = module
-    call.__doc__ = ast.get_docstring(node, clean=False)
-    call.__signature__ = _signature(node.args)
-    return call
-
-
-class _Default:
-    """A default that is not a literal (``epsw=EPSW``), shown as its source text."""
-
-    def __init__(self, text):
-        self.text = text
-
-    def __repr__(self):
-        return self.text
-
-
-def _signature(a):
-    """inspect.Signature of an ast.arguments (the defaults: literals, else their source)."""
-    P = inspect.Parameter
-
-    def default(node):
-        try:
-            return ast.literal_eval(node)
-        except ValueError:
-            return _Default(ast.unparse(node))
-
-    pos = a.posonlyargs + a.args
-    defaults = [P.empty] * (len(pos) - len(a.defaults)) + [default(d) for d in a.defaults]
-    params = [P(x.arg, P.POSITIONAL_ONLY if i < len(a.posonlyargs) else P.POSITIONAL_OR_KEYWORD,
-                default=d) for i, (x, d) in enumerate(zip(pos, defaults))]
-    if a.vararg:
-        params.append(P(a.vararg.arg, P.VAR_POSITIONAL))
-    params += [P(x.arg, P.KEYWORD_ONLY, default=P.empty if d is None else default(d))
-               for x, d in zip(a.kwonlyargs, a.kw_defaults)]
-    if a.kwarg:
-        params.append(P(a.kwarg.arg, P.VAR_KEYWORD))
-    return inspect.Signature(params)
-
-
 def __getattr__(name):
     try:
         module, attr = _API[name]
     except KeyError:
         raise AttributeError(f"module 'nwmr_cosim' has no attribute {name!r}") from None
-    if name in _DEFERRED:
-        value = _deferred(name, module, attr)
-    else:
-        value = getattr(importlib.import_module(module), attr)
+    value = getattr(importlib.import_module(module), attr)
     globals()[name] = value          # the next lookup is a plain attribute
     return value
 

@@ -324,9 +324,11 @@ def root_imports(mod, is_package, source, mods):
     return bad
 
 
-def names_that_are_modules(public, mods):
-    """Public names of the front door that equal a top-level module or subpackage of it."""
-    tops = {m.split(".")[1] for m in mods if m.startswith("nwmr_cosim.")}
+def names_that_are_modules(public, mods, package="nwmr_cosim"):
+    """Public names of a package (the front door by default) that equal one of its modules or
+    subpackages (a lazily loaded name would lose its attribute to the module once imported)."""
+    depth = package.count(".") + 1
+    tops = {m.split(".")[depth] for m in mods if m.startswith(package + ".")}
     return sorted(set(public) & tops)
 
 
@@ -395,6 +397,9 @@ def test_no_module_imports_a_package_root():
 def test_no_public_name_is_a_module_of_the_package():
     import nwmr_cosim as nc
     assert names_that_are_modules(nc.__all__, _modules()) == []
+    # nwmr_cosim.analysis loads its names lazily too (its function cascade lives in cascade_model)
+    import nwmr_cosim.analysis as an
+    assert names_that_are_modules(an.__all__, _modules(), "nwmr_cosim.analysis") == []
 
 
 def unlisted_modules(text, mods):
@@ -534,6 +539,8 @@ def test_a_planted_public_name_that_is_a_module_is_found():
     mods = _modules()
     assert names_that_are_modules(["run", "sweep", "claims", "montecarlo", "Scenario"], mods) == [
         "claims", "montecarlo"]
+    assert names_that_are_modules(["cascade", "margins", "linear"], mods, "nwmr_cosim.analysis") == [
+        "linear"]
 
 
 @pytest.mark.slow

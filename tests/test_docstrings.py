@@ -89,7 +89,7 @@ def test_every_public_callable_has_a_full_numpydoc_docstring(name):
 @pytest.mark.parametrize("name", _callables())
 def test_the_examples_of_every_public_name_run(name):
     obj = getattr(nc, name)
-    module = __import__("importlib").import_module(obj.__module__)   # a deferred name's too
+    module = __import__("importlib").import_module(obj.__module__)
     globs = {**vars(module), "nc": nc}        # as the module's own doctests see it
     tests = doctest.DocTestFinder(recurse=False).find(obj, name, globs=globs)
     runner = doctest.DocTestRunner(optionflags=OPTIONS)
@@ -119,26 +119,55 @@ def test_the_data_names_are_described_at_the_door():
     assert sorted(set(data) - _documented_names(doc["Attributes"])) == []
 
 
-@pytest.mark.xfail(strict=True, reason="nc.AnalysisResult is defined in analysis.pipeline, whose "
-                   "package imports python-control (and with it matplotlib) at import: issue 27 "
-                   "item 7 is open until the class lives in a module that imports neither")
-def test_help_imports_no_plotting_library():
-    """``help(nc)`` and every public name's docstring load no matplotlib (2.4 s before)."""
+PLOTTING = ("matplotlib", "PIL", "pandas", "casadi", "dask", "distributed", "control")
+
+
+def plotting_modules_after_help(before=""):
+    """The plotting (and other heavy) libraries loaded by ``help(nc)`` and reading every public
+    name's docstring, in a fresh interpreter that first runs `before` (sorted list of str)."""
+    import os
     import subprocess
     import sys
-    code = ("import io, contextlib, sys\n"
+    from pathlib import Path
+    code = (f"{before}\n"
+            "import io, contextlib, sys\n"
             "import nwmr_cosim as nc\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             "    help(nc)\n"
             "docs = [getattr(nc, n).__doc__ for n in nc.__all__]\n"
             "assert all(d for n, d in zip(nc.__all__, docs) if callable(getattr(nc, n)))\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('matplotlib', 'PIL', 'pandas', 'casadi', 'dask', 'distributed')))\n")
+            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {PLOTTING!r}))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                       env={**__import__("os").environ, "PYTHONPATH": str(__import__("pathlib").Path(
-                           __file__).resolve().parents[1]), "PAGER": "cat"})
+                       env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1]),
+                            "PAGER": "cat"})
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip().splitlines()[-1] == "[]"
+    return eval(r.stdout.strip().splitlines()[-1])     # the list the child printed
+
+
+def test_help_imports_no_plotting_library():
+    """``help(nc)`` and every public name's docstring load no matplotlib, nor python-control
+    (which imports it), pandas, casadi or dask (2.4 s before issue 27's item 7)."""
+    assert plotting_modules_after_help() == []
+
+
+def test_a_planted_plotting_import_is_seen():
+    """The probe sees a plotting library that something loaded (the check can fail)."""
+    assert "PIL" in plotting_modules_after_help("import PIL")
+
+
+def test_the_analysis_names_are_the_functions_themselves():
+    """No stand-ins at the door: ``nc.inner_loop`` is the function (its signature, source and
+    pickling are python's own), and reaching it loads no python-control."""
+    import pickle
+    import nwmr_cosim.analysis.loops as loops
+    import nwmr_cosim.analysis.pipeline as pipeline
+    import nwmr_cosim.analysis.result as result
+    assert (nc.inner_loop, nc.cascade_loop, nc.loop_margins) == \
+        (loops.inner_loop, loops.cascade_loop, loops.loop_margins)
+    assert (nc.analyze, nc.write_analysis, nc.AnalysisResult) == \
+        (pipeline.analyze, pipeline.write_analysis, result.AnalysisResult)
+    assert pickle.loads(pickle.dumps(nc.loop_margins)) is nc.loop_margins
+    assert inspect.signature(nc.loop_margins).parameters["epsw"].default == 0.01
 
 
 # ---------------------------------------------------------------------------------------------
@@ -200,23 +229,3 @@ def test_planted_faults_are_found():
     for t in doctest.DocTestFinder(recurse=False).find(good, "good", globs={"good": good}):
         runner.run(t, out=lambda s: None)
     assert runner.summarize(verbose=False) == (0, 1)
-
-
-def test_the_deferred_names_have_the_real_docstring_and_signature():
-    """The analysis names reach the door as stand-ins (their module imports python-control and
-    with it matplotlib); each has its function's docstring and parameters and calls it."""
-    import importlib
-    for name in nc._DEFERRED:
-        stub = getattr(nc, name)
-        module, attr = nc._API[name]
-        real = getattr(importlib.import_module(module), attr)
-        assert inspect.getdoc(stub) == inspect.getdoc(real), name
-        a, b = inspect.signature(stub).parameters, inspect.signature(real).parameters
-        assert [(p.name, p.kind) for p in a.values()] == [(p.name, p.kind) for p in b.values()], name
-        assert [p.default for p in a.values() if isinstance(p.default, (int, float, str, type(None)))] == \
-            [p.default for p in b.values() if isinstance(p.default, (int, float, str, type(None)))
-             and not isinstance(a[p.name].default, nc._Default)], name
-    import control as ct
-    L = ct.tf([2.0], [1.0, 1.0, 0.0])
-    from nwmr_cosim.analysis.loops import loop_margins
-    assert nc.loop_margins(L) == loop_margins(L)

@@ -18,6 +18,7 @@ import math
 import re
 import signal
 
+import numpy as np
 import pytest
 
 import nwmr_cosim as nc
@@ -194,17 +195,27 @@ CASES = [
     ("analyze", "sweep_refine", lambda d: nc.analyze(sweep_refine=-1), "sweep_refine", V),
     ("analyze", "fmu int", lambda d: nc.analyze(fmu=3), "fmu", T),
     ("inner_loop", "channel", lambda d: nc.inner_loop(channel="x"), "channel", V),
-    ("inner_loop", "closed str", lambda d: nc.inner_loop(closed="yes"), "closed", V),
+    ("inner_loop", "channel int", lambda d: nc.inner_loop(channel=1), "channel", T),
+    ("inner_loop", "closed str", lambda d: nc.inner_loop(closed="yes"), "closed", T),
     ("inner_loop", "actuator_lag nan", lambda d: nc.inner_loop(actuator_lag=math.nan),
      "actuator_lag", V),
-    ("inner_loop", "case int", lambda d: nc.inner_loop(case=3), "case", V),
+    ("inner_loop", "actuator_lag str", lambda d: nc.inner_loop(actuator_lag="0.1"), "actuator_lag", T),
+    ("inner_loop", "case int", lambda d: nc.inner_loop(case=3), "case", T),
+    ("inner_loop", "trim", lambda d: nc.inner_loop(trim="square"), "trim", V),
+    ("inner_loop", "fmu int", lambda d: nc.inner_loop(fmu=3), "fmu", T),
     ("cascade_loop", "controller", lambda d: nc.cascade_loop(controller="PID"), "PID", V),
-    ("cascade_loop", "sampled int", lambda d: nc.cascade_loop(sampled=1), "sampled", V),
+    ("cascade_loop", "controller none", lambda d: nc.cascade_loop(controller=None), "controller", T),
+    ("cascade_loop", "sampled int", lambda d: nc.cascade_loop(sampled=1), "sampled", T),
+    ("cascade_loop", "computation_delay str",
+     lambda d: nc.cascade_loop(computation_delay="no"), "computation_delay", T),
     ("cascade_loop", "case", lambda d: nc.cascade_loop(case="heavy"), "case", V),
-    ("loop_margins", "none", lambda d: nc.loop_margins(None), "L", V),
-    ("loop_margins", "int", lambda d: nc.loop_margins(3), "L", V),
+    ("cascade_loop", "fmu empty", lambda d: nc.cascade_loop(fmu=""), "fmu", V),
+    ("loop_margins", "none", lambda d: nc.loop_margins(None), "L", T),
+    ("loop_margins", "int", lambda d: nc.loop_margins(3), "L", T),
+    ("loop_margins", "mimo", lambda d: nc.loop_margins(_mimo()), "L", V),
     ("loop_margins", "epsw", lambda d: nc.loop_margins(_tf(), epsw=-1.0), "epsw", V),
     ("loop_margins", "epsw nan", lambda d: nc.loop_margins(_tf(), epsw=math.nan), "epsw", V),
+    ("loop_margins", "epsw str", lambda d: nc.loop_margins(_tf(), epsw="0.1"), "epsw", T),
     ("write_analysis", "none", lambda d: nc.write_analysis(None), "output", T),
     ("write_analysis", "int", lambda d: nc.write_analysis(3), "output", T),
     ("write_analysis", "a file", lambda d: nc.write_analysis(_file(d)), "output", V),
@@ -257,6 +268,11 @@ def _file(d, name="a-file"):
 def _tf():
     import control as ct
     return ct.tf([1.0], [1.0, 1.0])
+
+
+def _mimo():
+    import control as ct
+    return ct.ss(-np.eye(2), np.eye(2), np.eye(2), 0)
 
 
 def _cfg():

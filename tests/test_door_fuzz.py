@@ -153,7 +153,8 @@ def _cfg():
 def stubbed(tmp_path_factory):
     """The expensive steps raise Accepted; the calls run in a scratch directory (relative
     output paths land there)."""
-    import nwmr_cosim.analysis.loops as loops
+    import nwmr_cosim.analysis.linear as linear
+    import nwmr_cosim.analysis.linearize as linearize
     import nwmr_cosim.analysis.pipeline as pipeline
     import nwmr_cosim.claims.map as cmap
     import nwmr_cosim.export.container as container
@@ -171,7 +172,7 @@ def stubbed(tmp_path_factory):
                       (fmus.native_fmus, "reference_fmu"), (fmus.native_fmus, "disturbance_fmu"),
                       (fmus.pythonfmu, "build"), (ssp, "loop_fmus"),
                       (container, "export_closed_loop"), (container, "export_fmpy_container"),
-                      (pipeline, "PlantME"), (pipeline, "analyze"), (loops, "plant_models"),
+                      (linearize, "PlantME"), (pipeline, "analyze"), (linear, "plant_models"),
                       (msweep, "run_sweep"), (execute, "_run_sweep"), (cmap, "run_claims"),
                       (xcheck, "project_signals")]:
         mp.setattr(mod, name, _accepted)

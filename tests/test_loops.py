@@ -13,7 +13,7 @@ from scipy.linalg import expm
 
 import nwmr_cosim as nc
 from nwmr_cosim import analysis as an
-from nwmr_cosim.analysis.cascade import error_kinematics, outer_gain
+from nwmr_cosim.analysis.cascade_model import error_kinematics, outer_gain
 from nwmr_cosim.controllers.ckc import CKC
 from nwmr_cosim.controllers.pi import PIVelocityLoop
 
@@ -160,14 +160,16 @@ def test_cascade_loop_poles_match_a_hand_built_closed_loop(circle):
     (lambda: nc.inner_loop(case="heavy"), r"case = 'heavy' is unknown; allowed: nominal, payload"),
     (lambda: nc.inner_loop(trim="square"), r"trim = 'square' is unknown; allowed: straight, circle"),
     (lambda: nc.inner_loop(actuator_lag=-1.0), r"actuator_lag = -1.0 is out of range"),
-    (lambda: nc.inner_loop(actuator_lag=float("nan")), r"actuator_lag = nan is out of range"),
+    (lambda: nc.inner_loop(actuator_lag=float("nan")), r"actuator_lag = nan is not allowed"),
     (lambda: nc.inner_loop(sampled="yes"), r"sampled = 'yes' is not a bool"),
     (lambda: nc.cascade_loop("AFNTSMDC"), r"controller = 'AFNTSMDC' is unknown; allowed: CKC, RSMKC"),
-    (lambda: nc.cascade_loop(case=None), r"case = None is unknown"),
+    (lambda: nc.cascade_loop(case=None), r"case = None is not a str; allowed: nominal, payload"),
     (lambda: nc.cascade_loop(sampled=1), r"sampled = 1 is not a bool"),
     (lambda: nc.loop_margins("L"), r"L = str is not a python-control system"),
     (lambda: nc.loop_margins(ct.ss(np.eye(2) * -1, np.eye(2), np.eye(2), 0)), r"L has 2 inputs"),
     (lambda: nc.loop_margins(ct.tf([1], [1, 0]), epsw=0), r"epsw = 0 is out of range"),
+    (lambda: nc.loop_margins(ct.tf([1], [1, 0]), epsw="1"), r"epsw = '1' is not a number"),
+    (lambda: nc.inner_loop(fmu=3), r"fmu = 3 is not a path"),
 ])
 def test_bad_arguments_are_refused_in_one_line(call, match):
     with pytest.raises(nc.UserError, match=match) as exc:

@@ -34,6 +34,11 @@ poles, not from the margins. Sampled-loop bandwidth: ``control.bandwidth`` evalu
 discrete systems at s = j w instead of z = e^{j w T} in python-control 0.10.2 (it fails or is
 wrong), so for discrete systems the -3 dB frequency is found on ``frequency_response`` here.
 
+The names below load on first use (PEP 562, as the front door's): python-control imports
+matplotlib, and ``nc.AnalysisResult`` (``analysis/result.py``), the front door's functions
+(``analysis/loops.py``, ``analysis/pipeline.py``) and the settings (``analysis/settings.py``)
+are read without it.
+
 Examples
 --------
 >>> from nwmr_cosim import analysis as an
@@ -47,34 +52,39 @@ Examples
 ([30.0, 250.0], [1.0, 0.0])
 """
 
-from .cascade import Cascade, cascade, cascade_metrics, error_kinematics, outer_gain
-from .linear import (
-                     CASES,
-                     CIRCLE,
-                     EPSW,
-                     GM_LOWER_FLOOR,
-                     SETTLING_BAND,
-                     InnerLoop,
-                     bandwidth,
-                     pi_loop,
-                     input_map,
-                     loop_metrics,
-                     margins,
-                     pi_controller,
-                     plant_models,
-                     stability_sweep,
-)
-from .nonlinear import (
-                     cosimulate,
-                     fit_decay_rate,
-                     nonlinear_circle_decay,
-                     nonlinear_velocity_step,
-)
-from .loops import cascade_loop, inner_loop, loop_margins
-from .pipeline import LOOP_VARIANTS, AnalysisResult, analyze, markdown, write_analysis, write_plots
+import importlib
+
+# module of this package -> the public names it defines (each loaded on first use)
+_NAMES = {
+    "nwmr_cosim.analysis.settings": ["CASES", "CIRCLE", "EPSW", "GM_LOWER_FLOOR", "SETTLING_BAND"],
+    "nwmr_cosim.analysis.linear": ["InnerLoop", "bandwidth", "input_map", "loop_metrics", "margins",
+                                   "pi_controller", "pi_loop", "plant_models", "stability_sweep"],
+    "nwmr_cosim.analysis.cascade_model": ["Cascade", "cascade", "cascade_metrics", "error_kinematics",
+                                          "outer_gain"],
+    "nwmr_cosim.analysis.nonlinear": ["cosimulate", "fit_decay_rate", "nonlinear_circle_decay",
+                                      "nonlinear_velocity_step"],
+    "nwmr_cosim.analysis.loops": ["cascade_loop", "inner_loop", "loop_margins"],
+    "nwmr_cosim.analysis.result": ["AnalysisResult"],
+    "nwmr_cosim.analysis.pipeline": ["LOOP_VARIANTS", "analyze", "markdown", "write_analysis", "write_plots"],
+}
+_HOME = {name: module for module, names in _NAMES.items() for name in names}
 
 __all__ = ["CASES", "EPSW", "plant_models", "input_map", "pi_controller", "pi_loop", "InnerLoop",
            "inner_loop", "cascade_loop", "loop_margins",
            "loop_metrics", "margins", "bandwidth", "stability_sweep", "outer_gain", "cascade",
            "Cascade", "cascade_metrics", "cosimulate", "nonlinear_velocity_step",
            "nonlinear_circle_decay", "fit_decay_rate", "analyze", "AnalysisResult", "write_analysis"]
+
+
+def __getattr__(name):
+    try:
+        module = _HOME[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value          # the next lookup is a plain attribute
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_HOME))

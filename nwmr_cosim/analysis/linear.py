@@ -15,12 +15,7 @@ from scipy.optimize import brentq
 
 from ..controllers.pi import PIVelocityLoop
 from .linearize import PlantME, trim, velocity_subsystem
-
-CASES = {"nominal": {}, "payload": {"dm": 3.6, "dI": 0.01}}
-EPSW = 1e-2            # rad/s: crossings below this are treated as static (DC)
-GM_LOWER_FLOOR = 1e-3  # lower gain margins below -60 dB are DC artefacts of the double integrator
-CIRCLE = dict(radius=0.60, omega=0.70)   # the paper's circle, Sect. 4.3
-SETTLING_BAND = 0.02   # step_info / cascade settling band (fraction)
+from .settings import CIRCLE, EPSW, GM_LOWER_FLOOR, SETTLING_BAND
 
 
 def _pi_default(pi):

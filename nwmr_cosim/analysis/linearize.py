@@ -45,14 +45,13 @@ from fmu_build import plant_variables as _variables
 from ..core.errors import FMUError, UserError
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.plant import bundled_fmu
+from .settings import TRIM_KINDS
 
-__all__ = ["PlantME", "OperatingPoint", "trim", "velocity_subsystem", "INPUTS", "OUTPUTS",
-           "TRIM_KINDS"]
+__all__ = ["PlantME", "OperatingPoint", "trim", "velocity_subsystem", "INPUTS", "OUTPUTS"]
 
 INPUTS = tuple(_variables.INPUTS)        # names from the plant's variable table
 OUTPUTS = tuple(_variables.OUTPUTS)
 LAG_STATES = ("tau_R_lag", "tau_L_lag")
-TRIM_KINDS = ("straight", "circle")
 
 
 @dataclass

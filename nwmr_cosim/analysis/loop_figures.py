@@ -16,7 +16,7 @@ import math
 import control as ct
 import numpy as np
 
-from .linear import CASES
+from .settings import CASES
 
 __all__ = ["KINDS", "FIGURES", "bode", "nyquist", "singular_values", "step", "sweep",
            "cascade_decay", "curve_style"]

@@ -22,50 +22,34 @@ Examples
 
 from __future__ import annotations
 
-import math
-
-import control as ct
-import numpy as np
-
 from ..controllers.ckc import CKC
 from ..controllers.pi import PIVelocityLoop
 from ..controllers.rsmkc import RSMKC
-from ..core.errors import UserError
-from .cascade import cascade
-from .linear import CASES, EPSW, margins, pi_loop, plant_models
-from .linearize import TRIM_KINDS
+from ..core import args
+from ..core.errors import UserError, UserTypeError
+from .settings import CASES, CHANNELS, EPSW, TRIM_KINDS
+
+# python-control imports matplotlib (2-3 s): this module imports it, and the linear models
+# that need it, inside the functions, after the arguments are checked, so help(nc) and a bad
+# argument load no plotting library.
 
 __all__ = ["inner_loop", "cascade_loop", "loop_margins", "CHANNELS", "OUTER_LAWS"]
 
-CHANNELS = ("v", "omega")
 # the outer laws with a linearisation: RSMKC with the boundary layer of (55) (sgn has none)
 OUTER_LAWS = {"CKC": CKC, "RSMKC": lambda: RSMKC(switching="sat")}
 
 
-def _one_of(name, value, allowed):
-    if not isinstance(value, str) or value not in allowed:
-        raise UserError(f"{name} = {value!r} is unknown; allowed: {', '.join(map(str, allowed))}")
-    return value
-
-
-def _flag(name, value):
-    if not isinstance(value, (bool, np.bool_)):
-        raise UserError(f"{name} = {value!r} is not a bool; allowed: True, False")
-    return bool(value)
-
-
 def _case_parameters(case, actuator_lag):
-    _one_of("case", case, CASES)
-    if isinstance(actuator_lag, bool) or not isinstance(actuator_lag, (int, float)) \
-            or not (math.isfinite(actuator_lag) and 0.0 <= actuator_lag <= 1.0):
-        raise UserError(f"actuator_lag = {actuator_lag!r} is out of range; allowed: T_act in [0, 1] s")
+    args.choice("case", case, tuple(CASES))
+    actuator_lag = args.real("actuator_lag", actuator_lag, 0.0, 1.0, unit="s (T_act)")
     params = dict(CASES[case])
     if actuator_lag:
-        params["T_act"] = float(actuator_lag)
+        params["T_act"] = actuator_lag
     return params
 
 
 def _siso_tf(sys, name, inp, out):
+    import control as ct  # imports matplotlib: at the first loop, not at help(nc)
     tf = ct.tf(sys)
     return ct.tf(tf.num[0][0], tf.den[0][0], sys.dt, inputs=[inp], outputs=[out], name=name)
 
@@ -111,7 +95,8 @@ def inner_loop(channel="v", closed=False, sampled=True, case="nominal", trim="ci
     Raises
     ------
     UserError
-        A value out of its range (one line naming it).
+        A value out of its range or an unknown name (one line naming it); ``UserTypeError``
+        (also a ``TypeError``) for a value of the wrong type.
 
     Examples
     --------
@@ -124,12 +109,14 @@ def inner_loop(channel="v", closed=False, sampled=True, case="nominal", trim="ci
     >>> nc.inner_loop(None, closed=True).noutputs   # MIMO T: (v_d, omega_d) -> (v, omega)
     2
     """
-    if channel is not None:
-        _one_of("channel", channel, CHANNELS)
-    closed, sampled = _flag("closed", closed), _flag("sampled", sampled)
-    computation_delay = _flag("computation_delay", computation_delay)
-    _one_of("trim", trim, TRIM_KINDS)
+    args.optional(args.choice, "channel", channel, CHANNELS)
+    closed, sampled = args.flag("closed", closed), args.flag("sampled", sampled)
+    computation_delay = args.flag("computation_delay", computation_delay)
+    args.choice("trim", trim, TRIM_KINDS)
     params = _case_parameters(case, actuator_lag)
+    fmu = args.optional(args.path, "fmu", fmu, "a plant FMU file")
+    import control as ct  # imports matplotlib: at the first call, not at help(nc)
+    from .linear import pi_loop, plant_models  # python-control: at the first call, not at help(nc)
     pl = plant_models(params, trim, fmu=fmu, fd_check=False)
     loop = pi_loop(pl["velocity"], PIVelocityLoop(), sampled=sampled,
                    computation_delay=computation_delay)
@@ -175,7 +162,8 @@ def cascade_loop(controller="CKC", sampled=True, case="nominal", computation_del
     Raises
     ------
     UserError
-        A value out of its range (one line naming it).
+        A value out of its range or an unknown name (one line naming it); ``UserTypeError``
+        (also a ``TypeError``) for a value of the wrong type.
 
     Examples
     --------
@@ -185,10 +173,12 @@ def cascade_loop(controller="CKC", sampled=True, case="nominal", computation_del
     >>> sys.output_labels[:3], bool(max(ct.poles(sys).real) < 0)
     (['x_e', 'y_e', 'phi_e'], True)
     """
-    _one_of("controller", controller, OUTER_LAWS)
-    sampled = _flag("sampled", sampled)
-    computation_delay = _flag("computation_delay", computation_delay)
+    args.choice("controller", controller, tuple(OUTER_LAWS))
+    sampled = args.flag("sampled", sampled)
+    computation_delay = args.flag("computation_delay", computation_delay)
     params = _case_parameters(case, 0.0)
+    fmu = args.optional(args.path, "fmu", fmu, "a plant FMU file")
+    from .cascade_model import cascade  # python-control: at the first call, not at help(nc)
     return cascade(OUTER_LAWS[controller](), sampled=sampled, computation_delay=computation_delay,
                    parameters=params, fmu=fmu).closed_loop
 
@@ -219,7 +209,8 @@ def loop_margins(L, epsw=EPSW):
     Raises
     ------
     UserError
-        L is not a SISO python-control system, or epsw is not > 0.
+        L is not SISO, or epsw is not > 0; ``UserTypeError`` (also a ``TypeError``) when L is
+        not a python-control system or epsw not a number.
 
     Examples
     --------
@@ -229,13 +220,13 @@ def loop_margins(L, epsw=EPSW):
     >>> round(m["pm_deg"], 2), round(m["w_gc"], 2), m["gm"]
     (74.98, 31.06, None)
     """
+    epsw = args.real("epsw", epsw, 0.0, lo_open=True, unit="rad/s")
+    import control as ct  # imports matplotlib: at the first call, not at help(nc)
     if not isinstance(L, ct.LTI) or isinstance(L, ct.FrequencyResponseData):
-        raise UserError(f"L = {type(L).__name__} is not a python-control system; allowed: a SISO "
-                        "control.TransferFunction or control.StateSpace")
+        raise UserTypeError(f"{args.arg('L')} = {type(L).__name__} is not a python-control system; "
+                            "allowed: a SISO control.TransferFunction or control.StateSpace")
     if (L.ninputs, L.noutputs) != (1, 1):
-        raise UserError(f"L has {L.ninputs} inputs and {L.noutputs} outputs; allowed: SISO (1, 1): "
-                        "pick a channel, e.g. nc.inner_loop('v')")
-    if isinstance(epsw, bool) or not isinstance(epsw, (int, float)) \
-            or not (math.isfinite(epsw) and epsw > 0):
-        raise UserError(f"epsw = {epsw!r} is out of range; allowed: a frequency > 0 rad/s")
-    return margins(L, float(epsw))
+        raise UserError(f"{args.arg('L')} has {L.ninputs} inputs and {L.noutputs} outputs; allowed: "
+                        "SISO (1, 1): pick a channel, e.g. nc.inner_loop('v')")
+    from .linear import margins  # python-control: at the first call, not at help(nc)
+    return margins(L, epsw)

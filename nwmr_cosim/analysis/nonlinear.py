@@ -15,8 +15,9 @@ from ..fmi.plant import bundled_fmu
 from ..laws.metrics import tracking_errors
 from ..laws.trajectories import Circle
 from ..sim.engine import plant_loop, uniform_clock
-from .cascade import cascade, cascade_metrics
-from .linear import CIRCLE, input_map, pi_loop, plant_models, poles_json
+from .cascade_model import cascade, cascade_metrics
+from .linear import input_map, pi_loop, plant_models, poles_json
+from .settings import CIRCLE
 
 
 # --------------------------------------------------------------------------------------------

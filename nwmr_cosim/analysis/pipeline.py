@@ -1,21 +1,22 @@
 """The whole analysis (``nwmr-cosim analyze``): runs the linear models and the nonlinear
 checks into an ``AnalysisResult``, writes analysis.json, analysis.md and the figures
-(drawn by ``analysis.loop_figures``)."""
+(drawn by ``analysis.loop_figures``).
+
+The models import python-control, which imports matplotlib (2-3 s): ``analyze`` and
+``write_plots`` import them when they run, so the front door's ``help(nc)`` reads this module
+without a plotting library."""
 
 from __future__ import annotations
 
-import copy
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from ..controllers.ckc import CKC
-from ..core import args
 from ..controllers.pi import PIVelocityLoop
 from ..controllers.rsmkc import RSMKC
-from ..core.errors import UserError
-from ..core.frames import require_pandas, use_file_backend
+from ..core import args
+from ..core.frames import use_file_backend
 from ..core.io import (
     atomic_savefig,
     atomic_write_json,
@@ -23,22 +24,8 @@ from ..core.io import (
     ensure_output_dir,
     write_failure,
 )
-from .loop_figures import FIGURES, KINDS
-from .cascade import cascade, cascade_metrics
-from .linear import (
-    CASES,
-    CIRCLE,
-    EPSW,
-    SETTLING_BAND,
-    pi_loop,
-    input_map,
-    loop_metrics,
-    plant_models,
-    poles_json,
-    stability_sweep,
-)
-from .linearize import PlantME
-from .nonlinear import nonlinear_circle_decay, nonlinear_velocity_step
+from .result import AnalysisResult
+from .settings import CASES, CIRCLE, EPSW, SETTLING_BAND
 
 
 # the whole analysis and the CLI
@@ -101,6 +88,20 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
     sweep_refine = args.integer("sweep_refine", sweep_refine, 0, 60)
     validate = args.flag("validate", validate)
     fmu = args.optional(args.path, "fmu", fmu, "a plant FMU file")
+    from .cascade_model import cascade, cascade_metrics  # python-control: when it runs, not at help(nc)
+    from .linear import (  # python-control: when it runs, not at help(nc)
+        input_map,
+        loop_metrics,
+        pi_loop,
+        plant_models,
+        poles_json,
+        stability_sweep,
+    )
+    from .linearize import PlantME  # python-control: when it runs, not at help(nc)
+    from .nonlinear import (  # python-control: when it runs, not at help(nc)
+        nonlinear_circle_decay,
+        nonlinear_velocity_step,
+    )
     pi = PIVelocityLoop()
     res = {"schema": 1,
            "settings": {"period_s": pi.period, "kP": pi.kP, "kI": pi.kI, "pi_output": pi.output,
@@ -174,156 +175,6 @@ def analyze(actuator_lag=0.02, sweep_factors=None, sweep_refine=10, validate=Tru
     return AnalysisResult(res, obj["plant"], obj["inner_loop"], obj["cascade"], obj.get("validation"))
 
 
-@dataclass(repr=False)
-class AnalysisResult:
-    """The whole analysis of ``nc.analyze()``: numbers, python-control systems, figures.
-
-    Attributes
-    ----------
-    data : dict
-        Every number, JSON-able (what analysis.json holds; see ``to_dict``).
-    plants : dict
-        {case: {trim: ``plant_models`` dict}}: the FMU's trim and linearisation (``"full"``,
-        ``"velocity"``: control.StateSpace).
-    inner_loops : dict
-        {case: {trim: {model: InnerLoop}}}, model "continuous", "sampled", "sampled_delay",
-        "sampled_lag" (InnerLoop: G, K, L, S, T as control.StateSpace, ``channels``).
-    cascades : dict
-        {case: {"CKC" | "RSMKC_sat": {"continuous" | "sampled": Cascade}}}.
-    validation : dict or None
-        The nonlinear co-simulation checks' time series (None: ``validate=False``).
-
-    Raises
-    ------
-    UserError
-        ``margins(channel)`` of an unknown channel or case.
-
-    Examples
-    --------
-    ``nc.analyze()`` returns one; see its Examples.
-
-    >>> nc.AnalysisResult.__name__
-    'AnalysisResult'
-    """
-    data: dict
-    plants: dict
-    inner_loops: dict
-    cascades: dict
-    validation: dict | None = None
-
-    def __repr__(self):
-        L = self.data["inner_loop"]
-        n_models = len(next(iter(next(iter(L.values())).values())))
-        ch = L["nominal"]["circle"]["sampled"]["channels"]
-        pm = ", ".join(f"{c} {_f(m['pm_deg'], '{:.1f}')} deg" for c, m in ch.items())
-        return (f"AnalysisResult({len(L)} cases x {len(L['nominal'])} trims x {n_models} loop models; "
-                f"sampled nominal circle: PM {pm})")
-
-    def to_dict(self):
-        """What analysis.json holds (a deep copy; ``write_analysis`` adds the figure list).
-
-        Returns
-        -------
-        dict
-            JSON-able numbers and None only (units as ``loop_metrics``, ``cascade_metrics``).
-        """
-        return copy.deepcopy(self.data)
-
-    def _pick(self, name, value, allowed):
-        if value not in allowed:
-            raise UserError(f"{name} = {value!r} is unknown; allowed: {', '.join(map(str, allowed))}")
-        return value
-
-    def loop(self, channel="v", case="nominal", trim="circle", model="sampled", closed=False):
-        """One inner loop as a python-control system.
-
-        Parameters
-        ----------
-        channel : {"v", "omega"} or None
-            A channel's loop-at-a-time transfer (SISO) or the MIMO loop (None).
-        case : {"nominal", "payload"}
-        trim : {"circle", "straight"}
-        model : {"continuous", "sampled", "sampled_delay", "sampled_lag"}
-        closed : bool
-            The closed loop T instead of the loop transfer L.
-
-        Returns
-        -------
-        control.StateSpace
-        """
-        lp = self.inner_loops[self._pick("case", case, self.inner_loops)]
-        lp = lp[self._pick("trim", trim, lp)]
-        lp = lp[self._pick("model", model, lp)]
-        if channel is None:
-            return lp.T if closed else lp.L
-        i = ("v", "omega").index(self._pick("channel", channel, ("v", "omega")))
-        return lp.T[i, i] if closed else lp.channels[channel]
-
-    def margins(self, channel="v", case="nominal", trim="circle", model="sampled"):
-        """Margins and bandwidth of one channel (the numbers of analysis.json).
-
-        Returns
-        -------
-        dict
-            pm_deg, w_gc, gm, gm_db, w_pc, gm_lower, gm_lower_db, w_pc_lower, delay_margin_s,
-            ms, bandwidth (rad/s, of the closed loop T_ii), step (control.step_info); floats
-            or None (see ``loop_margins``).
-        """
-        L = self.data["inner_loop"]
-        d = L[self._pick("case", case, L)]
-        d = d[self._pick("trim", trim, d)]
-        d = d[self._pick("model", model, d)]
-        return copy.deepcopy(d["channels"][self._pick("channel", channel, ("v", "omega"))])
-
-    def to_pandas(self):
-        """The inner loops' margins and bandwidths as one long DataFrame.
-
-        Returns
-        -------
-        pandas.DataFrame
-            One row per (case, trim, model, channel), columns pm_deg, w_gc (rad/s), gm,
-            gm_db, w_pc, gm_lower, gm_lower_db, w_pc_lower, delay_margin_s (s), ms,
-            bandwidth (rad/s), settling_time_s, overshoot_pct, stable.
-        """
-        pd = require_pandas("AnalysisResult.to_pandas")
-        rows = []
-        for case, by_trim in self.data["inner_loop"].items():
-            for trim_, by_model in by_trim.items():
-                for model, m in by_model.items():
-                    for ch, c in m["channels"].items():
-                        st = c.get("step") or {}
-                        rows.append({"case": case, "trim": trim_, "model": model, "channel": ch,
-                                     **{k: v for k, v in c.items() if k != "step"},
-                                     "settling_time_s": st.get("SettlingTime"),
-                                     "overshoot_pct": st.get("Overshoot"), "stable": m["stable"]})
-        return pd.DataFrame(rows)
-
-    def plot(self, kind="bode", **kwargs):
-        """One of the analysis figures.
-
-        Parameters
-        ----------
-        kind : {"bode", "nyquist", "singular_values", "step", "sweep", "cascade_decay"}
-            bode: the loop transfers of ``channel`` ("v" or "omega") with crossover and margins
-            marked; nyquist (``zoom=True``: near -1); singular_values of ``case``'s MIMO loop;
-            step: the closed-loop steps; sweep: the mass / inertia sweep; cascade_decay: CKC's
-            decay against the cascade (needs ``validate=True``).
-        **kwargs
-            The kind's options (``analysis.loop_figures``).
-
-        Returns
-        -------
-        control.ControlPlot
-        """
-        draw = KINDS.get(kind)
-        if draw is None:
-            raise UserError(f"kind = {kind!r} is unknown; allowed: {', '.join(KINDS)}")
-        cp = draw(self, **kwargs)
-        if cp is None:
-            raise UserError(f"kind = {kind!r} needs the co-simulation checks: nc.analyze(validate=True)")
-        return cp
-
-
 def write_plots(out, result):
     """The analysis figures as PNGs (``FIGURES``; atomic writes).
 
@@ -340,6 +191,8 @@ def write_plots(out, result):
     """
     use_file_backend()             # files only: Agg, unless a notebook draws
     import matplotlib.pyplot as plt
+
+    from .loop_figures import FIGURES, KINDS  # python-control: when it draws, not at help(nc)
     files = []
     for name, (kind, kw) in FIGURES.items():
         cp = KINDS[kind](result, **kw)

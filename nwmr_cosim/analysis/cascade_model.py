@@ -12,14 +12,13 @@ import numpy as np
 from ..controllers.ckc import CKC
 from ..core.errors import UserError
 from .linear import (
-    CIRCLE,
-    SETTLING_BAND,
     finite,
     input_map,
     pi_controller,
     plant_models,
     poles_json,
 )
+from .settings import CIRCLE, SETTLING_BAND
 
 
 # --------------------------------------------------------------------------------------------
