@@ -194,10 +194,12 @@ def model_description_fmi3(guid):
     return "\n".join(x)
 
 
-def build_description_fmi3():
-    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in SOURCES[3])
+def build_description_fmi3(model_identifier=MODEL_IDENTIFIER, files=None):
+    """Text of an FMI 3 buildDescription.xml: the C files an importer compiles (default: the
+    plant's) and the maths library they need."""
+    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in (files or SOURCES[3]))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
-            f'  <BuildConfiguration modelIdentifier="{MODEL_IDENTIFIER}">\n    <SourceFileSet language="C99">\n'
+            f'  <BuildConfiguration modelIdentifier="{model_identifier}">\n    <SourceFileSet language="C99">\n'
             f'{files}\n    </SourceFileSet>\n'
             '    <Library name="m" external="true" description="the C maths library: -lm on Unix, part of the C runtime on Windows"/>\n'
             '  </BuildConfiguration>\n</fmiBuildDescription>\n')
@@ -532,21 +534,55 @@ def build_fmu(fmi_version, outdir, cc="gcc", platforms=None):
     outdir.mkdir(parents=True, exist_ok=True)
     guid = plant_guid()
     target = outdir / f"{MODEL_IDENTIFIER}-fmi{fmi_version}.fmu"
+    description = model_description_fmi2(guid) if fmi_version == 2 else model_description_fmi3(guid)
+    return write_fmu(target, fmi_version, MODEL_IDENTIFIER, f"the FMI {fmi_version} plant",
+                     copied=sorted(set(SOURCES[fmi_version] + HEADERS)),
+                     written={"model_vars.h": generate_header(guid)},
+                     model_description=description, files=SOURCES[fmi_version], platforms=platforms, cc=cc)
+
+
+def write_fmu(target, fmi_version, model_identifier, what, copied, written, model_description, files,
+              platforms=None, cc="gcc", **compile_options):
+    """Stage an FMU's tree, compile its binaries and zip it into `target` atomically: the one
+    writer of the plant, the sampled FMUs and the closed loop.
+
+    Parameters
+    ----------
+    target : pathlib.Path
+        The .fmu file (its folder exists).
+    fmi_version : int
+        2 or 3 (FMI 3 gets ``sources/buildDescription.xml`` listing `files`).
+    model_identifier, what : str
+        The binaries' name, and the FMU in the compiler's error messages.
+    copied : list of str
+        Files of ``fmu_build/c`` copied into ``sources/``.
+    written : dict of str to str
+        Generated ``sources/`` files: name to text.
+    model_description : str
+        Text of modelDescription.xml.
+    files : list of str
+        The C files compiled (``sources/`` names).
+    platforms, cc, compile_options
+        As ``compile_binaries``.
+
+    Returns
+    -------
+    pathlib.Path
+        `target`.
+    """
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "fmu"
         src = root / "sources"
         src.mkdir(parents=True)
-        for f in sorted(set(SOURCES[fmi_version] + HEADERS)):
+        for f in copied:
             shutil.copy(C_DIR / f, src / f)
-        (src / "model_vars.h").write_text(generate_header(guid))
-        if fmi_version == 2:
-            (root / "modelDescription.xml").write_text(model_description_fmi2(guid))
-        else:
-            (root / "modelDescription.xml").write_text(model_description_fmi3(guid))
-            (src / "buildDescription.xml").write_text(build_description_fmi3())
-        compile_binaries(src, SOURCES[fmi_version], root, MODEL_IDENTIFIER, fmi_version,
-                         f"the FMI {fmi_version} plant", platforms, cc)
-        write_zip_atomically(root, target)
+        for name, text in written.items():
+            (src / name).write_text(text)
+        (root / "modelDescription.xml").write_text(model_description)
+        if fmi_version == 3:
+            (src / "buildDescription.xml").write_text(build_description_fmi3(model_identifier, files))
+        compile_binaries(src, files, root, model_identifier, fmi_version, what, platforms, cc, **compile_options)
+        write_zip_atomically(root, target)   # a reader never sees a half-written FMU
     return target
 
 

@@ -32,8 +32,6 @@ import dataclasses
 import hashlib
 import math
 import re
-import shutil
-import tempfile
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +39,7 @@ from pathlib import Path
 from . import build as plant_build
 from . import sampled_fmu
 from . import plant_variables as V
-from .build import BuildError, compile_binaries
+from .build import BuildError
 from .sampled import Param, Port, SampledModel
 
 C_DIR = Path(__file__).parent / "c"
@@ -352,24 +350,13 @@ def build_closed_loop_fmu(model, output, fmi_version=3, cc="gcc", platforms=None
     g = guid(model, casadi_c)
     sm = as_sampled(model)
     output.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp) / "fmu"
-        src = root / "sources"
-        src.mkdir(parents=True)
-        for f in STATIC + HEADERS + [f"fmi{fmi_version}_api.c"]:
-            shutil.copy(C_DIR / f, src / f)
-        (src / GENERATED).write_text(casadi_c)
-        (src / "model_vars.h").write_text(generate_header(model, g, sizes))
-        (src / PLANT_HEADER).write_text(plant_build.generate_header(plant_build.plant_guid()))
-        files = sources(fmi_version)
-        if fmi_version == 2:
-            xml = sampled_fmu.model_description_fmi2(sm, g, files)
-        else:
-            xml = sampled_fmu.model_description_fmi3(sm, g)
-            (src / "buildDescription.xml").write_text(sampled_fmu.build_description_fmi3(sm, files))
-        xml = xml.replace('generationTool="nwmr-cosim fmu_build.sampled_fmu"', 'generationTool="nwmr-cosim fmu_build.loop_fmu"')
-        (root / "modelDescription.xml").write_text(xml)
-        compile_binaries(src, files, root, model.model_identifier, fmi_version,
-                         f"the FMI {fmi_version} closed loop", platforms, cc, warnings=WARNINGS)
-        plant_build.write_zip_atomically(root, output)
-    return output
+    files = sources(fmi_version)
+    xml = (sampled_fmu.model_description_fmi2(sm, g, files) if fmi_version == 2
+           else sampled_fmu.model_description_fmi3(sm, g))
+    xml = xml.replace('generationTool="nwmr-cosim fmu_build.sampled_fmu"', 'generationTool="nwmr-cosim fmu_build.loop_fmu"')
+    return plant_build.write_fmu(
+        output, fmi_version, model.model_identifier, f"the FMI {fmi_version} closed loop",
+        copied=STATIC + HEADERS + [f"fmi{fmi_version}_api.c"],
+        written={GENERATED: casadi_c, "model_vars.h": generate_header(model, g, sizes),
+                 PLANT_HEADER: plant_build.generate_header(plant_build.plant_guid())},
+        model_description=xml, files=files, platforms=platforms, cc=cc, warnings=WARNINGS)

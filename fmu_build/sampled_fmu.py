@@ -15,13 +15,11 @@ parameters (R[] in C), then Integer parameters (I[]), then, in FMI 3, `time`.
 import hashlib
 import math
 import re
-import shutil
-import tempfile
 import uuid
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from .build import BuildError, compile_binaries, write_zip_atomically
+from .build import BuildError, write_fmu
 from .sampled import SampledModel
 from .plant_variables import UNITS
 
@@ -320,15 +318,6 @@ def model_description_fmi3(model, guid):
     return "\n".join(x)
 
 
-def build_description_fmi3(model, files=None):
-    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in (files or sources(3)))
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
-            f'  <BuildConfiguration modelIdentifier="{model.model_identifier}">\n    <SourceFileSet language="C99">\n'
-            f'{files}\n    </SourceFileSet>\n'
-            '    <Library name="m" external="true" description="the C maths library: -lm on Unix, part of the C runtime on Windows"/>\n'
-            '  </BuildConfiguration>\n</fmiBuildDescription>\n')
-
-
 # ---- build ----
 
 def model_guid(model, casadi_c):
@@ -383,20 +372,9 @@ def build_native_fmu(model, output, fmi_version=2, cc="gcc", platforms=None):
     casadi_c, sizes = generate_casadi(model)
     guid = model_guid(model, casadi_c)
     output.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp) / "fmu"
-        src = root / "sources"
-        src.mkdir(parents=True)
-        for f in CORE_SOURCES + HEADERS + [f"fmi{fmi_version}_api.c"]:
-            shutil.copy(C_DIR / f, src / f)
-        (src / GENERATED).write_text(casadi_c)
-        (src / "model_vars.h").write_text(generate_header(model, guid, sizes))
-        if fmi_version == 2:
-            (root / "modelDescription.xml").write_text(model_description_fmi2(model, guid))
-        else:
-            (root / "modelDescription.xml").write_text(model_description_fmi3(model, guid))
-            (src / "buildDescription.xml").write_text(build_description_fmi3(model))
-        compile_binaries(src, sources(fmi_version), root, model.model_identifier, fmi_version,
-                         f"the FMI {fmi_version} sampled FMU", platforms, cc, file_warnings=FILE_WARNINGS)
-        write_zip_atomically(root, output)   # a reader never sees a half-written FMU
-    return output
+    description = model_description_fmi2(model, guid) if fmi_version == 2 else model_description_fmi3(model, guid)
+    return write_fmu(output, fmi_version, model.model_identifier, f"the FMI {fmi_version} sampled FMU",
+                     copied=CORE_SOURCES + HEADERS + [f"fmi{fmi_version}_api.c"],
+                     written={GENERATED: casadi_c, "model_vars.h": generate_header(model, guid, sizes)},
+                     model_description=description, files=sources(fmi_version), platforms=platforms, cc=cc,
+                     file_warnings=FILE_WARNINGS)
