@@ -161,10 +161,30 @@ def build_cached(model, key, fmi_version, build):
     return path
 
 
+_SPLIT = {}          # (name, gains by value) -> (values, choices, flat): the last 64
+
+
+def _split(name, gains):
+    """(values, structural choices, FMU parameter values) of the controller with the gains,
+    memoised by value: the constructor's checks, its signature and the variable table cost
+    about 0.45 ms a run, and a study (or nc.run called again) repeats the same gains."""
+    key = (name, repr(sorted(gains.items())))
+    with _LOCK:
+        hit = _SPLIT.get(key)
+    if hit is None:
+        ctrl, values, choices = codegen.split_gains(name, gains)     # UserError: not memoised
+        hit = (values, choices, codegen.flat_parameters(values, type(ctrl)))
+        with _LOCK:
+            if len(_SPLIT) >= 64:
+                _SPLIT.pop(next(iter(_SPLIT)))
+            _SPLIT[key] = hit
+    return hit
+
+
 def _resolve(name, gains, fmi_version):
-    """(FMU path, FMU parameter values) for controller name with the gains."""
-    ctrl, values, choices = codegen.split_gains(name, gains)
-    flat = codegen.flat_parameters(values, type(ctrl))
+    """(FMU path, FMU parameter values) for controller name with the gains (the values are
+    shared by the runs with these gains: read them, do not change them)."""
+    values, choices, flat = _split(name, gains)
     model, key = codegen.trace_controller(name, choices)
     have = {p.name for p in model.parameters}
     if not set(flat) <= have:          # the table depends on the values: build them in

@@ -5,10 +5,13 @@
     res = run_one(m, scenario, "AFNTSMDC")       # RunResult
     row = run_metrics(scenario, "AFNTSMDC", res) # {"x_e_rms": ..., ...} (SI)
 
-The cache holds one Master at a time (fmpy's FMI 2 logger is process-global, so one instance
-per process is the safe choice); asking for another FMU closes the previous one. A Master is
-never shared across a fork: a child process that inherits the cache drops it (without freeing
-the parent's instance or removing its extracted files) and loads its own.
+The cache holds the last few Masters (``MASTERS_KEPT``, keyed by FMU, FMI version and name
+map; fmi/log.py routes each FMI 2 instance's messages to its owner, so several instances per
+process are safe): a caller that alternates between the bundled plant and a user's FMU does
+not extract and instantiate the FMU again at every call (about 10 ms of CPU and a directory
+removed and written each time; issue 29). A Master is never shared across a fork: a child
+process that inherits the cache drops it (without freeing the parent's instances or removing
+their extracted files) and loads its own.
 
 What goes wrong while *getting* the Master (the FMU cannot be built, extracted or loaded on
 this machine, an import fails) is an environment failure of this process, not a property of
@@ -39,7 +42,8 @@ __all__ = ["master_for", "release_master", "process_stats",
 # -- the per-process Master cache --------------------------------------------------------------
 # Threads of one process share the Master under MASTER_LOCK. `loads` and `runs` are counted so
 # the sweep can report (and the tests check) that the FMU is loaded once per worker process.
-_CACHE = {"pid": None, "key": None, "master": None, "loads": 0, "runs": 0}
+_CACHE = {"pid": None, "masters": {}, "loads": 0, "runs": 0}     # masters: {key: Master}, oldest first
+MASTERS_KEPT = 4
 _INHERITED = []          # Masters inherited over fork(): kept alive so __del__ never frees them
 MASTER_LOCK = threading.RLock()
 
@@ -106,24 +110,27 @@ def master_for(fmu=None, fmi_version=2, names=None):
     key = (where, int(fmi_version), tuple(sorted((names or {}).items())))
     with MASTER_LOCK:
         if _CACHE["pid"] != os.getpid():          # inherited over fork: not ours to use or free
-            if _CACHE["master"] is not None:
-                _INHERITED.append(_CACHE["master"])
-            _CACHE.update(pid=os.getpid(), key=None, master=None, loads=0, runs=0)
-        if _CACHE["master"] is not None and _CACHE["key"] == key:
-            return _CACHE["master"]
-        release_master()
-        m = open_master(fmu, fmi_version, names)
-        _CACHE.update(key=key, master=m, loads=_CACHE["loads"] + 1)
+            _INHERITED.extend(_CACHE["masters"].values())
+            _CACHE.update(pid=os.getpid(), masters={}, loads=0, runs=0)
+        masters = _CACHE["masters"]
+        m = masters.pop(key, None)
+        if m is None:
+            while len(masters) >= MASTERS_KEPT:     # the least recently used goes
+                masters.pop(next(iter(masters))).close()
+            m = open_master(fmu, fmi_version, names)
+            _CACHE["loads"] += 1
+        masters[key] = m                            # the most recently used is last
         return m
 
 
 def release_master():
-    """Close the cached Master (if this process owns one)."""
+    """Close the cached Masters (if this process owns them)."""
     with MASTER_LOCK:
-        m = _CACHE["master"]
-        _CACHE.update(key=None, master=None)
-        if m is not None and _CACHE["pid"] == os.getpid():
-            m.close()
+        masters = list(_CACHE["masters"].values())
+        _CACHE["masters"] = {}
+        if _CACHE["pid"] == os.getpid():
+            for m in masters:
+                m.close()
 
 
 # a process that ends normally frees its instance and removes its extracted FMU directory
