@@ -63,3 +63,33 @@ def test_the_c_loop_equals_the_python_loop(user_master, monkeypatch, name, ctrl)
     _same(fast, slow)
     if name == "diverges":       # the plant FMU's doStep refuses the step: its message, both loops
         assert fast.status == "failed" and "fmi2DoStep returned error" in fast.fail_reason
+
+
+def test_alternating_plants_keep_their_masters(tmp_path):
+    """A caller alternating between the bundled plant and a user's FMU (nc.run with and without
+    fmu=, bench_studies' door) gets the same Masters back: each FMU is loaded once, not at every
+    call; a fifth FMU closes the least recently used one, and release_master closes them all."""
+    runner.release_master()
+    paths = []
+    for i in range(runner.MASTERS_KEPT):
+        paths.append(tmp_path / f"plant{i}.fmu")
+        shutil.copy(bundled_fmu(2), paths[-1])
+    try:
+        loads = runner.process_stats()["loads"]
+        bundled = runner.master_for(None, 2)
+        user = runner.master_for(str(paths[0]), 2)
+        for _ in range(3):
+            assert runner.master_for(None, 2) is bundled
+            assert runner.master_for(str(paths[0]), 2) is user
+        assert runner.process_stats()["loads"] == loads + 2
+        sc = builtin("offset").validate().with_duration(0.5)
+        a = runner.run_one(user, sc, "CKC")
+        runner.master_for(None, 2)
+        _same(a, runner.run_one(runner.master_for(str(paths[0]), 2), sc, "CKC"))
+        others = [runner.master_for(str(p), 2) for p in paths[1:]]   # bundled is now the oldest
+        assert bundled.instance is None or bundled.instance.fmu is None     # closed
+        assert runner.master_for(str(paths[0]), 2) is user
+        assert runner.process_stats()["loads"] == loads + 1 + runner.MASTERS_KEPT
+    finally:
+        runner.release_master()
+    assert all(m.instance.fmu is None for m in [user, *others])

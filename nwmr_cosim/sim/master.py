@@ -578,7 +578,7 @@ class Master:
 
 
 def assemble_result(name, status, T, Y, U, n_done, output_names, reference_columns, diag_rows,
-                    measured, fail_time, reason, wall, n_steps, fmi_version):
+                    measured, fail_time, reason, wall, n_steps, fmi_version, diag_columns=False):
     """The RunResult of one run from the recorder arrays (the master's, and the closed-loop
     FMU's whole native run, nwmr_cosim.sim.whole_run, which fills the same arrays in C).
 
@@ -597,6 +597,9 @@ def assemble_result(name, status, T, Y, U, n_done, output_names, reference_colum
     measured : array (N + 1, 5) or None
     fail_time, reason, wall, n_steps, fmi_version
         as in RunResult.
+    diag_columns : bool
+        diag_rows are already the result's columns (n_done + 1 values each, the last rows
+        filled, arrays of this run only: the whole native run's), kept as they are.
 
     Returns
     -------
@@ -616,14 +619,15 @@ def assemble_result(name, status, T, Y, U, n_done, output_names, reference_colum
     reference = {k: c[:m] if c.flags.writeable else c[:m].copy() for k, c in reference_columns.items()}
     xe, ye, pe = tracking_errors(outputs["x"], outputs["y"], outputs["phi"],
                                  reference["x_r"], reference["y_r"], reference["phi_r"])
-    diags = {}
-    for k, vals in diag_rows.items():      # one value per step; the last row holds the last
-        k_rows = len(vals)
-        col = np.full(m, np.nan)
-        col[:min(k_rows, m)] = vals[:m]
-        if k_rows < m:
-            col[k_rows:] = col[k_rows - 1]
-        diags[k] = col
+    diags = dict(diag_rows) if diag_columns else {}
+    if not diag_columns:
+        for k, vals in diag_rows.items():      # one value per step; the last row holds the last
+            k_rows = len(vals)
+            col = np.full(m, np.nan)
+            col[:min(k_rows, m)] = vals[:m]
+            if k_rows < m:
+                col[k_rows:] = col[k_rows - 1]
+            diags[k] = col
     meas = None
     if measured is not None:
         meas = {k: np.ascontiguousarray(measured[:m, i]) for i, k in enumerate(("x", "y", "phi", "v", "omega"))}

@@ -172,7 +172,14 @@ def controller_metrics(sc, runs):
     """
     win = sc.metrics_window()
     rwin = sc.rms_window() if win is not None else None
-    return json_safe({c: _tracking_blocks(sc, res, win, rwin)[0] for c, res in runs.items()})
+    out = {}
+    for c, res in runs.items():
+        flat = _c_metrics(sc, res, win)         # the same values, in C (0.3 ms a run in numpy)
+        if flat is not None:
+            out[c] = {k: {m: flat[f"{k}_{m}"] for m in TRACK_KEYS} for k in COMPONENTS}
+        else:
+            out[c] = json_safe(_tracking_blocks(sc, res, win, rwin)[0])
+    return out
 
 
 def run_blocks(sc, res):

@@ -245,11 +245,16 @@ def run_native(sc, ctrl_name, fmi_version=2):
                 if n_done <= 0 and state_blew_up(reason):
                     reason += STIFF_HINT
         wall = time.perf_counter() - wall0
-    diag_rows = {k: D[2 + i, :rows] for i, k in enumerate(lp.diag_names)} if rows > 0 else {}
+    diag = {}
+    if rows > 0:            # the result's columns are views of D: the rows after the last
+        m = n_done + 1      # command hold it (assemble_result's rule for diagnostics)
+        if m > rows:
+            D[:, rows:m] = D[:, rows - 1:rows]
+        diag = {k: D[2 + i, :m] for i, k in enumerate(lp.diag_names)}
     cols = {"x_r": REF[0], "y_r": REF[1], "phi_r": REF[2], "v_r": REF[3], "omega_r": REF[4]}
     return assemble_result(ctrl_name, "failed" if reason is not None else "ok", T, Y.T, U.T, n_done,
-                           OUTPUTS, cols, diag_rows, None if M is None else M.T, fail_time, reason,
-                           wall, N, int(fmi_version))
+                           OUTPUTS, cols, diag, None if M is None else M.T, fail_time, reason,
+                           wall, N, int(fmi_version), diag_columns=True)
 
 
 
