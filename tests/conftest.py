@@ -19,6 +19,21 @@ import pytest
 os.environ.setdefault("NWMR_COSIM_PLATFORMS", "host")
 
 
+def pytest_collection_modifyitems(config, items):
+    """The modules that hold slow tests run first, each module's tests together and in their
+    order: under xdist (``--dist worksteal``, pyproject.toml) each worker starts with long tests
+    and a module's fixtures are built by one worker, and the fast tests fill in at the end, where
+    an idle worker steals what is left."""
+    def module(item):
+        return item.nodeid.split("::", 1)[0]
+    position, slow = {}, set()
+    for i, item in enumerate(items):
+        position.setdefault(module(item), i)
+        if item.get_closest_marker("slow"):
+            slow.add(module(item))
+    items.sort(key=lambda item: (module(item) not in slow, position[module(item)]))
+
+
 @pytest.fixture
 def disk_full_at(monkeypatch):
     """disk_full_at(suffix): from now on, an atomic write of a file whose name ends in suffix
@@ -259,9 +274,8 @@ def _close_figures():
 @pytest.fixture(scope="session")
 def exported(tmp_path_factory):
     """Every exported FMU and SSP but the container, FMI 2 and 3 (tests/exported.py), written
-    once per session: list of exported.Artefact."""
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).parent))
+    once per run and shared by the xdist workers (tests/shared_builds.py; read-only): list of
+    exported.Artefact."""
     from exported import export_all
-    return export_all(tmp_path_factory.mktemp("exported"))
+    from shared_builds import shared
+    return shared(tmp_path_factory, "exported", export_all)

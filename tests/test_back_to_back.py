@@ -33,10 +33,14 @@ REL_METRICS = 1e-9   # closed-loop metrics (measured: 0.0)
 
 @pytest.fixture(scope="module")
 def native_cache(tmp_path_factory):
-    """A private cache for the native controller FMUs (the plant stays in the user's)."""
+    """A cache for the native controller FMUs private to this run (the plant stays in the
+    user's), shared by the xdist workers: the cache takes concurrent builds (each renamed into
+    place whole) and is keyed by the sources (tests/shared_builds.py)."""
+    from shared_builds import shared_root, tree_digest
+
     from nwmr_cosim.fmi.plant import bundled_fmu
     plant = {v: bundled_fmu(v) for v in (2, 3)}          # built where the suite builds it
-    d = tmp_path_factory.mktemp("native_cache")
+    d = shared_root(tmp_path_factory) / f"native-cache-{tree_digest()}"
     mp = pytest.MonkeyPatch()
     mp.setattr(fmi_plant, "native_cache_dir", lambda: d / "native")
     native_backend._BUILT.clear()
@@ -231,11 +235,18 @@ def test_unknown_backend_is_user_error():
 
 def test_cache_build_is_atomic_and_reused(native_cache, tmp_path, monkeypatch):
     """A second resolve reuses the file (no rebuild); no temporary file is left behind."""
-    d, _ = native_cache
-    p1 = native_backend.native_fmu("CSMDC", {}, 2)
-    mtime = p1.stat().st_mtime_ns
-    native_backend._BUILT.clear()                       # a fresh process: finds the file
-    p2 = native_backend.native_fmu("CSMDC", {}, 2)
+    # a cache of its own: the module's cache is shared with other workers, which may be
+    # building into it (their temporaries) while this test looks
+    d = tmp_path / "cache"
+    monkeypatch.setattr(fmi_plant, "native_cache_dir", lambda: d / "native")
+    native_backend._BUILT.clear()
+    try:
+        p1 = native_backend.native_fmu("CSMDC", {}, 2)
+        mtime = p1.stat().st_mtime_ns
+        native_backend._BUILT.clear()                       # a fresh process: finds the file
+        p2 = native_backend.native_fmu("CSMDC", {}, 2)
+    finally:
+        native_backend._BUILT.clear()
     assert p1 == p2 and p2.stat().st_mtime_ns == mtime
     assert p1.parent == d / "native"
     assert not [f for f in p1.parent.iterdir() if f.name.startswith(".")]

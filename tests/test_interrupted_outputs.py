@@ -107,20 +107,23 @@ def _snapshot(d):
             if not n.startswith(".") and n not in STORES and (d / n).is_file()}
 
 
-@pytest.fixture(scope="module")
+def _baseline(cmd, base):
+    old_args, new_args, _ = COMMANDS[cmd]
+    old = base / f"{cmd}-old"
+    _cli(old_args, old)
+    new = base / f"{cmd}-new"
+    shutil.copytree(old, new)
+    _cli(new_args, new)
+    return old, set(_snapshot(new))
+
+
+@pytest.fixture(scope="session")
 def baselines(tmp_path_factory):
-    """Per command: the old set's folder and the names of the new set (an uninterrupted run
-    of the new configuration over a copy of the old folder)."""
-    base = tmp_path_factory.mktemp("baselines")
-    out = {}
-    for cmd, (old_args, new_args, _) in COMMANDS.items():
-        old = base / f"{cmd}-old"
-        _cli(old_args, old)
-        new = base / f"{cmd}-new"
-        shutil.copytree(old, new)
-        _cli(new_args, new)
-        out[cmd] = (old, set(_snapshot(new)))
-    return out
+    """baselines(cmd): the old set's folder and the names of the new set (an uninterrupted run
+    of the new configuration over a copy of the old folder); made on first use, once per run
+    for all xdist workers (tests/shared_builds.py; the old folder is copied, never written)."""
+    from shared_builds import shared
+    return lambda cmd: shared(tmp_path_factory, f"interrupted-{cmd}", lambda d: _baseline(cmd, d))
 
 
 def _classify(d, old, new_names):
@@ -145,7 +148,7 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
 
 
 def _interrupt(tmp, cmd, point, sig, baselines):
-    old_dir, new_names = baselines[cmd]
+    old_dir, new_names = baselines(cmd)
     old = _snapshot(old_dir)
     d = tmp / "out"
     shutil.copytree(old_dir, d)

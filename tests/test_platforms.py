@@ -21,6 +21,7 @@ import pytest
 import fmu_build.build as B
 from nwmr_cosim import cli
 from platform_fmus import available_platforms, binaries, build_platform_fmus, missing_tool
+from shared_builds import shared
 
 HEADERS = B.fmi_headers()
 # the documented extras beyond the FMI functions (docs/export.md, "Platforms")
@@ -137,7 +138,8 @@ def test_default_leaves_out_a_missing_compiler_and_says_so(monkeypatch, tmp_path
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
-    return build_platform_fmus(tmp_path_factory.mktemp("platform_fmus"))
+    """Built once per run, shared by the xdist workers (read-only)."""
+    return shared(tmp_path_factory, "platform_fmus", build_platform_fmus)
 
 
 def _each_binary(fmus, want=None):
