@@ -295,23 +295,6 @@ def test_extraction_removed_at_exit_of_process_and_of_pool_workers(tmp_path):
 
 
 @pytest.mark.slow
-def test_dask_sweep_leaves_no_extracted_fmu(tmp_path):
-    """Issue 12 item 8: `nwmr-cosim sweep --workers 2` left 1 + K extracted FMU directories in
-    the temp folder (the main process's and each dask worker's cached Master)."""
-    from nwmr_cosim.fmi.plant import bundled_fmu
-    bundled_fmu(2)
-    tmp = tmp_path / "tmp"
-    tmp.mkdir()
-    e = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp))
-    p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "sweep", str(ROOT / "examples" / "sweep.toml"),
-                        "-o", str(tmp_path / "out"), "--samples", "2", "--workers", "2"],
-                       capture_output=True, text=True, cwd=str(ROOT), env=e, timeout=600)
-    assert p.returncode == 0, p.stderr[-3000:]
-    left = [d.name for d in tmp.iterdir() if (d / "modelDescription.xml").exists()]
-    assert left == []
-
-
-@pytest.mark.slow
 def test_stale_extraction_of_a_killed_process_is_removed(tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()

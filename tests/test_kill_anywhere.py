@@ -16,9 +16,12 @@ and after each:
   the last, uninterrupted, command.
 
 Each command's instants are drawn in [0, 1.1 T] with T its uninterrupted wall time, measured
-here; every instant goes on from the state the previous one left (the chain is the point: a
-resume of a resume of a killed resume). The slow set draws 30 instants per command (about 8
-minutes on 2 busy cores with -n 2: the exports and the sweep take most), the fast set 2 for
+here, one in each of n equal strata of that interval (stratified: every stretch of the
+command, its first instants and its last writes included, gets an instant, which n plain
+uniform draws leave to chance), with the three signals in turn in a seeded order; every
+instant goes on from the state the previous one left (the chain is the point: a resume of a
+resume of a killed resume). The slow set draws n = 10 instants per command (every 11 % of T;
+$NWMR_KILL_INSTANTS sets n: .ci/run gives 30, about 3 times as long), the fast set 2 for
 `paper` (a killed export is in the fast set through tests/test_kill_children.py).
 """
 
@@ -36,7 +39,7 @@ import pytest
 from kill_tools import kill_session, lock_is_free, start, wait_gone
 
 SEED = 28
-N_SLOW = 30
+N_SLOW = int(os.environ.get("NWMR_KILL_INSTANTS", "10"))
 N_FAST = 2
 SIGNALS = (signal.SIGKILL, signal.SIGTERM, signal.SIGINT)
 # what a command that is killed may return: 0 it ended first, 130 its one line, -2 / -15 a
@@ -126,8 +129,16 @@ def _temps_of_dead_only(tmp):
 
 
 def _instants(name, n, wall):
+    """n (instant, signal): instant k uniform in the k-th of n equal strata of [0, 1.1 wall],
+    visited in a seeded order (a chain does not go from early kills to late ones); the
+    signals in turn, from a seeded start."""
     rng = random.Random(f"{SEED}-{name}")
-    return [(rng.uniform(0.0, 1.1 * wall), rng.choice(SIGNALS)) for _ in range(n)]
+    width = 1.1 * wall / n
+    strata = list(range(n))
+    rng.shuffle(strata)
+    first = rng.randrange(len(SIGNALS))
+    return [((k + rng.random()) * width, SIGNALS[(first + i) % len(SIGNALS)])
+            for i, k in enumerate(strata)]
 
 
 def _readable(d, skip=()):

@@ -458,6 +458,9 @@ def test_sigterm_and_ctrl_c_stop_cleanly(sig, workers, tmp_path):
 # -- 8 (part). no extracted FMU directories left behind ------------------------------------------
 @pytest.mark.slow
 def test_a_dask_sweep_leaves_no_extracted_fmus_in_the_temp_folder(config_path, tmp_path):
+    """Issue 12 item 8: `nwmr-cosim sweep --workers 2` left 1 + K extracted FMU directories in
+    the temp folder (the main process's and each dask worker's cached Master); nothing at all
+    is left (the one dask sweep of the suite that checks TMPDIR)."""
     import os
     import subprocess
     import sys
