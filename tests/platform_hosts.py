@@ -4,17 +4,21 @@ Linux, under wine for x86_64 Windows; and FMU binaries built from an FMU's own `
 (the files its buildDescription.xml / SourceFiles list, nothing else) with any compiler and flags.
 No pytest in here (tests/test_platform_runs.py, tests/test_source_builds.py).
 
-Wine: one prefix per process that asks for it (``Wine``; the tests keep one per pytest worker
-for the whole session), its output to files and stdin from /dev/null (wine's server processes
-inherit the caller's descriptors: through a pipe a run gains seconds or hangs), WINEDEBUG=-all,
-every call bounded by a timeout.
+Wine: one prefix for the whole pytest run, shared by its xdist workers (``Wine.shared``: the
+first worker creates it under a lock file, the others wait for it, with a bound; wine runs
+several processes on one prefix), its output to files and stdin from /dev/null (wine's server
+processes inherit the caller's descriptors: through a pipe a run gains seconds or hangs),
+WINEDEBUG=-all, every call bounded by a timeout.
 """
 
+import fcntl
 import os
 import re
 import shutil
 import subprocess
+import time
 import xml.etree.ElementTree as ET
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -142,14 +146,81 @@ def build_from_sources(fmu_dir, target, flags, folder=None, cc=None):
     return folder
 
 
+@contextmanager
+def locked(path, timeout):
+    """Hold an exclusive flock on `path` (created if missing) for the with-block; waits at most
+    `timeout` seconds for another process to release it (TimeoutError naming the file)."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{path}: still locked by another process after {timeout} s") from None
+                time.sleep(0.05)
+        yield
+    finally:
+        os.close(fd)      # releases the lock
+
+
 @dataclass
 class Wine:
-    """One wine prefix (created on the first run, about 5 s and 700 MB) and its server."""
+    """One wine prefix (about 5 s and 700 MB to create) and its server.
+
+    ``Wine(prefix)``: created by its first run, for one process. ``Wine.shared(root, user)``: one
+    prefix ``root/wineprefix`` for every process that names the same root (the pytest run's
+    workers), created once by the first of them; each user is registered under
+    ``root/wineprefix.users`` and the last one to ``release`` stops the server and removes it.
+    """
     prefix: Path
+    user: str | None = None
+    timeout: float = 300.0
+
+    @property
+    def lock(self):
+        return self.prefix.with_name(self.prefix.name + ".lock")
+
+    @property
+    def users(self):
+        return self.prefix.with_name(self.prefix.name + ".users")
+
+    @classmethod
+    def shared(cls, root, user, timeout=300.0):
+        """The prefix of everyone using `root`, created (wineboot) if this is the first user;
+        waits at most `timeout` s for another user creating it."""
+        w = cls(Path(root) / "wineprefix", str(user), timeout)
+        with locked(w.lock, timeout):
+            ready = w.prefix / ".nwmr-ready"
+            if not ready.exists():
+                shutil.rmtree(w.prefix, ignore_errors=True)     # a creation that failed half way
+                w.prefix.mkdir(parents=True)
+                log = w.prefix.parent / "wineboot.log"
+                with open(log, "w") as f:
+                    res = subprocess.run(["wineboot", "--init"], env=w.env(), stdin=subprocess.DEVNULL,
+                                         stdout=f, stderr=f, timeout=timeout, check=False)
+                if res.returncode != 0:
+                    raise RuntimeError(f"wineboot --init for {w.prefix} exited {res.returncode} (log: {log})")
+                ready.write_text("created by " + w.user + "\n")
+            w.users.mkdir(exist_ok=True)
+            (w.users / w.user).touch()
+        return w
 
     def env(self):
         return dict(os.environ, WINEPREFIX=str(self.prefix), WINEDEBUG="-all",
                     WINEDLLOVERRIDES="mscoree,mshtml=")   # no Mono / Gecko installer at creation
+
+    def release(self):
+        """A shared prefix: unregister this user; the last one stops the server and removes the
+        prefix. A private one: stop it."""
+        if self.user is None:
+            return self.stop()
+        with locked(self.lock, self.timeout):
+            (self.users / self.user).unlink(missing_ok=True)
+            if not any(self.users.iterdir()):
+                self.stop()
 
     def stop(self):
         """Stop this prefix's wineserver (only ours: WINEPREFIX names it) and remove the prefix."""
@@ -163,9 +234,10 @@ def windows_path(p):
     return "Z:" + str(Path(p).resolve()).replace("/", "\\")
 
 
-def run_host(target, exe, fmu_dir, args=(), wine=None, inputs=None, workdir=None, timeout=300):
+def run_host(target, exe, fmu_dir, args=(), wine=None, inputs=None, workdir=None, timeout=300, env=None):
     """Run the host built for target on an extracted FMU: (return code, stdout, stderr).
-    Output goes through files (wine hangs on pipes); stdin is /dev/null."""
+    Output goes through files (wine hangs on pipes); stdin is /dev/null. `env`: variables added
+    to the environment."""
     cc, runner, *_ = TARGETS[target]
     args = [str(a) for a in args]
     paths = (windows_path if wine is not None else str)
@@ -176,7 +248,7 @@ def run_host(target, exe, fmu_dir, args=(), wine=None, inputs=None, workdir=None
     out, err = workdir / f"host-{target}.out", workdir / f"host-{target}.err"
     with open(out, "w") as fo, open(err, "w") as fe:
         res = subprocess.run(argv, stdin=subprocess.DEVNULL, stdout=fo, stderr=fe, timeout=timeout,
-                             env=wine.env() if wine is not None else None, cwd=workdir)
+                             env={**(wine.env() if wine is not None else os.environ), **(env or {})}, cwd=workdir)
     return res.returncode, out.read_text(), err.read_text()
 
 
@@ -268,9 +340,94 @@ def experiment_cases(workdir, host_x86, versions=(2, 3), experiments=EXPERIMENTS
     return out
 
 
-def run_case(target, exe, case, folder=None, wine=None, workdir=None):
-    """(header, rows) of the host for target on one Case (binary from binaries/<folder>/)."""
+def run_case(target, exe, case, folder=None, wine=None, workdir=None, env=None):
+    """The host's output text for target on one Case (binary from binaries/<folder>/)."""
     args = case.args() + (["--platform", folder] if folder else [])
-    rc, text, err = run_host(target, exe, case.dir, args, wine=wine, inputs=case.inputs, workdir=workdir)
+    rc, text, err = run_host(target, exe, case.dir, args, wine=wine, inputs=case.inputs, workdir=workdir, env=env)
     assert rc == 0, f"{target} {case.kind} FMI {case.version} {case.experiment}: exit {rc}\n{err[-2000:]}"
     return text
+
+
+# glibc picks an FMA build of sin, cos, atan, exp, pow (and a few others) where the CPU has FMA
+# (ifunc); this tunable makes it take the plain SSE2 build, as on an x86_64 CPU without FMA.
+GLIBC_WITHOUT_FMA = {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA"}
+
+
+def cpu_has_fma():
+    """True where /proc/cpuinfo lists the fma flag (x86_64 Linux)."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        return False
+    return "fma" in flags.split()
+
+
+# ------------------------------------------- the C library's maths on the runs' own arguments
+
+# the functions tests/c_host/libm_log.c logs and libm_eval.c evaluates, by their index there
+LIBM_FUNCTIONS = ("sin", "cos", "atan", "exp", "expm1", "tanh", "nearbyint", "floor", "log", "pow", "sincos")
+LIBM_CALL = np.dtype([("fn", "<i8"), ("a", "<f8"), ("b", "<f8")])
+LIBM_RECORD = np.dtype([("fn", "<i8"), ("a", "<f8"), ("b", "<f8"), ("r1", "<f8"), ("r2", "<f8")])
+
+
+def build_libm_log(outdir):
+    """tests/c_host/libm_log.c as an LD_PRELOAD library for x86_64 glibc; returns its path."""
+    so = Path(outdir) / "libm_log.so"
+    res = subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
+                          "-o", str(so), str(C_HOST / "libm_log.c"), "-ldl"], capture_output=True, text=True, timeout=120)
+    if res.returncode != 0:
+        raise RuntimeError(f"building libm_log.so failed:\n{res.stderr}")
+    return so
+
+
+def build_libm_eval(target, outdir):
+    """tests/c_host/libm_eval.c for target, compiled and linked as the FMU binaries are (-O2;
+    on Windows -static-libgcc, the C library's maths from libmingwex and msvcrt)."""
+    cc = TARGETS[target][0]
+    exe = Path(outdir) / f"libm_eval-{target}{'.exe' if 'windows' in target else ''}"
+    libs = ["-static-libgcc"] if "windows" in target else ["-lm"]
+    res = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-o", str(exe),
+                          str(C_HOST / "libm_eval.c"), *libs], capture_output=True, text=True, timeout=120)
+    if res.returncode != 0:
+        raise RuntimeError(f"building libm_eval for {target} failed:\n{res.stderr}")
+    return exe
+
+
+def logged_libm_calls(host_x86, case, shim, workdir):
+    """(output text, LIBM_RECORD array) of one x86_64 Linux run of `case` with every libm call
+    its FMU makes logged (argument and glibc's result)."""
+    log = Path(workdir) / f"libm-{case.kind}-{case.version}-{case.experiment}.bin"
+    text = run_case("x86_64-linux", host_x86, case, workdir=workdir,
+                    env={"LD_PRELOAD": str(shim), "NWMR_LIBM_LOG": str(log)})
+    return text, np.fromfile(log, dtype=LIBM_RECORD)
+
+
+def distinct_calls(records):
+    """(LIBM_CALL array, (n, 2) results) of the distinct (function, arguments) of `records`, in
+    the order of their first call (arguments compared bit for bit)."""
+    calls = np.ascontiguousarray(records[["fn", "a", "b"]]).astype(LIBM_CALL)
+    _, first = np.unique(calls.view(np.dtype((np.void, LIBM_CALL.itemsize))), return_index=True)
+    first = np.sort(first)
+    return calls[first], np.stack([records["r1"][first], records["r2"][first]], axis=1)
+
+
+def evaluate_libm(target, exe, calls, workdir, wine=None, env=None):
+    """(n, 2) results of the C library of target (libm_eval built by build_libm_eval) on `calls`."""
+    inp, out = Path(workdir) / f"libm-calls-{target}.bin", Path(workdir) / f"libm-results-{target}.bin"
+    calls.tofile(inp)
+    paths = windows_path if wine is not None else str
+    log = Path(workdir) / f"libm-eval-{target}.err"
+    with open(log, "w") as f:
+        res = subprocess.run([*TARGETS[target][1], str(exe), paths(inp), paths(out)], stdin=subprocess.DEVNULL,
+                             stdout=f, stderr=f, timeout=300, cwd=workdir,
+                             env={**(wine.env() if wine is not None else os.environ), **(env or {})})
+    assert res.returncode == 0, f"libm_eval on {target}: exit {res.returncode}\n{log.read_text()[-2000:]}"
+    return np.fromfile(out).reshape(-1, 2)
+
+
+def differing_calls(calls, results, ref):
+    """{function name: number of distinct calls whose result differs from ref} (bit for bit;
+    any NaN equals any NaN)."""
+    same = (results.view(np.uint64) == ref.view(np.uint64)) | (np.isnan(results) & np.isnan(ref))
+    names, counts = np.unique(calls["fn"][~np.all(same, axis=1)], return_counts=True)
+    return {LIBM_FUNCTIONS[n]: int(c) for n, c in zip(names, counts)}

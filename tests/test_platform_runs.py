@@ -14,12 +14,19 @@ and the closed loop, FMI 2 and 3, over the paper's three experiments (2000 steps
   largest magnitude, the closed loop the same bits up to the C library's first different
   rounding and then, where the loop amplifies it (payload), no further than a 1-ulp change of
   the initial offset moves the Linux run itself (test_windows_within_the_c_librarys_maths); the
-  measured differences are in docs/export.md.
+  measured differences are in docs/export.md;
+- why no tighter bound: every libm call of the closed loops, evaluated by Windows' C library,
+  differs from glibc only in sin / cos, atan and pow, the functions whose results glibc itself
+  gives two ways, by CPU (test_windows_c_library_against_glibc_on_the_runs_own_calls), and the
+  same Linux binary on glibc's plain (non-FMA) build leaves 1e-12 in the disturbance run as
+  Windows does (test_x86_64_linux_itself_rounds_by_cpu).
 
 The binaries are the ones each FMU ships (found by their ELF / PE header, so the FMI 2 aarch64
 folder is whatever the export chose).
 Without the cross compiler, qemu or wine the tests skip with one line naming the package.
 """
+
+import os
 
 import numpy as np
 import pytest
@@ -54,11 +61,17 @@ def x86_runs(cases, host_x86, work):
 
 @pytest.fixture(scope="session")
 def wine(tmp_path_factory):
-    """One wine prefix for this pytest process (each xdist worker has its own basetemp, hence its
-    own prefix); created by the first run, its server stopped and the prefix removed at the end."""
-    w = P.Wine(tmp_path_factory.getbasetemp() / "wineprefix")
+    """One wine prefix for the whole pytest run: under xdist every worker's basetemp is a folder
+    of the run's, so the prefix goes in their common parent (without xdist basetemp is the run's
+    own); the first worker to get here creates it, the last to finish stops its server and
+    removes it (platform_hosts.Wine.shared)."""
+    if P.missing("x86_64-windows"):
+        yield None
+        return
+    base, worker = tmp_path_factory.getbasetemp(), os.environ.get("PYTEST_XDIST_WORKER")
+    w = P.Wine.shared(base.parent if worker else base, f"{worker or 'main'}-{os.getpid()}")
     yield w
-    w.stop()
+    w.release()
 
 
 def binary_folder(case, target):
@@ -175,3 +188,72 @@ def test_windows_within_the_c_librarys_maths(cases, x86_runs, host_x86, work, wi
             assert d <= max(2 * env[name], WINDOWS_BOUND * scale[j]), (e, name, d, env[name])
     print(f"windows {kind} FMI {version}: largest relative difference "
           + ", ".join(f"{k} {v:.3g}" for k, v in sorted(worst.items()) if v))
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_x86_64_linux_itself_rounds_by_cpu(cases, x86_runs, host_x86, work, version):
+    """Why the closed loop under a payload cannot hold 1e-12 to this machine's run on Windows:
+    it does not hold on x86_64 Linux either. glibc runs an FMA build of sin, cos, atan and pow
+    where the CPU has FMA (this machine) and a plain one elsewhere; the same shipped binary on
+    glibc's plain build (GLIBC_TUNABLES, as on a CPU without FMA) differs in the last bit of
+    some torques in the offset and load runs, and in the disturbance run the loop amplifies it
+    beyond 1e-12 -- bounded, as Windows, by twice a 1-ulp change of the initial offset."""
+    if not P.cpu_has_fma() or not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"):
+        pytest.skip("needs glibc on an x86_64 CPU with FMA (glibc then has two builds to compare)")
+    worst = {}
+    for e in P.EXPERIMENTS:
+        case = cases["closed_loop", version, e]
+        text = P.run_case("x86_64-linux", host_x86, case, workdir=work, env=P.GLIBC_WITHOUT_FMA)
+        diff = relative_differences(text, x86_runs["closed_loop", version, e])
+        worst[e] = max(diff[k] for k in ("x", "y", "phi", "tau_R", "tau_L"))
+        assert 0 < max(diff.values()), (e, "glibc's two builds round alike here: nothing to compare")
+        head, plain = P.parse_rows(text)
+        _, fma = P.parse_rows(x86_runs["closed_loop", version, e])
+        env = one_ulp_envelope(host_x86, case, work)
+        for j, name in enumerate(head[1:], start=1):
+            d = np.max(np.abs(plain[:, j] - fma[:, j]))
+            assert d <= max(2 * env[name], WINDOWS_BOUND * np.max(np.abs(fma[:, j]))), (e, name, d, env[name])
+    assert worst["offset"] <= WINDOWS_BOUND and worst["disturbance"] > WINDOWS_BOUND, worst
+    print(f"x86_64 Linux, glibc without FMA against with, FMI {version}: largest relative difference of "
+          "posture and torques " + ", ".join(f"{e} {v:.3g}" for e, v in worst.items()))
+
+
+# The functions whose results on Windows (mingw-w64's libmingwex, wine's msvcrt) differ from
+# glibc's somewhere on the closed loops' own calls (docs/export.md, "Run on each platform").
+WINDOWS_ROUNDS_DIFFERENTLY = {"sin", "cos", "sincos", "atan", "pow"}
+
+
+def test_windows_c_library_against_glibc_on_the_runs_own_calls(cases, x86_runs, host_x86, work, wine):
+    """Every libm call the three closed loops make (FMI 3, x86_64 Linux, logged by an LD_PRELOAD
+    shim that changes no bit of the run), evaluated again by the C library of Windows and by
+    glibc's plain (non-FMA) build: what the Windows runs differ by, call by call.
+
+    Windows differs from this machine's glibc only in sin / cos, atan and pow, and glibc's own
+    plain build differs from its FMA build (the one this CPU runs) in those same functions: no
+    one implementation compiled into the Windows binaries can equal "x86_64 Linux", whose
+    results depend on the CPU it runs on."""
+    reason = P.missing("x86_64-windows")
+    if reason:
+        pytest.skip(reason)
+    if not P.cpu_has_fma() or not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"):
+        pytest.skip("needs glibc on an x86_64 CPU with FMA (glibc then has two builds to compare)")
+    shim = P.build_libm_log(work)
+    records = []
+    for e in P.EXPERIMENTS:
+        text, rec = P.logged_libm_calls(host_x86, cases["closed_loop", 3, e], shim, work)
+        assert text == x86_runs["closed_loop", 3, e], (e, "the logging shim changed the run")
+        records.append(rec)
+    calls, glibc = P.distinct_calls(np.concatenate(records))
+    called = {P.LIBM_FUNCTIONS[n] for n in np.unique(calls["fn"])}
+    assert {"sincos", "atan", "pow"} <= called, called
+    linux = P.build_libm_eval("x86_64-linux", work)
+    assert P.differing_calls(calls, P.evaluate_libm("x86_64-linux", linux, calls, work), glibc) == {}, \
+        "libm_eval does not call what the FMU calls"
+    plain = P.differing_calls(calls, P.evaluate_libm("x86_64-linux", linux, calls, work, env=P.GLIBC_WITHOUT_FMA), glibc)
+    windows = P.differing_calls(
+        calls, P.evaluate_libm("x86_64-windows", P.build_libm_eval("x86_64-windows", work), calls, work, wine=wine), glibc)
+    counts = {f: int(np.sum(calls["fn"] == P.LIBM_FUNCTIONS.index(f))) for f in sorted(called)}
+    print(f"distinct libm calls of the three closed loops: {counts}; differing from glibc (FMA build): "
+          f"Windows {windows}, glibc's plain build {plain}")
+    assert windows and set(windows) <= WINDOWS_ROUNDS_DIFFERENTLY, windows
+    assert set(plain) <= set(windows) and {"sincos", "atan", "pow"} <= set(plain), (plain, windows)
