@@ -132,8 +132,24 @@ def _rhs(s, u_R, u_L, p):
     return np.array([v * math.cos(phi), v * math.sin(phi), w, dv, dw, w_R, w_L, dl_R, dl_L])
 
 
+_DONE = {}
+
+
+def _once(what, p, n_sub, compute):
+    """compute() once per process for one `what`, parameter set p and n_sub (the rumoca and the
+    pymoca comparisons use the same references and FMU runs); a copy each time."""
+    key = (what, tuple(sorted(p.items())), n_sub)
+    if key not in _DONE:
+        _DONE[key] = compute()
+    return {n: v.copy() for n, v in _DONE[key].items()}
+
+
 def _reference(p, n_sub):
     """Classic RK4 with step H_COMM/n_sub and the continuous torques; states on GRID."""
+    return _once("reference", p, n_sub, lambda: _reference_run(p, n_sub))
+
+
+def _reference_run(p, n_sub):
     hs = H_COMM / n_sub
     s = np.array([p["x0"], p["y0"], p["phi0"], p["v0"], p["omega0"], 0, 0, 0, 0], float)
     out = [s]
@@ -342,6 +358,10 @@ def _run_cs(fmpy, path, md, p, n_sub):
 
 def _run_me_rk4(fmpy, path, md, p, n_sub):
     """RK4 (step 0.01/n_sub) over the ME FMU's derivatives, torques evaluated at every stage."""
+    return _once(("me_rk4", str(path)), p, n_sub, lambda: _me_rk4_run(fmpy, path, md, p, n_sub))
+
+
+def _me_rk4_run(fmpy, path, md, p, n_sub):
     fmu, _ = _instantiate(fmpy, path, md, "me", p)
     vr = _vr(md)
     while True:                                   # FMI 2 ME: event iteration after init
