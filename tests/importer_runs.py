@@ -143,19 +143,53 @@ def run_ecos(path, kind):
     return outs, np.array(rows, float)
 
 
+# fmutool's console script, called once per FMU in one process (its import is half of a check's
+# time): each call's output (its logger writes to the sys.stdout it finds) goes to a buffer of
+# its own, its log handlers are removed after it, its exit code is kept
+_FMUTOOL_BATCH = r"""
+import io, json, logging, sys
+from fmu_manipulation_toolbox.cli.fmutool import fmutool
+out, err, results = sys.stdout, sys.stderr, []
+for path in sys.argv[1:]:
+    buf = io.StringIO()
+    sys.stdout = sys.stderr = buf
+    sys.argv = ["fmutool", "-input", path, "-check"]
+    try:
+        fmutool()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    finally:
+        sys.stdout, sys.stderr = out, err
+        log = logging.getLogger("fmu_manipulation_toolbox")
+        for h in list(log.handlers):
+            log.removeHandler(h)
+        log.setLevel(logging.NOTSET)
+    results.append((code, buf.getvalue()))
+print(json.dumps(results))
+"""
+
+
+def fmutool_check_all(paths):
+    """[(passed, output)] of ``fmutool -input FMU -check`` for each FMU of paths: passed when it
+    reports the FMU compliant with its FMI version, no semantic error, and nothing at WARNING
+    or above (fmutool exits 0 whatever it finds, so its output is read)."""
+    import json
+    paths = [str(p) for p in paths]
+    res = subprocess.run([sys.executable, "-c", _FMUTOOL_BATCH, *paths], capture_output=True,
+                         text=True, timeout=120 * max(len(paths), 1))
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = []
+    for code, text in json.loads(res.stdout.strip().splitlines()[-1]):
+        bad = [ln for ln in text.splitlines() if re.match(r"\s*(WARNING|ERROR|CRITICAL)\b", ln)]
+        out.append((code == 0 and re.search(r"compliant with FMI-[23]\.0", text) is not None
+                    and "No semantic error" in text and not bad, text))
+    return out
+
+
 def fmutool_check(path):
-    """(passed, output) of ``fmutool -input FMU -check``: passed when it reports the FMU
-    compliant with its FMI version, no semantic error, and nothing at WARNING or above (fmutool
-    exits 0 whatever it finds, so its output is read)."""
-    main = ("import sys; from fmu_manipulation_toolbox.cli.fmutool import fmutool; "
-            "sys.argv[0] = 'fmutool'; sys.exit(fmutool())")   # the console script's body
-    res = subprocess.run([sys.executable, "-c", main, "-input", str(path), "-check"],
-                         capture_output=True, text=True, timeout=120)
-    text = res.stdout + res.stderr
-    bad = [ln for ln in text.splitlines() if re.match(r"\s*(WARNING|ERROR|CRITICAL)\b", ln)]
-    passed = (res.returncode == 0 and re.search(r"compliant with FMI-[23]\.0", text) is not None
-              and "No semantic error" in text and not bad)
-    return passed, text
+    """(passed, output) of ``fmutool -input FMU -check`` for one FMU (``fmutool_check_all``)."""
+    return fmutool_check_all([path])[0]
 
 
 def ssp_members(ssp, workdir):

@@ -145,16 +145,15 @@ def test_every_fmu_in_every_importer(exported, tool):
 @pytest.mark.slow
 def test_fmutool_checks_every_fmu_and_every_ssp_member(exported, tmp_path):
     _need("fmutool")
-    n = 0
+    todo = []
     for a in exported:
         members = R.ssp_members(a.path, tmp_path / a.label.replace(":", "_")).values() if a.kind == "ssp" else [a.path]
         assert members, a.label
-        for m in members:
-            passed, text = R.fmutool_check(m)
-            assert passed, f"{a.label} {m.name}:\n{text}"
-            assert f"compliant with FMI-{a.version}.0" in text
-            n += 1
-    assert n == 20 + 2 * (3 + 4)      # 20 FMUs; SSPs: 3 (offset) and 4 (disturbance) members
+        todo += [(a, m) for m in members]
+    for (a, m), (passed, text) in zip(todo, R.fmutool_check_all([m for _, m in todo]), strict=True):
+        assert passed, f"{a.label} {m.name}:\n{text}"
+        assert f"compliant with FMI-{a.version}.0" in text
+    assert len(todo) == 20 + 2 * (3 + 4)      # 20 FMUs; SSPs: 3 (offset) and 4 (disturbance) members
 
 
 @pytest.mark.slow
