@@ -94,14 +94,19 @@ def test_c_metrics_equal_numpy_on_runs(runs, monkeypatch):
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(n=st.integers(1, 3000), scale=st.floats(-6, 6), seed=st.integers(0, 2**32 - 1),
        lo=st.floats(-1.0, 25.0), width=st.floats(0.0, 30.0), t_ref=st.floats(-1.0, 25.0),
-       band=st.floats(1e-6, 2.0), over_run=st.booleans(), holes=st.integers(0, 3))
+       band=st.floats(1e-6, 2.0), over_run=st.booleans(), holes=st.integers(0, 3),
+       swaps=st.integers(0, 3))
 def test_c_metrics_equal_numpy_on_random_signals(monkeypatch, n, scale, seed, lo, width, t_ref, band,
-                                                  over_run, holes):
+                                                  over_run, holes, swaps):
     """Random signals (magnitudes over 12 decades, NaN and inf holes), windows partly or wholly
-    outside the run, any reference time and band: the C row is numpy's."""
+    outside the run, any reference time and band, clocks with samples out of order (a window
+    of samples that are not consecutive: the C's indexed sums): the C row is numpy's."""
     rng = np.random.default_rng(seed)
     h = 0.01
     t = h * np.arange(n)
+    for _ in range(swaps):
+        i, j = rng.integers(n, size=2)
+        t[i], t[j] = t[j], t[i]
     sig = [rng.standard_normal(n) * 10.0 ** (scale + rng.uniform(-3, 3, n)) for _ in range(5)]
     for _ in range(holes):                     # a NaN or an inf somewhere
         sig[int(rng.integers(5))][int(rng.integers(n))] = rng.choice([np.nan, np.inf, -np.inf])

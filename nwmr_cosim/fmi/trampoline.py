@@ -183,47 +183,52 @@ int nwmr_loop_run(loop_ctx *L) {
 
 /* ---- the metrics of one run (sim.scoring.run_metrics), numpy's arithmetic bit for bit ---- */
 #include <math.h>
+#include <stdlib.h>
 
 /* numpy's pairwise summation of a contiguous float64 array (add.reduce: identity 0, blocks
- * of 128 with 8 accumulators, halves rounded to a multiple of 8), over v[idx[0..n)] (or v[0..n)
- * without idx), each term f(v): 0 the value, 1 its square, 2 |v[i+1] - v[i]| (the differences
- * of the selected values, n of them from n + 1 selected) */
-static double term(const double *v, const long *idx, long i, int f) {
-    if (f == 2) {
-        const double a = idx ? v[idx[i]] : v[i], b = idx ? v[idx[i + 1]] : v[i + 1];
-        return fabs(b - a);
-    }
-    const double x = idx ? v[idx[i]] : v[i];
-    return f == 1 ? x * x : x;
-}
-
-static double pairwise(const double *v, const long *idx, long off, long n, int f) {
+ * of 128 with 8 accumulators, halves rounded to a multiple of 8) of the terms f(v) over
+ * v[idx[0..n)] (or v[0..n) without idx): 0 the value, 1 its square, 2 |v[i+1] - v[i]| (the
+ * differences of the selected values, n of them from n + 1 selected). As numpy, the terms
+ * are first written into a contiguous buffer (numpy's e[m], e * e, np.diff), then summed. */
+static double pairwise(const double *a, long n) {
     if (n < 8) {
         double r = 0.0;
-        for (long i = 0; i < n; i++) r += term(v, idx, off + i, f);
+        for (long i = 0; i < n; i++) r += a[i];
         return r;
     }
     if (n <= 128) {
         double r[8];
         long i;
-        for (int j = 0; j < 8; j++) r[j] = term(v, idx, off + j, f);
+        for (int j = 0; j < 8; j++) r[j] = a[j];
         for (i = 8; i < n - (n % 8); i += 8)
-            for (int j = 0; j < 8; j++) r[j] += term(v, idx, off + i + j, f);
+            for (int j = 0; j < 8; j++) r[j] += a[i + j];
         double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
-        for (; i < n; i++) res += term(v, idx, off + i, f);
+        for (; i < n; i++) res += a[i];
         return res;
     }
     long n2 = n / 2;
     n2 -= n2 % 8;
-    return pairwise(v, idx, off, n2, f) + pairwise(v, idx, off + n2, n - n2, f);
+    return pairwise(a, n2) + pairwise(a + n2, n - n2);
 }
 
-/* 0.0 + the sum, as add.reduce starts from its identity */
-static double np_sum(const double *v, const long *idx, long n, int f) { return 0.0 + pairwise(v, idx, 0, n, f); }
+/* 0.0 + the sum, as add.reduce starts from its identity; a: n doubles of scratch */
+static double np_sum(const double *v, const long *idx, long n, int f, double *a) {
+    if (f == 2) {
+        if (idx) for (long i = 0; i < n; i++) a[i] = fabs(v[idx[i + 1]] - v[idx[i]]);
+        else for (long i = 0; i < n; i++) a[i] = fabs(v[i + 1] - v[i]);
+    } else if (f == 1) {
+        if (idx) for (long i = 0; i < n; i++) { const double x = v[idx[i]]; a[i] = x * x; }
+        else for (long i = 0; i < n; i++) a[i] = v[i] * v[i];
+    } else {
+        if (idx) for (long i = 0; i < n; i++) a[i] = v[idx[i]];
+        else for (long i = 0; i < n; i++) a[i] = v[i];
+    }
+    return 0.0 + pairwise(a, n);
+}
 
 /* metrics.rms / max_abs / total_variation over v[idx[0..n)]; NaN for None (an empty selection) */
-static double sel_rms(const double *v, const long *idx, long n) {
-    return n ? sqrt(np_sum(v, idx, n, 1) / (double)n) : NAN;
+static double sel_rms(const double *v, const long *idx, long n, double *a) {
+    return n ? sqrt(np_sum(v, idx, n, 1, a) / (double)n) : NAN;
 }
 static double sel_max(const double *v, const long *idx, long n) {
     if (!n) return NAN;
@@ -235,12 +240,12 @@ static double sel_max(const double *v, const long *idx, long n) {
     }
     return m;
 }
-static double sel_tv(const double *v, const long *idx, long n) {
-    return n > 1 ? np_sum(v, idx, n - 1, 2) : 0.0;
+static double sel_tv(const double *v, const long *idx, long n, double *a) {
+    return n > 1 ? np_sum(v, idx, n - 1, 2, a) : 0.0;
 }
 
 /* the indices of t within [lo - 1e-9, hi + 1e-9] (metrics.window_mask), their number */
-static long select(const double *t, long n, double lo, double hi, long *idx) {
+static long select_window(const double *t, long n, double lo, double hi, long *idx) {
     long k = 0;
     const double a = lo - 1e-9, b = hi + 1e-9;
     for (long i = 0; i < n; i++) if (t[i] >= a && t[i] <= b) idx[k++] = i;
@@ -270,23 +275,32 @@ static double settling(const double *t, const double *e, const long *idx, long k
  * window w[2..4). w = (t0, t1, rms t0, rms t1, t_ref, band x_e, y_e, phi_e); idx: n longs of
  * scratch. NaN stands for None. */
 __attribute__((visibility("default")))
-void nwmr_run_metrics(const double *t, const double *xe, const double *ye, const double *pe,
+int nwmr_run_metrics(const double *t, const double *xe, const double *ye, const double *pe,
                       const double *tR, const double *tL, long n, const double *w, long *idx,
                       double *out) {
     const double *E[3] = {xe, ye, pe}, *Ut[2] = {tR, tL};
-    const long k = select(t, n, w[0], w[1], idx);
+    double *a = malloc((n > 0 ? n : 1) * sizeof(double));    /* the terms of the sums */
+    if (!a) { for (int i = 0; i < 18; i++) out[i] = NAN; return -1; }
+    const long k = select_window(t, n, w[0], w[1], idx);
+    /* a window of consecutive samples (t increases) is summed without the index table */
+    const long *sx = k && idx[k - 1] - idx[0] == k - 1 ? NULL : idx;
+    const long o = sx || !k ? 0 : idx[0];
     for (int c = 0; c < 3; c++) {
-        out[3 * c] = sel_rms(E[c], idx, k);
+        out[3 * c] = sel_rms(E[c] + o, sx, k, a);
         out[3 * c + 1] = sel_max(E[c], idx, k);
         out[3 * c + 2] = k ? settling(t, E[c], idx, k, w[5 + c], w[4]) : NAN;
     }
     for (int u = 0; u < 2; u++) {
-        out[9 + 3 * u] = sel_rms(Ut[u], idx, k);
+        out[9 + 3 * u] = sel_rms(Ut[u] + o, sx, k, a);
         out[9 + 3 * u + 1] = sel_max(Ut[u], idx, k);
-        out[9 + 3 * u + 2] = sel_tv(Ut[u], idx, k);
+        out[9 + 3 * u + 2] = sel_tv(Ut[u] + o, sx, k, a);
     }
-    const long kr = select(t, n, w[2], w[3], idx);
-    for (int c = 0; c < 3; c++) out[15 + c] = sel_rms(E[c], idx, kr);
+    const long kr = select_window(t, n, w[2], w[3], idx);
+    const long *rx = kr && idx[kr - 1] - idx[0] == kr - 1 ? NULL : idx;
+    const long ro = rx || !kr ? 0 : idx[0];
+    for (int c = 0; c < 3; c++) out[15 + c] = sel_rms(E[c] + ro, rx, kr, a);
+    free(a);
+    return 0;
 }
 """
 
@@ -430,8 +444,9 @@ def metrics_function():
     Returns
     -------
     ctypes function or None
-        ``f(t, x_e, y_e, phi_e, tau_R, tau_L, n, w, idx, out)``: addresses of float64 arrays
-        (idx: n int64 of scratch, out: 18 float64), n the number of samples; see the C.
+        ``f(t, x_e, y_e, phi_e, tau_R, tau_L, n, w, idx, out) -> 0`` (-1: no memory for its
+        scratch): addresses of float64 arrays (idx: n int64 of scratch, out: 18 float64), n the
+        number of samples; see the C.
     """
     lib = _library()
     return None if lib is None else lib[2]
@@ -462,7 +477,7 @@ def _load():
         out.append(f)
     f = so.nwmr_run_metrics
     f.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_long] + [ctypes.c_void_p] * 3
-    f.restype = None
+    f.restype = ctypes.c_int
     out.append(f)
     f = so.nwmr_loop_run
     f.argtypes = [ctypes.c_void_p]

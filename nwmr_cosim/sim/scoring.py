@@ -148,7 +148,8 @@ def _c_metrics(sc, res, win):
         return None                   # settling_time's own refusal, in Python
     idx = np.empty(n, dtype=np.int64)
     out = np.empty(18)
-    f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data)
+    if f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data):
+        return None                   # no memory for the C's scratch: numpy computes the row
     vals = out.tolist()
     if sc.rms_over != "window":
         vals[0], vals[3], vals[6] = vals[15:18]
