@@ -228,6 +228,7 @@ class FMUInstance:
         self.instance_name = instance_name
         self.logging_on = bool(logging_on)
         self._log = collections.deque(maxlen=200)
+        self._plans = {}        # set_values' plans by the names set
         self.n_messages = 0
         self.fmu = None
         self._key = None
@@ -311,24 +312,38 @@ class FMUInstance:
 
     def set_values(self, values):
         """Set variables by name, each with the setter of its declared type."""
+        names = tuple(values)
+        plan = self._plans.get(names)
+        if plan is None:
+            plan = self._plan(names)
+        reals, real_vrs, others = plan
+        vals = list(values.values())
+        if reals:
+            self.call("set parameters", self.set_real, real_vrs, [vals[i] for i in reals])
+        for typ, i, var in others:
+            setter = self._setter(typ)
+            val = int(vals[i]) if typ != "Boolean" else bool(vals[i])
+            self.call(f"set parameter {var.name}", setter, [var.valueReference], [val])
+
+    def _plan(self, names):
+        """(positions of the reals, their value references, [(type, position, variable)] of the
+        rest) of a sequence of variable names, remembered: a run sets the same ~60 names as the
+        run before it, and sorting them costs more than setting them (issue 29)."""
         reals, groups = [], {}
-        for name, val in values.items():
+        for i, name in enumerate(names):
             var = self.vars.get(name)
             if var is None:
                 raise UserError(f"variable {name!r} is not in the FMU '{os.path.basename(self.path)}'")
-            if var.type in _INTEGER_TYPES:
-                groups.setdefault(var.type, []).append((var, int(val)))
-            elif var.type == "Boolean":
-                groups.setdefault("Boolean", []).append((var, bool(val)))
+            if var.type in _INTEGER_TYPES or var.type == "Boolean":
+                groups.setdefault(var.type, []).append((var.type, i, var))    # by type, as they come
             else:
-                reals.append((var, float(val)))
-        if reals:
-            self.call("set parameters", self.set_real, [v.valueReference for v, _ in reals],
-                      [x for _, x in reals])
-        for typ, items in groups.items():
-            setter = self._setter(typ)
-            for var, val in items:
-                self.call(f"set parameter {var.name}", setter, [var.valueReference], [val])
+                reals.append(i)
+        plan = (reals, [self.vars[names[i]].valueReference for i in reals],
+                [item for items in groups.values() for item in items])
+        if len(self._plans) >= 16:
+            self._plans.clear()
+        self._plans[names] = plan
+        return plan
 
     def reset(self):
         """fmiReset; an instance that cannot be reset (Fatal) is freed and instantiated anew."""

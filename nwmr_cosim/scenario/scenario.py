@@ -334,7 +334,7 @@ class Scenario:
                 raise UserError(f"fmu.names.{k} is not a contract variable; allowed: {', '.join(CONTRACT)}")
             if not isinstance(v, str):
                 raise UserError(f"fmu.names.{k} = {v!r} must be a string")
-        clash = shared_target(self.fmu_names)
+        clash = shared_target(self.fmu_names) if self.fmu_names else None    # none: no clash
         if clash is not None:
             raise UserError(f"fmu.names: {' and '.join(clash[1])} are all mapped onto the FMU "
                             f"variable {clash[0]!r}; allowed: one contract variable per FMU "
