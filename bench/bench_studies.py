@@ -20,7 +20,10 @@ path, L, ...), best of --repeat; `uptime` before and after.
               --tasks empty tasks one after another (submit, run, result): s per task; the
               efficiency model of docs/sweep.md from it
 
-    python bench/bench_studies.py [--repeat 11] [--samples 40] [--workers] [--tasks 400]
+    python bench/bench_studies.py [--repeat 11] [--samples 40] [--workers] [--tasks 400] [--door-only]
+
+--door-only prints the door's rows alone (a minute, not ten), with the thread's CPU time per
+step beside the wall time (a loaded machine inflates the wall time, less the CPU time).
 """
 
 from __future__ import annotations
@@ -53,20 +56,32 @@ def uptime():
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
-def door(user_fmu, N):
-    """{path: us per step} of one round."""
+def door(user_fmu, N, cpu=None):
+    """{path: us per step} of one round (wall time; cpu: a dict that gets the thread's CPU
+    time per step of the same calls)."""
     out = {}
-    t0 = time.perf_counter()
-    nc.run("offset", controllers=[CTRL], backend="native")
-    out["nc.run native (whole call)"] = (time.perf_counter() - t0) / N * 1e6
-    out["  its one C call"] = whole_run.LAST_CALL["s"] / N * 1e6
-    t0 = time.perf_counter()
-    nc.run("offset", controllers=[CTRL], backend="native", fmu=str(user_fmu))
-    out["nc.run, user's plant FMU, native controller"] = (time.perf_counter() - t0) / N * 1e6
-    t0 = time.perf_counter()
-    nc.run("offset", controllers=[CTRL], backend="python", fmu=str(user_fmu))
-    out["nc.run, user's plant FMU, Python controller"] = (time.perf_counter() - t0) / N * 1e6
+    for label, kw in (("nc.run native (whole call)", {"backend": "native"}),
+                      ("nc.run, user's plant FMU, native controller", {"backend": "native", "fmu": str(user_fmu)}),
+                      ("nc.run, user's plant FMU, Python controller", {"backend": "python", "fmu": str(user_fmu)})):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        nc.run("offset", controllers=[CTRL], **kw)
+        out[label] = (time.perf_counter() - t0) / N * 1e6
+        if cpu is not None:
+            cpu.setdefault(label, []).append((time.thread_time() - c0) / N * 1e6)
+        if label.endswith("(whole call)"):
+            out["  its one C call"] = whole_run.LAST_CALL["s"] / N * 1e6
     return out
+
+
+def _door_rows(L, N, repeat, rows, cpu):
+    print(f"L = {L:.3f} us/step (best of {repeat}+: C host, plant + AFNTSMDC FMUs via FMI calls)")
+    print(f"door, 20 s AFNTSMDC offset run ({N} steps), best of {repeat}, us per step and / L "
+          "(wall; the thread's CPU time beside it):")
+    for k, v in rows.items():
+        target = {"nc.run native (whole call)": "  (target <= 1.15)",
+                  "nc.run, user's plant FMU, native controller": "  (target <= 1.6)"}.get(k, "")
+        c = f"   cpu {min(cpu[k]):7.3f}  {min(cpu[k]) / L:5.2f} L" if k in cpu else ""
+        print(f"  {k:46s} {min(v):7.3f}  {min(v) / L:5.2f} L{c}{target}")
 
 
 def sweep_rate(samples, backend, workers=0, scheduler="sequential"):
@@ -114,6 +129,7 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=40)
     ap.add_argument("--workers", action="store_true", help="also 1 vs 2 workers and the scheduler's cost")
     ap.add_argument("--tasks", type=int, default=400)
+    ap.add_argument("--door-only", action="store_true", help="only the door's rows, with CPU time")
     args = ap.parse_args(argv)
     print(time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "bench/bench_studies.py")
     print("before:", uptime())
@@ -127,15 +143,21 @@ def main(argv=None):
         shutil.copy(bundled_fmu(2), user_fmu)
         lim_out = d / "out.bin"
         door(user_fmu, N)                         # warm-up: builds, loads
-        sweep_rate(4, "native")
-        sweep_rate(2, "python")
-        claims_rate("native", periods=(0.01,))
-        rows = {}
+        if not args.door_only:
+            sweep_rate(4, "native")
+            sweep_rate(2, "python")
+            claims_rate("native", periods=(0.01,))
+        rows, cpu = {}, {}
         Ls = []
         for _ in range(args.repeat):
             Ls.append(bcl.run_limit(exe, head, sets, lim_out))
-            for k, v in door(user_fmu, N).items():
+            for k, v in door(user_fmu, N, cpu).items():
                 rows.setdefault(k, []).append(v)
+        if args.door_only:
+            L = min(Ls)
+            _door_rows(L, N, args.repeat, rows, cpu)
+            print("after: ", uptime())
+            return 0
         rounds = max(2, args.repeat // 4)
         sw = {"native": [], "python": []}
         cl = []
@@ -148,12 +170,7 @@ def main(argv=None):
             r, _, steps, runs = claims_rate("native")
             cl.append(r)
         L = min(Ls)
-    print(f"L = {L:.3f} us/step (best of {len(Ls)}: C host, plant + AFNTSMDC FMUs via FMI calls)")
-    print(f"door, 20 s AFNTSMDC offset run ({N} steps), best of {args.repeat}, us per step and / L:")
-    for k, v in rows.items():
-        target = {"nc.run native (whole call)": "  (target <= 1.15)",
-                  "nc.run, user's plant FMU, native controller": "  (target <= 1.6)"}.get(k, "")
-        print(f"  {k:46s} {min(v):7.3f}  {min(v) / L:5.2f} L{target}")
+    _door_rows(L, N, args.repeat, rows, cpu)
     limit = 1e6 / (N * L)
     print(f"sweep examples/sweep.toml, this process, best of {rounds}: native {max(sw['native']):.1f} runs/s "
           f"= {100 * max(sw['native']) / limit:.0f} % of 1/(N L) = {limit:.1f} runs/s (target >= 90 %); "

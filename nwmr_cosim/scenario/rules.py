@@ -186,6 +186,8 @@ def check_name(name):
     str
         name, unchanged.
     """
+    if isinstance(name, str) and name in _GOOD_NAMES:      # nc.run and every sweep sample
+        return name                                       # check the same few names
     limit = _name_max_bytes()
     allowed = (f"allowed: 1 to {limit} bytes (UTF-8) of printable characters without spaces, "
                f"without any of {' '.join(_NAME_FORBIDDEN)} and not starting with '.' "
@@ -203,7 +205,13 @@ def check_name(name):
         raise UserError(f"name = {shown!r} is invalid; {allowed}")
     if size > limit:
         raise UserError(f"name = {shown!r} is {size} bytes long; {allowed}")
+    if len(_GOOD_NAMES) >= 256:
+        _GOOD_NAMES.clear()
+    _GOOD_NAMES.add(name)
     return name
+
+
+_GOOD_NAMES = set()     # names check_name accepted (the rules are constants of the module)
 
 
 DESCRIPTION_MAX = 2000      # characters: one line of report.md, README.md of an SSP, a table cell
