@@ -15,6 +15,9 @@ samples):
 Every FMU is built once per session into a private cache (NWMR_COSIM_CACHE).
 """
 
+import os
+import shutil
+
 import numpy as np
 import pytest
 
@@ -481,3 +484,18 @@ def test_an_fmi3_controller_that_asks_to_terminate_stops_on_both_paths(native_ca
         fc.step(0.01, 0, 0, 0, 0, 0, ref)
         with pytest.raises(FMUError, match="requested termination at t = 0.02"):
             fc.step(0.02, 0, 0, 0, 0, 0, ref)
+
+
+def test_a_plant_fmu_rewritten_at_the_same_path_is_loaded_again(tmp_path):
+    """The Master cache is keyed by the file, not only its path: a user who rebuilds their
+    plant FMU at the same path between two runs must get the new one."""
+    user = tmp_path / "plant.fmu"
+    shutil.copy(fmi_plant.bundled_fmu(2), user)
+    first = runner.master_for(user, 2)
+    assert runner.master_for(user, 2) is first          # unchanged file: the cached Master
+    fresh = tmp_path / "plant.fmu.new"
+    shutil.copy(fmi_plant.bundled_fmu(2), fresh)
+    os.replace(fresh, user)                              # a new file at the same path
+    second = runner.master_for(user, 2)
+    assert second is not first
+    runner.release_master()

@@ -85,6 +85,16 @@ def open_master(fmu=None, fmi_version=2, names=None):
             os.chdir(cwd)
 
 
+def _file_identity(path):
+    """What tells one file at `path` from another written there later: a user who rebuilds
+    their FMU at the same path between two runs gets the new FMU, never the cached old one."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None            # open_master reports the missing file in the caller's words
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
+
+
 def master_for(fmu=None, fmi_version=2, names=None):
     """This process's Master for the FMU (created on first use, then reset between runs).
 
@@ -106,7 +116,7 @@ def master_for(fmu=None, fmi_version=2, names=None):
     if fmu is None:       # the bundled FMU lives in the cache directory of this moment
         where = ("bundled", str(cache_dir()))
     else:
-        where = str(fmu)
+        where = (str(fmu), _file_identity(fmu))
     key = (where, int(fmi_version), tuple(sorted((names or {}).items())))
     with MASTER_LOCK:
         if _CACHE["pid"] != os.getpid():          # inherited over fork: not ours to use or free
