@@ -150,7 +150,8 @@ def _c_values(sc, res, win, bands=None):
         return None                   # settling_time's own refusal, in Python
     idx = np.empty(n, dtype=np.int64)
     out = np.empty(18)
-    f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data)
+    if f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data):
+        return None                   # no memory for the C's scratch: numpy computes the row
     return [v if math.isfinite(v) else None for v in out.tolist()]
 
 
