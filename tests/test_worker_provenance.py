@@ -10,6 +10,7 @@ default and one plant equation changed) beside a correct one on a scheduler on 1
 import json
 import shutil
 import time
+from pathlib import Path
 
 import pytest
 
@@ -273,6 +274,69 @@ def test_the_refusal_of_a_changed_worker_says_so():
     theirs = dict(mine, code=f"{CHANGED}:{'1' * 64}")
     msg = str(refusal("claims", "tcp://127.0.0.1:1", mine, theirs))
     assert "sources changed on disk after it started" in msg and "\n" not in msg
+
+
+def _glibc_with_fma():
+    import platform
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        return " fma " in Path("/proc/cpuinfo").read_text().replace("\n", " ") + " "
+    except OSError:
+        return False
+
+
+needs_fma_glibc = pytest.mark.skipif(not _glibc_with_fma(),
+                                     reason="needs glibc on a CPU with FMA (its two maths builds)")
+PLAIN_GLIBC = {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA"}     # glibc's build for CPUs without FMA
+
+
+@needs_fma_glibc
+def test_the_maths_digest_tells_glibcs_two_builds_apart_and_repeats_itself():
+    import subprocess
+    import sys
+    from nwmr_cosim.montecarlo.provenance import maths_digest
+    code = "from nwmr_cosim.montecarlo.provenance import maths_digest; print(maths_digest())"
+    def other(**env):
+        return subprocess.run([sys.executable, "-c", code], env=env_with(**env), capture_output=True,
+                              text=True, check=True, timeout=120).stdout.strip()
+    assert other() == maths_digest()               # the same library: the same digest
+    assert other(**PLAIN_GLIBC) != maths_digest()  # the plain build rounds some arguments otherwise
+
+
+def test_the_refusal_of_a_worker_with_another_maths_library_names_it():
+    from nwmr_cosim.montecarlo.provenance import identity, refusal
+    mine = identity(None)
+    theirs = dict(mine, maths="0" * 16)
+    msg = str(refusal("sweep", "tcp://127.0.0.1:1", mine, theirs))
+    assert "C maths library 0000000000000000" in msg and "\n" not in msg
+    assert "sources" not in msg and "plant" not in msg
+
+
+@pytest.mark.slow
+@needs_fma_glibc
+def test_a_worker_on_glibcs_other_maths_build_is_refused_and_nothing_it_computed_is_stored(
+        config_path, tmp_path, capsys):
+    """A cluster of mixed CPUs: a worker whose glibc picks the plain (non-FMA) maths build
+    would compute other numbers for the same config (docs/export.md: up to 2.3e-3 relative in
+    the disturbance runs); it is refused like a worker with other code."""
+    ref_dir = tmp_path / "ref"
+    run_sweep(load_config(config_path), ref_dir, scheduler="sequential", progress=False,
+              figures=False)
+    reference = {_key(r): r for r in read_results(ref_dir / "results.csv")[0]}
+    with Procs(tmp_path) as procs:
+        addr = procs.scheduler()
+        procs.worker(addr, name="good")
+        procs.worker(addr, name="plain", env=env_with(**PLAIN_GLIBC))
+        bad = procs.wait_workers(addr, 2)["plain"]
+        out = tmp_path / "sweep"
+        rc = main(["sweep", str(config_path), "-o", str(out), "--scheduler", addr,
+                   "--connect-timeout", "20"])
+        line = _one_line(capsys, rc, 1, f"worker {bad} refused", "C maths library")
+        assert "sources" not in line and "plant" not in line
+        rows, _ = read_results(out / "results.csv")
+        for r in rows:
+            assert _values(r) == _values(reference[_key(r)])
 
 
 @pytest.mark.slow

@@ -11,11 +11,20 @@ result would show it. So each worker proves, before it runs anything, that its i
                 again for every task: "changed-on-disk:..." once they differ from what they
                 were when the process started (issue 28 item 2),
      "plant":   plant.fmu_digest of the plant FMU it will load (the bundled plant's source
-                digest, or the sha256 of the FMU file at the config's path on that machine)}
+                digest, or the sha256 of the FMU file at the config's path on that machine),
+     "maths":   `maths_digest`: the C maths library's results on fixed arguments in this
+                process}
 
 equals the client's; a worker that differs is refused (one line naming its address, exit 1)
 and nothing it computed is stored. Every stored row (results.csv) and record (runs.jsonl)
 carries ``digest(identity)``, and a resume refuses rows with another one.
+
+Why the maths library: the plant, the controllers (Python's math module) and the native FMUs
+all call the C library's sin, cos, atan and pow, and builds of it round about 0.1 % of arguments
+differently. glibc itself has two on x86_64 (an FMA build chosen on CPUs with FMA and AVX2, a
+plain one elsewhere): they move a disturbance run by 2.3e-3 of a column's magnitude
+(docs/export.md, "Windows"), so a cluster of mixed CPUs would mix two sets of numbers under
+one config.
 
 Why every source file and not a list of those "that decide a result": the controllers, the
 master loop, sensors, metrics, scenario validation, the native-controller code generator and
@@ -32,10 +41,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import socket
 import sys
 import threading
+from array import array
 from pathlib import Path
 
 import fmu_build.build
@@ -44,7 +55,7 @@ from ..core.errors import EnvironmentFailure
 from ..core.version import __version__, package_dir
 from ..fmi.plant import fmu_digest
 
-__all__ = ["identity", "digest", "code_digest", "CHANGED", "checked_call", "check_result", "check_workers",
+__all__ = ["identity", "digest", "code_digest", "maths_digest", "CHANGED", "checked_call", "check_result", "check_workers",
            "refusal", "SOURCE_SUFFIXES"]
 
 SOURCE_SUFFIXES = (".py", ".c", ".h")
@@ -149,6 +160,45 @@ def code_digest():
         return f"{CHANGED}:{now}"
 
 
+_MATHS = {}                 # pid -> maths digest
+
+
+def _maths_arguments():
+    # a fixed spread over the ranges the runs use (angles of a few turns, the terminal sliding
+    # powers' bases and exponents): 4096 arguments a function tell the two glibc builds apart
+    # (at about 0.1 % of arguments each, about 16 differing results a function)
+    n = 4096
+    u = [((i * 2654435761) % 4294967296) / 4294967296 for i in range(1, 4 * n + 1)]
+    return u[:n], u[n:2 * n], u[2 * n:3 * n], u[3 * n:]
+
+
+def maths_digest():
+    """sha256 (16 hex digits) of this process's C maths library: sin, cos, atan and pow on
+    4096 fixed arguments each, through Python's math module (the same libm, and the same
+    build of it, as the FMUs loaded into this process).
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> len(maths_digest())
+    16
+    """
+    pid = os.getpid()
+    hit = _MATHS.get(pid)
+    if hit is None:
+        a, b, c, d = _maths_arguments()
+        h = hashlib.sha256()
+        for values in ([math.sin(20.0 * x - 10.0) for x in a], [math.cos(20.0 * x - 10.0) for x in b],
+                       [math.atan(40.0 * x - 20.0) for x in c],
+                       [math.pow(4.0 * x + 1e-3, 2.0 * y) for x, y in zip(d, a)]):
+            h.update(array("d", values).tobytes())
+        hit = _MATHS[pid] = h.hexdigest()[:16]
+    return hit
+
+
 def _plant_digest(fmu):
     if fmu is None:
         stat = None
@@ -179,10 +229,10 @@ def identity(fmu=None):
     Returns
     -------
     dict
-        {"version", "code", "plant"} (see the module docstring).
+        {"version", "code", "plant", "maths"} (see the module docstring).
     """
     return {"version": __version__, "code": code_digest(),
-            "plant": _plant_digest(None if fmu is None else str(fmu))}
+            "plant": _plant_digest(None if fmu is None else str(fmu)), "maths": maths_digest()}
 
 
 def digest(ident):
@@ -250,6 +300,9 @@ def _differs(mine, theirs):
         parts.append(f"sources {str(theirs.get('code'))[:12]} (here {mine['code'][:12]})")
     if theirs.get("plant") != mine["plant"]:
         parts.append(f"plant {str(theirs.get('plant'))[:24]} (here {mine['plant'][:24]})")
+    if theirs.get("maths") != mine.get("maths"):
+        parts.append(f"C maths library {theirs.get('maths')} (here {mine.get('maths')}: another "
+                     "CPU kind or C library rounds sin, cos, atan or pow differently)")
     text = "its " + ", ".join(parts) + " differ" if parts or not changed else ""
     if changed:     # its loaded modules are not the files on disk: restart it
         text = "its sources changed on disk after it started" + (f"; {text}" if text else "")
@@ -257,7 +310,8 @@ def _differs(mine, theirs):
 
 
 def refusal(what, worker, mine, theirs):
-    """The one-line EnvironmentFailure for a worker that runs other code or another plant.
+    """The one-line EnvironmentFailure for a worker that runs other code, another plant or
+    another build of the C maths library.
 
     Parameters
     ----------
@@ -272,6 +326,14 @@ def refusal(what, worker, mine, theirs):
     -------
     EnvironmentFailure
     """
+    only_maths = isinstance(theirs, dict) and all(
+        theirs.get(k) == mine.get(k) for k in mine if k != "maths")
+    if only_maths:      # same code and plant on another CPU kind or C library
+        return EnvironmentFailure(
+            f"{what}: worker {worker} refused: it computes with another C maths library "
+            f"({_differs(mine, theirs)}); nothing it computed is stored; run the study on "
+            "workers of one CPU kind and C library (those of the client), then run again with "
+            "--resume", worker=worker)
     return EnvironmentFailure(
         f"{what}: worker {worker} refused: it does not run this client's code and plant "
         f"({_differs(mine, theirs)}); nothing it computed is stored; start every worker from the "
