@@ -296,3 +296,79 @@ def test_faster_runs_made_beside_the_experiment_are_the_ones_the_figure_would_ma
     assert "not made before the figure" in fig.axes[1].get_title()
     figures.plt.close(fig)
     assert not os.listdir(fresh)
+
+
+def _savefig_png(fig):
+    """The PNG of matplotlib's own savefig: its Agg canvas (its text path) and Pillow's encoder."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    with figures.plt.rc_context({"path.simplify_threshold": 1.0}):
+        fig.savefig(buf, format="png", dpi=figures.DPI)
+    return buf.getvalue()
+
+
+def _decoded(png):
+    from PIL import Image
+    with Image.open(io.BytesIO(png)) as im:
+        return im.mode, im.info.get("Software"), np.asarray(im)
+
+
+@pytest.mark.slow
+def test_written_figures_are_the_pixels_of_matplotlibs_savefig(written, monkeypatch, tmp_path):
+    """canvas.png_bytes (text from the per-process caches, rows unfiltered at zlib level 1)
+    decodes to savefig's pixels, mode and Software text, for every paper figure, with cold
+    and with warm caches."""
+    _, scs, res, _ = written
+    assert canvas._CACHED_TEXT      # the matplotlib installed here: the cached text path is tested
+    for v in canvas.TEXT_CACHE.values():
+        v.clear()
+    got = []
+
+    def save(fig, outdir, name):
+        got.append((name, _decoded(_savefig_png(fig)), _decoded(canvas.png_bytes(fig))))
+        return name
+    monkeypatch.setattr(figures, "_save", save)
+    for _ in range(2):                                   # cold, then warm caches
+        for j in figures.figure_jobs(str(tmp_path), scs, res, True, faster=res):
+            j()
+        assert canvas.TEXT_CACHE["layout"] and canvas.TEXT_CACHE["glyph"]
+    assert len(got) == 2 * len(EXPECTED)
+    for name, (mode_a, sw_a, a), (mode_b, sw_b, b) in got:
+        assert (mode_a, sw_a) == (mode_b, sw_b) == ("RGBA", sw_a) and sw_a.startswith("Matplotlib")
+        assert np.array_equal(a, b), name
+
+
+def test_cached_text_draws_matplotlibs_pixels_at_any_position_angle_and_antialiasing():
+    """Text at fractional positions, rotated, not antialiased, mathtext, a fallback glyph: the
+    cached renderer draws the pixels of matplotlib's own, cold and warm."""
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(4.1, 3.3), dpi=100)
+    for k in range(40):
+        fig.text(0.013 * k + 0.0071 * (k % 7), 0.021 * k + 0.003, f"x_{k % 5} = −{k * 1.37:g}",
+                 rotation=(0, 90, 33.3, 180)[k % 4], fontsize=6 + k % 5,
+                 antialiased=bool(k % 3))
+    for i, j, rot in itertools.product(range(15), range(15), (0, 90)):  # one glyph at many
+        fig.text(0.45 + 0.0337 * i, 0.05 + 0.0371 * j, "5", fontsize=7, rotation=rot)  # sub-pixel
+    for k, (rot, aa) in enumerate(itertools.product((0, 90), (True, False))):
+        fig.text(0.05 + 0.1 * k, 0.9, "5", rotation=rot, antialiased=aa)   # 41 px apart
+    for k, size in enumerate((7, 12)):                         # one string at two sizes
+        fig.text(0.05, 0.7 - 0.1 * k, "55 W", fontsize=size)
+    fig.text(0.5, 0.5, r"$\varrho_1 = \frac{1}{2}$")
+    fig.text(0.2, 0.8, "\u2713 ok")                       # a glyph outside DejaVu's usual range
+    plain = _decoded(_savefig_png(fig))[2]
+    for v in canvas.TEXT_CACHE.values():
+        v.clear()
+    for _ in range(2):
+        assert np.array_equal(_decoded(canvas.png_bytes(fig))[2], plain)
+    assert canvas.TEXT_CACHE["glyph"]
+
+
+def test_encoded_png_decodes_to_its_pixels_with_savefigs_metadata():
+    rng = np.random.default_rng(3)
+    rgba = rng.integers(0, 256, size=(17, 23, 4), dtype=np.uint8)
+    mode, software, back = _decoded(canvas.encode_png(rgba, 100))
+    assert mode == "RGBA" and np.array_equal(back, rgba) and software.startswith("Matplotlib")
+    from PIL import Image
+    with Image.open(io.BytesIO(canvas.encode_png(rgba, 100))) as im:
+        assert [round(d) for d in im.info["dpi"]] == [100, 100]

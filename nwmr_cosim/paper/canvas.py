@@ -1,19 +1,30 @@
 """The figures' canvas: matplotlib on the Agg backend, sizes, each controller's one colour and
-line style, and the per-process cache of reusable figures (a figure's axes and ticks cost about
-half of drawing it; a reused figure draws the same pixels as a new one: tests/test_plots.py).
+line style, the per-process cache of reusable figures (a figure's axes and ticks cost about
+half of drawing it; a reused figure draws the same pixels as a new one: tests/test_plots.py),
+and the PNG file of a figure (``png_bytes``: the same pixels as ``savefig``, drawn with a
+per-process cache of text layouts and glyph bitmaps, encoded unfiltered at zlib level 1).
 Shared by the paper's figures (``plots``) and the sliding-variable figure (``sliding``).
 """
 
 from __future__ import annotations
 
+import math
+import struct
+import zlib
+
+import numpy as np
+
 from ..core.frames import use_file_backend
 
 use_file_backend()               # Agg, but never a notebook's inline backend switched off
+import matplotlib  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib import ft2font  # noqa: E402
+from matplotlib.backends import backend_agg  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 __all__ = ["plt", "DPI", "FIGSIZE", "STYLES", "OTHER", "png_size", "style", "CACHE",
-           "reusable_figure", "grid"]
+           "reusable_figure", "grid", "png_bytes", "encode_png", "TEXT_CACHE"]
 
 DPI = 100
 FIGSIZE = {"tracking": (11.0, 8.5), "inputs": (12.0, 8.5), "errors": (9.0, 7.0),
@@ -70,3 +81,173 @@ def grid(axs, nx=6, ny=5):
         ax.yaxis.set_major_locator(MaxNLocator(ny))
 
 
+
+
+# ---- the PNG file -------------------------------------------------------------------------------
+
+_SOFTWARE = f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/"
+
+
+def _chunk(tag, data):
+    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+
+def encode_png(rgba, dpi):
+    """An 8-bit RGBA PNG of `rgba` (h x w x 4 uint8) with savefig's metadata (Software, pHYs).
+
+    Every row is stored unfiltered (filter type 0) and deflated at zlib level 1: Pillow picks a
+    filter per row by trying all five, which on these figures (white, thin lines) costs twice
+    the deflate and gives a larger file (bench/bench_figures.py --png, 2026-12-22). The decoded
+    pixels are the same whatever the filter (PNG's filters are lossless).
+
+    Parameters
+    ----------
+    rgba : ndarray
+        (h, w, 4) uint8, rows top to bottom.
+    dpi : float
+        Resolution written in pHYs (pixels per metre, rounded as Pillow does).
+
+    Returns
+    -------
+    bytes
+        The PNG file.
+    """
+    h, w, _ = rgba.shape
+    rows = np.empty((h, 1 + 4 * w), np.uint8)
+    rows[:, 0] = 0                                       # filter type 0 (None) on every row
+    rows[:, 1:] = rgba.reshape(h, 4 * w)
+    ppm = int(dpi / 0.0254 + 0.5)
+    return b"".join((b"\x89PNG\r\n\x1a\n",
+                     _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0)),
+                     _chunk(b"tEXt", b"Software\0" + _SOFTWARE.encode("latin-1")),
+                     _chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1)),
+                     _chunk(b"IDAT", zlib.compress(rows.tobytes(), 1)),
+                     _chunk(b"IEND", b"")))
+
+
+# ---- text drawn from a per-process cache --------------------------------------------------------
+
+TEXT_CACHE = {"layout": {}, "glyph": {}}     # per process; bounded by _TEXT_CACHE_MAX entries each
+_TEXT_CACHE_MAX = 20000
+
+
+def _text_cache_usable():
+    """Whether matplotlib's Agg text path is the one _CachedRenderer follows (matplotlib 3.11's
+    per-glyph drawing); otherwise figures draw text with matplotlib's own draw_text."""
+    font_cls = getattr(ft2font, "FT2Font", None)
+    return (hasattr(backend_agg.RendererAgg, "_draw_text_glyphs_and_boxes")
+            and font_cls is not None and hasattr(font_cls, "_layout")
+            and hasattr(font_cls, "_render_glyph") and hasattr(font_cls, "_set_transform")
+            and hasattr(backend_agg, "RenderMode"))
+
+
+class _CachedRenderer(backend_agg.RendererAgg):
+    """Agg's renderer with its plain text (not mathtext, not TeX) drawn from caches.
+
+    Matplotlib lays out each string (``FT2Font._layout``, about 30 us a character) and renders
+    each glyph (``_render_glyph``) at its 1/64-pixel position on every draw; the paper's figures
+    draw the same tick labels, titles and glyphs again and again. Here a string's layout is kept
+    per (font, size, dpi, string, hinting, features, language), and a glyph's bitmap per (font,
+    size, dpi, glyph, transform, position modulo one pixel): FreeType renders a glyph moved by
+    whole pixels as the same bitmap moved by whole pixels, so the pixels drawn are the ones
+    matplotlib draws (tests/test_plots.py compares them with plain ``savefig``).
+    """
+
+    def draw_text(self, gc, x, y, s, prop, angle, ismath=False, mtext=None):
+        if ismath:
+            return super().draw_text(gc, x, y, s, prop, angle, ismath, mtext)
+        flags = backend_agg.get_hinting_flag()
+        font = self._prepare_font(prop)
+        features = mtext.get_fontfeatures() if mtext is not None else None
+        language = mtext.get_language() if mtext is not None else None
+        size = prop.get_size_in_points()
+        key = (font, size, self.dpi, s, flags, features, language)
+        lay = TEXT_CACHE["layout"]
+        items = lay.get(key)
+        if items is None:
+            laid = font._layout(s, flags=flags, features=features, language=language)  # mpl 3.11 API
+            items = [(i.ft_object, i.glyph_index, i.x, i.y) for i in laid]
+            if len(lay) < _TEXT_CACHE_MAX:
+                lay[key] = items
+        self._draw_cached_glyphs(gc, x, y, angle, size, flags, items)
+
+    def _draw_cached_glyphs(self, gc, x, y, angle, size, flags, items):
+        # as RendererAgg._draw_text_glyphs_and_boxes (no boxes, slant 0, extend 1)
+        cos = math.cos(math.radians(angle))
+        sin = math.sin(math.radians(angle))
+        matrix = (0x10000 * np.array([[cos, -sin], [sin, cos]])).round().astype(int)
+        mkey = tuple(matrix.ravel().tolist())
+        aa = bool(gc.get_antialiased())
+        mode = backend_agg.RenderMode.NORMAL if aa else backend_agg.RenderMode.MONO
+        glyphs = TEXT_CACHE["glyph"]
+        height = self.height
+        for font, glyph_index, dx, dy in items:
+            px = round(0x40 * (x + dx * cos - dy * sin))
+            py = round(0x40 * (height - y + dx * sin + dy * cos))
+            qx, rx = divmod(px, 0x40)
+            qy, ry = divmod(py, 0x40)
+            key = (font, size, self.dpi, glyph_index, mkey, rx, ry, flags, aa)
+            hit = glyphs.get(key)
+            if hit is None:
+                font.set_size(size, self.dpi)
+                font._set_transform(matrix, [rx, ry])           # as RendererAgg does
+                bitmap = font._render_glyph(glyph_index, flags, mode)  # as RendererAgg does
+                buffer = np.array(bitmap.buffer)        # a copy: FreeType reuses its slot
+                if not aa:
+                    buffer *= 0xff
+                hit = (buffer, bitmap.left, bitmap.top)
+                if len(glyphs) < _TEXT_CACHE_MAX:
+                    glyphs[key] = hit
+            buffer, left, top = hit
+            self._renderer.draw_text_image(buffer, left + qx, int(height) - (top + qy)
+                                           + buffer.shape[0], 0, gc)
+
+
+class _CachedCanvas(backend_agg.FigureCanvasAgg):
+    """FigureCanvasAgg drawing with _CachedRenderer (a figure keeps its pyplot manager)."""
+
+    def get_renderer(self):
+        w, h = self.get_width_height(physical=True)
+        key = w, h, self.figure.dpi
+        if self._lastKey != key:
+            self.renderer = _CachedRenderer(w, h, self.figure.dpi)
+            self._lastKey = key
+        return self.renderer
+
+
+_CACHED_TEXT = _text_cache_usable()
+
+
+def png_bytes(fig, dpi=DPI):
+    """The PNG file of `fig` at `dpi`: the pixels ``fig.savefig(format="png", dpi=dpi)`` writes
+    (with path.simplify_threshold 1.0), text drawn from this process's caches when matplotlib's
+    text path allows it (``_CachedRenderer``), encoded by ``encode_png``.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    dpi : float
+
+    Returns
+    -------
+    bytes
+    """
+    canvas = fig.canvas
+    if _CACHED_TEXT and not isinstance(canvas, _CachedCanvas):
+        canvas = _CachedCanvas(fig)          # becomes fig.canvas; pyplot's manager still closes fig
+    elif not isinstance(canvas, backend_agg.FigureCanvasAgg):
+        canvas = backend_agg.FigureCanvasAgg(fig)
+    # a 1 px simplification threshold (default 1/9 px) halves the drawing time of a chattering
+    # 2,000-sample step line whose samples are 3 to a pixel, at an error below one pixel
+    with plt.rc_context({"path.simplify_threshold": 1.0}):
+        old_dpi, saving = fig.dpi, canvas._is_saving
+        if dpi != old_dpi:
+            fig.dpi = dpi
+        canvas._is_saving = True             # as savefig: animated artists are drawn too
+        try:
+            canvas.draw()
+        finally:
+            canvas._is_saving = saving
+            if fig.dpi != old_dpi:
+                fig.dpi = old_dpi
+    return encode_png(np.asarray(canvas.buffer_rgba()), dpi)

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import os
 
-from ..core.io import atomic_savefig
+from ..core.io import atomic_write_bytes
 from ..laws.metrics import window_mask, wrap_angle
 from . import sliding as plots_sliding
-from .canvas import DPI, FIGSIZE, STYLES, grid, plt, png_size, reusable_figure, style
+from .canvas import DPI, FIGSIZE, STYLES, grid, plt, png_bytes, png_size, reusable_figure, style
 from .tables import figure_caption, figure_order  # noqa: F401  (captions are report text)
 from .sliding_runs import faster_name
 
@@ -250,11 +250,8 @@ def errors_figure(runs, title, window, reuse=False):
 
 def _save(fig, outdir, name):
     path = os.path.join(outdir, name)
-    # a 1 px simplification threshold (default 1/9 px) halves the drawing time of a chattering
-    # 2,000-sample step line whose samples are 3 to a pixel, at an error below one pixel;
-    # zlib level 1: a third of the default's encoding time for a few % larger files
-    with plt.rc_context({"path.simplify_threshold": 1.0}):
-        atomic_savefig(fig, path, dpi=DPI, pil_kwargs={"compress_level": 1})
+    # savefig's pixels, drawn with the text caches and encoded by canvas.png_bytes
+    atomic_write_bytes(path, png_bytes(fig, DPI))
     if not getattr(fig, "nwmr_reused", False):
         plt.close(fig)
     return path
