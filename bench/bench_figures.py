@@ -19,10 +19,18 @@ machine other work inflates wall time, so compare runs taken together. ``--backe
 (repeatable: python, native) alternates the backends too, each (tree, backend) pair in turn in
 every round; user + sys is the CPU time of the command and its children (the run workers and
 the figure process), which other load inflates far less than wall time.
+
+After the runs, ``--command`` compares every (tree, backend) pair's last output folder with the
+first pair's (and with ``--reference DIR``, a folder an earlier `paper` wrote): each PNG decoded
+to the same pixels, every other file byte for byte, once the numbers that are times are masked
+(wall times in metrics_extra.json and report.md) and the backend's own description is set
+aside. It prints one line per pair and exits 1 on any difference.
 """
 
 import argparse
+import json
 import os
+import re
 import resource
 import statistics
 import subprocess
@@ -44,8 +52,54 @@ def _one_command(tree, out, backend=None):
     return wall, after.ru_utime - before.ru_utime, after.ru_stime - before.ru_stime
 
 
-def bench_command(trees, n, out, backends=(None,)):
-    """Print per-run and best/median wall, user, sys of `paper` for each tree and backend."""
+_TIMES = re.compile(r"(wall time )[0-9.]+( s)|(\| ok \| )[0-9.]+( \|)$", re.M)
+
+
+def _timeless(name, data):
+    """A result file's bytes with the numbers that are times (and the backend's text) masked."""
+    if name == "metrics_extra.json":
+        def drop(o):
+            if isinstance(o, dict):
+                return {k: drop(v) for k, v in o.items()
+                        if "wall_time" not in k and k != "controller_backend"}
+            return [drop(v) for v in o] if isinstance(o, list) else o
+        return json.dumps(drop(json.loads(data)), sort_keys=True).encode()
+    if name == "report.md":
+        text = _TIMES.sub(lambda m: "".join(g for g in m.groups("") if not g[:1].isdigit()),
+                          data.decode())
+        return "\n".join(ln for ln in text.splitlines()
+                         if not ln.startswith("Controller backend:")).encode()
+    return data
+
+
+def compare_outputs(a, b):
+    """Differences between two `paper` output folders: file names, decoded PNG pixels, and
+    the other files' bytes with times masked (``_timeless``); [] when they are the same."""
+    import numpy as np
+    from PIL import Image
+
+    def files(d):
+        return sorted(f for f in os.listdir(d) if not f.startswith("."))
+    problems = []
+    if files(a) != files(b):
+        problems.append(f"file names differ: {sorted(set(files(a)) ^ set(files(b)))}")
+    for f in sorted(set(files(a)) & set(files(b))):
+        pa, pb = os.path.join(a, f), os.path.join(b, f)
+        if f.endswith(".png"):
+            with Image.open(pa) as ia, Image.open(pb) as ib:
+                same = ia.mode == ib.mode and np.array_equal(np.asarray(ia), np.asarray(ib))
+            if not same:
+                problems.append(f"{f}: pixels differ")
+        else:
+            with open(pa, "rb") as fa, open(pb, "rb") as fb:
+                if _timeless(f, fa.read()) != _timeless(f, fb.read()):
+                    problems.append(f"{f}: bytes differ")
+    return problems
+
+
+def bench_command(trees, n, out, backends=(None,), reference=None):
+    """Print per-run and best/median wall, user, sys of `paper` for each tree and backend,
+    then compare their outputs (``compare_outputs``); returns the number of differing pairs."""
     keys = [(t, b) for t in trees for b in backends]
     rows = {k: [] for k in keys}
     for i in range(n):
@@ -63,6 +117,17 @@ def bench_command(trees, n, out, backends=(None,)):
               f"s; user best {min(u):.2f} median {statistics.median(u):.2f} s; user+sys best "
               f"{min(cpu):.2f} median {statistics.median(cpu):.2f} s; {len(r)} runs, "
               f"{os.cpu_count()} CPUs")
+    dirs = [os.path.join(out, f"paper_{i}") for i in range(len(keys))]
+    first = reference or dirs[0]
+    bad = 0
+    for (t, b), d in zip(keys, dirs):
+        if d == first:
+            continue
+        problems = compare_outputs(first, d)
+        bad += bool(problems)
+        print(f"outputs of {t} [{b or 'default'}] against {first}: "
+              + ("; ".join(problems) if problems else "same pixels in every PNG, same files"))
+    return bad
 
 
 def bench_jobs(out, repeat):
@@ -107,6 +172,8 @@ def main(argv=None):
                     help="time the whole `paper` command N times instead")
     ap.add_argument("--tree", action="append", default=None,
                     help="source tree to run `paper` from (repeatable; default: this one)")
+    ap.add_argument("--reference", default=None, metavar="DIR",
+                    help="with --command: compare every output folder with this one as well")
     ap.add_argument("--backend", action="append", default=None, choices=("python", "native"),
                     help="--backend of `paper` (repeatable, alternating; default: its default)")
     args = ap.parse_args(argv)
@@ -114,8 +181,9 @@ def main(argv=None):
     os.makedirs(out, exist_ok=True)
     if args.command:
         here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        bench_command([os.path.abspath(t) for t in (args.tree or [here])], args.command, out,
-                      tuple(args.backend or [None]))
+        bad = bench_command([os.path.abspath(t) for t in (args.tree or [here])], args.command,
+                            out, tuple(args.backend or [None]), reference=args.reference)
+        return 1 if bad else 0
     else:
         bench_jobs(out, args.repeat)
     return 0

@@ -6,6 +6,7 @@ offers) and prints what it returned. A `UserError` becomes a one-line message an
 never a traceback.
 """
 
+import gc
 import os
 import signal
 import sys
@@ -448,6 +449,11 @@ def main(argv=None):
         return 1
     finally:
         sys.stdout = real_stdout
+        if _EARLY:
+            # the command ends here and the OS takes its memory back: the interpreter's last
+            # collection over what is left (matplotlib, the figures, the runs) cost `paper`
+            # about 0.2 s of CPU (bench/bench_figures.py --command, 2026-12-22)
+            gc.freeze()
 
 
 if __name__ == "__main__":
