@@ -5,6 +5,7 @@ import json
 import os
 import time
 
+import numpy as np
 import pytest
 
 from nwmr_cosim.cli import main
@@ -364,8 +365,9 @@ def test_a_run_that_raises_or_a_failing_meanwhile_drops_the_runs_not_started(mon
 
 def test_native_paper_runs_the_faster_period_runs_in_the_same_pool(monkeypatch):
     """`paper --backend native`: the sliding figures' faster-period runs go into the one
-    run_scenarios call (one pool) with the experiments' native runs, as Python runs (issue 29
-    item 4: run afterwards, one after another, they made native slower than Python)."""
+    run_scenarios call (one pool) with the experiments' native runs, native too (issue 29
+    item 4: run afterwards, one after another, as Python runs, they made native slower than
+    Python; native runs give the same sliding variables, see the test below)."""
     from nwmr_cosim.paper import study as paper
     from nwmr_cosim.paper.sliding_runs import faster_scenarios
     calls = []
@@ -381,7 +383,7 @@ def test_native_paper_runs_the_faster_period_runs_in_the_same_pool(monkeypatch):
     (got, kw), = calls
     assert got == scs and kw["backend"] == "native" and kw["meanwhile"] is not None
     assert [f.name for f in kw["extra"]] == [f.name for f in faster_scenarios(scs)]
-    assert kw["extra_backend"] == "python"
+    assert kw["extra_backend"] == "native"
 
 
 def test_run_scenarios_runs_each_job_with_its_own_backend(monkeypatch):
@@ -405,6 +407,32 @@ def test_run_scenarios_runs_each_job_with_its_own_backend(monkeypatch):
     assert seen[1:] == ([("offset", c, "native") for c in scs[0].controllers]
                         + [(fast[0].name, c, "python") for c in fast[0].controllers])
     assert set(res) == {"offset", fast[0].name}
+
+
+@pytest.mark.slow
+def test_native_faster_runs_give_the_sliding_figures_the_python_runs_numbers(tmp_path):
+    """What lets `paper --backend native` run the sliding figures' faster-period runs native:
+    their sliding variables and torques equal the Python runs' to the last bit, and the CSVs
+    the figure writes from them are the same bytes."""
+    from nwmr_cosim.paper import sliding as plots_sliding
+    from nwmr_cosim.paper import study as paper
+    from nwmr_cosim.paper.sliding_runs import faster_scenarios
+    (fast,) = faster_scenarios(paper.paper_scenarios()[:1])
+    got = {b: paper.run_scenarios([], extra=[fast], backend=b)[fast.name]
+           for b in ("python", "native")}
+    for c in fast.controllers:
+        py, nat = got["python"][c], got["native"][c]
+        assert py.ok and nat.ok and len(py.t) == round(fast.duration / fast.step) + 1
+        for k in ("s1", "s2"):
+            assert np.array_equal(py.diagnostics[k], nat.diagnostics[k]), (c, k)
+        for k in ("tau_R", "tau_L"):
+            assert np.array_equal(py.inputs[k], nat.inputs[k]), (c, k)
+    for b in got:
+        os.makedirs(tmp_path / b)
+        plots_sliding._write_sliding_csv(str(tmp_path / b), "offset", 0.002, got[b])
+    for c in fast.controllers:
+        name = f"offset_{c}_T0.002_sliding.csv"
+        assert (tmp_path / "python" / name).read_bytes() == (tmp_path / "native" / name).read_bytes()
 
 
 @pytest.mark.slow

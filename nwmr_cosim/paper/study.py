@@ -107,10 +107,12 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         Run after `scenarios`, in the same processes, for the figures (the sliding figures'
         faster-period runs); counted apart in the progress lines ("[+k/n]").
     extra_backend : {"python", "native"} or None
-        The backend of the `extra` runs (None: `backend`). The sliding figures show the Python
-        controllers' sliding variables, so `paper` runs them with "python" whatever `backend`,
-        in the same pool as the native runs (issue 29 item 4: one after another afterwards,
-        they made the native backend slower than the Python one).
+        The backend of the `extra` runs (None: `backend`). `paper` runs them with its own
+        backend, in the same pool as the experiments' runs (issue 29 item 4: one after another
+        afterwards, they made the native backend slower than the Python one); the built-in
+        controllers' native runs give the same sliding variables to the last bit, so the
+        figures and their CSVs are the same files either way (bench/bench_figures.py --command
+        compares them).
 
     Returns
     -------
@@ -216,7 +218,9 @@ def _take(counter, n):
 
 class _Dispenser:
     """Jobs handed out once each across forked processes: process p first takes the jobs of
-    its own group (the figure kinds given to it), then the common ones, then the others'."""
+    its own group (the figure kinds given to it), then the others' groups, then the common
+    ones (the CSVs): the short jobs come last, so the processes end within one short job of
+    each other instead of one figure."""
 
     def __init__(self, ctx, groups):
         self.groups = groups                          # per process, then the common group
@@ -224,7 +228,7 @@ class _Dispenser:
 
     def take(self, p):
         last = len(self.groups) - 1
-        for g in (p, last, *range(last)):
+        for g in (p, *range(last), last):
             i = _take(self.counters[g], len(self.groups[g]))
             if i is not None:
                 return self.groups[g][i]
@@ -382,8 +386,8 @@ def _progress(msg):
 
 
 def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backend):
-    """The run phase of `paper` / `run`: the scenarios' runs and, with figures and the Python
-    controllers, the sliding figures' faster-period runs (sliding_runs.faster_scenarios) in
+    """The run phase of `paper` / `run`: the scenarios' runs and, with figures, the sliding
+    figures' faster-period runs (sliding_runs.faster_scenarios, on the same backend) in
     the same pool, while this process imports matplotlib and builds the figures
     (plots.prewarm, as run_scenarios' `meanwhile`): the import then costs no wall time.
 
@@ -408,9 +412,9 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
     res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
                         workers=workers, progress=progress, backend=backend,
                         meanwhile=warm if plots else None, extra=fast,
-                        # the sliding figures show the Python controllers' sliding variables
-                        # at the faster period whatever the backend: same pool, Python runs
-                        extra_backend="python")
+                        # native runs of the built-in controllers are bit-identical to the
+                        # Python ones: the faster runs take the command's (faster) backend too
+                        extra_backend=backend)
     main = {sc.name: res[sc.name] for sc in scenarios}
     return main, {f.name: res[f.name] for f in fast}, last[0] - t0
 
