@@ -161,7 +161,78 @@ def bench_jobs(out, repeat):
     for name, c, w in rows:
         print(f"{name:34s} {c:8.3f} {w:8.3f}")
     print(f"{'sum':34s} {sum(r[1] for r in rows):8.3f} {sum(r[2] for r in rows):8.3f}")
+    bench_plain_vs_cached(plots, jobs, repeat)
+    bench_png(path)
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+
+
+def bench_plain_vs_cached(plots, jobs, repeat):
+    """CPU of the 9 figure jobs written as matplotlib writes them (its Agg canvas and text
+    path, savefig's Pillow encoder at compress_level 1) against canvas.png_bytes (text from
+    the caches, emptied before each pass, as in a fresh figure process), passes alternating."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from nwmr_cosim.paper import canvas
+
+    def plain(fig, outdir, name):
+        FigureCanvasAgg(fig)
+        with plots.plt.rc_context({"path.simplify_threshold": 1.0}):
+            fig.savefig(io.BytesIO(), format="png", dpi=plots.DPI, pil_kwargs={"compress_level": 1})
+        return name
+
+    def cached(fig, outdir, name):
+        canvas.png_bytes(fig, plots.DPI)
+        return name
+    real, cpu = plots._save, {"plain": [], "cached": []}
+    try:
+        for _ in range(max(1, repeat)):
+            for name, save in (("plain", plain), ("cached", cached)):
+                plots._save = save
+                for v in canvas.TEXT_CACHE.values():
+                    v.clear()
+                c0 = time.process_time()
+                for j in jobs:
+                    j()
+                cpu[name].append(time.process_time() - c0)
+    finally:
+        plots._save = real
+    p, c = min(cpu["plain"]), min(cpu["cached"])
+    print(f"9 figures, best of {len(cpu['plain'])} alternating passes: matplotlib's savefig "
+          f"{p:.3f} s cpu, canvas.png_bytes {c:.3f} s cpu: ratio {c / p:.2f}")
+
+
+def bench_png(path):
+    """Encoding time and size of one figure's pixels: Pillow (savefig's encoder, level 1)
+    against canvas.encode_png (rows unfiltered, zlib level 1); both decode to the same pixels."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    from nwmr_cosim.paper import canvas
+    with Image.open(path) as im:
+        rgba = np.asarray(im.convert("RGBA"))
+
+    def pil():
+        b = io.BytesIO()
+        Image.fromarray(rgba).save(b, format="png", compress_level=1)
+        return b.getvalue()
+
+    def ours():
+        return canvas.encode_png(rgba, 100)
+    best = {}
+    for _ in range(5):
+        for f in (pil, ours):
+            c0 = time.process_time()
+            data = f()
+            best[f] = min(best.get(f, (1e9,))[0], time.process_time() - c0), len(data)
+    with Image.open(io.BytesIO(ours())) as im:
+        assert np.array_equal(np.asarray(im), rgba)
+    (tp, sp), (to, so) = best[pil], best[ours]
+    print(f"PNG of {os.path.basename(path)} ({rgba.shape[1]} x {rgba.shape[0]}): Pillow level 1 "
+          f"{1e3 * tp:.1f} ms cpu, {sp} bytes; encode_png {1e3 * to:.1f} ms cpu, {so} bytes")
 
 
 def main(argv=None):

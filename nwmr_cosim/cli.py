@@ -450,9 +450,10 @@ def main(argv=None):
     finally:
         sys.stdout = real_stdout
         if _EARLY:
-            # the command ends here and the OS takes its memory back: the interpreter's last
-            # collection over what is left (matplotlib, the figures, the runs) cost `paper`
-            # about 0.2 s of CPU (bench/bench_figures.py --command, 2026-12-22)
+            # the command ends here and the OS takes its memory back: the interpreter's exit
+            # (its last collection and the freeing of what is left: matplotlib, the figures,
+            # the runs) cost a process holding the paper's figures about 0.35 s of CPU, and
+            # nothing once frozen (measured with and without, 2026-12-22, at a load of 10)
             gc.freeze()
 
 

@@ -97,7 +97,7 @@ def encode_png(rgba, dpi):
 
     Every row is stored unfiltered (filter type 0) and deflated at zlib level 1: Pillow picks a
     filter per row by trying all five, which on these figures (white, thin lines) costs twice
-    the deflate and gives a larger file (bench/bench_figures.py --png, 2026-12-22). The decoded
+    the deflate and gives a larger file (bench/bench_figures.py, 2026-12-22). The decoded
     pixels are the same whatever the filter (PNG's filters are lossless).
 
     Parameters
