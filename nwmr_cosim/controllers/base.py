@@ -26,7 +26,8 @@ import copy
 import math
 from typing import NamedTuple
 
-from ..core.errors import UserError, out_of_range
+from ..core import args
+from ..core.errors import UserError
 from ..core.ops import FLOAT, sat, sgn, sig
 
 __all__ = ["ControllerBase", "Range", "COMMON_RANGES", "check_param", "check_range",
@@ -93,17 +94,12 @@ def _in_range(f, lo, hi, lo_open, hi_open):
 
 
 def check_range(name, value, lo=None, hi=None, lo_open=True, hi_open=True):
-    """value as float if lo <(=) value <(=) hi, else UserError naming name and the range."""
-    allowed = _describe(lo, hi, lo_open, hi_open)
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}") from None
-    if isinstance(value, bool) or not _in_range(f, lo, hi, lo_open, hi_open):
-        if math.isnan(f):
-            raise out_of_range(name, math.nan, allowed)
-        raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}")
-    return f
+    """value as float if lo <(=) value <(=) hi, else UserError naming name and the range
+    (``core.args.number``; UserTypeError: not a number). The range is worded as the native
+    FMUs word the same range ("> 0 and <= 10")."""
+    return args.number(name, value, -math.inf if lo is None else lo, math.inf if hi is None else hi,
+                       lo_open and lo is not None, hi_open and hi is not None,
+                       allowed=_describe(lo, hi, lo_open, hi_open))
 
 
 def check_vector(name, value, n, lo=None, hi=None, lo_open=True, hi_open=True):

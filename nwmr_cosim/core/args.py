@@ -26,7 +26,7 @@ from pathlib import Path
 
 from .errors import UserError, UserTypeError, arg, interval_text, out_of_range  # noqa: F401 - arg: re-exported for the checks
 
-__all__ = ["real", "integer", "choice", "flag", "path", "text", "reals", "optional", "shown", "refuse", "is_real", "arg"]
+__all__ = ["real", "number", "integer", "choice", "flag", "path", "text", "reals", "optional", "shown", "refuse", "is_real", "arg"]
 
 
 def shown(value, limit=60):
@@ -52,16 +52,65 @@ def _is_real(v):
 
 def real(name, value, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False, unit="", key=None):
     """value as a finite float in the interval, else UserError (UserTypeError: not a number)."""
-    rng = interval_text(lo, hi, lo_open, hi_open) + (f" {unit}" if unit else "")
-    if not _is_real(value):
-        raise UserTypeError(f"{arg(name, key)} = {shown(value)} is not a number; allowed: {rng}")
+    return number(arg(name, key), value, lo, hi, lo_open, hi_open, unit=unit)
+
+
+def number(label, value, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False, unit="",
+           integer=False, allowed=None):
+    """The one check of a real (or, `integer`, an int) in an interval, named by `label` as
+    given: ``real`` names a Python parameter (``arg``), a scenario file its key
+    (``plant.m``, ``scenario.rules.num``), a controller its gain (``controllers.base``).
+
+    Parameters
+    ----------
+    label : str
+        What the message calls the value, spelled as the caller wrote it.
+    value
+        An int or float (not bool) or a numpy real scalar; integer: an int or numpy integer.
+    lo, hi : float
+        The bounds (infinite: none on that side); lo_open / hi_open exclude the bound itself.
+    unit : str
+        Appended to the range in the message.
+    integer : bool
+        Only integers, returned as int (an int beyond the double range is out of range).
+    allowed : str or None
+        The message's range text instead of ``interval_text`` (the controllers' gains keep
+        the wording of the FMUs that declare the same ranges).
+
+    Returns
+    -------
+    float or int
+
+    Raises
+    ------
+    UserTypeError
+        Not a number (not an integer); also a TypeError.
+    UserError
+        NaN, infinite or outside the interval.
+
+    Examples
+    --------
+    >>> number("plant.m", 4, 0.0, 100.0, lo_open=True)
+    4.0
+    >>> number("seed", 2.0, 0, 10, integer=True)
+    Traceback (most recent call last):
+    ...
+    nwmr_cosim.core.errors.UserTypeError: seed = 2.0 is not an integer; allowed: [0, 10]
+    """
+    rng = allowed or interval_text(lo, hi, lo_open, hi_open) + (f" {unit}" if unit else "")
+    if integer:
+        if isinstance(value, bool) or not (isinstance(value, int) or (
+                _is_real(value) and type(value).__module__ == "numpy" and value.dtype.kind in "iu")):
+            raise UserTypeError(f"{label} = {shown(value)} is not an integer; allowed: {rng}")
+    elif not _is_real(value):
+        raise UserTypeError(f"{label} = {shown(value)} is not a number; allowed: {rng}")
     try:
         f = float(value)
-    except OverflowError:
+    except OverflowError:          # an int beyond the double range (TOML integers are unbounded)
         f = math.inf
     if not math.isfinite(f) or f < lo or f > hi or (lo_open and f == lo) or (hi_open and f == hi):
-        raise out_of_range(arg(name, key), f if math.isnan(f) else value, rng)
-    return f
+        raise out_of_range(label, f if math.isnan(f) else value, rng)
+    return int(value) if integer else f
 
 
 def integer(name, value, lo, hi, note=""):

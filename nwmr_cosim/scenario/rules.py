@@ -24,7 +24,8 @@ from fmu_build.plant_variables import BY_NAME as _PLANT_VARS
 from fmu_build.plant_variables import RANGES as _PLANT_RANGES
 
 from .. import controllers
-from ..core.errors import UserError, interval_text, out_of_range
+from ..core import args
+from ..core.errors import UserError, out_of_range
 from ..core.io import TEMP_NAME_EXTRA
 from ..laws import trajectories as tr
 
@@ -40,18 +41,9 @@ PLANT_PARAMETERS = {
     for name, (lo, hi) in _PLANT_RANGES.items() if name not in SET_BY_TRAJECTORY}
 
 
-def _err(where, key, value, allowed):
-    return out_of_range(f"{where}{key}", value, allowed)
-
-
 def num(where, key, value, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and not isinstance(value, int)):
-        raise UserError(f"{where}{key} = {value!r} is not {'an integer' if integer else 'a number'}")
-    # an integer beyond the double range (TOML integers are unbounded in tomllib) is out of
-    # range, not an OverflowError from math.isfinite
-    if not _finite_real(value) or value < lo or value > hi or (lo_open and value == lo):
-        raise _err(where, key, value, interval_text(lo, hi, lo_open))
-    return int(value) if integer else float(value)
+    """A number of a scenario at TOML key `where` + `key` (``args.number``, named by the key)."""
+    return args.number(f"{where}{key}", value, lo, hi, lo_open, integer=integer)
 
 
 def _finite_real(value):
