@@ -23,7 +23,8 @@ import numpy as np
 from .core import args
 from .core.errors import UserError, UserTypeError
 from .core.frames import control_plot, require_pandas
-from .scenario.scenario import Scenario, scenario_argument
+from .scenario.scenario import Scenario
+from .scenario.files import scenario_argument
 from .sim import runner
 from .sim.master import RunResult
 from .sim.native_controllers import BACKENDS, check_backend

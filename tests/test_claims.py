@@ -85,7 +85,7 @@ def test_two_point_grid_equals_run(tmp_path):
     from nwmr_cosim.laws import paper_claims as report
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_scenario
     from nwmr_cosim.claims.map import run_claims
-    from nwmr_cosim.scenario.scenario import save_scenario
+    from nwmr_cosim.scenario.files import save_scenario
     grid = ClaimsGrid(periods=(0.005,), varrho=(0.2,), sensing=("exact", "encoder")).validate()
     outcome = run_claims(grid, tmp_path / "claims", workers=0, progress=False, figures=False)
     assert not outcome.lost and outcome.info["runs"] == 2 * 3 * 4

@@ -122,7 +122,7 @@ def test_the_band_dimension_gives_the_verdicts_of_run_with_the_band_in_the_scena
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_scenario
     from nwmr_cosim.claims.map import run_claims
     from nwmr_cosim.laws import paper_claims as report
-    from nwmr_cosim.scenario.scenario import save_scenario
+    from nwmr_cosim.scenario.files import save_scenario
     grid = ClaimsGrid(periods=(0.01,), varrho=(0.04,), sensing=("exact",), bands=(0.5, 2.0)).validate()
     outcome = run_claims(grid, tmp_path / "claims", workers=0, progress=False, figures=False)
     [pt] = outcome.document["points"]

@@ -32,7 +32,7 @@ from nwmr_cosim.sim.whole_run import run_native
 from nwmr_cosim.controllers import CONTROLLERS
 from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.fmi.instance import open_fmu
-from nwmr_cosim.scenario.scenario import load_scenario
+from nwmr_cosim.scenario.files import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 CTRLS = list(CONTROLLERS)

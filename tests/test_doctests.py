@@ -10,12 +10,13 @@ import pytest
 
 MODULES = ["nwmr_cosim.laws.trajectories", "nwmr_cosim.controllers", "nwmr_cosim.controllers.base",
            "nwmr_cosim.laws.tracking", "nwmr_cosim.laws.metrics", "nwmr_cosim.core.ops", "nwmr_cosim.export.codegen",
-           "nwmr_cosim.scenario.scenario", "nwmr_cosim.scenario.rules", "nwmr_cosim.fmi.plant", "nwmr_cosim.fmi.instance",
+           "nwmr_cosim.scenario.scenario", "nwmr_cosim.scenario.files", "nwmr_cosim.scenario.rules", "nwmr_cosim.fmi.plant", "nwmr_cosim.fmi.instance",
            "nwmr_cosim.sim.engine", "nwmr_cosim.sim.sensors", "nwmr_cosim.sim.master", "nwmr_cosim.analysis",
            "nwmr_cosim.core.sampling", "nwmr_cosim.core.io", "nwmr_cosim.paper.tables", "nwmr_cosim.laws.paper_claims",
            "nwmr_cosim.claims.verdicts",
            "nwmr_cosim.fmi.trampoline", "nwmr_cosim.api", "nwmr_cosim.core.frames",
-           "nwmr_cosim.analysis.loops", "nwmr_cosim.core.version", "nwmr_cosim"]
+           "nwmr_cosim.analysis.loops", "nwmr_cosim.core.version", "nwmr_cosim.core.args",
+           "nwmr_cosim.core.errors", "nwmr_cosim"]
 
 
 @pytest.mark.parametrize("name", MODULES)

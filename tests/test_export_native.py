@@ -25,7 +25,8 @@ from nwmr_cosim.cli import main
 from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.export.fmus import export_controller, export_disturbance, export_reference, validate
 from nwmr_cosim.fmi.instance import open_fmu
-from nwmr_cosim.scenario.scenario import builtin, disturbance_signals, load_scenario
+from nwmr_cosim.scenario.scenario import builtin, disturbance_signals
+from nwmr_cosim.scenario.files import load_scenario
 from nwmr_cosim.laws.trajectories import make_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]

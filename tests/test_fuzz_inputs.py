@@ -20,7 +20,8 @@ from hypothesis import strategies as st
 
 from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.montecarlo.config import SweepConfig, config_from_dict, load_config
-from nwmr_cosim.scenario.scenario import Scenario, load_scenario, scenario_from_dict
+from nwmr_cosim.scenario.scenario import Scenario
+from nwmr_cosim.scenario.files import load_scenario, scenario_from_dict
 
 FAST, SLOW = 25, 400
 

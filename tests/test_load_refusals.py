@@ -11,7 +11,7 @@ import pytest
 
 from nwmr_cosim.core.errors import UserError, interval_text
 from nwmr_cosim.montecarlo.config import config_from_dict
-from nwmr_cosim.scenario.scenario import scenario_from_dict
+from nwmr_cosim.scenario.files import scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 

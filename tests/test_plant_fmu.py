@@ -411,7 +411,8 @@ def test_scenario_ranges_are_the_table_ranges():
     refused at load time with that range; the bounds themselves load."""
     from fmu_build.plant_variables import BY_NAME, RANGES, range_text
     from nwmr_cosim.core.errors import UserError
-    from nwmr_cosim.scenario.scenario import PLANT_PARAMETERS, scenario_from_dict
+    from nwmr_cosim.scenario.scenario import PLANT_PARAMETERS
+    from nwmr_cosim.scenario.files import scenario_from_dict
     assert set(PLANT_PARAMETERS) == set(RANGES) - {"x0", "y0", "phi0"}
     for name, (kind, lo, hi, unit) in PLANT_PARAMETERS.items():
         assert (lo, hi) == RANGES[name] and unit == BY_NAME[name].unit

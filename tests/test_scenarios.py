@@ -7,9 +7,15 @@ import numpy as np
 import pytest
 
 from nwmr_cosim.core.errors import UserError
-from nwmr_cosim.scenario.scenario import (BUILTINS, Disturbance, SensorSpec, builtin, disturbance_signals,
-                                  load_scenario, save_scenario, scenario_from_dict,
-                                  scenario_to_dict, scenario_to_toml)
+from nwmr_cosim.scenario.scenario import (
+    BUILTINS,
+    Disturbance,
+    SensorSpec,
+    builtin,
+    disturbance_signals,
+    scenario_to_dict,
+)
+from nwmr_cosim.scenario.files import load_scenario, save_scenario, scenario_from_dict, scenario_to_toml
 
 FULL = """
 name = "custom"

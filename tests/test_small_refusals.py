@@ -18,7 +18,7 @@ import pytest
 from nwmr_cosim.cli import main
 from nwmr_cosim.core.errors import FMUError, UserError
 from nwmr_cosim.laws.trajectories import Circle
-from nwmr_cosim.scenario.scenario import load_scenario
+from nwmr_cosim.scenario.files import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -252,7 +252,7 @@ def test_disturbance_kinds_channels_and_the_first_step(tmp_path):
     separate channels. Each master equals delayed_loop with its coupling bit for bit; at t = 0
     they differ as their connections do: libcosim exchanges the disturbance's initial value,
     fmpy's connection starts at 0.0, so in fmpy's step 0 the plant gets no force."""
-    from nwmr_cosim.scenario.scenario import load_scenario
+    from nwmr_cosim.scenario.files import load_scenario
     f = tmp_path / "kinds.toml"
     f.write_text('name = "kinds"\nduration = 2.0\ncontrollers = ["CKC"]\n'
                  '[[disturbances]]\nkind = "constant"\nchannel = "F_d"\namplitude = 5.0\n'

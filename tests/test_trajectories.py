@@ -310,7 +310,7 @@ def test_the_waypoint_limit_keeps_a_spline_within_the_memory_of_the_longest_run(
 @pytest.mark.parametrize("where", ["constructor", pytest.param("scenario", marks=pytest.mark.slow)])
 def test_more_waypoints_than_the_limit_are_refused_at_load(where):
     from nwmr_cosim.laws.trajectories import MAX_WAYPOINTS
-    from nwmr_cosim.scenario.scenario import scenario_from_dict
+    from nwmr_cosim.scenario.files import scenario_from_dict
     pts = np.stack([0.001 * np.arange(MAX_WAYPOINTS + 1), np.zeros(MAX_WAYPOINTS + 1)], 1)
     with pytest.raises(UserError) as e:
         if where == "constructor":
@@ -337,7 +337,7 @@ def test_more_waypoints_than_the_limit_are_refused_at_load(where):
     ("spline", {"waypoints": [[0.0, 0.0], [1.0, 0.0]], "min_speed": 1e9}, "min_speed"),
 ])
 def test_a_trajectory_parameter_beyond_its_physical_range_is_refused(name, params, key):
-    from nwmr_cosim.scenario.scenario import scenario_from_dict
+    from nwmr_cosim.scenario.files import scenario_from_dict
     with pytest.raises(UserError) as e:
         scenario_from_dict({"trajectory": {"name": name, "params": params}})
     msg = str(e.value)

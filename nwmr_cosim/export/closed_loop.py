@@ -29,7 +29,8 @@ from ..core.errors import given
 from ..core.errors import EnvironmentFailure, UserError
 from ..fmi.plant import check_platforms
 from ..laws.trajectories import make_trajectory
-from ..scenario.scenario import CONTROLLER_NAMES, run_gains, scenario_argument
+from ..scenario.scenario import CONTROLLER_NAMES, run_gains
+from ..scenario.files import scenario_argument
 from . import codegen
 from .outfile import output_file, prepare_parent, write_failure
 from .interfaces import disturbance_config, reference_config

@@ -70,7 +70,7 @@ from ..controllers import make_controller
 from ..fmi.plant import bundled_fmu, check_platforms
 from ..fmi.ports import DISTURBANCES, PLANT_SIGNALS, REFERENCE_SIGNALS, TORQUES  # noqa: E402
 from ..laws.trajectories import make_trajectory
-from ..scenario.scenario import scenario_argument
+from ..scenario.files import scenario_argument
 from .fmus import (
     check_backend,
     controller_variables,

@@ -34,14 +34,8 @@ from ..core.errors import UserError
 from ..core.io import check_depth, read_toml
 from ..core.sampling import make_distribution, sample_rng
 from ..laws.metrics import METRICS
-from ..scenario.scenario import (
-    BUILTINS,
-    PLANT_PARAMETERS,
-    builtin,
-    load_scenario,
-    scenario_from_dict,
-    scenario_to_dict,
-)
+from ..scenario.scenario import BUILTINS, PLANT_PARAMETERS, builtin, scenario_to_dict
+from ..scenario.files import load_scenario, scenario_from_dict
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "parse_key", "draw_sample",
            "sample_scenario", "DEFAULT_HEADLINE", "jsonable"]

@@ -37,7 +37,7 @@ from ..core.io import ensure_output_dir
 from ..core.outputs import STAGING_DIR, staged_outputs
 from ..core.signals import pid_tempdir, raise_if_interrupted, remove_stale_tempdirs
 from ..laws.metrics import METRICS
-from ..scenario.scenario import scenario_from_dict
+from ..scenario.files import scenario_from_dict
 from ..sim import runner
 from ..sim.scoring import run_metrics
 from ..sim.native_controllers import default_backend, fall_back

@@ -22,7 +22,7 @@ from ..core.frames import use_file_backend
 from ..core.io import atomic_savefig, atomic_write_json, atomic_write_text, json_safe
 from ..core.signals import raise_if_interrupted
 from ..laws.metrics import METRIC_UNITS, METRICS, settling_block
-from ..scenario.scenario import scenario_from_dict
+from ..scenario.files import scenario_from_dict
 
 __all__ = ["summarize", "write_summary", "spearman"]
 

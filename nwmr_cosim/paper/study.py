@@ -25,7 +25,8 @@ from ..core.io import atomic_write_csv, ensure_output_dir
 from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import die_with_parent, sigterm_as_interrupt
 from ..laws.metrics import COMPONENTS
-from ..scenario.scenario import builtin, scenario_argument
+from ..scenario.scenario import builtin
+from ..scenario.files import scenario_argument
 from ..sim import runner
 from ..sim.scoring import build_metrics
 from ..sim.whole_run import prepare_all as prepare

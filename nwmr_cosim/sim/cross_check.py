@@ -51,7 +51,8 @@ from ..fmi.instance import open_fmu
 from ..fmi.plant import check_platforms
 from ..laws.trajectories import make_trajectory
 from ..scenario.rules import check_duration
-from ..scenario.scenario import CONTROLLER_NAMES, load_scenario
+from ..scenario.scenario import CONTROLLER_NAMES
+from ..scenario.files import load_scenario
 from . import runner
 
 __all__ = ["cross_check", "TOOL", "REL_TOL", "DURATION"]
