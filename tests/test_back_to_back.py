@@ -15,6 +15,9 @@ samples):
 Every FMU is built once per session into a private cache (NWMR_COSIM_CACHE).
 """
 
+import os
+import shutil
+
 import numpy as np
 import pytest
 
@@ -33,10 +36,14 @@ REL_METRICS = 1e-9   # closed-loop metrics (measured: 0.0)
 
 @pytest.fixture(scope="module")
 def native_cache(tmp_path_factory):
-    """A private cache for the native controller FMUs (the plant stays in the user's)."""
+    """A cache for the native controller FMUs private to this run (the plant stays in the
+    user's), shared by the xdist workers: the cache takes concurrent builds (each renamed into
+    place whole) and is keyed by the sources (tests/shared_builds.py)."""
+    from shared_builds import shared_root, tree_digest
+
     from nwmr_cosim.fmi.plant import bundled_fmu
     plant = {v: bundled_fmu(v) for v in (2, 3)}          # built where the suite builds it
-    d = tmp_path_factory.mktemp("native_cache")
+    d = shared_root(tmp_path_factory) / f"native-cache-{tree_digest()}"
     mp = pytest.MonkeyPatch()
     mp.setattr(fmi_plant, "native_cache_dir", lambda: d / "native")
     native_backend._BUILT.clear()
@@ -231,11 +238,18 @@ def test_unknown_backend_is_user_error():
 
 def test_cache_build_is_atomic_and_reused(native_cache, tmp_path, monkeypatch):
     """A second resolve reuses the file (no rebuild); no temporary file is left behind."""
-    d, _ = native_cache
-    p1 = native_backend.native_fmu("CSMDC", {}, 2)
-    mtime = p1.stat().st_mtime_ns
-    native_backend._BUILT.clear()                       # a fresh process: finds the file
-    p2 = native_backend.native_fmu("CSMDC", {}, 2)
+    # a cache of its own: the module's cache is shared with other workers, which may be
+    # building into it (their temporaries) while this test looks
+    d = tmp_path / "cache"
+    monkeypatch.setattr(fmi_plant, "native_cache_dir", lambda: d / "native")
+    native_backend._BUILT.clear()
+    try:
+        p1 = native_backend.native_fmu("CSMDC", {}, 2)
+        mtime = p1.stat().st_mtime_ns
+        native_backend._BUILT.clear()                       # a fresh process: finds the file
+        p2 = native_backend.native_fmu("CSMDC", {}, 2)
+    finally:
+        native_backend._BUILT.clear()
     assert p1 == p2 and p2.stat().st_mtime_ns == mtime
     assert p1.parent == d / "native"
     assert not [f for f in p1.parent.iterdir() if f.name.startswith(".")]
@@ -481,3 +495,18 @@ def test_an_fmi3_controller_that_asks_to_terminate_stops_on_both_paths(native_ca
         fc.step(0.01, 0, 0, 0, 0, 0, ref)
         with pytest.raises(FMUError, match="requested termination at t = 0.02"):
             fc.step(0.02, 0, 0, 0, 0, 0, ref)
+
+
+def test_a_plant_fmu_rewritten_at_the_same_path_is_loaded_again(tmp_path):
+    """The Master cache is keyed by the file, not only its path: a user who rebuilds their
+    plant FMU at the same path between two runs must get the new one."""
+    user = tmp_path / "plant.fmu"
+    shutil.copy(fmi_plant.bundled_fmu(2), user)
+    first = runner.master_for(user, 2)
+    assert runner.master_for(user, 2) is first          # unchanged file: the cached Master
+    fresh = tmp_path / "plant.fmu.new"
+    shutil.copy(fmi_plant.bundled_fmu(2), fresh)
+    os.replace(fresh, user)                              # a new file at the same path
+    second = runner.master_for(user, 2)
+    assert second is not first
+    runner.release_master()
