@@ -148,7 +148,8 @@ def _c_metrics(sc, res, win):
         return None                   # settling_time's own refusal, in Python
     idx = np.empty(n, dtype=np.int64)
     out = np.empty(18)
-    f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data)
+    if f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data):
+        return None                   # no memory for the C's scratch: numpy computes the row
     vals = out.tolist()
     if sc.rms_over != "window":
         vals[0], vals[3], vals[6] = vals[15:18]
@@ -172,7 +173,14 @@ def controller_metrics(sc, runs):
     """
     win = sc.metrics_window()
     rwin = sc.rms_window() if win is not None else None
-    return json_safe({c: _tracking_blocks(sc, res, win, rwin)[0] for c, res in runs.items()})
+    out = {}
+    for c, res in runs.items():
+        flat = _c_metrics(sc, res, win)         # the same values, in C (0.3 ms a run in numpy)
+        if flat is not None:
+            out[c] = {k: {m: flat[f"{k}_{m}"] for m in TRACK_KEYS} for k in COMPONENTS}
+        else:
+            out[c] = json_safe(_tracking_blocks(sc, res, win, rwin)[0])
+    return out
 
 
 def run_blocks(sc, res):
