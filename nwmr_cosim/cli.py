@@ -6,6 +6,7 @@ offers) and prints what it returned. A `UserError` becomes a one-line message an
 never a traceback.
 """
 
+import gc
 import os
 import signal
 import sys
@@ -448,6 +449,12 @@ def main(argv=None):
         return 1
     finally:
         sys.stdout = real_stdout
+        if _EARLY:
+            # the command ends here and the OS takes its memory back: the interpreter's exit
+            # (its last collection and the freeing of what is left: matplotlib, the figures,
+            # the runs) cost a process holding the paper's figures about 0.35 s of CPU, and
+            # nothing once frozen (measured with and without, 2026-12-22, at a load of 10)
+            gc.freeze()
 
 
 if __name__ == "__main__":
