@@ -38,7 +38,7 @@ from ..core.io import ensure_output_dir
 from ..core.outputs import STAGING_DIR, staged_outputs
 from ..core.signals import pid_tempdir, raise_if_interrupted, remove_stale_tempdirs
 from ..laws.metrics import METRICS
-from ..scenario.scenario import scenario_from_dict
+from ..scenario.files import scenario_from_dict
 from ..sim import runner
 from ..sim.native_controllers import default_backend, fall_back
 from ..sim.whole_run import adopt, built_paths
