@@ -22,7 +22,8 @@ path, L, ...), best of --repeat; `uptime` before and after.
               0.5 s native, where the last tasks' imbalance alone is several per cent
   scheduler   (--workers) the per-task cost of dask here: a LocalCluster of one worker runs
               --tasks empty tasks one after another (submit, run, result): s per task; the
-              efficiency model of docs/sweep.md from it
+              efficiency model of docs/sweep.md from it. And an idle cluster's CPU, dask's
+              defaults against the studies' settings (LOCAL_CLUSTER_CONFIG)
 
     python bench/bench_studies.py [--repeat 11] [--samples 40] [--workers] [--tasks 400] [--door-only]
 
@@ -133,6 +134,33 @@ def scheduler_cost(tasks):
     return serial, flight
 
 
+def _cpu_s():
+    import resource
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def idle_cost(seconds=3.0):
+    """CPU s per s of an idle one-worker LocalCluster, {"default" | "studies": (this process,
+    the worker)}: dask's defaults against montecarlo.cluster.LOCAL_CLUSTER_CONFIG (this process
+    hosts the scheduler and the nanny)."""
+    import dask
+    from dask.distributed import Client, LocalCluster
+    from nwmr_cosim.montecarlo.cluster import LOCAL_CLUSTER_CONFIG
+    out = {}
+    for name, cfg in (("default", {}), ("studies", LOCAL_CLUSTER_CONFIG)):
+        with dask.config.set(cfg), \
+                LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                             silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+            client.submit(int, 0, pure=False).result()
+            time.sleep(0.5)
+            w0, m0 = client.run(_cpu_s), time.process_time()
+            time.sleep(seconds)
+            w1, m1 = client.run(_cpu_s), time.process_time()
+            out[name] = ((m1 - m0) / seconds, sum(w1[k] - w0[k] for k in w1) / seconds)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=11)
@@ -193,6 +221,10 @@ def main(argv=None):
         serial, flight = scheduler_cost(args.tasks)
         print(f"dask per-task cost here ({args.tasks} empty tasks, one worker): {1e3 * serial:.2f} ms "
               f"one after another (submit -> result), {1e3 * flight:.2f} ms each with all in flight")
+        idle = idle_cost()
+        print("idle one-worker LocalCluster, CPU s per s (this process: scheduler + nanny; the worker): "
+              + "; ".join(f"{k} {m:.4f} + {w:.4f}" for k, (m, w) in idle.items())
+              + " (studies: montecarlo.cluster.LOCAL_CLUSTER_CONFIG)")
         for what in ("sweep", "claims"):
             for backend in ("native", "python"):
                 best = {1: 0.0, 2: 0.0}

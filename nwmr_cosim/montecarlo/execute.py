@@ -216,10 +216,10 @@ TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batc
 # the fsyncs under 1 % of the work (they were 2-5 % of a short sweep with 0.25 s batches)
 SEQUENTIAL_BATCH_SECONDS = 1.0
 # s of the scheduler's time per task with many in flight (bench/bench_studies.py --workers:
-# 5.3 ms on this 2-core machine under load 4.7, 2026-12-21): one scheduler serves W workers,
+# 3.48 ms on this 2-core machine, quiet, 2026-12-22 02:01): one scheduler serves W workers,
 # so a task of tau s keeps it busy a fraction W x SCHEDULER_TASK_S / tau; tasks aim at twice
 # that, so that it is at most half busy (docs/sweep.md, "Tasks, batches and efficiency")
-SCHEDULER_TASK_S = 0.0053
+SCHEDULER_TASK_S = 0.0035
 
 
 class BatchSizer:
