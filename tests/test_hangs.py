@@ -34,11 +34,13 @@ import logging, sys, threading, time
 from pathlib import Path
 from nwmr_cosim.sim import runner
 
-real = runner.run_one
-def slow(*a, **k):
-    time.sleep(0.3)
-    return real(*a, **k)
-runner.run_one = slow
+def slowed(real):
+    def slow(*a, **k):
+        time.sleep(0.3)
+        return real(*a, **k)
+    return slow
+runner.run_one = slowed(runner.run_one)            # a claims run
+runner.run_one_row = slowed(runner.run_one_row)    # a sweep's run
 
 def leave_after_first_record(cluster, kind, out):
     f = out / ("results.csv" if kind == "sweep" else "runs.jsonl")

@@ -194,20 +194,20 @@ def test_an_os_error_during_a_run_is_not_a_result(config_path, tmp_path, monkeyp
     """review r1: an OSError in the middle of a run (too many open files, the worker's temp
     folder full) is the machine's failure: it was recorded as the run's "failed" row, which
     --resume never retries."""
-    real, calls = runner.run_one, []
+    real, calls = runner.run_one_row, []      # what a sweep calls for each run
 
     def flaky(*a, **k):
         calls.append(1)
         if len(calls) == 3:
             raise OSError(24, "Too many open files")
         return real(*a, **k)
-    monkeypatch.setattr(runner, "run_one", flaky)
+    monkeypatch.setattr(runner, "run_one_row", flaky)
     out = tmp_path / "o"
     _one_line_error(capsys, ["sweep", str(config_path), "-o", str(out), "--workers", "0"], 1,
                     "Too many open files")
     rows, _ = read_results(out / "results.csv")
     assert len(rows) == 2 and all(r["status"] == "ok" for r in rows)
-    monkeypatch.setattr(runner, "run_one", real)
+    monkeypatch.setattr(runner, "run_one_row", real)
     assert main(["sweep", str(config_path), "-o", str(out), "--workers", "0", "--resume"]) == 0
     assert _key(read_results(out / "results.csv")[0]) == _key(reference)
 
