@@ -34,8 +34,9 @@ def _children_cpu():
     return r.ru_utime + r.ru_stime
 
 
-def run(which, extra, top):
-    """Run one subset; print its figures; return (wall, cpu, passed)."""
+def run(which, extra, top, save=None):
+    """Run one subset; print its figures (and write its per-phase rows, JSON lines, to
+    `save`); return (wall, cpu, passed)."""
     with tempfile.TemporaryDirectory(prefix="nwmr-bench-suite-") as d:
         env = dict(os.environ, SUITE_PROFILE_DIR=d,
                    PYTHONPATH=os.pathsep.join([str(ROOT / "bench"), str(ROOT), os.environ.get("PYTHONPATH", "")]))
@@ -46,6 +47,8 @@ def run(which, extra, top):
         wall, cpu = time.monotonic() - t0, _children_cpu() - c0
         last = (res.stdout.strip().splitlines() or ["(no output)"])[-1]
         rows = [json.loads(line) for f in Path(d).glob("*.jsonl") for line in f.open()]
+    if save:
+        Path(save).write_text("".join(json.dumps(r) + "\n" for r in rows))
     setup = sum(r["cpu"] for r in rows if r["phase"] != "call")
     in_tests = sum(r["cpu"] for r in rows)
     print(f"{which}: {wall:.0f} s wall (target {TARGETS[which]:.0f} s: ratio "
@@ -72,13 +75,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=sorted(TARGETS))
     ap.add_argument("--top", type=int, default=15)
+    ap.add_argument("--save", metavar="PREFIX", help="write each subset's rows to PREFIX-<subset>.jsonl")
     ap.add_argument("pytest_args", nargs="*", help="more pytest arguments (after --)")
     a = ap.parse_args(argv)
     print(time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "bench/bench_suite.py,", os.cpu_count(), "cores")
     print("load average before:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     ok = True
     for which in ([a.only] if a.only else ["fast", "full"]):
-        ok &= run(which, a.pytest_args, a.top)[2]
+        ok &= run(which, a.pytest_args, a.top, a.save and f"{a.save}-{which}.jsonl")[2]
     print("load average after:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     return 0 if ok else 1
 

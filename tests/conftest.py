@@ -279,3 +279,17 @@ def exported(tmp_path_factory):
     from exported import export_all
     from shared_builds import shared
     return shared(tmp_path_factory, "exported", export_all)
+
+
+@pytest.fixture(scope="session")
+def offset_container_fmus(tmp_path_factory):
+    """{2: path, 3: path}: the offset experiment's closed loop with AFNTSMDC as fmpy container
+    FMUs (``export_fmpy_container``), FMI 2 and 3, written once per run and shared by the xdist
+    workers (tests/shared_builds.py; read-only)."""
+    from shared_builds import shared
+
+    def build(d):
+        from nwmr_cosim.export.container import export_fmpy_container
+        return {v: export_fmpy_container("offset", d / f"offset-fmi{v}.fmu", "AFNTSMDC", fmi_version=v)
+                for v in (2, 3)}
+    return shared(tmp_path_factory, "offset_containers", build)

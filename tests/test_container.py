@@ -38,10 +38,9 @@ def offset():
 
 
 @pytest.fixture(scope="module")
-def containers(tmp_path_factory):
-    d = tmp_path_factory.mktemp("container")
-    return {v: export_container("offset", d / f"offset-fmi{v}.fmu", "AFNTSMDC", fmi_version=v)
-            for v in (2, 3)}
+def containers(offset_container_fmus):
+    """{version: the offset container FMU} (conftest: built once per run, read-only)."""
+    return offset_container_fmus
 
 
 @pytest.fixture(scope="module")

@@ -253,15 +253,12 @@ def runner(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def offset_containers(tmp_path_factory):
+def offset_containers(tmp_path_factory, offset_container_fmus):
+    """{version: (the offset container FMU (conftest, read-only), its extracted folder)}."""
     import fmpy
-    from nwmr_cosim.export.container import export_fmpy_container as export_container
     d = tmp_path_factory.mktemp("native_container")
-    out = {}
-    for v in (2, 3):
-        f = export_container("offset", d / f"offset{v}.fmu", "AFNTSMDC", fmi_version=v)
-        out[v] = (f, Path(fmpy.extract(str(f), unzipdir=str(d / f"offset{v}"))))
-    return out
+    return {v: (f, Path(fmpy.extract(str(f), unzipdir=str(d / f"offset{v}"))))
+            for v, f in offset_container_fmus.items()}
 
 
 def _no_python(path):

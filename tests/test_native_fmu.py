@@ -30,15 +30,22 @@ status = PlantInstance.status      # the FMI status of an fmpy call (conftest)
 
 @pytest.fixture(scope="module")
 def native_fmus(tmp_path_factory):
-    """{(name, version): (fmu path, unzip dir, ModelDescription)} for both models, FMI 2 and 3."""
-    from fmpy import extract, read_model_description
-    d = tmp_path_factory.mktemp("native")
+    """{(name, version): (fmu path, unzip dir, ModelDescription)} for both models, FMI 2 and 3:
+    built once per run and shared by the xdist workers and tests/test_native_c_host.py
+    (tests/shared_builds.py; read-only)."""
+    from fmpy import read_model_description
+    from shared_builds import shared
+    built = shared(tmp_path_factory, "native_models", _build_native_fmus)
+    return {k: (path, u, read_model_description(u)) for k, (path, u) in built.items()}
+
+
+def _build_native_fmus(d):
+    from fmpy import extract
     out = {}
     for name, make in (("integrator", M.integrator), ("sine", M.sine)):
         for v in (2, 3):
             path = build_native_fmu(make(), d / f"{name}-fmi{v}.fmu", fmi_version=v)
-            u = extract(str(path), unzipdir=str(d / f"{name}{v}"))
-            out[name, v] = (path, u, read_model_description(u))
+            out[name, v] = (path, extract(str(path), unzipdir=str(d / f"{name}{v}")))
     return out
 
 

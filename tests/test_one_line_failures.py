@@ -150,7 +150,9 @@ def full_disk(tmp_path):
         subprocess.run(["umount", "-l", str(d)], capture_output=True)
 
 
-@pytest.mark.parametrize("args", [["build-fmu", "-o", "{d}/fmus"], ["analyze", "-o", "{d}/an"],
+@pytest.mark.parametrize("args", [["build-fmu", "-o", "{d}/fmus"],
+                                  # the whole analysis runs before its first write (about 15 s)
+                                  pytest.param(["analyze", "-o", "{d}/an"], marks=pytest.mark.slow),
                                   ["export-controller", "CKC", "--backend", "native",
                                    "-o", "{d}/CKC.fmu"]])
 def test_a_full_disk_is_one_line_exit_1(tmp_path, full_disk, args):
