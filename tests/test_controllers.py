@@ -15,7 +15,7 @@ import pytest
 from nwmr_cosim.laws import tracking as tk
 from nwmr_cosim.controllers import (AFNTSMDC, CKC, CONTROLLERS, CSMDC, RSMKC, PIVelocityLoop,
                                     make_controller)
-from nwmr_cosim.core.errors import UserError
+from nwmr_cosim.core.errors import UserError, UserTypeError
 from nwmr_cosim.laws.trajectories import Circle, FigureEight, RefSample
 
 M0, I0, R, B = 4.5, 0.56, 0.042, 0.186
@@ -609,7 +609,9 @@ def test_bad_parameters_raise_usererror_naming_param_and_range(name, param, valu
         make_controller(name, **{param: value})
     msg = str(exc.value)
     assert msg.startswith(f"{param} = ") and ("is out of range; allowed:" in msg or (
-        "nan is not allowed (NaN is not a number); allowed:" in msg and math.isnan(value)))
+        "nan is not allowed (NaN is not a number); allowed:" in msg and math.isnan(value)) or (
+        # a value of the wrong type (a string where numbers belong): UserTypeError, also a TypeError
+        isinstance(exc.value, UserTypeError) and " not 2 numbers; allowed:" in msg))
     assert fragment in msg
 
 

@@ -27,7 +27,7 @@ import math
 from typing import NamedTuple
 
 from ..core import args
-from ..core.errors import UserError
+from ..core.errors import UserError, UserTypeError
 from ..core.ops import FLOAT, sat, sgn, sig
 
 __all__ = ["ControllerBase", "Range", "COMMON_RANGES", "check_param", "check_range",
@@ -103,27 +103,30 @@ def check_range(name, value, lo=None, hi=None, lo_open=True, hi_open=True):
 
 
 def check_vector(name, value, n, lo=None, hi=None, lo_open=True, hi_open=True):
-    """Tuple of n floats (a scalar is broadcast), each in the range, else UserError.
+    """Tuple of n floats (a scalar is broadcast), each in the range, else UserError
+    (UserTypeError: not numbers).
 
     Used for the diagonal matrices of the paper (alpha = diag(7, 7) is given as (7, 7)).
     """
     allowed = f"{n} values, each {_describe(lo, hi, lo_open, hi_open)}"
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
+    if args.is_real(value):
         vals = (value,) * n
+    elif isinstance(value, (str, bytes, dict, set)) or not hasattr(value, "__iter__"):
+        raise UserTypeError(f"{name} = {_fmt(value)} is not {n} numbers; allowed: {allowed}")
     else:
-        try:
-            vals = tuple(value)
-        except TypeError:
-            raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}") from None
+        vals = tuple(value)
     if len(vals) != n:
         raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}")
     out = []
     for v in vals:
+        if not args.is_real(v):
+            raise UserTypeError(f"{name} = {_fmt(value)} holds {args.shown(v, 30)}, not a number; "
+                                f"allowed: {allowed}")
         try:
             f = float(v)
-        except (TypeError, ValueError):
-            raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}") from None
-        if isinstance(v, bool) or not _in_range(f, lo, hi, lo_open, hi_open):
+        except OverflowError:      # an int beyond the double range
+            f = math.inf
+        if not _in_range(f, lo, hi, lo_open, hi_open):
             raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}")
         out.append(f)
     return tuple(out)

@@ -25,7 +25,7 @@ from fmu_build.plant_variables import RANGES as _PLANT_RANGES
 
 from .. import controllers
 from ..core import args
-from ..core.errors import UserError, out_of_range
+from ..core.errors import UserError, UserTypeError, out_of_range
 from ..core.io import TEMP_NAME_EXTRA
 from ..laws import trajectories as tr
 
@@ -120,7 +120,7 @@ def check_duration(value, step=None, key="duration"):
     """
     shown = f"{key} = {value!r}" if key else repr(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise UserError(f"{shown} is not a number (s)")
+        raise UserTypeError(f"{shown} is not a number (s)")
     lo = step if step is not None else 0.0
     if not _finite_real(value) or value > MAX_DURATION or value < lo or value <= 0.0:
         low = f"[{step:g}" if step is not None else "(0"
