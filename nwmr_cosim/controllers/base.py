@@ -26,7 +26,8 @@ import copy
 import math
 from typing import NamedTuple
 
-from ..core.errors import UserError, out_of_range
+from ..core import args
+from ..core.errors import UserError, UserTypeError
 from ..core.ops import FLOAT, sat, sgn, sig
 
 __all__ = ["ControllerBase", "Range", "COMMON_RANGES", "check_param", "check_range",
@@ -93,41 +94,39 @@ def _in_range(f, lo, hi, lo_open, hi_open):
 
 
 def check_range(name, value, lo=None, hi=None, lo_open=True, hi_open=True):
-    """value as float if lo <(=) value <(=) hi, else UserError naming name and the range."""
-    allowed = _describe(lo, hi, lo_open, hi_open)
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}") from None
-    if isinstance(value, bool) or not _in_range(f, lo, hi, lo_open, hi_open):
-        if math.isnan(f):
-            raise out_of_range(name, math.nan, allowed)
-        raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}")
-    return f
+    """value as float if lo <(=) value <(=) hi, else UserError naming name and the range
+    (``core.args.number``; UserTypeError: not a number). The range is worded as the native
+    FMUs word the same range ("> 0 and <= 10")."""
+    return args.number(name, value, -math.inf if lo is None else lo, math.inf if hi is None else hi,
+                       lo_open and lo is not None, hi_open and hi is not None,
+                       allowed=_describe(lo, hi, lo_open, hi_open))
 
 
 def check_vector(name, value, n, lo=None, hi=None, lo_open=True, hi_open=True):
-    """Tuple of n floats (a scalar is broadcast), each in the range, else UserError.
+    """Tuple of n floats (a scalar is broadcast), each in the range, else UserError
+    (UserTypeError: not numbers).
 
     Used for the diagonal matrices of the paper (alpha = diag(7, 7) is given as (7, 7)).
     """
     allowed = f"{n} values, each {_describe(lo, hi, lo_open, hi_open)}"
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
+    if args.is_real(value):
         vals = (value,) * n
+    elif isinstance(value, (str, bytes, dict, set)) or not hasattr(value, "__iter__"):
+        raise UserTypeError(f"{name} = {_fmt(value)} is not {n} numbers; allowed: {allowed}")
     else:
-        try:
-            vals = tuple(value)
-        except TypeError:
-            raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}") from None
+        vals = tuple(value)
     if len(vals) != n:
         raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}")
     out = []
     for v in vals:
+        if not args.is_real(v):
+            raise UserTypeError(f"{name} = {_fmt(value)} holds {args.shown(v, 30)}, not a number; "
+                                f"allowed: {allowed}")
         try:
             f = float(v)
-        except (TypeError, ValueError):
-            raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}") from None
-        if isinstance(v, bool) or not _in_range(f, lo, hi, lo_open, hi_open):
+        except OverflowError:      # an int beyond the double range
+            f = math.inf
+        if not _in_range(f, lo, hi, lo_open, hi_open):
             raise UserError(f"{name} = {_fmt(value)} is out of range; allowed: {allowed}")
         out.append(f)
     return tuple(out)

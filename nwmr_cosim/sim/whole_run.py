@@ -20,6 +20,8 @@ import ctypes
 import os
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -31,12 +33,15 @@ from ..export import codegen
 from ..export.closed_loop import loop_model, loop_values, source_values, supports
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.log import format_message
+from ..laws.metrics import tracking_errors
 from ..scenario.scenario import run_gains
 from . import native_controllers
 from .master import OUTPUTS, STIFF_HINT, assemble_result, state_blew_up
+from .scoring import run_metrics
 from .sensors import SensorModel
 
-__all__ = ["supports", "prepare", "prepare_all", "run_native", "release_all", "LAST_CALL"]
+__all__ = ["supports", "prepare", "prepare_all", "run_native", "run_native_row", "RunView", "release_all", "built_paths", "adopt",
+           "LAST_CALL"]
 
 _LOCK = threading.RLock()
 _BUILT = {}           # (structure key, fmi_version) -> Path
@@ -145,6 +150,51 @@ def prepare(sc, ctrl_name, fmi_version=2):
     return _fmu_for(sc, ctrl_name, fmi_version) if supports(sc) else None
 
 
+def built_paths(runs, fmi_version=2):
+    """{structure key: path (str)} of the whole-run FMUs of `runs` (built or found here, as
+    ``prepare``), for ``adopt`` in the local workers of this machine: the keys ``_fmu_for``
+    computes by tracing each controller with CasADi.
+
+    Parameters
+    ----------
+    runs : iterable of (Scenario, str)
+        (validated scenario, controller); those ``supports`` refuses are left out.
+    fmi_version : int
+
+    Returns
+    -------
+    dict
+    """
+    out = {}
+    for sc, c in runs:
+        if supports(sc):
+            skey = (_structure(sc, c), int(fmi_version))
+            if skey not in out:
+                out[skey] = str(_fmu_for(sc, c, fmi_version))
+    return out
+
+
+def adopt(paths):
+    """Take another process's ``built_paths`` of this machine and open each FMU's instance: a
+    local worker then runs its first run of each structure without tracing the controller
+    again and without loading the FMU (~50 ms of CasADi and ~20 ms of loading a structure,
+    paid in each worker's first task otherwise; issue 29). A path that is not a file is left
+    out: its structure is traced and built as before.
+
+    Parameters
+    ----------
+    paths : dict
+        {structure key: path}.
+    """
+    for k, p in paths.items():
+        path = Path(p)
+        if not path.is_file():
+            continue
+        with _LOCK:
+            _BUILT.setdefault(k, path)
+        _loop(_BUILT[k])
+
+
 def _loop(path):
     with _LOCK:
         if _LOOPS["pid"] != os.getpid():      # inherited over fork: not ours to use or free
@@ -169,24 +219,9 @@ def _ptr(a):
     return None if a is None else a.ctypes.data
 
 
-def run_native(sc, ctrl_name, fmi_version=2):
-    """One run of scenario sc with controller ctrl_name, all of it in one C call.
-
-    Parameters
-    ----------
-    sc : Scenario
-        validated; ``supports(sc)`` must hold.
-    ctrl_name : str
-    fmi_version : int
-        2 or 3 (of the closed-loop FMU).
-
-    Returns
-    -------
-    master.RunResult
-        bit-identical to ``Master.run`` with the native controller FMU (runner.run_one with
-        backend "native" before issue 19): outputs, torques, reference, errors, measurements
-        and diagnostics; status "failed" with fail_time and reason as the master's.
-    """
+def _call(sc, ctrl_name, fmi_version):
+    """One whole run in one C call: the recorder arrays as C wrote them and the outcome,
+    (T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, diagnostic names)."""
     path = _fmu_for(sc, ctrl_name, fmi_version)
     N, h = sc.n_steps, float(sc.step)
     values = loop_values(sc)
@@ -245,18 +280,73 @@ def run_native(sc, ctrl_name, fmi_version=2):
                 if n_done <= 0 and state_blew_up(reason):
                     reason += STIFF_HINT
         wall = time.perf_counter() - wall0
+    return T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, lp.diag_names
+
+
+def run_native(sc, ctrl_name, fmi_version=2):
+    """One run of scenario sc with controller ctrl_name, all of it in one C call.
+
+    Parameters
+    ----------
+    sc : Scenario
+        validated; ``supports(sc)`` must hold.
+    ctrl_name : str
+    fmi_version : int
+        2 or 3 (of the closed-loop FMU).
+
+    Returns
+    -------
+    master.RunResult
+        bit-identical to ``Master.run`` with the native controller FMU (runner.run_one with
+        backend "native" before issue 19): outputs, torques, reference, errors, measurements
+        and diagnostics; status "failed" with fail_time and reason as the master's.
+    """
+    T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, diag_names = _call(sc, ctrl_name, fmi_version)
     diag = {}
     if rows > 0:            # the result's columns are views of D: the rows after the last
         m = n_done + 1      # command hold it (assemble_result's rule for diagnostics)
         if m > rows:
             D[:, rows:m] = D[:, rows - 1:rows]
-        diag = {k: D[2 + i, :m] for i, k in enumerate(lp.diag_names)}
+        diag = {k: D[2 + i, :m] for i, k in enumerate(diag_names)}
     cols = {"x_r": REF[0], "y_r": REF[1], "phi_r": REF[2], "v_r": REF[3], "omega_r": REF[4]}
     return assemble_result(ctrl_name, "failed" if reason is not None else "ok", T, Y.T, U.T, n_done,
                            OUTPUTS, cols, diag, None if M is None else M.T, fail_time, reason,
-                           wall, N, int(fmi_version), diag_columns=True)
+                           wall, sc.n_steps, int(fmi_version), diag_columns=True)
 
 
+_IX, _IY, _IPHI = (OUTPUTS.index(k) for k in ("x", "y", "phi"))
+
+
+def run_native_row(sc, ctrl_name, fmi_version=2):
+    """``run_native`` for what a sweep row keeps: the outcome and the flat metrics, without
+    building the RunResult (its columns, diagnostics and measurements: ~0.3 ms of a 6 ms run,
+    issue 29). The metrics are ``scoring.run_metrics`` of ``run_native``'s result, bit for bit
+    (the same arrays: the run's rows, the last command held as ``assemble_result`` holds it,
+    the errors (14) of ``laws.metrics.tracking_errors``; tests/test_closed_loop_fmu.py).
+
+    Returns
+    -------
+    (status, fail_time, fail_reason, wall_time, metrics)
+        metrics: {metric in METRICS: value or None} (``scoring.run_metrics``).
+    """
+    T, Y, U, _, REF, _, n_done, _, fail_time, reason, wall, _ = _call(sc, ctrl_name, fmi_version)
+    m = n_done + 1
+    status = "failed" if reason is not None else "ok"
+    if m >= 2:
+        U[:2, m - 1] = U[:2, m - 2]      # the last row holds the last command (assemble_result)
+    xe, ye, pe = tracking_errors(Y[_IX, :m], Y[_IY, :m], Y[_IPHI, :m], REF[0, :m], REF[1, :m], REF[2, :m])
+    res = RunView(status == "ok", T[:m], {"x_e": xe, "y_e": ye, "phi_e": pe},
+                  {"tau_R": U[0, :m], "tau_L": U[1, :m]})
+    return status, fail_time, reason, wall, run_metrics(sc, ctrl_name, res)
+
+
+@dataclass(frozen=True, slots=True)
+class RunView:
+    """What ``scoring.run_metrics`` reads of a RunResult (ok, t, errors, inputs)."""
+    ok: bool
+    t: np.ndarray
+    errors: dict
+    inputs: dict
 
 
 def prepare_all(scenarios, fmi_version=2):
