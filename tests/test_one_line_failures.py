@@ -95,6 +95,7 @@ def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
 
 # ---- item 13: standard streams ------------------------------------------------------------
 
+@pytest.mark.slow       # a whole CLI sweep with its summary figure: about 3 s of CPU
 def test_sweep_with_stderr_closed_runs_to_the_end(tmp_path):
     """`nwmr-cosim sweep ... 2>&-`: Python starts with sys.stderr None."""
     cfg = tmp_path / "sweep.toml"
@@ -109,6 +110,7 @@ def test_sweep_with_stderr_closed_runs_to_the_end(tmp_path):
     assert (tmp_path / "o" / "summary.json").exists()
 
 
+@pytest.mark.slow       # a whole CLI sweep with its summary figure: about 3 s of CPU
 def test_sweep_into_a_closed_pipe_is_one_line(tmp_path):
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(SWEEP.format(n=2, d=0.2))
