@@ -193,6 +193,21 @@ def test_example_of_the_paper_gets_the_paper_values():
     assert not paper_values_apply(Scenario(name="offset", plant={"dm": 1.0}).validate())
 
 
+
+def test_a_settling_band_alone_leaves_every_experiment_comparable_with_the_paper():
+    """paper_values_apply's docstring: the settling bands may differ (they change a settling
+    time, not the run). It held for disturbance only: offset and load have no other metrics
+    entry, and the emptied table differed from the built-in's none."""
+    import dataclasses
+    from nwmr_cosim.scenario.scenario import builtin, paper_values_apply
+    for name in ("offset", "load", "disturbance"):
+        sc = builtin(name).validate()
+        banded = dataclasses.replace(sc, settling_band={"x_e": 0.05}).validate()
+        assert paper_values_apply(banded), name
+        # the plant changed as well: not the paper's experiment any more
+        assert not paper_values_apply(dataclasses.replace(banded, plant={**sc.plant, "dm": 1.0}).validate()), name
+
+
 # ---- issue 12: names, kinds of parameters, one duration rule, metrics window ---------------
 
 def test_name_limit_leaves_room_for_every_result_file(tmp_path):

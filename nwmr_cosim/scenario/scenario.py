@@ -572,6 +572,8 @@ def _compared_part(sc):
     d.pop("controllers", None)
     d.pop("description", None)
     d.get("metrics", {}).pop("settling_band", None)
+    if not d.get("metrics"):         # a band was its only entry: as a built-in that has none
+        d.pop("metrics", None)
     return d
 
 
