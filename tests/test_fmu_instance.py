@@ -345,6 +345,25 @@ def test_instance_state_roundtrip_and_typed_parameters(version):
             inst.set_values({"nope": 1.0})
 
 
+@pytest.mark.parametrize("version", [2, 3])
+def test_set_values_plans_are_reused_with_new_values(version):
+    """set_values remembers how it sets a sequence of names (issue 29); a later call with the
+    same names and other values, or the names in another order, sets those values; a bad
+    integer set through a plan is still refused by name."""
+    from nwmr_cosim.fmi.plant import bundled_fmu
+    with fmu_instance.open_fmu(bundled_fmu(version), "cs", "plant") as inst:
+        vr = [inst.vr("x0"), inst.vr("v0")]
+        for values in ({"x0": 0.1, "v0": 0.2, "n_substeps": 2}, {"x0": 0.3, "v0": 0.4, "n_substeps": 3},
+                       {"n_substeps": 1, "v0": 0.5, "x0": 0.6}):
+            inst.reset()
+            inst.initialize(0.0, None, values)          # set_values, then initialisation
+            assert inst.get_real(vr) == [values["x0"], values["v0"]]
+        assert len(inst._plans) == 2                # noqa: SLF001 - the memo this test is about
+        inst.reset()
+        with pytest.raises(FMUError, match="n_substeps = 0 is out of range"):
+            inst.initialize(0.0, None, {"x0": 0.3, "v0": 0.4, "n_substeps": 0})
+
+
 def test_raw_status_check_names_call_time_and_log():
     from nwmr_cosim.fmi.plant import bundled_fmu
     with fmu_instance.open_fmu(bundled_fmu(2), "cs", "plant") as inst:

@@ -320,14 +320,17 @@ class FMUInstance:
         vals = list(values.values())
         if reals:
             self.call("set parameters", self.set_real, real_vrs, [vals[i] for i in reals])
-        for typ, i, var in others:
+        for typ, items in others:
+            # one call per variable: the FMU refuses the first bad one by name, and a refused
+            # call leaves it in its error state (a call for the whole group could not say which)
             setter = self._setter(typ)
-            val = int(vals[i]) if typ != "Boolean" else bool(vals[i])
-            self.call(f"set parameter {var.name}", setter, [var.valueReference], [val])
+            conv = bool if typ == "Boolean" else int
+            for i, var in items:
+                self.call(f"set parameter {var.name}", setter, [var.valueReference], [conv(vals[i])])
 
     def _plan(self, names):
-        """(positions of the reals, their value references, [(type, position, variable)] of the
-        rest) of a sequence of variable names, remembered: a run sets the same ~60 names as the
+        """(positions of the reals, their value references, [(type, [(position, variable)])] of
+        the rest) of a sequence of variable names, remembered: a run sets the same ~60 names as the
         run before it, and sorting them costs more than setting them (issue 29)."""
         reals, groups = [], {}
         for i, name in enumerate(names):
@@ -335,11 +338,10 @@ class FMUInstance:
             if var is None:
                 raise UserError(f"variable {name!r} is not in the FMU '{os.path.basename(self.path)}'")
             if var.type in _INTEGER_TYPES or var.type == "Boolean":
-                groups.setdefault(var.type, []).append((var.type, i, var))    # by type, as they come
+                groups.setdefault(var.type, []).append((i, var))    # by type, as they come
             else:
                 reals.append(i)
-        plan = (reals, [self.vars[names[i]].valueReference for i in reals],
-                [item for items in groups.values() for item in items])
+        plan = (reals, [self.vars[names[i]].valueReference for i in reals], list(groups.items()))
         if len(self._plans) >= 16:
             self._plans.clear()
         self._plans[names] = plan

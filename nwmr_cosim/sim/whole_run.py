@@ -82,16 +82,17 @@ def _source_part(sc):
     return _memo(_SRC_MEMO, key, lambda: source_values(sc))
 
 
-def _structure(sc, ctrl_name):
-    """What the whole-run FMU of (sc, ctrl_name) is built from, as a hashable key."""
-    choices, _ = _controller_part(sc, ctrl_name)
+def _structure(sc, ctrl_name, part=None):
+    """What the whole-run FMU of (sc, ctrl_name) is built from, as a hashable key (part: the
+    ``_controller_part`` of (sc, ctrl_name), if the caller has it)."""
+    choices, _ = part or _controller_part(sc, ctrl_name)
     return (ctrl_name, choices, sc.trajectory,
             tuple((d.kind, d.channel) for d in sc.disturbances))
 
 
-def _fmu_for(sc, ctrl_name, fmi_version):
+def _fmu_for(sc, ctrl_name, fmi_version, part=None):
     """The cached whole-run FMU file of the structure of (sc, ctrl_name) (built on a miss)."""
-    skey = (_structure(sc, ctrl_name), int(fmi_version))
+    skey = (_structure(sc, ctrl_name, part), int(fmi_version))
     with _LOCK:
         path = _BUILT.get(skey)
         if path is not None and path.is_file():
@@ -187,10 +188,11 @@ def run_native(sc, ctrl_name, fmi_version=2):
         backend "native" before issue 19): outputs, torques, reference, errors, measurements
         and diagnostics; status "failed" with fail_time and reason as the master's.
     """
-    path = _fmu_for(sc, ctrl_name, fmi_version)
+    part = _controller_part(sc, ctrl_name)
+    path = _fmu_for(sc, ctrl_name, fmi_version, part)
     N, h = sc.n_steps, float(sc.step)
     values = loop_values(sc)
-    values.update(_controller_part(sc, ctrl_name)[1])
+    values.update(part[1])
     values.update(_source_part(sc))
     with _LOCK:
         lp = _loop(path)
