@@ -34,8 +34,8 @@ from ..sim.native_controllers import check_backend, describe
 from . import tables
 from .sliding_runs import faster_scenarios
 
-__all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "write_outputs",
-           "write_paper", "write_run"]
+__all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "run_csv_path",
+           "write_outputs", "write_paper", "write_run"]
 
 PAPER_EXPERIMENTS = ("offset", "load", "disturbance")
 
@@ -67,18 +67,44 @@ def _worker_init(fmu, fmi_version, names, parent=None):
     runner.master_for(fmu, fmi_version, names)
 
 
+def run_csv_path(outdir, scenario, controller):
+    """Path of a run's CSV in an output folder.
+
+    Parameters
+    ----------
+    outdir : str or Path
+    scenario, controller : str
+        The names of the run.
+
+    Returns
+    -------
+    str
+        ``<outdir>/<scenario>_<controller>.csv``.
+    """
+    return os.path.join(outdir, f"{scenario}_{controller}.csv")
+
+
+def _run_job(master, job):
+    """One job (scenario, controller, backend, CSV folder or None): its run and, with a folder,
+    its CSV, written by the process that ran it as soon as the run ends."""
+    sc, c, backend, csv_dir = job
+    res = run_one(master, sc, c, backend)
+    if csv_dir is not None:
+        atomic_write_csv(run_csv_path(csv_dir, sc.name, c), *res.columns())
+    return res
+
+
 def _worker_run(job):
-    sc, ctrl_name, backend = job
     with runner.MASTER_LOCK:
         m = runner.master_for(*_WORKER_KEY)
-        return sc.name, ctrl_name, run_one(m, sc, ctrl_name, backend)
+        return job[0].name, job[1], _run_job(m, job)
 
 
 _WORKER_KEY = (None, 2, None)
 
 
 def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
-                  backend="python", meanwhile=None, extra=(), extra_backend=None):
+                  backend="python", meanwhile=None, extra=(), extra_backend=None, csv_dir=None):
     """Run every (scenario, controller) on this process's Master (runner.master_for) or on
     `workers` forked processes, each with its own.
 
@@ -114,6 +140,11 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         controllers' native runs give the same sliding variables to the last bit, so the
         figures and their CSVs are the same files either way (bench/bench_figures.py --command
         compares them).
+    csv_dir : str or None
+        A folder into which each run of `scenarios` (not `extra`) writes its CSV
+        (``run_csv_path``) in the process that ran it, as soon as it ends: the writing shares
+        the run phase's cores (with the native backend the worker was otherwise idle while this
+        process imported matplotlib) instead of the figures'. None: no CSV.
 
     Returns
     -------
@@ -121,8 +152,8 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         {scenario name: {controller: RunResult}} of `scenarios` and `extra`
     """
     extra_backend = extra_backend or backend
-    main = [(sc, c, backend) for sc in scenarios for c in sc.controllers]
-    jobs = main + [(sc, c, extra_backend) for sc in extra for c in sc.controllers]
+    main = [(sc, c, backend, csv_dir) for sc in scenarios for c in sc.controllers]
+    jobs = main + [(sc, c, extra_backend, None) for sc in extra for c in sc.controllers]
     total = len(jobs)
     results = {sc.name: {} for sc in (*scenarios, *extra)}
     t_start = time.perf_counter()
@@ -143,15 +174,16 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
 
     # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
     master = runner.master_for(fmu, fmi_version, names)
-    native = [sc for sc, _, b in jobs if b == "native"]
+    native = [sc for sc, _, b, _ in jobs if b == "native"]
     if native:                       # built before any fork, so workers never race to build
         prepare(list({id(sc): sc for sc in native}.values()), master.fmi_version)
     workers = max(1, min(int(workers or 1), total))
     forked = "fork" in mp.get_all_start_methods()
     if workers == 1 and (meanwhile is None or not forked):
         with runner.MASTER_LOCK:
-            for sc, c, b in jobs:
-                res = run_one(master, sc, c, b)
+            for job in jobs:
+                sc, c = job[:2]
+                res = _run_job(master, job)
                 results[sc.name][c] = res
                 report(sc.name, c, res)
         if meanwhile is not None:
@@ -187,10 +219,10 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                     for k in range(len(jobs) - 1, -1, -1):
                         if not futures[k].cancel():
                             break
-                        sc, c, b = jobs[k]
+                        sc, c = jobs[k][:2]
                         with runner.MASTER_LOCK:
                             m = runner.master_for(fmu, fmi_version, names)
-                            here[k] = run_one(m, sc, c, b)
+                            here[k] = _run_job(m, jobs[k])
                         report(sc.name, c, here[k])
                 finally:
                     sys.setswitchinterval(interval)
@@ -339,12 +371,14 @@ def _parallel(jobs, workers, kinds=None):
 
 
 def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=None, workers=None,
-                  faster=None):
+                  faster=None, csvs_written=False):
     """metrics.json, metrics_extra.json, one CSV per run, PNG figures and report.md.
 
     CSVs and figures are written by `workers` forked processes (default: min(2, CPUs)).
     `faster`: the sliding figures' faster-period runs if already made ({name: {controller:
     RunResult}}, see plots.figure_jobs); `results` holds the experiments' runs only.
+    `csvs_written`: the runs' CSVs are in `outdir` already (``run_scenarios(csv_dir=outdir)``)
+    and are only listed.
     """
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
@@ -355,12 +389,14 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
                                    fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
     n_fig = len(jobs)
-    for sc in scenarios:
-        for c, res in results[sc.name].items():
-            path = os.path.join(outdir, f"{sc.name}_{c}.csv")
-            jobs.append(lambda res=res, path=path: atomic_write_csv(path, *res.columns()))
+    csvs = [(run_csv_path(outdir, sc.name, c), res) for sc in scenarios
+            for c, res in results[sc.name].items()]
+    if not csvs_written:
+        jobs += [lambda res=res, path=path: atomic_write_csv(path, *res.columns())
+                 for path, res in csvs]
     done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs])
-    figs, files = done[:n_fig], done[n_fig:]
+    figs = done[:n_fig]
+    files = done[n_fig:] if not csvs_written else [str(path) for path, _ in csvs]
     if plots:      # the data of the sliding figures' faster-period runs
         from .sliding import written_sliding_csvs  # matplotlib: only with figures
         files += written_sliding_csvs(outdir, scenarios)
@@ -386,17 +422,19 @@ def _progress(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
-def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backend):
+def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backend, csv_dir=None):
     """The run phase of `paper` / `run`: the scenarios' runs and, with figures, the sliding
     figures' faster-period runs (sliding_runs.faster_scenarios, on the same backend) in
     the same pool, while this process imports matplotlib and builds the figures
     (plots.prewarm, as run_scenarios' `meanwhile`): the import then costs no wall time.
 
+    With `csv_dir`, each run's CSV is written there as the run ends (run_scenarios' csv_dir).
+
     Returns
     -------
     (dict, dict, float)
         {scenario: {controller: RunResult}} of `scenarios`, the same of the faster runs, and
-        the wall time (s) from the start to the end of the last run.
+        the wall time (s) from the start to the end of the last run (and its CSV).
     """
     fast = faster_scenarios(scenarios) if plots else []
     t0 = time.perf_counter()
@@ -415,13 +453,13 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
                         meanwhile=warm if plots else None, extra=fast,
                         # native runs of the built-in controllers are bit-identical to the
                         # Python ones: the faster runs take the command's (faster) backend too
-                        extra_backend=backend)
+                        extra_backend=backend, csv_dir=csv_dir)
     main = {sc.name: res[sc.name] for sc in scenarios}
     return main, {f.name: res[f.name] for f in fast}, last[0] - t0
 
 
 def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version, t_sim,
-            backend="python", faster=None, stage=None):
+            backend="python", faster=None, stage=None, csvs_written=False):
     """Write the outputs into `stage` (the staging folder of outdir; None: outdir itself)."""
     fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
     fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
@@ -430,8 +468,8 @@ def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version
     t0 = time.perf_counter()
     try:
         files, metrics, extra = write_outputs(str(stage or outdir), scenarios, results, paper_mode,
-                                              plots=plots,
-                                              fmu_info=fmu_info, faster=faster)
+                                              plots=plots, fmu_info=fmu_info, faster=faster,
+                                              csvs_written=csvs_written)
     except OSError as exc:
         # the set is written into the staging folder first: outdir keeps the previous set whole
         name = getattr(exc, "filename", None)
@@ -448,14 +486,15 @@ def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version
 
 
 def _run_into(outdir, command, run, finish):
-    """Lock outdir, run (-> (results, faster runs, simulation wall time)), write the outputs
+    """Lock outdir, run (run(stage) -> (results, faster runs, simulation wall time); the runs'
+    CSVs may go into the staging folder `stage` as they end), write the outputs
     into its staging folder (finish(results, faster, t_sim, stage)), then switch outdir to
     them: the previous run's set (only files its manifest lists) is replaced whole, and an
     interruption at any point leaves one complete set (core.outputs.staged_outputs)."""
     with sigterm_as_interrupt(), output_lock(outdir, command):
         try:
             with staged_outputs(outdir, command) as stage:
-                rc, files = finish(*run(), stage.path)
+                rc, files = finish(*run(stage.path), stage.path)
                 stage.commit(files)
         except OSError as exc:
             raise EnvironmentFailure(f"'{outdir}' cannot be written ({exc.strerror or exc})") from None
@@ -534,10 +573,11 @@ def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, work
     outdir = ensure_output_dir(output)
     return _run_into(
         outdir, "paper",
-        lambda: _runs(scenarios, True, plots, fmi_version, fmu, None, workers, backend),
+        lambda stage: _runs(scenarios, True, plots, fmi_version, fmu, None, workers, backend,
+                            csv_dir=stage),
         lambda results, faster, t_sim, stage: _finish(str(outdir), scenarios, results, True, plots,
                                                       fmu, fmi_version, t_sim, backend, faster,
-                                                      stage))
+                                                      stage, csvs_written=True))
 
 
 def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None, workers=1,
@@ -592,7 +632,8 @@ def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None
     outdir = ensure_output_dir(output)
     return _run_into(
         outdir, "run",
-        lambda: _runs([sc], False, plots, fmi_version, fmu, sc.fmu_names or None, workers, backend),
+        lambda stage: _runs([sc], False, plots, fmi_version, fmu, sc.fmu_names or None, workers,
+                            backend, csv_dir=stage),
         lambda results, faster, t_sim, stage: _finish(str(outdir), [sc], results, False, plots,
                                                       fmu, fmi_version, t_sim, backend, faster,
-                                                      stage))
+                                                      stage, csvs_written=True))
