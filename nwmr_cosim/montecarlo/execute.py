@@ -29,6 +29,7 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from types import SimpleNamespace
 
 from ..core import args
 from ..core.errors import EnvironmentFailure, FMUError, NativeBuildError, UserError, UserTypeError
@@ -39,11 +40,12 @@ from ..core.signals import pid_tempdir, raise_if_interrupted, remove_stale_tempd
 from ..laws.metrics import METRICS
 from ..scenario.files import scenario_from_dict
 from ..sim import runner
-from ..sim.scoring import run_metrics
 from ..sim.native_controllers import default_backend, fall_back
+from ..sim.whole_run import adopt, built_paths
 from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
+    LOCAL_CLUSTER_CONFIG,
     cancel_quietly,
     client_lost,
     close_cluster,
@@ -52,6 +54,7 @@ from .cluster import (
     mute_dask_logs,
     scheduler_loss_is_failure,
     probe_scheduler,
+    run_on_workers,
     script_kept_from_workers,
     sigint_ignored,
     study_options,
@@ -128,6 +131,7 @@ def run_sample(cfg, i, skip=()):
         raise runner.environment_failure(exc, "importing") from None
     except Exception as exc:  # noqa: BLE001 - recorded, never aborts the sweep
         sc, why = None, f"invalid sample: {type(exc).__name__}: {exc}"
+    backend = getattr(cfg, "backend", "python")
     for c in todo:
         row = {"controller": c, "status": "failed", "fail_time": None, "reason": "", "wall_time": None}
         row.update({m: None for m in METRICS})
@@ -139,14 +143,14 @@ def run_sample(cfg, i, skip=()):
         with runner.MASTER_LOCK:
             master = plant_master(cfg)
             try:
-                res = runner.run_one(master, sc, c, getattr(cfg, "backend", "python"))
+                status, fail_time, reason, _, metrics = runner.run_one_row(master, sc, c, backend)
                 runner.count_run()
-                if res.ok:
-                    row.update(run_metrics(sc, c, res))
+                if status == "ok":
+                    row.update(metrics)
                     row["status"] = "ok"
                 else:
-                    row["fail_time"] = res.fail_time
-                    row["reason"] = _one_line(res.fail_reason or "failed")
+                    row["fail_time"] = fail_time
+                    row["reason"] = _one_line(reason or "failed")
             except NativeBuildError as exc:    # this machine cannot build the controller FMU
                 raise runner.environment_failure(exc, f"building a controller FMU for sample {i}") \
                     from None
@@ -160,6 +164,34 @@ def run_sample(cfg, i, skip=()):
         rows.append(row)
     st = runner.process_stats()
     return {"sample": int(i), "values": draws, "rows": rows, "pid": st["pid"], "loads": st["loads"]}
+
+
+def warm_worker(fmu, fmi_version, fmu_names, built, *tasks):
+    """A local worker's start (``DaskDriver``'s `warm`): the task functions `tasks` arrived, so
+    their modules are imported; this machine's whole-run FMU paths are taken
+    (``whole_run.adopt``: no controller traced again); the plant FMU is opened. A failure is
+    left to the first task, which reports it as an environment failure.
+
+    Parameters
+    ----------
+    fmu, fmi_version, fmu_names
+        The plant (``plant_master``'s).
+    built : dict
+        ``whole_run.built_paths()`` of the main process.
+    *tasks : callable
+        The functions the tasks will call.
+    """
+    adopt(built)
+    try:
+        plant_master(SimpleNamespace(fmu=fmu, fmi_version=fmi_version, fmu_names=fmu_names))
+    except EnvironmentFailure:
+        pass
+
+
+def warm_for(fmu, fmi_version, fmu_names, runs, *tasks):
+    """DaskDriver's `warm` for a study on the plant `fmu` whose tasks call `tasks`; runs:
+    (scenario, controller) of each structure of its whole runs (``whole_run.built_paths``)."""
+    return (fmu, fmi_version, fmu_names, built_paths(runs, fmi_version), *tasks)
 
 
 def run_batch(cfg, items):
@@ -179,6 +211,10 @@ def run_batch(cfg, items):
 # each worker must still get several tasks so none waits at the end.
 TASK_SECONDS = 0.25        # s of runs a task aims at, at least
 TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batches are sized
+# In this process a batch costs only its fsync (0.5-6 ms on this machine, shared disk) and
+# is what a crash of the machine may lose (a kill loses nothing written): 1 s of runs keeps
+# the fsyncs under 1 % of the work (they were 2-5 % of a short sweep with 0.25 s batches)
+SEQUENTIAL_BATCH_SECONDS = 1.0
 # s of the scheduler's time per task with many in flight (bench/bench_studies.py --workers:
 # 5.3 ms on this 2-core machine under load 4.7, 2026-12-21): one scheduler serves W workers,
 # so a task of tau s keeps it busy a fraction W x SCHEDULER_TASK_S / tau; tasks aim at twice
@@ -320,7 +356,7 @@ class _Sequential:
     def batches(self, todo):
         """Lists of results, one per batch (the store is synced once per batch)."""
         tag = digest(identity(self.cfg.fmu or None))
-        sizer = BatchSizer(self.n_todo, 1)
+        sizer = BatchSizer(self.n_todo, 1, target_s=SEQUENTIAL_BATCH_SECONDS, per_worker=0)
         it = iter(todo)
         while True:
             items = _take(it, sizer.next() or 1)
@@ -342,7 +378,7 @@ class DaskDriver:
     """A dask.distributed client: a LocalCluster of processes, or an existing scheduler."""
 
     def __init__(self, cfg, workers=None, scheduler=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT,
-                 security=None, what="sweep"):
+                 security=None, what="sweep", warm=None):
         from dask.distributed import Client, LocalCluster
         self.cfg = cfg
         self.cluster = self.main_hidden = self.scratch = None
@@ -362,7 +398,8 @@ class DaskDriver:
             try:
                 import dask
                 # the scheduler's and nannies' scratch too (dask.config's temporary-directory)
-                with sigint_ignored(), dask.config.set({"temporary-directory": self.scratch}):
+                with sigint_ignored(), dask.config.set({"temporary-directory": self.scratch,
+                                                        **LOCAL_CLUSTER_CONFIG}):
                     # workers inherit SIG_IGN: Ctrl-C stops the sweep, not each worker
                     self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
                                                 host="127.0.0.1",   # never beyond loopback (issue 23)
@@ -376,6 +413,11 @@ class DaskDriver:
                 raise
             self.client = Client(self.cluster)
             self.description = f"dask LocalCluster, {k} worker processes"
+            # each worker imports the task's modules and opens the plant while the cluster
+            # starts, all at once: paid once per call and reported with the start-up, not by
+            # each worker's first task (~0.9 s of CPU a worker, issue 29)
+            if warm is not None:
+                run_on_workers(self.client, warm_worker, *warm, timeout=self.timeout)
             self.start_s = time.perf_counter() - t_start   # paid once per call, reported
         self.nworkers = sum(self.client.nthreads().values()) or 1
 
@@ -618,6 +660,18 @@ def run_sweep(cfg, outdir, workers=None, scheduler=None, resume=False, progress=
                           figures, connect_timeout, security)
 
 
+def _structures(cfg):
+    """(base scenario, controller) of the sweep's whole runs: a drawn value changes numbers,
+    never a run's structure (its FMU), so the base's stand for every sample's."""
+    if getattr(cfg, "backend", "python") != "native" or cfg.fmu:
+        return []
+    try:
+        sc = scenario_from_dict(cfg.base)
+    except UserError:
+        return []                     # every sample says so in its row
+    return [(sc, c) for c in cfg.controllers]
+
+
 def _todo(cfg, done, stop_after):
     """The samples still to run, lazily: (iterator of (i, controllers already recorded), their
     number). Memory does not grow with cfg.samples (up to 1e8; a list of them took ~110 bytes
@@ -674,7 +728,9 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             else:
                 driver = DaskDriver(cfg, workers=min(workers or (os.cpu_count() or 1), n_todo)
                                if scheduler is None else None, scheduler=scheduler,
-                               connect_timeout=connect_timeout, security=security)
+                               connect_timeout=connect_timeout, security=security,
+                               warm=warm_for(cfg.fmu, cfg.fmi_version, cfg.fmu_names or None,
+                                             _structures(cfg), checked_call, run_batch))
             bar.t0 = t0 = time.perf_counter()      # throughput without the cluster start-up
             if progress:
                 started = f" (started in {driver.start_s:.1f} s)" if driver.start_s else ""
