@@ -95,6 +95,7 @@ def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
 
 # ---- item 13: standard streams ------------------------------------------------------------
 
+@pytest.mark.slow       # a whole CLI sweep with its summary figure: about 3 s of CPU
 def test_sweep_with_stderr_closed_runs_to_the_end(tmp_path):
     """`nwmr-cosim sweep ... 2>&-`: Python starts with sys.stderr None."""
     cfg = tmp_path / "sweep.toml"
@@ -109,6 +110,7 @@ def test_sweep_with_stderr_closed_runs_to_the_end(tmp_path):
     assert (tmp_path / "o" / "summary.json").exists()
 
 
+@pytest.mark.slow       # a whole CLI sweep with its summary figure: about 3 s of CPU
 def test_sweep_into_a_closed_pipe_is_one_line(tmp_path):
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(SWEEP.format(n=2, d=0.2))
@@ -150,7 +152,9 @@ def full_disk(tmp_path):
         subprocess.run(["umount", "-l", str(d)], capture_output=True)
 
 
-@pytest.mark.parametrize("args", [["build-fmu", "-o", "{d}/fmus"], ["analyze", "-o", "{d}/an"],
+@pytest.mark.parametrize("args", [["build-fmu", "-o", "{d}/fmus"],
+                                  # the whole analysis runs before its first write (about 15 s)
+                                  pytest.param(["analyze", "-o", "{d}/an"], marks=pytest.mark.slow),
                                   ["export-controller", "CKC", "--backend", "native",
                                    "-o", "{d}/CKC.fmu"]])
 def test_a_full_disk_is_one_line_exit_1(tmp_path, full_disk, args):
