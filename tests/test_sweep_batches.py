@@ -140,3 +140,27 @@ def test_tasks_grow_with_the_cluster_so_the_scheduler_keeps_up():
     assert 256 * execute.SCHEDULER_TASK_S / big.target_s <= 0.5
     big.observe(1, 0.02)                         # 20 ms a sample -> a task of target_s / 0.02
     assert big.next() == int(big.target_s / 0.02)
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_while_the_workers_warm_up_leaves_nothing_behind(config_path, monkeypatch):
+    """The workers' warm-up is part of the LocalCluster's start (issue 29): a Ctrl-C there
+    closes the cluster, its worker processes and its scratch folder before it propagates."""
+    import multiprocessing
+    cfg = load_config(config_path)
+    seen = {}
+
+    def interrupted(client, *a, **k):
+        seen["workers"] = [p.pid for p in multiprocessing.active_children()]
+        raise KeyboardInterrupt
+    monkeypatch.setattr(execute, "run_on_workers", interrupted)
+    before = {p.pid for p in multiprocessing.active_children()}
+    with pytest.raises(KeyboardInterrupt):
+        execute.DaskDriver(cfg, workers=1, warm=execute.warm_for(None, 2, None, [], execute.run_batch))
+    started = set(seen["workers"]) - before
+    assert started                                  # the warm-up ran with a worker up
+    alive = {p.pid for p in multiprocessing.active_children()} & started
+    assert not alive
+    import tempfile
+    assert not [d for d in os.listdir(tempfile.gettempdir())
+                if d.startswith(f"{execute.SCRATCH_PREFIX}{os.getpid()}-")]

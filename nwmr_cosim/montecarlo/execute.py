@@ -411,13 +411,18 @@ class DaskDriver:
                 self.main_hidden.__exit__(None, None, None)
                 shutil.rmtree(self.scratch, ignore_errors=True)
                 raise
-            self.client = Client(self.cluster)
+            self.client = None
+            try:
+                self.client = Client(self.cluster)
+                # each worker imports the task's modules and opens the plant while the cluster
+                # starts, all at once: paid once per call and reported with the start-up, not
+                # by each worker's first task (~0.9 s of CPU a worker, issue 29)
+                if warm is not None:
+                    run_on_workers(self.client, warm_worker, *warm, timeout=self.timeout)
+            except BaseException:        # a Ctrl-C while the workers warm up: nothing left behind
+                self.close()
+                raise
             self.description = f"dask LocalCluster, {k} worker processes"
-            # each worker imports the task's modules and opens the plant while the cluster
-            # starts, all at once: paid once per call and reported with the start-up, not by
-            # each worker's first task (~0.9 s of CPU a worker, issue 29)
-            if warm is not None:
-                run_on_workers(self.client, warm_worker, *warm, timeout=self.timeout)
             self.start_s = time.perf_counter() - t_start   # paid once per call, reported
         self.nworkers = sum(self.client.nthreads().values()) or 1
 
