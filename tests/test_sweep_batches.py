@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from nwmr_cosim.montecarlo import execute
-from nwmr_cosim.montecarlo.execute import BatchSizer
+from nwmr_cosim.montecarlo import batches
+from nwmr_cosim.montecarlo.batches import BatchSizer
 from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,9 +58,9 @@ def config_path(tmp_path):
 
 def _sweep(cfg, out, monkeypatch, target_s, per_worker, **kw):
     with monkeypatch.context() as mp:
-        mp.setattr(execute, "TASK_SECONDS", target_s)
-        mp.setattr(execute, "SEQUENTIAL_BATCH_SECONDS", target_s)
-        mp.setattr(execute, "TASKS_PER_WORKER", per_worker)
+        mp.setattr(batches, "TASK_SECONDS", target_s)
+        mp.setattr(batches, "SEQUENTIAL_BATCH_SECONDS", target_s)
+        mp.setattr(batches, "TASKS_PER_WORKER", per_worker)
         run_sweep(cfg, out, progress=False, figures=False, **kw)
     rows, ignored = read_results(out / "results.csv")
     assert ignored == 0
@@ -134,10 +135,10 @@ def test_a_resume_after_a_kill_mid_batch_equals_a_clean_run(tmp_path, monkeypatc
 def test_tasks_grow_with_the_cluster_so_the_scheduler_keeps_up():
     """The one scheduler serves every worker: tasks of a large cluster carry more work (the
     scheduler at most half busy), a small cluster's the floor TASK_SECONDS."""
-    assert BatchSizer(100, 2).target_s == execute.TASK_SECONDS
+    assert BatchSizer(100, 2).target_s == batches.TASK_SECONDS
     big = BatchSizer(10**6, 256)
-    assert big.target_s == pytest.approx(2 * 256 * execute.SCHEDULER_TASK_S)
-    assert 256 * execute.SCHEDULER_TASK_S / big.target_s <= 0.5
+    assert big.target_s == pytest.approx(2 * 256 * batches.SCHEDULER_TASK_S)
+    assert 256 * batches.SCHEDULER_TASK_S / big.target_s <= 0.5
     big.observe(1, 0.02)                         # 20 ms a sample -> a task of target_s / 0.02
     assert big.next() == int(big.target_s / 0.02)
 

@@ -54,6 +54,7 @@ from ..sim import runner
 from ..sim.native_controllers import default_backend, fall_back
 from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import run_blocks, settling_by_band
+from ..montecarlo import batches
 from ..montecarlo import execute as sweep_exec
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -138,7 +139,7 @@ def _guarded(job, provenance=None):
 
 def _sequential_batches(todo):
     """[(job, record)] lists in this process, one per batch (the store syncs once per batch)."""
-    sizer = sweep_exec.BatchSizer(len(todo), 1, target_s=sweep_exec.SEQUENTIAL_BATCH_SECONDS, per_worker=0)
+    sizer = batches.BatchSizer(len(todo), 1, target_s=batches.SEQUENTIAL_BATCH_SECONDS, per_worker=0)
     i = 0
     while i < len(todo):
         n = sizer.next() or 1
@@ -152,14 +153,14 @@ def _sequential_batches(todo):
 
 
 def _dask_batches(client, todo, limit, nworkers):
-    """[(job, record)] lists, one per dask task of several jobs (sweep_exec.BatchSizer: sized
+    """[(job, record)] lists, one per dask task of several jobs (montecarlo.batches.BatchSizer: sized
     from the measured run times so the scheduler's per-task cost stays small)."""
     from dask.distributed import as_completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
     with scheduler_loss_is_failure(client, "claims"):
         check_workers(client, fmu, mine, limit, "claims")
-    sizer = sweep_exec.BatchSizer(len(todo), nworkers)
+    sizer = batches.BatchSizer(len(todo), nworkers)
     pos = [0]
     pending = {}
     ac = as_completed()

@@ -59,6 +59,8 @@ from .cluster import (
     sigint_ignored,
     study_options,
 )
+from . import batches
+from .batches import BatchSizer, run_seconds, take
 from .config import SweepConfig, draw_sample, sample_scenario
 from .provenance import check_result, check_workers, checked_call, digest, identity
 from .security import scheduler_security
@@ -206,83 +208,6 @@ def run_batch(cfg, items):
     return {"results": [run_sample(cfg, i, skip) for i, skip in items]}
 
 
-# The work one task carries (issue 29): the scheduler's cost per task (~1-3 ms measured on a
-# LocalCluster here, bench/bench_workers.py, docs/sweep.md) must stay well under 5 % of it, and
-# each worker must still get several tasks so none waits at the end.
-TASK_SECONDS = 0.25        # s of runs a task aims at, at least
-TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batches are sized
-# In this process a batch costs only its fsync (0.5-6 ms on this machine, shared disk) and
-# is what a crash of the machine may lose (a kill loses nothing written): 1 s of runs keeps
-# the fsyncs under 1 % of the work (they were 2-5 % of a short sweep with 0.25 s batches)
-SEQUENTIAL_BATCH_SECONDS = 1.0
-# s of the scheduler's time per task with many in flight (bench/bench_studies.py --workers:
-# 3.48 ms on this 2-core machine, quiet, 2026-12-22 02:01): one scheduler serves W workers,
-# so a task of tau s keeps it busy a fraction W x SCHEDULER_TASK_S / tau; tasks aim at twice
-# that, so that it is at most half busy (docs/sweep.md, "Tasks, batches and efficiency")
-SCHEDULER_TASK_S = 0.0035
-
-
-class BatchSizer:
-    """Sizes tasks from the measured run times: until a sample has been timed, one sample a
-    task; then as many samples as take about ``target_s``, at most ``remaining / (per_worker x
-    workers)`` so that every worker gets several tasks.
-
-    Parameters
-    ----------
-    total : int
-        Samples (or runs) to do.
-    workers : int
-        Workers that share them (0 or 1: one process).
-    target_s : float or None
-        s of run time a task aims at (None: ``TASK_SECONDS``, or ``2 x workers x
-        SCHEDULER_TASK_S`` when longer: the scheduler at most half busy).
-    per_worker : int or None
-        Tasks left per worker at least (None: ``TASKS_PER_WORKER``; 0: no such limit).
-    """
-
-    def __init__(self, total, workers, target_s=None, per_worker=None):
-        self.left = int(total)
-        self.workers = max(1, int(workers))
-        self.target_s = float(max(TASK_SECONDS, 2.0 * self.workers * SCHEDULER_TASK_S)
-                              if target_s is None else target_s)
-        self.per_worker = int(TASKS_PER_WORKER if per_worker is None else per_worker)
-        self.items = 0
-        self.seconds = 0.0
-
-    def observe(self, items, seconds):
-        """items done in `seconds` of run time (the rows' wall times, not the queueing)."""
-        self.items += int(items)
-        self.seconds += max(0.0, float(seconds))
-
-    def next(self):
-        """The size of the next task (>= 1), taken from what is left."""
-        if self.left <= 0:
-            return 0
-        if not self.items or self.seconds <= 0.0:
-            n = 1
-        else:
-            n = int(self.target_s / (self.seconds / self.items))
-            if self.per_worker > 0:
-                n = min(n, self.left // (self.per_worker * self.workers))
-        n = max(1, min(n, self.left))
-        self.left -= n
-        return n
-
-
-def _take(it, n):
-    out = []
-    for _ in range(n):
-        try:
-            out.append(next(it))
-        except StopIteration:
-            break
-    return out
-
-
-def _run_seconds(res):
-    return sum(r.get("wall_time") or 0.0 for r in res.get("rows", ()))
-
-
 # -- progress ------------------------------------------------------------------------------------
 class Progress:
     """A text progress bar on stderr: items done (`unit`: "samples" of a sweep, "runs" of a
@@ -356,17 +281,17 @@ class _Sequential:
     def batches(self, todo):
         """Lists of results, one per batch (the store is synced once per batch)."""
         tag = digest(identity(self.cfg.fmu or None))
-        sizer = BatchSizer(self.n_todo, 1, target_s=SEQUENTIAL_BATCH_SECONDS, per_worker=0)
+        sizer = BatchSizer(self.n_todo, 1, target_s=batches.SEQUENTIAL_BATCH_SECONDS, per_worker=0)
         it = iter(todo)
         while True:
-            items = _take(it, sizer.next() or 1)
+            items = take(it, sizer.next() or 1)
             if not items:
                 return
             out = []
             for i, skip in items:
                 res = run_sample(self.cfg, i, skip)
                 res["provenance"] = tag
-                sizer.observe(1, _run_seconds(res))
+                sizer.observe(1, run_seconds(res))
                 out.append(res)
             yield out
 
@@ -445,7 +370,7 @@ class DaskDriver:
             ac = as_completed()
 
             def submit():
-                items = _take(it, sizer.next())
+                items = take(it, sizer.next())
                 if not items:
                     return False
                 f = client.submit(checked_call, fmu, mine, run_batch, cfg_future, items,
@@ -477,7 +402,7 @@ class DaskDriver:
                         tag = check_result("sweep", out, mine)   # a refused worker stops the sweep here
                         for res in batch:
                             res["provenance"] = tag
-                        sizer.observe(len(batch), sum(_run_seconds(r) for r in batch))
+                        sizer.observe(len(batch), sum(run_seconds(r) for r in batch))
                     yield batch
                     fut.release()
                     submit()

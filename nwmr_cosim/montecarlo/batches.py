@@ -1,0 +1,89 @@
+"""Tasks of a study (issue 29): how many samples (or runs) a task carries, sized from the run
+times measured so far so that the scheduler's cost per task stays small and every worker still
+gets several tasks (docs/sweep.md, "Tasks, batches and efficiency"). The sweep's executors
+(``montecarlo.execute``) and the claims map (``claims.map``) size their batches here.
+"""
+
+from __future__ import annotations
+
+__all__ = ["BatchSizer", "take", "run_seconds", "TASK_SECONDS", "TASKS_PER_WORKER",
+           "SEQUENTIAL_BATCH_SECONDS", "SCHEDULER_TASK_S"]
+
+
+# The work one task carries (issue 29): the scheduler's cost per task (SCHEDULER_TASK_S below,
+# bench/bench_studies.py --workers, docs/sweep.md) must stay well under 5 % of it, and each
+# worker must still get several tasks so none waits at the end.
+TASK_SECONDS = 0.25        # s of runs a task aims at, at least
+TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batches are sized
+# In this process a batch costs only its fsync (0.5-6 ms on this machine, shared disk) and
+# is what a crash of the machine may lose (a kill loses nothing written): 1 s of runs keeps
+# the fsyncs under 1 % of the work (they were 2-5 % of a short sweep with 0.25 s batches)
+SEQUENTIAL_BATCH_SECONDS = 1.0
+# s of the scheduler's time per task with many in flight (bench/bench_studies.py --workers:
+# 3.48 ms on this 2-core machine, quiet, 2026-12-22 02:01): one scheduler serves W workers,
+# so a task of tau s keeps it busy a fraction W x SCHEDULER_TASK_S / tau; tasks aim at twice
+# that, so that it is at most half busy (docs/sweep.md, "Tasks, batches and efficiency")
+SCHEDULER_TASK_S = 0.0035
+
+
+class BatchSizer:
+    """Sizes tasks from the measured run times: until a sample has been timed, one sample a
+    task; then as many samples as take about ``target_s``, at most ``remaining / (per_worker x
+    workers)`` so that every worker gets several tasks.
+
+    Parameters
+    ----------
+    total : int
+        Samples (or runs) to do.
+    workers : int
+        Workers that share them (0 or 1: one process).
+    target_s : float or None
+        s of run time a task aims at (None: ``TASK_SECONDS``, or ``2 x workers x
+        SCHEDULER_TASK_S`` when longer: the scheduler at most half busy).
+    per_worker : int or None
+        Tasks left per worker at least (None: ``TASKS_PER_WORKER``; 0: no such limit).
+    """
+
+    def __init__(self, total, workers, target_s=None, per_worker=None):
+        self.left = int(total)
+        self.workers = max(1, int(workers))
+        self.target_s = float(max(TASK_SECONDS, 2.0 * self.workers * SCHEDULER_TASK_S)
+                              if target_s is None else target_s)
+        self.per_worker = int(TASKS_PER_WORKER if per_worker is None else per_worker)
+        self.items = 0
+        self.seconds = 0.0
+
+    def observe(self, items, seconds):
+        """items done in `seconds` of run time (the rows' wall times, not the queueing)."""
+        self.items += int(items)
+        self.seconds += max(0.0, float(seconds))
+
+    def next(self):
+        """The size of the next task (>= 1), taken from what is left."""
+        if self.left <= 0:
+            return 0
+        if not self.items or self.seconds <= 0.0:
+            n = 1
+        else:
+            n = int(self.target_s / (self.seconds / self.items))
+            if self.per_worker > 0:
+                n = min(n, self.left // (self.per_worker * self.workers))
+        n = max(1, min(n, self.left))
+        self.left -= n
+        return n
+
+
+def take(it, n):
+    """The next (at most) n items of iterator it, as a list."""
+    out = []
+    for _ in range(n):
+        try:
+            out.append(next(it))
+        except StopIteration:
+            break
+    return out
+
+
+def run_seconds(res):
+    """s of run time of a sample's result (the sum of its rows' wall times)."""
+    return sum(r.get("wall_time") or 0.0 for r in res.get("rows", ()))
