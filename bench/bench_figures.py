@@ -18,7 +18,8 @@ run, best and median, with the 1-minute load average before each run: on a share
 machine other work inflates wall time, so compare runs taken together. ``--backend``
 (repeatable: python, native) alternates the backends too, each (tree, backend) pair in turn in
 every round; user + sys is the CPU time of the command and its children (the run workers and
-the figure process), which other load inflates far less than wall time.
+the figure process), which other load inflates far less than wall time. A line per tree then
+gives issue 29 item 4's targets: the wall median against 2.0 s, and native / Python (at most 1).
 
 After the runs, ``--command`` compares every (tree, backend) pair's last output folder with the
 first pair's (and with ``--reference DIR``, a folder an earlier `paper` wrote): each PNG decoded
@@ -117,6 +118,16 @@ def bench_command(trees, n, out, backends=(None,), reference=None):
               f"s; user best {min(u):.2f} median {statistics.median(u):.2f} s; user+sys best "
               f"{min(cpu):.2f} median {statistics.median(cpu):.2f} s; {len(r)} runs, "
               f"{os.cpu_count()} CPUs")
+    for t in trees:                  # issue 29 item 4's targets, per tree
+        med = {b: statistics.median(w for w, _, _ in rows[(t, b)]) for b in backends}
+        line = "; ".join(f"[{b or 'default'}] wall median {m:.2f} s "
+                         f"({'within' if m <= 2.0 else 'over'} the 2.0 s target)"
+                         for b, m in med.items())
+        if "python" in med and "native" in med:
+            r = med["native"] / med["python"]
+            line += (f"; native / python wall median {r:.2f} "
+                     f"({'native not slower' if r <= 1.0 else 'native slower'})")
+        print(f"target, {t}: {line}")
     dirs = [os.path.join(out, f"paper_{i}") for i in range(len(keys))]
     first = reference or dirs[0]
     bad = 0
