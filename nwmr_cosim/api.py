@@ -166,9 +166,6 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
     ('ok', 0.2)
     """
     sc = scenario_argument(scenario)      # a copy: the caller's is not changed
-    names = _names(controllers)
-    if names:
-        sc.controllers = names          # sc is this call's copy: validated once, with these
     sc = sc.validate()
     if duration is not None:
         sc = sc.with_duration(args.real("duration", duration, 0.0, lo_open=True, unit="s"),
@@ -179,6 +176,10 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
         raise UserError(f"fmu = '{fmu}' does not exist or is not a file; allowed: a plant FMU file")
     backend = check_backend(args.choice("backend", backend, BACKENDS))
     wanted = _controllers(sc, controllers)
+    names = [c for _, c in wanted if isinstance(c, str)]
+    if names:
+        sc.controllers = names          # sc is this call's copy
+        sc = sc.check_controllers()     # validate()'s part that depends on them
     master = runner.master_for(fmu or sc.fmu_path, fmi_version, sc.fmu_names or None)
     runs = {}
     with runner.MASTER_LOCK:
@@ -188,16 +189,6 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
             else:
                 runs[key] = runner.run_controller(master, sc, _Checked(c, key))
     return Results(sc, runs, controller_metrics(sc, runs))
-
-
-def _names(controllers):
-    """The controller names among nc.run's ``controllers`` (none: the scenario's, or only
-    objects); the rest of the argument is checked by ``_controllers``."""
-    if isinstance(controllers, str):
-        return [controllers]
-    if isinstance(controllers, (list, tuple)):
-        return [c for c in controllers if isinstance(c, str)]
-    return []
 
 
 def _controllers(sc, controllers):

@@ -366,11 +366,28 @@ def test_a_single_controller_name_is_accepted():
 
 
 def test_two_controllers_with_one_name_lose_no_run():
-    with pytest.raises(nc.UserError, match="CKC"):
+    with pytest.raises(nc.UserError, match="names 'CKC' twice; allowed: distinct names"):
         nc.run("offset", controllers=["CKC", "CKC"], duration=0.1)
     # distinct names run both
     res = nc.run("offset", controllers=["CKC", _Ctrl(name="Mine")], duration=0.1)
     assert list(res) == ["CKC", "Mine"]
+
+
+def test_named_controllers_are_checked_with_the_scenarios_gains():
+    """nc.run checks only the controllers' part again once it names its own (issue 29): a gain
+    of a controller the scenario does not run is refused when nc.run runs it, and a bad other
+    argument is still named before a bad controller name, as when the whole scenario was
+    validated twice."""
+    sc = nc.builtin("offset")
+    sc.controllers = ["CKC"]
+    sc.gains["RSMKC"] = {"kr1": -1.0}           # out of range; not checked while RSMKC is not run
+    assert nc.run(sc, duration=0.1)["CKC"].ok
+    with pytest.raises(nc.UserError, match="kr1"):
+        nc.run(sc, controllers=["RSMKC"], duration=0.1)
+    with pytest.raises(nc.UserError, match="backend"):
+        nc.run("offset", controllers=["PID"], backend="c")
+    with pytest.raises(nc.UserError, match="controller 'PID' is unknown"):
+        nc.run("offset", controllers=["CKC", "PID"], duration=0.1)
 
 
 def test_exports_and_writers_leave_their_arguments_unchanged(tmp_path):

@@ -293,14 +293,7 @@ class Scenario:
             d.validate(where=f"disturbances[{i}].")
         self.sensor.validate()
         self.torque_limit = num("actuator.", "torque_limit", self.torque_limit, 0.0, 1e3)
-        if not self.controllers:
-            raise UserError("controllers is empty; allowed: one or more of " + ", ".join(CONTROLLER_NAMES))
-        names = controller_names() if check_names else CONTROLLER_NAMES
-        for c in self.controllers:
-            if c not in names:
-                raise UserError(f"controller {c!r} is unknown; allowed: {', '.join(names)}")
-        if len(set(self.controllers)) != len(self.controllers):
-            raise UserError(f"controllers = {self.controllers!r} lists a controller twice")
+        names = self._check_controller_names(check_names)
         for c, g in self.gains.items():
             if c not in names:
                 raise UserError(f"gains.{c}: controller {c!r} is unknown; allowed: {', '.join(names)}")
@@ -336,6 +329,26 @@ class Scenario:
         if check_names:
             self.check_objects()
         return self
+
+    def check_controllers(self):
+        """The part of ``validate`` that depends on the controllers (their names, no name twice,
+        their gains through the constructors) for a validated scenario whose controllers were
+        replaced: ``nc.run`` names its own after validating the scenario's (the whole of
+        ``validate`` again costs ~0.08 ms a call; issue 29). Raises UserError. Returns self."""
+        self._check_controller_names(True)
+        self.check_objects()
+        return self
+
+    def _check_controller_names(self, check_names):
+        if not self.controllers:
+            raise UserError("controllers is empty; allowed: one or more of " + ", ".join(CONTROLLER_NAMES))
+        names = controller_names() if check_names else CONTROLLER_NAMES
+        for c in self.controllers:
+            if c not in names:
+                raise UserError(f"controller {c!r} is unknown; allowed: {', '.join(names)}")
+        if len(set(self.controllers)) != len(self.controllers):
+            raise UserError(f"controllers = {self.controllers!r} lists a controller twice")
+        return names
 
     # the containers' kinds: a list where a dict belongs (settling_band=[1]) would fail deep
     # inside with an AttributeError
