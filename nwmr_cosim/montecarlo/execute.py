@@ -216,10 +216,10 @@ TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batc
 # the fsyncs under 1 % of the work (they were 2-5 % of a short sweep with 0.25 s batches)
 SEQUENTIAL_BATCH_SECONDS = 1.0
 # s of the scheduler's time per task with many in flight (bench/bench_studies.py --workers:
-# 5.3 ms on this 2-core machine under load 4.7, 2026-12-21): one scheduler serves W workers,
+# 3.48 ms on this 2-core machine, quiet, 2026-12-22 02:01): one scheduler serves W workers,
 # so a task of tau s keeps it busy a fraction W x SCHEDULER_TASK_S / tau; tasks aim at twice
 # that, so that it is at most half busy (docs/sweep.md, "Tasks, batches and efficiency")
-SCHEDULER_TASK_S = 0.0053
+SCHEDULER_TASK_S = 0.0035
 
 
 class BatchSizer:
@@ -411,13 +411,18 @@ class DaskDriver:
                 self.main_hidden.__exit__(None, None, None)
                 shutil.rmtree(self.scratch, ignore_errors=True)
                 raise
-            self.client = Client(self.cluster)
+            self.client = None
+            try:
+                self.client = Client(self.cluster)
+                # each worker imports the task's modules and opens the plant while the cluster
+                # starts, all at once: paid once per call and reported with the start-up, not
+                # by each worker's first task (~0.9 s of CPU a worker, issue 29)
+                if warm is not None:
+                    run_on_workers(self.client, warm_worker, *warm, timeout=self.timeout)
+            except BaseException:        # a Ctrl-C while the workers warm up: nothing left behind
+                self.close()
+                raise
             self.description = f"dask LocalCluster, {k} worker processes"
-            # each worker imports the task's modules and opens the plant while the cluster
-            # starts, all at once: paid once per call and reported with the start-up, not by
-            # each worker's first task (~0.9 s of CPU a worker, issue 29)
-            if warm is not None:
-                run_on_workers(self.client, warm_worker, *warm, timeout=self.timeout)
             self.start_s = time.perf_counter() - t_start   # paid once per call, reported
         self.nworkers = sum(self.client.nthreads().values()) or 1
 
