@@ -209,6 +209,20 @@ while True:
 """
 
 
+def test_a_kill_between_a_new_link_and_its_rename_leaves_nothing_after_recovery(folder):
+    """kill -9 after `_point`'s symlink and before its rename leaves `.nwmr-link-PID-TID`
+    (dangling once another set is live; seen once in the kill -9 test below): the next command
+    removes it, and the live set and the user's files stay."""
+    _write(folder, "A")
+    _write(folder, "B")
+    gone = sorted(set(SETS["A"]) - set(SETS["B"]))[0]
+    os.symlink(f"{SET_DIR}/{gone}", folder / ".nwmr-link-4242-17")   # as the kill left it
+    recover_outputs(folder)
+    assert _which(folder) == "B"
+    assert not os.path.lexists(folder / ".nwmr-link-4242-17")
+    assert (folder / "notes.txt").read_bytes() == USER["notes.txt"]
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_kill9_at_random_instants_of_switching_leaves_one_whole_set(tmp_path, folder, seed):
     """A process switching A and B back and forth as fast as it can, killed with kill -9 at

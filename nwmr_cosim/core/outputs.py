@@ -44,6 +44,7 @@ MANIFEST_FILE = ".nwmr-outputs.json"
 STAGING_DIR = ".nwmr-staging"
 SET_DIR = ".nwmr-set"              # the live set; DIR's result names are links into it
 _PREV_DIR = ".nwmr-previous"       # the old set for an instant, where RENAME_EXCHANGE is missing
+_LINK_TMP = ".nwmr-link-"          # a new link before its rename over DIR/name (`_point`)
 _MIGRATE_DIR = ".nwmr-migrating"   # a set of the layout before issue 28, linked into SET_DIR
 INCOMPLETE_FILE = "NWMR-COSIM-INCOMPLETE.txt"     # written by versions before issue 28 only
 _RESERVED = (".", "..", LOCK_FILE, MANIFEST_FILE, STAGING_DIR, SET_DIR, _PREV_DIR, _MIGRATE_DIR,
@@ -292,7 +293,7 @@ def _point(out, name):
     path = out / name
     if _is_ours(path, name):
         return
-    tmp = out / f".nwmr-link-{os.getpid()}-{threading.get_ident() % 100000}"
+    tmp = out / f"{_LINK_TMP}{os.getpid()}-{threading.get_ident() % 100000}"
     with contextlib.suppress(FileNotFoundError):
         tmp.unlink()
     os.symlink(_link_target(name), tmp)
@@ -311,6 +312,12 @@ def _reconcile(out):
     """DIR's links are exactly the live set's: a link for each of its files and the manifest,
     none left for a name of another set (what a kill -9 between the links and the switch
     leaves). Returns the names whose links were removed."""
+    for n in os.listdir(out):
+        # a kill -9 between _point's symlink and its rename leaves the new link under its
+        # temporary name (dangling once another set is live): never a result, always ours
+        if n.startswith(_LINK_TMP) and os.path.islink(out / n):
+            with contextlib.suppress(FileNotFoundError):
+                (out / n).unlink()
     names = _live_names(out)
     if names is None:
         return []
