@@ -241,11 +241,13 @@ def _call(sc, ctrl_name, fmi_version):
         lp.used = True
         # column after column (C writes each column contiguously): the RunResult's columns are
         # views of these, not copies (issue 29); .T gives the master's (row, column) indexing
+        # Y and REF are not prefilled: the C writes every output and reference of rows 0..n_done,
+        # whatever the outcome (closed_loop_model.c), and only those rows are read
         T = np.empty(N + 1)
-        Y = np.full((len(OUTPUTS), N + 1), np.nan)
+        Y = np.empty((len(OUTPUTS), N + 1))
         U = np.zeros((4, N + 1))
         D = np.empty((lp.n_ctrl, N + 1))
-        REF = np.full((7, N + 1), np.nan)
+        REF = np.empty((7, N + 1))
         sensor = sc.sensor if sc.sensor.active else None
         M = np.full((5, N + 1), np.nan) if sensor is not None else None
         noise = None
