@@ -372,3 +372,13 @@ def test_encoded_png_decodes_to_its_pixels_with_savefigs_metadata():
     from PIL import Image
     with Image.open(io.BytesIO(canvas.encode_png(rgba, 100))) as im:
         assert [round(d) for d in im.info["dpi"]] == [100, 100]
+
+
+def test_the_text_cache_is_used_only_with_the_matplotlib_releases_it_was_checked_against():
+    """Its private calls may keep their names in another release and draw otherwise: that
+    release draws with matplotlib's own text path (the figures then cost more, never differ)."""
+    from nwmr_cosim.paper import canvas
+    assert canvas._text_cache_usable("3.11.2") == canvas._text_cache_usable()
+    assert not canvas._text_cache_usable("3.12.0")
+    assert not canvas._text_cache_usable("4.0.0rc1")
+    assert not canvas._text_cache_usable("3.10.8")

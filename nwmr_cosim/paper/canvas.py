@@ -131,11 +131,25 @@ TEXT_CACHE = {"layout": {}, "glyph": {}}     # per process; bounded by _TEXT_CAC
 _TEXT_CACHE_MAX = 20000
 
 
-def _text_cache_usable():
+# the matplotlib releases whose private Agg text path _CachedRenderer follows and whose pixels
+# tests/test_plots.py compared: another release (whose private calls may keep their names and
+# change what they do) draws with matplotlib's own draw_text, so a figure never changes silently
+TEXT_CACHE_RELEASES = ((3, 11),)
+
+
+def _release(version):
+    try:
+        return tuple(int(x) for x in version.split(".")[:2])
+    except ValueError:
+        return None
+
+
+def _text_cache_usable(version=matplotlib.__version__):
     """Whether matplotlib's Agg text path is the one _CachedRenderer follows (matplotlib 3.11's
     per-glyph drawing); otherwise figures draw text with matplotlib's own draw_text."""
     font_cls = getattr(ft2font, "FT2Font", None)
-    return (hasattr(backend_agg.RendererAgg, "_draw_text_glyphs_and_boxes")
+    return (_release(version) in TEXT_CACHE_RELEASES
+            and hasattr(backend_agg.RendererAgg, "_draw_text_glyphs_and_boxes")
             and font_cls is not None and hasattr(font_cls, "_layout")
             and hasattr(font_cls, "_render_glyph") and hasattr(font_cls, "_set_transform")
             and hasattr(backend_agg, "RenderMode"))
