@@ -450,6 +450,10 @@ def main(argv=None):
     finally:
         sys.stdout = real_stdout
         if _EARLY:
+            # the command is over: a Ctrl-C from here must not cut the exit's clean-up in half
+            # (a KeyboardInterrupt inside fmpy's freeLibrary, in the atexit release of the
+            # plant, left the process to crash with SIGSEGV: seen by test_kill_run_anywhere)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
             # the command ends here and the OS takes its memory back: the interpreter's exit
             # (its last collection and the freeing of what is left: matplotlib, the figures,
             # the runs) cost a process holding the paper's figures about 0.35 s of CPU, and

@@ -31,12 +31,15 @@ import random
 import re
 import shutil
 import signal
+import subprocess
+import sys
+import textwrap
 import time
 import zipfile
 
 import pytest
 
-from kill_tools import kill_session, lock_is_free, start, wait_gone
+from kill_tools import command_env, kill_session, lock_is_free, start, wait_gone
 
 SEED = 28
 N_SLOW = int(os.environ.get("NWMR_KILL_INSTANTS", "10"))
@@ -362,3 +365,30 @@ def _export_chain(tmp_path, name, n):
 def test_kill_each_export_anywhere(tmp_path, name):
     _export_chain(tmp_path, name, N_SLOW)
 
+
+
+def test_a_ctrl_c_during_the_exit_s_clean_up_changes_nothing(tmp_path):
+    """A Ctrl-C that arrives once the command is over, while the interpreter's exit frees the
+    plant's instance (the atexit release, inside fmpy's freeLibrary), is ignored: the command's
+    own exit code, no traceback, no crash. Before, the KeyboardInterrupt cut the release in
+    half and the process died with SIGSEGV (found by test_kill_run_anywhere at one instant in
+    a few hundred; here the signal is sent from inside freeLibrary, every time)."""
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(textwrap.dedent("""
+        import os, signal
+        import fmpy.fmi1
+        _free = fmpy.fmi1.freeLibrary
+        def freeLibrary(handle):
+            os.kill(os.getpid(), signal.SIGINT)     # Ctrl-C, delivered at the next bytecode
+            return _free(handle)
+        fmpy.fmi1.freeLibrary = freeLibrary
+    """))
+    env = command_env(tmp_path / "tmp")
+    env["PYTHONPATH"] = f"{hook}{os.pathsep}{env['PYTHONPATH']}"
+    p = subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "run", "offset", "--duration", "0.2",
+                        "--no-plots", "-o", str(tmp_path / "out")],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "Traceback" not in p.stderr and "KeyboardInterrupt" not in p.stderr, p.stderr[-3000:]
+    assert (tmp_path / "out" / "metrics.json").exists()

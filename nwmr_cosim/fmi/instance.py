@@ -363,11 +363,13 @@ class FMUInstance:
     def free(self):
         """fmiFreeInstance (idempotent); the extraction is kept until ``close``."""
         if self.fmu is not None:
+            # let go of it first: a KeyboardInterrupt inside fmpy's freeInstance (a Ctrl-C at
+            # interpreter exit) must not leave it here to be freed a second time (double free)
+            fmu, self.fmu = self.fmu, None
             try:
-                self.fmu.freeInstance()
+                fmu.freeInstance()
             except Exception:
                 pass
-            self.fmu = None
         fmi2_log.release(getattr(self, "_log_key", None))
 
     def close(self):
