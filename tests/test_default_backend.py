@@ -12,27 +12,9 @@ from nwmr_cosim.montecarlo import execute
 from nwmr_cosim.montecarlo.result_store import recorded_backend
 from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
 from nwmr_cosim.sim import native_controllers
+from sweep_configs import sweep_toml, without_wall_time as _key
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC"]
-samples = 4
-seed = 3
-
-[scenario]
-duration = 0.3
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-"""
-
-
-def _key(rows):
-    return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+CONFIG = sweep_toml(samples=4, seed=3, controllers=('CKC',), duration=0.3)
 
 
 @pytest.fixture

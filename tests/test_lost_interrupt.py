@@ -18,25 +18,11 @@ import pytest
 
 from nwmr_cosim.core.signals import raise_if_interrupted, sigterm_as_interrupt
 from nwmr_cosim.montecarlo.cluster import completed
+from sweep_configs import sweep_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC", "AFNTSMDC"]
-samples = 40
-seed = 5
-
-[scenario]
-duration = 0.3
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-"""
+CONFIG = sweep_toml(samples=40, seed=5)
 
 # The sweep CLI with the LocalCluster start paused (the flag file written, then 2 s) so that
 # Ctrl-C lands inside it.

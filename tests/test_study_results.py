@@ -15,25 +15,11 @@ from nwmr_cosim.claims.grid import ClaimsGrid
 from nwmr_cosim.claims.map import ClaimsOutcome, run_claims
 from nwmr_cosim.montecarlo.execute import SweepOutcome
 from nwmr_cosim.montecarlo.result_store import read_results
+from sweep_configs import sweep_toml
 
 matplotlib.use("Agg")
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC", "AFNTSMDC"]
-samples = 3
-seed = 7
-
-[scenario]
-duration = 0.5
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-"""
+CONFIG = sweep_toml(samples=3, seed=7, duration=0.5)
 
 
 @pytest.fixture(scope="module")

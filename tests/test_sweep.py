@@ -13,26 +13,12 @@ from nwmr_cosim.cli import main
 from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.montecarlo.sweep import (METRICS, config_from_dict, load_config, read_results, run_sweep,
                               sample_scenario)
+from sweep_configs import sweep_toml, without_wall_time as _key
 
 ROOT = Path(__file__).resolve().parents[1]
 N = 6
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC", "AFNTSMDC"]
-samples = 6
-seed = 99
-
-[scenario]
-duration = 1.5
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-
+CONFIG = sweep_toml(samples=6, seed=99, duration=1.5, extra="""
 [[distributions]]
 key = "initial_offset.x"
 dist = "normal"
@@ -55,7 +41,7 @@ dist = "normal"
 mean = 0.02
 std = 0.02
 unit = "N.m.s/rad"
-"""
+""")
 
 
 @pytest.fixture(scope="module")
@@ -77,11 +63,6 @@ def reference(cfg, tmp_path_factory):
     outcome = run_sweep(cfg, out, scheduler="sequential", progress=False)
     rows, _ = read_results(out / "results.csv")
     return out, outcome, rows
-
-
-def _key(rows):
-    """The results without the wall time (the only column that may differ between runs)."""
-    return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
 
 
 def test_sequential_sweep_records_every_row_and_failures(cfg, reference):

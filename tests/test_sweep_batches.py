@@ -15,25 +15,11 @@ from nwmr_cosim.montecarlo import execute
 from nwmr_cosim.montecarlo import batches
 from nwmr_cosim.montecarlo.batches import BatchSizer
 from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
+from sweep_configs import sweep_toml, without_wall_time as _key
 
 ROOT = Path(__file__).resolve().parents[1]
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC", "AFNTSMDC"]
-samples = 12
-seed = 7
-
-[scenario]
-duration = 0.5
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-
+CONFIG = sweep_toml(samples=12, seed=7, duration=0.5, extra="""
 # an invalid sample now and then (negative friction): a recorded failure inside a batch
 [[distributions]]
 key = "plant.c_v"
@@ -41,12 +27,7 @@ dist = "normal"
 mean = 0.02
 std = 0.02
 unit = "N.m.s/rad"
-"""
-
-
-def _key(rows):
-    """The rows without the wall time (the only column that may differ between runs)."""
-    return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+""")
 
 
 @pytest.fixture

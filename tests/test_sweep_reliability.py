@@ -17,23 +17,9 @@ from nwmr_cosim.cli import main
 from nwmr_cosim.core.errors import EnvironmentFailure, UserError
 from nwmr_cosim.montecarlo.result_store import ResultWriter
 from nwmr_cosim.montecarlo.sweep import config_from_dict, load_config, read_results, run_sweep
+from sweep_configs import sweep_toml, without_wall_time as _key
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC", "AFNTSMDC"]
-samples = 3
-seed = 5
-
-[scenario]
-duration = 0.3
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-"""
+CONFIG = sweep_toml(samples=3, seed=5)
 
 
 @pytest.fixture
@@ -41,10 +27,6 @@ def config_path(tmp_path):
     p = tmp_path / "sweep.toml"
     p.write_text(CONFIG)
     return p
-
-
-def _key(rows):
-    return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
 
 
 def _one_line_error(capsys, argv, rc_expected, *needles):

@@ -27,23 +27,9 @@ from dask_procs import Procs, env_with
 
 pytest.importorskip("cryptography")
 from tls_certs import CA  # noqa: E402
+from sweep_configs import sweep_toml
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC", "AFNTSMDC"]
-samples = 4
-seed = 23
-
-[scenario]
-duration = 0.3
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-"""
+CONFIG = sweep_toml(samples=4, seed=23)
 
 CLAIMS = ["--periods", "0.01", "--varrho", "0.04", "--sensing", "exact"]
 

@@ -19,23 +19,9 @@ from nwmr_cosim.core.errors import UserError
 from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
 
 from dask_procs import ROOT, Procs, env_with
+from sweep_configs import sweep_toml
 
-CONFIG = """
-base = "offset"
-controllers = ["CKC", "AFNTSMDC"]
-samples = 6
-seed = 11
-
-[scenario]
-duration = 0.3
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-"""
+CONFIG = sweep_toml(samples=6, seed=11)
 
 CLAIMS = ["--periods", "0.01", "--varrho", "0.04", "--sensing", "exact"]
 
