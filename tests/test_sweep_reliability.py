@@ -504,7 +504,7 @@ def test_a_bad_fmu_is_exactly_one_line_on_stderr(tmp_path, capsys):
 # -- review f1: the bar's unit, a lock that cannot be created, a native build on a worker ----------
 def test_the_progress_bar_names_its_unit():
     import io
-    from nwmr_cosim.montecarlo.execute import Progress
+    from nwmr_cosim.montecarlo.progress import Progress
     assert "3/10 samples |" in Progress(10, 3, stream=io.StringIO()).line()
     assert "3/10 runs |" in Progress(10, 3, stream=io.StringIO(), unit="runs").line()
 

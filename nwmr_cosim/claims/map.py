@@ -56,6 +56,7 @@ from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import run_blocks, settling_by_band
 from ..montecarlo import batches
 from ..montecarlo import execute as sweep_exec
+from ..montecarlo.progress import Progress
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
     cancel_quietly,
@@ -278,7 +279,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                     desc += f" (started in {driver.start_s:.1f} s)"
             # the bar only once the executor is up: a scheduler that does not answer
             # gets its one line, not a bar and a line
-            bar = sweep_exec.Progress(len(jobs), done_before, enabled=progress, label="claims",
+            bar = Progress(len(jobs), done_before, enabled=progress, label="claims",
                                       unit="runs")
             bar.t0 = t0 = time.perf_counter()
             if progress:

@@ -22,7 +22,6 @@ Two kinds of failure are kept apart (docs/sweep.md, "Failures and interruptions"
 from __future__ import annotations
 
 import logging
-import math
 import os
 import shutil
 import sys
@@ -62,6 +61,7 @@ from .cluster import (
 from . import batches
 from .batches import BatchSizer, run_seconds, take
 from .config import SweepConfig, draw_sample, sample_scenario
+from .progress import Progress
 from .provenance import check_result, check_workers, checked_call, digest, identity
 from .security import scheduler_security
 from .result_store import (
@@ -82,7 +82,7 @@ from .summary import distributions_figure, parameter_figure, summarize, write_su
 
 SCRATCH_PREFIX = "nwmr_dask_"     # a LocalCluster's scratch folder: nwmr_dask_<pid>-<random>
 
-__all__ = ["run_sample", "run_batch", "BatchSizer", "run_sweep", "SweepOutcome", "Progress", "connect_scheduler",
+__all__ = ["run_sample", "run_batch", "BatchSizer", "run_sweep", "SweepOutcome", "connect_scheduler",
            "completed", "cancel_quietly", "DEFAULT_CONNECT_TIMEOUT"]
 
 
@@ -206,65 +206,6 @@ def run_batch(cfg, items):
         {"results": [run_sample's dict, ...]}
     """
     return {"results": [run_sample(cfg, i, skip) for i, skip in items]}
-
-
-# -- progress ------------------------------------------------------------------------------------
-class Progress:
-    """A text progress bar on stderr: items done (`unit`: "samples" of a sweep, "runs" of a
-    claims map), failed runs, throughput, ETA."""
-
-    def __init__(self, total, done=0, stream=None, enabled=True, label="sweep", unit="samples"):
-        self.total, self.done, self.start_done = total, done, done
-        self.unit = unit
-        self.runs = self.failed = 0
-        self.stream = stream or sys.stderr
-        self.enabled = enabled
-        self.label = label
-        self.t0 = time.perf_counter()
-        self._last = 0.0
-        self._shown = None
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-
-    def update(self, runs, failed):
-        self.done += 1
-        self.runs += runs
-        self.failed += failed
-        now = time.perf_counter()
-        if not self.enabled:
-            return
-        step = 0.1 if self.tty else 5.0
-        if now - self._last >= step or self.done == self.total:
-            self._last = now
-            self._show(now)
-            self._shown = self.done
-
-    def line(self, now=None):
-        now = time.perf_counter() if now is None else now
-        dt = max(now - self.t0, 1e-9)
-        rate = (self.done - self.start_done) / dt
-        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
-        w = 24
-        fill = int(w * self.done / self.total) if self.total else w
-        bar = "#" * fill + "-" * (w - fill)
-        eta_s = f"{eta:5.0f} s" if math.isfinite(eta) else "    ? s"
-        return (f"{self.label} [{bar}] {self.done}/{self.total} {self.unit} | {self.runs} runs, "
-                f"{self.failed} failed | {self.runs / dt:.1f} runs/s | ETA {eta_s}")
-
-    def _show(self, now):
-        self.stream.write(("\r" + self.line(now)) if self.tty else (self.line(now) + "\n"))
-        self.stream.flush()
-
-    def close(self):
-        if self.enabled:
-            if self._shown != self.done:
-                self._show(time.perf_counter())
-            if self.tty:
-                self.stream.write("\n")
-            self.stream.flush()
-
-    @property
-    def elapsed(self):
-        return time.perf_counter() - self.t0
 
 
 # -- executors -----------------------------------------------------------------------------------
