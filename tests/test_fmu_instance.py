@@ -11,8 +11,10 @@
 """
 
 import ast
+import shutil
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -405,3 +407,46 @@ class _NaNController:
 
     def diagnostics(self):
         return {}
+
+
+# --------------------------------------------------------------------------------------------
+# pythonfmu's binary frees its interpreter state twice at exit unless we let go of it
+# --------------------------------------------------------------------------------------------
+_PYTHONFMU_EXIT = r'''
+import sys
+import nwmr_cosim.fmi.instance as instance
+from nwmr_cosim.fmi.controller import FMUController
+if sys.argv[2] == "keep":      # the control: what the process did before the work-around
+    instance._drop_pythonfmu_global = lambda fmu: None
+for _ in range(2):
+    fc = FMUController(sys.argv[1]); fc.reset(); fc.close()
+print("ok")
+'''
+
+
+def _valgrind_errors_in(stderr, library):
+    """valgrind's invalid reads, writes and frees whose stack passes through ``library``."""
+    blocks = re.split(r"^==\d+== ?$", stderr, flags=re.M)
+    return [b for b in blocks if "Invalid" in b and library in b]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH (Debian: apt-get install valgrind)")
+def test_a_process_that_ran_a_pythonfmu_fmu_exits_without_a_use_after_free(ckc_fmu, tmp_path):
+    """CI saw 'corrupted double-linked list' (exit -6) at the exit of a process that had run
+    the pythonfmu CKC FMU: its finalizePythonInterpreter destructor assigns a static
+    shared_ptr that the C++ static destructors already freed. valgrind shows it every time;
+    the control run (work-around switched off) shows that the check sees it."""
+    script = tmp_path / "exit.py"
+    script.write_text(_PYTHONFMU_EXIT)
+    python = os.path.realpath(sys.executable)        # valgrind must run Python, not a shim
+    e = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONMALLOC="malloc")
+    found = {}
+    for mode in ("drop", "keep"):
+        p = subprocess.run(["valgrind", "-q", python, str(script), str(ckc_fmu), mode],
+                           capture_output=True, text=True, cwd=str(ROOT), env=e, timeout=900)
+        if mode == "drop":      # the control may abort at exit: that is the bug
+            assert p.returncode == 0 and "ok" in p.stdout, p.stderr[-3000:]
+        found[mode] = _valgrind_errors_in(p.stderr, "NWMR_CKC.so")
+    assert found["drop"] == [], found["drop"][0]
+    assert any("finalizePythonInterpreter" in b for b in found["keep"]), "the control run shows no error"

@@ -442,6 +442,24 @@ class FMUInstance:
         return self.call("deserializeFMUState", self._deserialize, data)
 
 
+def _drop_pythonfmu_global(fmu):
+    """Work around a use after free in pythonfmu's binary (0.7): it keeps the interpreter state
+    in a static ``shared_ptr`` and assigns it once more from an ``__attribute__((destructor))``
+    (``finalizePythonInterpreter``) that runs at exit after the C++ static destructors freed
+    it. valgrind shows the invalid read every time; glibc aborts the exiting process now and
+    then ("corrupted double-linked list", exit -6). Every pythonfmu instance holds its own
+    reference to that state, so letting go of the global one right after instantiation
+    changes nothing while instances live and leaves nothing for the exit to free twice.
+    FMUs without that function (every other FMU) are untouched."""
+    try:
+        release = fmu.dll.finalizePythonInterpreter
+    except AttributeError:
+        return
+    release.argtypes = []
+    release.restype = None
+    release()
+
+
 class FMI2Instance(FMUInstance):
     """An FMI 2.0 instance (fmpy FMU2Slave / FMU2Model)."""
 
@@ -457,6 +475,7 @@ class FMI2Instance(FMUInstance):
         self.call("fmi2Instantiate", lambda: fmu.instantiate(callbacks=self._callbacks,
                                                              loggingOn=self.logging_on))
         self.fmu = fmu
+        _drop_pythonfmu_global(fmu)
 
     def initialize(self, start_time=0.0, stop_time=None, parameters=None):
         # FMI 2 wants setupExperiment before the parameters (the order fmpy and today's code use)
