@@ -165,8 +165,7 @@ def run(scenario, controllers=None, duration=None, fmi_version=2, fmu=None, back
     >>> res["CKC"].status, float(res["CKC"].time[-1])
     ('ok', 0.2)
     """
-    sc = scenario_argument(scenario)      # a copy: the caller's is not changed
-    sc = sc.validate()
+    sc = scenario_argument(scenario, validated=True)      # a copy: the caller's is not changed
     if duration is not None:
         sc = sc.with_duration(args.real("duration", duration, 0.0, lo_open=True, unit="s"),
                               check_window=True, key=args.arg("duration"))

@@ -331,3 +331,46 @@ def test_a_scenario_file_with_a_byte_order_mark_loads(tmp_path):
     q = tmp_path / "plain.toml"
     q.write_text(FULL)
     assert load_scenario(str(p)) == load_scenario(str(q))
+
+
+# -- validated_builtin: each built-in validated once per process (issue 29) -------------------
+
+def test_validated_builtin_is_the_validated_builtin_and_never_shared():
+    from nwmr_cosim.scenario.scenario import BUILTINS, builtin, validated_builtin
+    for name in BUILTINS:
+        first = validated_builtin(name)
+        assert repr(first) == repr(builtin(name).validate())
+        first.plant["dm"] = 99.0                 # the caller's copy: the next call is fresh
+        first.controllers.append("CKC")
+        again = validated_builtin(name)
+        assert again is not first and repr(again) == repr(builtin(name).validate())
+
+
+def test_validated_builtin_validates_a_redefined_builtin_again(monkeypatch):
+    from dataclasses import replace
+
+    from nwmr_cosim.scenario import scenario as S
+    S.validated_builtin("offset")                # remembered as clean
+    good = S.BUILTINS["offset"]
+    # a redefinition that validation normalises (ints to floats) is normalised at every call
+    monkeypatch.setitem(S.BUILTINS, "offset", lambda: replace(good(), duration=20, step=1))
+    with pytest.raises(UserError, match=r"^step = 1 is out of range"):
+        S.validated_builtin("offset")
+    monkeypatch.setitem(S.BUILTINS, "offset", lambda: replace(good(), duration=5))
+    for _ in range(2):
+        sc = S.validated_builtin("offset")
+        assert type(sc.duration) is float and sc.duration == 5.0
+    monkeypatch.setitem(S.BUILTINS, "offset", good)
+    assert S.validated_builtin("offset").duration == 20.0
+
+
+def test_nc_run_refuses_a_builtin_made_invalid_after_a_run(monkeypatch):
+    from dataclasses import replace
+
+    import nwmr_cosim as nc
+    from nwmr_cosim.scenario import scenario as S
+    nc.run("offset", controllers="CKC", duration=0.05)
+    good = S.BUILTINS["offset"]
+    monkeypatch.setitem(S.BUILTINS, "offset", lambda: replace(good(), torque_limit=-1.0))
+    with pytest.raises(UserError, match=r"^actuator.torque_limit = -1.0 is out of range"):
+        nc.run("offset", controllers="CKC", duration=0.05)

@@ -97,19 +97,21 @@ def number(label, value, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False
     ...
     nwmr_cosim.core.errors.UserTypeError: seed = 2.0 is not an integer; allowed: [0, 10]
     """
-    rng = allowed or interval_text(lo, hi, lo_open, hi_open) + (f" {unit}" if unit else "")
+    # the range's text only for a message: a scenario's validation checks ~15 numbers that pass
+    def rng():
+        return allowed or interval_text(lo, hi, lo_open, hi_open) + (f" {unit}" if unit else "")
     if integer:
         if isinstance(value, bool) or not (isinstance(value, int) or (
                 _is_real(value) and type(value).__module__ == "numpy" and value.dtype.kind in "iu")):
-            raise UserTypeError(f"{label} = {shown(value)} is not an integer; allowed: {rng}")
+            raise UserTypeError(f"{label} = {shown(value)} is not an integer; allowed: {rng()}")
     elif not _is_real(value):
-        raise UserTypeError(f"{label} = {shown(value)} is not a number; allowed: {rng}")
+        raise UserTypeError(f"{label} = {shown(value)} is not a number; allowed: {rng()}")
     try:
         f = float(value)
     except OverflowError:          # an int beyond the double range (TOML integers are unbounded)
         f = math.inf
     if not math.isfinite(f) or f < lo or f > hi or (lo_open and f == lo) or (hi_open and f == hi):
-        raise out_of_range(label, f if math.isnan(f) else value, rng)
+        raise out_of_range(label, f if math.isnan(f) else value, rng())
     return int(value) if integer else f
 
 

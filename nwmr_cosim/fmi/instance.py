@@ -50,6 +50,7 @@ import weakref
 import zipfile
 
 from fmpy import extract, fmi2, fmi3, read_model_description
+from fmpy.fmi1 import FMICallException
 
 from ..core.errors import FMUError, UserError
 from ..core.io import check_regular_file
@@ -319,11 +320,11 @@ class FMUInstance:
         reals, real_vrs, others = plan
         vals = list(values.values())
         if reals:
-            self.call("set parameters", self.set_real, real_vrs, [vals[i] for i in reals])
+            self.call("set parameters", self._set_reals, real_vrs, [vals[i] for i in reals])
         for typ, items in others:
             # one call per variable: the FMU refuses the first bad one by name, and a refused
             # call leaves it in its error state (a call for the whole group could not say which)
-            setter = self._setter(typ)
+            setter = self._raw_setter() if typ == "Integer" else self._setter(typ)
             conv = bool if typ == "Boolean" else int
             for i, var in items:
                 self.call(f"set parameter {var.name}", setter, [var.valueReference], [conv(vals[i])])
@@ -341,11 +342,38 @@ class FMUInstance:
                 groups.setdefault(var.type, []).append((i, var))    # by type, as they come
             else:
                 reals.append(i)
-        plan = (reals, [self.vars[names[i]].valueReference for i in reals], list(groups.items()))
+        vrs = [self.vars[names[i]].valueReference for i in reals]
+        plan = (reals, (ctypes.c_uint32 * len(vrs))(*vrs), list(groups.items()))
         if len(self._plans) >= 16:
             self._plans.clear()
         self._plans[names] = plan
         return plan
+
+    def _set_reals(self, vrs, values):
+        """``set_real`` of a plan's value references (a ctypes array) through the raw C function:
+        fmpy's setReal wrapper builds both ctypes arrays anew at each call (~15 us for a whole
+        run's ~40 parameters; issue 29). The same conversion (float, inside the caller's
+        ``call``) and, on a status above Warning, the same message as fmpy's path."""
+        v = (ctypes.c_double * len(values))(*[float(x) for x in values])
+        self.call(f"set{self._REAL}", self._raw_set_reals, vrs, v)
+
+    def _raw_set_reals(self, vrs, v):
+        status = self._raw_set_real(vrs, v)
+        if status > 1:           # fmpy's rule (> Warning) and its exception, so its message
+            raise FMICallException(function=f"fmi{self.fmi_version}Set{self._REAL}", status=status)
+
+    def _raw_setter(self):
+        """``_setter("Integer")`` through fmpy's ctypes function without its wrapper: the same
+        ctypes conversion of the values as fmpy's and, on a status above Warning, fmpy's
+        exception (its message)."""
+        f, ctype, name = self._raw_int()
+
+        def setter(vr, value):
+            status = f(self.component, (ctypes.c_uint32 * len(vr))(*vr), len(vr),
+                       (ctype * len(vr))(*value), *self._counts(len(vr)))
+            if status > 1:
+                raise FMICallException(function=name, status=status)
+        return setter
 
     def reset(self):
         """fmiReset; an instance that cannot be reset (Fatal) is freed and instantiated anew."""
@@ -491,6 +519,16 @@ class FMI2Instance(FMUInstance):
     def _setter(self, typ):
         return self.fmu.setBoolean if typ == "Boolean" else self.fmu.setInteger
 
+    def _raw_set_real(self, vrs, v):
+        return self.raw_functions()["set"](self.component, vrs, len(vrs), v)
+
+    def _raw_int(self):
+        return self.fmu.dll.fmi2SetInteger, fmi2.fmi2Integer, "fmi2SetInteger"
+
+    @staticmethod
+    def _counts(n):
+        return ()
+
     def _raw_functions(self):
         """{"set", "get", "step"}: private ctypes functions fmi2SetReal(c, vr*, n, values*),
         fmi2GetReal(c, vr*, n, values*), fmi2DoStep(c, t, h, 1) with void-pointer arguments."""
@@ -535,6 +573,16 @@ class FMI3Instance(FMUInstance):
 
     def _setter(self, typ):
         return getattr(self.fmu, "set" + ("Int64" if typ == "Integer" else typ))
+
+    def _raw_set_real(self, vrs, v):
+        return self.raw_functions()["set"](self.component, vrs, len(vrs), v, len(v))
+
+    def _raw_int(self):
+        return self.fmu.dll.fmi3SetInt64, fmi3.fmi3Int64, "fmi3SetInt64"
+
+    @staticmethod
+    def _counts(n):
+        return (n,)
 
     def _raw_functions(self):
         """{"set", "get", "step"}: private ctypes functions fmi3SetFloat64(c, vr*, n, v*, n),

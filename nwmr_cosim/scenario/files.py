@@ -35,7 +35,8 @@ from ..core import args
 from ..core.errors import UserError, UserTypeError
 from ..core.io import atomic_write_text, check_depth, read_toml
 from ..laws.disturbance import KINDS as DISTURBANCE_KINDS
-from .scenario import BUILTINS, Disturbance, Scenario, SensorSpec, builtin, scenario_to_dict
+from .scenario import (BUILTINS, Disturbance, Scenario, SensorSpec, builtin, scenario_to_dict,
+                       validated_builtin)
 
 __all__ = ["load_scenario", "save_scenario", "scenario_argument", "scenario_from_dict",
            "scenario_to_toml"]
@@ -200,10 +201,16 @@ def load_scenario(spec, check_names=True):
     return scenario_argument(spec, check_names, name="spec")
 
 
-def scenario_argument(spec, check_names=True, name="scenario"):
+def scenario_argument(spec, check_names=True, name="scenario", validated=False):
     """``load_scenario`` of a public function's argument called `name`: a Scenario is copied
     (the function may normalise and change its copy, never the caller's), a str or Path is a
-    built-in name or a TOML file; anything else is a UserTypeError naming `name`."""
+    built-in name or a TOML file; anything else is a UserTypeError naming `name`. validated:
+    the copy's ``validate()`` too (a built-in name: ``validated_builtin``, which validates
+    each experiment once per process)."""
+    if validated:
+        if isinstance(spec, str) and spec in BUILTINS:   # what args.path passes, then builtin()
+            return validated_builtin(spec)
+        return scenario_argument(spec, check_names, name).validate()
     if isinstance(spec, Scenario):
         return copy.deepcopy(spec)
     spec = os.fspath(args.path(name, spec, "a Scenario, a built-in name (offset, load, "

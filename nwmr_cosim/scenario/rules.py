@@ -223,7 +223,7 @@ def check_description(text):
     """
     if not isinstance(text, str):
         raise UserError(f"description = {text!r} is not a string")
-    for i, ch in enumerate(text):
+    for i, ch in enumerate("" if text.isprintable() else text):    # all printable: nothing to find
         if not (ch.isprintable() or unicodedata.category(ch) == "Zs"):
             raise UserError(f"description holds the control character {ch!r} at position {i}; "
                             "allowed: one line of printable text (no NUL, newline, tab or "

@@ -46,7 +46,7 @@ from .rules import (
     trajectory_class,
 )
 
-__all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "scenario_to_dict",
+__all__ = ["Disturbance", "SensorSpec", "Scenario", "BUILTINS", "builtin", "validated_builtin", "scenario_to_dict",
            "PLANT_PARAMETERS", "disturbance_signals", "disturbance_source", "CONTROLLER_NAMES",
            "check_duration", "duration_arg", "check_name", "check_parameter_kinds"]
 
@@ -462,6 +462,44 @@ def builtin(name):
     except KeyError:
         raise UserError(f"scenario {args.shown(name)} is unknown; allowed: {', '.join(BUILTINS)} "
                         "or a .toml file") from None
+
+
+def validated_builtin(name):
+    """``builtin(name).validate()``: a fresh, validated copy of one of the paper's experiments.
+
+    The first call for a name validates the experiment and compares it with a fresh,
+    unvalidated one (``repr``: every field's value and type, 20 against 20.0, a list against
+    a tuple); when validation changed nothing, later calls return a fresh ``builtin(name)``
+    without validating it again (``nc.run("offset")`` validated it at every call: ~0.2 ms of
+    a 4 ms run, issue 29). The memo holds the function that built the experiment, so an
+    experiment redefined in ``BUILTINS`` (a reload, a test) is validated again, and nothing
+    is shared between calls: each gets its own object.
+
+    Parameters
+    ----------
+    name : {"offset", "load", "disturbance"}
+
+    Returns
+    -------
+    Scenario
+        Validated; changing it changes no other.
+
+    Raises
+    ------
+    UserError
+        As ``builtin``, then as ``Scenario.validate``.
+    """
+    make = BUILTINS.get(name) if isinstance(name, str) else None
+    if make is not None and _CLEAN_BUILTINS.get(name) is make:
+        return make()
+    sc = builtin(name).validate()
+    if make is not None and repr(sc) == repr(make()):
+        _CLEAN_BUILTINS[name] = make
+    return sc
+
+
+# {name: the BUILTINS function whose experiment validate() leaves as it is}
+_CLEAN_BUILTINS = {}
 
 
 # ---------------------------------------------------------------------------------------------
