@@ -43,7 +43,7 @@ import threading
 
 from .plant import cache_dir
 
-__all__ = ["functions", "loop_function", "metrics_function", "LoopCtx", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
+__all__ = ["functions", "loop_function", "metrics_function", "address", "LoopCtx", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
 
 TERMINATE = 64
 CLOSED = 128     # nwmr_ctrl_step on a context whose comp is NULL (FMUController disarms it)
@@ -435,6 +435,31 @@ def loop_function():
     ctypes function of one pointer argument (a ``LoopCtx``), or None without a C compiler."""
     lib = _library()
     return None if lib is None else lib[3]
+
+
+def address(a):
+    """The address of a numpy array's data, for a C call.
+
+    ``a.ctypes.data`` builds numpy's ctypes helper object at each use (~3 us; a whole native
+    run and its metrics took ~15 of them: ~50 us of a 4 ms run, issue 29); the buffer of a
+    contiguous, writable array is read through ctypes directly (~1 us). Any other array
+    (read-only, strided, empty) takes numpy's way.
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+
+    Returns
+    -------
+    int
+    """
+    try:
+        return ctypes.addressof(_BYTE.from_buffer(a))
+    except (TypeError, ValueError, BufferError):
+        return a.ctypes.data
+
+
+_BYTE = ctypes.c_char
 
 
 def metrics_function():

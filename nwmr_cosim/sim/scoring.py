@@ -146,11 +146,12 @@ def _c_values(sc, res, win, bands=None):
     bands = sc.bands() if bands is None else bands
     w = np.array([win[0], win[1], rwin[0], rwin[1], float(sc.settling_reference()),
                   bands["x_e"], bands["y_e"], bands["phi_e"]], dtype=float)
-    if not all(b > 0 for b in w[5:]):
+    if not all(b > 0 for b in w[5:].tolist()):
         return None                   # settling_time's own refusal, in Python
     idx = np.empty(n, dtype=np.int64)
     out = np.empty(18)
-    if f(*(a.ctypes.data for a in arrays), n, w.ctypes.data, idx.ctypes.data, out.ctypes.data):
+    ptr = trampoline.address
+    if f(*[ptr(a) for a in arrays], n, ptr(w), ptr(idx), ptr(out)):
         return None                   # no memory for the C's scratch: numpy computes the row
     return [v if math.isfinite(v) else None for v in out.tolist()]
 

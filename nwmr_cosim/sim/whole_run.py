@@ -33,6 +33,7 @@ from ..export import codegen
 from ..export.closed_loop import loop_model, loop_values, source_values, supports
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.log import format_message
+from ..fmi.trampoline import address
 from ..laws.metrics import tracking_errors
 from ..scenario.scenario import run_gains
 from . import native_controllers
@@ -124,6 +125,8 @@ class _Loop:
         self.names = {v.name for v in md.modelVariables}
         self.n_ctrl = 2 + sum(1 for v in md.modelVariables if v.name.startswith("diag_"))
         self.diag_names = [v.name[5:] for v in md.modelVariables if v.name.startswith("diag_")]
+        self.info = (ctypes.c_int * 4)()          # the C's outcome and message, read under _LOCK
+        self.msg = ctypes.create_string_buffer(1024)
         self._bind()
 
     def _bind(self):
@@ -217,7 +220,7 @@ def release_all():
 
 
 def _ptr(a):
-    return None if a is None else a.ctypes.data
+    return None if a is None else address(a)
 
 
 def _call(sc, ctrl_name, fmi_version):
@@ -243,11 +246,14 @@ def _call(sc, ctrl_name, fmi_version):
         # views of these, not copies (issue 29); .T gives the master's (row, column) indexing
         # Y and REF are not prefilled: the C writes every output and reference of rows 0..n_done,
         # whatever the outcome (closed_loop_model.c), and only those rows are read
-        T = np.empty(N + 1)
-        Y = np.empty((len(OUTPUTS), N + 1))
-        U = np.zeros((4, N + 1))
-        D = np.empty((lp.n_ctrl, N + 1))
-        REF = np.empty((7, N + 1))
+        # one block for T, Y, U, D and REF (one allocation and one address: numpy's
+        # a.ctypes costs ~3 us an array); U is zeroed as before, the rest C writes
+        S, ny, nd = N + 1, len(OUTPUTS), lp.n_ctrl
+        block = np.empty((1 + ny + 4 + nd + 7, S))
+        T, Y, U = block[0], block[1:1 + ny], block[1 + ny:5 + ny]
+        D, REF = block[5 + ny:5 + ny + nd], block[5 + ny + nd:]
+        U.fill(0.0)
+        base, col = address(block), 8 * S
         sensor = sc.sensor if sc.sensor.active else None
         M = np.full((5, N + 1), np.nan) if sensor is not None else None
         noise = None
@@ -255,8 +261,7 @@ def _call(sc, ctrl_name, fmi_version):
             sm = SensorModel(sensor, N, h, encoder_index=(0, 1))    # its noise draw: the master's samples
             if sm.noise is not None:
                 noise = np.ascontiguousarray(sm.noise, dtype=float)
-        info = (ctypes.c_int * 4)()
-        msg = ctypes.create_string_buffer(1024)
+        info, msg = lp.info, lp.msg       # read before _LOCK is let go
         n_done, fail_time, reason, rows = N, None, None, N
         try:
             inst.initialize(0.0, N * h, values)
@@ -264,7 +269,8 @@ def _call(sc, ctrl_name, fmi_version):
             n_done, fail_time, reason, rows = -1, 0.0, str(exc), 0
         else:
             t_call = time.perf_counter()
-            code = lp.fn(inst.component, N, _ptr(T), _ptr(Y), _ptr(U), _ptr(D), _ptr(M), _ptr(REF), _ptr(noise),
+            code = lp.fn(inst.component, N, base, base + col, base + (1 + ny) * col,
+                         base + (5 + ny) * col, _ptr(M), base + (5 + ny + nd) * col, _ptr(noise),
                          info, msg, len(msg))
             LAST_CALL["s"] = time.perf_counter() - t_call
             if code < 0:
