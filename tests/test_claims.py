@@ -490,3 +490,31 @@ def test_a_damaged_record_is_refused_naming_file_and_line(uninterrupted, tmp_pat
     assert "\n" not in msg
     assert (d / "runs.jsonl").read_text() == text              # nothing changed
     assert not (d / "claims.json").exists()
+
+
+@pytest.mark.slow
+def test_native_runs_batched_in_one_c_call_give_the_records_of_one_run_a_call(tmp_path, monkeypatch):
+    """A claims batch runs each controller's native runs several to a C call
+    (whole_run.run_native_batch, issue 29); its records are those of one run a call bit for bit
+    (the measured wall and CPU times apart; the failed runs in a batch: tests/test_closed_loop_fmu.py)."""
+    from nwmr_cosim.claims import map as claims_map
+    from nwmr_cosim.claims.grid import ClaimsGrid
+    from nwmr_cosim.montecarlo import batches
+    from nwmr_cosim.claims.run_records import RunStore
+
+    def records(out, target_s):
+        grid = ClaimsGrid(periods=(0.01, 0.005), varrho=(0.1,), backend="native")
+        with monkeypatch.context() as mp:
+            mp.setattr(batches, "SEQUENTIAL_BATCH_SECONDS", target_s)
+            claims_map.run_claims(grid, out, workers=0, progress=False, figures=False)
+        recs = RunStore(out / "runs.jsonl").load()
+        return {k: {f: v for f, v in r.items() if f not in ("wall_time_s", "cpu_time_s")}
+                for k, r in recs.items()}
+
+    calls, fn = [], claims_map.run_native_batch
+    monkeypatch.setattr(claims_map, "run_native_batch", lambda scs, *a: calls.append(len(scs)) or fn(scs, *a))
+    one = records(tmp_path / "one", 0.0)              # one job a batch: each run alone
+    assert not calls
+    big = records(tmp_path / "big", 1e9)
+    assert calls and max(calls) > 2
+    assert big == one and len(one) == 48

@@ -604,3 +604,41 @@ def test_a_sweep_row_of_a_whole_run_is_the_run_results_metrics():
         seen.add(sc.rms_over)
         seen.add(sc.sensor.active)
     assert seen >= {"ok", "failed", "run", "window", True, False}
+
+
+def test_runs_batched_in_one_c_call_equal_the_one_run_path(monkeypatch):
+    """whole_run.run_native_batch (several runs in one C call, nwmr_closed_loop_batch, issue 29)
+    gives each ok run the metrics of the one-run path (run_native_row) bit for bit, and None for
+    a run that blows up or is refused at initialisation in the middle of a batch, so the runs
+    after it are whole again (the instance reset in C); batches split at BATCH_RUNS, two numbers
+    of steps go to two calls, an encoder's count is a parameter of the same call."""
+    import struct
+    from nwmr_cosim.sim import whole_run
+    monkeypatch.setattr(whole_run, "BATCH_RUNS", 3)
+    scs, base = [], {"dm": 0.0, "dI": 0.0, "I0": 0.56, "c_v": 0.02, "c_c": 0.0}
+    for k, plant in enumerate(({}, {"dm": 2.0}, {"I0": 1e-6}, {"c_v": -1.0}, {"dm": 1.0, "c_c": 0.05},
+                               {}, {"dI": 0.02}, {"I0": 1e-6})):
+        sc = _scenario("offset", duration=1.0 if k != 5 else 0.5)
+        sc.plant = {**base, **plant}      # the same parameters set in every run: one call
+        sc.initial_offset = (-0.1 + 0.01 * k, -0.1, 0.02 * k)
+        if k == 4:
+            sc.sensor.encoder_cpr = 2048
+            sc.validate()
+        scs.append(sc)            # c_v = -1 unvalidated: the FMU refuses it at initialisation
+    calls, fn = [], whole_run._batch_call
+    monkeypatch.setattr(whole_run, "_batch_call", lambda *a: calls.append(len(a[3])) or fn(*a))
+    for ctrl in ("CKC", "AFNTSMDC"):
+        calls.clear()
+        got = whole_run.run_native_batch(scs, ctrl, lambda _, sc, v: run_metrics(sc, ctrl, v))
+        assert sorted(calls) == [1, 1, 3, 3]          # 7 runs of 1 s in 3 + 3 + 1, the 0.5 s run alone
+        for k, sc in enumerate(scs):
+            status, _, _, _, want = whole_run.run_native_row(sc, ctrl, 2)
+            if status != "ok":
+                assert got[k] is None, (ctrl, k)
+                continue
+            assert got[k] is not None and got[k].keys() == want.keys(), (ctrl, k)
+            for m, v in want.items():
+                assert (v is None) == (got[k][m] is None), (ctrl, k, m)
+                if v is not None:
+                    assert struct.pack("<d", v) == struct.pack("<d", got[k][m]), (ctrl, k, m)
+        assert [g is None for g in got] == [False, False, True, True, False, False, False, True]

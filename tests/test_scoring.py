@@ -17,7 +17,8 @@ from nwmr_cosim.fmi import trampoline
 from nwmr_cosim.laws.metrics import EFFORT_KEYS, TRACK_KEYS
 from nwmr_cosim.scenario.scenario import builtin
 from nwmr_cosim.sim import runner
-from nwmr_cosim.sim.scoring import build_metrics, controller_metrics, run_blocks, run_metrics, settling_by_band
+from nwmr_cosim.sim.scoring import (build_metrics, controller_metrics, record_metrics, run_blocks, run_metrics,
+                                    settling_by_band)
 from nwmr_cosim.laws.metrics import tracking_metrics
 
 
@@ -111,6 +112,13 @@ def test_c_blocks_and_settling_by_band_equal_numpy_on_runs(runs, monkeypatch):
     checked = 0
     for sc, c, res in runs:
         fast = run_blocks(sc, res), settling_by_band(sc, res, factors)
+        # a claims record's one preparation of the columns (issue 29) gives the same
+        (blk, wblk), sett = record_metrics(sc, res, factors)
+        _same_tree(blk, fast[0][0])
+        _same_tree(sett, fast[1])
+        assert (wblk is None) == (fast[0][1] is None)
+        if wblk is not None:
+            _same_tree(wblk, fast[0][1])
         with monkeypatch.context() as mp:
             mp.setattr(trampoline, "metrics_function", lambda: None)
             slow = run_blocks(sc, res), settling_by_band(sc, res, factors)

@@ -63,10 +63,15 @@ def test_batch_sizes_follow_the_measured_run_times():
 
 
 def test_a_batched_sweep_equals_a_per_sample_sweep(config_path, tmp_path, monkeypatch):
-    cfg = load_config(config_path)
+    """One sample a batch runs each run alone; the big batch, native, runs each controller's
+    samples several to a C call (whole_run.run_native_batch, its failed runs again alone)."""
+    cfg = load_config(config_path, backend="native")
     one = _sweep(cfg, tmp_path / "one", monkeypatch, 0.0, 0, scheduler="sequential")
+    batched, fn = [], execute.run_native_batch
+    monkeypatch.setattr(execute, "run_native_batch", lambda scs, *a: batched.append(len(scs)) or fn(scs, *a))
     big = _sweep(cfg, tmp_path / "big", monkeypatch, 1e9, 0, scheduler="sequential")
     assert len(one) == 2 * cfg.samples and any(r["status"] == "failed" for r in one)
+    assert batched and max(batched) > 1
     assert _key(big) == _key(one)
 
 

@@ -359,3 +359,54 @@ int nwmr_closed_loop_run(void *instance, int n_steps, double *T, double *Y, doub
     }
     return code;
 }
+
+/* Several whole runs in one call (issue 29: a study's runs of one structure, without Python
+ * between them): for each run k < n_runs, what the importer's one-run path does through the FMI
+ * functions (nwmr_cosim/sim/whole_run.py: reset, the Reals in one set call, each Integer in its
+ * own, enter and exit initialisation at start_time), then nwmr_closed_loop_run into run k's
+ * blocks of the arrays: T + k S, Y + k ny S, U + k 4 S, D + k nd S, REF + k 7 S (S = n_steps +
+ * 1; no measurement, no noise: a run with either takes the one-run path). ny and nd are the
+ * caller's idea of N_PLANT_OUT and 2 + N_DIAG, checked. info[4 k ..] as nwmr_closed_loop_run's
+ * (code -2: its parameters or its initialisation were refused). A run that does not end CL_OK
+ * does not stop the batch: the next run resets the instance; the caller runs such a run again
+ * on the one-run path for its message. Returns the number of runs that ended CL_OK, or -1 for
+ * a call the instance or the arguments are not fit for (msg says why). */
+NWMR_EXPORT
+int nwmr_closed_loop_batch(void *instance, int n_runs, int n_steps, double start_time,
+                           size_t n_real, const unsigned *real_vr, const double *real_values,
+                           size_t n_int, const unsigned *int_vr, const int *int_values,
+                           int ny, int nd, double *T, double *Y, double *U, double *D, double *REF,
+                           int *info, char *msg, size_t len) {
+    Instance *inst = (Instance *)instance;
+    if (!inst || !msg || !info || !T || !Y || !U || !D || !REF || n_steps < 1 || n_runs < 0
+        || (n_real && (!real_vr || !real_values)) || (n_int && (!int_vr || !int_values))) {
+        if (msg && len) snprintf(msg, len, "nwmr_closed_loop_batch: NULL argument or n_steps < 1");
+        return -1;
+    }
+    if (ny != N_PLANT_OUT || nd != 2 + N_DIAG) {
+        snprintf(msg, len, "nwmr_closed_loop_batch: %d outputs and %d controller columns given, the "
+                 "FMU has %d and %d", ny, nd, N_PLANT_OUT, 2 + N_DIAG);
+        return -1;
+    }
+    const size_t S = (size_t)n_steps + 1;
+    int ok = 0;
+    for (int k = 0; k < n_runs; k++) {
+        int *in = info + 4 * (size_t)k;
+        core_reset(inst);
+        inst->s.time = start_time;
+        int bad = core_set_real(inst, real_vr, n_real, real_values + n_real * (size_t)k) != CORE_OK;
+        for (size_t j = 0; !bad && j < n_int; j++)
+            bad = core_set_integer(inst, int_vr + j, 1, int_values + n_int * (size_t)k + j) != CORE_OK;
+        bad = bad || core_enter_initialization(inst, start_time) != CORE_OK
+                  || core_exit_initialization(inst) != CORE_OK;
+        if (bad) {
+            in[0] = -1; in[1] = 0; in[2] = -2; in[3] = 0;
+            continue;
+        }
+        int code = nwmr_closed_loop_run(inst, n_steps, T + S * k, Y + S * (size_t)ny * k, U + S * 4 * k,
+                                        D + S * (size_t)nd * k, NULL, REF + S * 7 * k, NULL, in, msg, len);
+        if (code < 0) return -1;
+        ok += code == CL_OK;
+    }
+    return ok;
+}

@@ -52,8 +52,9 @@ from ..core.outputs import output_lock, staged_outputs
 from ..core.signals import raise_if_interrupted, sigterm_as_interrupt
 from ..sim import runner
 from ..sim.native_controllers import default_backend, fall_back
+from ..sim.whole_run import batchable, run_native_batch
 from ..sim.whole_run import prepare_all as prepare
-from ..sim.scoring import run_blocks, settling_by_band
+from ..sim.scoring import record_metrics
 from ..montecarlo import batches
 from ..montecarlo import execute as sweep_exec
 from ..montecarlo.progress import Progress
@@ -106,17 +107,54 @@ def run_job(job):
         res = runner.run_one(master, sc, c, job.get("backend", "python"))
         cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
         runner.count_run()
-    block, window_block = run_blocks(sc, res)     # build_metrics' blocks of this one run
+    return _record(job, res, res.status, res.fail_time, res.fail_reason, res.wall_time, cpu,
+                   res.n_steps)
+
+
+def _record(job, res, status, fail_time, reason, wall, cpu, n_steps):
+    """runs.jsonl's record of job's run res (a RunResult, or a whole_run.RunView of a batch)."""
+    sc = job["scenario"]
+    # build_metrics' blocks of this one run, and its settling times with the job's band factors
+    (block, window_block), settling = record_metrics(sc, res, job.get("bands", (1.0,)))
     rec = {k: job[k] for k in ("key", "experiment", "controller", "period", "varrho", "sensing")}
-    rec.update({"schema": _RECORD_SCHEMA, "status": res.status, "fail_time": res.fail_time,
-                "fail_reason": res.fail_reason, "metrics": block,
-                "wall_time_s": round(res.wall_time, 5), "cpu_time_s": round(cpu, 5),
-                "n_steps": res.n_steps})
+    rec.update({"schema": _RECORD_SCHEMA, "status": status, "fail_time": fail_time,
+                "fail_reason": reason, "metrics": block,
+                "wall_time_s": round(wall, 5), "cpu_time_s": round(cpu, 5), "n_steps": n_steps})
     if window_block is not None:
         rec["window_reading"] = window_block
-    rec["settling_by_band"] = {band_key(f): v for f, v in
-                               settling_by_band(sc, res, job.get("bands", (1.0,))).items()}
+    rec["settling_by_band"] = {band_key(f): v for f, v in settling.items()}
     return json_safe(rec)
+
+
+def _batched_records(jobs):
+    """{position in jobs: record} of the jobs' native whole runs on the bundled plant that ran
+    ok several to a C call (``whole_run.run_native_batch``, issue 29: the same records as
+    ``run_job``'s, bit for bit, but for the measured times); the others, and every job after an
+    exception here, are left to ``run_job``, which gives their outcome and words."""
+    groups = {}
+    for k, j in enumerate(jobs):
+        if j.get("backend") == "native" and not j["fmu"] and batchable(j["scenario"]):
+            groups.setdefault((j["controller"], j["fmi_version"]), []).append(k)
+    out = {}
+    try:
+        for (c, version), ks in groups.items():
+            if len(ks) < 2:
+                continue
+            fmu = SimpleNamespace(fmu=None, fmi_version=version, fmu_names={})
+            with runner.MASTER_LOCK:
+                if not getattr(sweep_exec.plant_master(fmu), "bundled", False):
+                    continue
+                got = run_native_batch(
+                    [jobs[k]["scenario"] for k in ks], c,
+                    lambda i, sc, v: _record(jobs[ks[i]], v, "ok", None, None, v.wall, v.cpu,
+                                             sc.n_steps), version)
+            for k, rec in zip(ks, got):
+                if rec is not None:
+                    runner.count_run()
+                    out[k] = rec
+    except Exception:  # noqa: BLE001 - run_job meets it again and says what it is
+        pass
+    return out
 
 
 # =============================================================================================
@@ -125,12 +163,13 @@ def run_job(job):
 def _claims_batch(jobs):
     """The dask task (module level, so workers import it): the records of a batch of jobs, or
     {"lost": ...} in place of one whose run raised (the others of the batch are kept)."""
-    return {"records": [_guarded(j) for j in jobs]}
+    pre = _batched_records(jobs)
+    return {"records": [_guarded(j, pre=pre.get(k)) for k, j in enumerate(jobs)]}
 
 
-def _guarded(job, provenance=None):
+def _guarded(job, provenance=None, pre=None):
     try:
-        rec = run_job(job)
+        rec = run_job(job) if pre is None else pre
         if provenance is not None:
             rec["provenance"] = provenance
         return rec
@@ -138,16 +177,20 @@ def _guarded(job, provenance=None):
         return {"lost": " ".join(f"{type(exc).__name__}: {exc}".split())[:500]}
 
 
-def _sequential_batches(todo):
-    """[(job, record)] lists in this process, one per batch (the store syncs once per batch)."""
+def _sequential_batches(todo, tag=None):
+    """[(job, record)] lists in this process, one per batch (the store syncs once per batch);
+    tag: this process's provenance just taken by the caller, for the first batch."""
     sizer = batches.BatchSizer(len(todo), 1, target_s=batches.SEQUENTIAL_BATCH_SECONDS, per_worker=0)
     i = 0
     while i < len(todo):
         n = sizer.next() or 1
         # this process's identity once a batch, as a worker proves it once a task (its code
-        # digest looks at every source file: ~1 ms, a sixth of a run when it was per record)
-        tag = digest(identity(todo[i]["fmu"]))
-        batch = [(j, _guarded(j, tag)) for j in todo[i:i + n]]
+        # digest looks at every source file: 2-8 ms, a sixth of a run when it was per record)
+        if i or tag is None:
+            tag = digest(identity(todo[i]["fmu"]))
+        jobs = todo[i:i + n]
+        pre = _batched_records(jobs)
+        batch = [(j, _guarded(j, tag, pre.get(k))) for k, j in enumerate(jobs)]
         sizer.observe(len(batch), sum(r.get("wall_time_s") or 0.0 for _, r in batch))
         i += n
         yield batch
@@ -261,7 +304,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
         if todo:
             sweep_exec.check_fmu(fmu)
             if scheduler == "sequential" or (scheduler is None and workers == 0):
-                results, desc = _sequential_batches(todo), "sequential (this process)"
+                results, desc = _sequential_batches(todo, tag), "sequential (this process)"
             else:
                 k = min(workers or (os.cpu_count() or 1), len(todo)) if scheduler is None else None
                 driver = sweep_exec.DaskDriver(None, workers=k, scheduler=scheduler,
@@ -291,10 +334,10 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                         lost.append((job["key"], rec["lost"]))
                         bar.update(0, 0)
                         continue
-                    store.append(rec, sync=False)
+                    line = store.append(rec, sync=False)
                     # as a resume reads it back (sorted keys): the files then do not depend on
                     # which records were run in this call and which were loaded
-                    have[job["key"]] = json.loads(json.dumps(rec, sort_keys=True))
+                    have[job["key"]] = json.loads(line)
                     runs += 1
                     failed += rec["status"] != "ok"
                     bar.update(1, rec["status"] != "ok")

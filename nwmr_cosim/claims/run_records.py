@@ -247,7 +247,8 @@ class RunStore:
         """One complete line, or nothing: a failed write (disk full) is cut back off the file
         and raised as an EnvironmentFailure. The file is created by the first record, so a call
         that records nothing (a scheduler that does not answer) leaves no store behind.
-        sync=False leaves the fsync to ``sync()`` (once per batch of records, issue 29)."""
+        sync=False leaves the fsync to ``sync()`` (once per batch of records, issue 29).
+        Returns the line written (bytes): what a ``load`` reads back of it."""
         data = _encode(rec)
         try:
             if self.fh is None:
@@ -267,6 +268,7 @@ class RunStore:
             raise write_failure(self.path, exc) from None
         if sync:
             self.sync()
+        return data
 
     def sync(self):
         """Make the records written so far durable (fsync)."""

@@ -328,6 +328,14 @@ class FMUInstance:
             for i, var in items:
                 self.call(f"set parameter {var.name}", setter, [var.valueReference], [conv(vals[i])])
 
+    def value_plan(self, names):
+        """How ``set_values`` sets the variables `names` (a sequence of names): (positions of
+        the reals, their value references, [(type, [(position, variable)])] of the rest, by type
+        as they come), remembered; for a caller that sets them itself (``sim.whole_run``'s
+        batches of runs in one C call)."""
+        plan = self._plans.get(tuple(names))
+        return plan if plan is not None else self._plan(tuple(names))
+
     def _plan(self, names):
         """(positions of the reals, their value references, [(type, [(position, variable)])] of
         the rest) of a sequence of variable names, remembered: a run sets the same ~60 names as the

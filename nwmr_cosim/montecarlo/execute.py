@@ -40,7 +40,8 @@ from ..laws.metrics import METRICS
 from ..scenario.files import scenario_from_dict
 from ..sim import runner
 from ..sim.native_controllers import default_backend, fall_back
-from ..sim.whole_run import adopt, built_paths
+from ..sim.scoring import run_metrics
+from ..sim.whole_run import adopt, batchable, built_paths, run_native_batch
 from ..sim.whole_run import prepare_all as prepare
 from .cluster import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -100,7 +101,7 @@ def plant_master(cfg):
         raise runner.environment_failure(exc) from None
 
 
-def run_sample(cfg, i, skip=()):
+def run_sample(cfg, i, skip=(), drawn=None, batched=None):
     """Run every controller of cfg on sample i in this process (with the cached Master).
 
     Parameters
@@ -110,6 +111,11 @@ def run_sample(cfg, i, skip=()):
         Sample index.
     skip : iterable of str
         Controllers already recorded for this sample.
+    drawn : tuple or None
+        (draws, scenario or None, why) of ``_drawn`` when the caller has them.
+    batched : dict or None
+        {controller: (metrics, wall_time)} of the runs the caller ran ok in a batch
+        (``run_batch``); the others run here.
 
     Returns
     -------
@@ -122,23 +128,21 @@ def run_sample(cfg, i, skip=()):
     EnvironmentFailure
         The FMU cannot be loaded here, or an import fails: not a result of the sample.
     """
-    draws = draw_sample(cfg, i)
+    draws, sc, why = drawn or _drawn(cfg, i)
     rows = []
     todo = [c for c in cfg.controllers if c not in skip]
-    try:
-        sc = sample_scenario(cfg, i, draws)
-    except UserError as exc:
-        sc, why = None, f"invalid sample: {exc}"
-    except ImportError as exc:
-        raise runner.environment_failure(exc, "importing") from None
-    except Exception as exc:  # noqa: BLE001 - recorded, never aborts the sweep
-        sc, why = None, f"invalid sample: {type(exc).__name__}: {exc}"
     backend = getattr(cfg, "backend", "python")
     for c in todo:
         row = {"controller": c, "status": "failed", "fail_time": None, "reason": "", "wall_time": None}
         row.update({m: None for m in METRICS})
         if sc is None:
             row["reason"] = _one_line(why)
+            rows.append(row)
+            continue
+        if batched and c in batched:
+            runner.count_run()
+            row.update(batched[c][0])
+            row["status"], row["wall_time"] = "ok", batched[c][1]
             rows.append(row)
             continue
         t0 = time.perf_counter()
@@ -196,16 +200,60 @@ def warm_for(fmu, fmi_version, fmu_names, runs, *tasks):
     return (fmu, fmi_version, fmu_names, built_paths(runs, fmi_version), *tasks)
 
 
+def _drawn(cfg, i):
+    """(draws, scenario or None, why it is None) of sample i."""
+    draws = draw_sample(cfg, i)
+    try:
+        return draws, sample_scenario(cfg, i, draws), None
+    except UserError as exc:
+        return draws, None, f"invalid sample: {exc}"
+    except ImportError as exc:
+        raise runner.environment_failure(exc, "importing") from None
+    except Exception as exc:  # noqa: BLE001 - recorded, never aborts the sweep
+        return draws, None, f"invalid sample: {type(exc).__name__}: {exc}"
+
+
+def _batched(cfg, drawn, items):
+    """{sample: {controller: (metrics, wall_time)}} of the items' native whole runs that ran ok
+    with several samples in one C call (``whole_run.run_native_batch``, issue 29: the same
+    values as the one-run path, bit for bit); {} where the sweep's runs are not of that kind.
+    A run that did not end ok, and every run after an exception here, takes the one-run path
+    of ``run_sample``, which gives its outcome, its words and the failure's kind."""
+    if getattr(cfg, "backend", "python") != "native" or cfg.fmu:
+        return {}
+    out = {}
+    try:
+        with runner.MASTER_LOCK:
+            if not getattr(plant_master(cfg), "bundled", False):
+                return {}
+            for c in cfg.controllers:
+                runs = [(i, d[1]) for (i, skip), d in zip(items, drawn)
+                        if c not in skip and d[1] is not None and batchable(d[1])]
+                if len(runs) < 2:
+                    continue
+                got = run_native_batch([sc for _, sc in runs], c,
+                                       lambda _, sc, v, c=c: (run_metrics(sc, c, v), v.wall))
+                for (i, _), g in zip(runs, got):
+                    if g is not None:
+                        out.setdefault(i, {})[c] = g
+    except Exception:  # noqa: BLE001 - the one-run path meets it again and says what it is
+        return out
+    return out
+
+
 def run_batch(cfg, items):
     """``run_sample`` for each (sample, controllers already recorded) of items, in order: one
-    task of a sweep (dask or this process).
+    task of a sweep (dask or this process). With the native backend on the bundled plant each
+    controller's runs of the batch go several to a C call (``_batched``).
 
     Returns
     -------
     dict
         {"results": [run_sample's dict, ...]}
     """
-    return {"results": [run_sample(cfg, i, skip) for i, skip in items]}
+    drawn = [_drawn(cfg, i) for i, _ in items]
+    pre = _batched(cfg, drawn, items)
+    return {"results": [run_sample(cfg, i, skip, d, pre.get(i)) for (i, skip), d in zip(items, drawn)]}
 
 
 # -- executors -----------------------------------------------------------------------------------
@@ -228,12 +276,10 @@ class _Sequential:
             items = take(it, sizer.next() or 1)
             if not items:
                 return
-            out = []
-            for i, skip in items:
-                res = run_sample(self.cfg, i, skip)
+            out = run_batch(self.cfg, items)["results"]
+            for res in out:
                 res["provenance"] = tag
                 sizer.observe(1, run_seconds(res))
-                out.append(res)
             yield out
 
     def close(self):

@@ -24,8 +24,8 @@ from ..laws.metrics import (
 )
 from ..scenario.scenario import paper_values_apply
 
-__all__ = ["build_metrics", "controller_metrics", "run_blocks", "run_metrics", "scenario_resolution",
-           "settling_by_band"]
+__all__ = ["build_metrics", "controller_metrics", "record_metrics", "run_blocks", "run_metrics",
+           "scenario_resolution", "settling_by_band"]
 
 
 def scenario_resolution(sc):
@@ -128,17 +128,22 @@ _FLAT_TRACK = [f"{c}_{k}" for c in COMPONENTS for k in TRACK_KEYS]
 _FLAT_EFFORT = [f"{w}_{k}" for w in ("tau_R", "tau_L") for k in EFFORT_KEYS]
 
 
-def _c_values(sc, res, win, bands=None):
+def _c_arrays(res):
+    """The run's columns ``nwmr_run_metrics`` reads, contiguous."""
+    return [np.ascontiguousarray(a, dtype=float) for a in
+            (res.t, res.errors["x_e"], res.errors["y_e"], res.errors["phi_e"],
+             res.inputs["tau_R"], res.inputs["tau_L"])]
+
+
+def _c_values(sc, res, win, bands=None, arrays=None):
     """The 18 raw values of ``nwmr_run_metrics`` over the run (NaN for None; the layout of its
-    C comment), with the scenario's bands or `bands`; None where the C is not available or the
-    run has no metrics to compute (the callers then take numpy's way, which also refuses a
+    C comment), with the scenario's bands or `bands` (arrays: ``_c_arrays(res)`` if the caller
+    has them); None where the C is not available or the run has no metrics to compute (the callers then take numpy's way, which also refuses a
     band <= 0 with its own message)."""
     f = trampoline.metrics_function()
     if f is None or not res.ok or win is None or not len(res.t):
         return None
-    arrays = [np.ascontiguousarray(a, dtype=float) for a in
-              (res.t, res.errors["x_e"], res.errors["y_e"], res.errors["phi_e"],
-               res.inputs["tau_R"], res.inputs["tau_L"])]
+    arrays = arrays or _c_arrays(res)
     n = len(arrays[0])
     if any(len(a) != n for a in arrays):
         return None
@@ -200,6 +205,28 @@ def controller_metrics(sc, runs):
         else:
             out[c] = json_safe(_tracking_blocks(sc, res, win, rwin)[0])
     return out
+
+
+def record_metrics(sc, res, factors):
+    """(``run_blocks(sc, res)``, ``settling_by_band(sc, res, factors)``): the same values bit
+    for bit, with the run's columns prepared once for the C and the factor-1 settling times
+    taken from the blocks' C call (a claims record, issue 29)."""
+    win = sc.metrics_window()
+    arrays = _c_arrays(res) if res.ok and win is not None and len(res.t) else None
+    vals = _c_values(sc, res, win, arrays=arrays) if arrays is not None else None
+    if vals is None:
+        return run_blocks(sc, res), settling_by_band(sc, res, factors)
+    blocks = (_c_block(vals), None) if sc.rms_over == "window" else (_c_block(vals, 15), _c_block(vals))
+    out = {}
+    for f in factors:
+        bands = {b: f * x for b, x in sc.bands().items()}
+        got = vals if bands == sc.bands() else _c_values(sc, res, win, bands, arrays)
+        if got is not None:
+            out[f] = {k: got[3 * i + 2] for i, k in enumerate(COMPONENTS)}
+        else:
+            tm = tracking_metrics(res.t, res.errors, win, bands, sc.settling_reference())
+            out[f] = json_safe({k: v["settling_time"] for k, v in tm.items()})
+    return blocks, out
 
 
 def run_blocks(sc, res):

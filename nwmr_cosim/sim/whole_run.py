@@ -30,7 +30,7 @@ from fmu_build.loop_fmu import generate_casadi, guid
 
 from ..core.errors import FMUError
 from ..export import codegen
-from ..export.closed_loop import loop_model, loop_values, source_values, supports
+from ..export.closed_loop import loop_model, loop_values, noisy, source_values, supports
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.log import format_message
 from ..laws.metrics import tracking_errors
@@ -40,7 +40,8 @@ from .master import OUTPUTS, STIFF_HINT, assemble_result, state_blew_up
 from .scoring import run_metrics
 from .sensors import SensorModel
 
-__all__ = ["supports", "prepare", "prepare_all", "run_native", "run_native_row", "RunView", "release_all", "built_paths", "adopt",
+__all__ = ["supports", "batchable", "prepare", "prepare_all", "run_native", "run_native_row",
+           "run_native_batch", "BATCH_RUNS", "RunView", "release_all", "built_paths", "adopt",
            "LAST_CALL"]
 
 _LOCK = threading.RLock()
@@ -132,6 +133,16 @@ class _Loop:
         f.argtypes = [vp, ctypes.c_int, dp, dp, dp, dp, dp, dp, dp, ip, ctypes.c_char_p, ctypes.c_size_t]
         f.restype = ctypes.c_int
         self.fn = f
+        try:
+            b = self.inst.fmu.dll["nwmr_closed_loop_batch"]
+        except (AttributeError, KeyError):
+            b = None                 # an FMU of an older build: one run a call
+        if b is not None:
+            sz, ui, = ctypes.c_size_t, ctypes.c_int
+            b.argtypes = [vp, ui, ui, ctypes.c_double, sz, vp, vp, sz, vp, vp, ui, ui,
+                          vp, vp, vp, vp, vp, ip, ctypes.c_char_p, sz]
+            b.restype = ctypes.c_int
+        self.batch_fn = b
         self.fmu = self.inst.fmu
 
     def close(self):
@@ -220,15 +231,138 @@ def _ptr(a):
     return None if a is None else a.ctypes.data
 
 
+def _run_values(sc, part):
+    """{FMU parameter: value} of one run of scenario sc (part: its ``_controller_part``)."""
+    values = loop_values(sc)
+    values.update(part[1])
+    values.update(_source_part(sc))
+    return values
+
+
+# Runs per C call of a batch (``run_native_batch``): its arrays (~25 columns of N + 1 doubles a
+# run) stay a few MB, kept from call to call in this process (no page faults of fresh memory)
+BATCH_RUNS = 16
+_SCRATCH = {}
+
+
+def _scratch(name, shape):
+    """This thread's float array `name` of `shape`, reused from call to call (its content is
+    whatever the last call left: every value read is written by the C first)."""
+    key = (threading.get_ident(), name, shape)
+    a = _SCRATCH.get(key)
+    if a is None:
+        if len(_SCRATCH) >= 16:
+            _SCRATCH.clear()
+        a = _SCRATCH[key] = np.empty(shape)
+    return a
+
+
+def batchable(sc):
+    """True when a run of sc can be one of a batch (``run_native_batch``): a whole native run
+    (``supports``) without sensor noise (the noise samples are the master's, drawn in Python)."""
+    return supports(sc) and not noisy(sc)
+
+
+def run_native_batch(scs, ctrl_name, score, fmi_version=2):
+    """Runs of controller ctrl_name on the scenarios scs (one structure, one number of steps:
+    those of one sweep sample batch or claims batch), up to ``BATCH_RUNS`` in one C call
+    (``nwmr_closed_loop_batch``: reset, parameters, initialisation and the run, all in C).
+
+    Parameters
+    ----------
+    scs : list of Scenario
+        validated; ``batchable(sc)`` must hold for each.
+    ctrl_name : str
+    score : callable
+        ``score(k, sc, view)`` of each run that ended ok (scs[k] = sc), called at once (the view's arrays are
+        reused by the next call): view is a ``RunView`` of the run (ok, t, errors, inputs: what
+        ``run_native``'s RunResult holds of them, bit for bit, the last command held) with
+        ``wall`` and ``cpu`` (s, its share of the call's wall and CPU time).
+    fmi_version : int
+
+    Returns
+    -------
+    list
+        Per scenario score's value, or None where the run did not end ok (or the FMU has no
+        batch entry point): the caller runs it again on the one-run path (``run_native`` /
+        ``run_native_row``), which gives its outcome and its words. Each run's values depend
+        on its scenario only (the instance is reset before each), so a run gives the same
+        numbers in a batch and alone (tests/test_closed_loop_fmu.py).
+    """
+    groups = {}                # runs that can share a C call: one FMU, N, parameter names
+    for k, sc in enumerate(scs):
+        part = _controller_part(sc, ctrl_name)
+        values = _run_values(sc, part)
+        key = (_fmu_for(sc, ctrl_name, fmi_version, part), sc.n_steps, tuple(values))
+        groups.setdefault(key, []).append((k, sc, values))
+    out = [None] * len(scs)
+    for (path, N, names), runs in groups.items():
+        for i in range(0, len(runs), BATCH_RUNS):
+            chunk = runs[i:i + BATCH_RUNS]
+            for (k, sc, _), v in zip(chunk, _batch_call(path, N, names, [r[2] for r in chunk])):
+                if v is not None:
+                    out[k] = score(k, sc, v)
+    return out
+
+
+def _batch_call(path, N, names, values):
+    """RunViews (None: not ok) of the runs with parameter values `values` ({name: value} each,
+    the keys `names`) of N steps on the whole-run FMU at path: one C call."""
+    K, t0 = len(values), 0.0
+    S = N + 1
+    with _LOCK:
+        lp = _loop(path)
+        if lp.batch_fn is None:
+            return [None] * K
+        inst = lp.inst
+        if inst.fmu is not lp.fmu:          # a Fatal instance was instantiated anew
+            lp._bind()
+        reals, real_vrs, others = inst.value_plan(names)
+        if any(typ == "Boolean" for typ, _ in others):
+            return [None] * K              # no Boolean parameter in a closed loop: not batched
+        ints = [(i, v.valueReference) for _, items in others for i, v in items]
+        rv = np.array([[v[names[i]] for i in reals] for v in values], dtype=float).reshape(K, len(reals))
+        iv = np.array([[int(v[names[i]]) for i, _ in ints] for v in values], dtype=np.intc).reshape(K, len(ints))
+        r_vr = np.array(real_vrs, dtype=np.uintc)
+        i_vr = np.array([vr for _, vr in ints], dtype=np.uintc)
+        ny, nd = len(OUTPUTS), lp.n_ctrl
+        T, Y, U = _scratch("T", (K, S)), _scratch("Y", (K, ny, S)), _scratch("U", (K, 4, S))
+        D, REF = _scratch("D", (K, nd, S)), _scratch("REF", (K, 7, S))
+        info = (ctypes.c_int * (4 * K))()
+        msg = ctypes.create_string_buffer(1024)
+        inst.clear_log()
+        lp.used = True
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        got = lp.batch_fn(inst.component, K, N, t0, len(reals), _ptr(r_vr), _ptr(rv), len(ints),
+                          _ptr(i_vr) if ints else None, _ptr(iv) if ints else None, ny, nd,
+                          _ptr(T), _ptr(Y), _ptr(U), _ptr(D), _ptr(REF), info, msg, len(msg))
+        wall, cpu = (time.perf_counter() - wall0) / K, (time.process_time() - cpu0) / K
+        if got < 0:
+            raise FMUError(f"closed loop: {msg.value.decode(errors='replace')}")
+        inst.clear_log()                   # a failed run's messages: its one-run path logs them again
+    ok = [info[4 * k + 2] == CL_OK for k in range(K)]
+    res = [None] * K
+    if not any(ok):
+        return res
+    m = N + 1
+    U[:, :2, m - 1] = U[:, :2, m - 2]       # the last row holds the last command (assemble_result)
+    # the errors (14) of all the batch's runs in one numpy evaluation: elementwise, so each
+    # run's values are those of its own evaluation (run_native_row's) bit for bit
+    xe, ye, pe = tracking_errors(Y[:, _IX], Y[:, _IY], Y[:, _IPHI], REF[:, 0], REF[:, 1], REF[:, 2])
+    for k in range(K):
+        if ok[k]:
+            res[k] = RunView(True, T[k], {"x_e": xe[k], "y_e": ye[k], "phi_e": pe[k]},
+                             {"tau_R": U[k, 0], "tau_L": U[k, 1]}, wall, cpu)
+    return res
+
+
 def _call(sc, ctrl_name, fmi_version):
     """One whole run in one C call: the recorder arrays as C wrote them and the outcome,
     (T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, diagnostic names)."""
     part = _controller_part(sc, ctrl_name)
     path = _fmu_for(sc, ctrl_name, fmi_version, part)
     N, h = sc.n_steps, float(sc.step)
-    values = loop_values(sc)
-    values.update(part[1])
-    values.update(_source_part(sc))
+    values = _run_values(sc, part)
     with _LOCK:
         lp = _loop(path)
         inst = lp.inst
@@ -351,6 +485,8 @@ class RunView:
     t: np.ndarray
     errors: dict
     inputs: dict
+    wall: float = 0.0          # s of the run (``run_native_batch``: its share of the call)
+    cpu: float = 0.0           # s of the process's CPU time, the same way
 
 
 def prepare_all(scenarios, fmi_version=2):
