@@ -30,6 +30,7 @@ from xml.sax.saxutils import quoteattr
 import fmpy
 
 from . import plant_variables as V
+from .cache import compile_key, object_cache
 
 MODEL_IDENTIFIER = "NWMRPlant"
 C_DIR = Path(__file__).parent / "c"
@@ -428,7 +429,11 @@ def compile_binaries(src_dir, files, root, model_identifier, fmi_version, what, 
             link += ["-static-libgcc"] if p.suffix == ".dll" else ["-lm"]
             cmds.append(link)
             jobs.append((p, compiler, cmds, objdir))
+        cache = object_cache()
+        compiled = _objects_from_cache(cache, jobs) if cache is not None else []
         _run_parallel(jobs, what)
+        for key, obj in compiled:
+            cache.put(key, Path(obj).read_bytes())
     finally:
         shutil.rmtree(objroot, ignore_errors=True)
     write_platform_doc(root, model_identifier, fmi_version, names, missing)
@@ -454,6 +459,31 @@ def write_platform_doc(root, model_identifier, fmi_version, names, missing=()):
                   "(FMI Library's name); fmpy and fmusim look in binaries/linux64 on aarch64, so use "
                   "the FMI 3 FMU there."]
     (doc / "platforms.txt").write_text("\n".join(lines) + "\n")
+
+
+def _objects_from_cache(cache, jobs):
+    """Take each compile whose object the cache holds out of its job (the object is copied into
+    place); return [(key, object path)] of the compiles still to run, to store once they ran.
+    fmu_build/cache.py says what a key holds."""
+    to_store = []
+    for _, _, cmds, objdir in jobs:
+        env = dict(os.environ, TMPDIR=str(objdir))
+        kept = []
+        for cmd in cmds:
+            if "-c" not in cmd:
+                kept.append(cmd)           # the link
+                continue
+            key = compile_key(cmd, env)
+            obj = cmd[-1]
+            body = cache.get(key) if key else None
+            if body is not None:
+                Path(obj).write_bytes(body)
+                continue
+            kept.append(cmd)
+            if key:
+                to_store.append((key, obj))
+        cmds[:] = kept
+    return to_store
 
 
 def _run_parallel(jobs, what):

@@ -81,7 +81,8 @@ def test_a_signal_stops_an_export_cleanly(tmp_path, sig, phase):
     user = tmp_path / "big.py"
     user.write_text(BIG.format(examples=str(ROOT / "examples"), flag=str(flag)))
     out = tmp_path / "out"
-    env = {**os.environ, "TMPDIR": str(tmp), "PYTHONPATH": str(ROOT)}
+    # the compiler must really run (an object from the cache would leave no gcc to stop)
+    env = {**os.environ, "TMPDIR": str(tmp), "PYTHONPATH": str(ROOT), "NWMR_COSIM_OBJECT_CACHE": "off"}
     p = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", "export-controller",
                           f"{user}:Big", "-o", str(out / "Big.fmu")], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 
 import fmu_build.build
+from fmu_build.cache import cache_dir
 from fmu_build.build import BuildError, PlatformError, build_all, build_fmu, platform_key, resolve_platforms
 
 from ..core import args
@@ -27,25 +28,6 @@ from ..core.errors import EnvironmentFailure, UserError, UserTypeError, arg
 from ..core.io import write_failure
 
 FMI_VERSIONS = (2, 3)
-
-
-_CACHE_DIRS = {}      # (the environment cache_dir reads) -> Path
-
-
-def cache_dir():
-    """Directory of built FMUs: $NWMR_COSIM_CACHE, else ~/.cache/nwmr-cosim."""
-    # read at every call (a test or a user may move it), but Path.home() and the Path cost
-    # ~20 us, paid several times a run (issue 29): memoised on what they read
-    env = os.environ
-    key = (env.get("NWMR_COSIM_CACHE"), env.get("HOME"), env.get("USERPROFILE"))
-    hit = _CACHE_DIRS.get(key)
-    if hit is None:
-        root = key[0] or Path.home() / ".cache" / "nwmr-cosim"
-        hit = Path(root)
-        if len(_CACHE_DIRS) > 16:
-            _CACHE_DIRS.clear()
-        _CACHE_DIRS[key] = hit
-    return hit
 
 
 def native_cache_dir():
