@@ -10,7 +10,10 @@ path, L, ...), best of --repeat; `uptime` before and after.
               copy of the bundled plant at another path, so the master's loop runs), native
               controller (target <= 1.6 L) and Python controller
   sweep       examples/sweep.toml, --backend native, this process (one core): runs/s against
-              1 / (N L) (target >= 90 %); and --backend python
+              1 / (N L) (target >= 90 %); and --backend python. Beside it, in the same rounds,
+              the native sweep and claims grid with one run a C call (the studies' batch
+              functions switched off: before issue 29's nwmr_closed_loop_batch), in runs/s and
+              in runs per s of this thread's CPU time (the ratio that survives a loaded machine)
   claims      a claims grid (periods 0.01 0.005, varrho 0.1, both sensings), this process,
               native: runs/s against 1 / (sum of the runs' steps x L) per run
   workers     (--workers) sweep and claims on a LocalCluster of 1 and of 2 workers, both
@@ -34,6 +37,7 @@ step beside the wall time (a loaded machine inflates the wall time, less the CPU
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import shutil
 import subprocess
@@ -91,24 +95,47 @@ def _door_rows(L, N, repeat, rows, cpu):
         print(f"  {k:46s} {min(v):7.3f}  {min(v) / L:5.2f} L{c}{target}")
 
 
-def sweep_rate(samples, backend, workers=0, scheduler="sequential"):
-    """(runs/s of the samples, cluster start-up s, steps per run)."""
+@contextlib.contextmanager
+def one_run_a_call(on):
+    """on: the studies' native runs one C call each, as before issue 29's batches (the sweep's
+    and claims' batch functions answer "nothing batched": every run takes the one-run path)."""
+    from nwmr_cosim.claims import map as claims_map
+    from nwmr_cosim.montecarlo import execute
+    saved = execute._batched, claims_map._batched_records
+    if on:
+        execute._batched = lambda *a: {}
+        claims_map._batched_records = lambda jobs: {}
+    try:
+        yield
+    finally:
+        execute._batched, claims_map._batched_records = saved
+
+
+def sweep_rate(samples, backend, workers=0, scheduler="sequential", unbatched=False, cpu=None):
+    """(runs/s of the samples, cluster start-up s); cpu: a list that gets runs per s of this
+    thread's CPU time (in this process: the work, whatever the machine's load)."""
     from nwmr_cosim.montecarlo.sweep import load_config, run_sweep
     cfg = load_config(str(SWEEP), samples=samples, backend=backend)
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as d, one_run_a_call(unbatched):
         kw = {"scheduler": "sequential"} if not workers else {"workers": workers}
+        c0 = time.thread_time()
         out = run_sweep(cfg, d, progress=False, summary=False, figures=False, **kw)
+        if cpu is not None:
+            cpu.append(out.runs_this_call / (time.thread_time() - c0))
     return out.runs_this_call / out.elapsed_s, out.cluster_start_s
 
 
-def claims_rate(backend, workers=0, periods=(0.01, 0.005)):
-    """(runs/s, cluster start-up s, total steps of the runs, runs)."""
+def claims_rate(backend, workers=0, periods=(0.01, 0.005), unbatched=False, cpu=None):
+    """(runs/s, cluster start-up s, total steps of the runs, runs); cpu as ``sweep_rate``'s."""
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_jobs
     from nwmr_cosim.claims.map import run_claims
     grid = ClaimsGrid(periods=periods, varrho=(0.1,), backend=backend)
     steps = sum(j["scenario"].n_steps for j in grid_jobs(grid.validate()))
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as d, one_run_a_call(unbatched):
+        c0 = time.thread_time()
         out = run_claims(grid, d, workers=workers, progress=False, figures=False)
+        if cpu is not None:
+            cpu.append(out.info["runs"] / (time.thread_time() - c0))
     return out.info["runs"] / out.info["elapsed_s"], out.info.get("cluster_start_s", 0.0), steps, out.info["runs"]
 
 
@@ -132,6 +159,35 @@ def scheduler_cost(tasks):
         client.gather(futs)
         flight = (time.perf_counter() - t0) / tasks
     return serial, flight
+
+
+def task_plan(n, t_s, workers, own_s, old=False):
+    """(tasks, modelled speed-up of `workers` over one) of montecarlo.batches.BatchSizer's plan
+    for n samples of t_s s each, a task costing own_s s beyond its runs, the workers taking the
+    next task as they free up; old: the rule before issue 29 (at most left / (4 W), no floor)."""
+    import heapq
+    from nwmr_cosim.montecarlo import batches
+
+    def makespan(w):
+        saved = batches.TASKS_PER_WORKER, batches.MIN_TASK_SECONDS
+        if old:
+            batches.TASKS_PER_WORKER, batches.MIN_TASK_SECONDS = 4, 0.0
+        try:
+            sizer, free, k, left = batches.BatchSizer(n, w), [0.0] * w, 0, n
+            window = max(2 * w, 4)          # the first tasks go out before any is timed
+            while left > 0:
+                b = sizer.next() if k >= window else min(1, sizer.next())
+                t = heapq.heappop(free)
+                heapq.heappush(free, t + b * t_s + own_s)
+                if k >= window - 1:
+                    sizer.observe(b, b * t_s)
+                left, k = left - b, k + 1
+        finally:
+            batches.TASKS_PER_WORKER, batches.MIN_TASK_SECONDS = saved
+        return max(free), k
+    one, _ = makespan(1)
+    many, tasks = makespan(workers)
+    return tasks, one / many
 
 
 def _cpu_s():
@@ -197,16 +253,19 @@ def main(argv=None):
             print("after: ", uptime())
             return 0
         rounds = max(2, args.repeat // 4)
-        sw = {"native": [], "python": []}
-        cl = []
+        sw = {"native": [], "python": [], "one": []}
+        cl, cl1 = [], []
+        ccpu = {k: [] for k in ("sweep", "sweep one", "claims", "claims one")}
         for _ in range(rounds):
             Ls.append(bcl.run_limit(exe, head, sets, lim_out))
-            sw["native"].append(sweep_rate(args.samples, "native")[0])
+            sw["native"].append(sweep_rate(args.samples, "native", cpu=ccpu["sweep"])[0])
+            sw["one"].append(sweep_rate(args.samples, "native", unbatched=True, cpu=ccpu["sweep one"])[0])
             Ls.append(bcl.run_limit(exe, head, sets, lim_out))
             sw["python"].append(sweep_rate(max(4, args.samples // 4), "python")[0])
             Ls.append(bcl.run_limit(exe, head, sets, lim_out))
-            r, _, steps, runs = claims_rate("native")
+            r, _, steps, runs = claims_rate("native", cpu=ccpu["claims"])
             cl.append(r)
+            cl1.append(claims_rate("native", unbatched=True, cpu=ccpu["claims one"])[0])
         L = min(Ls)
     _door_rows(L, N, args.repeat, rows, cpu)
     limit = 1e6 / (N * L)
@@ -217,7 +276,18 @@ def main(argv=None):
     print(f"claims grid (periods 0.01 0.005, varrho 0.1, both sensings: {runs} runs, {steps} steps), this "
           f"process, native, best of {rounds}: {max(cl):.1f} runs/s = {100 * max(cl) / climit:.0f} % of "
           f"{climit:.1f} runs/s (1 / (steps x L) per run)")
+    print(f"  against one run a C call (before the batches of nwmr_closed_loop_batch), the same rounds: sweep "
+          f"{max(sw['one']):.1f} runs/s = {100 * max(sw['one']) / limit:.0f} %, claims {max(cl1):.1f} runs/s = "
+          f"{100 * max(cl1) / climit:.0f} %; runs per s of this thread's CPU time, batched / one a call: "
+          f"sweep {max(ccpu['sweep']):.1f} / {max(ccpu['sweep one']):.1f} = {max(ccpu['sweep']) / max(ccpu['sweep one']):.2f}x, "
+          f"claims {max(ccpu['claims']):.1f} / {max(ccpu['claims one']):.1f} = "
+          f"{max(ccpu['claims']) / max(ccpu['claims one']):.2f}x")
     if args.workers:
+        for old in (True, False):
+            tasks, up = task_plan(2 * args.samples, 4 * N * L * 1e-6, 2, 0.010, old)
+            print(f"task plan of {2 * args.samples} native samples (t_s = 4 N L) on 2 workers, a task's own "
+                  f"cost 10 ms, {'before issue 29 (left / 4W, no floor)' if old else 'now (left / 2W, 50 ms floor)'}: "
+                  f"{tasks} tasks, modelled {up:.2f}x over one worker")
         serial, flight = scheduler_cost(args.tasks)
         print(f"dask per-task cost here ({args.tasks} empty tasks, one worker): {1e3 * serial:.2f} ms "
               f"one after another (submit -> result), {1e3 * flight:.2f} ms each with all in flight")

@@ -51,12 +51,21 @@ def _sweep(cfg, out, monkeypatch, target_s, per_worker, **kw):
 def test_batch_sizes_follow_the_measured_run_times():
     s = BatchSizer(100, 2, target_s=0.5, per_worker=4)
     assert s.next() == 1                       # nothing measured yet: one sample
-    s.observe(1, 0.01)                         # 10 ms a sample -> 50 for 0.5 s, capped by 99 // 8
-    assert s.next() == 12
-    s.observe(12, 1.2)                         # now 100 ms a sample -> 5
+    s.observe(1, 0.01)                         # 10 ms a sample -> 50 for 0.5 s, capped by 99 / 8
+    assert s.next() == 13
+    s.observe(12, 1.2)                         # now 93 ms a sample -> 5
     assert s.next() == 5
     sizes = [s.next() for _ in range(200)]
-    assert sum(sizes) == 100 - 18 and all(n >= 1 for n in sizes if n) and sizes[-1] == 0
+    assert sum(sizes) == 100 - 19 and all(n >= 1 for n in sizes if n) and sizes[-1] == 0
+    # the end: tasks shrink with what is left, but not below MIN_TASK_SECONDS of runs
+    tail = BatchSizer(40, 2, target_s=0.25, per_worker=2)
+    tail.next()
+    tail.observe(1, 0.01)                      # 10 ms: 25 for 0.25 s, floor 5 for 50 ms
+    sizes = [tail.next() for _ in range(40)]
+    sizes = [n for n in sizes if n]
+    assert sizes == [10, 8, 6, 5, 5, 5] and sum(sizes) == 39
+    tail.refund(3)                             # three of them not taken: left for later
+    assert tail.next() == 3 and tail.next() == 0
     slow = BatchSizer(10, 1, target_s=0.5, per_worker=0)
     slow.observe(1, 3.0)                       # a sample longer than the target: one a task
     assert [slow.next() for _ in range(3)] == [1, 1, 1]

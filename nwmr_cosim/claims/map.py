@@ -204,17 +204,24 @@ def _dask_batches(client, todo, limit, nworkers):
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
     with scheduler_loss_is_failure(client, "claims"):
         check_workers(client, fmu, mine, limit, "claims")
-    sizer = batches.BatchSizer(len(todo), nworkers)
+    # the longest runs first, so that the last tasks are of short ones and the workers end
+    # together; tasks sized in steps, not runs: a run of period 0.001 s is ten of 0.01 s
+    todo = sorted(todo, key=lambda j: -j["scenario"].n_steps)
+    steps = [j["scenario"].n_steps for j in todo]
+    sizer = batches.BatchSizer(sum(steps), nworkers)
     pos = [0]
     pending = {}
     ac = as_completed()
 
     def submit():
-        n = sizer.next()
-        jobs = todo[pos[0]:pos[0] + n]
-        if not jobs:
+        if pos[0] >= len(todo):
             return False
-        pos[0] += len(jobs)
+        budget, got, first = sizer.next() or 1, 0, pos[0]
+        while pos[0] < len(todo) and (pos[0] == first or got + steps[pos[0]] <= budget):
+            got += steps[pos[0]]
+            pos[0] += 1
+        sizer.refund(budget - got)       # negative: a run longer than the size asked
+        jobs = todo[first:pos[0]]
         f = client.submit(checked_call, fmu, mine, _claims_batch, jobs,
                           key=f"nwmr-claims-{jobs[0]['key']}-{len(jobs)}", pure=False, retries=1)
         pending[f.key] = (jobs, f)
@@ -243,7 +250,9 @@ def _dask_batches(client, todo, limit, nworkers):
                     for r in recs:
                         if "lost" not in r:
                             r["provenance"] = tag
-                sizer.observe(len(jobs), sum(r.get("wall_time_s") or 0.0 for r in recs))
+                # CPU time (batches.run_seconds: a loaded machine must not shrink the tasks)
+                sizer.observe(sum(j["scenario"].n_steps for j, r in zip(jobs, recs) if "lost" not in r),
+                              sum(r.get("cpu_time_s") or 0.0 for r in recs))
                 fut.release()
                 yield list(zip(jobs, recs))
                 submit()

@@ -6,7 +6,9 @@ gets several tasks (docs/sweep.md, "Tasks, batches and efficiency"). The sweep's
 
 from __future__ import annotations
 
-__all__ = ["BatchSizer", "take", "run_seconds", "TASK_SECONDS", "TASKS_PER_WORKER",
+import math
+
+__all__ = ["BatchSizer", "take", "run_seconds", "TASK_SECONDS", "TASKS_PER_WORKER", "MIN_TASK_SECONDS",
            "SEQUENTIAL_BATCH_SECONDS", "SCHEDULER_TASK_S"]
 
 
@@ -14,7 +16,15 @@ __all__ = ["BatchSizer", "take", "run_seconds", "TASK_SECONDS", "TASKS_PER_WORKE
 # bench/bench_studies.py --workers, docs/sweep.md) must stay well under 5 % of it, and each
 # worker must still get several tasks so none waits at the end.
 TASK_SECONDS = 0.25        # s of runs a task aims at, at least
-TASKS_PER_WORKER = 4       # at least this many tasks left per worker while batches are sized
+# Towards the end tasks shrink (guided self-scheduling): a task takes at most 1 / (TASKS_PER_WORKER
+# x workers) of what is left, so the workers end together; but never less than MIN_TASK_SECONDS
+# of runs, where a task's own cost (the scheduler, the main process's handling of its result,
+# the worker's identity check: 5-10 ms here) would eat the work. With 4 and no floor a study of
+# 80 native samples on 2 workers ended in 15 tasks of one sample, 33 tasks in all, and a model
+# of it (tasks of own cost o = 10 ms, bench/bench_studies.py --workers) gives 1.74x for 2
+# workers against 1 (1.72x measured, 2026-12-22); with 2 and 50 ms: 18 tasks, 1.85x (issue 29)
+TASKS_PER_WORKER = 2
+MIN_TASK_SECONDS = 0.05
 # In this process a batch costs only its fsync (0.5-6 ms on this machine, shared disk) and
 # is what a crash of the machine may lose (a kill loses nothing written): 1 s of runs keeps
 # the fsyncs under 1 % of the work (they were 2-5 % of a short sweep with 0.25 s batches)
@@ -29,7 +39,9 @@ SCHEDULER_TASK_S = 0.0035
 class BatchSizer:
     """Sizes tasks from the measured run times: until a sample has been timed, one sample a
     task; then as many samples as take about ``target_s``, at most ``remaining / (per_worker x
-    workers)`` so that every worker gets several tasks.
+    workers)`` (rounded up) so that the workers end together, but never fewer than take
+    ``MIN_TASK_SECONDS``. The items may be samples, runs, or any unit of work (claims sizes its
+    tasks in steps of runs, whose costs differ tenfold).
 
     Parameters
     ----------
@@ -65,12 +77,20 @@ class BatchSizer:
         if not self.items or self.seconds <= 0.0:
             n = 1
         else:
-            n = int(self.target_s / (self.seconds / self.items))
+            per_item = self.seconds / self.items
+            n = int(self.target_s / per_item)
             if self.per_worker > 0:
-                n = min(n, self.left // (self.per_worker * self.workers))
+                n = min(n, -(-self.left // (self.per_worker * self.workers)))
+                n = max(n, math.ceil(MIN_TASK_SECONDS / per_item))
         n = max(1, min(n, self.left))
         self.left -= n
         return n
+
+    def refund(self, n):
+        """n of the last ``next()``'s items were not taken (a task of whole runs whose steps
+        came to less than the size asked): they are left for the next tasks; n < 0: the task
+        took more than asked."""
+        self.left += int(n)
 
 
 def take(it, n):
@@ -85,5 +105,11 @@ def take(it, n):
 
 
 def run_seconds(res):
-    """s of run time of a sample's result (the sum of its rows' wall times)."""
+    """s of run time of a sample's result: its share of its batch's CPU time (``cpu_s``), else
+    the sum of its rows' wall times. CPU time, so that a loaded machine, where a run's wall
+    time is several times its work, does not shrink the tasks to one sample each (the
+    scheduler's and the main process's cost per task grows with the load too; issue 29)."""
+    cpu = res.get("cpu_s")
+    if cpu is not None:
+        return max(0.0, float(cpu))
     return sum(r.get("wall_time") or 0.0 for r in res.get("rows", ()))

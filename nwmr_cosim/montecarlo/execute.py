@@ -251,9 +251,15 @@ def run_batch(cfg, items):
     dict
         {"results": [run_sample's dict, ...]}
     """
+    cpu0 = time.process_time()
     drawn = [_drawn(cfg, i) for i, _ in items]
     pre = _batched(cfg, drawn, items)
-    return {"results": [run_sample(cfg, i, skip, d, pre.get(i)) for (i, skip), d in zip(items, drawn)]}
+    out = [run_sample(cfg, i, skip, d, pre.get(i)) for (i, skip), d in zip(items, drawn)]
+    # the batch's CPU time, shared out (``batches.run_seconds``: tasks are sized by it)
+    cpu = (time.process_time() - cpu0) / max(1, len(out))
+    for res in out:
+        res["cpu_s"] = cpu
+    return {"results": out}
 
 
 # -- executors -----------------------------------------------------------------------------------
