@@ -606,7 +606,8 @@ def test_a_sweep_row_of_a_whole_run_is_the_run_results_metrics():
     assert seen >= {"ok", "failed", "run", "window", True, False}
 
 
-def test_runs_batched_in_one_c_call_equal_the_one_run_path(monkeypatch):
+@pytest.mark.parametrize("version", [2, 3])
+def test_runs_batched_in_one_c_call_equal_the_one_run_path(monkeypatch, version):
     """whole_run.run_native_batch (several runs in one C call, nwmr_closed_loop_batch, issue 29)
     gives each ok run the metrics of the one-run path (run_native_row) bit for bit, and None for
     a run that blows up or is refused at initialisation in the middle of a batch, so the runs
@@ -629,10 +630,10 @@ def test_runs_batched_in_one_c_call_equal_the_one_run_path(monkeypatch):
     monkeypatch.setattr(whole_run, "_batch_call", lambda *a: calls.append(len(a[3])) or fn(*a))
     for ctrl in ("CKC", "AFNTSMDC"):
         calls.clear()
-        got = whole_run.run_native_batch(scs, ctrl, lambda _, sc, v: run_metrics(sc, ctrl, v))
+        got = whole_run.run_native_batch(scs, ctrl, lambda _, sc, v: run_metrics(sc, ctrl, v), version)
         assert sorted(calls) == [1, 1, 3, 3]          # 7 runs of 1 s in 3 + 3 + 1, the 0.5 s run alone
         for k, sc in enumerate(scs):
-            status, _, _, _, want = whole_run.run_native_row(sc, ctrl, 2)
+            status, _, _, _, want = whole_run.run_native_row(sc, ctrl, version)
             if status != "ok":
                 assert got[k] is None, (ctrl, k)
                 continue
