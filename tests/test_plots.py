@@ -332,7 +332,7 @@ def test_written_figures_are_the_pixels_of_matplotlibs_savefig(written, monkeypa
     for _ in range(2):                                   # cold, then warm caches
         for j in figures.figure_jobs(str(tmp_path), scs, res, True, faster=res):
             j()
-        assert canvas.TEXT_CACHE["layout"] and canvas.TEXT_CACHE["glyph"]
+        assert all(canvas.TEXT_CACHE.values())       # layouts, glyphs, metrics, heights
     assert len(got) == 2 * len(EXPECTED)
     for name, (mode_a, sw_a, a), (mode_b, sw_b, b) in got:
         assert (mode_a, sw_a) == (mode_b, sw_b) == ("RGBA", sw_a) and sw_a.startswith("Matplotlib")
@@ -382,3 +382,39 @@ def test_the_text_cache_is_used_only_with_the_matplotlib_releases_it_was_checked
     assert not canvas._text_cache_usable("3.12.0")
     assert not canvas._text_cache_usable("4.0.0rc1")
     assert not canvas._text_cache_usable("3.10.8")
+
+
+def test_ticks_are_computed_once_per_axis_and_draw_and_draw_matplotlibs_pixels(monkeypatch):
+    """canvas._memoise_ticks: one Axis._update_ticks per axis and view per draw instead of one
+    per caller (the axis, its spine, its label, the title above it), the same pixels as
+    savefig, shared axes and a datalim aspect (which moves the limits during the draw)
+    included, and nothing left on the axes after the draw."""
+    from matplotlib.axis import Axis
+    assert canvas._MEMO_TICKS        # the matplotlib installed here: the memo is tested
+    fig, axs = figures.plt.subplots(2, 2, figsize=(5, 4), dpi=figures.DPI, sharex="col")
+    for k, ax in enumerate(axs.ravel()):
+        ax.plot(np.linspace(0, 1 + k, 50), np.sin(np.linspace(0, 3 + k, 50)) * 10 ** k)
+        ax.set_title(f"({k}) a title over tick labels {k}")
+        ax.set_ylabel("y")
+    axs[0, 0].tick_params(labelbottom=False)
+    axs[1, 1].set_aspect("equal", adjustable="datalim")
+    calls = []
+    real = Axis._update_ticks
+    monkeypatch.setattr(Axis, "_update_ticks", lambda self: calls.append(self) or real(self))
+    plain = _decoded(_savefig_png(fig))[2]
+    n_plain = len(calls)
+    calls.clear()
+    ours = _decoded(canvas.png_bytes(fig))[2]
+    n_axes = 2 * len(fig.axes)
+    assert n_plain > 2 * n_axes and len(calls) <= n_axes + 2   # +2: the aspect moves 2 limits
+    assert np.array_equal(ours, plain)
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            assert not {"_update_ticks", "_get_ticklabel_bboxes"} & set(vars(axis))
+    figures.plt.close(fig)
+
+
+def test_the_ticks_memo_is_used_only_with_the_matplotlib_releases_it_was_checked_against():
+    assert canvas._ticks_memo_usable("3.11.2") == canvas._ticks_memo_usable()
+    assert not canvas._ticks_memo_usable("3.12.0")
+    assert not canvas._ticks_memo_usable("3.10.8")

@@ -2,7 +2,8 @@
 line style, the per-process cache of reusable figures (a figure's axes and ticks cost about
 half of drawing it; a reused figure draws the same pixels as a new one: tests/test_plots.py),
 and the PNG file of a figure (``png_bytes``: the same pixels as ``savefig``, drawn with a
-per-process cache of text layouts and glyph bitmaps, encoded unfiltered at zlib level 1).
+per-process cache of text layouts, glyph bitmaps and text metrics, each axis's ticks computed
+once per draw, encoded unfiltered at zlib level 1).
 Shared by the paper's figures (``plots``) and the sliding-variable figure (``sliding``).
 """
 
@@ -19,8 +20,9 @@ from ..core.frames import use_file_backend
 use_file_backend()               # Agg, but never a notebook's inline backend switched off
 import matplotlib  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib import ft2font  # noqa: E402
+from matplotlib import font_manager, ft2font  # noqa: E402
 from matplotlib.backends import backend_agg  # noqa: E402
+from matplotlib import axis as maxis  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 __all__ = ["plt", "DPI", "FIGSIZE", "STYLES", "OTHER", "png_size", "style", "CACHE",
@@ -127,7 +129,9 @@ def encode_png(rgba, dpi):
 
 # ---- text drawn from a per-process cache --------------------------------------------------------
 
-TEXT_CACHE = {"layout": {}, "glyph": {}}     # per process; bounded by _TEXT_CACHE_MAX entries each
+# per process, bounded by _TEXT_CACHE_MAX entries each: string layouts, glyph bitmaps, string
+# (width, height, descent), font (ascent, descent, line gap)
+TEXT_CACHE = {"layout": {}, "glyph": {}, "metrics": {}, "heights": {}}
 _TEXT_CACHE_MAX = 20000
 
 
@@ -171,19 +175,61 @@ class _CachedRenderer(backend_agg.RendererAgg):
         if ismath:
             return super().draw_text(gc, x, y, s, prop, angle, ismath, mtext)
         flags = backend_agg.get_hinting_flag()
-        font = self._prepare_font(prop)
         features = mtext.get_fontfeatures() if mtext is not None else None
         language = mtext.get_language() if mtext is not None else None
         size = prop.get_size_in_points()
-        key = (font, size, self.dpi, s, flags, features, language)
+        # a FontProperties is matplotlib's own font key: equal hashes are equal properties
+        # (FontProperties.__eq__), which pick the same FT2Font (get_font caches it)
+        key = (hash(prop), size, self.dpi, s, flags, features, language)
         lay = TEXT_CACHE["layout"]
         items = lay.get(key)
         if items is None:
+            font = self._prepare_font(prop)
             laid = font._layout(s, flags=flags, features=features, language=language)  # mpl 3.11 API
             items = [(i.ft_object, i.glyph_index, i.x, i.y) for i in laid]
             if len(lay) < _TEXT_CACHE_MAX:
                 lay[key] = items
         self._draw_cached_glyphs(gc, x, y, angle, size, flags, items)
+
+    def get_text_width_height_descent(self, s, prop, ismath):
+        # matplotlib keeps these per renderer (text._get_text_metrics_with_cache), i.e. per
+        # figure; the figures share most strings and fonts
+        if ismath:
+            return super().get_text_width_height_descent(s, prop, ismath)
+        key = (hash(prop), self.dpi, s, backend_agg.get_hinting_flag())
+        metrics = TEXT_CACHE["metrics"]
+        hit = metrics.get(key)
+        if hit is None:
+            hit = super().get_text_width_height_descent(s, prop, ismath)
+            if len(metrics) < _TEXT_CACHE_MAX:
+                metrics[key] = hit
+        return hit
+
+    def _get_font_height_metrics(self, prop):
+        """(ascent, descent, line gap) of the font of `prop` at this dpi, px: what
+        ``Text._get_layout`` computes from the font's OS/2 or hhea table when a renderer does
+        not say (it asks renderers with this method), once per font instead of per layout."""
+        key = (hash(prop), self.dpi)
+        heights = TEXT_CACHE["heights"]
+        hit = heights.get(key)
+        if hit is None:
+            hit = None, None, None                # matplotlib measures "lp" instead
+            font = font_manager.get_font(
+                font_manager.fontManager._find_fonts_by_props(prop))   # as text._get_layout
+            for table_name, gap_key, ascent_key, descent_key in (
+                    ("OS/2", "sTypoLineGap", "sTypoAscender", "sTypoDescender"),
+                    ("hhea", "lineGap", "ascent", "descent")):           # as text._get_layout
+                table = font.get_sfnt_table(table_name)
+                if table is None:
+                    continue
+                scale = (1 / font.get_sfnt_table("head")["unitsPerEm"]
+                         * prop.get_size_in_points() * self.dpi / 72)
+                hit = (table[ascent_key] * scale, -table[descent_key] * scale,
+                       table[gap_key] * scale)
+                break
+            if len(heights) < _TEXT_CACHE_MAX:
+                heights[key] = hit
+        return hit
 
     def _draw_cached_glyphs(self, gc, x, y, angle, size, flags, items):
         # as RendererAgg._draw_text_glyphs_and_boxes (no boxes, slant 0, extend 1)
@@ -232,10 +278,58 @@ class _CachedCanvas(backend_agg.FigureCanvasAgg):
 _CACHED_TEXT = _text_cache_usable()
 
 
+def _memoise_ticks(axes):
+    """Make each axis of `axes` compute its ticks and their label boxes once per draw.
+
+    matplotlib 3.11 recomputes an axis's ticks (locator, formatter, every label's text and
+    position: ``Axis._update_ticks``) and its tick labels' boxes (``_get_ticklabel_bboxes``)
+    each time the draw asks: for the axis itself, its spine's extent, its label's and the
+    axes title's positions, four times per axis in these figures. Within one draw nothing
+    they depend on changes but the view limits and the axes' box (``apply_aspect``), which
+    key the memo, so the repeats return what the first call did. Returns the undo."""
+    memo = {}
+    patched = []
+
+    def memoised(axis, name, key_of):
+        method = getattr(axis, name)
+
+        def once(*a):
+            key = (name, axis, tuple(axis.get_view_interval()), axis.axes.bbox.bounds,
+                   *key_of(*a))
+            hit = memo.get(key)
+            if hit is None:
+                hit = memo[key] = method(*a)
+            return hit
+        setattr(axis, name, once)             # an instance attribute: this figure's axes only
+        patched.append((axis, name))
+
+    for ax in axes:
+        for axis in getattr(ax, "_axis_map", {}).values():     # an Axes' x and y axes
+            memoised(axis, "_update_ticks", lambda: ())
+            memoised(axis, "_get_ticklabel_bboxes",
+                     lambda ticks, renderer: (tuple(map(id, ticks)), id(renderer)))
+
+    def undo():
+        for axis, name in patched:
+            delattr(axis, name)
+        memo.clear()
+    return undo
+
+
+def _ticks_memo_usable(version=matplotlib.__version__):
+    """Whether Axis has the two methods _memoise_ticks wraps, in a release checked against."""
+    return (_release(version) in TEXT_CACHE_RELEASES
+            and all(hasattr(maxis.Axis, n) for n in ("_update_ticks", "_get_ticklabel_bboxes")))
+
+
+_MEMO_TICKS = _ticks_memo_usable()
+
+
 def png_bytes(fig, dpi=DPI):
     """The PNG file of `fig` at `dpi`: the pixels ``fig.savefig(format="png", dpi=dpi)`` writes
     (with path.simplify_threshold 1.0), text drawn from this process's caches when matplotlib's
-    text path allows it (``_CachedRenderer``), encoded by ``encode_png``.
+    text path allows it (``_CachedRenderer``), each axis's ticks computed once per draw
+    (``_memoise_ticks``, same release gate), encoded by ``encode_png``.
 
     Parameters
     ----------
@@ -258,9 +352,12 @@ def png_bytes(fig, dpi=DPI):
         if dpi != old_dpi:
             fig.dpi = dpi
         canvas._is_saving = True             # as savefig: animated artists are drawn too
+        undo = _memoise_ticks(fig.axes) if _MEMO_TICKS else None
         try:
             canvas.draw()
         finally:
+            if undo is not None:
+                undo()
             canvas._is_saving = saving
             if fig.dpi != old_dpi:
                 fig.dpi = old_dpi
