@@ -418,3 +418,29 @@ def test_the_ticks_memo_is_used_only_with_the_matplotlib_releases_it_was_checked
     assert canvas._ticks_memo_usable("3.11.2") == canvas._ticks_memo_usable()
     assert not canvas._ticks_memo_usable("3.12.0")
     assert not canvas._ticks_memo_usable("3.10.8")
+
+
+def _child_draws(fig, conn):
+    conn.send((len(canvas.TEXT_CACHE["layout"]), _decoded(canvas.png_bytes(fig))[2]))
+    conn.close()
+
+
+def test_a_forked_child_lays_out_text_with_its_own_fonts_and_draws_the_same_pixels():
+    """A layout holds the FT2Font objects that render its glyphs; a forked child (the paper's
+    figure process) must not read font files through its parent's (their file offset is
+    shared: FreeType's "invalid outline" when both draw): the child starts without layouts,
+    as matplotlib's own font cache does, and draws the parent's pixels."""
+    import multiprocessing as mp
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(3, 2), dpi=100)
+    fig.text(0.1, 0.5, "forked 0.123 s_1 (m/s)", fontsize=9)
+    parent = _decoded(canvas.png_bytes(fig))[2]
+    assert canvas.TEXT_CACHE["layout"]
+    ctx = mp.get_context("fork")
+    r, w = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_child_draws, args=(fig, w))
+    p.start()
+    n_layouts, child = r.recv()
+    p.join(30)
+    assert p.exitcode == 0 and n_layouts == 0
+    assert np.array_equal(child, parent)

@@ -10,6 +10,7 @@ Shared by the paper's figures (``plots``) and the sliding-variable figure (``sli
 from __future__ import annotations
 
 import math
+import os
 import struct
 import zlib
 
@@ -133,6 +134,18 @@ def encode_png(rgba, dpi):
 # (width, height, descent), font (ascent, descent, line gap)
 TEXT_CACHE = {"layout": {}, "glyph": {}, "metrics": {}, "heights": {}}
 _TEXT_CACHE_MAX = 20000
+
+
+def _forget_layouts_in_child():
+    # a layout holds the FT2Font objects that render its glyphs, and an FT2Font reads its font
+    # file through a descriptor whose offset a forked child shares with its parent: matplotlib
+    # drops its fonts in a forked child (font_manager's register_at_fork), so do the layouts
+    # (FreeType's "invalid outline" otherwise); glyph bitmaps and metrics are plain values
+    TEXT_CACHE["layout"].clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_layouts_in_child)
 
 
 # the matplotlib releases whose private Agg text path _CachedRenderer follows and whose pixels
