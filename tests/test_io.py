@@ -143,3 +143,35 @@ def test_temp_name_extra_is_what_atomic_writes_add(tmp_path):
     with pytest.raises(OSError):
         atomic_write_text(tmp_path / (ok + "b"), "x")
     assert [p.name for p in tmp_path.iterdir()] == [ok]
+
+
+def _repr_csv(header, cols):
+    """The CSV as Python's repr writes each float (the reference of core.io's writer)."""
+    rows = zip(*[np.asarray(c, dtype=float).tolist() for c in cols])
+    return (",".join(header) + "\n" + "".join(",".join(map(repr, r)) + "\n" for r in rows)).encode()
+
+
+def test_csv_floats_are_the_bytes_of_repr_over_every_magnitude_and_the_edges(tmp_path):
+    """core.io writes a CSV's floats with orjson where its text is repr's ([1e-4, 1e16) and 0)
+    and with repr elsewhere: the file is byte for byte what repr writes, for random bit patterns
+    (every magnitude, subnormals), short decimals, the edges of that range, signed zeros, nan and
+    inf, a row longer than the block, one column, and blocks with and without values outside."""
+    from nwmr_cosim.core import io as cio
+    rng = np.random.default_rng(29)
+    n = 20_000
+    bits = rng.integers(0, 2 ** 64, n, dtype=np.uint64).view(np.float64)
+    dec = np.array([round(x, d) for x, d in zip((rng.uniform(-1, 1, n) * 10.0 ** rng.integers(-6, 18, n))
+                    .tolist(), rng.integers(0, 12, n).tolist())])
+    edges = np.array([1e-4, np.nextafter(1e-4, 0), np.nextafter(1e-4, 1), 1e16, np.nextafter(1e16, 0),
+                      -1e-4, -1e16, 0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308,
+                      1.7976931348623157e308, np.nan, np.inf, -np.inf, 1e-5, 1e-10, 1e22, 2.0 ** 53,
+                      0.1, 0.30000000000000004, 100.0, 1.0] * 5)
+    cols = [bits, dec, np.resize(edges, n), np.linspace(0, 20, n), bits[::-1].copy()]
+    header = ["a", "b", "c", "t", "d"]
+    path = cio.atomic_write_csv(tmp_path / "x.csv", header, cols)
+    assert path.read_bytes() == _repr_csv(header, cols)
+    inside = [np.linspace(0.001, 3, 5000), np.full(5000, -0.0)]     # no value outside the range
+    assert cio.atomic_write_csv(tmp_path / "y.csv", ["p", "q"], inside).read_bytes() == \
+        _repr_csv(["p", "q"], inside)
+    one = [np.array([1e-7, 2.5, np.nan])]
+    assert cio.atomic_write_csv(tmp_path / "z.csv", ["s"], one).read_bytes() == b"s\n1e-07\n2.5\nnan\n"

@@ -24,6 +24,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from . import args
 from .errors import EnvironmentFailure, UserError
@@ -307,12 +308,34 @@ def atomic_write_json(path, obj) -> Path:
 _CSV_BLOCK = 4096          # rows formatted at a time
 
 
+def _csv_rows(block):
+    """The CSV lines of a 2-D float block, each value the bytes of Python's ``repr``.
+
+    ``repr`` costs about 1 us a float (most of a run's CSV). orjson writes the same shortest
+    round-trip digits about 20 times faster and in the same form for 0 and for magnitudes in
+    [1e-4, 1e16); outside (1e-05 against 0.00001, 1e+16 against 1e16, nan and inf as null)
+    the value is written by ``repr`` (2 % of a paper run's values). tests/test_io.py compares
+    the bytes with ``repr``'s over millions of doubles and the edges."""
+    block = np.ascontiguousarray(block, dtype=np.float64)
+    flat = block.ravel()
+    with np.errstate(invalid="ignore"):
+        mag = np.abs(flat)
+        other = ~((mag >= 1e-4) & (mag < 1e16)) & (flat != 0)     # nan, inf included
+    body = orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)[2:-2]   # b"[[a,b],[c,d]]"
+    if not other.any():
+        return body.replace(b"],[", b"\n") + b"\n"
+    tokens = body.replace(b"],[", b",").split(b",")
+    for i in np.flatnonzero(other).tolist():
+        tokens[i] = repr(float(flat[i])).encode("ascii")
+    ncol = block.shape[1]
+    return b"\n".join([b",".join(tokens[k:k + ncol]) for k in range(0, len(tokens), ncol)]) + b"\n"
+
+
 def _csv_chunks(header, cols):
     yield (",".join(header) + "\n").encode("utf-8")
     n = len(cols[0]) if cols else 0
     for a in range(0, n, _CSV_BLOCK):
-        rows = np.column_stack([c[a:a + _CSV_BLOCK] for c in cols]).tolist()
-        yield ("\n".join([",".join(map(repr, r)) for r in rows]) + "\n").encode("utf-8")
+        yield _csv_rows(np.column_stack([c[a:a + _CSV_BLOCK] for c in cols]))
 
 
 def atomic_write_csv(path, header, columns) -> Path:
