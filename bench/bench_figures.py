@@ -19,7 +19,9 @@ machine other work inflates wall time, so compare runs taken together. ``--backe
 (repeatable: python, native) alternates the backends too, each (tree, backend) pair in turn in
 every round; user + sys is the CPU time of the command and its children (the run workers and
 the figure process), which other load inflates far less than wall time. A line per tree then
-gives issue 29 item 4's targets: the wall median against 2.0 s, and native / Python (at most 1).
+gives issue 29 item 4's targets: the wall median against 2.0 s (and its ratio to it), and native
+/ Python (at most 1); with several trees, a line per later tree and backend gives its CPU and
+wall medians over the first tree's.
 
 After the runs, ``--command`` compares every (tree, backend) pair's last output folder with the
 first pair's (and with ``--reference DIR``, a folder an earlier `paper` wrote): each PNG decoded
@@ -38,6 +40,9 @@ import subprocess
 import sys
 import tempfile
 import time
+
+
+TARGET_S = 2.0      # issue 29 item 4: `paper` at most 2.0 s of wall time on a quiet 2-core machine
 
 
 def _one_command(tree, out, backend=None):
@@ -120,14 +125,22 @@ def bench_command(trees, n, out, backends=(None,), reference=None):
               f"{os.cpu_count()} CPUs")
     for t in trees:                  # issue 29 item 4's targets, per tree
         med = {b: statistics.median(w for w, _, _ in rows[(t, b)]) for b in backends}
-        line = "; ".join(f"[{b or 'default'}] wall median {m:.2f} s "
-                         f"({'within' if m <= 2.0 else 'over'} the 2.0 s target)"
+        line = "; ".join(f"[{b or 'default'}] wall median {m:.2f} s = {m / TARGET_S:.2f} x the "
+                         f"{TARGET_S:.1f} s target ({'within' if m <= TARGET_S else 'over'})"
                          for b, m in med.items())
         if "python" in med and "native" in med:
             r = med["native"] / med["python"]
             line += (f"; native / python wall median {r:.2f} "
                      f"({'native not slower' if r <= 1.0 else 'native slower'})")
         print(f"target, {t}: {line}")
+    if len(trees) > 1:               # each tree against the first, taken in the same rounds
+        for t in trees[1:]:
+            for b in backends:
+                now, then = rows[(t, b)], rows[(trees[0], b)]
+                cpu = [statistics.median(u + s for _, u, s in r) for r in (now, then)]
+                wall = [statistics.median(w for w, _, _ in r) for r in (now, then)]
+                print(f"ratio, {t} / {trees[0]} [{b or 'default'}]: user+sys median "
+                      f"{cpu[0] / cpu[1]:.2f}, wall median {wall[0] / wall[1]:.2f}")
     dirs = [os.path.join(out, f"paper_{i}") for i in range(len(keys))]
     first = reference or dirs[0]
     bad = 0
