@@ -642,3 +642,37 @@ def test_runs_batched_in_one_c_call_equal_the_one_run_path(monkeypatch):
                 if v is not None:
                     assert struct.pack("<d", v) == struct.pack("<d", got[k][m]), (ctrl, k, m)
         assert [g is None for g in got] == [False, False, True, True, False, False, False, True]
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_door_s_run_in_one_c_call_equals_its_fmi_path(monkeypatch, version):
+    """run_native (nc.run's native door) runs an ok run as a batch of one (reset, parameters,
+    initialisation and the run in C, whole_run._run_in_c; issue 29): every recorded column
+    bit for bit the FMI path's (reset, set, initialise from Python, then the run). A run that
+    blows up, one refused at initialisation and one with an encoder (a measurement to record)
+    take the FMI path, with its outcome and words."""
+    from nwmr_cosim.sim import whole_run
+    real, used = whole_run._run_in_c, []
+    cases = [({}, {}, True), ({"I0": 1e-6}, {}, False), ({"c_v": -1.0}, {}, False),
+             ({}, {"encoder_cpr": 2048}, None)]
+    for ctrl in ("CKC", "AFNTSMDC"):
+        for plant, sensor, in_c in cases:
+            sc = _scenario("offset", duration=1.0)
+            sc.plant = plant                 # c_v = -1 unvalidated: the FMU refuses it
+            for k, v in sensor.items():
+                setattr(sc.sensor, k, v)
+            used.clear()
+            monkeypatch.setattr(whole_run, "_run_in_c", lambda *a: used.append(real(*a)) or used[-1])
+            got = run_native(sc, ctrl, version)
+            assert used == ([] if in_c is None else [in_c]), (ctrl, plant, sensor)
+            monkeypatch.setattr(whole_run, "_run_in_c", lambda *a: False)
+            want = run_native(sc, ctrl, version)
+            assert (got.status, got.fail_time, got.fail_reason) == (want.status, want.fail_time,
+                                                                    want.fail_reason)
+            assert got.status == ("ok" if in_c is not False else "failed"), got.fail_reason
+            assert got.t.tobytes() == want.t.tobytes()
+            for grp in ("outputs", "inputs", "reference", "errors", "diagnostics", "measured"):
+                A, B = getattr(got, grp) or {}, getattr(want, grp) or {}
+                assert list(A) == list(B), grp
+                for k in A:
+                    assert A[k].tobytes() == B[k].tobytes(), (ctrl, plant, grp, k)

@@ -128,6 +128,7 @@ class _Loop:
         self.diag_names = [v.name[5:] for v in md.modelVariables if v.name.startswith("diag_")]
         self.info = (ctypes.c_int * 4)()          # the C's outcome and message, read under _LOCK
         self.msg = ctypes.create_string_buffer(1024)
+        self.c_plans = {}                         # _run_in_c's arrays by parameter names
         self._bind()
 
     def _bind(self):
@@ -370,18 +371,12 @@ def _call(sc, ctrl_name, fmi_version):
         lp = _loop(path)
         inst = lp.inst
         wall0 = time.perf_counter()
-        if lp.used:
-            inst.reset()
-            if inst.fmu is not lp.fmu:      # a Fatal instance was instantiated anew
-                lp._bind()
-        inst.clear_log()
-        lp.used = True
         # column after column (C writes each column contiguously): the RunResult's columns are
-        # views of these, not copies (issue 29); .T gives the master's (row, column) indexing
-        # Y and REF are not prefilled: the C writes every output and reference of rows 0..n_done,
-        # whatever the outcome (closed_loop_model.c), and only those rows are read
-        # one block for T, Y, U, D and REF (one allocation and one address: numpy's
-        # a.ctypes costs ~3 us an array); U is zeroed as before, the rest C writes
+        # views of these, not copies (issue 29); .T gives the master's (row, column) indexing.
+        # One block for T, Y, U, D and REF: one allocation and one address (numpy's a.ctypes
+        # costs ~3 us an array). Y and REF are not prefilled: the C writes every output and
+        # reference of rows 0..n_done, whatever the outcome (closed_loop_model.c), and only
+        # those rows are read; U is zeroed as before
         S, ny, nd = N + 1, len(OUTPUTS), lp.n_ctrl
         block = np.empty((1 + ny + 4 + nd + 7, S))
         T, Y, U = block[0], block[1:1 + ny], block[1 + ny:5 + ny]
@@ -389,6 +384,15 @@ def _call(sc, ctrl_name, fmi_version):
         U.fill(0.0)
         base, col = address(block), 8 * S
         sensor = sc.sensor if sc.sensor.active else None
+        if sensor is None and _run_in_c(lp, N, values, base, col, ny, nd):
+            wall = time.perf_counter() - wall0
+            return T, Y, U, D, REF, None, N, N, None, None, wall, lp.diag_names
+        if lp.used:                     # also after a run _run_in_c did not end ok
+            inst.reset()
+            if inst.fmu is not lp.fmu:      # a Fatal instance was instantiated anew
+                lp._bind()
+        inst.clear_log()
+        lp.used = True
         M = np.full((5, N + 1), np.nan) if sensor is not None else None
         noise = None
         if sensor is not None:
@@ -425,6 +429,58 @@ def _call(sc, ctrl_name, fmi_version):
                     reason += STIFF_HINT
         wall = time.perf_counter() - wall0
     return T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, lp.diag_names
+
+
+def _run_in_c(lp, N, values, base, col, ny, nd):
+    """The run of `values` through ``nwmr_closed_loop_batch`` as a batch of one: reset,
+    parameters, initialisation and the run in one C call, instead of the FMI calls from Python
+    (~0.1 ms of the door's 4 ms run, issue 29), into the block at `base` (columns of `col`
+    bytes: T, Y, U, D, REF, as ``_call`` lays them out). The same values bit for bit: the
+    batch's C does what the FMI path does (tests/test_closed_loop_fmu.py).
+
+    Returns
+    -------
+    bool
+        True: the run ended ok and its rows are written. False: the FMU has no batch entry
+        point, a parameter is a Boolean, or the run did not end ok; the caller
+        runs it on the FMI path, which gives its outcome and its words (the instance is reset
+        first, so the run is the same).
+    """
+    inst = lp.inst
+    if lp.batch_fn is None or inst.fmu is not lp.fmu:
+        return False
+    names = tuple(values)
+    plan = lp.c_plans.get(names)
+    if plan is None:
+        reals, real_vrs, others = inst.value_plan(names)
+        if any(typ == "Boolean" for typ, _ in others):
+            return False              # the batch sets Reals and integers (no Boolean in a closed loop)
+        ints = [i for _, items in others for i, _ in items]
+        i_vr = np.array([v.valueReference for _, items in others for _, v in items], dtype=np.uintc)
+        plan = (reals, np.array(real_vrs, dtype=np.uintc), ints, i_vr)
+        if len(lp.c_plans) >= 16:
+            lp.c_plans.clear()
+        lp.c_plans[names] = plan
+    reals, r_vr, ints, i_vr = plan
+    vals = list(values.values())
+    try:
+        rv = np.array([float(vals[i]) for i in reals])
+        iv = np.array([int(vals[i]) for i in ints], dtype=np.intc)
+    except (TypeError, ValueError, OverflowError):
+        return False                  # the FMI path's conversions refuse it in their words
+    info, msg = lp.info, lp.msg
+    inst.clear_log()
+    lp.used = True
+    t_call = time.perf_counter()
+    got = lp.batch_fn(inst.component, 1, N, 0.0, len(rv), address(r_vr), address(rv), len(iv),
+                      address(i_vr) if len(iv) else None, address(iv) if len(iv) else None, ny, nd,
+                      base, base + col, base + (1 + ny) * col, base + (5 + ny) * col,
+                      base + (5 + ny + nd) * col, info, msg, len(msg))
+    LAST_CALL["s"] = time.perf_counter() - t_call
+    if got == 1 and info[2] == CL_OK:
+        return True
+    inst.clear_log()                  # its messages: the FMI path logs them again
+    return False
 
 
 def run_native(sc, ctrl_name, fmi_version=2):
