@@ -33,6 +33,7 @@ from ..export import codegen
 from ..export.closed_loop import loop_model, loop_values, noisy, source_values, supports
 from ..fmi.instance import open_fmu, read_description
 from ..fmi.log import format_message
+from ..fmi.trampoline import address
 from ..laws.metrics import tracking_errors
 from ..scenario.scenario import run_gains
 from . import native_controllers
@@ -125,6 +126,9 @@ class _Loop:
         self.names = {v.name for v in md.modelVariables}
         self.n_ctrl = 2 + sum(1 for v in md.modelVariables if v.name.startswith("diag_"))
         self.diag_names = [v.name[5:] for v in md.modelVariables if v.name.startswith("diag_")]
+        self.info = (ctypes.c_int * 4)()          # the C's outcome and message, read under _LOCK
+        self.msg = ctypes.create_string_buffer(1024)
+        self.c_plans = {}                         # _run_in_c's arrays by parameter names
         self._bind()
 
     def _bind(self):
@@ -228,7 +232,7 @@ def release_all():
 
 
 def _ptr(a):
-    return None if a is None else a.ctypes.data
+    return None if a is None else address(a)
 
 
 def _run_values(sc, part):
@@ -367,30 +371,35 @@ def _call(sc, ctrl_name, fmi_version):
         lp = _loop(path)
         inst = lp.inst
         wall0 = time.perf_counter()
-        if lp.used:
+        # column after column (C writes each column contiguously): the RunResult's columns are
+        # views of these, not copies (issue 29); .T gives the master's (row, column) indexing.
+        # One block for T, Y, U, D and REF: one allocation and one address (numpy's a.ctypes
+        # costs ~3 us an array). Y and REF are not prefilled: the C writes every output and
+        # reference of rows 0..n_done, whatever the outcome (closed_loop_model.c), and only
+        # those rows are read; U is zeroed as before
+        S, ny, nd = N + 1, len(OUTPUTS), lp.n_ctrl
+        block = np.empty((1 + ny + 4 + nd + 7, S))
+        T, Y, U = block[0], block[1:1 + ny], block[1 + ny:5 + ny]
+        D, REF = block[5 + ny:5 + ny + nd], block[5 + ny + nd:]
+        U.fill(0.0)
+        base, col = address(block), 8 * S
+        sensor = sc.sensor if sc.sensor.active else None
+        if sensor is None and _run_in_c(lp, N, values, base, col, ny, nd):
+            wall = time.perf_counter() - wall0
+            return T, Y, U, D, REF, None, N, N, None, None, wall, lp.diag_names
+        if lp.used:                     # also after a run _run_in_c did not end ok
             inst.reset()
             if inst.fmu is not lp.fmu:      # a Fatal instance was instantiated anew
                 lp._bind()
         inst.clear_log()
         lp.used = True
-        # column after column (C writes each column contiguously): the RunResult's columns are
-        # views of these, not copies (issue 29); .T gives the master's (row, column) indexing
-        # Y and REF are not prefilled: the C writes every output and reference of rows 0..n_done,
-        # whatever the outcome (closed_loop_model.c), and only those rows are read
-        T = np.empty(N + 1)
-        Y = np.empty((len(OUTPUTS), N + 1))
-        U = np.zeros((4, N + 1))
-        D = np.empty((lp.n_ctrl, N + 1))
-        REF = np.empty((7, N + 1))
-        sensor = sc.sensor if sc.sensor.active else None
         M = np.full((5, N + 1), np.nan) if sensor is not None else None
         noise = None
         if sensor is not None:
             sm = SensorModel(sensor, N, h, encoder_index=(0, 1))    # its noise draw: the master's samples
             if sm.noise is not None:
                 noise = np.ascontiguousarray(sm.noise, dtype=float)
-        info = (ctypes.c_int * 4)()
-        msg = ctypes.create_string_buffer(1024)
+        info, msg = lp.info, lp.msg       # read before _LOCK is let go
         n_done, fail_time, reason, rows = N, None, None, N
         try:
             inst.initialize(0.0, N * h, values)
@@ -398,7 +407,8 @@ def _call(sc, ctrl_name, fmi_version):
             n_done, fail_time, reason, rows = -1, 0.0, str(exc), 0
         else:
             t_call = time.perf_counter()
-            code = lp.fn(inst.component, N, _ptr(T), _ptr(Y), _ptr(U), _ptr(D), _ptr(M), _ptr(REF), _ptr(noise),
+            code = lp.fn(inst.component, N, base, base + col, base + (1 + ny) * col,
+                         base + (5 + ny) * col, _ptr(M), base + (5 + ny + nd) * col, _ptr(noise),
                          info, msg, len(msg))
             LAST_CALL["s"] = time.perf_counter() - t_call
             if code < 0:
@@ -419,6 +429,58 @@ def _call(sc, ctrl_name, fmi_version):
                     reason += STIFF_HINT
         wall = time.perf_counter() - wall0
     return T, Y, U, D, REF, M, n_done, rows, fail_time, reason, wall, lp.diag_names
+
+
+def _run_in_c(lp, N, values, base, col, ny, nd):
+    """The run of `values` through ``nwmr_closed_loop_batch`` as a batch of one: reset,
+    parameters, initialisation and the run in one C call, instead of the FMI calls from Python
+    (~0.1 ms of the door's 4 ms run, issue 29), into the block at `base` (columns of `col`
+    bytes: T, Y, U, D, REF, as ``_call`` lays them out). The same values bit for bit: the
+    batch's C does what the FMI path does (tests/test_closed_loop_fmu.py).
+
+    Returns
+    -------
+    bool
+        True: the run ended ok and its rows are written. False: the FMU has no batch entry
+        point, a parameter is a Boolean, or the run did not end ok; the caller
+        runs it on the FMI path, which gives its outcome and its words (the instance is reset
+        first, so the run is the same).
+    """
+    inst = lp.inst
+    if lp.batch_fn is None or inst.fmu is not lp.fmu:
+        return False
+    names = tuple(values)
+    plan = lp.c_plans.get(names)
+    if plan is None:
+        reals, real_vrs, others = inst.value_plan(names)
+        if any(typ == "Boolean" for typ, _ in others):
+            return False              # the batch sets Reals and integers (no Boolean in a closed loop)
+        ints = [i for _, items in others for i, _ in items]
+        i_vr = np.array([v.valueReference for _, items in others for _, v in items], dtype=np.uintc)
+        plan = (reals, np.array(real_vrs, dtype=np.uintc), ints, i_vr)
+        if len(lp.c_plans) >= 16:
+            lp.c_plans.clear()
+        lp.c_plans[names] = plan
+    reals, r_vr, ints, i_vr = plan
+    vals = list(values.values())
+    try:
+        rv = np.array([float(vals[i]) for i in reals])
+        iv = np.array([int(vals[i]) for i in ints], dtype=np.intc)
+    except (TypeError, ValueError, OverflowError):
+        return False                  # the FMI path's conversions refuse it in their words
+    info, msg = lp.info, lp.msg
+    inst.clear_log()
+    lp.used = True
+    t_call = time.perf_counter()
+    got = lp.batch_fn(inst.component, 1, N, 0.0, len(rv), address(r_vr), address(rv), len(iv),
+                      address(i_vr) if len(iv) else None, address(iv) if len(iv) else None, ny, nd,
+                      base, base + col, base + (1 + ny) * col, base + (5 + ny) * col,
+                      base + (5 + ny + nd) * col, info, msg, len(msg))
+    LAST_CALL["s"] = time.perf_counter() - t_call
+    if got == 1 and info[2] == CL_OK:
+        return True
+    inst.clear_log()                  # its messages: the FMI path logs them again
+    return False
 
 
 def run_native(sc, ctrl_name, fmi_version=2):
