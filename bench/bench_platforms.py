@@ -31,13 +31,18 @@ from fmu_build import build as B
 from fmu_build import sampled_fmu
 
 
+# what is measured here is the compilers' work: kept objects (fmu_build/cache.py) would hide it
+NO_OBJECT_CACHE = dict(os.environ, NWMR_COSIM_OBJECT_CACHE="off")
+os.environ["NWMR_COSIM_OBJECT_CACHE"] = "off"      # compile_only's builds, in this process
+
+
 def cli_export(out, fmi_version, platforms):
     """(wall s, CPU s of the command and its compilers)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     subprocess.run([sys.executable, "-m", "nwmr_cosim.cli", "export-controller", "AFNTSMDC", "-o", str(out),
                     "--fmi-version", str(fmi_version), "--platforms", platforms],
-                   check=True, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+                   check=True, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL, env=NO_OBJECT_CACHE)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
