@@ -28,7 +28,10 @@ path, L, ...), best of --repeat; `uptime` before and after.
     python bench/bench_studies.py [--repeat 11] [--samples 40] [--workers] [--tasks 400] [--door-only]
 
 --door-only prints the door's rows alone (a minute, not ten), with the thread's CPU time per
-step beside the wall time (a loaded machine inflates the wall time, less the CPU time).
+step beside the wall time (a loaded machine inflates the wall time, less the CPU time). Both
+modes print the door's whole call over its own C call in thread CPU time, per round, and the
+CPU per run outside the C call: L is a wall time, so on a loaded machine that ratio is the
+figure to read (whole / L ~ that ratio x the C call's 0.98 L of a quiet machine).
 """
 
 from __future__ import annotations
@@ -77,6 +80,8 @@ def door(user_fmu, N, cpu=None):
             cpu.setdefault(label, []).append((time.thread_time() - c0) / N * 1e6)
         if label.endswith("(whole call)"):
             out["  its one C call"] = whole_run.LAST_CALL["s"] / N * 1e6
+            if cpu is not None:
+                cpu.setdefault("  its one C call", []).append(whole_run.LAST_CALL["cpu"] / N * 1e6)
     return out
 
 
@@ -89,6 +94,14 @@ def _door_rows(L, N, repeat, rows, cpu):
                   "nc.run, user's plant FMU, native controller": "  (target <= 1.6)"}.get(k, "")
         c = f"   cpu {min(cpu[k]):7.3f}  {min(cpu[k]) / L:5.2f} L" if k in cpu else ""
         print(f"  {k:46s} {min(v):7.3f}  {min(v) / L:5.2f} L{c}{target}")
+    whole, call = cpu.get("nc.run native (whole call)"), cpu.get("  its one C call")
+    if whole and call:
+        # L is wall time (a C program), so on a loaded machine the ratio of the door's CPU time
+        # to its own C call's is the figure that holds: the C call is ~0.98 L on a quiet one
+        ratios = sorted(w / c for w, c in zip(whole, call))
+        print(f"  nc.run native, whole call / its one C call (thread CPU, per round): best "
+              f"{ratios[0]:.3f}, median {ratios[len(ratios) // 2]:.3f}; outside the C call "
+              f"{min(w - c for w, c in zip(whole, call)) * N / 1e3:.3f} ms a run (best)")
 
 
 def sweep_rate(samples, backend, workers=0, scheduler="sequential"):

@@ -49,7 +49,9 @@ _LOCK = threading.RLock()
 _BUILT = {}           # (structure key, fmi_version) -> Path
 _LOOPS = {"pid": None, "by_path": {}}
 _INHERITED = []       # instances inherited over fork(): kept alive so __del__ never frees them
-LAST_CALL = {"s": 0.0}    # s, wall time of the last run's one C call (bench/bench_closed_loop.py)
+# s, wall time ("s") and this thread's CPU time ("cpu") of the last run's one C call
+# (bench/bench_closed_loop.py, bench/bench_studies.py)
+LAST_CALL = {"s": 0.0, "cpu": 0.0}
 # the codes of nwmr_closed_loop_run (closed_loop_model.c)
 CL_OK, CL_DIVERGED, CL_TORQUE, CL_CONTROLLER, CL_PLANT = range(5)
 
@@ -406,11 +408,11 @@ def _call(sc, ctrl_name, fmi_version):
         except FMUError as exc:
             n_done, fail_time, reason, rows = -1, 0.0, str(exc), 0
         else:
-            t_call = time.perf_counter()
+            t_call, c_call = time.perf_counter(), time.thread_time()
             code = lp.fn(inst.component, N, base, base + col, base + (1 + ny) * col,
                          base + (5 + ny) * col, _ptr(M), base + (5 + ny + nd) * col, _ptr(noise),
                          info, msg, len(msg))
-            LAST_CALL["s"] = time.perf_counter() - t_call
+            LAST_CALL["s"], LAST_CALL["cpu"] = time.perf_counter() - t_call, time.thread_time() - c_call
             if code < 0:
                 raise FMUError(f"closed loop: {msg.value.decode(errors='replace')}")
             n_done, rows, n_at = info[0], info[1], info[3]
@@ -471,12 +473,12 @@ def _run_in_c(lp, N, values, base, col, ny, nd):
     info, msg = lp.info, lp.msg
     inst.clear_log()
     lp.used = True
-    t_call = time.perf_counter()
+    t_call, c_call = time.perf_counter(), time.thread_time()
     got = lp.batch_fn(inst.component, 1, N, 0.0, len(rv), address(r_vr), address(rv), len(iv),
                       address(i_vr) if len(iv) else None, address(iv) if len(iv) else None, ny, nd,
                       base, base + col, base + (1 + ny) * col, base + (5 + ny) * col,
                       base + (5 + ny + nd) * col, info, msg, len(msg))
-    LAST_CALL["s"] = time.perf_counter() - t_call
+    LAST_CALL["s"], LAST_CALL["cpu"] = time.perf_counter() - t_call, time.thread_time() - c_call
     if got == 1 and info[2] == CL_OK:
         return True
     inst.clear_log()                  # its messages: the FMI path logs them again
