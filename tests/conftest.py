@@ -7,6 +7,7 @@ instantiates one of them with its log captured.
 """
 
 import os
+import signal
 from ctypes import CDLL, c_double
 
 import numpy as np
@@ -19,11 +20,37 @@ import pytest
 os.environ.setdefault("NWMR_COSIM_PLATFORMS", "host")
 
 
+def pytest_addoption(parser):
+    parser.addoption("--exhaustive", action="store_true", default=False,
+                     help="also run the tests marked exhaustive (the same checks at more points and "
+                          "in more tools; what CI runs) and draw 30 kill instants per command")
+
+
+def pytest_configure(config):
+    if config.getoption("--exhaustive"):
+        os.environ.setdefault("NWMR_KILL_INSTANTS", "30")
+    # a suite started in the background of a non-interactive shell (nohup, `cmd &`) inherits
+    # SIGINT (and SIGHUP) ignored, and so would every command the tests start and interrupt:
+    # give the tests' children the default disposition back (a Python handler is reset to the
+    # default at exec)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
 def pytest_collection_modifyitems(config, items):
-    """The modules that hold slow tests run first, each module's tests together and in their
-    order: under xdist (``--dist worksteal``, pyproject.toml) each worker starts with long tests
-    and a module's fixtures are built by one worker, and the fast tests fill in at the end, where
-    an idle worker steals what is left."""
+    """Without ``--exhaustive`` the tests marked exhaustive are deselected (README: the suite a
+    newcomer runs; CI runs them all). The modules that hold slow tests run first, each module's
+    tests together and in their order: under xdist (``--dist worksteal``, pyproject.toml) each
+    worker starts with long tests and a module's fixtures are built by one worker, and the fast
+    tests fill in at the end, where an idle worker steals what is left."""
+    if not config.getoption("--exhaustive"):
+        left = [item for item in items if item.get_closest_marker("exhaustive")]
+        if left:
+            config.hook.pytest_deselected(items=left)
+            items[:] = [item for item in items if not item.get_closest_marker("exhaustive")]
+
     def module(item):
         return item.nodeid.split("::", 1)[0]
     position, slow = {}, set()

@@ -476,6 +476,7 @@ def test_c_host_equals_fmpy(c_hosts, unzipped_loops, version):
     assert not any(s.startswith(("cl_", "model_", "core_", "casadi")) for s in exported), exported
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH (Debian: apt-get install valgrind)")
 @pytest.mark.parametrize("version", [2, 3])
@@ -551,6 +552,7 @@ def test_claims_native_equals_python(tmp_path):
         ClaimsGrid(backend="nope").validate()
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake, not on PATH")
 @pytest.mark.parametrize("version", [2, 3])

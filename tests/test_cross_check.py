@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.slow     # a 10 s run and 8 exports (~1.5 min)
+pytestmark = [pytest.mark.slow, pytest.mark.exhaustive]     # a 10 s run and 8 exports (~1.5 min)
 
 
 def platforms():

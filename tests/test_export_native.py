@@ -318,8 +318,10 @@ def fuzzer(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH")
-@pytest.mark.parametrize("what, version", [("AFNTSMDC", 2), ("AFNTSMDC", 3), (KANAYAMA, 2),
-                                           ("circle", 3), ("disturbance", 2)])
+@pytest.mark.parametrize("what, version", [
+    ("AFNTSMDC", 3),                               # the default run's case; the rest: --exhaustive
+    *(pytest.param(w, v, marks=pytest.mark.exhaustive)
+      for w, v in [("AFNTSMDC", 2), (KANAYAMA, 2), ("circle", 3), ("disturbance", 2)])])
 def test_exported_fmus_survive_random_call_sequences(fuzzer, tmp_path, what, version):
     """The exported FMUs (not only the test models of test_native_c_host) under
     tests/c_host/fmi_fuzz: 1000 instantiate/free cycles of random FMI calls, valgrind-clean."""

@@ -71,6 +71,7 @@ def _wait_for(cond, timeout, what):
     pytest.fail(f"{what} did not happen within {timeout} s")
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("phase", ["trace", "gcc"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

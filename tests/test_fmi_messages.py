@@ -55,6 +55,7 @@ def message_strings(fmu):
     return {s.decode() for s in re.findall(rb"[\x20-\x7e]{3,}", rodata)}
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_binaries_speak_their_own_fmi_version(exported):
     fmus = [a for a in exported if a.kind != "ssp"]

@@ -430,6 +430,7 @@ def _valgrind_errors_in(stderr, library):
     return [b for b in blocks if "Invalid" in b and library in b]
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH (Debian: apt-get install valgrind)")
 def test_a_process_that_ran_a_pythonfmu_fmu_exits_without_a_use_after_free(ckc_fmu, tmp_path):

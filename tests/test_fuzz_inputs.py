@@ -145,6 +145,7 @@ def test_any_scenario_text_is_a_scenario_or_one_user_error(text):
     _scenario_text(text)
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @_budget(SLOW)
 @given(doc=SCENARIO)
@@ -205,6 +206,7 @@ def test_any_sweep_config_is_a_config_or_one_user_error(doc):
     _sweep_toml(doc)
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @_budget(SLOW)
 @given(doc=SWEEP)
@@ -280,6 +282,7 @@ def test_any_claims_command_line_is_exit_2_and_one_line_or_valid(words):
     _claims_cli(words)
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @_budget(SLOW)
 @given(kw=CLAIMS, words=st.lists(OPTION_WORDS, max_size=8))

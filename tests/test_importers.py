@@ -115,6 +115,7 @@ def test_docs_table():
 # ---------------------------------------------------------------------------------------------
 # FMUs alone
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("tool", ["fmpy", "libcosim", "ecos"])
 def test_every_fmu_in_every_importer(exported, tool):
@@ -142,6 +143,7 @@ def test_every_fmu_in_every_importer(exported, tool):
     assert seen == (20 if tool != "libcosim" else 10)
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_fmutool_checks_every_fmu_and_every_ssp_member(exported, tmp_path):
     _need("fmutool")
@@ -156,6 +158,7 @@ def test_fmutool_checks_every_fmu_and_every_ssp_member(exported, tmp_path):
     assert len(todo) == 20 + 2 * (3 + 4)      # 20 FMUs; SSPs: 3 (offset) and 4 (disturbance) members
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_fmutool_check_can_fail(exported, tmp_path):
     """The pass criterion reads fmutool's output: an FMU with two variables of one name fails."""
@@ -210,6 +213,7 @@ def _project_loop(scenario, coupling):
     return _LOOPS[scenario, coupling]
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("tool", ["fmpy", "libcosim", "ecos"])
 def test_every_ssp_in_every_master(exported, tool):
@@ -234,6 +238,7 @@ def test_every_ssp_in_every_master(exported, tool):
     assert seen == {"fmpy": 2, "libcosim": 2, "ecos": 4}[tool]
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_ecos_offset_run_starts_at_the_offset_and_equals_libcosim(exported, version):
@@ -256,6 +261,7 @@ def test_ecos_offset_run_starts_at_the_offset_and_equals_libcosim(exported, vers
     assert phi > 0.0     # the clocks differ: were this 0, the explanation above would be wrong
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_ecos_command_line_needs_the_parameter_set(exported, tmp_path, version):
@@ -291,6 +297,7 @@ def test_ecos_command_line_needs_the_parameter_set(exported, tmp_path, version):
 # ---------------------------------------------------------------------------------------------
 # the parameter set
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_ssp_has_one_parameter_set_typed_as_the_fmus_declare(exported, version):
@@ -322,6 +329,7 @@ def test_ssp_has_one_parameter_set_typed_as_the_fmus_declare(exported, version):
             assert checked > 30, a.label
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_ecos_applies_every_bound_value(exported, version, capfd):

@@ -179,10 +179,19 @@ def _interrupt(tmp, cmd, point, sig, baselines):
     return d, old, new_names, proc.returncode, err
 
 
+def _cases():
+    """Every command at every write point under every signal; without --exhaustive each
+    (command, point) once, the signals in turn, so every signal still meets every command and
+    every point."""
+    for i, cmd in enumerate(sorted(COMMANDS)):
+        for j, point in enumerate(POINTS):
+            for k, sig in enumerate(SIGNALS):
+                marks = () if (i + j) % len(SIGNALS) == k else (pytest.mark.exhaustive,)
+                yield pytest.param(cmd, point, sig, marks=marks, id=f"{cmd}-{point}-{sig.name}")
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: s.name)
-@pytest.mark.parametrize("point", POINTS)
-@pytest.mark.parametrize("cmd", sorted(COMMANDS))
+@pytest.mark.parametrize("cmd, point, sig", list(_cases()))
 def test_an_interrupted_write_leaves_one_complete_set(tmp_path, baselines, cmd, point, sig):
     d, old, new_names, rc, err = _interrupt(tmp_path, cmd, point, sig, baselines)
     got = _classify(d, old, new_names)

@@ -16,7 +16,7 @@ import zipfile
 
 import pytest
 
-pytestmark = [pytest.mark.slow,
+pytestmark = [pytest.mark.slow, pytest.mark.exhaustive,
               pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not on PATH")]
 
 FLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]

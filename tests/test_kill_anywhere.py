@@ -20,8 +20,9 @@ here, one in each of n equal strata of that interval (stratified: every stretch 
 command, its first instants and its last writes included, gets an instant, which n plain
 uniform draws leave to chance), with the three signals in turn in a seeded order; every
 instant goes on from the state the previous one left (the chain is the point: a resume of a
-resume of a killed resume). The slow set draws n = 10 instants per command (every 11 % of T;
-$NWMR_KILL_INSTANTS sets n: .ci/run gives 30, about 3 times as long), the fast set 2 for
+resume of a killed resume). The slow set draws n = 4 instants per command (one in each
+quarter of the run, and one after it; `--exhaustive`, which CI runs, draws 30, and
+$NWMR_KILL_INSTANTS sets n), the fast set 2 for
 `paper` (a killed export is in the fast set through tests/test_kill_children.py).
 """
 
@@ -42,7 +43,7 @@ import pytest
 from kill_tools import command_env, kill_session, lock_is_free, start, wait_gone
 
 SEED = 28
-N_SLOW = int(os.environ.get("NWMR_KILL_INSTANTS", "10"))
+N_SLOW = int(os.environ.get("NWMR_KILL_INSTANTS", "4"))
 N_FAST = 2
 SIGNALS = (signal.SIGKILL, signal.SIGTERM, signal.SIGINT)
 # what a command that is killed may return: 0 it ended first, 130 its one line, -2 / -15 a

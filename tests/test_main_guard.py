@@ -89,6 +89,7 @@ def test_sweep_script_runs_its_top_level_once(tmp_path, template):
     assert "Traceback" not in p.stderr, p.stderr[-2000:]
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.parametrize("template", [UNGUARDED, GUARDED], ids=["no guard", "guard"])
 def test_claims_script_runs_its_top_level_once(tmp_path, template):

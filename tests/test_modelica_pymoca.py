@@ -39,7 +39,7 @@ pytest.importorskip("rumoca", reason="test_modelica.py's helpers need rumoca")
 import test_modelica as TM  # noqa: E402  (FMU drivers, numpy reference, tolerance rule)
 
 TOL_FINE, TOL_COARSE = 1e-12, 1e-10
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.exhaustive]
 
 
 def _compile(name):

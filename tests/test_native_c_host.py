@@ -70,6 +70,7 @@ def test_no_python_in_hosts_or_binaries(hosts, unzipped):
         assert not re.search(r"^\s*U\s+_?Py", und, re.M), (f, und)
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not on PATH (Debian: apt-get install valgrind)")
 @pytest.mark.parametrize("version", [2, 3])

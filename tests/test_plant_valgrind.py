@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.skipif(shutil.which("valgrind") is None,
-                                reason="valgrind is not on PATH (Debian: apt-get install valgrind)")
+pytestmark = [pytest.mark.slow, pytest.mark.exhaustive,
+              pytest.mark.skipif(shutil.which("valgrind") is None,
+                                 reason="valgrind is not on PATH (Debian: apt-get install valgrind)")]
 
 HOST = r"""
 #include <dlfcn.h>

@@ -33,7 +33,7 @@ import pytest
 
 import platform_hosts as P
 
-pytestmark = pytest.mark.slow     # builds ~10 FMUs and runs ~60 host runs (wine: ~5 s to start)
+pytestmark = [pytest.mark.slow, pytest.mark.exhaustive]     # builds ~10 FMUs and runs ~60 host runs (wine: ~5 s to start)
 
 CROSS = ("aarch64-linux", "x86_64-windows")
 WINDOWS_BOUND = 1e-12     # relative to the column's largest magnitude over the run

@@ -155,6 +155,7 @@ def _write(tmp_path, member, data):
     return f
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_every_fmu_holds_every_available_platform_in_the_standard_folder(fmus):
     avail = available_platforms()
@@ -271,6 +272,7 @@ def test_pinned_libm_gives_the_same_bits_as_the_current_one(plat, tmp_path):
     assert out == ["100000", "0"], out
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_pinned_and_unpinned_closed_loop_run_the_same_bits(tmp_path):
     """A whole closed-loop run (plant, controller, reference: exp, pow, tanh, ...) of the

@@ -22,7 +22,7 @@ import pytest
 
 import platform_hosts as P
 
-pytestmark = pytest.mark.slow      # ~6 FMU exports, ~30 builds, qemu runs
+pytestmark = [pytest.mark.slow, pytest.mark.exhaustive]      # ~6 FMU exports, ~30 builds, qemu runs
 
 GCC_FAST = ["-std=gnu99", "-O3", "-ffp-contract=fast"]
 CLANG = ["-std=gnu99", "-O3", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter",

@@ -389,6 +389,7 @@ def _doc_commands():
     return [ln[4:] for ln in part.splitlines() if ln.startswith("    ") and ln.strip()]
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_the_documented_tls_commands_work_as_written(tmp_path):
     import shutil

@@ -299,6 +299,7 @@ def test_the_refusal_of_a_worker_with_another_maths_library_names_it():
     assert "sources" not in msg and "plant" not in msg
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 @needs_fma_glibc
 def test_a_worker_on_glibcs_other_maths_build_is_refused_and_nothing_it_computed_is_stored(
