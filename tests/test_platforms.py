@@ -25,7 +25,7 @@ from shared_builds import shared
 
 HEADERS = B.fmi_headers()
 # the documented extras beyond the FMI functions (docs/export.md, "Platforms")
-EXTRAS = {"plant": set(), "controller": set(), "loop": {"nwmr_closed_loop_run"}}
+EXTRAS = {"plant": set(), "controller": set(), "loop": {"nwmr_closed_loop_run", "nwmr_closed_loop_batch"}}
 
 
 def fmi_functions(version):
