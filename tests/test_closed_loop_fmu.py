@@ -677,3 +677,31 @@ def test_the_door_s_run_in_one_c_call_equals_its_fmi_path(monkeypatch, version):
                 assert list(A) == list(B), grp
                 for k in A:
                     assert A[k].tobytes() == B[k].tobytes(), (ctrl, plant, grp, k)
+
+
+def test_the_door_s_c_call_never_reuses_another_run_s_numbers(monkeypatch):
+    """The batch-of-one path keeps its parameter arrays per FMU and parameter names only
+    (whole_run._Loop.c_plans), never the values: runs whose gain, offset or plant differ,
+    alternated through one instance, each equal their own FMI-path run bit for bit and differ
+    from each other."""
+    from nwmr_cosim.sim import whole_run
+    real = whole_run._run_in_c
+    scs = []
+    for gains, offset, plant in (({}, (-0.1, -0.1, 0.0), {}), ({"K1": [12.0, 4.0]}, (-0.1, -0.1, 0.0), {}),
+                                 ({}, (-0.05, -0.1, 0.1), {}), ({}, (-0.1, -0.1, 0.0), {"dm": 2.0})):
+        sc = _scenario("offset", duration=1.0)
+        sc.gains = {"AFNTSMDC": gains} if gains else {}
+        sc.initial_offset, sc.plant = offset, plant
+        scs.append(sc.validate())
+    got = []
+    for sc in scs + scs[::-1]:
+        monkeypatch.setattr(whole_run, "_run_in_c", real)
+        a = run_native(sc, "AFNTSMDC", 2)
+        monkeypatch.setattr(whole_run, "_run_in_c", lambda *a: False)
+        b = run_native(sc, "AFNTSMDC", 2)
+        assert a.ok and b.ok
+        for k in ("x", "y", "phi"):
+            assert a.outputs[k].tobytes() == b.outputs[k].tobytes(), k
+        assert a.inputs["tau_R"].tobytes() == b.inputs["tau_R"].tobytes()
+        got.append(a.outputs["x"].tobytes() + a.inputs["tau_R"].tobytes())
+    assert len(set(got)) == len(scs) and got[:len(scs)] == got[len(scs):][::-1]
