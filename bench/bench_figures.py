@@ -187,6 +187,7 @@ def bench_jobs(out, repeat):
     print(f"{'sum':34s} {sum(r[1] for r in rows):8.3f} {sum(r[2] for r in rows):8.3f}")
     bench_plain_vs_cached(plots, jobs, repeat)
     bench_png(path)
+    bench_csv(out, res, repeat)
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
 
 
@@ -257,6 +258,37 @@ def bench_png(path):
     (tp, sp), (to, so) = best[pil], best[ours]
     print(f"PNG of {os.path.basename(path)} ({rgba.shape[1]} x {rgba.shape[0]}): Pillow level 1 "
           f"{1e3 * tp:.1f} ms cpu, {sp} bytes; encode_png {1e3 * to:.1f} ms cpu, {so} bytes")
+
+
+def bench_csv(out, results, repeat):
+    """CPU of the 12 runs' CSVs (what `paper` writes, 46 columns x 2,001 rows each) written
+    with Python's repr per float (the writer before orjson) against core.io.atomic_write_csv
+    (orjson where its text is repr's), passes alternating; the files are compared byte for
+    byte."""
+    import numpy as np
+
+    from nwmr_cosim.core import io as cio
+
+    def plain(path, header, cols):
+        cols = [np.asarray(c, dtype=float) for c in cols]
+        rows = zip(*[c.tolist() for c in cols])
+        text = ",".join(header) + "\n" + "".join(",".join(map(repr, r)) + "\n" for r in rows)
+        return cio.atomic_write_bytes(path, text.encode())
+
+    runs = [(f"{s}_{c}", r.columns()) for s, rs in results.items() for c, r in rs.items()]
+    cpu = {"repr": [], "core.io": []}
+    for _ in range(max(1, repeat)):
+        for name, write in (("repr", plain), ("core.io", cio.atomic_write_csv)):
+            c0 = time.process_time()
+            for run, (header, cols) in runs:
+                write(os.path.join(out, f"{run}.{name}.csv"), header, cols)
+            cpu[name].append(time.process_time() - c0)
+    same = all(open(os.path.join(out, f"{r}.repr.csv"), "rb").read()
+               == open(os.path.join(out, f"{r}.core.io.csv"), "rb").read() for r, _ in runs)
+    p, c = min(cpu["repr"]), min(cpu["core.io"])
+    print(f"{len(runs)} run CSVs, best of {len(cpu['repr'])} alternating passes: repr per float "
+          f"{p:.3f} s cpu, core.io.atomic_write_csv {c:.3f} s cpu: ratio {c / p:.2f}; "
+          f"{'the same bytes' if same else 'BYTES DIFFER'}")
 
 
 def main(argv=None):
