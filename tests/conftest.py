@@ -19,6 +19,33 @@ import pytest
 # default removes this variable, and every other build makes this machine's binary only.
 os.environ.setdefault("NWMR_COSIM_PLATFORMS", "host")
 
+# A machine with PYTHONDONTWRITEBYTECODE set (the development machine of this project is) compiles every
+# module from source in every process: each of the suite's hundreds of commands and workers,
+# and pytest's assertion rewriting of every test module in every xdist worker (measured: 38 %
+# of the CPU of tests/test_small_refusals.py and test_load_refusals.py). The byte code goes to
+# a cache of its own instead, outside the source tree, kept from run to run
+# (PYTHONPYCACHEPREFIX, read by the tests' children too; README, "Tests").
+_OWN_PYCACHE = None
+if os.environ.get("PYTHONDONTWRITEBYTECODE") and not os.environ.get("PYTHONPYCACHEPREFIX"):
+    import sys
+    from fmu_build.cache import cache_dir
+    _prefix = _OWN_PYCACHE = str(cache_dir() / "pycache")
+    del os.environ["PYTHONDONTWRITEBYTECODE"]
+    os.environ["PYTHONPYCACHEPREFIX"] = _prefix
+    sys.dont_write_bytecode = False
+    sys.pycache_prefix = _prefix
+
+
+def pytest_unconfigure(config):
+    """The byte code of the tests' temporary scripts (user controllers, drivers in tmp_path)
+    is not kept: its part of the byte-code cache goes with the run (the controller process)."""
+    prefix = _OWN_PYCACHE
+    if prefix and not hasattr(config, "workerinput"):
+        import shutil
+        import tempfile
+        tmp = os.path.realpath(tempfile.gettempdir()).lstrip(os.sep)
+        shutil.rmtree(os.path.join(prefix, tmp), ignore_errors=True)
+
 
 def pytest_addoption(parser):
     parser.addoption("--exhaustive", action="store_true", default=False,
