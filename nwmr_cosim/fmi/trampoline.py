@@ -43,7 +43,7 @@ import threading
 
 from .plant import cache_dir
 
-__all__ = ["functions", "loop_function", "metrics_function", "address", "LoopCtx", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
+__all__ = ["functions", "loop_function", "metrics_function", "settling_function", "address", "LoopCtx", "PlantCtx", "CtrlCtx", "call_name", "code", "TERMINATE", "CLOSED"]
 
 TERMINATE = 64
 CLOSED = 128     # nwmr_ctrl_step on a context whose comp is NULL (FMUController disarms it)
@@ -302,6 +302,20 @@ int nwmr_run_metrics(const double *t, const double *xe, const double *ye, const 
     free(a);
     return 0;
 }
+
+/* The settling times alone (out[3 j + c] = nwmr_run_metrics' out[3 c + 2] with the bands
+ * bands[3 j .. 3 j + 3)) for nb sets of bands over the window w[0..2) from w[4] (w as
+ * nwmr_run_metrics'): a claims record's band factors, without the sums (issue 29). */
+__attribute__((visibility("default")))
+int nwmr_run_settling(const double *t, const double *xe, const double *ye, const double *pe, long n,
+                      const double *w, long nb, const double *bands, long *idx, double *out) {
+    const double *E[3] = {xe, ye, pe};
+    const long k = select_window(t, n, w[0], w[1], idx);
+    for (long j = 0; j < nb; j++)
+        for (int c = 0; c < 3; c++)
+            out[3 * j + c] = k ? settling(t, E[c], idx, k, bands[3 * j + c], w[4]) : NAN;
+    return 0;
+}
 """
 
 _P, _S, _D, _L, _B = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double, ctypes.c_long, ctypes.c_bool
@@ -477,6 +491,20 @@ def metrics_function():
     return None if lib is None else lib[2]
 
 
+def settling_function():
+    """``nwmr_run_settling`` (the settling times of one run for several sets of bands, as
+    ``nwmr_run_metrics`` computes them) as a ctypes function, or None without a C compiler.
+
+    Returns
+    -------
+    ctypes function or None
+        ``f(t, x_e, y_e, phi_e, n, w, nb, bands, idx, out) -> 0``: w as ``metrics_function``'s,
+        bands: 3 nb float64, out: 3 nb float64; see the C.
+    """
+    lib = _library()
+    return None if lib is None else lib[4]
+
+
 def _load():
     # a cache directory shared by machines of other architectures holds their builds beside
     digest = hashlib.sha256((_C + "-ffp-contract=off").encode()).hexdigest()[:16] + "-" + platform.machine()
@@ -506,6 +534,10 @@ def _load():
     out.append(f)
     f = so.nwmr_loop_run
     f.argtypes = [ctypes.c_void_p]
+    f.restype = ctypes.c_int
+    out.append(f)
+    f = so.nwmr_run_settling
+    f.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long, ctypes.c_void_p, ctypes.c_long] + [ctypes.c_void_p] * 3
     f.restype = ctypes.c_int
     out.append(f)
     return tuple(out)

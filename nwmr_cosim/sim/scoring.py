@@ -218,12 +218,32 @@ def record_metrics(sc, res, factors):
     if vals is None:
         return run_blocks(sc, res), settling_by_band(sc, res, factors)
     blocks = (_c_block(vals), None) if sc.rms_over == "window" else (_c_block(vals, 15), _c_block(vals))
+    base = sc.bands()
+    sets = [{b: f * x for b, x in base.items()} for f in factors]
+    other = [i for i, b in enumerate(sets) if b != base]
+    fn = trampoline.settling_function()
+    many = None
+    if fn is not None and other and all(v > 0 for i in other for v in sets[i].values()):
+        # the other factors' settling times in one C call, without the sums
+        bands = np.array([[sets[i][k] for k in COMPONENTS] for i in other], dtype=float)
+        w = np.array([win[0], win[1], 0.0, 0.0, float(sc.settling_reference())], dtype=float)
+        got, idx = np.empty(3 * len(other)), np.empty(len(arrays[0]), dtype=np.int64)
+        fn(arrays[0].ctypes.data, arrays[1].ctypes.data, arrays[2].ctypes.data, arrays[3].ctypes.data,
+           len(arrays[0]), w.ctypes.data, len(other), bands.ctypes.data, idx.ctypes.data, got.ctypes.data)
+        many = {i: [v if math.isfinite(v) else None for v in got[3 * j:3 * j + 3].tolist()]
+                for j, i in enumerate(other)}
     out = {}
-    for f in factors:
-        bands = {b: f * x for b, x in sc.bands().items()}
-        got = vals if bands == sc.bands() else _c_values(sc, res, win, bands, arrays)
+    for i, f in enumerate(factors):
+        bands = sets[i]
+        if bands == base:
+            out[f] = {k: vals[3 * c + 2] for c, k in enumerate(COMPONENTS)}
+            continue
+        if many is not None:
+            out[f] = dict(zip(COMPONENTS, many[i]))
+            continue
+        got = _c_values(sc, res, win, bands, arrays)
         if got is not None:
-            out[f] = {k: got[3 * i + 2] for i, k in enumerate(COMPONENTS)}
+            out[f] = {k: got[3 * c + 2] for c, k in enumerate(COMPONENTS)}
         else:
             tm = tracking_metrics(res.t, res.errors, win, bands, sc.settling_reference())
             out[f] = json_safe({k: v["settling_time"] for k, v in tm.items()})
