@@ -9,7 +9,11 @@ Default: runs the paper's 3 x 4 runs and the sliding figures' faster-period runs
 figure job of ``plots.figure_jobs`` R times in this process (serially) and prints the best
 CPU time (process_time: less sensitive to other load on the machine than wall time) and wall
 time per figure, and their sums. The first repetition of a job is the one `paper` pays in a
-fresh process; later ones reuse the figure.
+fresh process; later ones reuse the figure. Then, passes alternating: the 9 figures written by
+matplotlib's savefig against ``canvas.png_bytes`` (``bench_plain_vs_cached``), one figure's
+pixels encoded by Pillow against ``canvas.encode_png`` (``bench_png``), and the 12 runs' CSVs
+written with repr per float against ``core.io.atomic_write_csv`` (``bench_csv``), each with
+its ratio.
 
 ``--command N``: runs ``python -m nwmr_cosim.cli paper -o DIR`` N times from each source tree
 given with ``--tree`` (default: this one; several trees alternate, so a before/after pair sees
