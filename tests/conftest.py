@@ -66,12 +66,16 @@ def pytest_configure(config):
         signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 
+@pytest.hookimpl(tryfirst=True)        # before -m / -k deselect anything: it sees every test
 def pytest_collection_modifyitems(config, items):
     """Without ``--exhaustive`` the tests marked exhaustive are deselected (README: the suite a
     newcomer runs; CI runs them all). The modules that hold slow tests run first, each module's
     tests together and in their order: under xdist (``--dist worksteal``, pyproject.toml) each
     worker starts with long tests and a module's fixtures are built by one worker, and the fast
     tests fill in at the end, where an idle worker steals what is left."""
+    # every collected test marked exhaustive, with whether it is slow too (test_architecture)
+    config.nwmr_exhaustive = [(item.nodeid, item.get_closest_marker("slow") is not None)
+                              for item in items if item.get_closest_marker("exhaustive")]
     if not config.getoption("--exhaustive"):
         left = [item for item in items if item.get_closest_marker("exhaustive")]
         if left:

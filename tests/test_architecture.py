@@ -551,22 +551,13 @@ def test_a_row_naming_no_package_and_a_missing_row_are_seen():
     assert "nwmr_cosim.sim" in set(pg) - set(layers)
 
 
-@pytest.mark.slow
-def test_every_exhaustive_test_is_also_slow_and_deselected_by_default():
+def test_every_exhaustive_test_is_also_slow_and_deselected_by_default(request):
     """The tiers (tests/conftest.py, README "Tests"): `--exhaustive` adds tests to the default
     run and never to the fast subset, so every exhaustive test is also marked slow; without the
-    flag they are deselected."""
-    import subprocess
-    import sys
-
-    def collected(*args):
-        p = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n", "0",
-                            "-p", "no:cacheprovider", *args], capture_output=True, text=True,
-                           cwd=str(ROOT), timeout=600)
-        assert p.returncode in (0, 5), p.stdout[-2000:] + p.stderr[-2000:]
-        return {ln for ln in p.stdout.splitlines() if "::" in ln}
-    everything = collected("--exhaustive")
-    exhaustive = collected("--exhaustive", "-m", "exhaustive")
-    default = collected()
-    assert exhaustive and collected("--exhaustive", "-m", "exhaustive and not slow") == set()
-    assert default == everything - exhaustive
+    flag none of them runs."""
+    seen = getattr(request.config, "nwmr_exhaustive", None)
+    if seen is None or not any(n.startswith("tests/test_platform_runs.py") for n, _ in seen):
+        pytest.skip("run on a part of the suite: the conftest did not see the whole collection")
+    assert [n for n, slow in seen if not slow] == []
+    if not request.config.getoption("--exhaustive"):
+        assert not {i.nodeid for i in request.session.items} & {n for n, _ in seen}

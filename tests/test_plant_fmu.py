@@ -656,6 +656,10 @@ def test_concurrent_first_runs_on_an_empty_cache(tmp_path):
     assert all(rc == 0 for rc, _, _ in results), results
     assert len({out for _, out, _ in results}) == 1
     every = sorted(p.relative_to(cache).as_posix() for p in cache.rglob("*") if p.is_file())
+    # the compiled objects of those builds (fmu_build/cache.py): whole entries only
+    objects = [f for f in every if f.startswith("objects/")]
+    assert objects and all(f.endswith(".o") and "/." not in f for f in objects), objects
+    every = [f for f in every if not f.startswith("objects/")]
     files = [f for f in every if f.endswith(".fmu")]
     assert [f.split("/")[-1] for f in files] == ["NWMRPlant-fmi2.fmu", "NWMRPlant-fmi3.fmu"], every
     # beside each: its recorded hash (issue 28 item 16) and the lock of its entry; nothing else

@@ -171,12 +171,22 @@ def test_a_dask_worker_with_an_unwritable_fmu_cache_records_nothing(config_path,
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("batch", ["one run a call", "batch fails"])
 def test_an_os_error_during_a_run_is_not_a_result(config_path, tmp_path, monkeypatch, capsys,
-                                                  reference):
+                                                  reference, batch):
     """review r1: an OSError in the middle of a run (too many open files, the worker's temp
     folder full) is the machine's failure: it was recorded as the run's "failed" row, which
-    --resume never retries."""
-    real, calls = runner.run_one_row, []      # what a sweep calls for each run
+    --resume never retries. Native runs go several to a C call (execute._batched) and take the
+    one-run path when that does not give them: the error is met on that path, whether the batch
+    was not tried or failed itself."""
+    from nwmr_cosim.montecarlo import execute
+    if batch == "one run a call":
+        monkeypatch.setattr(execute, "_batched", lambda cfg, drawn, items: {})
+    else:
+        def broken(*a, **k):
+            raise OSError(24, "Too many open files")
+        monkeypatch.setattr(execute, "run_native_batch", broken)
+    real, calls = runner.run_one_row, []      # what a sweep calls for each run not batched
 
     def flaky(*a, **k):
         calls.append(1)
