@@ -451,3 +451,33 @@ def test_a_process_that_ran_a_pythonfmu_fmu_exits_without_a_use_after_free(ckc_f
         found[mode] = _valgrind_errors_in(p.stderr, "NWMR_CKC.so")
     assert found["drop"] == [], found["drop"][0]
     assert any("finalizePythonInterpreter" in b for b in found["keep"]), "the control run shows no error"
+
+
+def test_instances_alive_at_exit_are_freed_before_the_interpreter_finalizes(monkeypatch):
+    """A Ctrl-C during `analyze` once ended in "Fatal Python error: PyThreadState_Get" after
+    the command's line: an instance still alive was freed by __del__ while the interpreter was
+    finalizing, and fmpy's Python callbacks (freeMemory, the logger) cannot run then. Now the
+    exit frees every live instance first (an atexit handler), and __del__ does nothing once
+    the interpreter is finalizing."""
+    from nwmr_cosim.fmi.plant import bundled_fmu
+    inst = fmu_instance.open_fmu(bundled_fmu(2), kind="cs", instance_name="left-alive")
+    inst.initialize()
+    assert inst in fmu_instance._LIVE
+    fmu_instance._free_live()                       # what the exit runs
+    assert inst.fmu is None
+    inst.close()
+    # the handler is registered, after the extraction's removal (atexit runs last-in first)
+    src = Path(fmu_instance.__file__).read_text()
+    assert src.index("atexit.register(_free_live)") > src.index("atexit.register(_remove_all)")
+    # once finalizing, __del__ leaves the FMU alone
+    other = fmu_instance.open_fmu(bundled_fmu(2), kind="cs", instance_name="at-finalization")
+    freed = []
+    monkeypatch.setattr(type(other), "free", lambda self: freed.append(self))
+    monkeypatch.setattr(sys, "is_finalizing", lambda: True)
+    other.__del__()
+    assert freed == []
+    monkeypatch.setattr(sys, "is_finalizing", lambda: False)
+    other.__del__()
+    assert freed == [other]
+    monkeypatch.undo()
+    other.close()

@@ -45,6 +45,7 @@ import ctypes
 import multiprocessing.util as mpu
 import os
 import shutil
+import sys
 import threading
 import weakref
 import zipfile
@@ -162,9 +163,24 @@ def _forget_inherited():
     _LOCK = threading.Lock()
     _EXTRACTED.clear()
     _ARMED.clear()
+    _LIVE.clear()            # and those instances are the parent's to free
 
 
+_LIVE = weakref.WeakSet()       # every FMUInstance not yet collected
 atexit.register(_remove_all)
+
+
+def _free_live():
+    """Free every instance still alive while the interpreter can still run the FMUs' Python
+    callbacks (registered after ``_remove_all``, so it runs before it)."""
+    for inst in list(_LIVE):
+        try:
+            inst.free()
+        except BaseException:     # noqa: BLE001 - a Ctrl-C here must not stop the others
+            pass
+
+
+atexit.register(_free_live)
 if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_inherited)
 
@@ -237,6 +253,7 @@ class FMUInstance:
         self.unzip_dir, self._key = _extract(self.path, private=once)
         self._finalizer = weakref.finalize(self, _release, self._key)
         self._instantiate()
+        _LIVE.add(self)
 
     # -- log -----------------------------------------------------------------------------------
     def log_message(self, status, category, message):
@@ -422,6 +439,13 @@ class FMUInstance:
         self.close()
 
     def __del__(self):
+        # once the interpreter is finalizing, a call into the FMU is unsafe: fmpy's FMI 2
+        # callbacks (allocateMemory, freeMemory, the logger) are Python thunks, and a thunk run
+        # then aborts the process ("Fatal Python error: PyThreadState_Get", seen after a Ctrl-C
+        # during `analyze`). The instances still alive were freed at exit (_free_live); one made
+        # later goes with the process's memory.
+        if sys.is_finalizing():
+            return
         try:
             self.free()
         except Exception:
