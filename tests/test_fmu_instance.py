@@ -459,10 +459,14 @@ def test_instances_alive_at_exit_are_freed_before_the_interpreter_finalizes(monk
     finalizing, and fmpy's Python callbacks (freeMemory, the logger) cannot run then. Now the
     exit frees every live instance first (an atexit handler), and __del__ does nothing once
     the interpreter is finalizing."""
+    import weakref
     from nwmr_cosim.fmi.plant import bundled_fmu
+    # a registry of this test's own: the process's other instances (cached Masters) stay alive
+    monkeypatch.setattr(fmu_instance, "_LIVE", weakref.WeakSet())
     inst = fmu_instance.open_fmu(bundled_fmu(2), kind="cs", instance_name="left-alive")
     inst.initialize()
     assert inst in fmu_instance._LIVE
+    assert list(fmu_instance._LIVE) == [inst]
     fmu_instance._free_live()                       # what the exit runs
     assert inst.fmu is None
     inst.close()
