@@ -25,6 +25,41 @@ os.environ.setdefault("NWMR_COSIM_PLATFORMS", "host")
 # of the CPU of tests/test_small_refusals.py and test_load_refusals.py). The byte code goes to
 # a cache of its own instead, outside the source tree, kept from run to run
 # (PYTHONPYCACHEPREFIX, read by the tests' children too; README, "Tests").
+def _seed_pycache(prefix):
+    """A byte-code prefix ignores the interpreter's own `__pycache__` folders (the standard
+    library's, site-packages'), so a first run would compile numpy, scipy, python-control, dask
+    ... again in every process that starts before they are written (8 CPU-s for the first one).
+    Once per interpreter, link those files into the prefix under the names Python looks for
+    there (``prefix + <folder of the source>``); Python checks each against its source as
+    always, and replaces (never writes into) a stale one."""
+    import hashlib
+    import sys
+    import sysconfig
+    tag = hashlib.sha256(f"{sys.prefix}\0{sys.version}".encode()).hexdigest()[:16]
+    marker = os.path.join(prefix, f".seeded-{tag}")
+    if os.path.exists(marker):
+        return
+    roots = {sysconfig.get_paths()[k] for k in ("stdlib", "platstdlib", "purelib", "platlib")}
+    suffix = f".{sys.implementation.cache_tag}.pyc"
+    for root in sorted(r for r in roots if os.path.isdir(r)):
+        for folder, dirs, files in os.walk(root):
+            if os.path.basename(folder) != "__pycache__":
+                continue
+            target = prefix + os.path.abspath(os.path.dirname(folder))
+            os.makedirs(target, exist_ok=True)
+            for name in files:
+                if not name.endswith(suffix):
+                    continue
+                dst = os.path.join(target, name)
+                if not os.path.exists(dst):
+                    try:
+                        os.link(os.path.join(folder, name), dst)
+                    except OSError:
+                        pass          # another filesystem or a race: compiled as before
+    with open(marker, "w"):
+        pass
+
+
 _OWN_PYCACHE = None
 if os.environ.get("PYTHONDONTWRITEBYTECODE") and not os.environ.get("PYTHONPYCACHEPREFIX"):
     import sys
@@ -34,6 +69,7 @@ if os.environ.get("PYTHONDONTWRITEBYTECODE") and not os.environ.get("PYTHONPYCAC
     os.environ["PYTHONPYCACHEPREFIX"] = _prefix
     sys.dont_write_bytecode = False
     sys.pycache_prefix = _prefix
+    _seed_pycache(_prefix)
 
 
 def pytest_unconfigure(config):
