@@ -171,6 +171,7 @@ def test_every_fmu_holds_every_available_platform_in_the_standard_folder(fmus):
         assert all(f"binaries/{folders[v][p]}/" in doc for p in avail), doc
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_linux_binaries_need_no_glibc_above_2_17(fmus, tmp_path):
     reason = missing_tool("objdump")
@@ -205,6 +206,7 @@ def _pe_exports(path):
     return set(names)
 
 
+@pytest.mark.exhaustive
 @pytest.mark.slow
 def test_every_binary_exports_exactly_the_fmi_functions_and_the_extras(fmus, tmp_path):
     reason = missing_tool("nm", "objdump")
