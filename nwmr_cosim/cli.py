@@ -409,10 +409,14 @@ def _not_available(exc, command):
 
 def main(argv=None):
     _usable_streams()
-    if _EARLY and signal.getsignal(signal.SIGINT) is _interrupted_early:
-        signal.signal(signal.SIGINT, _interrupt)   # from here: KeyboardInterrupt
     try:
-        args = build_parser().parse_args(argv)
+        # numpy and the scenario's modules load here, still under _interrupted_early (one line,
+        # exit 130, nothing to clean up yet): a KeyboardInterrupt raised inside numpy's C
+        # import has crashed the process (SIGSEGV, about 1 in 50 Ctrl-Cs 0.2 s after the start)
+        parser = build_parser()
+        if _EARLY and signal.getsignal(signal.SIGINT) is _interrupted_early:
+            signal.signal(signal.SIGINT, _interrupt)   # from here: KeyboardInterrupt
+        args = parser.parse_args(argv)
     except SystemExit as exc:        # a bad option (exit 2, one line) or --help (0): as a code
         return exc.code
     except KeyboardInterrupt as exc:  # Ctrl-C while the parser's modules load

@@ -236,3 +236,24 @@ def test_ctrl_c_in_the_first_instants_is_one_line(tmp_path):
             # during the interpreter's exit, after the command's own line
             assert p.returncode in (130, -signal.SIGINT), (k, p.returncode, err)
             assert err.strip().splitlines()[-1] == "nwmr-cosim: interrupted", (k, err)
+
+
+@pytest.mark.exhaustive
+@pytest.mark.slow
+def test_ctrl_c_while_numpy_loads_never_crashes(tmp_path):
+    """CI saw exit -11 (SIGSEGV) for a Ctrl-C 0.21 s after the start of `export-container`:
+    the KeyboardInterrupt was raised inside numpy's C import (the parser's modules), about 1 in
+    50 such Ctrl-Cs here. The command now keeps its first handler (one line, exit 130) until
+    those modules are loaded. 60 Ctrl-Cs over 0.15 to 0.30 s, where the imports run."""
+    import random
+    rng = random.Random(29)
+    for k in range(60):
+        p = subprocess.Popen([sys.executable, "-m", "nwmr_cosim.cli", "export-container", "offset",
+                              "-o", str(tmp_path / f"e{k}" / "x.fmu")], cwd=tmp_path,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                             env=env_with(TMPDIR=tmp_path), start_new_session=True)
+        time.sleep(0.15 + 0.15 * rng.random())
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+        assert "Traceback" not in err and "Fatal Python error" not in err, (k, err)
+        assert p.returncode in (0, 130, -signal.SIGINT), (k, p.returncode, err)
