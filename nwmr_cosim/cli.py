@@ -46,7 +46,24 @@ from .core.signals import run_stoppable
 # load only what that command needs, and a missing dependency of one command (say python-control
 # for analyze) breaks that command alone, with one line (main's ImportError branch).
 def _lib(name):
-    return importlib.import_module(name)
+    """The command's module. A Ctrl-C while it loads (numpy, python-control, CasADi, dask: C
+    extensions) waits until the import is over and is then the KeyboardInterrupt it would have
+    been: one raised inside an import has crashed the process (numpy's C import, SIGSEGV) or
+    printed a traceback from importlib's lock callback ("Exception ignored in ...")."""
+    module = sys.modules.get(name)
+    if module is not None:
+        return module
+    if not (_EARLY and signal.getsignal(signal.SIGINT) is _interrupt):
+        return importlib.import_module(name)
+    seen = []
+    signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    try:
+        module = importlib.import_module(name)
+    finally:
+        signal.signal(signal.SIGINT, _interrupt)
+    if seen:
+        _interrupt(seen[0], None)
+    return module
 
 
 # The commands that build C (CasADi's code generation and gcc) run in a child process that
