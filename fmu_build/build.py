@@ -25,7 +25,6 @@ import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 import fmpy
 
@@ -113,6 +112,7 @@ def generate_header(guid):
 
 
 def _attrs(**kw):
+    from xml.sax.saxutils import quoteattr  # here: it loads urllib and http, ~15 ms of every command's start
     return "".join(f" {k}={quoteattr(str(v))}" for k, v in kw.items() if v is not None)
 
 
@@ -121,6 +121,7 @@ def _fmt(x):
 
 
 def _unit_definitions():
+    from xml.sax.saxutils import quoteattr  # here: it loads urllib and http, ~15 ms of every command's start
     out = ["  <UnitDefinitions>"]
     for name, exps in V.UNITS.items():
         out.append(f"    <Unit name={quoteattr(name)}><BaseUnit{_attrs(**exps)}/></Unit>")

@@ -17,7 +17,6 @@ import math
 import re
 import uuid
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 from .build import BuildError, write_fmu
 from .sampled import SampledModel
@@ -212,6 +211,7 @@ def generate_header(model, guid, sizes):
 # ---- model descriptions ----
 
 def _attrs(**kw):
+    from xml.sax.saxutils import quoteattr  # here: it loads urllib and http, ~15 ms of every command's start
     return "".join(f" {k}={quoteattr(str(v))}" for k, v in kw.items() if v is not None)
 
 
@@ -220,6 +220,7 @@ def _unit(u):
 
 
 def _unit_definitions(model):
+    from xml.sax.saxutils import quoteattr  # here: it loads urllib and http, ~15 ms of every command's start
     used = sorted({_unit(v.unit) for v in (*model.inputs, *model.outputs, *model.parameters)} - {None} | {"s"})
     out = ["  <UnitDefinitions>"]
     for name in used:
