@@ -300,9 +300,10 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
 
 
 @pytest.mark.slow
-def test_output_jobs_share_two_processes_keep_order_and_never_hang():
+def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
     """paper._parallel: this process and a forked one each take their kind first; results come
-    back in job order; a job's exception is raised here; a worker that dies is an error."""
+    back in job order; each process calls `finish` once, after its jobs; a job's exception is
+    raised here; a worker that dies is an error."""
     from nwmr_cosim.core.errors import EnvironmentFailure
     from nwmr_cosim.paper.study import _parallel
 
@@ -311,10 +312,20 @@ def test_output_jobs_share_two_processes_keep_order_and_never_hang():
         return f"{i}:{os.getpid()}"
     jobs = [lambda i=i: slow(i) for i in range(6)]
     kinds = ["a", "a", "b", "b", None, None]
-    got = _parallel(jobs, 2, kinds)
+    log = tmp_path / "finish.log"
+
+    def finish():
+        with open(log, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+    got = _parallel(jobs, 2, kinds, finish=finish)
     assert [g.split(":")[0] for g in got] == [str(i) for i in range(6)]
     pid = {g.split(":")[0]: int(g.split(":")[1]) for g in got}
     assert pid["0"] == pid["1"] == os.getpid() and pid["2"] == pid["3"] != os.getpid()
+    finished = sorted(int(ln) for ln in log.read_text().split())
+    assert finished == sorted({os.getpid(), pid["2"]})
+    log.unlink()
+    assert _parallel(jobs[:1], 2, kinds[:1], finish=finish) == got[:1]    # one process
+    assert log.read_text().split()[0] == str(os.getpid())
 
     def fails():
         raise ValueError("disk says no")

@@ -421,26 +421,153 @@ def test_the_ticks_memo_is_used_only_with_the_matplotlib_releases_it_was_checked
 
 
 def _child_draws(fig, conn):
-    conn.send((len(canvas.TEXT_CACHE["layout"]), _decoded(canvas.png_bytes(fig))[2]))
+    n_layouts = len(canvas.TEXT_CACHE["layout"])
+    conn.send((n_layouts, _decoded(canvas.png_bytes(fig))[2]))
     conn.close()
 
 
-def test_a_forked_child_lays_out_text_with_its_own_fonts_and_draws_the_same_pixels():
-    """A layout holds the FT2Font objects that render its glyphs; a forked child (the paper's
-    figure process) must not read font files through its parent's (their file offset is
-    shared: FreeType's "invalid outline" when both draw): the child starts without layouts,
-    as matplotlib's own font cache does, and draws the parent's pixels."""
-    import multiprocessing as mp
+def _text_fig():
     from matplotlib.figure import Figure
     fig = Figure(figsize=(3, 2), dpi=100)
     fig.text(0.1, 0.5, "forked 0.123 s_1 (m/s)", fontsize=9)
+    fig.text(0.1, 0.2, "\u2713 rotated", fontsize=8, rotation=33.3)   # a fallback font's glyph
+    return fig
+
+
+def _clear_text_caches():
+    for v in canvas.TEXT_CACHE.values():
+        v.clear()
+    for v in canvas._DISK["known"].values():
+        v.clear()
+    canvas._DISK["read"] = False
+
+
+def test_a_forked_child_draws_its_parents_layouts_with_its_own_fonts_and_the_same_pixels():
+    """The text caches hold plain values (fonts named by their files), so a forked child (the
+    paper's figure process) keeps its parent's layouts; the glyphs it must render it renders
+    with its own FT2Font objects (a parent's, read through a file offset parent and child
+    share, gave FreeType's "invalid outline" when both drew): the parent's pixels."""
+    import multiprocessing as mp
+    fig = _text_fig()
+    _clear_text_caches()
     parent = _decoded(canvas.png_bytes(fig))[2]
     assert canvas.TEXT_CACHE["layout"]
+    canvas.TEXT_CACHE["glyph"].clear()      # the child lays the strings out again to render
     ctx = mp.get_context("fork")
     r, w = ctx.Pipe(duplex=False)
     p = ctx.Process(target=_child_draws, args=(fig, w))
     p.start()
     n_layouts, child = r.recv()
     p.join(30)
-    assert p.exitcode == 0 and n_layouts == 0
+    assert p.exitcode == 0 and n_layouts == len(canvas.TEXT_CACHE["layout"]) > 0
     assert np.array_equal(child, parent)
+
+
+def test_the_text_caches_disk_copy_gives_the_next_process_every_entry_and_the_same_pixels(
+        monkeypatch, tmp_path):
+    """save_text_cache writes what a process added; a process starting from load_text_cache
+    draws the same strings without laying out, measuring or rendering any of them again (no
+    entry added), savefig's pixels; its bitmaps dropped, it renders them from the loaded
+    layouts, the same pixels; nothing is written when nothing was added."""
+    monkeypatch.setenv("NWMR_COSIM_CACHE", str(tmp_path))
+    fig = _text_fig()
+    plain = _decoded(_savefig_png(fig))[2]
+    _clear_text_caches()
+    assert np.array_equal(_decoded(canvas.png_bytes(fig))[2], plain)
+    sizes = {k: len(v) for k, v in canvas.TEXT_CACHE.items()}
+    assert all(sizes.values())
+    canvas.save_text_cache()
+    path = tmp_path / "text" / canvas.TEXT_CACHE_FILE
+    stamp = path.stat().st_mtime_ns
+    _clear_text_caches()
+    canvas.load_text_cache()
+    assert {k: len(v) for k, v in canvas.TEXT_CACHE.items()} == sizes
+    assert np.array_equal(_decoded(canvas.png_bytes(fig))[2], plain)
+    assert {k: len(v) for k, v in canvas.TEXT_CACHE.items()} == sizes    # all hits
+    canvas.save_text_cache()
+    assert path.stat().st_mtime_ns == stamp                              # nothing new
+    canvas.TEXT_CACHE["glyph"].clear()
+    assert np.array_equal(_decoded(canvas.png_bytes(fig))[2], plain)
+    assert len(canvas.TEXT_CACHE["glyph"]) == sizes["glyph"]
+    _clear_text_caches()
+
+
+_FRESH = """
+import sys
+from nwmr_cosim.paper import canvas
+from matplotlib.figure import Figure
+canvas.load_text_cache()
+before = {k: len(v) for k, v in canvas.TEXT_CACHE.items()}
+fig = Figure(figsize=(3, 2), dpi=100)
+fig.text(0.1, 0.5, "forked 0.123 s_1 (m/s)", fontsize=9)
+fig.text(0.1, 0.2, "\\u2713 rotated", fontsize=8, rotation=33.3)
+canvas.png_bytes(fig)
+print(before == {k: len(v) for k, v in canvas.TEXT_CACHE.items()} and all(before.values()))
+"""
+
+
+@pytest.mark.slow
+def test_the_text_caches_disk_copy_serves_an_interpreter_of_another_hash_seed(tmp_path):
+    """The entries' keys are the same in every process (font files, not hashes of objects):
+    a fresh interpreter with another string-hash seed draws the same text from the disk copy
+    without adding an entry."""
+    import subprocess
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "NWMR_COSIM_CACHE": str(tmp_path), "PYTHONPATH": root}
+    outs = []
+    for seed in ("1", "2", "3"):
+        done = subprocess.run([sys.executable, "-c", _FRESH], env={**env, "PYTHONHASHSEED": seed},
+                              capture_output=True, text=True, timeout=120, check=True)
+        outs.append(done.stdout.strip())
+        if seed == "1":              # the first one found nothing and wrote what it drew
+            path = tmp_path / "text" / canvas.TEXT_CACHE_FILE
+            code = _FRESH.replace("canvas.png_bytes(fig)",
+                                  "canvas.png_bytes(fig); canvas.save_text_cache()")
+            subprocess.run([sys.executable, "-c", code], env={**env, "PYTHONHASHSEED": seed},
+                           capture_output=True, text=True, timeout=120, check=True)
+            assert path.is_file()
+    assert outs == ["False", "True", "True"]
+
+
+@pytest.mark.parametrize("spoil", ["truncated", "another matplotlib", "font file changed"])
+def test_a_stale_or_broken_disk_copy_of_the_text_caches_is_ignored(monkeypatch, tmp_path, spoil):
+    """A disk copy that cannot be read, of another matplotlib (or FreeType, or text setting),
+    or naming a font file changed since it was written, loads nothing (the text is laid out
+    again: the same pixels), and the next save replaces it."""
+    import pickle
+    import shutil
+    monkeypatch.setenv("NWMR_COSIM_CACHE", str(tmp_path))
+    fig = _text_fig()
+    _clear_text_caches()
+    first = _decoded(canvas.png_bytes(fig))[2]
+    canvas.save_text_cache()
+    path = tmp_path / "text" / canvas.TEXT_CACHE_FILE
+    if spoil == "truncated":
+        path.write_bytes(path.read_bytes()[:100])
+    elif spoil == "another matplotlib":
+        doc = pickle.loads(path.read_bytes())
+        doc["stamp"] = (doc["stamp"][0], "3.10.0", *doc["stamp"][2:])
+        path.write_bytes(pickle.dumps(doc))
+    else:                            # the same file names, one font now a copy of another age
+        fonts = tmp_path / "fonts"
+        fonts.mkdir()
+        doc = pickle.loads(path.read_bytes())
+        font = next(iter(doc["fonts"]))
+        copy = shutil.copy(font, fonts / os.path.basename(font))
+        os.utime(copy, ns=(1, 1))
+        monkeypatch.setattr(canvas, "_font_stats",
+                            lambda files: {f: (os.stat(f).st_size, os.stat(copy).st_mtime_ns)
+                                           for f in files})
+    _clear_text_caches()
+    canvas.load_text_cache()
+    assert not any(canvas.TEXT_CACHE.values())
+    # a new figure: matplotlib keeps its own metrics per renderer
+    assert np.array_equal(_decoded(canvas.png_bytes(_text_fig()))[2], first)
+    monkeypatch.undo()
+    monkeypatch.setenv("NWMR_COSIM_CACHE", str(tmp_path))
+    canvas.save_text_cache()
+    _clear_text_caches()
+    canvas.load_text_cache()
+    assert all(canvas.TEXT_CACHE.values())
+    _clear_text_caches()

@@ -2,21 +2,27 @@
 line style, the per-process cache of reusable figures (a figure's axes and ticks cost about
 half of drawing it; a reused figure draws the same pixels as a new one: tests/test_plots.py),
 and the PNG file of a figure (``png_bytes``: the same pixels as ``savefig``, drawn with a
-per-process cache of text layouts, glyph bitmaps and text metrics, each axis's ticks computed
-once per draw, encoded unfiltered at zlib level 1).
+per-process cache of text layouts, glyph bitmaps and text metrics, kept on disk between
+commands (``load_text_cache``, ``save_text_cache``), each axis's ticks computed once per draw,
+encoded unfiltered at zlib level 1).
 Shared by the paper's figures (``plots``) and the sliding-variable figure (``sliding``).
 """
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
+import pickle
 import struct
 import zlib
 
 import numpy as np
 
+from fmu_build.cache import cache_dir
+
 from ..core.frames import use_file_backend
+from ..core.io import atomic_write_bytes
 
 use_file_backend()               # Agg, but never a notebook's inline backend switched off
 import matplotlib  # noqa: E402
@@ -27,7 +33,8 @@ from matplotlib import axis as maxis  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 __all__ = ["plt", "DPI", "FIGSIZE", "STYLES", "OTHER", "png_size", "style", "CACHE",
-           "reusable_figure", "grid", "png_bytes", "encode_png", "TEXT_CACHE"]
+           "reusable_figure", "grid", "png_bytes", "encode_png", "TEXT_CACHE", "TEXT_CACHE_FILE",
+           "load_text_cache", "save_text_cache"]
 
 DPI = 100
 FIGSIZE = {"tracking": (11.0, 8.5), "inputs": (12.0, 8.5), "errors": (9.0, 7.0),
@@ -128,24 +135,32 @@ def encode_png(rgba, dpi):
                      _chunk(b"IEND", b"")))
 
 
-# ---- text drawn from a per-process cache --------------------------------------------------------
+# ---- text drawn from a per-process cache, kept on disk between commands ------------------------
 
 # per process, bounded by _TEXT_CACHE_MAX entries each: string layouts, glyph bitmaps, string
-# (width, height, descent), font (ascent, descent, line gap)
+# (width, height, descent), font (ascent, descent, line gap). Keys name fonts by their files
+# (_font_files), never by FT2Font objects, so the entries are plain values: a forked child
+# keeps them, and they are the same in every process (the disk copy, TEXT_CACHE_FILE)
 TEXT_CACHE = {"layout": {}, "glyph": {}, "metrics": {}, "heights": {}}
 _TEXT_CACHE_MAX = 20000
+_PROP_FILES = {}      # hash(FontProperties) -> its font files, as matplotlib finds them
+_DISK = {"read": False, "known": {k: set() for k in TEXT_CACHE}}   # keys the disk copy holds
+TEXT_CACHE_FILE = "agg-text.pickle"
 
 
-def _forget_layouts_in_child():
-    # a layout holds the FT2Font objects that render its glyphs, and an FT2Font reads its font
-    # file through a descriptor whose offset a forked child shares with its parent: matplotlib
-    # drops its fonts in a forked child (font_manager's register_at_fork), so do the layouts
-    # (FreeType's "invalid outline" otherwise); glyph bitmaps and metrics are plain values
-    TEXT_CACHE["layout"].clear()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_layouts_in_child)
+def _font_files(prop):
+    """The font files (path, face index) that draw `prop`, in matplotlib's fallback order:
+    what ``RendererAgg._prepare_font`` opens, and a font key that is the same in every
+    process (FontProperties' hash is not: strings hash differently per process)."""
+    key = hash(prop)        # FontProperties.__eq__ is the equality of this hash's fields
+    hit = _PROP_FILES.get(key)
+    if hit is None:
+        found = font_manager.fontManager._find_fonts_by_props(prop)  # as _prepare_font (mpl 3.11)
+        hit = tuple((os.path.realpath(getattr(f, "path", f)), getattr(f, "face_index", 0))
+                    for f in found)
+        if len(_PROP_FILES) < _TEXT_CACHE_MAX:
+            _PROP_FILES[key] = hit
+    return hit
 
 
 # the matplotlib releases whose private Agg text path _CachedRenderer follows and whose pixels
@@ -191,25 +206,29 @@ class _CachedRenderer(backend_agg.RendererAgg):
         features = mtext.get_fontfeatures() if mtext is not None else None
         language = mtext.get_language() if mtext is not None else None
         size = prop.get_size_in_points()
-        # a FontProperties is matplotlib's own font key: equal hashes are equal properties
-        # (FontProperties.__eq__), which pick the same FT2Font (get_font caches it)
-        key = (hash(prop), size, self.dpi, s, flags, features, language)
+        key = (_font_files(prop), size, self.dpi, s, flags, features, language)
         lay = TEXT_CACHE["layout"]
         items = lay.get(key)
-        if items is None:
+        laid = None
+
+        def layout():                 # the glyphs with the FT2Font objects that render them
             font = self._prepare_font(prop)
             laid = font._layout(s, flags=flags, features=features, language=language)  # mpl 3.11 API
-            items = [(i.ft_object, i.glyph_index, i.x, i.y) for i in laid]
+            return [(i.ft_object, i.glyph_index, i.x, i.y) for i in laid]
+        if items is None:
+            laid = layout()
+            items = [((f.fname, f.face_index), g, gx, gy) for f, g, gx, gy in laid]
             if len(lay) < _TEXT_CACHE_MAX:
                 lay[key] = items
-        self._draw_cached_glyphs(gc, x, y, angle, size, flags, items)
+        self._draw_cached_glyphs(gc, x, y, angle, size, flags, items, laid or layout)
 
     def get_text_width_height_descent(self, s, prop, ismath):
         # matplotlib keeps these per renderer (text._get_text_metrics_with_cache), i.e. per
         # figure; the figures share most strings and fonts
         if ismath:
             return super().get_text_width_height_descent(s, prop, ismath)
-        key = (hash(prop), self.dpi, s, backend_agg.get_hinting_flag())
+        key = (_font_files(prop), prop.get_size_in_points(), self.dpi, s,
+               backend_agg.get_hinting_flag())
         metrics = TEXT_CACHE["metrics"]
         hit = metrics.get(key)
         if hit is None:
@@ -222,7 +241,7 @@ class _CachedRenderer(backend_agg.RendererAgg):
         """(ascent, descent, line gap) of the font of `prop` at this dpi, px: what
         ``Text._get_layout`` computes from the font's OS/2 or hhea table when a renderer does
         not say (it asks renderers with this method), once per font instead of per layout."""
-        key = (hash(prop), self.dpi)
+        key = (_font_files(prop), prop.get_size_in_points(), self.dpi)
         heights = TEXT_CACHE["heights"]
         hit = heights.get(key)
         if hit is None:
@@ -244,8 +263,11 @@ class _CachedRenderer(backend_agg.RendererAgg):
                 heights[key] = hit
         return hit
 
-    def _draw_cached_glyphs(self, gc, x, y, angle, size, flags, items):
-        # as RendererAgg._draw_text_glyphs_and_boxes (no boxes, slant 0, extend 1)
+    def _draw_cached_glyphs(self, gc, x, y, angle, size, flags, items, fonts):
+        # as RendererAgg._draw_text_glyphs_and_boxes (no boxes, slant 0, extend 1). `items`:
+        # (font file, glyph, dx, dy); `fonts`: those glyphs with their FT2Font objects, or the
+        # function that lays the string out again to get them (a layout from the disk copy or
+        # from the parent process names its fonts only), called at the first glyph not cached
         cos = math.cos(math.radians(angle))
         sin = math.sin(math.radians(angle))
         matrix = (0x10000 * np.array([[cos, -sin], [sin, cos]])).round().astype(int)
@@ -254,14 +276,17 @@ class _CachedRenderer(backend_agg.RendererAgg):
         mode = backend_agg.RenderMode.NORMAL if aa else backend_agg.RenderMode.MONO
         glyphs = TEXT_CACHE["glyph"]
         height = self.height
-        for font, glyph_index, dx, dy in items:
+        for k, (fid, glyph_index, dx, dy) in enumerate(items):
             px = round(0x40 * (x + dx * cos - dy * sin))
             py = round(0x40 * (height - y + dx * sin + dy * cos))
             qx, rx = divmod(px, 0x40)
             qy, ry = divmod(py, 0x40)
-            key = (font, size, self.dpi, glyph_index, mkey, rx, ry, flags, aa)
+            key = (fid, size, self.dpi, glyph_index, mkey, rx, ry, flags, aa)
             hit = glyphs.get(key)
             if hit is None:
+                if callable(fonts):
+                    fonts = fonts()
+                font = fonts[k][0]
                 font.set_size(size, self.dpi)
                 font._set_transform(matrix, [rx, ry])           # as RendererAgg does
                 bitmap = font._render_glyph(glyph_index, flags, mode)  # as RendererAgg does
@@ -289,6 +314,116 @@ class _CachedCanvas(backend_agg.FigureCanvasAgg):
 
 
 _CACHED_TEXT = _text_cache_usable()
+
+
+def _text_cache_path():
+    return cache_dir() / "text" / TEXT_CACHE_FILE
+
+
+def _text_stamp():
+    """What the cached layouts, metrics and bitmaps depend on besides their keys (which name
+    the font files, sizes, dpi, strings, hinting flags, angles and antialiasing)."""
+    rc = matplotlib.rcParams
+    return (1, matplotlib.__version__, getattr(ft2font, "__freetype_version__", None),
+            rc["text.hinting_factor"], rc["text.kerning_factor"])
+
+
+def _entry_fonts(entries):
+    """The font files named by text-cache entries ({kind: {key: value}})."""
+    files = set()
+    for key in entries["layout"]:
+        files.update(p for p, _ in key[0])
+    for items in entries["layout"].values():
+        files.update(fid[0] for fid, *_ in items)
+    for key in entries["glyph"]:
+        files.add(key[0][0])
+    for kind in ("metrics", "heights"):
+        for key in entries[kind]:
+            files.update(p for p, _ in key[0])
+    return files
+
+
+def _font_stats(files):
+    out = {}
+    for path in files:
+        st = os.stat(path)
+        out[path] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+def _read_text_cache(path):
+    """The entries of the disk copy at `path` ({kind: {key: value}}, glyph bitmaps as
+    (bytes, rows, columns, left, top)), or None when it is missing, unreadable, of another
+    matplotlib, FreeType or text setting, or names a font file that changed since."""
+    try:
+        with open(path, "rb") as fh:
+            doc = pickle.load(fh)
+        if doc.get("stamp") != _text_stamp() or _font_stats(doc["fonts"]) != doc["fonts"]:
+            return None
+        return {kind: dict(doc[kind]) for kind in TEXT_CACHE}
+    except Exception:         # noqa: BLE001 - a cache that cannot be read only costs speed
+        return None
+
+
+def load_text_cache():
+    """Fill this process's text caches from the disk copy (``cache_dir()/text``) once.
+
+    `paper` and `run` call it before their figure processes fork (``plots.prewarm``), so every
+    figure process starts with the text of earlier commands: laying out, measuring and
+    rendering the figures' strings was about a fifth of their drawing when each process did it
+    again. A missing, unreadable or stale copy (another matplotlib, FreeType, text setting or
+    font file) is ignored.
+    """
+    if not _CACHED_TEXT or _DISK["read"]:
+        return
+    _DISK["read"] = True
+    doc = _read_text_cache(_text_cache_path())
+    if doc is None:
+        return
+    for kind, entries in doc.items():
+        cache = TEXT_CACHE[kind]
+        for key, value in entries.items():
+            if len(cache) >= _TEXT_CACHE_MAX:
+                break
+            if kind == "glyph":
+                data, rows, cols, left, top = value
+                # writable, as Agg's draw_text_image asks
+                value = (np.frombuffer(bytearray(data), np.uint8).reshape(rows, cols), left, top)
+            cache.setdefault(key, value)
+            _DISK["known"][kind].add(key)
+
+
+def save_text_cache():
+    """Merge the text entries this process added into the disk copy (under a lock, written
+    atomically); nothing is written when it added none. Never raises: a cache that cannot be
+    written only costs the next command speed."""
+    if not _CACHED_TEXT:
+        return
+    new = {kind: {k: v for k, v in TEXT_CACHE[kind].items() if k not in _DISK["known"][kind]}
+           for kind in TEXT_CACHE}
+    if not any(new.values()):
+        return
+    path = _text_cache_path()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path.with_suffix(".lock"), "a") as lock:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX)         # other commands' figure processes
+            merged = _read_text_cache(path) or {kind: {} for kind in TEXT_CACHE}
+            for kind, entries in new.items():
+                disk = merged[kind]
+                for key, value in entries.items():
+                    if len(disk) >= _TEXT_CACHE_MAX:
+                        break
+                    if kind == "glyph":
+                        buffer, left, top = value
+                        value = (buffer.tobytes(), *buffer.shape, left, top)
+                    disk.setdefault(key, value)
+            doc = {"stamp": _text_stamp(), "fonts": _font_stats(_entry_fonts(merged)), **merged}
+            atomic_write_bytes(path, pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL))
+    except Exception:         # noqa: BLE001 - a cache that cannot be written only costs speed
+        return
+    for kind, entries in new.items():
+        _DISK["known"][kind].update(entries)
 
 
 def _memoise_ticks(axes):

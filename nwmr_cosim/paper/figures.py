@@ -22,14 +22,14 @@ import os
 from ..core.io import atomic_write_bytes
 from ..laws.metrics import window_mask, wrap_angle
 from . import sliding as plots_sliding
-from .canvas import DPI, FIGSIZE, STYLES, grid, plt, png_bytes, png_size, reusable_figure, style
+from .canvas import (DPI, FIGSIZE, STYLES, grid, load_text_cache, plt, png_bytes, png_size,
+                     reusable_figure, save_text_cache, style)
 from .tables import figure_caption, figure_order  # noqa: F401  (captions are report text)
 from .sliding_runs import faster_name
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
            "errors_figure", "zoom_window", "figure_jobs", "figure_templates", "prewarm",
-           "make_figures", "figure_caption",
-           "figure_order"]
+           "make_figures", "figure_caption", "figure_order", "save_text_cache"]
 
 _REF = {"color": "#BBBBBB", "ls": "-", "lw": 3.0}
 ZOOM = 0.2      # s, the inputs figures' zoom window: 20 samples at the paper's 10 ms
@@ -365,13 +365,17 @@ def prewarm(scenarios, paper_mode):
     instead of each building its own. Drawing them here as well would warm more (tick
     artists, text caches) but costs as much as it saves in the workers, and makes this
     process, not the runs, the longer of the two (bench/bench_figures.py --command).
-    Reused figures draw the same pixels as new ones (tests/test_plots.py).
+    Reused figures draw the same pixels as new ones (tests/test_plots.py). The text caches
+    are filled from their disk copy here too (``canvas.load_text_cache``), once for every
+    figure process; each figure process merges what it adds into it when its figures are
+    done (``save_text_cache``, called by paper's output processes).
 
     Parameters
     ----------
     scenarios : list of Scenario
     paper_mode : bool
     """
+    load_text_cache()
     for (kind, layout), build in figure_templates(scenarios, paper_mode).items():
         reusable_figure(kind, layout, build, reuse=True)
 

@@ -289,8 +289,9 @@ def _groups(kinds, nproc):
     return groups + [common]
 
 
-def _job_child(jobs, dispenser, p, conn, parent):
-    """A forked job process: take jobs until none is left, send (i, ok, path or exception)."""
+def _job_child(jobs, dispenser, p, conn, parent, finish=None):
+    """A forked job process: take jobs until none is left, send (i, ok, path or exception),
+    call `finish` (if any), send its end mark."""
     die_with_parent(parent)           # never outlives a killed command (issue 28 item 1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -303,20 +304,27 @@ def _job_child(jobs, dispenser, p, conn, parent):
                 conn.send((i, False, exc))
             except Exception:     # noqa: BLE001 - an exception that does not pickle
                 conn.send((i, False, RuntimeError(f"{type(exc).__name__}: {exc}")))
+    if finish is not None:
+        finish()
     conn.send(None)
     conn.close()
 
 
-def _parallel(jobs, workers, kinds=None):
+def _parallel(jobs, workers, kinds=None, finish=None):
     """Run zero-argument callables on `workers` processes: this one and `workers - 1` forked
     ones. Jobs of one kind (`kinds[i]`, e.g. the figure kind; None: any process) go to one
     process first (its first figure of a kind costs about 1.4 times a later one), the others
     are taken in turn from shared counters; a process out of work takes another's. This
     process, where matplotlib is imported and the figures are built, draws as well instead of
-    waiting. Returns str(result) in job order; the first exception (in job order) is raised
-    once every process has stopped, and a forked process that dies is an error, never a wait."""
+    waiting. Each process calls `finish` (zero arguments, e.g. saving what its jobs cached)
+    once its jobs are done. Returns str(result) in job order; the first exception (in job
+    order) is raised once every process has stopped, and a forked process that dies is an
+    error, never a wait."""
     if workers <= 1 or len(jobs) < 2 or "fork" not in mp.get_all_start_methods():
-        return [str(j()) for j in jobs]
+        done = [str(j()) for j in jobs]
+        if finish is not None:
+            finish()
+        return done
     ctx = mp.get_context("fork")
     n = len(jobs)
     nproc = min(workers, n)
@@ -329,8 +337,8 @@ def _parallel(jobs, workers, kinds=None):
     try:
         for p in range(1, nproc):
             r, w = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_job_child, args=(jobs, dispenser, p, w, os.getpid()),
-                               daemon=True)
+            proc = ctx.Process(target=_job_child,
+                               args=(jobs, dispenser, p, w, os.getpid(), finish), daemon=True)
             proc.start()
             w.close()
             children.append((proc, r))
@@ -340,6 +348,8 @@ def _parallel(jobs, workers, kinds=None):
             except Exception as exc:  # noqa: BLE001 - raised below, in job order
                 dispenser.stop()
                 errors[i] = exc
+        if finish is not None:
+            finish()
         for proc, conn in children:
             while True:
                 wait([conn, proc.sentinel])
@@ -394,7 +404,10 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
     if not csvs_written:
         jobs += [lambda res=res, path=path: atomic_write_csv(path, *res.columns())
                  for path, res in csvs]
-    done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs])
+    done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs],
+                     # each figure process adds its new text to the disk copy the next
+                     # command's figures start from (canvas.load_text_cache)
+                     finish=_plots.save_text_cache if plots else None)
     figs = done[:n_fig]
     files = done[n_fig:] if not csvs_written else [str(path) for path, _ in csvs]
     if plots:      # the data of the sliding figures' faster-period runs
