@@ -18,8 +18,10 @@ path, L, ...), best of --repeat; `uptime` before and after.
               native: runs/s against 1 / (sum of the runs' steps x L) per run
   workers     (--workers) sweep and claims on a LocalCluster of 1 and of 2 workers, both
               backends: runs/s of 2 over 1 (target >= 1.8 on a quiet 2-core machine), the
-              cluster start-up (reported apart, paid once per call; the workers' warm-up, imports
-              and FMUs, is part of it). The claims grid here is larger than the in-process one
+              cluster start-up and shut-down (reported apart, paid once per call; the workers'
+              warm-up, imports and FMUs, is part of the start-up; the runs/s are of the runs,
+              from the first task to the last result on disk), and beside them the ratio with
+              the shut-down counted in. The claims grid here is larger than the in-process one
               (native: all four default periods, 96 runs; python: 0.01 0.005 0.002, 72 runs), so
               that one worker has seconds of work: the 48 runs of the in-process grid take
               0.5 s native, where the last tasks' imbalance alone is several per cent
@@ -29,7 +31,9 @@ path, L, ...), best of --repeat; `uptime` before and after.
               defaults against the studies' settings (LOCAL_CLUSTER_CONFIG)
 
     python bench/bench_studies.py [--repeat 11] [--samples 40] [--workers] [--tasks 400] [--door-only]
+                                  [--workers-only]
 
+--workers-only prints the --workers lines alone (L measured first, for the task plan).
 --door-only prints the door's rows alone (a minute, not ten), with the thread's CPU time per
 step beside the wall time (a loaded machine inflates the wall time, less the CPU time). Both
 modes print the door's whole call over its own C call in thread CPU time, per round, and the
@@ -124,9 +128,10 @@ def one_run_a_call(on):
         execute._batched, claims_map._batched_records = saved
 
 
-def sweep_rate(samples, backend, workers=0, scheduler="sequential", unbatched=False, cpu=None):
+def sweep_rate(samples, backend, workers=0, scheduler="sequential", unbatched=False, cpu=None, stop=None):
     """(runs/s of the samples, cluster start-up s); cpu: a list that gets runs per s of this
-    thread's CPU time (in this process: the work, whatever the machine's load)."""
+    thread's CPU time (in this process: the work, whatever the machine's load); stop: a list
+    that gets (cluster shut-down s, runs/s with the shut-down counted in)."""
     from nwmr_cosim.montecarlo.sweep import load_config, run_sweep
     cfg = load_config(str(SWEEP), samples=samples, backend=backend)
     with tempfile.TemporaryDirectory() as d, one_run_a_call(unbatched):
@@ -135,11 +140,13 @@ def sweep_rate(samples, backend, workers=0, scheduler="sequential", unbatched=Fa
         out = run_sweep(cfg, d, progress=False, summary=False, figures=False, **kw)
         if cpu is not None:
             cpu.append(out.runs_this_call / (time.thread_time() - c0))
+    if stop is not None:
+        stop.append((out.cluster_stop_s, out.runs_this_call / (out.elapsed_s + out.cluster_stop_s)))
     return out.runs_this_call / out.elapsed_s, out.cluster_start_s
 
 
-def claims_rate(backend, workers=0, periods=(0.01, 0.005), unbatched=False, cpu=None):
-    """(runs/s, cluster start-up s, total steps of the runs, runs); cpu as ``sweep_rate``'s."""
+def claims_rate(backend, workers=0, periods=(0.01, 0.005), unbatched=False, cpu=None, stop=None):
+    """(runs/s, cluster start-up s, total steps of the runs, runs); cpu, stop as ``sweep_rate``'s."""
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_jobs
     from nwmr_cosim.claims.map import run_claims
     grid = ClaimsGrid(periods=periods, varrho=(0.1,), backend=backend)
@@ -149,6 +156,9 @@ def claims_rate(backend, workers=0, periods=(0.01, 0.005), unbatched=False, cpu=
         out = run_claims(grid, d, workers=workers, progress=False, figures=False)
         if cpu is not None:
             cpu.append(out.info["runs"] / (time.thread_time() - c0))
+    if stop is not None:
+        stop.append((out.info["cluster_stop_s"],
+                     out.info["runs"] / (out.info["elapsed_s"] + out.info["cluster_stop_s"])))
     return out.info["runs"] / out.info["elapsed_s"], out.info.get("cluster_start_s", 0.0), steps, out.info["runs"]
 
 
@@ -230,6 +240,46 @@ def idle_cost(seconds=3.0):
     return out
 
 
+def workers_rows(args, rounds, N, L):
+    """The --workers lines: the task plans, dask's per-task and idle costs, and the 1 against
+    2 workers comparison of the sweep and claims, both backends."""
+    for old in (True, False):
+        tasks, up = task_plan(2 * args.samples, 4 * N * L * 1e-6, 2, 0.010, old)
+        print(f"task plan of {2 * args.samples} native samples (t_s = 4 N L) on 2 workers, a task's own "
+              f"cost 10 ms, {'before issue 29 (left / 4W, no floor)' if old else 'now (left / 2W, 50 ms floor)'}: "
+              f"{tasks} tasks, modelled {up:.2f}x over one worker")
+    serial, flight = scheduler_cost(args.tasks)
+    print(f"dask per-task cost here ({args.tasks} empty tasks, one worker): {1e3 * serial:.2f} ms "
+          f"one after another (submit -> result), {1e3 * flight:.2f} ms each with all in flight")
+    idle = idle_cost()
+    print("idle one-worker LocalCluster, CPU s per s (this process: scheduler + nanny; the worker): "
+          + "; ".join(f"{k} {m:.4f} + {w:.4f}" for k, (m, w) in idle.items())
+          + " (studies: montecarlo.cluster.LOCAL_CLUSTER_CONFIG)")
+    for what in ("sweep", "claims"):
+        for backend in ("native", "python"):
+            best = {1: 0.0, 2: 0.0}
+            start = {1: [], 2: []}
+            stop = {1: [], 2: []}
+            for _ in range(max(2, rounds // 2)):
+                for k in (1, 2):
+                    if what == "sweep":
+                        r, s = sweep_rate(args.samples * (2 if backend == "native" else 1), backend,
+                                          workers=k, stop=stop[k])
+                    else:
+                        r, s, _, _ = claims_rate(backend, workers=k, periods=WORKER_PERIODS[backend],
+                                                 stop=stop[k])
+                    best[k] = max(best[k], r)
+                    start[k].append(s)
+            grid = "" if what == "sweep" else f" (periods {' '.join(map(str, WORKER_PERIODS[backend]))})"
+            with_stop = {k: max(r for _, r in stop[k]) for k in (1, 2)}
+            print(f"{what}{grid} {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
+                  f"{best[2] / best[1]:.2f}x (target >= 1.8 on a quiet machine); cluster start-up "
+                  f"{min(start[1]):.1f} / {min(start[2]):.1f} s, shut-down {min(s for s, _ in stop[1]):.3f} / "
+                  f"{min(s for s, _ in stop[2]):.3f} s (paid once a call, not in runs/s; with the "
+                  f"shut-down counted in: {with_stop[1]:.1f} / {with_stop[2]:.1f} runs/s = "
+                  f"{with_stop[2] / with_stop[1]:.2f}x)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=11)
@@ -237,11 +287,24 @@ def main(argv=None):
     ap.add_argument("--workers", action="store_true", help="also 1 vs 2 workers and the scheduler's cost")
     ap.add_argument("--tasks", type=int, default=400)
     ap.add_argument("--door-only", action="store_true", help="only the door's rows, with CPU time")
+    ap.add_argument("--workers-only", action="store_true",
+                    help="only the --workers lines (L measured alone, no door or in-process rows)")
     args = ap.parse_args(argv)
     print(time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "bench/bench_studies.py")
     print("before:", uptime())
     sc = builtin("offset").validate()
     N = sc.n_steps
+    if args.workers_only:
+        with tempfile.TemporaryDirectory() as td:
+            d = Path(td)
+            exe = bcl.build_limit(d)
+            head, sets = bcl.limit_setup(d, sc, 2)
+            L = min(bcl.run_limit(exe, head, sets, d / "out.bin") for _ in range(args.repeat))
+        sweep_rate(4, "native")             # builds, loads
+        print(f"L = {L:.3f} us/step (best of {args.repeat})")
+        workers_rows(args, max(2, args.repeat // 4), N, L)
+        print("after: ", uptime())
+        return 0
     with tempfile.TemporaryDirectory() as td:
         d = Path(td)
         exe = bcl.build_limit(d)
@@ -296,34 +359,7 @@ def main(argv=None):
           f"claims {max(ccpu['claims']):.1f} / {max(ccpu['claims one']):.1f} = "
           f"{max(ccpu['claims']) / max(ccpu['claims one']):.2f}x")
     if args.workers:
-        for old in (True, False):
-            tasks, up = task_plan(2 * args.samples, 4 * N * L * 1e-6, 2, 0.010, old)
-            print(f"task plan of {2 * args.samples} native samples (t_s = 4 N L) on 2 workers, a task's own "
-                  f"cost 10 ms, {'before issue 29 (left / 4W, no floor)' if old else 'now (left / 2W, 50 ms floor)'}: "
-                  f"{tasks} tasks, modelled {up:.2f}x over one worker")
-        serial, flight = scheduler_cost(args.tasks)
-        print(f"dask per-task cost here ({args.tasks} empty tasks, one worker): {1e3 * serial:.2f} ms "
-              f"one after another (submit -> result), {1e3 * flight:.2f} ms each with all in flight")
-        idle = idle_cost()
-        print("idle one-worker LocalCluster, CPU s per s (this process: scheduler + nanny; the worker): "
-              + "; ".join(f"{k} {m:.4f} + {w:.4f}" for k, (m, w) in idle.items())
-              + " (studies: montecarlo.cluster.LOCAL_CLUSTER_CONFIG)")
-        for what in ("sweep", "claims"):
-            for backend in ("native", "python"):
-                best = {1: 0.0, 2: 0.0}
-                start = {1: [], 2: []}
-                for _ in range(max(2, rounds // 2)):
-                    for k in (1, 2):
-                        if what == "sweep":
-                            r, s = sweep_rate(args.samples * (2 if backend == "native" else 1), backend, workers=k)
-                        else:
-                            r, s, _, _ = claims_rate(backend, workers=k, periods=WORKER_PERIODS[backend])
-                        best[k] = max(best[k], r)
-                        start[k].append(s)
-                grid = "" if what == "sweep" else f" (periods {' '.join(map(str, WORKER_PERIODS[backend]))})"
-                print(f"{what}{grid} {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
-                      f"{best[2] / best[1]:.2f}x (target >= 1.8 on a quiet machine); cluster start-up "
-                      f"{min(start[1]):.1f} / {min(start[2]):.1f} s (paid once a call, not in runs/s)")
+        workers_rows(args, rounds, N, L)
     print("after: ", uptime())
     return 0
 

@@ -361,8 +361,12 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
             driver.close()
         if bar is not None:
             bar.close()
-    info = {"runs": runs, "failed_runs": failed, "elapsed_s": round(time.perf_counter() - t0, 3),
+    # the runs' time: the cluster's start-up and shut-down are paid once per call, reported apart
+    stop_s = driver.stop_s if driver is not None else 0.0
+    info = {"runs": runs, "failed_runs": failed,
+            "elapsed_s": round(time.perf_counter() - t0 - stop_s, 3),
             "cluster_start_s": round(driver.start_s, 3) if driver is not None else 0.0,
+            "cluster_stop_s": round(stop_s, 3),
             "executor": desc, "lost": len(lost), "jobs": len(jobs), "provenance": tag}
     return {k: r for k, r in have.items() if k in wanted}, lost, info
 

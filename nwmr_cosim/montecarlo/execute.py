@@ -50,6 +50,7 @@ from .cluster import (
     client_lost,
     close_cluster,
     completed,
+    leave_quickly,
     connect_scheduler,
     mute_dask_logs,
     scheduler_loss_is_failure,
@@ -267,7 +268,7 @@ class _Sequential:
     """Runs the samples in this process, in index order."""
     nworkers = 0
     description = "sequential (this process)"
-    start_s = 0.0
+    start_s = stop_s = 0.0
 
     def __init__(self, cfg, n_todo=0):
         self.cfg = cfg
@@ -332,6 +333,9 @@ class DaskDriver:
             self.client = None
             try:
                 self.client = Client(self.cluster)
+                # its workers end without the interpreter's teardown once closed (part of the
+                # shut-down, cluster.leave_quickly)
+                run_on_workers(self.client, leave_quickly, timeout=self.timeout)
                 # each worker imports the task's modules and opens the plant while the cluster
                 # starts, all at once: paid once per call and reported with the start-up, not
                 # by each worker's first task (~0.9 s of CPU a worker, issue 29)
@@ -345,6 +349,7 @@ class DaskDriver:
         self.nworkers = sum(self.client.nthreads().values()) or 1
 
     start_s = 0.0               # s to start the LocalCluster (0: an existing scheduler)
+    stop_s = 0.0                # s to shut it down (``close``), paid once per call too
 
     def batches(self, todo, n_todo):
         """Lists of results, one per task of several samples (``BatchSizer``)."""
@@ -408,6 +413,7 @@ class DaskDriver:
         # a shutdown under way (Ctrl-C, a lost scheduler) makes dask log connection errors:
         # not the user's concern
         mute_dask_logs()
+        t0 = time.perf_counter()
         try:
             self.client.close()
         except Exception:  # noqa: BLE001 - a client that cannot say goodbye: the exit still goes on
@@ -419,6 +425,7 @@ class DaskDriver:
                 self.main_hidden.__exit__(None, None, None)
             if self.scratch is not None:
                 shutil.rmtree(self.scratch, ignore_errors=True)
+            self.stop_s = time.perf_counter() - t0
 
 
 @dataclass(repr=False)
@@ -437,6 +444,8 @@ class SweepOutcome:
     lost_samples : list of (int, str)
         Samples lost to worker errors (run again with resume).
     elapsed_s : float
+        s of the runs: from the first task to the last result on disk (without the cluster's
+        start-up and shut-down, ``cluster_start_s`` and ``cluster_stop_s``).
     workers : dict
         pid -> {"samples", "fmu_loads"}.
     config : SweepConfig or None
@@ -456,6 +465,7 @@ class SweepOutcome:
     rows: list | None = None
     backend: str = "python"    # the controllers' backend the samples ran with
     cluster_start_s: float = 0.0   # s to start the LocalCluster (paid once per call)
+    cluster_stop_s: float = 0.0    # s to shut it down (paid once per call; not in elapsed_s)
 
     def __repr__(self):
         n = self.summary.get("rows", "?") if self.summary else "?"
@@ -700,7 +710,9 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             driver.close()
         if n_todo and driver is not None:  # no bar for a failure before any work: one line
             bar.close()
-    elapsed = time.perf_counter() - t0
+    # the runs' time: the cluster's start-up and shut-down are paid once per call, reported apart
+    stop_s = driver.stop_s if driver is not None else 0.0
+    elapsed = time.perf_counter() - t0 - stop_s
     files = [csv_path, cfg_path]
     summ = {}
     if summary:
@@ -713,6 +725,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                         "runs_per_s": round(runs / elapsed, 3) if elapsed > 0 and runs else None,
                         "executor": driver.description if driver else "none (all samples done)",
                         "cluster_start_s": round(driver.start_s, 3) if driver else 0.0,
+                        "cluster_stop_s": round(stop_s, 3),
                         "backend": getattr(cfg, "backend", "python"),
                         "provenance": digest(identity(cfg.fmu or None)),
                         "workers": {str(k): v for k, v in workers_seen.items()},
@@ -731,7 +744,7 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
             raise write_failure(name or out, exc) from None
     return SweepOutcome(out, files, summ, runs, failed, lost, elapsed, workers_seen, cfg,
                         complete if summary else None, getattr(cfg, "backend", "python"),
-                        driver.start_s if driver else 0.0)
+                        driver.start_s if driver else 0.0, stop_s)
 
 
 def check_fmu(cfg):
