@@ -27,7 +27,7 @@ from .scenario.scenario import Scenario
 from .scenario.files import scenario_argument
 from .sim import runner
 from .sim.master import RunResult
-from .sim.native_controllers import BACKENDS, check_backend
+from .sim.backends import BACKENDS, check_backend
 from .sim.scoring import controller_metrics
 
 __all__ = ["run", "Results", "RunResult"]

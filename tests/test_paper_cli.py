@@ -450,17 +450,23 @@ def test_native_faster_runs_give_the_sliding_figures_the_python_runs_numbers(tmp
 @pytest.mark.parametrize("argv", [["paper", "--no-plots", "--duration", "0.5"],
                                   ["run", "offset", "--no-plots", "--duration", "0.5"]])
 def test_no_plotting_import_on_the_paths_that_draw_nothing(tmp_path, argv):
-    """`--no-plots` never imports matplotlib (about 0.5 s of a short command, issue 29 item 4):
-    checked in a fresh interpreter, where nothing else could have imported it."""
+    """`--no-plots` never imports matplotlib (about 0.5 s of a short command, issue 29 item 4),
+    and the Python backend never the native backend's modules (CasADi's code generation, the
+    FMU builders: about 40 ms of every start): checked in a fresh interpreter, where nothing
+    else could have imported them."""
     import subprocess
     import sys
+    native = ["nwmr_cosim.sim.native_controllers", "nwmr_cosim.sim.whole_run",
+              "nwmr_cosim.export.codegen", "fmu_build.sampled_fmu", "fmu_build.loop_fmu"]
     code = ("import sys\nfrom nwmr_cosim.cli import main\n"
             f"rc = main({argv + ['-o', str(tmp_path / 'out')]!r})\n"
             "print('MPL', sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))\n"
+            f"print('NATIVE', sorted(m for m in {native!r} if m in sys.modules))\n"
             "sys.exit(rc)\n")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                        env={**os.environ, "PYTHONPATH": root})
     assert p.returncode == 0, p.stderr
     assert "MPL []" in p.stdout, p.stdout[-500:]
+    assert "NATIVE []" in p.stdout, p.stdout[-500:]
     assert (tmp_path / "out" / "metrics.json").exists()

@@ -16,7 +16,7 @@ from ..fmi.plant import fmu_digest
 from ..laws.paper_claims import PAPER_CONTROLLERS
 from ..paper.study import PAPER_EXPERIMENTS
 from ..scenario.scenario import builtin, scenario_to_dict
-from ..sim.native_controllers import check_backend
+from ..sim.backends import check_backend
 from .defaults import (
     DEFAULT_BAND_FACTORS,
     DEFAULT_PERIODS,

@@ -29,8 +29,7 @@ from ..scenario.scenario import builtin
 from ..scenario.files import scenario_argument
 from ..sim import runner
 from ..sim.scoring import build_metrics
-from ..sim.whole_run import prepare_all as prepare
-from ..sim.native_controllers import check_backend, describe
+from ..sim.backends import check_backend, describe
 from . import tables
 from .sliding_runs import faster_scenarios
 
@@ -237,6 +236,13 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                 f.cancel()
             raise
     return results
+
+
+def prepare(scenarios, fmi_version):
+    """sim.whole_run.prepare_all: the native FMUs of `scenarios`, built into the cache if
+    missing ({controller: path})."""
+    from ..sim.whole_run import prepare_all  # the native backend's modules: ~40 ms of a Python-backend command's start
+    return prepare_all(scenarios, fmi_version)
 
 
 # ---- outputs ----------------------------------------------------------------------------------

@@ -38,7 +38,6 @@ import threading
 import fmu_build.sampled_fmu
 from fmu_build.build import HOST, BuildError
 
-from ..core import args
 from ..core.errors import arg
 from ..core.errors import NativeBuildError, UserError
 from ..export import codegen
@@ -46,29 +45,13 @@ from ..fmi import plant
 from ..fmi.controller import FMUController
 from ..scenario.scenario import run_gains
 
-__all__ = ["BACKENDS", "NativeBuildError", "check_backend", "default_backend", "fall_back", "native_fmu", "fmu_parameters",
-           "controller_for", "prepare", "describe", "release_all", "build_cached"]
-
-BACKENDS = ("python", "native")
+__all__ = ["NativeBuildError", "default_backend", "fall_back", "native_fmu", "fmu_parameters",
+           "controller_for", "prepare", "release_all", "build_cached"]
 
 _LOCK = threading.RLock()
 _BUILT = {}          # (model key, fmi_version) -> Path
 _CTRL = {"pid": None, "by_path": {}}
 _INHERITED = []      # controllers inherited over fork(): kept alive so __del__ never frees them
-
-
-def check_backend(backend):
-    """The backend name, or UserError naming the allowed ones.
-
-    Parameters
-    ----------
-    backend : str
-
-    Returns
-    -------
-    str
-    """
-    return args.choice("backend", backend, BACKENDS)
 
 
 def default_backend(what):
@@ -287,29 +270,6 @@ def prepare(scenarios, fmi_version=2):
         for c in sc.controllers:
             out[c] = str(_resolve(c, run_gains(sc, c), fmi_version)[0])
     return out
-
-
-def describe(backend, fmus=None, fmi_version=2):
-    """The ``controller_backend`` entry of metrics_extra.json / the report.
-
-    Parameters
-    ----------
-    backend : str
-    fmus : dict or None
-        {controller: FMU path} (native).
-    fmi_version : int
-
-    Returns
-    -------
-    dict
-    """
-    if backend == "python":
-        return {"name": "python", "what": "the Python controllers (nwmr_cosim.controllers)"}
-    return {"name": "native", "fmi_version": int(fmi_version),
-            "what": "native C generated from the Python controllers by CasADi (codegen): each "
-                    "run of the bundled plant in one C call through the closed-loop FMU "
-                    "(sim.whole_run), else the controller FMUs below in the master loop",
-            "fmus": dict(fmus or {})}
 
 
 def release_all():

@@ -33,9 +33,8 @@ from ..fmi.plant import cache_dir
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import disturbance_signals, run_gains
 from .master import Master, reference_grid
-from .native_controllers import check_backend, controller_for
+from .backends import check_backend
 from .scoring import run_metrics
-from .whole_run import run_native, run_native_row, supports
 
 __all__ = ["master_for", "release_master", "process_stats",
            "make_run_objects", "run_one", "run_master", "run_controller", "open_master", "MASTER_LOCK"]
@@ -181,6 +180,7 @@ def make_run_objects(sc, ctrl_name, backend="python", fmi_version=2):
     """
     traj = make_trajectory(sc.trajectory, **sc.trajectory_params)
     if backend == "native":
+        from .native_controllers import controller_for  # the native backend's modules: ~40 ms of a Python-backend command's start
         return controller_for(sc, ctrl_name, fmi_version), traj
     if backend != "python":
         check_backend(backend)
@@ -207,6 +207,7 @@ def run_one(master, sc, ctrl_name, backend="python"):
         status "failed" with fail_time [s] and reason if the run diverged or the FMU failed.
     """
     if backend == "native" and getattr(master, "bundled", False):
+        from .whole_run import run_native, supports  # the native backend's modules: ~40 ms of a Python-backend command's start
         if supports(sc):
             return run_native(sc, ctrl_name, master.fmi_version)
     return run_master(master, sc, ctrl_name, backend)
@@ -216,9 +217,12 @@ def run_one_row(master, sc, ctrl_name, backend="python"):
     """``run_one`` for a sweep row: (status, fail_time, fail_reason, wall_time, metrics) with
     metrics = ``scoring.run_metrics`` of the run ({} for a failed run). A whole native run
     skips building the RunResult (``whole_run.run_native_row``: the same values)."""
-    if backend == "native" and getattr(master, "bundled", False) and supports(sc):
-        status, fail_time, reason, wall, metrics = run_native_row(sc, ctrl_name, master.fmi_version)
-        return status, fail_time, reason, wall, (metrics if status == "ok" else {})
+    if backend == "native" and getattr(master, "bundled", False):
+        from .whole_run import run_native_row, supports  # the native backend's modules: ~40 ms of a Python-backend command's start
+        if supports(sc):
+            status, fail_time, reason, wall, metrics = run_native_row(sc, ctrl_name,
+                                                                      master.fmi_version)
+            return status, fail_time, reason, wall, (metrics if status == "ok" else {})
     res = run_one(master, sc, ctrl_name, backend)
     return (res.status, res.fail_time, res.fail_reason, res.wall_time,
             run_metrics(sc, ctrl_name, res) if res.ok else {})
