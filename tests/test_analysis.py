@@ -258,7 +258,9 @@ def test_cli_writes_results(tmp_path, monkeypatch):
     assert res["sweep"]["sampled"]["mass"]["limits"]["unstable_low"] is not None
     for f in res["figures"]:
         assert (tmp_path / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "bode_L_v.png" in res["figures"] and "nyquist_sampled.png" in res["figures"]
+    # every figure of the list but the co-simulation's (validate=False), in its order
+    from nwmr_cosim.analysis.loop_figures import FIGURES
+    assert res["figures"] == [f for f in FIGURES if f != "cascade_decay.png"]
     md = (tmp_path / "analysis.md").read_text()
     assert f"{c['sampled']['channels']['v']['pm_deg']:.1f}" in md
     assert not list(tmp_path.glob(".*.tmp"))

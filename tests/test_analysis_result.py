@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import nwmr_cosim as nc
-from nwmr_cosim.analysis import loop_figures
 
 matplotlib.use("Agg")
 
@@ -99,11 +98,3 @@ def test_every_kind_plots_and_a_bad_kind_is_refused(result):
         result.plot("cascade_decay")
     with pytest.raises(nc.UserError, match="case = 'heavy' is unknown"):
         result.margins("v", case="heavy")
-
-
-def test_write_plots_writes_the_figure_list(result, tmp_path):
-    from nwmr_cosim.analysis.pipeline import write_plots
-    files = write_plots(tmp_path, result)
-    assert files == [f for f in loop_figures.FIGURES if f != "cascade_decay.png"]
-    for f in files:
-        assert (tmp_path / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -17,23 +17,7 @@ from pathlib import Path
 import pytest
 
 from dask_procs import ROOT, Procs, env_with
-
-SWEEP = """
-base = "offset"
-controllers = ["CKC"]
-samples = {n}
-seed = 3
-
-[scenario]
-duration = {d}
-
-[[distributions]]
-key = "plant.dm"
-dist = "uniform"
-low = 0.0
-high = 4.0
-unit = "kg"
-"""
+from sweep_configs import sweep_toml
 
 
 def cli(args, tmp, *, stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=300, env=None, **kw):
@@ -58,7 +42,7 @@ def one_line(err, *needles):
 @pytest.mark.parametrize("command", ["sweep", "claims"])
 def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(SWEEP.format(n=400, d=2.0))
+    cfg.write_text(sweep_toml(400, 3, controllers=("CKC",), duration=2.0))
     out = tmp_path / "out"
     with Procs(tmp_path) as procs:
         addr = procs.scheduler()
@@ -99,7 +83,7 @@ def test_a_scheduler_killed_mid_study_is_one_line_exit_1(tmp_path, command):
 def test_sweep_with_stderr_closed_runs_to_the_end(tmp_path):
     """`nwmr-cosim sweep ... 2>&-`: Python starts with sys.stderr None."""
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(SWEEP.format(n=3, d=0.2))
+    cfg.write_text(sweep_toml(3, 3, controllers=("CKC",), duration=0.2))
     cmd = (f"{sys.executable} -m nwmr_cosim.cli sweep '{cfg}' -o '{tmp_path / 'o'}' "
            "--workers 0 2>&-")
     p = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, capture_output=True, text=True,
@@ -113,7 +97,7 @@ def test_sweep_with_stderr_closed_runs_to_the_end(tmp_path):
 @pytest.mark.slow       # a whole CLI sweep with its summary figure: about 3 s of CPU
 def test_sweep_into_a_closed_pipe_is_one_line(tmp_path):
     cfg = tmp_path / "sweep.toml"
-    cfg.write_text(SWEEP.format(n=2, d=0.2))
+    cfg.write_text(sweep_toml(2, 3, controllers=("CKC",), duration=0.2))
     r, w = os.pipe()
     os.close(r)                               # the reader is gone (`| true`)
     try:
