@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nwmr_cosim.core.errors import UserError, interval_text
 from nwmr_cosim.montecarlo.config import config_from_dict
@@ -108,6 +110,63 @@ def test_depth_32_is_accepted():
     leaf["k"] = [1]
     with pytest.raises(UserError):
         check_depth(doc)
+
+
+
+def _depth(node):
+    """Reference for check_depth: the nesting of tables and arrays, by plain recursion."""
+    if isinstance(node, dict):
+        return 1 + max(map(_depth, node.values()), default=0)
+    if isinstance(node, (list, tuple)):
+        return 1 + max(map(_depth, node), default=0)
+    return 0
+
+
+_SCALARS = st.one_of(st.floats(allow_nan=True), st.integers(), st.booleans(), st.text(max_size=2))
+_DOCS = st.recursive(_SCALARS, lambda kids: st.one_of(
+    st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=2), kids, max_size=3)), max_leaves=40)
+
+
+@settings(max_examples=300, deadline=None)
+@given(doc=st.dictionaries(st.text(max_size=2), _DOCS, max_size=3), limit=st.integers(1, 6))
+def test_check_depth_refuses_exactly_the_documents_deeper_than_its_limit(doc, limit):
+    """Its shortcuts (scalars only, rows of scalars) against a plain recursive walk."""
+    from nwmr_cosim.core.io import check_depth
+    if _depth(doc) > limit:
+        with pytest.raises(UserError, match=f"at most {limit} levels"):
+            check_depth(doc, limit=limit)
+    else:
+        check_depth(doc, limit=limit)
+
+
+_ITEMS = st.one_of(st.floats(allow_nan=True), st.integers(-2**1100, 2**1100), st.booleans(),
+                   st.text(max_size=1), st.none())
+
+
+@settings(max_examples=300, deadline=None)
+@given(value=st.one_of(_ITEMS, st.lists(_ITEMS, max_size=4),
+                       st.lists(st.one_of(_ITEMS, st.lists(_ITEMS, max_size=3)), max_size=4)))
+def test_the_kind_checks_shortcut_for_floats_accepts_what_the_test_of_each_item_does(value):
+    """A list of floats and rows of floats are accepted at C speed; anything else is tested
+    item by item (bool, an int beyond a double, a string are refused): the same verdicts as
+    the plain per-item rule."""
+    from nwmr_cosim.scenario import rules
+
+    def number(v):                       # int or float, not bool; an int must fit a double
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return False
+        try:
+            return isinstance(v, float) or math.isfinite(float(v))
+        except OverflowError:
+            return False
+
+    def vector(v):
+        return number(v) or (isinstance(v, list) and all(number(x) for x in v))
+
+    vec, _ = rules._kind((0.0, 0.0))
+    rows, _ = rules._kind(((0.0, 0.0),))
+    assert vec(value) == vector(value)
+    assert rows(value) == (isinstance(value, list) and all(vector(x) for x in value))
 
 
 # -- item 17: messages --------------------------------------------------------------------------

@@ -21,6 +21,7 @@ import re
 import stat
 import tempfile
 import tomllib
+from itertools import chain as _chain
 from pathlib import Path
 
 import numpy as np
@@ -193,7 +194,16 @@ def check_depth(doc, what="document", limit=MAX_DEPTH):
             raise UserError(f"{what}: {shown} nests tables or arrays more than {limit} levels "
                             f"deep; allowed: at most {limit} levels")
         values = node.values() if isinstance(node, dict) else node
-        stack.extend((v, depth + 1) for v in values if isinstance(v, (dict, list, tuple)))
+        kinds = set(map(type, values))            # at C speed: a spline's 10^5 waypoints
+        if not any(issubclass(k, _CONTAINERS) for k in kinds):
+            continue                              # only scalars below
+        if kinds == {list} and depth + 1 <= limit and not any(
+                issubclass(k, _CONTAINERS) for k in set(map(type, _chain.from_iterable(values)))):
+            continue                              # arrays of scalars (rows of numbers)
+        stack.extend((v, depth + 1) for v in values if isinstance(v, _CONTAINERS))
+
+
+_CONTAINERS = (dict, list, tuple)
 
 
 def _deep_path(doc, limit):

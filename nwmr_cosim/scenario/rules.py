@@ -19,6 +19,7 @@ import argparse
 import inspect
 import math
 import unicodedata
+from itertools import chain
 
 from fmu_build.plant_variables import BY_NAME as _PLANT_VARS
 from fmu_build.plant_variables import RANGES as _PLANT_RANGES
@@ -254,13 +255,27 @@ def _kind(default):
         return (lambda v: isinstance(v, str)), "a string"
     if isinstance(default, (tuple, list)) and default and isinstance(default[0], (tuple, list)):
         inner, what = _kind(default[0])
-        return (lambda v: isinstance(v, list) and all(inner(x) for x in v)), f"a list of ({what})"
+
+        def rows(v):
+            if not isinstance(v, list):
+                return False
+            if set(map(type, v)) == {list} and _all_floats(chain.from_iterable(v)):
+                return True           # rows of floats: each passes `inner` (at C speed)
+            return all(inner(x) for x in v)
+        return rows, f"a list of ({what})"
     if isinstance(default, (tuple, list)) or default is None:
         # vectors (a scalar is broadcast by check_vector) and optional lists (Spline.times)
         return (lambda v: _is_number(v) or (
-            isinstance(v, list) and all(_is_number(x) for x in v))), \
+            isinstance(v, list) and (_all_floats(v) or all(_is_number(x) for x in v)))), \
             "a number or a list of numbers"
     return (lambda v: True), "any value"
+
+
+def _all_floats(items):
+    """True when every item is a float (nan and inf too, as _is_number): a spline's 10^5
+    waypoints are checked at C speed (a Python test per number took 4 s for the most
+    allowed); False sends the caller to the test of each item."""
+    return set(map(type, items)) <= {float}
 
 
 def _is_number(v):
