@@ -173,5 +173,11 @@ def test_csv_floats_are_the_bytes_of_repr_over_every_magnitude_and_the_edges(tmp
     inside = [np.linspace(0.001, 3, 5000), np.full(5000, -0.0)]     # no value outside the range
     assert cio.atomic_write_csv(tmp_path / "y.csv", ["p", "q"], inside).read_bytes() == \
         _repr_csv(["p", "q"], inside)
+    sparse = [np.linspace(0.5, 3, 5000), np.linspace(-2, -1, 5000), np.linspace(1, 9, 5000)]
+    for row, col, v in ((0, 0, 1e-7), (17, 2, 1e20), (17, 0, -3e-9), (4095, 1, np.nan),
+                        (4096, 1, np.inf), (4999, 2, 0.0), (4999, 0, 5e-324)):
+        sparse[col][row] = v         # a few rows of a run's block hold a value outside
+    assert cio.atomic_write_csv(tmp_path / "w.csv", ["u", "v", "w"], sparse).read_bytes() == \
+        _repr_csv(["u", "v", "w"], sparse)
     one = [np.array([1e-7, 2.5, np.nan])]
     assert cio.atomic_write_csv(tmp_path / "z.csv", ["s"], one).read_bytes() == b"s\n1e-07\n2.5\nnan\n"

@@ -334,11 +334,20 @@ def _csv_rows(block):
     body = orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)[2:-2]   # b"[[a,b],[c,d]]"
     if not other.any():
         return body.replace(b"],[", b"\n") + b"\n"
-    tokens = body.replace(b"],[", b",").split(b",")
-    for i in np.flatnonzero(other).tolist():
-        tokens[i] = repr(float(flat[i])).encode("ascii")
+    # only the rows holding such a value are split into values (a few of a run's 2,000: the
+    # split and join of every value cost three times orjson's writing)
+    lines = body.split(b"],[")
     ncol = block.shape[1]
-    return b"\n".join([b",".join(tokens[k:k + ncol]) for k in range(0, len(tokens), ncol)]) + b"\n"
+    at = np.flatnonzero(other).tolist()
+    k = 0
+    while k < len(at):
+        row = at[k] // ncol
+        values = lines[row].split(b",")
+        while k < len(at) and at[k] // ncol == row:
+            values[at[k] - row * ncol] = repr(float(flat[at[k]])).encode("ascii")
+            k += 1
+        lines[row] = b",".join(values)
+    return b"\n".join(lines) + b"\n"
 
 
 def _csv_chunks(header, cols):
