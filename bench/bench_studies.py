@@ -24,7 +24,11 @@ path, L, ...), best of --repeat; `uptime` before and after.
               the shut-down counted in. The claims grid here is larger than the in-process one
               (native: all four default periods, 96 runs; python: 0.01 0.005 0.002, 72 runs), so
               that one worker has seconds of work: the 48 runs of the in-process grid take
-              0.5 s native, where the last tasks' imbalance alone is several per cent
+              0.5 s native, where the last tasks' imbalance alone is several per cent. For the
+              native backend also the studies as the project ships them (examples/sweep.toml's
+              200 samples; the default claims grid, 240 runs): the native 80-sample sweep and
+              96-run grid are 1-2 s of work on one worker, shorter than a user's study, and the
+              fixed costs of a call's first and last tasks weigh several per cent there
   scheduler   (--workers) the per-task cost of dask here: a LocalCluster of one worker runs
               --tasks empty tasks one after another (submit, run, result): s per task; the
               efficiency model of docs/sweep.md from it. And an idle cluster's CPU, dask's
@@ -145,11 +149,14 @@ def sweep_rate(samples, backend, workers=0, scheduler="sequential", unbatched=Fa
     return out.runs_this_call / out.elapsed_s, out.cluster_start_s
 
 
-def claims_rate(backend, workers=0, periods=(0.01, 0.005), unbatched=False, cpu=None, stop=None):
-    """(runs/s, cluster start-up s, total steps of the runs, runs); cpu, stop as ``sweep_rate``'s."""
+def claims_rate(backend, workers=0, periods=(0.01, 0.005), unbatched=False, cpu=None, stop=None,
+                varrho=(0.1,)):
+    """(runs/s, cluster start-up s, total steps of the runs, runs); cpu, stop as ``sweep_rate``'s;
+    periods, varrho None: the default grid's."""
     from nwmr_cosim.claims.grid import ClaimsGrid, grid_jobs
     from nwmr_cosim.claims.map import run_claims
-    grid = ClaimsGrid(periods=periods, varrho=(0.1,), backend=backend)
+    grid = ClaimsGrid(**{k: v for k, v in (("periods", periods), ("varrho", varrho)) if v is not None},
+                      backend=backend)
     steps = sum(j["scenario"].n_steps for j in grid_jobs(grid.validate()))
     with tempfile.TemporaryDirectory() as d, one_run_a_call(unbatched):
         c0 = time.thread_time()
@@ -255,29 +262,40 @@ def workers_rows(args, rounds, N, L):
     print("idle one-worker LocalCluster, CPU s per s (this process: scheduler + nanny; the worker): "
           + "; ".join(f"{k} {m:.4f} + {w:.4f}" for k, (m, w) in idle.items())
           + " (studies: montecarlo.cluster.LOCAL_CLUSTER_CONFIG)")
-    for what in ("sweep", "claims"):
-        for backend in ("native", "python"):
-            best = {1: 0.0, 2: 0.0}
-            start = {1: [], 2: []}
-            stop = {1: [], 2: []}
-            for _ in range(max(2, rounds // 2)):
-                for k in (1, 2):
-                    if what == "sweep":
-                        r, s = sweep_rate(args.samples * (2 if backend == "native" else 1), backend,
-                                          workers=k, stop=stop[k])
-                    else:
-                        r, s, _, _ = claims_rate(backend, workers=k, periods=WORKER_PERIODS[backend],
-                                                 stop=stop[k])
-                    best[k] = max(best[k], r)
-                    start[k].append(s)
-            grid = "" if what == "sweep" else f" (periods {' '.join(map(str, WORKER_PERIODS[backend]))})"
-            with_stop = {k: max(r for _, r in stop[k]) for k in (1, 2)}
-            print(f"{what}{grid} {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
-                  f"{best[2] / best[1]:.2f}x (target >= 1.8 on a quiet machine); cluster start-up "
-                  f"{min(start[1]):.1f} / {min(start[2]):.1f} s, shut-down {min(s for s, _ in stop[1]):.3f} / "
-                  f"{min(s for s, _ in stop[2]):.3f} s (paid once a call, not in runs/s; with the "
-                  f"shut-down counted in: {with_stop[1]:.1f} / {with_stop[2]:.1f} runs/s = "
-                  f"{with_stop[2] / with_stop[1]:.2f}x)")
+    # (study, backend, its size in words, kwargs): the sizes of the comparison since issue 29's
+    # first helpers, and for native the studies as the project ships them (examples/sweep.toml's
+    # 200 samples, the default claims grid): 1-2 s of native work on one worker is shorter than
+    # any study a user runs, and a per-call fixed cost (the first task's, the last one's, the
+    # tail) weighs several per cent there; both sizes are printed, the target holds for each
+    cases = [("sweep", "native", f"{2 * args.samples} samples", {"samples": 2 * args.samples}),
+             ("sweep", "native", "examples/sweep.toml's own 200 samples", {"samples": None}),
+             ("sweep", "python", f"{args.samples} samples", {"samples": args.samples}),
+             ("claims", "native", "periods 0.01 0.005 0.002 0.001, varrho 0.1",
+              {"periods": WORKER_PERIODS["native"]}),
+             ("claims", "native", "the default grid", {"periods": None, "varrho": None}),
+             ("claims", "python", "periods 0.01 0.005 0.002, varrho 0.1",
+              {"periods": WORKER_PERIODS["python"]})]
+    for what, backend, size, kw in cases:
+        best = {1: 0.0, 2: 0.0}
+        start = {1: [], 2: []}
+        stop = {1: [], 2: []}
+        runs = 0
+        for _ in range(max(2, rounds // 2)):
+            for k in (1, 2):
+                if what == "sweep":
+                    r, s = sweep_rate(kw["samples"], backend, workers=k, stop=stop[k])
+                else:
+                    r, s, _, runs = claims_rate(backend, workers=k, stop=stop[k], **kw)
+                best[k] = max(best[k], r)
+                start[k].append(s)
+        with_stop = {k: max(r for _, r in stop[k]) for k in (1, 2)}
+        n = f", {runs} runs" if runs else ""
+        print(f"{what} ({size}{n}) {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
+              f"{best[2] / best[1]:.2f}x (target >= 1.8 on a quiet machine); cluster start-up "
+              f"{min(start[1]):.1f} / {min(start[2]):.1f} s, shut-down {min(s for s, _ in stop[1]):.3f} / "
+              f"{min(s for s, _ in stop[2]):.3f} s (paid once a call, not in runs/s; with the "
+              f"shut-down counted in: {with_stop[1]:.1f} / {with_stop[2]:.1f} runs/s = "
+              f"{with_stop[2] / with_stop[1]:.2f}x)")
 
 
 def main(argv=None):

@@ -196,14 +196,15 @@ def _sequential_batches(todo, tag=None):
         yield batch
 
 
-def _dask_batches(client, todo, limit, nworkers):
+def _dask_batches(client, todo, limit, nworkers, identities=None):
     """[(job, record)] lists, one per dask task of several jobs (montecarlo.batches.BatchSizer: sized
-    from the measured run times so the scheduler's per-task cost stays small)."""
+    from the measured run times so the scheduler's per-task cost stays small); identities: the
+    workers' answers at the cluster's start (``DaskDriver.identities``), for ``check_workers``."""
     from dask.distributed import as_completed
     fmu = todo[0]["fmu"] if todo else None
     mine = identity(fmu)            # every worker must run this code and plant (issue 21)
     with scheduler_loss_is_failure(client, "claims"):
-        check_workers(client, fmu, mine, limit, "claims")
+        check_workers(client, fmu, mine, limit, "claims", identities)
     # the longest runs first, so that the last tasks are of short ones and the workers end
     # together; tasks sized in steps, not runs: a run of period 0.001 s is ten of 0.01 s
     todo = sorted(todo, key=lambda j: -j["scenario"].n_steps)
@@ -325,7 +326,8 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                                               [(j["scenario"], j["controller"]) for j in todo
                                                if j.get("backend") == "native" and not j["fmu"]],
                                               checked_call, _claims_batch))
-                results = _dask_batches(driver.client, todo, driver.timeout, driver.nworkers)
+                results = _dask_batches(driver.client, todo, driver.timeout, driver.nworkers,
+                                        driver.identities)
                 desc = driver.description
                 if driver.start_s:
                     desc += f" (started in {driver.start_s:.1f} s)"

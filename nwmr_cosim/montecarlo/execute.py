@@ -187,12 +187,19 @@ def warm_worker(fmu, fmi_version, fmu_names, built, *tasks):
         ``whole_run.built_paths()`` of the main process.
     *tasks : callable
         The functions the tasks will call.
+
+    Returns
+    -------
+    dict
+        This worker's ``provenance.identity(fmu)`` once warm: the answer ``check_workers``
+        would ask for, in the same round trip (``DaskDriver.identities``).
     """
     adopt(built)
     try:
         plant_master(SimpleNamespace(fmu=fmu, fmi_version=fmi_version, fmu_names=fmu_names))
     except EnvironmentFailure:
         pass
+    return identity(fmu or None)
 
 
 def warm_for(fmu, fmi_version, fmu_names, runs, *tasks):
@@ -340,7 +347,8 @@ class DaskDriver:
                 # starts, all at once: paid once per call and reported with the start-up, not
                 # by each worker's first task (~0.9 s of CPU a worker, issue 29)
                 if warm is not None:
-                    run_on_workers(self.client, warm_worker, *warm, timeout=self.timeout)
+                    self.identities = run_on_workers(self.client, warm_worker, *warm,
+                                                     timeout=self.timeout)
             except BaseException:        # a Ctrl-C while the workers warm up: nothing left behind
                 self.close()
                 raise
@@ -349,6 +357,7 @@ class DaskDriver:
         self.nworkers = sum(self.client.nthreads().values()) or 1
 
     start_s = 0.0               # s to start the LocalCluster (0: an existing scheduler)
+    identities = {}             # {worker: identity} its workers gave once warm (warm_worker)
     stop_s = 0.0                # s to shut it down (``close``), paid once per call too
 
     def batches(self, todo, n_todo):
@@ -358,7 +367,7 @@ class DaskDriver:
             client, cfg = self.client, self.cfg
             fmu = cfg.fmu or None
             mine = identity(fmu)          # every worker must run this code and plant (issue 21)
-            check_workers(client, fmu, mine, self.timeout, "sweep")
+            check_workers(client, fmu, mine, self.timeout, "sweep", self.identities)
             [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
             token = cfg.token()
             it = iter(todo)

@@ -364,7 +364,7 @@ def check_result(what, res, mine):
     return res["provenance"]
 
 
-def check_workers(client, fmu, mine, timeout, what="sweep"):
+def check_workers(client, fmu, mine, timeout, what="sweep", answers=None):
     """Ask every worker the scheduler knows now for its identity, before any task is sent.
 
     The per-task check (`checked_call`) is the guarantee, also for workers that join later;
@@ -381,18 +381,23 @@ def check_workers(client, fmu, mine, timeout, what="sweep"):
         Seconds for all answers; workers that do not answer in time are left to the per-task
         check.
     what : str
+    answers : dict or None
+        {worker: identity} the workers gave moments ago (a LocalCluster's start,
+        ``execute.warm_worker``): used instead of asking again when every answer is one;
+        otherwise (an exception, none) the workers are asked.
 
     Raises
     ------
     EnvironmentFailure
         A worker with another identity, or one that cannot compute it (an older nwmr-cosim).
     """
-    try:
-        # Client.run has no timeout of its own; its coroutine under client.sync has
-        answers = client.sync(client._run, identity, fmu, on_error="return",  # dask's Client._run: see above
-                              callback_timeout=timeout)
-    except Exception:  # noqa: BLE001 - a timeout, a scheduler gone: the per-task check decides
-        return
+    if not answers or not all(isinstance(a, dict) for a in answers.values()):
+        try:
+            # Client.run has no timeout of its own; its coroutine under client.sync has
+            answers = client.sync(client._run, identity, fmu, on_error="return",  # dask's Client._run: see above
+                                  callback_timeout=timeout)
+        except Exception:  # noqa: BLE001 - a timeout, a scheduler gone: the per-task check decides
+            return
     for addr in sorted(answers):
         theirs = answers[addr]
         if theirs != mine:
