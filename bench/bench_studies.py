@@ -169,6 +169,39 @@ def claims_rate(backend, workers=0, periods=(0.01, 0.005), unbatched=False, cpu=
     return out.info["runs"] / out.info["elapsed_s"], out.info.get("cluster_start_s", 0.0), steps, out.info["runs"]
 
 
+@contextlib.contextmanager
+def runs_window(log):
+    """While in the block, each study on dask appends to `log` what its runs cost: (wall s,
+    this process's CPU s: scheduler, nannies, client and the results loop; the workers' CPU s
+    summed; tasks), from the first task's submission to the last result. The workers are asked
+    for their CPU time once before and once after (a round trip each, inside the window: so
+    these runs are not among the timed ones)."""
+    import resource
+    from nwmr_cosim.claims import map as claims_map
+    from nwmr_cosim.montecarlo import execute
+    saved = execute.DaskDriver.batches, claims_map._dask_batches
+
+    def cpu():
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    def wrap(gen, client):
+        w0, m0, k = client.run(_cpu_s), cpu(), 0
+        t0 = time.perf_counter()
+        for batch in gen:
+            k += 1
+            yield batch
+        t1, m1, w1 = time.perf_counter(), cpu(), client.run(_cpu_s)
+        log.append((t1 - t0, m1 - m0, sum(w1[a] - w0[a] for a in w1 if a in w0), k))
+
+    execute.DaskDriver.batches = lambda self, *a: wrap(saved[0](self, *a), self.client)
+    claims_map._dask_batches = lambda client, *a: wrap(saved[1](client, *a), client)
+    try:
+        yield
+    finally:
+        execute.DaskDriver.batches, claims_map._dask_batches = saved
+
+
 def scheduler_cost(tasks):
     """s per empty task, one after another, on a LocalCluster of one worker (submit -> result),
     with the studies' dask settings (montecarlo.cluster.LOCAL_CLUSTER_CONFIG)."""
@@ -290,12 +323,25 @@ def workers_rows(args, rounds, N, L):
                 start[k].append(s)
         with_stop = {k: max(r for _, r in stop[k]) for k in (1, 2)}
         n = f", {runs} runs" if runs else ""
+        cost = {}
+        for k in (1, 2):                 # one more run each, with the CPU accounting
+            log = []
+            with runs_window(log):
+                if what == "sweep":
+                    sweep_rate(kw["samples"], backend, workers=k)
+                else:
+                    claims_rate(backend, workers=k, **kw)
+            cost[k] = log[-1]
         print(f"{what} ({size}{n}) {backend}: 1 worker {best[1]:.1f} runs/s, 2 workers {best[2]:.1f} runs/s: "
               f"{best[2] / best[1]:.2f}x (target >= 1.8 on a quiet machine); cluster start-up "
               f"{min(start[1]):.1f} / {min(start[2]):.1f} s, shut-down {min(s for s, _ in stop[1]):.3f} / "
               f"{min(s for s, _ in stop[2]):.3f} s (paid once a call, not in runs/s; with the "
               f"shut-down counted in: {with_stop[1]:.1f} / {with_stop[2]:.1f} runs/s = "
               f"{with_stop[2] / with_stop[1]:.2f}x)")
+        print("  its runs' CPU, one more run of each (first task to last result; " + "; ".join(
+              f"{k} worker{'s' if k > 1 else ''}: {c[0]:.3f} s wall, this process {c[1]:.3f} s CPU "
+              f"({100 * c[1] / c[0]:.0f} % of a core), workers {c[2]:.3f} s CPU, {c[3]} tasks"
+              for k, c in cost.items()) + f"): the workers' CPU of 2 over 1 {cost[2][2] / cost[1][2]:.3f}")
 
 
 def main(argv=None):

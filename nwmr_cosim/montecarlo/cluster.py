@@ -203,7 +203,13 @@ def completed(client, ac, limit, what="sweep"):
                     f"{what}: no dask worker has been alive for {limit:g} s (all workers left or "
                     f"were killed); the results recorded so far are kept, `--resume` runs the "
                     f"rest once workers are back")
-        time.sleep(0.02)
+        # woken by the next finished future (as_completed notifies its thread_condition after
+        # queueing it: no wake-up is lost), at the latest after 0.1 s for the checks above. A
+        # sleep of 20 ms between polls left each result waiting 10 ms on average (the last one
+        # in the runs' time) and woke this process 50 times a second (issue 29)
+        with ac.thread_condition:
+            if not ac.has_ready():
+                ac.thread_condition.wait(timeout=0.1)
 
 
 def client_lost(client):
