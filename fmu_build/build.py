@@ -427,7 +427,15 @@ def compile_binaries(src_dir, files, root, model_identifier, fmi_version, what, 
             bindir = root / "binaries" / p.folder(fmi_version)
             bindir.mkdir(parents=True, exist_ok=True)
             link = [compiler, "-shared", "-o", str(bindir / (model_identifier + p.suffix)), *objs]
-            link += ["-static-libgcc"] if p.suffix == ".dll" else ["-lm"]
+            if p.suffix == ".dll":
+                # ld's automatic image base of a DLL is a hash of the output's whole path (a
+                # temporary build folder) and its headers carry the link time: every build of
+                # one FMU gave another DLL (3218 bytes apart). With the default base (Windows
+                # relocates at load anyway) and no time stamp the bytes depend on the sources
+                # and flags only, as the Linux binaries' do.
+                link += ["-static-libgcc", "-Wl,--disable-auto-image-base", "-Wl,--no-insert-timestamp"]
+            else:
+                link += ["-lm"]
             cmds.append(link)
             jobs.append((p, compiler, cmds, objdir))
         cache = object_cache()

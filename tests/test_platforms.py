@@ -100,6 +100,22 @@ def test_the_plant_cache_keeps_one_fmu_per_platform_set(tmp_path, monkeypatch):
     assert (host.stat().st_mtime_ns, every.stat().st_mtime_ns) == stamp      # reused, not rebuilt
 
 
+@pytest.mark.slow
+def test_two_builds_of_an_fmu_carry_the_same_binaries_for_every_platform(tmp_path):
+    """A binary depends on the sources and flags only, not on the build folder or the time:
+    the Windows DLL differed in every build (ld's image base from the output path, the link
+    time in its headers) until the link fixed both."""
+    avail = available_platforms()
+    got = []
+    for k in (1, 2):
+        fmu = B.build_fmu(2, tmp_path / f"build{k}", platforms=avail)
+        with zipfile.ZipFile(fmu) as z:
+            got.append({n: z.read(n) for n in z.namelist() if n.startswith("binaries/")})
+    assert len(got[0]) == len(avail)
+    assert {n: len(b) for n, b in got[0].items()} == {n: len(b) for n, b in got[1].items()}
+    differ = sorted(n for n in got[0] if got[0][n] != got[1][n])
+    assert differ == [], f"{differ} differ between two builds of one FMU"
+
 def _without_cross_compilers(monkeypatch):
     """The cross compilers as if not installed (a name that is on no PATH)."""
     gone = tuple(dataclasses.replace(p, cross_cc=f"nwmr-no-such-{p.name}-gcc") for p in B.PLATFORMS)
