@@ -92,6 +92,31 @@ def test_a_batched_dask_sweep_equals_a_per_sample_sweep(config_path, tmp_path, m
     assert _key(batched) == _key(one)
 
 
+def _lines_without_wall_time(path):
+    import csv
+    rows = list(csv.reader(path.read_text().splitlines(keepends=True)))
+    w = rows[0].index("wall_time")
+    return sorted(",".join(r[:w] + r[w + 1:]) for r in rows[1:])
+
+
+@pytest.mark.slow
+def test_rows_formatted_by_the_workers_are_the_bytes_this_process_writes(config_path, tmp_path,
+                                                                        monkeypatch):
+    """On dask the workers format results.csv's lines (run_batch's provenance): this process
+    formats none of them, and every cell but the wall time is the sequential sweep's, byte for
+    byte (summary=False: the file as the runs left it, not rewritten sorted)."""
+    cfg = load_config(config_path, backend="native")
+    kw = dict(progress=False, figures=False, summary=False)
+    run_sweep(cfg, tmp_path / "seq", scheduler="sequential", **kw)
+    here, fn = [], execute.row_values
+    monkeypatch.setattr(execute, "row_values", lambda *a: here.append(1) or fn(*a))
+    run_sweep(cfg, tmp_path / "dask", workers=2, **kw)
+    assert here == []                     # no line of the dask sweep formatted in this process
+    seq = _lines_without_wall_time(tmp_path / "seq" / "results.csv")
+    assert len(seq) == 2 * cfg.samples and any(",failed," in x for x in seq)
+    assert _lines_without_wall_time(tmp_path / "dask" / "results.csv") == seq
+
+
 @pytest.mark.slow
 def test_a_resume_after_a_kill_mid_batch_equals_a_clean_run(tmp_path, monkeypatch):
     """kill -9 while a batch runs (rows of earlier batches on disk, the running batch's not):

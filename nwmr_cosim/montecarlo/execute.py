@@ -76,6 +76,7 @@ from .result_store import (
     read_results,
     results_header,
     rewrite_sorted,
+    csv_line,
     row_values,
     sort_rows,
     write_failure,
@@ -249,10 +250,20 @@ def _batched(cfg, drawn, items):
     return out
 
 
-def run_batch(cfg, items):
+def run_batch(cfg, items, provenance=None):
     """``run_sample`` for each (sample, controllers already recorded) of items, in order: one
     task of a sweep (dask or this process). With the native backend on the bundled plant each
     controller's runs of the batch go several to a C call (``_batched``).
+
+    Parameters
+    ----------
+    cfg : SweepConfig
+    items : list of (int, tuple of str)
+    provenance : str or None
+        The client's ``digest(identity)`` (a dask task): each result then carries its rows
+        as results.csv's lines with it ("lines"), so that the one process that writes them
+        does not format them; they are written only if the task's result is accepted under
+        that very provenance (``check_result``), so a line never carries another's.
 
     Returns
     -------
@@ -267,7 +278,20 @@ def run_batch(cfg, items):
     cpu = (time.process_time() - cpu0) / max(1, len(out))
     for res in out:
         res["cpu_s"] = cpu
+        if provenance is not None:
+            res["lines"] = _lines(cfg, res, provenance)
     return {"results": out}
+
+
+def _lines(cfg, res, provenance):
+    """results.csv's lines of a sample's result (``csv_line`` of ``row_values``: the bytes the
+    writing process would make of them), or None when one cannot be written (a cell with a
+    line break: the writing process then meets the error itself, as without this)."""
+    try:
+        return [csv_line(row_values(cfg, res["sample"], res["values"], row, provenance))
+                for row in res["rows"]]
+    except ValueError:
+        return None
 
 
 # -- executors -----------------------------------------------------------------------------------
@@ -370,6 +394,7 @@ class DaskDriver:
             check_workers(client, fmu, mine, self.timeout, "sweep", self.identities)
             [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
             token = cfg.token()
+            tag = digest(mine)            # the provenance of every row an accepted task returns
             it = iter(todo)
             sizer = BatchSizer(n_todo, self.nworkers)
             window = max(2 * self.nworkers, 4)      # tasks in flight: every worker has the next one
@@ -380,7 +405,7 @@ class DaskDriver:
                 items = take(it, sizer.next())
                 if not items:
                     return False
-                f = client.submit(checked_call, fmu, mine, run_batch, cfg_future, items,
+                f = client.submit(checked_call, fmu, mine, run_batch, cfg_future, items, tag,
                                   key=f"nwmr-batch-{token}-{items[0][0]}-{len(items)}", pure=False,
                                   retries=1)
                 pending[f.key] = (items, f)
@@ -406,7 +431,7 @@ class DaskDriver:
                         check_result("sweep", out, mine)     # raises: a refused worker stops the sweep
                     batch = out["results"]
                     if batch and "lost" not in batch[0]:
-                        tag = check_result("sweep", out, mine)   # a refused worker stops the sweep here
+                        check_result("sweep", out, mine)   # a refused worker stops the sweep here
                         for res in batch:
                             res["provenance"] = tag
                         sizer.observe(len(batch), sum(run_seconds(r) for r in batch))
@@ -693,10 +718,15 @@ def _run_sweep(cfg, out, workers, scheduler, resume, progress, stop_after, summa
                         bar.update(0, 0)
                         continue
                     nf = 0
+                    # formatted by the worker under the provenance this task was accepted with
+                    lines = res.get("lines")
                     try:
-                        for row in res["rows"]:
-                            writer.write(row_values(cfg, res["sample"], res["values"], row,
-                                                    res["provenance"]))
+                        for k, row in enumerate(res["rows"]):
+                            if lines is not None:
+                                writer.write_line(lines[k])
+                            else:
+                                writer.write(row_values(cfg, res["sample"], res["values"], row,
+                                                        res["provenance"]))
                             nf += row["status"] != "ok"
                     except OSError as exc:
                         raise write_failure(csv_path, exc) from None
