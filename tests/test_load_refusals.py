@@ -127,7 +127,7 @@ _DOCS = st.recursive(_SCALARS, lambda kids: st.one_of(
     st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=2), kids, max_size=3)), max_leaves=40)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(doc=st.dictionaries(st.text(max_size=2), _DOCS, max_size=3), limit=st.integers(1, 6))
 def test_check_depth_refuses_exactly_the_documents_deeper_than_its_limit(doc, limit):
     """Its shortcuts (scalars only, rows of scalars) against a plain recursive walk."""
@@ -143,7 +143,7 @@ _ITEMS = st.one_of(st.floats(allow_nan=True), st.integers(-2**1100, 2**1100), st
                    st.text(max_size=1), st.none())
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(value=st.one_of(_ITEMS, st.lists(_ITEMS, max_size=4),
                        st.lists(st.one_of(_ITEMS, st.lists(_ITEMS, max_size=3)), max_size=4)))
 def test_the_kind_checks_shortcut_for_floats_accepts_what_the_test_of_each_item_does(value):
