@@ -276,7 +276,8 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
     monkeypatch.setattr(paper, "run_one", run_one)
     seen, lines = [], []
 
-    def meanwhile():                     # until the worker has made its first run
+    def meanwhile(running):              # until the worker has made its first run
+        assert running()                 # 18 runs: not over yet
         seen.append(os.getpid())
         t_end = time.monotonic() + 60
         while not lines and time.monotonic() < t_end:
@@ -341,6 +342,20 @@ def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
         _parallel([lambda: time.sleep(0.3), dies, jobs[1]], 2, ["a", "b", "a"])
 
 
+def test_a_process_out_of_its_figures_leaves_the_last_of_anothers_kind_to_it():
+    """paper._Dispenser: process 1, out of its own jobs, takes process 0's while two or more are
+    left, never the last (process 0 draws it next as a later figure of its kind; here it would
+    be a first one, about twice the cost), then the common jobs; process 0 takes all of its own."""
+    import multiprocessing as mp
+    from nwmr_cosim.paper.study import _Dispenser, _groups
+    groups = _groups(["a", "a", "a", "a", "b", None], 2)
+    assert groups == [[0, 1, 2, 3], [4], [5]]
+    d = _Dispenser(mp.get_context("fork"), groups)
+    assert [d.take(1) for _ in range(5)] == [4, 0, 1, 2, 5]     # not 3, the last "a"
+    assert d.take(1) is None
+    assert [d.take(0), d.take(0)] == [3, None]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("what", ["a job raises", "meanwhile raises"])
 def test_a_run_that_raises_or_a_failing_meanwhile_drops_the_runs_not_started(monkeypatch, what):
@@ -358,7 +373,7 @@ def test_a_run_that_raises_or_a_failing_meanwhile_drops_the_runs_not_started(mon
         return real(m, sc, c, *a)
     monkeypatch.setattr(paper, "run_one", run_one)
 
-    def meanwhile():
+    def meanwhile(running):
         raise ValueError("no figures today")
     lines = []
     workers = 2 if what == "a job raises" else 1

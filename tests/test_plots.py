@@ -258,6 +258,21 @@ def test_figures_built_ahead_are_the_ones_the_jobs_use_and_draw_the_same(written
     figures.plt.close("all")
 
 
+def test_figures_are_built_ahead_only_while_the_runs_go_on(written):
+    """figures.prewarm(running=...): a figure built ahead once the runs are over would delay
+    every figure, so it builds while running() says the runs go on and leaves the rest to the
+    figure jobs (built there on first use)."""
+    _, scs, _, _ = written
+    answers = iter([True, True, False])
+    canvas.CACHE.clear()
+    figures.prewarm(scs, paper_mode=True, running=lambda: next(answers))
+    assert list(canvas.CACHE) == [("sliding", (4, 2)), ("inputs", (4,))]
+    canvas.CACHE.clear()
+    figures.prewarm(scs, paper_mode=True, running=lambda: False)
+    assert not canvas.CACHE
+    figures.plt.close("all")
+
+
 def _decode(path):
     from PIL import Image
     with Image.open(path) as im:

@@ -356,27 +356,33 @@ def figure_templates(scenarios, paper_mode):
     return out
 
 
-def prewarm(scenarios, paper_mode):
+def prewarm(scenarios, paper_mode, running=None):
     """Build the reusable figures of `scenarios` (``figure_templates``) in this process, before
-    the figure jobs fork from it.
+    the figure jobs fork from it, while `running()` says the runs are still going on.
 
-    Building a figure's axes costs a third to half of drawing it; built once here (while the
-    runs go on in another process: paper._runs), the forked figure workers inherit them
-    instead of each building its own. Drawing them here as well would warm more (tick
-    artists, text caches) but costs as much as it saves in the workers, and makes this
-    process, not the runs, the longer of the two (bench/bench_figures.py --command).
-    Reused figures draw the same pixels as new ones (tests/test_plots.py). The text caches
-    are filled from their disk copy here too (``canvas.load_text_cache``), once for every
-    figure process; each figure process merges what it adds into it when its figures are
-    done (``save_text_cache``, called by paper's output processes).
+    Building a figure's axes costs a third to half of drawing it; built here while the runs go
+    on in another process (paper._runs), the forked figure workers inherit them instead of each
+    building its own. Once the runs are over, a figure built here delays every figure: the rest
+    are left to the figure job that first needs one (the same figure, built in the process
+    that draws its kind). Drawing them here as well would warm more (tick artists, text
+    caches) but costs as much as it saves in the workers, and makes this process, not the
+    runs, the longer of the two (bench/bench_figures.py --command). Reused figures draw the
+    same pixels as new ones (tests/test_plots.py). The text caches are filled from their disk
+    copy here too (``canvas.load_text_cache``), once for every figure process; each figure
+    process merges what it adds into it when its figures are done (``save_text_cache``,
+    called by paper's output processes).
 
     Parameters
     ----------
     scenarios : list of Scenario
     paper_mode : bool
+    running : callable or None
+        Whether the runs are still going on (None: build every figure).
     """
     load_text_cache()
     for (kind, layout), build in figure_templates(scenarios, paper_mode).items():
+        if running is not None and not running():
+            break
         reusable_figure(kind, layout, build, reuse=True)
 
 

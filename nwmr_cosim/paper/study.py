@@ -124,11 +124,13 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         The Python controllers, or their native FMUs (built into the cache first, here,
         of the plant's FMI version; see native_backend).
     meanwhile : callable or None
-        Zero-argument work for this process while the runs go on (paper: importing matplotlib
-        and preparing the figures, ~0.5 s that would otherwise leave the second core idle).
-        With it, workers = 1 means one forked process, not this one, and once `meanwhile`
-        returns this process runs the jobs no worker has started yet, from the last one back;
-        the results are the same (each run is deterministic and sees only its own Master).
+        Work for this process while the runs go on (paper: importing matplotlib and preparing
+        the figures, ~0.5 s that would otherwise leave the second core idle), called with one
+        argument: a function that says whether a run is still going on (work that is only
+        worth doing beside the runs stops once they are over). With it, workers = 1 means one
+        forked process, not this one, and once `meanwhile` returns this process runs the jobs
+        no worker has started yet, from the last one back; the results are the same (each run
+        is deterministic and sees only its own Master).
     extra : list of Scenario
         Run after `scenarios`, in the same processes, for the figures (the sliding figures'
         faster-period runs); counted apart in the progress lines ("[+k/n]").
@@ -186,7 +188,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                 results[sc.name][c] = res
                 report(sc.name, c, res)
         if meanwhile is not None:
-            meanwhile()
+            meanwhile(lambda: False)       # the runs are over
         return results
     path = master.path
     runner.release_master()          # the workers load their own (in _worker_init)
@@ -211,7 +213,7 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                 interval = sys.getswitchinterval()
                 sys.setswitchinterval(min(interval, 0.0005))
                 try:
-                    meanwhile()
+                    meanwhile(lambda: not all(f.done() for f in futures))
                     # then this process takes the runs not yet started, from the last one back,
                     # while the workers go on from the front (a run is in one place: cancel()
                     # fails once a worker holds it)
@@ -247,19 +249,25 @@ def prepare(scenarios, fmi_version):
 
 # ---- outputs ----------------------------------------------------------------------------------
 
-def _take(counter, n):
-    """The next index of a group of n jobs from its shared counter, or None when all are taken."""
+def _take(counter, n, leave=0):
+    """The next index of a group of n jobs from its shared counter, or None when all but
+    `leave` are taken."""
     with counter.get_lock():
         i = counter.value
-        counter.value = i + 1 if i < n else n
-    return i if i < n else None
+        if i >= n - leave:
+            return None
+        counter.value = i + 1
+    return i
 
 
 class _Dispenser:
     """Jobs handed out once each across forked processes: process p first takes the jobs of
     its own group (the figure kinds given to it), then the others' groups, then the common
     ones (the CSVs): the short jobs come last, so the processes end within one short job of
-    each other instead of one figure."""
+    each other instead of one figure. Of another process's group it never takes the last
+    job: that process draws it next, as a later figure of its kind, while here it would be a
+    first one (its figure built and its ticks made again: about twice the cost), which ended
+    `paper` up to a figure later than leaving it."""
 
     def __init__(self, ctx, groups):
         self.groups = groups                          # per process, then the common group
@@ -268,7 +276,7 @@ class _Dispenser:
     def take(self, p):
         last = len(self.groups) - 1
         for g in (p, *range(last), last):
-            i = _take(self.counters[g], len(self.groups[g]))
+            i = _take(self.counters[g], len(self.groups[g]), leave=int(g not in (p, last)))
             if i is not None:
                 return self.groups[g][i]
         return None
@@ -445,7 +453,8 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
     """The run phase of `paper` / `run`: the scenarios' runs and, with figures, the sliding
     figures' faster-period runs (sliding_runs.faster_scenarios, on the same backend) in
     the same pool, while this process imports matplotlib and builds the figures
-    (plots.prewarm, as run_scenarios' `meanwhile`): the import then costs no wall time.
+    (plots.prewarm, as run_scenarios' `meanwhile`, until the runs are over): the import then
+    costs no wall time.
 
     With `csv_dir`, each run's CSV is written there as the run ends (run_scenarios' csv_dir).
 
@@ -463,9 +472,9 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
         last[0] = time.perf_counter()
         _progress(msg)
 
-    def warm():
+    def warm(running):
         from . import figures as _plots  # matplotlib is imported here, while the runs go on
-        _plots.prewarm(scenarios, paper_mode)
+        _plots.prewarm(scenarios, paper_mode, running)
 
     res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
                         workers=workers, progress=progress, backend=backend,
