@@ -425,6 +425,36 @@ def _not_available(exc, command):
 
 
 def main(argv=None):
+    """Run the command line `argv` (None: sys.argv[1:]); returns its exit code. As the command
+    itself (``nwmr-cosim``, ``python -m nwmr_cosim.cli``) it ends the process here (``_leave``)."""
+    rc = _main(argv)
+    if _EARLY:
+        _leave(rc)
+    return rc
+
+
+def _leave(rc):
+    """End the command's process with exit code `rc` once the streams are flushed and the exit
+    handlers have run (the plant's release, multiprocessing's finalisers: ``atexit``), without
+    the interpreter's teardown: freeing every module and object one by one (matplotlib, the
+    figures, the runs) cost `paper` 20 to 40 ms of wall time at its end that the OS does at once
+    (bench/bench_figures.py --command, 2026-12-22). Returns (the normal exit follows) when `rc`
+    is not an exit code, another thread still runs (the interpreter would wait for it) or a
+    stream cannot be flushed (the interpreter reports it)."""
+    import atexit  # only the command's end uses it
+    import threading  # only the command's end uses it
+    if not isinstance(rc, int) or threading.active_count() > 1:
+        return
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        return
+    atexit._run_exitfuncs()          # the atexit module's own call, as the interpreter's exit makes it
+    os._exit(rc)
+
+
+def _main(argv=None):
     _usable_streams()
     try:
         # numpy and the scenario's modules load here, still under _interrupted_early (one line,

@@ -58,3 +58,31 @@ def test_a_scenario_file_with_a_bom_runs(capsys, tmp_path):
     rc = main(["run", str(sc), "--no-plots", "-o", str(tmp_path / "o")])
     assert rc == 0, capsys.readouterr().err
     assert (tmp_path / "o" / "bom_CKC.csv").exists()
+
+
+_LEAVE = """
+import atexit, sys, threading, time
+sys.argv[0] = "nwmr-cosim"                     # the command itself, as its console script
+from nwmr_cosim import cli
+atexit.register(lambda: print("exit handler ran", flush=True))
+print("buffered before the command", end="")   # in stdout's buffer, not yet written
+if sys.argv[1] == "thread":
+    threading.Thread(target=time.sleep, args=(0.3,)).start()
+rc = cli.main(["paper", "--duration", "-1"])
+print("back from main")                         # only when main could not end the process
+sys.exit(rc)
+"""
+
+
+@pytest.mark.parametrize("case", ["alone", "thread"])
+def test_the_command_ends_with_its_code_its_output_and_its_exit_handlers(case):
+    """cli.main as the command ends the process itself (cli._leave, no interpreter teardown):
+    its exit code, everything written to the streams, the atexit handlers run; with another
+    thread still running it returns, and the interpreter's exit waits for that thread."""
+    p = subprocess.run([sys.executable, "-c", _LEAVE, case], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": ROOT})
+    assert p.returncode == 2, p.stderr
+    assert p.stdout.startswith("buffered before the command")
+    assert p.stdout.rstrip().endswith("exit handler ran")
+    assert ("back from main" in p.stdout) == (case == "thread")
+    assert "--duration" in p.stderr and "Traceback" not in p.stderr

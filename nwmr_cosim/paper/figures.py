@@ -262,8 +262,8 @@ _PAPER = {"offset": (5, 6, "with initial posture offset"), "load": (7, 8, "with 
 
 def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
     """Zero-argument callables, each writing one figure and returning its path, with the
-    figure's kind as attribute ``kind`` ("sliding", "tracking", "inputs", "errors"); the
-    slowest (the sliding-variable figures) first.
+    figure's kind as attribute ``kind`` ("sliding", "tracking", "inputs", "errors") and that
+    path as ``path``; the slowest (the sliding-variable figures) first.
 
     Parameters
     ----------
@@ -287,6 +287,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         def write():
             return _save(make(), outdir, name)
         write.kind = kind           # the figure kind: paper._parallel draws a kind in one place
+        write.path = os.path.join(outdir, name)     # the file it writes (what it returns)
         (slow if kind == "sliding" else jobs).append(write)
 
     for sc in scenarios:

@@ -398,7 +398,8 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
                   faster=None, csvs_written=False):
     """metrics.json, metrics_extra.json, one CSV per run, PNG figures and report.md.
 
-    CSVs and figures are written by `workers` forked processes (default: min(2, CPUs)).
+    CSVs, figures and the metrics and report files are written by `workers` forked processes
+    (default: min(2, CPUs)).
     `faster`: the sliding figures' faster-period runs if already made ({name: {controller:
     RunResult}}, see plots.figure_jobs); `results` holds the experiments' runs only.
     `csvs_written`: the runs' CSVs are in `outdir` already (``run_scenarios(csv_dir=outdir)``)
@@ -413,25 +414,37 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
                                    fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
     n_fig = len(jobs)
+    fig_names = [os.path.basename(j.path) for j in jobs]     # known before they are drawn
     csvs = [(run_csv_path(outdir, sc.name, c), res) for sc in scenarios
             for c, res in results[sc.name].items()]
     if not csvs_written:
         jobs += [lambda res=res, path=path: atomic_write_csv(path, *res.columns())
                  for path, res in csvs]
+
+    def write_tables():
+        # metrics.json, metrics_extra.json, report.md: a short job for the process that runs
+        # out of figures first, instead of one more step after the figures
+        metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
+        written = tables.write_metrics(outdir, metrics, extra)
+        written.append(tables.write_report(outdir, scenarios, metrics, extra,
+                                           paper_mode=paper_mode, figures=fig_names))
+        return "\0".join(map(str, written))          # no path holds a NUL
+    jobs.append(write_tables)
     done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs],
                      # each figure process adds its new text to the disk copy the next
                      # command's figures start from (canvas.load_text_cache)
                      finish=_plots.save_text_cache if plots else None)
     figs = done[:n_fig]
-    files = done[n_fig:] if not csvs_written else [str(path) for path, _ in csvs]
+    *metric_files, report = done[-1].split("\0")
+    files = done[n_fig:-1] if not csvs_written else [str(path) for path, _ in csvs]
     if plots:      # the data of the sliding figures' faster-period runs
         from .sliding import written_sliding_csvs  # matplotlib: only with figures
         files += written_sliding_csvs(outdir, scenarios)
+    # the values of the files just written (the same function of the same runs), for the caller
     metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
-    files += tables.write_metrics(outdir, metrics, extra)
+    files += metric_files
     files += figs
-    files.append(tables.write_report(outdir, scenarios, metrics, extra, paper_mode=paper_mode,
-                                     figures=[os.path.basename(f) for f in figs]))
+    files.append(report)
     return files, metrics, extra
 
 
