@@ -61,15 +61,17 @@ def test_a_scenario_file_with_a_bom_runs(capsys, tmp_path):
 
 
 _LEAVE = """
-import atexit, sys, threading, time
+import atexit, sys, threading
 sys.argv[0] = "nwmr-cosim"                     # the command itself, as its console script
 from nwmr_cosim import cli
 atexit.register(lambda: print("exit handler ran", flush=True))
 print("buffered before the command", end="")   # in stdout's buffer, not yet written
-if sys.argv[1] == "thread":
-    threading.Thread(target=time.sleep, args=(0.3,)).start()
+go = threading.Event()
+if sys.argv[1] == "thread":                     # runs until main has come back
+    threading.Thread(target=go.wait, args=(60,)).start()
 rc = cli.main(["paper", "--duration", "-1"])
 print("back from main")                         # only when main could not end the process
+go.set()
 sys.exit(rc)
 """
 
