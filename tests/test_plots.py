@@ -141,6 +141,30 @@ def test_sliding_figure_draws_the_runs_and_the_faster_runs_s(written):
     assert d["t"][1] - d["t"][0] == pytest.approx(fast_T) and d["t"][-1] == pytest.approx(1.0)
 
 
+def test_the_faster_runs_data_written_apart_are_the_files_the_figures_jobs_write(written,
+                                                                                 tmp_path):
+    """figure_jobs(csvs=False) leaves the sliding figures' faster-run data to faster_csv_jobs,
+    which write the same files, byte for byte, as the figure jobs do themselves; a figure
+    without faster runs has none."""
+    from nwmr_cosim.paper.sliding import write_faster_csvs
+    _, scs, res, _ = written
+    for d, csvs in (("own", True), ("apart", False)):
+        os.makedirs(tmp_path / d)
+        for j in figures.figure_jobs(str(tmp_path / d), scs, res, True, faster=res, csvs=csvs):
+            if j.kind == "sliding":
+                j()
+    assert not list((tmp_path / "apart").glob("*_sliding.csv"))
+    paths = [p for j in figures.faster_csv_jobs(str(tmp_path / "apart"), scs, res, faster=res)
+             for p in j().split("\0")]
+    own = sorted((tmp_path / "own").glob("*_sliding.csv"))
+    assert len(own) == 6 and sorted(map(os.path.basename, paths)) == [p.name for p in own]
+    for p in own:
+        assert (tmp_path / "apart" / p.name).read_bytes() == p.read_bytes()
+    sc = scs[0]
+    assert write_faster_csvs(sc, res[sc.name], str(tmp_path), faster=None) == []
+    figures.plt.close("all")
+
+
 def test_each_controller_has_one_style_in_every_figure(written):
     _, scs, res, _ = written
     sc = scs[0]

@@ -28,7 +28,8 @@ from .tables import figure_caption, figure_order  # noqa: F401  (captions are re
 from .sliding_runs import faster_name
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
-           "errors_figure", "zoom_window", "figure_jobs", "figure_templates", "prewarm",
+           "errors_figure", "zoom_window", "figure_jobs", "faster_csv_jobs", "figure_templates",
+           "prewarm",
            "make_figures", "figure_caption", "figure_order", "save_text_cache"]
 
 _REF = {"color": "#BBBBBB", "ls": "-", "lw": 3.0}
@@ -260,7 +261,7 @@ def _save(fig, outdir, name):
 _PAPER = {"offset": (5, 6, "with initial posture offset"), "load": (7, 8, "with load uncertainty"),
           "disturbance": (9, 10, "under external disturbance")}
 
-def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
+def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None, csvs=True):
     """Zero-argument callables, each writing one figure and returning its path, with the
     figure's kind as attribute ``kind`` ("sliding", "tracking", "inputs", "errors") and that
     path as ``path``; the slowest (the sliding-variable figures) first.
@@ -279,6 +280,9 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         {scenario name: {controller: RunResult}} holding the faster-period runs already made
         (``paper.sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
         scenario without them says so (figures never simulate).
+    csvs : bool
+        The sliding figures' jobs write their faster runs' data too (False: the caller does,
+        with ``faster_csv_jobs``).
     """
     faster = faster or {}
     jobs, slow = [], []
@@ -296,7 +300,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         if plots_sliding.sliding_controllers(runs):
             job(lambda sc=sc, runs=runs, fast=faster.get(faster_name(sc)):
                 plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu, reuse=True,
-                                                 faster=fast),
+                                                 faster=fast, write_csvs=csvs),
                 f"{sc.name}_sliding.png", "sliding")
         if paper_mode and sc.name in _PAPER:
             a, b, what = _PAPER[sc.name]
@@ -332,6 +336,24 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
                       f"{win[0]:g}-{win[1]:g} s", win, reuse=True), f"{n}_errors_window.png",
                 "errors")
     return slow + jobs
+
+
+def faster_csv_jobs(outdir, scenarios, results, faster=None):
+    """Zero-argument callables, one per scenario with a sliding figure, each writing the data of
+    the faster runs that figure draws (``sliding.write_faster_csvs``) and returning the paths
+    written, joined by NUL: the jobs of ``figure_jobs(..., csvs=False)``'s files, apart (short
+    file writes for whichever output process runs out of figures first, not the one drawing
+    the sliding figures).
+
+    Parameters
+    ----------
+    outdir, scenarios, results, faster
+        As ``figure_jobs``.
+    """
+    faster = faster or {}
+    return [lambda sc=sc, runs=results[sc.name], fast=faster.get(faster_name(sc)):
+            "\0".join(plots_sliding.write_faster_csvs(sc, runs, outdir, fast))
+            for sc in scenarios if plots_sliding.sliding_controllers(results[sc.name])]
 
 
 def figure_templates(scenarios, paper_mode):

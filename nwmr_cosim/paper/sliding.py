@@ -39,7 +39,8 @@ from .sliding_runs import at_period as _at_period
 from .sliding_runs import has_faster as _has_faster
 
 __all__ = ["FAST_PERIOD", "SPAN", "sliding_controllers", "sliding_window",
-           "layer_stats", "sliding_axes", "sliding_layout", "sliding_figure", "sliding_job_figure"]
+           "layer_stats", "sliding_axes", "sliding_layout", "sliding_figure", "sliding_job_figure",
+           "write_faster_csvs"]
 
 YZOOM = 5.0             # y limits +/- YZOOM varrho: the layer fills a fifth of the height
 
@@ -166,12 +167,6 @@ def sliding_csv_path(outdir, exp, controller, period=FAST_PERIOD):
     return os.path.join(outdir, f"{exp}_{controller}_T{period:g}_sliding.csv")
 
 
-def written_sliding_csvs(outdir, scenarios):
-    """The sliding CSVs that the figure jobs of `scenarios` wrote (for the run's manifest)."""
-    return [p for sc in scenarios for c in SLIDING
-            if os.path.exists(p := sliding_csv_path(outdir, sc.name, c))]
-
-
 def _write_sliding_csv(outdir, exp, period, runs):
     for c, r in runs.items():
         atomic_write_csv(sliding_csv_path(outdir, exp, c, period),
@@ -181,7 +176,36 @@ def _write_sliding_csv(outdir, exp, period, runs):
                           r.inputs["tau_R"], r.inputs["tau_L"]])
 
 
-def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
+def _faster_problem(sc, ctrls, faster):
+    """Why the faster column of sc's figure has no runs (None: `faster` are its runs)."""
+    problem = faster_problem(sc, ctrls)
+    if problem is None and not (faster is not None and list(faster) == ctrls):
+        problem = "not made before the figure"
+    return problem
+
+
+def write_faster_csvs(sc, runs, outdir, faster=None):
+    """Write the data of the faster runs that sc's sliding figure draws (``sliding_csv_path``);
+    the paths written (none when the figure has no faster column or no such runs).
+
+    Parameters
+    ----------
+    sc : Scenario
+    runs, outdir, faster
+        As ``sliding_job_figure``.
+
+    Returns
+    -------
+    list of str
+    """
+    ctrls = sliding_controllers(runs)
+    if not ctrls or not _has_faster(sc) or _faster_problem(sc, ctrls, faster) is not None:
+        return []
+    _write_sliding_csv(outdir, sc.name, FAST_PERIOD, faster)
+    return [sliding_csv_path(outdir, sc.name, c) for c in faster]
+
+
+def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None, write_csvs=True):
     """The sliding-variable figure of experiment sc: its own CSMDC/AFNTSMDC runs and, when its
     period is slower than FAST_PERIOD, runs at FAST_PERIOD over 0 to the end of the plotted
     window (their data written to outdir).
@@ -200,6 +224,9 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
         {controller: RunResult} of ``paper.sliding_runs.faster_scenarios``' scenario of sc, run
         beside sc by ``paper.study``. A figure never simulates: without them (None, or other
         controllers than those drawn) the faster column is a note saying why.
+    write_csvs : bool
+        Write the faster runs' data too (``write_faster_csvs``; `paper` writes them in a
+        job of their own).
 
     Returns
     -------
@@ -212,16 +239,15 @@ def sliding_job_figure(sc, runs, outdir, fmu=None, reuse=False, faster=None):
     columns = [(f"controller period T = {sc.step:g} s (this run)", own,
                 {c: _varrho(here, c) for c in ctrls}, sampled_layer_gains(here))]
     if _has_faster(sc):
-        problem = faster_problem(sc, ctrls)
-        if problem is None and not (faster is not None and list(faster) == ctrls):
-            problem = "not made before the figure"
+        problem = _faster_problem(sc, ctrls, faster)
         if problem is not None:
             columns.append((f"T = {FAST_PERIOD:g} s: extra run not possible ({problem})"[:90], {},
                             columns[0][2], {}))
         else:
             fast_runs = faster
             fast_sc = faster_scenario(sc, FAST_PERIOD, window[1], ctrls)
-            _write_sliding_csv(outdir, sc.name, FAST_PERIOD, fast_runs)
+            if write_csvs:
+                _write_sliding_csv(outdir, sc.name, FAST_PERIOD, fast_runs)
             plant = os.path.basename(fmu or sc.fmu_path or "") or "bundled plant FMU"
             columns.append((f"T = {FAST_PERIOD:g} s (extra run 0-{window[1]:g} s, same gains, "
                             f"{plant})",

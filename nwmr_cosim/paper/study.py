@@ -412,7 +412,8 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
         from . import figures as _plots  # matplotlib: only with figures (and imported by prewarm)
         fmu = (fmu_info or {}).get("path")        # the faster-period runs use the run's plant
         jobs += _plots.figure_jobs(outdir, scenarios, results, paper_mode=paper_mode,
-                                   fmu=None if fmu in (None, "bundled") else fmu, faster=faster)
+                                   fmu=None if fmu in (None, "bundled") else fmu, faster=faster,
+                                   csvs=False)
     n_fig = len(jobs)
     fig_names = [os.path.basename(j.path) for j in jobs]     # known before they are drawn
     csvs = [(run_csv_path(outdir, sc.name, c), res) for sc in scenarios
@@ -420,6 +421,9 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
     if not csvs_written:
         jobs += [lambda res=res, path=path: atomic_write_csv(path, *res.columns())
                  for path, res in csvs]
+    if plots:          # the sliding figures' faster-run data: short jobs, not the figures'
+        jobs += _plots.faster_csv_jobs(outdir, scenarios, results, faster=faster)
+    n_data = len(jobs)
 
     def write_tables():
         # metrics.json, metrics_extra.json, report.md: a short job for the process that runs
@@ -436,10 +440,9 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
                      finish=_plots.save_text_cache if plots else None)
     figs = done[:n_fig]
     *metric_files, report = done[-1].split("\0")
-    files = done[n_fig:-1] if not csvs_written else [str(path) for path, _ in csvs]
-    if plots:      # the data of the sliding figures' faster-period runs
-        from .sliding import written_sliding_csvs  # matplotlib: only with figures
-        files += written_sliding_csvs(outdir, scenarios)
+    files = done[n_fig:n_fig + len(csvs)] if not csvs_written else [str(p) for p, _ in csvs]
+    files += [p for d in done[n_fig + (0 if csvs_written else len(csvs)):n_data]
+              for p in d.split("\0") if p]      # the faster runs' data
     # the values of the files just written (the same function of the same runs), for the caller
     metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
     files += metric_files
