@@ -28,7 +28,11 @@ path, L, ...), best of --repeat; `uptime` before and after.
               native backend also the studies as the project ships them (examples/sweep.toml's
               200 samples; the default claims grid, 240 runs): the native 80-sample sweep and
               96-run grid are 1-2 s of work on one worker, shorter than a user's study, and the
-              fixed costs of a call's first and last tasks weigh several per cent there
+              fixed costs of a call's first and last tasks weigh several per cent there.
+              Below each comparison, one more run of each with the runs' CPU: this process's
+              (scheduler, nannies, client, results loop), the workers' and the tasks. Before
+              them, a LocalCluster's shut-down with the workers' teardown skipped
+              (montecarlo.cluster.leave_quickly) and without, alternating
   scheduler   (--workers) the per-task cost of dask here: a LocalCluster of one worker runs
               --tasks empty tasks one after another (submit, run, result): s per task; the
               efficiency model of docs/sweep.md from it. And an idle cluster's CPU, dask's
@@ -295,6 +299,25 @@ def workers_rows(args, rounds, N, L):
     print("idle one-worker LocalCluster, CPU s per s (this process: scheduler + nanny; the worker): "
           + "; ".join(f"{k} {m:.4f} + {w:.4f}" for k, (m, w) in idle.items())
           + " (studies: montecarlo.cluster.LOCAL_CLUSTER_CONFIG)")
+    # the shut-down with the workers' teardown skipped (montecarlo.cluster.leave_quickly) and
+    # without, alternating: the baseline of the same run
+    from nwmr_cosim.montecarlo import execute
+    closes = {(k, q): [] for k in (1, 2) for q in (True, False)}
+    saved = execute.leave_quickly
+    try:
+        for _ in range(2):
+            for k in (1, 2):
+                for quick in (True, False):
+                    execute.leave_quickly = saved if quick else (lambda dask_worker=None: None)
+                    stop = []
+                    sweep_rate(8, "native", workers=k, stop=stop)
+                    closes[(k, quick)].append(stop[0][0])
+    finally:
+        execute.leave_quickly = saved
+    print("LocalCluster shut-down after a sweep, best of 2, 1 / 2 workers: "
+          f"{min(closes[(1, True)]):.3f} / {min(closes[(2, True)]):.3f} s with the workers' teardown "
+          f"skipped (montecarlo.cluster.leave_quickly), {min(closes[(1, False)]):.3f} / "
+          f"{min(closes[(2, False)]):.3f} s without")
     # (study, backend, its size in words, kwargs): the sizes of the comparison since issue 29's
     # first helpers, and for native the studies as the project ships them (examples/sweep.toml's
     # 200 samples, the default claims grid): 1-2 s of native work on one worker is shorter than

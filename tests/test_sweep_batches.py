@@ -53,10 +53,10 @@ def test_batch_sizes_follow_the_measured_run_times():
     assert s.next() == 1                       # nothing measured yet: one sample
     s.observe(1, 0.01)                         # 10 ms a sample -> 50 for 0.5 s, capped by 99 / 8
     assert s.next() == 13
-    s.observe(12, 1.2)                         # now 93 ms a sample -> 5
-    assert s.next() == 5
+    s.observe(12, 1.2)                         # now 93 ms a sample -> 6 for at least 0.5 s
+    assert s.next() == 6
     sizes = [s.next() for _ in range(200)]
-    assert sum(sizes) == 100 - 19 and all(n >= 1 for n in sizes if n) and sizes[-1] == 0
+    assert sum(sizes) == 100 - 20 and all(n >= 1 for n in sizes if n) and sizes[-1] == 0
     # the end: tasks shrink with what is left, but not below MIN_TASK_SECONDS of runs
     tail = BatchSizer(40, 2, target_s=0.25, per_worker=2)
     tail.next()
@@ -159,8 +159,8 @@ def test_tasks_grow_with_the_cluster_so_the_scheduler_keeps_up():
     big = BatchSizer(10**6, 256)
     assert big.target_s == pytest.approx(2 * 256 * batches.SCHEDULER_TASK_S)
     assert 256 * batches.SCHEDULER_TASK_S / big.target_s <= 0.5
-    big.observe(1, 0.02)                         # 20 ms a sample -> a task of target_s / 0.02
-    assert big.next() == int(big.target_s / 0.02)
+    big.observe(1, 0.02)                         # 20 ms a sample -> at least target_s: 1.792 / 0.02
+    assert big.next() == 90
 
 
 @pytest.mark.slow

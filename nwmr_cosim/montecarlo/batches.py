@@ -38,7 +38,7 @@ SCHEDULER_TASK_S = 0.0035
 
 class BatchSizer:
     """Sizes tasks from the measured run times: until a sample has been timed, one sample a
-    task; then as many samples as take about ``target_s``, at most ``remaining / (per_worker x
+    task; then the fewest samples that take at least ``target_s``, at most ``remaining / (per_worker x
     workers)`` (rounded up) so that the workers end together, but never fewer than take
     ``MIN_TASK_SECONDS``. The items may be samples, runs, or any unit of work (claims sizes its
     tasks in steps of runs, whose costs differ tenfold).
@@ -78,7 +78,9 @@ class BatchSizer:
             n = 1
         else:
             per_item = self.seconds / self.items
-            n = int(self.target_s / per_item)
+            # at least target_s (rounded up: a Python sample of 0.13 s made tasks of one sample,
+            # 0.13 s, where this process's 8-11 ms a task was 6-8 % of the work; issue 29)
+            n = math.ceil(self.target_s / per_item * (1.0 - 1e-12))
             if self.per_worker > 0:
                 n = min(n, -(-self.left // (self.per_worker * self.workers)))
                 n = max(n, math.ceil(MIN_TASK_SECONDS / per_item))
