@@ -217,11 +217,14 @@ def _dask_batches(client, todo, limit, nworkers, identities=None):
     def submit():
         if pos[0] >= len(todo):
             return False
+        # whole runs until the task has at least the steps asked (as a sweep's task has at
+        # least TASK_SECONDS of samples): stopping short of it made tasks of 0.1-0.2 s of Python
+        # runs, 38 tasks for 72 runs, where this process's ~10 ms a task is several per cent
         budget, got, first = sizer.next() or 1, 0, pos[0]
-        while pos[0] < len(todo) and (pos[0] == first or got + steps[pos[0]] <= budget):
+        while pos[0] < len(todo) and got < budget:
             got += steps[pos[0]]
             pos[0] += 1
-        sizer.refund(budget - got)       # negative: a run longer than the size asked
+        sizer.refund(budget - got)       # negative: the last run took it past the size asked
         jobs = todo[first:pos[0]]
         f = client.submit(checked_call, fmu, mine, _claims_batch, jobs,
                           key=f"nwmr-claims-{jobs[0]['key']}-{len(jobs)}", pure=False, retries=1)
