@@ -373,6 +373,8 @@ class DaskDriver:
                 if warm is not None:
                     self.identities = run_on_workers(self.client, warm_worker, *warm,
                                                      timeout=self.timeout)
+                if cfg is not None:      # the sweep's config on every worker: part of the start
+                    [self.cfg_future] = self.client.scatter([cfg], broadcast=True, hash=False)
             except BaseException:        # a Ctrl-C while the workers warm up: nothing left behind
                 self.close()
                 raise
@@ -382,6 +384,7 @@ class DaskDriver:
 
     start_s = 0.0               # s to start the LocalCluster (0: an existing scheduler)
     identities = {}             # {worker: identity} its workers gave once warm (warm_worker)
+    cfg_future = None           # the sweep's config scattered at a LocalCluster's start
     stop_s = 0.0                # s to shut it down (``close``), paid once per call too
 
     def batches(self, todo, n_todo):
@@ -392,7 +395,9 @@ class DaskDriver:
             fmu = cfg.fmu or None
             mine = identity(fmu)          # every worker must run this code and plant (issue 21)
             check_workers(client, fmu, mine, self.timeout, "sweep", self.identities)
-            [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
+            cfg_future = self.cfg_future
+            if cfg_future is None:        # an existing scheduler: its workers get it now
+                [cfg_future] = client.scatter([cfg], broadcast=True, hash=False)
             token = cfg.token()
             tag = digest(mine)            # the provenance of every row an accepted task returns
             it = iter(todo)
