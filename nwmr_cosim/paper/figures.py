@@ -28,7 +28,8 @@ from .tables import figure_caption, figure_order  # noqa: F401  (captions are re
 from .sliding_runs import faster_name
 
 __all__ = ["STYLES", "FIGSIZE", "DPI", "png_size", "style", "tracking_figure", "inputs_figure",
-           "errors_figure", "zoom_window", "figure_jobs", "figure_templates", "prewarm",
+           "errors_figure", "zoom_window", "figure_jobs", "faster_csv_jobs", "figure_templates",
+           "prewarm",
            "make_figures", "figure_caption", "figure_order", "save_text_cache"]
 
 _REF = {"color": "#BBBBBB", "ls": "-", "lw": 3.0}
@@ -260,10 +261,10 @@ def _save(fig, outdir, name):
 _PAPER = {"offset": (5, 6, "with initial posture offset"), "load": (7, 8, "with load uncertainty"),
           "disturbance": (9, 10, "under external disturbance")}
 
-def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
+def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None, csvs=True):
     """Zero-argument callables, each writing one figure and returning its path, with the
-    figure's kind as attribute ``kind`` ("sliding", "tracking", "inputs", "errors"); the
-    slowest (the sliding-variable figures) first.
+    figure's kind as attribute ``kind`` ("sliding", "tracking", "inputs", "errors") and that
+    path as ``path``; the slowest (the sliding-variable figures) first.
 
     Parameters
     ----------
@@ -279,6 +280,9 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         {scenario name: {controller: RunResult}} holding the faster-period runs already made
         (``paper.sliding_runs.faster_scenarios``, keyed by their names); the sliding figure of a
         scenario without them says so (figures never simulate).
+    csvs : bool
+        The sliding figures' jobs write their faster runs' data too (False: the caller does,
+        with ``faster_csv_jobs``).
     """
     faster = faster or {}
     jobs, slow = [], []
@@ -287,6 +291,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         def write():
             return _save(make(), outdir, name)
         write.kind = kind           # the figure kind: paper._parallel draws a kind in one place
+        write.path = os.path.join(outdir, name)     # the file it writes (what it returns)
         (slow if kind == "sliding" else jobs).append(write)
 
     for sc in scenarios:
@@ -295,7 +300,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
         if plots_sliding.sliding_controllers(runs):
             job(lambda sc=sc, runs=runs, fast=faster.get(faster_name(sc)):
                 plots_sliding.sliding_job_figure(sc, runs, outdir, fmu=fmu, reuse=True,
-                                                 faster=fast),
+                                                 faster=fast, write_csvs=csvs),
                 f"{sc.name}_sliding.png", "sliding")
         if paper_mode and sc.name in _PAPER:
             a, b, what = _PAPER[sc.name]
@@ -333,6 +338,24 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None):
     return slow + jobs
 
 
+def faster_csv_jobs(outdir, scenarios, results, faster=None):
+    """Zero-argument callables, one per scenario with a sliding figure, each writing the data of
+    the faster runs that figure draws (``sliding.write_faster_csvs``) and returning the paths
+    written, joined by NUL: the jobs of ``figure_jobs(..., csvs=False)``'s files, apart (short
+    file writes for whichever output process runs out of figures first, not the one drawing
+    the sliding figures).
+
+    Parameters
+    ----------
+    outdir, scenarios, results, faster
+        As ``figure_jobs``.
+    """
+    faster = faster or {}
+    return [lambda sc=sc, runs=results[sc.name], fast=faster.get(faster_name(sc)):
+            "\0".join(plots_sliding.write_faster_csvs(sc, runs, outdir, fast))
+            for sc in scenarios if plots_sliding.sliding_controllers(results[sc.name])]
+
+
 def figure_templates(scenarios, paper_mode):
     """{(kind, layout): build} of the figures that ``figure_jobs`` of `scenarios` will reuse,
     predicted from the scenarios alone (every run with samples): what ``prewarm`` builds
@@ -356,27 +379,33 @@ def figure_templates(scenarios, paper_mode):
     return out
 
 
-def prewarm(scenarios, paper_mode):
+def prewarm(scenarios, paper_mode, running=None):
     """Build the reusable figures of `scenarios` (``figure_templates``) in this process, before
-    the figure jobs fork from it.
+    the figure jobs fork from it, while `running()` says the runs are still going on.
 
-    Building a figure's axes costs a third to half of drawing it; built once here (while the
-    runs go on in another process: paper._runs), the forked figure workers inherit them
-    instead of each building its own. Drawing them here as well would warm more (tick
-    artists, text caches) but costs as much as it saves in the workers, and makes this
-    process, not the runs, the longer of the two (bench/bench_figures.py --command).
-    Reused figures draw the same pixels as new ones (tests/test_plots.py). The text caches
-    are filled from their disk copy here too (``canvas.load_text_cache``), once for every
-    figure process; each figure process merges what it adds into it when its figures are
-    done (``save_text_cache``, called by paper's output processes).
+    Building a figure's axes costs a third to half of drawing it; built here while the runs go
+    on in another process (paper._runs), the forked figure workers inherit them instead of each
+    building its own. Once the runs are over, a figure built here delays every figure: the rest
+    are left to the figure job that first needs one (the same figure, built in the process
+    that draws its kind). Drawing them here as well would warm more (tick artists, text
+    caches) but costs as much as it saves in the workers, and makes this process, not the
+    runs, the longer of the two (bench/bench_figures.py --command). Reused figures draw the
+    same pixels as new ones (tests/test_plots.py). The text caches are filled from their disk
+    copy here too (``canvas.load_text_cache``), once for every figure process; each figure
+    process merges what it adds into it when its figures are done (``save_text_cache``,
+    called by paper's output processes).
 
     Parameters
     ----------
     scenarios : list of Scenario
     paper_mode : bool
+    running : callable or None
+        Whether the runs are still going on (None: build every figure).
     """
     load_text_cache()
     for (kind, layout), build in figure_templates(scenarios, paper_mode).items():
+        if running is not None and not running():
+            break
         reusable_figure(kind, layout, build, reuse=True)
 
 
