@@ -569,7 +569,7 @@ def test_the_text_caches_disk_copy_serves_an_interpreter_of_another_hash_seed(tm
     assert outs == ["False", "True", "True"]
 
 
-@pytest.mark.parametrize("spoil", ["truncated", "another matplotlib", "font file changed"])
+@pytest.mark.parametrize("spoil", ["truncated", "a flipped bit", "another matplotlib", "font file changed"])
 def test_a_stale_or_broken_disk_copy_of_the_text_caches_is_ignored(monkeypatch, tmp_path, spoil):
     """A disk copy that cannot be read, of another matplotlib (or FreeType, or text setting),
     or naming a font file changed since it was written, loads nothing (the text is laid out
@@ -584,14 +584,23 @@ def test_a_stale_or_broken_disk_copy_of_the_text_caches_is_ignored(monkeypatch, 
     path = tmp_path / "text" / canvas.TEXT_CACHE_FILE
     if spoil == "truncated":
         path.write_bytes(path.read_bytes()[:100])
+    elif spoil == "a flipped bit":   # in a glyph bitmap's bytes: still a pickle, a wrong pixel
+        data = bytearray(path.read_bytes())
+        payload = canvas._unframed(bytes(data))
+        head = len(data) - len(payload)
+        bitmap = next(b for b, *_ in pickle.loads(payload)["glyph"].values() if any(b))
+        at = head + payload.rindex(bitmap) + len(bitmap) // 2
+        data[at] ^= 0x10
+        assert pickle.loads(bytes(data[head:]))["glyph"]      # still reads, a pixel changed
+        path.write_bytes(bytes(data))
     elif spoil == "another matplotlib":
-        doc = pickle.loads(path.read_bytes())
+        doc = pickle.loads(canvas._unframed(path.read_bytes()))
         doc["stamp"] = (doc["stamp"][0], "3.10.0", *doc["stamp"][2:])
-        path.write_bytes(pickle.dumps(doc))
+        path.write_bytes(canvas._framed(pickle.dumps(doc)))
     else:                            # the same file names, one font now a copy of another age
         fonts = tmp_path / "fonts"
         fonts.mkdir()
-        doc = pickle.loads(path.read_bytes())
+        doc = pickle.loads(canvas._unframed(path.read_bytes()))
         font = next(iter(doc["fonts"]))
         copy = shutil.copy(font, fonts / os.path.basename(font))
         os.utime(copy, ns=(1, 1))

@@ -11,6 +11,7 @@ Shared by the paper's figures (``plots``) and the sliding-variable figure (``sli
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import math
 import os
 import pickle
@@ -351,13 +352,36 @@ def _font_stats(files):
     return out
 
 
+_TEXT_MAGIC = b"nwmr-cosim text cache 1\n"
+
+
+def _framed(payload):
+    """The disk copy's bytes: a magic line, the payload's sha256, the payload (a pickle)."""
+    return _TEXT_MAGIC + hashlib.sha256(payload).digest() + payload
+
+
+def _unframed(data):
+    """The payload of a disk copy whose sha256 is still its own, else None: a damaged copy
+    (a flipped bit in a glyph's bitmap would draw a wrong pixel, and unpickle without a
+    complaint) is never used, as a cached FMU whose digest changed is rebuilt (issue 28)."""
+    head = len(_TEXT_MAGIC)
+    if data[:head] != _TEXT_MAGIC or len(data) < head + 32:
+        return None
+    digest, payload = data[head:head + 32], data[head + 32:]
+    return payload if hashlib.sha256(payload).digest() == digest else None
+
+
 def _read_text_cache(path):
     """The entries of the disk copy at `path` ({kind: {key: value}}, glyph bitmaps as
-    (bytes, rows, columns, left, top)), or None when it is missing, unreadable, of another
-    matplotlib, FreeType or text setting, or names a font file that changed since."""
+    (bytes, rows, columns, left, top)), or None when it is missing, unreadable, damaged (its
+    sha256), of another matplotlib, FreeType or text setting, or names a font file that
+    changed since."""
     try:
         with open(path, "rb") as fh:
-            doc = pickle.load(fh)
+            payload = _unframed(fh.read())
+        if payload is None:
+            return None
+        doc = pickle.loads(payload)
         if doc.get("stamp") != _text_stamp() or _font_stats(doc["fonts"]) != doc["fonts"]:
             return None
         return {kind: dict(doc[kind]) for kind in TEXT_CACHE}
@@ -419,7 +443,7 @@ def save_text_cache():
                         value = (buffer.tobytes(), *buffer.shape, left, top)
                     disk.setdefault(key, value)
             doc = {"stamp": _text_stamp(), "fonts": _font_stats(_entry_fonts(merged)), **merged}
-            atomic_write_bytes(path, pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL))
+            atomic_write_bytes(path, _framed(pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL)))
     except Exception:         # noqa: BLE001 - a cache that cannot be written only costs speed
         return
     for kind, entries in new.items():
