@@ -125,15 +125,15 @@ def one_run_a_call(on):
     """on: the studies' native runs one C call each, as before issue 29's batches (the sweep's
     and claims' batch functions answer "nothing batched": every run takes the one-run path)."""
     from nwmr_cosim.claims import map as claims_map
-    from nwmr_cosim.montecarlo import execute
-    saved = execute._batched, claims_map._batched_records
+    from nwmr_cosim.montecarlo import tasks
+    saved = tasks._batched, claims_map._batched_records
     if on:
-        execute._batched = lambda *a: {}
+        tasks._batched = lambda *a: {}
         claims_map._batched_records = lambda jobs: {}
     try:
         yield
     finally:
-        execute._batched, claims_map._batched_records = saved
+        tasks._batched, claims_map._batched_records = saved
 
 
 def sweep_rate(samples, backend, workers=0, scheduler="sequential", unbatched=False, cpu=None, stop=None):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from nwmr_cosim.montecarlo import execute
+from nwmr_cosim.montecarlo import execute, tasks
 from nwmr_cosim.montecarlo import batches
 from nwmr_cosim.montecarlo.batches import BatchSizer
 from nwmr_cosim.montecarlo.sweep import load_config, read_results, run_sweep
@@ -76,8 +76,8 @@ def test_a_batched_sweep_equals_a_per_sample_sweep(config_path, tmp_path, monkey
     samples several to a C call (whole_run.run_native_batch, its failed runs again alone)."""
     cfg = load_config(config_path, backend="native")
     one = _sweep(cfg, tmp_path / "one", monkeypatch, 0.0, 0, scheduler="sequential")
-    batched, fn = [], execute.run_native_batch
-    monkeypatch.setattr(execute, "run_native_batch", lambda scs, *a: batched.append(len(scs)) or fn(scs, *a))
+    batched, fn = [], tasks.run_native_batch
+    monkeypatch.setattr(tasks, "run_native_batch", lambda scs, *a: batched.append(len(scs)) or fn(scs, *a))
     big = _sweep(cfg, tmp_path / "big", monkeypatch, 1e9, 0, scheduler="sequential")
     assert len(one) == 2 * cfg.samples and any(r["status"] == "failed" for r in one)
     assert batched and max(batched) > 1
@@ -177,7 +177,7 @@ def test_a_ctrl_c_while_the_workers_warm_up_leaves_nothing_behind(config_path, m
     monkeypatch.setattr(execute, "run_on_workers", interrupted)
     before = {p.pid for p in multiprocessing.active_children()}
     with pytest.raises(KeyboardInterrupt):
-        execute.DaskDriver(cfg, workers=1, warm=execute.warm_for(None, 2, None, [], execute.run_batch))
+        execute.DaskDriver(cfg, workers=1, warm=tasks.warm_for(None, 2, None, [], tasks.run_batch))
     started = set(seen["workers"]) - before
     assert started                                  # the warm-up ran with a worker up
     alive = {p.pid for p in multiprocessing.active_children()} & started

@@ -176,16 +176,16 @@ def test_an_os_error_during_a_run_is_not_a_result(config_path, tmp_path, monkeyp
                                                   reference, batch):
     """review r1: an OSError in the middle of a run (too many open files, the worker's temp
     folder full) is the machine's failure: it was recorded as the run's "failed" row, which
-    --resume never retries. Native runs go several to a C call (execute._batched) and take the
+    --resume never retries. Native runs go several to a C call (tasks._batched) and take the
     one-run path when that does not give them: the error is met on that path, whether the batch
     was not tried or failed itself."""
-    from nwmr_cosim.montecarlo import execute
+    from nwmr_cosim.montecarlo import tasks
     if batch == "one run a call":
-        monkeypatch.setattr(execute, "_batched", lambda cfg, drawn, items: {})
+        monkeypatch.setattr(tasks, "_batched", lambda cfg, drawn, items: {})
     else:
         def broken(*a, **k):
             raise OSError(24, "Too many open files")
-        monkeypatch.setattr(execute, "run_native_batch", broken)
+        monkeypatch.setattr(tasks, "run_native_batch", broken)
     real, calls = runner.run_one_row, []      # what a sweep calls for each run not batched
 
     def flaky(*a, **k):

@@ -57,6 +57,7 @@ from ..sim.whole_run import prepare_all as prepare
 from ..sim.scoring import record_metrics
 from ..montecarlo import batches
 from ..montecarlo import execute as sweep_exec
+from ..montecarlo.tasks import plant_master, warm_for
 from ..montecarlo.progress import Progress
 from ..montecarlo.cluster import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -102,7 +103,7 @@ def run_job(job):
     sc, c = job["scenario"], job["controller"]
     fmu = SimpleNamespace(fmu=job["fmu"], fmi_version=job["fmi_version"], fmu_names={})
     with runner.MASTER_LOCK:
-        master = sweep_exec.plant_master(fmu)      # a failure here is an EnvironmentFailure
+        master = plant_master(fmu)      # a failure here is an EnvironmentFailure
         cpu0 = time.process_time()
         res = runner.run_one(master, sc, c, job.get("backend", "python"))
         cpu = time.process_time() - cpu0       # CPU time: the work, whatever the machine's load
@@ -142,7 +143,7 @@ def _batched_records(jobs):
                 continue
             fmu = SimpleNamespace(fmu=None, fmi_version=version, fmu_names={})
             with runner.MASTER_LOCK:
-                if not getattr(sweep_exec.plant_master(fmu), "bundled", False):
+                if not getattr(plant_master(fmu), "bundled", False):
                     continue
                 got = run_native_batch(
                     [jobs[k]["scenario"] for k in ks], c,
@@ -324,7 +325,7 @@ def _execute(jobs, workers, scheduler, resume, outdir, stop_after=None, progress
                                           connect_timeout=connect_timeout
                                           or sweep_exec.DEFAULT_CONNECT_TIMEOUT,
                                           security=security, what="claims_map",
-                                          warm=sweep_exec.warm_for(
+                                          warm=warm_for(
                                               fmu.fmu, fmu.fmi_version, None,
                                               [(j["scenario"], j["controller"]) for j in todo
                                                if j.get("backend") == "native" and not j["fmu"]],

@@ -177,7 +177,7 @@ class NativeBuildError(UserError):
     """A traced controller's FMU cannot be built or cached on this machine (no compiler, the
     cache not writable): the machine's failure, not the scenario's. A UserError (exit 2) where
     the user runs it (`run`, `paper`, the sweep's check before any worker); on a sweep worker
-    ``montecarlo.execute.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
+    ``montecarlo.tasks.run_sample`` turns it into an EnvironmentFailure (not a sample's result)."""
 
 
 @contextlib.contextmanager

@@ -27,7 +27,7 @@ from ..core.errors import EnvironmentFailure, UserError, UserTypeError, arg
 from ..core.signals import raise_if_interrupted
 from .security import dask_greeting, probe_tls, speaks_tls
 
-__all__ = ["DEFAULT_CONNECT_TIMEOUT", "LOCAL_CLUSTER_CONFIG", "run_on_workers", "leave_quickly", "connect_scheduler", "probe_scheduler", "completed",
+__all__ = ["DEFAULT_CONNECT_TIMEOUT", "LOCAL_CLUSTER_CONFIG", "short_line", "run_on_workers", "leave_quickly", "connect_scheduler", "probe_scheduler", "completed",
            "cancel_quietly", "sigint_ignored", "close_cluster", "scheduler_loss_is_failure", "client_lost",
            "mute_dask_logs", "restore_dask_logs"]
 
@@ -50,7 +50,10 @@ LOCAL_CLUSTER_CONFIG = {
 }
 
 
-def _one_line(text, limit=2000):
+def short_line(text, limit=2000):
+    """`text` (any object, as str) on one line, its runs of white space one space, cut to
+    `limit` characters ("..." at the end when cut): a reason in a results row, a worker's
+    error in a message."""
     s = " ".join(str(text).split())
     return s if len(s) <= limit else s[:limit - 3] + "..."
 
@@ -140,7 +143,7 @@ def connect_scheduler(address, timeout=DEFAULT_CONNECT_TIMEOUT, security=None):
     try:
         client = Client(address, timeout=f"{timeout}s", security=security)
     except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, a protocol error
-        raise UserError(f"{arg('scheduler')} {address}: cannot connect ({_one_line(exc, 300)})") from None
+        raise UserError(f"{arg('scheduler')} {address}: cannot connect ({short_line(exc, 300)})") from None
     try:
         client.wait_for_workers(1, timeout=timeout)
     except Exception:  # noqa: BLE001 - dask raises TimeoutError (asyncio's or the builtin)

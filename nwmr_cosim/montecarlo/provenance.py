@@ -383,7 +383,7 @@ def check_workers(client, fmu, mine, timeout, what="sweep", answers=None):
     what : str
     answers : dict or None
         {worker: identity} the workers gave moments ago (a LocalCluster's start,
-        ``execute.warm_worker``): used instead of asking again when every answer is one;
+        ``tasks.warm_worker``): used instead of asking again when every answer is one;
         otherwise (an exception, none) the workers are asked.
 
     Raises

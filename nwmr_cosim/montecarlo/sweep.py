@@ -29,9 +29,10 @@ from .config import (
     load_config,
     sample_scenario,
 )
-from .execute import DEFAULT_CONNECT_TIMEOUT, SweepOutcome, run_sample, run_sweep
+from .execute import DEFAULT_CONNECT_TIMEOUT, SweepOutcome, run_sweep
 from .result_store import read_results, results_header
 from .summary import summarize, write_summary
+from .tasks import run_sample
 
 __all__ = ["SweepConfig", "load_config", "config_from_dict", "draw_sample", "sample_scenario",
            "run_metrics", "run_sample", "run_sweep", "SweepOutcome", "read_results", "summarize",
