@@ -16,7 +16,6 @@ repeats of N calls over a set of closed-loop-like states (errors of a few cm / 0
 """
 
 import argparse
-import math
 import random
 import sys
 import timeit

@@ -15,7 +15,6 @@ and the ratios b/a and c/a (target b/a <= 1.3), then the wall time of the twelve
 
 import argparse
 import ctypes
-import os
 import subprocess
 import sys
 import tempfile

@@ -70,7 +70,7 @@ import bench_closed_loop as bcl  # noqa: E402
 import nwmr_cosim as nc  # noqa: E402
 from nwmr_cosim.fmi.plant import bundled_fmu  # noqa: E402
 from nwmr_cosim.scenario.scenario import builtin  # noqa: E402
-from nwmr_cosim.sim import runner, whole_run  # noqa: E402
+from nwmr_cosim.sim import whole_run  # noqa: E402
 
 CTRL = "AFNTSMDC"
 # the claims grids of the 1 against 2 workers comparison (see the docstring)

@@ -18,8 +18,6 @@ from dataclasses import dataclass
 
 import math
 
-import numpy as np
-
 from .core import args
 from .core.errors import UserError, UserTypeError
 from .core.frames import control_plot, require_pandas

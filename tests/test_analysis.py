@@ -4,7 +4,6 @@ nonlinear FMU co-simulation."""
 
 import json
 import math
-import types
 
 import control as ct
 import numpy as np

@@ -16,7 +16,7 @@ from nwmr_cosim.laws import tracking as tk
 from nwmr_cosim.controllers import (AFNTSMDC, CKC, CONTROLLERS, CSMDC, RSMKC, PIVelocityLoop,
                                     make_controller)
 from nwmr_cosim.core.errors import UserError, UserTypeError
-from nwmr_cosim.laws.trajectories import Circle, FigureEight, RefSample
+from nwmr_cosim.laws.trajectories import Circle, FigureEight
 
 M0, I0, R, B = 4.5, 0.56, 0.042, 0.186
 M0_MAT = np.diag([M0, I0])

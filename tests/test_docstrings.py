@@ -10,7 +10,6 @@ A planted docstring with each fault is seen (the checker can fail)."""
 import dataclasses
 import doctest
 import inspect
-import re
 import warnings
 
 import numpydoc.docscrape as npd

@@ -20,7 +20,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from nwmr_cosim.fmi import instance as fmu_instance

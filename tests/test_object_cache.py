@@ -4,7 +4,6 @@ decides an object's bytes is in its key (source, included header, flags, compile
 
 import os
 import stat
-from pathlib import Path
 
 import pytest
 

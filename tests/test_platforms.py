@@ -7,12 +7,9 @@ builder's own tables; the FMI functions expected come from the FMI headers fmpy 
 """
 
 import dataclasses
-import random
 import re
 import shutil
-import struct
 import subprocess
-import sys
 import zipfile
 
 import numpy as np

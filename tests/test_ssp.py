@@ -19,7 +19,7 @@ from nwmr_cosim.controllers import make_controller
 from nwmr_cosim.sim.master import Master
 from nwmr_cosim.laws.metrics import tracking_errors
 from nwmr_cosim.scenario.scenario import builtin
-from nwmr_cosim.export.ssp import (CONNECTIONS, NS, _q, export_ssp, run_ssp_fmpy,
+from nwmr_cosim.export.ssp import (CONNECTIONS, _q, export_ssp, run_ssp_fmpy,
                             run_ssp_libcosim)
 from nwmr_cosim.sim.delayed import delayed_loop
 from nwmr_cosim.laws.trajectories import make_trajectory

@@ -168,7 +168,7 @@ def write_summary(out, cfg, summ, rows, figures=True):
         print(f"sweep: figures not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     summ["figures"] = [p.name for p in figs]
     files.append(atomic_write_json(out / "summary.json", json_safe(summ)))
-    lines = [f"# Sweep summary", "",
+    lines = ["# Sweep summary", "",
              f"Config `{cfg.source}`, {cfg.samples} samples, master seed {cfg.seed}, "
              f"controllers {', '.join(cfg.controllers)}; {summ['rows']} runs recorded in `results.csv`.", ""]
     if cfg.distributions:
