@@ -337,15 +337,13 @@ def _csv_rows(block):
     # only the rows holding such a value are split into values (a few of a run's 2,000: the
     # split and join of every value cost three times orjson's writing)
     lines = body.split(b"],[")
-    ncol = block.shape[1]
-    at = np.flatnonzero(other).tolist()
-    k = 0
-    while k < len(at):
-        row = at[k] // ncol
-        values = lines[row].split(b",")
-        while k < len(at) and at[k] // ncol == row:
-            values[at[k] - row * ncol] = repr(float(flat[at[k]])).encode("ascii")
-            k += 1
+    split = {}                       # row -> its values, for the rows holding such a value
+    for i in np.flatnonzero(other).tolist():
+        row, col = divmod(i, block.shape[1])
+        if row not in split:
+            split[row] = lines[row].split(b",")
+        split[row][col] = repr(float(flat[i])).encode("ascii")
+    for row, values in split.items():
         lines[row] = b",".join(values)
     return b"\n".join(lines) + b"\n"
 
