@@ -300,6 +300,44 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
     assert all("_T0.002" in ln for ln in lines if ln.startswith("[+"))
 
 
+
+def test_the_run_worker_needs_nothing_from_this_process_while_the_meanwhile_work_goes_on(tmp_path):
+    """run_scenarios(meanwhile=...): the forked worker takes its runs from a shared counter and
+    passes each result through a file, so it makes every run and CSV while this process's
+    main thread holds the GIL throughout (as the matplotlib import does, in long stretches):
+    a pool fed by this process's thread, or results sent through a pipe (a 20 s run's is
+    0.7 MB), would stall it at its first run. The results are the same as made here."""
+    import ctypes
+    import sys
+    import numpy as np
+    from nwmr_cosim.paper import study as paper
+    scs = paper.paper_scenarios(1.0)                       # 12 runs, ~40 kB each pickled
+    here = paper.run_scenarios(scs)
+    libc = ctypes.PyDLL(None)           # PyDLL: its calls keep the GIL, no thread can run
+    last = os.fsencode(paper.run_csv_path(tmp_path, scs[-1].name, scs[-1].controllers[-1]))
+    seen, lines = {}, []
+
+    def meanwhile(running):
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(1000.0)   # no other thread of this process asks for the GIL
+        try:
+            for k in range(4000):       # at most 20 s (5 ms a step), never releasing the GIL
+                if libc.access(last, 0) == 0:
+                    break
+                libc.usleep(5000)
+            seen["steps"], seen["lines"] = k, len(lines)
+        finally:
+            sys.setswitchinterval(interval)
+    got = paper.run_scenarios(scs, meanwhile=meanwhile, progress=lines.append,
+                              csv_dir=str(tmp_path))
+    assert seen["steps"] < 3999, "the worker did not make its runs while the GIL was held"
+    assert seen["lines"] == 0 and len(lines) == 12        # reported once this process let go
+    assert len(list(tmp_path.glob("*.csv"))) == 12
+    for name, runs in here.items():
+        for c, r in runs.items():
+            (h1, c1), (h2, c2) = r.columns(), got[name][c].columns()
+            assert h1 == h2 and all(np.array_equal(a, b) for a, b in zip(c1, c2)), (name, c)
+
 @pytest.mark.slow
 def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
     """paper._parallel: this process and a forked one each take their kind first; results come

@@ -12,8 +12,10 @@ from __future__ import annotations
 import gc
 import multiprocessing as mp
 import os
+import pickle
 import signal
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -62,7 +64,7 @@ def _worker_init(fmu, fmi_version, names, parent=None):
         # a kill -9 of the command must not leave this worker blocked on its result pipe (the
         # other workers hold its read end: no EPIPE), holding the output lock (issue 28 item 1)
         die_with_parent(parent)
-    _WORKER_KEY = (fmu, fmi_version, names)      # read by _worker_run (fork or spawn)
+    _WORKER_KEY = (fmu, fmi_version, names)      # read by _worker_run (spawn)
     runner.master_for(fmu, fmi_version, names)
 
 
@@ -105,7 +107,9 @@ _WORKER_KEY = (None, 2, None)
 def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
                   backend="python", meanwhile=None, extra=(), extra_backend=None, csv_dir=None):
     """Run every (scenario, controller) on this process's Master (runner.master_for) or on
-    `workers` forked processes, each with its own.
+    `workers` forked processes, each with its own (``_forked_runs``: they take the runs from a
+    shared counter, not from this process, and pass each result through a temporary file;
+    where fork is missing, a spawn ProcessPoolExecutor).
 
     Parameters
     ----------
@@ -190,9 +194,12 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         if meanwhile is not None:
             meanwhile(lambda: False)       # the runs are over
         return results
-    path = master.path
+    if forked:
+        _forked_runs(jobs, workers, (fmu, fmi_version, names), meanwhile, report, results)
+        return results
+    path = master.path                # no fork here (spawn): a ProcessPoolExecutor
     runner.release_master()          # the workers load their own (in _worker_init)
-    ctx = mp.get_context("fork") if forked else mp.get_context("spawn")
+    ctx = mp.get_context("spawn")
 
     def done(fut):                   # in the executor's thread: progress as each run ends
         if not fut.cancelled() and fut.exception() is None:
@@ -204,32 +211,10 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         for f in futures:
             f.add_done_callback(done)
         try:
-            here = {}
             if meanwhile is not None:
-                # the executor's thread here feeds the worker its next run and takes the result:
-                # with the default 5 ms GIL switch interval it waits that long behind this
-                # thread's work at every run (measured: a third of the runs not done when
-                # meanwhile ended)
-                interval = sys.getswitchinterval()
-                sys.setswitchinterval(min(interval, 0.0005))
-                try:
-                    meanwhile(lambda: not all(f.done() for f in futures))
-                    # then this process takes the runs not yet started, from the last one back,
-                    # while the workers go on from the front (a run is in one place: cancel()
-                    # fails once a worker holds it)
-                    for k in range(len(jobs) - 1, -1, -1):
-                        if not futures[k].cancel():
-                            break
-                        sc, c = jobs[k][:2]
-                        with runner.MASTER_LOCK:
-                            m = runner.master_for(fmu, fmi_version, names)
-                            here[k] = _run_job(m, jobs[k])
-                        report(sc.name, c, here[k])
-                finally:
-                    sys.setswitchinterval(interval)
+                meanwhile(lambda: not all(f.done() for f in futures))
             for k, f in enumerate(futures):   # in job order: the results' order is the scenarios'
-                sname, cname, res = ((jobs[k][0].name, jobs[k][1], here[k]) if k in here
-                                     else f.result())
+                sname, cname, res = f.result()
                 results[sname][cname] = res
         except BaseException:
             # a job that raised, a meanwhile that raised, ^C: the runs not started are
@@ -238,6 +223,167 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
                 f.cancel()
             raise
     return results
+
+
+class _Ends:
+    """Jobs 0..n-1 handed out once each across forked processes: the run workers take them
+    from the front, this process (after its `meanwhile` work) from the back."""
+
+    def __init__(self, ctx, n):
+        self.ends = ctx.Array("i", [0, n])       # [next from the front, one past the back]
+
+    def take(self, back=False):
+        """The next job's index, or None when none is left."""
+        with self.ends.get_lock():
+            i, j = self.ends[0], self.ends[1]
+            if i >= j:
+                return None
+            if back:
+                self.ends[1] = j - 1
+                return j - 1
+            self.ends[0] = i + 1
+            return i
+
+    def stop(self):
+        """No job is handed out any more."""
+        with self.ends.get_lock():
+            self.ends[0] = self.ends[1]
+
+
+def _write_all(fd, data):
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _run_child(jobs, ends, key, conn, out, parent):
+    """A forked run worker: its own Master, then jobs from the front of `ends` until none is
+    left. Each result is pickled into this worker's unlinked temporary file `out` (an fd) and
+    only (index, True, (offset, size)) goes down `conn`: a 20 s run's result is about 0.7 MB,
+    and sent through the pipe it stalled this worker at every 64 kB until the parent's reader
+    thread, waiting for the GIL behind the matplotlib import, took it. A job that raises
+    stops the hand-out and sends (index, False, exception); then the end mark (None)."""
+    die_with_parent(parent)           # never outlives a killed command (issue 28 item 1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    offset, i = 0, None
+    try:
+        with runner.MASTER_LOCK:
+            master = runner.master_for(*key)
+            while (i := ends.take()) is not None:
+                data = pickle.dumps(_run_job(master, jobs[i]), protocol=pickle.HIGHEST_PROTOCOL)
+                _write_all(out, data)
+                conn.send((i, True, (offset, len(data))))
+                offset += len(data)
+    except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
+        ends.stop()
+        try:
+            conn.send((i, False, exc))
+        except Exception:     # noqa: BLE001 - an exception that does not pickle
+            conn.send((i, False, RuntimeError(f"{type(exc).__name__}: {exc}")))
+    conn.send(None)
+    conn.close()
+
+
+def _collect(children, ends, got, errors, report, n):
+    """The parent's reader of the run workers (a thread): their results, unpickled from their
+    files as each one ends ({index: RunResult} into `got`, then ``report(index, result)``),
+    their exceptions into `errors` ({index: exception}); a worker gone without its end mark
+    stops the hand-out and is an EnvironmentFailure (key `n`, after every job's)."""
+    live = {conn: (proc, out) for proc, conn, out in children}
+    try:
+        while live:
+            ready = set(wait([*live, *(proc.sentinel for proc, _ in live.values())]))
+            for conn, (proc, out) in list(live.items()):
+                if conn not in ready and proc.sentinel not in ready:
+                    continue
+                try:
+                    msg = conn.recv() if conn.poll() else EOFError
+                except EOFError:
+                    msg = EOFError
+                if msg is EOFError:       # gone without its end mark: killed, or crashed
+                    del live[conn]
+                    ends.stop()
+                    proc.join(5)
+                    errors.setdefault(n, EnvironmentFailure(
+                        f"a run worker (pid {proc.pid}) ended with exit code {proc.exitcode} "
+                        "before its runs were done; run again"))
+                elif msg is None:
+                    del live[conn]
+                else:
+                    i, ok, value = msg
+                    if not ok:
+                        errors[-1 if i is None else i] = value     # None: before any job
+                        continue
+                    off, size = value
+                    got[i] = res = pickle.loads(os.pread(out, size, off))
+                    report(i, res)
+    except BaseException as exc:  # noqa: BLE001 - raised by the main thread
+        ends.stop()
+        errors.setdefault(-2, exc)
+
+
+def _forked_runs(jobs, workers, key, meanwhile, report, results):
+    """run_scenarios on `workers` forked run workers (``_run_child``), which take the jobs from
+    the front while this process does `meanwhile` (if any) and then takes the jobs not yet
+    started from the back, on its own Master. Fills `results` in job order; the first
+    exception (in job order) is raised once every worker has stopped; a worker that dies is
+    an EnvironmentFailure, never a wait; on any exception (^C included) the workers are
+    ended. Workers that sent their end mark are not waited for (they only free their FMU)."""
+    ctx = mp.get_context("fork")
+    ends = _Ends(ctx, len(jobs))
+    got, errors, here, children = {}, {}, {}, []
+
+    def done(k, res):
+        report(jobs[k][0].name, jobs[k][1], res)
+    reader = None
+    try:
+        for _ in range(workers):
+            out = tempfile.TemporaryFile()        # unlinked: nothing is left behind
+            children.append([None, None, out])
+            r, w = ctx.Pipe(duplex=False)
+            children[-1][1] = r
+            proc = ctx.Process(target=_run_child, args=(jobs, ends, key, w, out.fileno(),
+                                                        os.getpid()), daemon=True)
+            proc.start()
+            children[-1][0] = proc
+            w.close()
+        reader = threading.Thread(target=_collect, name="nwmr-run-results",
+                                  args=([(p, r, o.fileno()) for p, r, o in children], ends,
+                                        got, errors, done, len(jobs)), daemon=True)
+        reader.start()
+        if meanwhile is not None:
+            meanwhile(reader.is_alive)             # the runs go on while a worker does
+            with runner.MASTER_LOCK:
+                master = runner.master_for(*key)
+                while not errors and (k := ends.take(back=True)) is not None:
+                    try:
+                        here[k] = _run_job(master, jobs[k])
+                    except Exception as exc:  # noqa: BLE001 - raised below, in job order
+                        ends.stop()
+                        errors[k] = exc
+                        break
+                    done(k, here[k])
+        reader.join()
+    except BaseException:
+        errors.setdefault(-3, None)               # the workers are ended below
+        raise
+    finally:
+        ends.stop()
+        for proc, r, out in children:
+            if errors and proc is not None and proc.is_alive():
+                proc.terminate()
+                proc.join()
+        if reader is not None:
+            reader.join()
+        for proc, r, out in children:
+            if r is not None:
+                r.close()
+            out.close()
+    if errors:
+        raise errors[min(errors)]
+    for k, job in enumerate(jobs):     # in job order: the results' order is the scenarios'
+        results[job[0].name][job[1]] = here[k] if k in here else got[k]
 
 
 def prepare(scenarios, fmi_version):
