@@ -8,8 +8,18 @@ never a traceback.
 
 import gc
 import os
-import signal
 import sys
+
+# The command (`nwmr-cosim ...`, `python -m nwmr_cosim.cli`), not a library import.
+_EARLY = __name__ == "__main__" or os.path.basename(sys.argv[0] or "") == "nwmr-cosim"
+if _EARLY:
+    # the modules the command loads (numpy, fmpy, the project's) live as long as the process:
+    # the cyclic collector's 60-odd passes over them while they load were about 13 ms of every
+    # command's serial start (gc.callbacks, 2026-12-22); _lib resumes it once the command's
+    # module is loaded, with what exists then frozen (kept out of later passes)
+    gc.disable()
+
+import signal  # noqa: E402
 
 
 def _interrupted_early(signum, frame):
@@ -28,9 +38,8 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-# The command (`nwmr-cosim ...`, `python -m nwmr_cosim.cli`), not a library import: a Ctrl-C
-# while the modules below load ends it with main's one line, not an import's traceback.
-_EARLY = __name__ == "__main__" or os.path.basename(sys.argv[0] or "") == "nwmr-cosim"
+# The command: a Ctrl-C while the modules below load ends it with main's one line, not an
+# import's traceback.
 if _EARLY:
     signal.signal(signal.SIGINT, _interrupted_early)
 
@@ -51,8 +60,15 @@ def _lib(name):
     been: one raised inside an import has crashed the process (numpy's C import, SIGSEGV) or
     printed a traceback from importlib's lock callback ("Exception ignored in ...")."""
     module = sys.modules.get(name)
-    if module is not None:
-        return module
+    if module is None:
+        module = _import(name)
+    if _EARLY and not gc.isenabled():    # the command's modules are loaded (see gc.disable above)
+        gc.freeze()
+        gc.enable()
+    return module
+
+
+def _import(name):
     if not (_EARLY and signal.getsignal(signal.SIGINT) is _interrupt):
         return importlib.import_module(name)
     seen = []

@@ -1,9 +1,11 @@
 """Bad command-line and scenario-file input through `nwmr-cosim` (issue 12): one line,
 exit 2, never a hang."""
 
+import json
 import os
 import subprocess
 import sys
+import textwrap
 
 import pytest
 
@@ -88,3 +90,22 @@ def test_the_command_ends_with_its_code_its_output_and_its_exit_handlers(case):
     assert p.stdout.rstrip().endswith("exit handler ran")
     assert ("back from main" in p.stdout) == (case == "thread")
     assert "--duration" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_the_command_loads_its_modules_without_the_cyclic_collector_then_runs_with_it(tmp_path):
+    """`nwmr-cosim CMD`: no collector pass while the command's modules load (numpy, fmpy, the
+    project's: ~13 ms of passes at every start), the collector on again once they are in."""
+    code = textwrap.dedent("""
+        import atexit, gc, json, runpy, sys
+        passes = []
+        gc.callbacks.append(lambda phase, info: phase == "start" and passes.append(
+            "numpy" in sys.modules and "nwmr_cosim.paper.study" not in sys.modules))
+        atexit.register(lambda: print(json.dumps([passes.count(True), gc.isenabled()])))
+        sys.argv = ["nwmr-cosim", "paper", "--fmu", sys.argv[1], "-o", sys.argv[2]]
+        runpy.run_module("nwmr_cosim.cli", run_name="__main__")
+    """)
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "none.fmu"),
+                        str(tmp_path / "out")], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 2 and "none.fmu" in p.stderr, p.stderr       # refused after the load
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == [0, True]

@@ -311,6 +311,46 @@ def test_stale_extraction_of_a_killed_process_is_removed(tmp_path):
     assert alive.exists()
 
 
+def test_the_stale_sweep_goes_on_in_a_forked_child_and_is_over_when_the_process_ends(tmp_path):
+    """A one-thread process's first extraction lists the temp dir (20-30 ms when crowded) in a
+    forked child, not on its way to its first run (core.signals.remove_stale_tempdirs_aside),
+    and waits for that child at its exit: the stale folder is gone once the process ended."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f"nwmr-fmu-{dead.pid}-abc"
+    (stale / "binaries").mkdir(parents=True)
+    out = _run("""
+        import json, os
+        from nwmr_cosim.core import signals
+        from nwmr_cosim.sim.master import Master
+        Master().close()
+        kids = [pid for owner, pid in signals._SWEEPERS if owner == os.getpid()]
+        print(json.dumps([len(kids), os.getpid() not in kids]))
+    """, env={"TMPDIR": str(tmp_path)})
+    assert json.loads(out.strip().splitlines()[-1]) == [1, True]
+    assert not stale.exists()
+
+
+def test_with_another_thread_alive_the_stale_sweep_is_done_in_place(tmp_path):
+    """A fork copies the locks other threads hold: with a second thread, the sweep is done
+    by the calling process itself, before the call returns."""
+    import threading
+    from nwmr_cosim.core import signals
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f"nwmr-fmu-{dead.pid}-abc"
+    stale.mkdir()
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait, args=(30,))
+    t.start()
+    try:
+        assert signals.remove_stale_tempdirs_aside("nwmr-fmu-", tmp_path) is None
+        assert not stale.exists()
+    finally:
+        stop.set()
+        t.join()
+
+
 # --------------------------------------------------------------------------------------------
 # the instance API itself
 # --------------------------------------------------------------------------------------------

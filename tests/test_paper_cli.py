@@ -338,6 +338,23 @@ def test_the_run_worker_needs_nothing_from_this_process_while_the_meanwhile_work
             (h1, c1), (h2, c2) = r.columns(), got[name][c].columns()
             assert h1 == h2 and all(np.array_equal(a, b) for a, b in zip(c1, c2)), (name, c)
 
+
+def test_the_figure_preparation_beside_the_runs_goes_without_the_cyclic_collector(monkeypatch):
+    """paper._runs: the matplotlib import and the figure templates (plots.prewarm) are made
+    with the collector paused (its passes over their objects were ~70 ms); once the runs are
+    in, the collector is on again and nothing stays frozen."""
+    import gc
+    from nwmr_cosim.paper import figures, study
+    seen = []
+    monkeypatch.setattr(figures, "prewarm",
+                        lambda *a: seen.append((gc.isenabled(), gc.get_freeze_count())))
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    main_runs, faster, _ = study._runs(study.paper_scenarios(1.0)[:1], True, True, 2, None, None,
+                                       1, "python")
+    assert seen and seen[0][0] is False
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    assert list(main_runs) == ["offset"] and len(main_runs["offset"]) == 4 and faster
+
 @pytest.mark.slow
 def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
     """paper._parallel: this process and a forked one each take their kind first; results come

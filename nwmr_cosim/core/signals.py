@@ -26,11 +26,13 @@ export's). ``die_with_parent`` asks the kernel for a signal when the parent dies
 if the parent is already gone. SIGHUP (a closed terminal) is handled like SIGTERM.
 
 Temporary folders carry their owner's pid (``pid_tempdir``): a process killed with kill -9
-cannot remove its own, so the next one removes those of dead pids (``remove_stale_tempdirs``).
+cannot remove its own, so the next one removes those of dead pids (``remove_stale_tempdirs``;
+``remove_stale_tempdirs_aside`` does it in a forked child, beside this process's own work).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import os
@@ -45,9 +47,11 @@ import time
 from .errors import EnvironmentFailure, UserError
 
 __all__ = ["STOP_GRACE", "run_stoppable", "sigterm_as_interrupt", "raise_if_interrupted",
-           "die_with_parent", "pid_alive", "pid_tempdir", "remove_stale_tempdirs", "JOB_PREFIX"]
+           "die_with_parent", "pid_alive", "pid_tempdir", "remove_stale_tempdirs",
+           "remove_stale_tempdirs_aside", "SWEEP_WAIT", "JOB_PREFIX"]
 
 STOP_GRACE = 1.0        # s a child has to stop on its own before its process group is killed
+SWEEP_WAIT = 5.0        # s this process waits at its exit for its remove_stale_tempdirs_aside
 JOB_PREFIX = "nwmr_job_"   # run_stoppable's private TMPDIR: nwmr_job_<pid>-<random>
 _PR_SET_PDEATHSIG = 1
 _IN_CHILD = False
@@ -246,6 +250,71 @@ def remove_stale_tempdirs(prefix, dir=None):
             shutil.rmtree(os.path.join(tmp, name), ignore_errors=True)
             removed.append(name)
     return removed
+
+
+_SWEEPERS = []          # (owner pid, sweeper pid) of remove_stale_tempdirs_aside
+
+
+def remove_stale_tempdirs_aside(prefix, dir=None):
+    """`remove_stale_tempdirs` in a forked child, while this process goes on; here instead when
+    this process has more than one thread (a fork then copies locks other threads may hold)
+    or cannot fork.
+
+    Listing the temp dir is the cost: with some 40,000 entries in /tmp (other programs'
+    leftovers) it took 20-30 ms of CPU, which the first FMU extraction of every command paid
+    before its own work (bench/bench_figures.py --command). The child closes the descriptors
+    it inherited (no lock of this process outlives it), and this process waits for it at its
+    exit, at most SWEEP_WAIT s, so the folders are gone once the command has ended.
+
+    Parameters
+    ----------
+    prefix : str
+    dir : path or None
+        The parent folder (None: tempfile.gettempdir(), read here, before the fork).
+
+    Returns
+    -------
+    int or None
+        The child's pid, or None when the folders were removed here.
+    """
+    tmp = dir or tempfile.gettempdir()
+    if threading.active_count() != 1 or not hasattr(os, "fork"):
+        remove_stale_tempdirs(prefix, tmp)
+        return None
+    try:
+        pid = os.fork()
+    except OSError:
+        remove_stale_tempdirs(prefix, tmp)
+        return None
+    if pid == 0:                     # the child: the sweep, then out without any clean-up
+        code = 1
+        try:
+            os.closerange(3, os.sysconf("SC_OPEN_MAX"))
+            remove_stale_tempdirs(prefix, tmp)
+            code = 0
+        finally:
+            os._exit(code)
+    if not _SWEEPERS:
+        atexit.register(_reap_sweepers)
+    _SWEEPERS.append((os.getpid(), pid))
+    return pid
+
+
+def _reap_sweepers(wait=None):
+    """Wait (at most `wait` s, default SWEEP_WAIT) for this process's sweepers to end."""
+    end = time.monotonic() + (SWEEP_WAIT if wait is None else wait)
+    for owner, pid in list(_SWEEPERS):
+        if owner != os.getpid():     # inherited over fork: not our child
+            continue
+        while True:
+            try:
+                done, _ = os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                break
+            if done or time.monotonic() > end:
+                break
+            time.sleep(0.002)
+        _SWEEPERS.remove((owner, pid))
 
 
 def _child(r, w, parent, tmp, fn, args, kwargs):

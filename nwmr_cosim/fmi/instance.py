@@ -15,7 +15,8 @@ fmpy's ``FMU2Slave`` / ``FMU2Model`` / ``FMU3Slave`` / ``FMU3Model`` and their `
   closes, at interpreter exit (``atexit``) and at the exit of a multiprocessing child (dask
   and ``concurrent.futures`` workers leave through ``multiprocessing.util``'s finalizers, not
   ``atexit``). Directories are named ``nwmr-fmu-<pid>-*``; one whose process is gone (a worker
-  killed with SIGKILL) is removed by the next process that extracts. An FMU whose
+  killed with SIGKILL) is removed by the next process that extracts (by a forked child of it,
+  ``core.signals.remove_stale_tempdirs_aside``, which it waits for at its exit). An FMU whose
   modelDescription says ``canBeInstantiatedOnlyOncePerProcess`` gets a private copy per
   instance (a second load of the same file would share its globals).
 - **Logging**: FMI 2 instances take their callbacks from ``fmi.log`` (the one process-wide
@@ -55,7 +56,7 @@ from fmpy.fmi1 import FMICallException
 
 from ..core.errors import FMUError, UserError
 from ..core.io import check_regular_file
-from ..core.signals import pid_tempdir, remove_stale_tempdirs
+from ..core.signals import pid_tempdir, remove_stale_tempdirs_aside
 from . import log as fmi2_log
 
 __all__ = ["FMUInstance", "FMI2Instance", "FMI3Instance", "open_fmu", "read_description",
@@ -81,11 +82,13 @@ def _key(path):
 
 
 def _sweep_stale():
-    """Remove extraction directories of processes that no longer exist (killed workers)."""
+    """Remove extraction directories of processes that no longer exist (killed workers), in a
+    forked child when this process has one thread (listing the temp dir is 20-30 ms of
+    CPU when it is crowded: not on the way to this process's first run)."""
     if _SWEPT:
         return
     _SWEPT.append(True)
-    remove_stale_tempdirs(_PREFIX)
+    remove_stale_tempdirs_aside(_PREFIX)
 
 
 def _extract(path, private=False):

@@ -634,16 +634,35 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
         last[0] = time.perf_counter()
         _progress(msg)
 
-    def warm(running):
-        from . import figures as _plots  # matplotlib is imported here, while the runs go on
-        _plots.prewarm(scenarios, paper_mode, running)
+    frozen = []
 
-    res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
-                        workers=workers, progress=progress, backend=backend,
-                        meanwhile=warm if plots else None, extra=fast,
-                        # native runs of the built-in controllers are bit-identical to the
-                        # Python ones: the faster runs take the command's (faster) backend too
-                        extra_backend=backend, csv_dir=csv_dir)
+    def warm(running):
+        # matplotlib's modules and the figure templates (some 300,000 objects) outlive the
+        # command: the cyclic collector's passes over them as they are made, two of them
+        # full ones, were about 70 ms of this process's CPU here (gc.callbacks, 2026-12-22).
+        # Paused meanwhile; what exists then is frozen (kept out of later passes) until the
+        # runs are in (write_outputs' _parallel freezes it again for its forks)
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            from . import figures as _plots  # matplotlib is imported here, while the runs go on
+            _plots.prewarm(scenarios, paper_mode, running)
+        finally:
+            gc.freeze()
+            frozen.append(True)
+            if enabled:
+                gc.enable()
+
+    try:
+        res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
+                            workers=workers, progress=progress, backend=backend,
+                            meanwhile=warm if plots else None, extra=fast,
+                            # native runs of the built-in controllers are bit-identical to the
+                            # Python ones: the faster runs take the command's (faster) backend too
+                            extra_backend=backend, csv_dir=csv_dir)
+    finally:
+        if frozen:
+            gc.unfreeze()
     main = {sc.name: res[sc.name] for sc in scenarios}
     return main, {f.name: res[f.name] for f in fast}, last[0] - t0
 
