@@ -32,7 +32,9 @@ path, L, ...), best of --repeat; `uptime` before and after.
               Below each comparison, one more run of each with the runs' CPU: this process's
               (scheduler, nannies, client, results loop), the workers' and the tasks. Before
               them, a LocalCluster's shut-down with the workers' teardown skipped
-              (montecarlo.cluster.leave_quickly) and without, alternating
+              (montecarlo.cluster.leave_quickly) and without, alternating. Last, the size
+              curve: the native sweep's ratio at 40 to 400 samples, and the model's fit to it
+              (what a call pays that does not halve, the share of the work beyond half)
   scheduler   (--workers) the per-task cost of dask here: a LocalCluster of one worker runs
               --tasks empty tasks one after another (submit, run, result): s per task; the
               efficiency model of docs/sweep.md from it. And an idle cluster's CPU, dask's
@@ -60,6 +62,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -365,6 +369,40 @@ def workers_rows(args, rounds, N, L):
               f"{k} worker{'s' if k > 1 else ''}: {c[0]:.3f} s wall, this process {c[1]:.3f} s CPU "
               f"({100 * c[1] / c[0]:.0f} % of a core), workers {c[2]:.3f} s CPU, {c[3]} tasks"
               for k, c in cost.items()) + f"): the workers' CPU of 2 over 1 {cost[2][2] / cost[1][2]:.3f}")
+    size_curve(rounds)
+
+
+# the native sweep's sizes of the size curve (samples of examples/sweep.toml's config)
+CURVE_SAMPLES = (40, 80, 200, 400)
+
+
+def size_curve(rounds, sizes=CURVE_SAMPLES):
+    """The 1 against 2 workers ratio of the native sweep as the study grows, and a fit of the
+    model of docs/sweep.md ("Workers on one machine") to it: with T1 and T2 the runs' times on
+    one and on two workers (best of `rounds` alternating), T2 - T1 / 2 = a + b T1, where a is
+    what a call pays that does not halve (the first task's start, the last result, half a last
+    task of imbalance: F / 2 + I) and b the share of the work two workers pay beyond half of
+    it ((eps + m / C) / 2: this process's CPU on the workers' cores, two busy cores' slowdown).
+    Then S(2) = T1 / T2 -> 1 / (1/2 + b) for a long study, and a tells how long a study must be
+    for a given ratio. Least squares over the sizes; printed, nothing fitted is used elsewhere."""
+    t1, t2 = [], []
+    for n in sizes:
+        best = {1: 0.0, 2: 0.0}
+        for _ in range(max(2, rounds)):
+            for k in (1, 2):
+                best[k] = max(best[k], sweep_rate(n, "native", workers=k)[0])
+        runs = 4 * n                    # examples/sweep.toml: four controllers a sample
+        t1.append(runs / best[1])
+        t2.append(runs / best[2])
+        print(f"size curve, native sweep of {n} samples ({runs} runs): 1 worker {t1[-1]:.3f} s, "
+              f"2 workers {t2[-1]:.3f} s: {t1[-1] / t2[-1]:.2f}x")
+    x, y = np.asarray(t1), np.asarray(t2) - np.asarray(t1) / 2
+    b, a = np.polyfit(x, y, 1)
+    long_run = 1.0 / (0.5 + b)
+    print(f"  fit T2 - T1/2 = a + b T1: a = {1e3 * a:.1f} ms a call that does not halve, b = "
+          f"{100 * b:.2f} % of the work beyond half; the ratio tends to {long_run:.2f}x for a long "
+          f"study" + (f", and reaches 1.8x from T1 = {a / (1 / 1.8 - 0.5 - b):.2f} s of one worker's "
+                      f"runs" if 1 / 1.8 - 0.5 - b > 0 else ", never 1.8x at this b"))
 
 
 def main(argv=None):
