@@ -24,12 +24,15 @@ from kill_tools import children_of, command_env, lock_is_free, start, wait_for, 
 def test_kill9_during_the_runs_leaves_no_worker_and_no_lock(tmp_path, argv):
     out = tmp_path / "D"
     p = start([*argv, "-o", out], tmp_path / "tmp")
+
+    def run_worker():
+        # a forked child that has extracted the plant into TMPDIR: a run worker, not the sweep
+        # of stale extraction folders (core.signals.remove_stale_tempdirs_aside), also a child
+        return [c for c in children_of(p.pid) if list((tmp_path / "tmp").glob(f"nwmr-fmu-{c}-*"))]
     try:
-        # the run worker is forked once the plant is loaded; kill the command while it runs
-        wait_for(lambda: children_of(p.pid) or p.poll() is not None, 60, "a forked run worker")
+        # kill the command while its run worker runs (it ends as soon as its runs are done)
+        wait_for(lambda: run_worker() or p.poll() is not None, 60, "a forked run worker")
         assert p.poll() is None, p.communicate()
-        time.sleep(0.3)
-        assert children_of(p.pid)
         os.kill(p.pid, signal.SIGKILL)
         p.communicate(timeout=10)
         left = wait_gone(p.pid, 5.0)
