@@ -259,8 +259,10 @@ def test_disk_full_in_paper_is_one_line_and_the_previous_set_stays_whole(tmp_pat
 
 def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monkeypatch):
     """run_scenarios(meanwhile=...) runs in a forked worker while this process does the
-    meanwhile work, then this process takes the runs not started yet from the end; extra
-    scenarios come after, counted apart: every run bit-for-bit as in this process alone."""
+    meanwhile work, then this process takes the runs not started yet from the end of the
+    hand-out order (runs of more steps first: this process gets the short ones); extra
+    scenarios are counted apart: every run bit-for-bit as in this process alone, the results
+    in the scenarios' order."""
     import numpy as np
     from nwmr_cosim.paper import study as paper
     from nwmr_cosim.paper.sliding_runs import faster_scenarios
@@ -285,9 +287,11 @@ def test_runs_beside_the_figure_preparation_equal_the_runs_in_this_process(monke
     got = paper.run_scenarios(scs, meanwhile=meanwhile, progress=lines.append, extra=fast)
     assert seen == [os.getpid()]
     made = [r.made_in for runs in got.values() for r in runs.values()]
-    assert made[0] != os.getpid() and os.getpid() in made and len(set(made)) == 2
-    k = made.index(os.getpid()) if os.getpid() in made else len(made)
-    assert set(made[k:]) <= {os.getpid()}                       # this process: the last runs
+    assert os.getpid() in made and len(set(made)) == 2
+    steps = {pid: [round(sc.duration / sc.step) for sc in scs + fast for c in sc.controllers
+                   if got[sc.name][c].made_in == pid] for pid in set(made)}
+    worker = (set(made) - {os.getpid()}).pop()
+    assert max(steps[os.getpid()]) <= min(steps[worker])       # this process: the short runs
     assert list(got) == [sc.name for sc in scs + fast]
     for name, runs in here.items():
         assert list(got[name]) == list(runs)
@@ -354,6 +358,31 @@ def test_the_figure_preparation_beside_the_runs_goes_without_the_cyclic_collecto
     assert seen and seen[0][0] is False
     assert gc.isenabled() and gc.get_freeze_count() == 0
     assert list(main_runs) == ["offset"] and len(main_runs["offset"]) == 4 and faster
+
+
+def test_write_outputs_computes_the_metrics_once_and_returns_the_values_it_wrote(tmp_path,
+                                                                                 monkeypatch):
+    """write_outputs: metrics.json's values are computed once, by the output process that
+    writes them, and come back from it (no second build_metrics after the figures); they are
+    the values build_metrics gives and metrics.json holds."""
+    from nwmr_cosim.paper import study as paper
+    scs = paper.paper_scenarios(0.5)
+    res = paper.run_scenarios(scs)
+    log, real = tmp_path / "calls", paper.build_metrics
+
+    def counted(*a, **k):                  # in whichever process runs it
+        with open(log, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+        return real(*a, **k)
+    monkeypatch.setattr(paper, "build_metrics", counted)
+    out = tmp_path / "out"
+    out.mkdir()
+    files, metrics, extra = paper.write_outputs(str(out), scs, res, paper_mode=True,
+                                                plots=False, workers=2)
+    assert len(log.read_text().split()) == 1
+    assert (metrics, extra) == real(scs, res)
+    assert json.loads((out / "metrics.json").read_text()) == metrics
+    assert str(out / "metrics.json") in files and str(out / "report.md") == files[-1]
 
 @pytest.mark.slow
 def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):

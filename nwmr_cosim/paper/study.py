@@ -195,7 +195,12 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
             meanwhile(lambda: False)       # the runs are over
         return results
     if forked:
-        _forked_runs(jobs, workers, (fmu, fmi_version, names), meanwhile, report, results)
+        order = _handout_order(jobs)
+        made = _forked_runs([jobs[k] for k in order], workers, (fmu, fmi_version, names),
+                            meanwhile, report)
+        by_job = dict(zip(order, made))
+        for k, (sc, c, *_) in enumerate(jobs):   # in job order: the results' order is the scenarios'
+            results[sc.name][c] = by_job[k]
         return results
     path = master.path                # no fork here (spawn): a ProcessPoolExecutor
     runner.release_master()          # the workers load their own (in _worker_init)
@@ -323,11 +328,21 @@ def _collect(children, ends, got, errors, report, n):
         errors.setdefault(-2, exc)
 
 
-def _forked_runs(jobs, workers, key, meanwhile, report, results):
+def _handout_order(jobs):
+    """The jobs' indices, those of more steps (duration / period) first, ties in job order:
+    the run workers take from the front and this process, once its `meanwhile` work is over,
+    from the back, so the runs left at the end are the short ones and the two sides end
+    within a short run of each other (in job order, `paper`'s last two runs were its longest,
+    the disturbance's faster-period ones, and this process ended one of them after the
+    worker)."""
+    return sorted(range(len(jobs)), key=lambda k: -round(jobs[k][0].duration / jobs[k][0].step))
+
+
+def _forked_runs(jobs, workers, key, meanwhile, report):
     """run_scenarios on `workers` forked run workers (``_run_child``), which take the jobs from
     the front while this process does `meanwhile` (if any) and then takes the jobs not yet
-    started from the back, on its own Master. Fills `results` in job order; the first
-    exception (in job order) is raised once every worker has stopped; a worker that dies is
+    started from the back, on its own Master. Returns the results in job order; the first
+    exception (in the hand-out order, `jobs`') is raised once every worker has stopped; a worker that dies is
     an EnvironmentFailure, never a wait; on any exception (^C included) the workers are
     ended. Workers that sent their end mark are not waited for (they only free their FMU)."""
     ctx = mp.get_context("fork")
@@ -382,8 +397,7 @@ def _forked_runs(jobs, workers, key, meanwhile, report, results):
             out.close()
     if errors:
         raise errors[min(errors)]
-    for k, job in enumerate(jobs):     # in job order: the results' order is the scenarios'
-        results[job[0].name][job[1]] = here[k] if k in here else got[k]
+    return [here[k] if k in here else got[k] for k in range(len(jobs))]
 
 
 def prepare(scenarios, fmi_version):
@@ -457,7 +471,7 @@ def _job_child(jobs, dispenser, p, conn, parent, finish=None):
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     while (i := dispenser.take(p)) is not None:
         try:
-            conn.send((i, True, str(jobs[i]())))
+            conn.send((i, True, _shown(jobs[i]())))
         except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
             dispenser.stop()
             try:
@@ -470,6 +484,10 @@ def _job_child(jobs, dispenser, p, conn, parent, finish=None):
     conn.close()
 
 
+def _shown(value):
+    return value if isinstance(value, bytes) else str(value)
+
+
 def _parallel(jobs, workers, kinds=None, finish=None):
     """Run zero-argument callables on `workers` processes: this one and `workers - 1` forked
     ones. Jobs of one kind (`kinds[i]`, e.g. the figure kind; None: any process) go to one
@@ -477,11 +495,11 @@ def _parallel(jobs, workers, kinds=None, finish=None):
     are taken in turn from shared counters; a process out of work takes another's. This
     process, where matplotlib is imported and the figures are built, draws as well instead of
     waiting. Each process calls `finish` (zero arguments, e.g. saving what its jobs cached)
-    once its jobs are done. Returns str(result) in job order; the first exception (in job
-    order) is raised once every process has stopped, and a forked process that dies is an
+    once its jobs are done. Returns str(result) in job order (bytes stay bytes: a job's
+    pickled values); the first exception (in job order) is raised once every process has stopped, and a forked process that dies is an
     error, never a wait."""
     if workers <= 1 or len(jobs) < 2 or "fork" not in mp.get_all_start_methods():
-        done = [str(j()) for j in jobs]
+        done = [_shown(j()) for j in jobs]
         if finish is not None:
             finish()
         return done
@@ -504,7 +522,7 @@ def _parallel(jobs, workers, kinds=None, finish=None):
             children.append((proc, r))
         while (i := dispenser.take(0)) is not None:
             try:
-                done[i] = str(jobs[i]())
+                done[i] = _shown(jobs[i]())
             except Exception as exc:  # noqa: BLE001 - raised below, in job order
                 dispenser.stop()
                 errors[i] = exc
@@ -573,24 +591,24 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
 
     def write_tables():
         # metrics.json, metrics_extra.json, report.md: a short job for the process that runs
-        # out of figures first, instead of one more step after the figures
+        # out of figures first, instead of one more step after the figures; the values come
+        # back with the paths, so this process does not compute them again after its figures
         metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
         written = tables.write_metrics(outdir, metrics, extra)
         written.append(tables.write_report(outdir, scenarios, metrics, extra,
                                            paper_mode=paper_mode, figures=fig_names))
-        return "\0".join(map(str, written))          # no path holds a NUL
+        return pickle.dumps(([str(p) for p in written], metrics, extra),
+                            protocol=pickle.HIGHEST_PROTOCOL)
     jobs.append(write_tables)
     done = _parallel(jobs, workers, kinds=[getattr(j, "kind", None) for j in jobs],
                      # each figure process adds its new text to the disk copy the next
                      # command's figures start from (canvas.load_text_cache)
                      finish=_plots.save_text_cache if plots else None)
     figs = done[:n_fig]
-    *metric_files, report = done[-1].split("\0")
+    (*metric_files, report), metrics, extra = pickle.loads(done[-1])   # from write_tables
     files = done[n_fig:n_fig + len(csvs)] if not csvs_written else [str(p) for p, _ in csvs]
     files += [p for d in done[n_fig + (0 if csvs_written else len(csvs)):n_data]
               for p in d.split("\0") if p]      # the faster runs' data
-    # the values of the files just written (the same function of the same runs), for the caller
-    metrics, extra = build_metrics(scenarios, results, fmu_info=fmu_info)
     files += metric_files
     files += figs
     files.append(report)
