@@ -384,6 +384,24 @@ def test_write_outputs_computes_the_metrics_once_and_returns_the_values_it_wrote
     assert json.loads((out / "metrics.json").read_text()) == metrics
     assert str(out / "metrics.json") in files and str(out / "report.md") == files[-1]
 
+
+def test_a_full_temp_dir_under_the_run_workers_is_a_machine_failure_naming_it(monkeypatch):
+    """A run worker passes its results through a temporary file: when it cannot be written
+    (a full temp dir), the command's error names the temp dir, not the output folder."""
+    from nwmr_cosim.core.errors import EnvironmentFailure
+    from nwmr_cosim.paper import study as paper
+
+    def full(fd, data):                    # in the forked worker
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(paper, "_write_all", full)
+
+    def meanwhile(running):                # until the worker has stopped
+        t_end = time.monotonic() + 60
+        while running() and time.monotonic() < t_end:
+            time.sleep(0.005)
+    with pytest.raises(EnvironmentFailure, match="temporary directory .*No space left"):
+        paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=meanwhile)
+
 @pytest.mark.slow
 def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
     """paper._parallel: this process and a forked one each take their kind first; results come

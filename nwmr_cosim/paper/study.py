@@ -277,7 +277,13 @@ def _run_child(jobs, ends, key, conn, out, parent):
             master = runner.master_for(*key)
             while (i := ends.take()) is not None:
                 data = pickle.dumps(_run_job(master, jobs[i]), protocol=pickle.HIGHEST_PROTOCOL)
-                _write_all(out, data)
+                try:
+                    _write_all(out, data)
+                except OSError as exc:     # not the output folder's: the temp dir's
+                    raise EnvironmentFailure(
+                        f"a run's result cannot be passed on through the temporary directory "
+                        f"'{tempfile.gettempdir()}' ({exc.strerror or exc}); nothing was "
+                        "written; free space there and run again") from None
                 conn.send((i, True, (offset, len(data))))
                 offset += len(data)
     except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
