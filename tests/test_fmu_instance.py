@@ -524,3 +524,66 @@ def test_instances_alive_at_exit_are_freed_before_the_interpreter_finalizes(monk
     assert freed == [other]
     monkeypatch.undo()
     other.close()
+
+
+# --------------------------------------------------------------------------------------------
+# the model description's copy in the cache
+# --------------------------------------------------------------------------------------------
+def _described(md):
+    return (md.fmiVersion, md.modelName, md.guid, md.coSimulation.modelIdentifier,
+            [(v.name, v.valueReference, v.causality, v.variability, v.start)
+             for v in md.modelVariables])
+
+
+@pytest.fixture
+def fmu_copy(tmp_path, monkeypatch):
+    """A copy of the bundled plant FMU, with an empty cache directory of its own."""
+    from nwmr_cosim.fmi.plant import bundled_fmu
+    path = tmp_path / "plant.fmu"
+    shutil.copyfile(bundled_fmu(2), path)
+    monkeypatch.setenv("NWMR_COSIM_CACHE", str(tmp_path / "cache"))
+    return path
+
+
+def test_a_description_read_once_comes_from_its_copy_with_the_same_content(fmu_copy,
+                                                                           monkeypatch):
+    first = fmu_instance.read_description(fmu_copy)
+
+    def no_parse(path):
+        raise AssertionError("parsed again")
+    monkeypatch.setattr(fmu_instance, "read_model_description", no_parse)
+    again = fmu_instance.read_description(fmu_copy)
+    assert again is not first and _described(again) == _described(first)
+    assert len(list((fmu_copy.parent / "cache" / "descriptions").glob("*.pickle"))) == 1
+
+
+def test_a_changed_fmu_or_a_damaged_copy_is_parsed_again(fmu_copy, monkeypatch):
+    fmu_instance.read_description(fmu_copy)
+    copies = fmu_copy.parent / "cache" / "descriptions"
+    (copy,) = copies.glob("*.pickle")
+    parsed, real = [], fmu_instance.read_model_description
+
+    def counted(path):
+        parsed.append(path)
+        return real(path)
+    monkeypatch.setattr(fmu_instance, "read_model_description", counted)
+    data = bytearray(copy.read_bytes())
+    data[-10] ^= 1                                  # one flipped bit in the pickle
+    copy.write_bytes(bytes(data))
+    fmu_instance.read_description(fmu_copy)
+    assert len(parsed) == 1                         # damaged: parsed, and written again
+    fmu_instance.read_description(fmu_copy)
+    assert len(parsed) == 1
+    st = fmu_copy.stat()
+    os.utime(fmu_copy, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))   # rebuilt, say
+    fmu_instance.read_description(fmu_copy)
+    assert len(parsed) == 2 and len(list(copies.glob("*.pickle"))) == 2
+
+
+def test_at_most_so_many_description_copies_are_kept(fmu_copy, monkeypatch):
+    monkeypatch.setattr(fmu_instance, "DESCRIPTIONS_KEPT", 3)
+    st = fmu_copy.stat()
+    for k in range(5):
+        os.utime(fmu_copy, ns=(st.st_atime_ns, st.st_mtime_ns + k * 10**9))
+        fmu_instance.read_description(fmu_copy)
+    assert len(list((fmu_copy.parent / "cache" / "descriptions").glob("*.pickle"))) == 3

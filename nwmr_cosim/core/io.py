@@ -13,6 +13,7 @@ Examples
 from __future__ import annotations
 
 import errno
+import hashlib
 import io as _io
 import json
 import math
@@ -32,7 +33,8 @@ from .errors import EnvironmentFailure, UserError
 
 __all__ = ["ensure_output_dir", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
            "atomic_write_csv", "atomic_savefig", "read_toml", "read_regular_file", "json_safe",
-           "TEMP_NAME_EXTRA", "check_regular_file", "check_depth", "MAX_DEPTH", "write_failure"]
+           "TEMP_NAME_EXTRA", "check_regular_file", "check_depth", "MAX_DEPTH", "write_failure",
+           "framed", "unframed"]
 
 # atomic_write_bytes writes "." + name + "." + 8 random characters (tempfile's) + ".tmp"
 # first: a result file name may be at most NAME_MAX (255 bytes) minus this.
@@ -278,6 +280,42 @@ def ensure_output_dir(path, name="output") -> Path:
         reason = exc.strerror or exc.__class__.__name__
         raise UserError(f"output directory '{p}' cannot be written: {reason}") from None
     return p
+
+
+def framed(magic, payload):
+    """A cache file's bytes: `magic` (a line naming the kind and its version), the payload's
+    sha256, the payload (the cache's own format, e.g. a pickle).
+
+    Parameters
+    ----------
+    magic, payload : bytes
+
+    Returns
+    -------
+    bytes
+    """
+    return magic + hashlib.sha256(payload).digest() + payload
+
+
+def unframed(magic, data):
+    """The payload of `framed(magic, payload)`'s bytes whose sha256 is still its own, else
+    None: a damaged cache file (a flipped bit in it would unpickle without a complaint and be
+    used) or one of another kind or version is never read, as a cached FMU whose digest
+    changed is rebuilt (issue 28).
+
+    Parameters
+    ----------
+    magic, data : bytes
+
+    Returns
+    -------
+    bytes or None
+    """
+    head = len(magic)
+    if data[:head] != magic or len(data) < head + 32:
+        return None
+    digest, payload = data[head:head + 32], data[head + 32:]
+    return payload if hashlib.sha256(payload).digest() == digest else None
 
 
 def atomic_write_bytes(path, data) -> Path:

@@ -11,7 +11,6 @@ Shared by the paper's figures (``plots``) and the sliding-variable figure (``sli
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import math
 import os
 import pickle
@@ -23,7 +22,7 @@ import numpy as np
 from fmu_build.cache import cache_dir
 
 from ..core.frames import use_file_backend
-from ..core.io import atomic_write_bytes
+from ..core.io import atomic_write_bytes, framed, unframed
 
 use_file_backend()               # Agg, but never a notebook's inline backend switched off
 import matplotlib  # noqa: E402
@@ -356,19 +355,15 @@ _TEXT_MAGIC = b"nwmr-cosim text cache 1\n"
 
 
 def _framed(payload):
-    """The disk copy's bytes: a magic line, the payload's sha256, the payload (a pickle)."""
-    return _TEXT_MAGIC + hashlib.sha256(payload).digest() + payload
+    """The disk copy's bytes (``core.io.framed``: a magic line, the payload's sha256, the
+    payload, a pickle)."""
+    return framed(_TEXT_MAGIC, payload)
 
 
 def _unframed(data):
-    """The payload of a disk copy whose sha256 is still its own, else None: a damaged copy
-    (a flipped bit in a glyph's bitmap would draw a wrong pixel, and unpickle without a
-    complaint) is never used, as a cached FMU whose digest changed is rebuilt (issue 28)."""
-    head = len(_TEXT_MAGIC)
-    if data[:head] != _TEXT_MAGIC or len(data) < head + 32:
-        return None
-    digest, payload = data[head:head + 32], data[head + 32:]
-    return payload if hashlib.sha256(payload).digest() == digest else None
+    """The payload of a disk copy whose sha256 is still its own, else None
+    (``core.io.unframed``): a flipped bit in a glyph's bitmap would draw a wrong pixel."""
+    return unframed(_TEXT_MAGIC, data)
 
 
 def _read_text_cache(path):
