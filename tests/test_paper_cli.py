@@ -563,6 +563,21 @@ def test_native_faster_runs_give_the_sliding_figures_the_python_runs_numbers(tmp
         assert (tmp_path / "python" / name).read_bytes() == (tmp_path / "native" / name).read_bytes()
 
 
+def test_the_serial_start_before_the_run_workers_fork_loads_no_report_module():
+    """paper.study does not load the report's text (paper.tables, laws.paper_claims) at its
+    import: on `paper`'s serial start, before the run workers fork, where every module's
+    source is compiled when Python may not write byte code; it is loaded beside the runs
+    with the figures, or when the outputs are written."""
+    import subprocess
+    import sys
+    code = ("import sys\nimport nwmr_cosim.cli, nwmr_cosim.paper.study\n"
+            "print(sorted(m for m in ('nwmr_cosim.paper.tables', 'nwmr_cosim.laws.paper_claims')"
+            " if m in sys.modules))\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "PYTHONPATH": root})
+    assert p.returncode == 0 and p.stdout.strip() == "[]", (p.stdout, p.stderr)
+
 @pytest.mark.slow
 @pytest.mark.parametrize("argv", [["paper", "--no-plots", "--duration", "0.5"],
                                   ["run", "offset", "--no-plots", "--duration", "0.5"]])

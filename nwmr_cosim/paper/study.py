@@ -32,7 +32,6 @@ from ..scenario.files import scenario_argument
 from ..sim import runner
 from ..sim.scoring import build_metrics
 from ..sim.backends import check_backend, describe
-from . import tables
 from .sliding_runs import faster_scenarios
 
 __all__ = ["PAPER_EXPERIMENTS", "paper_scenarios", "run_scenarios", "run_one", "run_csv_path",
@@ -575,6 +574,10 @@ def write_outputs(outdir, scenarios, results, paper_mode, plots=True, fmu_info=N
     `csvs_written`: the runs' CSVs are in `outdir` already (``run_scenarios(csv_dir=outdir)``)
     and are only listed.
     """
+    # the report's text: loaded beside the runs with the figures (figures imports it), else
+    # here; not on the serial way to the run workers' fork (its source is compiled at every
+    # start where Python may not write byte code)
+    from . import tables  # not before the fork: see above
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
     jobs = []
@@ -709,6 +712,7 @@ def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version
         where = os.path.join(outdir, os.path.basename(name)) if name else outdir
         raise EnvironmentFailure(f"'{where}' cannot be written ({exc.strerror or exc}); the files "
                                  f"in {outdir} are unchanged; free space and run again") from None
+    from . import tables  # loaded by write_outputs: see there
     print(tables.terminal_summary(scenarios, metrics, extra, paper_mode=paper_mode))
     print(f"simulation {t_sim:.2f} s, reports {time.perf_counter() - t0:.2f} s; "
           f"{len(files)} files in {outdir}")
