@@ -353,7 +353,7 @@ def test_the_figure_preparation_beside_the_runs_goes_without_the_cyclic_collecto
     monkeypatch.setattr(figures, "prewarm",
                         lambda *a: seen.append((gc.isenabled(), gc.get_freeze_count())))
     assert gc.isenabled() and gc.get_freeze_count() == 0
-    main_runs, faster, _ = study._runs(study.paper_scenarios(1.0)[:1], True, True, 2, None, None,
+    main_runs, faster, _, _ = study._runs(study.paper_scenarios(1.0)[:1], True, True, 2, None, None,
                                        1, "python")
     assert seen and seen[0][0] is False
     assert gc.isenabled() and gc.get_freeze_count() == 0
@@ -513,6 +513,34 @@ def test_native_paper_runs_the_faster_period_runs_in_the_same_pool(monkeypatch):
     assert [f.name for f in kw["extra"]] == [f.name for f in faster_scenarios(scs)]
     assert kw["extra_backend"] == "native"
 
+
+@pytest.mark.slow
+def test_native_paper_prepares_its_fmus_in_the_run_worker_not_before_the_fork(tmp_path,
+                                                                          monkeypatch):
+    """`paper --backend native` (one worker, beside the figures' preparation): the native FMUs
+    are traced and found in the cache by the forked worker before its runs, not by this
+    process before the fork (about 0.17 s of its serial start); the controller FMUs' paths
+    for the result's description come back from it, the same as prepared here, and the runs
+    are the Python runs to the last bit."""
+    from nwmr_cosim.paper import study as paper
+    log, real = tmp_path / "prepared", paper.prepare
+    scs = paper.paper_scenarios(1.0)
+    expected = real(scs, 2)                         # built into the cache if missing
+
+    def counted(scenarios, v):                      # in whichever process prepares
+        with open(log, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+        return real(scenarios, v)
+    monkeypatch.setattr(paper, "prepare", counted)
+    main_runs, faster, _, fmus = paper._runs(scs, True, True, 2, None, None, 1, "native")
+    pids = set(log.read_text().split())
+    assert pids and str(os.getpid()) not in pids
+    assert fmus == expected
+    python = paper.run_scenarios(scs)
+    for name, runs in python.items():
+        for c, r in runs.items():
+            (h1, c1), (h2, c2) = r.columns(), main_runs[name][c].columns()
+            assert h1 == h2 and all(np.array_equal(a, b) for a, b in zip(c1, c2)), (name, c)
 
 def test_run_scenarios_runs_each_job_with_its_own_backend(monkeypatch):
     from nwmr_cosim.paper import study as paper

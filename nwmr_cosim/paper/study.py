@@ -104,7 +104,8 @@ _WORKER_KEY = (None, 2, None)
 
 
 def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, progress=None,
-                  backend="python", meanwhile=None, extra=(), extra_backend=None, csv_dir=None):
+                  backend="python", meanwhile=None, extra=(), extra_backend=None, csv_dir=None,
+                  prepared=None):
     """Run every (scenario, controller) on this process's Master (runner.master_for) or on
     `workers` forked processes, each with its own (``_forked_runs``: they take the runs from a
     shared counter, not from this process, and pass each result through a temporary file;
@@ -149,6 +150,14 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
         (``run_csv_path``) in the process that ran it, as soon as it ends: the writing shares
         the run phase's cores (with the native backend the worker was otherwise idle while this
         process imported matplotlib) instead of the figures'. None: no CSV.
+    prepared : dict or None
+        With native runs, filled with {"fmus": prepare(native runs of `scenarios`)} (their
+        controller FMUs' paths, for the result's description). With `meanwhile` and one
+        worker, the native FMUs are prepared (traced with CasADi, found in or built into
+        the cache) by the forked worker, before its runs, instead of here before the fork:
+        they were about 0.17 s of `paper --backend native`'s serial start, and the worker
+        waited for this process's matplotlib import anyway; this process then takes no run
+        back.
 
     Returns
     -------
@@ -178,11 +187,14 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
 
     # the FMU is opened in this process first, so a bad FMU is a UserError before any fork
     master = runner.master_for(fmu, fmi_version, names)
-    native = [sc for sc, _, b, _ in jobs if b == "native"]
-    if native:                       # built before any fork, so workers never race to build
-        prepare(list({id(sc): sc for sc in native}.values()), master.fmi_version)
+    native = list({id(sc): sc for sc, _, b, _ in jobs if b == "native"}.values())
+    described = [sc for sc in scenarios if backend == "native"]
     workers = max(1, min(int(workers or 1), total))
     forked = "fork" in mp.get_all_start_methods()
+    prepared = {} if prepared is None else prepared
+    aside = bool(native) and forked and meanwhile is not None and workers == 1
+    if native and not aside:         # built before any fork, so workers never race to build
+        prepared["fmus"] = _prepare_described(native, described, master.fmi_version)
     if workers == 1 and (meanwhile is None or not forked):
         with runner.MASTER_LOCK:
             for job in jobs:
@@ -196,7 +208,8 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     if forked:
         order = _handout_order(jobs)
         made = _forked_runs([jobs[k] for k in order], workers, (fmu, fmi_version, names),
-                            meanwhile, report)
+                            meanwhile, report, prepared,
+                            (native, described, master.fmi_version) if aside else None)
         by_job = dict(zip(order, made))
         for k, (sc, c, *_) in enumerate(jobs):   # in job order: the results' order is the scenarios'
             results[sc.name][c] = by_job[k]
@@ -260,18 +273,22 @@ def _write_all(fd, data):
         view = view[os.write(fd, view):]
 
 
-def _run_child(jobs, ends, key, conn, out, parent):
+def _run_child(jobs, ends, key, conn, out, parent, ahead=None):
     """A forked run worker: its own Master, then jobs from the front of `ends` until none is
     left. Each result is pickled into this worker's unlinked temporary file `out` (an fd) and
     only (index, True, (offset, size)) goes down `conn`: a 20 s run's result is about 0.7 MB,
     and sent through the pipe it stalled this worker at every 64 kB until the parent's reader
     thread, waiting for the GIL behind the matplotlib import, took it. A job that raises
-    stops the hand-out and sends (index, False, exception); then the end mark (None)."""
+    stops the hand-out and sends (index, False, exception); then the end mark (None). With
+    `ahead` = (native scenarios, described scenarios, FMI version), the native FMUs are
+    prepared first and ("prepared", True, {controller: FMU path} of the described ones) sent."""
     die_with_parent(parent)           # never outlives a killed command (issue 28 item 1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # the parent handles ^C and ends us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     offset, i = 0, None
     try:
+        if ahead is not None:
+            conn.send(("prepared", True, _prepare_described(*ahead)))
         with runner.MASTER_LOCK:
             master = runner.master_for(*key)
             while (i := ends.take()) is not None:
@@ -295,11 +312,12 @@ def _run_child(jobs, ends, key, conn, out, parent):
     conn.close()
 
 
-def _collect(children, ends, got, errors, report, n):
+def _collect(children, ends, got, errors, report, n, prepared):
     """The parent's reader of the run workers (a thread): their results, unpickled from their
     files as each one ends ({index: RunResult} into `got`, then ``report(index, result)``),
     their exceptions into `errors` ({index: exception}); a worker gone without its end mark
-    stops the hand-out and is an EnvironmentFailure (key `n`, after every job's)."""
+    stops the hand-out and is an EnvironmentFailure (key `n`, after every job's); a worker's
+    prepared native FMUs go into `prepared` ("fmus")."""
     live = {conn: (proc, out) for proc, conn, out in children}
     try:
         while live:
@@ -322,6 +340,9 @@ def _collect(children, ends, got, errors, report, n):
                     del live[conn]
                 else:
                     i, ok, value = msg
+                    if i == "prepared":
+                        prepared["fmus"] = value
+                        continue
                     if not ok:
                         errors[-1 if i is None else i] = value     # None: before any job
                         continue
@@ -343,13 +364,15 @@ def _handout_order(jobs):
     return sorted(range(len(jobs)), key=lambda k: -round(jobs[k][0].duration / jobs[k][0].step))
 
 
-def _forked_runs(jobs, workers, key, meanwhile, report):
+def _forked_runs(jobs, workers, key, meanwhile, report, prepared, ahead=None):
     """run_scenarios on `workers` forked run workers (``_run_child``), which take the jobs from
     the front while this process does `meanwhile` (if any) and then takes the jobs not yet
     started from the back, on its own Master. Returns the results in job order; the first
     exception (in the hand-out order, `jobs`') is raised once every worker has stopped; a worker that dies is
     an EnvironmentFailure, never a wait; on any exception (^C included) the workers are
-    ended. Workers that sent their end mark are not waited for (they only free their FMU)."""
+    ended. Workers that sent their end mark are not waited for (they only free their FMU).
+    `ahead`: the native FMUs the (one) worker prepares before its runs (``_run_child``); this
+    process, which has not prepared them, then takes no run back."""
     ctx = mp.get_context("fork")
     ends = _Ends(ctx, len(jobs))
     got, errors, here, children = {}, {}, {}, []
@@ -364,16 +387,17 @@ def _forked_runs(jobs, workers, key, meanwhile, report):
             r, w = ctx.Pipe(duplex=False)
             children[-1][1] = r
             proc = ctx.Process(target=_run_child, args=(jobs, ends, key, w, out.fileno(),
-                                                        os.getpid()), daemon=True)
+                                                        os.getpid(), ahead), daemon=True)
             proc.start()
             children[-1][0] = proc
             w.close()
         reader = threading.Thread(target=_collect, name="nwmr-run-results",
                                   args=([(p, r, o.fileno()) for p, r, o in children], ends,
-                                        got, errors, done, len(jobs)), daemon=True)
+                                        got, errors, done, len(jobs), prepared), daemon=True)
         reader.start()
         if meanwhile is not None:
             meanwhile(reader.is_alive)             # the runs go on while a worker does
+        if meanwhile is not None and ahead is None:
             with runner.MASTER_LOCK:
                 master = runner.master_for(*key)
                 while not errors and (k := ends.take(back=True)) is not None:
@@ -403,6 +427,15 @@ def _forked_runs(jobs, workers, key, meanwhile, report):
     if errors:
         raise errors[min(errors)]
     return [here[k] if k in here else got[k] for k in range(len(jobs))]
+
+
+def _prepare_described(native, described, fmi_version):
+    """Prepare the native FMUs of the scenarios `native`; returns the controller FMUs' paths of
+    `described` (``prepare``'s), the native runs of the command's own scenarios."""
+    fmus = prepare(native, fmi_version)
+    if [id(sc) for sc in described] == [id(sc) for sc in native]:
+        return fmus
+    return prepare(described, fmi_version) if described else {}
 
 
 def prepare(scenarios, fmi_version):
@@ -649,9 +682,10 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
 
     Returns
     -------
-    (dict, dict, float)
-        {scenario: {controller: RunResult}} of `scenarios`, the same of the faster runs, and
-        the wall time (s) from the start to the end of the last run (and its CSV).
+    (dict, dict, float, dict or None)
+        {scenario: {controller: RunResult}} of `scenarios`, the same of the faster runs, the
+        wall time (s) from the start to the end of the last run (and its CSV), and with the
+        native backend the controller FMUs' paths of `scenarios` (run_scenarios' `prepared`).
     """
     fast = faster_scenarios(scenarios) if plots else []
     t0 = time.perf_counter()
@@ -680,24 +714,27 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
             if enabled:
                 gc.enable()
 
+    prepared = {}
     try:
         res = run_scenarios(scenarios, fmu=fmu, fmi_version=fmi_version, names=names,
                             workers=workers, progress=progress, backend=backend,
                             meanwhile=warm if plots else None, extra=fast,
                             # native runs of the built-in controllers are bit-identical to the
                             # Python ones: the faster runs take the command's (faster) backend too
-                            extra_backend=backend, csv_dir=csv_dir)
+                            extra_backend=backend, csv_dir=csv_dir, prepared=prepared)
     finally:
         if frozen:
             gc.unfreeze()
     main = {sc.name: res[sc.name] for sc in scenarios}
-    return main, {f.name: res[f.name] for f in fast}, last[0] - t0
+    return main, {f.name: res[f.name] for f in fast}, last[0] - t0, prepared.get("fmus")
 
 
 def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version, t_sim,
-            backend="python", faster=None, stage=None, csvs_written=False):
-    """Write the outputs into `stage` (the staging folder of outdir; None: outdir itself)."""
-    fmus = prepare(scenarios, fmi_version) if backend == "native" else None   # cached: paths
+            backend="python", faster=None, stage=None, csvs_written=False, fmus=None):
+    """Write the outputs into `stage` (the staging folder of outdir; None: outdir itself).
+    `fmus`: the native controller FMUs' paths the run phase prepared (None: found here)."""
+    if backend == "native" and fmus is None:
+        fmus = prepare(scenarios, fmi_version)                  # cached: their paths
     fmu_info = {"path": fmu_path or "bundled", "fmi_version": fmi_version,
                 "simulation_wall_time_s": round(t_sim, 4),
                 "controller_backend": describe(backend, fmus, fmi_version)}
@@ -723,9 +760,9 @@ def _finish(outdir, scenarios, results, paper_mode, plots, fmu_path, fmi_version
 
 
 def _run_into(outdir, command, run, finish):
-    """Lock outdir, run (run(stage) -> (results, faster runs, simulation wall time); the runs'
-    CSVs may go into the staging folder `stage` as they end), write the outputs
-    into its staging folder (finish(results, faster, t_sim, stage)), then switch outdir to
+    """Lock outdir, run (run(stage) -> (results, faster runs, simulation wall time, native
+    FMUs); the runs' CSVs may go into the staging folder `stage` as they end), write the
+    outputs into its staging folder (finish(results, faster, t_sim, fmus, stage)), then switch outdir to
     them: the previous run's set (only files its manifest lists) is replaced whole, and an
     interruption at any point leaves one complete set (core.outputs.staged_outputs)."""
     with sigterm_as_interrupt(), output_lock(outdir, command):
@@ -812,9 +849,9 @@ def write_paper(output="out/paper", duration=None, fmi_version=2, fmu=None, work
         outdir, "paper",
         lambda stage: _runs(scenarios, True, plots, fmi_version, fmu, None, workers, backend,
                             csv_dir=stage),
-        lambda results, faster, t_sim, stage: _finish(str(outdir), scenarios, results, True, plots,
-                                                      fmu, fmi_version, t_sim, backend, faster,
-                                                      stage, csvs_written=True))
+        lambda results, faster, t_sim, fmus, stage: _finish(
+            str(outdir), scenarios, results, True, plots, fmu, fmi_version, t_sim, backend, faster,
+            stage, csvs_written=True, fmus=fmus))
 
 
 def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None, workers=1,
@@ -871,6 +908,6 @@ def write_run(scenario, output="out/run", duration=None, fmi_version=2, fmu=None
         outdir, "run",
         lambda stage: _runs([sc], False, plots, fmi_version, fmu, sc.fmu_names or None, workers,
                             backend, csv_dir=stage),
-        lambda results, faster, t_sim, stage: _finish(str(outdir), [sc], results, False, plots,
-                                                      fmu, fmi_version, t_sim, backend, faster,
-                                                      stage, csvs_written=True))
+        lambda results, faster, t_sim, fmus, stage: _finish(
+            str(outdir), [sc], results, False, plots, fmu, fmi_version, t_sim, backend, faster,
+            stage, csvs_written=True, fmus=fmus))
