@@ -368,9 +368,9 @@ def _forked_runs(jobs, workers, key, meanwhile, report, prepared, ahead=None):
     """run_scenarios on `workers` forked run workers (``_run_child``), which take the jobs from
     the front while this process does `meanwhile` (if any) and then takes the jobs not yet
     started from the back, on its own Master. Returns the results in job order; the first
-    exception (in the hand-out order, `jobs`') is raised once every worker has stopped; a worker that dies is
-    an EnvironmentFailure, never a wait; on any exception (^C included) the workers are
-    ended. Workers that sent their end mark are not waited for (they only free their FMU).
+    exception (in the order of `jobs`, the hand-out order) is raised once every worker has
+    stopped; a worker that dies is an EnvironmentFailure, never a wait; on any exception
+    (^C included) the workers are ended. Workers that sent their end mark are not waited for (they only free their FMU).
     `ahead`: the native FMUs the (one) worker prepares before its runs (``_run_child``); this
     process, which has not prepared them, then takes no run back."""
     ctx = mp.get_context("fork")
