@@ -402,6 +402,37 @@ def test_a_full_temp_dir_under_the_run_workers_is_a_machine_failure_naming_it(mo
     with pytest.raises(EnvironmentFailure, match="temporary directory .*No space left"):
         paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=meanwhile)
 
+
+def test_a_hand_out_lock_left_held_by_a_dead_process_is_an_error_not_a_wait(monkeypatch):
+    """paper._Ends / _Dispenser: a forked process killed between taking and releasing the
+    shared counter's lock leaves it held (a semaphore is not released by the process's end):
+    the next take is an EnvironmentFailure within HANDOUT_LOCK_WAIT, never a hang; stop()
+    then returns (best effort)."""
+    import multiprocessing as mp
+    from nwmr_cosim.core.errors import EnvironmentFailure
+    from nwmr_cosim.paper import study as paper
+    monkeypatch.setattr(paper, "HANDOUT_LOCK_WAIT", 0.2)
+    ctx = mp.get_context("fork")
+    ends = paper._Ends(ctx, 4)
+    d = paper._Dispenser(ctx, paper._groups(["a", "b", None], 2))
+    assert ends.take() == 0 and d.take(0) == 0
+
+    def die_holding():
+        ends.ends.get_lock().acquire()
+        d.counters[1].get_lock().acquire()
+        os._exit(0)
+    p = ctx.Process(target=die_holding)
+    p.start()
+    p.join()
+    t0 = time.monotonic()
+    with pytest.raises(EnvironmentFailure, match="died while handing out jobs"):
+        ends.take(back=True)
+    ends.stop()
+    with pytest.raises(EnvironmentFailure, match="died while handing out jobs"):
+        d.take(1)
+    d.stop()
+    assert time.monotonic() - t0 < 10
+
 @pytest.mark.slow
 def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
     """paper._parallel: this process and a forked one each take their kind first; results come

@@ -9,6 +9,7 @@ between runs; a run that diverges or hits an FMU error is marked failed and the 
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import multiprocessing as mp
 import os
@@ -242,6 +243,25 @@ def run_scenarios(scenarios, fmu=None, fmi_version=2, names=None, workers=1, pro
     return results
 
 
+# s: a hand-out lock (a semaphore shared by forked processes) held this long was left held by
+# a process that died holding it (a SIGKILL between acquire and release): an error, not a wait
+HANDOUT_LOCK_WAIT = 30.0
+
+
+@contextlib.contextmanager
+def _handout_lock(shared):
+    """The lock of a shared counter (multiprocessing Value or Array), taken within
+    HANDOUT_LOCK_WAIT s, else EnvironmentFailure."""
+    lock = shared.get_lock()
+    if not lock.acquire(timeout=HANDOUT_LOCK_WAIT):
+        raise EnvironmentFailure("a worker process died while handing out jobs (their lock "
+                                 "is still held); the files already written are whole; run again")
+    try:
+        yield
+    finally:
+        lock.release()
+
+
 class _Ends:
     """Jobs 0..n-1 handed out once each across forked processes: the run workers take them
     from the front, this process (after its `meanwhile` work) from the back."""
@@ -251,7 +271,7 @@ class _Ends:
 
     def take(self, back=False):
         """The next job's index, or None when none is left."""
-        with self.ends.get_lock():
+        with _handout_lock(self.ends):
             i, j = self.ends[0], self.ends[1]
             if i >= j:
                 return None
@@ -262,9 +282,13 @@ class _Ends:
             return i
 
     def stop(self):
-        """No job is handed out any more."""
-        with self.ends.get_lock():
-            self.ends[0] = self.ends[1]
+        """No job is handed out any more (best effort: a lock left held by a dead process is
+        an error in whoever takes next)."""
+        try:
+            with _handout_lock(self.ends):
+                self.ends[0] = self.ends[1]
+        except EnvironmentFailure:
+            pass
 
 
 def _write_all(fd, data):
@@ -450,7 +474,7 @@ def prepare(scenarios, fmi_version):
 def _take(counter, n, leave=0):
     """The next index of a group of n jobs from its shared counter, or None when all but
     `leave` are taken."""
-    with counter.get_lock():
+    with _handout_lock(counter):
         i = counter.value
         if i >= n - leave:
             return None
@@ -481,8 +505,11 @@ class _Dispenser:
 
     def stop(self):
         for c, g in zip(self.counters, self.groups):
-            with c.get_lock():
-                c.value = len(g)
+            try:
+                with _handout_lock(c):
+                    c.value = len(g)
+            except EnvironmentFailure:   # a lock left held by a dead process: as _Ends.stop
+                pass
 
 
 def _groups(kinds, nproc):
