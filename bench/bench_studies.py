@@ -399,10 +399,16 @@ def size_curve(rounds, sizes=CURVE_SAMPLES):
     x, y = np.asarray(t1), np.asarray(t2) - np.asarray(t1) / 2
     b, a = np.polyfit(x, y, 1)
     long_run = 1.0 / (0.5 + b)
+    room = 1 / 1.8 - 0.5 - b            # T2 <= T1 / 1.8 from T1 >= a / room
+    if room <= 0:
+        where = "never 1.8x at this b"
+    elif a <= 0:
+        where = "1.8x at every size measured (a <= 0: the fit is within the noise of the runs)"
+    else:
+        where = f"1.8x from T1 = {a / room:.2f} s of one worker's runs"
     print(f"  fit T2 - T1/2 = a + b T1: a = {1e3 * a:.1f} ms a call that does not halve, b = "
           f"{100 * b:.2f} % of the work beyond half; the ratio tends to {long_run:.2f}x for a long "
-          f"study" + (f", and reaches 1.8x from T1 = {a / (1 / 1.8 - 0.5 - b):.2f} s of one worker's "
-                      f"runs" if 1 / 1.8 - 0.5 - b > 0 else ", never 1.8x at this b"))
+          f"study; {where}")
 
 
 def main(argv=None):
