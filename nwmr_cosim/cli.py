@@ -10,8 +10,12 @@ import gc
 import os
 import sys
 
-# The command (`nwmr-cosim ...`, `python -m nwmr_cosim.cli`), not a library import.
-_EARLY = __name__ == "__main__" or os.path.basename(sys.argv[0] or "") == "nwmr-cosim"
+# The command (`nwmr-cosim ...`, `python -m nwmr_cosim.cli`), not a library import, and not
+# a spawned child of the command: multiprocessing's spawn runs the console script again as
+# __mp_main__ with the command's argv (a dask worker of sweep and claims), and that child never
+# calls _lib, so it kept the cyclic collector off and the command's SIGINT handler for its life
+_EARLY = ((__name__ == "__main__" or os.path.basename(sys.argv[0] or "") == "nwmr-cosim")
+          and "__mp_main__" not in sys.modules)
 if _EARLY:
     # the modules the command loads (numpy, fmpy, the project's) live as long as the process:
     # the cyclic collector's 60-odd passes over them while they load were about 13 ms of every
@@ -48,7 +52,7 @@ import importlib  # noqa: E402
 import traceback  # noqa: E402
 
 from .core.errors import EnvironmentFailure, FMUError, UserError, cli_spelling, one_line
-from .core.signals import run_stoppable
+from .core.signals import run_stoppable, sweep_aside
 
 
 # Each handler imports its command's modules when it runs: `nwmr-cosim --help` and each command
@@ -443,6 +447,8 @@ def _not_available(exc, command):
 def main(argv=None):
     """Run the command line `argv` (None: sys.argv[1:]); returns its exit code. As the command
     itself (``nwmr-cosim``, ``python -m nwmr_cosim.cli``) it ends the process here (``_leave``)."""
+    if _EARLY:
+        sweep_aside()        # the stale temp-folder sweep may go on in a child (core.signals)
     rc = _main(argv)
     if _EARLY:
         _leave(rc)

@@ -92,6 +92,40 @@ def test_the_command_ends_with_its_code_its_output_and_its_exit_handlers(case):
     assert "--duration" in p.stderr and "Traceback" not in p.stderr
 
 
+_SPAWNED = """
+import multiprocessing as mp, gc, signal, sys
+from nwmr_cosim.cli import main                 # what the console script runs at its top
+
+
+def probe(q):
+    q.put((gc.isenabled(), signal.getsignal(signal.SIGINT) == signal.SIG_IGN))
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # as a LocalCluster's start (workers inherit it)
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=probe, args=(q,))
+    p.start()
+    print(q.get(timeout=60))
+    p.join(60)
+"""
+
+
+def test_a_spawned_child_of_the_command_keeps_the_collector_and_its_signals(tmp_path):
+    """multiprocessing's spawn (dask's local workers of sweep and claims) runs the console
+    script `nwmr-cosim` again as __mp_main__ with the command's argv: that child is not the
+    command, so cli's start-up must not turn its cyclic collector off (the child never calls
+    _lib, which turns it on again: thousands of runs with no cycle collected) nor replace the
+    SIGINT disposition it inherited (a worker ignores ^C; the command stops it)."""
+    script = tmp_path / "nwmr-cosim"
+    script.write_text(_SPAWNED)
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "(True, True)", p.stdout
+
+
 def test_the_command_loads_its_modules_without_the_cyclic_collector_then_runs_with_it(tmp_path):
     """`nwmr-cosim CMD`: no collector pass while the command's modules load (numpy, fmpy, the
     project's: ~13 ms of passes at every start), the collector on again once they are in."""

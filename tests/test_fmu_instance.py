@@ -312,23 +312,29 @@ def test_stale_extraction_of_a_killed_process_is_removed(tmp_path):
 
 
 def test_the_stale_sweep_goes_on_in_a_forked_child_and_is_over_when_the_process_ends(tmp_path):
-    """A one-thread process's first extraction lists the temp dir (20-30 ms when crowded) in a
-    forked child, not on its way to its first run (core.signals.remove_stale_tempdirs_aside),
-    and waits for that child at its exit: the stale folder is gone once the process ended."""
+    """The command's first extraction lists the temp dir (20-30 ms when crowded) in a forked
+    child, not on its way to its first run (core.signals.remove_stale_tempdirs_aside, with
+    sweep_aside on), and waits for that child at its exit: the stale folder is gone once the
+    process ended. A library caller's process does it in place."""
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     stale = tmp_path / f"nwmr-fmu-{dead.pid}-abc"
     (stale / "binaries").mkdir(parents=True)
-    out = _run("""
-        import json, os
-        from nwmr_cosim.core import signals
-        from nwmr_cosim.sim.master import Master
-        Master().close()
-        kids = [pid for owner, pid in signals._SWEEPERS if owner == os.getpid()]
-        print(json.dumps([len(kids), os.getpid() not in kids]))
-    """, env={"TMPDIR": str(tmp_path)})
-    assert json.loads(out.strip().splitlines()[-1]) == [1, True]
-    assert not stale.exists()
+    for command in (True, False):
+        (stale / "binaries").mkdir(parents=True, exist_ok=True)
+        out = _run(f"""
+            import json, os
+            from nwmr_cosim.core import signals
+            from nwmr_cosim.sim.master import Master
+            if {command}:
+                signals.sweep_aside()        # as the command (cli.main) does
+            Master().close()
+            kids = [pid for owner, pid in signals._SWEEPERS if owner == os.getpid()]
+            print(json.dumps([len(kids), os.getpid() not in kids]))
+        """, env={"TMPDIR": str(tmp_path)})
+        # a library caller's process (not the command) sweeps in place: no hidden child
+        assert json.loads(out.strip().splitlines()[-1]) == [1 if command else 0, True]
+        assert not stale.exists()
 
 
 def test_with_another_thread_alive_the_stale_sweep_is_done_in_place(tmp_path):
@@ -343,10 +349,13 @@ def test_with_another_thread_alive_the_stale_sweep_is_done_in_place(tmp_path):
     stop = threading.Event()
     t = threading.Thread(target=stop.wait, args=(30,))
     t.start()
+    saved = signals._ASIDE[0]
+    signals.sweep_aside()
     try:
         assert signals.remove_stale_tempdirs_aside("nwmr-fmu-", tmp_path) is None
         assert not stale.exists()
     finally:
+        signals.sweep_aside(saved)
         stop.set()
         t.join()
 
@@ -578,6 +587,42 @@ def test_a_changed_fmu_or_a_damaged_copy_is_parsed_again(fmu_copy, monkeypatch):
     os.utime(fmu_copy, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))   # rebuilt, say
     fmu_instance.read_description(fmu_copy)
     assert len(parsed) == 2 and len(list(copies.glob("*.pickle"))) == 2
+
+
+def _restored(src, dst, change=None):
+    """The FMU src written to dst stored (no compression), its modelDescription.xml with
+    `change` (old, new) of the same length: two such archives have the same size."""
+    import zipfile
+    with zipfile.ZipFile(src) as z:
+        entries = [(i.filename, z.read(i.filename)) for i in z.infolist()]
+    with zipfile.ZipFile(dst, "w", zipfile.ZIP_STORED) as z:
+        for name, data in entries:
+            if name == "modelDescription.xml" and change:
+                assert change[0] in data and len(change[0]) == len(change[1])
+                data = data.replace(change[0], change[1], 1)
+            z.writestr(zipfile.ZipInfo(name, (2020, 1, 1, 0, 0, 0)), data)
+
+
+def test_an_fmu_replaced_in_place_with_its_size_and_mtime_kept_is_parsed_again(fmu_copy,
+                                                                             tmp_path):
+    """The copy's key is not the stat alone: another FMU written over the file in place (the
+    same inode), of the same size, its mtime set back (cp -p, rsync --inplace), must give its
+    own description, not the cached one of the file before (another FMU's variables)."""
+    a, b = tmp_path / "a.fmu", tmp_path / "b.fmu"
+    _restored(fmu_copy, a)
+    _restored(fmu_copy, b, change=(b'start="4.5"', b'start="4.6"'))
+    assert a.stat().st_size == b.stat().st_size
+    shutil.copyfile(a, fmu_copy)
+    before = fmu_instance.read_description(fmu_copy)
+    st = fmu_copy.stat()
+    with open(fmu_copy, "r+b") as fh:               # in place: the same inode
+        fh.write(b.read_bytes())
+    os.utime(fmu_copy, ns=(st.st_atime_ns, st.st_mtime_ns))
+    now = fmu_copy.stat()
+    assert (now.st_ino, now.st_size, now.st_mtime_ns) == (st.st_ino, st.st_size, st.st_mtime_ns)
+    after = fmu_instance.read_description(fmu_copy)
+    assert _described(after) != _described(before)
+    assert _described(after) == _described(fmu_instance.read_model_description(str(b)))
 
 
 def test_at_most_so_many_description_copies_are_kept(fmu_copy, monkeypatch):

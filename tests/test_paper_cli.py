@@ -403,6 +403,87 @@ def test_a_full_temp_dir_under_the_run_workers_is_a_machine_failure_naming_it(mo
         paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=meanwhile)
 
 
+def test_the_figure_preparation_leaves_a_callers_frozen_objects_and_its_collector_as_they_were(
+        monkeypatch):
+    """A library caller that froze its own objects (before forks of its own) keeps them
+    frozen after paper._runs (gc.unfreeze would thaw them too), and a failing figure
+    preparation leaves the collector on, as it was."""
+    import gc
+    from nwmr_cosim.paper import figures, study
+
+    def failing(*a):
+        raise RuntimeError("the figures' preparation failed")
+    monkeypatch.setattr(figures, "prewarm", failing)
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    mine = [[k] for k in range(3)]             # the caller's objects, frozen by it
+
+    def tracked():                              # gc.get_objects: not the frozen ones
+        ids = {id(o) for o in gc.get_objects()}
+        return [id(o) in ids for o in mine]
+    gc.freeze()
+    try:
+        assert tracked() == [False] * 3
+        with pytest.raises(RuntimeError, match="preparation failed"):
+            study._runs(study.paper_scenarios(1.0)[:1], True, True, 2, None, None, 1, "python")
+        assert gc.isenabled() and tracked() == [False] * 3
+    finally:
+        gc.unfreeze()
+    assert tracked() == [True] * 3               # the check itself can tell
+
+
+def test_an_exception_that_does_not_unpickle_reaches_the_parent_with_its_words(monkeypatch):
+    """A run worker's exception goes to the parent pickled; one that pickles but does not
+    unpickle (fmpy's FMICallException: two arguments to __init__) made the parent's recv()
+    raise a TypeError about __init__, which replaced the real error. It comes as a
+    RuntimeError with its type and words instead; a plain one keeps its type."""
+    from fmpy.fmi1 import FMICallException
+    from nwmr_cosim.paper import study as paper
+
+    for exc, kind, words in ((FMICallException("fmi2DoStep", 3), RuntimeError, "FMICallException"),
+                             (ValueError("a plain one"), ValueError, "a plain one")):
+        def failing(master, job, exc=exc):      # in the forked worker
+            raise exc
+        monkeypatch.setattr(paper, "_run_job", failing)
+
+        def meanwhile(running):
+            t_end = time.monotonic() + 60
+            while running() and time.monotonic() < t_end:
+                time.sleep(0.005)
+        with pytest.raises(kind, match=words):
+            paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=meanwhile)
+
+
+def test_an_interrupt_during_the_run_workers_native_build_runs_the_builds_clean_up(
+        monkeypatch, tmp_path, capfd):
+    """`paper --backend native` prepares (and may build: CasADi, gcc) its native FMUs in the
+    forked run worker. A ^C of the command ends that worker with SIGTERM: the build's
+    clean-up (fmu_build kills its compilers' process groups and removes its temporary files
+    in a `finally`) must run before it goes, as it did when the build ran in this process;
+    the worker goes within the bound, without a traceback."""
+    from nwmr_cosim.paper import study as paper
+    started, cleaned = tmp_path / "started", tmp_path / "cleaned"
+
+    def building(*args):                       # in the forked worker
+        started.write_text("")
+        try:
+            time.sleep(60)
+        finally:
+            cleaned.write_text("")
+    monkeypatch.setattr(paper, "_prepare_described", building)
+
+    def meanwhile(running):                    # this process: ^C once the build is under way
+        t_end = time.monotonic() + 60
+        while not started.exists() and time.monotonic() < t_end:
+            time.sleep(0.005)
+        raise KeyboardInterrupt
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        paper.run_scenarios(paper.paper_scenarios(0.1), backend="native", meanwhile=meanwhile)
+    assert started.exists() and cleaned.exists()
+    assert time.monotonic() - t0 < 30
+    assert "Traceback" not in capfd.readouterr().err
+
+
 def test_a_hand_out_lock_left_held_by_a_dead_process_is_an_error_not_a_wait(monkeypatch):
     """paper._Ends / _Dispenser: a forked process killed between taking and releasing the
     shared counter's lock leaves it held (a semaphore is not released by the process's end):

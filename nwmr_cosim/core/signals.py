@@ -48,7 +48,7 @@ from .errors import EnvironmentFailure, UserError
 
 __all__ = ["STOP_GRACE", "run_stoppable", "sigterm_as_interrupt", "raise_if_interrupted",
            "die_with_parent", "pid_alive", "pid_tempdir", "remove_stale_tempdirs",
-           "remove_stale_tempdirs_aside", "SWEEP_WAIT", "JOB_PREFIX"]
+           "remove_stale_tempdirs_aside", "sweep_aside", "SWEEP_WAIT", "JOB_PREFIX"]
 
 STOP_GRACE = 1.0        # s a child has to stop on its own before its process group is killed
 SWEEP_WAIT = 5.0        # s this process waits at its exit for its remove_stale_tempdirs_aside
@@ -255,16 +255,29 @@ def remove_stale_tempdirs(prefix, dir=None):
 _SWEEPERS = []          # (owner pid, sweeper pid) of remove_stale_tempdirs_aside
 
 
+def sweep_aside(on=True):
+    """Let ``remove_stale_tempdirs_aside`` fork (`on`), for this process's life: the command
+    (cli) turns it on; a library caller's process (a notebook) keeps the sweep in place and
+    gets no hidden child that its own ``os.wait()`` could reap."""
+    _ASIDE[0] = bool(on)
+
+
+_ASIDE = [False]
+
+
 def remove_stale_tempdirs_aside(prefix, dir=None):
-    """`remove_stale_tempdirs` in a forked child, while this process goes on; here instead when
-    this process has more than one thread (a fork then copies locks other threads may hold)
-    or cannot fork.
+    """`remove_stale_tempdirs` in a forked child, while this process goes on, when this process
+    is the command (``sweep_aside``); here instead when it is not, when it has more than one
+    thread (a fork then copies locks other threads may hold) or when it cannot fork.
 
     Listing the temp dir is the cost: with some 40,000 entries in /tmp (other programs'
     leftovers) it took 20-30 ms of CPU, which the first FMU extraction of every command paid
     before its own work (bench/bench_figures.py --command). The child closes the descriptors
-    it inherited (no lock of this process outlives it), and this process waits for it at its
-    exit, at most SWEEP_WAIT s, so the folders are gone once the command has ended.
+    it inherited (no lock or pipe of this process outlives it: its standard streams go to
+    /dev/null, so a caller reading the command's output does not wait for it), takes no signal
+    handler of this process (they are blocked across the fork: a ^C then would have unwound
+    this process's stack in the child), and this process waits for it at its exit, at most
+    SWEEP_WAIT s, so the folders are gone once the command has ended.
 
     Parameters
     ----------
@@ -278,22 +291,33 @@ def remove_stale_tempdirs_aside(prefix, dir=None):
         The child's pid, or None when the folders were removed here.
     """
     tmp = dir or tempfile.gettempdir()
-    if threading.active_count() != 1 or not hasattr(os, "fork"):
+    if not _ASIDE[0] or threading.active_count() != 1 or not hasattr(os, "fork"):
         remove_stale_tempdirs(prefix, tmp)
         return None
+    caught = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, caught)
     try:
         pid = os.fork()
     except OSError:
-        remove_stale_tempdirs(prefix, tmp)
-        return None
+        pid = None
     if pid == 0:                     # the child: the sweep, then out without any clean-up
         code = 1
         try:
+            for sig in caught:
+                signal.signal(sig, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+            null = os.open(os.devnull, os.O_RDWR)
+            for fd in (0, 1, 2):
+                os.dup2(null, fd)
             os.closerange(3, os.sysconf("SC_OPEN_MAX"))
             remove_stale_tempdirs(prefix, tmp)
             code = 0
         finally:
             os._exit(code)
+    signal.pthread_sigmask(signal.SIG_SETMASK, blocked)   # a signal meanwhile arrives now
+    if pid is None:
+        remove_stale_tempdirs(prefix, tmp)
+        return None
     if not _SWEEPERS:
         atexit.register(_reap_sweepers)
     _SWEEPERS.append((os.getpid(), pid))

@@ -199,8 +199,9 @@ def read_description(path):
     """fmpy's ModelDescription of an FMU file; a missing / unreadable file is a UserError.
 
     A description read once is kept in the cache directory (``descriptions/``, at most
-    DESCRIPTIONS_KEPT files), keyed by the file's identity (real path, inode, size,
-    modification time) and fmpy's and Python's versions: parsing one took fmpy about 5 ms
+    DESCRIPTIONS_KEPT files, the ones used last), keyed by the file's identity (real path,
+    device, inode, size, modification and change times, and the CRC-32 and size of its
+    modelDescription.xml) and fmpy's and Python's versions: parsing one took fmpy about 5 ms
     plus 13 ms to import lxml, on the way to every command's first run, where unpickling the
     copy takes under 1 ms. A copy that is damaged (its sha256), unreadable or not a
     ModelDescription is ignored and written again."""
@@ -223,7 +224,7 @@ def read_description(path):
     return md
 
 
-DESCRIPTIONS_KEPT = 64         # description copies in the cache; the oldest go first
+DESCRIPTIONS_KEPT = 64         # description copies in the cache; the least recently used go first
 _DESCRIPTION_MAGIC = b"nwmr-cosim model description 1\n"
 
 
@@ -231,10 +232,17 @@ def _description_copy(path):
     """The cache file of the description of the FMU file at `path` as it is now, or None."""
     try:
         st = os.stat(path)
-        key = repr((os.path.realpath(path), st.st_ino, st.st_size, st.st_mtime_ns,
-                    fmpy.__version__, sys.version_info[:2]))
+        # the stat alone could match another file: one copied over it with its mtime kept
+        # (cp -p, rsync), or a new file on a reused inode within a coarse mtime tick; the
+        # change time cannot be set back, and the archive's own CRC-32 and size of
+        # modelDescription.xml name the very description (read from its central directory)
+        with zipfile.ZipFile(path) as z:
+            info = z.getinfo("modelDescription.xml")
+        key = repr((os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns,
+                    st.st_ctime_ns, info.CRC, info.file_size, fmpy.__version__,
+                    sys.version_info[:2]))
         return cache_dir() / "descriptions" / f"{hashlib.sha256(key.encode()).hexdigest()}.pickle"
-    except Exception:         # noqa: BLE001 - without a copy the file is parsed
+    except Exception:         # noqa: BLE001 - without a copy the file is parsed (and its fault said)
         return None
 
 
@@ -245,7 +253,13 @@ def _read_copy(copy):
         md = pickle.loads(payload) if payload is not None else None
     except Exception:         # noqa: BLE001 - a copy that cannot be read only costs speed
         return None
-    return md if isinstance(md, ModelDescription) else None
+    if not isinstance(md, ModelDescription):
+        return None
+    try:
+        os.utime(copy)        # the copies kept are the ones used last (DESCRIPTIONS_KEPT)
+    except OSError:
+        pass
+    return md
 
 
 def _write_copy(copy, md):

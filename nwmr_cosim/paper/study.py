@@ -312,7 +312,15 @@ def _run_child(jobs, ends, key, conn, out, parent, ahead=None):
     offset, i = 0, None
     try:
         if ahead is not None:
-            conn.send(("prepared", True, _prepare_described(*ahead)))
+            # a build may run here (CasADi, gcc): when the parent ends this worker (its ^C or
+            # SIGTERM), fmu_build's clean-up must run (it kills the compilers' process groups
+            # and removes its temporary files), as it did when this ran in the parent
+            try:
+                with sigterm_as_interrupt():
+                    fmus = _prepare_described(*ahead)
+            except KeyboardInterrupt:
+                os._exit(1)           # cleaned up; the parent is ending the command
+            conn.send(("prepared", True, fmus))
         with runner.MASTER_LOCK:
             master = runner.master_for(*key)
             while (i := ends.take()) is not None:
@@ -328,12 +336,21 @@ def _run_child(jobs, ends, key, conn, out, parent, ahead=None):
                 offset += len(data)
     except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
         ends.stop()
-        try:
-            conn.send((i, False, exc))
-        except Exception:     # noqa: BLE001 - an exception that does not pickle
-            conn.send((i, False, RuntimeError(f"{type(exc).__name__}: {exc}")))
+        conn.send((i, False, _sendable(exc)))
     conn.send(None)
     conn.close()
+
+
+def _sendable(exc):
+    """exc, if it comes back whole from pickle (the parent unpickles it); else a RuntimeError
+    with its type and words. Some exceptions pickle but do not unpickle (fmpy's
+    FMICallException takes two arguments to __init__): the parent's recv() then raised a
+    TypeError about __init__, which replaced the real error."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:  # noqa: BLE001 - whatever stops the round trip
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
 
 
 def _collect(children, ends, got, errors, report, n, prepared):
@@ -376,6 +393,20 @@ def _collect(children, ends, got, errors, report, n, prepared):
     except BaseException as exc:  # noqa: BLE001 - raised by the main thread
         ends.stop()
         errors.setdefault(-2, exc)
+
+
+# s a forked worker ended by SIGTERM has for its clean-up (a native build's: its compilers'
+# process groups killed, its temporary files removed) before it is killed
+END_WAIT = 5.0
+
+
+def _end(proc):
+    """End a forked worker: SIGTERM, at most END_WAIT s for it to go, then SIGKILL."""
+    proc.terminate()
+    proc.join(END_WAIT)
+    if proc.is_alive():
+        proc.kill()
+        proc.join(END_WAIT)
 
 
 def _handout_order(jobs):
@@ -440,8 +471,7 @@ def _forked_runs(jobs, workers, key, meanwhile, report, prepared, ahead=None):
         ends.stop()
         for proc, r, out in children:
             if errors and proc is not None and proc.is_alive():
-                proc.terminate()
-                proc.join()
+                _end(proc)
         if reader is not None:
             reader.join()
         for proc, r, out in children:
@@ -528,6 +558,20 @@ def _groups(kinds, nproc):
     return groups + [common]
 
 
+def _freeze():
+    """gc.freeze(); True when the matching ``_thaw`` is to unfreeze, that is when nothing was
+    frozen before: what a library caller froze itself (before its own forks), or the command
+    at its start (cli), stays frozen."""
+    mine = gc.get_freeze_count() == 0
+    gc.freeze()
+    return mine
+
+
+def _thaw(mine):
+    if mine:
+        gc.unfreeze()
+
+
 def _job_child(jobs, dispenser, p, conn, parent, finish=None):
     """A forked job process: take jobs until none is left, send (i, ok, path or exception),
     call `finish` (if any), send its end mark."""
@@ -539,10 +583,7 @@ def _job_child(jobs, dispenser, p, conn, parent, finish=None):
             conn.send((i, True, _shown(jobs[i]())))
         except Exception as exc:  # noqa: BLE001 - handed to the parent, raised there
             dispenser.stop()
-            try:
-                conn.send((i, False, exc))
-            except Exception:     # noqa: BLE001 - an exception that does not pickle
-                conn.send((i, False, RuntimeError(f"{type(exc).__name__}: {exc}")))
+            conn.send((i, False, _sendable(exc)))
     if finish is not None:
         finish()
     conn.send(None)
@@ -576,7 +617,7 @@ def _parallel(jobs, workers, kinds=None, finish=None):
     # what exists now (matplotlib, the runs, the figures) outlives the jobs: kept out of the
     # cyclic collector's full passes here and in the forked process (a full pass over it
     # costs ~0.07 s and, after a fork, copies every page it touches)
-    gc.freeze()
+    mine = _freeze()
     try:
         for p in range(1, nproc):
             r, w = ctx.Pipe(duplex=False)
@@ -611,10 +652,10 @@ def _parallel(jobs, workers, kinds=None, finish=None):
     finally:
         for proc, conn in children:
             if proc.is_alive():
-                proc.terminate()
-            proc.join()
+                _end(proc)
+            proc.join(END_WAIT)
             conn.close()
-        gc.unfreeze()
+        _thaw(mine)
     if errors:
         raise errors[min(errors)]
     missing = [i for i in range(n) if i not in done]
@@ -731,13 +772,12 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
         # Paused meanwhile; what exists then is frozen (kept out of later passes) until the
         # runs are in (write_outputs' _parallel freezes it again for its forks)
         enabled = gc.isenabled()
-        gc.disable()
         try:
+            gc.disable()
             from . import figures as _plots  # matplotlib is imported here, while the runs go on
             _plots.prewarm(scenarios, paper_mode, running)
         finally:
-            gc.freeze()
-            frozen.append(True)
+            frozen.append(_freeze())
             if enabled:
                 gc.enable()
 
@@ -751,7 +791,7 @@ def _runs(scenarios, paper_mode, plots, fmi_version, fmu, names, workers, backen
                             extra_backend=backend, csv_dir=csv_dir, prepared=prepared)
     finally:
         if frozen:
-            gc.unfreeze()
+            _thaw(frozen[0])
     main = {sc.name: res[sc.name] for sc in scenarios}
     return main, {f.name: res[f.name] for f in fast}, last[0] - t0, prepared.get("fmus")
 
