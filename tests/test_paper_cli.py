@@ -431,6 +431,26 @@ def test_the_figure_preparation_leaves_a_callers_frozen_objects_and_its_collecto
     assert tracked() == [True] * 3               # the check itself can tell
 
 
+def test_a_run_worker_that_dies_mid_run_is_a_machine_failure_not_a_wait(monkeypatch):
+    """A forked run worker that ends without its end mark (killed, crashed: here it leaves
+    with os._exit in its first run) is an EnvironmentFailure naming it, once this process's
+    own share is done; never a wait for results that will not come."""
+    from nwmr_cosim.core.errors import EnvironmentFailure
+    from nwmr_cosim.paper import study as paper
+    parent = os.getpid()
+    real = paper._run_job
+
+    def dying(master, job):
+        if os.getpid() != parent:              # in the forked worker
+            os._exit(9)
+        return real(master, job)
+    monkeypatch.setattr(paper, "_run_job", dying)
+    t0 = time.monotonic()
+    with pytest.raises(EnvironmentFailure, match=r"run worker \(pid \d+\) ended with exit code 9"):
+        paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=lambda running: None)
+    assert time.monotonic() - t0 < 60
+
+
 def test_an_exception_that_does_not_unpickle_reaches_the_parent_with_its_words(monkeypatch):
     """A run worker's exception goes to the parent pickled; one that pickles but does not
     unpickle (fmpy's FMICallException: two arguments to __init__) made the parent's recv()
