@@ -445,10 +445,15 @@ def test_a_run_worker_that_dies_mid_run_is_a_machine_failure_not_a_wait(monkeypa
             os._exit(9)
         return real(master, job)
     monkeypatch.setattr(paper, "_run_job", dying)
+
+    def meanwhile(running):                   # this process takes no run before the worker's end
+        t_end = time.monotonic() + 60
+        while running() and time.monotonic() < t_end:
+            time.sleep(0.005)
     t0 = time.monotonic()
     with pytest.raises(EnvironmentFailure, match=r"run worker \(pid \d+\) ended with exit code 9"):
-        paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=lambda running: None)
-    assert time.monotonic() - t0 < 60
+        paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=meanwhile)
+    assert time.monotonic() - t0 < 90
 
 
 def test_an_exception_that_does_not_unpickle_reaches_the_parent_with_its_words(monkeypatch):
