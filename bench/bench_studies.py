@@ -369,7 +369,45 @@ def workers_rows(args, rounds, N, L):
               f"{k} worker{'s' if k > 1 else ''}: {c[0]:.3f} s wall, this process {c[1]:.3f} s CPU "
               f"({100 * c[1] / c[0]:.0f} % of a core), workers {c[2]:.3f} s CPU, {c[3]} tasks"
               for k, c in cost.items()) + f"): the workers' CPU of 2 over 1 {cost[2][2] / cost[1][2]:.3f}")
+    two_processes(rounds)
     size_curve(rounds)
+
+
+def _door_runs(n, q=None):
+    t = time.perf_counter()
+    for _ in range(n):
+        nc.run("offset", controllers=["AFNTSMDC"], backend="native")
+    dt = time.perf_counter() - t
+    if q is not None:
+        q.put(dt)
+    return dt
+
+
+def two_processes(rounds, n=300):
+    """The machine's own ceiling for the 1 against 2 workers ratio: the same native runs
+    (`n` 20 s AFNTSMDC offset runs through nc.run) in one forked process, then in two at once,
+    no dask; throughput of two over one, best of `rounds` alternating (both cores' worth is
+    2.0x: below that the cores are not two, or the host takes from them)."""
+    import multiprocessing as mp
+    ctx = mp.get_context("fork")
+    _door_runs(2)                       # built, loaded, before the forks
+    best = 0.0
+    for _ in range(max(2, rounds)):
+        p = ctx.Process(target=_door_runs, args=(n,))
+        t = time.perf_counter()
+        p.start()
+        p.join()
+        one = time.perf_counter() - t
+        ps = [ctx.Process(target=_door_runs, args=(n,)) for _ in range(2)]
+        t = time.perf_counter()
+        for q in ps:
+            q.start()
+        for q in ps:
+            q.join()
+        two = time.perf_counter() - t
+        best = max(best, 2 * one / two)
+    print(f"two processes, no dask ({n} native runs each, forked): throughput of two at once "
+          f"over one {best:.2f}x (best of {max(2, rounds)}: the machine's ceiling for the ratios above)")
 
 
 # the native sweep's sizes of the size curve (samples of examples/sweep.toml's config)
