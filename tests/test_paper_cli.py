@@ -767,3 +767,47 @@ def test_no_plotting_import_on_the_paths_that_draw_nothing(tmp_path, argv):
     assert "MPL []" in p.stdout, p.stdout[-500:]
     assert "NATIVE []" in p.stdout, p.stdout[-500:]
     assert (tmp_path / "out" / "metrics.json").exists()
+
+
+def test_a_lock_another_thread_held_at_the_fork_is_free_in_the_forked_child():
+    """runner.MASTER_LOCK (and the other per-process locks of loaded instances and builds)
+    are core.signals.ForkSafeRLock: a thread of the parent that held one at the fork does not
+    exist in the child, so the child's first `with` would wait for ever (a notebook running
+    nc.run in one thread while nc.write_paper forks its workers in another). The child gets it
+    free; the forking thread's own hold stays its own."""
+    import multiprocessing as mp
+    import threading
+    from nwmr_cosim.core.signals import ForkSafeRLock
+    from nwmr_cosim.sim import runner
+    ctx = mp.get_context("fork")
+
+    def child(q, lock):
+        got = lock._lock.acquire(timeout=5)
+        q.put(got)
+
+    for lock in (runner.MASTER_LOCK, ForkSafeRLock()):
+        held, go = threading.Event(), threading.Event()
+
+        def holder(lock=lock):
+            with lock:
+                held.set()
+                go.wait(30)
+        t = threading.Thread(target=holder)
+        t.start()
+        try:
+            assert held.wait(30)
+            q = ctx.Queue()
+            p = ctx.Process(target=child, args=(q, lock))
+            p.start()
+            assert q.get(timeout=30) is True
+            p.join(30)
+        finally:
+            go.set()
+            t.join()
+    mine = ForkSafeRLock()                       # held by the forking thread: still its own
+    with mine:
+        q = ctx.Queue()
+        p = ctx.Process(target=lambda q: q.put(mine._lock._is_owned()), args=(q,))
+        p.start()
+        assert q.get(timeout=30) is True
+        p.join(30)

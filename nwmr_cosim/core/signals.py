@@ -48,7 +48,8 @@ from .errors import EnvironmentFailure, UserError
 
 __all__ = ["STOP_GRACE", "run_stoppable", "sigterm_as_interrupt", "raise_if_interrupted",
            "die_with_parent", "pid_alive", "pid_tempdir", "remove_stale_tempdirs",
-           "remove_stale_tempdirs_aside", "sweep_aside", "SWEEP_WAIT", "JOB_PREFIX"]
+           "remove_stale_tempdirs_aside", "sweep_aside", "ForkSafeRLock", "SWEEP_WAIT",
+           "JOB_PREFIX"]
 
 STOP_GRACE = 1.0        # s a child has to stop on its own before its process group is killed
 SWEEP_WAIT = 5.0        # s this process waits at its exit for its remove_stale_tempdirs_aside
@@ -250,6 +251,34 @@ def remove_stale_tempdirs(prefix, dir=None):
             shutil.rmtree(os.path.join(tmp, name), ignore_errors=True)
             removed.append(name)
     return removed
+
+
+class ForkSafeRLock:
+    """A re-entrant lock that a forked child gets free when, at the fork, a thread of the
+    parent other than the forking one held it: that thread does not exist in the child, so the
+    lock would stay held for ever and the child's first ``with`` would wait for ever (a
+    notebook that runs ``nc.run`` in one thread while ``nc.write_paper`` forks its run and
+    figure workers in another). Held by the forking thread itself, it stays held in the child,
+    which releases it as that thread would have. Use it as ``with LOCK:``."""
+
+    def __init__(self):
+        self._lock = threading.RLock()
+        if hasattr(os, "register_at_fork"):
+            os.register_at_fork(after_in_child=self._renew)
+
+    def _renew(self):
+        if self._lock.acquire(blocking=False):     # free, or the forking thread's own
+            self._lock.release()
+        else:
+            self._lock = threading.RLock()
+
+    def __enter__(self):
+        self._lock.acquire()
+        return self
+
+    def __exit__(self, *exc):
+        self._lock.release()
+        return False
 
 
 _SWEEPERS = []          # (owner pid, sweeper pid) of remove_stale_tempdirs_aside

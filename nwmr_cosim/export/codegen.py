@@ -48,7 +48,6 @@ import contextlib
 import inspect
 import math
 import re
-import threading
 import warnings
 from types import SimpleNamespace
 
@@ -62,6 +61,7 @@ from ..controllers.base import Range
 from ..core import ops
 from ..core.errors import given
 from ..core.errors import UserError
+from ..core.signals import ForkSafeRLock
 from ..fmi.ports import PLANT_SIGNALS, REFERENCE_SIGNALS, T_END_NEVER, TORQUES
 from ..laws.disturbance import DisturbanceSource
 from ..laws.trajectories import Circle, RefSample, make_trajectory, range_of
@@ -496,7 +496,7 @@ def disturbance_model(disturbances):
 
 # ---- controllers traced with a scenario's gains (the native backend and the closed-loop FMU) --
 # The trace and its key are memoised per process: a sweep over gains traces each structure once.
-_TRACE_LOCK = threading.RLock()
+_TRACE_LOCK = ForkSafeRLock()
 _MODELS = {}         # (name, choices, full gains or None) -> (model, key)
 
 

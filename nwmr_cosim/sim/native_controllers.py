@@ -33,13 +33,13 @@ import os
 import shutil
 import sys
 import tempfile
-import threading
 
 import fmu_build.sampled_fmu
 from fmu_build.build import HOST, BuildError
 
 from ..core.errors import arg
 from ..core.errors import NativeBuildError, UserError
+from ..core.signals import ForkSafeRLock
 from ..export import codegen
 from ..fmi import plant
 from ..fmi.controller import FMUController
@@ -48,7 +48,7 @@ from ..scenario.scenario import run_gains
 __all__ = ["NativeBuildError", "default_backend", "fall_back", "native_fmu", "fmu_parameters",
            "controller_for", "prepare", "release_all", "build_cached"]
 
-_LOCK = threading.RLock()
+_LOCK = ForkSafeRLock()
 _BUILT = {}          # (model key, fmi_version) -> Path
 _CTRL = {"pid": None, "by_path": {}}
 _INHERITED = []      # controllers inherited over fork(): kept alive so __del__ never frees them

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..controllers import make_controller
 from ..core.errors import EnvironmentFailure, FMUError, UserError
+from ..core.signals import ForkSafeRLock
 from ..fmi.plant import cache_dir
 from ..laws.trajectories import make_trajectory
 from ..scenario.scenario import disturbance_signals, run_gains
@@ -45,7 +46,7 @@ __all__ = ["master_for", "release_master", "process_stats",
 _CACHE = {"pid": None, "masters": {}, "loads": 0, "runs": 0}     # masters: {key: Master}, oldest first
 MASTERS_KEPT = 4
 _INHERITED = []          # Masters inherited over fork(): kept alive so __del__ never frees them
-MASTER_LOCK = threading.RLock()
+MASTER_LOCK = ForkSafeRLock()
 
 
 def open_master(fmu=None, fmi_version=2, names=None):

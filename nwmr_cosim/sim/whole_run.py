@@ -29,6 +29,7 @@ import fmu_build.loop_fmu
 from fmu_build.loop_fmu import generate_casadi, guid
 
 from ..core.errors import FMUError
+from ..core.signals import ForkSafeRLock
 from ..export import codegen
 from ..export.closed_loop import loop_model, loop_values, noisy, source_values, supports
 from ..fmi.instance import open_fmu, read_description
@@ -45,7 +46,7 @@ __all__ = ["supports", "batchable", "prepare", "prepare_all", "run_native", "run
            "run_native_batch", "BATCH_RUNS", "RunView", "release_all", "built_paths", "adopt",
            "LAST_CALL"]
 
-_LOCK = threading.RLock()
+_LOCK = ForkSafeRLock()
 _BUILT = {}           # (structure key, fmi_version) -> Path
 _LOOPS = {"pid": None, "by_path": {}}
 _INHERITED = []       # instances inherited over fork(): kept alive so __del__ never frees them
