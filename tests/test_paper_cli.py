@@ -811,3 +811,4 @@ def test_a_lock_another_thread_held_at_the_fork_is_free_in_the_forked_child():
         p.start()
         assert q.get(timeout=30) is True
         p.join(30)
+

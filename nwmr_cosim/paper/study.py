@@ -443,9 +443,11 @@ def _forked_runs(jobs, workers, key, meanwhile, report, prepared, ahead=None):
             children[-1][1] = r
             proc = ctx.Process(target=_run_child, args=(jobs, ends, key, w, out.fileno(),
                                                         os.getpid(), ahead), daemon=True)
-            proc.start()
+            try:
+                proc.start()
+            finally:                              # the child's end: the child has its copy
+                w.close()
             children[-1][0] = proc
-            w.close()
         reader = threading.Thread(target=_collect, name="nwmr-run-results",
                                   args=([(p, r, o.fileno()) for p, r, o in children], ends,
                                         got, errors, done, len(jobs), prepared), daemon=True)
@@ -623,8 +625,13 @@ def _parallel(jobs, workers, kinds=None, finish=None):
             r, w = ctx.Pipe(duplex=False)
             proc = ctx.Process(target=_job_child,
                                args=(jobs, dispenser, p, w, os.getpid(), finish), daemon=True)
-            proc.start()
-            w.close()
+            try:
+                proc.start()
+            except BaseException:                 # no child: neither end is anyone's
+                r.close()
+                raise
+            finally:
+                w.close()
             children.append((proc, r))
         while (i := dispenser.take(0)) is not None:
             try:
