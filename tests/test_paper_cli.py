@@ -389,11 +389,12 @@ def test_a_full_temp_dir_under_the_run_workers_is_a_machine_failure_naming_it(mo
     """A run worker passes its results through a temporary file: when it cannot be written
     (a full temp dir), the command's error names the temp dir, not the output folder."""
     from nwmr_cosim.core.errors import EnvironmentFailure
+    from nwmr_cosim.paper import forks
     from nwmr_cosim.paper import study as paper
 
     def full(fd, data):                    # in the forked worker
         raise OSError(28, "No space left on device")
-    monkeypatch.setattr(paper, "_write_all", full)
+    monkeypatch.setattr(forks, "_write_all", full)
 
     def meanwhile(running):                # until the worker has stopped
         t_end = time.monotonic() + 60
@@ -510,17 +511,17 @@ def test_an_interrupt_during_the_run_workers_native_build_runs_the_builds_clean_
 
 
 def test_a_hand_out_lock_left_held_by_a_dead_process_is_an_error_not_a_wait(monkeypatch):
-    """paper._Ends / _Dispenser: a forked process killed between taking and releasing the
+    """paper.forks._Ends / _Dispenser: a forked process killed between taking and releasing the
     shared counter's lock leaves it held (a semaphore is not released by the process's end):
     the next take is an EnvironmentFailure within HANDOUT_LOCK_WAIT, never a hang; stop()
     then returns (best effort)."""
     import multiprocessing as mp
     from nwmr_cosim.core.errors import EnvironmentFailure
-    from nwmr_cosim.paper import study as paper
-    monkeypatch.setattr(paper, "HANDOUT_LOCK_WAIT", 0.2)
+    from nwmr_cosim.paper import forks
+    monkeypatch.setattr(forks, "HANDOUT_LOCK_WAIT", 0.2)
     ctx = mp.get_context("fork")
-    ends = paper._Ends(ctx, 4)
-    d = paper._Dispenser(ctx, paper._groups(["a", "b", None], 2))
+    ends = forks._Ends(ctx, 4)
+    d = forks._Dispenser(ctx, forks._groups(["a", "b", None], 2))
     assert ends.take() == 0 and d.take(0) == 0
 
     def die_holding():
@@ -541,11 +542,11 @@ def test_a_hand_out_lock_left_held_by_a_dead_process_is_an_error_not_a_wait(monk
 
 @pytest.mark.slow
 def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
-    """paper._parallel: this process and a forked one each take their kind first; results come
+    """paper.forks.parallel: this process and a forked one each take their kind first; results come
     back in job order; each process calls `finish` once, after its jobs; a job's exception is
     raised here; a worker that dies is an error."""
     from nwmr_cosim.core.errors import EnvironmentFailure
-    from nwmr_cosim.paper.study import _parallel
+    from nwmr_cosim.paper.forks import parallel as _parallel
 
     def slow(i):
         time.sleep(0.05)
@@ -582,11 +583,11 @@ def test_output_jobs_share_two_processes_keep_order_and_never_hang(tmp_path):
 
 
 def test_a_process_out_of_its_figures_leaves_the_last_of_anothers_kind_to_it():
-    """paper._Dispenser: process 1, out of its own jobs, takes process 0's while two or more are
+    """paper.forks._Dispenser: process 1, out of its own jobs, takes process 0's while two or more are
     left, never the last (process 0 draws it next as a later figure of its kind; here it would
     be a first one, about twice the cost), then the common jobs; process 0 takes all of its own."""
     import multiprocessing as mp
-    from nwmr_cosim.paper.study import _Dispenser, _groups
+    from nwmr_cosim.paper.forks import _Dispenser, _groups
     groups = _groups(["a", "a", "a", "a", "b", None], 2)
     assert groups == [[0, 1, 2, 3], [4], [5]]
     d = _Dispenser(mp.get_context("fork"), groups)

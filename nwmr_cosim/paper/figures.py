@@ -290,7 +290,7 @@ def figure_jobs(outdir, scenarios, results, paper_mode, fmu=None, faster=None, c
     def job(make, name, kind):
         def write():
             return _save(make(), outdir, name)
-        write.kind = kind           # the figure kind: paper._parallel draws a kind in one place
+        write.kind = kind           # the figure kind: paper.forks.parallel draws a kind in one place
         write.path = os.path.join(outdir, name)     # the file it writes (what it returns)
         (slow if kind == "sliding" else jobs).append(write)
 
