@@ -457,16 +457,32 @@ def test_a_run_worker_that_dies_mid_run_is_a_machine_failure_not_a_wait(monkeypa
     assert time.monotonic() - t0 < 90
 
 
+def _refused(text):
+    raise TypeError("cannot be rebuilt")
+
+
+class _Unloadable(Exception):
+    """Pickles, but does not unpickle (as fmpy's FMICallException without tblib's pickling
+    support, which dask's distributed installs for the exception classes defined before it)."""
+
+    def __reduce__(self):
+        return (_refused, (str(self),))
+
+
 def test_an_exception_that_does_not_unpickle_reaches_the_parent_with_its_words(monkeypatch):
     """A run worker's exception goes to the parent pickled; one that pickles but does not
-    unpickle (fmpy's FMICallException: two arguments to __init__) made the parent's recv()
-    raise a TypeError about __init__, which replaced the real error. It comes as a
-    RuntimeError with its type and words instead; a plain one keeps its type."""
+    unpickle made the parent's recv() raise a TypeError, which replaced the real error. It
+    comes as a RuntimeError with its type and words instead; one that comes back whole keeps
+    its type (fmpy's FMICallException does once tblib's pickling support is installed: then
+    the genuine exception)."""
     from fmpy.fmi1 import FMICallException
     from nwmr_cosim.paper import study as paper
 
-    for exc, kind, words in ((FMICallException("fmi2DoStep", 3), RuntimeError, "FMICallException"),
-                             (ValueError("a plain one"), ValueError, "a plain one")):
+    for exc, kinds, words in ((_Unloadable("a broken FMU call"), RuntimeError,
+                               "_Unloadable: a broken FMU call"),
+                              (FMICallException("fmi2DoStep", 3), (RuntimeError, FMICallException),
+                               "fmi2DoStep failed with status 3"),
+                              (ValueError("a plain one"), ValueError, "a plain one")):
         def failing(master, job, exc=exc):      # in the forked worker
             raise exc
         monkeypatch.setattr(paper, "_run_job", failing)
@@ -475,7 +491,7 @@ def test_an_exception_that_does_not_unpickle_reaches_the_parent_with_its_words(m
             t_end = time.monotonic() + 60
             while running() and time.monotonic() < t_end:
                 time.sleep(0.005)
-        with pytest.raises(kind, match=words):
+        with pytest.raises(kinds, match=words):
             paper.run_scenarios(paper.paper_scenarios(0.1), meanwhile=meanwhile)
 
 
