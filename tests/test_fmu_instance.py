@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+from nwmr_cosim.fmi import description as fmu_description
 from nwmr_cosim.fmi import instance as fmu_instance
 from nwmr_cosim.core.errors import FMUError, UserError
 from nwmr_cosim.sim.master import Master
@@ -556,36 +557,36 @@ def fmu_copy(tmp_path, monkeypatch):
 
 def test_a_description_read_once_comes_from_its_copy_with_the_same_content(fmu_copy,
                                                                            monkeypatch):
-    first = fmu_instance.read_description(fmu_copy)
+    first = fmu_description.read_description(fmu_copy)
 
     def no_parse(path):
         raise AssertionError("parsed again")
-    monkeypatch.setattr(fmu_instance, "read_model_description", no_parse)
-    again = fmu_instance.read_description(fmu_copy)
+    monkeypatch.setattr(fmu_description, "read_model_description", no_parse)
+    again = fmu_description.read_description(fmu_copy)
     assert again is not first and _described(again) == _described(first)
     assert len(list((fmu_copy.parent / "cache" / "descriptions").glob("*.pickle"))) == 1
 
 
 def test_a_changed_fmu_or_a_damaged_copy_is_parsed_again(fmu_copy, monkeypatch):
-    fmu_instance.read_description(fmu_copy)
+    fmu_description.read_description(fmu_copy)
     copies = fmu_copy.parent / "cache" / "descriptions"
     (copy,) = copies.glob("*.pickle")
-    parsed, real = [], fmu_instance.read_model_description
+    parsed, real = [], fmu_description.read_model_description
 
     def counted(path):
         parsed.append(path)
         return real(path)
-    monkeypatch.setattr(fmu_instance, "read_model_description", counted)
+    monkeypatch.setattr(fmu_description, "read_model_description", counted)
     data = bytearray(copy.read_bytes())
     data[-10] ^= 1                                  # one flipped bit in the pickle
     copy.write_bytes(bytes(data))
-    fmu_instance.read_description(fmu_copy)
+    fmu_description.read_description(fmu_copy)
     assert len(parsed) == 1                         # damaged: parsed, and written again
-    fmu_instance.read_description(fmu_copy)
+    fmu_description.read_description(fmu_copy)
     assert len(parsed) == 1
     st = fmu_copy.stat()
     os.utime(fmu_copy, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))   # rebuilt, say
-    fmu_instance.read_description(fmu_copy)
+    fmu_description.read_description(fmu_copy)
     assert len(parsed) == 2 and len(list(copies.glob("*.pickle"))) == 2
 
 
@@ -613,22 +614,22 @@ def test_an_fmu_replaced_in_place_with_its_size_and_mtime_kept_is_parsed_again(f
     _restored(fmu_copy, b, change=(b'start="4.5"', b'start="4.6"'))
     assert a.stat().st_size == b.stat().st_size
     shutil.copyfile(a, fmu_copy)
-    before = fmu_instance.read_description(fmu_copy)
+    before = fmu_description.read_description(fmu_copy)
     st = fmu_copy.stat()
     with open(fmu_copy, "r+b") as fh:               # in place: the same inode
         fh.write(b.read_bytes())
     os.utime(fmu_copy, ns=(st.st_atime_ns, st.st_mtime_ns))
     now = fmu_copy.stat()
     assert (now.st_ino, now.st_size, now.st_mtime_ns) == (st.st_ino, st.st_size, st.st_mtime_ns)
-    after = fmu_instance.read_description(fmu_copy)
+    after = fmu_description.read_description(fmu_copy)
     assert _described(after) != _described(before)
-    assert _described(after) == _described(fmu_instance.read_model_description(str(b)))
+    assert _described(after) == _described(fmu_description.read_model_description(str(b)))
 
 
 def test_at_most_so_many_description_copies_are_kept(fmu_copy, monkeypatch):
-    monkeypatch.setattr(fmu_instance, "DESCRIPTIONS_KEPT", 3)
+    monkeypatch.setattr(fmu_description, "DESCRIPTIONS_KEPT", 3)
     st = fmu_copy.stat()
     for k in range(5):
         os.utime(fmu_copy, ns=(st.st_atime_ns, st.st_mtime_ns + k * 10**9))
-        fmu_instance.read_description(fmu_copy)
+        fmu_description.read_description(fmu_copy)
     assert len(list((fmu_copy.parent / "cache" / "descriptions").glob("*.pickle"))) == 3

@@ -43,7 +43,8 @@ import numpy as np
 from fmu_build import plant_variables as _variables
 
 from ..core.errors import FMUError, UserError
-from ..fmi.instance import open_fmu, read_description
+from ..fmi.description import read_description
+from ..fmi.instance import open_fmu
 from ..fmi.plant import bundled_fmu
 from .settings import TRIM_KINDS
 

@@ -30,7 +30,8 @@ import numpy as np
 from ..core import args
 from ..core.errors import FMUError, UserError, UserTypeError
 from . import trampoline
-from .instance import STATUS_LABELS, open_fmu, read_description
+from .description import read_description
+from .instance import STATUS_LABELS, open_fmu
 from .ports import PLANT_SIGNALS, REFERENCE_SIGNALS
 
 __all__ = ["FMUController"]

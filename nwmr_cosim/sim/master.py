@@ -50,6 +50,7 @@ from fmu_build import plant_variables as _variables
 from ..core.errors import FMUError, UserError
 from ..core.frames import require_pandas
 from ..fmi import instance as fmu_instance
+from ..fmi.description import read_description
 from ..fmi.plant import bundled_fmu
 from ..laws.metrics import tracking_errors, wrap_angle
 from ..scenario.rules import check_steps
@@ -365,7 +366,7 @@ class Master:
         if fmu is None:
             fmu = bundled_fmu(fmi_version=fmi_version)
         self.path = str(fmu)
-        md = fmu_instance.read_description(self.path)
+        md = read_description(self.path)
         if md.coSimulation is None:
             raise UserError(f"FMU '{self.path}' does not support co-simulation")
         self.model_description = md

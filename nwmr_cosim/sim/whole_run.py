@@ -32,7 +32,8 @@ from ..core.errors import FMUError
 from ..core.signals import ForkSafeRLock
 from ..export import codegen
 from ..export.closed_loop import loop_model, loop_values, noisy, source_values, supports
-from ..fmi.instance import open_fmu, read_description
+from ..fmi.description import read_description
+from ..fmi.instance import open_fmu
 from ..fmi.log import format_message
 from ..fmi.trampoline import address
 from ..laws.metrics import tracking_errors
