@@ -576,6 +576,7 @@ def test_a_stale_or_broken_disk_copy_of_the_text_caches_is_ignored(monkeypatch, 
     again: the same pixels), and the next save replaces it."""
     import pickle
     import shutil
+    from nwmr_cosim.core.io import framed, unframed
     monkeypatch.setenv("NWMR_COSIM_CACHE", str(tmp_path))
     fig = _text_fig()
     _clear_text_caches()
@@ -586,7 +587,7 @@ def test_a_stale_or_broken_disk_copy_of_the_text_caches_is_ignored(monkeypatch, 
         path.write_bytes(path.read_bytes()[:100])
     elif spoil == "a flipped bit":   # in a glyph bitmap's bytes: still a pickle, a wrong pixel
         data = bytearray(path.read_bytes())
-        payload = canvas._unframed(bytes(data))
+        payload = unframed(canvas._TEXT_MAGIC, bytes(data))
         head = len(data) - len(payload)
         bitmap = next(b for b, *_ in pickle.loads(payload)["glyph"].values() if any(b))
         at = head + payload.rindex(bitmap) + len(bitmap) // 2
@@ -594,13 +595,13 @@ def test_a_stale_or_broken_disk_copy_of_the_text_caches_is_ignored(monkeypatch, 
         assert pickle.loads(bytes(data[head:]))["glyph"]      # still reads, a pixel changed
         path.write_bytes(bytes(data))
     elif spoil == "another matplotlib":
-        doc = pickle.loads(canvas._unframed(path.read_bytes()))
+        doc = pickle.loads(unframed(canvas._TEXT_MAGIC, path.read_bytes()))
         doc["stamp"] = (doc["stamp"][0], "3.10.0", *doc["stamp"][2:])
-        path.write_bytes(canvas._framed(pickle.dumps(doc)))
+        path.write_bytes(framed(canvas._TEXT_MAGIC, pickle.dumps(doc)))
     else:                            # the same file names, one font now a copy of another age
         fonts = tmp_path / "fonts"
         fonts.mkdir()
-        doc = pickle.loads(canvas._unframed(path.read_bytes()))
+        doc = pickle.loads(unframed(canvas._TEXT_MAGIC, path.read_bytes()))
         font = next(iter(doc["fonts"]))
         copy = shutil.copy(font, fonts / os.path.basename(font))
         os.utime(copy, ns=(1, 1))

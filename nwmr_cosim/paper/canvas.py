@@ -351,19 +351,9 @@ def _font_stats(files):
     return out
 
 
+# the disk copy is core.io.framed: this line, the payload's sha256, the payload (a pickle); a
+# flipped bit in a glyph's bitmap would unpickle fine and draw a wrong pixel, so unframed refuses it
 _TEXT_MAGIC = b"nwmr-cosim text cache 1\n"
-
-
-def _framed(payload):
-    """The disk copy's bytes (``core.io.framed``: a magic line, the payload's sha256, the
-    payload, a pickle)."""
-    return framed(_TEXT_MAGIC, payload)
-
-
-def _unframed(data):
-    """The payload of a disk copy whose sha256 is still its own, else None
-    (``core.io.unframed``): a flipped bit in a glyph's bitmap would draw a wrong pixel."""
-    return unframed(_TEXT_MAGIC, data)
 
 
 def _read_text_cache(path):
@@ -373,7 +363,7 @@ def _read_text_cache(path):
     changed since."""
     try:
         with open(path, "rb") as fh:
-            payload = _unframed(fh.read())
+            payload = unframed(_TEXT_MAGIC, fh.read())
         if payload is None:
             return None
         doc = pickle.loads(payload)
@@ -438,7 +428,8 @@ def save_text_cache():
                         value = (buffer.tobytes(), *buffer.shape, left, top)
                     disk.setdefault(key, value)
             doc = {"stamp": _text_stamp(), "fonts": _font_stats(_entry_fonts(merged)), **merged}
-            atomic_write_bytes(path, _framed(pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL)))
+            atomic_write_bytes(path, framed(_TEXT_MAGIC,
+                                            pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL)))
     except Exception:         # noqa: BLE001 - a cache that cannot be written only costs speed
         return
     for kind, entries in new.items():
